@@ -1,0 +1,1 @@
+"""Sessions (session.yaml), calibration files and importers, ChArUco calibration, and timestamp-aligned video decoding."""

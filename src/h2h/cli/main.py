@@ -1,0 +1,88 @@
+"""Entry point of the ``h2h`` CLI.
+
+Each command area lives in its own module with a ``register(app)`` function, so the CLI stays
+a thin layer over library calls. Any :class:`h2h.errors.H2HError` becomes one line on stderr
+and exit code 1; no traceback (set ``H2H_DEBUG=1`` to see one).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import typer
+
+from h2h.errors import H2HError
+
+app = typer.Typer(
+    name="h2h",
+    help="Human-to-humanoid: ego-exo videos -> 60-DoF PrimeU robot training data and FK-aware policies.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+# One module per command area. Each module defines register(app).
+_AREAS = (
+    "robot",  # h2h robot build|measure|info|render
+    "session",  # h2h session make|check, h2h calib import|charuco
+    "recover",  # h2h recover
+    "retarget",  # h2h retarget
+    "export",  # h2h export
+    "convert",  # h2h convert, demo, replay, report
+    "tokenizer",  # h2h tokenizer fit|diagnose
+    "policy",  # h2h train, serve, eval-policy
+)
+
+
+@app.command("version")
+def version() -> None:
+    """Print the h2h version."""
+    from h2h import __version__
+
+    print(__version__)
+
+
+def _register_all() -> None:
+    import importlib
+
+    for area in _AREAS:
+        module = importlib.import_module(f"h2h.cli.{area}")
+        module.register(app)
+
+
+_register_all()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the CLI; returns the process exit code."""
+    try:
+        app(args=argv, standalone_mode=False)
+    except H2HError as err:
+        if os.environ.get("H2H_DEBUG"):
+            raise
+        print(f"h2h: error: {err}", file=sys.stderr)
+        return 1
+    except typer.Exit as exc:
+        return exc.exit_code
+    except typer.Abort:
+        print("h2h: aborted", file=sys.stderr)
+        return 130
+    except Exception as err:  # click usage errors and the like
+        import click
+
+        if isinstance(err, click.exceptions.ClickException):
+            err.show()
+            return err.exit_code
+        if isinstance(err, click.exceptions.Exit):
+            return err.exit_code
+        if os.environ.get("H2H_DEBUG"):
+            raise
+        print(f"h2h: internal error: {type(err).__name__}: {err} (set H2H_DEBUG=1 for a traceback)",
+              file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

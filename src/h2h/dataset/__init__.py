@@ -1,0 +1,1 @@
+"""Training tuples, the LeRobot v3.0 writer (pyarrow + PyAV) and the chunk loader."""

@@ -1,0 +1,1 @@
+"""MuJoCo replay videos, side-by-side videos and rerun recordings."""

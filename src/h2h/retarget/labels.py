@@ -1,0 +1,158 @@
+"""The ``labels.npz`` format: retargeted 60-DoF robot joint labels with per-frame diagnostics.
+
+This is the contract between retargeting (producer) and export / replay / report (consumers).
+
+Schema ``h2h.labels/1`` (T frames, J = 60 joints in ``embodiment.yaml``'s action order):
+
+==========================  ============  ========================================================
+key                         shape/dtype   meaning
+==========================  ============  ========================================================
+``schema_version``          () str        ``"h2h.labels/1"``
+``robot``                   () str        embodiment name, e.g. ``"primeu"``
+``joint_names``             (J,) str      action order; must equal the embodiment's
+``timestamps_s``            (T,) f64      frame times (same clock as the skeleton)
+``fps``                     () f64        nominal rate (Hz)
+``q``                       (T, J) f64    joint positions (rad), always inside the hard limits
+``status``                  (T,) str      ``ok`` | ``degraded`` | ``failed``
+``status_reason``           (T,) str      why a frame is not ok ('' when ok)
+``ego_frame_index``         (T,) i64      matching ego frame, -1 if none
+``diag_<name>``             (T, ...) f32  per-frame diagnostics, see :data:`DIAGNOSTICS`
+``calib_<name>``            any           the human -> robot calibration used (similarities)
+==========================  ============  ========================================================
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from h2h.atomic import save_npz_atomic
+from h2h.errors import LabelsFormatError
+
+SCHEMA_VERSION = "h2h.labels/1"
+STATUSES = ("ok", "degraded", "failed")
+
+#: Diagnostic name -> (description, unit). Arrays are (T,) or (T, n) as noted.
+DIAGNOSTICS: dict[str, str] = {
+    "fingertip_error_mm": "(T, 2, 5) left/right x thumb..little fingertip position error [mm]",
+    "wrist_error_mm": "(T, 2) left/right wrist position error [mm]",
+    "palm_orientation_error_deg": "(T, 2) left/right palm frame orientation error [deg]",
+    "elbow_error_mm": "(T, 2) left/right elbow position error [mm]",
+    "head_orientation_error_deg": "(T,) head frame orientation error [deg]",
+    "torso_orientation_error_deg": "(T,) torso frame orientation error [deg]",
+    "limit_active": "(T, J) bool, joint at (within 1e-6 of) a position limit",
+    "velocity_clamped": "(T, J) bool, velocity bound active",
+    "acceleration_clamped": "(T, J) bool, acceleration bound active",
+    "wrist_refine_accepted": "(T, 2) bool, guarded-accept decision for left/right wrist refinement",
+}
+
+
+@dataclass
+class Labels:
+    """In-memory labels; see the module docstring."""
+
+    joint_names: tuple[str, ...]
+    timestamps_s: np.ndarray  # (T,)
+    q: np.ndarray  # (T, J)
+    status: np.ndarray  # (T,)
+    fps: float
+    robot: str = "primeu"
+    status_reason: np.ndarray | None = None  # (T,)
+    ego_frame_index: np.ndarray | None = None  # (T,)
+    diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
+    calibration: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.joint_names = tuple(str(n) for n in self.joint_names)
+        self.timestamps_s = np.asarray(self.timestamps_s, np.float64)
+        self.q = np.asarray(self.q, np.float64)
+        self.status = np.asarray(self.status).astype(str)
+        T = len(self.timestamps_s)
+        if self.status_reason is None:
+            self.status_reason = np.full(T, "", dtype=object).astype(str)
+        if self.ego_frame_index is None:
+            self.ego_frame_index = np.full(T, -1, np.int64)
+        self.validate()
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.timestamps_s)
+
+    def validate(self) -> None:
+        T, J = len(self.timestamps_s), len(self.joint_names)
+        if T == 0:
+            raise LabelsFormatError("labels have no frames (empty clip)")
+        if self.q.shape != (T, J):
+            raise LabelsFormatError(f"labels q has shape {self.q.shape}, expected {(T, J)}")
+        if not np.isfinite(self.q).all():
+            raise LabelsFormatError("labels q contains NaN/inf; failed frames must hold a finite fallback q "
+                                    "and status 'failed'")
+        for key in ("status", "status_reason", "ego_frame_index"):
+            if np.shape(getattr(self, key)) != (T,):
+                raise LabelsFormatError(f"labels {key} has shape {np.shape(getattr(self, key))}, expected {(T,)}")
+        bad = set(np.unique(self.status)) - set(STATUSES)
+        if bad:
+            raise LabelsFormatError(f"unknown label status values {sorted(bad)}; use {STATUSES}")
+        if T > 1 and not np.all(np.diff(self.timestamps_s) > 0):
+            raise LabelsFormatError("labels timestamps_s must be strictly increasing")
+
+    def check_joint_order(self, expected: tuple[str, ...] | list[str]) -> None:
+        """Raise :class:`LabelsFormatError` unless ``joint_names`` equals ``expected``."""
+        expected = tuple(expected)
+        if self.joint_names != expected:
+            diff = [i for i, (a, b) in enumerate(zip(self.joint_names, expected, strict=False)) if a != b]
+            where = f"first difference at index {diff[0]}: {self.joint_names[diff[0]]!r} vs {expected[diff[0]]!r}" \
+                if diff else f"{len(self.joint_names)} joints vs {len(expected)} expected"
+            raise LabelsFormatError(f"labels joint order does not match the embodiment's action order ({where}); "
+                                    "re-run `h2h retarget` with this embodiment")
+
+    def save(self, path: str | os.PathLike) -> Path:
+        arrays = dict(
+            schema_version=np.array(SCHEMA_VERSION),
+            robot=np.array(self.robot),
+            joint_names=np.array(self.joint_names, dtype=str),
+            timestamps_s=self.timestamps_s,
+            fps=np.array(float(self.fps)),
+            q=self.q,
+            status=self.status,
+            status_reason=np.asarray(self.status_reason).astype(str),
+            ego_frame_index=np.asarray(self.ego_frame_index, np.int64),
+        )
+        for k, v in self.diagnostics.items():
+            arrays[f"diag_{k}"] = np.asarray(v)
+        for k, v in self.calibration.items():
+            arrays[f"calib_{k}"] = np.asarray(v)
+        return save_npz_atomic(path, **arrays)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> Labels:
+        path = Path(path)
+        if not path.exists():
+            raise LabelsFormatError(f"labels file {path} does not exist")
+        try:
+            data = np.load(path, allow_pickle=False)
+        except Exception as exc:
+            raise LabelsFormatError(f"{path} is not a readable .npz file: {exc}") from exc
+        with data:
+            version = str(data["schema_version"]) if "schema_version" in data else "<missing>"
+            if version != SCHEMA_VERSION:
+                raise LabelsFormatError(f"{path} has labels schema version {version!r}, expected "
+                                        f"{SCHEMA_VERSION!r}; re-run `h2h retarget`")
+            missing = [k for k in ("joint_names", "timestamps_s", "q", "status", "fps") if k not in data]
+            if missing:
+                raise LabelsFormatError(f"{path} lacks required keys {missing}")
+            return cls(
+                joint_names=tuple(str(n) for n in data["joint_names"]),
+                timestamps_s=data["timestamps_s"],
+                q=data["q"],
+                status=data["status"],
+                fps=float(data["fps"]),
+                robot=str(data["robot"]) if "robot" in data else "primeu",
+                status_reason=data["status_reason"] if "status_reason" in data else None,
+                ego_frame_index=data["ego_frame_index"] if "ego_frame_index" in data else None,
+                diagnostics={k[5:]: data[k] for k in data.files if k.startswith("diag_")},
+                calibration={k[6:]: data[k] for k in data.files if k.startswith("calib_")},
+            )

@@ -1,0 +1,1 @@
+"""Synthetic generators (captures, robot-domain trajectories). Everything made here is labelled synthetic."""

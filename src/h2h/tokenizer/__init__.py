@@ -1,0 +1,1 @@
+"""Action tokenizers (FAST-style DCT+BPE, uniform binning) and action-interface diagnostics."""
