@@ -72,6 +72,10 @@ class NoPersonFoundError(PerceptionError):
     """No demonstrator was found in a view."""
 
 
+class KeypointsFormatError(PerceptionError):
+    """A 2D keypoints file (own npz or COCO-WholeBody JSON) has the wrong schema, keys or shapes."""
+
+
 class RecoveryError(H2HError):
     """3D motion recovery cannot proceed (e.g. too few views)."""
 

@@ -1,9 +1,138 @@
-"""CLI commands for this area (see :mod:`h2h.cli.main`)."""
+"""CLI: ``h2h train``, ``h2h serve``, ``h2h eval-policy`` (PhysDex, see :mod:`h2h.policy`)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
+
+from h2h.cli._common import console, print_json
+
+
+def _resolve_checkpoint(path: Path) -> Path:
+    """A run folder (``OUT`` of ``h2h train``) or a policy/checkpoint folder -> the policy folder."""
+    from h2h.errors import PolicyError
+
+    if (path / "config.yaml").is_file() and (path / "model.safetensors").is_file():
+        return path
+    if (path / "policy" / "model.safetensors").is_file():
+        return path / "policy"
+    raise PolicyError(
+        f"{path} is neither a PhysDex policy folder (config.yaml + model.safetensors) nor a "
+        "training run folder with policy/; pass the OUT folder of `h2h train`"
+    )
 
 
 def register(app: typer.Typer) -> None:
     """Add this area's commands to the top-level app."""
+
+    @app.command("train")
+    def train_cmd(
+        dataset: Path = typer.Option(..., "--dataset", help="LeRobot v3 dataset folder (60-DoF h2h order)."),
+        config: Path | None = typer.Option(
+            None, "--config", help="PhysDex YAML config (defaults if omitted)."
+        ),
+        out: Path = typer.Option(Path("runs/physdex"), "--out", help="Output run folder."),
+        resume: bool = typer.Option(False, "--resume", help="Continue from the latest checkpoint in --out."),
+        steps: int | None = typer.Option(None, "--steps", help="Override train.steps."),
+        joint_only: bool = typer.Option(False, "--joint-only", help="Disable DS-HKC (joint-space baseline)."),
+        json_out: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
+        no_progress: bool = typer.Option(False, "--no-progress", help="Hide the progress bar."),
+    ) -> None:
+        """Train a PhysDex policy; evaluates on the held-out episodes at the end."""
+        from h2h.policy.config import PhysDexConfig
+        from h2h.policy.evaluate import episode_split, evaluate_policy
+        from h2h.policy.modeling import PhysDexPolicy
+        from h2h.policy.train import load_chunk_dataset, train
+
+        cfg = PhysDexConfig.from_yaml(config) if config is not None else PhysDexConfig()
+        if steps is not None:
+            cfg = cfg.replace(train={"steps": steps})
+        if joint_only:
+            cfg = cfg.replace(loss={"dshkc": False})
+        ds = load_chunk_dataset(dataset, cfg)
+        tr_idx, va_idx = episode_split(ds, cfg.train.val_episodes)
+        res = train(cfg, ds, out, train_indices=tr_idx, resume=resume, show_progress=not no_progress)
+        summary = {
+            "out_dir": res.out_dir,
+            "policy_dir": res.policy_dir,
+            "steps": res.steps,
+            "final_loss": res.final_loss,
+            "train_samples_per_s": res.samples_per_s,
+            "train_chunks": len(tr_idx),
+            "heldout_chunks": len(va_idx),
+            "dshkc": cfg.loss.dshkc,
+        }
+        if va_idx:
+            pol = PhysDexPolicy.from_pretrained(res.policy_dir)
+            summary["heldout"] = evaluate_policy(pol, ds, va_idx, max_chunks=512).to_dict()
+        if json_out:
+            print_json(summary)
+        else:
+            console.print(
+                f"[green]trained[/] {res.steps} steps -> {res.policy_dir} "
+                f"(final loss {res.final_loss:.4g}, {res.samples_per_s:.1f} samples/s)"
+            )
+            if "heldout" in summary:
+                h = summary["heldout"]
+                console.print(
+                    f"held-out: joint MAE {h['joint_mae_deg']:.3f} deg, wrist {h['wrist_pos_mm']:.2f} mm "
+                    f"/ {h['wrist_rot_deg']:.2f} deg, fingertip {h['fingertip_mm']:.2f} mm"
+                )
+
+    @app.command("serve")
+    def serve_cmd(
+        checkpoint: Path = typer.Option(..., "--checkpoint", help="Policy folder or `h2h train` run folder."),
+        host: str = typer.Option("127.0.0.1", "--host", help="Interface to bind (0.0.0.0 for all)."),
+        port: int = typer.Option(5555, "--port", help="TCP port."),
+        max_requests: int | None = typer.Option(None, "--max-requests", help="Exit after this many replies."),
+        device: str = typer.Option("cpu", "--device", help="torch device, e.g. cpu or cuda."),
+    ) -> None:
+        """Serve action chunks over ZeroMQ (client: h2h.policy.serve.PolicyClient)."""
+        from h2h.policy.modeling import PhysDexPolicy
+        from h2h.policy.serve import PolicyServer
+
+        pol = PhysDexPolicy.from_pretrained(_resolve_checkpoint(checkpoint), device=device)
+        addr = f"tcp://{host}:{port}"
+        console.print(
+            f"serving PhysDex (H={pol.config.horizon}, {pol.config.num_inference_steps} Euler steps) "
+            f"on {addr}; Ctrl-C to stop"
+        )
+        n = PolicyServer(pol, addr).serve(max_requests=max_requests)
+        console.print(f"served {n} request(s)")
+
+    @app.command("eval-policy")
+    def eval_cmd(
+        checkpoint: Path = typer.Option(..., "--checkpoint", help="Policy folder or `h2h train` run folder."),
+        dataset: Path = typer.Option(..., "--dataset", help="LeRobot v3 dataset folder."),
+        all_episodes: bool = typer.Option(
+            False, "--all-episodes", help="Evaluate every episode, not only the held-out ones."
+        ),
+        max_chunks: int | None = typer.Option(None, "--max-chunks", help="Evaluate at most N chunks."),
+        steps: int | None = typer.Option(None, "--steps", help="Euler steps (default: the config's)."),
+        seed: int = typer.Option(0, "--seed", help="Seed of the start noise."),
+        json_out: bool = typer.Option(False, "--json", help="Print the metrics as JSON on stdout."),
+    ) -> None:
+        """Joint MAE, wrist position/rotation and fingertip errors on held-out episodes."""
+        from h2h.policy.evaluate import episode_split, evaluate_policy
+        from h2h.policy.modeling import PhysDexPolicy
+        from h2h.policy.train import load_chunk_dataset
+
+        pol = PhysDexPolicy.from_pretrained(_resolve_checkpoint(checkpoint))
+        ds = load_chunk_dataset(dataset, pol.config)
+        idx = None if all_episodes else episode_split(ds, pol.config.train.val_episodes)[1] or None
+        res = evaluate_policy(pol, ds, idx, num_steps=steps, seed=seed, max_chunks=max_chunks)
+        out = {
+            "checkpoint": checkpoint,
+            "dataset": dataset,
+            "episodes": "all" if idx is None else "heldout",
+            **res.to_dict(),
+        }
+        if json_out:
+            print_json(out)
+        else:
+            console.print(
+                f"{res.n_chunks} chunks: joint MAE {res.joint_mae_deg:.3f} deg, wrist "
+                f"{res.wrist_pos_mm:.2f} mm / {res.wrist_rot_deg:.2f} deg, "
+                f"fingertip {res.fingertip_mm:.2f} mm"
+            )

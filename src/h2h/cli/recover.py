@@ -1,9 +1,69 @@
-"""CLI commands for this area (see :mod:`h2h.cli.main`)."""
+"""CLI: ``h2h recover SESSION.yaml -o skeleton.npz`` (see :mod:`h2h.recovery.pipeline`)."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import typer
 
 
+def _fmt(v: object) -> str:
+    return "-" if v is None else f"{v:.1f}" if isinstance(v, float) else str(v)
+
+
 def register(app: typer.Typer) -> None:
-    """Add this area's commands to the top-level app."""
+    """Add ``h2h recover`` to the top-level app."""
+
+    @app.command("recover")
+    def recover(
+        session: Path = typer.Argument(..., help="session.yaml (h2h session make ...)"),
+        output: Path = typer.Option(..., "-o", "--output", help="skeleton.npz to write"),
+        overlay: Path | None = typer.Option(
+            None, "--overlay", help="also write an .mp4 with the reprojected skeleton on the exo views"
+        ),
+        workers: int = typer.Option(2, "--workers", min=1, help="processes for per-view detection"),
+        threshold_px: float = typer.Option(
+            15.0, "--threshold-px", help="drop a keypoint's worst view while its error exceeds this [px]"
+        ),
+        no_smooth: bool = typer.Option(False, "--no-smooth", help="raw triangulation (no gap fill / filter)"),
+        as_json: bool = typer.Option(False, "--json", help="print the summary as JSON on stdout"),
+    ) -> None:
+        """Recover the demonstrator's metric 3D upper-body + hand skeleton from the exo views."""
+        from h2h.cli._common import print_json, progress
+        from h2h.recovery.pipeline import RecoveryConfig, recover_session
+
+        cfg = RecoveryConfig(threshold_px=threshold_px, smooth=not no_smooth)
+        with progress() as bar:
+            tasks: dict[str, int] = {}
+
+            def note(stage: str, done: int, total: int) -> None:
+                if stage not in tasks:
+                    tasks[stage] = bar.add_task(stage, total=max(total, 1))
+                bar.update(tasks[stage], completed=done, total=max(total, 1))
+
+            result = recover_session(session, output, overlay=overlay, workers=workers, progress=note,
+                                     config=cfg)
+        s = result.summary
+        if as_json:
+            print_json(s)
+            return
+        from rich.console import Console
+        from rich.table import Table
+
+        out = Console()
+        out.print(f"[bold]{output}[/]: {s['frames']} frames at {s['fps']:.2f} Hz from "
+                  f"{len(s['views'])} views; status {s['frame_status']}")
+        det = Table(title="detection rate per view")
+        for col in ("view", "body", "left_hand", "right_hand"):
+            det.add_column(col)
+        for v, r in s["detection_rate"].items():
+            det.add_row(v, *(f"{r[k]:.2f}" for k in ("body", "left_hand", "right_hand")))
+        out.print(det)
+        err = Table(title="median reprojection error [px]")
+        for col in ("part", "in-sample", "leave-one-view-out"):
+            err.add_column(col)
+        for part, v in s["reprojection_px"].items():
+            err.add_row(part, _fmt(v), _fmt(s["loo_reprojection_px"].get(part)))
+        out.print(err)
+        if s.get("overlay_path"):
+            out.print(f"overlay: {s['overlay_path']}")

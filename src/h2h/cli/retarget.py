@@ -1,9 +1,110 @@
-"""CLI commands for this area (see :mod:`h2h.cli.main`)."""
+"""``h2h retarget``: skeleton.npz -> labels.npz, or a bare hand keypoint sequence -> hand.npz."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import numpy as np
 import typer
+
+from h2h.cli._common import console, print_json
+
+
+def _summary(values: dict[str, np.ndarray]) -> dict[str, dict[str, float | None]]:
+    out = {}
+    for k, v in values.items():
+        v = np.asarray(v, float)
+        if v.dtype == bool or not np.isfinite(v).any():
+            out[k] = {"median": None, "p95": None}
+            continue
+        out[k] = {"median": float(np.nanmedian(v)), "p95": float(np.nanpercentile(v, 95))}
+    return out
 
 
 def register(app: typer.Typer) -> None:
-    """Add this area's commands to the top-level app."""
+    """Add ``h2h retarget`` to the top-level app."""
+
+    @app.command("retarget")
+    def retarget(
+        skeleton: Path | None = typer.Argument(None, help="skeleton.npz (schema h2h.skeleton/1)."),
+        out: Path = typer.Option(
+            ..., "-o", "--out", help="Output labels.npz (or hand.npz with --hand-keypoints)."
+        ),
+        hand_keypoints: Path | None = typer.Option(
+            None,
+            "--hand-keypoints",
+            help="Bare hand sequence (.pkl list of 21x3 arrays / .npy / .npz), metres.",
+        ),
+        side: str = typer.Option("right", "--side", help="Robot hand for --hand-keypoints: left or right."),
+        fps: float = typer.Option(30.0, "--fps", help="Frame rate of --hand-keypoints [Hz]."),
+        smooth_hz: float | None = typer.Option(None, "--smooth-hz", help="Low-pass cutoff [Hz] (0: off)."),
+        json_out: bool = typer.Option(False, "--json", help="Print frames, fps and diagnostics as JSON."),
+    ) -> None:
+        """Retarget a 3D human skeleton (or one bare hand) to the PrimeU 60-DoF action space."""
+        from h2h.embodiment import load_primeu
+        from h2h.errors import RetargetError
+        from h2h.retarget.model import RobotModel
+
+        model = RobotModel.from_embodiment(load_primeu())
+        if hand_keypoints is not None:
+            from h2h.retarget.hand_only import load_hand_keypoints, retarget_hand_keypoints
+
+            if side not in ("left", "right"):
+                raise RetargetError(f"--side must be 'left' or 'right', got {side!r}")
+            kp = load_hand_keypoints(hand_keypoints)
+            j = ("left", "right").index(side)
+            idx = model.hand_index[j]
+            res = retarget_hand_keypoints(
+                kp,
+                model.hands[j],
+                fps=fps,
+                lower=model.lower[idx],
+                upper=model.upper[idx],
+                velocity_limit=model.velocity_limit[idx],
+                acceleration_limit=model.acceleration_limit[idx],
+                smooth_cutoff_hz=0.0 if smooth_hz is None else smooth_hz,
+            )
+            res.save(out)
+            payload = {
+                "output": str(out),
+                "frames": int(res.q.shape[0]),
+                "fps": res.fps,
+                "side": side,
+                "hand_scale": res.hand_scale,
+                "status": {s: int((res.status == s).sum()) for s in ("ok", "degraded", "failed")},
+                "diagnostics": _summary({"fingertip_error_mm": res.fingertip_error_mm}),
+            }
+        else:
+            if skeleton is None:
+                raise RetargetError("give a skeleton.npz or --hand-keypoints FILE")
+            from h2h.recovery.skeleton import Skeleton
+            from h2h.retarget.retargeter import RetargetConfig, retarget_skeleton
+
+            skel = Skeleton.load(skeleton)
+            cfg = RetargetConfig() if smooth_hz is None else RetargetConfig(smooth_cutoff_hz=smooth_hz)
+            labels = retarget_skeleton(skel, model, cfg)
+            labels.save(out)
+            diag = {k: v for k, v in labels.diagnostics.items() if np.asarray(v).dtype != bool}
+            rates = {
+                k: float(np.asarray(v).mean())
+                for k, v in labels.diagnostics.items()
+                if np.asarray(v).dtype == bool
+            }
+            payload = {
+                "output": str(out),
+                "frames": labels.num_frames,
+                "fps": labels.fps,
+                "status": {s: int((labels.status == s).sum()) for s in ("ok", "degraded", "failed")},
+                "calibration": {k: v for k, v in labels.calibration.items() if k.endswith("scale")},
+                "diagnostics": _summary(diag),
+                "active_fraction": rates,
+            }
+        if json_out:
+            print_json(payload)
+        else:
+            console.print(
+                f"wrote {out}: {payload['frames']} frames at {payload['fps']:g} fps, "
+                f"status {payload['status']}"
+            )
+            for k, v in payload["diagnostics"].items():
+                console.print(f"  {k}: median {v['median']}, p95 {v['p95']}")

@@ -1,1 +1,12 @@
-"""Per-view 2D perception: demonstrator tracking, person masks, body and hand keypoints, keypoint importers."""
+"""Per-view 2D perception: demonstrator tracking, person masks, body and hand keypoints, keypoint importers.
+
+Public API (heavy dependencies such as MediaPipe are imported only when a detector is built)::
+
+    from h2h.perception import ViewKeypoints, PerceptionConfig, detect_view
+    from h2h.perception.importers import load_keypoints, import_coco_wholebody
+"""
+
+from h2h.perception.detect import PerceptionConfig, detect_view
+from h2h.perception.keypoints import VIEW_STATUSES, ViewKeypoints
+
+__all__ = ["PerceptionConfig", "VIEW_STATUSES", "ViewKeypoints", "detect_view"]

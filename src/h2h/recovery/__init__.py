@@ -1,1 +1,1 @@
-"""3D motion recovery: triangulation, monocular fallback, temporal filtering, bone-length consistency, skeleton.npz."""
+"""3D motion recovery: triangulation, monocular fallback, temporal filtering, bone lengths, skeleton.npz."""

@@ -99,6 +99,31 @@ KEYPOINT_NAMES: tuple[str, ...] = (
 
 FRAME_STATUSES: tuple[str, ...] = ("ok", "monocular", "interpolated", "partial", "failed")
 
+_HAND_BONES = (
+    ("wrist", "thumb_cmc"), ("thumb_cmc", "thumb_mcp"), ("thumb_mcp", "thumb_ip"),
+    ("thumb_ip", "thumb_tip"),
+    ("wrist", "index_mcp"), ("index_mcp", "index_pip"), ("index_pip", "index_dip"),
+    ("index_dip", "index_tip"),
+    ("wrist", "middle_mcp"), ("middle_mcp", "middle_pip"), ("middle_pip", "middle_dip"),
+    ("middle_dip", "middle_tip"),
+    ("wrist", "ring_mcp"), ("ring_mcp", "ring_pip"), ("ring_pip", "ring_dip"), ("ring_dip", "ring_tip"),
+    ("wrist", "pinky_mcp"), ("pinky_mcp", "pinky_pip"), ("pinky_pip", "pinky_dip"),
+    ("pinky_dip", "pinky_tip"),
+    ("index_mcp", "middle_mcp"), ("middle_mcp", "ring_mcp"), ("ring_mcp", "pinky_mcp"),
+)
+
+#: Bones (pairs of keypoint names) for drawing and bone-length statistics.
+BONES: tuple[tuple[str, str], ...] = (
+    ("left_shoulder", "right_shoulder"), ("left_hip", "right_hip"),
+    ("left_shoulder", "left_hip"), ("right_shoulder", "right_hip"),
+    ("left_shoulder", "left_elbow"), ("left_elbow", "left_wrist"),
+    ("right_shoulder", "right_elbow"), ("right_elbow", "right_wrist"),
+    ("nose", "left_eye"), ("nose", "right_eye"), ("left_eye", "left_ear"), ("right_eye", "right_ear"),
+    ("mouth_left", "mouth_right"),
+    ("left_wrist", "left_hand_wrist"), ("right_wrist", "right_hand_wrist"),
+) + tuple((f"left_hand_{a}", f"left_hand_{b}") for a, b in _HAND_BONES) \
+  + tuple((f"right_hand_{a}", f"right_hand_{b}") for a, b in _HAND_BONES)
+
 
 def keypoint_index(name: str) -> int:
     """Index of ``name`` in :data:`KEYPOINT_NAMES` (raises ``UnknownNameError``)."""
@@ -108,6 +133,13 @@ def keypoint_index(name: str) -> int:
         return KEYPOINT_NAMES.index(name)
     except ValueError:
         raise UnknownNameError("keypoint", name, KEYPOINT_NAMES) from None
+
+
+def bone_index_pairs(names: tuple[str, ...] = KEYPOINT_NAMES) -> np.ndarray:
+    """(B, 2) int indices into ``names`` of the :data:`BONES` whose both ends are in ``names``."""
+    pos = {n: i for i, n in enumerate(names)}
+    pairs = [(pos[a], pos[b]) for a, b in BONES if a in pos and b in pos]
+    return np.array(pairs, dtype=np.int64).reshape(-1, 2)
 
 
 def hand_slice(side: str) -> slice:
@@ -273,7 +305,8 @@ def check_metric_units(skel: Skeleton) -> None:
         ok = skel.valid[:, ia] & skel.valid[:, ib]
         if not ok.any():
             continue
-        length = float(np.median(np.linalg.norm(skel.positions_m[ok, ia] - skel.positions_m[ok, ib], axis=-1)))
+        d = skel.positions_m[ok, ia] - skel.positions_m[ok, ib]
+        length = float(np.median(np.linalg.norm(d, axis=-1)))
         ratios.append((a, b, length, lo, hi))
     if not ratios:
         return

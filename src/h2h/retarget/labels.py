@@ -88,11 +88,14 @@ class Labels:
         if self.q.shape != (T, J):
             raise LabelsFormatError(f"labels q has shape {self.q.shape}, expected {(T, J)}")
         if not np.isfinite(self.q).all():
-            raise LabelsFormatError("labels q contains NaN/inf; failed frames must hold a finite fallback q "
-                                    "and status 'failed'")
+            raise LabelsFormatError(
+                "labels q contains NaN/inf; failed frames must hold a finite fallback q and status 'failed'"
+            )
         for key in ("status", "status_reason", "ego_frame_index"):
             if np.shape(getattr(self, key)) != (T,):
-                raise LabelsFormatError(f"labels {key} has shape {np.shape(getattr(self, key))}, expected {(T,)}")
+                raise LabelsFormatError(
+                    f"labels {key} has shape {np.shape(getattr(self, key))}, expected {(T,)}"
+                )
         bad = set(np.unique(self.status)) - set(STATUSES)
         if bad:
             raise LabelsFormatError(f"unknown label status values {sorted(bad)}; use {STATUSES}")
@@ -104,10 +107,15 @@ class Labels:
         expected = tuple(expected)
         if self.joint_names != expected:
             diff = [i for i, (a, b) in enumerate(zip(self.joint_names, expected, strict=False)) if a != b]
-            where = f"first difference at index {diff[0]}: {self.joint_names[diff[0]]!r} vs {expected[diff[0]]!r}" \
-                if diff else f"{len(self.joint_names)} joints vs {len(expected)} expected"
-            raise LabelsFormatError(f"labels joint order does not match the embodiment's action order ({where}); "
-                                    "re-run `h2h retarget` with this embodiment")
+            where = (
+                f"first difference at index {diff[0]}: {self.joint_names[diff[0]]!r} vs {expected[diff[0]]!r}"
+                if diff
+                else f"{len(self.joint_names)} joints vs {len(expected)} expected"
+            )
+            raise LabelsFormatError(
+                f"labels joint order does not match the embodiment's action order ({where}); "
+                "re-run `h2h retarget` with this embodiment"
+            )
 
     def save(self, path: str | os.PathLike) -> Path:
         arrays = dict(
@@ -139,8 +147,10 @@ class Labels:
         with data:
             version = str(data["schema_version"]) if "schema_version" in data else "<missing>"
             if version != SCHEMA_VERSION:
-                raise LabelsFormatError(f"{path} has labels schema version {version!r}, expected "
-                                        f"{SCHEMA_VERSION!r}; re-run `h2h retarget`")
+                raise LabelsFormatError(
+                    f"{path} has labels schema version {version!r}, expected "
+                    f"{SCHEMA_VERSION!r}; re-run `h2h retarget`"
+                )
             missing = [k for k in ("joint_names", "timestamps_s", "q", "status", "fps") if k not in data]
             if missing:
                 raise LabelsFormatError(f"{path} lacks required keys {missing}")

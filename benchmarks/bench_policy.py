@@ -1,0 +1,264 @@
+"""PhysDex speed benchmark, and the joint-only vs FK-aware experiment (both on SYNTHETIC data).
+
+Default run (about a minute): training samples/s of the default small model (CNN + MiniLM
+encoder, d_model 128, 4 DiT layers, H = 40, DS-HKC on and off) and inference latency of one
+4-step chunk (batch 1, direct call and over ZeroMQ). Target anchor: <= 50 ms per chunk on CPU.
+
+``--experiment``: the paper's loss-storyline comparison on a SYNTHETIC goal-reaching LeRobot v3
+dataset written with EXPORT's writer (``h2h.policy.synthetic``): joint-only and FK-aware
+variants, same data, steps, seed and small model, on CPU; held-out wrist/fingertip errors and a
+loss-curve PNG. Numbers are for synthetic trajectories, not human-derived demos.
+
+    .venv/bin/python benchmarks/bench_policy.py --json
+    .venv/bin/python benchmarks/bench_policy.py --experiment --steps 800 --out runs/physdex_experiment --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+TARGET_INFER_MS = 50.0
+
+
+def _load() -> float:
+    return os.getloadavg()[0]
+
+
+def bench_speed(train_steps: int = 6, batch_size: int = 16, n_infer: int = 40) -> dict:
+    import socket
+    import threading
+
+    from torch.utils.data import default_collate
+
+    from h2h.embodiment import load_primeu
+    from h2h.policy.config import PhysDexConfig
+    from h2h.policy.modeling import PhysDexPolicy, compute_norm_stats
+    from h2h.policy.serve import PolicyClient, PolicyServer, measure_latency
+    from h2h.policy.synthetic import SyntheticChunkDataset, synthetic_reaching_trajectories
+
+    emb = load_primeu()
+    trajs, tasks = synthetic_reaching_trajectories(4, 90, np.asarray(emb.lower), np.asarray(emb.upper))
+    base = PhysDexConfig()
+    ds = SyntheticChunkDataset(trajs, base.horizon, base.encoder.image_size, tasks=tasks)
+    stats = compute_norm_stats(ds, 300)
+    out: dict = {
+        "config": {
+            "d_model": base.dit.d_model,
+            "n_layers": base.dit.n_layers,
+            "horizon": base.horizon,
+            "image_size": list(base.encoder.image_size),
+            "num_inference_steps": 4,
+        },
+        "torch_threads": torch.get_num_threads(),
+        "load_avg_1min_start": _load(),
+    }
+    batch = default_collate([ds[i] for i in range(batch_size)])
+    for name, fk in (("fk_aware", True), ("joint_only", False)):
+        torch.manual_seed(0)
+        pol = PhysDexPolicy(base.replace(loss={"dshkc": fk}), stats, embodiment=emb)
+        opt = torch.optim.AdamW(pol.parameters(), lr=1e-4)
+        times = []
+        for s in range(train_steps + 1):
+            t0 = time.perf_counter()
+            loss, _ = pol(batch, step=10_000)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            if s > 0:  # first step: warm-up
+                times.append(time.perf_counter() - t0)
+        out[f"train_samples_per_s_{name}"] = batch_size / float(np.median(times))
+        out[f"train_step_s_{name}"] = float(np.median(times))
+    n_params = sum(p.numel() for p in pol.parameters())
+    out["n_params"] = n_params
+
+    obs = {"image": ds[0]["image"], "instruction": ds[0]["instruction"], "state": ds[0]["state"]}
+    for _ in range(3):
+        pol.predict_action_chunk(obs, num_steps=4)
+    lat = []
+    for _ in range(n_infer):
+        t0 = time.perf_counter()
+        pol.predict_action_chunk(obs, num_steps=4)
+        lat.append(1000 * (time.perf_counter() - t0))
+    out["infer_ms_p50"] = float(np.median(lat))
+    out["infer_ms_p90"] = float(np.percentile(lat, 90))
+    out["infer_ms_mean"] = float(np.mean(lat))
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    addr = f"tcp://127.0.0.1:{port}"
+    ready = threading.Event()
+    server = PolicyServer(pol, addr)
+    th = threading.Thread(target=server.serve, kwargs={"ready": ready}, daemon=True)
+    th.start()
+    ready.wait(10)
+    client = PolicyClient(addr)
+    img_u8 = (255 * obs["image"].numpy()).astype(np.uint8)
+    rt = measure_latency(client, obs["state"].numpy(), obs["instruction"], img_u8, n=20, warmup=3)
+    client.stop_server()
+    client.close()
+    th.join(10)
+    out["zmq_roundtrip_ms_p50"] = rt.p50_ms
+    out["zmq_server_ms_mean"] = rt.server_mean_ms
+    out["anchors"] = {"infer_ms_target": TARGET_INFER_MS}
+    out["ratios"] = {
+        "infer_ms_p50_over_target": out["infer_ms_p50"] / TARGET_INFER_MS,
+        "zmq_roundtrip_p50_over_target": rt.p50_ms / TARGET_INFER_MS,
+    }
+    out["meets_target"] = out["infer_ms_p50"] <= TARGET_INFER_MS
+    out["load_avg_1min_end"] = _load()
+    return out
+
+
+def run_experiment(
+    out_dir: Path, steps: int, n_episodes: int = 12, length: int = 90, seed: int = 0, val_episodes: int = 3
+) -> dict:
+    """Joint-only vs FK-aware on a SYNTHETIC goal-reaching LeRobot v3 dataset."""
+    import shutil
+
+    from h2h.embodiment import load_primeu
+    from h2h.policy.config import PhysDexConfig
+    from h2h.policy.evaluate import episode_split, evaluate_policy
+    from h2h.policy.modeling import PhysDexPolicy
+    from h2h.policy.synthetic import synthetic_reaching_trajectories, write_synthetic_lerobot
+    from h2h.policy.train import load_chunk_dataset, train
+
+    emb = load_primeu()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ds_root = out_dir / "synthetic_reaching_lerobot"
+    if ds_root.exists():
+        shutil.rmtree(ds_root)
+    trajs, tasks = synthetic_reaching_trajectories(
+        n_episodes, length, np.asarray(emb.lower), np.asarray(emb.upper), seed=seed
+    )
+    write_synthetic_lerobot(ds_root, trajs, tasks, emb.action_order, image_hw=None)
+    base = PhysDexConfig.from_dict(
+        {
+            "encoder": {"use_image": False},
+            "dit": {"d_model": 64, "n_layers": 2, "n_heads": 4},
+            "train": {
+                "steps": steps,
+                "batch_size": 32,
+                "lr": 1e-3,
+                "lr_warmup_steps": 50,
+                "seed": seed,
+                "val_episodes": val_episodes,
+                "log_every": 10,
+                "ckpt_every": steps,
+                "stats_samples": 2000,
+            },
+        }
+    )
+    ds = load_chunk_dataset(ds_root, base)
+    tr_idx, va_idx = episode_split(ds, val_episodes)
+    results: dict = {
+        "data": "SYNTHETIC goal-reaching trajectories (h2h.policy.synthetic), not human demos",
+        "dataset": str(ds_root),
+        "episodes": n_episodes,
+        "frames_per_episode": length,
+        "heldout_episodes": val_episodes,
+        "train_chunks": len(tr_idx),
+        "heldout_chunks": len(va_idx),
+        "steps": steps,
+        "model": {"d_model": 64, "n_layers": 2, "horizon": base.horizon},
+        "torch_threads": torch.get_num_threads(),
+        "load_avg_1min_start": _load(),
+        "variants": {},
+    }
+    histories = {}
+    for name, fk in (("joint_only", False), ("fk_aware", True)):
+        cfg = base.replace(loss={"dshkc": fk})
+        t0 = time.perf_counter()
+        res = train(cfg, ds, out_dir / name, train_indices=tr_idx, show_progress=False, embodiment=emb)
+        wall = time.perf_counter() - t0
+        pol = PhysDexPolicy.from_pretrained(res.policy_dir, embodiment=emb)
+        ev = evaluate_policy(pol, ds, va_idx, batch_size=64, seed=seed, embodiment=emb)
+        histories[name] = res.history
+        results["variants"][name] = {
+            "heldout": ev.to_dict(),
+            "train_wall_s": wall,
+            "train_samples_per_s": res.samples_per_s,
+            "final_train_loss_total": res.final_loss,
+            "final_train_fm": res.history[-1]["loss/fm"],
+            "final_train_l_dshkc": res.history[-1].get("loss/dshkc"),
+        }
+    j, f = results["variants"]["joint_only"]["heldout"], results["variants"]["fk_aware"]["heldout"]
+    results["fk_aware_over_joint_only"] = {
+        k: f[k] / j[k] for k in ("joint_mae_deg", "wrist_pos_mm", "wrist_rot_deg", "fingertip_mm")
+    }
+    results["load_avg_1min_end"] = _load()
+    results["plot"] = str(_plot(histories, results, out_dir / "loss_storyline.png"))
+    (out_dir / "experiment.json").write_text(json.dumps(results, indent=2))
+    return results
+
+
+def _plot(histories: dict, results: dict, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4), dpi=110)
+    for name, hist in histories.items():
+        steps = [h["step"] for h in hist]
+        axes[0].plot(steps, [h["loss/fm"] for h in hist], label=f"{name}: L_fm")
+        axes[1].plot(
+            steps,
+            [h["loss/wrist_pos"] * 1e6 if "loss/wrist_pos" in h else np.nan for h in hist],
+            label=f"{name}",
+        )
+    axes[0].set_yscale("log")
+    axes[0].set_title("flow-matching loss (train)")
+    axes[1].set_title("wrist pos term, train [mm^2] (FK-aware only)")
+    axes[1].set_yscale("log")
+    for ax in axes[:2]:
+        ax.set_xlabel("step")
+        ax.legend()
+        ax.grid(alpha=0.3)
+    keys = ("wrist_pos_mm", "fingertip_mm", "wrist_rot_deg", "joint_mae_deg")
+    x = np.arange(len(keys))
+    for k, name in enumerate(("joint_only", "fk_aware")):
+        vals = [results["variants"][name]["heldout"][key] for key in keys]
+        axes[2].bar(x + 0.38 * k, vals, width=0.38, label=name)
+    axes[2].set_xticks(x + 0.19, keys, rotation=15)
+    axes[2].set_title("held-out errors (SYNTHETIC data)")
+    axes[2].legend()
+    fig.suptitle("PhysDex joint-only vs FK-aware (SYNTHETIC goal-reaching data, CPU)")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--experiment", action="store_true", help="run the joint-only vs FK-aware experiment")
+    ap.add_argument("--steps", type=int, default=800, help="training steps per variant (experiment)")
+    ap.add_argument(
+        "--out", type=Path, default=Path("runs/physdex_experiment"), help="experiment output folder"
+    )
+    ap.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
+    args = ap.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    res = run_experiment(args.out, args.steps) if args.experiment else bench_speed()
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        for k, v in res.items():
+            print(f"{k}: {v}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
+    sys.exit(main())

@@ -1,0 +1,288 @@
+"""Benchmark the staged retargeter against the tools people use, side by side in one run.
+
+1. **Speed of the full 60-DoF solve** on a synthetic FK round-trip clip (PrimeU, human
+   proportions through the inverse calibration): streaming ``Retargeter.step`` frames/s on one
+   core (target >= 1,000) and offline ``retarget_skeleton`` frames/s (target >= 5,000).
+2. **Hand stage vs dex-retargeting** (PyPI, ``type: vector`` optimizer, same Wuji right-hand URDF
+   from ``../shared/data/wuji-hand``) on the real keypoints
+   ``../shared/data/dex-retargeting-hand/human_joint_right.pkl``. Both use the same scaling factor
+   and the keypoints in the given wrist frame (which is the Wuji palm frame's axes). Metric: the
+   fingertip-vector error ``|(p_tip - p_palm) - s (x_tip - x_wrist)|`` [mm], median and p95, and
+   frames/s (ours per frame in streaming order and batched; target ratio >= 10).
+3. **Whole upper body vs mink** (PyPI, MuJoCo QP IK, ``daqp``) on our PrimeU MJCF: the same world
+   targets (wrist positions + palm orientations, elbows, 10 fingertips, head and torso
+   orientations) from FK of the synthetic trajectory; mink warm-started per frame and iterated
+   until every position error < ``--tol-mm`` (or 30 iterations); ours streaming. Residuals of both
+   are measured with MuJoCo FK of each method's q. Target ratio >= 5.
+
+Timings are wall-clock ``perf_counter`` on a shared 2-core machine (other jobs running), also
+given as process CPU time; read ratios, not absolute numbers, and rerun when the load is high.
+
+Usage: ``python benchmarks/bench_retarget.py --json``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _shared() -> Path | None:
+    for base in (os.environ.get("H2H_SHARED"), REPO.parent / "shared", REPO.parent.parent / "shared"):
+        if base and (Path(base) / "data").is_dir():
+            return Path(base) / "data"
+    return None
+
+
+def _timed(fn):  # noqa: ANN001, ANN202
+    w, c = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - w, time.process_time() - c
+
+
+def _stats(x: np.ndarray) -> dict[str, float]:
+    x = np.asarray(x, float)
+    return {"median": float(np.nanmedian(x)), "p95": float(np.nanpercentile(x, 95)), "max": float(np.nanmax(x))}
+
+
+def bench_speed(model, frames: int, fps: float) -> dict:  # noqa: ANN001
+    from h2h.retarget.calibration import Calibration
+    from h2h.retarget.retargeter import Retargeter, retarget_skeleton
+    from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
+
+    q = synthetic_robot_trajectory(model, frames, fps, seed=0)
+    skel = synthetic_skeleton_from_robot(model, q, fps, hand_scale=(0.92, 1.08), arm_scale=(1.06, 0.94))
+    retarget_skeleton(skel, model)  # warm-up (imports, caches)
+    labels, w_off, c_off = _timed(lambda: retarget_skeleton(skel, model))
+    cal = Calibration(labels.calibration["hand_scale"], labels.calibration["arm_scale"], "given")
+    r = Retargeter(model, cal, fps)
+    r.step(skel.positions_m[0], skel.valid[0])
+    r.reset()
+
+    def stream():
+        diags = []
+        for t in range(frames):
+            r.step(skel.positions_m[t], skel.valid[t])
+            diags.append(r.last_diagnostics)
+        return diags
+
+    diags, w_st, c_st = _timed(stream)
+    d_st = {k: np.concatenate([d[k] for d in diags]) for k in diags[0]}
+    keys = ("fingertip_error_mm", "wrist_error_mm", "palm_orientation_error_deg", "elbow_error_mm")
+    return {
+        "frames": frames,
+        "streaming_fps": frames / w_st,
+        "streaming_fps_cpu": frames / c_st,
+        "offline_fps": frames / w_off,
+        "offline_fps_cpu": frames / c_off,
+        "target_streaming_fps": 1000,
+        "target_offline_fps": 5000,
+        "ratio_streaming_to_target": frames / w_st / 1000,
+        "ratio_offline_to_target": frames / w_off / 5000,
+        "offline_residuals": {k: _stats(labels.diagnostics[k]) for k in keys},
+        "streaming_residuals": {k: _stats(d_st[k]) for k in keys},
+    }
+
+
+def bench_dex(data: Path) -> dict:
+    from dex_retargeting.retargeting_config import RetargetingConfig
+
+    from h2h.retarget.chain import ChainStack, read_urdf_joints
+    from h2h.retarget.hand_only import load_hand_keypoints, retarget_hand_keypoints
+    from h2h.retarget.stages.hand import HandModel, hand_targets, human_hand_length, solve_hand
+
+    urdf = data / "wuji-hand" / "urdf" / "right.urdf"
+    kp = load_hand_keypoints(data / "dex-retargeting-hand" / "human_joint_right.pkl")
+    T = kp.shape[0]
+    hand = HandModel.from_urdf_joints(read_urdf_joints(urdf), "right")
+    scale = hand.length_m / human_hand_length(kp)
+    tips = [f"right_finger{f}_tip_link" for f in range(1, 6)]
+    cfg = RetargetingConfig.from_dict({
+        "type": "vector", "urdf_path": str(urdf), "target_origin_link_names": ["right_palm_link"] * 5,
+        "target_task_link_names": tips, "target_link_human_indices": [[0] * 5, [4, 8, 12, 16, 20]],
+        "scaling_factor": float(scale), "low_pass_alpha": 1.0,
+    })
+    dex = cfg.build()
+    origin, task = np.array([0] * 5), np.array([4, 8, 12, 16, 20])
+
+    def run_dex():
+        dex.reset()
+        return np.array([dex.retarget(kp[t][task] - kp[t][origin]) for t in range(T)])
+
+    run_dex()
+    q_dex, w_dex, c_dex = _timed(run_dex)
+    # dex joint order -> tip positions via our chain FK (cross-checked against Pinocchio in the tests)
+    names = list(dex.joint_names)
+    order = [names.index(n) for n in hand.joint_names]
+    stack = ChainStack(list(hand.chains), repeat=T)
+    target = scale * (kp[:, task] - kp[:, origin])  # (T, 5, 3)
+
+    def tip_err(q20: np.ndarray) -> np.ndarray:
+        p = stack.fk(q20.reshape(T * 5, 4)).pos[:, 3].reshape(T, 5, 3)
+        return np.linalg.norm(p - hand.wrist_pos - target, axis=-1) * 1e3
+
+    err_dex = tip_err(q_dex[:, order])
+    # ours, batched offline
+    res, w_ours, c_ours = _timed(lambda: retarget_hand_keypoints(kp, hand, scale=scale, frame="given"))
+    err_ours = tip_err(res.q)
+    # ours, per frame in streaming order (warm start from the previous frame)
+    tg = hand_targets(kp, hand, scale, "given")
+    one = ChainStack(list(hand.chains))
+    from h2h.retarget.stages.hand import HandTargets, HandWeights
+
+    def stream():
+        out, prev = [], None
+        w = HandWeights(iterations=8)
+        for t in range(T):
+            tgt = HandTargets(*(a[t : t + 1] for a in tg))
+            s = solve_hand(hand, tgt, q_prev=prev, weights=w, stack=one)
+            prev = s.q
+            out.append(s.q.reshape(20))
+        return np.array(out)
+
+    q_st, w_st, c_st = _timed(stream)
+    err_st = tip_err(q_st)
+    return {
+        "frames": T,
+        "scaling_factor": float(scale),
+        "dex_retargeting": {"fps": T / w_dex, "fps_cpu": T / c_dex, "fingertip_vector_error_mm": _stats(err_dex)},
+        "ours_batch": {"fps": T / w_ours, "fps_cpu": T / c_ours, "fingertip_vector_error_mm": _stats(err_ours)},
+        "ours_streaming": {"fps": T / w_st, "fps_cpu": T / c_st, "fingertip_vector_error_mm": _stats(err_st)},
+        "ratio_fps_batch_vs_dex": w_dex / w_ours,
+        "ratio_fps_streaming_vs_dex": w_dex / w_st,
+        "target_ratio": 10,
+    }
+
+
+def bench_mink(model, emb, frames: int, fps: float, tol_mm: float) -> dict:  # noqa: ANN001
+    import mink
+    import mujoco
+
+    from h2h.retarget.calibration import Calibration
+    from h2h.retarget.retargeter import Retargeter
+    from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
+
+    mj = mujoco.MjModel.from_xml_path(str(emb.mjcf_path))
+    data = mujoco.MjData(mj)
+    qadr = np.array([mj.jnt_qposadr[mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, n)] for n in model.action_order])
+    q_true = synthetic_robot_trajectory(model, frames, fps, seed=4)
+    sides = ("left", "right")
+    tipn = ("thumb", "index", "middle", "ring", "little")
+    pos_sites = [f"{s}_wrist" for s in sides] + [f"{s}_elbow" for s in sides] + [
+        f"{s}_{t}_tip" for s in sides for t in tipn
+    ]
+    ori_bodies = [f"{s}_palm_link" for s in sides] + ["head", "torso_link"]
+    ori_bodies = [b for b in ori_bodies if mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, b) >= 0]
+    sid = [mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_SITE, n) for n in pos_sites]
+    bid = [mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, n) for n in ori_bodies]
+
+    def world(q60: np.ndarray):
+        data.qpos[:] = 0
+        data.qpos[qadr] = q60
+        mujoco.mj_kinematics(mj, data)
+        return data.site_xpos[sid].copy(), data.xmat[bid].reshape(-1, 3, 3).copy()
+
+    targets = [world(q) for q in q_true]
+
+    def residuals(Q: np.ndarray) -> dict:
+        pe, oe = [], []
+        for q, (p_t, R_t) in zip(Q, targets, strict=True):
+            p, R = world(q)
+            pe.append(np.linalg.norm(p - p_t, axis=-1) * 1e3)
+            cosang = (np.einsum("kij,kij->k", R, R_t) - 1) / 2
+            oe.append(np.degrees(np.arccos(np.clip(cosang, -1, 1))))
+        pe, oe = np.array(pe), np.array(oe)
+        return {"wrist_mm": _stats(pe[:, :2]), "elbow_mm": _stats(pe[:, 2:4]), "fingertip_mm": _stats(pe[:, 4:]),
+                "orientation_deg": _stats(oe), "max_position_mm": _stats(pe.max(axis=1))}
+
+    # --- mink ---------------------------------------------------------------------------------
+    cfg = mink.Configuration(mj)
+    tasks_pos = [mink.FrameTask(n, "site", position_cost=1.0 if "elbow" not in n else 0.3, orientation_cost=0.0)
+                 for n in pos_sites]
+    tasks_ori = [mink.FrameTask(n, "body", position_cost=0.0, orientation_cost=0.05) for n in ori_bodies]
+    posture = mink.PostureTask(mj, cost=1e-4)
+    limits = [mink.ConfigurationLimit(mj)]
+    q0 = np.zeros(mj.nq)
+    q0[qadr] = model.home
+    cfg.update(q0)
+    posture.set_target(q0)
+    iters_used = []
+
+    def run_mink():
+        cfg.update(q0)
+        out = []
+        for p_t, R_t in targets:
+            for task, p in zip(tasks_pos, p_t, strict=True):
+                task.set_target(mink.SE3.from_translation(p))
+            for task, R in zip(tasks_ori, R_t, strict=True):
+                task.set_target(mink.SE3.from_rotation(mink.SO3.from_matrix(R)))
+            for it in range(30):
+                v = mink.solve_ik(cfg, tasks_pos + tasks_ori + [posture], 1.0, "daqp", damping=1e-6, limits=limits)
+                cfg.integrate_inplace(v, 1.0)
+                err = max(np.linalg.norm(t.compute_error(cfg)[:3]) for t in tasks_pos)
+                if err < tol_mm * 1e-3:
+                    break
+            iters_used.append(it + 1)
+            out.append(cfg.q[qadr].copy())
+        return np.array(out)
+
+    q_mink, w_mink, c_mink = _timed(run_mink)
+    # --- ours (streaming) ------------------------------------------------------------------------
+    skel = synthetic_skeleton_from_robot(model, q_true, fps)
+    r = Retargeter(model, Calibration(np.ones(2), np.ones(2), "given"), fps)
+
+    def run_ours():
+        r.reset()
+        return np.array([r.step(skel.positions_m[t], skel.valid[t]) for t in range(frames)])
+
+    q_ours, w_ours, c_ours = _timed(run_ours)
+    return {
+        "frames": frames,
+        "tolerance_mm": tol_mm,
+        "mink": {"fps": frames / w_mink, "fps_cpu": frames / c_mink, "iterations_median": float(np.median(iters_used)),
+                 "residuals": residuals(q_mink)},
+        "ours_streaming": {"fps": frames / w_ours, "fps_cpu": frames / c_ours, "residuals": residuals(q_ours)},
+        "ratio_fps_vs_mink": w_mink / w_ours,
+        "target_ratio": 5,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--frames", type=int, default=600, help="frames of the synthetic speed clip")
+    ap.add_argument("--mink-frames", type=int, default=120)
+    ap.add_argument("--tol-mm", type=float, default=1.0, help="mink stopping tolerance [mm]")
+    ap.add_argument("--skip", nargs="*", default=[], choices=["speed", "dex", "mink"])
+    args = ap.parse_args()
+    from h2h.embodiment import load_primeu
+    from h2h.retarget.model import RobotModel
+
+    emb = load_primeu()
+    model = RobotModel.from_embodiment(emb)
+    fps = 30.0
+    out: dict = {"robot": emb.name, "note": "wall-clock on a shared 2-core CPU; *_cpu = process CPU time",
+                 "load_average": list(os.getloadavg())}
+    if "speed" not in args.skip:
+        out["speed"] = bench_speed(model, args.frames, fps)
+    data = _shared()
+    if "dex" not in args.skip:
+        out["hand_vs_dex_retargeting"] = bench_dex(data) if data else {"skipped": "../shared/data not found"}
+    if "mink" not in args.skip:
+        out["body_vs_mink"] = bench_mink(model, emb, args.mink_frames, fps, args.tol_mm)
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        for k, v in out.items():
+            print(k, json.dumps(v, indent=2))
+
+
+if __name__ == "__main__":
+    main()

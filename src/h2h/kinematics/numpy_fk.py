@@ -1,0 +1,275 @@
+"""Batched forward kinematics and geometric site Jacobians in numpy.
+
+Work per movable joint ``j`` (tree order), vectorized over the batch (see
+:mod:`h2h.kinematics.model` for the aligned frames ``A``/``B``), on ``[R | p]`` ``3x4`` poses
+stored structure-of-arrays ``(3, 4, n)``::
+
+    X   = [R_B | p_B][parent] @ [[R_C, t_C], [0, 1]]   # one small GEMM: rotation + translation
+    R_B = [c X_x + s X_y,  c X_y - s X_x,  X_z]        # revolute: Rz(q) only mixes two columns
+    p_B = X_p + q X_z                                  # prismatic instead (R_B = X_R)
+
+with ``c, s = cos q_j, sin q_j``. The batch is processed in chunks (default 2048) so the
+working set stays in cache, and only joints that some requested frame depends on are evaluated.
+
+Geometric Jacobian of a site ``s`` (world frame, rows ``[v; w]``), column of joint ``j``::
+
+    revolute:   [z_j x (p_s - o_j);  z_j]     prismatic: [z_j;  0]
+
+with ``z_j`` the world joint axis (the aligned frame's z) and ``o_j`` its origin; zero when ``j``
+is not an ancestor of the site.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+
+from h2h.errors import KinematicsError
+from h2h.kinematics.model import FrameRef, KinematicModel
+
+
+class SitePoses(NamedTuple):
+    """Site poses in the world (base) frame.
+
+    Attributes:
+        pos: ``(..., S, 3)`` positions [m].
+        rot: ``(..., S, 3, 3)`` rotations ``R_world_site``.
+    """
+
+    pos: np.ndarray
+    rot: np.ndarray
+
+
+def check_q(q: np.ndarray, dof: int) -> np.ndarray:
+    """Validate a configuration batch: float array ``(..., dof)``, finite.
+
+    Raises:
+        KinematicsError: wrong last dimension, or NaN/inf entries (reports how many rows).
+    """
+    q = np.asarray(q, dtype=float)
+    if q.ndim == 0 or q.shape[-1] != dof:
+        raise KinematicsError(f"q must have shape (..., {dof}) (one column per joint), got {q.shape}")
+    if not np.all(np.isfinite(q)):
+        bad = ~np.all(np.isfinite(q.reshape(-1, dof)), axis=-1)
+        raise KinematicsError(
+            f"q contains NaN/inf in {int(bad.sum())} of {bad.size} configurations "
+            f"(first bad row {int(np.argmax(bad))}); drop or repair them before FK"
+        )
+    return q
+
+
+class NumpyFK:
+    """Batched numpy FK bound to a model, a joint order and a set of sites.
+
+    Args:
+        model: the kinematic model.
+        joint_order: names of the columns of ``q`` (all movable joints, any order);
+            ``None``: ``model.joint_names``.
+        sites: site or link names to report; ``None``: all of the model's sites, or every
+            link when the model has none.
+        chunk: configurations evaluated together (keeps the working set in cache). Not
+            thread-safe: use one ``NumpyFK`` per thread.
+
+    Attributes:
+        joint_order: ``(J,)`` column names of ``q``.
+        site_names: ``(S,)`` reported frames, in output order.
+        link_names: ``(L,)`` links in :meth:`link_poses` order (the model's tree order).
+    """
+
+    def __init__(
+        self,
+        model: KinematicModel,
+        joint_order: Sequence[str] | None = None,
+        sites: Sequence[str] | None = None,
+        chunk: int = 2048,
+    ):
+        self.model = model
+        self._perm = model.resolve_joint_order(joint_order)  # q_tree = q[..., perm]
+        self.joint_order: tuple[str, ...] = (
+            tuple(joint_order) if joint_order is not None else model.joint_names
+        )
+        if sites is None:
+            sites = model.site_names or model.link_names
+        self.site_names: tuple[str, ...] = tuple(sites)
+        self.link_names: tuple[str, ...] = model.link_names
+        self.tree, _ = model.compile()
+        self._site_refs = [model.frame(n) for n in self.site_names]
+        self._link_refs = [model.frame(n) for n in self.link_names]
+        # column of each tree joint in the user's order (inverse permutation)
+        self._col_of_tree = np.empty(model.dof, dtype=np.int64)
+        self._col_of_tree[self._perm] = np.arange(model.dof)
+        self.chunk = chunk
+        self._ws: dict[int, tuple[np.ndarray, ...]] = {}
+        M = np.zeros((model.dof, 4, 4))  # [[R_C, t_C], [0, 1]] per joint
+        M[:, :3, :3], M[:, :3, 3], M[:, 3, 3] = self.tree.R_parent_joint, self.tree.t_parent_joint, 1.0
+        self._M_parent_joint = M
+        self._MT_parent_joint = np.ascontiguousarray(M.transpose(0, 2, 1))
+
+    @property
+    def dof(self) -> int:
+        return self.model.dof
+
+    # --- core --------------------------------------------------------------------------------
+    def _needed(self, refs: Sequence[FrameRef]) -> np.ndarray:
+        need = np.zeros(self.dof, dtype=bool)
+        for r in refs:
+            if r.anchor >= 0:
+                need |= self.tree.ancestors[r.anchor]
+        return need
+
+    def _workspace(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Reused buffers per chunk size (fresh large allocations page-fault and thrash the cache)."""
+        if n not in self._ws:
+            if len(self._ws) >= 2:
+                self._ws.clear()
+            self._ws[n] = (np.empty((self.dof, 3, 4, n)), np.empty((3, n)), np.empty((3, n)))
+        return self._ws[n]
+
+    def _joint_frames(self, q_tree: np.ndarray, need: np.ndarray) -> np.ndarray:
+        """World poses ``[R_B | p_B]`` of the moved aligned frames, structure-of-arrays layout.
+
+        Per joint, one GEMM gives rotation and translation of the unmoved frame,
+        ``X = [R_p | p_p] @ [[R_C, t_C], [0, 1]]`` (computed as ``M^T @ T_p[i]`` per row ``i``),
+        then ``Rz(q)`` mixes columns 0 and 1 in place.
+
+        Args:
+            q_tree: ``(n, J)`` in tree order.
+            need: ``(J,)`` which joints to evaluate (the others are left unset).
+
+        Returns:
+            ``T_B (J, 3, 4, n)``: a view of a reused workspace, valid until the next call.
+        """
+        n = q_tree.shape[0]
+        t = self.tree
+        T_B, tmp_a, tmp_b = self._workspace(n)
+        qT = np.ascontiguousarray(q_tree.T)  # (J, n)
+        cos_q, sin_q = np.cos(qT), np.sin(qT)  # (J, n)
+        for j in np.flatnonzero(need):
+            par = t.parent[j]
+            X = T_B[j]  # (3, 4, n)
+            if par < 0:
+                X[...] = self._M_parent_joint[j, :3, :, None]
+            else:
+                np.matmul(self._MT_parent_joint[j], T_B[par], out=X)
+            X0, X1 = X[:, 0], X[:, 1]  # (3, n) columns of the rotation
+            if t.prismatic[j]:
+                np.multiply(X[:, 2], qT[j], out=tmp_a)
+                X[:, 3] += tmp_a
+            else:
+                c, s = cos_q[j], sin_q[j]
+                np.multiply(X0, s, out=tmp_a)
+                np.multiply(X1, s, out=tmp_b)
+                X0 *= c
+                X0 += tmp_b  # c X0 + s X1
+                X1 *= c
+                X1 -= tmp_a  # c X1 - s X0
+        return T_B
+
+    def _frame_poses(
+        self, refs: Sequence[FrameRef], T_B: np.ndarray, n: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``pos (n, S, 3)``, ``rot (n, S, 3, 3)`` of the frames ``refs``."""
+        T = np.empty((len(refs), 3, 4, n))
+        for k, r in enumerate(refs):
+            if r.anchor < 0:
+                T[k, :, :3] = r.R_anchor_frame[:, :, None]
+                T[k, :, 3] = r.t_anchor_frame[:, None]
+            else:
+                F = np.eye(4)
+                F[:3, :3], F[:3, 3] = r.R_anchor_frame, r.t_anchor_frame
+                np.matmul(F.T, T_B[r.anchor], out=T[k])
+        T = T.transpose(3, 0, 1, 2)  # (n, S, 3, 4)
+        return T[..., 3], T[..., :3]
+
+    def _chunks(self, q: np.ndarray) -> tuple[np.ndarray, tuple[int, ...], list[slice]]:
+        q_tree, lead = self._prepare(q)
+        N = q_tree.shape[0]
+        return q_tree, lead, [slice(i, min(i + self.chunk, N)) for i in range(0, N, self.chunk)]
+
+    def _prepare(self, q: np.ndarray) -> tuple[np.ndarray, tuple[int, ...]]:
+        q = check_q(q, self.dof)
+        lead = q.shape[:-1]
+        return q.reshape(-1, self.dof)[:, self._perm], lead  # (N, J) tree order
+
+    # --- public ------------------------------------------------------------------------------
+    def site_poses(self, q: np.ndarray) -> SitePoses:
+        """World poses of the sites.
+
+        Args:
+            q: ``(..., J)`` joint positions in :attr:`joint_order` [rad] or [m].
+
+        Returns:
+            ``SitePoses(pos (..., S, 3), rot (..., S, 3, 3))``.
+
+        Raises:
+            KinematicsError: wrong shape or non-finite ``q``.
+        """
+        q_tree, lead, chunks = self._chunks(q)
+        S = len(self._site_refs)
+        pos = np.empty((q_tree.shape[0], S, 3))
+        rot = np.empty((q_tree.shape[0], S, 3, 3))
+        need = self._needed(self._site_refs)
+        for sl in chunks:
+            T_B = self._joint_frames(q_tree[sl], need)
+            pos[sl], rot[sl] = self._frame_poses(self._site_refs, T_B, sl.stop - sl.start)
+        return SitePoses(pos.reshape(lead + (S, 3)), rot.reshape(lead + (S, 3, 3)))
+
+    def link_poses(self, q: np.ndarray) -> np.ndarray:
+        """World poses of all links as homogeneous transforms ``T_world_link``.
+
+        Args:
+            q: ``(..., J)`` joint positions in :attr:`joint_order`.
+
+        Returns:
+            ``(..., L, 4, 4)`` in :attr:`link_names` order.
+        """
+        q_tree, lead, chunks = self._chunks(q)
+        L = len(self._link_refs)
+        T = np.zeros((q_tree.shape[0], L, 4, 4))
+        T[..., 3, 3] = 1.0
+        need = np.ones(self.dof, dtype=bool)
+        for sl in chunks:
+            T_B = self._joint_frames(q_tree[sl], need)
+            T[sl, :, :3, 3], T[sl, :, :3, :3] = self._frame_poses(self._link_refs, T_B, sl.stop - sl.start)
+        return T.reshape(lead + (L, 4, 4))
+
+    def site_jacobians(self, q: np.ndarray, sites: Sequence[str] | None = None) -> np.ndarray:
+        """Geometric Jacobians of site frames in the world frame.
+
+        ``J @ dq = [v; w]``: ``v`` the site origin's linear velocity [m/s], ``w`` the angular
+        velocity [rad/s], both in world coordinates, for joint velocities ``dq`` in
+        :attr:`joint_order`.
+
+        Args:
+            q: ``(..., J)`` joint positions in :attr:`joint_order`.
+            sites: site/link names (``None``: :attr:`site_names`).
+
+        Returns:
+            ``(..., S, 6, J)``: rows ``[linear (3); angular (3)]``, columns in :attr:`joint_order`.
+        """
+        refs = self._site_refs if sites is None else [self.model.frame(n) for n in sites]
+        q_tree, lead, chunks = self._chunks(q)
+        J, S = self.dof, len(refs)
+        need = self._needed(refs)
+        idx = np.flatnonzero(need)
+        mask = np.zeros((S, idx.size))
+        for k, r in enumerate(refs):
+            if r.anchor >= 0:
+                mask[k] = self.tree.ancestors[r.anchor][idx]
+        pris = self.tree.prismatic[idx]
+        cols = self._col_of_tree[idx]
+        Jac = np.zeros((q_tree.shape[0], S, 6, J))
+        for sl in chunks:
+            n = sl.stop - sl.start
+            T_B = self._joint_frames(q_tree[sl], need)
+            pos, _ = self._frame_poses(refs, T_B, n)
+            z = T_B[idx, :, 2].transpose(2, 0, 1)  # (n, K, 3) world joint axes
+            o = T_B[idx, :, 3].transpose(2, 0, 1)  # (n, K, 3) world joint origins
+            lin = np.cross(z[:, None], pos[:, :, None] - o[:, None])  # (n, S, K, 3)
+            lin[:, :, pris] = z[:, None, pris]
+            ang = np.broadcast_to(z[:, None], (n, S, idx.size, 3)) * (~pris)[:, None]  # (n, S, K, 3)
+            Jac[sl, :, :3, cols] = np.moveaxis(lin * mask[None, :, :, None], -1, -2)
+            Jac[sl, :, 3:, cols] = np.moveaxis(ang * mask[None, :, :, None], -1, -2)
+        return Jac.reshape(lead + (S, 6, J))

@@ -1,0 +1,255 @@
+"""Implementation of :func:`h2h.perception.detect.detect_view` (see there for the contract)."""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections.abc import Iterable
+
+import numpy as np
+
+from h2h.errors import NoPersonFoundError, PerceptionError
+from h2h.perception.backend import Box, make_backend
+from h2h.perception.detect import Frame, PerceptionConfig
+from h2h.perception.keypoints import NUM_KEYPOINTS, ViewKeypoints
+
+
+def _backend_options(cfg: PerceptionConfig) -> dict:
+    opts = dict(
+        pose_input_max_px=cfg.pose_input_max_px,
+        hand_refine=cfg.hand_refine,
+        hand_crop_scale=cfg.hand_crop_scale,
+        hand_input_px=cfg.hand_input_px,
+        hand_model_complexity=cfg.hand_model_complexity,
+        min_visibility=cfg.min_visibility,
+        static=cfg.static,
+    )
+    return opts if cfg.backend.startswith("mediapipe") else {}
+
+
+def run_view(
+    frames: Iterable[Frame],
+    camera: str,
+    image_size: tuple[int, int],
+    cfg: PerceptionConfig,
+    timings: dict[str, float] | None = None,
+    require_person: bool = True,
+) -> ViewKeypoints:
+    from h2h.perception.mask import PersonMasker, reject_outside_mask
+    from h2h.perception.tracking import DemonstratorTracker, PersonFinder, choose_demonstrator
+
+    W, H = int(image_size[0]), int(image_size[1])
+    t_all = time.perf_counter()
+    tm = {"decode_wait": 0.0, "track": 0.0, "pose": 0.0, "hands": 0.0, "mask": 0.0}
+    it = iter(frames)
+    t0 = time.perf_counter()
+    buffer = list(itertools.islice(it, max(1, cfg.acquire_window)))
+    tm["decode_wait"] += time.perf_counter() - t0
+    if not buffer:
+        raise PerceptionError(f"camera {camera!r}: no frames to detect keypoints in")
+
+    def check(rgb: np.ndarray, index: int) -> None:
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise PerceptionError(
+                f"camera {camera!r} frame {index}: expected (H, W, 3) uint8 RGB, got {rgb.shape} {rgb.dtype}"
+            )
+        if rgb.shape[1] != W or rgb.shape[0] != H:
+            raise PerceptionError(
+                f"camera {camera!r} frame {index}: image is {rgb.shape[1]}x{rgb.shape[0]}, "
+                f"expected {W}x{H} (width x height); check the calibration's image_size"
+            )
+
+    backend = make_backend(cfg.backend, **_backend_options(cfg))
+    finder: PersonFinder | None = None
+    masker = (
+        PersonMasker(
+            cfg.mask_every_n, cfg.mask_input_px, cfg.mask_threshold, cfg.mask_dilate_px, cfg.mask_dilate_frac
+        )
+        if cfg.mask
+        else None
+    )
+    seed = Box(*cfg.seed_box_xyxy) if cfg.seed_box_xyxy is not None else None
+
+    def find(rgb: np.ndarray) -> list[Box]:
+        nonlocal finder
+        if finder is None:
+            finder = PersonFinder(tiles=cfg.finder_tiles, min_height_px=cfg.finder_min_height * H)
+        return finder.find(rgb)
+
+    # --- acquisition: choose the demonstrator on a few of the first frames
+    t0 = time.perf_counter()
+    picks = sorted(set(np.linspace(0, len(buffer) - 1, max(1, cfg.acquire_frames)).round().astype(int)))
+    for i in picks:
+        check(buffer[i][2], buffer[i][0])
+    frames_boxes = [find(buffer[i][2]) for i in picks]
+    chosen, tracks = choose_demonstrator(frames_boxes, W, H, seed)
+    tracker = (
+        DemonstratorTracker(chosen.boxes[0], W, H, cfg.crop_scale, cfg.max_center_jump)
+        if chosen is not None
+        else None
+    )
+    tm["track"] += time.perf_counter() - t0
+
+    idx, ts, uv, conf, world, box, status, reason, rejected = ([] for _ in range(9))
+    nan_uv = np.full((NUM_KEYPOINTS, 2), np.nan, np.float32)
+    nan_w = np.full((NUM_KEYPOINTS, 3), np.nan, np.float32)
+    zero_c = np.zeros(NUM_KEYPOINTS, np.float32)
+    no_rej = np.zeros(NUM_KEYPOINTS, bool)
+    nan_box = np.full(4, np.nan, np.float32)
+
+    def record_missing(frame_index: int, t: float, st: str, why: str) -> None:
+        idx.append(frame_index)
+        ts.append(t)
+        uv.append(nan_uv)
+        conf.append(zero_c)
+        world.append(nan_w)
+        box.append(nan_box)
+        status.append(st)
+        reason.append(why)
+        rejected.append(no_rej)
+
+    def try_reacquire(rgb: np.ndarray) -> None:
+        nonlocal tracker
+        t0 = time.perf_counter()
+        candidates = find(rgb)
+        if tracker is None:
+            tr, _ = choose_demonstrator([candidates], W, H, seed)
+            if tr is not None:
+                tracker = DemonstratorTracker(tr.boxes[0], W, H, cfg.crop_scale, cfg.max_center_jump)
+        else:
+            b = tracker.reacquire(candidates)
+            if b is not None:
+                tracker.misses = 0
+                tracker.box = b
+                backend.reset()
+        tm["track"] += time.perf_counter() - t0
+
+    stream = itertools.chain(buffer, it)
+    n = 0
+    while True:
+        t0 = time.perf_counter()
+        item = next(stream, None)
+        tm["decode_wait"] += time.perf_counter() - t0
+        if item is None:
+            break
+        frame_index, t, rgb = item
+        check(rgb, frame_index)
+        n += 1
+        if tracker is None:
+            if n % cfg.reacquire_every == 0:
+                try_reacquire(rgb)
+            record_missing(frame_index, t, "no_person", "no person found in the view")
+            continue
+        roi = tracker.roi()
+        pose_t, hands_t = backend.timings["pose"], backend.timings["hands"]
+        det = backend.detect(rgb, roi)
+        tm["pose"] += backend.timings["pose"] - pose_t
+        tm["hands"] += backend.timings["hands"] - hands_t
+        if not det.found or det.box_xyxy is None:
+            tracker.miss()
+            record_missing(frame_index, t, "no_person", "no body found in the demonstrator crop")
+            if tracker.misses >= cfg.reacquire_after:
+                try_reacquire(rgb)
+            continue
+        dbox = Box(*(float(v) for v in det.box_xyxy))
+        if not tracker.matches(dbox):
+            tracker.miss()
+            backend.reset()
+            record_missing(
+                frame_index, t, "lost", "the detected person is not the tracked demonstrator (identity jump)"
+            )
+            if tracker.misses >= cfg.reacquire_after:
+                try_reacquire(rgb)
+            continue
+        tracker.accept(dbox)
+        det = drop_outside_image(det, W, H)
+        rej = no_rej
+        st, why = "ok", ""
+        if masker is not None:
+            t0 = time.perf_counter()
+            anchor = torso_anchor(det.uv_px, det.confidence, dbox)
+            pm = masker.update(frame_index, rgb, tracker.roi(), anchor, tracker.box.height)
+            res = reject_outside_mask(det, pm, anchor)
+            det, rej = res.detection, res.rejected
+            if res.frame_rejected:
+                st, why = (
+                    "rejected_by_mask",
+                    "most body keypoints fall outside the demonstrator's person mask",
+                )
+            tm["mask"] += time.perf_counter() - t0
+        idx.append(frame_index)
+        ts.append(t)
+        uv.append(det.uv_px)
+        conf.append(det.confidence)
+        world.append(det.world_landmarks_m)
+        box.append(dbox.as_array())
+        status.append(st)
+        reason.append(why)
+        rejected.append(rej)
+
+    backend.close()
+    if finder is not None:
+        finder.close()
+    if masker is not None:
+        masker.close()
+    if require_person and not any(s == "ok" for s in status):
+        raise NoPersonFoundError(
+            f"camera {camera!r}: no demonstrator found in any of {n} frames; check that the person is in "
+            "view or give a seed box (PerceptionConfig.seed_box_xyxy)"
+        )
+    vk = ViewKeypoints(
+        camera=camera,
+        image_size=(W, H),
+        frame_index=np.array(idx, np.int64),
+        timestamps_s=np.array(ts, np.float64),
+        uv_px=np.stack(uv),  # (T, K, 2)
+        confidence=np.stack(conf),  # (T, K)
+        world_landmarks_m=np.stack(world),  # (T, K, 3)
+        box_xyxy=np.stack(box),  # (T, 4)
+        status=np.array(status, dtype=str),
+        status_reason=np.array(reason, dtype=str),
+        rejected_by_mask=np.stack(rejected),  # (T, K)
+        source=cfg.backend,
+        extra={"candidate_tracks_xyxy": _tracks_array(tracks)},
+    )
+    if timings is not None:
+        tm["total"] = time.perf_counter() - t_all
+        tm["frames"] = float(n)
+        timings.update(tm)
+    return vk
+
+
+def drop_outside_image(det, width: int, height: int):
+    """Keypoints MediaPipe extrapolated outside the image become missing (confidence 0, uv NaN)."""
+    u, v = det.uv_px[:, 0], det.uv_px[:, 1]
+    with np.errstate(invalid="ignore"):
+        out = (det.confidence > 0) & ((u < 0) | (u > width - 1) | (v < 0) | (v > height - 1))
+    if not out.any():
+        return det
+    uv, conf = det.uv_px.copy(), det.confidence.copy()
+    uv[out] = np.nan
+    conf[out] = 0.0
+    return det._replace(uv_px=uv, confidence=conf)
+
+
+def torso_anchor(uv_px: np.ndarray, confidence: np.ndarray, box: Box) -> tuple[float, float]:
+    """Mean of the detected shoulders and hips (px), the point masks are propagated with.
+
+    The torso moves with the person while arms and legs swing, so it is a better anchor than the
+    box centre; falls back to the box centre when no torso keypoint is detected.
+    """
+    from h2h.recovery.skeleton import keypoint_index
+
+    ids = [keypoint_index(n) for n in ("left_shoulder", "right_shoulder", "left_hip", "right_hip")]
+    ok = [i for i in ids if confidence[i] > 0]
+    if not ok:
+        return box.center
+    c = uv_px[ok].mean(axis=0)
+    return (float(c[0]), float(c[1]))
+
+
+def _tracks_array(tracks) -> np.ndarray:
+    """(N, 5) first box and score of each candidate track found at acquisition (best first)."""
+    if not tracks:
+        return np.zeros((0, 5), np.float32)
+    return np.array([list(t.boxes[0]) + [t.score] for t in tracks], np.float32)

@@ -1,0 +1,119 @@
+"""Per-view perception pipeline: track the demonstrator, detect 2D keypoints, mask-check them.
+
+``detect_view(frames, camera, image_size, config) -> ViewKeypoints`` is the one entry point.
+It is a plain function of picklable arguments, so recovery can run each view in its own
+process (``concurrent.futures.ProcessPoolExecutor``) with a frame iterator created inside
+the worker.
+
+Per frame::
+
+    roi      = tracker.roi()                      # demonstrator box from the last frames, expanded
+    det      = backend.detect(rgb, roi)           # body + hands (+ hand refinement on wrist crops)
+    accepted = tracker.update(det)                # identity check: the detection must match the track
+    mask     = masker.mask(rgb, roi) every N      # person mask on a small crop, reused in between
+    det      = reject_outside_mask(det, mask)     # keypoints outside the mask get confidence 0
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from h2h.perception.keypoints import ViewKeypoints
+
+Frame = tuple[int, float, np.ndarray]  # (frame_index, timestamp_s, rgb (H, W, 3) uint8)
+
+
+@dataclass(frozen=True)
+class PerceptionConfig:
+    """Options of :func:`detect_view` (frozen and picklable).
+
+    Attributes:
+        backend: registered keypoint backend (:data:`h2h.perception.backend.BACKENDS`).
+        pose_input_max_px: the demonstrator crop is downscaled so its longer side is at most
+            this many pixels before the body model sees it (speed; MediaPipe works at 256 px).
+        crop_scale: the detector crop is the demonstrator box scaled by this about its centre.
+        hand_refine: run the hand model on a high-resolution crop around each pose wrist.
+        hand_crop_scale: wrist-crop side = this x the pose forearm length (elbow-wrist), px.
+        hand_input_px: wrist crops are resized to this side before the hand model.
+        mask: reject keypoints outside a person mask (MediaPipe selfie segmentation).
+        mask_every_n: recompute the mask every N frames; in between the last one is reused.
+        mask_input_px: longer side of the crop given to the segmentation model.
+        mask_threshold: mask probability above which a pixel belongs to the person.
+        mask_dilate_px: minimum dilation of the mask (full-image px) before testing keypoints
+            (keypoints lie on the silhouette's edge, e.g. fingertips).
+        mask_dilate_frac: dilation as a fraction of the demonstrator's box height (the
+            segmentation misses extended arms; see :mod:`h2h.perception.mask`).
+        hand_model_complexity: MediaPipe Hands model for the wrist crops (0 lite, 1 full).
+        static: run the detectors on every frame independently (no MediaPipe tracking).
+        seed_box_xyxy: if given, the demonstrator is the person overlapping this box in the
+            first frames (overrides the automatic choice).
+        acquire_window: the first this-many frames are buffered to choose the demonstrator.
+        acquire_frames: number of frames (spread over the window) searched for all people.
+        finder_tiles: ``(rows, cols)`` tiles the person finder searches after the full frame.
+        finder_min_height: people boxes shorter than this fraction of the image height are ignored.
+        reacquire_after: after this many frames without the demonstrator, search for them again.
+        reacquire_every: while nobody is tracked, search every this-many frames.
+        min_visibility: pose landmark visibility under which a body keypoint counts as missing.
+        max_center_jump: a detection whose box centre moves more than this fraction of the
+            track box height in one frame is an identity jump (status ``lost``).
+    """
+
+    backend: str = "mediapipe_holistic"
+    pose_input_max_px: int = 512
+    crop_scale: float = 1.35
+    hand_refine: bool = True
+    hand_crop_scale: float = 1.6
+    hand_input_px: int = 224
+    hand_model_complexity: int = 0
+    static: bool = False
+    mask: bool = True
+    mask_every_n: int = 5
+    mask_input_px: int = 256
+    mask_threshold: float = 0.1
+    mask_dilate_px: int = 25
+    mask_dilate_frac: float = 0.12
+    seed_box_xyxy: tuple[float, float, float, float] | None = None
+    acquire_window: int = 20
+    acquire_frames: int = 2
+    finder_tiles: tuple[int, int] = (3, 2)
+    finder_min_height: float = 0.08
+    reacquire_after: int = 5
+    reacquire_every: int = 10
+    min_visibility: float = 0.3
+    max_center_jump: float = 0.35
+
+
+def detect_view(
+    frames: Iterable[Frame],
+    camera: str,
+    image_size: tuple[int, int],
+    config: PerceptionConfig | None = None,
+    timings: dict[str, float] | None = None,
+    require_person: bool = True,
+) -> ViewKeypoints:
+    """Detect the demonstrator's 57 keypoints in every frame of one view.
+
+    Args:
+        frames: iterable of ``(frame_index, timestamp_s, rgb)`` with ``rgb`` (H, W, 3) uint8 RGB.
+        camera: camera name (stored in the result).
+        image_size: ``(width, height)`` in pixels; every frame must have this size.
+        config: options; defaults to :class:`PerceptionConfig()`.
+        timings: if given, filled with total seconds per component (``decode_wait``: time spent
+            pulling frames from ``frames``; ``track``, ``pose``, ``hands``, ``mask``, ``total``)
+            and ``frames``.
+        require_person: raise :class:`NoPersonFoundError` when no frame has the demonstrator;
+            with False such a view is returned with every status ``no_person``.
+
+    Returns:
+        :class:`ViewKeypoints` with one row per input frame, in input order.
+
+    Raises:
+        NoPersonFoundError: no person was found in any frame of the view (``require_person``).
+        PerceptionError: a frame has the wrong size or dtype.
+    """
+    from h2h.perception._pipeline import run_view
+
+    return run_view(frames, camera, image_size, config or PerceptionConfig(), timings, require_person)

@@ -1,0 +1,343 @@
+"""MediaPipe keypoint backends (bundled models only; no download).
+
+Two backends share one hand stage:
+
+- :class:`MediaPipePoseBackend` (``"mediapipe_pose"``, the default): MediaPipe Pose
+  (``model_complexity=1``, the body model inside Holistic) on the demonstrator crop, then the
+  MediaPipe Hands landmark model on one high-resolution crop per pose wrist.
+- :class:`MediaPipeHolisticBackend` (``"mediapipe_holistic"``): MediaPipe Holistic
+  (``model_complexity=1``; 0 and 2 need a download) on the crop; a hand Holistic misses is
+  then refined with the same wrist-crop stage. Slower (it also runs the face mesh).
+
+Coordinates. MediaPipe returns landmarks normalised to the image it was given. The crop
+``roi = (x0, y0, x1, y1)`` is resized isotropically, so a normalised landmark ``(x, y)`` maps
+back to full-image pixels as ``u = x0 + x * (x1 - x0)``, ``v = y0 + y * (y1 - y0)``.
+Wrist crops are square, side ``s`` px, centred at ``c``: ``u = c_x - s/2 + x * s``.
+
+Handedness. Left/right are the *subject's*: pose landmarks are anatomical (in a front view the
+subject's left wrist is on the image's right). The Hands classifier label assumes a mirrored
+selfie and cannot tell a left palm from a right back-of-hand in third-person views, so it is
+ignored: a hand belongs to the side whose pose wrist its crop was taken around, and is kept only
+if its wrist landmark lies within ``hand_max_wrist_dist`` crop sides of that pose wrist.
+
+Confidences. Body keypoints: pose ``visibility`` (0 below ``min_visibility``). Hands have no
+per-landmark score: all 21 get the hand detection score (the Hands handedness score).
+
+World landmarks. ``pose_world_landmarks`` are metres, origin at the hip centre, axes aligned
+with the camera (x right, y down, z away from the camera). Hand world landmarks are metric
+about the hand's centre; they are translated so the hand wrist sits on the pose wrist.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from h2h.errors import PerceptionError
+from h2h.perception.backend import Box, Detection, empty_detection
+from h2h.recovery.skeleton import BODY_KEYPOINTS, HAND_KEYPOINTS, KEYPOINT_NAMES, hand_slice
+
+K = len(KEYPOINT_NAMES)
+SIDES = ("left", "right")
+
+
+def _pose_indices() -> tuple[np.ndarray, dict[str, int]]:
+    """Indices into MediaPipe's 33 pose landmarks for our body keypoints (resolved by name)."""
+    import mediapipe as mp
+
+    enum = mp.solutions.pose.PoseLandmark
+    names = {e.name.lower(): int(e.value) for e in enum}
+    idx = np.array([names[n] for n in BODY_KEYPOINTS], np.int64)
+    return idx, names
+
+
+def _hand_indices() -> np.ndarray:
+    """Indices into MediaPipe's 21 hand landmarks for :data:`HAND_KEYPOINTS` (resolved by name)."""
+    import mediapipe as mp
+
+    names = {e.name.lower().replace("_finger", ""): int(e.value) for e in mp.solutions.hands.HandLandmark}
+    return np.array([names[n] for n in HAND_KEYPOINTS], np.int64)
+
+
+def _landmarks_array(landmarks, with_visibility: bool = True) -> np.ndarray:
+    """MediaPipe landmark list -> (N, 4) array ``x, y, z, visibility``."""
+    return np.array(
+        [(lm.x, lm.y, lm.z, lm.visibility if with_visibility else 1.0) for lm in landmarks], np.float64
+    )
+
+
+def crop_resized(rgb: np.ndarray, roi: Box, max_side_px: int) -> tuple[np.ndarray, Box]:
+    """Crop ``roi`` (clipped, integer-aligned) and downscale so its longer side <= ``max_side_px``.
+
+    Returns:
+        ``(crop_rgb, used_roi)``: the (h, w, 3) uint8 crop and the integer box it covers.
+    """
+    import cv2
+
+    H, W = rgb.shape[:2]
+    b = roi.clip(W, H)
+    x0, y0, x1, y1 = int(np.floor(b.x0)), int(np.floor(b.y0)), int(np.ceil(b.x1)), int(np.ceil(b.y1))
+    if x1 - x0 < 8 or y1 - y0 < 8:
+        x0, y0, x1, y1 = 0, 0, W, H
+    crop = rgb[y0:y1, x0:x1]
+    scale = max_side_px / max(crop.shape[:2])
+    if scale < 1.0:
+        crop = cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    return np.ascontiguousarray(crop), Box(float(x0), float(y0), float(x1), float(y1))
+
+
+def square_crop(rgb: np.ndarray, center_px: np.ndarray, side_px: float, out_px: int) -> np.ndarray:
+    """(out_px, out_px, 3) crop of side ``side_px`` centred at ``center_px``; black outside the image."""
+    import cv2
+
+    s = out_px / side_px
+    x0 = center_px[0] - 0.5 * side_px
+    y0 = center_px[1] - 0.5 * side_px
+    # pixel (u, v) of the full image -> s * (u - x0, v - y0); pixel centres follow OpenCV's convention
+    M = np.array([[s, 0.0, -s * x0], [0.0, s, -s * y0]], np.float64)
+    return cv2.warpAffine(rgb, M, (out_px, out_px), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+
+
+class _HandStage:
+    """Hand landmarks on a square crop around each pose wrist (one tracker per side)."""
+
+    def __init__(
+        self,
+        crop_scale: float = 1.6,
+        input_px: int = 224,
+        model_complexity: int = 0,
+        static: bool = False,
+        max_wrist_dist: float = 0.35,
+        min_score: float = 0.5,
+    ):
+        import mediapipe as mp
+
+        self.crop_scale = crop_scale
+        self.input_px = input_px
+        self.max_wrist_dist = max_wrist_dist
+        self._hand_idx = _hand_indices()
+        self._models = {
+            side: mp.solutions.hands.Hands(
+                static_image_mode=static,
+                max_num_hands=1,
+                model_complexity=model_complexity,
+                min_detection_confidence=min_score,
+                min_tracking_confidence=min_score,
+            )
+            for side in SIDES
+        }
+
+    def crop_for(self, side: str, uv: np.ndarray, conf: np.ndarray) -> tuple[np.ndarray, float] | None:
+        """Centre (2,) and side length (px) of the wrist crop for ``side``, or None without a wrist."""
+        names = BODY_KEYPOINTS
+        w = names.index(f"{side}_wrist")
+        e = names.index(f"{side}_elbow")
+        if conf[w] <= 0:
+            return None
+        sh = [names.index("left_shoulder"), names.index("right_shoulder")]
+        shoulder_px = float(np.linalg.norm(uv[sh[0]] - uv[sh[1]])) if (conf[sh] > 0).all() else 0.0
+        if conf[e] > 0:
+            forearm = uv[w] - uv[e]
+            forearm_px = float(np.linalg.norm(forearm))
+        else:
+            forearm, forearm_px = np.zeros(2), 0.0
+        side_px = max(self.crop_scale * forearm_px, 0.9 * shoulder_px, 64.0)
+        # the hand extends beyond the wrist along the forearm
+        direction = forearm / forearm_px if forearm_px > 1e-6 else np.zeros(2)
+        center = uv[w] + 0.25 * side_px * direction
+        return center, side_px
+
+    def detect(self, rgb: np.ndarray, det: Detection) -> Detection:
+        """Fill the hand keypoints of ``det`` (body already in full-image px) from wrist crops."""
+        uv, conf, world = det.uv_px.copy(), det.confidence.copy(), det.world_landmarks_m.copy()
+        scores = list(det.hand_scores)
+        for i, side in enumerate(SIDES):
+            if scores[i] > 0:
+                continue  # already found (e.g. by Holistic)
+            sl = hand_slice(side)
+            crop = self.crop_for(side, uv, conf)
+            if crop is None:
+                continue
+            center, side_px = crop
+            img = square_crop(rgb, center, side_px, self.input_px)
+            res = self._models[side].process(img)
+            if not res.multi_hand_landmarks:
+                continue
+            lm = _landmarks_array(res.multi_hand_landmarks[0].landmark, with_visibility=False)
+            lm = lm[self._hand_idx]  # (21, 4)
+            hand_uv = np.stack(
+                [
+                    center[0] - 0.5 * side_px + lm[:, 0] * side_px,
+                    center[1] - 0.5 * side_px + lm[:, 1] * side_px,
+                ],
+                axis=-1,
+            )  # (21, 2)
+            w = BODY_KEYPOINTS.index(f"{side}_wrist")
+            if np.linalg.norm(hand_uv[0] - uv[w]) > self.max_wrist_dist * side_px:
+                continue  # the other hand, or a bystander's
+            score = float(res.multi_handedness[0].classification[0].score)
+            score = min(max(score, 1e-3), 1.0)
+            uv[sl] = hand_uv
+            conf[sl] = score
+            scores[i] = score
+            if res.multi_hand_world_landmarks:
+                hw = _landmarks_array(res.multi_hand_world_landmarks[0].landmark, with_visibility=False)
+                hw = hw[self._hand_idx, :3]
+                if np.isfinite(world[w]).all():
+                    world[sl] = hw - hw[0] + world[w]
+        return Detection(uv, conf, world, det.found, tuple(scores), det.box_xyxy)
+
+    def close(self) -> None:
+        for m in self._models.values():
+            m.close()
+
+
+class MediaPipePoseBackend:
+    """MediaPipe Pose (model_complexity=1) on the demonstrator crop + Hands on wrist crops.
+
+    Args:
+        pose_input_max_px: longer side of the downscaled crop given to Pose.
+        hand_refine: run the hand stage on wrist crops.
+        hand_crop_scale: wrist-crop side = this x forearm length (px).
+        hand_input_px: side of the resized wrist crop.
+        hand_model_complexity: Hands model (0 = lite, 1 = full; both bundled).
+        min_visibility: body keypoints with visibility below this are reported missing.
+        static: run every frame independently (no MediaPipe tracking); slower, for tests.
+    """
+
+    name = "mediapipe_pose"
+
+    def __init__(
+        self,
+        pose_input_max_px: int = 512,
+        hand_refine: bool = True,
+        hand_crop_scale: float = 1.6,
+        hand_input_px: int = 224,
+        hand_model_complexity: int = 0,
+        min_visibility: float = 0.3,
+        static: bool = False,
+    ):
+        self.pose_input_max_px = pose_input_max_px
+        self.min_visibility = min_visibility
+        self.static = static
+        self._body_idx, self._pose_names = _pose_indices()
+        self._model = self._make_model()
+        self._hands = (
+            _HandStage(hand_crop_scale, hand_input_px, hand_model_complexity, static) if hand_refine else None
+        )
+        self.last_pose33_px: np.ndarray | None = None  # (33, 3) u, v, visibility of the last frame
+        self.timings: dict[str, float] = {"pose": 0.0, "hands": 0.0}  # accumulated seconds
+
+    def _make_model(self):
+        import mediapipe as mp
+
+        return mp.solutions.pose.Pose(
+            static_image_mode=self.static,
+            model_complexity=1,
+            smooth_landmarks=False,
+            enable_segmentation=False,
+        )
+
+    def _run(self, crop: np.ndarray):
+        res = self._model.process(crop)
+        return res.pose_landmarks, res.pose_world_landmarks, None
+
+    def detect(self, rgb: np.ndarray, roi: Box | None) -> Detection:
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise PerceptionError(f"expected an (H, W, 3) uint8 RGB frame, got {rgb.shape} {rgb.dtype}")
+        H, W = rgb.shape[:2]
+        roi = Box(0.0, 0.0, float(W), float(H)) if roi is None else roi
+        t0 = time.perf_counter()
+        crop, used = crop_resized(rgb, roi, self.pose_input_max_px)
+        pose_lm, pose_world, holistic_hands = self._run(crop)
+        self.timings["pose"] += time.perf_counter() - t0
+        if pose_lm is None:
+            self.last_pose33_px = None
+            return empty_detection(K)
+        lm = _landmarks_array(pose_lm.landmark)  # (33, 4)
+        u = used.x0 + lm[:, 0] * used.width
+        v = used.y0 + lm[:, 1] * used.height
+        vis = np.clip(lm[:, 3], 0.0, 1.0)
+        self.last_pose33_px = np.stack([u, v, vis], axis=-1)  # (33, 3)
+        uv = np.full((K, 2), np.nan, np.float32)
+        conf = np.zeros(K, np.float32)
+        world = np.full((K, 3), np.nan, np.float32)
+        nb = len(BODY_KEYPOINTS)
+        b = self._body_idx
+        ok = vis[b] >= self.min_visibility
+        uv[:nb] = np.where(ok[:, None], np.stack([u[b], v[b]], axis=-1), np.nan)
+        conf[:nb] = np.where(ok, vis[b], 0.0)
+        if pose_world is not None:
+            wl = _landmarks_array(pose_world.landmark)[:, :3]  # (33, 3)
+            world[:nb] = wl[b]
+        seen = vis >= self.min_visibility
+        box = None
+        if seen.any():
+            box = np.array([u[seen].min(), v[seen].min(), u[seen].max(), v[seen].max()], np.float32)
+        det = Detection(uv, conf, world, True, (0.0, 0.0), box)
+        if holistic_hands is not None:
+            det = self._holistic_hands(det, holistic_hands, used)
+        if self._hands is not None and self._need_hands(det):
+            t0 = time.perf_counter()
+            det = self._hands.detect(rgb, det)
+            self.timings["hands"] += time.perf_counter() - t0
+        return det
+
+    def _need_hands(self, det: Detection) -> bool:
+        return True
+
+    def _holistic_hands(self, det: Detection, hands, used: Box) -> Detection:
+        return det
+
+    def reset(self) -> None:
+        """Drop MediaPipe's tracking state (rebuilds the models)."""
+        self._model.close()
+        self._model = self._make_model()
+
+    def close(self) -> None:
+        self._model.close()
+        if self._hands is not None:
+            self._hands.close()
+
+
+class MediaPipeHolisticBackend(MediaPipePoseBackend):
+    """MediaPipe Holistic (model_complexity=1) on the crop; missed hands refined on wrist crops."""
+
+    name = "mediapipe_holistic"
+
+    def _make_model(self):
+        import mediapipe as mp
+
+        return mp.solutions.holistic.Holistic(
+            static_image_mode=self.static,
+            model_complexity=1,
+            smooth_landmarks=False,
+            enable_segmentation=False,
+        )
+
+    def _run(self, crop: np.ndarray):
+        res = self._model.process(crop)
+        return (
+            res.pose_landmarks,
+            res.pose_world_landmarks,
+            (res.left_hand_landmarks, res.right_hand_landmarks),
+        )
+
+    def _holistic_hands(self, det: Detection, hands, used: Box) -> Detection:
+        """Holistic's hands are labelled from the pose wrists (subject's sides)."""
+        uv, conf = det.uv_px.copy(), det.confidence.copy()
+        scores = list(det.hand_scores)
+        idx = _hand_indices()
+        for i, (side, lms) in enumerate(zip(SIDES, hands, strict=True)):
+            if lms is None:
+                continue
+            lm = _landmarks_array(lms.landmark, with_visibility=False)[idx]  # (21, 4)
+            sl = hand_slice(side)
+            uv[sl] = np.stack([used.x0 + lm[:, 0] * used.width, used.y0 + lm[:, 1] * used.height], axis=-1)
+            conf[sl] = 1.0  # Holistic reports no hand score; it only returns hands above its threshold
+            scores[i] = 1.0
+        return Detection(uv, conf, det.world_landmarks_m, det.found, tuple(scores), det.box_xyxy)
+
+    def _need_hands(self, det: Detection) -> bool:
+        return min(det.hand_scores) <= 0.0

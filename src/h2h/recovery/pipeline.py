@@ -1,0 +1,592 @@
+"""Motion recovery: synchronized exo views -> metric 3D skeleton (``skeleton.npz``).
+
+Two entry points:
+
+- :func:`recover_from_views` turns per-view 2D keypoints (PERCEPTION's ``ViewKeypoints``) and a
+  calibration into a :class:`~h2h.recovery.skeleton.Skeleton`. Pure numpy/OpenCV; used for
+  synthetic data, precomputed keypoints, and by :func:`recover_session`.
+- :func:`recover_session` runs the whole chain on a ``session.yaml``: check the inputs, decode
+  and detect every exo view (views spread over ``workers`` processes), then
+  :func:`recover_from_views`, write ``skeleton.npz`` and (optionally) an overlay video.
+
+Per output frame (timeline: :func:`h2h.capture.video.align_streams` of the exo views, with the
+ego stream as reference when the session has one):
+
+1. gather detections of every view; a frame whose view status is not ``ok`` contributes
+   nothing, and detections with confidence < ``min_confidence`` are ignored; undo per-view
+   left/right label swaps (:mod:`h2h.recovery.laterality`);
+2. triangulate (:mod:`h2h.recovery.triangulation`): weighted DLT + outlier-view dropping;
+3. keypoints seen by exactly one view are placed from that view's world landmarks
+   (:mod:`h2h.recovery.monocular`): the whole body when no body keypoint triangulates (frame
+   status ``monocular``), or a hand anchored at its triangulated wrist;
+4. temporal (:mod:`h2h.recovery.temporal`): fill gaps <= ``max_gap`` frames (``interpolated``),
+   zero-phase Butterworth low-pass (6 Hz body / 8 Hz hands by default);
+5. per-subject bone lengths (median over triangulated frames) and a soft correction
+   (:mod:`h2h.recovery.bones`);
+6. statuses: ``ok`` (the 6 arm keypoints triangulated), ``monocular``, ``interpolated`` (some
+   arm keypoints only known by gap filling), ``partial`` (some arm keypoints or a whole hand
+   missing), ``failed`` (nothing valid).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+import numpy as np
+
+from h2h.errors import H2HError, NoPersonFoundError, RecoveryError
+from h2h.recovery import bones as bones_mod
+from h2h.recovery import temporal
+from h2h.recovery.evaluation import BODY_PARTS, leave_one_view_out, reprojection_by_part, reprojection_errors
+from h2h.recovery.monocular import place_monocular
+from h2h.recovery.skeleton import BODY_KEYPOINTS, KEYPOINT_NAMES, Skeleton, hand_slice
+from h2h.recovery.triangulation import DEFAULT_THRESHOLD_PX, triangulate_pixels
+
+if TYPE_CHECKING:  # pragma: no cover
+    from h2h.capture.calibration import Calibration, CameraCalibration
+    from h2h.capture.session import Session
+    from h2h.perception.detect import PerceptionConfig
+    from h2h.perception.keypoints import ViewKeypoints
+
+_ARM = tuple(KEYPOINT_NAMES.index(f"{s}_{j}") for s in ("left", "right")
+             for j in ("shoulder", "elbow", "wrist"))
+_NB = len(BODY_KEYPOINTS)
+
+
+@dataclass(frozen=True)
+class RecoveryConfig:
+    """Options of the recovery (frozen, picklable).
+
+    Attributes:
+        threshold_px: drop the worst view while its reprojection error exceeds this [px].
+        min_confidence: detections below this confidence are ignored.
+        max_gap: longest gap filled by interpolation [frames].
+        cutoff_body_hz: low-pass cutoff of body keypoints [Hz].
+        cutoff_hand_hz: low-pass cutoff of hand keypoints [Hz].
+        filter_order: Butterworth order (applied forwards and backwards).
+        bone_alpha: strength of the bone-length correction in [0, 1].
+        monocular: place single-view keypoints from world landmarks.
+        fix_left_right: undo per-view left/right label swaps of the detector (views from behind),
+            see :mod:`h2h.recovery.laterality`.
+        smooth: run the temporal stage (gap filling + low-pass + bones); False = raw triangulation.
+        output_fps: output rate [Hz] (None: the session's, else the ego / first exo rate).
+        tolerance_s: frame-time tolerance of the alignment [s] (None: half an output period).
+    """
+
+    threshold_px: float = DEFAULT_THRESHOLD_PX
+    min_confidence: float = 0.3
+    max_gap: int = temporal.DEFAULT_MAX_GAP
+    cutoff_body_hz: float = temporal.DEFAULT_CUTOFF_HZ["body"]
+    cutoff_hand_hz: float = temporal.DEFAULT_CUTOFF_HZ["hand"]
+    filter_order: int = 2
+    bone_alpha: float = 0.5
+    monocular: bool = True
+    fix_left_right: bool = True
+    smooth: bool = True
+    output_fps: float | None = None
+    tolerance_s: float | None = None
+
+
+class ViewStack(NamedTuple):
+    """Per-view detections resampled onto the output timeline."""
+
+    t_out: np.ndarray  # (T,)
+    fps: float
+    uv_px: np.ndarray  # (C, T, K, 2) NaN where missing
+    confidence: np.ndarray  # (C, T, K) 0 where missing
+    landmarks_m: np.ndarray  # (C, T, K, 3)
+    row: np.ndarray  # (C, T) row of each view's ViewKeypoints, -1 where none
+    ego_frame_index: np.ndarray  # (T,)
+    alignment_report: dict
+
+
+@dataclass
+class Recovery:
+    """Output of :func:`recover_from_views`: the skeleton plus what produced it."""
+
+    skeleton: Skeleton
+    cameras: list[CameraCalibration]
+    stack: ViewStack
+    bone_lengths_m: np.ndarray  # (B,)
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class RecoveryResult:
+    """Output of :func:`recover_session`."""
+
+    skeleton: Skeleton
+    path: Path
+    summary: dict[str, Any]
+    views: dict[str, ViewKeypoints]
+    overlay_path: Path | None = None
+
+
+# ----------------------------------------------------------------------------- stacking
+def stack_views(views: Mapping[str, ViewKeypoints], config: RecoveryConfig,
+                offsets_s: Mapping[str, float] | None = None,
+                ego_timestamps_s: np.ndarray | None = None) -> ViewStack:
+    """Resample every view's keypoints on one output timeline (nearest frame within tolerance)."""
+    from h2h.capture.video import align_streams
+
+    names = list(views)
+    streams: dict[str, np.ndarray] = {}
+    offsets = dict(offsets_s or {})
+    ref = None
+    if ego_timestamps_s is not None:
+        streams["__ego__"] = np.asarray(ego_timestamps_s, float)
+        offsets["__ego__"] = offsets.pop("ego", 0.0)
+        ref = "__ego__"
+    for n in names:
+        t = np.asarray(views[n].timestamps_s, float)
+        if not np.isfinite(t).all():
+            raise RecoveryError(f"view {n!r}: keypoints have non-finite timestamps; re-run perception")
+        streams[n] = t
+    al = align_streams(streams, offsets, config.output_fps, config.tolerance_s, reference=ref)
+    T, K, C = al.t_out.size, len(KEYPOINT_NAMES), len(names)
+    uv = np.full((C, T, K, 2), np.nan)
+    conf = np.zeros((C, T, K))
+    lm = np.full((C, T, K, 3), np.nan)
+    rows = np.full((C, T), -1, np.int64)
+    for c, n in enumerate(names):
+        v = views[n]
+        idx = al.index(n)
+        have = idx >= 0
+        have[have] = v.status[idx[have]] == "ok"
+        r = idx[have]
+        rows[c, have] = r
+        conf_c = v.confidence[r].astype(float)
+        keep = conf_c >= config.min_confidence
+        conf[c, have] = np.where(keep, conf_c, 0.0)
+        uv[c, have] = np.where(keep[..., None], v.uv_px[r], np.nan)
+        lm[c, have] = v.world_landmarks_m[r]
+    ego_idx = al.index("__ego__") if ref else np.full(T, -1, np.int64)
+    report = al.report()
+    report["streams"] = {("ego" if k == "__ego__" else k): s for k, s in report["streams"].items()}
+    return ViewStack(al.t_out, al.fps, uv, conf, lm, rows, ego_idx, report)
+
+
+# ----------------------------------------------------------------------------- core
+def _triangulate_stack(cameras: Sequence[CameraCalibration], stack: ViewStack, config: RecoveryConfig,
+                       use: Sequence[int] | None = None):
+    use = list(range(len(cameras))) if use is None else list(use)
+    return triangulate_pixels([cameras[i] for i in use], stack.uv_px[use], stack.confidence[use],
+                              threshold_px=config.threshold_px)
+
+
+def _reconstruct(cameras: Sequence[CameraCalibration], stack: ViewStack, config: RecoveryConfig,
+                 use: Sequence[int] | None = None) -> dict[str, np.ndarray]:
+    """Steps 2-5 of the module docstring on the views ``use`` (indices into ``cameras``)."""
+    use = list(range(len(cameras))) if use is None else list(use)
+    tri = _triangulate_stack(cameras, stack, config, use)
+    T, K = tri.valid.shape
+    pos = tri.points_m.copy()
+    valid = tri.valid.copy()
+    # views_used in the bit order of ALL cameras (use may be a subset).
+    bits = np.zeros((T, K), np.uint32)
+    for j, c in enumerate(use):
+        bits |= ((tri.views_used >> np.uint32(j)) & np.uint32(1)) << np.uint32(c)
+    conf_used = np.zeros((T, K))
+    for j, c in enumerate(use):
+        m = ((tri.views_used >> np.uint32(j)) & np.uint32(1)) > 0
+        conf_used += np.where(m, stack.confidence[c], 0.0)
+    conf = np.where(valid, conf_used / np.maximum(tri.num_views, 1), 0.0)
+    lengths = bones_mod.bone_lengths(pos, valid)
+    mono_frame = np.zeros(T, bool)
+    mono_kp = np.zeros((T, K), bool)
+    if config.monocular:
+        det = stack.confidence[use] > 0  # (C', T, K)
+        n_det = det.sum(0)
+        body_tri = valid[:, :_NB].any(axis=1)  # (T,)
+        for j, c in enumerate(use):
+            cam = cameras[c]
+            lm = stack.landmarks_m[c]
+            if not np.isfinite(lm).any():
+                continue
+            # (a) whole-body placement on frames where the body does not triangulate.
+            frames = ~body_tri & (det[j][:, :_NB].sum(1) >= 3) & ~mono_frame
+            if frames.any():
+                pl = place_monocular(cam, stack.uv_px[c][frames], stack.confidence[c][frames], lm[frames],
+                                     lengths if np.isfinite(lengths[:4]).any() else None)
+                fr = np.flatnonzero(frames)
+                ok = pl.valid & ~valid[fr]
+                pos[fr] = np.where(ok[..., None], pl.points_world_m, pos[fr])
+                valid[fr] |= ok
+                mono_kp[fr] |= ok
+                conf[fr] = np.where(ok, 0.5 * stack.confidence[c][fr], conf[fr])
+                bits[fr] |= np.where(ok, np.uint32(1) << np.uint32(c), np.uint32(0)).astype(np.uint32)
+                mono_frame[fr[pl.valid.any(1)]] = True
+            # (b) a hand seen by this view only, anchored at its triangulated body wrist.
+            for side in ("left", "right"):
+                hs = hand_slice(side)
+                wrist = KEYPOINT_NAMES.index(f"{side}_wrist")
+                only = (n_det[:, hs].max(1) == 1) & det[j][:, hs].any(1)
+                only &= ~valid[:, hs].any(1) & valid[:, wrist]
+                only &= np.isfinite(lm[:, hs.start]).all(-1)
+                if not only.any():
+                    continue
+                fr = np.flatnonzero(only)
+                rel = lm[fr, hs] - lm[fr, hs.start][:, None]  # (n, 21, 3) camera-aligned axes
+                world = rel @ cam.R_cam_world + pos[fr, wrist][:, None]  # R^T rel, anchored
+                ok = np.isfinite(world).all(-1)
+                sub = pos[fr, hs]
+                pos[fr, hs] = np.where(ok[..., None], world, sub)
+                valid[fr, hs] |= ok
+                mono_kp[fr, hs] |= ok
+                conf[fr, hs] = np.where(ok, 0.5 * stack.confidence[c][fr, hs], conf[fr, hs])
+                bits[fr, hs] |= np.where(ok, np.uint32(1) << np.uint32(c), np.uint32(0)).astype(np.uint32)
+    filled = np.zeros((T, K), bool)
+    if config.smooth:
+        gf = temporal.fill_gaps(pos, valid, config.max_gap)
+        filled = gf.filled
+        pos, valid = gf.positions, gf.valid
+        conf = np.where(filled, 0.5 * temporal.fill_gaps(conf[..., None], ~filled & (conf > 0),
+                                                         config.max_gap).positions[..., 0], conf)
+        conf = np.nan_to_num(conf)
+        cut = np.where(np.arange(K) < _NB, config.cutoff_body_hz, config.cutoff_hand_hz)
+        pos = temporal.lowpass(pos, valid, stack.fps, cut, config.filter_order)
+        # bone lengths from the filtered, triangulated (not monocular / filled) samples
+        lengths = bones_mod.bone_lengths(pos, valid & ~filled & ~mono_kp)
+        if config.bone_alpha > 0:
+            pos = bones_mod.correct_bone_lengths(pos, valid, lengths, config.bone_alpha)
+    pos[~valid] = np.nan
+    conf = np.where(valid, np.clip(conf, 0, 1), 0.0)
+    bits = np.where(valid & ~filled, bits, 0).astype(np.uint32)
+    return dict(positions=pos, valid=valid, confidence=conf, views_used=bits, filled=filled,
+                monocular_kp=mono_kp, monocular_frame=mono_frame, lengths=lengths, tri_valid=tri.valid)
+
+
+def _statuses(rec: dict[str, np.ndarray], T: int) -> tuple[np.ndarray, np.ndarray]:
+    valid, filled, mono = rec["valid"], rec["filled"], rec["monocular_kp"]
+    status = np.full(T, "ok", dtype="<U16")
+    reason = np.full(T, "", dtype="<U96")
+    arm = list(_ARM)
+    arm_valid = valid[:, arm].all(1)
+    hands_missing = [~valid[:, hand_slice(s)].any(1) for s in ("left", "right")]
+    for t in range(T):  # per-frame bookkeeping only (strings)
+        if not valid[t].any():
+            status[t], reason[t] = "failed", "no keypoint recovered (no view saw the demonstrator)"
+        elif rec["monocular_frame"][t] and mono[t, arm].any():
+            status[t], reason[t] = "monocular", "body seen by one view only: placed from its world landmarks"
+        elif not arm_valid[t]:
+            status[t], reason[t] = "partial", "some shoulder/elbow/wrist keypoints missing"
+        elif filled[t, arm].any():
+            status[t], reason[t] = "interpolated", "arm keypoints filled across a short gap"
+        elif hands_missing[0][t] or hands_missing[1][t]:
+            which = [s for s, m in zip(("left", "right"), hands_missing, strict=True) if m[t]]
+            status[t], reason[t] = "partial", f"{' and '.join(which)} hand not recovered"
+        elif filled[t].any():
+            status[t], reason[t] = "interpolated", "some hand keypoints filled across a short gap"
+        elif mono[t].any():
+            reason[t] = "a hand was seen by one view only (placed at its wrist from world landmarks)"
+    return status, reason
+
+
+def recover_from_views(
+    views: Mapping[str, ViewKeypoints],
+    calibration: Calibration,
+    config: RecoveryConfig | None = None,
+    offsets_s: Mapping[str, float] | None = None,
+    ego_timestamps_s: np.ndarray | None = None,
+    evaluate: bool = True,
+    source: str = "recovered",
+) -> Recovery:
+    """3D skeleton from per-view 2D keypoints (steps 1-6 of the module docstring).
+
+    Args:
+        views: ``{camera: ViewKeypoints}`` (camera names as in ``calibration``), >= 1 view.
+        calibration: cameras of the views, one world frame (Z up, metres).
+        config: options (default :class:`RecoveryConfig()`).
+        offsets_s: per-camera time offsets [s] (``"ego"`` for the ego stream).
+        ego_timestamps_s: ego frame times; when given, the output timeline follows the ego rate
+            and ``ego_frame_index`` is filled.
+        evaluate: also compute reprojection and leave-one-view-out errors per body part.
+        source: the skeleton's ``source`` field (``"synthetic"`` for synthetic inputs).
+
+    Returns:
+        :class:`Recovery` (``skeleton``, ``summary`` with ``reprojection_px`` /
+        ``loo_reprojection_px`` medians per body part, ...).
+
+    Raises:
+        RecoveryError: no views; CalibrationError: a view's camera is not calibrated or its
+        image size differs; NoPersonFoundError: no view detected the demonstrator at all.
+    """
+    config = config or RecoveryConfig()
+    if not views:
+        raise RecoveryError("no exo views given; a session needs at least one exo video")
+    names = list(views)
+    calibration.check_covers(names, {n: v.image_size for n, v in views.items()})
+    cameras = [calibration[n] for n in names]
+    if not any((v.status == "ok").any() for v in views.values()):
+        raise NoPersonFoundError(
+            f"no person found in any frame of the views {names}; check that the demonstrator is visible "
+            "(or give a seed box)"
+        )
+    t0 = time.perf_counter()
+    stack = stack_views(views, config, offsets_s, ego_timestamps_s)
+    T = stack.t_out.size
+    swapped = np.zeros((len(names), T), bool)
+    if config.fix_left_right and len(names) >= 2:
+        from h2h.recovery.laterality import resolve_left_right, swap_sides
+
+        swapped = resolve_left_right(cameras, stack.uv_px, stack.confidence).swapped
+        stack = stack._replace(uv_px=swap_sides(stack.uv_px, swapped),
+                               confidence=swap_sides(stack.confidence, swapped),
+                               landmarks_m=swap_sides(stack.landmarks_m, swapped))
+    rec = _reconstruct(cameras, stack, config)
+    t_reconstruct = time.perf_counter() - t0
+    status, reason = _statuses(rec, T)
+    pos = rec["positions"]
+    err = reprojection_errors(cameras, pos, stack.uv_px, stack.confidence)  # (C, T, K)
+    C = len(cameras)
+    used = ((rec["views_used"][None] >> np.arange(C, dtype=np.uint32)[:, None, None]) & 1) > 0
+    used &= ~rec["monocular_kp"][None]
+    with np.errstate(invalid="ignore"):
+        e_used = np.where(used & np.isfinite(err), err, 0.0)
+        n_used = used.sum(0)
+        reproj = np.where(n_used > 0, e_used.sum(0) / np.maximum(n_used, 1), np.nan)
+    skel = Skeleton(
+        timestamps_s=stack.t_out, positions_m=pos, valid=rec["valid"], confidence=rec["confidence"],
+        frame_status=status, fps=stack.fps, reprojection_px=reproj.astype(np.float32),
+        views_used=rec["views_used"], camera_names=tuple(names), frame_status_reason=reason,
+        ego_frame_index=stack.ego_frame_index, source=source,
+        extra={"bone_lengths_m": np.asarray(rec["lengths"], np.float64),
+               "interpolated": rec["filled"], "monocular": rec["monocular_kp"]},
+    )
+    summary: dict[str, Any] = {
+        "frames": int(T),
+        "views": names,
+        "fps": float(stack.fps),
+        "detection_rate": {n: v.detection_rate() for n, v in views.items()},
+        "frame_status": {s: int((status == s).sum()) for s in ("ok", "monocular", "interpolated", "partial",
+                                                                "failed")},
+        "valid_fraction": {p: float(rec["valid"][:, list(ids)].mean()) for p, ids in BODY_PARTS.items()},
+        "left_right_swapped_fraction": {n: float(swapped[c].mean()) for c, n in enumerate(names)},
+        "alignment": stack.alignment_report,
+    }
+    summary["timing_ms"] = {"triangulate_filter": 1e3 * t_reconstruct}
+    if evaluate:
+        t0 = time.perf_counter()
+        tri_pos = np.where(used.any(0)[..., None], pos, np.nan)  # monocular points have no reprojection
+        summary["reprojection_px"] = reprojection_by_part(cameras, tri_pos, stack.uv_px, stack.confidence,
+                                                          rec["views_used"])
+        loo = leave_one_view_out(cameras, stack.uv_px, stack.confidence,
+                                 lambda use: _reconstruct(cameras, stack, config, use)["positions"])
+        loo_raw = leave_one_view_out(cameras, stack.uv_px, stack.confidence,
+                                     lambda use: _triangulate_stack(cameras, stack, config, use).points_m)
+        summary["loo_reprojection_px"] = loo["by_part"]
+        summary["loo_reprojection_px_per_camera"] = loo["per_camera"]
+        summary["loo_reprojection_px_raw_triangulation"] = loo_raw["by_part"]
+        summary["timing_ms"]["evaluation"] = 1e3 * (time.perf_counter() - t0)
+    return Recovery(skel, cameras, stack, rec["lengths"], summary)
+
+
+# ----------------------------------------------------------------------------- session
+def _detect_worker(args: tuple) -> tuple[str, Any, dict[str, float]]:
+    """Decode + detect one exo view in a worker process; errors come back as (kind, message)."""
+    camera, path, image_size, pconfig = args
+    timings: dict[str, float] = {}
+    try:
+        from h2h.capture.video import VideoReader
+        from h2h.perception.detect import detect_view
+
+        t0 = time.perf_counter()
+        decode_s = [0.0]
+
+        def frames():
+            with VideoReader(path) as reader:
+                it = iter(reader)
+                while True:
+                    t = time.perf_counter()
+                    try:
+                        item = next(it)
+                    except StopIteration:
+                        return
+                    finally:
+                        decode_s[0] += time.perf_counter() - t
+                    yield item
+
+        vk = detect_view(frames(), camera, image_size, pconfig, timings=timings)
+        timings["decode"] = decode_s[0]
+        timings["view_total"] = time.perf_counter() - t0
+        return camera, vk, timings
+    except H2HError as err:
+        return camera, (type(err).__name__, str(err)), timings
+
+
+def _raise_from_worker(kind: str, message: str) -> None:
+    import h2h.errors as errors
+
+    cls = getattr(errors, kind, None)
+    if isinstance(cls, type) and issubclass(cls, H2HError):
+        try:
+            raise cls(message)
+        except TypeError:
+            pass
+    raise RecoveryError(message)
+
+
+def detect_views(
+    jobs: Sequence[tuple[str, Path, tuple[int, int]]],
+    perception: PerceptionConfig | None = None,
+    workers: int = 2,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[dict[str, ViewKeypoints | None], dict[str, dict[str, float]]]:
+    """Decode + detect each ``(camera, video, image_size)``; views in ``workers`` processes.
+
+    A view where nobody is found comes back as ``None`` (the caller records ``no_person``);
+    any other error is raised in the caller as the same :class:`H2HError` subclass.
+    """
+    results: dict[str, ViewKeypoints | None] = {}
+    timings: dict[str, dict[str, float]] = {}
+    args = [(cam, str(path), tuple(size), perception) for cam, path, size in jobs]
+
+    def handle(cam: str, out: Any, tm: dict[str, float]) -> None:
+        if isinstance(out, tuple):
+            if out[0] == "NoPersonFoundError":
+                results[cam] = None
+            else:
+                _raise_from_worker(*out)
+        else:
+            results[cam] = out
+        timings[cam] = tm
+        if progress:
+            progress(cam)
+
+    if workers <= 1 or len(args) == 1:
+        for a in args:
+            handle(*_detect_worker(a))
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures.process import BrokenProcessPool
+
+        ctx = mp.get_context("spawn")  # MediaPipe / OpenCV threads do not survive fork
+        try:
+            with ProcessPoolExecutor(max_workers=min(workers, len(args)), mp_context=ctx) as pool:
+                for out in pool.map(_detect_worker, args):
+                    handle(*out)
+        except BrokenProcessPool as exc:
+            raise RecoveryError(
+                f"a detection worker process died ({exc}); if you call recover_session from a script, "
+                "guard it with `if __name__ == '__main__':`, or use workers=1 (also when memory is short)"
+            ) from None
+    return {cam: results[cam] for cam, _, _ in jobs}, timings
+
+
+def _no_person_view(camera: str, path: Path, image_size: tuple[int, int]) -> ViewKeypoints:
+    from h2h.capture.video import timestamps
+    from h2h.perception.keypoints import ViewKeypoints
+
+    ts = timestamps(path)
+    vk = ViewKeypoints.empty(camera, image_size, len(ts))
+    vk.timestamps_s = ts
+    vk.status[:] = "no_person"
+    vk.status_reason[:] = "no person found in this view"
+    return vk
+
+
+def recover_session(
+    session: Session | str | os.PathLike,
+    out_path: str | os.PathLike,
+    overlay: str | os.PathLike | None = None,
+    workers: int = 2,
+    progress: Callable[[str, int, int], None] | None = None,
+    config: RecoveryConfig | None = None,
+    perception: PerceptionConfig | None = None,
+) -> RecoveryResult:
+    """Recover the demonstrator's 3D skeleton from a session and write ``skeleton.npz``.
+
+    Args:
+        session: a :class:`h2h.capture.session.Session` or the path of its ``session.yaml``.
+        out_path: where to write ``skeleton.npz`` (atomically).
+        overlay: optional ``.mp4`` path for the overlay video (tiled exo views with the
+            reprojected 3D skeleton and the demonstrator box).
+        workers: processes for per-view detection (views are spread over them).
+        progress: optional ``progress(stage, done, total)`` callback.
+        config: recovery options; perception: per-view detection options.
+
+    Returns:
+        :class:`RecoveryResult` with the skeleton, its path, the summary and the 2D keypoints.
+
+    Raises:
+        SessionError / CalibrationError / VideoError: bad input (missing or undecodable video,
+        calibration without some exo camera, image size mismatch); NoPersonFoundError: nobody
+        in any view.
+    """
+    from h2h.capture.session import Session
+    from h2h.capture.video import probe, timestamps
+
+    t_start = time.perf_counter()
+    if not isinstance(session, Session):
+        session = Session.load(session)
+    config = config or RecoveryConfig(output_fps=session.output_fps)
+    if config.output_fps is None and session.output_fps:
+        from dataclasses import replace
+
+        config = replace(config, output_fps=session.output_fps)
+    calibration = session.load_calibration()
+    cams = list(session.exo_cameras)
+    # Check everything before the expensive part: files decode, cameras covered, sizes match.
+    infos = {c: probe(session.exo_stream(c).path, decode_check=True) for c in cams}
+    calibration.check_covers(cams, {c: (i.width, i.height) for c, i in infos.items()})
+    note = progress or (lambda *_: None)
+    views: dict[str, ViewKeypoints] = {}
+    to_detect = []
+    for c in cams:
+        if c in session.keypoints:
+            from h2h.perception.keypoints import ViewKeypoints as VK
+
+            views[c] = VK.load(session.keypoints[c])
+        else:
+            to_detect.append((c, session.exo_stream(c).path, (infos[c].width, infos[c].height)))
+    done = [0]
+
+    def step(cam: str) -> None:
+        done[0] += 1
+        note("detect", done[0], len(to_detect))
+
+    t0 = time.perf_counter()
+    detected, timings = detect_views(to_detect, perception, workers, step) if to_detect else ({}, {})
+    t_detect = time.perf_counter() - t0
+    for c, path, size in to_detect:
+        views[c] = detected[c] if detected[c] is not None else _no_person_view(c, path, size)
+    views = {c: views[c] for c in cams}
+    ego_ts = timestamps(session.ego.path) if session.ego is not None else None
+    offsets = {s.name: s.offset_s for s in session.exo}
+    if session.ego is not None:
+        offsets["ego"] = session.ego.offset_s
+    note("triangulate", 0, 1)
+    t1 = time.perf_counter()
+    rec = recover_from_views(views, calibration, config, offsets, ego_ts)
+    t_recover = time.perf_counter() - t1
+    note("triangulate", 1, 1)
+    path = rec.skeleton.save(out_path)
+    overlay_path = None
+    if overlay is not None:
+        from h2h.recovery.overlay import write_overlay
+
+        overlay_path = write_overlay(overlay, session, rec, views)
+    total = time.perf_counter() - t_start
+    n_view_frames = int(sum(views[c].num_frames for c, _, _ in to_detect))
+    t_e2e = t_detect + 1e-3 * rec.summary["timing_ms"]["triangulate_filter"]
+    summary = dict(rec.summary)
+    summary["skeleton_path"] = str(path)
+    summary["no_person_views"] = [c for c, _, _ in to_detect if detected.get(c) is None]
+    summary["timing"] = {
+        "detect_s": t_detect,
+        "recover_s": t_recover,
+        "total_s": total,
+        "exo_view_frames": n_view_frames,
+        "exo_view_frames_per_s": n_view_frames / t_e2e if t_e2e > 0 and n_view_frames else None,
+        "per_view_s": timings,
+        "workers": workers,
+    }
+    if overlay_path is not None:
+        summary["overlay_path"] = str(overlay_path)
+    return RecoveryResult(rec.skeleton, path, summary, views, overlay_path)

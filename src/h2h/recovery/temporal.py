@@ -1,0 +1,109 @@
+"""Temporal post-processing of keypoint tracks: short-gap filling and zero-phase low-pass.
+
+Gap filling: a run of at most ``max_gap`` invalid frames with valid frames on both sides is
+filled by linear interpolation per coordinate (the filled samples are reported so the
+caller can mark them ``interpolated``). Longer gaps, and gaps at the clip ends, stay invalid.
+
+Low-pass: a Butterworth filter of order ``order`` applied forwards and backwards
+(``scipy.signal.filtfilt``; zero phase, effective order ``2 * order``, magnitude response
+squared so the -3 dB point of the combined filter lies slightly below the nominal cutoff).
+Cutoffs are physical frequencies, so the digital design scales with the frame rate:
+``Wn = cutoff_hz / (fps / 2)``. Defaults (:data:`DEFAULT_CUTOFF_HZ`): 6 Hz for body keypoints
+(human arm motion has little power above ~5 Hz) and 8 Hz for hand keypoints (faster finger
+motion). When ``cutoff_hz >= 0.9 * fps / 2`` the track is returned unfiltered (nothing to
+remove). Each contiguous valid segment is filtered on its own (never across a gap); segments
+too short for filtfilt's padding use a shorter pad (>= 4 samples) or are left unfiltered.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+#: Low-pass cutoffs [Hz] per keypoint group.
+DEFAULT_CUTOFF_HZ: dict[str, float] = {"body": 6.0, "hand": 8.0}
+
+#: Longest gap [frames] that is filled by interpolation.
+DEFAULT_MAX_GAP = 5
+
+
+class GapFill(NamedTuple):
+    """Result of :func:`fill_gaps`."""
+
+    positions: np.ndarray  # (T, K, D) with short gaps filled
+    valid: np.ndarray  # (T, K) bool after filling
+    filled: np.ndarray  # (T, K) bool: the sample was filled by interpolation
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Start/stop (exclusive) of the True runs of a 1-D bool array."""
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True))
+
+
+def fill_gaps(positions: np.ndarray, valid: np.ndarray, max_gap: int = DEFAULT_MAX_GAP) -> GapFill:
+    """Linearly interpolate interior gaps of at most ``max_gap`` frames.
+
+    Args:
+        positions: (T, K, D) tracks (any value where invalid).
+        valid: (T, K) bool.
+        max_gap: longest gap [frames] to fill.
+
+    Returns:
+        :class:`GapFill`; positions stay NaN where still invalid.
+    """
+    pos = np.array(positions, dtype=np.float64, copy=True)
+    valid = np.asarray(valid, bool).copy()
+    T, K = valid.shape
+    filled = np.zeros((T, K), bool)
+    for k in range(K):  # loop over keypoints; the gaps of one track are few
+        for a, b in _runs(~valid[:, k]):
+            if a == 0 or b == T or (b - a) > max_gap:
+                continue
+            w = (np.arange(a, b) - (a - 1)) / (b - (a - 1))  # (gap,)
+            pos[a:b, k] = (1 - w)[:, None] * pos[a - 1, k] + w[:, None] * pos[b, k]
+            filled[a:b, k] = True
+    valid |= filled
+    pos[~valid] = np.nan
+    return GapFill(pos, valid, filled)
+
+
+def lowpass(positions: np.ndarray, valid: np.ndarray, fps: float, cutoff_hz: float | np.ndarray,
+            order: int = 2) -> np.ndarray:
+    """Zero-phase Butterworth low-pass of each keypoint track, per contiguous valid segment.
+
+    Args:
+        positions: (T, K, D) tracks.
+        valid: (T, K) bool.
+        fps: frame rate [Hz].
+        cutoff_hz: scalar or (K,) cutoff per keypoint [Hz].
+        order: Butterworth order (applied twice by filtfilt).
+
+    Returns:
+        (T, K, D) filtered tracks (NaN where invalid).
+    """
+    from scipy.signal import butter, filtfilt
+
+    pos = np.array(positions, dtype=np.float64, copy=True)
+    valid = np.asarray(valid, bool)
+    T, K = valid.shape
+    cut = np.broadcast_to(np.asarray(cutoff_hz, float), (K,))
+    nyq = 0.5 * float(fps)
+    designs: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+    for k in range(K):
+        c = float(cut[k])
+        if c >= 0.9 * nyq:
+            continue
+        if c not in designs:
+            designs[c] = butter(order, c / nyq)
+        b, a = designs[c]
+        default_pad = 3 * max(len(a), len(b))
+        for s, e in _runs(valid[:, k]):
+            n = e - s
+            pad = min(default_pad, n - 1)
+            if pad < 4:
+                continue
+            pos[s:e, k] = filtfilt(b, a, pos[s:e, k], axis=0, padlen=pad)
+    pos[~valid] = np.nan
+    return pos

@@ -1,0 +1,262 @@
+"""The quality report: one self-contained HTML file with PNG plots per episode.
+
+For every episode it shows
+
+1. detection rates per view and reprojection errors per body part (motion recovery),
+2. per-stage IK residuals over time (fingertips, wrists, palms, elbows, head, torso),
+3. limit activity and the velocity / acceleration used, as a fraction of the embodiment's bounds,
+4. the frames whose status is degraded or failed, with their reasons.
+
+Plots are rendered with matplotlib (Agg) and embedded as base64 PNG, so the page has no external
+references and can be mailed or archived as one file.
+
+An *episode folder* holds ``labels.npz`` and optionally ``skeleton.npz`` and ``recovery.json``
+(the summary ``h2h recover --json`` prints). :func:`find_episodes` finds them under a folder.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from h2h.atomic import atomic_path
+from h2h.errors import H2HError
+from h2h.retarget.labels import Labels
+
+_BODY_PARTS = ("shoulder", "elbow", "wrist", "hip", "hand")
+
+
+@dataclass
+class EpisodeInputs:
+    """What the report reads for one episode."""
+
+    name: str
+    labels: Labels
+    skeleton: object | None = None  # h2h.recovery.skeleton.Skeleton
+    recovery: dict = field(default_factory=dict)
+
+
+def find_episodes(root: str | os.PathLike) -> list[EpisodeInputs]:
+    """Every folder under ``root`` (itself included) that holds a ``labels.npz``, sorted by path."""
+    from h2h.recovery.skeleton import Skeleton
+
+    root = Path(root)
+    if not root.exists():
+        raise H2HError(f"report input {root} does not exist; pass the output folder of `h2h convert`")
+    found = sorted(p for p in root.rglob("labels.npz") if not any(s.startswith(".") for s in p.parts))
+    if not found:
+        raise H2HError(f"no labels.npz under {root}; run `h2h convert` (or `h2h retarget`) first")
+    episodes = []
+    for path in found:
+        folder = path.parent
+        skel_path = folder / "skeleton.npz"
+        rec_path = folder / "recovery.json"
+        episodes.append(
+            EpisodeInputs(
+                name=str(folder.relative_to(root)) if folder != root else folder.name,
+                labels=Labels.load(path),
+                skeleton=Skeleton.load(skel_path) if skel_path.exists() else None,
+                recovery=json.loads(rec_path.read_text()) if rec_path.exists() else {},
+            )
+        )
+    return episodes
+
+
+def _png(fig) -> str:
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
+    plt.close(fig)
+    return base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def _figure(nrows: int = 1, ncols: int = 1, size=(10.0, 3.2)):
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(nrows, ncols, figsize=size, squeeze=False)
+    return fig, axes
+
+
+def plot_recovery(ep: EpisodeInputs) -> str | None:
+    """Detection rate per view and median reprojection error per body part (PNG, base64)."""
+    det = ep.recovery.get("detection_rate") or {}
+    reproj = ep.recovery.get("reprojection_px") or {}
+    loo = ep.recovery.get("loo_reprojection_px") or {}
+    skel = ep.skeleton
+    if not det and not reproj and skel is None:
+        return None
+    fig, axes = _figure(1, 2, size=(11.0, 3.4))
+    ax = axes[0, 0]
+    if det:
+        views = list(det)
+        kinds = sorted({k for v in det.values() for k in v})
+        width = 0.8 / max(len(kinds), 1)
+        for i, kind in enumerate(kinds):
+            vals = [float(det[v].get(kind) or 0.0) for v in views]
+            ax.bar(np.arange(len(views)) + i * width, vals, width, label=kind)
+        ax.set_xticks(np.arange(len(views)) + 0.4 - width / 2, views)
+        ax.set_ylim(0, 1.05)
+        ax.legend(fontsize=8)
+    elif skel is not None:
+        ax.plot(skel.timestamps_s, skel.valid.mean(axis=1))
+        ax.set_xlabel("time [s]")
+    ax.set_title("detection rate" if det else "fraction of keypoints valid")
+    ax = axes[0, 1]
+    if reproj or loo:
+        parts = list(dict.fromkeys(list(reproj) + list(loo)))
+        x = np.arange(len(parts))
+        ax.bar(x - 0.2, [float(reproj.get(p) or np.nan) for p in parts], 0.4, label="all views")
+        ax.bar(x + 0.2, [float(loo.get(p) or np.nan) for p in parts], 0.4, label="leave-one-view-out")
+        ax.set_xticks(x, parts, rotation=30, fontsize=8)
+        ax.set_ylabel("median reprojection [px]")
+        ax.legend(fontsize=8)
+    elif skel is not None and np.isfinite(skel.reprojection_px).any():
+        per_frame = np.nanmedian(np.where(skel.valid, skel.reprojection_px, np.nan), axis=1)
+        ax.plot(skel.timestamps_s, per_frame)
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("median reprojection [px]")
+    ax.set_title("reprojection error")
+    return _png(fig)
+
+
+_RESIDUALS = (
+    ("fingertip_error_mm", "fingertips [mm]"),
+    ("wrist_error_mm", "wrists [mm]"),
+    ("palm_orientation_error_deg", "palm orientation [deg]"),
+    ("elbow_error_mm", "elbows [mm]"),
+    ("head_orientation_error_deg", "head [deg]"),
+    ("torso_orientation_error_deg", "torso [deg]"),
+)
+
+
+def plot_residuals(ep: EpisodeInputs) -> str | None:
+    """Per-stage IK residuals over time; one panel per diagnostic present in the labels."""
+    present = [(k, t) for k, t in _RESIDUALS if k in ep.labels.diagnostics]
+    if not present:
+        return None
+    t = ep.labels.timestamps_s
+    ncols = 3
+    nrows = int(np.ceil(len(present) / ncols))
+    fig, axes = _figure(nrows, ncols, size=(12.0, 2.6 * nrows))
+    for ax in axes.ravel()[len(present):]:
+        ax.axis("off")
+    for ax, (key, title) in zip(axes.ravel(), present, strict=False):
+        d = np.asarray(ep.labels.diagnostics[key], dtype=float)
+        d = d.reshape(len(t), -1) if d.ndim > 1 else d[:, None]  # (T, n)
+        if d.shape[1] == 10:  # (T, 2, 5) fingertips -> mean per hand
+            d = np.nanmean(d.reshape(len(t), 2, 5), axis=2)
+        labels = ["left", "right"] if d.shape[1] == 2 else [None] * d.shape[1]
+        for j in range(d.shape[1]):
+            ax.plot(t, d[:, j], lw=1, label=labels[j])
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("time [s]", fontsize=8)
+        if d.shape[1] == 2:
+            ax.legend(fontsize=7)
+    return _png(fig)
+
+
+def plot_limits(ep: EpisodeInputs, embodiment=None) -> str | None:
+    """Limit activity per group, and the fraction of velocity / acceleration bounds used."""
+    lab = ep.labels
+    if lab.num_frames < 3:
+        return None
+    groups: dict[str, np.ndarray] = {"all": np.arange(len(lab.joint_names))}
+    vmax = amax = None
+    if embodiment is not None and tuple(embodiment.action_order) == lab.joint_names:
+        groups = {g: embodiment.group_indices(g) for g in embodiment.groups}
+        vmax, amax = embodiment.velocity_limit, embodiment.acceleration_limit
+    dt = np.gradient(lab.timestamps_s)
+    qd = np.gradient(lab.q, axis=0) / dt[:, None]  # (T, J) rad/s
+    qdd = np.gradient(qd, axis=0) / dt[:, None]  # (T, J) rad/s^2
+    fig, axes = _figure(1, 3, size=(13.0, 3.2))
+    active = lab.diagnostics.get("limit_active")
+    ax = axes[0, 0]
+    if active is not None:
+        active = np.asarray(active, bool)
+        for g, idx in groups.items():
+            ax.plot(lab.timestamps_s, active[:, idx].mean(axis=1), lw=1, label=g)
+        ax.set_ylabel("fraction of joints at a limit")
+        ax.legend(fontsize=7)
+    ax.set_title("position-limit activity", fontsize=9)
+    for ax, val, bound, name in ((axes[0, 1], qd, vmax, "velocity"), (axes[0, 2], qdd, amax, "acceleration")):
+        for g, idx in groups.items():
+            ratio = np.abs(val[:, idx]) / bound[idx] if bound is not None else np.abs(val[:, idx])
+            ax.plot(lab.timestamps_s, ratio.max(axis=1), lw=1, label=g)
+        ax.set_title(f"max |{name}| " + ("/ bound" if bound is not None else "[rad/s]" if name == "velocity"
+                                          else "[rad/s^2]"), fontsize=9)
+        if bound is not None:
+            ax.axhline(1.0, color="k", ls="--", lw=0.8)
+        ax.legend(fontsize=7)
+        ax.set_xlabel("time [s]", fontsize=8)
+    return _png(fig)
+
+
+def _status_table(ep: EpisodeInputs, max_rows: int = 200) -> str:
+    lab = ep.labels
+    bad = np.flatnonzero(lab.status != "ok")
+    counts = {s: int((lab.status == s).sum()) for s in ("ok", "degraded", "failed")}
+    head = ", ".join(f"{k}: {v}" for k, v in counts.items())
+    if bad.size == 0:
+        return f"<p>Status counts: {head}. No degraded or failed frames.</p>"
+    rows = "".join(
+        f"<tr><td>{i}</td><td>{lab.timestamps_s[i]:.3f}</td><td class='{lab.status[i]}'>{lab.status[i]}</td>"
+        f"<td>{html.escape(str(lab.status_reason[i]))}</td></tr>"
+        for i in bad[:max_rows]
+    )
+    more = f"<p>... and {bad.size - max_rows} more.</p>" if bad.size > max_rows else ""
+    return (f"<p>Status counts: {head}.</p><table><tr><th>frame</th><th>t [s]</th><th>status</th>"
+            f"<th>reason</th></tr>{rows}</table>{more}")
+
+
+_CSS = """
+body{font-family:system-ui,sans-serif;margin:2em;max-width:1300px;color:#222}
+h1{font-size:1.6em} h2{border-bottom:1px solid #ccc;padding-bottom:.2em}
+img{max-width:100%;display:block;margin:.5em 0 1.5em}
+table{border-collapse:collapse;font-size:.85em} td,th{border:1px solid #ccc;padding:2px 6px}
+.degraded{background:#fff3cd} .failed{background:#f8d7da} .synthetic{color:#a15c00;font-weight:bold}
+"""
+
+
+def build_report(episodes: list[EpisodeInputs], out_path: str | os.PathLike, title: str = "h2h quality report",
+                 embodiment=None, extra_summary: dict | None = None) -> Path:
+    """Write the self-contained HTML report atomically and return its path."""
+    if not episodes:
+        raise H2HError("no episodes to report on")
+    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+             f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>"]
+    if extra_summary:
+        parts.append("<table>" + "".join(
+            f"<tr><th>{html.escape(str(k))}</th><td>{html.escape(str(v))}</td></tr>" for k, v in extra_summary.items()
+        ) + "</table>")
+    for ep in episodes:
+        lab = ep.labels
+        synthetic = (ep.skeleton is not None and "synthetic" in str(getattr(ep.skeleton, "source", ""))) or \
+            "synthetic" in ep.name
+        tag = " <span class='synthetic'>[synthetic]</span>" if synthetic else ""
+        parts.append(f"<h2>Episode {html.escape(ep.name)}{tag}</h2>")
+        parts.append(f"<p>{lab.num_frames} frames at {lab.fps:.2f} Hz, robot <code>{html.escape(lab.robot)}</code>, "
+                     f"{len(lab.joint_names)} joints.</p>")
+        for heading, img in (
+            ("Motion recovery: detection and reprojection", plot_recovery(ep)),
+            ("Per-stage IK residuals", plot_residuals(ep)),
+            ("Limits, velocity and acceleration", plot_limits(ep, embodiment)),
+        ):
+            if img is not None:
+                parts.append(f"<h3>{heading}</h3><img alt='{html.escape(heading)}' src='data:image/png;base64,{img}'>")
+        parts.append("<h3>Degraded and failed frames</h3>" + _status_table(ep))
+    parts.append("</body></html>")
+    out_path = Path(out_path)
+    with atomic_path(out_path) as tmp:
+        tmp.write_text("".join(parts), encoding="utf-8")
+    return out_path

@@ -1,0 +1,80 @@
+"""Per-subject calibration: similarity transforms human -> robot, per hand and per arm.
+
+A similarity ``T_{h->r}(x) = a_r + s R (x - a_h)`` maps a human point ``x`` (relative to a human
+anchor ``a_h``) onto the robot (relative to the robot anchor ``a_r``):
+
+- **hand** (per side): anchor = wrist, ``R = R_off R_palm^T`` (human palm frame -> robot palm
+  link, per frame), ``s_hand = L_robot / L_human`` with ``L`` = wrist->middle MCP + the three
+  middle-finger bones (invariant to flexion).
+- **arm** (per side): anchor = shoulder, ``R = R_T*^T`` (human world -> the robot torso link the
+  human torso implies, per frame), ``s_arm`` = ratio of (shoulder->elbow + elbow->wrist) lengths.
+
+The rotations come from the per-frame convention frames; the scales are estimated once per clip
+with robust statistics (median over frames where the bones are visible) or taken as given. They
+are stored in ``labels.npz`` as ``calib_hand_scale`` and ``calib_arm_scale`` (left, right).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from h2h.errors import RetargetError
+from h2h.recovery.skeleton import KEYPOINT_NAMES, hand_slice
+from h2h.retarget.model import SIDES, RobotModel
+from h2h.retarget.stages.hand import human_hand_length
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """``hand_scale (2,)`` and ``arm_scale (2,)`` robot/human length ratios (left, right);
+    ``source`` is ``"estimated"`` or ``"given"``."""
+
+    hand_scale: np.ndarray
+    arm_scale: np.ndarray
+    source: str = "estimated"
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        return {
+            "hand_scale": np.asarray(self.hand_scale, float),
+            "arm_scale": np.asarray(self.arm_scale, float),
+            "source": np.array(self.source),
+            "sides": np.array(SIDES),
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> Calibration:
+        return cls(np.asarray(arrays["hand_scale"], float), np.asarray(arrays["arm_scale"], float), "given")
+
+
+def _median_length(pos: np.ndarray, valid: np.ndarray, a: int, b: int) -> float:
+    ok = valid[:, a] & valid[:, b]
+    if not ok.any():
+        return float("nan")
+    return float(np.median(np.linalg.norm(pos[ok, a] - pos[ok, b], axis=-1)))
+
+
+def estimate_calibration(positions_m: np.ndarray, valid: np.ndarray, model: RobotModel) -> Calibration:
+    """Estimate the per-side scales from a clip (``positions_m (T, K, 3)``, ``valid (T, K)``).
+
+    A side whose bones are never visible gets the other side's scale; if neither is, 1.0 (and
+    the frames will be marked degraded by the missing targets anyway).
+    """
+    idx = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
+    hand, arm = np.full(2, np.nan), np.full(2, np.nan)
+    for k, s in enumerate(SIDES):
+        sl = hand_slice(s)
+        L = human_hand_length(np.where(valid[:, sl, None], positions_m[:, sl], np.nan), valid[:, sl])
+        hand[k] = model.hands[k].length_m / L if np.isfinite(L) and L > 0 else np.nan
+        up = _median_length(positions_m, valid, idx[f"{s}_shoulder"], idx[f"{s}_elbow"])
+        fo = _median_length(positions_m, valid, idx[f"{s}_elbow"], idx[f"{s}_wrist"])
+        arm[k] = model.arm_length_m[k] / (up + fo) if np.isfinite(up + fo) and up + fo > 0 else np.nan
+    for v in (hand, arm):
+        v[np.isnan(v)] = np.nanmean(v) if np.isfinite(v).any() else 1.0
+    if np.any(hand < 0.2) or np.any(hand > 5) or np.any(arm < 0.2) or np.any(arm > 5):
+        raise RetargetError(
+            f"implausible human->robot scales (hand {hand.round(3)}, arm {arm.round(3)}); "
+            "the skeleton is probably not in metres or not a human"
+        )
+    return Calibration(hand, arm, "estimated")

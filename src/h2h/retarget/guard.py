@@ -1,0 +1,114 @@
+"""Stage 5a: the guard. Hard position limits, velocity and acceleration bounds.
+
+Per joint, with step ``dt``, per-step velocity bound ``V = v_max dt`` and per-step acceleration
+bound ``A = a_max dt^2``, the guard maps a desired ``q_t`` to
+
+    u_t = clip(q_t - q_{t-1},  u_{t-1} - A,  u_{t-1} + A)         (acceleration)
+    u_t = clip(u_t, -V, V)                                          (velocity)
+    u_t = clip(u_t, -B(q_{t-1} - lower), B(upper - q_{t-1}))        (braking envelope)
+    q_t = clip(q_{t-1} + u_t, lower, upper)                         (hard limits, a guarantee)
+
+where ``B(D)`` is the largest step after which the joint can still stop within distance ``D``
+decelerating by ``A`` per step: the steps ``u, u - A, ..., u - kA`` (``k = floor(u / A)``) cover
+``S(u) = (k + 1) u - A k (k + 1) / 2``, and solving ``S(u) = D`` gives
+``B(D) = (D + A k (k + 1) / 2) / (k + 1)`` with ``k = floor((sqrt(1 + 8 D / A) - 1) / 2)``.
+Since ``S(u - A) = S(u) - u``, braking stays feasible at every later step. The envelope makes
+the final position clip a no-op in exact arithmetic,
+so the acceleration bound is not broken by hitting a limit. When the velocity/envelope bound
+and the acceleration bound conflict (braking from a fast approach), the velocity/envelope
+bound wins and the step is flagged in ``acceleration_clamped``. The guard is causal: the same
+code runs per frame in streaming and over a clip offline (it is the last step in both).
+The first step of a sequence is only velocity-bounded (a clip may start in motion); the
+acceleration bound holds from the second step on.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+
+class GuardState:
+    """Per-sequence guard state: previous position and per-step velocity. ``reset()`` clears it."""
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        self.q_prev: np.ndarray | None = None
+        self.u_prev: np.ndarray | None = None
+
+
+class GuardResult(NamedTuple):
+    """``q (J,)`` guarded; masks ``limit_active``, ``velocity_clamped``, ``acceleration_clamped`` (J,)."""
+
+    q: np.ndarray
+    limit_active: np.ndarray
+    velocity_clamped: np.ndarray
+    acceleration_clamped: np.ndarray
+
+
+def braking_bound(distance: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """Largest per-step motion towards a limit ``distance`` away that can still stop in time."""
+    D = np.maximum(distance, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k = np.floor((np.sqrt(1.0 + 8.0 * D / A) - 1.0) / 2.0)  # A k(k+1)/2 <= D < A (k+1)(k+2)/2
+        b = (D + A * k * (k + 1) / 2.0) / (k + 1.0)
+    return np.where(np.isfinite(A), b * (1.0 - 1e-12), np.inf)
+
+
+def guard_step(
+    q: np.ndarray,
+    state: GuardState,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    v_max: np.ndarray,
+    a_max: np.ndarray,
+    dt: float,
+) -> GuardResult:
+    """Guard one frame ``q (J,)`` (or a batch row) given the state; updates ``state``."""
+    q = np.clip(q, lower, upper)
+    J = q.shape[-1]
+    none = np.zeros(J, bool)
+    if state.q_prev is None:
+        state.q_prev, state.u_prev = q.copy(), None
+        lim = (q <= lower + 1e-6) | (q >= upper - 1e-6)
+        return GuardResult(q, lim, none, none)
+    V, A = v_max * dt, a_max * dt * dt
+    u_des = q - state.q_prev
+    if state.u_prev is None:  # second frame: the clip may start in motion, only V bounds it
+        state.u_prev = np.clip(u_des, -V, V)
+    u = np.clip(u_des, state.u_prev - A, state.u_prev + A)
+    acc = u != u_des
+    u_v = np.clip(u, -V, V)
+    vel = u_v != u
+    lo = -braking_bound(state.q_prev - lower, A)
+    hi = braking_bound(upper - state.q_prev, A)
+    u_b = np.clip(u_v, lo, hi)
+    vel |= u_b != u_v
+    # a bound that binds against the acceleration bound counts as an acceleration clamp too
+    acc |= np.abs(u_b - state.u_prev) > A * (1 + 1e-9)
+    q_new = np.clip(state.q_prev + u_b, lower, upper)
+    state.u_prev = q_new - state.q_prev
+    state.q_prev = q_new
+    lim = (q_new <= lower + 1e-6) | (q_new >= upper - 1e-6)
+    return GuardResult(q_new, lim, vel, acc)
+
+
+def guard_clip(
+    q: np.ndarray, lower: np.ndarray, upper: np.ndarray, v_max: np.ndarray, a_max: np.ndarray, dt: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Guard a whole trajectory ``q (T, J)``; returns ``q`` and the three ``(T, J)`` masks."""
+    state = GuardState()
+    out = np.empty_like(q)
+    masks = np.zeros((3,) + q.shape, bool)
+    for t in range(q.shape[0]):
+        r = guard_step(q[t], state, lower, upper, v_max, a_max, dt)
+        out[t], masks[0, t], masks[1, t], masks[2, t] = (
+            r.q,
+            r.limit_active,
+            r.velocity_clamped,
+            r.acceleration_clamped,
+        )
+    return out, masks[0], masks[1], masks[2]

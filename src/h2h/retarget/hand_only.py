@@ -1,0 +1,177 @@
+"""Retarget a bare hand keypoint sequence (21 x 3 per frame, MediaPipe order, metres) onto one
+robot hand (stage 1 alone, then smoothing and the guard on the 20 hand joints).
+
+The keypoints may be in any frame (e.g. dex-retargeting's wrist frame: wrist at the origin,
+middle MCP on +z, thumb side +y): the palm frame built from the wrist and MCPs removes the
+global pose, and the similarity ``T_{h->r}`` scales by the hand-length ratio.
+
+Output ``hand.npz`` (schema ``h2h.hand_labels/1``): ``joint_names (20,)``, ``q (T, 20)`` [rad],
+``timestamps_s``, ``fps``, ``side``, ``status``/``status_reason`` (T,), ``fingertip_error_mm``
+``(T, 5)`` (FK of the final q vs the calibrated targets), ``hand_scale``, ``limit_active``,
+``velocity_clamped``, ``acceleration_clamped`` (T, 20).
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from h2h.atomic import save_npz_atomic
+from h2h.errors import RetargetError
+from h2h.retarget.chain import ChainStack
+from h2h.retarget.guard import guard_clip
+from h2h.retarget.smooth import smooth_offline
+from h2h.retarget.stages.hand import HandModel, HandWeights, hand_targets, human_hand_length, solve_hand
+
+SCHEMA_VERSION = "h2h.hand_labels/1"
+
+
+@dataclass
+class HandLabels:
+    """Result of :func:`retarget_hand_keypoints` (see the module docstring for the fields)."""
+
+    side: str
+    joint_names: tuple[str, ...]
+    timestamps_s: np.ndarray
+    fps: float
+    q: np.ndarray
+    status: np.ndarray
+    status_reason: np.ndarray
+    fingertip_error_mm: np.ndarray
+    hand_scale: float
+    limit_active: np.ndarray
+    velocity_clamped: np.ndarray
+    acceleration_clamped: np.ndarray
+
+    def save(self, path: str | os.PathLike) -> Path:
+        return save_npz_atomic(
+            path,
+            schema_version=np.array(SCHEMA_VERSION),
+            side=np.array(self.side),
+            joint_names=np.array(self.joint_names, dtype=str),
+            timestamps_s=self.timestamps_s,
+            fps=np.array(self.fps),
+            q=self.q,
+            status=self.status.astype(str),
+            status_reason=self.status_reason.astype(str),
+            fingertip_error_mm=self.fingertip_error_mm.astype(np.float32),
+            hand_scale=np.array(self.hand_scale),
+            limit_active=self.limit_active,
+            velocity_clamped=self.velocity_clamped,
+            acceleration_clamped=self.acceleration_clamped,
+        )
+
+
+def load_hand_keypoints(path: str | os.PathLike) -> np.ndarray:
+    """Read ``(T, 21, 3)`` hand keypoints [m] from ``.pkl`` (list of (21, 3) arrays, as in
+    dex-retargeting's examples), ``.npy`` or ``.npz`` (key ``keypoints``).
+
+    Raises:
+        RetargetError: missing file, wrong shape, empty sequence or non-metric units.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise RetargetError(f"hand keypoint file {path} does not exist")
+    try:
+        if path.suffix == ".pkl":
+            with open(path, "rb") as fh:
+                data = pickle.load(fh)  # noqa: S301 - a user-supplied data file, as dex-retargeting's
+        elif path.suffix == ".npz":
+            with np.load(path) as z:
+                data = z["keypoints"]
+        else:
+            data = np.load(path)
+        kp = np.asarray(np.stack([np.asarray(a, float) for a in data]) if len(data) else np.zeros((0, 21, 3)))
+    except (OSError, ValueError, KeyError, pickle.UnpicklingError, EOFError) as exc:
+        raise RetargetError(f"cannot read hand keypoints from {path}: {exc}") from exc
+    check_hand_keypoints(kp, str(path))
+    return kp
+
+
+def check_hand_keypoints(kp: np.ndarray, what: str = "hand keypoints") -> None:
+    """Raise :class:`RetargetError` for a wrong shape, an empty clip or non-metric units."""
+    if kp.ndim != 3 or kp.shape[1:] != (21, 3):
+        raise RetargetError(f"{what}: expected (T, 21, 3) MediaPipe hand keypoints, got shape {kp.shape}")
+    if kp.shape[0] == 0:
+        raise RetargetError(f"{what}: the sequence is empty (no frames)")
+    L = human_hand_length(kp)
+    if not np.isfinite(L):
+        raise RetargetError(f"{what}: no frame has a complete wrist->middle finger chain")
+    if L > 3.0:
+        unit = "millimetres" if L > 30 else "centimetres"
+        raise RetargetError(f"{what}: hand length {L:.3g} looks like {unit}, not metres; convert to metres")
+    if L < 0.03:
+        raise RetargetError(f"{what}: hand length {L:.3g} m is implausibly small; check the units")
+
+
+def retarget_hand_keypoints(
+    kp: np.ndarray,
+    model: HandModel,
+    fps: float = 30.0,
+    scale: float | None = None,
+    weights: HandWeights | None = None,
+    lower: np.ndarray | None = None,
+    upper: np.ndarray | None = None,
+    velocity_limit: np.ndarray | None = None,
+    acceleration_limit: np.ndarray | None = None,
+    smooth_cutoff_hz: float = 0.0,
+    frame: str = "palm",
+) -> HandLabels:
+    """Retarget ``kp (T, 21, 3)`` [m] onto ``model``.
+
+    Args:
+        kp: human hand keypoints (NaN rows = missing hand).
+        model: the robot hand.
+        fps: frame rate [Hz] for the guard and smoothing.
+        scale: robot/human hand-length ratio; estimated (median) when ``None``.
+        lower, upper, velocity_limit, acceleration_limit: ``(20,)`` limits in the model's joint
+            order; default the URDF position limits and no velocity/acceleration bound.
+        smooth_cutoff_hz: zero-phase low-pass cutoff; 0 disables (the default: dex-retargeting
+            comparisons are per frame).
+        frame: ``"palm"`` (align palm frames) or ``"given"`` (keypoints already in the robot hand's
+            axes); see :func:`h2h.retarget.stages.hand.hand_targets`.
+    """
+    check_hand_keypoints(kp)
+    T = kp.shape[0]
+    L = human_hand_length(kp)
+    scale = float(model.length_m / L) if scale is None else float(scale)
+    tg = hand_targets(kp, model, scale, frame)
+    sol = solve_hand(model, tg, weights=weights)
+    q = sol.q.reshape(T, 20)
+    ok = tg.valid.all(axis=1)
+    if ok.any() and not ok.all():
+        idx = np.maximum.accumulate(np.where(ok, np.arange(T), -1))
+        idx[idx < 0] = np.flatnonzero(ok)[0]
+        q = q[idx]
+    lo = model.lower if lower is None else lower
+    hi = model.upper if upper is None else upper
+    v = np.full(20, np.inf) if velocity_limit is None else velocity_limit
+    a = np.full(20, np.inf) if acceleration_limit is None else acceleration_limit
+    q = smooth_offline(q, fps, smooth_cutoff_hz)
+    q, lim, vel, acc = guard_clip(q, lo, hi, v, a, 1.0 / fps)
+    stack = ChainStack(list(model.chains), repeat=T)
+    tips = stack.fk(q.reshape(T * 5, 4)).pos[:, 3].reshape(T, 5, 3)
+    err = np.where(tg.valid, np.linalg.norm(tips - tg.tip, axis=-1) * 1e3, np.nan)
+    status = np.where(ok, "ok", "failed").astype(object)
+    reason = np.where(ok, "", "hand keypoints missing (holding previous)").astype(object)
+    bad = ok & (np.nan_to_num(err, nan=0.0).max(axis=1) > 15.0)
+    status[bad] = "degraded"
+    reason[bad] = "fingertip target unreachable (error > 15 mm)"
+    return HandLabels(
+        model.side,
+        model.joint_names,
+        np.arange(T) / fps,
+        float(fps),
+        q,
+        status.astype(str),
+        reason.astype(str),
+        err,
+        scale,
+        lim,
+        vel,
+        acc,
+    )

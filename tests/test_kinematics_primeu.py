@@ -1,0 +1,127 @@
+"""FK on the checked-in PrimeU-compatible model: vs Pinocchio (URDF), MuJoCo (MJCF sites), torch parity.
+
+Skips when ``src/h2h/robots/primeu/`` has not been generated yet.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import REPO_ROOT
+from h2h.kinematics import KinematicModel, NumpyFK, TorchFK, lie
+from kinematics_helpers import pinocchio_frame_poses, random_configs
+
+PRIMEU = REPO_ROOT / "src" / "h2h" / "robots" / "primeu"
+URDF, MJCF = PRIMEU / "primeu.urdf", PRIMEU / "primeu.xml"
+N_CONFIGS = 120
+
+
+@pytest.fixture(scope="module")
+def mjm():
+    if not MJCF.exists():
+        pytest.skip(f"{MJCF} not generated yet")
+    import mujoco
+
+    return mujoco.MjModel.from_xml_path(str(MJCF))
+
+
+@pytest.fixture(scope="module")
+def model():
+    if not URDF.exists():
+        pytest.skip(f"{URDF} not generated yet")
+    return KinematicModel.from_urdf(URDF)
+
+
+@pytest.fixture(scope="module")
+def site_names(mjm):
+    import mujoco
+
+    return tuple(mujoco.mj_id2name(mjm, mujoco.mjtObj.mjOBJ_SITE, i) for i in range(mjm.nsite))
+
+
+def _mujoco_sites(mjm, joint_names, sites, Q):
+    import mujoco
+
+    data = mujoco.MjData(mjm)
+    adr = [mjm.joint(n).qposadr[0] for n in joint_names]
+    sid = [mjm.site(n).id for n in sites]
+    pos = np.empty((len(Q), len(sites), 3))
+    rot = np.empty((len(Q), len(sites), 3, 3))
+    for i, q in enumerate(Q):
+        data.qpos[:] = mjm.qpos0
+        data.qpos[adr] = q
+        mujoco.mj_kinematics(mjm, data)
+        pos[i] = data.site_xpos[sid]
+        rot[i] = data.site_xmat[sid].reshape(-1, 3, 3)
+    return pos, rot
+
+
+def test_primeu_has_60_dof(model):
+    assert model.dof == 60
+    assert np.all(np.isfinite(model.lower)) and np.all(np.isfinite(model.upper))
+
+
+def test_primeu_fk_matches_pinocchio(model):
+    frames = model.link_names  # the site frames are fixed leaf links in the URDF
+    fk = NumpyFK(model, sites=frames)
+    Q = random_configs(model, N_CONFIGS, seed=21)
+    pos, rot = fk.site_poses(Q)
+    pos_pin, rot_pin = pinocchio_frame_poses(URDF, model.joint_names, frames, Q)
+    assert np.abs(pos - pos_pin).max() <= 1e-9
+    assert np.abs(rot - rot_pin).max() <= 1e-9
+
+
+def test_primeu_sites_match_mujoco(model, mjm, site_names):
+    order = tuple(reversed(model.joint_names))
+    fk = NumpyFK(model, joint_order=order, sites=site_names)  # URDF site links, by name
+    Q = random_configs(model, N_CONFIGS, seed=22)[:, ::-1]
+    pos, rot = fk.site_poses(Q)
+    pos_mj, rot_mj = _mujoco_sites(mjm, order, site_names, Q)
+    assert np.abs(pos - pos_mj).max() <= 1e-9
+    assert np.abs(rot - rot_mj).max() <= 1e-9
+
+
+def test_embodiment_sites_match_mujoco(mjm, site_names):
+    """The Embodiment's site attachment (embodiment.yaml) gives the MJCF's site frames."""
+    from h2h.embodiment import load_primeu
+
+    emb = load_primeu()
+    fk = emb.fk(sites=site_names)
+    Q = random_configs(emb.model, 40, seed=23)  # tree order
+    Q_action = Q[:, emb.model.resolve_joint_order(emb.action_order).argsort()]
+    pos, rot = fk.site_poses(Q_action)
+    pos_mj, rot_mj = _mujoco_sites(mjm, emb.action_order, site_names, Q_action)
+    assert np.abs(pos - pos_mj).max() <= 1e-9
+    assert np.abs(rot - rot_mj).max() <= 1e-9
+
+
+def test_primeu_jacobians_finite_differences(model, site_names):
+    fk = NumpyFK(model, sites=site_names)
+    q = random_configs(model, 1, seed=24)[0]
+    Jac = fk.site_jacobians(q)  # (S, 6, J)
+    h = 1e-6
+    for j in range(model.dof):
+        dq = np.zeros(model.dof)
+        dq[j] = h
+        (pp, Rp), (pm, Rm) = fk.site_poses(q + dq), fk.site_poses(q - dq)
+        np.testing.assert_allclose(Jac[:, :3, j], (pp - pm) / (2 * h), atol=1e-7)
+        np.testing.assert_allclose(
+            Jac[:, 3:, j], lie.so3_log(Rp @ np.swapaxes(Rm, -1, -2)) / (2 * h), atol=1e-7
+        )
+
+
+def test_primeu_torch_parity_and_gradcheck(model, site_names):
+    fk = NumpyFK(model, sites=site_names)
+    Q = random_configs(model, 32, seed=25)
+    pos, rot = fk.site_poses(Q)
+    t64 = TorchFK(model, sites=site_names, dtype=torch.float64)
+    p64, r64 = t64(torch.tensor(Q).reshape(4, 8, -1))
+    assert np.abs(p64.reshape(32, -1, 3).numpy() - pos).max() <= 1e-9
+    assert np.abs(r64.reshape(32, -1, 3, 3).numpy() - rot).max() <= 1e-9
+    t32 = TorchFK(model, sites=site_names, dtype=torch.float32)
+    p32, r32 = t32(torch.tensor(Q, dtype=torch.float32))
+    assert np.abs(p32.numpy() - pos).max() <= 1e-5 and np.abs(r32.numpy() - rot).max() <= 1e-5
+    q = torch.tensor(Q[:2], requires_grad=True)
+    assert torch.autograd.gradcheck(lambda x: t64(x), (q,), eps=1e-6, atol=1e-7)

@@ -1,0 +1,149 @@
+"""CLI: `h2h train` / `h2h eval-policy` on a SYNTHETIC LeRobot v3 dataset written by EXPORT's writer."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from h2h.cli.main import main
+
+
+@pytest.fixture(scope="module")
+def synthetic_lerobot(tmp_path_factory):
+    from h2h.embodiment import load_primeu
+    from h2h.policy.synthetic import synthetic_reaching_trajectories, write_synthetic_lerobot
+
+    emb = load_primeu()
+    trajs, tasks = synthetic_reaching_trajectories(
+        4, 30, np.asarray(emb.lower), np.asarray(emb.upper), seed=1
+    )
+    root = tmp_path_factory.mktemp("ds") / "synthetic_reaching"
+    write_synthetic_lerobot(root, trajs, tasks, emb.action_order, image_hw=None)
+    return root
+
+
+def test_train_then_eval_policy(tmp_path, synthetic_lerobot, capsys):
+    cfg = {
+        "horizon": 8,
+        "n_action_steps": 4,
+        "num_inference_steps": 2,
+        "encoder": {"use_image": False},
+        "dit": {"d_model": 32, "n_layers": 1, "n_heads": 2},
+        "loss": {"warmup_steps": 2},
+        "train": {
+            "steps": 4,
+            "batch_size": 8,
+            "log_every": 2,
+            "ckpt_every": 4,
+            "val_episodes": 1,
+            "stats_samples": 100,
+        },
+    }
+    (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg))
+    out = tmp_path / "run"
+    rc = main(
+        [
+            "train",
+            "--dataset",
+            str(synthetic_lerobot),
+            "--config",
+            str(tmp_path / "cfg.yaml"),
+            "--out",
+            str(out),
+            "--json",
+            "--no-progress",
+        ]
+    )
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["steps"] == 4 and summary["train_chunks"] == 90 and summary["heldout_chunks"] == 30
+    assert summary["heldout"]["n_chunks"] == 30 and summary["heldout"]["fingertip_mm"] > 0
+
+    rc = main(["eval-policy", "--checkpoint", str(out), "--dataset", str(synthetic_lerobot), "--json"])
+    assert rc == 0
+    ev = json.loads(capsys.readouterr().out)
+    assert ev["episodes"] == "heldout" and ev["n_chunks"] == 30
+    assert ev["fingertip_mm"] == pytest.approx(summary["heldout"]["fingertip_mm"], rel=1e-9)
+    for key in ("joint_mae_deg", "wrist_pos_mm", "wrist_rot_deg", "fingertip_mm"):
+        assert np.isfinite(ev[key])
+
+    # `h2h serve` answers a client, then exits after --max-requests
+    import socket
+    import threading
+
+    from h2h.policy.serve import PolicyClient
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    rcs = []
+    th = threading.Thread(
+        target=lambda: rcs.append(
+            main(["serve", "--checkpoint", str(out), "--port", str(port), "--max-requests", "2"])
+        )
+    )
+    th.start()
+    client = PolicyClient(f"tcp://127.0.0.1:{port}", timeout_ms=30_000)
+    assert client.info()["horizon"] == 8
+    assert client.predict(np.zeros(60, np.float32), "synthetic: pour water", seed=0).shape == (1, 8, 60)
+    client.close()
+    th.join(30)
+    assert rcs == [0]
+
+
+def test_cli_errors_are_one_line(tmp_path, capsys):
+    (tmp_path / "bad.yaml").write_text("dit: {d_model: 30, n_heads: 4}\n")
+    rc = main(["train", "--dataset", str(tmp_path), "--config", str(tmp_path / "bad.yaml")])
+    assert rc == 1
+    err = capsys.readouterr().err
+    assert "divisible" in err and err.count("\n") == 1
+    rc = main(["eval-policy", "--checkpoint", str(tmp_path), "--dataset", str(tmp_path)])
+    assert rc == 1 and "neither a PhysDex policy folder" in capsys.readouterr().err
+
+
+def test_train_with_ego_video(tmp_path, capsys):
+    """The image path end to end: SYNTHETIC flat-colour ego video -> ChunkDataset -> CNN encoder."""
+    from h2h.embodiment import load_primeu
+    from h2h.policy.synthetic import synthetic_reaching_trajectories, task_colour, write_synthetic_lerobot
+    from h2h.policy.train import load_chunk_dataset
+
+    emb = load_primeu()
+    trajs, tasks = synthetic_reaching_trajectories(
+        3, 12, np.asarray(emb.lower), np.asarray(emb.upper), seed=2
+    )
+    root = tmp_path / "synthetic_video"
+    write_synthetic_lerobot(root, trajs, tasks, emb.action_order, image_hw=(32, 32))
+    cfg = {
+        "horizon": 4,
+        "n_action_steps": 2,
+        "encoder": {"image_size": [32, 32], "cnn_channels": [8, 16]},
+        "dit": {"d_model": 32, "n_layers": 1, "n_heads": 2},
+        "train": {"steps": 2, "batch_size": 4, "log_every": 1, "ckpt_every": 2, "val_episodes": 1},
+    }
+    (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg))
+    from h2h.policy.config import PhysDexConfig
+
+    ds = load_chunk_dataset(root, PhysDexConfig.from_dict(cfg))
+    for e in range(3):  # the decoded ego frame carries the task colour (codec tolerance)
+        img = ds[e * 12 + 3]["image"]
+        assert img.shape == (3, 32, 32)
+        np.testing.assert_allclose(img[:, 16, 16].numpy(), task_colour(tasks[e]), atol=0.02)
+    rc = main(
+        [
+            "train",
+            "--dataset",
+            str(root),
+            "--config",
+            str(tmp_path / "cfg.yaml"),
+            "--out",
+            str(tmp_path / "run"),
+            "--json",
+            "--no-progress",
+        ]
+    )
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["heldout_chunks"] == 12 and np.isfinite(summary["heldout"]["fingertip_mm"])

@@ -1,0 +1,109 @@
+"""recover_from_views on synthetic captures: MPJPE targets, monocular fallback, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from h2h.errors import CalibrationError, NoPersonFoundError
+from h2h.recovery.bones import bone_lengths
+from h2h.recovery.evaluation import mpjpe_mm
+from h2h.recovery.monocular import place_monocular
+from h2h.recovery.pipeline import RecoveryConfig, recover_from_views
+from h2h.recovery.skeleton import BODY_KEYPOINTS
+from h2h.synthetic.capture import make_synthetic_capture
+
+
+@pytest.fixture(scope="module")
+def capture():
+    return make_synthetic_capture("bimanual", seconds=2.0, fps=30.0, num_cameras=4, noise_px=2.0, seed=1)
+
+
+def test_mpjpe_targets_4_and_2_views(capture):
+    gt = capture.positions_gt_m
+    r4 = recover_from_views(capture.keypoints_2d, capture.calibration, evaluate=False, source="synthetic")
+    m4 = mpjpe_mm(r4.skeleton.positions_m, gt, r4.skeleton.valid)
+    assert m4["body"] <= 10.0 and m4["hands"] <= 10.0
+    assert r4.skeleton.valid.mean() > 0.99 and r4.skeleton.source == "synthetic"
+    two = capture.with_cameras(capture.camera_names[1:3])
+    r2 = recover_from_views(two.keypoints_2d, two.calibration, evaluate=False)
+    m2 = mpjpe_mm(r2.skeleton.positions_m, gt, r2.skeleton.valid)
+    assert m2["body"] <= 20.0 and m2["hands"] <= 20.0
+    # smoothing must help, not hurt
+    raw = recover_from_views(capture.keypoints_2d, capture.calibration, RecoveryConfig(smooth=False),
+                             evaluate=False)
+    assert m4["all"] < mpjpe_mm(raw.skeleton.positions_m, gt, raw.skeleton.valid)["all"]
+
+
+def test_summary_has_reprojection_and_loo(capture):
+    r = recover_from_views(capture.keypoints_2d, capture.calibration)
+    s = r.summary
+    assert s["frames"] == 60 and s["views"] == list(capture.camera_names)
+    for key in ("reprojection_px", "loo_reprojection_px"):
+        for part in ("shoulders", "elbows", "wrists", "left_hand", "right_hand"):
+            assert 0.5 < s[key][part] < 8.0, (key, part, s[key][part])  # ~2 px noise
+    assert s["loo_reprojection_px"]["wrists"] > s["reprojection_px"]["wrists"]  # held-out is harder
+    assert set(s["detection_rate"]) == set(capture.camera_names)
+
+
+def test_monocular_placement_recovers_depth(capture):
+    cam = capture.calibration[capture.camera_names[1]]
+    vk = capture.keypoints_2d[cam.name]
+    gt = capture.positions_gt_m
+    lengths = bone_lengths(gt, np.ones(gt.shape[:2], bool))
+    pl = place_monocular(cam, vk.uv_px, vk.confidence, vk.world_landmarks_m, lengths)
+    depth_gt = cam.world_to_cam(gt)[..., 2]
+    depth = cam.world_to_cam(pl.points_world_m)[..., 2]
+    err = np.abs(depth - depth_gt)[pl.valid]
+    assert pl.valid.mean() > 0.8
+    assert np.median(err) < 0.05  # metres, at ~3 m distance
+    # a wrong scale prior moves the body in depth proportionally (depth comes from bone lengths)
+    far = place_monocular(cam, vk.uv_px, vk.confidence, vk.world_landmarks_m, lengths * 1.2)
+    ratio = np.nanmedian(cam.world_to_cam(far.points_world_m)[..., 2] / depth)
+    assert ratio == pytest.approx(1.2, rel=0.03)
+
+
+def test_person_in_one_view_only_gives_monocular_frames(capture):
+    views = dict(capture.keypoints_2d)
+    names = list(views)
+    T = capture.skeleton_gt.num_frames
+    hidden = slice(20, 40)  # in these frames only the first camera sees the person
+    for n in names[1:]:
+        v = views[n]
+        uv, conf, st = v.uv_px.copy(), v.confidence.copy(), v.status.copy()
+        uv[hidden], conf[hidden], st[hidden] = np.nan, 0.0, "no_person"
+        views[n] = type(v)(camera=v.camera, image_size=v.image_size, frame_index=v.frame_index,
+                           timestamps_s=v.timestamps_s, uv_px=uv, confidence=conf,
+                           world_landmarks_m=v.world_landmarks_m, box_xyxy=v.box_xyxy, status=st,
+                           source="synthetic")
+    r = recover_from_views(views, capture.calibration, evaluate=False)
+    st = r.skeleton.frame_status
+    assert (st[hidden] == "monocular").all()
+    assert (st[:15] != "monocular").all()
+    nb = len(BODY_KEYPOINTS)
+    err = np.linalg.norm(r.skeleton.positions_m[hidden, :nb] - capture.positions_gt_m[hidden, :nb], axis=-1)
+    assert np.nanmedian(err) < 0.08
+    assert r.skeleton.valid[hidden, :nb].mean() > 0.9
+    assert T == len(st)
+
+
+def test_bad_inputs(capture):
+    views = capture.keypoints_2d
+    names = list(views)
+    with pytest.raises(CalibrationError, match="not calibrated"):
+        recover_from_views(views, capture.calibration.subset(names[:3]))
+    v = views[names[0]]
+    wrong = dict(views)
+    wrong[names[0]] = type(v)(camera=v.camera, image_size=(640, 480), frame_index=v.frame_index,
+                              timestamps_s=v.timestamps_s, uv_px=v.uv_px, confidence=v.confidence,
+                              world_landmarks_m=v.world_landmarks_m, box_xyxy=v.box_xyxy, status=v.status)
+    with pytest.raises(CalibrationError, match="image sizes"):
+        recover_from_views(wrong, capture.calibration)
+    empty = {}
+    for n, v in views.items():
+        e = type(v).empty(n, v.image_size, v.num_frames)
+        e.timestamps_s = v.timestamps_s
+        e.status[:] = "no_person"
+        empty[n] = e
+    with pytest.raises(NoPersonFoundError, match="no person found"):
+        recover_from_views(empty, capture.calibration)

@@ -1,0 +1,109 @@
+"""Gap filling, zero-phase low-pass, bone lengths, skeleton round trip and unit checks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from h2h.errors import SkeletonFormatError
+from h2h.recovery.bones import BONES, bone_lengths, correct_bone_lengths
+from h2h.recovery.skeleton import KEYPOINT_NAMES, Skeleton
+from h2h.recovery.temporal import fill_gaps, lowpass
+from h2h.synthetic.capture import synthetic_keypoints
+
+
+def test_fill_gaps_short_only():
+    T = 40
+    x = np.linspace(0, 1, T)[:, None, None] * np.ones((1, 2, 3))  # (T, 2, 3) linear tracks
+    valid = np.ones((T, 2), bool)
+    valid[10:15, 0] = False  # 5-frame gap: filled
+    valid[20:26, 1] = False  # 6-frame gap: kept
+    valid[:2, 1] = False  # gap at the start: kept
+    pos = np.where(valid[..., None], x, np.nan)
+    gf = fill_gaps(pos, valid, max_gap=5)
+    assert gf.filled[10:15, 0].all() and gf.filled.sum() == 5
+    np.testing.assert_allclose(gf.positions[10:15, 0], x[10:15, 0], atol=1e-12)  # linear is exact
+    assert np.isnan(gf.positions[20:26, 1]).all() and not gf.valid[20:26, 1].any()
+    assert not gf.valid[:2, 1].any()
+
+
+def test_lowpass_removes_noise_keeps_motion_zero_phase():
+    fps = 60.0
+    t = np.arange(240) / fps
+    slow = np.sin(2 * np.pi * 1.0 * t)  # 1 Hz motion (kept)
+    fast = 0.2 * np.sin(2 * np.pi * 20.0 * t)  # 20 Hz jitter (removed)
+    x = np.stack([slow + fast] * 3, -1)[:, None]  # (T, 1, 3)
+    valid = np.ones((len(t), 1), bool)
+    y = lowpass(x, valid, fps, cutoff_hz=6.0)
+    inner = slice(30, -30)
+    assert np.abs(y[inner, 0, 0] - slow[inner]).max() < 0.02  # jitter gone, no phase lag
+    # the filter scales with fps: at 240 Hz the same 6 Hz cutoff still keeps 1 Hz and kills 20 Hz
+    t4 = np.arange(960) / 240.0
+    x4 = (np.sin(2 * np.pi * t4) + 0.2 * np.sin(2 * np.pi * 20 * t4))[:, None, None] * np.ones((1, 1, 3))
+    y4 = lowpass(x4, np.ones((960, 1), bool), 240.0, 6.0)
+    assert np.abs(y4[120:-120, 0, 0] - np.sin(2 * np.pi * t4[120:-120])).max() < 0.02
+
+
+def test_lowpass_respects_gaps():
+    T = 60
+    x = np.ones((T, 1, 3))
+    x[30:] = 5.0
+    valid = np.ones((T, 1), bool)
+    valid[28:32] = False  # a gap separates two constant segments: no ringing across it
+    y = lowpass(np.where(valid[..., None], x, np.nan), valid, 30.0, 6.0)
+    np.testing.assert_allclose(y[:28, 0], 1.0, atol=1e-9)
+    np.testing.assert_allclose(y[32:, 0], 5.0, atol=1e-9)
+    assert np.isnan(y[28:32]).all()
+
+
+def test_bone_length_correction():
+    ts = np.arange(30) / 30.0
+    X = synthetic_keypoints("grasp", ts)
+    valid = np.ones(X.shape[:2], bool)
+    true_len = bone_lengths(X, valid)
+    rng = np.random.default_rng(0)
+    noisy = X + rng.normal(0, 0.004, X.shape)
+    est = bone_lengths(noisy, valid)
+    assert np.nanmax(np.abs(est - true_len)) < 0.006  # the median is robust
+    idx = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
+    bi = np.array([(idx[a], idx[b]) for a, b in BONES])
+
+    def spread(P):
+        d = np.linalg.norm(P[:, bi[:, 1]] - P[:, bi[:, 0]], axis=-1)
+        return np.abs(d - true_len).mean()
+
+    half = correct_bone_lengths(noisy, valid, true_len, alpha=0.5)
+    rigid = correct_bone_lengths(noisy, valid, true_len, alpha=1.0)
+    assert spread(rigid) < 1e-9  # alpha = 1: every bone has exactly the target length
+    assert spread(half) == pytest.approx(0.5 * spread(noisy), rel=1e-6)  # soft: half-way
+    roots = [idx["left_shoulder"], idx["right_shoulder"], idx["left_hand_wrist"], idx["right_hand_wrist"]]
+    np.testing.assert_array_equal(half[:, roots], noisy[:, roots])  # roots stay
+
+
+def _skeleton(scale: float = 1.0) -> Skeleton:
+    ts = np.arange(10) / 30.0
+    X = synthetic_keypoints("reach", ts) * scale
+    T, K = X.shape[:2]
+    valid = np.ones((T, K), bool)
+    valid[3, 20:] = False
+    X[3, 20:] = np.nan
+    status = np.array(["ok"] * 3 + ["partial"] + ["ok"] * 6)
+    return Skeleton(timestamps_s=ts, positions_m=X, valid=valid, confidence=np.ones((T, K)) * 0.5,
+                    frame_status=status, fps=30.0, camera_names=("a", "b"),
+                    views_used=np.full((T, K), 3, np.uint32), source="synthetic")
+
+
+def test_skeleton_round_trip(tmp_path):
+    s = _skeleton()
+    p = s.save(tmp_path / "skeleton.npz")
+    r = Skeleton.load(p)
+    np.testing.assert_array_equal(r.positions_m, s.positions_m)
+    np.testing.assert_array_equal(r.valid, s.valid)
+    np.testing.assert_array_equal(r.views_used, s.views_used)
+    assert list(r.frame_status) == list(s.frame_status) and r.camera_names == ("a", "b")
+    assert r.source == "synthetic" and r.keypoint_names == KEYPOINT_NAMES
+
+
+def test_millimetre_input_rejected():
+    with pytest.raises(SkeletonFormatError, match="millimetres"):
+        _skeleton(scale=1000.0)

@@ -1,0 +1,123 @@
+"""``h2h retarget`` end to end: JSON summary, read-back, hand-only mode, and bad input."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import shared_path
+from h2h.cli.main import main
+from h2h.recovery.skeleton import Skeleton
+from h2h.retarget.labels import Labels
+from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
+from retarget_helpers import primeu_model
+
+
+@pytest.fixture(scope="module")
+def skeleton_path(tmp_path_factory):
+    m = primeu_model()
+    q = synthetic_robot_trajectory(m, 60, 30.0, seed=2)
+    path = tmp_path_factory.mktemp("skel") / "skeleton.npz"
+    synthetic_skeleton_from_robot(m, q, 30.0, (0.95, 0.95), (1.02, 1.02)).save(path)
+    return path
+
+
+def test_cli_retarget_skeleton_json(skeleton_path, tmp_path, capsys):
+    out = tmp_path / "labels.npz"
+    assert main(["retarget", str(skeleton_path), "-o", str(out), "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert payload["frames"] == 60 and payload["fps"] == 30.0
+    for k in (
+        "fingertip_error_mm",
+        "wrist_error_mm",
+        "palm_orientation_error_deg",
+        "elbow_error_mm",
+        "head_orientation_error_deg",
+        "torso_orientation_error_deg",
+    ):
+        assert set(payload["diagnostics"][k]) == {"median", "p95"}
+    labels = Labels.load(out)
+    assert labels.q.shape == (60, 60)
+    assert np.isclose(
+        payload["diagnostics"]["wrist_error_mm"]["median"], np.nanmedian(labels.diagnostics["wrist_error_mm"])
+    )
+    assert payload["diagnostics"]["wrist_error_mm"]["median"] < 1.0
+
+
+def _write_bad(path, **override):  # noqa: ANN001, ANN202
+    m = primeu_model()
+    skel = synthetic_skeleton_from_robot(m, synthetic_robot_trajectory(m, 10, 30.0), 30.0)
+    skel.save(path)
+    data = dict(np.load(path))
+    data.update(override)
+    np.savez(path, **data)
+
+
+@pytest.mark.parametrize("case", ["schema", "millimetres", "centimetres", "empty"])
+def test_cli_bad_input_clear_error_nothing_written(case, tmp_path, capsys):
+    src = tmp_path / "bad.npz"
+    if case == "schema":
+        _write_bad(src, schema_version=np.array("h2h.skeleton/0"))
+    elif case in ("millimetres", "centimetres"):
+        _write_bad(src)
+        data = dict(np.load(src))
+        data["positions_m"] = data["positions_m"] * (1000.0 if case == "millimetres" else 100.0)
+        np.savez(src, **data)
+    else:
+        _write_bad(src)
+        data = dict(np.load(src))
+        for k in (
+            "timestamps_s",
+            "positions_m",
+            "valid",
+            "confidence",
+            "reprojection_px",
+            "views_used",
+            "frame_status",
+            "frame_status_reason",
+            "ego_frame_index",
+        ):
+            data[k] = data[k][:0]
+        np.savez(src, **data)
+    out = tmp_path / "labels.npz"
+    assert main(["retarget", str(src), "-o", str(out), "--json"]) == 1
+    err = capsys.readouterr().err
+    expect = {
+        "schema": "schema version",
+        "millimetres": "millimetres",
+        "centimetres": "centimetres",
+        "empty": "empty",
+    }[case]
+    assert expect in err and err.count("\n") == 1
+    assert not out.exists()
+    assert not list(tmp_path.glob(".labels*"))
+
+
+def test_cli_hand_keypoints_real_data(tmp_path, capsys):
+    pkl = shared_path("dex-retargeting-hand", "human_joint_right.pkl")
+    out = tmp_path / "hand.npz"
+    assert main(["retarget", "--hand-keypoints", str(pkl), "--side", "right", "-o", str(out), "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert payload["frames"] == 621
+    z = np.load(out)
+    m = primeu_model()
+    idx = m.hand_index[1]
+    assert z["q"].shape == (621, 20) and tuple(z["joint_names"]) == tuple(m.action_order[i] for i in idx)
+    assert np.all(z["q"] >= m.lower[idx]) and np.all(z["q"] <= m.upper[idx])
+    assert payload["diagnostics"]["fingertip_error_mm"]["median"] < 5.0
+
+
+def test_cli_hand_keypoints_in_millimetres_is_rejected(tmp_path, capsys):
+    pkl = shared_path("dex-retargeting-hand", "human_joint_right.pkl")
+    kp = np.stack(np.load(pkl, allow_pickle=True)) * 1000.0
+    src = tmp_path / "hand_mm.npy"
+    np.save(src, kp)
+    out = tmp_path / "hand.npz"
+    assert main(["retarget", "--hand-keypoints", str(src), "-o", str(out)]) == 1
+    assert "millimetres" in capsys.readouterr().err and not out.exists()
+
+
+def test_skeleton_roundtrip_file_is_synthetic(skeleton_path):
+    assert Skeleton.load(skeleton_path).source == "synthetic"

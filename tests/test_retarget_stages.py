@@ -1,0 +1,127 @@
+"""Stage convergence (residuals decrease), guarded acceptance, guard guarantees, smoothing."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from h2h.retarget.chain import ChainStack
+from h2h.retarget.guard import guard_clip
+from h2h.retarget.lm import solve_lm
+from h2h.retarget.smooth import CausalSmoother, smooth_offline
+from h2h.retarget.stages.hand import HandTargets, solve_hand
+from h2h.retarget.stages.wrist import guarded_accept
+from h2h.retarget.synthetic_roundtrip import robot_keypoints, synthetic_robot_trajectory
+from h2h.retarget.task import PointTask
+from retarget_helpers import primeu_model
+
+
+def test_hand_lm_residual_decreases_to_zero_from_perturbed_start():
+    m = primeu_model()
+    hand = m.hands[0]
+    T = 40
+    stack = ChainStack(list(hand.chains), repeat=T)
+    rng = np.random.default_rng(0)
+    q_true = rng.uniform(stack.lower, stack.upper)
+    pos = stack.fk(q_true).pos.reshape(T, 5, 4, 3)
+    seg = np.diff(pos, axis=2)
+    tg = HandTargets(
+        pos[:, :, 3],
+        seg / np.linalg.norm(seg, axis=-1, keepdims=True),
+        np.ones((T, 5), bool),
+        np.ones(T, bool),
+    )
+    q0 = np.clip(q_true + rng.normal(0, 0.2, q_true.shape), stack.lower, stack.upper).reshape(T, 5, 4)
+    costs = []
+    for it in (1, 3, 20):
+        from h2h.retarget.stages.hand import HandWeights
+
+        sol = solve_hand(hand, tg, q_prev=q0, weights=HandWeights(iterations=it, lam=0.0), stack=stack)
+        costs.append(np.median(sol.cost))
+        assert np.all(sol.cost <= sol.seed_cost + 1e-15)  # LM never accepts an increase
+    assert costs[0] > costs[1] > costs[2]
+    assert np.median(sol.tip_error_m) < 1e-6
+
+
+def test_body_lm_converges_for_arms_neck_waist():
+    m = primeu_model()
+    T = 30
+    q = synthetic_robot_trajectory(m, T, 30.0, seed=3)
+    stack = ChainStack(list(m.body_chains), repeat=T)
+    idx = m.body_index
+    qb = np.where(idx[None] >= 0, q[:, np.maximum(idx, 0)], 0.0).reshape(T * 4, 7)
+    fk = stack.fk(qb)
+    task = PointTask.empty(stack, rows=2, ori_point=0)
+    arm = np.arange(T * 4).reshape(T, 4)[:, :2].ravel()
+    task.C[arm, 0, 1] = 1.0
+    task.C[arm, 1, 2] = 1.0
+    task.t[arm, 0], task.t[arm, 1] = fk.pos[arm, 1], fk.pos[arm, 2]
+    task.w[arm] = [1.0, 0.3]
+    task.w_ori[:] = 0.05
+    task.R_target[:] = fk.rot[:, 0]
+    rng = np.random.default_rng(1)
+    q0 = np.clip(qb + rng.normal(0, 0.15, qb.shape), stack.lower, stack.upper)
+    res = solve_lm(task.residual, q0, stack.lower, stack.upper, iterations=40)
+    assert np.all(res.cost <= res.cost0)
+    assert np.median(res.cost) < 1e-14
+    assert np.all(res.q >= stack.lower) and np.all(res.q <= stack.upper)
+
+
+def test_guarded_accept_keeps_baseline_when_refinement_is_worse():
+    q_base, q_new = np.zeros((3, 3)), np.ones((3, 3))
+    q, acc = guarded_accept(
+        q_base, q_new, E_base=np.array([1.0, 1.0, 1.0]), E_new=np.array([2.0, 0.5, 0.9999]), eps=1e-3
+    )
+    assert acc.tolist() == [False, True, False]
+    assert np.all(q[0] == 0) and np.all(q[1] == 1) and np.all(q[2] == 0)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 10_000), st.floats(5.0, 120.0))
+def test_guard_guarantees_limits_velocity_acceleration(seed, fps):
+    m = primeu_model()
+    rng = np.random.default_rng(seed)
+    T = 40
+    q = rng.uniform(m.lower - 1.0, m.upper + 1.0, (T, m.dof))  # wild, out-of-range targets
+    q[rng.random(T) < 0.2] = np.nan_to_num(q[0])
+    dt = 1.0 / fps
+    out, lim, vel, acc = guard_clip(q, m.lower, m.upper, m.velocity_limit, m.acceleration_limit, dt)
+    assert np.all(out >= m.lower) and np.all(out <= m.upper)
+    u = np.diff(out, axis=0)
+    assert np.all(np.abs(u) <= m.velocity_limit * dt * (1 + 1e-9) + 1e-12)
+    a = np.diff(u, axis=0)
+    assert np.all(np.abs(a) <= m.acceleration_limit * dt * dt * (1 + 1e-6) + 1e-12)
+    assert vel.any() and acc.any()
+
+
+def test_zero_phase_smoothing_has_no_lag_and_causal_has_some():
+    fps, f = 100.0, 0.5
+    t = np.arange(400) / fps
+    x = np.sin(2 * np.pi * f * t)[:, None]
+    y = smooth_offline(x, fps, cutoff_hz=5.0)
+    assert np.abs(y - x)[50:-50].max() < 2e-3  # zero phase: no lag in the passband
+    s = CausalSmoother(fps, 5.0)
+    yc = np.array([s.step(v) for v in x])
+    lag = np.argmax(np.correlate(yc[:, 0], x[:, 0], "full")) - (len(x) - 1)
+    assert lag >= 1
+    s.reset()
+    assert np.allclose(s.step(np.array([2.0])), 2.0)  # starts at steady state
+
+
+def test_robot_keypoints_match_sites_of_full_fk():
+    """The chain-based robot keypoints equal the full-tree FK sites of the embodiment."""
+    from h2h.embodiment import load_primeu
+
+    m = primeu_model()
+    emb = load_primeu()
+    q = synthetic_robot_trajectory(m, 5, 30.0, seed=7)
+    kp = robot_keypoints(m, q)
+    sites = ("left_elbow", "right_wrist", "left_shoulder")
+    fk = emb.fk()
+    pos, _ = fk.site_poses(q)
+    from h2h.retarget.synthetic_roundtrip import PELVIS_IN_WORLD_M
+
+    for name in sites:
+        s = list(fk.sites).index(name) if hasattr(fk, "sites") else list(emb.sites).index(name)
+        assert np.allclose(kp[name] - PELVIS_IN_WORLD_M, pos[:, s], atol=1e-9), name
