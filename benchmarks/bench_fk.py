@@ -10,8 +10,8 @@
 
 Uses the PrimeU URDF (``src/h2h/robots/primeu/primeu.urdf``) when it exists, else the Wuji hand
 from ``../shared/data``. ``--json`` prints one JSON object. The machine may be shared: ours and
-the anchor run interleaved ``--repeats`` times; times are medians and ``ratio`` is the median
-of the per-pair ratios.
+the anchor run interleaved ``--repeats`` times; ``ratio`` compares the best run of each (the
+``timeit`` convention), ``ratio_paired_median`` is the median of the per-pair ratios.
 
 Usage: ``python benchmarks/bench_fk.py --json``
 """
@@ -68,16 +68,24 @@ def _timed(fn) -> float:
     return time.perf_counter() - t0
 
 
-def _paired_times(ours, anchor, repeats: int) -> tuple[float, float, float]:
-    """Median time of each, and the median of per-pair ratios ``anchor/ours`` (runs interleaved,
-    so load changes on a shared machine hit both sides alike)."""
+def _paired_times(ours, anchor, repeats: int) -> dict:
+    """Interleaved runs (load changes on a shared machine hit both sides alike).
+
+    Returns best-of-N times (the ``timeit`` convention: the least disturbed run), median times,
+    and the median of the per-pair ratios ``anchor / ours``.
+    """
     ours(), anchor()  # warm-up
     t_ours, t_anchor = [], []
     for _ in range(repeats):
         t_ours.append(_timed(ours))
         t_anchor.append(_timed(anchor))
-    ratios = [a / o for o, a in zip(t_ours, t_anchor, strict=True)]
-    return statistics.median(t_ours), statistics.median(t_anchor), statistics.median(ratios)
+    return {
+        "ours_min": min(t_ours),
+        "anchor_min": min(t_anchor),
+        "ours_median": statistics.median(t_ours),
+        "anchor_median": statistics.median(t_anchor),
+        "paired_median_ratio": statistics.median(a / o for o, a in zip(t_ours, t_anchor, strict=True)),
+    }
 
 
 def bench_numpy(urdf: Path, model, sites, batch: int, n_loop: int, repeats: int) -> dict:
@@ -113,12 +121,10 @@ def bench_numpy(urdf: Path, model, sites, batch: int, n_loop: int, repeats: int)
             pin.updateFramePlacements(pm, pd)
 
     # the Pinocchio loop covers n_loop configs: scale its time to the batch for the ratio
-    t_h2h, t_pin, ratio = _paired_times(lambda: fk.site_poses(Q), pin_loop, repeats)
-    ratio *= batch / n_loop
-    t_pin_fk = statistics.median(_timed(pin_fk_only) for _ in range(max(1, repeats // 2)))
+    tm = _paired_times(lambda: fk.site_poses(Q), pin_loop, repeats)
+    t_pin_fk = min(_timed(pin_fk_only) for _ in range(max(1, repeats // 2)))
     ours_pos, ours_rot = fk.site_poses(Q[:n_loop])
-    ours = batch / t_h2h
-    anchor = n_loop / t_pin
+    ours, anchor = batch / tm["ours_min"], n_loop / tm["anchor_min"]
     return {
         "batch": batch,
         "h2h_configs_per_s": ours,
@@ -127,8 +133,10 @@ def bench_numpy(urdf: Path, model, sites, batch: int, n_loop: int, repeats: int)
         "anchor_configs_per_s": anchor,
         "anchor_loop_configs": n_loop,
         "anchor_fk_only_configs_per_s": n_loop / t_pin_fk,
-        "ratio": ratio,
-        "ratio_of_medians": ours / anchor,
+        "ratio": ours / anchor,
+        "ratio_paired_median": tm["paired_median_ratio"] * batch / n_loop,
+        "h2h_configs_per_s_median": batch / tm["ours_median"],
+        "anchor_configs_per_s_median": n_loop / tm["anchor_median"],
         "ratio_vs_fk_only": ours / (n_loop / t_pin_fk),
         "target_ratio": 10.0,
         "max_abs_diff_pos_m": float(np.abs(ours_pos - pos).max()),
@@ -166,7 +174,8 @@ def bench_torch(urdf: Path, model, sites, batch_shape: tuple[int, int], repeats:
         loss = sum(out[n].get_matrix()[:, :3, :].sum() for n in sites)
         loss.backward()
 
-    t_ours, t_pk, ratio = _paired_times(ours, theirs, repeats)
+    tm = _paired_times(ours, theirs, repeats)
+    t_ours, t_pk = tm["ours_min"], tm["anchor_min"]
     with torch.no_grad():
         pos, _ = tfk(q0.reshape(-1, J)[:256])
         out = chain.forward_kinematics(q_pk[:256].detach(), frame_indices=frame_idx)
@@ -184,8 +193,10 @@ def bench_torch(urdf: Path, model, sites, batch_shape: tuple[int, int], repeats:
         "anchor_forward_backward_ms": t_pk * 1e3,
         "h2h_configs_per_s": float(np.prod(batch_shape)) / t_ours,
         "anchor_configs_per_s": float(np.prod(batch_shape)) / t_pk,
-        "ratio": ratio,
-        "ratio_of_medians": t_pk / t_ours,
+        "ratio": t_pk / t_ours,
+        "ratio_paired_median": tm["paired_median_ratio"],
+        "h2h_forward_backward_ms_median": tm["ours_median"] * 1e3,
+        "anchor_forward_backward_ms_median": tm["anchor_median"] * 1e3,
         "target_ratio": 3.0,
         "max_abs_diff_pos_m": (pos - pos_pk).abs().max().item(),
         "max_abs_diff_grad": g_diff,
@@ -200,6 +211,13 @@ def main() -> None:
     ap.add_argument("--pin-loop", type=int, default=2_000, help="configs in the Pinocchio Python loop")
     ap.add_argument("--torch-batch", type=int, nargs=2, default=(256, 40), metavar=("B", "H"))
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument(
+        "--torch-threads",
+        type=int,
+        default=1,
+        help="torch intra-op threads for both sides (default 1: multi-threaded OpenMP kernels time "
+        "erratically on a loaded shared CPU; 0 keeps torch's default)",
+    )
     ap.add_argument("--only", choices=["numpy", "torch"], default=None, help="run one case only")
     args = ap.parse_args()
 
@@ -216,14 +234,19 @@ def main() -> None:
             "cpu_count": os.cpu_count(),
             "load_avg_1m": os.getloadavg()[0],
         },
-        "note": "ours and the anchor run interleaved; ratio = median of per-pair ratios (robust to load "
-        "changes on a shared CPU); compare ratios, not absolute numbers",
+        "note": "ours and the anchor run interleaved --repeats times; throughputs and `ratio` use the "
+        "best run of each (timeit convention), `ratio_paired_median` the median of per-pair ratios; on "
+        "a shared CPU compare ratios, not absolute numbers",
     }
     cases = {"numpy_fk": ("numpy_vs_pinocchio_loop", 10.0), "torch_fk": ("torch_vs_pytorch_kinematics", 3.0)}
     if args.only != "torch":
         pin_loop = min(args.pin_loop, args.batch)
         result["numpy_fk"] = bench_numpy(urdf, model, sites, args.batch, pin_loop, args.repeats)
     if args.only != "numpy":
+        if args.torch_threads > 0:
+            import torch
+
+            torch.set_num_threads(args.torch_threads)
         result["torch_fk"] = bench_torch(
             urdf, model, sites, tuple(args.torch_batch), max(1, args.repeats // 2)
         )

@@ -3,7 +3,7 @@
 Usage::
 
     python benchmarks/bench_perception.py --json [--frames N] [--cameras cam01,cam02] [--no-mask]
-        [--backend mediapipe_holistic] [--no-hand-refine]
+        [--backend mediapipe_holistic] [--no-hand-refine] [--set FIELD=VALUE ...]
 
 On pose2sim-single (4 real views, 1080x1920 / 1088x1920, 60 fps, 100 frames) it runs
 ``h2h.perception.detect_view`` on each view in this one process (one core) and reports, per
@@ -13,6 +13,8 @@ view and in total:
   acquisition and re-acquisition + tracker), ``pose`` (body model on the demonstrator crop),
   ``hands`` (hand model on the wrist crops), ``mask`` (selfie segmentation every N frames +
   rejection), ``total``;
+- ``cpu_total``: CPU seconds (all threads of the process) per frame; on a shared machine this
+  is the better estimate of the cost, as wall-clock ``total`` grows with other people's load;
 - detection rates (fraction of frames) for the body and each hand, frame statuses, and how
   many keypoints the person mask rejected.
 
@@ -76,12 +78,22 @@ def bench_view(path: Path, camera: str, cfg, max_frames: int) -> dict:
         s = c.streams.video[0]
         size = (s.width, s.height)
     timings: dict[str, float] = {}
+    cpu0 = time.process_time()
     vk = detect_view(frames(), camera, size, cfg, timings=timings)
+    cpu_s = time.process_time() - cpu0  # all threads of this process: a load-independent cost
     n = max(timings["frames"], 1.0)
     ms = {k: 1e3 * timings[k] / n for k in ("track", "pose", "hands", "mask")}
     ms["decode"] = 1e3 * decode_s[0] / n
     ms["total"] = 1e3 * timings["total"] / n  # includes decode (pulled through the iterator)
+    ms["cpu_total"] = 1e3 * cpu_s / n  # CPU time of all threads, decode included
     statuses, counts = np.unique(vk.status, return_counts=True)
+    # identity: frames whose demonstrator box centre lies inside another person's acquisition box
+    others = vk.extra["candidate_tracks_xyxy"][1:, :4]  # (N-1, 4)
+    ok = np.isfinite(vk.box_xyxy).all(axis=1)
+    c = 0.5 * (vk.box_xyxy[ok, :2] + vk.box_xyxy[ok, 2:])  # (T_ok, 2)
+    inside = (c[:, None, 0] >= others[None, :, 0]) & (c[:, None, 0] <= others[None, :, 2]) \
+        & (c[:, None, 1] >= others[None, :, 1]) & (c[:, None, 1] <= others[None, :, 3])  # (T_ok, N-1)
+    on_other = int(inside.any(axis=1).sum())
     return {
         "frames": int(n),
         "image_size": list(size),
@@ -90,6 +102,7 @@ def bench_view(path: Path, camera: str, cfg, max_frames: int) -> dict:
         "status_counts": {str(s): int(c) for s, c in zip(statuses, counts, strict=True)},
         "mask_rejected_keypoints": int(vk.rejected_by_mask.sum()),
         "candidate_people_at_acquisition": int(len(vk.extra["candidate_tracks_xyxy"])),
+        "frames_box_on_other_person": int(on_other),
     }
 
 
@@ -101,6 +114,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--backend", default=None, help="keypoint backend (default: PerceptionConfig's)")
     ap.add_argument("--no-mask", action="store_true", help="disable the person-mask check")
     ap.add_argument("--no-hand-refine", action="store_true", help="disable the wrist-crop hand model")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="override a PerceptionConfig field (Python literal), e.g. --set mask_every_n=10")
     args = ap.parse_args(argv)
 
     from h2h.perception import PerceptionConfig
@@ -116,6 +131,11 @@ def main(argv: list[str] | None = None) -> int:
         kw["mask"] = False
     if args.no_hand_refine:
         kw["hand_refine"] = False
+    import ast
+
+    for item in args.set:
+        key, _, value = item.partition("=")
+        kw[key] = ast.literal_eval(value)
     cfg = PerceptionConfig(**kw)
     load_before = os.getloadavg()
     views = {}
@@ -146,7 +166,8 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(out, indent=2))
     else:
         for cam, v in views.items():
-            print(cam, v["ms_per_frame"], v["detection_rate"], v["status_counts"])
+            print(cam, v["ms_per_frame"], v["detection_rate"], v["status_counts"],
+                  "box on other person:", v["frames_box_on_other_person"])
         print("mean ms/frame", mean_ms, "load", out["load_avg_1m_before_after"])
     return 0
 

@@ -246,11 +246,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--out", type=Path, default=Path("runs/physdex_experiment"), help="experiment output folder"
     )
+    ap.add_argument("--seed", type=int, default=0, help="data/model/training seed (experiment)")
     ap.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    res = run_experiment(args.out, args.steps) if args.experiment else bench_speed()
+    res = run_experiment(args.out, args.steps, seed=args.seed) if args.experiment else bench_speed()
     if args.json:
         print(json.dumps(res, indent=2))
     else:

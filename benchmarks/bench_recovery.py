@@ -11,10 +11,16 @@ Measures
   (b) pose2sim-single (4 real views, 1080x1920, 100 frames): end-to-end exo-view frames/s of
       ``recover_session`` (decode + track + detect + triangulate + filter; views in ``workers``
       processes, process start-up included), per-stage ms/frame, and the ratio to the
-      paper's ~20 FPS and to the 25 frames/s target.
+      paper's ~20 FPS and to the 25 frames/s target; also the workers' CPU seconds and the
+      frames/s they would allow on 2 idle cores (an estimate, labelled as such).
   (c) pose2sim-single median leave-one-view-out reprojection error per body part (triangulate
       from 3 views, project into the 4th, compare with its detection). Target <= 12 px for
       shoulders, elbows, wrists; plain DLT on MediaPipe was measured at 12-19 px per camera.
+      Also with per-camera time offsets estimated from the keypoints (fitted, so optimistic).
+      The recovery refines the camera rotations from the arm keypoints (h2h.recovery.refine);
+      its LOO is then 2-fold cross-fitted over the two halves of the clip (refine on one half,
+      score the other), reported with the LOO of the unrefined calibration and the LOO
+      without the temporal spike rejection, to show what each change does.
 
 All numbers are measured on this machine at run time; the machine load (os.getloadavg) is
 reported with them because the CPU is shared.
@@ -101,13 +107,20 @@ def bench_real(data: Path, workers: int, frames: int | None) -> dict:
         result = recover_session(session, tmp / "skeleton.npz", workers=workers)
         wall = time.perf_counter() - t0
         load1 = os.getloadavg()
+    # Same 2D keypoints, with per-camera time offsets estimated from them (h2h.recovery.sync).
+    from h2h.recovery.pipeline import RecoveryConfig, recover_from_views
+
+    synced = recover_from_views(result.views, calib, RecoveryConfig(estimate_offsets=True)).summary
+    without_spikes = recover_from_views(result.views, calib, RecoveryConfig(spike_threshold_m=None)).summary
     s = result.summary
     tm = s["timing"]
     n = tm["exo_view_frames"]
     stages: dict[str, float] = {}
+    cpu_s = 0.0
     for per in tm["per_view_s"].values():
+        cpu_s += per.get("cpu_s", 0.0)
         for k, v in per.items():
-            if k not in ("frames",):
+            if k not in ("frames", "cpu_s"):
                 stages[k] = stages.get(k, 0.0) + v
     ms_per_frame = {k: 1e3 * v / n for k, v in stages.items()}
     ms_per_frame["triangulate_filter"] = s["timing_ms"]["triangulate_filter"] / n
@@ -118,6 +131,9 @@ def bench_real(data: Path, workers: int, frames: int | None) -> dict:
         "workers": workers,
         "end_to_end_exo_view_fps": fps,
         "end_to_end_s": tm["detect_s"] + 1e-3 * s["timing_ms"]["triangulate_filter"],
+        "worker_cpu_s": cpu_s,
+        # Estimate, not a measurement of wall time: the CPU work divided over 2 idle cores.
+        "estimated_exo_view_fps_on_2_idle_cores": n / (cpu_s / 2) if cpu_s > 0 else None,
         "wall_s_including_evaluation": wall,
         "ms_per_view_frame_by_stage_single_core": ms_per_frame,
         "detection_rate": s["detection_rate"],
@@ -126,6 +142,16 @@ def bench_real(data: Path, workers: int, frames: int | None) -> dict:
         "loo_reprojection_px": s["loo_reprojection_px"],
         "loo_reprojection_px_raw_triangulation": s["loo_reprojection_px_raw_triangulation"],
         "loo_reprojection_px_per_camera": s["loo_reprojection_px_per_camera"],
+        "loo_protocol": s.get("loo_protocol"),
+        "loo_reprojection_px_unrefined_calibration": s.get("loo_reprojection_px_unrefined_calibration"),
+        "extrinsic_refinement": s.get("extrinsic_refinement"),
+        "loo_reprojection_px_without_spike_rejection": without_spikes["loo_reprojection_px"],
+        "with_estimated_offsets": {
+            "offsets_s": synced["estimated_offsets_s"],
+            "loo_reprojection_px": synced["loo_reprojection_px"],
+            "loo_reprojection_px_raw_triangulation": synced["loo_reprojection_px_raw_triangulation"],
+            "note": "offsets are fitted to minimise the LOO arm error on this clip (optimistic)",
+        },
         "loadavg_before_after": [load0, load1],
     }
 

@@ -12,8 +12,10 @@
 3. **Whole upper body vs mink** (PyPI, MuJoCo QP IK, ``daqp``) on our PrimeU MJCF: the same world
    targets (wrist positions + palm orientations, elbows, 10 fingertips, head and torso
    orientations) from FK of the synthetic trajectory; mink warm-started per frame and iterated
-   until every position error < ``--tol-mm`` (or 30 iterations); ours streaming. Residuals of both
-   are measured with MuJoCo FK of each method's q. Target ratio >= 5.
+   until every position error < ``--tol-mm`` (or 30 iterations); ours streaming with its per-part
+   LM stopping tolerance at ``tol_mm * 2e-5`` m of weighted residual (orientation rows are
+   weighted 0.05 m/rad, so this keeps world-frame errors at or below mink's stop). Residuals of
+   both are measured with MuJoCo FK of each method's q. Target ratio >= 5.
 
 Timings are wall-clock ``perf_counter`` on a shared 2-core machine (other jobs running), also
 given as process CPU time; read ratios, not absolute numbers, and rerun when the load is high.
@@ -49,7 +51,11 @@ def _timed(fn):  # noqa: ANN001, ANN202
 
 def _stats(x: np.ndarray) -> dict[str, float]:
     x = np.asarray(x, float)
-    return {"median": float(np.nanmedian(x)), "p95": float(np.nanpercentile(x, 95)), "max": float(np.nanmax(x))}
+    return {
+        "median": float(np.nanmedian(x)),
+        "p95": float(np.nanpercentile(x, 95)),
+        "max": float(np.nanmax(x)),
+    }
 
 
 def bench_speed(model, frames: int, fps: float) -> dict:  # noqa: ANN001
@@ -104,11 +110,17 @@ def bench_dex(data: Path) -> dict:
     hand = HandModel.from_urdf_joints(read_urdf_joints(urdf), "right")
     scale = hand.length_m / human_hand_length(kp)
     tips = [f"right_finger{f}_tip_link" for f in range(1, 6)]
-    cfg = RetargetingConfig.from_dict({
-        "type": "vector", "urdf_path": str(urdf), "target_origin_link_names": ["right_palm_link"] * 5,
-        "target_task_link_names": tips, "target_link_human_indices": [[0] * 5, [4, 8, 12, 16, 20]],
-        "scaling_factor": float(scale), "low_pass_alpha": 1.0,
-    })
+    cfg = RetargetingConfig.from_dict(
+        {
+            "type": "vector",
+            "urdf_path": str(urdf),
+            "target_origin_link_names": ["right_palm_link"] * 5,
+            "target_task_link_names": tips,
+            "target_link_human_indices": [[0] * 5, [4, 8, 12, 16, 20]],
+            "scaling_factor": float(scale),
+            "low_pass_alpha": 1.0,
+        }
+    )
     dex = cfg.build()
     origin, task = np.array([0] * 5), np.array([4, 8, 12, 16, 20])
 
@@ -152,11 +164,21 @@ def bench_dex(data: Path) -> dict:
     return {
         "frames": T,
         "scaling_factor": float(scale),
-        "dex_retargeting": {"fps": T / w_dex, "fps_cpu": T / c_dex, "fingertip_vector_error_mm": _stats(err_dex)},
-        "ours_batch": {"fps": T / w_ours, "fps_cpu": T / c_ours, "fingertip_vector_error_mm": _stats(err_ours)},
+        "dex_retargeting": {
+            "fps": T / w_dex,
+            "fps_cpu": T / c_dex,
+            "fingertip_vector_error_mm": _stats(err_dex),
+        },
+        "ours_batch": {
+            "fps": T / w_ours,
+            "fps_cpu": T / c_ours,
+            "fingertip_vector_error_mm": _stats(err_ours),
+        },
         "ours_streaming": {"fps": T / w_st, "fps_cpu": T / c_st, "fingertip_vector_error_mm": _stats(err_st)},
         "ratio_fps_batch_vs_dex": w_dex / w_ours,
         "ratio_fps_streaming_vs_dex": w_dex / w_st,
+        "ratio_fps_batch_vs_dex_cpu": c_dex / c_ours,
+        "ratio_fps_streaming_vs_dex_cpu": c_dex / c_st,
         "target_ratio": 10,
     }
 
@@ -166,18 +188,22 @@ def bench_mink(model, emb, frames: int, fps: float, tol_mm: float) -> dict:  # n
     import mujoco
 
     from h2h.retarget.calibration import Calibration
-    from h2h.retarget.retargeter import Retargeter
+    from h2h.retarget.retargeter import RetargetConfig, Retargeter
     from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 
     mj = mujoco.MjModel.from_xml_path(str(emb.mjcf_path))
     data = mujoco.MjData(mj)
-    qadr = np.array([mj.jnt_qposadr[mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, n)] for n in model.action_order])
+    qadr = np.array(
+        [mj.jnt_qposadr[mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, n)] for n in model.action_order]
+    )
     q_true = synthetic_robot_trajectory(model, frames, fps, seed=4)
     sides = ("left", "right")
     tipn = ("thumb", "index", "middle", "ring", "little")
-    pos_sites = [f"{s}_wrist" for s in sides] + [f"{s}_elbow" for s in sides] + [
-        f"{s}_{t}_tip" for s in sides for t in tipn
-    ]
+    pos_sites = (
+        [f"{s}_wrist" for s in sides]
+        + [f"{s}_elbow" for s in sides]
+        + [f"{s}_{t}_tip" for s in sides for t in tipn]
+    )
     ori_bodies = [f"{s}_palm_link" for s in sides] + ["head", "torso_link"]
     ori_bodies = [b for b in ori_bodies if mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, b) >= 0]
     sid = [mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_SITE, n) for n in pos_sites]
@@ -199,13 +225,20 @@ def bench_mink(model, emb, frames: int, fps: float, tol_mm: float) -> dict:  # n
             cosang = (np.einsum("kij,kij->k", R, R_t) - 1) / 2
             oe.append(np.degrees(np.arccos(np.clip(cosang, -1, 1))))
         pe, oe = np.array(pe), np.array(oe)
-        return {"wrist_mm": _stats(pe[:, :2]), "elbow_mm": _stats(pe[:, 2:4]), "fingertip_mm": _stats(pe[:, 4:]),
-                "orientation_deg": _stats(oe), "max_position_mm": _stats(pe.max(axis=1))}
+        return {
+            "wrist_mm": _stats(pe[:, :2]),
+            "elbow_mm": _stats(pe[:, 2:4]),
+            "fingertip_mm": _stats(pe[:, 4:]),
+            "orientation_deg": _stats(oe),
+            "max_position_mm": _stats(pe.max(axis=1)),
+        }
 
     # --- mink ---------------------------------------------------------------------------------
     cfg = mink.Configuration(mj)
-    tasks_pos = [mink.FrameTask(n, "site", position_cost=1.0 if "elbow" not in n else 0.3, orientation_cost=0.0)
-                 for n in pos_sites]
+    tasks_pos = [
+        mink.FrameTask(n, "site", position_cost=1.0 if "elbow" not in n else 0.3, orientation_cost=0.0)
+        for n in pos_sites
+    ]
     tasks_ori = [mink.FrameTask(n, "body", position_cost=0.0, orientation_cost=0.05) for n in ori_bodies]
     posture = mink.PostureTask(mj, cost=1e-4)
     limits = [mink.ConfigurationLimit(mj)]
@@ -223,8 +256,10 @@ def bench_mink(model, emb, frames: int, fps: float, tol_mm: float) -> dict:  # n
                 task.set_target(mink.SE3.from_translation(p))
             for task, R in zip(tasks_ori, R_t, strict=True):
                 task.set_target(mink.SE3.from_rotation(mink.SO3.from_matrix(R)))
-            for it in range(30):
-                v = mink.solve_ik(cfg, tasks_pos + tasks_ori + [posture], 1.0, "daqp", damping=1e-6, limits=limits)
+            for it in range(30):  # noqa: B007 - used after the loop
+                v = mink.solve_ik(
+                    cfg, tasks_pos + tasks_ori + [posture], 1.0, "daqp", damping=1e-6, limits=limits
+                )
                 cfg.integrate_inplace(v, 1.0)
                 err = max(np.linalg.norm(t.compute_error(cfg)[:3]) for t in tasks_pos)
                 if err < tol_mm * 1e-3:
@@ -236,7 +271,9 @@ def bench_mink(model, emb, frames: int, fps: float, tol_mm: float) -> dict:  # n
     q_mink, w_mink, c_mink = _timed(run_mink)
     # --- ours (streaming) ------------------------------------------------------------------------
     skel = synthetic_skeleton_from_robot(model, q_true, fps)
-    r = Retargeter(model, Calibration(np.ones(2), np.ones(2), "given"), fps)
+    # per-part weighted residuals: 1e-4 keeps the world-frame errors below mink's 1 mm stop
+    cfg_same_tol = RetargetConfig(tolerance_m=tol_mm * 2e-5)
+    r = Retargeter(model, Calibration(np.ones(2), np.ones(2), "given"), fps, cfg_same_tol)
 
     def run_ours():
         r.reset()
@@ -246,10 +283,19 @@ def bench_mink(model, emb, frames: int, fps: float, tol_mm: float) -> dict:  # n
     return {
         "frames": frames,
         "tolerance_mm": tol_mm,
-        "mink": {"fps": frames / w_mink, "fps_cpu": frames / c_mink, "iterations_median": float(np.median(iters_used)),
-                 "residuals": residuals(q_mink)},
-        "ours_streaming": {"fps": frames / w_ours, "fps_cpu": frames / c_ours, "residuals": residuals(q_ours)},
+        "mink": {
+            "fps": frames / w_mink,
+            "fps_cpu": frames / c_mink,
+            "iterations_median": float(np.median(iters_used)),
+            "residuals": residuals(q_mink),
+        },
+        "ours_streaming": {
+            "fps": frames / w_ours,
+            "fps_cpu": frames / c_ours,
+            "residuals": residuals(q_ours),
+        },
         "ratio_fps_vs_mink": w_mink / w_ours,
+        "ratio_fps_vs_mink_cpu": c_mink / c_ours,
         "target_ratio": 5,
     }
 
@@ -268,8 +314,11 @@ def main() -> None:
     emb = load_primeu()
     model = RobotModel.from_embodiment(emb)
     fps = 30.0
-    out: dict = {"robot": emb.name, "note": "wall-clock on a shared 2-core CPU; *_cpu = process CPU time",
-                 "load_average": list(os.getloadavg())}
+    out: dict = {
+        "robot": emb.name,
+        "note": "wall-clock on a shared 2-core CPU; *_cpu = process CPU time",
+        "load_average": list(os.getloadavg()),
+    }
     if "speed" not in args.skip:
         out["speed"] = bench_speed(model, args.frames, fps)
     data = _shared()

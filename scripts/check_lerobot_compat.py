@@ -32,8 +32,11 @@ def main(root: str, horizon: int = 40, max_items: int = 400) -> int:
     root_p = Path(root).resolve()
     info = json.loads((root_p / "meta/info.json").read_text())
     fps = int(info["fps"])
-    data = pq.read_table(sorted((root_p / "data").glob("chunk-*/file-*.parquet"))[0]).to_pydict() \
-        if len(list((root_p / "data").glob("chunk-*/file-*.parquet"))) == 1 else None
+    data = (
+        pq.read_table(sorted((root_p / "data").glob("chunk-*/file-*.parquet"))[0]).to_pydict()
+        if len(list((root_p / "data").glob("chunk-*/file-*.parquet"))) == 1
+        else None
+    )
     if data is None:
         tables = [pq.read_table(f) for f in sorted((root_p / "data").glob("chunk-*/file-*.parquet"))]
         import pyarrow as pa
@@ -46,8 +49,11 @@ def main(root: str, horizon: int = 40, max_items: int = 400) -> int:
     episodes = pq.read_table(root_p / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
     vkeys = [k for k, ft in info["features"].items() if ft["dtype"] == "video"]
     failures: list[str] = []
-    report: dict = {"dataset": str(root_p), "frames": int(info["total_frames"]),
-                    "episodes": int(info["total_episodes"])}
+    report: dict = {
+        "dataset": str(root_p),
+        "frames": int(info["total_frames"]),
+        "episodes": int(info["total_episodes"]),
+    }
 
     def check(cond: bool, what: str) -> None:
         if not cond and len(failures) < 20:
@@ -76,15 +82,21 @@ def main(root: str, horizon: int = 40, max_items: int = 400) -> int:
         if item is None:  # video items are checked below, with each backend
             continue
         ep = ep_of[int(cols["episode_index"][i])]
-        lo, hi = ep["dataset_from_index"], ep["dataset_to_index"]
+        hi = ep["dataset_to_index"]
         want_idx = np.minimum(np.arange(i, i + horizon), hi - 1)
         want = np.stack([cols["action"][j] for j in want_idx]).astype(np.float32)
         got = item["action"].numpy()
         check(got.shape == want.shape and np.array_equal(got, want), f"item {i}: action chunk differs")
-        check(np.array_equal(item["action_is_pad"].numpy(), np.arange(i, i + horizon) > hi - 1),
-              f"item {i}: action_is_pad differs")
-        check(np.array_equal(item["observation.state"].numpy(), cols["observation.state"][i].astype(np.float32)),
-              f"item {i}: observation.state differs")
+        check(
+            np.array_equal(item["action_is_pad"].numpy(), np.arange(i, i + horizon) > hi - 1),
+            f"item {i}: action_is_pad differs",
+        )
+        check(
+            np.array_equal(
+                item["observation.state"].numpy(), cols["observation.state"][i].astype(np.float32)
+            ),
+            f"item {i}: observation.state differs",
+        )
         check(item["task"] == tasks[int(cols["task_index"][i])], f"item {i}: task differs")
         checked_chunks += 1
     report["chunks_checked"] = checked_chunks
@@ -105,8 +117,11 @@ def main(root: str, horizon: int = 40, max_items: int = 400) -> int:
             ep = ep_of[int(cols["episode_index"][i])]
             for k in vkeys:
                 t = ep[f"videos/{k}/from_timestamp"] + float(cols["timestamp"][i])
-                path = root_p / info["video_path"].format(video_key=k, chunk_index=ep[f"videos/{k}/chunk_index"],
-                                                          file_index=ep[f"videos/{k}/file_index"])
+                path = root_p / info["video_path"].format(
+                    video_key=k,
+                    chunk_index=ep[f"videos/{k}/chunk_index"],
+                    file_index=ep[f"videos/{k}/file_index"],
+                )
                 ref = _pyav_frame(path, t, fps)
                 got = item[k]
                 got = (got.numpy() * 255.0) if got.dtype != torch.uint8 else got.numpy().astype(np.float64)

@@ -54,6 +54,19 @@ SYNTHETIC_URDF = """<?xml version="1.0"?>
 """
 
 
+# A prismatic joint at the root, then a revolute joint and a fixed tip.
+SLIDER_URDF = """<robot name="slider">
+        <link name="base"/><link name="cart"/><link name="pole"/><link name="tip"/>
+        <joint name="slide" type="prismatic"><parent link="base"/><child link="cart"/>
+          <origin xyz="0.1 0.2 0.3" rpy="0.2 0.1 -0.3"/><axis xyz="0.3 -0.4 0.5"/>
+          <limit lower="-0.5" upper="0.5" velocity="1" effort="1"/></joint>
+        <joint name="hinge" type="revolute"><parent link="cart"/><child link="pole"/>
+          <origin xyz="0 0 0.1" rpy="0 0 0"/><axis xyz="0 1 0"/>
+          <limit lower="-2" upper="2" velocity="1" effort="1"/></joint>
+        <joint name="tip_fixed" type="fixed"><parent link="pole"/><child link="tip"/>
+          <origin xyz="0 0 0.4" rpy="0 0 0"/></joint></robot>"""
+
+
 def write_synthetic_urdf(folder: Path) -> Path:
     """Write :data:`SYNTHETIC_URDF` with inertials added (MuJoCo needs masses) and return its path."""
     root = ET.fromstring(SYNTHETIC_URDF)

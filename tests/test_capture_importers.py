@@ -19,7 +19,7 @@ from h2h.capture.importers import (
 from h2h.errors import CalibrationError, UnknownNameError
 
 
-def _qca_xml(cams: list[CameraCalibration], distortion_scale=64.0) -> str:
+def _qca_xml(cams: list[CameraCalibration], distortion_scale=1.0) -> str:
     """Write cameras as a Qualisys .qca.txt, applying the inverse of the documented conversion."""
     flip = np.diag([1.0, -1.0, -1.0])
     parts = ['<?xml version="1.0"?>\n<calibration>\n<cameras>']
@@ -79,6 +79,9 @@ def test_qualisys_pose2sim_single():
         assert cam.image_size == (1088, 1920), name  # sensor 69568 x 122816 / 64 (portrait)
         assert 1600 < cam.K[0, 0] < 1750 and abs(cam.K[0, 0] - cam.K[1, 1]) < 2.0
         assert 0 < cam.K[0, 2] < 1088 and 0 < cam.K[1, 2] < 1920
+        # Distortion is dimensionless (not in 1/64 units): the file's raw k1, k2 are what a board
+        # calibration of these cameras finds (k1 ~ -0.05, k2 ~ 0.1-0.15).
+        assert -0.06 < cam.dist[0] < -0.03 and 0.1 < cam.dist[1] < 0.16, (name, cam.dist)
         # Qualisys gives positions in mm: cameras stand 1.5-2.5 m high, 2-4.5 m from the room centre.
         p = cam.position_world_m
         assert 1.5 < p[2] < 2.5 and 2.0 < np.hypot(p[0], p[1]) < 4.5, (name, p)
@@ -91,6 +94,32 @@ def test_qualisys_pose2sim_single():
         assert cam.in_image(uv, margin_px=20).all(), (name, uv)
         # Z is up in the world: a higher point is higher in the image (smaller v).
         assert np.all(np.diff(uv[:, 1]) < 0), (name, uv)
+
+
+def test_qualisys_matches_pose2sim_conversion_of_the_same_file():
+    """K, R, t equal Pose2Sim's calib_qca_fun output for this file (its Calib_qualisys.toml).
+
+    Reference values (cam01 and cam03) copied from Pose2Sim's conversion of this Calib.qca.txt
+    (``Pose2Sim/S00_Demo_Session/S00_Calibration/Calib_qualisys.toml``; Rodrigues rotation,
+    translation world -> camera [m]); Pose2Sim's distortion there is the file's / 64.
+    """
+    calib = import_qualisys(shared_path("pose2sim-single", "calibration", "Calib.qca.txt"))
+    ref = {
+        "cam01": ([1681.244873046875, 532.97369384375, 948.137390140625],
+                  [1.6882754799999993, 1.0483220499999997, -0.41955852000000016],
+                  [0.3211048899999996, 0.9563320600000009, 2.8907130499999996]),
+        "cam03": ([1681.598388671875, 513.20837403125, 955.005126953125],
+                  [0.8109654899999995, -2.1972129299999996, 1.3760277799999996],
+                  [-0.7934803899999995, 0.32283594000000126, 4.353514870000001]),
+    }
+    for name, (k, rvec, t) in ref.items():
+        cam = calib[name]
+        np.testing.assert_allclose([cam.K[0, 0], cam.K[0, 2], cam.K[1, 2]], k, atol=1e-6)
+        np.testing.assert_allclose(cv2.Rodrigues(cam.R_cam_world)[0].ravel(), rvec, atol=1e-6)
+        np.testing.assert_allclose(cam.t_cam_world, t, atol=1e-6)
+    p2s = import_qualisys(shared_path("pose2sim-single", "calibration", "Calib.qca.txt"), 64.0)
+    p2s_dist = [-0.000721609375, 0.002187234375, 9.5e-06, 1.078125e-05]
+    np.testing.assert_allclose(p2s["cam01"].dist[:4], p2s_dist)
 
 
 def test_fit_image_sizes_for_cropped_videos():

@@ -8,6 +8,7 @@ import pytest
 from conftest import shared_path
 from h2h.kinematics import KinematicModel, NumpyFK, lie
 from kinematics_helpers import (
+    SLIDER_URDF,
     mujoco_body_poses,
     mujoco_from_urdf,
     pinocchio_frame_poses,
@@ -154,3 +155,29 @@ def test_only_needed_joints_are_evaluated_but_results_equal(wuji_urdf):
     # a joint of another finger does not move the thumb tip; its Jacobian column is zero
     J = thumb.site_jacobians(Q)
     np.testing.assert_array_equal(J[..., model.joint_index("right_finger3_joint2")], 0.0)
+
+
+def test_chunked_evaluation_matches_one_chunk(synthetic_urdf):
+    model = KinematicModel.from_urdf(synthetic_urdf)
+    Q = random_configs(model, 30, seed=8)
+    one = NumpyFK(model, sites=model.link_names, chunk=1000)
+    small = NumpyFK(model, sites=model.link_names, chunk=7)  # 4 full chunks and a tail of 2
+    for a, b in zip(one.site_poses(Q), small.site_poses(Q), strict=True):
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(small.link_poses(Q), one.link_poses(Q), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(small.site_jacobians(Q), one.site_jacobians(Q), rtol=0, atol=1e-15)
+    # repeated calls reuse buffers without leaking state between calls
+    np.testing.assert_array_equal(small.site_poses(Q[:5]).pos, small.site_poses(Q[:5]).pos)
+
+
+def test_prismatic_root_joint_matches_pinocchio(tmp_path):
+    urdf = tmp_path / "slider.urdf"
+    urdf.write_text(SLIDER_URDF)
+    model = KinematicModel.from_urdf(urdf)
+    fk = NumpyFK(model, sites=model.link_names)
+    Q = random_configs(model, 100, seed=9)
+    pos, rot = fk.site_poses(Q)
+    pos_pin, rot_pin = pinocchio_frame_poses(urdf, model.joint_names, model.link_names, Q)
+    assert np.abs(pos - pos_pin).max() <= 1e-9 and np.abs(rot - rot_pin).max() <= 1e-9
+    Jn = _numeric_jacobian(fk, Q[0], model.link_names)
+    np.testing.assert_allclose(fk.site_jacobians(Q[0]), Jn, atol=1e-7)

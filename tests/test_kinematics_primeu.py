@@ -112,6 +112,24 @@ def test_primeu_jacobians_finite_differences(model, site_names):
         )
 
 
+def test_primeu_jacobian_columns_follow_the_action_order():
+    """Columns are in the caller's joint order (here the action order, a permutation of the
+    URDF tree order): finite differences in that order must match."""
+    from h2h.embodiment import load_primeu
+
+    emb = load_primeu()
+    fk = emb.fk(sites=["left_palm", "right_index_tip", "head"])
+    assert tuple(fk.joint_order) != tuple(emb.model.joint_names)  # the order really is permuted
+    q = emb.keyframes["home"] + np.random.default_rng(3).uniform(-0.2, 0.2, emb.dof)
+    Jac = fk.site_jacobians(q)  # (S, 6, J)
+    h = 1e-6
+    for j in range(emb.dof):
+        dq = np.zeros(emb.dof)
+        dq[j] = h
+        (pp, _), (pm, _) = fk.site_poses(q + dq), fk.site_poses(q - dq)
+        np.testing.assert_allclose(Jac[:, :3, j], (pp - pm) / (2 * h), atol=1e-7, err_msg=emb.action_order[j])
+
+
 def test_primeu_torch_parity_and_gradcheck(model, site_names):
     fk = NumpyFK(model, sites=site_names)
     Q = random_configs(model, 32, seed=25)

@@ -9,11 +9,13 @@ import torch
 from conftest import shared_path
 from h2h.errors import KinematicsError
 from h2h.kinematics import KinematicModel, NumpyFK, TorchFK
-from kinematics_helpers import random_configs, write_synthetic_urdf
+from kinematics_helpers import SLIDER_URDF, random_configs, write_synthetic_urdf
 
 
-@pytest.fixture(scope="module", params=["wuji", "synthetic"])
+@pytest.fixture(scope="module", params=["wuji", "synthetic", "slider"])
 def model(request, tmp_path_factory):
+    if request.param == "slider":
+        return KinematicModel.from_urdf(SLIDER_URDF)
     if request.param == "wuji":
         m = KinematicModel.from_urdf(shared_path("wuji-hand", "urdf", "right.urdf"))
         m.add_site(

@@ -16,7 +16,7 @@ from h2h.perception.importers import (
     load_keypoints,
 )
 from h2h.perception.keypoints import NUM_KEYPOINTS, ViewKeypoints
-from h2h.perception.mask import PersonMask, reject_outside_mask
+from h2h.perception.mask import PersonMask, mask_from_probability, reject_outside_mask
 from h2h.perception.tracking import DemonstratorTracker, choose_demonstrator, prominence
 from h2h.recovery.skeleton import KEYPOINT_NAMES, hand_slice, keypoint_index
 
@@ -218,6 +218,17 @@ def test_mask_is_propagated_with_the_anchor():
     np.testing.assert_array_equal(pm.contains(pts, anchor_now=(30.0, 15.0)), [False, True, False, False])
 
 
+def test_mask_from_probability_thresholds_and_dilates_in_full_image_pixels():
+    prob = np.zeros((400, 200), np.float32)  # over roi x 100..300, y 0..800: 1 mask px = 1 x 2 image px
+    prob[100:300, 50:150] = 0.8  # person at x 150..250, y 200..600
+    roi = Box(100, 0, 300, 800)
+    pm = mask_from_probability(prob, roi, threshold=0.5, dilate_px=20.0, anchor=(0, 0), frame=3)
+    assert pm.frame == 3 and max(pm.mask.shape) <= 192
+    pts = np.array([[200.0, 400.0], [240.0, 590.0], [262.0, 400.0], [290.0, 400.0], [200.0, 660.0]])
+    np.testing.assert_array_equal(pm.contains(pts), [True, True, True, False, False])
+    assert not mask_from_probability(prob, roi, 0.9, 20.0, (0, 0), 0).mask.any()
+
+
 # --------------------------------------------------------------------------- tracking logic
 def test_choose_demonstrator_prefers_central_large_person_and_obeys_seed():
     W, H = 1080, 1920
@@ -246,6 +257,19 @@ def test_tracker_rejects_identity_jumps_and_reacquires_nearest():
     assert tr.reacquire([Box(10, 350, 120, 740), Box(430, 520, 730, 1330)]) == Box(430, 520, 730, 1330)
 
 
-def test_unknown_backend_lists_valid_names():
+def test_unknown_backend_or_mask_source_lists_valid_names():
+    from h2h.errors import ConfigError
+    from h2h.perception import PerceptionConfig
+
     with pytest.raises(UnknownNameError, match="mediapipe_holistic"):
         make_backend("openpose_9000")
+    with pytest.raises(UnknownNameError, match="mediapipe_pose"):
+        PerceptionConfig(backend="openpose_9000")
+    with pytest.raises(UnknownNameError, match="selfie"):
+        PerceptionConfig(mask_source="sam")
+    with pytest.raises(ConfigError, match="mask_every_n"):
+        PerceptionConfig(mask_every_n=0)
+    import pickle
+
+    cfg = PerceptionConfig(seed_box_xyxy=(1.0, 2.0, 3.0, 4.0))
+    assert pickle.loads(pickle.dumps(cfg)) == cfg  # travels to worker processes

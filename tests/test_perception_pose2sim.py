@@ -78,6 +78,25 @@ def test_uv_in_image_and_confidence_semantics(cam01):
     assert np.isfinite(wl).all() and np.abs(wl).max() < 2.0  # hip-centred metres
 
 
+def test_hand_world_landmarks_sit_on_the_pose_wrist_at_metric_scale(cam01):
+    from h2h.recovery.skeleton import hand_slice, keypoint_index
+
+    vk, _, _ = cam01
+    checked = 0
+    for side in ("left", "right"):
+        sl = hand_slice(side)
+        have = (vk.confidence[:, sl.start] > 0) & np.isfinite(vk.world_landmarks_m[:, sl.start]).all(axis=1)
+        if not have.any():
+            continue
+        wrist = vk.world_landmarks_m[have, keypoint_index(f"{side}_wrist")]
+        np.testing.assert_allclose(vk.world_landmarks_m[have, sl.start], wrist, atol=1e-5)
+        mcp = vk.world_landmarks_m[have, keypoint_index(f"{side}_hand_middle_mcp")]
+        palm_m = np.linalg.norm(mcp - wrist, axis=-1)
+        assert 0.03 < np.median(palm_m) < 0.2, f"{side} palm length {np.median(palm_m):.3f} m"
+        checked += 1
+    assert checked >= 1
+
+
 def test_handedness_is_the_subjects_in_a_front_view(cam01):
     from h2h.recovery.skeleton import hand_slice, keypoint_index
 
@@ -161,3 +180,44 @@ def test_no_person_is_an_error_or_a_status():
         detect_view(frames, "cam_empty", (160, 240), cfg)
     vk = detect_view(frames, "cam_empty", (160, 240), cfg, require_person=False)
     assert list(vk.status) == ["no_person"] * 3 and (vk.confidence == 0).all()
+
+
+def test_pose_person_mask_keeps_the_subject_and_rejects_shifted_keypoints():
+    from h2h.perception.backend import Box, make_backend
+    from h2h.perception.mask import mask_from_probability, reject_outside_mask
+
+    _, _, rgb = _frames("cam04", 1)[0]
+    backend = make_backend("mediapipe_holistic", hand_refine=False, static=True, segmentation=True)
+    try:
+        full = backend.detect(rgb, None)
+        roi = Box(*full.box_xyxy).expand(1.35)
+        det = backend.detect(rgb, roi)
+    finally:
+        backend.close()
+    assert det.found and det.person_mask is not None
+    prob, mask_roi = det.person_mask
+    height = float(det.box_xyxy[3] - det.box_xyxy[1])
+    pm = mask_from_probability(prob, mask_roi, 0.5, 0.04 * height, (0.0, 0.0), 0)
+    kept = reject_outside_mask(det, pm)
+    n = int((det.confidence > 0).sum())
+    assert not kept.frame_rejected and kept.rejected.sum() <= 0.1 * n
+    # the same skeleton moved sideways by 0.6 body heights onto the background: rejected
+    shifted = det._replace(uv_px=det.uv_px + np.array([0.6 * height, 0.0], np.float32))
+    res = reject_outside_mask(shifted, pm)
+    assert res.frame_rejected and (res.detection.confidence == 0).all()
+
+
+def test_track_survives_a_gap_without_the_person():
+    from h2h.perception import PerceptionConfig, detect_view
+
+    frames = _frames("cam01", 10)
+    rgb0 = frames[0][2]
+    grey = np.full_like(rgb0, 110)
+    seq = frames[:5] + [(100 + k, 10.0 + k, grey) for k in range(3)] + frames[5:]
+    cfg = PerceptionConfig(acquire_window=5, acquire_frames=1, reacquire_after=2)
+    vk = detect_view(seq, "cam01", (rgb0.shape[1], rgb0.shape[0]), cfg)
+    assert list(vk.frame_index) == [f[0] for f in seq]
+    assert (vk.status[:5] == "ok").all()
+    assert (vk.status[5:8] == "no_person").all() and (vk.confidence[5:8] == 0).all()
+    assert np.isnan(vk.box_xyxy[5:8]).all()
+    assert (vk.status[8:] == "ok").sum() >= 4  # found again after the gap

@@ -147,3 +147,18 @@ def test_train_with_ego_video(tmp_path, capsys):
     assert rc == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["heldout_chunks"] == 12 and np.isfinite(summary["heldout"]["fingertip_mm"])
+
+
+def test_joint_order_mismatch_is_rejected(tmp_path, capsys):
+    from h2h.embodiment import load_primeu
+    from h2h.policy.synthetic import synthetic_reaching_trajectories, write_synthetic_lerobot
+
+    emb = load_primeu()
+    trajs, tasks = synthetic_reaching_trajectories(2, 5, np.asarray(emb.lower), np.asarray(emb.upper))
+    names = list(emb.action_order)
+    names[3], names[4] = names[4], names[3]
+    root = tmp_path / "swapped"
+    write_synthetic_lerobot(root, trajs, tasks, names, image_hw=None)
+    rc = main(["train", "--dataset", str(root), "--steps", "1"])
+    assert rc == 1
+    assert "first difference at column 3" in capsys.readouterr().err

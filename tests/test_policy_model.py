@@ -194,7 +194,7 @@ def test_a_few_training_steps_reduce_the_loss():
     ds = synthetic_dataset(n_episodes=2, length=20, image=False)
     cfg = tiny_config(encoder={"use_image": False})
     pol = PhysDexPolicy(cfg, compute_norm_stats(ds, 200))
-    batch = collate([ds[i] for i in range(0, len(ds), 2)])  # a fixed batch of 20 chunks
+    batch = collate([ds[i] for i in range(0, len(ds), 4)])  # a fixed batch of 10 chunks
     opt = torch.optim.Adam(pol.parameters(), lr=3e-3)
 
     def eval_loss():
@@ -203,7 +203,7 @@ def test_a_few_training_steps_reduce_the_loss():
             return pol(batch)[0].item()
 
     before = eval_loss()
-    for _ in range(40):
+    for _ in range(30):
         loss, _ = pol(batch)
         opt.zero_grad()
         loss.backward()

@@ -66,3 +66,79 @@ def test_cli_bad_input_is_one_line_error(synthetic_session, tmp_path, capsys):
     assert main(["recover", str(bad2), "-o", str(tmp_path / "s.npz")]) == 1
     err = capsys.readouterr().err
     assert "broken.mp4" in err and "Traceback" not in err
+
+
+def test_cli_image_size_mismatch(synthetic_session, tmp_path, capsys):
+    cap, session_yaml = synthetic_session
+    from h2h.capture.calibration import Calibration
+    from h2h.capture.session import Session
+
+    sess = Session.load(session_yaml)
+    cal = Calibration.load(sess.calibration_path)
+    first = cap.camera_names[0]
+    cams = [cal[n].with_image_size((640, 480)) if n == first else cal[n] for n in cal]
+    wrong = Calibration.from_cameras(cams)
+    wrong.save(tmp_path / "wrong.toml")
+    data = sess.to_dict(relative_to=tmp_path)
+    data["calibration"] = "wrong.toml"
+    bad = Session.from_dict(data, root=tmp_path).save(tmp_path / "bad.yaml")
+    assert main(["recover", str(bad), "-o", str(tmp_path / "s.npz")]) == 1
+    err = capsys.readouterr().err
+    assert "image sizes do not match" in err and first in err and "Traceback" not in err
+
+
+def test_recover_session_on_real_frames(tmp_path):
+    """A few real pose2sim-single frames, all 4 views, detection in 2 worker processes."""
+    from conftest import shared_path
+    from h2h.capture.importers import fit_image_sizes, import_calibration
+    from h2h.capture.session import make_session
+    from h2h.capture.video import VideoReader, probe
+    from h2h.recovery.pipeline import recover_session
+
+    root = shared_path("pose2sim-single")
+    videos = {}
+    for i in range(1, 5):  # re-encode the first 8 frames of each view (keeps the test short)
+        src, dst = root / "videos" / f"cam0{i}.mp4", tmp_path / f"cam0{i}.mp4"
+        with VideoReader(src) as r, av.open(str(dst), "w") as out:
+            st = out.add_stream("libx264", rate=60)
+            st.width, st.height, st.pix_fmt = r.info.width, r.info.height, "yuv420p"
+            st.options = {"preset": "ultrafast", "crf": "12"}
+            for k, _t, rgb in r:
+                if k >= 8:
+                    break
+                for p in st.encode(av.VideoFrame.from_ndarray(rgb, format="rgb24")):
+                    out.mux(p)
+            for p in st.encode():
+                out.mux(p)
+        videos[f"cam0{i}"] = dst
+    cal = import_calibration(root / "calibration" / "Calib.qca.txt", "qualisys")
+    cal = fit_image_sizes(cal, {n: (probe(p).width, probe(p).height) for n, p in videos.items()})
+    session = make_session(videos, cal.save(tmp_path / "calib.toml"), "lunge and reach", root=tmp_path)
+    res = recover_session(session, tmp_path / "skeleton.npz", workers=2)
+    s, skel = res.summary, res.skeleton
+    assert s["frames"] == 8 and s["views"] == ["cam01", "cam02", "cam03", "cam04"]
+    assert all(r["body"] >= 0.5 for r in s["detection_rate"].values())
+    assert s["loo_reprojection_px"]["shoulders"] is not None
+    idx = {n: i for i, n in enumerate(skel.keypoint_names)}
+    P = skel.positions_m
+    upper_arm = np.nanmedian(np.linalg.norm(P[:, idx["left_shoulder"]] - P[:, idx["left_elbow"]], axis=-1))
+    hip_z = np.nanmedian(P[:, idx["left_hip"], 2])
+    assert 0.2 < upper_arm < 0.4 and 0.6 < hip_z < 1.2  # metres, world Z up
+    assert Skeleton.load(res.path).num_frames == 8
+
+
+def test_ego_stream_sets_timeline_and_ego_index(synthetic_session, tmp_path):
+    cap, session_yaml = synthetic_session
+    from h2h.capture.session import Session
+    from h2h.recovery.pipeline import recover_session
+
+    sess = Session.load(session_yaml)
+    data = sess.to_dict(relative_to=tmp_path)
+    data["ego"] = {"path": str(sess.exo[0].path), "offset_s": 2.0 / 30.0}  # ego starts 2 frames later
+    ego_session = Session.from_dict(data, root=tmp_path)
+    res = recover_session(ego_session, tmp_path / "skeleton.npz", workers=1)
+    skel = res.skeleton
+    # the output timeline is the overlap of ego and exo: 28 frames, ego index 0..27
+    assert skel.num_frames == 28
+    np.testing.assert_array_equal(skel.ego_frame_index, np.arange(28))
+    assert skel.timestamps_s[0] == pytest.approx(2.0 / 30.0)

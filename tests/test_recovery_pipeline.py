@@ -107,3 +107,74 @@ def test_bad_inputs(capture):
         empty[n] = e
     with pytest.raises(NoPersonFoundError, match="no person found"):
         recover_from_views(empty, capture.calibration)
+
+
+def _hide(views, frames, keypoints=slice(None)):
+    out = {}
+    for n, v in views.items():
+        uv, conf = v.uv_px.copy(), v.confidence.copy()
+        uv[frames, keypoints], conf[frames, keypoints] = np.nan, 0.0
+        out[n] = type(v)(camera=v.camera, image_size=v.image_size, frame_index=v.frame_index,
+                         timestamps_s=v.timestamps_s, uv_px=uv, confidence=conf,
+                         world_landmarks_m=v.world_landmarks_m, box_xyxy=v.box_xyxy, status=v.status,
+                         source="synthetic")
+    return out
+
+
+def test_short_gap_is_interpolated_long_gap_fails(capture):
+    views = _hide(capture.keypoints_2d, slice(30, 33))  # 3 frames: nobody detected anywhere
+    r = recover_from_views(views, capture.calibration, evaluate=False)
+    st = r.skeleton.frame_status
+    assert (st[30:33] == "interpolated").all() and r.skeleton.valid[30:33].all()
+    err = np.linalg.norm(r.skeleton.positions_m[30:33] - capture.positions_gt_m[30:33], axis=-1)
+    assert np.median(err) < 0.02  # metres: linear fill over 0.1 s
+    assert (r.skeleton.views_used[30:33] == 0).all()  # filled keypoints claim no view
+    views = _hide(capture.keypoints_2d, slice(20, 30))  # 10 frames: too long to fill
+    r = recover_from_views(views, capture.calibration, evaluate=False)
+    assert (r.skeleton.frame_status[20:30] == "failed").all()
+    assert np.isnan(r.skeleton.positions_m[20:30]).all() and not r.skeleton.valid[20:30].any()
+    assert "no keypoint" in r.skeleton.frame_status_reason[25]
+
+
+def test_hand_seen_by_one_view_is_anchored_at_its_wrist(capture):
+    from h2h.recovery.skeleton import hand_slice
+
+    hs = hand_slice("right")
+    names = list(capture.keypoints_2d)
+    views = dict(capture.keypoints_2d)
+    views.update(_hide({n: views[n] for n in names[1:]}, slice(10, 50), hs))  # only view 0 sees it
+    r = recover_from_views(views, capture.calibration, RecoveryConfig(smooth=False), evaluate=False)
+    skel = r.skeleton
+    seen = capture.keypoints_2d[names[0]].confidence[10:50, hs.start] > 0
+    placed = skel.valid[10:50, hs][seen]
+    assert placed.mean() > 0.95
+    assert (skel.views_used[10:50, hs][seen][placed] == 1).all()  # bit 0 only: monocular hand
+    err = np.linalg.norm(skel.positions_m[10:50, hs] - capture.positions_gt_m[10:50, hs], axis=-1)[seen]
+    assert np.nanmedian(err) < 0.03  # metres (world landmarks carry 1 cm noise)
+    assert np.isnan(skel.reprojection_px[10:50, hs][seen]).all()  # no multi-view reprojection claimed
+
+
+def test_spike_rejection_removes_single_bad_detections(capture):
+    """Two views cannot vote out a bad detection; the temporal spike test must (synthetic)."""
+    import copy
+
+    two = capture.with_cameras(capture.camera_names[1:3])
+    views = {n: copy.deepcopy(v) for n, v in two.keypoints_2d.items()}
+    v = views[two.camera_names[0]]
+    rng = np.random.default_rng(7)
+    frames = np.array([8, 20, 33, 47])
+    body = rng.integers(0, len(BODY_KEYPOINTS), size=(frames.size, 3))
+    for f, ks in zip(frames, body, strict=True):
+        v.uv_px[f, ks] += np.array([60.0, -45.0])  # 75 px off in one view
+    gt = capture.positions_gt_m
+    nb = len(BODY_KEYPOINTS)
+
+    def body_err(cfg):
+        r = recover_from_views(views, two.calibration, cfg, evaluate=False)
+        e = np.linalg.norm(r.skeleton.positions_m[:, :nb] - gt[:, :nb], axis=-1)
+        return np.nanpercentile(e, 99) * 1e3, np.nanmean(e) * 1e3
+
+    p99_on, mean_on = body_err(RecoveryConfig())
+    p99_off, mean_off = body_err(RecoveryConfig(spike_threshold_m=None))
+    assert p99_on < 0.6 * p99_off, (p99_on, p99_off)
+    assert mean_on < mean_off

@@ -107,3 +107,51 @@ def test_skeleton_round_trip(tmp_path):
 def test_millimetre_input_rejected():
     with pytest.raises(SkeletonFormatError, match="millimetres"):
         _skeleton(scale=1000.0)
+
+
+def test_time_offset_is_estimated_on_synthetic_views():
+    from h2h.recovery.sync import estimate_time_offsets
+    from h2h.synthetic.capture import make_synthetic_capture
+
+    cap = make_synthetic_capture("grasp", seconds=3.0, fps=30.0, num_cameras=4, noise_px=1.0, seed=3)
+    views = dict(cap.keypoints_2d)
+    late = cap.camera_names[2]
+    v = views[late]
+    shift = 3  # this camera's frame i shows the scene at i + 3: it needs offset +3 frames
+
+    def roll(a):
+        out = np.full_like(a, np.nan if a.dtype.kind == "f" else 0)
+        out[:-shift] = a[shift:]
+        return out
+
+    conf = roll(v.confidence)
+    conf[-shift:] = 0.0
+    views[late] = type(v)(camera=v.camera, image_size=v.image_size, frame_index=v.frame_index,
+                          timestamps_s=v.timestamps_s, uv_px=roll(v.uv_px), confidence=conf,
+                          world_landmarks_m=roll(v.world_landmarks_m), box_xyxy=v.box_xyxy, status=v.status,
+                          source="synthetic")
+    est = estimate_time_offsets(views, cap.calibration, max_offset_frames=6)
+    assert est.offsets_s[late] * 30.0 == pytest.approx(shift, abs=0.3)
+    for n in cap.camera_names:
+        if n != late:
+            assert abs(est.offsets_s[n] * 30.0) < 0.3
+    assert est.cost_px[late] < 0.7 * est.cost_unshifted_px[late]
+
+
+def test_reject_spikes_flags_isolated_jumps_only():
+    from h2h.recovery.temporal import reject_spikes
+
+    rng = np.random.default_rng(0)
+    T = 80
+    t = np.arange(T) / 30.0
+    pos = np.stack([np.sin(2 * t), np.cos(1.5 * t), 0.2 * t], -1)[:, None, :].repeat(2, 1)  # (T, 2, 3) smooth
+    pos = pos + rng.normal(0, 0.003, pos.shape)  # 3 mm jitter
+    valid = np.ones((T, 2), bool)
+    valid[40:44, 1] = False  # a gap must not create spikes
+    bad = pos.copy()
+    bad[[10, 25, 26, 60], 0] += np.array([0.0, 0.2, 0.0])  # 20 cm jumps (two adjacent at 25, 26)
+    spikes = reject_spikes(bad, valid)
+    assert set(np.flatnonzero(spikes[:, 0])) == {10, 25, 26, 60}
+    assert not spikes[:, 1].any()
+    assert not reject_spikes(pos, valid).any()  # clean tracks: nothing flagged
+    assert not (spikes & ~valid).any()

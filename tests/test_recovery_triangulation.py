@@ -111,3 +111,18 @@ def test_left_right_swaps_are_undone():
     np.testing.assert_array_equal(lr.swapped, truth)
     fixed = swap_sides(bad_uv, lr.swapped)
     np.testing.assert_allclose(fixed, uv)
+
+
+def test_huber_irls_downweights_a_bad_view(scene):
+    cams, X, uv = scene
+    rng = np.random.default_rng(4)
+    noisy = uv + rng.normal(0, 1.0, uv.shape)
+    noisy[2] += np.array([25.0, -20.0])  # one view off by 32 px everywhere
+    conf = np.ones(uv.shape[:-1])
+    plain = triangulate_pixels(cams, noisy, conf, drop_outliers=False)
+    huber = triangulate_pixels(cams, noisy, conf, drop_outliers=False, huber_px=3.0)
+    e_plain = np.linalg.norm(plain.points_m - X, axis=-1)
+    e_huber = np.linalg.norm(huber.points_m - X, axis=-1)
+    assert np.median(e_huber) < 0.5 * np.median(e_plain)
+    clean = triangulate_pixels(cams, uv, conf, huber_px=3.0)  # exact data stays exact
+    np.testing.assert_allclose(clean.points_m, X, atol=1e-7)

@@ -21,8 +21,13 @@ def _synthetic_labels(T: int = 60, J: int = 6) -> Labels:
     status[40] = "failed"
     reason = np.where(status == "ok", "", "synthetic test reason").astype(str)
     return Labels(
-        joint_names=tuple(f"j{i}" for i in range(J)), timestamps_s=t, q=q, status=status.astype(str), fps=30.0,
-        robot="synthetic_test_robot", status_reason=reason,
+        joint_names=tuple(f"j{i}" for i in range(J)),
+        timestamps_s=t,
+        q=q,
+        status=status.astype(str),
+        fps=30.0,
+        robot="synthetic_test_robot",
+        status_reason=reason,
         diagnostics={
             "fingertip_error_mm": np.abs(np.random.default_rng(0).normal(2, 1, (T, 2, 5))),
             "wrist_error_mm": np.abs(np.random.default_rng(1).normal(1, 0.3, (T, 2))),
@@ -57,20 +62,36 @@ def test_report_renders_plots_in_headless_chromium(tmp_path):
     out = build_report([EpisodeInputs("synthetic", labels)], tmp_path / "report.html")
     # Append a probe that counts decoded images after load, then read the DOM back.
     probe = tmp_path / "probe.html"
-    probe.write_text(out.read_text().replace(
-        "</body>",
-        "<div id='probe'></div><script>window.addEventListener('load',()=>{const im=[...document.images];"
-        "document.getElementById('probe').textContent='loaded='+im.filter(i=>i.complete&&i.naturalWidth>100)"
-        ".length+' total='+im.length;});</script></body>"))
-    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-             "--disable-background-networking", "--disable-component-update", "--disable-sync",
-             f"--user-data-dir={tmp_path / 'chrome'}", "--virtual-time-budget=5000"]
-    dom = subprocess.run(["chromium", *flags, "--dump-dom", probe.as_uri()], capture_output=True, text=True,
-                         timeout=120).stdout
+    probe.write_text(
+        out.read_text().replace(
+            "</body>",
+            "<div id='probe'></div><script>window.addEventListener('load',()=>{const im=[...document.images];"
+            "document.getElementById('probe').textContent='loaded='+im.filter(i=>i.complete&&i.naturalWidth>100)"
+            ".length+' total='+im.length;});</script></body>",
+        )
+    )
+    flags = [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        f"--user-data-dir={tmp_path / 'chrome'}",
+        "--virtual-time-budget=5000",
+    ]
+    dom = subprocess.run(
+        ["chromium", *flags, "--dump-dom", probe.as_uri()], capture_output=True, text=True, timeout=120
+    ).stdout
     m = re.search(r"loaded=(\d+) total=(\d+)", dom)
     assert m, dom[-500:]
     assert int(m.group(2)) >= 2 and m.group(1) == m.group(2)
     shot = tmp_path / "shot.png"
-    subprocess.run(["chromium", *flags, "--window-size=1200,1600", f"--screenshot={shot}", out.as_uri()],
-                   capture_output=True, timeout=120)
+    subprocess.run(
+        ["chromium", *flags, "--window-size=1200,1600", f"--screenshot={shot}", out.as_uri()],
+        capture_output=True,
+        timeout=120,
+    )
     assert shot.exists() and shot.stat().st_size > 10_000

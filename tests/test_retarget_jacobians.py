@@ -167,3 +167,35 @@ def test_palm_frame_is_right_handed_and_normal_out_of_palm(side):
     m = primeu_model()
     R = m.hands[("left", "right").index(side)].R_off
     assert np.allclose(R @ R.T, np.eye(3), atol=1e-12) and np.isclose(np.linalg.det(R), 1.0)
+
+
+def test_chains_from_kin_model_match_emb_fk_and_bare_urdf():
+    """Chains built from KIN's ``emb.model`` (sites from embodiment.yaml) place every chain point
+    where ``emb.fk()`` puts the same site, and equal the chains of the bare URDF file."""
+    from h2h.embodiment import load_primeu
+    from h2h.retarget.model import RobotModel
+
+    emb = load_primeu()
+    m = primeu_model()  # RobotModel.from_embodiment(emb): KIN path
+    bare = RobotModel.from_urdf(emb.urdf_path, emb.action_order, emb.velocity_limit, emb.acceleration_limit)
+    for a, b in zip(m.body_chains + m.hands[0].chains + m.hands[1].chains,
+                    bare.body_chains + bare.hands[0].chains + bare.hands[1].chains, strict=True):  # fmt: skip
+        assert a.joint_names == b.joint_names and a.point_names == b.point_names
+        assert np.allclose(a.T_fixed, b.T_fixed, atol=1e-12) and np.allclose(a.T_point, b.T_point, atol=1e-12)
+        assert np.array_equal(a.lower, b.lower) and np.array_equal(a.upper, b.upper)
+    # world poses of the arm points (torso chain base) against the full-tree FK of KIN
+    rng = np.random.default_rng(7)
+    q = rng.uniform(np.maximum(m.lower, -2), np.minimum(m.upper, 2), (4, m.dof))
+    base = m.body_chains[0].base_link  # the torso link, frame of the arm chains
+    sites = [base] + [f"{s}_{p}" for s in ("left", "right") for p in ("wrist", "elbow", "shoulder")]
+    fk = emb.fk(sites=sites)
+    out = fk.site_poses(q)  # (4, S, 3), (4, S, 3, 3) world frame
+    names = list(fk.site_names)
+    stack = ChainStack(list(m.body_chains[:2]))
+    k = names.index(base)
+    for t in range(len(q)):
+        p_arm = stack.fk(np.stack([q[t, m.body_index[j]] for j in range(2)])).pos  # (2, 4, 3) torso frame
+        for j, s in enumerate(("left", "right")):
+            for p, name in ((1, "wrist"), (2, "elbow"), (3, "shoulder")):
+                world = out.pos[t, k] + out.rot[t, k] @ p_arm[j, p]
+                assert np.allclose(world, out.pos[t, names.index(f"{s}_{name}")], atol=1e-9), (s, name)

@@ -37,7 +37,9 @@ def test_hand_lm_residual_decreases_to_zero_from_perturbed_start():
     for it in (1, 3, 20):
         from h2h.retarget.stages.hand import HandWeights
 
-        sol = solve_hand(hand, tg, q_prev=q0, weights=HandWeights(iterations=it, lam=0.0), stack=stack)
+        sol = solve_hand(
+            hand, tg, q_prev=q0, weights=HandWeights(iterations=it, lam=0.0, tolerance_m=1e-9), stack=stack
+        )
         costs.append(np.median(sol.cost))
         assert np.all(sol.cost <= sol.seed_cost + 1e-15)  # LM never accepts an increase
     assert costs[0] > costs[1] > costs[2]

@@ -15,10 +15,21 @@ Supported formats:
       cx, cy = centerPointU / 64 - fov_video.left, centerPointV / 64 - fov_video.top
       image_size = (right - left + 1, bottom - top + 1)
       dist = (radialDistortion1, radialDistortion2, tangentalDistortion1, tangentalDistortion2,
-              radialDistortion3) / distortion_scale
+              radialDistortion3) / distortion_scale         (distortion_scale = 1 by default)
 
-  Pose2Sim divides the distortion coefficients by 64 as well (``distortion_scale=64``); that is
-  the default here so the two tools agree (the difference is ~1 px at the image corners).
+  Checked line by line against Pose2Sim's ``calib_qca_fun`` / ``read_qca``: the rotation
+  (Pose2Sim reads the file by column, transposes, inverts camera->world and rotates by pi about
+  x, which is ``diag(1, -1, -1) @ M``), the translation, the 1/64 px focal length and principal
+  point, and ``fov_video`` (left/top shift the principal point; every camera of pose2sim-single
+  has ``fov_video`` = ``fov_video_max`` = the full 1088x1920 sensor, so the shift is 0) give the
+  same K, R, t as Pose2Sim's own conversion of this file (``Calib_qualisys.toml`` in the Pose2Sim
+  repository, equal to 1e-9). One difference: Pose2Sim also divides the distortion
+  coefficients by 64. They are dimensionless (OpenCV model on normalized coordinates): a
+  board calibration of the same four cameras (Pose2Sim's ``Calib_scene.toml``) finds
+  k1 = -0.031..-0.053 and k2 = 0.009..0.151, matching the file's raw -0.046..-0.048 and
+  0.135..0.140, not 1/64 of them. So h2h does not divide (``distortion_scale=64`` reproduces
+  Pose2Sim; on pose2sim-single the two differ by < 0.3 px where the person is).
+  ``viewrotation`` != 0 is refused (it rotates the image; see the error message).
   Cameras are named by their ``serial`` attribute (``cam01``..), in natural order, as Pose2Sim
   does, so they match the video file stems.
 - ``pose2sim``: Pose2Sim / OpenCV TOML: ``[cam_xx]`` tables with ``name``, ``size = [w, h]``,
@@ -57,12 +68,13 @@ def _rodrigues(rvec: np.ndarray) -> np.ndarray:
     return cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))[0]
 
 
-def import_qualisys(path: str | os.PathLike, distortion_scale: float = 64.0) -> Calibration:
+def import_qualisys(path: str | os.PathLike, distortion_scale: float = 1.0) -> Calibration:
     """Read a Qualisys ``.qca.txt`` calibration (see the module docstring for the conversion).
 
     Args:
         path: the ``.qca.txt`` XML file.
-        distortion_scale: divisor of the file's distortion coefficients (64 = Pose2Sim's choice).
+        distortion_scale: divisor of the file's distortion coefficients (1: they are OpenCV
+            coefficients as they stand; 64 reproduces Pose2Sim's conversion).
 
     Returns:
         A :class:`Calibration` of the active video cameras, in natural name order.

@@ -1,9 +1,243 @@
-"""CLI commands for this area (see :mod:`h2h.cli.main`)."""
+"""CLI of the main job: ``h2h convert``, ``h2h demo``, ``h2h replay``, ``h2h report``."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import typer
 
 
+def _bar():
+    """A progress bar with one task per stage; returns ``(progress, callback)``."""
+    from h2h.cli._common import progress
+
+    bar = progress()
+    tasks: dict[str, int] = {}
+
+    def note(stage: str, done: int, total: int) -> None:
+        if stage not in tasks:
+            tasks[stage] = bar.add_task(stage, total=max(total, 1))
+        bar.update(tasks[stage], completed=done, total=max(total, 1))
+
+    return bar, note
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.3g}"
+    return str(v)
+
+
+def print_summary(result) -> None:
+    """The final table of ``h2h convert``: stages, detection, residuals, statuses, paths."""
+    from rich.console import Console
+    from rich.table import Table
+
+    out = Console()
+    s = result.summary
+    out.print(
+        f"[bold]{s.get('frames', '?')} frames[/] at {_fmt(s.get('fps'))} Hz, skeleton source "
+        f"{s.get('skeleton_source', '?')!r}; output in {result.out_dir}"
+    )
+    st = Table(title="stages")
+    for col in ("stage", "seconds", "frames", "frames/s", "cached"):
+        st.add_column(col)
+    for r in result.stages:
+        st.add_row(r.stage, f"{r.seconds:.2f}", str(r.frames), f"{r.fps:.1f}", "yes" if r.cached else "")
+    out.print(st)
+    det = s.get("detection_rate") or {}
+    if det:
+        t = Table(title="detection rate per view")
+        for col in ("view", "body", "left_hand", "right_hand"):
+            t.add_column(col)
+        for v, r in det.items():
+            t.add_row(v, *(_fmt(r.get(k)) for k in ("body", "left_hand", "right_hand")))
+        out.print(t)
+    rp = s.get("reprojection_px_median") or {}
+    loo = s.get("loo_reprojection_px_median") or {}
+    if rp:
+        t = Table(title="median reprojection error [px]")
+        for col in ("part", "all views", "leave-one-view-out"):
+            t.add_column(col)
+        for k, v in rp.items():
+            t.add_row(k, _fmt(v), _fmt(loo.get(k)))
+        out.print(t)
+    res = s.get("residual_medians") or {}
+    if res:
+        t = Table(title="median IK residuals")
+        t.add_column("residual")
+        t.add_column("median")
+        for k, v in res.items():
+            t.add_row(k, _fmt(v))
+        out.print(t)
+    out.print(f"skeleton status: {s.get('skeleton_status')}   label status: {s.get('label_status')}")
+    for k, p in result.paths.items():
+        out.print(f"  {k:>14}: {p}")
+
+
 def register(app: typer.Typer) -> None:
-    """Add this area's commands to the top-level app."""
+    """Add ``convert``, ``demo``, ``replay`` and ``report`` to the top-level app."""
+
+    @app.command("convert")
+    def convert(
+        session: Path = typer.Argument(..., help="session.yaml"),
+        out_dir: Path = typer.Option(..., "-o", "--out", help="output folder"),
+        workers: int = typer.Option(2, "--workers", min=1, help="processes for per-view detection"),
+        no_cache: bool = typer.Option(False, "--no-cache", help="ignore and do not fill OUT/.cache"),
+        as_json: bool = typer.Option(False, "--json", help="print the summary as JSON on stdout"),
+    ) -> None:
+        """Run recover -> retarget -> export -> replay -> recording -> report on a session."""
+        from h2h.cli._common import print_json
+        from h2h.convert.pipeline import ConvertConfig, convert_session
+
+        bar, note = _bar()
+        with bar:
+            result = convert_session(
+                session, out_dir, ConvertConfig(workers=workers, cache=not no_cache), progress=note
+            )
+        if as_json:
+            payload = dict(result.summary)
+            payload["paths"] = {k: str(v) for k, v in result.paths.items()}
+            print_json(payload)
+            return
+        print_summary(result)
+
+    @app.command("demo")
+    def demo(
+        out_dir: Path = typer.Option(Path("h2h_demo_synthetic"), "-o", "--out", help="output folder"),
+        seconds: float = typer.Option(3.0, "--seconds", help="clip length [s]"),
+        motion: str = typer.Option("grasp", "--motion", help="reach | grasp | pour | bimanual"),
+        detector: str = typer.Option("auto", "--detector", help="auto (probe MediaPipe) | on | off"),
+        fast: bool = typer.Option(
+            False, "--fast", help="tiny session (1 s, 15 Hz, low resolution): smoke test"
+        ),
+        as_json: bool = typer.Option(False, "--json", help="print paths and summary numbers as JSON"),
+    ) -> None:
+        """SYNTHETIC demo: render an ego-exo session, convert it, and print where everything is."""
+        from h2h.cli._common import print_json
+        from h2h.convert.demo import RELIABLE, run_demo
+
+        if detector not in ("auto", "on", "off"):
+            from h2h.errors import UnknownNameError
+
+            raise UnknownNameError("detector mode", detector, ("auto", "on", "off"))
+        use = {"auto": None, "on": True, "off": False}[detector]
+        bar, note = _bar()
+        with bar:
+            if fast:
+                from h2h.convert.pipeline import ConvertConfig
+
+                res = run_demo(
+                    out_dir,
+                    motion=motion,
+                    seconds=1.0,
+                    fps=15.0,
+                    image_size=(320, 180),
+                    ego_size=(160, 120),
+                    probe_frames=6,
+                    use_detector=use,
+                    progress=note,
+                    convert_config=ConvertConfig(replay_size=(160, 120), side_by_side_height=120),
+                )
+            else:
+                res = run_demo(out_dir, motion=motion, seconds=seconds, use_detector=use, progress=note)
+        payload = res.to_dict()
+        if as_json:
+            print_json(payload)
+            return
+        from rich.console import Console
+
+        out = Console()
+        out.print(
+            "[bold yellow]h2h demo: everything below is SYNTHETIC[/] (scripted demonstrator, rendered views)"
+        )
+        probe = res.detector_probe
+        rates = ", ".join(
+            f"{v}: body {r['body']:.2f} / hands {r['left_hand']:.2f},{r['right_hand']:.2f}"
+            for v, r in probe.get("views", {}).items()
+        )
+        if res.keypoint_source == "mediapipe":
+            out.print(
+                f"MediaPipe found the rendered demonstrator reliably ({rates}); "
+                "recovery ran the real detector."
+            )
+        else:
+            why = (
+                "skipped (--detector off)"
+                if probe.get("skipped")
+                else f"did not find the rendered demonstrator reliably on {probe.get('frames_per_view')} "
+                f"frames/view ({rates}; needs {RELIABLE})"
+            )
+            out.print(
+                f"[bold]MediaPipe {why}: using the known synthetic 2D keypoints through the "
+                f"precomputed-keypoint input (session.yaml 'keypoints').[/]"
+            )
+        print_summary(res.convert)
+        if res.mpjpe_mm:
+            out.print(
+                "recovered vs ground-truth keypoint error (mm): "
+                + ", ".join(f"{k} {v:.1f}" for k, v in res.mpjpe_mm.items())
+            )
+        out.print(f"synthetic session: {res.session_path}")
+        for k, v in res.videos.items():
+            out.print(f"  video {k}: {v}")
+        out.print(
+            f"demo took {res.timings_s['total_s']:.1f} s "
+            f"(render {res.timings_s['render_s']:.1f}, probe {res.timings_s['detector_probe_s']:.1f}, "
+            f"convert {res.timings_s['convert_s']:.1f})"
+        )
+
+    @app.command("replay")
+    def replay(
+        labels: Path = typer.Argument(..., help="labels.npz"),
+        output: Path = typer.Option(..., "-o", "--output", help="replay .mp4 to write"),
+        camera: list[str] = typer.Option(
+            ["front", "side"], "--camera", help="scene camera(s), tiled; repeat"
+        ),
+        width: int = typer.Option(480, "--width", help="tile width [px]"),
+        height: int = typer.Option(360, "--height", help="tile height [px]"),
+        as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
+    ) -> None:
+        """Kinematic MuJoCo replay of labels.npz on the PrimeU scene to MP4 (front and side cameras)."""
+        from h2h.cli._common import print_json
+        from h2h.replay.video import write_replay_video
+
+        bar, note = _bar()
+        with bar:
+            res = write_replay_video(
+                labels,
+                output,
+                cameras=tuple(camera),
+                width=width,
+                height=height,
+                progress=lambda i, n: note("replay", i, n),
+            )
+        if as_json:
+            print_json(res._asdict())
+        else:
+            print(
+                f"{res.path}: {res.frames} frames {res.width}x{res.height} at {res.fps:g} Hz "
+                f"({res.frames / max(res.seconds, 1e-9):.1f} frames/s)"
+            )
+
+    @app.command("report")
+    def report(
+        out_dir: Path = typer.Argument(
+            ..., help="output folder of `h2h convert` (or any folder with labels.npz)"
+        ),
+        output: Path = typer.Option(..., "-o", "--output", help="report .html to write"),
+        as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
+    ) -> None:
+        """Self-contained HTML quality report with PNG plots per episode."""
+        from h2h.cli._common import print_json
+        from h2h.embodiment import load_primeu
+        from h2h.report.html import build_report, find_episodes
+
+        eps = find_episodes(out_dir)
+        path = build_report(eps, output, embodiment=load_primeu())
+        if as_json:
+            print_json({"report": str(path), "episodes": [e.name for e in eps]})
+        else:
+            print(f"{path}: {len(eps)} episode(s)")

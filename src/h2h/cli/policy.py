@@ -23,6 +23,16 @@ def _resolve_checkpoint(path: Path) -> Path:
     )
 
 
+def _set_threads(threads: int | None) -> None:
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
+
+
+_THREADS_HELP = "torch CPU threads (default: torch's; 1 is often fastest on a shared, loaded CPU)."
+
+
 def register(app: typer.Typer) -> None:
     """Add this area's commands to the top-level app."""
 
@@ -38,6 +48,7 @@ def register(app: typer.Typer) -> None:
         joint_only: bool = typer.Option(False, "--joint-only", help="Disable DS-HKC (joint-space baseline)."),
         json_out: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
         no_progress: bool = typer.Option(False, "--no-progress", help="Hide the progress bar."),
+        threads: int | None = typer.Option(None, "--threads", help=_THREADS_HELP),
     ) -> None:
         """Train a PhysDex policy; evaluates on the held-out episodes at the end."""
         from h2h.policy.config import PhysDexConfig
@@ -45,6 +56,7 @@ def register(app: typer.Typer) -> None:
         from h2h.policy.modeling import PhysDexPolicy
         from h2h.policy.train import load_chunk_dataset, train
 
+        _set_threads(threads)
         cfg = PhysDexConfig.from_yaml(config) if config is not None else PhysDexConfig()
         if steps is not None:
             cfg = cfg.replace(train={"steps": steps})
@@ -87,11 +99,13 @@ def register(app: typer.Typer) -> None:
         port: int = typer.Option(5555, "--port", help="TCP port."),
         max_requests: int | None = typer.Option(None, "--max-requests", help="Exit after this many replies."),
         device: str = typer.Option("cpu", "--device", help="torch device, e.g. cpu or cuda."),
+        threads: int | None = typer.Option(None, "--threads", help=_THREADS_HELP),
     ) -> None:
         """Serve action chunks over ZeroMQ (client: h2h.policy.serve.PolicyClient)."""
         from h2h.policy.modeling import PhysDexPolicy
         from h2h.policy.serve import PolicyServer
 
+        _set_threads(threads)
         pol = PhysDexPolicy.from_pretrained(_resolve_checkpoint(checkpoint), device=device)
         addr = f"tcp://{host}:{port}"
         console.print(
@@ -112,12 +126,14 @@ def register(app: typer.Typer) -> None:
         steps: int | None = typer.Option(None, "--steps", help="Euler steps (default: the config's)."),
         seed: int = typer.Option(0, "--seed", help="Seed of the start noise."),
         json_out: bool = typer.Option(False, "--json", help="Print the metrics as JSON on stdout."),
+        threads: int | None = typer.Option(None, "--threads", help=_THREADS_HELP),
     ) -> None:
         """Joint MAE, wrist position/rotation and fingertip errors on held-out episodes."""
         from h2h.policy.evaluate import episode_split, evaluate_policy
         from h2h.policy.modeling import PhysDexPolicy
         from h2h.policy.train import load_chunk_dataset
 
+        _set_threads(threads)
         pol = PhysDexPolicy.from_pretrained(_resolve_checkpoint(checkpoint))
         ds = load_chunk_dataset(dataset, pol.config)
         idx = None if all_episodes else episode_split(ds, pol.config.train.val_episodes)[1] or None

@@ -26,13 +26,17 @@ def register(app: typer.Typer) -> None:
             15.0, "--threshold-px", help="drop a keypoint's worst view while its error exceeds this [px]"
         ),
         no_smooth: bool = typer.Option(False, "--no-smooth", help="raw triangulation (no gap fill / filter)"),
+        estimate_offsets: bool = typer.Option(
+            False, "--estimate-offsets", help="estimate per-camera time offsets from keypoints (>= 3 views)"
+        ),
         as_json: bool = typer.Option(False, "--json", help="print the summary as JSON on stdout"),
     ) -> None:
         """Recover the demonstrator's metric 3D upper-body + hand skeleton from the exo views."""
         from h2h.cli._common import print_json, progress
         from h2h.recovery.pipeline import RecoveryConfig, recover_session
 
-        cfg = RecoveryConfig(threshold_px=threshold_px, smooth=not no_smooth)
+        cfg = RecoveryConfig(threshold_px=threshold_px, smooth=not no_smooth,
+                             estimate_offsets=estimate_offsets)
         with progress() as bar:
             tasks: dict[str, int] = {}
 

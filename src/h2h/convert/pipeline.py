@@ -58,8 +58,14 @@ _STAGE_CODE: dict[str, tuple[str, ...]] = {
     "report": ("report",),
 }
 
-_RESIDUALS = ("wrist_error_mm", "fingertip_error_mm", "palm_orientation_error_deg", "elbow_error_mm",
-              "head_orientation_error_deg", "torso_orientation_error_deg")
+_RESIDUALS = (
+    "wrist_error_mm",
+    "fingertip_error_mm",
+    "palm_orientation_error_deg",
+    "elbow_error_mm",
+    "head_orientation_error_deg",
+    "torso_orientation_error_deg",
+)
 
 ProgressFn = Callable[[str, int, int], None]
 
@@ -127,7 +133,9 @@ def _code_digest(packages: tuple[str, ...]) -> str:
     h = hashlib.sha256(h2h.__version__.encode())
     for pkg in packages:
         base = root / pkg
-        files = sorted(p for p in base.rglob("*") if p.is_file() and p.suffix in (".py", ".xml", ".urdf", ".yaml"))
+        files = sorted(
+            p for p in base.rglob("*") if p.is_file() and p.suffix in (".py", ".xml", ".urdf", ".yaml")
+        )
         for p in files:
             h.update(str(p.relative_to(root)).encode())
             _sha_file(p, h)
@@ -136,7 +144,7 @@ def _code_digest(packages: tuple[str, ...]) -> str:
 
 def _session_files(session) -> dict[str, Path]:
     files = {"session.yaml": Path(session.path)} if getattr(session, "path", None) else {}
-    files["calibration"] = Path(session.calibration)
+    files["calibration"] = Path(session.calibration_path)
     for s in session.exo:
         files[f"exo:{s.name}"] = Path(s.path)
     if session.ego is not None:
@@ -215,7 +223,7 @@ def _exo_frame_provider(session, skeleton, stride: int, max_width: int):
         period = float(np.median(np.diff(ft))) if ft.size > 1 else 1.0
         idx = match_frames_by_time(skeleton.timestamps_s, ft, 0.5 * period + 1e-6)
         indices[cam] = idx
-        need = {int(i) for i in idx[::max(1, stride)] if i >= 0}
+        need = {int(i) for i in idx[:: max(1, stride)] if i >= 0}
         if not need:
             continue
         last = max(need)
@@ -224,8 +232,11 @@ def _exo_frame_provider(session, skeleton, stride: int, max_width: int):
                 if i in need:
                     h, w = rgb.shape[:2]
                     sc = min(1.0, max_width / w)
-                    frames[(cam, i)] = cv2.resize(rgb, (int(w * sc), int(h * sc)), interpolation=cv2.INTER_AREA) \
-                        if sc < 1 else rgb
+                    frames[(cam, i)] = (
+                        cv2.resize(rgb, (int(w * sc), int(h * sc)), interpolation=cv2.INTER_AREA)
+                        if sc < 1
+                        else rgb
+                    )
                 if i >= last:
                     break
     return (lambda cam, i: frames.get((cam, int(i)))), indices
@@ -281,8 +292,13 @@ def convert_session(
     cache_root = out / ".cache"
     paths: dict[str, Path] = {}
     runs: list[StageRun] = []
-    summary: dict[str, Any] = {"session": str(Path(session_path).resolve()), "out_dir": str(out.resolve()),
-                               "instruction": session.instruction, "stages": {}, "completed": []}
+    summary: dict[str, Any] = {
+        "session": str(Path(session_path).resolve()),
+        "out_dir": str(out.resolve()),
+        "instruction": session.instruction,
+        "stages": {},
+        "completed": [],
+    }
     state: dict[str, Any] = {}
     prev = ""
 
@@ -327,15 +343,25 @@ def convert_session(
     from h2h.recovery.pipeline import RecoveryConfig
 
     rcfg = config.recovery or RecoveryConfig(output_fps=session.output_fps)
-    k_rec = _key("recover", _inputs_digest(session, ("session.yaml", "calibration", "exo:", "ego", "keypoints:")),
-                 repr(rcfg), repr(config.perception), _code_digest(_STAGE_CODE["recover"]))
+    k_rec = _key(
+        "recover",
+        _inputs_digest(session, ("session.yaml", "calibration", "exo:", "ego", "keypoints:")),
+        repr(rcfg),
+        repr(config.perception),
+        _code_digest(_STAGE_CODE["recover"]),
+    )
 
     def do_recover(d: Path) -> int:
         from h2h.recovery.pipeline import recover_session
 
-        res = recover_session(session, d / "skeleton.npz", workers=config.workers,
-                              progress=lambda s, i, n: note("recover", i, n) if s == "detect" else None,
-                              config=rcfg, perception=config.perception)
+        res = recover_session(
+            session,
+            d / "skeleton.npz",
+            workers=config.workers,
+            progress=lambda s, i, n: note("recover", i, n) if s == "detect" else None,
+            config=rcfg,
+            perception=config.perception,
+        )
         rsum = dict(res.summary)
         rsum["skeleton_path"] = str(out / "skeleton.npz")
         _write_json(d / "recovery.json", rsum)
@@ -343,7 +369,9 @@ def convert_session(
         return res.skeleton.num_frames
 
     if "recover" in stages:
-        run_stage("recover", k_rec, {"skeleton": "skeleton.npz", "recovery_json": "recovery.json"}, do_recover)
+        run_stage(
+            "recover", k_rec, {"skeleton": "skeleton.npz", "recovery_json": "recovery.json"}, do_recover
+        )
         prev = k_rec
     else:
         return _finish(out, paths, runs, summary, finish_summary)
@@ -379,8 +407,13 @@ def convert_session(
 
     # --- export
     if "export" in stages:
-        k_exp = _key("export", k_ret, _inputs_digest(session, ("ego", "wrist:")), repr(config.export_image_size),
-                     _code_digest(_STAGE_CODE["export"]))
+        k_exp = _key(
+            "export",
+            k_ret,
+            _inputs_digest(session, ("ego", "wrist:")),
+            repr(config.export_image_size),
+            _code_digest(_STAGE_CODE["export"]),
+        )
 
         def do_export(d: Path) -> int:
             from h2h.dataset.export import export_labels
@@ -394,28 +427,50 @@ def convert_session(
 
     # --- replay
     if "replay" in stages:
-        k_rep = _key("replay", k_ret, _inputs_digest(session, ("session.yaml", "calibration", "exo:")),
-                     repr((config.replay_size, config.side_by_side_height, config.side_by_side_camera)),
-                     _code_digest(_STAGE_CODE["replay"]))
+        k_rep = _key(
+            "replay",
+            k_ret,
+            _inputs_digest(session, ("session.yaml", "calibration", "exo:")),
+            repr((config.replay_size, config.side_by_side_height, config.side_by_side_camera)),
+            _code_digest(_STAGE_CODE["replay"]),
+        )
 
         def do_replay(d: Path) -> int:
             from h2h.replay.video import write_replay_video, write_side_by_side
 
             T = labels.num_frames
             w, h = config.replay_size
-            write_replay_video(labels, d / "replay.mp4", width=w, height=h, embodiment=embodiment,
-                               progress=lambda i, n: note("replay", i, 2 * n))
-            write_side_by_side(d / "side_by_side.mp4", labels, skel, session, camera=config.side_by_side_camera,
-                               height=config.side_by_side_height, embodiment=embodiment,
-                               progress=lambda i, n: note("replay", n + i, 2 * n))
+            write_replay_video(
+                labels,
+                d / "replay.mp4",
+                width=w,
+                height=h,
+                embodiment=embodiment,
+                progress=lambda i, n: note("replay", i, 2 * n),
+            )
+            write_side_by_side(
+                d / "side_by_side.mp4",
+                labels,
+                skel,
+                session,
+                camera=config.side_by_side_camera,
+                height=config.side_by_side_height,
+                embodiment=embodiment,
+                progress=lambda i, n: note("replay", n + i, 2 * n),
+            )
             return 2 * T
 
         run_stage("replay", k_rep, {"replay": "replay.mp4", "side_by_side": "side_by_side.mp4"}, do_replay)
 
     # --- recording
     if "recording" in stages:
-        k_rrd = _key("recording", k_ret, _inputs_digest(session, ("session.yaml", "calibration", "exo:")),
-                     repr(config.image_stride), _code_digest(_STAGE_CODE["recording"]))
+        k_rrd = _key(
+            "recording",
+            k_ret,
+            _inputs_digest(session, ("session.yaml", "calibration", "exo:")),
+            repr(config.image_stride),
+            _code_digest(_STAGE_CODE["recording"]),
+        )
 
         def do_recording(d: Path) -> int:
             from h2h.replay.rerun_log import write_recording
@@ -423,9 +478,16 @@ def convert_session(
             note("recording", 0, 2)
             provider, indices = _exo_frame_provider(session, skel, config.image_stride, 480)
             note("recording", 1, 2)
-            write_recording(d / "recording.rrd", skeleton=skel, labels=labels, embodiment=embodiment,
-                            calibration=session.load_calibration(), frame_provider=provider,
-                            frame_indices=indices, image_stride=config.image_stride)
+            write_recording(
+                d / "recording.rrd",
+                skeleton=skel,
+                labels=labels,
+                embodiment=embodiment,
+                calibration=session.load_calibration(),
+                frame_provider=provider,
+                frame_indices=indices,
+                image_stride=config.image_stride,
+            )
             note("recording", 2, 2)
             return labels.num_frames
 
@@ -439,11 +501,20 @@ def convert_session(
             from h2h.report.html import build_report, find_episodes
 
             note("report", 0, 1)
-            extra = {"session": summary["session"], "instruction": session.instruction,
-                     "frames": summary.get("frames"), "label status": summary.get("label_status"),
-                     "skeleton status": summary.get("skeleton_status")}
-            build_report(find_episodes(out), d / "report.html", title=f"h2h quality report: {out.name}",
-                         embodiment=embodiment, extra_summary=extra)
+            extra = {
+                "session": summary["session"],
+                "instruction": session.instruction,
+                "frames": summary.get("frames"),
+                "label status": summary.get("label_status"),
+                "skeleton status": summary.get("skeleton_status"),
+            }
+            build_report(
+                find_episodes(out),
+                d / "report.html",
+                title=f"h2h quality report: {out.name}",
+                embodiment=embodiment,
+                extra_summary=extra,
+            )
             note("report", 1, 1)
             return labels.num_frames
 

@@ -34,12 +34,25 @@ class VideoEncoding:
     preset: str = "veryfast"
 
     def info(self) -> dict:
-        return {"video.g": self.gop, "video.crf": self.crf, "video.preset": self.preset,
-                "video.fast_decode": 0, "video.video_backend": "pyav", "video.extra_options": {}}
+        return {
+            "video.g": self.gop,
+            "video.crf": self.crf,
+            "video.preset": self.preset,
+            "video.fast_decode": 0,
+            "video.video_backend": "pyav",
+            "video.extra_options": {},
+        }
 
 
-def encode_frames(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: int, height: int, width: int,
-                  encoding: VideoEncoding = VideoEncoding(), on_frame=None) -> int:
+def encode_frames(
+    path: str | os.PathLike,
+    frames: Iterable[np.ndarray],
+    fps: int,
+    height: int,
+    width: int,
+    encoding: VideoEncoding = VideoEncoding(),
+    on_frame=None,
+) -> int:
     """Encode RGB frames to ``path`` (MP4), frame k at time k / fps.
 
     Args:
@@ -57,16 +70,20 @@ def encode_frames(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: in
 
     n = 0
     with av.open(str(path), "w", format="mp4") as container:
-        stream = container.add_stream(encoding.codec, rate=int(fps),
-                                      options={"crf": str(encoding.crf), "g": str(encoding.gop),
-                                               "preset": encoding.preset, "bf": "0"})
+        stream = container.add_stream(
+            encoding.codec,
+            rate=int(fps),
+            options={"crf": str(encoding.crf), "g": str(encoding.gop), "preset": encoding.preset, "bf": "0"},
+        )
         stream.width, stream.height, stream.pix_fmt = int(width), int(height), "yuv420p"
         tb = Fraction(1, int(fps))
         for rgb in frames:
             rgb = np.asarray(rgb)
             if rgb.shape != (height, width, 3) or rgb.dtype != np.uint8:
-                raise DatasetError(f"video frame {n} has shape {rgb.shape} dtype {rgb.dtype}, expected "
-                                   f"({height}, {width}, 3) uint8")
+                raise DatasetError(
+                    f"video frame {n} has shape {rgb.shape} dtype {rgb.dtype}, expected "
+                    f"({height}, {width}, 3) uint8"
+                )
             if on_frame is not None:
                 on_frame(n, rgb)
             frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
@@ -85,9 +102,15 @@ def probe_stream_info(path: str | os.PathLike) -> dict:
 
     with av.open(str(path)) as container:
         s = container.streams.video[0]
-        return {"video.height": s.height, "video.width": s.width, "video.codec": s.codec.canonical_name,
-                "video.pix_fmt": s.pix_fmt, "video.fps": int(s.base_rate), "video.channels": 3,
-                "has_audio": len(container.streams.audio) > 0}
+        return {
+            "video.height": s.height,
+            "video.width": s.width,
+            "video.codec": s.codec.canonical_name,
+            "video.pix_fmt": s.pix_fmt,
+            "video.fps": int(s.base_rate),
+            "video.channels": 3,
+            "has_audio": len(container.streams.audio) > 0,
+        }
 
 
 class VideoFrameReader:
@@ -115,16 +138,22 @@ class VideoFrameReader:
         self._container.close()
 
     def _frames(self) -> Iterator[tuple[float, np.ndarray]]:
+        # threads=1: swscale's thread pool deadlocks in a fork()ed DataLoader worker once the
+        # parent process has converted a frame.
         for frame in self._container.decode(self._stream):
-            yield float(frame.pts * self._tb), frame.to_ndarray(format="rgb24")
+            yield float(frame.pts * self._tb), frame.to_ndarray(format="rgb24", threads=1)
 
     def frame_at(self, t_s: float) -> np.ndarray:
         """The (H, W, 3) uint8 frame whose pts is within ``tolerance_s`` of ``t_s`` [s]."""
         if self._last is not None and abs(self._last[0] - t_s) <= self.tolerance_s:
             return self._last[1]
         if self._last is None or t_s < self._last[0] or t_s - self._last[0] > 1.0:
-            self._container.seek(int(max(t_s - self.tolerance_s, 0.0) / self._tb), stream=self._stream,
-                                 backward=True, any_frame=False)
+            self._container.seek(
+                int(max(t_s - self.tolerance_s, 0.0) / self._tb),
+                stream=self._stream,
+                backward=True,
+                any_frame=False,
+            )
             self._iter = self._frames()
         assert self._iter is not None
         for pts, rgb in self._iter:
@@ -147,5 +176,5 @@ def read_all_frames(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
         pts, frames = [], []
         for frame in container.decode(s):
             pts.append(frame.pts * tb)
-            frames.append(frame.to_ndarray(format="rgb24"))
+            frames.append(frame.to_ndarray(format="rgb24", threads=1))
     return np.asarray(pts), np.stack(frames)

@@ -61,19 +61,24 @@ def match_stream_frames(
             raise DatasetError(f"ego_frame_index has shape {given.shape}, expected {t.shape}")
         if (given >= len(pts)).any():
             bad = int(np.argmax(given >= len(pts)))
-            raise DatasetError(f"labels frame {bad} refers to {what} frame {given[bad]}, but the video has only "
-                               f"{len(pts)} frames; the labels were made from another video")
+            raise DatasetError(
+                f"labels frame {bad} refers to {what} frame {given[bad]}, but the video has only "
+                f"{len(pts)} frames; the labels were made from another video"
+            )
         idx = np.where(given >= 0, given, idx)
     err = np.abs(pts[idx] - t)
     if (err > tol).any():
         bad = int(np.argmax(err > tol))
         raise DatasetError(
-            f"labels timestamps do not match the {what}: label frame {bad} is at {t[bad]:.4f}s but its {what} "
-            f"frame {idx[bad]} is at {pts[idx[bad]]:.4f}s (offset {offset_s:+.4f}s, tolerance {tol * 1e3:.1f} ms); "
-            "re-run `h2h retarget` on this session or fix the stream offset in session.yaml")
+            f"labels timestamps do not match the {what}: label frame {bad} is at {t[bad]:.4f}s but its "
+            f"{what} frame {idx[bad]} is at {pts[idx[bad]]:.4f}s (offset {offset_s:+.4f}s, tolerance "
+            f"{tol * 1e3:.1f} ms); "
+            "re-run `h2h retarget` on this session or fix the stream offset in session.yaml"
+        )
     if (np.diff(idx) < 0).any():
-        raise DatasetError(f"{what} frames paired with the labels go backwards in time; labels must be in "
-                           "time order")
+        raise DatasetError(
+            f"{what} frames paired with the labels go backwards in time; labels must be in time order"
+        )
     return idx
 
 
@@ -146,8 +151,10 @@ def export_labels(
     if len(t) > 1:
         dt = np.diff(t)
         if np.abs(dt - 1.0 / fps).max() > 0.25 / fps:
-            raise DatasetError(f"labels are not on a uniform {fps:g} Hz timeline (frame steps from {dt.min():.4f}s "
-                               f"to {dt.max():.4f}s); LeRobot needs one frame every 1/fps s")
+            raise DatasetError(
+                f"labels are not on a uniform {fps:g} Hz timeline (frame steps from {dt.min():.4f}s "
+                f"to {dt.max():.4f}s); LeRobot needs one frame every 1/fps s"
+            )
     videos, video_hw = {}, {}
     streams = []
     if include_ego and session.ego is not None:
@@ -156,9 +163,18 @@ def export_labels(
         for w in session.wrist:
             streams.append((WRIST_IMAGE_PREFIX + w.name, w, None, f"wrist video {w.name!r}"))
     for key, stream, given, what in streams:
-        idx = match_stream_frames(t, timestamps(stream.path), stream.offset_s, given, what=f"{what} {stream.path}")
+        idx = match_stream_frames(
+            t, timestamps(stream.path), stream.offset_s, given, what=f"{what} {stream.path}"
+        )
         hw, frames = _peek(_stream_frames(stream.path, idx, image_size))
         videos[key], video_hw[key] = frames, hw
     ep = EpisodeData(q=labels.q, task=session.instruction, status=labels.status, videos=videos)
-    return write_lerobot_v3(out_dir, [ep], joint_names, fps, append=append, video_hw=video_hw,
-                            robot_type=robot_type or labels.robot)
+    return write_lerobot_v3(
+        out_dir,
+        [ep],
+        joint_names,
+        fps,
+        append=append,
+        video_hw=video_hw,
+        robot_type=robot_type or labels.robot,
+    )

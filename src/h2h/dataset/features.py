@@ -54,8 +54,10 @@ def embodiment_joint_names() -> tuple[str, ...]:
 def video_feature(height: int, width: int) -> dict:
     """A LeRobot ``video`` feature of ``height`` x ``width`` RGB frames (info filled at write)."""
     if height <= 0 or width <= 0 or height % 2 or width % 2:
-        raise DatasetError(f"video frames must have positive even height and width (yuv420p), got "
-                           f"{height}x{width}; pass an even --image-size such as 480x640")
+        raise DatasetError(
+            f"video frames must have positive even height and width (yuv420p), got "
+            f"{height}x{width}; pass an even --image-size such as 480x640"
+        )
     return {"dtype": "video", "shape": [int(height), int(width), 3], "names": ["height", "width", "channels"]}
 
 
@@ -78,14 +80,19 @@ def build_features(
     """
     names = [str(n) for n in joint_names]
     if len(set(names)) != len(names) or not names:
-        raise DatasetError(f"joint names must be non-empty and unique, got {len(names)} names "
-                           f"({len(set(names))} unique)")
+        raise DatasetError(
+            f"joint names must be non-empty and unique, got {len(names)} names ({len(set(names))} unique)"
+        )
     J = len(names)
     feats: dict[str, dict] = {
         STATE: {"dtype": "float32", "shape": [J], "names": list(names)},
         ACTION: {"dtype": "float32", "shape": [J], "names": list(names)},
-        QUALITY_STATUS: {"dtype": "int64", "shape": [1], "names": ["status"],
-                         "labels": list(QUALITY_STATUS_NAMES)},
+        QUALITY_STATUS: {
+            "dtype": "int64",
+            "shape": [1],
+            "names": ["status"],
+            "labels": list(QUALITY_STATUS_NAMES),
+        },
     }
     if ego_image_hw is not None:
         feats[EGO_IMAGE] = video_feature(*ego_image_hw)
@@ -102,8 +109,10 @@ def video_keys(features: dict[str, dict]) -> list[str]:
 
 def schema_of(features: dict[str, dict]) -> dict[str, tuple]:
     """What must match for two datasets to be appendable: ``{key: (dtype, shape, names)}``."""
-    return {k: (ft["dtype"], tuple(ft["shape"]), tuple(ft["names"]) if ft.get("names") else None)
-            for k, ft in features.items()}
+    return {
+        k: (ft["dtype"], tuple(ft["shape"]), tuple(ft["names"]) if ft.get("names") else None)
+        for k, ft in features.items()
+    }
 
 
 def describe_mismatch(existing: dict[str, dict], new: dict[str, dict]) -> str | None:
@@ -114,12 +123,17 @@ def describe_mismatch(existing: dict[str, dict], new: dict[str, dict]) -> str | 
         return f"feature keys differ: only in the dataset {only_old}, only in the new episodes {only_new}"
     for k in a:
         if a[k][0] != b[k][0] or a[k][1] != b[k][1]:
-            return (f"feature {k!r}: dataset has dtype {a[k][0]} shape {list(a[k][1])}, new episodes have "
-                    f"dtype {b[k][0]} shape {list(b[k][1])}")
+            return (
+                f"feature {k!r}: dataset has dtype {a[k][0]} shape {list(a[k][1])}, new episodes have "
+                f"dtype {b[k][0]} shape {list(b[k][1])}"
+            )
         if a[k][2] != b[k][2]:
             na, nb = a[k][2] or (), b[k][2] or ()
             diff = [i for i, (x, y) in enumerate(zip(na, nb, strict=False)) if x != y]
-            where = f"first difference at {diff[0]}: {na[diff[0]]!r} vs {nb[diff[0]]!r}" if diff else \
-                f"{len(na)} vs {len(nb)} names"
+            where = (
+                f"first difference at {diff[0]}: {na[diff[0]]!r} vs {nb[diff[0]]!r}"
+                if diff
+                else f"{len(na)} vs {len(nb)} names"
+            )
             return f"feature {k!r} names differ ({where})"
     return None

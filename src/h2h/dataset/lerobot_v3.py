@@ -110,7 +110,9 @@ class ExportResult(NamedTuple):
 
 
 # --- stats ---------------------------------------------------------------------------------
-def feature_stats(x: np.ndarray, axis: int | tuple[int, ...] = 0, keepdims: bool = False) -> dict[str, np.ndarray]:
+def feature_stats(
+    x: np.ndarray, axis: int | tuple[int, ...] = 0, keepdims: bool = False
+) -> dict[str, np.ndarray]:
     """LeRobot-style stats of ``x`` reduced over ``axis``.
 
     Args:
@@ -144,9 +146,12 @@ def aggregate_stats(stats_list: Sequence[dict[str, np.ndarray]]) -> dict[str, np
     means = np.stack([s["mean"] for s in stats_list])
     mean = (w * means).sum(0)
     var = (w * (np.stack([s["std"] for s in stats_list]) ** 2 + (means - mean) ** 2)).sum(0)
-    out = {"min": np.min(np.stack([s["min"] for s in stats_list]), 0),
-           "max": np.max(np.stack([s["max"] for s in stats_list]), 0),
-           "mean": mean, "std": np.sqrt(np.maximum(var, 0.0))}
+    out = {
+        "min": np.min(np.stack([s["min"] for s in stats_list]), 0),
+        "max": np.max(np.stack([s["max"] for s in stats_list]), 0),
+        "mean": mean,
+        "std": np.sqrt(np.maximum(var, 0.0)),
+    }
     for key in QUANTILE_KEYS:
         out[key] = (w * np.stack([s[key] for s in stats_list])).sum(0)
     out["count"] = np.array([int(N)], np.int64)
@@ -180,7 +185,11 @@ def _jsonable_stats(stats: dict[str, dict[str, np.ndarray]]) -> dict:
 def _hf_feature(ft: dict) -> dict:
     if list(ft["shape"]) == [1]:
         return {"dtype": ft["dtype"], "_type": "Value"}
-    return {"feature": {"dtype": ft["dtype"], "_type": "Value"}, "length": int(ft["shape"][0]), "_type": "List"}
+    return {
+        "feature": {"dtype": ft["dtype"], "_type": "Value"},
+        "length": int(ft["shape"][0]),
+        "_type": "List",
+    }
 
 
 def _data_schema(features: dict[str, dict]):
@@ -216,20 +225,43 @@ def _write_tasks(path: Path, tasks: list[str]) -> None:
 
     pandas_meta = {
         "index_columns": ["task"],
-        "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object",
-                            "metadata": {"encoding": "UTF-8"}}],
-        "columns": [
-            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64",
-             "metadata": None},
-            {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object",
-             "metadata": None},
+        "column_indexes": [
+            {
+                "name": None,
+                "field_name": None,
+                "pandas_type": "unicode",
+                "numpy_type": "object",
+                "metadata": {"encoding": "UTF-8"},
+            }
         ],
-        "attributes": {}, "creator": {"library": "pyarrow", "version": pa.__version__}, "pandas_version": "2.3.3",
+        "columns": [
+            {
+                "name": "task_index",
+                "field_name": "task_index",
+                "pandas_type": "int64",
+                "numpy_type": "int64",
+                "metadata": None,
+            },
+            {
+                "name": "task",
+                "field_name": "task",
+                "pandas_type": "unicode",
+                "numpy_type": "object",
+                "metadata": None,
+            },
+        ],
+        "attributes": {},
+        "creator": {"library": "pyarrow", "version": pa.__version__},
+        "pandas_version": "2.3.3",
     }
-    schema = pa.schema([pa.field("task_index", pa.int64()), pa.field("task", pa.string())],
-                       metadata={"pandas": json.dumps(pandas_meta)})
-    table = pa.table({"task_index": pa.array(np.arange(len(tasks), dtype=np.int64)),
-                      "task": pa.array(tasks, pa.string())}, schema=schema)
+    schema = pa.schema(
+        [pa.field("task_index", pa.int64()), pa.field("task", pa.string())],
+        metadata={"pandas": json.dumps(pandas_meta)},
+    )
+    table = pa.table(
+        {"task_index": pa.array(np.arange(len(tasks), dtype=np.int64)), "task": pa.array(tasks, pa.string())},
+        schema=schema,
+    )
     path.parent.mkdir(parents=True, exist_ok=True)
     pq.write_table(table, path)
 
@@ -249,8 +281,10 @@ def read_info(root: str | os.PathLike) -> dict:
         raise DatasetError(f"{root} is not a LeRobot dataset: {INFO_PATH} is missing")
     info = json.loads(path.read_text())
     if info.get("codebase_version") != CODEBASE_VERSION:
-        raise DatasetError(f"{root} has codebase_version {info.get('codebase_version')!r}; only "
-                           f"{CODEBASE_VERSION!r} is supported (convert it with lerobot's v30 converter)")
+        raise DatasetError(
+            f"{root} has codebase_version {info.get('codebase_version')!r}; only "
+            f"{CODEBASE_VERSION!r} is supported (convert it with lerobot's v30 converter)"
+        )
     return info
 
 
@@ -296,7 +330,9 @@ def _status_indices(status: np.ndarray | Sequence, T: int) -> np.ndarray:
     lut = {n: i for i, n in enumerate(QUALITY_STATUS_NAMES)}
     unknown = sorted(set(status.astype(str)) - set(lut))
     if unknown:
-        raise DatasetError(f"unknown status values {unknown}; valid statuses are {list(QUALITY_STATUS_NAMES)}")
+        raise DatasetError(
+            f"unknown status values {unknown}; valid statuses are {list(QUALITY_STATUS_NAMES)}"
+        )
     return np.array([lut[s] for s in status.astype(str)], np.int64)
 
 
@@ -338,8 +374,10 @@ def write_lerobot_v3(
     if not episodes:
         raise DatasetError("no episodes to write")
     if abs(fps - round(fps)) > 1e-6 or round(fps) <= 0:
-        raise DatasetError(f"LeRobot datasets need an integer frame rate, got {fps} Hz; set output_fps "
-                           "in session.yaml (e.g. 30) and re-run retargeting")
+        raise DatasetError(
+            f"LeRobot datasets need an integer frame rate, got {fps} Hz; set output_fps "
+            "in session.yaml (e.g. 30) and re-run retargeting"
+        )
     fps = int(round(fps))
     features = build_features(joint_names, None, None)
     for key, (h, w) in (video_hw or {}).items():
@@ -347,8 +385,12 @@ def write_lerobot_v3(
 
         features[key] = video_feature(h, w)
     # LeRobot order: data features, videos, then the bookkeeping columns
-    order = [k for k in features if features[k]["dtype"] != "video" and k not in
-             ("timestamp", "frame_index", "episode_index", "index", "task_index")]
+    order = [
+        k
+        for k in features
+        if features[k]["dtype"] != "video"
+        and k not in ("timestamp", "frame_index", "episode_index", "index", "task_index")
+    ]
     order += video_keys(features) + ["timestamp", "frame_index", "episode_index", "index", "task_index"]
     features = {k: features[k] for k in order}
     vkeys = video_keys(features)
@@ -360,7 +402,9 @@ def write_lerobot_v3(
         if not np.isfinite(q).all():
             raise DatasetError(f"episode {i}: q contains NaN/inf")
         if set(ep.videos) != set(vkeys):
-            raise DatasetError(f"episode {i}: videos {sorted(ep.videos)} do not match the video features {vkeys}")
+            raise DatasetError(
+                f"episode {i}: videos {sorted(ep.videos)} do not match the video features {vkeys}"
+            )
         _status_indices(ep.status, len(q))
 
     if root.exists() and not append:
@@ -375,8 +419,10 @@ def write_lerobot_v3(
         if why is not None:
             raise FeatureMismatchError(f"cannot append to {root}: {why}; export to a new dataset folder")
         if int(old_info["fps"]) != fps:
-            raise FeatureMismatchError(f"cannot append to {root}: it has fps {old_info['fps']}, the new "
-                                       f"episodes have {fps}; export to a new dataset folder")
+            raise FeatureMismatchError(
+                f"cannot append to {root}: it has fps {old_info['fps']}, the new "
+                f"episodes have {fps}; export to a new dataset folder"
+            )
         old_eps = read_episodes(root)
         tasks = _read_tasks(root)
         for k in vkeys:  # keep the existing video info
@@ -394,8 +440,11 @@ def write_lerobot_v3(
             d_chunk, d_file = old_eps[-1]["data/chunk_index"], old_eps[-1]["data/file_index"]
             d_path = tmp / DATA_PATH.format(chunk_index=d_chunk, file_index=d_file)
             old_table = pq.read_table(d_path)
-            est_mb = d_path.stat().st_size / 1e6 * (1 + sum(e.num_frames for e in episodes)
-                                                      / max(old_table.num_rows, 1))
+            est_mb = (
+                d_path.stat().st_size
+                / 1e6
+                * (1 + sum(e.num_frames for e in episodes) / max(old_table.num_rows, 1))
+            )
             if est_mb >= DATA_FILES_SIZE_IN_MB:
                 d_chunk, d_file = _next_file(d_chunk, d_file)
                 old_table = None
@@ -405,7 +454,9 @@ def write_lerobot_v3(
         v_files: dict[str, tuple[int, int]] = {}
         for k in vkeys:
             if old_eps:
-                v_files[k] = _next_file(old_eps[-1][f"videos/{k}/chunk_index"], old_eps[-1][f"videos/{k}/file_index"])
+                v_files[k] = _next_file(
+                    old_eps[-1][f"videos/{k}/chunk_index"], old_eps[-1][f"videos/{k}/file_index"]
+                )
             else:
                 v_files[k] = (0, 0)
 
@@ -429,11 +480,22 @@ def write_lerobot_v3(
                 "index": np.arange(index, index + T, dtype=np.int64),
                 "task_index": np.full(T, tasks.index(ep.task), np.int64),
             }
-            new_tables.append(pa.table({k: _column(cols[k], features[k]) for k in schema.names}, schema=schema))
+            new_tables.append(
+                pa.table({k: _column(cols[k], features[k]) for k in schema.names}, schema=schema)
+            )
             stats = {k: feature_stats(np.asarray(cols[k], np.float64).reshape(T, -1)) for k in schema.names}
-            new_eps.append({"episode_index": ep_index, "tasks": [ep.task], "length": T,
-                            "data/chunk_index": d_chunk, "data/file_index": d_file,
-                            "dataset_from_index": index, "dataset_to_index": index + T, "_stats": stats})
+            new_eps.append(
+                {
+                    "episode_index": ep_index,
+                    "tasks": [ep.task],
+                    "length": T,
+                    "data/chunk_index": d_chunk,
+                    "data/file_index": d_file,
+                    "dataset_from_index": index,
+                    "dataset_to_index": index + T,
+                    "_stats": stats,
+                }
+            )
             index += T
 
         # encode each video key: all new episodes into one file, frame k at k / fps
@@ -452,7 +514,9 @@ def write_lerobot_v3(
                     n = 0
                     for rgb in ep.videos[key]:
                         if n >= T:
-                            raise DatasetError(f"episode {e}: video {key!r} has more frames than the {T} labels")
+                            raise DatasetError(
+                                f"episode {e}: video {key!r} has more frames than the {T} labels"
+                            )
                         if n in pick:
                             sampled.append(np.asarray(rgb))
                         yield rgb
@@ -467,8 +531,9 @@ def write_lerobot_v3(
             info = probe_stream_info(path)
             info.update(encoding.info())
             info["is_depth_map"] = False
-            features[k]["info"] = {**features[k].get("info", {}), **info} if old_info is None else \
-                features[k]["info"]
+            features[k]["info"] = (
+                {**features[k].get("info", {}), **info} if old_info is None else features[k]["info"]
+            )
             for e, row in enumerate(new_eps):
                 row[f"videos/{k}/chunk_index"] = chunk
                 row[f"videos/{k}/file_index"] = file
@@ -491,16 +556,27 @@ def write_lerobot_v3(
             ep_rows.append(row)
         for row in new_eps:
             st = row.pop("_stats")
-            out = {k: row[k] for k in ("episode_index", "tasks", "length", "data/chunk_index", "data/file_index",
-                                       "dataset_from_index", "dataset_to_index")}
+            out = {
+                k: row[k]
+                for k in (
+                    "episode_index",
+                    "tasks",
+                    "length",
+                    "data/chunk_index",
+                    "data/file_index",
+                    "dataset_from_index",
+                    "dataset_to_index",
+                )
+            }
             for k in vkeys:
                 for s in ("chunk_index", "file_index", "from_timestamp", "to_timestamp"):
                     out[f"videos/{k}/{s}"] = row[f"videos/{k}/{s}"]
             for k in stat_keys:
                 for s in ("min", "max", "mean", "std", "count", *QUANTILE_KEYS):
                     v = np.asarray(st[k][s])
-                    out[f"stats/{k}/{s}"] = v.astype(np.int64).tolist() if s == "count" else \
-                        v.astype(np.float64).tolist()
+                    out[f"stats/{k}/{s}"] = (
+                        v.astype(np.int64).tolist() if s == "count" else v.astype(np.float64).tolist()
+                    )
             out["meta/episodes/chunk_index"] = 0
             out["meta/episodes/file_index"] = 0
             ep_rows.append(out)
@@ -514,22 +590,41 @@ def write_lerobot_v3(
         # dataset stats from all episodes' stats
         stats = {}
         for k in stat_keys:
-            per_ep = [{s: np.asarray(r[f"stats/{k}/{s}"]) for s in ("min", "max", "mean", "std", "count",
-                                                                     *QUANTILE_KEYS)} for r in ep_rows]
+            per_ep = [
+                {
+                    s: np.asarray(r[f"stats/{k}/{s}"])
+                    for s in ("min", "max", "mean", "std", "count", *QUANTILE_KEYS)
+                }
+                for r in ep_rows
+            ]
             stats[k] = aggregate_stats(per_ep)
         _write_json(tmp / STATS_PATH, _jsonable_stats(stats))
         _write_tasks(tmp / TASKS_PATH, tasks)
         total_eps, total_frames = len(ep_rows), int(ep_rows[-1]["dataset_to_index"])
         info = {
-            "codebase_version": CODEBASE_VERSION, "fps": fps, "features": features,
-            "total_episodes": total_eps, "total_frames": total_frames, "total_tasks": len(tasks),
-            "chunks_size": CHUNKS_SIZE, "data_files_size_in_mb": DATA_FILES_SIZE_IN_MB,
-            "video_files_size_in_mb": VIDEO_FILES_SIZE_IN_MB, "data_path": DATA_PATH,
+            "codebase_version": CODEBASE_VERSION,
+            "fps": fps,
+            "features": features,
+            "total_episodes": total_eps,
+            "total_frames": total_frames,
+            "total_tasks": len(tasks),
+            "chunks_size": CHUNKS_SIZE,
+            "data_files_size_in_mb": DATA_FILES_SIZE_IN_MB,
+            "video_files_size_in_mb": VIDEO_FILES_SIZE_IN_MB,
+            "data_path": DATA_PATH,
             "video_path": VIDEO_PATH if vkeys else None,
-            "robot_type": robot_type, "splits": {"train": f"0:{total_eps}"},
+            "robot_type": robot_type,
+            "splits": {"train": f"0:{total_eps}"},
         }
         _write_json(tmp / INFO_PATH, info)
         written += [STATS_PATH, TASKS_PATH, INFO_PATH]
 
-    return ExportResult(root, [r["episode_index"] for r in new_eps], sum(e.num_frames for e in episodes),
-                        total_eps, total_frames, list(features), written)
+    return ExportResult(
+        root,
+        [r["episode_index"] for r in new_eps],
+        sum(e.num_frames for e in episodes),
+        total_eps,
+        total_frames,
+        list(features),
+        written,
+    )

@@ -40,9 +40,14 @@ class ChunkReader:
         state_key: feature holding q_t.
     """
 
-    def __init__(self, root: str | os.PathLike, horizon: int = DEFAULT_HORIZON,
-                 image_size: tuple[int, int] | None = None, image_key: str | None = EGO_IMAGE,
-                 state_key: str = STATE):
+    def __init__(
+        self,
+        root: str | os.PathLike,
+        horizon: int = DEFAULT_HORIZON,
+        image_size: tuple[int, int] | None = None,
+        image_key: str | None = EGO_IMAGE,
+        state_key: str = STATE,
+    ):
         import pyarrow as pa
         import pyarrow.parquet as pq
 
@@ -65,8 +70,14 @@ class ChunkReader:
         files = sorted((self.root / "data").glob("chunk-*/file-*.parquet"))
         if not files:
             raise DatasetError(f"{self.root}: no data/chunk-*/file-*.parquet files")
-        table = pa.concat_tables([pq.read_table(f, columns=[state_key, "episode_index", "frame_index", "index",
-                                                                "task_index", "timestamp"]) for f in files])
+        table = pa.concat_tables(
+            [
+                pq.read_table(
+                    f, columns=[state_key, "episode_index", "frame_index", "index", "task_index", "timestamp"]
+                )
+                for f in files
+            ]
+        )
         order = np.argsort(table.column("index").to_numpy())
         self.state = np.stack(table.column(state_key).to_numpy(zero_copy_only=False))[order]  # (N, J)
         self.state = self.state.astype(np.float32)
@@ -83,6 +94,14 @@ class ChunkReader:
     def __len__(self) -> int:
         return len(self.state)
 
+    def __getstate__(self) -> dict:
+        # Open video decoders do not cross process boundaries (spawned DataLoader workers):
+        # each process opens its own on first use.
+        state = self.__dict__.copy()
+        state["_readers"] = {}
+        state.pop("_stale", None)
+        return state
+
     def _episode_bounds(self, i: int) -> tuple[int, int]:
         ep = self._ep[int(self.episode_index[i])]
         return int(ep["dataset_from_index"]), int(ep["dataset_to_index"])
@@ -98,8 +117,9 @@ class ChunkReader:
             self._readers, self._pid = {}, os.getpid()
         k = self.image_key
         ep = self._ep[int(self.episode_index[i])]
-        path = self.root / self.info["video_path"].format(video_key=k, chunk_index=ep[f"videos/{k}/chunk_index"],
-                                                          file_index=ep[f"videos/{k}/file_index"])
+        path = self.root / self.info["video_path"].format(
+            video_key=k, chunk_index=ep[f"videos/{k}/chunk_index"], file_index=ep[f"videos/{k}/file_index"]
+        )
         reader = self._readers.get(path)
         if reader is None:
             reader = self._readers[path] = VideoFrameReader(path, tolerance_s=0.4 / self.fps)
@@ -130,14 +150,21 @@ class ChunkReader:
         return out
 
 
-def iter_chunk_batches(root: str | os.PathLike, batch_size: int = 32, horizon: int = DEFAULT_HORIZON,
-                       image_size: tuple[int, int] | None = None, shuffle: bool = True, seed: int = 0,
-                       drop_last: bool = False, image_key: str | None = EGO_IMAGE) -> Iterator[dict]:
+def iter_chunk_batches(
+    root: str | os.PathLike,
+    batch_size: int = 32,
+    horizon: int = DEFAULT_HORIZON,
+    image_size: tuple[int, int] | None = None,
+    shuffle: bool = True,
+    seed: int = 0,
+    drop_last: bool = False,
+    image_key: str | None = EGO_IMAGE,
+) -> Iterator[dict]:
     """Numpy batches of chunk samples: arrays stacked on a leading batch axis, ``instruction`` a list."""
     reader = ChunkReader(root, horizon, image_size, image_key)
     order = np.random.default_rng(seed).permutation(len(reader)) if shuffle else np.arange(len(reader))
     for s in range(0, len(order), batch_size):
-        rows = order[s:s + batch_size]
+        rows = order[s : s + batch_size]
         if drop_last and len(rows) < batch_size:
             return
         samples = [reader.sample(int(i)) for i in rows]
@@ -160,8 +187,13 @@ def _make_chunk_dataset():
             image_key: video feature to use as ``image``; None = none.
         """
 
-        def __init__(self, root, horizon: int = DEFAULT_HORIZON, image_size: tuple[int, int] | None = None,
-                     image_key: str | None = EGO_IMAGE):
+        def __init__(
+            self,
+            root,
+            horizon: int = DEFAULT_HORIZON,
+            image_size: tuple[int, int] | None = None,
+            image_key: str | None = EGO_IMAGE,
+        ):
             self.reader = ChunkReader(root, horizon, image_size, image_key)
             self.horizon = self.reader.horizon
             self.fps = self.reader.fps
@@ -172,8 +204,11 @@ def _make_chunk_dataset():
 
         def __getitem__(self, i: int) -> dict:
             s = self.reader.sample(int(i))
-            out = {k: torch.from_numpy(np.asarray(v)) for k, v in s.items()
-                   if k not in ("instruction", "episode_index", "frame_index")}
+            out = {
+                k: torch.from_numpy(np.asarray(v))
+                for k, v in s.items()
+                if k not in ("instruction", "episode_index", "frame_index")
+            }
             out["instruction"] = s["instruction"]
             out["episode_index"] = s["episode_index"]
             out["frame_index"] = s["frame_index"]

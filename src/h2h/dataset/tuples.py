@@ -97,5 +97,10 @@ def build_training_tuples(labels, instruction: str, horizon: int = DEFAULT_HORIZ
         horizon: chunk length H.
     """
     chunks = future_relative_chunks(labels.q, horizon)
-    return TrainingTuples(str(instruction), np.asarray(labels.q), chunks.actions, chunks.is_pad,
-                          np.asarray(labels.ego_frame_index, np.int64))
+    return TrainingTuples(
+        str(instruction),
+        np.asarray(labels.q),
+        chunks.actions,
+        chunks.is_pad,
+        np.asarray(labels.ego_frame_index, np.int64),
+    )

@@ -86,6 +86,65 @@ class FrameRef(NamedTuple):
     t_anchor_frame: np.ndarray
 
 
+class LevelPlan(NamedTuple):
+    """Joints grouped by tree depth, so a whole level is evaluated at once.
+
+    Poses live in "slots": slot 0 is the root (world) frame, slot ``1 + i`` the joint
+    ``order[i]``. A level's joints occupy consecutive slots.
+
+    Attributes:
+        order: ``(K,)`` tree indices of the evaluated joints, level-major (stable within a level).
+        slot: ``(J,)`` slot of each tree joint (``-1`` when not evaluated).
+        levels: per level ``(start, stop, kind, p0, p1)``: joints ``order[start:stop]``; ``kind``
+            ``"root"`` (all parents are the root), ``"slice"`` (joint ``i``'s parent is slot
+            ``p0 + i``), ``"broadcast"`` (one parent, slot ``p0``) or ``"gather"``.
+        parent_slots: per level, ``(k,)`` parent slots of its joints.
+    """
+
+    order: np.ndarray
+    slot: np.ndarray
+    levels: tuple[tuple[int, int, str, int, int], ...]
+    parent_slots: tuple[np.ndarray, ...]
+
+
+def level_plan(tree: CompiledTree, need: np.ndarray) -> LevelPlan:
+    """Group the needed joints of ``tree`` by depth (see :class:`LevelPlan`).
+
+    Args:
+        tree: the compiled tree.
+        need: ``(J,)`` bool, joints to evaluate; must be closed under ancestors.
+    """
+    J = len(tree.joint_names)
+    sub_tree = np.flatnonzero(need)
+    depth = np.full(J, -1, dtype=np.int64)
+    for j in sub_tree:  # tree order: parents first
+        depth[j] = 0 if tree.parent[j] < 0 else depth[tree.parent[j]] + 1
+    order = sub_tree[np.argsort(depth[sub_tree], kind="stable")] if sub_tree.size else sub_tree
+    slot = np.full(J, -1, dtype=np.int64)
+    slot[order] = np.arange(1, order.size + 1)
+    levels: list[tuple[int, int, str, int, int]] = []
+    parents: list[np.ndarray] = []
+    start = 0
+    for lv in range(int(depth[order].max()) + 1 if order.size else 0):
+        ks = order[depth[order] == lv]
+        stop = start + ks.size
+        par = np.array([slot[tree.parent[j]] if tree.parent[j] >= 0 else 0 for j in ks], dtype=np.int64)
+        if lv == 0:
+            kind, p0, p1 = "root", 0, 1
+        else:
+            p0, p1 = levels[-1][0] + 1, levels[-1][1] + 1  # the previous level's slots
+            if np.array_equal(par, np.arange(p0, p1)):
+                kind = "slice"
+            elif p1 - p0 == 1:
+                kind = "broadcast"
+            else:
+                kind = "gather"
+        levels.append((start, stop, kind, p0, p1))
+        parents.append(par)
+        start = stop
+    return LevelPlan(order, slot, tuple(levels), tuple(parents))
+
+
 def _aligning_rotation(axis: np.ndarray) -> np.ndarray:
     """A rotation ``P`` with ``P @ e_z = axis``, exact (a signed permutation) for coordinate axes."""
     z = np.asarray(axis, dtype=float)

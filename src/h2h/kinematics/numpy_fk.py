@@ -1,14 +1,15 @@
 """Batched forward kinematics and geometric site Jacobians in numpy.
 
-Work per movable joint ``j`` (tree order), vectorized over the batch (see
-:mod:`h2h.kinematics.model` for the aligned frames ``A``/``B``), on ``[R | p]`` ``3x4`` poses
-stored structure-of-arrays ``(3, 4, n)``::
+Work per tree level (all movable joints at one depth together; see
+:mod:`h2h.kinematics.model` for the aligned frames ``A``/``B`` and :func:`level_plan`),
+vectorized over the batch, on ``[R | p]`` ``3x4`` poses stored ``(3, n, 4)`` per joint::
 
-    X   = [R_B | p_B][parent] @ [[R_C, t_C], [0, 1]]   # one small GEMM: rotation + translation
-    R_B = [c X_x + s X_y,  c X_y - s X_x,  X_z]        # revolute: Rz(q) only mixes two columns
+    X   = [R_B | p_B][parent] @ [[R_C, t_C], [0, 1]]   # one stacked GEMM: rotation + translation
+    R_B = [c X_x + s X_y,  c X_y - s X_x,  X_z]        # revolute: Rz(q) mixes two columns,
+                                                       #   one complex product exp(-iq) (X_x + i X_y)
     p_B = X_p + q X_z                                  # prismatic instead (R_B = X_R)
 
-with ``c, s = cos q_j, sin q_j``. The batch is processed in chunks (default 2048) so the
+with ``c, s = cos q_j, sin q_j``. The batch is processed in chunks (default 1024) so the
 working set stays in cache, and only joints that some requested frame depends on are evaluated.
 
 Geometric Jacobian of a site ``s`` (world frame, rows ``[v; w]``), column of joint ``j``::
@@ -27,7 +28,7 @@ from typing import NamedTuple
 import numpy as np
 
 from h2h.errors import KinematicsError
-from h2h.kinematics.model import FrameRef, KinematicModel
+from h2h.kinematics.model import FrameRef, KinematicModel, LevelPlan, level_plan
 
 
 class SitePoses(NamedTuple):
@@ -40,6 +41,14 @@ class SitePoses(NamedTuple):
 
     pos: np.ndarray
     rot: np.ndarray
+
+
+class _Plan(NamedTuple):
+    plan: LevelPlan
+    M: np.ndarray  # (K, 4, 4) [[R_C, t_C], [0, 1]] in level order
+    M4: np.ndarray  # (K, 1, 4, 4) the same, ready to broadcast over the 3 pose rows
+    prismatic: np.ndarray  # (K,)
+    level_has_prismatic: list[bool]
 
 
 def check_q(q: np.ndarray, dof: int) -> np.ndarray:
@@ -83,7 +92,7 @@ class NumpyFK:
         model: KinematicModel,
         joint_order: Sequence[str] | None = None,
         sites: Sequence[str] | None = None,
-        chunk: int = 2048,
+        chunk: int = 1024,
     ):
         self.model = model
         self._perm = model.resolve_joint_order(joint_order)  # q_tree = q[..., perm]
@@ -97,15 +106,16 @@ class NumpyFK:
         self.tree, _ = model.compile()
         self._site_refs = [model.frame(n) for n in self.site_names]
         self._link_refs = [model.frame(n) for n in self.link_names]
-        # column of each tree joint in the user's order (inverse permutation)
-        self._col_of_tree = np.empty(model.dof, dtype=np.int64)
-        self._col_of_tree[self._perm] = np.arange(model.dof)
+        # column of each tree joint in the user's order: q_tree[k] = q[perm[k]], so the
+        # Jacobian column of tree joint k is perm[k]
+        self._col_of_tree = np.asarray(self._perm, dtype=np.int64)
         self.chunk = chunk
         self._ws: dict[int, tuple[np.ndarray, ...]] = {}
-        M = np.zeros((model.dof, 4, 4))  # [[R_C, t_C], [0, 1]] per joint
+        self._plans: dict[bytes, _Plan] = {}
+        self._frame_ws: dict[tuple, np.ndarray] = {}
+        M = np.zeros((model.dof, 4, 4))  # [[R_C, t_C], [0, 1]] per joint, tree order
         M[:, :3, :3], M[:, :3, 3], M[:, 3, 3] = self.tree.R_parent_joint, self.tree.t_parent_joint, 1.0
         self._M_parent_joint = M
-        self._MT_parent_joint = np.ascontiguousarray(M.transpose(0, 2, 1))
 
     @property
     def dof(self) -> int:
@@ -119,69 +129,91 @@ class NumpyFK:
                 need |= self.tree.ancestors[r.anchor]
         return need
 
-    def _workspace(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Reused buffers per chunk size (fresh large allocations page-fault and thrash the cache)."""
+    def _plan(self, need: np.ndarray) -> _Plan:
+        """The level plan for a set of needed joints, with its constants in level order (cached)."""
+        key = need.tobytes()
+        if key not in self._plans:
+            plan = level_plan(self.tree, need)
+            pris = self.tree.prismatic[plan.order]
+            M = self._M_parent_joint[plan.order]
+            self._plans[key] = _Plan(
+                plan,
+                M,
+                np.ascontiguousarray(M[:, None]),
+                pris,
+                [bool(pris[a:b].any()) for a, b, *_ in plan.levels],
+            )
+        return self._plans[key]
+
+    def _workspace(self, n: int) -> np.ndarray:
+        """Reused pose buffer per chunk size (fresh large allocations page-fault and thrash the cache)."""
         if n not in self._ws:
             if len(self._ws) >= 2:
                 self._ws.clear()
-            self._ws[n] = (np.empty((self.dof, 3, 4, n)), np.empty((3, n)), np.empty((3, n)))
+            T_all = np.empty((1 + self.dof, 3, n, 4))
+            T_all[0] = np.eye(3, 4)[:, None, :]  # slot 0: the root (world) frame
+            self._ws[n] = T_all
         return self._ws[n]
 
-    def _joint_frames(self, q_tree: np.ndarray, need: np.ndarray) -> np.ndarray:
-        """World poses ``[R_B | p_B]`` of the moved aligned frames, structure-of-arrays layout.
+    def _joint_frames(self, q_tree: np.ndarray, need: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World poses ``[R_B | p_B]`` of the moved aligned frames.
 
-        Per joint, one GEMM gives rotation and translation of the unmoved frame,
-        ``X = [R_p | p_p] @ [[R_C, t_C], [0, 1]]`` (computed as ``M^T @ T_p[i]`` per row ``i``),
-        then ``Rz(q)`` mixes columns 0 and 1 in place.
+        Joints are evaluated level by level (all joints at one tree depth together). Per level,
+        one stacked GEMM gives rotation and translation of the unmoved frames,
+        ``X = [R_p | p_p] @ [[R_C, t_C], [0, 1]]``, then ``Rz(q)`` acts on the rotation's x/y
+        columns as one complex product: with ``Z = X_x + i X_y``, ``Z <- exp(-i q) Z`` is
+        ``(c X_x + s X_y) + i (c X_y - s X_x)``.
 
         Args:
             q_tree: ``(n, J)`` in tree order.
-            need: ``(J,)`` which joints to evaluate (the others are left unset).
+            need: ``(J,)`` which joints to evaluate (closed under ancestors).
 
         Returns:
-            ``T_B (J, 3, 4, n)``: a view of a reused workspace, valid until the next call.
+            ``T_all (1 + J, 3, n, 4)``: ``T_all[slot[j], i, m]`` is row ``i`` of ``[R | p]`` of
+            joint ``j`` for configuration ``m`` (a view of a reused workspace, valid until the
+            next call); and ``slot (J,)``. Slot 0 is the root (identity).
         """
         n = q_tree.shape[0]
-        t = self.tree
-        T_B, tmp_a, tmp_b = self._workspace(n)
-        qT = np.ascontiguousarray(q_tree.T)  # (J, n)
-        cos_q, sin_q = np.cos(qT), np.sin(qT)  # (J, n)
-        for j in np.flatnonzero(need):
-            par = t.parent[j]
-            X = T_B[j]  # (3, 4, n)
-            if par < 0:
-                X[...] = self._M_parent_joint[j, :3, :, None]
+        pl = self._plan(need)
+        T_all = self._workspace(n)
+        Z_all = T_all[..., :2].view(np.complex128)  # (1 + J, 3, n, 1): x + i y columns
+        q_l = np.ascontiguousarray(q_tree[:, pl.plan.order].T)  # (K, n) level order
+        # exp(-i q) = (1 - i t) / (1 + i t) with t = tan(q / 2): one tan is ~8x cheaper here than
+        # cos + sin, and exact to a few ulp for every finite q; 1 for prismatic joints
+        t = np.where(pl.prismatic[:, None], 0.0, np.tan(0.5 * q_l))  # (K, n)
+        u = 1.0 / (1.0 + t * t)
+        rot_l = np.empty(q_l.shape, dtype=np.complex128)
+        rot_l.real = (1.0 - t * t) * u  # cos q
+        rot_l.imag = -2.0 * t * u  # -sin q
+        levels = zip(pl.plan.levels, pl.plan.parent_slots, strict=True)
+        for lv, ((start, stop, kind, p0, p1), par) in enumerate(levels):
+            T = T_all[1 + start : 1 + stop]  # (k, 3, n, 4)
+            if kind == "root":
+                T[...] = pl.M[start:stop, :3, None, :]
             else:
-                np.matmul(self._MT_parent_joint[j], T_B[par], out=X)
-            X0, X1 = X[:, 0], X[:, 1]  # (3, n) columns of the rotation
-            if t.prismatic[j]:
-                np.multiply(X[:, 2], qT[j], out=tmp_a)
-                X[:, 3] += tmp_a
-            else:
-                c, s = cos_q[j], sin_q[j]
-                np.multiply(X0, s, out=tmp_a)
-                np.multiply(X1, s, out=tmp_b)
-                X0 *= c
-                X0 += tmp_b  # c X0 + s X1
-                X1 *= c
-                X1 -= tmp_a  # c X1 - s X0
-        return T_B
+                Tp = T_all[par] if kind == "gather" else T_all[p0:p1]  # (k or 1, 3, n, 4)
+                np.matmul(Tp, pl.M4[start:stop], out=T)  # (., 3, n, 4) @ (k, 1, 4, 4)
+            Z_all[1 + start : 1 + stop] *= rot_l[start:stop, None, :, None]
+            if pl.level_has_prismatic[lv]:
+                d = np.where(pl.prismatic[start:stop, None], q_l[start:stop], 0.0)[:, None]  # (k, 1, n)
+                T[..., 3] += d * T[..., 2]  # p += q z
+        return T_all, pl.plan.slot
 
     def _frame_poses(
-        self, refs: Sequence[FrameRef], T_B: np.ndarray, n: int
+        self, refs: Sequence[FrameRef], T_all: np.ndarray, slot: np.ndarray, n: int
     ) -> tuple[np.ndarray, np.ndarray]:
-        """``pos (n, S, 3)``, ``rot (n, S, 3, 3)`` of the frames ``refs``."""
-        T = np.empty((len(refs), 3, 4, n))
+        """``pos (n, S, 3)``, ``rot (n, S, 3, 3)`` of the frames ``refs`` (views of a reused buffer)."""
+        key = ("frames", n, len(refs))
+        if key not in self._frame_ws:
+            if len(self._frame_ws) >= 2:
+                self._frame_ws.clear()
+            self._frame_ws[key] = np.empty((len(refs), 3, n, 4))
+        T = self._frame_ws[key]
         for k, r in enumerate(refs):
-            if r.anchor < 0:
-                T[k, :, :3] = r.R_anchor_frame[:, :, None]
-                T[k, :, 3] = r.t_anchor_frame[:, None]
-            else:
-                F = np.eye(4)
-                F[:3, :3], F[:3, 3] = r.R_anchor_frame, r.t_anchor_frame
-                np.matmul(F.T, T_B[r.anchor], out=T[k])
-        T = T.transpose(3, 0, 1, 2)  # (n, S, 3, 4)
-        return T[..., 3], T[..., :3]
+            F = np.eye(4)
+            F[:3, :3], F[:3, 3] = r.R_anchor_frame, r.t_anchor_frame
+            np.matmul(T_all[slot[r.anchor] if r.anchor >= 0 else 0], F, out=T[k])
+        return T[..., 3].transpose(2, 0, 1), T[..., :3].transpose(2, 0, 1, 3)
 
     def _chunks(self, q: np.ndarray) -> tuple[np.ndarray, tuple[int, ...], list[slice]]:
         q_tree, lead = self._prepare(q)
@@ -212,8 +244,8 @@ class NumpyFK:
         rot = np.empty((q_tree.shape[0], S, 3, 3))
         need = self._needed(self._site_refs)
         for sl in chunks:
-            T_B = self._joint_frames(q_tree[sl], need)
-            pos[sl], rot[sl] = self._frame_poses(self._site_refs, T_B, sl.stop - sl.start)
+            T_all, slot = self._joint_frames(q_tree[sl], need)
+            pos[sl], rot[sl] = self._frame_poses(self._site_refs, T_all, slot, sl.stop - sl.start)
         return SitePoses(pos.reshape(lead + (S, 3)), rot.reshape(lead + (S, 3, 3)))
 
     def link_poses(self, q: np.ndarray) -> np.ndarray:
@@ -231,8 +263,10 @@ class NumpyFK:
         T[..., 3, 3] = 1.0
         need = np.ones(self.dof, dtype=bool)
         for sl in chunks:
-            T_B = self._joint_frames(q_tree[sl], need)
-            T[sl, :, :3, 3], T[sl, :, :3, :3] = self._frame_poses(self._link_refs, T_B, sl.stop - sl.start)
+            T_all, slot = self._joint_frames(q_tree[sl], need)
+            T[sl, :, :3, 3], T[sl, :, :3, :3] = self._frame_poses(
+                self._link_refs, T_all, slot, sl.stop - sl.start
+            )
         return T.reshape(lead + (L, 4, 4))
 
     def site_jacobians(self, q: np.ndarray, sites: Sequence[str] | None = None) -> np.ndarray:
@@ -263,10 +297,10 @@ class NumpyFK:
         Jac = np.zeros((q_tree.shape[0], S, 6, J))
         for sl in chunks:
             n = sl.stop - sl.start
-            T_B = self._joint_frames(q_tree[sl], need)
-            pos, _ = self._frame_poses(refs, T_B, n)
-            z = T_B[idx, :, 2].transpose(2, 0, 1)  # (n, K, 3) world joint axes
-            o = T_B[idx, :, 3].transpose(2, 0, 1)  # (n, K, 3) world joint origins
+            T_all, slot = self._joint_frames(q_tree[sl], need)
+            pos, _ = self._frame_poses(refs, T_all, slot, n)
+            z = T_all[slot[idx], :, :, 2].transpose(2, 0, 1)  # (n, K, 3) world joint axes
+            o = T_all[slot[idx], :, :, 3].transpose(2, 0, 1)  # (n, K, 3) world joint origins
             lin = np.cross(z[:, None], pos[:, :, None] - o[:, None])  # (n, S, K, 3)
             lin[:, :, pris] = z[:, None, pris]
             ang = np.broadcast_to(z[:, None], (n, S, idx.size, 3)) * (~pris)[:, None]  # (n, S, K, 3)

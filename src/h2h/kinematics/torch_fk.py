@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from h2h.errors import KinematicsError
-from h2h.kinematics.model import KinematicModel
+from h2h.kinematics.model import KinematicModel, level_plan
 
 
 class _SiteFK(torch.autograd.Function):
@@ -148,40 +148,13 @@ class TorchFK(torch.nn.Module):
         for r in refs:
             if r.anchor >= 0:
                 need |= tree.ancestors[r.anchor]
-        sub_tree = np.flatnonzero(need)  # tree indices of the evaluated joints
-        depth = np.full(model.dof, -1, dtype=np.int64)
-        for j in sub_tree:  # tree order: parents first
-            depth[j] = 0 if tree.parent[j] < 0 else depth[tree.parent[j]] + 1
-        # level-major order, stable within a level (keeps chains aligned level to level)
-        sub = sub_tree[np.argsort(depth[sub_tree], kind="stable")] if sub_tree.size else sub_tree
-        K = sub.size
-        slot = np.full(model.dof, -1, dtype=np.int64)  # position of a tree joint in `sub`
-        slot[sub] = np.arange(K)
-        # levels: (start, stop, kind, parent_start, parent_stop) over slots of T_all (0 = root)
-        self._levels: list[tuple[int, int, str, int, int]] = []
-        self._level_has_prismatic: list[bool] = []
-        n_levels = int(depth[sub].max()) + 1 if K else 0
-        start = 0
-        for lv in range(n_levels):
-            ks = sub[depth[sub] == lv]
-            stop = start + ks.size
-            par_slots = np.array([slot[tree.parent[j]] + 1 if tree.parent[j] >= 0 else 0 for j in ks])
-            if lv == 0:
-                kind, p0, p1 = "root", 0, 1
-            else:
-                p0, p1 = self._levels[-1][0] + 1, self._levels[-1][1] + 1  # previous level's slots
-                if np.array_equal(par_slots, np.arange(p0, p1)):
-                    kind = "slice"  # joint i's parent is the previous level's joint i
-                elif p1 - p0 == 1:
-                    kind = "broadcast"  # one parent for the whole level
-                else:
-                    kind = "gather"
-                    self.register_buffer(
-                        f"_lv_par{lv}", torch.as_tensor(par_slots, device=device), persistent=False
-                    )
-            self._levels.append((start, stop, kind, p0, p1))
-            self._level_has_prismatic.append(bool(tree.prismatic[ks].any()))
-            start = stop
+        plan = level_plan(tree, need)
+        sub, K = plan.order, plan.order.size  # evaluated joints (tree indices), level-major
+        self._levels = plan.levels  # (start, stop, kind, p0, p1) over slots of T_all (0 = root)
+        self._level_has_prismatic = [bool(tree.prismatic[sub[a:b]].any()) for a, b, *_ in plan.levels]
+        for lv, (level, par) in enumerate(zip(plan.levels, plan.parent_slots, strict=True)):
+            if level[2] == "gather":
+                self.register_buffer(f"_lv_par{lv}", torch.as_tensor(par, device=device), persistent=False)
         fdt = dict(dtype=dtype, device=device)
         # Per joint, the 6 columns of C_j = [[R_C, t_C], [0, 1]] the update needs:
         # [C e2, C e3 | C e0, C e1 | C e1, -C e0]  ->  T = [c Y2 + s Y4, c Y3 + s Y5, Y0, Y1]
@@ -195,7 +168,7 @@ class TorchFK(torch.nn.Module):
         self.register_buffer(
             "_prismatic", torch.as_tensor(tree.prismatic[sub], device=device), persistent=False
         )
-        anchor = np.array([slot[r.anchor] + 1 if r.anchor >= 0 else 0 for r in refs], dtype=np.int64)
+        anchor = np.array([plan.slot[r.anchor] if r.anchor >= 0 else 0 for r in refs], dtype=np.int64)
         self.register_buffer("_site_anchor", torch.as_tensor(anchor, device=device), persistent=False)
         F = np.zeros((len(refs), 4, 4))
         for s, r in enumerate(refs):

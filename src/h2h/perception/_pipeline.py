@@ -23,6 +23,7 @@ def _backend_options(cfg: PerceptionConfig) -> dict:
         hand_model_complexity=cfg.hand_model_complexity,
         min_visibility=cfg.min_visibility,
         static=cfg.static,
+        segmentation=cfg.mask and cfg.mask_source == "pose",
     )
     return opts if cfg.backend.startswith("mediapipe") else {}
 
@@ -35,7 +36,25 @@ def run_view(
     timings: dict[str, float] | None = None,
     require_person: bool = True,
 ) -> ViewKeypoints:
-    from h2h.perception.mask import PersonMasker, reject_outside_mask
+    """Run the pipeline; MediaPipe graphs are closed however it ends."""
+    resources: list = []
+    try:
+        return _run_view(frames, camera, image_size, cfg, timings, require_person, resources)
+    finally:
+        for r in resources:
+            r.close()
+
+
+def _run_view(
+    frames: Iterable[Frame],
+    camera: str,
+    image_size: tuple[int, int],
+    cfg: PerceptionConfig,
+    timings: dict[str, float] | None,
+    require_person: bool,
+    resources: list,
+) -> ViewKeypoints:
+    from h2h.perception.mask import PersonMasker, mask_from_probability, reject_outside_mask
     from h2h.perception.tracking import DemonstratorTracker, PersonFinder, choose_demonstrator
 
     W, H = int(image_size[0]), int(image_size[1])
@@ -60,20 +79,34 @@ def run_view(
             )
 
     backend = make_backend(cfg.backend, **_backend_options(cfg))
+    resources.append(backend)
     finder: PersonFinder | None = None
-    masker = (
-        PersonMasker(
-            cfg.mask_every_n, cfg.mask_input_px, cfg.mask_threshold, cfg.mask_dilate_px, cfg.mask_dilate_frac
-        )
-        if cfg.mask
-        else None
-    )
+    masker: PersonMasker | None = None  # selfie segmentation, made on first use
+
+    def person_mask(frame_index: int, rgb: np.ndarray, det, anchor: tuple[float, float]):
+        nonlocal masker
+        r_px = max(cfg.mask_dilate_px, cfg.mask_dilate_frac_value * tracker.box.height)
+        if cfg.mask_source == "pose" and det.person_mask is not None:
+            prob, roi = det.person_mask
+            return mask_from_probability(prob, roi, cfg.mask_threshold_value, r_px, anchor, frame_index)
+        if masker is None:  # selfie source, or a backend without its own segmentation
+            masker = PersonMasker(
+                cfg.mask_every_n,
+                cfg.mask_input_px,
+                cfg.mask_threshold_value,
+                cfg.mask_dilate_px,
+                cfg.mask_dilate_frac_value,
+            )
+            resources.append(masker)
+        return masker.update(frame_index, rgb, tracker.roi(), anchor, tracker.box.height)
+
     seed = Box(*cfg.seed_box_xyxy) if cfg.seed_box_xyxy is not None else None
 
     def find(rgb: np.ndarray) -> list[Box]:
         nonlocal finder
         if finder is None:
             finder = PersonFinder(tiles=cfg.finder_tiles, min_height_px=cfg.finder_min_height * H)
+            resources.append(finder)
         return finder.find(rgb)
 
     # --- acquisition: choose the demonstrator on a few of the first frames
@@ -124,6 +157,11 @@ def run_view(
                 backend.reset()
         tm["track"] += time.perf_counter() - t0
 
+    def due_for_search(misses: int) -> bool:
+        """Search the whole frame after ``reacquire_after`` misses, then every ``reacquire_every``."""
+        k = misses - cfg.reacquire_after
+        return k >= 0 and k % max(1, cfg.reacquire_every) == 0
+
     stream = itertools.chain(buffer, it)
     n = 0
     while True:
@@ -148,33 +186,34 @@ def run_view(
         if not det.found or det.box_xyxy is None:
             tracker.miss()
             record_missing(frame_index, t, "no_person", "no body found in the demonstrator crop")
-            if tracker.misses >= cfg.reacquire_after:
+            if due_for_search(tracker.misses):
                 try_reacquire(rgb)
             continue
         dbox = Box(*(float(v) for v in det.box_xyxy))
         if not tracker.matches(dbox):
             tracker.miss()
-            backend.reset()
+            if tracker.misses == 1:  # MediaPipe locked onto someone else: make it search again
+                backend.reset()
             record_missing(
                 frame_index, t, "lost", "the detected person is not the tracked demonstrator (identity jump)"
             )
-            if tracker.misses >= cfg.reacquire_after:
+            if due_for_search(tracker.misses):
                 try_reacquire(rgb)
             continue
         tracker.accept(dbox)
         det = drop_outside_image(det, W, H)
         rej = no_rej
         st, why = "ok", ""
-        if masker is not None:
+        if cfg.mask:
             t0 = time.perf_counter()
             anchor = torso_anchor(det.uv_px, det.confidence, dbox)
-            pm = masker.update(frame_index, rgb, tracker.roi(), anchor, tracker.box.height)
+            pm = person_mask(frame_index, rgb, det, anchor)
             res = reject_outside_mask(det, pm, anchor)
             det, rej = res.detection, res.rejected
             if res.frame_rejected:
                 st, why = (
                     "rejected_by_mask",
-                    "most body keypoints fall outside the demonstrator's person mask",
+                    "most torso keypoints (shoulders, hips) fall outside the demonstrator's person mask",
                 )
             tm["mask"] += time.perf_counter() - t0
         idx.append(frame_index)
@@ -187,11 +226,6 @@ def run_view(
         reason.append(why)
         rejected.append(rej)
 
-    backend.close()
-    if finder is not None:
-        finder.close()
-    if masker is not None:
-        masker.close()
     if require_person and not any(s == "ok" for s in status):
         raise NoPersonFoundError(
             f"camera {camera!r}: no demonstrator found in any of {n} frames; check that the person is in "

@@ -82,6 +82,8 @@ class Detection(NamedTuple):
         hand_scores: ``(left, right)`` hand detection scores (0 when absent).
         box_xyxy: (4,) box around all the person's landmarks the backend saw (body incl. legs),
             full-image px; None when not found.
+        person_mask: optional ``(probability (h, w) float32, roi Box)``: the backend's own
+            person segmentation over the crop ``roi`` (full-image px), when it makes one.
     """
 
     uv_px: np.ndarray
@@ -90,6 +92,7 @@ class Detection(NamedTuple):
     found: bool
     hand_scores: tuple[float, float] = (0.0, 0.0)
     box_xyxy: np.ndarray | None = None
+    person_mask: tuple[np.ndarray, Box] | None = None
 
 
 @runtime_checkable

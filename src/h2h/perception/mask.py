@@ -1,23 +1,30 @@
-"""Person masks around the demonstrator, propagated over short windows, and keypoint rejection.
+"""Person masks around the demonstrator, and rejection of keypoints outside them.
 
-:class:`PersonMasker` runs MediaPipe selfie segmentation on the demonstrator crop (downscaled
-to ``input_px``) every ``every_n`` frames. In between, the last :class:`PersonMask` is reused
-and *propagated* by the motion of the demonstrator box: a full-image point ``p`` at frame ``t``
-is looked up at ``p - (c_t - c_m)`` in the mask computed at frame ``m``, where ``c`` is the box
-centre. The mask is dilated by ``max(dilate_px, dilate_frac * person_height_px)`` full-image
-pixels so keypoints on the silhouette's edge (fingertips, elbows) and limbs the segmentation
-misses are kept, while keypoints that jumped to the background or to another person are not.
+Two mask sources (``PerceptionConfig.mask_source``):
+
+- ``"pose"`` (default): the body model's own person segmentation of the demonstrator crop
+  (MediaPipe Holistic/Pose ``enable_segmentation``), every frame, ~1 ms; built with
+  :func:`mask_from_probability`.
+- ``"selfie"``: :class:`PersonMasker` runs MediaPipe selfie segmentation on the demonstrator
+  crop (downscaled to ``input_px``) every ``every_n`` frames. In between, the last
+  :class:`PersonMask` is reused and *propagated* by the motion of the torso: a full-image point
+  ``p`` at frame ``t`` is looked up at ``p - (c_t - c_m)`` in the mask computed at frame ``m``,
+  where ``c`` is the mean of the detected shoulders and hips.
+
+Either mask is dilated by ``max(dilate_px, dilate_frac * person_height_px)`` full-image pixels
+so keypoints on the silhouette's edge (fingertips, elbows) are kept, while keypoints that
+jumped to the background or to another person are not.
 
 :func:`reject_outside_mask` then zeroes the confidence of keypoints outside the mask. Body
 keypoints are tested one by one. A hand is rejected whole: with its pose wrist when that wrist
-was detected (the hand model ran on a crop around it, and segmentation misses extended arms
-and hands far more often than the hand model finds a wrong hand), else by its centroid. If most
-detected torso keypoints (shoulders, hips: the part segmentation finds most reliably) are
-outside, the whole frame is ``rejected_by_mask``.
+was detected (the hand model ran on a crop around it), else by its centroid. If most detected
+torso keypoints (shoulders, hips) are outside, the whole frame is ``rejected_by_mask``.
 
-Measured on pose2sim-single: selfie segmentation (made for selfies) often misses extended arms
-and the swimming cap against the cluttered lab, hence the generous defaults (threshold 0.1,
-dilation 12% of the person's height).
+Measured on pose2sim-single: selfie segmentation (made for selfies) misses extended arms, the
+swimming cap and whole shaded torsos against the cluttered lab (cam04 frame 60: the upper body
+is missing), so it rejected correct wrists and hands; the pose model's segmentation covers the
+whole body there. The selfie defaults are therefore generous (threshold 0.1, dilation 12% of
+the person's height).
 """
 
 from __future__ import annotations
@@ -73,6 +80,35 @@ class PersonMask:
         return out
 
 
+def mask_from_probability(
+    prob: np.ndarray,
+    roi: Box,
+    threshold: float,
+    dilate_px: float,
+    anchor: tuple[float, float],
+    frame: int,
+    max_side_px: int = 192,
+) -> PersonMask:
+    """Threshold a (h, w) person probability over ``roi`` and dilate it by ``dilate_px`` full-image px.
+
+    The probability map is first downscaled so its longer side is at most ``max_side_px``.
+    """
+    import cv2
+
+    prob = np.asarray(prob, np.float32)
+    if max(prob.shape) > max_side_px:  # dilating a small mask is much cheaper; px precision is not needed
+        scale = max_side_px / max(prob.shape)
+        prob = cv2.resize(
+            prob,
+            (max(1, round(prob.shape[1] * scale)), max(1, round(prob.shape[0] * scale))),
+            interpolation=cv2.INTER_AREA,
+        )
+    mask = (prob > threshold).astype(np.uint8)
+    r = max(1, int(round(dilate_px * mask.shape[1] / max(roi.width, 1.0))))
+    mask = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    return PersonMask(mask.astype(bool), roi, anchor, frame)
+
+
 class PersonMasker:
     """MediaPipe selfie segmentation on the demonstrator crop, every ``every_n`` frames.
 
@@ -126,17 +162,12 @@ class PersonMasker:
         person_height_px: float = 0.0,
     ) -> PersonMask:
         """Run segmentation on ``roi`` now."""
-        import cv2
-
         from h2h.perception.mediapipe_backend import crop_resized
 
         crop, used = crop_resized(rgb, roi, self.input_px)
         prob = self._seg.process(crop).segmentation_mask  # (h, w) float32 in [0, 1]
-        mask = (prob > self.threshold).astype(np.uint8)
         r_px = max(self.dilate_px, self.dilate_frac * person_height_px)  # full-image px
-        r = max(1, int(round(r_px * mask.shape[1] / max(used.width, 1.0))))
-        mask = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
-        return PersonMask(mask.astype(bool), used, anchor, frame)
+        return mask_from_probability(prob, used, self.threshold, r_px, anchor, frame)
 
     def close(self) -> None:
         self._seg.close()
@@ -199,7 +230,7 @@ def reject_outside_mask(
         0.0 if rejected[hand_slice(s)].any() else det.hand_scores[i] for i, s in enumerate(("left", "right"))
     )
     return MaskCheck(
-        Detection(uv, conf, det.world_landmarks_m, det.found and not frame_rejected, scores, det.box_xyxy),
+        det._replace(uv_px=uv, confidence=conf, found=det.found and not frame_rejected, hand_scores=scores),
         rejected,
         bool(frame_rejected),
     )

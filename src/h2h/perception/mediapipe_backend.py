@@ -2,12 +2,15 @@
 
 Two backends share one hand stage:
 
-- :class:`MediaPipePoseBackend` (``"mediapipe_pose"``, the default): MediaPipe Pose
-  (``model_complexity=1``, the body model inside Holistic) on the demonstrator crop, then the
-  MediaPipe Hands landmark model on one high-resolution crop per pose wrist.
-- :class:`MediaPipeHolisticBackend` (``"mediapipe_holistic"``): MediaPipe Holistic
-  (``model_complexity=1``; 0 and 2 need a download) on the crop; a hand Holistic misses is
-  then refined with the same wrist-crop stage. Slower (it also runs the face mesh).
+- :class:`MediaPipeHolisticBackend` (``"mediapipe_holistic"``, the default): MediaPipe Holistic
+  (``model_complexity=1``; 0 and 2 need a download) on the demonstrator crop; a hand Holistic
+  misses is then looked for with the MediaPipe Hands model on a high-resolution crop around
+  that pose wrist.
+- :class:`MediaPipePoseBackend` (``"mediapipe_pose"``): MediaPipe Pose (``model_complexity=1``,
+  the body model inside Holistic) on the crop, then Hands on one crop per pose wrist. No face
+  mesh, but the hand model runs for both hands on every frame.
+
+On pose2sim-single both cost about the same per frame; Holistic finds more hands.
 
 Coordinates. MediaPipe returns landmarks normalised to the image it was given. The crop
 ``roi = (x0, y0, x1, y1)`` is resized isotropically, so a normalised landmark ``(x, y)`` maps
@@ -99,8 +102,36 @@ def square_crop(rgb: np.ndarray, center_px: np.ndarray, side_px: float, out_px: 
     return cv2.warpAffine(rgb, M, (out_px, out_px), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
 
 
+def _metres_per_pixel(det: Detection) -> float | None:
+    """Scale of the pose world landmarks vs image pixels: ``min_b |world_b| / |px_b|`` over bones."""
+    bones = (
+        ("left_shoulder", "right_shoulder"),
+        ("left_shoulder", "left_elbow"),
+        ("left_elbow", "left_wrist"),
+        ("right_shoulder", "right_elbow"),
+        ("right_elbow", "right_wrist"),
+        ("left_shoulder", "left_hip"),
+        ("right_shoulder", "right_hip"),
+    )
+    ratios = []
+    for a, b in bones:
+        ia, ib = BODY_KEYPOINTS.index(a), BODY_KEYPOINTS.index(b)
+        if det.confidence[ia] <= 0 or det.confidence[ib] <= 0:
+            continue
+        px = float(np.linalg.norm(det.uv_px[ia] - det.uv_px[ib]))
+        m = float(np.linalg.norm(det.world_landmarks_m[ia] - det.world_landmarks_m[ib]))
+        if px > 10.0 and np.isfinite(m) and m > 0:
+            ratios.append(m / px)
+    return min(ratios) if ratios else None
+
+
 class _HandStage:
-    """Hand landmarks on a square crop around each pose wrist (one tracker per side)."""
+    """Hand landmarks on a square crop around each pose wrist (one tracker per side).
+
+    Back-off: after ``backoff_after`` consecutive failures on a side (a hand hidden behind the
+    body, out of view), that side is only tried every ``backoff_every`` frames until it is
+    found again, which saves the palm detector's cost on frames it would fail anyway.
+    """
 
     def __init__(
         self,
@@ -110,8 +141,14 @@ class _HandStage:
         static: bool = False,
         max_wrist_dist: float = 0.35,
         min_score: float = 0.5,
+        backoff_after: int = 3,
+        backoff_every: int = 3,
     ):
         import mediapipe as mp
+
+        self.backoff_after = backoff_after
+        self.backoff_every = max(1, backoff_every)
+        self._misses = dict.fromkeys(SIDES, 0)
 
         self.crop_scale = crop_scale
         self.input_px = input_px
@@ -154,7 +191,12 @@ class _HandStage:
         scores = list(det.hand_scores)
         for i, side in enumerate(SIDES):
             if scores[i] > 0:
+                self._misses[side] = 0
                 continue  # already found (e.g. by Holistic)
+            k = self._misses[side] - self.backoff_after
+            self._misses[side] += 1  # reset below when the hand is found
+            if k >= 0 and k % self.backoff_every != 0:
+                continue
             sl = hand_slice(side)
             crop = self.crop_for(side, uv, conf)
             if crop is None:
@@ -181,12 +223,13 @@ class _HandStage:
             uv[sl] = hand_uv
             conf[sl] = score
             scores[i] = score
+            self._misses[side] = 0
             if res.multi_hand_world_landmarks:
                 hw = _landmarks_array(res.multi_hand_world_landmarks[0].landmark, with_visibility=False)
                 hw = hw[self._hand_idx, :3]
                 if np.isfinite(world[w]).all():
                     world[sl] = hw - hw[0] + world[w]
-        return Detection(uv, conf, world, det.found, tuple(scores), det.box_xyxy)
+        return det._replace(uv_px=uv, confidence=conf, world_landmarks_m=world, hand_scores=tuple(scores))
 
     def close(self) -> None:
         for m in self._models.values():
@@ -204,6 +247,8 @@ class MediaPipePoseBackend:
         hand_model_complexity: Hands model (0 = lite, 1 = full; both bundled).
         min_visibility: body keypoints with visibility below this are reported missing.
         static: run every frame independently (no MediaPipe tracking); slower, for tests.
+        segmentation: also return the model's person segmentation of the crop
+            (``Detection.person_mask``), used as the person mask (~1 ms extra).
     """
 
     name = "mediapipe_pose"
@@ -217,8 +262,10 @@ class MediaPipePoseBackend:
         hand_model_complexity: int = 0,
         min_visibility: float = 0.3,
         static: bool = False,
+        segmentation: bool = False,
     ):
         self.pose_input_max_px = pose_input_max_px
+        self.segmentation = segmentation
         self.min_visibility = min_visibility
         self.static = static
         self._body_idx, self._pose_names = _pose_indices()
@@ -236,12 +283,13 @@ class MediaPipePoseBackend:
             static_image_mode=self.static,
             model_complexity=1,
             smooth_landmarks=False,
-            enable_segmentation=False,
+            enable_segmentation=self.segmentation,
+            smooth_segmentation=False,
         )
 
     def _run(self, crop: np.ndarray):
         res = self._model.process(crop)
-        return res.pose_landmarks, res.pose_world_landmarks, None
+        return res.pose_landmarks, res.pose_world_landmarks, None, res.segmentation_mask
 
     def detect(self, rgb: np.ndarray, roi: Box | None) -> Detection:
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
@@ -250,7 +298,7 @@ class MediaPipePoseBackend:
         roi = Box(0.0, 0.0, float(W), float(H)) if roi is None else roi
         t0 = time.perf_counter()
         crop, used = crop_resized(rgb, roi, self.pose_input_max_px)
-        pose_lm, pose_world, holistic_hands = self._run(crop)
+        pose_lm, pose_world, holistic_hands, seg = self._run(crop)
         self.timings["pose"] += time.perf_counter() - t0
         if pose_lm is None:
             self.last_pose33_px = None
@@ -275,7 +323,8 @@ class MediaPipePoseBackend:
         box = None
         if seen.any():
             box = np.array([u[seen].min(), v[seen].min(), u[seen].max(), v[seen].max()], np.float32)
-        det = Detection(uv, conf, world, True, (0.0, 0.0), box)
+        person_mask = (np.asarray(seg, np.float32), used) if seg is not None else None
+        det = Detection(uv, conf, world, True, (0.0, 0.0), box, person_mask)
         if holistic_hands is not None:
             det = self._holistic_hands(det, holistic_hands, used)
         if self._hands is not None and self._need_hands(det):
@@ -291,9 +340,8 @@ class MediaPipePoseBackend:
         return det
 
     def reset(self) -> None:
-        """Drop MediaPipe's tracking state (rebuilds the models)."""
-        self._model.close()
-        self._model = self._make_model()
+        """Drop MediaPipe's tracking state (restarts the graph; ~0.3 s, only after a track loss)."""
+        self._model.reset()
 
     def close(self) -> None:
         self._model.close()
@@ -313,7 +361,8 @@ class MediaPipeHolisticBackend(MediaPipePoseBackend):
             static_image_mode=self.static,
             model_complexity=1,
             smooth_landmarks=False,
-            enable_segmentation=False,
+            enable_segmentation=self.segmentation,
+            smooth_segmentation=False,
         )
 
     def _run(self, crop: np.ndarray):
@@ -322,22 +371,49 @@ class MediaPipeHolisticBackend(MediaPipePoseBackend):
             res.pose_landmarks,
             res.pose_world_landmarks,
             (res.left_hand_landmarks, res.right_hand_landmarks),
+            res.segmentation_mask,
         )
 
     def _holistic_hands(self, det: Detection, hands, used: Box) -> Detection:
-        """Holistic's hands are labelled from the pose wrists (subject's sides)."""
-        uv, conf = det.uv_px.copy(), det.confidence.copy()
+        """Holistic's hands, labelled from the pose wrists (the subject's sides).
+
+        A hand whose wrist is farther than ``max(0.6 forearm, 25 px)`` from that side's pose
+        wrist is dropped. Confidence: Holistic reports no hand score, so each hand gets the mean
+        pose visibility of that side's wrist, pinky, index and thumb landmarks (the hand ROI
+        comes from them).
+        World landmarks: Holistic gives hand ``z`` in the crop-width scale of ``x``, not metres;
+        the hand is placed at the pose wrist, scaled by the metres-per-pixel of the least
+        foreshortened arm/torso bone (``min_b |world_b| / |px_b|``).
+        """
+        uv, conf, world = det.uv_px.copy(), det.confidence.copy(), det.world_landmarks_m.copy()
         scores = list(det.hand_scores)
         idx = _hand_indices()
+        pose33 = self.last_pose33_px  # (33, 3) u, v, visibility
+        m_per_px = _metres_per_pixel(det)
         for i, (side, lms) in enumerate(zip(SIDES, hands, strict=True)):
             if lms is None:
                 continue
             lm = _landmarks_array(lms.landmark, with_visibility=False)[idx]  # (21, 4)
             sl = hand_slice(side)
-            uv[sl] = np.stack([used.x0 + lm[:, 0] * used.width, used.y0 + lm[:, 1] * used.height], axis=-1)
-            conf[sl] = 1.0  # Holistic reports no hand score; it only returns hands above its threshold
-            scores[i] = 1.0
-        return Detection(uv, conf, det.world_landmarks_m, det.found, tuple(scores), det.box_xyxy)
+            hand_uv = np.stack([used.x0 + lm[:, 0] * used.width, used.y0 + lm[:, 1] * used.height], axis=-1)
+            names = [f"{side}_{n}" for n in ("wrist", "pinky", "index", "thumb")]
+            vis = [pose33[self._pose_names[n], 2] for n in names] if pose33 is not None else [1.0]
+            if pose33 is not None:  # the hand must sit on this side's pose wrist
+                pw, pe = (
+                    pose33[self._pose_names[f"{side}_wrist"], :2],
+                    pose33[self._pose_names[f"{side}_elbow"], :2],
+                )
+                if np.linalg.norm(hand_uv[0] - pw) > max(0.6 * np.linalg.norm(pw - pe), 25.0):
+                    continue
+            score = float(np.clip(np.mean(vis), 1e-3, 1.0))
+            uv[sl] = hand_uv
+            conf[sl] = score
+            scores[i] = score
+            w = BODY_KEYPOINTS.index(f"{side}_wrist")
+            if m_per_px is not None and np.isfinite(world[w]).all():
+                rel_px = np.concatenate([hand_uv - hand_uv[:1], (lm[:, 2:3] - lm[0, 2]) * used.width], axis=1)
+                world[sl] = world[w] + m_per_px * rel_px  # (21, 3)
+        return det._replace(uv_px=uv, confidence=conf, world_landmarks_m=world, hand_scores=tuple(scores))
 
     def _need_hands(self, det: Detection) -> bool:
         return min(det.hand_scores) <= 0.0

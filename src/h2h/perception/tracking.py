@@ -1,13 +1,13 @@
 """Demonstrator tracking: find the people in a view, pick the demonstrator, keep its identity.
 
 Finding people. MediaPipe Pose detects one person per call, so :class:`PersonFinder` runs it
-(static mode) on the downscaled full frame and on overlapping tiles, greying out each person
-it finds so the next call finds another. It is only run while acquiring the demonstrator (a
-few frames at the start) and to re-acquire after a loss, so its cost (~0.1-0.3 s) is paid
-rarely.
+(static mode) on the downscaled full frame until it finds nobody more, then once on each of a
+few overlapping tiles, greying out each person it finds so the next call finds another. It is
+only run while acquiring the demonstrator (a few frames at the start) and to re-acquire after
+a loss, so its cost (~0.15-0.3 s per call) is paid rarely.
 
 Choosing the demonstrator. People found in the acquisition frames are linked into tracks by
-box IoU. A track's score is the mean over its frames of
+box IoU. A track's score is the sum over its frames (so people seen more often count more) of
 
     score = (area / image_area) ** 0.5 * (1 - d_center)
 
@@ -83,8 +83,9 @@ class PersonFinder:
         H, W = rgb.shape[:2]
         work = rgb.copy()
         found: list[Box] = []
-        for region in self._regions(W, H):
-            for _ in range(self.max_people):
+        for r, region in enumerate(self._regions(W, H)):
+            # the full frame is searched until empty; each tile once (cost: one pose call per tile)
+            for _ in range(self.max_people if r == 0 else 1):
                 if len(found) >= self.max_people:
                     return found
                 crop, used = crop_resized(work, region, self.max_side_px)

@@ -131,8 +131,6 @@ def save_checkpoint(
                 "optimizer": optimizer.state_dict(),
                 "scheduler": scheduler.state_dict(),
                 "torch_rng": torch.get_rng_state(),
-                "numpy_rng": np.random.get_state()[1],
-                "python_rng": repr(random.getstate()),
             },
             tmp / "train_state.pt",
         )
@@ -231,7 +229,7 @@ def train(
     ema = EMA(policy, tc.ema_decay) if tc.ema_decay else None
     history: list[dict] = []
     if ckpt is not None:
-        state = torch.load(ckpt / "train_state.pt", weights_only=False)
+        state = torch.load(ckpt / "train_state.pt", weights_only=True)
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
         torch.set_rng_state(state["torch_rng"])
@@ -254,6 +252,9 @@ def train(
         shuffle=True,
         drop_last=True,
         num_workers=tc.num_workers,
+        # spawn, not fork: forking a process that runs torch / OpenMP / codec threads can deadlock
+        multiprocessing_context="spawn" if tc.num_workers > 0 else None,
+        persistent_workers=tc.num_workers > 0,
         collate_fn=_collate,
         generator=torch.Generator().manual_seed(tc.seed + start),
     )
@@ -351,8 +352,42 @@ def _write_history(out_dir: Path, history: list[dict]) -> None:
         tmp.write_text(json.dumps(history, indent=1))
 
 
-def load_chunk_dataset(root: str | os.PathLike, config: PhysDexConfig):
-    """``h2h.dataset.loader.ChunkDataset`` for ``root`` with the policy's horizon and image size."""
+def check_joint_order(info: dict, embodiment=None, state_key: str = "observation.state") -> None:
+    """Raise ``PolicyError`` unless the dataset's state names are the embodiment's action order.
+
+    Args:
+        info: the dataset's ``meta/info.json`` dict.
+    """
+    names = info.get("features", {}).get(state_key, {}).get("names")
+    if isinstance(names, dict):  # LeRobot also allows {"motors": [...]}
+        names = next(iter(names.values()), None)
+    if names is None:
+        return
+    if embodiment is None:
+        from h2h.embodiment import load_primeu
+
+        embodiment = load_primeu()
+    order = list(embodiment.action_order)
+    if list(names) != order:
+        bad = next(
+            (i for i, (a, b) in enumerate(zip(names, order, strict=False)) if a != b),
+            min(len(names), len(order)),
+        )
+        got = names[bad] if bad < len(names) else "<missing>"
+        want = order[bad] if bad < len(order) else "<none>"
+        raise PolicyError(
+            f"dataset {state_key} has {len(names)} joints in a different order than {embodiment.name}'s "
+            f"{len(order)}-joint action order (first difference at column {bad}: {got!r} vs {want!r}); "
+            "re-export the dataset from h2h labels"
+        )
+
+
+def load_chunk_dataset(root: str | os.PathLike, config: PhysDexConfig, embodiment=None):
+    """``h2h.dataset.loader.ChunkDataset`` for ``root`` with the policy's horizon and image size.
+
+    Raises:
+        PolicyError: missing folder, or a state joint order other than the embodiment's.
+    """
     try:
         from h2h.dataset.loader import ChunkDataset
     except ImportError as err:
@@ -360,5 +395,8 @@ def load_chunk_dataset(root: str | os.PathLike, config: PhysDexConfig):
     if not Path(root).is_dir():
         raise PolicyError(f"dataset folder {root} does not exist; pass a LeRobot v3 dataset folder")
     if config.encoder.use_image:
-        return ChunkDataset(root, horizon=config.horizon, image_size=config.encoder.image_size)
-    return ChunkDataset(root, horizon=config.horizon, image_size=None, image_key=None)
+        ds = ChunkDataset(root, horizon=config.horizon, image_size=config.encoder.image_size)
+    else:
+        ds = ChunkDataset(root, horizon=config.horizon, image_size=None, image_key=None)
+    check_joint_order(ds.info, embodiment)
+    return ds

@@ -92,6 +92,34 @@ def reprojection_by_part(cameras: Sequence[CameraCalibration], points_m: np.ndar
     return _median_by_part(err)
 
 
+def leave_one_view_out_errors(
+    cameras: Sequence[CameraCalibration],
+    uv_px: np.ndarray,
+    confidence: np.ndarray,
+    recover: Callable[[list[int]], np.ndarray],
+    min_confidence: float = 0.0,
+) -> np.ndarray:
+    """Per-camera LOO errors (C, T, K) [px]: camera ``c``'s detections vs ``recover(others)``.
+
+    ``recover(camera_indices) -> (T, K, 3)`` must build the points from those cameras only.
+    NaN where either side is missing. Needs C >= 3 (else all NaN).
+    """
+    C = len(cameras)
+    err = np.full(np.shape(uv_px)[:-1], np.nan)
+    if C < 3:
+        return err
+    for c in range(C):
+        X = recover([j for j in range(C) if j != c])
+        err[c] = reprojection_errors([cameras[c]], X, uv_px[c:c + 1], confidence[c:c + 1], min_confidence)[0]
+    return err
+
+
+def loo_summary(camera_names: Sequence[str], err: np.ndarray) -> dict[str, object]:
+    """``{"by_part": {part: median px}, "per_camera": {name: {part: median px}}}`` of (C, T, K) errors."""
+    return {"by_part": _median_by_part(err),
+            "per_camera": {n: _median_by_part(err[c]) for c, n in enumerate(camera_names)}}
+
+
 def leave_one_view_out(
     cameras: Sequence[CameraCalibration],
     uv_px: np.ndarray,
@@ -112,19 +140,8 @@ def leave_one_view_out(
         ``{"by_part": {part: median px}, "per_camera": {name: {part: median px}}}``; empty
         medians are None. With fewer than 3 cameras LOO is undefined and all values are None.
     """
-    C = len(cameras)
-    per_cam: dict[str, dict[str, float | None]] = {}
-    all_err = []
-    if C < 3:
-        none = {p: None for p in BODY_PARTS}
-        return {"by_part": none, "per_camera": {c.name: dict(none) for c in cameras}}
-    for c in range(C):
-        others = [j for j in range(C) if j != c]
-        X = recover(others)
-        err = reprojection_errors([cameras[c]], X, uv_px[c:c + 1], confidence[c:c + 1], min_confidence)[0]
-        per_cam[cameras[c].name] = _median_by_part(err)
-        all_err.append(err)
-    return {"by_part": _median_by_part(np.stack(all_err)), "per_camera": per_cam}
+    err = leave_one_view_out_errors(cameras, uv_px, confidence, recover, min_confidence)
+    return loo_summary([c.name for c in cameras], err)
 
 
 def mpjpe_mm(points_m: np.ndarray, gt_m: np.ndarray,

@@ -14,12 +14,17 @@ ego stream as reference when the session has one):
 
 1. gather detections of every view; a frame whose view status is not ``ok`` contributes
    nothing, and detections with confidence < ``min_confidence`` are ignored; undo per-view
-   left/right label swaps (:mod:`h2h.recovery.laterality`);
-2. triangulate (:mod:`h2h.recovery.triangulation`): weighted DLT + outlier-view dropping;
+   left/right label swaps (:mod:`h2h.recovery.laterality`); optionally take the hand model's
+   wrist as the body wrist observation (``wrist_from_hand``);
+2. with >= 3 views, refine the camera rotations from the arm keypoints
+   (:mod:`h2h.recovery.refine`, ``refine_extrinsics``; at most ~1 deg per camera) and use the
+   refined cameras from here on;
+   triangulate (:mod:`h2h.recovery.triangulation`): weighted DLT + outlier-view dropping;
 3. keypoints seen by exactly one view are placed from that view's world landmarks
    (:mod:`h2h.recovery.monocular`): the whole body when no body keypoint triangulates (frame
    status ``monocular``), or a hand anchored at its triangulated wrist;
-4. temporal (:mod:`h2h.recovery.temporal`): fill gaps <= ``max_gap`` frames (``interpolated``),
+4. temporal (:mod:`h2h.recovery.temporal`): drop body-keypoint spikes (``reject_spikes``),
+   fill gaps <= ``max_gap`` frames (``interpolated``),
    zero-phase Butterworth low-pass (6 Hz body / 8 Hz hands by default);
 5. per-subject bone lengths (median over triangulated frames) and a soft correction
    (:mod:`h2h.recovery.bones`);
@@ -42,7 +47,13 @@ import numpy as np
 from h2h.errors import H2HError, NoPersonFoundError, RecoveryError
 from h2h.recovery import bones as bones_mod
 from h2h.recovery import temporal
-from h2h.recovery.evaluation import BODY_PARTS, leave_one_view_out, reprojection_by_part, reprojection_errors
+from h2h.recovery.evaluation import (
+    BODY_PARTS,
+    leave_one_view_out_errors,
+    loo_summary,
+    reprojection_by_part,
+    reprojection_errors,
+)
 from h2h.recovery.monocular import place_monocular
 from h2h.recovery.skeleton import BODY_KEYPOINTS, KEYPOINT_NAMES, Skeleton, hand_slice
 from h2h.recovery.triangulation import DEFAULT_THRESHOLD_PX, triangulate_pixels
@@ -64,6 +75,8 @@ class RecoveryConfig:
 
     Attributes:
         threshold_px: drop the worst view while its reprojection error exceeds this [px].
+        huber_px: optional Huber IRLS re-weighting of the views left after dropping [px]
+            (:func:`h2h.recovery.triangulation.triangulate_normalized`); None = off.
         min_confidence: detections below this confidence are ignored.
         max_gap: longest gap filled by interpolation [frames].
         cutoff_body_hz: low-pass cutoff of body keypoints [Hz].
@@ -73,12 +86,31 @@ class RecoveryConfig:
         monocular: place single-view keypoints from world landmarks.
         fix_left_right: undo per-view left/right label swaps of the detector (views from behind),
             see :mod:`h2h.recovery.laterality`.
-        smooth: run the temporal stage (gap filling + low-pass + bones); False = raw triangulation.
+        wrist_from_hand: in a view where the hand model found a hand, its wrist landmark (from
+            the high-resolution hand crop) replaces the body model's wrist as the 2D
+            observation of ``{side}_wrist`` (on pose2sim-single it is ~4 px more consistent
+            across views); the body wrist is kept where no hand was found.
+        estimate_offsets: estimate per-camera time offsets from the keypoints and add them to the
+            given ones (:mod:`h2h.recovery.sync`; needs >= 3 views; off by default because a
+            biased calibration can be absorbed by a wrong offset; with ``refine_extrinsics``
+            the offsets are estimated with the refined rotations).
+        refine_extrinsics: with >= 3 views, refine each camera's rotation from the arm keypoints
+            before triangulating (:mod:`h2h.recovery.refine`). The leave-one-view-out numbers
+            are then cross-fitted: refined on one half of the clip, measured on the other.
+        refine_sigma_deg: prior sigma of the rotation refinement [deg].
+        spike_threshold_m: before gap filling and low-pass, drop body-keypoint samples that
+            deviate from their neighbours' prediction by more than this [m] (and 4 robust sigmas),
+            :func:`h2h.recovery.temporal.reject_spikes`; the gaps are then filled as usual.
+            None = off. On pose2sim-single it lowers the LOO elbow / wrist error by ~3 px: the
+            low-pass otherwise spreads single bad triangulations over their neighbours.
+        smooth: run the temporal stage (spike rejection + gap filling + low-pass + bones);
+            False = raw triangulation.
         output_fps: output rate [Hz] (None: the session's, else the ego / first exo rate).
         tolerance_s: frame-time tolerance of the alignment [s] (None: half an output period).
     """
 
     threshold_px: float = DEFAULT_THRESHOLD_PX
+    huber_px: float | None = None
     min_confidence: float = 0.3
     max_gap: int = temporal.DEFAULT_MAX_GAP
     cutoff_body_hz: float = temporal.DEFAULT_CUTOFF_HZ["body"]
@@ -87,6 +119,11 @@ class RecoveryConfig:
     bone_alpha: float = 0.5
     monocular: bool = True
     fix_left_right: bool = True
+    wrist_from_hand: bool = True
+    estimate_offsets: bool = False
+    refine_extrinsics: bool = True
+    refine_sigma_deg: float = 1.0
+    spike_threshold_m: float | None = 0.05
     smooth: bool = True
     output_fps: float | None = None
     tolerance_s: float | None = None
@@ -171,12 +208,24 @@ def stack_views(views: Mapping[str, ViewKeypoints], config: RecoveryConfig,
     return ViewStack(al.t_out, al.fps, uv, conf, lm, rows, ego_idx, report)
 
 
+def wrist_from_hand(stack: ViewStack) -> ViewStack:
+    """Use each view's hand-model wrist (where detected) as its ``{side}_wrist`` observation."""
+    uv, conf = stack.uv_px.copy(), stack.confidence.copy()
+    for side in ("left", "right"):
+        b, h = KEYPOINT_NAMES.index(f"{side}_wrist"), KEYPOINT_NAMES.index(f"{side}_hand_wrist")
+        has = stack.confidence[:, :, h] > 0  # (C, T)
+        uv[:, :, b] = np.where(has[..., None], stack.uv_px[:, :, h], stack.uv_px[:, :, b])
+        conf[:, :, b] = np.where(has, np.maximum(stack.confidence[:, :, h], stack.confidence[:, :, b]),
+                                 stack.confidence[:, :, b])
+    return stack._replace(uv_px=uv, confidence=conf)
+
+
 # ----------------------------------------------------------------------------- core
 def _triangulate_stack(cameras: Sequence[CameraCalibration], stack: ViewStack, config: RecoveryConfig,
                        use: Sequence[int] | None = None):
     use = list(range(len(cameras))) if use is None else list(use)
     return triangulate_pixels([cameras[i] for i in use], stack.uv_px[use], stack.confidence[use],
-                              threshold_px=config.threshold_px)
+                              threshold_px=config.threshold_px, huber_px=config.huber_px)
 
 
 def _reconstruct(cameras: Sequence[CameraCalibration], stack: ViewStack, config: RecoveryConfig,
@@ -242,6 +291,12 @@ def _reconstruct(cameras: Sequence[CameraCalibration], stack: ViewStack, config:
                 bits[fr, hs] |= np.where(ok, np.uint32(1) << np.uint32(c), np.uint32(0)).astype(np.uint32)
     filled = np.zeros((T, K), bool)
     if config.smooth:
+        if config.spike_threshold_m is not None:  # body keypoints only (hands move faster)
+            spikes = np.zeros((T, K), bool)
+            spikes[:, :_NB] = temporal.reject_spikes(pos[:, :_NB], (valid & ~mono_kp)[:, :_NB],
+                                                     threshold_m=config.spike_threshold_m)
+            valid = valid & ~spikes
+            pos[spikes] = np.nan
         gf = temporal.fill_gaps(pos, valid, config.max_gap)
         filled = gf.filled
         pos, valid = gf.positions, gf.valid
@@ -328,16 +383,39 @@ def recover_from_views(
             "(or give a seed box)"
         )
     t0 = time.perf_counter()
-    stack = stack_views(views, config, offsets_s, ego_timestamps_s)
-    T = stack.t_out.size
-    swapped = np.zeros((len(names), T), bool)
-    if config.fix_left_right and len(names) >= 2:
-        from h2h.recovery.laterality import resolve_left_right, swap_sides
+    def prepared_stack(offsets):
+        st = stack_views(views, config, offsets, ego_timestamps_s)
+        sw = np.zeros((len(names), st.t_out.size), bool)
+        if config.fix_left_right and len(names) >= 2:
+            from h2h.recovery.laterality import resolve_left_right, swap_sides
 
-        swapped = resolve_left_right(cameras, stack.uv_px, stack.confidence).swapped
-        stack = stack._replace(uv_px=swap_sides(stack.uv_px, swapped),
-                               confidence=swap_sides(stack.confidence, swapped),
-                               landmarks_m=swap_sides(stack.landmarks_m, swapped))
+            sw = resolve_left_right(cameras, st.uv_px, st.confidence).swapped
+            st = st._replace(uv_px=swap_sides(st.uv_px, sw), confidence=swap_sides(st.confidence, sw),
+                             landmarks_m=swap_sides(st.landmarks_m, sw))
+        return (wrist_from_hand(st) if config.wrist_from_hand else st), sw
+
+    estimated = None
+    if config.estimate_offsets and len(names) >= 3:
+        from h2h.capture.calibration import Calibration
+        from h2h.recovery.sync import estimate_time_offsets
+
+        sync_calib = calibration
+        if config.refine_extrinsics:  # a biased calibration would be absorbed by wrong offsets
+            pre, _ = _refine(cameras, prepared_stack(offsets_s)[0], config)
+            if pre is not None:
+                sync_calib = Calibration.from_cameras(pre.cameras, source=calibration.source)
+        estimated = estimate_time_offsets(views, sync_calib, offsets_s=offsets_s)
+        offsets_s = dict(offsets_s or {})
+        for n, d in estimated.offsets_s.items():
+            offsets_s[n] = offsets_s.get(n, 0.0) + d
+    stack, swapped = prepared_stack(offsets_s)
+    T = stack.t_out.size
+    cameras_given = cameras
+    refinement, refine_note = None, "off"
+    if config.refine_extrinsics and len(cameras) >= 3:
+        refinement, refine_note = _refine(cameras, stack, config)
+        if refinement is not None:
+            cameras = refinement.cameras
     rec = _reconstruct(cameras, stack, config)
     t_reconstruct = time.perf_counter() - t0
     status, reason = _statuses(rec, T)
@@ -369,21 +447,92 @@ def recover_from_views(
         "left_right_swapped_fraction": {n: float(swapped[c].mean()) for c, n in enumerate(names)},
         "alignment": stack.alignment_report,
     }
+    if estimated is not None:
+        summary["estimated_offsets_s"] = estimated.offsets_s
+        summary["offset_cost_px"] = {"estimated": estimated.cost_px, "unshifted": estimated.cost_unshifted_px,
+                                     "note": "offsets minimise the LOO arm error: LOO below is fitted"}
+    summary["extrinsic_refinement"] = _refinement_summary(names, refinement, refine_note)
     summary["timing_ms"] = {"triangulate_filter": 1e3 * t_reconstruct}
     if evaluate:
         t0 = time.perf_counter()
         tri_pos = np.where(used.any(0)[..., None], pos, np.nan)  # monocular points have no reprojection
         summary["reprojection_px"] = reprojection_by_part(cameras, tri_pos, stack.uv_px, stack.confidence,
                                                           rec["views_used"])
-        loo = leave_one_view_out(cameras, stack.uv_px, stack.confidence,
-                                 lambda use: _reconstruct(cameras, stack, config, use)["positions"])
-        loo_raw = leave_one_view_out(cameras, stack.uv_px, stack.confidence,
-                                     lambda use: _triangulate_stack(cameras, stack, config, use).points_m)
-        summary["loo_reprojection_px"] = loo["by_part"]
-        summary["loo_reprojection_px_per_camera"] = loo["per_camera"]
-        summary["loo_reprojection_px_raw_triangulation"] = loo_raw["by_part"]
+        summary.update(_evaluate_loo(cameras_given, stack, config, refinement is not None))
         summary["timing_ms"]["evaluation"] = 1e3 * (time.perf_counter() - t0)
     return Recovery(skel, cameras, stack, rec["lengths"], summary)
+
+
+def _refine(cameras: Sequence[CameraCalibration], stack: ViewStack, config: RecoveryConfig,
+            frames: np.ndarray | None = None):
+    """Rotation refinement on the arm keypoints; ``(None, reason)`` when it cannot run."""
+    from h2h.recovery.refine import refine_extrinsics
+
+    try:
+        ref = refine_extrinsics(cameras, stack.uv_px, stack.confidence, _ARM, frames,
+                                sigma_deg=config.refine_sigma_deg)
+    except RecoveryError as err:
+        return None, f"skipped: {err}"
+    return ref, "rotations refined from the arm keypoints (h2h.recovery.refine)"
+
+
+def _refinement_summary(names: Sequence[str], ref, note: str) -> dict[str, Any]:
+    out: dict[str, Any] = {"applied": ref is not None, "note": note}
+    if ref is not None:
+        out.update(rotation_deg={n: float(r) for n, r in zip(names, ref.rotation_deg, strict=True)},
+                   median_px_before=ref.median_before_px, median_px_after=ref.median_after_px,
+                   observations=ref.num_observations)
+    return out
+
+
+def _evaluate_loo(cameras: Sequence[CameraCalibration], stack: ViewStack, config: RecoveryConfig,
+                  refined: bool) -> dict[str, Any]:
+    """Leave-one-view-out errors; cross-fitted over the two halves of the clip when ``refined``.
+
+    Without refinement: camera ``c``'s detections vs the recovery from the other cameras, on every
+    frame. With refinement, for each fold (fit, test) = (first half, second half) and the reverse,
+    the rotations are refined on the ``fit`` frames only, the other cameras' recovery runs on the
+    whole clip with those cameras, and only the ``test`` frames are scored; the two folds' test
+    frames together cover the clip once. The held-out view's detections never shape the 3D
+    point they are compared with.
+    """
+    names = [c.name for c in cameras]
+    uv, conf = stack.uv_px, stack.confidence
+
+    def errors(cams):
+        def smoothed(use):
+            return _reconstruct(cams, stack, config, use)["positions"]
+
+        def raw(use):
+            return _triangulate_stack(cams, stack, config, use).points_m
+
+        return (leave_one_view_out_errors(cams, uv, conf, smoothed),
+                leave_one_view_out_errors(cams, uv, conf, raw))
+
+    full0, raw0 = errors(cameras)
+    out: dict[str, Any] = {}
+    if refined:
+        T = uv.shape[1]
+        first = np.arange(T) < T // 2
+        full, raw = np.full_like(full0, np.nan), np.full_like(raw0, np.nan)
+        notes = []
+        for fit, test in ((first, ~first), (~first, first)):
+            ref, note = _refine(cameras, stack, config, fit)
+            notes.append(note)
+            f, r = errors(ref.cameras if ref is not None else cameras)
+            full[:, test], raw[:, test] = f[:, test], r[:, test]
+        out["loo_protocol"] = ("2-fold temporal cross-fitting: camera rotations refined on one half of "
+                               "the clip, LOO scored on the other half (and the reverse); folds: "
+                               + "; ".join(notes))
+        out["loo_reprojection_px_unrefined_calibration"] = loo_summary(names, full0)["by_part"]
+    else:
+        full, raw = full0, raw0
+        out["loo_protocol"] = "LOO on every frame with the given calibration"
+    loo = loo_summary(names, full)
+    out["loo_reprojection_px"] = loo["by_part"]
+    out["loo_reprojection_px_per_camera"] = loo["per_camera"]
+    out["loo_reprojection_px_raw_triangulation"] = loo_summary(names, raw)["by_part"]
+    return out
 
 
 # ----------------------------------------------------------------------------- session
@@ -396,6 +545,7 @@ def _detect_worker(args: tuple) -> tuple[str, Any, dict[str, float]]:
         from h2h.perception.detect import detect_view
 
         t0 = time.perf_counter()
+        cpu0 = time.process_time()
         decode_s = [0.0]
 
         def frames():
@@ -414,6 +564,7 @@ def _detect_worker(args: tuple) -> tuple[str, Any, dict[str, float]]:
         vk = detect_view(frames(), camera, image_size, pconfig, timings=timings)
         timings["decode"] = decode_s[0]
         timings["view_total"] = time.perf_counter() - t0
+        timings["cpu_s"] = time.process_time() - cpu0  # CPU seconds of this worker (all its threads)
         return camera, vk, timings
     except H2HError as err:
         return camera, (type(err).__name__, str(err)), timings

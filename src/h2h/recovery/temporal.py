@@ -107,3 +107,72 @@ def lowpass(positions: np.ndarray, valid: np.ndarray, fps: float, cutoff_hz: flo
             pos[s:e, k] = filtfilt(b, a, pos[s:e, k], axis=0, padlen=pad)
     pos[~valid] = np.nan
     return pos
+
+
+def reject_spikes(positions: np.ndarray, valid: np.ndarray, half_window: int = 3,
+                  threshold_m: float = 0.05, mad_factor: float = 4.0, passes: int = 3) -> np.ndarray:
+    """Two-sided Hampel test: flag samples far from what their neighbours predict.
+
+    A low-pass spreads a single bad triangulation (a wrong detection in one view when only two
+    views remain) over its neighbours; flagging it first and letting :func:`fill_gaps` bridge
+    it keeps the neighbours clean. With ``m_L`` / ``m_R`` the medians of the ``w`` valid-or-NaN
+    samples before / after ``t`` (the sample itself excluded), the prediction is their mean,
+    which is exact for motion at constant velocity::
+
+        d_t = ||X_t - (m_L + m_R) / 2||,   spike  <=>  d_t > max(threshold_m, mad_factor * 1.4826 * MAD_k)
+
+    with ``MAD_k`` the median of ``d`` over the track (robust scale of its jitter and curvature).
+    Both sides need >= 2 valid samples, so the first / last samples of a run are never flagged.
+    A spike also enters its neighbours' medians, so each pass flags only local maxima of ``d``
+    (over +-w) and the next pass re-tests without them; ``passes`` bounds the run length.
+
+    Args:
+        positions: (T, K, D) tracks [m].
+        valid: (T, K) bool.
+        half_window: ``w`` [frames].
+        threshold_m: smallest deviation flagged [m].
+        mad_factor: multiple of the robust scale that is flagged.
+        passes: at most this many rounds (runs of up to ``passes`` adjacent spikes).
+
+    Returns:
+        (T, K) bool, True = spike (a subset of ``valid``).
+    """
+    import warnings
+
+    valid = np.asarray(valid, bool)
+    pos0 = np.asarray(positions, np.float64)
+    T, w = pos0.shape[0], int(half_window)
+
+    def deviation(keep: np.ndarray) -> np.ndarray:
+        pos = np.where(keep[..., None], pos0, np.nan)
+        pad = np.full((w, *pos.shape[1:]), np.nan)
+        padded = np.concatenate([pad, pos, pad])  # (T + 2w, K, D)
+        left = np.stack([padded[i:i + T] for i in range(w)])  # (w, T, K, D): samples t-w .. t-1
+        right = np.stack([padded[w + 1 + i:w + 1 + i + T] for i in range(w)])  # samples t+1 .. t+w
+        ok = (np.isfinite(left[..., 0]).sum(0) >= 2) & (np.isfinite(right[..., 0]).sum(0) >= 2) & keep
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows
+            pred = 0.5 * (np.nanmedian(left, axis=0) + np.nanmedian(right, axis=0))  # (T, K, D)
+        return np.where(ok, np.linalg.norm(pos - pred, axis=-1), np.nan)  # (T, K)
+
+    spikes = np.zeros_like(valid)
+    keep = valid.copy()
+    thr = None
+    for _ in range(passes):
+        d = deviation(keep)
+        if thr is None:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                mad = np.nanmedian(d, axis=0)  # (K,)
+            thr = np.maximum(threshold_m, mad_factor * 1.4826 * np.nan_to_num(mad))
+        d = np.nan_to_num(d)
+        # A spike also lifts its neighbours' deviation (it enters their medians): flag only the
+        # local maxima, then re-test without them (a run of n spikes needs n passes).
+        dp = np.concatenate([np.zeros((w, d.shape[1])), d, np.zeros((w, d.shape[1]))])
+        local_max = np.max(np.stack([dp[i:i + T] for i in range(2 * w + 1)]), axis=0)  # (T, K)
+        new = (d > thr[None]) & (d >= local_max)
+        if not new.any():
+            break
+        spikes |= new
+        keep &= ~new
+    return spikes

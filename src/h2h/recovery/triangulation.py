@@ -104,6 +104,8 @@ def triangulate_normalized(
     focal_px: np.ndarray,
     threshold_px: float = DEFAULT_THRESHOLD_PX,
     drop_outliers: bool = True,
+    huber_px: float | None = None,
+    irls_iterations: int = 3,
 ) -> Triangulation:
     """Triangulate many points from C views with confidence weights and outlier-view dropping.
 
@@ -114,6 +116,9 @@ def triangulate_normalized(
         focal_px: (C,) focal length per camera [px], converts normalized to pixel errors.
         threshold_px: drop the worst view while its error exceeds this [px] and >= 3 views remain.
         drop_outliers: set False for plain weighted DLT.
+        huber_px: after dropping, re-weight the remaining views by the Huber weight of their
+            error, ``min(1, huber_px / err_c)`` (IRLS, ``irls_iterations`` times); None = off.
+        irls_iterations: IRLS rounds when ``huber_px`` is set.
 
     Returns:
         :class:`Triangulation` with leading shape ``S``.
@@ -151,6 +156,15 @@ def triangulate_normalized(
             active[worst, todo] = False
             a[worst, todo] = 0.0
             X[todo], ok[todo] = _solve(xy[:, todo], a[:, todo], Rt)
+    if huber_px is not None and huber_px > 0:
+        a_base = a.copy()
+        for _ in range(int(irls_iterations)):
+            e = _errors(np.nan_to_num(X), xy, Rt, focal_px)  # (C, N)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                hw = np.where(e > huber_px, huber_px / e, 1.0)  # Huber weight of the squared residual
+            a = np.where(active, a_base * np.sqrt(np.nan_to_num(hw)), 0.0)
+            X2, ok2 = _solve(xy, a, Rt)
+            X = np.where(ok2[:, None], X2, X)
     err_all = _errors(np.nan_to_num(X), xy, Rt, focal_px)  # (C, N)
     err_all = np.where(np.isfinite(xy).all(-1) & ok[None], err_all, np.nan)
     in_front = np.all(~active | (err_all < np.inf), axis=0)
@@ -200,6 +214,7 @@ def triangulate_pixels(
     confidence: np.ndarray,
     threshold_px: float = DEFAULT_THRESHOLD_PX,
     drop_outliers: bool = True,
+    huber_px: float | None = None,
 ) -> Triangulation:
     """Undistort pixel detections of C calibrated cameras, then :func:`triangulate_normalized`.
 
@@ -209,10 +224,11 @@ def triangulate_pixels(
         confidence: (C, *S) in [0, 1] (0 where not detected).
         threshold_px: outlier-view threshold [px].
         drop_outliers: set False for plain weighted DLT.
+        huber_px: optional Huber IRLS re-weighting scale [px] (see :func:`triangulate_normalized`).
     """
     Rt, focal = camera_arrays(cameras)
     xy = undistort_views(cameras, uv_px)
-    return triangulate_normalized(xy, confidence, Rt, focal, threshold_px, drop_outliers)
+    return triangulate_normalized(xy, confidence, Rt, focal, threshold_px, drop_outliers, huber_px)
 
 
 def triangulate_point_reference(

@@ -3,8 +3,9 @@
 The recording holds, on one ``time`` timeline (seconds):
 
 - ``world/skeleton``: the recovered 3D keypoints and bones (world frame, Z up, metres);
-- ``world/robot``: the robot's link origins and the kinematic tree as line strips, from FK of q(t),
-  placed in the world next to the skeleton (``T_world_robot``);
+- ``world/robot``: the robot's link origins (``links``), the kinematic tree as line strips
+  (``tree``, parent -> child from the URDF) and every link frame as x/y/z arrows (``frames``), from
+  FK of q(t), placed in the world next to the skeleton (``T_world_robot``);
 - ``world/cameras/<name>``: each exo camera's pose and pinhole frustum, with its image when frames
   are given;
 - ``plots/joints/<group>/<joint>`` and ``plots/residuals/<diagnostic>``: time series of joint angles
@@ -22,6 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from h2h.atomic import atomic_path
+
+_AXIS_RGB = np.array([[220, 40, 40], [40, 200, 40], [40, 80, 230]], np.uint8)  # x, y, z
 
 _RESIDUAL_SERIES = (
     "wrist_error_mm",
@@ -83,15 +86,35 @@ def write_recording(
     rec = rr.RecordingStream(application_id, recording_id=f"{application_id}-{path.stem}")
     with atomic_path(path, suffix=".rrd") as tmp:
         rec.save(str(tmp))
-        _log_episode(rec, skeleton, labels, embodiment, calibration, frame_provider, frame_indices, T_world_robot,
-                     image_stride, image_max_width)
+        _log_episode(
+            rec,
+            skeleton,
+            labels,
+            embodiment,
+            calibration,
+            frame_provider,
+            frame_indices,
+            T_world_robot,
+            image_stride,
+            image_max_width,
+        )
         rec.flush()
         rec.disconnect()
     return path
 
 
-def _log_episode(rec, skeleton, labels, embodiment, calibration, frame_provider, frame_indices, T_world_robot,
-                 image_stride, image_max_width) -> None:
+def _log_episode(
+    rec,
+    skeleton,
+    labels,
+    embodiment,
+    calibration,
+    frame_provider,
+    frame_indices,
+    T_world_robot,
+    image_stride,
+    image_max_width,
+) -> None:
     import rerun as rr
 
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
@@ -116,11 +139,16 @@ def _log_episode(rec, skeleton, labels, embodiment, calibration, frame_provider,
         if T_world_robot is None:
             T_world_robot = np.eye(4)
             if skeleton is not None and skeleton.valid.any():
-                centre = np.nanmean(np.where(skeleton.valid[..., None], skeleton.positions_m, np.nan), axis=(0, 1))
+                centre = np.nanmean(
+                    np.where(skeleton.valid[..., None], skeleton.positions_m, np.nan), axis=(0, 1)
+                )
                 T_world_robot[:3, 3] = centre + np.array([0.0, 1.0, 0.0])
                 T_world_robot[2, 3] = 0.0
-        rec.log("world/robot", rr.Transform3D(translation=T_world_robot[:3, 3], mat3x3=T_world_robot[:3, :3]),
-                static=True)
+        rec.log(
+            "world/robot",
+            rr.Transform3D(translation=T_world_robot[:3, 3], mat3x3=T_world_robot[:3, :3]),
+            static=True,
+        )
         edges = _robot_tree_edges(embodiment.model, fk.link_names)
         groups = {g: embodiment.group_indices(g) for g in embodiment.groups}
         names = list(labels.joint_names)
@@ -129,8 +157,26 @@ def _log_episode(rec, skeleton, labels, embodiment, calibration, frame_provider,
             origins = T_links[t_idx, :, :3, 3]  # (L, 3)
             rec.log("world/robot/links", rr.Points3D(origins, radii=0.006, colors=[230, 120, 40]))
             if len(edges):
-                rec.log("world/robot/tree", rr.LineStrips3D(np.stack([origins[edges[:, 0]], origins[edges[:, 1]]], 1),
-                                                            radii=0.003, colors=[230, 120, 40]))
+                rec.log(
+                    "world/robot/tree",
+                    rr.LineStrips3D(
+                        np.stack([origins[edges[:, 0]], origins[edges[:, 1]]], 1),
+                        radii=0.003,
+                        colors=[230, 120, 40],
+                    ),
+                )
+            # link frames: x (red), y (green), z (blue) axes, 3 cm long
+            R = T_links[t_idx, :, :3, :3]  # (L, 3, 3) columns = link axes in the robot base frame
+            vectors = 0.03 * np.swapaxes(R, 1, 2).reshape(-1, 3)  # (L * 3, 3): x, y, z of each link
+            rec.log(
+                "world/robot/frames",
+                rr.Arrows3D(
+                    origins=np.repeat(origins, 3, axis=0),
+                    vectors=vectors,
+                    colors=np.tile(_AXIS_RGB, (len(R), 1)),
+                    radii=0.0015,
+                ),
+            )
             for g, idx in groups.items():
                 for j in idx:
                     rec.log(f"plots/joints/{g}/{names[j]}", rr.Scalars(float(labels.q[t_idx, j])))
@@ -140,12 +186,18 @@ def _log_episode(rec, skeleton, labels, embodiment, calibration, frame_provider,
                     for k, v in enumerate(vals):
                         suffix = ("left", "right")[k] if vals.size == 2 else str(k) if vals.size > 1 else ""
                         if np.isfinite(v):
-                            rec.log(f"plots/residuals/{key}" + (f"/{suffix}" if suffix else ""), rr.Scalars(float(v)))
+                            rec.log(
+                                f"plots/residuals/{key}" + (f"/{suffix}" if suffix else ""),
+                                rr.Scalars(float(v)),
+                            )
             if "fingertip_error_mm" in labels.diagnostics:
                 tips = np.asarray(labels.diagnostics["fingertip_error_mm"][t_idx], float).reshape(2, -1)
                 for k, side in enumerate(("left", "right")):
                     if np.isfinite(tips[k]).any():
-                        rec.log(f"plots/residuals/fingertip_error_mm/{side}", rr.Scalars(float(np.nanmean(tips[k]))))
+                        rec.log(
+                            f"plots/residuals/fingertip_error_mm/{side}",
+                            rr.Scalars(float(np.nanmean(tips[k]))),
+                        )
 
     if calibration is not None:
         for name in calibration.names if hasattr(calibration, "names") else list(calibration):
@@ -154,12 +206,29 @@ def _log_episode(rec, skeleton, labels, embodiment, calibration, frame_provider,
             scale = min(1.0, image_max_width / float(w))
             T_world_cam = np.asarray(cam.T_world_cam)
             entity = f"world/cameras/{name}"
-            rec.log(entity, rr.Transform3D(translation=T_world_cam[:3, 3], mat3x3=T_world_cam[:3, :3]), static=True)
+            rec.log(
+                entity,
+                rr.Transform3D(translation=T_world_cam[:3, 3], mat3x3=T_world_cam[:3, :3]),
+                static=True,
+            )
             K = np.asarray(cam.K, float).copy()
             K[:2] *= scale
-            rec.log(entity, rr.Pinhole(image_from_camera=K, resolution=[int(w * scale), int(h * scale)],
-                                       camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.3), static=True)
-            if frame_provider is None or skeleton is None or frame_indices is None or name not in frame_indices:
+            rec.log(
+                entity,
+                rr.Pinhole(
+                    image_from_camera=K,
+                    resolution=[int(w * scale), int(h * scale)],
+                    camera_xyz=rr.ViewCoordinates.RDF,
+                    image_plane_distance=0.3,
+                ),
+                static=True,
+            )
+            if (
+                frame_provider is None
+                or skeleton is None
+                or frame_indices is None
+                or name not in frame_indices
+            ):
                 continue
             import cv2
 

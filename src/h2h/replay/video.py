@@ -41,8 +41,9 @@ class VideoResult(NamedTuple):
     seconds: float  # wall time spent [s]
 
 
-def encode_mp4(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: float, crf: int = 23,
-               preset: str = "veryfast") -> tuple[Path, int, tuple[int, int]]:
+def encode_mp4(
+    path: str | os.PathLike, frames: Iterable[np.ndarray], fps: float, crf: int = 23, preset: str = "veryfast"
+) -> tuple[Path, int, tuple[int, int]]:
     """Encode RGB uint8 frames (all the same size) to an H.264 MP4, atomically.
 
     Odd sizes are padded by one pixel (yuv420p needs even sizes). Returns ``(path, n, (w, h))``.
@@ -62,7 +63,9 @@ def encode_mp4(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: float
                     rgb = np.pad(rgb, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
                     h, w = rgb.shape[:2]
                 if stream is None:
-                    stream = container.add_stream("libx264", rate=Fraction(float(fps)).limit_denominator(1001))
+                    stream = container.add_stream(
+                        "libx264", rate=Fraction(float(fps)).limit_denominator(1001)
+                    )
                     stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
                     stream.options = {"crf": str(crf), "preset": preset}
                     size = (w, h)
@@ -80,12 +83,14 @@ def encode_mp4(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: float
     return path, n, size
 
 
-def _put_text(img: np.ndarray, text: str, row: int = 0, color=(255, 255, 255)) -> None:
+def _put_text(img: np.ndarray, text: str, row: int = 0, color=(255, 255, 255), bottom: bool = False) -> None:
     import cv2
 
     h = img.shape[0]
     scale = max(0.4, h / 900)
     y = int((row + 1) * 26 * scale * 1.2)
+    if bottom:
+        y = h - 8 - int(row * 26 * scale * 1.2)
     cv2.putText(img, text, (8, y), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 3, cv2.LINE_AA)
     cv2.putText(img, text, (8, y), cv2.FONT_HERSHEY_SIMPLEX, scale, color, 1, cv2.LINE_AA)
 
@@ -104,8 +109,14 @@ def _embodiment(embodiment):
     return load_primeu()
 
 
-def robot_frames(labels, cameras: Sequence[str] = ("front", "side"), width: int = 480, height: int = 360,
-                 embodiment=None, annotate: bool = True):
+def robot_frames(
+    labels,
+    cameras: Sequence[str] = ("front", "side"),
+    width: int = 480,
+    height: int = 360,
+    embodiment=None,
+    annotate: bool = True,
+):
     """Yield ``(H, len(cameras) * W, 3)`` uint8 replay frames of ``labels.q``, one per label frame."""
     from h2h.replay.render import SceneRenderer, side_by_side
 
@@ -117,15 +128,26 @@ def robot_frames(labels, cameras: Sequence[str] = ("front", "side"), width: int 
             tiles = [r.render(labels.q[t], camera=c) for c in cameras]
             if annotate:
                 st = str(labels.status[t])
-                _put_text(tiles[0], f"t={labels.timestamps_s[t]:.2f}s  {st}", 0, _STATUS_BGR.get(st, (255, 255, 255)))
+                _put_text(
+                    tiles[0],
+                    f"t={labels.timestamps_s[t]:.2f}s  {st}",
+                    0,
+                    _STATUS_BGR.get(st, (255, 255, 255)),
+                )
                 for c, tile in zip(cameras, tiles, strict=True):
                     _put_text(tile, f"robot replay ({c})", 1)
             yield side_by_side(tiles)
 
 
-def write_replay_video(labels, out_path: str | os.PathLike, cameras: Sequence[str] = ("front", "side"),
-                       width: int = 480, height: int = 360, embodiment=None,
-                       progress: Callable[[int, int], None] | None = None) -> VideoResult:
+def write_replay_video(
+    labels,
+    out_path: str | os.PathLike,
+    cameras: Sequence[str] = ("front", "side"),
+    width: int = 480,
+    height: int = 360,
+    embodiment=None,
+    progress: Callable[[int, int], None] | None = None,
+) -> VideoResult:
     """Kinematic MuJoCo replay of ``labels.q`` (``Labels`` or ``labels.npz``) to an MP4.
 
     Args:
@@ -219,7 +241,9 @@ def write_side_by_side(
     cams = list(session.exo_cameras)
     if camera is None:
         names = list(skel.camera_names)
-        counts = [int(((skel.views_used >> np.uint32(names.index(c))) & 1).sum()) if c in names else 0 for c in cams]
+        counts = [
+            int(((skel.views_used >> np.uint32(names.index(c))) & 1).sum()) if c in names else 0 for c in cams
+        ]
         camera = cams[int(np.argmax(counts))] if counts else cams[0]
     if camera not in cams:
         from h2h.errors import UnknownNameError
@@ -256,15 +280,17 @@ def write_side_by_side(
                 uv = cam.project(skel.positions_m[k])  # (K, 2)
                 ok = skel.valid[k]
                 soft = np.full(ok.shape, str(skel.frame_status[k]) in soft_status)
-                over = draw_view(rgb, uv, ok, soft, None, None, f"recovered skeleton ({skel.frame_status[k]})")
+                over = draw_view(
+                    rgb, uv, ok, soft, None, None, f"recovered skeleton ({skel.frame_status[k]})"
+                )
             else:
                 over = rgb.copy()
             src = _resize_h(rgb.copy(), height)
-            _put_text(src, f"source {camera}  t={labels.timestamps_s[t]:.2f}s", 0)
+            _put_text(src, f"source {camera}  t={labels.timestamps_s[t]:.2f}s", 0, bottom=True)
             over = _resize_h(over, height)
         robot = renderer.render(labels.q[t], camera=robot_camera)
         st = str(labels.status[t])
-        _put_text(robot, f"robot replay: {st}", 0, _STATUS_BGR.get(st, (255, 255, 255)))
+        _put_text(robot, f"robot replay: {st}", 0, _STATUS_BGR.get(st, (255, 255, 255)), bottom=True)
         if src.shape[1] != pw:
             src, over = (_resize_h(x, height)[:, :pw] for x in (src, over))
         return np.concatenate([src, over, robot], axis=1)
@@ -296,12 +322,20 @@ def write_side_by_side(
                     emitted.add(t)
                     yield compose(t, None, renderer)
         if done == 0:
-            raise H2HError(f"no frame of {stream.path} matches the label timestamps; is this the session "
-                           "the labels were made from?")
+            raise H2HError(
+                f"no frame of {stream.path} matches the label timestamps; is this the session "
+                "the labels were made from?"
+            )
 
     path, n, (w, h) = encode_mp4(out_path, gen(), labels.fps)
     return VideoResult(path, n, w, h, float(labels.fps), time.perf_counter() - t0)
 
 
-__all__ = ["VideoResult", "encode_mp4", "robot_frames", "write_replay_video", "write_side_by_side",
-           "match_frames_by_time"]
+__all__ = [
+    "VideoResult",
+    "encode_mp4",
+    "robot_frames",
+    "write_replay_video",
+    "write_side_by_side",
+    "match_frames_by_time",
+]

@@ -149,7 +149,7 @@ def plot_residuals(ep: EpisodeInputs) -> str | None:
     ncols = 3
     nrows = int(np.ceil(len(present) / ncols))
     fig, axes = _figure(nrows, ncols, size=(12.0, 2.6 * nrows))
-    for ax in axes.ravel()[len(present):]:
+    for ax in axes.ravel()[len(present) :]:
         ax.axis("off")
     for ax, (key, title) in zip(axes.ravel(), present, strict=False):
         d = np.asarray(ep.labels.diagnostics[key], dtype=float)
@@ -193,8 +193,11 @@ def plot_limits(ep: EpisodeInputs, embodiment=None) -> str | None:
         for g, idx in groups.items():
             ratio = np.abs(val[:, idx]) / bound[idx] if bound is not None else np.abs(val[:, idx])
             ax.plot(lab.timestamps_s, ratio.max(axis=1), lw=1, label=g)
-        ax.set_title(f"max |{name}| " + ("/ bound" if bound is not None else "[rad/s]" if name == "velocity"
-                                          else "[rad/s^2]"), fontsize=9)
+        ax.set_title(
+            f"max |{name}| "
+            + ("/ bound" if bound is not None else "[rad/s]" if name == "velocity" else "[rad/s^2]"),
+            fontsize=9,
+        )
         if bound is not None:
             ax.axhline(1.0, color="k", ls="--", lw=0.8)
         ax.legend(fontsize=7)
@@ -215,8 +218,10 @@ def _status_table(ep: EpisodeInputs, max_rows: int = 200) -> str:
         for i in bad[:max_rows]
     )
     more = f"<p>... and {bad.size - max_rows} more.</p>" if bad.size > max_rows else ""
-    return (f"<p>Status counts: {head}.</p><table><tr><th>frame</th><th>t [s]</th><th>status</th>"
-            f"<th>reason</th></tr>{rows}</table>{more}")
+    return (
+        f"<p>Status counts: {head}.</p><table><tr><th>frame</th><th>t [s]</th><th>status</th>"
+        f"<th>reason</th></tr>{rows}</table>{more}"
+    )
 
 
 _CSS = """
@@ -228,32 +233,49 @@ table{border-collapse:collapse;font-size:.85em} td,th{border:1px solid #ccc;padd
 """
 
 
-def build_report(episodes: list[EpisodeInputs], out_path: str | os.PathLike, title: str = "h2h quality report",
-                 embodiment=None, extra_summary: dict | None = None) -> Path:
+def build_report(
+    episodes: list[EpisodeInputs],
+    out_path: str | os.PathLike,
+    title: str = "h2h quality report",
+    embodiment=None,
+    extra_summary: dict | None = None,
+) -> Path:
     """Write the self-contained HTML report atomically and return its path."""
     if not episodes:
         raise H2HError("no episodes to report on")
-    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
-             f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>"]
+    parts = [
+        f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+        f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>"
+    ]
     if extra_summary:
-        parts.append("<table>" + "".join(
-            f"<tr><th>{html.escape(str(k))}</th><td>{html.escape(str(v))}</td></tr>" for k, v in extra_summary.items()
-        ) + "</table>")
+        parts.append(
+            "<table>"
+            + "".join(
+                f"<tr><th>{html.escape(str(k))}</th><td>{html.escape(str(v))}</td></tr>"
+                for k, v in extra_summary.items()
+            )
+            + "</table>"
+        )
     for ep in episodes:
         lab = ep.labels
-        synthetic = (ep.skeleton is not None and "synthetic" in str(getattr(ep.skeleton, "source", ""))) or \
-            "synthetic" in ep.name
+        synthetic = (
+            ep.skeleton is not None and "synthetic" in str(getattr(ep.skeleton, "source", ""))
+        ) or "synthetic" in ep.name
         tag = " <span class='synthetic'>[synthetic]</span>" if synthetic else ""
         parts.append(f"<h2>Episode {html.escape(ep.name)}{tag}</h2>")
-        parts.append(f"<p>{lab.num_frames} frames at {lab.fps:.2f} Hz, robot <code>{html.escape(lab.robot)}</code>, "
-                     f"{len(lab.joint_names)} joints.</p>")
+        parts.append(
+            f"<p>{lab.num_frames} frames at {lab.fps:.2f} Hz, robot <code>{html.escape(lab.robot)}</code>, "
+            f"{len(lab.joint_names)} joints.</p>"
+        )
         for heading, img in (
             ("Motion recovery: detection and reprojection", plot_recovery(ep)),
             ("Per-stage IK residuals", plot_residuals(ep)),
             ("Limits, velocity and acceleration", plot_limits(ep, embodiment)),
         ):
             if img is not None:
-                parts.append(f"<h3>{heading}</h3><img alt='{html.escape(heading)}' src='data:image/png;base64,{img}'>")
+                parts.append(
+                    f"<h3>{heading}</h3><img alt='{html.escape(heading)}' src='data:image/png;base64,{img}'>"
+                )
         parts.append("<h3>Degraded and failed frames</h3>" + _status_table(ep))
     parts.append("</body></html>")
     out_path = Path(out_path)

@@ -21,37 +21,15 @@ chain base frame; columns ``i >= k_m`` are zero.
 
 from __future__ import annotations
 
+import functools
 import os
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
-from h2h.errors import UnknownNameError, URDFError
-
-
-def _rpy_matrix(rpy: np.ndarray) -> np.ndarray:
-    """URDF rpy -> rotation, ``Rz(y) Ry(p) Rx(r)``."""
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
-
-
-def _origin(el: ET.Element | None) -> np.ndarray:
-    T = np.eye(4)
-    if el is None:
-        return T
-    T[:3, :3] = _rpy_matrix(np.array([float(v) for v in el.get("rpy", "0 0 0").split()]))
-    T[:3, 3] = [float(v) for v in el.get("xyz", "0 0 0").split()]
-    return T
+from h2h.errors import RetargetError, UnknownNameError, URDFError
 
 
 @dataclass(frozen=True)
@@ -69,42 +47,49 @@ class URDFJoint:
     velocity: float
 
 
+def joints_from_model(kin) -> dict[str, URDFJoint]:  # noqa: ANN001 - h2h.kinematics.KinematicModel
+    """The joints of a :class:`h2h.kinematics.KinematicModel`, keyed by child link name.
+
+    The robot is parsed once, by KIN (``emb.model``); this only re-expresses its joints as
+    ``T_parent_joint`` 4x4 origins. Every site of the model becomes a fixed pseudo-joint from
+    its link to a child "link" named as the site, so chain points can name links and sites alike.
+    """
+    from h2h.kinematics import lie
+
+    joints: dict[str, URDFJoint] = {}
+    for j in kin.urdf.joints:
+        T = np.eye(4)
+        T[:3, :3] = lie.rpy_to_matrix(np.asarray(j.origin_rpy, float))
+        T[:3, 3] = j.origin_xyz
+        a = np.asarray(j.axis, float)
+        joints[j.child] = URDFJoint(
+            name=j.name,
+            type=j.type,
+            parent=j.parent,
+            child=j.child,
+            T_parent_joint=T,
+            axis=a / max(np.linalg.norm(a), 1e-12),
+            lower=float(j.lower),
+            upper=float(j.upper),
+            velocity=float(j.velocity),
+        )
+    for name, site in kin.sites.items():
+        T = np.eye(4)
+        T[:3, :3] = lie.quat_to_matrix(np.asarray(site.quat_wxyz, float))
+        T[:3, 3] = site.pos
+        joints[name] = URDFJoint(name, "fixed", site.link, name, T, np.array([1.0, 0, 0]), 0.0, 0.0, 0.0)
+    return joints
+
+
 def read_urdf_joints(path: str | os.PathLike) -> dict[str, URDFJoint]:
-    """Parse the joints of a URDF (fixed, revolute, continuous) keyed by child link name.
+    """:func:`joints_from_model` of ``KinematicModel.from_urdf(path)`` (a bare URDF, no sites).
 
     Raises:
-        URDFError: the file cannot be parsed or holds unsupported joint types in the chain.
+        URDFError: the file cannot be parsed (raised by :mod:`h2h.kinematics.urdf`).
     """
-    try:
-        root = ET.parse(Path(path)).getroot()
-    except (OSError, ET.ParseError) as exc:
-        raise URDFError(f"cannot read URDF {path}: {exc}") from exc
-    joints = {}
-    for j in root.findall("joint"):
-        lim = j.find("limit")
-        axis = j.find("axis")
-        a = (
-            np.array([float(v) for v in axis.get("xyz").split()])
-            if axis is not None
-            else np.array([1.0, 0, 0])
-        )
-        jt = j.get("type")
-        lo = float(lim.get("lower", "-inf")) if lim is not None else -np.inf
-        hi = float(lim.get("upper", "inf")) if lim is not None else np.inf
-        if jt == "continuous":
-            lo, hi = -np.inf, np.inf
-        joints[j.find("child").get("link")] = URDFJoint(
-            name=j.get("name"),
-            type=jt,
-            parent=j.find("parent").get("link"),
-            child=j.find("child").get("link"),
-            T_parent_joint=_origin(j.find("origin")),
-            axis=a / max(np.linalg.norm(a), 1e-12),
-            lower=lo,
-            upper=hi,
-            velocity=float(lim.get("velocity", "inf")) if lim is not None else np.inf,
-        )
-    return joints
+    from h2h.kinematics.model import KinematicModel
+
+    return joints_from_model(KinematicModel.from_urdf(Path(path)))
 
 
 @dataclass(frozen=True)
@@ -256,62 +241,86 @@ class ChainStack:
         axis = np.zeros((C, n, 3))
         lower, upper = np.zeros((C, n)), np.zeros((C, n))
         T_point = np.tile(np.eye(4), (C, M, 1, 1))
-        link = np.zeros((C, M), int)
+        link = np.zeros((C, M), np.int64)
         for b, c in enumerate(chains):
             T_fixed[b, : c.n], axis[b, : c.n] = c.T_fixed, c.axis
             lower[b, : c.n], upper[b, : c.n] = c.lower, c.upper
             k = len(c.point_names)
             T_point[b, :k], link[b, :k] = c.T_point, c.point_link
-        tile = lambda a: np.ascontiguousarray(np.tile(a, (repeat,) + (1,) * (a.ndim - 1)))  # noqa: E731
-        self.n, self.M, self.B = n, M, C * repeat
+        self.n, self.M, self.B, self.C, self.repeat = n, M, C * repeat, C, repeat
         K = np.zeros((C, n, 4, 4))  # skew(axis) padded to 4x4
         K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -axis[..., 2], axis[..., 1], -axis[..., 0]
         K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = axis[..., 2], -axis[..., 1], axis[..., 0]
-        # T_fixed @ Rot(a, q) = T0 + sin q T1 + (1 - cos q) T2  (Rodrigues, all elementwise in q)
-        self.T0 = tile(T_fixed)
-        self.T1 = tile(T_fixed @ K)
-        self.T2 = tile(T_fixed @ (K @ K))
-        self.z_local = tile(np.einsum("cnij,cnj->cni", T_fixed[..., :3, :3], axis))  # axis in F_i coords
-        self.T_point = tile(T_point)
-        self.point_link = tile(link)  # (B, M)
-        self.lower, self.upper = tile(lower), tile(upper)
-        self.mask = (np.arange(n)[None, None, :] < self.point_link[..., None]).astype(float)  # (B, M, n)
-        self._rows = np.arange(self.B)[:, None]
-        self._F = np.zeros((n + 1, self.B, 4, 4))  # joint-major: each F[i] is contiguous
-        self._F[0] = np.eye(4)
-        self._T0t = np.ascontiguousarray(np.swapaxes(self.T0, 0, 1))  # (n, B, 4, 4)
-        self._T1t = np.ascontiguousarray(np.swapaxes(self.T1, 0, 1))
-        self._T2t = np.ascontiguousarray(np.swapaxes(self.T2, 0, 1))
-        self._zt = np.ascontiguousarray(np.swapaxes(self.z_local, 0, 1))  # (n, B, 3)
+        # Per chain (C, ...): T_fixed @ Rot(a, q) = T0 + sin q T1 + (1 - cos q) T2  (Rodrigues,
+        # all elementwise in q). The compiled kernels index chain b % C; the numpy path tiles.
+        self.chain_T0 = np.ascontiguousarray(T_fixed)
+        self.chain_T1 = np.ascontiguousarray(T_fixed @ K)
+        self.chain_T2 = np.ascontiguousarray(T_fixed @ (K @ K))
+        self.chain_z = np.ascontiguousarray(np.einsum("cnij,cnj->cni", T_fixed[..., :3, :3], axis))
+        self.chain_link = link
+        self.chain_T_point = np.ascontiguousarray(T_point)
+        self._points_identity = bool(np.allclose(T_point, np.eye(4), atol=0.0))
+        self.lower, self.upper = self._tile(lower), self._tile(upper)  # (B, n)
+
+    def _tile(self, a: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(np.tile(a, (self.repeat,) + (1,) * (a.ndim - 1)))
+
+    # tiled (B, ...) arrays of the numpy reference path, built on first use
+    @functools.cached_property
+    def point_link(self) -> np.ndarray:  # (B, M)
+        return self._tile(self.chain_link)
+
+    @functools.cached_property
+    def T_point(self) -> np.ndarray:  # (B, M, 4, 4)
+        return self._tile(self.chain_T_point)
+
+    @functools.cached_property
+    def mask(self) -> np.ndarray:  # (B, M, n)
+        return (np.arange(self.n)[None, None, :] < self.point_link[..., None]).astype(float)
+
+    @functools.cached_property
+    def _joint_major(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``T0, T1, T2 (n, B, 4, 4)`` and ``z (n, B, 3)``: joint-major, each ``[i]`` contiguous."""
+        t = lambda a: np.ascontiguousarray(np.swapaxes(self._tile(a), 0, 1))  # noqa: E731
+        return t(self.chain_T0), t(self.chain_T1), t(self.chain_T2), t(self.chain_z)
 
     def fk(self, q: np.ndarray, jacobian: bool = False, rows: np.ndarray | None = None) -> ChainFK:
         """Point poses (and Jacobians) for joint angles ``q (B, n)`` [rad], in the chain base frame.
 
         ``rows`` evaluates only those stack elements (then ``q`` is ``(len(rows), n)``).
         """
+        if rows is None and not jacobian:
+            from h2h.retarget import fast
+
+            if fast.enabled():
+                q = np.ascontiguousarray(q, dtype=float)
+                if q.ndim != 2 or q.shape[1] != self.n:
+                    raise RetargetError(f"chain stack FK needs q of shape (B, {self.n}), got {q.shape}")
+                pos, rot = fast.fk_points(
+                    q, self.chain_T0, self.chain_T1, self.chain_T2, self.chain_link, self.chain_T_point
+                )
+                return ChainFK(pos, rot, None)
+        return self.fk_numpy(q, jacobian, rows)
+
+    def fk_numpy(self, q: np.ndarray, jacobian: bool = False, rows: np.ndarray | None = None) -> ChainFK:
+        """:meth:`fk` on the pure-numpy reference path (the definition the kernels are tested against)."""
         n = self.n
+        T0t, T1t, T2t, z_t = self._joint_major
         if rows is None:
-            T0, T1, T2, zt, link, Tp, mask = (
-                self._T0t,
-                self._T1t,
-                self._T2t,
-                self._zt,
-                self.point_link,
-                self.T_point,
-                self.mask,
-            )
-            F = self._F.copy()  # (n+1, B, 4, 4)
+            T0, T1, T2, zt, link, Tp, mask = T0t, T1t, T2t, z_t, self.point_link, self.T_point, self.mask
         else:
-            T0, T1, T2, zt = self._T0t[:, rows], self._T1t[:, rows], self._T2t[:, rows], self._zt[:, rows]
+            T0, T1, T2, zt = T0t[:, rows], T1t[:, rows], T2t[:, rows], z_t[:, rows]
             link, Tp, mask = self.point_link[rows], self.T_point[rows], self.mask[rows]
-            F = np.empty((n + 1, len(rows), 4, 4))
-            F[0] = np.eye(4)
+        F = np.empty((n + 1, q.shape[0], 4, 4))
+        F[0] = np.eye(4)
         qt = q.T  # (n, B)
         s, c = np.sin(qt)[..., None, None], np.cos(qt)[..., None, None]
         A = T0 + s * T1 + (1.0 - c) * T2  # (n, B, 4, 4) T_fixed @ Rot(a, q)
         for i in range(n):
             np.matmul(F[i], A[i], out=F[i + 1])
-        P = F[link, np.arange(q.shape[0])[:, None]] @ Tp  # (B, M, 4, 4)
+        P = F[link, np.arange(q.shape[0])[:, None]]  # (B, M, 4, 4)
+        if not self._points_identity:
+            P = P @ Tp
         pos, rot = P[..., :3, 3], P[..., :3, :3]
         if not jacobian:
             return ChainFK(pos, rot, None)
@@ -323,6 +332,6 @@ class ChainStack:
         jac[0] = zb[..., 1] * d[..., 2] - zb[..., 2] * d[..., 1]
         jac[1] = zb[..., 2] * d[..., 0] - zb[..., 0] * d[..., 2]
         jac[2] = zb[..., 0] * d[..., 1] - zb[..., 1] * d[..., 0]
-        jac[3:] = np.moveaxis(z, 2, 0)[..., None]
+        jac[3:] = z.transpose(2, 0, 1)[..., None]
         jac = jac.transpose(2, 3, 0, 1) * mask[:, :, None, :]  # (B, M, 6, n)
         return ChainFK(pos, rot, jac)

@@ -22,6 +22,7 @@ Frames:
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -36,7 +37,7 @@ class Frame(NamedTuple):
 
 
 def _normalize(v: np.ndarray) -> np.ndarray:
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    n = np.sqrt(np.sum(v * v, axis=-1, keepdims=True))
     return v / np.where(n > 1e-12, n, np.nan)
 
 
@@ -45,14 +46,26 @@ def _ortho(v: np.ndarray, axis: np.ndarray) -> np.ndarray:
     return _normalize(v - np.sum(v * axis, axis=-1, keepdims=True) * axis)
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` for ``(..., 3)`` arrays (cheaper than ``np.cross`` on small batches)."""
+    return np.stack(
+        [
+            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
+        ],
+        axis=-1,
+    )
+
+
 def frame_from_xy(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Rotation with columns ``x, y, x cross y`` (x, y orthonormal) ``(T, 3) -> (T, 3, 3)``."""
-    return np.stack([x, y, np.cross(x, y)], axis=-1)
+    return np.stack([x, y, _cross(x, y)], axis=-1)
 
 
 def frame_from_yz(y: np.ndarray, z: np.ndarray) -> np.ndarray:
     """Rotation with columns ``y cross z, y, z`` ``(T, 3) -> (T, 3, 3)``."""
-    return np.stack([np.cross(y, z), y, z], axis=-1)
+    return np.stack([_cross(y, z), y, z], axis=-1)
 
 
 def _finite(*arrs: np.ndarray) -> np.ndarray:
@@ -129,6 +142,11 @@ def head_frame_offset() -> np.ndarray:
 
     The anatomical head orientation is ``R_semantic @ head_frame_offset().T``.
     """
+    return _head_frame_offset().copy()
+
+
+@functools.lru_cache(maxsize=1)
+def _head_frame_offset() -> np.ndarray:
     L = {k: np.array(v)[None] for k, v in HEAD_LAYOUT_M.items()}
     return head_frame(L["nose"], L["left_eye"], L["right_eye"], L["left_ear"], L["right_ear"]).R[0]
 

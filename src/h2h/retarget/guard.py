@@ -50,12 +50,18 @@ class GuardResult(NamedTuple):
 
 
 def braking_bound(distance: np.ndarray, A: np.ndarray) -> np.ndarray:
-    """Largest per-step motion towards a limit ``distance`` away that can still stop in time."""
+    """Largest per-step motion towards a limit ``distance`` away that can still stop in time.
+
+    ``A`` must be finite and positive (an unbounded acceleration is passed as a huge number, which
+    gives ``B(D) = D``: just do not cross the limit).
+    """
     D = np.maximum(distance, 0.0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        k = np.floor((np.sqrt(1.0 + 8.0 * D / A) - 1.0) / 2.0)  # A k(k+1)/2 <= D < A (k+1)(k+2)/2
-        b = (D + A * k * (k + 1) / 2.0) / (k + 1.0)
-    return np.where(np.isfinite(A), b * (1.0 - 1e-12), np.inf)
+    k = np.floor((np.sqrt(1.0 + 8.0 * D / A) - 1.0) / 2.0)  # A k(k+1)/2 <= D < A (k+1)(k+2)/2
+    return (D + A * k * (k + 1) / 2.0) / (k + 1.0) * (1.0 - 1e-12)
+
+
+_HUGE = 1e12
+_FLAG_TOL = 1e-9  # [rad] a clamp smaller than this is rounding, not a bound that binds
 
 
 def guard_step(
@@ -67,7 +73,30 @@ def guard_step(
     a_max: np.ndarray,
     dt: float,
 ) -> GuardResult:
-    """Guard one frame ``q (J,)`` (or a batch row) given the state; updates ``state``."""
+    """Guard one frame ``q (J,)`` (or a batch row) given the state; updates ``state``.
+
+    After the first frame this runs the compiled :func:`h2h.retarget.fast.guard_step_kernel`
+    (the same rule) when available.
+    """
+    from h2h.retarget import fast
+
+    if fast.enabled() and state.q_prev is not None and np.ndim(q) == 1:
+        J = q.shape[0]
+        f8 = lambda a: np.ascontiguousarray(np.broadcast_to(np.asarray(a, float), (J,)))  # noqa: E731
+        have_u = state.u_prev is not None
+        q_new, u, lim, vel, acc = fast.guard_step_kernel(
+            np.ascontiguousarray(q, dtype=float),
+            state.q_prev,
+            state.u_prev if have_u else state.q_prev,
+            have_u,
+            f8(lower),
+            f8(upper),
+            f8(np.asarray(v_max, float) * dt),
+            f8(np.minimum(np.asarray(a_max, float) * dt * dt, _HUGE)),
+            _FLAG_TOL,
+        )
+        state.q_prev, state.u_prev = q_new, u
+        return GuardResult(q_new, lim, vel, acc)
     q = np.clip(q, lower, upper)
     J = q.shape[-1]
     none = np.zeros(J, bool)
@@ -75,18 +104,18 @@ def guard_step(
         state.q_prev, state.u_prev = q.copy(), None
         lim = (q <= lower + 1e-6) | (q >= upper - 1e-6)
         return GuardResult(q, lim, none, none)
-    V, A = v_max * dt, a_max * dt * dt
+    V, A = v_max * dt, np.minimum(a_max * dt * dt, _HUGE)
     u_des = q - state.q_prev
     if state.u_prev is None:  # second frame: the clip may start in motion, only V bounds it
         state.u_prev = np.clip(u_des, -V, V)
     u = np.clip(u_des, state.u_prev - A, state.u_prev + A)
-    acc = u != u_des
+    acc = np.abs(u - u_des) > _FLAG_TOL
     u_v = np.clip(u, -V, V)
-    vel = u_v != u
+    vel = np.abs(u_v - u) > _FLAG_TOL
     lo = -braking_bound(state.q_prev - lower, A)
     hi = braking_bound(upper - state.q_prev, A)
     u_b = np.clip(u_v, lo, hi)
-    vel |= u_b != u_v
+    vel |= np.abs(u_b - u_v) > _FLAG_TOL
     # a bound that binds against the acceleration bound counts as an acceleration clamp too
     acc |= np.abs(u_b - state.u_prev) > A * (1 + 1e-9)
     q_new = np.clip(state.q_prev + u_b, lower, upper)
@@ -99,7 +128,27 @@ def guard_step(
 def guard_clip(
     q: np.ndarray, lower: np.ndarray, upper: np.ndarray, v_max: np.ndarray, a_max: np.ndarray, dt: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Guard a whole trajectory ``q (T, J)``; returns ``q`` and the three ``(T, J)`` masks."""
+    """Guard a whole trajectory ``q (T, J)``; returns ``q`` and the three ``(T, J)`` masks.
+
+    Runs the compiled :func:`h2h.retarget.fast.guard_trajectory` (the same per-step rule) when
+    available; :func:`guard_clip_numpy` is the reference.
+    """
+    from h2h.retarget import fast
+
+    if fast.enabled() and q.ndim == 2:
+        J = q.shape[-1]
+        f8 = lambda a: np.ascontiguousarray(np.broadcast_to(np.asarray(a, float), (J,)))  # noqa: E731
+        V, A = f8(np.asarray(v_max, float) * dt), f8(np.minimum(np.asarray(a_max, float) * dt * dt, _HUGE))
+        return fast.guard_trajectory(
+            np.ascontiguousarray(q, dtype=float), f8(lower), f8(upper), V, A, _FLAG_TOL
+        )
+    return guard_clip_numpy(q, lower, upper, v_max, a_max, dt)
+
+
+def guard_clip_numpy(
+    q: np.ndarray, lower: np.ndarray, upper: np.ndarray, v_max: np.ndarray, a_max: np.ndarray, dt: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`guard_clip` as a loop of :func:`guard_step` (the pure-numpy reference)."""
     state = GuardState()
     out = np.empty_like(q)
     masks = np.zeros((3,) + q.shape, bool)

@@ -38,9 +38,9 @@ STATUSES = ("ok", "degraded", "failed")
 #: Diagnostic name -> (description, unit). Arrays are (T,) or (T, n) as noted.
 DIAGNOSTICS: dict[str, str] = {
     "fingertip_error_mm": "(T, 2, 5) left/right x thumb..little fingertip position error [mm]",
-    "wrist_error_mm": "(T, 2) left/right wrist position error [mm]",
+    "wrist_error_mm": "(T, 2) left/right wrist position error [mm] (torso frame, shoulder-relative target)",
     "palm_orientation_error_deg": "(T, 2) left/right palm frame orientation error [deg]",
-    "elbow_error_mm": "(T, 2) left/right elbow position error [mm]",
+    "elbow_error_mm": "(T, 2) left/right elbow position error [mm] (torso frame)",
     "head_orientation_error_deg": "(T,) head frame orientation error [deg]",
     "torso_orientation_error_deg": "(T,) torso frame orientation error [deg]",
     "limit_active": "(T, J) bool, joint at (within 1e-6 of) a position limit",

@@ -9,7 +9,8 @@ of shape ``(B, m)`` and ``J = dr/dq`` of shape ``(B, m, n)``. One iteration solv
 
     (J^T J + (lam + mu) I) dq = -(J^T r + lam (q - q0)),   q_try = clip(q + dq, lower, upper)
 
-(projected LM: joint limits are box constraints, enforced exactly by the projection). A trial
+(projected LM: joint limits are box constraints, enforced exactly by the projection; joints on
+a bound whose gradient points outwards are held for that step). A trial
 is kept per problem only when its cost decreases; then ``mu <- mu / 3``, else ``mu <- 4 mu``
 and the previous iterate is kept. Each iteration costs one residual/Jacobian evaluation.
 
@@ -44,8 +45,9 @@ def solve_lm(
     lam: float | np.ndarray = 0.0,
     mu0: float = 1e-4,
     iterations: int = 10,
-    tol: float = 1e-9,
+    tol: float = 1e-7,
     abs_tol: float = 1e-20,
+    rtol: float = 1e-3,
 ) -> LMResult:
     """Minimize ``||r(q)||^2 + lam ||q - q_reg||^2`` over the box, batched over ``B`` problems.
 
@@ -59,7 +61,9 @@ def solve_lm(
         mu0: initial LM damping.
         iterations: maximum iterations.
         tol: a problem has converged when an accepted step is below this [rad] (max-norm).
-        abs_tol: ... or when its cost is below this.
+        abs_tol: ... or when its task residual ``||r||^2`` is below this,
+        rtol: ... or when an accepted step lowers the cost by less than this fraction (or than
+            ``abs_tol``).
 
     Returns:
         :class:`LMResult`.
@@ -75,7 +79,7 @@ def solve_lm(
     cost0 = cost.copy()
     mu = np.full(B, mu0)
     eye = np.eye(n)
-    act = np.flatnonzero(cost > abs_tol)  # problems still iterating
+    act = np.flatnonzero(np.einsum("bm,bm->b", r, r) > abs_tol)  # problems still iterating
     it = 0
     for it in range(1, iterations + 1):  # noqa: B007
         if act.size == 0:
@@ -84,24 +88,50 @@ def solve_lm(
         JT = np.swapaxes(Ja, 1, 2)  # (A, n, m)
         H = JT @ Ja + (la + mu[act])[:, None, None] * eye  # (A, n, n)
         g = (JT @ ra[..., None])[..., 0] + la[:, None] * (qa - q_reg[act])
+        # joints on a bound whose descent direction points out of the box are held there (an
+        # active set), so the remaining joints take the full step instead of a clipped one
+        lo_a, hi_a = lower[act], upper[act]
+        hold = ((qa <= lo_a) & (g > 0)) | ((qa >= hi_a) & (g < 0))
+        if hold.any():
+            free = ~hold
+            H = H * (free[:, :, None] & free[:, None, :]) + hold[:, :, None] * eye
+            g = np.where(hold, 0.0, g)
         dq = -np.linalg.solve(H, g[..., None])[..., 0]
-        q_try = np.clip(qa + dq, lower[act], upper[act])
+        q_try = np.clip(qa + dq, lo_a, hi_a)
         r_try, J_try = residual(q_try, act)
         d = q_try - q_reg[act]
         cost_try = np.einsum("bm,bm->b", r_try, r_try) + la * np.einsum("bn,bn->b", d, d)
-        better = cost_try < cost[act]
+        c_old = cost[act]
+        better = cost_try < c_old
+        small_gain = better & (c_old - cost_try <= np.maximum(rtol * c_old, abs_tol))
         step = np.abs(q_try - qa).max(axis=1)
         acc = act[better]
         q[acc], r[acc], J[acc], cost[acc] = q_try[better], r_try[better], J_try[better], cost_try[better]
         mu[act] = np.where(better, mu[act] / 3.0, mu[act] * 4.0)
-        done = (better & (step < tol)) | (cost[act] <= abs_tol) | (mu[act] > 1e8)
+        rr = np.einsum("bm,bm->b", r[act], r[act])  # task residual only (not the regularizer)
+        done = (better & (step < tol)) | small_gain | (rr <= abs_tol) | (mu[act] > 1e8)
         act = act[~done]
     return LMResult(q, cost, r, it, cost0)
 
 
 # --- SO(3) ----------------------------------------------------------------------------------
 def so3_log(R: np.ndarray) -> np.ndarray:
-    """Rotation vector of ``R (..., 3, 3)``, robust near 0 and pi."""
+    """Rotation vector of ``R (..., 3, 3)``, robust near 0 and pi.
+
+    Fast path ``w = t / (2 sin t) vee(R - R^T)``, ``t = arccos((tr R - 1) / 2)`` (Taylor
+    ``1/2 + t^2/12`` near 0) when every angle is below 3 rad; otherwise the quaternion route of
+    :func:`h2h.kinematics.lie.so3_log`, well conditioned near pi.
+    """
+    tr = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2]
+    c = np.clip(0.5 * (tr - 1.0), -1.0, 1.0)
+    if np.all(c > np.cos(3.0)):
+        t = np.arccos(c)
+        small = t < 1e-4
+        k = np.where(small, 0.5 + t * t / 12.0, t / (2.0 * np.sin(np.where(small, 1.0, t))))
+        v = np.stack(
+            [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1
+        )
+        return k[..., None] * v
     from h2h.kinematics import lie
 
     return lie.so3_log(R)

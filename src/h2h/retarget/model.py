@@ -1,6 +1,7 @@
 """The robot as the retargeter sees it: hand, arm, neck and waist chains, resolved once by name.
 
-Chains (built from the URDF; sites are fixed child links named as the site):
+Chains (built from KIN's :class:`h2h.kinematics.KinematicModel`, ``emb.model``, so the robot is
+parsed once; its sites count as fixed child links named as the site):
 
 ==========  =========================================  ===========================================
 chain       base link -> points                        joints
@@ -28,7 +29,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from h2h.errors import RetargetError, UnknownNameError
-from h2h.retarget.chain import Chain, ChainStack, chain_from_urdf, read_urdf_joints
+from h2h.retarget.chain import (
+    Chain,
+    ChainStack,
+    URDFJoint,
+    chain_from_urdf,
+    joints_from_model,
+    read_urdf_joints,
+)
 from h2h.retarget.stages.hand import HandModel
 
 SIDES = ("left", "right")
@@ -91,8 +99,8 @@ class RobotModel:
     def from_embodiment(cls, emb) -> RobotModel:  # noqa: ANN001 - h2h.embodiment.Embodiment
         """Resolve chains of an :class:`h2h.embodiment.Embodiment` (PrimeU naming)."""
         home = emb.keyframes.get("home") if hasattr(emb, "keyframes") else None
-        return cls.from_urdf(
-            emb.urdf_path,
+        return cls.from_joints(
+            joints_from_model(emb.model),
             emb.action_order,
             emb.velocity_limit,
             emb.acceleration_limit,
@@ -111,7 +119,22 @@ class RobotModel:
         home: np.ndarray | None = None,
     ) -> RobotModel:
         """Build from a URDF with PrimeU joint/site names and the given action order and limits."""
-        joints = read_urdf_joints(urdf_path)
+        return cls.from_joints(
+            read_urdf_joints(urdf_path), action_order, velocity_limit, acceleration_limit, name, home
+        )
+
+    @classmethod
+    def from_joints(
+        cls,
+        joints: dict[str, URDFJoint],
+        action_order: tuple[str, ...] | list[str],
+        velocity_limit: np.ndarray,
+        acceleration_limit: np.ndarray,
+        name: str = "primeu",
+        home: np.ndarray | None = None,
+    ) -> RobotModel:
+        """Build from joints keyed by child link (:func:`h2h.retarget.chain.joints_from_model` of
+        KIN's :class:`h2h.kinematics.KinematicModel`, whose sites count as links)."""
         by_name = {j.name: j for j in joints.values()}
         order = tuple(action_order)
         missing = [n for n in order if n not in by_name]
@@ -138,13 +161,11 @@ class RobotModel:
             }
             chains.append(chain_from_urdf(joints, base, pts))
         torso = by_name["neck_yaw_joint"].parent
-        head = by_name["neck_roll_joint"].child if "neck_roll_joint" in by_name else None
-        neck_last = [by_name[n] for n in order if n.startswith("neck_")]
-        head = need_link("head") if "head" in links else head
+        head = need_link("head")  # the semantic head site (x forward, z up at rest)
         chains.append(chain_from_urdf(joints, torso, {"head": (head, I)}))
         pelvis = by_name["waist_yaw_joint"].parent
         chains.append(chain_from_urdf(joints, pelvis, {"torso": (torso, I)}))
-        if chains[3].n != 3 or chains[2].n != len(neck_last):
+        if chains[3].n != 3 or chains[2].n != 3:
             raise RetargetError("neck/waist chains do not have 3 joints each; check the robot's naming")
         if chains[0].base_link != torso:
             raise RetargetError(

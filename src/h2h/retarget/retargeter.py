@@ -26,11 +26,11 @@ from h2h.retarget.calibration import Calibration, estimate_calibration
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.guard import GuardState, guard_clip, guard_step
 from h2h.retarget.labels import Labels
-from h2h.retarget.lm import so3_log, solve_lm
+from h2h.retarget.lm import so3_log
 from h2h.retarget.model import SIDES, RobotModel
 from h2h.retarget.smooth import CausalSmoother, smooth_offline
 from h2h.retarget.stages.arm import ELBOW, HAND, WRIST, ArmWeights, arm_seed, fill_arm_task
-from h2h.retarget.stages.hand import HandWeights, fill_hand_task, hand_seed
+from h2h.retarget.stages.hand import HandWeights, fill_hand_task, hand_coefficients, hand_seed
 from h2h.retarget.stages.neck_waist import NeckWaistWeights, fill_neck_waist_task
 from h2h.retarget.stages.wrist import WristWeights, guarded_accept
 from h2h.retarget.targets import BodyTargets, skeleton_targets
@@ -52,6 +52,10 @@ class RetargetConfig:
             ~8 mm of wrist lag at 0.3 m/s); enable it for noisy input.
         wrist_degraded_mm, fingertip_degraded_mm, orientation_degraded_deg: a frame whose final
             error exceeds these is ``degraded`` ("unreachable").
+        coarse_stride: offline, cold-solve every n-th frame first and warm-start the rest from
+            the interpolation (1 disables).
+        tolerance_m: a part's LM stops once its weighted residual norm is below this [m] (the
+            residual rows are metres, or metre-equivalents through the weights).
         calibration: fixed human->robot calibration; ``None`` estimates it from the clip.
     """
 
@@ -60,21 +64,39 @@ class RetargetConfig:
     wrist: WristWeights = field(default_factory=WristWeights)
     neck_waist: NeckWaistWeights = field(default_factory=NeckWaistWeights)
     body_iterations: int = 25
-    stream_hand_iterations: int = 4
-    stream_body_iterations: int = 5
+    stream_hand_iterations: int = 3
+    stream_body_iterations: int = 4
     smooth_cutoff_hz: float = 8.0
     stream_smooth_cutoff_hz: float = 0.0
     wrist_degraded_mm: float = 20.0
     fingertip_degraded_mm: float = 15.0
     orientation_degraded_deg: float = 15.0
+    tolerance_m: float = 5e-5
+    coarse_stride: int = 4
     calibration: Calibration | None = None
 
 
 class _Stacks:
     """Chain stacks and tasks for ``T`` frames (hands: 10 chains/frame, body: 4 chains/frame)."""
 
-    def __init__(self, model: RobotModel, T: int):
+    def __init__(self, model: RobotModel, T: int, fused: bool = False):
         self.T = T
+        # fused (streaming): hands and body in one stack of 14 chains padded to 7 joints, solved by
+        # one LM call per frame (the problems are independent; fusing only saves call overhead)
+        self.fused = fused
+        if fused:
+            self.all = ChainStack(
+                [c for h in model.hands for c in h.chains] + list(model.body_chains), repeat=T
+            )
+            rows = np.arange(T * 14).reshape(T, 14)
+            self.all_hand_rows = rows[:, :10].reshape(T, 2, 5)
+            self.all_body_rows = rows[:, 10:]
+            # action index of every fused stack joint (14 chains x 7), -1 for padding
+            idx = -np.ones((14, 7), np.int64)
+            idx[:10, :4] = model.hand_index.reshape(10, 4)
+            idx[10:] = model.body_index
+            self.all_index, self.all_valid = np.maximum(idx, 0), idx >= 0
+            self.all_lam: dict[tuple[float, float, float], np.ndarray] = {}
         self.hand = ChainStack([c for h in model.hands for c in h.chains], repeat=T)
         self.body = ChainStack(list(model.body_chains), repeat=T)
         self.arms = ChainStack(list(model.body_chains[:2]), repeat=T)
@@ -87,6 +109,10 @@ class _Stacks:
         self.hand_rest_R = (
             ChainStack(list(model.body_chains[:2])).fk(np.zeros((2, 7))).rot[:, HAND]
         )  # (2, 3, 3)
+        self.hand_C = [hand_coefficients(h) for h in model.hands]  # (5, 4, 4) each, constant
+        # streaming reuses one task per solve: every frame overwrites the same entries
+        self.fused_task = PointTask.empty(self.all, rows=4, ori_point=HAND) if fused else None
+        self.wrist_task: PointTask | None = None
 
 
 class SolveResult(NamedTuple):
@@ -113,13 +139,18 @@ def solve_stages(
         warm: use ``q_init`` as warm start and temporal target; else seed the hands analytically.
     """
     T = stacks.T
+    if stacks.fused and warm:
+        q, qb, E = _solve_fused(model, tg, q_init, config, stacks, max(hand_iterations, body_iterations))
+        # the refinement can only lower E by more than eps when E is above the LM tolerance
+        skip = bool(np.all(E <= config.tolerance_m**2))
+        return _refine_wrists(model, tg, q, qb, config, stacks, skip=skip)
     q = q_init.copy()
     # --- 1. hands ------------------------------------------------------------------------------
     task = PointTask.empty(stacks.hand, rows=4)
     q0 = np.empty((T, 2, 5, 4))
     for j in range(2):
         h = tg.hands[j]
-        fill_hand_task(task, stacks.hand_rows[:, j], model.hands[j], h, config.hand)
+        fill_hand_task(task, stacks.hand_rows[:, j], model.hands[j], h, config.hand, stacks.hand_C[j])
         prev = q_init[:, model.hand_index[j]].reshape(T, 5, 4)
         if warm:
             q0[:, j] = prev
@@ -127,14 +158,14 @@ def solve_stages(
             seed = hand_seed(model.hands[j], h)
             q0[:, j] = np.where(h.valid[..., None], seed, prev)
     q0 = q0.reshape(T * 10, 4)
-    res = solve_lm(
-        task.residual,
+    res = task.solve(
         q0,
         stacks.hand.lower,
         stacks.hand.upper,
         q_reg=q0,
         lam=config.hand.lam,
         iterations=hand_iterations,
+        abs_tol=config.tolerance_m**2,
     )
     qh = res.q.reshape(T, 2, 20)
     for j in range(2):
@@ -164,34 +195,105 @@ def solve_stages(
     # offline (cold) the neck and waist have no seed: plain LM damping, no pull towards home
     nw = config.neck_waist.lam if warm else 0.0
     lam = np.tile([config.arm.lam, config.arm.lam, nw, nw], T)
-    res = solve_lm(
-        task.residual,
+    res = task.solve(
         qb0,
         stacks.body.lower,
         stacks.body.upper,
         q_reg=qb0,
         lam=lam,
         iterations=body_iterations,
+        abs_tol=config.tolerance_m**2,
     )
     qb = res.q.reshape(T, 4, 7)
+    return _refine_wrists(model, tg, q, qb, config, stacks)
+
+
+def _solve_fused(
+    model: RobotModel,
+    tg: BodyTargets,
+    q_init: np.ndarray,
+    config: RetargetConfig,
+    stacks: _Stacks,
+    iterations: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Stages 1, 2 and 4 (warm) in one LM call over the fused stack. Returns ``q`` and ``qb``."""
+    T = stacks.T
+    q = q_init.copy()
+    task = stacks.fused_task
+    for j in range(2):
+        fill_hand_task(
+            task, stacks.all_hand_rows[:, j], model.hands[j], tg.hands[j], config.hand, stacks.hand_C[j]
+        )
+    br = stacks.all_body_rows
+    fill_arm_task(task, br[:, :2], tg.wrist, tg.elbow, tg.hand_R, tg.arm_valid, tg.palm_valid, config.arm)
+    fill_neck_waist_task(
+        task, br[:, 2], br[:, 3], tg.head_R, tg.torso_R, tg.head_valid, tg.torso_valid, config.neck_waist
+    )
+    q0 = np.where(stacks.all_valid, q_init[:, stacks.all_index], 0.0).reshape(T * 14, 7)
+    key = (config.hand.lam, config.arm.lam, config.neck_waist.lam)
+    if key not in stacks.all_lam:
+        stacks.all_lam[key] = np.tile([key[0]] * 10 + [key[1]] * 2 + [key[2]] * 2, T).astype(float)
+    lam = stacks.all_lam[key]
+    res = task.solve(
+        q0,
+        stacks.all.lower,
+        stacks.all.upper,
+        q_reg=q0,
+        lam=lam,
+        iterations=iterations,
+        abs_tol=config.tolerance_m**2,
+    )
+    qa = res.q.reshape(T, 14, 7)
+    q[:, model.hand_index.reshape(-1)] = qa[:, :10, :4].reshape(T, 40)  # finger-major, both hands
+    # the wrist stage residual E at the arm solution, from the fused residual rows (reweighted)
+    r_arm = res.r.reshape(T, 14, -1)[:, 10:12]  # (T, 2, 15): wrist, elbow, orientation rows
+    kw = config.wrist.wrist / config.arm.wrist if config.arm.wrist > 0 else 0.0
+    ko = config.wrist.palm / config.arm.palm if config.arm.palm > 0 else 0.0
+    E = kw**2 * np.sum(r_arm[..., :3] ** 2, -1) + ko**2 * np.sum(r_arm[..., -3:] ** 2, -1)
+    return q, qa[:, 10:].copy(), E
+
+
+def _refine_wrists(
+    model: RobotModel,
+    tg: BodyTargets,
+    q: np.ndarray,
+    qb: np.ndarray,
+    config: RetargetConfig,
+    stacks: _Stacks,
+    skip: bool = False,
+) -> SolveResult:
+    """Stage 3 (guarded wrist refinement) and writing the body chains back into ``q``.
+
+    ``skip``: every arm's stage residual is already below the LM tolerance, so the refinement
+    would stop at once and keep the baseline; it is then not run (decisions: not accepted).
+    """
+    T = stacks.T
+    idx = model.body_index
+    if skip:
+        for b in range(4):
+            n = int((idx[b] >= 0).sum())
+            q[:, idx[b, :n]] = qb[:, b, :n]
+        return SolveResult(q, np.zeros((T, 2), bool))
     # --- 3. wrist refinement with guarded acceptance -------------------------------------------
-    wtask = PointTask.empty(stacks.arms, rows=1, ori_point=HAND)
+    if stacks.wrist_task is None:
+        stacks.wrist_task = PointTask.empty(stacks.arms, rows=1, ori_point=HAND)
+        stacks.wrist_task.C[stacks.arm_rows, 0, WRIST] = 1.0
+        stacks.wrist_task.free = stacks.wrist_free
+    wtask = stacks.wrist_task
     ar = stacks.arm_rows
-    wtask.C[ar, 0, WRIST] = 1.0
-    wtask.t[ar, 0] = np.nan_to_num(tg.wrist)
+    wtask.t[ar, 0] = np.where(np.isfinite(tg.wrist), tg.wrist, 0.0)
     wtask.w[ar, 0] = config.wrist.wrist * tg.arm_valid
     wtask.w_ori[ar] = config.wrist.palm * tg.palm_valid
     wtask.R_target[ar] = tg.hand_R
-    wtask.free = stacks.wrist_free
     q_arm = qb[:, :2].reshape(T * 2, 7)
-    ref = solve_lm(
-        wtask.residual,
+    ref = wtask.solve(
         q_arm,
         stacks.arms.lower,
         stacks.arms.upper,
         q_reg=q_arm,
         lam=config.arm.lam,
         iterations=config.wrist.iterations,
+        abs_tol=config.tolerance_m**2,
     )
     q_arm, accepted = guarded_accept(q_arm, ref.q, ref.cost0, ref.cost, config.wrist.eps)
     qb[:, :2] = q_arm.reshape(T, 2, 7)
@@ -209,7 +311,40 @@ def _rot_err_deg(R: np.ndarray, R_t: np.ndarray) -> np.ndarray:
 def compute_diagnostics(
     model: RobotModel, q: np.ndarray, tg: BodyTargets, stacks: _Stacks
 ) -> dict[str, np.ndarray]:
-    """FK of final ``q (T, J)`` against the calibrated targets (NaN where a target is missing)."""
+    """FK of final ``q (T, J)`` against the calibrated targets (NaN where a target is missing).
+
+    Runs the compiled :func:`h2h.retarget.fast.diagnostics_kernel` when available;
+    :func:`compute_diagnostics_numpy` is the reference.
+    """
+    from h2h.retarget import fast
+
+    if not fast.enabled():
+        return compute_diagnostics_numpy(model, q, tg, stacks)
+    h, b = stacks.hand, stacks.body
+    tip, wrist, elbow, palm, head, torso = fast.diagnostics_kernel(
+        np.ascontiguousarray(q, dtype=float), model.hand_index, model.body_index,
+        h.chain_T0, h.chain_T1, h.chain_T2, h.chain_link, h.chain_T_point,
+        b.chain_T0, b.chain_T1, b.chain_T2, b.chain_link, b.chain_T_point,
+        np.stack([x.tip for x in tg.hands], axis=1), np.stack([x.valid for x in tg.hands], axis=1),
+        tg.wrist, tg.elbow, tg.hand_R, tg.head_R, tg.torso_R,
+        tg.arm_valid, tg.palm_valid, tg.head_valid, tg.torso_valid,
+        3, WRIST, ELBOW, HAND,
+    )  # fmt: skip
+    f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
+    return {
+        "fingertip_error_mm": f32(tip),
+        "wrist_error_mm": f32(wrist),
+        "palm_orientation_error_deg": f32(palm),
+        "elbow_error_mm": f32(elbow),
+        "head_orientation_error_deg": f32(head),
+        "torso_orientation_error_deg": f32(torso),
+    }
+
+
+def compute_diagnostics_numpy(
+    model: RobotModel, q: np.ndarray, tg: BodyTargets, stacks: _Stacks
+) -> dict[str, np.ndarray]:
+    """:func:`compute_diagnostics` on the pure-numpy reference path."""
     T = q.shape[0]
     qh = np.stack([q[:, model.hand_index[j]] for j in range(2)], axis=1).reshape(T * 10, 4)
     tips = stacks.hand.fk(qh).pos[:, 3].reshape(T, 2, 5, 3)
@@ -246,6 +381,8 @@ def frame_status(
     reasons: list[list[str]] = [[] for _ in range(T)]
 
     def mark(mask: np.ndarray, why: str, level: str = "degraded") -> None:
+        if not mask.any():
+            return
         for t in np.flatnonzero(mask):
             reasons[t].append(why)
             if level == "failed" or status[t] == "ok":
@@ -258,17 +395,17 @@ def frame_status(
     for j, s in enumerate(SIDES):
         mark(ok & ~tg.arm_valid[:, j], f"{s} arm keypoints missing (holding previous)")
         mark(ok & ~tg.hands[j].valid.all(axis=1), f"{s} hand keypoints missing (holding previous)")
-        w = np.nan_to_num(diag["wrist_error_mm"][:, j], nan=0.0)
+        w = diag["wrist_error_mm"][:, j]  # NaN (no target) compares False
         mark(
             ok & (w > config.wrist_degraded_mm),
             f"{s} wrist target unreachable (error > {config.wrist_degraded_mm:g} mm)",
         )
-        ft = np.nan_to_num(diag["fingertip_error_mm"][:, j], nan=0.0).max(axis=1)
+        ft = np.fmax.reduce(diag["fingertip_error_mm"][:, j], axis=1)  # NaN-ignoring max
         mark(
             ok & (ft > config.fingertip_degraded_mm),
             f"{s} fingertip target unreachable (error > {config.fingertip_degraded_mm:g} mm)",
         )
-        po = np.nan_to_num(diag["palm_orientation_error_deg"][:, j], nan=0.0)
+        po = diag["palm_orientation_error_deg"][:, j]
         mark(
             ok & (po > config.orientation_degraded_deg),
             f"{s} palm orientation off by > {config.orientation_degraded_deg:g} deg",
@@ -295,6 +432,12 @@ def _hold_fill(q: np.ndarray, cols: np.ndarray, valid: np.ndarray, fallback: np.
     idx = np.maximum.accumulate(idx)
     idx[idx < 0] = np.flatnonzero(valid)[0]
     q[:, cols] = q[idx][:, cols]
+
+
+def _take(a, idx: np.ndarray):  # noqa: ANN001, ANN202 - frames `idx` of a target field
+    if isinstance(a, tuple):  # the per-side HandTargets
+        return tuple(type(h)(*(x[idx] for x in h)) for h in a)
+    return a[idx]
 
 
 def _model_of(emb) -> RobotModel:  # noqa: ANN001
@@ -327,10 +470,33 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
     if not tg.torso_valid.any():
         raise RetargetError("no frame has both shoulders visible; cannot build a torso frame to retarget")
     stacks = _Stacks(model, T)
-    q_init = np.tile(model.home, (T, 1))
-    sol = solve_stages(
-        model, tg, q_init, config, stacks, config.hand.iterations, config.body_iterations, warm=False
-    )
+    stride = config.coarse_stride
+    if stride > 1 and T >= 4 * stride:
+        # coarse-to-fine: cold-solve every `stride`-th frame, interpolate, then warm-solve all frames
+        # from the interpolated seeds (a few LM iterations instead of a full cold solve per frame)
+        idx = np.arange(0, T, stride)
+        if idx[-1] != T - 1:
+            idx = np.append(idx, T - 1)
+        tg_c = BodyTargets(*(_take(a, idx) for a in tg))
+        sol_c = solve_stages(
+            model,
+            tg_c,
+            np.tile(model.home, (len(idx), 1)),
+            config,
+            _Stacks(model, len(idx)),
+            config.hand.iterations,
+            config.body_iterations,
+            warm=False,
+        )
+        q_init = np.stack([np.interp(np.arange(T), idx, sol_c.q[:, j]) for j in range(model.dof)], axis=1)
+        sol = solve_stages(
+            model, tg, q_init, config, stacks, config.hand.iterations, config.body_iterations, warm=True
+        )
+    else:
+        q_init = np.tile(model.home, (T, 1))
+        sol = solve_stages(
+            model, tg, q_init, config, stacks, config.hand.iterations, config.body_iterations, warm=False
+        )
     q = sol.q
     ok = tg.torso_valid & (skel.frame_status != "failed")
     for j in range(2):
@@ -374,7 +540,9 @@ def _keypoint_names() -> tuple[str, ...]:
 class Retargeter:
     """Streaming, causal retargeter: ``step(positions_m (K, 3), valid (K,)) -> q (J,)``.
 
-    Per-sequence state (previous solution, smoother, guard) lives here; ``reset()`` clears it.
+    Per-sequence state (previous solutions, smoother, guard) lives here; ``reset()`` clears it.
+    Each frame is warm-started from the constant-velocity prediction ``2 q_{t-1} - q_{t-2}``;
+    parts without targets hold ``q_{t-1}``.
     The calibration must be given (it cannot be estimated causally before the clip is seen).
 
     Args:
@@ -395,7 +563,7 @@ class Retargeter:
         self.config = config or RetargetConfig()
         self.calibration = calibration
         self.fps = float(fps)
-        self._stacks = _Stacks(self.model, 1)
+        self._stacks = _Stacks(self.model, 1, fused=True)
         self._smoother = CausalSmoother(self.fps, self.config.stream_smooth_cutoff_hz)
         self._guard = GuardState()
         self.reset()
@@ -403,11 +571,11 @@ class Retargeter:
     def reset(self) -> None:
         """Forget the sequence (warm start, smoother and guard state)."""
         self._q_prev: np.ndarray | None = None
+        self._q_prev2: np.ndarray | None = None
         self._smoother.reset()
         self._guard.reset()
-        self.last_status = "ok"
-        self.last_reason = ""
-        self.last_diagnostics: dict[str, np.ndarray] = {}
+        self._last = None
+        self._last_diag = None
 
     def step(
         self, positions_m: np.ndarray, valid: np.ndarray | None = None, skeleton_status: str = "ok"
@@ -424,7 +592,10 @@ class Retargeter:
             v[:] = False
         tg = skeleton_targets(P, v, m, self.calibration)
         warm = self._q_prev is not None
-        q_init = self._q_prev[None] if warm else m.home[None]
+        q_hold = self._q_prev[None] if warm else m.home[None]
+        q_init = q_hold
+        if warm and self._q_prev2 is not None:  # constant-velocity prediction as the warm start
+            q_init = np.clip(2.0 * self._q_prev - self._q_prev2, m.lower, m.upper)[None]
         if tg.torso_valid[0]:
             sol = solve_stages(
                 m,
@@ -440,25 +611,52 @@ class Retargeter:
             # parts without targets hold the previous solution
             for j in range(2):
                 if not tg.hands[j].valid.all():
-                    q[0, m.hand_index[j]] = q_init[0, m.hand_index[j]]
+                    q[0, m.hand_index[j]] = q_hold[0, m.hand_index[j]]
                 if not tg.arm_valid[0, j]:
-                    q[0, m.body_index[j]] = q_init[0, m.body_index[j]]
+                    q[0, m.body_index[j]] = q_hold[0, m.body_index[j]]
             if not tg.head_valid[0]:
-                q[0, m.body_index[2, :3]] = q_init[0, m.body_index[2, :3]]
+                q[0, m.body_index[2, :3]] = q_hold[0, m.body_index[2, :3]]
+            self._q_prev2 = self._q_prev
             self._q_prev = q[0].copy()
         else:
-            q, acc = q_init.copy(), np.zeros((1, 2), bool)
+            q, acc = q_hold.copy(), np.zeros((1, 2), bool)
+            self._q_prev2 = None  # no velocity estimate across a failed frame
         qs = self._smoother.step(q[0])
         g = guard_step(
             qs, self._guard, m.lower, m.upper, m.velocity_limit, m.acceleration_limit, 1.0 / self.fps
         )
-        diag = compute_diagnostics(m, g.q[None], tg, self._stacks)
+        self._last = (g, tg, acc, skeleton_status)
+        self._last_diag = None
+        return g.q
+
+    def _diagnose(self) -> None:
+        if self._last_diag is not None or self._last is None:
+            return
+        g, tg, acc, skeleton_status = self._last
+        diag = compute_diagnostics(self.model, g.q[None], tg, self._stacks)
         diag.update(
             limit_active=g.limit_active[None],
             velocity_clamped=g.velocity_clamped[None],
             acceleration_clamped=g.acceleration_clamped[None],
             wrist_refine_accepted=acc,
         )
-        st, why = frame_status(diag, tg, np.array([skeleton_status]), cfg)
-        self.last_status, self.last_reason, self.last_diagnostics = str(st[0]), str(why[0]), diag
-        return g.q
+        st, why = frame_status(diag, tg, np.array([skeleton_status]), self.config)
+        self._last_diag = (diag, str(st[0]), str(why[0]))
+
+    @property
+    def last_diagnostics(self) -> dict[str, np.ndarray]:
+        """Diagnostics ``(1, ...)`` of the last frame (computed on first access: FK of the output)."""
+        self._diagnose()
+        return self._last_diag[0] if self._last_diag else {}
+
+    @property
+    def last_status(self) -> str:
+        """``ok | degraded | failed`` of the last frame."""
+        self._diagnose()
+        return self._last_diag[1] if self._last_diag else "ok"
+
+    @property
+    def last_reason(self) -> str:
+        """Why the last frame is not ok ('' when ok)."""
+        self._diagnose()
+        return self._last_diag[2] if self._last_diag else ""

@@ -23,6 +23,7 @@ from h2h.recovery.skeleton import KEYPOINT_NAMES, hand_slice
 from h2h.retarget import convention as cv
 from h2h.retarget.calibration import Calibration
 from h2h.retarget.model import SIDES, RobotModel
+from h2h.retarget.stages.hand import _FINGER_IDX as _HAND_FINGER_IDX
 from h2h.retarget.stages.hand import HandTargets, hand_targets
 
 
@@ -51,7 +52,69 @@ class BodyTargets(NamedTuple):
 def skeleton_targets(
     positions_m: np.ndarray, valid: np.ndarray, model: RobotModel, calib: Calibration
 ) -> BodyTargets:
-    """All calibrated targets for a clip; ``positions_m (T, K, 3)`` in KEYPOINT_NAMES order."""
+    """All calibrated targets for a clip; ``positions_m (T, K, 3)`` in KEYPOINT_NAMES order.
+
+    Runs the compiled :func:`h2h.retarget.fast.skeleton_targets_kernel` (the same formulas, frame
+    by frame) when available; :func:`skeleton_targets_numpy` is the reference.
+    """
+    from h2h.retarget import fast
+
+    if not fast.enabled():
+        return skeleton_targets_numpy(positions_m, valid, model, calib)
+    hm = model.hands
+    out = fast.skeleton_targets_kernel(
+        np.ascontiguousarray(positions_m, dtype=float),
+        np.ascontiguousarray(valid, dtype=bool),
+        _KP_INDEX,
+        _HAND0,
+        _FINGER_IDX,
+        np.ascontiguousarray(model.R_torso_kp, dtype=float),
+        _head_offset(),
+        np.ascontiguousarray(model.shoulder_pos, dtype=float),
+        np.ascontiguousarray(calib.arm_scale, dtype=float),
+        np.ascontiguousarray(calib.hand_scale, dtype=float),
+        np.stack([hm[0].R_off, hm[1].R_off]).astype(float),
+        np.stack([hm[0].wrist_pos, hm[1].wrist_pos]).astype(float),
+    )
+    wrist, elbow, hand_R, head_R, torso_R, arm_valid, palm_valid, head_valid, torso_valid, hips = out[:10]
+    tip, dirs, fvalid, hpalm = out[10:]
+    return BodyTargets(
+        wrist=wrist,
+        elbow=elbow,
+        hand_R=hand_R,
+        head_R=head_R,
+        torso_R=torso_R,
+        arm_valid=arm_valid,
+        palm_valid=palm_valid,
+        head_valid=head_valid,
+        torso_valid=torso_valid,
+        root_from_hips=hips,
+        hands=tuple(HandTargets(tip[j], dirs[j], fvalid[j], hpalm[j]) for j in range(2)),
+    )
+
+
+_KP_INDEX = np.array(
+    [
+        KEYPOINT_NAMES.index(n)
+        for n in (
+            "left_hip", "right_hip", "left_shoulder", "right_shoulder", "nose", "left_eye", "right_eye",
+            "left_ear", "right_ear", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
+        )
+    ],
+    np.int64,
+)  # fmt: skip
+_HAND0 = np.array([hand_slice(s).start for s in SIDES], np.int64)
+_FINGER_IDX = np.ascontiguousarray(_HAND_FINGER_IDX, dtype=np.int64)
+
+
+def _head_offset() -> np.ndarray:
+    return np.ascontiguousarray(cv.head_frame_offset(), dtype=float)
+
+
+def skeleton_targets_numpy(
+    positions_m: np.ndarray, valid: np.ndarray, model: RobotModel, calib: Calibration
+) -> BodyTargets:
+    """:func:`skeleton_targets` on the pure-numpy reference path (batched over frames)."""
     P = np.where(valid[..., None], positions_m, np.nan)
     k = {n: P[:, i] for i, n in enumerate(KEYPOINT_NAMES)}
     root = cv.root_frame(k["left_hip"], k["right_hip"], k["left_shoulder"], k["right_shoulder"])
@@ -78,7 +141,7 @@ def skeleton_targets(
         pf = cv.palm_frame(hk[:, 0], hk[:, 5], hk[:, 9], hk[:, 17], s)
         palm_valid[:, j] = pf.valid & torso.valid
         hand_R[:, j] = np.where(palm_valid[:, j, None, None], R_Tt @ pf.R @ hm.R_off.T, np.eye(3))
-        hands.append(hand_targets(hk, hm, calib.hand_scale[j]))
+        hands.append(hand_targets(hk, hm, calib.hand_scale[j], palm=pf))
     hips = np.isfinite(k["left_hip"]).all(-1) & np.isfinite(k["right_hip"]).all(-1)
     torso_valid = torso.valid & root.valid
     return BodyTargets(

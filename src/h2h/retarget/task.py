@@ -11,6 +11,10 @@ unit segment directions (``C = (e_b - e_a) / L_ab``: the direction of a rigid li
 ``dr_k/dq = w_k sum_m C_km J_lin,m``, and the orientation row uses the exact
 ``-J_l^{-1}(e) R^T J_ang`` (see :func:`h2h.retarget.lm.orientation_residual`).
 Columns of joints that are not ``free`` are zeroed (used by the wrist refinement).
+
+:meth:`PointTask.solve` runs :func:`h2h.retarget.lm.solve_lm` on this residual, through the
+compiled kernel :func:`h2h.retarget.fast.lm_point_task` when numba is available (same maths,
+one problem at a time; the numpy path is the reference it is tested against).
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from h2h.retarget.chain import ChainStack
-from h2h.retarget.lm import orientation_residual
+from h2h.retarget.lm import LMResult, orientation_residual, solve_lm
 
 
 @dataclass
@@ -83,3 +87,60 @@ class PointTask:
         if self.free is not None:
             J = J * sel(self.free)[:, None, :]
         return r, J
+
+    def solve(
+        self,
+        q_init: np.ndarray,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        q_reg: np.ndarray | None = None,
+        lam: float | np.ndarray = 0.0,
+        mu0: float = 1e-4,
+        iterations: int = 10,
+        tol: float = 1e-7,
+        abs_tol: float = 1e-20,
+        rtol: float = 1e-3,
+        numpy: bool = False,
+    ) -> LMResult:
+        """:func:`h2h.retarget.lm.solve_lm` of :meth:`residual` (same arguments and result).
+
+        ``numpy=True`` (or :func:`h2h.retarget.fast.set_enabled` off) forces the reference path.
+        """
+        from h2h.retarget import fast
+
+        if numpy or not fast.enabled():
+            return solve_lm(
+                self.residual, q_init, lower, upper, q_reg, lam, mu0, iterations, tol, abs_tol, rtol
+            )
+        B, n = q_init.shape
+        if (B, n) != (self.stack.B, self.stack.n):
+            from h2h.errors import RetargetError
+
+            raise RetargetError(
+                f"PointTask.solve needs q_init of shape ({self.stack.B}, {self.stack.n}), got {(B, n)}"
+            )
+        f8 = _f8
+        lo, hi = f8(lower, (B, n)), f8(upper, (B, n))
+        q_init = f8(q_init, (B, n))
+        q_reg = np.clip(q_init, lo, hi) if q_reg is None else f8(q_reg, (B, n))
+        st = self.stack
+        ori = -1 if self.ori_point is None else int(self.ori_point)
+        w_ori = np.zeros(B) if self.w_ori is None else f8(self.w_ori, (B,))
+        R_t = np.zeros((B, 3, 3)) if self.R_target is None else f8(self.R_target, (B, 3, 3))
+        free = np.ones((B, n)) if self.free is None else f8(self.free, (B, n))
+        q, cost, r, cost0, ran = fast.lm_point_task(
+            q_init, lo, hi, q_reg, f8(lam, (B,)),
+            st.chain_T0, st.chain_T1, st.chain_T2, st.chain_z, st.chain_link, st.chain_T_point,
+            f8(self.C, self.C.shape), f8(self.t, self.t.shape), f8(self.w, self.w.shape),
+            ori, w_ori, R_t, free, float(mu0), int(iterations), float(tol), float(abs_tol), float(rtol),
+        )  # fmt: skip
+        it = min(int(ran.max(initial=0)) + 1, int(iterations))
+        return LMResult(q, cost, r, it, cost0)
+
+
+def _f8(a: np.ndarray | float, shape: tuple[int, ...]) -> np.ndarray:
+    """``a`` as a C-contiguous float64 array of ``shape`` (broadcast; no copy when it already is)."""
+    a = np.asarray(a, dtype=float)
+    if a.shape != shape:
+        a = np.broadcast_to(a, shape)
+    return a if a.flags.c_contiguous else np.ascontiguousarray(a)

@@ -44,6 +44,14 @@ _HEAD_GROUP = 3  # geom group of the head/neck: hidden from the ego camera
 _SKIN = "0.87 0.70 0.58 1"
 _SHIRT = "0.20 0.35 0.62 1"
 _TABLE_TOP_M = 0.76
+_PANTS = "0.15 0.15 0.18 1"
+_FOOT_Z_M = 0.08
+#: face features drawn on the head (name, radius [m], rgba); the keypoint is the name without "face_"
+_FACE = (
+    ("face_nose", 0.016, _SKIN),
+    ("face_left_eye", 0.011, "0.1 0.1 0.1 1"),
+    ("face_right_eye", 0.011, "0.1 0.1 0.1 1"),
+)
 
 
 class EgoCamera(NamedTuple):
@@ -108,9 +116,11 @@ def _camera_xml(name: str, T_world_cam_mj: np.ndarray, K: np.ndarray, image_size
     px, py = (cx + 0.5) - w / 2, h / 2 - (cy + 0.5)
     q = _quat_wxyz(T_world_cam_mj[:3, :3])
     p = T_world_cam_mj[:3, 3]
-    return (f'<camera name="{name}" pos="{p[0]:.9g} {p[1]:.9g} {p[2]:.9g}" '
-            f'quat="{q[0]:.12g} {q[1]:.12g} {q[2]:.12g} {q[3]:.12g}" resolution="{w} {h}" '
-            f'sensorsize="{w} {h}" focalpixel="{fx:.9g} {fy:.9g}" principalpixel="{px:.9g} {py:.9g}"/>')
+    return (
+        f'<camera name="{name}" pos="{p[0]:.9g} {p[1]:.9g} {p[2]:.9g}" '
+        f'quat="{q[0]:.12g} {q[1]:.12g} {q[2]:.12g} {q[3]:.12g}" resolution="{w} {h}" '
+        f'sensorsize="{w} {h}" focalpixel="{fx:.9g} {fy:.9g}" principalpixel="{px:.9g} {py:.9g}"/>'
+    )
 
 
 def _bone_radius_m(a: str, b: str) -> float:
@@ -124,7 +134,9 @@ def _bone_radius_m(a: str, b: str) -> float:
         return 0.04
     if "wrist" in a and "wrist" in b:
         return 0.028
-    if any(k in a or k in b for k in ("eye", "ear", "nose", "mouth")):
+    if "mouth" in a and "mouth" in b:
+        return 0.009
+    if any(k in a or k in b for k in ("eye", "ear", "nose")):
         return 0.0
     return 0.06
 
@@ -148,14 +160,22 @@ def _limbs() -> list[_Limb]:
         r = _bone_radius_m(a, b)
         if r <= 0:
             continue
+        if "mouth" in a:
+            out.append(_Limb(f"bone_{a}__{b}", idx[a], idx[b], r, "0.55 0.15 0.15 1", _HEAD_GROUP))
+            continue
         rgba = _SKIN if ("hand" in a or "elbow" in a and "wrist" in b) else _SHIRT
         out.append(_Limb(f"bone_{a}__{b}", idx[a], idx[b], r, rgba))
     return out
 
 
-def demonstrator_scene_xml(cameras: dict[str, tuple[np.ndarray, np.ndarray, tuple[int, int]]],
-                           bone_half_lengths_m: np.ndarray, torso_half_length_m: float,
-                           table_x_m: float = 0.55, markers_m: np.ndarray | None = None) -> str:
+def demonstrator_scene_xml(
+    cameras: dict[str, tuple[np.ndarray, np.ndarray, tuple[int, int]]],
+    bone_half_lengths_m: np.ndarray,
+    torso_half_length_m: float,
+    table_x_m: float = 0.55,
+    leg_half_length_m: float = 0.4,
+    markers_m: np.ndarray | None = None,
+) -> str:
     """MJCF of the SYNTHETIC scene.
 
     Args:
@@ -163,6 +183,7 @@ def demonstrator_scene_xml(cameras: dict[str, tuple[np.ndarray, np.ndarray, tupl
         bone_half_lengths_m: (B,) capsule half-lengths for :func:`_limbs` (in its order).
         torso_half_length_m: half-length of the torso capsule (neck base - pelvis centre).
         table_x_m: table centre in front of the subject along +x [m].
+        leg_half_length_m: half-length of the leg capsules (hip to foot) [m].
         markers_m: optional (M, 3) world points drawn as 1 cm spheres ``marker_<i>`` (for tests).
     """
     limbs = _limbs()
@@ -172,18 +193,38 @@ def demonstrator_scene_xml(cameras: dict[str, tuple[np.ndarray, np.ndarray, tupl
     maxh = max(s[2][1] for s in cameras.values())
     bodies = []
     for limb, hl in zip(limbs, bone_half_lengths_m, strict=True):
-        bodies.append(f'<body name="{limb.name}" mocap="true"><geom type="capsule" size="{limb.radius_m:.4f} '
-                      f'{max(float(hl), 1e-4):.5f}" rgba="{limb.rgba}" group="{limb.group}" '
-                      f'contype="0" conaffinity="0"/></body>')
-    bodies.append(f'<body name="torso" mocap="true"><geom type="capsule" size="0.14 {torso_half_length_m:.4f}" '
-                  f'rgba="{_SHIRT}" contype="0" conaffinity="0"/></body>')
-    bodies.append(f'<body name="head" mocap="true"><geom type="ellipsoid" size="0.085 0.075 0.11" rgba="{_SKIN}" '
-                  f'group="{_HEAD_GROUP}" contype="0" conaffinity="0"/>'
-                  f'<geom type="capsule" size="0.045 0.05" pos="-0.01 0 -0.12" rgba="{_SKIN}" '
-                  f'group="{_HEAD_GROUP}" contype="0" conaffinity="0"/></body>')
-    for k, p in enumerate(np.zeros((0, 3)) if markers_m is None else np.asarray(markers_m, float).reshape(-1, 3)):
-        bodies.append(f'<body name="marker_{k}" pos="{p[0]:.9g} {p[1]:.9g} {p[2]:.9g}"><geom type="sphere" '
-                      f'size="0.01" rgba="1 0 0 1" contype="0" conaffinity="0"/></body>')
+        bodies.append(
+            f'<body name="{limb.name}" mocap="true"><geom type="capsule" size="{limb.radius_m:.4f} '
+            f'{max(float(hl), 1e-4):.5f}" rgba="{limb.rgba}" group="{limb.group}" '
+            f'contype="0" conaffinity="0"/></body>'
+        )
+    bodies.append(
+        f'<body name="torso" mocap="true"><geom type="capsule" size="0.14 {torso_half_length_m:.4f}" '
+        f'rgba="{_SHIRT}" contype="0" conaffinity="0"/></body>'
+    )
+    bodies.append(
+        f'<body name="head" mocap="true"><geom type="ellipsoid" size="0.085 0.075 0.11" rgba="{_SKIN}" '
+        f'group="{_HEAD_GROUP}" contype="0" conaffinity="0"/>'
+        f'<geom type="capsule" size="0.045 0.05" pos="-0.01 0 -0.12" rgba="{_SKIN}" '
+        f'group="{_HEAD_GROUP}" contype="0" conaffinity="0"/></body>'
+    )
+    for name, r, rgba in _FACE:
+        bodies.append(
+            f'<body name="{name}" mocap="true"><geom type="sphere" size="{r}" rgba="{rgba}" '
+            f'group="{_HEAD_GROUP}" contype="0" conaffinity="0"/></body>'
+        )
+    for side in ("left", "right"):
+        bodies.append(
+            f'<body name="leg_{side}" mocap="true"><geom type="capsule" size="0.075 {leg_half_length_m:.4f}" '
+            f'rgba="{_PANTS}" contype="0" conaffinity="0"/></body>'
+        )
+    for k, p in enumerate(
+        np.zeros((0, 3)) if markers_m is None else np.asarray(markers_m, float).reshape(-1, 3)
+    ):
+        bodies.append(
+            f'<body name="marker_{k}" pos="{p[0]:.9g} {p[1]:.9g} {p[2]:.9g}"><geom type="sphere" '
+            f'size="0.01" rgba="1 0 0 1" contype="0" conaffinity="0"/></body>'
+        )
     cams = "\n    ".join(_camera_xml(n, *spec) for n, spec in cameras.items())
     top = _TABLE_TOP_M
     return f"""<mujoco model="h2h synthetic demonstrator scene (SYNTHETIC)">
@@ -196,15 +237,18 @@ def demonstrator_scene_xml(cameras: dict[str, tuple[np.ndarray, np.ndarray, tupl
     <texture name="floor" type="2d" builtin="checker" rgb1="0.42 0.42 0.44" rgb2="0.36 0.36 0.38"
       width="256" height="256"/>
     <material name="floor" texture="floor" texrepeat="8 8" texuniform="true"/>
-    <texture type="skybox" builtin="gradient" rgb1="0.75 0.78 0.82" rgb2="0.45 0.47 0.5" width="64" height="384"/>
+    <texture type="skybox" builtin="gradient" rgb1="0.75 0.78 0.82" rgb2="0.45 0.47 0.5"
+      width="64" height="384"/>
   </asset>
   <worldbody>
     <light pos="2 1 3.5" dir="-0.5 -0.3 -1" directional="true" diffuse="0.55 0.55 0.55" castshadow="false"/>
-    <light pos="-1 -2 3" dir="0.3 0.6 -1" directional="true" diffuse="0.25 0.25 0.25" castshadow="false"/>
+    <light pos="-1 -2 3" dir="0.3 0.6 -1" directional="true" diffuse="0.25 0.25 0.25"
+      castshadow="false"/>
     <geom name="floor" type="plane" size="0 0 0.05" material="floor"/>
-    <geom name="table_top" type="box" pos="{table_x_m} 0 {top - 0.02}" size="0.3 0.55 0.02" rgba="0.55 0.38 0.22 1"/>
-    <geom name="table_leg" type="box" pos="{table_x_m} 0 {(top - 0.04) / 2}" size="0.05 0.4 {(top - 0.04) / 2}"
-      rgba="0.4 0.28 0.16 1"/>
+    <geom name="table_top" type="box" pos="{table_x_m} 0 {top - 0.02}" size="0.3 0.55 0.02"
+      rgba="0.55 0.38 0.22 1"/>
+    <geom name="table_leg" type="box" pos="{table_x_m} 0 {(top - 0.04) / 2}"
+      size="0.05 0.4 {(top - 0.04) / 2}" rgba="0.4 0.28 0.16 1"/>
     <geom name="cup" type="cylinder" pos="{table_x_m - 0.1} -0.22 {top + 0.06}" size="0.04 0.06"
       rgba="0.9 0.9 0.95 1"/>
     <geom name="box" type="box" pos="{table_x_m - 0.05} 0.15 {top + 0.05}" size="0.08 0.12 0.05"
@@ -217,7 +261,7 @@ def demonstrator_scene_xml(cameras: dict[str, tuple[np.ndarray, np.ndarray, tupl
 
 
 class DemonstratorRenderer:
-    """Render the SYNTHETIC demonstrator of a :class:`SyntheticCapture` from its exo cameras and an ego camera.
+    """Render the SYNTHETIC demonstrator of a :class:`SyntheticCapture` from its exo and ego cameras.
 
     Args:
         capture: the synthetic capture (ground-truth keypoints, calibrated cameras).
@@ -230,8 +274,13 @@ class DemonstratorRenderer:
         >>> rgb = r.render(t=0, camera="synthetic_cam0")     # (H, W, 3) uint8, matches cam.project
     """
 
-    def __init__(self, capture: SyntheticCapture, ego: EgoCamera | None = None, label: str = "SYNTHETIC",
-                 markers_m: np.ndarray | None = None):
+    def __init__(
+        self,
+        capture: SyntheticCapture,
+        ego: EgoCamera | None = None,
+        label: str = "SYNTHETIC",
+        markers_m: np.ndarray | None = None,
+    ):
         os.environ.setdefault("MUJOCO_GL", "egl")
         import mujoco
 
@@ -262,15 +311,22 @@ class DemonstratorRenderer:
         if ego is not None:
             specs[EGO] = (ego.T_world_cam_mj, ego.K, ego.image_size)
         self.image_sizes = {n: s[2] for n, s in specs.items()}
-        self.xml = demonstrator_scene_xml(specs, half, torso_half, markers_m=markers_m)
+        hip_z = 0.5 * (p0[self._i["left_hip"]][2] + p0[self._i["right_hip"]][2])
+        legs_half = max(0.5 * (hip_z - _FOOT_Z_M), 0.05)
+        self.xml = demonstrator_scene_xml(
+            specs, half, torso_half, leg_half_length_m=legs_half, markers_m=markers_m
+        )
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
         self._mocap = {}
         for lb in self._limbs:
-            self._mocap[lb.name] = int(self.model.body_mocapid[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY,
-                                                                                  lb.name)])
-        for n in ("torso", "head"):
-            self._mocap[n] = int(self.model.body_mocapid[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, n)])
+            self._mocap[lb.name] = int(
+                self.model.body_mocapid[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, lb.name)]
+            )
+        for n in ("torso", "head", "leg_left", "leg_right", *(f[0] for f in _FACE)):
+            self._mocap[n] = int(
+                self.model.body_mocapid[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, n)]
+            )
         self._renderers: dict[tuple[int, int], object] = {}
         self._opt_all = mujoco.MjvOption()
         self._opt_all.geomgroup[_HEAD_GROUP] = 1
@@ -319,6 +375,14 @@ class DemonstratorRenderer:
         R = np.stack([x, y, np.cross(x, y)], axis=1)
         self.data.mocap_pos[self._mocap["head"]] = ears + 0.02 * R[:, 2]
         self.data.mocap_quat[self._mocap["head"]] = _quat_wxyz(R)
+        for name, _r, _ in _FACE:  # on the head surface, pushed forward so the ellipsoid does not hide them
+            kp = p[i[name[len("face_") :]]]
+            self.data.mocap_pos[self._mocap[name]] = kp + 0.012 * R[:, 0]
+        for side in ("left", "right"):  # vertical legs from the hips to the floor (not in the skeleton)
+            hip = p[i[f"{side}_hip"]]
+            foot = np.array([hip[0], hip[1], _FOOT_Z_M])
+            self.data.mocap_pos[self._mocap[f"leg_{side}"]] = 0.5 * (hip + foot)
+            self.data.mocap_quat[self._mocap[f"leg_{side}"]] = _align_z((hip - foot)[None])[0]
         self._mj.mj_kinematics(self.model, self.data)
         self._mj.mj_camlight(self.model, self.data)  # camera poses (not part of mj_kinematics)
         self._t = t
@@ -339,8 +403,9 @@ class DemonstratorRenderer:
                 w, h = cam.image_size
                 uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
                 pts = np.stack([uu.ravel(), vv.ravel()], axis=1)[:, None, :]  # (H*W, 1, 2) distorted px
-                und = cv2.undistortPoints(pts, np.asarray(cam.K, float), np.asarray(cam.dist5, float),
-                                          P=np.asarray(cam.K, float)).reshape(h, w, 2)  # (H, W, 2)
+                und = cv2.undistortPoints(
+                    pts, np.asarray(cam.K, float), np.asarray(cam.dist5, float), P=np.asarray(cam.K, float)
+                ).reshape(h, w, 2)  # (H, W, 2)
                 self._maps[camera] = (und[..., 0].astype(np.float32), und[..., 1].astype(np.float32))
         return self._maps[camera]
 
@@ -352,15 +417,25 @@ class DemonstratorRenderer:
             raise UnknownNameError("camera", camera, self.camera_names)
         self.set_frame(t)
         r = self._renderer(self.image_sizes[camera])
-        r.update_scene(self.data, camera=camera, scene_option=self._opt_ego if camera == EGO else self._opt_all)
+        r.update_scene(
+            self.data, camera=camera, scene_option=self._opt_ego if camera == EGO else self._opt_all
+        )
         rgb = r.render().copy()
         m = self._distortion_map(camera)
         if m is not None:
             rgb = cv2.remap(rgb, m[0], m[1], interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         if label and self.label:
             h = rgb.shape[0]
-            cv2.putText(rgb, self.label, (8, max(16, h // 18)), cv2.FONT_HERSHEY_SIMPLEX, max(0.45, h / 900),
-                        (200, 30, 30), max(1, h // 360), cv2.LINE_AA)
+            cv2.putText(
+                rgb,
+                self.label,
+                (8, max(16, h // 18)),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                max(0.45, h / 900),
+                (200, 30, 30),
+                max(1, h // 360),
+                cv2.LINE_AA,
+            )
         return rgb
 
     def render_geom_ids(self, t: int, camera: str) -> np.ndarray:
@@ -371,7 +446,9 @@ class DemonstratorRenderer:
             raise UnknownNameError("camera", camera, self.camera_names)
         self.set_frame(t)
         r = self._renderer(self.image_sizes[camera])
-        r.update_scene(self.data, camera=camera, scene_option=self._opt_ego if camera == EGO else self._opt_all)
+        r.update_scene(
+            self.data, camera=camera, scene_option=self._opt_ego if camera == EGO else self._opt_all
+        )
         r.enable_segmentation_rendering()
         try:
             seg = r.render()[..., 0].astype(np.int32).copy()  # (H, W) object ids
@@ -379,15 +456,24 @@ class DemonstratorRenderer:
             r.disable_segmentation_rendering()
         m = self._distortion_map(camera)
         if m is not None:
-            seg = cv2.remap(seg.astype(np.float32), m[0], m[1], interpolation=cv2.INTER_NEAREST,
-                            borderMode=cv2.BORDER_CONSTANT, borderValue=-1).astype(np.int32)
+            seg = cv2.remap(
+                seg.astype(np.float32),
+                m[0],
+                m[1],
+                interpolation=cv2.INTER_NEAREST,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=-1,
+            ).astype(np.int32)
         return seg
 
     def geom_id(self, body: str) -> int:
         """Geom id of the (first) geom of a limb body, e.g. ``"bone_left_elbow__left_wrist"``."""
         bid = self._mj.mj_name2id(self.model, self._mj.mjtObj.mjOBJ_BODY, body)
         if bid < 0:
-            names = [self._mj.mj_id2name(self.model, self._mj.mjtObj.mjOBJ_BODY, i) for i in range(self.model.nbody)]
+            names = [
+                self._mj.mj_id2name(self.model, self._mj.mjtObj.mjOBJ_BODY, i)
+                for i in range(self.model.nbody)
+            ]
             raise UnknownNameError("body", body, [n for n in names if n])
         return int(self.model.body_geomadr[bid])
 

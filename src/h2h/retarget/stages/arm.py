@@ -54,8 +54,8 @@ def fill_arm_task(
     """
     task.C[rows, 0, WRIST] = 1.0
     task.C[rows, 1, ELBOW] = 1.0
-    task.t[rows, 0] = np.nan_to_num(wrist)
-    task.t[rows, 1] = np.nan_to_num(elbow)
+    task.t[rows, 0] = np.where(np.isfinite(wrist), wrist, 0.0)
+    task.t[rows, 1] = np.where(np.isfinite(elbow), elbow, 0.0)
     task.w[rows, 0] = weights.wrist * arm_valid
     task.w[rows, 1] = weights.elbow * arm_valid
     task.w_ori[rows] = weights.palm * palm_valid

@@ -30,7 +30,7 @@ import numpy as np
 
 from h2h.errors import RetargetError
 from h2h.retarget.chain import Chain, ChainStack, URDFJoint, chain_from_urdf
-from h2h.retarget.convention import palm_frame
+from h2h.retarget.convention import Frame, palm_frame
 from h2h.retarget.task import PointTask
 
 FINGERS: tuple[str, ...] = ("thumb", "index", "middle", "ring", "pinky")
@@ -170,15 +170,19 @@ class HandTargets(NamedTuple):
 _FINGER_IDX = np.array([[1, 2, 3, 4], [5, 6, 7, 8], [9, 10, 11, 12], [13, 14, 15, 16], [17, 18, 19, 20]])
 
 
-def hand_targets(kp: np.ndarray, model: HandModel, scale: float, frame: str = "palm") -> HandTargets:
+def hand_targets(
+    kp: np.ndarray, model: HandModel, scale: float, frame: str = "palm", palm: Frame | None = None
+) -> HandTargets:
     """Map human hand keypoints ``(T, 21, 3)`` [m] (NaN = missing) into robot hand targets.
 
     Args:
         frame: ``"palm"`` aligns the human palm frame to the robot's (``R = R_off R_palm^T``);
             ``"given"`` takes the keypoints as already expressed in the robot hand root's axes
             (``R = I``, e.g. dex-retargeting's wrist frame for the Wuji hand).
+        palm: the human palm frame when already computed (:func:`palm_frame` of ``kp``).
     """
-    palm = palm_frame(kp[:, 0], kp[:, 5], kp[:, 9], kp[:, 17], model.side)
+    if palm is None:
+        palm = palm_frame(kp[:, 0], kp[:, 5], kp[:, 9], kp[:, 17], model.side)
     if frame == "given":
         M = np.broadcast_to(np.eye(3), palm.R.shape)
     elif frame == "palm":
@@ -214,12 +218,14 @@ def hand_seed(model: HandModel, targets: HandTargets) -> np.ndarray:
 
 @dataclass(frozen=True)
 class HandWeights:
-    """Hand stage weights: ``tip`` [1/m], ``direction`` [unitless], ``lam`` temporal [1/rad^2]."""
+    """Hand stage weights: ``tip`` [1/m], ``direction`` [unitless], ``lam`` temporal [1/rad^2];
+    LM ``iterations`` and stopping ``tolerance_m`` (weighted residual norm) for :func:`solve_hand`."""
 
     tip: float = 1.0
     direction: float = 0.002
     lam: float = 1e-6
     iterations: int = 20
+    tolerance_m: float = 5e-5
 
 
 def hand_coefficients(model: HandModel) -> np.ndarray:
@@ -233,15 +239,25 @@ def hand_coefficients(model: HandModel) -> np.ndarray:
 
 
 def fill_hand_task(
-    task: PointTask, sl: np.ndarray, model: HandModel, targets: HandTargets, weights: HandWeights
+    task: PointTask,
+    sl: np.ndarray,
+    model: HandModel,
+    targets: HandTargets,
+    weights: HandWeights,
+    coefficients: np.ndarray | None = None,
 ) -> None:
-    """Write ``targets`` (T frames) of ``model`` into stack rows ``sl (T, 5)`` of ``task``."""
-    task.C[sl] = hand_coefficients(model)[None]
-    task.t[sl, 0] = targets.tip
-    task.t[sl, 1:] = targets.dirs
+    """Write ``targets`` (T frames) of ``model`` into stack rows ``sl (T, 5)`` of ``task``.
+
+    ``coefficients``: :func:`hand_coefficients` of ``model`` when already computed (they are
+    constant per robot; the streaming retargeter computes them once).
+    """
+    task.C[sl] = (hand_coefficients(model) if coefficients is None else coefficients)[None]
+    t = np.empty(targets.dirs.shape[:2] + (4, 3))  # (T, 5, 4, 3)
+    t[:, :, 0] = targets.tip
+    t[:, :, 1:] = targets.dirs
+    task.t[sl] = np.where(np.isfinite(t), t, 0.0)
     w = np.where(targets.valid, 1.0, 0.0)[..., None]  # (T, 5, 1)
     task.w[sl] = w * np.array([weights.tip, weights.direction, weights.direction, weights.direction])
-    task.t[sl] = np.nan_to_num(task.t[sl])
 
 
 class HandSolution(NamedTuple):
@@ -270,23 +286,20 @@ def solve_hand(
         weights: stage weights.
         stack: a prebuilt ``ChainStack(model.chains, repeat=T)`` (streaming reuses one).
     """
-    from h2h.retarget.lm import solve_lm
-
     weights = weights or HandWeights()
     T = targets.tip.shape[0]
     stack = stack or ChainStack(list(model.chains), repeat=T)
     task = PointTask.empty(stack, rows=4)
     fill_hand_task(task, np.arange(T * 5).reshape(T, 5), model, targets, weights)
-    seed = hand_seed(model, targets)
-    q0 = seed if q_prev is None else q_prev
-    res = solve_lm(
-        task.residual,
+    q0 = hand_seed(model, targets) if q_prev is None else q_prev
+    res = task.solve(
         q0.reshape(T * 5, 4),
         stack.lower,
         stack.upper,
         q_reg=q0.reshape(T * 5, 4),
         lam=weights.lam,
         iterations=weights.iterations,
+        abs_tol=weights.tolerance_m**2,
     )
     q = res.q.reshape(T, 5, 4)
     tip = stack.fk(res.q).pos[:, 3].reshape(T, 5, 3)

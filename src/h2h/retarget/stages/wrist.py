@@ -24,7 +24,7 @@ class WristWeights:
     wrist: float = 1.0
     palm: float = 0.3
     eps: float = 1e-12
-    iterations: int = 4
+    iterations: int = 3
 
 
 def guarded_accept(

@@ -1,0 +1,785 @@
+"""Compiled (numba) kernels for the hot loops: chain FK + Jacobian + point-task residual + the
+small projected LM solves, and the trajectory guard.
+
+These are line-by-line ports of the pure-numpy reference path, which stays the definition
+(and what the tests compare against, to ~1e-9):
+
+- :func:`lm_point_task` = :func:`h2h.retarget.lm.solve_lm` on
+  :meth:`h2h.retarget.task.PointTask.residual` over :meth:`h2h.retarget.chain.ChainStack.fk`.
+  Each of the ``B`` problems is solved on its own (a scalar loop over frames x chains), so
+  numpy's per-call overhead on ``4 x 4`` systems disappears and no ``(B, M, 6, n)`` temporary
+  is ever built. Per problem and iteration (Eq. ``part_ik``, see :mod:`h2h.retarget.lm`):
+
+      F_{i+1} = F_i (T0_i + sin q_i T1_i + (1 - cos q_i) T2_i)          (chain FK, Rodrigues)
+      J_lin[:, i] = z_i x (p_m - o_i),  J_ang[:, i] = z_i                 (i < k_m)
+      r = [w_k (sum_m C_km p_m - t_k) ; w_o Log(R_o^T R*)]
+      (J^T J + (lam + mu) I) dq = -(J^T r + lam (q - q_reg)),  q <- clip(q + dq)
+
+  the linear solve is Gaussian elimination with partial pivoting (LAPACK ``gesv``'s algorithm).
+- :func:`fk_points` = ``ChainStack.fk(q)`` (positions and rotations only).
+- :func:`guard_trajectory` = :func:`h2h.retarget.guard.guard_clip`.
+
+``H2H_RETARGET_NUMPY=1`` (or :func:`set_enabled`) switches every caller to the numpy path;
+numba missing does the same. Kernels are compiled with ``cache=True`` (first use per machine
+compiles them, later processes load them from ``__pycache__``).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+try:  # pragma: no cover - exercised by the import itself
+    from numba import njit
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover
+    HAVE_NUMBA = False
+
+    def njit(*args, **kwargs):  # noqa: ANN002, ANN003, ANN201
+        def wrap(fn):  # noqa: ANN001, ANN202
+            return fn
+
+        return wrap
+
+
+_ENABLED = HAVE_NUMBA and os.environ.get("H2H_RETARGET_NUMPY", "") not in ("1", "true", "yes")
+
+
+def enabled() -> bool:
+    """Whether the compiled kernels are used (numba installed and not switched off)."""
+    return _ENABLED
+
+
+def set_enabled(on: bool) -> bool:
+    """Switch the compiled path on/off (tests compare both); returns the previous setting."""
+    global _ENABLED
+    prev = _ENABLED
+    _ENABLED = bool(on) and HAVE_NUMBA
+    return prev
+
+
+# --- SO(3) -----------------------------------------------------------------------------------
+_COS3 = math.cos(3.0)
+
+
+@njit(cache=True)
+def _so3_log(R, out):  # noqa: ANN001, ANN202
+    """``out = Log(R)`` (3,), as :func:`h2h.retarget.lm.so3_log`: arccos route below 3 rad,
+    Shepperd quaternion route (:func:`h2h.kinematics.lie.so3_log`) near pi."""
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    c = min(max(0.5 * (tr - 1.0), -1.0), 1.0)
+    if c > _COS3:
+        t = math.acos(c)
+        if t < 1e-4:
+            k = 0.5 + t * t / 12.0
+        else:
+            k = t / (2.0 * math.sin(t))
+        out[0] = k * (R[2, 1] - R[1, 2])
+        out[1] = k * (R[0, 2] - R[2, 0])
+        out[2] = k * (R[1, 0] - R[0, 1])
+        return
+    m00, m01, m02 = R[0, 0], R[0, 1], R[0, 2]
+    m10, m11, m12 = R[1, 0], R[1, 1], R[1, 2]
+    m20, m21, m22 = R[2, 0], R[2, 1], R[2, 2]
+    d0, d1, d2, d3 = 1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22
+    if d0 >= d1 and d0 >= d2 and d0 >= d3:
+        w, x, y, z = d0, m21 - m12, m02 - m20, m10 - m01
+    elif d1 >= d2 and d1 >= d3:
+        w, x, y, z = m21 - m12, d1, m01 + m10, m02 + m20
+    elif d2 >= d3:
+        w, x, y, z = m02 - m20, m01 + m10, d2, m12 + m21
+    else:
+        w, x, y, z = m10 - m01, m02 + m20, m12 + m21, d3
+    nq = math.sqrt(w * w + x * x + y * y + z * z)
+    s = 1.0 / nq if w >= 0.0 else -1.0 / nq
+    w, x, y, z = w * s, x * s, y * s, z * s
+    n = math.sqrt(x * x + y * y + z * z)
+    if n < 1e-8:
+        scale = 2.0 / w * (1.0 - n * n / (3.0 * w * w))
+    else:
+        scale = 2.0 * math.atan2(n, w) / n
+    out[0], out[1], out[2] = scale * x, scale * y, scale * z
+
+
+@njit(cache=True)
+def _jl_inv(phi, out):  # noqa: ANN001, ANN202
+    """``out = J_l^{-1}(phi)`` (3, 3), as :func:`h2h.retarget.lm.so3_left_jacobian_inv`."""
+    t = math.sqrt(phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2])
+    if t < 1e-4:
+        coef = 1.0 / 12.0 + t * t / 720.0
+    else:
+        coef = 1.0 / (t * t) - (1.0 + math.cos(t)) / (2.0 * t * math.sin(t))
+    K = np.zeros((3, 3))
+    K[0, 1], K[0, 2], K[1, 2] = -phi[2], phi[1], -phi[0]
+    K[1, 0], K[2, 0], K[2, 1] = phi[2], -phi[1], phi[0]
+    for i in range(3):
+        for j in range(3):
+            kk = 0.0
+            for m in range(3):
+                kk += K[i, m] * K[m, j]
+            out[i, j] = (1.0 if i == j else 0.0) - 0.5 * K[i, j] + coef * kk
+
+
+# --- chain FK ----------------------------------------------------------------------------------
+@njit(cache=True)
+def _chain_fk(c, q, T0, T1, T2, F):  # noqa: ANN001, ANN202
+    """Frames ``F[0..n]`` (4x4) of chain ``c`` at ``q (n,)``: ``F_{i+1} = F_i (T0 + s T1 + (1-c) T2)``."""
+    n = q.shape[0]
+    for a in range(4):
+        for b in range(4):
+            F[0, a, b] = 1.0 if a == b else 0.0
+    A = np.empty((4, 4))
+    for i in range(n):
+        s, co = math.sin(q[i]), 1.0 - math.cos(q[i])
+        for a in range(4):
+            for b in range(4):
+                A[a, b] = T0[c, i, a, b] + s * T1[c, i, a, b] + co * T2[c, i, a, b]
+        for a in range(4):
+            for b in range(4):
+                acc = 0.0
+                for k in range(4):
+                    acc += F[i, a, k] * A[k, b]
+                F[i + 1, a, b] = acc
+
+
+@njit(cache=True)
+def _points(c, F, link, Tp, P):  # noqa: ANN001, ANN202
+    """Point poses ``P[m] = F[k_m] T_point[m]`` (4x4) of chain ``c``."""
+    M = link.shape[1]
+    for m in range(M):
+        k = link[c, m]
+        for a in range(4):
+            for b in range(4):
+                acc = 0.0
+                for j in range(4):
+                    acc += F[k, a, j] * Tp[c, m, j, b]
+                P[m, a, b] = acc
+
+
+@njit(cache=True)
+def fk_points(q, T0, T1, T2, link, Tp):  # noqa: ANN001, ANN201
+    """``pos (B, M, 3)``, ``rot (B, M, 3, 3)`` of ``B`` stack elements (element ``b`` uses chain
+    ``b % C`` of the per-chain arrays ``T0, T1, T2 (C, n, 4, 4)``, ``link (C, M)``, ``Tp (C, M, 4, 4)``)."""
+    B, n = q.shape
+    C, M = link.shape
+    pos = np.empty((B, M, 3))
+    rot = np.empty((B, M, 3, 3))
+    F = np.empty((n + 1, 4, 4))
+    P = np.empty((M, 4, 4))
+    for b in range(B):
+        c = b % C
+        _chain_fk(c, q[b], T0, T1, T2, F)
+        _points(c, F, link, Tp, P)
+        for m in range(M):
+            for a in range(3):
+                pos[b, m, a] = P[m, a, 3]
+                for e in range(3):
+                    rot[b, m, a, e] = P[m, a, e]
+    return pos, rot
+
+
+@njit(cache=True)
+def _residual(b, c, q, T0, T1, T2, zl, link, Tp, Cm, t, w, ori, w_ori, R_t, free, F, P, r, J):  # noqa: ANN001, ANN202
+    """``r (m,)`` and ``J (m, n)`` of problem ``b`` (chain ``c``): the point task of
+    :meth:`h2h.retarget.task.PointTask.residual`."""
+    n = q.shape[0]
+    M = link.shape[1]
+    R = Cm.shape[1]
+    _chain_fk(c, q, T0, T1, T2, F)
+    _points(c, F, link, Tp, P)
+    # joint axes z_i = R(F_i) z_local_i and origins o_i = p(F_{i+1})
+    z = np.empty((n, 3))
+    for i in range(n):
+        for a in range(3):
+            z[i, a] = F[i, a, 0] * zl[c, i, 0] + F[i, a, 1] * zl[c, i, 1] + F[i, a, 2] * zl[c, i, 2]
+    for k in range(R):
+        wk = w[b, k]
+        for a in range(3):
+            acc = 0.0
+            for m in range(M):
+                acc += Cm[b, k, m] * P[m, a, 3]
+            r[3 * k + a] = wk * (acc - t[b, k, a])
+        for i in range(n):
+            jx = 0.0
+            jy = 0.0
+            jz = 0.0
+            for m in range(M):
+                cm = Cm[b, k, m]
+                if cm == 0.0 or i >= link[c, m]:
+                    continue
+                dx = P[m, 0, 3] - F[i + 1, 0, 3]
+                dy = P[m, 1, 3] - F[i + 1, 1, 3]
+                dz = P[m, 2, 3] - F[i + 1, 2, 3]
+                jx += cm * (z[i, 1] * dz - z[i, 2] * dy)
+                jy += cm * (z[i, 2] * dx - z[i, 0] * dz)
+                jz += cm * (z[i, 0] * dy - z[i, 1] * dx)
+            J[3 * k, i] = wk * jx
+            J[3 * k + 1, i] = wk * jy
+            J[3 * k + 2, i] = wk * jz
+    if ori >= 0:
+        # e = Log(R^T R*), de/dq = -J_l^{-1}(e) R^T J_ang
+        RtR = np.empty((3, 3))
+        for a in range(3):
+            for e in range(3):
+                RtR[a, e] = (
+                    P[ori, 0, a] * R_t[b, 0, e] + P[ori, 1, a] * R_t[b, 1, e] + P[ori, 2, a] * R_t[b, 2, e]
+                )
+        eo = np.empty(3)
+        _so3_log(RtR, eo)
+        Jli = np.empty((3, 3))
+        _jl_inv(eo, Jli)
+        G = np.empty((3, 3))  # -J_l^{-1} R^T
+        for a in range(3):
+            for e in range(3):
+                G[a, e] = -(Jli[a, 0] * P[ori, e, 0] + Jli[a, 1] * P[ori, e, 1] + Jli[a, 2] * P[ori, e, 2])
+        wo = w_ori[b]
+        k0 = 3 * R
+        for a in range(3):
+            r[k0 + a] = wo * eo[a]
+            for i in range(n):
+                if i < link[c, ori]:
+                    J[k0 + a, i] = wo * (G[a, 0] * z[i, 0] + G[a, 1] * z[i, 1] + G[a, 2] * z[i, 2])
+                else:
+                    J[k0 + a, i] = 0.0
+    for row in range(J.shape[0]):
+        for i in range(n):
+            J[row, i] *= free[b, i]
+
+
+@njit(cache=True)
+def _solve_inplace(H, g, x):  # noqa: ANN001, ANN202
+    """``x = H^{-1} g`` by Gaussian elimination with partial pivoting (``H``, ``g`` overwritten)."""
+    n = g.shape[0]
+    for k in range(n):
+        p = k
+        best = abs(H[k, k])
+        for i in range(k + 1, n):
+            if abs(H[i, k]) > best:
+                best, p = abs(H[i, k]), i
+        if p != k:
+            for j in range(n):
+                H[k, j], H[p, j] = H[p, j], H[k, j]
+            g[k], g[p] = g[p], g[k]
+        for i in range(k + 1, n):
+            f = H[i, k] / H[k, k]
+            if f != 0.0:
+                for j in range(k, n):
+                    H[i, j] -= f * H[k, j]
+                g[i] -= f * g[k]
+    for k in range(n - 1, -1, -1):
+        acc = g[k]
+        for j in range(k + 1, n):
+            acc -= H[k, j] * x[j]
+        x[k] = acc / H[k, k]
+
+
+# fmt: off
+@njit(cache=True)
+def lm_point_task(
+    q_init, lower, upper, q_reg, lam, T0, T1, T2, zl, link, Tp, Cm, t, w, ori, w_ori, R_t, free,
+    mu0, iterations, tol, abs_tol, rtol,
+):  # noqa: ANN001, ANN201
+    # fmt: on
+    """Projected LM (see module docstring) for ``B`` point-task problems, one at a time.
+
+    Returns ``q (B, n)``, ``cost (B,)``, ``r (B, m)``, ``cost0 (B,)``, ``ran (B,)`` iterations.
+    """
+    B, n = q_init.shape
+    R = Cm.shape[1]
+    M = link.shape[1]
+    m = 3 * R + (3 if ori >= 0 else 0)
+    C = link.shape[0]
+    q_out = np.empty((B, n))
+    r_out = np.empty((B, m))
+    cost_out = np.empty(B)
+    cost0_out = np.empty(B)
+    ran = np.zeros(B, np.int64)
+    F = np.empty((n + 1, 4, 4))
+    P = np.empty((M, 4, 4))
+    r = np.empty(m)
+    J = np.empty((m, n))
+    r2 = np.empty(m)
+    J2 = np.empty((m, n))
+    q = np.empty(n)
+    qt = np.empty(n)
+    H = np.empty((n, n))
+    g = np.empty(n)
+    dq = np.empty(n)
+    hold = np.empty(n, np.bool_)
+    for b in range(B):
+        c = b % C
+        la = lam[b]
+        for i in range(n):
+            q[i] = min(max(q_init[b, i], lower[b, i]), upper[b, i])
+        _residual(b, c, q, T0, T1, T2, zl, link, Tp, Cm, t, w, ori, w_ori, R_t, free, F, P, r, J)
+        rr = 0.0
+        for k in range(m):
+            rr += r[k] * r[k]
+        reg = 0.0
+        for i in range(n):
+            reg += (q[i] - q_reg[b, i]) ** 2
+        cost = rr + la * reg
+        cost0_out[b] = cost
+        mu = mu0
+        if rr > abs_tol:
+            for it in range(1, iterations + 1):
+                ran[b] = it
+                # H = J^T J + (lam + mu) I,  g = J^T r + lam (q - q_reg)
+                for i in range(n):
+                    acc = 0.0
+                    for k in range(m):
+                        acc += J[k, i] * r[k]
+                    g[i] = acc + la * (q[i] - q_reg[b, i])
+                    for j in range(n):
+                        acc = 0.0
+                        for k in range(m):
+                            acc += J[k, i] * J[k, j]
+                        H[i, j] = acc
+                    H[i, i] += la + mu
+                for i in range(n):
+                    hold[i] = (q[i] <= lower[b, i] and g[i] > 0) or (q[i] >= upper[b, i] and g[i] < 0)
+                for i in range(n):
+                    if hold[i]:
+                        for j in range(n):
+                            H[i, j] = 0.0
+                            H[j, i] = 0.0
+                        H[i, i] = 1.0
+                        g[i] = 0.0
+                _solve_inplace(H, g, dq)
+                step = 0.0
+                for i in range(n):
+                    qt[i] = min(max(q[i] - dq[i], lower[b, i]), upper[b, i])
+                    step = max(step, abs(qt[i] - q[i]))
+                _residual(b, c, qt, T0, T1, T2, zl, link, Tp, Cm, t, w, ori, w_ori, R_t, free, F, P, r2, J2)
+                rr_t = 0.0
+                for k in range(m):
+                    rr_t += r2[k] * r2[k]
+                reg = 0.0
+                for i in range(n):
+                    reg += (qt[i] - q_reg[b, i]) ** 2
+                cost_try = rr_t + la * reg
+                better = cost_try < cost
+                small_gain = better and (cost - cost_try <= max(rtol * cost, abs_tol))
+                if better:
+                    q[:] = qt
+                    r[:] = r2
+                    J[:, :] = J2
+                    cost = cost_try
+                    rr = rr_t
+                    mu = mu / 3.0
+                else:
+                    mu = mu * 4.0
+                if (better and step < tol) or small_gain or rr <= abs_tol or mu > 1e8:
+                    break
+        q_out[b] = q
+        r_out[b] = r
+        cost_out[b] = cost
+    return q_out, cost_out, r_out, cost0_out, ran
+
+
+# --- guard -------------------------------------------------------------------------------------
+@njit(cache=True)
+def _braking(D, A):  # noqa: ANN001, ANN202
+    D = max(D, 0.0)
+    k = math.floor((math.sqrt(1.0 + 8.0 * D / A) - 1.0) / 2.0)
+    return (D + A * k * (k + 1) / 2.0) / (k + 1.0) * (1.0 - 1e-12)
+
+
+@njit(cache=True)
+def _guard_joint(x, qp, up, lo_j, hi_j, V, A, flag_tol):  # noqa: ANN001, ANN202
+    """One joint, one step of :func:`h2h.retarget.guard.guard_step` after the first two frames'
+    special cases: ``x`` desired (clipped), ``qp`` previous, ``up`` previous step.
+    Returns ``(q_new, u_new, velocity_clamped, acceleration_clamped)``."""
+    u_des = x - qp
+    u = min(max(u_des, up - A), up + A)
+    a_fl = abs(u - u_des) > flag_tol
+    u_v = min(max(u, -V), V)
+    v_fl = abs(u_v - u) > flag_tol
+    lo = -_braking(qp - lo_j, A)
+    hi = _braking(hi_j - qp, A)
+    u_b = min(max(u_v, lo), hi)
+    v_fl = v_fl or abs(u_b - u_v) > flag_tol
+    a_fl = a_fl or abs(u_b - up) > A * (1 + 1e-9)
+    q_new = min(max(qp + u_b, lo_j), hi_j)
+    return q_new, q_new - qp, v_fl, a_fl
+
+
+@njit(cache=True)
+def guard_step_kernel(q, q_prev, u_prev, have_u, lower, upper, V, A, flag_tol):  # noqa: ANN001, ANN201
+    """One step of :func:`h2h.retarget.guard.guard_step` for a sequence that has a previous
+    position ``q_prev (J,)``; ``u_prev (J,)`` is used when ``have_u`` (else the step is only
+    velocity-bounded, the clip may start in motion). Returns ``q, u, lim, vel, acc``."""
+    nj = q.shape[0]
+    out = np.empty(nj)
+    u_out = np.empty(nj)
+    lim = np.zeros(nj, np.bool_)
+    vel = np.zeros(nj, np.bool_)
+    acc = np.zeros(nj, np.bool_)
+    for j in range(nj):
+        x = min(max(q[j], lower[j]), upper[j])
+        up = u_prev[j] if have_u else min(max(x - q_prev[j], -V[j]), V[j])
+        out[j], u_out[j], vel[j], acc[j] = _guard_joint(
+            x, q_prev[j], up, lower[j], upper[j], V[j], A[j], flag_tol
+        )
+        lim[j] = (out[j] <= lower[j] + 1e-6) or (out[j] >= upper[j] - 1e-6)
+    return out, u_out, lim, vel, acc
+
+
+@njit(cache=True)
+def guard_trajectory(q, lower, upper, V, A, flag_tol):  # noqa: ANN001, ANN201
+    """:func:`h2h.retarget.guard.guard_clip` over ``q (T, J)`` with per-step bounds ``V, A (J,)``.
+
+    Returns ``q (T, J)`` and the ``limit_active``, ``velocity_clamped``, ``acceleration_clamped``
+    masks ``(T, J)``.
+    """
+    T, nj = q.shape
+    out = np.empty((T, nj))
+    lim = np.zeros((T, nj), np.bool_)
+    vel = np.zeros((T, nj), np.bool_)
+    acc = np.zeros((T, nj), np.bool_)
+    u_prev = np.zeros(nj)
+    for t in range(T):
+        for j in range(nj):
+            x = min(max(q[t, j], lower[j]), upper[j])
+            if t == 0:
+                out[t, j] = x
+            else:
+                qp = out[t - 1, j]
+                if t == 1:
+                    u_prev[j] = min(max(x - qp, -V[j]), V[j])
+                out[t, j], u_prev[j], vel[t, j], acc[t, j] = _guard_joint(
+                    x, qp, u_prev[j], lower[j], upper[j], V[j], A[j], flag_tol
+                )
+            lim[t, j] = (out[t, j] <= lower[j] + 1e-6) or (out[t, j] >= upper[j] - 1e-6)
+    return out, lim, vel, acc
+
+
+# --- calibrated targets (h2h.retarget.targets.skeleton_targets) --------------------------------
+@njit(cache=True, error_model="numpy")
+def _unit(v, out):  # noqa: ANN001, ANN202
+    """``out = v / |v|`` (NaN when ``|v| <= 1e-12`` or ``v`` is not finite), as ``convention._normalize``."""
+    n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    d = n if n > 1e-12 else np.nan
+    out[0], out[1], out[2] = v[0] / d, v[1] / d, v[2] / d
+
+
+@njit(cache=True, error_model="numpy")
+def _ortho_unit(v, axis, out):  # noqa: ANN001, ANN202
+    """``out = unit(v - (v . axis) axis)``, as ``convention._ortho``."""
+    d = v[0] * axis[0] + v[1] * axis[1] + v[2] * axis[2]
+    w = np.empty(3)
+    for a in range(3):
+        w[a] = v[a] - d * axis[a]
+    _unit(w, out)
+
+
+@njit(cache=True)
+def _cross3(a, b, out):  # noqa: ANN001, ANN202
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+
+
+@njit(cache=True)
+def _finite3(v):  # noqa: ANN001, ANN202
+    return math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])
+
+
+@njit(cache=True)
+def _finite33(R):  # noqa: ANN001, ANN202
+    for a in range(3):
+        for b in range(3):
+            if not math.isfinite(R[a, b]):
+                return False
+    return True
+
+
+@njit(cache=True)
+def _matmul33(A, B, out):  # noqa: ANN001, ANN202
+    for a in range(3):
+        for b in range(3):
+            out[a, b] = A[a, 0] * B[0, b] + A[a, 1] * B[1, b] + A[a, 2] * B[2, b]
+
+
+@njit(cache=True)
+def _matmul33_bt(A, B, out):  # noqa: ANN001, ANN202
+    """``out = A B^T``."""
+    for a in range(3):
+        for b in range(3):
+            out[a, b] = A[a, 0] * B[b, 0] + A[a, 1] * B[b, 1] + A[a, 2] * B[b, 2]
+
+
+@njit(cache=True)
+def _matmul33_at(A, B, out):  # noqa: ANN001, ANN202
+    """``out = A^T B``."""
+    for a in range(3):
+        for b in range(3):
+            out[a, b] = A[0, a] * B[0, b] + A[1, a] * B[1, b] + A[2, a] * B[2, b]
+
+
+@njit(cache=True, error_model="numpy")
+def skeleton_targets_kernel(
+    P, valid, kp, hand0, finger_idx, R_kp, H_off, shoulder, arm_scale, hand_scale, R_off, wrist_pos
+):  # noqa: ANN001, ANN201
+    """:func:`h2h.retarget.targets.skeleton_targets` (same frames and formulas, frame by frame).
+
+    Args:
+        P: ``(T, K, 3)`` positions [m]; valid: ``(T, K)``.
+        kp: keypoint indices of (l_hip, r_hip, l_sh, r_sh, nose, l_eye, r_eye, l_ear, r_ear,
+            l_elbow, r_elbow, l_wrist, r_wrist).
+        hand0: ``(2,)`` index of each side's ``hand_wrist`` (21 hand keypoints follow).
+        finger_idx: ``(5, 4)`` hand keypoint indices of each finger's chain points.
+        R_kp, H_off: robot torso keypoint frame and the head frame offset ``(3, 3)``.
+        shoulder: ``(2, 3)``; arm_scale, hand_scale: ``(2,)``; R_off: ``(2, 3, 3)``;
+        wrist_pos: ``(2, 3)`` robot hand wrist points.
+
+    Returns:
+        ``wrist, elbow (T, 2, 3)``, ``hand_R (T, 2, 3, 3)``, ``head_R, torso_R (T, 3, 3)``,
+        ``arm_valid, palm_valid (T, 2)``, ``head_valid, torso_valid, hips (T,)``,
+        ``tip (2, T, 5, 3)``, ``dirs (2, T, 5, 3, 3)``, ``finger_valid (2, T, 5)``,
+        ``hand_palm_valid (2, T)``.
+    """
+    T = P.shape[0]
+    nan = np.nan
+    wrist = np.empty((T, 2, 3))
+    elbow = np.empty((T, 2, 3))
+    hand_R = np.empty((T, 2, 3, 3))
+    head_R = np.empty((T, 3, 3))
+    torso_R = np.empty((T, 3, 3))
+    arm_valid = np.zeros((T, 2), np.bool_)
+    palm_valid = np.zeros((T, 2), np.bool_)
+    head_valid = np.zeros(T, np.bool_)
+    torso_valid = np.zeros(T, np.bool_)
+    hips_ok = np.zeros(T, np.bool_)
+    tip = np.empty((2, T, 5, 3))
+    dirs = np.empty((2, T, 5, 3, 3))
+    fvalid = np.zeros((2, T, 5), np.bool_)
+    hpalm = np.zeros((2, T), np.bool_)
+    zup = np.array([0.0, 0.0, 1.0])
+    X = np.empty((13, 3))
+    a, b, v, y, z, x = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    mid = np.empty(3)
+    Rr, Rt, Rh, RT, RTt, tmp, Rp, Mh = (
+        np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)),
+        np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)),
+    )  # fmt: skip
+    hk = np.empty((21, 3))
+    rel = np.empty((21, 3))
+    for t in range(T):
+        for i in range(13):
+            for e in range(3):
+                X[i, e] = P[t, kp[i], e] if valid[t, kp[i]] else nan
+        lhip, rhip, lsh, rsh = X[0], X[1], X[2], X[3]
+        # root: hips (chest when hidden), y = ortho(a - b, z_up), R = [y x z, y, z]
+        hips = _finite3(lhip) and _finite3(rhip)
+        hips_ok[t] = hips
+        for e in range(3):
+            a[e] = lhip[e] if hips else lsh[e]
+            b[e] = rhip[e] if hips else rsh[e]
+            v[e] = a[e] - b[e]
+        _ortho_unit(v, zup, y)
+        _cross3(y, zup, x)
+        for e in range(3):
+            Rr[e, 0], Rr[e, 1], Rr[e, 2] = x[e], y[e], zup[e]
+        root_ok = _finite33(Rr) and _finite3(a) and _finite3(b)
+        # torso: y = unit(l_sh - r_sh), z = ortho(spine | up, y), R = [y x z, y, z]
+        for e in range(3):
+            v[e] = lsh[e] - rsh[e]
+            mid[e] = 0.5 * (lsh[e] + rsh[e])
+        _unit(v, y)
+        for e in range(3):
+            v[e] = mid[e] - 0.5 * (lhip[e] + rhip[e])
+        if not _finite3(v):
+            v[:] = zup
+        _ortho_unit(v, y, z)
+        _cross3(y, z, x)
+        for e in range(3):
+            Rt[e, 0], Rt[e, 1], Rt[e, 2] = x[e], y[e], z[e]
+        torso_ok = _finite33(Rt) and _finite3(mid)
+        _matmul33_bt(Rt, R_kp, RT)  # world <- implied robot torso link
+        for e in range(3):
+            for f in range(3):
+                RTt[e, f] = RT[f, e]
+        _matmul33_at(Rr, RT, torso_R[t])
+        tv = torso_ok and root_ok
+        torso_valid[t] = tv
+        if not tv:
+            for e in range(3):
+                for f in range(3):
+                    torso_R[t, e, f] = 1.0 if e == f else 0.0
+        # head: ears (eyes when hidden), y = unit(a - b), x = ortho(nose - mid, y), R = [x, y, x x y]
+        ears = _finite3(X[7]) and _finite3(X[8])
+        for e in range(3):
+            a[e] = X[7, e] if ears else X[5, e]
+            b[e] = X[8, e] if ears else X[6, e]
+            v[e] = a[e] - b[e]
+            mid[e] = 0.5 * (a[e] + b[e])
+        _unit(v, y)
+        for e in range(3):
+            v[e] = X[4, e] - mid[e]
+        _ortho_unit(v, y, x)
+        _cross3(x, y, z)
+        for e in range(3):
+            Rh[e, 0], Rh[e, 1], Rh[e, 2] = x[e], y[e], z[e]
+        hv = _finite33(Rh) and _finite3(mid) and torso_ok
+        head_valid[t] = hv
+        if hv:
+            _matmul33(RTt, Rh, tmp)
+            _matmul33_bt(tmp, H_off, head_R[t])
+        else:
+            for e in range(3):
+                for f in range(3):
+                    head_R[t, e, f] = 1.0 if e == f else 0.0
+        for j in range(2):
+            sh, el = X[2 + j], X[9 + j]
+            h0 = hand0[j]
+            for i in range(21):
+                for e in range(3):
+                    hk[i, e] = P[t, h0 + i, e] if valid[t, h0 + i] else nan
+            wr = X[11 + j]
+            for e in range(3):
+                if not math.isfinite(wr[e]):
+                    wr[e] = hk[0, e]
+            sa = arm_scale[j]
+            for e in range(3):
+                acc_e = 0.0
+                acc_w = 0.0
+                for f in range(3):
+                    acc_e += RTt[e, f] * (el[f] - sh[f])
+                    acc_w += RTt[e, f] * (wr[f] - sh[f])
+                elbow[t, j, e] = shoulder[j, e] + sa * acc_e
+                wrist[t, j, e] = shoulder[j, e] + sa * acc_w
+            arm_valid[t, j] = _finite3(elbow[t, j]) and _finite3(wrist[t, j]) and torso_ok
+            # palm: x = unit(middle_mcp - wrist), y = s ortho(index_mcp - pinky_mcp, x), z = x x y
+            sgn = 1.0 if j == 0 else -1.0
+            for e in range(3):
+                v[e] = hk[9, e] - hk[0, e]
+            _unit(v, x)
+            for e in range(3):
+                v[e] = hk[5, e] - hk[17, e]
+            _ortho_unit(v, x, y)
+            for e in range(3):
+                y[e] *= sgn
+            _cross3(x, y, z)
+            for e in range(3):
+                Rp[e, 0], Rp[e, 1], Rp[e, 2] = x[e], y[e], z[e]
+            pv = _finite33(Rp) and _finite3(hk[0])
+            hpalm[j, t] = pv
+            palm_valid[t, j] = pv and torso_ok
+            if pv and torso_ok:
+                _matmul33(RTt, Rp, tmp)
+                _matmul33_bt(tmp, R_off[j], hand_R[t, j])
+            else:
+                for e in range(3):
+                    for f in range(3):
+                        hand_R[t, j, e, f] = 1.0 if e == f else 0.0
+            # hand targets: M = R_off R_palm^T, rel = M (x - x_wrist)
+            _matmul33_bt(R_off[j], Rp, Mh)
+            for i in range(21):
+                for e in range(3):
+                    rel[i, e] = (
+                        Mh[e, 0] * (hk[i, 0] - hk[0, 0])
+                        + Mh[e, 1] * (hk[i, 1] - hk[0, 1])
+                        + Mh[e, 2] * (hk[i, 2] - hk[0, 2])
+                    )
+            s = hand_scale[j]
+            for f in range(5):
+                ok = pv
+                for k in range(4):
+                    if not _finite3(rel[finger_idx[f, k]]):
+                        ok = False
+                fvalid[j, t, f] = ok
+                for e in range(3):
+                    tip[j, t, f, e] = wrist_pos[j, e] + s * rel[finger_idx[f, 3], e]
+                for k in range(3):
+                    for e in range(3):
+                        v[e] = rel[finger_idx[f, k + 1], e] - rel[finger_idx[f, k], e]
+                    n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+                    for e in range(3):
+                        dirs[j, t, f, k, e] = v[e] / n
+    return (
+        wrist, elbow, hand_R, head_R, torso_R, arm_valid, palm_valid, head_valid, torso_valid, hips_ok,
+        tip, dirs, fvalid, hpalm,
+    )  # fmt: skip
+
+
+# --- diagnostics (h2h.retarget.retargeter.compute_diagnostics) ---------------------------------
+@njit(cache=True)
+def _rot_err_deg(R, R_t):  # noqa: ANN001, ANN202
+    """``|Log(R^T R*)|`` [deg] of two ``(3, 3)`` rotations."""
+    M = np.empty((3, 3))
+    _matmul33_at(R, R_t, M)
+    w = np.empty(3)
+    _so3_log(M, w)
+    return math.degrees(math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]))
+
+
+# fmt: off
+@njit(cache=True)
+def diagnostics_kernel(
+    q, hand_index, body_index, hT0, hT1, hT2, hlink, hTp, bT0, bT1, bT2, blink, bTp,
+    tip_t, tip_v, wrist_t, elbow_t, hand_R, head_R, torso_R, arm_valid, palm_valid, head_valid,
+    torso_valid, tip_point, wrist_point, elbow_point, hand_point,
+):  # noqa: ANN001, ANN201
+    # fmt: on
+    """FK of ``q (T, J)`` against the targets: fingertip ``(T, 2, 5)`` [mm], wrist and elbow
+    ``(T, 2)`` [mm], palm ``(T, 2)`` and head, torso ``(T,)`` orientation errors [deg]; NaN where
+    the target is missing. Hand chain ``5 j + f``; body chains [left arm, right arm, neck, waist]
+    (point 0 of neck and waist is the orientation target)."""
+    T = q.shape[0]
+    nan = np.nan
+    tip = np.empty((T, 2, 5))
+    wrist = np.empty((T, 2))
+    elbow = np.empty((T, 2))
+    palm = np.empty((T, 2))
+    head = np.empty(T)
+    torso = np.empty(T)
+    nh = hT0.shape[1]
+    nb = bT0.shape[1]
+    Fh = np.empty((nh + 1, 4, 4))
+    Ph = np.empty((hlink.shape[1], 4, 4))
+    Fb = np.empty((nb + 1, 4, 4))
+    Pb = np.empty((blink.shape[1], 4, 4))
+    qh = np.zeros(nh)
+    qb = np.zeros(nb)
+    for t in range(T):
+        for j in range(2):
+            for f in range(5):
+                c = 5 * j + f
+                for k in range(nh):
+                    qh[k] = q[t, hand_index[j, 4 * f + k]] if k < 4 else 0.0
+                _chain_fk(c, qh, hT0, hT1, hT2, Fh)
+                _points(c, Fh, hlink, hTp, Ph)
+                if tip_v[t, j, f]:
+                    d = 0.0
+                    for e in range(3):
+                        d += (Ph[tip_point, e, 3] - tip_t[t, j, f, e]) ** 2
+                    tip[t, j, f] = math.sqrt(d) * 1e3
+                else:
+                    tip[t, j, f] = nan
+        for c in range(4):
+            for k in range(nb):
+                qb[k] = q[t, body_index[c, k]] if body_index[c, k] >= 0 else 0.0
+            _chain_fk(c, qb, bT0, bT1, bT2, Fb)
+            _points(c, Fb, blink, bTp, Pb)
+            if c < 2:
+                if arm_valid[t, c]:
+                    dw = 0.0
+                    de = 0.0
+                    for e in range(3):
+                        dw += (Pb[wrist_point, e, 3] - wrist_t[t, c, e]) ** 2
+                        de += (Pb[elbow_point, e, 3] - elbow_t[t, c, e]) ** 2
+                    wrist[t, c] = math.sqrt(dw) * 1e3
+                    elbow[t, c] = math.sqrt(de) * 1e3
+                else:
+                    wrist[t, c] = nan
+                    elbow[t, c] = nan
+                palm[t, c] = _rot_err_deg(Pb[hand_point, :3, :3], hand_R[t, c]) if palm_valid[t, c] else nan
+            elif c == 2:
+                head[t] = _rot_err_deg(Pb[0, :3, :3], head_R[t]) if head_valid[t] else nan
+            else:
+                torso[t] = _rot_err_deg(Pb[0, :3, :3], torso_R[t]) if torso_valid[t] else nan
+    return tip, wrist, elbow, palm, head, torso

@@ -1,0 +1,181 @@
+"""The compiled (numba) path equals the pure-numpy reference path, kernel by kernel and end to end.
+
+Each test runs the same inputs through both paths (``h2h.retarget.fast.set_enabled``) and
+compares to ~1e-9; the inputs include joint-limit holds, missing keypoints and a teleporting
+wrist so that every branch of the kernels is exercised.
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import numpy as np
+import pytest
+
+from h2h.recovery.skeleton import Skeleton, hand_slice, keypoint_index
+from h2h.retarget import fast
+from h2h.retarget.calibration import Calibration
+from h2h.retarget.chain import ChainStack
+from h2h.retarget.guard import guard_clip, guard_clip_numpy
+from h2h.retarget.retargeter import Retargeter, retarget_skeleton
+from h2h.retarget.stages.arm import HAND
+from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
+from h2h.retarget.targets import skeleton_targets, skeleton_targets_numpy
+from h2h.retarget.task import PointTask
+from retarget_helpers import primeu_model
+
+pytestmark = pytest.mark.skipif(not fast.HAVE_NUMBA, reason="numba not installed")
+FPS = 30.0
+
+
+@contextlib.contextmanager
+def numpy_path():
+    prev = fast.set_enabled(False)
+    try:
+        yield
+    finally:
+        fast.set_enabled(prev)
+
+
+@pytest.fixture(scope="module")
+def adversarial_clip():
+    """A synthetic clip with a lost hand, a lost frame, a lost face and a teleporting wrist."""
+    m = primeu_model()
+    q = synthetic_robot_trajectory(m, 60, FPS, seed=5)
+    skel = synthetic_skeleton_from_robot(m, q, FPS, hand_scale=(0.95, 1.04), arm_scale=(1.03, 0.97))
+    P = skel.positions_m.copy()
+    P[10:15, hand_slice("left")] = np.nan
+    P[20] = np.nan
+    P[25:28, keypoint_index("left_ear")] = np.nan
+    P[25:28, keypoint_index("nose")] = np.nan
+    P[30:33, keypoint_index("right_wrist")] += [0.6, 0.0, 0.3]
+    P[30:33, hand_slice("right")] += [0.6, 0.0, 0.3]
+    P[40:42, keypoint_index("left_hip")] = np.nan
+    valid = np.isfinite(P).all(-1)
+    skel = Skeleton(
+        timestamps_s=skel.timestamps_s,
+        positions_m=P,
+        valid=valid,
+        confidence=valid.astype(np.float32),
+        frame_status=skel.frame_status,
+        fps=skel.fps,
+        source="synthetic",
+    )
+    return m, skel
+
+
+def test_fk_kernel_matches_numpy_fk():
+    m = primeu_model()
+    rng = np.random.default_rng(1)
+    chains = list(m.body_chains) + [c for h in m.hands for c in h.chains]
+    stack = ChainStack(chains, repeat=3)
+    q = rng.uniform(np.maximum(stack.lower, -2.5), np.minimum(stack.upper, 2.5))
+    a, b = stack.fk(q), stack.fk_numpy(q)
+    assert np.allclose(a.pos, b.pos, atol=1e-12) and np.allclose(a.rot, b.rot, atol=1e-12)
+
+
+def _body_task(m, rng):  # noqa: ANN001, ANN202
+    """Random reachable arm/neck/waist targets (FK of random q) with random weights."""
+    stack = ChainStack(list(m.body_chains), repeat=6)
+    q_true = rng.uniform(stack.lower, stack.upper)
+    fk = stack.fk_numpy(q_true)
+    task = PointTask.empty(stack, rows=2, ori_point=HAND)
+    task.C[:, 0, 1], task.C[:, 1, 2] = 1.0, 1.0
+    task.C[2::4], task.C[3::4] = 0.0, 0.0  # neck, waist: orientation only
+    task.t[:, 0], task.t[:, 1] = fk.pos[:, 1] + 0.02, fk.pos[:, 2]
+    task.w[:] = rng.uniform(0.2, 1.0, task.w.shape)
+    task.w_ori[:] = 0.05
+    task.R_target[:] = fk.rot[:, 0]
+    q0 = np.clip(q_true + rng.normal(0, 0.4, q_true.shape), stack.lower, stack.upper)
+    q0[::5] = stack.lower[::5]  # start on the bounds: the hold (active set) branch
+    return stack, task, q0
+
+
+def test_lm_kernel_matches_numpy_solve_lm():
+    m = primeu_model()
+    rng = np.random.default_rng(2)
+    stack, task, q0 = _body_task(m, rng)
+    for lam in (0.0, 1e-4):
+        kw = dict(q_reg=q0, lam=lam, iterations=15, abs_tol=1e-12)
+        a = task.solve(q0, stack.lower, stack.upper, **kw)
+        b = task.solve(q0, stack.lower, stack.upper, numpy=True, **kw)
+        assert np.abs(a.q - b.q).max() < 1e-9
+        assert np.allclose(a.cost, b.cost, rtol=1e-9, atol=1e-15)
+        assert np.allclose(a.cost0, b.cost0, rtol=1e-12, atol=1e-15)
+        assert np.allclose(a.r, b.r, atol=1e-9)
+        assert a.iterations == b.iterations
+        assert np.all(a.cost <= a.cost0)
+    # the residual the kernel minimizes is the numpy residual at its solution
+    r, _ = task.residual(a.q)
+    assert np.allclose(r, a.r, atol=1e-12)
+
+
+def test_targets_kernel_matches_numpy(adversarial_clip):
+    m, skel = adversarial_clip
+    cal = Calibration(np.array([1.1, 0.9]), np.array([0.95, 1.05]))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        a = skeleton_targets(skel.positions_m, skel.valid, m, cal)
+        b = skeleton_targets_numpy(skel.positions_m, skel.valid, m, cal)
+    pairs = [(n, x, y) for n, x, y in zip(a._fields, a, b, strict=True) if n != "hands"]
+    for j in range(2):
+        pairs += [
+            (f"hand{j}.{n}", x, y) for n, x, y in zip(a.hands[j]._fields, a.hands[j], b.hands[j], strict=True)
+        ]
+    for name, x, y in pairs:
+        assert x.shape == y.shape and x.dtype == y.dtype, name
+        assert np.array_equal(np.isnan(x), np.isnan(y)) if x.dtype != bool else np.array_equal(x, y), name
+        if x.dtype != bool:
+            assert np.allclose(x, y, atol=1e-12, equal_nan=True), name
+
+
+def test_guard_kernel_matches_numpy():
+    m = primeu_model()
+    rng = np.random.default_rng(3)
+    q = np.cumsum(rng.normal(0, 0.2, (80, m.dof)), axis=0)  # fast, leaves the limits
+    q[40] += 3.0  # teleport
+    a = guard_clip(q, m.lower, m.upper, m.velocity_limit, m.acceleration_limit, 1 / FPS)
+    b = guard_clip_numpy(q, m.lower, m.upper, m.velocity_limit, m.acceleration_limit, 1 / FPS)
+    assert np.abs(a[0] - b[0]).max() < 1e-12
+    for x, y in zip(a[1:], b[1:], strict=True):
+        assert np.array_equal(x, y)
+    assert a[2].any() and a[3].any() and a[1].any()  # every clamp branch was taken
+
+
+def _same_labels(a, b) -> None:  # noqa: ANN001
+    assert np.abs(a.q - b.q).max() < 1e-9
+    assert np.array_equal(a.status, b.status) and np.array_equal(a.status_reason, b.status_reason)
+    for k, x in a.diagnostics.items():
+        y = b.diagnostics[k]
+        if x.dtype == bool:
+            assert np.array_equal(x, y), k
+        else:
+            assert np.allclose(x, y, atol=1e-4, rtol=1e-5, equal_nan=True), k
+
+
+def test_offline_pipeline_fast_equals_numpy(adversarial_clip):
+    m, skel = adversarial_clip
+    a = retarget_skeleton(skel, m)
+    with numpy_path(), np.errstate(invalid="ignore", divide="ignore"):
+        b = retarget_skeleton(skel, m)
+    _same_labels(a, b)
+    assert (a.status != "ok").any()  # the adversarial frames went through the kernels
+
+
+def test_streaming_fast_equals_numpy(adversarial_clip):
+    m, skel = adversarial_clip
+    cal = Calibration(np.array([0.95, 1.04]), np.array([1.03, 0.97]), "given")
+    out = []
+    for use_fast in (True, False):
+        prev = fast.set_enabled(use_fast)
+        try:
+            r = Retargeter(m, cal, FPS)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                rows = [
+                    (r.step(skel.positions_m[t], skel.valid[t]), r.last_status, r.last_reason)
+                    for t in range(skel.num_frames)
+                ]
+            out.append(rows)
+        finally:
+            fast.set_enabled(prev)
+    for (qa, sa, wa), (qb, sb, wb) in zip(*out, strict=True):
+        assert np.abs(qa - qb).max() < 1e-9 and sa == sb and wa == wb
