@@ -16,6 +16,12 @@ from pathlib import Path
 import numpy as np
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path next to ``path``; on success rename it over ``path``.
@@ -30,6 +36,7 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{suffix}", dir=path.parent)
     os.close(fd)
     tmp_path = Path(tmp)
+    os.chmod(tmp_path, 0o666 & ~_umask())  # mkstemp makes 0600; a finished file gets normal permissions
     try:
         yield tmp_path
         os.replace(tmp_path, path)
@@ -49,6 +56,7 @@ def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700
     try:
         yield tmp
         if path.exists():
@@ -71,3 +79,42 @@ def save_npz_atomic(path: str | os.PathLike, **arrays: np.ndarray) -> Path:
         with open(tmp, "wb") as fh:
             np.savez_compressed(fh, **arrays)
     return path
+
+
+def load_versioned_npz(
+    path: str | os.PathLike,
+    schema_version: str,
+    required: tuple[str, ...],
+    error: type[Exception],
+    kind: str,
+    fix_hint: str,
+) -> dict[str, np.ndarray]:
+    """Read a ``.npz`` written by one of h2h's ``save`` methods and check its schema.
+
+    Args:
+        path: the file.
+        schema_version: the ``schema_version`` value this reader understands.
+        required: keys that must be present.
+        error: exception class to raise (an :class:`h2h.errors.H2HError` subclass).
+        kind: what the file holds, for messages (e.g. ``"skeleton"``).
+        fix_hint: how to regenerate a file with the right version.
+
+    Returns:
+        All arrays of the file, loaded into memory (the file is closed).
+    """
+    path = Path(path)
+    if not path.exists():
+        raise error(f"{kind} file {path} does not exist")
+    try:
+        data = np.load(path, allow_pickle=False)
+    except Exception as exc:
+        raise error(f"{path} is not a readable .npz file: {exc}") from exc
+    with data:
+        version = str(data["schema_version"]) if "schema_version" in data else "<missing>"
+        if version != schema_version:
+            raise error(f"{path} has {kind} schema version {version!r}, this h2h reads {schema_version!r}; "
+                        f"{fix_hint}")
+        missing = [k for k in required if k not in data]
+        if missing:
+            raise error(f"{path} lacks required keys {missing}")
+        return {k: data[k] for k in data.files}

@@ -68,13 +68,11 @@ def main(argv: list[str] | None = None) -> int:
     except typer.Abort:
         print("h2h: aborted", file=sys.stderr)
         return 130
-    except Exception as err:  # click usage errors and the like
-        import click
-
-        if isinstance(err, click.exceptions.ClickException):
+    except Exception as err:
+        # Usage errors (bad option, unknown command) from click or typer's vendored click:
+        # they know how to print themselves as one usage line.
+        if hasattr(err, "show") and isinstance(getattr(err, "exit_code", None), int):
             err.show()
-            return err.exit_code
-        if isinstance(err, click.exceptions.Exit):
             return err.exit_code
         if os.environ.get("H2H_DEBUG"):
             raise

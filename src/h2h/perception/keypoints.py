@@ -45,7 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
-from h2h.atomic import save_npz_atomic
+from h2h.atomic import load_versioned_npz, save_npz_atomic
 from h2h.errors import KeypointsFormatError
 from h2h.recovery.skeleton import BODY_KEYPOINTS, KEYPOINT_NAMES, hand_slice
 
@@ -206,54 +206,31 @@ class ViewKeypoints:
     @classmethod
     def load(cls, path: str | os.PathLike) -> ViewKeypoints:
         """Read and validate a keypoints npz written by :meth:`save`."""
-        path = Path(path)
-        if not path.exists():
-            raise KeypointsFormatError(f"keypoints file {path} does not exist")
-        try:
-            data = np.load(path, allow_pickle=False)
-        except Exception as exc:
-            raise KeypointsFormatError(f"{path} is not a readable .npz file: {exc}") from exc
-        with data:
-            version = str(data["schema_version"]) if "schema_version" in data else "<missing>"
-            if version != SCHEMA_VERSION:
-                raise KeypointsFormatError(
-                    f"{path} has keypoints schema version {version!r}, this h2h reads {SCHEMA_VERSION!r}; "
-                    "re-run perception or import the keypoints again"
-                )
-            required = (
-                "camera",
-                "image_size",
-                "frame_index",
-                "timestamps_s",
-                "keypoint_names",
-                "uv_px",
-                "confidence",
-                "world_landmarks_m",
-                "box_xyxy",
-                "status",
+        data = load_versioned_npz(
+            path, SCHEMA_VERSION,
+            ("camera", "image_size", "frame_index", "timestamps_s", "keypoint_names", "uv_px", "confidence",
+             "world_landmarks_m", "box_xyxy", "status"),
+            KeypointsFormatError, "keypoints", "re-run perception or import the keypoints again",
+        )
+        names = tuple(str(n) for n in data["keypoint_names"])
+        if names != KEYPOINT_NAMES:
+            raise KeypointsFormatError(
+                f"{path} has keypoint names {names[:3]}...; expected KEYPOINT_NAMES"
             )
-            missing = [k for k in required if k not in data]
-            if missing:
-                raise KeypointsFormatError(f"{path} lacks required keys {missing}")
-            names = tuple(str(n) for n in data["keypoint_names"])
-            if names != KEYPOINT_NAMES:
-                raise KeypointsFormatError(
-                    f"{path} has keypoint names {names[:3]}...; expected KEYPOINT_NAMES"
-                )
-            extra = {k[len("extra_") :]: data[k] for k in data.files if k.startswith("extra_")}
-            return cls(
-                camera=str(data["camera"]),
-                image_size=tuple(int(v) for v in data["image_size"]),
-                frame_index=data["frame_index"],
-                timestamps_s=data["timestamps_s"],
-                uv_px=data["uv_px"],
-                confidence=data["confidence"],
-                world_landmarks_m=data["world_landmarks_m"],
-                box_xyxy=data["box_xyxy"],
-                status=data["status"],
-                status_reason=data["status_reason"] if "status_reason" in data else None,
-                rejected_by_mask=data["rejected_by_mask"] if "rejected_by_mask" in data else None,
-                keypoint_names=names,
-                source=str(data["source"]) if "source" in data else "unknown",
-                extra=extra,
-            )
+        extra = {k[len("extra_") :]: v for k, v in data.items() if k.startswith("extra_")}
+        return cls(
+            camera=str(data["camera"]),
+            image_size=tuple(int(v) for v in data["image_size"]),
+            frame_index=data["frame_index"],
+            timestamps_s=data["timestamps_s"],
+            uv_px=data["uv_px"],
+            confidence=data["confidence"],
+            world_landmarks_m=data["world_landmarks_m"],
+            box_xyxy=data["box_xyxy"],
+            status=data["status"],
+            status_reason=data["status_reason"] if "status_reason" in data else None,
+            rejected_by_mask=data["rejected_by_mask"] if "rejected_by_mask" in data else None,
+            keypoint_names=names,
+            source=str(data["source"]) if "source" in data else "unknown",
+            extra=extra,
+        )

@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from h2h.atomic import save_npz_atomic
+from h2h.atomic import load_versioned_npz, save_npz_atomic
 from h2h.errors import SkeletonFormatError
 
 SCHEMA_VERSION = "h2h.skeleton/1"
@@ -244,42 +244,28 @@ class Skeleton:
     @classmethod
     def load(cls, path: str | os.PathLike) -> Skeleton:
         """Read and validate a ``skeleton.npz``; raises :class:`SkeletonFormatError`."""
-        path = Path(path)
-        if not path.exists():
-            raise SkeletonFormatError(f"skeleton file {path} does not exist")
-        try:
-            data = np.load(path, allow_pickle=False)
-        except Exception as exc:
-            raise SkeletonFormatError(f"{path} is not a readable .npz file: {exc}") from exc
-        with data:
-            version = str(data["schema_version"]) if "schema_version" in data else "<missing>"
-            if version != SCHEMA_VERSION:
-                raise SkeletonFormatError(
-                    f"{path} has skeleton schema version {version!r}, this h2h reads {SCHEMA_VERSION!r}; "
-                    "re-run `h2h recover` to regenerate it"
-                )
-            required = ("timestamps_s", "fps", "keypoint_names", "positions_m", "valid", "confidence",
-                        "frame_status")
-            missing = [k for k in required if k not in data]
-            if missing:
-                raise SkeletonFormatError(f"{path} lacks required keys {missing}")
-            names = tuple(str(n) for n in data["keypoint_names"])
-            extra = {k[len("extra_"):]: data[k] for k in data.files if k.startswith("extra_")}
-            opt = {k: data[k] for k in ("reprojection_px", "views_used", "frame_status_reason",
-                                         "ego_frame_index") if k in data}
-            return cls(
-                timestamps_s=data["timestamps_s"],
-                positions_m=data["positions_m"],
-                valid=data["valid"],
-                confidence=data["confidence"],
-                frame_status=data["frame_status"],
-                fps=float(data["fps"]),
-                keypoint_names=names,
-                camera_names=tuple(str(n) for n in data["camera_names"]) if "camera_names" in data else (),
-                source=str(data["source"]) if "source" in data else "recovered",
-                extra=extra,
-                **opt,
-            )
+        data = load_versioned_npz(
+            path, SCHEMA_VERSION,
+            ("timestamps_s", "fps", "keypoint_names", "positions_m", "valid", "confidence", "frame_status"),
+            SkeletonFormatError, "skeleton", "re-run `h2h recover` to regenerate it",
+        )
+        names = tuple(str(n) for n in data["keypoint_names"])
+        extra = {k[len("extra_"):]: v for k, v in data.items() if k.startswith("extra_")}
+        opt = {k: data[k] for k in ("reprojection_px", "views_used", "frame_status_reason",
+                                     "ego_frame_index") if k in data}
+        return cls(
+            timestamps_s=data["timestamps_s"],
+            positions_m=data["positions_m"],
+            valid=data["valid"],
+            confidence=data["confidence"],
+            frame_status=data["frame_status"],
+            fps=float(data["fps"]),
+            keypoint_names=names,
+            camera_names=tuple(str(n) for n in data["camera_names"]) if "camera_names" in data else (),
+            source=str(data["source"]) if "source" in data else "recovered",
+            extra=extra,
+            **opt,
+        )
 
 
 # Plausible adult bone lengths in metres: (keypoint a, keypoint b, min, max).

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from h2h.atomic import save_npz_atomic
+from h2h.atomic import load_versioned_npz, save_npz_atomic
 from h2h.errors import LabelsFormatError
 
 SCHEMA_VERSION = "h2h.labels/1"
@@ -47,6 +47,9 @@ DIAGNOSTICS: dict[str, str] = {
     "velocity_clamped": "(T, J) bool, velocity bound active",
     "acceleration_clamped": "(T, J) bool, acceleration bound active",
     "wrist_refine_accepted": "(T, 2) bool, guarded-accept decision for left/right wrist refinement",
+    "guard_correction_rad": "(T, J) |q_out - q_smoothed| [rad] the guard's correction (pi where the "
+    "rate bounds still bound at the smoothing floor)",
+    "smoothing_level": "(T, J) rung of the offline smoothing ladder used (0 = smooth_cutoff_hz)",
 }
 
 
@@ -137,32 +140,19 @@ class Labels:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Labels:
-        path = Path(path)
-        if not path.exists():
-            raise LabelsFormatError(f"labels file {path} does not exist")
-        try:
-            data = np.load(path, allow_pickle=False)
-        except Exception as exc:
-            raise LabelsFormatError(f"{path} is not a readable .npz file: {exc}") from exc
-        with data:
-            version = str(data["schema_version"]) if "schema_version" in data else "<missing>"
-            if version != SCHEMA_VERSION:
-                raise LabelsFormatError(
-                    f"{path} has labels schema version {version!r}, expected "
-                    f"{SCHEMA_VERSION!r}; re-run `h2h retarget`"
-                )
-            missing = [k for k in ("joint_names", "timestamps_s", "q", "status", "fps") if k not in data]
-            if missing:
-                raise LabelsFormatError(f"{path} lacks required keys {missing}")
-            return cls(
-                joint_names=tuple(str(n) for n in data["joint_names"]),
-                timestamps_s=data["timestamps_s"],
-                q=data["q"],
-                status=data["status"],
-                fps=float(data["fps"]),
-                robot=str(data["robot"]) if "robot" in data else "primeu",
-                status_reason=data["status_reason"] if "status_reason" in data else None,
-                ego_frame_index=data["ego_frame_index"] if "ego_frame_index" in data else None,
-                diagnostics={k[5:]: data[k] for k in data.files if k.startswith("diag_")},
-                calibration={k[6:]: data[k] for k in data.files if k.startswith("calib_")},
-            )
+        data = load_versioned_npz(
+            path, SCHEMA_VERSION, ("joint_names", "timestamps_s", "q", "status", "fps"),
+            LabelsFormatError, "labels", "re-run `h2h retarget`",
+        )
+        return cls(
+            joint_names=tuple(str(n) for n in data["joint_names"]),
+            timestamps_s=data["timestamps_s"],
+            q=data["q"],
+            status=data["status"],
+            fps=float(data["fps"]),
+            robot=str(data["robot"]) if "robot" in data else "primeu",
+            status_reason=data["status_reason"] if "status_reason" in data else None,
+            ego_frame_index=data["ego_frame_index"] if "ego_frame_index" in data else None,
+            diagnostics={k[5:]: v for k, v in data.items() if k.startswith("diag_")},
+            calibration={k[6:]: v for k, v in data.items() if k.startswith("calib_")},
+        )

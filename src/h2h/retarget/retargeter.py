@@ -28,7 +28,7 @@ from h2h.retarget.guard import GuardState, guard_clip, guard_step
 from h2h.retarget.labels import Labels
 from h2h.retarget.lm import so3_log
 from h2h.retarget.model import SIDES, RobotModel
-from h2h.retarget.smooth import CausalSmoother, smooth_offline
+from h2h.retarget.smooth import CausalSmoother, smooth_feasible
 from h2h.retarget.stages.arm import ELBOW, HAND, WRIST, ArmWeights, arm_seed, fill_arm_task
 from h2h.retarget.stages.hand import HandWeights, fill_hand_task, hand_coefficients, hand_seed
 from h2h.retarget.stages.neck_waist import NeckWaistWeights, fill_neck_waist_task
@@ -47,11 +47,18 @@ class RetargetConfig:
         body_iterations: LM iterations for arms/neck/waist (offline, cold start).
         stream_hand_iterations, stream_body_iterations: per-frame LM iterations (warm start).
         smooth_cutoff_hz: offline zero-phase low-pass cutoff [Hz]; 0 disables smoothing.
+        smooth_min_cutoff_hz: offline, a joint whose smoothed trajectory still breaks its
+            velocity/acceleration bound is smoothed harder, down to this cutoff [Hz]
+            (:func:`h2h.retarget.smooth.smooth_feasible`); 0 keeps one cutoff for all joints.
         stream_smooth_cutoff_hz: causal low-pass cutoff for streaming [Hz]. Off by default: a
             causal 2nd-order Butterworth delays by about ``sqrt(2) / (2 pi f_c)`` s (28 ms at 8 Hz,
             ~8 mm of wrist lag at 0.3 m/s); enable it for noisy input.
         wrist_degraded_mm, fingertip_degraded_mm, orientation_degraded_deg: a frame whose final
             error exceeds these is ``degraded`` ("unreachable").
+        guard_degraded_rad: a frame is ``degraded`` by the guard only when the guard moved some
+            joint by more than this [rad] (``diag_guard_correction_rad``); a bound that is merely
+            touched, or clamps by less, is recorded in ``velocity_clamped`` /
+            ``acceleration_clamped`` but leaves the frame ``ok``.
         coarse_stride: offline, cold-solve every n-th frame first and warm-start the rest from
             the interpolation (1 disables).
         tolerance_m: a part's LM stops once its weighted residual norm is below this [m] (the
@@ -67,10 +74,13 @@ class RetargetConfig:
     stream_hand_iterations: int = 3
     stream_body_iterations: int = 4
     smooth_cutoff_hz: float = 8.0
+    smooth_min_cutoff_hz: float = 1.0
+    smooth_steps: int = 6
     stream_smooth_cutoff_hz: float = 0.0
     wrist_degraded_mm: float = 20.0
     fingertip_degraded_mm: float = 15.0
     orientation_degraded_deg: float = 15.0
+    guard_degraded_rad: float = 0.05
     tolerance_m: float = 5e-5
     coarse_stride: int = 4
     calibration: Calibration | None = None
@@ -413,10 +423,30 @@ def frame_status(
     mark(ok & ~tg.head_valid, "head keypoints missing (holding previous)")
     mark(ok & ~tg.root_from_hips, "hips missing: chest used as root")
     mark(ok & (skel_status == "partial"), "skeleton frame partial")
-    vel = diag.get("velocity_clamped")
-    if vel is not None:
-        mark(ok & vel.any(axis=1), "velocity bound active")
-        mark(ok & diag["acceleration_clamped"].any(axis=1), "acceleration bound active")
+    vel, acc = diag.get("velocity_clamped"), diag.get("acceleration_clamped")
+    corr = diag.get("guard_correction_rad")
+    if vel is not None and acc is not None:
+        # degraded only where the guard materially changed the solution (see RetargetConfig):
+        # a rate clamp whose accumulated correction exceeds the tolerance, on the clamped frame
+        # or the frames after it while the guard catches up (position-limit clips excluded)
+        if corr is None:
+            big = np.ones(vel.shape, bool)
+        else:
+            big = (corr > config.guard_degraded_rad) & ~diag.get("limit_active", np.zeros_like(vel))
+        tol = f"{np.degrees(config.guard_degraded_rad):.3g} deg"
+        v_hit, a_hit = (big & vel).any(axis=1), (big & acc & ~vel).any(axis=1)
+        mark(ok & v_hit, f"velocity bound active (moved a joint by > {tol})")
+        mark(ok & a_hit, f"acceleration bound active (moved a joint by > {tol})")
+        if corr is not None:
+            lag = big.any(axis=1) & ~v_hit & ~a_hit
+            mark(ok & lag, f"guard catching up after a rate clamp (joint off by > {tol})")
+    level = diag.get("smoothing_level")
+    if level is not None and config.smooth_min_cutoff_hz > 0:
+        at_floor = (level >= config.smooth_steps - 1 - 1e-6).any(axis=1)
+        mark(
+            ok & at_floor,
+            f"velocity/acceleration bound active (smoothed down to {config.smooth_min_cutoff_hz:g} Hz)",
+        )
     return status.astype(str), np.array(["; ".join(r) for r in reasons], dtype=str)
 
 
@@ -505,16 +535,30 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
     _hold_fill(q, model.body_index[2, :3], ok & tg.head_valid, model.home)
     _hold_fill(q, model.body_index[3, :3], ok & tg.torso_valid, model.home)
     dt = float(np.median(np.diff(skel.timestamps_s))) if T > 1 else 1.0 / skel.fps
-    q = smooth_offline(q, 1.0 / dt, config.smooth_cutoff_hz)
-    q, lim, vel, acc = guard_clip(
-        q, model.lower, model.upper, model.velocity_limit, model.acceleration_limit, dt
+    fs = smooth_feasible(
+        q,
+        1.0 / dt,
+        config.smooth_cutoff_hz,
+        config.smooth_min_cutoff_hz,
+        model.velocity_limit,
+        model.acceleration_limit,
+        steps=config.smooth_steps,
     )
+    q, lim, vel, acc = guard_clip(
+        fs.q, model.lower, model.upper, model.velocity_limit, model.acceleration_limit, dt
+    )
+    # the rate bounds were binding where even the ladder's lowest cutoff was needed
+    floor = fs.level >= config.smooth_steps - 1 - 1e-6  # even the lowest cutoff was needed
+    vel |= floor
+    acc |= floor
     diag = compute_diagnostics(model, q, tg, stacks)
     diag.update(
         limit_active=lim,
         velocity_clamped=vel,
         acceleration_clamped=acc,
         wrist_refine_accepted=sol.wrist_accepted,
+        guard_correction_rad=np.abs(q - fs.q).astype(np.float32),
+        smoothing_level=fs.level.astype(np.float32),
     )
     status, reason = frame_status(diag, tg, skel.frame_status, config)
     return Labels(
@@ -625,20 +669,21 @@ class Retargeter:
         g = guard_step(
             qs, self._guard, m.lower, m.upper, m.velocity_limit, m.acceleration_limit, 1.0 / self.fps
         )
-        self._last = (g, tg, acc, skeleton_status)
+        self._last = (g, qs, tg, acc, skeleton_status)
         self._last_diag = None
         return g.q
 
     def _diagnose(self) -> None:
         if self._last_diag is not None or self._last is None:
             return
-        g, tg, acc, skeleton_status = self._last
+        g, qs, tg, acc, skeleton_status = self._last
         diag = compute_diagnostics(self.model, g.q[None], tg, self._stacks)
         diag.update(
             limit_active=g.limit_active[None],
             velocity_clamped=g.velocity_clamped[None],
             acceleration_clamped=g.acceleration_clamped[None],
             wrist_refine_accepted=acc,
+            guard_correction_rad=np.abs(g.q - qs)[None].astype(np.float32),
         )
         st, why = frame_status(diag, tg, np.array([skeleton_status]), self.config)
         self._last_diag = (diag, str(st[0]), str(why[0]))

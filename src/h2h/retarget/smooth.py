@@ -5,9 +5,21 @@ Offline: a 2nd-order Butterworth low-pass with cutoff ``f_c`` applied forward an
 Streaming: the same Butterworth run causally as a per-joint biquad (direct form II transposed)
 with state in :class:`CausalSmoother`, initialised at the first sample (no start transient).
 Smoothing runs before the guard so the limits still hold afterwards.
+
+Offline, :func:`smooth_feasible` picks the cutoff per joint and time: the highest cutoff of a
+ladder ``f_max = f_0 > f_1 > ... > f_min`` whose zero-phase output satisfies the robot's rate
+bounds with a margin ``m`` near that frame,
+
+    |q_{t+1} - q_t| <= m v_max dt   and   |q_{t+1} - 2 q_t + q_{t-1}| <= m a_max dt^2,
+
+(the lowest cutoff when none does), blended smoothly between rungs. Input jitter above what the robot can follow is thus removed
+without phase lag before the causal guard, which then only acts on what is left (a teleport,
+say) instead of clamping, and overshooting after, every noisy frame.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 
@@ -29,6 +41,83 @@ def smooth_offline(q: np.ndarray, fps: float, cutoff_hz: float) -> np.ndarray:
         return q.copy()
     b, a = _butter(cutoff_hz, fps)
     return filtfilt(b, a, q, axis=0, padtype="odd", padlen=min(3 * max(len(a), len(b)), q.shape[0] - 1))
+
+
+class FeasibleSmooth(NamedTuple):
+    """``q (T, J)`` smoothed; ``base (T, J)`` the plain :func:`smooth_offline` output at the
+    ladder's top cutoff; ``level (T, J)`` the (fractional) ladder rung used, 0 = top cutoff."""
+
+    q: np.ndarray
+    base: np.ndarray
+    level: np.ndarray
+
+
+def smooth_feasible(
+    q: np.ndarray,
+    fps: float,
+    max_cutoff_hz: float,
+    min_cutoff_hz: float,
+    v_max: np.ndarray,
+    a_max: np.ndarray,
+    margin: float = 0.9,
+    steps: int = 6,
+) -> FeasibleSmooth:
+    """Zero-phase low-pass of ``q (T, J)``, smoothed harder only where the rate bounds need it.
+
+    The ladder ``S_k = smooth_offline(q, f_k)``, ``f_k`` geometric from ``max_cutoff_hz`` to
+    ``min_cutoff_hz``. Per frame and joint the rung needed is the first ``k`` whose ``S_k`` meets
+    ``|dq| <= m v_max dt`` and ``|ddq| <= m a_max dt^2`` within ``w = ceil(fps / (4 f_min))``
+    frames (the last rung when none does); that rung map is dilated and box-averaged over the
+    same window into a fractional level ``L``, and the output interpolates ``S_floor(L)`` and
+    ``S_ceil(L)``. Where the top rung already meets the bounds the output is exactly ``S_0``.
+
+    Args:
+        q: ``(T, J)`` joint trajectory [rad] at ``fps`` [Hz].
+        max_cutoff_hz, min_cutoff_hz: the ladder's ends [Hz]; ``max_cutoff_hz <= 0`` disables
+            smoothing.
+        v_max, a_max: ``(J,)`` velocity [rad/s] and acceleration [rad/s^2] bounds.
+        margin: fraction ``m`` of the bounds the smoothed trajectory should stay within.
+    """
+    from scipy.ndimage import maximum_filter1d, uniform_filter1d
+
+    T, J = q.shape
+    base = smooth_offline(q, fps, max_cutoff_hz)
+    zero = np.zeros((T, J))
+    if max_cutoff_hz <= 0 or T < 10 or min_cutoff_hz <= 0 or min_cutoff_hz >= max_cutoff_hz:
+        return FeasibleSmooth(base, base, zero)
+    dt = 1.0 / fps
+    V = margin * np.asarray(v_max, float) * dt
+    A = margin * np.asarray(a_max, float) * dt * dt
+    ladder = np.geomspace(max_cutoff_hz, min_cutoff_hz, steps)
+    w = int(np.ceil(fps / (4.0 * min_cutoff_hz)))
+    S = [base]
+    need = np.full((T, J), steps - 1)
+    for k in range(steps):
+        if k:
+            S.append(smooth_offline(q, fps, float(ladder[k])))
+        bad = np.zeros((T, J), bool)
+        v = np.abs(np.diff(S[k], axis=0)) > V  # (T-1, J)
+        a = np.abs(np.diff(S[k], 2, axis=0)) > A  # (T-2, J)
+        bad[:-1] |= v
+        bad[1:] |= v
+        bad[1:-1] |= a
+        bad = maximum_filter1d(bad, 2 * w + 1, axis=0, mode="nearest")
+        fine = ~bad & (need == steps - 1)
+        need[fine] = k
+        if k == 0 and not bad.any():
+            return FeasibleSmooth(base, base, zero)
+        if (need < steps - 1).all():
+            S.extend([S[-1]] * (steps - 1 - k))  # unused rungs
+            break
+    level = maximum_filter1d(need, 2 * w + 1, axis=0, mode="nearest").astype(float)
+    level = uniform_filter1d(level, 2 * w + 1, axis=0, mode="nearest")  # (T, J) in [0, steps-1]
+    S = np.stack(S)  # (steps, T, J)
+    lo = np.floor(level).astype(np.int64)
+    hi = np.minimum(lo + 1, steps - 1)
+    f = level - lo
+    t_idx, j_idx = np.indices((T, J))
+    out = (1.0 - f) * S[lo, t_idx, j_idx] + f * S[hi, t_idx, j_idx]
+    return FeasibleSmooth(out, base, level)
 
 
 class CausalSmoother:

@@ -1,0 +1,39 @@
+"""The `h2h` entry point: every command area is listed, and errors are one line, never a traceback."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from h2h.cli.main import main
+
+COMMANDS = ("robot", "session", "calib", "recover", "retarget", "export", "convert", "demo", "replay", "report",
+            "tokenizer", "train", "serve", "eval-policy")
+
+
+def _run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "h2h.cli.main", *args], capture_output=True, text=True, timeout=120)
+
+
+def test_help_lists_every_command_area():
+    out = _run("--help")
+    assert out.returncode == 0
+    for cmd in COMMANDS:
+        assert cmd in out.stdout, cmd
+
+
+@pytest.mark.parametrize("argv", [["no-such-command"], ["robot", "info", "--no-such-option"]])
+def test_usage_errors_exit_2_without_traceback(argv):
+    out = _run(*argv)
+    assert out.returncode == 2
+    assert "Traceback" not in out.stderr and "Error:" in out.stderr
+
+
+def test_h2h_error_is_one_line_and_exit_1(tmp_path, capsys):
+    rc = main(["retarget", str(tmp_path / "missing.npz"), "-o", str(tmp_path / "labels.npz")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 1
+    assert len(err) == 1 and err[0].startswith("h2h: error:") and "does not exist" in err[0]
+    assert not (tmp_path / "labels.npz").exists()
