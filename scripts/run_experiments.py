@@ -39,12 +39,12 @@ import numpy as np
 
 MOTIONS = ("reach", "grasp", "pour", "bimanual")
 
-# The paper's table "Action-interface compatibility diagnostics", human-only row.
-PAPER_HUMAN_ONLY = {
-    "ee_error_mm_mean": 5.34,
-    "ee_error_mm_p95": 12.67,
-    "nmae_mean": 0.0080,
-    "nmae_p95": 0.0097,
+# The paper's table "Action-interface compatibility diagnostics" (real robot windows): EE error [mm]
+# and normalized MAE, (mean, p95), per setting.
+PAPER_TABLE = {
+    "human_only": {"ee_error_mm": (5.34, 12.67), "normalized_mae": (0.0080, 0.0097)},
+    "robot_only": {"ee_error_mm": (4.09, 6.84), "normalized_mae": (0.0099, 0.0117)},
+    "robot_human": {"ee_error_mm": (4.86, 9.11), "normalized_mae": (0.0096, 0.0114)},
 }
 
 DS_NAME = "synthetic_human_demos_lerobot"
@@ -64,6 +64,31 @@ def _write_json(path: Path, payload: dict) -> Path:
     return path
 
 
+def code_version() -> dict:
+    """Which code made the results: git HEAD (read-only query), and digests of the stage packages."""
+    from h2h.convert.pipeline import _code_digest
+
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=False,
+            cwd=Path(__file__).parent,
+        ).stdout.strip()
+    except OSError:
+        head = ""
+    return {
+        "git_head": head or None,
+        "note": "the working tree may hold uncommitted changes; the digests identify the code used",
+        "sha256_retarget_code": _code_digest(("retarget", "embodiment", "kinematics", "robots")),
+        "sha256_recovery_code": _code_digest(("capture", "perception", "recovery")),
+        "sha256_tokenizer_code": _code_digest(("tokenizer", "synthetic")),
+        "sha256_policy_code": _code_digest(("policy", "dataset")),
+        "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+
+
 # ----------------------------------------------------------------------------- 1. dataset
 def build_human_dataset(work: Path, seeds: list[int], seconds: float, num_cameras: int = 3) -> dict:
     """SYNTHETIC human-derived LeRobot v3 dataset, one episode per (seed, motion), motions cycled.
@@ -76,7 +101,7 @@ def build_human_dataset(work: Path, seeds: list[int], seconds: float, num_camera
     """
     from h2h.convert.pipeline import ConvertConfig, convert_session
     from h2h.dataset.export import export_labels
-    from h2h.synthetic.capture import make_synthetic_capture, save_synthetic_session
+    from h2h.synthetic.capture import NATURAL_SECONDS, make_synthetic_capture, save_synthetic_session
 
     root = work / DS_NAME
     sessions = work / "synthetic_sessions"
@@ -93,7 +118,7 @@ def build_human_dataset(work: Path, seeds: list[int], seconds: float, num_camera
             t0 = time.perf_counter()
             cap = make_synthetic_capture(
                 motion,
-                seconds=seconds,
+                seconds=seconds or None,  # 0 / None: the script's natural duration
                 fps=30.0,
                 num_cameras=num_cameras,
                 noise_px=1.0,
@@ -139,7 +164,8 @@ def build_human_dataset(work: Path, seeds: list[int], seconds: float, num_camera
         "dataset": str(root),
         "episodes": len(episodes),
         "frames": frames,
-        "seconds_per_episode": seconds,
+        "seconds_per_episode": seconds or "natural (h2h.synthetic.capture.NATURAL_SECONDS)",
+        "natural_seconds": dict(NATURAL_SECONDS),
         "fps": 30.0,
         "exo_cameras": num_cameras,
         "motions": list(MOTIONS),
@@ -195,7 +221,7 @@ def tokenizer_table(dataset: Path, windows: int, robot_episodes: int, vocab: int
             f"--windows {windows} --vocab {vocab} --json",
             f"h2h tokenizer diagnose --human {dataset} --windows {windows} --vocab {vocab} --json",
         ],
-        "paper_human_only": PAPER_HUMAN_ONLY,
+        "paper_table": PAPER_TABLE,
         "cross_domain": cross,
         "human_in_domain": human,
         "wall_s": {"cross_domain": t_cross, "human_in_domain": t_human},
@@ -230,17 +256,34 @@ def tokenizer_markdown(res: dict) -> str:
                 f"| {_fmt(m.get('malformed_decode_rate'), '.3f')} "
                 f"| {_fmt(m.get('clipped_fraction'), '.4f')} |"
             )
-    p = PAPER_HUMAN_ONLY
-    lines.append(
-        f"| paper: human-only | human | robot | FAST "
-        f"| {p['ee_error_mm_mean']:.2f} | {p['ee_error_mm_p95']:.2f} "
-        f"| {p['nmae_mean']:.4f} | {p['nmae_p95']:.4f} | | | |"
-    )
+    for name, p in PAPER_TABLE.items():
+        (e_mean, e_p95), (n_mean, n_p95) = p["ee_error_mm"], p["normalized_mae"]
+        lines.append(
+            f"| paper: {name} | (paper) | real robot | FAST | {e_mean:.2f} | {e_p95:.2f} "
+            f"| {n_mean:.4f} | {n_p95:.4f} | | | |"
+        )
     return "\n".join(lines)
 
 
 # ----------------------------------------------------------------------------- 3. policy
 METRICS = ("joint_mae_deg", "wrist_pos_mm", "wrist_rot_deg", "fingertip_mm")
+
+
+class HoldStateBaseline:
+    """Reference predictor, not a model: every future step repeats the current state (Â = 0).
+
+    Evaluated with the same :func:`h2h.policy.evaluate.evaluate_policy` as the trained variants, so
+    its errors say how far the held-out chunks move, which puts the variants' errors in scale.
+    """
+
+    def __init__(self, config):
+        self.config = config
+
+    def predict_action_chunk(self, obs: dict, noise=None, num_steps=None):
+        import torch
+
+        state = torch.as_tensor(obs["state"], dtype=torch.float32)  # (B, 60)
+        return state[:, None, :].expand(-1, self.config.horizon, -1).clone()  # (B, H, 60)
 
 
 def policy_storyline(
@@ -311,6 +354,16 @@ def policy_storyline(
         "load_avg_1min_start": _load(),
         "variants": {},
     }
+    hold = evaluate_policy(
+        HoldStateBaseline(base),
+        ds,
+        va_idx,
+        batch_size=64,
+        seed=seed,
+        max_chunks=max_eval_chunks,
+        embodiment=emb,
+    )
+    results["hold_state_baseline"] = hold.to_dict() | {"note": "predicts q_{t+h} = q_t (no model)"}
     histories = {}
     for name, fk in (("joint_only", False), ("fk_aware", True)):
         cfg = base.replace(loss={"dshkc": fk})
@@ -353,51 +406,78 @@ def policy_storyline(
     return results, histories
 
 
+def _smooth(y: list[float], n: int = 10) -> np.ndarray:
+    """Trailing moving average over up to ``n`` logged points (same length as ``y``)."""
+    y = np.asarray(y, float)
+    c = np.concatenate([[0.0], np.cumsum(y)])
+    i = np.arange(1, len(y) + 1)
+    k = np.minimum(i, n)
+    return (c[i] - c[i - k]) / k
+
+
 def plot_storyline(histories: dict, results: dict, path: Path) -> Path:
-    """Training-loss curves of both variants, held-out curves over checkpoints, final held-out bars."""
+    """Top: training losses of both variants (raw faint, moving average solid). Bottom: held-out
+    errors at every checkpoint and at the end."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     colors = {"joint_only": "tab:blue", "fk_aware": "tab:orange"}
-    fig, axes = plt.subplots(1, 4, figsize=(17, 4), dpi=90)
+    fig, ax = plt.subplots(2, 3, figsize=(15, 8), dpi=80)
+    losses = (
+        ("loss/fm", "flow-matching loss L_fm (train)"),
+        ("loss/abs", "decoded joint loss L_abs (train) [rad^2]"),
+        ("loss/total", "total objective (train; FK-aware adds DS-HKC)"),
+    )
     for name, hist in histories.items():
         s = [h["step"] for h in hist]
-        axes[0].plot(s, [h["loss/fm"] for h in hist], color=colors[name], label=f"{name}: L_fm")
-        axes[0].plot(
-            s,
-            [h["loss/total"] for h in hist],
-            color=colors[name],
-            ls="--",
-            alpha=0.7,
-            label=f"{name}: L_total",
-        )
+        for k, (key, _) in enumerate(losses):
+            y = [h.get(key, np.nan) for h in hist]
+            ax[0, k].plot(s, y, color=colors[name], alpha=0.25, lw=0.8)
+            ax[0, k].plot(s, _smooth(y), color=colors[name], label=name)
         curve = results["variants"][name]["heldout_curve"]
         cs = [c["step"] for c in curve]
-        axes[1].plot(cs, [c["wrist_pos_mm"] for c in curve], "o-", color=colors[name], label=f"{name}: wrist")
-        axes[1].plot(cs, [c["fingertip_mm"] for c in curve], "s--", color=colors[name], label=f"{name}: tips")
-        axes[2].plot(
+        ax[1, 0].plot(
+            cs, [c["wrist_pos_mm"] for c in curve], "o-", color=colors[name], label=f"{name}: wrist"
+        )
+        ax[1, 0].plot(
+            cs, [c["fingertip_mm"] for c in curve], "s--", color=colors[name], label=f"{name}: tips"
+        )
+        ax[1, 1].plot(
             cs, [c["wrist_rot_deg"] for c in curve], "o-", color=colors[name], label=f"{name}: wrist rot"
         )
-        axes[2].plot(
+        ax[1, 1].plot(
             cs, [c["joint_mae_deg"] for c in curve], "s--", color=colors[name], label=f"{name}: joint MAE"
         )
-    axes[0].set(title="training loss", xlabel="step", yscale="log")
-    axes[1].set(title="held-out position error [mm]", xlabel="step (checkpoint)")
-    axes[2].set(title="held-out angle error [deg]", xlabel="step (checkpoint)")
+    for k, (_, title) in enumerate(losses):
+        ax[0, k].set(title=title, xlabel="step", yscale="log")
+    ax[1, 0].set(title="held-out position error [mm]", xlabel="step (checkpoint)")
+    ax[1, 1].set(title="held-out angle error [deg]", xlabel="step (checkpoint)")
+    hold = results["hold_state_baseline"]
+    ax[1, 0].axhline(hold["wrist_pos_mm"], color="grey", ls=":", label="hold q_t: wrist")
+    ax[1, 0].axhline(hold["fingertip_mm"], color="grey", ls="-.", label="hold q_t: tips")
+    ax[1, 1].axhline(hold["wrist_rot_deg"], color="grey", ls=":", label="hold q_t: wrist rot")
+    ax[1, 1].axhline(hold["joint_mae_deg"], color="grey", ls="-.", label="hold q_t: joint MAE")
     x = np.arange(len(METRICS))
-    for k, name in enumerate(("joint_only", "fk_aware")):
-        vals = [results["variants"][name]["heldout"][m] for m in METRICS]
-        axes[3].bar(x + 0.4 * k, vals, width=0.4, color=colors[name], label=name)
-    axes[3].set_xticks(x + 0.2, ["joint\nMAE deg", "wrist\nmm", "wrist rot\ndeg", "fingertip\nmm"])
-    axes[3].set_title("held-out, final")
-    for ax in axes:
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+    groups = (
+        ("joint_only", results["variants"]["joint_only"]["heldout"], colors["joint_only"]),
+        ("fk_aware", results["variants"]["fk_aware"]["heldout"], colors["fk_aware"]),
+        ("hold q_t (reference)", hold, "lightgrey"),
+    )
+    for k, (name, h, color) in enumerate(groups):
+        bars = ax[1, 2].bar(x + 0.27 * k, [h[m] for m in METRICS], width=0.27, color=color, label=name)
+        ax[1, 2].bar_label(bars, fmt="%.1f", fontsize=6)
+    ax[1, 2].set_xticks(x + 0.27, ["joint MAE\n[deg]", "wrist\n[mm]", "wrist rot\n[deg]", "fingertip\n[mm]"])
+    ax[1, 2].set_title(
+        f"held-out ({results['heldout_episodes']} episodes, {results['eval_chunks']} chunks), final"
+    )
+    for a_ in ax.flat:
+        a_.grid(alpha=0.3)
+        a_.legend(fontsize=7)
     fig.suptitle(
         f"PhysDex joint-only vs FK-aware on SYNTHETIC human-derived demos "
-        f"({results['steps']} steps, d_model {results['model']['d_model']}, CPU, 1 thread)"
+        f"({results['steps']} steps, same data/seed, d_model {results['model']['d_model']}, CPU, 1 thread)"
     )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -414,13 +494,65 @@ def storyline_markdown(res: dict) -> str:
         "| variant | joint MAE [deg] | wrist pos [mm] | wrist rot [deg] | fingertip [mm] | train s |",
         "|---|---|---|---|---|---|",
     ]
-    for name, v in res["variants"].items():
+    rows = [
+        *res["variants"].items(),
+        ("hold-state reference (q_t repeated)", {"heldout": res["hold_state_baseline"]}),
+    ]
+    for name, v in rows:
         h = v["heldout"]
         lines.append(
             f"| {name} | {h['joint_mae_deg']:.3f} | {h['wrist_pos_mm']:.2f} | {h['wrist_rot_deg']:.3f} "
-            f"| {h['fingertip_mm']:.2f} | {v['train_wall_s']:.0f} |"
+            f"| {h['fingertip_mm']:.2f} | {_fmt(v.get('train_wall_s'), '.0f')} |"
         )
     return "\n".join(lines)
+
+
+def write_summary_md(results: Path) -> Path:
+    """``results/SUMMARY.md``: the tables of whichever result files exist (so partial reruns agree)."""
+    from h2h.atomic import atomic_path
+
+    def load(name: str) -> dict | None:
+        f = results / name
+        return json.loads(f.read_text()) if f.is_file() else None
+
+    out = ["# Experiments on SYNTHETIC human-derived demo data (issues 7, 8)", ""]
+    out.append(
+        "Made by `scripts/run_experiments.py`; every number below is measured by it (CPU, 2 shared cores)."
+    )
+    ds = load("human_dataset_synthetic.json")
+    if ds:
+        out += [
+            "",
+            "## Dataset (SYNTHETIC)",
+            "",
+            f"{ds['episodes']} episodes ({', '.join(ds['motions'])} x seeds {ds['seeds']}), "
+            f"{ds['frames']} frames "
+            f"at {ds['fps']:g} Hz, {ds['exo_cameras']} exo cameras; built in {ds['wall_s_total']:.1f} s "
+            f"({ds['frames_per_s']:.0f} frames/s, load avg {ds['load_avg_1min_start']:.1f}); "
+            f"label status {ds['label_status_total']}; made at {ds['code_version']['utc']}.",
+        ]
+    tok = load("tokenizer_diagnostics.json")
+    if tok:
+        out += ["", "## Action-interface diagnostics (issue 7)", "", tok["markdown"]]
+    pol = load("physdex_storyline.json")
+    if pol:
+        out += [
+            "",
+            "## PhysDex loss storyline (issue 8)",
+            "",
+            f"{pol['steps']} steps, batch {pol['batch_size']}, seed {pol['seed']}, model {pol['model']}, "
+            f"{pol['train_chunks']} train / {pol['eval_chunks']} held-out chunks "
+            f"({pol['heldout_episodes']} held-out episodes).",
+            "",
+            pol["markdown"],
+            "",
+            "![loss storyline](physdex_loss_storyline.png)",
+        ]
+    path = results / "SUMMARY.md"
+    results.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text("\n".join(out) + "\n")
+    return path
 
 
 # ----------------------------------------------------------------------------- main
@@ -430,16 +562,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--work", type=Path, default=Path("runs/experiments"), help="large artefacts")
     ap.add_argument("--results", type=Path, default=Path("docs/results"), help="small JSON/PNG results")
     ap.add_argument("--only", default="dataset,tokenizer,policy", help="comma list of steps to run")
-    ap.add_argument("--seeds", type=int, default=4, help="seeds per motion (episodes = 4 x seeds)")
-    ap.add_argument("--seconds", type=float, default=4.0, help="episode length [s]")
+    ap.add_argument("--seeds", type=int, default=5, help="seeds per motion (episodes = 4 x seeds)")
+    ap.add_argument(
+        "--seconds", type=float, default=4.0, help="episode length [s]; 0 = each script's natural duration"
+    )
     ap.add_argument("--windows", type=int, default=100, help="tokenizer evaluation windows")
     ap.add_argument("--vocab", type=int, default=1024, help="tokenizer BPE vocabulary")
     ap.add_argument("--robot-episodes", type=int, default=12, help="synthetic robot episodes")
-    ap.add_argument("--steps", type=int, default=1500, help="policy training steps per variant")
-    ap.add_argument("--eval-every", type=int, default=250, help="steps between held-out evaluations")
+    ap.add_argument("--steps", type=int, default=4000, help="policy training steps per variant")
+    ap.add_argument("--eval-every", type=int, default=500, help="steps between held-out evaluations")
     ap.add_argument("--val-episodes", type=int, default=4, help="held-out episodes (the last ones)")
     ap.add_argument("--batch-size", type=int, default=32)
-    ap.add_argument("--max-eval-chunks", type=int, default=240, help="held-out chunks per evaluation")
+    ap.add_argument(
+        "--max-eval-chunks", type=int, default=None, help="held-out chunks per evaluation (default: all)"
+    )
     ap.add_argument("--seed", type=int, default=0, help="policy seed")
     a = ap.parse_args(argv)
     if a.tiny:
@@ -453,9 +589,11 @@ def main(argv: list[str] | None = None) -> int:
     a.work.mkdir(parents=True, exist_ok=True)
     dataset = a.work / DS_NAME
     summary: dict = {"tiny": a.tiny, "results": {}}
+    version = code_version()
 
     if "dataset" in steps:
         info = build_human_dataset(a.work, list(range(a.seeds)), a.seconds)
+        info["code_version"] = version
         summary["results"]["dataset"] = str(_write_json(a.results / "human_dataset_synthetic.json", info))
         print(
             f"[dataset] {info['episodes']} episodes, {info['frames']} frames in {info['wall_s_total']:.1f} s "
@@ -469,6 +607,7 @@ def main(argv: list[str] | None = None) -> int:
     if "tokenizer" in steps:
         tok = tokenizer_table(dataset, a.windows, a.robot_episodes, a.vocab)
         tok["markdown"] = tokenizer_markdown(tok)
+        tok["code_version"] = version
         summary["results"]["tokenizer"] = str(_write_json(a.results / "tokenizer_diagnostics.json", tok))
         print(tok["markdown"])
 
@@ -478,12 +617,14 @@ def main(argv: list[str] | None = None) -> int:
         )
         res["plot"] = str(plot_storyline(hist, res, a.results / "physdex_loss_storyline.png"))
         res["train_loss_history"] = {
-            n: [{k: h[k] for k in ("step", "loss/total", "loss/fm") if k in h} for h in hs]
+            n: [{k: h[k] for k in ("step", "loss/total", "loss/fm", "loss/abs") if k in h} for h in hs]
             for n, hs in hist.items()
         }
         res["markdown"] = storyline_markdown(res)
+        res["code_version"] = version
         summary["results"]["policy"] = str(_write_json(a.results / "physdex_storyline.json", res))
         print(res["markdown"])
+    summary["results"]["summary_md"] = str(write_summary_md(a.results))
     print(json.dumps(summary))
     return 0
 

@@ -9,12 +9,15 @@ import pytest
 
 from h2h.cli.main import main
 
-COMMANDS = ("robot", "session", "calib", "recover", "retarget", "export", "convert", "demo", "replay", "report",
-            "tokenizer", "train", "serve", "eval-policy")
+COMMANDS = (
+    "robot", "session", "calib", "recover", "retarget", "export", "convert", "demo", "replay", "report",
+    "tokenizer", "train", "serve", "eval-policy",
+)
 
 
 def _run(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "h2h.cli.main", *args], capture_output=True, text=True, timeout=120)
+    cmd = [sys.executable, "-m", "h2h.cli.main", *args]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=120)
 
 
 def test_help_lists_every_command_area():

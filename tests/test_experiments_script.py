@@ -36,8 +36,11 @@ def test_tiny_run_writes_all_results(tiny_run):
         "tokenizer_diagnostics.json",
         "physdex_storyline.json",
         "physdex_loss_storyline.png",
+        "SUMMARY.md",
     ):
         assert (results / name).is_file(), name
+    md = (results / "SUMMARY.md").read_text()
+    assert "## Action-interface diagnostics (issue 7)" in md and "## PhysDex loss storyline (issue 8)" in md
     png = (results / "physdex_loss_storyline.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -69,7 +72,7 @@ def test_tokenizer_and_policy_results_are_consistent(tiny_run):
     settings = [r["setting"] for r in tok["cross_domain"]["settings"]]
     assert settings == ["human_only", "robot_only", "robot_human"]
     assert tok["cross_domain"]["synthetic_robot"] is True
-    assert "| paper: human-only |" in tok["markdown"]
+    assert "| paper: human_only |" in tok["markdown"]
     for r in tok["cross_domain"]["settings"]:
         assert np.isfinite(r["fast"]["ee_error_mm"]["mean"]) and r["fast"]["ee_error_mm"]["mean"] >= 0
     pol = json.loads((results / "physdex_storyline.json").read_text())

@@ -389,12 +389,18 @@ def _braking(D, A):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True)
-def _guard_joint(x, qp, up, lo_j, hi_j, V, A, flag_tol):  # noqa: ANN001, ANN202
+def _guard_joint(x, xp, qp, up, lo_j, hi_j, V, A, flag_tol):  # noqa: ANN001, ANN202
     """One joint, one step of :func:`h2h.retarget.guard.guard_step` after the first two frames'
-    special cases: ``x`` desired (clipped), ``qp`` previous, ``up`` previous step.
-    Returns ``(q_new, u_new, velocity_clamped, acceleration_clamped)``."""
+    special cases: ``x`` desired (clipped), ``xp`` previous desired, ``qp`` previous output,
+    ``up`` previous step. Returns ``(q_new, u_new, velocity_clamped, acceleration_clamped)``."""
     u_des = x - qp
     u = min(max(u_des, up - A), up + A)
+    e = xp - qp  # tracking error left from the previous step; brake so as not to overshoot it
+    if e >= 0.0:
+        u = min(u, x - xp + _braking(e, A))
+    if e <= 0.0:
+        u = max(u, x - xp - _braking(-e, A))
+    u = min(max(u, up - A), up + A)
     a_fl = abs(u - u_des) > flag_tol
     u_v = min(max(u, -V), V)
     v_fl = abs(u_v - u) > flag_tol
@@ -408,10 +414,11 @@ def _guard_joint(x, qp, up, lo_j, hi_j, V, A, flag_tol):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True)
-def guard_step_kernel(q, q_prev, u_prev, have_u, lower, upper, V, A, flag_tol):  # noqa: ANN001, ANN201
+def guard_step_kernel(q, x_prev, q_prev, u_prev, have_u, lower, upper, V, A, flag_tol):  # noqa: ANN001, ANN201
     """One step of :func:`h2h.retarget.guard.guard_step` for a sequence that has a previous
-    position ``q_prev (J,)``; ``u_prev (J,)`` is used when ``have_u`` (else the step is only
-    velocity-bounded, the clip may start in motion). Returns ``q, u, lim, vel, acc``."""
+    position ``q_prev (J,)`` and previous (clipped) desired ``x_prev (J,)``; ``u_prev (J,)`` is
+    used when ``have_u`` (else the step is only velocity-bounded, the clip may start in motion).
+    Returns ``q, u, lim, vel, acc``."""
     nj = q.shape[0]
     out = np.empty(nj)
     u_out = np.empty(nj)
@@ -422,7 +429,7 @@ def guard_step_kernel(q, q_prev, u_prev, have_u, lower, upper, V, A, flag_tol): 
         x = min(max(q[j], lower[j]), upper[j])
         up = u_prev[j] if have_u else min(max(x - q_prev[j], -V[j]), V[j])
         out[j], u_out[j], vel[j], acc[j] = _guard_joint(
-            x, q_prev[j], up, lower[j], upper[j], V[j], A[j], flag_tol
+            x, x_prev[j], q_prev[j], up, lower[j], upper[j], V[j], A[j], flag_tol
         )
         lim[j] = (out[j] <= lower[j] + 1e-6) or (out[j] >= upper[j] - 1e-6)
     return out, u_out, lim, vel, acc
@@ -450,8 +457,9 @@ def guard_trajectory(q, lower, upper, V, A, flag_tol):  # noqa: ANN001, ANN201
                 qp = out[t - 1, j]
                 if t == 1:
                     u_prev[j] = min(max(x - qp, -V[j]), V[j])
+                xp = min(max(q[t - 1, j], lower[j]), upper[j])
                 out[t, j], u_prev[j], vel[t, j], acc[t, j] = _guard_joint(
-                    x, qp, u_prev[j], lower[j], upper[j], V[j], A[j], flag_tol
+                    x, xp, qp, u_prev[j], lower[j], upper[j], V[j], A[j], flag_tol
                 )
             lim[t, j] = (out[t, j] <= lower[j] + 1e-6) or (out[t, j] >= upper[j] - 1e-6)
     return out, lim, vel, acc

@@ -4,6 +4,7 @@ Per joint, with step ``dt``, per-step velocity bound ``V = v_max dt`` and per-st
 bound ``A = a_max dt^2``, the guard maps a desired ``q_t`` to
 
     u_t = clip(q_t - q_{t-1},  u_{t-1} - A,  u_{t-1} + A)         (acceleration)
+    u_t = clip(u_t, v_t - B(-e_t), v_t + B(e_t))  then the acceleration clip again  (no overshoot)
     u_t = clip(u_t, -V, V)                                          (velocity)
     u_t = clip(u_t, -B(q_{t-1} - lower), B(upper - q_{t-1}))        (braking envelope)
     q_t = clip(q_{t-1} + u_t, lower, upper)                         (hard limits, a guarantee)
@@ -16,7 +17,15 @@ Since ``S(u - A) = S(u) - u``, braking stays feasible at every later step. The e
 the final position clip a no-op in exact arithmetic,
 so the acceleration bound is not broken by hitting a limit. When the velocity/envelope bound
 and the acceleration bound conflict (braking from a fast approach), the velocity/envelope
-bound wins and the step is flagged in ``acceleration_clamped``. The guard is causal: the same
+bound wins and the step is flagged in ``acceleration_clamped``.
+
+The no-overshoot line stops the guard ringing after a clamp. Write ``x_t`` for the desired
+(input) and ``y_t`` for the guarded output: with the desired step ``v_t = x_t - x_{t-1}`` and
+the error left from the previous step ``e_t = x_{t-1} - y_{t-1}``, the step relative to the
+moving target, ``u_t - v_t``, stays within the braking bound ``B(|e_t|)`` of the error still to
+close (upper bound when ``e_t >= 0``, lower when ``e_t <= 0``). On target, ``e_t = 0`` gives
+``u_t = v_t``: a feasible trajectory passes unchanged. It never overrides the acceleration
+bound. The guard is causal: the same
 code runs per frame in streaming and over a clip offline (it is the last step in both).
 The first step of a sequence is only velocity-bounded (a clip may start in motion); the
 acceleration bound holds from the second step on.
@@ -38,6 +47,7 @@ class GuardState:
     def reset(self) -> None:
         self.q_prev: np.ndarray | None = None
         self.u_prev: np.ndarray | None = None
+        self.x_prev: np.ndarray | None = None  # previous desired (clipped to the limits)
 
 
 class GuardResult(NamedTuple):
@@ -84,8 +94,10 @@ def guard_step(
         J = q.shape[0]
         f8 = lambda a: np.ascontiguousarray(np.broadcast_to(np.asarray(a, float), (J,)))  # noqa: E731
         have_u = state.u_prev is not None
+        x = np.ascontiguousarray(q, dtype=float)
         q_new, u, lim, vel, acc = fast.guard_step_kernel(
-            np.ascontiguousarray(q, dtype=float),
+            x,
+            state.x_prev,
             state.q_prev,
             state.u_prev if have_u else state.q_prev,
             have_u,
@@ -96,12 +108,13 @@ def guard_step(
             _FLAG_TOL,
         )
         state.q_prev, state.u_prev = q_new, u
+        state.x_prev = np.clip(x, lower, upper)
         return GuardResult(q_new, lim, vel, acc)
     q = np.clip(q, lower, upper)
     J = q.shape[-1]
     none = np.zeros(J, bool)
     if state.q_prev is None:
-        state.q_prev, state.u_prev = q.copy(), None
+        state.q_prev, state.u_prev, state.x_prev = q.copy(), None, q.copy()
         lim = (q <= lower + 1e-6) | (q >= upper - 1e-6)
         return GuardResult(q, lim, none, none)
     V, A = v_max * dt, np.minimum(a_max * dt * dt, _HUGE)
@@ -109,6 +122,13 @@ def guard_step(
     if state.u_prev is None:  # second frame: the clip may start in motion, only V bounds it
         state.u_prev = np.clip(u_des, -V, V)
     u = np.clip(u_des, state.u_prev - A, state.u_prev + A)
+    # no overshoot: relative to the desired step v, stay within the braking bound of the error e
+    e = state.x_prev - state.q_prev
+    v = q - state.x_prev
+    u = np.where(e >= 0, np.minimum(u, v + braking_bound(e, A)), u)
+    u = np.where(e <= 0, np.maximum(u, v - braking_bound(-e, A)), u)
+    u = np.clip(u, state.u_prev - A, state.u_prev + A)
+    state.x_prev = q.copy()
     acc = np.abs(u - u_des) > _FLAG_TOL
     u_v = np.clip(u, -V, V)
     vel = np.abs(u_v - u) > _FLAG_TOL

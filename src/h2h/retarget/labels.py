@@ -141,8 +141,12 @@ class Labels:
     @classmethod
     def load(cls, path: str | os.PathLike) -> Labels:
         data = load_versioned_npz(
-            path, SCHEMA_VERSION, ("joint_names", "timestamps_s", "q", "status", "fps"),
-            LabelsFormatError, "labels", "re-run `h2h retarget`",
+            path,
+            SCHEMA_VERSION,
+            ("joint_names", "timestamps_s", "q", "status", "fps"),
+            LabelsFormatError,
+            "labels",
+            "re-run `h2h retarget`",
         )
         return cls(
             joint_names=tuple(str(n) for n in data["joint_names"]),

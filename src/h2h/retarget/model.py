@@ -40,15 +40,6 @@ from h2h.retarget.chain import (
 from h2h.retarget.stages.hand import HandModel
 
 SIDES = ("left", "right")
-ARM_JOINTS = (
-    "shoulder_pitch",
-    "shoulder_roll",
-    "shoulder_yaw",
-    "elbow_pitch",
-    "wrist_roll",
-    "wrist_pitch",
-    "wrist_yaw",
-)
 #: Body stack element order (per frame).
 BODY_CHAINS = ("left_arm", "right_arm", "neck", "waist")
 

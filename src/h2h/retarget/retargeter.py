@@ -9,9 +9,18 @@ refinement (guarded) -> neck and waist -> smoothing -> guard. Both modes share t
 - :class:`Retargeter` ``.step(positions, valid) -> q`` is causal: warm-started from the previous
   solution with the temporal term ``lam ||q - q_prev||^2``, smoothed causally, guarded.
 
+Offline smoothing is rate-feasible (:func:`h2h.retarget.smooth.smooth_feasible`): noisy input
+makes the IK solution track jitter faster than the robot's velocity/acceleration bounds allow,
+and that jitter is removed zero-phase before the causal guard rather than clamped by it.
+
 Diagnostics are FK of the final (smoothed, guarded) ``q`` against the calibrated targets; see
-:data:`h2h.retarget.labels.DIAGNOSTICS`. Positions of the arm chain are measured in the torso
-link frame, where the shoulder-relative targets are defined.
+:data:`h2h.retarget.labels.DIAGNOSTICS`. Status (:func:`frame_status`): ``failed`` when the
+skeleton frame failed or there is no torso frame; ``degraded`` when a part's keypoints are
+missing (held), a task-space error exceeds its threshold (``RetargetConfig.*_degraded_*``), the
+guard moved a joint by more than ``guard_degraded_rad`` (``diag_guard_correction_rad``; joints
+at a position limit excluded), or the rate bounds still bound at the smoothing floor. A bound
+merely touched is recorded in the clamp masks and leaves the frame ``ok``. Positions of the arm
+chain are measured in the torso link frame, where the shoulder-relative targets are defined.
 """
 
 from __future__ import annotations
@@ -385,7 +394,13 @@ def compute_diagnostics_numpy(
 def frame_status(
     diag: dict[str, np.ndarray], tg: BodyTargets, skel_status: np.ndarray, config: RetargetConfig
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``ok | degraded | failed`` and the reason per frame (see module docstring)."""
+    """``ok | degraded | failed`` and the reason per frame (the rule: module docstring).
+
+    The guard degrades a frame only where ``guard_correction_rad > config.guard_degraded_rad``
+    on a joint not at a position limit: with a velocity clamp on that frame ("velocity bound
+    active"), an acceleration clamp ("acceleration bound active"), or neither (the guard is still
+    catching up after an earlier clamp).
+    """
     T = len(skel_status)
     status = np.full(T, "ok", dtype=object)
     reasons: list[list[str]] = [[] for _ in range(T)]

@@ -12,9 +12,10 @@ bounds with a margin ``m`` near that frame,
 
     |q_{t+1} - q_t| <= m v_max dt   and   |q_{t+1} - 2 q_t + q_{t-1}| <= m a_max dt^2,
 
-(the lowest cutoff when none does), blended smoothly between rungs. Input jitter above what the robot can follow is thus removed
-without phase lag before the causal guard, which then only acts on what is left (a teleport,
-say) instead of clamping, and overshooting after, every noisy frame.
+(the lowest cutoff when none does), blended smoothly between rungs. Input jitter above what the
+robot can follow is thus removed without phase lag before the causal guard, which then only
+acts on what is left (a teleport, say) instead of clamping, and overshooting after, every
+noisy frame.
 """
 
 from __future__ import annotations
