@@ -36,21 +36,14 @@ from pathlib import Path
 
 import numpy as np
 
+from _shared import shared_data  # benchmarks/_shared.py
+
 ANCHORS = {
     "holistic_full_frame_ms": [35.0, 41.0],
     "target_perception_ms_per_frame": 65.0,
     "recovery_budget_ms_per_frame_per_core": 80.0,
     "holistic_full_frame_hand_rate": [0.50, 0.86],
 }
-
-
-def _shared() -> Path | None:
-    env = os.environ.get("H2H_SHARED")
-    root = Path(__file__).resolve().parents[1]
-    for c in ([Path(env)] if env else []) + [root.parent / "shared", root.parent.parent / "shared"]:
-        if (c / "data").is_dir():
-            return c / "data"
-    return None
 
 
 def bench_view(path: Path, camera: str, cfg, max_frames: int) -> dict:
@@ -120,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from h2h.perception import PerceptionConfig
 
-    data = _shared()
+    data = shared_data()
     if data is None or not (data / "pose2sim-single" / "videos").is_dir():
         print(json.dumps({"error": "../shared/data/pose2sim-single not found; set H2H_SHARED"}))
         return 1

@@ -38,6 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
+from _shared import shared_data  # benchmarks/_shared.py
+
 ANCHORS = {
     "paper_fps": 20.0,
     "target_exo_view_fps": 25.0,
@@ -46,15 +48,6 @@ ANCHORS = {
     "target_loo_px_arm": 12.0,
     "plain_dlt_mediapipe_px_per_camera": [12.0, 19.0],
 }
-
-
-def _shared() -> Path | None:
-    env = os.environ.get("H2H_SHARED")
-    root = Path(__file__).resolve().parents[1]
-    for c in ([Path(env)] if env else []) + [root.parent / "shared", root.parent.parent / "shared"]:
-        if (c / "data").is_dir():
-            return c / "data"
-    return None
 
 
 def bench_synthetic(noise_px: float = 2.0, fps: float = 30.0) -> dict:
@@ -194,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
         "mpjpe_2_views_body_over_target": m["2_views_body_mm"] / ANCHORS["target_mpjpe_mm_2_views"],
         "mpjpe_2_views_hands_over_target": m["2_views_hands_mm"] / ANCHORS["target_mpjpe_mm_2_views"],
     }
-    data = _shared()
+    data = shared_data()
     if not args.skip_real and data is not None and (data / "pose2sim-single").is_dir():
         real = bench_real(data, args.workers, args.frames)
         out["real"] = real
