@@ -86,6 +86,7 @@ def bench_speed(model, frames: int, fps: float) -> dict:  # noqa: ANN001
         "frames": frames,
         "streaming_fps": frames / w_st,
         "streaming_fps_cpu": frames / c_st,
+        "streaming_latency_frames": r.latency_frames,  # fixed-lag smoother (step t -> frame t-k)
         "offline_fps": frames / w_off,
         "offline_fps_cpu": frames / c_off,
         "target_streaming_fps": 1000,
@@ -272,7 +273,8 @@ def bench_mink(model, emb, frames: int, fps: float, tol_mm: float) -> dict:  # n
     # --- ours (streaming) ------------------------------------------------------------------------
     skel = synthetic_skeleton_from_robot(model, q_true, fps)
     # per-part weighted residuals: 1e-4 keeps the world-frame errors below mink's 1 mm stop
-    cfg_same_tol = RetargetConfig(tolerance_m=tol_mm * 2e-5)
+    # no fixed-lag smoothing: q[t] is compared with frame t's targets, as mink's is
+    cfg_same_tol = RetargetConfig(tolerance_m=tol_mm * 2e-5, stream_lag_frames=0)
     r = Retargeter(model, Calibration(np.ones(2), np.ones(2), "given"), fps, cfg_same_tol)
 
     def run_ours():

@@ -230,6 +230,50 @@ def tokenizer_table(dataset: Path, windows: int, robot_episodes: int, vocab: int
     }
 
 
+def roughness_by_group(dataset: Path, robot_episodes: int) -> dict:
+    """Per joint group: mean |second difference| [deg/frame^2] and mean q01..q99 spread [deg].
+
+    Human-derived labels vs the SYNTHETIC robot domain (the same episodes the CLI generates with
+    ``--synthetic-robot``, seed 0). High-frequency content is what costs FAST tokens.
+    """
+    from h2h.embodiment import load_primeu
+    from h2h.synthetic.robot_domain import make_synthetic_robot_episodes
+    from h2h.tokenizer.diagnostics import load_episodes
+
+    emb = load_primeu()
+    domains = {
+        "human": load_episodes(dataset, emb),
+        "synthetic_robot": [e.q for e in make_synthetic_robot_episodes(robot_episodes, seed=0, emb=emb)],
+    }
+    out: dict = {}
+    for dom, eps in domains.items():
+        for g in emb.groups:
+            idx = emb.group_indices(g)
+            d2 = np.concatenate([np.abs(np.diff(q[:, idx], 2, axis=0)) for q in eps if len(q) > 2])  # (N, G)
+            q = np.concatenate([q[:, idx] for q in eps])  # (M, G)
+            spread = np.percentile(q, 99, axis=0) - np.percentile(q, 1, axis=0)
+            out.setdefault(g, {})[dom] = {
+                "mean_abs_d2q_deg_per_frame2": float(np.degrees(d2.mean())),
+                "mean_q01_q99_spread_deg": float(np.degrees(spread.mean())),
+            }
+    return out
+
+
+def roughness_markdown(r: dict) -> str:
+    lines = [
+        "| joint group | human mean abs d2q [deg/frame^2] | synthetic robot | human q01-q99 spread [deg] "
+        "| synthetic robot |",
+        "|---|---|---|---|---|",
+    ]
+    for g, v in r.items():
+        h, rb = v["human"], v["synthetic_robot"]
+        lines.append(
+            f"| {g} | {h['mean_abs_d2q_deg_per_frame2']:.3f} | {rb['mean_abs_d2q_deg_per_frame2']:.3f} "
+            f"| {h['mean_q01_q99_spread_deg']:.1f} | {rb['mean_q01_q99_spread_deg']:.1f} |"
+        )
+    return "\n".join(lines)
+
+
 def _fmt(v, spec: str) -> str:
     return "n/a" if v is None else format(v, spec)
 
@@ -534,6 +578,12 @@ def write_summary_md(results: Path) -> Path:
     tok = load("tokenizer_diagnostics.json")
     if tok:
         out += ["", "## Action-interface diagnostics (issue 7)", "", tok["markdown"]]
+        out += [
+            "",
+            "Smoothness of the two domains (what FAST pays tokens for):",
+            "",
+            tok["roughness_markdown"],
+        ]
     pol = load("physdex_storyline.json")
     if pol:
         out += [
@@ -607,6 +657,8 @@ def main(argv: list[str] | None = None) -> int:
     if "tokenizer" in steps:
         tok = tokenizer_table(dataset, a.windows, a.robot_episodes, a.vocab)
         tok["markdown"] = tokenizer_markdown(tok)
+        tok["label_roughness_by_group"] = roughness_by_group(dataset, a.robot_episodes)
+        tok["roughness_markdown"] = roughness_markdown(tok["label_roughness_by_group"])
         tok["code_version"] = version
         summary["results"]["tokenizer"] = str(_write_json(a.results / "tokenizer_diagnostics.json", tok))
         print(tok["markdown"])

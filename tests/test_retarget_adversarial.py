@@ -102,6 +102,12 @@ def test_streaming_adversarial_stays_within_limits():
     for t in range(len(P)):
         qs.append(r.step(P[t]))
         st.append((r.last_status, r.last_reason))
+    while (q := r.flush_step()) is not None:  # the frames still in the fixed-lag buffer
+        qs.append(q)
+        st.append((r.last_status, r.last_reason))
+    k = r.latency_frames  # step t returns frame t - k (the first k steps: frame 0)
+    qs, st = qs[k:], st[k:]
+    assert len(qs) == len(P)
     _assert_within_limits(m, np.array(qs))
     assert all(s == "failed" for s, _ in st[20:30])
     assert any("unreachable" in why for _, why in st[42:])

@@ -7,7 +7,9 @@ refinement (guarded) -> neck and waist -> smoothing -> guard. Both modes share t
   LM iteration is a few numpy calls over ``T x chains``), then hold-fills parts without targets,
   smooths zero-phase and guards.
 - :class:`Retargeter` ``.step(positions, valid) -> q`` is causal: warm-started from the previous
-  solution with the temporal term ``lam ||q - q_prev||^2``, smoothed causally, guarded.
+  solution with the temporal term ``lam ||q - q_prev||^2``, smoothed by a fixed-lag zero-phase
+  FIR (default latency 4 frames, 133 ms at 30 fps; :class:`h2h.retarget.smooth.FixedLagSmoother`),
+  guarded.
 
 Offline smoothing is rate-feasible (:func:`h2h.retarget.smooth.smooth_feasible`): noisy input
 makes the IK solution track jitter faster than the robot's velocity/acceleration bounds allow,
@@ -37,7 +39,7 @@ from h2h.retarget.guard import GuardState, guard_clip, guard_step
 from h2h.retarget.labels import Labels
 from h2h.retarget.lm import so3_log
 from h2h.retarget.model import SIDES, RobotModel
-from h2h.retarget.smooth import CausalSmoother, smooth_feasible
+from h2h.retarget.smooth import CausalSmoother, FixedLagSmoother, smooth_feasible
 from h2h.retarget.stages.arm import ELBOW, HAND, WRIST, ArmWeights, arm_seed, fill_arm_task
 from h2h.retarget.stages.hand import HandWeights, fill_hand_task, hand_coefficients, hand_seed
 from h2h.retarget.stages.neck_waist import NeckWaistWeights, fill_neck_waist_task
@@ -59,9 +61,18 @@ class RetargetConfig:
         smooth_min_cutoff_hz: offline, a joint whose smoothed trajectory still breaks its
             velocity/acceleration bound is smoothed harder, down to this cutoff [Hz]
             (:func:`h2h.retarget.smooth.smooth_feasible`); 0 keeps one cutoff for all joints.
-        stream_smooth_cutoff_hz: causal low-pass cutoff for streaming [Hz]. Off by default: a
-            causal 2nd-order Butterworth delays by about ``sqrt(2) / (2 pi f_c)`` s (28 ms at 8 Hz,
-            ~8 mm of wrist lag at 0.3 m/s); enable it for noisy input.
+        stream_smooth_cutoff_hz: causal low-pass cutoff for streaming [Hz], after the fixed-lag
+            smoother. Off by default: a causal 2nd-order Butterworth delays by about
+            ``sqrt(2) / (2 pi f_c)`` s (28 ms at 8 Hz, ~8 mm of wrist lag at 0.3 m/s), and that lag
+            shows up as task-space error (4 Hz on the synthetic demo: 81/90 frames degraded).
+        stream_lag_frames: streaming latency ``k`` [frames] of the fixed-lag zero-phase smoother
+            (:class:`h2h.retarget.smooth.FixedLagSmoother`): ``step`` at frame ``t`` returns the
+            smoothed, guarded ``q`` of frame ``t - k`` (``Retargeter.latency_frames``), and
+            ``last_*`` describe that frame. Default 4 (133 ms at 30 fps), chosen by measurement on
+            the synthetic demo (streaming degraded frames 89/90 with ``k = 0``, 35/90 with
+            ``k = 4`` at 2.5 Hz, 37/90 with ``k = 3``; offline 39/90). 0 disables it (no latency).
+        stream_lag_cutoff_hz: the fixed-lag smoother's cutoff [Hz] (Hann-windowed sinc over
+            ``2k + 1`` taps); 0 makes it a pure ``k``-frame delay.
         wrist_degraded_mm, fingertip_degraded_mm, orientation_degraded_deg: a frame whose final
             error exceeds these is ``degraded`` ("unreachable").
         guard_degraded_rad: a frame is ``degraded`` by the guard only when the guard moved some
@@ -86,6 +97,8 @@ class RetargetConfig:
     smooth_min_cutoff_hz: float = 1.0
     smooth_steps: int = 6
     stream_smooth_cutoff_hz: float = 0.0
+    stream_lag_frames: int = 4
+    stream_lag_cutoff_hz: float = 2.5
     wrist_degraded_mm: float = 20.0
     fingertip_degraded_mm: float = 15.0
     orientation_degraded_deg: float = 15.0
@@ -601,7 +614,13 @@ class Retargeter:
 
     Per-sequence state (previous solutions, smoother, guard) lives here; ``reset()`` clears it.
     Each frame is warm-started from the constant-velocity prediction ``2 q_{t-1} - q_{t-2}``;
-    parts without targets hold ``q_{t-1}``.
+    parts without targets hold ``q_{t-1}``. The raw IK solutions then pass a fixed-lag zero-phase
+    smoother, so ``step`` at frame ``t`` returns frame ``t - latency_frames`` (the first
+    ``latency_frames`` calls return estimates of frame 0; the past is padded with frame 0, i.e. a
+    start at rest), and ``last_status`` / ``last_reason`` / ``last_diagnostics`` describe that
+    frame. :meth:`flush_step` emits the frames still buffered at the end of a stream. Every
+    returned ``q`` (start-up and flush included) went through the guard: position, velocity and
+    acceleration bounds hold over the whole returned sequence.
     The calibration must be given (it cannot be estimated causally before the clip is seen).
 
     Args:
@@ -624,6 +643,10 @@ class Retargeter:
         self.fps = float(fps)
         self._stacks = _Stacks(self.model, 1, fused=True)
         self._smoother = CausalSmoother(self.fps, self.config.stream_smooth_cutoff_hz)
+        self._lag = FixedLagSmoother(
+            self.config.stream_lag_frames, self.fps, self.config.stream_lag_cutoff_hz
+        )
+        self.latency_frames = self._lag.lag
         self._guard = GuardState()
         self.reset()
 
@@ -632,7 +655,12 @@ class Retargeter:
         self._q_prev: np.ndarray | None = None
         self._q_prev2: np.ndarray | None = None
         self._smoother.reset()
+        self._lag.reset()
         self._guard.reset()
+        self._meta: dict[int, tuple] = {}  # frame -> (targets, wrist decisions, skeleton status)
+        self._pushed = 0  # frames pushed into the fixed-lag buffer (virtual ones in flush too)
+        self._emitted = -1  # last frame whose output was returned
+        self._last_raw: np.ndarray | None = None
         self._last = None
         self._last_diag = None
 
@@ -680,13 +708,45 @@ class Retargeter:
         else:
             q, acc = q_hold.copy(), np.zeros((1, 2), bool)
             self._q_prev2 = None  # no velocity estimate across a failed frame
-        qs = self._smoother.step(q[0])
+        self._meta[self._pushed] = (tg, acc, skeleton_status)
+        self._last_raw = q[0].copy()
+        return self._emit(q[0])
+
+    def _emit(self, q_raw: np.ndarray) -> np.ndarray:
+        """Fixed-lag smoothing, causal smoothing and the guard for the frame ``k`` steps back."""
+        m = self.model
+        qd = self._lag.push(q_raw)
+        self._pushed += 1
+        frame = max(self._pushed - 1 - self._lag.lag, 0)  # the frame qd belongs to
+        self._emitted = frame
+        tg, acc, skeleton_status = self._meta[frame]
+        for f in [f for f in self._meta if f < frame]:
+            del self._meta[f]
+        qs = self._smoother.step(qd)
         g = guard_step(
             qs, self._guard, m.lower, m.upper, m.velocity_limit, m.acceleration_limit, 1.0 / self.fps
         )
         self._last = (g, qs, tg, acc, skeleton_status)
         self._last_diag = None
         return g.q
+
+    def flush_step(self) -> np.ndarray | None:
+        """Emit the next frame still held by the fixed-lag buffer (``None`` when none is left).
+
+        The future is padded with the last input (as if the stream stopped there); ``last_*``
+        then describe the emitted frame. Call it until ``None`` at the end of a stream to get the
+        last ``latency_frames`` frames, then ``reset()`` before the next sequence.
+        """
+        last_frame = max(self._meta, default=-1)
+        if self._last_raw is None or self._emitted >= last_frame:
+            return None
+        while True:
+            frame = self._pushed - self._lag.lag  # the frame the next push emits
+            if frame > self._emitted or frame >= last_frame:
+                break
+            self._lag.push(self._last_raw)  # a start-up duplicate of frame 0: skip it
+            self._pushed += 1
+        return self._emit(self._last_raw)
 
     def _diagnose(self) -> None:
         if self._last_diag is not None or self._last is None:

@@ -2,8 +2,11 @@
 
 Offline: a 2nd-order Butterworth low-pass with cutoff ``f_c`` applied forward and backward
 (``scipy.signal.filtfilt``, odd padding), i.e. zero phase and a squared magnitude response.
-Streaming: the same Butterworth run causally as a per-joint biquad (direct form II transposed)
-with state in :class:`CausalSmoother`, initialised at the first sample (no start transient).
+Streaming (default): :class:`FixedLagSmoother`, a symmetric (zero-phase) FIR over the last
+``2k + 1`` frames that reports frame ``t - k``: a fixed latency of ``k`` frames instead of the
+frequency-dependent phase lag of a causal filter, which the task-space errors would see. Optional
+on top: the Butterworth run causally as a per-joint biquad (direct form II transposed) with state
+in :class:`CausalSmoother`, initialised at the first sample (no start transient).
 Smoothing runs before the guard so the limits still hold afterwards.
 
 Offline, :func:`smooth_feasible` picks the cutoff per joint and time: the highest cutoff of a
@@ -143,3 +146,62 @@ class CausalSmoother:
         y = b[0] * x + self.z[0]
         self.z = np.stack([b[1] * x - a[1] * y + self.z[1], b[2] * x - a[2] * y])
         return y
+
+
+def fixed_lag_weights(lag_frames: int, fps: float, cutoff_hz: float) -> np.ndarray:
+    """Symmetric FIR low-pass ``w (2k + 1,)`` (``k = lag_frames``) for :class:`FixedLagSmoother`.
+
+    A Hann-windowed sinc, ``w_n ∝ 2 f_c / f_s sinc(2 f_c n / f_s) (1 + cos(pi n / (k + 1))) / 2``
+    for ``n = -k..k``, normalised to unit DC gain (a constant passes unchanged). Symmetric weights
+    have zero phase about the centre tap, so the output for frame ``t - k`` has no lag relative to
+    that frame; the price is the fixed latency of ``k`` frames. ``cutoff_hz <= 0`` or at/above
+    Nyquist gives the identity (a single unit tap at the centre).
+    """
+    k = int(lag_frames)
+    n = np.arange(-k, k + 1, dtype=float)
+    if cutoff_hz <= 0 or cutoff_hz >= 0.5 * fps:
+        return (n == 0).astype(float)
+    fc = cutoff_hz / fps  # cycles per frame
+    w = 2.0 * fc * np.sinc(2.0 * fc * n) * 0.5 * (1.0 + np.cos(np.pi * n / (k + 1)))
+    return w / w.sum()
+
+
+class FixedLagSmoother:
+    """Fixed-lag zero-phase smoother for streaming: ``push(x_t (J,)) -> y_{t-k} (J,)``.
+
+    Keeps the last ``2k + 1`` inputs and returns ``y_{t-k} = sum_n w_n x_{t-k+n}``
+    (:func:`fixed_lag_weights`): the smoothed value of the frame ``k`` steps ago, i.e. a latency
+    of exactly ``k`` frames (``k / fps`` s) and no phase lag relative to the frame it belongs to.
+    Before the first input the buffer is the first input repeated (a clip that starts at rest), so
+    the first ``k`` outputs are estimates of frame 0. :meth:`flush` pads the future with the last
+    input to emit the ``k`` frames still buffered at the end of a stream.
+    """
+
+    def __init__(self, lag_frames: int, fps: float, cutoff_hz: float):
+        self.lag = max(int(lag_frames), 0)
+        self.w = fixed_lag_weights(self.lag, fps, cutoff_hz)
+        self.reset()
+
+    def reset(self) -> None:
+        self.buf: np.ndarray | None = None  # (2k + 1, J), oldest first
+
+    def push(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, float)
+        if self.lag == 0:
+            return x
+        if self.buf is None:
+            self.buf = np.tile(x, (2 * self.lag + 1, 1))  # (2k + 1, J)
+        else:
+            self.buf[:-1] = self.buf[1:]
+            self.buf[-1] = x
+        return self.w @ self.buf
+
+    def flush(self) -> np.ndarray:
+        """The ``k`` buffered frames ``(k, J)``, future padded with the last input; then reset."""
+        if self.buf is None or self.lag == 0:
+            self.reset()
+            return np.zeros((0, 0 if self.buf is None else self.buf.shape[1]))
+        last = self.buf[-1].copy()
+        out = np.stack([self.push(last) for _ in range(self.lag)])
+        self.reset()
+        return out
