@@ -11,8 +11,10 @@ Measures
   (b) pose2sim-single (4 real views, 1080x1920, 100 frames): end-to-end exo-view frames/s of
       ``recover_session`` (decode + track + detect + triangulate + filter; views in ``workers``
       processes, process start-up included), per-stage ms/frame, and the ratio to the
-      paper's ~20 FPS and to the 25 frames/s target; also the workers' CPU seconds and the
-      frames/s they would allow on 2 idle cores (an estimate, labelled as such).
+      paper's ~20 FPS and to the 25 frames/s target; also the workers' CPU seconds, the CPU
+      ms per exo-view frame of all processes (workers + triangulate/filter) and the frames/s
+      that CPU time would allow on 2 idle cores (an estimate, labelled as such; under load the
+      CPU time itself grows, so it is pessimistic).
   (c) pose2sim-single median leave-one-view-out reprojection error per body part (triangulate
       from 3 views, project into the 4th, compare with its detection). Target <= 12 px for
       shoulders, elbows, wrists; plain DLT on MediaPipe was measured at 12-19 px per camera.
@@ -125,8 +127,12 @@ def bench_real(data: Path, workers: int, frames: int | None) -> dict:
         "end_to_end_exo_view_fps": fps,
         "end_to_end_s": tm["detect_s"] + 1e-3 * s["timing_ms"]["triangulate_filter"],
         "worker_cpu_s": cpu_s,
+        # CPU of all processes per exo-view frame: the detection workers (all their threads) plus
+        # the main process's triangulate + filter (single-threaded numpy, wall ~= CPU).
+        "cpu_ms_per_exo_view_frame_all_processes": (1e3 * cpu_s + s["timing_ms"]["triangulate_filter"]) / n,
         # Estimate, not a measurement of wall time: the CPU work divided over 2 idle cores.
-        "estimated_exo_view_fps_on_2_idle_cores": n / (cpu_s / 2) if cpu_s > 0 else None,
+        "estimated_exo_view_fps_on_2_idle_cores": (
+            n / ((cpu_s + 1e-3 * s["timing_ms"]["triangulate_filter"]) / 2) if cpu_s > 0 else None),
         "wall_s_including_evaluation": wall,
         "ms_per_view_frame_by_stage_single_core": ms_per_frame,
         "detection_rate": s["detection_rate"],

@@ -11,16 +11,17 @@ One readable script, three steps (each also runnable alone with ``--only``):
    No ego video is rendered (so the policy below runs without images: ``encoder.use_image: false``).
 2. ``tokenizer`` -- issue 7's table: ``h2h tokenizer diagnose --human DS --synthetic-robot
    --windows 100 --json`` (run as the CLI, in a subprocess), plus the in-domain human-only row
-   (``--human DS`` alone), printed next to the paper's human-only numbers.
+   (``--human DS`` alone), printed next to the paper's numbers, plus per-group label smoothness.
 3. ``policy``    -- issue 8's loss storyline: joint-only vs FK-aware PhysDex (same data, steps, seed,
    small model, CPU, 1 torch thread), trained with :func:`h2h.policy.train.train` (what ``h2h
    train`` runs), evaluated on the held-out (last) episodes with
-   :func:`h2h.policy.evaluate.evaluate_policy` (what ``h2h eval-policy`` runs) at every checkpoint.
+   :func:`h2h.policy.evaluate.evaluate_policy` (what ``h2h eval-policy`` runs) at every checkpoint,
+   next to a hold-the-current-state reference (no model) evaluated the same way.
 
 Outputs: large artefacts under ``--work`` (default ``runs/experiments``, git-ignored); small JSON
 and PNG results under ``--results`` (default ``docs/results``).
 
-    .venv/bin/python scripts/run_experiments.py                 # the full run (~15-25 min on 2 busy cores)
+    .venv/bin/python scripts/run_experiments.py                 # the full run (~8-10 min on 2 busy cores)
     .venv/bin/python scripts/run_experiments.py --tiny --work /tmp/x --results /tmp/x/results   # smoke test
 """
 

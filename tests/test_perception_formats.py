@@ -273,3 +273,30 @@ def test_unknown_backend_or_mask_source_lists_valid_names():
 
     cfg = PerceptionConfig(seed_box_xyxy=(1.0, 2.0, 3.0, 4.0))
     assert pickle.loads(pickle.dumps(cfg)) == cfg  # travels to worker processes
+
+
+@pytest.mark.parametrize(("roi", "max_side"), [((100.3, 200.7, 901.2, 1301.9), 512),  # 1 halving
+                                              ((0.0, 0.0, 1080.0, 1920.0), 256),  # 2 halvings
+                                              ((10.0, 10.0, 300.0, 400.0), 512)])  # no downscale
+def test_crop_resized_maps_pixels_back_and_matches_area_resize(roi, max_side):
+    """The fast (2x2 halvings + bilinear) downscale keeps the crop -> image mapping exact and is
+    close to a single INTER_AREA resize on a smooth image."""
+    import cv2
+
+    from h2h.perception.mediapipe_backend import crop_resized
+
+    H, W = 1920, 1080
+    yy, xx = np.mgrid[0:H, 0:W]
+    rgb = np.stack([(xx * 255 // W), (yy * 255 // H), ((xx + yy) % 256)], -1).astype(np.uint8)  # (H, W, 3)
+    rgb[..., 2] = cv2.GaussianBlur(rgb[..., 2], (0, 0), 6)
+    crop, used = crop_resized(rgb, Box(*roi), max_side)
+    h, w = crop.shape[:2]
+    assert max(h, w) <= max_side
+    assert used.x0 <= roi[0] + 1 and used.y0 <= roi[1] + 1 and used.x1 <= W and used.y1 <= H
+    # a crop pixel centre maps back into the full image through the used box (isotropic)
+    sx, sy = used.width / w, used.height / h
+    assert abs(sx - sy) / sx < 0.01
+    ref = cv2.resize(rgb[int(used.y0):int(used.y1), int(used.x0):int(used.x1)], (w, h),
+                     interpolation=cv2.INTER_AREA)
+    diff = np.abs(crop.astype(int) - ref.astype(int))[2:-2, 2:-2]  # borders differ by the filter support
+    assert np.median(diff) <= 1 and np.percentile(diff, 99) <= 4
