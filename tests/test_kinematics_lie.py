@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from h2h.errors import KinematicsError
 from h2h.kinematics import lie
 
 RNG = np.random.default_rng(7)
@@ -116,7 +117,7 @@ def test_rpy_matches_urdf_convention_and_round_trips():
 
 
 def test_quat_normalize_rejects_zero():
-    with pytest.raises(ValueError):
+    with pytest.raises(KinematicsError):
         lie.quat_normalize(np.zeros(4))
 
 

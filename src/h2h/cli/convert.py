@@ -45,7 +45,8 @@ def print_summary(result) -> None:
     for col in ("stage", "seconds", "frames", "frames/s", "cached"):
         st.add_column(col)
     for r in result.stages:
-        st.add_row(r.stage, f"{r.seconds:.2f}", str(r.frames), f"{r.fps:.1f}", "yes" if r.cached else "")
+        st.add_row(r.stage, f"{r.seconds:.2f}", str(r.frames), "cached" if r.fps is None else f"{r.fps:.1f}",
+                   "yes" if r.cached else "")
     out.print(st)
     det = s.get("detection_rate") or {}
     if det:

@@ -100,12 +100,13 @@ class ConvertConfig:
 
 
 class StageRun(NamedTuple):
-    """Timing of one stage: wall time [s], frames processed, frames per second, cache hit."""
+    """Timing of one stage: wall time [s], frames processed, frames per second (None for a cache
+    hit, whose time only measures copying), cache hit."""
 
     stage: str
     seconds: float
     frames: int
-    fps: float
+    fps: float | None
     cached: bool
 
 
@@ -336,7 +337,9 @@ def convert_session(
             finish_summary("failed", str(err))
             raise err from exc
         dt = time.perf_counter() - t0
-        runs.append(StageRun(stage, dt, frames, frames / dt if dt > 0 and frames else 0.0, bool(cached)))
+        # a cache hit only copied files: its time says nothing about the stage's speed
+        fps = None if cached else (frames / dt if dt > 0 and frames else 0.0)
+        runs.append(StageRun(stage, dt, frames, fps, bool(cached)))
         summary["completed"].append(stage)
 
     # --- recover

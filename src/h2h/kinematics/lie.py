@@ -116,11 +116,13 @@ def rotvec_to_quat(omega: np.ndarray) -> np.ndarray:
 
 
 def quat_normalize(quat_wxyz: np.ndarray) -> np.ndarray:
-    """Unit-norm quaternion; raises ``ValueError`` on a zero quaternion."""
+    """Unit-norm quaternion; raises :class:`h2h.errors.KinematicsError` on a zero quaternion."""
+    from h2h.errors import KinematicsError
+
     q = np.asarray(quat_wxyz, dtype=float)
     n = np.linalg.norm(q, axis=-1, keepdims=True)
     if np.any(n == 0.0):
-        raise ValueError("cannot normalize a zero quaternion")
+        raise KinematicsError("cannot normalize a zero quaternion; give a non-zero (w, x, y, z)")
     return q / n
 
 

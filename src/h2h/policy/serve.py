@@ -122,14 +122,20 @@ class PolicyClient:
     """
 
     def __init__(self, address: str = DEFAULT_ADDRESS, timeout_ms: int = 10_000):
-        import zmq
 
         self.address = address
-        self._sock = zmq.Context.instance().socket(zmq.REQ)
-        self._sock.setsockopt(zmq.LINGER, 0)
-        self._sock.setsockopt(zmq.RCVTIMEO, timeout_ms)
-        self._sock.connect(address)
+        self.timeout_ms = timeout_ms
+        self._sock = self._connect()
         self.last_server_ms: float | None = None
+
+    def _connect(self):
+        import zmq
+
+        sock = zmq.Context.instance().socket(zmq.REQ)
+        sock.setsockopt(zmq.LINGER, 0)
+        sock.setsockopt(zmq.RCVTIMEO, self.timeout_ms)
+        sock.connect(self.address)
+        return sock
 
     def _call(self, frames: list[bytes]) -> list[bytes]:
         import zmq
@@ -138,6 +144,9 @@ class PolicyClient:
         try:
             reply = self._sock.recv_multipart()
         except zmq.Again as err:
+            # A REQ socket that missed its reply cannot send again: start a fresh one.
+            self._sock.close()
+            self._sock = self._connect()
             raise PolicyError(
                 f"no reply from policy server at {self.address}; is `h2h serve` running?"
             ) from err

@@ -2,7 +2,7 @@
 
 Each output frame tiles the exo views in a grid (``ceil(sqrt(C))`` columns). In every tile
 the recovered 3D skeleton is projected with the full camera model and drawn as bones
-(:data:`h2h.recovery.skeleton.BONES`; green = triangulated, orange = monocular or
+(:data:`h2h.recovery.skeleton.DRAW_BONES`; green = triangulated, orange = monocular or
 interpolated), the 2D detections as small grey dots, and the demonstrator box from
 perception in yellow. A text line gives the camera, the frame status and time.
 
@@ -20,17 +20,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from h2h.atomic import atomic_path
-from h2h.recovery.skeleton import BONES, KEYPOINT_NAMES
+from h2h.recovery.skeleton import bone_index_pairs
 
 if TYPE_CHECKING:  # pragma: no cover
     from h2h.capture.session import Session
     from h2h.perception.keypoints import ViewKeypoints
     from h2h.recovery.pipeline import Recovery
-
-
-def _bone_pairs() -> np.ndarray:
-    idx = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
-    return np.array([(idx[a], idx[b]) for a, b in BONES if a in idx and b in idx], np.int64)
 
 
 def draw_view(rgb: np.ndarray, uv_skel: np.ndarray, ok: np.ndarray, soft: np.ndarray,
@@ -57,7 +52,7 @@ def draw_view(rgb: np.ndarray, uv_skel: np.ndarray, ok: np.ndarray, soft: np.nda
         for u, v in uv_det[np.isfinite(uv_det).all(-1)]:
             cv2.circle(img, (int(round(u)), int(round(v))), thick + 1, (180, 180, 180), -1)
     inside = np.isfinite(uv_skel).all(-1) & ok & (np.abs(uv_skel) < 4 * max(H, W)).all(-1)
-    for a, b in _bone_pairs():
+    for a, b in bone_index_pairs():
         if inside[a] and inside[b]:
             color = (255, 150, 0) if (soft[a] or soft[b]) else (0, 230, 60)
             pa = tuple(int(round(x)) for x in uv_skel[a])

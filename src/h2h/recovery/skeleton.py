@@ -112,8 +112,9 @@ _HAND_BONES = (
     ("index_mcp", "middle_mcp"), ("middle_mcp", "ring_mcp"), ("ring_mcp", "pinky_mcp"),
 )
 
-#: Bones (pairs of keypoint names) for drawing and bone-length statistics.
-BONES: tuple[tuple[str, str], ...] = (
+#: Bones (pairs of keypoint names) for drawing: body, face, hands and the body-wrist -> hand-wrist links.
+#: (The bone-length statistics use :data:`h2h.recovery.bones.BONES`, a parent -> child forest.)
+DRAW_BONES: tuple[tuple[str, str], ...] = (
     ("left_shoulder", "right_shoulder"), ("left_hip", "right_hip"),
     ("left_shoulder", "left_hip"), ("right_shoulder", "right_hip"),
     ("left_shoulder", "left_elbow"), ("left_elbow", "left_wrist"),
@@ -136,9 +137,9 @@ def keypoint_index(name: str) -> int:
 
 
 def bone_index_pairs(names: tuple[str, ...] = KEYPOINT_NAMES) -> np.ndarray:
-    """(B, 2) int indices into ``names`` of the :data:`BONES` whose both ends are in ``names``."""
+    """(B, 2) int indices into ``names`` of the :data:`DRAW_BONES` whose both ends are in ``names``."""
     pos = {n: i for i, n in enumerate(names)}
-    pairs = [(pos[a], pos[b]) for a, b in BONES if a in pos and b in pos]
+    pairs = [(pos[a], pos[b]) for a, b in DRAW_BONES if a in pos and b in pos]
     return np.array(pairs, dtype=np.int64).reshape(-1, 2)
 
 

@@ -134,6 +134,7 @@ def _log_episode(
             rec.log("plots/skeleton/valid_fraction", rr.Scalars(float(ok.mean())))
 
     if labels is not None and embodiment is not None:
+        labels.check_joint_order(embodiment.action_order)
         fk = embodiment.fk()
         T_links = fk.link_poses(labels.q)  # (T, L, 4, 4)
         if T_world_robot is None:

@@ -537,7 +537,7 @@ def render_synthetic_view(capture: SyntheticCapture, camera: str, t: int) -> np.
     """
     import cv2
 
-    from h2h.recovery.skeleton import BONES
+    from h2h.recovery.skeleton import DRAW_BONES
 
     cam = capture.calibration[camera]
     w, hgt = cam.image_size
@@ -545,7 +545,7 @@ def render_synthetic_view(capture: SyntheticCapture, camera: str, t: int) -> np.
     uv = cam.project(capture.positions_gt_m[t])  # (K, 2)
     idx = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
     thick = max(1, int(round(min(w, hgt) / 250)))
-    for a, b in BONES:
+    for a, b in DRAW_BONES:
         pa, pb = uv[idx[a]], uv[idx[b]]
         if np.isfinite(pa).all() and np.isfinite(pb).all():
             cv2.line(img, tuple(int(round(x)) for x in pa), tuple(int(round(x)) for x in pb), (235, 235, 235),

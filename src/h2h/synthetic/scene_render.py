@@ -1,7 +1,7 @@
 """Render the SYNTHETIC demonstrator: a MuJoCo scene whose capsule limbs follow ground truth.
 
 The scene (generated MJCF, :func:`demonstrator_scene_xml`) holds a floor, a table with a cup and
-a box on it, and one *mocap* body per bone of :data:`h2h.recovery.skeleton.BONES` (a capsule),
+a box on it, and one *mocap* body per bone of :data:`h2h.recovery.skeleton.DRAW_BONES` (a capsule),
 plus a torso, a head and a neck. Per frame every bone body is placed between its two ground-truth
 keypoints ``a, b`` (world frame, metres, Z up):
 
@@ -102,10 +102,14 @@ def ego_camera_from_robot(T_world_base: np.ndarray, width: int, height: int) -> 
 def _ego_fovy_deg(mjcf_path) -> float:
     import xml.etree.ElementTree as ET
 
+    from h2h.errors import EmbodimentError
+
     for cam in ET.parse(mjcf_path).getroot().iter("camera"):
         if cam.get("name") == "ego_camera":
-            return float(cam.get("fovy", "45"))
-    return 45.0
+            return float(cam.get("fovy", "45"))  # 45 deg is MuJoCo's own default fovy
+    raise EmbodimentError(
+        f"{mjcf_path} has no camera named 'ego_camera'; the synthetic ego view renders from it"
+    )
 
 
 def _camera_xml(name: str, T_world_cam_mj: np.ndarray, K: np.ndarray, image_size: tuple[int, int]) -> str:
@@ -152,11 +156,11 @@ class _Limb:
 
 
 def _limbs() -> list[_Limb]:
-    from h2h.recovery.skeleton import BONES, KEYPOINT_NAMES
+    from h2h.recovery.skeleton import DRAW_BONES, KEYPOINT_NAMES
 
     idx = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
     out = []
-    for a, b in BONES:
+    for a, b in DRAW_BONES:
         r = _bone_radius_m(a, b)
         if r <= 0:
             continue
