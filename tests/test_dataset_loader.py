@@ -96,3 +96,28 @@ def test_no_image_key(tmp_path):
     write_lerobot_v3(tmp_path / "ds", [ep], NAMES, 10)
     s = ChunkReader(tmp_path / "ds", horizon=3).sample(2)
     assert "image" not in s and s["actions"].shape == (3, J)
+
+
+def test_failed_frames_are_never_targets_and_are_left_out_of_splits(tmp_path):
+    from h2h.policy.evaluate import episode_split
+
+    T = 12
+    q = np.cumsum(np.ones((T, J)), axis=0) * 0.01  # (T, J) a ramp
+    status = ["ok"] * T
+    status[5] = "failed"
+    episodes = [EpisodeData(q, "synthetic", status), EpisodeData(q, "synthetic", ["ok"] * T)]
+    write_lerobot_v3(tmp_path / "ds", episodes, NAMES, 10)
+    reader = ChunkReader(tmp_path / "ds", horizon=4)
+    assert reader.failed.tolist() == [i == 5 for i in range(2 * T)]
+    s = reader.sample(3)  # targets 4, 5, 6, 7: frame 5 failed
+    assert s["action_is_pad"].tolist() == [False, True, False, False]
+
+    class _DS:  # the attributes episode_split reads from a ChunkDataset
+        def __init__(self, r):
+            self.reader = r
+
+        def __len__(self):
+            return len(self.reader)
+
+    train_idx, val_idx = episode_split(_DS(reader), 1)
+    assert 5 not in train_idx and len(train_idx) == T - 1 and len(val_idx) == T

@@ -3,7 +3,11 @@
 For frame t of an episode with T frames (state q from ``observation.state``)::
 
     actions[h-1]      = q_{min(t+h, T-1)} - q_t       h = 1..H   (future-relative, see h2h.dataset.tuples)
-    action_is_pad[h-1] = t + h > T - 1
+    action_is_pad[h-1] = t + h > T - 1  or  frame t+h has label status "failed"
+
+Failed frames (``quality.status`` = failed: the retargeter held a previous posture, nothing was
+measured) never act as targets: their steps are padded. :attr:`ChunkReader.failed` marks them as
+states too, so a training split can leave them out (``h2h.policy.evaluate.episode_split`` does).
 
 Two front ends share :class:`ChunkReader` (numpy, no torch):
 
@@ -24,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from h2h.dataset.features import EGO_IMAGE, STATE
+from h2h.dataset.features import EGO_IMAGE, QUALITY_STATUS, QUALITY_STATUS_NAMES, STATE
 from h2h.dataset.tuples import DEFAULT_HORIZON, chunk_indices
 from h2h.errors import DatasetError
 
@@ -79,6 +83,12 @@ class ChunkReader:
             ]
         )
         order = np.argsort(table.column("index").to_numpy())
+        # (N,) True where the label status is "failed"; all False for datasets without the column
+        self.failed = np.zeros(len(order), bool)
+        if QUALITY_STATUS in feats:
+            status = pa.concat_tables([pq.read_table(f, columns=[QUALITY_STATUS]) for f in files])
+            codes = np.stack(status.column(QUALITY_STATUS).to_numpy(zero_copy_only=False)).reshape(-1)[order]
+            self.failed = codes == QUALITY_STATUS_NAMES.index("failed")
         self.state = np.stack(table.column(state_key).to_numpy(zero_copy_only=False))[order]  # (N, J)
         self.state = self.state.astype(np.float32)
         self.episode_index = table.column("episode_index").to_numpy()[order]
@@ -141,7 +151,7 @@ class ChunkReader:
             "instruction": self.tasks[int(self.task_index[i])],
             "state": q_t,
             "actions": self.state[lo + idx[local]] - q_t[None, :],  # (H, J)
-            "action_is_pad": is_pad[local],
+            "action_is_pad": is_pad[local] | self.failed[lo + idx[local]],
             "episode_index": int(self.episode_index[i]),
             "frame_index": int(self.frame_index[i]),
         }

@@ -52,7 +52,8 @@ def episode_split(dataset, val_episodes: int) -> tuple[list[int], list[int]]:
     """Split item indices by episode: the last ``val_episodes`` episodes are held out.
 
     Uses ``dataset.episode_indices`` (per-item episode index array) when the dataset has it,
-    else reads ``episode_index`` from every item.
+    else reads ``episode_index`` from every item. Items whose state is a failed label frame
+    (``ChunkReader.failed``) are left out of both splits.
     """
     ep = getattr(dataset, "episode_indices", None)
     if ep is None and hasattr(dataset, "reader"):  # h2h.dataset.loader.ChunkDataset
@@ -69,8 +70,10 @@ def episode_split(dataset, val_episodes: int) -> tuple[list[int], list[int]]:
             "train; add episodes or set train.val_episodes lower"
         )
     held = set(episodes[-val_episodes:].tolist())
-    train_idx = [i for i, e in enumerate(ep) if int(e) not in held]
-    val_idx = [i for i, e in enumerate(ep) if int(e) in held]
+    failed = getattr(getattr(dataset, "reader", None), "failed", None)
+    usable = np.ones(len(ep), bool) if failed is None else ~np.asarray(failed, bool)
+    train_idx = [i for i, e in enumerate(ep) if int(e) not in held and usable[i]]
+    val_idx = [i for i, e in enumerate(ep) if int(e) in held and usable[i]]
     return train_idx, val_idx
 
 
