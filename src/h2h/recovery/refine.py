@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from h2h.errors import RecoveryError
+from h2h.kinematics import lie
 
 if TYPE_CHECKING:  # pragma: no cover
     from h2h.capture.calibration import CameraCalibration
@@ -61,21 +62,11 @@ class Refinement(NamedTuple):
     num_observations: int
 
 
-def _rotvec_matrix(w: np.ndarray) -> np.ndarray:
-    """Rodrigues: rotation vector (3,) -> (3, 3)."""
-    th = float(np.linalg.norm(w))
-    k = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-    if th < 1e-12:
-        return np.eye(3) + k
-    k /= th
-    return np.eye(3) + np.sin(th) * k + (1.0 - np.cos(th)) * (k @ k)
-
-
 def apply_delta(camera: CameraCalibration, w: np.ndarray, d: np.ndarray) -> CameraCalibration:
     """``camera`` with ``R' = exp([w]) R`` and ``t' = exp([w]) t + d`` (camera-frame deltas)."""
     from h2h.capture.calibration import CameraCalibration
 
-    E = _rotvec_matrix(np.asarray(w, np.float64))
+    E = lie.so3_exp(np.asarray(w, np.float64))
     R = E @ np.asarray(camera.R_cam_world)
     u, _, vt = np.linalg.svd(R)  # keep it an exact rotation
     return CameraCalibration(camera.name, camera.image_size, camera.K, camera.dist, u @ vt,
@@ -154,7 +145,7 @@ def refine_extrinsics(
         Rt = Rt0.copy()
         w, d = split(p)
         for c in range(C):
-            E = _rotvec_matrix(w[c])
+            E = lie.so3_exp(w[c])
             Rt[c, :, :3] = E @ Rt0[c, :, :3]
             Rt[c, :, 3] = E @ Rt0[c, :, 3] + d[c]
         return Rt

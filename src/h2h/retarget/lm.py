@@ -137,14 +137,6 @@ def so3_log(R: np.ndarray) -> np.ndarray:
     return lie.so3_log(R)
 
 
-def skew(v: np.ndarray) -> np.ndarray:
-    """``[v]x`` for ``v (..., 3)``."""
-    out = np.zeros(v.shape[:-1] + (3, 3))
-    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
-    out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
-    return out
-
-
 def so3_left_jacobian_inv(phi: np.ndarray) -> np.ndarray:
     """Inverse left Jacobian of SO(3) at rotation vectors ``phi (..., 3)``.
 
@@ -160,6 +152,8 @@ def so3_left_jacobian_inv(phi: np.ndarray) -> np.ndarray:
         1.0 / 12.0 + t**2 / 720.0,
         1.0 / ts**2 - (1.0 + np.cos(ts)) / (2.0 * ts * np.sin(np.where(small, 1.0, ts))),
     )
+    from h2h.kinematics.lie import skew
+
     K = skew(phi)
     return np.eye(3) - 0.5 * K + coef[..., None, None] * (K @ K)
 

@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from h2h.errors import ConfigError, UnknownNameError
+from h2h.kinematics import lie
 
 if TYPE_CHECKING:  # pragma: no cover
     from h2h.capture.calibration import CameraCalibration
@@ -60,15 +61,6 @@ class EgoCamera(NamedTuple):
     T_world_cam_mj: np.ndarray  # (4, 4) MuJoCo convention (looks along -z, +y up)
     K: np.ndarray  # (3, 3) [px]
     image_size: tuple[int, int]  # (width, height) [px]
-
-
-def _quat_wxyz(R: np.ndarray) -> np.ndarray:
-    """Rotation matrix -> unit quaternion (w, x, y, z), w >= 0."""
-    from scipy.spatial.transform import Rotation
-
-    x, y, z, w = Rotation.from_matrix(R).as_quat()
-    q = np.array([w, x, y, z])
-    return q if q[0] >= 0 else -q
 
 
 def _align_z(d: np.ndarray) -> np.ndarray:
@@ -118,7 +110,7 @@ def _camera_xml(name: str, T_world_cam_mj: np.ndarray, K: np.ndarray, image_size
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     # MuJoCo: principal point offset from the image centre, +y up; pixel centres at +0.5.
     px, py = (cx + 0.5) - w / 2, h / 2 - (cy + 0.5)
-    q = _quat_wxyz(T_world_cam_mj[:3, :3])
+    q = lie.matrix_to_quat(T_world_cam_mj[:3, :3])
     p = T_world_cam_mj[:3, 3]
     return (
         f'<camera name="{name}" pos="{p[0]:.9g} {p[1]:.9g} {p[2]:.9g}" '
@@ -378,7 +370,7 @@ class DemonstratorRenderer:
         y = left / max(np.linalg.norm(left), 1e-12)
         R = np.stack([x, y, np.cross(x, y)], axis=1)
         self.data.mocap_pos[self._mocap["head"]] = ears + 0.02 * R[:, 2]
-        self.data.mocap_quat[self._mocap["head"]] = _quat_wxyz(R)
+        self.data.mocap_quat[self._mocap["head"]] = lie.matrix_to_quat(R)
         for name, _r, _ in _FACE:  # on the head surface, pushed forward so the ellipsoid does not hide them
             kp = p[i[name[len("face_") :]]]
             self.data.mocap_pos[self._mocap[name]] = kp + 0.012 * R[:, 0]
