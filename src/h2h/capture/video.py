@@ -313,6 +313,21 @@ def nominal_fps(t_s: np.ndarray) -> float:
     return float(1.0 / dt) if dt > 0 else 0.0
 
 
+def nearest_frame(frame_t_s: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+    """(T,) index of the frame time nearest to each query time (ties go to the earlier frame).
+
+    Args:
+        frame_t_s: (N,) sorted frame times [s], N >= 1.
+        t_s: (T,) query times [s].
+    """
+    ft = np.asarray(frame_t_s, np.float64)
+    t = np.asarray(t_s, np.float64)
+    if ft.size == 1:
+        return np.zeros(t.shape, np.int64)
+    j = np.clip(np.searchsorted(ft, t), 1, ft.size - 1)
+    return np.where(np.abs(t - ft[j - 1]) <= np.abs(ft[j] - t), j - 1, j).astype(np.int64)
+
+
 def align_streams(
     stream_timestamps: Mapping[str, np.ndarray],
     offsets_s: Mapping[str, float] | None = None,
@@ -370,12 +385,7 @@ def align_streams(
     out: dict[str, StreamAlignment] = {}
     for n in names:
         t = shifted[n]
-        j = np.clip(np.searchsorted(t, t_out), 1, max(t.size - 1, 1))
-        if t.size == 1:
-            nearest = np.zeros(n_out, dtype=np.int64)
-        else:
-            left_closer = np.abs(t_out - t[j - 1]) <= np.abs(t[j] - t_out)
-            nearest = np.where(left_closer, j - 1, j).astype(np.int64)
+        nearest = nearest_frame(t, t_out)
         err = np.abs(t[nearest] - t_out)
         ok = err <= tol + 1e-9
         index = np.where(ok, nearest, -1)

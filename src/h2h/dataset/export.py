@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from h2h.capture.video import nearest_frame
 from h2h.dataset.features import EGO_IMAGE, WRIST_IMAGE_PREFIX
 from h2h.dataset.lerobot_v3 import EpisodeData, ExportResult, write_lerobot_v3
 from h2h.errors import DatasetError
@@ -50,11 +51,7 @@ def match_stream_frames(
         raise DatasetError(f"{what} has no frames")
     period = float(np.median(np.diff(pts))) if len(pts) > 1 else 1.0
     tol = 0.5 * period + 1e-6
-    nearest = np.clip(np.searchsorted(pts, t), 1, len(pts) - 1) if len(pts) > 1 else np.zeros(len(t), int)
-    if len(pts) > 1:
-        left_closer = np.abs(t - pts[nearest - 1]) <= np.abs(t - pts[nearest])
-        nearest = np.where(left_closer, nearest - 1, nearest)
-    idx = nearest.astype(np.int64)
+    idx = nearest_frame(pts, t)
     if frame_index is not None:
         given = np.asarray(frame_index, np.int64)
         if given.shape != t.shape:

@@ -183,10 +183,9 @@ def match_frames_by_time(t_s: np.ndarray, frame_t_s: np.ndarray, tolerance_s: fl
     ft = np.asarray(frame_t_s, float)
     if ft.size == 0:
         return np.full(t_s.shape, -1, np.int64)
-    j = np.clip(np.searchsorted(ft, t_s), 1, max(ft.size - 1, 1))
-    j0 = np.clip(j - 1, 0, ft.size - 1)
-    j1 = np.clip(j, 0, ft.size - 1)
-    best = np.where(np.abs(ft[j0] - t_s) <= np.abs(ft[j1] - t_s), j0, j1)
+    from h2h.capture.video import nearest_frame
+
+    best = nearest_frame(ft, t_s)
     return np.where(np.abs(ft[best] - t_s) <= tolerance_s, best, -1).astype(np.int64)
 
 
