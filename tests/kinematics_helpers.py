@@ -131,19 +131,24 @@ def pinocchio_frame_poses(urdf_path: Path, joint_names, frames, Q: np.ndarray):
     return pos, rot
 
 
-def mujoco_body_poses(mjm, joint_names, bodies, Q: np.ndarray):
-    """MuJoCo ``xpos``/``xmat`` of ``bodies`` for ``Q (N, J)`` (qpos mapped by joint name)."""
+def mujoco_body_poses(mjm, joint_names, bodies, Q: np.ndarray, kind: str = "body"):
+    """MuJoCo world poses of ``bodies`` (or sites, ``kind="site"``) for ``Q (N, J)``.
+
+    qpos is mapped by joint name; returns ``xpos``/``xmat`` (or ``site_xpos``/``site_xmat``).
+    """
     import mujoco
 
     data = mujoco.MjData(mjm)
     adr = [mjm.joint(n).qposadr[0] for n in joint_names]
-    bids = [mjm.body(n).id for n in bodies]
+    lookup = mjm.site if kind == "site" else mjm.body
+    ids = [lookup(n).id for n in bodies]
     pos = np.empty((len(Q), len(bodies), 3))
     rot = np.empty((len(Q), len(bodies), 3, 3))
     for i, q in enumerate(Q):
         data.qpos[:] = mjm.qpos0
         data.qpos[adr] = q
         mujoco.mj_kinematics(mjm, data)
-        pos[i] = data.xpos[bids]
-        rot[i] = data.xmat[bids].reshape(-1, 3, 3)
+        xpos, xmat = (data.site_xpos, data.site_xmat) if kind == "site" else (data.xpos, data.xmat)
+        pos[i] = xpos[ids]
+        rot[i] = xmat[ids].reshape(-1, 3, 3)
     return pos, rot

@@ -11,7 +11,7 @@ import torch
 
 from conftest import REPO_ROOT
 from h2h.kinematics import KinematicModel, NumpyFK, TorchFK, lie
-from kinematics_helpers import pinocchio_frame_poses, random_configs
+from kinematics_helpers import mujoco_body_poses, pinocchio_frame_poses, random_configs
 
 PRIMEU = REPO_ROOT / "src" / "h2h" / "robots" / "primeu"
 URDF, MJCF = PRIMEU / "primeu.urdf", PRIMEU / "primeu.xml"
@@ -41,23 +41,6 @@ def site_names(mjm):
     return tuple(mujoco.mj_id2name(mjm, mujoco.mjtObj.mjOBJ_SITE, i) for i in range(mjm.nsite))
 
 
-def _mujoco_sites(mjm, joint_names, sites, Q):
-    import mujoco
-
-    data = mujoco.MjData(mjm)
-    adr = [mjm.joint(n).qposadr[0] for n in joint_names]
-    sid = [mjm.site(n).id for n in sites]
-    pos = np.empty((len(Q), len(sites), 3))
-    rot = np.empty((len(Q), len(sites), 3, 3))
-    for i, q in enumerate(Q):
-        data.qpos[:] = mjm.qpos0
-        data.qpos[adr] = q
-        mujoco.mj_kinematics(mjm, data)
-        pos[i] = data.site_xpos[sid]
-        rot[i] = data.site_xmat[sid].reshape(-1, 3, 3)
-    return pos, rot
-
-
 def test_primeu_has_60_dof(model):
     assert model.dof == 60
     assert np.all(np.isfinite(model.lower)) and np.all(np.isfinite(model.upper))
@@ -78,7 +61,7 @@ def test_primeu_sites_match_mujoco(model, mjm, site_names):
     fk = NumpyFK(model, joint_order=order, sites=site_names)  # URDF site links, by name
     Q = random_configs(model, N_CONFIGS, seed=22)[:, ::-1]
     pos, rot = fk.site_poses(Q)
-    pos_mj, rot_mj = _mujoco_sites(mjm, order, site_names, Q)
+    pos_mj, rot_mj = mujoco_body_poses(mjm, order, site_names, Q, kind="site")
     assert np.abs(pos - pos_mj).max() <= 1e-9
     assert np.abs(rot - rot_mj).max() <= 1e-9
 
@@ -92,7 +75,7 @@ def test_embodiment_sites_match_mujoco(mjm, site_names):
     Q = random_configs(emb.model, 40, seed=23)  # tree order
     Q_action = Q[:, emb.model.resolve_joint_order(emb.action_order).argsort()]
     pos, rot = fk.site_poses(Q_action)
-    pos_mj, rot_mj = _mujoco_sites(mjm, emb.action_order, site_names, Q_action)
+    pos_mj, rot_mj = mujoco_body_poses(mjm, emb.action_order, site_names, Q_action, kind="site")
     assert np.abs(pos - pos_mj).max() <= 1e-9
     assert np.abs(rot - rot_mj).max() <= 1e-9
 

@@ -15,13 +15,15 @@ duplicated; a frame chosen for none is reported as skipped.
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
+from fractions import Fraction
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
+from h2h.atomic import atomic_path
 from h2h.errors import VideoError
 
 
@@ -410,6 +412,48 @@ def align_streams(
     return Alignment(t_out, fps, out, tol)
 
 
+def encode_mp4(
+    path: str | os.PathLike, frames: Iterable[np.ndarray], fps: float, crf: int = 23, preset: str = "veryfast"
+) -> tuple[Path, int, tuple[int, int]]:
+    """Encode RGB uint8 frames (all the same size) to an H.264 MP4, atomically.
+
+    Odd sizes are padded by one pixel (yuv420p needs even sizes). Returns ``(path, n, (w, h))``.
+    """
+    import av
+
+    path = Path(path)
+    n, size = 0, (0, 0)
+    with atomic_path(path, suffix=".mp4") as tmp:
+        container = av.open(str(tmp), mode="w")
+        try:
+            stream = None
+            for rgb in frames:
+                rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
+                h, w = rgb.shape[:2]
+                if h % 2 or w % 2:
+                    rgb = np.pad(rgb, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
+                    h, w = rgb.shape[:2]
+                if stream is None:
+                    stream = container.add_stream(
+                        "libx264", rate=Fraction(float(fps)).limit_denominator(1001)
+                    )
+                    stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
+                    stream.options = {"crf": str(crf), "preset": preset}
+                    size = (w, h)
+                elif (w, h) != size:
+                    raise VideoError(f"frame {n} is {w}x{h}, the video is {size[0]}x{size[1]}")
+                for packet in stream.encode(av.VideoFrame.from_ndarray(rgb, format="rgb24")):
+                    container.mux(packet)
+                n += 1
+            if stream is None:
+                raise VideoError(f"no frames to write to {path}")
+            for packet in stream.encode():
+                container.mux(packet)
+        finally:
+            container.close()
+    return path, n, size
+
+
 def write_synthetic_video(
     path: str | os.PathLike,
     frame_pts: np.ndarray | int,
@@ -436,11 +480,7 @@ def write_synthetic_video(
     Returns:
         ``path``.
     """
-    from fractions import Fraction
-
     import av
-
-    from h2h.atomic import atomic_path
 
     pts = np.arange(frame_pts) if np.isscalar(frame_pts) else np.asarray(frame_pts, dtype=np.int64)
     path = Path(path)

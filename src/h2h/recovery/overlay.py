@@ -19,7 +19,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from h2h.atomic import atomic_path
 from h2h.recovery.skeleton import bone_index_pairs
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -85,10 +84,9 @@ def write_overlay(
     Returns:
         The written path.
     """
-    import av
     import cv2
 
-    from h2h.capture.video import VideoReader
+    from h2h.capture.video import VideoReader, encode_mp4
 
     skel = recovery.skeleton
     names = list(skel.camera_names)
@@ -114,46 +112,34 @@ def write_overlay(
     readers = {n: VideoReader(session.exo_stream(n).path) for n in names}
     iters = {n: iter(readers[n]) for n in names}
     current: dict[str, tuple[int, np.ndarray | None]] = {n: (-1, None) for n in names}
-    out_path = Path(out_path)
-    from fractions import Fraction
+    def canvases():
+        for t in range(skel.num_frames):
+            canvas = np.zeros((Hh, Ww, 3), np.uint8)
+            for i, n in enumerate(names):
+                vk = views[n]
+                row = int(rows[n][t])
+                need = int(vk.frame_index[row])
+                fi, rgb = current[n]
+                while fi < need:  # stream forward: each video is read in order, once
+                    try:
+                        fi, _ts, rgb = next(iters[n])
+                    except StopIteration:
+                        break
+                    current[n] = (fi, rgb)
+                if rgb is None:
+                    continue
+                label = f"{n}  t={skel.timestamps_s[t]:.2f}s  {skel.frame_status[t]}"
+                img = draw_view(rgb, uv_all[n][t], skel.valid[t], soft[t], vk.uv_px[row],
+                                vk.box_xyxy[row], label)
+                tile = cv2.resize(img, (tile_w[n], tile_height_px), interpolation=cv2.INTER_AREA)
+                r, c = divmod(i, cols)
+                y0, x0 = r * tile_height_px, c * tw
+                canvas[y0:y0 + tile_height_px, x0:x0 + tile.shape[1]] = tile
+            yield canvas
 
     try:
-        with atomic_path(out_path, suffix=".mp4") as tmp:
-            container = av.open(str(tmp), mode="w")
-            try:
-                fps = skel.fps if skel.fps > 0 else 30.0
-                stream = container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1000))
-                stream.width, stream.height, stream.pix_fmt = Ww, Hh, "yuv420p"
-                stream.options = {"crf": str(crf), "preset": "veryfast"}
-                for t in range(skel.num_frames):
-                    canvas = np.zeros((Hh, Ww, 3), np.uint8)
-                    for i, n in enumerate(names):
-                        vk = views[n]
-                        row = int(rows[n][t])
-                        need = int(vk.frame_index[row])
-                        fi, rgb = current[n]
-                        while fi < need:  # stream forward: each video is read in order, once
-                            try:
-                                fi, _ts, rgb = next(iters[n])
-                            except StopIteration:
-                                break
-                            current[n] = (fi, rgb)
-                        if rgb is None:
-                            continue
-                        label = f"{n}  t={skel.timestamps_s[t]:.2f}s  {skel.frame_status[t]}"
-                        img = draw_view(rgb, uv_all[n][t], skel.valid[t], soft[t], vk.uv_px[row],
-                                        vk.box_xyxy[row], label)
-                        tile = cv2.resize(img, (tile_w[n], tile_height_px), interpolation=cv2.INTER_AREA)
-                        r, c = divmod(i, cols)
-                        y0, x0 = r * tile_height_px, c * tw
-                        canvas[y0:y0 + tile_height_px, x0:x0 + tile.shape[1]] = tile
-                    for packet in stream.encode(av.VideoFrame.from_ndarray(canvas, format="rgb24")):
-                        container.mux(packet)
-                for packet in stream.encode():
-                    container.mux(packet)
-            finally:
-                container.close()
+        path, _n, _size = encode_mp4(out_path, canvases(), skel.fps if skel.fps > 0 else 30.0, crf=crf)
     finally:
         for rd in readers.values():
             rd.close()
-    return out_path
+    return path

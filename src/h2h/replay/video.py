@@ -17,15 +17,14 @@ status burnt in.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterable, Sequence
-from fractions import Fraction
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
-from h2h.atomic import atomic_path
-from h2h.errors import H2HError, VideoError
+from h2h.capture.video import encode_mp4
+from h2h.errors import H2HError
 
 _STATUS_BGR = {"ok": (60, 200, 60), "degraded": (255, 170, 0), "failed": (230, 40, 40)}
 
@@ -39,48 +38,6 @@ class VideoResult(NamedTuple):
     height: int
     fps: float
     seconds: float  # wall time spent [s]
-
-
-def encode_mp4(
-    path: str | os.PathLike, frames: Iterable[np.ndarray], fps: float, crf: int = 23, preset: str = "veryfast"
-) -> tuple[Path, int, tuple[int, int]]:
-    """Encode RGB uint8 frames (all the same size) to an H.264 MP4, atomically.
-
-    Odd sizes are padded by one pixel (yuv420p needs even sizes). Returns ``(path, n, (w, h))``.
-    """
-    import av
-
-    path = Path(path)
-    n, size = 0, (0, 0)
-    with atomic_path(path, suffix=".mp4") as tmp:
-        container = av.open(str(tmp), mode="w")
-        try:
-            stream = None
-            for rgb in frames:
-                rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
-                h, w = rgb.shape[:2]
-                if h % 2 or w % 2:
-                    rgb = np.pad(rgb, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
-                    h, w = rgb.shape[:2]
-                if stream is None:
-                    stream = container.add_stream(
-                        "libx264", rate=Fraction(float(fps)).limit_denominator(1001)
-                    )
-                    stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
-                    stream.options = {"crf": str(crf), "preset": preset}
-                    size = (w, h)
-                elif (w, h) != size:
-                    raise VideoError(f"frame {n} is {w}x{h}, the video is {size[0]}x{size[1]}")
-                for packet in stream.encode(av.VideoFrame.from_ndarray(rgb, format="rgb24")):
-                    container.mux(packet)
-                n += 1
-            if stream is None:
-                raise VideoError(f"no frames to write to {path}")
-            for packet in stream.encode():
-                container.mux(packet)
-        finally:
-            container.close()
-    return path, n, size
 
 
 def _put_text(img: np.ndarray, text: str, row: int = 0, color=(255, 255, 255), bottom: bool = False) -> None:

@@ -564,35 +564,17 @@ def save_synthetic_session(capture: SyntheticCapture, folder: str | os.PathLike,
     With ``keypoints=True`` recovery uses the synthetic 2D keypoints instead of running a
     detector on the stick figures (which would not find a person).
     """
-    import av
-
-    from h2h.atomic import atomic_path
     from h2h.capture.session import make_session
+    from h2h.capture.video import encode_mp4
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     calib_path = capture.calibration.save(folder / "calib.toml")
     videos, kps = {}, {}
-    from fractions import Fraction
-
     for name in capture.camera_names:
         path = folder / f"{name}.mp4"
-        with atomic_path(path, suffix=".mp4") as tmp:
-            container = av.open(str(tmp), mode="w")
-            try:
-                st = container.add_stream("libx264", rate=Fraction(capture.fps).limit_denominator(1000))
-                st.width, st.height = capture.calibration[name].image_size
-                st.pix_fmt = "yuv420p"
-                st.options = {"preset": "ultrafast"}
-                for t in range(capture.skeleton_gt.num_frames):
-                    rgb = render_synthetic_view(capture, name, t)
-                    frame = av.VideoFrame.from_ndarray(rgb, format="rgb24")
-                    for packet in st.encode(frame):
-                        container.mux(packet)
-                for packet in st.encode():
-                    container.mux(packet)
-            finally:
-                container.close()
+        frames = (render_synthetic_view(capture, name, t) for t in range(capture.skeleton_gt.num_frames))
+        encode_mp4(path, frames, capture.fps, preset="ultrafast")
         videos[name] = path
         if keypoints:
             kps[name] = capture.keypoints_2d[name].save(folder / f"{name}_keypoints.npz")
