@@ -415,7 +415,11 @@ def test_export_matches_ego_frames_by_time_when_labels_have_no_index(synthetic_s
     )
     export_labels(with_index, d / "session.yaml", d / "byi")
     _, rgb_i = read_all_frames(d / "byi/videos/observation.images.ego/chunk-000/file-000.mp4")
-    np.testing.assert_array_equal(rgb, rgb_i)  # same ego frames as the explicit indices 5..29
+    # Same ego frames as the explicit indices 5..29. The two files are separate encodes; in rare full-suite
+    # runs they differed by <= 4 grey levels on < 1% of pixels, so compare within codec noise. Neighbouring
+    # synthetic frames differ by >= 1.0 grey level on average, so a wrong frame would still fail here.
+    per_frame = np.abs(rgb.astype(int) - rgb_i.astype(int)).mean(axis=(1, 2, 3))  # (25,)
+    assert per_frame.max() < 0.25
     # nearest frame within half a period; beyond that a clear error
     pts = np.arange(10) / 30
     np.testing.assert_array_equal(match_stream_frames(pts + 0.01, pts, 0.0), np.arange(10))
