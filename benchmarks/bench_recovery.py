@@ -107,6 +107,7 @@ def bench_real(data: Path, workers: int, frames: int | None) -> dict:
 
     synced = recover_from_views(result.views, calib, RecoveryConfig(estimate_offsets=True)).summary
     without_spikes = recover_from_views(result.views, calib, RecoveryConfig(spike_threshold_m=None)).summary
+    body_wrists = recover_from_views(result.views, calib, RecoveryConfig(wrist_from_hand=False)).summary
     s = result.summary
     tm = s["timing"]
     n = tm["exo_view_frames"]
@@ -145,6 +146,9 @@ def bench_real(data: Path, workers: int, frames: int | None) -> dict:
         "loo_reprojection_px_unrefined_calibration": s.get("loo_reprojection_px_unrefined_calibration"),
         "extrinsic_refinement": s.get("extrinsic_refinement"),
         "loo_reprojection_px_without_spike_rejection": without_spikes["loo_reprojection_px"],
+        # wrists: the default observes a view's wrist with the hand model where it found the hand
+        "loo_wrists_px_by_source": s["loo_wrists_px_by_source"],
+        "loo_reprojection_px_body_model_wrists_only": body_wrists["loo_reprojection_px"],
         "with_estimated_offsets": {
             "offsets_s": synced["estimated_offsets_s"],
             "loo_reprojection_px": synced["loo_reprojection_px"],

@@ -10,7 +10,7 @@ from h2h.recovery.bones import bone_lengths
 from h2h.recovery.evaluation import mpjpe_mm
 from h2h.recovery.monocular import place_monocular
 from h2h.recovery.pipeline import RecoveryConfig, recover_from_views
-from h2h.recovery.skeleton import BODY_KEYPOINTS
+from h2h.recovery.skeleton import BODY_KEYPOINTS, KEYPOINT_NAMES
 from h2h.synthetic.capture import make_synthetic_capture
 
 
@@ -178,3 +178,32 @@ def test_spike_rejection_removes_single_bad_detections(capture):
     p99_off, mean_off = body_err(RecoveryConfig(spike_threshold_m=None))
     assert p99_on < 0.6 * p99_off, (p99_on, p99_off)
     assert mean_on < mean_off
+
+
+def test_refinement_keeps_the_body_and_hand_models_apart(capture):
+    """The rotation refinement fits each detector's own points, so taking the hand model's wrist
+    as the body wrist (``wrist_from_hand``) must not change the refined cameras; the LOO wrist
+    error is reported per source of the held-out observation."""
+    import copy
+
+    views = {n: copy.deepcopy(v) for n, v in capture.keypoints_2d.items()}
+    hw = KEYPOINT_NAMES.index("left_hand_wrist")
+    views[capture.camera_names[0]].uv_px[:, hw] += np.array([12.0, 0.0])  # the models disagree in one view
+    on = recover_from_views(views, capture.calibration, RecoveryConfig(wrist_from_hand=True)).summary
+    off = recover_from_views(views, capture.calibration, RecoveryConfig(wrist_from_hand=False)).summary
+    assert on["extrinsic_refinement"]["applied"]
+    rot_on, rot_off = on["extrinsic_refinement"]["rotation_deg"], off["extrinsic_refinement"]["rotation_deg"]
+    assert rot_on == pytest.approx(rot_off, abs=1e-12)
+    src_on, src_off = on["loo_wrists_px_by_source"], off["loo_wrists_px_by_source"]
+    assert src_off["hand_model"] is None and src_off["hand_model_fraction"] == 0.0
+    assert src_off["body_model"] == pytest.approx(off["loo_reprojection_px"]["wrists"])
+    assert 0.8 < src_on["hand_model_fraction"] <= 1.0
+    assert 0.5 < src_on["hand_model"] < 20.0
+
+
+def test_refine_keypoints_are_names_and_a_typo_is_a_clear_error():
+    from h2h.errors import UnknownNameError
+
+    with pytest.raises(UnknownNameError, match="left_elbw"):
+        RecoveryConfig(refine_keypoints=("left_shoulder", "left_elbw"))
+    assert "left_hand_middle_mcp" in RecoveryConfig().refine_keypoints

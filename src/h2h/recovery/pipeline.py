@@ -16,9 +16,10 @@ ego stream as reference when the session has one):
    nothing, and detections with confidence < ``min_confidence`` are ignored; undo per-view
    left/right label swaps (:mod:`h2h.recovery.laterality`); optionally take the hand model's
    wrist as the body wrist observation (``wrist_from_hand``);
-2. with >= 3 views, refine the camera rotations from the arm keypoints
-   (:mod:`h2h.recovery.refine`, ``refine_extrinsics``; at most ~1 deg per camera) and use the
-   refined cameras from here on;
+2. with >= 3 views, refine the camera rotations from the body model's arm keypoints and the
+   hand model's palm keypoints, observed before step 1's wrist substitution
+   (``refine_keypoints``; :mod:`h2h.recovery.refine`, ``refine_extrinsics``; at most ~1 deg
+   per camera) and use the refined cameras from here on;
    triangulate (:mod:`h2h.recovery.triangulation`): weighted DLT + outlier-view dropping;
 3. keypoints seen by exactly one view are placed from that view's world landmarks
    (:mod:`h2h.recovery.monocular`): the whole body when no body keypoint triangulates (frame
@@ -44,7 +45,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
-from h2h.errors import H2HError, NoPersonFoundError, RecoveryError
+from h2h.errors import H2HError, NoPersonFoundError, RecoveryError, UnknownNameError
 from h2h.recovery import bones as bones_mod
 from h2h.recovery import temporal
 from h2h.recovery.evaluation import (
@@ -67,6 +68,15 @@ if TYPE_CHECKING:  # pragma: no cover
 _ARM = tuple(KEYPOINT_NAMES.index(f"{s}_{j}") for s in ("left", "right")
              for j in ("shoulder", "elbow", "wrist"))
 _NB = len(BODY_KEYPOINTS)
+#: Keypoints the rotation refinement fits by default: the body model's arm keypoints (its own
+#: wrists, not the hand model's) and the hand model's rigid palm (wrist, index/middle/pinky MCP).
+#: Each detector's points are triangulated on their own: the two models' wrists disagree by up to
+#: ~16 px in a view, and one track mixing them made the refined rotations fit that disagreement
+#: (pose2sim-single, LOO elbows 13.0 px with the mixed wrists, 12.5 px with these keypoints).
+DEFAULT_REFINE_KEYPOINTS: tuple[str, ...] = tuple(
+    [f"{s}_{j}" for s in ("left", "right") for j in ("shoulder", "elbow", "wrist")]
+    + [f"{s}_hand_{j}" for s in ("left", "right") for j in ("wrist", "index_mcp", "middle_mcp", "pinky_mcp")]
+)
 
 
 @dataclass(frozen=True)
@@ -94,10 +104,13 @@ class RecoveryConfig:
             given ones (:mod:`h2h.recovery.sync`; needs >= 3 views; off by default because a
             biased calibration can be absorbed by a wrong offset; with ``refine_extrinsics``
             the offsets are estimated with the refined rotations).
-        refine_extrinsics: with >= 3 views, refine each camera's rotation from the arm keypoints
-            before triangulating (:mod:`h2h.recovery.refine`). The leave-one-view-out numbers
-            are then cross-fitted: refined on one half of the clip, measured on the other.
+        refine_extrinsics: with >= 3 views, refine each camera's rotation from the body model's
+            arm keypoints and the hand model's palm keypoints before triangulating
+            (:mod:`h2h.recovery.refine`). The leave-one-view-out numbers are then cross-fitted:
+            refined on one half of the clip, measured on the other.
         refine_sigma_deg: prior sigma of the rotation refinement [deg].
+        refine_keypoints: names of the keypoints the refinement fits, observed before the
+            ``wrist_from_hand`` substitution (default :data:`DEFAULT_REFINE_KEYPOINTS`).
         spike_threshold_m: before gap filling and low-pass, drop body-keypoint samples that
             deviate from their neighbours' prediction by more than this [m] (and 4 robust sigmas),
             :func:`h2h.recovery.temporal.reject_spikes`; the gaps are then filled as usual.
@@ -123,10 +136,16 @@ class RecoveryConfig:
     estimate_offsets: bool = False
     refine_extrinsics: bool = True
     refine_sigma_deg: float = 1.0
+    refine_keypoints: tuple[str, ...] = DEFAULT_REFINE_KEYPOINTS
     spike_threshold_m: float | None = 0.05
     smooth: bool = True
     output_fps: float | None = None
     tolerance_s: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in self.refine_keypoints:
+            if name not in KEYPOINT_NAMES:
+                raise UnknownNameError("keypoint", name, KEYPOINT_NAMES)
 
 
 class ViewStack(NamedTuple):
@@ -392,7 +411,8 @@ def recover_from_views(
             sw = resolve_left_right(cameras, st.uv_px, st.confidence).swapped
             st = st._replace(uv_px=swap_sides(st.uv_px, sw), confidence=swap_sides(st.confidence, sw),
                              landmarks_m=swap_sides(st.landmarks_m, sw))
-        return (wrist_from_hand(st) if config.wrist_from_hand else st), sw
+        # (stack used from here on, the same with body-model wrists for the refinement, swaps)
+        return (wrist_from_hand(st) if config.wrist_from_hand else st), st, sw
 
     estimated = None
     if config.estimate_offsets and len(names) >= 3:
@@ -401,19 +421,19 @@ def recover_from_views(
 
         sync_calib = calibration
         if config.refine_extrinsics:  # a biased calibration would be absorbed by wrong offsets
-            pre, _ = _refine(cameras, prepared_stack(offsets_s)[0], config)
+            pre, _ = _refine(cameras, prepared_stack(offsets_s)[1], config)
             if pre is not None:
                 sync_calib = Calibration.from_cameras(pre.cameras, source=calibration.source)
         estimated = estimate_time_offsets(views, sync_calib, offsets_s=offsets_s)
         offsets_s = dict(offsets_s or {})
         for n, d in estimated.offsets_s.items():
             offsets_s[n] = offsets_s.get(n, 0.0) + d
-    stack, swapped = prepared_stack(offsets_s)
+    stack, body_stack, swapped = prepared_stack(offsets_s)
     T = stack.t_out.size
     cameras_given = cameras
     refinement, refine_note = None, "off"
     if config.refine_extrinsics and len(cameras) >= 3:
-        refinement, refine_note = _refine(cameras, stack, config)
+        refinement, refine_note = _refine(cameras, body_stack, config)
         if refinement is not None:
             cameras = refinement.cameras
     rec = _reconstruct(cameras, stack, config)
@@ -458,22 +478,23 @@ def recover_from_views(
         tri_pos = np.where(used.any(0)[..., None], pos, np.nan)  # monocular points have no reprojection
         summary["reprojection_px"] = reprojection_by_part(cameras, tri_pos, stack.uv_px, stack.confidence,
                                                           rec["views_used"])
-        summary.update(_evaluate_loo(cameras_given, stack, config, refinement is not None))
+        summary.update(_evaluate_loo(cameras_given, stack, config, refinement is not None, body_stack))
         summary["timing_ms"]["evaluation"] = 1e3 * (time.perf_counter() - t0)
     return Recovery(skel, cameras, stack, rec["lengths"], summary)
 
 
 def _refine(cameras: Sequence[CameraCalibration], stack: ViewStack, config: RecoveryConfig,
             frames: np.ndarray | None = None):
-    """Rotation refinement on the arm keypoints; ``(None, reason)`` when it cannot run."""
+    """Rotation refinement on ``config.refine_keypoints``; ``(None, reason)`` when it cannot run."""
     from h2h.recovery.refine import refine_extrinsics
 
     try:
-        ref = refine_extrinsics(cameras, stack.uv_px, stack.confidence, _ARM, frames,
+        keypoints = [KEYPOINT_NAMES.index(n) for n in config.refine_keypoints]
+        ref = refine_extrinsics(cameras, stack.uv_px, stack.confidence, keypoints, frames,
                                 sigma_deg=config.refine_sigma_deg)
     except RecoveryError as err:
         return None, f"skipped: {err}"
-    return ref, "rotations refined from the arm keypoints (h2h.recovery.refine)"
+    return ref, f"rotations refined from {len(keypoints)} keypoints (h2h.recovery.refine)"
 
 
 def _refinement_summary(names: Sequence[str], ref, note: str) -> dict[str, Any]:
@@ -486,8 +507,11 @@ def _refinement_summary(names: Sequence[str], ref, note: str) -> dict[str, Any]:
 
 
 def _evaluate_loo(cameras: Sequence[CameraCalibration], stack: ViewStack, config: RecoveryConfig,
-                  refined: bool) -> dict[str, Any]:
+                  refined: bool, refine_stack: ViewStack | None = None) -> dict[str, Any]:
     """Leave-one-view-out errors; cross-fitted over the two halves of the clip when ``refined``.
+
+    ``refine_stack``: the observations the rotation refinement fits (default ``stack``), as in
+    :func:`recover_from_views`.
 
     Without refinement: camera ``c``'s detections vs the recovery from the other cameras, on every
     frame. With refinement, for each fold (fit, test) = (first half, second half) and the reverse,
@@ -498,6 +522,7 @@ def _evaluate_loo(cameras: Sequence[CameraCalibration], stack: ViewStack, config
     """
     names = [c.name for c in cameras]
     uv, conf = stack.uv_px, stack.confidence
+    refine_stack = stack if refine_stack is None else refine_stack
 
     def errors(cams):
         def smoothed(use):
@@ -517,7 +542,7 @@ def _evaluate_loo(cameras: Sequence[CameraCalibration], stack: ViewStack, config
         full, raw = np.full_like(full0, np.nan), np.full_like(raw0, np.nan)
         notes = []
         for fit, test in ((first, ~first), (~first, first)):
-            ref, note = _refine(cameras, stack, config, fit)
+            ref, note = _refine(cameras, refine_stack, config, fit)
             notes.append(note)
             f, r = errors(ref.cameras if ref is not None else cameras)
             full[:, test], raw[:, test] = f[:, test], r[:, test]
@@ -529,9 +554,34 @@ def _evaluate_loo(cameras: Sequence[CameraCalibration], stack: ViewStack, config
         full, raw = full0, raw0
         out["loo_protocol"] = "LOO on every frame with the given calibration"
     loo = loo_summary(names, full)
+    out["loo_wrists_px_by_source"] = _wrists_by_source(stack, config, full)
     out["loo_reprojection_px"] = loo["by_part"]
     out["loo_reprojection_px_per_camera"] = loo["per_camera"]
     out["loo_reprojection_px_raw_triangulation"] = loo_summary(names, raw)["by_part"]
+    return out
+
+
+def _wrists_by_source(stack: ViewStack, config: RecoveryConfig, err: np.ndarray) -> dict[str, Any]:
+    """LOO wrist medians [px] split by which model gave the held-out view's wrist observation.
+
+    With ``wrist_from_hand`` a view's ``{side}_wrist`` is the hand model's wrist wherever the hand
+    model found that hand (:func:`wrist_from_hand`), else the body model's. The two differ in
+    quality, so the ``wrists`` median alone hides the mix.
+    """
+    parts: dict[str, list[np.ndarray]] = {"hand_model": [], "body_model": []}
+    for side in ("left", "right"):
+        b, h = KEYPOINT_NAMES.index(f"{side}_wrist"), KEYPOINT_NAMES.index(f"{side}_hand_wrist")
+        from_hand = stack.confidence[:, :, h] > 0  # (C, T)
+        if not config.wrist_from_hand:
+            from_hand = np.zeros_like(from_hand)
+        e = err[:, :, b]  # (C, T)
+        parts["hand_model"].append(e[from_hand & np.isfinite(e)])
+        parts["body_model"].append(e[~from_hand & np.isfinite(e)])
+    out: dict[str, Any] = {}
+    n = {k: int(sum(a.size for a in v)) for k, v in parts.items()}
+    for k, v in parts.items():
+        out[k] = float(np.median(np.concatenate(v))) if n[k] else None
+    out["hand_model_fraction"] = n["hand_model"] / max(n["hand_model"] + n["body_model"], 1)
     return out
 
 

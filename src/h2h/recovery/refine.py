@@ -5,8 +5,9 @@ the Qualisys extrinsics (imported exactly as Pose2Sim does) leave a steady detec
 projection bias of about (+20, +5) px in cam01 and (+22, +17) px in cam03 over the whole clip;
 rotating the cameras by 0.4-1.0 deg removes it (LOO shoulders 22 -> 11 px, measured with
 ``benchmarks/bench_recovery.py``). This stage nudges each camera so that the views agree on
-the arm keypoints, while a prior keeps it near the given calibration (and, with translations
-free, fixes the gauge: one similarity transform of every camera and point leaves the image
+the given keypoints (the pipeline passes the body model's arm keypoints and the hand model's
+palm), while a prior keeps it near the given calibration (and, with translations free, fixes the
+gauge: one similarity transform of every camera and point leaves the image
 residuals unchanged).
 
 Model. Camera ``c`` gets a small rotation ``w_c`` (rotation vector, about its optical centre)
