@@ -8,6 +8,7 @@ half of the clip, scored on the other).
 
     .venv/bin/python benchmarks/ablate_recovery.py --json                 # 3D-side rows (~1.5 min)
     .venv/bin/python benchmarks/ablate_recovery.py --json --detectors     # + static and Pose rows (~3 min)
+    .venv/bin/python benchmarks/ablate_recovery.py --json --backend-model rtmpose-m.onnx  # + its row
 
 Rows: ``loo_px`` {shoulders, elbows, wrists} (median px), ``wrists_by_source`` (held-out wrists
 observed by the hand model vs the body model), and ``elbows_over_target_12px``.
@@ -84,6 +85,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--detectors", action="store_true", help="also re-detect with other perception settings")
+    ap.add_argument("--backend-model", default=None,
+                    help="also detect with the onnx_simcc backend and this exported RTMPose-style .onnx")
     args = ap.parse_args(argv)
     data = shared_data()
     if data is None or not (data / "pose2sim-single").is_dir():
@@ -104,6 +107,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.detectors:
         for name, kw in VARIANTS_DETECTOR.items():
             rows[name] = run_variants(_detect(root, calib, PerceptionConfig(**kw)), calib, {name: {}})[name]
+    if args.backend_model:
+        pc = PerceptionConfig(backend="onnx_simcc", backend_model=args.backend_model)
+        rows["detector_onnx_simcc"] = run_variants(_detect(root, calib, pc), calib, {"x": {}})["x"]
+        rows["detector_onnx_simcc"]["model"] = str(args.backend_model)
     out = {"benchmark": "recovery_ablations", "clip": "pose2sim-single (real, 4 views x 100 frames)",
            "target_loo_px": TARGET_PX, "protocol": "cross-fitted LOO, as h2h recover",
            "rows": rows, "wall_s": time.perf_counter() - t0, "loadavg": os.getloadavg()}

@@ -66,6 +66,12 @@ def test_cli_bad_input_is_one_line_error(synthetic_session, tmp_path, capsys):
     assert main(["recover", str(bad2), "-o", str(tmp_path / "s.npz")]) == 1
     err = capsys.readouterr().err
     assert "broken.mp4" in err and "Traceback" not in err
+    # a backend that needs a model file, without one; an unknown backend
+    assert main(["recover", str(session_yaml), "-o", str(tmp_path / "s.npz"), "--backend", "onnx_simcc"]) == 1
+    err = capsys.readouterr().err
+    assert "backend_model" in err and "Traceback" not in err
+    assert main(["recover", str(session_yaml), "-o", str(tmp_path / "s.npz"), "--backend", "openpose"]) == 1
+    assert "unknown keypoint backend 'openpose'" in capsys.readouterr().err
 
 
 def test_cli_image_size_mismatch(synthetic_session, tmp_path, capsys):

@@ -29,14 +29,25 @@ def register(app: typer.Typer) -> None:
         estimate_offsets: bool = typer.Option(
             False, "--estimate-offsets", help="estimate per-camera time offsets from keypoints (>= 3 views)"
         ),
+        backend: str = typer.Option(
+            "mediapipe_holistic", "--backend",
+            help="2D keypoint backend: mediapipe_holistic, mediapipe_pose, onnx_simcc (an RTMPose-style "
+            "model given with --backend-model)"
+        ),
+        backend_model: Path | None = typer.Option(
+            None, "--backend-model", help="model file of the backend (onnx_simcc: an exported .onnx)"
+        ),
         as_json: bool = typer.Option(False, "--json", help="print the summary as JSON on stdout"),
     ) -> None:
         """Recover the demonstrator's metric 3D upper-body + hand skeleton from the exo views."""
         from h2h.cli._common import print_json, progress
+        from h2h.perception.detect import PerceptionConfig
         from h2h.recovery.pipeline import RecoveryConfig, recover_session
 
         cfg = RecoveryConfig(threshold_px=threshold_px, smooth=not no_smooth,
                              estimate_offsets=estimate_offsets)
+        model = str(backend_model) if backend_model else None
+        perception = PerceptionConfig(backend=backend, backend_model=model)
         with progress() as bar:
             tasks: dict[str, int] = {}
 
@@ -46,7 +57,7 @@ def register(app: typer.Typer) -> None:
                 bar.update(tasks[stage], completed=done, total=max(total, 1))
 
             result = recover_session(session, output, overlay=overlay, workers=workers, progress=note,
-                                     config=cfg)
+                                     config=cfg, perception=perception)
         s = result.summary
         if as_json:
             print_json(s)

@@ -25,6 +25,12 @@ def _backend_options(cfg: PerceptionConfig) -> dict:
         static=cfg.static,
         segmentation=cfg.mask and cfg.mask_source == "pose",
     )
+    if cfg.backend == "onnx_simcc":
+        for k in ("pose_input_max_px", "segmentation"):
+            opts.pop(k)
+        opts["min_score"] = opts.pop("min_visibility")
+        opts["model_path"] = cfg.backend_model
+        return opts
     return opts if cfg.backend.startswith("mediapipe") else {}
 
 

@@ -134,10 +134,17 @@ def _mediapipe_pose_factory(**kwargs) -> KeypointBackend:
     return MediaPipePoseBackend(**kwargs)
 
 
+def _onnx_simcc_factory(**kwargs) -> KeypointBackend:
+    from h2h.perception.onnx_backend import OnnxSimCCBackend
+
+    return OnnxSimCCBackend(**kwargs)
+
+
 #: Registered backends: name -> factory(**options).
 BACKENDS: dict[str, Callable[..., KeypointBackend]] = {
     "mediapipe_holistic": _mediapipe_factory,
     "mediapipe_pose": _mediapipe_pose_factory,
+    "onnx_simcc": _onnx_simcc_factory,
 }
 
 

@@ -36,6 +36,8 @@ class PerceptionConfig:
 
     Attributes:
         backend: registered keypoint backend (:data:`h2h.perception.backend.BACKENDS`).
+        backend_model: model file of a backend that loads one (``"onnx_simcc"``: an exported
+            RTMPose-style ``.onnx``, :mod:`h2h.perception.onnx_backend`); None for MediaPipe.
         pose_input_max_px: the demonstrator crop is downscaled so its longer side is at most
             this many pixels before the body model sees it (speed; MediaPipe works at 256 px).
         crop_scale: the detector crop is the demonstrator box scaled by this about its centre.
@@ -74,6 +76,7 @@ class PerceptionConfig:
     """
 
     backend: str = "mediapipe_holistic"
+    backend_model: str | None = None
     pose_input_max_px: int = 512
     crop_scale: float = 1.35
     hand_refine: bool = True
@@ -103,6 +106,11 @@ class PerceptionConfig:
 
         if self.backend not in BACKENDS:
             raise UnknownNameError("keypoint backend", self.backend, BACKENDS)
+        if self.backend == "onnx_simcc" and not self.backend_model:
+            raise ConfigError(
+                "backend 'onnx_simcc' needs backend_model=PATH of an exported SimCC .onnx model "
+                "(e.g. RTMPose); weights are never downloaded"
+            )
         if self.mask_source not in MASK_SOURCES:
             raise UnknownNameError("mask source", self.mask_source, MASK_SOURCES)
         if self.mask_every_n < 1:

@@ -41,7 +41,8 @@ from h2h.perception.keypoints import ViewKeypoints
 from h2h.recovery.skeleton import BODY_KEYPOINTS, KEYPOINT_NAMES
 
 NUM_COCO_WHOLEBODY = 133
-_COCO_BODY = (
+#: The 17 COCO body keypoint names, in COCO order.
+COCO_BODY: tuple[str, ...] = (
     "nose",
     "left_eye",
     "right_eye",
@@ -68,7 +69,7 @@ def coco_wholebody_index() -> np.ndarray:
     """(K,) index into the 133 COCO-WholeBody keypoints for each of our :data:`KEYPOINT_NAMES`."""
     out = []
     for name in BODY_KEYPOINTS:
-        out.append(_COCO_BODY.index(name) if name in _COCO_BODY else _COCO_EXTRA[name])
+        out.append(COCO_BODY.index(name) if name in COCO_BODY else _COCO_EXTRA[name])
     out += list(range(_LHAND0, _LHAND0 + 21)) + list(range(_RHAND0, _RHAND0 + 21))
     assert len(out) == len(KEYPOINT_NAMES)
     return np.array(out, np.int64)
