@@ -15,3 +15,13 @@ def shared_data() -> Path | None:
         if (c / "data").is_dir():
             return c / "data"
     return None
+
+
+def pose2sim_calibration(root: Path):
+    """The Qualisys calibration of ``pose2sim-single`` (``root``), image sizes fitted to its videos."""
+    from h2h.capture.importers import fit_image_sizes, import_calibration
+    from h2h.capture.video import probe
+
+    calib = import_calibration(root / "calibration" / "Calib.qca.txt", "qualisys")
+    videos = {n: root / "videos" / f"{n}.mp4" for n in calib.names}
+    return fit_image_sizes(calib, {n: (probe(p).width, probe(p).height) for n, p in videos.items()})

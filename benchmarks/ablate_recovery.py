@@ -28,7 +28,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _shared import shared_data  # noqa: E402
+from _shared import pose2sim_calibration, shared_data  # noqa: E402
 
 TARGET_PX = 12.0
 
@@ -93,14 +93,10 @@ def main(argv: list[str] | None = None) -> int:
         skipped = {"benchmark": "recovery_ablations", "skipped": "../shared/data/pose2sim-single not found"}
         print(json.dumps(skipped))
         return 0
-    from h2h.capture.importers import fit_image_sizes, import_calibration
-    from h2h.capture.video import probe
     from h2h.perception.detect import PerceptionConfig
 
     root = data / "pose2sim-single"
-    calib = import_calibration(root / "calibration" / "Calib.qca.txt", "qualisys")
-    calib = fit_image_sizes(calib, {n: (probe(p).width, probe(p).height)
-                                    for n, p in ((n, root / "videos" / f"{n}.mp4") for n in calib.names)})
+    calib = pose2sim_calibration(root)
     t0 = time.perf_counter()
     views = _detect(root, calib, PerceptionConfig())
     rows = run_variants(views, calib, VARIANTS_3D)

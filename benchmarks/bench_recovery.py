@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from _shared import shared_data  # benchmarks/_shared.py
+from _shared import pose2sim_calibration, shared_data  # benchmarks/_shared.py
 
 ANCHORS = {
     "paper_fps": 20.0,
@@ -82,15 +82,12 @@ def bench_synthetic(noise_px: float = 2.0, fps: float = 30.0) -> dict:
 
 
 def bench_real(data: Path, workers: int, frames: int | None) -> dict:
-    from h2h.capture.importers import fit_image_sizes, import_calibration
     from h2h.capture.session import make_session
-    from h2h.capture.video import probe
     from h2h.recovery.pipeline import recover_session
 
     root = data / "pose2sim-single"
     videos = {f"cam0{i}": root / "videos" / f"cam0{i}.mp4" for i in range(1, 5)}
-    calib = import_calibration(root / "calibration" / "Calib.qca.txt", "qualisys")
-    calib = fit_image_sizes(calib, {n: (probe(p).width, probe(p).height) for n, p in videos.items()})
+    calib = pose2sim_calibration(root)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         if frames:  # optional: a shorter clip (re-encoded), for quick runs

@@ -15,23 +15,19 @@ from h2h.perception.keypoints import NUM_KEYPOINTS, ViewKeypoints
 
 
 def _backend_options(cfg: PerceptionConfig) -> dict:
-    opts = dict(
-        pose_input_max_px=cfg.pose_input_max_px,
+    hands = dict(
         hand_refine=cfg.hand_refine,
         hand_crop_scale=cfg.hand_crop_scale,
         hand_input_px=cfg.hand_input_px,
         hand_model_complexity=cfg.hand_model_complexity,
-        min_visibility=cfg.min_visibility,
         static=cfg.static,
-        segmentation=cfg.mask and cfg.mask_source == "pose",
     )
     if cfg.backend == "onnx_simcc":
-        for k in ("pose_input_max_px", "segmentation"):
-            opts.pop(k)
-        opts["min_score"] = opts.pop("min_visibility")
-        opts["model_path"] = cfg.backend_model
-        return opts
-    return opts if cfg.backend.startswith("mediapipe") else {}
+        return dict(hands, model_path=cfg.backend_model, min_score=cfg.min_visibility)
+    if cfg.backend.startswith("mediapipe"):
+        return dict(hands, pose_input_max_px=cfg.pose_input_max_px, min_visibility=cfg.min_visibility,
+                    segmentation=cfg.mask and cfg.mask_source == "pose")
+    return {}
 
 
 def run_view(
