@@ -56,7 +56,8 @@ def test_unreachable_wrist_is_degraded_and_within_limits():
     labels = retarget_skeleton(_edit(skel, P), m)
     _assert_within_limits(m, labels.q)
     assert np.all(labels.status[35:60] == "degraded")
-    assert "right wrist target unreachable" in _reasons(labels, slice(35, 60))
+    assert "right wrist target off by > 20 mm: target unreachable" in _reasons(labels, slice(35, 60))
+    assert all("reach" in c.split(",") for c in labels.reason_codes[35:60])
 
 
 def test_nan_keypoints_and_missing_hands_hold_and_say_why():

@@ -78,7 +78,7 @@ def test_a_bound_merely_touched_leaves_the_frame_ok():
     diag["guard_correction_rad"][3:6, 2] = 0.2 * cfg.guard_degraded_rad  # touched: small clamp
     diag["velocity_clamped"][10, 5] = True
     diag["guard_correction_rad"][10:13, 5] = 3.0 * cfg.guard_degraded_rad  # material, then catching up
-    status, reason = frame_status(diag, tg, skel.frame_status, cfg)
+    status, reason, _ = frame_status(diag, tg, skel.frame_status, cfg)
     assert np.all(status[3:6] == "ok"), reason[3:6]
     assert status[10] == "degraded" and "velocity bound active" in reason[10]
     assert np.all(status[11:13] == "degraded") and all("catching up" in r for r in reason[11:13])

@@ -730,16 +730,20 @@ def _rot_err_deg(R, R_t):  # noqa: ANN001, ANN202
 def diagnostics_kernel(
     q, hand_index, body_index, hT0, hT1, hT2, hlink, hTp, bT0, bT1, bT2, blink, bTp,
     tip_t, tip_v, wrist_t, elbow_t, hand_R, head_R, torso_R, arm_valid, palm_valid, head_valid,
-    torso_valid, tip_point, wrist_point, elbow_point, hand_point,
+    torso_valid, tip_point, wrist_point, elbow_point, hand_point, hand_wrist,
 ):  # noqa: ANN001, ANN201
     # fmt: on
-    """FK of ``q (T, J)`` against the targets: fingertip ``(T, 2, 5)`` [mm], wrist and elbow
-    ``(T, 2)`` [mm], palm ``(T, 2)`` and head, torso ``(T,)`` orientation errors [deg]; NaN where
-    the target is missing. Hand chain ``5 j + f``; body chains [left arm, right arm, neck, waist]
-    (point 0 of neck and waist is the orientation target)."""
+    """FK of ``q (T, J)`` against the targets: fingertip ``(T, 2, 5)`` [mm] in the torso frame and
+    in the hand root frame, wrist and elbow ``(T, 2)`` [mm], palm ``(T, 2)`` and head, torso
+    ``(T,)`` orientation errors [deg]; NaN where the target is missing. Hand chain ``5 j + f``;
+    body chains [left arm, right arm, neck, waist] (point 0 of neck and waist is the orientation
+    target). The torso-frame fingertip target is ``y_w + R_h* (y_tip - w_r)`` (the hand-frame
+    target carried by the wrist target ``y_w`` and hand orientation target ``R_h*``; ``w_r`` =
+    ``hand_wrist (2, 3)``, the robot wrist point in the hand root frame), so it sees arm errors."""
     T = q.shape[0]
     nan = np.nan
     tip = np.empty((T, 2, 5))
+    tip_torso = np.empty((T, 2, 5))
     wrist = np.empty((T, 2))
     elbow = np.empty((T, 2))
     palm = np.empty((T, 2))
@@ -753,27 +757,19 @@ def diagnostics_kernel(
     Pb = np.empty((blink.shape[1], 4, 4))
     qh = np.zeros(nh)
     qb = np.zeros(nb)
+    arm_R = np.empty((2, 3, 3))
+    arm_p = np.empty((2, 3))
     for t in range(T):
-        for j in range(2):
-            for f in range(5):
-                c = 5 * j + f
-                for k in range(nh):
-                    qh[k] = q[t, hand_index[j, 4 * f + k]] if k < 4 else 0.0
-                _chain_fk(c, qh, hT0, hT1, hT2, Fh)
-                _points(c, Fh, hlink, hTp, Ph)
-                if tip_v[t, j, f]:
-                    d = 0.0
-                    for e in range(3):
-                        d += (Ph[tip_point, e, 3] - tip_t[t, j, f, e]) ** 2
-                    tip[t, j, f] = math.sqrt(d) * 1e3
-                else:
-                    tip[t, j, f] = nan
         for c in range(4):
             for k in range(nb):
                 qb[k] = q[t, body_index[c, k]] if body_index[c, k] >= 0 else 0.0
             _chain_fk(c, qb, bT0, bT1, bT2, Fb)
             _points(c, Fb, blink, bTp, Pb)
             if c < 2:
+                for a in range(3):
+                    arm_p[c, a] = Pb[hand_point, a, 3]
+                    for e in range(3):
+                        arm_R[c, a, e] = Pb[hand_point, a, e]
                 if arm_valid[t, c]:
                     dw = 0.0
                     de = 0.0
@@ -790,4 +786,32 @@ def diagnostics_kernel(
                 head[t] = _rot_err_deg(Pb[0, :3, :3], head_R[t]) if head_valid[t] else nan
             else:
                 torso[t] = _rot_err_deg(Pb[0, :3, :3], torso_R[t]) if torso_valid[t] else nan
-    return tip, wrist, elbow, palm, head, torso
+        for j in range(2):
+            in_torso = arm_valid[t, j] and palm_valid[t, j]
+            for f in range(5):
+                c = 5 * j + f
+                for k in range(nh):
+                    qh[k] = q[t, hand_index[j, 4 * f + k]] if k < 4 else 0.0
+                _chain_fk(c, qh, hT0, hT1, hT2, Fh)
+                _points(c, Fh, hlink, hTp, Ph)
+                if not tip_v[t, j, f]:
+                    tip[t, j, f] = nan
+                    tip_torso[t, j, f] = nan
+                    continue
+                d = 0.0
+                for e in range(3):
+                    d += (Ph[tip_point, e, 3] - tip_t[t, j, f, e]) ** 2
+                tip[t, j, f] = math.sqrt(d) * 1e3
+                if not in_torso:
+                    tip_torso[t, j, f] = nan
+                    continue
+                d = 0.0
+                for a in range(3):
+                    got = arm_p[j, a]
+                    want = wrist_t[t, j, a]
+                    for e in range(3):
+                        got += arm_R[j, a, e] * Ph[tip_point, e, 3]
+                        want += hand_R[t, j, a, e] * (tip_t[t, j, f, e] - hand_wrist[j, e])
+                    d += (got - want) ** 2
+                tip_torso[t, j, f] = math.sqrt(d) * 1e3
+    return tip_torso, tip, wrist, elbow, palm, head, torso

@@ -15,6 +15,8 @@ key                         shape/dtype   meaning
 ``q``                       (T, J) f64    joint positions (rad), always inside the hard limits
 ``status``                  (T,) str      ``ok`` | ``degraded`` | ``failed``
 ``status_reason``           (T,) str      why a frame is not ok ('' when ok)
+``reason_codes``            (T,) str      the same as codes, comma-separated (:data:`REASON_CODES`)
+``verdict``                 () str        the clip verdict as JSON (:func:`clip_verdict`)
 ``ego_frame_index``         (T,) i64      matching ego frame, -1 if none
 ``diag_<name>``             (T, ...) f32  per-frame diagnostics, see :data:`DIAGNOSTICS`
 ``calib_<name>``            any           the human -> robot calibration used (similarities)
@@ -23,6 +25,7 @@ key                         shape/dtype   meaning
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,10 +37,42 @@ from h2h.errors import LabelsFormatError
 
 SCHEMA_VERSION = "h2h.labels/1"
 STATUSES = ("ok", "degraded", "failed")
+#: Reason codes of frames that are not ok (``h2h.retarget.retargeter.REASONS`` says what each means).
+REASON_CODES = (
+    "skeleton_failed", "no_torso", "keypoints_missing", "skeleton_partial", "reach", "joint_limits",
+    "solver", "rate_limits", "guard",
+)  # fmt: skip
+
+
+def clip_verdict(status: np.ndarray, reason_codes: np.ndarray | None = None) -> dict:
+    """The per-clip verdict: ``{"verdict", "frames", "ok_fraction", "status": {s: n},
+    "reasons": {code: frames}}``.
+
+    ``verdict`` is ``ok`` only when every frame is ok, ``failed`` when every frame failed, and
+    ``degraded`` otherwise; filter frames on their own ``status`` to keep the good ones.
+    """
+    status = np.asarray(status).astype(str)
+    T = len(status)
+    counts = {s: int((status == s).sum()) for s in STATUSES}
+    reasons: dict[str, int] = {}
+    if reason_codes is not None:
+        for row in np.asarray(reason_codes).astype(str):
+            for c in filter(None, row.split(",")):
+                reasons[c] = reasons.get(c, 0) + 1
+    verdict = "ok" if counts["ok"] == T else "failed" if counts["failed"] == T else "degraded"
+    return {
+        "verdict": verdict,
+        "frames": T,
+        "ok_fraction": counts["ok"] / T if T else 0.0,
+        "status": counts,
+        "reasons": dict(sorted(reasons.items(), key=lambda kv: -kv[1])),
+    }
 
 #: Diagnostic name -> (description, unit). Arrays are (T,) or (T, n) as noted.
 DIAGNOSTICS: dict[str, str] = {
-    "fingertip_error_mm": "(T, 2, 5) left/right x thumb..little fingertip position error [mm]",
+    "fingertip_error_mm": "(T, 2, 5) left/right x thumb..little fingertip position error [mm] in the torso "
+    "frame (the hand-frame target carried by the wrist and palm targets: sees arm errors too)",
+    "fingertip_hand_error_mm": "(T, 2, 5) the same in the hand root frame (the hand stage alone)",
     "wrist_error_mm": "(T, 2) left/right wrist position error [mm] (torso frame, shoulder-relative target)",
     "palm_orientation_error_deg": "(T, 2) left/right palm frame orientation error [deg]",
     "elbow_error_mm": "(T, 2) left/right elbow position error [mm] (torso frame)",
@@ -65,6 +100,7 @@ class Labels:
     robot: str = "primeu"
     status_reason: np.ndarray | None = None  # (T,)
     ego_frame_index: np.ndarray | None = None  # (T,)
+    reason_codes: np.ndarray | None = None  # (T,) comma-separated REASON_CODES
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
     calibration: dict[str, np.ndarray] = field(default_factory=dict)
 
@@ -78,11 +114,19 @@ class Labels:
             self.status_reason = np.full(T, "", dtype=object).astype(str)
         if self.ego_frame_index is None:
             self.ego_frame_index = np.full(T, -1, np.int64)
+        if self.reason_codes is None:
+            self.reason_codes = np.full(T, "", dtype=object).astype(str)
+        self.reason_codes = np.asarray(self.reason_codes).astype(str)
         self.validate()
 
     @property
     def num_frames(self) -> int:
         return len(self.timestamps_s)
+
+    @property
+    def verdict(self) -> dict:
+        """:func:`clip_verdict` of this clip."""
+        return clip_verdict(self.status, self.reason_codes)
 
     def validate(self) -> None:
         T, J = len(self.timestamps_s), len(self.joint_names)
@@ -94,7 +138,7 @@ class Labels:
             raise LabelsFormatError(
                 "labels q contains NaN/inf; failed frames must hold a finite fallback q and status 'failed'"
             )
-        for key in ("status", "status_reason", "ego_frame_index"):
+        for key in ("status", "status_reason", "ego_frame_index", "reason_codes"):
             if np.shape(getattr(self, key)) != (T,):
                 raise LabelsFormatError(
                     f"labels {key} has shape {np.shape(getattr(self, key))}, expected {(T,)}"
@@ -131,6 +175,8 @@ class Labels:
             status=self.status,
             status_reason=np.asarray(self.status_reason).astype(str),
             ego_frame_index=np.asarray(self.ego_frame_index, np.int64),
+            reason_codes=np.asarray(self.reason_codes).astype(str),
+            verdict=np.array(json.dumps(self.verdict)),
         )
         for k, v in self.diagnostics.items():
             arrays[f"diag_{k}"] = np.asarray(v)
@@ -157,6 +203,7 @@ class Labels:
             robot=str(data["robot"]) if "robot" in data else "primeu",
             status_reason=data["status_reason"] if "status_reason" in data else None,
             ego_frame_index=data["ego_frame_index"] if "ego_frame_index" in data else None,
+            reason_codes=data["reason_codes"] if "reason_codes" in data else None,
             diagnostics={k[5:]: v for k, v in data.items() if k.startswith("diag_")},
             calibration={k[6:]: v for k, v in data.items() if k.startswith("calib_")},
         )

@@ -353,18 +353,19 @@ def compute_diagnostics(
     if not fast.enabled():
         return compute_diagnostics_numpy(model, q, tg, stacks)
     h, b = stacks.hand, stacks.body
-    tip, wrist, elbow, palm, head, torso = fast.diagnostics_kernel(
+    tip, tip_hand, wrist, elbow, palm, head, torso = fast.diagnostics_kernel(
         np.ascontiguousarray(q, dtype=float), model.hand_index, model.body_index,
         h.chain_T0, h.chain_T1, h.chain_T2, h.chain_link, h.chain_T_point,
         b.chain_T0, b.chain_T1, b.chain_T2, b.chain_link, b.chain_T_point,
         np.stack([x.tip for x in tg.hands], axis=1), np.stack([x.valid for x in tg.hands], axis=1),
         tg.wrist, tg.elbow, tg.hand_R, tg.head_R, tg.torso_R,
         tg.arm_valid, tg.palm_valid, tg.head_valid, tg.torso_valid,
-        3, WRIST, ELBOW, HAND,
+        3, WRIST, ELBOW, HAND, np.stack([hm.wrist_pos for hm in model.hands]).astype(float),
     )  # fmt: skip
     f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
     return {
         "fingertip_error_mm": f32(tip),
+        "fingertip_hand_error_mm": f32(tip_hand),
         "wrist_error_mm": f32(wrist),
         "palm_orientation_error_deg": f32(palm),
         "elbow_error_mm": f32(elbow),
@@ -382,12 +383,18 @@ def compute_diagnostics_numpy(
     tips = stacks.hand.fk(qh).pos[:, 3].reshape(T, 2, 5, 3)
     tip_t = np.stack([h.tip for h in tg.hands], axis=1)
     tip_v = np.stack([h.valid for h in tg.hands], axis=1)
-    tip_err = np.where(tip_v, np.linalg.norm(tips - tip_t, axis=-1) * 1e3, np.nan)
+    tip_hand = np.where(tip_v, np.linalg.norm(tips - tip_t, axis=-1) * 1e3, np.nan)
     idx = model.body_index
     qb = np.where(idx[None] >= 0, q[:, np.maximum(idx, 0)], 0.0).reshape(T * 4, 7)
     fk = stacks.body.fk(qb)
     pos = fk.pos.reshape(T, 4, -1, 3)
     rot = fk.rot.reshape(T, 4, -1, 3, 3)
+    # fingertips in the torso frame: the hand-frame target carried by the wrist and palm targets
+    w_r = np.stack([hm.wrist_pos for hm in model.hands])  # (2, 3)
+    got = pos[:, :2, None, HAND] + np.einsum("tjab,tjfb->tjfa", rot[:, :2, HAND], tips)
+    want = tg.wrist[:, :, None] + np.einsum("tjab,tjfb->tjfa", tg.hand_R, tip_t - w_r[None, :, None])
+    in_torso = tip_v & (tg.arm_valid & tg.palm_valid)[:, :, None]
+    tip_err = np.where(in_torso, np.linalg.norm(got - want, axis=-1) * 1e3, np.nan)
     wrist = np.where(tg.arm_valid, np.linalg.norm(pos[:, :2, WRIST] - tg.wrist, axis=-1) * 1e3, np.nan)
     elbow = np.where(tg.arm_valid, np.linalg.norm(pos[:, :2, ELBOW] - tg.elbow, axis=-1) * 1e3, np.nan)
     palm = np.where(tg.palm_valid, _rot_err_deg(rot[:, :2, HAND], tg.hand_R), np.nan)
@@ -396,6 +403,7 @@ def compute_diagnostics_numpy(
     f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
     return {
         "fingertip_error_mm": f32(tip_err),
+        "fingertip_hand_error_mm": f32(tip_hand),
         "wrist_error_mm": f32(wrist),
         "palm_orientation_error_deg": f32(palm),
         "elbow_error_mm": f32(elbow),
@@ -404,10 +412,89 @@ def compute_diagnostics_numpy(
     }
 
 
+#: Why a frame is not ok: reason code -> what it means. ``Labels.reason_codes`` holds the codes of
+#: each frame (comma-separated), and the clip verdict counts frames per code.
+REASONS: dict[str, str] = {
+    "skeleton_failed": "the skeleton frame failed (no usable keypoints)",
+    "no_torso": "shoulders missing: no torso frame",
+    "keypoints_missing": "a part's keypoints are missing (its joints hold the previous solution)",
+    "skeleton_partial": "the skeleton frame is partial, or the hips are missing (chest used as root)",
+    "reach": "a target lies beyond the robot's reach",
+    "joint_limits": "off target with the IK solution at a joint limit",
+    "solver": "off target on a reachable target, no joint at a limit (IK local minimum)",
+    "rate_limits": "the IK solution is on target but moves faster than the robot's velocity/acceleration "
+    "bounds; smoothing and the guard moved it off",
+    "guard": "the guard moved a joint by more than guard_degraded_rad",
+}
+
+_CAUSE_TEXT = {
+    "reach": "target unreachable (beyond the robot's reach)",
+    "joint_limits": "off target at a joint limit",
+    "solver": "off target on a reachable target (IK local minimum)",
+    "rate_limits": "off target by the rate bounds (IK on target; smoothing/guard lag)",
+}
+
+
+class _Causes(NamedTuple):
+    """Inputs for attributing a task-space error to its cause (``(T, 2)`` per arm, bools)."""
+
+    raw: dict[str, np.ndarray]  # diagnostics of the raw IK solution (before smoothing and guard)
+    at_limit: np.ndarray  # some arm joint of the raw solution is at a position limit
+    wrist_out_of_reach: np.ndarray
+    tip_out_of_reach: np.ndarray  # (T, 2, 5)
+
+
+def _cause_inputs(model: RobotModel, q_raw: np.ndarray, tg: BodyTargets, stacks: _Stacks) -> _Causes:
+    raw = compute_diagnostics(model, q_raw, tg, stacks)
+    lim = (q_raw <= model.lower + 1e-4) | (q_raw >= model.upper - 1e-4)  # (T, J)
+    at_limit = np.stack(
+        [lim[:, model.body_index[j]].any(1) | lim[:, model.hand_index[j]].any(1) for j in range(2)], 1
+    )
+    with np.errstate(invalid="ignore"):
+        d = np.linalg.norm(tg.wrist - model.shoulder_pos, axis=-1)  # (T, 2)
+        wrist_far = d > model.arm_length_m
+        tips = []
+        for j, hm in enumerate(model.hands):
+            base = hm.rest_keypoints[_FINGER_BASE]  # (5, 3) each finger's first chain point
+            reach = hm.seg_len.sum(-1)  # (5,)
+            tips.append(np.linalg.norm(tg.hands[j].tip - base, axis=-1) > reach)
+    return _Causes(raw, at_limit, wrist_far, np.stack(tips, 1))
+
+
+_FINGER_BASE = np.array([1, 5, 9, 13, 17])  # rest keypoint index of each finger's joint1 point
+
+
+def _off_target(diag: dict[str, np.ndarray], config: RetargetConfig) -> np.ndarray:
+    """``(T,)`` some wrist, fingertip or palm error is over its threshold."""
+    with np.errstate(invalid="ignore"):
+        return (
+            (np.nan_to_num(diag["wrist_error_mm"]) > config.wrist_degraded_mm).any(1)
+            | (np.nan_to_num(diag["fingertip_error_mm"]) > config.fingertip_degraded_mm).any((1, 2))
+            | (np.nan_to_num(diag["palm_orientation_error_deg"]) > config.orientation_degraded_deg).any(1)
+        )
+
+
+def _cause(bad: np.ndarray, raw_bad: np.ndarray, at_limit: np.ndarray, far: np.ndarray) -> np.ndarray:
+    """Cause code per frame where ``bad`` (the final error is over its threshold)."""
+    return np.select(
+        [far, raw_bad & at_limit, raw_bad], ["reach", "joint_limits", "solver"], "rate_limits"
+    )
+
+
 def frame_status(
-    diag: dict[str, np.ndarray], tg: BodyTargets, skel_status: np.ndarray, config: RetargetConfig
-) -> tuple[np.ndarray, np.ndarray]:
-    """``ok | degraded | failed`` and the reason per frame (the rule: module docstring).
+    diag: dict[str, np.ndarray],
+    tg: BodyTargets,
+    skel_status: np.ndarray,
+    config: RetargetConfig,
+    causes: _Causes | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``ok | degraded | failed``, the reason and the reason codes (:data:`REASONS`) per frame.
+
+    A wrist, fingertip or palm error over its threshold is attributed to its cause from
+    ``causes`` (the raw IK solution's errors, its joint limits and the targets' reach): the
+    target is out of reach, the raw solution is off target at a joint limit, off target on a
+    reachable target (solver), or on target and moved off by smoothing and the guard (rate
+    limits). Without ``causes`` such frames are attributed to the solver.
 
     The guard degrades a frame only where ``guard_correction_rad > config.guard_degraded_rad``
     on a joint not at a position limit: with a velocity clamp on that frame ("velocity bound
@@ -417,40 +504,78 @@ def frame_status(
     T = len(skel_status)
     status = np.full(T, "ok", dtype=object)
     reasons: list[list[str]] = [[] for _ in range(T)]
+    codes: list[list[str]] = [[] for _ in range(T)]
 
-    def mark(mask: np.ndarray, why: str, level: str = "degraded") -> None:
+    def mark(mask: np.ndarray, why, code, level: str = "degraded") -> None:  # noqa: ANN001
+        """``why``/``code``: a string, or ``(T,)`` arrays of them (per frame)."""
         if not mask.any():
             return
         for t in np.flatnonzero(mask):
-            reasons[t].append(why)
+            reasons[t].append(why if isinstance(why, str) else str(why[t]))
+            c = code if isinstance(code, str) else str(code[t])
+            if c not in codes[t]:
+                codes[t].append(c)
             if level == "failed" or status[t] == "ok":
                 status[t] = level
 
+    def task(mask: np.ndarray, what: str, raw_bad: np.ndarray, j: int, far: np.ndarray) -> None:
+        if not mask.any():
+            return
+        if causes is None:
+            code = np.full(T, "solver", dtype=object)
+        else:
+            code = _cause(mask, raw_bad, causes.at_limit[:, j], far)
+        why = np.array([f"{what}: {_CAUSE_TEXT[c]}" for c in code], dtype=object)
+        mark(mask, why, code)
+
     failed = (skel_status == "failed") | ~tg.torso_valid
-    mark(skel_status == "failed", "skeleton frame failed", "failed")
-    mark(~tg.torso_valid & (skel_status != "failed"), "shoulders missing: no torso frame", "failed")
+    mark(skel_status == "failed", "skeleton frame failed", "skeleton_failed", "failed")
+    mark(~tg.torso_valid & (skel_status != "failed"), "shoulders missing: no torso frame", "no_torso", "failed")
     ok = ~failed
+    none = np.zeros(T, bool)
+    raw = causes.raw if causes is not None else {}
     for j, s in enumerate(SIDES):
-        mark(ok & ~tg.arm_valid[:, j], f"{s} arm keypoints missing (holding previous)")
-        mark(ok & ~tg.hands[j].valid.all(axis=1), f"{s} hand keypoints missing (holding previous)")
+        mark(ok & ~tg.arm_valid[:, j], f"{s} arm keypoints missing (holding previous)", "keypoints_missing")
+        mark(
+            ok & ~tg.hands[j].valid.all(axis=1),
+            f"{s} hand keypoints missing (holding previous)",
+            "keypoints_missing",
+        )
         w = diag["wrist_error_mm"][:, j]  # NaN (no target) compares False
-        mark(
-            ok & (w > config.wrist_degraded_mm),
-            f"{s} wrist target unreachable (error > {config.wrist_degraded_mm:g} mm)",
+        thr = config.wrist_degraded_mm
+        wr = raw.get("wrist_error_mm")
+        w_far = causes.wrist_out_of_reach[:, j] if causes is not None else none
+        task(
+            ok & (w > thr),
+            f"{s} wrist target off by > {thr:g} mm",
+            (wr[:, j] > thr) if wr is not None else np.ones(T, bool),
+            j,
+            w_far,
         )
+        thr = config.fingertip_degraded_mm
         ft = np.fmax.reduce(diag["fingertip_error_mm"][:, j], axis=1)  # NaN-ignoring max
-        mark(
-            ok & (ft > config.fingertip_degraded_mm),
-            f"{s} fingertip target unreachable (error > {config.fingertip_degraded_mm:g} mm)",
+        fr = raw.get("fingertip_error_mm")
+        tip_far = w_far | (causes.tip_out_of_reach[:, j].any(1) if causes is not None else none)
+        task(
+            ok & (ft > thr),
+            f"{s} fingertip target off by > {thr:g} mm (torso frame)",
+            (np.fmax.reduce(fr[:, j], axis=1) > thr) if fr is not None else np.ones(T, bool),
+            j,
+            tip_far,
         )
+        thr = config.orientation_degraded_deg
         po = diag["palm_orientation_error_deg"][:, j]
-        mark(
-            ok & (po > config.orientation_degraded_deg),
-            f"{s} palm orientation off by > {config.orientation_degraded_deg:g} deg",
+        pr = raw.get("palm_orientation_error_deg")
+        task(
+            ok & (po > thr),
+            f"{s} palm orientation off by > {thr:g} deg",
+            (pr[:, j] > thr) if pr is not None else np.ones(T, bool),
+            j,
+            none,
         )
-    mark(ok & ~tg.head_valid, "head keypoints missing (holding previous)")
-    mark(ok & ~tg.root_from_hips, "hips missing: chest used as root")
-    mark(ok & (skel_status == "partial"), "skeleton frame partial")
+    mark(ok & ~tg.head_valid, "head keypoints missing (holding previous)", "keypoints_missing")
+    mark(ok & ~tg.root_from_hips, "hips missing: chest used as root", "skeleton_partial")
+    mark(ok & (skel_status == "partial"), "skeleton frame partial", "skeleton_partial")
     vel, acc = diag.get("velocity_clamped"), diag.get("acceleration_clamped")
     corr = diag.get("guard_correction_rad")
     if vel is not None and acc is not None:
@@ -463,19 +588,24 @@ def frame_status(
             big = (corr > config.guard_degraded_rad) & ~diag.get("limit_active", np.zeros_like(vel))
         tol = f"{np.degrees(config.guard_degraded_rad):.3g} deg"
         v_hit, a_hit = (big & vel).any(axis=1), (big & acc & ~vel).any(axis=1)
-        mark(ok & v_hit, f"velocity bound active (moved a joint by > {tol})")
-        mark(ok & a_hit, f"acceleration bound active (moved a joint by > {tol})")
+        mark(ok & v_hit, f"velocity bound active (moved a joint by > {tol})", "guard")
+        mark(ok & a_hit, f"acceleration bound active (moved a joint by > {tol})", "guard")
         if corr is not None:
             lag = big.any(axis=1) & ~v_hit & ~a_hit
-            mark(ok & lag, f"guard catching up after a rate clamp (joint off by > {tol})")
+            mark(ok & lag, f"guard catching up after a rate clamp (joint off by > {tol})", "guard")
     level = diag.get("smoothing_level")
     if level is not None and config.smooth_min_cutoff_hz > 0:
         at_floor = (level >= config.smooth_steps - 1 - 1e-6).any(axis=1)
         mark(
             ok & at_floor,
             f"velocity/acceleration bound active (smoothed down to {config.smooth_min_cutoff_hz:g} Hz)",
+            "rate_limits",
         )
-    return status.astype(str), np.array(["; ".join(r) for r in reasons], dtype=str)
+    return (
+        status.astype(str),
+        np.array(["; ".join(r) for r in reasons], dtype=str),
+        np.array([",".join(c) for c in codes], dtype=str),
+    )
 
 
 def _hold_fill(q: np.ndarray, cols: np.ndarray, valid: np.ndarray, fallback: np.ndarray) -> None:
@@ -556,6 +686,7 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
             model, tg, q_init, config, stacks, config.hand.iterations, config.body_iterations, warm=False
         )
     q = sol.q
+    q_raw = np.clip(q, model.lower, model.upper)  # before hold-fill, smoothing and the guard
     ok = tg.torso_valid & (skel.frame_status != "failed")
     for j in range(2):
         _hold_fill(q, model.hand_index[j], ok & tg.hands[j].valid.all(axis=1), model.home)
@@ -588,7 +719,8 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
         guard_correction_rad=np.abs(q - fs.q).astype(np.float32),
         smoothing_level=fs.level.astype(np.float32),
     )
-    status, reason = frame_status(diag, tg, skel.frame_status, config)
+    causes = _cause_inputs(model, q_raw, tg, stacks) if _off_target(diag, config).any() else None
+    status, reason, codes = frame_status(diag, tg, skel.frame_status, config, causes)
     return Labels(
         joint_names=model.action_order,
         timestamps_s=skel.timestamps_s,
@@ -597,6 +729,7 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
         fps=skel.fps,
         robot=model.name,
         status_reason=reason,
+        reason_codes=codes,
         ego_frame_index=skel.ego_frame_index,
         diagnostics=diag,
         calibration=calib.to_arrays(),
@@ -708,7 +841,7 @@ class Retargeter:
         else:
             q, acc = q_hold.copy(), np.zeros((1, 2), bool)
             self._q_prev2 = None  # no velocity estimate across a failed frame
-        self._meta[self._pushed] = (tg, acc, skeleton_status)
+        self._meta[self._pushed] = (tg, acc, skeleton_status, q[0].copy())
         self._last_raw = q[0].copy()
         return self._emit(q[0])
 
@@ -719,14 +852,14 @@ class Retargeter:
         self._pushed += 1
         frame = max(self._pushed - 1 - self._lag.lag, 0)  # the frame qd belongs to
         self._emitted = frame
-        tg, acc, skeleton_status = self._meta[frame]
+        tg, acc, skeleton_status, q_raw = self._meta[frame]
         for f in [f for f in self._meta if f < frame]:
             del self._meta[f]
         qs = self._smoother.step(qd)
         g = guard_step(
             qs, self._guard, m.lower, m.upper, m.velocity_limit, m.acceleration_limit, 1.0 / self.fps
         )
-        self._last = (g, qs, tg, acc, skeleton_status)
+        self._last = (g, qs, tg, acc, skeleton_status, q_raw)
         self._last_diag = None
         return g.q
 
@@ -751,7 +884,7 @@ class Retargeter:
     def _diagnose(self) -> None:
         if self._last_diag is not None or self._last is None:
             return
-        g, qs, tg, acc, skeleton_status = self._last
+        g, qs, tg, acc, skeleton_status, q_raw = self._last
         diag = compute_diagnostics(self.model, g.q[None], tg, self._stacks)
         diag.update(
             limit_active=g.limit_active[None],
@@ -760,8 +893,12 @@ class Retargeter:
             wrist_refine_accepted=acc,
             guard_correction_rad=np.abs(g.q - qs)[None].astype(np.float32),
         )
-        st, why = frame_status(diag, tg, np.array([skeleton_status]), self.config)
-        self._last_diag = (diag, str(st[0]), str(why[0]))
+        causes = None
+        if _off_target(diag, self.config).any():
+            q_raw = np.clip(q_raw, self.model.lower, self.model.upper)[None]
+            causes = _cause_inputs(self.model, q_raw, tg, self._stacks)
+        st, why, codes = frame_status(diag, tg, np.array([skeleton_status]), self.config, causes)
+        self._last_diag = (diag, str(st[0]), str(why[0]), str(codes[0]))
 
     @property
     def last_diagnostics(self) -> dict[str, np.ndarray]:
@@ -780,3 +917,9 @@ class Retargeter:
         """Why the last frame is not ok ('' when ok)."""
         self._diagnose()
         return self._last_diag[2] if self._last_diag else ""
+
+    @property
+    def last_reason_codes(self) -> str:
+        """The last frame's reason codes (comma-separated :data:`REASONS` keys; '' when ok)."""
+        self._diagnose()
+        return self._last_diag[3] if self._last_diag else ""

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from h2h.retarget.fast import njit
 from h2h.retarget.task import PointTask
 
 #: Point indices in the arm chain (see :mod:`h2h.retarget.model`).
@@ -80,22 +81,55 @@ def _rz(a: np.ndarray) -> np.ndarray:
     return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
 
 
-def _pick_branches(a: np.ndarray, b: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-    """Per frame pick branch ``a`` or ``b`` (``(T, k)``): inside the limits first, then the one
-    closest to the previous frame's pick (temporal continuity; a cheap scalar pass over frames)."""
+@njit(cache=True)
+def _viterbi(unary, cand, w_step):  # noqa: ANN001, ANN202
+    """Index path ``(T,)`` minimising ``sum_t unary[t, k_t] + sum_t sum_j w_j (cand[t, k_t, j] -
+    cand[t-1, k_{t-1}, j])^2`` over ``K`` candidates per frame (``unary (T, K)``, ``cand (T, K, n)``)."""
+    T, K = unary.shape
+    n = cand.shape[2]
+    cost = unary[0].copy()
+    back = np.zeros((T, K), np.int64)
+    new = np.empty(K)
+    for t in range(1, T):
+        for k in range(K):
+            best, arg = np.inf, 0
+            for p in range(K):
+                c = cost[p]
+                for j in range(n):
+                    d = cand[t, k, j] - cand[t - 1, p, j]
+                    c += w_step[j] * d * d
+                if c < best:
+                    best, arg = c, p
+            new[k] = best + unary[t, k]
+            back[t, k] = arg
+        cost[:] = new
+    path = np.empty(T, np.int64)
+    path[T - 1] = int(np.argmin(cost))
+    for t in range(T - 1, 0, -1):
+        path[t - 1] = back[t, path[t]]
+    return path
 
-    def excess(x: np.ndarray) -> np.ndarray:
-        return (np.maximum(lower - x, 0) + np.maximum(x - upper, 0)).sum(-1)
 
-    ea, eb = excess(a), excess(b)
-    out = np.where((eb < ea - 1e-9)[:, None], b, a)
-    amb = np.abs(ea - eb) <= 1e-9
-    prev = np.clip(0.0, lower, upper)  # the first frame: the branch closest to the rest posture
-    for t in range(a.shape[0]):
-        if amb[t]:
-            out[t] = b[t] if np.sum((b[t] - prev) ** 2) < np.sum((a[t] - prev) ** 2) else a[t]
-        prev = out[t]
-    return out
+#: Branch choice weights: limit excess [1/rad] dominates; the squared step [1/rad^2] breaks ties
+#: by continuity (a real arm moves continuously, so it changes branch only where branches meet).
+LIMIT_EXCESS_WEIGHT = 1e3
+
+
+def choose_branches(cand: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """One candidate per frame for the whole clip: ``cand (T, K, n)`` -> ``(T, n)``.
+
+    Minimises the total limit excess of every joint over the clip plus the squared joint step
+    between frames (dynamic programming over the ``K`` candidates), so a frame is never locked in
+    a branch because of its own limits alone, and frame 0 is chosen with the whole clip in view.
+    NaN candidates (degenerate frames) count as maximally out of limits.
+    """
+    c = np.nan_to_num(cand, nan=1e3)
+    excess = (np.maximum(lower - c, 0) + np.maximum(c - upper, 0)).sum(-1)  # (T, K)
+    # a tiny pull to the middle of the range: the candidate with margin wins an exact tie
+    mid = 0.5 * (lower + upper)
+    unary = LIMIT_EXCESS_WEIGHT * excess + 1e-6 * ((c - mid) ** 2).sum(-1)
+    path = _viterbi(np.ascontiguousarray(unary), np.ascontiguousarray(c), np.ones(c.shape[-1]))
+    return c[np.arange(c.shape[0]), path]
 
 
 def arm_seed(
@@ -136,21 +170,21 @@ def arm_seed(
     # the second shoulder branch (pitch + pi, pi - roll) points the upper arm the same way
     roll_b = np.where(roll_a >= 0, np.pi, -np.pi) - roll_a
     pitch_b = np.where(pitch_a > 0, pitch_a - np.pi, pitch_a + np.pi)
-    pitch, roll = _pick_branches(
-        np.stack([pitch_a, roll_a], -1), np.stack([pitch_b, roll_b], -1), chain.lower[:2], chain.upper[:2]
-    ).T
     el = -np.arccos(np.clip(np.sum(u * f, -1), -1, 1))
-    R_sh = _ry(pitch) @ _rx(roll)
-    fl = np.einsum("tji,tj->ti", R_sh, f)
-    yaw = np.arctan2(fl[:, 1], fl[:, 0])
-    R_fore = R_sh @ _rz(yaw) @ _ry(el)
-    Rw = np.swapaxes(R_fore, 1, 2) @ hand_R @ R_hand_rest.T
-    wp = np.arcsin(np.clip(Rw[:, 2, 1], -1, 1))
-    wy = np.arctan2(-Rw[:, 2, 0], Rw[:, 2, 2])
-    wr = np.arctan2(-Rw[:, 0, 1], Rw[:, 1, 1])
     wrap = lambda a: (a + np.pi) % (2 * np.pi) - np.pi  # noqa: E731
-    wa = np.stack([wr, wp, wy], -1)
-    wb = np.stack([wrap(wr + np.pi), np.where(wp >= 0, np.pi, -np.pi) - wp, wrap(wy + np.pi)], -1)
-    wr, wp, wy = _pick_branches(wa, wb, chain.lower[4:], chain.upper[4:]).T
-    q = np.stack([pitch, roll, yaw, el, wr, wp, wy], -1)
+    cands = []
+    for pitch, roll in ((pitch_a, roll_a), (pitch_b, roll_b)):
+        R_sh = _ry(pitch) @ _rx(roll)
+        fl = np.einsum("tji,tj->ti", R_sh, f)
+        yaw = np.arctan2(fl[:, 1], fl[:, 0])
+        R_fore = R_sh @ _rz(yaw) @ _ry(el)
+        Rw = np.swapaxes(R_fore, 1, 2) @ hand_R @ R_hand_rest.T
+        wp = np.arcsin(np.clip(Rw[:, 2, 1], -1, 1))
+        wy = np.arctan2(-Rw[:, 2, 0], Rw[:, 2, 2])
+        wr = np.arctan2(-Rw[:, 0, 1], Rw[:, 1, 1])
+        wb = (wrap(wr + np.pi), np.where(wp >= 0, np.pi, -np.pi) - wp, wrap(wy + np.pi))
+        for w in ((wr, wp, wy), wb):
+            cands.append(np.stack([pitch, roll, yaw, el, *w], -1))
+    # every arm limit (yaw and wrist included) and continuity over the clip pick the branch
+    q = choose_branches(np.stack(cands, 1), chain.lower, chain.upper)
     return np.clip(np.nan_to_num(q), chain.lower, chain.upper)

@@ -18,7 +18,8 @@ plus ``lam ||q - q_prev||^2``, box-constrained to the joint limits.
 
 The seed maps human segment angles to joint angles: joint1 = signed flexion of ``d_1`` from
 the robot's rest proximal direction about joint1's axis, joint2 = 0, joint3 = angle(d_1, d_2),
-joint4 = angle(d_2, d_3), clipped to the limits.
+joint4 = angle(d_2, d_3), each less the robot's rest bend there (:func:`rest_bends`),
+clipped to the limits.
 """
 
 from __future__ import annotations
@@ -198,11 +199,38 @@ def hand_targets(
     return HandTargets(tip, dirs, valid, palm.valid)
 
 
+def rest_bends(model: HandModel) -> np.ndarray:
+    """``(5, 2)`` signed bend [rad] between consecutive segments at q = 0, at joint3 and joint4.
+
+    Positive where the rest bend is in the direction the joint flexes (the sign of the bend
+    against the derivative of the distal segment direction with respect to the joint). The Wuji
+    fingers are built with 2.4-3.1 deg rest bends, so joint angle = human bend - rest bend.
+    """
+    out = np.zeros((len(model.chains), 2))
+    for f, c in enumerate(model.chains):
+        stack = ChainStack([c])
+
+        def dirs(q: np.ndarray, stack: ChainStack = stack) -> np.ndarray:
+            d = np.diff(stack.fk(q[None]).pos[0], axis=0)  # (3, 3) segments
+            return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+        d0 = dirs(np.zeros(c.n))
+        for k, joint in enumerate((2, 3)):
+            dq = np.zeros(c.n)
+            dq[joint] = 1e-6
+            flex = (dirs(dq)[k + 1] - d0[k + 1]) / 1e-6  # where the distal segment goes as q grows
+            bend = np.arccos(np.clip(d0[k] @ d0[k + 1], -1, 1))
+            out[f, k] = bend * np.sign(flex @ (d0[k + 1] - d0[k]))
+    return out
+
+
 def hand_seed(model: HandModel, targets: HandTargets) -> np.ndarray:
-    """Analytic seed ``(T, 5, 4)`` [rad] from human segment angles (see module docstring)."""
+    """Analytic seed ``(T, 5, 4)`` [rad] from human segment angles (see module docstring), less the
+    robot's rest bends (:func:`rest_bends`)."""
     T = targets.tip.shape[0]
     d = np.nan_to_num(targets.dirs)  # (T, 5, 3, 3)
     q = np.zeros((T, 5, 4))
+    bends = rest_bends(model)
     for f, c in enumerate(model.chains):
         rest = model.rest_keypoints[_FINGER_IDX[f]]  # (4, 3)
         u0 = rest[1] - rest[0]
@@ -210,8 +238,8 @@ def hand_seed(model: HandModel, targets: HandTargets) -> np.ndarray:
         a1 = c.T_fixed[0, :3, :3] @ c.axis[0]
         d1 = d[:, f, 0]
         q[:, f, 0] = np.arctan2(np.cross(u0, d1) @ a1, d1 @ u0)
-        q[:, f, 2] = np.arccos(np.clip(np.sum(d[:, f, 0] * d[:, f, 1], -1), -1, 1))
-        q[:, f, 3] = np.arccos(np.clip(np.sum(d[:, f, 1] * d[:, f, 2], -1), -1, 1))
+        q[:, f, 2] = np.arccos(np.clip(np.sum(d[:, f, 0] * d[:, f, 1], -1), -1, 1)) - bends[f, 0]
+        q[:, f, 3] = np.arccos(np.clip(np.sum(d[:, f, 1] * d[:, f, 2], -1), -1, 1)) - bends[f, 1]
         q[:, f] = np.clip(q[:, f], c.lower, c.upper)
     return q
 

@@ -1,0 +1,333 @@
+"""Label quality: are retargeted labels executable and do they keep the task geometry?
+
+Four measurements, each printed with its target (the anchor) and the ratio to it:
+
+1. **Synthetic human manipulation** (:mod:`h2h.synthetic.manipulation`, labelled synthetic):
+   human-proportioned skeletons with hands near the midline, crossing, raised, close together,
+   near-full reaches and pinches. Per clip the ok fraction (target >= 95% overall, no clip under
+   85%), the degraded frames broken down by reason code, and the grasp aperture error: the
+   robot's thumb-tip to index-tip distance against the human's scaled by the hand-length ratio
+   (target median <= 3 mm, p95 <= 10 mm), over all frames and over pinch frames.
+2. **Round trip** (:mod:`h2h.retarget.synthetic_roundtrip`): smooth random robot motions over
+   70% of every joint range, FK'd to a human-layout skeleton and retargeted; errors against the
+   ground truth (world frame): fraction of frames beyond the thresholds (target <= 1%), how many
+   of those are labelled ok (target 0), median fingertip (<= 2 mm) and wrist (<= 1 mm) errors.
+3. **DexYCB grasp** (``../shared/data/dexycb-grasp``, real): the hand retargeted in the CLI's
+   configuration (palm alignment + rate guard); each fingertip the human had in contact is
+   mapped back to the human's scale and pose (inverse similarity) and its distance to the object
+   surface measured (target median <= 5 mm), next to the human's own fingertip distances.
+4. **pose2sim-single** (real video, optional ``--pose2sim-skeleton skeleton.npz`` from
+   ``h2h recover``): ok fraction, reasons, and streaming vs offline palm error (target ratio <= 2).
+
+Usage: ``python benchmarks/bench_labels.py --json [--clips 20] [--roundtrips 25]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pickle
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _shared import shared_data  # noqa: E402
+
+THRESHOLDS = {"wrist_mm": 20.0, "fingertip_mm": 15.0, "palm_deg": 15.0}
+TIPS = (4, 8, 12, 16, 20)  # MediaPipe fingertip indices
+
+
+def _stats(x: np.ndarray) -> dict[str, float | None]:
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return {"median": None, "p95": None, "max": None, "n": 0}
+    return {
+        "median": float(np.median(x)),
+        "p95": float(np.percentile(x, 95)),
+        "max": float(x.max()),
+        "n": int(x.size),
+    }
+
+
+def _reasons(labels_list) -> dict[str, int]:  # noqa: ANN001
+    out: dict[str, int] = {}
+    for lab in labels_list:
+        for k, v in lab.verdict["reasons"].items():
+            out[k] = out.get(k, 0) + v
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+
+def robot_hand_tips(model, q: np.ndarray) -> np.ndarray:  # noqa: ANN001
+    """Robot fingertips ``(T, 2, 5, 3)`` in each hand's root frame at ``q (T, J)``."""
+    from h2h.retarget.chain import ChainStack
+
+    T = q.shape[0]
+    stack = ChainStack([c for h in model.hands for c in h.chains], repeat=T)
+    qh = np.stack([q[:, model.hand_index[j]] for j in range(2)], axis=1).reshape(T * 10, 4)
+    return stack.fk(qh).pos[:, 3].reshape(T, 2, 5, 3)
+
+
+def bench_manipulation(model, clips: int, frames: int, fps: float) -> dict:  # noqa: ANN001
+    from h2h.recovery.skeleton import hand_slice
+    from h2h.retarget.retargeter import retarget_skeleton
+    from h2h.synthetic.manipulation import synthetic_manipulation_clip
+
+    per_clip, labels_list, ap_all, ap_pinch, wall = [], [], [], [], 0.0
+    for seed in range(clips):
+        clip = synthetic_manipulation_clip(frames, fps, seed=1000 + seed)
+        t0 = time.perf_counter()
+        lab = retarget_skeleton(clip.skeleton, model)
+        wall += time.perf_counter() - t0
+        labels_list.append(lab)
+        per_clip.append(lab.verdict["ok_fraction"])
+        tips = robot_hand_tips(model, lab.q)
+        for j, s in enumerate(("left", "right")):
+            hk = clip.skeleton.positions_m[:, hand_slice(s)]
+            human = np.linalg.norm(hk[:, 4] - hk[:, 8], axis=-1) * lab.calibration["hand_scale"][j]
+            robot = np.linalg.norm(tips[:, j, 0] - tips[:, j, 1], axis=-1)
+            err = np.abs(robot - human) * 1e3
+            ap_all.append(err)
+            ap_pinch.append(err[clip.pinch[:, j] > 0.99])
+    ok = np.concatenate([lab.status == "ok" for lab in labels_list])
+    ap_all, ap_pinch = np.concatenate(ap_all), np.concatenate(ap_pinch)
+    return {
+        "data": "synthetic (h2h.synthetic.manipulation): human proportions, not the robot's",
+        "clips": clips,
+        "frames_per_clip": frames,
+        "ok_fraction": float(ok.mean()),
+        "target_ok_fraction": 0.95,
+        "ratio_ok_fraction_to_target": float(ok.mean()) / 0.95,
+        "worst_clip_ok_fraction": float(min(per_clip)),
+        "target_worst_clip_ok_fraction": 0.85,
+        "per_clip_ok_fraction": [round(float(x), 4) for x in per_clip],
+        "degraded_frames_by_reason": _reasons(labels_list),
+        "aperture_error_mm": _stats(ap_all),
+        "aperture_error_pinch_frames_mm": _stats(ap_pinch),
+        "target_aperture_median_mm": 3.0,
+        "target_aperture_p95_mm": 10.0,
+        "ratio_aperture_median_to_target": (_stats(ap_all)["median"] or np.nan) / 3.0,
+        "ratio_aperture_p95_to_target": (_stats(ap_all)["p95"] or np.nan) / 10.0,
+        "offline_fps": float(ok.size / wall),
+    }
+
+
+def _world_errors(model, q_true: np.ndarray, q: np.ndarray) -> dict[str, np.ndarray]:  # noqa: ANN001
+    """Ground-truth errors ``(T,)`` (max over sides/fingers) in the world frame."""
+    from h2h.retarget.synthetic_roundtrip import robot_keypoints
+
+    kt, kl = robot_keypoints(model, q_true), robot_keypoints(model, q)
+    sides = ("left", "right")
+    tip = np.stack([np.linalg.norm(kt[f"{s}_hand"] - kl[f"{s}_hand"], axis=-1)[:, TIPS] for s in sides], 1)
+    wrist = np.stack([np.linalg.norm(kt[f"{s}_wrist"] - kl[f"{s}_wrist"], axis=-1) for s in sides], 1)
+    return {"fingertip_mm": tip * 1e3, "wrist_mm": wrist * 1e3}  # (T, 2, 5), (T, 2)
+
+
+def bench_roundtrip(model, motions: int, frames: int, fps: float) -> dict:  # noqa: ANN001
+    from h2h.retarget.retargeter import retarget_skeleton
+    from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
+
+    tips, wrists, beyond, beyond_ok, labels_list, bad_motions = [], [], 0, 0, [], 0
+    total = 0
+    for seed in range(motions):
+        q = synthetic_robot_trajectory(model, frames, fps, seed=seed, amplitude=0.7)
+        skel = synthetic_skeleton_from_robot(model, q, fps, hand_scale=(0.92, 1.08), arm_scale=(1.06, 0.94))
+        lab = retarget_skeleton(skel, model)
+        labels_list.append(lab)
+        e = _world_errors(model, q, lab.q)
+        tips.append(e["fingertip_mm"].ravel())
+        wrists.append(e["wrist_mm"].ravel())
+        b = (e["fingertip_mm"].max(axis=(1, 2)) > THRESHOLDS["fingertip_mm"]) | (
+            e["wrist_mm"].max(axis=1) > THRESHOLDS["wrist_mm"]
+        )
+        beyond += int(b.sum())
+        beyond_ok += int((b & (lab.status == "ok")).sum())
+        bad_motions += int(b.any())
+        total += frames
+    tip_med, wr_med = float(np.median(np.concatenate(tips))), float(np.median(np.concatenate(wrists)))
+    return {
+        "data": "synthetic FK round trip, amplitude 0.7 (motions over 70% of every joint range)",
+        "motions": motions,
+        "frames_per_motion": frames,
+        "frames_beyond_thresholds_fraction": beyond / total,
+        "target_frames_beyond_fraction": 0.01,
+        "frames_beyond_thresholds": beyond,
+        "frames_beyond_thresholds_labelled_ok": beyond_ok,
+        "motions_with_frames_beyond": bad_motions,
+        "target_beyond_labelled_ok": 0,
+        "fingertip_error_mm": _stats(np.concatenate(tips)),
+        "wrist_error_mm": _stats(np.concatenate(wrists)),
+        "ratio_fingertip_median_to_target": tip_med / 2.0,
+        "ratio_wrist_median_to_target": wr_med / 1.0,
+        "ok_fraction": float(np.mean(np.concatenate([lab.status == "ok" for lab in labels_list]))),
+        "degraded_frames_by_reason": _reasons(labels_list),
+    }
+
+
+def _point_triangle_distance(p: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Distance from ``p (3,)`` to each triangle ``(A, B, C) (M, 3)`` (Ericson, closest point)."""
+    ab, ac, ap = B - A, C - A, p - A
+    d1, d2 = np.einsum("ij,ij->i", ab, ap), np.einsum("ij,ij->i", ac, ap)
+    bp = p - B
+    d3, d4 = np.einsum("ij,ij->i", ab, bp), np.einsum("ij,ij->i", ac, bp)
+    cp = p - C
+    d5, d6 = np.einsum("ij,ij->i", ab, cp), np.einsum("ij,ij->i", ac, cp)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        den = va + vb + vc
+        v, w = vb / den, vc / den
+        q = A + ab * v[:, None] + ac * w[:, None]  # inside the face
+        # edges and vertices
+        t_ab = np.clip(d1 / (d1 - d3), 0, 1)
+        t_ac = np.clip(d2 / (d2 - d6), 0, 1)
+        t_bc = np.clip((d4 - d3) / ((d4 - d3) + (d5 - d6)), 0, 1)
+    cands = np.stack(
+        [q, A + ab * t_ab[:, None], A + ac * t_ac[:, None], B + (C - B) * t_bc[:, None]], 0
+    )  # (4, M, 3)
+    inside = (va >= 0) & (vb >= 0) & (vc >= 0) & (den > 0)
+    dist = np.linalg.norm(np.nan_to_num(cands, nan=1e9) - p, axis=-1)  # (4, M)
+    dist[0, ~inside] = np.inf
+    return dist.min(axis=0)
+
+
+def surface_distance(p: np.ndarray, V: np.ndarray, F: np.ndarray) -> float:
+    """Unsigned distance [m] from ``p (3,)`` to the mesh ``(V (N, 3), F (M, 3))``."""
+    near = np.linalg.norm(V - p, axis=-1) < np.linalg.norm(V - p, axis=-1).min() + 0.02
+    tri = F[near[F].any(axis=1)]
+    return float(_point_triangle_distance(p, V[tri[:, 0]], V[tri[:, 1]], V[tri[:, 2]]).min())
+
+
+def bench_dexycb(model, data: Path) -> dict:  # noqa: ANN001
+    from h2h.retarget.convention import palm_frame
+    from h2h.retarget.hand_only import retarget_hand_keypoints
+
+    with open(data / "dexycb-grasp" / "dexycb_motion.pkl", "rb") as fh:
+        d = pickle.load(fh)  # noqa: S301 - the shared third-party data file
+    kp = np.asarray(d["world_hand_joints"], float)  # (T, 21, 3) world [m]
+    T = kp.shape[0]
+    V0, F = np.asarray(d["object_mesh_vertices"], float), np.asarray(d["object_mesh_faces"], np.int64)
+    poses = np.asarray(d["object_poses"], float)
+    # handedness: the palm normal (z of the palm frame) faces the object in the grasp
+    obj_c = np.einsum("tij,j->ti", poses[:, :3, :3], V0.mean(0)) + poses[:, :3, 3]
+    side_score = {}
+    for s in ("left", "right"):
+        pf = palm_frame(kp[:, 0], kp[:, 5], kp[:, 9], kp[:, 17], s)
+        side_score[s] = float(np.nanmean(np.einsum("ti,ti->t", pf.R[:, :, 2], obj_c - kp[:, 0])))
+    side = max(side_score, key=side_score.get)
+    j = ("left", "right").index(side)
+    hm = model.hands[j]
+    idx = model.hand_index[j]
+    res = retarget_hand_keypoints(  # the CLI's configuration (`h2h retarget --hand-keypoints`)
+        kp,
+        hm,
+        fps=30.0,
+        lower=model.lower[idx],
+        upper=model.upper[idx],
+        velocity_limit=model.velocity_limit[idx],
+        acceleration_limit=model.acceleration_limit[idx],
+    )
+    from h2h.retarget.chain import ChainStack
+
+    tips = ChainStack(list(hm.chains), repeat=T).fk(res.q.reshape(T * 5, 4)).pos[:, 3].reshape(T, 5, 3)
+    pf = palm_frame(kp[:, 0], kp[:, 5], kp[:, 9], kp[:, 17], side)
+    M = pf.R @ hm.R_off  # (T, 3, 3) robot hand root axes -> world (the inverse similarity's rotation)
+    robot_world = kp[:, :1] + np.einsum("tij,tkj->tki", M, tips - hm.wrist_pos) / res.hand_scale
+    robot_d, human_d, per_finger = [], [], {}
+    names = ("thumb", "index", "middle", "ring", "little")
+    for t in range(T):
+        contact = set(int(c) for c in d["contact_joint_indices"][t])
+        V = V0 @ poses[t, :3, :3].T + poses[t, :3, 3]
+        for f, tip in enumerate(TIPS):
+            if tip not in contact:
+                continue
+            rd, hd = surface_distance(robot_world[t, f], V, F), surface_distance(kp[t, tip], V, F)
+            robot_d.append(rd * 1e3)
+            human_d.append(hd * 1e3)
+            per_finger.setdefault(names[f], []).append(rd * 1e3)
+    med = _stats(robot_d)["median"]
+    return {
+        "data": "real DexYCB grasp (../shared/data/dexycb-grasp), hand-only retarget in the CLI config",
+        "side": side,
+        "frames": T,
+        "contact_fingertip_frames": len(robot_d),
+        "robot_fingertip_to_surface_mm": _stats(robot_d),
+        "human_fingertip_to_surface_mm": _stats(human_d),
+        "per_finger_robot_median_mm": {k: float(np.median(v)) for k, v in per_finger.items()},
+        "target_median_mm": 5.0,
+        "ratio_median_to_target": (med or np.nan) / 5.0,
+        "hand_status": {s: int((res.status == s).sum()) for s in ("ok", "degraded", "failed")},
+    }
+
+
+def bench_pose2sim(model, skeleton_path: Path) -> dict:  # noqa: ANN001
+    from h2h.recovery.skeleton import Skeleton
+    from h2h.retarget.calibration import Calibration
+    from h2h.retarget.retargeter import Retargeter, retarget_skeleton
+
+    skel = Skeleton.load(skeleton_path)
+    lab = retarget_skeleton(skel, model)
+    cal = Calibration(lab.calibration["hand_scale"], lab.calibration["arm_scale"], "given")
+    r = Retargeter(model, cal, skel.fps)
+    palm = []
+    for t in range(skel.num_frames):
+        r.step(skel.positions_m[t], skel.valid[t], str(skel.frame_status[t]))
+        palm.append(r.last_diagnostics["palm_orientation_error_deg"][0])
+    while r.flush_step() is not None:
+        palm.append(r.last_diagnostics["palm_orientation_error_deg"][0])
+    palm = np.array(palm[r.latency_frames :])
+    off = _stats(lab.diagnostics["palm_orientation_error_deg"])["median"]
+    st = _stats(palm)["median"]
+    return {
+        "data": f"real video, recovered skeleton {skeleton_path}",
+        "verdict": lab.verdict,
+        "wrist_error_mm": _stats(lab.diagnostics["wrist_error_mm"]),
+        "fingertip_error_mm": _stats(lab.diagnostics["fingertip_error_mm"]),
+        "offline_palm_error_deg": _stats(lab.diagnostics["palm_orientation_error_deg"]),
+        "streaming_palm_error_deg": _stats(palm),
+        "ratio_streaming_to_offline_palm_median": (st / off) if off and st is not None else None,
+        "target_ratio": 2.0,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--clips", type=int, default=20, help="synthetic manipulation clips")
+    ap.add_argument("--frames", type=int, default=300, help="frames per synthetic clip / motion")
+    ap.add_argument("--roundtrips", type=int, default=25, help="round-trip motions")
+    ap.add_argument("--pose2sim-skeleton", type=Path, default=None, help="skeleton.npz of pose2sim-single")
+    ap.add_argument("--skip", nargs="*", default=[], choices=["manipulation", "roundtrip", "dexycb", "pose2sim"])
+    args = ap.parse_args()
+    from h2h.embodiment import load_primeu
+    from h2h.retarget.model import RobotModel
+
+    model = RobotModel.from_embodiment(load_primeu())
+    fps = 30.0
+    out: dict = {
+        "robot": model.name,
+        "thresholds": THRESHOLDS,
+        "note": "wall-clock on a shared 2-core CPU",
+        "load_average": list(os.getloadavg()),
+    }
+    if "manipulation" not in args.skip:
+        out["synthetic_manipulation"] = bench_manipulation(model, args.clips, args.frames, fps)
+    if "roundtrip" not in args.skip:
+        out["roundtrip"] = bench_roundtrip(model, args.roundtrips, args.frames, fps)
+    data = shared_data()
+    if "dexycb" not in args.skip:
+        ok = data is not None and (data / "dexycb-grasp").is_dir()
+        out["dexycb_grasp"] = bench_dexycb(model, data) if ok else {"skipped": "../shared/data/dexycb-grasp not found"}
+    if "pose2sim" not in args.skip:
+        p = args.pose2sim_skeleton
+        out["pose2sim_single"] = (
+            bench_pose2sim(model, p) if p and p.exists() else {"skipped": "pass --pose2sim-skeleton (h2h recover)"}
+        )
+    print(json.dumps(out, indent=2 if args.json else None))
+
+
+if __name__ == "__main__":
+    main()
