@@ -300,7 +300,9 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=300, help="frames per synthetic clip / motion")
     ap.add_argument("--roundtrips", type=int, default=25, help="round-trip motions")
     ap.add_argument("--pose2sim-skeleton", type=Path, default=None, help="skeleton.npz of pose2sim-single")
-    ap.add_argument("--skip", nargs="*", default=[], choices=["manipulation", "roundtrip", "dexycb", "pose2sim"])
+    ap.add_argument(
+        "--skip", nargs="*", default=[], choices=["manipulation", "roundtrip", "dexycb", "pose2sim"]
+    )
     args = ap.parse_args()
     from h2h.embodiment import load_primeu
     from h2h.retarget.model import RobotModel
@@ -320,11 +322,15 @@ def main() -> None:
     data = shared_data()
     if "dexycb" not in args.skip:
         ok = data is not None and (data / "dexycb-grasp").is_dir()
-        out["dexycb_grasp"] = bench_dexycb(model, data) if ok else {"skipped": "../shared/data/dexycb-grasp not found"}
+        out["dexycb_grasp"] = (
+            bench_dexycb(model, data) if ok else {"skipped": "../shared/data/dexycb-grasp not found"}
+        )
     if "pose2sim" not in args.skip:
         p = args.pose2sim_skeleton
         out["pose2sim_single"] = (
-            bench_pose2sim(model, p) if p and p.exists() else {"skipped": "pass --pose2sim-skeleton (h2h recover)"}
+            bench_pose2sim(model, p)
+            if p and p.exists()
+            else {"skipped": "pass --pose2sim-skeleton (h2h recover)"}
         )
     print(json.dumps(out, indent=2 if args.json else None))
 

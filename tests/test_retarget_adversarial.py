@@ -7,7 +7,7 @@ import pytest
 
 from h2h.recovery.skeleton import Skeleton, hand_slice, keypoint_index
 from h2h.retarget.calibration import Calibration
-from h2h.retarget.retargeter import Retargeter, retarget_skeleton
+from h2h.retarget.retargeter import RetargetConfig, Retargeter, retarget_skeleton
 from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 from retarget_helpers import primeu_model
 
@@ -86,11 +86,16 @@ def test_teleporting_wrist_is_rate_limited():
     P[45:, sl] += [0.0, 0.0, 0.35]  # the left arm jumps 35 cm up in one frame
     labels = retarget_skeleton(_edit(skel, P), m)
     _assert_within_limits(m, labels.q)
-    assert (
-        labels.diagnostics["velocity_clamped"][44:50].any()
-        or labels.diagnostics["acceleration_clamped"][44:50].any()
-    )
-    assert "bound active" in _reasons(labels, slice(44, 52))
+    # the jump is made rate-feasible (the nearest feasible trajectory, before the guard) and the
+    # frames it moves off target say so
+    assert labels.diagnostics["feasibility_correction_rad"][40:52].max() > 0.1
+    assert np.all(labels.status[44:48] == "degraded")
+    assert all("rate_limits" in c.split(",") for c in labels.reason_codes[44:48])
+    assert "rate bounds" in _reasons(labels, slice(44, 48))
+    # the ladder (smoothing harder instead) leaves it to the guard: clamped, and said so
+    ladder = retarget_skeleton(_edit(skel, P), m, RetargetConfig(rate_projection=False))
+    _assert_within_limits(m, ladder.q)
+    assert "bound active" in _reasons(ladder, slice(44, 52))
 
 
 def test_streaming_adversarial_stays_within_limits():

@@ -98,7 +98,7 @@ def test_keypoint_jitter_is_smoothed_not_clamped_and_frames_stay_ok():
         fps=skel.fps,
         source="synthetic",
     )
-    plain = retarget_skeleton(noisy, m, RetargetConfig(smooth_min_cutoff_hz=0.0))
+    plain = retarget_skeleton(noisy, m, RetargetConfig(smooth_min_cutoff_hz=0.0, rate_projection=False))
     labels = retarget_skeleton(noisy, m)
     corr = labels.diagnostics["guard_correction_rad"]
     # the plain 8 Hz smoothing leaves jitter that the guard clamps materially

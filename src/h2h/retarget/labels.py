@@ -84,7 +84,10 @@ DIAGNOSTICS: dict[str, str] = {
     "wrist_refine_accepted": "(T, 2) bool, guarded-accept decision for left/right wrist refinement",
     "guard_correction_rad": "(T, J) |q_out - q_smoothed| [rad] the guard's correction (pi where the "
     "rate bounds still bound at the smoothing floor)",
-    "smoothing_level": "(T, J) rung of the offline smoothing ladder used (0 = smooth_cutoff_hz)",
+    "smoothing_level": "(T, J) rung of the offline smoothing ladder used (0 = smooth_cutoff_hz); "
+    "only with RetargetConfig(rate_projection=False)",
+    "feasibility_correction_rad": "(T, J) |q_feasible - q_smoothed| [rad]: how far the rate-feasible "
+    "projection moved each joint (0 where the smoothed solution kept the bounds)",
 }
 
 

@@ -39,7 +39,13 @@ from h2h.retarget.guard import GuardState, guard_clip, guard_step
 from h2h.retarget.labels import Labels
 from h2h.retarget.lm import so3_log
 from h2h.retarget.model import SIDES, RobotModel
-from h2h.retarget.smooth import CausalSmoother, FixedLagSmoother, smooth_feasible
+from h2h.retarget.smooth import (
+    CausalSmoother,
+    FixedLagSmoother,
+    project_feasible,
+    smooth_feasible,
+    smooth_offline,
+)
 from h2h.retarget.stages.arm import ELBOW, HAND, WRIST, ArmWeights, arm_seed, fill_arm_task
 from h2h.retarget.stages.hand import HandWeights, fill_hand_task, hand_coefficients, hand_seed
 from h2h.retarget.stages.neck_waist import NeckWaistWeights, fill_neck_waist_task
@@ -58,7 +64,11 @@ class RetargetConfig:
         body_iterations: LM iterations for arms/neck/waist (offline, cold start).
         stream_hand_iterations, stream_body_iterations: per-frame LM iterations (warm start).
         smooth_cutoff_hz: offline zero-phase low-pass cutoff [Hz]; 0 disables smoothing.
-        smooth_min_cutoff_hz: offline, a joint whose smoothed trajectory still breaks its
+        rate_projection: offline, after the ``smooth_cutoff_hz`` low-pass, replace each stretch
+            that breaks a velocity/acceleration bound by the nearest trajectory that keeps them
+            (:func:`h2h.retarget.smooth.project_feasible`: local, no lag). ``False`` uses the
+            cutoff ladder below instead (smoothing harder, i.e. lagging, wherever bounds break).
+        smooth_min_cutoff_hz: (ladder only) offline, a joint whose smoothed trajectory still breaks its
             velocity/acceleration bound is smoothed harder, down to this cutoff [Hz]
             (:func:`h2h.retarget.smooth.smooth_feasible`); 0 keeps one cutoff for all joints.
         stream_smooth_cutoff_hz: causal low-pass cutoff for streaming [Hz], after the fixed-lag
@@ -96,6 +106,7 @@ class RetargetConfig:
     smooth_cutoff_hz: float = 8.0
     smooth_min_cutoff_hz: float = 1.0
     smooth_steps: int = 6
+    rate_projection: bool = True
     stream_smooth_cutoff_hz: float = 0.0
     stream_lag_frames: int = 4
     stream_lag_cutoff_hz: float = 2.5
@@ -530,7 +541,8 @@ def frame_status(
 
     failed = (skel_status == "failed") | ~tg.torso_valid
     mark(skel_status == "failed", "skeleton frame failed", "skeleton_failed", "failed")
-    mark(~tg.torso_valid & (skel_status != "failed"), "shoulders missing: no torso frame", "no_torso", "failed")
+    no_torso = ~tg.torso_valid & (skel_status != "failed")
+    mark(no_torso, "shoulders missing: no torso frame", "no_torso", "failed")
     ok = ~failed
     none = np.zeros(T, bool)
     raw = causes.raw if causes is not None else {}
@@ -622,6 +634,26 @@ def _hold_fill(q: np.ndarray, cols: np.ndarray, valid: np.ndarray, fallback: np.
     q[:, cols] = q[idx][:, cols]
 
 
+def _interpolate_valid(
+    model: RobotModel, idx: np.ndarray, q_c: np.ndarray, tg_c: BodyTargets, T: int
+) -> np.ndarray:
+    """``(T, J)`` warm starts from the coarse solutions ``q_c`` at frames ``idx``, each part
+    interpolated over the coarse frames where that part had targets (a frame without them holds
+    home or a guess, which must not pull its neighbours' warm starts)."""
+    parts = [(model.hand_index[j], tg_c.hands[j].valid.all(axis=1)) for j in range(2)]
+    parts += [(model.body_index[j], tg_c.arm_valid[:, j]) for j in range(2)]
+    parts += [(model.body_index[2, :3], tg_c.head_valid), (model.body_index[3, :3], tg_c.torso_valid)]
+    out = np.tile(model.home, (T, 1))
+    t = np.arange(T)
+    for cols, ok in parts:
+        ok = ok & tg_c.torso_valid
+        if not ok.any():
+            continue
+        for c in cols:
+            out[:, c] = np.interp(t, idx[ok], q_c[ok, c])
+    return out
+
+
 def _take(a, idx: np.ndarray):  # noqa: ANN001, ANN202 - frames `idx` of a target field
     if isinstance(a, tuple):  # the per-side HandTargets
         return tuple(type(h)(*(x[idx] for x in h)) for h in a)
@@ -676,7 +708,7 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
             config.body_iterations,
             warm=False,
         )
-        q_init = np.stack([np.interp(np.arange(T), idx, sol_c.q[:, j]) for j in range(model.dof)], axis=1)
+        q_init = _interpolate_valid(model, idx, sol_c.q, tg_c, T)
         sol = solve_stages(
             model, tg, q_init, config, stacks, config.hand.iterations, config.body_iterations, warm=True
         )
@@ -691,33 +723,27 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
     for j in range(2):
         _hold_fill(q, model.hand_index[j], ok & tg.hands[j].valid.all(axis=1), model.home)
         _hold_fill(q, model.body_index[j], ok & tg.arm_valid[:, j], model.home)
+        # without a palm frame the wrist joints have no target: they hold too (not the seed's guess)
+        _hold_fill(q, model.body_index[j, list(WRIST_JOINTS)], ok & tg.palm_valid[:, j], model.home)
     _hold_fill(q, model.body_index[2, :3], ok & tg.head_valid, model.home)
     _hold_fill(q, model.body_index[3, :3], ok & tg.torso_valid, model.home)
     dt = float(np.median(np.diff(skel.timestamps_s))) if T > 1 else 1.0 / skel.fps
-    fs = smooth_feasible(
-        q,
-        1.0 / dt,
-        config.smooth_cutoff_hz,
-        config.smooth_min_cutoff_hz,
-        model.velocity_limit,
-        model.acceleration_limit,
-        steps=config.smooth_steps,
-    )
+    q_smooth, extra = _make_feasible(q, 1.0 / dt, model, config)
     q, lim, vel, acc = guard_clip(
-        fs.q, model.lower, model.upper, model.velocity_limit, model.acceleration_limit, dt
+        q_smooth, model.lower, model.upper, model.velocity_limit, model.acceleration_limit, dt
     )
-    # the rate bounds were binding where even the ladder's lowest cutoff was needed
-    floor = fs.level >= config.smooth_steps - 1 - 1e-6  # even the lowest cutoff was needed
-    vel |= floor
-    acc |= floor
+    if "smoothing_level" in extra:  # the ladder: the rate bounds bound where its floor was needed
+        floor = extra["smoothing_level"] >= config.smooth_steps - 1 - 1e-6
+        vel |= floor
+        acc |= floor
     diag = compute_diagnostics(model, q, tg, stacks)
     diag.update(
         limit_active=lim,
         velocity_clamped=vel,
         acceleration_clamped=acc,
         wrist_refine_accepted=sol.wrist_accepted,
-        guard_correction_rad=np.abs(q - fs.q).astype(np.float32),
-        smoothing_level=fs.level.astype(np.float32),
+        guard_correction_rad=np.abs(q - q_smooth).astype(np.float32),
+        **extra,
     )
     causes = _cause_inputs(model, q_raw, tg, stacks) if _off_target(diag, config).any() else None
     status, reason, codes = frame_status(diag, tg, skel.frame_status, config, causes)
@@ -734,6 +760,29 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
         diagnostics=diag,
         calibration=calib.to_arrays(),
     )
+
+
+def _make_feasible(
+    q: np.ndarray, fps: float, model: RobotModel, config: RetargetConfig
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Smoothing, then the rate-feasible trajectory nearest it (or the cutoff ladder), before the
+    guard. Returns ``q`` and the diagnostics that describe what was done."""
+    if config.rate_projection:
+        base = smooth_offline(q, fps, config.smooth_cutoff_hz)
+        out = project_feasible(
+            base, fps, model.velocity_limit, model.acceleration_limit, model.lower, model.upper
+        )
+        return out, {"feasibility_correction_rad": np.abs(out - base).astype(np.float32)}
+    fs = smooth_feasible(
+        q,
+        fps,
+        config.smooth_cutoff_hz,
+        config.smooth_min_cutoff_hz,
+        model.velocity_limit,
+        model.acceleration_limit,
+        steps=config.smooth_steps,
+    )
+    return fs.q, {"smoothing_level": fs.level.astype(np.float32)}
 
 
 def _keypoint_names() -> tuple[str, ...]:
@@ -834,6 +883,9 @@ class Retargeter:
                     q[0, m.hand_index[j]] = q_hold[0, m.hand_index[j]]
                 if not tg.arm_valid[0, j]:
                     q[0, m.body_index[j]] = q_hold[0, m.body_index[j]]
+                elif not tg.palm_valid[0, j]:
+                    wj = m.body_index[j, list(WRIST_JOINTS)]
+                    q[0, wj] = q_hold[0, wj]
             if not tg.head_valid[0]:
                 q[0, m.body_index[2, :3]] = q_hold[0, m.body_index[2, :3]]
             self._q_prev2 = self._q_prev

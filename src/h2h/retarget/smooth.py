@@ -23,9 +23,12 @@ noisy frame.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
+
+from h2h.retarget.fast import njit
 
 
 def _butter(cutoff_hz: float, fps: float) -> tuple[np.ndarray, np.ndarray]:
@@ -205,3 +208,190 @@ class FixedLagSmoother:
         out = np.stack([self.push(last) for _ in range(self.lag)])
         self.reset()
         return out
+
+
+# --- rate-feasible projection ------------------------------------------------------------------
+@njit(cache=True)
+def _penta_factor(d0, d1, d2):  # noqa: ANN001, ANN202
+    """In-place banded Cholesky ``L L^T`` of the SPD pentadiagonal matrix with diagonal ``d0 (L,)``
+    and off-diagonals ``d1 (L-1,)``, ``d2 (L-2,)``; returns the factor bands ``(l0, l1, l2)``."""
+    n = d0.shape[0]
+    l0, l1, l2 = np.zeros(n), np.zeros(n), np.zeros(n)
+    for i in range(n):
+        a2 = d2[i - 2] / l0[i - 2] if i >= 2 else 0.0
+        s1 = d1[i - 1] - (a2 * l1[i - 1] if i >= 2 else 0.0)
+        a1 = s1 / l0[i - 1] if i >= 1 else 0.0
+        l2[i], l1[i] = a2, a1
+        l0[i] = math.sqrt(d0[i] - a1 * a1 - a2 * a2)
+    return l0, l1, l2
+
+
+@njit(cache=True)
+def _penta_solve(l0, l1, l2, b, out):  # noqa: ANN001, ANN202
+    """``out = (L L^T)^{-1} b`` with the bands of :func:`_penta_factor` (``l1[i] = L[i, i-1]``,
+    ``l2[i] = L[i, i-2]``)."""
+    n = b.shape[0]
+    for i in range(n):
+        s = b[i]
+        if i >= 1:
+            s -= l1[i] * out[i - 1]
+        if i >= 2:
+            s -= l2[i] * out[i - 2]
+        out[i] = s / l0[i]
+    for i in range(n - 1, -1, -1):
+        s = out[i]
+        if i + 1 < n:
+            s -= l1[i + 1] * out[i + 1]
+        if i + 2 < n:
+            s -= l2[i + 2] * out[i + 2]
+        out[i] = s / l0[i]
+
+
+@njit(cache=True)
+def _project_window(x, w, V, A, lo, hi, rho, iterations, tol):  # noqa: ANN001, ANN202
+    """ADMM for ``min sum w_i (y_i - x_i)^2`` s.t. ``|y_{i+1} - y_i| <= V``,
+    ``|y_{i+1} - 2 y_i + y_{i-1}| <= A``, ``lo <= y <= hi`` over one window ``x (L,)``."""
+    n = x.shape[0]
+    m1, m2 = n - 1, n - 2
+    # H = W + rho (D1^T D1 + D2^T D2 + I): pentadiagonal
+    d0 = np.empty(n)
+    d1 = np.zeros(max(n - 1, 0))
+    d2 = np.zeros(max(n - 2, 0))
+    for i in range(n):
+        d0[i] = w[i] + rho
+    for i in range(m1):  # D1 row i: -y_i + y_{i+1}
+        d0[i] += rho
+        d0[i + 1] += rho
+        d1[i] -= rho
+    for i in range(m2):  # D2 row i: y_i - 2 y_{i+1} + y_{i+2}
+        d0[i] += rho
+        d0[i + 1] += 4 * rho
+        d0[i + 2] += rho
+        d1[i] -= 2 * rho
+        d1[i + 1] -= 2 * rho
+        d2[i] += rho
+    l0, l1, l2 = _penta_factor(d0, d1, d2)
+    y = x.copy()
+    z1, u1 = np.empty(m1), np.zeros(m1)
+    z2, u2 = np.empty(m2), np.zeros(m2)
+    z0, u0 = np.empty(n), np.zeros(n)
+    for i in range(m1):
+        z1[i] = min(max(y[i + 1] - y[i], -V), V)
+    for i in range(m2):
+        z2[i] = min(max(y[i] - 2 * y[i + 1] + y[i + 2], -A), A)
+    for i in range(n):
+        z0[i] = min(max(y[i], lo), hi)
+    b = np.empty(n)
+    for _ in range(iterations):
+        # y-update: H y = W x + rho M^T (z - u)
+        for i in range(n):
+            b[i] = w[i] * x[i] + rho * (z0[i] - u0[i])
+        for i in range(m1):
+            c = rho * (z1[i] - u1[i])
+            b[i] -= c
+            b[i + 1] += c
+        for i in range(m2):
+            c = rho * (z2[i] - u2[i])
+            b[i] += c
+            b[i + 1] -= 2 * c
+            b[i + 2] += c
+        _penta_solve(l0, l1, l2, b, y)
+        worst = 0.0  # primal: the bounds' relative violation by y
+        moved = 0.0  # dual: how far z moved, relative to the bounds
+        for i in range(m1):
+            v = y[i + 1] - y[i]
+            zn = min(max(v + u1[i], -V), V)
+            moved = max(moved, abs(zn - z1[i]) / V)
+            z1[i] = zn
+            u1[i] += v - zn
+            worst = max(worst, (abs(v) - V) / V)
+        for i in range(m2):
+            a = y[i] - 2 * y[i + 1] + y[i + 2]
+            zn = min(max(a + u2[i], -A), A)
+            moved = max(moved, abs(zn - z2[i]) / A)
+            z2[i] = zn
+            u2[i] += a - zn
+            worst = max(worst, (abs(a) - A) / A)
+        for i in range(n):
+            z0[i] = min(max(y[i] + u0[i], lo), hi)
+            u0[i] += y[i] - z0[i]
+        if worst <= tol and moved <= tol:
+            break
+    return y
+
+
+@njit(cache=True)
+def _project_trajectory(q, V, A, lo, hi, margin, pad, rho, iterations, tol):  # noqa: ANN001, ANN202
+    """Per joint, project the windows of ``q (T, J)`` around rate-bound violations (see
+    :func:`project_feasible`); elsewhere the output is ``q``."""
+    T, J = q.shape
+    out = q.copy()
+    for j in range(J):
+        Vj, Aj = margin * V[j], margin * A[j]
+        bad = np.zeros(T, np.bool_)
+        for t in range(T - 1):
+            if abs(q[t + 1, j] - q[t, j]) > Vj:
+                bad[t] = True
+                bad[t + 1] = True
+        for t in range(1, T - 1):
+            if abs(q[t + 1, j] - 2 * q[t, j] + q[t - 1, j]) > Aj:
+                bad[t - 1] = True
+                bad[t] = True
+                bad[t + 1] = True
+        t = 0
+        while t < T:
+            if not bad[t]:
+                t += 1
+                continue
+            a = t
+            while t < T and (bad[t] or (t + 1 < T and np.any(bad[t + 1 : min(T, t + 1 + 2 * pad)]))):
+                t += 1
+            s, e = max(a - pad, 0), min(t + pad, T)
+            x = q[s:e, j].copy()
+            w = np.ones(e - s)
+            # the window joins the untouched trajectory: its first/last two frames are pinned
+            # (except at the clip's ends, which are free)
+            if s > 0:
+                w[: min(2, e - s)] = 1e6
+            if e < T:
+                w[max(e - s - 2, 0) :] = 1e6
+            out[s:e, j] = _project_window(x, w, Vj, Aj, lo[j], hi[j], rho, iterations, tol)
+    return out
+
+
+def project_feasible(
+    q: np.ndarray,
+    fps: float,
+    v_max: np.ndarray,
+    a_max: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    margin: float = 0.97,
+    pad_s: float = 1.0,
+    iterations: int = 600,
+) -> np.ndarray:
+    """The rate-feasible trajectory nearest ``q (T, J)``, per joint, where ``q`` breaks a bound.
+
+    Per joint, around every stretch where ``|dq| > m v_max dt`` or ``|ddq| > m a_max dt^2``
+    (padded by ``pad_s`` seconds), solves
+
+        min_y  sum_t (y_t - q_t)^2   s.t.  |y_{t+1} - y_t| <= m v_max dt,
+               |y_{t+1} - 2 y_t + y_{t-1}| <= m a_max dt^2,  lower <= y <= upper
+
+    by ADMM (a pentadiagonal solve per iteration) with the window's first and last two frames
+    pinned to ``q``; elsewhere ``y = q`` exactly. Unlike a lower low-pass cutoff, the change is
+    local and has no lag: a joint only leaves the input where the bounds force it, and only as far
+    as they force it. The causal guard afterwards is still the guarantee (this is numerically
+    feasible to about ``1e-3`` of the bounds, inside the margin).
+    """
+    q = np.ascontiguousarray(q, dtype=float)
+    if q.shape[0] < 3:
+        return q.copy()
+    dt = 1.0 / fps
+    V = np.asarray(v_max, float) * dt
+    A = np.asarray(a_max, float) * dt * dt
+    pad = max(int(round(pad_s * fps)), 3)
+    rho = 1.0
+    return _project_trajectory(
+        q, V, A, np.asarray(lower, float), np.asarray(upper, float), margin, pad, rho, iterations, 1e-3
+    )

@@ -112,9 +112,7 @@ def _two_bone(
     return mid, end
 
 
-def _finger_points(
-    body: HumanBody, f: int, flex: np.ndarray, spread: np.ndarray, sgn: float
-) -> np.ndarray:
+def _finger_points(body: HumanBody, f: int, flex: np.ndarray, spread: np.ndarray, sgn: float) -> np.ndarray:
     """Hand-frame points ``(T, 4, 3)`` (mcp, pip, dip, tip) of finger ``f`` (1..4) at flexion
     ``flex (T, 3)`` [rad] (towards the palm normal +z) and abduction ``spread (T,)`` [rad]."""
     T = flex.shape[0]
@@ -205,7 +203,9 @@ def _scene(rng: np.random.Generator, scene: str, body: HumanBody) -> dict:
         d = _unit(np.array([1.0, rng.uniform(-0.3, 0.5), rng.uniform(-0.5, 0.2)]))
         far = list(np.array([0.0, body.shoulder_half_width, 0.0]) + rng.uniform(0.85, 0.95) * reach * d)
         near = [rng.uniform(0.25, 0.35), -rng.uniform(0.10, 0.25), z0]
-        wl, wr = (far, near) if rng.random() < 0.5 else ([near[0], -near[1], near[2]], [far[0], -far[1], far[2]])
+        wl, wr = (
+            (far, near) if rng.random() < 0.5 else ([near[0], -near[1], near[2]], [far[0], -far[1], far[2]])
+        )
     palms_facing = scene == "close"
     hands = []
     for j, w in enumerate((wl, wr)):

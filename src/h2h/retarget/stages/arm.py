@@ -121,15 +121,23 @@ def choose_branches(cand: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> n
     Minimises the total limit excess of every joint over the clip plus the squared joint step
     between frames (dynamic programming over the ``K`` candidates), so a frame is never locked in
     a branch because of its own limits alone, and frame 0 is chosen with the whole clip in view.
-    NaN candidates (degenerate frames) count as maximally out of limits.
+    Frames without a finite candidate (missing targets) are bridged: they take the previous
+    frame's candidates at no cost, so the choice stays continuous across a gap.
     """
-    c = np.nan_to_num(cand, nan=1e3)
+    ok = np.isfinite(cand).all(axis=(1, 2))
+    if not ok.any():
+        return np.zeros(cand.shape[::2])
+    idx = np.where(ok, np.arange(len(ok)), -1)
+    idx = np.maximum.accumulate(idx)
+    idx[idx < 0] = np.flatnonzero(ok)[0]
+    c = cand[idx]  # (T, K, n) gaps filled from the last frame that has candidates
     excess = (np.maximum(lower - c, 0) + np.maximum(c - upper, 0)).sum(-1)  # (T, K)
+    excess[~ok] = 0.0
     # a tiny pull to the middle of the range: the candidate with margin wins an exact tie
     mid = 0.5 * (lower + upper)
-    unary = LIMIT_EXCESS_WEIGHT * excess + 1e-6 * ((c - mid) ** 2).sum(-1)
+    unary = LIMIT_EXCESS_WEIGHT * excess + 1e-6 * ((c - mid) ** 2).sum(-1) * ok[:, None]
     path = _viterbi(np.ascontiguousarray(unary), np.ascontiguousarray(c), np.ones(c.shape[-1]))
-    return c[np.arange(c.shape[0]), path]
+    return np.where(ok[:, None], c[np.arange(c.shape[0]), path], np.nan)
 
 
 def arm_seed(

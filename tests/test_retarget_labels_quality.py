@@ -1,0 +1,190 @@
+"""Label quality on the failures issue 13 found: each test recreates one (and fails on the old code).
+
+- the shoulder branch locked wrong for the first second of a clip (chosen per frame by pitch/roll
+  limits only, frame 0 nearest q = 0), with the wrong reason "wrist target unreachable";
+- a ~2 deg bias on finger joints 3/4 (the seed ignored the Wuji fingers' rest bends);
+- fingertip errors measured in the hand frame, blind to arm error;
+- a gap of missing frames pulling the branch choice (and warm starts) of the frames before it;
+- wrist joints following the seed's guess while the palm is not visible;
+- human motion faster than the robot's bounds smoothed down to 1 Hz (lagging far off target)
+  instead of changed only where the bounds force it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from h2h.recovery.skeleton import Skeleton, hand_slice
+from h2h.retarget.calibration import estimate_calibration
+from h2h.retarget.labels import Labels, clip_verdict
+from h2h.retarget.retargeter import (
+    RetargetConfig,
+    _Stacks,
+    compute_diagnostics,
+    frame_status,
+    retarget_skeleton,
+)
+from h2h.retarget.synthetic_roundtrip import (
+    robot_keypoints,
+    synthetic_robot_trajectory,
+    synthetic_skeleton_from_robot,
+)
+from h2h.retarget.targets import skeleton_targets
+from h2h.synthetic.manipulation import synthetic_manipulation_clip
+from retarget_helpers import primeu_model
+
+FPS = 30.0
+TIPS = [4, 8, 12, 16, 20]
+
+
+def _world_errors(m, q_true: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
+    kt, kl = robot_keypoints(m, q_true), robot_keypoints(m, q)
+    tip = np.stack(
+        [np.linalg.norm(kt[f"{s}_hand"] - kl[f"{s}_hand"], axis=-1)[:, TIPS] for s in ("left", "right")]
+    )
+    wr = np.stack([np.linalg.norm(kt[f"{s}_wrist"] - kl[f"{s}_wrist"], axis=-1) for s in ("left", "right")])
+    return tip.max(axis=(0, 2)) * 1e3, wr.max(axis=0) * 1e3  # (T,), (T,)
+
+
+@pytest.mark.parametrize("seed", [19, 20])
+def test_wide_range_round_trip_picks_the_right_shoulder_branch_from_frame_0(seed):
+    """Seeds 19 and 20 (70% of every joint range) start where the branch nearest q = 0 needs a
+    shoulder yaw beyond its limit: the old per-frame choice locked the wrong branch for ~1 s
+    (up to 670 mm fingertip error, "wrist target unreachable" on reachable targets)."""
+    m = primeu_model()
+    q = synthetic_robot_trajectory(m, 150, FPS, seed=seed, amplitude=0.7)
+    skel = synthetic_skeleton_from_robot(m, q, FPS, hand_scale=(0.92, 1.08), arm_scale=(1.06, 0.94))
+    labels = retarget_skeleton(skel, m)
+    tip, wrist = _world_errors(m, q, labels.q)
+    beyond = (tip > 15.0) | (wrist > 20.0)
+    assert beyond.mean() <= 0.01, (tip.max(), wrist.max())
+    assert not (beyond & (labels.status == "ok")).any()
+    assert np.median(tip) <= 2.0 and np.median(wrist) <= 1.0
+    assert not any("reach" in c.split(",") for c in labels.reason_codes)  # reachable by construction
+
+
+def test_finger_seed_has_no_rest_bend_bias():
+    m = primeu_model()
+    q = synthetic_robot_trajectory(m, 60, FPS, seed=3)
+    labels = retarget_skeleton(
+        synthetic_skeleton_from_robot(m, q, FPS), m, RetargetConfig(smooth_cutoff_hz=0)
+    )
+    err = (labels.q - q)[:, m.hand_index.reshape(2, 5, 4)]  # (T, 2, 5, 4)
+    for k in (2, 3):  # joint3 and joint4 of every finger: the old seed was off by 1.3 / 2.2 deg
+        assert np.degrees(np.median(np.abs(err[..., k]))) < 0.5
+        assert abs(np.degrees(np.median(err[..., k]))) < 0.3  # no bias
+
+
+def test_fingertip_error_is_in_the_torso_frame():
+    """A wrist rotated 0.2 rad off its solution leaves the hand-frame fingertip error at 0 and the
+    palm under 15 deg, but puts the fingertips ~20 mm off in the world: the frame is degraded."""
+    m = primeu_model()
+    q = synthetic_robot_trajectory(m, 20, FPS, seed=4)
+    skel = synthetic_skeleton_from_robot(m, q, FPS)
+    cal = estimate_calibration(skel.positions_m, skel.valid, m)
+    tg = skeleton_targets(skel.positions_m, skel.valid, m, cal)
+    q_off = q.copy()
+    q_off[:, m.index("left_wrist_pitch_joint")] += 0.2
+    diag = compute_diagnostics(m, q_off, tg, _Stacks(m, 20))
+    assert np.nanmax(diag["fingertip_hand_error_mm"]) < 0.1
+    assert np.nanmax(diag["palm_orientation_error_deg"][:, 0]) < 15.0
+    assert np.nanmin(diag["fingertip_error_mm"][:, 0].max(axis=1)) > 15.0
+    assert np.nanmax(diag["fingertip_error_mm"][:, 1]) < 0.1
+    status, reason, codes = frame_status(diag, tg, skel.frame_status, RetargetConfig())
+    assert np.all(status == "degraded")
+    assert all("left fingertip target off" in r for r in reason)
+
+
+def _with_positions(skel: Skeleton, P: np.ndarray) -> Skeleton:
+    valid = np.isfinite(P).all(-1)
+    return Skeleton(
+        timestamps_s=skel.timestamps_s, positions_m=P, valid=valid, confidence=valid.astype(np.float32),
+        frame_status=skel.frame_status, fps=skel.fps, source="synthetic",
+    )  # fmt: skip
+
+
+def test_a_gap_of_missing_frames_does_not_flip_the_branch_before_it():
+    """All keypoints missing for 5 frames: the frames before the gap kept their branch (the old
+    choice flipped frame 49 to the other branch, 30 mm off at a joint limit)."""
+    m = primeu_model()
+    q = synthetic_robot_trajectory(m, 90, FPS, seed=21)
+    skel = synthetic_skeleton_from_robot(m, q, FPS)
+    P = skel.positions_m.copy()
+    P[50:55] = np.nan
+    labels = retarget_skeleton(_with_positions(skel, P), m, RetargetConfig(smooth_cutoff_hz=0))
+    w = labels.diagnostics["wrist_error_mm"]
+    assert np.nanmax(w[:50]) < 5.0 and np.nanmax(w[55:]) < 20.0
+    assert np.all(labels.status[50:55] == "failed")
+
+
+def test_wrist_joints_hold_while_the_palm_is_not_visible():
+    m = primeu_model()
+    q = synthetic_robot_trajectory(m, 90, FPS, seed=21)
+    skel = synthetic_skeleton_from_robot(m, q, FPS)
+    P = skel.positions_m.copy()
+    P[20:40, hand_slice("left")] = np.nan
+    labels = retarget_skeleton(_with_positions(skel, P), m)
+    wj = m.body_index[0, 4:7]
+    # held (smoothly), not the seed's guess from an identity palm target
+    assert np.abs(np.diff(labels.q[20:34, wj], axis=0)).max() < 0.01
+    assert (labels.status[:18] == "ok").all() and (labels.status[45:] == "ok").mean() > 0.8
+
+
+def test_fast_human_motion_is_changed_only_where_the_bounds_force_it():
+    """Synthetic manipulation (human proportions and speeds): the rate-feasible projection keeps
+    more frames on target than smoothing down to 1 Hz (0.88 ok on the old code)."""
+    m = primeu_model()
+    clip = synthetic_manipulation_clip(300, FPS, seed=1003)
+    new = retarget_skeleton(clip.skeleton, m)
+    old = retarget_skeleton(clip.skeleton, m, RetargetConfig(rate_projection=False))
+    assert new.verdict["ok_fraction"] >= 0.95 > old.verdict["ok_fraction"]
+    assert set(old.verdict["reasons"]) <= {"rate_limits", "joint_limits", "guard"}
+    dt = 1.0 / FPS
+    assert np.all(np.abs(np.diff(new.q, axis=0)) <= m.velocity_limit * dt * (1 + 1e-9))
+    assert np.all(new.q >= m.lower) and np.all(new.q <= m.upper)
+
+
+def test_reasons_name_the_cause_and_the_verdict_counts_them(tmp_path):
+    m = primeu_model()
+    q = synthetic_robot_trajectory(m, 90, FPS, seed=21)
+    skel = synthetic_skeleton_from_robot(m, q, FPS)
+    P = skel.positions_m.copy()
+    P[30:60, hand_slice("right")] += [2.0, 0.0, 0.0]  # the right hand 2 m away: out of reach
+    P[30:60, 11 + 1] += [2.0, 0.0, 0.0]  # right_wrist
+    labels = retarget_skeleton(_with_positions(skel, P), m)
+    assert all("reach" in c.split(",") for c in labels.reason_codes[35:60])
+    v = labels.verdict
+    assert v["verdict"] == "degraded" and 0 < v["ok_fraction"] < 1
+    assert v["reasons"]["reach"] >= 25
+    assert v["status"]["ok"] + v["status"]["degraded"] + v["status"]["failed"] == 90
+    path = labels.save(tmp_path / "labels.npz")
+    back = Labels.load(path)
+    assert back.verdict == v
+    with np.load(path) as z:
+        import json
+
+        assert json.loads(str(z["verdict"])) == v
+    assert clip_verdict(np.array(["ok"] * 3))["verdict"] == "ok"
+    assert clip_verdict(np.array(["failed"] * 3))["verdict"] == "failed"
+    assert clip_verdict(np.array(["degraded"] * 3))["verdict"] == "degraded"
+
+
+def test_synthetic_manipulation_clip_is_human_and_pinches_close():
+    clip = synthetic_manipulation_clip(240, FPS, seed=7)
+    skel = clip.skeleton
+    assert skel.source == "synthetic-manipulation" and skel.valid.all()
+    P = skel.positions_m
+    for s, j in (("left", 0), ("right", 1)):
+        h = P[:, hand_slice(s)]
+        bone = np.linalg.norm(h[:, 10] - h[:, 9], axis=-1)  # middle mcp -> pip: rigid
+        assert np.ptp(bone) < 1e-9
+        d = np.linalg.norm(h[:, 4] - h[:, 8], axis=-1)
+        pinch = clip.pinch[:, j] > 0.99
+        assert pinch.any() and np.median(d[pinch]) < 0.02 < np.median(d[clip.pinch[:, j] < 0.01])
+    from h2h.recovery.skeleton import keypoint_index
+
+    sh, el, wr = (P[:, keypoint_index(f"left_{n}")] for n in ("shoulder", "elbow", "wrist"))
+    assert np.ptp(np.linalg.norm(el - sh, axis=-1)) < 1e-9 and np.ptp(np.linalg.norm(wr - el, axis=-1)) < 1e-9
+    # hands near the midline: some frames put a wrist within 8 cm of the body's mid-plane
+    assert (np.abs(wr[:, 1]) < 0.08).any()
