@@ -60,7 +60,8 @@ VARIANTS_DETECTOR: dict[str, dict] = {
 
 def run_variants(views: Mapping, calibration, variants: Mapping[str, dict]) -> dict[str, dict]:
     """LOO medians of each RecoveryConfig variant on the same 2D keypoints."""
-    from h2h.recovery.pipeline import RecoveryConfig, recover_from_views
+    from h2h.recovery.config import RecoveryConfig
+    from h2h.recovery.pipeline import recover_from_views
 
     out: dict[str, dict] = {}
     for name, kw in variants.items():
@@ -93,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         skipped = {"benchmark": "recovery_ablations", "skipped": "../shared/data/pose2sim-single not found"}
         print(json.dumps(skipped))
         return 0
-    from h2h.perception.detect import PerceptionConfig
+    from h2h.perception.config import PerceptionConfig
 
     root = data / "pose2sim-single"
     calib = pose2sim_calibration(root)

@@ -53,8 +53,9 @@ ANCHORS = {
 
 
 def bench_synthetic(noise_px: float = 2.0, fps: float = 30.0) -> dict:
+    from h2h.recovery.config import RecoveryConfig
     from h2h.recovery.evaluation import mpjpe_mm
-    from h2h.recovery.pipeline import RecoveryConfig, recover_from_views
+    from h2h.recovery.pipeline import recover_from_views
     from h2h.synthetic.capture import MOTIONS, make_synthetic_capture
 
     per_motion: dict[str, dict] = {}
@@ -82,7 +83,7 @@ def bench_synthetic(noise_px: float = 2.0, fps: float = 30.0) -> dict:
 
 
 def bench_real(data: Path, workers: int, frames: int | None) -> dict:
-    from h2h.capture.session import make_session
+    from h2h.artifacts import make_session
     from h2h.recovery.pipeline import recover_session
 
     root = data / "pose2sim-single"
@@ -100,7 +101,8 @@ def bench_real(data: Path, workers: int, frames: int | None) -> dict:
         wall = time.perf_counter() - t0
         load1 = os.getloadavg()
     # Same 2D keypoints, with per-camera time offsets estimated from them (h2h.recovery.sync).
-    from h2h.recovery.pipeline import RecoveryConfig, recover_from_views
+    from h2h.recovery.config import RecoveryConfig
+    from h2h.recovery.pipeline import recover_from_views
 
     synced = recover_from_views(result.views, calib, RecoveryConfig(estimate_offsets=True)).summary
     without_spikes = recover_from_views(result.views, calib, RecoveryConfig(spike_threshold_m=None)).summary
@@ -209,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
         out["real_skipped_reason"] = "../shared/data/pose2sim-single not found"
     out["ratios"] = ratios
     if args.json:
-        from h2h.cli._common import print_json
+        from h2h.console import print_json
 
         print_json(out)
     else:

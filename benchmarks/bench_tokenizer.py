@@ -40,10 +40,10 @@ def main() -> None:
     args = ap.parse_args()
 
     from h2h.embodiment import load_primeu
+    from h2h.synthetic.human_labels import synthetic_human_episodes
     from h2h.synthetic.robot_domain import make_synthetic_robot_episodes
     from h2h.tokenizer.diagnostics import all_windows, diagnose, load_episodes
     from h2h.tokenizer.fast import FastTokenizer
-    from h2h.tokenizer.synthetic_human import synthetic_human_episodes
 
     emb = load_primeu()
     t0 = time.perf_counter()

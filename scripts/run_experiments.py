@@ -57,11 +57,11 @@ def _load() -> float:
 
 def _write_json(path: Path, payload: dict) -> Path:
     from h2h.atomic import atomic_path
-    from h2h.cli._common import _to_jsonable
+    from h2h.console import to_jsonable
 
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
-        Path(tmp).write_text(json.dumps(_to_jsonable(payload), indent=2) + "\n")
+        Path(tmp).write_text(json.dumps(to_jsonable(payload), indent=2) + "\n")
     return path
 
 

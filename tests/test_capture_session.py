@@ -9,8 +9,9 @@ import pytest
 import yaml
 
 from conftest import shared_path
+from h2h.artifacts import Session, make_session
 from h2h.capture.calibration import Calibration, CameraCalibration
-from h2h.capture.session import Session, align_session, check_session, make_session
+from h2h.capture.session import align_session, check_session
 from h2h.capture.video import write_synthetic_video
 from h2h.cli.main import main
 from h2h.errors import SessionError

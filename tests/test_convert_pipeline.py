@@ -42,9 +42,8 @@ def _rerun() -> str:
 def test_every_output_is_valid(demo):
     import pyarrow.parquet as pq
 
+    from h2h.artifacts import Labels, Skeleton
     from h2h.embodiment import load_primeu
-    from h2h.recovery.skeleton import Skeleton
-    from h2h.retarget.labels import Labels
 
     res = demo.convert
     p = res.paths
@@ -165,10 +164,9 @@ def _session_copy(src: Path, dst: Path, **changes) -> Path:
 
 
 def test_export_failure_names_stage_and_keeps_earlier_outputs(demo, tmp_path):
+    from h2h.artifacts import Labels, Skeleton
     from h2h.convert.pipeline import ConvertConfig, convert_session
     from h2h.errors import StageError
-    from h2h.recovery.skeleton import Skeleton
-    from h2h.retarget.labels import Labels
 
     # LeRobot needs an integer fps: export fails after recover and retarget succeeded
     sess = _session_copy(demo.session_path, tmp_path / "bad_fps", output_fps=12.5)

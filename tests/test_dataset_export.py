@@ -17,10 +17,11 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from h2h.artifacts import future_relative_chunks
+from h2h.artifacts.chunk import next_target_actions
 from h2h.dataset._video import encode_frames, read_all_frames
 from h2h.dataset.features import EGO_IMAGE, QUALITY_STATUS_NAMES, build_features
 from h2h.dataset.lerobot_v3 import EpisodeData, read_episodes, read_info, write_lerobot_v3
-from h2h.dataset.tuples import future_relative_chunks, next_target_actions
 from h2h.errors import DatasetError, FeatureMismatchError, LabelsFormatError
 
 J = 60
@@ -264,8 +265,8 @@ def synthetic_session(tmp_path):
     """A synthetic session: ego.mp4 (30 fps, 45 frames), labels.npz on the PrimeU joint order."""
     import yaml
 
+    from h2h.artifacts import Labels
     from h2h.dataset.features import embodiment_joint_names
-    from h2h.retarget.labels import Labels
 
     names = embodiment_joint_names()
     T = 45
@@ -317,8 +318,8 @@ def test_export_labels_with_ego(synthetic_session):
 
 
 def test_export_bad_inputs(synthetic_session):
+    from h2h.artifacts import Labels
     from h2h.dataset.export import export_labels
-    from h2h.retarget.labels import Labels
 
     d, labels, _ = synthetic_session
     export_labels(d / "labels.npz", d / "session.yaml", d / "out")
@@ -390,8 +391,8 @@ def test_cli_export_json_and_errors(synthetic_session, capsys):
 
 
 def test_export_matches_ego_frames_by_time_when_labels_have_no_index(synthetic_session):
+    from h2h.artifacts import Labels
     from h2h.dataset.export import export_labels, match_stream_frames
-    from h2h.retarget.labels import Labels
 
     d, labels, frames = synthetic_session
     no_index = Labels(

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from h2h.artifacts import future_relative_chunks
 from h2h.dataset._video import read_all_frames
 from h2h.dataset.features import EGO_IMAGE
 from h2h.dataset.lerobot_v3 import EpisodeData, write_lerobot_v3
 from h2h.dataset.loader import ChunkReader, iter_chunk_batches
-from h2h.dataset.tuples import future_relative_chunks
 
 J, H, W = 60, 32, 48
 NAMES = [f"synthetic_joint_{i}" for i in range(J)]

@@ -49,8 +49,8 @@ def test_dataset_episodes_read_back(tiny_run):
     """The appended dataset has one episode per motion, and its rows equal the retargeted labels."""
     import pyarrow.parquet as pq
 
+    from h2h.artifacts import Labels
     from h2h.dataset.lerobot_v3 import read_episodes, read_info
-    from h2h.retarget.labels import Labels
 
     mod, work, results, _ = tiny_run
     info = json.loads((results / "human_dataset_synthetic.json").read_text())

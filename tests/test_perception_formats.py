@@ -7,18 +7,19 @@ import json
 import numpy as np
 import pytest
 
+from h2h.artifacts import KEYPOINT_NAMES, ViewKeypoints, hand_slice, keypoint_index
+from h2h.artifacts.view_keypoints import NUM_KEYPOINTS
 from h2h.errors import KeypointsFormatError, UnknownNameError
-from h2h.perception.backend import Box, Detection, make_backend
+from h2h.perception.backend import Box, Detection
 from h2h.perception.importers import (
     coco_wholebody_index,
     export_coco_wholebody,
     import_coco_wholebody,
     load_keypoints,
 )
-from h2h.perception.keypoints import NUM_KEYPOINTS, ViewKeypoints
 from h2h.perception.mask import PersonMask, mask_from_probability, reject_outside_mask
+from h2h.perception.registry import make_backend
 from h2h.perception.tracking import DemonstratorTracker, choose_demonstrator, prominence
-from h2h.recovery.skeleton import KEYPOINT_NAMES, hand_slice, keypoint_index
 
 
 def _random_view(T: int = 6, seed: int = 0) -> ViewKeypoints:

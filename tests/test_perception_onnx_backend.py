@@ -14,11 +14,12 @@ import pytest
 onnx = pytest.importorskip("onnx")
 pytest.importorskip("onnxruntime")
 
+from h2h.artifacts import KEYPOINT_NAMES, hand_slice  # noqa: E402
 from h2h.errors import ConfigError, PerceptionError  # noqa: E402
-from h2h.perception.backend import Box, make_backend  # noqa: E402
-from h2h.perception.detect import PerceptionConfig  # noqa: E402
+from h2h.perception.backend import Box  # noqa: E402
+from h2h.perception.config import PerceptionConfig  # noqa: E402
 from h2h.perception.onnx_backend import decode_simcc, roi_affine  # noqa: E402
-from h2h.recovery.skeleton import KEYPOINT_NAMES, hand_slice  # noqa: E402
+from h2h.perception.registry import make_backend  # noqa: E402
 
 W_IN, H_IN = 192, 256
 
@@ -138,8 +139,8 @@ def test_bad_models_and_configs_are_clear_errors(tmp_path):
     with pytest.raises(PerceptionError, match="cannot load"):
         make_backend("onnx_simcc", model_path=junk, hand_refine=False)
     # the pipeline passes its options through to the backend
-    from h2h.perception._pipeline import _backend_options
+    from h2h.perception.registry import backend_options
 
     cfg = PerceptionConfig(backend="onnx_simcc", backend_model="m.onnx", min_visibility=0.4)
-    opts = _backend_options(cfg)
+    opts = backend_options(cfg)
     assert opts["model_path"] == "m.onnx" and opts["min_score"] == 0.4 and "segmentation" not in opts

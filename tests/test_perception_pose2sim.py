@@ -79,7 +79,7 @@ def test_uv_in_image_and_confidence_semantics(cam01):
 
 
 def test_hand_world_landmarks_sit_on_the_pose_wrist_at_metric_scale(cam01):
-    from h2h.recovery.skeleton import hand_slice, keypoint_index
+    from h2h.artifacts import hand_slice, keypoint_index
 
     vk, _, _ = cam01
     checked = 0
@@ -98,7 +98,7 @@ def test_hand_world_landmarks_sit_on_the_pose_wrist_at_metric_scale(cam01):
 
 
 def test_handedness_is_the_subjects_in_a_front_view(cam01):
-    from h2h.recovery.skeleton import hand_slice, keypoint_index
+    from h2h.artifacts import hand_slice, keypoint_index
 
     vk, _, _ = cam01
     ls, rs = keypoint_index("left_shoulder"), keypoint_index("right_shoulder")
@@ -120,8 +120,8 @@ def test_handedness_is_the_subjects_in_a_front_view(cam01):
 
 
 def test_handedness_in_a_back_view():
-    from h2h.perception.backend import make_backend
-    from h2h.recovery.skeleton import keypoint_index
+    from h2h.artifacts import keypoint_index
+    from h2h.perception.registry import make_backend
 
     backend = make_backend("mediapipe_holistic", hand_refine=False, static=True)
     ls, rs = keypoint_index("left_shoulder"), keypoint_index("right_shoulder")
@@ -183,8 +183,9 @@ def test_no_person_is_an_error_or_a_status():
 
 
 def test_pose_person_mask_keeps_the_subject_and_rejects_shifted_keypoints():
-    from h2h.perception.backend import Box, make_backend
+    from h2h.perception.backend import Box
     from h2h.perception.mask import mask_from_probability, reject_outside_mask
+    from h2h.perception.registry import make_backend
 
     _, _, rgb = _frames("cam04", 1)[0]
     backend = make_backend("mediapipe_holistic", hand_refine=False, static=True, segmentation=True)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from h2h.recovery.pipeline import RecoveryConfig
+from h2h.recovery.config import RecoveryConfig
 from h2h.synthetic.capture import make_synthetic_capture
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "ablate_recovery.py"

@@ -8,8 +8,8 @@ import av
 import numpy as np
 import pytest
 
+from h2h.artifacts import Skeleton
 from h2h.cli.main import main
-from h2h.recovery.skeleton import Skeleton
 from h2h.synthetic.capture import make_synthetic_capture, save_synthetic_session
 
 
@@ -43,8 +43,8 @@ def test_cli_recover_json_and_overlay(synthetic_session, tmp_path, capsys):
 
 def test_cli_bad_input_is_one_line_error(synthetic_session, tmp_path, capsys):
     cap, session_yaml = synthetic_session
+    from h2h.artifacts import Session
     from h2h.capture.calibration import Calibration
-    from h2h.capture.session import Session
 
     sess = Session.load(session_yaml)
     # calibration with fewer cameras than exo videos
@@ -76,8 +76,8 @@ def test_cli_bad_input_is_one_line_error(synthetic_session, tmp_path, capsys):
 
 def test_cli_image_size_mismatch(synthetic_session, tmp_path, capsys):
     cap, session_yaml = synthetic_session
+    from h2h.artifacts import Session
     from h2h.capture.calibration import Calibration
-    from h2h.capture.session import Session
 
     sess = Session.load(session_yaml)
     cal = Calibration.load(sess.calibration_path)
@@ -96,8 +96,8 @@ def test_cli_image_size_mismatch(synthetic_session, tmp_path, capsys):
 def test_recover_session_on_real_frames(tmp_path):
     """A few real pose2sim-single frames, all 4 views, detection in 2 worker processes."""
     from conftest import shared_path
+    from h2h.artifacts import make_session
     from h2h.capture.importers import fit_image_sizes, import_calibration
-    from h2h.capture.session import make_session
     from h2h.capture.video import VideoReader, probe
     from h2h.recovery.pipeline import recover_session
 
@@ -135,7 +135,7 @@ def test_recover_session_on_real_frames(tmp_path):
 
 def test_ego_stream_sets_timeline_and_ego_index(synthetic_session, tmp_path):
     cap, session_yaml = synthetic_session
-    from h2h.capture.session import Session
+    from h2h.artifacts import Session
     from h2h.recovery.pipeline import recover_session
 
     sess = Session.load(session_yaml)

@@ -5,12 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from h2h.artifacts import BODY_KEYPOINTS, KEYPOINT_NAMES
 from h2h.errors import CalibrationError, NoPersonFoundError
 from h2h.recovery.bones import bone_lengths
+from h2h.recovery.config import RecoveryConfig
 from h2h.recovery.evaluation import mpjpe_mm
 from h2h.recovery.monocular import place_monocular
-from h2h.recovery.pipeline import RecoveryConfig, recover_from_views
-from h2h.recovery.skeleton import BODY_KEYPOINTS, KEYPOINT_NAMES
+from h2h.recovery.pipeline import recover_from_views
 from h2h.synthetic.capture import make_synthetic_capture
 
 
@@ -137,7 +138,7 @@ def test_short_gap_is_interpolated_long_gap_fails(capture):
 
 
 def test_hand_seen_by_one_view_is_anchored_at_its_wrist(capture):
-    from h2h.recovery.skeleton import hand_slice
+    from h2h.artifacts import hand_slice
 
     hs = hand_slice("right")
     names = list(capture.keypoints_2d)

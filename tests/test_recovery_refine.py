@@ -5,11 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from h2h.artifacts import KEYPOINT_NAMES
 from h2h.capture.calibration import Calibration
 from h2h.errors import RecoveryError
-from h2h.recovery.pipeline import RecoveryConfig, recover_from_views
+from h2h.recovery.config import RecoveryConfig
+from h2h.recovery.pipeline import recover_from_views
 from h2h.recovery.refine import apply_delta, refine_extrinsics
-from h2h.recovery.skeleton import KEYPOINT_NAMES
 from h2h.synthetic.capture import make_synthetic_capture
 
 ARM = [KEYPOINT_NAMES.index(f"{s}_{j}") for s in ("left", "right") for j in ("shoulder", "elbow", "wrist")]

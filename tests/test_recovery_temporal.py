@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from h2h.artifacts import KEYPOINT_NAMES, Skeleton
 from h2h.errors import SkeletonFormatError
 from h2h.recovery.bones import BONES, bone_lengths, correct_bone_lengths
-from h2h.recovery.skeleton import KEYPOINT_NAMES, Skeleton
 from h2h.recovery.temporal import fill_gaps, lowpass
 from h2h.synthetic.capture import synthetic_keypoints
 

@@ -90,8 +90,8 @@ def test_shape_mismatch_raises(scene):
 
 
 def test_left_right_swaps_are_undone():
+    from h2h.artifacts import KEYPOINT_NAMES
     from h2h.recovery.laterality import SWAP_PERMUTATION, resolve_left_right, swap_sides
-    from h2h.recovery.skeleton import KEYPOINT_NAMES
 
     mirror = SWAP_PERMUTATION[KEYPOINT_NAMES.index("left_hand_thumb_tip")]
     assert KEYPOINT_NAMES[mirror] == "right_hand_thumb_tip"

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from h2h.recovery.skeleton import KEYPOINT_NAMES, Skeleton
+from h2h.artifacts import KEYPOINT_NAMES, Skeleton
 from h2h.replay.rerun_log import write_recording
 
 
@@ -73,8 +73,8 @@ def test_robot_tree_edges_follow_the_urdf():
 
 
 def test_recording_with_robot_has_tree(tmp_path):
+    from h2h.artifacts import Labels
     from h2h.embodiment import load_primeu
-    from h2h.retarget.labels import Labels
 
     emb = load_primeu()
     T = 4

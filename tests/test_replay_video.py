@@ -21,7 +21,7 @@ def emb():
 
 
 def _labels(emb, T=6, fps=10.0):
-    from h2h.retarget.labels import Labels
+    from h2h.artifacts import Labels
 
     q = np.tile(np.asarray(emb.keyframes["home"], float), (T, 1))
     j = emb.joint_index("right_shoulder_pitch_joint")

@@ -9,8 +9,8 @@ import subprocess
 import numpy as np
 import pytest
 
+from h2h.artifacts import Labels
 from h2h.report.html import EpisodeInputs, build_report, find_episodes
-from h2h.retarget.labels import Labels
 
 
 def _synthetic_labels(T: int = 60, J: int = 6) -> Labels:

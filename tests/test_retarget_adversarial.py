@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from h2h.recovery.skeleton import Skeleton, hand_slice, keypoint_index
+from h2h.artifacts import Skeleton, hand_slice, keypoint_index
 from h2h.retarget.calibration import Calibration
 from h2h.retarget.retargeter import Retargeter, retarget_skeleton
 from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot

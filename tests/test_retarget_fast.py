@@ -12,7 +12,7 @@ import contextlib
 import numpy as np
 import pytest
 
-from h2h.recovery.skeleton import Skeleton, hand_slice, keypoint_index
+from h2h.artifacts import Skeleton, hand_slice, keypoint_index
 from h2h.retarget import fast
 from h2h.retarget.calibration import Calibration
 from h2h.retarget.chain import ChainStack

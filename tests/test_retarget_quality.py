@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from h2h.recovery.skeleton import Skeleton
+from h2h.artifacts import Skeleton
 from h2h.retarget.guard import guard_clip
 from h2h.retarget.retargeter import RetargetConfig, frame_status, retarget_skeleton
 from h2h.retarget.smooth import smooth_feasible, smooth_offline

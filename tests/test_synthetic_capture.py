@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from h2h.artifacts import KEYPOINT_NAMES, hand_slice
 from h2h.errors import UnknownNameError
-from h2h.recovery.skeleton import KEYPOINT_NAMES, hand_slice
 from h2h.synthetic.capture import MOTIONS, NATURAL_SECONDS, BodyProportions, make_synthetic_capture
 
 

@@ -12,8 +12,8 @@ from h2h.cli.main import main
 
 @pytest.fixture(scope="module")
 def datasets(tmp_path_factory):
+    from h2h.synthetic.human_labels import write_synthetic_human_dataset
     from h2h.synthetic.robot_domain import write_synthetic_robot_dataset
-    from h2h.tokenizer.synthetic_human import write_synthetic_human_dataset
 
     root = tmp_path_factory.mktemp("tok")
     write_synthetic_human_dataset(root / "synthetic_human", num_episodes=2, seed=0)
@@ -54,7 +54,7 @@ def test_diagnose_human_only_and_synthetic_robot(datasets, capsys):
 
 def test_fit_then_load(datasets, tmp_path, capsys):
     from h2h.tokenizer.diagnostics import all_windows, load_episodes
-    from h2h.tokenizer.fast import load_tokenizer
+    from h2h.tokenizer.load import load_tokenizer
 
     human, _ = datasets
     rc = main(["tokenizer", "fit", "--dataset", str(human), "-o", str(tmp_path / "tok"), "--stride", "4",

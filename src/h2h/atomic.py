@@ -1,7 +1,8 @@
 """Atomic writes: write to a temporary sibling, then rename, so a crash never leaves a
 half-written file or folder behind.
 
-Use :func:`atomic_path` for one file and :func:`atomic_dir` for a folder (a dataset).
+Use :func:`atomic_path` for one file and :func:`atomic_dir` for a folder (a dataset). The
+versioned ``.npz`` artifacts build on :func:`save_npz_atomic` (:mod:`h2h.artifacts.npz`).
 """
 
 from __future__ import annotations
@@ -79,42 +80,3 @@ def save_npz_atomic(path: str | os.PathLike, **arrays: np.ndarray) -> Path:
         with open(tmp, "wb") as fh:
             np.savez_compressed(fh, **arrays)
     return path
-
-
-def load_versioned_npz(
-    path: str | os.PathLike,
-    schema_version: str,
-    required: tuple[str, ...],
-    error: type[Exception],
-    kind: str,
-    fix_hint: str,
-) -> dict[str, np.ndarray]:
-    """Read a ``.npz`` written by one of h2h's ``save`` methods and check its schema.
-
-    Args:
-        path: the file.
-        schema_version: the ``schema_version`` value this reader understands.
-        required: keys that must be present.
-        error: exception class to raise (an :class:`h2h.errors.H2HError` subclass).
-        kind: what the file holds, for messages (e.g. ``"skeleton"``).
-        fix_hint: how to regenerate a file with the right version.
-
-    Returns:
-        All arrays of the file, loaded into memory (the file is closed).
-    """
-    path = Path(path)
-    if not path.exists():
-        raise error(f"{kind} file {path} does not exist")
-    try:
-        data = np.load(path, allow_pickle=False)
-    except Exception as exc:
-        raise error(f"{path} is not a readable .npz file: {exc}") from exc
-    with data:
-        version = str(data["schema_version"]) if "schema_version" in data else "<missing>"
-        if version != schema_version:
-            raise error(f"{path} has {kind} schema version {version!r}, this h2h reads {schema_version!r}; "
-                        f"{fix_hint}")
-        missing = [k for k in required if k not in data]
-        if missing:
-            raise error(f"{path} lacks required keys {missing}")
-        return {k: data[k] for k in data.files}

@@ -7,5 +7,6 @@ Modules (import what you use; nothing heavy is imported here):
   ``import_calibration``, ``fit_image_sizes``.
 - :mod:`h2h.capture.charuco`: ``CharucoBoard``, ``render_board_views``, ``calibrate_charuco``.
 - :mod:`h2h.capture.video`: ``VideoInfo``, ``probe``, ``VideoReader``, ``timestamps``, ``align_streams``.
-- :mod:`h2h.capture.session`: ``Session``, ``make_session``, ``check_session``, ``align_session``.
+- :mod:`h2h.capture.session`: ``check_session``, ``align_session``, ``with_offsets`` (the ``Session``
+  value itself is :mod:`h2h.artifacts.session`).
 """

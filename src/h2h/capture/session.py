@@ -1,300 +1,20 @@
-"""A capture session: ``session.yaml`` naming the videos, the calibration and the instruction.
+"""Checking a capture session's files and aligning its streams on one clock.
 
-Layout (paths are relative to the folder holding ``session.yaml``; absolute paths also work)::
-
-    h2h_session: 1
-    instruction: "pour water into the cup"
-    calibration: calib.toml
-    ego: {path: ego.mp4, offset_s: 0.0}              # optional
-    exo:
-      - {camera: cam01, path: cam01.mp4, offset_s: 0.0}
-    wrist: [{name: left, path: wrist_left.mp4, offset_s: 0.0}]   # optional
-    output_fps: null        # default: the ego rate, else the first exo rate
-    keypoints: {cam01: cam01_keypoints.npz}                       # optional
-
-``offset_s`` is added to a stream's presentation times to put it on the common clock
-(see :func:`h2h.capture.video.align_streams`).
+The :class:`~h2h.artifacts.session.Session` value itself (``session.yaml``) lives in the
+artifact layer (:mod:`h2h.artifacts.session`).
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
 from pathlib import Path
 
+from h2h.artifacts.session import Session
+from h2h.capture.calibration import Calibration
+from h2h.capture.video import align_streams, nominal_fps, probe, timestamps
 from h2h.errors import H2HError, SessionError
-
-FORMAT_VERSION = 1
-
-
-@dataclass(frozen=True)
-class Stream:
-    """One video stream of a session.
-
-    Attributes:
-        name: camera name (exo), side (wrist) or ``"ego"``.
-        path: absolute path of the video.
-        offset_s: added to the stream's timestamps to reach the common clock [s].
-    """
-
-    name: str
-    path: Path
-    offset_s: float = 0.0
-
-
-@dataclass(frozen=True)
-class Session:
-    """A parsed ``session.yaml`` with every path resolved to an absolute path.
-
-    Attributes:
-        root: folder of the ``session.yaml`` (relative paths are resolved against it).
-        instruction: the task instruction text.
-        exo: exo camera streams (>= 1), ``name`` = calibration camera name.
-        calibration_path: the native calibration TOML.
-        ego: the ego (policy observation) stream, or None.
-        wrist: wrist camera streams.
-        output_fps: output rate [Hz], None = ego rate (else first exo rate).
-        keypoints: ``{camera: path}`` of precomputed 2D keypoint files.
-    """
-
-    root: Path
-    instruction: str
-    exo: tuple[Stream, ...]
-    calibration_path: Path
-    ego: Stream | None = None
-    wrist: tuple[Stream, ...] = ()
-    output_fps: float | None = None
-    keypoints: dict[str, Path] = field(default_factory=dict)
-    path: Path | None = None
-
-    @property
-    def exo_cameras(self) -> tuple[str, ...]:
-        """Exo camera names, in session order."""
-        return tuple(s.name for s in self.exo)
-
-    def exo_stream(self, camera: str) -> Stream:
-        """The exo stream of ``camera`` (unknown -> :class:`UnknownNameError`)."""
-        from h2h.errors import UnknownNameError
-
-        for s in self.exo:
-            if s.name == camera:
-                return s
-        raise UnknownNameError("exo camera", camera, self.exo_cameras)
-
-    def streams(self) -> list[Stream]:
-        """All streams: ego first (if any), then exo, then wrist."""
-        return ([self.ego] if self.ego else []) + list(self.exo) + list(self.wrist)
-
-    def load_calibration(self):
-        """The session's :class:`~h2h.capture.calibration.Calibration`, restricted to the exo cameras."""
-        from h2h.capture.calibration import Calibration
-
-        return Calibration.load(self.calibration_path)
-
-    # --- yaml -------------------------------------------------------------------------------
-    @classmethod
-    def load(cls, path: str | os.PathLike) -> Session:
-        """Parse ``session.yaml``; raises :class:`SessionError` naming the bad field."""
-        import yaml
-
-        path = Path(path).resolve()
-        if not path.is_file():
-            raise SessionError(f"session file not found: {path}")
-        try:
-            data = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as exc:
-            raise SessionError(f"{path}: not valid YAML ({exc})") from exc
-        if not isinstance(data, dict):
-            raise SessionError(f"{path}: expected a mapping with instruction, calibration and exo")
-        try:
-            return cls.from_dict(data, root=path.parent, path=path)
-        except SessionError as exc:
-            raise SessionError(f"{path}: {exc}") from exc
-
-    @classmethod
-    def from_dict(cls, data: Mapping, root: str | os.PathLike, path: Path | None = None) -> Session:
-        """Build from the yaml mapping; relative paths are resolved against ``root``."""
-        root = Path(root).resolve()
-        version = data.get("h2h_session", FORMAT_VERSION)
-        if version != FORMAT_VERSION:
-            raise SessionError(f"unsupported h2h_session version {version!r} (expected {FORMAT_VERSION})")
-        unknown = set(data) - {
-            "h2h_session",
-            "instruction",
-            "calibration",
-            "ego",
-            "exo",
-            "wrist",
-            "output_fps",
-            "keypoints",
-        }
-        if unknown:
-            raise SessionError(
-                f"unknown keys {sorted(unknown)}; valid keys are h2h_session, instruction, "
-                "calibration, ego, exo, wrist, output_fps, keypoints"
-            )
-
-        def resolve(p: object, what: str) -> Path:
-            if not isinstance(p, str | os.PathLike) or not str(p):
-                raise SessionError(f"{what}: expected a file path, got {p!r}")
-            q = Path(p).expanduser()
-            return Path(os.path.normpath(q if q.is_absolute() else (root / q)))
-
-        def stream(entry: object, what: str, name_key: str | None, default_name: str) -> Stream:
-            if isinstance(entry, str):
-                entry = {"path": entry}
-            if not isinstance(entry, Mapping) or "path" not in entry:
-                raise SessionError(f"{what}: expected {{path: ..., offset_s: ...}}, got {entry!r}")
-            name = str(entry.get(name_key, default_name)) if name_key else default_name
-            try:
-                offset = float(entry.get("offset_s", 0.0) or 0.0)
-            except (TypeError, ValueError):
-                raise SessionError(
-                    f"{what}: offset_s must be a number, got {entry.get('offset_s')!r}"
-                ) from None
-            return Stream(name, resolve(entry["path"], f"{what}.path"), offset)
-
-        instruction = data.get("instruction")
-        if not isinstance(instruction, str):
-            raise SessionError("'instruction' is missing or not text")
-        if "calibration" not in data:
-            raise SessionError("'calibration' is missing (path of the calibration TOML)")
-        exo_raw = data.get("exo")
-        if not isinstance(exo_raw, Sequence) or isinstance(exo_raw, str) or len(exo_raw) == 0:
-            raise SessionError("'exo' must list at least one {camera, path} entry")
-        exo = []
-        for i, e in enumerate(exo_raw):
-            default = Path(str(e.get("path", f"exo{i}") if isinstance(e, Mapping) else e)).stem
-            exo.append(stream(e, f"exo[{i}]", "camera", default))
-        names = [s.name for s in exo]
-        dup = sorted({n for n in names if names.count(n) > 1})
-        if dup:
-            raise SessionError(f"exo camera names must be unique; repeated: {dup}")
-        ego = stream(data["ego"], "ego", None, "ego") if data.get("ego") else None
-        wrist_raw = data.get("wrist") or []
-        if not isinstance(wrist_raw, Sequence) or isinstance(wrist_raw, str):
-            raise SessionError("'wrist' must be a list of {name, path} entries")
-        wrist = tuple(stream(w, f"wrist[{i}]", "name", f"wrist{i}") for i, w in enumerate(wrist_raw))
-        fps = data.get("output_fps")
-        if fps is not None:
-            try:
-                fps = float(fps)
-            except (TypeError, ValueError):
-                raise SessionError(f"output_fps must be a number or null, got {fps!r}") from None
-            if fps <= 0:
-                raise SessionError(f"output_fps must be > 0, got {fps}")
-        kp_raw = data.get("keypoints") or {}
-        if not isinstance(kp_raw, Mapping):
-            raise SessionError("'keypoints' must map exo camera names to keypoint files")
-        bad_kp = sorted(set(kp_raw) - set(names))
-        if bad_kp:
-            raise SessionError(f"keypoints given for unknown exo cameras {bad_kp}; exo cameras are {names}")
-        keypoints = {str(k): resolve(v, f"keypoints.{k}") for k, v in kp_raw.items()}
-        return cls(
-            root=root,
-            instruction=instruction,
-            exo=tuple(exo),
-            calibration_path=resolve(data["calibration"], "calibration"),
-            ego=ego,
-            wrist=wrist,
-            output_fps=fps,
-            keypoints=keypoints,
-            path=path,
-        )
-
-    def to_dict(self, relative_to: str | os.PathLike | None = None) -> dict:
-        """The yaml mapping; paths relative to ``relative_to`` (default ``root``) when close by."""
-        base = Path(relative_to).resolve() if relative_to is not None else self.root
-
-        def rel(p: Path) -> str:
-            # Relative inside the session folder or next to it; absolute for far-away files.
-            try:
-                r = os.path.relpath(p, base)
-            except ValueError:  # different drive
-                return str(p)
-            return str(p) if r.startswith(os.path.join(os.pardir, os.pardir)) else r
-
-        out: dict = {
-            "h2h_session": FORMAT_VERSION,
-            "instruction": self.instruction,
-            "calibration": rel(self.calibration_path),
-        }
-        if self.ego is not None:
-            out["ego"] = {"path": rel(self.ego.path), "offset_s": self.ego.offset_s}
-        out["exo"] = [{"camera": s.name, "path": rel(s.path), "offset_s": s.offset_s} for s in self.exo]
-        if self.wrist:
-            out["wrist"] = [{"name": s.name, "path": rel(s.path), "offset_s": s.offset_s} for s in self.wrist]
-        out["output_fps"] = self.output_fps
-        if self.keypoints:
-            out["keypoints"] = {k: rel(v) for k, v in self.keypoints.items()}
-        return out
-
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write ``session.yaml`` atomically, with paths relative to its folder."""
-        import yaml
-
-        from h2h.atomic import atomic_path
-
-        path = Path(path).resolve()
-        text = yaml.safe_dump(self.to_dict(relative_to=path.parent), sort_keys=False, allow_unicode=True)
-        with atomic_path(path) as tmp:
-            tmp.write_text(text)
-        return path
-
-
-def make_session(
-    exo: Mapping[str, str | os.PathLike] | Iterable[str | os.PathLike],
-    calibration: str | os.PathLike,
-    instruction: str,
-    ego: str | os.PathLike | None = None,
-    wrist: Mapping[str, str | os.PathLike] | None = None,
-    offsets_s: Mapping[str, float] | None = None,
-    output_fps: float | None = None,
-    keypoints: Mapping[str, str | os.PathLike] | None = None,
-    root: str | os.PathLike = ".",
-) -> Session:
-    """Build a :class:`Session` in memory (call :meth:`Session.save` to write it).
-
-    Args:
-        exo: ``{camera: path}``, or paths (camera name = file stem).
-        calibration: the calibration TOML.
-        instruction: task instruction text.
-        ego: optional ego video.
-        wrist: optional ``{name: path}`` wrist videos.
-        offsets_s: optional ``{stream name: offset [s]}`` (``"ego"`` for the ego stream).
-        output_fps: output rate [Hz] or None.
-        keypoints: optional ``{camera: keypoint file}``.
-        root: folder relative paths are resolved against (the future ``session.yaml`` folder).
-    """
-    root_p = Path(root).resolve()
-    if not isinstance(exo, Mapping):
-        items = [(Path(p).stem, p) for p in exo]
-        names = [n for n, _ in items]
-        dup = sorted({n for n in names if names.count(n) > 1})
-        if dup:
-            raise SessionError(f"two exo videos share the file stem(s) {dup}; name them with --exo NAME=PATH")
-        exo = dict(items)
-    offsets_s = dict(offsets_s or {})
-    data: dict = {
-        "instruction": instruction,
-        "calibration": str(Path(calibration).resolve()),
-        "exo": [
-            {"camera": n, "path": str(Path(p).resolve()), "offset_s": float(offsets_s.get(n, 0.0))}
-            for n, p in exo.items()
-        ],
-        "output_fps": output_fps,
-    }
-    if ego is not None:
-        data["ego"] = {"path": str(Path(ego).resolve()), "offset_s": float(offsets_s.get("ego", 0.0))}
-    if wrist:
-        data["wrist"] = [
-            {"name": n, "path": str(Path(p).resolve()), "offset_s": float(offsets_s.get(n, 0.0))}
-            for n, p in wrist.items()
-        ]
-    if keypoints:
-        data["keypoints"] = {k: str(Path(v).resolve()) for k, v in keypoints.items()}
-    return Session.from_dict(data, root=root_p)
 
 
 # --- check ---------------------------------------------------------------------------------
@@ -388,9 +108,6 @@ def check_session(session: Session | str | os.PathLike, raise_on_error: bool = F
         session: a :class:`Session` or the path of a ``session.yaml``.
         raise_on_error: raise :class:`SessionError` listing all problems instead of returning.
     """
-    from h2h.capture.calibration import Calibration
-    from h2h.capture.video import nominal_fps, probe, timestamps
-
     if not isinstance(session, Session):
         session = Session.load(session)
     errors: list[str] = []
@@ -490,8 +207,6 @@ def align_session(session: Session, tolerance_s: float | None = None, include_wr
     Returns:
         :class:`h2h.capture.video.Alignment`.
     """
-    from h2h.capture.video import align_streams, timestamps
-
     ts: dict = {}
     offsets: dict = {}
     if session.ego is not None:

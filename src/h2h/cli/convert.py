@@ -9,7 +9,7 @@ import typer
 
 def _bar():
     """A progress bar with one task per stage; returns ``(progress, callback)``."""
-    from h2h.cli._common import progress
+    from h2h.console import progress
 
     bar = progress()
     tasks: dict[str, int] = {}
@@ -90,7 +90,7 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print the summary as JSON on stdout"),
     ) -> None:
         """Run recover -> retarget -> export -> replay -> recording -> report on a session."""
-        from h2h.cli._common import print_json
+        from h2h.console import print_json
         from h2h.convert.pipeline import ConvertConfig, convert_session
 
         bar, note = _bar()
@@ -117,7 +117,7 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print paths and summary numbers as JSON"),
     ) -> None:
         """SYNTHETIC demo: render an ego-exo session, convert it, and print where everything is."""
-        from h2h.cli._common import print_json
+        from h2h.console import print_json
         from h2h.convert.demo import RELIABLE, run_demo
 
         if detector not in ("auto", "on", "off"):
@@ -202,7 +202,7 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
     ) -> None:
         """Kinematic MuJoCo replay of labels.npz on the PrimeU scene to MP4 (front and side cameras)."""
-        from h2h.cli._common import print_json
+        from h2h.console import print_json
         from h2h.replay.video import write_replay_video
 
         bar, note = _bar()
@@ -232,7 +232,7 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
     ) -> None:
         """Self-contained HTML quality report with PNG plots per episode."""
-        from h2h.cli._common import print_json
+        from h2h.console import print_json
         from h2h.embodiment import load_primeu
         from h2h.report.html import build_report, find_episodes
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from h2h.cli._common import console, print_json
+from h2h.console import console, print_json
 
 
 def _resolve_checkpoint(path: Path) -> Path:

@@ -40,9 +40,10 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print the summary as JSON on stdout"),
     ) -> None:
         """Recover the demonstrator's metric 3D upper-body + hand skeleton from the exo views."""
-        from h2h.cli._common import print_json, progress
-        from h2h.perception.detect import PerceptionConfig
-        from h2h.recovery.pipeline import RecoveryConfig, recover_session
+        from h2h.console import print_json, progress
+        from h2h.perception.config import PerceptionConfig
+        from h2h.recovery.config import RecoveryConfig
+        from h2h.recovery.pipeline import recover_session
 
         cfg = RecoveryConfig(threshold_px=threshold_px, smooth=not no_smooth,
                              estimate_offsets=estimate_offsets)

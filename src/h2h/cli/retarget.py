@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 import typer
 
-from h2h.cli._common import console, print_json
+from h2h.artifacts import LABEL_STATUSES, status_counts
+from h2h.console import console, print_json
 
 
 def _summary(values: dict[str, np.ndarray]) -> dict[str, dict[str, float | None]]:
@@ -71,13 +72,13 @@ def register(app: typer.Typer) -> None:
                 "fps": res.fps,
                 "side": side,
                 "hand_scale": res.hand_scale,
-                "status": {s: int((res.status == s).sum()) for s in ("ok", "degraded", "failed")},
+                "status": status_counts(res.status, LABEL_STATUSES),
                 "diagnostics": _summary({"fingertip_error_mm": res.fingertip_error_mm}),
             }
         else:
             if skeleton is None:
                 raise RetargetError("give a skeleton.npz or --hand-keypoints FILE")
-            from h2h.recovery.skeleton import Skeleton
+            from h2h.artifacts import Skeleton
             from h2h.retarget.retargeter import RetargetConfig, retarget_skeleton
 
             skel = Skeleton.load(skeleton)
@@ -94,7 +95,7 @@ def register(app: typer.Typer) -> None:
                 "output": str(out),
                 "frames": labels.num_frames,
                 "fps": labels.fps,
-                "status": {s: int((labels.status == s).sum()) for s in ("ok", "degraded", "failed")},
+                "status": status_counts(labels.status, LABEL_STATUSES),
                 "calibration": {k: v for k, v in labels.calibration.items() if k.endswith("scale")},
                 "diagnostics": _summary(diag),
                 "active_fraction": rates,

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from h2h.cli._common import console, print_json
+from h2h.console import console, print_json
 
 robot_app = typer.Typer(
     help="The PrimeU-compatible 60-DoF embodiment: build, measure, inspect, render.", no_args_is_help=True

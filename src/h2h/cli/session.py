@@ -64,7 +64,8 @@ def register(app: typer.Typer) -> None:
         json_out: bool = typer.Option(False, "--json", help="print the check summary as JSON"),
     ) -> None:
         """Write a session.yaml from videos, a calibration and an instruction."""
-        from h2h.capture.session import check_session, make_session
+        from h2h.artifacts import make_session
+        from h2h.capture.session import check_session
 
         exo_map: dict[str, str] = {}
         for item in exo:
@@ -96,13 +97,13 @@ def register(app: typer.Typer) -> None:
         )
         path = sess.save(output)
         if check:
-            from h2h.capture.session import Session
+            from h2h.artifacts import Session
 
             report = check_session(Session.load(path))
             _print_report(report, json_out)
             report.raise_for_errors()
         elif json_out:
-            from h2h.cli._common import print_json
+            from h2h.console import print_json
 
             print_json({"session": str(path)})
 
@@ -195,11 +196,11 @@ def register(app: typer.Typer) -> None:
         calib, report = calibrate_charuco(sources, board, stride=stride, min_corners=min_corners)
         calib.save(output)
         if json_out:
-            from h2h.cli._common import print_json
+            from h2h.console import print_json
 
             print_json({"output": str(output), **report.to_dict()})
         else:
-            from h2h.cli._common import console
+            from h2h.console import console
 
             console.print(f"wrote {output}: {len(calib)} cameras, reprojection RMS {report.rms_px:.3f} px")
             for n, v in report.per_camera_rms_px.items():
@@ -207,7 +208,7 @@ def register(app: typer.Typer) -> None:
 
 
 def _print_calibration(calib, output: Path, json_out: bool) -> None:
-    from h2h.cli._common import console, print_json
+    from h2h.console import console, print_json
 
     rows = {
         n: {
@@ -242,7 +243,7 @@ def _print_calibration(calib, output: Path, json_out: bool) -> None:
 
 
 def _print_report(report, json_out: bool) -> None:
-    from h2h.cli._common import console, print_json
+    from h2h.console import console, print_json
 
     if json_out:
         print_json(report.to_dict())

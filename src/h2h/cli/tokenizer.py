@@ -6,7 +6,8 @@ from pathlib import Path
 
 import typer
 
-from h2h.cli._common import console, print_json
+from h2h.artifacts import DEFAULT_HORIZON
+from h2h.console import console, print_json
 
 tokenizer_app = typer.Typer(help="Action tokenizers (FAST-style DCT+BPE, binning) and the "
                                  "action-interface compatibility diagnostics.", no_args_is_help=True)
@@ -16,7 +17,7 @@ tokenizer_app = typer.Typer(help="Action tokenizers (FAST-style DCT+BPE, binning
 def fit(
     dataset: Path = typer.Option(..., "--dataset", help="LeRobot v3 dataset (60-DoF state, action order)."),
     out: Path = typer.Option(..., "-o", "--out", help="Tokenizer folder to write (replaced if it exists)."),
-    horizon: int = typer.Option(40, "--horizon", help="Chunk length H [frames]."),
+    horizon: int = typer.Option(DEFAULT_HORIZON, "--horizon", help="Chunk length H [frames]."),
     vocab: int = typer.Option(1024, "--vocab", help="BPE vocabulary size."),
     scale: float = typer.Option(10.0, "--scale", help="DCT coefficient scale before rounding."),
     stride: int = typer.Option(1, "--stride", help="Step between fit windows [frames]."),
@@ -79,7 +80,7 @@ def diagnose(
     synthetic_human: bool = typer.Option(False, "--synthetic-human",
                                          help="Make SYNTHETIC human-derived labels on the fly."),
     windows: int = typer.Option(100, "--windows", help="Evaluation windows."),
-    horizon: int = typer.Option(40, "--horizon", help="Chunk length H [frames]."),
+    horizon: int = typer.Option(DEFAULT_HORIZON, "--horizon", help="Chunk length H [frames]."),
     vocab: int = typer.Option(1024, "--vocab", help="BPE vocabulary size."),
     scale: float = typer.Option(10.0, "--scale", help="DCT coefficient scale before rounding."),
     robot_episodes: int = typer.Option(12, "--robot-episodes", help="Synthetic robot episodes."),
@@ -100,7 +101,7 @@ def diagnose(
     emb = load_primeu()
     notes = []
     if synthetic_human:
-        from h2h.tokenizer.synthetic_human import synthetic_human_episodes
+        from h2h.synthetic.human_labels import synthetic_human_episodes
 
         human_eps = [q for _, q, _ in synthetic_human_episodes(8, seed, emb)]
         human_label = "synthetic human"

@@ -158,9 +158,8 @@ def run_demo(
     Returns:
         :class:`DemoResult`.
     """
-    from h2h.capture.session import make_session
+    from h2h.artifacts import KEYPOINT_NAMES, make_session
     from h2h.convert.pipeline import ConvertConfig, convert_session
-    from h2h.recovery.skeleton import KEYPOINT_NAMES
     from h2h.replay.video import encode_mp4
     from h2h.synthetic.capture import make_synthetic_capture
     from h2h.synthetic.scene_render import EGO, DemonstratorRenderer, ego_camera_from_robot
@@ -241,7 +240,7 @@ def run_demo(
     timings["convert_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - t_all
 
-    from h2h.recovery.skeleton import Skeleton
+    from h2h.artifacts import Skeleton
 
     rec = Skeleton.load(res.paths["skeleton"])
     mpjpe = {}

@@ -187,10 +187,10 @@ def _copy_into(src: Path, dst: Path) -> None:
 
 
 def _write_json(path: Path, payload: Any) -> Path:
-    from h2h.cli._common import _to_jsonable
+    from h2h.console import to_jsonable
 
     with atomic_path(path, suffix=".json") as tmp:
-        tmp.write_text(json.dumps(_to_jsonable(payload), indent=2))
+        tmp.write_text(json.dumps(to_jsonable(payload), indent=2))
     return path
 
 
@@ -271,7 +271,7 @@ def convert_session(
         StageError: a stage failed (``.stage`` names it, ``.cause`` is the original error);
             the session could not even be loaded: stage ``"load"``.
     """
-    from h2h.capture.session import Session
+    from h2h.artifacts import Session
 
     config = config or ConvertConfig()
     out = Path(out_dir)
@@ -343,7 +343,7 @@ def convert_session(
         summary["completed"].append(stage)
 
     # --- recover
-    from h2h.recovery.pipeline import RecoveryConfig
+    from h2h.recovery.config import RecoveryConfig
 
     rcfg = config.recovery or RecoveryConfig(output_fps=session.output_fps)
     k_rec = _key(
@@ -379,7 +379,7 @@ def convert_session(
     else:
         return _finish(out, paths, runs, summary, finish_summary)
 
-    from h2h.recovery.skeleton import Skeleton
+    from h2h.artifacts import Skeleton
 
     skel = Skeleton.load(out / "skeleton.npz")
     rec_summary = json.loads((out / "recovery.json").read_text())
@@ -403,7 +403,7 @@ def convert_session(
     if "retarget" not in stages:
         return _finish(out, paths, runs, _fill_summary(summary, rec_summary, skel, None), finish_summary)
     run_stage("retarget", k_ret, {"labels": "labels.npz"}, do_retarget)
-    from h2h.retarget.labels import Labels
+    from h2h.artifacts import Labels
 
     labels = Labels.load(out / "labels.npz")
     _fill_summary(summary, rec_summary, skel, labels)
@@ -476,6 +476,7 @@ def convert_session(
         )
 
         def do_recording(d: Path) -> int:
+            from h2h.capture.calibration import Calibration
             from h2h.replay.rerun_log import write_recording
 
             note("recording", 0, 2)
@@ -486,7 +487,7 @@ def convert_session(
                 skeleton=skel,
                 labels=labels,
                 embodiment=embodiment,
-                calibration=session.load_calibration(),
+                calibration=Calibration.load(session.calibration_path),
                 frame_provider=provider,
                 frame_indices=indices,
                 image_stride=config.image_stride,

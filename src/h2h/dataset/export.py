@@ -120,8 +120,8 @@ def export_labels(
     """Export one retargeted episode (labels + the session's ego/wrist videos) to a LeRobot v3.0 dataset.
 
     Args:
-        labels: :class:`h2h.retarget.labels.Labels` or a path to ``labels.npz``.
-        session: :class:`h2h.capture.session.Session` or a path to ``session.yaml``.
+        labels: :class:`h2h.artifacts.Labels` or a path to ``labels.npz``.
+        session: :class:`h2h.artifacts.Session` or a path to ``session.yaml``.
         out_dir: dataset folder (created; with ``append`` it may exist).
         append: add the episode to an existing dataset (features must match).
         image_size: (height, width) [px] to resize video frames to; None = native size.
@@ -130,9 +130,8 @@ def export_labels(
         joint_names: action order to export; None = the PrimeU embodiment's.
         robot_type: ``info.json`` robot_type; None = ``labels.robot``.
     """
-    from h2h.capture.session import Session
+    from h2h.artifacts import Labels, Session
     from h2h.capture.video import timestamps
-    from h2h.retarget.labels import Labels
 
     if not isinstance(labels, Labels):
         labels = Labels.load(labels)

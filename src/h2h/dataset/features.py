@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from h2h.artifacts import LABEL_STATUSES
 from h2h.errors import DatasetError
 
 CODEBASE_VERSION = "v3.0"
@@ -31,8 +32,8 @@ QUALITY_STATUS = "quality.status"
 EGO_IMAGE = "observation.images.ego"
 WRIST_IMAGE_PREFIX = "observation.images.wrist_"
 
-#: ``quality.status`` value -> name (labels.npz statuses, same order as h2h.retarget.labels.STATUSES).
-QUALITY_STATUS_NAMES: tuple[str, ...] = ("ok", "degraded", "failed")
+#: ``quality.status`` value -> name: the labels.npz statuses (:data:`h2h.artifacts.status.LABEL_STATUSES`).
+QUALITY_STATUS_NAMES: tuple[str, ...] = LABEL_STATUSES
 
 #: LeRobot's bookkeeping columns, identical in every v3.0 dataset.
 DEFAULT_FEATURES: dict[str, dict] = {

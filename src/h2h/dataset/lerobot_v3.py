@@ -34,6 +34,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from h2h.artifacts.chunk import next_target_actions
 from h2h.atomic import atomic_dir
 from h2h.dataset._video import VideoEncoding, encode_frames, probe_stream_info
 from h2h.dataset.features import (
@@ -46,7 +47,6 @@ from h2h.dataset.features import (
     describe_mismatch,
     video_keys,
 )
-from h2h.dataset.tuples import next_target_actions
 from h2h.errors import DatasetError, FeatureMismatchError
 
 INFO_PATH = "meta/info.json"

@@ -11,7 +11,7 @@ states too, so a training split can leave them out (``h2h.policy.evaluate.episod
 
 Two front ends share :class:`ChunkReader` (numpy, no torch):
 
-* ``ChunkDataset(root, horizon=40, image_size=(H, W) | None)``: a ``torch.utils.data.Dataset``
+* ``ChunkDataset(root, horizon=DEFAULT_HORIZON, image_size=(H, W) | None)``: a ``torch.utils.data.Dataset``
   (torch is imported only when this name is first used) returning torch tensors;
 * :func:`iter_chunk_batches`: a numpy batch iterator for non-torch users.
 
@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from h2h.artifacts import DEFAULT_HORIZON, chunk_indices
 from h2h.dataset.features import EGO_IMAGE, QUALITY_STATUS, QUALITY_STATUS_NAMES, STATE
-from h2h.dataset.tuples import DEFAULT_HORIZON, chunk_indices
 from h2h.errors import DatasetError
 
 
@@ -192,7 +192,7 @@ def _make_chunk_dataset():
 
         Args:
             root: LeRobot v3.0 dataset folder.
-            horizon: chunk length H (default 40).
+            horizon: chunk length H (default :data:`h2h.artifacts.DEFAULT_HORIZON`).
             image_size: (height, width) [px] of ``image``; None = stored size.
             image_key: video feature to use as ``image``; None = none.
         """

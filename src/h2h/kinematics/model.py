@@ -26,8 +26,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+import h2h.kinematics.lie as lie
 from h2h.errors import EmbodimentError, UnknownNameError, URDFError
-from h2h.kinematics import lie
 from h2h.kinematics.urdf import URDFJoint, URDFRobot, parse_urdf
 
 

@@ -6,7 +6,8 @@ Public API (heavy dependencies such as MediaPipe are imported only when a detect
     from h2h.perception.importers import load_keypoints, import_coco_wholebody
 """
 
-from h2h.perception.detect import PerceptionConfig, detect_view
-from h2h.perception.keypoints import VIEW_STATUSES, ViewKeypoints
+from h2h.artifacts import VIEW_STATUSES, ViewKeypoints
+from h2h.perception.config import PerceptionConfig
+from h2h.perception.detect import detect_view
 
 __all__ = ["PerceptionConfig", "VIEW_STATUSES", "ViewKeypoints", "detect_view"]

@@ -8,26 +8,12 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from h2h.artifacts import ViewKeypoints
+from h2h.artifacts.view_keypoints import NUM_KEYPOINTS
 from h2h.errors import NoPersonFoundError, PerceptionError
-from h2h.perception.backend import Box, make_backend
-from h2h.perception.detect import Frame, PerceptionConfig
-from h2h.perception.keypoints import NUM_KEYPOINTS, ViewKeypoints
-
-
-def _backend_options(cfg: PerceptionConfig) -> dict:
-    hands = dict(
-        hand_refine=cfg.hand_refine,
-        hand_crop_scale=cfg.hand_crop_scale,
-        hand_input_px=cfg.hand_input_px,
-        hand_model_complexity=cfg.hand_model_complexity,
-        static=cfg.static,
-    )
-    if cfg.backend == "onnx_simcc":
-        return dict(hands, model_path=cfg.backend_model, min_score=cfg.min_visibility)
-    if cfg.backend.startswith("mediapipe"):
-        return dict(hands, pose_input_max_px=cfg.pose_input_max_px, min_visibility=cfg.min_visibility,
-                    segmentation=cfg.mask and cfg.mask_source == "pose")
-    return {}
+from h2h.perception.backend import Box
+from h2h.perception.config import Frame, PerceptionConfig
+from h2h.perception.registry import backend_options, make_backend
 
 
 def run_view(
@@ -80,7 +66,7 @@ def _run_view(
                 f"expected {W}x{H} (width x height); check the calibration's image_size"
             )
 
-    backend = make_backend(cfg.backend, **_backend_options(cfg))
+    backend = make_backend(cfg.backend, **backend_options(cfg))
     resources.append(backend)
     finder: PersonFinder | None = None
     masker: PersonMasker | None = None  # selfie segmentation, made on first use
@@ -274,7 +260,7 @@ def torso_anchor(uv_px: np.ndarray, confidence: np.ndarray, box: Box) -> tuple[f
     The torso moves with the person while arms and legs swing, so it is a better anchor than the
     box centre; falls back to the box centre when no torso keypoint is detected.
     """
-    from h2h.recovery.skeleton import keypoint_index
+    from h2h.artifacts import keypoint_index
 
     ids = [keypoint_index(n) for n in ("left_shoulder", "right_shoulder", "left_hip", "right_hip")]
     ok = [i for i in ids if confidence[i] > 0]

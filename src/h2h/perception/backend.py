@@ -1,21 +1,18 @@
 """The keypoint-detector contract: ``KeypointBackend.detect(rgb, roi) -> Detection``.
 
 A backend sees one full RGB frame and a region of interest (the demonstrator's crop) and
-returns the demonstrator's 57 keypoints (:data:`h2h.recovery.skeleton.KEYPOINT_NAMES`) in
+returns the demonstrator's 57 keypoints (:data:`h2h.artifacts.keypoints.KEYPOINT_NAMES`) in
 **full-image** pixels. Everything else (tracking, masks, hand crops, timing) is the
 pipeline's job (:func:`h2h.perception.detect.detect_view`), so adding a stronger detector
-means writing one class with ``detect`` and ``close``, then registering it in
-:data:`BACKENDS`.
+means writing one class with ``detect``, ``reset`` and ``close``, then registering it in
+:data:`h2h.perception.registry.BACKENDS`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
-
-from h2h.errors import UnknownNameError
 
 
 class Box(NamedTuple):
@@ -120,39 +117,6 @@ class KeypointBackend(Protocol):
     def close(self) -> None:
         """Release native resources."""
         ...
-
-
-def _mediapipe_factory(**kwargs) -> KeypointBackend:
-    from h2h.perception.mediapipe_backend import MediaPipeHolisticBackend
-
-    return MediaPipeHolisticBackend(**kwargs)
-
-
-def _mediapipe_pose_factory(**kwargs) -> KeypointBackend:
-    from h2h.perception.mediapipe_backend import MediaPipePoseBackend
-
-    return MediaPipePoseBackend(**kwargs)
-
-
-def _onnx_simcc_factory(**kwargs) -> KeypointBackend:
-    from h2h.perception.onnx_backend import OnnxSimCCBackend
-
-    return OnnxSimCCBackend(**kwargs)
-
-
-#: Registered backends: name -> factory(**options).
-BACKENDS: dict[str, Callable[..., KeypointBackend]] = {
-    "mediapipe_holistic": _mediapipe_factory,
-    "mediapipe_pose": _mediapipe_pose_factory,
-    "onnx_simcc": _onnx_simcc_factory,
-}
-
-
-def make_backend(name: str, **options) -> KeypointBackend:
-    """Build a registered backend by name; unknown name -> :class:`UnknownNameError`."""
-    if name not in BACKENDS:
-        raise UnknownNameError("keypoint backend", name, BACKENDS)
-    return BACKENDS[name](**options)
 
 
 def empty_detection(num_keypoints: int) -> Detection:

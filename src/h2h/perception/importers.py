@@ -35,10 +35,9 @@ from pathlib import Path
 
 import numpy as np
 
+from h2h.artifacts import BODY_KEYPOINTS, KEYPOINT_NAMES, ViewKeypoints
 from h2h.atomic import atomic_path
 from h2h.errors import KeypointsFormatError
-from h2h.perception.keypoints import ViewKeypoints
-from h2h.recovery.skeleton import BODY_KEYPOINTS, KEYPOINT_NAMES
 
 NUM_COCO_WHOLEBODY = 133
 #: The 17 COCO body keypoint names, in COCO order.

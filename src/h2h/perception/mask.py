@@ -34,8 +34,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from h2h.artifacts import BODY_KEYPOINTS, hand_slice
 from h2h.perception.backend import Box, Detection
-from h2h.recovery.skeleton import BODY_KEYPOINTS, hand_slice
 
 
 @dataclass(frozen=True)

@@ -37,9 +37,9 @@ import time
 
 import numpy as np
 
+from h2h.artifacts import BODY_KEYPOINTS, HAND_KEYPOINTS, KEYPOINT_NAMES, hand_slice
 from h2h.errors import PerceptionError
 from h2h.perception.backend import Box, Detection, empty_detection
-from h2h.recovery.skeleton import BODY_KEYPOINTS, HAND_KEYPOINTS, KEYPOINT_NAMES, hand_slice
 
 K = len(KEYPOINT_NAMES)
 SIDES = ("left", "right")
@@ -141,7 +141,7 @@ def _metres_per_pixel(det: Detection) -> float | None:
     return min(ratios) if ratios else None
 
 
-class _HandStage:
+class HandStage:
     """Hand landmarks on a square crop around each pose wrist (one tracker per side).
 
     Back-off: after ``backoff_after`` consecutive failures on a side (a hand hidden behind the
@@ -287,7 +287,7 @@ class MediaPipePoseBackend:
         self._body_idx, self._pose_names = _pose_indices()
         self._model = self._make_model()
         self._hands = (
-            _HandStage(hand_crop_scale, hand_input_px, hand_model_complexity, static) if hand_refine else None
+            HandStage(hand_crop_scale, hand_input_px, hand_model_complexity, static) if hand_refine else None
         )
         self.last_pose33_px: np.ndarray | None = None  # (33, 3) u, v, visibility of the last frame
         self.timings: dict[str, float] = {"pose": 0.0, "hands": 0.0}  # accumulated seconds

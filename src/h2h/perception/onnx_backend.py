@@ -36,9 +36,10 @@ from pathlib import Path
 
 import numpy as np
 
+from h2h.artifacts import BODY_KEYPOINTS, KEYPOINT_NAMES, hand_slice
 from h2h.errors import ConfigError, PerceptionError
 from h2h.perception.backend import Box, Detection, empty_detection
-from h2h.recovery.skeleton import BODY_KEYPOINTS, KEYPOINT_NAMES, hand_slice
+from h2h.perception.mediapipe_backend import HandStage
 
 K = len(KEYPOINT_NAMES)
 #: ImageNet mean / std in RGB order (RTMPose's data preprocessor).
@@ -146,9 +147,7 @@ class OnnxSimCCBackend:
         self._std = np.asarray(std_rgb, np.float32)
         self._hands = None
         if hand_refine:
-            from h2h.perception.mediapipe_backend import _HandStage
-
-            self._hands = _HandStage(hand_crop_scale, hand_input_px, hand_model_complexity, static)
+            self._hands = HandStage(hand_crop_scale, hand_input_px, hand_model_complexity, static)
         self.timings: dict[str, float] = {"pose": 0.0, "hands": 0.0}  # accumulated seconds
 
     def _check_interface(self, path: Path) -> tuple[str, tuple[int, int], float, int]:

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from h2h.artifacts import DEFAULT_HORIZON
 from h2h.errors import ConfigError
 
 ENCODER_KINDS = ("cnn_minilm", "hf_vlm")
@@ -213,7 +214,7 @@ class PhysDexConfig:
         embodiment: ``primeu`` (the checked-in robot) for the DS-HKC FK and joint limits.
     """
 
-    horizon: int = 40
+    horizon: int = DEFAULT_HORIZON
     action_dim: int = 60
     num_inference_steps: int = 4
     n_action_steps: int = 10

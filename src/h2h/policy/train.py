@@ -274,7 +274,7 @@ def train(
     writer = SummaryWriter(str(out_dir / "tb")) if is_main else None
 
     # --- loop -------------------------------------------------------------------------------
-    from h2h.cli._common import progress
+    from h2h.console import progress
 
     model.train()
     batches = _infinite(loader)

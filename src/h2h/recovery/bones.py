@@ -1,6 +1,6 @@
 """Per-subject bone lengths and a soft bone-length consistency correction.
 
-The skeleton is a forest over :data:`~h2h.recovery.skeleton.KEYPOINT_NAMES`: each arm
+The skeleton is a forest over :data:`~h2h.artifacts.keypoints.KEYPOINT_NAMES`: each arm
 (shoulder -> elbow -> wrist) and each hand (hand wrist -> the 5 finger chains, MediaPipe
 topology). :data:`BONES` lists ``(parent, child)`` pairs in topological order.
 
@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from h2h.recovery.skeleton import KEYPOINT_NAMES
+from h2h.artifacts import KEYPOINT_NAMES
 
 _HAND_CHAINS = (
     ("wrist", "thumb_cmc", "thumb_mcp", "thumb_ip", "thumb_tip"),

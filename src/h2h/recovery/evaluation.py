@@ -16,14 +16,11 @@ Body parts (:data:`BODY_PARTS`) group the 57 keypoints: ``face``, ``shoulders``,
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from h2h.recovery.skeleton import BODY_KEYPOINTS, KEYPOINT_NAMES
-
-if TYPE_CHECKING:  # pragma: no cover
-    from h2h.capture.calibration import CameraCalibration
+from h2h.artifacts import BODY_KEYPOINTS, KEYPOINT_NAMES
+from h2h.capture.calibration import CameraCalibration
 
 
 def _parts() -> dict[str, tuple[int, ...]]:

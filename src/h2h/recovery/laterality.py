@@ -28,15 +28,13 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
-from h2h.recovery.skeleton import KEYPOINT_NAMES
+from h2h.artifacts import KEYPOINT_NAMES
+from h2h.capture.calibration import CameraCalibration
 from h2h.recovery.triangulation import camera_arrays, triangulate_normalized, undistort_views
-
-if TYPE_CHECKING:  # pragma: no cover
-    from h2h.capture.calibration import CameraCalibration
 
 
 def _mirror_name(n: str) -> str:

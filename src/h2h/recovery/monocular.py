@@ -25,15 +25,13 @@ Finally ``X_world = R^T (X - t_cam_world)``.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
+from h2h.artifacts import BODY_KEYPOINTS, KEYPOINT_NAMES
+from h2h.capture.calibration import CameraCalibration
 from h2h.recovery.bones import BONES, _bone_index
-from h2h.recovery.skeleton import BODY_KEYPOINTS, KEYPOINT_NAMES
-
-if TYPE_CHECKING:  # pragma: no cover
-    from h2h.capture.calibration import CameraCalibration
 
 
 class MonocularPlacement(NamedTuple):

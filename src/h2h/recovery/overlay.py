@@ -2,7 +2,7 @@
 
 Each output frame tiles the exo views in a grid (``ceil(sqrt(C))`` columns). In every tile
 the recovered 3D skeleton is projected with the full camera model and drawn as bones
-(:data:`h2h.recovery.skeleton.DRAW_BONES`; green = triangulated, orange = monocular or
+(:data:`h2h.artifacts.keypoints.DRAW_BONES`; green = triangulated, orange = monocular or
 interpolated), the 2D detections as small grey dots, and the demonstrator box from
 perception in yellow. A text line gives the camera, the frame status and time.
 
@@ -15,16 +15,12 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from h2h.recovery.skeleton import bone_index_pairs
-
-if TYPE_CHECKING:  # pragma: no cover
-    from h2h.capture.session import Session
-    from h2h.perception.keypoints import ViewKeypoints
-    from h2h.recovery.pipeline import Recovery
+from h2h.artifacts import Session, ViewKeypoints, bone_index_pairs
+from h2h.capture.video import VideoReader, encode_mp4
+from h2h.recovery.stack import Recovery
 
 
 def draw_view(rgb: np.ndarray, uv_skel: np.ndarray, ok: np.ndarray, soft: np.ndarray,
@@ -85,8 +81,6 @@ def write_overlay(
         The written path.
     """
     import cv2
-
-    from h2h.capture.video import VideoReader, encode_mp4
 
     skel = recovery.skeleton
     names = list(skel.camera_names)

@@ -3,7 +3,7 @@
 Two entry points:
 
 - :func:`recover_from_views` turns per-view 2D keypoints (PERCEPTION's ``ViewKeypoints``) and a
-  calibration into a :class:`~h2h.recovery.skeleton.Skeleton`. Pure numpy/OpenCV; used for
+  calibration into a :class:`~h2h.artifacts.Skeleton`. Pure numpy/OpenCV; used for
   synthetic data, precomputed keypoints, and by :func:`recover_session`.
 - :func:`recover_session` runs the whole chain on a ``session.yaml``: check the inputs, decode
   and detect every exo view (views spread over ``workers`` processes), then
@@ -39,15 +39,30 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
-from h2h.errors import H2HError, NoPersonFoundError, RecoveryError, UnknownNameError
+import h2h.errors as errors
+from h2h.artifacts import (
+    BODY_KEYPOINTS,
+    FRAME_STATUSES,
+    KEYPOINT_NAMES,
+    Session,
+    Skeleton,
+    ViewKeypoints,
+    hand_slice,
+    status_counts,
+)
+from h2h.capture.calibration import Calibration, CameraCalibration
+from h2h.capture.video import VideoReader, probe, timestamps
+from h2h.errors import H2HError, NoPersonFoundError, RecoveryError
+from h2h.perception.config import PerceptionConfig
+from h2h.perception.detect import detect_view
 from h2h.recovery import bones as bones_mod
 from h2h.recovery import temporal
+from h2h.recovery.config import RecoveryConfig
 from h2h.recovery.evaluation import (
     BODY_PARTS,
     leave_one_view_out_errors,
@@ -55,188 +70,17 @@ from h2h.recovery.evaluation import (
     reprojection_by_part,
     reprojection_errors,
 )
+from h2h.recovery.laterality import resolve_left_right, swap_sides
 from h2h.recovery.monocular import place_monocular
-from h2h.recovery.skeleton import BODY_KEYPOINTS, KEYPOINT_NAMES, Skeleton, hand_slice
-from h2h.recovery.triangulation import DEFAULT_THRESHOLD_PX, triangulate_pixels
-
-if TYPE_CHECKING:  # pragma: no cover
-    from h2h.capture.calibration import Calibration, CameraCalibration
-    from h2h.capture.session import Session
-    from h2h.perception.detect import PerceptionConfig
-    from h2h.perception.keypoints import ViewKeypoints
+from h2h.recovery.overlay import write_overlay
+from h2h.recovery.refine import refine_extrinsics
+from h2h.recovery.stack import Recovery, RecoveryResult, ViewStack, stack_views, wrist_from_hand
+from h2h.recovery.sync import estimate_time_offsets
+from h2h.recovery.triangulation import triangulate_pixels
 
 _ARM = tuple(KEYPOINT_NAMES.index(f"{s}_{j}") for s in ("left", "right")
              for j in ("shoulder", "elbow", "wrist"))
 _NB = len(BODY_KEYPOINTS)
-#: Keypoints the rotation refinement fits by default: the body model's arm keypoints (its own
-#: wrists, not the hand model's) and the hand model's rigid palm (wrist, index/middle/pinky MCP).
-#: Each detector's points are triangulated on their own: the two models' wrists disagree by up to
-#: ~16 px in a view, and one track mixing them made the refined rotations fit that disagreement
-#: (pose2sim-single, LOO elbows 13.0 px with the mixed wrists, 12.5 px with these keypoints).
-DEFAULT_REFINE_KEYPOINTS: tuple[str, ...] = tuple(
-    [f"{s}_{j}" for s in ("left", "right") for j in ("shoulder", "elbow", "wrist")]
-    + [f"{s}_hand_{j}" for s in ("left", "right") for j in ("wrist", "index_mcp", "middle_mcp", "pinky_mcp")]
-)
-
-
-@dataclass(frozen=True)
-class RecoveryConfig:
-    """Options of the recovery (frozen, picklable).
-
-    Attributes:
-        threshold_px: drop the worst view while its reprojection error exceeds this [px].
-        huber_px: optional Huber IRLS re-weighting of the views left after dropping [px]
-            (:func:`h2h.recovery.triangulation.triangulate_normalized`); None = off.
-        min_confidence: detections below this confidence are ignored.
-        max_gap: longest gap filled by interpolation [frames].
-        cutoff_body_hz: low-pass cutoff of body keypoints [Hz].
-        cutoff_hand_hz: low-pass cutoff of hand keypoints [Hz].
-        filter_order: Butterworth order (applied forwards and backwards).
-        bone_alpha: strength of the bone-length correction in [0, 1].
-        monocular: place single-view keypoints from world landmarks.
-        fix_left_right: undo per-view left/right label swaps of the detector (views from behind),
-            see :mod:`h2h.recovery.laterality`.
-        wrist_from_hand: in a view where the hand model found a hand, its wrist landmark (from
-            the high-resolution hand crop) replaces the body model's wrist as the 2D
-            observation of ``{side}_wrist`` (on pose2sim-single it is ~4 px more consistent
-            across views); the body wrist is kept where no hand was found.
-        estimate_offsets: estimate per-camera time offsets from the keypoints and add them to the
-            given ones (:mod:`h2h.recovery.sync`; needs >= 3 views; off by default because a
-            biased calibration can be absorbed by a wrong offset; with ``refine_extrinsics``
-            the offsets are estimated with the refined rotations).
-        refine_extrinsics: with >= 3 views, refine each camera's rotation from the body model's
-            arm keypoints and the hand model's palm keypoints before triangulating
-            (:mod:`h2h.recovery.refine`). The leave-one-view-out numbers are then cross-fitted:
-            refined on one half of the clip, measured on the other.
-        refine_sigma_deg: prior sigma of the rotation refinement [deg].
-        refine_keypoints: names of the keypoints the refinement fits, observed before the
-            ``wrist_from_hand`` substitution (default :data:`DEFAULT_REFINE_KEYPOINTS`).
-        spike_threshold_m: before gap filling and low-pass, drop body-keypoint samples that
-            deviate from their neighbours' prediction by more than this [m] (and 4 robust sigmas),
-            :func:`h2h.recovery.temporal.reject_spikes`; the gaps are then filled as usual.
-            None = off. On pose2sim-single it lowers the LOO elbow / wrist error by ~3 px: the
-            low-pass otherwise spreads single bad triangulations over their neighbours.
-        smooth: run the temporal stage (spike rejection + gap filling + low-pass + bones);
-            False = raw triangulation.
-        output_fps: output rate [Hz] (None: the session's, else the ego / first exo rate).
-        tolerance_s: frame-time tolerance of the alignment [s] (None: half an output period).
-    """
-
-    threshold_px: float = DEFAULT_THRESHOLD_PX
-    huber_px: float | None = None
-    min_confidence: float = 0.3
-    max_gap: int = temporal.DEFAULT_MAX_GAP
-    cutoff_body_hz: float = temporal.DEFAULT_CUTOFF_HZ["body"]
-    cutoff_hand_hz: float = temporal.DEFAULT_CUTOFF_HZ["hand"]
-    filter_order: int = 2
-    bone_alpha: float = 0.5
-    monocular: bool = True
-    fix_left_right: bool = True
-    wrist_from_hand: bool = True
-    estimate_offsets: bool = False
-    refine_extrinsics: bool = True
-    refine_sigma_deg: float = 1.0
-    refine_keypoints: tuple[str, ...] = DEFAULT_REFINE_KEYPOINTS
-    spike_threshold_m: float | None = 0.05
-    smooth: bool = True
-    output_fps: float | None = None
-    tolerance_s: float | None = None
-
-    def __post_init__(self) -> None:
-        for name in self.refine_keypoints:
-            if name not in KEYPOINT_NAMES:
-                raise UnknownNameError("keypoint", name, KEYPOINT_NAMES)
-
-
-class ViewStack(NamedTuple):
-    """Per-view detections resampled onto the output timeline."""
-
-    t_out: np.ndarray  # (T,)
-    fps: float
-    uv_px: np.ndarray  # (C, T, K, 2) NaN where missing
-    confidence: np.ndarray  # (C, T, K) 0 where missing
-    landmarks_m: np.ndarray  # (C, T, K, 3)
-    row: np.ndarray  # (C, T) row of each view's ViewKeypoints, -1 where none
-    ego_frame_index: np.ndarray  # (T,)
-    alignment_report: dict
-
-
-@dataclass
-class Recovery:
-    """Output of :func:`recover_from_views`: the skeleton plus what produced it."""
-
-    skeleton: Skeleton
-    cameras: list[CameraCalibration]
-    stack: ViewStack
-    bone_lengths_m: np.ndarray  # (B,)
-    summary: dict[str, Any] = field(default_factory=dict)
-
-
-@dataclass
-class RecoveryResult:
-    """Output of :func:`recover_session`."""
-
-    skeleton: Skeleton
-    path: Path
-    summary: dict[str, Any]
-    views: dict[str, ViewKeypoints]
-    overlay_path: Path | None = None
-
-
-# ----------------------------------------------------------------------------- stacking
-def stack_views(views: Mapping[str, ViewKeypoints], config: RecoveryConfig,
-                offsets_s: Mapping[str, float] | None = None,
-                ego_timestamps_s: np.ndarray | None = None) -> ViewStack:
-    """Resample every view's keypoints on one output timeline (nearest frame within tolerance)."""
-    from h2h.capture.video import align_streams
-
-    names = list(views)
-    streams: dict[str, np.ndarray] = {}
-    offsets = dict(offsets_s or {})
-    ref = None
-    if ego_timestamps_s is not None:
-        streams["__ego__"] = np.asarray(ego_timestamps_s, float)
-        offsets["__ego__"] = offsets.pop("ego", 0.0)
-        ref = "__ego__"
-    for n in names:
-        t = np.asarray(views[n].timestamps_s, float)
-        if not np.isfinite(t).all():
-            raise RecoveryError(f"view {n!r}: keypoints have non-finite timestamps; re-run perception")
-        streams[n] = t
-    al = align_streams(streams, offsets, config.output_fps, config.tolerance_s, reference=ref)
-    T, K, C = al.t_out.size, len(KEYPOINT_NAMES), len(names)
-    uv = np.full((C, T, K, 2), np.nan)
-    conf = np.zeros((C, T, K))
-    lm = np.full((C, T, K, 3), np.nan)
-    rows = np.full((C, T), -1, np.int64)
-    for c, n in enumerate(names):
-        v = views[n]
-        idx = al.index(n)
-        have = idx >= 0
-        have[have] = v.status[idx[have]] == "ok"
-        r = idx[have]
-        rows[c, have] = r
-        conf_c = v.confidence[r].astype(float)
-        keep = conf_c >= config.min_confidence
-        conf[c, have] = np.where(keep, conf_c, 0.0)
-        uv[c, have] = np.where(keep[..., None], v.uv_px[r], np.nan)
-        lm[c, have] = v.world_landmarks_m[r]
-    ego_idx = al.index("__ego__") if ref else np.full(T, -1, np.int64)
-    report = al.report()
-    report["streams"] = {("ego" if k == "__ego__" else k): s for k, s in report["streams"].items()}
-    return ViewStack(al.t_out, al.fps, uv, conf, lm, rows, ego_idx, report)
-
-
-def wrist_from_hand(stack: ViewStack) -> ViewStack:
-    """Use each view's hand-model wrist (where detected) as its ``{side}_wrist`` observation."""
-    uv, conf = stack.uv_px.copy(), stack.confidence.copy()
-    for side in ("left", "right"):
-        b, h = KEYPOINT_NAMES.index(f"{side}_wrist"), KEYPOINT_NAMES.index(f"{side}_hand_wrist")
-        has = stack.confidence[:, :, h] > 0  # (C, T)
-        uv[:, :, b] = np.where(has[..., None], stack.uv_px[:, :, h], stack.uv_px[:, :, b])
-        conf[:, :, b] = np.where(has, np.maximum(stack.confidence[:, :, h], stack.confidence[:, :, b]),
-                                 stack.confidence[:, :, b])
-    return stack._replace(uv_px=uv, confidence=conf)
 
 
 # ----------------------------------------------------------------------------- core
@@ -406,8 +250,6 @@ def recover_from_views(
         st = stack_views(views, config, offsets, ego_timestamps_s)
         sw = np.zeros((len(names), st.t_out.size), bool)
         if config.fix_left_right and len(names) >= 2:
-            from h2h.recovery.laterality import resolve_left_right, swap_sides
-
             sw = resolve_left_right(cameras, st.uv_px, st.confidence).swapped
             st = st._replace(uv_px=swap_sides(st.uv_px, sw), confidence=swap_sides(st.confidence, sw),
                              landmarks_m=swap_sides(st.landmarks_m, sw))
@@ -416,9 +258,6 @@ def recover_from_views(
 
     estimated = None
     if config.estimate_offsets and len(names) >= 3:
-        from h2h.capture.calibration import Calibration
-        from h2h.recovery.sync import estimate_time_offsets
-
         sync_calib = calibration
         if config.refine_extrinsics:  # a biased calibration would be absorbed by wrong offsets
             pre, _ = _refine(cameras, prepared_stack(offsets_s)[1], config)
@@ -461,8 +300,7 @@ def recover_from_views(
         "views": names,
         "fps": float(stack.fps),
         "detection_rate": {n: v.detection_rate() for n, v in views.items()},
-        "frame_status": {s: int((status == s).sum()) for s in ("ok", "monocular", "interpolated", "partial",
-                                                                "failed")},
+        "frame_status": status_counts(status, FRAME_STATUSES),
         "valid_fraction": {p: float(rec["valid"][:, list(ids)].mean()) for p, ids in BODY_PARTS.items()},
         "left_right_swapped_fraction": {n: float(swapped[c].mean()) for c, n in enumerate(names)},
         "alignment": stack.alignment_report,
@@ -486,7 +324,6 @@ def recover_from_views(
 def _refine(cameras: Sequence[CameraCalibration], stack: ViewStack, config: RecoveryConfig,
             frames: np.ndarray | None = None):
     """Rotation refinement on ``config.refine_keypoints``; ``(None, reason)`` when it cannot run."""
-    from h2h.recovery.refine import refine_extrinsics
 
     try:
         keypoints = [KEYPOINT_NAMES.index(n) for n in config.refine_keypoints]
@@ -591,9 +428,6 @@ def _detect_worker(args: tuple) -> tuple[str, Any, dict[str, float]]:
     camera, path, image_size, pconfig = args
     timings: dict[str, float] = {}
     try:
-        from h2h.capture.video import VideoReader
-        from h2h.perception.detect import detect_view
-
         t0 = time.perf_counter()
         cpu0 = time.process_time()
         decode_s = [0.0]
@@ -621,8 +455,6 @@ def _detect_worker(args: tuple) -> tuple[str, Any, dict[str, float]]:
 
 
 def _raise_from_worker(kind: str, message: str) -> None:
-    import h2h.errors as errors
-
     cls = getattr(errors, kind, None)
     if isinstance(cls, type) and issubclass(cls, H2HError):
         try:
@@ -681,9 +513,6 @@ def detect_views(
 
 
 def _no_person_view(camera: str, path: Path, image_size: tuple[int, int]) -> ViewKeypoints:
-    from h2h.capture.video import timestamps
-    from h2h.perception.keypoints import ViewKeypoints
-
     ts = timestamps(path)
     vk = ViewKeypoints.empty(camera, image_size, len(ts))
     vk.timestamps_s = ts
@@ -704,7 +533,7 @@ def recover_session(
     """Recover the demonstrator's 3D skeleton from a session and write ``skeleton.npz``.
 
     Args:
-        session: a :class:`h2h.capture.session.Session` or the path of its ``session.yaml``.
+        session: a :class:`h2h.artifacts.Session` or the path of its ``session.yaml``.
         out_path: where to write ``skeleton.npz`` (atomically).
         overlay: optional ``.mp4`` path for the overlay video (tiled exo views with the
             reprojected 3D skeleton and the demonstrator box).
@@ -720,8 +549,6 @@ def recover_session(
         calibration without some exo camera, image size mismatch); NoPersonFoundError: nobody
         in any view.
     """
-    from h2h.capture.session import Session
-    from h2h.capture.video import probe, timestamps
 
     t_start = time.perf_counter()
     if not isinstance(session, Session):
@@ -731,7 +558,7 @@ def recover_session(
         from dataclasses import replace
 
         config = replace(config, output_fps=session.output_fps)
-    calibration = session.load_calibration()
+    calibration = Calibration.load(session.calibration_path)
     cams = list(session.exo_cameras)
     # Check everything before the expensive part: files decode, cameras covered, sizes match.
     infos = {c: probe(session.exo_stream(c).path, decode_check=True) for c in cams}
@@ -741,9 +568,7 @@ def recover_session(
     to_detect = []
     for c in cams:
         if c in session.keypoints:
-            from h2h.perception.keypoints import ViewKeypoints as VK
-
-            views[c] = VK.load(session.keypoints[c])
+            views[c] = ViewKeypoints.load(session.keypoints[c])
         else:
             to_detect.append((c, session.exo_stream(c).path, (infos[c].width, infos[c].height)))
     done = [0]
@@ -770,8 +595,6 @@ def recover_session(
     path = rec.skeleton.save(out_path)
     overlay_path = None
     if overlay is not None:
-        from h2h.recovery.overlay import write_overlay
-
         overlay_path = write_overlay(overlay, session, rec, views)
     total = time.perf_counter() - t_start
     n_view_frames = int(sum(views[c].num_frames for c, _, _ in to_detect))

@@ -35,15 +35,14 @@ the reverse (``refine_extrinsics`` takes the ``frames`` to fit on).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
+from h2h.capture.calibration import CameraCalibration
 from h2h.errors import RecoveryError
 from h2h.kinematics import lie
-
-if TYPE_CHECKING:  # pragma: no cover
-    from h2h.capture.calibration import CameraCalibration
+from h2h.recovery.triangulation import camera_arrays, triangulate_normalized, undistort_views
 
 #: Default prior sigmas: rotation [deg] and translation [m] per camera.
 DEFAULT_SIGMA_DEG = 1.0
@@ -65,7 +64,6 @@ class Refinement(NamedTuple):
 
 def apply_delta(camera: CameraCalibration, w: np.ndarray, d: np.ndarray) -> CameraCalibration:
     """``camera`` with ``R' = exp([w]) R`` and ``t' = exp([w]) t + d`` (camera-frame deltas)."""
-    from h2h.capture.calibration import CameraCalibration
 
     E = lie.so3_exp(np.asarray(w, np.float64))
     R = E @ np.asarray(camera.R_cam_world)
@@ -108,8 +106,6 @@ def refine_extrinsics(
         RecoveryError: fewer than 3 cameras, or fewer than 20 usable points.
     """
     from scipy.optimize import least_squares
-
-    from h2h.recovery.triangulation import camera_arrays, triangulate_normalized, undistort_views
 
     C = len(cameras)
     if C < 3:

@@ -19,16 +19,17 @@ reported cost reduction and prefer hardware sync or a clap when it matters.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
-from h2h.recovery.skeleton import KEYPOINT_NAMES
+from h2h.artifacts import KEYPOINT_NAMES, ViewKeypoints
+from h2h.capture.calibration import Calibration
+from h2h.errors import RecoveryError
+from h2h.recovery.config import RecoveryConfig
+from h2h.recovery.laterality import resolve_left_right, swap_sides
+from h2h.recovery.stack import stack_views
 from h2h.recovery.triangulation import triangulate_pixels
-
-if TYPE_CHECKING:  # pragma: no cover
-    from h2h.capture.calibration import Calibration
-    from h2h.perception.keypoints import ViewKeypoints
 
 _ARM = [KEYPOINT_NAMES.index(f"{s}_{j}") for s in ("left", "right") for j in ("shoulder", "elbow", "wrist")]
 
@@ -70,8 +71,6 @@ def estimate_time_offsets(views: Mapping[str, ViewKeypoints], calibration: Calib
     Returns:
         :class:`TimeOffsets` (offsets to add to ``offsets_s``).
     """
-    from h2h.errors import RecoveryError
-    from h2h.recovery.pipeline import RecoveryConfig, stack_views
 
     names = list(views)
     if len(names) < 3:
@@ -80,8 +79,6 @@ def estimate_time_offsets(views: Mapping[str, ViewKeypoints], calibration: Calib
     stack = stack_views(views, RecoveryConfig(), offsets_s)
     uv, conf = stack.uv_px[:, :, _ARM], stack.confidence[:, :, _ARM]  # (C, T, 6, 2), (C, T, 6)
     if fix_left_right:
-        from h2h.recovery.laterality import resolve_left_right, swap_sides
-
         sw = resolve_left_right(cams, stack.uv_px, stack.confidence).swapped
         uv = swap_sides(stack.uv_px, sw)[:, :, _ARM]
         conf = swap_sides(stack.confidence, sw)[:, :, _ARM]

@@ -32,14 +32,12 @@ small distortions of real lenses. A point with fewer than 2 usable views, a dege
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
+from h2h.capture.calibration import CameraCalibration
 from h2h.errors import RecoveryError
-
-if TYPE_CHECKING:  # pragma: no cover
-    from h2h.capture.calibration import CameraCalibration
 
 #: Default worst-view reprojection error above which a view is dropped [px].
 DEFAULT_THRESHOLD_PX = 15.0

@@ -69,8 +69,8 @@ def write_recording(
 
     Args:
         path: output ``.rrd`` path.
-        skeleton: :class:`h2h.recovery.skeleton.Skeleton` or None.
-        labels: :class:`h2h.retarget.labels.Labels` or None.
+        skeleton: :class:`h2h.artifacts.Skeleton` or None.
+        labels: :class:`h2h.artifacts.Labels` or None.
         embodiment: :class:`h2h.embodiment.Embodiment` used for FK of ``labels.q``.
         calibration: :class:`h2h.capture.calibration.Calibration` (exo cameras) or None.
         frame_provider: ``(camera, frame_index) -> rgb (H, W, 3) uint8`` for camera images.
@@ -120,7 +120,7 @@ def _log_episode(
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 
     if skeleton is not None:
-        from h2h.recovery.skeleton import bone_index_pairs
+        from h2h.artifacts import bone_index_pairs
 
         bones = bone_index_pairs(tuple(skeleton.keypoint_names))
         for t_idx, t_s in enumerate(skeleton.timestamps_s):

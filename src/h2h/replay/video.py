@@ -53,7 +53,7 @@ def _put_text(img: np.ndarray, text: str, row: int = 0, color=(255, 255, 255), b
 
 
 def _load_labels(labels):
-    from h2h.retarget.labels import Labels
+    from h2h.artifacts import Labels
 
     return labels if isinstance(labels, Labels) else Labels.load(labels)
 
@@ -180,10 +180,10 @@ def write_side_by_side(
     """
     import time
 
-    from h2h.capture.session import Session
+    from h2h.artifacts import Session, Skeleton
+    from h2h.capture.calibration import Calibration
     from h2h.capture.video import VideoReader, timestamps
     from h2h.recovery.overlay import draw_view
-    from h2h.recovery.skeleton import Skeleton
     from h2h.replay.render import SceneRenderer
 
     t0 = time.perf_counter()
@@ -193,7 +193,7 @@ def write_side_by_side(
         session = Session.load(session)
     emb = _embodiment(embodiment)
     labels.check_joint_order(emb.action_order)
-    calib = session.load_calibration()
+    calib = Calibration.load(session.calibration_path)
     cams = list(session.exo_cameras)
     if camera is None:
         names = list(skel.camera_names)

@@ -26,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
+from h2h.artifacts import LABEL_STATUSES, Labels, status_counts
 from h2h.atomic import atomic_path
 from h2h.errors import H2HError
-from h2h.retarget.labels import Labels
 
 _BODY_PARTS = ("shoulder", "elbow", "wrist", "hip", "hand")
 
@@ -39,13 +39,13 @@ class EpisodeInputs:
 
     name: str
     labels: Labels
-    skeleton: object | None = None  # h2h.recovery.skeleton.Skeleton
+    skeleton: object | None = None  # h2h.artifacts.Skeleton
     recovery: dict = field(default_factory=dict)
 
 
 def find_episodes(root: str | os.PathLike) -> list[EpisodeInputs]:
     """Every folder under ``root`` (itself included) that holds a ``labels.npz``, sorted by path."""
-    from h2h.recovery.skeleton import Skeleton
+    from h2h.artifacts import Skeleton
 
     root = Path(root)
     if not root.exists():
@@ -208,7 +208,7 @@ def plot_limits(ep: EpisodeInputs, embodiment=None) -> str | None:
 def _status_table(ep: EpisodeInputs, max_rows: int = 200) -> str:
     lab = ep.labels
     bad = np.flatnonzero(lab.status != "ok")
-    counts = {s: int((lab.status == s).sum()) for s in ("ok", "degraded", "failed")}
+    counts = status_counts(lab.status, LABEL_STATUSES)
     head = ", ".join(f"{k}: {v}" for k, v in counts.items())
     if bad.size == 0:
         return f"<p>Status counts: {head}. No degraded or failed frames.</p>"

@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from h2h.artifacts import KEYPOINT_NAMES, hand_slice
 from h2h.errors import RetargetError
-from h2h.recovery.skeleton import KEYPOINT_NAMES, hand_slice
 from h2h.retarget.model import SIDES, RobotModel
 from h2h.retarget.stages.hand import human_hand_length
 

@@ -16,7 +16,7 @@ makes the IK solution track jitter faster than the robot's velocity/acceleration
 and that jitter is removed zero-phase before the causal guard rather than clamped by it.
 
 Diagnostics are FK of the final (smoothed, guarded) ``q`` against the calibrated targets; see
-:data:`h2h.retarget.labels.DIAGNOSTICS`. Status (:func:`frame_status`): ``failed`` when the
+:data:`h2h.artifacts.labels.DIAGNOSTICS`. Status (:func:`frame_status`): ``failed`` when the
 skeleton frame failed or there is no torso frame; ``degraded`` when a part's keypoints are
 missing (held), a task-space error exceeds its threshold (``RetargetConfig.*_degraded_*``), the
 guard moved a joint by more than ``guard_degraded_rad`` (``diag_guard_correction_rad``; joints
@@ -32,11 +32,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+from h2h.artifacts import Labels
 from h2h.errors import RetargetError
 from h2h.retarget.calibration import Calibration, estimate_calibration
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.guard import GuardState, guard_clip, guard_step
-from h2h.retarget.labels import Labels
 from h2h.retarget.lm import so3_log
 from h2h.retarget.model import SIDES, RobotModel
 from h2h.retarget.smooth import CausalSmoother, FixedLagSmoother, smooth_feasible
@@ -503,7 +503,7 @@ def _model_of(emb) -> RobotModel:  # noqa: ANN001
 
 
 def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels:  # noqa: ANN001
-    """Offline batch retargeting of a :class:`h2h.recovery.skeleton.Skeleton` to :class:`Labels`.
+    """Offline batch retargeting of a :class:`h2h.artifacts.Skeleton` to :class:`Labels`.
 
     Args:
         skel: the skeleton (validated on construction/load).
@@ -520,7 +520,7 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
         raise RetargetError("skeleton has no frames (empty clip)")
     if tuple(skel.keypoint_names) != tuple(_keypoint_names()):
         raise RetargetError(
-            "skeleton keypoint_names differ from h2h.recovery.skeleton.KEYPOINT_NAMES; re-run `h2h recover`"
+            "skeleton keypoint_names differ from h2h.artifacts.keypoints.KEYPOINT_NAMES; re-run `h2h recover`"
         )
     valid = skel.valid & (skel.frame_status != "failed")[:, None]
     calib = config.calibration or estimate_calibration(skel.positions_m, valid, model)
@@ -604,7 +604,7 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
 
 
 def _keypoint_names() -> tuple[str, ...]:
-    from h2h.recovery.skeleton import KEYPOINT_NAMES
+    from h2h.artifacts import KEYPOINT_NAMES
 
     return KEYPOINT_NAMES
 

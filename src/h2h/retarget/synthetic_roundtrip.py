@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from h2h.recovery.skeleton import KEYPOINT_NAMES, Skeleton, hand_slice
+from h2h.artifacts import KEYPOINT_NAMES, Skeleton, hand_slice
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.convention import HEAD_LAYOUT_M
 from h2h.retarget.model import SIDES, RobotModel

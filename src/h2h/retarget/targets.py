@@ -19,7 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from h2h.recovery.skeleton import KEYPOINT_NAMES, hand_slice
+from h2h.artifacts import KEYPOINT_NAMES, hand_slice
 from h2h.retarget import convention as cv
 from h2h.retarget.calibration import Calibration
 from h2h.retarget.model import SIDES, RobotModel

@@ -10,7 +10,7 @@ percentile male dimensions (stature 1.756 m, acromial height 1.443 m, biacromial
 0.089 m). Finger segments use Buchholz et al. (1992) ratios of hand length (thumb metacarpal
 0.251, proximal 0.196, distal 0.158; finger phalanx ratios per finger, scaled so that the middle
 fingertip lies one hand length from the wrist). The 57 keypoints follow
-:data:`h2h.recovery.skeleton.KEYPOINT_NAMES`.
+:data:`h2h.artifacts.keypoints.KEYPOINT_NAMES`.
 
 Kinematics (world frame: metres, Z up; the subject stands at the origin facing +x, its left is
 +y). The upper body rotates about the pelvis by ``torso_yaw`` then ``torso_pitch`` (lean
@@ -42,12 +42,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from h2h.artifacts import BODY_KEYPOINTS, HAND_KEYPOINTS, KEYPOINT_NAMES, Skeleton
 from h2h.errors import ConfigError
-from h2h.recovery.skeleton import BODY_KEYPOINTS, HAND_KEYPOINTS, KEYPOINT_NAMES, Skeleton
 
 if TYPE_CHECKING:  # pragma: no cover
+    from h2h.artifacts import ViewKeypoints
     from h2h.capture.calibration import Calibration
-    from h2h.perception.keypoints import ViewKeypoints
 
 MOTIONS: tuple[str, ...] = ("reach", "grasp", "pour", "bimanual")
 
@@ -400,7 +400,7 @@ def project_synthetic_views(
         ``{camera: ViewKeypoints}`` with ``source="synthetic"``; ``world_landmarks_m`` holds the
         ground truth in camera-aligned axes, hip-centred, plus noise (as MediaPipe provides).
     """
-    from h2h.perception.keypoints import ViewKeypoints
+    from h2h.artifacts import ViewKeypoints
 
     rng = np.random.default_rng(seed + 7)
     T, K, _ = points_m.shape
@@ -537,7 +537,7 @@ def render_synthetic_view(capture: SyntheticCapture, camera: str, t: int) -> np.
     """
     import cv2
 
-    from h2h.recovery.skeleton import DRAW_BONES
+    from h2h.artifacts import DRAW_BONES
 
     cam = capture.calibration[camera]
     w, hgt = cam.image_size
@@ -564,7 +564,7 @@ def save_synthetic_session(capture: SyntheticCapture, folder: str | os.PathLike,
     With ``keypoints=True`` recovery uses the synthetic 2D keypoints instead of running a
     detector on the stick figures (which would not find a person).
     """
-    from h2h.capture.session import make_session
+    from h2h.artifacts import make_session
     from h2h.capture.video import encode_mp4
 
     folder = Path(folder)

@@ -1,7 +1,7 @@
 """Render the SYNTHETIC demonstrator: a MuJoCo scene whose capsule limbs follow ground truth.
 
 The scene (generated MJCF, :func:`demonstrator_scene_xml`) holds a floor, a table with a cup and
-a box on it, and one *mocap* body per bone of :data:`h2h.recovery.skeleton.DRAW_BONES` (a capsule),
+a box on it, and one *mocap* body per bone of :data:`h2h.artifacts.keypoints.DRAW_BONES` (a capsule),
 plus a torso, a head and a neck. Per frame every bone body is placed between its two ground-truth
 keypoints ``a, b`` (world frame, metres, Z up):
 
@@ -148,7 +148,7 @@ class _Limb:
 
 
 def _limbs() -> list[_Limb]:
-    from h2h.recovery.skeleton import DRAW_BONES, KEYPOINT_NAMES
+    from h2h.artifacts import DRAW_BONES, KEYPOINT_NAMES
 
     idx = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
     out = []
@@ -280,7 +280,7 @@ class DemonstratorRenderer:
         os.environ.setdefault("MUJOCO_GL", "egl")
         import mujoco
 
-        from h2h.recovery.skeleton import KEYPOINT_NAMES
+        from h2h.artifacts import KEYPOINT_NAMES
 
         self._mj = mujoco
         self.capture = capture

@@ -20,9 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
+from h2h.artifacts import DEFAULT_HORIZON
 from h2h.atomic import atomic_dir
 from h2h.errors import TokenizerError
-from h2h.tokenizer.fast import DecodeResult, NormStats, check_chunks
+from h2h.tokenizer.common import DecodeResult, NormStats, check_chunks
 
 SCHEMA = "h2h.binning_tokenizer/1"
 
@@ -31,7 +32,7 @@ SCHEMA = "h2h.binning_tokenizer/1"
 class BinningConfig:
     """Settings of :class:`BinningTokenizer` (see :class:`h2h.tokenizer.fast.FastConfig`)."""
 
-    horizon: int = 40
+    horizon: int = DEFAULT_HORIZON
     dof: int = 60
     num_bins: int = 256
     q_low: float = 0.01

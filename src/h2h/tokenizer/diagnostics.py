@@ -31,6 +31,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from h2h.artifacts import DEFAULT_HORIZON
 from h2h.errors import TokenizerError
 
 SITES = ("left_palm", "right_palm")
@@ -207,7 +208,8 @@ def _run_setting(name: str, fit: np.ndarray, ev: np.ndarray, fk, vocab: int, wit
 
 
 def diagnose(human: list[np.ndarray], robot: list[np.ndarray] | None = None, *, num_windows: int = 100,
-             horizon: int = 40, vocab_size: int = 1024, seed: int = 0, fit_stride: int = 2, emb=None,
+             horizon: int = DEFAULT_HORIZON, vocab_size: int = 1024, seed: int = 0, fit_stride: int = 2,
+             emb=None,
              with_binning: bool = True, human_label: str = "human", robot_label: str = "robot",
              scale: float = 10.0) -> dict:
     """Run the paper's settings (see the module docstring).

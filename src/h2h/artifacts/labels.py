@@ -13,7 +13,7 @@ key                         shape/dtype   meaning
 ``timestamps_s``            (T,) f64      frame times (same clock as the skeleton)
 ``fps``                     () f64        nominal rate (Hz)
 ``q``                       (T, J) f64    joint positions (rad), always inside the hard limits
-``status``                  (T,) str      ``ok`` | ``degraded`` | ``failed``
+``status``                  (T,) str      ``ok`` | ``degraded`` | ``failed`` (LABEL_STATUSES)
 ``status_reason``           (T,) str      why a frame is not ok ('' when ok)
 ``ego_frame_index``         (T,) i64      matching ego frame, -1 if none
 ``diag_<name>``             (T, ...) f32  per-frame diagnostics, see :data:`DIAGNOSTICS`
@@ -29,11 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
-from h2h.atomic import load_versioned_npz, save_npz_atomic
+from h2h.artifacts.npz import load_versioned_npz, save_versioned_npz
+from h2h.artifacts.status import LABEL_STATUSES
 from h2h.errors import LabelsFormatError
 
 SCHEMA_VERSION = "h2h.labels/1"
-STATUSES = ("ok", "degraded", "failed")
 
 #: Diagnostic name -> (description, unit). Arrays are (T,) or (T, n) as noted.
 DIAGNOSTICS: dict[str, str] = {
@@ -99,9 +99,9 @@ class Labels:
                 raise LabelsFormatError(
                     f"labels {key} has shape {np.shape(getattr(self, key))}, expected {(T,)}"
                 )
-        bad = set(np.unique(self.status)) - set(STATUSES)
+        bad = set(np.unique(self.status)) - set(LABEL_STATUSES)
         if bad:
-            raise LabelsFormatError(f"unknown label status values {sorted(bad)}; use {STATUSES}")
+            raise LabelsFormatError(f"unknown label status values {sorted(bad)}; use {LABEL_STATUSES}")
         if T > 1 and not np.all(np.diff(self.timestamps_s) > 0):
             raise LabelsFormatError("labels timestamps_s must be strictly increasing")
 
@@ -122,7 +122,6 @@ class Labels:
 
     def save(self, path: str | os.PathLike) -> Path:
         arrays = dict(
-            schema_version=np.array(SCHEMA_VERSION),
             robot=np.array(self.robot),
             joint_names=np.array(self.joint_names, dtype=str),
             timestamps_s=self.timestamps_s,
@@ -136,7 +135,7 @@ class Labels:
             arrays[f"diag_{k}"] = np.asarray(v)
         for k, v in self.calibration.items():
             arrays[f"calib_{k}"] = np.asarray(v)
-        return save_npz_atomic(path, **arrays)
+        return save_versioned_npz(path, SCHEMA_VERSION, arrays)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Labels:

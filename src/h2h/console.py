@@ -1,4 +1,4 @@
-"""Small helpers shared by CLI modules: JSON output and progress bars."""
+"""Terminal and JSON output shared by the CLI and the long-running stages: progress bars, JSON values."""
 
 from __future__ import annotations
 
@@ -13,15 +13,16 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 console = Console(stderr=True)
 
 
-def _to_jsonable(obj: Any) -> Any:
+def to_jsonable(obj: Any) -> Any:
+    """``obj`` with numpy values as Python ones, non-finite floats as None and paths as text."""
     if isinstance(obj, dict):
-        return {str(k): _to_jsonable(v) for k, v in obj.items()}
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
-        return [_to_jsonable(v) for v in obj]
+        return [to_jsonable(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return _to_jsonable(obj.tolist())
+        return to_jsonable(obj.tolist())
     if isinstance(obj, np.generic):
-        return _to_jsonable(obj.item())
+        return to_jsonable(obj.item())
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     if hasattr(obj, "__fspath__"):
@@ -31,7 +32,7 @@ def _to_jsonable(obj: Any) -> Any:
 
 def print_json(payload: Any) -> None:
     """Print ``payload`` as JSON on stdout (numpy values converted, non-finite floats -> null)."""
-    print(json.dumps(_to_jsonable(payload), indent=2))
+    print(json.dumps(to_jsonable(payload), indent=2))
 
 
 def progress(disable: bool = False) -> Progress:

@@ -45,25 +45,17 @@ from pathlib import Path
 
 import numpy as np
 
-from h2h.atomic import load_versioned_npz, save_npz_atomic
+from h2h.artifacts.keypoints import BODY_KEYPOINTS, KEYPOINT_NAMES, hand_slice
+from h2h.artifacts.npz import load_versioned_npz, save_versioned_npz
+from h2h.artifacts.status import VIEW_STATUSES
 from h2h.errors import KeypointsFormatError
-from h2h.recovery.skeleton import BODY_KEYPOINTS, KEYPOINT_NAMES, hand_slice
 
 SCHEMA_VERSION = "h2h.keypoints2d/1"
-VIEW_STATUSES: tuple[str, ...] = ("ok", "no_person", "lost", "rejected_by_mask", "skipped")
 
 #: Number of keypoints K (57): 15 body, 21 left hand, 21 right hand.
 NUM_KEYPOINTS = len(KEYPOINT_NAMES)
 BODY_SLICE = slice(0, len(BODY_KEYPOINTS))
 
-__all__ = [
-    "SCHEMA_VERSION",
-    "VIEW_STATUSES",
-    "NUM_KEYPOINTS",
-    "BODY_SLICE",
-    "KeypointsFormatError",
-    "ViewKeypoints",
-]
 
 
 @dataclass
@@ -184,7 +176,6 @@ class ViewKeypoints:
     def save(self, path: str | os.PathLike) -> Path:
         """Write atomically as npz (schema :data:`SCHEMA_VERSION`)."""
         arrays = dict(
-            schema_version=np.array(SCHEMA_VERSION),
             camera=np.array(self.camera),
             image_size=np.array(self.image_size, np.int64),
             frame_index=self.frame_index,
@@ -201,7 +192,7 @@ class ViewKeypoints:
         )
         for k, v in self.extra.items():
             arrays[f"extra_{k}"] = np.asarray(v)
-        return save_npz_atomic(path, **arrays)
+        return save_versioned_npz(path, SCHEMA_VERSION, arrays)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> ViewKeypoints:

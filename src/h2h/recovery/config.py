@@ -1,0 +1,89 @@
+"""Options of the motion recovery (:class:`RecoveryConfig`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from h2h.artifacts import KEYPOINT_NAMES
+from h2h.errors import UnknownNameError
+from h2h.recovery import temporal
+from h2h.recovery.triangulation import DEFAULT_THRESHOLD_PX
+
+#: Keypoints the rotation refinement fits by default: the body model's arm keypoints (its own
+#: wrists, not the hand model's) and the hand model's rigid palm (wrist, index/middle/pinky MCP).
+#: Each detector's points are triangulated on their own: the two models' wrists disagree by up to
+#: ~16 px in a view, and one track mixing them made the refined rotations fit that disagreement
+#: (pose2sim-single, LOO elbows 13.0 px with the mixed wrists, 12.5 px with these keypoints).
+DEFAULT_REFINE_KEYPOINTS: tuple[str, ...] = tuple(
+    [f"{s}_{j}" for s in ("left", "right") for j in ("shoulder", "elbow", "wrist")]
+    + [f"{s}_hand_{j}" for s in ("left", "right") for j in ("wrist", "index_mcp", "middle_mcp", "pinky_mcp")]
+)
+
+
+@dataclass(frozen=True)
+class RecoveryConfig:
+    """Options of the recovery (frozen, picklable).
+
+    Attributes:
+        threshold_px: drop the worst view while its reprojection error exceeds this [px].
+        huber_px: optional Huber IRLS re-weighting of the views left after dropping [px]
+            (:func:`h2h.recovery.triangulation.triangulate_normalized`); None = off.
+        min_confidence: detections below this confidence are ignored.
+        max_gap: longest gap filled by interpolation [frames].
+        cutoff_body_hz: low-pass cutoff of body keypoints [Hz].
+        cutoff_hand_hz: low-pass cutoff of hand keypoints [Hz].
+        filter_order: Butterworth order (applied forwards and backwards).
+        bone_alpha: strength of the bone-length correction in [0, 1].
+        monocular: place single-view keypoints from world landmarks.
+        fix_left_right: undo per-view left/right label swaps of the detector (views from behind),
+            see :mod:`h2h.recovery.laterality`.
+        wrist_from_hand: in a view where the hand model found a hand, its wrist landmark (from
+            the high-resolution hand crop) replaces the body model's wrist as the 2D
+            observation of ``{side}_wrist`` (on pose2sim-single it is ~4 px more consistent
+            across views); the body wrist is kept where no hand was found.
+        estimate_offsets: estimate per-camera time offsets from the keypoints and add them to the
+            given ones (:mod:`h2h.recovery.sync`; needs >= 3 views; off by default because a
+            biased calibration can be absorbed by a wrong offset; with ``refine_extrinsics``
+            the offsets are estimated with the refined rotations).
+        refine_extrinsics: with >= 3 views, refine each camera's rotation from the body model's
+            arm keypoints and the hand model's palm keypoints before triangulating
+            (:mod:`h2h.recovery.refine`). The leave-one-view-out numbers are then cross-fitted:
+            refined on one half of the clip, measured on the other.
+        refine_sigma_deg: prior sigma of the rotation refinement [deg].
+        refine_keypoints: names of the keypoints the refinement fits, observed before the
+            ``wrist_from_hand`` substitution (default :data:`DEFAULT_REFINE_KEYPOINTS`).
+        spike_threshold_m: before gap filling and low-pass, drop body-keypoint samples that
+            deviate from their neighbours' prediction by more than this [m] (and 4 robust sigmas),
+            :func:`h2h.recovery.temporal.reject_spikes`; the gaps are then filled as usual.
+            None = off. On pose2sim-single it lowers the LOO elbow / wrist error by ~3 px: the
+            low-pass otherwise spreads single bad triangulations over their neighbours.
+        smooth: run the temporal stage (spike rejection + gap filling + low-pass + bones);
+            False = raw triangulation.
+        output_fps: output rate [Hz] (None: the session's, else the ego / first exo rate).
+        tolerance_s: frame-time tolerance of the alignment [s] (None: half an output period).
+    """
+
+    threshold_px: float = DEFAULT_THRESHOLD_PX
+    huber_px: float | None = None
+    min_confidence: float = 0.3
+    max_gap: int = temporal.DEFAULT_MAX_GAP
+    cutoff_body_hz: float = temporal.DEFAULT_CUTOFF_HZ["body"]
+    cutoff_hand_hz: float = temporal.DEFAULT_CUTOFF_HZ["hand"]
+    filter_order: int = 2
+    bone_alpha: float = 0.5
+    monocular: bool = True
+    fix_left_right: bool = True
+    wrist_from_hand: bool = True
+    estimate_offsets: bool = False
+    refine_extrinsics: bool = True
+    refine_sigma_deg: float = 1.0
+    refine_keypoints: tuple[str, ...] = DEFAULT_REFINE_KEYPOINTS
+    spike_threshold_m: float | None = 0.05
+    smooth: bool = True
+    output_fps: float | None = None
+    tolerance_s: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in self.refine_keypoints:
+            if name not in KEYPOINT_NAMES:
+                raise UnknownNameError("keypoint", name, KEYPOINT_NAMES)
