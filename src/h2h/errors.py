@@ -111,6 +111,16 @@ class PolicyError(H2HError):
     """A policy cannot be built, trained, loaded or served."""
 
 
+# --- importers and batch -------------------------------------------------------------------
+class ImportFormatError(H2HError):
+    """A motion file given to ``h2h import`` (EgoDex, SMPL-X/H, MANO, DexYCB, Ego-Exo4D) is missing,
+    malformed or not in the format named."""
+
+
+class BatchError(H2HError):
+    """``h2h batch`` cannot start: bad SOURCES, manifest rows, or an unusable output folder."""
+
+
 # --- main job ------------------------------------------------------------------------------
 class StageError(H2HError):
     """A stage of ``h2h convert`` failed; names the stage and wraps the cause."""

@@ -30,6 +30,7 @@ _AREAS = (
     "retarget",  # h2h retarget
     "export",  # h2h export
     "convert",  # h2h convert, demo, replay, report
+    "importers",  # h2h import FORMAT SRC
     "tokenizer",  # h2h tokenizer fit|diagnose
     "policy",  # h2h train, serve, eval-policy
 )

@@ -1,0 +1,363 @@
+"""Importers (EgoDex, SMPL-X/H, MANO, DexYCB, Ego-Exo4D): fixtures built from each format's documented
+layout out of a known synthetic motion, imported back and compared; malformed files are refused."""
+
+from __future__ import annotations
+
+import json
+import pickle
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import yaml
+
+from h2h.capture.video import encode_mp4
+from h2h.cli.main import main
+from h2h.errors import H2HError, ImportFormatError
+from h2h.importers import FORMATS, discover, import_source, provenance_of
+from h2h.importers import egodex as egodex_mod
+from h2h.importers import smpl as smpl_mod
+from h2h.importers._common import R_zup_from
+from h2h.recovery.skeleton import KEYPOINT_NAMES, Skeleton, hand_slice
+from h2h.retarget import convention as cv
+from h2h.synthetic.capture import synthetic_keypoints
+
+DEXYCB = (
+    Path(__file__).resolve().parents[1]
+    / ".."
+    / ".."
+    / "shared"
+    / "data"
+    / "dexycb-grasp"
+    / "dexycb_motion.pkl"
+)
+T = 12
+FPS = 30.0
+IDX = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
+ARMS_HANDS = [
+    n for n in KEYPOINT_NAMES if "_" in n and n.split("_")[1] in ("shoulder", "elbow", "wrist", "hand")
+]
+
+
+@pytest.fixture(scope="module")
+def gt() -> np.ndarray:
+    """(T, 57, 3) ground-truth keypoints [m], Z up (the synthetic demonstrator, SYNTHETIC)."""
+    return synthetic_keypoints("grasp", np.arange(T) / FPS, seed=3)
+
+
+def _to_source(P_zup: np.ndarray, up: str) -> np.ndarray:
+    return P_zup @ R_zup_from(up)  # inverse of the importer's rotation (R orthonormal)
+
+
+def _close(skel: Skeleton, gt: np.ndarray, names, tol=1e-9) -> None:
+    k = [IDX[n] for n in names]
+    assert skel.valid[:, k].all()
+    np.testing.assert_allclose(skel.positions_m[:, k], gt[:, k], atol=tol)
+
+
+def _pose(p: np.ndarray) -> np.ndarray:
+    out = np.tile(np.eye(4), (len(p), 1, 1))
+    out[:, :3, 3] = p
+    return out
+
+
+# ----------------------------------------------------------------------------- EgoDex
+def _write_egodex(path: Path, gt: np.ndarray, description: str | None = "pick up the cup", drop=()) -> None:
+    src = _to_source(gt, "y")  # ARKit: Y up
+    jm = egodex_mod.joint_map()
+    with h5py.File(path, "w") as f:
+        if description is not None:
+            f.attrs["llm_description"] = description
+        tg, cg = f.create_group("transforms"), f.create_group("confidences")
+        for ours, theirs in jm.items():
+            if theirs in tg or theirs in drop:
+                continue
+            tg[theirs] = _pose(src[:, IDX[ours]])
+            cg[theirs] = np.full(len(gt), 0.9)
+        for extra in ("hip", "neck1", "spine1", "leftShoulder", "leftIndexFingerMetacarpal"):
+            tg[extra] = _pose(src[:, IDX["left_shoulder"]] * 0.9)
+            cg[extra] = np.full(len(gt), 0.5)
+        # the head camera from the ground-truth head: anatomical frame R_sem H^T, at the eyes
+        head = cv.head_frame(
+            *(gt[:, IDX[n]] for n in ("nose", "left_eye", "right_eye", "left_ear", "right_ear"))
+        )
+        R_world_head = head.R @ cv.head_frame_offset().T
+        cam = np.tile(np.eye(4), (len(gt), 1, 1))
+        cam[:, :3, :3] = R_world_head @ egodex_mod.R_CAM_HEAD.T
+        cam[:, :3, 3] = head.origin + egodex_mod.MID_EARS_BEHIND_CAMERA_M * R_world_head[:, :, 0]
+        R = R_zup_from("y")
+        cam_src = cam.copy()
+        cam_src[:, :3, :3] = R.T @ cam[:, :3, :3]
+        cam_src[:, :3, 3] = cam[:, :3, 3] @ R
+        tg["camera"] = cam_src
+        f["camera/intrinsic"] = np.array([[736.6, 0, 960], [0, 736.6, 540], [0, 0, 1.0]])
+
+
+def test_egodex_round_trip_with_ego_video(tmp_path, gt):
+    _write_egodex(tmp_path / "0.hdf5", gt)
+    frames = [np.full((48, 64, 3), 10 * i, np.uint8) for i in range(T)]
+    encode_mp4(tmp_path / "0.mp4", iter(frames), FPS, preset="ultrafast")
+    res = import_source("egodex", tmp_path / "0.hdf5", tmp_path / "out")
+    skel = Skeleton.load(res.skeleton_path)
+    assert skel.source == "egodex" and skel.num_frames == T and skel.fps == FPS
+    _close(skel, gt, ARMS_HANDS)
+    np.testing.assert_allclose(skel.confidence[:, IDX["left_elbow"]], 0.9, atol=1e-6)
+    assert not skel.valid[:, [IDX["left_hip"], IDX["right_hip"]]].any()  # EgoDex has one 'hip' joint
+    # face keypoints are placed from the camera: the head frame is the ground truth's
+    names = ("nose", "left_eye", "right_eye", "left_ear", "right_ear")
+    R_gt = cv.head_frame(*(gt[:, IDX[n]] for n in names)).R
+    R_im = cv.head_frame(*(skel.positions_m[:, IDX[n]] for n in names)).R
+    np.testing.assert_allclose(R_im, R_gt, atol=1e-9)
+    assert (skel.frame_status == "ok").all()
+    np.testing.assert_array_equal(skel.ego_frame_index, np.arange(T))
+    sess = yaml.safe_load(res.session_path.read_text())
+    assert sess["instruction"] == "pick up the cup" and sess["skeleton"] == "skeleton.npz"
+    assert Path(sess["ego"]["path"]) == (tmp_path / "0.mp4").resolve()
+    prov = provenance_of(skel)
+    assert prov["format"] == "egodex" and prov["derived_keypoints"] and prov["ego_frames"] == T
+    assert json.loads((tmp_path / "out" / "import.json").read_text())["frame_status"]["ok"] == T
+    assert discover("egodex", tmp_path) == [tmp_path / "0.hdf5"]
+
+
+def test_egodex_missing_joint_is_partial_and_low_confidence_unknown(tmp_path, gt):
+    _write_egodex(tmp_path / "1.hdf5", gt, drop=("rightLittleFingerTip",))
+    res = import_source("egodex", tmp_path / "1.hdf5", tmp_path / "out", min_confidence=0.95)
+    skel = res.skeleton
+    assert not skel.valid[:, IDX["left_elbow"]].any()  # 0.9 < 0.95
+    assert (skel.frame_status == "partial").all()
+    assert "rightLittleFingerTip" in res.provenance["joints_missing"]
+    res = import_source("egodex", tmp_path / "1.hdf5", tmp_path / "out2")
+    assert not res.skeleton.valid[:, IDX["right_hand_pinky_tip"]].any()
+    assert set(res.skeleton.frame_status_reason) == {"missing: right hand"}
+
+
+def test_egodex_malformed(tmp_path, gt):
+    bad = tmp_path / "x.hdf5"
+    bad.write_text("not hdf5")
+    with pytest.raises(ImportFormatError, match="not an HDF5 file"):
+        import_source("egodex", bad, tmp_path / "o")
+    with h5py.File(tmp_path / "empty.hdf5", "w") as f:
+        f["x"] = np.zeros(3)
+    with pytest.raises(ImportFormatError, match="no /transforms group"):
+        import_source("egodex", tmp_path / "empty.hdf5", tmp_path / "o")
+    with h5py.File(tmp_path / "shape.hdf5", "w") as f:
+        f["transforms/leftHand"] = np.zeros((T, 3, 4))
+    with pytest.raises(ImportFormatError, match=r"leftHand has shape \(12, 3, 4\)"):
+        import_source("egodex", tmp_path / "shape.hdf5", tmp_path / "o")
+    _write_egodex(tmp_path / "nodesc.hdf5", gt, description=None)
+    with pytest.raises(ImportFormatError, match="llm_description"):
+        import_source("egodex", tmp_path / "nodesc.hdf5", tmp_path / "o")
+    assert import_source("egodex", tmp_path / "nodesc.hdf5", tmp_path / "o", instruction="wipe").skeleton
+    with pytest.raises(H2HError, match="does not take"):
+        import_source("egodex", tmp_path / "nodesc.hdf5", tmp_path / "o", up_axis="z")
+    assert not (tmp_path / "o" / "skeleton.npz").exists() or (tmp_path / "o" / "session.yaml").exists()
+
+
+# ----------------------------------------------------------------------------- SMPL family
+def _smpl_joints(gt: np.ndarray, model: str, J: int, up: str, side: str | None = None) -> np.ndarray:
+    rng = np.random.default_rng(0)
+    src = _to_source(gt, up)
+    out = src[:, IDX["left_shoulder"]][:, None] + rng.normal(0, 0.05, (len(gt), J, 3))
+    for ours, j in smpl_mod.h2h_mapping(model, J, side).items():
+        out[:, j] = src[:, IDX[ours]]
+    return out
+
+
+@pytest.mark.parametrize("model,J", [("smplx", 127), ("smplx", 144), ("smplh", 73), ("smplh", 52)])
+def test_smpl_body_round_trip(tmp_path, gt, model, J):
+    joints = _smpl_joints(gt, model, J, "y")
+    np.savez(
+        tmp_path / "m.npz",
+        joints=joints,
+        fps=np.array(FPS),
+        up_axis=np.array("y"),
+        instruction=np.array("stir the pot"),
+    )
+    skel = import_source(model, tmp_path / "m.npz", tmp_path / "out").skeleton
+    tips = [
+        f"{s}_hand_{f}_tip" for s in ("left", "right") for f in ("thumb", "index", "middle", "ring", "pinky")
+    ]
+    body = ["left_shoulder", "right_elbow", "left_wrist", "left_hip", "right_hip"]
+    hands = [n for n in ARMS_HANDS if n not in tips]
+    _close(skel, gt, body + hands)
+    if J in (127, 144, 73):  # output joints: + face keypoints and vertex-based fingertips
+        _close(skel, gt, tips + ["nose", "left_eye", "right_ear"])
+        assert (skel.frame_status == "ok").all()
+    else:  # model joints only: no vertex-based fingertips
+        assert not skel.valid[:, [IDX[n] for n in tips]].any()
+        assert (skel.frame_status == "partial").all()
+    assert not skel.valid[:, IDX["mouth_left"]].any()
+    assert skel.source == model
+
+
+def test_smplx_joint_names_match_the_smplx_layout():
+    names = smpl_mod.SMPLX_JOINT_NAMES
+    assert len(names) == 76 and len(set(names)) == 76
+    assert names[20:25] == ("left_wrist", "right_wrist", "jaw", "left_eye_smplhf", "right_eye_smplhf")
+    assert names[25] == "left_index1" and names[39] == "left_thumb3" and names[54] == "right_thumb3"
+    assert names[55:60] == ("nose", "right_eye", "left_eye", "right_ear", "left_ear")
+    assert names[66] == "left_thumb" and names[75] == "right_pinky"
+    assert len(smpl_mod.SMPLH_JOINT_NAMES) == 73 and len(smpl_mod.MANO_JOINT_NAMES) == 21
+
+
+def test_mano_one_hand_npy_with_options(tmp_path, gt):
+    joints = _smpl_joints(gt, "mano", 21, "z", side="left")
+    np.save(tmp_path / "hand.npy", joints)
+    with pytest.raises(ImportFormatError, match="frame rate"):
+        import_source("mano", tmp_path / "hand.npy", tmp_path / "out", up_axis="z", instruction="x")
+    with pytest.raises(ImportFormatError, match="up axis"):
+        import_source("mano", tmp_path / "hand.npy", tmp_path / "out", fps=30, instruction="x")
+    with pytest.raises(ImportFormatError, match="side"):
+        import_source("mano", tmp_path / "hand.npy", tmp_path / "out", fps=30, up_axis="z", instruction="x")
+    skel = import_source(
+        "mano", tmp_path / "hand.npy", tmp_path / "out", fps=30, up_axis="z", instruction="pinch", side="left"
+    ).skeleton
+    _close(skel, gt, [n for n in KEYPOINT_NAMES if n.startswith("left_hand_")])
+    assert not skel.valid[:, hand_slice("right")].any() and not skel.valid[:, IDX["left_shoulder"]].any()
+
+
+def test_smpl_malformed(tmp_path, gt):
+    np.savez(tmp_path / "wrong_j.npz", joints=np.zeros((T, 73, 3)), fps=30.0, up_axis="y", instruction="x")
+    with pytest.raises(ImportFormatError, match="that is a smplh joint count"):
+        import_source("smplx", tmp_path / "wrong_j.npz", tmp_path / "o")
+    np.savez(tmp_path / "nokey.npz", poses=np.zeros((T, 10)))
+    with pytest.raises(ImportFormatError, match="no 'joints' array"):
+        import_source("smplx", tmp_path / "nokey.npz", tmp_path / "o")
+    mm = _smpl_joints(gt, "smplx", 127, "y") * 1000.0
+    np.savez(tmp_path / "mm.npz", joints=mm, fps=30.0, up_axis="y", instruction="x")
+    with pytest.raises(H2HError, match="millimetres"):
+        import_source("smplx", tmp_path / "mm.npz", tmp_path / "o")
+    np.savez(tmp_path / "up.npz", joints=mm / 1000, fps=30.0, up_axis="w", instruction="x")
+    with pytest.raises(ImportFormatError, match="unknown up axis"):
+        import_source("smplx", tmp_path / "up.npz", tmp_path / "o")
+    (tmp_path / "trunc.npy").write_bytes(b"\x93NUMPY garbage")
+    with pytest.raises(ImportFormatError, match="not a readable numpy file"):
+        import_source("smplx", tmp_path / "trunc.npy", tmp_path / "o", fps=30, up_axis="y", instruction="x")
+
+
+# ----------------------------------------------------------------------------- DexYCB
+def test_dexycb_layout_fixture_and_malicious_pickle(tmp_path, gt):
+    src = _to_source(gt[:, hand_slice("right")], "-y")
+    with open(tmp_path / "g.pkl", "wb") as fh:
+        pickle.dump({"world_hand_joints": src.astype(np.float32), "object_poses": np.zeros((T, 4, 4))}, fh)
+    skel = import_source("dexycb", tmp_path / "g.pkl", tmp_path / "out").skeleton
+    _close(skel, gt, [n for n in KEYPOINT_NAMES if n.startswith("right_hand_")], tol=1e-6)
+    assert (skel.frame_status == "partial").all() and skel.source == "dexycb"
+
+    class Evil:
+        def __reduce__(self):
+            return (print, ("pwned",))
+
+    with open(tmp_path / "evil.pkl", "wb") as fh:
+        pickle.dump({"world_hand_joints": Evil()}, fh)
+    with pytest.raises(ImportFormatError, match="refusing to unpickle builtins.print"):
+        import_source("dexycb", tmp_path / "evil.pkl", tmp_path / "o")
+    with open(tmp_path / "shape.pkl", "wb") as fh:
+        pickle.dump({"world_hand_joints": np.zeros((T, 20, 3))}, fh)
+    with pytest.raises(ImportFormatError, match=r"expected \(T, 21, 3\)"):
+        import_source("dexycb", tmp_path / "shape.pkl", tmp_path / "o")
+
+
+@pytest.mark.skipif(not DEXYCB.is_file(), reason="shared dexycb-grasp sample not present")
+def test_dexycb_shared_sample(tmp_path):
+    res = import_source("dexycb", DEXYCB, tmp_path / "out")
+    skel = Skeleton.load(res.skeleton_path)
+    hand = skel.positions_m[:, hand_slice("right")]
+    assert skel.num_frames == 74 and skel.valid[:, hand_slice("right")].all()
+    L = np.linalg.norm(hand[:, 9] - hand[:, 0], axis=-1)  # wrist -> middle MCP
+    assert 0.06 < np.median(L) < 0.12
+    assert res.provenance["has_object_poses"]
+
+
+# ----------------------------------------------------------------------------- Ego-Exo4D
+def _egoexo_files(tmp_path: Path, gt: np.ndarray, frames=(0, 3, 6, 12)) -> tuple[Path, Path]:
+    body_names = (
+        "nose",
+        "left-eye",
+        "right-eye",
+        "left-ear",
+        "right-ear",
+        "left-shoulder",
+        "right-shoulder",
+        "left-elbow",
+        "right-elbow",
+        "left-wrist",
+        "right-wrist",
+        "left-hip",
+        "right-hip",
+        "left-knee",
+        "right-knee",
+        "left-ankle",
+        "right-ankle",
+    )
+    hand_names = ["wrist"] + [
+        f"{f}_{i}" for f in ("thumb", "index", "middle", "ring", "pinky") for i in (1, 2, 3, 4)
+    ]
+    body, hand = {}, {}
+    for n in frames:
+        p = gt[n % len(gt)]
+        b = {}
+        for name in body_names:
+            ours = name.replace("-", "_")
+            xyz = p[IDX[ours]] if ours in IDX else p[IDX["left_hip"]] - [0, 0, 0.4]
+            b[name] = {"x": xyz[0], "y": xyz[1], "z": xyz[2], "num_views_for_3d": 3}
+        body[str(n)] = [{"annotation3D": b, "annotation2D": {}}]
+        h = {}
+        for s in ("left", "right"):
+            for i, name in enumerate(hand_names):
+                xyz = p[hand_slice(s)][i]
+                h[f"{s}_{name}"] = {"x": xyz[0], "y": xyz[1], "z": xyz[2]}
+        hand[str(n)] = [{"annotation3D": h}]
+    root = tmp_path / "ego_pose" / "train"
+    bp, hp = root / "body" / "annotation" / "take1.json", root / "hand" / "annotation" / "take1.json"
+    for p, d in ((bp, body), (hp, hand)):
+        p.parent.mkdir(parents=True)
+        p.write_text(json.dumps(d))
+    return bp, hp
+
+
+def test_egoexo4d_sparse_frames_and_hand_pairing(tmp_path, gt):
+    bp, hp = _egoexo_files(tmp_path, gt)
+    assert discover("egoexo4d", tmp_path) == [bp]
+    res = import_source("egoexo4d", bp, tmp_path / "out")  # the hand file is found beside the body file
+    skel = res.skeleton
+    assert skel.num_frames == 5 and skel.fps == 10.0  # frames 0, 3, 6, 9, 12: step 3 of 30 Hz
+    np.testing.assert_allclose(skel.timestamps_s, [0, 0.1, 0.2, 0.3, 0.4])
+    assert list(skel.frame_status) == ["ok", "ok", "ok", "failed", "ok"]
+    assert skel.frame_status_reason[3] == "no annotation for this frame"
+    ok = np.array([0, 1, 2, 4])
+    k = [IDX[n] for n in ARMS_HANDS + ["left_hip", "nose"]]
+    np.testing.assert_allclose(skel.positions_m[ok][:, k], gt[[0, 3, 6, 0]][:, k], atol=1e-9)
+    assert res.provenance["annotated_frames"] == 4 and "left_knee" in res.provenance["ignored_joints"]
+
+
+def test_egoexo4d_malformed(tmp_path, gt):
+    (tmp_path / "a.json").write_text("{not json")
+    with pytest.raises(ImportFormatError, match="not valid JSON"):
+        import_source("egoexo4d", tmp_path / "a.json", tmp_path / "o")
+    (tmp_path / "b.json").write_text(json.dumps({"zero": [{"annotation3D": {}}]}))
+    with pytest.raises(ImportFormatError, match="not a frame number"):
+        import_source("egoexo4d", tmp_path / "b.json", tmp_path / "o")
+    (tmp_path / "c.json").write_text(
+        json.dumps({"0": [{"annotation3D": {"nose": {"x": "a", "y": 0, "z": 0}}}]})
+    )
+    with pytest.raises(ImportFormatError, match="non-numeric"):
+        import_source("egoexo4d", tmp_path / "c.json", tmp_path / "o")
+    (tmp_path / "d.json").write_text(json.dumps({"0": [{"annotation3D": {"foo": {"x": 0, "y": 0, "z": 0}}}]}))
+    with pytest.raises(ImportFormatError, match="no known joint"):
+        import_source("egoexo4d", tmp_path / "d.json", tmp_path / "o")
+
+
+# ----------------------------------------------------------------------------- CLI
+def test_cli_import_and_errors(tmp_path, gt, capsys):
+    _write_egodex(tmp_path / "0.hdf5", gt)
+    assert main(["import", "egodex", str(tmp_path / "0.hdf5"), "-o", str(tmp_path / "out"), "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert payload["frames"] == T and payload["ego_video"] is None
+    assert main(["import", "egodexx", str(tmp_path / "0.hdf5"), "-o", str(tmp_path / "o")]) == 1
+    err = capsys.readouterr().err
+    assert "unknown import format 'egodexx'" in err and err.count("\n") == 1
+    assert main(["import", "smplx", str(tmp_path / "missing.npz"), "-o", str(tmp_path / "o")]) == 1
+    assert "not found" in capsys.readouterr().err
+    assert set(FORMATS) == {"egodex", "smplx", "smplh", "mano", "dexycb", "egoexo4d"}
