@@ -31,6 +31,7 @@ _AREAS = (
     "export",  # h2h export
     "convert",  # h2h convert, demo, replay, report
     "importers",  # h2h import FORMAT SRC
+    "batch",  # h2h batch SOURCES
     "tokenizer",  # h2h tokenizer fit|diagnose
     "policy",  # h2h train, serve, eval-policy
 )
@@ -58,7 +59,7 @@ _register_all()
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the process exit code."""
     try:
-        app(args=argv, standalone_mode=False)
+        rv = app(args=argv, standalone_mode=False)
     except H2HError as err:
         if os.environ.get("H2H_DEBUG"):
             raise
@@ -80,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"h2h: internal error: {type(err).__name__}: {err} (set H2H_DEBUG=1 for a traceback)",
               file=sys.stderr)
         return 2
-    return 0
+    return rv if isinstance(rv, int) else 0  # click returns typer.Exit's code without standalone mode
 
 
 if __name__ == "__main__":

@@ -1,0 +1,287 @@
+"""``h2h batch`` on Ray: every step of every session is a Ray task, chained by object references.
+
+- **Cluster.** Embedded: ``ray.init(num_cpus=workers)`` on this machine, nothing to set up; or
+  ``address`` joins a running cluster (h2h must be importable on its nodes). An already
+  initialised Ray (a test, a notebook) is used as it is and left running.
+- **Resources.** Each step declares the CPUs it needs (:attr:`BatchConfig.stage_cpus`, e.g.
+  ``recover`` = its detection processes); Ray schedules the tasks on free CPUs. Step ``s+1`` of a
+  session takes the ObjectRef of step ``s`` as its argument, so Ray runs it when ``s`` is done
+  and moves the (small) outcome through its object store; sessions interleave freely.
+- **Retries.** ``max_retries`` re-runs a task whose worker process died (Ray's own retry); a
+  session's own error is not retried (it would fail again): it is its outcome.
+- **Crash safety.** A session is finished when its ``batch.json`` says ``ok`` for the same spec,
+  options and code (written last and atomically by its final task); a rerun skips finished
+  sessions without running anything for them, and the stages of unfinished ones that completed
+  are hits of convert's cache. The merged dataset is rebuilt whole from the finished sessions'
+  own datasets, in source order, and swapped in atomically: no episode is duplicated, lost or
+  partial, whatever was killed when.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import ray
+
+from h2h.atomic import atomic_path
+from h2h.batch import worker
+from h2h.batch.report import write_report
+from h2h.batch.sources import SessionSpec
+from h2h.convert.pipeline import STAGES
+from h2h.dataset.lerobot_v3 import read_info
+from h2h.dataset.merge import merge_lerobot_v3
+from h2h.errors import BatchError, H2HError, UnknownNameError
+
+#: Default stages of a batch: the whole convert chain except the per-session review videos.
+DEFAULT_STAGES: tuple[str, ...] = ("recover", "retarget", "export", "report")
+#: Exit codes: every session landed / some did / none did.
+EXIT_ALL, EXIT_PART, EXIT_NONE = 0, 4, 1
+
+
+@dataclass(frozen=True)
+class BatchConfig:
+    """Options of :func:`run_batch`.
+
+    Attributes:
+        stages: convert stages run per session (a prefix-closed subset of ``STAGES``).
+        workers: CPUs of the embedded Ray (None: all of this machine's); ignored with ``address``.
+        address: a Ray cluster to join (``"auto"`` or ``host:port``); None starts one embedded.
+        stage_cpus: CPUs each step declares as its Ray resource (missing steps: 1).
+        detect_workers: processes of the per-view detection inside ``recover``.
+        max_retries: Ray retries of a task whose worker died.
+        output_fps: output rate of video sessions [Hz] (None: each session's); one dataset needs one fps.
+        image_size: (height, width) of the dataset videos (None: native; one dataset needs one size).
+        robot: robot name.
+    """
+
+    stages: tuple[str, ...] = DEFAULT_STAGES
+    workers: int | None = None
+    address: str | None = None
+    stage_cpus: dict[str, float] = field(default_factory=lambda: {"recover": 1.0})
+    detect_workers: int = 1
+    max_retries: int = 2
+    output_fps: float | None = None
+    image_size: tuple[int, int] | None = None
+    robot: str = "primeu"
+
+    def task_config(self) -> dict[str, Any]:
+        """The JSON-ready options a task receives (also part of every session's run key)."""
+        return {
+            "stages": list(self.stages),
+            "detect_workers": self.detect_workers,
+            "output_fps": self.output_fps,
+            "image_size": list(self.image_size) if self.image_size else None,
+            "robot": self.robot,
+        }
+
+    def cpus(self, step: str) -> float:
+        return float(self.stage_cpus.get(step, 1.0))
+
+
+@dataclass
+class BatchResult:
+    """What a batch did (also in ``OUT/batch_report.json``)."""
+
+    out_dir: Path
+    outcomes: list[dict[str, Any]]
+    dataset: Path | None
+    report_json: Path
+    report_html: Path
+    exit_code: int
+    merge: dict[str, Any] = field(default_factory=dict)
+    wall_seconds: float = 0.0
+
+    @property
+    def failed(self) -> list[dict[str, Any]]:
+        return [o for o in self.outcomes if o["status"] != "ok"]
+
+
+ProgressFn = Callable[[int, int, int, dict[str, Any]], None]  # (done, total, failed, outcome)
+
+
+def _check_stages(stages: tuple[str, ...]) -> None:
+    bad = [s for s in stages if s not in STAGES]
+    if bad:
+        raise UnknownNameError("stage", bad[0], STAGES)
+    if not stages or stages[0] != "recover":
+        raise BatchError(f"stages must start with 'recover' (the convert chain), got {list(stages)}")
+
+
+def _init_ray(config: BatchConfig) -> bool:
+    """Start or join Ray unless it is running; True when this call started it."""
+    if ray.is_initialized():
+        return False
+    kwargs: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
+    try:
+        if config.address:
+            ray.init(address=config.address, **kwargs)
+        else:
+            ray.init(num_cpus=config.workers or os.cpu_count(), **kwargs)
+    except (ConnectionError, ValueError, RuntimeError) as exc:
+        raise BatchError(f"cannot start or join Ray ({' '.join(str(exc).split())[:300]})") from exc
+    return True
+
+
+def _submit(spec: SessionSpec, out_root: Path, config: BatchConfig, key: str) -> ray.ObjectRef:
+    """Submit the chain of steps of ``spec``; returns the ref of the last step's outcome."""
+    step_fn = ray.remote(worker.run_step)
+    steps = worker.steps_of(spec, config.stages)
+    task_cfg = config.task_config()
+    prev = None
+    for step in steps:
+        prev = step_fn.options(
+            num_cpus=config.cpus(step), max_retries=config.max_retries, name=f"h2h:{spec.id}:{step}"
+        ).remote(spec.to_dict(), str(out_root), task_cfg, step, prev, steps[-1], key)
+    return prev
+
+
+def _crashed(spec: SessionSpec, exc: BaseException, out_root: Path, key: str) -> dict[str, Any]:
+    """The outcome of a session whose task Ray gave up on (worker died past its retries)."""
+    outcome = {
+        "id": spec.id,
+        "kind": spec.kind,
+        "format": spec.format,
+        "source": str(spec.path),
+        "status": "failed",
+        "error": f"worker failed after retries: {' '.join(str(exc).split())[:300]}",
+        "failed_step": None,
+        "steps": {},
+        "skipped_steps": [],
+        "label": {"verdict": "none", "ok_fraction": 0.0},
+        "key": key,
+    }
+    worker.write_marker(worker.session_dir(out_root, spec.id), outcome)
+    return outcome
+
+
+def run_batch(
+    specs: list[SessionSpec],
+    out_dir: str | os.PathLike,
+    config: BatchConfig | None = None,
+    progress: ProgressFn | None = None,
+) -> BatchResult:
+    """Convert every session of ``specs`` on Ray and merge them into one LeRobot dataset.
+
+    Writes ``OUT/sessions/<id>/`` (each session's outputs), ``OUT/dataset/`` (the merged
+    LeRobot v3.0 dataset of every session that finished), ``OUT/batch_report.{json,html}``.
+
+    Returns:
+        :class:`BatchResult`; ``exit_code`` is :data:`EXIT_ALL`, :data:`EXIT_PART` or :data:`EXIT_NONE`.
+    """
+    config = config or BatchConfig()
+    _check_stages(tuple(config.stages))
+    if not specs:
+        raise BatchError("no sessions to run")
+    out = Path(out_dir)
+    (out / "sessions").mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    keys = {s.id: worker.run_key(s, config.task_config()) for s in specs}
+    outcomes: dict[str, dict[str, Any]] = {}
+    todo = []
+    for s in specs:
+        rec = worker.finished_record(out, s, keys[s.id])
+        if rec is not None:
+            rec["reused"] = True
+            outcomes[s.id] = rec
+        else:
+            todo.append(s)
+    total = len(specs)
+    n_failed = 0
+    note = progress or (lambda *_: None)
+    note(len(outcomes), total, 0, {})
+    started = _init_ray(config) if todo else False
+    try:
+        refs = {_submit(s, out, config, keys[s.id]): s for s in todo}
+        pending = list(refs)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            for ref in ready:
+                spec = refs[ref]
+                try:
+                    outcome = ray.get(ref)
+                except ray.exceptions.RayError as exc:
+                    outcome = _crashed(spec, exc, out, keys[spec.id])
+                outcome["reused"] = False
+                outcomes[spec.id] = outcome
+                n_failed += outcome["status"] != "ok"
+                note(len(outcomes), total, n_failed, outcome)
+    finally:
+        if started:
+            ray.shutdown()
+    ordered = [outcomes[s.id] for s in specs]
+    merge_info, dataset = _merge(ordered, out)
+    wall = time.perf_counter() - t0
+    landed = sum(o["status"] == "ok" and o.get("merged", False) for o in ordered)
+    code = EXIT_ALL if landed == total else (EXIT_NONE if landed == 0 else EXIT_PART)
+    rj, rh = write_report(out, ordered, merge_info, config, wall)
+    return BatchResult(out, ordered, dataset, rj, rh, code, merge_info, wall)
+
+
+def _merge(outcomes: list[dict[str, Any]], out: Path) -> tuple[dict[str, Any], Path | None]:
+    """Merge the finished sessions' datasets into ``out/dataset``; marks each outcome ``merged``."""
+    cands = [o for o in outcomes if o["status"] == "ok" and o.get("dataset")]
+    for o in outcomes:
+        o["merged"] = False
+    if not cands:
+        return {"episodes": 0, "note": "no finished session has a dataset"}, None
+    # one dataset needs one fps, robot and data layout: take the signature with most frames
+    sig: dict[str, tuple] = {}
+    for o in cands:
+        info = read_info(o["dataset"])
+        feats = {k: v["shape"] for k, v in info["features"].items() if v["dtype"] != "video"}
+        sig[o["id"]] = (int(info["fps"]), info.get("robot_type"), json.dumps(feats, sort_keys=True))
+    weight: dict[tuple, int] = {}
+    for o in cands:
+        weight[sig[o["id"]]] = weight.get(sig[o["id"]], 0) + int(o.get("summary", {}).get("frames", 0))
+    best = max(weight, key=weight.get)
+    chosen = []
+    for o in cands:
+        if sig[o["id"]] == best:
+            chosen.append(o)
+        else:
+            o["merge_note"] = (
+                f"not merged: {sig[o['id']][0]} fps / robot {sig[o['id']][1]!r} differs from the "
+                f"dataset's {best[0]} fps / {best[1]!r}"
+            )
+    extras = [
+        {
+            "session": o["id"],
+            "kind": o["kind"],
+            "format": o.get("format") or None,
+            "source": o["source"],
+            "skeleton_source": o.get("summary", {}).get("skeleton_source"),
+            "label_verdict": o.get("label", {}).get("verdict"),
+        }
+        for o in chosen
+    ]
+    try:
+        res = merge_lerobot_v3([o["dataset"] for o in chosen], out / "dataset", episode_extras=extras)
+    except H2HError as exc:
+        for o in chosen:
+            o["merge_note"] = f"merge failed: {exc}"
+        return {"episodes": 0, "error": str(exc)}, None
+    for o, (a, b) in zip(chosen, res.episode_ranges, strict=True):
+        o["merged"] = True
+        o["episodes"] = [a, b]
+    info = {
+        "path": str(res.root),
+        "episodes": res.total_episodes,
+        "frames": res.total_frames,
+        "tasks": res.total_tasks,
+        "fps": best[0],
+        "dropped_video_keys": res.dropped_video_keys,
+        "video_files": res.video_files,
+    }
+    with atomic_path(out / "dataset_merge.json") as tmp:
+        tmp.write_text(json.dumps(info, indent=2))
+    return info, res.root
+
+
+__all__ = ["DEFAULT_STAGES", "EXIT_ALL", "EXIT_NONE", "EXIT_PART", "BatchConfig", "BatchResult", "run_batch"]
+

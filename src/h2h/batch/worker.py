@@ -1,0 +1,263 @@
+"""One step of one session: plain functions that :mod:`h2h.batch.engine` runs as Ray tasks.
+
+A session's steps are ``import`` (importer rows only) and then each selected stage of
+:data:`h2h.convert.pipeline.STAGES`. Step ``s`` calls :func:`h2h.convert.pipeline.convert_session`
+with the selected stages up to ``s``: the stages before ``s`` are hits of convert's content-hash
+cache (their outputs are copied, not recomputed), so a step does the work of exactly one stage,
+and a rerun of the batch skips what is finished. Nothing here imports Ray.
+
+Layout of one session's outputs, ``OUT/sessions/<id>/``::
+
+    import/          the importer's skeleton session (importer rows)
+    (convert)        skeleton.npz, labels.npz, dataset/, report.html, summary.json, .cache/
+    batch.json       written last, atomically: the outcome (status, one-line error, per-step
+                     timings, label verdict). A session is finished when this says ``ok`` for the
+                     same spec, options and code (:func:`finished_record`).
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import os
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from h2h.atomic import atomic_path
+from h2h.batch.sources import SessionSpec
+from h2h.convert.pipeline import STAGES, ConvertConfig, _code_digest, convert_session
+from h2h.embodiment import load_primeu
+from h2h.errors import H2HError, SessionError, UnknownNameError
+from h2h.importers import import_source
+from h2h.recovery.pipeline import RecoveryConfig
+
+IMPORT_STEP = "import"
+MARKER = "batch.json"
+#: Stages that need exo videos and a calibration (skipped for skeleton sessions).
+EXO_STAGES = ("replay", "recording")
+#: Fraction of ok label frames below which a session's label verdict is ``degraded``.
+DEGRADED_BELOW_OK_FRACTION = 0.5
+
+
+def session_dir(out_root: str | os.PathLike, spec_id: str) -> Path:
+    return Path(out_root) / "sessions" / spec_id
+
+
+def steps_of(spec: SessionSpec, stages: tuple[str, ...]) -> tuple[str, ...]:
+    """The steps of ``spec``: ``import`` for importer rows, then ``stages``."""
+    return ((IMPORT_STEP,) if spec.kind == "import" else ()) + tuple(stages)
+
+
+def run_key(spec: SessionSpec, config: dict[str, Any]) -> str:
+    """What a finished record must match: the spec, the batch options and the convert code."""
+    code = _code_digest(("importers", "batch", "convert"))
+    payload = json.dumps({"spec": spec.to_dict(), "config": config, "code": code}, sort_keys=True)
+    return hashlib.sha256(payload.encode()).hexdigest()
+
+
+def one_line(exc: BaseException) -> str:
+    """The error as one line (user errors as they are; others with their type)."""
+    text = str(exc) if isinstance(exc, H2HError) else f"internal error: {type(exc).__name__}: {exc}"
+    text = " ".join(text.split())
+    return text if len(text) <= 400 else text[:397] + "..."
+
+
+@functools.lru_cache(maxsize=4)
+def _embodiment(name: str):
+    if name != "primeu":
+        raise UnknownNameError("robot", name, ("primeu",))
+    return load_primeu()
+
+
+def convert_config(config: dict[str, Any]) -> ConvertConfig:
+    """The :class:`ConvertConfig` of the batch options."""
+    recovery = None
+    if config.get("output_fps"):
+        recovery = RecoveryConfig(output_fps=float(config["output_fps"]))
+    size = config.get("image_size")
+    return ConvertConfig(
+        recovery=recovery,
+        workers=int(config.get("detect_workers", 1)),
+        export_image_size=tuple(size) if size else None,
+    )
+
+
+def _session_has_exo(session_yaml: Path) -> bool:
+    """Whether the session lists exo videos (else it is a skeleton session); convert checks the rest."""
+    if not session_yaml.is_file():
+        raise SessionError(f"session file not found: {session_yaml}")
+    try:
+        data = yaml.safe_load(session_yaml.read_text())
+    except yaml.YAMLError as exc:
+        raise SessionError(f"{session_yaml}: not valid YAML ({' '.join(str(exc).split())})") from exc
+    return isinstance(data, dict) and bool(data.get("exo"))
+
+
+def _do_import(spec: SessionSpec, sdir: Path) -> tuple[Path, int]:
+    res = import_source(spec.format, spec.path, sdir / "import", **spec.options)
+    return res.session_path, res.skeleton.num_frames
+
+
+def run_step(
+    spec_dict: dict[str, Any],
+    out_root: str,
+    config: dict[str, Any],
+    step: str,
+    prev: dict[str, Any] | None,
+    last_step: str,
+    key: str,
+) -> dict[str, Any]:
+    """Run ``step`` of a session; returns the session's outcome so far (a JSON-ready dict).
+
+    A failed outcome passes through later steps unchanged; ``last_step`` writes ``batch.json``
+    with ``key`` (:func:`run_key`). Never raises for a session's own failure.
+    """
+    spec = SessionSpec(
+        spec_dict["id"],
+        spec_dict["kind"],
+        Path(spec_dict["path"]),
+        spec_dict["format"],
+        dict(spec_dict["options"]),
+    )
+    sdir = session_dir(out_root, spec.id)
+    sdir.mkdir(parents=True, exist_ok=True)
+    out = (
+        dict(prev)
+        if prev is not None
+        else {
+            "id": spec.id,
+            "kind": spec.kind,
+            "format": spec.format,
+            "source": str(spec.path),
+            "status": "running",
+            "error": None,
+            "failed_step": None,
+            "steps": {},
+            "skipped_steps": [],
+            "session_yaml": str(spec.path) if spec.kind == "session" else None,
+            "pid": os.getpid(),
+        }
+    )
+    if out["status"] == "failed":
+        return _finish(out, sdir, step, last_step, key)
+    t0, c0 = time.perf_counter(), time.process_time()
+    try:
+        if step == IMPORT_STEP:
+            path, frames = _do_import(spec, sdir)
+            out["session_yaml"] = str(path)
+            out["steps"][step] = _timing(t0, c0, frames, False, config)
+            return _finish(out, sdir, step, last_step, key)
+        session_yaml = Path(out["session_yaml"])
+        if "input" not in out:
+            out["input"] = "video" if _session_has_exo(session_yaml) else "skeleton"
+        if step in EXO_STAGES and out["input"] != "video":
+            out["skipped_steps"].append(step)
+            return _finish(out, sdir, step, last_step, key)
+        selected = [s for s in config["stages"] if s not in out["skipped_steps"]]
+        upto = tuple(s for s in selected[: selected.index(step) + 1])
+        res = convert_session(
+            session_yaml,
+            sdir,
+            convert_config(config),
+            embodiment=_embodiment(config.get("robot", "primeu")),
+            stages=upto,
+        )
+        run = next(r for r in res.stages if r.stage == step)
+        out["steps"][step] = _timing(t0, c0, run.frames, run.cached, config, stage_seconds=run.seconds)
+        out["summary"] = _summary_subset(res.summary)
+        if step == "export" and "dataset" in res.paths:
+            out["dataset"] = str(res.paths["dataset"])
+    except Exception as exc:  # noqa: BLE001 - a session's failure is its outcome, not the batch's
+        out.update(status="failed", error=one_line(exc), failed_step=step)
+    return _finish(out, sdir, step, last_step, key)
+
+
+def _timing(
+    t0: float, c0: float, frames: int, cached: bool, config: dict, stage_seconds: float | None = None
+):
+    return {
+        "seconds": time.perf_counter() - t0,
+        "stage_seconds": stage_seconds,
+        "cpu_seconds": time.process_time() - c0,
+        "frames": int(frames),
+        "cached": bool(cached),
+    }
+
+
+def _summary_subset(summary: dict[str, Any]) -> dict[str, Any]:
+    keys = (
+        "frames",
+        "fps",
+        "skeleton_source",
+        "instruction",
+        "skeleton_status",
+        "label_status",
+        "residual_medians",
+        "label_verdict",
+        "verdict",
+    )
+    return {k: summary[k] for k in keys if k in summary}
+
+
+def label_verdict(summary: dict[str, Any]) -> dict[str, Any]:
+    """``{verdict, ok_fraction}`` of a session's labels.
+
+    The convert summary's own verdict is used when it has one (``label_verdict``/``verdict``);
+    otherwise: ``failed`` when no label frame is ok, ``degraded`` when fewer than
+    :data:`DEGRADED_BELOW_OK_FRACTION` are, else ``ok``.
+    """
+    counts = summary.get("label_status") or {}
+    n = sum(counts.values())
+    frac = counts.get("ok", 0) / n if n else 0.0
+    own = summary.get("label_verdict") or summary.get("verdict")
+    if isinstance(own, dict):
+        own = own.get("verdict") or own.get("status")
+    if own:
+        return {"verdict": str(own), "ok_fraction": frac, "rule": "convert summary"}
+    if not n:
+        return {"verdict": "none", "ok_fraction": 0.0, "rule": "no labels"}
+    verdict = (
+        "failed" if counts.get("ok", 0) == 0 else ("degraded" if frac < DEGRADED_BELOW_OK_FRACTION else "ok")
+    )
+    return {"verdict": verdict, "ok_fraction": frac, "rule": f"ok fraction vs {DEGRADED_BELOW_OK_FRACTION}"}
+
+
+def _finish(out: dict[str, Any], sdir: Path, step: str, last_step: str, key: str) -> dict[str, Any]:
+    if step != last_step:
+        return out
+    if out["status"] != "failed":
+        out["status"] = "ok"
+    out["label"] = label_verdict(out.get("summary", {}))
+    out["run_id"] = uuid.uuid4().hex
+    out["key"] = key
+    out["finished_unix"] = time.time()
+    write_marker(sdir, out)
+    return out
+
+
+def write_marker(sdir: Path, outcome: dict[str, Any]) -> None:
+    """Write ``batch.json`` atomically (the session's finished record)."""
+    with atomic_path(sdir / MARKER) as tmp:
+        tmp.write_text(json.dumps(outcome, indent=2, default=str))
+
+
+def finished_record(out_root: str | os.PathLike, spec: SessionSpec, key: str) -> dict[str, Any] | None:
+    """The ``ok`` record of ``spec`` from an earlier run with the same ``key``, if its outputs are whole."""
+    sdir = session_dir(out_root, spec.id)
+    try:
+        rec = json.loads((sdir / MARKER).read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    if rec.get("status") != "ok" or rec.get("key") != key:
+        return None
+    if rec.get("dataset") and not (Path(rec["dataset"]) / "meta" / "info.json").is_file():
+        return None
+    return rec
+
+
+__all__ = ["STAGES", "finished_record", "label_verdict", "run_key", "run_step", "session_dir", "steps_of"]
