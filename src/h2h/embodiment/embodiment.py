@@ -112,7 +112,9 @@ class Embodiment:
         self.mjcf_path = None if mjcf_path is None else Path(mjcf_path)
         self.scene_path = None if scene_path is None else Path(scene_path)
         self._urdf = parse_urdf(self.urdf_path)
-        movable = {j.name: j for j in self._urdf.joints if j.movable}
+        # actuated joints only: mimic joints follow their rule (h2h.kinematics.model), and
+        # zero-width-range joints were frozen to fixed ones by the URDF parser
+        movable = {j.name: j for j in self._urdf.joints if j.movable and j.mimic is None}
         order = tuple(action_order)
         for n in order:
             if n not in movable:
@@ -278,6 +280,8 @@ class Embodiment:
                 "scene": None if self.scene_path is None else str(self.scene_path),
             },
             "keyframes": list(self.keyframes),
+            "mimic_joints": {n: {"follows": a, "multiplier": m, "offset": o} for n, (a, m, o) in self.model.mimic.items()},
+            "frozen_joints": {n: {"type": t, "value": v} for n, t, v in self._urdf.frozen},
         }
 
     def __repr__(self) -> str:

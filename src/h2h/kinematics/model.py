@@ -15,6 +15,14 @@ Chains of fixed joints are folded into constants, so that for movable joints in 
 
 where ``parent(j)`` is the nearest movable ancestor joint (``-1``: the root link, which is the
 world frame) and ``anchor(frame)`` is the nearest movable joint above the frame's link.
+
+Mimic joints (URDF ``<mimic>``) are tree joints but not actuated: :attr:`KinematicModel.joint_names`
+(the columns of every ``q``) lists only the actuated ones, and tree joint ``k`` moves by
+
+    q_tree[k] = multiplier[k] * q[actuated[k]] + offset[k]        (1, 0 for an actuated joint)
+
+(:class:`CompiledTree`), so FK follows each mimic rule exactly, and a Jacobian column of an
+actuated joint is the sum of its tree joints' columns times their multipliers (chain rule).
 """
 
 from __future__ import annotations
@@ -58,6 +66,9 @@ class CompiledTree(NamedTuple):
         R_parent_joint: ``(J, 3, 3)`` rotation of ``C_j``.
         t_parent_joint: ``(J, 3)`` translation of ``C_j`` [m].
         ancestors: ``(J, J)`` bool, ``ancestors[a, b]``: joint ``b`` is ``a`` or above it.
+        actuated: ``(J,)`` int, the actuated joint (index into ``KinematicModel.joint_names``)
+            that drives tree joint ``k`` (itself unless it is a mimic joint).
+        multiplier, offset: ``(J,)`` the mimic rule ``q_tree = multiplier q[actuated] + offset``.
     """
 
     joint_names: tuple[str, ...]
@@ -66,6 +77,25 @@ class CompiledTree(NamedTuple):
     R_parent_joint: np.ndarray
     t_parent_joint: np.ndarray
     ancestors: np.ndarray
+    actuated: np.ndarray
+    multiplier: np.ndarray
+    offset: np.ndarray
+
+    @property
+    def has_mimic(self) -> bool:
+        """True when some tree joint is not its own actuated joint with multiplier 1, offset 0."""
+        return bool(
+            self.actuated.size != np.unique(self.actuated).size
+            or np.any(self.multiplier != 1.0)
+            or np.any(self.offset != 0.0)
+        )
+
+    def expand(self, q: np.ndarray) -> np.ndarray:
+        """Tree joint positions ``(..., J_tree)`` from actuated ``q (..., J)`` (model order)."""
+        q = np.asarray(q, dtype=float)
+        if not self.has_mimic:
+            return q[..., self.actuated]
+        return q[..., self.actuated] * self.multiplier + self.offset
 
 
 class FrameRef(NamedTuple):
@@ -157,6 +187,25 @@ def _aligning_rotation(axis: np.ndarray) -> np.ndarray:
     return np.stack([x, y, z], axis=1)
 
 
+def _resolve_mimic(robot: URDFRobot) -> dict[str, tuple[str, float, float]]:
+    """Mimic joint -> (actuated joint, multiplier, offset), following mimics of mimics."""
+    by_name = {j.name: j for j in robot.joints}
+    out: dict[str, tuple[str, float, float]] = {}
+    for j in robot.joints:
+        if j.mimic is None:
+            continue
+        m, o, target, seen = 1.0, 0.0, j, {j.name}
+        while target.mimic is not None:
+            src, mult, off = target.mimic
+            m, o = m * mult, m * off + o  # q = m (mult q_src + off) + o
+            target = by_name[src]
+            if target.name in seen:
+                raise URDFError(f"{robot.source}: mimic joints form a cycle through {sorted(seen)}")
+            seen.add(target.name)
+        out[j.name] = (target.name, m, o)
+    return out
+
+
 def _origin_T(joint: URDFJoint) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3] = lie.rpy_to_matrix(np.array(joint.origin_rpy))
@@ -171,7 +220,13 @@ class KinematicModel:
         name: robot name.
         root_link: the link with no parent; its frame is the world (base) frame.
         link_names: all links in tree order (depth first, children in file order).
-        joint_names: movable joints (revolute, continuous, prismatic) in tree order.
+        joint_names: actuated movable joints (revolute, continuous, prismatic; not mimic) in
+            tree order: the columns of ``q``.
+        tree_joint_names: every movable joint, mimic joints included, in tree order.
+        mimic: mimic joint name -> ``(actuated joint, multiplier, offset)`` (resolved through
+            mimics of mimics).
+        frozen: zero-width-range joints treated as fixed, ``(name, type, value)``
+            (:attr:`h2h.kinematics.urdf.URDFRobot.frozen`).
         site_names: explicitly added sites, in insertion order.
         lower, upper: ``(J,)`` position limits in ``joint_names`` order (``-inf``/``inf`` when
             unlimited) [rad] or [m].
@@ -214,9 +269,13 @@ class KinematicModel:
         self._joints_tree: tuple[URDFJoint, ...] = tuple(order_joints)  # all joints, tree order
         self._joint_by_name = {j.name: j for j in robot.joints}
         self._parent_joint = parent_joint
-        movable = [j for j in order_joints if j.movable]
+        tree_joints = [j for j in order_joints if j.movable]
+        self.tree_joint_names: tuple[str, ...] = tuple(j.name for j in tree_joints)
+        movable = [j for j in tree_joints if j.mimic is None]
         self.joint_names: tuple[str, ...] = tuple(j.name for j in movable)
         self._joint_index = {n: i for i, n in enumerate(self.joint_names)}
+        self.mimic: dict[str, tuple[str, float, float]] = _resolve_mimic(robot)
+        self.frozen: tuple[tuple[str, str, float], ...] = robot.frozen
         self.lower = np.array([j.lower for j in movable], dtype=float)
         self.upper = np.array([j.upper for j in movable], dtype=float)
         self.velocity_limit = np.array([j.velocity for j in movable], dtype=float)
@@ -294,7 +353,7 @@ class KinematicModel:
         return self._joint_by_name[name]
 
     def joint_index(self, name: str) -> int:
-        """Index of a movable joint in :attr:`joint_names`."""
+        """Index of an actuated joint in :attr:`joint_names` (a mimic joint is not one)."""
         if name not in self._joint_index:
             raise UnknownNameError("joint", name, self.joint_names)
         return self._joint_index[name]
@@ -308,7 +367,8 @@ class KinematicModel:
         return self._parent_joint[link].parent
 
     def resolve_joint_order(self, joint_order: Sequence[str] | None) -> np.ndarray:
-        """Indices ``perm`` with ``q_tree = q_user[..., perm]``.
+        """Indices ``perm`` with ``q_model = q_user[..., perm]`` (:attr:`joint_names` order; tree
+        joints then follow :meth:`CompiledTree.expand`).
 
         Args:
             joint_order: names of all movable joints in the order of the user's ``q`` columns
@@ -324,6 +384,11 @@ class KinematicModel:
             return np.arange(self.dof)
         order = list(joint_order)
         for n in order:
+            if n in self.mimic:
+                raise KinematicsError(
+                    f"joint_order lists {n!r}, a mimic joint (it follows {self.mimic[n][0]!r}); "
+                    "list only actuated joints"
+                )
             if n not in self._joint_index:
                 raise UnknownNameError("joint", n, self.joint_names)
         if len(set(order)) != len(order):
@@ -342,7 +407,13 @@ class KinematicModel:
         """The compiled tree and a :class:`FrameRef` for every frame (sites and links). Cached."""
         if self._compiled is not None:
             return self._compiled
-        J = self.dof
+        J = len(self.tree_joint_names)
+        tree_index = {n: i for i, n in enumerate(self.tree_joint_names)}
+        actuated = np.empty(J, dtype=np.int64)
+        multiplier, offset = np.ones(J), np.zeros(J)
+        for k, n in enumerate(self.tree_joint_names):
+            src, m, o = self.mimic.get(n, (n, 1.0, 0.0))
+            actuated[k], multiplier[k], offset[k] = self._joint_index[src], m, o
         parent = np.full(J, -1, dtype=np.int64)
         prismatic = np.zeros(J, dtype=bool)
         R_pj = np.zeros((J, 3, 3))
@@ -355,7 +426,7 @@ class KinematicModel:
             if not jt.movable:
                 link_ref[jt.child] = (anchor, T_B_joint)
                 continue
-            i = self._joint_index[jt.name]
+            i = tree_index[jt.name]
             P = np.eye(4)
             P[:3, :3] = _aligning_rotation(np.array(jt.axis))
             C = T_B_joint @ P
@@ -367,7 +438,9 @@ class KinematicModel:
         for i in range(J):  # tree order: parent rows are complete before children
             if parent[i] >= 0:
                 ancestors[i] |= ancestors[parent[i]]
-        tree = CompiledTree(self.joint_names, parent, prismatic, R_pj, t_pj, ancestors)
+        tree = CompiledTree(
+            self.tree_joint_names, parent, prismatic, R_pj, t_pj, ancestors, actuated, multiplier, offset
+        )
         frames: dict[str, FrameRef] = {}
         for name, site in self._sites.items():
             anchor, T = link_ref[site.link]

@@ -17,7 +17,8 @@ Geometric Jacobian of a site ``s`` (world frame, rows ``[v; w]``), column of joi
     revolute:   [z_j x (p_s - o_j);  z_j]     prismatic: [z_j;  0]
 
 with ``z_j`` the world joint axis (the aligned frame's z) and ``o_j`` its origin; zero when ``j``
-is not an ancestor of the site.
+is not an ancestor of the site. Mimic joints (``q_k = m_k q_a + o_k``) add ``m_k`` times their
+column to the column of their actuated joint ``a`` (chain rule).
 """
 
 from __future__ import annotations
@@ -95,7 +96,10 @@ class NumpyFK:
         chunk: int = 1024,
     ):
         self.model = model
-        self._perm = model.resolve_joint_order(joint_order)  # q_tree = q[..., perm]
+        self.tree, _ = model.compile()
+        # q_tree = q[..., perm] * multiplier + offset (mimic joints follow their actuated joint)
+        self._perm = model.resolve_joint_order(joint_order)[self.tree.actuated]
+        self._mimic = self.tree.has_mimic
         self.joint_order: tuple[str, ...] = (
             tuple(joint_order) if joint_order is not None else model.joint_names
         )
@@ -103,7 +107,6 @@ class NumpyFK:
             sites = model.site_names or model.link_names
         self.site_names: tuple[str, ...] = tuple(sites)
         self.link_names: tuple[str, ...] = model.link_names
-        self.tree, _ = model.compile()
         self._site_refs = [model.frame(n) for n in self.site_names]
         self._link_refs = [model.frame(n) for n in self.link_names]
         # column of each tree joint in the user's order: q_tree[k] = q[perm[k]], so the
@@ -113,17 +116,24 @@ class NumpyFK:
         self._ws: dict[int, tuple[np.ndarray, ...]] = {}
         self._plans: dict[bytes, _Plan] = {}
         self._frame_ws: dict[tuple, np.ndarray] = {}
-        M = np.zeros((model.dof, 4, 4))  # [[R_C, t_C], [0, 1]] per joint, tree order
+        K = len(self.tree.joint_names)
+        M = np.zeros((K, 4, 4))  # [[R_C, t_C], [0, 1]] per tree joint, tree order
         M[:, :3, :3], M[:, :3, 3], M[:, 3, 3] = self.tree.R_parent_joint, self.tree.t_parent_joint, 1.0
         self._M_parent_joint = M
 
     @property
     def dof(self) -> int:
+        """Columns of ``q`` (actuated joints)."""
         return self.model.dof
+
+    @property
+    def tree_dof(self) -> int:
+        """Movable joints of the tree, mimic joints included."""
+        return len(self.tree.joint_names)
 
     # --- core --------------------------------------------------------------------------------
     def _needed(self, refs: Sequence[FrameRef]) -> np.ndarray:
-        need = np.zeros(self.dof, dtype=bool)
+        need = np.zeros(self.tree_dof, dtype=bool)
         for r in refs:
             if r.anchor >= 0:
                 need |= self.tree.ancestors[r.anchor]
@@ -150,7 +160,7 @@ class NumpyFK:
         if n not in self._ws:
             if len(self._ws) >= 2:
                 self._ws.clear()
-            T_all = np.empty((1 + self.dof, 3, n, 4))
+            T_all = np.empty((1 + self.tree_dof, 3, n, 4))
             T_all[0] = np.eye(3, 4)[:, None, :]  # slot 0: the root (world) frame
             self._ws[n] = T_all
         return self._ws[n]
@@ -223,7 +233,10 @@ class NumpyFK:
     def _prepare(self, q: np.ndarray) -> tuple[np.ndarray, tuple[int, ...]]:
         q = check_q(q, self.dof)
         lead = q.shape[:-1]
-        return q.reshape(-1, self.dof)[:, self._perm], lead  # (N, J) tree order
+        q_tree = q.reshape(-1, self.dof)[:, self._perm]  # (N, J_tree) tree order
+        if self._mimic:
+            q_tree = q_tree * self.tree.multiplier + self.tree.offset
+        return q_tree, lead
 
     # --- public ------------------------------------------------------------------------------
     def site_poses(self, q: np.ndarray) -> SitePoses:
@@ -261,7 +274,7 @@ class NumpyFK:
         L = len(self._link_refs)
         T = np.zeros((q_tree.shape[0], L, 4, 4))
         T[..., 3, 3] = 1.0
-        need = np.ones(self.dof, dtype=bool)
+        need = np.ones(self.tree_dof, dtype=bool)
         for sl in chunks:
             T_all, slot = self._joint_frames(q_tree[sl], need)
             T[sl, :, :3, 3], T[sl, :, :3, :3] = self._frame_poses(
@@ -295,6 +308,9 @@ class NumpyFK:
         pris = self.tree.prismatic[idx]
         cols = self._col_of_tree[idx]
         Jac = np.zeros((q_tree.shape[0], S, 6, J))
+        if self._mimic:  # tree columns -> actuated columns: A[k, col(k)] = multiplier(k)
+            A = np.zeros((idx.size, J))
+            np.add.at(A, (np.arange(idx.size), cols), self.tree.multiplier[idx])
         for sl in chunks:
             n = sl.stop - sl.start
             T_all, slot = self._joint_frames(q_tree[sl], need)
@@ -304,6 +320,10 @@ class NumpyFK:
             lin = np.cross(z[:, None], pos[:, :, None] - o[:, None])  # (n, S, K, 3)
             lin[:, :, pris] = z[:, None, pris]
             ang = np.broadcast_to(z[:, None], (n, S, idx.size, 3)) * (~pris)[:, None]  # (n, S, K, 3)
+            if self._mimic:
+                Jac[sl, :, :3] = np.swapaxes(lin * mask[None, :, :, None], -1, -2) @ A  # (n, S, 3, J)
+                Jac[sl, :, 3:] = np.swapaxes(ang * mask[None, :, :, None], -1, -2) @ A
+                continue
             Jac[sl, :, :3, cols] = np.moveaxis(lin * mask[None, :, :, None], -1, -2)
             Jac[sl, :, 3:, cols] = np.moveaxis(ang * mask[None, :, :, None], -1, -2)
         return Jac.reshape(lead + (S, 6, J))

@@ -137,14 +137,16 @@ class TorchFK(torch.nn.Module):
         self.joint_order: tuple[str, ...] = (
             tuple(joint_order) if joint_order is not None else model.joint_names
         )
-        perm = model.resolve_joint_order(joint_order)  # q_tree = q[..., perm]
+        tree, _ = model.compile()
+        # q_tree = q[..., perm] * multiplier + offset (mimic joints follow their actuated joint;
+        # autograd sums the mimic columns into the actuated one: the chain rule)
+        perm = model.resolve_joint_order(joint_order)[tree.actuated]
         if sites is None:
             sites = model.site_names or model.link_names
         self.site_names: tuple[str, ...] = tuple(sites)
         self.check_finite = check_finite
-        tree, _ = model.compile()
         refs = [model.frame(n) for n in self.site_names]
-        need = np.zeros(model.dof, dtype=bool)
+        need = np.zeros(len(tree.joint_names), dtype=bool)
         for r in refs:
             if r.anchor >= 0:
                 need |= tree.ancestors[r.anchor]
@@ -165,6 +167,9 @@ class TorchFK(torch.nn.Module):
             Ms[k] = np.stack([C[:, 2], C[:, 3], C[:, 0], C[:, 1], C[:, 1], -C[:, 0]], axis=1)
         self.register_buffer("_Mstack", torch.as_tensor(Ms, **fdt), persistent=False)
         self.register_buffer("_perm_sub", torch.as_tensor(perm[sub], device=device), persistent=False)
+        self._mimic = bool(np.any(tree.multiplier[sub] != 1.0) or np.any(tree.offset[sub] != 0.0))
+        self.register_buffer("_mult_sub", torch.as_tensor(tree.multiplier[sub], **fdt), persistent=False)
+        self.register_buffer("_off_sub", torch.as_tensor(tree.offset[sub], **fdt), persistent=False)
         self.register_buffer(
             "_prismatic", torch.as_tensor(tree.prismatic[sub], device=device), persistent=False
         )
@@ -222,6 +227,8 @@ class TorchFK(torch.nn.Module):
         lead = q.shape[:-1]
         S = len(self.site_names)
         q_sub = q.reshape(-1, self.dof)[:, self._perm_sub]  # (B, K) tree order, needed joints only
+        if self._mimic:
+            q_sub = torch.addcmul(self._off_sub, q_sub, self._mult_sub)
         pos, rot = _SiteFK.apply(q_sub, self)
         return pos.reshape(lead + (S, 3)), rot.reshape(lead + (S, 3, 3))
 

@@ -2,8 +2,18 @@
 
 Supported joint types: ``revolute``, ``continuous``, ``prismatic``, ``fixed``. ``floating`` and
 ``planar`` joints are rejected with :class:`~h2h.errors.URDFError` (model a free base as a
-fixed base plus explicit joints instead). Visuals, collisions, inertials, transmissions,
-``mimic`` and ``<mujoco>`` extensions are ignored.
+fixed base plus explicit joints instead). Visuals, collisions, inertials, transmissions and
+``<mujoco>`` extensions are ignored.
+
+Two real-file conventions are handled here, once, so every consumer sees a plain tree:
+
+- ``<mimic joint=J multiplier=m offset=o>``: the joint follows ``q = m q_J + o`` (kept as a
+  movable joint with :attr:`URDFJoint.mimic` set; the kinematic model removes it from the
+  actuated joints and applies the rule; mimics of mimics are resolved transitively there).
+- a revolute/prismatic joint with a zero-width range (``lower == upper``, e.g. the
+  ``*_tip_joint``s of the Unitree G1/BrainCo description) cannot move: it is turned into a
+  ``fixed`` joint whose origin includes the motion at that value, and listed in
+  :attr:`URDFRobot.frozen` (name, original type, value) so tools can report it.
 
 Frames: a joint's ``origin`` is the pose of the joint frame in the parent link frame,
 ``T_parent_joint = [R(rpy) | xyz]`` with ``R(rpy) = Rz(yaw) Ry(pitch) Rx(roll)``. The child link
@@ -19,7 +29,10 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from h2h.errors import URDFError
+from h2h.kinematics import lie
 
 SUPPORTED_JOINT_TYPES = ("revolute", "continuous", "prismatic", "fixed")
 MOVABLE_JOINT_TYPES = ("revolute", "continuous", "prismatic")
@@ -40,6 +53,7 @@ class URDFJoint:
             when the URDF gives none.
         velocity: velocity limit [rad/s] or [m/s]; ``inf`` when absent.
         effort: effort limit [N m] or [N]; ``inf`` when absent.
+        mimic: ``(joint, multiplier, offset)`` when the joint follows ``q = m q_joint + o``.
     """
 
     name: str
@@ -53,6 +67,7 @@ class URDFJoint:
     upper: float = math.inf
     velocity: float = math.inf
     effort: float = math.inf
+    mimic: tuple[str, float, float] | None = None
 
     @property
     def movable(self) -> bool:
@@ -69,12 +84,20 @@ class URDFRobot:
         links: link names in file order.
         joints: joints in file order.
         source: the file it came from (``"<string>"`` when parsed from text).
+        frozen: ``(name, original type, value)`` of zero-width-range joints turned into fixed
+            joints (module docstring).
     """
 
     name: str
     links: tuple[str, ...]
     joints: tuple[URDFJoint, ...]
     source: str = "<string>"
+    frozen: tuple[tuple[str, str, float], ...] = ()
+
+    @property
+    def mimic_joints(self) -> tuple[URDFJoint, ...]:
+        """The joints with a ``<mimic>`` rule, file order."""
+        return tuple(j for j in self.joints if j.mimic is not None)
 
 
 def _floats(text: str | None, n: int, default: tuple[float, ...], what: str, src: str) -> tuple[float, ...]:
@@ -132,6 +155,7 @@ def parse_urdf(source: str | os.PathLike) -> URDFRobot:
     link_set = set(links)
 
     joints: list[URDFJoint] = []
+    frozen: list[tuple[str, str, float]] = []
     for el in root.findall("joint"):
         name = el.get("name", "")
         jtype = el.get("type", "")
@@ -175,23 +199,72 @@ def parse_urdf(source: str | os.PathLike) -> URDFRobot:
             upper = _limit(lim, "upper", math.inf, "limit", where)
             if lower > upper:
                 raise URDFError(f"{where}: limit lower={lower} > upper={upper}")
-        joints.append(
-            URDFJoint(
-                name=name,
-                type=jtype,
-                parent=parent,
-                child=child,
-                origin_xyz=xyz,  # type: ignore[arg-type]
-                origin_rpy=rpy,  # type: ignore[arg-type]
-                axis=axis,  # type: ignore[arg-type]
-                lower=lower,
-                upper=upper,
-                velocity=_limit(lim, "velocity", math.inf, "limit", where),
-                effort=_limit(lim, "effort", math.inf, "limit", where),
-            )
+        joint = URDFJoint(
+            name=name,
+            type=jtype,
+            parent=parent,
+            child=child,
+            origin_xyz=xyz,  # type: ignore[arg-type]
+            origin_rpy=rpy,  # type: ignore[arg-type]
+            axis=axis,  # type: ignore[arg-type]
+            lower=lower,
+            upper=upper,
+            velocity=_limit(lim, "velocity", math.inf, "limit", where),
+            effort=_limit(lim, "effort", math.inf, "limit", where),
+            mimic=_mimic(el.find("mimic"), where) if jtype != "fixed" else None,
         )
+        if joint.movable and math.isfinite(lower) and lower == upper:
+            frozen.append((name, jtype, lower))
+            joint = _freeze(joint, lower)
+        joints.append(joint)
     names = [j.name for j in joints]
     dup = {n for n in names if names.count(n) > 1}
     if dup:
         raise URDFError(f"{src}: duplicate joint names {sorted(dup)}")
-    return URDFRobot(name=root.get("name", ""), links=links, joints=tuple(joints), source=src)
+    by_name = {j.name: j for j in joints}
+    for j in joints:
+        if j.mimic is None:
+            continue
+        if j.mimic[0] not in by_name or not by_name[j.mimic[0]].movable:
+            raise URDFError(
+                f"{src}: joint {j.name!r} mimics {j.mimic[0]!r}, which is not a movable joint of this URDF"
+            )
+        if by_name[j.mimic[0]].type != j.type and "prismatic" in (j.type, by_name[j.mimic[0]].type):
+            raise URDFError(f"{src}: joint {j.name!r} ({j.type}) mimics {j.mimic[0]!r} of another kind")
+    return URDFRobot(
+        name=root.get("name", ""), links=links, joints=tuple(joints), source=src, frozen=tuple(frozen)
+    )
+
+
+def _mimic(el: ET.Element | None, where: str) -> tuple[str, float, float] | None:
+    """``(joint, multiplier, offset)`` of a ``<mimic>`` element (URDF defaults 1 and 0)."""
+    if el is None:
+        return None
+    target = el.get("joint", "")
+    if not target:
+        raise URDFError(f"{where}: <mimic> needs joint=...")
+    m = _limit(el, "multiplier", 1.0, "mimic", where)
+    o = _limit(el, "offset", 0.0, "mimic", where)
+    if not (math.isfinite(m) and math.isfinite(o)):
+        raise URDFError(f"{where}: mimic multiplier/offset must be finite")
+    return (target, m, o)
+
+
+def _freeze(joint: URDFJoint, value: float) -> URDFJoint:
+    """A fixed joint whose origin is ``joint``'s origin moved by ``value`` about/along its axis."""
+    R = lie.rpy_to_matrix(np.array(joint.origin_rpy))
+    a = np.array(joint.axis)
+    xyz = np.array(joint.origin_xyz)
+    if joint.type == "prismatic":
+        xyz = xyz + R @ (a * value)
+    else:
+        R = R @ lie.so3_exp(a * value)
+    return URDFJoint(
+        name=joint.name,
+        type="fixed",
+        parent=joint.parent,
+        child=joint.child,
+        origin_xyz=tuple(float(v) for v in xyz),  # type: ignore[arg-type]
+        origin_rpy=tuple(float(v) for v in lie.matrix_to_rpy(R)),  # type: ignore[arg-type]
+        axis=joint.axis,
+    )
