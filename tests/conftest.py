@@ -46,3 +46,15 @@ def shared_path(*parts: str) -> Path:
     if not p.exists():
         pytest.skip(f"{p} not present")
     return p
+
+
+@pytest.fixture(scope="session")
+def g1_robot(tmp_path_factory) -> Path:
+    """The G1 + BrainCo robot folder, built once per session from ../shared/data/g1-brainco into a
+    temporary robots folder (``$H2H_ROBOTS`` points there, so ``--robot g1_brainco`` finds it)."""
+    src = shared_path("g1-brainco")
+    from h2h.embodiment.registry import install
+
+    root = tmp_path_factory.mktemp("robots")
+    os.environ["H2H_ROBOTS"] = str(root)
+    return install("g1_brainco", src, root)

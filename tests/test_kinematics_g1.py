@@ -123,7 +123,9 @@ def test_g1_jacobians_finite_differences_through_mimic(model):
         dq = np.zeros(model.dof)
         dq[j] = h
         (pp, Rp), (pm, Rm) = fk.site_poses(q + dq), fk.site_poses(q - dq)
-        np.testing.assert_allclose(Jac[:, :3, j], (pp - pm) / (2 * h), atol=1e-7, err_msg=model.joint_names[j])
+        np.testing.assert_allclose(
+            Jac[:, :3, j], (pp - pm) / (2 * h), atol=1e-7, err_msg=model.joint_names[j]
+        )
         np.testing.assert_allclose(
             Jac[:, 3:, j], lie.so3_log(Rp @ np.swapaxes(Rm, -1, -2)) / (2 * h), atol=1e-7
         )
@@ -138,7 +140,8 @@ def test_mimic_rule_edge_cases():
       <joint name="j1" type="revolute"><parent link="a"/><child link="b"/><axis xyz="0 0 1"/>
         <limit lower="-1" upper="1"/></joint>
       <joint name="j2" type="revolute"><parent link="b"/><child link="c"/><origin xyz="0.1 0 0"/>
-        <axis xyz="0 0 1"/><limit lower="-2" upper="2"/><mimic joint="j1" multiplier="2" offset="0.1"/></joint>
+        <axis xyz="0 0 1"/><limit lower="-2" upper="2"/>
+        <mimic joint="j1" multiplier="2" offset="0.1"/></joint>
       <joint name="j3" type="revolute"><parent link="c"/><child link="d"/><origin xyz="0.1 0 0"/>
         <axis xyz="0 0 1"/><limit lower="-2" upper="2"/><mimic joint="j2" multiplier="-0.5"/></joint>
     </robot>"""

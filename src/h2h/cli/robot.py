@@ -1,4 +1,4 @@
-"""``h2h robot build|measure|info|render``: the PrimeU-compatible embodiment."""
+"""``h2h robot build|install|list|info|measure|render``: robots as data (PrimeU by default)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,16 @@ import typer
 from h2h.cli._common import console, print_json
 
 robot_app = typer.Typer(
-    help="The PrimeU-compatible 60-DoF embodiment: build, measure, inspect, render.", no_args_is_help=True
+    help="Robots: build PrimeU, install one from a URDF + mapping (g1_brainco), inspect, measure, render.",
+    no_args_is_help=True,
 )
+
+ROBOT_HELP = "Robot: a name (primeu, g1_brainco, ...) or a robot folder path. Default: primeu."
+
+
+def robot_option():  # noqa: ANN201 - a typer.Option
+    """The ``--robot NAME|PATH`` option shared by every command that needs an embodiment."""
+    return typer.Option(None, "--robot", help=ROBOT_HELP)
 
 
 @robot_app.command("build")
@@ -31,29 +39,75 @@ def build(
             console.print(f"wrote {name}: {path}")
 
 
-@robot_app.command("measure")
-def measure(json_out: bool = typer.Option(False, "--json", help="Print the measurements as JSON.")) -> None:
-    """Measure shoulder breadth, shoulder-to-head, reach and hand length from the model files."""
-    from h2h.embodiment import load_primeu
-    from h2h.embodiment.measure import format_table, measure_mjcf
+@robot_app.command("install")
+def install_cmd(
+    name: str = typer.Argument(..., help="A robot with a shipped mapping, e.g. g1_brainco."),
+    source: Path | None = typer.Option(
+        None, "--from", help="The description folder (URDF + meshes). Default: found under ../shared/data."
+    ),
+    to: Path | None = typer.Option(
+        None, "--to", help="Robots folder (default: $H2H_ROBOTS or ~/.cache/h2h/robots)."
+    ),
+    copy_meshes: bool = typer.Option(False, "--copy-meshes", help="Copy the meshes instead of linking them."),
+) -> None:
+    """Build a robot folder (URDF, MJCF, scene, embodiment.yaml) from a third-party URDF + our mapping."""
+    from h2h.embodiment.registry import install
 
-    meas = measure_mjcf(load_primeu().mjcf_path)
+    path = install(name, source, to, copy_meshes)
+    console.print(f"installed {name}: {path}")
+
+
+@robot_app.command("list")
+def list_cmd(json_out: bool = typer.Option(False, "--json", help="Print as JSON.")) -> None:
+    """Robots shipped with h2h (ready or needing `install`) and robots installed for this user."""
+    from h2h.embodiment.registry import installed_robots, packaged_robots, user_robots_dir
+
+    payload = {
+        "packaged": packaged_robots(),
+        "installed": installed_robots(),
+        "robots_dir": str(user_robots_dir()),
+    }
     if json_out:
-        print_json(meas.as_dict())
+        print_json(payload)
+        return
+    for n, kind in payload["packaged"].items():
+        state = "installed" if n in payload["installed"] or kind == "ready" else "needs `h2h robot install`"
+        print(f"  {n:<14} {state}")
+
+
+@robot_app.command("measure")
+def measure(
+    robot: str | None = robot_option(),
+    json_out: bool = typer.Option(False, "--json", help="Print the measurements as JSON."),
+) -> None:
+    """Measure shoulder breadth, shoulder-to-head, reach and hand length from the model files."""
+    from h2h.embodiment.measure import format_table, measure_mjcf
+    from h2h.embodiment.registry import load_robot
+    from h2h.errors import EmbodimentError
+
+    emb = load_robot(robot)
+    if emb.mjcf_path is None:
+        raise EmbodimentError(f"{emb.name} has no MJCF to measure; build its folder with `h2h robot install`")
+    meas = measure_mjcf(emb.mjcf_path)
+    if json_out:
+        print_json({"robot": emb.name, **meas.as_dict()})
     else:
         print(format_table(meas))
         print(
-            "Human: ANSUR II 50th-percentile male; Robot: measured from primeu.xml; "
+            f"Human: ANSUR II 50th-percentile male; Robot: {emb.name}, measured from {emb.mjcf_path.name}; "
             "Paper: PrimeU (paper table)."
         )
 
 
 @robot_app.command("info")
-def info(json_out: bool = typer.Option(False, "--json", help="Print as JSON.")) -> None:
-    """Print DoF, action order, groups and sites."""
-    from h2h.embodiment import load_primeu
+def info(
+    robot: str | None = robot_option(),
+    json_out: bool = typer.Option(False, "--json", help="Print as JSON."),
+) -> None:
+    """Print DoF, action order, groups, sites, mimic and frozen joints."""
+    from h2h.embodiment.registry import load_robot
 
-    emb = load_primeu()
+    emb = load_robot(robot)
     payload = emb.info()
     if json_out:
         print_json(payload)
@@ -63,6 +117,11 @@ def info(json_out: bool = typer.Option(False, "--json", help="Print as JSON.")) 
         idx = emb.group_indices(g)
         print(f"  {g:<11} [{idx[0]:2d}:{idx[-1] + 1:2d}] {', '.join(names)}")
     print(f"  sites: {', '.join(emb.sites)}")
+    for n, m in payload["mimic_joints"].items():
+        print(f"  mimic: {n} = {m['multiplier']:g} * {m['follows']} + {m['offset']:g}")
+    if payload["frozen_joints"]:
+        frozen = ", ".join(f"{n}={v['value']:g}" for n, v in payload["frozen_joints"].items())
+        print(f"  fixed (not actuated): {frozen}")
 
 
 @robot_app.command("render")
@@ -70,6 +129,7 @@ def render(
     out: Path = typer.Option(
         Path("robot.png"), "--out", help="PNG to write (front and side views side by side)."
     ),
+    robot: str | None = robot_option(),
     keyframe: str = typer.Option("home", "--keyframe", help="Keyframe to render (or 'zero')."),
     views: str = typer.Option("front,side", help="Comma-separated camera names, rendered side by side."),
     width: int = typer.Option(640, help="Width of each view [px]."),
@@ -78,11 +138,13 @@ def render(
     """Render the robot with MuJoCo (MUJOCO_GL=egl): front and side views (or --views) side by side."""
     import numpy as np
 
-    from h2h.embodiment import load_primeu
-    from h2h.errors import UnknownNameError
+    from h2h.embodiment.registry import load_robot
+    from h2h.errors import EmbodimentError, UnknownNameError
     from h2h.replay.render import SceneRenderer, save_png, side_by_side
 
-    emb = load_primeu()
+    emb = load_robot(robot)
+    if emb.scene_path is None:
+        raise EmbodimentError(f"{emb.name} has no scene to render; build its folder with `h2h robot install`")
     if keyframe == "zero":
         q = np.zeros(emb.dof)
     elif keyframe in emb.keyframes:

@@ -16,8 +16,12 @@ Two ways in:
         thumb_tip: {link: right_finger1_tip_link, pos: [0, 0, 0], quat_wxyz: [1, 0, 0, 0]}
       acceleration: 100.0                # rad/s^2, one number or {joint: value}; default inf
       keyframes: {home: {j1: 0.1}}       # a full vector in action order or a partial {joint: value}
+      fixed_joints: {knee: 0.3}          # optional: movable joints held fixed (not in the action)
       mjcf: robot.xml                    # optional, relative to the mapping file
       scene: scene.xml                   # optional
+
+Mimic joints (URDF ``<mimic>``) are not actuated: they are never in ``action_order`` and follow
+their rule in FK. Zero-width-range joints are fixed (:attr:`Embodiment.frozen_joints`).
 
 Position and velocity limits always come from the URDF ``<limit>`` tags.
 """
@@ -104,6 +108,7 @@ class Embodiment:
         keyframes: Mapping[str, Any] | None = None,
         mjcf_path: Path | None = None,
         scene_path: Path | None = None,
+        fixed_joints: Mapping[str, float] | None = None,
     ):
         from h2h.kinematics.urdf import parse_urdf
 
@@ -111,7 +116,10 @@ class Embodiment:
         self.urdf_path = Path(urdf_path)
         self.mjcf_path = None if mjcf_path is None else Path(mjcf_path)
         self.scene_path = None if scene_path is None else Path(scene_path)
-        self._urdf = parse_urdf(self.urdf_path)
+        self.fixed_joints = {str(k): float(v) for k, v in (fixed_joints or {}).items()}
+        self._urdf = parse_urdf(self.urdf_path).with_frozen(self.fixed_joints)
+        #: joints that do not move: ``(name, URDF type, value)`` (zero-width ranges, fixed_joints)
+        self.frozen_joints: tuple[tuple[str, str, float], ...] = self._urdf.frozen
         # actuated joints only: mimic joints follow their rule (h2h.kinematics.model), and
         # zero-width-range joints were frozen to fixed ones by the URDF parser
         movable = {j.name: j for j in self._urdf.joints if j.movable and j.mimic is None}
@@ -219,6 +227,8 @@ class Embodiment:
             )
         model = KinematicModel(robot)
         for s in self.site_defs.values():
+            if s.name == s.link and s.pos == (0.0, 0.0, 0.0) and s.quat_wxyz == (1.0, 0.0, 0.0, 0.0):
+                continue  # the site is the link frame of the same name (e.g. G1's `pelvis`)
             model.add_site(s.name, s.link, s.pos, s.quat_wxyz)
         return model
 
@@ -244,7 +254,9 @@ class Embodiment:
         """Batched numpy FK over ``q`` in :attr:`action_order` (all sites by default)."""
         from h2h.kinematics import NumpyFK
 
-        return NumpyFK(self.model, joint_order=self.action_order, sites=sites)
+        return NumpyFK(
+            self.model, joint_order=self.action_order, sites=self.sites if sites is None else sites
+        )
 
     def torch_fk(
         self,
@@ -260,7 +272,7 @@ class Embodiment:
         return TorchFK(
             self.model,
             joint_order=self.action_order,
-            sites=sites,
+            sites=self.sites if sites is None else sites,
             dtype=torch.float64 if dtype is None else dtype,
             device=device,
         )
@@ -280,8 +292,10 @@ class Embodiment:
                 "scene": None if self.scene_path is None else str(self.scene_path),
             },
             "keyframes": list(self.keyframes),
-            "mimic_joints": {n: {"follows": a, "multiplier": m, "offset": o} for n, (a, m, o) in self.model.mimic.items()},
-            "frozen_joints": {n: {"type": t, "value": v} for n, t, v in self._urdf.frozen},
+            "mimic_joints": {
+                n: {"follows": a, "multiplier": m, "offset": o} for n, (a, m, o) in self.model.mimic.items()
+            },
+            "frozen_joints": {n: {"type": t, "value": v} for n, t, v in self.frozen_joints},
         }
 
     def __repr__(self) -> str:
@@ -310,6 +324,7 @@ class Embodiment:
             keyframes=data.get("keyframes") or {},
             mjcf_path=root / files["mjcf"] if files.get("mjcf") else None,
             scene_path=root / files["scene"] if files.get("scene") else None,
+            fixed_joints=data.get("fixed_joints") or {},
         )
 
     @classmethod
@@ -319,7 +334,7 @@ class Embodiment:
 
         mpath = Path(mapping_yaml)
         data = _load_yaml(mpath)
-        urdf = parse_urdf(urdf_path)
+        urdf = parse_urdf(urdf_path).with_frozen(data.get("fixed_joints") or {})
         groups = data.get("groups") or {}
         if not isinstance(groups, Mapping):
             raise ConfigError(f"{mpath}: 'groups' must map group names to joint lists")
@@ -328,7 +343,7 @@ class Embodiment:
             order = (
                 [n for names in groups.values() for n in names]
                 if groups
-                else [j.name for j in urdf.joints if j.movable]
+                else [j.name for j in urdf.joints if j.movable and j.mimic is None]
             )
         acc = data.get("acceleration", math.inf)
         root = mpath.parent
@@ -342,6 +357,7 @@ class Embodiment:
             keyframes=data.get("keyframes") or {},
             mjcf_path=root / data["mjcf"] if data.get("mjcf") else None,
             scene_path=root / data["scene"] if data.get("scene") else None,
+            fixed_joints=data.get("fixed_joints") or {},
         )
 
 

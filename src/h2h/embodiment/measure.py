@@ -5,7 +5,8 @@ Definitions follow the paper's table "Action-relevant anthropometric scale align
 * shoulder breadth: distance between the left and right shoulder-roll joint centres;
 * shoulder-to-head: head visual top (highest point of the head link's geoms) minus the
   shoulder-roll level (mean z of the two shoulder-roll joint centres);
-* reach: ``|p_palm - p_shoulder_roll| + |p_middle_tip - p_palm|`` with the arm straight (q = 0);
+* reach: ``|p_palm - p_shoulder_roll| + |p_middle_tip - p_palm|`` with the arm straight (q = 0,
+  or the MJCF keyframe ``measure`` when the robot's arm is not straight at zero, e.g. the G1);
 * hand length: ``|p_middle_tip - p_wrist|`` (wrist site = hand root on the wrist axis).
 
 Reach and hand length are the mean of the two sides (the model is mirror symmetric; both sides
@@ -60,7 +61,10 @@ class Measurements(NamedTuple):
             "ratio": {k: round(values[k] / HUMAN_ANSUR_CM[k], 3) for k in HUMAN_ANSUR_CM},
             "paper_primeu": dict(PAPER_PRIMEU_CM),
             "per_side": self.per_side,
-            "method": "MuJoCo FK of the MJCF at q=0 (see h2h.embodiment.measure)",
+            "method": (
+                "MuJoCo FK of the MJCF at q=0, or at its keyframe 'measure' when present "
+                "(see h2h.embodiment.measure)"
+            ),
         }
 
 
@@ -81,7 +85,13 @@ def _geom_top_z(m, d, g: int) -> float:
         return float(c[2] + np.sqrt(np.sum((R[2, :] * s) ** 2)))
     if t == int(mujoco.mjtGeom.mjGEOM_CYLINDER):
         return float(c[2] + abs(R[2, 2]) * s[1] + np.hypot(R[2, 0], R[2, 1]) * s[0])
-    raise EmbodimentError(f"cannot measure the top of geom type {int(t)} on the head; use primitive shapes")
+    if t == int(mujoco.mjtGeom.mjGEOM_MESH):  # highest vertex (mesh vertices are in the geom frame)
+        mid = int(m.geom_dataid[g])
+        a, k = int(m.mesh_vertadr[mid]), int(m.mesh_vertnum[mid])
+        return float(c[2] + (m.mesh_vert[a : a + k] @ R[2, :]).max())
+    raise EmbodimentError(
+        f"cannot measure the top of geom type {int(t)} on the head; use primitive or mesh shapes"
+    )
 
 
 def measure_mjcf(
@@ -106,6 +116,9 @@ def measure_mjcf(
         raise EmbodimentError(f"MJCF {path} does not exist; run `h2h robot build` to generate it")
     m = mujoco.MjModel.from_xml_path(str(path))
     d = mujoco.MjData(m)
+    key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, "measure")
+    if key >= 0:  # the robot's straight-arm posture (see the module docstring)
+        d.qpos[:] = m.key_qpos[key]
     mujoco.mj_kinematics(m, d)
 
     def jpos(name: str) -> np.ndarray:

@@ -94,6 +94,25 @@ class URDFRobot:
     source: str = "<string>"
     frozen: tuple[tuple[str, str, float], ...] = ()
 
+    def with_frozen(self, values: dict[str, float]) -> URDFRobot:
+        """This robot with the movable joints ``values`` (name -> position) made fixed there.
+
+        Raises:
+            URDFError: a name is not a movable joint, or another joint mimics it.
+        """
+        by_name = {j.name: j for j in self.joints}
+        for n in values:
+            if n not in by_name or not by_name[n].movable:
+                raise URDFError(f"{self.source}: cannot fix {n!r}: not a movable joint")
+            users = [j.name for j in self.joints if j.mimic is not None and j.mimic[0] == n]
+            if users:
+                raise URDFError(f"{self.source}: cannot fix {n!r}: joints {users} mimic it")
+        if not values:
+            return self
+        joints = tuple(freeze_joint(j, float(values[j.name])) if j.name in values else j for j in self.joints)
+        frozen = self.frozen + tuple((n, by_name[n].type, float(v)) for n, v in values.items())
+        return URDFRobot(self.name, self.links, joints, self.source, frozen)
+
     @property
     def mimic_joints(self) -> tuple[URDFJoint, ...]:
         """The joints with a ``<mimic>`` rule, file order."""
@@ -215,7 +234,7 @@ def parse_urdf(source: str | os.PathLike) -> URDFRobot:
         )
         if joint.movable and math.isfinite(lower) and lower == upper:
             frozen.append((name, jtype, lower))
-            joint = _freeze(joint, lower)
+            joint = freeze_joint(joint, lower)
         joints.append(joint)
     names = [j.name for j in joints]
     dup = {n for n in names if names.count(n) > 1}
@@ -250,7 +269,7 @@ def _mimic(el: ET.Element | None, where: str) -> tuple[str, float, float] | None
     return (target, m, o)
 
 
-def _freeze(joint: URDFJoint, value: float) -> URDFJoint:
+def freeze_joint(joint: URDFJoint, value: float) -> URDFJoint:
     """A fixed joint whose origin is ``joint``'s origin moved by ``value`` about/along its axis."""
     R = lie.rpy_to_matrix(np.array(joint.origin_rpy))
     a = np.array(joint.axis)

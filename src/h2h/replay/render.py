@@ -78,6 +78,24 @@ class SceneRenderer:
                 raise UnknownNameError("joint", n, names)
         self.joint_order = tuple(joint_order)
         self._qpos_adr = np.array([adr[n] for n in self.joint_order], dtype=np.int64)
+        # joint equalities (URDF mimic joints): q1 = c0 + c1 q2 + c2 q2^2 + ..., applied after q
+        eqs = [
+            e
+            for e in range(self.model.neq)
+            if int(self.model.eq_type[e]) == int(mujoco.mjtEq.mjEQ_JOINT)
+            and int(self.model.eq_obj2id[e]) >= 0
+        ]
+        self._eq_adr = np.array(
+            [
+                [
+                    self.model.jnt_qposadr[self.model.eq_obj1id[e]],
+                    self.model.jnt_qposadr[self.model.eq_obj2id[e]],
+                ]
+                for e in eqs
+            ],
+            dtype=np.int64,
+        ).reshape(-1, 2)
+        self._eq_poly = np.array([self.model.eq_data[e][:5] for e in eqs], dtype=float).reshape(-1, 5)
         self._renderer = mujoco.Renderer(self.model, height=height, width=width)
         self._free = mujoco.MjvCamera()
         self._opt = mujoco.MjvOption()
@@ -94,6 +112,11 @@ class SceneRenderer:
                 f"got shape {q.shape}"
             )
         self.data.qpos[self._qpos_adr] = q
+        if len(self._eq_adr):
+            x = self.data.qpos[self._eq_adr[:, 1]]
+            self.data.qpos[self._eq_adr[:, 0]] = np.polynomial.polynomial.polyval(
+                x, self._eq_poly.T, tensor=False
+            )
         self._mj.mj_kinematics(self.model, self.data)
         self._mj.mj_camlight(self.model, self.data)
 
