@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import yaml
 
+from h2h.artifacts import KEYPOINT_NAMES, Skeleton, hand_slice
 from h2h.capture.video import encode_mp4
 from h2h.cli.main import main
 from h2h.errors import H2HError, ImportFormatError
@@ -19,7 +20,6 @@ from h2h.importers import FORMATS, discover, import_source, provenance_of
 from h2h.importers import egodex as egodex_mod
 from h2h.importers import smpl as smpl_mod
 from h2h.importers._common import R_zup_from
-from h2h.recovery.skeleton import KEYPOINT_NAMES, Skeleton, hand_slice
 from h2h.retarget import convention as cv
 from h2h.synthetic.capture import synthetic_keypoints
 

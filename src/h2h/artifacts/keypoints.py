@@ -61,6 +61,20 @@ KEYPOINT_NAMES: tuple[str, ...] = (
     + tuple(f"right_hand_{n}" for n in HAND_KEYPOINTS)
 )
 
+#: Canonical head keypoints in the anatomical head frame (x forward, y left, z up) [m], origin
+#: mid-ears: retargeting removes the constant offset of the semantic head frame with it; importers and
+#: synthetic demonstrators place head keypoints by it.
+HEAD_LAYOUT_M: dict[str, tuple[float, float, float]] = {
+    "nose": (0.10, 0.0, -0.03),
+    "left_eye": (0.085, 0.032, 0.0),
+    "right_eye": (0.085, -0.032, 0.0),
+    "left_ear": (0.0, 0.075, 0.0),
+    "right_ear": (0.0, -0.075, 0.0),
+    "mouth_left": (0.09, 0.025, -0.065),
+    "mouth_right": (0.09, -0.025, -0.065),
+}
+
+
 _HAND_BONES = (
     ("wrist", "thumb_cmc"), ("thumb_cmc", "thumb_mcp"), ("thumb_mcp", "thumb_ip"),
     ("thumb_ip", "thumb_tip"),

@@ -34,7 +34,7 @@ from h2h.convert.pipeline import STAGES, ConvertConfig, _code_digest, convert_se
 from h2h.embodiment import load_primeu
 from h2h.errors import H2HError, SessionError, UnknownNameError
 from h2h.importers import import_source
-from h2h.recovery.pipeline import RecoveryConfig
+from h2h.recovery.config import RecoveryConfig
 
 IMPORT_STEP = "import"
 MARKER = "batch.json"

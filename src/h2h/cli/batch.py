@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from h2h.cli._common import console, print_json, progress
+from h2h.console import console, print_json, progress
 
 
 def _parse_cpus(items: list[str]) -> dict[str, float]:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from h2h.cli._common import console, print_json
+from h2h.console import console, print_json
 
 
 def register(app: typer.Typer) -> None:

@@ -1,7 +1,7 @@
 """What every importer shares: named 3D keypoints -> :class:`Skeleton`, up-axis conversion,
 provenance, and the output folder (``skeleton.npz`` + ``session.yaml`` + ``import.json``).
 
-An imported skeleton uses the human keypoint layout of :data:`h2h.recovery.skeleton.KEYPOINT_NAMES`
+An imported skeleton uses the human keypoint layout of :data:`h2h.artifacts.keypoints.KEYPOINT_NAMES`
 (body, then ``left_hand_*``, ``right_hand_*`` in MediaPipe hand order). Keypoints a format does
 not have stay invalid (NaN), never filled.
 
@@ -30,9 +30,9 @@ from typing import Any, NamedTuple
 import numpy as np
 import yaml
 
+from h2h.artifacts import HAND_KEYPOINTS, KEYPOINT_NAMES, Skeleton
 from h2h.atomic import atomic_path
 from h2h.errors import ImportFormatError
-from h2h.recovery.skeleton import HAND_KEYPOINTS, KEYPOINT_NAMES, Skeleton
 
 #: Up axes a source may name; the importer rotates the source so that this axis becomes +Z.
 UP_AXES: tuple[str, ...] = ("z", "y", "x", "-z", "-y", "-x")

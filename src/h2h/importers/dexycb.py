@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from h2h.artifacts import HAND_KEYPOINTS
 from h2h.errors import ImportFormatError
 from h2h.importers._common import ImportResult, build_skeleton, require_file, write_import
-from h2h.recovery.skeleton import HAND_KEYPOINTS
 
 FPS = 30.0
 UP_AXIS = "-y"

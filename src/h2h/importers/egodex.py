@@ -22,7 +22,7 @@ joints are not in the MediaPipe layout and are not used), ``pinky <- LittleFinge
 one ``hip`` joint and no left/right hips: ``left_hip``/``right_hip`` stay unknown (the
 retargeter then takes the pelvis frame from the shoulders). The face keypoints (nose, eyes,
 ears, mouth corners) are not tracked; they are placed from the ``camera`` pose with the
-canonical head layout :data:`h2h.retarget.convention.HEAD_LAYOUT_M` (the head camera looks along
+canonical head layout :data:`h2h.artifacts.keypoints.HEAD_LAYOUT_M` (the head camera looks along
 its -z axis with +y up, ARKit convention; mid-ears 8.5 cm behind the camera), and the
 provenance says so (``derived_keypoints``). Positions are rotated from ARKit's Y up to h2h's Z up.
 Confidences become the keypoint confidences; keypoints below ``min_confidence`` are unknown.
@@ -35,9 +35,9 @@ from pathlib import Path
 
 import numpy as np
 
+from h2h.artifacts.keypoints import HEAD_LAYOUT_M
 from h2h.errors import ImportFormatError
 from h2h.importers._common import ImportResult, build_skeleton, ego_alignment, require_file, write_import
-from h2h.retarget.convention import HEAD_LAYOUT_M
 
 FPS = 30.0
 UP_AXIS = "y"  # ARKit world

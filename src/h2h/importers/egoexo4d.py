@@ -28,10 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
+from h2h.artifacts import HAND_KEYPOINTS, KEYPOINT_NAMES
 from h2h.errors import ImportFormatError
 from h2h.importers._common import ImportResult, build_skeleton, ego_alignment, require_file, write_import
 from h2h.perception.importers import COCO_BODY
-from h2h.recovery.skeleton import HAND_KEYPOINTS, KEYPOINT_NAMES
 
 FPS = 30.0  # frame-aligned take videos
 UP_AXIS = "z"

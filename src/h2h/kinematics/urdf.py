@@ -31,8 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+import h2h.kinematics.lie as lie
 from h2h.errors import URDFError
-from h2h.kinematics import lie
 
 SUPPORTED_JOINT_TYPES = ("revolute", "continuous", "prismatic", "fixed")
 MOVABLE_JOINT_TYPES = ("revolute", "continuous", "prismatic")

@@ -27,6 +27,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from h2h.artifacts.keypoints import HEAD_LAYOUT_M
+
 
 class Frame(NamedTuple):
     """``R (T, 3, 3)`` world <- frame and ``origin (T, 3)`` [m]; ``valid (T,)`` bool."""
@@ -108,19 +110,6 @@ def torso_frame(l_sh: np.ndarray, r_sh: np.ndarray, l_hip: np.ndarray, r_hip: np
     z = _ortho(spine, y)
     R = frame_from_yz(y, z)
     return Frame(R, mid_sh, _finite(R, mid_sh))
-
-
-#: Canonical head keypoints in the anatomical head frame (x forward, y left, z up) [m], origin
-#: mid-ears. Used only to remove the constant offset of the semantic head frame.
-HEAD_LAYOUT_M: dict[str, tuple[float, float, float]] = {
-    "nose": (0.10, 0.0, -0.03),
-    "left_eye": (0.085, 0.032, 0.0),
-    "right_eye": (0.085, -0.032, 0.0),
-    "left_ear": (0.0, 0.075, 0.0),
-    "right_ear": (0.0, -0.075, 0.0),
-    "mouth_left": (0.09, 0.025, -0.065),
-    "mouth_right": (0.09, -0.025, -0.065),
-}
 
 
 def head_frame(

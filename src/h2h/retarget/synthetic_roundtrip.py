@@ -15,8 +15,8 @@ from __future__ import annotations
 import numpy as np
 
 from h2h.artifacts import KEYPOINT_NAMES, Skeleton, hand_slice
+from h2h.artifacts.keypoints import HEAD_LAYOUT_M
 from h2h.retarget.chain import ChainStack
-from h2h.retarget.convention import HEAD_LAYOUT_M
 from h2h.retarget.model import SIDES, RobotModel
 
 PELVIS_IN_WORLD_M = np.array([0.0, 0.0, 1.0])  # synthetic world: pelvis 1 m above the floor
