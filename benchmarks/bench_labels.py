@@ -73,7 +73,7 @@ def robot_hand_tips(model, q: np.ndarray) -> np.ndarray:  # noqa: ANN001
 
 
 def bench_manipulation(model, clips: int, frames: int, fps: float) -> dict:  # noqa: ANN001
-    from h2h.recovery.skeleton import hand_slice
+    from h2h.artifacts import hand_slice
     from h2h.retarget.retargeter import retarget_skeleton
     from h2h.synthetic.manipulation import synthetic_manipulation_clip
 
@@ -264,7 +264,7 @@ def bench_dexycb(model, data: Path) -> dict:  # noqa: ANN001
 
 
 def bench_pose2sim(model, skeleton_path: Path) -> dict:  # noqa: ANN001
-    from h2h.recovery.skeleton import Skeleton
+    from h2h.artifacts import Skeleton
     from h2h.retarget.calibration import Calibration
     from h2h.retarget.retargeter import Retargeter, retarget_skeleton
 

@@ -15,9 +15,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from h2h.recovery.skeleton import Skeleton, hand_slice
+from h2h.artifacts import Skeleton, hand_slice
 from h2h.retarget.calibration import estimate_calibration
-from h2h.retarget.labels import Labels, clip_verdict
+from h2h.artifacts.labels import Labels, clip_verdict
 from h2h.retarget.retargeter import (
     RetargetConfig,
     _Stacks,
@@ -182,7 +182,7 @@ def test_synthetic_manipulation_clip_is_human_and_pinches_close():
         d = np.linalg.norm(h[:, 4] - h[:, 8], axis=-1)
         pinch = clip.pinch[:, j] > 0.99
         assert pinch.any() and np.median(d[pinch]) < 0.02 < np.median(d[clip.pinch[:, j] < 0.01])
-    from h2h.recovery.skeleton import keypoint_index
+    from h2h.artifacts.keypoints import keypoint_index
 
     sh, el, wr = (P[:, keypoint_index(f"left_{n}")] for n in ("shoulder", "elbow", "wrist"))
     assert np.ptp(np.linalg.norm(el - sh, axis=-1)) < 1e-9 and np.ptp(np.linalg.norm(wr - el, axis=-1)) < 1e-9

@@ -19,7 +19,7 @@ sequence of keyframes (a random manipulation scene every ~1 s) blended with a sm
   target moves to ``w`` of the way onto the index (or index + middle: tripod) tip pad; the thumb
   is placed by IK on its own bones.
 
-Outputs world keypoints in :data:`h2h.recovery.skeleton.KEYPOINT_NAMES` order, metres, Z up, and
+Outputs world keypoints in :data:`h2h.artifacts.keypoints.KEYPOINT_NAMES` order, metres, Z up, and
 per-frame pinch ground truth (:class:`ManipulationClip`).
 """
 
@@ -30,8 +30,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from h2h.recovery.skeleton import KEYPOINT_NAMES, Skeleton, hand_slice
-from h2h.retarget.convention import HEAD_LAYOUT_M
+from h2h.artifacts import KEYPOINT_NAMES, Skeleton, hand_slice
+from h2h.artifacts.keypoints import HEAD_LAYOUT_M
 
 SOURCE = "synthetic-manipulation"
 SIDES = ("left", "right")
