@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from h2h.artifacts import Skeleton, hand_slice
-from h2h.retarget.calibration import estimate_calibration
 from h2h.artifacts.labels import Labels, clip_verdict
+from h2h.retarget.calibration import estimate_calibration
 from h2h.retarget.retargeter import (
     RetargetConfig,
     _Stacks,
