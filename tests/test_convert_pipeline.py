@@ -81,7 +81,9 @@ def test_every_output_is_valid(demo):
     html = p["report"].read_text()
     assert html.count("data:image/png;base64,") >= 3 and "http" not in html.split("<body>")[1][:2000]
     summary = json.loads(p["summary"].read_text())
-    assert summary["status"] == "ok" and summary["completed"] == list(
+    assert summary["run"] == "completed" and summary["status"] == summary["label_verdict"]["verdict"]
+    assert summary["status"] == ("ok" if summary["label_status"]["ok"] == T else "degraded")
+    assert summary["completed"] == list(
         ("recover", "retarget", "export", "replay", "recording", "report"))
     assert summary["frames"] == T and sum(summary["label_status"].values()) == T
     assert set(summary["residual_medians"]) >= {"wrist_error_mm", "fingertip_error_mm"}
@@ -206,7 +208,8 @@ def test_cli_convert_json_and_report_and_replay(demo, tmp_path, capsys):
     shutil.copytree(demo.convert.out_dir / ".cache", out / ".cache")  # reused unless the code changed since
     assert main(["convert", str(demo.session_path), "-o", str(out), "--json"]) == 0
     payload = json.loads(capsys.readouterr().out)
-    assert payload["status"] == "ok" and payload["frames"] == 15
+    assert payload["run"] == "completed" and payload["frames"] == 15
+    assert payload["status"] == payload["label_verdict"]["verdict"] != "failed"
     assert {"dataset", "replay", "side_by_side", "recording", "report"} <= set(payload["paths"])
     assert not payload["stages"]["replay"]["cached"]  # the default replay size differs from SMALL
     assert main(["report", str(out), "-o", str(tmp_path / "r.html"), "--json"]) == 0

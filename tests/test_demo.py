@@ -44,7 +44,8 @@ def test_demo_json_reports_everything(tmp_path, capsys):
         assert set(sess["keypoints"]) == {"synthetic_cam0", "synthetic_cam1", "synthetic_cam2"}
     # summary numbers
     s = d["summary"]
-    assert s["status"] == "ok" and s["frames"] == 15
+    assert s["run"] == "completed" and s["frames"] == 15
+    assert s["status"] == s["label_verdict"]["verdict"]  # "ok" only when every label frame is ok
     assert set(d["stages"]) == {"recover", "retarget", "export", "replay", "recording", "report"}
     assert all(v["frames"] > 0 for v in d["stages"].values())
     assert d["timings_s"]["total_s"] > 0

@@ -17,6 +17,8 @@ key                         shape/dtype   meaning
 ``status_reason``           (T,) str      why a frame is not ok ('' when ok)
 ``reason_codes``            (T,) str      the same as codes, comma-separated (:data:`REASON_CODES`)
 ``verdict``                 () str        the clip verdict as JSON (:func:`clip_verdict`)
+``threshold_<name>``        () f64        the status thresholds used (``wrist_mm``,
+                                          ``fingertip_mm``, ``palm_deg``, ``guard_rad``)
 ``ego_frame_index``         (T,) i64      matching ego frame, -1 if none
 ``diag_<name>``             (T, ...) f32  per-frame diagnostics, see :data:`DIAGNOSTICS`
 ``calib_<name>``            any           the human -> robot calibration used (similarities)
@@ -44,9 +46,11 @@ REASON_CODES = (
 )  # fmt: skip
 
 
-def clip_verdict(status: np.ndarray, reason_codes: np.ndarray | None = None) -> dict:
+def clip_verdict(
+    status: np.ndarray, reason_codes: np.ndarray | None = None, thresholds: dict | None = None
+) -> dict:
     """The per-clip verdict: ``{"verdict", "frames", "ok_fraction", "status": {s: n},
-    "reasons": {code: frames}}``.
+    "reasons": {code: frames}, "thresholds": {...}}``.
 
     ``verdict`` is ``ok`` only when every frame is ok, ``failed`` when every frame failed, and
     ``degraded`` otherwise; filter frames on their own ``status`` to keep the good ones.
@@ -66,6 +70,7 @@ def clip_verdict(status: np.ndarray, reason_codes: np.ndarray | None = None) -> 
         "ok_fraction": counts["ok"] / T if T else 0.0,
         "status": counts,
         "reasons": dict(sorted(reasons.items(), key=lambda kv: -kv[1])),
+        "thresholds": {k: float(v) for k, v in (thresholds or {}).items()},
     }
 
 #: Diagnostic name -> (description, unit). Arrays are (T,) or (T, n) as noted.
@@ -104,6 +109,7 @@ class Labels:
     status_reason: np.ndarray | None = None  # (T,)
     ego_frame_index: np.ndarray | None = None  # (T,)
     reason_codes: np.ndarray | None = None  # (T,) comma-separated REASON_CODES
+    thresholds: dict[str, float] = field(default_factory=dict)  # wrist_mm, fingertip_mm, palm_deg, guard_rad
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
     calibration: dict[str, np.ndarray] = field(default_factory=dict)
 
@@ -129,7 +135,7 @@ class Labels:
     @property
     def verdict(self) -> dict:
         """:func:`clip_verdict` of this clip."""
-        return clip_verdict(self.status, self.reason_codes)
+        return clip_verdict(self.status, self.reason_codes, self.thresholds)
 
     def validate(self) -> None:
         T, J = len(self.timestamps_s), len(self.joint_names)
@@ -184,6 +190,8 @@ class Labels:
             arrays[f"diag_{k}"] = np.asarray(v)
         for k, v in self.calibration.items():
             arrays[f"calib_{k}"] = np.asarray(v)
+        for k, v in self.thresholds.items():
+            arrays[f"threshold_{k}"] = np.array(float(v))
         return save_versioned_npz(path, SCHEMA_VERSION, arrays)
 
     @classmethod
@@ -208,4 +216,5 @@ class Labels:
             reason_codes=data["reason_codes"] if "reason_codes" in data else None,
             diagnostics={k[5:]: v for k, v in data.items() if k.startswith("diag_")},
             calibration={k[6:]: v for k, v in data.items() if k.startswith("calib_")},
+            thresholds={k[10:]: float(v) for k, v in data.items() if k.startswith("threshold_")},
         )

@@ -74,6 +74,12 @@ def print_summary(result) -> None:
             t.add_row(k, _fmt(v))
         out.print(t)
     out.print(f"skeleton status: {s.get('skeleton_status')}   label status: {s.get('label_status')}")
+    v = s.get("label_verdict")
+    if v:
+        out.print(
+            f"label verdict: {v['verdict']} ({100 * v['ok_fraction']:.1f}% of frames ok)"
+            + (f"; frames per reason: {v['reasons']}" if v["reasons"] else "")
+        )
     for k, p in result.paths.items():
         out.print(f"  {k:>14}: {p}")
 

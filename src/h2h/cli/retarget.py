@@ -8,6 +8,7 @@ import numpy as np
 import typer
 
 from h2h.artifacts import LABEL_STATUSES, status_counts
+from h2h.artifacts.labels import clip_verdict
 from h2h.console import console, print_json
 
 
@@ -73,6 +74,7 @@ def register(app: typer.Typer) -> None:
                 "side": side,
                 "hand_scale": res.hand_scale,
                 "status": status_counts(res.status, LABEL_STATUSES),
+                "verdict": clip_verdict(res.status),
                 "diagnostics": _summary({"fingertip_error_mm": res.fingertip_error_mm}),
             }
         else:
@@ -96,6 +98,7 @@ def register(app: typer.Typer) -> None:
                 "frames": labels.num_frames,
                 "fps": labels.fps,
                 "status": status_counts(labels.status, LABEL_STATUSES),
+                "verdict": labels.verdict,
                 "calibration": {k: v for k, v in labels.calibration.items() if k.endswith("scale")},
                 "diagnostics": _summary(diag),
                 "active_fraction": rates,
@@ -103,9 +106,12 @@ def register(app: typer.Typer) -> None:
         if json_out:
             print_json(payload)
         else:
+            v = payload["verdict"]
             console.print(
                 f"wrote {out}: {payload['frames']} frames at {payload['fps']:g} fps, "
-                f"status {payload['status']}"
+                f"status {payload['status']}; verdict {v['verdict']} ({100 * v['ok_fraction']:.1f}% ok"
+                + (f"; frames per reason {v['reasons']}" if v["reasons"] else "")
+                + ")"
             )
             for k, v in payload["diagnostics"].items():
                 console.print(f"  {k}: median {v['median']}, p95 {v['p95']}")

@@ -27,6 +27,11 @@ whose key changed or whose entry is missing, so a run that failed at stage s res
 Failure. Any exception inside stage s is raised as :class:`h2h.errors.StageError` naming s and
 the cause; outputs of earlier stages are complete and unchanged (writes are atomic), and
 ``summary.json`` records which stages finished.
+
+``summary.json``: ``run`` is ``completed`` or ``failed``; ``status`` is ``failed`` when a stage
+failed, else the labels' clip verdict (``ok`` only when every label frame is ok, ``degraded``
+when some are not; :func:`h2h.artifacts.labels.clip_verdict`), with ``label_verdict`` giving the
+ok fraction and the frames per reason code.
 """
 
 from __future__ import annotations
@@ -304,7 +309,11 @@ def convert_session(
     prev = ""
 
     def finish_summary(status: str, error: str | None = None) -> None:
-        summary["status"] = status
+        # "run": did every stage finish; "status": that, and what the labels are worth (the clip
+        # verdict: "ok" only when every label frame is ok, "degraded" when some are not)
+        summary["run"] = "failed" if status == "failed" else "completed"
+        verdict = summary.get("label_verdict", {}).get("verdict")
+        summary["status"] = status if status == "failed" or verdict is None else verdict
         if error:
             summary["error"] = error
         summary["stages"] = {r.stage: r._asdict() for r in runs}
@@ -545,6 +554,7 @@ def _fill_summary(summary: dict, rec: dict, skel, labels) -> dict:
     summary["skeleton_status"] = _counts(skel.frame_status)
     if labels is not None:
         summary["label_status"] = _counts(labels.status)
+        summary["label_verdict"] = labels.verdict
         summary["residual_medians"] = residual_medians(labels)
         if "limit_active" in labels.diagnostics:
             summary["limit_active_fraction"] = float(np.mean(labels.diagnostics["limit_active"]))

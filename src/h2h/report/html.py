@@ -131,7 +131,7 @@ def plot_recovery(ep: EpisodeInputs) -> str | None:
 
 
 _RESIDUALS = (
-    ("fingertip_error_mm", "fingertips [mm]"),
+    ("fingertip_error_mm", "fingertips, worst per hand, torso frame [mm]"),
     ("wrist_error_mm", "wrists [mm]"),
     ("palm_orientation_error_deg", "palm orientation [deg]"),
     ("elbow_error_mm", "elbows [mm]"),
@@ -154,16 +154,27 @@ def plot_residuals(ep: EpisodeInputs) -> str | None:
     for ax, (key, title) in zip(axes.ravel(), present, strict=False):
         d = np.asarray(ep.labels.diagnostics[key], dtype=float)
         d = d.reshape(len(t), -1) if d.ndim > 1 else d[:, None]  # (T, n)
-        if d.shape[1] == 10:  # (T, 2, 5) fingertips -> mean per hand
-            d = np.nanmean(d.reshape(len(t), 2, 5), axis=2)
+        if d.shape[1] == 10:  # (T, 2, 5) fingertips -> the worst per hand (what the status sees)
+            d = np.fmax.reduce(d.reshape(len(t), 2, 5), axis=2)
         labels = ["left", "right"] if d.shape[1] == 2 else [None] * d.shape[1]
         for j in range(d.shape[1]):
             ax.plot(t, d[:, j], lw=1, label=labels[j])
+        thr = ep.labels.thresholds.get(_THRESHOLD_OF.get(key, ""))
+        if thr is not None:
+            ax.axhline(thr, color="r", ls="--", lw=0.8, label=f"degraded above {thr:g}")
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("time [s]", fontsize=8)
-        if d.shape[1] == 2:
+        if d.shape[1] == 2 or thr is not None:
             ax.legend(fontsize=7)
     return _png(fig)
+
+
+#: Residual diagnostic -> the ``Labels.thresholds`` entry drawn on its plot.
+_THRESHOLD_OF = {
+    "fingertip_error_mm": "fingertip_mm",
+    "wrist_error_mm": "wrist_mm",
+    "palm_orientation_error_deg": "palm_deg",
+}
 
 
 def plot_limits(ep: EpisodeInputs, embodiment=None) -> str | None:
@@ -203,6 +214,19 @@ def plot_limits(ep: EpisodeInputs, embodiment=None) -> str | None:
         ax.legend(fontsize=7)
         ax.set_xlabel("time [s]", fontsize=8)
     return _png(fig)
+
+
+def _verdict(ep: EpisodeInputs) -> str:
+    """The clip verdict: ok fraction and frames per reason code."""
+    v = ep.labels.verdict
+    reasons = ", ".join(f"{html.escape(k)}: {n}" for k, n in v["reasons"].items()) or "none"
+    thr = ", ".join(f"{html.escape(k)} {x:g}" for k, x in v["thresholds"].items())
+    return (
+        f"<p class='verdict {v['verdict']}'>Verdict: <b>{v['verdict']}</b>, "
+        f"{100 * v['ok_fraction']:.1f}% of {v['frames']} frames ok. Frames per reason: {reasons}."
+        + (f" Thresholds: {thr}." if thr else "")
+        + "</p>"
+    )
 
 
 def _status_table(ep: EpisodeInputs, max_rows: int = 200) -> str:
@@ -267,6 +291,7 @@ def build_report(
             f"<p>{lab.num_frames} frames at {lab.fps:.2f} Hz, robot <code>{html.escape(lab.robot)}</code>, "
             f"{len(lab.joint_names)} joints.</p>"
         )
+        parts.append(_verdict(ep))
         for heading, img in (
             ("Motion recovery: detection and reprojection", plot_recovery(ep)),
             ("Per-stage IK residuals", plot_residuals(ep)),

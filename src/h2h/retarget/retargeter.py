@@ -118,6 +118,15 @@ class RetargetConfig:
     coarse_stride: int = 4
     calibration: Calibration | None = None
 
+    def thresholds(self) -> dict[str, float]:
+        """The status thresholds, as stored in ``labels.npz`` (``Labels.thresholds``)."""
+        return {
+            "wrist_mm": self.wrist_degraded_mm,
+            "fingertip_mm": self.fingertip_degraded_mm,
+            "palm_deg": self.orientation_degraded_deg,
+            "guard_rad": self.guard_degraded_rad,
+        }
+
 
 class _Stacks:
     """Chain stacks and tasks for ``T`` frames (hands: 10 chains/frame, body: 4 chains/frame)."""
@@ -756,6 +765,7 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
         robot=model.name,
         status_reason=reason,
         reason_codes=codes,
+        thresholds=config.thresholds(),
         ego_frame_index=skel.ego_frame_index,
         diagnostics=diag,
         calibration=calib.to_arrays(),
