@@ -184,6 +184,89 @@ def bench_dex(data: Path) -> dict:
     }
 
 
+def bench_dex_cli(model, data: Path) -> dict:  # noqa: ANN001
+    """The hand in the CLI's configuration (``h2h retarget --hand-keypoints``: palm alignment,
+    smoothing off, the rate-feasible projection and the guard on the PrimeU right hand's limits)
+    against dex-retargeting fed the same palm-aligned, scaled targets; per finger."""
+    from dex_retargeting.retargeting_config import RetargetingConfig
+
+    from h2h.retarget.chain import ChainStack
+    from h2h.retarget.hand_only import load_hand_keypoints, retarget_hand_keypoints
+    from h2h.retarget.stages.hand import hand_targets, human_hand_length
+
+    urdf = data / "wuji-hand" / "urdf" / "right.urdf"
+    kp = load_hand_keypoints(data / "dex-retargeting-hand" / "human_joint_right.pkl")
+    T = kp.shape[0]
+    hand = model.hands[1]
+    idx = model.hand_index[1]
+    scale = hand.length_m / human_hand_length(kp)
+    fps = 30.0
+
+    def run_ours():
+        return retarget_hand_keypoints(
+            kp,
+            hand,
+            fps=fps,
+            lower=model.lower[idx],
+            upper=model.upper[idx],
+            velocity_limit=model.velocity_limit[idx],
+            acceleration_limit=model.acceleration_limit[idx],
+        )
+
+    run_ours()
+    res, w_ours, c_ours = _timed(run_ours)
+    tg = hand_targets(kp, hand, scale, "palm")  # what the CLI tracks (robot hand root frame)
+    human_vec = (tg.tip - hand.wrist_pos) / scale  # (T, 5, 3) palm-aligned human tip vectors
+    tips = [f"right_finger{f}_tip_link" for f in range(1, 6)]
+    cfg = RetargetingConfig.from_dict(
+        {
+            "type": "vector",
+            "urdf_path": str(urdf),
+            "target_origin_link_names": ["right_palm_link"] * 5,
+            "target_task_link_names": tips,
+            "target_link_human_indices": [[0] * 5, [4, 8, 12, 16, 20]],
+            "scaling_factor": float(scale),
+            "low_pass_alpha": 1.0,
+        }
+    )
+    dex = cfg.build()
+
+    def run_dex():
+        dex.reset()
+        return np.array([dex.retarget(human_vec[t]) for t in range(T)])
+
+    run_dex()
+    q_dex, w_dex, c_dex = _timed(run_dex)
+    order = [list(dex.joint_names).index(n) for n in hand.joint_names]
+    stack = ChainStack(list(hand.chains), repeat=T)
+
+    def tip_err(q20: np.ndarray) -> np.ndarray:  # (T, 5) [mm] against the same targets
+        p = stack.fk(q20.reshape(T * 5, 4)).pos[:, 3].reshape(T, 5, 3)
+        return np.linalg.norm(p - tg.tip, axis=-1) * 1e3
+
+    e_ours, e_dex = tip_err(res.q), tip_err(q_dex[:, order])
+    fingers = ("thumb", "index", "middle", "ring", "little")
+
+    def per_finger(e: np.ndarray) -> dict:
+        return {f: {"median": float(np.median(e[:, i])), "p95": float(np.percentile(e[:, i], 95))}
+                for i, f in enumerate(fingers)}  # fmt: skip
+
+    ours, theirs = _stats(e_ours), _stats(e_dex)
+    return {
+        "config": "CLI: palm alignment, rate-feasible projection + guard on the PrimeU right hand's limits",
+        "frames": T,
+        "scaling_factor": float(scale),
+        "ours": {"fps": T / w_ours, "fps_cpu": T / c_ours, "tip_vector_error_mm": ours,
+                 "per_finger": per_finger(e_ours), "status": {s: int((res.status == s).sum())
+                 for s in ("ok", "degraded", "failed")}},  # fmt: skip
+        "dex_retargeting": {"fps": T / w_dex, "fps_cpu": T / c_dex, "tip_vector_error_mm": theirs,
+                            "per_finger": per_finger(e_dex)},  # fmt: skip
+        "ratio_median_ours_to_dex": ours["median"] / theirs["median"],
+        "ratio_p95_ours_to_dex": ours["p95"] / theirs["p95"],
+        "target": "both ratios < 1",
+    }
+
+
 def bench_mink(model, emb, frames: int, fps: float, tol_mm: float) -> dict:  # noqa: ANN001
     import mink
     import mujoco
@@ -308,7 +391,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=600, help="frames of the synthetic speed clip")
     ap.add_argument("--mink-frames", type=int, default=120)
     ap.add_argument("--tol-mm", type=float, default=1.0, help="mink stopping tolerance [mm]")
-    ap.add_argument("--skip", nargs="*", default=[], choices=["speed", "dex", "mink"])
+    ap.add_argument("--skip", nargs="*", default=[], choices=["speed", "dex", "dex_cli", "mink"])
     args = ap.parse_args()
     from h2h.embodiment import load_primeu
     from h2h.retarget.model import RobotModel
@@ -326,6 +409,10 @@ def main() -> None:
     data = _shared()
     if "dex" not in args.skip:
         out["hand_vs_dex_retargeting"] = bench_dex(data) if data else {"skipped": "../shared/data not found"}
+    if "dex_cli" not in args.skip:
+        out["hand_cli_config_vs_dex_retargeting"] = (
+            bench_dex_cli(model, data) if data else {"skipped": "../shared/data not found"}
+        )
     if "mink" not in args.skip:
         out["body_vs_mink"] = bench_mink(model, emb, args.mink_frames, fps, args.tol_mm)
     if args.json:

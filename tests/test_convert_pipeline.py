@@ -82,7 +82,7 @@ def test_every_output_is_valid(demo):
     assert html.count("data:image/png;base64,") >= 3 and "http" not in html.split("<body>")[1][:2000]
     summary = json.loads(p["summary"].read_text())
     assert summary["run"] == "completed" and summary["status"] == summary["label_verdict"]["verdict"]
-    assert summary["status"] == ("ok" if summary["label_status"]["ok"] == T else "degraded")
+    assert summary["status"] == ("ok" if summary["label_status"].get("ok", 0) == T else "degraded")
     assert summary["completed"] == list(
         ("recover", "retarget", "export", "replay", "recording", "report"))
     assert summary["frames"] == T and sum(summary["label_status"].values()) == T

@@ -24,7 +24,7 @@ from h2h.atomic import save_npz_atomic
 from h2h.errors import RetargetError
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.guard import guard_clip
-from h2h.retarget.smooth import smooth_offline
+from h2h.retarget.smooth import project_feasible, smooth_offline
 from h2h.retarget.stages.hand import HandModel, HandWeights, hand_targets, human_hand_length, solve_hand
 
 SCHEMA_VERSION = "h2h.hand_labels/1"
@@ -152,6 +152,10 @@ def retarget_hand_keypoints(
     v = np.full(20, np.inf) if velocity_limit is None else velocity_limit
     a = np.full(20, np.inf) if acceleration_limit is None else acceleration_limit
     q = smooth_offline(q, fps, smooth_cutoff_hz)
+    if np.isfinite(v).all() and np.isfinite(a).all():
+        # the nearest rate-feasible trajectory (local, no lag) before the guard, as offline
+        # whole-body retargeting does (h2h.retarget.smooth.project_feasible)
+        q = project_feasible(q, fps, v, a, lo, hi)
     q, lim, vel, acc = guard_clip(q, lo, hi, v, a, 1.0 / fps)
     stack = ChainStack(list(model.chains), repeat=T)
     tips = stack.fk(q.reshape(T * 5, 4)).pos[:, 3].reshape(T, 5, 3)
