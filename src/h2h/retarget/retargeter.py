@@ -57,6 +57,21 @@ WRIST_JOINTS = (4, 5, 6)  # wrist roll, pitch, yaw in the arm chain
 
 
 @dataclass(frozen=True)
+class GiveWayWeights:
+    """The elbow-gives-way pass (:func:`give_way`): arm weights ``wrist`` [1/m], ``elbow`` [1/m],
+    ``palm`` [1/rad], run where the worse of wrist and palm error exceeds ``trigger`` x its
+    threshold; ``enabled`` False skips it. Offline, ``rate_passes`` passes of
+    :func:`_recover_rate_limited` follow the rate-feasible projection."""
+
+    wrist: float = 1.0
+    elbow: float = 0.02
+    palm: float = 0.3
+    trigger: float = 0.5
+    enabled: bool = True
+    rate_passes: int = 1
+
+
+@dataclass(frozen=True)
 class RetargetConfig:
     """Stage weights, iteration counts, smoothing and status thresholds.
 
@@ -99,6 +114,7 @@ class RetargetConfig:
     hand: HandWeights = field(default_factory=HandWeights)
     arm: ArmWeights = field(default_factory=ArmWeights)
     wrist: WristWeights = field(default_factory=WristWeights)
+    give_way: GiveWayWeights = field(default_factory=GiveWayWeights)
     neck_waist: NeckWaistWeights = field(default_factory=NeckWaistWeights)
     body_iterations: int = 25
     stream_hand_iterations: int = 3
@@ -353,6 +369,72 @@ def _refine_wrists(
         n = int((idx[b] >= 0).sum())
         q[:, idx[b, :n]] = qb[:, b, :n]
     return SolveResult(q, accepted.reshape(T, 2) & tg.palm_valid)
+
+
+def give_way(
+    model: RobotModel,
+    tg: BodyTargets,
+    q: np.ndarray,
+    config: RetargetConfig,
+    frames: np.ndarray,
+    free: np.ndarray | None = None,
+) -> np.ndarray:
+    """The elbow gives way to the wrist and palm: re-solve the arms of ``frames (F, 2)`` (frame,
+    side) with the elbow as a weak term (``config.give_way.elbow``) and the palm weighted as in
+    the wrist stage, from the current solution; keep a new arm only where it lowers the worse of
+    the wrist and palm errors relative to their thresholds (guarded, like the wrist stage).
+
+    ``free (F, 7)``: 1.0 for the arm joints that may move (default all).
+
+    Returns ``accepted (F,)``; ``q (T, J)`` is updated in place.
+    """
+    if len(frames) == 0:
+        return np.zeros(0, bool)
+    t, j = frames[:, 0], frames[:, 1]
+    n = len(t)
+    arms = ChainStack([model.body_chains[k] for k in j])
+    idx = model.body_index[j]  # (n, 7)
+    q0 = q[t[:, None], idx]  # (n, 7)
+    task = PointTask.empty(arms, rows=2, ori_point=HAND)
+    rows = np.arange(n)
+    w = config.give_way
+    task.C[rows, 0, WRIST] = 1.0
+    task.C[rows, 1, ELBOW] = 1.0
+    task.t[rows, 0] = tg.wrist[t, j]
+    task.t[rows, 1] = np.where(np.isfinite(tg.elbow[t, j]), tg.elbow[t, j], 0.0)
+    task.w[rows, 0] = w.wrist
+    task.w[rows, 1] = w.elbow
+    task.w_ori[rows] = w.palm * tg.palm_valid[t, j]
+    task.R_target[rows] = tg.hand_R[t, j]
+    if free is not None:
+        task.free = np.asarray(free, float)
+    res = task.solve(
+        q0, arms.lower, arms.upper, q_reg=q0, lam=config.arm.lam, iterations=config.body_iterations,
+        abs_tol=config.tolerance_m**2,
+    )  # fmt: skip
+
+    def badness(qa: np.ndarray) -> np.ndarray:
+        fk = arms.fk(qa)
+        we = np.linalg.norm(fk.pos[:, WRIST] - tg.wrist[t, j], axis=-1) * 1e3 / config.wrist_degraded_mm
+        pe = _rot_err_deg(fk.rot[:, HAND], tg.hand_R[t, j]) / config.orientation_degraded_deg
+        return np.maximum(we, np.where(tg.palm_valid[t, j], pe, 0.0))
+
+    accepted = badness(res.q) < badness(q0) - 1e-3
+    q[t[accepted, None], idx[accepted]] = res.q[accepted]
+    return accepted
+
+
+def _give_way_frames(model: RobotModel, tg: BodyTargets, q: np.ndarray, config: RetargetConfig) -> np.ndarray:
+    """``(F, 2)`` (frame, side) whose arm misses the wrist or palm by over half its threshold."""
+    T = q.shape[0]
+    arms = ChainStack(list(model.body_chains[:2]), repeat=T)
+    idx = model.body_index[:2]
+    fk = arms.fk(q[:, idx].reshape(T * 2, 7))
+    pos, rot = fk.pos.reshape(T, 2, -1, 3), fk.rot.reshape(T, 2, -1, 3, 3)
+    we = np.linalg.norm(pos[:, :, WRIST] - tg.wrist, axis=-1) * 1e3 / config.wrist_degraded_mm
+    pe = _rot_err_deg(rot[:, :, HAND], tg.hand_R) / config.orientation_degraded_deg
+    bad = (np.maximum(we, np.where(tg.palm_valid, pe, 0.0)) > config.give_way.trigger) & tg.arm_valid
+    return np.argwhere(bad & tg.torso_valid[:, None])
 
 
 # --- diagnostics -----------------------------------------------------------------------------
@@ -727,6 +809,8 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
             model, tg, q_init, config, stacks, config.hand.iterations, config.body_iterations, warm=False
         )
     q = sol.q
+    if config.give_way.enabled:
+        give_way(model, tg, q, config, _give_way_frames(model, tg, q, config))
     q_raw = np.clip(q, model.lower, model.upper)  # before hold-fill, smoothing and the guard
     ok = tg.torso_valid & (skel.frame_status != "failed")
     for j in range(2):
@@ -738,6 +822,9 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
     _hold_fill(q, model.body_index[3, :3], ok & tg.torso_valid, model.home)
     dt = float(np.median(np.diff(skel.timestamps_s))) if T > 1 else 1.0 / skel.fps
     q_smooth, extra = _make_feasible(q, 1.0 / dt, model, config)
+    if config.rate_projection and config.give_way.enabled:
+        for _ in range(config.give_way.rate_passes):
+            q_smooth = _recover_rate_limited(model, tg, q_smooth, 1.0 / dt, config, extra)
     q, lim, vel, acc = guard_clip(
         q_smooth, model.lower, model.upper, model.velocity_limit, model.acceleration_limit, dt
     )
@@ -793,6 +880,34 @@ def _make_feasible(
         steps=config.smooth_steps,
     )
     return fs.q, {"smoothing_level": fs.level.astype(np.float32)}
+
+
+def _recover_rate_limited(
+    model: RobotModel, tg: BodyTargets, q: np.ndarray, fps: float, config: RetargetConfig, extra: dict
+) -> np.ndarray:
+    """Where the rate-feasible projection moved an arm joint, the arm's other joints take up the
+    task: fix the moved joints at their feasible values, re-solve the rest (elbow weak), project
+    again. One pass of block-coordinate descent on the clip-level problem (task tracking under
+    the rate bounds); the guard after it is still the guarantee."""
+    moved = extra["feasibility_correction_rad"] > 1e-3  # (T, J)
+    idx = model.body_index[:2]  # (2, 7)
+    arm_moved = moved[:, idx]  # (T, 2, 7)
+    frames = np.argwhere(arm_moved.any(-1) & tg.arm_valid & tg.torso_valid[:, None])
+    if len(frames) == 0:
+        return q
+    free = ~arm_moved[frames[:, 0], frames[:, 1]]  # (F, 7)
+    keep = free.any(1)
+    frames, free = frames[keep], free[keep]
+    out = q.copy()
+    give_way(model, tg, out, config, frames, free=free.astype(float))
+    base = out
+    out = project_feasible(
+        base, fps, model.velocity_limit, model.acceleration_limit, model.lower, model.upper
+    )
+    extra["feasibility_correction_rad"] = np.maximum(
+        extra["feasibility_correction_rad"], np.abs(out - base).astype(np.float32)
+    )
+    return out
 
 
 def _keypoint_names() -> tuple[str, ...]:
@@ -887,6 +1002,8 @@ class Retargeter:
                 warm=warm,
             )
             q, acc = sol.q, sol.wrist_accepted
+            if cfg.give_way.enabled:
+                give_way(m, tg, q, cfg, _give_way_frames(m, tg, q, cfg))
             # parts without targets hold the previous solution
             for j in range(2):
                 if not tg.hands[j].valid.all():
