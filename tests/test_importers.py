@@ -16,9 +16,8 @@ from h2h.capture.video import encode_mp4
 from h2h.cli.main import main
 from h2h.errors import H2HError, ImportFormatError
 from h2h.importers import FORMATS, discover, import_source, provenance_of
-from h2h.importers import egodex as egodex_mod
 from h2h.importers import smpl as smpl_mod
-from h2h.importers._common import R_zup_from
+from h2h.importers import synthetic_fixtures as fx
 from h2h.recovery.skeleton import KEYPOINT_NAMES, Skeleton, hand_slice
 from h2h.retarget import convention as cv
 from h2h.synthetic.capture import synthetic_keypoints
@@ -46,10 +45,6 @@ def gt() -> np.ndarray:
     return synthetic_keypoints("grasp", np.arange(T) / FPS, seed=3)
 
 
-def _to_source(P_zup: np.ndarray, up: str) -> np.ndarray:
-    return P_zup @ R_zup_from(up)  # inverse of the importer's rotation (R orthonormal)
-
-
 def _close(skel: Skeleton, gt: np.ndarray, names, tol=1e-9) -> None:
     k = [IDX[n] for n in names]
     assert skel.valid[:, k].all()
@@ -64,34 +59,7 @@ def _pose(p: np.ndarray) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- EgoDex
 def _write_egodex(path: Path, gt: np.ndarray, description: str | None = "pick up the cup", drop=()) -> None:
-    src = _to_source(gt, "y")  # ARKit: Y up
-    jm = egodex_mod.joint_map()
-    with h5py.File(path, "w") as f:
-        if description is not None:
-            f.attrs["llm_description"] = description
-        tg, cg = f.create_group("transforms"), f.create_group("confidences")
-        for ours, theirs in jm.items():
-            if theirs in tg or theirs in drop:
-                continue
-            tg[theirs] = _pose(src[:, IDX[ours]])
-            cg[theirs] = np.full(len(gt), 0.9)
-        for extra in ("hip", "neck1", "spine1", "leftShoulder", "leftIndexFingerMetacarpal"):
-            tg[extra] = _pose(src[:, IDX["left_shoulder"]] * 0.9)
-            cg[extra] = np.full(len(gt), 0.5)
-        # the head camera from the ground-truth head: anatomical frame R_sem H^T, at the eyes
-        head = cv.head_frame(
-            *(gt[:, IDX[n]] for n in ("nose", "left_eye", "right_eye", "left_ear", "right_ear"))
-        )
-        R_world_head = head.R @ cv.head_frame_offset().T
-        cam = np.tile(np.eye(4), (len(gt), 1, 1))
-        cam[:, :3, :3] = R_world_head @ egodex_mod.R_CAM_HEAD.T
-        cam[:, :3, 3] = head.origin + egodex_mod.MID_EARS_BEHIND_CAMERA_M * R_world_head[:, :, 0]
-        R = R_zup_from("y")
-        cam_src = cam.copy()
-        cam_src[:, :3, :3] = R.T @ cam[:, :3, :3]
-        cam_src[:, :3, 3] = cam[:, :3, 3] @ R
-        tg["camera"] = cam_src
-        f["camera/intrinsic"] = np.array([[736.6, 0, 960], [0, 736.6, 540], [0, 0, 1.0]])
+    fx.write_egodex(path, gt, description, drop=drop)
 
 
 def test_egodex_round_trip_with_ego_video(tmp_path, gt):
@@ -156,12 +124,7 @@ def test_egodex_malformed(tmp_path, gt):
 
 # ----------------------------------------------------------------------------- SMPL family
 def _smpl_joints(gt: np.ndarray, model: str, J: int, up: str, side: str | None = None) -> np.ndarray:
-    rng = np.random.default_rng(0)
-    src = _to_source(gt, up)
-    out = src[:, IDX["left_shoulder"]][:, None] + rng.normal(0, 0.05, (len(gt), J, 3))
-    for ours, j in smpl_mod.h2h_mapping(model, J, side).items():
-        out[:, j] = src[:, IDX[ours]]
-    return out
+    return fx.smpl_joints(gt, model, J, up, side)
 
 
 @pytest.mark.parametrize("model,J", [("smplx", 127), ("smplx", 144), ("smplh", 73), ("smplh", 52)])
@@ -238,9 +201,7 @@ def test_smpl_malformed(tmp_path, gt):
 
 # ----------------------------------------------------------------------------- DexYCB
 def test_dexycb_layout_fixture_and_malicious_pickle(tmp_path, gt):
-    src = _to_source(gt[:, hand_slice("right")], "-y")
-    with open(tmp_path / "g.pkl", "wb") as fh:
-        pickle.dump({"world_hand_joints": src.astype(np.float32), "object_poses": np.zeros((T, 4, 4))}, fh)
+    fx.write_dexycb(tmp_path / "g.pkl", gt, "right")
     skel = import_source("dexycb", tmp_path / "g.pkl", tmp_path / "out").skeleton
     _close(skel, gt, [n for n in KEYPOINT_NAMES if n.startswith("right_hand_")], tol=1e-6)
     assert (skel.frame_status == "partial").all() and skel.source == "dexycb"
@@ -272,49 +233,7 @@ def test_dexycb_shared_sample(tmp_path):
 
 # ----------------------------------------------------------------------------- Ego-Exo4D
 def _egoexo_files(tmp_path: Path, gt: np.ndarray, frames=(0, 3, 6, 12)) -> tuple[Path, Path]:
-    body_names = (
-        "nose",
-        "left-eye",
-        "right-eye",
-        "left-ear",
-        "right-ear",
-        "left-shoulder",
-        "right-shoulder",
-        "left-elbow",
-        "right-elbow",
-        "left-wrist",
-        "right-wrist",
-        "left-hip",
-        "right-hip",
-        "left-knee",
-        "right-knee",
-        "left-ankle",
-        "right-ankle",
-    )
-    hand_names = ["wrist"] + [
-        f"{f}_{i}" for f in ("thumb", "index", "middle", "ring", "pinky") for i in (1, 2, 3, 4)
-    ]
-    body, hand = {}, {}
-    for n in frames:
-        p = gt[n % len(gt)]
-        b = {}
-        for name in body_names:
-            ours = name.replace("-", "_")
-            xyz = p[IDX[ours]] if ours in IDX else p[IDX["left_hip"]] - [0, 0, 0.4]
-            b[name] = {"x": xyz[0], "y": xyz[1], "z": xyz[2], "num_views_for_3d": 3}
-        body[str(n)] = [{"annotation3D": b, "annotation2D": {}}]
-        h = {}
-        for s in ("left", "right"):
-            for i, name in enumerate(hand_names):
-                xyz = p[hand_slice(s)][i]
-                h[f"{s}_{name}"] = {"x": xyz[0], "y": xyz[1], "z": xyz[2]}
-        hand[str(n)] = [{"annotation3D": h}]
-    root = tmp_path / "ego_pose" / "train"
-    bp, hp = root / "body" / "annotation" / "take1.json", root / "hand" / "annotation" / "take1.json"
-    for p, d in ((bp, body), (hp, hand)):
-        p.parent.mkdir(parents=True)
-        p.write_text(json.dumps(d))
-    return bp, hp
+    return fx.write_egoexo4d(tmp_path, gt, list(frames))
 
 
 def test_egoexo4d_sparse_frames_and_hand_pairing(tmp_path, gt):
