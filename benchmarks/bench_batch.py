@@ -1,0 +1,320 @@
+"""Benchmark of ``h2h batch`` (issue 15 targets). Prints JSON.
+
+Parts (``--part``, default all):
+
+- ``speedup``: video sessions (pose2sim-single copies, real MediaPipe detection on its 4 real
+  views; SYNTHETIC stick-figure sessions with precomputed keypoints when the shared data is
+  absent), the same batch with 1 and with 2 Ray workers, side by side in one process. Anchor:
+  the single-worker run; target ratio >= 1.7 in video frames per second of wall time.
+- ``importers``: SYNTHETIC EgoDex / SMPL-X episodes without video through import -> recover
+  (skeleton copy) -> retarget on one worker; frames per second per core from source to labels
+  (target >= 3000), and separately the export stage with ego-video re-encoding (EgoDex
+  episodes with a SYNTHETIC 1080p ego video, re-encoded at ``--image-size``).
+- ``mixed``: >= 20 sessions mixing SYNTHETIC video sessions, importer fixtures, DexYCB and
+  pose2sim-single, 2 broken on purpose; checks that every good session is in the merged
+  dataset, both broken ones are reported, and runs lerobot-doctor (and
+  ``scripts/check_lerobot_compat.sh`` when its lerobot 0.6.1 venv exists) on the merged dataset.
+
+Usage: ``python benchmarks/bench_batch.py [--part speedup|importers|mixed] [--json] [--small]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _shared import REPO, pose2sim_calibration, shared_data  # noqa: E402
+from h2h.batch.engine import BatchConfig, run_batch  # noqa: E402
+from h2h.batch.sources import collect_sources  # noqa: E402
+from h2h.capture.session import make_session  # noqa: E402
+from h2h.capture.video import encode_mp4  # noqa: E402
+from h2h.importers import synthetic_fixtures as fx  # noqa: E402
+from h2h.synthetic.capture import synthetic_keypoints  # noqa: E402
+from h2h.synthetic.ego_session import save_synthetic_ego_exo_session  # noqa: E402
+
+MOTIONS = ("grasp", "pour", "reach", "bimanual")
+
+
+def synthetic_video_session(folder: Path, motion: str, seed: int, seconds: float, fps: int = 30) -> Path:
+    """A SYNTHETIC ego-exo session (2 stick-figure 320x240 views with precomputed 2D keypoints)."""
+    return save_synthetic_ego_exo_session(
+        folder, motion, seed, seconds, fps, exo_size=(320, 240), ego_hw=(120, 160)
+    )
+
+
+def pose2sim_session(folder: Path) -> Path | None:
+    """A session.yaml for the real pose2sim-single capture (4 views, 60 fps), or None when absent."""
+    data = shared_data()
+    if data is None or not (data / "pose2sim-single").is_dir():
+        return None
+    root = data / "pose2sim-single"
+    folder.mkdir(parents=True, exist_ok=True)
+    calib = pose2sim_calibration(root).save(folder / "calib.toml")
+    videos = {n: root / "videos" / f"{n}.mp4" for n in ("cam01", "cam02", "cam03", "cam04")}
+    sess = make_session(videos, calib, "lunge and reach (pose2sim-single)", output_fps=30, root=folder)
+    return sess.save(folder / "session.yaml")
+
+
+def _rate(report: dict, kind: str, steps: tuple[str, ...]) -> dict:
+    thr = report["throughput"].get(kind, {})
+    frames = {s: thr[s]["frames"] for s in steps if s in thr}
+    core = sum(thr[s]["core_seconds"] for s in steps if s in thr)
+    cpu = sum(thr[s]["cpu_seconds"] for s in steps if s in thr)
+    n = max(frames.values()) if frames else 0
+    return {
+        "frames": n,
+        "core_seconds": core,
+        "fps_per_core": n / core if core else None,
+        "cpu_ms_per_frame": 1e3 * cpu / n if n else None,
+        "per_stage_fps_per_core": {s: thr[s]["fps_per_core"] for s in steps if s in thr},
+    }
+
+
+def part_speedup(work: Path, small: bool) -> dict:
+    base = pose2sim_session(work / "pose2sim")
+    n = 2 if small else 4
+    if base is not None:
+        rows = [{"session": str(base), "id": f"pose2sim_{i}"} for i in range(n)]
+        kind = "pose2sim-single (real video, MediaPipe detection)"
+    else:
+        rows = []
+        for i in range(n):
+            p = synthetic_video_session(work / f"syn{i}", MOTIONS[i % 4], seed=i, seconds=2.0)
+            rows.append({"session": str(p), "id": f"synthetic_{i}"})
+        kind = "SYNTHETIC stick-figure sessions with precomputed 2D keypoints"
+    man = work / "speedup.jsonl"
+    man.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    specs = collect_sources([man])
+    out: dict = {"sessions": len(specs), "video": kind, "runs": {}}
+    for workers in (1, 2):
+        dst = work / f"speedup_w{workers}"
+        shutil.rmtree(dst, ignore_errors=True)
+        cfg = BatchConfig(stages=("recover", "retarget", "export"), workers=workers, output_fps=30)
+        t0, c0 = time.perf_counter(), time.process_time()
+        res = run_batch(specs, dst, cfg)
+        wall = time.perf_counter() - t0
+        frames = sum(int(o.get("summary", {}).get("frames", 0)) for o in res.outcomes if o["status"] == "ok")
+        out["runs"][f"workers_{workers}"] = {
+            "wall_s": wall,
+            "frames": frames,
+            "frames_per_s": frames / wall,
+            "ok": sum(o["status"] == "ok" for o in res.outcomes),
+            "driver_cpu_s": time.process_time() - c0,
+        }
+    r1, r2 = out["runs"]["workers_1"], out["runs"]["workers_2"]
+    out["anchor"] = "workers_1 frames_per_s"
+    out["ratio"] = r2["frames_per_s"] / r1["frames_per_s"]
+    out["target_ratio"] = 1.7
+    out["met"] = out["ratio"] >= 1.7
+    return out
+
+
+def part_importers(work: Path, small: bool, image_size: tuple[int, int]) -> dict:
+    T = 600 if small else 1800  # 20 s / 60 s at 30 Hz (EgoDex episodes are about a minute)
+    n = 2 if small else 6
+    src = work / "imp"
+    src.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for i in range(n):
+        kp = synthetic_keypoints(MOTIONS[i % 4], np.arange(T) / 30.0, seed=i)
+        if i % 2 == 0:
+            p = fx.write_egodex(src / f"{i}.hdf5", kp, f"{MOTIONS[i % 4]} (synthetic EgoDex layout)")
+            rows.append({"format": "egodex", "source": str(p), "id": f"egodex_{i}"})
+        else:
+            p = fx.write_smpl(
+                src / f"smplx_{i}.npz", kp, "smplx", 127, "y", 30.0, f"{MOTIONS[i % 4]} (synthetic)"
+            )
+            rows.append({"format": "smplx", "source": str(p), "id": f"smplx_{i}"})
+    man = work / "importers.jsonl"
+    man.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    dst = work / "importers_out"
+    shutil.rmtree(dst, ignore_errors=True)
+    res = run_batch(collect_sources([man]), dst, BatchConfig(stages=("recover", "retarget"), workers=1))
+    rep = json.loads(res.report_json.read_text())
+    no_video = _rate(rep, "skeleton", ("import", "recover", "retarget"))
+    # with ego video: EgoDex episodes with a SYNTHETIC 1080p ego video, export re-encodes it
+    Tv = 150 if small else 300
+    vsrc = work / "imp_video"
+    vsrc.mkdir(parents=True, exist_ok=True)
+    vrows = []
+    for i in range(2):
+        kp = synthetic_keypoints("grasp", np.arange(Tv) / 30.0, seed=10 + i)
+        p = fx.write_egodex(vsrc / f"{i}.hdf5", kp, "grasp (synthetic EgoDex layout, synthetic 1080p video)")
+        frames = (np.full((1080, 1920, 3), (3 * t) % 255, np.uint8) for t in range(Tv))
+        encode_mp4(vsrc / f"{i}.mp4", frames, 30, preset="ultrafast")
+        vrows.append({"format": "egodex", "source": str(p), "id": f"egodex_video_{i}"})
+    vman = work / "importers_video.jsonl"
+    vman.write_text("".join(json.dumps(r) + "\n" for r in vrows))
+    vdst = work / "importers_video_out"
+    shutil.rmtree(vdst, ignore_errors=True)
+    vres = run_batch(
+        collect_sources([vman]),
+        vdst,
+        BatchConfig(stages=("recover", "retarget", "export"), workers=1, image_size=image_size),
+    )
+    vrep = json.loads(vres.report_json.read_text())
+    return {
+        "anchor": "frames per core-second, import + recover + retarget, one Ray worker",
+        "episodes": n,
+        "frames_per_episode": T,
+        "source_to_labels": no_video,
+        "target_fps_per_core": 3000,
+        "met": bool(no_video["fps_per_core"] and no_video["fps_per_core"] >= 3000),
+        "with_ego_video": {
+            "episodes": 2,
+            "frames_per_episode": Tv,
+            "video": "SYNTHETIC 1920x1080 H.264, 30 fps",
+            "export_image_size": list(image_size),
+            "source_to_labels": _rate(vrep, "skeleton", ("import", "recover", "retarget")),
+            "export_with_reencode": _rate(vrep, "skeleton", ("export",)),
+        },
+        "failed": [o["id"] for o in res.outcomes + vres.outcomes if o["status"] != "ok"],
+    }
+
+
+def _doctor(dataset: Path) -> dict:
+    exe = Path(sys.executable).with_name("lerobot-doctor")
+    if not exe.exists():
+        return {"ran": False, "why": "lerobot-doctor not installed"}
+    p = subprocess.run(
+        [str(exe), "check", str(dataset), "--json"], capture_output=True, text=True, timeout=600
+    )
+    rep = json.loads(p.stdout)
+    fails = [
+        (c["name"], m["message"]) for c in rep["checks"] for m in c["messages"] if m["severity"] == "FAIL"
+    ]
+    return {"ran": True, "overall": rep.get("overall_severity"), "fails": fails, "passed": not fails}
+
+
+def _compat(dataset: Path) -> dict:
+    venv = Path(os.environ.get("H2H_LEROBOT_VENV", Path.home() / ".cache/h2h/lerobot-0.6.1-py312"))
+    if not (venv / "bin" / "python").exists():
+        return {
+            "ran": False,
+            "why": f"no lerobot 0.6.1 venv at {venv} (scripts/check_lerobot_compat.sh creates it)",
+        }
+    p = subprocess.run(
+        ["bash", str(REPO / "scripts" / "check_lerobot_compat.sh"), str(dataset)],
+        capture_output=True,
+        text=True,
+        timeout=1800,
+    )
+    return {
+        "ran": True,
+        "returncode": p.returncode,
+        "passed": p.returncode == 0,
+        "tail": p.stdout[-1500:] + p.stderr[-1500:],
+    }
+
+
+def part_mixed(work: Path, small: bool) -> dict:
+    src = work / "mixed"
+    rows: list[dict] = []
+    n_syn = 4 if small else 8
+    for i in range(n_syn):
+        p = synthetic_video_session(src / f"synthetic_{i}", MOTIONS[i % 4], seed=100 + i, seconds=2.0)
+        rows.append({"session": str(p), "id": f"synthetic_video_{i}"})
+    T = 120
+    (src / "egodex").mkdir(parents=True, exist_ok=True)
+    for i in range(4 if small else 6):
+        kp = synthetic_keypoints(MOTIONS[i % 4], np.arange(T) / 30.0, seed=200 + i)
+        p = fx.write_egodex(src / "egodex" / f"{i}.hdf5", kp, f"{MOTIONS[i % 4]} (synthetic EgoDex layout)")
+        rows.append({"format": "egodex", "source": str(p), "id": f"egodex_{i}"})
+    for i, (model, J) in enumerate((("smplx", 127), ("smplh", 73), ("smplx", 144))):
+        kp = synthetic_keypoints(MOTIONS[i % 4], np.arange(T) / 30.0, seed=300 + i)
+        p = fx.write_smpl(
+            src / f"{model}_{i}.npz", kp, model, J, "y", 30.0, f"{MOTIONS[i % 4]} ({model}, synthetic)"
+        )
+        rows.append({"format": model, "source": str(p), "id": f"{model}_{i}"})
+    kp = synthetic_keypoints("bimanual", np.arange(T) / 30.0, seed=400)
+    bp, _ = fx.write_egoexo4d(src / "egoexo", kp)
+    rows.append(
+        {"format": "egoexo4d", "source": str(bp), "id": "egoexo4d_0", "instruction": "bimanual (synthetic)"}
+    )
+    data = shared_data()
+    if data is not None and (data / "dexycb-grasp" / "dexycb_motion.pkl").is_file():
+        rows.append(
+            {"format": "dexycb", "source": str(data / "dexycb-grasp" / "dexycb_motion.pkl"), "id": "dexycb"}
+        )
+    p2s = pose2sim_session(work / "mixed_pose2sim")
+    if p2s is not None:
+        rows.append({"session": str(p2s), "id": "pose2sim_single"})
+    # broken on purpose: a session whose exo video is missing, and a truncated EgoDex file
+    broken = synthetic_video_session(src / "broken_video", "reach", seed=999, seconds=1.0)
+    (broken.parent / "synthetic_cam1.mp4").unlink()
+    rows.append({"session": str(broken), "id": "broken_missing_video"})
+    (src / "broken.hdf5").write_bytes(b"\x89HDF\r\n\x1a\n truncated")
+    rows.append({"format": "egodex", "source": str(src / "broken.hdf5"), "id": "broken_egodex"})
+    man = work / "mixed.jsonl"
+    man.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    dst = work / "mixed_out"
+    shutil.rmtree(dst, ignore_errors=True)
+    res = run_batch(
+        collect_sources([man]),
+        dst,
+        BatchConfig(stages=("recover", "retarget", "export"), workers=2, output_fps=30),
+    )
+    good = [o for o in res.outcomes if not o["id"].startswith("broken")]
+    broken_out = [o for o in res.outcomes if o["id"].startswith("broken")]
+    return {
+        "sessions": len(res.outcomes),
+        "kinds": {
+            k: sum(r["id"].startswith(k) for r in rows)
+            for k in ("synthetic_video", "egodex", "smpl", "egoexo4d", "dexycb", "pose2sim")
+        },
+        "good_merged": sum(bool(o.get("merged")) for o in good),
+        "good": len(good),
+        "every_good_session_merged": all(o.get("merged") for o in good),
+        "not_merged": {o["id"]: o.get("error") or o.get("merge_note") for o in good if not o.get("merged")},
+        "broken_reported": {o["id"]: o.get("error") for o in broken_out},
+        "both_broken_reported": all(o["status"] == "failed" and o.get("error") for o in broken_out)
+        and len(broken_out) == 2,
+        "exit_code": res.exit_code,
+        "dataset": res.merge,
+        "label_verdicts": {o["id"]: (o.get("label") or {}).get("verdict") for o in res.outcomes},
+        "wall_s": res.wall_seconds,
+        "lerobot_doctor": _doctor(res.dataset) if res.dataset else {"ran": False},
+        "check_lerobot_compat": _compat(res.dataset) if res.dataset else {"ran": False},
+        "report": str(res.report_html),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--part", choices=("speedup", "importers", "mixed", "all"), default="all")
+    ap.add_argument("--small", action="store_true", help="fewer and shorter sessions (smoke run)")
+    ap.add_argument("--json", action="store_true", help="print JSON only")
+    ap.add_argument("--work", type=Path, default=None, help="keep the outputs here (default: a temp folder)")
+    ap.add_argument("--image-size", default="224x224", help="export size for the ego re-encode part (HxW)")
+    args = ap.parse_args()
+    work = args.work or Path(tempfile.mkdtemp(prefix="h2h_bench_batch_"))
+    work.mkdir(parents=True, exist_ok=True)
+    hw = tuple(int(v) for v in args.image_size.lower().split("x"))
+    result: dict = {"benchmark": "bench_batch", "cpus": os.cpu_count(), "load_avg_start": os.getloadavg()}
+    parts = ("speedup", "importers", "mixed") if args.part == "all" else (args.part,)
+    for part in parts:
+        t0 = time.perf_counter()
+        if part == "speedup":
+            result[part] = part_speedup(work / part, args.small)
+        elif part == "importers":
+            result[part] = part_importers(work / part, args.small, hw)
+        else:
+            result[part] = part_mixed(work / part, args.small)
+        result[part]["bench_wall_s"] = time.perf_counter() - t0
+    result["load_avg_end"] = os.getloadavg()
+    result["work"] = str(work)
+    print(json.dumps(result, indent=2, default=str))
+
+
+if __name__ == "__main__":
+    main()
