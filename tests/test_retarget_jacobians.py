@@ -177,7 +177,9 @@ def test_chains_from_kin_model_match_emb_fk_and_bare_urdf():
 
     emb = load_primeu()
     m = primeu_model()  # RobotModel.from_embodiment(emb): KIN path
-    bare = RobotModel.from_urdf(emb.urdf_path, emb.action_order, emb.velocity_limit, emb.acceleration_limit)
+    bare = RobotModel.from_urdf(
+        emb.urdf_path, emb.action_order, emb.groups, emb.velocity_limit, emb.acceleration_limit
+    )
     for a, b in zip(m.body_chains + m.hands[0].chains + m.hands[1].chains,
                     bare.body_chains + bare.hands[0].chains + bare.hands[1].chains, strict=True):  # fmt: skip
         assert a.joint_names == b.joint_names and a.point_names == b.point_names

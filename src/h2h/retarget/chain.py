@@ -17,6 +17,11 @@ geometric Jacobian column for joint ``i < k_m`` is
 
 with ``z_i = R(F_{i+1}) a_i`` the joint axis and ``o_i = p(F_{i+1})`` the joint origin in the
 chain base frame; columns ``i >= k_m`` are zero.
+
+Mimic joints (URDF ``<mimic>``): a chain's *variables* are its actuated joints; internal joint
+``i`` moves by ``q_i = m_i x[v_i] + o_i`` (``v_i`` its variable, ``m_i = 1, o_i = 0`` for an
+actuated joint), so a finger whose distal joint follows its proximal one has one variable and
+two internal joints. The Jacobian column of variable ``v`` is ``sum_{i: v_i = v} m_i J[:, i]``.
 """
 
 from __future__ import annotations
@@ -45,6 +50,7 @@ class URDFJoint:
     lower: float
     upper: float
     velocity: float
+    mimic: tuple[str, float, float] | None = None
 
 
 def joints_from_model(kin) -> dict[str, URDFJoint]:  # noqa: ANN001 - h2h.kinematics.KinematicModel
@@ -72,6 +78,7 @@ def joints_from_model(kin) -> dict[str, URDFJoint]:  # noqa: ANN001 - h2h.kinema
             lower=float(j.lower),
             upper=float(j.upper),
             velocity=float(j.velocity),
+            mimic=kin.mimic.get(j.name),
         )
     for name, site in kin.sites.items():
         T = np.eye(4)
@@ -98,13 +105,15 @@ class Chain:
 
     Attributes:
         base_link: link whose frame is the chain's base frame.
-        joint_names: the ``n`` movable joints, base to tip.
-        T_fixed: ``(n, 4, 4)`` fixed transform from frame ``F_i`` to joint ``i``'s frame.
-        axis: ``(n, 3)`` unit joint axes in their joint frames.
-        lower, upper: ``(n,)`` position limits [rad].
+        joint_names: the ``n`` variables (actuated joints), base to tip.
+        T_fixed: ``(nj, 4, 4)`` fixed transform from frame ``F_i`` to internal joint ``i``'s frame.
+        axis: ``(nj, 3)`` unit joint axes in their joint frames.
+        lower, upper: ``(n,)`` position limits [rad] of the variables.
         point_names: names of attached points (links or sites).
-        point_link: ``(M,)`` int, number of joints upstream of each point (``k_m``).
+        point_link: ``(M,)`` int, number of internal joints upstream of each point (``k_m``).
         T_point: ``(M, 4, 4)`` pose of each point in frame ``F_{k_m}``.
+        joint_var, joint_mult, joint_off: ``(nj,)`` the rule ``q_i = m_i x[v_i] + o_i`` of each
+            internal joint (module docstring); ``None`` when every joint is its own variable.
     """
 
     base_link: str
@@ -116,10 +125,25 @@ class Chain:
     point_names: tuple[str, ...]
     point_link: np.ndarray
     T_point: np.ndarray
+    joint_var: np.ndarray | None = None
+    joint_mult: np.ndarray | None = None
+    joint_off: np.ndarray | None = None
 
     @property
     def n(self) -> int:
+        """Number of variables (actuated joints)."""
         return len(self.joint_names)
+
+    @property
+    def nj(self) -> int:
+        """Number of internal (moving) joints, mimic joints included."""
+        return int(self.T_fixed.shape[0])
+
+    def coupling(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(joint_var, joint_mult, joint_off)`` (identity when the chain has no mimic joint)."""
+        if self.joint_var is None:
+            return np.arange(self.nj), np.ones(self.nj), np.zeros(self.nj)
+        return self.joint_var, self.joint_mult, self.joint_off
 
     def point(self, name: str) -> int:
         """Index of a point by name (raises ``UnknownNameError``)."""
@@ -177,6 +201,7 @@ def chain_from_urdf(
             raise URDFError(f"point {name!r} is not on the serial path {base_link!r} -> {points[tip][0]!r}")
     # Fold fixed joints: walk the path accumulating fixed transforms into the next movable joint.
     T_fixed, axes, lo, hi, names = [], [], [], [], []
+    rules: list[tuple[str, float, float]] = []  # per internal joint: (variable name, mult, offset)
     acc = np.eye(4)
     # For every prefix length of `full`, record (#movable joints so far, accumulated fixed transform).
     prefix = [(0, np.eye(4))]
@@ -186,13 +211,27 @@ def chain_from_urdf(
         elif j.type in ("revolute", "continuous"):
             T_fixed.append(acc @ j.T_parent_joint)
             axes.append(j.axis)
-            lo.append(j.lower)
-            hi.append(j.upper)
-            names.append(j.name)
+            if j.mimic is None:
+                lo.append(j.lower)
+                hi.append(j.upper)
+                names.append(j.name)
+                rules.append((j.name, 1.0, 0.0))
+            else:
+                rules.append(j.mimic)
             acc = np.eye(4)
         else:
             raise URDFError(f"joint {j.name!r} has unsupported type {j.type!r} for a retargeting chain")
-        prefix.append((len(names), acc.copy()))
+        prefix.append((len(rules), acc.copy()))
+    for var, _, _ in rules:
+        if var not in names:
+            raise URDFError(
+                f"a mimic joint of the chain {base_link!r} -> {points[tip][0]!r} follows {var!r}, "
+                "which is not on the chain"
+            )
+    var = np.array([names.index(v) for v, _, _ in rules], dtype=np.int64)
+    mult = np.array([m for _, m, _ in rules], dtype=float)
+    off = np.array([o for _, _, o in rules], dtype=float)
+    coupled = len(rules) != len(names) or bool(np.any(mult != 1.0) or np.any(off != 0.0))
     point_link, T_point = [], []
     for name, (_, T_lp) in points.items():
         k, T_acc = prefix[len(paths[name])]
@@ -208,6 +247,9 @@ def chain_from_urdf(
         point_names=tuple(points),
         point_link=np.array(point_link, int),
         T_point=np.array(T_point),
+        joint_var=var if coupled else None,
+        joint_mult=mult if coupled else None,
+        joint_off=off if coupled else None,
     )
 
 
@@ -225,6 +267,8 @@ class ChainStack:
 
     Chains shorter than the longest get padding joints with a zero axis (identity motion, zero
     Jacobian column, limits ``[0, 0]``); missing points are padded at the base with identity.
+    ``n`` is the (padded) number of variables, ``nj`` of internal joints (``nj > n`` with mimic
+    joints); ``chain_var``, ``chain_mult``, ``chain_off`` ``(C, nj)`` hold each internal joint's rule.
 
     Args:
         chains: the chains (any mix of lengths and point layouts).
@@ -235,20 +279,30 @@ class ChainStack:
     def __init__(self, chains: list[Chain], repeat: int = 1):
         self.chains = list(chains)
         n = max(c.n for c in chains)
+        nj = max(c.nj for c in chains)
         M = max(len(c.point_names) for c in chains)
         C = len(chains)
-        T_fixed = np.tile(np.eye(4), (C, n, 1, 1))
-        axis = np.zeros((C, n, 3))
+        T_fixed = np.tile(np.eye(4), (C, nj, 1, 1))
+        axis = np.zeros((C, nj, 3))
         lower, upper = np.zeros((C, n)), np.zeros((C, n))
         T_point = np.tile(np.eye(4), (C, M, 1, 1))
         link = np.zeros((C, M), np.int64)
+        var = np.zeros((C, nj), np.int64)
+        mult, off = np.zeros((C, nj)), np.zeros((C, nj))
         for b, c in enumerate(chains):
-            T_fixed[b, : c.n], axis[b, : c.n] = c.T_fixed, c.axis
+            T_fixed[b, : c.nj], axis[b, : c.nj] = c.T_fixed, c.axis
             lower[b, : c.n], upper[b, : c.n] = c.lower, c.upper
             k = len(c.point_names)
             T_point[b, :k], link[b, :k] = c.T_point, c.point_link
-        self.n, self.M, self.B, self.C, self.repeat = n, M, C * repeat, C, repeat
-        K = np.zeros((C, n, 4, 4))  # skew(axis) padded to 4x4
+            var[b, : c.nj], mult[b, : c.nj], off[b, : c.nj] = c.coupling()
+        self.n, self.nj, self.M, self.B, self.C, self.repeat = n, nj, M, C * repeat, C, repeat
+        self.chain_var, self.chain_mult, self.chain_off = var, mult, off
+        #: True when some chain has a mimic joint (else the variables are the joints, ``nj == n``)
+        self.coupled = any(c.joint_var is not None for c in chains)
+        if not self.coupled:  # padding joints are their own (zero-axis) variables
+            self.chain_var = np.tile(np.arange(nj), (C, 1))
+            self.chain_mult = np.ones((C, nj))
+        K = np.zeros((C, nj, 4, 4))  # skew(axis) padded to 4x4
         K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -axis[..., 2], axis[..., 1], -axis[..., 0]
         K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = axis[..., 2], -axis[..., 1], axis[..., 0]
         # Per chain (C, ...): T_fixed @ Rot(a, q) = T0 + sin q T1 + (1 - cos q) T2  (Rodrigues,
@@ -275,8 +329,24 @@ class ChainStack:
         return self._tile(self.chain_T_point)
 
     @functools.cached_property
-    def mask(self) -> np.ndarray:  # (B, M, n)
-        return (np.arange(self.n)[None, None, :] < self.point_link[..., None]).astype(float)
+    def mask(self) -> np.ndarray:  # (B, M, nj)
+        return (np.arange(self.nj)[None, None, :] < self.point_link[..., None]).astype(float)
+
+    @functools.cached_property
+    def coupling_matrix(self) -> np.ndarray:  # (B, nj, n): A[b, i, v] = m_i [v_i == v]
+        A = np.zeros((self.C, self.nj, self.n))
+        c, i = np.meshgrid(np.arange(self.C), np.arange(self.nj), indexing="ij")
+        A[c, i, self.chain_var] = self.chain_mult
+        return self._tile(A)
+
+    def joint_angles(self, q: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """Internal joint angles ``(B, nj)`` of variables ``q (B, n)`` (the mimic rules)."""
+        if not self.coupled:
+            return q
+        var, mult, off = (self._tile(a) for a in (self.chain_var, self.chain_mult, self.chain_off))
+        if rows is not None:
+            var, mult, off = var[rows], mult[rows], off[rows]
+        return np.take_along_axis(q, var, axis=1) * mult + off
 
     @functools.cached_property
     def _joint_major(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -285,7 +355,7 @@ class ChainStack:
         return t(self.chain_T0), t(self.chain_T1), t(self.chain_T2), t(self.chain_z)
 
     def fk(self, q: np.ndarray, jacobian: bool = False, rows: np.ndarray | None = None) -> ChainFK:
-        """Point poses (and Jacobians) for joint angles ``q (B, n)`` [rad], in the chain base frame.
+        """Point poses (and Jacobians) for variables ``q (B, n)`` [rad], in the chain base frame.
 
         ``rows`` evaluates only those stack elements (then ``q`` is ``(len(rows), n)``).
         """
@@ -297,14 +367,16 @@ class ChainStack:
                 if q.ndim != 2 or q.shape[1] != self.n:
                     raise RetargetError(f"chain stack FK needs q of shape (B, {self.n}), got {q.shape}")
                 pos, rot = fast.fk_points(
-                    q, self.chain_T0, self.chain_T1, self.chain_T2, self.chain_link, self.chain_T_point
-                )
+                    q, self.chain_T0, self.chain_T1, self.chain_T2, self.chain_link, self.chain_T_point,
+                    self.chain_var, self.chain_mult, self.chain_off,
+                )  # fmt: skip
                 return ChainFK(pos, rot, None)
         return self.fk_numpy(q, jacobian, rows)
 
     def fk_numpy(self, q: np.ndarray, jacobian: bool = False, rows: np.ndarray | None = None) -> ChainFK:
         """:meth:`fk` on the pure-numpy reference path (the definition the kernels are tested against)."""
-        n = self.n
+        n = self.nj
+        q = self.joint_angles(q, rows)  # (B, nj) internal joint angles
         T0t, T1t, T2t, z_t = self._joint_major
         if rows is None:
             T0, T1, T2, zt, link, Tp, mask = T0t, T1t, T2t, z_t, self.point_link, self.T_point, self.mask
@@ -333,5 +405,8 @@ class ChainStack:
         jac[1] = zb[..., 2] * d[..., 0] - zb[..., 0] * d[..., 2]
         jac[2] = zb[..., 0] * d[..., 1] - zb[..., 1] * d[..., 0]
         jac[3:] = z.transpose(2, 0, 1)[..., None]
-        jac = jac.transpose(2, 3, 0, 1) * mask[:, :, None, :]  # (B, M, 6, n)
+        jac = jac.transpose(2, 3, 0, 1) * mask[:, :, None, :]  # (B, M, 6, nj)
+        if self.coupled:  # chain rule through the mimic rules: (B, M, 6, nj) @ (B, 1, nj, n)
+            A = self.coupling_matrix if rows is None else self.coupling_matrix[rows]
+            jac = jac @ A[:, None]
         return ChainFK(pos, rot, jac)

@@ -17,6 +17,10 @@ These are line-by-line ports of the pure-numpy reference path, which stays the d
 
   the linear solve is Gaussian elimination with partial pivoting (LAPACK ``gesv``'s algorithm).
 - :func:`fk_points` = ``ChainStack.fk(q)`` (positions and rotations only).
+
+Every kernel takes the chains' mimic rules ``jv, jm, jo (C, nj)`` (:class:`h2h.retarget.chain.ChainStack`
+``chain_var/_mult/_off``): internal joint ``i`` of chain ``c`` turns by ``jm[c, i] q[jv[c, i]] + jo[c, i]``
+and its Jacobian column is added, times ``jm``, to the column of variable ``jv[c, i]``.
 - :func:`guard_trajectory` = :func:`h2h.retarget.guard.guard_clip`.
 
 ``H2H_RETARGET_NUMPY=1`` (or :func:`set_enabled`) switches every caller to the numpy path;
@@ -125,15 +129,17 @@ def _jl_inv(phi, out):  # noqa: ANN001, ANN202
 
 # --- chain FK ----------------------------------------------------------------------------------
 @njit(cache=True)
-def _chain_fk(c, q, T0, T1, T2, F):  # noqa: ANN001, ANN202
-    """Frames ``F[0..n]`` (4x4) of chain ``c`` at ``q (n,)``: ``F_{i+1} = F_i (T0 + s T1 + (1-c) T2)``."""
-    n = q.shape[0]
+def _chain_fk(c, q, T0, T1, T2, jv, jm, jo, F):  # noqa: ANN001, ANN202
+    """Frames ``F[0..nj]`` (4x4) of chain ``c`` at variables ``q (n,)``:
+    ``F_{i+1} = F_i (T0 + s T1 + (1-c) T2)`` at angle ``jm q[jv] + jo`` of internal joint ``i``."""
+    n = T0.shape[1]
     for a in range(4):
         for b in range(4):
             F[0, a, b] = 1.0 if a == b else 0.0
     A = np.empty((4, 4))
     for i in range(n):
-        s, co = math.sin(q[i]), 1.0 - math.cos(q[i])
+        qi = jm[c, i] * q[jv[c, i]] + jo[c, i]
+        s, co = math.sin(qi), 1.0 - math.cos(qi)
         for a in range(4):
             for b in range(4):
                 A[a, b] = T0[c, i, a, b] + s * T1[c, i, a, b] + co * T2[c, i, a, b]
@@ -160,18 +166,20 @@ def _points(c, F, link, Tp, P):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True)
-def fk_points(q, T0, T1, T2, link, Tp):  # noqa: ANN001, ANN201
+def fk_points(q, T0, T1, T2, link, Tp, jv, jm, jo):  # noqa: ANN001, ANN201
     """``pos (B, M, 3)``, ``rot (B, M, 3, 3)`` of ``B`` stack elements (element ``b`` uses chain
-    ``b % C`` of the per-chain arrays ``T0, T1, T2 (C, n, 4, 4)``, ``link (C, M)``, ``Tp (C, M, 4, 4)``)."""
-    B, n = q.shape
+    ``b % C`` of the per-chain arrays ``T0, T1, T2 (C, nj, 4, 4)``, ``link (C, M)``, ``Tp (C, M, 4, 4)``,
+    mimic rules ``jv, jm, jo (C, nj)``)."""
+    B = q.shape[0]
+    nj = T0.shape[1]
     C, M = link.shape
     pos = np.empty((B, M, 3))
     rot = np.empty((B, M, 3, 3))
-    F = np.empty((n + 1, 4, 4))
+    F = np.empty((nj + 1, 4, 4))
     P = np.empty((M, 4, 4))
     for b in range(B):
         c = b % C
-        _chain_fk(c, q[b], T0, T1, T2, F)
+        _chain_fk(c, q[b], T0, T1, T2, jv, jm, jo, F)
         _points(c, F, link, Tp, P)
         for m in range(M):
             for a in range(3):
@@ -182,17 +190,21 @@ def fk_points(q, T0, T1, T2, link, Tp):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True)
-def _residual(b, c, q, T0, T1, T2, zl, link, Tp, Cm, t, w, ori, w_ori, R_t, free, F, P, r, J):  # noqa: ANN001, ANN202
+def _residual(b, c, q, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_ori, R_t, free, F, P, r, J):  # noqa: ANN001, ANN202, E501
     """``r (m,)`` and ``J (m, n)`` of problem ``b`` (chain ``c``): the point task of
-    :meth:`h2h.retarget.task.PointTask.residual`."""
+    :meth:`h2h.retarget.task.PointTask.residual` (columns of the ``n`` variables)."""
     n = q.shape[0]
+    nj = T0.shape[1]
     M = link.shape[1]
     R = Cm.shape[1]
-    _chain_fk(c, q, T0, T1, T2, F)
+    _chain_fk(c, q, T0, T1, T2, jv, jm, jo, F)
     _points(c, F, link, Tp, P)
+    for row in range(J.shape[0]):
+        for i in range(n):
+            J[row, i] = 0.0
     # joint axes z_i = R(F_i) z_local_i and origins o_i = p(F_{i+1})
-    z = np.empty((n, 3))
-    for i in range(n):
+    z = np.empty((nj, 3))
+    for i in range(nj):
         for a in range(3):
             z[i, a] = F[i, a, 0] * zl[c, i, 0] + F[i, a, 1] * zl[c, i, 1] + F[i, a, 2] * zl[c, i, 2]
     for k in range(R):
@@ -202,7 +214,7 @@ def _residual(b, c, q, T0, T1, T2, zl, link, Tp, Cm, t, w, ori, w_ori, R_t, free
             for m in range(M):
                 acc += Cm[b, k, m] * P[m, a, 3]
             r[3 * k + a] = wk * (acc - t[b, k, a])
-        for i in range(n):
+        for i in range(nj):
             jx = 0.0
             jy = 0.0
             jz = 0.0
@@ -216,9 +228,10 @@ def _residual(b, c, q, T0, T1, T2, zl, link, Tp, Cm, t, w, ori, w_ori, R_t, free
                 jx += cm * (z[i, 1] * dz - z[i, 2] * dy)
                 jy += cm * (z[i, 2] * dx - z[i, 0] * dz)
                 jz += cm * (z[i, 0] * dy - z[i, 1] * dx)
-            J[3 * k, i] = wk * jx
-            J[3 * k + 1, i] = wk * jy
-            J[3 * k + 2, i] = wk * jz
+            v, mv = jv[c, i], jm[c, i] * wk
+            J[3 * k, v] += mv * jx
+            J[3 * k + 1, v] += mv * jy
+            J[3 * k + 2, v] += mv * jz
     if ori >= 0:
         # e = Log(R^T R*), de/dq = -J_l^{-1}(e) R^T J_ang
         RtR = np.empty((3, 3))
@@ -239,11 +252,11 @@ def _residual(b, c, q, T0, T1, T2, zl, link, Tp, Cm, t, w, ori, w_ori, R_t, free
         k0 = 3 * R
         for a in range(3):
             r[k0 + a] = wo * eo[a]
-            for i in range(n):
+            for i in range(nj):
                 if i < link[c, ori]:
-                    J[k0 + a, i] = wo * (G[a, 0] * z[i, 0] + G[a, 1] * z[i, 1] + G[a, 2] * z[i, 2])
-                else:
-                    J[k0 + a, i] = 0.0
+                    J[k0 + a, jv[c, i]] += (
+                        jm[c, i] * wo * (G[a, 0] * z[i, 0] + G[a, 1] * z[i, 1] + G[a, 2] * z[i, 2])
+                    )
     for row in range(J.shape[0]):
         for i in range(n):
             J[row, i] *= free[b, i]
@@ -279,8 +292,8 @@ def _solve_inplace(H, g, x):  # noqa: ANN001, ANN202
 # fmt: off
 @njit(cache=True)
 def lm_point_task(
-    q_init, lower, upper, q_reg, lam, T0, T1, T2, zl, link, Tp, Cm, t, w, ori, w_ori, R_t, free,
-    mu0, iterations, tol, abs_tol, rtol,
+    q_init, lower, upper, q_reg, lam, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_ori, R_t,
+    free, mu0, iterations, tol, abs_tol, rtol,
 ):  # noqa: ANN001, ANN201
     # fmt: on
     """Projected LM (see module docstring) for ``B`` point-task problems, one at a time.
@@ -297,7 +310,7 @@ def lm_point_task(
     cost_out = np.empty(B)
     cost0_out = np.empty(B)
     ran = np.zeros(B, np.int64)
-    F = np.empty((n + 1, 4, 4))
+    F = np.empty((T0.shape[1] + 1, 4, 4))
     P = np.empty((M, 4, 4))
     r = np.empty(m)
     J = np.empty((m, n))
@@ -314,7 +327,7 @@ def lm_point_task(
         la = lam[b]
         for i in range(n):
             q[i] = min(max(q_init[b, i], lower[b, i]), upper[b, i])
-        _residual(b, c, q, T0, T1, T2, zl, link, Tp, Cm, t, w, ori, w_ori, R_t, free, F, P, r, J)
+        _residual(b, c, q, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_ori, R_t, free, F, P, r, J)
         rr = 0.0
         for k in range(m):
             rr += r[k] * r[k]
@@ -353,7 +366,10 @@ def lm_point_task(
                 for i in range(n):
                     qt[i] = min(max(q[i] - dq[i], lower[b, i]), upper[b, i])
                     step = max(step, abs(qt[i] - q[i]))
-                _residual(b, c, qt, T0, T1, T2, zl, link, Tp, Cm, t, w, ori, w_ori, R_t, free, F, P, r2, J2)
+                _residual(
+                    b, c, qt, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_ori, R_t, free, F, P,
+                    r2, J2,
+                )  # fmt: skip
                 rr_t = 0.0
                 for k in range(m):
                     rr_t += r2[k] * r2[k]
@@ -539,7 +555,7 @@ def skeleton_targets_kernel(
         kp: keypoint indices of (l_hip, r_hip, l_sh, r_sh, nose, l_eye, r_eye, l_ear, r_ear,
             l_elbow, r_elbow, l_wrist, r_wrist).
         hand0: ``(2,)`` index of each side's ``hand_wrist`` (21 hand keypoints follow).
-        finger_idx: ``(5, 4)`` hand keypoint indices of each finger's chain points.
+        finger_idx: ``(2, 5, P)`` hand keypoint indices of each finger's chain points, per side.
         R_kp, H_off: robot torso keypoint frame and the head frame offset ``(3, 3)``.
         shoulder: ``(2, 3)``; arm_scale, hand_scale: ``(2,)``; R_off: ``(2, 3, 3)``;
         wrist_pos: ``(2, 3)`` robot hand wrist points.
@@ -547,7 +563,7 @@ def skeleton_targets_kernel(
     Returns:
         ``wrist, elbow (T, 2, 3)``, ``hand_R (T, 2, 3, 3)``, ``head_R, torso_R (T, 3, 3)``,
         ``arm_valid, palm_valid (T, 2)``, ``head_valid, torso_valid, hips (T,)``,
-        ``tip (2, T, 5, 3)``, ``dirs (2, T, 5, 3, 3)``, ``finger_valid (2, T, 5)``,
+        ``tip (2, T, 5, 3)``, ``dirs (2, T, 5, P - 1, 3)``, ``finger_valid (2, T, 5)``,
         ``hand_palm_valid (2, T)``.
     """
     T = P.shape[0]
@@ -563,7 +579,8 @@ def skeleton_targets_kernel(
     torso_valid = np.zeros(T, np.bool_)
     hips_ok = np.zeros(T, np.bool_)
     tip = np.empty((2, T, 5, 3))
-    dirs = np.empty((2, T, 5, 3, 3))
+    NP = finger_idx.shape[2]
+    dirs = np.empty((2, T, 5, NP - 1, 3))
     fvalid = np.zeros((2, T, 5), np.bool_)
     hpalm = np.zeros((2, T), np.bool_)
     zup = np.array([0.0, 0.0, 1.0])
@@ -696,15 +713,15 @@ def skeleton_targets_kernel(
             s = hand_scale[j]
             for f in range(5):
                 ok = pv
-                for k in range(4):
-                    if not _finite3(rel[finger_idx[f, k]]):
+                for k in range(NP):
+                    if not _finite3(rel[finger_idx[j, f, k]]):
                         ok = False
                 fvalid[j, t, f] = ok
                 for e in range(3):
-                    tip[j, t, f, e] = wrist_pos[j, e] + s * rel[finger_idx[f, 3], e]
-                for k in range(3):
+                    tip[j, t, f, e] = wrist_pos[j, e] + s * rel[finger_idx[j, f, NP - 1], e]
+                for k in range(NP - 1):
                     for e in range(3):
-                        v[e] = rel[finger_idx[f, k + 1], e] - rel[finger_idx[f, k], e]
+                        v[e] = rel[finger_idx[j, f, k + 1], e] - rel[finger_idx[j, f, k], e]
                     n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
                     for e in range(3):
                         dirs[j, t, f, k, e] = v[e] / n
@@ -728,15 +745,16 @@ def _rot_err_deg(R, R_t):  # noqa: ANN001, ANN202
 # fmt: off
 @njit(cache=True)
 def diagnostics_kernel(
-    q, hand_index, body_index, hT0, hT1, hT2, hlink, hTp, bT0, bT1, bT2, blink, bTp,
-    tip_t, tip_v, wrist_t, elbow_t, hand_R, head_R, torso_R, arm_valid, palm_valid, head_valid,
-    torso_valid, tip_point, wrist_point, elbow_point, hand_point,
+    q, hand_index, body_index, hT0, hT1, hT2, hlink, hTp, hjv, hjm, hjo, bT0, bT1, bT2, blink, bTp,
+    bjv, bjm, bjo, tip_t, tip_v, wrist_t, elbow_t, hand_R, head_R, torso_R, arm_valid, palm_valid,
+    head_valid, torso_valid, tip_point, wrist_point, elbow_point, hand_point,
 ):  # noqa: ANN001, ANN201
     # fmt: on
     """FK of ``q (T, J)`` against the targets: fingertip ``(T, 2, 5)`` [mm], wrist and elbow
     ``(T, 2)`` [mm], palm ``(T, 2)`` and head, torso ``(T,)`` orientation errors [deg]; NaN where
-    the target is missing. Hand chain ``5 j + f``; body chains [left arm, right arm, neck, waist]
-    (point 0 of neck and waist is the orientation target)."""
+    the target is missing. Hand chain ``5 j + f`` with variables ``hand_index[j, nv f : nv (f + 1)]``
+    (-1: padding); body chains [left arm, right arm, neck, waist] (point 0 of neck and waist is the
+    orientation target)."""
     T = q.shape[0]
     nan = np.nan
     tip = np.empty((T, 2, 5))
@@ -745,11 +763,11 @@ def diagnostics_kernel(
     palm = np.empty((T, 2))
     head = np.empty(T)
     torso = np.empty(T)
-    nh = hT0.shape[1]
-    nb = bT0.shape[1]
-    Fh = np.empty((nh + 1, 4, 4))
+    nh = hand_index.shape[1] // 5
+    nb = body_index.shape[1]
+    Fh = np.empty((hT0.shape[1] + 1, 4, 4))
     Ph = np.empty((hlink.shape[1], 4, 4))
-    Fb = np.empty((nb + 1, 4, 4))
+    Fb = np.empty((bT0.shape[1] + 1, 4, 4))
     Pb = np.empty((blink.shape[1], 4, 4))
     qh = np.zeros(nh)
     qb = np.zeros(nb)
@@ -758,8 +776,9 @@ def diagnostics_kernel(
             for f in range(5):
                 c = 5 * j + f
                 for k in range(nh):
-                    qh[k] = q[t, hand_index[j, 4 * f + k]] if k < 4 else 0.0
-                _chain_fk(c, qh, hT0, hT1, hT2, Fh)
+                    ik = hand_index[j, nh * f + k]
+                    qh[k] = q[t, ik] if ik >= 0 else 0.0
+                _chain_fk(c, qh, hT0, hT1, hT2, hjv, hjm, hjo, Fh)
                 _points(c, Fh, hlink, hTp, Ph)
                 if tip_v[t, j, f]:
                     d = 0.0
@@ -771,7 +790,7 @@ def diagnostics_kernel(
         for c in range(4):
             for k in range(nb):
                 qb[k] = q[t, body_index[c, k]] if body_index[c, k] >= 0 else 0.0
-            _chain_fk(c, qb, bT0, bT1, bT2, Fb)
+            _chain_fk(c, qb, bT0, bT1, bT2, bjv, bjm, bjo, Fb)
             _points(c, Fb, blink, bTp, Pb)
             if c < 2:
                 if arm_valid[t, c]:

@@ -1,29 +1,33 @@
 """The robot as the retargeter sees it: hand, arm, neck and waist chains, resolved once by name.
 
-Chains (built from KIN's :class:`h2h.kinematics.KinematicModel`, ``emb.model``, so the robot is
-parsed once; its sites count as fixed child links named as the site):
+Built from an embodiment's **groups and sites** (no robot's joint names appear here). Chains
+(from KIN's :class:`h2h.kinematics.KinematicModel`, ``emb.model``, so the robot is parsed once;
+its sites count as fixed child links named as the site):
 
 ==========  =========================================  ===========================================
-chain       base link -> points                        joints
+chain       base link -> points                        joints (variables)
 ==========  =========================================  ===========================================
-finger      ``{side}_palm_link`` -> joint1/3/4 links,  ``{side}_finger{f}_joint1..4``
-            tip link
-arm         parent of ``{side}_shoulder_pitch_joint``  the 7 ``{side}_arm`` joints
-            (torso) -> hand root, ``{side}_wrist``,
+finger      link of site ``{side}_wrist`` (the hand    the actuated joints on the path (a subset
+            root) -> finger points, site               of group ``{side}_hand``; mimic joints
+            ``{side}_{finger}_tip``                    follow them)
+arm         parent of the first ``{side}_arm`` joint   group ``{side}_arm``
+            (torso) -> hand root, sites ``{side}_wrist``,
             ``{side}_elbow``, ``{side}_shoulder``
-neck        parent of ``neck_yaw_joint`` -> head link  ``neck_*``
-waist       parent of ``waist_yaw_joint`` (pelvis)     ``waist_*``
-            -> torso link
+neck        torso -> site ``head``                     group ``neck`` (none: an empty chain, the
+                                                       head residual is skipped, see ``notes``)
+waist       parent of the first ``waist`` joint         group ``waist``
+            (pelvis) -> torso link
 ==========  =========================================  ===========================================
 
-The body stack puts [left arm, right arm, neck, waist] in one :class:`ChainStack` (padded to 7
-joints) so that arms, neck and waist are solved in the same batched LM calls; each chain's first
+The body stack puts [left arm, right arm, neck, waist] in one :class:`ChainStack` (padded to the
+longest) so that arms, neck and waist are solved in the same batched LM calls; each chain's first
 point is its orientation target (hand root / head / torso link).
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,11 +41,13 @@ from h2h.retarget.chain import (
     joints_from_model,
     read_urdf_joints,
 )
-from h2h.retarget.stages.hand import HandModel
+from h2h.retarget.convention import torso_frame
+from h2h.retarget.stages.hand import ROBOT_FINGERS, HandModel
 
 SIDES = ("left", "right")
 #: Body stack element order (per frame).
 BODY_CHAINS = ("left_arm", "right_arm", "neck", "waist")
+NO_NECK_NOTE = "robot has no neck group: head orientation residual skipped"
 
 
 @dataclass(frozen=True)
@@ -53,13 +59,15 @@ class RobotModel:
         action_order: the J joint names.
         lower, upper, velocity_limit, acceleration_limit: ``(J,)`` limits [rad, rad/s, rad/s^2].
         hands: left and right :class:`HandModel`.
-        body_chains: [left arm, right arm, neck, waist] :class:`Chain`.
-        hand_index: ``(2, 20)`` action indices of the hand joints (HandModel order).
-        body_index: ``(4, 7)`` action indices of the body chain joints, -1 for padding.
+        body_chains: [left arm, right arm, neck, waist] :class:`Chain` (neck/waist may be empty).
+        hand_index: ``(2, 5 nv)`` action indices of the hand variables, finger-major with each
+            finger padded to ``nv`` (-1 for padding; :attr:`HandModel.finger_var`).
+        body_index: ``(4, nb)`` action indices of the body chain joints, -1 for padding.
         shoulder_pos: ``(2, 3)`` robot shoulder points in the torso frame [m].
         arm_length_m: ``(2,)`` shoulder->elbow + elbow->wrist at rest [m].
         R_torso_kp: ``(3, 3)`` the convention's torso keypoint frame in torso-link coordinates.
         home: ``(J,)`` rest posture used for missing parts.
+        notes: what the robot cannot do that retargeting skips (e.g. :data:`NO_NECK_NOTE`).
     """
 
     name: str
@@ -76,10 +84,37 @@ class RobotModel:
     arm_length_m: np.ndarray
     R_torso_kp: np.ndarray
     home: np.ndarray
+    notes: tuple[str, ...] = ()
 
     @property
     def dof(self) -> int:
         return len(self.action_order)
+
+    @property
+    def has_neck(self) -> bool:
+        return self.body_chains[2].n > 0
+
+    def hand_q(self, q: np.ndarray, j: int) -> np.ndarray:
+        """``(..., 5, nv)`` hand ``j``'s finger variables from ``q (..., J)`` (padding 0)."""
+        idx = self.hand_index[j]
+        v = np.where(idx >= 0, q[..., np.maximum(idx, 0)], 0.0)
+        return v.reshape(q.shape[:-1] + (5, -1))
+
+    def set_hand_q(self, q: np.ndarray, j: int, qh: np.ndarray) -> None:
+        """Write ``qh (..., 5, nv)`` into ``q (..., J)`` (padding dropped)."""
+        idx = self.hand_index[j]
+        m = idx >= 0
+        q[..., idx[m]] = qh.reshape(qh.shape[:-2] + (-1,))[..., m]
+
+    def body_joints(self, b: int) -> np.ndarray:
+        """Action indices of body chain ``b``'s joints (no padding)."""
+        idx = self.body_index[b]
+        return idx[idx >= 0]
+
+    def hand_joints(self, j: int) -> np.ndarray:
+        """Action indices of hand ``j``'s joints (no padding)."""
+        idx = self.hand_index[j]
+        return idx[idx >= 0]
 
     def index(self, name: str) -> int:
         if name not in self.action_order:
@@ -88,11 +123,12 @@ class RobotModel:
 
     @classmethod
     def from_embodiment(cls, emb) -> RobotModel:  # noqa: ANN001 - h2h.embodiment.Embodiment
-        """Resolve chains of an :class:`h2h.embodiment.Embodiment` (PrimeU naming)."""
+        """Resolve the chains of an :class:`h2h.embodiment.Embodiment` from its groups and sites."""
         home = emb.keyframes.get("home") if hasattr(emb, "keyframes") else None
         return cls.from_joints(
             joints_from_model(emb.model),
             emb.action_order,
+            emb.groups,
             emb.velocity_limit,
             emb.acceleration_limit,
             name=emb.name,
@@ -103,29 +139,38 @@ class RobotModel:
     def from_urdf(
         cls,
         urdf_path: str | os.PathLike,
-        action_order: tuple[str, ...] | list[str],
+        action_order: Sequence[str],
+        groups: Mapping[str, Sequence[str]],
         velocity_limit: np.ndarray,
         acceleration_limit: np.ndarray,
-        name: str = "primeu",
+        name: str | None = None,
         home: np.ndarray | None = None,
     ) -> RobotModel:
-        """Build from a URDF with PrimeU joint/site names and the given action order and limits."""
+        """Build from a URDF whose sites are fixed leaf links named as the sites."""
         return cls.from_joints(
-            read_urdf_joints(urdf_path), action_order, velocity_limit, acceleration_limit, name, home
-        )
+            read_urdf_joints(urdf_path), action_order, groups, velocity_limit, acceleration_limit,
+            name or os.path.splitext(os.path.basename(str(urdf_path)))[0], home,
+        )  # fmt: skip
 
     @classmethod
     def from_joints(
         cls,
         joints: dict[str, URDFJoint],
-        action_order: tuple[str, ...] | list[str],
+        action_order: Sequence[str],
+        groups: Mapping[str, Sequence[str]],
         velocity_limit: np.ndarray,
         acceleration_limit: np.ndarray,
-        name: str = "primeu",
+        name: str = "robot",
         home: np.ndarray | None = None,
     ) -> RobotModel:
         """Build from joints keyed by child link (:func:`h2h.retarget.chain.joints_from_model` of
-        KIN's :class:`h2h.kinematics.KinematicModel`, whose sites count as links)."""
+        KIN's :class:`h2h.kinematics.KinematicModel`, whose sites count as links) and the
+        embodiment's groups (``{side}_arm``, ``{side}_hand``, optional ``neck``, ``waist``).
+
+        Raises:
+            RetargetError: a group or site the retargeter needs is missing, or a chain's joints
+                differ from its group.
+        """
         by_name = {j.name: j for j in joints.values()}
         order = tuple(action_order)
         missing = [n for n in order if n not in by_name]
@@ -136,36 +181,67 @@ class RobotModel:
 
         def need_link(n: str) -> str:
             if n not in links:
-                raise UnknownNameError("link/site", n, sorted(links))
+                raise UnknownNameError("site", n, sorted(links))
             return n
 
-        hands = tuple(HandModel.from_urdf_joints(joints, s) for s in SIDES)
-        chains = []
+        def group(g: str) -> tuple[str, ...]:
+            if g not in groups:
+                raise RetargetError(f"robot {name!r} has no joint group {g!r} (groups: {sorted(groups)})")
+            return tuple(groups[g])
+
+        hands, chains = [], []
         for s in SIDES:
-            base = by_name[f"{s}_shoulder_pitch_joint"].parent
-            root = hands[SIDES.index(s)].root_link
+            wrist = need_link(f"{s}_wrist")
+            root = joints[wrist].parent  # the wrist site's link is the hand root
+            tips = [(need_link(f"{s}_{f}_tip"), I) for f in ROBOT_FINGERS]
+            hm = HandModel.from_tips(joints, s, root, tips, (wrist, I))
+            if set(hm.joint_names) != set(group(f"{s}_hand")):
+                raise RetargetError(
+                    f"{s} finger chains move {sorted(hm.joint_names)}, but group {s}_hand is "
+                    f"{sorted(group(f'{s}_hand'))}"
+                )
+            hands.append(hm)
+            arm = group(f"{s}_arm")
             pts = {
                 "hand": (root, I),
-                "wrist": (need_link(f"{s}_wrist"), I),
+                "wrist": (wrist, I),
                 "elbow": (need_link(f"{s}_elbow"), I),
                 "shoulder": (need_link(f"{s}_shoulder"), I),
             }
-            chains.append(chain_from_urdf(joints, base, pts))
-        torso = by_name["neck_yaw_joint"].parent
-        head = need_link("head")  # the semantic head site (x forward, z up at rest)
-        chains.append(chain_from_urdf(joints, torso, {"head": (head, I)}))
-        pelvis = by_name["waist_yaw_joint"].parent
-        chains.append(chain_from_urdf(joints, pelvis, {"torso": (torso, I)}))
-        if chains[3].n != 3 or chains[2].n != 3:
-            raise RetargetError("neck/waist chains do not have 3 joints each; check the robot's naming")
-        if chains[0].base_link != torso:
+            chains.append(_group_chain(joints, by_name[arm[0]].parent, pts, arm, f"{s}_arm"))
+        torso = chains[0].base_link
+        if chains[1].base_link != torso:
             raise RetargetError(
-                f"arms must hang from the neck's parent link {torso!r}, got {chains[0].base_link!r}"
+                f"both arms must hang from one torso link, got {torso!r}, {chains[1].base_link!r}"
             )
+        notes: list[str] = []
+        if "neck" in groups and groups["neck"]:
+            chains.append(
+                _group_chain(joints, torso, {"head": (need_link("head"), I)}, group("neck"), "neck")
+            )
+        else:
+            head = "head" if "head" in links else torso
+            chains.append(chain_from_urdf(joints, torso, {"head": (head, I)}))
+            notes.append(NO_NECK_NOTE)
+        if "waist" in groups and groups["waist"]:
+            waist = group("waist")
+            chains.append(
+                _group_chain(joints, by_name[waist[0]].parent, {"torso": (torso, I)}, waist, "waist")
+            )
+        else:
+            chains.append(chain_from_urdf(joints, torso, {"torso": (torso, I)}))
+            notes.append("robot has no waist group: torso orientation residual skipped")
+        if chains[2].n and chains[2].n != 3 or chains[3].n and chains[3].n != 3:
+            raise RetargetError("neck/waist chains must have 3 joints (or none); check the robot's groups")
         lower = np.array([by_name[n].lower for n in order])
         upper = np.array([by_name[n].upper for n in order])
-        hand_index = np.array([[order.index(n) for n in h.joint_names] for h in hands])
-        body_index = -np.ones((4, 7), int)
+        nv = max(h.nv for h in hands)
+        hand_index = -np.ones((2, 5, nv), np.int64)  # finger-major, each finger padded to nv
+        for j, h in enumerate(hands):
+            for f, k in zip(*np.nonzero(h.finger_var >= 0), strict=True):
+                hand_index[j, f, k] = order.index(h.joint_names[h.finger_var[f, k]])
+        hand_index = hand_index.reshape(2, 5 * nv)
+        body_index = -np.ones((4, max(c.n for c in chains)), np.int64)
         for b, c in enumerate(chains):
             body_index[b, : c.n] = [order.index(n) for n in c.joint_names]
         stack = ChainStack(chains)
@@ -175,11 +251,10 @@ class RobotModel:
             rest.pos[:2, 1] - rest.pos[:2, 2], axis=-1
         )
         # torso keypoint frame of the robot: shoulders + waist centre as "mid-hip" (torso coordinates)
-        from h2h.retarget.convention import torso_frame
-
         T_pelvis_torso = np.eye(4)
         T_pelvis_torso[:3, :3], T_pelvis_torso[:3, 3] = rest.rot[3, 0], rest.pos[3, 0]
-        waist_c = np.linalg.inv(T_pelvis_torso) @ np.append(chains[3].T_fixed[0, :3, 3], 1.0)
+        centre = chains[3].T_fixed[0, :3, 3] if chains[3].nj else np.zeros(3)
+        waist_c = np.linalg.inv(T_pelvis_torso) @ np.append(centre, 1.0)
         mid_hip = np.broadcast_to(waist_c[:3], (1, 3))
         R_kp = torso_frame(shoulder[None, 0], shoulder[None, 1], mid_hip, mid_hip).R[0]
         home_q = np.clip(np.zeros(len(order)) if home is None else np.asarray(home, float), lower, upper)
@@ -190,7 +265,7 @@ class RobotModel:
             upper,
             np.asarray(velocity_limit, float),
             np.asarray(acceleration_limit, float),
-            hands,
+            tuple(hands),
             tuple(chains),
             hand_index,
             body_index,
@@ -198,8 +273,20 @@ class RobotModel:
             arm_len,
             R_kp,
             home_q,
+            tuple(notes),
         )
 
     def waist_centre_pelvis(self) -> np.ndarray:
         """Waist joint centre in the pelvis frame [m] (the robot's "mid-hip" point)."""
-        return self.body_chains[3].T_fixed[0, :3, 3].copy()
+        c = self.body_chains[3]
+        return c.T_fixed[0, :3, 3].copy() if c.nj else np.zeros(3)
+
+
+def _group_chain(joints, base: str, points: dict, names: tuple[str, ...], what: str) -> Chain:  # noqa: ANN001
+    """A chain whose variables must be exactly the group ``names`` (in order)."""
+    c = chain_from_urdf(joints, base, points)
+    if c.joint_names != tuple(names):
+        raise RetargetError(
+            f"the {what} chain moves {list(c.joint_names)}, but group {what} is {list(names)}"
+        )
+    return c

@@ -40,14 +40,18 @@ from h2h.retarget.labels import Labels
 from h2h.retarget.lm import so3_log
 from h2h.retarget.model import SIDES, RobotModel
 from h2h.retarget.smooth import CausalSmoother, FixedLagSmoother, smooth_feasible
-from h2h.retarget.stages.arm import ELBOW, HAND, WRIST, ArmWeights, arm_seed, fill_arm_task
+from h2h.retarget.stages.arm import ELBOW, HAND, WRIST, ArmWeights, arm_seed, fill_arm_task, numeric_arm_seed
 from h2h.retarget.stages.hand import HandWeights, fill_hand_task, hand_coefficients, hand_seed
 from h2h.retarget.stages.neck_waist import NeckWaistWeights, fill_neck_waist_task
 from h2h.retarget.stages.wrist import WristWeights, guarded_accept
 from h2h.retarget.targets import BodyTargets, skeleton_targets
 from h2h.retarget.task import PointTask
 
-WRIST_JOINTS = (4, 5, 6)  # wrist roll, pitch, yaw in the arm chain
+
+def wrist_joints(arm) -> np.ndarray:  # noqa: ANN001 - h2h.retarget.chain.Chain
+    """The arm chain's wrist joints: those between its elbow point and its hand root (for a
+    7-joint arm, wrist roll, pitch, yaw = 4, 5, 6)."""
+    return np.arange(int(arm.point_link[ELBOW]), arm.n)
 
 
 @dataclass(frozen=True)
@@ -116,6 +120,8 @@ class _Stacks:
         # fused (streaming): hands and body in one stack of 14 chains padded to 7 joints, solved by
         # one LM call per frame (the problems are independent; fusing only saves call overhead)
         self.fused = fused
+        nv, nb = model.hand_index.shape[1] // 5, model.body_index.shape[1]
+        self.hand_points = model.hands[0].n_points  # rows of the hand task (tip + segments)
         if fused:
             self.all = ChainStack(
                 [c for h in model.hands for c in h.chains] + list(model.body_chains), repeat=T
@@ -123,10 +129,10 @@ class _Stacks:
             rows = np.arange(T * 14).reshape(T, 14)
             self.all_hand_rows = rows[:, :10].reshape(T, 2, 5)
             self.all_body_rows = rows[:, 10:]
-            # action index of every fused stack joint (14 chains x 7), -1 for padding
-            idx = -np.ones((14, 7), np.int64)
-            idx[:10, :4] = model.hand_index.reshape(10, 4)
-            idx[10:] = model.body_index
+            # action index of every fused stack variable (14 chains x width), -1 for padding
+            idx = -np.ones((14, self.all.n), np.int64)
+            idx[:10, :nv] = model.hand_index.reshape(10, nv)
+            idx[10:, :nb] = model.body_index
             self.all_index, self.all_valid = np.maximum(idx, 0), idx >= 0
             self.all_lam: dict[tuple[float, float, float], np.ndarray] = {}
         self.hand = ChainStack([c for h in model.hands for c in h.chains], repeat=T)
@@ -136,14 +142,15 @@ class _Stacks:
         self.body_rows = np.arange(T * 4).reshape(T, 4)
         self.arm_rows = np.arange(T * 2).reshape(T, 2)
         free = np.zeros((T * 2, self.arms.n))
-        free[:, list(WRIST_JOINTS)] = 1.0
+        free[:, wrist_joints(model.body_chains[0])] = 1.0
         self.wrist_free = free
         self.hand_rest_R = (
-            ChainStack(list(model.body_chains[:2])).fk(np.zeros((2, 7))).rot[:, HAND]
+            ChainStack(list(model.body_chains[:2])).fk(np.zeros((2, self.arms.n))).rot[:, HAND]
         )  # (2, 3, 3)
-        self.hand_C = [hand_coefficients(h) for h in model.hands]  # (5, 4, 4) each, constant
+        self.hand_C = [hand_coefficients(h) for h in model.hands]  # (5, P, P) each, constant
         # streaming reuses one task per solve: every frame overwrites the same entries
-        self.fused_task = PointTask.empty(self.all, rows=4, ori_point=HAND) if fused else None
+        rows_fused = max(self.hand_points, 2)
+        self.fused_task = PointTask.empty(self.all, rows=rows_fused, ori_point=HAND) if fused else None
         self.wrist_task: PointTask | None = None
 
 
@@ -178,18 +185,19 @@ def solve_stages(
         return _refine_wrists(model, tg, q, qb, config, stacks, skip=skip)
     q = q_init.copy()
     # --- 1. hands ------------------------------------------------------------------------------
-    task = PointTask.empty(stacks.hand, rows=4)
-    q0 = np.empty((T, 2, 5, 4))
+    task = PointTask.empty(stacks.hand, rows=stacks.hand_points)
+    nv = stacks.hand.n
+    q0 = np.empty((T, 2, 5, nv))
     for j in range(2):
         h = tg.hands[j]
         fill_hand_task(task, stacks.hand_rows[:, j], model.hands[j], h, config.hand, stacks.hand_C[j])
-        prev = q_init[:, model.hand_index[j]].reshape(T, 5, 4)
+        prev = model.hand_q(q_init, j)  # (T, 5, nv)
         if warm:
             q0[:, j] = prev
         else:
             seed = hand_seed(model.hands[j], h)
             q0[:, j] = np.where(h.valid[..., None], seed, prev)
-    q0 = q0.reshape(T * 10, 4)
+    q0 = q0.reshape(T * 10, nv)
     res = task.solve(
         q0,
         stacks.hand.lower,
@@ -199,9 +207,9 @@ def solve_stages(
         iterations=hand_iterations,
         abs_tol=config.tolerance_m**2,
     )
-    qh = res.q.reshape(T, 2, 20)
+    qh = res.q.reshape(T, 2, 5, nv)
     for j in range(2):
-        q[:, model.hand_index[j]] = qh[:, j]
+        model.set_hand_q(q, j, qh[:, j])
     # --- 2 + 4. arms, neck and waist (independent problems, one batched solve) ----------------
     task = PointTask.empty(stacks.body, rows=2, ori_point=HAND)
     br = stacks.body_rows
@@ -209,8 +217,9 @@ def solve_stages(
     fill_neck_waist_task(
         task, br[:, 2], br[:, 3], tg.head_R, tg.torso_R, tg.head_valid, tg.torso_valid, config.neck_waist
     )
-    idx = model.body_index  # (4, 7), -1 = padding
-    qb0 = np.where(idx[None] >= 0, q_init[:, np.maximum(idx, 0)], 0.0)  # (T, 4, 7)
+    idx = model.body_index  # (4, nb), -1 = padding
+    nb = stacks.body.n
+    qb0 = np.where(idx[None] >= 0, q_init[:, np.maximum(idx, 0)], 0.0)  # (T, 4, nb)
     if not warm:
         for j in range(2):
             seed = arm_seed(
@@ -221,9 +230,14 @@ def solve_stages(
                 tg.wrist[:, j],
                 tg.hand_R[:, j],
             )
-            if seed is not None:
-                qb0[:, j] = np.where(tg.arm_valid[:, j, None], seed, qb0[:, j])
-    qb0 = qb0.reshape(T * 4, 7)
+            if seed is None:  # the analytic layout does not apply to this arm: multi-start LM
+                seed = numeric_arm_seed(
+                    model.body_chains[j], tg.wrist[:, j], tg.elbow[:, j], tg.hand_R[:, j],
+                    tg.arm_valid[:, j], tg.palm_valid[:, j], config.arm,
+                )  # fmt: skip
+            n = model.body_chains[j].n
+            qb0[:, j, :n] = np.where(tg.arm_valid[:, j, None], seed, qb0[:, j, :n])
+    qb0 = qb0.reshape(T * 4, nb)
     # offline (cold) the neck and waist have no seed: plain LM damping, no pull towards home
     nw = config.neck_waist.lam if warm else 0.0
     lam = np.tile([config.arm.lam, config.arm.lam, nw, nw], T)
@@ -236,7 +250,7 @@ def solve_stages(
         iterations=body_iterations,
         abs_tol=config.tolerance_m**2,
     )
-    qb = res.q.reshape(T, 4, 7)
+    qb = res.q.reshape(T, 4, nb)
     return _refine_wrists(model, tg, q, qb, config, stacks)
 
 
@@ -261,7 +275,8 @@ def _solve_fused(
     fill_neck_waist_task(
         task, br[:, 2], br[:, 3], tg.head_R, tg.torso_R, tg.head_valid, tg.torso_valid, config.neck_waist
     )
-    q0 = np.where(stacks.all_valid, q_init[:, stacks.all_index], 0.0).reshape(T * 14, 7)
+    W = stacks.all.n
+    q0 = np.where(stacks.all_valid, q_init[:, stacks.all_index], 0.0).reshape(T * 14, W)
     key = (config.hand.lam, config.arm.lam, config.neck_waist.lam)
     if key not in stacks.all_lam:
         stacks.all_lam[key] = np.tile([key[0]] * 10 + [key[1]] * 2 + [key[2]] * 2, T).astype(float)
@@ -275,14 +290,16 @@ def _solve_fused(
         iterations=iterations,
         abs_tol=config.tolerance_m**2,
     )
-    qa = res.q.reshape(T, 14, 7)
-    q[:, model.hand_index.reshape(-1)] = qa[:, :10, :4].reshape(T, 40)  # finger-major, both hands
+    qa = res.q.reshape(T, 14, W)
+    nv = model.hand_index.shape[1] // 5
+    for j in range(2):
+        model.set_hand_q(q, j, qa[:, 5 * j : 5 * j + 5, :nv])
     # the wrist stage residual E at the arm solution, from the fused residual rows (reweighted)
     r_arm = res.r.reshape(T, 14, -1)[:, 10:12]  # (T, 2, 15): wrist, elbow, orientation rows
     kw = config.wrist.wrist / config.arm.wrist if config.arm.wrist > 0 else 0.0
     ko = config.wrist.palm / config.arm.palm if config.arm.palm > 0 else 0.0
     E = kw**2 * np.sum(r_arm[..., :3] ** 2, -1) + ko**2 * np.sum(r_arm[..., -3:] ** 2, -1)
-    return q, qa[:, 10:].copy(), E
+    return q, qa[:, 10:, : model.body_index.shape[1]].copy(), E
 
 
 def _refine_wrists(
@@ -317,7 +334,8 @@ def _refine_wrists(
     wtask.w[ar, 0] = config.wrist.wrist * tg.arm_valid
     wtask.w_ori[ar] = config.wrist.palm * tg.palm_valid
     wtask.R_target[ar] = tg.hand_R
-    q_arm = qb[:, :2].reshape(T * 2, 7)
+    na = stacks.arms.n
+    q_arm = qb[:, :2, :na].reshape(T * 2, na)
     ref = wtask.solve(
         q_arm,
         stacks.arms.lower,
@@ -328,7 +346,7 @@ def _refine_wrists(
         abs_tol=config.tolerance_m**2,
     )
     q_arm, accepted = guarded_accept(q_arm, ref.q, ref.cost0, ref.cost, config.wrist.eps)
-    qb[:, :2] = q_arm.reshape(T, 2, 7)
+    qb[:, :2, :na] = q_arm.reshape(T, 2, na)
     for b in range(4):
         n = int((idx[b] >= 0).sum())
         q[:, idx[b, :n]] = qb[:, b, :n]
@@ -356,11 +374,13 @@ def compute_diagnostics(
     tip, wrist, elbow, palm, head, torso = fast.diagnostics_kernel(
         np.ascontiguousarray(q, dtype=float), model.hand_index, model.body_index,
         h.chain_T0, h.chain_T1, h.chain_T2, h.chain_link, h.chain_T_point,
+        h.chain_var, h.chain_mult, h.chain_off,
         b.chain_T0, b.chain_T1, b.chain_T2, b.chain_link, b.chain_T_point,
+        b.chain_var, b.chain_mult, b.chain_off,
         np.stack([x.tip for x in tg.hands], axis=1), np.stack([x.valid for x in tg.hands], axis=1),
         tg.wrist, tg.elbow, tg.hand_R, tg.head_R, tg.torso_R,
         tg.arm_valid, tg.palm_valid, tg.head_valid, tg.torso_valid,
-        3, WRIST, ELBOW, HAND,
+        model.hands[0].tip_point, WRIST, ELBOW, HAND,
     )  # fmt: skip
     f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
     return {
@@ -378,13 +398,13 @@ def compute_diagnostics_numpy(
 ) -> dict[str, np.ndarray]:
     """:func:`compute_diagnostics` on the pure-numpy reference path."""
     T = q.shape[0]
-    qh = np.stack([q[:, model.hand_index[j]] for j in range(2)], axis=1).reshape(T * 10, 4)
-    tips = stacks.hand.fk(qh).pos[:, 3].reshape(T, 2, 5, 3)
+    qh = np.stack([model.hand_q(q, j) for j in range(2)], axis=1).reshape(T * 10, -1)
+    tips = stacks.hand.fk(qh).pos[:, model.hands[0].tip_point].reshape(T, 2, 5, 3)
     tip_t = np.stack([h.tip for h in tg.hands], axis=1)
     tip_v = np.stack([h.valid for h in tg.hands], axis=1)
     tip_err = np.where(tip_v, np.linalg.norm(tips - tip_t, axis=-1) * 1e3, np.nan)
     idx = model.body_index
-    qb = np.where(idx[None] >= 0, q[:, np.maximum(idx, 0)], 0.0).reshape(T * 4, 7)
+    qb = np.where(idx[None] >= 0, q[:, np.maximum(idx, 0)], 0.0).reshape(T * 4, idx.shape[1])
     fk = stacks.body.fk(qb)
     pos = fk.pos.reshape(T, 4, -1, 3)
     rot = fk.rot.reshape(T, 4, -1, 3, 3)
@@ -405,7 +425,11 @@ def compute_diagnostics_numpy(
 
 
 def frame_status(
-    diag: dict[str, np.ndarray], tg: BodyTargets, skel_status: np.ndarray, config: RetargetConfig
+    diag: dict[str, np.ndarray],
+    tg: BodyTargets,
+    skel_status: np.ndarray,
+    config: RetargetConfig,
+    has_neck: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``ok | degraded | failed`` and the reason per frame (the rule: module docstring).
 
@@ -448,7 +472,8 @@ def frame_status(
             ok & (po > config.orientation_degraded_deg),
             f"{s} palm orientation off by > {config.orientation_degraded_deg:g} deg",
         )
-    mark(ok & ~tg.head_valid, "head keypoints missing (holding previous)")
+    if has_neck:  # a robot without a neck does not follow the head (RobotModel.notes)
+        mark(ok & ~tg.head_valid, "head keypoints missing (holding previous)")
     mark(ok & ~tg.root_from_hips, "hips missing: chest used as root")
     mark(ok & (skel_status == "partial"), "skeleton frame partial")
     vel, acc = diag.get("velocity_clamped"), diag.get("acceleration_clamped")
@@ -558,10 +583,10 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
     q = sol.q
     ok = tg.torso_valid & (skel.frame_status != "failed")
     for j in range(2):
-        _hold_fill(q, model.hand_index[j], ok & tg.hands[j].valid.all(axis=1), model.home)
-        _hold_fill(q, model.body_index[j], ok & tg.arm_valid[:, j], model.home)
-    _hold_fill(q, model.body_index[2, :3], ok & tg.head_valid, model.home)
-    _hold_fill(q, model.body_index[3, :3], ok & tg.torso_valid, model.home)
+        _hold_fill(q, model.hand_joints(j), ok & tg.hands[j].valid.all(axis=1), model.home)
+        _hold_fill(q, model.body_joints(j), ok & tg.arm_valid[:, j], model.home)
+    _hold_fill(q, model.body_joints(2), ok & tg.head_valid, model.home)
+    _hold_fill(q, model.body_joints(3), ok & tg.torso_valid, model.home)
     dt = float(np.median(np.diff(skel.timestamps_s))) if T > 1 else 1.0 / skel.fps
     fs = smooth_feasible(
         q,
@@ -588,7 +613,7 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
         guard_correction_rad=np.abs(q - fs.q).astype(np.float32),
         smoothing_level=fs.level.astype(np.float32),
     )
-    status, reason = frame_status(diag, tg, skel.frame_status, config)
+    status, reason = frame_status(diag, tg, skel.frame_status, config, model.has_neck)
     return Labels(
         joint_names=model.action_order,
         timestamps_s=skel.timestamps_s,
@@ -698,11 +723,11 @@ class Retargeter:
             # parts without targets hold the previous solution
             for j in range(2):
                 if not tg.hands[j].valid.all():
-                    q[0, m.hand_index[j]] = q_hold[0, m.hand_index[j]]
+                    q[0, m.hand_joints(j)] = q_hold[0, m.hand_joints(j)]
                 if not tg.arm_valid[0, j]:
-                    q[0, m.body_index[j]] = q_hold[0, m.body_index[j]]
+                    q[0, m.body_joints(j)] = q_hold[0, m.body_joints(j)]
             if not tg.head_valid[0]:
-                q[0, m.body_index[2, :3]] = q_hold[0, m.body_index[2, :3]]
+                q[0, m.body_joints(2)] = q_hold[0, m.body_joints(2)]
             self._q_prev2 = self._q_prev
             self._q_prev = q[0].copy()
         else:
@@ -760,7 +785,7 @@ class Retargeter:
             wrist_refine_accepted=acc,
             guard_correction_rad=np.abs(g.q - qs)[None].astype(np.float32),
         )
-        st, why = frame_status(diag, tg, np.array([skeleton_status]), self.config)
+        st, why = frame_status(diag, tg, np.array([skeleton_status]), self.config, self.model.has_neck)
         self._last_diag = (diag, str(st[0]), str(why[0]))
 
     @property

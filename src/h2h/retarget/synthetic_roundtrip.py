@@ -18,6 +18,7 @@ from h2h.recovery.skeleton import KEYPOINT_NAMES, Skeleton, hand_slice
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.convention import HEAD_LAYOUT_M
 from h2h.retarget.model import SIDES, RobotModel
+from h2h.retarget.stages.hand import robot_hand_keypoints
 
 PELVIS_IN_WORLD_M = np.array([0.0, 0.0, 1.0])  # synthetic world: pelvis 1 m above the floor
 HIP_HALF_WIDTH_M = 0.09
@@ -53,7 +54,7 @@ def robot_keypoints(model: RobotModel, q: np.ndarray) -> dict[str, np.ndarray]:
     T = q.shape[0]
     idx = model.body_index
     body = ChainStack(list(model.body_chains), repeat=T)
-    qb = np.where(idx[None] >= 0, q[:, np.maximum(idx, 0)], 0.0).reshape(T * 4, 7)
+    qb = np.where(idx[None] >= 0, q[:, np.maximum(idx, 0)], 0.0).reshape(T * 4, idx.shape[1])
     fk = body.fk(qb)
     pos, rot = fk.pos.reshape(T, 4, -1, 3), fk.rot.reshape(T, 4, -1, 3, 3)
     R_pt, p_pt = rot[:, 3, 0], pos[:, 3, 0]  # pelvis <- torso
@@ -63,16 +64,14 @@ def robot_keypoints(model: RobotModel, q: np.ndarray) -> dict[str, np.ndarray]:
 
     out: dict[str, np.ndarray] = {}
     hand = ChainStack([c for h in model.hands for c in h.chains], repeat=T)
-    qh = np.stack([q[:, model.hand_index[j]] for j in range(2)], 1).reshape(T * 10, 4)
-    hp = hand.fk(qh).pos.reshape(T, 2, 20, 3)
+    qh = np.stack([model.hand_q(q, j) for j in range(2)], 1).reshape(T * 10, -1)
+    hp = hand.fk(qh).pos.reshape(T, 2, 5, -1, 3)  # (T, 2, 5, P, 3) finger points
     for j, s in enumerate(SIDES):
         out[f"{s}_shoulder"] = world(pos[:, j, 3])
         out[f"{s}_elbow"] = world(pos[:, j, 2])
         out[f"{s}_wrist"] = world(pos[:, j, 1])
         R_th, p_th = rot[:, j, 0], pos[:, j, 0]  # torso <- hand root
-        hk = np.concatenate(
-            [np.broadcast_to(model.hands[j].wrist_pos, (T, 1, 3)), hp[:, j]], axis=1
-        )  # (T, 21, 3)
+        hk = robot_hand_keypoints(model.hands[j], hp[:, j])  # (T, 21, 3)
         out[f"{s}_hand"] = np.stack(
             [world(np.einsum("tij,tj->ti", R_th, hk[:, k]) + p_th) for k in range(21)], 1
         )

@@ -23,7 +23,6 @@ from h2h.recovery.skeleton import KEYPOINT_NAMES, hand_slice
 from h2h.retarget import convention as cv
 from h2h.retarget.calibration import Calibration
 from h2h.retarget.model import SIDES, RobotModel
-from h2h.retarget.stages.hand import _FINGER_IDX as _HAND_FINGER_IDX
 from h2h.retarget.stages.hand import HandTargets, hand_targets
 
 
@@ -67,7 +66,7 @@ def skeleton_targets(
         np.ascontiguousarray(valid, dtype=bool),
         _KP_INDEX,
         _HAND0,
-        _FINGER_IDX,
+        np.ascontiguousarray(np.stack([h.kp_index for h in hm]), dtype=np.int64),
         np.ascontiguousarray(model.R_torso_kp, dtype=float),
         _head_offset(),
         np.ascontiguousarray(model.shoulder_pos, dtype=float),
@@ -104,7 +103,6 @@ _KP_INDEX = np.array(
     np.int64,
 )  # fmt: skip
 _HAND0 = np.array([hand_slice(s).start for s in SIDES], np.int64)
-_FINGER_IDX = np.ascontiguousarray(_HAND_FINGER_IDX, dtype=np.int64)
 
 
 def _head_offset() -> np.ndarray:

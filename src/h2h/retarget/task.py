@@ -70,7 +70,7 @@ class PointTask:
         fk = self.stack.fk(q, jacobian=True, rows=rows)
         sel = (lambda a: a) if rows is None else (lambda a: a[rows])  # noqa: E731
         C, t, w = sel(self.C), sel(self.t), sel(self.w)
-        B, n = q.shape
+        B, n = q.shape  # n variables (the Jacobian's columns, mimic rules applied)
         e = C @ fk.pos - t  # (B, R, 3)
         r = (w[..., None] * e).reshape(B, -1)  # (B, 3R)
         M = fk.jac.shape[1]
@@ -131,6 +131,7 @@ class PointTask:
         q, cost, r, cost0, ran = fast.lm_point_task(
             q_init, lo, hi, q_reg, f8(lam, (B,)),
             st.chain_T0, st.chain_T1, st.chain_T2, st.chain_z, st.chain_link, st.chain_T_point,
+            st.chain_var, st.chain_mult, st.chain_off,
             f8(self.C, self.C.shape), f8(self.t, self.t.shape), f8(self.w, self.w.shape),
             ori, w_ori, R_t, free, float(mu0), int(iterations), float(tol), float(abs_tol), float(rtol),
         )  # fmt: skip

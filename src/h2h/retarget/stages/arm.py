@@ -154,3 +154,55 @@ def arm_seed(
     wr, wp, wy = _pick_branches(wa, wb, chain.lower[4:], chain.upper[4:]).T
     q = np.stack([pitch, roll, yaw, el, wr, wp, wy], -1)
     return np.clip(np.nan_to_num(q), chain.lower, chain.upper)
+
+
+def numeric_arm_seed(
+    chain,
+    wrist: np.ndarray,
+    elbow: np.ndarray,
+    hand_R: np.ndarray,
+    arm_valid: np.ndarray,
+    palm_valid: np.ndarray,
+    weights: ArmWeights,
+    starts: int = 12,
+    iterations: int = 12,
+    seed: int = 0,
+) -> np.ndarray:  # noqa: ANN001 - chain: h2h.retarget.chain.Chain
+    """Multi-start seed for any arm (when :func:`arm_seed`'s axis layout does not apply).
+
+    Solves the arm task (Eq. ``part_ik``, this stage's weights) from the rest posture and
+    ``starts - 1`` fixed pseudo-random postures inside the limits, a few LM iterations each, and
+    keeps per frame the start with the lowest cost, so the arm's branch (shoulder flipped or not)
+    is chosen by the targets instead of by the nearest local minimum of one start.
+
+    Args:
+        chain: the arm chain; wrist, elbow: ``(T, 3)``; hand_R: ``(T, 3, 3)``; arm_valid,
+            palm_valid: ``(T,)``.
+
+    Returns:
+        ``(T, n)`` [rad] inside the limits.
+    """
+    from h2h.retarget.chain import ChainStack
+
+    T, n = wrist.shape[0], chain.n
+    lo, hi = chain.lower, chain.upper
+    rng = np.random.default_rng(seed)
+    q_starts = np.concatenate([np.clip(np.zeros((1, n)), lo, hi), rng.uniform(lo, hi, (starts - 1, n))])
+    stack = ChainStack([chain], repeat=T * starts)
+    task = PointTask.empty(stack, rows=2, ori_point=HAND)
+    rows = np.arange(T * starts).reshape(T, starts)
+    rep = lambda a: np.repeat(a, starts, axis=0)[:, None]  # noqa: E731 - (T, ...) -> (T * starts, 1, ...)
+    fill_arm_task(
+        task,
+        rows.reshape(-1, 1),
+        rep(wrist),
+        rep(elbow),
+        rep(hand_R),
+        rep(arm_valid),
+        rep(palm_valid),
+        weights,
+    )
+    q0 = np.tile(q_starts, (T, 1))
+    res = task.solve(q0, stack.lower, stack.upper, q_reg=q0, lam=0.0, iterations=iterations)
+    best = np.argmin(res.cost.reshape(T, starts), axis=1)
+    return res.q.reshape(T, starts, n)[np.arange(T), best]

@@ -1,4 +1,14 @@
-"""Stage 1: hands. Seed retargeter + per-finger Levenberg-Marquardt on 4 joints.
+"""Stage 1: hands. Seed retargeter + per-finger Levenberg-Marquardt on any finger chain.
+
+A robot finger is the serial chain from the hand root to its fingertip site; its variables are
+the actuated joints on that path (mimic joints move with them, :mod:`h2h.retarget.chain`), so a
+Wuji finger has 4 variables and a BrainCo finger 1 (thumb 2). Its *points* are the origins of
+its moving joints' child links, merged while closer than ``MERGE_FRACTION`` of the finger's rest
+length to the previous point (a 4 mm abduction offset carries no direction), plus the tip; each
+point is matched to the human keypoint (MCP/CMC, PIP/MCP, DIP/IP, tip) whose typical position
+along the finger (``HUMAN_FRACTIONS``) is closest to the point's rest position along the robot
+finger. Wuji fingers give (joint1, joint3, joint4, tip) -> (mcp, pip, dip, tip); BrainCo fingers
+(proximal, distal, tip) -> (mcp, pip, tip), the thumb (metacarpal, distal, tip) -> (cmc, ip, tip).
 
 Targets (palm-link frame of the robot hand, metres), from the calibrated human hand
 (:func:`hand_targets`), for finger ``f`` with human keypoints ``a, b, c, tip``
@@ -16,14 +26,15 @@ residual (Eq. ``part_ik``) is
 over the robot points ``p = (joint1, joint3, joint4, tip)`` with rest segment lengths ``L_k``,
 plus ``lam ||q - q_prev||^2``, box-constrained to the joint limits.
 
-The seed maps human segment angles to joint angles: joint1 = signed flexion of ``d_1`` from
-the robot's rest proximal direction about joint1's axis, joint2 = 0, joint3 = angle(d_1, d_2),
-joint4 = angle(d_2, d_3), clipped to the limits.
+The seed (Wuji layout: 4 variables, 4 points) maps human segment angles to joint angles:
+joint1 = signed flexion of ``d_1`` from the robot's rest proximal direction about joint1's axis,
+joint2 = 0, joint3 = angle(d_1, d_2), joint4 = angle(d_2, d_3), clipped to the limits. Other
+layouts start at the rest posture (their problems have 1-2 variables per finger).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -45,22 +56,31 @@ FINGER_KEYPOINTS: dict[str, tuple[str, str, str, str]] = {
     "pinky": ("pinky_mcp", "pinky_pip", "pinky_dip", "pinky_tip"),
 }
 CHAIN_POINTS = ("joint1", "joint3", "joint4", "tip")
+#: Typical position of (base, 2nd, 3rd keypoint, tip) along a human finger, as a fraction of its
+#: length (phalanx ratios about 0.45 : 0.30 : 0.25, thumb 0.44 : 0.31 : 0.25).
+HUMAN_FRACTIONS = (0.0, 0.45, 0.75, 1.0)
+#: Robot finger points closer than this fraction of the finger's length are merged.
+MERGE_FRACTION = 0.16
 
 
 @dataclass(frozen=True)
 class HandModel:
-    """One robot hand as five 4-joint chains in its root (palm) link frame.
+    """One robot hand as five finger chains in its root link frame (module docstring).
 
     Attributes:
         side: ``"left"`` or ``"right"``.
         root_link: the hand root link (chain base).
-        chains: five :class:`Chain` (thumb..little), points ``CHAIN_POINTS``.
-        joint_names: the 20 joints, finger-major (finger1 joint1..4, ..., finger5 joint4).
+        chains: five :class:`Chain` (thumb..little), ``P`` points each, the tip last.
+        joint_names: the actuated hand joints, finger-major (thumb first), no padding.
         wrist_pos: ``(3,)`` robot wrist point in the root frame [m].
-        rest_keypoints: ``(21, 3)`` robot hand keypoints at q = 0 in MediaPipe order [m].
+        rest_keypoints: ``(21, 3)`` robot hand keypoints at q = 0 in MediaPipe order [m]
+            (keypoints without a robot point are interpolated along the finger).
         R_off: ``(3, 3)`` robot palm keypoint frame in root-link coordinates.
-        length_m: robot hand length: wrist->middle joint1 + middle segments [m].
-        seg_len: ``(5, 3)`` rest lengths of the three segments per finger [m].
+        length_m: robot hand length: wrist->middle base point + middle segments [m].
+        seg_len: ``(5, P - 1)`` rest lengths of the segments per finger [m] (1 where padded).
+        kp_index: ``(5, P)`` MediaPipe hand keypoint (0..20) matched to each robot point.
+        seg_valid: ``(5, P - 1)`` False for padding segments (a finger with fewer points).
+        finger_var: ``(5, nv)`` index into :attr:`joint_names` of each finger's variables, -1 pad.
     """
 
     side: str
@@ -72,6 +92,44 @@ class HandModel:
     R_off: np.ndarray
     length_m: float
     seg_len: np.ndarray
+    kp_index: np.ndarray = field(default_factory=lambda: _FINGER_IDX.copy())
+    seg_valid: np.ndarray = field(default_factory=lambda: np.ones((5, 3), bool))
+    finger_var: np.ndarray = field(default_factory=lambda: np.arange(20).reshape(5, 4))
+
+    @property
+    def n_points(self) -> int:
+        """Points per finger chain ``P`` (the tip is point ``P - 1``)."""
+        return int(self.kp_index.shape[1])
+
+    @property
+    def tip_point(self) -> int:
+        return self.n_points - 1
+
+    @property
+    def nv(self) -> int:
+        """Variables per finger chain (padded to the longest finger)."""
+        return int(self.finger_var.shape[1])
+
+    @property
+    def dof(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def wuji_layout(self) -> bool:
+        """Four variables and four points per finger (the analytic seed applies)."""
+        return self.nv == 4 and self.n_points == 4 and all(c.n == 4 for c in self.chains)
+
+    def flat(self, q: np.ndarray) -> np.ndarray:
+        """``(..., 5, nv)`` per-finger variables -> ``(..., dof)`` in :attr:`joint_names` order."""
+        m = self.finger_var >= 0
+        return q[..., m]
+
+    def unflat(self, q: np.ndarray) -> np.ndarray:
+        """``(..., dof)`` -> ``(..., 5, nv)`` (padding 0)."""
+        out = np.zeros(q.shape[:-1] + self.finger_var.shape)
+        m = self.finger_var >= 0
+        out[..., m] = q
+        return out
 
     @property
     def lower(self) -> np.ndarray:
@@ -90,7 +148,8 @@ class HandModel:
         tip_T: dict[int, tuple[str, np.ndarray]] | None = None,
         wrist: tuple[str, np.ndarray] | None = None,
     ) -> HandModel:
-        """Build from parsed URDF joints named ``{side}_finger{1..5}_joint{1..4}`` (Wuji naming).
+        """Build from parsed URDF joints named ``{side}_finger{1..5}_joint{1..4}`` (Wuji naming:
+        the hand-only tools; robots go through :meth:`from_tips`).
 
         Args:
             joints: :func:`h2h.retarget.chain.read_urdf_joints` output.
@@ -108,35 +167,171 @@ class HandModel:
                 f"{side}_finger<1..5>_joint<1..4>"
             )
         root_link = root_link or by_name[f"{side}_finger1_joint1"].parent
-        chains = []
+        tips = []
         for f in range(1, 6):
             l4 = by_name[f"{side}_finger{f}_joint4"].child
             if tip_T and f in tip_T:
-                tip = tip_T[f]
-            else:
-                kids = [j for j in joints.values() if j.parent == l4 and j.type == "fixed"]
-                if not kids:
-                    raise RetargetError(f"no fixed tip link under {l4!r}; pass tip_T")
-                tip = (kids[0].child, np.eye(4))
-            pts = {
-                "joint1": (by_name[f"{side}_finger{f}_joint1"].child, np.eye(4)),
-                "joint3": (by_name[f"{side}_finger{f}_joint3"].child, np.eye(4)),
-                "joint4": (l4, np.eye(4)),
-                "tip": tip,
-            }
+                tips.append(tip_T[f])
+                continue
+            kids = [j for j in joints.values() if j.parent == l4 and j.type == "fixed"]
+            if not kids:
+                raise RetargetError(f"no fixed tip link under {l4!r}; pass tip_T")
+            tips.append((kids[0].child, np.eye(4)))
+        return cls.from_tips(joints, side, root_link, tips, wrist)
+
+    @classmethod
+    def from_tips(
+        cls,
+        joints: dict[str, URDFJoint],
+        side: str,
+        root_link: str,
+        tips: list[tuple[str, np.ndarray]],
+        wrist: tuple[str, np.ndarray] | None = None,
+    ) -> HandModel:
+        """Any hand: five fingertip frames (thumb first) below ``root_link`` (module docstring).
+
+        Args:
+            joints: :func:`h2h.retarget.chain.joints_from_model` output (sites count as links).
+            tips: per finger (link, ``T_link_tip``), thumb..little.
+            wrist: (link, T_link_wrist) of the wrist point; default the root link origin.
+
+        Raises:
+            RetargetError: not five tips, or a tip has no moving joint between it and the root.
+        """
+        if len(tips) != 5:
+            raise RetargetError(f"a hand needs 5 fingertips (thumb..little), got {len(tips)}")
+        chains, kp_idx = [], []
+        for f, tip in enumerate(tips):
+            full = chain_from_urdf(joints, root_link, {"tip": tip})
+            if full.n == 0:
+                raise RetargetError(
+                    f"{side} finger {FINGERS[f]}: no actuated joint between {root_link!r} and {tip[0]!r}"
+                )
+            pts, frac = _finger_points(joints, root_link, tip)
             chains.append(chain_from_urdf(joints, root_link, pts))
-        if wrist is None:
-            wrist_pos = np.zeros(3)
-        else:
-            wrist_pos = chain_from_urdf(joints, root_link, {"w": wrist}).T_point[0, :3, 3]
+            kp_idx.append(frac)
+        P = max(len(k) for k in kp_idx)
+        chains = [_pad_front(c, P) for c in chains]
+        kp_index = np.array([_human_keypoints(f, fr, P) for f, fr in enumerate(kp_idx)], np.int64)
+        seg_valid = np.diff(kp_index, axis=1) != 0  # padded points repeat the base keypoint
+        wrist_pos = (
+            np.zeros(3)
+            if wrist is None
+            else chain_from_urdf(joints, root_link, {"w": wrist}).T_point[0, :3, 3]
+        )
         stack = ChainStack(chains)
-        rest = stack.fk(np.zeros((5, stack.n))).pos  # (5, 4, 3)
-        kp = np.concatenate([wrist_pos[None], rest.reshape(20, 3)])  # (21, 3) MediaPipe order
+        rest = stack.fk(np.zeros((5, stack.n))).pos  # (5, P, 3)
+        kp = _hand_keypoints(wrist_pos, rest, kp_index)
         R_off = palm_frame(kp[None, 0], kp[None, 5], kp[None, 9], kp[None, 17], side).R[0]
-        seg = np.linalg.norm(np.diff(rest, axis=1), axis=-1)  # (5, 3)
-        length = float(np.linalg.norm(rest[2, 0] - wrist_pos) + seg[2].sum())
+        seg = np.linalg.norm(np.diff(rest, axis=1), axis=-1)  # (5, P - 1)
+        seg = np.where(seg_valid, seg, 1.0)
+        length = float(np.linalg.norm(rest[2, 0] - wrist_pos) + (seg[2] * seg_valid[2]).sum())
         names = tuple(n for c in chains for n in c.joint_names)
-        return cls(side, root_link, tuple(chains), names, wrist_pos, kp, R_off, length, seg)
+        nv = max(c.n for c in chains)
+        finger_var = -np.ones((5, nv), np.int64)
+        k = 0
+        for f, c in enumerate(chains):
+            finger_var[f, : c.n] = np.arange(k, k + c.n)
+            k += c.n
+        return cls(
+            side, root_link, tuple(chains), names, wrist_pos, kp, R_off, length, seg, kp_index, seg_valid,
+            finger_var,
+        )  # fmt: skip
+
+
+def _finger_points(joints, root_link, tip):  # noqa: ANN001, ANN202
+    """Points of one finger (name -> (link, T)) and their rest fractions along the finger."""
+    by_name = {j.name: j for j in joints.values()}
+    cand = [(by_name[n].child, np.eye(4)) for n in _moving_joint_names(joints, root_link, tip[0])]
+    cand.append(tip)
+    probe = chain_from_urdf(joints, root_link, {f"p{i}": c for i, c in enumerate(cand)})
+    rest = ChainStack([probe]).fk(np.zeros((1, probe.n))).pos[0]  # (len(cand), 3)
+    total = float(np.linalg.norm(np.diff(rest, axis=0), axis=-1).sum())
+    keep = [0]
+    for i in range(1, len(cand) - 1):
+        if np.linalg.norm(rest[i] - rest[keep[-1]]) >= MERGE_FRACTION * total:
+            keep.append(i)
+    if len(cand) - 1 not in keep:
+        if len(keep) > 1 and np.linalg.norm(rest[-1] - rest[keep[-1]]) < MERGE_FRACTION * total:
+            keep.pop()
+        keep.append(len(cand) - 1)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(rest[keep], axis=0), axis=-1))])
+    pts = {("tip" if i == len(cand) - 1 else f"p{k}"): cand[i] for k, i in enumerate(keep)}
+    return pts, arc / max(arc[-1], 1e-9)
+
+
+def _moving_joint_names(joints, root_link: str, link: str) -> list[str]:  # noqa: ANN001
+    out = []
+    while link != root_link:
+        j = joints[link]
+        if j.type != "fixed":
+            out.append(j.name)
+        link = j.parent
+    return out[::-1]
+
+
+def _human_keypoints(f: int, frac: np.ndarray, P: int) -> np.ndarray:
+    """Hand keypoint index (0..20) of each robot point, padded at the front to ``P`` points.
+
+    The first point is the finger's base keypoint and the last its tip; each point between takes
+    the next unused middle keypoint (2nd or 3rd) whose typical fraction is nearest its own.
+    """
+    base = _FINGER_IDX[f]
+    if len(frac) > 4:
+        raise RetargetError(f"finger {FINGERS[f]} has {len(frac)} points; at most 4 match a human finger")
+    idx, last = [int(base[0])], 0
+    for x in frac[1:-1]:
+        cands = [k for k in (1, 2) if k > last]
+        k = min(cands, key=lambda k: abs(x - HUMAN_FRACTIONS[k]))
+        idx.append(int(base[k]))
+        last = k
+    idx.append(int(base[3]))
+    return np.array([idx[0]] * (P - len(idx)) + idx, np.int64)
+
+
+def _pad_front(chain: Chain, P: int) -> Chain:
+    """Repeat the chain's first point at the front until it has ``P`` points (the tip stays last)."""
+    k = P - len(chain.point_names)
+    if k <= 0:
+        return chain
+    return Chain(
+        chain.base_link, chain.joint_names, chain.T_fixed, chain.axis, chain.lower, chain.upper,
+        tuple(f"pad{i}" for i in range(k)) + chain.point_names,
+        np.concatenate([np.repeat(chain.point_link[:1], k), chain.point_link]),
+        np.concatenate([np.repeat(chain.T_point[:1], k, axis=0), chain.T_point]),
+        chain.joint_var, chain.joint_mult, chain.joint_off,
+    )  # fmt: skip
+
+
+def robot_hand_keypoints(model: HandModel, points: np.ndarray) -> np.ndarray:
+    """MediaPipe-layout keypoints ``(..., 21, 3)`` of robot finger points ``(..., 5, P, 3)``.
+
+    Keypoints matched to a robot point take it; the others (e.g. a BrainCo finger's DIP) are
+    interpolated along the robot finger at their typical fraction (``HUMAN_FRACTIONS``).
+    """
+    return _hand_keypoints(model.wrist_pos, points, model.kp_index)
+
+
+def _hand_keypoints(wrist: np.ndarray, points: np.ndarray, kp_index: np.ndarray) -> np.ndarray:
+    lead = points.shape[:-3]
+    kp = np.empty(lead + (21, 3))
+    kp[..., 0, :] = wrist
+    for f in range(5):
+        base = list(_FINGER_IDX[f])
+        first = {int(k): i for i, k in reversed(list(enumerate(kp_index[f])))}  # keypoint -> point
+        known = [k for k in base if k in first]
+        P = points[..., f, [first[k] for k in known], :]  # (..., n_known, 3)
+        for k in base:
+            if k in first:
+                kp[..., k, :] = points[..., f, first[k], :]
+                continue
+            x = HUMAN_FRACTIONS[base.index(k)]
+            # the known neighbours of k along the finger, by typical fraction
+            lo = max(i for i, kk in enumerate(known) if base.index(kk) < base.index(k))
+            fa, fb = HUMAN_FRACTIONS[base.index(known[lo])], HUMAN_FRACTIONS[base.index(known[lo + 1])]
+            a = (x - fa) / (fb - fa)
+            kp[..., k, :] = (1 - a) * P[..., lo, :] + a * P[..., lo + 1, :]
+    return kp
 
 
 def human_hand_length(kp: np.ndarray, valid: np.ndarray | None = None) -> float:
@@ -158,8 +353,8 @@ def human_hand_length(kp: np.ndarray, valid: np.ndarray | None = None) -> float:
 
 class HandTargets(NamedTuple):
     """Calibrated hand targets in the robot hand root frame: ``tip (T, 5, 3)`` [m],
-    ``dirs (T, 5, 3, 3)`` unit segment directions, ``valid (T, 5)`` finger fully observed,
-    ``palm_valid (T,)`` the palm frame is defined."""
+    ``dirs (T, 5, P - 1, 3)`` unit segment directions (NaN on padding segments), ``valid (T, 5)``
+    finger fully observed, ``palm_valid (T,)`` the palm frame is defined."""
 
     tip: np.ndarray
     dirs: np.ndarray
@@ -190,21 +385,27 @@ def hand_targets(
     else:
         raise RetargetError(f"unknown hand frame {frame!r}; use 'palm' or 'given'")
     rel = np.einsum("tij,tkj->tki", M, kp - kp[:, :1])  # (T, 21, 3)
-    fk = rel[:, _FINGER_IDX]  # (T, 5, 4, 3)
-    tip = model.wrist_pos + scale * fk[:, :, 3]
-    seg = np.diff(fk, axis=2)  # (T, 5, 3, 3)
-    dirs = seg / np.linalg.norm(seg, axis=-1, keepdims=True)
+    fk = rel[:, model.kp_index]  # (T, 5, P, 3)
+    tip = model.wrist_pos + scale * fk[:, :, -1]
+    seg = np.diff(fk, axis=2)  # (T, 5, P - 1, 3)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        dirs = seg / np.linalg.norm(seg, axis=-1, keepdims=True)
     valid = np.isfinite(fk).all(axis=(2, 3)) & palm.valid[:, None]
     return HandTargets(tip, dirs, valid, palm.valid)
 
 
 def hand_seed(model: HandModel, targets: HandTargets) -> np.ndarray:
-    """Analytic seed ``(T, 5, 4)`` [rad] from human segment angles (see module docstring)."""
+    """Seed ``(T, 5, nv)`` [rad]: analytic from human segment angles on the Wuji layout (see
+    module docstring), else the rest posture clipped to the limits."""
     T = targets.tip.shape[0]
+    if not model.wuji_layout:
+        lo = np.stack([np.pad(c.lower, (0, model.nv - c.n)) for c in model.chains])
+        hi = np.stack([np.pad(c.upper, (0, model.nv - c.n)) for c in model.chains])
+        return np.broadcast_to(np.clip(0.0, lo, hi), (T, 5, model.nv)).copy()
     d = np.nan_to_num(targets.dirs)  # (T, 5, 3, 3)
     q = np.zeros((T, 5, 4))
     for f, c in enumerate(model.chains):
-        rest = model.rest_keypoints[_FINGER_IDX[f]]  # (4, 3)
+        rest = model.rest_keypoints[model.kp_index[f]]  # (4, 3)
         u0 = rest[1] - rest[0]
         u0 = u0 / np.linalg.norm(u0)
         a1 = c.T_fixed[0, :3, :3] @ c.axis[0]
@@ -229,12 +430,15 @@ class HandWeights:
 
 
 def hand_coefficients(model: HandModel) -> np.ndarray:
-    """``C (5, 4, 4)``: row 0 = tip, rows 1..3 = segment directions ``(p_{k+1} - p_k) / L_k``."""
-    C = np.zeros((5, 4, 4))
-    C[:, 0, 3] = 1.0
-    for k in range(3):
-        C[:, k + 1, k + 1] = 1.0 / model.seg_len[:, k]
-        C[:, k + 1, k] = -1.0 / model.seg_len[:, k]
+    """``C (5, P, P)``: row 0 = tip (point ``P - 1``), rows ``1..P-1`` = segment directions
+    ``(p_{k+1} - p_k) / L_k`` (zero on padding segments)."""
+    P = model.n_points
+    C = np.zeros((5, P, P))
+    C[:, 0, P - 1] = 1.0
+    for k in range(P - 1):
+        inv = model.seg_valid[:, k].astype(float) / model.seg_len[:, k]
+        C[:, k + 1, k + 1] = inv
+        C[:, k + 1, k] = -inv
     return C
 
 
@@ -251,17 +455,22 @@ def fill_hand_task(
     ``coefficients``: :func:`hand_coefficients` of ``model`` when already computed (they are
     constant per robot; the streaming retargeter computes them once).
     """
-    task.C[sl] = (hand_coefficients(model) if coefficients is None else coefficients)[None]
-    t = np.empty(targets.dirs.shape[:2] + (4, 3))  # (T, 5, 4, 3)
+    P = model.n_points
+    C = hand_coefficients(model) if coefficients is None else coefficients
+    task.C[sl, :P, :P] = C[None]
+    t = np.empty(targets.dirs.shape[:2] + (P, 3))  # (T, 5, P, 3)
     t[:, :, 0] = targets.tip
     t[:, :, 1:] = targets.dirs
-    task.t[sl] = np.where(np.isfinite(t), t, 0.0)
+    task.t[sl, :P] = np.where(np.isfinite(t), t, 0.0)
     w = np.where(targets.valid, 1.0, 0.0)[..., None]  # (T, 5, 1)
-    task.w[sl] = w * np.array([weights.tip, weights.direction, weights.direction, weights.direction])
+    row_w = np.concatenate(
+        [np.full((5, 1), weights.tip), weights.direction * model.seg_valid], axis=1
+    )  # (5, P)
+    task.w[sl, :P] = w * row_w
 
 
 class HandSolution(NamedTuple):
-    """``q (T, 5, 4)`` [rad], ``tip_error_m (T, 5)`` (NaN where the finger had no target),
+    """``q (T, 5, nv)`` [rad], ``tip_error_m (T, 5)`` (NaN where the finger had no target),
     ``seed_cost (T, 5)`` and ``cost (T, 5)`` of the LM objective."""
 
     q: np.ndarray
@@ -282,26 +491,27 @@ def solve_hand(
     Args:
         model: the robot hand.
         targets: calibrated targets for ``T`` frames.
-        q_prev: ``(T, 5, 4)`` warm start and temporal-regularization target; default the seed.
+        q_prev: ``(T, 5, nv)`` warm start and temporal-regularization target; default the seed.
         weights: stage weights.
         stack: a prebuilt ``ChainStack(model.chains, repeat=T)`` (streaming reuses one).
     """
     weights = weights or HandWeights()
     T = targets.tip.shape[0]
     stack = stack or ChainStack(list(model.chains), repeat=T)
-    task = PointTask.empty(stack, rows=4)
+    task = PointTask.empty(stack, rows=model.n_points)
     fill_hand_task(task, np.arange(T * 5).reshape(T, 5), model, targets, weights)
     q0 = hand_seed(model, targets) if q_prev is None else q_prev
+    nv = model.nv
     res = task.solve(
-        q0.reshape(T * 5, 4),
+        q0.reshape(T * 5, nv),
         stack.lower,
         stack.upper,
-        q_reg=q0.reshape(T * 5, 4),
+        q_reg=q0.reshape(T * 5, nv),
         lam=weights.lam,
         iterations=weights.iterations,
         abs_tol=weights.tolerance_m**2,
     )
-    q = res.q.reshape(T, 5, 4)
-    tip = stack.fk(res.q).pos[:, 3].reshape(T, 5, 3)
+    q = res.q.reshape(T, 5, nv)
+    tip = stack.fk(res.q).pos[:, model.tip_point].reshape(T, 5, 3)
     err = np.where(targets.valid, np.linalg.norm(tip - targets.tip, axis=-1), np.nan)
     return HandSolution(q, err, res.cost0.reshape(T, 5), res.cost.reshape(T, 5))

@@ -44,7 +44,9 @@ sites:
   torso: {link: torso_link, pos: [0.004, 0.0, 0.245]}   # midline, shoulder-roll level
   head: {link: head_link, pos: [0.004, 0.0, 0.428]}     # head shell bounding-box centre (README)
   ego_camera: {link: d435_link, quat_wxyz: [0.5, 0.5, -0.5, -0.5]}  # MuJoCo camera: -z along d435 x
-  left_shoulder: {link: left_shoulder_roll_link}
+  # on the shoulder-pitch axis, level with the roll joint: fixed in the torso frame (the G1
+  # pitch and roll axes do not intersect; the roll-joint origin swings 1.4 cm about pitch)
+  left_shoulder: {link: left_shoulder_pitch_link, pos: [0.0, 0.038, 0.0]}
   left_elbow: {link: left_elbow_link}
   left_wrist: {link: left_wrist_yaw_link}                # last wrist joint centre = hand root
   left_palm: {link: left_base_link, pos: [-0.00172, 0.0, 0.04107], quat_wxyz: [0.0, 0.7071067811865476, 0.0, 0.7071067811865476]}
@@ -53,7 +55,7 @@ sites:
   left_middle_tip: {link: left_middle_tip_Link}
   left_ring_tip: {link: left_ring_tip_Link}
   left_little_tip: {link: left_pinky_tip_Link}
-  right_shoulder: {link: right_shoulder_roll_link}
+  right_shoulder: {link: right_shoulder_pitch_link, pos: [0.0, -0.038, 0.0]}
   right_elbow: {link: right_elbow_link}
   right_wrist: {link: right_wrist_yaw_link}
   right_palm: {link: right_base_link, pos: [-0.00172, 0.0, 0.04107], quat_wxyz: [0.0, 0.7071067811865476, 0.0, 0.7071067811865476]}

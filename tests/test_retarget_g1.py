@@ -1,0 +1,120 @@
+"""Retargeting a robot we did not write: Unitree G1 + BrainCo (6-DoF hands with mimic distal
+joints, no neck, a non-spherical wrist), built from its embodiment's groups and sites only."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from h2h.embodiment.registry import load_robot
+from h2h.retarget import fast
+from h2h.retarget.calibration import Calibration
+from h2h.retarget.chain import ChainStack
+from h2h.retarget.model import NO_NECK_NOTE, RobotModel
+from h2h.retarget.retargeter import RetargetConfig, retarget_skeleton
+from h2h.retarget.stages.hand import HandWeights, hand_targets, solve_hand
+from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
+from h2h.retarget.task import PointTask
+from retarget_helpers import finite_difference
+
+FPS = 30.0
+
+
+@pytest.fixture(scope="module")
+def emb(g1_robot):
+    return load_robot(g1_robot)
+
+
+@pytest.fixture(scope="module")
+def model(emb):
+    return RobotModel.from_embodiment(emb)
+
+
+def test_model_from_groups_and_sites(model, emb):
+    assert model.dof == 29 and model.notes == (NO_NECK_NOTE,) and not model.has_neck
+    for j, s in enumerate(("left", "right")):
+        h = model.hands[j]
+        assert set(h.joint_names) == set(emb.groups[f"{s}_hand"]) and h.dof == 6
+        assert [c.n for c in h.chains] == [2, 1, 1, 1, 1]  # thumb 2, fingers 1 variable
+        assert [c.nj for c in h.chains] == [3, 2, 2, 2, 2]  # + the mimic distal joint
+        assert h.kp_index.tolist() == [[1, 3, 4], [5, 6, 8], [9, 10, 12], [13, 14, 16], [17, 18, 20]]
+        assert sorted(model.hand_joints(j)) == sorted(emb.group_indices(f"{s}_hand"))
+        assert list(model.body_joints(j)) == list(emb.group_indices(f"{s}_arm"))
+    assert model.body_joints(2).size == 0 and list(model.body_joints(3)) == list(emb.group_indices("waist"))
+
+
+def test_mimic_chains_match_full_tree_fk(model, emb):
+    """Finger chain points (hand-root frame) equal the full-tree FK of the tip sites."""
+    rng = np.random.default_rng(0)
+    q = rng.uniform(emb.lower, emb.upper, (6, emb.dof))
+    for j, s in enumerate(("left", "right")):
+        h = model.hands[j]
+        tips = [f"{s}_{f}_tip" for f in ("thumb", "index", "middle", "ring", "little")]
+        fk = emb.fk(sites=[h.root_link, *tips]).site_poses(q)
+        stack = ChainStack(list(h.chains), repeat=6)
+        pos = stack.fk(model.hand_q(q, j).reshape(30, -1)).pos[:, h.tip_point].reshape(6, 5, 3)
+        R, p = fk.rot[:, 0], fk.pos[:, 0]
+        world = np.einsum("tij,tfj->tfi", R, pos) + p[:, None]
+        assert np.abs(world - fk.pos[:, 1:]).max() <= 1e-9
+
+
+def test_mimic_chain_jacobian_and_kernel_parity(model):
+    h = model.hands[0]
+    stack = ChainStack(list(h.chains), repeat=3)  # B = 15
+    rng = np.random.default_rng(1)
+    q = rng.uniform(stack.lower, stack.upper)
+    fk = stack.fk_numpy(q, jacobian=True)
+    num = finite_difference(lambda x: stack.fk_numpy(x).pos.reshape(len(x), -1), q)
+    assert np.allclose(fk.jac[:, :, :3].reshape(15, -1, stack.n), num, atol=1e-8)
+    if fast.enabled():
+        pos, _ = fast.fk_points(
+            q, stack.chain_T0, stack.chain_T1, stack.chain_T2, stack.chain_link, stack.chain_T_point,
+            stack.chain_var, stack.chain_mult, stack.chain_off,
+        )  # fmt: skip
+        assert np.abs(pos - fk.pos).max() <= 1e-12
+        task = PointTask.empty(stack, rows=1)
+        task.C[:, 0, h.tip_point] = 1.0
+        task.w[:] = 1.0
+        task.t[:, 0] = stack.fk_numpy(rng.uniform(stack.lower, stack.upper)).pos[:, h.tip_point]
+        a = task.solve(q, stack.lower, stack.upper, iterations=8)
+        b = task.solve(q, stack.lower, stack.upper, iterations=8, numpy=True)
+        assert np.abs(a.q - b.q).max() <= 1e-9
+
+
+@pytest.fixture(scope="module")
+def clip(model):
+    q = synthetic_robot_trajectory(model, 120, FPS, seed=11)
+    skel = synthetic_skeleton_from_robot(model, q, FPS, hand_scale=(0.92, 1.08), arm_scale=(1.06, 0.94))
+    return q, skel
+
+
+def test_round_trip_on_g1_meets_targets(model, clip):
+    q, skel = clip
+    cal = Calibration(np.array([0.92, 1.08]), np.array([1.06, 0.94]), "given")
+    labels = retarget_skeleton(skel, model, RetargetConfig(calibration=cal))
+    d = labels.diagnostics
+    assert np.nanmedian(d["wrist_error_mm"]) <= 1.0
+    assert np.nanmedian(d["fingertip_error_mm"]) <= 2.0
+    assert np.nanmedian(d["palm_orientation_error_deg"]) <= 1.0
+    assert np.all(np.isnan(d["head_orientation_error_deg"])) or model.has_neck is False
+    assert (labels.status == "ok").mean() > 0.95
+    assert labels.joint_names == model.action_order
+    assert not any("head" in r for r in labels.status_reason)  # no neck: the head is not followed
+    # estimated calibration: the G1 wrist site moves with wrist pitch relative to the forearm, so
+    # the arm-length ratio is biased a few percent; wrists still land
+    est = retarget_skeleton(skel, model)
+    assert np.nanmedian(est.diagnostics["wrist_error_mm"]) <= 1.0
+
+
+def test_hand_stage_reports_what_6_dof_cannot_reach(model):
+    """A human hand with spread, hyper-extended fingers: BrainCo fingers only flex in one plane,
+    so some fingertips stay far off, and the solve says so instead of hiding it."""
+    h = model.hands[1]
+    rest = h.rest_keypoints / 1.0  # robot-sized hand at rest (MediaPipe layout), root frame
+    kp = np.repeat(rest[None], 4, axis=0)
+    kp[:, 8] += [0.0, 0.0, 0.0]
+    kp[1:, 5:9] = rest[5] + (rest[5:9] - rest[5]) @ np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]]).T
+    tg = hand_targets(kp, h, 1.0, frame="given")
+    sol = solve_hand(h, tg, weights=HandWeights())
+    assert sol.tip_error_m[0].max() < 2e-3  # the robot's own posture is reached
+    assert sol.tip_error_m[1:, 1].min() > 0.015  # index bent sideways: out of its plane
