@@ -38,7 +38,7 @@ from h2h.batch.engine import BatchConfig, run_batch  # noqa: E402
 from h2h.batch.sources import collect_sources  # noqa: E402
 from h2h.capture.session import make_session  # noqa: E402
 from h2h.capture.video import encode_mp4  # noqa: E402
-from h2h.importers import synthetic_fixtures as fx  # noqa: E402
+from h2h.synthetic import importer_files as fx  # noqa: E402
 from h2h.synthetic.capture import synthetic_keypoints  # noqa: E402
 from h2h.synthetic.ego_session import save_synthetic_ego_exo_session  # noqa: E402
 

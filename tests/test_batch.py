@@ -10,7 +10,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from batch_helpers import synthetic_video_session
-from h2h.batch.engine import EXIT_NONE, EXIT_PART, BatchConfig, run_batch
+from h2h.batch.engine import EXIT_NONE, EXIT_PART, RAY_SYSTEM_CONFIG, BatchConfig, run_batch
 from h2h.batch.sources import collect_sources
 from h2h.dataset.lerobot_v3 import read_episodes, read_info
 from h2h.dataset.merge import EXTRAS_PATH
@@ -22,7 +22,8 @@ STAGES = ("recover", "retarget", "export")
 
 @pytest.fixture(scope="module")
 def ray_local():
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False,
+             _system_config=RAY_SYSTEM_CONFIG)
     yield
     ray.shutdown()
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from h2h.cli._common import console, print_json
+from h2h.console import console, print_json
 
 robot_app = typer.Typer(
     help="Robots: build PrimeU, install one from a URDF + mapping (g1_brainco), inspect, measure, render.",

@@ -1,4 +1,4 @@
-"""SYNTHETIC source files in each importer's documented layout, from known keypoints.
+"""SYNTHETIC source files in each importer's documented layout (:mod:`h2h.importers`), from known keypoints.
 
 For tests and benchmarks: give (T, 57, 3) keypoints [m, Z up] in the h2h layout (e.g.
 :func:`h2h.synthetic.capture.synthetic_keypoints`); each writer produces the file the format's
@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
+from h2h.artifacts.keypoints import KEYPOINT_NAMES, hand_slice
 from h2h.importers import egodex, smpl
 from h2h.importers._common import R_zup_from
-from h2h.recovery.skeleton import KEYPOINT_NAMES, hand_slice
 from h2h.retarget import convention as cv
 
 IDX = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
