@@ -118,3 +118,28 @@ def test_manifest_rows_and_bad_sources(ray_local, sources, tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(BatchError, match="no session.yaml"):
         collect_sources([tmp_path / "empty"])
+
+
+def test_importer_rows_land_with_their_provenance(ray_local, tmp_path):
+    import numpy as np
+
+    from h2h.synthetic import importer_files as fx
+    from h2h.synthetic.capture import synthetic_keypoints
+
+    kp = synthetic_keypoints("grasp", np.arange(45) / 15.0, seed=5)
+    fx.write_egodex(tmp_path / "0.hdf5", kp, "grasp (synthetic EgoDex layout)")
+    fx.write_smpl(tmp_path / "m.npz", kp, "smplx", 127, "y", 15.0, "grasp (synthetic SMPL-X)")
+    (tmp_path / "bad.hdf5").write_bytes(b"\x89HDF\r\n\x1a\n truncated")
+    man = tmp_path / "m.csv"
+    man.write_text("format,source,fps,id\negodex,0.hdf5,15,ego\nsmplx,m.npz,,smplx\negodex,bad.hdf5,,bad\n")
+    res = run_batch(collect_sources([man]), tmp_path / "out", BatchConfig(stages=STAGES, workers=2))
+    st = {o["id"]: o for o in res.outcomes}
+    assert st["bad"]["status"] == "failed" and st["bad"]["failed_step"] == "import"
+    assert "not an HDF5 file" in st["bad"]["error"]
+    for i in ("ego", "smplx"):
+        assert st[i]["status"] == "ok" and st[i]["merged"] and st[i]["input"] == "skeleton"
+        assert st[i]["summary"]["frames"] == 45
+    extras = [json.loads(x) for x in (res.dataset / EXTRAS_PATH).read_text().splitlines()]
+    assert [(e["session"], e["skeleton_source"]) for e in extras] == [("ego", "egodex"), ("smplx", "smplx")]
+    rep = json.loads(res.report_json.read_text())
+    assert {"import", "recover", "retarget", "export"} <= set(rep["throughput"]["skeleton"])

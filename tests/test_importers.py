@@ -71,7 +71,8 @@ def test_egodex_round_trip_with_ego_video(tmp_path, gt):
     assert skel.source == "egodex" and skel.num_frames == T and skel.fps == FPS
     _close(skel, gt, ARMS_HANDS)
     np.testing.assert_allclose(skel.confidence[:, IDX["left_elbow"]], 0.9, atol=1e-6)
-    assert not skel.valid[:, [IDX["left_hip"], IDX["right_hip"]]].any()  # EgoDex has one 'hip' joint
+    # hips from the pelvis pose (its -x axis points left here) at the nominal 0.18 m separation
+    _close(skel, gt, ["left_hip", "right_hip"])
     # face keypoints are placed from the camera: the head frame is the ground truth's
     names = ("nose", "left_eye", "right_eye", "left_ear", "right_ear")
     R_gt = cv.head_frame(*(gt[:, IDX[n]] for n in names)).R
@@ -83,7 +84,8 @@ def test_egodex_round_trip_with_ego_video(tmp_path, gt):
     assert sess["instruction"] == "pick up the cup" and sess["skeleton"] == "skeleton.npz"
     assert Path(sess["ego"]["path"]) == (tmp_path / "0.mp4").resolve()
     prov = provenance_of(skel)
-    assert prov["format"] == "egodex" and prov["derived_keypoints"] and prov["ego_frames"] == T
+    assert prov["format"] == "egodex" and prov["ego_frames"] == T and prov["hip_axis"] == "-x"
+    assert {"left_hip", "nose"} <= set(prov["derived_keypoints"])
     assert json.loads((tmp_path / "out" / "import.json").read_text())["frame_status"]["ok"] == T
     assert discover("egodex", tmp_path) == [tmp_path / "0.hdf5"]
 
@@ -98,6 +100,15 @@ def test_egodex_missing_joint_is_partial_and_low_confidence_unknown(tmp_path, gt
     res = import_source("egodex", tmp_path / "1.hdf5", tmp_path / "out2")
     assert not res.skeleton.valid[:, IDX["right_hand_pinky_tip"]].any()
     assert set(res.skeleton.frame_status_reason) == {"missing: right hand"}
+    # a pelvis orientation unrelated to the shoulders: the hips stay unknown, and it says so
+    rng = np.random.default_rng(0)
+    with h5py.File(tmp_path / "1.hdf5", "a") as f:
+        poses = f["transforms/hip"][()]
+        poses[:, :3, :3] = np.linalg.qr(rng.normal(size=(T, 3, 3)))[0]
+        f["transforms/hip"][...] = poses
+    res = import_source("egodex", tmp_path / "1.hdf5", tmp_path / "out3")
+    assert not res.skeleton.valid[:, [IDX["left_hip"], IDX["right_hip"]]].any()
+    assert res.provenance["hips"].startswith("unknown")
 
 
 def test_egodex_malformed(tmp_path, gt):
@@ -280,3 +291,41 @@ def test_cli_import_and_errors(tmp_path, gt, capsys):
     assert main(["import", "smplx", str(tmp_path / "missing.npz"), "-o", str(tmp_path / "o")]) == 1
     assert "not found" in capsys.readouterr().err
     assert set(FORMATS) == {"egodex", "smplx", "smplh", "mano", "dexycb", "egoexo4d"}
+
+
+# ----------------------------------------------------------------------------- skeleton sessions
+def test_skeleton_session_yaml_rules(tmp_path):
+    from h2h.artifacts import Session
+    from h2h.errors import SessionError
+
+    s = Session.from_dict({"instruction": "x", "skeleton": "skeleton.npz"}, root=tmp_path)
+    assert s.skeleton == tmp_path / "skeleton.npz" and s.exo == () and s.calibration_path is None
+    assert Session.from_dict(s.to_dict(), root=tmp_path) == s
+    with pytest.raises(SessionError, match="together or neither"):
+        Session.from_dict({"instruction": "x", "skeleton": "s.npz", "exo": ["a.mp4"]}, root=tmp_path)
+    with pytest.raises(SessionError, match="calibration"):
+        Session.from_dict({"instruction": "x", "exo": ["a.mp4"]}, root=tmp_path)
+
+
+def test_convert_runs_an_imported_skeleton_session(tmp_path, gt):
+    from h2h.convert.pipeline import convert_session
+    from h2h.dataset.lerobot_v3 import read_info
+
+    fx.write_egodex(tmp_path / "0.hdf5", gt)
+    encode_mp4(
+        tmp_path / "0.mp4",
+        (np.full((48, 64, 3), 10 * i, np.uint8) for i in range(T)),
+        FPS,
+        preset="ultrafast",
+    )
+    imp = import_source("egodex", tmp_path / "0.hdf5", tmp_path / "imp")
+    res = convert_session(
+        imp.session_path, tmp_path / "conv", stages=("recover", "retarget", "export", "recording")
+    )
+    s = res.summary
+    assert s["status"] == "ok" and s["skeleton_source"] == "egodex" and s["frames"] == T
+    assert s["skeleton_provenance"]["format"] == "egodex"
+    assert s["skipped"]["recording"].startswith("no exo videos")
+    np.testing.assert_array_equal(Skeleton.load(res.paths["skeleton"]).positions_m, imp.skeleton.positions_m)
+    info = read_info(res.paths["dataset"])
+    assert info["total_frames"] == T and "observation.images.ego" in info["features"]

@@ -12,6 +12,17 @@ Layout (paths are relative to the folder holding ``session.yaml``; absolute path
     output_fps: null        # default: the ego rate, else the first exo rate
     keypoints: {cam01: cam01_keypoints.npz}                       # optional
 
+A *skeleton session* starts from motion that already exists (``h2h import`` writes one)::
+
+    h2h_session: 1
+    instruction: "pick up the cup"
+    skeleton: skeleton.npz                            # replaces exo + calibration
+    ego: {path: /data/egodex/0.mp4, offset_s: 0.0}    # optional
+    output_fps: 30.0
+
+Its ``recover`` stage reads the skeleton instead of recovering one; ``exo`` and ``calibration``
+are optional (give both or neither) and only used by the exo-video stages (replay, recording).
+
 ``offset_s`` is added to a stream's presentation times to put it on the common clock
 (see :func:`h2h.capture.video.align_streams`). Checking the files and aligning the streams
 are capture's job (:mod:`h2h.capture.session`); this module only holds the value.
@@ -60,17 +71,19 @@ class Session:
         wrist: wrist camera streams.
         output_fps: output rate [Hz], None = ego rate (else first exo rate).
         keypoints: ``{camera: path}`` of precomputed 2D keypoint files.
+        skeleton: a given ``skeleton.npz`` (a skeleton session), or None.
     """
 
     root: Path
     instruction: str
     exo: tuple[Stream, ...]
-    calibration_path: Path
+    calibration_path: Path | None
     ego: Stream | None = None
     wrist: tuple[Stream, ...] = ()
     output_fps: float | None = None
     keypoints: dict[str, Path] = field(default_factory=dict)
     path: Path | None = None
+    skeleton: Path | None = None
 
     @property
     def exo_cameras(self) -> tuple[str, ...]:
@@ -122,11 +135,12 @@ class Session:
             "wrist",
             "output_fps",
             "keypoints",
+            "skeleton",
         }
         if unknown:
             raise SessionError(
                 f"unknown keys {sorted(unknown)}; valid keys are h2h_session, instruction, "
-                "calibration, ego, exo, wrist, output_fps, keypoints"
+                "calibration, ego, exo, wrist, output_fps, keypoints, skeleton"
             )
 
         def resolve(p: object, what: str) -> Path:
@@ -152,11 +166,15 @@ class Session:
         instruction = data.get("instruction")
         if not isinstance(instruction, str):
             raise SessionError("'instruction' is missing or not text")
-        if "calibration" not in data:
+        skeleton = resolve(data["skeleton"], "skeleton") if data.get("skeleton") is not None else None
+        if skeleton is not None and bool(data.get("exo")) != ("calibration" in data):
+            raise SessionError("a skeleton session takes 'exo' and 'calibration' together or neither")
+        if "calibration" not in data and skeleton is None:
             raise SessionError("'calibration' is missing (path of the calibration TOML)")
-        exo_raw = data.get("exo")
-        if not isinstance(exo_raw, Sequence) or isinstance(exo_raw, str) or len(exo_raw) == 0:
-            raise SessionError("'exo' must list at least one {camera, path} entry")
+        exo_raw = data.get("exo") or ([] if skeleton is not None else None)
+        no_exo = not isinstance(exo_raw, Sequence) or isinstance(exo_raw, str) or len(exo_raw) == 0
+        if no_exo and (skeleton is None or exo_raw is None or isinstance(exo_raw, str)):
+            raise SessionError("'exo' must list at least one {camera, path} entry (or give a 'skeleton')")
         exo = []
         for i, e in enumerate(exo_raw):
             default = Path(str(e.get("path", f"exo{i}") if isinstance(e, Mapping) else e)).stem
@@ -189,12 +207,13 @@ class Session:
             root=root,
             instruction=instruction,
             exo=tuple(exo),
-            calibration_path=resolve(data["calibration"], "calibration"),
+            calibration_path=resolve(data["calibration"], "calibration") if "calibration" in data else None,
             ego=ego,
             wrist=wrist,
             output_fps=fps,
             keypoints=keypoints,
             path=path,
+            skeleton=skeleton,
         )
 
     def to_dict(self, relative_to: str | os.PathLike | None = None) -> dict:
@@ -209,14 +228,15 @@ class Session:
                 return str(p)
             return str(p) if r.startswith(os.path.join(os.pardir, os.pardir)) else r
 
-        out: dict = {
-            "h2h_session": FORMAT_VERSION,
-            "instruction": self.instruction,
-            "calibration": rel(self.calibration_path),
-        }
+        out: dict = {"h2h_session": FORMAT_VERSION, "instruction": self.instruction}
+        if self.skeleton is not None:
+            out["skeleton"] = rel(self.skeleton)
+        if self.calibration_path is not None:
+            out["calibration"] = rel(self.calibration_path)
         if self.ego is not None:
             out["ego"] = {"path": rel(self.ego.path), "offset_s": self.ego.offset_s}
-        out["exo"] = [{"camera": s.name, "path": rel(s.path), "offset_s": s.offset_s} for s in self.exo]
+        if self.exo:
+            out["exo"] = [{"camera": s.name, "path": rel(s.path), "offset_s": s.offset_s} for s in self.exo]
         if self.wrist:
             out["wrist"] = [{"name": s.name, "path": rel(s.path), "offset_s": s.offset_s} for s in self.wrist]
         out["output_fps"] = self.output_fps

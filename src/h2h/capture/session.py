@@ -69,7 +69,8 @@ class SessionReport:
             "ok": self.ok,
             "session": str(self.session.path or self.session.root),
             "instruction": self.session.instruction,
-            "calibration": str(self.session.calibration_path),
+            "calibration": str(self.session.calibration_path) if self.session.calibration_path else None,
+            "skeleton": str(self.session.skeleton) if self.session.skeleton else None,
             "output_fps": self.output_fps,
             "streams": [
                 {
@@ -112,10 +113,13 @@ def check_session(session: Session | str | os.PathLike, raise_on_error: bool = F
         session = Session.load(session)
     errors: list[str] = []
     calib = None
-    try:
-        calib = Calibration.load(session.calibration_path)
-    except H2HError as exc:
-        errors.append(str(exc))
+    if session.calibration_path is not None:
+        try:
+            calib = Calibration.load(session.calibration_path)
+        except H2HError as exc:
+            errors.append(str(exc))
+    if session.skeleton is not None and not session.skeleton.is_file():
+        errors.append(f"skeleton not found: {session.skeleton}")
     checks: list[StreamCheck] = []
     roles = (
         ([("ego", session.ego)] if session.ego else [])

@@ -145,7 +145,10 @@ def _code_digest(packages: tuple[str, ...]) -> str:
 
 def _session_files(session) -> dict[str, Path]:
     files = {"session.yaml": Path(session.path)} if getattr(session, "path", None) else {}
-    files["calibration"] = Path(session.calibration_path)
+    if session.calibration_path is not None:
+        files["calibration"] = Path(session.calibration_path)
+    if session.skeleton is not None:
+        files["skeleton"] = Path(session.skeleton)
     for s in session.exo:
         files[f"exo:{s.name}"] = Path(s.path)
     if session.ego is not None:
@@ -348,7 +351,7 @@ def convert_session(
     rcfg = config.recovery or RecoveryConfig(output_fps=session.output_fps)
     k_rec = _key(
         "recover",
-        _inputs_digest(session, ("session.yaml", "calibration", "exo:", "ego", "keypoints:")),
+        _inputs_digest(session, ("session.yaml", "calibration", "exo:", "ego", "keypoints:", "skeleton")),
         repr(rcfg),
         repr(config.perception),
         _code_digest(_STAGE_CODE["recover"]),
@@ -357,6 +360,8 @@ def convert_session(
     def do_recover(d: Path) -> int:
         from h2h.recovery.pipeline import recover_session
 
+        if session.skeleton is not None:
+            return _given_skeleton(session, d, out / "skeleton.npz")
         res = recover_session(
             session,
             d / "skeleton.npz",
@@ -451,6 +456,8 @@ def convert_session(
                 embodiment=embodiment,
                 progress=lambda i, n: note("replay", i, 2 * n),
             )
+            if not session.exo:  # a skeleton session: no exo video to show beside the robot
+                return T
             write_side_by_side(
                 d / "side_by_side.mp4",
                 labels,
@@ -466,7 +473,9 @@ def convert_session(
         run_stage("replay", k_rep, {"replay": "replay.mp4", "side_by_side": "side_by_side.mp4"}, do_replay)
 
     # --- recording
-    if "recording" in stages:
+    if "recording" in stages and not session.exo:
+        summary.setdefault("skipped", {})["recording"] = "no exo videos (skeleton session)"
+    elif "recording" in stages:
         k_rrd = _key(
             "recording",
             k_ret,
@@ -526,6 +535,24 @@ def convert_session(
     return _finish(out, paths, runs, summary, finish_summary)
 
 
+def _given_skeleton(session, d: Path, final_path: Path) -> int:
+    """The ``recover`` stage of a skeleton session: validate the given skeleton and take it as it is."""
+    from h2h.artifacts import Skeleton
+
+    skel = Skeleton.load(session.skeleton)
+    skel.save(d / "skeleton.npz")
+    raw = skel.extra.get("provenance_json")
+    rsum = {
+        "skeleton_source": skel.source,
+        "given_skeleton": str(session.skeleton),
+        "provenance": json.loads(str(raw)) if raw is not None else {},
+        "frames": skel.num_frames,
+        "skeleton_path": str(final_path),
+    }
+    _write_json(d / "recovery.json", rsum)
+    return skel.num_frames
+
+
 def _stage_error(stage: str, exc: BaseException) -> StageError:
     if isinstance(exc, StageError):
         return exc
@@ -539,6 +566,8 @@ def _fill_summary(summary: dict, rec: dict, skel, labels) -> dict:
     summary["frames"] = int(skel.num_frames)
     summary["fps"] = float(skel.fps)
     summary["skeleton_source"] = str(skel.source)
+    if rec.get("provenance"):
+        summary["skeleton_provenance"] = rec["provenance"]
     summary["detection_rate"] = rec.get("detection_rate", {})
     summary["reprojection_px_median"] = rec.get("reprojection_px", {})
     summary["loo_reprojection_px_median"] = rec.get("loo_reprojection_px", {})

@@ -213,7 +213,7 @@ def ego_alignment(video: Path, T: int) -> tuple[np.ndarray, float, dict[str, Any
     facts = {"ego_video": str(video), "ego_frames": n}
     if n < T:
         facts["frames_without_ego"] = int(T - n)
-    return idx, float(-ts[0]) if n else 0.0, facts
+    return idx, (0.0 - float(ts[0])) if n else 0.0, facts
 
 
 def write_import(

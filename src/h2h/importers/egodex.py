@@ -19,13 +19,18 @@ with ``right``.
 Mapping to the h2h layout: ``left_shoulder <- leftArm``, ``left_elbow <- leftForearm``,
 ``left_wrist`` and ``left_hand_wrist <- leftHand``, fingers as above (the finger metacarpal
 joints are not in the MediaPipe layout and are not used), ``pinky <- LittleFinger``. EgoDex has
-one ``hip`` joint and no left/right hips: ``left_hip``/``right_hip`` stay unknown (the
-retargeter then takes the pelvis frame from the shoulders). The face keypoints (nose, eyes,
+one ``hip`` joint (the pelvis pose) and no left/right hip joints: ``left_hip``/``right_hip`` are
+placed at the pelvis +/- :data:`HIP_HALF_WIDTH_M` along the pelvis axis that points to the
+subject's left (the axis of the ``hip`` rotation, with its sign, most parallel to the
+right-to-left shoulder line over the episode; the mid-hip point is the measured pelvis, the
+width is nominal). When no axis is parallel to the shoulders (mean cosine below
+:data:`MIN_HIP_AXIS_COSINE`) the hips stay unknown. The face keypoints (nose, eyes,
 ears, mouth corners) are not tracked; they are placed from the ``camera`` pose with the
 canonical head layout :data:`h2h.artifacts.keypoints.HEAD_LAYOUT_M` (the head camera looks along
 its -z axis with +y up, ARKit convention; mid-ears 8.5 cm behind the camera), and the
-provenance says so (``derived_keypoints``). Positions are rotated from ARKit's Y up to h2h's Z up.
-Confidences become the keypoint confidences; keypoints below ``min_confidence`` are unknown.
+provenance says so (``derived_keypoints``, as are the hips). Positions are rotated from ARKit's
+Y up to h2h's Z up. Confidences become the keypoint confidences; keypoints below
+``min_confidence`` are unknown.
 """
 
 from __future__ import annotations
@@ -66,6 +71,11 @@ CAMERA = "camera"
 #: Axes of the anatomical head frame (x forward, y left, z up) in the ARKit camera frame
 #: (x right, y up, looking along -z): columns are head x, y, z.
 R_CAM_HEAD = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, 0.0, 0.0]])
+HIP = "hip"
+#: Half the distance between the hip joint centres [m] (ANSUR II ~50th percentile: 0.18 m apart).
+HIP_HALF_WIDTH_M = 0.09
+#: Least mean cosine between a pelvis axis and the shoulder line to place the hips from it.
+MIN_HIP_AXIS_COSINE = 0.7
 #: The head camera sits at the eyes; the head layout's origin (mid-ears) is this far behind [m].
 MID_EARS_BEHIND_CAMERA_M = HEAD_LAYOUT_M["left_eye"][0]
 
@@ -90,6 +100,28 @@ def _head_keypoints(T_world_cam: np.ndarray) -> dict[str, np.ndarray]:
         name: mid_ears + np.einsum("tij,j->ti", R_world_head, np.asarray(xyz))
         for name, xyz in HEAD_LAYOUT_M.items()
     }
+
+
+def _hip_keypoints(T_world_hip: np.ndarray, l_sh: np.ndarray, r_sh: np.ndarray) -> tuple[dict, dict]:
+    """``left_hip``/``right_hip`` (T, 3) from the pelvis poses (T, 4, 4), and how they were placed.
+
+    The lateral axis is the column of the pelvis rotation (with its sign) most parallel, on
+    average, to the right-to-left shoulder line; ``{}`` when none has mean cosine >=
+    :data:`MIN_HIP_AXIS_COSINE`.
+    """
+    line = l_sh - r_sh
+    line = line / np.linalg.norm(line, axis=-1, keepdims=True)  # (T, 3)
+    cos = np.einsum("tic,ti->tc", T_world_hip[:, :3, :3], line)  # (T, 3): each axis vs the shoulder line
+    mean = np.nanmean(cos, axis=0)
+    axis = int(np.nanargmax(np.abs(mean)))
+    sign = float(np.sign(mean[axis]))
+    facts = {"hip_axis": f"{'+-'[sign < 0]}{'xyz'[axis]}", "hip_axis_mean_cosine": float(abs(mean[axis])),
+             "hip_half_width_m": HIP_HALF_WIDTH_M}
+    if not abs(mean[axis]) >= MIN_HIP_AXIS_COSINE:
+        return {}, {**facts, "hips": "unknown: no pelvis axis is parallel to the shoulders"}
+    left = sign * T_world_hip[:, :3, axis]  # (T, 3) unit, towards the subject's left
+    p = T_world_hip[:, :3, 3]
+    return {"left_hip": p + HIP_HALF_WIDTH_M * left, "right_hip": p - HIP_HALF_WIDTH_M * left}, facts
 
 
 def _read_transforms(f, path: Path, names: list[str]) -> dict[str, np.ndarray]:
@@ -154,7 +186,7 @@ def import_egodex(
         if "transforms" not in f or not isinstance(f["transforms"], h5py.Group):
             raise ImportFormatError(f"{path}: no /transforms group; is this an EgoDex episode?")
         jm = joint_map()
-        wanted = sorted(set(jm.values())) + [CAMERA]
+        wanted = sorted(set(jm.values())) + [CAMERA, HIP]
         tf = _read_transforms(f, path, wanted)
         missing = [n for n in sorted(set(jm.values())) if n not in tf]
         if len(missing) == len(set(jm.values())):
@@ -176,10 +208,17 @@ def import_egodex(
                         f"expected ({named[ours].shape[0]},)"
                     )
                 conf[ours] = c
-        derived = []
+        derived, hip_facts = [], {}
         if CAMERA in tf:
             named.update(_head_keypoints(tf[CAMERA]))
             derived = sorted(HEAD_LAYOUT_M)
+        if HIP in tf and "left_shoulder" in named and "right_shoulder" in named:
+            hips, hip_facts = _hip_keypoints(tf[HIP], named["left_shoulder"], named["right_shoulder"])
+            named.update(hips)
+            derived += sorted(hips)
+            if conf_group is not None and HIP in conf_group and hips:
+                c = np.asarray(conf_group[HIP][()], np.float64).reshape(-1)
+                conf.update({k: c for k in hips} if c.shape == (len(tf[HIP]),) else {})
         intrinsic = np.asarray(f["camera/intrinsic"][()], float) if "camera/intrinsic" in f else None
         text = _instruction(f, path, instruction)
     T = len(next(iter(named.values())))
@@ -196,7 +235,8 @@ def import_egodex(
         "file": str(path.resolve()),
         "joints_missing": missing,
         "derived_keypoints": derived,
-        "derived_from": "camera pose + canonical head layout" if derived else "",
+        "derived_from": {"face": "camera pose + canonical head layout", "hips": "hip pose + nominal width"},
+        **hip_facts,
         "camera_intrinsic": intrinsic.tolist() if intrinsic is not None else None,
         "min_confidence": float(min_confidence),
         **facts,

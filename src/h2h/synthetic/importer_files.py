@@ -34,6 +34,21 @@ def _poses(p: np.ndarray) -> np.ndarray:
     return out
 
 
+def _pelvis_poses(kp: np.ndarray, R_zup_src: np.ndarray) -> np.ndarray:
+    """(T, 4, 4) pelvis poses in the source frame: at mid-hips, x axis to the subject's RIGHT, y up."""
+    left = kp[:, IDX["left_hip"]] - kp[:, IDX["right_hip"]]
+    left /= np.linalg.norm(left, axis=-1, keepdims=True)
+    up = np.broadcast_to([0.0, 0.0, 1.0], left.shape)
+    up = up - np.sum(up * left, -1, keepdims=True) * left
+    up /= np.linalg.norm(up, axis=-1, keepdims=True)
+    x = -left
+    R_world = np.stack([x, up, np.cross(x, up)], axis=-1)  # (T, 3, 3) columns x, y, z (Z-up world)
+    out = np.tile(np.eye(4), (len(kp), 1, 1))
+    out[:, :3, :3] = R_zup_src.T @ R_world
+    out[:, :3, 3] = (0.5 * (kp[:, IDX["left_hip"]] + kp[:, IDX["right_hip"]])) @ R_zup_src
+    return out
+
+
 def write_egodex(
     path: str | Path,
     kp: np.ndarray,
@@ -55,9 +70,11 @@ def write_egodex(
                 continue
             tg[theirs] = _poses(src[:, IDX[ours]])
             cg[theirs] = np.full(len(kp), confidence)
-        for extra in ("hip", "neck1", "spine1", "leftShoulder", "leftIndexFingerMetacarpal"):
+        for extra in ("neck1", "spine1", "leftShoulder", "leftIndexFingerMetacarpal"):
             tg[extra] = _poses(0.9 * src[:, IDX["left_shoulder"]])
             cg[extra] = np.full(len(kp), 0.5)
+        tg[egodex.HIP] = _pelvis_poses(kp, R_zup_from(egodex.UP_AXIS))
+        cg[egodex.HIP] = np.full(len(kp), confidence)
         head = cv.head_frame(*(kp[:, IDX[n]] for n in _FACE))
         R_world_head = head.R @ cv.head_frame_offset().T  # anatomical head frame, Z up world
         R = R_zup_from(egodex.UP_AXIS)
