@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 import yaml
 
 from h2h.cli.main import main
@@ -162,3 +163,45 @@ def test_joint_order_mismatch_is_rejected(tmp_path, capsys):
     rc = main(["train", "--dataset", str(root), "--steps", "1"])
     assert rc == 1
     assert "first difference at column 3" in capsys.readouterr().err
+
+
+def test_train_with_ego_and_wrist_views(tmp_path, capsys):
+    """Several cameras per sample: every camera of the dataset, each view its own tokens + view embedding."""
+    from h2h.embodiment import load_primeu
+    from h2h.policy.modeling import PhysDexPolicy
+    from h2h.policy.synthetic import synthetic_reaching_trajectories, task_colour, write_synthetic_lerobot
+    from h2h.policy.train import load_chunk_dataset
+
+    emb = load_primeu()
+    trajs, tasks = synthetic_reaching_trajectories(3, 8, np.asarray(emb.lower), np.asarray(emb.upper), seed=4)
+    root = tmp_path / "synthetic_two_views"
+    write_synthetic_lerobot(root, trajs, tasks, emb.action_order, image_hw=(32, 32), wrist_sides=("left",))
+    cfg = {
+        "horizon": 4,
+        "n_action_steps": 2,
+        "encoder": {"image_size": [32, 32], "cnn_channels": [8, 16]},
+        "dit": {"d_model": 32, "n_layers": 1, "n_heads": 2},
+        "train": {"steps": 2, "batch_size": 4, "log_every": 1, "ckpt_every": 2, "val_episodes": 1},
+    }
+    (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg))
+    from h2h.policy.config import PhysDexConfig
+
+    ds = load_chunk_dataset(root, PhysDexConfig.from_dict(cfg))
+    assert ds.cameras == ("observation.images.ego", "observation.images.wrist_left")
+    views = ds[3]["images"]  # (V, 3, H, W)
+    assert views.shape == (2, 3, 32, 32)
+    np.testing.assert_allclose(views[1, :, 16, 16].numpy(), 1 - task_colour(tasks[0]), atol=0.02)
+    out = tmp_path / "run"
+    args = ["train", "--dataset", str(root), "--config", str(tmp_path / "cfg.yaml"), "--out", str(out)]
+    assert main([*args, "--json", "--no-progress"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert np.isfinite(summary["heldout"]["fingertip_mm"])
+    pol = PhysDexPolicy.from_pretrained(out)
+    assert pol.config.encoder.cameras == ds.cameras and pol.encoder.view_emb.shape == (2, 32)
+    # each view's tokens carry its view embedding: swapping the views is not a mere permutation
+    tok = pol.encoder(views[None], ["x"]).tokens  # (1, 1 + 2n, d): text token, view 0, view 1
+    sw = pol.encoder(views[None].flip(1), ["x"]).tokens
+    n = pol.encoder.n_img_tokens
+    emb_gap = pol.encoder.view_emb[1] - pol.encoder.view_emb[0]
+    torch.testing.assert_close(sw[:, 1 + n :] - tok[:, 1 : 1 + n], emb_gap.expand(1, n, -1).detach())
+    assert emb_gap.abs().max() > 1e-3

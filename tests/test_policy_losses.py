@@ -192,3 +192,65 @@ def test_policy_gradients_flow_through_fk(emb):
     # only the DS-HKC term is active in the FK-aware run: its gradient reaches the DiT head
     assert grads[False] is None or torch.count_nonzero(grads[False]) == 0
     assert torch.count_nonzero(grads[True]) > 0 and torch.isfinite(grads[True]).all()
+
+
+def _random_configs(emb, n: int, seed: int = 0) -> torch.Tensor:
+    rng = np.random.default_rng(seed)
+    lo, hi = np.asarray(emb.lower), np.asarray(emb.upper)
+    lo, hi = np.where(np.isfinite(lo), lo, -np.pi), np.where(np.isfinite(hi), hi, np.pi)
+    return torch.as_tensor(rng.uniform(lo, hi, size=(1, n, emb.dof)), dtype=torch.float32)  # (1, N, 60)
+
+
+def test_fk_under_bf16_autocast_matches_fp32(emb):
+    """Wrist and fingertip positions of 256 configurations under CPU bf16 autocast equal the fp32
+    ones to <= 0.01 mm: DS-HKC's FK runs in float32 with autocast off, whatever the caller's mode."""
+    fk, lo, hi = build_dshkc_fk(emb, torch.float32)
+    dshkc = DSHKC(fk, lo, hi, lambda_R=0.1)
+    q = _random_configs(emb, 256)
+    ref, ref_rot = dshkc.site_poses(q)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        pos, rot = dshkc.site_poses(q)
+        raw_pos, _ = fk(q.reshape(-1, emb.dof))  # the bare FK, autocast reaching its matmuls
+        terms = dshkc(q, q + 0.01, torch.ones(1, 256, dtype=torch.bool))
+    assert pos.dtype == torch.float32 and terms.wrist.dtype == torch.float32
+    err_mm = 1000 * (pos - ref).norm(dim=-1)  # (1, 256, 12)
+    assert err_mm.max() <= 0.01
+    assert (rot - ref_rot).abs().max() <= 1e-6
+    # the check can fail: the bare FK's bf16 matmuls are off by millimetres (the issue's bug)
+    raw_err_mm = 1000 * (raw_pos.float().reshape(1, 256, 12, 3) - ref).norm(dim=-1)
+    assert raw_pos.dtype == torch.bfloat16 and raw_err_mm.max() > 1.0
+
+
+def test_policy_bf16_autocast_keeps_losses_fp32(emb):
+    from h2h.policy.config import PhysDexConfig
+    from h2h.policy.modeling import PhysDexPolicy
+
+    cfg = PhysDexConfig.from_dict(
+        {
+            "horizon": 4,
+            "n_action_steps": 2,
+            "precision": "bf16",
+            "encoder": {"use_image": False},
+            "dit": {"d_model": 16, "n_layers": 1, "n_heads": 2},
+            "loss": {"warmup_steps": 0},
+        }
+    )
+    torch.manual_seed(0)
+    pol = PhysDexPolicy(cfg, embodiment=emb)
+    torch.nn.init.normal_(pol.dit.head.weight, std=0.05)
+    q = _random_configs(emb, 2)[0]
+    batch = {
+        "state": q,
+        "actions": 0.01 * torch.randn(2, 4, 60),
+        "action_is_pad": torch.zeros(2, 4, dtype=torch.bool),
+        "instruction": "synthetic: wave both hands",
+    }
+    loss, logs = pol(batch, step=10)
+    assert loss.dtype == torch.float32 and torch.isfinite(loss) and logs["loss/dshkc"] > 0
+    loss.backward()
+    assert pol.dit.head.weight.grad is not None and torch.isfinite(pol.dit.head.weight.grad).all()
+    chunk = pol.predict_action_chunk(batch, noise=torch.zeros(2, 4, 60))
+    assert chunk.dtype == torch.float32
+    with torch.autocast("cpu", dtype=torch.bfloat16):  # bf16 really runs inside the DiT
+        v = pol.dit(torch.zeros(2, 4, 60), torch.zeros(2), pol.normalizer.state(q), torch.zeros(2, 1, 16))
+    assert v.dtype == torch.bfloat16

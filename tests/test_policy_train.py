@@ -13,7 +13,7 @@ from h2h.policy.config import PhysDexConfig
 from h2h.policy.evaluate import episode_split, evaluate_policy
 from h2h.policy.modeling import PhysDexPolicy
 from h2h.policy.synthetic import SyntheticChunkDataset, synthetic_trajectories
-from h2h.policy.train import latest_checkpoint, train
+from h2h.policy.train import get_lr, latest_checkpoint, train
 
 
 @pytest.fixture(scope="module")
@@ -158,3 +158,58 @@ def test_evaluate_matches_numpy_fk(dataset, emb):
     assert ev.wrist_pos_mm == pytest.approx(wpos, rel=1e-9)
     assert ev.wrist_rot_deg == pytest.approx(wrot, rel=1e-7)
     assert ev.joint_mae_deg == pytest.approx(mae, rel=1e-9)
+
+
+def test_init_from_post_trains_with_a_new_schedule(tmp_path, dataset, emb):
+    """Pretrain -> post-train: the weights come from the pretrained policy, the optimizer and LR
+    schedule start afresh, the normalisation stats are recomputed or kept by choice."""
+    from h2h.policy.modeling import compute_norm_stats
+
+    pre = train(
+        _cfg(steps=3, ckpt_every=3, log_every=1),
+        dataset,
+        tmp_path / "pre",
+        show_progress=False,
+        embodiment=emb,
+    )
+    pretrained = PhysDexPolicy.from_pretrained(pre.policy_dir, embodiment=emb)
+    other = SyntheticChunkDataset(
+        synthetic_trajectories(2, 24, np.asarray(emb.lower), np.asarray(emb.upper), seed=7), horizon=8
+    )
+    # a vanishing LR: the post-trained weights stay the pretrained ones
+    cfg = _cfg(steps=2, ckpt_every=2, log_every=1, lr=1e-12, val_episodes=0)
+    for choice in ("recompute", "keep"):
+        res = train(
+            cfg,
+            other,
+            tmp_path / choice,
+            init_from=tmp_path / "pre",
+            norm_stats=choice,
+            show_progress=False,
+            embodiment=emb,
+        )
+        assert [h["step"] for h in res.history] == [1, 2]  # a new run, not a continuation
+        assert res.history[0]["lr"] == pytest.approx(get_lr(0, cfg.train))
+        post = PhysDexPolicy.from_pretrained(res.policy_dir, embodiment=emb)
+        torch.testing.assert_close(post.dit.head.weight, pretrained.dit.head.weight, atol=1e-8, rtol=0)
+        stats = compute_norm_stats(other, cfg.train.stats_samples, cfg.train.seed)
+        want = stats.action_std if choice == "recompute" else pretrained.normalizer.action_std.numpy()
+        np.testing.assert_allclose(post.normalizer.action_std.numpy(), want, rtol=1e-6)
+    fresh = PhysDexPolicy(cfg, embodiment=emb)
+    assert not torch.allclose(fresh.dit.blocks[0].attn.q.weight, post.dit.blocks[0].attn.q.weight)
+
+    # the model sections must stay the pretrained ones; the action dimension must fit the data
+    with pytest.raises(PolicyError, match="differs from the pretrained one"):
+        train(
+            cfg.replace(dit={"d_model": 64}),
+            other,
+            tmp_path / "bad",
+            init_from=tmp_path / "pre",
+            show_progress=False,
+            embodiment=emb,
+        )
+    narrow = SyntheticChunkDataset([np.zeros((24, 30), np.float32)] * 2, horizon=8)
+    with pytest.raises(PolicyError, match="acts on 60 joints but the dataset's state has 30"):
+        train(cfg, narrow, tmp_path / "narrow", init_from=tmp_path / "pre", show_progress=False)
+    with pytest.raises(PolicyError, match="pass only one"):
+        train(cfg, other, tmp_path / "pre", init_from=tmp_path / "pre", resume=True, show_progress=False)

@@ -11,16 +11,21 @@ from h2h.cli._common import console, print_json
 
 def _resolve_checkpoint(path: Path) -> Path:
     """A run folder (``OUT`` of ``h2h train``) or a policy/checkpoint folder -> the policy folder."""
-    from h2h.errors import PolicyError
+    from h2h.policy.modeling import resolve_policy_dir
 
-    if (path / "config.yaml").is_file() and (path / "model.safetensors").is_file():
-        return path
-    if (path / "policy" / "model.safetensors").is_file():
-        return path / "policy"
-    raise PolicyError(
-        f"{path} is neither a PhysDex policy folder (config.yaml + model.safetensors) nor a "
-        "training run folder with policy/; pass the OUT folder of `h2h train`"
-    )
+    return resolve_policy_dir(path)
+
+
+def _train_config(config: Path | None, init_from: Path | None):
+    """The run's config: the YAML file (defaults for what it omits), or with ``--init-from`` the
+    pretrained policy's config with the YAML file's keys laid over it."""
+    from h2h.policy.config import PhysDexConfig, read_yaml_mapping
+
+    overrides = read_yaml_mapping(config) if config is not None else {}
+    if init_from is None:
+        return PhysDexConfig.from_dict(overrides)
+    base = PhysDexConfig.from_yaml(_resolve_checkpoint(init_from) / "config.yaml")
+    return base.merged(overrides)
 
 
 def _set_threads(threads: int | None) -> None:
@@ -44,6 +49,18 @@ def register(app: typer.Typer) -> None:
         ),
         out: Path = typer.Option(Path("runs/physdex"), "--out", help="Output run folder."),
         resume: bool = typer.Option(False, "--resume", help="Continue from the latest checkpoint in --out."),
+        init_from: Path | None = typer.Option(
+            None,
+            "--init-from",
+            help="Post-train: start from this pretrained policy (policy, checkpoint or run folder) with a "
+            "new optimizer and LR schedule; --config keys are laid over its config.",
+        ),
+        norm_stats: str = typer.Option(
+            "recompute",
+            "--norm-stats",
+            help="With --init-from: 'recompute' the normalisation stats on --dataset, "
+            "or 'keep' the pretrained ones.",
+        ),
         steps: int | None = typer.Option(None, "--steps", help="Override train.steps."),
         joint_only: bool = typer.Option(False, "--joint-only", help="Disable DS-HKC (joint-space baseline)."),
         json_out: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
@@ -51,20 +68,32 @@ def register(app: typer.Typer) -> None:
         threads: int | None = typer.Option(None, "--threads", help=_THREADS_HELP),
     ) -> None:
         """Train a PhysDex policy; evaluates on the held-out episodes at the end."""
-        from h2h.policy.config import PhysDexConfig
+        from h2h.policy.distributed import shutdown
         from h2h.policy.evaluate import episode_split, evaluate_policy
         from h2h.policy.modeling import PhysDexPolicy
         from h2h.policy.train import load_chunk_dataset, train
 
         _set_threads(threads)
-        cfg = PhysDexConfig.from_yaml(config) if config is not None else PhysDexConfig()
+        cfg = _train_config(config, init_from)
         if steps is not None:
             cfg = cfg.replace(train={"steps": steps})
         if joint_only:
             cfg = cfg.replace(loss={"dshkc": False})
         ds = load_chunk_dataset(dataset, cfg)
         tr_idx, va_idx = episode_split(ds, cfg.train.val_episodes)
-        res = train(cfg, ds, out, train_indices=tr_idx, resume=resume, show_progress=not no_progress)
+        res = train(
+            cfg,
+            ds,
+            out,
+            train_indices=tr_idx,
+            resume=resume,
+            show_progress=not no_progress,
+            init_from=init_from,
+            norm_stats=norm_stats,
+        )
+        if not res.is_main:  # other ranks of a launched run: the main process evaluates and reports
+            shutdown()
+            return
         summary = {
             "out_dir": res.out_dir,
             "policy_dir": res.policy_dir,
@@ -74,6 +103,8 @@ def register(app: typer.Typer) -> None:
             "train_chunks": len(tr_idx),
             "heldout_chunks": len(va_idx),
             "dshkc": cfg.loss.dshkc,
+            "world_size": res.world_size,
+            "init_from": init_from,
         }
         if va_idx:
             pol = PhysDexPolicy.from_pretrained(res.policy_dir)
@@ -91,6 +122,7 @@ def register(app: typer.Typer) -> None:
                     f"held-out: joint MAE {h['joint_mae_deg']:.3f} deg, wrist {h['wrist_pos_mm']:.2f} mm "
                     f"/ {h['wrist_rot_deg']:.2f} deg, fingertip {h['fingertip_mm']:.2f} mm"
                 )
+        shutdown()
 
     @app.command("serve")
     def serve_cmd(

@@ -16,14 +16,15 @@ Two front ends share :class:`ChunkReader` (numpy, no torch):
 * :func:`iter_chunk_batches`: a numpy batch iterator for non-torch users.
 
 A sample is a dict: ``image`` (3, H, W) float32 in [0, 1] (absent when the dataset has no video
-for ``image_key`` or ``image_key=None``), ``instruction`` str, ``state`` (J,), ``actions`` (H, J),
+for ``image_key`` or ``image_key=None``) or, when ``image_key`` lists several cameras,
+``images`` (V, 3, H, W) in that order, ``instruction`` str, ``state`` (J,), ``actions`` (H, J),
 ``action_is_pad`` (H,) bool, ``episode_index`` int, ``frame_index`` int.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +34,12 @@ from h2h.dataset.tuples import DEFAULT_HORIZON, chunk_indices
 from h2h.errors import DatasetError
 
 
+def video_features(info: dict) -> list[str]:
+    """The dataset's video features (cameras), the ego view first."""
+    vids = sorted(k for k, f in info.get("features", {}).items() if f.get("dtype") == "video")
+    return sorted(vids, key=lambda k: k != EGO_IMAGE)
+
+
 class ChunkReader:
     """Random access to chunk samples of a LeRobot v3.0 dataset on disk (numpy).
 
@@ -40,7 +47,8 @@ class ChunkReader:
         root: dataset folder (``meta/info.json`` ...).
         horizon: chunk length H.
         image_size: (height, width) [px] to resize images to; None = stored size.
-        image_key: video feature used as the image; None = no image.
+        image_key: video feature used as the image; None = no image; a sequence of several
+            video features gives ``images`` (V, 3, H, W), each of them must exist.
         state_key: feature holding q_t.
     """
 
@@ -49,7 +57,7 @@ class ChunkReader:
         root: str | os.PathLike,
         horizon: int = DEFAULT_HORIZON,
         image_size: tuple[int, int] | None = None,
-        image_key: str | None = EGO_IMAGE,
+        image_key: str | Sequence[str] | None = EGO_IMAGE,
         state_key: str = STATE,
     ):
         import pyarrow as pa
@@ -69,7 +77,17 @@ class ChunkReader:
 
             raise UnknownNameError("feature", state_key, list(feats))
         self.image_size = tuple(image_size) if image_size is not None else None
-        self.image_key = image_key if image_key in feats and feats[image_key]["dtype"] == "video" else None
+        self.videos = video_features(self.info)
+        keys = [image_key] if isinstance(image_key, str) or image_key is None else list(image_key)
+        if len(keys) > 1:
+            missing = [k for k in keys if k not in self.videos]
+            if missing:
+                raise DatasetError(
+                    f"{self.root}: camera {missing[0]!r} is not a video feature of this dataset; "
+                    f"it has {self.videos or 'none'}"
+                )
+        self.image_keys = [k for k in keys if k in self.videos]
+        self.image_key = self.image_keys[0] if self.image_keys else None
         self.episodes = read_episodes(self.root)
         files = sorted((self.root / "data").glob("chunk-*/file-*.parquet"))
         if not files:
@@ -116,8 +134,8 @@ class ChunkReader:
         ep = self._ep[int(self.episode_index[i])]
         return int(ep["dataset_from_index"]), int(ep["dataset_to_index"])
 
-    def image(self, i: int) -> np.ndarray:
-        """(3, H, W) float32 image of row i in [0, 1]."""
+    def image(self, i: int, key: str | None = None) -> np.ndarray:
+        """(3, H, W) float32 image of row i in [0, 1] from camera ``key`` (default: the first)."""
         import cv2
 
         from h2h.dataset._video import VideoFrameReader
@@ -125,7 +143,7 @@ class ChunkReader:
         if os.getpid() != self._pid:  # forked DataLoader worker: open its own decoders and never
             self._stale = self._readers  # touch (close) the parent's, which would block
             self._readers, self._pid = {}, os.getpid()
-        k = self.image_key
+        k = key or self.image_key
         ep = self._ep[int(self.episode_index[i])]
         path = self.root / self.info["video_path"].format(
             video_key=k, chunk_index=ep[f"videos/{k}/chunk_index"], file_index=ep[f"videos/{k}/file_index"]
@@ -155,8 +173,10 @@ class ChunkReader:
             "episode_index": int(self.episode_index[i]),
             "frame_index": int(self.frame_index[i]),
         }
-        if with_image and self.image_key is not None:
+        if with_image and len(self.image_keys) == 1:
             out["image"] = self.image(i)
+        elif with_image and self.image_keys:
+            out["images"] = np.stack([self.image(i, k) for k in self.image_keys])  # (V, 3, H, W)
         return out
 
 
@@ -194,7 +214,7 @@ def _make_chunk_dataset():
             root: LeRobot v3.0 dataset folder.
             horizon: chunk length H (default 40).
             image_size: (height, width) [px] of ``image``; None = stored size.
-            image_key: video feature to use as ``image``; None = none.
+            image_key: video feature to use as ``image``; None = none; several give ``images``.
         """
 
         def __init__(
@@ -202,9 +222,10 @@ def _make_chunk_dataset():
             root,
             horizon: int = DEFAULT_HORIZON,
             image_size: tuple[int, int] | None = None,
-            image_key: str | None = EGO_IMAGE,
+            image_key: str | Sequence[str] | None = EGO_IMAGE,
         ):
             self.reader = ChunkReader(root, horizon, image_size, image_key)
+            self.cameras = tuple(self.reader.image_keys)
             self.horizon = self.reader.horizon
             self.fps = self.reader.fps
             self.info = self.reader.info

@@ -58,7 +58,10 @@ class Attention(nn.Module):
         self.out = nn.Linear(d, d)
         self.dropout = dropout
 
-    def forward(self, x: torch.Tensor, ctx: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self, x: torch.Tensor, ctx: torch.Tensor | None = None, ctx_mask: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """``ctx_mask (B, S)`` bool: True for context tokens to attend to (None: all)."""
         B, T, d = x.shape
         ctx = x if ctx is None else ctx
         S = ctx.shape[1]
@@ -67,7 +70,10 @@ class Attention(nn.Module):
         k, v = self.kv(ctx).split(d, dim=-1)  # (B, S, d) each
         k = k.view(B, S, nh, d // nh).transpose(1, 2)  # (B, nh, S, hd)
         v = v.view(B, S, nh, d // nh).transpose(1, 2)  # (B, nh, S, hd)
-        y = F.scaled_dot_product_attention(q, k, v, dropout_p=self.dropout if self.training else 0.0)
+        mask = None if ctx_mask is None else ctx_mask[:, None, None, :]  # (B, 1, 1, S)
+        y = F.scaled_dot_product_attention(
+            q, k, v, attn_mask=mask, dropout_p=self.dropout if self.training else 0.0
+        )
         y = y.transpose(1, 2).reshape(B, T, d)  # (B, T, d)
         return self.out(y)
 
@@ -90,10 +96,12 @@ class DiTBlock(nn.Module):
         nn.init.zeros_(self.ada[1].weight)
         nn.init.zeros_(self.ada[1].bias)
 
-    def forward(self, x: torch.Tensor, c: torch.Tensor, ctx: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, x: torch.Tensor, c: torch.Tensor, ctx: torch.Tensor, ctx_mask: torch.Tensor | None = None
+    ) -> torch.Tensor:
         b1, s1, g1, b2, s2, g2 = self.ada(c).chunk(6, dim=-1)  # 6 x (B, d)
         x = x + g1.unsqueeze(1) * self.attn(modulate(self.ln1(x), b1, s1))
-        x = x + self.xattn(self.ln_x(x), ctx)
+        x = x + self.xattn(self.ln_x(x), ctx, ctx_mask)
         x = x + g2.unsqueeze(1) * self.mlp(modulate(self.ln2(x), b2, s2))
         return x
 
@@ -128,7 +136,12 @@ class FlowDiT(nn.Module):
         nn.init.zeros_(self.head.bias)
 
     def forward(
-        self, z: torch.Tensor, tau: torch.Tensor, state: torch.Tensor, ctx: torch.Tensor
+        self,
+        z: torch.Tensor,
+        tau: torch.Tensor,
+        state: torch.Tensor,
+        ctx: torch.Tensor,
+        ctx_mask: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Velocity of the flow at ``(z, τ)``.
 
@@ -137,6 +150,7 @@ class FlowDiT(nn.Module):
             tau: (B,) flow time in [0, 1].
             state: (B, S) normalised current state q_t.
             ctx: (B, N, d) VL tokens.
+            ctx_mask: (B, N) bool, True for real (non-padding) VL tokens; None: all.
 
         Returns:
             (B, H, A) velocity.
@@ -145,7 +159,7 @@ class FlowDiT(nn.Module):
         x = torch.cat([self.state_in(state).unsqueeze(1), self.action_in(z)], dim=1)  # (B, 1+H, d)
         x = x + self.pos
         for blk in self.blocks:
-            x = blk(x, c, ctx)
+            x = blk(x, c, ctx, ctx_mask)
         shift, scale = self.ada_f(c).chunk(2, dim=-1)  # 2 x (B, d)
         x = modulate(self.ln_f(x), shift, scale)
         return self.head(x[:, 1:])  # (B, H, A): drop the state token

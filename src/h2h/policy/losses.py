@@ -31,6 +31,8 @@ All means below run over the *valid* (non-padded) steps ``h`` of every sample.
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
@@ -46,6 +48,17 @@ WRIST_SITES = ("left_wrist", "right_wrist")
 FINGERS = ("thumb", "index", "middle", "ring", "little")
 TIP_SITES = tuple(f"{side}_{f}_tip" for side in ("left", "right") for f in FINGERS)
 DSHKC_SITES = WRIST_SITES + TIP_SITES  # FK output order used by DSHKC: 2 wrists, then 10 tips
+
+
+@contextlib.contextmanager
+def fp32_region() -> Iterator[None]:
+    """Autocast off (CPU and CUDA): forward kinematics and losses run in the inputs' precision,
+    which the callers make float32. Millimetre geometry does not survive bf16 (8 mantissa bits)."""
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(torch.autocast("cpu", enabled=False))
+        if torch.cuda.is_available():
+            stack.enter_context(torch.autocast("cuda", enabled=False))
+        yield
 
 
 def _masked_mean(x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -150,13 +163,21 @@ class DSHKC(nn.Module):
         self.lambda_R = float(lambda_R)
 
     def site_poses(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """FK of (B, H, A) joints -> pos (B, H, 12, 3), rot (B, H, 12, 3, 3)."""
+        """FK of (B, H, A) joints -> pos (B, H, 12, 3), rot (B, H, 12, 3, 3) in the FK's dtype
+        (float32 for training), with autocast disabled."""
         B, H, A = q.shape
-        pos, rot = self.fk(q.reshape(B * H, A))  # (B*H, 12, 3), (B*H, 12, 3, 3)
+        with fp32_region():
+            q = q.to(self.lower.dtype)
+            pos, rot = self.fk(q.reshape(B * H, A))  # (B*H, 12, 3), (B*H, 12, 3, 3)
         return pos.reshape(B, H, -1, 3), rot.reshape(B, H, -1, 3, 3)
 
     def forward(self, q_hat: torch.Tensor, q_star: torch.Tensor, valid: torch.Tensor) -> DSHKCTerms:
-        """Terms for absolute chunks ``q_hat, q_star (B, H, A)`` and ``valid (B, H)``."""
+        """Terms for absolute chunks ``q_hat, q_star (B, H, A)`` and ``valid (B, H)`` (float32,
+        autocast off, whatever the caller's autocast state)."""
+        with fp32_region():
+            return self._terms(q_hat.to(self.lower.dtype), q_star.to(self.lower.dtype), valid)
+
+    def _terms(self, q_hat: torch.Tensor, q_star: torch.Tensor, valid: torch.Tensor) -> DSHKCTerms:
         p_hat, r_hat = self.site_poses(q_hat)
         with torch.no_grad():
             p_star, r_star = self.site_poses(q_star)

@@ -19,6 +19,7 @@ decoded joints and FK run in radians.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections import deque
 from pathlib import Path
@@ -31,12 +32,13 @@ from torch import nn
 from h2h.errors import PolicyError
 from h2h.policy.config import PhysDexConfig
 from h2h.policy.dit import FlowDiT, euler_integrate
-from h2h.policy.encoders import build_encoder
+from h2h.policy.encoders import build_encoder, resolve_encoder_config
 from h2h.policy.losses import (
     DSHKC,
     build_dshkc_fk,
     decode_absolute,
     flow_matching_loss,
+    fp32_region,
     joint_losses,
     total_objective,
 )
@@ -44,6 +46,21 @@ from h2h.policy.losses import (
 STD_FLOOR = 1e-3
 WEIGHTS_FILE = "model.safetensors"
 CONFIG_FILE = "config.yaml"
+AUTOCAST_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
+
+
+def resolve_policy_dir(path: str | os.PathLike) -> Path:
+    """A policy folder, a checkpoint folder, or a run folder (``OUT`` of ``h2h train``) -> the
+    folder holding ``config.yaml`` + ``model.safetensors``."""
+    path = Path(path)
+    if (path / CONFIG_FILE).is_file() and (path / WEIGHTS_FILE).is_file():
+        return path
+    if (path / "policy" / WEIGHTS_FILE).is_file():
+        return path / "policy"
+    raise PolicyError(
+        f"{path} is neither a PhysDex policy folder (config.yaml + model.safetensors) nor a "
+        "training run folder with policy/; pass the OUT folder of `h2h train`"
+    )
 
 
 class NormStats(NamedTuple):
@@ -141,10 +158,14 @@ class PhysDexPolicy(nn.Module):
 
     def __init__(self, config: PhysDexConfig, stats: NormStats | None = None, embodiment=None):
         super().__init__()
+        config = config.replace(encoder=resolve_encoder_config(config.encoder))
         self.config = config
         d = config.dit.d_model
         self.normalizer = Normalizer(config.action_dim, config.action_dim, stats)
         self.encoder = build_encoder(config.encoder, d)
+        sha = getattr(self.encoder, "backbone_sha256", None)  # a frozen backbone, stored by reference
+        if sha is not None:
+            config = self.config = config.replace(encoder={"hf_model_sha256": sha})
         self.dit = FlowDiT(config.dit, config.horizon, config.action_dim, config.action_dim)
         self._embodiment = embodiment
         self._aux: dict[str, Any] = {}  # DS-HKC module, kept out of the state dict
@@ -164,17 +185,31 @@ class PhysDexPolicy(nn.Module):
             self._aux["dshkc"] = mod
         return mod
 
-    def _inputs(self, batch: dict[str, Any]) -> tuple[torch.Tensor | None, list[str], torch.Tensor]:
-        dev = self.device
-        image = batch.get("image")
-        if image is not None:
-            image = torch.as_tensor(image, device=dev)
-            image = image.float() / 255.0 if image.dtype == torch.uint8 else image.float()
-            if image.ndim == 3:
-                image = image.unsqueeze(0)
+    def _images(self, batch: dict[str, Any], n: int) -> torch.Tensor | None:
+        """``images (B, V, 3, H, W)`` float in [0, 1] from the batch's ``images`` (B, V, 3, H, W)
+        or single-view ``image`` (B, 3, H, W); None for a text-only encoder."""
         if not self.config.encoder.use_image:
-            image = None
-        state = torch.as_tensor(batch["state"], device=dev).float()
+            return None
+        img = batch.get("images")
+        if img is None and batch.get("image") is not None:
+            img = torch.as_tensor(batch["image"])
+            img = img.unsqueeze(-4)  # (..., 1, 3, H, W): one view
+        if img is None:
+            return None
+        img = torch.as_tensor(img, device=self.device)
+        img = img.float() / 255.0 if img.dtype == torch.uint8 else img.float()
+        if img.ndim == 4:  # one sample (V, 3, H, W)
+            img = img.unsqueeze(0)
+        cams = self.config.encoder.cameras
+        if img.ndim != 5 or img.shape[0] != n or img.shape[1] != len(cams) or img.shape[2] != 3:
+            raise PolicyError(
+                f"images have shape {tuple(img.shape)}; the policy expects (B={n}, V={len(cams)}, 3, H, W) "
+                f"for its cameras {list(cams)}"
+            )
+        return img
+
+    def _inputs(self, batch: dict[str, Any]) -> tuple[torch.Tensor | None, list[str], torch.Tensor]:
+        state = torch.as_tensor(batch["state"], device=self.device).float()
         if state.ndim == 1:
             state = state.unsqueeze(0)
         if state.shape[-1] != self.config.action_dim:
@@ -185,7 +220,14 @@ class PhysDexPolicy(nn.Module):
         instructions = [instr] * state.shape[0] if isinstance(instr, str) else [str(s) for s in instr]
         if len(instructions) != state.shape[0]:
             raise PolicyError(f"{len(instructions)} instructions for a batch of {state.shape[0]} states")
-        return image, instructions, state
+        return self._images(batch, state.shape[0]), instructions, state
+
+    def autocast(self) -> contextlib.AbstractContextManager:
+        """``config.precision`` autocast for the encoder and the DiT (a no-op for fp32)."""
+        dtype = AUTOCAST_DTYPES.get(self.config.precision)
+        if dtype is None:
+            return contextlib.nullcontext()
+        return torch.autocast(self.device.type, dtype=dtype)
 
     def _sample_tau(self, n: int) -> torch.Tensor:
         if self.config.loss.tau_sampling == "beta":
@@ -213,24 +255,26 @@ class PhysDexPolicy(nn.Module):
         )  # (B, H)
         B = state.shape[0]
 
-        ctx = self.encoder(image, instructions)  # (B, N, d)
         s_n = self.normalizer.state(state)  # (B, A)
         a_n = self.normalizer.action(a_star)  # (B, H, A)
         z0 = torch.randn_like(a_n)
         tau = self._sample_tau(B)  # (B,)
         t = tau.view(B, 1, 1)
         z_tau = (1 - t) * z0 + t * a_n
-        v = self.dit(z_tau, tau, s_n, ctx)  # (B, H, A)
-        fm = flow_matching_loss(v, z0, a_n, valid)
-
-        a_hat = self.normalizer.unaction(z_tau + (1 - t) * v)  # (B, H, A) [rad], one-step estimate
-        q_hat = decode_absolute(state, a_hat)
-        q_star = decode_absolute(state, a_star)
-        joint = joint_losses(q_hat, q_star, state, valid)
-        terms = None
-        if cfg.loss.dshkc:
-            terms = self.dshkc()(q_hat, q_star, valid)
-        return total_objective(fm, joint, terms, cfg.loss, step)
+        with self.autocast():
+            ctx = self.encoder(image, instructions)  # (B, N, d) tokens + mask
+            v = self.dit(z_tau, tau, s_n, ctx.tokens, ctx.mask)  # (B, H, A)
+        with fp32_region():  # every loss, and the FK inside DS-HKC, in float32
+            v = v.float()
+            fm = flow_matching_loss(v, z0, a_n, valid)
+            a_hat = self.normalizer.unaction(z_tau + (1 - t) * v)  # (B, H, A) [rad], one-step estimate
+            q_hat = decode_absolute(state, a_hat)
+            q_star = decode_absolute(state, a_star)
+            joint = joint_losses(q_hat, q_star, state, valid)
+            terms = None
+            if cfg.loss.dshkc:
+                terms = self.dshkc()(q_hat, q_star, valid)
+            return total_objective(fm, joint, terms, cfg.loss, step)
 
     # --- inference --------------------------------------------------------------------------
     @torch.no_grad()
@@ -256,18 +300,23 @@ class PhysDexPolicy(nn.Module):
         self.eval()
         image, instructions, state = self._inputs(obs)
         B = state.shape[0]
-        ctx = self.encoder(image, instructions)  # (B, N, d) computed once per chunk
         s_n = self.normalizer.state(state)
         if noise is None:
             noise = torch.randn(B, self.config.horizon, self.config.action_dim, device=self.device)
-        z1 = euler_integrate(
-            lambda z, tau: self.dit(z, tau, s_n, ctx),
+        with self.autocast():
+            ctx = self.encoder(image, instructions)  # (B, N, d) computed once per chunk
+        z1 = euler_integrate(  # the state z stays float32; each velocity is computed in autocast
+            lambda z, tau: self._velocity(z, tau, s_n, ctx),
             noise.to(self.device).float(),
             num_steps or self.config.num_inference_steps,
         )
         a_hat = self.normalizer.unaction(z1)  # (B, H, A) [rad]
         self.train(was_training)
         return a_hat if relative else decode_absolute(state, a_hat)
+
+    def _velocity(self, z, tau, s_n, ctx) -> torch.Tensor:
+        with self.autocast():
+            return self.dit(z, tau, s_n, ctx.tokens, ctx.mask).float()
 
     def reset(self) -> None:
         """Forget the queued actions (call at an episode start)."""
@@ -282,23 +331,49 @@ class PhysDexPolicy(nn.Module):
         return self._queue.popleft()
 
     # --- persistence ------------------------------------------------------------------------
+    def saved_state_dict(self) -> dict[str, torch.Tensor]:
+        """The tensors a checkpoint stores: everything but a frozen backbone stored by reference."""
+        skip = self.encoder.by_reference_prefix()
+        sd = self.state_dict()
+        if skip is None:
+            return sd
+        return {k: v for k, v in sd.items() if not k.startswith(f"encoder.{skip}")}
+
     def save_pretrained(
-        self, directory: str | os.PathLike, extra: dict[str, torch.Tensor] | None = None
+        self, directory: str | os.PathLike, state: dict[str, torch.Tensor] | None = None
     ) -> Path:
-        """Write ``model.safetensors`` + ``config.yaml`` into ``directory`` (atomically per file)."""
+        """Write ``model.safetensors`` + ``config.yaml`` into ``directory`` (atomically per file).
+
+        Args:
+            state: tensors to write instead of this policy's (e.g. the EMA shadow, same keys as
+                :meth:`saved_state_dict`).
+        """
         from safetensors.torch import save_file
 
         from h2h.atomic import atomic_path
 
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
-        tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
-        for k, v in (extra or {}).items():
-            tensors[k] = v.detach().cpu().contiguous()
+        state = self.saved_state_dict() if state is None else state
+        tensors = {k: v.detach().cpu().contiguous() for k, v in state.items()}
         with atomic_path(directory / WEIGHTS_FILE) as tmp:
             save_file(tensors, str(tmp), metadata={"format": "pt", "h2h": "physdex/1"})
         self.config.to_yaml(directory / CONFIG_FILE)
         return directory
+
+    def load_saved_state_dict(self, state: dict[str, torch.Tensor], source: str = "checkpoint") -> None:
+        """Load tensors written by :meth:`save_pretrained` (all of :meth:`saved_state_dict`'s keys)."""
+        own = self.saved_state_dict()
+        missing = sorted(set(own) - set(state))
+        if missing:
+            raise PolicyError(f"{source} lacks weights {missing[:5]}...; it does not match its config")
+        bad = [k for k in own if tuple(own[k].shape) != tuple(state[k].shape)]
+        if bad:
+            raise PolicyError(
+                f"{source}: weight {bad[0]} has shape {tuple(state[bad[0]].shape)}, the config builds "
+                f"{tuple(own[bad[0]].shape)}"
+            )
+        self.load_state_dict({k: state[k] for k in own}, strict=False)
 
     @classmethod
     def from_pretrained(
@@ -308,20 +383,19 @@ class PhysDexPolicy(nn.Module):
         device: str | torch.device = "cpu",
         weights: str = WEIGHTS_FILE,
     ) -> PhysDexPolicy:
-        """Load a policy saved by :meth:`save_pretrained` (or a training checkpoint folder)."""
+        """Load a policy saved by :meth:`save_pretrained` (a policy, checkpoint or run folder).
+
+        A frozen backbone is loaded from its reference (``encoder.hf_model``) and must still have
+        the hash recorded at training time.
+        """
         from safetensors.torch import load_file
 
         directory = Path(directory)
+        if weights == WEIGHTS_FILE:
+            directory = resolve_policy_dir(directory)  # also a run folder (OUT of `h2h train`)
         if not (directory / CONFIG_FILE).is_file() or not (directory / weights).is_file():
             raise PolicyError(f"{directory} is not a PhysDex checkpoint (needs {CONFIG_FILE} and {weights})")
         config = PhysDexConfig.from_yaml(directory / CONFIG_FILE)
         policy = cls(config, embodiment=embodiment)
-        state = load_file(str(directory / weights))
-        own = policy.state_dict()
-        missing = sorted(set(own) - set(state))
-        if missing:
-            raise PolicyError(
-                f"checkpoint {directory} lacks weights {missing[:5]}...; it does not match its config"
-            )
-        policy.load_state_dict({k: state[k] for k in own}, strict=True)
+        policy.load_saved_state_dict(load_file(str(directory / weights)), source=f"checkpoint {directory}")
         return policy.to(device)

@@ -151,22 +151,26 @@ def write_synthetic_lerobot(
     fps: int = 30,
     image_hw: tuple[int, int] | None = (64, 64),
     instructions: tuple[str, ...] = SYNTHETIC_INSTRUCTIONS,
+    wrist_sides: tuple[str, ...] = (),
 ):
     """Write SYNTHETIC trajectories as a LeRobot v3.0 dataset with EXPORT's writer.
 
-    Each episode's ego video (when ``image_hw``) is a flat frame of the task's colour; every
-    frame's status is ``ok``. Returns the writer's ``ExportResult``.
+    Each episode's ego video (when ``image_hw``) is a flat frame of the task's colour; each wrist
+    view ``observation.images.wrist_<side>`` (``wrist_sides``) is a flat frame of the colour's
+    complement. Every frame's status is ``ok``. Returns the writer's ``ExportResult``.
     """
-    from h2h.dataset.features import EGO_IMAGE
+    from h2h.dataset.features import EGO_IMAGE, WRIST_IMAGE_PREFIX
     from h2h.dataset.lerobot_v3 import EpisodeData, write_lerobot_v3
 
+    keys = [EGO_IMAGE] + [f"{WRIST_IMAGE_PREFIX}{side}" for side in wrist_sides] if image_hw else []
     eps = []
     for q, k in zip(trajectories, tasks, strict=True):
         videos = {}
-        if image_hw is not None:
-            frame = np.broadcast_to((255 * task_colour(k)).round().astype(np.uint8), (*image_hw, 3)).copy()
-            videos[EGO_IMAGE] = itertools.repeat(frame, len(q))  # binds this episode's frame now
+        for v, key in enumerate(keys):
+            rgb = task_colour(k) if v == 0 else 1.0 - task_colour(k)
+            frame = np.broadcast_to((255 * rgb).round().astype(np.uint8), (*image_hw, 3)).copy()
+            videos[key] = itertools.repeat(frame, len(q))  # binds this episode's frame now
         eps.append(EpisodeData(q=np.asarray(q), task=instructions[k], status=["ok"] * len(q), videos=videos))
     return write_lerobot_v3(
-        root, eps, list(joint_names), fps, video_hw={EGO_IMAGE: image_hw} if image_hw is not None else None
+        root, eps, list(joint_names), fps, video_hw={key: image_hw for key in keys} if keys else None
     )
