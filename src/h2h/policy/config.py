@@ -25,6 +25,7 @@ from typing import Any, Literal
 
 import yaml
 
+from h2h.artifacts import DEFAULT_HORIZON
 from h2h.atomic import atomic_path
 from h2h.errors import ConfigError
 
@@ -257,7 +258,7 @@ class PhysDexConfig:
             and inference). Forward kinematics and every loss always run in float32.
     """
 
-    horizon: int = 40
+    horizon: int = DEFAULT_HORIZON
     action_dim: int = 60
     num_inference_steps: int = 4
     n_action_steps: int = 10

@@ -391,8 +391,8 @@ class PhysDexPolicy(nn.Module):
         from safetensors.torch import load_file
 
         directory = Path(directory)
-        if weights == WEIGHTS_FILE:
-            directory = resolve_policy_dir(directory)  # also a run folder (OUT of `h2h train`)
+        if not (directory / weights).is_file() and (directory / "policy" / WEIGHTS_FILE).is_file():
+            directory = directory / "policy"  # a run folder (OUT of `h2h train`)
         if not (directory / CONFIG_FILE).is_file() or not (directory / weights).is_file():
             raise PolicyError(f"{directory} is not a PhysDex checkpoint (needs {CONFIG_FILE} and {weights})")
         config = PhysDexConfig.from_yaml(directory / CONFIG_FILE)

@@ -38,7 +38,6 @@ import json
 import math
 import os
 import random
-import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -46,12 +45,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from safetensors.torch import load_file, save_file
 from torch.utils.data import DataLoader, DistributedSampler, Subset, default_collate
 
 from h2h.atomic import atomic_dir, atomic_path
+from h2h.console import progress
 from h2h.errors import PolicyError
 from h2h.policy.config import PhysDexConfig
 from h2h.policy.distributed import Dist, rank_seed
@@ -191,17 +189,6 @@ def plot_loss_curve(history: list[dict], path: Path, title: str = "PhysDex train
         fig.savefig(tmp, format="png")
     plt.close(fig)
     return path
-
-
-def _progress(disable: bool) -> Progress:
-    return Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-        console=Console(file=sys.stderr),
-        disable=disable,
-    )
 
 
 def _state_dim(dataset) -> int:
@@ -397,7 +384,7 @@ def train(
     batches = _infinite(loader, first_epoch=start)
     samples_per_step = tc.batch_size * tc.grad_accum_steps * dist.world_size
     t0, n_samples = time.perf_counter(), 0
-    with _progress(disable=not (show_progress and dist.is_main)) as bar:
+    with progress(disable=not (show_progress and dist.is_main)) as bar:
         task = bar.add_task("train", total=tc.steps, completed=start)
         for step in range(start, tc.steps):
             lr = get_lr(step, tc)
