@@ -46,14 +46,26 @@ from h2h.retarget.smooth import (
     smooth_feasible,
     smooth_offline,
 )
-from h2h.retarget.stages.arm import ELBOW, HAND, WRIST, ArmWeights, arm_seed, fill_arm_task
+from h2h.retarget.stages.arm import (
+    ELBOW,
+    HAND,
+    WRIST,
+    ArmWeights,
+    arm_seed,
+    fill_arm_task,
+    numeric_arm_seed,
+)
 from h2h.retarget.stages.hand import HandWeights, fill_hand_task, hand_coefficients, hand_seed
 from h2h.retarget.stages.neck_waist import NeckWaistWeights, fill_neck_waist_task
 from h2h.retarget.stages.wrist import WristWeights, guarded_accept
 from h2h.retarget.targets import BodyTargets, skeleton_targets
 from h2h.retarget.task import PointTask
 
-WRIST_JOINTS = (4, 5, 6)  # wrist roll, pitch, yaw in the arm chain
+
+def wrist_joints(arm) -> np.ndarray:  # noqa: ANN001 - h2h.retarget.chain.Chain
+    """The arm chain's wrist joints: those between its elbow point and its hand root (for a
+    7-joint arm, wrist roll, pitch, yaw = 4, 5, 6)."""
+    return np.arange(int(arm.point_link[ELBOW]), arm.n)
 
 
 @dataclass(frozen=True)
@@ -152,6 +164,8 @@ class _Stacks:
         # fused (streaming): hands and body in one stack of 14 chains padded to 7 joints, solved by
         # one LM call per frame (the problems are independent; fusing only saves call overhead)
         self.fused = fused
+        nv, nb = model.hand_index.shape[1] // 5, model.body_index.shape[1]
+        self.hand_points = model.hands[0].n_points  # rows of the hand task (tip + segments)
         if fused:
             self.all = ChainStack(
                 [c for h in model.hands for c in h.chains] + list(model.body_chains), repeat=T
@@ -159,10 +173,10 @@ class _Stacks:
             rows = np.arange(T * 14).reshape(T, 14)
             self.all_hand_rows = rows[:, :10].reshape(T, 2, 5)
             self.all_body_rows = rows[:, 10:]
-            # action index of every fused stack joint (14 chains x 7), -1 for padding
-            idx = -np.ones((14, 7), np.int64)
-            idx[:10, :4] = model.hand_index.reshape(10, 4)
-            idx[10:] = model.body_index
+            # action index of every fused stack variable (14 chains x width), -1 for padding
+            idx = -np.ones((14, self.all.n), np.int64)
+            idx[:10, :nv] = model.hand_index.reshape(10, nv)
+            idx[10:, :nb] = model.body_index
             self.all_index, self.all_valid = np.maximum(idx, 0), idx >= 0
             self.all_lam: dict[tuple[float, float, float], np.ndarray] = {}
         self.hand = ChainStack([c for h in model.hands for c in h.chains], repeat=T)
@@ -172,14 +186,15 @@ class _Stacks:
         self.body_rows = np.arange(T * 4).reshape(T, 4)
         self.arm_rows = np.arange(T * 2).reshape(T, 2)
         free = np.zeros((T * 2, self.arms.n))
-        free[:, list(WRIST_JOINTS)] = 1.0
+        free[:, wrist_joints(model.body_chains[0])] = 1.0
         self.wrist_free = free
         self.hand_rest_R = (
-            ChainStack(list(model.body_chains[:2])).fk(np.zeros((2, 7))).rot[:, HAND]
+            ChainStack(list(model.body_chains[:2])).fk(np.zeros((2, self.arms.n))).rot[:, HAND]
         )  # (2, 3, 3)
-        self.hand_C = [hand_coefficients(h) for h in model.hands]  # (5, 4, 4) each, constant
+        self.hand_C = [hand_coefficients(h) for h in model.hands]  # (5, P, P) each, constant
         # streaming reuses one task per solve: every frame overwrites the same entries
-        self.fused_task = PointTask.empty(self.all, rows=4, ori_point=HAND) if fused else None
+        rows_fused = max(self.hand_points, 2)
+        self.fused_task = PointTask.empty(self.all, rows=rows_fused, ori_point=HAND) if fused else None
         self.wrist_task: PointTask | None = None
 
 
@@ -214,18 +229,19 @@ def solve_stages(
         return _refine_wrists(model, tg, q, qb, config, stacks, skip=skip)
     q = q_init.copy()
     # --- 1. hands ------------------------------------------------------------------------------
-    task = PointTask.empty(stacks.hand, rows=4)
-    q0 = np.empty((T, 2, 5, 4))
+    task = PointTask.empty(stacks.hand, rows=stacks.hand_points)
+    nv = stacks.hand.n
+    q0 = np.empty((T, 2, 5, nv))
     for j in range(2):
         h = tg.hands[j]
         fill_hand_task(task, stacks.hand_rows[:, j], model.hands[j], h, config.hand, stacks.hand_C[j])
-        prev = q_init[:, model.hand_index[j]].reshape(T, 5, 4)
+        prev = model.hand_q(q_init, j)  # (T, 5, nv)
         if warm:
             q0[:, j] = prev
         else:
             seed = hand_seed(model.hands[j], h)
             q0[:, j] = np.where(h.valid[..., None], seed, prev)
-    q0 = q0.reshape(T * 10, 4)
+    q0 = q0.reshape(T * 10, nv)
     res = task.solve(
         q0,
         stacks.hand.lower,
@@ -235,9 +251,9 @@ def solve_stages(
         iterations=hand_iterations,
         abs_tol=config.tolerance_m**2,
     )
-    qh = res.q.reshape(T, 2, 20)
+    qh = res.q.reshape(T, 2, 5, nv)
     for j in range(2):
-        q[:, model.hand_index[j]] = qh[:, j]
+        model.set_hand_q(q, j, qh[:, j])
     # --- 2 + 4. arms, neck and waist (independent problems, one batched solve) ----------------
     task = PointTask.empty(stacks.body, rows=2, ori_point=HAND)
     br = stacks.body_rows
@@ -245,8 +261,9 @@ def solve_stages(
     fill_neck_waist_task(
         task, br[:, 2], br[:, 3], tg.head_R, tg.torso_R, tg.head_valid, tg.torso_valid, config.neck_waist
     )
-    idx = model.body_index  # (4, 7), -1 = padding
-    qb0 = np.where(idx[None] >= 0, q_init[:, np.maximum(idx, 0)], 0.0)  # (T, 4, 7)
+    idx = model.body_index  # (4, nb), -1 = padding
+    nb = stacks.body.n
+    qb0 = np.where(idx[None] >= 0, q_init[:, np.maximum(idx, 0)], 0.0)  # (T, 4, nb)
     if not warm:
         for j in range(2):
             seed = arm_seed(
@@ -257,9 +274,14 @@ def solve_stages(
                 tg.wrist[:, j],
                 tg.hand_R[:, j],
             )
-            if seed is not None:
-                qb0[:, j] = np.where(tg.arm_valid[:, j, None], seed, qb0[:, j])
-    qb0 = qb0.reshape(T * 4, 7)
+            if seed is None:  # the analytic layout does not apply to this arm: multi-start LM
+                seed = numeric_arm_seed(
+                    model.body_chains[j], tg.wrist[:, j], tg.elbow[:, j], tg.hand_R[:, j],
+                    tg.arm_valid[:, j], tg.palm_valid[:, j], config.arm,
+                )  # fmt: skip
+            n = model.body_chains[j].n
+            qb0[:, j, :n] = np.where(tg.arm_valid[:, j, None], seed, qb0[:, j, :n])
+    qb0 = qb0.reshape(T * 4, nb)
     # offline (cold) the neck and waist have no seed: plain LM damping, no pull towards home
     nw = config.neck_waist.lam if warm else 0.0
     lam = np.tile([config.arm.lam, config.arm.lam, nw, nw], T)
@@ -272,7 +294,7 @@ def solve_stages(
         iterations=body_iterations,
         abs_tol=config.tolerance_m**2,
     )
-    qb = res.q.reshape(T, 4, 7)
+    qb = res.q.reshape(T, 4, nb)
     return _refine_wrists(model, tg, q, qb, config, stacks)
 
 
@@ -297,7 +319,8 @@ def _solve_fused(
     fill_neck_waist_task(
         task, br[:, 2], br[:, 3], tg.head_R, tg.torso_R, tg.head_valid, tg.torso_valid, config.neck_waist
     )
-    q0 = np.where(stacks.all_valid, q_init[:, stacks.all_index], 0.0).reshape(T * 14, 7)
+    W = stacks.all.n
+    q0 = np.where(stacks.all_valid, q_init[:, stacks.all_index], 0.0).reshape(T * 14, W)
     key = (config.hand.lam, config.arm.lam, config.neck_waist.lam)
     if key not in stacks.all_lam:
         stacks.all_lam[key] = np.tile([key[0]] * 10 + [key[1]] * 2 + [key[2]] * 2, T).astype(float)
@@ -311,14 +334,16 @@ def _solve_fused(
         iterations=iterations,
         abs_tol=config.tolerance_m**2,
     )
-    qa = res.q.reshape(T, 14, 7)
-    q[:, model.hand_index.reshape(-1)] = qa[:, :10, :4].reshape(T, 40)  # finger-major, both hands
+    qa = res.q.reshape(T, 14, W)
+    nv = model.hand_index.shape[1] // 5
+    for j in range(2):
+        model.set_hand_q(q, j, qa[:, 5 * j : 5 * j + 5, :nv])
     # the wrist stage residual E at the arm solution, from the fused residual rows (reweighted)
     r_arm = res.r.reshape(T, 14, -1)[:, 10:12]  # (T, 2, 15): wrist, elbow, orientation rows
     kw = config.wrist.wrist / config.arm.wrist if config.arm.wrist > 0 else 0.0
     ko = config.wrist.palm / config.arm.palm if config.arm.palm > 0 else 0.0
     E = kw**2 * np.sum(r_arm[..., :3] ** 2, -1) + ko**2 * np.sum(r_arm[..., -3:] ** 2, -1)
-    return q, qa[:, 10:].copy(), E
+    return q, qa[:, 10:, : model.body_index.shape[1]].copy(), E
 
 
 def _refine_wrists(
@@ -353,7 +378,8 @@ def _refine_wrists(
     wtask.w[ar, 0] = config.wrist.wrist * tg.arm_valid
     wtask.w_ori[ar] = config.wrist.palm * tg.palm_valid
     wtask.R_target[ar] = tg.hand_R
-    q_arm = qb[:, :2].reshape(T * 2, 7)
+    na = stacks.arms.n
+    q_arm = qb[:, :2, :na].reshape(T * 2, na)
     ref = wtask.solve(
         q_arm,
         stacks.arms.lower,
@@ -364,7 +390,7 @@ def _refine_wrists(
         abs_tol=config.tolerance_m**2,
     )
     q_arm, accepted = guarded_accept(q_arm, ref.q, ref.cost0, ref.cost, config.wrist.eps)
-    qb[:, :2] = q_arm.reshape(T, 2, 7)
+    qb[:, :2, :na] = q_arm.reshape(T, 2, na)
     for b in range(4):
         n = int((idx[b] >= 0).sum())
         q[:, idx[b, :n]] = qb[:, b, :n]
@@ -377,64 +403,66 @@ def give_way(
     q: np.ndarray,
     config: RetargetConfig,
     frames: np.ndarray,
+    side: int,
     free: np.ndarray | None = None,
 ) -> np.ndarray:
-    """The elbow gives way to the wrist and palm: re-solve the arms of ``frames (F, 2)`` (frame,
-    side) with the elbow as a weak term (``config.give_way.elbow``) and the palm weighted as in
-    the wrist stage, from the current solution; keep a new arm only where it lowers the worse of
-    the wrist and palm errors relative to their thresholds (guarded, like the wrist stage).
+    """The elbow gives way to the wrist and palm: re-solve arm ``side`` on ``frames (F,)`` with
+    the elbow as a weak term (``config.give_way.elbow``) and the palm weighted as in the wrist
+    stage, from the current solution; keep a new arm only where it lowers the worse of the wrist
+    and palm errors relative to their thresholds (guarded, like the wrist stage).
 
-    ``free (F, 7)``: 1.0 for the arm joints that may move (default all).
+    ``free (F, n)``: 1.0 for the arm's joints that may move (default all).
 
     Returns ``accepted (F,)``; ``q (T, J)`` is updated in place.
     """
-    if len(frames) == 0:
+    t = np.asarray(frames, np.int64)
+    if len(t) == 0:
         return np.zeros(0, bool)
-    t, j = frames[:, 0], frames[:, 1]
-    n = len(t)
-    arms = ChainStack([model.body_chains[k] for k in j])
-    idx = model.body_index[j]  # (n, 7)
-    q0 = q[t[:, None], idx]  # (n, 7)
-    task = PointTask.empty(arms, rows=2, ori_point=HAND)
-    rows = np.arange(n)
+    arm, joints, j = model.body_chains[side], model.body_joints(side), side
+    stack = ChainStack([arm], repeat=len(t))
+    q0 = q[t][:, joints]  # (F, n)
+    task = PointTask.empty(stack, rows=2, ori_point=HAND)
     w = config.give_way
-    task.C[rows, 0, WRIST] = 1.0
-    task.C[rows, 1, ELBOW] = 1.0
-    task.t[rows, 0] = tg.wrist[t, j]
-    task.t[rows, 1] = np.where(np.isfinite(tg.elbow[t, j]), tg.elbow[t, j], 0.0)
-    task.w[rows, 0] = w.wrist
-    task.w[rows, 1] = w.elbow
-    task.w_ori[rows] = w.palm * tg.palm_valid[t, j]
-    task.R_target[rows] = tg.hand_R[t, j]
+    task.C[:, 0, WRIST] = 1.0
+    task.C[:, 1, ELBOW] = 1.0
+    task.t[:, 0] = tg.wrist[t, j]
+    task.t[:, 1] = np.where(np.isfinite(tg.elbow[t, j]), tg.elbow[t, j], 0.0)
+    task.w[:, 0] = w.wrist
+    task.w[:, 1] = w.elbow
+    task.w_ori[:] = w.palm * tg.palm_valid[t, j]
+    task.R_target[:] = tg.hand_R[t, j]
     if free is not None:
         task.free = np.asarray(free, float)
     res = task.solve(
-        q0, arms.lower, arms.upper, q_reg=q0, lam=config.arm.lam, iterations=config.body_iterations,
+        q0, stack.lower, stack.upper, q_reg=q0, lam=config.arm.lam, iterations=config.body_iterations,
         abs_tol=config.tolerance_m**2,
     )  # fmt: skip
-
-    def badness(qa: np.ndarray) -> np.ndarray:
-        fk = arms.fk(qa)
-        we = np.linalg.norm(fk.pos[:, WRIST] - tg.wrist[t, j], axis=-1) * 1e3 / config.wrist_degraded_mm
-        pe = _rot_err_deg(fk.rot[:, HAND], tg.hand_R[t, j]) / config.orientation_degraded_deg
-        return np.maximum(we, np.where(tg.palm_valid[t, j], pe, 0.0))
-
-    accepted = badness(res.q) < badness(q0) - 1e-3
-    q[t[accepted, None], idx[accepted]] = res.q[accepted]
+    accepted = _arm_badness(stack, res.q, tg, t, j, config) < _arm_badness(stack, q0, tg, t, j, config) - 1e-3
+    rows = t[accepted]
+    q[rows[:, None], joints[None]] = res.q[accepted]
     return accepted
 
 
-def _give_way_frames(model: RobotModel, tg: BodyTargets, q: np.ndarray, config: RetargetConfig) -> np.ndarray:
-    """``(F, 2)`` (frame, side) whose arm misses the wrist or palm by over half its threshold."""
+def _arm_badness(
+    stack: ChainStack, qa: np.ndarray, tg: BodyTargets, t: np.ndarray, j: int, config: RetargetConfig
+) -> np.ndarray:
+    """The worse of wrist and palm error of arm ``j`` at ``qa (F, n)``, relative to the thresholds."""
+    fk = stack.fk(qa)
+    we = np.linalg.norm(fk.pos[:, WRIST] - tg.wrist[t, j], axis=-1) * 1e3 / config.wrist_degraded_mm
+    pe = _rot_err_deg(fk.rot[:, HAND], tg.hand_R[t, j]) / config.orientation_degraded_deg
+    return np.maximum(we, np.where(tg.palm_valid[t, j], pe, 0.0))
+
+
+def _give_way(model: RobotModel, tg: BodyTargets, q: np.ndarray, config: RetargetConfig) -> None:
+    """:func:`give_way` on the frames whose arm misses the wrist or palm by over
+    ``config.give_way.trigger`` of its threshold."""
     T = q.shape[0]
-    arms = ChainStack(list(model.body_chains[:2]), repeat=T)
-    idx = model.body_index[:2]
-    fk = arms.fk(q[:, idx].reshape(T * 2, 7))
-    pos, rot = fk.pos.reshape(T, 2, -1, 3), fk.rot.reshape(T, 2, -1, 3, 3)
-    we = np.linalg.norm(pos[:, :, WRIST] - tg.wrist, axis=-1) * 1e3 / config.wrist_degraded_mm
-    pe = _rot_err_deg(rot[:, :, HAND], tg.hand_R) / config.orientation_degraded_deg
-    bad = (np.maximum(we, np.where(tg.palm_valid, pe, 0.0)) > config.give_way.trigger) & tg.arm_valid
-    return np.argwhere(bad & tg.torso_valid[:, None])
+    every = np.arange(T)
+    for j in range(2):
+        stack = ChainStack([model.body_chains[j]], repeat=T)
+        bad = _arm_badness(stack, q[:, model.body_joints(j)], tg, every, j, config)
+        frames = np.flatnonzero((bad > config.give_way.trigger) & tg.arm_valid[:, j] & tg.torso_valid)
+        give_way(model, tg, q, config, frames, j)
 
 
 # --- diagnostics -----------------------------------------------------------------------------
@@ -458,11 +486,14 @@ def compute_diagnostics(
     tip, tip_hand, wrist, elbow, palm, head, torso = fast.diagnostics_kernel(
         np.ascontiguousarray(q, dtype=float), model.hand_index, model.body_index,
         h.chain_T0, h.chain_T1, h.chain_T2, h.chain_link, h.chain_T_point,
+        h.chain_var, h.chain_mult, h.chain_off,
         b.chain_T0, b.chain_T1, b.chain_T2, b.chain_link, b.chain_T_point,
+        b.chain_var, b.chain_mult, b.chain_off,
         np.stack([x.tip for x in tg.hands], axis=1), np.stack([x.valid for x in tg.hands], axis=1),
         tg.wrist, tg.elbow, tg.hand_R, tg.head_R, tg.torso_R,
         tg.arm_valid, tg.palm_valid, tg.head_valid, tg.torso_valid,
-        3, WRIST, ELBOW, HAND, np.stack([hm.wrist_pos for hm in model.hands]).astype(float),
+        model.hands[0].tip_point, WRIST, ELBOW, HAND,
+        np.stack([hm.wrist_pos for hm in model.hands]).astype(float),
     )  # fmt: skip
     f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
     return {
@@ -481,13 +512,13 @@ def compute_diagnostics_numpy(
 ) -> dict[str, np.ndarray]:
     """:func:`compute_diagnostics` on the pure-numpy reference path."""
     T = q.shape[0]
-    qh = np.stack([q[:, model.hand_index[j]] for j in range(2)], axis=1).reshape(T * 10, 4)
-    tips = stacks.hand.fk(qh).pos[:, 3].reshape(T, 2, 5, 3)
+    qh = np.stack([model.hand_q(q, j) for j in range(2)], axis=1).reshape(T * 10, -1)
+    tips = stacks.hand.fk(qh).pos[:, model.hands[0].tip_point].reshape(T, 2, 5, 3)
     tip_t = np.stack([h.tip for h in tg.hands], axis=1)
     tip_v = np.stack([h.valid for h in tg.hands], axis=1)
     tip_hand = np.where(tip_v, np.linalg.norm(tips - tip_t, axis=-1) * 1e3, np.nan)
     idx = model.body_index
-    qb = np.where(idx[None] >= 0, q[:, np.maximum(idx, 0)], 0.0).reshape(T * 4, 7)
+    qb = np.where(idx[None] >= 0, q[:, np.maximum(idx, 0)], 0.0).reshape(T * 4, idx.shape[1])
     fk = stacks.body.fk(qb)
     pos = fk.pos.reshape(T, 4, -1, 3)
     rot = fk.rot.reshape(T, 4, -1, 3, 3)
@@ -550,20 +581,17 @@ def _cause_inputs(model: RobotModel, q_raw: np.ndarray, tg: BodyTargets, stacks:
     raw = compute_diagnostics(model, q_raw, tg, stacks)
     lim = (q_raw <= model.lower + 1e-4) | (q_raw >= model.upper - 1e-4)  # (T, J)
     at_limit = np.stack(
-        [lim[:, model.body_index[j]].any(1) | lim[:, model.hand_index[j]].any(1) for j in range(2)], 1
+        [lim[:, model.body_joints(j)].any(1) | lim[:, model.hand_joints(j)].any(1) for j in range(2)], 1
     )
     with np.errstate(invalid="ignore"):
         d = np.linalg.norm(tg.wrist - model.shoulder_pos, axis=-1)  # (T, 2)
         wrist_far = d > model.arm_length_m
         tips = []
         for j, hm in enumerate(model.hands):
-            base = hm.rest_keypoints[_FINGER_BASE]  # (5, 3) each finger's first chain point
-            reach = hm.seg_len.sum(-1)  # (5,)
+            base = hm.rest_keypoints[hm.kp_index[:, 0]]  # (5, 3) each finger's first chain point
+            reach = (hm.seg_len * hm.seg_valid).sum(-1)  # (5,)
             tips.append(np.linalg.norm(tg.hands[j].tip - base, axis=-1) > reach)
     return _Causes(raw, at_limit, wrist_far, np.stack(tips, 1))
-
-
-_FINGER_BASE = np.array([1, 5, 9, 13, 17])  # rest keypoint index of each finger's joint1 point
 
 
 def _off_target(diag: dict[str, np.ndarray], config: RetargetConfig) -> np.ndarray:
@@ -589,6 +617,7 @@ def frame_status(
     skel_status: np.ndarray,
     config: RetargetConfig,
     causes: _Causes | None = None,
+    has_neck: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``ok | degraded | failed``, the reason and the reason codes (:data:`REASONS`) per frame.
 
@@ -596,7 +625,8 @@ def frame_status(
     ``causes`` (the raw IK solution's errors, its joint limits and the targets' reach): the
     target is out of reach, the raw solution is off target at a joint limit, off target on a
     reachable target (solver), or on target and moved off by smoothing and the guard (rate
-    limits). Without ``causes`` such frames are attributed to the solver.
+    limits). Without ``causes`` such frames are attributed to the solver. A robot without a neck
+    (``has_neck`` False) does not follow the head.
 
     The guard degrades a frame only where ``guard_correction_rad > config.guard_degraded_rad``
     on a joint not at a position limit: with a velocity clamp on that frame ("velocity bound
@@ -676,7 +706,8 @@ def frame_status(
             j,
             none,
         )
-    mark(ok & ~tg.head_valid, "head keypoints missing (holding previous)", "keypoints_missing")
+    if has_neck:  # a robot without a neck does not follow the head (RobotModel.notes)
+        mark(ok & ~tg.head_valid, "head keypoints missing (holding previous)", "keypoints_missing")
     mark(ok & ~tg.root_from_hips, "hips missing: chest used as root", "skeleton_partial")
     mark(ok & (skel_status == "partial"), "skeleton frame partial", "skeleton_partial")
     vel, acc = diag.get("velocity_clamped"), diag.get("acceleration_clamped")
@@ -731,9 +762,9 @@ def _interpolate_valid(
     """``(T, J)`` warm starts from the coarse solutions ``q_c`` at frames ``idx``, each part
     interpolated over the coarse frames where that part had targets (a frame without them holds
     home or a guess, which must not pull its neighbours' warm starts)."""
-    parts = [(model.hand_index[j], tg_c.hands[j].valid.all(axis=1)) for j in range(2)]
-    parts += [(model.body_index[j], tg_c.arm_valid[:, j]) for j in range(2)]
-    parts += [(model.body_index[2, :3], tg_c.head_valid), (model.body_index[3, :3], tg_c.torso_valid)]
+    parts = [(model.hand_joints(j), tg_c.hands[j].valid.all(axis=1)) for j in range(2)]
+    parts += [(model.body_joints(j), tg_c.arm_valid[:, j]) for j in range(2)]
+    parts += [(model.body_joints(2), tg_c.head_valid), (model.body_joints(3), tg_c.torso_valid)]
     out = np.tile(model.home, (T, 1))
     t = np.arange(T)
     for cols, ok in parts:
@@ -810,16 +841,17 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
         )
     q = sol.q
     if config.give_way.enabled:
-        give_way(model, tg, q, config, _give_way_frames(model, tg, q, config))
+        _give_way(model, tg, q, config)
     q_raw = np.clip(q, model.lower, model.upper)  # before hold-fill, smoothing and the guard
     ok = tg.torso_valid & (skel.frame_status != "failed")
     for j in range(2):
-        _hold_fill(q, model.hand_index[j], ok & tg.hands[j].valid.all(axis=1), model.home)
-        _hold_fill(q, model.body_index[j], ok & tg.arm_valid[:, j], model.home)
+        _hold_fill(q, model.hand_joints(j), ok & tg.hands[j].valid.all(axis=1), model.home)
+        _hold_fill(q, model.body_joints(j), ok & tg.arm_valid[:, j], model.home)
         # without a palm frame the wrist joints have no target: they hold too (not the seed's guess)
-        _hold_fill(q, model.body_index[j, list(WRIST_JOINTS)], ok & tg.palm_valid[:, j], model.home)
-    _hold_fill(q, model.body_index[2, :3], ok & tg.head_valid, model.home)
-    _hold_fill(q, model.body_index[3, :3], ok & tg.torso_valid, model.home)
+        wj = model.body_joints(j)[wrist_joints(model.body_chains[j])]
+        _hold_fill(q, wj, ok & tg.palm_valid[:, j], model.home)
+    _hold_fill(q, model.body_joints(2), ok & tg.head_valid, model.home)
+    _hold_fill(q, model.body_joints(3), ok & tg.torso_valid, model.home)
     dt = float(np.median(np.diff(skel.timestamps_s))) if T > 1 else 1.0 / skel.fps
     q_smooth, extra = _make_feasible(q, 1.0 / dt, model, config)
     if config.rate_projection and config.give_way.enabled:
@@ -842,7 +874,7 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
         **extra,
     )
     causes = _cause_inputs(model, q_raw, tg, stacks) if _off_target(diag, config).any() else None
-    status, reason, codes = frame_status(diag, tg, skel.frame_status, config, causes)
+    status, reason, codes = frame_status(diag, tg, skel.frame_status, config, causes, model.has_neck)
     return Labels(
         joint_names=model.action_order,
         timestamps_s=skel.timestamps_s,
@@ -890,16 +922,18 @@ def _recover_rate_limited(
     again. One pass of block-coordinate descent on the clip-level problem (task tracking under
     the rate bounds); the guard after it is still the guarantee."""
     moved = extra["feasibility_correction_rad"] > 1e-3  # (T, J)
-    idx = model.body_index[:2]  # (2, 7)
-    arm_moved = moved[:, idx]  # (T, 2, 7)
-    frames = np.argwhere(arm_moved.any(-1) & tg.arm_valid & tg.torso_valid[:, None])
-    if len(frames) == 0:
-        return q
-    free = ~arm_moved[frames[:, 0], frames[:, 1]]  # (F, 7)
-    keep = free.any(1)
-    frames, free = frames[keep], free[keep]
     out = q.copy()
-    give_way(model, tg, out, config, frames, free=free.astype(float))
+    touched = False
+    for j in range(2):
+        arm_moved = moved[:, model.body_joints(j)]  # (T, n)
+        frames = np.flatnonzero(arm_moved.any(1) & tg.arm_valid[:, j] & tg.torso_valid)
+        free = ~arm_moved[frames]
+        keep = free.any(1)
+        if keep.any():
+            give_way(model, tg, out, config, frames[keep], j, free=free[keep].astype(float))
+            touched = True
+    if not touched:
+        return q
     base = out
     out = project_feasible(
         base, fps, model.velocity_limit, model.acceleration_limit, model.lower, model.upper
@@ -1003,18 +1037,18 @@ class Retargeter:
             )
             q, acc = sol.q, sol.wrist_accepted
             if cfg.give_way.enabled:
-                give_way(m, tg, q, cfg, _give_way_frames(m, tg, q, cfg))
+                _give_way(m, tg, q, cfg)
             # parts without targets hold the previous solution
             for j in range(2):
                 if not tg.hands[j].valid.all():
-                    q[0, m.hand_index[j]] = q_hold[0, m.hand_index[j]]
+                    q[0, m.hand_joints(j)] = q_hold[0, m.hand_joints(j)]
                 if not tg.arm_valid[0, j]:
-                    q[0, m.body_index[j]] = q_hold[0, m.body_index[j]]
+                    q[0, m.body_joints(j)] = q_hold[0, m.body_joints(j)]
                 elif not tg.palm_valid[0, j]:
-                    wj = m.body_index[j, list(WRIST_JOINTS)]
+                    wj = m.body_joints(j)[wrist_joints(m.body_chains[j])]
                     q[0, wj] = q_hold[0, wj]
             if not tg.head_valid[0]:
-                q[0, m.body_index[2, :3]] = q_hold[0, m.body_index[2, :3]]
+                q[0, m.body_joints(2)] = q_hold[0, m.body_joints(2)]
             self._q_prev2 = self._q_prev
             self._q_prev = q[0].copy()
         else:
@@ -1076,7 +1110,9 @@ class Retargeter:
         if _off_target(diag, self.config).any():
             q_raw = np.clip(q_raw, self.model.lower, self.model.upper)[None]
             causes = _cause_inputs(self.model, q_raw, tg, self._stacks)
-        st, why, codes = frame_status(diag, tg, np.array([skeleton_status]), self.config, causes)
+        st, why, codes = frame_status(
+            diag, tg, np.array([skeleton_status]), self.config, causes, self.model.has_neck
+        )
         self._last_diag = (diag, str(st[0]), str(why[0]), str(codes[0]))
 
     @property
