@@ -4,6 +4,11 @@ Default run (about a minute): training samples/s of the default small model (CNN
 encoder, d_model 128, 4 DiT layers, H = 40, DS-HKC on and off) and inference latency of one
 4-step chunk (batch 1, direct call and over ZeroMQ). Target anchor: <= 50 ms per chunk on CPU.
 
+``data_parallel`` (in the default run; ``--dp-only`` runs it alone): training samples/s of the same
+small model under ``torchrun`` with 1 and with 2 CPU processes (gloo), side by side on the same
+SYNTHETIC LeRobot dataset, each process on 1 thread; samples/s counts every process's samples
+(``batch_size x world_size`` per optimizer step) over the training loop only.
+
 ``--experiment``: the paper's loss-storyline comparison on a SYNTHETIC goal-reaching LeRobot v3
 dataset written with EXPORT's writer (``h2h.policy.synthetic``): joint-only and FK-aware
 variants, same data, steps, seed and small model, on CPU; held-out wrist/fingertip errors and a
@@ -114,6 +119,83 @@ def bench_speed(train_steps: int = 6, batch_size: int = 16, n_infer: int = 40) -
         "zmq_roundtrip_p50_over_target": rt.p50_ms / TARGET_INFER_MS,
     }
     out["meets_target"] = out["infer_ms_p50"] <= TARGET_INFER_MS
+    out["load_avg_1min_end"] = _load()
+    return out
+
+
+def bench_data_parallel(steps: int = 30, batch_size: int = 16, processes: tuple[int, ...] = (1, 2)) -> dict:
+    """Samples/s of `h2h train` under torchrun for each process count, same data and model."""
+    import socket
+    import subprocess
+    import tempfile
+
+    import yaml
+
+    from h2h.embodiment import load_primeu
+    from h2h.policy.synthetic import synthetic_reaching_trajectories, write_synthetic_lerobot
+
+    emb = load_primeu()
+    work = Path(tempfile.mkdtemp(prefix="bench_policy_dp_"))
+    trajs, tasks = synthetic_reaching_trajectories(6, 90, np.asarray(emb.lower), np.asarray(emb.upper))
+    write_synthetic_lerobot(work / "ds", trajs, tasks, emb.action_order, image_hw=None)
+    cfg = {
+        "encoder": {"use_image": False},
+        "train": {
+            "steps": steps,
+            "batch_size": batch_size,
+            "log_every": steps,
+            "ckpt_every": steps,
+            "val_episodes": 0,
+            "stats_samples": 500,
+        },
+    }
+    (work / "cfg.yaml").write_text(yaml.safe_dump(cfg))
+    out: dict = {
+        "data": "SYNTHETIC goal-reaching LeRobot v3 dataset (h2h.policy.synthetic), no images",
+        "model": "default DiT (d_model 128, 4 layers, H 40), DS-HKC on, text-only encoder",
+        "steps": steps,
+        "batch_size_per_process": batch_size,
+        "threads_per_process": 1,
+        "launcher": "torchrun (gloo on CPU)",
+        "load_avg_1min_start": _load(),
+        "runs": {},
+    }
+    for n in processes:
+        with socket.socket() as sock:
+            sock.bind(("127.0.0.1", 0))
+            port = str(sock.getsockname()[1])
+        cmd = [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--nproc_per_node",
+            str(n),
+            "--master_port",
+            port,
+        ]
+        cmd += [
+            "-m",
+            "h2h.cli.main",
+            "train",
+            "--dataset",
+            str(work / "ds"),
+            "--config",
+            str(work / "cfg.yaml"),
+        ]
+        cmd += ["--out", str(work / f"run_{n}"), "--json", "--no-progress"]
+        t0 = time.perf_counter()
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ, OMP_NUM_THREADS="1"))
+        if proc.returncode != 0:
+            raise RuntimeError(f"{n}-process run failed: {proc.stderr[-2000:]}")
+        summary = json.loads(proc.stdout[proc.stdout.index("{") :])
+        out["runs"][f"{n}_process"] = {
+            "world_size": summary["world_size"],
+            "train_samples_per_s": summary["train_samples_per_s"],
+            "wall_s_with_startup": time.perf_counter() - t0,
+        }
+    if len(processes) >= 2:
+        a, b = (out["runs"][f"{n}_process"]["train_samples_per_s"] for n in processes[:2])
+        out["ratio_2_over_1_process"] = b / a
     out["load_avg_1min_end"] = _load()
     return out
 
@@ -248,10 +330,17 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--seed", type=int, default=0, help="data/model/training seed (experiment)")
     ap.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
+    ap.add_argument("--dp-only", action="store_true", help="only the 1- vs 2-process training speed")
+    ap.add_argument("--dp-steps", type=int, default=30, help="optimizer steps of each data-parallel run")
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    res = run_experiment(args.out, args.steps, seed=args.seed) if args.experiment else bench_speed()
+    if args.experiment:
+        res = run_experiment(args.out, args.steps, seed=args.seed)
+    elif args.dp_only:
+        res = bench_data_parallel(args.dp_steps)
+    else:
+        res = bench_speed() | {"data_parallel": bench_data_parallel(args.dp_steps)}
     if args.json:
         print(json.dumps(res, indent=2))
     else:
