@@ -9,6 +9,12 @@ small model under ``torchrun`` with 1 and with 2 CPU processes (gloo), side by s
 SYNTHETIC LeRobot dataset, each process on 1 thread; samples/s counts every process's samples
 (``batch_size x world_size`` per optimizer step) over the training loop only.
 
+``--quality DATASET``: beyond holding still. Trains the FK-aware policy with a recipe (model size,
+steps, ``n_obs_steps``) on DATASET (the SYNTHETIC human-derived demos of
+``scripts/run_experiments.py --only dataset``), evaluates the held-out (last 4) episodes, and
+prints joint MAE and wrist error as ratios to the hold-the-current-state reference evaluated the
+same way (targets: <= 0.7 and <= 0.4).
+
 ``--experiment``: the paper's loss-storyline comparison on a SYNTHETIC goal-reaching LeRobot v3
 dataset written with EXPORT's writer (``h2h.policy.synthetic``): joint-only and FK-aware
 variants, same data, steps, seed and small model, on CPU; held-out wrist/fingertip errors and a
@@ -31,6 +37,7 @@ import numpy as np
 import torch
 
 TARGET_INFER_MS = 50.0
+TARGET_OVER_HOLD = {"joint_mae_deg": 0.7, "wrist_pos_mm": 0.4}
 
 
 def _load() -> float:
@@ -200,6 +207,74 @@ def bench_data_parallel(steps: int = 30, batch_size: int = 16, processes: tuple[
     return out
 
 
+def bench_quality(
+    dataset: Path,
+    out_dir: Path,
+    steps: int,
+    d_model: int,
+    n_layers: int,
+    n_obs_steps: int,
+    batch_size: int = 32,
+    lr: float = 1e-3,
+    val_episodes: int = 4,
+    seed: int = 0,
+) -> dict:
+    """FK-aware policy vs the hold-state reference on the held-out episodes of ``dataset``."""
+    from h2h.embodiment import load_primeu
+    from h2h.policy.config import PhysDexConfig
+    from h2h.policy.evaluate import HoldStateReference, episode_split, evaluate_policy
+    from h2h.policy.modeling import PhysDexPolicy
+    from h2h.policy.train import load_chunk_dataset, train
+
+    emb = load_primeu()
+    recipe = {
+        "n_obs_steps": n_obs_steps,
+        "encoder": {"use_image": False},
+        "dit": {"d_model": d_model, "n_layers": n_layers, "n_heads": 4},
+        "loss": {"dshkc": True},
+        "train": {
+            "steps": steps,
+            "batch_size": batch_size,
+            "lr": lr,
+            "lr_warmup_steps": min(50, steps // 4),
+            "seed": seed,
+            "val_episodes": val_episodes,
+            "log_every": max(1, steps // 20),
+            "ckpt_every": steps,
+        },
+    }
+    cfg = PhysDexConfig.from_dict(recipe)
+    ds = load_chunk_dataset(dataset, cfg, embodiment=emb)
+    tr_idx, va_idx = episode_split(ds, val_episodes)
+    load0, cpu0, t0 = _load(), time.process_time(), time.perf_counter()
+    res = train(cfg, ds, out_dir, train_indices=tr_idx, show_progress=False, embodiment=emb)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
+    pol = PhysDexPolicy.from_pretrained(res.policy_dir, embodiment=emb)
+    ev = evaluate_policy(pol, ds, va_idx, batch_size=64, seed=seed, embodiment=emb).to_dict()
+    hold = evaluate_policy(HoldStateReference(cfg), ds, va_idx, batch_size=64, seed=seed, embodiment=emb)
+    hold = hold.to_dict()
+    keys = ("joint_mae_deg", "wrist_pos_mm", "wrist_rot_deg", "fingertip_mm")
+    ratios = {k: ev[k] / hold[k] for k in keys}
+    return {
+        "data": f"SYNTHETIC human-derived demos ({dataset}), no images",
+        "train_chunks": len(tr_idx),
+        "heldout_chunks": len(va_idx),
+        "recipe": recipe,
+        "n_params": sum(p.numel() for p in pol.parameters()),
+        "heldout": ev,
+        "anchor_hold_state": hold,
+        "ratios_over_hold_state": ratios,
+        "targets_over_hold_state": TARGET_OVER_HOLD,
+        "meets_targets": {k: ratios[k] <= v for k, v in TARGET_OVER_HOLD.items()},
+        "train_wall_s": wall,
+        "train_cpu_s": cpu,
+        "torch_threads": torch.get_num_threads(),
+        "load_avg_1min_start": load0,
+        "load_avg_1min_end": _load(),
+        "final_train_loss": res.final_loss,
+    }
+
+
 def run_experiment(
     out_dir: Path, steps: int, n_episodes: int = 12, length: int = 90, seed: int = 0, val_episodes: int = 3
 ) -> dict:
@@ -331,11 +406,29 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="data/model/training seed (experiment)")
     ap.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
     ap.add_argument("--dp-only", action="store_true", help="only the 1- vs 2-process training speed")
+    ap.add_argument("--quality", type=Path, default=None, help="dataset of the beyond-hold-state check")
+    ap.add_argument("--d-model", type=int, default=64, help="DiT width (--quality)")
+    ap.add_argument("--layers", type=int, default=2, help="DiT blocks (--quality)")
+    ap.add_argument("--n-obs-steps", type=int, default=1, help="observed states (--quality)")
+    ap.add_argument("--batch-size", type=int, default=32, help="batch size (--quality)")
+    ap.add_argument("--lr", type=float, default=1e-3, help="peak LR (--quality)")
     ap.add_argument("--dp-steps", type=int, default=30, help="optimizer steps of each data-parallel run")
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    if args.experiment:
+    if args.quality is not None:
+        res = bench_quality(
+            args.quality,
+            args.out,
+            args.steps,
+            args.d_model,
+            args.layers,
+            args.n_obs_steps,
+            batch_size=args.batch_size,
+            lr=args.lr,
+            seed=args.seed,
+        )
+    elif args.experiment:
         res = run_experiment(args.out, args.steps, seed=args.seed)
     elif args.dp_only:
         res = bench_data_parallel(args.dp_steps)

@@ -314,23 +314,6 @@ def tokenizer_markdown(res: dict) -> str:
 METRICS = ("joint_mae_deg", "wrist_pos_mm", "wrist_rot_deg", "fingertip_mm")
 
 
-class HoldStateBaseline:
-    """Reference predictor, not a model: every future step repeats the current state (Â = 0).
-
-    Evaluated with the same :func:`h2h.policy.evaluate.evaluate_policy` as the trained variants, so
-    its errors say how far the held-out chunks move, which puts the variants' errors in scale.
-    """
-
-    def __init__(self, config):
-        self.config = config
-
-    def predict_action_chunk(self, obs: dict, noise=None, num_steps=None):
-        import torch
-
-        state = torch.as_tensor(obs["state"], dtype=torch.float32)  # (B, 60)
-        return state[:, None, :].expand(-1, self.config.horizon, -1).clone()  # (B, H, 60)
-
-
 def policy_storyline(
     dataset: Path,
     work: Path,
@@ -355,7 +338,7 @@ def policy_storyline(
 
     from h2h.embodiment import load_primeu
     from h2h.policy.config import PhysDexConfig
-    from h2h.policy.evaluate import episode_split, evaluate_policy
+    from h2h.policy.evaluate import HoldStateReference, episode_split, evaluate_policy
     from h2h.policy.modeling import PhysDexPolicy
     from h2h.policy.train import load_chunk_dataset, train
 
@@ -400,7 +383,7 @@ def policy_storyline(
         "variants": {},
     }
     hold = evaluate_policy(
-        HoldStateBaseline(base),
+        HoldStateReference(base),
         ds,
         va_idx,
         batch_size=64,

@@ -231,3 +231,48 @@ def test_beta_tau_sampling_favours_the_noise_end():
     assert tau.min() >= 0.0 and tau.max() <= 1.0
     # τ = 1 - 0.999 B, B ~ Beta(1.5, 1) with mean 0.6  ->  E[τ] = 1 - 0.999 * 0.6
     assert tau.mean().item() == pytest.approx(1 - 0.999 * 0.6, abs=0.01)
+
+
+def test_observation_history_feeds_the_velocity():
+    """n_obs_steps = 3: past states q_{t-2}, q_{t-1} (first state repeated before the start) enter
+    the DiT as scaled differences to q_t; select_action keeps its own history."""
+    from h2h.policy.synthetic import SyntheticChunkDataset
+
+    q = np.cumsum(np.full((10, 60), 0.01, np.float32), axis=0)  # (T, 60) a steady ramp
+    ds = SyntheticChunkDataset([q, q[::-1].copy()], horizon=4, n_obs_steps=3)
+    np.testing.assert_array_equal(ds[0]["past_states"].numpy(), q[[0, 0]])
+    np.testing.assert_array_equal(ds[5]["past_states"].numpy(), q[[3, 4]])
+    stats = compute_norm_stats(ds)
+    assert stats.past_delta_std.shape == (2, 60)
+    cfg = PhysDexConfig.from_dict(
+        {
+            "horizon": 4,
+            "n_action_steps": 2,
+            "n_obs_steps": 3,
+            "encoder": {"use_image": False},
+            "dit": {"d_model": 16, "n_layers": 1, "n_heads": 2},
+        }
+    )
+    torch.manual_seed(0)
+    pol = PhysDexPolicy(cfg, stats)
+    for p in pol.dit.parameters():  # leave adaLN-Zero's identity start: let the state token act
+        torch.nn.init.normal_(p, std=0.1)
+    assert pol.dit.state_in.in_features == 180
+    item = ds[5]
+    obs = {"state": item["state"], "past_states": item["past_states"], "instruction": item["instruction"]}
+    noise = torch.randn(1, 4, 60)
+    a = pol.predict_action_chunk(obs, noise=noise)
+    b = pol.predict_action_chunk({**obs, "past_states": ds[15]["past_states"]}, noise=noise)
+    assert not torch.allclose(a, b)  # the history matters
+    with pytest.raises(PolicyError, match="no 'past_states'"):
+        pol.predict_action_chunk({"state": item["state"], "instruction": "x"})
+    # select_action: the history of earlier calls (q_3, q_4 before q_5) gives the same chunk
+    pol.reset()
+    for f in (3, 4):
+        pol.select_action({"state": ds[f]["state"], "instruction": item["instruction"]})
+    pol._queue.clear()  # re-plan at q_5
+    torch.manual_seed(5)
+    got = pol.select_action({"state": item["state"], "instruction": item["instruction"]})
+    torch.manual_seed(5)
+    want = pol.predict_action_chunk(obs)[:, 0]
+    torch.testing.assert_close(got, want)

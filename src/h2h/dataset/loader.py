@@ -18,7 +18,9 @@ Two front ends share :class:`ChunkReader` (numpy, no torch):
 A sample is a dict: ``image`` (3, H, W) float32 in [0, 1] (absent when the dataset has no video
 for ``image_key`` or ``image_key=None``) or, when ``image_key`` lists several cameras,
 ``images`` (V, 3, H, W) in that order, ``instruction`` str, ``state`` (J,), ``actions`` (H, J),
-``action_is_pad`` (H,) bool, ``episode_index`` int, ``frame_index`` int.
+``action_is_pad`` (H,) bool, ``episode_index`` int, ``frame_index`` int, and with
+``n_obs_steps`` > 1 ``past_states`` (n_obs_steps - 1, J) = q_{t-K..t-1}, oldest first (the
+episode's first state repeated before its start, as LeRobot pads observation history).
 """
 
 from __future__ import annotations
@@ -50,6 +52,7 @@ class ChunkReader:
         image_key: video feature used as the image; None = no image; a sequence of several
             video features gives ``images`` (V, 3, H, W), each of them must exist.
         state_key: feature holding q_t.
+        n_obs_steps: observed states per sample (q_t and the n_obs_steps - 1 before it).
     """
 
     def __init__(
@@ -59,6 +62,7 @@ class ChunkReader:
         image_size: tuple[int, int] | None = None,
         image_key: str | Sequence[str] | None = EGO_IMAGE,
         state_key: str = STATE,
+        n_obs_steps: int = 1,
     ):
         import pyarrow as pa
         import pyarrow.parquet as pq
@@ -71,6 +75,9 @@ class ChunkReader:
         self.horizon = int(horizon)
         if self.horizon < 1:
             raise DatasetError(f"horizon must be >= 1, got {horizon}")
+        self.n_obs_steps = int(n_obs_steps)
+        if self.n_obs_steps < 1:
+            raise DatasetError(f"n_obs_steps must be >= 1, got {n_obs_steps}")
         feats = self.info["features"]
         if state_key not in feats:
             from h2h.errors import UnknownNameError
@@ -173,6 +180,9 @@ class ChunkReader:
             "episode_index": int(self.episode_index[i]),
             "frame_index": int(self.frame_index[i]),
         }
+        if self.n_obs_steps > 1:
+            past = np.maximum(local - np.arange(self.n_obs_steps - 1, 0, -1), 0)  # (K,) oldest first
+            out["past_states"] = self.state[lo + past]  # (K, J)
         if with_image and len(self.image_keys) == 1:
             out["image"] = self.image(i)
         elif with_image and self.image_keys:
@@ -215,6 +225,7 @@ def _make_chunk_dataset():
             horizon: chunk length H (default :data:`h2h.artifacts.DEFAULT_HORIZON`).
             image_size: (height, width) [px] of ``image``; None = stored size.
             image_key: video feature to use as ``image``; None = none; several give ``images``.
+            n_obs_steps: observed states per sample (``past_states`` when > 1).
         """
 
         def __init__(
@@ -223,8 +234,9 @@ def _make_chunk_dataset():
             horizon: int = DEFAULT_HORIZON,
             image_size: tuple[int, int] | None = None,
             image_key: str | Sequence[str] | None = EGO_IMAGE,
+            n_obs_steps: int = 1,
         ):
-            self.reader = ChunkReader(root, horizon, image_size, image_key)
+            self.reader = ChunkReader(root, horizon, image_size, image_key, n_obs_steps=n_obs_steps)
             self.cameras = tuple(self.reader.image_keys)
             self.horizon = self.reader.horizon
             self.fps = self.reader.fps

@@ -254,6 +254,8 @@ class PhysDexConfig:
         num_inference_steps: Euler steps integrating the velocity field from τ=0 to τ=1.
         n_action_steps: actions of a chunk executed by ``select_action`` before re-planning.
         embodiment: ``primeu`` (the checked-in robot) for the DS-HKC FK and joint limits.
+        n_obs_steps: observed joint states: q_t and the ``n_obs_steps - 1`` before it (their
+            differences to q_t tell the DiT the current velocity); 1 observes q_t alone.
         precision: ``fp32``, or ``bf16`` / ``fp16`` autocast of the encoder and the DiT (training
             and inference). Forward kinematics and every loss always run in float32.
     """
@@ -263,6 +265,7 @@ class PhysDexConfig:
     num_inference_steps: int = 4
     n_action_steps: int = 10
     embodiment: str = "primeu"
+    n_obs_steps: int = 1
     precision: Literal["fp32", "bf16", "fp16"] = "fp32"
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     dit: DiTConfig = field(default_factory=DiTConfig)
@@ -277,6 +280,7 @@ class PhysDexConfig:
             1 <= self.n_action_steps <= self.horizon,
             f"n_action_steps={self.n_action_steps} must be in [1, horizon={self.horizon}]",
         )
+        _check(self.n_obs_steps >= 1, f"n_obs_steps={self.n_obs_steps} must be >= 1")
         _check(self.precision in PRECISIONS, f"precision={self.precision!r} is not one of {PRECISIONS}")
         _check(self.embodiment == "primeu", f"embodiment={self.embodiment!r}: only 'primeu' is available")
 
@@ -285,7 +289,8 @@ class PhysDexConfig:
         two configs with equal ``model_dict()`` can load each other's weights."""
         d = self.to_dict()
         enc = {k: v for k, v in d["encoder"].items() if k != "hf_model_sha256"}
-        return {k: d[k] for k in ("horizon", "action_dim", "embodiment", "dit")} | {"encoder": enc}
+        keys = ("horizon", "action_dim", "n_obs_steps", "embodiment", "dit")
+        return {k: d[k] for k in keys} | {"encoder": enc}
 
     def merged(self, overrides: dict[str, Any] | None) -> PhysDexConfig:
         """Copy with a nested dict of overrides applied (sections merge key by key)."""

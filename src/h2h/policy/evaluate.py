@@ -42,6 +42,21 @@ class PolicyEval:
         return asdict(self)
 
 
+class HoldStateReference:
+    """Reference predictor, not a model: every future step repeats the current state (Â = 0).
+
+    Evaluated with :func:`evaluate_policy` like a policy, its errors say how far the held-out
+    chunks move, which puts a policy's errors in scale (a policy must beat holding still).
+    """
+
+    def __init__(self, config):
+        self.config = config
+
+    def predict_action_chunk(self, obs: dict, noise=None, num_steps=None) -> torch.Tensor:
+        state = torch.as_tensor(obs["state"], dtype=torch.float32)  # (B, 60)
+        return state[:, None, :].expand(-1, self.config.horizon, -1).clone()  # (B, H, 60)
+
+
 def _collate(items: list[dict]) -> dict:
     from torch.utils.data import default_collate
 

@@ -70,6 +70,7 @@ class NormStats(NamedTuple):
     state_std: np.ndarray  # (S,)
     action_mean: np.ndarray  # (A,) over valid steps of relative chunks
     action_std: np.ndarray  # (A,)
+    past_delta_std: np.ndarray | None = None  # (K, S): std of q_t - q_{t-K+k} (n_obs_steps > 1)
 
 
 def compute_norm_stats(dataset, max_samples: int = 2000, seed: int = 0) -> NormStats:
@@ -85,22 +86,26 @@ def compute_norm_stats(dataset, max_samples: int = 2000, seed: int = 0) -> NormS
     rng = np.random.default_rng(seed)
     idx = rng.choice(n, size=min(n, max_samples), replace=False)
     get = _no_image_getter(dataset)
-    states, acts = [], []
+    states, acts, deltas = [], [], []
     for i in idx:
         item = get(int(i))
         states.append(np.asarray(item["state"], dtype=np.float64))
         pad = np.asarray(item["action_is_pad"], dtype=bool)
         acts.append(np.asarray(item["actions"], dtype=np.float64)[~pad])  # (h_valid, A)
+        if "past_states" in item:
+            deltas.append(states[-1][None] - np.asarray(item["past_states"], dtype=np.float64))  # (K, S)
     s = np.stack(states)  # (N, S)
     a = np.concatenate(acts)  # (sum h_valid, A)
     if not np.isfinite(s).all() or not np.isfinite(a).all():
         raise PolicyError("dataset has non-finite state or action values; clean the labels first")
     f32 = np.float32
+    past = np.maximum(np.stack(deltas).std(0), STD_FLOOR).astype(f32) if deltas else None  # (K, S)
     return NormStats(
         s.mean(0).astype(f32),
         np.maximum(s.std(0), STD_FLOOR).astype(f32),
         a.mean(0).astype(f32),
         np.maximum(a.std(0), STD_FLOOR).astype(f32),
+        past,
     )
 
 
@@ -116,19 +121,30 @@ def _no_image_getter(dataset):
 
 
 class Normalizer(nn.Module):
-    """MEAN_STD normalisation of state and relative actions; stats live in (saved) buffers."""
+    """MEAN_STD normalisation of state and relative actions, and scaling of the observed state
+    differences ``q_t - q_{t-k}`` (``n_past`` > 0); stats live in (saved) buffers."""
 
-    def __init__(self, state_dim: int, action_dim: int, stats: NormStats | None = None):
+    def __init__(self, state_dim: int, action_dim: int, stats: NormStats | None = None, n_past: int = 0):
         super().__init__()
         self.register_buffer("state_mean", torch.zeros(state_dim))
         self.register_buffer("state_std", torch.ones(state_dim))
         self.register_buffer("action_mean", torch.zeros(action_dim))
         self.register_buffer("action_std", torch.ones(action_dim))
+        self.n_past = n_past
+        if n_past > 0:
+            self.register_buffer("past_delta_std", torch.ones(n_past, state_dim))
         if stats is not None:
             self.set_stats(stats)
 
     def set_stats(self, stats: NormStats) -> None:
         for name in NormStats._fields:
+            if name == "past_delta_std" and self.n_past == 0:
+                continue
+            if getattr(stats, name) is None:
+                raise PolicyError(
+                    f"norm stats lack {name}: compute them on a dataset with past_states "
+                    f"(n_obs_steps = {self.n_past + 1})"
+                )
             buf = getattr(self, name)
             val = torch.as_tensor(np.asarray(getattr(stats, name)), dtype=buf.dtype)
             if val.shape != buf.shape:
@@ -139,6 +155,15 @@ class Normalizer(nn.Module):
 
     def state(self, s: torch.Tensor) -> torch.Tensor:
         return (s - self.state_mean) / self.state_std
+
+    def observation(self, s: torch.Tensor, past: torch.Tensor | None) -> torch.Tensor:
+        """DiT state input: normalised q_t (B, S), then the scaled differences to the K past
+        states ``(q_t - q_{t-k}) / std`` (B, K*S)."""
+        s_n = self.state(s)
+        if self.n_past == 0:
+            return s_n
+        d = (s.unsqueeze(1) - past) / self.past_delta_std  # (B, K, S)
+        return torch.cat([s_n, d.flatten(1)], dim=-1)  # (B, (1+K) S)
 
     def action(self, a: torch.Tensor) -> torch.Tensor:
         return (a - self.action_mean) / self.action_std
@@ -161,15 +186,17 @@ class PhysDexPolicy(nn.Module):
         config = config.replace(encoder=resolve_encoder_config(config.encoder))
         self.config = config
         d = config.dit.d_model
-        self.normalizer = Normalizer(config.action_dim, config.action_dim, stats)
+        n_past = config.n_obs_steps - 1
+        self.normalizer = Normalizer(config.action_dim, config.action_dim, stats, n_past=n_past)
         self.encoder = build_encoder(config.encoder, d)
         sha = getattr(self.encoder, "backbone_sha256", None)  # a frozen backbone, stored by reference
         if sha is not None:
             config = self.config = config.replace(encoder={"hf_model_sha256": sha})
-        self.dit = FlowDiT(config.dit, config.horizon, config.action_dim, config.action_dim)
+        self.dit = FlowDiT(config.dit, config.horizon, config.action_dim, config.action_dim * (1 + n_past))
         self._embodiment = embodiment
         self._aux: dict[str, Any] = {}  # DS-HKC module, kept out of the state dict
         self._queue: deque[torch.Tensor] = deque()
+        self._past: deque[torch.Tensor] = deque(maxlen=max(n_past, 1))  # select_action's observed states
 
     # --- helpers ----------------------------------------------------------------------------
     @property
@@ -207,6 +234,25 @@ class PhysDexPolicy(nn.Module):
                 f"for its cameras {list(cams)}"
             )
         return img
+
+    def _past_states(self, batch: dict[str, Any], state: torch.Tensor) -> torch.Tensor | None:
+        """(B, K, S) past states q_{t-K..t-1} for ``n_obs_steps`` > 1 (None otherwise)."""
+        k = self.config.n_obs_steps - 1
+        if k == 0:
+            return None
+        past = batch.get("past_states")
+        if past is None:
+            raise PolicyError(
+                f"this policy observes {k + 1} states (n_obs_steps) but the batch has no 'past_states' "
+                f"({k}, {self.config.action_dim}); load the dataset with n_obs_steps={k + 1}"
+            )
+        past = torch.as_tensor(past, device=self.device).float()
+        past = past.unsqueeze(0) if past.ndim == 2 else past
+        if past.shape != (state.shape[0], k, state.shape[1]):
+            raise PolicyError(
+                f"past_states have shape {tuple(past.shape)}, expected {(state.shape[0], k, state.shape[1])}"
+            )
+        return past
 
     def _inputs(self, batch: dict[str, Any]) -> tuple[torch.Tensor | None, list[str], torch.Tensor]:
         state = torch.as_tensor(batch["state"], device=self.device).float()
@@ -255,7 +301,7 @@ class PhysDexPolicy(nn.Module):
         )  # (B, H)
         B = state.shape[0]
 
-        s_n = self.normalizer.state(state)  # (B, A)
+        s_n = self.normalizer.observation(state, self._past_states(batch, state))  # (B, (1+K) A)
         a_n = self.normalizer.action(a_star)  # (B, H, A)
         z0 = torch.randn_like(a_n)
         tau = self._sample_tau(B)  # (B,)
@@ -300,7 +346,7 @@ class PhysDexPolicy(nn.Module):
         self.eval()
         image, instructions, state = self._inputs(obs)
         B = state.shape[0]
-        s_n = self.normalizer.state(state)
+        s_n = self.normalizer.observation(state, self._past_states(obs, state))
         if noise is None:
             noise = torch.randn(B, self.config.horizon, self.config.action_dim, device=self.device)
         with self.autocast():
@@ -319,12 +365,26 @@ class PhysDexPolicy(nn.Module):
             return self.dit(z, tau, s_n, ctx.tokens, ctx.mask).float()
 
     def reset(self) -> None:
-        """Forget the queued actions (call at an episode start)."""
+        """Forget the queued actions and observed states (call at an episode start)."""
         self._queue.clear()
+        self._past.clear()
 
     @torch.no_grad()
     def select_action(self, obs: dict[str, Any]) -> torch.Tensor:
-        """Next absolute joint target (B, A); re-plans every ``n_action_steps`` calls."""
+        """Next absolute joint target (B, A); re-plans every ``n_action_steps`` calls.
+
+        With ``n_obs_steps`` > 1 and no ``past_states`` in ``obs``, the states seen by earlier
+        calls since :meth:`reset` are used (the first one repeated before the start, as in training).
+        """
+        k = self.config.n_obs_steps - 1
+        state = torch.as_tensor(obs["state"]).float()
+        state = state.unsqueeze(0) if state.ndim == 1 else state
+        if k > 0 and "past_states" not in obs:
+            hist = list(self._past) or [state]
+            past = [hist[0]] * (k - len(hist)) + hist[-k:]
+            obs = {**obs, "past_states": torch.stack(past, dim=1)}  # (B, K, A)
+        if k > 0:
+            self._past.append(state)
         if not self._queue:
             chunk = self.predict_action_chunk(obs)  # (B, H, A)
             self._queue.extend(chunk[:, : self.config.n_action_steps].transpose(0, 1))

@@ -2,9 +2,10 @@
 
 Wire protocol (all messages multipart; no pickle):
 
-* request  ``[header, state, image?]``: ``header`` is UTF-8 JSON
-  ``{"cmd": "predict", "instruction": str, "state_shape": [B, 60], "image_shape": [B, 3, H, W] | null,
-  "image_dtype": "uint8" | "float32", "num_steps": int | null, "seed": int | null}``
+* request  ``[header, state, image?, past_states?]``: ``header`` is UTF-8 JSON
+  ``{"cmd": "predict", "instruction": str, "state_shape": [B, 60], "image_shape": [B, (V,) 3, H, W] | null,
+  "image_dtype": "uint8" | "float32", "past_shape": [B, K, 60] | null, "num_steps": int | null,
+  "seed": int | null}`` (``past_states``: q_{t-K..t-1} float32 for a policy with ``n_obs_steps`` = K + 1)
   (``seed`` fixes the start noise z0 = randn(B, H, 60) of a torch.Generator: reproducible chunks);
   ``state`` raw float32 bytes [rad]; ``image`` raw bytes (uint8 0..255 or float32 0..1), C-order.
 * reply ``[header, chunk]``: ``{"ok": true, "shape": [B, H, 60], "server_ms": float}`` and the
@@ -54,6 +55,8 @@ class PolicyServer:
                         "action_dim": cfg.action_dim,
                         "num_inference_steps": cfg.num_inference_steps,
                         "image_size": list(cfg.encoder.image_size) if cfg.encoder.use_image else None,
+                        "cameras": list(cfg.encoder.cameras) if cfg.encoder.use_image else [],
+                        "n_obs_steps": cfg.n_obs_steps,
                     }
                 ).encode()
             ]
@@ -66,7 +69,10 @@ class PolicyServer:
                 raise PolicyError("header announces an image but the request has no image frame")
             dt = np.uint8 if head.get("image_dtype", "uint8") == "uint8" else np.float32
             img = np.frombuffer(frames[2], dtype=dt).reshape(head["image_shape"])
-            obs["image"] = torch.from_numpy(img.copy())
+            obs["image" if img.ndim == 4 else "images"] = torch.from_numpy(img.copy())
+        if head.get("past_shape") is not None:
+            past = np.frombuffer(frames[-1], dtype=np.float32).reshape(head["past_shape"])
+            obs["past_states"] = torch.from_numpy(past.copy())
         noise = None
         if head.get("seed") is not None:
             gen = torch.Generator().manual_seed(int(head["seed"]))
@@ -166,11 +172,14 @@ class PolicyClient:
         image: np.ndarray | None = None,
         num_steps: int | None = None,
         seed: int | None = None,
+        past_states: np.ndarray | None = None,
     ) -> np.ndarray:
         """Absolute joint chunk ``(B, H, 60)`` [rad] for ``state`` (60,) or (B, 60).
 
         Args:
-            image: (3, H, W) or (B, 3, H, W), uint8 0..255 or float 0..1.
+            image: (3, H, W) or (B, 3, H, W), or several views (B, V, 3, H, W); uint8 0..255 or
+                float 0..1.
+            past_states: (K, 60) or (B, K, 60) q_{t-K..t-1} [rad] for a policy with n_obs_steps = K + 1.
             num_steps: Euler steps (default: the served policy's config).
             seed: seed of the start noise (None: random).
         """
@@ -180,18 +189,24 @@ class PolicyClient:
             "instruction": instruction,
             "state_shape": list(s.shape),
             "image_shape": None,
+            "past_shape": None,
             "num_steps": num_steps,
             "seed": seed,
         }
         frames = [b"", s.tobytes()]
         if image is not None:
             img = np.asarray(image)
-            img = img[None] if img.ndim == 3 else img
+            img = img[None] if img.ndim == 3 else img  # one sample: (3, H, W) -> (1, 3, H, W)
             img = np.ascontiguousarray(img if img.dtype == np.uint8 else img.astype(np.float32))
             head.update(
                 image_shape=list(img.shape), image_dtype="uint8" if img.dtype == np.uint8 else "float32"
             )
             frames.append(img.tobytes())
+        if past_states is not None:
+            p = np.asarray(past_states, dtype=np.float32)
+            p = np.ascontiguousarray(p[None] if p.ndim == 2 else p)  # (B, K, 60)
+            head["past_shape"] = list(p.shape)
+            frames.append(p.tobytes())
         frames[0] = json.dumps(head).encode()
         reply = self._call(frames)
         rh = json.loads(reply[0].decode())

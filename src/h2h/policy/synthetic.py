@@ -93,6 +93,7 @@ class SyntheticChunkDataset(torch.utils.data.Dataset):
         horizon: chunk length H.
         image_size: ``(H, W)`` of the flat synthetic image, or None for no image.
         tasks: task id of each episode (instruction ``instructions[task]``); default ``e % n``.
+        n_obs_steps: observed states per item (``past_states`` (n_obs_steps - 1, J) when > 1).
     """
 
     def __init__(
@@ -102,7 +103,9 @@ class SyntheticChunkDataset(torch.utils.data.Dataset):
         image_size: tuple[int, int] | None = None,
         instructions: tuple[str, ...] = SYNTHETIC_INSTRUCTIONS,
         tasks: list[int] | None = None,
+        n_obs_steps: int = 1,
     ):
+        self.n_obs_steps = int(n_obs_steps)
         self.trajs = [np.asarray(q, dtype=np.float32) for q in trajectories]
         self.tasks = (
             list(tasks) if tasks is not None else [e % len(instructions) for e in range(len(self.trajs))]
@@ -131,6 +134,10 @@ class SyntheticChunkDataset(torch.utils.data.Dataset):
             "episode_index": e,
             "frame_index": f,
         }
+        if self.n_obs_steps > 1:  # q_{t-K..t-1}, the first state repeated before the episode start
+            item["past_states"] = torch.from_numpy(
+                q[np.maximum(f - np.arange(self.n_obs_steps - 1, 0, -1), 0)]
+            )
         if self.image_size is not None:
             item["image"] = (
                 torch.from_numpy(task_colour(self.tasks[e])).view(3, 1, 1).expand(3, *self.image_size).clone()

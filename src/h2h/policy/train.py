@@ -538,10 +538,18 @@ def load_chunk_dataset(root: str | os.PathLike, config: PhysDexConfig, embodimen
         cams = list(config.encoder.cameras) or video_features(read_info(Path(root)))
         size = resolve_encoder_config(config.encoder).image_size
         try:
-            ds = ChunkDataset(root, horizon=config.horizon, image_size=size, image_key=cams or None)
+            ds = ChunkDataset(
+                root,
+                horizon=config.horizon,
+                image_size=size,
+                image_key=cams or None,
+                n_obs_steps=config.n_obs_steps,
+            )
         except DatasetError as err:
             raise PolicyError(f"{err}; set encoder.cameras to cameras the dataset has") from err
     else:
-        ds = ChunkDataset(root, horizon=config.horizon, image_size=None, image_key=None)
+        ds = ChunkDataset(
+            root, horizon=config.horizon, image_size=None, image_key=None, n_obs_steps=config.n_obs_steps
+        )
     check_joint_order(ds.info, embodiment)
     return ds
