@@ -234,7 +234,7 @@ def bench_dexycb(model, data: Path) -> dict:  # noqa: ANN001
 
     tips = ChainStack(list(hm.chains), repeat=T).fk(res.q.reshape(T * 5, 4)).pos[:, 3].reshape(T, 5, 3)
     pf = palm_frame(kp[:, 0], kp[:, 5], kp[:, 9], kp[:, 17], side)
-    M = pf.R @ hm.R_off  # (T, 3, 3) robot hand root axes -> world (the inverse similarity's rotation)
+    M = pf.R @ hm.R_off.T  # (T, 3, 3) robot hand root axes -> world (the inverse similarity's rotation)
     robot_world = kp[:, :1] + np.einsum("tij,tkj->tki", M, tips - hm.wrist_pos) / res.hand_scale
     robot_d, human_d, per_finger = [], [], {}
     names = ("thumb", "index", "middle", "ring", "little")

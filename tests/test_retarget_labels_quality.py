@@ -188,3 +188,4 @@ def test_synthetic_manipulation_clip_is_human_and_pinches_close():
     assert np.ptp(np.linalg.norm(el - sh, axis=-1)) < 1e-9 and np.ptp(np.linalg.norm(wr - el, axis=-1)) < 1e-9
     # hands near the midline: some frames put a wrist within 8 cm of the body's mid-plane
     assert (np.abs(wr[:, 1]) < 0.08).any()
+

@@ -405,13 +405,15 @@ def give_way(
     frames: np.ndarray,
     side: int,
     free: np.ndarray | None = None,
+    q_start: np.ndarray | None = None,
 ) -> np.ndarray:
     """The elbow gives way to the wrist and palm: re-solve arm ``side`` on ``frames (F,)`` with
     the elbow as a weak term (``config.give_way.elbow``) and the palm weighted as in the wrist
     stage, from the current solution; keep a new arm only where it lowers the worse of the wrist
     and palm errors relative to their thresholds (guarded, like the wrist stage).
 
-    ``free (F, n)``: 1.0 for the arm's joints that may move (default all).
+    ``free (F, n)``: 1.0 for the arm's joints that may move (default all). ``q_start (F, n)``:
+    start the solve there instead of the current solution (which it still has to beat).
 
     Returns ``accepted (F,)``; ``q (T, J)`` is updated in place.
     """
@@ -433,8 +435,9 @@ def give_way(
     task.R_target[:] = tg.hand_R[t, j]
     if free is not None:
         task.free = np.asarray(free, float)
+    qs = q0 if q_start is None else np.clip(q_start, stack.lower, stack.upper)
     res = task.solve(
-        q0, stack.lower, stack.upper, q_reg=q0, lam=config.arm.lam, iterations=config.body_iterations,
+        qs, stack.lower, stack.upper, q_reg=qs, lam=config.arm.lam, iterations=config.body_iterations,
         abs_tol=config.tolerance_m**2,
     )  # fmt: skip
     accepted = _arm_badness(stack, res.q, tg, t, j, config) < _arm_badness(stack, q0, tg, t, j, config) - 1e-3
@@ -1038,6 +1041,8 @@ class Retargeter:
             q, acc = sol.q, sol.wrist_accepted
             if cfg.give_way.enabled:
                 _give_way(m, tg, q, cfg)
+                if warm:
+                    self._reseed_arms(tg, q)
             # parts without targets hold the previous solution
             for j in range(2):
                 if not tg.hands[j].valid.all():
@@ -1057,6 +1062,25 @@ class Retargeter:
         self._meta[self._pushed] = (tg, acc, skeleton_status, q[0].copy())
         self._last_raw = q[0].copy()
         return self._emit(q[0])
+
+    def _reseed_arms(self, tg: BodyTargets, q: np.ndarray) -> None:
+        """A warm-started arm still off target (it can stay in the wrong branch: streaming cannot
+        choose the branch over the clip) is re-solved from this frame's analytic seed and kept
+        only if that is better (guarded, :func:`give_way`)."""
+        m, cfg = self.model, self.config
+        for j in range(2):
+            if not (tg.arm_valid[0, j] and tg.torso_valid[0]):
+                continue
+            stack = ChainStack([m.body_chains[j]])
+            bad = _arm_badness(stack, q[:, m.body_joints(j)], tg, np.zeros(1, np.int64), j, cfg)
+            if bad[0] <= 1.0:
+                continue
+            seed = arm_seed(
+                m.body_chains[j], self._stacks.hand_rest_R[j], m.shoulder_pos[j],
+                tg.elbow[:, j], tg.wrist[:, j], tg.hand_R[:, j],
+            )  # fmt: skip
+            if seed is not None:
+                give_way(m, tg, q, cfg, np.zeros(1, np.int64), j, q_start=seed)
 
     def _emit(self, q_raw: np.ndarray) -> np.ndarray:
         """Fixed-lag smoothing, causal smoothing and the guard for the frame ``k`` steps back."""
