@@ -121,7 +121,7 @@ def test_check_session_reports_every_problem(capture_dir):
             {"instruction": "x", "calibration": "c.toml", "exo": ["a.mp4"], "keypoints": {"b": "k.npz"}},
             "unknown exo",
         ),
-        ({"instruction": "x", "calibration": "c.toml", "exo": ["a.mp4"], "exos": []}, "unknown keys"),
+        ({"instruction": "x", "calibration": "c.toml", "exo": ["a.mp4"], "exos": []}, "unknown key 'exos' .did you mean 'exo'"),
     ],
 )
 def test_session_yaml_errors(tmp_path, data, match):
@@ -196,6 +196,10 @@ def test_cli_bad_input_is_one_line_error(capture_dir, capsys, case):
         "missing_file": "nope.mp4",
     }[case]
     assert expected in last
+    assert len(err.strip().splitlines()) == 1  # the error once, no table
+    assert not (d / "session.yaml").exists()  # a failed check writes nothing
+    rc, _, err = _run([*argv, "--no-check"], capsys)  # written unchecked, then checked on its own
+    assert rc == 0 and (d / "session.yaml").is_file(), err
     rc2, _, err2 = _run(["session", "check", d / "session.yaml"], capsys)
     assert rc2 == 1 and expected in err2.strip().splitlines()[-1]
 

@@ -31,7 +31,8 @@ def test_help_lists_every_command_area():
 def test_usage_errors_exit_2_without_traceback(argv):
     out = _run(*argv)
     assert out.returncode == 2
-    assert "Traceback" not in out.stderr and "Error:" in out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("h2h: usage error:") and "--help" in lines[0]
 
 
 def test_h2h_error_is_one_line_and_exit_1(tmp_path, capsys):

@@ -18,12 +18,13 @@ Layout (paths are relative to the folder holding ``session.yaml``; absolute path
 
 from __future__ import annotations
 
+import difflib
 import os
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from h2h.errors import H2HError, SessionError
+from h2h.errors import H2HError, SessionError, VideoError
 
 FORMAT_VERSION = 1
 
@@ -119,21 +120,7 @@ class Session:
         version = data.get("h2h_session", FORMAT_VERSION)
         if version != FORMAT_VERSION:
             raise SessionError(f"unsupported h2h_session version {version!r} (expected {FORMAT_VERSION})")
-        unknown = set(data) - {
-            "h2h_session",
-            "instruction",
-            "calibration",
-            "ego",
-            "exo",
-            "wrist",
-            "output_fps",
-            "keypoints",
-        }
-        if unknown:
-            raise SessionError(
-                f"unknown keys {sorted(unknown)}; valid keys are h2h_session, instruction, "
-                "calibration, ego, exo, wrist, output_fps, keypoints"
-            )
+        _reject_unknown_keys(data, _TOP_KEYS, "")
 
         def resolve(p: object, what: str) -> Path:
             if not isinstance(p, str | os.PathLike) or not str(p):
@@ -144,6 +131,7 @@ class Session:
         def stream(entry: object, what: str, name_key: str | None, default_name: str) -> Stream:
             if isinstance(entry, str):
                 entry = {"path": entry}
+            _reject_unknown_keys(entry, ("path", "offset_s", *((name_key,) if name_key else ())), what)
             if not isinstance(entry, Mapping) or "path" not in entry:
                 raise SessionError(f"{what}: expected {{path: ..., offset_s: ...}}, got {entry!r}")
             name = str(entry.get(name_key, default_name)) if name_key else default_name
@@ -243,6 +231,27 @@ class Session:
         return path
 
 
+_TOP_KEYS = ("h2h_session", "instruction", "calibration", "ego", "exo", "wrist", "output_fps", "keypoints")
+
+
+def _reject_unknown_keys(entry: object, valid: Sequence[str], where: str) -> None:
+    """A :class:`SessionError` naming each unknown key of a mapping, with the closest valid key.
+
+    Unknown keys are never ignored: a typo such as ``ofset_s`` would silently drop the offset.
+    """
+    if not isinstance(entry, Mapping):
+        return
+    unknown = [str(k) for k in entry if k not in valid]
+    if not unknown:
+        return
+    hints = []
+    for k in unknown:
+        close = difflib.get_close_matches(k, valid, n=1, cutoff=0.6)
+        hints.append(f"{k!r} (did you mean {close[0]!r}?)" if close else repr(k))
+    prefix = f"{where}: " if where else ""
+    raise SessionError(f"{prefix}unknown key {', '.join(hints)}; valid keys are {', '.join(valid)}")
+
+
 def make_session(
     exo: Mapping[str, str | os.PathLike] | Iterable[str | os.PathLike],
     calibration: str | os.PathLike,
@@ -316,6 +325,7 @@ class StreamCheck:
     offset_s: float = 0.0
     calibrated: bool | None = None  # exo only
     rotation_deg: float = 0.0  # display rotation in the file's metadata (frames are decoded as stored)
+    decoded_frames: int | None = None  # frames that decoded; None: probed only (first frame)
 
 
 @dataclass(frozen=True)
@@ -333,6 +343,7 @@ class SessionReport:
     streams: tuple[StreamCheck, ...]
     errors: tuple[str, ...]
     output_fps: float
+    decoded: bool = False  # every frame of every stream was decoded (else: probed only)
 
     @property
     def ok(self) -> bool:
@@ -351,6 +362,7 @@ class SessionReport:
             "instruction": self.session.instruction,
             "calibration": str(self.session.calibration_path),
             "output_fps": self.output_fps,
+            "decoded_every_frame": self.decoded,
             "streams": [
                 {
                     "role": s.role,
@@ -367,6 +379,7 @@ class SessionReport:
                     "offset_s": s.offset_s,
                     "calibrated": s.calibrated,
                     "rotation_deg": s.rotation_deg,
+                    "decoded_frames": s.decoded_frames,
                 }
                 for s in self.streams
             ],
@@ -374,12 +387,17 @@ class SessionReport:
         }
 
 
-def check_session(session: Session | str | os.PathLike, raise_on_error: bool = False) -> SessionReport:
+def check_session(
+    session: Session | str | os.PathLike, raise_on_error: bool = False, decode: bool = True
+) -> SessionReport:
     """Validate a session: files exist and decode, calibration covers exo cameras at their sizes.
 
     Checks, collecting every problem (not just the first):
 
     - each video exists, opens with PyAV and its first frame decodes; its frame rate is known;
+      it holds as many frames as its header lists (a file cut short is caught here);
+    - with ``decode`` (the default), every frame decodes (a file corrupted mid-stream is caught
+      here; without it, only the first frame was decoded and the report says so);
     - the calibration file loads and has every exo camera;
     - each exo video's decoded size equals the camera's calibrated ``image_size``;
     - each keypoint file exists.
@@ -389,7 +407,7 @@ def check_session(session: Session | str | os.PathLike, raise_on_error: bool = F
         raise_on_error: raise :class:`SessionError` listing all problems instead of returning.
     """
     from h2h.capture.calibration import Calibration
-    from h2h.capture.video import nominal_fps, probe, timestamps
+    from h2h.capture.video import decode_all, nominal_fps, probe, timestamps
 
     if not isinstance(session, Session):
         session = Session.load(session)
@@ -414,6 +432,13 @@ def check_session(session: Session | str | os.PathLike, raise_on_error: bool = F
             fps = nominal_fps(ts) or info.fps
             if fps <= 0:
                 raise SessionError(f"{role} {s.name!r} ({s.path}): frame rate unknown")
+            if info.num_frames and n < info.num_frames:
+                raise VideoError(
+                    f"{s.path}: truncated: the header lists {info.num_frames} frames, the file holds {n}"
+                )
+            decoded = decode_all(s.path) if decode else None
+            if decoded is not None and decoded < n:
+                raise VideoError(f"{s.path}: only {decoded} of its {n} frames decode (cut short?)")
             checks.append(
                 StreamCheck(
                     role,
@@ -429,6 +454,7 @@ def check_session(session: Session | str | os.PathLike, raise_on_error: bool = F
                     offset_s=s.offset_s,
                     calibrated=calibrated,
                     rotation_deg=info.rotation_deg,
+                    decoded_frames=decoded,
                 )  # fmt: skip
             )
         except H2HError as exc:
@@ -463,7 +489,7 @@ def check_session(session: Session | str | os.PathLike, raise_on_error: bool = F
         if session.ego is not None:
             first = next((c for c in checks if c.role == "ego"), None)
         out_fps = first.fps if first is not None and first.ok else 0.0
-    report = SessionReport(session, tuple(checks), tuple(errors), float(out_fps))
+    report = SessionReport(session, tuple(checks), tuple(errors), float(out_fps), bool(decode))
     if raise_on_error:
         report.raise_for_errors()
     return report

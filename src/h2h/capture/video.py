@@ -209,6 +209,35 @@ class VideoReader:
             raise VideoError(f"{self.path}: the video stream contains no decodable frame")
 
 
+def decode_all(path: str | os.PathLike, threads: int = 0) -> int:
+    """Decode every frame of the first video stream (no pixel conversion); returns the count.
+
+    Slower than :func:`probe` (which decodes one frame) but catches a file that is corrupted or
+    cut mid-stream, which a probe and the packet timestamps do not see.
+
+    Raises:
+        VideoError: naming the first frame that does not decode.
+    """
+    import av
+
+    container = _open(path)
+    n = 0
+    try:
+        s = container.streams.video[0]
+        s.thread_type = "AUTO"
+        if threads:
+            s.codec_context.thread_count = threads
+        for _ in container.decode(s):
+            n += 1
+    except (av.FFmpegError, ValueError) as exc:
+        raise VideoError(f"{path}: decoding failed at frame {n} ({exc})") from exc
+    finally:
+        container.close()
+    if n == 0:
+        raise VideoError(f"{path}: the video stream contains no decodable frame")
+    return n
+
+
 def timestamps(path: str | os.PathLike) -> np.ndarray:
     """(N,) presentation times [s] of every frame, relative to the stream start.
 

@@ -4,13 +4,28 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import sys
 from typing import Any
 
 import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-console = Console(stderr=True)
+# Off a terminal (a log file, a pipe, CI) rich would wrap every table and line at 80 columns:
+# there, lines are not wrapped and tables take their natural width (up to 200 columns).
+OFF_TERMINAL_WIDTH = 200
+
+
+def make_console(stderr: bool = False) -> Console:
+    """A rich console on stdout (or stderr) that does not wrap at 80 columns off a terminal."""
+    stream = sys.stderr if stderr else sys.stdout
+    tty = hasattr(stream, "isatty") and stream.isatty()
+    width = None if tty or os.environ.get("COLUMNS") else OFF_TERMINAL_WIDTH
+    return Console(stderr=stderr, width=width, soft_wrap=not tty)
+
+
+console = make_console(stderr=True)
 
 
 def _to_jsonable(obj: Any) -> Any:
@@ -45,3 +60,15 @@ def progress(disable: bool = False) -> Progress:
         disable=disable,
         transient=False,
     )
+
+
+def require_positive(**values: float | None) -> None:
+    """A usage error (exit code 2) unless every given option value is > 0 (None: not given).
+
+    Keyword names are the option names with ``_`` for ``-`` (``threshold_px`` -> ``--threshold-px``).
+    """
+    import typer
+
+    for name, v in values.items():
+        if v is not None and not v > 0:
+            raise typer.BadParameter(f"must be > 0, got {v:g}", param_hint=f"'--{name.replace('_', '-')}'")

@@ -6,6 +6,10 @@ from pathlib import Path
 
 import typer
 
+from h2h.cli._common import make_console
+from h2h.cli._tables import print_convert_summary
+from h2h.convert.demo import DEMO_SECONDS
+
 
 def _bar():
     """A progress bar with one task per stage; returns ``(progress, callback)``."""
@@ -22,60 +26,14 @@ def _bar():
     return bar, note
 
 
-def _fmt(v) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float):
-        return f"{v:.3g}"
-    return str(v)
+def _keypoint_files(session_path) -> list[str]:
+    """Exo views of a session whose 2D keypoints come from files (not detected)."""
+    from h2h.capture.session import Session
 
-
-def print_summary(result) -> None:
-    """The final table of ``h2h convert``: stages, detection, residuals, statuses, paths."""
-    from rich.console import Console
-    from rich.table import Table
-
-    out = Console()
-    s = result.summary
-    out.print(
-        f"[bold]{s.get('frames', '?')} frames[/] at {_fmt(s.get('fps'))} Hz, skeleton source "
-        f"{s.get('skeleton_source', '?')!r}; output in {result.out_dir}"
-    )
-    st = Table(title="stages")
-    for col in ("stage", "seconds", "frames", "frames/s", "cached"):
-        st.add_column(col)
-    for r in result.stages:
-        st.add_row(r.stage, f"{r.seconds:.2f}", str(r.frames), "cached" if r.fps is None else f"{r.fps:.1f}",
-                   "yes" if r.cached else "")
-    out.print(st)
-    det = s.get("detection_rate") or {}
-    if det:
-        t = Table(title="detection rate per view")
-        for col in ("view", "body", "left_hand", "right_hand"):
-            t.add_column(col)
-        for v, r in det.items():
-            t.add_row(v, *(_fmt(r.get(k)) for k in ("body", "left_hand", "right_hand")))
-        out.print(t)
-    rp = s.get("reprojection_px_median") or {}
-    loo = s.get("loo_reprojection_px_median") or {}
-    if rp:
-        t = Table(title="median reprojection error [px]")
-        for col in ("part", "all views", "leave-one-view-out"):
-            t.add_column(col)
-        for k, v in rp.items():
-            t.add_row(k, _fmt(v), _fmt(loo.get(k)))
-        out.print(t)
-    res = s.get("residual_medians") or {}
-    if res:
-        t = Table(title="median IK residuals")
-        t.add_column("residual")
-        t.add_column("median")
-        for k, v in res.items():
-            t.add_row(k, _fmt(v))
-        out.print(t)
-    out.print(f"skeleton status: {s.get('skeleton_status')}   label status: {s.get('label_status')}")
-    for k, p in result.paths.items():
-        out.print(f"  {k:>14}: {p}")
+    try:
+        return sorted(Session.load(session_path).keypoints)
+    except Exception:  # noqa: BLE001 - only a label in the summary; the run itself succeeded
+        return []
 
 
 def register(app: typer.Typer) -> None:
@@ -103,12 +61,14 @@ def register(app: typer.Typer) -> None:
             payload["paths"] = {k: str(v) for k, v in result.paths.items()}
             print_json(payload)
             return
-        print_summary(result)
+        print_convert_summary(make_console(), result, _keypoint_files(session))
 
     @app.command("demo")
     def demo(
         out_dir: Path = typer.Option(Path("h2h_demo_synthetic"), "-o", "--out", help="output folder"),
-        seconds: float = typer.Option(3.0, "--seconds", help="clip length [s]"),
+        seconds: float = typer.Option(
+            DEMO_SECONDS, "--seconds", help="clip length [s] (4 s or more holds one 100-frame chunk)"
+        ),
         motion: str = typer.Option("grasp", "--motion", help="reach | grasp | pour | bimanual"),
         detector: str = typer.Option("auto", "--detector", help="auto (probe MediaPipe) | on | off"),
         fast: bool = typer.Option(
@@ -117,9 +77,10 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print paths and summary numbers as JSON"),
     ) -> None:
         """SYNTHETIC demo: render an ego-exo session, convert it, and print where everything is."""
-        from h2h.cli._common import print_json
+        from h2h.cli._common import print_json, require_positive
         from h2h.convert.demo import RELIABLE, run_demo
 
+        require_positive(seconds=seconds)
         if detector not in ("auto", "on", "off"):
             from h2h.errors import UnknownNameError
 
@@ -148,9 +109,7 @@ def register(app: typer.Typer) -> None:
         if as_json:
             print_json(payload)
             return
-        from rich.console import Console
-
-        out = Console()
+        out = make_console()
         out.print(
             "[bold yellow]h2h demo: everything below is SYNTHETIC[/] (scripted demonstrator, rendered views)"
         )
@@ -175,7 +134,12 @@ def register(app: typer.Typer) -> None:
                 f"[bold]MediaPipe {why}: using the known synthetic 2D keypoints through the "
                 f"precomputed-keypoint input (session.yaml 'keypoints').[/]"
             )
-        print_summary(res.convert)
+        if res.keypoint_source != "mediapipe":
+            out.print(
+                "The per-view table below is the coverage of the known SYNTHETIC 2D keypoints that the "
+                "renderer wrote (visible keypoints per frame), not a measured detection rate."
+            )
+        print_convert_summary(out, res.convert, _keypoint_files(res.session_path))
         if res.mpjpe_mm:
             out.print(
                 "recovered vs ground-truth keypoint error (mm): "
@@ -193,12 +157,12 @@ def register(app: typer.Typer) -> None:
     @app.command("replay")
     def replay(
         labels: Path = typer.Argument(..., help="labels.npz"),
-        output: Path = typer.Option(..., "-o", "--output", help="replay .mp4 to write"),
+        output: Path = typer.Option(..., "-o", "--out", help="replay .mp4 to write"),
         camera: list[str] = typer.Option(
             ["front", "side"], "--camera", help="scene camera(s), tiled; repeat"
         ),
-        width: int = typer.Option(480, "--width", help="tile width [px]"),
-        height: int = typer.Option(360, "--height", help="tile height [px]"),
+        width: int = typer.Option(480, "--width", min=16, help="tile width [px]"),
+        height: int = typer.Option(360, "--height", min=16, help="tile height [px]"),
         as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
     ) -> None:
         """Kinematic MuJoCo replay of labels.npz on the PrimeU scene to MP4 (front and side cameras)."""
@@ -228,7 +192,7 @@ def register(app: typer.Typer) -> None:
         out_dir: Path = typer.Argument(
             ..., help="output folder of `h2h convert` (or any folder with labels.npz)"
         ),
-        output: Path = typer.Option(..., "-o", "--output", help="report .html to write"),
+        output: Path = typer.Option(..., "-o", "--out", help="report .html to write"),
         as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
     ) -> None:
         """Self-contained HTML quality report with PNG plots per episode."""

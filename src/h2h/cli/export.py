@@ -30,7 +30,7 @@ def register(app: typer.Typer) -> None:
     def export(
         labels: Path = typer.Argument(..., help="labels.npz (schema h2h.labels/1)."),
         session: Path = typer.Option(..., "--session", help="session.yaml the labels were made from."),
-        lerobot: Path = typer.Option(..., "--lerobot", help="Output LeRobot v3.0 dataset folder."),
+        out: Path = typer.Option(..., "-o", "--out", help="Output LeRobot v3.0 dataset folder."),
         append: bool = typer.Option(False, "--append", help="Add the episode to an existing dataset."),
         image_size: str | None = typer.Option(
             None, "--image-size", help="Resize video frames to HEIGHTxWIDTH px (even numbers)."
@@ -47,7 +47,7 @@ def register(app: typer.Typer) -> None:
         res = export_labels(
             labels,
             session,
-            lerobot,
+            out,
             append=append,
             image_size=_parse_hw(image_size),
             include_ego=not no_ego,

@@ -1,18 +1,39 @@
 """Entry point of the ``h2h`` CLI.
 
 Each command area lives in its own module with a ``register(app)`` function, so the CLI stays
-a thin layer over library calls. Any :class:`h2h.errors.H2HError` becomes one line on stderr
-and exit code 1; no traceback (set ``H2H_DEBUG=1`` to see one).
+a thin layer over library calls.
+
+Exit codes (the same for every command):
+
+====  =====================================================================================
+0     success
+1     user error: any :class:`h2h.errors.H2HError` (bad file, missing camera, ...): one line
+      ``h2h: error: ...`` on stderr, no traceback (set ``H2H_DEBUG=1`` to see one)
+2     usage error: unknown command or option, an option value out of range
+3     internal error: a bug in h2h (please report it with ``H2H_DEBUG=1`` output)
+130   interrupted (Ctrl-C)
+====  =====================================================================================
+
+``--verbose`` (anywhere on the command line) shows the native MediaPipe / TFLite log lines
+that are hidden by default (see :mod:`h2h.native_log`).
 """
 
 from __future__ import annotations
 
+import importlib
 import os
 import sys
 
 import typer
+from rich.markup import escape
 
+from h2h.cli._common import console
 from h2h.errors import H2HError
+from h2h.native_log import VERBOSE_ENV
+
+EXIT_USER_ERROR = 1
+EXIT_USAGE = 2
+EXIT_INTERNAL = 3
 
 app = typer.Typer(
     name="h2h",
@@ -34,6 +55,20 @@ _AREAS = (
     "policy",  # h2h train, serve, eval-policy
 )
 
+# Old option names, still accepted (not shown in --help): every output is -o/--out now.
+_OPTION_ALIASES = {"--output": "--out", "--lerobot": "--out"}
+
+
+@app.callback()
+def _root(
+    verbose: bool = typer.Option(
+        False, "--verbose", help="Show the native MediaPipe/TFLite log lines (hidden by default)."
+    ),
+) -> None:
+    """Human-to-humanoid: ego-exo videos -> 60-DoF PrimeU robot training data and FK-aware policies."""
+    if verbose:
+        os.environ[VERBOSE_ENV] = "1"
+
 
 @app.command("version")
 def version() -> None:
@@ -43,43 +78,116 @@ def version() -> None:
     print(__version__)
 
 
-def _register_all() -> None:
-    import importlib
-
-    for area in _AREAS:
-        module = importlib.import_module(f"h2h.cli.{area}")
-        module.register(app)
+for _area in _AREAS:
+    importlib.import_module(f"h2h.cli.{_area}").register(app)
 
 
-_register_all()
+def _walk(command) -> list:
+    out = [command]
+    for sub in getattr(command, "commands", {}).values():
+        out += _walk(sub)
+    return out
+
+
+def _plain_help(command) -> None:
+    """Help text is plain text: brackets such as ``[px]`` are shown, not read as rich markup;
+    flags show no ``<bool>`` type."""
+    for cmd in _walk(command):
+        if cmd.help:
+            cmd.help = escape(cmd.help)
+        if cmd.short_help:
+            cmd.short_help = escape(cmd.short_help)
+        help_option = cmd.get_help_option(typer.Context(cmd))  # created lazily by click, then cached
+        for p in [*cmd.params, *([help_option] if help_option is not None else [])]:
+            if getattr(p, "help", None):
+                p.help = escape(p.help)
+            if getattr(p, "is_flag", False):
+                p.metavar = ""
+
+
+_COMMAND = None
+
+
+def click_command():
+    """The click command tree of the app (built once, help text cleaned)."""
+    global _COMMAND
+    if _COMMAND is None:
+        _COMMAND = typer.main.get_command(app)
+        _plain_help(_COMMAND)
+    return _COMMAND
+
+
+def _normalize_argv(argv: list[str]) -> list[str]:
+    """``--verbose`` may come anywhere (it is a root option); old output option names map to
+    ``--out``. Everything after ``--`` is left alone."""
+    head, sep, tail = argv, [], []
+    if "--" in argv:
+        i = argv.index("--")
+        head, sep, tail = argv[:i], ["--"], argv[i + 1 :]
+    verbose = [a for a in head if a == "--verbose"]
+    rest = []
+    for a in head:
+        if a == "--verbose":
+            continue
+        name, eq, value = a.partition("=")
+        if name in _OPTION_ALIASES:
+            a = _OPTION_ALIASES[name] + eq + value
+        rest.append(a)
+    return verbose + rest + sep + tail
+
+
+def _usage_line(err) -> str:
+    """One line for a click usage error: what was wrong and where to read the usage."""
+    ctx = getattr(err, "ctx", None)
+    path = ctx.command_path if ctx is not None else "h2h"
+    message = " ".join(err.format_message().split())
+    return f"h2h: usage error: {message} (see '{path} --help')"
+
+
+def _progress_past_native_logs() -> None:
+    """Progress bars write to a copy of fd 2, so hiding MediaPipe's log lines (which points fd 2
+    elsewhere while a model runs in this process) never hides or garbles them."""
+    try:
+        if sys.stderr.fileno() != 2:
+            return
+    except (AttributeError, OSError, ValueError):  # stderr replaced (tests, notebooks): nothing to do
+        return
+    console.file = os.fdopen(os.dup(2), "w", buffering=1, encoding=sys.stderr.encoding, errors="replace")
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the CLI; returns the process exit code."""
+    """Run the CLI; returns the process exit code (see the module docstring)."""
+    argv = _normalize_argv(list(sys.argv[1:] if argv is None else argv))
+    if "--verbose" in argv:
+        os.environ[VERBOSE_ENV] = "1"
+    _progress_past_native_logs()
     try:
-        app(args=argv, standalone_mode=False)
+        rc = click_command().main(args=argv, prog_name="h2h", standalone_mode=False)
     except H2HError as err:
         if os.environ.get("H2H_DEBUG"):
             raise
         print(f"h2h: error: {err}", file=sys.stderr)
-        return 1
+        return EXIT_USER_ERROR
     except typer.Exit as exc:
         return exc.exit_code
-    except typer.Abort:
+    except (typer.Abort, KeyboardInterrupt):
         print("h2h: aborted", file=sys.stderr)
         return 130
     except Exception as err:
-        # Usage errors (bad option, unknown command) from click or typer's vendored click:
+        # Usage errors (bad option, unknown command, value out of range) from typer's click:
         # they know how to print themselves as one usage line.
-        if hasattr(err, "show") and isinstance(getattr(err, "exit_code", None), int):
-            err.show()
-            return err.exit_code
+        if hasattr(err, "format_message") and isinstance(getattr(err, "exit_code", None), int):
+            print(_usage_line(err), file=sys.stderr)
+            return EXIT_USAGE if err.exit_code == 2 else err.exit_code
         if os.environ.get("H2H_DEBUG"):
             raise
-        print(f"h2h: internal error: {type(err).__name__}: {err} (set H2H_DEBUG=1 for a traceback)",
-              file=sys.stderr)
-        return 2
-    return 0
+        print(
+            f"h2h: internal error: {type(err).__name__}: {err} (a bug in h2h; rerun with H2H_DEBUG=1 "
+            "for a traceback and report it)",
+            file=sys.stderr,
+        )
+        return EXIT_INTERNAL
+    return rc if isinstance(rc, int) else 0
 
 
 if __name__ == "__main__":

@@ -42,13 +42,13 @@ def register(app: typer.Typer) -> None:
         config: Path | None = typer.Option(
             None, "--config", help="PhysDex YAML config (defaults if omitted)."
         ),
-        out: Path = typer.Option(Path("runs/physdex"), "--out", help="Output run folder."),
+        out: Path = typer.Option(Path("runs/physdex"), "-o", "--out", help="Output run folder."),
         resume: bool = typer.Option(False, "--resume", help="Continue from the latest checkpoint in --out."),
-        steps: int | None = typer.Option(None, "--steps", help="Override train.steps."),
+        steps: int | None = typer.Option(None, "--steps", min=1, help="Override train.steps."),
         joint_only: bool = typer.Option(False, "--joint-only", help="Disable DS-HKC (joint-space baseline)."),
         json_out: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
         no_progress: bool = typer.Option(False, "--no-progress", help="Hide the progress bar."),
-        threads: int | None = typer.Option(None, "--threads", help=_THREADS_HELP),
+        threads: int | None = typer.Option(None, "--threads", min=1, help=_THREADS_HELP),
     ) -> None:
         """Train a PhysDex policy; evaluates on the held-out episodes at the end."""
         from h2h.policy.config import PhysDexConfig
@@ -96,10 +96,12 @@ def register(app: typer.Typer) -> None:
     def serve_cmd(
         checkpoint: Path = typer.Option(..., "--checkpoint", help="Policy folder or `h2h train` run folder."),
         host: str = typer.Option("127.0.0.1", "--host", help="Interface to bind (0.0.0.0 for all)."),
-        port: int = typer.Option(5555, "--port", help="TCP port."),
-        max_requests: int | None = typer.Option(None, "--max-requests", help="Exit after this many replies."),
+        port: int = typer.Option(5555, "--port", min=1, max=65535, help="TCP port."),
+        max_requests: int | None = typer.Option(
+            None, "--max-requests", min=1, help="Exit after this many replies."
+        ),
         device: str = typer.Option("cpu", "--device", help="torch device, e.g. cpu or cuda."),
-        threads: int | None = typer.Option(None, "--threads", help=_THREADS_HELP),
+        threads: int | None = typer.Option(None, "--threads", min=1, help=_THREADS_HELP),
     ) -> None:
         """Serve action chunks over ZeroMQ (client: h2h.policy.serve.PolicyClient)."""
         from h2h.policy.modeling import PhysDexPolicy
@@ -122,11 +124,11 @@ def register(app: typer.Typer) -> None:
         all_episodes: bool = typer.Option(
             False, "--all-episodes", help="Evaluate every episode, not only the held-out ones."
         ),
-        max_chunks: int | None = typer.Option(None, "--max-chunks", help="Evaluate at most N chunks."),
-        steps: int | None = typer.Option(None, "--steps", help="Euler steps (default: the config's)."),
+        max_chunks: int | None = typer.Option(None, "--max-chunks", min=1, help="Evaluate at most N chunks."),
+        steps: int | None = typer.Option(None, "--steps", min=1, help="Euler steps (default: the config's)."),
         seed: int = typer.Option(0, "--seed", help="Seed of the start noise."),
         json_out: bool = typer.Option(False, "--json", help="Print the metrics as JSON on stdout."),
-        threads: int | None = typer.Option(None, "--threads", help=_THREADS_HELP),
+        threads: int | None = typer.Option(None, "--threads", min=1, help=_THREADS_HELP),
     ) -> None:
         """Joint MAE, wrist position/rotation and fingertip errors on held-out episodes."""
         from h2h.policy.evaluate import episode_split, evaluate_policy

@@ -7,8 +7,10 @@ from pathlib import Path
 import typer
 
 
-def _fmt(v: object) -> str:
-    return "-" if v is None else f"{v:.1f}" if isinstance(v, float) else str(v)
+def _keypoint_views(session_path: Path) -> list[str]:
+    from h2h.capture.session import Session
+
+    return sorted(Session.load(session_path).keypoints)
 
 
 def register(app: typer.Typer) -> None:
@@ -17,7 +19,7 @@ def register(app: typer.Typer) -> None:
     @app.command("recover")
     def recover(
         session: Path = typer.Argument(..., help="session.yaml (h2h session make ...)"),
-        output: Path = typer.Option(..., "-o", "--output", help="skeleton.npz to write"),
+        output: Path = typer.Option(..., "-o", "--out", help="skeleton.npz to write."),
         overlay: Path | None = typer.Option(
             None, "--overlay", help="also write an .mp4 with the reprojected skeleton on the exo views"
         ),
@@ -40,7 +42,9 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print the summary as JSON on stdout"),
     ) -> None:
         """Recover the demonstrator's metric 3D upper-body + hand skeleton from the exo views."""
-        from h2h.cli._common import print_json, progress
+        from h2h.cli._common import print_json, progress, require_positive
+
+        require_positive(threshold_px=threshold_px)
         from h2h.perception.detect import PerceptionConfig
         from h2h.recovery.pipeline import RecoveryConfig, recover_session
 
@@ -62,23 +66,13 @@ def register(app: typer.Typer) -> None:
         if as_json:
             print_json(s)
             return
-        from rich.console import Console
-        from rich.table import Table
+        from h2h.cli._common import make_console
+        from h2h.cli._tables import per_view_table, reprojection_table, status_table
 
-        out = Console()
-        out.print(f"[bold]{output}[/]: {s['frames']} frames at {s['fps']:.2f} Hz from "
-                  f"{len(s['views'])} views; status {s['frame_status']}")
-        det = Table(title="detection rate per view")
-        for col in ("view", "body", "left_hand", "right_hand"):
-            det.add_column(col)
-        for v, r in s["detection_rate"].items():
-            det.add_row(v, *(f"{r[k]:.2f}" for k in ("body", "left_hand", "right_hand")))
-        out.print(det)
-        err = Table(title="median reprojection error [px]")
-        for col in ("part", "in-sample", "leave-one-view-out"):
-            err.add_column(col)
-        for part, v in s["reprojection_px"].items():
-            err.add_row(part, _fmt(v), _fmt(s["loo_reprojection_px"].get(part)))
-        out.print(err)
+        out = make_console()
+        out.print(f"[bold]{output}[/]: {s['frames']} frames at {s['fps']:.2f} Hz, {len(s['views'])} views")
+        out.print(per_view_table(s["detection_rate"], _keypoint_views(session)))
+        out.print(reprojection_table(s["reprojection_px"], s["loo_reprojection_px"]))
+        out.print(status_table({"skeleton": s["frame_status"]}))
         if s.get("overlay_path"):
             out.print(f"overlay: {s['overlay_path']}")

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import typer
 
-from h2h.cli._common import console, print_json
+from h2h.cli._common import console, print_json, require_positive
 
 
 def _summary(values: dict[str, np.ndarray]) -> dict[str, dict[str, float | None]]:
@@ -43,6 +43,10 @@ def register(app: typer.Typer) -> None:
         """Retarget a 3D human skeleton (or one bare hand) to the PrimeU 60-DoF action space."""
         from h2h.embodiment import load_primeu
         from h2h.errors import RetargetError
+
+        require_positive(fps=fps)
+        if smooth_hz is not None and smooth_hz < 0:
+            raise typer.BadParameter(f"must be >= 0 (0: off), got {smooth_hz:g}", param_hint="'--smooth-hz'")
         from h2h.retarget.model import RobotModel
 
         model = RobotModel.from_embodiment(load_primeu())

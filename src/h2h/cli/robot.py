@@ -16,7 +16,7 @@ robot_app = typer.Typer(
 @robot_app.command("build")
 def build(
     out: Path | None = typer.Option(
-        None, "--out", help="Output folder (default: the package's robots/primeu)."
+        None, "-o", "--out", help="Output folder (default: the package's robots/primeu)."
     ),
     json_out: bool = typer.Option(False, "--json", help="Print the written files as JSON."),
 ) -> None:
@@ -68,12 +68,12 @@ def info(json_out: bool = typer.Option(False, "--json", help="Print as JSON.")) 
 @robot_app.command("render")
 def render(
     out: Path = typer.Option(
-        Path("robot.png"), "--out", help="PNG to write (front and side views side by side)."
+        Path("robot.png"), "-o", "--out", help="PNG to write (front and side views side by side)."
     ),
     keyframe: str = typer.Option("home", "--keyframe", help="Keyframe to render (or 'zero')."),
     views: str = typer.Option("front,side", help="Comma-separated camera names, rendered side by side."),
-    width: int = typer.Option(640, help="Width of each view [px]."),
-    height: int = typer.Option(720, help="Height [px]."),
+    width: int = typer.Option(640, "--width", min=16, help="Width of each view [px]."),
+    height: int = typer.Option(720, "--height", min=16, help="Height [px]."),
 ) -> None:
     """Render the robot with MuJoCo (MUJOCO_GL=egl): front and side views (or --views) side by side."""
     import numpy as np

@@ -48,7 +48,7 @@ def register(app: typer.Typer) -> None:
         ),
         calib: Path = typer.Option(..., "--calib", help="native calibration TOML (h2h calib import ...)"),
         instruction: str = typer.Option(..., "--instruction", help="task instruction text"),
-        output: Path = typer.Option(..., "-o", "--output", help="session.yaml to write"),
+        output: Path = typer.Option(..., "-o", "--out", help="session.yaml to write"),
         ego: Path | None = typer.Option(None, "--ego", help="ego video (policy observation)"),
         wrist: list[str] = typer.Option(
             [], "--wrist", help="wrist video NAME=PATH (e.g. left=wl.mp4); repeat"
@@ -60,12 +60,18 @@ def register(app: typer.Typer) -> None:
         keypoints: list[str] = typer.Option(
             [], "--keypoints", help="precomputed 2D keypoints CAMERA=PATH; repeat"
         ),
-        check: bool = typer.Option(True, "--check/--no-check", help="validate the session after writing it"),
+        check: bool = typer.Option(
+            True, "--check/--no-check",
+            help="probe the videos (header, first frame, packet count) before writing; nothing is "
+            "written when a check fails",
+        ),
         json_out: bool = typer.Option(False, "--json", help="print the check summary as JSON"),
     ) -> None:
         """Write a session.yaml from videos, a calibration and an instruction."""
         from h2h.capture.session import check_session, make_session
+        from h2h.cli._common import require_positive
 
+        require_positive(fps=output_fps)
         exo_map: dict[str, str] = {}
         for item in exo:
             name, path = _split_named(item, "--exo")
@@ -94,27 +100,37 @@ def register(app: typer.Typer) -> None:
             keypoints=kp_map or None,
             root=Path(output).resolve().parent,
         )
-        path = sess.save(output)
-        if check:
-            from h2h.capture.session import Session
-
-            report = check_session(Session.load(path))
+        if check:  # before anything is written: a failed check leaves no session.yaml behind
+            report = check_session(sess, decode=False)
+            report.raise_for_errors()  # one `h2h: error:` line naming every problem
             _print_report(report, json_out)
-            report.raise_for_errors()
-        elif json_out:
+        path = sess.save(output)
+        if json_out and not check:
             from h2h.cli._common import print_json
 
             print_json({"session": str(path)})
+        elif not json_out:
+            from h2h.cli._common import console
+
+            console.print(f"wrote {path}")
+            if check:
+                console.print(
+                    f"probed only (header, first frame, packet count): run `h2h session check {path}` "
+                    "to decode every frame"
+                )
 
     @session_app.command("check")
     def session_check(
         session: Path = typer.Argument(..., help="session.yaml"),
+        quick: bool = typer.Option(
+            False, "--quick", help="probe only (header, first frame, packet count); do not decode every frame"
+        ),
         json_out: bool = typer.Option(False, "--json", help="print the summary as JSON on stdout"),
     ) -> None:
-        """Validate a session: files decode, calibration covers the exo cameras, sizes and rates."""
+        """Validate a session: every frame decodes, calibration covers the exo cameras, sizes and rates."""
         from h2h.capture.session import check_session
 
-        report = check_session(session)
+        report = check_session(session, decode=not quick)
         _print_report(report, json_out)
         report.raise_for_errors()
 
@@ -122,7 +138,7 @@ def register(app: typer.Typer) -> None:
     def calib_import(
         file: Path = typer.Argument(..., help="calibration file to import"),
         format: str = typer.Option(..., "--format", "-f", help="qualisys | pose2sim | anipose"),
-        output: Path = typer.Option(..., "-o", "--output", help="native calibration TOML to write"),
+        output: Path = typer.Option(..., "-o", "--out", help="native calibration TOML to write"),
         videos: list[Path] = typer.Option(
             [],
             "--video",
@@ -136,6 +152,9 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Convert a Qualisys .qca.txt, Pose2Sim or anipose calibration to the native TOML."""
         from h2h.capture.importers import fit_image_sizes, import_calibration
+        from h2h.cli._common import require_positive
+
+        require_positive(translation_scale=translation_scale)
         from h2h.capture.video import probe
 
         kwargs = {} if format.lower() in ("qualisys", "h2h") else {"translation_scale": translation_scale}
@@ -160,15 +179,15 @@ def register(app: typer.Typer) -> None:
             "--view",
             help="CAMERA=VIDEO or CAMERA=IMAGE_FOLDER (sorted *.png/*.jpg), synchronized; repeat",
         ),
-        output: Path = typer.Option(..., "-o", "--output", help="native calibration TOML to write"),
-        squares_x: int = typer.Option(7, "--squares-x", help="board squares along x"),
-        squares_y: int = typer.Option(5, "--squares-y", help="board squares along y"),
+        output: Path = typer.Option(..., "-o", "--out", help="native calibration TOML to write"),
+        squares_x: int = typer.Option(7, "--squares-x", min=2, help="board squares along x"),
+        squares_y: int = typer.Option(5, "--squares-y", min=2, help="board squares along y"),
         square_m: float = typer.Option(0.04, "--square-m", help="square side [m]"),
         marker_m: float = typer.Option(0.03, "--marker-m", help="marker side [m]"),
         dictionary: str = typer.Option("DICT_5X5_100", "--dictionary", help="OpenCV ArUco dictionary name"),
         legacy: bool = typer.Option(False, "--legacy-pattern", help="pre-OpenCV-4.6 board layout (calib.io)"),
-        stride: int = typer.Option(1, "--stride", help="use every N-th video frame"),
-        min_corners: int = typer.Option(8, "--min-corners", help="ignore frames with fewer corners"),
+        stride: int = typer.Option(1, "--stride", min=1, help="use every N-th video frame"),
+        min_corners: int = typer.Option(8, "--min-corners", min=1, help="ignore frames with fewer corners"),
         json_out: bool = typer.Option(False, "--json", help="print the report as JSON on stdout"),
     ) -> None:
         """Calibrate cameras (intrinsics + extrinsics, one world) from synchronized ChArUco views.
@@ -176,6 +195,9 @@ def register(app: typer.Typer) -> None:
         The world is the board at the frame seen by the most cameras, lying face up (Z up).
         """
         from h2h.capture.charuco import CharucoBoard, calibrate_charuco
+        from h2h.cli._common import require_positive
+
+        require_positive(square_m=square_m, marker_m=marker_m)
 
         sources: dict[str, object] = {}
         for item in views:
@@ -250,7 +272,7 @@ def _print_report(report, json_out: bool) -> None:
     from rich.table import Table
 
     table = Table(title=f"session: {report.session.instruction!r}  output {report.output_fps:g} fps")
-    for col in ("role", "name", "ok", "size", "fps", "frames", "codec", "rot", "offset", "calib"):
+    for col in ("role", "name", "ok", "size", "fps", "frames", "decoded", "codec", "rot", "offset", "calib"):
         table.add_column(col, no_wrap=True)
     for s in report.streams:
         table.add_row(
@@ -260,11 +282,11 @@ def _print_report(report, json_out: bool) -> None:
             f"{s.width}x{s.height}" if s.ok else "-",
             f"{s.fps:g}",
             str(s.num_frames),
+            "-" if not s.ok else "probed" if s.decoded_frames is None else str(s.decoded_frames),
             s.codec,
             f"{s.rotation_deg:g}",
             f"{s.offset_s:g}",
             "" if s.calibrated is None else ("yes" if s.calibrated else "NO"),
         )
     console.print(table)
-    for e in report.errors:
-        console.print(f"[red]error:[/red] {e}")
+    # Problems are not listed here: the caller raises them as one `h2h: error:` line.

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from h2h.cli._common import console, print_json
+from h2h.cli._common import console, print_json, require_positive
 
 tokenizer_app = typer.Typer(help="Action tokenizers (FAST-style DCT+BPE, binning) and the "
                                  "action-interface compatibility diagnostics.", no_args_is_help=True)
@@ -16,10 +16,10 @@ tokenizer_app = typer.Typer(help="Action tokenizers (FAST-style DCT+BPE, binning
 def fit(
     dataset: Path = typer.Option(..., "--dataset", help="LeRobot v3 dataset (60-DoF state, action order)."),
     out: Path = typer.Option(..., "-o", "--out", help="Tokenizer folder to write (replaced if it exists)."),
-    horizon: int = typer.Option(40, "--horizon", help="Chunk length H [frames]."),
-    vocab: int = typer.Option(1024, "--vocab", help="BPE vocabulary size."),
+    horizon: int = typer.Option(40, "--horizon", min=2, help="Chunk length H [frames]."),
+    vocab: int = typer.Option(1024, "--vocab", min=2, help="BPE vocabulary size."),
     scale: float = typer.Option(10.0, "--scale", help="DCT coefficient scale before rounding."),
-    stride: int = typer.Option(1, "--stride", help="Step between fit windows [frames]."),
+    stride: int = typer.Option(1, "--stride", min=1, help="Step between fit windows [frames]."),
     json_out: bool = typer.Option(False, "--json", help="Print a summary as JSON."),
 ) -> None:
     """Fit a FAST-style tokenizer on every H-frame window of a dataset and save it."""
@@ -30,7 +30,8 @@ def fit(
     from h2h.tokenizer.fast import FastConfig, FastTokenizer
 
     emb = load_primeu()
-    win = all_windows(load_episodes(dataset, emb), horizon, max(stride, 1))
+    require_positive(scale=scale)
+    win = all_windows(load_episodes(dataset, emb), horizon, stride)
     cfg = FastConfig(horizon=horizon, dof=emb.dof, scale=scale, vocab_size=vocab)
     tok = FastTokenizer.fit(win.chunks, cfg)
     tok.save(out)
@@ -78,11 +79,11 @@ def diagnose(
                                          help="Generate a SYNTHETIC robot domain on the fly (no --robot)."),
     synthetic_human: bool = typer.Option(False, "--synthetic-human",
                                          help="Make SYNTHETIC human-derived labels on the fly."),
-    windows: int = typer.Option(100, "--windows", help="Evaluation windows."),
-    horizon: int = typer.Option(40, "--horizon", help="Chunk length H [frames]."),
-    vocab: int = typer.Option(1024, "--vocab", help="BPE vocabulary size."),
+    windows: int = typer.Option(100, "--windows", min=1, help="Evaluation windows."),
+    horizon: int = typer.Option(40, "--horizon", min=2, help="Chunk length H [frames]."),
+    vocab: int = typer.Option(1024, "--vocab", min=2, help="BPE vocabulary size."),
     scale: float = typer.Option(10.0, "--scale", help="DCT coefficient scale before rounding."),
-    robot_episodes: int = typer.Option(12, "--robot-episodes", help="Synthetic robot episodes."),
+    robot_episodes: int = typer.Option(12, "--robot-episodes", min=1, help="Synthetic robot episodes."),
     seed: int = typer.Option(0, "--seed", help="Window sampling / synthetic data seed."),
     no_binning: bool = typer.Option(False, "--no-binning", help="Skip the uniform-binning baseline."),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
@@ -93,6 +94,7 @@ def diagnose(
     from h2h.tokenizer.diagnostics import diagnose as run_diagnose
     from h2h.tokenizer.diagnostics import load_episodes
 
+    require_positive(scale=scale)
     if (human is None) == (not synthetic_human):
         raise ConfigError("give exactly one of --human DATASET or --synthetic-human")
     if robot is not None and synthetic_robot:

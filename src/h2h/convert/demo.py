@@ -16,7 +16,6 @@ Everything is labelled synthetic: folder names, camera names, the instruction, t
 
 from __future__ import annotations
 
-import contextlib
 import os
 import time
 from collections.abc import Callable
@@ -25,6 +24,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from h2h.errors import ConfigError
+from h2h.native_log import quiet_native_logs
+
+#: Default clip length [s]: 4 s at 30 Hz is 120 frames, so one episode holds a 100-frame chunk
+#: (LeRobot ACT's default chunk; lerobot-doctor's ``gate --policy act`` blocks shorter episodes).
+DEMO_SECONDS = 4.0
 
 #: Minimum per-view detection rates for the detector to count as reliable on the rendering.
 RELIABLE: dict[str, float] = {"body": 0.9, "left_hand": 0.7, "right_hand": 0.7}
@@ -66,23 +72,6 @@ class DemoResult:
         }
 
 
-@contextlib.contextmanager
-def _stderr_to(path: Path):
-    """Send file descriptor 2 (MediaPipe's C++ logging) to ``path`` for the duration."""
-    import sys
-
-    sys.stderr.flush()
-    saved = os.dup(2)
-    with open(path, "ab") as fh:
-        os.dup2(fh.fileno(), 2)
-        try:
-            yield
-        finally:
-            sys.stderr.flush()
-            os.dup2(saved, 2)
-            os.close(saved)
-
-
 def probe_detector(
     frames_by_view: dict[str, list[np.ndarray]], fps: float, image_sizes: dict[str, tuple[int, int]]
 ) -> dict[str, Any]:
@@ -92,7 +81,6 @@ def probe_detector(
         ``{"views": {camera: {"body", "left_hand", "right_hand"} rates}, "frames_per_view",
         "reliable": bool, "seconds", "error" (when the detector could not run)}``.
     """
-    os.environ.setdefault("GLOG_minloglevel", "2")  # MediaPipe's C++ warnings, before it loads
     from h2h.errors import H2HError
     from h2h.perception import PerceptionConfig, detect_view
 
@@ -130,7 +118,7 @@ def probe_detector(
 def run_demo(
     out_dir: str | os.PathLike = "h2h_demo_synthetic",
     motion: str = "grasp",
-    seconds: float = 3.0,
+    seconds: float = DEMO_SECONDS,
     fps: float = 30.0,
     num_cameras: int = 3,
     image_size: tuple[int, int] = (640, 360),
@@ -165,15 +153,18 @@ def run_demo(
     from h2h.synthetic.capture import make_synthetic_capture
     from h2h.synthetic.scene_render import EGO, DemonstratorRenderer, ego_camera_from_robot
 
+    if not (seconds > 0 and fps > 0):
+        raise ConfigError(f"the demo needs seconds > 0 and fps > 0, got seconds={seconds:g}, fps={fps:g}")
+    if num_cameras < 2:
+        raise ConfigError(f"the demo needs at least 2 exo cameras to triangulate, got {num_cameras}")
     note = progress or (lambda *_: None)
     timings: dict[str, float] = {}
     t_all = time.perf_counter()
     out = Path(out_dir)
     sess_dir = out / "synthetic_session"
-    sess_dir.mkdir(parents=True, exist_ok=True)
 
     t0 = time.perf_counter()
-    cap = make_synthetic_capture(
+    cap = make_synthetic_capture(  # validates the motion and sizes before anything is written
         motion,
         seconds=seconds,
         fps=fps,
@@ -182,6 +173,7 @@ def run_demo(
         seed=seed,
         image_size=image_size,
     )
+    sess_dir.mkdir(parents=True, exist_ok=True)
     idx = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
     p0 = cap.positions_gt_m[0]
     T_world_base = np.eye(4)
@@ -213,7 +205,7 @@ def run_demo(
         det = {"skipped": True, "reliable": False, "views": {}}
     else:
         note("detector probe", 0, 1)
-        with _stderr_to(out / "detector_probe.log"):  # MediaPipe logs to fd 2 before absl is set up
+        with quiet_native_logs(out / "detector_probe.log"):  # MediaPipe's C++ log lines (--verbose)
             det = probe_detector(probe, fps, {c: cap.calibration[c].image_size for c in cap.camera_names})
         det["log"] = str(out / "detector_probe.log")
         note("detector probe", 1, 1)

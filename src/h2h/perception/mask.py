@@ -34,6 +34,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from h2h.native_log import quiet_native_logs
 from h2h.perception.backend import Box, Detection
 from h2h.recovery.skeleton import BODY_KEYPOINTS, hand_slice
 
@@ -135,7 +136,8 @@ class PersonMasker:
         self.threshold = threshold
         self.dilate_px = dilate_px
         self.dilate_frac = dilate_frac
-        self._seg = mp.solutions.selfie_segmentation.SelfieSegmentation(model_selection=0)
+        with quiet_native_logs():  # MediaPipe's C++ log lines (shown with --verbose)
+            self._seg = mp.solutions.selfie_segmentation.SelfieSegmentation(model_selection=0)
         self.current: PersonMask | None = None
         self._count = 0
 
@@ -165,12 +167,14 @@ class PersonMasker:
         from h2h.perception.mediapipe_backend import crop_resized
 
         crop, used = crop_resized(rgb, roi, self.input_px)
-        prob = self._seg.process(crop).segmentation_mask  # (h, w) float32 in [0, 1]
+        with quiet_native_logs():
+            prob = self._seg.process(crop).segmentation_mask  # (h, w) float32 in [0, 1]
         r_px = max(self.dilate_px, self.dilate_frac * person_height_px)  # full-image px
         return mask_from_probability(prob, used, self.threshold, r_px, anchor, frame)
 
     def close(self) -> None:
-        self._seg.close()
+        with quiet_native_logs():
+            self._seg.close()
 
 
 class MaskCheck(NamedTuple):

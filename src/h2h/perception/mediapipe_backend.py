@@ -38,6 +38,7 @@ import time
 import numpy as np
 
 from h2h.errors import PerceptionError
+from h2h.native_log import quiet_native_logs
 from h2h.perception.backend import Box, Detection, empty_detection
 from h2h.recovery.skeleton import BODY_KEYPOINTS, HAND_KEYPOINTS, KEYPOINT_NAMES, hand_slice
 
@@ -170,16 +171,17 @@ class _HandStage:
         self.input_px = input_px
         self.max_wrist_dist = max_wrist_dist
         self._hand_idx = _hand_indices()
-        self._models = {
-            side: mp.solutions.hands.Hands(
-                static_image_mode=static,
-                max_num_hands=1,
-                model_complexity=model_complexity,
-                min_detection_confidence=min_score,
-                min_tracking_confidence=min_score,
-            )
-            for side in SIDES
-        }
+        with quiet_native_logs():  # MediaPipe's C++ log lines (shown with --verbose)
+            self._models = {
+                side: mp.solutions.hands.Hands(
+                    static_image_mode=static,
+                    max_num_hands=1,
+                    model_complexity=model_complexity,
+                    min_detection_confidence=min_score,
+                    min_tracking_confidence=min_score,
+                )
+                for side in SIDES
+            }
 
     def crop_for(self, side: str, uv: np.ndarray, conf: np.ndarray) -> tuple[np.ndarray, float] | None:
         """Centre (2,) and side length (px) of the wrist crop for ``side``, or None without a wrist."""
@@ -219,7 +221,8 @@ class _HandStage:
                 continue
             center, side_px = crop
             img = square_crop(rgb, center, side_px, self.input_px)
-            res = self._models[side].process(img)
+            with quiet_native_logs():
+                res = self._models[side].process(img)
             if not res.multi_hand_landmarks:
                 continue
             lm = _landmarks_array(res.multi_hand_landmarks[0].landmark, with_visibility=False)
@@ -249,7 +252,8 @@ class _HandStage:
 
     def close(self) -> None:
         for m in self._models.values():
-            m.close()
+            with quiet_native_logs():
+                m.close()
 
 
 class MediaPipePoseBackend:
@@ -285,7 +289,8 @@ class MediaPipePoseBackend:
         self.min_visibility = min_visibility
         self.static = static
         self._body_idx, self._pose_names = _pose_indices()
-        self._model = self._make_model()
+        with quiet_native_logs():  # MediaPipe's C++ log lines (shown with --verbose)
+            self._model = self._make_model()
         self._hands = (
             _HandStage(hand_crop_scale, hand_input_px, hand_model_complexity, static) if hand_refine else None
         )
@@ -304,7 +309,8 @@ class MediaPipePoseBackend:
         )
 
     def _run(self, crop: np.ndarray):
-        res = self._model.process(crop)
+        with quiet_native_logs():
+            res = self._model.process(crop)
         return res.pose_landmarks, res.pose_world_landmarks, None, res.segmentation_mask
 
     def detect(self, rgb: np.ndarray, roi: Box | None) -> Detection:
@@ -357,10 +363,12 @@ class MediaPipePoseBackend:
 
     def reset(self) -> None:
         """Drop MediaPipe's tracking state (restarts the graph; ~0.3 s, only after a track loss)."""
-        self._model.reset()
+        with quiet_native_logs():
+            self._model.reset()
 
     def close(self) -> None:
-        self._model.close()
+        with quiet_native_logs():
+            self._model.close()
         if self._hands is not None:
             self._hands.close()
 
@@ -382,7 +390,8 @@ class MediaPipeHolisticBackend(MediaPipePoseBackend):
         )
 
     def _run(self, crop: np.ndarray):
-        res = self._model.process(crop)
+        with quiet_native_logs():
+            res = self._model.process(crop)
         return (
             res.pose_landmarks,
             res.pose_world_landmarks,

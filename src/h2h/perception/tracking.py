@@ -28,6 +28,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from h2h.native_log import quiet_native_logs
+
 from h2h.perception.backend import Box
 
 
@@ -57,12 +59,13 @@ class PersonFinder:
         self.tiles = tiles
         self.min_visibility = min_visibility
         self.min_height_px = min_height_px
-        self._pose = mp.solutions.pose.Pose(
-            static_image_mode=True,
-            model_complexity=1,
-            enable_segmentation=False,
-            min_detection_confidence=0.5,
-        )
+        with quiet_native_logs():  # MediaPipe's C++ log lines (shown with --verbose)
+            self._pose = mp.solutions.pose.Pose(
+                static_image_mode=True,
+                model_complexity=1,
+                enable_segmentation=False,
+                min_detection_confidence=0.5,
+            )
 
     def _regions(self, W: int, H: int) -> list[Box]:
         rows, cols = self.tiles
@@ -89,7 +92,8 @@ class PersonFinder:
                 if len(found) >= self.max_people:
                     return found
                 crop, used = crop_resized(work, region, self.max_side_px)
-                res = self._pose.process(crop)
+                with quiet_native_logs():
+                    res = self._pose.process(crop)
                 if res.pose_landmarks is None:
                     break
                 lm = np.array([(p.x, p.y, p.visibility) for p in res.pose_landmarks.landmark])  # (33, 3)
@@ -109,7 +113,8 @@ class PersonFinder:
         return found
 
     def close(self) -> None:
-        self._pose.close()
+        with quiet_native_logs():
+            self._pose.close()
 
 
 def prominence(box: Box, width: int, height: int) -> float:

@@ -586,9 +586,24 @@ def _wrists_by_source(stack: ViewStack, config: RecoveryConfig, err: np.ndarray)
 
 
 # ----------------------------------------------------------------------------- session
-def _detect_worker(args: tuple) -> tuple[str, Any, dict[str, float]]:
-    """Decode + detect one exo view in a worker process; errors come back as (kind, message)."""
+_FRAME_QUEUE = None  # in a detection worker process: where each decoded frame is counted
+
+
+def _init_detect_worker(queue) -> None:
+    global _FRAME_QUEUE
+    _FRAME_QUEUE = queue
+
+
+def _detect_worker(
+    args: tuple, on_frame: Callable[[str], None] | None = None
+) -> tuple[str, Any, dict[str, float]]:
+    """Decode + detect one exo view in a worker process; errors come back as (kind, message).
+
+    Each frame is counted through ``on_frame(camera)`` (in this process) or the worker's queue.
+    """
     camera, path, image_size, pconfig = args
+    if on_frame is None and _FRAME_QUEUE is not None:
+        on_frame = _FRAME_QUEUE.put
     timings: dict[str, float] = {}
     try:
         from h2h.capture.video import VideoReader
@@ -609,6 +624,8 @@ def _detect_worker(args: tuple) -> tuple[str, Any, dict[str, float]]:
                         return
                     finally:
                         decode_s[0] += time.perf_counter() - t
+                    if on_frame is not None:
+                        on_frame(camera)
                     yield item
 
         vk = detect_view(frames(), camera, image_size, pconfig, timings=timings)
@@ -642,10 +659,12 @@ def detect_views(
 
     A view where nobody is found comes back as ``None`` (the caller records ``no_person``);
     any other error is raised in the caller as the same :class:`H2HError` subclass.
+    ``progress(camera)`` is called once per decoded frame (in this process, as frames go).
     """
     results: dict[str, ViewKeypoints | None] = {}
     timings: dict[str, dict[str, float]] = {}
     args = [(cam, str(path), tuple(size), perception) for cam, path, size in jobs]
+    on_frame = progress or (lambda _cam: None)
 
     def handle(cam: str, out: Any, tm: dict[str, float]) -> None:
         if isinstance(out, tuple):
@@ -656,22 +675,40 @@ def detect_views(
         else:
             results[cam] = out
         timings[cam] = tm
-        if progress:
-            progress(cam)
 
     if workers <= 1 or len(args) == 1:
         for a in args:
-            handle(*_detect_worker(a))
+            handle(*_detect_worker(a, on_frame))
     else:
         import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
+        import queue as queue_mod
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
         from concurrent.futures.process import BrokenProcessPool
 
         ctx = mp.get_context("spawn")  # MediaPipe / OpenCV threads do not survive fork
+        frames = ctx.Queue()
+
+        def drain() -> None:
+            while True:
+                try:
+                    on_frame(frames.get_nowait())
+                except queue_mod.Empty:
+                    return
+
         try:
-            with ProcessPoolExecutor(max_workers=min(workers, len(args)), mp_context=ctx) as pool:
-                for out in pool.map(_detect_worker, args):
-                    handle(*out)
+            with ProcessPoolExecutor(
+                max_workers=min(workers, len(args)), mp_context=ctx, initializer=_init_detect_worker,
+                initargs=(frames,),
+            ) as pool:
+                futures = [pool.submit(_detect_worker, a) for a in args]
+                pending = set(futures)
+                while pending:
+                    _, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                    drain()
+                time.sleep(0.05)  # the queue's feeder thread may still be flushing the last counts
+                drain()
+                for f in futures:  # in job order, so errors are raised for the first failing view
+                    handle(*f.result())
         except BrokenProcessPool as exc:
             raise RecoveryError(
                 f"a detection worker process died ({exc}); if you call recover_session from a script, "
@@ -747,10 +784,11 @@ def recover_session(
         else:
             to_detect.append((c, session.exo_stream(c).path, (infos[c].width, infos[c].height)))
     done = [0]
+    total = sum(max(infos[c].num_frames, 1) for c, _, _ in to_detect)  # header frame counts
 
-    def step(cam: str) -> None:
+    def step(cam: str) -> None:  # one decoded exo frame
         done[0] += 1
-        note("detect", done[0], len(to_detect))
+        note("detect", min(done[0], total), total)
 
     t0 = time.perf_counter()
     detected, timings = detect_views(to_detect, perception, workers, step) if to_detect else ({}, {})
