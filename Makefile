@@ -4,6 +4,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.h2h-installed
+T0 := $(shell date +%s)
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 export HF_HUB_OFFLINE ?= 1
@@ -11,13 +12,19 @@ export TRANSFORMERS_OFFLINE ?= 1
 
 .PHONY: demo test lint setup sysdeps bench clean
 
+# First run: a few minutes (pip downloads and installs ~2 GB: torch, MediaPipe, MuJoCo, ...).
+# pip's own progress is shown; each stage prints one line first, with the time spent so far.
 $(STAMP): pyproject.toml
-	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install -q --upgrade pip
-	# torch pinned first: this exact version resolves to the local CPU wheel.
-	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[dev]'
-	touch $(STAMP)
+	@echo "==> [setup 1/4] virtual environment $(VENV)"
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	@echo "==> [setup 2/4] upgrading pip ($$(( $$(date +%s) - $(T0) )) s)"
+	$(BIN)/pip install --progress-bar on --upgrade pip
+	@echo "==> [setup 3/4] torch==2.13.0, pinned first so it resolves to the CPU wheel ($$(( $$(date +%s) - $(T0) )) s)"
+	$(BIN)/pip install --progress-bar on torch==2.13.0
+	@echo "==> [setup 4/4] h2h and its dependencies (pip install -e '.[dev]') ($$(( $$(date +%s) - $(T0) )) s)"
+	$(BIN)/pip install --progress-bar on -e '.[dev]'
+	@touch $(STAMP)
+	@echo "==> setup done ($$(( $$(date +%s) - $(T0) )) s)"
 
 setup: $(STAMP)
 
@@ -28,6 +35,7 @@ sysdeps:
 	  echo "note: chromium not installed; the report-rendering test will be skipped"; }
 
 demo: $(STAMP)
+	@echo "==> h2h demo (SYNTHETIC session: render, convert, report)"
 	$(BIN)/h2h demo
 
 lint: $(STAMP)

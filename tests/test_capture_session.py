@@ -121,7 +121,10 @@ def test_check_session_reports_every_problem(capture_dir):
             {"instruction": "x", "calibration": "c.toml", "exo": ["a.mp4"], "keypoints": {"b": "k.npz"}},
             "unknown exo",
         ),
-        ({"instruction": "x", "calibration": "c.toml", "exo": ["a.mp4"], "exos": []}, "unknown key 'exos' .did you mean 'exo'"),
+        (
+            {"instruction": "x", "calibration": "c.toml", "exo": ["a.mp4"], "exos": []},
+            "unknown key 'exos' .did you mean 'exo'",
+        ),
     ],
 )
 def test_session_yaml_errors(tmp_path, data, match):

@@ -105,10 +105,17 @@ def load_versioned_npz(
     path = Path(path)
     if not path.exists():
         raise error(f"{kind} file {path} does not exist")
+    if not path.is_file():
+        raise error(f"{kind} file {path} is a folder, not an .npz file")
+    with open(path, "rb") as fh:
+        magic = fh.read(4)
+    if magic not in (b"PK\x03\x04", b"PK\x05\x06"):  # an .npz is a zip archive
+        raise error(f"{path} is not an .npz file (not a zip archive); give the {kind} .npz that h2h wrote")
     try:
         data = np.load(path, allow_pickle=False)
     except Exception as exc:
-        raise error(f"{path} is not a readable .npz file: {exc}") from exc
+        raise error(f"{path} is not a readable .npz file ({type(exc).__name__}); give the {kind} .npz "
+                    "that h2h wrote") from exc
     with data:
         version = str(data["schema_version"]) if "schema_version" in data else "<missing>"
         if version != schema_version:

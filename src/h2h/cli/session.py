@@ -264,7 +264,10 @@ def _print_calibration(calib, output: Path, json_out: bool) -> None:
 
 
 def _print_report(report, json_out: bool) -> None:
-    from h2h.cli._common import console, print_json
+    """The check table on stdout (it is the command's result; errors go to stderr as one line)."""
+    from h2h.cli._common import make_console, print_json
+
+    console = make_console()
 
     if json_out:
         print_json(report.to_dict())

@@ -37,7 +37,7 @@ import os
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -511,12 +511,14 @@ def convert_session(
                 "label status": summary.get("label_status"),
                 "skeleton status": summary.get("skeleton_status"),
             }
+            episodes = [replace(e, instruction=session.instruction) for e in find_episodes(out)]
             build_report(
-                find_episodes(out),
+                episodes,
                 d / "report.html",
-                title=f"h2h quality report: {out.name}",
+                title=f"h2h quality report: {session.instruction}",
                 embodiment=embodiment,
                 extra_summary=extra,
+                link_base=out,  # the report is copied there from the cache entry
             )
             note("report", 1, 1)
             return labels.num_frames

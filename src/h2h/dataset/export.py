@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import itertools
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -100,6 +100,24 @@ def _stream_frames(path: Path, indices: np.ndarray, out_hw: tuple[int, int] | No
         raise DatasetError(f"{path}: frame {nxt} could not be decoded")
 
 
+class _FrameCounter:
+    """Counts frames passing through generators and reports ``progress(done, total)``."""
+
+    def __init__(self, progress: Callable[[int, int], None] | None, total: int):
+        self.progress, self.total, self.done = progress, total, 0
+
+    def wrap(self, frames: Iterator[np.ndarray]) -> Iterator[np.ndarray]:
+        for f in frames:
+            self.done += 1
+            if self.progress:
+                self.progress(min(self.done, self.total), self.total)
+            yield f
+
+    def finish(self) -> None:
+        if self.progress:
+            self.progress(self.total, self.total)
+
+
 def _peek(frames: Iterator[np.ndarray]) -> tuple[tuple[int, int], Iterator[np.ndarray]]:
     first = next(frames)
     return first.shape[:2], itertools.chain([first], frames)
@@ -116,6 +134,7 @@ def export_labels(
     include_wrist: bool = True,
     joint_names: Sequence[str] | None = None,
     robot_type: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> ExportResult:
     """Export one retargeted episode (labels + the session's ego/wrist videos) to a LeRobot v3.0 dataset.
 
@@ -129,6 +148,7 @@ def export_labels(
         include_wrist: store the wrist views as ``observation.images.wrist_<name>``.
         joint_names: action order to export; None = the PrimeU embodiment's.
         robot_type: ``info.json`` robot_type; None = ``labels.robot``.
+        progress: optional ``progress(done, total)`` in frames (label frames x video streams).
     """
     from h2h.capture.session import Session
     from h2h.capture.video import timestamps
@@ -159,14 +179,16 @@ def export_labels(
     if include_wrist:
         for w in session.wrist:
             streams.append((WRIST_IMAGE_PREFIX + w.name, w, None, f"wrist video {w.name!r}"))
+    total = len(t) * max(len(streams), 1)
+    counted = _FrameCounter(progress, total)
     for key, stream, given, what in streams:
         idx = match_stream_frames(
             t, timestamps(stream.path), stream.offset_s, given, what=f"{what} {stream.path}"
         )
-        hw, frames = _peek(_stream_frames(stream.path, idx, image_size))
+        hw, frames = _peek(counted.wrap(_stream_frames(stream.path, idx, image_size)))
         videos[key], video_hw[key] = frames, hw
     ep = EpisodeData(q=labels.q, task=session.instruction, status=labels.status, videos=videos)
-    return write_lerobot_v3(
+    result = write_lerobot_v3(
         out_dir,
         [ep],
         joint_names,
@@ -175,3 +197,5 @@ def export_labels(
         video_hw=video_hw,
         robot_type=robot_type or labels.robot,
     )
+    counted.finish()
+    return result

@@ -29,7 +29,6 @@ from typing import NamedTuple
 import numpy as np
 
 from h2h.native_log import quiet_native_logs
-
 from h2h.perception.backend import Box
 
 

@@ -57,9 +57,10 @@ def draw_view(rgb: np.ndarray, uv_skel: np.ndarray, ok: np.ndarray, soft: np.nda
             pa = tuple(int(round(x)) for x in uv_skel[a])
             pb = tuple(int(round(x)) for x in uv_skel[b])
             cv2.line(img, pa, pb, color, thick, cv2.LINE_AA)
-    scale = max(0.6, min(H, W) / 700)
-    cv2.putText(img, label, (10, int(30 * scale)), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255),
-                max(1, thick - 1), cv2.LINE_AA)
+    if label:  # "" when the caller captions the tile outside the image
+        scale = max(0.6, min(H, W) / 700)
+        cv2.putText(img, label, (10, int(30 * scale)), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255),
+                    max(1, thick - 1), cv2.LINE_AA)
     return img
 
 

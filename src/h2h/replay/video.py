@@ -5,10 +5,10 @@
   offscreen (EGL) with :class:`h2h.replay.render.SceneRenderer` from the scene's ``front`` and
   ``side`` cameras, tiled horizontally: ``(H, n_cams * W, 3)`` per frame.
 - :func:`write_side_by_side` is the paper's "end-to-end conversion and replay" figure as a video:
-  ``[source exo frame | recovered skeleton reprojected on it | robot replay]`` at matched
-  timestamps. The exo frame shown for label time ``t_s`` is the one whose session-clock time
-  ``pts_i + offset_s`` is nearest, within half a frame period; where there is none, the panel says
-  so (never a silently repeated frame).
+  ``[recovered skeleton on exo view A | on exo view B | robot replay]`` at matched timestamps,
+  each panel under a caption bar. The exo frame shown for label time ``t_s`` is the one whose
+  session-clock time ``pts_i + offset_s`` is nearest, within half a frame period; where there is
+  none, the panel says so (never a silently repeated frame).
 
 Both write H.264 MP4 through PyAV atomically (:func:`h2h.atomic.atomic_path`), with the frame
 status burnt in.
@@ -155,6 +155,53 @@ def _resize_h(img: np.ndarray, height: int) -> np.ndarray:
     return cv2.resize(img, (max(2, int(round(w * height / h))), height), interpolation=cv2.INTER_AREA)
 
 
+def _caption(panel: np.ndarray, text: str, color=(235, 235, 235)) -> np.ndarray:
+    """``panel`` with a dark caption bar above it: text never covers the source's own stamps."""
+    import cv2
+
+    w = panel.shape[1]
+    scale = 0.5
+    bar_h = 24
+    bar = np.full((bar_h, w, 3), 25, np.uint8)
+    (tw, _), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
+    while tw > w - 12 and len(text) > 4:  # cut to the panel width rather than overflow it
+        text = text[:-2]
+        (tw, _), _ = cv2.getTextSize(text + "...", cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
+    cv2.putText(bar, text, (6, bar_h - 8), cv2.FONT_HERSHEY_SIMPLEX, scale, color, 1, cv2.LINE_AA)
+    return np.concatenate([bar, panel], axis=0)
+
+
+def _views_by_coverage(skel, cams: list[str]) -> list[str]:
+    """Exo cameras sorted by how many skeleton keypoints each one saw (most first)."""
+    names = list(skel.camera_names)
+    counts = [
+        int(((skel.views_used >> np.uint32(names.index(c))) & 1).sum()) if c in names else 0 for c in cams
+    ]
+    return [cams[i] for i in np.argsort(-np.asarray(counts), kind="stable")]
+
+
+class _SteppedReader:
+    """Frames of one video in order, fetched by index (indices never go back)."""
+
+    def __init__(self, path):
+        from h2h.capture.video import VideoReader
+
+        self._reader = VideoReader(path)
+        self._it = iter(self._reader)
+        self._index, self._rgb = -1, None
+
+    def get(self, i: int) -> np.ndarray | None:
+        while self._index < i:
+            try:
+                self._index, _, self._rgb = next(self._it)
+            except StopIteration:
+                return None
+        return self._rgb if self._index == i else None
+
+    def close(self) -> None:
+        self._reader.close()
+
+
 def write_side_by_side(
     out_path: str | os.PathLike,
     labels,
@@ -165,23 +212,32 @@ def write_side_by_side(
     robot_camera: str = "front",
     embodiment=None,
     progress: Callable[[int, int], None] | None = None,
+    num_views: int = 2,
+    min_panel_width: int | None = None,
 ) -> VideoResult:
-    """``[source exo frame | skeleton reprojected on it | robot replay]`` per label frame, to MP4.
+    """``[skeleton on exo view A | skeleton on exo view B | robot replay]`` per label frame, to MP4.
+
+    Each panel has a caption bar above it (camera, time, status), so no text covers the image or
+    the source's own stamps. Different views are shown, never the same view twice.
 
     Args:
         out_path: ``.mp4`` to write.
         labels: ``Labels`` or ``labels.npz``; skeleton: ``Skeleton`` or ``skeleton.npz`` (same clock).
         session: ``Session`` or ``session.yaml`` (exo videos, offsets, calibration).
-        camera: exo camera to show (default: the one where most skeleton keypoints were seen).
-        height: panel height [px]; panels keep their aspect ratio.
+        camera: the first exo view (default: the one where most skeleton keypoints were seen); the
+            others follow by coverage.
+        height: least panel height [px]; panels keep their aspect ratio.
         robot_camera: scene camera for the robot panel.
         embodiment: the robot (default PrimeU).
-        progress: optional ``progress(done, total)`` callback.
+        progress: optional ``progress(done, total)`` callback (label frames).
+        num_views: exo views shown (at most the session's).
+        min_panel_width: least exo panel width [px] (default ``height``): a portrait view gets a
+            taller panel instead of shrinking to a sliver.
     """
     import time
 
     from h2h.capture.session import Session
-    from h2h.capture.video import VideoReader, timestamps
+    from h2h.capture.video import timestamps
     from h2h.recovery.overlay import draw_view
     from h2h.recovery.skeleton import Skeleton
     from h2h.replay.render import SceneRenderer
@@ -195,91 +251,69 @@ def write_side_by_side(
     labels.check_joint_order(emb.action_order)
     calib = session.load_calibration()
     cams = list(session.exo_cameras)
-    if camera is None:
-        names = list(skel.camera_names)
-        counts = [
-            int(((skel.views_used >> np.uint32(names.index(c))) & 1).sum()) if c in names else 0 for c in cams
-        ]
-        camera = cams[int(np.argmax(counts))] if counts else cams[0]
-    if camera not in cams:
+    if camera is not None and camera not in cams:
         from h2h.errors import UnknownNameError
 
         raise UnknownNameError("exo camera", camera, cams)
-    stream = session.exo_stream(camera)
-    cam = calib[camera]
-    ft = timestamps(stream.path) + float(stream.offset_s)
-    period = float(np.median(np.diff(ft))) if ft.size > 1 else 1.0 / labels.fps
+    order = _views_by_coverage(skel, cams)
+    if camera is not None:
+        order = [camera] + [c for c in order if c != camera]
+    shown = order[: max(1, int(num_views))]
     T = labels.num_frames
-    src_idx = match_frames_by_time(labels.timestamps_s, ft, 0.5 * period + 1e-6)  # (T,)
     # skeleton frame for each label frame (same clock; normally identical timelines)
     sk_idx = match_frames_by_time(labels.timestamps_s, skel.timestamps_s, 0.5 / labels.fps + 1e-6)
-    w_src, h_src = cam.image_size
-    pw = max(2, int(round(w_src * height / h_src)))
-    rw = int(round(height * 4 / 3))
+    src_idx, sizes = {}, {}
+    for c in shown:
+        s = session.exo_stream(c)
+        ft = timestamps(s.path) + float(s.offset_s)
+        period = float(np.median(np.diff(ft))) if ft.size > 1 else 1.0 / labels.fps
+        src_idx[c] = match_frames_by_time(labels.timestamps_s, ft, 0.5 * period + 1e-6)  # (T,)
+        sizes[c] = calib[c].image_size
+    min_w = height if min_panel_width is None else int(min_panel_width)
+    ph = max([height] + [int(np.ceil(min_w * h / w)) for w, h in sizes.values()])
+    ph += ph % 2
+    widths = {c: max(2, int(round(sizes[c][0] * ph / sizes[c][1]))) for c in shown}
+    rw = int(round(ph * 4 / 3))
     soft_status = {"monocular", "interpolated"}
-    wanted: dict[int, list[int]] = {}
-    for t, i in enumerate(src_idx):
-        if i >= 0:
-            wanted.setdefault(int(i), []).append(t)
+    matched = [0]
 
-    def blank(text: str) -> np.ndarray:
-        img = np.full((height, pw, 3), 40, np.uint8)
-        _put_text(img, text, 2, (255, 120, 120))
-        return img
-
-    def compose(t: int, rgb: np.ndarray | None, renderer) -> np.ndarray:
+    def exo_panel(c: str, t: int, rgb: np.ndarray | None) -> np.ndarray:
+        stamp = f"{c}  t={labels.timestamps_s[t]:.2f}s"
         if rgb is None:
-            src = over = blank("no exo frame at this time")
-        else:
-            k = sk_idx[t]
-            if k >= 0:
-                uv = cam.project(skel.positions_m[k])  # (K, 2)
-                ok = skel.valid[k]
-                soft = np.full(ok.shape, str(skel.frame_status[k]) in soft_status)
-                over = draw_view(
-                    rgb, uv, ok, soft, None, None, f"recovered skeleton ({skel.frame_status[k]})"
-                )
-            else:
-                over = rgb.copy()
-            src = _resize_h(rgb.copy(), height)
-            _put_text(src, f"source {camera}  t={labels.timestamps_s[t]:.2f}s", 0, bottom=True)
-            over = _resize_h(over, height)
-        robot = renderer.render(labels.q[t], camera=robot_camera)
-        st = str(labels.status[t])
-        _put_text(robot, f"robot replay: {st}", 0, _STATUS_BGR.get(st, (255, 255, 255)), bottom=True)
-        if src.shape[1] != pw:
-            src, over = (_resize_h(x, height)[:, :pw] for x in (src, over))
-        return np.concatenate([src, over, robot], axis=1)
+            return _caption(np.full((ph, widths[c], 3), 40, np.uint8), f"{stamp}: no exo frame at this time",
+                            (255, 120, 120))
+        k = sk_idx[t]
+        if k < 0:
+            return _caption(_resize_h(rgb, ph), f"{stamp}: no skeleton frame")
+        uv = calib[c].project(skel.positions_m[k])  # (K, 2)
+        soft = np.full(skel.valid[k].shape, str(skel.frame_status[k]) in soft_status)
+        over = draw_view(rgb, uv, skel.valid[k], soft, None, None, "")
+        return _caption(_resize_h(over, ph), f"{stamp}: skeleton {skel.frame_status[k]}")
 
     def gen():
-        done = 0
-        with SceneRenderer(emb.scene_path, emb.action_order, rw, height) as renderer:
-            pending = [t for t in range(T) if src_idx[t] < 0 and t < (min(wanted) if wanted else T)]
-            for t in pending:
-                yield compose(t, None, renderer)
-            emitted = set(pending)
-            with VideoReader(stream.path) as reader:
-                for i, _, rgb in reader:
-                    for t in wanted.get(i, ()):
-                        # label frames with no source frame between the previous emitted one and t
-                        for tb in range(max(emitted, default=-1) + 1, t):
-                            if tb not in emitted:
-                                emitted.add(tb)
-                                yield compose(tb, None, renderer)
-                        emitted.add(t)
-                        done += 1
-                        if progress:
-                            progress(len(emitted), T)
-                        yield compose(t, rgb, renderer)
-                    if wanted and i >= max(wanted):
-                        break
-            for t in range(T):
-                if t not in emitted:
-                    emitted.add(t)
-                    yield compose(t, None, renderer)
-        if done == 0:
+        readers = {c: _SteppedReader(session.exo_stream(c).path) for c in shown}
+        try:
+            with SceneRenderer(emb.scene_path, emb.action_order, rw, ph) as renderer:
+                for t in range(T):
+                    panels = []
+                    for c in shown:
+                        i = int(src_idx[c][t])
+                        rgb = readers[c].get(i) if i >= 0 else None
+                        matched[0] += rgb is not None
+                        panels.append(exo_panel(c, t, rgb))
+                    st = str(labels.status[t])
+                    robot = renderer.render(labels.q[t], camera=robot_camera)
+                    panels.append(_caption(robot, f"robot replay ({robot_camera}): {st}",
+                                           _STATUS_BGR.get(st, (255, 255, 255))))
+                    if progress:
+                        progress(t + 1, T)
+                    yield np.concatenate(panels, axis=1)
+        finally:
+            for r in readers.values():
+                r.close()
+        if matched[0] == 0:
             raise H2HError(
-                f"no frame of {stream.path} matches the label timestamps; is this the session "
+                f"no exo frame of {', '.join(shown)} matches the label timestamps; is this the session "
                 "the labels were made from?"
             )
 

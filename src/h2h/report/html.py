@@ -5,7 +5,12 @@ For every episode it shows
 1. detection rates per view and reprojection errors per body part (motion recovery),
 2. per-stage IK residuals over time (fingertips, wrists, palms, elbows, head, torso),
 3. limit activity and the velocity / acceleration used, as a fraction of the embodiment's bounds,
-4. the frames whose status is degraded or failed, with their reasons.
+4. the frames whose status is degraded or failed, with their reasons,
+5. a strip of robot frames (MuJoCo, when the embodiment is given) and links to the episode's videos.
+
+Status thresholds (the retargeter's ``*_degraded_*`` options, the recovery's outlier threshold)
+are drawn on the plots as dashed lines. The title names the task (the session's instruction, from
+``summary.json``), not the output folder.
 
 Plots are rendered with matplotlib (Agg) and embedded as base64 PNG, so the page has no external
 references and can be mailed or archived as one file.
@@ -41,6 +46,40 @@ class EpisodeInputs:
     labels: Labels
     skeleton: object | None = None  # h2h.recovery.skeleton.Skeleton
     recovery: dict = field(default_factory=dict)
+    folder: Path | None = None  # where its files are (videos are linked from there)
+    instruction: str | None = None  # the session's task text (summary.json of `h2h convert`)
+
+
+#: Videos and recordings of an episode folder that the report links, in this order.
+LINKED_OUTPUTS = (
+    ("side_by_side.mp4", "side by side: skeleton on the exo views | robot"),
+    ("replay.mp4", "robot replay"),
+    ("overlay.mp4", "skeleton overlay on every exo view"),
+    ("recording.rrd", "rerun recording (open with `rerun FILE`)"),
+)
+
+
+def default_thresholds() -> dict[str, float]:
+    """Status thresholds drawn on the residual plots: the retargeter's defaults
+    (:class:`h2h.retarget.retargeter.RetargetConfig`), keyed by diagnostic name."""
+    from h2h.retarget.retargeter import RetargetConfig
+
+    cfg = RetargetConfig()
+    return {
+        "wrist_error_mm": cfg.wrist_degraded_mm,
+        "fingertip_error_mm": cfg.fingertip_degraded_mm,
+        "palm_orientation_error_deg": cfg.orientation_degraded_deg,
+    }
+
+
+def report_title(episodes: list[EpisodeInputs]) -> str:
+    """``h2h quality report: <instruction>`` (one task), else the number of episodes and tasks."""
+    tasks = list(dict.fromkeys(e.instruction for e in episodes if e.instruction))
+    if len(tasks) == 1:
+        return f"h2h quality report: {tasks[0]}"
+    n = len(episodes)
+    tail = f", {len(tasks)} tasks" if tasks else ""
+    return f"h2h quality report: {n} episode{'s' if n != 1 else ''}{tail}"
 
 
 def find_episodes(root: str | os.PathLike) -> list[EpisodeInputs]:
@@ -58,12 +97,16 @@ def find_episodes(root: str | os.PathLike) -> list[EpisodeInputs]:
         folder = path.parent
         skel_path = folder / "skeleton.npz"
         rec_path = folder / "recovery.json"
+        summary_path = folder / "summary.json"
+        summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
         episodes.append(
             EpisodeInputs(
                 name=str(folder.relative_to(root)) if folder != root else folder.name,
                 labels=Labels.load(path),
                 skeleton=Skeleton.load(skel_path) if skel_path.exists() else None,
                 recovery=json.loads(rec_path.read_text()) if rec_path.exists() else {},
+                folder=folder,
+                instruction=summary.get("instruction"),
             )
         )
     return episodes
@@ -84,11 +127,18 @@ def _figure(nrows: int = 1, ncols: int = 1, size=(10.0, 3.2)):
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(nrows, ncols, figsize=size, squeeze=False)
+    # constrained layout keeps titles, tick labels and the legends (outside the axes) apart
+    fig, axes = plt.subplots(nrows, ncols, figsize=size, squeeze=False, layout="constrained")
     return fig, axes
 
 
-def plot_recovery(ep: EpisodeInputs) -> str | None:
+def _legend(ax, **kw) -> None:
+    """A legend outside the axes, right of it, so it never covers the data or the title."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, **kw)
+
+
+def plot_recovery(ep: EpisodeInputs, outlier_px: float | None = None) -> str | None:
     """Detection rate per view and median reprojection error per body part (PNG, base64)."""
     det = ep.recovery.get("detection_rate") or {}
     reproj = ep.recovery.get("reprojection_px") or {}
@@ -107,7 +157,7 @@ def plot_recovery(ep: EpisodeInputs) -> str | None:
             ax.bar(np.arange(len(views)) + i * width, vals, width, label=kind)
         ax.set_xticks(np.arange(len(views)) + 0.4 - width / 2, views)
         ax.set_ylim(0, 1.05)
-        ax.legend(fontsize=8)
+        _legend(ax)
     elif skel is not None:
         ax.plot(skel.timestamps_s, skel.valid.mean(axis=1))
         ax.set_xlabel("time [s]")
@@ -120,7 +170,9 @@ def plot_recovery(ep: EpisodeInputs) -> str | None:
         ax.bar(x + 0.2, [float(loo.get(p) or np.nan) for p in parts], 0.4, label="leave-one-view-out")
         ax.set_xticks(x, parts, rotation=30, fontsize=8)
         ax.set_ylabel("median reprojection [px]")
-        ax.legend(fontsize=8)
+        if outlier_px:
+            ax.axhline(outlier_px, color="k", ls="--", lw=0.8, label=f"outlier threshold {outlier_px:g} px")
+        _legend(ax)
     elif skel is not None and np.isfinite(skel.reprojection_px).any():
         per_frame = np.nanmedian(np.where(skel.valid, skel.reprojection_px, np.nan), axis=1)
         ax.plot(skel.timestamps_s, per_frame)
@@ -140,15 +192,17 @@ _RESIDUALS = (
 )
 
 
-def plot_residuals(ep: EpisodeInputs) -> str | None:
-    """Per-stage IK residuals over time; one panel per diagnostic present in the labels."""
+def plot_residuals(ep: EpisodeInputs, thresholds: dict[str, float] | None = None) -> str | None:
+    """Per-stage IK residuals over time; one panel per diagnostic present in the labels, with the
+    status threshold of that residual (``thresholds[key]``) as a dashed line."""
     present = [(k, t) for k, t in _RESIDUALS if k in ep.labels.diagnostics]
     if not present:
         return None
     t = ep.labels.timestamps_s
     ncols = 3
     nrows = int(np.ceil(len(present) / ncols))
-    fig, axes = _figure(nrows, ncols, size=(12.0, 2.6 * nrows))
+    fig, axes = _figure(nrows, ncols, size=(13.0, 2.8 * nrows))
+    thresholds = thresholds or {}
     for ax in axes.ravel()[len(present) :]:
         ax.axis("off")
     for ax, (key, title) in zip(axes.ravel(), present, strict=False):
@@ -159,10 +213,12 @@ def plot_residuals(ep: EpisodeInputs) -> str | None:
         labels = ["left", "right"] if d.shape[1] == 2 else [None] * d.shape[1]
         for j in range(d.shape[1]):
             ax.plot(t, d[:, j], lw=1, label=labels[j])
+        if key in thresholds:
+            limit = thresholds[key]
+            ax.axhline(limit, color="k", ls="--", lw=0.8, label=f"degraded above {limit:g}")
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("time [s]", fontsize=8)
-        if d.shape[1] == 2:
-            ax.legend(fontsize=7)
+        _legend(ax)
     return _png(fig)
 
 
@@ -179,7 +235,8 @@ def plot_limits(ep: EpisodeInputs, embodiment=None) -> str | None:
     dt = np.gradient(lab.timestamps_s)
     qd = np.gradient(lab.q, axis=0) / dt[:, None]  # (T, J) rad/s
     qdd = np.gradient(qd, axis=0) / dt[:, None]  # (T, J) rad/s^2
-    fig, axes = _figure(1, 3, size=(13.0, 3.2))
+    fig, axes = _figure(3, 1, size=(10.0, 7.5))
+    axes = axes.T  # (1, 3): one row of panels in code, stacked on the page for room for legends
     active = lab.diagnostics.get("limit_active")
     ax = axes[0, 0]
     if active is not None:
@@ -187,7 +244,7 @@ def plot_limits(ep: EpisodeInputs, embodiment=None) -> str | None:
         for g, idx in groups.items():
             ax.plot(lab.timestamps_s, active[:, idx].mean(axis=1), lw=1, label=g)
         ax.set_ylabel("fraction of joints at a limit")
-        ax.legend(fontsize=7)
+        _legend(ax)
     ax.set_title("position-limit activity", fontsize=9)
     for ax, val, bound, name in ((axes[0, 1], qd, vmax, "velocity"), (axes[0, 2], qdd, amax, "acceleration")):
         for g, idx in groups.items():
@@ -199,8 +256,8 @@ def plot_limits(ep: EpisodeInputs, embodiment=None) -> str | None:
             fontsize=9,
         )
         if bound is not None:
-            ax.axhline(1.0, color="k", ls="--", lw=0.8)
-        ax.legend(fontsize=7)
+            ax.axhline(1.0, color="k", ls="--", lw=0.8, label="bound")
+        _legend(ax)
         ax.set_xlabel("time [s]", fontsize=8)
     return _png(fig)
 
@@ -227,22 +284,76 @@ def _status_table(ep: EpisodeInputs, max_rows: int = 200) -> str:
 _CSS = """
 body{font-family:system-ui,sans-serif;margin:2em;max-width:1300px;color:#222}
 h1{font-size:1.6em} h2{border-bottom:1px solid #ccc;padding-bottom:.2em}
-img{max-width:100%;display:block;margin:.5em 0 1.5em}
+img{max-width:100%;display:block;margin:.5em 0 1.5em} video{max-width:100%;display:block;margin:.3em 0 1em}
 table{border-collapse:collapse;font-size:.85em} td,th{border:1px solid #ccc;padding:2px 6px}
 .degraded{background:#fff3cd} .failed{background:#f8d7da} .synthetic{color:#a15c00;font-weight:bold}
 """
 
 
+def plot_robot_frames(ep: EpisodeInputs, embodiment, n: int = 4, camera: str = "front") -> str | None:
+    """``n`` robot frames evenly spread over the episode (MuJoCo, kinematic), captioned with time
+    and status; None without an embodiment whose joint order is the labels'."""
+    lab = ep.labels
+    if embodiment is None or tuple(embodiment.action_order) != lab.joint_names:
+        return None
+    from h2h.replay.render import SceneRenderer
+
+    frames = np.unique(np.linspace(0, lab.num_frames - 1, n).round().astype(int))
+    with SceneRenderer(embodiment.scene_path, embodiment.action_order, 320, 360) as r:
+        images = [r.render(lab.q[t], camera=camera) for t in frames]
+    fig, axes = _figure(1, len(frames), size=(3.0 * len(frames), 3.6))
+    for ax, t, img in zip(axes[0], frames, images, strict=True):
+        ax.imshow(img)
+        ax.set_axis_off()
+        ax.set_title(f"t={lab.timestamps_s[t]:.2f} s, {lab.status[t]}", fontsize=9)
+    return _png(fig)
+
+
+def _links(ep: EpisodeInputs, report_dir: Path) -> str:
+    """Links (relative to the report) to the videos and recordings in the episode's folder."""
+    if ep.folder is None:
+        return ""
+    items = []
+    for name, what in LINKED_OUTPUTS:
+        path = ep.folder / name
+        if not path.is_file():
+            continue
+        rel = html.escape(os.path.relpath(path.resolve(), report_dir.resolve()))
+        items.append(f"<li><a href='{rel}'>{html.escape(name)}</a>: {html.escape(what)}</li>")
+        if name.endswith(".mp4"):
+            items.append(f"<video controls preload='metadata' src='{rel}'></video>")
+    return f"<h3>Videos</h3><ul>{''.join(items)}</ul>" if items else ""
+
+
 def build_report(
     episodes: list[EpisodeInputs],
     out_path: str | os.PathLike,
-    title: str = "h2h quality report",
+    title: str | None = None,
     embodiment=None,
     extra_summary: dict | None = None,
+    thresholds: dict[str, float] | None = None,
+    link_base: str | os.PathLike | None = None,
 ) -> Path:
-    """Write the self-contained HTML report atomically and return its path."""
+    """Write the self-contained HTML report atomically and return its path.
+
+    Args:
+        episodes: what to report on (:func:`find_episodes`).
+        out_path: the ``.html`` to write.
+        title: page title (default :func:`report_title`: the task's instruction).
+        embodiment: the robot (residual groups, bounds, robot frames); None: generic plots only.
+        extra_summary: rows of a summary table at the top.
+        thresholds: status thresholds per residual (default :func:`default_thresholds`).
+        link_base: the folder the report will be opened from (video links are relative to it;
+            default: ``out_path``'s folder).
+    """
     if not episodes:
         raise H2HError("no episodes to report on")
+    from h2h.recovery.pipeline import RecoveryConfig
+
+    title = title or report_title(episodes)
+    thresholds = default_thresholds() if thresholds is None else thresholds
+    outlier_px = RecoveryConfig().threshold_px
+    report_dir = Path(link_base) if link_base is not None else Path(out_path).parent
     parts = [
         f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
         f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>"
@@ -267,9 +378,13 @@ def build_report(
             f"<p>{lab.num_frames} frames at {lab.fps:.2f} Hz, robot <code>{html.escape(lab.robot)}</code>, "
             f"{len(lab.joint_names)} joints.</p>"
         )
+        if ep.instruction:
+            parts.append(f"<p>Task: <b>{html.escape(ep.instruction)}</b></p>")
+        parts.append(_links(ep, report_dir))
         for heading, img in (
-            ("Motion recovery: detection and reprojection", plot_recovery(ep)),
-            ("Per-stage IK residuals", plot_residuals(ep)),
+            ("Robot frames (kinematic replay)", plot_robot_frames(ep, embodiment)),
+            ("Motion recovery: detection and reprojection", plot_recovery(ep, outlier_px)),
+            ("Per-stage IK residuals (dashed: status threshold)", plot_residuals(ep, thresholds)),
             ("Limits, velocity and acceleration", plot_limits(ep, embodiment)),
         ):
             if img is not None:

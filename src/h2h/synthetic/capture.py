@@ -38,7 +38,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -95,6 +95,10 @@ _BODY_PARAMS = ("torso_yaw", "torso_pitch", "head_yaw", "head_pitch")
 # Keyframes: (time fraction, {param: degrees (grip: 0..1)}); arm params prefixed l_/r_.
 _REST = {"l_abd": 8, "r_abd": 8, "l_elbow": 15, "r_elbow": 15, "l_grip": 0.15, "r_grip": 0.15,
          "head_pitch": 10}
+_GRASP = {"r_flex": 33, "r_elbow": 36, "r_rot": 20, "r_pron": 21, "torso_pitch": 25, "head_pitch": 35}
+_POUR = {"r_flex": 31.5, "r_elbow": 39, "r_rot": 11.5, "r_pron": 14, "torso_pitch": 25.5, "head_pitch": 35}
+_BOX = {"l_flex": 30, "l_elbow": 51, "l_rot": 26, "l_pron": 23, "r_flex": 31, "r_elbow": 51, "r_rot": 29,
+        "r_pron": 25, "torso_pitch": 31, "head_pitch": 35}
 _SCRIPTS: dict[str, list[tuple[float, dict[str, float]]]] = {
     "reach": [
         (0.0, {}),
@@ -104,47 +108,39 @@ _SCRIPTS: dict[str, list[tuple[float, dict[str, float]]]] = {
                "head_pitch": 25, "r_pron": 40}),
         (1.0, {}),
     ],
+    # Reach poses (_GRASP, _POUR, _BOX) put the palms on the object on the table (solved for the
+    # palm centre and normal with least squares on these kinematics); the object is held while
+    # the grip is closed (see held_object_poses) and put down at the same pose.
     "grasp": [
         (0.0, {}),
-        (0.3, {"r_flex": 55, "r_elbow": 50, "r_rot": 15, "r_pron": 30, "torso_pitch": 15, "head_pitch": 30,
-               "r_grip": 0.0, "r_wrist": -15}),
-        (0.45, {"r_flex": 55, "r_elbow": 50, "r_rot": 15, "r_pron": 30, "torso_pitch": 15, "head_pitch": 30,
-                "r_grip": 0.85, "r_wrist": -10}),
-        (0.7, {"r_flex": 70, "r_elbow": 75, "r_rot": 10, "r_pron": 30, "torso_pitch": 8, "head_pitch": 20,
-               "r_grip": 0.85}),
-        (0.85, {"r_flex": 55, "r_elbow": 50, "r_rot": 15, "r_pron": 30, "torso_pitch": 15, "head_pitch": 30,
-                "r_grip": 0.0}),
+        (0.3, {**_GRASP, "r_grip": 0.0}),
+        (0.4, {**_GRASP, "r_grip": 0.85}),
+        (0.62, {"r_flex": 55, "r_elbow": 75, "r_rot": 15, "r_pron": 21, "torso_pitch": 10, "head_pitch": 25,
+                "r_grip": 0.85}),
+        (0.8, {**_GRASP, "r_grip": 0.85}),
+        (0.88, {**_GRASP, "r_grip": 0.0}),
         (1.0, {}),
     ],
     "pour": [
         (0.0, {}),
-        (0.2, {"r_flex": 50, "r_elbow": 55, "r_rot": 20, "r_pron": 20, "torso_pitch": 12, "head_pitch": 30,
-               "r_grip": 0.0}),
-        (0.3, {"r_flex": 50, "r_elbow": 55, "r_rot": 20, "r_pron": 20, "torso_pitch": 12, "head_pitch": 30,
-               "r_grip": 0.7}),
+        (0.2, {**_POUR, "r_grip": 0.0}),
+        (0.3, {**_POUR, "r_grip": 0.7}),
         (0.45, {"r_flex": 65, "r_elbow": 80, "r_rot": 35, "r_pron": 20, "torso_pitch": 10, "head_pitch": 25,
                 "r_grip": 0.7, "torso_yaw": 10}),
         (0.65, {"r_flex": 65, "r_elbow": 80, "r_rot": 35, "r_pron": 110, "torso_pitch": 10, "head_pitch": 25,
                 "r_grip": 0.7, "torso_yaw": 10, "r_wrist": 15}),
-        (0.8, {"r_flex": 50, "r_elbow": 55, "r_rot": 20, "r_pron": 20, "torso_pitch": 12, "head_pitch": 30,
-               "r_grip": 0.7}),
-        (0.9, {"r_flex": 50, "r_elbow": 55, "r_rot": 20, "r_pron": 20, "torso_pitch": 12, "head_pitch": 30,
-               "r_grip": 0.0}),
+        (0.8, {**_POUR, "r_grip": 0.7}),
+        (0.9, {**_POUR, "r_grip": 0.0}),
         (1.0, {}),
     ],
     "bimanual": [
         (0.0, {}),
-        (0.25, {"l_flex": 50, "r_flex": 50, "l_elbow": 60, "r_elbow": 60, "l_rot": 30, "r_rot": 30,
-                "l_grip": 0.0, "r_grip": 0.0, "torso_pitch": 15, "head_pitch": 30}),
-        (0.35, {"l_flex": 50, "r_flex": 50, "l_elbow": 60, "r_elbow": 60, "l_rot": 30, "r_rot": 30,
-                "l_grip": 0.6, "r_grip": 0.6, "torso_pitch": 15, "head_pitch": 30}),
-        (0.55, {"l_flex": 70, "r_flex": 70, "l_elbow": 85, "r_elbow": 85, "l_rot": 30, "r_rot": 30,
-                "l_grip": 0.6, "r_grip": 0.6, "torso_pitch": 5, "head_pitch": 20}),
-        (0.75, {"l_flex": 65, "r_flex": 70, "l_elbow": 80, "r_elbow": 80, "l_rot": 30, "r_rot": 30,
-                "l_grip": 0.6, "r_grip": 0.6, "torso_pitch": 10, "head_pitch": 25, "torso_yaw": 30,
-                "head_yaw": 15}),
-        (0.88, {"l_flex": 45, "r_flex": 50, "l_elbow": 60, "r_elbow": 60, "l_rot": 30, "r_rot": 30,
-                "l_grip": 0.0, "r_grip": 0.0, "torso_pitch": 15, "head_pitch": 30, "torso_yaw": 25}),
+        (0.25, {**_BOX, "l_grip": 0.0, "r_grip": 0.0}),
+        (0.35, {**_BOX, "l_grip": 0.6, "r_grip": 0.6}),
+        (0.55, {**_BOX, "l_flex": 40, "r_flex": 40, "l_elbow": 68, "r_elbow": 68, "l_grip": 0.6,
+                "r_grip": 0.6, "torso_pitch": 20, "head_pitch": 25}),
+        (0.75, {**_BOX, "l_grip": 0.6, "r_grip": 0.6, "torso_yaw": 30, "head_yaw": 15}),
+        (0.88, {**_BOX, "l_grip": 0.0, "r_grip": 0.0, "torso_yaw": 30, "head_yaw": 15}),
         (1.0, {}),
     ],
 }
@@ -205,9 +201,13 @@ def motion_parameters(motion: str, t_norm: np.ndarray, seed: int = 0) -> dict[st
     keys = _SCRIPTS[motion]
     times = np.array([k[0] for k in keys])
     values = np.zeros((len(keys), len(names)))
+    scales: dict[tuple, float] = {}  # keyframes that differ only in grip keep the same pose
     for i, (_, kf) in enumerate(keys):
         full = {**_REST, **kf}
-        scale = 1.0 + (rng.uniform(-0.08, 0.08) if 0 < i < len(keys) - 1 else 0.0)
+        pose = tuple(sorted((k, v) for k, v in kf.items() if not k.endswith("grip")))
+        if pose not in scales:
+            scales[pose] = 1.0 + (rng.uniform(-0.08, 0.08) if 0 < i < len(keys) - 1 else 0.0)
+        scale = scales[pose]
         for j, n in enumerate(names):
             v = full.get(n, 0.0) * (scale if not n.endswith("grip") else 1.0)
             values[i, j] = v if n.endswith("grip") else np.deg2rad(v)
@@ -328,6 +328,114 @@ def synthetic_keypoints(
     c, s_ = np.cos(heading_rad), np.sin(heading_rad)
     Rz = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
     return out @ Rz.T + np.asarray(origin_m, float)
+
+
+# ----------------------------------------------------------------------------- held object
+#: The scene object each script picks up, and the hands holding it (see :func:`held_object_poses`).
+HELD_OBJECTS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "grasp": ("cup", ("right",)),
+    "pour": ("cup", ("right",)),
+    "bimanual": ("box", ("left", "right")),
+}
+CUP_RADIUS_M, CUP_HALF_HEIGHT_M = 0.04, 0.06
+BOX_HALF_EXTENTS_M = (0.08, 0.12, 0.05)
+_HOLD_GRIP = 0.5  # the object is held while every holding hand's grip is at least this
+_PALM_POINTS = ("hand_wrist", "hand_index_mcp", "hand_middle_mcp", "hand_pinky_mcp")
+
+
+class HeldObject(NamedTuple):
+    """Pose of the object a script handles, frame by frame (SYNTHETIC ground truth).
+
+    Attributes:
+        name: ``"cup"`` or ``"box"`` (the scene's geoms).
+        T_world_object: (T, 4, 4) object pose (centre of the cylinder / box), world frame.
+        held: (T,) True while the hand(s) hold it.
+        support_z_m: height of the surface it rests on (its bottom before it is picked up).
+    """
+
+    name: str
+    T_world_object: np.ndarray
+    held: np.ndarray
+    support_z_m: float
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+def _palm_frames(pos: np.ndarray, side: str, t_grip: int) -> np.ndarray:
+    """(T, 4, 4) palm frames: origin the palm centre, x along the fingers, z out of the palm
+    (the side the closed fingers curl to at frame ``t_grip``)."""
+    idx = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
+    pts = {n: pos[:, idx[f"{side}_{n}"]] for n in _PALM_POINTS}
+    a = _unit(pts["hand_middle_mcp"] - pts["hand_wrist"])
+    n = _unit(np.cross(pts["hand_index_mcp"] - pts["hand_wrist"], pts["hand_pinky_mcp"] - pts["hand_wrist"]))
+    curl = pos[t_grip, idx[f"{side}_hand_middle_tip"]] - pos[t_grip, idx[f"{side}_hand_middle_mcp"]]
+    if float(curl @ n[t_grip]) < 0:
+        n = -n
+    n = _unit(n - np.sum(n * a, axis=-1, keepdims=True) * a)
+    T = np.tile(np.eye(4), (len(pos), 1, 1))
+    T[:, :3, :3] = np.stack([a, np.cross(n, a), n], axis=-1)
+    T[:, :3, 3] = np.mean([pts[k] for k in _PALM_POINTS], axis=0)
+    return T
+
+
+def _between_hands(pos: np.ndarray) -> np.ndarray:
+    """(T, 4, 4) frames midway between the palms: y from the right palm to the left one, z up."""
+    idx = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
+    centre = {s: np.mean([pos[:, idx[f"{s}_{n}"]] for n in _PALM_POINTS], axis=0) for s in ("left", "right")}
+    y = _unit(centre["left"] - centre["right"])
+    z = _unit(np.array([0.0, 0.0, 1.0]) - y[:, 2:3] * y)
+    T = np.tile(np.eye(4), (len(pos), 1, 1))
+    T[:, :3, :3] = np.stack([np.cross(y, z), y, z], axis=-1)
+    T[:, :3, 3] = 0.5 * (centre["left"] + centre["right"])
+    return T
+
+
+def held_object_poses(motion: str, positions_m: np.ndarray, timestamps_s: np.ndarray,
+                      seed: int = 0) -> HeldObject | None:
+    """Where the object of a script is, frame by frame, so the scene shows what the instruction says.
+
+    The object rests where the palm(s) close on it (the reach poses of the scripts put the palms at
+    table height), moves rigidly with the hand(s) while the grip is closed, and stays where it is
+    put down. None for a script that handles no object (``reach``).
+
+    Args:
+        motion: the script; positions_m: (T, 57, 3) its ground-truth keypoints; timestamps_s: (T,);
+        seed: the seed the keypoints were made with (the grip follows the same perturbed script).
+    """
+    if motion not in HELD_OBJECTS:
+        return None
+    name, hands = HELD_OBJECTS[motion]
+    ts = np.asarray(timestamps_s, float)
+    span = max(float(ts[-1] - ts[0]), 1e-9) if len(ts) > 1 else 1.0
+    prm = motion_parameters(motion, (ts - ts[0]) / span, seed)
+    grip = np.min([prm[f"{h[0]}_grip"] for h in hands], axis=0)  # (T,)
+    held = grip >= _HOLD_GRIP
+    if not held.any():
+        return None
+    t0 = int(np.argmax(held))
+    T_obj = np.tile(np.eye(4), (len(ts), 1, 1))
+    if len(hands) == 2:
+        frames = _between_hands(positions_m)
+        T_obj[t0] = frames[t0]
+        half_height = BOX_HALF_EXTENTS_M[2]
+    else:
+        frames = _palm_frames(positions_m, hands[0], t0)
+        # upright, against the palm: the cup's axis one radius (+ 12 mm) out of the palm centre
+        T_obj[t0, :3, 3] = frames[t0, :3, 3] + (CUP_RADIUS_M + 0.012) * frames[t0, :3, 2]
+        half_height = CUP_HALF_HEIGHT_M
+    T_frame_obj = np.linalg.inv(frames[t0]) @ T_obj[t0]
+    rest_z = float(T_obj[t0, 2, 3])
+    for t in range(len(ts)):
+        if t < t0:
+            T_obj[t] = T_obj[t0]
+        elif held[t]:
+            T_obj[t] = frames[t] @ T_frame_obj
+        else:  # put down: stays where it was let go, resting on the surface
+            T_obj[t] = T_obj[t - 1]
+            T_obj[t, 2, 3] = rest_z
+    return HeldObject(name, T_obj, held, rest_z - half_height)
 
 
 # ----------------------------------------------------------------------------- cameras
@@ -473,6 +581,10 @@ class SyntheticCapture:
     def positions_gt_m(self) -> np.ndarray:
         """(T, 57, 3) ground-truth keypoints [m], world frame, Z up."""
         return self.skeleton_gt.positions_m
+
+    def held_object(self) -> HeldObject | None:
+        """The object the script picks up, frame by frame (None for ``reach``)."""
+        return held_object_poses(self.motion, self.positions_gt_m, self.skeleton_gt.timestamps_s, self.seed)
 
     def with_cameras(self, names: list[str] | tuple[str, ...]) -> SyntheticCapture:
         """The same capture seen by a subset of its cameras."""

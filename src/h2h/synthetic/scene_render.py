@@ -1,7 +1,9 @@
 """Render the SYNTHETIC demonstrator: a MuJoCo scene whose capsule limbs follow ground truth.
 
 The scene (generated MJCF, :func:`demonstrator_scene_xml`) holds a floor, a table with a cup and
-a box on it, and one *mocap* body per bone of :data:`h2h.recovery.skeleton.DRAW_BONES` (a capsule),
+a box on it (the one the script picks up moves with the hands, see
+:func:`h2h.synthetic.capture.held_object_poses`), and one *mocap* body per bone of
+:data:`h2h.recovery.skeleton.DRAW_BONES` (a capsule),
 plus a torso, a head and a neck. Per frame every bone body is placed between its two ground-truth
 keypoints ``a, b`` (world frame, metres, Z up):
 
@@ -35,6 +37,7 @@ import numpy as np
 
 from h2h.errors import ConfigError, UnknownNameError
 from h2h.kinematics import lie
+from h2h.synthetic.capture import BOX_HALF_EXTENTS_M, CUP_HALF_HEIGHT_M, CUP_RADIUS_M
 
 if TYPE_CHECKING:  # pragma: no cover
     from h2h.capture.calibration import CameraCalibration
@@ -171,6 +174,8 @@ def demonstrator_scene_xml(
     table_x_m: float = 0.55,
     leg_half_length_m: float = 0.4,
     markers_m: np.ndarray | None = None,
+    table_top_m: float = _TABLE_TOP_M,
+    held: str | None = None,
 ) -> str:
     """MJCF of the SYNTHETIC scene.
 
@@ -181,6 +186,9 @@ def demonstrator_scene_xml(
         table_x_m: table centre in front of the subject along +x [m].
         leg_half_length_m: half-length of the leg capsules (hip to foot) [m].
         markers_m: optional (M, 3) world points drawn as 1 cm spheres ``marker_<i>`` (for tests).
+        table_top_m: height of the table top [m].
+        held: ``"cup"`` or ``"box"``: that object is a mocap body ``held_<name>`` (moved per
+            frame with the hand, see :func:`h2h.synthetic.capture.held_object_poses`).
     """
     limbs = _limbs()
     if len(bone_half_lengths_m) != len(limbs):
@@ -222,7 +230,20 @@ def demonstrator_scene_xml(
             f'size="0.01" rgba="1 0 0 1" contype="0" conaffinity="0"/></body>'
         )
     cams = "\n    ".join(_camera_xml(n, *spec) for n, spec in cameras.items())
-    top = _TABLE_TOP_M
+    top = float(table_top_m)
+    objects = {
+        "cup": (f"{table_x_m - 0.1} -0.22 {top + CUP_HALF_HEIGHT_M}",
+                f'type="cylinder" size="{CUP_RADIUS_M} {CUP_HALF_HEIGHT_M}" rgba="0.9 0.9 0.95 1"'),
+        "box": (f"{table_x_m - 0.05} 0.15 {top + BOX_HALF_EXTENTS_M[2]}",
+                'type="box" size="{} {} {}" rgba="0.85 0.55 0.15 1"'.format(*BOX_HALF_EXTENTS_M)),
+    }
+    if held is not None and held not in objects:
+        raise UnknownNameError("scene object", held, objects)
+    object_xml = "\n    ".join(
+        f'<body name="held_{n}" mocap="true" pos="{pos}"><geom name="{n}" {geom} contype="0" '
+        f'conaffinity="0"/></body>' if n == held else f'<geom name="{n}" pos="{pos}" {geom}/>'
+        for n, (pos, geom) in objects.items()
+    )
     return f"""<mujoco model="h2h synthetic demonstrator scene (SYNTHETIC)">
   <visual>
     <global offwidth="{maxw}" offheight="{maxh}"/>
@@ -245,10 +266,7 @@ def demonstrator_scene_xml(
       rgba="0.55 0.38 0.22 1"/>
     <geom name="table_leg" type="box" pos="{table_x_m} 0 {(top - 0.04) / 2}"
       size="0.05 0.4 {(top - 0.04) / 2}" rgba="0.4 0.28 0.16 1"/>
-    <geom name="cup" type="cylinder" pos="{table_x_m - 0.1} -0.22 {top + 0.06}" size="0.04 0.06"
-      rgba="0.9 0.9 0.95 1"/>
-    <geom name="box" type="box" pos="{table_x_m - 0.05} 0.15 {top + 0.05}" size="0.08 0.12 0.05"
-      rgba="0.85 0.55 0.15 1"/>
+    {object_xml}
     {cams}
     {"".join(bodies)}
   </worldbody>
@@ -309,8 +327,11 @@ class DemonstratorRenderer:
         self.image_sizes = {n: s[2] for n, s in specs.items()}
         hip_z = 0.5 * (p0[self._i["left_hip"]][2] + p0[self._i["right_hip"]][2])
         legs_half = max(0.5 * (hip_z - _FOOT_Z_M), 0.05)
+        self.held = capture.held_object()  # the cup / box the script picks up, moved with the hand
         self.xml = demonstrator_scene_xml(
-            specs, half, torso_half, leg_half_length_m=legs_half, markers_m=markers_m
+            specs, half, torso_half, leg_half_length_m=legs_half, markers_m=markers_m,
+            table_top_m=self.held.support_z_m if self.held is not None else _TABLE_TOP_M,
+            held=self.held.name if self.held is not None else None,
         )
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
@@ -319,7 +340,8 @@ class DemonstratorRenderer:
             self._mocap[lb.name] = int(
                 self.model.body_mocapid[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, lb.name)]
             )
-        for n in ("torso", "head", "leg_left", "leg_right", *(f[0] for f in _FACE)):
+        held_body = (f"held_{self.held.name}",) if self.held is not None else ()
+        for n in ("torso", "head", "leg_left", "leg_right", *(f[0] for f in _FACE), *held_body):
             self._mocap[n] = int(
                 self.model.body_mocapid[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, n)]
             )
@@ -379,6 +401,10 @@ class DemonstratorRenderer:
             foot = np.array([hip[0], hip[1], _FOOT_Z_M])
             self.data.mocap_pos[self._mocap[f"leg_{side}"]] = 0.5 * (hip + foot)
             self.data.mocap_quat[self._mocap[f"leg_{side}"]] = _align_z((hip - foot)[None])[0]
+        if self.held is not None:
+            T_obj = self.held.T_world_object[t]
+            self.data.mocap_pos[self._mocap[f"held_{self.held.name}"]] = T_obj[:3, 3]
+            self.data.mocap_quat[self._mocap[f"held_{self.held.name}"]] = lie.matrix_to_quat(T_obj[:3, :3])
         self._mj.mj_kinematics(self.model, self.data)
         self._mj.mj_camlight(self.model, self.data)  # camera poses (not part of mj_kinematics)
         self._t = t
