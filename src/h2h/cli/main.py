@@ -51,6 +51,8 @@ _AREAS = (
     "retarget",  # h2h retarget
     "export",  # h2h export
     "convert",  # h2h convert, demo, replay, report
+    "importers",  # h2h import FORMAT SRC
+    "batch",  # h2h batch SOURCES
     "tokenizer",  # h2h tokenizer fit|diagnose
     "policy",  # h2h train, serve, eval-policy
 )
@@ -187,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return EXIT_INTERNAL
-    return rc if isinstance(rc, int) else 0
+    return rc if isinstance(rc, int) else 0  # click returns typer.Exit's code without standalone mode
 
 
 if __name__ == "__main__":
