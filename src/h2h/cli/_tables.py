@@ -89,7 +89,7 @@ def mapping_table(title: str, values: Mapping[str, Any], key: str = "name", valu
     return t
 
 
-def print_convert_summary(out: Console, result, keypoint_files: Iterable[str] = ()) -> None:
+def print_convert_summary(out: Console, result) -> None:
     """The end-of-run tables of ``h2h convert`` (and ``h2h demo``)."""
     s = result.summary
     out.print(
@@ -104,7 +104,7 @@ def print_convert_summary(out: Console, result, keypoint_files: Iterable[str] = 
                    "yes" if r.cached else "")
     out.print(st)
     if s.get("detection_rate"):
-        out.print(per_view_table(s["detection_rate"], keypoint_files))
+        out.print(per_view_table(s["detection_rate"], s.get("keypoint_files") or ()))
     if s.get("reprojection_px_median"):
         out.print(reprojection_table(s["reprojection_px_median"], s.get("loo_reprojection_px_median") or {}))
     if s.get("residual_medians"):

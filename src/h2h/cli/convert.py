@@ -26,16 +26,6 @@ def _bar():
     return bar, note
 
 
-def _keypoint_files(session_path) -> list[str]:
-    """Exo views of a session whose 2D keypoints come from files (not detected)."""
-    from h2h.capture.session import Session
-
-    try:
-        return sorted(Session.load(session_path).keypoints)
-    except Exception:  # noqa: BLE001 - only a label in the summary; the run itself succeeded
-        return []
-
-
 def register(app: typer.Typer) -> None:
     """Add ``convert``, ``demo``, ``replay`` and ``report`` to the top-level app."""
 
@@ -61,7 +51,7 @@ def register(app: typer.Typer) -> None:
             payload["paths"] = {k: str(v) for k, v in result.paths.items()}
             print_json(payload)
             return
-        print_convert_summary(make_console(), result, _keypoint_files(session))
+        print_convert_summary(make_console(), result)
 
     @app.command("demo")
     def demo(
@@ -139,7 +129,7 @@ def register(app: typer.Typer) -> None:
                 "The per-view table below is the coverage of the known SYNTHETIC 2D keypoints that the "
                 "renderer wrote (visible keypoints per frame), not a measured detection rate."
             )
-        print_convert_summary(out, res.convert, _keypoint_files(res.session_path))
+        print_convert_summary(out, res.convert)
         if res.mpjpe_mm:
             out.print(
                 "recovered vs ground-truth keypoint error (mm): "
@@ -201,7 +191,11 @@ def register(app: typer.Typer) -> None:
         from h2h.report.html import build_report, find_episodes
 
         eps = find_episodes(out_dir)
-        path = build_report(eps, output, embodiment=load_primeu())
+        bar, note = _bar()
+        with bar:
+            path = build_report(
+                eps, output, embodiment=load_primeu(), progress=lambda i, n: note("report", i, n)
+            )
         if as_json:
             print_json({"report": str(path), "episodes": [e.name for e in eps]})
         else:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from h2h.cli._common import console, print_json
+from h2h.cli._common import console, print_json, progress
 
 
 def _parse_hw(text: str | None) -> tuple[int, int] | None:
@@ -44,15 +44,18 @@ def register(app: typer.Typer) -> None:
         """Export retargeted labels and the session's ego video as a LeRobot v3.0 dataset episode."""
         from h2h.dataset.export import export_labels
 
-        res = export_labels(
-            labels,
-            session,
-            out,
-            append=append,
-            image_size=_parse_hw(image_size),
-            include_ego=not no_ego,
-            include_wrist=not no_wrist,
-        )
+        with progress() as bar:
+            task = bar.add_task("export (video frames)", total=None)
+            res = export_labels(
+                labels,
+                session,
+                out,
+                append=append,
+                image_size=_parse_hw(image_size),
+                include_ego=not no_ego,
+                include_wrist=not no_wrist,
+                progress=lambda done, total: bar.update(task, completed=done, total=total),
+            )
         payload = {
             "dataset": str(res.root.resolve()),
             "episodes": res.episode_indices,

@@ -7,12 +7,6 @@ from pathlib import Path
 import typer
 
 
-def _keypoint_views(session_path: Path) -> list[str]:
-    from h2h.capture.session import Session
-
-    return sorted(Session.load(session_path).keypoints)
-
-
 def register(app: typer.Typer) -> None:
     """Add ``h2h recover`` to the top-level app."""
 
@@ -71,7 +65,7 @@ def register(app: typer.Typer) -> None:
 
         out = make_console()
         out.print(f"[bold]{output}[/]: {s['frames']} frames at {s['fps']:.2f} Hz, {len(s['views'])} views")
-        out.print(per_view_table(s["detection_rate"], _keypoint_views(session)))
+        out.print(per_view_table(s["detection_rate"], s.get("keypoint_files", ())))
         out.print(reprojection_table(s["reprojection_px"], s["loo_reprojection_px"]))
         out.print(status_table({"skeleton": s["frame_status"]}))
         if s.get("overlay_path"):

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import typer
 
-from h2h.cli._common import console, print_json, require_positive
+from h2h.cli._common import print_json, progress, require_positive
 
 
 def _summary(values: dict[str, np.ndarray]) -> dict[str, dict[str, float | None]]:
@@ -19,6 +19,25 @@ def _summary(values: dict[str, np.ndarray]) -> dict[str, dict[str, float | None]
             continue
         out[k] = {"median": float(np.nanmedian(v)), "p95": float(np.nanpercentile(v, 95))}
     return out
+
+
+def _print_summary(payload: dict) -> None:
+    """Frames, statuses and residuals as tables (stdout)."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    from h2h.cli._common import make_console
+    from h2h.cli._tables import fmt, status_table
+
+    out = make_console()
+    out.print(f"wrote {escape(payload['output'])}: {payload['frames']} frames at {payload['fps']:g} Hz")
+    out.print(status_table({"labels": payload["status"]}))
+    t = Table(title="residuals")
+    for col in ("residual", "median", "p95"):
+        t.add_column(col)
+    for k, v in payload["diagnostics"].items():
+        t.add_row(k, fmt(v["median"]), fmt(v["p95"]))
+    out.print(t)
 
 
 def register(app: typer.Typer) -> None:
@@ -86,7 +105,10 @@ def register(app: typer.Typer) -> None:
 
             skel = Skeleton.load(skeleton)
             cfg = RetargetConfig() if smooth_hz is None else RetargetConfig(smooth_cutoff_hz=smooth_hz)
-            labels = retarget_skeleton(skel, model, cfg)
+            with progress() as bar:  # one batch solve over every frame: no per-frame steps to show
+                task = bar.add_task("retarget (batch solve)", total=skel.num_frames)
+                labels = retarget_skeleton(skel, model, cfg)
+                bar.update(task, completed=skel.num_frames)
             labels.save(out)
             diag = {k: v for k, v in labels.diagnostics.items() if np.asarray(v).dtype != bool}
             rates = {
@@ -106,9 +128,4 @@ def register(app: typer.Typer) -> None:
         if json_out:
             print_json(payload)
         else:
-            console.print(
-                f"wrote {out}: {payload['frames']} frames at {payload['fps']:g} fps, "
-                f"status {payload['status']}"
-            )
-            for k, v in payload["diagnostics"].items():
-                console.print(f"  {k}: median {v['median']}, p95 {v['p95']}")
+            _print_summary(payload)

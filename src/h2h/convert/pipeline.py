@@ -541,6 +541,7 @@ def _fill_summary(summary: dict, rec: dict, skel, labels) -> dict:
     summary["fps"] = float(skel.fps)
     summary["skeleton_source"] = str(skel.source)
     summary["detection_rate"] = rec.get("detection_rate", {})
+    summary["keypoint_files"] = rec.get("keypoint_files", [])  # views whose 2D keypoints were given
     summary["reprojection_px_median"] = rec.get("reprojection_px", {})
     summary["loo_reprojection_px_median"] = rec.get("loo_reprojection_px", {})
     summary["skeleton_status"] = _counts(skel.frame_status)

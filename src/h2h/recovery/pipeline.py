@@ -817,6 +817,7 @@ def recover_session(
     summary = dict(rec.summary)
     summary["skeleton_path"] = str(path)
     summary["no_person_views"] = [c for c, _, _ in to_detect if detected.get(c) is None]
+    summary["keypoint_files"] = sorted(c for c in cams if c in session.keypoints)  # given, not detected
     summary["timing"] = {
         "detect_s": t_detect,
         "recover_s": t_recover,

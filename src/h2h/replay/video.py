@@ -160,14 +160,18 @@ def _caption(panel: np.ndarray, text: str, color=(235, 235, 235)) -> np.ndarray:
     import cv2
 
     w = panel.shape[1]
-    scale = 0.5
-    bar_h = 24
+    scale = 0.5 if w >= 320 else 0.38
+    bar_h = 24 if w >= 320 else 18
     bar = np.full((bar_h, w, 3), 25, np.uint8)
-    (tw, _), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
-    while tw > w - 12 and len(text) > 4:  # cut to the panel width rather than overflow it
-        text = text[:-2]
-        (tw, _), _ = cv2.getTextSize(text + "...", cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
-    cv2.putText(bar, text, (6, bar_h - 8), cv2.FONT_HERSHEY_SIMPLEX, scale, color, 1, cv2.LINE_AA)
+
+    def width(t: str) -> int:
+        return cv2.getTextSize(t, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)[0][0]
+
+    if width(text) > w - 12:  # cut to the panel width rather than overflow it
+        while len(text) > 1 and width(text + "...") > w - 12:
+            text = text[:-1]
+        text += "..."
+    cv2.putText(bar, text, (6, bar_h - 6), cv2.FONT_HERSHEY_SIMPLEX, scale, color, 1, cv2.LINE_AA)
     return np.concatenate([bar, panel], axis=0)
 
 

@@ -26,6 +26,7 @@ import html
 import io
 import json
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -161,7 +162,14 @@ def plot_recovery(ep: EpisodeInputs, outlier_px: float | None = None) -> str | N
     elif skel is not None:
         ax.plot(skel.timestamps_s, skel.valid.mean(axis=1))
         ax.set_xlabel("time [s]")
-    ax.set_title("detection rate" if det else "fraction of keypoints valid")
+    given = set(ep.recovery.get("keypoint_files") or ())
+    if det and given >= set(det):
+        ax.set_title("2D keypoint coverage (given keypoint files, not detected)", fontsize=9)
+    elif det:
+        ax.set_title("detection rate" + (f" ({', '.join(sorted(given))}: given keypoints)" if given else ""),
+                     fontsize=9)
+    else:
+        ax.set_title("fraction of keypoints valid", fontsize=9)
     ax = axes[0, 1]
     if reproj or loo:
         parts = list(dict.fromkeys(list(reproj) + list(loo)))
@@ -333,6 +341,7 @@ def build_report(
     extra_summary: dict | None = None,
     thresholds: dict[str, float] | None = None,
     link_base: str | os.PathLike | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> Path:
     """Write the self-contained HTML report atomically and return its path.
 
@@ -345,6 +354,7 @@ def build_report(
         thresholds: status thresholds per residual (default :func:`default_thresholds`).
         link_base: the folder the report will be opened from (video links are relative to it;
             default: ``out_path``'s folder).
+        progress: optional ``progress(done, total)`` in label frames, after each episode.
     """
     if not episodes:
         raise H2HError("no episodes to report on")
@@ -367,6 +377,10 @@ def build_report(
             )
             + "</table>"
         )
+    total = sum(e.labels.num_frames for e in episodes)
+    done = 0
+    if progress:
+        progress(0, total)
     for ep in episodes:
         lab = ep.labels
         synthetic = (
@@ -392,6 +406,9 @@ def build_report(
                     f"<h3>{heading}</h3><img alt='{html.escape(heading)}' src='data:image/png;base64,{img}'>"
                 )
         parts.append("<h3>Degraded and failed frames</h3>" + _status_table(ep))
+        done += lab.num_frames
+        if progress:
+            progress(done, total)
     parts.append("</body></html>")
     out_path = Path(out_path)
     with atomic_path(out_path) as tmp:
