@@ -13,6 +13,7 @@ import pytest
 import yaml
 
 from h2h.capture.video import VideoReader
+from h2h.replay.video import CAPTION_BAR_PX
 
 SMALL = dict(replay_size=(128, 96), side_by_side_height=96, image_stride=3)
 
@@ -64,10 +65,10 @@ def test_every_output_is_valid(demo):
     # replay: T frames, front | side tiles of 128 x 96
     n, shape = _n_frames(p["replay"])
     assert n == T and shape == (96, 256, 3)
-    # side-by-side: T frames, [source | overlay | robot] at 96 px high
+    # side-by-side: T frames, [overlay on view A | overlay on view B | robot], 96 px panels under captions
     n, shape = _n_frames(p["side_by_side"])
     src_w = round(192 * 96 / 108)
-    assert n == T and shape[0] == 96 and shape[1] in (2 * src_w + 128, 2 * src_w + 128 + 1)
+    assert n == T and shape[0] == 96 + CAPTION_BAR_PX and shape[1] in (2 * src_w + 128, 2 * src_w + 128 + 1)
     # rerun recording verifies and holds the skeleton, the robot tree and the cameras
     rrd = str(p["recording"])
     v = subprocess.run([_rerun(), "rrd", "verify", rrd], capture_output=True, text=True, timeout=120)

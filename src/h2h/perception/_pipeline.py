@@ -9,6 +9,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from h2h.errors import NoPersonFoundError, PerceptionError
+from h2h.native_log import quiet_native_logs
 from h2h.perception.backend import Box, make_backend
 from h2h.perception.detect import Frame, PerceptionConfig
 from h2h.perception.keypoints import NUM_KEYPOINTS, ViewKeypoints
@@ -38,13 +39,18 @@ def run_view(
     timings: dict[str, float] | None = None,
     require_person: bool = True,
 ) -> ViewKeypoints:
-    """Run the pipeline; MediaPipe graphs are closed however it ends."""
+    """Run the pipeline; MediaPipe graphs are closed however it ends.
+
+    Their native log lines, some written by graph threads between calls, are hidden for the
+    models' whole life (:func:`h2h.native_log.quiet_native_logs`; ``--verbose`` shows them).
+    """
     resources: list = []
-    try:
-        return _run_view(frames, camera, image_size, cfg, timings, require_person, resources)
-    finally:
-        for r in resources:
-            r.close()
+    with quiet_native_logs():
+        try:
+            return _run_view(frames, camera, image_size, cfg, timings, require_person, resources)
+        finally:
+            for r in resources:
+                r.close()
 
 
 def _run_view(

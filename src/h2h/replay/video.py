@@ -26,6 +26,8 @@ import numpy as np
 from h2h.capture.video import encode_mp4
 from h2h.errors import H2HError
 
+#: Height of the caption bar above each side-by-side panel [px].
+CAPTION_BAR_PX = 24
 _STATUS_BGR = {"ok": (60, 200, 60), "degraded": (255, 170, 0), "failed": (230, 40, 40)}
 
 
@@ -161,7 +163,7 @@ def _caption(panel: np.ndarray, text: str, color=(235, 235, 235)) -> np.ndarray:
 
     w = panel.shape[1]
     scale = 0.5 if w >= 320 else 0.38
-    bar_h = 24 if w >= 320 else 18
+    bar_h = CAPTION_BAR_PX
     bar = np.full((bar_h, w, 3), 25, np.uint8)
 
     def width(t: str) -> int:
@@ -171,7 +173,7 @@ def _caption(panel: np.ndarray, text: str, color=(235, 235, 235)) -> np.ndarray:
         while len(text) > 1 and width(text + "...") > w - 12:
             text = text[:-1]
         text += "..."
-    cv2.putText(bar, text, (6, bar_h - 6), cv2.FONT_HERSHEY_SIMPLEX, scale, color, 1, cv2.LINE_AA)
+    cv2.putText(bar, text, (6, bar_h - 8), cv2.FONT_HERSHEY_SIMPLEX, scale, color, 1, cv2.LINE_AA)
     return np.concatenate([bar, panel], axis=0)
 
 
