@@ -209,8 +209,11 @@ def residual_medians(labels) -> dict[str, float | None]:
     return out
 
 
-def _exo_frame_provider(session, skeleton, stride: int, max_width: int):
-    """Decode, once, every ``stride``-th matched exo frame (downscaled) for the rerun recording."""
+def _exo_frame_provider(
+    session, skeleton, stride: int, max_width: int, progress: Callable[[int, int], None] | None = None
+):
+    """Decode, once, every ``stride``-th matched exo frame (downscaled) for the rerun recording;
+    ``progress(kept, total)`` counts the frames kept."""
     import cv2
 
     from h2h.capture.video import VideoReader, timestamps
@@ -218,17 +221,20 @@ def _exo_frame_provider(session, skeleton, stride: int, max_width: int):
 
     frames: dict[tuple[str, int], np.ndarray] = {}
     indices: dict[str, np.ndarray] = {}
+    needs: dict[str, set[int]] = {}
     for cam in session.exo_cameras:
         s = session.exo_stream(cam)
         ft = timestamps(s.path) + float(s.offset_s)
         period = float(np.median(np.diff(ft))) if ft.size > 1 else 1.0
         idx = match_frames_by_time(skeleton.timestamps_s, ft, 0.5 * period + 1e-6)
         indices[cam] = idx
-        need = {int(i) for i in idx[:: max(1, stride)] if i >= 0}
+        needs[cam] = {int(i) for i in idx[:: max(1, stride)] if i >= 0}
+    total = max(sum(len(n) for n in needs.values()), 1)
+    for cam, need in needs.items():
         if not need:
             continue
         last = max(need)
-        with VideoReader(s.path) as reader:
+        with VideoReader(session.exo_stream(cam).path) as reader:
             for i, _, rgb in reader:
                 if i in need:
                     h, w = rgb.shape[:2]
@@ -238,6 +244,8 @@ def _exo_frame_provider(session, skeleton, stride: int, max_width: int):
                         if sc < 1
                         else rgb
                     )
+                    if progress:
+                        progress(len(frames), total)
                 if i >= last:
                     break
     return (lambda cam, i: frames.get((cam, int(i)))), indices
@@ -319,7 +327,7 @@ def convert_session(
         try:
             if cached:
                 frames = int(json.loads((entry / "done.json").read_text()).get("frames", 0))
-                note(stage, 1, 1)
+                note(stage, frames, frames)
             else:
                 with atomic_dir(entry) as tmp:
                     frames = int(fn(tmp))
@@ -357,18 +365,26 @@ def convert_session(
     def do_recover(d: Path) -> int:
         from h2h.recovery.pipeline import recover_session
 
+        last = [0]  # exo frames to detect (0: every view has a keypoint file)
+
+        def detect_note(stage: str, i: int, n: int) -> None:
+            if stage == "detect":
+                last[0] = n
+                note("recover", i, n)
+
         res = recover_session(
             session,
             d / "skeleton.npz",
             workers=config.workers,
-            progress=lambda s, i, n: note("recover", i, n) if s == "detect" else None,
+            progress=detect_note,
             config=rcfg,
             perception=config.perception,
         )
         rsum = dict(res.summary)
         rsum["skeleton_path"] = str(out / "skeleton.npz")
         _write_json(d / "recovery.json", rsum)
-        note("recover", 1, 1)
+        n = last[0] or res.skeleton.num_frames
+        note("recover", n, n)
         return res.skeleton.num_frames
 
     if "recover" in stages:
@@ -394,10 +410,10 @@ def convert_session(
     def do_retarget(d: Path) -> int:
         from h2h.retarget.retargeter import retarget_skeleton
 
-        note("retarget", 0, 1)
+        note("retarget", 0, skel.num_frames)  # one batch solve over all frames: no finer steps
         lab = retarget_skeleton(skel, embodiment, tcfg)
         lab.save(d / "labels.npz")
-        note("retarget", 1, 1)
+        note("retarget", lab.num_frames, lab.num_frames)
         return lab.num_frames
 
     if "retarget" not in stages:
@@ -421,9 +437,10 @@ def convert_session(
         def do_export(d: Path) -> int:
             from h2h.dataset.export import export_labels
 
-            note("export", 0, 1)
-            res = export_labels(labels, session, d / "dataset", image_size=config.export_image_size)
-            note("export", 1, 1)
+            res = export_labels(
+                labels, session, d / "dataset", image_size=config.export_image_size,
+                progress=lambda i, n: note("export", i, n),
+            )
             return int(res.frames_added)
 
         run_stage("export", k_exp, {"dataset": "dataset"}, do_export)
@@ -478,9 +495,13 @@ def convert_session(
         def do_recording(d: Path) -> int:
             from h2h.replay.rerun_log import write_recording
 
-            note("recording", 0, 2)
-            provider, indices = _exo_frame_provider(session, skel, config.image_stride, 480)
-            note("recording", 1, 2)
+            T = labels.num_frames
+            note("recording", 0, 2 * T)  # decoding the exo frames, then logging T frames
+            provider, indices = _exo_frame_provider(
+                session, skel, config.image_stride, 480,
+                progress=lambda i, n: note("recording", i * T // n, 2 * T),
+            )
+            note("recording", T, 2 * T)
             write_recording(
                 d / "recording.rrd",
                 skeleton=skel,
@@ -491,7 +512,7 @@ def convert_session(
                 frame_indices=indices,
                 image_stride=config.image_stride,
             )
-            note("recording", 2, 2)
+            note("recording", 2 * T, 2 * T)
             return labels.num_frames
 
         run_stage("recording", k_rrd, {"recording": "recording.rrd"}, do_recording)
@@ -503,7 +524,6 @@ def convert_session(
         def do_report(d: Path) -> int:
             from h2h.report.html import build_report, find_episodes
 
-            note("report", 0, 1)
             extra = {
                 "session": summary["session"],
                 "instruction": session.instruction,
@@ -519,8 +539,8 @@ def convert_session(
                 embodiment=embodiment,
                 extra_summary=extra,
                 link_base=out,  # the report is copied there from the cache entry
+                progress=lambda i, n: note("report", i, n),
             )
-            note("report", 1, 1)
             return labels.num_frames
 
         run_stage("report", k_rpt, {"report": "report.html"}, do_report)
