@@ -80,6 +80,27 @@ def _session(d, cam02: str, name: str, **edit) -> str:
     return str(p)
 
 
+def _bound_labels(d, session_yaml: str, T: int = 12):
+    """labels.npz (PrimeU home pose, 30 Hz) bound to ``session_yaml`` as `h2h retarget` binds them."""
+    from h2h.artifacts import Labels, Session, session_fingerprint
+    from h2h.embodiment import load_primeu
+
+    emb = load_primeu()
+    sess = Session.load(session_yaml)
+    labels = Labels(joint_names=emb.action_order, timestamps_s=np.arange(T) / 30.0,
+                    q=np.tile(emb.keyframes["home"], (T, 1)), status=np.full(T, "ok"), fps=30.0,
+                    session_sha256=session_fingerprint(sess))
+    return str(labels.save(d / "labels_a.npz"))
+
+
+def _export_other_session(d, out):
+    a = _session(d, "cam01.mp4", "s_a.yaml")
+    labels = _bound_labels(d, a)
+    write_synthetic_video(d / "other.mp4", 25)
+    b = _session(d, "other.mp4", "s_b.yaml")  # another capture: another cam02 video
+    return ["export", labels, "--session", b, "-o", str(out / "dataset")]
+
+
 def _make(cam02: str):
     return lambda d, out: [
         "session", "make", "--exo", str(d / "cam01.mp4"), "--exo", f"cam02={d / cam02}",
@@ -100,6 +121,8 @@ ROWS = [
     ("session check: nested typo ofset_s",
      lambda d, out: ["session", "check", _session(d, "cam01.mp4", "s_typo.yaml", ofset_s=0.1)],
      EXIT_USER_ERROR, "unknown key 'ofset_s' (did you mean 'offset_s'?)"),
+    ("export: labels of another session", _export_other_session, EXIT_USER_ERROR,
+     "these labels were made from another session"),
     ("replay --width -100", lambda d, out: ["replay", str(d / "skeleton.npz"), "-o", str(out / "r.mp4"),
                                             "--width", "-100"], EXIT_USAGE, "'--width'"),
     ("tokenizer fit --horizon -3", lambda d, out: ["tokenizer", "fit", "--dataset", str(d), "-o",
@@ -124,7 +147,7 @@ def _tree(folder) -> dict[str, int]:
 def test_bad_input_is_one_line_error_nonzero_exit_nothing_left_behind(row, inputs, tmp_path, capsys):
     _, build, code, expected = row
     out = tmp_path / "out"  # every output of a row points in here; nothing may appear
-    argv = build(inputs, out)
+    argv = build(inputs, out)  # (may write its own inputs into `inputs`)
     before = _tree(inputs)
     rc = main(argv)
     captured = capsys.readouterr()
@@ -159,3 +182,11 @@ def test_old_output_option_names_still_work(inputs, tmp_path, capsys):
     argv[argv.index("-o")] = "--output"
     assert main(argv) == 0, capsys.readouterr().err
     assert (tmp_path / "alias" / "session.yaml").is_file()
+
+
+def test_export_accepts_the_labels_own_session(inputs, tmp_path, capsys):
+    a = _session(inputs, "cam01.mp4", "s_a.yaml")
+    labels = _bound_labels(inputs, a)
+    rc = main(["export", labels, "--session", a, "-o", str(tmp_path / "dataset"), "--json"])
+    assert rc == 0, capsys.readouterr().err
+    assert (tmp_path / "dataset" / "meta" / "info.json").is_file()

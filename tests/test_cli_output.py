@@ -140,8 +140,8 @@ def test_export_progress_is_in_frames(tmp_path):
 
 # --- tables ---------------------------------------------------------------------------------
 def test_tables_do_not_wrap_at_80_columns_off_a_terminal(monkeypatch, capsys):
-    from h2h.cli._common import OFF_TERMINAL_WIDTH, make_console
     from h2h.cli._tables import mapping_table, status_table
+    from h2h.console import OFF_TERMINAL_WIDTH, make_console
 
     monkeypatch.delenv("COLUMNS", raising=False)
     out = make_console()  # stdout is captured: not a terminal
@@ -156,7 +156,7 @@ def test_tables_do_not_wrap_at_80_columns_off_a_terminal(monkeypatch, capsys):
 
 # --- report ---------------------------------------------------------------------------------
 def _labels(T: int = 30):
-    from h2h.retarget.labels import Labels
+    from h2h.artifacts import Labels
 
     t = np.arange(T) / 30.0
     return Labels(joint_names=("j0", "j1"), timestamps_s=t, q=np.zeros((T, 2)), status=np.full(T, "ok"),
@@ -216,7 +216,7 @@ def test_the_scripted_object_is_grasped_lifted_and_put_down(motion):
     assert z[held.held].max() - rest > 0.15  # lifted by more than 15 cm
     assert abs(z[-1] - rest) < 1e-9  # put back down on the surface
     # while held it stays in the hands: its centre within 20 cm of the nearest middle knuckle
-    from h2h.recovery.skeleton import KEYPOINT_NAMES
+    from h2h.artifacts import KEYPOINT_NAMES
 
     knuckles = [KEYPOINT_NAMES.index(f"{s}_hand_middle_mcp") for s in ("left", "right")]
     centre = held.T_world_object[held.held, :3, 3]  # (H, 3)

@@ -6,14 +6,14 @@ from pathlib import Path
 
 import typer
 
-from h2h.cli._common import make_console
 from h2h.cli._tables import print_convert_summary
+from h2h.console import make_console
 from h2h.convert.demo import DEMO_SECONDS
 
 
 def _bar():
     """A progress bar with one task per stage; returns ``(progress, callback)``."""
-    from h2h.cli._common import progress
+    from h2h.console import progress
 
     bar = progress()
     tasks: dict[str, int] = {}
@@ -38,7 +38,7 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print the summary as JSON on stdout"),
     ) -> None:
         """Run recover -> retarget -> export -> replay -> recording -> report on a session."""
-        from h2h.cli._common import print_json
+        from h2h.console import print_json
         from h2h.convert.pipeline import ConvertConfig, convert_session
 
         bar, note = _bar()
@@ -67,7 +67,8 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print paths and summary numbers as JSON"),
     ) -> None:
         """SYNTHETIC demo: render an ego-exo session, convert it, and print where everything is."""
-        from h2h.cli._common import print_json, require_positive
+        from h2h.cli._options import require_positive
+        from h2h.console import print_json
         from h2h.convert.demo import RELIABLE, run_demo
 
         require_positive(seconds=seconds)
@@ -156,7 +157,7 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
     ) -> None:
         """Kinematic MuJoCo replay of labels.npz on the PrimeU scene to MP4 (front and side cameras)."""
-        from h2h.cli._common import print_json
+        from h2h.console import print_json
         from h2h.replay.video import write_replay_video
 
         bar, note = _bar()
@@ -186,15 +187,18 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
     ) -> None:
         """Self-contained HTML quality report with PNG plots per episode."""
-        from h2h.cli._common import print_json
+        from h2h.console import print_json
         from h2h.embodiment import load_primeu
+        from h2h.replay.video import robot_stills
         from h2h.report.html import build_report, find_episodes
 
         eps = find_episodes(out_dir)
         bar, note = _bar()
         with bar:
+            emb = load_primeu()
             path = build_report(
-                eps, output, embodiment=load_primeu(), progress=lambda i, n: note("report", i, n)
+                eps, output, embodiment=emb, progress=lambda i, n: note("report", i, n),
+                robot_view=lambda lab, idx: robot_stills(lab, idx, emb),
             )
         if as_json:
             print_json({"report": str(path), "episodes": [e.name for e in eps]})

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from h2h.cli._common import console, print_json, progress
+from h2h.console import console, print_json, progress
 
 
 def _parse_hw(text: str | None) -> tuple[int, int] | None:
@@ -42,7 +42,11 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         """Export retargeted labels and the session's ego video as a LeRobot v3.0 dataset episode."""
-        from h2h.dataset.export import export_labels
+        from h2h.artifacts import Labels, Session
+        from h2h.dataset.export import check_labels_match_session, export_labels
+
+        labels, session = Labels.load(labels), Session.load(session)
+        check_labels_match_session(labels, session)  # before the progress bar: a wrong pair is one line
 
         with progress() as bar:
             task = bar.add_task("export (video frames)", total=None)

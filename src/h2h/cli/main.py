@@ -27,7 +27,7 @@ import sys
 import typer
 from rich.markup import escape
 
-from h2h.cli._common import console
+from h2h.console import console
 from h2h.errors import H2HError
 from h2h.native_log import VERBOSE_ENV
 

@@ -36,11 +36,13 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print the summary as JSON on stdout"),
     ) -> None:
         """Recover the demonstrator's metric 3D upper-body + hand skeleton from the exo views."""
-        from h2h.cli._common import print_json, progress, require_positive
+        from h2h.cli._options import require_positive
+        from h2h.console import print_json, progress
 
         require_positive(threshold_px=threshold_px)
-        from h2h.perception.detect import PerceptionConfig
-        from h2h.recovery.pipeline import RecoveryConfig, recover_session
+        from h2h.perception.config import PerceptionConfig
+        from h2h.recovery.config import RecoveryConfig
+        from h2h.recovery.pipeline import recover_session
 
         cfg = RecoveryConfig(threshold_px=threshold_px, smooth=not no_smooth,
                              estimate_offsets=estimate_offsets)
@@ -60,8 +62,8 @@ def register(app: typer.Typer) -> None:
         if as_json:
             print_json(s)
             return
-        from h2h.cli._common import make_console
         from h2h.cli._tables import per_view_table, reprojection_table, status_table
+        from h2h.console import make_console
 
         out = make_console()
         out.print(f"[bold]{output}[/]: {s['frames']} frames at {s['fps']:.2f} Hz, {len(s['views'])} views")

@@ -68,8 +68,9 @@ def register(app: typer.Typer) -> None:
         json_out: bool = typer.Option(False, "--json", help="print the check summary as JSON"),
     ) -> None:
         """Write a session.yaml from videos, a calibration and an instruction."""
-        from h2h.capture.session import check_session, make_session
-        from h2h.cli._common import require_positive
+        from h2h.artifacts import make_session
+        from h2h.capture.session import check_session
+        from h2h.cli._options import require_positive
 
         require_positive(fps=output_fps)
         exo_map: dict[str, str] = {}
@@ -106,11 +107,11 @@ def register(app: typer.Typer) -> None:
             _print_report(report, json_out)
         path = sess.save(output)
         if json_out and not check:
-            from h2h.cli._common import print_json
+            from h2h.console import print_json
 
             print_json({"session": str(path)})
         elif not json_out:
-            from h2h.cli._common import console
+            from h2h.console import console
 
             console.print(f"wrote {path}")
             if check:
@@ -152,7 +153,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Convert a Qualisys .qca.txt, Pose2Sim or anipose calibration to the native TOML."""
         from h2h.capture.importers import fit_image_sizes, import_calibration
-        from h2h.cli._common import require_positive
+        from h2h.cli._options import require_positive
 
         require_positive(translation_scale=translation_scale)
         from h2h.capture.video import probe
@@ -195,7 +196,7 @@ def register(app: typer.Typer) -> None:
         The world is the board at the frame seen by the most cameras, lying face up (Z up).
         """
         from h2h.capture.charuco import CharucoBoard, calibrate_charuco
-        from h2h.cli._common import require_positive
+        from h2h.cli._options import require_positive
 
         require_positive(square_m=square_m, marker_m=marker_m)
 
@@ -217,11 +218,11 @@ def register(app: typer.Typer) -> None:
         calib, report = calibrate_charuco(sources, board, stride=stride, min_corners=min_corners)
         calib.save(output)
         if json_out:
-            from h2h.cli._common import print_json
+            from h2h.console import print_json
 
             print_json({"output": str(output), **report.to_dict()})
         else:
-            from h2h.cli._common import console
+            from h2h.console import console
 
             console.print(f"wrote {output}: {len(calib)} cameras, reprojection RMS {report.rms_px:.3f} px")
             for n, v in report.per_camera_rms_px.items():
@@ -229,7 +230,7 @@ def register(app: typer.Typer) -> None:
 
 
 def _print_calibration(calib, output: Path, json_out: bool) -> None:
-    from h2h.cli._common import console, print_json
+    from h2h.console import console, print_json
 
     rows = {
         n: {
@@ -265,7 +266,7 @@ def _print_calibration(calib, output: Path, json_out: bool) -> None:
 
 def _print_report(report, json_out: bool) -> None:
     """The check table on stdout (it is the command's result; errors go to stderr as one line)."""
-    from h2h.cli._common import make_console, print_json
+    from h2h.console import make_console, print_json
 
     console = make_console()
 

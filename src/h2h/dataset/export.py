@@ -123,6 +123,31 @@ def _peek(frames: Iterator[np.ndarray]) -> tuple[tuple[int, int], Iterator[np.nd
     return first.shape[:2], itertools.chain([first], frames)
 
 
+def check_labels_match_session(labels, session) -> None:
+    """Raise :class:`DatasetError` when ``labels`` were made from another session.
+
+    Labels carry the fingerprint of the session their skeleton was recovered from
+    (:func:`h2h.artifacts.session_fingerprint`); labels without one (made from mocap or a bare hand)
+    are checked on their frame rate only.
+    """
+    from h2h.artifacts import session_fingerprint
+
+    if labels.session_sha256:
+        here = session_fingerprint(session)
+        if here != labels.session_sha256:
+            where = f" ({session.path})" if session.path else ""
+            raise DatasetError(
+                f"these labels were made from another session (fingerprint {labels.session_sha256[:12]}, "
+                f"this session{where} is {here[:12]}): export them with the session.yaml they were "
+                "recovered from, or run `h2h recover` and `h2h retarget` on this session"
+            )
+    if session.output_fps and abs(float(session.output_fps) - float(labels.fps)) > 1e-6 * labels.fps:
+        raise DatasetError(
+            f"labels are at {labels.fps:g} Hz but the session's output rate is {session.output_fps:g} Hz: "
+            "they were made from another session or another rate"
+        )
+
+
 def export_labels(
     labels,
     session,
@@ -139,8 +164,8 @@ def export_labels(
     """Export one retargeted episode (labels + the session's ego/wrist videos) to a LeRobot v3.0 dataset.
 
     Args:
-        labels: :class:`h2h.retarget.labels.Labels` or a path to ``labels.npz``.
-        session: :class:`h2h.capture.session.Session` or a path to ``session.yaml``.
+        labels: :class:`h2h.artifacts.Labels` or a path to ``labels.npz``.
+        session: :class:`h2h.artifacts.Session` or a path to ``session.yaml``.
         out_dir: dataset folder (created; with ``append`` it may exist).
         append: add the episode to an existing dataset (features must match).
         image_size: (height, width) [px] to resize video frames to; None = native size.
@@ -150,14 +175,14 @@ def export_labels(
         robot_type: ``info.json`` robot_type; None = ``labels.robot``.
         progress: optional ``progress(done, total)`` in frames (label frames x video streams).
     """
-    from h2h.capture.session import Session
+    from h2h.artifacts import Labels, Session
     from h2h.capture.video import timestamps
-    from h2h.retarget.labels import Labels
 
     if not isinstance(labels, Labels):
         labels = Labels.load(labels)
     if not isinstance(session, Session):
         session = Session.load(session)
+    check_labels_match_session(labels, session)
     if joint_names is None:
         from h2h.dataset.features import embodiment_joint_names
 

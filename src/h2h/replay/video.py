@@ -55,7 +55,7 @@ def _put_text(img: np.ndarray, text: str, row: int = 0, color=(255, 255, 255), b
 
 
 def _load_labels(labels):
-    from h2h.retarget.labels import Labels
+    from h2h.artifacts import Labels
 
     return labels if isinstance(labels, Labels) else Labels.load(labels)
 
@@ -96,6 +96,22 @@ def robot_frames(
                 for c, tile in zip(cameras, tiles, strict=True):
                     _put_text(tile, f"robot replay ({c})", 1)
             yield side_by_side(tiles)
+
+
+def robot_stills(
+    labels, indices: Sequence[int], embodiment=None, camera: str = "front", width: int = 320,
+    height: int = 360,
+) -> list[np.ndarray]:
+    """(H, W, 3) uint8 robot images of some label frames (kinematic, one scene camera); [] when the
+    labels are not in the embodiment's joint order. A ``robot_view`` for :func:`h2h.report.build_report`."""
+    from h2h.replay.render import SceneRenderer
+
+    labels = _load_labels(labels)
+    emb = _embodiment(embodiment)
+    if tuple(emb.action_order) != tuple(labels.joint_names):
+        return []
+    with SceneRenderer(emb.scene_path, emb.action_order, width, height) as r:
+        return [r.render(labels.q[int(t)], camera=camera) for t in indices]
 
 
 def write_replay_video(
@@ -242,10 +258,10 @@ def write_side_by_side(
     """
     import time
 
-    from h2h.capture.session import Session
+    from h2h.artifacts import Session, Skeleton
+    from h2h.capture.calibration import Calibration
     from h2h.capture.video import timestamps
     from h2h.recovery.overlay import draw_view
-    from h2h.recovery.skeleton import Skeleton
     from h2h.replay.render import SceneRenderer
 
     t0 = time.perf_counter()
@@ -255,7 +271,7 @@ def write_side_by_side(
         session = Session.load(session)
     emb = _embodiment(embodiment)
     labels.check_joint_order(emb.action_order)
-    calib = session.load_calibration()
+    calib = Calibration.load(session.calibration_path)
     cams = list(session.exo_cameras)
     if camera is not None and camera not in cams:
         from h2h.errors import UnknownNameError

@@ -26,15 +26,15 @@ import html
 import io
 import json
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from h2h.artifacts import LABEL_STATUSES, Labels, status_counts
 from h2h.atomic import atomic_path
 from h2h.errors import H2HError
-from h2h.retarget.labels import Labels
 
 _BODY_PARTS = ("shoulder", "elbow", "wrist", "hip", "hand")
 
@@ -45,7 +45,7 @@ class EpisodeInputs:
 
     name: str
     labels: Labels
-    skeleton: object | None = None  # h2h.recovery.skeleton.Skeleton
+    skeleton: object | None = None  # h2h.artifacts.Skeleton
     recovery: dict = field(default_factory=dict)
     folder: Path | None = None  # where its files are (videos are linked from there)
     instruction: str | None = None  # the session's task text (summary.json of `h2h convert`)
@@ -85,7 +85,7 @@ def report_title(episodes: list[EpisodeInputs]) -> str:
 
 def find_episodes(root: str | os.PathLike) -> list[EpisodeInputs]:
     """Every folder under ``root`` (itself included) that holds a ``labels.npz``, sorted by path."""
-    from h2h.recovery.skeleton import Skeleton
+    from h2h.artifacts import Skeleton
 
     root = Path(root)
     if not root.exists():
@@ -273,7 +273,7 @@ def plot_limits(ep: EpisodeInputs, embodiment=None) -> str | None:
 def _status_table(ep: EpisodeInputs, max_rows: int = 200) -> str:
     lab = ep.labels
     bad = np.flatnonzero(lab.status != "ok")
-    counts = {s: int((lab.status == s).sum()) for s in ("ok", "degraded", "failed")}
+    counts = status_counts(lab.status, LABEL_STATUSES)
     head = ", ".join(f"{k}: {v}" for k, v in counts.items())
     if bad.size == 0:
         return f"<p>Status counts: {head}. No degraded or failed frames.</p>"
@@ -298,17 +298,20 @@ table{border-collapse:collapse;font-size:.85em} td,th{border:1px solid #ccc;padd
 """
 
 
-def plot_robot_frames(ep: EpisodeInputs, embodiment, n: int = 4, camera: str = "front") -> str | None:
-    """``n`` robot frames evenly spread over the episode (MuJoCo, kinematic), captioned with time
-    and status; None without an embodiment whose joint order is the labels'."""
-    lab = ep.labels
-    if embodiment is None or tuple(embodiment.action_order) != lab.joint_names:
-        return None
-    from h2h.replay.render import SceneRenderer
+#: ``robot_view(labels, frame_indices) -> [(H, W, 3) uint8]``: robot images of those label frames
+#: (the caller renders them, e.g. :func:`h2h.replay.video.robot_stills`; the report only lays out).
+RobotView = Callable[[Labels, Sequence[int]], list]
 
-    frames = np.unique(np.linspace(0, lab.num_frames - 1, n).round().astype(int))
-    with SceneRenderer(embodiment.scene_path, embodiment.action_order, 320, 360) as r:
-        images = [r.render(lab.q[t], camera=camera) for t in frames]
+
+def plot_robot_frames(ep: EpisodeInputs, robot_view: RobotView | None, n: int = 4) -> str | None:
+    """``n`` robot frames evenly spread over the episode, captioned with time and status."""
+    lab = ep.labels
+    if robot_view is None:
+        return None
+    frames = [int(t) for t in np.unique(np.linspace(0, lab.num_frames - 1, n).round().astype(int))]
+    images = robot_view(lab, frames)
+    if not images:
+        return None
     fig, axes = _figure(1, len(frames), size=(3.0 * len(frames), 3.6))
     for ax, t, img in zip(axes[0], frames, images, strict=True):
         ax.imshow(img)
@@ -342,6 +345,7 @@ def build_report(
     thresholds: dict[str, float] | None = None,
     link_base: str | os.PathLike | None = None,
     progress: Callable[[int, int], None] | None = None,
+    robot_view: RobotView | None = None,
 ) -> Path:
     """Write the self-contained HTML report atomically and return its path.
 
@@ -355,10 +359,11 @@ def build_report(
         link_base: the folder the report will be opened from (video links are relative to it;
             default: ``out_path``'s folder).
         progress: optional ``progress(done, total)`` in label frames, after each episode.
+        robot_view: renders robot stills of label frames (:data:`RobotView`); None: no stills.
     """
     if not episodes:
         raise H2HError("no episodes to report on")
-    from h2h.recovery.pipeline import RecoveryConfig
+    from h2h.recovery.config import RecoveryConfig
 
     title = title or report_title(episodes)
     thresholds = default_thresholds() if thresholds is None else thresholds
@@ -396,7 +401,7 @@ def build_report(
             parts.append(f"<p>Task: <b>{html.escape(ep.instruction)}</b></p>")
         parts.append(_links(ep, report_dir))
         for heading, img in (
-            ("Robot frames (kinematic replay)", plot_robot_frames(ep, embodiment)),
+            ("Robot frames (kinematic replay)", plot_robot_frames(ep, robot_view)),
             ("Motion recovery: detection and reprojection", plot_recovery(ep, outlier_px)),
             ("Per-stage IK residuals (dashed: status threshold)", plot_residuals(ep, thresholds)),
             ("Limits, velocity and acceleration", plot_limits(ep, embodiment)),

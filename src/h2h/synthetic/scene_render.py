@@ -3,7 +3,7 @@
 The scene (generated MJCF, :func:`demonstrator_scene_xml`) holds a floor, a table with a cup and
 a box on it (the one the script picks up moves with the hands, see
 :func:`h2h.synthetic.capture.held_object_poses`), and one *mocap* body per bone of
-:data:`h2h.recovery.skeleton.DRAW_BONES` (a capsule),
+:data:`h2h.artifacts.keypoints.DRAW_BONES` (a capsule),
 plus a torso, a head and a neck. Per frame every bone body is placed between its two ground-truth
 keypoints ``a, b`` (world frame, metres, Z up):
 
@@ -151,7 +151,7 @@ class _Limb:
 
 
 def _limbs() -> list[_Limb]:
-    from h2h.recovery.skeleton import DRAW_BONES, KEYPOINT_NAMES
+    from h2h.artifacts import DRAW_BONES, KEYPOINT_NAMES
 
     idx = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
     out = []
@@ -298,7 +298,7 @@ class DemonstratorRenderer:
         os.environ.setdefault("MUJOCO_GL", "egl")
         import mujoco
 
-        from h2h.recovery.skeleton import KEYPOINT_NAMES
+        from h2h.artifacts import KEYPOINT_NAMES
 
         self._mj = mujoco
         self.capture = capture

@@ -13,11 +13,13 @@ key                         shape/dtype   meaning
 ``timestamps_s``            (T,) f64      frame times (same clock as the skeleton)
 ``fps``                     () f64        nominal rate (Hz)
 ``q``                       (T, J) f64    joint positions (rad), always inside the hard limits
-``status``                  (T,) str      ``ok`` | ``degraded`` | ``failed``
+``status``                  (T,) str      ``ok`` | ``degraded`` | ``failed`` (LABEL_STATUSES)
 ``status_reason``           (T,) str      why a frame is not ok ('' when ok)
 ``ego_frame_index``         (T,) i64      matching ego frame, -1 if none
 ``diag_<name>``             (T, ...) f32  per-frame diagnostics, see :data:`DIAGNOSTICS`
 ``calib_<name>``            any           the human -> robot calibration used (similarities)
+``session_sha256``          () str        fingerprint of the session the skeleton came from ('' if
+                                          none): export refuses another session's labels
 ==========================  ============  ========================================================
 """
 
@@ -29,11 +31,11 @@ from pathlib import Path
 
 import numpy as np
 
-from h2h.atomic import load_versioned_npz, save_npz_atomic
+from h2h.artifacts.npz import load_versioned_npz, save_versioned_npz
+from h2h.artifacts.status import LABEL_STATUSES
 from h2h.errors import LabelsFormatError
 
 SCHEMA_VERSION = "h2h.labels/1"
-STATUSES = ("ok", "degraded", "failed")
 
 #: Diagnostic name -> (description, unit). Arrays are (T,) or (T, n) as noted.
 DIAGNOSTICS: dict[str, str] = {
@@ -67,6 +69,7 @@ class Labels:
     ego_frame_index: np.ndarray | None = None  # (T,)
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
     calibration: dict[str, np.ndarray] = field(default_factory=dict)
+    session_sha256: str = ""  # the session the skeleton was recovered from ('' = not bound to one)
 
     def __post_init__(self) -> None:
         self.joint_names = tuple(str(n) for n in self.joint_names)
@@ -99,9 +102,9 @@ class Labels:
                 raise LabelsFormatError(
                     f"labels {key} has shape {np.shape(getattr(self, key))}, expected {(T,)}"
                 )
-        bad = set(np.unique(self.status)) - set(STATUSES)
+        bad = set(np.unique(self.status)) - set(LABEL_STATUSES)
         if bad:
-            raise LabelsFormatError(f"unknown label status values {sorted(bad)}; use {STATUSES}")
+            raise LabelsFormatError(f"unknown label status values {sorted(bad)}; use {LABEL_STATUSES}")
         if T > 1 and not np.all(np.diff(self.timestamps_s) > 0):
             raise LabelsFormatError("labels timestamps_s must be strictly increasing")
 
@@ -122,7 +125,6 @@ class Labels:
 
     def save(self, path: str | os.PathLike) -> Path:
         arrays = dict(
-            schema_version=np.array(SCHEMA_VERSION),
             robot=np.array(self.robot),
             joint_names=np.array(self.joint_names, dtype=str),
             timestamps_s=self.timestamps_s,
@@ -131,12 +133,13 @@ class Labels:
             status=self.status,
             status_reason=np.asarray(self.status_reason).astype(str),
             ego_frame_index=np.asarray(self.ego_frame_index, np.int64),
+            session_sha256=np.array(self.session_sha256),
         )
         for k, v in self.diagnostics.items():
             arrays[f"diag_{k}"] = np.asarray(v)
         for k, v in self.calibration.items():
             arrays[f"calib_{k}"] = np.asarray(v)
-        return save_npz_atomic(path, **arrays)
+        return save_versioned_npz(path, SCHEMA_VERSION, arrays)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Labels:
@@ -159,4 +162,5 @@ class Labels:
             ego_frame_index=data["ego_frame_index"] if "ego_frame_index" in data else None,
             diagnostics={k[5:]: v for k, v in data.items() if k.startswith("diag_")},
             calibration={k[6:]: v for k, v in data.items() if k.startswith("calib_")},
+            session_sha256=str(data["session_sha256"]) if "session_sha256" in data else "",
         )
