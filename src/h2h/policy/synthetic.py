@@ -93,6 +93,7 @@ class SyntheticChunkDataset(torch.utils.data.Dataset):
         horizon: chunk length H.
         image_size: ``(H, W)`` of the flat synthetic image, or None for no image.
         tasks: task id of each episode (instruction ``instructions[task]``); default ``e % n``.
+        n_obs_steps: observed states per item (``past_states`` (n_obs_steps - 1, J) when > 1).
     """
 
     def __init__(
@@ -102,7 +103,9 @@ class SyntheticChunkDataset(torch.utils.data.Dataset):
         image_size: tuple[int, int] | None = None,
         instructions: tuple[str, ...] = SYNTHETIC_INSTRUCTIONS,
         tasks: list[int] | None = None,
+        n_obs_steps: int = 1,
     ):
+        self.n_obs_steps = int(n_obs_steps)
         self.trajs = [np.asarray(q, dtype=np.float32) for q in trajectories]
         self.tasks = (
             list(tasks) if tasks is not None else [e % len(instructions) for e in range(len(self.trajs))]
@@ -131,6 +134,10 @@ class SyntheticChunkDataset(torch.utils.data.Dataset):
             "episode_index": e,
             "frame_index": f,
         }
+        if self.n_obs_steps > 1:  # q_{t-K..t-1}, the first state repeated before the episode start
+            item["past_states"] = torch.from_numpy(
+                q[np.maximum(f - np.arange(self.n_obs_steps - 1, 0, -1), 0)]
+            )
         if self.image_size is not None:
             item["image"] = (
                 torch.from_numpy(task_colour(self.tasks[e])).view(3, 1, 1).expand(3, *self.image_size).clone()
@@ -151,22 +158,26 @@ def write_synthetic_lerobot(
     fps: int = 30,
     image_hw: tuple[int, int] | None = (64, 64),
     instructions: tuple[str, ...] = SYNTHETIC_INSTRUCTIONS,
+    wrist_sides: tuple[str, ...] = (),
 ):
     """Write SYNTHETIC trajectories as a LeRobot v3.0 dataset with EXPORT's writer.
 
-    Each episode's ego video (when ``image_hw``) is a flat frame of the task's colour; every
-    frame's status is ``ok``. Returns the writer's ``ExportResult``.
+    Each episode's ego video (when ``image_hw``) is a flat frame of the task's colour; each wrist
+    view ``observation.images.wrist_<side>`` (``wrist_sides``) is a flat frame of the colour's
+    complement. Every frame's status is ``ok``. Returns the writer's ``ExportResult``.
     """
-    from h2h.dataset.features import EGO_IMAGE
+    from h2h.dataset.features import EGO_IMAGE, WRIST_IMAGE_PREFIX
     from h2h.dataset.lerobot_v3 import EpisodeData, write_lerobot_v3
 
+    keys = [EGO_IMAGE] + [f"{WRIST_IMAGE_PREFIX}{side}" for side in wrist_sides] if image_hw else []
     eps = []
     for q, k in zip(trajectories, tasks, strict=True):
         videos = {}
-        if image_hw is not None:
-            frame = np.broadcast_to((255 * task_colour(k)).round().astype(np.uint8), (*image_hw, 3)).copy()
-            videos[EGO_IMAGE] = itertools.repeat(frame, len(q))  # binds this episode's frame now
+        for v, key in enumerate(keys):
+            rgb = task_colour(k) if v == 0 else 1.0 - task_colour(k)
+            frame = np.broadcast_to((255 * rgb).round().astype(np.uint8), (*image_hw, 3)).copy()
+            videos[key] = itertools.repeat(frame, len(q))  # binds this episode's frame now
         eps.append(EpisodeData(q=np.asarray(q), task=instructions[k], status=["ok"] * len(q), videos=videos))
     return write_lerobot_v3(
-        root, eps, list(joint_names), fps, video_hw={EGO_IMAGE: image_hw} if image_hw is not None else None
+        root, eps, list(joint_names), fps, video_hw={key: image_hw for key in keys} if keys else None
     )
