@@ -1,8 +1,8 @@
 """Readable end-of-run tables of the CLI (recover, convert, demo): one definition each.
 
 Every number comes from a stage's own summary; nothing here decides whether a run is good.
-A per-clip verdict, when the summary carries one (``summary["verdict"]``, computed by the
-labels stage), is shown as it is.
+The per-clip verdict is the labels stage's (``label_verdict``, :func:`h2h.artifacts.labels.clip_verdict`),
+shown as it is.
 """
 
 from __future__ import annotations
@@ -110,9 +110,16 @@ def print_convert_summary(out: Console, result) -> None:
     if s.get("residual_medians"):
         out.print(mapping_table("median IK residuals", s["residual_medians"], "residual", "median"))
     out.print(status_table({"skeleton": s.get("skeleton_status"), "labels": s.get("label_status")}))
-    verdict = s.get("verdict")
-    if isinstance(verdict, Mapping):
-        out.print(mapping_table("verdict (from the labels stage)", verdict, "item", "value"))
-    elif verdict is not None:
-        out.print(f"verdict (from the labels stage): {verdict}")
+    print_verdict(out, s.get("label_verdict"))
     out.print(mapping_table("outputs", {k: str(p) for k, p in result.paths.items()}, "output", "path"))
+
+
+def print_verdict(out: Console, verdict: Mapping[str, Any] | None) -> None:
+    """The labels' own per-clip verdict (:func:`h2h.artifacts.labels.clip_verdict`), as it says."""
+    if not verdict:
+        return
+    ok = verdict.get("ok_fraction")
+    share = f": {100 * ok:.1f}% of frames ok" if isinstance(ok, float | int) else ""
+    out.print(f"label verdict (labels stage): [bold]{escape(str(verdict.get('verdict')))}[/]{share}")
+    if verdict.get("reasons"):
+        out.print(mapping_table("label frames per reason", verdict["reasons"], "reason", "frames"))

@@ -8,6 +8,7 @@ import numpy as np
 import typer
 
 from h2h.artifacts import LABEL_STATUSES, status_counts
+from h2h.artifacts.labels import clip_verdict
 from h2h.cli._options import require_positive
 from h2h.console import print_json, progress
 
@@ -28,12 +29,13 @@ def _print_summary(payload: dict) -> None:
     from rich.markup import escape
     from rich.table import Table
 
-    from h2h.cli._tables import fmt, status_table
+    from h2h.cli._tables import fmt, print_verdict, status_table
     from h2h.console import make_console
 
     out = make_console()
     out.print(f"wrote {escape(payload['output'])}: {payload['frames']} frames at {payload['fps']:g} Hz")
     out.print(status_table({"labels": payload["status"]}))
+    print_verdict(out, payload.get("verdict"))
     t = Table(title="residuals")
     for col in ("residual", "median", "p95"):
         t.add_column(col)
@@ -97,6 +99,7 @@ def register(app: typer.Typer) -> None:
                 "side": side,
                 "hand_scale": res.hand_scale,
                 "status": status_counts(res.status, LABEL_STATUSES),
+                "verdict": clip_verdict(res.status),
                 "diagnostics": _summary({"fingertip_error_mm": res.fingertip_error_mm}),
             }
         else:
@@ -123,6 +126,7 @@ def register(app: typer.Typer) -> None:
                 "frames": labels.num_frames,
                 "fps": labels.fps,
                 "status": status_counts(labels.status, LABEL_STATUSES),
+                "verdict": labels.verdict,
                 "calibration": {k: v for k, v in labels.calibration.items() if k.endswith("scale")},
                 "diagnostics": _summary(diag),
                 "active_fraction": rates,

@@ -191,7 +191,7 @@ def plot_recovery(ep: EpisodeInputs, outlier_px: float | None = None) -> str | N
 
 
 _RESIDUALS = (
-    ("fingertip_error_mm", "fingertips [mm]"),
+    ("fingertip_error_mm", "fingertips, worst per hand, torso frame [mm]"),
     ("wrist_error_mm", "wrists [mm]"),
     ("palm_orientation_error_deg", "palm orientation [deg]"),
     ("elbow_error_mm", "elbows [mm]"),
@@ -216,18 +216,26 @@ def plot_residuals(ep: EpisodeInputs, thresholds: dict[str, float] | None = None
     for ax, (key, title) in zip(axes.ravel(), present, strict=False):
         d = np.asarray(ep.labels.diagnostics[key], dtype=float)
         d = d.reshape(len(t), -1) if d.ndim > 1 else d[:, None]  # (T, n)
-        if d.shape[1] == 10:  # (T, 2, 5) fingertips -> mean per hand
-            d = np.nanmean(d.reshape(len(t), 2, 5), axis=2)
+        if d.shape[1] == 10:  # (T, 2, 5) fingertips -> the worst per hand (what the status sees)
+            d = np.fmax.reduce(d.reshape(len(t), 2, 5), axis=2)
         labels = ["left", "right"] if d.shape[1] == 2 else [None] * d.shape[1]
         for j in range(d.shape[1]):
             ax.plot(t, d[:, j], lw=1, label=labels[j])
-        if key in thresholds:
-            limit = thresholds[key]
+        limit = ep.labels.thresholds.get(_THRESHOLD_OF.get(key, ""), thresholds.get(key))
+        if limit is not None:  # the labels' own thresholds, else the retargeter's defaults
             ax.axhline(limit, color="k", ls="--", lw=0.8, label=f"degraded above {limit:g}")
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("time [s]", fontsize=8)
         _legend(ax)
     return _png(fig)
+
+
+#: Residual diagnostic -> the ``Labels.thresholds`` entry drawn on its plot.
+_THRESHOLD_OF = {
+    "fingertip_error_mm": "fingertip_mm",
+    "wrist_error_mm": "wrist_mm",
+    "palm_orientation_error_deg": "palm_deg",
+}
 
 
 def plot_limits(ep: EpisodeInputs, embodiment=None) -> str | None:
@@ -268,6 +276,19 @@ def plot_limits(ep: EpisodeInputs, embodiment=None) -> str | None:
         _legend(ax)
         ax.set_xlabel("time [s]", fontsize=8)
     return _png(fig)
+
+
+def _verdict(ep: EpisodeInputs) -> str:
+    """The clip verdict: ok fraction and frames per reason code."""
+    v = ep.labels.verdict
+    reasons = ", ".join(f"{html.escape(k)}: {n}" for k, n in v["reasons"].items()) or "none"
+    thr = ", ".join(f"{html.escape(k)} {x:g}" for k, x in v["thresholds"].items())
+    return (
+        f"<p class='verdict {v['verdict']}'>Verdict: <b>{v['verdict']}</b>, "
+        f"{100 * v['ok_fraction']:.1f}% of {v['frames']} frames ok. Frames per reason: {reasons}."
+        + (f" Thresholds: {thr}." if thr else "")
+        + "</p>"
+    )
 
 
 def _status_table(ep: EpisodeInputs, max_rows: int = 200) -> str:
@@ -397,6 +418,7 @@ def build_report(
             f"<p>{lab.num_frames} frames at {lab.fps:.2f} Hz, robot <code>{html.escape(lab.robot)}</code>, "
             f"{len(lab.joint_names)} joints.</p>"
         )
+        parts.append(_verdict(ep))
         if ep.instruction:
             parts.append(f"<p>Task: <b>{html.escape(ep.instruction)}</b></p>")
         parts.append(_links(ep, report_dir))
