@@ -6,6 +6,10 @@ from pathlib import Path
 
 import typer
 
+from h2h.cli._tables import print_convert_summary
+from h2h.console import make_console
+from h2h.convert.demo import DEMO_SECONDS
+
 
 def _bar():
     """A progress bar with one task per stage; returns ``(progress, callback)``."""
@@ -20,68 +24,6 @@ def _bar():
         bar.update(tasks[stage], completed=done, total=max(total, 1))
 
     return bar, note
-
-
-def _fmt(v) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float):
-        return f"{v:.3g}"
-    return str(v)
-
-
-def print_summary(result) -> None:
-    """The final table of ``h2h convert``: stages, detection, residuals, statuses, paths."""
-    from rich.console import Console
-    from rich.table import Table
-
-    out = Console()
-    s = result.summary
-    out.print(
-        f"[bold]{s.get('frames', '?')} frames[/] at {_fmt(s.get('fps'))} Hz, skeleton source "
-        f"{s.get('skeleton_source', '?')!r}; output in {result.out_dir}"
-    )
-    st = Table(title="stages")
-    for col in ("stage", "seconds", "frames", "frames/s", "cached"):
-        st.add_column(col)
-    for r in result.stages:
-        st.add_row(r.stage, f"{r.seconds:.2f}", str(r.frames), "cached" if r.fps is None else f"{r.fps:.1f}",
-                   "yes" if r.cached else "")
-    out.print(st)
-    det = s.get("detection_rate") or {}
-    if det:
-        t = Table(title="detection rate per view")
-        for col in ("view", "body", "left_hand", "right_hand"):
-            t.add_column(col)
-        for v, r in det.items():
-            t.add_row(v, *(_fmt(r.get(k)) for k in ("body", "left_hand", "right_hand")))
-        out.print(t)
-    rp = s.get("reprojection_px_median") or {}
-    loo = s.get("loo_reprojection_px_median") or {}
-    if rp:
-        t = Table(title="median reprojection error [px]")
-        for col in ("part", "all views", "leave-one-view-out"):
-            t.add_column(col)
-        for k, v in rp.items():
-            t.add_row(k, _fmt(v), _fmt(loo.get(k)))
-        out.print(t)
-    res = s.get("residual_medians") or {}
-    if res:
-        t = Table(title="median IK residuals")
-        t.add_column("residual")
-        t.add_column("median")
-        for k, v in res.items():
-            t.add_row(k, _fmt(v))
-        out.print(t)
-    out.print(f"skeleton status: {s.get('skeleton_status')}   label status: {s.get('label_status')}")
-    v = s.get("label_verdict")
-    if v:
-        out.print(
-            f"label verdict: {v['verdict']} ({100 * v['ok_fraction']:.1f}% of frames ok)"
-            + (f"; frames per reason: {v['reasons']}" if v["reasons"] else "")
-        )
-    for k, p in result.paths.items():
-        out.print(f"  {k:>14}: {p}")
 
 
 def register(app: typer.Typer) -> None:
@@ -109,12 +51,14 @@ def register(app: typer.Typer) -> None:
             payload["paths"] = {k: str(v) for k, v in result.paths.items()}
             print_json(payload)
             return
-        print_summary(result)
+        print_convert_summary(make_console(), result)
 
     @app.command("demo")
     def demo(
         out_dir: Path = typer.Option(Path("h2h_demo_synthetic"), "-o", "--out", help="output folder"),
-        seconds: float = typer.Option(3.0, "--seconds", help="clip length [s]"),
+        seconds: float = typer.Option(
+            DEMO_SECONDS, "--seconds", help="clip length [s] (4 s or more holds one 100-frame chunk)"
+        ),
         motion: str = typer.Option("grasp", "--motion", help="reach | grasp | pour | bimanual"),
         detector: str = typer.Option("auto", "--detector", help="auto (probe MediaPipe) | on | off"),
         fast: bool = typer.Option(
@@ -123,9 +67,11 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print paths and summary numbers as JSON"),
     ) -> None:
         """SYNTHETIC demo: render an ego-exo session, convert it, and print where everything is."""
+        from h2h.cli._options import require_positive
         from h2h.console import print_json
         from h2h.convert.demo import RELIABLE, run_demo
 
+        require_positive(seconds=seconds)
         if detector not in ("auto", "on", "off"):
             from h2h.errors import UnknownNameError
 
@@ -154,9 +100,7 @@ def register(app: typer.Typer) -> None:
         if as_json:
             print_json(payload)
             return
-        from rich.console import Console
-
-        out = Console()
+        out = make_console()
         out.print(
             "[bold yellow]h2h demo: everything below is SYNTHETIC[/] (scripted demonstrator, rendered views)"
         )
@@ -181,7 +125,12 @@ def register(app: typer.Typer) -> None:
                 f"[bold]MediaPipe {why}: using the known synthetic 2D keypoints through the "
                 f"precomputed-keypoint input (session.yaml 'keypoints').[/]"
             )
-        print_summary(res.convert)
+        if res.keypoint_source != "mediapipe":
+            out.print(
+                "The per-view table below is the coverage of the known SYNTHETIC 2D keypoints that the "
+                "renderer wrote (visible keypoints per frame), not a measured detection rate."
+            )
+        print_convert_summary(out, res.convert)
         if res.mpjpe_mm:
             out.print(
                 "recovered vs ground-truth keypoint error (mm): "
@@ -199,12 +148,12 @@ def register(app: typer.Typer) -> None:
     @app.command("replay")
     def replay(
         labels: Path = typer.Argument(..., help="labels.npz"),
-        output: Path = typer.Option(..., "-o", "--output", help="replay .mp4 to write"),
+        output: Path = typer.Option(..., "-o", "--out", help="replay .mp4 to write"),
         camera: list[str] = typer.Option(
             ["front", "side"], "--camera", help="scene camera(s), tiled; repeat"
         ),
-        width: int = typer.Option(480, "--width", help="tile width [px]"),
-        height: int = typer.Option(360, "--height", help="tile height [px]"),
+        width: int = typer.Option(480, "--width", min=16, help="tile width [px]"),
+        height: int = typer.Option(360, "--height", min=16, help="tile height [px]"),
         as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
     ) -> None:
         """Kinematic MuJoCo replay of labels.npz on the PrimeU scene to MP4 (front and side cameras)."""
@@ -234,16 +183,23 @@ def register(app: typer.Typer) -> None:
         out_dir: Path = typer.Argument(
             ..., help="output folder of `h2h convert` (or any folder with labels.npz)"
         ),
-        output: Path = typer.Option(..., "-o", "--output", help="report .html to write"),
+        output: Path = typer.Option(..., "-o", "--out", help="report .html to write"),
         as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
     ) -> None:
         """Self-contained HTML quality report with PNG plots per episode."""
         from h2h.console import print_json
         from h2h.embodiment import load_primeu
+        from h2h.replay.video import robot_stills
         from h2h.report.html import build_report, find_episodes
 
         eps = find_episodes(out_dir)
-        path = build_report(eps, output, embodiment=load_primeu())
+        bar, note = _bar()
+        with bar:
+            emb = load_primeu()
+            path = build_report(
+                eps, output, embodiment=emb, progress=lambda i, n: note("report", i, n),
+                robot_view=lambda lab, idx: robot_stills(lab, idx, emb),
+            )
         if as_json:
             print_json({"report": str(path), "episodes": [e.name for e in eps]})
         else:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import itertools
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -100,9 +100,52 @@ def _stream_frames(path: Path, indices: np.ndarray, out_hw: tuple[int, int] | No
         raise DatasetError(f"{path}: frame {nxt} could not be decoded")
 
 
+class _FrameCounter:
+    """Counts frames passing through generators and reports ``progress(done, total)``."""
+
+    def __init__(self, progress: Callable[[int, int], None] | None, total: int):
+        self.progress, self.total, self.done = progress, total, 0
+
+    def wrap(self, frames: Iterator[np.ndarray]) -> Iterator[np.ndarray]:
+        for f in frames:
+            self.done += 1
+            if self.progress:
+                self.progress(min(self.done, self.total), self.total)
+            yield f
+
+    def finish(self) -> None:
+        if self.progress:
+            self.progress(self.total, self.total)
+
+
 def _peek(frames: Iterator[np.ndarray]) -> tuple[tuple[int, int], Iterator[np.ndarray]]:
     first = next(frames)
     return first.shape[:2], itertools.chain([first], frames)
+
+
+def check_labels_match_session(labels, session) -> None:
+    """Raise :class:`DatasetError` when ``labels`` were made from another session.
+
+    Labels carry the fingerprint of the session their skeleton was recovered from
+    (:func:`h2h.artifacts.session_fingerprint`); labels without one (made from mocap or a bare hand)
+    are checked on their frame rate only.
+    """
+    from h2h.artifacts import session_fingerprint
+
+    if labels.session_sha256:
+        here = session_fingerprint(session)
+        if here != labels.session_sha256:
+            where = f" ({session.path})" if session.path else ""
+            raise DatasetError(
+                f"these labels were made from another session (fingerprint {labels.session_sha256[:12]}, "
+                f"this session{where} is {here[:12]}): export them with the session.yaml they were "
+                "recovered from, or run `h2h recover` and `h2h retarget` on this session"
+            )
+    if session.output_fps and abs(float(session.output_fps) - float(labels.fps)) > 1e-6 * labels.fps:
+        raise DatasetError(
+            f"labels are at {labels.fps:g} Hz but the session's output rate is {session.output_fps:g} Hz: "
+            "they were made from another session or another rate"
+        )
 
 
 def export_labels(
@@ -116,6 +159,7 @@ def export_labels(
     include_wrist: bool = True,
     joint_names: Sequence[str] | None = None,
     robot_type: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> ExportResult:
     """Export one retargeted episode (labels + the session's ego/wrist videos) to a LeRobot v3.0 dataset.
 
@@ -129,6 +173,7 @@ def export_labels(
         include_wrist: store the wrist views as ``observation.images.wrist_<name>``.
         joint_names: action order to export; None = the PrimeU embodiment's.
         robot_type: ``info.json`` robot_type; None = ``labels.robot``.
+        progress: optional ``progress(done, total)`` in frames (label frames x video streams).
     """
     from h2h.artifacts import Labels, Session
     from h2h.capture.video import timestamps
@@ -137,6 +182,7 @@ def export_labels(
         labels = Labels.load(labels)
     if not isinstance(session, Session):
         session = Session.load(session)
+    check_labels_match_session(labels, session)
     if joint_names is None:
         from h2h.dataset.features import embodiment_joint_names
 
@@ -158,14 +204,16 @@ def export_labels(
     if include_wrist:
         for w in session.wrist:
             streams.append((WRIST_IMAGE_PREFIX + w.name, w, None, f"wrist video {w.name!r}"))
+    total = len(t) * max(len(streams), 1)
+    counted = _FrameCounter(progress, total)
     for key, stream, given, what in streams:
         idx = match_stream_frames(
             t, timestamps(stream.path), stream.offset_s, given, what=f"{what} {stream.path}"
         )
-        hw, frames = _peek(_stream_frames(stream.path, idx, image_size))
+        hw, frames = _peek(counted.wrap(_stream_frames(stream.path, idx, image_size)))
         videos[key], video_hw[key] = frames, hw
     ep = EpisodeData(q=labels.q, task=session.instruction, status=labels.status, videos=videos)
-    return write_lerobot_v3(
+    result = write_lerobot_v3(
         out_dir,
         [ep],
         joint_names,
@@ -174,3 +222,5 @@ def export_labels(
         video_hw=video_hw,
         robot_type=robot_type or labels.robot,
     )
+    counted.finish()
+    return result

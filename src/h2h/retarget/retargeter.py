@@ -891,6 +891,7 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
         ego_frame_index=skel.ego_frame_index,
         diagnostics=diag,
         calibration=calib.to_arrays(),
+        session_sha256=skel.session_sha256,  # labels stay bound to the session of their skeleton
     )
 
 
