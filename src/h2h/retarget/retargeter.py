@@ -456,13 +456,20 @@ def _arm_badness(
     return np.maximum(we, np.where(tg.palm_valid[t, j], pe, 0.0))
 
 
-def _give_way(model: RobotModel, tg: BodyTargets, q: np.ndarray, config: RetargetConfig) -> None:
+def _give_way(
+    model: RobotModel,
+    tg: BodyTargets,
+    q: np.ndarray,
+    config: RetargetConfig,
+    stacks: list[ChainStack] | None = None,
+) -> None:
     """:func:`give_way` on the frames whose arm misses the wrist or palm by over
-    ``config.give_way.trigger`` of its threshold."""
+    ``config.give_way.trigger`` of its threshold. ``stacks``: per arm, a prebuilt
+    ``ChainStack([arm], repeat=T)`` (streaming reuses them)."""
     T = q.shape[0]
     every = np.arange(T)
     for j in range(2):
-        stack = ChainStack([model.body_chains[j]], repeat=T)
+        stack = stacks[j] if stacks is not None else ChainStack([model.body_chains[j]], repeat=T)
         bad = _arm_badness(stack, q[:, model.body_joints(j)], tg, every, j, config)
         frames = np.flatnonzero((bad > config.give_way.trigger) & tg.arm_valid[:, j] & tg.torso_valid)
         give_way(model, tg, q, config, frames, j)
@@ -987,6 +994,7 @@ class Retargeter:
         self.calibration = calibration
         self.fps = float(fps)
         self._stacks = _Stacks(self.model, 1, fused=True)
+        self._arm_stacks = [ChainStack([arm]) for arm in self.model.body_chains[:2]]
         self._smoother = CausalSmoother(self.fps, self.config.stream_smooth_cutoff_hz)
         self._lag = FixedLagSmoother(
             self.config.stream_lag_frames, self.fps, self.config.stream_lag_cutoff_hz
@@ -1041,7 +1049,7 @@ class Retargeter:
             )
             q, acc = sol.q, sol.wrist_accepted
             if cfg.give_way.enabled:
-                _give_way(m, tg, q, cfg)
+                _give_way(m, tg, q, cfg, self._arm_stacks)
                 if warm:
                     self._reseed_arms(tg, q)
             # parts without targets hold the previous solution
@@ -1072,7 +1080,7 @@ class Retargeter:
         for j in range(2):
             if not (tg.arm_valid[0, j] and tg.torso_valid[0]):
                 continue
-            stack = ChainStack([m.body_chains[j]])
+            stack = self._arm_stacks[j]
             bad = _arm_badness(stack, q[:, m.body_joints(j)], tg, np.zeros(1, np.int64), j, cfg)
             if bad[0] <= 1.0:
                 continue
