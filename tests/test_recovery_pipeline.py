@@ -174,10 +174,13 @@ def test_spike_rejection_removes_single_bad_detections(capture):
         e = np.linalg.norm(r.skeleton.positions_m[:, :nb] - gt[:, :nb], axis=-1)
         return np.nanpercentile(e, 99) * 1e3, np.nanmean(e) * 1e3
 
-    p99_on, mean_on = body_err(RecoveryConfig())
-    p99_off, mean_off = body_err(RecoveryConfig(spike_threshold_m=None))
+    p99_on, mean_on = body_err(RecoveryConfig(model_fit=False))
+    p99_off, mean_off = body_err(RecoveryConfig(spike_threshold_m=None, model_fit=False))
     assert p99_on < 0.6 * p99_off, (p99_on, p99_off)
     assert mean_on < mean_off
+    # the articulated fit's robust loss rejects them too, whatever its initialisation
+    p99_model, mean_model = body_err(RecoveryConfig(spike_threshold_m=None))
+    assert p99_model < 0.6 * p99_off and mean_model < mean_off, (p99_model, mean_model)
 
 
 def test_refinement_keeps_the_body_and_hand_models_apart(capture):

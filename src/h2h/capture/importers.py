@@ -37,6 +37,12 @@ Supported formats:
   ``translation`` (world -> camera, metres).
 - ``anipose``: aniposelib TOML: same layout as Pose2Sim, with translations in the board's length
   unit (pass ``translation_scale`` to convert to metres, e.g. 0.001 for a board given in mm).
+- ``handpose3d``: the camera folder of TemugeB/handpose3d: ``c{i}.dat`` (``intrinsic:`` 3x3,
+  ``distortion:`` k1 k2 p1 p2 k3) and ``rot_trans_c{i}.dat`` (``R:`` 3x3 and ``T:`` 3x1 world ->
+  camera, ``x_cam = R x_world + T``; later blocks after a comment are ignored) for cameras
+  ``cam{i}``. The translation unit is the calibration board's, which the files do not state:
+  ``translation_scale`` (metres per unit) is required. The files hold no image size either:
+  pass ``image_sizes`` (the CLI reads them from ``--video``).
 """
 
 from __future__ import annotations
@@ -52,7 +58,7 @@ import numpy as np
 from h2h.capture.calibration import Calibration, CameraCalibration
 from h2h.errors import CalibrationError, UnknownNameError
 
-FORMATS: tuple[str, ...] = ("qualisys", "pose2sim", "anipose", "h2h")
+FORMATS: tuple[str, ...] = ("qualisys", "pose2sim", "anipose", "handpose3d", "h2h")
 
 #: Qualisys (x right, y up, looking along -z) -> OpenCV (x right, y down, looking along +z).
 _QUALISYS_TO_CV = np.diag([1.0, -1.0, -1.0])
@@ -198,6 +204,71 @@ def import_anipose(path: str | os.PathLike, translation_scale: float = 1.0) -> C
     return _import_opencv_toml(Path(path), translation_scale, "anipose")
 
 
+def _dat_blocks(path: Path) -> dict[str, np.ndarray]:
+    """``name:`` followed by rows of numbers -> {name: array}; stops at the first comment line."""
+    blocks: dict[str, list[list[float]]] = {}
+    key = None
+    for line in path.read_text().splitlines():
+        line = line.strip()
+        if not line:
+            continue
+        if line.startswith("#"):
+            break
+        if line.endswith(":"):
+            key = line[:-1].strip()
+            blocks[key] = []
+            continue
+        if key is None:
+            raise CalibrationError(f"{path}: numbers before any 'name:' line")
+        try:
+            blocks[key].append([float(v) for v in line.split()])
+        except ValueError as exc:
+            raise CalibrationError(f"{path}: {key}: {exc}") from exc
+    return {k: np.array(v, dtype=np.float64) for k, v in blocks.items()}
+
+
+def import_handpose3d(path: str | os.PathLike, translation_scale: float | None = None,
+                      image_sizes: Mapping[str, tuple[int, int]] | None = None) -> Calibration:
+    """Read a handpose3d camera folder (see the module docstring).
+
+    Args:
+        path: the folder with ``c0.dat``, ``rot_trans_c0.dat``, ``c1.dat``, ...
+        translation_scale: metres per translation unit (required: the unit is not stated).
+        image_sizes: ``{camera: (width, height)}`` of the videos (required).
+    """
+    root = Path(path)
+    if translation_scale is None or not translation_scale > 0:
+        raise CalibrationError(
+            f"{root}: handpose3d translations are in the calibration board's unit, which the files do "
+            "not state; pass translation_scale (--translation-scale METRES_PER_UNIT, e.g. the board's "
+            "square size in metres)"
+        )
+    files = sorted(root.glob("c*.dat"), key=lambda p: _natural_key(p.stem))
+    if not root.is_dir() or not files:
+        raise CalibrationError(f"handpose3d calibration folder not found or empty (no c*.dat): {root}")
+    cams = []
+    for f in files:
+        name = "cam" + f.stem[1:]
+        size = (image_sizes or {}).get(name)
+        if size is None:
+            raise CalibrationError(
+                f"{root}: no image size for camera {name!r}; pass its video (--video {name}.mp4)"
+            )
+        intr = _dat_blocks(f)
+        ext_path = root / f"rot_trans_{f.stem}.dat"
+        if not ext_path.is_file():
+            raise CalibrationError(f"{root}: {ext_path.name} is missing for camera {name!r}")
+        ext = _dat_blocks(ext_path)
+        try:
+            K, dist = intr["intrinsic"].reshape(3, 3), intr["distortion"].reshape(-1)
+            R, t = ext["R"].reshape(3, 3), ext["T"].reshape(3)
+        except (KeyError, ValueError) as exc:
+            raise CalibrationError(f"{f} / {ext_path.name}: missing or malformed block ({exc})") from exc
+        u, _, vt = np.linalg.svd(R)  # the files store ~8-16 digits: keep an exact rotation
+        cams.append(CameraCalibration(name, tuple(size), K, dist, u @ vt, t * float(translation_scale)))
+    return Calibration.from_cameras(cams, source=str(root))
+
+
 def import_calibration(path: str | os.PathLike, format: str, **kwargs) -> Calibration:
     """Import ``path`` in ``format`` (one of :data:`FORMATS`); kwargs go to the format's importer."""
     fmt = format.lower()
@@ -207,6 +278,8 @@ def import_calibration(path: str | os.PathLike, format: str, **kwargs) -> Calibr
         return import_pose2sim(path, **kwargs)
     if fmt == "anipose":
         return import_anipose(path, **kwargs)
+    if fmt == "handpose3d":
+        return import_handpose3d(path, **kwargs)
     if fmt == "h2h":
         return Calibration.load(path)
     raise UnknownNameError("calibration format", format, FORMATS)

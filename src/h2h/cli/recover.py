@@ -37,6 +37,14 @@ def register(app: typer.Typer) -> None:
         backend_model: Path | None = typer.Option(
             None, "--backend-model", help="model file of the backend (onnx_simcc: an exported .onnx)"
         ),
+        hands_only: bool = typer.Option(
+            False, "--hands-only",
+            help="close-range capture with no body in view: recover the hands only "
+            "(MediaPipe Hands on whole frames)"
+        ),
+        no_model: bool = typer.Option(
+            False, "--no-model", help="skip the articulated model fit (per-keypoint triangulation + filter)"
+        ),
         as_json: bool = typer.Option(False, "--json", help="print the summary as JSON on stdout"),
     ) -> None:
         """Recover the demonstrator's metric 3D upper-body + hand skeleton from the exo views."""
@@ -45,7 +53,8 @@ def register(app: typer.Typer) -> None:
         from h2h.recovery.pipeline import RecoveryConfig, recover_session
 
         cfg = RecoveryConfig(threshold_px=threshold_px, smooth=not no_smooth,
-                             estimate_offsets=estimate_offsets)
+                             estimate_offsets=estimate_offsets, subject="hands" if hands_only else "body",
+                             model_fit=not no_model)
         model = str(backend_model) if backend_model else None
         perception = PerceptionConfig(backend=backend, backend_model=model)
         with progress() as bar:
@@ -80,5 +89,15 @@ def register(app: typer.Typer) -> None:
         for part, v in s["reprojection_px"].items():
             err.add_row(part, _fmt(v), _fmt(s["loo_reprojection_px"].get(part)))
         out.print(err)
+        if s.get("model"):
+            m = s["model"]
+            res = ", ".join(f"{v}: {_fmt(r)}" for v, r in m["residual_px_per_view"].items())
+            out.print(f"articulated model ({m['subject']}, hands {m['hands']}): residual per view [px] "
+                      f"{res}; "
+                      f"frames model-filled: {m['frames_model_filled_any']} of {m['frames']}")
+        if s.get("fingertip_reprojection_px_view_dropped"):
+            d = s["fingertip_reprojection_px_view_dropped"]
+            out.print("fingertips with their view dropped from the fit [px]: "
+                      + ", ".join(f"{k}: {_fmt(v)}" for k, v in d.items() if k != "note"))
         if s.get("overlay_path"):
             out.print(f"overlay: {s['overlay_path']}")

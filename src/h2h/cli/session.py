@@ -121,7 +121,7 @@ def register(app: typer.Typer) -> None:
     @calib_app.command("import")
     def calib_import(
         file: Path = typer.Argument(..., help="calibration file to import"),
-        format: str = typer.Option(..., "--format", "-f", help="qualisys | pose2sim | anipose"),
+        format: str = typer.Option(..., "--format", "-f", help="qualisys | pose2sim | anipose | handpose3d"),
         output: Path = typer.Option(..., "-o", "--output", help="native calibration TOML to write"),
         videos: list[Path] = typer.Option(
             [],
@@ -129,8 +129,9 @@ def register(app: typer.Typer) -> None:
             help="exo video named <camera>.<ext>: fit image_size to it when it is a small "
             "encoder crop (e.g. 1088 -> 1080 px); repeat",
         ),
-        translation_scale: float = typer.Option(
-            1.0, "--translation-scale", help="metres per translation unit (pose2sim/anipose)"
+        translation_scale: float | None = typer.Option(
+            None, "--translation-scale",
+            help="metres per translation unit (pose2sim/anipose: default 1; handpose3d: required)"
         ),
         json_out: bool = typer.Option(False, "--json", help="print a JSON summary on stdout"),
     ) -> None:
@@ -138,9 +139,15 @@ def register(app: typer.Typer) -> None:
         from h2h.capture.importers import fit_image_sizes, import_calibration
         from h2h.capture.video import probe
 
-        kwargs = {} if format.lower() in ("qualisys", "h2h") else {"translation_scale": translation_scale}
+        fmt = format.lower()
+        kwargs: dict = {}
+        if fmt in ("pose2sim", "anipose"):
+            kwargs["translation_scale"] = 1.0 if translation_scale is None else translation_scale
+        if fmt == "handpose3d":  # the files hold neither the unit nor the image size
+            kwargs["translation_scale"] = translation_scale
+            kwargs["image_sizes"] = {v.stem: (probe(v).width, probe(v).height) for v in videos}
         calib = import_calibration(file, format, **kwargs)
-        if videos:
+        if videos and fmt != "handpose3d":
             sizes = {}
             for v in videos:
                 if v.stem not in calib:

@@ -35,6 +35,9 @@ class PerceptionConfig:
     """Options of :func:`detect_view` (frozen and picklable).
 
     Attributes:
+        subject: ``"body"`` (track the demonstrator, body + hands) or ``"hands"`` (close-range
+            hands-only captures: MediaPipe Hands on whole frames, no body;
+            :mod:`h2h.perception.hands_only`).
         backend: registered keypoint backend (:data:`h2h.perception.backend.BACKENDS`).
         backend_model: model file of a backend that loads one (``"onnx_simcc"``: an exported
             RTMPose-style ``.onnx``, :mod:`h2h.perception.onnx_backend`); None for MediaPipe.
@@ -75,6 +78,7 @@ class PerceptionConfig:
             track box height in one frame is an identity jump (status ``lost``).
     """
 
+    subject: str = "body"
     backend: str = "mediapipe_holistic"
     backend_model: str | None = None
     pose_input_max_px: int = 512
@@ -104,6 +108,8 @@ class PerceptionConfig:
     def __post_init__(self) -> None:
         from h2h.perception.backend import BACKENDS
 
+        if self.subject not in ("body", "hands"):
+            raise UnknownNameError("perception subject", self.subject, ("body", "hands"))
         if self.backend not in BACKENDS:
             raise UnknownNameError("keypoint backend", self.backend, BACKENDS)
         if self.backend == "onnx_simcc" and not self.backend_model:
@@ -161,4 +167,9 @@ def detect_view(
     """
     from h2h.perception._pipeline import run_view
 
+    config = config or PerceptionConfig()
+    if config.subject == "hands":
+        from h2h.perception.hands_only import detect_hands_view
+
+        return detect_hands_view(frames, camera, image_size, timings=timings, require_hand=require_person)
     return run_view(frames, camera, image_size, config or PerceptionConfig(), timings, require_person)

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,6 +56,8 @@ from h2h.recovery.evaluation import (
     reprojection_by_part,
     reprojection_errors,
 )
+from h2h.recovery.model_fit import FitConfig
+from h2h.recovery.model_stage import check_explained, fit_stage, hand_chirality_mm, model_extras
 from h2h.recovery.monocular import place_monocular
 from h2h.recovery.skeleton import BODY_KEYPOINTS, KEYPOINT_NAMES, Skeleton, hand_slice
 from h2h.recovery.triangulation import DEFAULT_THRESHOLD_PX, triangulate_pixels
@@ -64,6 +67,9 @@ if TYPE_CHECKING:  # pragma: no cover
     from h2h.capture.session import Session
     from h2h.perception.detect import PerceptionConfig
     from h2h.perception.keypoints import ViewKeypoints
+
+#: What a capture shows: the upper body with hands, or the hands alone (close range).
+SUBJECTS: tuple[str, ...] = ("body", "hands")
 
 _ARM = tuple(KEYPOINT_NAMES.index(f"{s}_{j}") for s in ("left", "right")
              for j in ("shoulder", "elbow", "wrist"))
@@ -118,6 +124,14 @@ class RecoveryConfig:
             low-pass otherwise spreads single bad triangulations over their neighbours.
         smooth: run the temporal stage (spike rejection + gap filling + low-pass + bones);
             False = raw triangulation.
+        subject: ``"body"`` (upper body + hands) or ``"hands"`` (close-range hands-only captures:
+            no body keypoints are recovered; perception runs MediaPipe Hands on whole frames).
+        model_fit: fit the subject-calibrated articulated model to all views over the whole clip
+            (:mod:`h2h.recovery.model_stage`), initialised from the per-keypoint reconstruction;
+            False = the per-keypoint reconstruction (needs ``smooth``; raw triangulation never fits).
+        fit: options of the model fit (:class:`h2h.recovery.model_fit.FitConfig`).
+        max_view_residual_px: the fit fails (RecoveryError) when a view's median reprojection error
+            exceeds this [px]: the model cannot explain the views (e.g. a wrong calibration).
         output_fps: output rate [Hz] (None: the session's, else the ego / first exo rate).
         tolerance_s: frame-time tolerance of the alignment [s] (None: half an output period).
     """
@@ -139,10 +153,16 @@ class RecoveryConfig:
     refine_keypoints: tuple[str, ...] = DEFAULT_REFINE_KEYPOINTS
     spike_threshold_m: float | None = 0.05
     smooth: bool = True
+    subject: str = "body"
+    model_fit: bool = True
+    fit: FitConfig = field(default_factory=FitConfig)
+    max_view_residual_px: float = 25.0
     output_fps: float | None = None
     tolerance_s: float | None = None
 
     def __post_init__(self) -> None:
+        if self.subject not in SUBJECTS:
+            raise UnknownNameError("recovery subject", self.subject, SUBJECTS)
         for name in self.refine_keypoints:
             if name not in KEYPOINT_NAMES:
                 raise UnknownNameError("keypoint", name, KEYPOINT_NAMES)
@@ -331,12 +351,36 @@ def _reconstruct(cameras: Sequence[CameraCalibration], stack: ViewStack, config:
     pos[~valid] = np.nan
     conf = np.where(valid, np.clip(conf, 0, 1), 0.0)
     bits = np.where(valid & ~filled, bits, 0).astype(np.uint32)
-    return dict(positions=pos, valid=valid, confidence=conf, views_used=bits, filled=filled,
-                monocular_kp=mono_kp, monocular_frame=mono_frame, lengths=lengths, tri_valid=tri.valid)
+    out = dict(positions=pos, valid=valid, confidence=conf, views_used=bits, filled=filled,
+               monocular_kp=mono_kp, monocular_frame=mono_frame, lengths=lengths, model=None)
+    if config.model_fit and config.smooth:
+        out.update(_model(cameras, stack, config, use, pos, valid))
+    return out
 
 
-def _statuses(rec: dict[str, np.ndarray], T: int) -> tuple[np.ndarray, np.ndarray]:
+def _model(cameras: Sequence[CameraCalibration], stack: ViewStack, config: RecoveryConfig, use: list[int],
+           pos: np.ndarray, valid: np.ndarray) -> dict[str, Any]:
+    """The articulated fit on the views ``use``, as reconstruction fields (bit order: all cameras)."""
+    st = fit_stage([cameras[c] for c in use], stack.uv_px[use], stack.confidence[use], stack.fps, pos, valid,
+                   config.subject, config.fit, config.wrist_from_hand, config.max_gap)
+    bits = np.zeros(st["views_used"].shape, np.uint32)
+    for j, c in enumerate(use):
+        bits |= ((st["views_used"] >> np.uint32(j)) & np.uint32(1)) << np.uint32(c)
+    n = st["num_views"]
+    seen = n > 0
+    mono_frame = seen.any(1) & ~(n >= 2).any(1)
+    mono_kp = seen & mono_frame[:, None]
+    lengths = bones_mod.bone_lengths(st["positions"], st["valid"] & ~st["model_filled"])
+    return dict(positions=st["positions"], valid=st["valid"], confidence=st["confidence"], views_used=bits,
+                filled=st["model_filled"], monocular_kp=mono_kp, monocular_frame=mono_frame, lengths=lengths,
+                model=st)
+
+
+def _statuses(rec: dict[str, Any], T: int, subject: str = "body") -> tuple[np.ndarray, np.ndarray]:
+    if subject == "hands":
+        return _hand_statuses(rec, T)
     valid, filled, mono = rec["valid"], rec["filled"], rec["monocular_kp"]
+    how = "model-filled (no view saw them)" if rec.get("model") is not None else "filled across a short gap"
     status = np.full(T, "ok", dtype="<U16")
     reason = np.full(T, "", dtype="<U96")
     arm = list(_ARM)
@@ -350,14 +394,41 @@ def _statuses(rec: dict[str, np.ndarray], T: int) -> tuple[np.ndarray, np.ndarra
         elif not arm_valid[t]:
             status[t], reason[t] = "partial", "some shoulder/elbow/wrist keypoints missing"
         elif filled[t, arm].any():
-            status[t], reason[t] = "interpolated", "arm keypoints filled across a short gap"
+            status[t], reason[t] = "interpolated", f"arm keypoints {how}"
         elif hands_missing[0][t] or hands_missing[1][t]:
             which = [s for s, m in zip(("left", "right"), hands_missing, strict=True) if m[t]]
             status[t], reason[t] = "partial", f"{' and '.join(which)} hand not recovered"
         elif filled[t].any():
-            status[t], reason[t] = "interpolated", "some hand keypoints filled across a short gap"
+            status[t], reason[t] = "interpolated", f"some hand keypoints {how}"
         elif mono[t].any():
             reason[t] = "a hand was seen by one view only (placed at its wrist from world landmarks)"
+    return status, reason
+
+
+def _hand_statuses(rec: dict[str, Any], T: int) -> tuple[np.ndarray, np.ndarray]:
+    """Hands-only captures: ``ok`` when every recovered hand is observed by >= 2 views on the frame,
+    ``monocular`` when by one view, ``interpolated`` (model-filled) when by none."""
+    model = rec.get("model")
+    sides = model["fit"].layout.hands if model is not None else tuple(
+        s for s in ("left", "right") if rec["valid"][:, hand_slice(s)].any())
+    status = np.full(T, "failed", dtype="<U16")
+    reason = np.full(T, "no hand recovered", dtype="<U96")
+    if not sides:
+        return status, reason
+    n = model["num_views"] if model is not None else (rec["views_used"] > 0).astype(int) * 2
+    per_side = np.stack([n[:, hand_slice(s)].max(1) for s in sides], 1)  # (T, H)
+    valid = np.stack([rec["valid"][:, hand_slice(s)].all(1) for s in sides], 1)
+    for t in range(T):
+        if not valid[t].all():
+            status[t], reason[t] = (("partial", "a hand is missing") if valid[t].any()
+                                    else ("failed", reason[t]))
+        elif (per_side[t] >= 2).all():
+            status[t], reason[t] = "ok", ""
+        elif (per_side[t] >= 1).all():
+            status[t], reason[t] = "monocular", "a hand was seen by one view only: placed by the hand model"
+        else:
+            status[t], reason[t] = ("interpolated",
+                                    "a hand no view saw: model-filled (hand model + temporal prior)")
     return status, reason
 
 
@@ -402,10 +473,14 @@ def recover_from_views(
             "(or give a seed box)"
         )
     t0 = time.perf_counter()
+    laterality: dict[str, Any] = {}
+
     def prepared_stack(offsets):
         st = stack_views(views, config, offsets, ego_timestamps_s)
         sw = np.zeros((len(names), st.t_out.size), bool)
-        if config.fix_left_right and len(names) >= 2:
+        if config.subject == "hands":
+            st, sw = _hands_laterality(cameras, st, config, laterality)
+        elif config.fix_left_right and len(names) >= 2:
             from h2h.recovery.laterality import resolve_left_right, swap_sides
 
             sw = resolve_left_right(cameras, st.uv_px, st.confidence).swapped
@@ -438,7 +513,10 @@ def recover_from_views(
             cameras = refinement.cameras
     rec = _reconstruct(cameras, stack, config)
     t_reconstruct = time.perf_counter() - t0
-    status, reason = _statuses(rec, T)
+    model = rec["model"]
+    if model is not None:
+        check_explained(names, model["residual_px"], config.max_view_residual_px, config.subject)
+    status, reason = _statuses(rec, T, config.subject)
     pos = rec["positions"]
     err = reprojection_errors(cameras, pos, stack.uv_px, stack.confidence)  # (C, T, K)
     C = len(cameras)
@@ -454,7 +532,9 @@ def recover_from_views(
         views_used=rec["views_used"], camera_names=tuple(names), frame_status_reason=reason,
         ego_frame_index=stack.ego_frame_index, source=source,
         extra={"bone_lengths_m": np.asarray(rec["lengths"], np.float64),
-               "interpolated": rec["filled"], "monocular": rec["monocular_kp"]},
+               "interpolated": rec["filled"] if model is None else np.zeros_like(rec["filled"]),
+               "monocular": rec["monocular_kp"],
+               **(model_extras(model["fit"], model, names) if model is not None else {})},
     )
     summary: dict[str, Any] = {
         "frames": int(T),
@@ -466,7 +546,12 @@ def recover_from_views(
         "valid_fraction": {p: float(rec["valid"][:, list(ids)].mean()) for p, ids in BODY_PARTS.items()},
         "left_right_swapped_fraction": {n: float(swapped[c].mean()) for c, n in enumerate(names)},
         "alignment": stack.alignment_report,
+        "subject": config.subject,
     }
+    if laterality:
+        summary["hands_laterality"] = laterality
+    if model is not None:
+        summary["model"] = _model_summary(model, names, T)
     if estimated is not None:
         summary["estimated_offsets_s"] = estimated.offsets_s
         summary["offset_cost_px"] = {"estimated": estimated.cost_px, "unshifted": estimated.cost_unshifted_px,
@@ -479,8 +564,94 @@ def recover_from_views(
         summary["reprojection_px"] = reprojection_by_part(cameras, tri_pos, stack.uv_px, stack.confidence,
                                                           rec["views_used"])
         summary.update(_evaluate_loo(cameras_given, stack, config, refinement is not None, body_stack))
+        if config.subject == "hands" and model is not None:
+            summary["fingertip_reprojection_px_view_dropped"] = _fingertips_dropped(cameras, stack, config)
         summary["timing_ms"]["evaluation"] = 1e3 * (time.perf_counter() - t0)
     return Recovery(skel, cameras, stack, rec["lengths"], summary)
+
+
+def _model_summary(model: dict[str, Any], names: Sequence[str], T: int) -> dict[str, Any]:
+    fit = model["fit"]
+    lay = fit.layout
+    filled = model["model_filled"]
+    arm = list(_ARM)
+    return {
+        "subject": lay.mode,
+        "hands": list(lay.hands),
+        "iterations": len(fit.cost_history),
+        "residual_px_per_view": {n: (float(r) if np.isfinite(r) else None)
+                                 for n, r in zip(names, model["residual_px"], strict=True)},
+        "bone_lengths_m": {n: float(v) for n, v in zip(lay.global_param_names(), fit.g, strict=True)
+                           if n.endswith("_length")},
+        "frames_model_filled_arm": int(filled[:, arm].any(1).sum()) if lay.mode == "body" else None,
+        "frames_model_filled_any": int(filled.any(1).sum()),
+        "keypoints_model_filled_fraction": float(filled[:, lay.modelled].mean()),
+        "frames": T,
+    }
+
+
+def _hands_laterality(cameras: Sequence[CameraCalibration], st: ViewStack, config: RecoveryConfig,
+                      info: dict[str, Any]) -> tuple[ViewStack, np.ndarray]:
+    """Hands-only captures: left/right decided once per clip, in 3D.
+
+    1. Views that see one hand on most frames but put it in the other slot than the best view
+       are swapped whole (the per-view label is a guess of a mirrored-image classifier).
+    2. The hands are triangulated; a slot whose 3D chirality (:func:`hand_chirality_mm`) says it
+       holds the other hand (by more than 3 mm) swaps every view's slots on every frame.
+    """
+    from h2h.recovery.laterality import swap_sides
+
+    C, T = st.confidence.shape[:2]
+    hw = {s: st.confidence[:, :, hand_slice(s).start] > 0 for s in ("left", "right")}  # (C, T)
+    frac = {s: hw[s].mean(1) for s in hw}  # (C,)
+    single = {c: (frac["left"][c] + frac["right"][c]) > 0 and min(frac["left"][c], frac["right"][c]) < 0.05
+              for c in range(C)}
+    best = int(np.argmax(frac["left"] + frac["right"]))
+    dominant = lambda c: "left" if frac["left"][c] > frac["right"][c] else "right"  # noqa: E731
+    sw = np.zeros((C, T), bool)
+    for c in range(C):
+        if single[c] and single[best] and dominant(c) != dominant(best):
+            sw[c] = True
+    st = st._replace(uv_px=swap_sides(st.uv_px, sw), confidence=swap_sides(st.confidence, sw),
+                     landmarks_m=swap_sides(st.landmarks_m, sw))
+    tri = _triangulate_stack(cameras, st, config)
+    chir = {s: hand_chirality_mm(tri.points_m, hand_slice(s)) for s in ("left", "right")}
+    vote = sum((1 if (v > 0) == (s == "left") else -1)
+               for s, v in chir.items() if v is not None and abs(v) > 3)
+    flip = vote < 0
+    if flip:
+        allv = np.ones((C, T), bool)
+        st = st._replace(uv_px=swap_sides(st.uv_px, allv), confidence=swap_sides(st.confidence, allv),
+                         landmarks_m=swap_sides(st.landmarks_m, allv))
+        sw = ~sw
+    info.update(views_swapped_whole=[cameras[c].name for c in range(C) if sw[c].all()],
+                chirality_mm=chir, swapped_by_chirality=bool(flip),
+                note="left/right decided once per clip from the triangulated hands' chirality "
+                     "(fingers curl to -n on a right hand, "
+                     "n = (pinky_mcp - index_mcp) x (middle_mcp - wrist))")
+    return st, sw
+
+
+def _fingertips_dropped(cameras: Sequence[CameraCalibration], stack: ViewStack,
+                        config: RecoveryConfig) -> dict[str, Any]:
+    """Hands-only: per view, fit without that view's fingertips and measure them [px, median]."""
+    tips = [hand_slice(s).start + i for s in ("left", "right") for i in (4, 8, 12, 16, 20)]
+    out: dict[str, Any] = {}
+    allerr = []
+    for c, cam in enumerate(cameras):
+        conf = stack.confidence.copy()
+        conf[c][:, tips] = 0.0
+        pos = _reconstruct(cameras, stack._replace(confidence=conf), config)["positions"]
+        e = reprojection_errors([cam], pos[:, tips], stack.uv_px[c:c + 1, :, tips],
+                                stack.confidence[c:c + 1, :, tips])[0]
+        e = e[np.isfinite(e)]
+        allerr.append(e)
+        out[cam.name] = float(np.median(e)) if e.size else None
+    e = np.concatenate(allerr)
+    out["all"] = float(np.median(e)) if e.size else None
+    out["note"] = ("each view's fingertips are dropped from the fit (triangulation init and model); the "
+                   "model places them from the other views, bone lengths and joint ranges")
+    return out
 
 
 def _refine(cameras: Sequence[CameraCalibration], stack: ViewStack, config: RecoveryConfig,
@@ -554,6 +725,11 @@ def _evaluate_loo(cameras: Sequence[CameraCalibration], stack: ViewStack, config
         full, raw = full0, raw0
         out["loo_protocol"] = "LOO on every frame with the given calibration"
     loo = loo_summary(names, full)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        per_kp = np.nanmedian(full.reshape(-1, full.shape[-1]), axis=0)
+    out["loo_reprojection_px_per_keypoint"] = {
+        n: float(v) for n, v in zip(KEYPOINT_NAMES, per_kp, strict=True) if np.isfinite(v)}
     out["loo_wrists_px_by_source"] = _wrists_by_source(stack, config, full)
     out["loo_reprojection_px"] = loo["by_part"]
     out["loo_reprojection_px_per_camera"] = loo["per_camera"]
@@ -731,6 +907,12 @@ def recover_session(
         from dataclasses import replace
 
         config = replace(config, output_fps=session.output_fps)
+    if config.subject == "hands":
+        from dataclasses import replace
+
+        from h2h.perception.detect import PerceptionConfig as _PC
+
+        perception = replace(perception or _PC(), subject="hands")
     calibration = session.load_calibration()
     cams = list(session.exo_cameras)
     # Check everything before the expensive part: files decode, cameras covered, sizes match.

@@ -1,0 +1,554 @@
+"""Fit the articulated model (:mod:`h2h.recovery.articulated`) to the 2D keypoints of all views.
+
+One solve over the whole clip: per-frame joint parameters ``theta_t`` and per-subject bone
+lengths / palm template ``g`` minimise
+
+    sum_{c,t,k} rho(|| f_c (pi(R_c X_tk + t_c) - x_ctk) ||) * w_ctk / sigma_px^2    (reprojection)
+  + sum_{t,p} ((theta_{t-1,p} - 2 theta_{t,p} + theta_{t+1,p}) / sigma_acc_p)^2      (temporal)
+  + sum_arms ((|v| - 1) / 0.01)^2 + sum_sides ((L_left - L_right) / sigma_sym)^2      (gauge, symmetry)
+
+subject to the joint ranges (box bounds on the finger angles). ``x_ctk`` are the undistorted
+normalized detections, ``w_ctk`` their confidences (0 = not seen), ``rho`` the Huber function
+(``robust_px``), applied by re-weighting (IRLS) inside a Levenberg-Marquardt loop. The temporal
+prior's sigma is a physical acceleration divided by ``fps^2`` (:class:`FitConfig`), so it means the
+same at any frame rate. The normal equations are sparse (each frame couples only to its +-2
+neighbours and to ``g``): one sparse LU per iteration (``scipy.sparse.linalg.splu``).
+
+Initialisation (:func:`initial_parameters`) inverts the model on today's triangulated and
+filtered keypoints: free points as they are, arm directions and lengths from the bones, the palm
+template from the median palm shape in the hand frame, hand orientations from each frame's palm,
+finger angles from each finger's bones (clipped to the ranges); frames without a triangulation
+take the nearest frame's values.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from h2h.kinematics.lie import so3_log
+from h2h.recovery.articulated import (
+    _CHAIN,
+    _MIRROR,
+    FINGER_FRAMES,
+    FINGERS,
+    PALM_POINTS,
+    SIDES,
+    ModelLayout,
+    forward,
+)
+from h2h.recovery.skeleton import HAND_KEYPOINTS, keypoint_index
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Options of :func:`fit_model`.
+
+    Attributes:
+        sigma_px: detector noise scale [px] (reprojection residuals are divided by it).
+        robust_px: Huber threshold of a detection's reprojection error [px].
+        accel_point_mps2: RMS acceleration of free points (torso, face, hands-only wrists) [m/s^2].
+        accel_arm_radps2: RMS angular acceleration of the arm bone directions [rad/s^2].
+        accel_hand_rot_radps2: RMS angular acceleration of the hand orientation [rad/s^2].
+        accel_finger_radps2: RMS angular acceleration of the finger joints [rad/s^2].
+        symmetry_m: sigma of the left/right arm bone-length difference [m].
+        iterations: most Levenberg-Marquardt iterations.
+    """
+
+    sigma_px: float = 3.0
+    robust_px: float = 10.0
+    accel_point_mps2: float = 4.0
+    accel_arm_radps2: float = 15.0
+    accel_hand_rot_radps2: float = 80.0
+    accel_finger_radps2: float = 200.0
+    symmetry_m: float = 0.01
+    iterations: int = 20
+
+
+class ModelFit(NamedTuple):
+    """Result of :func:`fit_model`."""
+
+    layout: ModelLayout
+    theta: np.ndarray  # (T, P)
+    g: np.ndarray  # (G,)
+    positions_m: np.ndarray  # (T, K, 3) NaN where not modelled
+    error_px: np.ndarray  # (C, T, K) reprojection error of the fitted model; NaN where not observed
+    robust_weight: np.ndarray  # (C, T, K) final IRLS weight in [0, 1] (0 where not observed)
+    cost_history: list
+
+
+# ----------------------------------------------------------------------------- residuals
+def _project(X: np.ndarray, Rt: np.ndarray, focal: np.ndarray, jac: bool):
+    """Pinhole projection of (T, K, 3) into C cameras: xy (C, T, K, 2), z, and d(f xy)/dX (C,T,K,2,3)."""
+    Xc = np.einsum("cij,tkj->ctki", Rt[:, :, :3], X) + Rt[:, None, None, :, 3]
+    z = Xc[..., 2]
+    zs = np.where(np.abs(z) > 1e-9, z, 1e-9)
+    xy = Xc[..., :2] / zs[..., None]
+    if not jac:
+        return xy, z, None
+    f = focal[:, None, None, None]
+    A = np.zeros(z.shape + (2, 3))
+    A[..., 0, 0] = 1.0 / zs
+    A[..., 1, 1] = 1.0 / zs
+    A[..., 0, 2] = -xy[..., 0] / zs
+    A[..., 1, 2] = -xy[..., 1] / zs
+    J = f[..., None] * np.einsum("ctkab,cbj->ctkaj", A, Rt[:, :, :3])
+    return xy, z, J
+
+
+def _sigmas(layout: ModelLayout, cfg: FitConfig, fps: float) -> np.ndarray:
+    """(P,) temporal-prior sigma of each per-frame parameter [its unit / frame^2]."""
+    s = np.full(layout.num_frame_params, cfg.accel_point_mps2)
+    if layout.mode == "body":
+        for side in SIDES:
+            for b in ("upper", "fore"):
+                s[layout.arm_slice(side, b)] = cfg.accel_arm_radps2
+    for side in layout.hands:
+        s[layout.rot_slice(side)] = cfg.accel_hand_rot_radps2
+        s[layout.angle_slice(side)] = cfg.accel_finger_radps2
+    return s / float(fps) ** 2
+
+
+def _temporal_matrix(T: int, sig: np.ndarray):
+    """Sparse (T P, T P) D2^T D2 (x) diag(1 / sig^2), frame-major parameter order."""
+    import scipy.sparse as sp
+
+    if T < 3:
+        return sp.csr_matrix((T * sig.size, T * sig.size))
+    D = sp.diags([np.ones(T - 2), -2 * np.ones(T - 2), np.ones(T - 2)], [0, 1, 2], shape=(T - 2, T))
+    return sp.kron((D.T @ D).tocsr(), sp.diags(1.0 / sig**2)).tocsr()
+
+
+class _Problem:
+    """Observations and priors of one fit (everything but the parameters)."""
+
+    def __init__(self, layout, xy_obs, weights, Rt, focal, fps, cfg, g_prior):
+        self.layout, self.cfg = layout, cfg
+        self.Rt, self.focal = Rt, focal
+        m = layout.modelled
+        self.k_idx = np.flatnonzero(m)
+        self.xy = xy_obs[:, :, self.k_idx]  # (C, T, Km, 2)
+        self.w = np.where(np.isfinite(self.xy).all(-1), weights[:, :, self.k_idx], 0.0)
+        self.xy = np.nan_to_num(self.xy)
+        self.T = xy_obs.shape[1]
+        self.sig = _sigmas(layout, cfg, fps)
+        self.Q = _temporal_matrix(self.T, self.sig)  # for the cost and gradient
+        self.g_prior = g_prior  # (G,) init values; weak prior (20 %) keeps unobserved shape defined
+        self.lo, self.hi = layout.angle_bounds()
+        self.lengths = layout.length_mask
+        self.arm_slices = (
+            [layout.arm_slice(s, b) for s in SIDES for b in ("upper", "fore")]
+            if layout.mode == "body"
+            else []
+        )
+        self.groups = _groups(layout, self.k_idx)
+        # parameter -> (group, position in the group)
+        self.bands = [_Banded(self.T, 1.0 / self.sig[ps] ** 2) for ps, _ in self.groups]
+        self.where = {int(p): (gi, j) for gi, (ps, _) in enumerate(self.groups) for j, p in enumerate(ps)}
+
+    def errors(self, X):
+        xy, z, _ = _project(X[:, self.k_idx], self.Rt, self.focal, False)
+        e = self.focal[:, None, None, None] * (xy - self.xy)  # (C, T, Km, 2) px
+        n = np.linalg.norm(e, axis=-1)
+        return e, np.where((self.w > 0) & (z > 0), n, np.where(self.w > 0, 1e6, 0.0))
+
+    def irls(self, n):
+        d = self.cfg.robust_px
+        return np.where(n > d, d / np.maximum(n, 1e-12), 1.0)
+
+    def cost(self, theta, g, rw):
+        X = forward(self.layout, theta, g, jacobian=False).X
+        _, n = self.errors(X)
+        c = np.sum(self.w * rw * n**2) / self.cfg.sigma_px**2
+        return c + self._prior_cost(theta, g)
+
+    def _prior_cost(self, theta, g):
+        th = theta.reshape(-1)
+        c = float(th @ (self.Q @ th))
+        for sl in self.arm_slices:
+            c += np.sum(((np.linalg.norm(theta[:, sl], axis=-1) - 1.0) / 0.01) ** 2)
+        c += np.sum(((g - self.g_prior) / (0.2 * np.abs(self.g_prior) + 1e-3)) ** 2)
+        if self.layout.mode == "body":
+            for b in ("upper", "fore"):
+                i, j = (self.layout.arm_length_index(s, b) for s in SIDES)
+                c += ((g[i] - g[j]) / self.cfg.symmetry_m) ** 2
+        return c
+
+    def normal_equations(self, theta, g, rw):
+        """Gauss-Newton blocks of 1/2 cost, per independent parameter group (:func:`_groups`):
+        ``[(Hff (T, n, n), Hfg (T, n, G), gf (T, n))]`` (reprojection and per-frame priors; the
+        solver adds the temporal prior), and ``Hgg (G, G)``, ``gg (G,)``."""
+        lay = self.layout
+        G = lay.num_global_params
+        kin = forward(lay, theta, g)
+        X = kin.X[:, self.k_idx]
+        xy, _, Jp = _project(X, self.Rt, self.focal, True)
+        e = self.focal[:, None, None, None] * (xy - self.xy)
+        W = (self.w * rw / self.cfg.sigma_px**2)[..., None, None]  # (C, T, Km, 1, 1)
+        WJ = np.swapaxes(W * Jp, -1, -2)  # (C, T, Km, 3, 2)
+        M = np.sum(WJ @ Jp, axis=0)  # (T, Km, 3, 3)
+        b = np.sum((WJ @ e[..., None])[..., 0], axis=0)  # (T, Km, 3)
+        Jg = kin.J_global[:, self.k_idx]  # (T, Km, 3, G)
+        MJg = M @ Jg
+        Hgg = np.einsum("tkai,tkaj->ij", Jg, MJg, optimize=True)
+        gg = np.einsum("tkai,tka->i", Jg, b, optimize=True)
+        blocks = []
+        Jf_all = kin.J_frame[:, self.k_idx]  # (T, Km, 3, P)
+        for params, kps in self.groups:
+            Jf = Jf_all[:, kps][..., params]  # (T, k, 3, n)
+            MJf = M[:, kps] @ Jf
+            Hff = np.einsum("tkai,tkaj->tij", Jf, MJf, optimize=True)
+            Hfg = np.einsum("tkai,tkaj->tij", MJf, Jg[:, kps], optimize=True)
+            gf = np.einsum("tkai,tka->ti", Jf, b[:, kps], optimize=True)
+            blocks.append([Hff, Hfg, gf])
+        for sl in self.arm_slices:  # |v| = 1
+            gi, loc = self.where[sl.start]
+            Hff, _, gf = blocks[gi]
+            v = theta[:, sl]
+            nv = np.linalg.norm(v, axis=-1, keepdims=True)
+            u = v / nv
+            ls = slice(loc, loc + 3)
+            Hff[:, ls, ls] += u[:, :, None] * u[:, None, :] / 1e-4
+            gf[:, ls] += u * (nv - 1.0) / 1e-4
+        gs = 0.2 * np.abs(self.g_prior) + 1e-3
+        Hgg = Hgg + np.diag(1.0 / gs**2)
+        gg = gg + (g - self.g_prior) / gs**2
+        if lay.mode == "body":
+            for bn in ("upper", "fore"):
+                i, j = (lay.arm_length_index(s, bn) for s in SIDES)
+                a = np.zeros(G)
+                a[i], a[j] = 1.0, -1.0
+                Hgg = Hgg + np.outer(a, a) / self.cfg.symmetry_m**2
+                gg = gg + a * (g[i] - g[j]) / self.cfg.symmetry_m**2
+        qt = (self.Q @ theta.reshape(-1)).reshape(theta.shape)
+        for (params, _), blk in zip(self.groups, blocks, strict=True):
+            blk[2] = blk[2] + qt[:, params]
+        return blocks, Hgg, gg
+
+
+def _groups(layout: ModelLayout, k_idx: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Independent per-frame parameter groups: ``[(params, keypoints)]``.
+
+    Two parameters are in one group when some keypoint depends on both (read off the Jacobian's
+    sparsity at a generic configuration). Groups never share a keypoint, so the frame block of
+    the normal equations is block-diagonal over groups (e.g. the left arm + hand, the right arm +
+    hand, each face point).
+    """
+    rng = np.random.default_rng(0)
+    th = rng.normal(size=(1, layout.num_frame_params))
+    g = rng.uniform(0.02, 0.1, size=layout.num_global_params)
+    nz = np.abs(forward(layout, th, g).J_frame[0, k_idx]).sum(1) > 0  # (Km, P)
+    parent = list(range(layout.num_frame_params))
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for row in nz:
+        cols = np.flatnonzero(row)
+        for c in cols[1:]:
+            parent[find(c)] = find(cols[0])
+    roots = np.array([find(i) for i in range(layout.num_frame_params)])
+    out = []
+    for r in np.unique(roots):
+        params = np.flatnonzero(roots == r)
+        kps = np.flatnonzero(nz[:, params].any(1))
+        out.append((params, kps))
+    return out
+
+
+class _Banded:
+    """Lower banded form of ``blockdiag_t(Hff_t) + D2^T D2 (x) diag(s)`` for one group of n
+    parameters over T frames (bandwidth 2 n); the index arrays and the temporal band are built once."""
+
+    def __init__(self, T: int, s: np.ndarray):
+        n = s.size
+        self.T, self.n = T, n
+        self.u = min(2 * n, T * n - 1)
+        self.i, self.j = np.tril_indices(n)
+        self.rows = np.broadcast_to(self.i - self.j, (T, self.i.size)).ravel()
+        self.cols = (np.arange(T)[:, None] * n + self.j[None]).ravel()
+        self.base = np.zeros((self.u + 1, T * n))
+        if T >= 3:  # D2^T D2 is pentadiagonal: main 1,5,6,..,6,5,1; first -2,-4,..,-4,-2; second 1
+            main = np.full(T, 6.0)
+            main[[0, -1]], main[[1, -2]] = 1.0, 5.0
+            first = np.full(T - 1, -4.0)
+            first[[0, -1]] = -2.0
+            for off, band in ((0, main), (1, first), (2, np.ones(T - 2))):
+                if off * n <= self.u:
+                    t2 = np.arange(T - off)
+                    self.base[off * n, (t2[:, None] * n + np.arange(n)[None]).ravel()] += (
+                        band[:, None] * s
+                    ).ravel()
+
+    def matrix(self, Hff: np.ndarray, mu: float) -> np.ndarray:
+        ab = self.base.copy()
+        ab[self.rows, self.cols] += Hff[:, self.i, self.j].ravel()
+        ab[0] += mu * ab[0] + 1e-9
+        return ab
+
+
+def _solve_step(prob: _Problem, blocks, Hgg, gg, mu: float) -> tuple[np.ndarray, np.ndarray]:
+    """Damped Gauss-Newton step: per group a banded Cholesky (bandwidth 2 n: the temporal prior
+    couples each frame to its +-2 neighbours), then the Schur complement for ``g``."""
+    from scipy.linalg import cho_solve_banded, cholesky_banded
+
+    T = prob.T
+    G = gg.size
+    S = Hgg + np.diag(mu * np.diag(Hgg) + 1e-9)
+    rhs = gg.copy()
+    sols = []
+    for (params, _), band, (Hff, Hfg, gf) in zip(prob.groups, prob.bands, blocks, strict=True):
+        n = params.size
+        L = cholesky_banded(band.matrix(Hff, mu), lower=True)
+        B = Hfg.reshape(T * n, G)
+        Y = cho_solve_banded((L, True), np.concatenate([gf.reshape(T * n, 1), B], axis=1))
+        S -= B.T @ Y[:, 1:]
+        rhs -= B.T @ Y[:, 0]
+        sols.append(Y)
+    dg = -np.linalg.solve(S, rhs)
+    df = np.zeros((T, prob.layout.num_frame_params))
+    for (params, _), Y in zip(prob.groups, sols, strict=True):
+        df[:, params] = (-Y[:, 0] - Y[:, 1:] @ dg).reshape(T, params.size)
+    return df, dg
+
+
+def fit_model(
+    layout: ModelLayout,
+    theta0: np.ndarray,
+    g0: np.ndarray,
+    xy_obs: np.ndarray,
+    weights: np.ndarray,
+    Rt: np.ndarray,
+    focal: np.ndarray,
+    fps: float,
+    config: FitConfig | None = None,
+) -> ModelFit:
+    """Levenberg-Marquardt with IRLS (see the module docstring).
+
+    Args:
+        layout: model layout; theta0 (T, P), g0 (G,): initial parameters.
+        xy_obs: (C, T, K, 2) undistorted normalized detections (NaN where missing).
+        weights: (C, T, K) detector confidences (0 = not observed).
+        Rt: (C, 3, 4) world -> camera; focal: (C,) px.
+        fps: frame rate [Hz] (scales the temporal prior).
+    """
+    from scipy.linalg import LinAlgError
+
+    cfg = config or FitConfig()
+    prob = _Problem(
+        layout,
+        np.asarray(xy_obs, float),
+        np.asarray(weights, float),
+        Rt,
+        focal,
+        fps,
+        cfg,
+        np.asarray(g0, float).copy(),
+    )
+    theta = np.clip(np.asarray(theta0, float), prob.lo, prob.hi)
+    g = np.asarray(g0, float).copy()
+    mu = 1e-4
+    history = []
+    for _ in range(cfg.iterations):
+        X = forward(layout, theta, g, jacobian=False).X
+        _, n = prob.errors(X)
+        rw = prob.irls(n)
+        c0 = prob.cost(theta, g, rw)
+        history.append(float(c0))
+        parts = prob.normal_equations(theta, g, rw)
+        improved, c1 = False, c0
+        for _try in range(8):
+            try:
+                df, dg = _solve_step(prob, *parts, mu)
+            except (LinAlgError, np.linalg.LinAlgError):
+                mu *= 10
+                continue
+            th_new = np.clip(theta + df, prob.lo, prob.hi)
+            g_new = np.where(prob.lengths, np.maximum(g + dg, 1e-3), g + dg)
+            c1 = prob.cost(th_new, g_new, rw)
+            if c1 < c0:
+                theta, g = th_new, g_new
+                mu = max(mu / 5, 1e-8)
+                improved = True
+                break
+            mu *= 10
+        if not improved or (c0 - c1) < 1e-4 * c0:
+            break
+    X = forward(layout, theta, g, jacobian=False).X
+    _, n = prob.errors(X)
+    C, T = xy_obs.shape[:2]
+    err = np.full((C, T, X.shape[1]), np.nan)
+    err[:, :, prob.k_idx] = np.where(prob.w > 0, n, np.nan)
+    rwf = np.zeros_like(err)
+    rwf[:, :, prob.k_idx] = np.where(prob.w > 0, prob.irls(n), 0.0)
+    return ModelFit(layout, theta, g, X, err, rwf, history)
+
+
+# ----------------------------------------------------------------------------- initialisation
+def _fill_time(x: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """Fill (T, D) rows where not ``ok`` by linear interpolation in time (edges held)."""
+    out = np.array(x, float, copy=True)
+    if ok.all() or not ok.any():
+        return out
+    t = np.arange(len(ok))
+    for d in range(out.shape[1]):
+        out[~ok, d] = np.interp(t[~ok], t[ok], out[ok, d])
+    return out
+
+
+def _hand_frames(X: np.ndarray, side: str) -> tuple[np.ndarray, np.ndarray]:
+    """(T, 3, 3) hand rotation (columns x, y, z) from the palm, and (T,) where it is defined."""
+    k = {n: keypoint_index(f"{side}_hand_{n}") for n in ("wrist", "index_mcp", "middle_mcp")}
+    w, i, m = X[:, k["wrist"]], X[:, k["index_mcp"]], X[:, k["middle_mcp"]]
+    y = m - w
+    y /= np.linalg.norm(y, axis=-1, keepdims=True)
+    xt = i - w
+    xt = xt - np.sum(xt * y, -1, keepdims=True) * y
+    xt /= np.linalg.norm(xt, axis=-1, keepdims=True)
+    x = xt if side == "right" else -xt
+    z = np.cross(x, y)
+    R = np.stack([x, y, z], axis=-1)
+    return R, np.isfinite(R).all(axis=(1, 2))
+
+
+def _unwrap_rotvec(r: np.ndarray) -> np.ndarray:
+    """Make consecutive rotation vectors continuous (choose theta or theta - 2 pi along the axis)."""
+    out = r.copy()
+    for t in range(1, len(out)):
+        th = np.linalg.norm(out[t])
+        if th < 1e-9:
+            continue
+        alt = out[t] * (th - 2 * np.pi) / th
+        if np.linalg.norm(alt - out[t - 1]) < np.linalg.norm(out[t] - out[t - 1]):
+            out[t] = alt
+    return out
+
+
+#: Default palm template (12 numbers, right hand, metres) and finger bone lengths (15), adult hand.
+DEFAULT_TEMPLATE = np.array(
+    [0.085, 0.022, 0.085, -0.020, 0.078, 0.0, -0.038, 0.068, 0.0, 0.025, 0.030, 0.010]
+)
+DEFAULT_FINGER_LENGTHS = np.array(
+    [0.040, 0.032, 0.030, 0.040, 0.025, 0.022, 0.045, 0.028, 0.024, 0.042, 0.027, 0.023, 0.033, 0.020, 0.020]
+)
+
+
+def initial_parameters(layout: ModelLayout, X0: np.ndarray, ok0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Invert the model on triangulated keypoints (see the module docstring).
+
+    Args:
+        layout: the model layout.
+        X0: (T, K, 3) triangulated / filtered keypoints [m] (NaN where unknown).
+        ok0: (T, K) bool, where ``X0`` is known.
+
+    Returns:
+        ``(theta0 (T, P), g0 (G,))``.
+    """
+    T = X0.shape[0]
+    X = np.where(ok0[..., None], X0, np.nan)
+    theta = np.zeros((T, layout.num_frame_params))
+    g = np.zeros(layout.num_global_params)
+
+    def track(name: str) -> np.ndarray:
+        k = keypoint_index(name)
+        ok = ok0[:, k] & np.isfinite(X[:, k]).all(-1)
+        return _fill_time(np.nan_to_num(X[:, k]), ok), ok
+
+    fallback = {}
+    if layout.mode == "body":
+        sh = {s: track(f"{s}_shoulder") for s in SIDES}
+        mid = 0.5 * (sh["left"][0] + sh["right"][0])
+        up = np.array([0.0, 0.0, 1.0])
+        fallback = {"nose": mid + 0.2 * up, "left_hip": mid - 0.5 * up, "right_hip": mid - 0.5 * up}
+    for name in layout.free_points:
+        x, ok = track(name)
+        if not ok.any():
+            x = fallback.get(name, fallback.get("nose", np.zeros((T, 3))))
+        theta[:, layout.free_slice(name)] = x
+    if layout.mode == "body":
+        for side in SIDES:
+            prev = theta[:, layout.free_slice(f"{side}_shoulder")]
+            for bone, joint, default in (("upper", "elbow", 0.28), ("fore", "wrist", 0.25)):
+                x, ok = track(f"{side}_{joint}")
+                if not ok.any():
+                    x = prev - np.array([0.0, 0.0, default])
+                d = x - prev
+                length = np.linalg.norm(d, axis=-1)
+                L = float(np.median(length[ok])) if ok.sum() else default
+                theta[:, layout.arm_slice(side, bone)] = d / np.maximum(length, 1e-6)[:, None]
+                g[layout.arm_length_index(side, bone)] = max(L, 0.05)
+                prev = prev + L * theta[:, layout.arm_slice(side, bone)]
+    if layout.hands:
+        _init_hands(layout, X, ok0, theta, g)
+    return theta, g
+
+
+def _init_hands(
+    layout: ModelLayout, X: np.ndarray, ok0: np.ndarray, theta: np.ndarray, g: np.ndarray
+) -> None:
+    T = X.shape[0]
+    local: dict[str, list[np.ndarray]] = {}
+    frames = {}
+    for side in layout.hands:
+        R, okR = _hand_frames(X, side)
+        frames[side] = (R, okR)
+        w = X[:, keypoint_index(f"{side}_hand_wrist")]
+        for n in HAND_KEYPOINTS[1:]:
+            q = np.einsum("tji,tj->ti", R, X[:, keypoint_index(f"{side}_hand_{n}")] - w) @ _MIRROR[side]
+            local.setdefault(n, []).append(np.where(okR[:, None], q, np.nan))
+    med = {n: np.nanmedian(np.concatenate(v), axis=0) for n, v in local.items()}
+    tmpl = DEFAULT_TEMPLATE.copy()
+    if np.isfinite(med["middle_mcp"]).all():
+        pts = [med[p] for p in PALM_POINTS]
+        cand = np.array([pts[0][1], pts[1][0], pts[1][1], *pts[2], *pts[3], *pts[4]])
+        tmpl = np.where(np.isfinite(cand), cand, tmpl)
+    g[layout.template_slice] = tmpl
+    for finger in FINGERS:
+        lengths = []
+        for b, (pa, ch) in enumerate(zip(_CHAIN[finger][:-1], _CHAIN[finger][1:], strict=True)):
+            d = [
+                np.linalg.norm(
+                    X[:, keypoint_index(f"{s}_hand_{ch}")] - X[:, keypoint_index(f"{s}_hand_{pa}")], axis=-1
+                )
+                for s in layout.hands
+            ]
+            v = np.concatenate(d)
+            v = v[np.isfinite(v)]
+            lengths.append(
+                float(np.median(v)) if v.size else DEFAULT_FINGER_LENGTHS[3 * FINGERS.index(finger) + b]
+            )
+        g[layout.finger_length_slice(finger)] = np.maximum(lengths, 5e-3)
+    lo, hi = layout.angle_bounds()
+    for side in layout.hands:
+        R, okR = frames[side]
+        Rf = np.where(okR[:, None, None], R, np.nan)
+        if okR.any():
+            idx = np.flatnonzero(okR)
+            near = idx[np.abs(np.arange(T)[:, None] - idx[None]).argmin(1)]
+            Rf = R[near]
+        else:
+            Rf = np.broadcast_to(np.eye(3), (T, 3, 3))
+        theta[:, layout.rot_slice(side)] = _unwrap_rotvec(so3_log(Rf))
+        ang = np.zeros((T, 5, 4))
+        okA = np.zeros((T, 5), bool)
+        for fi, finger in enumerate(FINGERS):
+            ex, ey, ez = FINGER_FRAMES[finger]
+            q = [local[n][layout.hands.index(side)] for n in _CHAIN[finger]]
+            d1 = q[1] - q[0]
+            a = np.arctan2(d1 @ ex, d1 @ ey)
+            e1 = np.cos(a)[:, None] * ey + np.sin(a)[:, None] * ex
+            phis = [np.arctan2((q[b + 1] - q[b]) @ ez, np.sum((q[b + 1] - q[b]) * e1, -1)) for b in range(3)]
+            ang[:, fi] = np.stack([a, phis[0], phis[1] - phis[0], phis[2] - phis[1]], -1)
+            okA[:, fi] = np.isfinite(ang[:, fi]).all(-1)
+        flat = ang.reshape(T, 20)
+        okf = np.repeat(okA, 4, axis=1)
+        for j in range(20):
+            col = flat[:, j]
+            flat[:, j] = _fill_time(np.nan_to_num(col)[:, None], okf[:, j])[:, 0] if okf[:, j].any() else 0.2
+        sl = layout.angle_slice(side)
+        theta[:, sl] = np.clip(flat, lo[sl], hi[sl])

@@ -1,0 +1,188 @@
+"""The articulated model and its fit: exact Jacobians, fixed bones, model-filled keypoints,
+left/right in 3D, unexplained views, hands-only captures (synthetic unless stated)."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from h2h.capture.calibration import Calibration, CameraCalibration
+from h2h.errors import RecoveryError
+from h2h.recovery.articulated import ModelLayout, forward
+from h2h.recovery.bones import BONES
+from h2h.recovery.evaluation import mpjpe_mm
+from h2h.recovery.model_fit import DEFAULT_FINGER_LENGTHS, DEFAULT_TEMPLATE, FitConfig
+from h2h.recovery.model_stage import hand_chirality_mm
+from h2h.recovery.pipeline import RecoveryConfig, recover_from_views
+from h2h.recovery.skeleton import BODY_KEYPOINTS, KEYPOINT_NAMES, hand_slice
+from h2h.synthetic.capture import make_synthetic_capture
+
+NB = len(BODY_KEYPOINTS)
+
+
+@pytest.fixture(scope="module")
+def capture():
+    return make_synthetic_capture("grasp", seconds=1.5, fps=30.0, num_cameras=4, noise_px=2.0, seed=3)
+
+
+@pytest.mark.parametrize(
+    "mode,hands", [("body", ("left", "right")), ("hands", ("right",)), ("hands", ("left", "right"))]
+)
+def test_forward_jacobian_matches_finite_differences(mode, hands):
+    lay = ModelLayout(mode, hands)
+    rng = np.random.default_rng(0)
+    theta = rng.normal(size=(2, lay.num_frame_params)) * 0.6
+    g = rng.uniform(0.02, 0.3, size=lay.num_global_params)
+    kin = forward(lay, theta, g)
+    m = lay.modelled
+    assert np.isfinite(kin.X[:, m]).all() and np.isnan(kin.X[:, ~m]).all()
+    h = 1e-6
+    for j in rng.choice(lay.num_frame_params, min(30, lay.num_frame_params), replace=False):
+        d = np.zeros_like(theta)
+        d[:, j] = h
+        fd = (forward(lay, theta + d, g, False).X - forward(lay, theta - d, g, False).X) / (2 * h)
+        np.testing.assert_allclose(kin.J_frame[..., j][:, m], fd[:, m], atol=1e-7)
+    for j in range(lay.num_global_params):
+        d = np.zeros_like(g)
+        d[j] = h
+        fd = (forward(lay, theta, g + d, False).X - forward(lay, theta, g - d, False).X) / (2 * h)
+        np.testing.assert_allclose(kin.J_global[..., j][:, m], fd[:, m], atol=1e-7)
+
+
+def test_left_hand_is_the_mirror_of_the_right_hand():
+    lay = ModelLayout("hands", ("left", "right"))
+    rng = np.random.default_rng(1)
+    theta = rng.normal(size=(1, lay.num_frame_params)) * 0.3
+    theta[:, lay.rot_slice("left")] = theta[:, lay.rot_slice("right")] = 0.0
+    theta[:, lay.free_slice("left_hand_wrist")] = theta[:, lay.free_slice("right_hand_wrist")] = 0.0
+    theta[:, lay.angle_slice("left")] = theta[:, lay.angle_slice("right")]
+    X = forward(lay, theta, rng.uniform(0.02, 0.05, lay.num_global_params), False).X[0]
+    np.testing.assert_allclose(X[hand_slice("left")] * [-1, 1, 1], X[hand_slice("right")], atol=1e-12)
+    # chirality: flexed fingers curl to -n on the right hand, +n on the left
+    theta[:, lay.angle_slice("right")] = np.tile([0.0, 0.8, 0.8, 0.5], 5)
+    theta[:, lay.angle_slice("left")] = theta[:, lay.angle_slice("right")]
+    g = np.concatenate([DEFAULT_TEMPLATE, DEFAULT_FINGER_LENGTHS])
+    X = forward(lay, theta, g, False).X
+    assert hand_chirality_mm(X, hand_slice("right")) < -5 < 5 < hand_chirality_mm(X, hand_slice("left"))
+
+
+def test_fit_fixes_bone_lengths_and_beats_triangulation_on_hands(capture):
+    gt = capture.positions_gt_m
+    fit = recover_from_views(capture.keypoints_2d, capture.calibration, evaluate=False)
+    tri = recover_from_views(
+        capture.keypoints_2d, capture.calibration, RecoveryConfig(model_fit=False), evaluate=False
+    )
+    m_fit = mpjpe_mm(fit.skeleton.positions_m, gt, fit.skeleton.valid)
+    m_tri = mpjpe_mm(tri.skeleton.positions_m, gt, tri.skeleton.valid)
+    assert m_fit["hands"] < 0.8 * m_tri["hands"], (m_fit, m_tri)
+    assert m_fit["body"] < 4.0 and fit.skeleton.valid.all()
+    # every bone keeps one length over the clip (the subject's), unlike the per-keypoint path
+    P = fit.skeleton.positions_m
+    for a, b in BONES:
+        ia, ib = KEYPOINT_NAMES.index(a), KEYPOINT_NAMES.index(b)
+        length = np.linalg.norm(P[:, ia] - P[:, ib], axis=-1)
+        assert length.std() / length.mean() < 1e-6, (a, b)
+    extra = fit.skeleton.extra
+    assert extra["model_frame_params"].shape == (
+        gt.shape[0],
+        ModelLayout("body", ("left", "right")).num_frame_params,
+    )
+    assert not extra["model_filled"].any()
+    assert set(fit.summary["model"]["residual_px_per_view"]) == set(capture.camera_names)
+    assert all(1.0 < r < 5.0 for r in fit.summary["model"]["residual_px_per_view"].values())  # 2 px noise
+
+
+def test_keypoints_no_view_sees_are_model_filled(capture, tmp_path):
+    views = {n: copy.deepcopy(v) for n, v in capture.keypoints_2d.items()}
+    tips = [hand_slice("right").start + i for i in (8, 12)]  # index and middle fingertips
+    frames = slice(15, 30)
+    for v in views.values():
+        v.uv_px[frames, tips] = np.nan
+        v.confidence[frames, tips] = 0.0
+    r = recover_from_views(views, capture.calibration, evaluate=False)
+    filled = r.skeleton.extra["model_filled"]
+    assert filled[frames][:, tips].all() and filled.sum() == 15 * len(tips)
+    assert r.skeleton.valid[frames][:, tips].all()
+    assert (r.skeleton.views_used[frames][:, tips] == 0).all()
+    err = np.linalg.norm(r.skeleton.positions_m[frames, tips] - capture.positions_gt_m[frames, tips], axis=-1)
+    assert np.median(err) < 0.02  # placed by the bones and joint ranges, from the rest of the finger
+    assert (r.skeleton.frame_status[frames] == "interpolated").all()
+    assert "model-filled" in r.skeleton.frame_status_reason[20]
+    # the model travels in skeleton.npz, schema unchanged
+    from h2h.recovery.skeleton import Skeleton
+
+    back = Skeleton.load(r.skeleton.save(tmp_path / "skeleton.npz"))
+    assert back.extra["model_filled"].sum() == filled.sum()
+    assert "right_hand_index_flex2" in list(back.extra["model_frame_param_names"])
+
+
+def test_a_wrong_calibration_fails_with_a_clear_error(capture):
+    """One camera 0.4 m off (the rotation refinement cannot absorb a translation). A rotation of one
+    of two cameras about the baseline would only move points along epipolar lines: no residual shows it."""
+    cams = []
+    for c in capture.calibration.values():
+        t = np.asarray(c.t_cam_world)
+        if c.name == capture.camera_names[2]:
+            t = t + np.array([0.4, 0.0, 0.0])
+        cams.append(CameraCalibration(c.name, c.image_size, c.K, c.dist, c.R_cam_world, t))
+    with pytest.raises(RecoveryError, match=rf"cannot explain the views.*{capture.camera_names[2]}"):
+        recover_from_views(
+            capture.keypoints_2d,
+            Calibration.from_cameras(cams),
+            RecoveryConfig(fit=FitConfig(iterations=4)),
+            evaluate=False,
+        )
+
+
+def _hands_only(capture, names):
+    """The capture's views with every body keypoint removed (a hands-only capture)."""
+    views = {}
+    for n in names:
+        v = copy.deepcopy(capture.keypoints_2d[n])
+        v.uv_px[:, :NB] = np.nan
+        v.confidence[:, :NB] = 0.0
+        views[n] = v
+    return views
+
+
+def test_hands_only_recovers_hands_and_no_body(capture):
+    names = capture.camera_names[1:3]
+    views = _hands_only(capture, names)
+    cal = capture.calibration.subset(names)
+    r = recover_from_views(views, cal, RecoveryConfig(subject="hands"))
+    sk = r.skeleton
+    assert not sk.valid[:, :NB].any()  # never a bogus body
+    assert sk.valid[:, NB:].all() and set(sk.frame_status) <= {"ok", "monocular"}
+    assert (sk.frame_status == "ok").mean() > 0.75  # the synthetic detector drops some hands
+    m = mpjpe_mm(sk.positions_m, capture.positions_gt_m, sk.valid)
+    assert m["hands"] < 6.0, m
+    assert r.summary["reprojection_px"]["right_hand"] < 4.0
+    d = r.summary["fingertip_reprojection_px_view_dropped"]
+    assert set(d) >= set(names) and 1.0 < d["all"] < 15.0
+    # left/right is decided in 3D: detections labelled with the wrong side in every view are swapped back
+    swapped = {}
+    for n, v in views.items():
+        v = copy.deepcopy(v)
+        from h2h.recovery.laterality import SWAP_PERMUTATION
+
+        v.uv_px, v.confidence = v.uv_px[:, SWAP_PERMUTATION], v.confidence[:, SWAP_PERMUTATION]
+        v.world_landmarks_m = v.world_landmarks_m[:, SWAP_PERMUTATION]
+        swapped[n] = v
+    r2 = recover_from_views(swapped, cal, RecoveryConfig(subject="hands"), evaluate=False)
+    assert r2.summary["hands_laterality"]["swapped_by_chirality"]
+    np.testing.assert_allclose(r2.skeleton.positions_m, sk.positions_m, atol=1e-6)
+
+
+def test_hands_only_one_view_only_frames_are_monocular(capture):
+    names = capture.camera_names[1:3]
+    views = _hands_only(capture, names)
+    v = views[names[1]]
+    v.uv_px[:10], v.confidence[:10], v.status[:10] = np.nan, 0.0, "no_person"
+    r = recover_from_views(
+        views, capture.calibration.subset(names), RecoveryConfig(subject="hands"), evaluate=False
+    )
+    st = r.skeleton.frame_status
+    assert (st[:10] == "monocular").all() and (st[12:] == "ok").mean() > 0.75
+    assert r.skeleton.valid[:10, NB:].all()
