@@ -8,6 +8,7 @@ import copy
 import numpy as np
 import pytest
 
+from h2h.artifacts import BODY_KEYPOINTS, KEYPOINT_NAMES, Skeleton, hand_slice
 from h2h.capture.calibration import Calibration, CameraCalibration
 from h2h.errors import RecoveryError
 from h2h.recovery.articulated import ModelLayout, forward
@@ -16,7 +17,6 @@ from h2h.recovery.evaluation import mpjpe_mm
 from h2h.recovery.model_fit import DEFAULT_FINGER_LENGTHS, DEFAULT_TEMPLATE, FitConfig
 from h2h.recovery.model_stage import hand_chirality_mm
 from h2h.recovery.pipeline import RecoveryConfig, recover_from_views
-from h2h.recovery.skeleton import BODY_KEYPOINTS, KEYPOINT_NAMES, hand_slice
 from h2h.synthetic.capture import make_synthetic_capture
 
 NB = len(BODY_KEYPOINTS)
@@ -111,8 +111,6 @@ def test_keypoints_no_view_sees_are_model_filled(capture, tmp_path):
     assert (r.skeleton.frame_status[frames] == "interpolated").all()
     assert "model-filled" in r.skeleton.frame_status_reason[20]
     # the model travels in skeleton.npz, schema unchanged
-    from h2h.recovery.skeleton import Skeleton
-
     back = Skeleton.load(r.skeleton.save(tmp_path / "skeleton.npz"))
     assert back.extra["model_filled"].sum() == filled.sum()
     assert "right_hand_index_flex2" in list(back.extra["model_frame_param_names"])

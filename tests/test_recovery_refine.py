@@ -5,11 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from h2h.artifacts import KEYPOINT_NAMES
 from h2h.capture.calibration import Calibration
 from h2h.errors import RecoveryError
-from h2h.recovery.pipeline import RecoveryConfig, recover_from_views
+from h2h.recovery.config import RecoveryConfig
+from h2h.recovery.pipeline import recover_from_views
 from h2h.recovery.refine import apply_delta, refine_extrinsics
-from h2h.recovery.skeleton import KEYPOINT_NAMES
 from h2h.synthetic.capture import make_synthetic_capture
 
 ARM = [KEYPOINT_NAMES.index(f"{s}_{j}") for s in ("left", "right") for j in ("shoulder", "elbow", "wrist")]
@@ -86,7 +87,11 @@ def test_pipeline_refines_and_cross_fits_loo(capture):
     bad = _perturbed(capture.calibration, {names[0]: np.array([0.0, 1.2, -0.5])})
     views = capture.keypoints_2d
     on = recover_from_views(views, bad, RecoveryConfig()).summary
-    off = recover_from_views(views, bad, RecoveryConfig(refine_extrinsics=False)).summary
+    # unrefined, cam 0 is ~30 px off: the model fit refuses such views unless the check is relaxed
+    with pytest.raises(RecoveryError, match="cannot explain the views"):
+        recover_from_views(views, bad, RecoveryConfig(refine_extrinsics=False), evaluate=False)
+    off = recover_from_views(views, bad, RecoveryConfig(refine_extrinsics=False,
+                                                        max_view_residual_px=1e9)).summary
     assert on["extrinsic_refinement"]["applied"] and not off["extrinsic_refinement"]["applied"]
     assert "cross-fitting" in on["loo_protocol"]
     assert on["extrinsic_refinement"]["rotation_deg"][names[0]] > 0.8

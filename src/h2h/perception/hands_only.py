@@ -23,10 +23,9 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from h2h.artifacts import KEYPOINT_NAMES, ViewKeypoints, hand_slice
 from h2h.errors import NoPersonFoundError, PerceptionError
-from h2h.perception.keypoints import NUM_KEYPOINTS, ViewKeypoints
 from h2h.perception.mediapipe_backend import _hand_indices, _landmarks_array
-from h2h.recovery.skeleton import hand_slice
 
 SIDES = ("left", "right")
 
@@ -171,5 +170,5 @@ def detect_hands_view(
         tm["total"] = time.perf_counter() - t_all
         tm["frames"] = float(T)
         timings.update(tm)
-    assert vk.uv_px.shape[1] == NUM_KEYPOINTS
+    assert vk.uv_px.shape[1] == len(KEYPOINT_NAMES)
     return vk

@@ -1,7 +1,7 @@
 """A subject-calibrated articulated upper body + hands: parameters, forward kinematics, Jacobian.
 
 The model maps per-frame parameters ``theta_t`` (P,) and per-subject parameters ``g`` (G,) to
-the 3D positions of the :data:`~h2h.recovery.skeleton.KEYPOINT_NAMES` it models (world frame,
+the 3D positions of the :data:`~h2h.artifacts.KEYPOINT_NAMES` it models (world frame,
 metres). :func:`forward` also returns the exact Jacobians ``dX/dtheta`` and ``dX/dg``
 (tested against finite differences).
 
@@ -40,8 +40,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from h2h.artifacts import HAND_KEYPOINTS, KEYPOINT_NAMES, keypoint_index
 from h2h.kinematics.lie import skew, so3_exp
-from h2h.recovery.skeleton import HAND_KEYPOINTS, KEYPOINT_NAMES, keypoint_index
 
 SIDES = ("left", "right")
 FINGERS = ("thumb", "index", "middle", "ring", "pinky")

@@ -27,7 +27,10 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.linalg import LinAlgError, cho_solve_banded, cholesky_banded
 
+from h2h.artifacts import HAND_KEYPOINTS, keypoint_index
 from h2h.kinematics.lie import so3_log
 from h2h.recovery.articulated import (
     _CHAIN,
@@ -39,7 +42,6 @@ from h2h.recovery.articulated import (
     ModelLayout,
     forward,
 )
-from h2h.recovery.skeleton import HAND_KEYPOINTS, keypoint_index
 
 
 @dataclass(frozen=True)
@@ -113,8 +115,6 @@ def _sigmas(layout: ModelLayout, cfg: FitConfig, fps: float) -> np.ndarray:
 
 def _temporal_matrix(T: int, sig: np.ndarray):
     """Sparse (T P, T P) D2^T D2 (x) diag(1 / sig^2), frame-major parameter order."""
-    import scipy.sparse as sp
-
     if T < 3:
         return sp.csr_matrix((T * sig.size, T * sig.size))
     D = sp.diags([np.ones(T - 2), -2 * np.ones(T - 2), np.ones(T - 2)], [0, 1, 2], shape=(T - 2, T))
@@ -295,8 +295,6 @@ class _Banded:
 def _solve_step(prob: _Problem, blocks, Hgg, gg, mu: float) -> tuple[np.ndarray, np.ndarray]:
     """Damped Gauss-Newton step: per group a banded Cholesky (bandwidth 2 n: the temporal prior
     couples each frame to its +-2 neighbours), then the Schur complement for ``g``."""
-    from scipy.linalg import cho_solve_banded, cholesky_banded
-
     T = prob.T
     G = gg.size
     S = Hgg + np.diag(mu * np.diag(Hgg) + 1e-9)
@@ -337,8 +335,6 @@ def fit_model(
         Rt: (C, 3, 4) world -> camera; focal: (C,) px.
         fps: frame rate [Hz] (scales the temporal prior).
     """
-    from scipy.linalg import LinAlgError
-
     cfg = config or FitConfig()
     prob = _Problem(
         layout,

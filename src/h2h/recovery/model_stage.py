@@ -23,19 +23,18 @@ from the MCPs along ``n`` says which hand a track is, once, in 3D.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
+from h2h.artifacts import KEYPOINT_NAMES, hand_slice, keypoint_index
+from h2h.capture.calibration import CameraCalibration
 from h2h.errors import RecoveryError
 from h2h.recovery.articulated import SIDES, ModelLayout
 from h2h.recovery.model_fit import FitConfig, ModelFit, fit_model, initial_parameters
-from h2h.recovery.skeleton import KEYPOINT_NAMES, hand_slice, keypoint_index
 from h2h.recovery.triangulation import camera_arrays, undistort_views
-
-if TYPE_CHECKING:  # pragma: no cover
-    from h2h.capture.calibration import CameraCalibration
 
 _PALM = ("wrist", "index_mcp", "middle_mcp", "pinky_mcp")
 
@@ -139,8 +138,6 @@ def fit_stage(
     bits = (kept.astype(np.uint32) << np.arange(C, dtype=np.uint32)[:, None, None]).sum(0).astype(np.uint32)
     err = np.where(obs, _share_wrist(fit.error_px, layout), np.nan)
     with np.errstate(all="ignore"):
-        import warnings
-
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             residual = np.array(
