@@ -17,9 +17,8 @@ from h2h.perception.config import PerceptionConfig
 from h2h.perception.detect import detect_view
 
 ROOT = Path(__file__).resolve().parents[1]
-DATA = next((p / "data" / "handpose3d-stereo" for p in (ROOT.parent / "shared", ROOT.parent.parent / "shared")
-             if (p / "data" / "handpose3d-stereo").is_dir()),
-            None)
+_CANDIDATES = (ROOT.parent / "shared" / "data", ROOT.parent.parent / "shared" / "data")
+DATA = next((p / "handpose3d-stereo" for p in _CANDIDATES if (p / "handpose3d-stereo").is_dir()), None)
 needs_data = pytest.mark.skipif(DATA is None, reason="../shared/data/handpose3d-stereo not found")
 SIZES = {"cam0": (720, 720), "cam1": (720, 720)}
 
