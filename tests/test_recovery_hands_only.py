@@ -25,7 +25,8 @@ SIZES = {"cam0": (720, 720), "cam1": (720, 720)}
 
 def test_handpose3d_importer_parses_the_format_and_needs_a_unit(tmp_path):
     (tmp_path / "c0.dat").write_text("intrinsic:\n900 0 360\n0 900 360\n0 0 1\ndistortion:\n0.1 0 0 0 0\n")
-    (tmp_path / "rot_trans_c0.dat").write_text("R:\n1 0 0\n0 1 0\n0 0 1\nT:\n1\n2\n3\n\n#comment\nR:\n9 9 9\n")
+    ext = "R:\n1 0 0\n0 1 0\n0 0 1\nT:\n1\n2\n3\n\n#comment\nR:\n9 9 9\n"  # blocks after a comment: ignored
+    (tmp_path / "rot_trans_c0.dat").write_text(ext)
     cal = import_calibration(tmp_path, "handpose3d", translation_scale=0.05, image_sizes={"cam0": (720, 720)})
     cam = cal["cam0"]
     np.testing.assert_allclose(cam.t_cam_world, [0.05, 0.10, 0.15])
