@@ -41,13 +41,14 @@ from pathlib import Path
 import numpy as np
 
 from _shared import pose2sim_calibration, shared_data  # benchmarks/_shared.py
+from h2h.artifacts import hand_slice
 
 ANCHORS = {
     "paper_fps": 20.0,
     "target_exo_view_fps": 25.0,
     "target_mpjpe_mm_4_views": 10.0,
     "target_mpjpe_mm_2_views": 20.0,
-    "target_loo_px_arm": 12.0,
+    "target_loo_px_arm": 10.0,
     "plain_dlt_mediapipe_px_per_camera": [12.0, 19.0],
 }
 
@@ -100,13 +101,11 @@ def bench_real(data: Path, workers: int, frames: int | None) -> dict:
         result = recover_session(session, tmp / "skeleton.npz", workers=workers)
         wall = time.perf_counter() - t0
         load1 = os.getloadavg()
-    # Same 2D keypoints, with per-camera time offsets estimated from them (h2h.recovery.sync).
+    # Same 2D keypoints, today's per-keypoint path (triangulate + filter, no articulated model).
     from h2h.recovery.config import RecoveryConfig
     from h2h.recovery.pipeline import recover_from_views
 
-    synced = recover_from_views(result.views, calib, RecoveryConfig(estimate_offsets=True)).summary
-    without_spikes = recover_from_views(result.views, calib, RecoveryConfig(spike_threshold_m=None)).summary
-    body_wrists = recover_from_views(result.views, calib, RecoveryConfig(wrist_from_hand=False)).summary
+    per_keypoint = recover_from_views(result.views, calib, RecoveryConfig(model_fit=False)).summary
     s = result.summary
     tm = s["timing"]
     n = tm["exo_view_frames"]
@@ -144,17 +143,66 @@ def bench_real(data: Path, workers: int, frames: int | None) -> dict:
         "loo_protocol": s.get("loo_protocol"),
         "loo_reprojection_px_unrefined_calibration": s.get("loo_reprojection_px_unrefined_calibration"),
         "extrinsic_refinement": s.get("extrinsic_refinement"),
-        "loo_reprojection_px_without_spike_rejection": without_spikes["loo_reprojection_px"],
-        # wrists: the default observes a view's wrist with the hand model where it found the hand
         "loo_wrists_px_by_source": s["loo_wrists_px_by_source"],
-        "loo_reprojection_px_body_model_wrists_only": body_wrists["loo_reprojection_px"],
-        "with_estimated_offsets": {
-            "offsets_s": synced["estimated_offsets_s"],
-            "loo_reprojection_px": synced["loo_reprojection_px"],
-            "loo_reprojection_px_raw_triangulation": synced["loo_reprojection_px_raw_triangulation"],
-            "note": "offsets are fitted to minimise the LOO arm error on this clip (optimistic)",
+        "loo_reprojection_px_per_keypoint": s.get("loo_reprojection_px_per_keypoint"),
+        "model": s.get("model"),
+        "left_right_swapped_fraction": s.get("left_right_swapped_fraction"),
+        "per_keypoint_triangulation_no_model": {
+            "loo_reprojection_px": per_keypoint["loo_reprojection_px"],
+            "frame_status": per_keypoint["frame_status"],
         },
+        "speed_vs_bare_detectors": _speed_ratio(ms_per_frame),
         "loadavg_before_after": [load0, load1],
+    }
+
+
+def _speed_ratio(ms: dict[str, float]) -> dict[str, float]:
+    """Per exo-view frame: everything (decode, tracking, mask, detectors, recovery with the model
+    fit) over the bare detectors (MediaPipe pose + hands calls), from the same run's stage timers."""
+    bare = ms.get("pose", 0.0) + ms.get("hands", 0.0)
+    total = ms.get("view_total", 0.0) + ms.get("triangulate_filter", 0.0)
+    return {"bare_detectors_ms": bare, "all_ms": total, "ratio": total / bare if bare else None,
+            "target_ratio": 1.15,
+            "note": "stage timers of single-threaded workers (per view) + the recovery in the main process"}
+
+
+def bench_hands_only(data: Path, scale_m_per_unit: float) -> dict:
+    """handpose3d-stereo (2 real close-range views, hands only): recover_session --hands-only."""
+    from h2h.artifacts import make_session
+    from h2h.capture.importers import import_calibration
+    from h2h.capture.video import probe
+    from h2h.recovery.config import RecoveryConfig
+    from h2h.recovery.pipeline import recover_session
+
+    root = data / "handpose3d-stereo"
+    videos = {f"cam{i}": root / "videos" / f"cam{i}.mp4" for i in (0, 1)}
+    sizes = {n: (probe(p).width, probe(p).height) for n, p in videos.items()}
+    calib = import_calibration(root / "calibration", "handpose3d", translation_scale=scale_m_per_unit,
+                               image_sizes=sizes)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        session = make_session(videos, calib.save(tmp / "calib.toml"), "handpose3d hand (real)", root=tmp)
+        t0 = time.perf_counter()
+        res = recover_session(session, tmp / "skeleton.npz", workers=2,
+                              config=RecoveryConfig(subject="hands"))
+        wall = time.perf_counter() - t0
+    sk, s = res.skeleton, res.summary
+    hands = s["model"]["hands"]
+    full = (np.stack([sk.valid[:, hand_slice(h)].all(1) for h in hands], 1).all(1) if hands
+            else np.zeros(1, bool))
+    return {
+        "frames": int(sk.num_frames),
+        "translation_scale_m_per_unit": scale_m_per_unit,
+        "hands": hands,
+        "frames_with_21_keypoint_hands_fraction": float(full.mean()),
+        "detection_rate": s["detection_rate"],
+        "frame_status": s["frame_status"],
+        "reprojection_px_in_sample": {h: s["reprojection_px"][f"{h}_hand"] for h in hands},
+        "fingertip_reprojection_px_view_dropped": s.get("fingertip_reprojection_px_view_dropped"),
+        "hands_laterality": s.get("hands_laterality"),
+        "model": s["model"],
+        "body_keypoints_valid": bool(sk.valid[:, :15].any()),
+        "wall_s": wall,
     }
 
 
@@ -185,27 +233,36 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip-real", action="store_true", help="only the synthetic part")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--frames", type=int, default=None, help="use only the first N real frames")
+    ap.add_argument("--skip-synthetic", action="store_true", help="no synthetic part")
+    ap.add_argument("--skip-hands", action="store_true", help="no handpose3d-stereo part")
+    ap.add_argument("--hand-scale", type=float, default=0.03,
+                    help="handpose3d metres per calibration unit (its README: ~3 cm squares)")
     args = ap.parse_args(argv)
     out: dict = {"benchmark": "recovery", "cpus": os.cpu_count(), "anchors": ANCHORS,
                  "note": "2-core machine shared by several agents: speed numbers are pessimistic"}
-    out["synthetic"] = bench_synthetic()
-    m = out["synthetic"]["mean"]
-    ratios = {
-        "mpjpe_4_views_body_over_target": m["4_views_body_mm"] / ANCHORS["target_mpjpe_mm_4_views"],
-        "mpjpe_4_views_hands_over_target": m["4_views_hands_mm"] / ANCHORS["target_mpjpe_mm_4_views"],
-        "mpjpe_2_views_body_over_target": m["2_views_body_mm"] / ANCHORS["target_mpjpe_mm_2_views"],
-        "mpjpe_2_views_hands_over_target": m["2_views_hands_mm"] / ANCHORS["target_mpjpe_mm_2_views"],
-    }
+    ratios: dict = {}
+    if not args.skip_synthetic:
+        out["synthetic"] = bench_synthetic()
+        m = out["synthetic"]["mean"]
+        ratios.update({
+            "mpjpe_4_views_body_over_target": m["4_views_body_mm"] / ANCHORS["target_mpjpe_mm_4_views"],
+            "mpjpe_4_views_hands_over_target": m["4_views_hands_mm"] / ANCHORS["target_mpjpe_mm_4_views"],
+            "mpjpe_2_views_body_over_target": m["2_views_body_mm"] / ANCHORS["target_mpjpe_mm_2_views"],
+            "mpjpe_2_views_hands_over_target": m["2_views_hands_mm"] / ANCHORS["target_mpjpe_mm_2_views"],
+        })
     data = shared_data()
+    if not args.skip_hands and data is not None and (data / "handpose3d-stereo").is_dir():
+        out["hands_only"] = bench_hands_only(data, args.hand_scale)
     if not args.skip_real and data is not None and (data / "pose2sim-single").is_dir():
         real = bench_real(data, args.workers, args.frames)
         out["real"] = real
         fps = real["end_to_end_exo_view_fps"]
         ratios["fps_over_paper_20"] = fps / ANCHORS["paper_fps"] if fps else None
         ratios["fps_over_target_25"] = fps / ANCHORS["target_exo_view_fps"] if fps else None
-        for part in ("shoulders", "elbows", "wrists"):
+        for part in ("shoulders", "elbows", "wrists", "left_hand", "right_hand"):
             v = real["loo_reprojection_px"].get(part)
-            ratios[f"loo_{part}_over_target_12px"] = v / ANCHORS["target_loo_px_arm"] if v else None
+            ratios[f"loo_{part}_over_target_10px"] = v / ANCHORS["target_loo_px_arm"] if v else None
+        ratios["cpu_over_bare_detectors"] = real["speed_vs_bare_detectors"]["ratio"]
     elif not args.skip_real:
         out["real"] = None
         out["real_skipped_reason"] = "../shared/data/pose2sim-single not found"

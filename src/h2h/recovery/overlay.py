@@ -1,10 +1,11 @@
 """Overlay video: the exo views tiled, with the reprojected 3D skeleton and the demonstrator box.
 
 Each output frame tiles the exo views in a grid (``ceil(sqrt(C))`` columns). In every tile
-the recovered 3D skeleton is projected with the full camera model and drawn as bones
-(:data:`h2h.artifacts.keypoints.DRAW_BONES`; green = triangulated, orange = monocular or
-interpolated), the 2D detections as small grey dots, and the demonstrator box from
-perception in yellow. A text line gives the camera, the frame status and time.
+the recovered 3D skeleton (the fitted articulated model, when the recovery fitted one) is
+projected with the full camera model and drawn as bones
+(:data:`h2h.artifacts.keypoints.DRAW_BONES`; green = observed, orange = monocular, interpolated
+or model-filled: no view saw it), the 2D detections as small grey dots, and the demonstrator box
+from perception in yellow. A text line gives the camera, the frame status and time.
 
 This is a visualization pass: it decodes the exo videos a second time (the recovery itself
 decodes each video once). Encoding uses PyAV (H.264, ``yuv420p``) and is atomic
@@ -86,8 +87,9 @@ def write_overlay(
     names = list(skel.camera_names)
     cams = {c.name: c for c in recovery.cameras}
     shape = skel.valid.shape
-    soft = skel.extra.get("interpolated", np.zeros(shape, bool)) | skel.extra.get("monocular",
-                                                                                 np.zeros(shape, bool))
+    soft = np.zeros(shape, bool)
+    for key in ("interpolated", "monocular", "model_filled"):
+        soft |= np.asarray(skel.extra.get(key, np.zeros(shape, bool)), bool)
     # Output frame t -> row of each view's keypoints (nearest time), and the decoded frame index.
     rows = {}
     for n in names:

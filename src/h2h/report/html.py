@@ -205,6 +205,25 @@ def plot_limits(ep: EpisodeInputs, embodiment=None) -> str | None:
     return _png(fig)
 
 
+def _loo_table(ep: EpisodeInputs, worst: int = 12) -> str:
+    """The recovery's weakest keypoints (leave-one-view-out median px) and the model's residual per view."""
+    rec = ep.recovery or {}
+    per_kp = rec.get("loo_reprojection_px_per_keypoint") or {}
+    model = rec.get("model") or {}
+    if not per_kp and not model:
+        return ""
+    rows = sorted(per_kp.items(), key=lambda kv: -kv[1])[:worst]
+    out = ["<table><tr><th>keypoint (worst first)</th><th>leave-one-view-out [px]</th></tr>"]
+    out += [f"<tr><td>{html.escape(k)}</td><td>{v:.1f}</td></tr>" for k, v in rows]
+    for view, r in (model.get("residual_px_per_view") or {}).items():
+        val = "-" if r is None else f"{r:.1f}"
+        out.append(f"<tr><td>model residual, {html.escape(view)}</td><td>{val}</td></tr>")
+    if model:
+        out.append(f"<tr><td>frames model-filled</td><td>{model.get('frames_model_filled_any')} of "
+                   f"{model.get('frames')}</td></tr>")
+    return "".join(out) + "</table>"
+
+
 def _status_table(ep: EpisodeInputs, max_rows: int = 200) -> str:
     lab = ep.labels
     bad = np.flatnonzero(lab.status != "ok")
@@ -276,6 +295,9 @@ def build_report(
                 parts.append(
                     f"<h3>{heading}</h3><img alt='{html.escape(heading)}' src='data:image/png;base64,{img}'>"
                 )
+        loo = _loo_table(ep)
+        if loo:
+            parts.append("<h3>Motion recovery: where it is weak</h3>" + loo)
         parts.append("<h3>Degraded and failed frames</h3>" + _status_table(ep))
     parts.append("</body></html>")
     out_path = Path(out_path)
