@@ -260,3 +260,32 @@ def test_pipeline_report_renders_in_headless_chromium(demo, tmp_path):
     m = re.search(r"loaded=(\d+) total=(\d+)", dom)
     assert m, dom[-500:]
     assert int(m.group(2)) >= 3 and m.group(1) == m.group(2)  # recovery, residuals, limits plots all decode
+
+
+def test_one_session_to_two_robots(demo, g1_robot, tmp_path):
+    """`h2h convert SESSION --robot primeu --robot g1_brainco`: the recovered skeleton is reused
+    (cache hit), and each robot gets its labels, dataset, replays and recording in OUT/<robot>/."""
+    from h2h.artifacts import Labels
+    from h2h.cli.main import main
+    from h2h.embodiment import load_robot
+    from h2h.retarget.model import NO_NECK_NOTE
+
+    out = tmp_path / "multi"
+    shutil.copytree(demo.convert.out_dir, out)  # with its .cache: recovery is not run again
+    rc = main(["convert", str(demo.session_path), "-o", str(out), "--robot", "primeu",
+               "--robot", str(g1_robot), "--json"])  # fmt: skip
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["stages"]["recover"]["cached"] is True
+    assert set(summary["robots"]) == {"primeu", "g1_brainco"}
+    assert NO_NECK_NOTE in summary["robots"]["g1_brainco"]["notes"]
+    for name in ("primeu", "g1_brainco"):
+        emb = load_robot(name)
+        lab = Labels.load(out / name / "labels.npz")
+        assert lab.robot == name and lab.joint_names == emb.action_order and lab.num_frames == 15
+        info = json.loads((out / name / "dataset" / "meta" / "info.json").read_text())
+        assert info["robot_type"] == name
+        assert info["features"]["observation.state"]["names"] == list(emb.action_order)
+        assert _n_frames(out / name / "replay.mp4")[0] == 15
+        assert (out / name / "side_by_side.mp4").is_file() and (out / name / "recording.rrd").is_file()
+    assert not (out / "g1_brainco" / "skeleton.npz").exists()  # one skeleton for both

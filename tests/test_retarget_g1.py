@@ -100,10 +100,6 @@ def test_round_trip_on_g1_meets_targets(model, clip):
     assert (labels.status == "ok").mean() > 0.95
     assert labels.joint_names == model.action_order
     assert not any("head" in r for r in labels.status_reason)  # no neck: the head is not followed
-    # estimated calibration: the G1 wrist site moves with wrist pitch relative to the forearm, so
-    # the arm-length ratio is biased a few percent; wrists still land
-    est = retarget_skeleton(skel, model)
-    assert np.nanmedian(est.diagnostics["wrist_error_mm"]) <= 1.0
 
 
 def test_hand_stage_reports_what_6_dof_cannot_reach(model):

@@ -85,7 +85,8 @@ def test_robot_cli_info_measure_for_g1(g1_robot):
     assert meas["robot"] == "g1_brainco"
     assert meas["shoulder_breadth_cm"] == pytest.approx(28.1, abs=0.1)
     assert meas["reach_cm"] == pytest.approx(59.0, abs=0.2)
-    assert 20.0 < meas["hand_length_cm"] < 24.0 and 20.0 < meas["shoulder_to_head_cm"] < 30.0
+    assert meas["hand_length_cm"] == pytest.approx(16.1, abs=0.2)
+    assert meas["shoulder_to_head_cm"] == pytest.approx(24.2, abs=0.2)
 
 
 def test_unknown_robot_is_a_clear_error(tmp_path, capsys):

@@ -36,6 +36,7 @@ from h2h.batch.sources import SessionSpec
 from h2h.convert.pipeline import STAGES
 from h2h.dataset.lerobot_v3 import read_info
 from h2h.dataset.merge import merge_lerobot_v3
+from h2h.embodiment import DEFAULT_ROBOT
 from h2h.errors import BatchError, H2HError, UnknownNameError
 
 #: Default stages of a batch: the whole convert chain except the per-session review videos.
@@ -68,7 +69,7 @@ class BatchConfig:
     max_retries: int = 2
     output_fps: float | None = None
     image_size: tuple[int, int] | None = None
-    robot: str = "primeu"
+    robot: str = DEFAULT_ROBOT
 
     def task_config(self) -> dict[str, Any]:
         """The JSON-ready options a task receives (also part of every session's run key)."""

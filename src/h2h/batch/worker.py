@@ -31,8 +31,8 @@ import yaml
 from h2h.atomic import atomic_path
 from h2h.batch.sources import SessionSpec
 from h2h.convert.pipeline import STAGES, ConvertConfig, _code_digest, convert_session
-from h2h.embodiment import load_primeu
-from h2h.errors import H2HError, SessionError, UnknownNameError
+from h2h.embodiment import DEFAULT_ROBOT, load_robot
+from h2h.errors import H2HError, SessionError
 from h2h.importers import import_source
 from h2h.recovery.config import RecoveryConfig
 
@@ -69,9 +69,7 @@ def one_line(exc: BaseException) -> str:
 
 @functools.lru_cache(maxsize=4)
 def _embodiment(name: str):
-    if name != "primeu":
-        raise UnknownNameError("robot", name, ("primeu",))
-    return load_primeu()
+    return load_robot(name)
 
 
 def convert_config(config: dict[str, Any]) -> ConvertConfig:
@@ -164,7 +162,7 @@ def run_step(
             session_yaml,
             sdir,
             convert_config(config),
-            embodiment=_embodiment(config.get("robot", "primeu")),
+            embodiment=_embodiment(config.get("robot", DEFAULT_ROBOT)),
             stages=upto,
         )
         run = next(r for r in res.stages if r.stage == step)

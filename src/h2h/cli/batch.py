@@ -49,6 +49,9 @@ def register(app: typer.Typer) -> None:
         fps: float | None = typer.Option(None, "--fps", help="output rate of video sessions [Hz]"),
         image_size: str | None = typer.Option(None, "--image-size", help="dataset videos HEIGHTxWIDTH px"),
         retries: int = typer.Option(2, "--retries", min=0, help="Ray retries of a task whose worker died"),
+        robot: str = typer.Option(
+            "primeu", "--robot", help="Robot NAME|PATH every session is retargeted to."
+        ),
         as_json: bool = typer.Option(False, "--json", help="print the report summary as JSON"),
     ) -> None:
         """Convert many sessions on Ray into one LeRobot v3.0 dataset.
@@ -71,6 +74,7 @@ def register(app: typer.Typer) -> None:
             max_retries=retries,
             output_fps=fps,
             image_size=_parse_hw(image_size),
+            robot=robot,
         )
         bar = progress()
         task = bar.add_task(f"sessions (0 failed) -> {out_dir}", total=len(specs))

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from h2h.cli.robot import ROBOT_HELP
+
 
 def _bar():
     """A progress bar with one task per stage; returns ``(progress, callback)``."""
@@ -45,8 +47,13 @@ def print_summary(result) -> None:
     for col in ("stage", "seconds", "frames", "frames/s", "cached"):
         st.add_column(col)
     for r in result.stages:
-        st.add_row(r.stage, f"{r.seconds:.2f}", str(r.frames), "cached" if r.fps is None else f"{r.fps:.1f}",
-                   "yes" if r.cached else "")
+        st.add_row(
+            r.stage,
+            f"{r.seconds:.2f}",
+            str(r.frames),
+            "cached" if r.fps is None else f"{r.fps:.1f}",
+            "yes" if r.cached else "",
+        )
     out.print(st)
     det = s.get("detection_rate") or {}
     if det:
@@ -74,6 +81,13 @@ def print_summary(result) -> None:
             t.add_row(k, _fmt(v))
         out.print(t)
     out.print(f"skeleton status: {s.get('skeleton_status')}   label status: {s.get('label_status')}")
+    for name, r in (s.get("robots") or {}).items():
+        med = ", ".join(
+            f"{k} {_fmt(v)}" for k, v in (r.get("residual_medians") or {}).items() if v is not None
+        )
+        out.print(f"  robot {name}: label status {r.get('label_status')}; {med}")
+        for n in r.get("notes", []):
+            out.print(f"    note: {n}")
     for k, p in result.paths.items():
         out.print(f"  {k:>14}: {p}")
 
@@ -88,15 +102,24 @@ def register(app: typer.Typer) -> None:
         workers: int = typer.Option(2, "--workers", min=1, help="processes for per-view detection"),
         no_cache: bool = typer.Option(False, "--no-cache", help="ignore and do not fill OUT/.cache"),
         as_json: bool = typer.Option(False, "--json", help="print the summary as JSON on stdout"),
+        robot: list[str] = typer.Option(
+            [], "--robot", help=ROBOT_HELP + " Repeat for several robots: one skeleton, OUT/<robot>/ each."
+        ),
     ) -> None:
         """Run recover -> retarget -> export -> replay -> recording -> report on a session."""
         from h2h.console import print_json
         from h2h.convert.pipeline import ConvertConfig, convert_session
+        from h2h.embodiment import load_robot
 
+        robots = [load_robot(r) for r in robot] or None
         bar, note = _bar()
         with bar:
             result = convert_session(
-                session, out_dir, ConvertConfig(workers=workers, cache=not no_cache), progress=note
+                session,
+                out_dir,
+                ConvertConfig(workers=workers, cache=not no_cache),
+                progress=note,
+                embodiment=robots[0] if robots and len(robots) == 1 else robots,
             )
         if as_json:
             payload = dict(result.summary)
@@ -200,9 +223,13 @@ def register(app: typer.Typer) -> None:
         width: int = typer.Option(480, "--width", help="tile width [px]"),
         height: int = typer.Option(360, "--height", help="tile height [px]"),
         as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
+        robot: str | None = typer.Option(
+            None, "--robot", help="Robot NAME|PATH to replay on (default: the labels' robot)."
+        ),
     ) -> None:
-        """Kinematic MuJoCo replay of labels.npz on the PrimeU scene to MP4 (front and side cameras)."""
+        """Kinematic MuJoCo replay of labels.npz on the robot's scene to MP4 (front and side cameras)."""
         from h2h.console import print_json
+        from h2h.embodiment import load_robot
         from h2h.replay.video import write_replay_video
 
         bar, note = _bar()
@@ -213,6 +240,7 @@ def register(app: typer.Typer) -> None:
                 cameras=tuple(camera),
                 width=width,
                 height=height,
+                embodiment=None if robot is None else load_robot(robot),
                 progress=lambda i, n: note("replay", i, n),
             )
         if as_json:
@@ -233,11 +261,13 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Self-contained HTML quality report with PNG plots per episode."""
         from h2h.console import print_json
-        from h2h.embodiment import load_primeu
+        from h2h.embodiment import load_robot
         from h2h.report.html import build_report, find_episodes
 
         eps = find_episodes(out_dir)
-        path = build_report(eps, output, embodiment=load_primeu())
+        robots = {e.labels.robot for e in eps}
+        emb = load_robot(robots.pop()) if len(robots) == 1 else None
+        path = build_report(eps, output, embodiment=emb)
         if as_json:
             print_json({"report": str(path), "episodes": [e.name for e in eps]})
         else:

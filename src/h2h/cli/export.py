@@ -37,13 +37,18 @@ def register(app: typer.Typer) -> None:
         ),
         no_ego: bool = typer.Option(False, "--no-ego", help="Do not store the ego video (no image feature)."),
         no_wrist: bool = typer.Option(False, "--no-wrist", help="Do not store wrist videos."),
+        robot: str | None = typer.Option(
+            None, "--robot", help="Robot NAME|PATH of the exported action order (default: the labels' robot)."
+        ),
         json_out: bool = typer.Option(
             False, "--json", help="Print episodes, frames, features and paths as JSON."
         ),
     ) -> None:
         """Export retargeted labels and the session's ego video as a LeRobot v3.0 dataset episode."""
         from h2h.dataset.export import export_labels
+        from h2h.embodiment import load_robot
 
+        emb = None if robot is None else load_robot(robot)
         res = export_labels(
             labels,
             session,
@@ -52,6 +57,8 @@ def register(app: typer.Typer) -> None:
             image_size=_parse_hw(image_size),
             include_ego=not no_ego,
             include_wrist=not no_wrist,
+            joint_names=None if emb is None else emb.action_order,
+            robot_type=None if emb is None else emb.name,
         )
         payload = {
             "dataset": str(res.root.resolve()),

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import typer
 
+from h2h.cli.robot import ROBOT_HELP
 from h2h.console import console, print_json
+from h2h.embodiment import load_robot
 
 
 def _resolve_checkpoint(path: Path) -> Path:
@@ -49,6 +52,9 @@ def register(app: typer.Typer) -> None:
         json_out: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
         no_progress: bool = typer.Option(False, "--no-progress", help="Hide the progress bar."),
         threads: int | None = typer.Option(None, "--threads", help=_THREADS_HELP),
+        robot: str | None = typer.Option(
+            None, "--robot", help=ROBOT_HELP + " Sets embodiment and action_dim."
+        ),
     ) -> None:
         """Train a PhysDex policy; evaluates on the held-out episodes at the end."""
         from h2h.policy.config import PhysDexConfig
@@ -62,9 +68,14 @@ def register(app: typer.Typer) -> None:
             cfg = cfg.replace(train={"steps": steps})
         if joint_only:
             cfg = cfg.replace(loss={"dshkc": False})
-        ds = load_chunk_dataset(dataset, cfg)
+        if robot is not None:
+            cfg = dataclasses.replace(cfg, embodiment=str(robot), action_dim=load_robot(robot).dof)
+        emb = load_robot(cfg.embodiment)
+        ds = load_chunk_dataset(dataset, cfg, emb)
         tr_idx, va_idx = episode_split(ds, cfg.train.val_episodes)
-        res = train(cfg, ds, out, train_indices=tr_idx, resume=resume, show_progress=not no_progress)
+        res = train(
+            cfg, ds, out, train_indices=tr_idx, resume=resume, show_progress=not no_progress, embodiment=emb
+        )
         summary = {
             "out_dir": res.out_dir,
             "policy_dir": res.policy_dir,

@@ -8,6 +8,7 @@ import numpy as np
 import typer
 
 from h2h.artifacts import LABEL_STATUSES, status_counts
+from h2h.cli.robot import ROBOT_HELP
 from h2h.console import console, print_json
 
 
@@ -38,15 +39,16 @@ def register(app: typer.Typer) -> None:
         ),
         side: str = typer.Option("right", "--side", help="Robot hand for --hand-keypoints: left or right."),
         fps: float = typer.Option(30.0, "--fps", help="Frame rate of --hand-keypoints [Hz]."),
+        robot: str | None = typer.Option(None, "--robot", help=ROBOT_HELP),
         smooth_hz: float | None = typer.Option(None, "--smooth-hz", help="Low-pass cutoff [Hz] (0: off)."),
         json_out: bool = typer.Option(False, "--json", help="Print frames, fps and diagnostics as JSON."),
     ) -> None:
-        """Retarget a 3D human skeleton (or one bare hand) to the PrimeU 60-DoF action space."""
-        from h2h.embodiment import load_primeu
+        """Retarget a 3D human skeleton (or one bare hand) to a robot's action space (PrimeU by default)."""
+        from h2h.embodiment import load_robot
         from h2h.errors import RetargetError
         from h2h.retarget.model import RobotModel
 
-        model = RobotModel.from_embodiment(load_primeu())
+        model = RobotModel.from_embodiment(load_robot(robot))
         if hand_keypoints is not None:
             from h2h.retarget.hand_only import load_hand_keypoints, retarget_hand_keypoints
 
@@ -54,7 +56,7 @@ def register(app: typer.Typer) -> None:
                 raise RetargetError(f"--side must be 'left' or 'right', got {side!r}")
             kp = load_hand_keypoints(hand_keypoints)
             j = ("left", "right").index(side)
-            idx = model.hand_index[j]
+            idx = model.hand_joints(j)
             res = retarget_hand_keypoints(
                 kp,
                 model.hands[j],
@@ -99,6 +101,8 @@ def register(app: typer.Typer) -> None:
                 "calibration": {k: v for k, v in labels.calibration.items() if k.endswith("scale")},
                 "diagnostics": _summary(diag),
                 "active_fraction": rates,
+                "robot": model.name,
+                "notes": list(model.notes),
             }
         if json_out:
             print_json(payload)
@@ -109,3 +113,5 @@ def register(app: typer.Typer) -> None:
             )
             for k, v in payload["diagnostics"].items():
                 console.print(f"  {k}: median {v['median']}, p95 {v['p95']}")
+            for n in payload.get("notes", []):
+                console.print(f"  note: {n}")

@@ -7,10 +7,14 @@ from pathlib import Path
 import typer
 
 from h2h.artifacts import DEFAULT_HORIZON
+from h2h.cli.robot import ROBOT_HELP
 from h2h.console import console, print_json
 
-tokenizer_app = typer.Typer(help="Action tokenizers (FAST-style DCT+BPE, binning) and the "
-                                 "action-interface compatibility diagnostics.", no_args_is_help=True)
+tokenizer_app = typer.Typer(
+    help="Action tokenizers (FAST-style DCT+BPE, binning) and the "
+    "action-interface compatibility diagnostics.",
+    no_args_is_help=True,
+)
 
 
 @tokenizer_app.command("fit")
@@ -22,50 +26,80 @@ def fit(
     scale: float = typer.Option(10.0, "--scale", help="DCT coefficient scale before rounding."),
     stride: int = typer.Option(1, "--stride", help="Step between fit windows [frames]."),
     json_out: bool = typer.Option(False, "--json", help="Print a summary as JSON."),
+    robot: str | None = typer.Option(None, "--robot", help=ROBOT_HELP),
 ) -> None:
     """Fit a FAST-style tokenizer on every H-frame window of a dataset and save it."""
     import numpy as np
 
-    from h2h.embodiment import load_primeu
+    from h2h.embodiment import load_robot
     from h2h.tokenizer.diagnostics import all_windows, load_episodes
     from h2h.tokenizer.fast import FastConfig, FastTokenizer
 
-    emb = load_primeu()
+    emb = load_robot(robot)
     win = all_windows(load_episodes(dataset, emb), horizon, max(stride, 1))
     cfg = FastConfig(horizon=horizon, dof=emb.dof, scale=scale, vocab_size=vocab)
     tok = FastTokenizer.fit(win.chunks, cfg)
     tok.save(out)
     tpc = tok.tokens_per_chunk(win.chunks)
-    payload = {"tokenizer": str(out), "dataset": str(dataset), "fit_windows": len(win.chunks),
-               "horizon": horizon, "vocab_size": tok.bpe.get_vocab_size(),
-               "tokens_per_chunk_mean": float(np.mean(tpc))}
+    payload = {
+        "tokenizer": str(out),
+        "dataset": str(dataset),
+        "fit_windows": len(win.chunks),
+        "horizon": horizon,
+        "vocab_size": tok.bpe.get_vocab_size(),
+        "tokens_per_chunk_mean": float(np.mean(tpc)),
+    }
     if json_out:
         print_json(payload)
     else:
-        console.print(f"fit on {payload['fit_windows']} windows; vocab {payload['vocab_size']}; "
-                      f"{payload['tokens_per_chunk_mean']:.1f} tokens/chunk; wrote {out}")
+        console.print(
+            f"fit on {payload['fit_windows']} windows; vocab {payload['vocab_size']}; "
+            f"{payload['tokens_per_chunk_mean']:.1f} tokens/chunk; wrote {out}"
+        )
 
 
 def _table(result: dict) -> None:
     from rich.table import Table
 
     t = Table(title="Action-interface compatibility diagnostics (FAST-style tokenizer)")
-    for col in ("setting", "train", "eval", "fit/eval win", "EE mm mean/p95", "NMAE mean/p95", "tok/chunk",
-                "binning EE mm", "malformed"):
+    for col in (
+        "setting",
+        "train",
+        "eval",
+        "fit/eval win",
+        "EE mm mean/p95",
+        "NMAE mean/p95",
+        "tok/chunk",
+        "binning EE mm",
+        "malformed",
+    ):
         t.add_column(col)
     for r in result["settings"]:
         f = r["fast"]
         b = r.get("binning")
-        t.add_row(r["setting"], r["train_data"], r["eval"], f"{r['fit_windows']}/{r['eval_windows']}",
-                  f"{f['ee_error_mm']['mean']:.2f} / {f['ee_error_mm']['p95']:.2f}",
-                  f"{f['normalized_mae']['mean']:.4f} / {f['normalized_mae']['p95']:.4f}",
-                  f"{f['tokens_per_chunk']['mean']:.1f}",
-                  f"{b['ee_error_mm']['mean']:.2f} ({b['tokens_per_chunk']['mean']:.0f} tok)" if b else "-",
-                  f"{f['malformed_decode_rate']:.3f}")
+        t.add_row(
+            r["setting"],
+            r["train_data"],
+            r["eval"],
+            f"{r['fit_windows']}/{r['eval_windows']}",
+            f"{f['ee_error_mm']['mean']:.2f} / {f['ee_error_mm']['p95']:.2f}",
+            f"{f['normalized_mae']['mean']:.4f} / {f['normalized_mae']['p95']:.4f}",
+            f"{f['tokens_per_chunk']['mean']:.1f}",
+            f"{b['ee_error_mm']['mean']:.2f} ({b['tokens_per_chunk']['mean']:.0f} tok)" if b else "-",
+            f"{f['malformed_decode_rate']:.3f}",
+        )
     p = result["paper_human_only"]
-    t.add_row("paper", "human only", "real robot", "-/100",
-              f"{p['ee_error_mm']['mean']} / {p['ee_error_mm']['p95']}",
-              f"{p['normalized_mae']['mean']} / {p['normalized_mae']['p95']}", "-", "-", "-")
+    t.add_row(
+        "paper",
+        "human only",
+        "real robot",
+        "-/100",
+        f"{p['ee_error_mm']['mean']} / {p['ee_error_mm']['p95']}",
+        f"{p['normalized_mae']['mean']} / {p['normalized_mae']['p95']}",
+        "-",
+        "-",
+        "-",
+    )
     console.print(t)
     for note in result.get("notes", []):
         console.print(f"note: {note}")
@@ -75,10 +109,12 @@ def _table(result: dict) -> None:
 def diagnose(
     human: Path | None = typer.Option(None, "--human", help="Human-derived LeRobot v3 dataset."),
     robot: Path | None = typer.Option(None, "--robot", help="Robot LeRobot v3 dataset (60-DoF)."),
-    synthetic_robot: bool = typer.Option(False, "--synthetic-robot",
-                                         help="Generate a SYNTHETIC robot domain on the fly (no --robot)."),
-    synthetic_human: bool = typer.Option(False, "--synthetic-human",
-                                         help="Make SYNTHETIC human-derived labels on the fly."),
+    synthetic_robot: bool = typer.Option(
+        False, "--synthetic-robot", help="Generate a SYNTHETIC robot domain on the fly (no --robot)."
+    ),
+    synthetic_human: bool = typer.Option(
+        False, "--synthetic-human", help="Make SYNTHETIC human-derived labels on the fly."
+    ),
     windows: int = typer.Option(100, "--windows", help="Evaluation windows."),
     horizon: int = typer.Option(DEFAULT_HORIZON, "--horizon", help="Chunk length H [frames]."),
     vocab: int = typer.Option(1024, "--vocab", help="BPE vocabulary size."),
@@ -87,9 +123,12 @@ def diagnose(
     seed: int = typer.Option(0, "--seed", help="Window sampling / synthetic data seed."),
     no_binning: bool = typer.Option(False, "--no-binning", help="Skip the uniform-binning baseline."),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+    embodiment: str | None = typer.Option(
+        None, "--embodiment", help="Robot NAME|PATH of both datasets (--robot names the robot dataset here)."
+    ),
 ) -> None:
     """Fit on human-derived chunks, evaluate on robot windows (human-only, robot-only, robot+human)."""
-    from h2h.embodiment import load_primeu
+    from h2h.embodiment import load_robot
     from h2h.errors import ConfigError
     from h2h.tokenizer.diagnostics import diagnose as run_diagnose
     from h2h.tokenizer.diagnostics import load_episodes
@@ -98,7 +137,7 @@ def diagnose(
         raise ConfigError("give exactly one of --human DATASET or --synthetic-human")
     if robot is not None and synthetic_robot:
         raise ConfigError("give at most one of --robot DATASET and --synthetic-robot")
-    emb = load_primeu()
+    emb = load_robot(embodiment)
     notes = []
     if synthetic_human:
         from h2h.synthetic.human_labels import synthetic_human_episodes
@@ -117,13 +156,25 @@ def diagnose(
 
         robot_eps = [e.q for e in make_synthetic_robot_episodes(robot_episodes, seed=seed, emb=emb)]
         robot_label = "synthetic robot"
-        notes.append(f"robot domain is SYNTHETIC ({robot_episodes} scripted IK episodes from "
-                     "h2h.synthetic.robot_domain), not real robot logs")
+        notes.append(
+            f"robot domain is SYNTHETIC ({robot_episodes} scripted IK episodes from "
+            "h2h.synthetic.robot_domain), not real robot logs"
+        )
     else:
         notes.append("no robot dataset: only the human-only in-domain setting (held-out human windows)")
-    result = run_diagnose(human_eps, robot_eps, num_windows=windows, horizon=horizon, vocab_size=vocab,
-                          seed=seed, emb=emb, with_binning=not no_binning, human_label=human_label,
-                          robot_label=robot_label, scale=scale)
+    result = run_diagnose(
+        human_eps,
+        robot_eps,
+        num_windows=windows,
+        horizon=horizon,
+        vocab_size=vocab,
+        seed=seed,
+        emb=emb,
+        with_binning=not no_binning,
+        human_label=human_label,
+        robot_label=robot_label,
+        scale=scale,
+    )
     result["human_dataset"] = str(human) if human else "synthetic"
     result["robot_dataset"] = str(robot) if robot else ("synthetic" if synthetic_robot else None)
     result["synthetic_robot"] = bool(synthetic_robot)

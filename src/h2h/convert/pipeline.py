@@ -259,7 +259,9 @@ def convert_session(
         out_dir: output folder (created); see the module docstring for its layout.
         config: :class:`ConvertConfig`.
         progress: optional ``progress(stage, done, total)`` callback (per stage).
-        embodiment: the robot (default: PrimeU).
+        embodiment: the robot (an Embodiment, a ``--robot`` NAME|PATH, default PrimeU) or a
+            sequence of them: the skeleton is recovered once and each robot gets its own labels,
+            dataset, replays and recording under ``out_dir/<robot>/`` (one robot: ``out_dir``).
         stages: run only a prefix-closed subset (e.g. without ``export``); later stages that
             need a skipped stage's output are skipped too.
 
@@ -285,10 +287,15 @@ def convert_session(
         session = Session.load(session_path)
     except Exception as exc:  # noqa: BLE001 - reported as a stage failure
         raise _stage_error("load", exc) from exc
-    if embodiment is None:
-        from h2h.embodiment import load_primeu
+    from h2h.embodiment import Embodiment, load_robot
 
-        embodiment = load_primeu()
+    if embodiment is None or isinstance(embodiment, Embodiment | str | os.PathLike):
+        robots = [load_robot(embodiment)]
+    else:
+        robots = [load_robot(e) for e in embodiment]
+    names = [e.name for e in robots]
+    if len(set(names)) != len(names):
+        raise StageError("load", H2HError(f"robots given twice: {names}"))
     out.mkdir(parents=True, exist_ok=True)
     cache_root = out / ".cache"
     paths: dict[str, Path] = {}
@@ -311,7 +318,7 @@ def convert_session(
         summary["paths"] = {k: str(v) for k, v in paths.items()}
         _write_json(out / "summary.json", summary)
 
-    def run_stage(stage: str, key: str, outputs: dict[str, str], fn: Callable[[Path], int]) -> None:
+    def run_stage(stage: str, key: str, outputs: dict[str, Any], fn: Callable[[Path], int]) -> None:
         """Run ``fn(entry_dir) -> frames`` unless the cache has ``key``; then copy outputs into ``out``."""
         t0 = time.perf_counter()
         entry = cache_root / f"{stage}-{key[:16]}"
@@ -325,10 +332,12 @@ def convert_session(
                     frames = int(fn(tmp))
                     (tmp / "done.json").write_text(json.dumps({"stage": stage, "key": key, "frames": frames}))
             for name, rel in outputs.items():
-                src = entry / rel
+                src_rel, dst_rel = rel if isinstance(rel, tuple) else (rel, rel)  # (in entry, in out)
+                src = entry / src_rel
                 if src.exists():
-                    _copy_into(src, out / rel)
-                    paths[name] = out / rel
+                    (out / dst_rel).parent.mkdir(parents=True, exist_ok=True)
+                    _copy_into(src, out / dst_rel)
+                    paths[name] = out / dst_rel
             if not config.cache:
                 shutil.rmtree(entry, ignore_errors=True)
         except Exception as exc:  # noqa: BLE001 - every failure names its stage
@@ -385,11 +394,89 @@ def convert_session(
     rec_summary = json.loads((out / "recovery.json").read_text())
     state["skeleton"] = skel
 
+    # --- per robot: retarget, export, replay, recording (one skeleton, many robots)
+    multi = len(robots) > 1
+    first_labels = None
+    for emb in robots:
+        labels = _robot_stages(
+            emb, f"{emb.name}/" if multi else "", multi, emb is robots[0], session, skel, rec_summary,
+            prev, config, stages, summary, paths, run_stage, note, out,
+        )  # fmt: skip
+        if labels is None:
+            return _finish(out, paths, runs, _fill_summary(summary, rec_summary, skel, None), finish_summary)
+        first_labels = first_labels or labels
+    labels = first_labels
+
+    # --- report
+    if "report" in stages:
+        h = hashlib.sha256()
+        for e in robots:
+            _sha_file(out / ("" if not multi else f"{e.name}/") / "labels.npz", h)
+        k_rpt = _key("report", k_rec, h.hexdigest(), _code_digest(_STAGE_CODE["report"]))
+
+        def do_report(d: Path) -> int:
+            from h2h.report.html import build_report, find_episodes
+
+            note("report", 0, 1)
+            extra = {
+                "session": summary["session"],
+                "instruction": session.instruction,
+                "frames": summary.get("frames"),
+                "label status": summary.get("label_status"),
+                "skeleton status": summary.get("skeleton_status"),
+            }
+            build_report(
+                find_episodes(out),
+                d / "report.html",
+                title=f"h2h quality report: {out.name}",
+                embodiment=None if multi else robots[0],
+                extra_summary=extra,
+            )
+            note("report", 1, 1)
+            return labels.num_frames
+
+        run_stage("report", k_rpt, {"report": "report.html"}, do_report)
+    return _finish(out, paths, runs, summary, finish_summary)
+
+
+def _robot_stages(
+    embodiment,
+    sub,
+    multi,
+    first,
+    session,
+    skel,
+    rec_summary,
+    prev,
+    config,
+    stages,
+    summary,
+    paths,
+    run_stage,
+    note,
+    out,
+):  # noqa: ANN001, ANN202, C901 - the stage table of one robot, closing over convert_session's state
+    """Retarget, export, replay and recording for one robot; outputs under ``out / sub``.
+
+    With several robots each gets its own folder (``sub = "<robot>/"``), stage labels
+    ``<stage>@<robot>`` and path keys ``<robot>:<name>``; the skeleton is shared. Returns the
+    labels (``None`` when ``retarget`` is not among ``stages``).
+    """
+    from h2h.retarget.model import RobotModel
+
+    def tag(stage: str) -> str:
+        return f"{stage}@{embodiment.name}" if multi else stage
+
+    def out_map(outputs: dict[str, str]) -> dict[str, tuple[str, str]]:
+        return {(f"{embodiment.name}:{k}" if multi else k): (v, sub + v) for k, v in outputs.items()}
+
     # --- retarget
     from h2h.retarget.retargeter import RetargetConfig
 
     tcfg = config.retarget or RetargetConfig()
-    k_ret = _key("retarget", prev, repr(tcfg), embodiment.name, _code_digest(_STAGE_CODE["retarget"]))
+    k_ret = _key(
+        "retarget", prev, repr(tcfg), _robot_digest(embodiment), _code_digest(_STAGE_CODE["retarget"])
+    )
 
     def do_retarget(d: Path) -> int:
         from h2h.retarget.retargeter import retarget_skeleton
@@ -401,12 +488,19 @@ def convert_session(
         return lab.num_frames
 
     if "retarget" not in stages:
-        return _finish(out, paths, runs, _fill_summary(summary, rec_summary, skel, None), finish_summary)
-    run_stage("retarget", k_ret, {"labels": "labels.npz"}, do_retarget)
+        return None
+    run_stage(tag("retarget"), k_ret, out_map({"labels": "labels.npz"}), do_retarget)
     from h2h.artifacts import Labels
 
-    labels = Labels.load(out / "labels.npz")
-    _fill_summary(summary, rec_summary, skel, labels)
+    labels = Labels.load(out / sub / "labels.npz")
+    if first:
+        _fill_summary(summary, rec_summary, skel, labels)
+    if multi:
+        summary.setdefault("robots", {})[embodiment.name] = {
+            "label_status": _counts(labels.status),
+            "residual_medians": residual_medians(labels),
+            "notes": list(RobotModel.from_embodiment(embodiment).notes),
+        }
 
     # --- export
     if "export" in stages:
@@ -422,11 +516,14 @@ def convert_session(
             from h2h.dataset.export import export_labels
 
             note("export", 0, 1)
-            res = export_labels(labels, session, d / "dataset", image_size=config.export_image_size)
+            res = export_labels(
+                labels, session, d / "dataset", image_size=config.export_image_size,
+                joint_names=embodiment.action_order, robot_type=embodiment.name,
+            )  # fmt: skip
             note("export", 1, 1)
             return int(res.frames_added)
 
-        run_stage("export", k_exp, {"dataset": "dataset"}, do_export)
+        run_stage(tag("export"), k_exp, out_map({"dataset": "dataset"}), do_export)
 
     # --- replay
     if "replay" in stages:
@@ -463,7 +560,12 @@ def convert_session(
             )
             return 2 * T
 
-        run_stage("replay", k_rep, {"replay": "replay.mp4", "side_by_side": "side_by_side.mp4"}, do_replay)
+        run_stage(
+            tag("replay"),
+            k_rep,
+            out_map({"replay": "replay.mp4", "side_by_side": "side_by_side.mp4"}),
+            do_replay,
+        )
 
     # --- recording
     if "recording" in stages:
@@ -495,35 +597,19 @@ def convert_session(
             note("recording", 2, 2)
             return labels.num_frames
 
-        run_stage("recording", k_rrd, {"recording": "recording.rrd"}, do_recording)
+        run_stage(tag("recording"), k_rrd, out_map({"recording": "recording.rrd"}), do_recording)
+    return labels
 
-    # --- report
-    if "report" in stages:
-        k_rpt = _key("report", k_rec, k_ret, _code_digest(_STAGE_CODE["report"]))
 
-        def do_report(d: Path) -> int:
-            from h2h.report.html import build_report, find_episodes
-
-            note("report", 0, 1)
-            extra = {
-                "session": summary["session"],
-                "instruction": session.instruction,
-                "frames": summary.get("frames"),
-                "label status": summary.get("label_status"),
-                "skeleton status": summary.get("skeleton_status"),
-            }
-            build_report(
-                find_episodes(out),
-                d / "report.html",
-                title=f"h2h quality report: {out.name}",
-                embodiment=embodiment,
-                extra_summary=extra,
-            )
-            note("report", 1, 1)
-            return labels.num_frames
-
-        run_stage("report", k_rpt, {"report": "report.html"}, do_report)
-    return _finish(out, paths, runs, summary, finish_summary)
+def _robot_digest(emb) -> str:  # noqa: ANN001 - h2h.embodiment.Embodiment
+    """The robot's identity for cache keys: name, groups, sites (with poses), limits, model files."""
+    h = hashlib.sha256(repr((emb.info(), sorted(emb.site_defs.items()))).encode())
+    for a in (emb.lower, emb.upper, emb.velocity_limit, emb.acceleration_limit):
+        h.update(np.asarray(a, float).tobytes())
+    for f in (emb.urdf_path, emb.mjcf_path):
+        if f is not None and Path(f).is_file():
+            _sha_file(Path(f), h)
+    return h.hexdigest()
 
 
 def _stage_error(stage: str, exc: BaseException) -> StageError:

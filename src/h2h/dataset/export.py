@@ -127,7 +127,8 @@ def export_labels(
         image_size: (height, width) [px] to resize video frames to; None = native size.
         include_ego: store the ego view as ``observation.images.ego`` when the session has one.
         include_wrist: store the wrist views as ``observation.images.wrist_<name>``.
-        joint_names: action order to export; None = the PrimeU embodiment's.
+        joint_names: action order to export; None = that of the robot the labels were made for
+            (``labels.robot``, resolved by :func:`h2h.embodiment.load_robot`).
         robot_type: ``info.json`` robot_type; None = ``labels.robot``.
     """
     from h2h.artifacts import Labels, Session
@@ -140,7 +141,7 @@ def export_labels(
     if joint_names is None:
         from h2h.dataset.features import embodiment_joint_names
 
-        joint_names = embodiment_joint_names()
+        joint_names = embodiment_joint_names(labels.robot)
     labels.check_joint_order(tuple(joint_names))
     fps = float(labels.fps)
     t = labels.timestamps_s

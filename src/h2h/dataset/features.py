@@ -45,11 +45,11 @@ DEFAULT_FEATURES: dict[str, dict] = {
 }
 
 
-def embodiment_joint_names() -> tuple[str, ...]:
-    """The 60 joint names of the PrimeU embodiment, in action order (``embodiment.yaml``)."""
-    from h2h.embodiment import load_primeu
+def embodiment_joint_names(robot: str | None = None) -> tuple[str, ...]:
+    """A robot's joint names in action order (``embodiment.yaml``; default robot when None)."""
+    from h2h.embodiment import load_robot
 
-    return tuple(load_primeu().action_order)
+    return tuple(load_robot(robot).action_order)
 
 
 def video_feature(height: int, width: int) -> dict:

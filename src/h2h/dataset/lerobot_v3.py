@@ -47,6 +47,7 @@ from h2h.dataset.features import (
     describe_mismatch,
     video_keys,
 )
+from h2h.embodiment import DEFAULT_ROBOT
 from h2h.errors import DatasetError, FeatureMismatchError
 
 INFO_PATH = "meta/info.json"
@@ -345,7 +346,7 @@ def write_lerobot_v3(
     *,
     append: bool = False,
     video_hw: dict[str, tuple[int, int]] | None = None,
-    robot_type: str = "primeu",
+    robot_type: str = DEFAULT_ROBOT,
     encoding: VideoEncoding = VideoEncoding(),
 ) -> ExportResult:
     """Write (or append) episodes as a LeRobot v3.0 dataset at ``root``.

@@ -5,5 +5,6 @@ and ``h2h/robots/primeu/README.md`` for the derivation of the PrimeU-compatible 
 """
 
 from h2h.embodiment.embodiment import Embodiment, SiteDef, load_primeu
+from h2h.embodiment.registry import DEFAULT_ROBOT, load_robot
 
-__all__ = ["Embodiment", "SiteDef", "load_primeu"]
+__all__ = ["DEFAULT_ROBOT", "Embodiment", "SiteDef", "load_primeu", "load_robot"]

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from h2h.artifacts import DEFAULT_HORIZON
+from h2h.embodiment import DEFAULT_ROBOT
 from h2h.errors import ConfigError
 
 ENCODER_KINDS = ("cnn_minilm", "hf_vlm")
@@ -208,17 +209,18 @@ class PhysDexConfig:
 
     Attributes:
         horizon: chunk length H (future states q_{t+1..t+H}).
-        action_dim: joints per state (60 for PrimeU).
+        action_dim: joints per state (the embodiment's DoF).
         num_inference_steps: Euler steps integrating the velocity field from τ=0 to τ=1.
         n_action_steps: actions of a chunk executed by ``select_action`` before re-planning.
-        embodiment: ``primeu`` (the checked-in robot) for the DS-HKC FK and joint limits.
+        embodiment: robot name or folder (``h2h.embodiment.load_robot``) for the DS-HKC FK and
+            joint limits; ``train --robot`` sets it.
     """
 
     horizon: int = DEFAULT_HORIZON
     action_dim: int = 60
     num_inference_steps: int = 4
     n_action_steps: int = 10
-    embodiment: str = "primeu"
+    embodiment: str = DEFAULT_ROBOT
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     dit: DiTConfig = field(default_factory=DiTConfig)
     loss: LossConfig = field(default_factory=LossConfig)
@@ -232,7 +234,7 @@ class PhysDexConfig:
             1 <= self.n_action_steps <= self.horizon,
             f"n_action_steps={self.n_action_steps} must be in [1, horizon={self.horizon}]",
         )
-        _check(self.embodiment == "primeu", f"embodiment={self.embodiment!r}: only 'primeu' is available")
+        _check(bool(self.embodiment), "embodiment must name a robot (h2h robot list)")
 
     # --- (de)serialisation -----------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:

@@ -103,7 +103,7 @@ def evaluate_policy(
         idx = [idx[int(i)] for i in np.linspace(0, len(idx) - 1, max_chunks).round()]
     if not idx:
         raise PolicyError("no chunks to evaluate; the held-out split is empty")
-    fk, _, _ = build_dshkc_fk(embodiment if embodiment is not None else policy._embodiment, torch.float64)
+    fk, _, _ = build_dshkc_fk(embodiment if embodiment is not None else policy.embodiment, torch.float64)
     nw = len(WRIST_SITES)
     cfg = policy.config
     gen = torch.Generator().manual_seed(seed)

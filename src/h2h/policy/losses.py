@@ -103,7 +103,7 @@ def build_dshkc_fk(embodiment=None, dtype: torch.dtype = torch.float32, device: 
     """Torch FK of the embodiment restricted to :data:`DSHKC_SITES`, in that order.
 
     Args:
-        embodiment: an ``h2h.embodiment.Embodiment``; None loads PrimeU.
+        embodiment: an ``h2h.embodiment.Embodiment``; None loads the default robot.
 
     Returns:
         ``(fk, lower, upper)``: ``fk(q (..., 60)) -> (pos (..., 12, 3), rot (..., 12, 3, 3))``
@@ -117,9 +117,9 @@ def build_dshkc_fk(embodiment=None, dtype: torch.dtype = torch.float32, device: 
             "(set loss.dshkc: false to train the joint-only baseline)"
         ) from err
     if embodiment is None:
-        from h2h.embodiment import load_primeu
+        from h2h.embodiment import load_robot
 
-        embodiment = load_primeu()
+        embodiment = load_robot(None)
     missing = [s for s in DSHKC_SITES if s not in embodiment.sites]
     if missing:
         from h2h.errors import UnknownNameError

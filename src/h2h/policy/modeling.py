@@ -136,7 +136,7 @@ class PhysDexPolicy(nn.Module):
     Args:
         config: full config.
         stats: normalisation stats (None keeps identity stats; ``from_pretrained`` loads them).
-        embodiment: robot for DS-HKC; None loads PrimeU lazily when FK is first needed.
+        embodiment: robot for DS-HKC; None loads ``config.embodiment`` when FK is first needed.
     """
 
     def __init__(self, config: PhysDexConfig, stats: NormStats | None = None, embodiment=None):
@@ -155,11 +155,20 @@ class PhysDexPolicy(nn.Module):
     def device(self) -> torch.device:
         return self.normalizer.state_mean.device
 
+    @property
+    def embodiment(self):  # noqa: ANN201 - h2h.embodiment.Embodiment
+        """The robot of this policy: the one given, else ``config.embodiment`` (resolved once)."""
+        if self._embodiment is None:
+            from h2h.embodiment import load_robot
+
+            self._embodiment = load_robot(self.config.embodiment)
+        return self._embodiment
+
     def dshkc(self) -> DSHKC:
         """DS-HKC module on this policy's device (built once, float32)."""
         mod = self._aux.get("dshkc")
         if mod is None or mod.lower.device != self.device:
-            fk, lower, upper = build_dshkc_fk(self._embodiment, torch.float32, self.device)
+            fk, lower, upper = build_dshkc_fk(self.embodiment, torch.float32, self.device)
             mod = DSHKC(fk, lower, upper, self.config.loss.lambda_R)
             self._aux["dshkc"] = mod
         return mod

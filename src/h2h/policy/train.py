@@ -186,7 +186,7 @@ def train(
         train_indices: items used for training (default: all; see ``evaluate.episode_split``).
         resume: continue from ``out_dir``'s latest checkpoint (error when there is none).
         show_progress: rich progress bar on stderr.
-        embodiment: robot for DS-HKC (default PrimeU).
+        embodiment: robot for DS-HKC (default: ``config.embodiment``).
         on_log: called with each logged dict.
 
     Returns:
@@ -364,9 +364,9 @@ def check_joint_order(info: dict, embodiment=None, state_key: str = "observation
     if names is None:
         return
     if embodiment is None:
-        from h2h.embodiment import load_primeu
+        from h2h.embodiment import load_robot
 
-        embodiment = load_primeu()
+        embodiment = load_robot(None)
     order = list(embodiment.action_order)
     if list(names) != order:
         bad = next(
@@ -398,5 +398,9 @@ def load_chunk_dataset(root: str | os.PathLike, config: PhysDexConfig, embodimen
         ds = ChunkDataset(root, horizon=config.horizon, image_size=config.encoder.image_size)
     else:
         ds = ChunkDataset(root, horizon=config.horizon, image_size=None, image_key=None)
+    if embodiment is None:
+        from h2h.embodiment import load_robot
+
+        embodiment = load_robot(config.embodiment)
     check_joint_order(ds.info, embodiment)
     return ds

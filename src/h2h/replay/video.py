@@ -1,4 +1,4 @@
-"""Replay videos: q(t) on the PrimeU scene, and the side-by-side conversion video.
+"""Replay videos: q(t) on the robot's scene, and the side-by-side conversion video.
 
 - :func:`write_replay_video` is a *kinematic* replay: for every label frame ``t`` the MJCF
   configuration is set to ``labels.q[t]`` (mapped by joint name, no dynamics) and rendered
@@ -58,12 +58,13 @@ def _load_labels(labels):
     return labels if isinstance(labels, Labels) else Labels.load(labels)
 
 
-def _embodiment(embodiment):
+def _embodiment(embodiment, labels=None):
+    """The given robot, else the one the labels were made for (``labels.robot``)."""
     if embodiment is not None:
         return embodiment
-    from h2h.embodiment import load_primeu
+    from h2h.embodiment import load_robot
 
-    return load_primeu()
+    return load_robot(None if labels is None else labels.robot)
 
 
 def robot_frames(
@@ -78,7 +79,7 @@ def robot_frames(
     from h2h.replay.render import SceneRenderer, side_by_side
 
     labels = _load_labels(labels)
-    emb = _embodiment(embodiment)
+    emb = _embodiment(embodiment, labels)
     labels.check_joint_order(emb.action_order)
     with SceneRenderer(emb.scene_path, emb.action_order, width, height) as r:
         for t in range(labels.num_frames):
@@ -112,7 +113,7 @@ def write_replay_video(
         out_path: ``.mp4`` to write.
         cameras: scene cameras, tiled left to right (default front and side).
         width, height: size of each camera tile [px].
-        embodiment: the robot (default PrimeU).
+        embodiment: the robot (default: the robot named by ``labels.robot``).
         progress: optional ``progress(done, total)`` callback.
 
     Returns:
@@ -175,7 +176,7 @@ def write_side_by_side(
         camera: exo camera to show (default: the one where most skeleton keypoints were seen).
         height: panel height [px]; panels keep their aspect ratio.
         robot_camera: scene camera for the robot panel.
-        embodiment: the robot (default PrimeU).
+        embodiment: the robot (default: the robot named by ``labels.robot``).
         progress: optional ``progress(done, total)`` callback.
     """
     import time
@@ -191,7 +192,7 @@ def write_side_by_side(
     skel = skeleton if isinstance(skeleton, Skeleton) else Skeleton.load(skeleton)
     if not isinstance(session, Session):
         session = Session.load(session)
-    emb = _embodiment(embodiment)
+    emb = _embodiment(embodiment, labels)
     labels.check_joint_order(emb.action_order)
     calib = Calibration.load(session.calibration_path)
     cams = list(session.exo_cameras)

@@ -546,7 +546,7 @@ def _matmul33_at(A, B, out):  # noqa: ANN001, ANN202
 
 @njit(cache=True, error_model="numpy")
 def skeleton_targets_kernel(
-    P, valid, kp, hand0, finger_idx, R_kp, H_off, shoulder, arm_scale, hand_scale, R_off, wrist_pos
+    P, valid, kp, hand0, finger_idx, palm_idx, R_kp, H_off, shoulder, arm_scale, hand_scale, R_off, wrist_pos
 ):  # noqa: ANN001, ANN201
     """:func:`h2h.retarget.targets.skeleton_targets` (same frames and formulas, frame by frame).
 
@@ -556,6 +556,7 @@ def skeleton_targets_kernel(
             l_elbow, r_elbow, l_wrist, r_wrist).
         hand0: ``(2,)`` index of each side's ``hand_wrist`` (21 hand keypoints follow).
         finger_idx: ``(2, 5, P)`` hand keypoint indices of each finger's chain points, per side.
+        palm_idx: ``(4,)`` hand keypoint indices of wrist, index, middle and pinky MCP.
         R_kp, H_off: robot torso keypoint frame and the head frame offset ``(3, 3)``.
         shoulder: ``(2, 3)``; arm_scale, hand_scale: ``(2,)``; R_off: ``(2, 3, 3)``;
         wrist_pos: ``(2, 3)`` robot hand wrist points.
@@ -593,6 +594,7 @@ def skeleton_targets_kernel(
     )  # fmt: skip
     hk = np.empty((21, 3))
     rel = np.empty((21, 3))
+    iw, ii, im, ip = palm_idx[0], palm_idx[1], palm_idx[2], palm_idx[3]
     for t in range(T):
         for i in range(13):
             for e in range(3):
@@ -667,7 +669,7 @@ def skeleton_targets_kernel(
             wr = X[11 + j]
             for e in range(3):
                 if not math.isfinite(wr[e]):
-                    wr[e] = hk[0, e]
+                    wr[e] = hk[iw, e]
             sa = arm_scale[j]
             for e in range(3):
                 acc_e = 0.0
@@ -681,17 +683,17 @@ def skeleton_targets_kernel(
             # palm: x = unit(middle_mcp - wrist), y = s ortho(index_mcp - pinky_mcp, x), z = x x y
             sgn = 1.0 if j == 0 else -1.0
             for e in range(3):
-                v[e] = hk[9, e] - hk[0, e]
+                v[e] = hk[im, e] - hk[iw, e]
             _unit(v, x)
             for e in range(3):
-                v[e] = hk[5, e] - hk[17, e]
+                v[e] = hk[ii, e] - hk[ip, e]
             _ortho_unit(v, x, y)
             for e in range(3):
                 y[e] *= sgn
             _cross3(x, y, z)
             for e in range(3):
                 Rp[e, 0], Rp[e, 1], Rp[e, 2] = x[e], y[e], z[e]
-            pv = _finite33(Rp) and _finite3(hk[0])
+            pv = _finite33(Rp) and _finite3(hk[iw])
             hpalm[j, t] = pv
             palm_valid[t, j] = pv and torso_ok
             if pv and torso_ok:
@@ -706,9 +708,9 @@ def skeleton_targets_kernel(
             for i in range(21):
                 for e in range(3):
                     rel[i, e] = (
-                        Mh[e, 0] * (hk[i, 0] - hk[0, 0])
-                        + Mh[e, 1] * (hk[i, 1] - hk[0, 1])
-                        + Mh[e, 2] * (hk[i, 2] - hk[0, 2])
+                        Mh[e, 0] * (hk[i, 0] - hk[iw, 0])
+                        + Mh[e, 1] * (hk[i, 1] - hk[iw, 1])
+                        + Mh[e, 2] * (hk[i, 2] - hk[iw, 2])
                     )
             s = hand_scale[j]
             for f in range(5):

@@ -1,14 +1,14 @@
 """Retarget a bare hand keypoint sequence (21 x 3 per frame, MediaPipe order, metres) onto one
-robot hand (stage 1 alone, then smoothing and the guard on the 20 hand joints).
+robot hand (stage 1 alone, then smoothing and the guard on the hand's actuated joints).
 
 The keypoints may be in any frame (e.g. dex-retargeting's wrist frame: wrist at the origin,
 middle MCP on +z, thumb side +y): the palm frame built from the wrist and MCPs removes the
 global pose, and the similarity ``T_{h->r}`` scales by the hand-length ratio.
 
-Output ``hand.npz`` (schema ``h2h.hand_labels/1``): ``joint_names (20,)``, ``q (T, 20)`` [rad],
+Output ``hand.npz`` (schema ``h2h.hand_labels/1``): ``joint_names (J,)``, ``q (T, J)`` [rad],
 ``timestamps_s``, ``fps``, ``side``, ``status``/``status_reason`` (T,), ``fingertip_error_mm``
 ``(T, 5)`` (FK of the final q vs the calibrated targets), ``hand_scale``, ``limit_active``,
-``velocity_clamped``, ``acceleration_clamped`` (T, 20).
+``velocity_clamped``, ``acceleration_clamped`` (T, J).
 """
 
 from __future__ import annotations
@@ -128,7 +128,7 @@ def retarget_hand_keypoints(
         model: the robot hand.
         fps: frame rate [Hz] for the guard and smoothing.
         scale: robot/human hand-length ratio; estimated (median) when ``None``.
-        lower, upper, velocity_limit, acceleration_limit: ``(20,)`` limits in the model's joint
+        lower, upper, velocity_limit, acceleration_limit: ``(dof,)`` limits in the model's joint
             order; default the URDF position limits and no velocity/acceleration bound.
         smooth_cutoff_hz: zero-phase low-pass cutoff; 0 disables (the default: dex-retargeting
             comparisons are per frame).
@@ -141,7 +141,7 @@ def retarget_hand_keypoints(
     scale = float(model.length_m / L) if scale is None else float(scale)
     tg = hand_targets(kp, model, scale, frame)
     sol = solve_hand(model, tg, weights=weights)
-    q = sol.q.reshape(T, 20)
+    q = model.flat(sol.q)  # (T, dof) in model.joint_names order
     ok = tg.valid.all(axis=1)
     if ok.any() and not ok.all():
         idx = np.maximum.accumulate(np.where(ok, np.arange(T), -1))
@@ -149,12 +149,12 @@ def retarget_hand_keypoints(
         q = q[idx]
     lo = model.lower if lower is None else lower
     hi = model.upper if upper is None else upper
-    v = np.full(20, np.inf) if velocity_limit is None else velocity_limit
-    a = np.full(20, np.inf) if acceleration_limit is None else acceleration_limit
+    v = np.full(model.dof, np.inf) if velocity_limit is None else velocity_limit
+    a = np.full(model.dof, np.inf) if acceleration_limit is None else acceleration_limit
     q = smooth_offline(q, fps, smooth_cutoff_hz)
     q, lim, vel, acc = guard_clip(q, lo, hi, v, a, 1.0 / fps)
     stack = ChainStack(list(model.chains), repeat=T)
-    tips = stack.fk(q.reshape(T * 5, 4)).pos[:, 3].reshape(T, 5, 3)
+    tips = stack.fk(model.unflat(q).reshape(T * 5, model.nv)).pos[:, model.tip_point].reshape(T, 5, 3)
     err = np.where(tg.valid, np.linalg.norm(tips - tg.tip, axis=-1) * 1e3, np.nan)
     status = np.where(ok, "ok", "failed").astype(object)
     reason = np.where(ok, "", "hand keypoints missing (holding previous)").astype(object)

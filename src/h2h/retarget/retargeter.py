@@ -368,6 +368,8 @@ def compute_diagnostics(
     """
     from h2h.retarget import fast
 
+    if not model.has_neck:  # the head is not followed: no head residual to report
+        tg = tg._replace(head_valid=np.zeros_like(tg.head_valid))
     if not fast.enabled():
         return compute_diagnostics_numpy(model, q, tg, stacks)
     h, b = stacks.hand, stacks.body

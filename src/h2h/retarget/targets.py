@@ -23,7 +23,7 @@ from h2h.artifacts import KEYPOINT_NAMES, hand_slice
 from h2h.retarget import convention as cv
 from h2h.retarget.calibration import Calibration
 from h2h.retarget.model import SIDES, RobotModel
-from h2h.retarget.stages.hand import HandTargets, hand_targets
+from h2h.retarget.stages.hand import PALM_INDEX, HandTargets, hand_palm_frame, hand_targets
 
 
 class BodyTargets(NamedTuple):
@@ -67,6 +67,7 @@ def skeleton_targets(
         _KP_INDEX,
         _HAND0,
         np.ascontiguousarray(np.stack([h.kp_index for h in hm]), dtype=np.int64),
+        PALM_INDEX,
         np.ascontiguousarray(model.R_torso_kp, dtype=float),
         _head_offset(),
         np.ascontiguousarray(model.shoulder_pos, dtype=float),
@@ -136,7 +137,7 @@ def skeleton_targets_numpy(
         arm_valid[:, j] = np.isfinite(elbow[:, j]).all(-1) & np.isfinite(wrist[:, j]).all(-1) & torso.valid
         hk = P[:, hand_slice(s)]  # (T, 21, 3)
         hm = model.hands[j]
-        pf = cv.palm_frame(hk[:, 0], hk[:, 5], hk[:, 9], hk[:, 17], s)
+        pf = hand_palm_frame(hk, s)
         palm_valid[:, j] = pf.valid & torso.valid
         hand_R[:, j] = np.where(palm_valid[:, j, None, None], R_Tt @ pf.R @ hm.R_off.T, np.eye(3))
         hands.append(hand_targets(hk, hm, calib.hand_scale[j], palm=pf))

@@ -136,9 +136,13 @@ def make_synthetic_robot_episode(
             roll[:, a] = amp * (_ramp(t, t_pour, t_pour + 0.15 * seconds)
                                 - _ramp(t, t_pour + 0.25 * seconds, t_pour + 0.4 * seconds))
 
-    neck_pitch = emb.joint_index("neck_pitch_joint")
+    # by role within the robot's groups: the neck's pitch joint (none without a neck), the arm's
+    # wrist roll (its first joint after the elbow)
+    neck = [n for n in emb.groups.get("neck", ()) if "pitch" in n]
+    neck_pitch = emb.joint_index(neck[0]) if neck else None
     look = rng.uniform(0.1, 0.3) * _ramp(t, 0.0, 0.3 * seconds)
-    roll_joint = {s: emb.joint_index(f"{s}_wrist_roll_joint") for s in SIDES}
+    roll_joint = {s: int(arm[s][[i for i, n in enumerate(emb.groups[f"{s}_arm"]) if "elbow" in n][0] + 1])
+                  for s in SIDES}  # fmt: skip
     ik = {s: arm[s][arm[s] != roll_joint[s]] for s in SIDES}  # the roll is scripted, not solved
     close_to = {}
     for s in SIDES:
@@ -158,7 +162,8 @@ def make_synthetic_robot_episode(
                 q_des = np.clip(q_des, lower, upper)
             q_des[roll_joint[s]] = q_home[roll_joint[s]] + roll[k, a]
             q_des[hand[s]] = q_home[hand[s]] + grip[k, a] * (close_to[s] - q_home[hand[s]])
-        q_des[neck_pitch] = q_home[neck_pitch] + look[k]
+        if neck_pitch is not None:
+            q_des[neck_pitch] = q_home[neck_pitch] + look[k]
         q_des = np.clip(q_prev + np.clip(q_des - q_prev, -dq_max, dq_max), lower, upper)
         q[k] = q_prev = q_des
     return SyntheticRobotEpisode(q=q, motion=motion, instruction=INSTRUCTIONS[motion], fps=float(fps),
@@ -183,4 +188,4 @@ def write_synthetic_robot_dataset(root: str | os.PathLike, num_episodes: int = 1
         emb = load_primeu()
     eps = make_synthetic_robot_episodes(num_episodes, seconds, fps, seed, emb)
     data = [EpisodeData(q=e.q, task=e.instruction, status=np.full(len(e.q), "ok")) for e in eps]
-    return write_lerobot_v3(root, data, emb.action_order, fps, robot_type="primeu_synthetic_robot")
+    return write_lerobot_v3(root, data, emb.action_order, fps, robot_type=f"{emb.name}_synthetic_robot")

@@ -67,9 +67,9 @@ def load_episodes(root: str | os.PathLike, emb=None, skip_failed: bool = True) -
     from h2h.dataset.lerobot_v3 import read_info
 
     if emb is None:
-        from h2h.embodiment import load_primeu
+        from h2h.embodiment import load_robot
 
-        emb = load_primeu()
+        emb = load_robot(None)
     info = read_info(root)
     names = info["features"].get(STATE, {}).get("names")
     if names is None or list(names) != list(emb.action_order):
@@ -222,7 +222,7 @@ def diagnose(human: list[np.ndarray], robot: list[np.ndarray] | None = None, *, 
         vocab_size: BPE vocabulary size.
         seed: window sampling seed.
         fit_stride: step between fit windows [frames].
-        emb: embodiment for FK (default PrimeU).
+        emb: embodiment for FK (default: the default robot).
         with_binning: also evaluate the uniform-binning baseline.
         human_label, robot_label: names of the data in the output (say ``synthetic`` when so).
         scale: FAST DCT scale (:class:`h2h.tokenizer.fast.FastConfig`).
@@ -232,9 +232,9 @@ def diagnose(human: list[np.ndarray], robot: list[np.ndarray] | None = None, *, 
         ``binning``) metric dicts from :func:`evaluate`.
     """
     if emb is None:
-        from h2h.embodiment import load_primeu
+        from h2h.embodiment import load_robot
 
-        emb = load_primeu()
+        emb = load_robot(None)
     fk = emb.fk(sites=SITES)
     rows = []
     if robot is None:

@@ -2,13 +2,13 @@
 
 A robot finger is the serial chain from the hand root to its fingertip site; its variables are
 the actuated joints on that path (mimic joints move with them, :mod:`h2h.retarget.chain`), so a
-Wuji finger has 4 variables and a BrainCo finger 1 (thumb 2). Its *points* are the origins of
+4-joint finger has 4 variables and a finger with a coupled distal joint 1. Its *points* are the origins of
 its moving joints' child links, merged while closer than ``MERGE_FRACTION`` of the finger's rest
 length to the previous point (a 4 mm abduction offset carries no direction), plus the tip; each
 point is matched to the human keypoint (MCP/CMC, PIP/MCP, DIP/IP, tip) whose typical position
 along the finger (``HUMAN_FRACTIONS``) is closest to the point's rest position along the robot
-finger. Wuji fingers give (joint1, joint3, joint4, tip) -> (mcp, pip, dip, tip); BrainCo fingers
-(proximal, distal, tip) -> (mcp, pip, tip), the thumb (metacarpal, distal, tip) -> (cmc, ip, tip).
+finger. 4-joint fingers give (joint1, joint3, joint4, tip) -> (mcp, pip, dip, tip); 2-link fingers
+(proximal, distal, tip) -> (mcp, pip, tip), a thumb (metacarpal, distal, tip) -> (cmc, ip, tip).
 
 Targets (palm-link frame of the robot hand, metres), from the calibrated human hand
 (:func:`hand_targets`), for finger ``f`` with human keypoints ``a, b, c, tip``
@@ -26,7 +26,7 @@ residual (Eq. ``part_ik``) is
 over the robot points ``p = (joint1, joint3, joint4, tip)`` with rest segment lengths ``L_k``,
 plus ``lam ||q - q_prev||^2``, box-constrained to the joint limits.
 
-The seed (Wuji layout: 4 variables, 4 points) maps human segment angles to joint angles:
+The seed (4-joint layout: 4 variables, 4 points) maps human segment angles to joint angles:
 joint1 = signed flexion of ``d_1`` from the robot's rest proximal direction about joint1's axis,
 joint2 = 0, joint3 = angle(d_1, d_2), joint4 = angle(d_2, d_3), clipped to the limits. Other
 layouts start at the rest posture (their problems have 1-2 variables per finger).
@@ -39,6 +39,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from h2h.artifacts import HAND_KEYPOINTS
 from h2h.errors import RetargetError
 from h2h.retarget.chain import Chain, ChainStack, URDFJoint, chain_from_urdf
 from h2h.retarget.convention import Frame, palm_frame
@@ -56,6 +57,23 @@ FINGER_KEYPOINTS: dict[str, tuple[str, str, str, str]] = {
     "pinky": ("pinky_mcp", "pinky_pip", "pinky_dip", "pinky_tip"),
 }
 CHAIN_POINTS = ("joint1", "joint3", "joint4", "tip")
+#: Hand keypoint index by name (the schema's MediaPipe order); nothing below uses raw numbers.
+HAND_INDEX: dict[str, int] = {n: i for i, n in enumerate(HAND_KEYPOINTS)}
+#: ``(5, 4)`` hand keypoint indices of each finger's (base, 2nd, 3rd, tip) keypoints.
+_FINGER_IDX = np.array([[HAND_INDEX[n] for n in FINGER_KEYPOINTS[f]] for f in FINGERS], np.int64)
+#: Keypoints of the palm frame (:func:`h2h.retarget.convention.palm_frame`): wrist, index, middle
+#: and pinky MCP, and of the hand length (wrist, then the middle finger).
+PALM_KEYPOINTS: tuple[str, ...] = ("wrist", "index_mcp", "middle_mcp", "pinky_mcp")
+PALM_INDEX = np.array([HAND_INDEX[n] for n in PALM_KEYPOINTS], np.int64)
+_LENGTH_INDEX = [HAND_INDEX[n] for n in ("wrist", *FINGER_KEYPOINTS["middle"])]
+
+
+def hand_palm_frame(kp: np.ndarray, side: str) -> Frame:
+    """The palm frame of hand keypoints ``(T, 21, 3)`` (MediaPipe order), by keypoint name."""
+    w, i, m, p = (kp[:, k] for k in PALM_INDEX)
+    return palm_frame(w, i, m, p, side)
+
+
 #: Typical position of (base, 2nd, 3rd keypoint, tip) along a human finger, as a fraction of its
 #: length (phalanx ratios about 0.45 : 0.30 : 0.25, thumb 0.44 : 0.31 : 0.25).
 HUMAN_FRACTIONS = (0.0, 0.45, 0.75, 1.0)
@@ -115,7 +133,7 @@ class HandModel:
         return len(self.joint_names)
 
     @property
-    def wuji_layout(self) -> bool:
+    def four_joint_layout(self) -> bool:
         """Four variables and four points per finger (the analytic seed applies)."""
         return self.nv == 4 and self.n_points == 4 and all(c.n == 4 for c in self.chains)
 
@@ -148,35 +166,27 @@ class HandModel:
         tip_T: dict[int, tuple[str, np.ndarray]] | None = None,
         wrist: tuple[str, np.ndarray] | None = None,
     ) -> HandModel:
-        """Build from parsed URDF joints named ``{side}_finger{1..5}_joint{1..4}`` (Wuji naming:
-        the hand-only tools; robots go through :meth:`from_tips`).
+        """A bare hand URDF: its five fingertips are its five leaf links below a moving joint,
+        thumb first in file order (robots go through :meth:`from_tips` with named tip sites).
 
         Args:
             joints: :func:`h2h.retarget.chain.read_urdf_joints` output.
             side: ``"left"`` or ``"right"``.
-            root_link: chain base; default the parent link of ``{side}_finger1_joint1``.
-            tip_T: finger (1..5) -> (link, T_link_tip); default the fixed child link of joint4's link.
+            root_link: chain base; default the nearest link above all five tips.
+            tip_T: finger (1..5) -> (link, T_link_tip) overriding a found tip.
             wrist: (link, T_link_wrist) of the wrist point; default the root link origin.
         """
-        by_name = {j.name: j for j in joints.values()}
-        need = [f"{side}_finger{f}_joint{k}" for f in range(1, 6) for k in range(1, 5)]
-        missing = [n for n in need if n not in by_name]
-        if missing:
+        parents = {j.parent for j in joints.values()}
+        leaves = [k for k in joints if k not in parents and _moving_joint_names(joints, None, k)]
+        if len(leaves) != 5 and not (tip_T and len(tip_T) == 5):
             raise RetargetError(
-                f"robot hand lacks joints {missing[:4]}...; expected Wuji naming "
-                f"{side}_finger<1..5>_joint<1..4>"
+                f"a hand URDF needs 5 fingertip leaf links, found {len(leaves)}: {leaves[:8]}"
             )
-        root_link = root_link or by_name[f"{side}_finger1_joint1"].parent
-        tips = []
-        for f in range(1, 6):
-            l4 = by_name[f"{side}_finger{f}_joint4"].child
-            if tip_T and f in tip_T:
-                tips.append(tip_T[f])
-                continue
-            kids = [j for j in joints.values() if j.parent == l4 and j.type == "fixed"]
-            if not kids:
-                raise RetargetError(f"no fixed tip link under {l4!r}; pass tip_T")
-            tips.append((kids[0].child, np.eye(4)))
+        tips = [(tip_T or {}).get(f + 1, (leaves[f] if f < len(leaves) else "", np.eye(4))) for f in range(5)]
+        if root_link is None:
+            paths = [_ancestors(joints, t[0]) for t in tips]
+            common = [a for a in paths[0] if all(a in p for p in paths[1:])]
+            root_link = common[0]
         return cls.from_tips(joints, side, root_link, tips, wrist)
 
     @classmethod
@@ -222,7 +232,7 @@ class HandModel:
         stack = ChainStack(chains)
         rest = stack.fk(np.zeros((5, stack.n))).pos  # (5, P, 3)
         kp = _hand_keypoints(wrist_pos, rest, kp_index)
-        R_off = palm_frame(kp[None, 0], kp[None, 5], kp[None, 9], kp[None, 17], side).R[0]
+        R_off = hand_palm_frame(kp[None], side).R[0]
         seg = np.linalg.norm(np.diff(rest, axis=1), axis=-1)  # (5, P - 1)
         seg = np.where(seg_valid, seg, 1.0)
         length = float(np.linalg.norm(rest[2, 0] - wrist_pos) + (seg[2] * seg_valid[2]).sum())
@@ -260,14 +270,24 @@ def _finger_points(joints, root_link, tip):  # noqa: ANN001, ANN202
     return pts, arc / max(arc[-1], 1e-9)
 
 
-def _moving_joint_names(joints, root_link: str, link: str) -> list[str]:  # noqa: ANN001
+def _moving_joint_names(joints, root_link: str | None, link: str) -> list[str]:  # noqa: ANN001
+    """Moving joints from ``root_link`` (None: the tree root) down to ``link``, root first."""
     out = []
-    while link != root_link:
+    while link != root_link and link in joints:
         j = joints[link]
         if j.type != "fixed":
             out.append(j.name)
         link = j.parent
     return out[::-1]
+
+
+def _ancestors(joints, link: str) -> list[str]:  # noqa: ANN001
+    """``link``'s ancestor links, nearest first."""
+    out = []
+    while link in joints:
+        link = joints[link].parent
+        out.append(link)
+    return out
 
 
 def _human_keypoints(f: int, frac: np.ndarray, P: int) -> np.ndarray:
@@ -306,7 +326,7 @@ def _pad_front(chain: Chain, P: int) -> Chain:
 def robot_hand_keypoints(model: HandModel, points: np.ndarray) -> np.ndarray:
     """MediaPipe-layout keypoints ``(..., 21, 3)`` of robot finger points ``(..., 5, P, 3)``.
 
-    Keypoints matched to a robot point take it; the others (e.g. a BrainCo finger's DIP) are
+    Keypoints matched to a robot point take it; the others (e.g. the DIP of a 2-link finger) are
     interpolated along the robot finger at their typical fraction (``HUMAN_FRACTIONS``).
     """
     return _hand_keypoints(model.wrist_pos, points, model.kp_index)
@@ -315,7 +335,7 @@ def robot_hand_keypoints(model: HandModel, points: np.ndarray) -> np.ndarray:
 def _hand_keypoints(wrist: np.ndarray, points: np.ndarray, kp_index: np.ndarray) -> np.ndarray:
     lead = points.shape[:-3]
     kp = np.empty(lead + (21, 3))
-    kp[..., 0, :] = wrist
+    kp[..., HAND_INDEX["wrist"], :] = wrist
     for f in range(5):
         base = list(_FINGER_IDX[f])
         first = {int(k): i for i, k in reversed(list(enumerate(kp_index[f])))}  # keypoint -> point
@@ -341,7 +361,7 @@ def human_hand_length(kp: np.ndarray, valid: np.ndarray | None = None) -> float:
         kp: ``(T, 21, 3)`` hand keypoints, MediaPipe order [m].
         valid: ``(T, 21)`` bool; frames with any of the 5 keypoints missing are skipped.
     """
-    idx = [0, 9, 10, 11, 12]
+    idx = _LENGTH_INDEX
     seg = np.linalg.norm(np.diff(kp[:, idx], axis=1), axis=-1).sum(axis=1)  # (T,)
     ok = np.isfinite(seg)
     if valid is not None:
@@ -362,9 +382,6 @@ class HandTargets(NamedTuple):
     palm_valid: np.ndarray
 
 
-_FINGER_IDX = np.array([[1, 2, 3, 4], [5, 6, 7, 8], [9, 10, 11, 12], [13, 14, 15, 16], [17, 18, 19, 20]])
-
-
 def hand_targets(
     kp: np.ndarray, model: HandModel, scale: float, frame: str = "palm", palm: Frame | None = None
 ) -> HandTargets:
@@ -373,11 +390,11 @@ def hand_targets(
     Args:
         frame: ``"palm"`` aligns the human palm frame to the robot's (``R = R_off R_palm^T``);
             ``"given"`` takes the keypoints as already expressed in the robot hand root's axes
-            (``R = I``, e.g. dex-retargeting's wrist frame for the Wuji hand).
+            (``R = I``, e.g. dex-retargeting's wrist frame for its hand).
         palm: the human palm frame when already computed (:func:`palm_frame` of ``kp``).
     """
     if palm is None:
-        palm = palm_frame(kp[:, 0], kp[:, 5], kp[:, 9], kp[:, 17], model.side)
+        palm = hand_palm_frame(kp, model.side)
     if frame == "given":
         M = np.broadcast_to(np.eye(3), palm.R.shape)
     elif frame == "palm":
@@ -395,10 +412,10 @@ def hand_targets(
 
 
 def hand_seed(model: HandModel, targets: HandTargets) -> np.ndarray:
-    """Seed ``(T, 5, nv)`` [rad]: analytic from human segment angles on the Wuji layout (see
+    """Seed ``(T, 5, nv)`` [rad]: analytic from human segment angles on the 4-joint layout (see
     module docstring), else the rest posture clipped to the limits."""
     T = targets.tip.shape[0]
-    if not model.wuji_layout:
+    if not model.four_joint_layout:
         lo = np.stack([np.pad(c.lower, (0, model.nv - c.n)) for c in model.chains])
         hi = np.stack([np.pad(c.upper, (0, model.nv - c.n)) for c in model.chains])
         return np.broadcast_to(np.clip(0.0, lo, hi), (T, 5, model.nv)).copy()

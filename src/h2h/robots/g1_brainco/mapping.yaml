@@ -48,7 +48,8 @@ sites:
   # pitch and roll axes do not intersect; the roll-joint origin swings 1.4 cm about pitch)
   left_shoulder: {link: left_shoulder_pitch_link, pos: [0.0, 0.038, 0.0]}
   left_elbow: {link: left_elbow_link}
-  left_wrist: {link: left_wrist_yaw_link}                # last wrist joint centre = hand root
+  # the hand's mount (BrainCo base), where the palm starts: the human wrist keypoint maps here
+  left_wrist: {link: left_base_link}
   left_palm: {link: left_base_link, pos: [-0.00172, 0.0, 0.04107], quat_wxyz: [0.0, 0.7071067811865476, 0.0, 0.7071067811865476]}
   left_thumb_tip: {link: left_thumb_tip_Link}
   left_index_tip: {link: left_index_tip_Link}
@@ -57,7 +58,7 @@ sites:
   left_little_tip: {link: left_pinky_tip_Link}
   right_shoulder: {link: right_shoulder_pitch_link, pos: [0.0, -0.038, 0.0]}
   right_elbow: {link: right_elbow_link}
-  right_wrist: {link: right_wrist_yaw_link}
+  right_wrist: {link: right_base_link}
   right_palm: {link: right_base_link, pos: [-0.00172, 0.0, 0.04107], quat_wxyz: [0.0, 0.7071067811865476, 0.0, 0.7071067811865476]}
   # the right tip links share the site names: the sites are those URDF frames (frozen tip joints)
   right_thumb_tip: {link: right_thumb_distal_link, pos: [0.0, 0.026529, -0.0017734], quat_wxyz: [0.9994431063835941, -0.03336880432847353, 0.0, 0.0]}

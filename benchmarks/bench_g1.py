@@ -1,0 +1,163 @@
+"""Benchmark a second real humanoid: Unitree G1 + BrainCo hands (issue 16 targets).
+
+1. **Offline retargeting speed** of the G1 (29 DoF: 6-DoF hands with mimic distal joints, no neck)
+   on a synthetic FK round-trip clip, with the PrimeU (60 DoF) clip of the same length run side by
+   side in the same process as the anchor: frames/s, CPU ms/frame, the ratio G1 / PrimeU and the
+   ratio to the 5,000 frames/s target.
+2. **FK -> IK round trip on G1**: robot motion expressed as a human-layout skeleton (inverse
+   calibration), retargeted back: wrist, fingertip (motions the hand itself produced), elbow and
+   palm residual medians with the calibration given and estimated from the clip.
+3. **Hand stage on real human hand motion** (``../shared/data/dex-retargeting-hand``): the
+   BrainCo right hand vs the 20-DoF hand of PrimeU on the same keypoints: fingertip error per
+   finger and grasp aperture error (thumb-tip to finger-tip distances, robot vs the hand-scaled
+   human target) [mm], and the fraction of frames whose fingertips the 6-DoF hand reaches.
+
+Needs ``../shared/data/g1-brainco`` (the robot folder is built into a temporary folder).
+Usage: ``python benchmarks/bench_g1.py --json [--frames 600]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from _shared import shared_data
+
+
+def _timed(fn):  # noqa: ANN001, ANN202
+    w, c = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - w, time.process_time() - c
+
+
+def _med(x) -> float:  # noqa: ANN001
+    x = np.asarray(x, float)
+    return float(np.nanmedian(x)) if np.isfinite(x).any() else float("nan")
+
+
+def _p95(x) -> float:  # noqa: ANN001
+    x = np.asarray(x, float)
+    return float(np.nanpercentile(x, 95)) if np.isfinite(x).any() else float("nan")
+
+
+def clip(model, frames: int, fps: float, seed: int = 0):  # noqa: ANN001, ANN201
+    from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
+
+    q = synthetic_robot_trajectory(model, frames, fps, seed=seed)
+    return q, synthetic_skeleton_from_robot(model, q, fps, hand_scale=(0.92, 1.08), arm_scale=(1.06, 0.94))
+
+
+def bench_speed(g1, primeu, frames: int, fps: float, repeats: int = 3) -> dict:  # noqa: ANN001
+    from h2h.retarget.retargeter import retarget_skeleton
+
+    out = {}
+    for name, m in (("primeu", primeu), ("g1_brainco", g1)):
+        _, skel = clip(m, frames, fps)
+        retarget_skeleton(skel, m)  # warm-up (numba, caches)
+        best = None
+        for _ in range(repeats):  # interleaving would be fairer; the best of n limits load spikes
+            _, w, c = _timed(lambda m=m, skel=skel: retarget_skeleton(skel, m))
+            best = (w, c) if best is None or w < best[0] else best
+        out[name] = {
+            "offline_fps": frames / best[0], "cpu_ms_per_frame": 1e3 * best[1] / frames, "dof": m.dof
+        }  # fmt: skip
+    g, p = out["g1_brainco"]["offline_fps"], out["primeu"]["offline_fps"]
+    out.update(frames=frames, anchor="primeu offline retarget_skeleton, same clip length, same process",
+               ratio_g1_to_primeu=g / p, target_offline_fps=5000, ratio_g1_to_target=g / 5000)  # fmt: skip
+    return out
+
+
+def bench_roundtrip(g1, frames: int, fps: float) -> dict:  # noqa: ANN001
+    from h2h.retarget.calibration import Calibration
+    from h2h.retarget.retargeter import RetargetConfig, retarget_skeleton
+
+    q, skel = clip(g1, frames, fps, seed=11)
+    given = Calibration(np.array([0.92, 1.08]), np.array([1.06, 0.94]), "given")
+    out = {}
+    runs = (("calibration_given", RetargetConfig(calibration=given)), ("calibration_estimated", None))
+    for label, cfg in runs:
+        lab = retarget_skeleton(skel, g1, cfg)
+        d = lab.diagnostics
+        out[label] = {
+            "wrist_mm_median": _med(d["wrist_error_mm"]),
+            "fingertip_mm_median": _med(d["fingertip_error_mm"]),
+            "fingertip_mm_p95": _p95(d["fingertip_error_mm"]),
+            "elbow_mm_median": _med(d["elbow_error_mm"]),
+            "palm_deg_median": _med(d["palm_orientation_error_deg"]),
+            "ok_fraction": float(np.mean(lab.status == "ok")),
+            "arm_scale": np.asarray(lab.calibration["arm_scale"]).tolist(),
+        }
+    out["targets"] = {"wrist_mm_median": 1.0, "fingertip_mm_median": 2.0}
+    return out
+
+
+def _aperture(tips: np.ndarray) -> np.ndarray:
+    """``(T, 4)`` thumb-tip to index/middle/ring/little-tip distances [mm]."""
+    return 1e3 * np.linalg.norm(tips[:, 1:] - tips[:, :1], axis=-1)
+
+
+def bench_hand(g1, primeu, data: Path) -> dict:  # noqa: ANN001
+    from h2h.retarget.chain import ChainStack
+    from h2h.retarget.hand_only import load_hand_keypoints, retarget_hand_keypoints
+    from h2h.retarget.stages.hand import hand_targets, human_hand_length
+
+    kp = load_hand_keypoints(data / "dex-retargeting-hand" / "human_joint_right.pkl")
+    out = {"frames": int(kp.shape[0]), "clip": "dex-retargeting-hand/human_joint_right.pkl (real right hand)"}
+    for name, m in (("g1_brainco", g1), ("primeu", primeu)):
+        h = m.hands[1]
+        res, w, _ = _timed(lambda h=h: retarget_hand_keypoints(kp, h, fps=30.0))
+        T = kp.shape[0]
+        tips = ChainStack(list(h.chains), repeat=T).fk(h.unflat(res.q).reshape(T * 5, h.nv)).pos
+        tips = tips[:, h.tip_point].reshape(T, 5, 3)
+        tg = hand_targets(kp, h, h.length_m / human_hand_length(kp))
+        ap = np.abs(_aperture(tips) - _aperture(tg.tip))
+        e = res.fingertip_error_mm
+        out[name] = {
+            "hand_dof": h.dof,
+            "fingertip_mm_median_per_finger": np.nanmedian(e, 0).round(2).tolist(),
+            "fingertip_mm_p95": _p95(e),
+            "aperture_error_mm_median": _med(ap),
+            "aperture_error_mm_p95": _p95(ap),
+            "frames_all_tips_within_15mm": float(np.mean(np.nanmax(e, 1) <= 15.0)),
+            "fps": T / w,
+        }
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=600)
+    ap.add_argument("--fps", type=float, default=30.0)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    data = shared_data()
+    if data is None or not (data / "g1-brainco").is_dir():
+        raise SystemExit("needs ../shared/data/g1-brainco")
+    with tempfile.TemporaryDirectory() as tmp:
+        os.environ["H2H_ROBOTS"] = tmp
+        from h2h.embodiment import load_robot
+        from h2h.embodiment.registry import install
+        from h2h.retarget.model import RobotModel
+
+        install("g1_brainco", data / "g1-brainco", tmp)
+        g1 = RobotModel.from_embodiment(load_robot("g1_brainco"))
+        primeu = RobotModel.from_embodiment(load_robot("primeu"))
+        t0 = time.perf_counter()
+        result = {
+            "load_average": os.getloadavg(),
+            "speed": bench_speed(g1, primeu, args.frames, args.fps),
+            "roundtrip": bench_roundtrip(g1, min(args.frames, 300), args.fps),
+            "hand": bench_hand(g1, primeu, data),
+        }
+        result["seconds"] = time.perf_counter() - t0
+    print(json.dumps(result, indent=2) if args.json else result)
+
+
+if __name__ == "__main__":
+    main()
