@@ -1,7 +1,9 @@
 """``h2h batch`` on Ray: every step of every session is a Ray task, chained by object references.
 
-- **Cluster.** Embedded: ``ray.init(num_cpus=workers)`` on this machine, nothing to set up; or
-  ``address`` joins a running cluster (h2h must be importable on its nodes). An already
+- **Cluster.** Embedded: ``ray.init(num_cpus=workers)`` on this machine, nothing to set up, with
+  task workers at normal priority (Ray nices them by 15 by default, which on a machine shared
+  with other work lets every other process starve the batch); or ``address`` joins a running
+  cluster (h2h must be importable on its nodes; the cluster's own settings apply). An already
   initialised Ray (a test, a notebook) is used as it is and left running.
 - **Resources.** Each step declares the CPUs it needs (:attr:`BatchConfig.stage_cpus`, e.g.
   ``recover`` = its detection processes); Ray schedules the tasks on free CPUs. Step ``s+1`` of a
@@ -41,6 +43,8 @@ from h2h.errors import BatchError, H2HError, UnknownNameError
 
 #: Default stages of a batch: the whole convert chain except the per-session review videos.
 DEFAULT_STAGES: tuple[str, ...] = ("recover", "retarget", "export", "report")
+#: Ray settings of the embedded cluster: task workers at normal priority.
+RAY_SYSTEM_CONFIG = {"worker_niceness": 0}
 #: Exit codes: every session landed / some did / none did.
 EXIT_ALL, EXIT_PART, EXIT_NONE = 0, 4, 1
 
@@ -123,7 +127,7 @@ def _init_ray(config: BatchConfig) -> bool:
         if config.address:
             ray.init(address=config.address, **kwargs)
         else:
-            ray.init(num_cpus=config.workers or os.cpu_count(), **kwargs)
+            ray.init(num_cpus=config.workers or os.cpu_count(), _system_config=RAY_SYSTEM_CONFIG, **kwargs)
     except (ConnectionError, ValueError, RuntimeError) as exc:
         raise BatchError(f"cannot start or join Ray ({' '.join(str(exc).split())[:300]})") from exc
     return True

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from h2h.console import console, print_json
+from h2h.console import console, print_json, progress
 
 
 def _parse_hw(text: str | None) -> tuple[int, int] | None:
@@ -30,7 +30,7 @@ def register(app: typer.Typer) -> None:
     def export(
         labels: Path = typer.Argument(..., help="labels.npz (schema h2h.labels/1)."),
         session: Path = typer.Option(..., "--session", help="session.yaml the labels were made from."),
-        lerobot: Path = typer.Option(..., "--lerobot", help="Output LeRobot v3.0 dataset folder."),
+        out: Path = typer.Option(..., "-o", "--out", help="Output LeRobot v3.0 dataset folder."),
         append: bool = typer.Option(False, "--append", help="Add the episode to an existing dataset."),
         image_size: str | None = typer.Option(
             None, "--image-size", help="Resize video frames to HEIGHTxWIDTH px (even numbers)."
@@ -45,21 +45,28 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         """Export retargeted labels and the session's ego video as a LeRobot v3.0 dataset episode."""
-        from h2h.dataset.export import export_labels
+        from h2h.artifacts import Labels, Session
+        from h2h.dataset.export import check_labels_match_session, export_labels
         from h2h.embodiment import load_robot
 
+        labels, session = Labels.load(labels), Session.load(session)
+        check_labels_match_session(labels, session)  # before the progress bar: a wrong pair is one line
         emb = None if robot is None else load_robot(robot)
-        res = export_labels(
-            labels,
-            session,
-            lerobot,
-            append=append,
-            image_size=_parse_hw(image_size),
-            include_ego=not no_ego,
-            include_wrist=not no_wrist,
-            joint_names=None if emb is None else emb.action_order,
-            robot_type=None if emb is None else emb.name,
-        )
+
+        with progress() as bar:
+            task = bar.add_task("export (video frames)", total=None)
+            res = export_labels(
+                labels,
+                session,
+                out,
+                append=append,
+                image_size=_parse_hw(image_size),
+                include_ego=not no_ego,
+                include_wrist=not no_wrist,
+                joint_names=None if emb is None else emb.action_order,
+                robot_type=None if emb is None else emb.name,
+                progress=lambda done, total: bar.update(task, completed=done, total=total),
+            )
         payload = {
             "dataset": str(res.root.resolve()),
             "episodes": res.episode_indices,

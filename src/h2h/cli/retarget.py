@@ -8,8 +8,10 @@ import numpy as np
 import typer
 
 from h2h.artifacts import LABEL_STATUSES, status_counts
+from h2h.artifacts.labels import clip_verdict
+from h2h.cli._options import require_positive
 from h2h.cli.robot import ROBOT_HELP
-from h2h.console import console, print_json
+from h2h.console import print_json, progress
 
 
 def _summary(values: dict[str, np.ndarray]) -> dict[str, dict[str, float | None]]:
@@ -21,6 +23,28 @@ def _summary(values: dict[str, np.ndarray]) -> dict[str, dict[str, float | None]
             continue
         out[k] = {"median": float(np.nanmedian(v)), "p95": float(np.nanpercentile(v, 95))}
     return out
+
+
+def _print_summary(payload: dict) -> None:
+    """Frames, statuses and residuals as tables (stdout)."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    from h2h.cli._tables import fmt, print_verdict, status_table
+    from h2h.console import make_console
+
+    out = make_console()
+    out.print(f"wrote {escape(payload['output'])}: {payload['frames']} frames at {payload['fps']:g} Hz")
+    out.print(status_table({"labels": payload["status"]}))
+    print_verdict(out, payload.get("verdict"))
+    t = Table(title="residuals")
+    for col in ("residual", "median", "p95"):
+        t.add_column(col)
+    for k, v in payload["diagnostics"].items():
+        t.add_row(k, fmt(v["median"]), fmt(v["p95"]))
+    out.print(t)
+    for n in payload.get("notes", []):
+        out.print(f"note: {escape(n)}")
 
 
 def register(app: typer.Typer) -> None:
@@ -46,6 +70,10 @@ def register(app: typer.Typer) -> None:
         """Retarget a 3D human skeleton (or one bare hand) to a robot's action space (PrimeU by default)."""
         from h2h.embodiment import load_robot
         from h2h.errors import RetargetError
+
+        require_positive(fps=fps)
+        if smooth_hz is not None and smooth_hz < 0:
+            raise typer.BadParameter(f"must be >= 0 (0: off), got {smooth_hz:g}", param_hint="'--smooth-hz'")
         from h2h.retarget.model import RobotModel
 
         model = RobotModel.from_embodiment(load_robot(robot))
@@ -75,6 +103,7 @@ def register(app: typer.Typer) -> None:
                 "side": side,
                 "hand_scale": res.hand_scale,
                 "status": status_counts(res.status, LABEL_STATUSES),
+                "verdict": clip_verdict(res.status),
                 "diagnostics": _summary({"fingertip_error_mm": res.fingertip_error_mm}),
             }
         else:
@@ -85,7 +114,10 @@ def register(app: typer.Typer) -> None:
 
             skel = Skeleton.load(skeleton)
             cfg = RetargetConfig() if smooth_hz is None else RetargetConfig(smooth_cutoff_hz=smooth_hz)
-            labels = retarget_skeleton(skel, model, cfg)
+            with progress() as bar:  # one batch solve over every frame: no per-frame steps to show
+                task = bar.add_task("retarget (batch solve)", total=skel.num_frames)
+                labels = retarget_skeleton(skel, model, cfg)
+                bar.update(task, completed=skel.num_frames)
             labels.save(out)
             diag = {k: v for k, v in labels.diagnostics.items() if np.asarray(v).dtype != bool}
             rates = {
@@ -98,6 +130,7 @@ def register(app: typer.Typer) -> None:
                 "frames": labels.num_frames,
                 "fps": labels.fps,
                 "status": status_counts(labels.status, LABEL_STATUSES),
+                "verdict": labels.verdict,
                 "calibration": {k: v for k, v in labels.calibration.items() if k.endswith("scale")},
                 "diagnostics": _summary(diag),
                 "active_fraction": rates,
@@ -107,11 +140,4 @@ def register(app: typer.Typer) -> None:
         if json_out:
             print_json(payload)
         else:
-            console.print(
-                f"wrote {out}: {payload['frames']} frames at {payload['fps']:g} fps, "
-                f"status {payload['status']}"
-            )
-            for k, v in payload["diagnostics"].items():
-                console.print(f"  {k}: median {v['median']}, p95 {v['p95']}")
-            for n in payload.get("notes", []):
-                console.print(f"  note: {n}")
+            _print_summary(payload)

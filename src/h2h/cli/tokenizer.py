@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from h2h.artifacts import DEFAULT_HORIZON
+from h2h.cli._options import require_positive
 from h2h.cli.robot import ROBOT_HELP
 from h2h.console import console, print_json
 
@@ -21,10 +22,10 @@ tokenizer_app = typer.Typer(
 def fit(
     dataset: Path = typer.Option(..., "--dataset", help="LeRobot v3 dataset (60-DoF state, action order)."),
     out: Path = typer.Option(..., "-o", "--out", help="Tokenizer folder to write (replaced if it exists)."),
-    horizon: int = typer.Option(DEFAULT_HORIZON, "--horizon", help="Chunk length H [frames]."),
-    vocab: int = typer.Option(1024, "--vocab", help="BPE vocabulary size."),
+    horizon: int = typer.Option(DEFAULT_HORIZON, "--horizon", min=2, help="Chunk length H [frames]."),
+    vocab: int = typer.Option(1024, "--vocab", min=2, help="BPE vocabulary size."),
     scale: float = typer.Option(10.0, "--scale", help="DCT coefficient scale before rounding."),
-    stride: int = typer.Option(1, "--stride", help="Step between fit windows [frames]."),
+    stride: int = typer.Option(1, "--stride", min=1, help="Step between fit windows [frames]."),
     json_out: bool = typer.Option(False, "--json", help="Print a summary as JSON."),
     robot: str | None = typer.Option(None, "--robot", help=ROBOT_HELP),
 ) -> None:
@@ -36,7 +37,8 @@ def fit(
     from h2h.tokenizer.fast import FastConfig, FastTokenizer
 
     emb = load_robot(robot)
-    win = all_windows(load_episodes(dataset, emb), horizon, max(stride, 1))
+    require_positive(scale=scale)
+    win = all_windows(load_episodes(dataset, emb), horizon, stride)
     cfg = FastConfig(horizon=horizon, dof=emb.dof, scale=scale, vocab_size=vocab)
     tok = FastTokenizer.fit(win.chunks, cfg)
     tok.save(out)
@@ -109,17 +111,15 @@ def _table(result: dict) -> None:
 def diagnose(
     human: Path | None = typer.Option(None, "--human", help="Human-derived LeRobot v3 dataset."),
     robot: Path | None = typer.Option(None, "--robot", help="Robot LeRobot v3 dataset (60-DoF)."),
-    synthetic_robot: bool = typer.Option(
-        False, "--synthetic-robot", help="Generate a SYNTHETIC robot domain on the fly (no --robot)."
-    ),
-    synthetic_human: bool = typer.Option(
-        False, "--synthetic-human", help="Make SYNTHETIC human-derived labels on the fly."
-    ),
-    windows: int = typer.Option(100, "--windows", help="Evaluation windows."),
-    horizon: int = typer.Option(DEFAULT_HORIZON, "--horizon", help="Chunk length H [frames]."),
-    vocab: int = typer.Option(1024, "--vocab", help="BPE vocabulary size."),
+    synthetic_robot: bool = typer.Option(False, "--synthetic-robot",
+                                         help="Generate a SYNTHETIC robot domain on the fly (no --robot)."),
+    synthetic_human: bool = typer.Option(False, "--synthetic-human",
+                                         help="Make SYNTHETIC human-derived labels on the fly."),
+    windows: int = typer.Option(100, "--windows", min=1, help="Evaluation windows."),
+    horizon: int = typer.Option(DEFAULT_HORIZON, "--horizon", min=2, help="Chunk length H [frames]."),
+    vocab: int = typer.Option(1024, "--vocab", min=2, help="BPE vocabulary size."),
     scale: float = typer.Option(10.0, "--scale", help="DCT coefficient scale before rounding."),
-    robot_episodes: int = typer.Option(12, "--robot-episodes", help="Synthetic robot episodes."),
+    robot_episodes: int = typer.Option(12, "--robot-episodes", min=1, help="Synthetic robot episodes."),
     seed: int = typer.Option(0, "--seed", help="Window sampling / synthetic data seed."),
     no_binning: bool = typer.Option(False, "--no-binning", help="Skip the uniform-binning baseline."),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
@@ -133,6 +133,7 @@ def diagnose(
     from h2h.tokenizer.diagnostics import diagnose as run_diagnose
     from h2h.tokenizer.diagnostics import load_episodes
 
+    require_positive(scale=scale)
     if (human is None) == (not synthetic_human):
         raise ConfigError("give exactly one of --human DATASET or --synthetic-human")
     if robot is not None and synthetic_robot:
