@@ -215,7 +215,8 @@ def numeric_arm_seed(
     Solves the arm task (Eq. ``part_ik``, this stage's weights) from the rest posture and
     ``starts - 1`` fixed pseudo-random postures inside the limits, a few LM iterations each, and
     keeps per frame the start with the lowest cost, so the arm's branch (shoulder flipped or not)
-    is chosen by the targets instead of by the nearest local minimum of one start.
+    is chosen by the targets instead of by the nearest local minimum of one start. (12 starts x 12
+    iterations: 6 x 8 was 1.6x faster but put 42 % of one G1 round-trip clip on a wrong branch.)
 
     Args:
         chain: the arm chain; wrist, elbow: ``(T, 3)``; hand_R: ``(T, 3, 3)``; arm_valid,
