@@ -78,7 +78,7 @@ def test_a_bound_merely_touched_leaves_the_frame_ok():
     diag["guard_correction_rad"][3:6, 2] = 0.2 * cfg.guard_degraded_rad  # touched: small clamp
     diag["velocity_clamped"][10, 5] = True
     diag["guard_correction_rad"][10:13, 5] = 3.0 * cfg.guard_degraded_rad  # material, then catching up
-    status, reason = frame_status(diag, tg, skel.frame_status, cfg)
+    status, reason, _ = frame_status(diag, tg, skel.frame_status, cfg)
     assert np.all(status[3:6] == "ok"), reason[3:6]
     assert status[10] == "degraded" and "velocity bound active" in reason[10]
     assert np.all(status[11:13] == "degraded") and all("catching up" in r for r in reason[11:13])
@@ -98,7 +98,7 @@ def test_keypoint_jitter_is_smoothed_not_clamped_and_frames_stay_ok():
         fps=skel.fps,
         source="synthetic",
     )
-    plain = retarget_skeleton(noisy, m, RetargetConfig(smooth_min_cutoff_hz=0.0))
+    plain = retarget_skeleton(noisy, m, RetargetConfig(smooth_min_cutoff_hz=0.0, rate_projection=False))
     labels = retarget_skeleton(noisy, m)
     corr = labels.diagnostics["guard_correction_rad"]
     # the plain 8 Hz smoothing leaves jitter that the guard clamps materially
