@@ -416,8 +416,9 @@ def rest_bends(model: HandModel) -> np.ndarray:
     """``(5, 2)`` signed bend [rad] between consecutive segments at q = 0, at joint3 and joint4.
 
     Positive where the rest bend is in the direction the joint flexes (the sign of the bend
-    against the derivative of the distal segment direction with respect to the joint). The default robot's 4-joint
-    fingers are built with 2.4-3.1 deg rest bends, so joint angle = human bend - rest bend.
+    against the derivative of the distal segment direction with respect to the joint). The default
+    robot's 4-joint fingers are built with 2.4-3.1 deg rest bends, so joint angle = human bend -
+    rest bend.
     """
     out = np.zeros((len(model.chains), 2))
     for f, c in enumerate(model.chains):
