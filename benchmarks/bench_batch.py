@@ -34,9 +34,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _shared import REPO, pose2sim_calibration, shared_data  # noqa: E402
+from h2h.artifacts.session import make_session  # noqa: E402
 from h2h.batch.engine import BatchConfig, run_batch  # noqa: E402
 from h2h.batch.sources import collect_sources  # noqa: E402
-from h2h.capture.session import make_session  # noqa: E402
 from h2h.capture.video import encode_mp4  # noqa: E402
 from h2h.synthetic import importer_files as fx  # noqa: E402
 from h2h.synthetic.capture import synthetic_keypoints  # noqa: E402
@@ -52,8 +52,26 @@ def synthetic_video_session(folder: Path, motion: str, seed: int, seconds: float
     )
 
 
-def pose2sim_session(folder: Path) -> Path | None:
-    """A session.yaml for the real pose2sim-single capture (4 views, 60 fps), or None when absent."""
+def _first_frames(src: Path, dst: Path, n: int) -> Path:
+    """The first ``n`` frames of ``src`` re-encoded (H.264, same size and rate) to ``dst``."""
+    from h2h.capture.video import VideoReader, probe
+
+    fps = probe(src).fps
+
+    def frames():
+        with VideoReader(src) as r:
+            for i, _t, rgb in r:
+                if i >= n:
+                    return
+                yield rgb
+
+    encode_mp4(dst, frames(), fps, preset="veryfast")
+    return dst
+
+
+def pose2sim_session(folder: Path, frames: int | None = None) -> Path | None:
+    """A session.yaml for the real pose2sim-single capture (4 views, 60 fps, 100 frames; the first
+    ``frames`` of each view when given), or None when the shared data is absent."""
     data = shared_data()
     if data is None or not (data / "pose2sim-single").is_dir():
         return None
@@ -61,6 +79,8 @@ def pose2sim_session(folder: Path) -> Path | None:
     folder.mkdir(parents=True, exist_ok=True)
     calib = pose2sim_calibration(root).save(folder / "calib.toml")
     videos = {n: root / "videos" / f"{n}.mp4" for n in ("cam01", "cam02", "cam03", "cam04")}
+    if frames is not None:
+        videos = {n: _first_frames(p, folder / f"{n}_first{frames}.mp4", frames) for n, p in videos.items()}
     sess = make_session(videos, calib, "lunge and reach (pose2sim-single)", output_fps=30, root=folder)
     return sess.save(folder / "session.yaml")
 
@@ -81,11 +101,12 @@ def _rate(report: dict, kind: str, steps: tuple[str, ...]) -> dict:
 
 
 def part_speedup(work: Path, small: bool) -> dict:
-    base = pose2sim_session(work / "pose2sim")
     n = 2 if small else 4
+    n_frames = 20 if small else 40
+    base = pose2sim_session(work / "pose2sim", frames=n_frames)
     if base is not None:
         rows = [{"session": str(base), "id": f"pose2sim_{i}"} for i in range(n)]
-        kind = "pose2sim-single (real video, MediaPipe detection)"
+        kind = f"pose2sim-single, first {n_frames} frames of its 4 real views (MediaPipe detection)"
     else:
         rows = []
         for i in range(n):

@@ -73,10 +73,14 @@ def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
         raise
 
 
-def save_npz_atomic(path: str | os.PathLike, **arrays: np.ndarray) -> Path:
-    """``np.savez_compressed`` through :func:`atomic_path`. Returns ``path``."""
+def save_npz_atomic(path: str | os.PathLike, *, compressed: bool = True, **arrays: np.ndarray) -> Path:
+    """``np.savez_compressed`` (or ``np.savez`` when not ``compressed``) through :func:`atomic_path`.
+
+    Returns ``path``. Compressing float arrays costs ~20x the CPU of writing them for about half
+    the size (a 1,800-frame skeleton: 0.23 s vs 0.01 s, 2.1 vs 3.9 MB).
+    """
     path = Path(path)
     with atomic_path(path, suffix=".npz") as tmp:
         with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
+            (np.savez_compressed if compressed else np.savez)(fh, **arrays)
     return path

@@ -17,9 +17,9 @@ from h2h.atomic import save_npz_atomic
 
 
 def save_versioned_npz(path: str | os.PathLike, schema_version: str,
-                       arrays: Mapping[str, np.ndarray]) -> Path:
-    """Write ``arrays`` plus ``schema_version`` as a compressed ``.npz``, atomically. Returns ``path``."""
-    return save_npz_atomic(path, schema_version=np.array(schema_version), **arrays)
+                       arrays: Mapping[str, np.ndarray], compressed: bool = True) -> Path:
+    """Write ``arrays`` plus ``schema_version`` as a (compressed) ``.npz``, atomically. Returns ``path``."""
+    return save_npz_atomic(path, compressed=compressed, schema_version=np.array(schema_version), **arrays)
 
 
 def load_versioned_npz(

@@ -121,8 +121,8 @@ class Skeleton:
             raise SkeletonFormatError(f"unknown frame_status values {sorted(bad)}; use {FRAME_STATUSES}")
         check_metric_units(self)
 
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write atomically as ``skeleton.npz`` (schema :data:`SCHEMA_VERSION`)."""
+    def save(self, path: str | os.PathLike, compressed: bool = True) -> Path:
+        """Write atomically as ``skeleton.npz`` (schema :data:`SCHEMA_VERSION`; ``compressed``: deflate)."""
         positions = np.where(self.valid[..., None], self.positions_m, np.nan)
         arrays = dict(
             timestamps_s=self.timestamps_s,
@@ -141,7 +141,7 @@ class Skeleton:
         )
         for k, v in self.extra.items():
             arrays[f"extra_{k}"] = v
-        return save_versioned_npz(path, SCHEMA_VERSION, arrays)
+        return save_versioned_npz(path, SCHEMA_VERSION, arrays, compressed=compressed)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Skeleton:

@@ -49,12 +49,26 @@ def throughput(outcomes: list[dict[str, Any]], stage_cpus) -> dict[str, dict[str
 
 
 def projection(rates: dict[str, dict[str, dict[str, float]]]) -> dict[str, Any]:
-    """Core-hours for the corpus at the measured per-core rates, per input kind and stage."""
+    """Core-hours for the corpus at the measured per-core rates, per input kind and stage.
+
+    ``core_hours_*`` use wall time x declared CPUs (what a cluster reservation costs; inflated on a
+    machine shared with other work); ``cpu_hours_*`` use the tasks' CPU time (the work itself).
+    """
     frames = CORPUS_HOURS * 3600.0 * CORPUS_FPS
     out: dict[str, Any] = {"corpus_hours": CORPUS_HOURS, "corpus_fps": CORPUS_FPS, "corpus_frames": frames}
     for kind, steps in rates.items():
         per = {s: frames / a["fps_per_core"] / 3600.0 for s, a in steps.items() if a.get("fps_per_core")}
-        out[kind] = {"core_hours_per_stage": per, "core_hours_total": sum(per.values())}
+        cpu = {
+            s: frames * a["cpu_ms_per_frame"] / 1e3 / 3600.0
+            for s, a in steps.items()
+            if a.get("cpu_ms_per_frame")
+        }
+        out[kind] = {
+            "core_hours_per_stage": per,
+            "core_hours_total": sum(per.values()),
+            "cpu_hours_per_stage": cpu,
+            "cpu_hours_total": sum(cpu.values()),
+        }
     return out
 
 
@@ -156,15 +170,15 @@ def _html(p: dict[str, Any]) -> str:
         ],
     )
     pr = p["projection"]
+    kinds = {k: v for k, v in pr.items() if isinstance(v, dict)}
     proj = _table(
-        ["input", "stage", "core-hours"],
+        ["input", "stage", "core-hours (wall x CPUs)", "CPU-hours"],
         [
-            [k, s, h]
-            for k, v in pr.items()
-            if isinstance(v, dict)
+            [k, s, h, v["cpu_hours_per_stage"].get(s)]
+            for k, v in kinds.items()
             for s, h in v["core_hours_per_stage"].items()
         ]
-        + [[k, "total", v["core_hours_total"]] for k, v in pr.items() if isinstance(v, dict)],
+        + [[k, "total", v["core_hours_total"], v["cpu_hours_total"]] for k, v in kinds.items()],
     )
     ds = p["dataset"]
     style = (

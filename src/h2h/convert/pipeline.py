@@ -31,6 +31,7 @@ the cause; outputs of earlier stages are complete and unchanged (writes are atom
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -127,7 +128,9 @@ def _sha_file(path: Path, h: hashlib._Hash) -> None:
             h.update(chunk)
 
 
+@functools.lru_cache(maxsize=64)
 def _code_digest(packages: tuple[str, ...]) -> str:
+    """Digest of the packages' source, once per process: the code this process runs."""
     import h2h
 
     root = Path(h2h.__file__).parent
@@ -539,8 +542,8 @@ def _given_skeleton(session, d: Path, final_path: Path) -> int:
     """The ``recover`` stage of a skeleton session: validate the given skeleton and take it as it is."""
     from h2h.artifacts import Skeleton
 
-    skel = Skeleton.load(session.skeleton)
-    skel.save(d / "skeleton.npz")
+    skel = Skeleton.load(session.skeleton)  # validates; the file is then taken byte for byte
+    shutil.copyfile(session.skeleton, d / "skeleton.npz")
     raw = skel.extra.get("provenance_json")
     rsum = {
         "skeleton_source": skel.source,

@@ -13,7 +13,8 @@ Frame statuses of an imported skeleton (the source is a measured 3D pose, not a 
 
 The output folder::
 
-    skeleton.npz    schema h2h.skeleton/1, ``source`` = the format name, ``extra_provenance_json``
+    skeleton.npz    schema h2h.skeleton/1 (uncompressed), ``source`` = the format name,
+                    ``extra_provenance_json``
     session.yaml    ``skeleton: skeleton.npz`` (+ ``ego`` when the source has an ego video), the
                     instruction and ``output_fps``: what ``h2h convert`` and ``h2h batch`` read
     import.json     the provenance (source file, format, conversions, counts), for people
@@ -230,7 +231,7 @@ def write_import(
         raise ImportFormatError(
             f"{skeleton.source}: no frame has a usable keypoint; check the file and the joint layout"
         )
-    skel_path = skeleton.save(out / "skeleton.npz")
+    skel_path = skeleton.save(out / "skeleton.npz", compressed=False)  # CPU over disk: stages re-read it
     prov = provenance_of(skeleton)
     counts = {s: int((skeleton.frame_status == s).sum()) for s in ("ok", "partial", "failed")}
     with atomic_path(out / "import.json") as tmp:
