@@ -33,9 +33,11 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import ray  # noqa: E402
+
 from _shared import REPO, pose2sim_calibration, shared_data  # noqa: E402
 from h2h.artifacts.session import make_session  # noqa: E402
-from h2h.batch.engine import BatchConfig, run_batch  # noqa: E402
+from h2h.batch.engine import RAY_SYSTEM_CONFIG, BatchConfig, run_batch  # noqa: E402
 from h2h.batch.sources import collect_sources  # noqa: E402
 from h2h.capture.video import encode_mp4  # noqa: E402
 from h2h.synthetic import importer_files as fx  # noqa: E402
@@ -96,6 +98,7 @@ def _rate(report: dict, kind: str, steps: tuple[str, ...]) -> dict:
         "core_seconds": core,
         "fps_per_core": n / core if core else None,
         "cpu_ms_per_frame": 1e3 * cpu / n if n else None,
+        "fps_per_cpu_second": n / cpu if cpu else None,
         "per_stage_fps_per_core": {s: thr[s]["fps_per_core"] for s in steps if s in thr},
     }
 
@@ -160,6 +163,18 @@ def part_importers(work: Path, small: bool, image_size: tuple[int, int]) -> dict
     man.write_text("".join(json.dumps(r) + "\n" for r in rows))
     dst = work / "importers_out"
     shutil.rmtree(dst, ignore_errors=True)
+    # one Ray worker, warmed up first (imports, numba cache loads) on a short episode not measured
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False, _system_config=RAY_SYSTEM_CONFIG)
+    warm = work / "warm"
+    kp = synthetic_keypoints("reach", np.arange(90) / 30.0, seed=99)
+    fx.write_egodex(src / "warm.hdf5", kp, "reach (synthetic EgoDex layout, warm-up)")
+    (work / "warm.jsonl").write_text(
+        json.dumps({"format": "egodex", "source": str(src / "warm.hdf5")}) + "\n"
+    )
+    shutil.rmtree(warm, ignore_errors=True)
+    run_batch(
+        collect_sources([work / "warm.jsonl"]), warm, BatchConfig(stages=("recover", "retarget", "export"))
+    )
     res = run_batch(collect_sources([man]), dst, BatchConfig(stages=("recover", "retarget"), workers=1))
     rep = json.loads(res.report_json.read_text())
     no_video = _rate(rep, "skeleton", ("import", "recover", "retarget"))
@@ -184,13 +199,16 @@ def part_importers(work: Path, small: bool, image_size: tuple[int, int]) -> dict
         BatchConfig(stages=("recover", "retarget", "export"), workers=1, image_size=image_size),
     )
     vrep = json.loads(vres.report_json.read_text())
+    ray.shutdown()
     return {
-        "anchor": "frames per core-second, import + recover + retarget, one Ray worker",
+        "anchor": "frames per core-second, import + recover + retarget, one warmed-up Ray worker",
+        "note": "fps_per_core: frames / (wall x declared CPUs), shared machine; fps_per_cpu_second: task CPU",
         "episodes": n,
         "frames_per_episode": T,
         "source_to_labels": no_video,
         "target_fps_per_core": 3000,
-        "met": bool(no_video["fps_per_core"] and no_video["fps_per_core"] >= 3000),
+        "met_wall": bool(no_video["fps_per_core"] and no_video["fps_per_core"] >= 3000),
+        "met_cpu": bool(no_video["fps_per_cpu_second"] and no_video["fps_per_cpu_second"] >= 3000),
         "with_ego_video": {
             "episodes": 2,
             "frames_per_episode": Tv,
