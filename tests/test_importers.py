@@ -323,7 +323,8 @@ def test_convert_runs_an_imported_skeleton_session(tmp_path, gt):
         imp.session_path, tmp_path / "conv", stages=("recover", "retarget", "export", "recording")
     )
     s = res.summary
-    assert s["status"] == "ok" and s["skeleton_source"] == "egodex" and s["frames"] == T
+    assert s["run"] == "completed" and s["skeleton_source"] == "egodex" and s["frames"] == T
+    assert s["label_verdict"]["verdict"] in ("ok", "degraded", "failed")
     assert s["skeleton_provenance"]["format"] == "egodex"
     assert s["skipped"]["recording"].startswith("no exo videos")
     np.testing.assert_array_equal(Skeleton.load(res.paths["skeleton"]).positions_m, imp.skeleton.positions_m)
