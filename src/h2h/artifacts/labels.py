@@ -22,6 +22,8 @@ key                         shape/dtype   meaning
 ``ego_frame_index``         (T,) i64      matching ego frame, -1 if none
 ``diag_<name>``             (T, ...) f32  per-frame diagnostics, see :data:`DIAGNOSTICS`
 ``calib_<name>``            any           the human -> robot calibration used (similarities)
+``session_sha256``          () str        fingerprint of the session the skeleton came from ('' if
+                                          none): export refuses another session's labels
 ==========================  ============  ========================================================
 """
 
@@ -112,6 +114,7 @@ class Labels:
     thresholds: dict[str, float] = field(default_factory=dict)  # wrist_mm, fingertip_mm, palm_deg, guard_rad
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
     calibration: dict[str, np.ndarray] = field(default_factory=dict)
+    session_sha256: str = ""  # the session the skeleton was recovered from ('' = not bound to one)
 
     def __post_init__(self) -> None:
         self.joint_names = tuple(str(n) for n in self.joint_names)
@@ -185,6 +188,7 @@ class Labels:
             ego_frame_index=np.asarray(self.ego_frame_index, np.int64),
             reason_codes=np.asarray(self.reason_codes).astype(str),
             verdict=np.array(json.dumps(self.verdict)),
+            session_sha256=np.array(self.session_sha256),
         )
         for k, v in self.diagnostics.items():
             arrays[f"diag_{k}"] = np.asarray(v)
@@ -217,4 +221,5 @@ class Labels:
             diagnostics={k[5:]: v for k, v in data.items() if k.startswith("diag_")},
             calibration={k[6:]: v for k, v in data.items() if k.startswith("calib_")},
             thresholds={k[10:]: float(v) for k, v in data.items() if k.startswith("threshold_")},
+            session_sha256=str(data["session_sha256"]) if "session_sha256" in data else "",
         )

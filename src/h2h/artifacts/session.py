@@ -30,6 +30,8 @@ are capture's job (:mod:`h2h.capture.session`); this module only holds the value
 
 from __future__ import annotations
 
+import difflib
+import hashlib
 import os
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -126,22 +128,7 @@ class Session:
         version = data.get("h2h_session", FORMAT_VERSION)
         if version != FORMAT_VERSION:
             raise SessionError(f"unsupported h2h_session version {version!r} (expected {FORMAT_VERSION})")
-        unknown = set(data) - {
-            "h2h_session",
-            "instruction",
-            "calibration",
-            "ego",
-            "exo",
-            "wrist",
-            "output_fps",
-            "keypoints",
-            "skeleton",
-        }
-        if unknown:
-            raise SessionError(
-                f"unknown keys {sorted(unknown)}; valid keys are h2h_session, instruction, "
-                "calibration, ego, exo, wrist, output_fps, keypoints, skeleton"
-            )
+        _reject_unknown_keys(data, _TOP_KEYS, "")
 
         def resolve(p: object, what: str) -> Path:
             if not isinstance(p, str | os.PathLike) or not str(p):
@@ -152,6 +139,7 @@ class Session:
         def stream(entry: object, what: str, name_key: str | None, default_name: str) -> Stream:
             if isinstance(entry, str):
                 entry = {"path": entry}
+            _reject_unknown_keys(entry, ("path", "offset_s", *((name_key,) if name_key else ())), what)
             if not isinstance(entry, Mapping) or "path" not in entry:
                 raise SessionError(f"{what}: expected {{path: ..., offset_s: ...}}, got {entry!r}")
             name = str(entry.get(name_key, default_name)) if name_key else default_name
@@ -251,6 +239,74 @@ class Session:
         with atomic_path(path) as tmp:
             tmp.write_text(text)
         return path
+
+
+_FINGERPRINT_BYTES = 1 << 20  # head and tail of each file read for its fingerprint
+
+
+def _file_fingerprint(path: Path, h) -> None:
+    """Size plus the first and last MiB of a file (videos can be gigabytes); '<missing>' if absent."""
+    if not path.is_file():
+        h.update(b"<missing>")
+        return
+    size = path.stat().st_size
+    h.update(str(size).encode())
+    with open(path, "rb") as fh:
+        h.update(fh.read(_FINGERPRINT_BYTES))
+        if size > 2 * _FINGERPRINT_BYTES:
+            fh.seek(-_FINGERPRINT_BYTES, os.SEEK_END)
+            h.update(fh.read())
+
+
+def session_fingerprint(session: Session) -> str:
+    """sha256 of what a session's skeleton and labels are made from: each stream's role, name,
+    offset and file content (size, first and last MiB), the calibration file, the keypoint files,
+    a given skeleton file and the output rate.
+
+    Paths and the instruction are left out: a session folder may move, and its task text may be
+    corrected, without making its labels another session's.
+    """
+    h = hashlib.sha256(b"h2h.session/1")
+    roles = ([("ego", session.ego)] if session.ego else []) + [("exo", s) for s in session.exo] + [
+        ("wrist", s) for s in session.wrist
+    ]
+    for role, s in roles:
+        h.update(f"|{role}:{s.name}:{float(s.offset_s)!r}:".encode())
+        _file_fingerprint(Path(s.path), h)
+    if session.calibration_path is not None:
+        h.update(b"|calibration:")
+        _file_fingerprint(Path(session.calibration_path), h)
+    if session.skeleton is not None:  # a skeleton session: its given skeleton.npz
+        h.update(b"|skeleton:")
+        _file_fingerprint(Path(session.skeleton), h)
+    for cam in sorted(session.keypoints):
+        h.update(f"|keypoints:{cam}:".encode())
+        _file_fingerprint(Path(session.keypoints[cam]), h)
+    h.update(f"|fps:{session.output_fps!r}".encode())
+    return h.hexdigest()
+
+
+_TOP_KEYS = (
+    "h2h_session", "instruction", "calibration", "ego", "exo", "wrist", "output_fps", "keypoints", "skeleton",
+)
+
+
+def _reject_unknown_keys(entry: object, valid: Sequence[str], where: str) -> None:
+    """A :class:`SessionError` naming each unknown key of a mapping, with the closest valid key.
+
+    Unknown keys are never ignored: a typo such as ``ofset_s`` would silently drop the offset.
+    """
+    if not isinstance(entry, Mapping):
+        return
+    unknown = [str(k) for k in entry if k not in valid]
+    if not unknown:
+        return
+    hints = []
+    for k in unknown:
+        close = difflib.get_close_matches(k, valid, n=1, cutoff=0.6)
+        hints.append(f"{k!r} (did you mean {close[0]!r}?)" if close else repr(k))
+    prefix = f"{where}: " if where else ""
+    raise SessionError(f"{prefix}unknown key {', '.join(hints)}; valid keys are {', '.join(valid)}")
 
 
 def make_session(

@@ -9,7 +9,8 @@ import typer
 
 from h2h.artifacts import LABEL_STATUSES, status_counts
 from h2h.artifacts.labels import clip_verdict
-from h2h.console import console, print_json
+from h2h.cli._options import require_positive
+from h2h.console import print_json, progress
 
 
 def _summary(values: dict[str, np.ndarray]) -> dict[str, dict[str, float | None]]:
@@ -21,6 +22,26 @@ def _summary(values: dict[str, np.ndarray]) -> dict[str, dict[str, float | None]
             continue
         out[k] = {"median": float(np.nanmedian(v)), "p95": float(np.nanpercentile(v, 95))}
     return out
+
+
+def _print_summary(payload: dict) -> None:
+    """Frames, statuses and residuals as tables (stdout)."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    from h2h.cli._tables import fmt, print_verdict, status_table
+    from h2h.console import make_console
+
+    out = make_console()
+    out.print(f"wrote {escape(payload['output'])}: {payload['frames']} frames at {payload['fps']:g} Hz")
+    out.print(status_table({"labels": payload["status"]}))
+    print_verdict(out, payload.get("verdict"))
+    t = Table(title="residuals")
+    for col in ("residual", "median", "p95"):
+        t.add_column(col)
+    for k, v in payload["diagnostics"].items():
+        t.add_row(k, fmt(v["median"]), fmt(v["p95"]))
+    out.print(t)
 
 
 def register(app: typer.Typer) -> None:
@@ -45,6 +66,10 @@ def register(app: typer.Typer) -> None:
         """Retarget a 3D human skeleton (or one bare hand) to the PrimeU 60-DoF action space."""
         from h2h.embodiment import load_primeu
         from h2h.errors import RetargetError
+
+        require_positive(fps=fps)
+        if smooth_hz is not None and smooth_hz < 0:
+            raise typer.BadParameter(f"must be >= 0 (0: off), got {smooth_hz:g}", param_hint="'--smooth-hz'")
         from h2h.retarget.model import RobotModel
 
         model = RobotModel.from_embodiment(load_primeu())
@@ -85,7 +110,10 @@ def register(app: typer.Typer) -> None:
 
             skel = Skeleton.load(skeleton)
             cfg = RetargetConfig() if smooth_hz is None else RetargetConfig(smooth_cutoff_hz=smooth_hz)
-            labels = retarget_skeleton(skel, model, cfg)
+            with progress() as bar:  # one batch solve over every frame: no per-frame steps to show
+                task = bar.add_task("retarget (batch solve)", total=skel.num_frames)
+                labels = retarget_skeleton(skel, model, cfg)
+                bar.update(task, completed=skel.num_frames)
             labels.save(out)
             diag = {k: v for k, v in labels.diagnostics.items() if np.asarray(v).dtype != bool}
             rates = {
@@ -106,12 +134,4 @@ def register(app: typer.Typer) -> None:
         if json_out:
             print_json(payload)
         else:
-            v = payload["verdict"]
-            console.print(
-                f"wrote {out}: {payload['frames']} frames at {payload['fps']:g} fps, "
-                f"status {payload['status']}; verdict {v['verdict']} ({100 * v['ok_fraction']:.1f}% ok"
-                + (f"; frames per reason {v['reasons']}" if v["reasons"] else "")
-                + ")"
-            )
-            for k, v in payload["diagnostics"].items():
-                console.print(f"  {k}: median {v['median']}, p95 {v['p95']}")
+            _print_summary(payload)
