@@ -33,10 +33,12 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import ray  # noqa: E402
+
 from _shared import REPO, pose2sim_calibration, shared_data  # noqa: E402
-from h2h.batch.engine import BatchConfig, run_batch  # noqa: E402
+from h2h.artifacts.session import make_session  # noqa: E402
+from h2h.batch.engine import RAY_SYSTEM_CONFIG, BatchConfig, run_batch  # noqa: E402
 from h2h.batch.sources import collect_sources  # noqa: E402
-from h2h.capture.session import make_session  # noqa: E402
 from h2h.capture.video import encode_mp4  # noqa: E402
 from h2h.synthetic import importer_files as fx  # noqa: E402
 from h2h.synthetic.capture import synthetic_keypoints  # noqa: E402
@@ -52,8 +54,26 @@ def synthetic_video_session(folder: Path, motion: str, seed: int, seconds: float
     )
 
 
-def pose2sim_session(folder: Path) -> Path | None:
-    """A session.yaml for the real pose2sim-single capture (4 views, 60 fps), or None when absent."""
+def _first_frames(src: Path, dst: Path, n: int) -> Path:
+    """The first ``n`` frames of ``src`` re-encoded (H.264, same size and rate) to ``dst``."""
+    from h2h.capture.video import VideoReader, probe
+
+    fps = probe(src).fps
+
+    def frames():
+        with VideoReader(src) as r:
+            for i, _t, rgb in r:
+                if i >= n:
+                    return
+                yield rgb
+
+    encode_mp4(dst, frames(), fps, preset="veryfast")
+    return dst
+
+
+def pose2sim_session(folder: Path, frames: int | None = None) -> Path | None:
+    """A session.yaml for the real pose2sim-single capture (4 views, 60 fps, 100 frames; the first
+    ``frames`` of each view when given), or None when the shared data is absent."""
     data = shared_data()
     if data is None or not (data / "pose2sim-single").is_dir():
         return None
@@ -61,6 +81,8 @@ def pose2sim_session(folder: Path) -> Path | None:
     folder.mkdir(parents=True, exist_ok=True)
     calib = pose2sim_calibration(root).save(folder / "calib.toml")
     videos = {n: root / "videos" / f"{n}.mp4" for n in ("cam01", "cam02", "cam03", "cam04")}
+    if frames is not None:
+        videos = {n: _first_frames(p, folder / f"{n}_first{frames}.mp4", frames) for n, p in videos.items()}
     sess = make_session(videos, calib, "lunge and reach (pose2sim-single)", output_fps=30, root=folder)
     return sess.save(folder / "session.yaml")
 
@@ -76,16 +98,18 @@ def _rate(report: dict, kind: str, steps: tuple[str, ...]) -> dict:
         "core_seconds": core,
         "fps_per_core": n / core if core else None,
         "cpu_ms_per_frame": 1e3 * cpu / n if n else None,
+        "fps_per_cpu_second": n / cpu if cpu else None,
         "per_stage_fps_per_core": {s: thr[s]["fps_per_core"] for s in steps if s in thr},
     }
 
 
 def part_speedup(work: Path, small: bool) -> dict:
-    base = pose2sim_session(work / "pose2sim")
     n = 2 if small else 4
+    n_frames = 20 if small else 40
+    base = pose2sim_session(work / "pose2sim", frames=n_frames)
     if base is not None:
         rows = [{"session": str(base), "id": f"pose2sim_{i}"} for i in range(n)]
-        kind = "pose2sim-single (real video, MediaPipe detection)"
+        kind = f"pose2sim-single, first {n_frames} frames of its 4 real views (MediaPipe detection)"
     else:
         rows = []
         for i in range(n):
@@ -139,6 +163,18 @@ def part_importers(work: Path, small: bool, image_size: tuple[int, int]) -> dict
     man.write_text("".join(json.dumps(r) + "\n" for r in rows))
     dst = work / "importers_out"
     shutil.rmtree(dst, ignore_errors=True)
+    # one Ray worker, warmed up first (imports, numba cache loads) on a short episode not measured
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False, _system_config=RAY_SYSTEM_CONFIG)
+    warm = work / "warm"
+    kp = synthetic_keypoints("reach", np.arange(90) / 30.0, seed=99)
+    fx.write_egodex(src / "warm.hdf5", kp, "reach (synthetic EgoDex layout, warm-up)")
+    (work / "warm.jsonl").write_text(
+        json.dumps({"format": "egodex", "source": str(src / "warm.hdf5")}) + "\n"
+    )
+    shutil.rmtree(warm, ignore_errors=True)
+    run_batch(
+        collect_sources([work / "warm.jsonl"]), warm, BatchConfig(stages=("recover", "retarget", "export"))
+    )
     res = run_batch(collect_sources([man]), dst, BatchConfig(stages=("recover", "retarget"), workers=1))
     rep = json.loads(res.report_json.read_text())
     no_video = _rate(rep, "skeleton", ("import", "recover", "retarget"))
@@ -163,13 +199,16 @@ def part_importers(work: Path, small: bool, image_size: tuple[int, int]) -> dict
         BatchConfig(stages=("recover", "retarget", "export"), workers=1, image_size=image_size),
     )
     vrep = json.loads(vres.report_json.read_text())
+    ray.shutdown()
     return {
-        "anchor": "frames per core-second, import + recover + retarget, one Ray worker",
+        "anchor": "frames per core-second, import + recover + retarget, one warmed-up Ray worker",
+        "note": "fps_per_core: frames / (wall x declared CPUs), shared machine; fps_per_cpu_second: task CPU",
         "episodes": n,
         "frames_per_episode": T,
         "source_to_labels": no_video,
         "target_fps_per_core": 3000,
-        "met": bool(no_video["fps_per_core"] and no_video["fps_per_core"] >= 3000),
+        "met_wall": bool(no_video["fps_per_core"] and no_video["fps_per_core"] >= 3000),
+        "met_cpu": bool(no_video["fps_per_cpu_second"] and no_video["fps_per_cpu_second"] >= 3000),
         "with_ego_video": {
             "episodes": 2,
             "frames_per_episode": Tv,

@@ -36,6 +36,7 @@ ok fraction and the frames per reason code.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -132,7 +133,9 @@ def _sha_file(path: Path, h: hashlib._Hash) -> None:
             h.update(chunk)
 
 
+@functools.lru_cache(maxsize=64)
 def _code_digest(packages: tuple[str, ...]) -> str:
+    """Digest of the packages' source, once per process: the code this process runs."""
     import h2h
 
     root = Path(h2h.__file__).parent
@@ -645,7 +648,7 @@ def _given_skeleton(session, d: Path, final_path: Path) -> int:
 
     skel = Skeleton.load(session.skeleton)
     skel.session_sha256 = session_fingerprint(session)  # its labels are this session's
-    skel.save(d / "skeleton.npz")
+    skel.save(d / "skeleton.npz", compressed=False)  # as the importer wrote it: CPU over disk
     raw = skel.extra.get("provenance_json")
     rsum = {
         "skeleton_source": skel.source,
