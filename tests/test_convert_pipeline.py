@@ -13,6 +13,7 @@ import pytest
 import yaml
 
 from h2h.capture.video import VideoReader
+from h2h.replay.video import CAPTION_BAR_PX
 
 SMALL = dict(replay_size=(128, 96), side_by_side_height=96, image_stride=3)
 
@@ -63,10 +64,10 @@ def test_every_output_is_valid(demo):
     # replay: T frames, front | side tiles of 128 x 96
     n, shape = _n_frames(p["replay"])
     assert n == T and shape == (96, 256, 3)
-    # side-by-side: T frames, [source | overlay | robot] at 96 px high
+    # side-by-side: T frames, [overlay on view A | overlay on view B | robot], 96 px panels under captions
     n, shape = _n_frames(p["side_by_side"])
     src_w = round(192 * 96 / 108)
-    assert n == T and shape[0] == 96 and shape[1] in (2 * src_w + 128, 2 * src_w + 128 + 1)
+    assert n == T and shape[0] == 96 + CAPTION_BAR_PX and shape[1] in (2 * src_w + 128, 2 * src_w + 128 + 1)
     # rerun recording verifies and holds the skeleton, the robot tree and the cameras
     rrd = str(p["recording"])
     v = subprocess.run([_rerun(), "rrd", "verify", rrd], capture_output=True, text=True, timeout=120)
@@ -81,7 +82,9 @@ def test_every_output_is_valid(demo):
     html = p["report"].read_text()
     assert html.count("data:image/png;base64,") >= 3 and "http" not in html.split("<body>")[1][:2000]
     summary = json.loads(p["summary"].read_text())
-    assert summary["status"] == "ok" and summary["completed"] == list(
+    assert summary["run"] == "completed" and summary["status"] == summary["label_verdict"]["verdict"]
+    assert summary["status"] == ("ok" if summary["label_status"].get("ok", 0) == T else "degraded")
+    assert summary["completed"] == list(
         ("recover", "retarget", "export", "replay", "recording", "report"))
     assert summary["frames"] == T and sum(summary["label_status"].values()) == T
     assert set(summary["residual_medians"]) >= {"wrist_error_mm", "fingertip_error_mm"}
@@ -206,7 +209,8 @@ def test_cli_convert_json_and_report_and_replay(demo, tmp_path, capsys):
     shutil.copytree(demo.convert.out_dir / ".cache", out / ".cache")  # reused unless the code changed since
     assert main(["convert", str(demo.session_path), "-o", str(out), "--json"]) == 0
     payload = json.loads(capsys.readouterr().out)
-    assert payload["status"] == "ok" and payload["frames"] == 15
+    assert payload["run"] == "completed" and payload["frames"] == 15
+    assert payload["status"] == payload["label_verdict"]["verdict"] != "failed"
     assert {"dataset", "replay", "side_by_side", "recording", "report"} <= set(payload["paths"])
     assert not payload["stages"]["replay"]["cached"]  # the default replay size differs from SMALL
     assert main(["report", str(out), "-o", str(tmp_path / "r.html"), "--json"]) == 0
@@ -260,3 +264,32 @@ def test_pipeline_report_renders_in_headless_chromium(demo, tmp_path):
     m = re.search(r"loaded=(\d+) total=(\d+)", dom)
     assert m, dom[-500:]
     assert int(m.group(2)) >= 3 and m.group(1) == m.group(2)  # recovery, residuals, limits plots all decode
+
+
+def test_one_session_to_two_robots(demo, g1_robot, tmp_path):
+    """`h2h convert SESSION --robot primeu --robot g1_brainco`: the recovered skeleton is reused
+    (cache hit), and each robot gets its labels, dataset, replays and recording in OUT/<robot>/."""
+    from h2h.artifacts import Labels
+    from h2h.cli.main import main
+    from h2h.embodiment import load_robot
+    from h2h.retarget.model import NO_NECK_NOTE
+
+    out = tmp_path / "multi"
+    shutil.copytree(demo.convert.out_dir, out)  # with its .cache: recovery is not run again
+    rc = main(["convert", str(demo.session_path), "-o", str(out), "--robot", "primeu",
+               "--robot", str(g1_robot), "--json"])  # fmt: skip
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["stages"]["recover"]["cached"] is True
+    assert set(summary["robots"]) == {"primeu", "g1_brainco"}
+    assert NO_NECK_NOTE in summary["robots"]["g1_brainco"]["notes"]
+    for name in ("primeu", "g1_brainco"):
+        emb = load_robot(name)
+        lab = Labels.load(out / name / "labels.npz")
+        assert lab.robot == name and lab.joint_names == emb.action_order and lab.num_frames == 15
+        info = json.loads((out / name / "dataset" / "meta" / "info.json").read_text())
+        assert info["robot_type"] == name
+        assert info["features"]["observation.state"]["names"] == list(emb.action_order)
+        assert _n_frames(out / name / "replay.mp4")[0] == 15
+        assert (out / name / "side_by_side.mp4").is_file() and (out / name / "recording.rrd").is_file()
+    assert not (out / "g1_brainco" / "skeleton.npz").exists()  # one skeleton for both

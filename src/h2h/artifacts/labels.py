@@ -15,14 +15,21 @@ key                         shape/dtype   meaning
 ``q``                       (T, J) f64    joint positions (rad), always inside the hard limits
 ``status``                  (T,) str      ``ok`` | ``degraded`` | ``failed`` (LABEL_STATUSES)
 ``status_reason``           (T,) str      why a frame is not ok ('' when ok)
+``reason_codes``            (T,) str      the same as codes, comma-separated (:data:`REASON_CODES`)
+``verdict``                 () str        the clip verdict as JSON (:func:`clip_verdict`)
+``threshold_<name>``        () f64        the status thresholds used (``wrist_mm``,
+                                          ``fingertip_mm``, ``palm_deg``, ``guard_rad``)
 ``ego_frame_index``         (T,) i64      matching ego frame, -1 if none
 ``diag_<name>``             (T, ...) f32  per-frame diagnostics, see :data:`DIAGNOSTICS`
 ``calib_<name>``            any           the human -> robot calibration used (similarities)
+``session_sha256``          () str        fingerprint of the session the skeleton came from ('' if
+                                          none): export refuses another session's labels
 ==========================  ============  ========================================================
 """
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,14 +37,49 @@ from pathlib import Path
 import numpy as np
 
 from h2h.artifacts.npz import load_versioned_npz, save_versioned_npz
-from h2h.artifacts.status import LABEL_STATUSES
+from h2h.artifacts.status import LABEL_STATUSES, status_counts
 from h2h.errors import LabelsFormatError
 
 SCHEMA_VERSION = "h2h.labels/1"
+#: Reason codes of frames that are not ok (``h2h.retarget.retargeter.REASONS`` says what each means).
+REASON_CODES = (
+    "skeleton_failed", "no_torso", "keypoints_missing", "skeleton_partial", "reach", "joint_limits",
+    "solver", "rate_limits", "guard",
+)  # fmt: skip
+
+
+def clip_verdict(
+    status: np.ndarray, reason_codes: np.ndarray | None = None, thresholds: dict | None = None
+) -> dict:
+    """The per-clip verdict: ``{"verdict", "frames", "ok_fraction", "status": {s: n},
+    "reasons": {code: frames}, "thresholds": {...}}``.
+
+    ``verdict`` is ``ok`` only when every frame is ok, ``failed`` when every frame failed, and
+    ``degraded`` otherwise; filter frames on their own ``status`` to keep the good ones.
+    """
+    status = np.asarray(status).astype(str)
+    T = len(status)
+    counts = status_counts(status, LABEL_STATUSES)
+    reasons: dict[str, int] = {}
+    if reason_codes is not None:
+        for row in np.asarray(reason_codes).astype(str):
+            for c in filter(None, row.split(",")):
+                reasons[c] = reasons.get(c, 0) + 1
+    verdict = "ok" if counts["ok"] == T else "failed" if counts["failed"] == T else "degraded"
+    return {
+        "verdict": verdict,
+        "frames": T,
+        "ok_fraction": counts["ok"] / T if T else 0.0,
+        "status": counts,
+        "reasons": dict(sorted(reasons.items(), key=lambda kv: -kv[1])),
+        "thresholds": {k: float(v) for k, v in (thresholds or {}).items()},
+    }
 
 #: Diagnostic name -> (description, unit). Arrays are (T,) or (T, n) as noted.
 DIAGNOSTICS: dict[str, str] = {
-    "fingertip_error_mm": "(T, 2, 5) left/right x thumb..little fingertip position error [mm]",
+    "fingertip_error_mm": "(T, 2, 5) left/right x thumb..little fingertip position error [mm] in the torso "
+    "frame (the hand-frame target carried by the wrist and palm targets: sees arm errors too)",
+    "fingertip_hand_error_mm": "(T, 2, 5) the same in the hand root frame (the hand stage alone)",
     "wrist_error_mm": "(T, 2) left/right wrist position error [mm] (torso frame, shoulder-relative target)",
     "palm_orientation_error_deg": "(T, 2) left/right palm frame orientation error [deg]",
     "elbow_error_mm": "(T, 2) left/right elbow position error [mm] (torso frame)",
@@ -49,7 +91,10 @@ DIAGNOSTICS: dict[str, str] = {
     "wrist_refine_accepted": "(T, 2) bool, guarded-accept decision for left/right wrist refinement",
     "guard_correction_rad": "(T, J) |q_out - q_smoothed| [rad] the guard's correction (pi where the "
     "rate bounds still bound at the smoothing floor)",
-    "smoothing_level": "(T, J) rung of the offline smoothing ladder used (0 = smooth_cutoff_hz)",
+    "smoothing_level": "(T, J) rung of the offline smoothing ladder used (0 = smooth_cutoff_hz); "
+    "only with RetargetConfig(rate_projection=False)",
+    "feasibility_correction_rad": "(T, J) |q_feasible - q_smoothed| [rad]: how far the rate-feasible "
+    "projection moved each joint (0 where the smoothed solution kept the bounds)",
 }
 
 
@@ -65,8 +110,11 @@ class Labels:
     robot: str = "primeu"
     status_reason: np.ndarray | None = None  # (T,)
     ego_frame_index: np.ndarray | None = None  # (T,)
+    reason_codes: np.ndarray | None = None  # (T,) comma-separated REASON_CODES
+    thresholds: dict[str, float] = field(default_factory=dict)  # wrist_mm, fingertip_mm, palm_deg, guard_rad
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
     calibration: dict[str, np.ndarray] = field(default_factory=dict)
+    session_sha256: str = ""  # the session the skeleton was recovered from ('' = not bound to one)
 
     def __post_init__(self) -> None:
         self.joint_names = tuple(str(n) for n in self.joint_names)
@@ -78,11 +126,19 @@ class Labels:
             self.status_reason = np.full(T, "", dtype=object).astype(str)
         if self.ego_frame_index is None:
             self.ego_frame_index = np.full(T, -1, np.int64)
+        if self.reason_codes is None:
+            self.reason_codes = np.full(T, "", dtype=object).astype(str)
+        self.reason_codes = np.asarray(self.reason_codes).astype(str)
         self.validate()
 
     @property
     def num_frames(self) -> int:
         return len(self.timestamps_s)
+
+    @property
+    def verdict(self) -> dict:
+        """:func:`clip_verdict` of this clip."""
+        return clip_verdict(self.status, self.reason_codes, self.thresholds)
 
     def validate(self) -> None:
         T, J = len(self.timestamps_s), len(self.joint_names)
@@ -94,7 +150,7 @@ class Labels:
             raise LabelsFormatError(
                 "labels q contains NaN/inf; failed frames must hold a finite fallback q and status 'failed'"
             )
-        for key in ("status", "status_reason", "ego_frame_index"):
+        for key in ("status", "status_reason", "ego_frame_index", "reason_codes"):
             if np.shape(getattr(self, key)) != (T,):
                 raise LabelsFormatError(
                     f"labels {key} has shape {np.shape(getattr(self, key))}, expected {(T,)}"
@@ -130,11 +186,16 @@ class Labels:
             status=self.status,
             status_reason=np.asarray(self.status_reason).astype(str),
             ego_frame_index=np.asarray(self.ego_frame_index, np.int64),
+            reason_codes=np.asarray(self.reason_codes).astype(str),
+            verdict=np.array(json.dumps(self.verdict)),
+            session_sha256=np.array(self.session_sha256),
         )
         for k, v in self.diagnostics.items():
             arrays[f"diag_{k}"] = np.asarray(v)
         for k, v in self.calibration.items():
             arrays[f"calib_{k}"] = np.asarray(v)
+        for k, v in self.thresholds.items():
+            arrays[f"threshold_{k}"] = np.array(float(v))
         return save_versioned_npz(path, SCHEMA_VERSION, arrays)
 
     @classmethod
@@ -156,6 +217,9 @@ class Labels:
             robot=str(data["robot"]) if "robot" in data else "primeu",
             status_reason=data["status_reason"] if "status_reason" in data else None,
             ego_frame_index=data["ego_frame_index"] if "ego_frame_index" in data else None,
+            reason_codes=data["reason_codes"] if "reason_codes" in data else None,
             diagnostics={k[5:]: v for k, v in data.items() if k.startswith("diag_")},
             calibration={k[6:]: v for k, v in data.items() if k.startswith("calib_")},
+            thresholds={k[10:]: float(v) for k, v in data.items() if k.startswith("threshold_")},
+            session_sha256=str(data["session_sha256"]) if "session_sha256" in data else "",
         )

@@ -12,6 +12,17 @@ Layout (paths are relative to the folder holding ``session.yaml``; absolute path
     output_fps: null        # default: the ego rate, else the first exo rate
     keypoints: {cam01: cam01_keypoints.npz}                       # optional
 
+A *skeleton session* starts from motion that already exists (``h2h import`` writes one)::
+
+    h2h_session: 1
+    instruction: "pick up the cup"
+    skeleton: skeleton.npz                            # replaces exo + calibration
+    ego: {path: /data/egodex/0.mp4, offset_s: 0.0}    # optional
+    output_fps: 30.0
+
+Its ``recover`` stage reads the skeleton instead of recovering one; ``exo`` and ``calibration``
+are optional (give both or neither) and only used by the exo-video stages (replay, recording).
+
 ``offset_s`` is added to a stream's presentation times to put it on the common clock
 (see :func:`h2h.capture.video.align_streams`). Checking the files and aligning the streams
 are capture's job (:mod:`h2h.capture.session`); this module only holds the value.
@@ -19,6 +30,8 @@ are capture's job (:mod:`h2h.capture.session`); this module only holds the value
 
 from __future__ import annotations
 
+import difflib
+import hashlib
 import os
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -60,17 +73,19 @@ class Session:
         wrist: wrist camera streams.
         output_fps: output rate [Hz], None = ego rate (else first exo rate).
         keypoints: ``{camera: path}`` of precomputed 2D keypoint files.
+        skeleton: a given ``skeleton.npz`` (a skeleton session), or None.
     """
 
     root: Path
     instruction: str
     exo: tuple[Stream, ...]
-    calibration_path: Path
+    calibration_path: Path | None
     ego: Stream | None = None
     wrist: tuple[Stream, ...] = ()
     output_fps: float | None = None
     keypoints: dict[str, Path] = field(default_factory=dict)
     path: Path | None = None
+    skeleton: Path | None = None
 
     @property
     def exo_cameras(self) -> tuple[str, ...]:
@@ -113,21 +128,7 @@ class Session:
         version = data.get("h2h_session", FORMAT_VERSION)
         if version != FORMAT_VERSION:
             raise SessionError(f"unsupported h2h_session version {version!r} (expected {FORMAT_VERSION})")
-        unknown = set(data) - {
-            "h2h_session",
-            "instruction",
-            "calibration",
-            "ego",
-            "exo",
-            "wrist",
-            "output_fps",
-            "keypoints",
-        }
-        if unknown:
-            raise SessionError(
-                f"unknown keys {sorted(unknown)}; valid keys are h2h_session, instruction, "
-                "calibration, ego, exo, wrist, output_fps, keypoints"
-            )
+        _reject_unknown_keys(data, _TOP_KEYS, "")
 
         def resolve(p: object, what: str) -> Path:
             if not isinstance(p, str | os.PathLike) or not str(p):
@@ -138,6 +139,7 @@ class Session:
         def stream(entry: object, what: str, name_key: str | None, default_name: str) -> Stream:
             if isinstance(entry, str):
                 entry = {"path": entry}
+            _reject_unknown_keys(entry, ("path", "offset_s", *((name_key,) if name_key else ())), what)
             if not isinstance(entry, Mapping) or "path" not in entry:
                 raise SessionError(f"{what}: expected {{path: ..., offset_s: ...}}, got {entry!r}")
             name = str(entry.get(name_key, default_name)) if name_key else default_name
@@ -152,11 +154,15 @@ class Session:
         instruction = data.get("instruction")
         if not isinstance(instruction, str):
             raise SessionError("'instruction' is missing or not text")
-        if "calibration" not in data:
+        skeleton = resolve(data["skeleton"], "skeleton") if data.get("skeleton") is not None else None
+        if skeleton is not None and bool(data.get("exo")) != ("calibration" in data):
+            raise SessionError("a skeleton session takes 'exo' and 'calibration' together or neither")
+        if "calibration" not in data and skeleton is None:
             raise SessionError("'calibration' is missing (path of the calibration TOML)")
-        exo_raw = data.get("exo")
-        if not isinstance(exo_raw, Sequence) or isinstance(exo_raw, str) or len(exo_raw) == 0:
-            raise SessionError("'exo' must list at least one {camera, path} entry")
+        exo_raw = data.get("exo") or ([] if skeleton is not None else None)
+        no_exo = not isinstance(exo_raw, Sequence) or isinstance(exo_raw, str) or len(exo_raw) == 0
+        if no_exo and (skeleton is None or exo_raw is None or isinstance(exo_raw, str)):
+            raise SessionError("'exo' must list at least one {camera, path} entry (or give a 'skeleton')")
         exo = []
         for i, e in enumerate(exo_raw):
             default = Path(str(e.get("path", f"exo{i}") if isinstance(e, Mapping) else e)).stem
@@ -189,12 +195,13 @@ class Session:
             root=root,
             instruction=instruction,
             exo=tuple(exo),
-            calibration_path=resolve(data["calibration"], "calibration"),
+            calibration_path=resolve(data["calibration"], "calibration") if "calibration" in data else None,
             ego=ego,
             wrist=wrist,
             output_fps=fps,
             keypoints=keypoints,
             path=path,
+            skeleton=skeleton,
         )
 
     def to_dict(self, relative_to: str | os.PathLike | None = None) -> dict:
@@ -209,14 +216,15 @@ class Session:
                 return str(p)
             return str(p) if r.startswith(os.path.join(os.pardir, os.pardir)) else r
 
-        out: dict = {
-            "h2h_session": FORMAT_VERSION,
-            "instruction": self.instruction,
-            "calibration": rel(self.calibration_path),
-        }
+        out: dict = {"h2h_session": FORMAT_VERSION, "instruction": self.instruction}
+        if self.skeleton is not None:
+            out["skeleton"] = rel(self.skeleton)
+        if self.calibration_path is not None:
+            out["calibration"] = rel(self.calibration_path)
         if self.ego is not None:
             out["ego"] = {"path": rel(self.ego.path), "offset_s": self.ego.offset_s}
-        out["exo"] = [{"camera": s.name, "path": rel(s.path), "offset_s": s.offset_s} for s in self.exo]
+        if self.exo:
+            out["exo"] = [{"camera": s.name, "path": rel(s.path), "offset_s": s.offset_s} for s in self.exo]
         if self.wrist:
             out["wrist"] = [{"name": s.name, "path": rel(s.path), "offset_s": s.offset_s} for s in self.wrist]
         out["output_fps"] = self.output_fps
@@ -231,6 +239,74 @@ class Session:
         with atomic_path(path) as tmp:
             tmp.write_text(text)
         return path
+
+
+_FINGERPRINT_BYTES = 1 << 20  # head and tail of each file read for its fingerprint
+
+
+def _file_fingerprint(path: Path, h) -> None:
+    """Size plus the first and last MiB of a file (videos can be gigabytes); '<missing>' if absent."""
+    if not path.is_file():
+        h.update(b"<missing>")
+        return
+    size = path.stat().st_size
+    h.update(str(size).encode())
+    with open(path, "rb") as fh:
+        h.update(fh.read(_FINGERPRINT_BYTES))
+        if size > 2 * _FINGERPRINT_BYTES:
+            fh.seek(-_FINGERPRINT_BYTES, os.SEEK_END)
+            h.update(fh.read())
+
+
+def session_fingerprint(session: Session) -> str:
+    """sha256 of what a session's skeleton and labels are made from: each stream's role, name,
+    offset and file content (size, first and last MiB), the calibration file, the keypoint files,
+    a given skeleton file and the output rate.
+
+    Paths and the instruction are left out: a session folder may move, and its task text may be
+    corrected, without making its labels another session's.
+    """
+    h = hashlib.sha256(b"h2h.session/1")
+    roles = ([("ego", session.ego)] if session.ego else []) + [("exo", s) for s in session.exo] + [
+        ("wrist", s) for s in session.wrist
+    ]
+    for role, s in roles:
+        h.update(f"|{role}:{s.name}:{float(s.offset_s)!r}:".encode())
+        _file_fingerprint(Path(s.path), h)
+    if session.calibration_path is not None:
+        h.update(b"|calibration:")
+        _file_fingerprint(Path(session.calibration_path), h)
+    if session.skeleton is not None:  # a skeleton session: its given skeleton.npz
+        h.update(b"|skeleton:")
+        _file_fingerprint(Path(session.skeleton), h)
+    for cam in sorted(session.keypoints):
+        h.update(f"|keypoints:{cam}:".encode())
+        _file_fingerprint(Path(session.keypoints[cam]), h)
+    h.update(f"|fps:{session.output_fps!r}".encode())
+    return h.hexdigest()
+
+
+_TOP_KEYS = (
+    "h2h_session", "instruction", "calibration", "ego", "exo", "wrist", "output_fps", "keypoints", "skeleton",
+)
+
+
+def _reject_unknown_keys(entry: object, valid: Sequence[str], where: str) -> None:
+    """A :class:`SessionError` naming each unknown key of a mapping, with the closest valid key.
+
+    Unknown keys are never ignored: a typo such as ``ofset_s`` would silently drop the offset.
+    """
+    if not isinstance(entry, Mapping):
+        return
+    unknown = [str(k) for k in entry if k not in valid]
+    if not unknown:
+        return
+    hints = []
+    for k in unknown:
+        close = difflib.get_close_matches(k, valid, n=1, cutoff=0.6)
+        hints.append(f"{k!r} (did you mean {close[0]!r}?)" if close else repr(k))
+    prefix = f"{where}: " if where else ""
+    raise SessionError(f"{prefix}unknown key {', '.join(hints)}; valid keys are {', '.join(valid)}")
 
 
 def make_session(

@@ -23,6 +23,8 @@ key                           shape/dtype  meaning
 ``frame_status_reason``       (T,) str     human-readable reason ('' when ok)
 ``ego_frame_index``           (T,) i64     index of the matching ego video frame, -1 if none
 ``source``                    () str       e.g. ``"recovered"`` or ``"synthetic"``
+``session_sha256``            () str       :func:`~h2h.artifacts.session.session_fingerprint` of
+                                           the session it was recovered from ('' if none)
 ============================  ===========  =====================================================
 
 Frame statuses:
@@ -69,6 +71,7 @@ class Skeleton:
     ego_frame_index: np.ndarray | None = None  # (T,)
     source: str = "recovered"
     extra: dict[str, np.ndarray] = field(default_factory=dict)
+    session_sha256: str = ""  # the session it was recovered from ('' = not bound to one)
 
     def __post_init__(self) -> None:
         T = len(self.timestamps_s)
@@ -121,8 +124,8 @@ class Skeleton:
             raise SkeletonFormatError(f"unknown frame_status values {sorted(bad)}; use {FRAME_STATUSES}")
         check_metric_units(self)
 
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write atomically as ``skeleton.npz`` (schema :data:`SCHEMA_VERSION`)."""
+    def save(self, path: str | os.PathLike, compressed: bool = True) -> Path:
+        """Write atomically as ``skeleton.npz`` (schema :data:`SCHEMA_VERSION`; ``compressed``: deflate)."""
         positions = np.where(self.valid[..., None], self.positions_m, np.nan)
         arrays = dict(
             timestamps_s=self.timestamps_s,
@@ -138,10 +141,11 @@ class Skeleton:
             frame_status_reason=np.asarray(self.frame_status_reason).astype(str),
             ego_frame_index=np.asarray(self.ego_frame_index, np.int64),
             source=np.array(self.source),
+            session_sha256=np.array(self.session_sha256),
         )
         for k, v in self.extra.items():
             arrays[f"extra_{k}"] = v
-        return save_versioned_npz(path, SCHEMA_VERSION, arrays)
+        return save_versioned_npz(path, SCHEMA_VERSION, arrays, compressed=compressed)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Skeleton:
@@ -166,6 +170,7 @@ class Skeleton:
             camera_names=tuple(str(n) for n in data["camera_names"]) if "camera_names" in data else (),
             source=str(data["source"]) if "source" in data else "recovered",
             extra=extra,
+            session_sha256=str(data["session_sha256"]) if "session_sha256" in data else "",
             **opt,
         )
 

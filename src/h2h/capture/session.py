@@ -13,8 +13,8 @@ from pathlib import Path
 
 from h2h.artifacts.session import Session
 from h2h.capture.calibration import Calibration
-from h2h.capture.video import align_streams, nominal_fps, probe, timestamps
-from h2h.errors import H2HError, SessionError
+from h2h.capture.video import align_streams, decode_all, nominal_fps, probe, timestamps
+from h2h.errors import H2HError, SessionError, VideoError
 
 
 # --- check ---------------------------------------------------------------------------------
@@ -36,6 +36,7 @@ class StreamCheck:
     offset_s: float = 0.0
     calibrated: bool | None = None  # exo only
     rotation_deg: float = 0.0  # display rotation in the file's metadata (frames are decoded as stored)
+    decoded_frames: int | None = None  # frames that decoded; None: probed only (first frame)
 
 
 @dataclass(frozen=True)
@@ -53,6 +54,7 @@ class SessionReport:
     streams: tuple[StreamCheck, ...]
     errors: tuple[str, ...]
     output_fps: float
+    decoded: bool = False  # every frame of every stream was decoded (else: probed only)
 
     @property
     def ok(self) -> bool:
@@ -69,8 +71,10 @@ class SessionReport:
             "ok": self.ok,
             "session": str(self.session.path or self.session.root),
             "instruction": self.session.instruction,
-            "calibration": str(self.session.calibration_path),
+            "calibration": str(self.session.calibration_path) if self.session.calibration_path else None,
+            "skeleton": str(self.session.skeleton) if self.session.skeleton else None,
             "output_fps": self.output_fps,
+            "decoded_every_frame": self.decoded,
             "streams": [
                 {
                     "role": s.role,
@@ -87,6 +91,7 @@ class SessionReport:
                     "offset_s": s.offset_s,
                     "calibrated": s.calibrated,
                     "rotation_deg": s.rotation_deg,
+                    "decoded_frames": s.decoded_frames,
                 }
                 for s in self.streams
             ],
@@ -94,12 +99,17 @@ class SessionReport:
         }
 
 
-def check_session(session: Session | str | os.PathLike, raise_on_error: bool = False) -> SessionReport:
+def check_session(
+    session: Session | str | os.PathLike, raise_on_error: bool = False, decode: bool = True
+) -> SessionReport:
     """Validate a session: files exist and decode, calibration covers exo cameras at their sizes.
 
     Checks, collecting every problem (not just the first):
 
     - each video exists, opens with PyAV and its first frame decodes; its frame rate is known;
+      it holds as many frames as its header lists (a file cut short is caught here);
+    - with ``decode`` (the default), every frame decodes (a file corrupted mid-stream is caught
+      here; without it, only the first frame was decoded and the report says so);
     - the calibration file loads and has every exo camera;
     - each exo video's decoded size equals the camera's calibrated ``image_size``;
     - each keypoint file exists.
@@ -107,15 +117,19 @@ def check_session(session: Session | str | os.PathLike, raise_on_error: bool = F
     Args:
         session: a :class:`Session` or the path of a ``session.yaml``.
         raise_on_error: raise :class:`SessionError` listing all problems instead of returning.
+        decode: decode every frame of every stream (slower; False probes only).
     """
     if not isinstance(session, Session):
         session = Session.load(session)
     errors: list[str] = []
     calib = None
-    try:
-        calib = Calibration.load(session.calibration_path)
-    except H2HError as exc:
-        errors.append(str(exc))
+    if session.calibration_path is not None:
+        try:
+            calib = Calibration.load(session.calibration_path)
+        except H2HError as exc:
+            errors.append(str(exc))
+    if session.skeleton is not None and not session.skeleton.is_file():
+        errors.append(f"skeleton not found: {session.skeleton}")
     checks: list[StreamCheck] = []
     roles = (
         ([("ego", session.ego)] if session.ego else [])
@@ -131,6 +145,13 @@ def check_session(session: Session | str | os.PathLike, raise_on_error: bool = F
             fps = nominal_fps(ts) or info.fps
             if fps <= 0:
                 raise SessionError(f"{role} {s.name!r} ({s.path}): frame rate unknown")
+            if info.num_frames and n < info.num_frames:
+                raise VideoError(
+                    f"{s.path}: truncated: the header lists {info.num_frames} frames, the file holds {n}"
+                )
+            decoded = decode_all(s.path) if decode else None
+            if decoded is not None and decoded < n:
+                raise VideoError(f"{s.path}: only {decoded} of its {n} frames decode (cut short?)")
             checks.append(
                 StreamCheck(
                     role,
@@ -146,6 +167,7 @@ def check_session(session: Session | str | os.PathLike, raise_on_error: bool = F
                     offset_s=s.offset_s,
                     calibrated=calibrated,
                     rotation_deg=info.rotation_deg,
+                    decoded_frames=decoded,
                 )  # fmt: skip
             )
         except H2HError as exc:
@@ -180,7 +202,7 @@ def check_session(session: Session | str | os.PathLike, raise_on_error: bool = F
         if session.ego is not None:
             first = next((c for c in checks if c.role == "ego"), None)
         out_fps = first.fps if first is not None and first.ok else 0.0
-    report = SessionReport(session, tuple(checks), tuple(errors), float(out_fps))
+    report = SessionReport(session, tuple(checks), tuple(errors), float(out_fps), bool(decode))
     if raise_on_error:
         report.raise_for_errors()
     return report

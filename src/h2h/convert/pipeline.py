@@ -27,17 +27,23 @@ whose key changed or whose entry is missing, so a run that failed at stage s res
 Failure. Any exception inside stage s is raised as :class:`h2h.errors.StageError` naming s and
 the cause; outputs of earlier stages are complete and unchanged (writes are atomic), and
 ``summary.json`` records which stages finished.
+
+``summary.json``: ``run`` is ``completed`` or ``failed``; ``status`` is ``failed`` when a stage
+failed, else the labels' clip verdict (``ok`` only when every label frame is ok, ``degraded``
+when some are not; :func:`h2h.artifacts.labels.clip_verdict`), with ``label_verdict`` giving the
+ok fraction and the frames per reason code.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -127,7 +133,9 @@ def _sha_file(path: Path, h: hashlib._Hash) -> None:
             h.update(chunk)
 
 
+@functools.lru_cache(maxsize=64)
 def _code_digest(packages: tuple[str, ...]) -> str:
+    """Digest of the packages' source, once per process: the code this process runs."""
     import h2h
 
     root = Path(h2h.__file__).parent
@@ -145,7 +153,10 @@ def _code_digest(packages: tuple[str, ...]) -> str:
 
 def _session_files(session) -> dict[str, Path]:
     files = {"session.yaml": Path(session.path)} if getattr(session, "path", None) else {}
-    files["calibration"] = Path(session.calibration_path)
+    if session.calibration_path is not None:
+        files["calibration"] = Path(session.calibration_path)
+    if session.skeleton is not None:
+        files["skeleton"] = Path(session.skeleton)
     for s in session.exo:
         files[f"exo:{s.name}"] = Path(s.path)
     if session.ego is not None:
@@ -209,8 +220,11 @@ def residual_medians(labels) -> dict[str, float | None]:
     return out
 
 
-def _exo_frame_provider(session, skeleton, stride: int, max_width: int):
-    """Decode, once, every ``stride``-th matched exo frame (downscaled) for the rerun recording."""
+def _exo_frame_provider(
+    session, skeleton, stride: int, max_width: int, progress: Callable[[int, int], None] | None = None
+):
+    """Decode, once, every ``stride``-th matched exo frame (downscaled) for the rerun recording;
+    ``progress(kept, total)`` counts the frames kept."""
     import cv2
 
     from h2h.capture.video import VideoReader, timestamps
@@ -218,17 +232,20 @@ def _exo_frame_provider(session, skeleton, stride: int, max_width: int):
 
     frames: dict[tuple[str, int], np.ndarray] = {}
     indices: dict[str, np.ndarray] = {}
+    needs: dict[str, set[int]] = {}
     for cam in session.exo_cameras:
         s = session.exo_stream(cam)
         ft = timestamps(s.path) + float(s.offset_s)
         period = float(np.median(np.diff(ft))) if ft.size > 1 else 1.0
         idx = match_frames_by_time(skeleton.timestamps_s, ft, 0.5 * period + 1e-6)
         indices[cam] = idx
-        need = {int(i) for i in idx[:: max(1, stride)] if i >= 0}
+        needs[cam] = {int(i) for i in idx[:: max(1, stride)] if i >= 0}
+    total = max(sum(len(n) for n in needs.values()), 1)
+    for cam, need in needs.items():
         if not need:
             continue
         last = max(need)
-        with VideoReader(s.path) as reader:
+        with VideoReader(session.exo_stream(cam).path) as reader:
             for i, _, rgb in reader:
                 if i in need:
                     h, w = rgb.shape[:2]
@@ -238,6 +255,8 @@ def _exo_frame_provider(session, skeleton, stride: int, max_width: int):
                         if sc < 1
                         else rgb
                     )
+                    if progress:
+                        progress(len(frames), total)
                 if i >= last:
                     break
     return (lambda cam, i: frames.get((cam, int(i)))), indices
@@ -259,7 +278,9 @@ def convert_session(
         out_dir: output folder (created); see the module docstring for its layout.
         config: :class:`ConvertConfig`.
         progress: optional ``progress(stage, done, total)`` callback (per stage).
-        embodiment: the robot (default: PrimeU).
+        embodiment: the robot (an Embodiment, a ``--robot`` NAME|PATH, default PrimeU) or a
+            sequence of them: the skeleton is recovered once and each robot gets its own labels,
+            dataset, replays and recording under ``out_dir/<robot>/`` (one robot: ``out_dir``).
         stages: run only a prefix-closed subset (e.g. without ``export``); later stages that
             need a skipped stage's output are skipped too.
 
@@ -285,10 +306,15 @@ def convert_session(
         session = Session.load(session_path)
     except Exception as exc:  # noqa: BLE001 - reported as a stage failure
         raise _stage_error("load", exc) from exc
-    if embodiment is None:
-        from h2h.embodiment import load_primeu
+    from h2h.embodiment import Embodiment, load_robot
 
-        embodiment = load_primeu()
+    if embodiment is None or isinstance(embodiment, Embodiment | str | os.PathLike):
+        robots = [load_robot(embodiment)]
+    else:
+        robots = [load_robot(e) for e in embodiment]
+    names = [e.name for e in robots]
+    if len(set(names)) != len(names):
+        raise StageError("load", H2HError(f"robots given twice: {names}"))
     out.mkdir(parents=True, exist_ok=True)
     cache_root = out / ".cache"
     paths: dict[str, Path] = {}
@@ -304,14 +330,18 @@ def convert_session(
     prev = ""
 
     def finish_summary(status: str, error: str | None = None) -> None:
-        summary["status"] = status
+        # "run": did every stage finish; "status": that, and what the labels are worth (the clip
+        # verdict: "ok" only when every label frame is ok, "degraded" when some are not)
+        summary["run"] = "failed" if status == "failed" else "completed"
+        verdict = summary.get("label_verdict", {}).get("verdict")
+        summary["status"] = status if status == "failed" or verdict is None else verdict
         if error:
             summary["error"] = error
         summary["stages"] = {r.stage: r._asdict() for r in runs}
         summary["paths"] = {k: str(v) for k, v in paths.items()}
         _write_json(out / "summary.json", summary)
 
-    def run_stage(stage: str, key: str, outputs: dict[str, str], fn: Callable[[Path], int]) -> None:
+    def run_stage(stage: str, key: str, outputs: dict[str, Any], fn: Callable[[Path], int]) -> None:
         """Run ``fn(entry_dir) -> frames`` unless the cache has ``key``; then copy outputs into ``out``."""
         t0 = time.perf_counter()
         entry = cache_root / f"{stage}-{key[:16]}"
@@ -319,16 +349,18 @@ def convert_session(
         try:
             if cached:
                 frames = int(json.loads((entry / "done.json").read_text()).get("frames", 0))
-                note(stage, 1, 1)
+                note(stage, frames, frames)
             else:
                 with atomic_dir(entry) as tmp:
                     frames = int(fn(tmp))
                     (tmp / "done.json").write_text(json.dumps({"stage": stage, "key": key, "frames": frames}))
             for name, rel in outputs.items():
-                src = entry / rel
+                src_rel, dst_rel = rel if isinstance(rel, tuple) else (rel, rel)  # (in entry, in out)
+                src = entry / src_rel
                 if src.exists():
-                    _copy_into(src, out / rel)
-                    paths[name] = out / rel
+                    (out / dst_rel).parent.mkdir(parents=True, exist_ok=True)
+                    _copy_into(src, out / dst_rel)
+                    paths[name] = out / dst_rel
             if not config.cache:
                 shutil.rmtree(entry, ignore_errors=True)
         except Exception as exc:  # noqa: BLE001 - every failure names its stage
@@ -348,7 +380,7 @@ def convert_session(
     rcfg = config.recovery or RecoveryConfig(output_fps=session.output_fps)
     k_rec = _key(
         "recover",
-        _inputs_digest(session, ("session.yaml", "calibration", "exo:", "ego", "keypoints:")),
+        _inputs_digest(session, ("session.yaml", "calibration", "exo:", "ego", "keypoints:", "skeleton")),
         repr(rcfg),
         repr(config.perception),
         _code_digest(_STAGE_CODE["recover"]),
@@ -357,18 +389,29 @@ def convert_session(
     def do_recover(d: Path) -> int:
         from h2h.recovery.pipeline import recover_session
 
+        if session.skeleton is not None:
+            return _given_skeleton(session, d, out / "skeleton.npz")
+
+        last = [0]  # exo frames to detect (0: every view has a keypoint file)
+
+        def detect_note(stage: str, i: int, n: int) -> None:
+            if stage == "detect":
+                last[0] = n
+                note("recover", i, n)
+
         res = recover_session(
             session,
             d / "skeleton.npz",
             workers=config.workers,
-            progress=lambda s, i, n: note("recover", i, n) if s == "detect" else None,
+            progress=detect_note,
             config=rcfg,
             perception=config.perception,
         )
         rsum = dict(res.summary)
         rsum["skeleton_path"] = str(out / "skeleton.npz")
         _write_json(d / "recovery.json", rsum)
-        note("recover", 1, 1)
+        n = last[0] or res.skeleton.num_frames
+        note("recover", n, n)
         return res.skeleton.num_frames
 
     if "recover" in stages:
@@ -385,28 +428,105 @@ def convert_session(
     rec_summary = json.loads((out / "recovery.json").read_text())
     state["skeleton"] = skel
 
+    # --- per robot: retarget, export, replay, recording (one skeleton, many robots)
+    multi = len(robots) > 1
+    first_labels = None
+    for emb in robots:
+        labels = _robot_stages(
+            emb, f"{emb.name}/" if multi else "", multi, emb is robots[0], session, skel, rec_summary,
+            prev, config, stages, summary, paths, run_stage, note, out,
+        )  # fmt: skip
+        if labels is None:
+            return _finish(out, paths, runs, _fill_summary(summary, rec_summary, skel, None), finish_summary)
+        first_labels = first_labels or labels
+    labels = first_labels
+    by_name = {e.name: e for e in robots}
+
+    # --- report
+    if "report" in stages:
+        h = hashlib.sha256()
+        for e in robots:
+            _sha_file(out / (f"{e.name}/" if multi else "") / "labels.npz", h)
+        k_rpt = _key("report", k_rec, h.hexdigest(), _code_digest(_STAGE_CODE["report"]))
+
+        def do_report(d: Path) -> int:
+            from h2h.replay.video import robot_stills
+            from h2h.report.html import build_report, find_episodes
+
+            extra = {
+                "session": summary["session"],
+                "instruction": session.instruction,
+                "frames": summary.get("frames"),
+                "label status": summary.get("label_status"),
+                "skeleton status": summary.get("skeleton_status"),
+            }
+            episodes = [replace(e, instruction=session.instruction) for e in find_episodes(out)]
+            build_report(
+                episodes,
+                d / "report.html",
+                title=f"h2h quality report: {session.instruction}",
+                embodiment=None if multi else robots[0],
+                extra_summary=extra,
+                link_base=out,  # the report is copied there from the cache entry
+                progress=lambda i, n: note("report", i, n),
+                robot_view=lambda lab, idx: robot_stills(lab, idx, by_name.get(lab.robot, robots[0])),
+            )
+            return labels.num_frames
+
+        run_stage("report", k_rpt, {"report": "report.html"}, do_report)
+    return _finish(out, paths, runs, summary, finish_summary)
+
+
+def _robot_stages(
+    embodiment, sub, multi, first, session, skel, rec_summary, prev, config, stages, summary, paths,
+    run_stage, note, out,
+):  # noqa: ANN001, ANN202, C901 - the stage table of one robot, closing over convert_session's state
+    """Retarget, export, replay and recording for one robot; outputs under ``out / sub``.
+
+    With several robots each gets its own folder (``sub = "<robot>/"``), stage labels
+    ``<stage>@<robot>`` and path keys ``<robot>:<name>``; the skeleton is shared. Returns the
+    labels (``None`` when ``retarget`` is not among ``stages``).
+    """
+    from h2h.retarget.model import RobotModel
+
+    def tag(stage: str) -> str:
+        return f"{stage}@{embodiment.name}" if multi else stage
+
+    def out_map(outputs: dict[str, str]) -> dict[str, tuple[str, str]]:
+        return {(f"{embodiment.name}:{k}" if multi else k): (v, sub + v) for k, v in outputs.items()}
+
     # --- retarget
     from h2h.retarget.retargeter import RetargetConfig
 
     tcfg = config.retarget or RetargetConfig()
-    k_ret = _key("retarget", prev, repr(tcfg), embodiment.name, _code_digest(_STAGE_CODE["retarget"]))
+    k_ret = _key(
+        "retarget", prev, repr(tcfg), _robot_digest(embodiment), _code_digest(_STAGE_CODE["retarget"])
+    )
 
     def do_retarget(d: Path) -> int:
         from h2h.retarget.retargeter import retarget_skeleton
 
-        note("retarget", 0, 1)
+        note("retarget", 0, skel.num_frames)  # one batch solve over all frames: no finer steps
         lab = retarget_skeleton(skel, embodiment, tcfg)
         lab.save(d / "labels.npz")
-        note("retarget", 1, 1)
+        note("retarget", lab.num_frames, lab.num_frames)
         return lab.num_frames
 
     if "retarget" not in stages:
-        return _finish(out, paths, runs, _fill_summary(summary, rec_summary, skel, None), finish_summary)
-    run_stage("retarget", k_ret, {"labels": "labels.npz"}, do_retarget)
+        return None
+    run_stage(tag("retarget"), k_ret, out_map({"labels": "labels.npz"}), do_retarget)
     from h2h.artifacts import Labels
 
-    labels = Labels.load(out / "labels.npz")
-    _fill_summary(summary, rec_summary, skel, labels)
+    labels = Labels.load(out / sub / "labels.npz")
+    if first:
+        _fill_summary(summary, rec_summary, skel, labels)
+    if multi:
+        summary.setdefault("robots", {})[embodiment.name] = {
+            "label_status": _counts(labels.status),
+            "label_verdict": labels.verdict,
+            "residual_medians": residual_medians(labels),
+            "notes": list(RobotModel.from_embodiment(embodiment).notes),
+        }
 
     # --- export
     if "export" in stages:
@@ -421,12 +541,14 @@ def convert_session(
         def do_export(d: Path) -> int:
             from h2h.dataset.export import export_labels
 
-            note("export", 0, 1)
-            res = export_labels(labels, session, d / "dataset", image_size=config.export_image_size)
-            note("export", 1, 1)
+            res = export_labels(
+                labels, session, d / "dataset", image_size=config.export_image_size,
+                joint_names=embodiment.action_order, robot_type=embodiment.name,
+                progress=lambda i, n: note("export", i, n),
+            )  # fmt: skip
             return int(res.frames_added)
 
-        run_stage("export", k_exp, {"dataset": "dataset"}, do_export)
+        run_stage(tag("export"), k_exp, out_map({"dataset": "dataset"}), do_export)
 
     # --- replay
     if "replay" in stages:
@@ -451,6 +573,8 @@ def convert_session(
                 embodiment=embodiment,
                 progress=lambda i, n: note("replay", i, 2 * n),
             )
+            if not session.exo:  # a skeleton session: no exo video to show beside the robot
+                return T
             write_side_by_side(
                 d / "side_by_side.mp4",
                 labels,
@@ -463,10 +587,13 @@ def convert_session(
             )
             return 2 * T
 
-        run_stage("replay", k_rep, {"replay": "replay.mp4", "side_by_side": "side_by_side.mp4"}, do_replay)
+        outputs = out_map({"replay": "replay.mp4", "side_by_side": "side_by_side.mp4"})
+        run_stage(tag("replay"), k_rep, outputs, do_replay)
 
     # --- recording
-    if "recording" in stages:
+    if "recording" in stages and not session.exo:
+        summary.setdefault("skipped", {})["recording"] = "no exo videos (skeleton session)"
+    elif "recording" in stages:
         k_rrd = _key(
             "recording",
             k_ret,
@@ -479,9 +606,13 @@ def convert_session(
             from h2h.capture.calibration import Calibration
             from h2h.replay.rerun_log import write_recording
 
-            note("recording", 0, 2)
-            provider, indices = _exo_frame_provider(session, skel, config.image_stride, 480)
-            note("recording", 1, 2)
+            T = labels.num_frames
+            note("recording", 0, 2 * T)  # decoding the exo frames, then logging T frames
+            provider, indices = _exo_frame_provider(
+                session, skel, config.image_stride, 480,
+                progress=lambda i, n: note("recording", i * T // n, 2 * T),
+            )
+            note("recording", T, 2 * T)
             write_recording(
                 d / "recording.rrd",
                 skeleton=skel,
@@ -492,38 +623,42 @@ def convert_session(
                 frame_indices=indices,
                 image_stride=config.image_stride,
             )
-            note("recording", 2, 2)
+            note("recording", 2 * T, 2 * T)
             return labels.num_frames
 
-        run_stage("recording", k_rrd, {"recording": "recording.rrd"}, do_recording)
+        run_stage(tag("recording"), k_rrd, out_map({"recording": "recording.rrd"}), do_recording)
+    return labels
 
-    # --- report
-    if "report" in stages:
-        k_rpt = _key("report", k_rec, k_ret, _code_digest(_STAGE_CODE["report"]))
 
-        def do_report(d: Path) -> int:
-            from h2h.report.html import build_report, find_episodes
 
-            note("report", 0, 1)
-            extra = {
-                "session": summary["session"],
-                "instruction": session.instruction,
-                "frames": summary.get("frames"),
-                "label status": summary.get("label_status"),
-                "skeleton status": summary.get("skeleton_status"),
-            }
-            build_report(
-                find_episodes(out),
-                d / "report.html",
-                title=f"h2h quality report: {out.name}",
-                embodiment=embodiment,
-                extra_summary=extra,
-            )
-            note("report", 1, 1)
-            return labels.num_frames
+def _robot_digest(emb) -> str:  # noqa: ANN001 - h2h.embodiment.Embodiment
+    """The robot's identity for cache keys: name, groups, sites (with poses), limits, model files."""
+    h = hashlib.sha256(repr((emb.info(), sorted(emb.site_defs.items()))).encode())
+    for a in (emb.lower, emb.upper, emb.velocity_limit, emb.acceleration_limit):
+        h.update(np.asarray(a, float).tobytes())
+    for f in (emb.urdf_path, emb.mjcf_path):
+        if f is not None and Path(f).is_file():
+            _sha_file(Path(f), h)
+    return h.hexdigest()
 
-        run_stage("report", k_rpt, {"report": "report.html"}, do_report)
-    return _finish(out, paths, runs, summary, finish_summary)
+
+def _given_skeleton(session, d: Path, final_path: Path) -> int:
+    """The ``recover`` stage of a skeleton session: validate the given skeleton and take it as it is."""
+    from h2h.artifacts import Skeleton, session_fingerprint
+
+    skel = Skeleton.load(session.skeleton)
+    skel.session_sha256 = session_fingerprint(session)  # its labels are this session's
+    skel.save(d / "skeleton.npz", compressed=False)  # as the importer wrote it: CPU over disk
+    raw = skel.extra.get("provenance_json")
+    rsum = {
+        "skeleton_source": skel.source,
+        "given_skeleton": str(session.skeleton),
+        "provenance": json.loads(str(raw)) if raw is not None else {},
+        "frames": skel.num_frames,
+        "skeleton_path": str(final_path),
+    }
+    _write_json(d / "recovery.json", rsum)
+    return skel.num_frames
 
 
 def _stage_error(stage: str, exc: BaseException) -> StageError:
@@ -539,12 +674,16 @@ def _fill_summary(summary: dict, rec: dict, skel, labels) -> dict:
     summary["frames"] = int(skel.num_frames)
     summary["fps"] = float(skel.fps)
     summary["skeleton_source"] = str(skel.source)
+    if rec.get("provenance"):
+        summary["skeleton_provenance"] = rec["provenance"]
     summary["detection_rate"] = rec.get("detection_rate", {})
+    summary["keypoint_files"] = rec.get("keypoint_files", [])  # views whose 2D keypoints were given
     summary["reprojection_px_median"] = rec.get("reprojection_px", {})
     summary["loo_reprojection_px_median"] = rec.get("loo_reprojection_px", {})
     summary["skeleton_status"] = _counts(skel.frame_status)
     if labels is not None:
         summary["label_status"] = _counts(labels.status)
+        summary["label_verdict"] = labels.verdict
         summary["residual_medians"] = residual_medians(labels)
         if "limit_active" in labels.diagnostics:
             summary["limit_active_fraction"] = float(np.mean(labels.diagnostics["limit_active"]))

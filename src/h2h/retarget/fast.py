@@ -546,7 +546,7 @@ def _matmul33_at(A, B, out):  # noqa: ANN001, ANN202
 
 @njit(cache=True, error_model="numpy")
 def skeleton_targets_kernel(
-    P, valid, kp, hand0, finger_idx, R_kp, H_off, shoulder, arm_scale, hand_scale, R_off, wrist_pos
+    P, valid, kp, hand0, finger_idx, palm_idx, R_kp, H_off, shoulder, arm_scale, hand_scale, R_off, wrist_pos
 ):  # noqa: ANN001, ANN201
     """:func:`h2h.retarget.targets.skeleton_targets` (same frames and formulas, frame by frame).
 
@@ -556,6 +556,7 @@ def skeleton_targets_kernel(
             l_elbow, r_elbow, l_wrist, r_wrist).
         hand0: ``(2,)`` index of each side's ``hand_wrist`` (21 hand keypoints follow).
         finger_idx: ``(2, 5, P)`` hand keypoint indices of each finger's chain points, per side.
+        palm_idx: ``(4,)`` hand keypoint indices of wrist, index, middle and pinky MCP.
         R_kp, H_off: robot torso keypoint frame and the head frame offset ``(3, 3)``.
         shoulder: ``(2, 3)``; arm_scale, hand_scale: ``(2,)``; R_off: ``(2, 3, 3)``;
         wrist_pos: ``(2, 3)`` robot hand wrist points.
@@ -593,6 +594,7 @@ def skeleton_targets_kernel(
     )  # fmt: skip
     hk = np.empty((21, 3))
     rel = np.empty((21, 3))
+    iw, ii, im, ip = palm_idx[0], palm_idx[1], palm_idx[2], palm_idx[3]
     for t in range(T):
         for i in range(13):
             for e in range(3):
@@ -667,7 +669,7 @@ def skeleton_targets_kernel(
             wr = X[11 + j]
             for e in range(3):
                 if not math.isfinite(wr[e]):
-                    wr[e] = hk[0, e]
+                    wr[e] = hk[iw, e]
             sa = arm_scale[j]
             for e in range(3):
                 acc_e = 0.0
@@ -681,17 +683,17 @@ def skeleton_targets_kernel(
             # palm: x = unit(middle_mcp - wrist), y = s ortho(index_mcp - pinky_mcp, x), z = x x y
             sgn = 1.0 if j == 0 else -1.0
             for e in range(3):
-                v[e] = hk[9, e] - hk[0, e]
+                v[e] = hk[im, e] - hk[iw, e]
             _unit(v, x)
             for e in range(3):
-                v[e] = hk[5, e] - hk[17, e]
+                v[e] = hk[ii, e] - hk[ip, e]
             _ortho_unit(v, x, y)
             for e in range(3):
                 y[e] *= sgn
             _cross3(x, y, z)
             for e in range(3):
                 Rp[e, 0], Rp[e, 1], Rp[e, 2] = x[e], y[e], z[e]
-            pv = _finite33(Rp) and _finite3(hk[0])
+            pv = _finite33(Rp) and _finite3(hk[iw])
             hpalm[j, t] = pv
             palm_valid[t, j] = pv and torso_ok
             if pv and torso_ok:
@@ -706,9 +708,9 @@ def skeleton_targets_kernel(
             for i in range(21):
                 for e in range(3):
                     rel[i, e] = (
-                        Mh[e, 0] * (hk[i, 0] - hk[0, 0])
-                        + Mh[e, 1] * (hk[i, 1] - hk[0, 1])
-                        + Mh[e, 2] * (hk[i, 2] - hk[0, 2])
+                        Mh[e, 0] * (hk[i, 0] - hk[iw, 0])
+                        + Mh[e, 1] * (hk[i, 1] - hk[iw, 1])
+                        + Mh[e, 2] * (hk[i, 2] - hk[iw, 2])
                     )
             s = hand_scale[j]
             for f in range(5):
@@ -747,17 +749,21 @@ def _rot_err_deg(R, R_t):  # noqa: ANN001, ANN202
 def diagnostics_kernel(
     q, hand_index, body_index, hT0, hT1, hT2, hlink, hTp, hjv, hjm, hjo, bT0, bT1, bT2, blink, bTp,
     bjv, bjm, bjo, tip_t, tip_v, wrist_t, elbow_t, hand_R, head_R, torso_R, arm_valid, palm_valid,
-    head_valid, torso_valid, tip_point, wrist_point, elbow_point, hand_point,
+    head_valid, torso_valid, tip_point, wrist_point, elbow_point, hand_point, hand_wrist,
 ):  # noqa: ANN001, ANN201
     # fmt: on
-    """FK of ``q (T, J)`` against the targets: fingertip ``(T, 2, 5)`` [mm], wrist and elbow
-    ``(T, 2)`` [mm], palm ``(T, 2)`` and head, torso ``(T,)`` orientation errors [deg]; NaN where
-    the target is missing. Hand chain ``5 j + f`` with variables ``hand_index[j, nv f : nv (f + 1)]``
-    (-1: padding); body chains [left arm, right arm, neck, waist] (point 0 of neck and waist is the
-    orientation target)."""
+    """FK of ``q (T, J)`` against the targets: fingertip ``(T, 2, 5)`` [mm] in the torso frame and
+    in the hand root frame, wrist and elbow ``(T, 2)`` [mm], palm ``(T, 2)`` and head, torso
+    ``(T,)`` orientation errors [deg]; NaN where the target is missing. Hand chain ``5 j + f`` with
+    variables ``hand_index[j, nv f : nv (f + 1)]`` (-1: padding); body chains [left arm, right arm,
+    neck, waist] (point 0 of neck and waist is the orientation target). The torso-frame fingertip
+    target is ``y_w + R_h* (y_tip - w_r)`` (the hand-frame target carried by the wrist target
+    ``y_w`` and hand orientation target ``R_h*``; ``w_r`` = ``hand_wrist (2, 3)``, the robot wrist
+    point in the hand root frame), so it sees arm errors."""
     T = q.shape[0]
     nan = np.nan
     tip = np.empty((T, 2, 5))
+    tip_torso = np.empty((T, 2, 5))
     wrist = np.empty((T, 2))
     elbow = np.empty((T, 2))
     palm = np.empty((T, 2))
@@ -771,28 +777,19 @@ def diagnostics_kernel(
     Pb = np.empty((blink.shape[1], 4, 4))
     qh = np.zeros(nh)
     qb = np.zeros(nb)
+    arm_R = np.empty((2, 3, 3))
+    arm_p = np.empty((2, 3))
     for t in range(T):
-        for j in range(2):
-            for f in range(5):
-                c = 5 * j + f
-                for k in range(nh):
-                    ik = hand_index[j, nh * f + k]
-                    qh[k] = q[t, ik] if ik >= 0 else 0.0
-                _chain_fk(c, qh, hT0, hT1, hT2, hjv, hjm, hjo, Fh)
-                _points(c, Fh, hlink, hTp, Ph)
-                if tip_v[t, j, f]:
-                    d = 0.0
-                    for e in range(3):
-                        d += (Ph[tip_point, e, 3] - tip_t[t, j, f, e]) ** 2
-                    tip[t, j, f] = math.sqrt(d) * 1e3
-                else:
-                    tip[t, j, f] = nan
         for c in range(4):
             for k in range(nb):
                 qb[k] = q[t, body_index[c, k]] if body_index[c, k] >= 0 else 0.0
             _chain_fk(c, qb, bT0, bT1, bT2, bjv, bjm, bjo, Fb)
             _points(c, Fb, blink, bTp, Pb)
             if c < 2:
+                for a in range(3):
+                    arm_p[c, a] = Pb[hand_point, a, 3]
+                    for e in range(3):
+                        arm_R[c, a, e] = Pb[hand_point, a, e]
                 if arm_valid[t, c]:
                     dw = 0.0
                     de = 0.0
@@ -809,4 +806,33 @@ def diagnostics_kernel(
                 head[t] = _rot_err_deg(Pb[0, :3, :3], head_R[t]) if head_valid[t] else nan
             else:
                 torso[t] = _rot_err_deg(Pb[0, :3, :3], torso_R[t]) if torso_valid[t] else nan
-    return tip, wrist, elbow, palm, head, torso
+        for j in range(2):
+            in_torso = arm_valid[t, j] and palm_valid[t, j]
+            for f in range(5):
+                c = 5 * j + f
+                for k in range(nh):
+                    ik = hand_index[j, nh * f + k]
+                    qh[k] = q[t, ik] if ik >= 0 else 0.0
+                _chain_fk(c, qh, hT0, hT1, hT2, hjv, hjm, hjo, Fh)
+                _points(c, Fh, hlink, hTp, Ph)
+                if not tip_v[t, j, f]:
+                    tip[t, j, f] = nan
+                    tip_torso[t, j, f] = nan
+                    continue
+                d = 0.0
+                for e in range(3):
+                    d += (Ph[tip_point, e, 3] - tip_t[t, j, f, e]) ** 2
+                tip[t, j, f] = math.sqrt(d) * 1e3
+                if not in_torso:
+                    tip_torso[t, j, f] = nan
+                    continue
+                d = 0.0
+                for a in range(3):
+                    got = arm_p[j, a]
+                    want = wrist_t[t, j, a]
+                    for e in range(3):
+                        got += arm_R[j, a, e] * Ph[tip_point, e, 3]
+                        want += hand_R[t, j, a, e] * (tip_t[t, j, f, e] - hand_wrist[j, e])
+                    d += (got - want) ** 2
+                tip_torso[t, j, f] = math.sqrt(d) * 1e3
+    return tip_torso, tip, wrist, elbow, palm, head, torso
