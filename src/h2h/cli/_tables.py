@@ -111,6 +111,10 @@ def print_convert_summary(out: Console, result) -> None:
         out.print(mapping_table("median IK residuals", s["residual_medians"], "residual", "median"))
     out.print(status_table({"skeleton": s.get("skeleton_status"), "labels": s.get("label_status")}))
     print_verdict(out, s.get("label_verdict"))
+    for name, r in (s.get("robots") or {}).items():  # `convert --robot A --robot B`: one line each
+        out.print(f"robot {name}: labels {r.get('label_status')}")
+        for note in r.get("notes", []):
+            out.print(f"  note: {note}")
     out.print(mapping_table("outputs", {k: str(p) for k, p in result.paths.items()}, "output", "path"))
 
 

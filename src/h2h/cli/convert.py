@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from h2h.cli._tables import print_convert_summary
+from h2h.cli.robot import ROBOT_HELP
 from h2h.console import make_console
 from h2h.convert.demo import DEMO_SECONDS
 
@@ -36,15 +37,24 @@ def register(app: typer.Typer) -> None:
         workers: int = typer.Option(2, "--workers", min=1, help="processes for per-view detection"),
         no_cache: bool = typer.Option(False, "--no-cache", help="ignore and do not fill OUT/.cache"),
         as_json: bool = typer.Option(False, "--json", help="print the summary as JSON on stdout"),
+        robot: list[str] = typer.Option(
+            [], "--robot", help=ROBOT_HELP + " Repeat for several robots: one skeleton, OUT/<robot>/ each."
+        ),
     ) -> None:
         """Run recover -> retarget -> export -> replay -> recording -> report on a session."""
         from h2h.console import print_json
         from h2h.convert.pipeline import ConvertConfig, convert_session
+        from h2h.embodiment import load_robot
 
+        robots = [load_robot(r) for r in robot] or None
         bar, note = _bar()
         with bar:
             result = convert_session(
-                session, out_dir, ConvertConfig(workers=workers, cache=not no_cache), progress=note
+                session,
+                out_dir,
+                ConvertConfig(workers=workers, cache=not no_cache),
+                progress=note,
+                embodiment=robots[0] if robots and len(robots) == 1 else robots,
             )
         if as_json:
             payload = dict(result.summary)
@@ -155,9 +165,13 @@ def register(app: typer.Typer) -> None:
         width: int = typer.Option(480, "--width", min=16, help="tile width [px]"),
         height: int = typer.Option(360, "--height", min=16, help="tile height [px]"),
         as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
+        robot: str | None = typer.Option(
+            None, "--robot", help="Robot NAME|PATH to replay on (default: the labels' robot)."
+        ),
     ) -> None:
-        """Kinematic MuJoCo replay of labels.npz on the PrimeU scene to MP4 (front and side cameras)."""
+        """Kinematic MuJoCo replay of labels.npz on the robot's scene to MP4 (front and side cameras)."""
         from h2h.console import print_json
+        from h2h.embodiment import load_robot
         from h2h.replay.video import write_replay_video
 
         bar, note = _bar()
@@ -168,6 +182,7 @@ def register(app: typer.Typer) -> None:
                 cameras=tuple(camera),
                 width=width,
                 height=height,
+                embodiment=None if robot is None else load_robot(robot),
                 progress=lambda i, n: note("replay", i, n),
             )
         if as_json:
@@ -188,17 +203,18 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Self-contained HTML quality report with PNG plots per episode."""
         from h2h.console import print_json
-        from h2h.embodiment import load_primeu
+        from h2h.embodiment import load_robot
         from h2h.replay.video import robot_stills
         from h2h.report.html import build_report, find_episodes
 
         eps = find_episodes(out_dir)
         bar, note = _bar()
         with bar:
-            emb = load_primeu()
+            robots = {e.labels.robot: load_robot(e.labels.robot) for e in eps}  # each labels' own robot
+            emb = next(iter(robots.values())) if len(robots) == 1 else None
             path = build_report(
                 eps, output, embodiment=emb, progress=lambda i, n: note("report", i, n),
-                robot_view=lambda lab, idx: robot_stills(lab, idx, emb),
+                robot_view=lambda lab, idx: robot_stills(lab, idx, robots[lab.robot]),
             )
         if as_json:
             print_json({"report": str(path), "episodes": [e.name for e in eps]})

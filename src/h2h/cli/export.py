@@ -37,6 +37,9 @@ def register(app: typer.Typer) -> None:
         ),
         no_ego: bool = typer.Option(False, "--no-ego", help="Do not store the ego video (no image feature)."),
         no_wrist: bool = typer.Option(False, "--no-wrist", help="Do not store wrist videos."),
+        robot: str | None = typer.Option(
+            None, "--robot", help="Robot NAME|PATH of the exported action order (default: the labels' robot)."
+        ),
         json_out: bool = typer.Option(
             False, "--json", help="Print episodes, frames, features and paths as JSON."
         ),
@@ -44,9 +47,11 @@ def register(app: typer.Typer) -> None:
         """Export retargeted labels and the session's ego video as a LeRobot v3.0 dataset episode."""
         from h2h.artifacts import Labels, Session
         from h2h.dataset.export import check_labels_match_session, export_labels
+        from h2h.embodiment import load_robot
 
         labels, session = Labels.load(labels), Session.load(session)
         check_labels_match_session(labels, session)  # before the progress bar: a wrong pair is one line
+        emb = None if robot is None else load_robot(robot)
 
         with progress() as bar:
             task = bar.add_task("export (video frames)", total=None)
@@ -58,6 +63,8 @@ def register(app: typer.Typer) -> None:
                 image_size=_parse_hw(image_size),
                 include_ego=not no_ego,
                 include_wrist=not no_wrist,
+                joint_names=None if emb is None else emb.action_order,
+                robot_type=None if emb is None else emb.name,
                 progress=lambda done, total: bar.update(task, completed=done, total=total),
             )
         payload = {

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import typer
 
+from h2h.cli.robot import ROBOT_HELP
 from h2h.console import console, print_json
+from h2h.embodiment import load_robot
 
 
 def _resolve_checkpoint(path: Path) -> Path:
@@ -66,6 +69,9 @@ def register(app: typer.Typer) -> None:
         json_out: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
         no_progress: bool = typer.Option(False, "--no-progress", help="Hide the progress bar."),
         threads: int | None = typer.Option(None, "--threads", min=1, help=_THREADS_HELP),
+        robot: str | None = typer.Option(
+            None, "--robot", help=ROBOT_HELP + " Sets embodiment and action_dim."
+        ),
     ) -> None:
         """Train a PhysDex policy; evaluates on the held-out episodes at the end."""
         from h2h.policy.distributed import shutdown
@@ -79,7 +85,10 @@ def register(app: typer.Typer) -> None:
             cfg = cfg.replace(train={"steps": steps})
         if joint_only:
             cfg = cfg.replace(loss={"dshkc": False})
-        ds = load_chunk_dataset(dataset, cfg)
+        if robot is not None:
+            cfg = dataclasses.replace(cfg, embodiment=str(robot), action_dim=load_robot(robot).dof)
+        emb = load_robot(cfg.embodiment)
+        ds = load_chunk_dataset(dataset, cfg, emb)
         tr_idx, va_idx = episode_split(ds, cfg.train.val_episodes)
         res = train(
             cfg,
@@ -90,6 +99,7 @@ def register(app: typer.Typer) -> None:
             show_progress=not no_progress,
             init_from=init_from,
             norm_stats=norm_stats,
+            embodiment=emb,
         )
         if not res.is_main:  # other ranks of a launched run: the main process evaluates and reports
             shutdown()

@@ -20,6 +20,9 @@ class PerceptionConfig:
     """Options of :func:`detect_view` (frozen and picklable).
 
     Attributes:
+        subject: ``"body"`` (track the demonstrator, body + hands) or ``"hands"`` (close-range
+            hands-only captures: MediaPipe Hands on whole frames, no body;
+            :mod:`h2h.perception.hands_only`).
         backend: registered keypoint backend (:data:`h2h.perception.registry.BACKENDS`).
         backend_model: model file of a backend that loads one (``"onnx_simcc"``: an exported
             RTMPose-style ``.onnx``, :mod:`h2h.perception.onnx_backend`); None for MediaPipe.
@@ -60,6 +63,7 @@ class PerceptionConfig:
             track box height in one frame is an identity jump (status ``lost``).
     """
 
+    subject: str = "body"
     backend: str = "mediapipe_holistic"
     backend_model: str | None = None
     pose_input_max_px: int = 512
@@ -87,6 +91,8 @@ class PerceptionConfig:
     max_center_jump: float = 0.35
 
     def __post_init__(self) -> None:
+        if self.subject not in ("body", "hands"):
+            raise UnknownNameError("perception subject", self.subject, ("body", "hands"))
         if self.backend not in BACKENDS:
             raise UnknownNameError("keypoint backend", self.backend, BACKENDS)
         if self.backend == "onnx_simcc" and not self.backend_model:

@@ -21,6 +21,7 @@ from collections.abc import Iterable
 from h2h.artifacts import ViewKeypoints
 from h2h.perception._pipeline import run_view
 from h2h.perception.config import Frame, PerceptionConfig
+from h2h.perception.hands_only import detect_hands_view
 
 
 def detect_view(
@@ -51,4 +52,7 @@ def detect_view(
         NoPersonFoundError: no person was found in any frame of the view (``require_person``).
         PerceptionError: a frame has the wrong size or dtype.
     """
-    return run_view(frames, camera, image_size, config or PerceptionConfig(), timings, require_person)
+    config = config or PerceptionConfig()
+    if config.subject == "hands":
+        return detect_hands_view(frames, camera, image_size, timings=timings, require_hand=require_person)
+    return run_view(frames, camera, image_size, config, timings, require_person)

@@ -27,6 +27,7 @@ import yaml
 
 from h2h.artifacts import DEFAULT_HORIZON
 from h2h.atomic import atomic_path
+from h2h.embodiment import DEFAULT_ROBOT
 from h2h.errors import ConfigError
 
 ENCODER_KINDS = ("cnn_minilm", "hf_vlm")
@@ -250,10 +251,11 @@ class PhysDexConfig:
 
     Attributes:
         horizon: chunk length H (future states q_{t+1..t+H}).
-        action_dim: joints per state (60 for PrimeU).
+        action_dim: joints per state (the embodiment's DoF).
         num_inference_steps: Euler steps integrating the velocity field from τ=0 to τ=1.
         n_action_steps: actions of a chunk executed by ``select_action`` before re-planning.
-        embodiment: ``primeu`` (the checked-in robot) for the DS-HKC FK and joint limits.
+        embodiment: robot name or folder (``h2h.embodiment.load_robot``) for the DS-HKC FK and
+            joint limits; ``train --robot`` sets it.
         n_obs_steps: observed joint states: q_t and the ``n_obs_steps - 1`` before it (their
             differences to q_t tell the DiT the current velocity); 1 observes q_t alone.
         precision: ``fp32``, or ``bf16`` / ``fp16`` autocast of the encoder and the DiT (training
@@ -264,7 +266,7 @@ class PhysDexConfig:
     action_dim: int = 60
     num_inference_steps: int = 4
     n_action_steps: int = 10
-    embodiment: str = "primeu"
+    embodiment: str = DEFAULT_ROBOT
     n_obs_steps: int = 1
     precision: Literal["fp32", "bf16", "fp16"] = "fp32"
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
@@ -282,7 +284,7 @@ class PhysDexConfig:
         )
         _check(self.n_obs_steps >= 1, f"n_obs_steps={self.n_obs_steps} must be >= 1")
         _check(self.precision in PRECISIONS, f"precision={self.precision!r} is not one of {PRECISIONS}")
-        _check(self.embodiment == "primeu", f"embodiment={self.embodiment!r}: only 'primeu' is available")
+        _check(bool(self.embodiment), "embodiment must name a robot (h2h robot list)")
 
     def model_dict(self) -> dict[str, Any]:
         """The sections that fix the weights' shapes and meaning (not training, loss or precision):

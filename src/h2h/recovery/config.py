@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from h2h.artifacts import KEYPOINT_NAMES
 from h2h.errors import UnknownNameError
 from h2h.recovery import temporal
+from h2h.recovery.model_fit import FitConfig
 from h2h.recovery.triangulation import DEFAULT_THRESHOLD_PX
+
+#: What a capture shows: the upper body with hands, or the hands alone (close range).
+SUBJECTS: tuple[str, ...] = ("body", "hands")
 
 #: Keypoints the rotation refinement fits by default: the body model's arm keypoints (its own
 #: wrists, not the hand model's) and the hand model's rigid palm (wrist, index/middle/pinky MCP).
@@ -59,6 +63,14 @@ class RecoveryConfig:
             low-pass otherwise spreads single bad triangulations over their neighbours.
         smooth: run the temporal stage (spike rejection + gap filling + low-pass + bones);
             False = raw triangulation.
+        subject: ``"body"`` (upper body + hands) or ``"hands"`` (close-range hands-only captures:
+            no body keypoints are recovered; perception runs MediaPipe Hands on whole frames).
+        model_fit: fit the subject-calibrated articulated model to all views over the whole clip
+            (:mod:`h2h.recovery.model_stage`), initialised from the per-keypoint reconstruction;
+            False = the per-keypoint reconstruction (needs ``smooth``; raw triangulation never fits).
+        fit: options of the model fit (:class:`h2h.recovery.model_fit.FitConfig`).
+        max_view_residual_px: the fit fails (RecoveryError) when a view's median reprojection error
+            exceeds this [px]: the model cannot explain the views (e.g. a wrong calibration).
         output_fps: output rate [Hz] (None: the session's, else the ego / first exo rate).
         tolerance_s: frame-time tolerance of the alignment [s] (None: half an output period).
     """
@@ -80,10 +92,16 @@ class RecoveryConfig:
     refine_keypoints: tuple[str, ...] = DEFAULT_REFINE_KEYPOINTS
     spike_threshold_m: float | None = 0.05
     smooth: bool = True
+    subject: str = "body"
+    model_fit: bool = True
+    fit: FitConfig = field(default_factory=FitConfig)
+    max_view_residual_px: float = 25.0
     output_fps: float | None = None
     tolerance_s: float | None = None
 
     def __post_init__(self) -> None:
+        if self.subject not in SUBJECTS:
+            raise UnknownNameError("recovery subject", self.subject, SUBJECTS)
         for name in self.refine_keypoints:
             if name not in KEYPOINT_NAMES:
                 raise UnknownNameError("keypoint", name, KEYPOINT_NAMES)
