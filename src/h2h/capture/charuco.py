@@ -36,7 +36,8 @@ from typing import NamedTuple
 import numpy as np
 
 from h2h.capture.calibration import Calibration, CameraCalibration
-from h2h.errors import CalibrationError
+from h2h.capture.video import VideoReader
+from h2h.errors import CalibrationError, UnknownNameError
 
 #: Board lying face up on the floor -> world with Z up (rotation by pi about the board x axis).
 T_WORLD_BOARD_FLOOR = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -79,8 +80,6 @@ class CharucoBoard:
 
         names = [n for n in dir(cv2.aruco) if n.startswith("DICT_")]
         if self.dictionary not in names:
-            from h2h.errors import UnknownNameError
-
             raise UnknownNameError("ArUco dictionary", self.dictionary, names)
         dic = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
         board = cv2.aruco.CharucoBoard(
@@ -230,8 +229,6 @@ def _iter_frames(source, stride: int) -> Iterator[np.ndarray]:
     (uint8 arrays or image paths, all used).
     """
     import cv2
-
-    from h2h.capture.video import VideoReader
 
     if isinstance(source, str | os.PathLike):
         for i, _, rgb in VideoReader(Path(source)):

@@ -24,7 +24,7 @@ from typing import NamedTuple
 import numpy as np
 
 from h2h.atomic import atomic_path
-from h2h.errors import VideoError
+from h2h.errors import UnknownNameError, VideoError
 
 
 class VideoInfo(NamedTuple):
@@ -149,8 +149,6 @@ class VideoReader:
                 (H, W, 3, for OpenCV) or ``"gray"`` (H, W).
         """
         if format not in ("rgb24", "bgr24", "gray"):
-            from h2h.errors import UnknownNameError
-
             raise UnknownNameError("pixel format", format, ("rgb24", "bgr24", "gray"))
         self.format = format
         self.path = Path(path)
@@ -279,7 +277,6 @@ class Alignment:
 
     def index(self, name: str) -> np.ndarray:
         """(T,) frame indices of stream ``name`` (-1 = none)."""
-        from h2h.errors import UnknownNameError
 
         if name not in self.streams:
             raise UnknownNameError("stream", name, self.streams)
@@ -360,8 +357,6 @@ def align_streams(
     names = list(stream_timestamps)
     ref = names[0] if reference is None else reference
     if ref not in stream_timestamps:
-        from h2h.errors import UnknownNameError
-
         raise UnknownNameError("stream", ref, names)
     shifted: dict[str, np.ndarray] = {}
     for n in names:

@@ -6,10 +6,17 @@ from pathlib import Path
 
 import typer
 
+from h2h.console import print_json, progress
+from h2h.convert.demo import RELIABLE, run_demo
+from h2h.convert.pipeline import ConvertConfig, convert_session
+from h2h.embodiment import load_primeu
+from h2h.errors import UnknownNameError
+from h2h.replay.video import write_replay_video
+from h2h.report.html import build_report, find_episodes
+
 
 def _bar():
     """A progress bar with one task per stage; returns ``(progress, callback)``."""
-    from h2h.console import progress
 
     bar = progress()
     tasks: dict[str, int] = {}
@@ -90,8 +97,6 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print the summary as JSON on stdout"),
     ) -> None:
         """Run recover -> retarget -> export -> replay -> recording -> report on a session."""
-        from h2h.console import print_json
-        from h2h.convert.pipeline import ConvertConfig, convert_session
 
         bar, note = _bar()
         with bar:
@@ -117,19 +122,13 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print paths and summary numbers as JSON"),
     ) -> None:
         """SYNTHETIC demo: render an ego-exo session, convert it, and print where everything is."""
-        from h2h.console import print_json
-        from h2h.convert.demo import RELIABLE, run_demo
 
         if detector not in ("auto", "on", "off"):
-            from h2h.errors import UnknownNameError
-
             raise UnknownNameError("detector mode", detector, ("auto", "on", "off"))
         use = {"auto": None, "on": True, "off": False}[detector]
         bar, note = _bar()
         with bar:
             if fast:
-                from h2h.convert.pipeline import ConvertConfig
-
                 res = run_demo(
                     out_dir,
                     motion=motion,
@@ -202,8 +201,6 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
     ) -> None:
         """Kinematic MuJoCo replay of labels.npz on the PrimeU scene to MP4 (front and side cameras)."""
-        from h2h.console import print_json
-        from h2h.replay.video import write_replay_video
 
         bar, note = _bar()
         with bar:
@@ -232,9 +229,6 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
     ) -> None:
         """Self-contained HTML quality report with PNG plots per episode."""
-        from h2h.console import print_json
-        from h2h.embodiment import load_primeu
-        from h2h.report.html import build_report, find_episodes
 
         eps = find_episodes(out_dir)
         path = build_report(eps, output, embodiment=load_primeu())

@@ -7,11 +7,11 @@ from pathlib import Path
 import typer
 
 from h2h.console import console, print_json
+from h2h.dataset.export import export_labels
+from h2h.errors import ConfigError
 
 
 def _parse_hw(text: str | None) -> tuple[int, int] | None:
-    from h2h.errors import ConfigError
-
     if text is None:
         return None
     try:
@@ -42,7 +42,6 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         """Export retargeted labels and the session's ego video as a LeRobot v3.0 dataset episode."""
-        from h2h.dataset.export import export_labels
 
         res = export_labels(
             labels,

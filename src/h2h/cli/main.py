@@ -12,6 +12,7 @@ import sys
 
 import typer
 
+from h2h import __version__
 from h2h.errors import H2HError
 
 app = typer.Typer(
@@ -38,7 +39,6 @@ _AREAS = (
 @app.command("version")
 def version() -> None:
     """Print the h2h version."""
-    from h2h import __version__
 
     print(__version__)
 

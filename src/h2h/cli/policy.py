@@ -7,11 +7,13 @@ from pathlib import Path
 import typer
 
 from h2h.console import console, print_json
+from h2h.errors import PolicyError
+from h2h.policy.config import PhysDexConfig
+from h2h.policy.serve import PolicyServer
 
 
 def _resolve_checkpoint(path: Path) -> Path:
     """A run folder (``OUT`` of ``h2h train``) or a policy/checkpoint folder -> the policy folder."""
-    from h2h.errors import PolicyError
 
     if (path / "config.yaml").is_file() and (path / "model.safetensors").is_file():
         return path
@@ -51,10 +53,9 @@ def register(app: typer.Typer) -> None:
         threads: int | None = typer.Option(None, "--threads", help=_THREADS_HELP),
     ) -> None:
         """Train a PhysDex policy; evaluates on the held-out episodes at the end."""
-        from h2h.policy.config import PhysDexConfig
-        from h2h.policy.evaluate import episode_split, evaluate_policy
-        from h2h.policy.modeling import PhysDexPolicy
-        from h2h.policy.train import load_chunk_dataset, train
+        from h2h.policy.evaluate import episode_split, evaluate_policy  # lazy: torch
+        from h2h.policy.modeling import PhysDexPolicy  # lazy: torch
+        from h2h.policy.train import load_chunk_dataset, train  # lazy: torch
 
         _set_threads(threads)
         cfg = PhysDexConfig.from_yaml(config) if config is not None else PhysDexConfig()
@@ -102,8 +103,7 @@ def register(app: typer.Typer) -> None:
         threads: int | None = typer.Option(None, "--threads", help=_THREADS_HELP),
     ) -> None:
         """Serve action chunks over ZeroMQ (client: h2h.policy.serve.PolicyClient)."""
-        from h2h.policy.modeling import PhysDexPolicy
-        from h2h.policy.serve import PolicyServer
+        from h2h.policy.modeling import PhysDexPolicy  # lazy: torch
 
         _set_threads(threads)
         pol = PhysDexPolicy.from_pretrained(_resolve_checkpoint(checkpoint), device=device)
@@ -129,9 +129,9 @@ def register(app: typer.Typer) -> None:
         threads: int | None = typer.Option(None, "--threads", help=_THREADS_HELP),
     ) -> None:
         """Joint MAE, wrist position/rotation and fingertip errors on held-out episodes."""
-        from h2h.policy.evaluate import episode_split, evaluate_policy
-        from h2h.policy.modeling import PhysDexPolicy
-        from h2h.policy.train import load_chunk_dataset
+        from h2h.policy.evaluate import episode_split, evaluate_policy  # lazy: torch
+        from h2h.policy.modeling import PhysDexPolicy  # lazy: torch
+        from h2h.policy.train import load_chunk_dataset  # lazy: torch
 
         _set_threads(threads)
         pol = PhysDexPolicy.from_pretrained(_resolve_checkpoint(checkpoint))

@@ -6,6 +6,11 @@ from pathlib import Path
 
 import typer
 
+from h2h.console import print_json, progress
+from h2h.perception.config import PerceptionConfig
+from h2h.recovery.config import RecoveryConfig
+from h2h.recovery.pipeline import recover_session
+
 
 def _fmt(v: object) -> str:
     return "-" if v is None else f"{v:.1f}" if isinstance(v, float) else str(v)
@@ -40,10 +45,6 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print the summary as JSON on stdout"),
     ) -> None:
         """Recover the demonstrator's metric 3D upper-body + hand skeleton from the exo views."""
-        from h2h.console import print_json, progress
-        from h2h.perception.config import PerceptionConfig
-        from h2h.recovery.config import RecoveryConfig
-        from h2h.recovery.pipeline import recover_session
 
         cfg = RecoveryConfig(threshold_px=threshold_px, smooth=not no_smooth,
                              estimate_offsets=estimate_offsets)

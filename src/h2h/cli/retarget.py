@@ -7,8 +7,13 @@ from pathlib import Path
 import numpy as np
 import typer
 
-from h2h.artifacts import LABEL_STATUSES, status_counts
+from h2h.artifacts import LABEL_STATUSES, Skeleton, status_counts
 from h2h.console import console, print_json
+from h2h.embodiment import load_primeu
+from h2h.errors import RetargetError
+from h2h.retarget.hand_only import load_hand_keypoints, retarget_hand_keypoints
+from h2h.retarget.model import RobotModel
+from h2h.retarget.retargeter import RetargetConfig, retarget_skeleton
 
 
 def _summary(values: dict[str, np.ndarray]) -> dict[str, dict[str, float | None]]:
@@ -42,14 +47,9 @@ def register(app: typer.Typer) -> None:
         json_out: bool = typer.Option(False, "--json", help="Print frames, fps and diagnostics as JSON."),
     ) -> None:
         """Retarget a 3D human skeleton (or one bare hand) to the PrimeU 60-DoF action space."""
-        from h2h.embodiment import load_primeu
-        from h2h.errors import RetargetError
-        from h2h.retarget.model import RobotModel
 
         model = RobotModel.from_embodiment(load_primeu())
         if hand_keypoints is not None:
-            from h2h.retarget.hand_only import load_hand_keypoints, retarget_hand_keypoints
-
             if side not in ("left", "right"):
                 raise RetargetError(f"--side must be 'left' or 'right', got {side!r}")
             kp = load_hand_keypoints(hand_keypoints)
@@ -78,8 +78,6 @@ def register(app: typer.Typer) -> None:
         else:
             if skeleton is None:
                 raise RetargetError("give a skeleton.npz or --hand-keypoints FILE")
-            from h2h.artifacts import Skeleton
-            from h2h.retarget.retargeter import RetargetConfig, retarget_skeleton
 
             skel = Skeleton.load(skeleton)
             cfg = RetargetConfig() if smooth_hz is None else RetargetConfig(smooth_cutoff_hz=smooth_hz)

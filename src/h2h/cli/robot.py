@@ -7,6 +7,11 @@ from pathlib import Path
 import typer
 
 from h2h.console import console, print_json
+from h2h.embodiment import load_primeu
+from h2h.embodiment.generate import build_primeu
+from h2h.embodiment.measure import format_table, measure_mjcf
+from h2h.errors import UnknownNameError
+from h2h.replay.render import SceneRenderer, save_png, side_by_side
 
 robot_app = typer.Typer(
     help="The PrimeU-compatible 60-DoF embodiment: build, measure, inspect, render.", no_args_is_help=True
@@ -21,7 +26,6 @@ def build(
     json_out: bool = typer.Option(False, "--json", help="Print the written files as JSON."),
 ) -> None:
     """Regenerate primeu.urdf, primeu.xml, scene.xml and embodiment.yaml from the spec."""
-    from h2h.embodiment.generate import build_primeu
 
     written = build_primeu(out)
     if json_out:
@@ -34,8 +38,6 @@ def build(
 @robot_app.command("measure")
 def measure(json_out: bool = typer.Option(False, "--json", help="Print the measurements as JSON.")) -> None:
     """Measure shoulder breadth, shoulder-to-head, reach and hand length from the model files."""
-    from h2h.embodiment import load_primeu
-    from h2h.embodiment.measure import format_table, measure_mjcf
 
     meas = measure_mjcf(load_primeu().mjcf_path)
     if json_out:
@@ -51,7 +53,6 @@ def measure(json_out: bool = typer.Option(False, "--json", help="Print the measu
 @robot_app.command("info")
 def info(json_out: bool = typer.Option(False, "--json", help="Print as JSON.")) -> None:
     """Print DoF, action order, groups and sites."""
-    from h2h.embodiment import load_primeu
 
     emb = load_primeu()
     payload = emb.info()
@@ -77,10 +78,6 @@ def render(
 ) -> None:
     """Render the robot with MuJoCo (MUJOCO_GL=egl): front and side views (or --views) side by side."""
     import numpy as np
-
-    from h2h.embodiment import load_primeu
-    from h2h.errors import UnknownNameError
-    from h2h.replay.render import SceneRenderer, save_png, side_by_side
 
     emb = load_primeu()
     if keyframe == "zero":

@@ -6,7 +6,13 @@ from pathlib import Path
 
 import typer
 
-from h2h.errors import ConfigError
+from h2h.artifacts import Session, make_session
+from h2h.capture.charuco import CharucoBoard, calibrate_charuco
+from h2h.capture.importers import fit_image_sizes, import_calibration
+from h2h.capture.session import check_session
+from h2h.capture.video import probe
+from h2h.console import console, print_json
+from h2h.errors import ConfigError, UnknownNameError
 
 
 def _split_named(item: str, what: str) -> tuple[str | None, str]:
@@ -64,8 +70,6 @@ def register(app: typer.Typer) -> None:
         json_out: bool = typer.Option(False, "--json", help="print the check summary as JSON"),
     ) -> None:
         """Write a session.yaml from videos, a calibration and an instruction."""
-        from h2h.artifacts import make_session
-        from h2h.capture.session import check_session
 
         exo_map: dict[str, str] = {}
         for item in exo:
@@ -97,14 +101,10 @@ def register(app: typer.Typer) -> None:
         )
         path = sess.save(output)
         if check:
-            from h2h.artifacts import Session
-
             report = check_session(Session.load(path))
             _print_report(report, json_out)
             report.raise_for_errors()
         elif json_out:
-            from h2h.console import print_json
-
             print_json({"session": str(path)})
 
     @session_app.command("check")
@@ -113,7 +113,6 @@ def register(app: typer.Typer) -> None:
         json_out: bool = typer.Option(False, "--json", help="print the summary as JSON on stdout"),
     ) -> None:
         """Validate a session: files decode, calibration covers the exo cameras, sizes and rates."""
-        from h2h.capture.session import check_session
 
         report = check_session(session)
         _print_report(report, json_out)
@@ -136,8 +135,6 @@ def register(app: typer.Typer) -> None:
         json_out: bool = typer.Option(False, "--json", help="print a JSON summary on stdout"),
     ) -> None:
         """Convert a Qualisys .qca.txt, Pose2Sim or anipose calibration to the native TOML."""
-        from h2h.capture.importers import fit_image_sizes, import_calibration
-        from h2h.capture.video import probe
 
         kwargs = {} if format.lower() in ("qualisys", "h2h") else {"translation_scale": translation_scale}
         calib = import_calibration(file, format, **kwargs)
@@ -145,8 +142,6 @@ def register(app: typer.Typer) -> None:
             sizes = {}
             for v in videos:
                 if v.stem not in calib:
-                    from h2h.errors import UnknownNameError
-
                     raise UnknownNameError("camera", v.stem, calib.names)
                 info = probe(v)
                 sizes[v.stem] = (info.width, info.height)
@@ -176,7 +171,6 @@ def register(app: typer.Typer) -> None:
 
         The world is the board at the frame seen by the most cameras, lying face up (Z up).
         """
-        from h2h.capture.charuco import CharucoBoard, calibrate_charuco
 
         sources: dict[str, object] = {}
         for item in views:
@@ -196,20 +190,14 @@ def register(app: typer.Typer) -> None:
         calib, report = calibrate_charuco(sources, board, stride=stride, min_corners=min_corners)
         calib.save(output)
         if json_out:
-            from h2h.console import print_json
-
             print_json({"output": str(output), **report.to_dict()})
         else:
-            from h2h.console import console
-
             console.print(f"wrote {output}: {len(calib)} cameras, reprojection RMS {report.rms_px:.3f} px")
             for n, v in report.per_camera_rms_px.items():
                 console.print(f"  {n}: RMS {v:.3f} px over {report.frames_used[n]} frames")
 
 
 def _print_calibration(calib, output: Path, json_out: bool) -> None:
-    from h2h.console import console, print_json
-
     rows = {
         n: {
             "image_size": list(c.image_size),
@@ -243,8 +231,6 @@ def _print_calibration(calib, output: Path, json_out: bool) -> None:
 
 
 def _print_report(report, json_out: bool) -> None:
-    from h2h.console import console, print_json
-
     if json_out:
         print_json(report.to_dict())
         return

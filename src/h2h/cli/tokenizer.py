@@ -8,6 +8,13 @@ import typer
 
 from h2h.artifacts import DEFAULT_HORIZON
 from h2h.console import console, print_json
+from h2h.embodiment import load_primeu
+from h2h.errors import ConfigError
+from h2h.synthetic.human_labels import synthetic_human_episodes
+from h2h.synthetic.robot_domain import make_synthetic_robot_episodes
+from h2h.tokenizer.diagnostics import all_windows, load_episodes
+from h2h.tokenizer.diagnostics import diagnose as run_diagnose
+from h2h.tokenizer.fast import FastConfig, FastTokenizer
 
 tokenizer_app = typer.Typer(help="Action tokenizers (FAST-style DCT+BPE, binning) and the "
                                  "action-interface compatibility diagnostics.", no_args_is_help=True)
@@ -25,10 +32,6 @@ def fit(
 ) -> None:
     """Fit a FAST-style tokenizer on every H-frame window of a dataset and save it."""
     import numpy as np
-
-    from h2h.embodiment import load_primeu
-    from h2h.tokenizer.diagnostics import all_windows, load_episodes
-    from h2h.tokenizer.fast import FastConfig, FastTokenizer
 
     emb = load_primeu()
     win = all_windows(load_episodes(dataset, emb), horizon, max(stride, 1))
@@ -89,10 +92,6 @@ def diagnose(
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ) -> None:
     """Fit on human-derived chunks, evaluate on robot windows (human-only, robot-only, robot+human)."""
-    from h2h.embodiment import load_primeu
-    from h2h.errors import ConfigError
-    from h2h.tokenizer.diagnostics import diagnose as run_diagnose
-    from h2h.tokenizer.diagnostics import load_episodes
 
     if (human is None) == (not synthetic_human):
         raise ConfigError("give exactly one of --human DATASET or --synthetic-human")
@@ -101,8 +100,6 @@ def diagnose(
     emb = load_primeu()
     notes = []
     if synthetic_human:
-        from h2h.synthetic.human_labels import synthetic_human_episodes
-
         human_eps = [q for _, q, _ in synthetic_human_episodes(8, seed, emb)]
         human_label = "synthetic human"
         notes.append("human-derived data is SYNTHETIC (scripted demonstrators retargeted by h2h.retarget)")
@@ -113,8 +110,6 @@ def diagnose(
     if robot is not None:
         robot_eps = load_episodes(robot, emb)
     elif synthetic_robot:
-        from h2h.synthetic.robot_domain import make_synthetic_robot_episodes
-
         robot_eps = [e.q for e in make_synthetic_robot_episodes(robot_episodes, seed=seed, emb=emb)]
         robot_label = "synthetic robot"
         notes.append(f"robot domain is SYNTHETIC ({robot_episodes} scripted IK episodes from "

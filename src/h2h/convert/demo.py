@@ -26,6 +26,14 @@ from typing import Any
 
 import numpy as np
 
+from h2h.artifacts import KEYPOINT_NAMES, Skeleton, make_session
+from h2h.convert.pipeline import ConvertConfig, _write_json, convert_session
+from h2h.errors import H2HError
+from h2h.perception import PerceptionConfig, detect_view
+from h2h.replay.video import encode_mp4
+from h2h.synthetic.capture import make_synthetic_capture
+from h2h.synthetic.scene_render import EGO, DemonstratorRenderer, ego_camera_from_robot
+
 #: Minimum per-view detection rates for the detector to count as reliable on the rendering.
 RELIABLE: dict[str, float] = {"body": 0.9, "left_hand": 0.7, "right_hand": 0.7}
 
@@ -93,8 +101,6 @@ def probe_detector(
         "reliable": bool, "seconds", "error" (when the detector could not run)}``.
     """
     os.environ.setdefault("GLOG_minloglevel", "2")  # MediaPipe's C++ warnings, before it loads
-    from h2h.errors import H2HError
-    from h2h.perception import PerceptionConfig, detect_view
 
     t0 = time.perf_counter()
     rates: dict[str, dict[str, float]] = {}
@@ -158,11 +164,6 @@ def run_demo(
     Returns:
         :class:`DemoResult`.
     """
-    from h2h.artifacts import KEYPOINT_NAMES, make_session
-    from h2h.convert.pipeline import ConvertConfig, convert_session
-    from h2h.replay.video import encode_mp4
-    from h2h.synthetic.capture import make_synthetic_capture
-    from h2h.synthetic.scene_render import EGO, DemonstratorRenderer, ego_camera_from_robot
 
     note = progress or (lambda *_: None)
     timings: dict[str, float] = {}
@@ -194,7 +195,6 @@ def run_demo(
     with DemonstratorRenderer(cap, ego) as r:
         views = [*cap.camera_names, EGO]
         for k, cam in enumerate(views):
-
             def frames(cam=cam, k=k):
                 for t in range(T):
                     rgb = r.render(t, cam)
@@ -240,8 +240,6 @@ def run_demo(
     timings["convert_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - t_all
 
-    from h2h.artifacts import Skeleton
-
     rec = Skeleton.load(res.paths["skeleton"])
     mpjpe = {}
     if rec.num_frames == T:
@@ -253,7 +251,6 @@ def run_demo(
     result = DemoResult(
         out, session_path, videos, "mediapipe" if use else "precomputed_synthetic", det, res, timings, mpjpe
     )
-    from h2h.convert.pipeline import _write_json
 
     _write_json(out / "demo_synthetic.json", result.to_dict())
     return result

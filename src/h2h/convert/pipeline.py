@@ -43,8 +43,21 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+import h2h
+from h2h.artifacts import Labels, Session, Skeleton
 from h2h.atomic import atomic_dir, atomic_path
-from h2h.errors import H2HError, StageError
+from h2h.capture.calibration import Calibration
+from h2h.capture.video import VideoReader, timestamps
+from h2h.console import to_jsonable
+from h2h.dataset.export import export_labels
+from h2h.embodiment import load_primeu
+from h2h.errors import H2HError, StageError, UnknownNameError
+from h2h.recovery.config import RecoveryConfig
+from h2h.recovery.pipeline import recover_session
+from h2h.replay.rerun_log import write_recording
+from h2h.replay.video import match_frames_by_time, write_replay_video, write_side_by_side
+from h2h.report.html import build_report, find_episodes
+from h2h.retarget.retargeter import RetargetConfig, retarget_skeleton
 
 STAGES: tuple[str, ...] = ("recover", "retarget", "export", "replay", "recording", "report")
 
@@ -128,8 +141,6 @@ def _sha_file(path: Path, h: hashlib._Hash) -> None:
 
 
 def _code_digest(packages: tuple[str, ...]) -> str:
-    import h2h
-
     root = Path(h2h.__file__).parent
     h = hashlib.sha256(h2h.__version__.encode())
     for pkg in packages:
@@ -187,8 +198,6 @@ def _copy_into(src: Path, dst: Path) -> None:
 
 
 def _write_json(path: Path, payload: Any) -> Path:
-    from h2h.console import to_jsonable
-
     with atomic_path(path, suffix=".json") as tmp:
         tmp.write_text(json.dumps(to_jsonable(payload), indent=2))
     return path
@@ -212,9 +221,6 @@ def residual_medians(labels) -> dict[str, float | None]:
 def _exo_frame_provider(session, skeleton, stride: int, max_width: int):
     """Decode, once, every ``stride``-th matched exo frame (downscaled) for the rerun recording."""
     import cv2
-
-    from h2h.capture.video import VideoReader, timestamps
-    from h2h.replay.video import match_frames_by_time
 
     frames: dict[tuple[str, int], np.ndarray] = {}
     indices: dict[str, np.ndarray] = {}
@@ -271,14 +277,11 @@ def convert_session(
         StageError: a stage failed (``.stage`` names it, ``.cause`` is the original error);
             the session could not even be loaded: stage ``"load"``.
     """
-    from h2h.artifacts import Session
 
     config = config or ConvertConfig()
     out = Path(out_dir)
     bad = [s for s in stages if s not in STAGES]
     if bad:
-        from h2h.errors import UnknownNameError
-
         raise UnknownNameError("stage", bad[0], STAGES)
     note = progress or (lambda *_: None)
     try:
@@ -286,8 +289,6 @@ def convert_session(
     except Exception as exc:  # noqa: BLE001 - reported as a stage failure
         raise _stage_error("load", exc) from exc
     if embodiment is None:
-        from h2h.embodiment import load_primeu
-
         embodiment = load_primeu()
     out.mkdir(parents=True, exist_ok=True)
     cache_root = out / ".cache"
@@ -343,7 +344,6 @@ def convert_session(
         summary["completed"].append(stage)
 
     # --- recover
-    from h2h.recovery.config import RecoveryConfig
 
     rcfg = config.recovery or RecoveryConfig(output_fps=session.output_fps)
     k_rec = _key(
@@ -355,8 +355,6 @@ def convert_session(
     )
 
     def do_recover(d: Path) -> int:
-        from h2h.recovery.pipeline import recover_session
-
         res = recover_session(
             session,
             d / "skeleton.npz",
@@ -379,21 +377,16 @@ def convert_session(
     else:
         return _finish(out, paths, runs, summary, finish_summary)
 
-    from h2h.artifacts import Skeleton
-
     skel = Skeleton.load(out / "skeleton.npz")
     rec_summary = json.loads((out / "recovery.json").read_text())
     state["skeleton"] = skel
 
     # --- retarget
-    from h2h.retarget.retargeter import RetargetConfig
 
     tcfg = config.retarget or RetargetConfig()
     k_ret = _key("retarget", prev, repr(tcfg), embodiment.name, _code_digest(_STAGE_CODE["retarget"]))
 
     def do_retarget(d: Path) -> int:
-        from h2h.retarget.retargeter import retarget_skeleton
-
         note("retarget", 0, 1)
         lab = retarget_skeleton(skel, embodiment, tcfg)
         lab.save(d / "labels.npz")
@@ -403,7 +396,6 @@ def convert_session(
     if "retarget" not in stages:
         return _finish(out, paths, runs, _fill_summary(summary, rec_summary, skel, None), finish_summary)
     run_stage("retarget", k_ret, {"labels": "labels.npz"}, do_retarget)
-    from h2h.artifacts import Labels
 
     labels = Labels.load(out / "labels.npz")
     _fill_summary(summary, rec_summary, skel, labels)
@@ -419,8 +411,6 @@ def convert_session(
         )
 
         def do_export(d: Path) -> int:
-            from h2h.dataset.export import export_labels
-
             note("export", 0, 1)
             res = export_labels(labels, session, d / "dataset", image_size=config.export_image_size)
             note("export", 1, 1)
@@ -439,8 +429,6 @@ def convert_session(
         )
 
         def do_replay(d: Path) -> int:
-            from h2h.replay.video import write_replay_video, write_side_by_side
-
             T = labels.num_frames
             w, h = config.replay_size
             write_replay_video(
@@ -476,9 +464,6 @@ def convert_session(
         )
 
         def do_recording(d: Path) -> int:
-            from h2h.capture.calibration import Calibration
-            from h2h.replay.rerun_log import write_recording
-
             note("recording", 0, 2)
             provider, indices = _exo_frame_provider(session, skel, config.image_stride, 480)
             note("recording", 1, 2)
@@ -502,8 +487,6 @@ def convert_session(
         k_rpt = _key("report", k_rec, k_ret, _code_digest(_STAGE_CODE["report"]))
 
         def do_report(d: Path) -> int:
-            from h2h.report.html import build_report, find_episodes
-
             note("report", 0, 1)
             extra = {
                 "session": summary["session"],

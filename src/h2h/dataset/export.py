@@ -16,8 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from h2h.capture.video import nearest_frame
-from h2h.dataset.features import EGO_IMAGE, WRIST_IMAGE_PREFIX
+from h2h.artifacts import Labels, Session
+from h2h.capture.video import VideoReader, nearest_frame, timestamps
+from h2h.dataset.features import EGO_IMAGE, WRIST_IMAGE_PREFIX, embodiment_joint_names
 from h2h.dataset.lerobot_v3 import EpisodeData, ExportResult, write_lerobot_v3
 from h2h.errors import DatasetError
 
@@ -83,8 +84,6 @@ def _stream_frames(path: Path, indices: np.ndarray, out_hw: tuple[int, int] | No
     """Decode ``path`` once and yield frame ``indices[t]`` for every t (repeats allowed)."""
     import cv2
 
-    from h2h.capture.video import VideoReader
-
     want = iter(indices.tolist())
     nxt = next(want, None)
     with VideoReader(path) as reader:
@@ -130,16 +129,12 @@ def export_labels(
         joint_names: action order to export; None = the PrimeU embodiment's.
         robot_type: ``info.json`` robot_type; None = ``labels.robot``.
     """
-    from h2h.artifacts import Labels, Session
-    from h2h.capture.video import timestamps
 
     if not isinstance(labels, Labels):
         labels = Labels.load(labels)
     if not isinstance(session, Session):
         session = Session.load(session)
     if joint_names is None:
-        from h2h.dataset.features import embodiment_joint_names
-
         joint_names = embodiment_joint_names()
     labels.check_joint_order(tuple(joint_names))
     fps = float(labels.fps)

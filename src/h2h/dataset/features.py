@@ -23,6 +23,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from h2h.artifacts import LABEL_STATUSES
+from h2h.embodiment import load_primeu
 from h2h.errors import DatasetError
 
 CODEBASE_VERSION = "v3.0"
@@ -47,7 +48,6 @@ DEFAULT_FEATURES: dict[str, dict] = {
 
 def embodiment_joint_names() -> tuple[str, ...]:
     """The 60 joint names of the PrimeU embodiment, in action order (``embodiment.yaml``)."""
-    from h2h.embodiment import load_primeu
 
     return tuple(load_primeu().action_order)
 

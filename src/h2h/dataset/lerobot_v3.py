@@ -45,6 +45,7 @@ from h2h.dataset.features import (
     STATE,
     build_features,
     describe_mismatch,
+    video_feature,
     video_keys,
 )
 from h2h.errors import DatasetError, FeatureMismatchError
@@ -381,8 +382,6 @@ def write_lerobot_v3(
     fps = int(round(fps))
     features = build_features(joint_names, None, None)
     for key, (h, w) in (video_hw or {}).items():
-        from h2h.dataset.features import video_feature
-
         features[key] = video_feature(h, w)
     # LeRobot order: data features, videos, then the bookkeeping columns
     order = [

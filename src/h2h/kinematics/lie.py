@@ -22,6 +22,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from h2h.errors import KinematicsError
+
 if TYPE_CHECKING:
     import torch
 
@@ -117,7 +119,6 @@ def rotvec_to_quat(omega: np.ndarray) -> np.ndarray:
 
 def quat_normalize(quat_wxyz: np.ndarray) -> np.ndarray:
     """Unit-norm quaternion; raises :class:`h2h.errors.KinematicsError` on a zero quaternion."""
-    from h2h.errors import KinematicsError
 
     q = np.asarray(quat_wxyz, dtype=float)
     n = np.linalg.norm(q, axis=-1, keepdims=True)

@@ -29,6 +29,7 @@ from typing import NamedTuple
 import numpy as np
 
 from h2h.perception.backend import Box
+from h2h.perception.mediapipe_backend import crop_resized
 
 
 class PersonFinder:
@@ -78,7 +79,6 @@ class PersonFinder:
 
     def find(self, rgb: np.ndarray) -> list[Box]:
         """Boxes (full-image px) around each person found, most prominent first."""
-        from h2h.perception.mediapipe_backend import crop_resized
 
         H, W = rgb.shape[:2]
         work = rgb.copy()

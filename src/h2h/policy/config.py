@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from h2h.artifacts import DEFAULT_HORIZON
+from h2h.atomic import atomic_path
 from h2h.errors import ConfigError
 
 ENCODER_KINDS = ("cnn_minilm", "hf_vlm")
@@ -297,8 +298,6 @@ class PhysDexConfig:
     def to_yaml(self, path: str | os.PathLike) -> Path:
         """Write the full config as YAML (atomically)."""
         import yaml
-
-        from h2h.atomic import atomic_path
 
         path = Path(path)
         with atomic_path(path) as tmp:

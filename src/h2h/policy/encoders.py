@@ -21,16 +21,13 @@ Two implementations:
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
 from h2h.errors import PolicyError
-
-if TYPE_CHECKING:
-    from h2h.policy.config import EncoderConfig
+from h2h.policy.config import EncoderConfig
 
 
 def bundled_minilm_path() -> Path:

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from h2h.atomic import atomic_path
 from h2h.errors import PolicyError
 from h2h.policy.config import PhysDexConfig
 from h2h.policy.dit import FlowDiT, euler_integrate
@@ -287,8 +288,6 @@ class PhysDexPolicy(nn.Module):
     ) -> Path:
         """Write ``model.safetensors`` + ``config.yaml`` into ``directory`` (atomically per file)."""
         from safetensors.torch import save_file
-
-        from h2h.atomic import atomic_path
 
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)

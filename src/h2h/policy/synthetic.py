@@ -16,6 +16,9 @@ import itertools
 import numpy as np
 import torch
 
+from h2h.dataset.features import EGO_IMAGE
+from h2h.dataset.lerobot_v3 import EpisodeData, write_lerobot_v3
+
 SYNTHETIC_INSTRUCTIONS = ("synthetic: reach the cup", "synthetic: pour water", "synthetic: wave both hands")
 
 
@@ -157,8 +160,6 @@ def write_synthetic_lerobot(
     Each episode's ego video (when ``image_hw``) is a flat frame of the task's colour; every
     frame's status is ``ok``. Returns the writer's ``ExportResult``.
     """
-    from h2h.dataset.features import EGO_IMAGE
-    from h2h.dataset.lerobot_v3 import EpisodeData, write_lerobot_v3
 
     eps = []
     for q, k in zip(trajectories, tasks, strict=True):

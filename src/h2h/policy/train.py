@@ -35,6 +35,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from h2h.atomic import atomic_dir, atomic_path
+from h2h.console import progress
+from h2h.dataset.loader import ChunkDataset
+from h2h.embodiment import load_primeu
 from h2h.errors import PolicyError
 from h2h.policy.config import PhysDexConfig
 from h2h.policy.modeling import NormStats, PhysDexPolicy, compute_norm_stats
@@ -117,8 +121,6 @@ def save_checkpoint(
     """Atomically write ``checkpoints/step_XXXXXX`` and point ``LATEST`` at it."""
     from safetensors.torch import save_file
 
-    from h2h.atomic import atomic_dir, atomic_path
-
     name = f"step_{step:06d}"
     final = out_dir / CKPT_DIR / name
     with atomic_dir(final) as tmp:
@@ -145,8 +147,6 @@ def plot_loss_curve(history: list[dict], path: Path, title: str = "PhysDex train
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from h2h.atomic import atomic_path
 
     fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
     steps = [h["step"] for h in history]
@@ -274,7 +274,6 @@ def train(
     writer = SummaryWriter(str(out_dir / "tb")) if is_main else None
 
     # --- loop -------------------------------------------------------------------------------
-    from h2h.console import progress
 
     model.train()
     batches = _infinite(loader)
@@ -328,8 +327,6 @@ def train(
     # --- final artefacts ---------------------------------------------------------------------
     policy_dir = out_dir / POLICY_DIR
     if is_main:
-        from h2h.atomic import atomic_dir
-
         with atomic_dir(policy_dir) as tmp:
             if ema is not None:
                 final = PhysDexPolicy(config, embodiment=embodiment)
@@ -346,8 +343,6 @@ def train(
 
 
 def _write_history(out_dir: Path, history: list[dict]) -> None:
-    from h2h.atomic import atomic_path
-
     with atomic_path(out_dir / "history.json") as tmp:
         tmp.write_text(json.dumps(history, indent=1))
 
@@ -364,8 +359,6 @@ def check_joint_order(info: dict, embodiment=None, state_key: str = "observation
     if names is None:
         return
     if embodiment is None:
-        from h2h.embodiment import load_primeu
-
         embodiment = load_primeu()
     order = list(embodiment.action_order)
     if list(names) != order:
@@ -388,10 +381,7 @@ def load_chunk_dataset(root: str | os.PathLike, config: PhysDexConfig, embodimen
     Raises:
         PolicyError: missing folder, or a state joint order other than the embodiment's.
     """
-    try:
-        from h2h.dataset.loader import ChunkDataset
-    except ImportError as err:
-        raise PolicyError("h2h.dataset.loader.ChunkDataset is not available in this install") from err
+
     if not Path(root).is_dir():
         raise PolicyError(f"dataset folder {root} does not exist; pass a LeRobot v3 dataset folder")
     if config.encoder.use_image:

@@ -23,8 +23,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-from h2h.capture.video import encode_mp4
-from h2h.errors import H2HError
+from h2h.artifacts import Labels, Session, Skeleton
+from h2h.capture.calibration import Calibration
+from h2h.capture.video import VideoReader, encode_mp4, nearest_frame, timestamps
+from h2h.embodiment import load_primeu
+from h2h.errors import H2HError, UnknownNameError
+from h2h.recovery.overlay import draw_view
+from h2h.replay.render import SceneRenderer, side_by_side
 
 _STATUS_BGR = {"ok": (60, 200, 60), "degraded": (255, 170, 0), "failed": (230, 40, 40)}
 
@@ -53,15 +58,12 @@ def _put_text(img: np.ndarray, text: str, row: int = 0, color=(255, 255, 255), b
 
 
 def _load_labels(labels):
-    from h2h.artifacts import Labels
-
     return labels if isinstance(labels, Labels) else Labels.load(labels)
 
 
 def _embodiment(embodiment):
     if embodiment is not None:
         return embodiment
-    from h2h.embodiment import load_primeu
 
     return load_primeu()
 
@@ -75,7 +77,6 @@ def robot_frames(
     annotate: bool = True,
 ):
     """Yield ``(H, len(cameras) * W, 3)`` uint8 replay frames of ``labels.q``, one per label frame."""
-    from h2h.replay.render import SceneRenderer, side_by_side
 
     labels = _load_labels(labels)
     emb = _embodiment(embodiment)
@@ -140,7 +141,6 @@ def match_frames_by_time(t_s: np.ndarray, frame_t_s: np.ndarray, tolerance_s: fl
     ft = np.asarray(frame_t_s, float)
     if ft.size == 0:
         return np.full(t_s.shape, -1, np.int64)
-    from h2h.capture.video import nearest_frame
 
     best = nearest_frame(ft, t_s)
     return np.where(np.abs(ft[best] - t_s) <= tolerance_s, best, -1).astype(np.int64)
@@ -180,12 +180,6 @@ def write_side_by_side(
     """
     import time
 
-    from h2h.artifacts import Session, Skeleton
-    from h2h.capture.calibration import Calibration
-    from h2h.capture.video import VideoReader, timestamps
-    from h2h.recovery.overlay import draw_view
-    from h2h.replay.render import SceneRenderer
-
     t0 = time.perf_counter()
     labels = _load_labels(labels)
     skel = skeleton if isinstance(skeleton, Skeleton) else Skeleton.load(skeleton)
@@ -202,8 +196,6 @@ def write_side_by_side(
         ]
         camera = cams[int(np.argmax(counts))] if counts else cams[0]
     if camera not in cams:
-        from h2h.errors import UnknownNameError
-
         raise UnknownNameError("exo camera", camera, cams)
     stream = session.exo_stream(camera)
     cam = calib[camera]

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from h2h.artifacts import LABEL_STATUSES, Labels, status_counts
+from h2h.artifacts import LABEL_STATUSES, Labels, Skeleton, status_counts
 from h2h.atomic import atomic_path
 from h2h.errors import H2HError
 
@@ -45,7 +45,6 @@ class EpisodeInputs:
 
 def find_episodes(root: str | os.PathLike) -> list[EpisodeInputs]:
     """Every folder under ``root`` (itself included) that holds a ``labels.npz``, sorted by path."""
-    from h2h.artifacts import Skeleton
 
     root = Path(root)
     if not root.exists():

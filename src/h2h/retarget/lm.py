@@ -24,6 +24,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from h2h.kinematics import lie
+from h2h.kinematics.lie import skew
+
 
 class LMResult(NamedTuple):
     """``q (B, n)`` solution, ``cost (B,)`` final objective, ``r (B, m)`` final residual,
@@ -132,7 +135,6 @@ def so3_log(R: np.ndarray) -> np.ndarray:
             [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1
         )
         return k[..., None] * v
-    from h2h.kinematics import lie
 
     return lie.so3_log(R)
 
@@ -152,7 +154,6 @@ def so3_left_jacobian_inv(phi: np.ndarray) -> np.ndarray:
         1.0 / 12.0 + t**2 / 720.0,
         1.0 / ts**2 - (1.0 + np.cos(ts)) / (2.0 * ts * np.sin(np.where(small, 1.0, ts))),
     )
-    from h2h.kinematics.lie import skew
 
     K = skew(phi)
     return np.eye(3) - 0.5 * K + coef[..., None, None] * (K @ K)

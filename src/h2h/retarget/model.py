@@ -37,6 +37,7 @@ from h2h.retarget.chain import (
     joints_from_model,
     read_urdf_joints,
 )
+from h2h.retarget.convention import torso_frame
 from h2h.retarget.stages.hand import HandModel
 
 SIDES = ("left", "right")
@@ -175,7 +176,6 @@ class RobotModel:
             rest.pos[:2, 1] - rest.pos[:2, 2], axis=-1
         )
         # torso keypoint frame of the robot: shoulders + waist centre as "mid-hip" (torso coordinates)
-        from h2h.retarget.convention import torso_frame
 
         T_pelvis_torso = np.eye(4)
         T_pelvis_torso[:3, :3], T_pelvis_torso[:3, 3] = rest.rot[3, 0], rest.pos[3, 0]

@@ -32,8 +32,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from h2h.artifacts import Labels
+from h2h.artifacts import KEYPOINT_NAMES, Labels
 from h2h.errors import RetargetError
+from h2h.retarget import fast
 from h2h.retarget.calibration import Calibration, estimate_calibration
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.guard import GuardState, guard_clip, guard_step
@@ -348,7 +349,6 @@ def compute_diagnostics(
     Runs the compiled :func:`h2h.retarget.fast.diagnostics_kernel` when available;
     :func:`compute_diagnostics_numpy` is the reference.
     """
-    from h2h.retarget import fast
 
     if not fast.enabled():
         return compute_diagnostics_numpy(model, q, tg, stacks)
@@ -604,8 +604,6 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
 
 
 def _keypoint_names() -> tuple[str, ...]:
-    from h2h.artifacts import KEYPOINT_NAMES
-
     return KEYPOINT_NAMES
 
 

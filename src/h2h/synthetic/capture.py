@@ -38,16 +38,21 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from h2h.artifacts import BODY_KEYPOINTS, HAND_KEYPOINTS, KEYPOINT_NAMES, Skeleton
-from h2h.errors import ConfigError
-
-if TYPE_CHECKING:  # pragma: no cover
-    from h2h.artifacts import ViewKeypoints
-    from h2h.capture.calibration import Calibration
+from h2h.artifacts import (
+    BODY_KEYPOINTS,
+    DRAW_BONES,
+    HAND_KEYPOINTS,
+    KEYPOINT_NAMES,
+    Skeleton,
+    ViewKeypoints,
+    make_session,
+)
+from h2h.capture.calibration import Calibration, CameraCalibration
+from h2h.capture.video import encode_mp4
+from h2h.errors import ConfigError, UnknownNameError
 
 MOTIONS: tuple[str, ...] = ("reach", "grasp", "pour", "bimanual")
 
@@ -197,8 +202,6 @@ def motion_parameters(motion: str, t_norm: np.ndarray, seed: int = 0) -> dict[st
         ``torso_pitch``, ``head_yaw``, ``head_pitch`` and ``{l,r}_{flex,abd,rot,elbow,pron,wrist,grip}``.
     """
     if motion not in _SCRIPTS:
-        from h2h.errors import UnknownNameError
-
         raise UnknownNameError("synthetic motion", motion, MOTIONS)
     rng = np.random.default_rng(seed)
     names = list(_BODY_PARAMS) + [f"{s}_{p}" for s in "lr" for p in _ARM_PARAMS]
@@ -351,7 +354,6 @@ def make_synthetic_cameras(
         A :class:`h2h.capture.calibration.Calibration` (source ``"synthetic"``) with cameras
         named ``synthetic_cam0 ...``.
     """
-    from h2h.capture.calibration import Calibration, CameraCalibration
 
     if num_cameras < 1:
         raise ConfigError(f"num_cameras must be >= 1, got {num_cameras}")
@@ -400,7 +402,6 @@ def project_synthetic_views(
         ``{camera: ViewKeypoints}`` with ``source="synthetic"``; ``world_landmarks_m`` holds the
         ground truth in camera-aligned axes, hip-centred, plus noise (as MediaPipe provides).
     """
-    from h2h.artifacts import ViewKeypoints
 
     rng = np.random.default_rng(seed + 7)
     T, K, _ = points_m.shape
@@ -504,8 +505,6 @@ def make_synthetic_capture(
         :class:`SyntheticCapture`.
     """
     if motion not in _SCRIPTS:
-        from h2h.errors import UnknownNameError
-
         raise UnknownNameError("synthetic motion", motion, MOTIONS)
     seconds = NATURAL_SECONDS[motion] if seconds is None else seconds
     if seconds <= 0 or fps <= 0:
@@ -537,8 +536,6 @@ def render_synthetic_view(capture: SyntheticCapture, camera: str, t: int) -> np.
     """
     import cv2
 
-    from h2h.artifacts import DRAW_BONES
-
     cam = capture.calibration[camera]
     w, hgt = cam.image_size
     img = np.full((hgt, w, 3), 60, np.uint8)
@@ -564,8 +561,6 @@ def save_synthetic_session(capture: SyntheticCapture, folder: str | os.PathLike,
     With ``keypoints=True`` recovery uses the synthetic 2D keypoints instead of running a
     detector on the stick figures (which would not find a person).
     """
-    from h2h.artifacts import make_session
-    from h2h.capture.video import encode_mp4
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

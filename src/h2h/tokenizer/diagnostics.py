@@ -32,7 +32,12 @@ from typing import NamedTuple
 import numpy as np
 
 from h2h.artifacts import DEFAULT_HORIZON
+from h2h.dataset.features import QUALITY_STATUS, QUALITY_STATUS_NAMES, STATE
+from h2h.dataset.lerobot_v3 import read_info
+from h2h.embodiment import load_primeu
 from h2h.errors import TokenizerError
+from h2h.tokenizer.binning import BinningConfig, BinningTokenizer
+from h2h.tokenizer.fast import FastConfig, FastTokenizer
 
 SITES = ("left_palm", "right_palm")
 
@@ -63,12 +68,7 @@ def load_episodes(root: str | os.PathLike, emb=None, skip_failed: bool = True) -
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from h2h.dataset.features import QUALITY_STATUS, QUALITY_STATUS_NAMES, STATE
-    from h2h.dataset.lerobot_v3 import read_info
-
     if emb is None:
-        from h2h.embodiment import load_primeu
-
         emb = load_primeu()
     info = read_info(root)
     names = info["features"].get(STATE, {}).get("names")
@@ -192,9 +192,6 @@ def evaluate(tokenizer, chunks: np.ndarray, fk) -> dict:
 
 def _run_setting(name: str, fit: np.ndarray, ev: np.ndarray, fk, vocab: int, with_binning: bool,
                  eval_domain: str, train_data: str, scale: float) -> dict:
-    from h2h.tokenizer.binning import BinningConfig, BinningTokenizer
-    from h2h.tokenizer.fast import FastConfig, FastTokenizer
-
     H, D = fit.shape[1:]
     t0 = time.perf_counter()
     tok = FastTokenizer.fit(fit, FastConfig(horizon=H, dof=D, vocab_size=vocab, scale=scale))
@@ -232,8 +229,6 @@ def diagnose(human: list[np.ndarray], robot: list[np.ndarray] | None = None, *, 
         ``binning``) metric dicts from :func:`evaluate`.
     """
     if emb is None:
-        from h2h.embodiment import load_primeu
-
         emb = load_primeu()
     fk = emb.fk(sites=SITES)
     rows = []
