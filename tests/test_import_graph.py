@@ -167,7 +167,8 @@ def torch_bound_modules() -> set[str]:
             if any(n.split(".")[0] == "torch" for n in names):
                 bound.add(mod)
             if isinstance(node, ast.ImportFrom) and node.level == 0:
-                deps |= {t for t in [node.module] + [f"{node.module}.{a.name}" for a in node.names] if t in files}
+                targets = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+                deps |= {t for t in targets if t in files}
             elif isinstance(node, ast.Import):
                 deps |= {a.name for a in node.names if a.name in files}
         direct[mod] = deps
