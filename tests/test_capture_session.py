@@ -12,9 +12,9 @@ from conftest import shared_path
 from h2h.artifacts import Session, make_session
 from h2h.capture.calibration import Calibration, CameraCalibration
 from h2h.capture.session import align_session, check_session
-from h2h.capture.video import write_synthetic_video
 from h2h.cli.main import main
 from h2h.errors import SessionError
+from h2h.synthetic.video import write_synthetic_video
 
 
 def _calib(names, size=(64, 48)):

@@ -19,7 +19,7 @@ import pytest
 
 from h2h.artifacts import future_relative_chunks
 from h2h.artifacts.chunk import next_target_actions
-from h2h.dataset._video import encode_frames, read_all_frames
+from h2h.capture.video import encode_mp4, read_all_frames
 from h2h.dataset.features import EGO_IMAGE, QUALITY_STATUS_NAMES, build_features
 from h2h.dataset.lerobot_v3 import EpisodeData, read_episodes, read_info, write_lerobot_v3
 from h2h.errors import DatasetError, FeatureMismatchError, LabelsFormatError
@@ -271,7 +271,7 @@ def synthetic_session(tmp_path):
     names = embodiment_joint_names()
     T = 45
     frames = synthetic_frames(T, 20)
-    encode_frames(tmp_path / "ego.mp4", iter(frames), 30, H, W)
+    encode_mp4(tmp_path / "ego.mp4", iter(frames), 30, 18, gop=10, b_frames=0, size=(W, H))
     (tmp_path / "calib.toml").write_text("")
     (tmp_path / "session.yaml").write_text(
         yaml.safe_dump(

@@ -13,7 +13,8 @@ from pathlib import Path
 
 from h2h.artifacts.session import Session
 from h2h.capture.calibration import Calibration
-from h2h.capture.video import align_streams, nominal_fps, probe, timestamps
+from h2h.capture.timeline import align_streams, nominal_fps
+from h2h.capture.video import probe, timestamps
 from h2h.errors import H2HError, SessionError
 
 

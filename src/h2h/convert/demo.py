@@ -27,10 +27,10 @@ from typing import Any
 import numpy as np
 
 from h2h.artifacts import KEYPOINT_NAMES, Skeleton, make_session
+from h2h.capture.video import encode_mp4
 from h2h.convert.pipeline import ConvertConfig, _write_json, convert_session
 from h2h.errors import H2HError
 from h2h.perception import PerceptionConfig, detect_view
-from h2h.replay.video import encode_mp4
 from h2h.synthetic.capture import make_synthetic_capture
 from h2h.synthetic.scene_render import EGO, DemonstratorRenderer, ego_camera_from_robot
 

@@ -47,6 +47,7 @@ import h2h
 from h2h.artifacts import Labels, Session, Skeleton
 from h2h.atomic import atomic_dir, atomic_path
 from h2h.capture.calibration import Calibration
+from h2h.capture.timeline import match_frames
 from h2h.capture.video import VideoReader, timestamps
 from h2h.console import to_jsonable
 from h2h.dataset.export import export_labels
@@ -55,7 +56,7 @@ from h2h.errors import H2HError, StageError, UnknownNameError
 from h2h.recovery.config import RecoveryConfig
 from h2h.recovery.pipeline import recover_session
 from h2h.replay.rerun_log import write_recording
-from h2h.replay.video import match_frames_by_time, write_replay_video, write_side_by_side
+from h2h.replay.video import write_replay_video, write_side_by_side
 from h2h.report.html import build_report, find_episodes
 from h2h.retarget.retargeter import RetargetConfig, retarget_skeleton
 
@@ -228,7 +229,7 @@ def _exo_frame_provider(session, skeleton, stride: int, max_width: int):
         s = session.exo_stream(cam)
         ft = timestamps(s.path) + float(s.offset_s)
         period = float(np.median(np.diff(ft))) if ft.size > 1 else 1.0
-        idx = match_frames_by_time(skeleton.timestamps_s, ft, 0.5 * period + 1e-6)
+        idx = match_frames(skeleton.timestamps_s, ft, 0.5 * period + 1e-6)
         indices[cam] = idx
         need = {int(i) for i in idx[:: max(1, stride)] if i >= 0}
         if not need:

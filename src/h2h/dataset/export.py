@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from h2h.artifacts import Labels, Session
-from h2h.capture.video import VideoReader, nearest_frame, timestamps
+from h2h.capture.timeline import nearest_frame
+from h2h.capture.video import VideoReader, timestamps
 from h2h.dataset.features import EGO_IMAGE, WRIST_IMAGE_PREFIX, embodiment_joint_names
 from h2h.dataset.lerobot_v3 import EpisodeData, ExportResult, write_lerobot_v3
 from h2h.errors import DatasetError

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from h2h.artifacts import DEFAULT_HORIZON, chunk_indices
-from h2h.dataset._video import VideoFrameReader
+from h2h.capture.video import VideoFrameReader
 from h2h.dataset.features import EGO_IMAGE, QUALITY_STATUS, QUALITY_STATUS_NAMES, STATE
 from h2h.dataset.lerobot_v3 import read_episodes, read_info
 from h2h.errors import DatasetError, UnknownNameError

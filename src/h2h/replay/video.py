@@ -25,7 +25,8 @@ import numpy as np
 
 from h2h.artifacts import Labels, Session, Skeleton
 from h2h.capture.calibration import Calibration
-from h2h.capture.video import VideoReader, encode_mp4, nearest_frame, timestamps
+from h2h.capture.timeline import match_frames
+from h2h.capture.video import VideoReader, encode_mp4, timestamps
 from h2h.embodiment import load_primeu
 from h2h.errors import H2HError, UnknownNameError
 from h2h.recovery.overlay import draw_view
@@ -135,17 +136,6 @@ def write_replay_video(
     return VideoResult(path, n, w, h, float(labels.fps), time.perf_counter() - t0)
 
 
-def match_frames_by_time(t_s: np.ndarray, frame_t_s: np.ndarray, tolerance_s: float) -> np.ndarray:
-    """(T,) index of the frame nearest to each time ``t_s`` within ``tolerance_s``, else -1."""
-    t_s = np.asarray(t_s, float)
-    ft = np.asarray(frame_t_s, float)
-    if ft.size == 0:
-        return np.full(t_s.shape, -1, np.int64)
-
-    best = nearest_frame(ft, t_s)
-    return np.where(np.abs(ft[best] - t_s) <= tolerance_s, best, -1).astype(np.int64)
-
-
 def _resize_h(img: np.ndarray, height: int) -> np.ndarray:
     import cv2
 
@@ -202,9 +192,9 @@ def write_side_by_side(
     ft = timestamps(stream.path) + float(stream.offset_s)
     period = float(np.median(np.diff(ft))) if ft.size > 1 else 1.0 / labels.fps
     T = labels.num_frames
-    src_idx = match_frames_by_time(labels.timestamps_s, ft, 0.5 * period + 1e-6)  # (T,)
+    src_idx = match_frames(labels.timestamps_s, ft, 0.5 * period + 1e-6)  # (T,)
     # skeleton frame for each label frame (same clock; normally identical timelines)
-    sk_idx = match_frames_by_time(labels.timestamps_s, skel.timestamps_s, 0.5 / labels.fps + 1e-6)
+    sk_idx = match_frames(labels.timestamps_s, skel.timestamps_s, 0.5 / labels.fps + 1e-6)
     w_src, h_src = cam.image_size
     pw = max(2, int(round(w_src * height / h_src)))
     rw = int(round(height * 4 / 3))
@@ -285,5 +275,4 @@ __all__ = [
     "robot_frames",
     "write_replay_video",
     "write_side_by_side",
-    "match_frames_by_time",
 ]
