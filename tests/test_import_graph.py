@@ -18,7 +18,8 @@ ROOT = Path(h2h.__file__).parent
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("errors", "atomic", "console"),
     ("artifacts",),
-    ("kinematics", "capture"),
+    ("kinematics",),
+    ("capture",),
     ("embodiment",),
     ("perception",),
     ("recovery",),

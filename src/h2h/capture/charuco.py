@@ -38,6 +38,7 @@ import numpy as np
 from h2h.capture.calibration import Calibration, CameraCalibration
 from h2h.capture.video import VideoReader
 from h2h.errors import CalibrationError, UnknownNameError
+from h2h.kinematics.lie import so3_exp
 
 #: Board lying face up on the floor -> world with Z up (rotation by pi about the board x axis).
 T_WORLD_BOARD_FLOOR = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -115,10 +116,8 @@ class CharucoBoard:
 
 
 def _pose_matrix(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
-    import cv2
-
     T = np.eye(4)
-    T[:3, :3] = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))[0]
+    T[:3, :3] = so3_exp(np.asarray(rvec, dtype=np.float64).reshape(3))
     T[:3, 3] = np.asarray(tvec, dtype=np.float64).reshape(3)
     return T
 

@@ -67,7 +67,7 @@ _COS3 = math.cos(3.0)
 
 @njit(cache=True)
 def _so3_log(R, out):  # noqa: ANN001, ANN202
-    """``out = Log(R)`` (3,), as :func:`h2h.retarget.lm.so3_log`: arccos route below 3 rad,
+    """``out = Log(R)`` (3,), as :func:`h2h.kinematics.lie.so3_log`: arccos route below 3 rad,
     Shepperd quaternion route (:func:`h2h.kinematics.lie.so3_log`) near pi."""
     tr = R[0, 0] + R[1, 1] + R[2, 2]
     c = min(max(0.5 * (tr - 1.0), -1.0), 1.0)
@@ -106,7 +106,7 @@ def _so3_log(R, out):  # noqa: ANN001, ANN202
 
 @njit(cache=True)
 def _jl_inv(phi, out):  # noqa: ANN001, ANN202
-    """``out = J_l^{-1}(phi)`` (3, 3), as :func:`h2h.retarget.lm.so3_left_jacobian_inv`."""
+    """``out = J_l^{-1}(phi)`` (3, 3), as :func:`h2h.kinematics.lie.so3_left_jacobian_inv`."""
     t = math.sqrt(phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2])
     if t < 1e-4:
         coef = 1.0 / 12.0 + t * t / 720.0

@@ -34,11 +34,11 @@ import numpy as np
 
 from h2h.artifacts import KEYPOINT_NAMES, Labels
 from h2h.errors import RetargetError
+from h2h.kinematics.lie import so3_log
 from h2h.retarget import fast
 from h2h.retarget.calibration import Calibration, estimate_calibration
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.guard import GuardState, guard_clip, guard_step
-from h2h.retarget.lm import so3_log
 from h2h.retarget.model import SIDES, RobotModel
 from h2h.retarget.smooth import CausalSmoother, FixedLagSmoother, smooth_feasible
 from h2h.retarget.stages.arm import ELBOW, HAND, WRIST, ArmWeights, arm_seed, fill_arm_task

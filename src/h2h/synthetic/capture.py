@@ -53,6 +53,7 @@ from h2h.artifacts import (
 from h2h.capture.calibration import Calibration, CameraCalibration
 from h2h.capture.video import encode_mp4
 from h2h.errors import ConfigError, UnknownNameError
+from h2h.kinematics.lie import so3_exp
 
 MOTIONS: tuple[str, ...] = ("reach", "grasp", "pour", "bimanual")
 
@@ -156,27 +157,18 @@ _SCRIPTS: dict[str, list[tuple[float, dict[str, float]]]] = {
 
 
 # ----------------------------------------------------------------------------- rotations
+_AXES = {"x": np.array([1.0, 0.0, 0.0]), "y": np.array([0.0, 1.0, 0.0]), "z": np.array([0.0, 0.0, 1.0])}
+
+
 def _rot(axis: str, angle_rad: np.ndarray) -> np.ndarray:
     """Batched rotation about a principal axis: (T,) angles -> (T, 3, 3)."""
-    c, s = np.cos(angle_rad), np.sin(angle_rad)
-    o, z = np.ones_like(c), np.zeros_like(c)
-    if axis == "x":
-        m = [[o, z, z], [z, c, -s], [z, s, c]]
-    elif axis == "y":
-        m = [[c, z, s], [z, o, z], [-s, z, c]]
-    else:
-        m = [[c, -s, z], [s, c, z], [z, z, o]]
-    return np.moveaxis(np.array(m), (0, 1), (-2, -1))  # (T, 3, 3)
+    return so3_exp(np.asarray(angle_rad, float)[..., None] * _AXES[axis])
 
 
 def _axis_angle(axis: np.ndarray, angle_rad: np.ndarray) -> np.ndarray:
-    """Rodrigues: unit axes (T, 3) and angles (T,) -> (T, 3, 3)."""
+    """Axes (T, 3) (any length) and angles (T,) -> (T, 3, 3)."""
     k = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
-    Kx = np.zeros(k.shape[:-1] + (3, 3))
-    Kx[..., 0, 1], Kx[..., 0, 2], Kx[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
-    Kx = Kx - np.swapaxes(Kx, -1, -2)
-    s, c = np.sin(angle_rad)[..., None, None], np.cos(angle_rad)[..., None, None]
-    return np.eye(3) + s * Kx + (1 - c) * (Kx @ Kx)
+    return so3_exp(k * np.asarray(angle_rad, float)[..., None])
 
 
 def _mv(R: np.ndarray, v: np.ndarray) -> np.ndarray:
