@@ -32,6 +32,7 @@ import yaml
 
 from h2h.artifacts import HAND_KEYPOINTS, KEYPOINT_NAMES, Skeleton
 from h2h.atomic import atomic_path
+from h2h.capture.video import timestamps
 from h2h.errors import ImportFormatError
 
 #: Up axes a source may name; the importer rotates the source so that this axis becomes +Z.
@@ -205,7 +206,6 @@ def ego_alignment(video: Path, T: int) -> tuple[np.ndarray, float, dict[str, Any
         ``(ego_frame_index (T,), offset_s, facts)``: frames past the video's end get -1; the
         offset puts the video's first frame at t = 0 on the skeleton clock.
     """
-    from h2h.capture.video import timestamps
 
     ts = timestamps(video)
     n = int(ts.size)

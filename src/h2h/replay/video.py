@@ -23,8 +23,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-from h2h.capture.video import encode_mp4
-from h2h.errors import H2HError
+from h2h.artifacts import Labels, Session, Skeleton
+from h2h.capture.calibration import Calibration
+from h2h.capture.timeline import match_frames
+from h2h.capture.video import VideoReader, encode_mp4, timestamps
+from h2h.embodiment import load_primeu
+from h2h.errors import H2HError, UnknownNameError
+from h2h.recovery.overlay import draw_view
+from h2h.replay.render import SceneRenderer, side_by_side
 
 _STATUS_BGR = {"ok": (60, 200, 60), "degraded": (255, 170, 0), "failed": (230, 40, 40)}
 
@@ -53,15 +59,12 @@ def _put_text(img: np.ndarray, text: str, row: int = 0, color=(255, 255, 255), b
 
 
 def _load_labels(labels):
-    from h2h.artifacts import Labels
-
     return labels if isinstance(labels, Labels) else Labels.load(labels)
 
 
 def _embodiment(embodiment):
     if embodiment is not None:
         return embodiment
-    from h2h.embodiment import load_primeu
 
     return load_primeu()
 
@@ -75,7 +78,6 @@ def robot_frames(
     annotate: bool = True,
 ):
     """Yield ``(H, len(cameras) * W, 3)`` uint8 replay frames of ``labels.q``, one per label frame."""
-    from h2h.replay.render import SceneRenderer, side_by_side
 
     labels = _load_labels(labels)
     emb = _embodiment(embodiment)
@@ -134,18 +136,6 @@ def write_replay_video(
     return VideoResult(path, n, w, h, float(labels.fps), time.perf_counter() - t0)
 
 
-def match_frames_by_time(t_s: np.ndarray, frame_t_s: np.ndarray, tolerance_s: float) -> np.ndarray:
-    """(T,) index of the frame nearest to each time ``t_s`` within ``tolerance_s``, else -1."""
-    t_s = np.asarray(t_s, float)
-    ft = np.asarray(frame_t_s, float)
-    if ft.size == 0:
-        return np.full(t_s.shape, -1, np.int64)
-    from h2h.capture.video import nearest_frame
-
-    best = nearest_frame(ft, t_s)
-    return np.where(np.abs(ft[best] - t_s) <= tolerance_s, best, -1).astype(np.int64)
-
-
 def _resize_h(img: np.ndarray, height: int) -> np.ndarray:
     import cv2
 
@@ -180,12 +170,6 @@ def write_side_by_side(
     """
     import time
 
-    from h2h.artifacts import Session, Skeleton
-    from h2h.capture.calibration import Calibration
-    from h2h.capture.video import VideoReader, timestamps
-    from h2h.recovery.overlay import draw_view
-    from h2h.replay.render import SceneRenderer
-
     t0 = time.perf_counter()
     labels = _load_labels(labels)
     skel = skeleton if isinstance(skeleton, Skeleton) else Skeleton.load(skeleton)
@@ -202,17 +186,15 @@ def write_side_by_side(
         ]
         camera = cams[int(np.argmax(counts))] if counts else cams[0]
     if camera not in cams:
-        from h2h.errors import UnknownNameError
-
         raise UnknownNameError("exo camera", camera, cams)
     stream = session.exo_stream(camera)
     cam = calib[camera]
     ft = timestamps(stream.path) + float(stream.offset_s)
     period = float(np.median(np.diff(ft))) if ft.size > 1 else 1.0 / labels.fps
     T = labels.num_frames
-    src_idx = match_frames_by_time(labels.timestamps_s, ft, 0.5 * period + 1e-6)  # (T,)
+    src_idx = match_frames(labels.timestamps_s, ft, 0.5 * period + 1e-6)  # (T,)
     # skeleton frame for each label frame (same clock; normally identical timelines)
-    sk_idx = match_frames_by_time(labels.timestamps_s, skel.timestamps_s, 0.5 / labels.fps + 1e-6)
+    sk_idx = match_frames(labels.timestamps_s, skel.timestamps_s, 0.5 / labels.fps + 1e-6)
     w_src, h_src = cam.image_size
     pw = max(2, int(round(w_src * height / h_src)))
     rw = int(round(height * 4 / 3))
@@ -293,5 +275,4 @@ __all__ = [
     "robot_frames",
     "write_replay_video",
     "write_side_by_side",
-    "match_frames_by_time",
 ]
