@@ -14,7 +14,7 @@ from h2h.cli.main import main
 @pytest.fixture(scope="module")
 def synthetic_lerobot(tmp_path_factory):
     from h2h.embodiment import load_primeu
-    from h2h.policy.synthetic import synthetic_reaching_trajectories, write_synthetic_lerobot
+    from h2h.synthetic.policy_chunks import synthetic_reaching_trajectories, write_synthetic_lerobot
 
     emb = load_primeu()
     trajs, tasks = synthetic_reaching_trajectories(
@@ -107,8 +107,12 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
 def test_train_with_ego_video(tmp_path, capsys):
     """The image path end to end: SYNTHETIC flat-colour ego video -> ChunkDataset -> CNN encoder."""
     from h2h.embodiment import load_primeu
-    from h2h.policy.synthetic import synthetic_reaching_trajectories, task_colour, write_synthetic_lerobot
     from h2h.policy.train import load_chunk_dataset
+    from h2h.synthetic.policy_chunks import (
+        synthetic_reaching_trajectories,
+        task_colour,
+        write_synthetic_lerobot,
+    )
 
     emb = load_primeu()
     trajs, tasks = synthetic_reaching_trajectories(
@@ -151,7 +155,7 @@ def test_train_with_ego_video(tmp_path, capsys):
 
 def test_joint_order_mismatch_is_rejected(tmp_path, capsys):
     from h2h.embodiment import load_primeu
-    from h2h.policy.synthetic import synthetic_reaching_trajectories, write_synthetic_lerobot
+    from h2h.synthetic.policy_chunks import synthetic_reaching_trajectories, write_synthetic_lerobot
 
     emb = load_primeu()
     trajs, tasks = synthetic_reaching_trajectories(2, 5, np.asarray(emb.lower), np.asarray(emb.upper))

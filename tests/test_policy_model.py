@@ -10,7 +10,7 @@ from h2h.errors import ConfigError, PolicyError
 from h2h.policy.config import PhysDexConfig
 from h2h.policy.dit import FlowDiT, euler_integrate
 from h2h.policy.modeling import PhysDexPolicy, compute_norm_stats
-from h2h.policy.synthetic import SyntheticChunkDataset, synthetic_trajectories
+from h2h.synthetic.policy_chunks import SyntheticChunkDataset, synthetic_trajectories
 
 TINY = {
     "horizon": 8,

@@ -32,6 +32,7 @@ from typing import NamedTuple
 import numpy as np
 
 from h2h.artifacts import DEFAULT_HORIZON
+from h2h.artifacts.chunk import window_starts
 from h2h.dataset.features import QUALITY_STATUS, QUALITY_STATUS_NAMES, STATE
 from h2h.dataset.lerobot_v3 import read_info
 from h2h.embodiment import load_primeu
@@ -102,10 +103,10 @@ def all_windows(episodes: list[np.ndarray], horizon: int, stride: int = 1) -> Wi
     """Every window of ``horizon`` frames (step ``stride``) of every episode long enough."""
     chunks, epi, start = [], [], []
     for e, q in enumerate(episodes):
-        for s in range(0, len(q) - horizon + 1, stride):
+        for s in window_starts(len(q), horizon, stride):
             chunks.append(q[s: s + horizon])
             epi.append(e)
-            start.append(s)
+            start.append(int(s))
     if not chunks:
         longest = max((len(q) for q in episodes), default=0)
         raise TokenizerError(f"no episode has {horizon} frames (longest: {longest}); use a smaller --horizon")

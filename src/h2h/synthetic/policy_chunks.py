@@ -16,6 +16,7 @@ import itertools
 import numpy as np
 import torch
 
+from h2h.artifacts import chunk_indices
 from h2h.dataset.features import EGO_IMAGE
 from h2h.dataset.lerobot_v3 import EpisodeData, write_lerobot_v3
 
@@ -113,6 +114,7 @@ class SyntheticChunkDataset(torch.utils.data.Dataset):
         self.horizon = horizon
         self.image_size = image_size
         self.instructions = instructions
+        self.chunks = [chunk_indices(len(q), horizon) for q in self.trajs]  # (idx (T, H), is_pad (T, H))
         self.index = [(e, f) for e, q in enumerate(self.trajs) for f in range(len(q))]
         self.episode_indices = np.asarray([e for e, _ in self.index], dtype=np.int64)
 
@@ -122,14 +124,11 @@ class SyntheticChunkDataset(torch.utils.data.Dataset):
     def __getitem__(self, i: int) -> dict:
         e, f = self.index[i]
         q = self.trajs[e]
-        T = len(q)
-        fut = np.arange(f + 1, f + 1 + self.horizon)
-        pad = fut > T - 1
-        fut = np.minimum(fut, T - 1)
+        fut, pad = self.chunks[e][0][f], self.chunks[e][1][f]  # (H,), (H,)
         item = {
             "state": torch.from_numpy(q[f].copy()),
             "actions": torch.from_numpy(q[fut] - q[f]),  # (H, J) relative
-            "action_is_pad": torch.from_numpy(pad),
+            "action_is_pad": torch.from_numpy(pad.copy()),
             "instruction": self.instructions[self.tasks[e]],
             "episode_index": e,
             "frame_index": f,
