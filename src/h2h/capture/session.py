@@ -6,7 +6,6 @@ artifact layer (:mod:`h2h.artifacts.session`).
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -95,7 +94,7 @@ class SessionReport:
         }
 
 
-def check_session(session: Session | str | os.PathLike, raise_on_error: bool = False) -> SessionReport:
+def check_session(session: Session, raise_on_error: bool = False) -> SessionReport:
     """Validate a session: files exist and decode, calibration covers exo cameras at their sizes.
 
     Checks, collecting every problem (not just the first):
@@ -106,11 +105,9 @@ def check_session(session: Session | str | os.PathLike, raise_on_error: bool = F
     - each keypoint file exists.
 
     Args:
-        session: a :class:`Session` or the path of a ``session.yaml``.
+        session: the session (``Session.load(path)`` reads a ``session.yaml``).
         raise_on_error: raise :class:`SessionError` listing all problems instead of returning.
     """
-    if not isinstance(session, Session):
-        session = Session.load(session)
     errors: list[str] = []
     calib = None
     try:

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from h2h.artifacts import Labels
 from h2h.console import print_json, progress
 from h2h.convert.demo import RELIABLE, run_demo
 from h2h.convert.pipeline import ConvertConfig, convert_session
@@ -205,7 +206,7 @@ def register(app: typer.Typer) -> None:
         bar, note = _bar()
         with bar:
             res = write_replay_video(
-                labels,
+                Labels.load(labels),
                 output,
                 cameras=tuple(camera),
                 width=width,

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from h2h.artifacts import Labels, Session
 from h2h.console import console, print_json
 from h2h.dataset.export import export_labels
 from h2h.errors import ConfigError
@@ -44,8 +45,8 @@ def register(app: typer.Typer) -> None:
         """Export retargeted labels and the session's ego video as a LeRobot v3.0 dataset episode."""
 
         res = export_labels(
-            labels,
-            session,
+            Labels.load(labels),
+            Session.load(session),
             lerobot,
             append=append,
             image_size=_parse_hw(image_size),

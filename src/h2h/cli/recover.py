@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from h2h.artifacts import Session
 from h2h.console import print_json, progress
 from h2h.perception.config import PerceptionConfig
 from h2h.recovery.config import RecoveryConfig
@@ -58,8 +59,8 @@ def register(app: typer.Typer) -> None:
                     tasks[stage] = bar.add_task(stage, total=max(total, 1))
                 bar.update(tasks[stage], completed=done, total=max(total, 1))
 
-            result = recover_session(session, output, overlay=overlay, workers=workers, progress=note,
-                                     config=cfg, perception=perception)
+            result = recover_session(Session.load(session), output, overlay=overlay, workers=workers,
+                                     progress=note, config=cfg, perception=perception)
         s = result.summary
         if as_json:
             print_json(s)

@@ -114,7 +114,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Validate a session: files decode, calibration covers the exo cameras, sizes and rates."""
 
-        report = check_session(session)
+        report = check_session(Session.load(session))
         _print_report(report, json_out)
         report.raise_for_errors()
 

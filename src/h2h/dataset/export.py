@@ -106,8 +106,8 @@ def _peek(frames: Iterator[np.ndarray]) -> tuple[tuple[int, int], Iterator[np.nd
 
 
 def export_labels(
-    labels,
-    session,
+    labels: Labels,
+    session: Session,
     out_dir: str | os.PathLike,
     *,
     append: bool = False,
@@ -120,8 +120,8 @@ def export_labels(
     """Export one retargeted episode (labels + the session's ego/wrist videos) to a LeRobot v3.0 dataset.
 
     Args:
-        labels: :class:`h2h.artifacts.Labels` or a path to ``labels.npz``.
-        session: :class:`h2h.artifacts.Session` or a path to ``session.yaml``.
+        labels: the retargeted episode.
+        session: the session it was made from (instruction, ego and wrist videos).
         out_dir: dataset folder (created; with ``append`` it may exist).
         append: add the episode to an existing dataset (features must match).
         image_size: (height, width) [px] to resize video frames to; None = native size.
@@ -131,10 +131,6 @@ def export_labels(
         robot_type: ``info.json`` robot_type; None = ``labels.robot``.
     """
 
-    if not isinstance(labels, Labels):
-        labels = Labels.load(labels)
-    if not isinstance(session, Session):
-        session = Session.load(session)
     if joint_names is None:
         joint_names = embodiment_joint_names()
     labels.check_joint_order(tuple(joint_names))

@@ -522,7 +522,7 @@ def _no_person_view(camera: str, path: Path, image_size: tuple[int, int]) -> Vie
 
 
 def recover_session(
-    session: Session | str | os.PathLike,
+    session: Session,
     out_path: str | os.PathLike,
     overlay: str | os.PathLike | None = None,
     workers: int = 2,
@@ -533,7 +533,7 @@ def recover_session(
     """Recover the demonstrator's 3D skeleton from a session and write ``skeleton.npz``.
 
     Args:
-        session: a :class:`h2h.artifacts.Session` or the path of its ``session.yaml``.
+        session: the session (:class:`h2h.artifacts.Session`).
         out_path: where to write ``skeleton.npz`` (atomically).
         overlay: optional ``.mp4`` path for the overlay video (tiled exo views with the
             reprojected 3D skeleton and the demonstrator box).
@@ -551,8 +551,6 @@ def recover_session(
     """
 
     t_start = time.perf_counter()
-    if not isinstance(session, Session):
-        session = Session.load(session)
     config = config or RecoveryConfig(output_fps=session.output_fps)
     if config.output_fps is None and session.output_fps:
         from dataclasses import replace

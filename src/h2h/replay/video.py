@@ -58,10 +58,6 @@ def _put_text(img: np.ndarray, text: str, row: int = 0, color=(255, 255, 255), b
     cv2.putText(img, text, (8, y), cv2.FONT_HERSHEY_SIMPLEX, scale, color, 1, cv2.LINE_AA)
 
 
-def _load_labels(labels):
-    return labels if isinstance(labels, Labels) else Labels.load(labels)
-
-
 def _embodiment(embodiment):
     if embodiment is not None:
         return embodiment
@@ -70,7 +66,7 @@ def _embodiment(embodiment):
 
 
 def robot_frames(
-    labels,
+    labels: Labels,
     cameras: Sequence[str] = ("front", "side"),
     width: int = 480,
     height: int = 360,
@@ -79,7 +75,6 @@ def robot_frames(
 ):
     """Yield ``(H, len(cameras) * W, 3)`` uint8 replay frames of ``labels.q``, one per label frame."""
 
-    labels = _load_labels(labels)
     emb = _embodiment(embodiment)
     labels.check_joint_order(emb.action_order)
     with SceneRenderer(emb.scene_path, emb.action_order, width, height) as r:
@@ -99,7 +94,7 @@ def robot_frames(
 
 
 def write_replay_video(
-    labels,
+    labels: Labels,
     out_path: str | os.PathLike,
     cameras: Sequence[str] = ("front", "side"),
     width: int = 480,
@@ -107,7 +102,7 @@ def write_replay_video(
     embodiment=None,
     progress: Callable[[int, int], None] | None = None,
 ) -> VideoResult:
-    """Kinematic MuJoCo replay of ``labels.q`` (``Labels`` or ``labels.npz``) to an MP4.
+    """Kinematic MuJoCo replay of ``labels.q`` to an MP4.
 
     Args:
         labels: the retargeted labels.
@@ -123,7 +118,6 @@ def write_replay_video(
     import time
 
     t0 = time.perf_counter()
-    labels = _load_labels(labels)
     T = labels.num_frames
 
     def gen():
@@ -147,9 +141,9 @@ def _resize_h(img: np.ndarray, height: int) -> np.ndarray:
 
 def write_side_by_side(
     out_path: str | os.PathLike,
-    labels,
-    skeleton,
-    session,
+    labels: Labels,
+    skeleton: Skeleton,
+    session: Session,
     camera: str | None = None,
     height: int = 360,
     robot_camera: str = "front",
@@ -160,8 +154,8 @@ def write_side_by_side(
 
     Args:
         out_path: ``.mp4`` to write.
-        labels: ``Labels`` or ``labels.npz``; skeleton: ``Skeleton`` or ``skeleton.npz`` (same clock).
-        session: ``Session`` or ``session.yaml`` (exo videos, offsets, calibration).
+        labels: the robot labels; skeleton: the skeleton they were retargeted from (same clock).
+        session: the session (exo videos, offsets, calibration).
         camera: exo camera to show (default: the one where most skeleton keypoints were seen).
         height: panel height [px]; panels keep their aspect ratio.
         robot_camera: scene camera for the robot panel.
@@ -171,10 +165,7 @@ def write_side_by_side(
     import time
 
     t0 = time.perf_counter()
-    labels = _load_labels(labels)
-    skel = skeleton if isinstance(skeleton, Skeleton) else Skeleton.load(skeleton)
-    if not isinstance(session, Session):
-        session = Session.load(session)
+    skel = skeleton
     emb = _embodiment(embodiment)
     labels.check_joint_order(emb.action_order)
     calib = Calibration.load(session.calibration_path)
