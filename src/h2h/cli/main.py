@@ -13,6 +13,19 @@ import sys
 import typer
 
 from h2h import __version__
+from h2h.cli import (
+    batch,
+    cache,
+    convert,
+    export,
+    importers,
+    policy,
+    recover,
+    retarget,
+    robot,
+    session,
+    tokenizer,
+)
 from h2h.errors import H2HError
 
 app = typer.Typer(
@@ -25,16 +38,17 @@ app = typer.Typer(
 
 # One module per command area. Each module defines register(app).
 _AREAS = (
-    "robot",  # h2h robot build|measure|info|render
-    "session",  # h2h session make|check, h2h calib import|charuco
-    "recover",  # h2h recover
-    "retarget",  # h2h retarget
-    "export",  # h2h export
-    "convert",  # h2h convert, demo, replay, report
-    "importers",  # h2h import FORMAT SRC
-    "batch",  # h2h batch SOURCES
-    "tokenizer",  # h2h tokenizer fit|diagnose
-    "policy",  # h2h train, serve, eval-policy
+    robot,  # h2h robot build|measure|info|render
+    session,  # h2h session make|check, h2h calib import|charuco
+    recover,  # h2h recover
+    retarget,  # h2h retarget
+    export,  # h2h export
+    convert,  # h2h convert, demo, replay, report
+    cache,  # h2h cache prune
+    importers,  # h2h import FORMAT SRC
+    batch,  # h2h batch SOURCES
+    tokenizer,  # h2h tokenizer fit|diagnose
+    policy,  # h2h train, serve, eval-policy
 )
 
 
@@ -46,11 +60,8 @@ def version() -> None:
 
 
 def _register_all() -> None:
-    import importlib
-
     for area in _AREAS:
-        module = importlib.import_module(f"h2h.cli.{area}")
-        module.register(app)
+        area.register(app)
 
 
 _register_all()

@@ -20,9 +20,17 @@ Caching. Every stage has a key
 where ``inputs`` are the bytes of the session files the stage reads, ``config`` the ``repr`` of its
 frozen options and ``code`` the source text of the packages it runs (so editing the code
 invalidates the cache). A stage's outputs are first written whole into
-``out_dir/.cache/<stage>-<key[:16]>/`` (atomic folder), then copied into ``out_dir`` (atomic per
-file). A rerun finds the entries of the stages that completed and only runs from the first stage
-whose key changed or whose entry is missing, so a run that failed at stage s resumes at s.
+``out_dir/.cache/<stage>-<key[:16]>/`` (atomic folder), then hard-linked into ``out_dir`` (atomic
+per file; copied where the file system cannot link), so the cache costs no second copy of the
+outputs. A rerun finds the entries of the stages that completed and only runs from the first
+stage whose key changed or whose entry is missing, so a run that failed at stage s resumes at s.
+Entries no run refers to any more are removed by ``h2h cache prune OUT``
+(:func:`h2h.convert.cache.prune`).
+
+The stages are the rows of :data:`STAGE_TABLE` (name, what it reads, what it writes, its key
+parts, its function); :func:`convert_session` walks the table with one loop. A stage function
+takes the typed artifacts of the run (:class:`RunContext`: the session, the skeleton, the labels)
+and writes its outputs into the cache entry folder it is given.
 
 Failure. Any exception inside stage s is raised as :class:`h2h.errors.StageError` naming s and
 the cause; outputs of earlier stages are complete and unchanged (writes are atomic), and
@@ -50,6 +58,7 @@ from h2h.capture.calibration import Calibration
 from h2h.capture.timeline import match_frames
 from h2h.capture.video import VideoReader, timestamps
 from h2h.console import to_jsonable
+from h2h.convert.cache import link_into
 from h2h.dataset.export import export_labels
 from h2h.embodiment import load_primeu
 from h2h.errors import H2HError, StageError, UnknownNameError
@@ -59,18 +68,6 @@ from h2h.replay.rerun_log import write_recording
 from h2h.replay.video import write_replay_video, write_side_by_side
 from h2h.report.html import build_report, find_episodes
 from h2h.retarget.retargeter import RetargetConfig, retarget_skeleton
-
-STAGES: tuple[str, ...] = ("recover", "retarget", "export", "replay", "recording", "report")
-
-# packages whose source text is part of each stage's cache key
-_STAGE_CODE: dict[str, tuple[str, ...]] = {
-    "recover": ("capture", "perception", "recovery"),
-    "retarget": ("retarget", "embodiment", "kinematics", "robots"),
-    "export": ("dataset",),
-    "replay": ("replay", "embodiment", "robots"),
-    "recording": ("replay",),
-    "report": ("report",),
-}
 
 _RESIDUALS = (
     "wrist_error_mm",
@@ -188,16 +185,6 @@ def _key(*parts: str) -> str:
 
 
 # ----------------------------------------------------------------------------- helpers
-def _copy_into(src: Path, dst: Path) -> None:
-    """Copy a file or folder from the cache into ``out_dir`` atomically."""
-    if src.is_dir():
-        with atomic_dir(dst) as tmp:
-            shutil.copytree(src, tmp, dirs_exist_ok=True)
-    else:
-        with atomic_path(dst, suffix=dst.suffix) as tmp:
-            shutil.copyfile(src, tmp)
-
-
 def _write_json(path: Path, payload: Any) -> Path:
     with atomic_path(path, suffix=".json") as tmp:
         tmp.write_text(json.dumps(to_jsonable(payload), indent=2))
@@ -250,6 +237,193 @@ def _exo_frame_provider(session, skeleton, stride: int, max_width: int):
     return (lambda cam, i: frames.get((cam, int(i)))), indices
 
 
+# ----------------------------------------------------------------------------- the stages
+@dataclass
+class RunContext:
+    """The typed artifacts of one conversion, filled as the stages finish."""
+
+    session: Session
+    out: Path
+    config: ConvertConfig
+    embodiment: Any
+    note: ProgressFn
+    summary: dict[str, Any]
+    skeleton: Skeleton | None = None
+    labels: Labels | None = None
+    recovery_summary: dict[str, Any] = field(default_factory=dict)
+
+    def has(self, artifact: str) -> bool:
+        return getattr(self, artifact, None) is not None
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One row of :data:`STAGE_TABLE`.
+
+    Attributes:
+        name: stage name (``--stages``, cache entry prefix, summary key).
+        reads: artifacts of the :class:`RunContext` it needs (``session``, ``skeleton``, ``labels``).
+        writes: ``{result name: file or folder in out_dir}``.
+        parents: stages whose keys chain into this one's.
+        inputs: prefixes of the session files (see ``_session_files``) hashed into its key.
+        code: packages whose source text is part of its key.
+        options: the options (``repr``) that are part of its key.
+        run: ``run(ctx, entry_dir) -> frames processed``: writes ``writes`` into ``entry_dir``.
+        load: after the stage, reads its outputs back into the context (the next stages' inputs).
+    """
+
+    name: str
+    reads: tuple[str, ...]
+    writes: dict[str, str]
+    parents: tuple[str, ...]
+    inputs: tuple[str, ...]
+    code: tuple[str, ...]
+    options: Callable[[RunContext], tuple[str, ...]]
+    run: Callable[[RunContext, Path], int]
+    load: Callable[[RunContext], None] | None = None
+
+
+def _recovery_config(ctx: RunContext):
+    return ctx.config.recovery or RecoveryConfig(output_fps=ctx.session.output_fps)
+
+
+def _run_recover(ctx: RunContext, d: Path) -> int:
+    res = recover_session(
+        ctx.session,
+        d / "skeleton.npz",
+        workers=ctx.config.workers,
+        progress=lambda s, i, n: ctx.note("recover", i, n) if s == "detect" else None,
+        config=_recovery_config(ctx),
+        perception=ctx.config.perception,
+    )
+    rsum = dict(res.summary)
+    rsum["skeleton_path"] = str(ctx.out / "skeleton.npz")
+    _write_json(d / "recovery.json", rsum)
+    ctx.note("recover", 1, 1)
+    return res.skeleton.num_frames
+
+
+def _load_recover(ctx: RunContext) -> None:
+    ctx.skeleton = Skeleton.load(ctx.out / "skeleton.npz")
+    ctx.recovery_summary = json.loads((ctx.out / "recovery.json").read_text())
+
+
+def _run_retarget(ctx: RunContext, d: Path) -> int:
+    ctx.note("retarget", 0, 1)
+    lab = retarget_skeleton(ctx.skeleton, ctx.embodiment, ctx.config.retarget or RetargetConfig())
+    lab.save(d / "labels.npz")
+    ctx.note("retarget", 1, 1)
+    return lab.num_frames
+
+
+def _load_retarget(ctx: RunContext) -> None:
+    ctx.labels = Labels.load(ctx.out / "labels.npz")
+
+
+def _run_export(ctx: RunContext, d: Path) -> int:
+    ctx.note("export", 0, 1)
+    res = export_labels(ctx.labels, ctx.session, d / "dataset", image_size=ctx.config.export_image_size)
+    ctx.note("export", 1, 1)
+    return int(res.frames_added)
+
+
+def _run_replay(ctx: RunContext, d: Path) -> int:
+    labels, cfg, T = ctx.labels, ctx.config, ctx.labels.num_frames
+    w, h = cfg.replay_size
+    write_replay_video(labels, d / "replay.mp4", width=w, height=h, embodiment=ctx.embodiment,
+                       progress=lambda i, n: ctx.note("replay", i, 2 * n))
+    write_side_by_side(d / "side_by_side.mp4", labels, ctx.skeleton, ctx.session,
+                       camera=cfg.side_by_side_camera, height=cfg.side_by_side_height,
+                       embodiment=ctx.embodiment, progress=lambda i, n: ctx.note("replay", n + i, 2 * n))
+    return 2 * T
+
+
+def _run_recording(ctx: RunContext, d: Path) -> int:
+    ctx.note("recording", 0, 2)
+    provider, indices = _exo_frame_provider(ctx.session, ctx.skeleton, ctx.config.image_stride, 480)
+    ctx.note("recording", 1, 2)
+    write_recording(
+        d / "recording.rrd",
+        skeleton=ctx.skeleton,
+        labels=ctx.labels,
+        embodiment=ctx.embodiment,
+        calibration=Calibration.load(ctx.session.calibration_path),
+        frame_provider=provider,
+        frame_indices=indices,
+        image_stride=ctx.config.image_stride,
+    )
+    ctx.note("recording", 2, 2)
+    return ctx.labels.num_frames
+
+
+def _run_report(ctx: RunContext, d: Path) -> int:
+    ctx.note("report", 0, 1)
+    summary = ctx.summary
+    extra = {
+        "session": summary["session"],
+        "instruction": ctx.session.instruction,
+        "frames": summary.get("frames"),
+        "label status": summary.get("label_status"),
+        "skeleton status": summary.get("skeleton_status"),
+    }
+    build_report(find_episodes(ctx.out), d / "report.html", title=f"h2h quality report: {ctx.out.name}",
+                 embodiment=ctx.embodiment, extra_summary=extra)
+    ctx.note("report", 1, 1)
+    return ctx.labels.num_frames
+
+
+_EXO_FILES = ("session.yaml", "calibration", "exo:")
+
+#: The conversion, one row per stage, in run order.
+STAGE_TABLE: tuple[Stage, ...] = (
+    Stage(
+        "recover", reads=("session",), writes={"skeleton": "skeleton.npz", "recovery_json": "recovery.json"},
+        parents=(), inputs=("session.yaml", "calibration", "exo:", "ego", "keypoints:"),
+        code=("capture", "perception", "recovery"),
+        options=lambda ctx: (repr(_recovery_config(ctx)), repr(ctx.config.perception)),
+        run=_run_recover, load=_load_recover,
+    ),
+    Stage(
+        "retarget", reads=("skeleton",), writes={"labels": "labels.npz"},
+        parents=("recover",), inputs=(), code=("retarget", "embodiment", "kinematics", "robots"),
+        options=lambda ctx: (repr(ctx.config.retarget or RetargetConfig()), ctx.embodiment.name),
+        run=_run_retarget, load=_load_retarget,
+    ),
+    Stage(
+        "export", reads=("labels", "session"), writes={"dataset": "dataset"},
+        parents=("retarget",), inputs=("ego", "wrist:"), code=("dataset",),
+        options=lambda ctx: (repr(ctx.config.export_image_size),), run=_run_export,
+    ),
+    Stage(
+        "replay", reads=("labels", "skeleton", "session"),
+        writes={"replay": "replay.mp4", "side_by_side": "side_by_side.mp4"},
+        parents=("retarget",), inputs=_EXO_FILES, code=("replay", "embodiment", "robots"),
+        options=lambda ctx: (repr((ctx.config.replay_size, ctx.config.side_by_side_height,
+                                   ctx.config.side_by_side_camera)),),
+        run=_run_replay,
+    ),
+    Stage(
+        "recording", reads=("labels", "skeleton", "session"), writes={"recording": "recording.rrd"},
+        parents=("retarget",), inputs=_EXO_FILES, code=("replay",),
+        options=lambda ctx: (repr(ctx.config.image_stride),), run=_run_recording,
+    ),
+    Stage(
+        "report", reads=("labels", "skeleton"), writes={"report": "report.html"},
+        parents=("recover", "retarget"), inputs=(), code=("report",), options=lambda ctx: (), run=_run_report,
+    ),
+)  # fmt: skip
+
+STAGES: tuple[str, ...] = tuple(s.name for s in STAGE_TABLE)
+
+
+def stage_key(stage: Stage, ctx: RunContext, keys: dict[str, str]) -> str:
+    """``sha256(name, parent keys, session inputs, options, code)`` (see the module docstring)."""
+    parts = [stage.name, *(keys[p] for p in stage.parents)]
+    if stage.inputs:
+        parts.append(_inputs_digest(ctx.session, stage.inputs))
+    return _key(*parts, *stage.options(ctx), _code_digest(stage.code))
+
+
 # ----------------------------------------------------------------------------- the job
 def convert_session(
     session_path: str | os.PathLike,
@@ -267,8 +441,8 @@ def convert_session(
         config: :class:`ConvertConfig`.
         progress: optional ``progress(stage, done, total)`` callback (per stage).
         embodiment: the robot (default: PrimeU).
-        stages: run only a prefix-closed subset (e.g. without ``export``); later stages that
-            need a skipped stage's output are skipped too.
+        stages: run only a subset (e.g. without ``export``); a stage whose inputs come from a
+            skipped stage is skipped too.
 
     Returns:
         :class:`ConvertResult` with paths, per-stage timings and the summary (also written to
@@ -278,23 +452,16 @@ def convert_session(
         StageError: a stage failed (``.stage`` names it, ``.cause`` is the original error);
             the session could not even be loaded: stage ``"load"``.
     """
-
     config = config or ConvertConfig()
     out = Path(out_dir)
     bad = [s for s in stages if s not in STAGES]
     if bad:
         raise UnknownNameError("stage", bad[0], STAGES)
-    note = progress or (lambda *_: None)
     try:
         session = Session.load(session_path)
     except Exception as exc:  # noqa: BLE001 - reported as a stage failure
         raise _stage_error("load", exc) from exc
-    if embodiment is None:
-        embodiment = load_primeu()
     out.mkdir(parents=True, exist_ok=True)
-    cache_root = out / ".cache"
-    paths: dict[str, Path] = {}
-    runs: list[StageRun] = []
     summary: dict[str, Any] = {
         "session": str(Path(session_path).resolve()),
         "out_dir": str(out.resolve()),
@@ -302,212 +469,76 @@ def convert_session(
         "stages": {},
         "completed": [],
     }
-    state: dict[str, Any] = {}
-    prev = ""
+    note = progress or (lambda *_: None)
+    ctx = RunContext(session, out, config, embodiment or load_primeu(), note, summary)
+    run = _Run(ctx)
+    for stage in STAGE_TABLE:
+        if stage.name in stages and all(ctx.has(a) for a in stage.reads):
+            run.stage(stage)
+    return run.finish("ok")
 
-    def finish_summary(status: str, error: str | None = None) -> None:
-        summary["status"] = status
-        if error:
-            summary["error"] = error
-        summary["stages"] = {r.stage: r._asdict() for r in runs}
-        summary["paths"] = {k: str(v) for k, v in paths.items()}
-        _write_json(out / "summary.json", summary)
 
-    def run_stage(stage: str, key: str, outputs: dict[str, str], fn: Callable[[Path], int]) -> None:
-        """Run ``fn(entry_dir) -> frames`` unless the cache has ``key``; then copy outputs into ``out``."""
+class _Run:
+    """The bookkeeping of one :func:`convert_session`: keys, cache entries, timings, summary."""
+
+    def __init__(self, ctx: RunContext):
+        self.ctx = ctx
+        self.keys: dict[str, str] = {}
+        self.paths: dict[str, Path] = {}
+        self.runs: list[StageRun] = []
+        self.cache_root = ctx.out / ".cache"
+
+    def stage(self, stage: Stage) -> None:
+        """Run ``stage`` unless the cache has its key; then link its outputs into ``out``."""
+        ctx, cache = self.ctx, self.ctx.config.cache
         t0 = time.perf_counter()
-        entry = cache_root / f"{stage}-{key[:16]}"
-        cached = config.cache and (entry / "done.json").is_file()
+        key = stage_key(stage, ctx, self.keys)
+        entry = self.cache_root / f"{stage.name}-{key[:16]}"
+        cached = cache and (entry / "done.json").is_file()
         try:
             if cached:
                 frames = int(json.loads((entry / "done.json").read_text()).get("frames", 0))
-                note(stage, 1, 1)
+                ctx.note(stage.name, 1, 1)
             else:
                 with atomic_dir(entry) as tmp:
-                    frames = int(fn(tmp))
-                    (tmp / "done.json").write_text(json.dumps({"stage": stage, "key": key, "frames": frames}))
-            for name, rel in outputs.items():
-                src = entry / rel
-                if src.exists():
-                    _copy_into(src, out / rel)
-                    paths[name] = out / rel
-            if not config.cache:
+                    frames = int(stage.run(ctx, tmp))
+                    done = {"stage": stage.name, "key": key, "frames": frames}
+                    (tmp / "done.json").write_text(json.dumps(done))
+            for name, rel in stage.writes.items():
+                if (entry / rel).exists():
+                    link_into(entry / rel, ctx.out / rel)
+                    self.paths[name] = ctx.out / rel
+            if not cache:
                 shutil.rmtree(entry, ignore_errors=True)
+            if stage.load is not None:
+                stage.load(ctx)
         except Exception as exc:  # noqa: BLE001 - every failure names its stage
-            err = _stage_error(stage, exc)
-            runs.append(StageRun(stage, time.perf_counter() - t0, 0, 0.0, False))
-            finish_summary("failed", str(err))
+            err = _stage_error(stage.name, exc)
+            self.runs.append(StageRun(stage.name, time.perf_counter() - t0, 0, 0.0, False))
+            self.finish("failed", str(err))
             raise err from exc
         dt = time.perf_counter() - t0
-        # a cache hit only copied files: its time says nothing about the stage's speed
+        # a cache hit only linked files: its time says nothing about the stage's speed
         fps = None if cached else (frames / dt if dt > 0 and frames else 0.0)
-        runs.append(StageRun(stage, dt, frames, fps, bool(cached)))
-        summary["completed"].append(stage)
+        self.runs.append(StageRun(stage.name, dt, frames, fps, bool(cached)))
+        self.keys[stage.name] = key
+        ctx.summary["completed"].append(stage.name)
+        if cache:
+            ctx.summary.setdefault("cache", {})[stage.name] = entry.name
+        if ctx.skeleton is not None:
+            _fill_summary(ctx.summary, ctx.recovery_summary, ctx.skeleton, ctx.labels)
 
-    # --- recover
-
-    rcfg = config.recovery or RecoveryConfig(output_fps=session.output_fps)
-    k_rec = _key(
-        "recover",
-        _inputs_digest(session, ("session.yaml", "calibration", "exo:", "ego", "keypoints:")),
-        repr(rcfg),
-        repr(config.perception),
-        _code_digest(_STAGE_CODE["recover"]),
-    )
-
-    def do_recover(d: Path) -> int:
-        res = recover_session(
-            session,
-            d / "skeleton.npz",
-            workers=config.workers,
-            progress=lambda s, i, n: note("recover", i, n) if s == "detect" else None,
-            config=rcfg,
-            perception=config.perception,
-        )
-        rsum = dict(res.summary)
-        rsum["skeleton_path"] = str(out / "skeleton.npz")
-        _write_json(d / "recovery.json", rsum)
-        note("recover", 1, 1)
-        return res.skeleton.num_frames
-
-    if "recover" in stages:
-        run_stage(
-            "recover", k_rec, {"skeleton": "skeleton.npz", "recovery_json": "recovery.json"}, do_recover
-        )
-        prev = k_rec
-    else:
-        return _finish(out, paths, runs, summary, finish_summary)
-
-    skel = Skeleton.load(out / "skeleton.npz")
-    rec_summary = json.loads((out / "recovery.json").read_text())
-    state["skeleton"] = skel
-
-    # --- retarget
-
-    tcfg = config.retarget or RetargetConfig()
-    k_ret = _key("retarget", prev, repr(tcfg), embodiment.name, _code_digest(_STAGE_CODE["retarget"]))
-
-    def do_retarget(d: Path) -> int:
-        note("retarget", 0, 1)
-        lab = retarget_skeleton(skel, embodiment, tcfg)
-        lab.save(d / "labels.npz")
-        note("retarget", 1, 1)
-        return lab.num_frames
-
-    if "retarget" not in stages:
-        return _finish(out, paths, runs, _fill_summary(summary, rec_summary, skel, None), finish_summary)
-    run_stage("retarget", k_ret, {"labels": "labels.npz"}, do_retarget)
-
-    labels = Labels.load(out / "labels.npz")
-    _fill_summary(summary, rec_summary, skel, labels)
-
-    # --- export
-    if "export" in stages:
-        k_exp = _key(
-            "export",
-            k_ret,
-            _inputs_digest(session, ("ego", "wrist:")),
-            repr(config.export_image_size),
-            _code_digest(_STAGE_CODE["export"]),
-        )
-
-        def do_export(d: Path) -> int:
-            note("export", 0, 1)
-            res = export_labels(labels, session, d / "dataset", image_size=config.export_image_size)
-            note("export", 1, 1)
-            return int(res.frames_added)
-
-        run_stage("export", k_exp, {"dataset": "dataset"}, do_export)
-
-    # --- replay
-    if "replay" in stages:
-        k_rep = _key(
-            "replay",
-            k_ret,
-            _inputs_digest(session, ("session.yaml", "calibration", "exo:")),
-            repr((config.replay_size, config.side_by_side_height, config.side_by_side_camera)),
-            _code_digest(_STAGE_CODE["replay"]),
-        )
-
-        def do_replay(d: Path) -> int:
-            T = labels.num_frames
-            w, h = config.replay_size
-            write_replay_video(
-                labels,
-                d / "replay.mp4",
-                width=w,
-                height=h,
-                embodiment=embodiment,
-                progress=lambda i, n: note("replay", i, 2 * n),
-            )
-            write_side_by_side(
-                d / "side_by_side.mp4",
-                labels,
-                skel,
-                session,
-                camera=config.side_by_side_camera,
-                height=config.side_by_side_height,
-                embodiment=embodiment,
-                progress=lambda i, n: note("replay", n + i, 2 * n),
-            )
-            return 2 * T
-
-        run_stage("replay", k_rep, {"replay": "replay.mp4", "side_by_side": "side_by_side.mp4"}, do_replay)
-
-    # --- recording
-    if "recording" in stages:
-        k_rrd = _key(
-            "recording",
-            k_ret,
-            _inputs_digest(session, ("session.yaml", "calibration", "exo:")),
-            repr(config.image_stride),
-            _code_digest(_STAGE_CODE["recording"]),
-        )
-
-        def do_recording(d: Path) -> int:
-            note("recording", 0, 2)
-            provider, indices = _exo_frame_provider(session, skel, config.image_stride, 480)
-            note("recording", 1, 2)
-            write_recording(
-                d / "recording.rrd",
-                skeleton=skel,
-                labels=labels,
-                embodiment=embodiment,
-                calibration=Calibration.load(session.calibration_path),
-                frame_provider=provider,
-                frame_indices=indices,
-                image_stride=config.image_stride,
-            )
-            note("recording", 2, 2)
-            return labels.num_frames
-
-        run_stage("recording", k_rrd, {"recording": "recording.rrd"}, do_recording)
-
-    # --- report
-    if "report" in stages:
-        k_rpt = _key("report", k_rec, k_ret, _code_digest(_STAGE_CODE["report"]))
-
-        def do_report(d: Path) -> int:
-            note("report", 0, 1)
-            extra = {
-                "session": summary["session"],
-                "instruction": session.instruction,
-                "frames": summary.get("frames"),
-                "label status": summary.get("label_status"),
-                "skeleton status": summary.get("skeleton_status"),
-            }
-            build_report(
-                find_episodes(out),
-                d / "report.html",
-                title=f"h2h quality report: {out.name}",
-                embodiment=embodiment,
-                extra_summary=extra,
-            )
-            note("report", 1, 1)
-            return labels.num_frames
-
-        run_stage("report", k_rpt, {"report": "report.html"}, do_report)
-    return _finish(out, paths, runs, summary, finish_summary)
+    def finish(self, status: str, error: str | None = None) -> ConvertResult:
+        summary, out = self.ctx.summary, self.ctx.out
+        summary["status"] = status
+        if error:
+            summary["error"] = error
+        summary["stages"] = {r.stage: r._asdict() for r in self.runs}
+        summary["paths"] = {k: str(v) for k, v in self.paths.items()}
+        _write_json(out / "summary.json", summary)
+        if status == "ok":
+            self.paths["summary"] = out / "summary.json"
+        return ConvertResult(out, dict(self.paths), list(self.runs), summary)
 
 
 def _stage_error(stage: str, exc: BaseException) -> StageError:
@@ -535,10 +566,15 @@ def _fill_summary(summary: dict, rec: dict, skel, labels) -> dict:
     return summary
 
 
-def _finish(out: Path, paths, runs, summary, finish_summary) -> ConvertResult:
-    finish_summary("ok")
-    paths["summary"] = out / "summary.json"
-    return ConvertResult(out, dict(paths), list(runs), summary)
-
-
-__all__ = ["STAGES", "ConvertConfig", "ConvertResult", "StageRun", "convert_session", "residual_medians"]
+__all__ = [
+    "STAGES",
+    "STAGE_TABLE",
+    "ConvertConfig",
+    "ConvertResult",
+    "RunContext",
+    "Stage",
+    "StageRun",
+    "convert_session",
+    "residual_medians",
+    "stage_key",
+]
