@@ -289,7 +289,7 @@ def _average_rotation(Rs: list[np.ndarray]) -> np.ndarray:
     return R
 
 
-def calibrate_charuco(
+def calibrate_charuco(  # noqa: C901 - one pass in the documented order: detect, intrinsics, extrinsics, checks
     views: Mapping[str, object],
     board: CharucoBoard,
     T_world_board: np.ndarray | None = None,

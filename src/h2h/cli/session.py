@@ -38,7 +38,7 @@ def _parse_offsets(items: list[str]) -> dict[str, float]:
     return out
 
 
-def register(app: typer.Typer) -> None:
+def register(app: typer.Typer) -> None:  # noqa: C901 - registers the session and calib commands, each a closure
     """Add ``session`` and ``calib`` command groups to the top-level app."""
     session_app = typer.Typer(help="Capture sessions (session.yaml): make and check.", no_args_is_help=True)
     calib_app = typer.Typer(

@@ -365,7 +365,7 @@ def _status_indices(status: np.ndarray | Sequence, T: int) -> np.ndarray:
 
 
 # --- the writer ---------------------------------------------------------------------------------
-def write_lerobot_v3(
+def write_lerobot_v3(  # noqa: C901 - one atomic write of parquet, videos and meta sharing the temporary folder
     root: str | os.PathLike,
     episodes: Sequence[EpisodeData],
     joint_names: Sequence[str],

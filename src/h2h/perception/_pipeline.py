@@ -35,7 +35,7 @@ def run_view(
             r.close()
 
 
-def _run_view(
+def _run_view(  # noqa: C901 - the per-frame detector loop; tracker, masker and timings are its state
     frames: Iterable[Frame],
     camera: str,
     image_size: tuple[int, int],

@@ -167,7 +167,7 @@ def plot_loss_curve(history: list[dict], path: Path, title: str = "PhysDex train
     return path
 
 
-def train(
+def train(  # noqa: C901 - the training loop: resume, steps, logging and checkpoints share its state
     config: PhysDexConfig,
     dataset,
     out_dir: str | os.PathLike,

@@ -104,7 +104,7 @@ def write_recording(
     return path
 
 
-def _log_episode(
+def _log_episode(  # noqa: C901 - logs each entity of one episode in the order rerun shows them
     rec,
     skeleton,
     labels,

@@ -139,7 +139,7 @@ def _resize_h(img: np.ndarray, height: int) -> np.ndarray:
     return cv2.resize(img, (max(2, int(round(w * height / h))), height), interpolation=cv2.INTER_AREA)
 
 
-def write_side_by_side(
+def write_side_by_side(  # noqa: C901 - one decode-render-encode loop over the label frames
     out_path: str | os.PathLike,
     labels: Labels,
     skeleton: Skeleton,

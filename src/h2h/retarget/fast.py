@@ -182,7 +182,7 @@ def fk_points(q, T0, T1, T2, link, Tp):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True)
-def _residual(b, c, q, T0, T1, T2, zl, link, Tp, Cm, t, w, ori, w_ori, R_t, free, F, P, r, J):  # noqa: ANN001, ANN202
+def _residual(b, c, q, T0, T1, T2, zl, link, Tp, Cm, t, w, ori, w_ori, R_t, free, F, P, r, J):  # noqa: C901, ANN001, ANN202 - numba kernel: one flat loop nest, calls would cost in the hot path
     """``r (m,)`` and ``J (m, n)`` of problem ``b`` (chain ``c``): the point task of
     :meth:`h2h.retarget.task.PointTask.residual`."""
     n = q.shape[0]
@@ -278,7 +278,7 @@ def _solve_inplace(H, g, x):  # noqa: ANN001, ANN202
 
 # fmt: off
 @njit(cache=True)
-def lm_point_task(
+def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would cost in the hot path
     q_init, lower, upper, q_reg, lam, T0, T1, T2, zl, link, Tp, Cm, t, w, ori, w_ori, R_t, free,
     mu0, iterations, tol, abs_tol, rtol,
 ):  # noqa: ANN001, ANN201
@@ -529,7 +529,7 @@ def _matmul33_at(A, B, out):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, error_model="numpy")
-def skeleton_targets_kernel(
+def skeleton_targets_kernel(  # noqa: C901 - numba kernel: one flat loop nest, calls would cost in the hot path
     P, valid, kp, hand0, finger_idx, R_kp, H_off, shoulder, arm_scale, hand_scale, R_off, wrist_pos
 ):  # noqa: ANN001, ANN201
     """:func:`h2h.retarget.targets.skeleton_targets` (same frames and formulas, frame by frame).
