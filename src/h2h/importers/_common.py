@@ -33,6 +33,7 @@ import yaml
 from h2h.artifacts import HAND_KEYPOINTS, KEYPOINT_NAMES, Skeleton
 from h2h.atomic import atomic_path
 from h2h.capture.video import timestamps
+from h2h.console import to_jsonable
 from h2h.errors import ImportFormatError
 
 #: Up axes a source may name; the importer rotates the source so that this axis becomes +Z.
@@ -175,7 +176,7 @@ def build_skeleton(
         frame_status_reason=reason,
         ego_frame_index=None if ego_frame_index is None else np.asarray(ego_frame_index, np.int64),
         source=source,
-        extra={"provenance_json": np.array(json.dumps(_jsonable(prov)))},
+        extra={"provenance_json": np.array(json.dumps(to_jsonable(prov)))},
     )
 
 
@@ -183,20 +184,6 @@ def provenance_of(skeleton: Skeleton) -> dict[str, Any]:
     """The provenance an importer stored in ``skeleton`` ({} for a recovered skeleton)."""
     raw = skeleton.extra.get("provenance_json")
     return json.loads(str(raw)) if raw is not None else {}
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, os.PathLike):
-        return str(obj)
-    return obj
 
 
 def ego_alignment(video: Path, T: int) -> tuple[np.ndarray, float, dict[str, Any]]:
