@@ -154,7 +154,10 @@ def _code_digest(packages: tuple[str, ...]) -> str:
 
 def _session_files(session) -> dict[str, Path]:
     files = {"session.yaml": Path(session.path)} if getattr(session, "path", None) else {}
-    files["calibration"] = Path(session.calibration_path)
+    if session.calibration_path is not None:
+        files["calibration"] = Path(session.calibration_path)
+    if session.skeleton is not None:
+        files["skeleton"] = Path(session.skeleton)
     for s in session.exo:
         files[f"exo:{s.name}"] = Path(s.path)
     if session.ego is not None:
@@ -270,6 +273,7 @@ class Stage:
         options: the options (``repr``) that are part of its key.
         run: ``run(ctx, entry_dir) -> frames processed``: writes ``writes`` into ``entry_dir``.
         load: after the stage, reads its outputs back into the context (the next stages' inputs).
+        skip: why the stage does not apply to this run (recorded in the summary), or None.
     """
 
     name: str
@@ -281,6 +285,7 @@ class Stage:
     options: Callable[[RunContext], tuple[str, ...]]
     run: Callable[[RunContext, Path], int]
     load: Callable[[RunContext], None] | None = None
+    skip: Callable[[RunContext], str | None] = lambda ctx: None
 
 
 def _recovery_config(ctx: RunContext):
@@ -288,6 +293,8 @@ def _recovery_config(ctx: RunContext):
 
 
 def _run_recover(ctx: RunContext, d: Path) -> int:
+    if ctx.session.skeleton is not None:
+        return _given_skeleton(ctx.session, d, ctx.out / "skeleton.npz")
     res = recover_session(
         ctx.session,
         d / "skeleton.npz",
@@ -301,6 +308,22 @@ def _run_recover(ctx: RunContext, d: Path) -> int:
     _write_json(d / "recovery.json", rsum)
     ctx.note("recover", 1, 1)
     return res.skeleton.num_frames
+
+
+def _given_skeleton(session: Session, d: Path, final_path: Path) -> int:
+    """The ``recover`` stage of a skeleton session: validate the given skeleton and take it as it is."""
+    skel = Skeleton.load(session.skeleton)
+    skel.save(d / "skeleton.npz")
+    raw = skel.extra.get("provenance_json")
+    rsum = {
+        "skeleton_source": skel.source,
+        "given_skeleton": str(session.skeleton),
+        "provenance": json.loads(str(raw)) if raw is not None else {},
+        "frames": skel.num_frames,
+        "skeleton_path": str(final_path),
+    }
+    _write_json(d / "recovery.json", rsum)
+    return skel.num_frames
 
 
 def _load_recover(ctx: RunContext) -> None:
@@ -332,6 +355,8 @@ def _run_replay(ctx: RunContext, d: Path) -> int:
     w, h = cfg.replay_size
     write_replay_video(labels, d / "replay.mp4", width=w, height=h, embodiment=ctx.embodiment,
                        progress=lambda i, n: ctx.note("replay", i, 2 * n))
+    if not ctx.session.exo:  # a skeleton session: no exo video to show beside the robot
+        return T
     write_side_by_side(d / "side_by_side.mp4", labels, ctx.skeleton, ctx.session,
                        camera=cfg.side_by_side_camera, height=cfg.side_by_side_height,
                        embodiment=ctx.embodiment, progress=lambda i, n: ctx.note("replay", n + i, 2 * n))
@@ -378,7 +403,7 @@ _EXO_FILES = ("session.yaml", "calibration", "exo:")
 STAGE_TABLE: tuple[Stage, ...] = (
     Stage(
         "recover", reads=("session",), writes={"skeleton": "skeleton.npz", "recovery_json": "recovery.json"},
-        parents=(), inputs=("session.yaml", "calibration", "exo:", "ego", "keypoints:"),
+        parents=(), inputs=("session.yaml", "calibration", "exo:", "ego", "keypoints:", "skeleton"),
         code=("capture", "perception", "recovery"),
         options=lambda ctx: (repr(_recovery_config(ctx)), repr(ctx.config.perception)),
         run=_run_recover, load=_load_recover,
@@ -406,6 +431,7 @@ STAGE_TABLE: tuple[Stage, ...] = (
         "recording", reads=("labels", "skeleton", "session"), writes={"recording": "recording.rrd"},
         parents=("retarget",), inputs=_EXO_FILES, code=("replay",),
         options=lambda ctx: (repr(ctx.config.image_stride),), run=_run_recording,
+        skip=lambda ctx: None if ctx.session.exo else "no exo videos (skeleton session)",
     ),
     Stage(
         "report", reads=("labels", "skeleton"), writes={"report": "report.html"},
@@ -473,7 +499,12 @@ def convert_session(
     ctx = RunContext(session, out, config, embodiment or load_primeu(), note, summary)
     run = _Run(ctx)
     for stage in STAGE_TABLE:
-        if stage.name in stages and all(ctx.has(a) for a in stage.reads):
+        if stage.name not in stages or not all(ctx.has(a) for a in stage.reads):
+            continue
+        why = stage.skip(ctx)
+        if why:
+            summary.setdefault("skipped", {})[stage.name] = why
+        else:
             run.stage(stage)
     return run.finish("ok")
 
@@ -554,6 +585,8 @@ def _fill_summary(summary: dict, rec: dict, skel, labels) -> dict:
     summary["frames"] = int(skel.num_frames)
     summary["fps"] = float(skel.fps)
     summary["skeleton_source"] = str(skel.source)
+    if rec.get("provenance"):
+        summary["skeleton_provenance"] = rec["provenance"]
     summary["detection_rate"] = rec.get("detection_rate", {})
     summary["reprojection_px_median"] = rec.get("reprojection_px", {})
     summary["loo_reprojection_px_median"] = rec.get("loo_reprojection_px", {})
