@@ -95,9 +95,9 @@ def test_every_output_is_valid(demo):
 
 
 def _code_now() -> dict[str, str]:
-    from h2h.convert.pipeline import _STAGE_CODE, _code_digest
+    from h2h.convert.pipeline import STAGE_TABLE, _code_digest
 
-    return {stage: _code_digest(pkgs) for stage, pkgs in _STAGE_CODE.items()}
+    return {stage.name: _code_digest(stage.code) for stage in STAGE_TABLE}
 
 
 def _stable(before: dict[str, str], after: dict[str, str]) -> set[str]:
