@@ -8,7 +8,6 @@ import typer
 
 from h2h.console import console, print_json
 from h2h.policy.config import PhysDexConfig, read_yaml_mapping
-from h2h.policy.distributed import shutdown
 from h2h.policy.serve import PolicyServer
 
 
@@ -70,6 +69,7 @@ def register(app: typer.Typer) -> None:
         threads: int | None = typer.Option(None, "--threads", help=_THREADS_HELP),
     ) -> None:
         """Train a PhysDex policy; evaluates on the held-out episodes at the end."""
+        from h2h.policy.distributed import shutdown  # lazy: torch
         from h2h.policy.evaluate import episode_split, evaluate_policy  # lazy: torch
         from h2h.policy.modeling import PhysDexPolicy  # lazy: torch
         from h2h.policy.train import load_chunk_dataset, train  # lazy: torch
