@@ -28,7 +28,7 @@ from h2h.artifacts.keypoints import (
     keypoint_index,
 )
 from h2h.artifacts.labels import Labels
-from h2h.artifacts.session import Session, Stream, make_session
+from h2h.artifacts.session import Session, Stream, make_session, session_fingerprint
 from h2h.artifacts.skeleton import Skeleton
 from h2h.artifacts.status import FRAME_STATUSES, LABEL_STATUSES, VIEW_STATUSES, status_counts
 from h2h.artifacts.view_keypoints import ViewKeypoints
@@ -54,5 +54,6 @@ __all__ = [
     "hand_slice",
     "keypoint_index",
     "make_session",
+    "session_fingerprint",
     "status_counts",
 ]

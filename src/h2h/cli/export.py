@@ -7,8 +7,8 @@ from pathlib import Path
 import typer
 
 from h2h.artifacts import Labels, Session
-from h2h.console import console, print_json
-from h2h.dataset.export import export_labels
+from h2h.console import console, print_json, progress
+from h2h.dataset.export import check_labels_match_session, export_labels
 from h2h.errors import ConfigError
 
 
@@ -31,7 +31,7 @@ def register(app: typer.Typer) -> None:
     def export(
         labels: Path = typer.Argument(..., help="labels.npz (schema h2h.labels/1)."),
         session: Path = typer.Option(..., "--session", help="session.yaml the labels were made from."),
-        lerobot: Path = typer.Option(..., "--lerobot", help="Output LeRobot v3.0 dataset folder."),
+        out: Path = typer.Option(..., "-o", "--out", help="Output LeRobot v3.0 dataset folder."),
         append: bool = typer.Option(False, "--append", help="Add the episode to an existing dataset."),
         image_size: str | None = typer.Option(
             None, "--image-size", help="Resize video frames to HEIGHTxWIDTH px (even numbers)."
@@ -44,15 +44,21 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Export retargeted labels and the session's ego video as a LeRobot v3.0 dataset episode."""
 
-        res = export_labels(
-            Labels.load(labels),
-            Session.load(session),
-            lerobot,
-            append=append,
-            image_size=_parse_hw(image_size),
-            include_ego=not no_ego,
-            include_wrist=not no_wrist,
-        )
+        labels, session = Labels.load(labels), Session.load(session)
+        check_labels_match_session(labels, session)  # before the progress bar: a wrong pair is one line
+
+        with progress() as bar:
+            task = bar.add_task("export (video frames)", total=None)
+            res = export_labels(
+                labels,
+                session,
+                out,
+                append=append,
+                image_size=_parse_hw(image_size),
+                include_ego=not no_ego,
+                include_wrist=not no_wrist,
+                progress=lambda done, total: bar.update(task, completed=done, total=total),
+            )
         payload = {
             "dataset": str(res.root.resolve()),
             "episodes": res.episode_indices,

@@ -35,6 +35,11 @@ and writes its outputs into the cache entry folder it is given.
 Failure. Any exception inside stage s is raised as :class:`h2h.errors.StageError` naming s and
 the cause; outputs of earlier stages are complete and unchanged (writes are atomic), and
 ``summary.json`` records which stages finished.
+
+``summary.json``: ``run`` is ``completed`` or ``failed``; ``status`` is ``failed`` when a stage
+failed, else the labels' clip verdict (``ok`` only when every label frame is ok, ``degraded``
+when some are not; :func:`h2h.artifacts.labels.clip_verdict`), with ``label_verdict`` giving the
+ok fraction and the frames per reason code.
 """
 
 from __future__ import annotations
@@ -45,14 +50,14 @@ import os
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 
 import h2h
-from h2h.artifacts import Labels, Session, Skeleton
+from h2h.artifacts import Labels, Session, Skeleton, session_fingerprint
 from h2h.atomic import atomic_dir, atomic_path
 from h2h.capture.calibration import Calibration
 from h2h.capture.timeline import match_frames
@@ -65,7 +70,7 @@ from h2h.errors import H2HError, StageError, UnknownNameError
 from h2h.recovery.config import RecoveryConfig
 from h2h.recovery.pipeline import recover_session
 from h2h.replay.rerun_log import write_recording
-from h2h.replay.video import write_replay_video, write_side_by_side
+from h2h.replay.video import robot_stills, write_replay_video, write_side_by_side
 from h2h.report.html import build_report, find_episodes
 from h2h.retarget.retargeter import RetargetConfig, retarget_skeleton
 
@@ -209,23 +214,30 @@ def residual_medians(labels) -> dict[str, float | None]:
     return out
 
 
-def _exo_frame_provider(session, skeleton, stride: int, max_width: int):
-    """Decode, once, every ``stride``-th matched exo frame (downscaled) for the rerun recording."""
+def _exo_frame_provider(
+    session, skeleton, stride: int, max_width: int, progress: Callable[[int, int], None] | None = None
+):
+    """Decode, once, every ``stride``-th matched exo frame (downscaled) for the rerun recording;
+    ``progress(kept, total)`` counts the frames kept."""
     import cv2
+
 
     frames: dict[tuple[str, int], np.ndarray] = {}
     indices: dict[str, np.ndarray] = {}
+    needs: dict[str, set[int]] = {}
     for cam in session.exo_cameras:
         s = session.exo_stream(cam)
         ft = timestamps(s.path) + float(s.offset_s)
         period = float(np.median(np.diff(ft))) if ft.size > 1 else 1.0
         idx = match_frames(skeleton.timestamps_s, ft, 0.5 * period + 1e-6)
         indices[cam] = idx
-        need = {int(i) for i in idx[:: max(1, stride)] if i >= 0}
+        needs[cam] = {int(i) for i in idx[:: max(1, stride)] if i >= 0}
+    total = max(sum(len(n) for n in needs.values()), 1)
+    for cam, need in needs.items():
         if not need:
             continue
         last = max(need)
-        with VideoReader(s.path) as reader:
+        with VideoReader(session.exo_stream(cam).path) as reader:
             for i, _, rgb in reader:
                 if i in need:
                     h, w = rgb.shape[:2]
@@ -235,6 +247,8 @@ def _exo_frame_provider(session, skeleton, stride: int, max_width: int):
                         if sc < 1
                         else rgb
                     )
+                    if progress:
+                        progress(len(frames), total)
                 if i >= last:
                     break
     return (lambda cam, i: frames.get((cam, int(i)))), indices
@@ -295,24 +309,33 @@ def _recovery_config(ctx: RunContext):
 def _run_recover(ctx: RunContext, d: Path) -> int:
     if ctx.session.skeleton is not None:
         return _given_skeleton(ctx.session, d, ctx.out / "skeleton.npz")
+    last = [0]  # exo frames to detect (0: every view has a keypoint file)
+
+    def detect_note(stage: str, i: int, n: int) -> None:
+        if stage == "detect":
+            last[0] = n
+            ctx.note("recover", i, n)
+
     res = recover_session(
         ctx.session,
         d / "skeleton.npz",
         workers=ctx.config.workers,
-        progress=lambda s, i, n: ctx.note("recover", i, n) if s == "detect" else None,
+        progress=detect_note,
         config=_recovery_config(ctx),
         perception=ctx.config.perception,
     )
     rsum = dict(res.summary)
     rsum["skeleton_path"] = str(ctx.out / "skeleton.npz")
     _write_json(d / "recovery.json", rsum)
-    ctx.note("recover", 1, 1)
+    n = last[0] or res.skeleton.num_frames
+    ctx.note("recover", n, n)
     return res.skeleton.num_frames
 
 
 def _given_skeleton(session: Session, d: Path, final_path: Path) -> int:
     """The ``recover`` stage of a skeleton session: validate the given skeleton and take it as it is."""
     skel = Skeleton.load(session.skeleton)
+    skel.session_sha256 = session_fingerprint(session)  # its labels are this session's
     skel.save(d / "skeleton.npz")
     raw = skel.extra.get("provenance_json")
     rsum = {
@@ -332,10 +355,10 @@ def _load_recover(ctx: RunContext) -> None:
 
 
 def _run_retarget(ctx: RunContext, d: Path) -> int:
-    ctx.note("retarget", 0, 1)
+    ctx.note("retarget", 0, ctx.skeleton.num_frames)  # one batch solve over all frames: no finer steps
     lab = retarget_skeleton(ctx.skeleton, ctx.embodiment, ctx.config.retarget or RetargetConfig())
     lab.save(d / "labels.npz")
-    ctx.note("retarget", 1, 1)
+    ctx.note("retarget", lab.num_frames, lab.num_frames)
     return lab.num_frames
 
 
@@ -344,9 +367,8 @@ def _load_retarget(ctx: RunContext) -> None:
 
 
 def _run_export(ctx: RunContext, d: Path) -> int:
-    ctx.note("export", 0, 1)
-    res = export_labels(ctx.labels, ctx.session, d / "dataset", image_size=ctx.config.export_image_size)
-    ctx.note("export", 1, 1)
+    res = export_labels(ctx.labels, ctx.session, d / "dataset", image_size=ctx.config.export_image_size,
+                        progress=lambda i, n: ctx.note("export", i, n))
     return int(res.frames_added)
 
 
@@ -364,9 +386,13 @@ def _run_replay(ctx: RunContext, d: Path) -> int:
 
 
 def _run_recording(ctx: RunContext, d: Path) -> int:
-    ctx.note("recording", 0, 2)
-    provider, indices = _exo_frame_provider(ctx.session, ctx.skeleton, ctx.config.image_stride, 480)
-    ctx.note("recording", 1, 2)
+    T = ctx.labels.num_frames
+    ctx.note("recording", 0, 2 * T)  # decoding the exo frames, then logging T frames
+    provider, indices = _exo_frame_provider(
+        ctx.session, ctx.skeleton, ctx.config.image_stride, 480,
+        progress=lambda i, n: ctx.note("recording", i * T // n, 2 * T),
+    )
+    ctx.note("recording", T, 2 * T)
     write_recording(
         d / "recording.rrd",
         skeleton=ctx.skeleton,
@@ -377,12 +403,11 @@ def _run_recording(ctx: RunContext, d: Path) -> int:
         frame_indices=indices,
         image_stride=ctx.config.image_stride,
     )
-    ctx.note("recording", 2, 2)
+    ctx.note("recording", 2 * T, 2 * T)
     return ctx.labels.num_frames
 
 
 def _run_report(ctx: RunContext, d: Path) -> int:
-    ctx.note("report", 0, 1)
     summary = ctx.summary
     extra = {
         "session": summary["session"],
@@ -391,9 +416,17 @@ def _run_report(ctx: RunContext, d: Path) -> int:
         "label status": summary.get("label_status"),
         "skeleton status": summary.get("skeleton_status"),
     }
-    build_report(find_episodes(ctx.out), d / "report.html", title=f"h2h quality report: {ctx.out.name}",
-                 embodiment=ctx.embodiment, extra_summary=extra)
-    ctx.note("report", 1, 1)
+    episodes = [replace(e, instruction=ctx.session.instruction) for e in find_episodes(ctx.out)]
+    build_report(
+        episodes,
+        d / "report.html",
+        title=f"h2h quality report: {ctx.session.instruction}",
+        embodiment=ctx.embodiment,
+        extra_summary=extra,
+        link_base=ctx.out,  # the report is linked there from the cache entry
+        progress=lambda i, n: ctx.note("report", i, n),
+        robot_view=lambda lab, idx: robot_stills(lab, idx, ctx.embodiment),
+    )
     return ctx.labels.num_frames
 
 
@@ -529,7 +562,7 @@ class _Run:
         try:
             if cached:
                 frames = int(json.loads((entry / "done.json").read_text()).get("frames", 0))
-                ctx.note(stage.name, 1, 1)
+                ctx.note(stage.name, frames, frames)
             else:
                 with atomic_dir(entry) as tmp:
                     frames = int(stage.run(ctx, tmp))
@@ -561,7 +594,11 @@ class _Run:
 
     def finish(self, status: str, error: str | None = None) -> ConvertResult:
         summary, out = self.ctx.summary, self.ctx.out
-        summary["status"] = status
+        # "run": did every stage finish; "status": that, and what the labels are worth (the clip
+        # verdict: "ok" only when every label frame is ok, "degraded" when some are not)
+        summary["run"] = "failed" if status == "failed" else "completed"
+        verdict = summary.get("label_verdict", {}).get("verdict")
+        summary["status"] = status if status == "failed" or verdict is None else verdict
         if error:
             summary["error"] = error
         summary["stages"] = {r.stage: r._asdict() for r in self.runs}
@@ -588,11 +625,13 @@ def _fill_summary(summary: dict, rec: dict, skel, labels) -> dict:
     if rec.get("provenance"):
         summary["skeleton_provenance"] = rec["provenance"]
     summary["detection_rate"] = rec.get("detection_rate", {})
+    summary["keypoint_files"] = rec.get("keypoint_files", [])  # views whose 2D keypoints were given
     summary["reprojection_px_median"] = rec.get("reprojection_px", {})
     summary["loo_reprojection_px_median"] = rec.get("loo_reprojection_px", {})
     summary["skeleton_status"] = _counts(skel.frame_status)
     if labels is not None:
         summary["label_status"] = _counts(labels.status)
+        summary["label_verdict"] = labels.verdict
         summary["residual_medians"] = residual_medians(labels)
         if "limit_active" in labels.diagnostics:
             summary["limit_active_fraction"] = float(np.mean(labels.diagnostics["limit_active"]))

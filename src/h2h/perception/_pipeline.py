@@ -11,6 +11,7 @@ import numpy as np
 from h2h.artifacts import ViewKeypoints, keypoint_index
 from h2h.artifacts.view_keypoints import NUM_KEYPOINTS
 from h2h.errors import NoPersonFoundError, PerceptionError
+from h2h.native_log import quiet_native_logs
 from h2h.perception.backend import Box
 from h2h.perception.config import Frame, PerceptionConfig
 from h2h.perception.mask import PersonMasker, mask_from_probability, reject_outside_mask
@@ -26,13 +27,18 @@ def run_view(
     timings: dict[str, float] | None = None,
     require_person: bool = True,
 ) -> ViewKeypoints:
-    """Run the pipeline; MediaPipe graphs are closed however it ends."""
+    """Run the pipeline; MediaPipe graphs are closed however it ends.
+
+    Their native log lines, some written by graph threads between calls, are hidden for the
+    models' whole life (:func:`h2h.native_log.quiet_native_logs`; ``--verbose`` shows them).
+    """
     resources: list = []
-    try:
-        return _run_view(frames, camera, image_size, cfg, timings, require_person, resources)
-    finally:
-        for r in resources:
-            r.close()
+    with quiet_native_logs():
+        try:
+            return _run_view(frames, camera, image_size, cfg, timings, require_person, resources)
+        finally:
+            for r in resources:
+                r.close()
 
 
 def _run_view(  # noqa: C901 - the per-frame detector loop; tracker, masker and timings are its state

@@ -40,8 +40,22 @@ from h2h.retarget.calibration import Calibration, estimate_calibration
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.guard import GuardState, guard_clip, guard_step
 from h2h.retarget.model import SIDES, RobotModel
-from h2h.retarget.smooth import CausalSmoother, FixedLagSmoother, smooth_feasible
-from h2h.retarget.stages.arm import ELBOW, HAND, WRIST, ArmWeights, arm_seed, fill_arm_task, numeric_arm_seed
+from h2h.retarget.smooth import (
+    CausalSmoother,
+    FixedLagSmoother,
+    project_feasible,
+    smooth_feasible,
+    smooth_offline,
+)
+from h2h.retarget.stages.arm import (
+    ELBOW,
+    HAND,
+    WRIST,
+    ArmWeights,
+    arm_seed,
+    fill_arm_task,
+    numeric_arm_seed,
+)
 from h2h.retarget.stages.hand import HandWeights, fill_hand_task, hand_coefficients, hand_seed
 from h2h.retarget.stages.neck_waist import NeckWaistWeights, fill_neck_waist_task
 from h2h.retarget.stages.wrist import WristWeights, guarded_accept
@@ -56,6 +70,21 @@ def wrist_joints(arm) -> np.ndarray:  # noqa: ANN001 - h2h.retarget.chain.Chain
 
 
 @dataclass(frozen=True)
+class GiveWayWeights:
+    """The elbow-gives-way pass (:func:`give_way`): arm weights ``wrist`` [1/m], ``elbow`` [1/m],
+    ``palm`` [1/rad], run where the worse of wrist and palm error exceeds ``trigger`` x its
+    threshold; ``enabled`` False skips it. Offline, ``rate_passes`` passes of
+    :func:`_recover_rate_limited` follow the rate-feasible projection."""
+
+    wrist: float = 1.0
+    elbow: float = 0.02
+    palm: float = 0.3
+    trigger: float = 0.5
+    enabled: bool = True
+    rate_passes: int = 1
+
+
+@dataclass(frozen=True)
 class RetargetConfig:
     """Stage weights, iteration counts, smoothing and status thresholds.
 
@@ -63,7 +92,11 @@ class RetargetConfig:
         body_iterations: LM iterations for arms/neck/waist (offline, cold start).
         stream_hand_iterations, stream_body_iterations: per-frame LM iterations (warm start).
         smooth_cutoff_hz: offline zero-phase low-pass cutoff [Hz]; 0 disables smoothing.
-        smooth_min_cutoff_hz: offline, a joint whose smoothed trajectory still breaks its
+        rate_projection: offline, after the ``smooth_cutoff_hz`` low-pass, replace each stretch
+            that breaks a velocity/acceleration bound by the nearest trajectory that keeps them
+            (:func:`h2h.retarget.smooth.project_feasible`: local, no lag). ``False`` uses the
+            cutoff ladder below instead (smoothing harder, i.e. lagging, wherever bounds break).
+        smooth_min_cutoff_hz: (ladder only) offline, a joint whose smoothed trajectory still breaks its
             velocity/acceleration bound is smoothed harder, down to this cutoff [Hz]
             (:func:`h2h.retarget.smooth.smooth_feasible`); 0 keeps one cutoff for all joints.
         stream_smooth_cutoff_hz: causal low-pass cutoff for streaming [Hz], after the fixed-lag
@@ -94,6 +127,7 @@ class RetargetConfig:
     hand: HandWeights = field(default_factory=HandWeights)
     arm: ArmWeights = field(default_factory=ArmWeights)
     wrist: WristWeights = field(default_factory=WristWeights)
+    give_way: GiveWayWeights = field(default_factory=GiveWayWeights)
     neck_waist: NeckWaistWeights = field(default_factory=NeckWaistWeights)
     body_iterations: int = 25
     stream_hand_iterations: int = 3
@@ -101,6 +135,7 @@ class RetargetConfig:
     smooth_cutoff_hz: float = 8.0
     smooth_min_cutoff_hz: float = 1.0
     smooth_steps: int = 6
+    rate_projection: bool = True
     stream_smooth_cutoff_hz: float = 0.0
     stream_lag_frames: int = 4
     stream_lag_cutoff_hz: float = 2.5
@@ -111,6 +146,15 @@ class RetargetConfig:
     tolerance_m: float = 5e-5
     coarse_stride: int = 4
     calibration: Calibration | None = None
+
+    def thresholds(self) -> dict[str, float]:
+        """The status thresholds, as stored in ``labels.npz`` (``Labels.thresholds``)."""
+        return {
+            "wrist_mm": self.wrist_degraded_mm,
+            "fingertip_mm": self.fingertip_degraded_mm,
+            "palm_deg": self.orientation_degraded_deg,
+            "guard_rad": self.guard_degraded_rad,
+        }
 
 
 class _Stacks:
@@ -354,6 +398,74 @@ def _refine_wrists(
     return SolveResult(q, accepted.reshape(T, 2) & tg.palm_valid)
 
 
+def give_way(
+    model: RobotModel,
+    tg: BodyTargets,
+    q: np.ndarray,
+    config: RetargetConfig,
+    frames: np.ndarray,
+    side: int,
+    free: np.ndarray | None = None,
+) -> np.ndarray:
+    """The elbow gives way to the wrist and palm: re-solve arm ``side`` on ``frames (F,)`` with
+    the elbow as a weak term (``config.give_way.elbow``) and the palm weighted as in the wrist
+    stage, from the current solution; keep a new arm only where it lowers the worse of the wrist
+    and palm errors relative to their thresholds (guarded, like the wrist stage).
+
+    ``free (F, n)``: 1.0 for the arm's joints that may move (default all).
+
+    Returns ``accepted (F,)``; ``q (T, J)`` is updated in place.
+    """
+    t = np.asarray(frames, np.int64)
+    if len(t) == 0:
+        return np.zeros(0, bool)
+    arm, joints, j = model.body_chains[side], model.body_joints(side), side
+    stack = ChainStack([arm], repeat=len(t))
+    q0 = q[t][:, joints]  # (F, n)
+    task = PointTask.empty(stack, rows=2, ori_point=HAND)
+    w = config.give_way
+    task.C[:, 0, WRIST] = 1.0
+    task.C[:, 1, ELBOW] = 1.0
+    task.t[:, 0] = tg.wrist[t, j]
+    task.t[:, 1] = np.where(np.isfinite(tg.elbow[t, j]), tg.elbow[t, j], 0.0)
+    task.w[:, 0] = w.wrist
+    task.w[:, 1] = w.elbow
+    task.w_ori[:] = w.palm * tg.palm_valid[t, j]
+    task.R_target[:] = tg.hand_R[t, j]
+    if free is not None:
+        task.free = np.asarray(free, float)
+    res = task.solve(
+        q0, stack.lower, stack.upper, q_reg=q0, lam=config.arm.lam, iterations=config.body_iterations,
+        abs_tol=config.tolerance_m**2,
+    )  # fmt: skip
+    accepted = _arm_badness(stack, res.q, tg, t, j, config) < _arm_badness(stack, q0, tg, t, j, config) - 1e-3
+    rows = t[accepted]
+    q[rows[:, None], joints[None]] = res.q[accepted]
+    return accepted
+
+
+def _arm_badness(
+    stack: ChainStack, qa: np.ndarray, tg: BodyTargets, t: np.ndarray, j: int, config: RetargetConfig
+) -> np.ndarray:
+    """The worse of wrist and palm error of arm ``j`` at ``qa (F, n)``, relative to the thresholds."""
+    fk = stack.fk(qa)
+    we = np.linalg.norm(fk.pos[:, WRIST] - tg.wrist[t, j], axis=-1) * 1e3 / config.wrist_degraded_mm
+    pe = _rot_err_deg(fk.rot[:, HAND], tg.hand_R[t, j]) / config.orientation_degraded_deg
+    return np.maximum(we, np.where(tg.palm_valid[t, j], pe, 0.0))
+
+
+def _give_way(model: RobotModel, tg: BodyTargets, q: np.ndarray, config: RetargetConfig) -> None:
+    """:func:`give_way` on the frames whose arm misses the wrist or palm by over
+    ``config.give_way.trigger`` of its threshold."""
+    T = q.shape[0]
+    every = np.arange(T)
+    for j in range(2):
+        stack = ChainStack([model.body_chains[j]], repeat=T)
+        bad = _arm_badness(stack, q[:, model.body_joints(j)], tg, every, j, config)
+        frames = np.flatnonzero((bad > config.give_way.trigger) & tg.arm_valid[:, j] & tg.torso_valid)
+        give_way(model, tg, q, config, frames, j)
+
+
 # --- diagnostics -----------------------------------------------------------------------------
 def _rot_err_deg(R: np.ndarray, R_t: np.ndarray) -> np.ndarray:
     return np.degrees(np.linalg.norm(so3_log(np.swapaxes(R, -1, -2) @ R_t), axis=-1))
@@ -371,7 +483,7 @@ def compute_diagnostics(
     if not fast.enabled():
         return compute_diagnostics_numpy(model, q, tg, stacks)
     h, b = stacks.hand, stacks.body
-    tip, wrist, elbow, palm, head, torso = fast.diagnostics_kernel(
+    tip, tip_hand, wrist, elbow, palm, head, torso = fast.diagnostics_kernel(
         np.ascontiguousarray(q, dtype=float), model.hand_index, model.body_index,
         h.chain_T0, h.chain_T1, h.chain_T2, h.chain_link, h.chain_T_point,
         h.chain_var, h.chain_mult, h.chain_off,
@@ -381,10 +493,12 @@ def compute_diagnostics(
         tg.wrist, tg.elbow, tg.hand_R, tg.head_R, tg.torso_R,
         tg.arm_valid, tg.palm_valid, tg.head_valid, tg.torso_valid,
         model.hands[0].tip_point, WRIST, ELBOW, HAND,
+        np.stack([hm.wrist_pos for hm in model.hands]).astype(float),
     )  # fmt: skip
     f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
     return {
         "fingertip_error_mm": f32(tip),
+        "fingertip_hand_error_mm": f32(tip_hand),
         "wrist_error_mm": f32(wrist),
         "palm_orientation_error_deg": f32(palm),
         "elbow_error_mm": f32(elbow),
@@ -402,12 +516,18 @@ def compute_diagnostics_numpy(
     tips = stacks.hand.fk(qh).pos[:, model.hands[0].tip_point].reshape(T, 2, 5, 3)
     tip_t = np.stack([h.tip for h in tg.hands], axis=1)
     tip_v = np.stack([h.valid for h in tg.hands], axis=1)
-    tip_err = np.where(tip_v, np.linalg.norm(tips - tip_t, axis=-1) * 1e3, np.nan)
+    tip_hand = np.where(tip_v, np.linalg.norm(tips - tip_t, axis=-1) * 1e3, np.nan)
     idx = model.body_index
     qb = np.where(idx[None] >= 0, q[:, np.maximum(idx, 0)], 0.0).reshape(T * 4, idx.shape[1])
     fk = stacks.body.fk(qb)
     pos = fk.pos.reshape(T, 4, -1, 3)
     rot = fk.rot.reshape(T, 4, -1, 3, 3)
+    # fingertips in the torso frame: the hand-frame target carried by the wrist and palm targets
+    w_r = np.stack([hm.wrist_pos for hm in model.hands])  # (2, 3)
+    got = pos[:, :2, None, HAND] + np.einsum("tjab,tjfb->tjfa", rot[:, :2, HAND], tips)
+    want = tg.wrist[:, :, None] + np.einsum("tjab,tjfb->tjfa", tg.hand_R, tip_t - w_r[None, :, None])
+    in_torso = tip_v & (tg.arm_valid & tg.palm_valid)[:, :, None]
+    tip_err = np.where(in_torso, np.linalg.norm(got - want, axis=-1) * 1e3, np.nan)
     wrist = np.where(tg.arm_valid, np.linalg.norm(pos[:, :2, WRIST] - tg.wrist, axis=-1) * 1e3, np.nan)
     elbow = np.where(tg.arm_valid, np.linalg.norm(pos[:, :2, ELBOW] - tg.elbow, axis=-1) * 1e3, np.nan)
     palm = np.where(tg.palm_valid, _rot_err_deg(rot[:, :2, HAND], tg.hand_R), np.nan)
@@ -416,6 +536,7 @@ def compute_diagnostics_numpy(
     f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
     return {
         "fingertip_error_mm": f32(tip_err),
+        "fingertip_hand_error_mm": f32(tip_hand),
         "wrist_error_mm": f32(wrist),
         "palm_orientation_error_deg": f32(palm),
         "elbow_error_mm": f32(elbow),
@@ -424,14 +545,88 @@ def compute_diagnostics_numpy(
     }
 
 
+#: Why a frame is not ok: reason code -> what it means. ``Labels.reason_codes`` holds the codes of
+#: each frame (comma-separated), and the clip verdict counts frames per code.
+REASONS: dict[str, str] = {
+    "skeleton_failed": "the skeleton frame failed (no usable keypoints)",
+    "no_torso": "shoulders missing: no torso frame",
+    "keypoints_missing": "a part's keypoints are missing (its joints hold the previous solution)",
+    "skeleton_partial": "the skeleton frame is partial, or the hips are missing (chest used as root)",
+    "reach": "a target lies beyond the robot's reach",
+    "joint_limits": "off target with the IK solution at a joint limit",
+    "solver": "off target on a reachable target, no joint at a limit (IK local minimum)",
+    "rate_limits": "the IK solution is on target but moves faster than the robot's velocity/acceleration "
+    "bounds; smoothing and the guard moved it off",
+    "guard": "the guard moved a joint by more than guard_degraded_rad",
+}
+
+_CAUSE_TEXT = {
+    "reach": "target unreachable (beyond the robot's reach)",
+    "joint_limits": "off target at a joint limit",
+    "solver": "off target on a reachable target (IK local minimum)",
+    "rate_limits": "off target by the rate bounds (IK on target; smoothing/guard lag)",
+}
+
+
+class _Causes(NamedTuple):
+    """Inputs for attributing a task-space error to its cause (``(T, 2)`` per arm, bools)."""
+
+    raw: dict[str, np.ndarray]  # diagnostics of the raw IK solution (before smoothing and guard)
+    at_limit: np.ndarray  # some arm joint of the raw solution is at a position limit
+    wrist_out_of_reach: np.ndarray
+    tip_out_of_reach: np.ndarray  # (T, 2, 5)
+
+
+def _cause_inputs(model: RobotModel, q_raw: np.ndarray, tg: BodyTargets, stacks: _Stacks) -> _Causes:
+    raw = compute_diagnostics(model, q_raw, tg, stacks)
+    lim = (q_raw <= model.lower + 1e-4) | (q_raw >= model.upper - 1e-4)  # (T, J)
+    at_limit = np.stack(
+        [lim[:, model.body_joints(j)].any(1) | lim[:, model.hand_joints(j)].any(1) for j in range(2)], 1
+    )
+    with np.errstate(invalid="ignore"):
+        d = np.linalg.norm(tg.wrist - model.shoulder_pos, axis=-1)  # (T, 2)
+        wrist_far = d > model.arm_length_m
+        tips = []
+        for j, hm in enumerate(model.hands):
+            base = hm.rest_keypoints[hm.kp_index[:, 0]]  # (5, 3) each finger's first chain point
+            reach = (hm.seg_len * hm.seg_valid).sum(-1)  # (5,)
+            tips.append(np.linalg.norm(tg.hands[j].tip - base, axis=-1) > reach)
+    return _Causes(raw, at_limit, wrist_far, np.stack(tips, 1))
+
+
+def _off_target(diag: dict[str, np.ndarray], config: RetargetConfig) -> np.ndarray:
+    """``(T,)`` some wrist, fingertip or palm error is over its threshold."""
+    with np.errstate(invalid="ignore"):
+        return (
+            (np.nan_to_num(diag["wrist_error_mm"]) > config.wrist_degraded_mm).any(1)
+            | (np.nan_to_num(diag["fingertip_error_mm"]) > config.fingertip_degraded_mm).any((1, 2))
+            | (np.nan_to_num(diag["palm_orientation_error_deg"]) > config.orientation_degraded_deg).any(1)
+        )
+
+
+def _cause(bad: np.ndarray, raw_bad: np.ndarray, at_limit: np.ndarray, far: np.ndarray) -> np.ndarray:
+    """Cause code per frame where ``bad`` (the final error is over its threshold)."""
+    return np.select(
+        [far, raw_bad & at_limit, raw_bad], ["reach", "joint_limits", "solver"], "rate_limits"
+    )
+
+
 def frame_status(
     diag: dict[str, np.ndarray],
     tg: BodyTargets,
     skel_status: np.ndarray,
     config: RetargetConfig,
+    causes: _Causes | None = None,
     has_neck: bool = True,
-) -> tuple[np.ndarray, np.ndarray]:
-    """``ok | degraded | failed`` and the reason per frame (the rule: module docstring).
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``ok | degraded | failed``, the reason and the reason codes (:data:`REASONS`) per frame.
+
+    A wrist, fingertip or palm error over its threshold is attributed to its cause from
+    ``causes`` (the raw IK solution's errors, its joint limits and the targets' reach): the
+    target is out of reach, the raw solution is off target at a joint limit, off target on a
+    reachable target (solver), or on target and moved off by smoothing and the guard (rate
+    limits). Without ``causes`` such frames are attributed to the solver. A robot without a neck
+    (``has_neck`` False) does not follow the head.
 
     The guard degrades a frame only where ``guard_correction_rad > config.guard_degraded_rad``
     on a joint not at a position limit: with a velocity clamp on that frame ("velocity bound
@@ -441,41 +636,80 @@ def frame_status(
     T = len(skel_status)
     status = np.full(T, "ok", dtype=object)
     reasons: list[list[str]] = [[] for _ in range(T)]
+    codes: list[list[str]] = [[] for _ in range(T)]
 
-    def mark(mask: np.ndarray, why: str, level: str = "degraded") -> None:
+    def mark(mask: np.ndarray, why, code, level: str = "degraded") -> None:  # noqa: ANN001
+        """``why``/``code``: a string, or ``(T,)`` arrays of them (per frame)."""
         if not mask.any():
             return
         for t in np.flatnonzero(mask):
-            reasons[t].append(why)
+            reasons[t].append(why if isinstance(why, str) else str(why[t]))
+            c = code if isinstance(code, str) else str(code[t])
+            if c not in codes[t]:
+                codes[t].append(c)
             if level == "failed" or status[t] == "ok":
                 status[t] = level
 
+    def task(mask: np.ndarray, what: str, raw_bad: np.ndarray, j: int, far: np.ndarray) -> None:
+        if not mask.any():
+            return
+        if causes is None:
+            code = np.full(T, "solver", dtype=object)
+        else:
+            code = _cause(mask, raw_bad, causes.at_limit[:, j], far)
+        why = np.array([f"{what}: {_CAUSE_TEXT[c]}" for c in code], dtype=object)
+        mark(mask, why, code)
+
     failed = (skel_status == "failed") | ~tg.torso_valid
-    mark(skel_status == "failed", "skeleton frame failed", "failed")
-    mark(~tg.torso_valid & (skel_status != "failed"), "shoulders missing: no torso frame", "failed")
+    mark(skel_status == "failed", "skeleton frame failed", "skeleton_failed", "failed")
+    no_torso = ~tg.torso_valid & (skel_status != "failed")
+    mark(no_torso, "shoulders missing: no torso frame", "no_torso", "failed")
     ok = ~failed
+    none = np.zeros(T, bool)
+    raw = causes.raw if causes is not None else {}
     for j, s in enumerate(SIDES):
-        mark(ok & ~tg.arm_valid[:, j], f"{s} arm keypoints missing (holding previous)")
-        mark(ok & ~tg.hands[j].valid.all(axis=1), f"{s} hand keypoints missing (holding previous)")
+        mark(ok & ~tg.arm_valid[:, j], f"{s} arm keypoints missing (holding previous)", "keypoints_missing")
+        mark(
+            ok & ~tg.hands[j].valid.all(axis=1),
+            f"{s} hand keypoints missing (holding previous)",
+            "keypoints_missing",
+        )
         w = diag["wrist_error_mm"][:, j]  # NaN (no target) compares False
-        mark(
-            ok & (w > config.wrist_degraded_mm),
-            f"{s} wrist target unreachable (error > {config.wrist_degraded_mm:g} mm)",
+        thr = config.wrist_degraded_mm
+        wr = raw.get("wrist_error_mm")
+        w_far = causes.wrist_out_of_reach[:, j] if causes is not None else none
+        task(
+            ok & (w > thr),
+            f"{s} wrist target off by > {thr:g} mm",
+            (wr[:, j] > thr) if wr is not None else np.ones(T, bool),
+            j,
+            w_far,
         )
+        thr = config.fingertip_degraded_mm
         ft = np.fmax.reduce(diag["fingertip_error_mm"][:, j], axis=1)  # NaN-ignoring max
-        mark(
-            ok & (ft > config.fingertip_degraded_mm),
-            f"{s} fingertip target unreachable (error > {config.fingertip_degraded_mm:g} mm)",
+        fr = raw.get("fingertip_error_mm")
+        tip_far = w_far | (causes.tip_out_of_reach[:, j].any(1) if causes is not None else none)
+        task(
+            ok & (ft > thr),
+            f"{s} fingertip target off by > {thr:g} mm (torso frame)",
+            (np.fmax.reduce(fr[:, j], axis=1) > thr) if fr is not None else np.ones(T, bool),
+            j,
+            tip_far,
         )
+        thr = config.orientation_degraded_deg
         po = diag["palm_orientation_error_deg"][:, j]
-        mark(
-            ok & (po > config.orientation_degraded_deg),
-            f"{s} palm orientation off by > {config.orientation_degraded_deg:g} deg",
+        pr = raw.get("palm_orientation_error_deg")
+        task(
+            ok & (po > thr),
+            f"{s} palm orientation off by > {thr:g} deg",
+            (pr[:, j] > thr) if pr is not None else np.ones(T, bool),
+            j,
+            none,
         )
     if has_neck:  # a robot without a neck does not follow the head (RobotModel.notes)
-        mark(ok & ~tg.head_valid, "head keypoints missing (holding previous)")
-    mark(ok & ~tg.root_from_hips, "hips missing: chest used as root")
-    mark(ok & (skel_status == "partial"), "skeleton frame partial")
+        mark(ok & ~tg.head_valid, "head keypoints missing (holding previous)", "keypoints_missing")
+    mark(ok & ~tg.root_from_hips, "hips missing: chest used as root", "skeleton_partial")
+    mark(ok & (skel_status == "partial"), "skeleton frame partial", "skeleton_partial")
     vel, acc = diag.get("velocity_clamped"), diag.get("acceleration_clamped")
     corr = diag.get("guard_correction_rad")
     if vel is not None and acc is not None:
@@ -488,19 +722,24 @@ def frame_status(
             big = (corr > config.guard_degraded_rad) & ~diag.get("limit_active", np.zeros_like(vel))
         tol = f"{np.degrees(config.guard_degraded_rad):.3g} deg"
         v_hit, a_hit = (big & vel).any(axis=1), (big & acc & ~vel).any(axis=1)
-        mark(ok & v_hit, f"velocity bound active (moved a joint by > {tol})")
-        mark(ok & a_hit, f"acceleration bound active (moved a joint by > {tol})")
+        mark(ok & v_hit, f"velocity bound active (moved a joint by > {tol})", "guard")
+        mark(ok & a_hit, f"acceleration bound active (moved a joint by > {tol})", "guard")
         if corr is not None:
             lag = big.any(axis=1) & ~v_hit & ~a_hit
-            mark(ok & lag, f"guard catching up after a rate clamp (joint off by > {tol})")
+            mark(ok & lag, f"guard catching up after a rate clamp (joint off by > {tol})", "guard")
     level = diag.get("smoothing_level")
     if level is not None and config.smooth_min_cutoff_hz > 0:
         at_floor = (level >= config.smooth_steps - 1 - 1e-6).any(axis=1)
         mark(
             ok & at_floor,
             f"velocity/acceleration bound active (smoothed down to {config.smooth_min_cutoff_hz:g} Hz)",
+            "rate_limits",
         )
-    return status.astype(str), np.array(["; ".join(r) for r in reasons], dtype=str)
+    return (
+        status.astype(str),
+        np.array(["; ".join(r) for r in reasons], dtype=str),
+        np.array([",".join(c) for c in codes], dtype=str),
+    )
 
 
 def _hold_fill(q: np.ndarray, cols: np.ndarray, valid: np.ndarray, fallback: np.ndarray) -> None:
@@ -515,6 +754,26 @@ def _hold_fill(q: np.ndarray, cols: np.ndarray, valid: np.ndarray, fallback: np.
     idx = np.maximum.accumulate(idx)
     idx[idx < 0] = np.flatnonzero(valid)[0]
     q[:, cols] = q[idx][:, cols]
+
+
+def _interpolate_valid(
+    model: RobotModel, idx: np.ndarray, q_c: np.ndarray, tg_c: BodyTargets, T: int
+) -> np.ndarray:
+    """``(T, J)`` warm starts from the coarse solutions ``q_c`` at frames ``idx``, each part
+    interpolated over the coarse frames where that part had targets (a frame without them holds
+    home or a guess, which must not pull its neighbours' warm starts)."""
+    parts = [(model.hand_joints(j), tg_c.hands[j].valid.all(axis=1)) for j in range(2)]
+    parts += [(model.body_joints(j), tg_c.arm_valid[:, j]) for j in range(2)]
+    parts += [(model.body_joints(2), tg_c.head_valid), (model.body_joints(3), tg_c.torso_valid)]
+    out = np.tile(model.home, (T, 1))
+    t = np.arange(T)
+    for cols, ok in parts:
+        ok = ok & tg_c.torso_valid
+        if not ok.any():
+            continue
+        for c in cols:
+            out[:, c] = np.interp(t, idx[ok], q_c[ok, c])
+    return out
 
 
 def _take(a, idx: np.ndarray):  # noqa: ANN001, ANN202 - frames `idx` of a target field
@@ -571,7 +830,7 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
             config.body_iterations,
             warm=False,
         )
-        q_init = np.stack([np.interp(np.arange(T), idx, sol_c.q[:, j]) for j in range(model.dof)], axis=1)
+        q_init = _interpolate_valid(model, idx, sol_c.q, tg_c, T)
         sol = solve_stages(
             model, tg, q_init, config, stacks, config.hand.iterations, config.body_iterations, warm=True
         )
@@ -581,39 +840,41 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
             model, tg, q_init, config, stacks, config.hand.iterations, config.body_iterations, warm=False
         )
     q = sol.q
+    if config.give_way.enabled:
+        _give_way(model, tg, q, config)
+    q_raw = np.clip(q, model.lower, model.upper)  # before hold-fill, smoothing and the guard
     ok = tg.torso_valid & (skel.frame_status != "failed")
     for j in range(2):
         _hold_fill(q, model.hand_joints(j), ok & tg.hands[j].valid.all(axis=1), model.home)
         _hold_fill(q, model.body_joints(j), ok & tg.arm_valid[:, j], model.home)
+        # without a palm frame the wrist joints have no target: they hold too (not the seed's guess)
+        wj = model.body_joints(j)[wrist_joints(model.body_chains[j])]
+        _hold_fill(q, wj, ok & tg.palm_valid[:, j], model.home)
     _hold_fill(q, model.body_joints(2), ok & tg.head_valid, model.home)
     _hold_fill(q, model.body_joints(3), ok & tg.torso_valid, model.home)
     dt = float(np.median(np.diff(skel.timestamps_s))) if T > 1 else 1.0 / skel.fps
-    fs = smooth_feasible(
-        q,
-        1.0 / dt,
-        config.smooth_cutoff_hz,
-        config.smooth_min_cutoff_hz,
-        model.velocity_limit,
-        model.acceleration_limit,
-        steps=config.smooth_steps,
-    )
+    q_smooth, extra = _make_feasible(q, 1.0 / dt, model, config)
+    if config.rate_projection and config.give_way.enabled:
+        for _ in range(config.give_way.rate_passes):
+            q_smooth = _recover_rate_limited(model, tg, q_smooth, 1.0 / dt, config, extra)
     q, lim, vel, acc = guard_clip(
-        fs.q, model.lower, model.upper, model.velocity_limit, model.acceleration_limit, dt
+        q_smooth, model.lower, model.upper, model.velocity_limit, model.acceleration_limit, dt
     )
-    # the rate bounds were binding where even the ladder's lowest cutoff was needed
-    floor = fs.level >= config.smooth_steps - 1 - 1e-6  # even the lowest cutoff was needed
-    vel |= floor
-    acc |= floor
+    if "smoothing_level" in extra:  # the ladder: the rate bounds bound where its floor was needed
+        floor = extra["smoothing_level"] >= config.smooth_steps - 1 - 1e-6
+        vel |= floor
+        acc |= floor
     diag = compute_diagnostics(model, q, tg, stacks)
     diag.update(
         limit_active=lim,
         velocity_clamped=vel,
         acceleration_clamped=acc,
         wrist_refine_accepted=sol.wrist_accepted,
-        guard_correction_rad=np.abs(q - fs.q).astype(np.float32),
-        smoothing_level=fs.level.astype(np.float32),
+        guard_correction_rad=np.abs(q - q_smooth).astype(np.float32),
+        **extra,
     )
-    status, reason = frame_status(diag, tg, skel.frame_status, config, model.has_neck)
+    causes = _cause_inputs(model, q_raw, tg, stacks) if _off_target(diag, config).any() else None
+    status, reason, codes = frame_status(diag, tg, skel.frame_status, config, causes, model.has_neck)
     return Labels(
         joint_names=model.action_order,
         timestamps_s=skel.timestamps_s,
@@ -622,10 +883,66 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
         fps=skel.fps,
         robot=model.name,
         status_reason=reason,
+        reason_codes=codes,
+        thresholds=config.thresholds(),
         ego_frame_index=skel.ego_frame_index,
         diagnostics=diag,
         calibration=calib.to_arrays(),
+        session_sha256=skel.session_sha256,  # labels stay bound to the session of their skeleton
     )
+
+
+def _make_feasible(
+    q: np.ndarray, fps: float, model: RobotModel, config: RetargetConfig
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Smoothing, then the rate-feasible trajectory nearest it (or the cutoff ladder), before the
+    guard. Returns ``q`` and the diagnostics that describe what was done."""
+    if config.rate_projection:
+        base = smooth_offline(q, fps, config.smooth_cutoff_hz)
+        out = project_feasible(
+            base, fps, model.velocity_limit, model.acceleration_limit, model.lower, model.upper
+        )
+        return out, {"feasibility_correction_rad": np.abs(out - base).astype(np.float32)}
+    fs = smooth_feasible(
+        q,
+        fps,
+        config.smooth_cutoff_hz,
+        config.smooth_min_cutoff_hz,
+        model.velocity_limit,
+        model.acceleration_limit,
+        steps=config.smooth_steps,
+    )
+    return fs.q, {"smoothing_level": fs.level.astype(np.float32)}
+
+
+def _recover_rate_limited(
+    model: RobotModel, tg: BodyTargets, q: np.ndarray, fps: float, config: RetargetConfig, extra: dict
+) -> np.ndarray:
+    """Where the rate-feasible projection moved an arm joint, the arm's other joints take up the
+    task: fix the moved joints at their feasible values, re-solve the rest (elbow weak), project
+    again. One pass of block-coordinate descent on the clip-level problem (task tracking under
+    the rate bounds); the guard after it is still the guarantee."""
+    moved = extra["feasibility_correction_rad"] > 1e-3  # (T, J)
+    out = q.copy()
+    touched = False
+    for j in range(2):
+        arm_moved = moved[:, model.body_joints(j)]  # (T, n)
+        frames = np.flatnonzero(arm_moved.any(1) & tg.arm_valid[:, j] & tg.torso_valid)
+        free = ~arm_moved[frames]
+        keep = free.any(1)
+        if keep.any():
+            give_way(model, tg, out, config, frames[keep], j, free=free[keep].astype(float))
+            touched = True
+    if not touched:
+        return q
+    base = out
+    out = project_feasible(
+        base, fps, model.velocity_limit, model.acceleration_limit, model.lower, model.upper
+    )
+    extra["feasibility_correction_rad"] = np.maximum(
+        extra["feasibility_correction_rad"], np.abs(out - base).astype(np.float32)
+    )
+    return out
 
 
 def _keypoint_names() -> tuple[str, ...]:
@@ -718,12 +1035,17 @@ class Retargeter:
                 warm=warm,
             )
             q, acc = sol.q, sol.wrist_accepted
+            if cfg.give_way.enabled:
+                _give_way(m, tg, q, cfg)
             # parts without targets hold the previous solution
             for j in range(2):
                 if not tg.hands[j].valid.all():
                     q[0, m.hand_joints(j)] = q_hold[0, m.hand_joints(j)]
                 if not tg.arm_valid[0, j]:
                     q[0, m.body_joints(j)] = q_hold[0, m.body_joints(j)]
+                elif not tg.palm_valid[0, j]:
+                    wj = m.body_joints(j)[wrist_joints(m.body_chains[j])]
+                    q[0, wj] = q_hold[0, wj]
             if not tg.head_valid[0]:
                 q[0, m.body_joints(2)] = q_hold[0, m.body_joints(2)]
             self._q_prev2 = self._q_prev
@@ -731,7 +1053,7 @@ class Retargeter:
         else:
             q, acc = q_hold.copy(), np.zeros((1, 2), bool)
             self._q_prev2 = None  # no velocity estimate across a failed frame
-        self._meta[self._pushed] = (tg, acc, skeleton_status)
+        self._meta[self._pushed] = (tg, acc, skeleton_status, q[0].copy())
         self._last_raw = q[0].copy()
         return self._emit(q[0])
 
@@ -742,14 +1064,14 @@ class Retargeter:
         self._pushed += 1
         frame = max(self._pushed - 1 - self._lag.lag, 0)  # the frame qd belongs to
         self._emitted = frame
-        tg, acc, skeleton_status = self._meta[frame]
+        tg, acc, skeleton_status, q_raw = self._meta[frame]
         for f in [f for f in self._meta if f < frame]:
             del self._meta[f]
         qs = self._smoother.step(qd)
         g = guard_step(
             qs, self._guard, m.lower, m.upper, m.velocity_limit, m.acceleration_limit, 1.0 / self.fps
         )
-        self._last = (g, qs, tg, acc, skeleton_status)
+        self._last = (g, qs, tg, acc, skeleton_status, q_raw)
         self._last_diag = None
         return g.q
 
@@ -774,7 +1096,7 @@ class Retargeter:
     def _diagnose(self) -> None:
         if self._last_diag is not None or self._last is None:
             return
-        g, qs, tg, acc, skeleton_status = self._last
+        g, qs, tg, acc, skeleton_status, q_raw = self._last
         diag = compute_diagnostics(self.model, g.q[None], tg, self._stacks)
         diag.update(
             limit_active=g.limit_active[None],
@@ -783,8 +1105,14 @@ class Retargeter:
             wrist_refine_accepted=acc,
             guard_correction_rad=np.abs(g.q - qs)[None].astype(np.float32),
         )
-        st, why = frame_status(diag, tg, np.array([skeleton_status]), self.config, self.model.has_neck)
-        self._last_diag = (diag, str(st[0]), str(why[0]))
+        causes = None
+        if _off_target(diag, self.config).any():
+            q_raw = np.clip(q_raw, self.model.lower, self.model.upper)[None]
+            causes = _cause_inputs(self.model, q_raw, tg, self._stacks)
+        st, why, codes = frame_status(
+            diag, tg, np.array([skeleton_status]), self.config, causes, self.model.has_neck
+        )
+        self._last_diag = (diag, str(st[0]), str(why[0]), str(codes[0]))
 
     @property
     def last_diagnostics(self) -> dict[str, np.ndarray]:
@@ -803,3 +1131,9 @@ class Retargeter:
         """Why the last frame is not ok ('' when ok)."""
         self._diagnose()
         return self._last_diag[2] if self._last_diag else ""
+
+    @property
+    def last_reason_codes(self) -> str:
+        """The last frame's reason codes (comma-separated :data:`REASONS` keys; '' when ok)."""
+        self._diagnose()
+        return self._last_diag[3] if self._last_diag else ""
