@@ -40,25 +40,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-from h2h.artifacts import HAND_KEYPOINTS, KEYPOINT_NAMES, keypoint_index
+from h2h.artifacts import BODY_KEYPOINTS, HAND_KEYPOINTS, KEYPOINT_NAMES, keypoint_index
 from h2h.kinematics.lie import skew, so3_exp
 
 SIDES = ("left", "right")
 FINGERS = ("thumb", "index", "middle", "ring", "pinky")
-#: Free (per-frame point) keypoints of the body model.
-FREE_BODY: tuple[str, ...] = (
-    "nose",
-    "left_eye",
-    "right_eye",
-    "left_ear",
-    "right_ear",
-    "mouth_left",
-    "mouth_right",
-    "left_shoulder",
-    "right_shoulder",
-    "left_hip",
-    "right_hip",
-)
+#: Free (per-frame point) keypoints of the body model: the schema's body less the arm joints.
+FREE_BODY: tuple[str, ...] = tuple(k for k in BODY_KEYPOINTS if not k.endswith(("_elbow", "_wrist")))
 #: Human ranges [deg] of (abduction, flex1, flex2, flex3) per finger (thumb: CMC abd/flex, MCP, IP).
 ANGLE_RANGES_DEG: dict[str, tuple[tuple[float, float], ...]] = {
     "thumb": ((-60.0, 60.0), (-45.0, 80.0), (-30.0, 90.0), (-30.0, 95.0)),
