@@ -218,6 +218,7 @@ def bench_quality(
     lr: float = 1e-3,
     val_episodes: int = 4,
     seed: int = 0,
+    action_norm: str = "per_joint",
 ) -> dict:
     """FK-aware policy vs the hold-state reference on the held-out episodes of ``dataset``."""
     from h2h.embodiment import load_primeu
@@ -229,6 +230,7 @@ def bench_quality(
     emb = load_primeu()
     recipe = {
         "n_obs_steps": n_obs_steps,
+        "action_norm": action_norm,
         "encoder": {"use_image": False},
         "dit": {"d_model": d_model, "n_layers": n_layers, "n_heads": 4},
         "loss": {"dshkc": True},
@@ -412,6 +414,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n-obs-steps", type=int, default=1, help="observed states (--quality)")
     ap.add_argument("--batch-size", type=int, default=32, help="batch size (--quality)")
     ap.add_argument("--lr", type=float, default=1e-3, help="peak LR (--quality)")
+    ap.add_argument(
+        "--action-norm", choices=("per_joint", "per_step"), default="per_joint", help="(--quality)"
+    )
     ap.add_argument("--dp-steps", type=int, default=30, help="optimizer steps of each data-parallel run")
     args = ap.parse_args(argv)
     if args.threads:
@@ -427,6 +432,7 @@ def main(argv: list[str] | None = None) -> int:
             batch_size=args.batch_size,
             lr=args.lr,
             seed=args.seed,
+            action_norm=args.action_norm,
         )
     elif args.experiment:
         res = run_experiment(args.out, args.steps, seed=args.seed)

@@ -1,5 +1,6 @@
-"""``h2h batch`` on a real embedded Ray (one instance for this module, 2 CPUs): failure isolation,
-one merged dataset, the report, reruns that recompute nothing, manifests. SYNTHETIC sessions."""
+"""``h2h batch`` on a real embedded Ray (one instance for this module, 1 CPU: one worker process
+to start, the sessions one after another): failure isolation, one merged dataset, the report,
+reruns that recompute nothing, manifests. SYNTHETIC sessions."""
 
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ STAGES = ("recover", "retarget", "export")
 
 @pytest.fixture(scope="module")
 def ray_local():
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False,
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False, configure_logging=False,
              _system_config=RAY_SYSTEM_CONFIG)
     yield
     ray.shutdown()

@@ -1,5 +1,9 @@
 """Crash safety of ``h2h batch``: SIGKILL the driver mid-run, rerun the same command: it completes,
-no finished session is recomputed, no episode is duplicated or lost. SYNTHETIC sessions, real Ray."""
+no finished session is recomputed, no episode is duplicated or lost. SYNTHETIC sessions, real Ray.
+
+One Ray worker (``--workers 1``): the sessions run one after another, so the driver is killed
+after the first session finished and before the last one did, every time; 3 sessions keep
+the cost small (each run pays the start of Ray and of one worker process)."""
 
 from __future__ import annotations
 
@@ -18,7 +22,7 @@ from h2h.dataset.lerobot_v3 import read_episodes, read_info
 from h2h.dataset.merge import EXTRAS_PATH
 
 pytest.importorskip("ray")
-N = 5
+N = 3
 
 
 def _cmd(src: Path, out: Path) -> list[str]:
@@ -31,7 +35,7 @@ def _cmd(src: Path, out: Path) -> list[str]:
         "-o",
         str(out),
         "--workers",
-        "2",
+        "1",
         "--stages",
         "recover,retarget,export",
         "--json",
@@ -56,7 +60,7 @@ def _markers(out: Path) -> dict[str, dict]:
 def test_sigkill_driver_then_rerun_completes_without_recompute(tmp_path):
     src = tmp_path / "src"
     for i in range(N):
-        synthetic_video_session(src / f"s{i}", ("grasp", "pour", "reach", "bimanual", "grasp")[i], seed=i)
+        synthetic_video_session(src / f"s{i}", ("grasp", "pour", "reach")[i], seed=i)
     out = tmp_path / "out"
     proc = subprocess.Popen(
         _cmd(src, out),
@@ -73,7 +77,8 @@ def test_sigkill_driver_then_rerun_completes_without_recompute(tmp_path):
         os.kill(proc.pid, signal.SIGKILL)  # the driver only
         proc.wait(30)
     finally:
-        time.sleep(2)  # Ray's processes share the driver's fate; clean up any straggler of our group
+        # then Ray's own processes of this run (raylet, workers): a worker still busy with the
+        # next session must not finish it behind the test's back before the count below
         try:
             os.killpg(proc.pid, signal.SIGKILL)
         except ProcessLookupError:

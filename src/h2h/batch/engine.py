@@ -9,6 +9,11 @@
   ``recover`` = its detection processes); Ray schedules the tasks on free CPUs. Step ``s+1`` of a
   session takes the ObjectRef of step ``s`` as its argument, so Ray runs it when ``s`` is done
   and moves the (small) outcome through its object store; sessions interleave freely.
+- **Sessions in flight.** At most one session per CPU of the cluster is submitted at a time (the
+  next one when one finishes, Ray's ``ray.wait`` back-pressure pattern), so sessions finish one
+  after another from the start of a batch instead of all at its end (Ray would otherwise run the
+  first step of every session before the second step of any), and a corpus of thousands of
+  sessions does not put every task in the queue at once.
 - **Retries.** ``max_retries`` re-runs a task whose worker process died (Ray's own retry); a
   session's own error is not retried (it would fail again): it is its outcome.
 - **Crash safety.** A session is finished when its ``batch.json`` says ``ok`` for the same spec,
@@ -23,6 +28,7 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -63,6 +69,7 @@ class BatchConfig:
         output_fps: output rate of video sessions [Hz] (None: each session's); one dataset needs one fps.
         image_size: (height, width) of the dataset videos (None: native; one dataset needs one size).
         robot: robot name.
+        max_in_flight: sessions submitted to Ray at a time (None: the cluster's CPUs).
     """
 
     stages: tuple[str, ...] = DEFAULT_STAGES
@@ -74,6 +81,7 @@ class BatchConfig:
     output_fps: float | None = None
     image_size: tuple[int, int] | None = None
     robot: str = DEFAULT_ROBOT
+    max_in_flight: int | None = None
 
     def task_config(self) -> dict[str, Any]:
         """The JSON-ready options a task receives (also part of every session's run key)."""
@@ -125,12 +133,29 @@ def _init_ray(config: BatchConfig) -> bool:
     kwargs: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
     try:
         if config.address:
+            _check_reachable(config.address)
             ray.init(address=config.address, **kwargs)
         else:
             ray.init(num_cpus=config.workers or os.cpu_count(), _system_config=RAY_SYSTEM_CONFIG, **kwargs)
     except (ConnectionError, ValueError, RuntimeError) as exc:
         raise BatchError(f"cannot start or join Ray ({' '.join(str(exc).split())[:300]})") from exc
     return True
+
+
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """Fail fast when ``host:port`` has nothing listening (Ray would retry for minutes)."""
+    if address == "auto" or address.startswith("ray://"):
+        return  # Ray resolves these itself (and fails fast when no cluster is found)
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit():
+        raise BatchError(f"--address {address!r} is not auto or host:port (e.g. 10.0.0.5:6379)")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise BatchError(
+            f"no Ray cluster at {address} ({exc.strerror or exc}); start one with "
+            "`ray start --head --port PORT` or check the address"
+        ) from exc
 
 
 def _submit(spec: SessionSpec, out_root: Path, config: BatchConfig, key: str) -> ray.ObjectRef:
@@ -144,6 +169,13 @@ def _submit(spec: SessionSpec, out_root: Path, config: BatchConfig, key: str) ->
             num_cpus=config.cpus(step), max_retries=config.max_retries, name=f"h2h:{spec.id}:{step}"
         ).remote(spec.to_dict(), str(out_root), task_cfg, step, prev, steps[-1], key)
     return prev
+
+
+def _in_flight(config: BatchConfig) -> int:
+    """Sessions to keep submitted: ``max_in_flight``, else one per CPU of the (joined) cluster."""
+    if config.max_in_flight is not None:
+        return max(1, int(config.max_in_flight))
+    return max(1, int(ray.cluster_resources().get("CPU", 1)))
 
 
 def _crashed(spec: SessionSpec, exc: BaseException, out_root: Path, key: str) -> dict[str, Any]:
@@ -202,12 +234,18 @@ def run_batch(
     note(len(outcomes), total, 0, {})
     started = _init_ray(config) if todo else False
     try:
-        refs = {_submit(s, out, config, keys[s.id]): s for s in todo}
-        pending = list(refs)
-        while pending:
+        queue, refs = list(todo), {}
+        pending: list[ray.ObjectRef] = []
+        window = _in_flight(config)
+        while queue or pending:
+            while queue and len(pending) < window:
+                spec = queue.pop(0)
+                ref = _submit(spec, out, config, keys[spec.id])
+                refs[ref] = spec
+                pending.append(ref)
             ready, pending = ray.wait(pending, num_returns=1)
             for ref in ready:
-                spec = refs[ref]
+                spec = refs.pop(ref)
                 try:
                     outcome = ray.get(ref)
                 except ray.exceptions.RayError as exc:

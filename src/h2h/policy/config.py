@@ -32,6 +32,7 @@ from h2h.errors import ConfigError
 
 ENCODER_KINDS = ("cnn_minilm", "hf_vlm")
 PRECISIONS = ("fp32", "bf16", "fp16")
+ACTION_NORMS = ("per_joint", "per_step")
 DEFAULT_CNN_IMAGE_SIZE = (96, 96)
 EGO_CAMERA = "observation.images.ego"  # = h2h.dataset.features.EGO_IMAGE
 
@@ -260,6 +261,11 @@ class PhysDexConfig:
             differences to q_t tell the DiT the current velocity); 1 observes q_t alone.
         precision: ``fp32``, or ``bf16`` / ``fp16`` autocast of the encoder and the DiT (training
             and inference). Forward kinematics and every loss always run in float32.
+        action_norm: ``per_joint``: one mean/std per joint over every step of the relative chunks
+            (A,); ``per_step``: a mean/std per chunk step and joint (H, A), so that the noise the
+            flow starts from has the scale of each step's own spread (q_{t+1} - q_t is far smaller
+            than q_{t+H} - q_t: with one std per joint the early steps start from noise much wider
+            than their targets).
     """
 
     horizon: int = DEFAULT_HORIZON
@@ -269,6 +275,7 @@ class PhysDexConfig:
     embodiment: str = DEFAULT_ROBOT
     n_obs_steps: int = 1
     precision: Literal["fp32", "bf16", "fp16"] = "fp32"
+    action_norm: Literal["per_joint", "per_step"] = "per_joint"
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     dit: DiTConfig = field(default_factory=DiTConfig)
     loss: LossConfig = field(default_factory=LossConfig)
@@ -285,13 +292,17 @@ class PhysDexConfig:
         _check(self.n_obs_steps >= 1, f"n_obs_steps={self.n_obs_steps} must be >= 1")
         _check(self.precision in PRECISIONS, f"precision={self.precision!r} is not one of {PRECISIONS}")
         _check(bool(self.embodiment), "embodiment must name a robot (h2h robot list)")
+        _check(
+            self.action_norm in ACTION_NORMS,
+            f"action_norm={self.action_norm!r} is not one of {ACTION_NORMS}",
+        )
 
     def model_dict(self) -> dict[str, Any]:
         """The sections that fix the weights' shapes and meaning (not training, loss or precision):
         two configs with equal ``model_dict()`` can load each other's weights."""
         d = self.to_dict()
         enc = {k: v for k, v in d["encoder"].items() if k != "hf_model_sha256"}
-        keys = ("horizon", "action_dim", "n_obs_steps", "embodiment", "dit")
+        keys = ("horizon", "action_dim", "n_obs_steps", "action_norm", "embodiment", "dit")
         return {k: d[k] for k in keys} | {"encoder": enc}
 
     def merged(self, overrides: dict[str, Any] | None) -> PhysDexConfig:

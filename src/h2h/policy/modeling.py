@@ -12,8 +12,9 @@ Batch / observation keys follow the chunk loader (``h2h.dataset.loader.ChunkData
 (B, 60) [rad], ``actions`` (B, H, 60) future-relative [rad], ``action_is_pad`` (B, H) bool.
 
 Normalisation (like LeRobot's processor, MEAN_STD): ``x_n = (x - mean) / std`` with the state
-stats over frames and the action stats over the valid steps of relative chunks, per joint,
-``std`` floored at ``STD_FLOOR``. The flow runs in the normalised action space; losses on
+stats over frames and the action stats over the valid steps of relative chunks, per joint
+(``action_norm: per_joint``, stats (A,)) or per chunk step and joint (``per_step``, stats
+(H, A)), ``std`` floored at ``STD_FLOOR``. The flow runs in the normalised action space; losses on
 decoded joints and FK run in radians.
 """
 
@@ -68,17 +69,21 @@ class NormStats(NamedTuple):
 
     state_mean: np.ndarray  # (S,)
     state_std: np.ndarray  # (S,)
-    action_mean: np.ndarray  # (A,) over valid steps of relative chunks
-    action_std: np.ndarray  # (A,)
+    action_mean: np.ndarray  # (A,) over valid steps of relative chunks, or (H, A) per step
+    action_std: np.ndarray  # (A,) or (H, A)
     past_delta_std: np.ndarray | None = None  # (K, S): std of q_t - q_{t-K+k} (n_obs_steps > 1)
 
 
-def compute_norm_stats(dataset, max_samples: int = 2000, seed: int = 0) -> NormStats:
+def compute_norm_stats(
+    dataset, max_samples: int = 2000, seed: int = 0, per_step: bool = False
+) -> NormStats:
     """Estimate :class:`NormStats` from up to ``max_samples`` random items of a chunk dataset.
 
     Args:
         dataset: indexable, ``len()``-able; items are dicts with ``state`` (S,), ``actions``
             (H, A) relative, ``action_is_pad`` (H,).
+        per_step: action stats per chunk step (H, A) instead of per joint (A,); a step without
+            any valid sample takes the per-joint stats.
     """
     n = len(dataset)
     if n == 0:
@@ -86,27 +91,43 @@ def compute_norm_stats(dataset, max_samples: int = 2000, seed: int = 0) -> NormS
     rng = np.random.default_rng(seed)
     idx = rng.choice(n, size=min(n, max_samples), replace=False)
     get = _no_image_getter(dataset)
-    states, acts, deltas = [], [], []
+    states, chunks, valids, deltas = [], [], [], []
     for i in idx:
         item = get(int(i))
         states.append(np.asarray(item["state"], dtype=np.float64))
-        pad = np.asarray(item["action_is_pad"], dtype=bool)
-        acts.append(np.asarray(item["actions"], dtype=np.float64)[~pad])  # (h_valid, A)
+        chunks.append(np.asarray(item["actions"], dtype=np.float64))  # (H, A)
+        valids.append(~np.asarray(item["action_is_pad"], dtype=bool))  # (H,)
         if "past_states" in item:
             deltas.append(states[-1][None] - np.asarray(item["past_states"], dtype=np.float64))  # (K, S)
     s = np.stack(states)  # (N, S)
-    a = np.concatenate(acts)  # (sum h_valid, A)
+    chunk, valid = np.stack(chunks), np.stack(valids)  # (N, H, A), (N, H)
+    a = chunk[valid]  # (sum h_valid, A)
     if not np.isfinite(s).all() or not np.isfinite(a).all():
         raise PolicyError("dataset has non-finite state or action values; clean the labels first")
     f32 = np.float32
     past = np.maximum(np.stack(deltas).std(0), STD_FLOOR).astype(f32) if deltas else None  # (K, S)
+    a_mean, a_std = a.mean(0), a.std(0)  # (A,)
+    if per_step:
+        a_mean, a_std = _per_step_stats(chunk, valid, a_mean, a_std)  # (H, A)
     return NormStats(
         s.mean(0).astype(f32),
         np.maximum(s.std(0), STD_FLOOR).astype(f32),
-        a.mean(0).astype(f32),
-        np.maximum(a.std(0), STD_FLOOR).astype(f32),
+        a_mean.astype(f32),
+        np.maximum(a_std, STD_FLOOR).astype(f32),
         past,
     )
+
+
+def _per_step_stats(
+    chunk: np.ndarray, valid: np.ndarray, mean: np.ndarray, std: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and std of ``chunk (N, H, A)`` over its valid samples ``(N, H)``, per step (H, A);
+    steps without a valid sample keep the per-joint ``mean``/``std`` (A,)."""
+    w = valid[..., None].astype(np.float64)  # (N, H, 1)
+    n = w.sum(0)  # (H, 1)
+    m = np.where(n > 0, (w * chunk).sum(0) / np.maximum(n, 1), mean)  # (H, A)
+    var = (w * (chunk - m) ** 2).sum(0) / np.maximum(n, 1)
+    return m, np.where(n > 0, np.sqrt(var), std)
 
 
 def _no_image_getter(dataset):
@@ -124,12 +145,21 @@ class Normalizer(nn.Module):
     """MEAN_STD normalisation of state and relative actions, and scaling of the observed state
     differences ``q_t - q_{t-k}`` (``n_past`` > 0); stats live in (saved) buffers."""
 
-    def __init__(self, state_dim: int, action_dim: int, stats: NormStats | None = None, n_past: int = 0):
+    def __init__(
+        self,
+        state_dim: int,
+        action_dim: int,
+        stats: NormStats | None = None,
+        n_past: int = 0,
+        horizon: int | None = None,
+    ):
+        """``horizon`` given: per-step action stats (H, A), else per joint (A,)."""
         super().__init__()
+        a_shape = (action_dim,) if horizon is None else (horizon, action_dim)
         self.register_buffer("state_mean", torch.zeros(state_dim))
         self.register_buffer("state_std", torch.ones(state_dim))
-        self.register_buffer("action_mean", torch.zeros(action_dim))
-        self.register_buffer("action_std", torch.ones(action_dim))
+        self.register_buffer("action_mean", torch.zeros(a_shape))
+        self.register_buffer("action_std", torch.ones(a_shape))
         self.n_past = n_past
         if n_past > 0:
             self.register_buffer("past_delta_std", torch.ones(n_past, state_dim))
@@ -187,7 +217,8 @@ class PhysDexPolicy(nn.Module):
         self.config = config
         d = config.dit.d_model
         n_past = config.n_obs_steps - 1
-        self.normalizer = Normalizer(config.action_dim, config.action_dim, stats, n_past=n_past)
+        per_step = config.horizon if config.action_norm == "per_step" else None
+        self.normalizer = Normalizer(config.action_dim, config.action_dim, stats, n_past, per_step)
         self.encoder = build_encoder(config.encoder, d)
         sha = getattr(self.encoder, "backbone_sha256", None)  # a frozen backbone, stored by reference
         if sha is not None:

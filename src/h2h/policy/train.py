@@ -216,7 +216,6 @@ def _build_policy(
     embodiment,
 ) -> PhysDexPolicy:
     """Policy to train: resumed, initialised from a pretrained one, or fresh."""
-    tc = config.train
     if ckpt is not None:
         policy = PhysDexPolicy.from_pretrained(ckpt, embodiment=embodiment)
         if policy.config.model_dict() != config.model_dict() or policy.config.loss != config.loss:
@@ -234,11 +233,15 @@ def _build_policy(
                 "keep the pretrained model sections (only train/loss/precision may change)"
             )
         if norm_stats == "recompute":
-            policy.normalizer.set_stats(compute_norm_stats(train_set, tc.stats_samples, tc.seed))
+            policy.normalizer.set_stats(_norm_stats(train_set, config))
         policy.config = config
         return policy
-    stats: NormStats = compute_norm_stats(train_set, tc.stats_samples, tc.seed)
-    return PhysDexPolicy(config, stats, embodiment=embodiment)
+    return PhysDexPolicy(config, _norm_stats(train_set, config), embodiment=embodiment)
+
+
+def _norm_stats(train_set, config: PhysDexConfig) -> NormStats:
+    tc = config.train
+    return compute_norm_stats(train_set, tc.stats_samples, tc.seed, per_step=config.action_norm == "per_step")
 
 
 def _dict_diff(a: dict, b: dict, prefix: str = "") -> list[str]:
