@@ -130,17 +130,27 @@ def test_importer_rows_land_with_their_provenance(ray_local, tmp_path):
     kp = synthetic_keypoints("grasp", np.arange(45) / 15.0, seed=5)
     fx.write_egodex(tmp_path / "0.hdf5", kp, "grasp (synthetic EgoDex layout)")
     fx.write_smpl(tmp_path / "m.npz", kp, "smplx", 127, "y", 15.0, "grasp (synthetic SMPL-X)")
+    fx.write_dexycb(tmp_path / "h.pkl", kp, "right")  # hand-only: no body
     (tmp_path / "bad.hdf5").write_bytes(b"\x89HDF\r\n\x1a\n truncated")
     man = tmp_path / "m.csv"
-    man.write_text("format,source,fps,id\negodex,0.hdf5,15,ego\nsmplx,m.npz,,smplx\negodex,bad.hdf5,,bad\n")
+    man.write_text(
+        "format,source,fps,id\negodex,0.hdf5,15,ego\nsmplx,m.npz,,smplx\ndexycb,h.pkl,15,hand\n"
+        "egodex,bad.hdf5,,bad\n"
+    )
     res = run_batch(collect_sources([man]), tmp_path / "out", BatchConfig(stages=STAGES, workers=2))
     st = {o["id"]: o for o in res.outcomes}
     assert st["bad"]["status"] == "failed" and st["bad"]["failed_step"] == "import"
     assert "not an HDF5 file" in st["bad"]["error"]
-    for i in ("ego", "smplx"):
+    for i in ("ego", "smplx", "hand"):
         assert st[i]["status"] == "ok" and st[i]["merged"] and st[i]["input"] == "skeleton"
         assert st[i]["summary"]["frames"] == 45
+    assert st["hand"]["label"]["verdict"] == "degraded"  # hand-only: the body is unknown
+    assert st["hand"]["summary"]["label_status"]["degraded"] == 45
     extras = [json.loads(x) for x in (res.dataset / EXTRAS_PATH).read_text().splitlines()]
-    assert [(e["session"], e["skeleton_source"]) for e in extras] == [("ego", "egodex"), ("smplx", "smplx")]
+    assert [(e["session"], e["skeleton_source"]) for e in extras] == [
+        ("ego", "egodex"),
+        ("smplx", "smplx"),
+        ("hand", "dexycb"),
+    ]
     rep = json.loads(res.report_json.read_text())
     assert {"import", "recover", "retarget", "export"} <= set(rep["throughput"]["skeleton"])

@@ -330,3 +330,41 @@ def test_convert_runs_an_imported_skeleton_session(tmp_path, gt):
     np.testing.assert_array_equal(Skeleton.load(res.paths["skeleton"]).positions_m, imp.skeleton.positions_m)
     info = read_info(res.paths["dataset"])
     assert info["total_frames"] == T and "observation.images.ego" in info["features"]
+
+
+def test_hand_only_dexycb_converts_with_per_frame_status(tmp_path, gt):
+    """A hand-only source (DexYCB: one hand, no body) is retargeted hand by hand through convert:
+    the hand joints follow the motion, the body holds home, every frame says why it is not ok."""
+    from h2h.artifacts import Labels
+    from h2h.convert.pipeline import convert_session
+    from h2h.dataset.lerobot_v3 import read_info
+    from h2h.embodiment import load_primeu
+    from h2h.retarget.hand_only import HAND_ONLY_REASON
+    from h2h.retarget.model import RobotModel
+
+    kp = gt.copy()
+    kp[5, hand_slice("right")] = np.nan  # the hand is lost in one frame
+    fx.write_dexycb(tmp_path / "g.pkl", kp, "right")
+    imp = import_source("dexycb", tmp_path / "g.pkl", tmp_path / "imp")
+    res = convert_session(imp.session_path, tmp_path / "conv", stages=("recover", "retarget", "export"))
+    lab = Labels.load(res.paths["labels"])
+    model = RobotModel.from_embodiment(load_primeu())
+    right = model.hand_joints(1)
+    rest = np.setdiff1d(np.arange(model.dof), right)
+    np.testing.assert_array_equal(lab.q[:, rest], np.tile(model.home[rest], (T, 1)))  # body at home
+    assert np.ptp(lab.q[:, right], axis=0).max() > 0.05  # the fingers move with the motion
+    ok = np.arange(T) != 5
+    assert (lab.status[ok] == "degraded").all() and lab.status[5] == "failed"
+    assert all(r.startswith(HAND_ONLY_REASON) for r in lab.status_reason[ok])
+    assert lab.status_reason[5] == "skeleton frame failed" and "no_torso" in lab.reason_codes[5]
+    tips = lab.diagnostics["fingertip_error_mm"]  # (T, 2, 5): no left hand, right hand on target
+    assert np.isnan(tips[:, 0]).all() and np.nanmedian(tips[ok, 1]) < lab.thresholds["fingertip_mm"]
+    assert res.summary["label_verdict"]["verdict"] == "degraded"
+    assert read_info(res.paths["dataset"])["total_frames"] == T
+    # a skeleton with neither a torso nor a complete hand is still an error
+    kp[:, hand_slice("right")] = np.nan
+    kp[0, hand_slice("right")][:5] = gt[0, hand_slice("right")][:5]
+    fx.write_dexycb(tmp_path / "none.pkl", kp, "right")
+    imp = import_source("dexycb", tmp_path / "none.pkl", tmp_path / "imp2")
+    with pytest.raises(H2HError, match="no frame has a torso .* or a complete hand"):
+        convert_session(imp.session_path, tmp_path / "conv2", stages=("recover", "retarget"))

@@ -9,8 +9,9 @@ Layout (a pickled ``dict``; only numpy arrays and lists are unpickled, nothing e
 
 DexYCB records one hand per sequence and the pickle does not say which: ``side`` names it
 (default ``right``). Its "world" is a capture camera's frame (OpenCV: y down), so the default up
-axis is ``-y``; the body and the other hand stay unknown (a hand-only source: full-body
-retargeting has no torso frame for it, and its label verdict says so).
+axis is ``-y``; the body and the other hand stay unknown: a hand-only source, which retargeting
+takes hand by hand (:func:`h2h.retarget.hand_only.retarget_hand_only`: the body holds home and
+every label frame is ``degraded`` with that reason, or ``failed`` where the hand is missing).
 """
 
 from __future__ import annotations

@@ -20,10 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
+from h2h.artifacts import HAND_KEYPOINTS, Labels
 from h2h.atomic import save_npz_atomic
 from h2h.errors import RetargetError
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.guard import guard_clip
+from h2h.retarget.model import SIDES
 from h2h.retarget.smooth import project_feasible, smooth_offline
 from h2h.retarget.stages.hand import HandModel, HandWeights, hand_targets, human_hand_length, solve_hand
 
@@ -179,3 +181,98 @@ def retarget_hand_keypoints(
         vel,
         acc,
     )
+
+
+#: Why every frame of a hand-only source is at best degraded (the body is unknown).
+HAND_ONLY_REASON = "hand-only source: no torso, body and arm joints hold home"
+
+
+def retarget_hand_only(skel, model, config=None) -> Labels:  # noqa: ANN001 - Skeleton, RobotModel, RetargetConfig
+    """Labels of a skeleton with hand keypoints and no torso (DexYCB, MANO, a hands-only view).
+
+    Each hand with keypoints is retargeted alone (:func:`retarget_hand_keypoints`, palm frame,
+    the robot's limits); the body, arm and neck joints hold ``model.home``. Per frame: ``degraded``
+    where at least one hand was retargeted (reason :data:`HAND_ONLY_REASON` plus the hand's own
+    reason, code ``no_torso``, ``reach`` for an unreachable fingertip), ``failed`` where no hand
+    has keypoints (or the skeleton frame failed). ``diagnostics["fingertip_error_mm"]`` is
+    ``(T, 2, 5)`` (NaN for a hand without keypoints), as for whole-body labels.
+
+    Raises:
+        RetargetError: no frame has a complete hand.
+    """
+    T = skel.num_frames
+    names = list(skel.keypoint_names)
+    q = np.tile(model.home, (T, 1))
+    tips = np.full((T, 2, 5), np.nan)
+    lim = np.zeros((T, model.dof), bool)
+    vel, acc = lim.copy(), lim.copy()
+    hand_status = np.full((T, 2), "failed", dtype=object)
+    hand_reason = np.full((T, 2), "", dtype=object)
+    skel_ok = np.asarray(skel.frame_status) != "failed"
+    for j, side in enumerate(SIDES):
+        k = [names.index(f"{side}_hand_{n}") for n in HAND_KEYPOINTS]
+        present = skel.valid[:, k].all(axis=1) & skel_ok  # (T,)
+        if not present.any():
+            continue
+        kp = np.where(present[:, None, None], skel.positions_m[:, k], np.nan)  # (T, 21, 3)
+        hand = model.hands[j]
+        cols = np.array([model.index(n) for n in hand.joint_names])  # hand order -> action order
+        res = retarget_hand_keypoints(
+            kp, hand, fps=float(skel.fps), lower=model.lower[cols], upper=model.upper[cols],
+            velocity_limit=model.velocity_limit[cols], acceleration_limit=model.acceleration_limit[cols],
+        )  # fmt: skip
+        q[:, cols] = res.q
+        tips[:, j] = res.fingertip_error_mm
+        lim[:, cols], vel[:, cols] = res.limit_active, res.velocity_clamped
+        acc[:, cols] = res.acceleration_clamped
+        hand_status[:, j], hand_reason[:, j] = res.status, res.status_reason
+    if (hand_status == "failed").all():
+        raise RetargetError(
+            "no frame has a torso (both shoulders) or a complete hand (21 keypoints); nothing to retarget"
+        )
+    status, reason, codes = _hand_only_status(hand_status, hand_reason, skel_ok)
+    return Labels(
+        joint_names=model.action_order,
+        timestamps_s=skel.timestamps_s,
+        q=q,
+        status=status,
+        fps=skel.fps,
+        robot=model.name,
+        status_reason=reason,
+        reason_codes=codes,
+        thresholds=config.thresholds() if config is not None else {},
+        ego_frame_index=skel.ego_frame_index,
+        diagnostics={
+            "fingertip_error_mm": tips.astype(np.float32),
+            "limit_active": lim,
+            "velocity_clamped": vel,
+            "acceleration_clamped": acc,
+        },
+        session_sha256=skel.session_sha256,
+    )
+
+
+def _hand_only_status(
+    hand_status: np.ndarray, hand_reason: np.ndarray, skel_ok: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-frame status, reason and codes of hand-only labels from each hand's ``(T, 2)`` status."""
+    T = len(skel_ok)
+    status = np.full(T, "failed", dtype=object)
+    reason = np.full(T, "", dtype=object)
+    codes = np.full(T, "", dtype=object)
+    for t in range(T):
+        if not skel_ok[t]:
+            status[t], reason[t], codes[t] = "failed", "skeleton frame failed", "skeleton_failed,no_torso"
+            continue
+        done = [j for j in range(2) if hand_status[t, j] != "failed"]
+        if not done:
+            status[t] = "failed"
+            reason[t] = "hand-only source: no hand keypoints in this frame"
+            codes[t] = "no_torso,keypoints_missing"
+            continue
+        status[t] = "degraded"
+        why = [HAND_ONLY_REASON]
+        why += [f"{SIDES[j]} hand: {hand_reason[t, j]}" for j in done if hand_status[t, j] == "degraded"]
+        reason[t] = "; ".join(why)
+        codes[t] = "no_torso,reach" if len(why) > 1 else "no_torso"
+    return status.astype(str), reason.astype(str), codes.astype(str)

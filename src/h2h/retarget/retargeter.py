@@ -37,6 +37,7 @@ from h2h.errors import RetargetError
 from h2h.retarget.calibration import Calibration, estimate_calibration
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.guard import GuardState, guard_clip, guard_step
+from h2h.retarget.hand_only import retarget_hand_only
 from h2h.retarget.lm import so3_log
 from h2h.retarget.model import SIDES, RobotModel
 from h2h.retarget.smooth import (
@@ -807,7 +808,9 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
         config: :class:`RetargetConfig`.
 
     Raises:
-        RetargetError: no frame has a torso (shoulders), or the calibration is implausible.
+        RetargetError: no frame has a torso (shoulders) or a complete hand, or the calibration
+            is implausible. A skeleton with hands and no torso in any frame is retargeted hand by
+            hand (:func:`h2h.retarget.hand_only.retarget_hand_only`: the body holds home).
     """
     config = config or RetargetConfig()
     model = _model_of(emb)
@@ -821,8 +824,8 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
     valid = skel.valid & (skel.frame_status != "failed")[:, None]
     calib = config.calibration or estimate_calibration(skel.positions_m, valid, model)
     tg = skeleton_targets(skel.positions_m, valid, model, calib)
-    if not tg.torso_valid.any():
-        raise RetargetError("no frame has both shoulders visible; cannot build a torso frame to retarget")
+    if not tg.torso_valid.any():  # no body at all: a hand-only source (DexYCB, MANO) or nothing
+        return retarget_hand_only(skel, model, config)
     stacks = _Stacks(model, T)
     stride = config.coarse_stride
     if stride > 1 and T >= 4 * stride:
