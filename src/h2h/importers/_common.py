@@ -93,16 +93,15 @@ def frame_statuses(
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(status (T,), reason (T,))`` of an imported skeleton from ``valid (T, K)`` (module docstring)."""
     T = valid.shape[0]
-    status = np.full(T, "ok", dtype=object)
+    parts = list(_PART_IDX)
+    missing = np.stack([~valid[:, _PART_IDX[p]].all(axis=1) for p in parts], axis=1)  # (T, P)
+    code = missing.astype(np.int64) @ (1 << np.arange(len(parts)))  # (T,) which parts are missing
+    status = np.where(code > 0, "partial", "ok").astype(object)
     reason = np.full(T, "", dtype=object)
-    missing = {part: ~valid[:, idx].all(axis=1) for part, idx in _PART_IDX.items()}  # (T,) per part
-    for t in range(T):
-        if not valid[t].any():
-            status[t], reason[t] = "failed", empty_reason
-            continue
-        parts = [p for p, m in missing.items() if m[t]]
-        if parts:
-            status[t], reason[t] = "partial", "missing: " + ", ".join(parts)
+    for c in np.unique(code[code > 0]):  # one text per combination of missing parts
+        reason[code == c] = "missing: " + ", ".join(p for i, p in enumerate(parts) if c >> i & 1)
+    empty = ~valid.any(axis=1)
+    status[empty], reason[empty] = "failed", empty_reason
     return status.astype(str), reason.astype(str)
 
 
