@@ -124,22 +124,36 @@ def part_speedup(work: Path, small: bool) -> dict:
         dst = work / f"speedup_w{workers}"
         shutil.rmtree(dst, ignore_errors=True)
         cfg = BatchConfig(stages=("recover", "retarget", "export"), workers=workers, output_fps=30)
+        load0 = os.getloadavg()[0]
         t0, c0 = time.perf_counter(), time.process_time()
         res = run_batch(specs, dst, cfg)
         wall = time.perf_counter() - t0
         frames = sum(int(o.get("summary", {}).get("frames", 0)) for o in res.outcomes if o["status"] == "ok")
+        task_cpu = sum(
+            st["cpu_seconds"]
+            for st in json.loads(res.report_json.read_text())["throughput"].get("video", {}).values()
+        )
         out["runs"][f"workers_{workers}"] = {
             "wall_s": wall,
             "frames": frames,
             "frames_per_s": frames / wall,
             "ok": sum(o["status"] == "ok" for o in res.outcomes),
             "driver_cpu_s": time.process_time() - c0,
+            "task_cpu_s": task_cpu,
+            "task_cpu_ms_per_frame": 1e3 * task_cpu / frames if frames else None,
+            "cores_used": task_cpu / wall,
+            "load_avg_1min_start": load0,
+            "load_avg_1min_end": os.getloadavg()[0],
         }
     r1, r2 = out["runs"]["workers_1"], out["runs"]["workers_2"]
     out["anchor"] = "workers_1 frames_per_s"
     out["ratio"] = r2["frames_per_s"] / r1["frames_per_s"]
     out["target_ratio"] = 1.7
     out["met"] = out["ratio"] >= 1.7
+    out["note"] = (
+        "meaningful on a quiet machine only: cores_used says how much CPU each run got; with other "
+        "work on the machine a second worker gets no second core"
+    )
     return out
 
 

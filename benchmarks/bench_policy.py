@@ -15,6 +15,13 @@ steps, ``n_obs_steps``) on DATASET (the SYNTHETIC human-derived demos of
 prints joint MAE and wrist error as ratios to the hold-the-current-state reference evaluated the
 same way (targets: <= 0.7 and <= 0.4).
 
+``--predictability DATASET``: how predictable the held-out chunks of DATASET are from what the
+policy observes (q_t, the ``n_obs_steps - 1`` states before it, the task), without a policy: a
+ridge regression (the conditional mean, linear in those inputs) fitted on the training episodes,
+as ratios to the hold-state reference on the same held-out chunks; its learning curve over the
+number of training episodes; and the same regression plus a training residual drawn at random
+(a sampler of the conditional, as a flow policy is: one sample pays the spread on top of the mean).
+
 ``--experiment``: the paper's loss-storyline comparison on a SYNTHETIC goal-reaching LeRobot v3
 dataset written with EXPORT's writer (``h2h.policy.synthetic``): joint-only and FK-aware
 variants, same data, steps, seed and small model, on CPU; held-out wrist/fingertip errors and a
@@ -277,6 +284,100 @@ def bench_quality(
     }
 
 
+class _RidgeChunks:
+    """Ridge regression of the relative chunk from (q_t, q_t - q_{t-k}, task one-hot, task x q_t).
+
+    Not a policy: a reference for what is predictable. ``predict_action_chunk`` has the policy
+    interface of :func:`h2h.policy.evaluate.evaluate_policy`; ``sample`` adds a random training
+    residual to each predicted chunk.
+    """
+
+    def __init__(self, config, tasks: list[str], items: list[dict], idx: list[int], lam: float):
+        self.config, self.tasks, self.sample = config, tasks, False
+        X = np.stack([self._features(items[i]) for i in idx])  # (N, F)
+        Y = np.stack([items[i]["actions"] for i in idx]).reshape(len(idx), -1)  # (N, H*A)
+        self.mu, self.sd = X.mean(0), X.std(0) + 1e-6
+        A = self._design(X)
+        self.W = np.linalg.solve(A.T @ A + lam * np.eye(A.shape[1]), A.T @ Y)  # (F+1, H*A)
+        self.residuals = Y - A @ self.W
+        self.rng = np.random.default_rng(0)
+
+    def _features(self, item: dict) -> np.ndarray:
+        q = np.asarray(item["state"], np.float64)
+        onehot = np.zeros(len(self.tasks))
+        onehot[self.tasks.index(item["instruction"])] = 1.0
+        past = item.get("past_states")
+        d = (q[None] - np.asarray(past)).ravel() if past is not None else np.zeros(0)
+        return np.concatenate([q, d, onehot, np.outer(onehot, q).ravel()])
+
+    def _design(self, X: np.ndarray) -> np.ndarray:
+        return np.c_[(X - self.mu) / self.sd, np.ones(len(X))]
+
+    def predict_action_chunk(self, obs: dict, noise=None, num_steps=None) -> torch.Tensor:
+        state = obs["state"].numpy()
+        items = [
+            {"state": state[b], "instruction": obs["instruction"][b]}
+            | ({"past_states": obs["past_states"][b].numpy()} if "past_states" in obs else {})
+            for b in range(len(state))
+        ]
+        rel = self._design(np.stack([self._features(it) for it in items])) @ self.W  # (B, H*A)
+        if self.sample:
+            rel = rel + self.residuals[self.rng.integers(0, len(self.residuals), len(rel))]
+        rel = rel.reshape(len(state), self.config.horizon, -1)  # (B, H, A)
+        return torch.as_tensor(state[:, None] + rel, dtype=torch.float32)
+
+
+def bench_predictability(
+    dataset: Path, n_obs_steps: int = 3, lam: float = 30.0, val_episodes: int = 4
+) -> dict:
+    """Non-learned references on the held-out chunks of ``dataset`` (see the module docstring)."""
+    from h2h.embodiment import load_primeu
+    from h2h.policy.config import PhysDexConfig
+    from h2h.policy.evaluate import HoldStateReference, episode_split, evaluate_policy
+    from h2h.policy.train import load_chunk_dataset
+
+    emb = load_primeu()
+    cfg = PhysDexConfig.from_dict({"n_obs_steps": n_obs_steps, "encoder": {"use_image": False}})
+    ds = load_chunk_dataset(dataset, cfg, embodiment=emb)
+    tr_idx, va_idx = episode_split(ds, val_episodes)
+    items = [ds[i] for i in range(len(ds))]
+    tasks = sorted({it["instruction"] for it in items})
+    keys = ("joint_mae_deg", "wrist_pos_mm", "fingertip_mm")
+
+    def ratios(pol, idx: list[int]) -> dict:
+        e = evaluate_policy(pol, ds, idx, batch_size=64, embodiment=emb).to_dict()
+        h = evaluate_policy(HoldStateReference(cfg), ds, idx, batch_size=64, embodiment=emb).to_dict()
+        return {k: e[k] / h[k] for k in keys}
+
+    hold = evaluate_policy(HoldStateReference(cfg), ds, va_idx, batch_size=64, embodiment=emb).to_dict()
+    ep = np.asarray(ds.reader.episode_index)
+    train_eps = sorted({int(ep[i]) for i in tr_idx})
+    curve = {}
+    for n in sorted(
+        {max(1, len(train_eps) // 4), len(train_eps) // 2, 3 * len(train_eps) // 4, len(train_eps)}
+    ):
+        keep = set(train_eps[:n])
+        curve[n] = ratios(
+            _RidgeChunks(cfg, tasks, items, [i for i in tr_idx if int(ep[i]) in keep], lam), va_idx
+        )
+    ridge = _RidgeChunks(cfg, tasks, items, tr_idx, lam)
+    out = {
+        "data": f"{dataset} (held out: the last {val_episodes} episodes)",
+        "n_obs_steps": n_obs_steps,
+        "ridge_lambda": lam,
+        "train_chunks": len(tr_idx),
+        "heldout_chunks": len(va_idx),
+        "anchor_hold_state": {k: hold[k] for k in keys},
+        "ridge_heldout_over_hold": ratios(ridge, va_idx),
+        "ridge_train_split_over_hold": ratios(ridge, tr_idx[::4]),
+        "ridge_heldout_over_hold_by_train_episodes": curve,
+    }
+    ridge.sample = True
+    out["ridge_plus_sampled_residual_heldout_over_hold"] = ratios(ridge, va_idx)
+    out["targets_over_hold_state"] = TARGET_OVER_HOLD
+    return out
+
+
 def run_experiment(
     out_dir: Path, steps: int, n_episodes: int = 12, length: int = 90, seed: int = 0, val_episodes: int = 3
 ) -> dict:
@@ -409,6 +510,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
     ap.add_argument("--dp-only", action="store_true", help="only the 1- vs 2-process training speed")
     ap.add_argument("--quality", type=Path, default=None, help="dataset of the beyond-hold-state check")
+    ap.add_argument("--predictability", type=Path, default=None, help="dataset: non-learned references")
     ap.add_argument("--d-model", type=int, default=64, help="DiT width (--quality)")
     ap.add_argument("--layers", type=int, default=2, help="DiT blocks (--quality)")
     ap.add_argument("--n-obs-steps", type=int, default=1, help="observed states (--quality)")
@@ -421,7 +523,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    if args.quality is not None:
+    if args.predictability is not None:
+        res = bench_predictability(args.predictability, args.n_obs_steps)
+    elif args.quality is not None:
         res = bench_quality(
             args.quality,
             args.out,
