@@ -276,3 +276,48 @@ def test_observation_history_feeds_the_velocity():
     torch.manual_seed(5)
     want = pol.predict_action_chunk(obs)[:, 0]
     torch.testing.assert_close(got, want)
+
+
+def test_per_step_action_norm(tmp_path):
+    """action_norm per_step: one mean/std per chunk step (H, A), so step h's noise has step h's
+    scale; the stats are saved with the weights and a chunk decodes in radians either way."""
+    q = np.cumsum(np.full((30, 60), 0.01, np.float32), axis=0)  # (T, 60) a steady ramp
+    ds = SyntheticChunkDataset([q], horizon=4)
+    joint = compute_norm_stats(ds)
+    step = compute_norm_stats(ds, per_step=True)
+    assert joint.action_mean.shape == (60,) and step.action_mean.shape == (4, 60)
+    valid = ~np.stack([ds[i]["action_is_pad"].numpy() for i in range(len(ds))])  # (N, H)
+    acts = np.stack([ds[i]["actions"].numpy() for i in range(len(ds))])  # (N, H, A)
+    for h in range(4):  # each step's own mean and spread over its valid samples
+        np.testing.assert_allclose(step.action_mean[h], acts[valid[:, h], h].mean(0), atol=1e-6)
+    assert (step.action_std[0] < joint.action_std).all()  # q_{t+1} - q_t spreads less than the chunk
+    cfg = PhysDexConfig.from_dict(
+        {
+            "horizon": 4,
+            "n_action_steps": 2,
+            "action_norm": "per_step",
+            "encoder": {"use_image": False},
+            "dit": {"d_model": 16, "n_layers": 1, "n_heads": 2},
+        }
+    )
+    pol = PhysDexPolicy(cfg, step)
+    assert tuple(pol.normalizer.action_std.shape) == (4, 60)
+    item = ds[3]
+    obs = {"state": item["state"], "instruction": item["instruction"]}
+    noise = torch.zeros(1, 4, 60)
+    rel = pol.predict_action_chunk(obs, noise=noise, relative=True)  # adaLN-Zero start: v = 0
+    np.testing.assert_allclose(rel[0].numpy(), step.action_mean, atol=1e-6)  # z = 0 decodes to the means
+    pol.save_pretrained(tmp_path / "p")
+    back = PhysDexPolicy.from_pretrained(tmp_path / "p")
+    assert back.config.action_norm == "per_step"
+    torch.testing.assert_close(back.normalizer.action_std, pol.normalizer.action_std)
+    with pytest.raises(ConfigError, match="action_norm"):
+        PhysDexConfig.from_dict({"action_norm": "per_frame"})
+    loss, _ = pol(
+        {
+            k: torch.as_tensor(np.stack([ds[i][k] for i in range(4)]))
+            for k in ("state", "actions", "action_is_pad")
+        }
+        | {"instruction": [item["instruction"]] * 4}
+    )
+    assert torch.isfinite(loss)
