@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import ray  # noqa: E402
 
 from _shared import REPO, pose2sim_calibration, shared_data  # noqa: E402
-from h2h.artifacts.session import make_session  # noqa: E402
+from h2h.artifacts import make_session  # noqa: E402
 from h2h.batch.engine import RAY_SYSTEM_CONFIG, BatchConfig, run_batch  # noqa: E402
 from h2h.batch.sources import collect_sources  # noqa: E402
 from h2h.capture.video import encode_mp4  # noqa: E402

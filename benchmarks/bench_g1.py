@@ -47,7 +47,7 @@ def _p95(x) -> float:  # noqa: ANN001
 
 
 def clip(model, frames: int, fps: float, seed: int = 0):  # noqa: ANN001, ANN201
-    from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
+    from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 
     q = synthetic_robot_trajectory(model, frames, fps, seed=seed)
     return q, synthetic_skeleton_from_robot(model, q, fps, hand_scale=(0.92, 1.08), arm_scale=(1.06, 0.94))

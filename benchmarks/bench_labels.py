@@ -8,7 +8,7 @@ Four measurements, each printed with its target (the anchor) and the ratio to it
    85%), the degraded frames broken down by reason code, and the grasp aperture error: the
    robot's thumb-tip to index-tip distance against the human's scaled by the hand-length ratio
    (target median <= 3 mm, p95 <= 10 mm), over all frames and over pinch frames.
-2. **Round trip** (:mod:`h2h.retarget.synthetic_roundtrip`): smooth random robot motions over
+2. **Round trip** (:mod:`h2h.synthetic.robot_roundtrip`): smooth random robot motions over
    70% of every joint range, FK'd to a human-layout skeleton and retargeted; errors against the
    ground truth (world frame): fraction of frames beyond the thresholds (target <= 1%), how many
    of those are labelled ok (target 0), median fingertip (<= 2 mm) and wrist (<= 1 mm) errors.
@@ -118,7 +118,7 @@ def bench_manipulation(model, clips: int, frames: int, fps: float) -> dict:  # n
 
 def _world_errors(model, q_true: np.ndarray, q: np.ndarray) -> dict[str, np.ndarray]:  # noqa: ANN001
     """Ground-truth errors ``(T,)`` (max over sides/fingers) in the world frame."""
-    from h2h.retarget.synthetic_roundtrip import robot_keypoints
+    from h2h.synthetic.robot_roundtrip import robot_keypoints
 
     kt, kl = robot_keypoints(model, q_true), robot_keypoints(model, q)
     sides = ("left", "right")
@@ -129,7 +129,7 @@ def _world_errors(model, q_true: np.ndarray, q: np.ndarray) -> dict[str, np.ndar
 
 def bench_roundtrip(model, motions: int, frames: int, fps: float) -> dict:  # noqa: ANN001
     from h2h.retarget.retargeter import retarget_skeleton
-    from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
+    from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 
     tips, wrists, beyond, beyond_ok, labels_list, bad_motions = [], [], 0, 0, [], 0
     total = 0

@@ -16,7 +16,7 @@ prints joint MAE and wrist error as ratios to the hold-the-current-state referen
 same way (targets: <= 0.7 and <= 0.4).
 
 ``--experiment``: the paper's loss-storyline comparison on a SYNTHETIC goal-reaching LeRobot v3
-dataset written with EXPORT's writer (``h2h.policy.synthetic``): joint-only and FK-aware
+dataset written with EXPORT's writer (``h2h.synthetic.policy_chunks``): joint-only and FK-aware
 variants, same data, steps, seed and small model, on CPU; held-out wrist/fingertip errors and a
 loss-curve PNG. Numbers are for synthetic trajectories, not human-derived demos.
 
@@ -54,7 +54,7 @@ def bench_speed(train_steps: int = 6, batch_size: int = 16, n_infer: int = 40) -
     from h2h.policy.config import PhysDexConfig
     from h2h.policy.modeling import PhysDexPolicy, compute_norm_stats
     from h2h.policy.serve import PolicyClient, PolicyServer, measure_latency
-    from h2h.policy.synthetic import SyntheticChunkDataset, synthetic_reaching_trajectories
+    from h2h.synthetic.policy_chunks import SyntheticChunkDataset, synthetic_reaching_trajectories
 
     emb = load_primeu()
     trajs, tasks = synthetic_reaching_trajectories(4, 90, np.asarray(emb.lower), np.asarray(emb.upper))
@@ -139,7 +139,7 @@ def bench_data_parallel(steps: int = 30, batch_size: int = 16, processes: tuple[
     import yaml
 
     from h2h.embodiment import load_primeu
-    from h2h.policy.synthetic import synthetic_reaching_trajectories, write_synthetic_lerobot
+    from h2h.synthetic.policy_chunks import synthetic_reaching_trajectories, write_synthetic_lerobot
 
     emb = load_primeu()
     work = Path(tempfile.mkdtemp(prefix="bench_policy_dp_"))
@@ -158,7 +158,7 @@ def bench_data_parallel(steps: int = 30, batch_size: int = 16, processes: tuple[
     }
     (work / "cfg.yaml").write_text(yaml.safe_dump(cfg))
     out: dict = {
-        "data": "SYNTHETIC goal-reaching LeRobot v3 dataset (h2h.policy.synthetic), no images",
+        "data": "SYNTHETIC goal-reaching LeRobot v3 dataset (h2h.synthetic.policy_chunks), no images",
         "model": "default DiT (d_model 128, 4 layers, H 40), DS-HKC on, text-only encoder",
         "steps": steps,
         "batch_size_per_process": batch_size,
@@ -285,8 +285,8 @@ def run_experiment(
     from h2h.policy.config import PhysDexConfig
     from h2h.policy.evaluate import episode_split, evaluate_policy
     from h2h.policy.modeling import PhysDexPolicy
-    from h2h.policy.synthetic import synthetic_reaching_trajectories, write_synthetic_lerobot
     from h2h.policy.train import load_chunk_dataset, train
+    from h2h.synthetic.policy_chunks import synthetic_reaching_trajectories, write_synthetic_lerobot
 
     emb = load_primeu()
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -317,7 +317,7 @@ def run_experiment(
     ds = load_chunk_dataset(ds_root, base)
     tr_idx, va_idx = episode_split(ds, val_episodes)
     results: dict = {
-        "data": "SYNTHETIC goal-reaching trajectories (h2h.policy.synthetic), not human demos",
+        "data": "SYNTHETIC goal-reaching trajectories (h2h.synthetic.policy_chunks), not human demos",
         "dataset": str(ds_root),
         "episodes": n_episodes,
         "frames_per_episode": length,

@@ -61,7 +61,7 @@ def _stats(x: np.ndarray) -> dict[str, float]:
 def bench_speed(model, frames: int, fps: float) -> dict:  # noqa: ANN001
     from h2h.retarget.calibration import Calibration
     from h2h.retarget.retargeter import Retargeter, retarget_skeleton
-    from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
+    from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 
     q = synthetic_robot_trajectory(model, frames, fps, seed=0)
     skel = synthetic_skeleton_from_robot(model, q, fps, hand_scale=(0.92, 1.08), arm_scale=(1.06, 0.94))
@@ -273,7 +273,7 @@ def bench_mink(model, emb, frames: int, fps: float, tol_mm: float) -> dict:  # n
 
     from h2h.retarget.calibration import Calibration
     from h2h.retarget.retargeter import RetargetConfig, Retargeter
-    from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
+    from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 
     mj = mujoco.MjModel.from_xml_path(str(emb.mjcf_path))
     data = mujoco.MjData(mj)

@@ -100,6 +100,7 @@ def build_human_dataset(work: Path, seeds: list[int], seconds: float, num_camera
     Returns:
         JSON-ready summary: dataset path, per-episode timings [s], label status counts, residuals.
     """
+    from h2h.artifacts import Labels, Session
     from h2h.convert.pipeline import ConvertConfig, convert_session
     from h2h.dataset.export import export_labels
     from h2h.synthetic.capture import NATURAL_SECONDS, make_synthetic_capture, save_synthetic_session
@@ -132,7 +133,8 @@ def build_human_dataset(work: Path, seeds: list[int], seconds: float, num_camera
             for run in res.stages:
                 t[f"{run.stage}_s"] = run.seconds
             t0 = time.perf_counter()
-            exp = export_labels(res.paths["labels"], session, root, append=root.exists())
+            exp = export_labels(Labels.load(res.paths["labels"]), Session.load(session), root,
+                                append=root.exists())
             t["export_s"] = time.perf_counter() - t0
             episodes.append(
                 {

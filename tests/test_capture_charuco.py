@@ -143,7 +143,7 @@ def test_cli_calib_charuco_from_image_folders(synthetic_rig, tmp_path, capsys):
 
 def test_calibrate_charuco_reads_a_board_video(synthetic_rig, tmp_path):
     """One camera's views as an (MPEG-4 compressed) video, the others as image lists."""
-    from h2h.capture.video import write_synthetic_video
+    from h2h.synthetic.video import write_synthetic_video
 
     truth, _, views = synthetic_rig
     frames = np.stack([np.repeat(v[..., None], 3, axis=2) for v in views["synthetic_cam0"]])  # (N, H, W, 3)

@@ -12,9 +12,9 @@ from conftest import shared_path
 from h2h.artifacts import Session, make_session
 from h2h.capture.calibration import Calibration, CameraCalibration
 from h2h.capture.session import align_session, check_session
-from h2h.capture.video import write_synthetic_video
 from h2h.cli.main import main
 from h2h.errors import SessionError
+from h2h.synthetic.video import write_synthetic_video
 
 
 def _calib(names, size=(64, 48)):
@@ -69,7 +69,7 @@ def test_check_session_ok_and_alignment(capture_dir):
     make_session([d / "cam01.mp4", d / "cam02.mp4"], d / "calib.toml", "x", ego=d / "ego.mp4", root=d).save(
         d / "session.yaml"
     )
-    report = check_session(d / "session.yaml")
+    report = check_session(Session.load(d / "session.yaml"))
     assert report.ok, report.errors
     assert report.output_fps == pytest.approx(30.0)  # the ego rate
     by_name = {s.name: s for s in report.streams}

@@ -6,15 +6,10 @@ import numpy as np
 import pytest
 
 from conftest import shared_path
-from h2h.capture.video import (
-    VideoReader,
-    align_streams,
-    nominal_fps,
-    probe,
-    timestamps,
-    write_synthetic_video,
-)
+from h2h.capture.timeline import align_streams, nominal_fps
+from h2h.capture.video import VideoReader, probe, timestamps
 from h2h.errors import UnknownNameError, VideoError
+from h2h.synthetic.video import write_synthetic_video
 
 
 def test_synthetic_video_round_trip_with_dropped_frame(tmp_path):

@@ -12,8 +12,9 @@ import pytest
 import yaml
 
 from h2h.capture.calibration import Calibration, CameraCalibration
-from h2h.capture.video import encode_mp4, write_synthetic_video
+from h2h.capture.video import encode_mp4
 from h2h.cli.main import EXIT_USAGE, EXIT_USER_ERROR, main
+from h2h.synthetic.video import write_synthetic_video
 
 
 def _calib(names, size=(64, 48)) -> Calibration:

@@ -54,12 +54,12 @@ def test_reprojection_tables_use_one_wording():
 
 # --- exit codes -----------------------------------------------------------------------------
 def test_a_bug_is_exit_3_internal_error(tmp_path, monkeypatch, capsys):
-    import h2h.capture.session as session_mod
+    from h2h.artifacts import Session
 
     def boom(*_a, **_k):
         raise RuntimeError("simulated bug")
 
-    monkeypatch.setattr(session_mod, "check_session", boom)
+    monkeypatch.setattr(Session, "load", boom)  # the first call of `h2h session check`
     rc = main(["session", "check", str(tmp_path / "session.yaml")])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == EXIT_INTERNAL == 3
@@ -114,9 +114,9 @@ def test_verbose_flag_is_accepted_anywhere():
 
 # --- progress -------------------------------------------------------------------------------
 def test_detection_progress_counts_every_frame_across_worker_processes(tmp_path):
-    from h2h.capture.video import write_synthetic_video
     from h2h.perception import PerceptionConfig
     from h2h.recovery.pipeline import detect_views
+    from h2h.synthetic.video import write_synthetic_video
 
     jobs = []
     for name, n in (("a", 7), ("b", 5)):

@@ -98,9 +98,9 @@ def test_every_output_is_valid(demo):
 
 
 def _code_now() -> dict[str, str]:
-    from h2h.convert.pipeline import _STAGE_CODE, _code_digest
+    from h2h.convert.pipeline import STAGE_TABLE, _code_digest
 
-    return {stage: _code_digest(pkgs) for stage, pkgs in _STAGE_CODE.items()}
+    return {stage.name: _code_digest(stage.code) for stage in STAGE_TABLE}
 
 
 def _stable(before: dict[str, str], after: dict[str, str]) -> set[str]:
@@ -148,6 +148,19 @@ def test_rerun_resumes_from_cache(demo, tmp_path):
     early = ("recover", "retarget", "export")
     assert {s for s in early if cached[s]} >= set(early) & stable, (fourth.stages, stable)
     assert _n_frames(out / "replay.mp4")[1] == (72, 192, 3)
+    # outputs are hard links of the cache entries the summary names (one copy on disk), and
+    # pruning removes the stale replay entry of the third run, never an output
+    entries = json.loads((out / "summary.json").read_text())["cache"]
+    assert list(entries) == [r.stage for r in fourth.stages]
+    assert (out / "labels.npz").samefile(out / ".cache" / entries["retarget"] / "labels.npz")
+    assert (out / "dataset" / "meta" / "info.json").samefile(
+        out / ".cache" / entries["export"] / "dataset" / "meta" / "info.json")
+    from h2h.convert.cache import prune
+
+    res = prune(out)
+    assert {p.name for p in res.kept} == set(entries.values())
+    assert any(p.name.startswith("replay-") for p in res.removed)
+    assert (out / "replay.mp4").is_file() and (out / "labels.npz").is_file()
 
 
 def _session_copy(src: Path, dst: Path, **changes) -> Path:

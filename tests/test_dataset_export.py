@@ -17,9 +17,9 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from h2h.artifacts import future_relative_chunks
+from h2h.artifacts import Labels, Session, future_relative_chunks
 from h2h.artifacts.chunk import next_target_actions
-from h2h.dataset._video import encode_frames, read_all_frames
+from h2h.capture.video import encode_mp4, read_all_frames
 from h2h.dataset.features import EGO_IMAGE, QUALITY_STATUS_NAMES, build_features
 from h2h.dataset.lerobot_v3 import EpisodeData, read_episodes, read_info, write_lerobot_v3
 from h2h.errors import DatasetError, FeatureMismatchError, LabelsFormatError
@@ -271,7 +271,7 @@ def synthetic_session(tmp_path):
     names = embodiment_joint_names()
     T = 45
     frames = synthetic_frames(T, 20)
-    encode_frames(tmp_path / "ego.mp4", iter(frames), 30, H, W)
+    encode_mp4(tmp_path / "ego.mp4", iter(frames), 30, 18, gop=10, b_frames=0, size=(W, H))
     (tmp_path / "calib.toml").write_text("")
     (tmp_path / "session.yaml").write_text(
         yaml.safe_dump(
@@ -302,7 +302,8 @@ def test_export_labels_with_ego(synthetic_session):
     from h2h.dataset.export import export_labels
 
     d, labels, frames = synthetic_session
-    res = export_labels(d / "labels.npz", d / "session.yaml", d / "out", image_size=(24, 32))
+    res = export_labels(Labels.load(d / "labels.npz"), Session.load(d / "session.yaml"), d / "out",
+                        image_size=(24, 32))
     info = read_info(d / "out")
     assert info["features"][EGO_IMAGE]["shape"] == [24, 32, 3]
     assert info["features"]["action"]["names"] == list(labels.joint_names)
@@ -322,7 +323,7 @@ def test_export_bad_inputs(synthetic_session):
     from h2h.dataset.export import export_labels
 
     d, labels, _ = synthetic_session
-    export_labels(d / "labels.npz", d / "session.yaml", d / "out")
+    export_labels(Labels.load(d / "labels.npz"), Session.load(d / "session.yaml"), d / "out")
     before = _tree_digest(d / "out")
     # labels timestamps that do not match the ego video (shifted by 0.2 s)
     shifted = Labels(
@@ -334,7 +335,7 @@ def test_export_bad_inputs(synthetic_session):
         ego_frame_index=labels.ego_frame_index,
     )
     with pytest.raises(DatasetError, match="labels timestamps do not match the ego video"):
-        export_labels(shifted, d / "session.yaml", d / "out", append=True)
+        export_labels(shifted, Session.load(d / "session.yaml"), d / "out", append=True)
     # labels referring to frames the video does not have
     beyond = Labels(
         joint_names=labels.joint_names,
@@ -345,7 +346,7 @@ def test_export_bad_inputs(synthetic_session):
         ego_frame_index=labels.ego_frame_index + 5,
     )
     with pytest.raises(DatasetError, match="only 45 frames"):
-        export_labels(beyond, d / "session.yaml", d / "out", append=True)
+        export_labels(beyond, Session.load(d / "session.yaml"), d / "out", append=True)
     # mismatched joint order
     names = list(labels.joint_names)
     names[0], names[1] = names[1], names[0]
@@ -358,10 +359,10 @@ def test_export_bad_inputs(synthetic_session):
         ego_frame_index=labels.ego_frame_index,
     )
     with pytest.raises(LabelsFormatError, match="joint order"):
-        export_labels(swapped, d / "session.yaml", d / "out", append=True)
+        export_labels(swapped, Session.load(d / "session.yaml"), d / "out", append=True)
     # existing dataset with different features (this one has no ego image)
     with pytest.raises(FeatureMismatchError):
-        export_labels(labels, d / "session.yaml", d / "out", append=True, include_ego=False)
+        export_labels(labels, Session.load(d / "session.yaml"), d / "out", append=True, include_ego=False)
     assert _tree_digest(d / "out") == before
 
 
@@ -402,7 +403,7 @@ def test_export_matches_ego_frames_by_time_when_labels_have_no_index(synthetic_s
         status=labels.status[5:30],
         fps=30.0,
     )  # ego_frame_index = -1 everywhere
-    export_labels(no_index, d / "session.yaml", d / "byt")
+    export_labels(no_index, Session.load(d / "session.yaml"), d / "byt")
     _, rgb = read_all_frames(d / "byt/videos/observation.images.ego/chunk-000/file-000.mp4")
     assert len(rgb) == 25
     assert np.abs(rgb.astype(int) - frames[5:30].astype(int)).mean() < 4.0  # re-encoded
@@ -414,7 +415,7 @@ def test_export_matches_ego_frames_by_time_when_labels_have_no_index(synthetic_s
         fps=30.0,
         ego_frame_index=np.arange(5, 30),
     )
-    export_labels(with_index, d / "session.yaml", d / "byi")
+    export_labels(with_index, Session.load(d / "session.yaml"), d / "byi")
     _, rgb_i = read_all_frames(d / "byi/videos/observation.images.ego/chunk-000/file-000.mp4")
     # Same ego frames as the explicit indices 5..29. The two files are separate encodes; in rare full-suite
     # runs they differed by <= 4 grey levels on < 1% of pixels, so compare within codec noise. Neighbouring

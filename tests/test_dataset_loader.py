@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from h2h.artifacts import future_relative_chunks
-from h2h.dataset._video import read_all_frames
+from h2h.capture.video import read_all_frames
 from h2h.dataset.features import EGO_IMAGE
 from h2h.dataset.lerobot_v3 import EpisodeData, write_lerobot_v3
 from h2h.dataset.loader import ChunkReader, iter_chunk_batches

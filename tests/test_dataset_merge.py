@@ -12,7 +12,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from h2h.dataset._video import VideoFrameReader
+from h2h.capture.video import VideoFrameReader
 from h2h.dataset.features import EGO_IMAGE
 from h2h.dataset.lerobot_v3 import (
     EpisodeData,

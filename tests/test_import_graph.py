@@ -18,7 +18,8 @@ ROOT = Path(h2h.__file__).parent
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("errors", "atomic", "console", "native_log"),
     ("artifacts",),
-    ("kinematics", "capture"),
+    ("kinematics",),
+    ("capture",),
     ("embodiment",),
     ("perception",),
     ("recovery", "importers"),
@@ -138,3 +139,62 @@ def test_no_import_runs_up_the_layers():
             if dst != src and dst != "h2h" and LAYER[dst] >= LAYER[src]:
                 upward.append(f"{mod} -> {t}")
     assert not upward, "imports that run up (or across) the layers:\n" + "\n".join(upward)
+
+
+def _module_level_imports(tree: ast.Module) -> list[ast.stmt]:
+    """Import statements that run when the module is imported (top level, also under if/try)."""
+    out: list[ast.stmt] = []
+    todo = list(tree.body)
+    while todo:
+        node = todo.pop()
+        if isinstance(node, ast.Import | ast.ImportFrom):
+            out.append(node)
+        elif isinstance(node, ast.If | ast.Try):
+            if isinstance(node, ast.If) and ast.unparse(node.test).endswith("TYPE_CHECKING"):
+                continue
+            todo += node.body + node.orelse + getattr(node, "finalbody", [])
+            todo += [s for h in getattr(node, "handlers", []) for s in h.body]
+    return out
+
+
+def torch_bound_modules() -> set[str]:
+    """h2h modules whose import imports torch (directly or through other h2h modules)."""
+    files = {module_name(p): p for p in ROOT.rglob("*.py")}
+    direct: dict[str, set[str]] = {}
+    bound: set[str] = set()
+    for mod, path in files.items():
+        deps: set[str] = set()
+        for node in _module_level_imports(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or ""]
+            if any(n.split(".")[0] == "torch" for n in names):
+                bound.add(mod)
+            if isinstance(node, ast.ImportFrom) and node.level == 0:
+                targets = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+                deps |= {t for t in targets if t in files}
+            elif isinstance(node, ast.Import):
+                deps |= {a.name for a in node.names if a.name in files}
+        direct[mod] = deps
+    changed = True
+    while changed:
+        new = {m for m, deps in direct.items() if deps & bound} - bound
+        bound |= new
+        changed = bool(new)
+    return bound
+
+
+def test_imports_of_h2h_modules_stand_at_the_top():
+    """A function-level ``h2h`` import only defers torch, for a module that does not need it."""
+    torch_bound = torch_bound_modules()
+    assert "h2h.kinematics.torch_fk" in torch_bound and "h2h.artifacts" not in torch_bound
+    late = []
+    for path in sorted(ROOT.rglob("*.py")):
+        mod = module_name(path)
+        for fn in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(fn, ast.FunctionDef | ast.AsyncFunctionDef):
+                continue
+            for node in ast.walk(fn):
+                if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("h2h"):
+                    targets = {node.module} | {f"{node.module}.{a.name}" for a in node.names}
+                    if mod in torch_bound or not targets & torch_bound:
+                        late.append(f"{path.relative_to(ROOT)}:{node.lineno} from {node.module} import ...")
+    assert not late, "move these imports to the top of their module:\n" + "\n".join(sorted(set(late)))

@@ -15,7 +15,7 @@ from h2h.cli.main import main
 @pytest.fixture(scope="module")
 def synthetic_lerobot(tmp_path_factory):
     from h2h.embodiment import load_primeu
-    from h2h.policy.synthetic import synthetic_reaching_trajectories, write_synthetic_lerobot
+    from h2h.synthetic.policy_chunks import synthetic_reaching_trajectories, write_synthetic_lerobot
 
     emb = load_primeu()
     trajs, tasks = synthetic_reaching_trajectories(
@@ -108,8 +108,12 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
 def test_train_with_ego_video(tmp_path, capsys):
     """The image path end to end: SYNTHETIC flat-colour ego video -> ChunkDataset -> CNN encoder."""
     from h2h.embodiment import load_primeu
-    from h2h.policy.synthetic import synthetic_reaching_trajectories, task_colour, write_synthetic_lerobot
     from h2h.policy.train import load_chunk_dataset
+    from h2h.synthetic.policy_chunks import (
+        synthetic_reaching_trajectories,
+        task_colour,
+        write_synthetic_lerobot,
+    )
 
     emb = load_primeu()
     trajs, tasks = synthetic_reaching_trajectories(
@@ -152,7 +156,7 @@ def test_train_with_ego_video(tmp_path, capsys):
 
 def test_joint_order_mismatch_is_rejected(tmp_path, capsys):
     from h2h.embodiment import load_primeu
-    from h2h.policy.synthetic import synthetic_reaching_trajectories, write_synthetic_lerobot
+    from h2h.synthetic.policy_chunks import synthetic_reaching_trajectories, write_synthetic_lerobot
 
     emb = load_primeu()
     trajs, tasks = synthetic_reaching_trajectories(2, 5, np.asarray(emb.lower), np.asarray(emb.upper))
@@ -169,8 +173,12 @@ def test_train_with_ego_and_wrist_views(tmp_path, capsys):
     """Several cameras per sample: every camera of the dataset, each view its own tokens + view embedding."""
     from h2h.embodiment import load_primeu
     from h2h.policy.modeling import PhysDexPolicy
-    from h2h.policy.synthetic import synthetic_reaching_trajectories, task_colour, write_synthetic_lerobot
     from h2h.policy.train import load_chunk_dataset
+    from h2h.synthetic.policy_chunks import (
+        synthetic_reaching_trajectories,
+        task_colour,
+        write_synthetic_lerobot,
+    )
 
     emb = load_primeu()
     trajs, tasks = synthetic_reaching_trajectories(3, 8, np.asarray(emb.lower), np.asarray(emb.upper), seed=4)

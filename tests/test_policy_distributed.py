@@ -41,7 +41,7 @@ CFG = {
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
     from h2h.embodiment import load_primeu
-    from h2h.policy.synthetic import synthetic_reaching_trajectories, write_synthetic_lerobot
+    from h2h.synthetic.policy_chunks import synthetic_reaching_trajectories, write_synthetic_lerobot
 
     emb = load_primeu()
     root = tmp_path_factory.mktemp("dist")

@@ -155,7 +155,7 @@ def test_policy_gradients_flow_through_fk(emb):
 
     from h2h.policy.config import PhysDexConfig
     from h2h.policy.modeling import PhysDexPolicy, compute_norm_stats
-    from h2h.policy.synthetic import SyntheticChunkDataset, synthetic_trajectories
+    from h2h.synthetic.policy_chunks import SyntheticChunkDataset, synthetic_trajectories
 
     trajs = synthetic_trajectories(2, 20, np.asarray(emb.lower), np.asarray(emb.upper), seed=0)
     ds = SyntheticChunkDataset(trajs, horizon=8)

@@ -10,7 +10,7 @@ from h2h.errors import ConfigError, PolicyError
 from h2h.policy.config import PhysDexConfig
 from h2h.policy.dit import FlowDiT, euler_integrate
 from h2h.policy.modeling import PhysDexPolicy, compute_norm_stats
-from h2h.policy.synthetic import SyntheticChunkDataset, synthetic_trajectories
+from h2h.synthetic.policy_chunks import SyntheticChunkDataset, synthetic_trajectories
 
 TINY = {
     "horizon": 8,
@@ -236,7 +236,7 @@ def test_beta_tau_sampling_favours_the_noise_end():
 def test_observation_history_feeds_the_velocity():
     """n_obs_steps = 3: past states q_{t-2}, q_{t-1} (first state repeated before the start) enter
     the DiT as scaled differences to q_t; select_action keeps its own history."""
-    from h2h.policy.synthetic import SyntheticChunkDataset
+    from h2h.synthetic.policy_chunks import SyntheticChunkDataset
 
     q = np.cumsum(np.full((10, 60), 0.01, np.float32), axis=0)  # (T, 60) a steady ramp
     ds = SyntheticChunkDataset([q, q[::-1].copy()], horizon=4, n_obs_steps=3)

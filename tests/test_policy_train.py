@@ -12,8 +12,8 @@ from h2h.errors import PolicyError
 from h2h.policy.config import PhysDexConfig
 from h2h.policy.evaluate import episode_split, evaluate_policy
 from h2h.policy.modeling import PhysDexPolicy
-from h2h.policy.synthetic import SyntheticChunkDataset, synthetic_trajectories
 from h2h.policy.train import get_lr, latest_checkpoint, train
+from h2h.synthetic.policy_chunks import SyntheticChunkDataset, synthetic_trajectories
 
 
 @pytest.fixture(scope="module")

@@ -51,19 +51,19 @@ def test_replay_video_frames_match_direct_render(tmp_path, emb):
     assert moved > 1.0
 
 
-def test_match_frames_by_time():
-    from h2h.replay.video import match_frames_by_time
+def test_match_frames():
+    from h2h.capture.timeline import match_frames
 
     ft = np.arange(10) / 10.0 + 0.05  # a stream with a 50 ms offset
     t = np.array([0.0, 0.05, 0.26, 0.5, 0.999, 2.0])
-    idx = match_frames_by_time(t, ft, tolerance_s=0.05 + 1e-9)
+    idx = match_frames(t, ft, tolerance_s=0.05 + 1e-9)
     assert idx.tolist() == [0, 0, 2, 4, 9, -1]
-    assert match_frames_by_time(t, np.zeros(0), 0.1).tolist() == [-1] * 6
+    assert match_frames(t, np.zeros(0), 0.1).tolist() == [-1] * 6
 
 
 def test_encode_rejects_size_change(tmp_path):
+    from h2h.capture.video import encode_mp4
     from h2h.errors import VideoError
-    from h2h.replay.video import encode_mp4
 
     frames = [np.zeros((20, 30, 3), np.uint8), np.zeros((22, 30, 3), np.uint8)]
     with pytest.raises(VideoError, match="is 30x22"):

@@ -8,7 +8,7 @@ import pytest
 from h2h.artifacts import Skeleton, hand_slice, keypoint_index
 from h2h.retarget.calibration import Calibration
 from h2h.retarget.retargeter import RetargetConfig, Retargeter, retarget_skeleton
-from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
+from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 from retarget_helpers import primeu_model
 
 FPS = 30.0

@@ -10,7 +10,7 @@ import pytest
 from conftest import shared_path
 from h2h.artifacts import Labels, Skeleton
 from h2h.cli.main import main
-from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
+from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 from retarget_helpers import primeu_model
 
 

@@ -19,9 +19,9 @@ from h2h.retarget.chain import ChainStack
 from h2h.retarget.guard import guard_clip, guard_clip_numpy
 from h2h.retarget.retargeter import Retargeter, retarget_skeleton
 from h2h.retarget.stages.arm import HAND
-from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 from h2h.retarget.targets import skeleton_targets, skeleton_targets_numpy
 from h2h.retarget.task import PointTask
+from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 from retarget_helpers import primeu_model
 
 pytestmark = pytest.mark.skipif(not fast.HAVE_NUMBA, reason="numba not installed")

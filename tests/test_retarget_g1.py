@@ -13,8 +13,8 @@ from h2h.retarget.chain import ChainStack
 from h2h.retarget.model import NO_NECK_NOTE, RobotModel
 from h2h.retarget.retargeter import RetargetConfig, retarget_skeleton
 from h2h.retarget.stages.hand import HandWeights, hand_targets, solve_hand
-from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 from h2h.retarget.task import PointTask
+from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 from retarget_helpers import finite_difference
 
 FPS = 30.0

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from conftest import shared_path
+from h2h.kinematics.lie import so3_left_jacobian_inv
 from h2h.retarget.chain import ChainStack, read_urdf_joints
-from h2h.retarget.lm import orientation_residual, so3_left_jacobian_inv
+from h2h.retarget.lm import orientation_residual
 from h2h.retarget.stages.arm import ArmWeights, fill_arm_task
 from h2h.retarget.stages.hand import HandModel, HandWeights, fill_hand_task, hand_targets
 from h2h.retarget.stages.neck_waist import NeckWaistWeights, fill_neck_waist_task

@@ -25,13 +25,13 @@ from h2h.retarget.retargeter import (
     frame_status,
     retarget_skeleton,
 )
-from h2h.retarget.synthetic_roundtrip import (
+from h2h.retarget.targets import skeleton_targets
+from h2h.synthetic.manipulation import synthetic_manipulation_clip
+from h2h.synthetic.robot_roundtrip import (
     robot_keypoints,
     synthetic_robot_trajectory,
     synthetic_skeleton_from_robot,
 )
-from h2h.retarget.targets import skeleton_targets
-from h2h.synthetic.manipulation import synthetic_manipulation_clip
 from retarget_helpers import primeu_model
 
 FPS = 30.0

@@ -8,8 +8,8 @@ from h2h.artifacts import Skeleton
 from h2h.retarget.guard import guard_clip
 from h2h.retarget.retargeter import RetargetConfig, frame_status, retarget_skeleton
 from h2h.retarget.smooth import smooth_feasible, smooth_offline
-from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 from h2h.retarget.targets import skeleton_targets
+from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 from retarget_helpers import primeu_model
 
 FPS = 30.0

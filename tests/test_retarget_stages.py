@@ -12,8 +12,8 @@ from h2h.retarget.lm import solve_lm
 from h2h.retarget.smooth import CausalSmoother, smooth_offline
 from h2h.retarget.stages.hand import HandTargets, solve_hand
 from h2h.retarget.stages.wrist import guarded_accept
-from h2h.retarget.synthetic_roundtrip import robot_keypoints, synthetic_robot_trajectory
 from h2h.retarget.task import PointTask
+from h2h.synthetic.robot_roundtrip import robot_keypoints, synthetic_robot_trajectory
 from retarget_helpers import primeu_model
 
 
@@ -122,7 +122,7 @@ def test_robot_keypoints_match_sites_of_full_fk():
     sites = ("left_elbow", "right_wrist", "left_shoulder")
     fk = emb.fk()
     pos, _ = fk.site_poses(q)
-    from h2h.retarget.synthetic_roundtrip import PELVIS_IN_WORLD_M
+    from h2h.synthetic.robot_roundtrip import PELVIS_IN_WORLD_M
 
     for name in sites:
         s = list(fk.sites).index(name) if hasattr(fk, "sites") else list(emb.sites).index(name)

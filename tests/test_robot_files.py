@@ -8,13 +8,8 @@ import numpy as np
 import pytest
 import yaml
 
-from h2h.embodiment.generate import (
-    GENERATED_FILES,
-    PRIMEU_DIR,
-    matrix_to_quat_wxyz,
-    render_all,
-    rpy_to_matrix,
-)
+from h2h.embodiment.generate import GENERATED_FILES, PRIMEU_DIR, render_all
+from h2h.kinematics.lie import matrix_to_quat, rpy_to_matrix
 
 REQUIRED = (*GENERATED_FILES, "README.md", "CHANGELOG.md", "LICENSE")
 
@@ -90,7 +85,7 @@ def test_yaml_matches_urdf_and_mjcf(yml):
         fixed = joints[f"{name}_site_fixed"]  # URDF: fixed child link named like the site
         assert fixed.find("child").get("link") == name and fixed.find("parent").get("link") == s["link"]
         xyz = np.array(fixed.find("origin").get("xyz").split(), float)
-        q_urdf = matrix_to_quat_wxyz(rpy_to_matrix(np.array(fixed.find("origin").get("rpy").split(), float)))
+        q_urdf = matrix_to_quat(rpy_to_matrix(np.array(fixed.find("origin").get("rpy").split(), float)))
         site = m.site(name)
         assert m.body(site.bodyid[0]).name == s["link"]
         np.testing.assert_allclose(site.pos, s["pos"], atol=1e-12)

@@ -7,7 +7,8 @@ For an episode of T joint vectors q_0..q_{T-1} and horizon H the chunk at frame 
 i.e. future-relative; past the end of the episode the last state is repeated, so the padded
 entries equal q_{T-1} - q_t, and ``is_pad[t, h-1] = (t + h > T - 1)`` marks them invalid.
 The absolute chunk is recovered exactly as ``q_t + A_h``. The dataset's training tuples, the
-chunk loader, the policy and the tokenizer's windows all use these definitions.
+chunk loader and the policy's synthetic chunks use :func:`chunk_indices`; the tokenizer's
+absolute windows of H consecutive frames are :func:`window_starts`.
 """
 
 from __future__ import annotations
@@ -68,3 +69,11 @@ def next_target_actions(q: np.ndarray) -> np.ndarray:
     """The LeRobot ``action`` column: q_{t+1}, and q_{T-1} on the last frame. (T, J)."""
     q = np.asarray(q)
     return np.concatenate([q[1:], q[-1:]], axis=0)
+
+
+def window_starts(num_frames: int, horizon: int, stride: int = 1) -> np.ndarray:
+    """First frames of every window of ``horizon`` consecutive frames (step ``stride``) inside an
+    episode of ``num_frames`` frames: ``(N,) int64``, empty when the episode is shorter than H."""
+    if horizon < 1 or stride < 1:
+        raise DatasetError(f"need horizon >= 1 and stride >= 1, got H={horizon}, stride={stride}")
+    return np.arange(0, num_frames - horizon + 1, stride, dtype=np.int64)

@@ -130,72 +130,36 @@ class Session:
             raise SessionError(f"unsupported h2h_session version {version!r} (expected {FORMAT_VERSION})")
         _reject_unknown_keys(data, _TOP_KEYS, "")
 
-        def resolve(p: object, what: str) -> Path:
-            if not isinstance(p, str | os.PathLike) or not str(p):
-                raise SessionError(f"{what}: expected a file path, got {p!r}")
-            q = Path(p).expanduser()
-            return Path(os.path.normpath(q if q.is_absolute() else (root / q)))
-
-        def stream(entry: object, what: str, name_key: str | None, default_name: str) -> Stream:
-            if isinstance(entry, str):
-                entry = {"path": entry}
-            _reject_unknown_keys(entry, ("path", "offset_s", *((name_key,) if name_key else ())), what)
-            if not isinstance(entry, Mapping) or "path" not in entry:
-                raise SessionError(f"{what}: expected {{path: ..., offset_s: ...}}, got {entry!r}")
-            name = str(entry.get(name_key, default_name)) if name_key else default_name
-            try:
-                offset = float(entry.get("offset_s", 0.0) or 0.0)
-            except (TypeError, ValueError):
-                raise SessionError(
-                    f"{what}: offset_s must be a number, got {entry.get('offset_s')!r}"
-                ) from None
-            return Stream(name, resolve(entry["path"], f"{what}.path"), offset)
-
         instruction = data.get("instruction")
         if not isinstance(instruction, str):
             raise SessionError("'instruction' is missing or not text")
-        skeleton = resolve(data["skeleton"], "skeleton") if data.get("skeleton") is not None else None
+        skeleton = _resolve(data["skeleton"], "skeleton", root) if data.get("skeleton") is not None else None
         if skeleton is not None and bool(data.get("exo")) != ("calibration" in data):
             raise SessionError("a skeleton session takes 'exo' and 'calibration' together or neither")
         if "calibration" not in data and skeleton is None:
             raise SessionError("'calibration' is missing (path of the calibration TOML)")
-        exo_raw = data.get("exo") or ([] if skeleton is not None else None)
-        no_exo = not isinstance(exo_raw, Sequence) or isinstance(exo_raw, str) or len(exo_raw) == 0
-        if no_exo and (skeleton is None or exo_raw is None or isinstance(exo_raw, str)):
-            raise SessionError("'exo' must list at least one {camera, path} entry (or give a 'skeleton')")
-        exo = []
-        for i, e in enumerate(exo_raw):
-            default = Path(str(e.get("path", f"exo{i}") if isinstance(e, Mapping) else e)).stem
-            exo.append(stream(e, f"exo[{i}]", "camera", default))
+        exo = _exo_streams(data.get("exo"), root, optional=skeleton is not None)
         names = [s.name for s in exo]
-        dup = sorted({n for n in names if names.count(n) > 1})
-        if dup:
-            raise SessionError(f"exo camera names must be unique; repeated: {dup}")
-        ego = stream(data["ego"], "ego", None, "ego") if data.get("ego") else None
+        ego = _stream(data["ego"], "ego", None, "ego", root) if data.get("ego") else None
         wrist_raw = data.get("wrist") or []
         if not isinstance(wrist_raw, Sequence) or isinstance(wrist_raw, str):
             raise SessionError("'wrist' must be a list of {name, path} entries")
-        wrist = tuple(stream(w, f"wrist[{i}]", "name", f"wrist{i}") for i, w in enumerate(wrist_raw))
-        fps = data.get("output_fps")
-        if fps is not None:
-            try:
-                fps = float(fps)
-            except (TypeError, ValueError):
-                raise SessionError(f"output_fps must be a number or null, got {fps!r}") from None
-            if fps <= 0:
-                raise SessionError(f"output_fps must be > 0, got {fps}")
+        wrist = tuple(_stream(w, f"wrist[{i}]", "name", f"wrist{i}", root) for i, w in enumerate(wrist_raw))
+        fps = _output_fps(data.get("output_fps"))
         kp_raw = data.get("keypoints") or {}
         if not isinstance(kp_raw, Mapping):
             raise SessionError("'keypoints' must map exo camera names to keypoint files")
         bad_kp = sorted(set(kp_raw) - set(names))
         if bad_kp:
             raise SessionError(f"keypoints given for unknown exo cameras {bad_kp}; exo cameras are {names}")
-        keypoints = {str(k): resolve(v, f"keypoints.{k}") for k, v in kp_raw.items()}
+        keypoints = {str(k): _resolve(v, f"keypoints.{k}", root) for k, v in kp_raw.items()}
+        calib = data.get("calibration")
+        calibration_path = _resolve(calib, "calibration", root) if "calibration" in data else None
         return cls(
             root=root,
             instruction=instruction,
-            exo=tuple(exo),
-            calibration_path=resolve(data["calibration"], "calibration") if "calibration" in data else None,
+            exo=exo,
+            calibration_path=calibration_path,
             ego=ego,
             wrist=wrist,
             output_fps=fps,
@@ -239,6 +203,60 @@ class Session:
         with atomic_path(path) as tmp:
             tmp.write_text(text)
         return path
+
+
+def _resolve(p: object, what: str, root: Path) -> Path:
+    """A session file path, relative ones resolved against ``root``."""
+    if not isinstance(p, str | os.PathLike) or not str(p):
+        raise SessionError(f"{what}: expected a file path, got {p!r}")
+    q = Path(p).expanduser()
+    return Path(os.path.normpath(q if q.is_absolute() else (root / q)))
+
+
+def _stream(entry: object, what: str, name_key: str | None, default_name: str, root: Path) -> Stream:
+    """One ``{path, offset_s}`` entry (or a bare path) of the yaml."""
+    if isinstance(entry, str):
+        entry = {"path": entry}
+    _reject_unknown_keys(entry, ("path", "offset_s", *((name_key,) if name_key else ())), what)
+    if not isinstance(entry, Mapping) or "path" not in entry:
+        raise SessionError(f"{what}: expected {{path: ..., offset_s: ...}}, got {entry!r}")
+    name = str(entry.get(name_key, default_name)) if name_key else default_name
+    try:
+        offset = float(entry.get("offset_s", 0.0) or 0.0)
+    except (TypeError, ValueError):
+        raise SessionError(f"{what}: offset_s must be a number, got {entry.get('offset_s')!r}") from None
+    return Stream(name, _resolve(entry["path"], f"{what}.path", root), offset)
+
+
+def _exo_streams(exo_raw: object, root: Path, optional: bool = False) -> tuple[Stream, ...]:
+    """The ``exo`` list: at least one entry (none needed when ``optional``: a skeleton session),
+    unique camera names (default: the file stem)."""
+    if optional and not exo_raw:
+        return ()
+    if not isinstance(exo_raw, Sequence) or isinstance(exo_raw, str) or len(exo_raw) == 0:
+        raise SessionError("'exo' must list at least one {camera, path} entry (or give a 'skeleton')")
+    exo = []
+    for i, e in enumerate(exo_raw):
+        default = Path(str(e.get("path", f"exo{i}") if isinstance(e, Mapping) else e)).stem
+        exo.append(_stream(e, f"exo[{i}]", "camera", default, root))
+    names = [s.name for s in exo]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise SessionError(f"exo camera names must be unique; repeated: {dup}")
+    return tuple(exo)
+
+
+def _output_fps(fps: object) -> float | None:
+    """``output_fps``: a positive number or null."""
+    if fps is None:
+        return None
+    try:
+        fps = float(fps)
+    except (TypeError, ValueError):
+        raise SessionError(f"output_fps must be a number or null, got {fps!r}") from None
+    if fps <= 0:
+        raise SessionError(f"output_fps must be > 0, got {fps}")
+    return fps
 
 
 _FINGERPRINT_BYTES = 1 << 20  # head and tail of each file read for its fingerprint

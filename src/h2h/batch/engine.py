@@ -27,9 +27,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
-
-import ray
+from typing import TYPE_CHECKING, Any
 
 from h2h.atomic import atomic_path
 from h2h.batch import worker
@@ -40,6 +38,9 @@ from h2h.dataset.lerobot_v3 import read_info
 from h2h.dataset.merge import merge_lerobot_v3
 from h2h.embodiment import DEFAULT_ROBOT
 from h2h.errors import BatchError, H2HError, UnknownNameError
+
+if TYPE_CHECKING:
+    import ray
 
 #: Default stages of a batch: the whole convert chain except the per-session review videos.
 DEFAULT_STAGES: tuple[str, ...] = ("recover", "retarget", "export", "report")
@@ -120,6 +121,8 @@ def _check_stages(stages: tuple[str, ...]) -> None:
 
 def _init_ray(config: BatchConfig) -> bool:
     """Start or join Ray unless it is running; True when this call started it."""
+    import ray  # lazy: Ray takes seconds to import, and only `h2h batch` needs it
+
     if ray.is_initialized():
         return False
     kwargs: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
@@ -135,6 +138,8 @@ def _init_ray(config: BatchConfig) -> bool:
 
 def _submit(spec: SessionSpec, out_root: Path, config: BatchConfig, key: str) -> ray.ObjectRef:
     """Submit the chain of steps of ``spec``; returns the ref of the last step's outcome."""
+    import ray  # lazy: see _init_ray
+
     step_fn = ray.remote(worker.run_step)
     steps = worker.steps_of(spec, config.stages)
     task_cfg = config.task_config()
@@ -201,6 +206,8 @@ def run_batch(
     note = progress or (lambda *_: None)
     note(len(outcomes), total, 0, {})
     started = _init_ray(config) if todo else False
+    import ray  # lazy: see _init_ray
+
     try:
         refs = {_submit(s, out, config, keys[s.id]): s for s in todo}
         pending = list(refs)

@@ -36,7 +36,9 @@ from typing import NamedTuple
 import numpy as np
 
 from h2h.capture.calibration import Calibration, CameraCalibration
-from h2h.errors import CalibrationError
+from h2h.capture.video import VideoReader
+from h2h.errors import CalibrationError, UnknownNameError
+from h2h.kinematics.lie import so3_exp
 
 #: Board lying face up on the floor -> world with Z up (rotation by pi about the board x axis).
 T_WORLD_BOARD_FLOOR = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -79,8 +81,6 @@ class CharucoBoard:
 
         names = [n for n in dir(cv2.aruco) if n.startswith("DICT_")]
         if self.dictionary not in names:
-            from h2h.errors import UnknownNameError
-
             raise UnknownNameError("ArUco dictionary", self.dictionary, names)
         dic = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
         board = cv2.aruco.CharucoBoard(
@@ -116,10 +116,8 @@ class CharucoBoard:
 
 
 def _pose_matrix(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
-    import cv2
-
     T = np.eye(4)
-    T[:3, :3] = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))[0]
+    T[:3, :3] = so3_exp(np.asarray(rvec, dtype=np.float64).reshape(3))
     T[:3, 3] = np.asarray(tvec, dtype=np.float64).reshape(3)
     return T
 
@@ -231,8 +229,6 @@ def _iter_frames(source, stride: int) -> Iterator[np.ndarray]:
     """
     import cv2
 
-    from h2h.capture.video import VideoReader
-
     if isinstance(source, str | os.PathLike):
         for i, _, rgb in VideoReader(Path(source)):
             if i % stride == 0:
@@ -293,7 +289,7 @@ def _average_rotation(Rs: list[np.ndarray]) -> np.ndarray:
     return R
 
 
-def calibrate_charuco(
+def calibrate_charuco(  # noqa: C901 - one pass in the documented order: detect, intrinsics, extrinsics, checks
     views: Mapping[str, object],
     board: CharucoBoard,
     T_world_board: np.ndarray | None = None,

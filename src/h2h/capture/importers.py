@@ -57,6 +57,7 @@ import numpy as np
 
 from h2h.capture.calibration import Calibration, CameraCalibration
 from h2h.errors import CalibrationError, UnknownNameError
+from h2h.kinematics.lie import so3_exp
 
 FORMATS: tuple[str, ...] = ("qualisys", "pose2sim", "anipose", "handpose3d", "h2h")
 
@@ -66,12 +67,6 @@ _QUALISYS_TO_CV = np.diag([1.0, -1.0, -1.0])
 
 def _natural_key(s: str) -> list:
     return [int(c) if c.isdigit() else c.lower() for c in re.split(r"(\d+)", s)]
-
-
-def _rodrigues(rvec: np.ndarray) -> np.ndarray:
-    import cv2
-
-    return cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))[0]
 
 
 def import_qualisys(path: str | os.PathLike, distortion_scale: float = 1.0) -> Calibration:
@@ -175,7 +170,7 @@ def _import_opencv_toml(path: Path, translation_scale: float, fmt: str) -> Calib
             raise CalibrationError(f"{path}: camera {name!r} is a fisheye model, which h2h does not support")
         try:
             rot = np.asarray(table["rotation"], dtype=np.float64)
-            R = _rodrigues(rot) if rot.size == 3 else rot.reshape(3, 3)
+            R = so3_exp(rot.reshape(3)) if rot.size == 3 else rot.reshape(3, 3)
             t = np.asarray(table["translation"], dtype=np.float64).reshape(3) * translation_scale
             size = tuple(int(round(float(v))) for v in table["size"])
         except (TypeError, ValueError) as exc:

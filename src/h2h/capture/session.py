@@ -6,14 +6,14 @@ artifact layer (:mod:`h2h.artifacts.session`).
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 from h2h.artifacts.session import Session
 from h2h.capture.calibration import Calibration
-from h2h.capture.video import align_streams, decode_all, nominal_fps, probe, timestamps
+from h2h.capture.timeline import align_streams, nominal_fps
+from h2h.capture.video import decode_all, probe, timestamps
 from h2h.errors import H2HError, SessionError, VideoError
 
 
@@ -99,9 +99,7 @@ class SessionReport:
         }
 
 
-def check_session(
-    session: Session | str | os.PathLike, raise_on_error: bool = False, decode: bool = True
-) -> SessionReport:
+def check_session(session: Session, raise_on_error: bool = False, decode: bool = True) -> SessionReport:  # noqa: C901 - collects every problem of every stream in one pass (each check a short branch)
     """Validate a session: files exist and decode, calibration covers exo cameras at their sizes.
 
     Checks, collecting every problem (not just the first):
@@ -115,12 +113,10 @@ def check_session(
     - each keypoint file exists.
 
     Args:
-        session: a :class:`Session` or the path of a ``session.yaml``.
+        session: the session (``Session.load(path)`` reads a ``session.yaml``).
         raise_on_error: raise :class:`SessionError` listing all problems instead of returning.
         decode: decode every frame of every stream (slower; False probes only).
     """
-    if not isinstance(session, Session):
-        session = Session.load(session)
     errors: list[str] = []
     calib = None
     if session.calibration_path is not None:

@@ -1,22 +1,14 @@
-"""Video probing and decoding with PyAV, and time alignment of several streams.
+"""Video I/O with PyAV: probing, decoding in order, random access by time, and H.264 encoding.
 
 Frame times always come from presentation timestamps (``frame.pts * time_base``), never from
-``index / fps``, so variable-rate and dropped-frame videos keep their true timing.
-
-Alignment (:func:`align_streams`): each stream ``s`` has frame times ``ts_s`` (seconds, its own
-clock) and an offset ``o_s`` such that the frame's time on the common clock is ``ts_s + o_s``.
-The output timeline is ``t_out = t0 + k / output_fps`` over the span covered by all streams (or
-the union of the streams' own times when ``output_fps`` is None). For every output time the
-nearest frame of each stream is chosen; if it is further than ``tolerance_s`` away the index is
-``-1`` (a gap, reported as dropped). A stream frame chosen for two output times is reported as
-duplicated; a frame chosen for none is reported as skipped.
+``index / fps``, so variable-rate and dropped-frame videos keep their true timing. Matching
+frames of several streams in time is :mod:`h2h.capture.timeline`.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Iterator, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable, Iterator
 from fractions import Fraction
 from pathlib import Path
 from typing import NamedTuple
@@ -24,7 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from h2h.atomic import atomic_path
-from h2h.errors import VideoError
+from h2h.errors import UnknownNameError, VideoError
 
 
 class VideoInfo(NamedTuple):
@@ -149,8 +141,6 @@ class VideoReader:
                 (H, W, 3, for OpenCV) or ``"gray"`` (H, W).
         """
         if format not in ("rgb24", "bgr24", "gray"):
-            from h2h.errors import UnknownNameError
-
             raise UnknownNameError("pixel format", format, ("rgb24", "bgr24", "gray"))
         self.format = format
         self.path = Path(path)
@@ -269,209 +259,67 @@ def timestamps(path: str | os.PathLike) -> np.ndarray:
     return t
 
 
-@dataclass(frozen=True)
-class StreamAlignment:
-    """Per-stream result of :func:`align_streams`.
-
-    Attributes:
-        index: (T,) int64 frame index for each output time, -1 where no frame is within tolerance.
-        error_s: (T,) f64 |stream time + offset - t_out| [s] (NaN where ``index`` is -1).
-        num_dropped: output times with no frame within tolerance.
-        num_duplicated: output times that reuse a frame already used by the previous output time.
-        num_skipped: stream frames (within the output span) used by no output time.
-        gaps: list of ``(start_s, end_s)`` spans of output time with no frame.
-    """
-
-    index: np.ndarray
-    error_s: np.ndarray
-    num_dropped: int
-    num_duplicated: int
-    num_skipped: int
-    gaps: list[tuple[float, float]] = field(default_factory=list)
-
-
-@dataclass(frozen=True)
-class Alignment:
-    """Output timeline and per-stream frame indices (see :func:`align_streams`).
-
-    Attributes:
-        t_out: (T,) output times [s] on the common clock.
-        fps: output rate [Hz].
-        streams: ``{name: StreamAlignment}``.
-        tolerance_s: the tolerance used [s].
-    """
-
-    t_out: np.ndarray
-    fps: float
-    streams: dict[str, StreamAlignment]
-    tolerance_s: float
-
-    def index(self, name: str) -> np.ndarray:
-        """(T,) frame indices of stream ``name`` (-1 = none)."""
-        from h2h.errors import UnknownNameError
-
-        if name not in self.streams:
-            raise UnknownNameError("stream", name, self.streams)
-        return self.streams[name].index
-
-    def report(self) -> dict:
-        """JSON-ready summary: frames, fps, and dropped/duplicated/skipped per stream."""
-        return {
-            "frames": int(self.t_out.size),
-            "fps": float(self.fps),
-            "tolerance_s": float(self.tolerance_s),
-            "streams": {
-                n: {
-                    "dropped": s.num_dropped,
-                    "duplicated": s.num_duplicated,
-                    "skipped": s.num_skipped,
-                    "max_error_ms": float(np.nanmax(s.error_s) * 1e3)
-                    if np.isfinite(s.error_s).any()
-                    else None,
-                    "gaps_s": [list(g) for g in s.gaps],
-                }
-                for n, s in self.streams.items()
-            },
-        }
-
-
-def nominal_fps(t_s: np.ndarray) -> float:
-    """Frame rate [Hz] from timestamps: 1 / median frame interval (0 for < 2 frames)."""
-    t_s = np.asarray(t_s, dtype=np.float64)
-    if t_s.size < 2:
-        return 0.0
-    dt = np.median(np.diff(t_s))
-    return float(1.0 / dt) if dt > 0 else 0.0
-
-
-def nearest_frame(frame_t_s: np.ndarray, t_s: np.ndarray) -> np.ndarray:
-    """(T,) index of the frame time nearest to each query time (ties go to the earlier frame).
+def encode_mp4(
+    path: str | os.PathLike,
+    frames: Iterable[np.ndarray],
+    fps: float,
+    crf: int = 23,
+    preset: str = "veryfast",
+    *,
+    codec: str = "libx264",
+    gop: int | None = None,
+    b_frames: int | None = None,
+    size: tuple[int, int] | None = None,
+    on_frame: Callable[[int, np.ndarray], None] | None = None,
+) -> tuple[Path, int, tuple[int, int]]:
+    """Encode RGB uint8 frames (all the same size) to an H.264 MP4, atomically; frame k at k / fps.
 
     Args:
-        frame_t_s: (N,) sorted frame times [s], N >= 1.
-        t_s: (T,) query times [s].
-    """
-    ft = np.asarray(frame_t_s, np.float64)
-    t = np.asarray(t_s, np.float64)
-    if ft.size == 1:
-        return np.zeros(t.shape, np.int64)
-    j = np.clip(np.searchsorted(ft, t), 1, ft.size - 1)
-    return np.where(np.abs(t - ft[j - 1]) <= np.abs(ft[j] - t), j - 1, j).astype(np.int64)
-
-
-def align_streams(
-    stream_timestamps: Mapping[str, np.ndarray],
-    offsets_s: Mapping[str, float] | None = None,
-    output_fps: float | None = None,
-    tolerance_s: float | None = None,
-    reference: str | None = None,
-) -> Alignment:
-    """Align several streams on one output timeline by nearest timestamp.
-
-    Args:
-        stream_timestamps: ``{name: (N_s,) increasing frame times [s]}`` on each stream's clock.
-        offsets_s: ``{name: offset [s]}`` added to that stream's times (default 0).
-        output_fps: output rate [Hz]; None = the ``reference`` stream's nominal rate.
-        tolerance_s: max |frame time - output time| to accept a frame [s]; None = half an output
-            frame period.
-        reference: stream whose rate is the default output rate (default: the first stream).
-            The ego stream should be passed here when there is one.
+        path: output file (``.mp4``).
+        frames: (H, W, 3) uint8 RGB frames.
+        fps: frame rate [Hz].
+        crf, preset: x264 quality and speed.
+        codec: FFmpeg encoder name.
+        gop: keyframe interval [frames] (None: the encoder's default).
+        b_frames: number of B-frames (None: the encoder's default; 0 for exact random access).
+        size: ``(width, height)`` every frame must have; None: the first frame's size, odd sizes
+            padded by one pixel (yuv420p needs even sizes).
+        on_frame: optional ``on_frame(k, rgb)`` called with each frame before it is encoded.
 
     Returns:
-        :class:`Alignment`. The output span is the intersection of the streams' (offset) spans.
+        ``(path, n, (w, h))``.
 
     Raises:
-        VideoError: no streams, empty / non-increasing timestamps, or streams that do not overlap.
-    """
-    if not stream_timestamps:
-        raise VideoError("align_streams: no streams given")
-    offsets_s = dict(offsets_s or {})
-    names = list(stream_timestamps)
-    ref = names[0] if reference is None else reference
-    if ref not in stream_timestamps:
-        from h2h.errors import UnknownNameError
-
-        raise UnknownNameError("stream", ref, names)
-    shifted: dict[str, np.ndarray] = {}
-    for n in names:
-        t = np.asarray(stream_timestamps[n], dtype=np.float64).reshape(-1)
-        if t.size == 0 or not np.all(np.isfinite(t)):
-            raise VideoError(f"stream {n!r}: empty or non-finite timestamps")
-        if np.any(np.diff(t) <= 0):
-            raise VideoError(f"stream {n!r}: timestamps are not strictly increasing")
-        shifted[n] = t + float(offsets_s.get(n, 0.0))
-    fps = float(output_fps) if output_fps else nominal_fps(shifted[ref])
-    if fps <= 0:
-        raise VideoError(f"stream {ref!r}: frame rate unknown (fewer than 2 frames); set output_fps")
-    period = 1.0 / fps
-    tol = 0.5 * period if tolerance_s is None else float(tolerance_s)
-    # Span covered by every stream (with half a frame of slack at each end).
-    t0 = max(shifted[n][0] for n in names)
-    t1 = min(shifted[n][-1] for n in names)
-    if t1 < t0 - tol:
-        spans = ", ".join(f"{n}: [{shifted[n][0]:.3f}, {shifted[n][-1]:.3f}]s" for n in names)
-        raise VideoError(f"streams do not overlap in time ({spans}); check the offsets_s")
-    n_out = max(int(np.floor((t1 - t0) / period + 1e-6)) + 1, 1)
-    t_out = t0 + np.arange(n_out) * period  # (T,)
-    out: dict[str, StreamAlignment] = {}
-    for n in names:
-        t = shifted[n]
-        nearest = nearest_frame(t, t_out)
-        err = np.abs(t[nearest] - t_out)
-        ok = err <= tol + 1e-9
-        index = np.where(ok, nearest, -1)
-        err = np.where(ok, err, np.nan)
-        used = index[ok]
-        dup = int(np.sum((index[1:] >= 0) & (index[1:] == index[:-1])))
-        in_span = (t >= t_out[0] - tol) & (t <= t_out[-1] + tol)
-        skipped = int(in_span.sum() - np.unique(used).size)
-        gaps = []
-        miss = ~ok
-        k = 0
-        while k < n_out:
-            if miss[k]:
-                k2 = k
-                while k2 + 1 < n_out and miss[k2 + 1]:
-                    k2 += 1
-                gaps.append((float(t_out[k]), float(t_out[k2])))
-                k = k2 + 1
-            else:
-                k += 1
-        out[n] = StreamAlignment(index, err, int(miss.sum()), dup, max(skipped, 0), gaps)
-    return Alignment(t_out, fps, out, tol)
-
-
-def encode_mp4(
-    path: str | os.PathLike, frames: Iterable[np.ndarray], fps: float, crf: int = 23, preset: str = "veryfast"
-) -> tuple[Path, int, tuple[int, int]]:
-    """Encode RGB uint8 frames (all the same size) to an H.264 MP4, atomically.
-
-    Odd sizes are padded by one pixel (yuv420p needs even sizes). Returns ``(path, n, (w, h))``.
+        VideoError: a frame of another size or dtype, or no frames at all.
     """
     import av
 
     path = Path(path)
-    n, size = 0, (0, 0)
+    rate = Fraction(float(fps)).limit_denominator(1001)
+    options = {"crf": str(crf), "preset": preset}
+    if gop is not None:
+        options["g"] = str(gop)
+    if b_frames is not None:
+        options["bf"] = str(b_frames)
+    n, required = 0, size
     with atomic_path(path, suffix=".mp4") as tmp:
-        container = av.open(str(tmp), mode="w")
+        container = av.open(str(tmp), mode="w", format="mp4")
         try:
             stream = None
             for rgb in frames:
-                rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
+                rgb = _even_rgb(rgb, n, required)
                 h, w = rgb.shape[:2]
-                if h % 2 or w % 2:
-                    rgb = np.pad(rgb, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
-                    h, w = rgb.shape[:2]
+                if on_frame is not None:
+                    on_frame(n, rgb)
                 if stream is None:
-                    stream = container.add_stream(
-                        "libx264", rate=Fraction(float(fps)).limit_denominator(1001)
-                    )
+                    stream = container.add_stream(codec, rate=rate, options=options)
                     stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
-                    stream.options = {"crf": str(crf), "preset": preset}
                     size = (w, h)
                 elif (w, h) != size:
                     raise VideoError(f"frame {n} is {w}x{h}, the video is {size[0]}x{size[1]}")
-                for packet in stream.encode(av.VideoFrame.from_ndarray(rgb, format="rgb24")):
+                frame = av.VideoFrame.from_ndarray(rgb, format="rgb24")
+                frame.pts, frame.time_base = n, 1 / rate
+                for packet in stream.encode(frame):
                     container.mux(packet)
                 n += 1
             if stream is None:
@@ -483,58 +331,102 @@ def encode_mp4(
     return path, n, size
 
 
-def write_synthetic_video(
-    path: str | os.PathLike,
-    frame_pts: np.ndarray | int,
-    width: int = 64,
-    height: int = 48,
-    rate: int = 30,
-    codec: str = "mpeg4",
-    frames_rgb: np.ndarray | None = None,
-    rotation_deg: float = 0.0,
-) -> Path:
-    """SYNTHETIC: write a small test video with chosen presentation timestamps.
+def _even_rgb(rgb: np.ndarray, k: int, size: tuple[int, int] | None) -> np.ndarray:
+    """Frame ``k`` as contiguous uint8 RGB: checked against ``size``, or padded to even sides."""
+    rgb = np.asarray(rgb)
+    if size is not None:
+        w, h = size
+        if rgb.shape != (h, w, 3) or rgb.dtype != np.uint8:
+            raise VideoError(
+                f"video frame {k} has shape {rgb.shape} dtype {rgb.dtype}, expected ({h}, {w}, 3) uint8"
+            )
+        return np.ascontiguousarray(rgb)
+    rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
+    h, w = rgb.shape[:2]
+    if h % 2 or w % 2:
+        rgb = np.pad(rgb, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
+    return rgb
 
-    Args:
-        path: output file (the container is picked from its suffix, e.g. ``.mp4``).
-        frame_pts: (N,) increasing integer pts in units of ``1/rate`` s (gaps = dropped
-            frames), or a frame count N for ``0..N-1``.
-        width, height: frame size [px] (even numbers for yuv420p).
-        rate: time base denominator and nominal rate [Hz].
-        codec: FFmpeg encoder name.
-        frames_rgb: optional (N, H, W, 3) uint8 frames; default: frame ``i`` is uniform gray
-            ``(20 i) mod 256`` with a white square whose column encodes ``i``.
-        rotation_deg: display rotation written into the stream (0 = none).
 
-    Returns:
-        ``path``.
-    """
+def probe_stream_info(path: str | os.PathLike) -> dict:
+    """``video.*`` info entries read from an encoded file (as LeRobot's get_video_info does)."""
     import av
 
-    pts = np.arange(frame_pts) if np.isscalar(frame_pts) else np.asarray(frame_pts, dtype=np.int64)
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        container = av.open(str(tmp), "w")
+    with av.open(str(path)) as container:
+        s = container.streams.video[0]
+        return {
+            "video.height": s.height,
+            "video.width": s.width,
+            "video.codec": s.codec.canonical_name,
+            "video.pix_fmt": s.pix_fmt,
+            "video.fps": int(s.base_rate),
+            "video.channels": 3,
+            "has_audio": len(container.streams.audio) > 0,
+        }
+
+
+class VideoFrameReader:
+    """Random access to frames of one MP4 by timestamp (seek to keyframe, decode forward).
+
+    Keeps the container open; consecutive requests inside the same GOP decode forward without
+    seeking again. Use one reader per worker process.
+    """
+
+    def __init__(self, path: str | os.PathLike, tolerance_s: float):
+        import av
+
+        self.path = Path(path)
+        self.tolerance_s = float(tolerance_s)
         try:
-            stream = container.add_stream(codec, rate=rate)
-            stream.width, stream.height, stream.pix_fmt = width, height, "yuv420p"
-            stream.time_base = Fraction(1, rate)
-            if rotation_deg:
-                stream.set_display_rotation(rotation_deg)
-            for i, p in enumerate(pts):
-                if frames_rgb is not None:
-                    img = np.ascontiguousarray(frames_rgb[i], dtype=np.uint8)
-                else:
-                    img = np.full((height, width, 3), (20 * i) % 256, np.uint8)
-                    x = (4 * i) % max(width - 4, 1)
-                    img[: height // 4, x : x + 4] = 255
-                frame = av.VideoFrame.from_ndarray(img, format="rgb24")
-                frame.pts = int(p)
-                frame.time_base = Fraction(1, rate)
-                for pkt in stream.encode(frame):
-                    container.mux(pkt)
-            for pkt in stream.encode():
-                container.mux(pkt)
-        finally:
-            container.close()
-    return path
+            self._container = av.open(str(self.path))
+        except (av.FFmpegError, OSError) as exc:
+            raise VideoError(f"{self.path}: cannot open video ({exc})") from exc
+        self._stream = self._container.streams.video[0]  # single-threaded: safe across fork()
+        self._tb = float(self._stream.time_base)
+        self._iter: Iterator | None = None
+        self._last: tuple[float, np.ndarray] | None = None
+
+    def close(self) -> None:
+        self._container.close()
+
+    def _frames(self) -> Iterator[tuple[float, np.ndarray]]:
+        # threads=1: swscale's thread pool deadlocks in a fork()ed DataLoader worker once the
+        # parent process has converted a frame.
+        for frame in self._container.decode(self._stream):
+            yield float(frame.pts * self._tb), frame.to_ndarray(format="rgb24", threads=1)
+
+    def frame_at(self, t_s: float) -> np.ndarray:
+        """The (H, W, 3) uint8 frame whose pts is within ``tolerance_s`` of ``t_s`` [s]."""
+        if self._last is not None and abs(self._last[0] - t_s) <= self.tolerance_s:
+            return self._last[1]
+        if self._last is None or t_s < self._last[0] or t_s - self._last[0] > 1.0:
+            self._container.seek(
+                int(max(t_s - self.tolerance_s, 0.0) / self._tb),
+                stream=self._stream,
+                backward=True,
+                any_frame=False,
+            )
+            self._iter = self._frames()
+        assert self._iter is not None
+        for pts, rgb in self._iter:
+            self._last = (pts, rgb)
+            if abs(pts - t_s) <= self.tolerance_s:
+                return rgb
+            if pts > t_s + self.tolerance_s:
+                break
+        self._last = None
+        raise VideoError(f"{self.path}: no frame within {self.tolerance_s * 1e3:.1f} ms of t={t_s:.4f}s")
+
+
+def read_all_frames(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """Decode every frame: ``(pts_s (N,), rgb (N, H, W, 3) uint8)``. For tests and small files."""
+    import av
+
+    with av.open(str(path)) as container:
+        s = container.streams.video[0]
+        tb = float(s.time_base)
+        pts, frames = [], []
+        for frame in container.decode(s):
+            pts.append(frame.pts * tb)
+            frames.append(frame.to_ndarray(format="rgb24", threads=1))
+    return np.asarray(pts), np.stack(frames)

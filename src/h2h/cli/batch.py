@@ -6,12 +6,14 @@ from pathlib import Path
 
 import typer
 
+from h2h.batch.engine import BatchConfig, run_batch
+from h2h.batch.sources import collect_sources
+from h2h.cli.export import _parse_hw
 from h2h.console import console, print_json, progress
+from h2h.errors import ConfigError
 
 
 def _parse_cpus(items: list[str]) -> dict[str, float]:
-    from h2h.errors import ConfigError
-
     out = {"recover": 1.0}
     for item in items:
         stage, _, n = item.partition("=")
@@ -58,9 +60,6 @@ def register(app: typer.Typer) -> None:
 
         Exit code 0: every session landed in the dataset; 4: some did; 1: none did.
         """
-        from h2h.batch.engine import BatchConfig, run_batch
-        from h2h.batch.sources import collect_sources
-        from h2h.cli.export import _parse_hw
 
         specs = collect_sources(sources)
         cpus = _parse_cpus(stage_cpus)

@@ -6,15 +6,21 @@ from pathlib import Path
 
 import typer
 
+from h2h.artifacts import Labels
+from h2h.cli._options import require_positive
 from h2h.cli._tables import print_convert_summary
 from h2h.cli.robot import ROBOT_HELP
-from h2h.console import make_console
-from h2h.convert.demo import DEMO_SECONDS
+from h2h.console import make_console, print_json, progress
+from h2h.convert.demo import DEMO_SECONDS, RELIABLE, run_demo
+from h2h.convert.pipeline import ConvertConfig, convert_session
+from h2h.embodiment import load_robot
+from h2h.errors import UnknownNameError
+from h2h.replay.video import robot_stills, write_replay_video
+from h2h.report.html import build_report, find_episodes
 
 
 def _bar():
     """A progress bar with one task per stage; returns ``(progress, callback)``."""
-    from h2h.console import progress
 
     bar = progress()
     tasks: dict[str, int] = {}
@@ -42,9 +48,6 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         """Run recover -> retarget -> export -> replay -> recording -> report on a session."""
-        from h2h.console import print_json
-        from h2h.convert.pipeline import ConvertConfig, convert_session
-        from h2h.embodiment import load_robot
 
         robots = [load_robot(r) for r in robot] or None
         bar, note = _bar()
@@ -77,21 +80,14 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print paths and summary numbers as JSON"),
     ) -> None:
         """SYNTHETIC demo: render an ego-exo session, convert it, and print where everything is."""
-        from h2h.cli._options import require_positive
-        from h2h.console import print_json
-        from h2h.convert.demo import RELIABLE, run_demo
 
         require_positive(seconds=seconds)
         if detector not in ("auto", "on", "off"):
-            from h2h.errors import UnknownNameError
-
             raise UnknownNameError("detector mode", detector, ("auto", "on", "off"))
         use = {"auto": None, "on": True, "off": False}[detector]
         bar, note = _bar()
         with bar:
             if fast:
-                from h2h.convert.pipeline import ConvertConfig
-
                 res = run_demo(
                     out_dir,
                     motion=motion,
@@ -170,14 +166,11 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         """Kinematic MuJoCo replay of labels.npz on the robot's scene to MP4 (front and side cameras)."""
-        from h2h.console import print_json
-        from h2h.embodiment import load_robot
-        from h2h.replay.video import write_replay_video
 
         bar, note = _bar()
         with bar:
             res = write_replay_video(
-                labels,
+                Labels.load(labels),
                 output,
                 cameras=tuple(camera),
                 width=width,
@@ -202,10 +195,6 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
     ) -> None:
         """Self-contained HTML quality report with PNG plots per episode."""
-        from h2h.console import print_json
-        from h2h.embodiment import load_robot
-        from h2h.replay.video import robot_stills
-        from h2h.report.html import build_report, find_episodes
 
         eps = find_episodes(out_dir)
         bar, note = _bar()

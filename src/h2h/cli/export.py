@@ -6,12 +6,14 @@ from pathlib import Path
 
 import typer
 
+from h2h.artifacts import Labels, Session
 from h2h.console import console, print_json, progress
+from h2h.dataset.export import check_labels_match_session, export_labels
+from h2h.embodiment import load_robot
+from h2h.errors import ConfigError
 
 
 def _parse_hw(text: str | None) -> tuple[int, int] | None:
-    from h2h.errors import ConfigError
-
     if text is None:
         return None
     try:
@@ -45,9 +47,6 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         """Export retargeted labels and the session's ego video as a LeRobot v3.0 dataset episode."""
-        from h2h.artifacts import Labels, Session
-        from h2h.dataset.export import check_labels_match_session, export_labels
-        from h2h.embodiment import load_robot
 
         labels, session = Labels.load(labels), Session.load(session)
         check_labels_match_session(labels, session)  # before the progress bar: a wrong pair is one line

@@ -8,6 +8,7 @@ from pathlib import Path
 import typer
 
 from h2h.console import console, print_json
+from h2h.importers import import_source
 
 
 def register(app: typer.Typer) -> None:
@@ -40,7 +41,6 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print what was written as JSON"),
     ) -> None:
         """Import existing motion as a skeleton session that `h2h convert` and `h2h batch` read."""
-        from h2h.importers import import_source
 
         options = dict(
             instruction=instruction,

@@ -20,13 +20,26 @@ that are hidden by default (see :mod:`h2h.native_log`).
 
 from __future__ import annotations
 
-import importlib
 import os
 import sys
 
 import typer
 from rich.markup import escape
 
+from h2h import __version__
+from h2h.cli import (
+    batch,
+    cache,
+    convert,
+    export,
+    importers,
+    policy,
+    recover,
+    retarget,
+    robot,
+    session,
+    tokenizer,
+)
 from h2h.console import console
 from h2h.errors import H2HError
 from h2h.native_log import VERBOSE_ENV
@@ -45,16 +58,17 @@ app = typer.Typer(
 
 # One module per command area. Each module defines register(app).
 _AREAS = (
-    "robot",  # h2h robot build|measure|info|render
-    "session",  # h2h session make|check, h2h calib import|charuco
-    "recover",  # h2h recover
-    "retarget",  # h2h retarget
-    "export",  # h2h export
-    "convert",  # h2h convert, demo, replay, report
-    "importers",  # h2h import FORMAT SRC
-    "batch",  # h2h batch SOURCES
-    "tokenizer",  # h2h tokenizer fit|diagnose
-    "policy",  # h2h train, serve, eval-policy
+    robot,  # h2h robot build|measure|info|render
+    session,  # h2h session make|check, h2h calib import|charuco
+    recover,  # h2h recover
+    retarget,  # h2h retarget
+    export,  # h2h export
+    convert,  # h2h convert, demo, replay, report
+    cache,  # h2h cache prune
+    importers,  # h2h import FORMAT SRC
+    batch,  # h2h batch SOURCES
+    tokenizer,  # h2h tokenizer fit|diagnose
+    policy,  # h2h train, serve, eval-policy
 )
 
 # Old option names, still accepted (not shown in --help): every output is -o/--out now.
@@ -75,13 +89,12 @@ def _root(
 @app.command("version")
 def version() -> None:
     """Print the h2h version."""
-    from h2h import __version__
 
     print(__version__)
 
 
 for _area in _AREAS:
-    importlib.import_module(f"h2h.cli.{_area}").register(app)
+    _area.register(app)
 
 
 def _walk(command) -> list:

@@ -10,11 +10,13 @@ import typer
 from h2h.cli.robot import ROBOT_HELP
 from h2h.console import console, print_json
 from h2h.embodiment import load_robot
+from h2h.policy.config import PhysDexConfig, read_yaml_mapping
+from h2h.policy.serve import PolicyServer
 
 
 def _resolve_checkpoint(path: Path) -> Path:
     """A run folder (``OUT`` of ``h2h train``) or a policy/checkpoint folder -> the policy folder."""
-    from h2h.policy.modeling import resolve_policy_dir
+    from h2h.policy.modeling import resolve_policy_dir  # lazy: torch
 
     return resolve_policy_dir(path)
 
@@ -22,7 +24,6 @@ def _resolve_checkpoint(path: Path) -> Path:
 def _train_config(config: Path | None, init_from: Path | None):
     """The run's config: the YAML file (defaults for what it omits), or with ``--init-from`` the
     pretrained policy's config with the YAML file's keys laid over it."""
-    from h2h.policy.config import PhysDexConfig, read_yaml_mapping
 
     overrides = read_yaml_mapping(config) if config is not None else {}
     if init_from is None:
@@ -74,10 +75,10 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         """Train a PhysDex policy; evaluates on the held-out episodes at the end."""
-        from h2h.policy.distributed import shutdown
-        from h2h.policy.evaluate import episode_split, evaluate_policy
-        from h2h.policy.modeling import PhysDexPolicy
-        from h2h.policy.train import load_chunk_dataset, train
+        from h2h.policy.distributed import shutdown  # lazy: torch
+        from h2h.policy.evaluate import episode_split, evaluate_policy  # lazy: torch
+        from h2h.policy.modeling import PhysDexPolicy  # lazy: torch
+        from h2h.policy.train import load_chunk_dataset, train  # lazy: torch
 
         _set_threads(threads)
         cfg = _train_config(config, init_from)
@@ -146,8 +147,7 @@ def register(app: typer.Typer) -> None:
         threads: int | None = typer.Option(None, "--threads", min=1, help=_THREADS_HELP),
     ) -> None:
         """Serve action chunks over ZeroMQ (client: h2h.policy.serve.PolicyClient)."""
-        from h2h.policy.modeling import PhysDexPolicy
-        from h2h.policy.serve import PolicyServer
+        from h2h.policy.modeling import PhysDexPolicy  # lazy: torch
 
         _set_threads(threads)
         pol = PhysDexPolicy.from_pretrained(_resolve_checkpoint(checkpoint), device=device)
@@ -173,9 +173,9 @@ def register(app: typer.Typer) -> None:
         threads: int | None = typer.Option(None, "--threads", min=1, help=_THREADS_HELP),
     ) -> None:
         """Joint MAE, wrist position/rotation and fingertip errors on held-out episodes."""
-        from h2h.policy.evaluate import episode_split, evaluate_policy
-        from h2h.policy.modeling import PhysDexPolicy
-        from h2h.policy.train import load_chunk_dataset
+        from h2h.policy.evaluate import episode_split, evaluate_policy  # lazy: torch
+        from h2h.policy.modeling import PhysDexPolicy  # lazy: torch
+        from h2h.policy.train import load_chunk_dataset  # lazy: torch
 
         _set_threads(threads)
         pol = PhysDexPolicy.from_pretrained(_resolve_checkpoint(checkpoint))

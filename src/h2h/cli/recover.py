@@ -6,6 +6,14 @@ from pathlib import Path
 
 import typer
 
+from h2h.artifacts import Session
+from h2h.cli._options import require_positive
+from h2h.cli._tables import per_view_table, reprojection_table, status_table
+from h2h.console import make_console, print_json, progress
+from h2h.perception.config import PerceptionConfig
+from h2h.recovery.config import RecoveryConfig
+from h2h.recovery.pipeline import recover_session
+
 
 def register(app: typer.Typer) -> None:
     """Add ``h2h recover`` to the top-level app."""
@@ -44,13 +52,8 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print the summary as JSON on stdout"),
     ) -> None:
         """Recover the demonstrator's metric 3D upper-body + hand skeleton from the exo views."""
-        from h2h.cli._options import require_positive
-        from h2h.console import print_json, progress
 
         require_positive(threshold_px=threshold_px)
-        from h2h.perception.config import PerceptionConfig
-        from h2h.recovery.config import RecoveryConfig
-        from h2h.recovery.pipeline import recover_session
 
         cfg = RecoveryConfig(threshold_px=threshold_px, smooth=not no_smooth,
                              estimate_offsets=estimate_offsets, subject="hands" if hands_only else "body",
@@ -65,14 +68,12 @@ def register(app: typer.Typer) -> None:
                     tasks[stage] = bar.add_task(stage, total=max(total, 1))
                 bar.update(tasks[stage], completed=done, total=max(total, 1))
 
-            result = recover_session(session, output, overlay=overlay, workers=workers, progress=note,
-                                     config=cfg, perception=perception)
+            result = recover_session(Session.load(session), output, overlay=overlay, workers=workers,
+                                     progress=note, config=cfg, perception=perception)
         s = result.summary
         if as_json:
             print_json(s)
             return
-        from h2h.cli._tables import per_view_table, reprojection_table, status_table
-        from h2h.console import make_console
 
         out = make_console()
         out.print(f"[bold]{output}[/]: {s['frames']} frames at {s['fps']:.2f} Hz, {len(s['views'])} views")

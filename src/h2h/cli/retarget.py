@@ -7,11 +7,17 @@ from pathlib import Path
 import numpy as np
 import typer
 
-from h2h.artifacts import LABEL_STATUSES, status_counts
+from h2h.artifacts import LABEL_STATUSES, Skeleton, status_counts
 from h2h.artifacts.labels import clip_verdict
 from h2h.cli._options import require_positive
+from h2h.cli._tables import fmt, print_verdict, status_table
 from h2h.cli.robot import ROBOT_HELP
-from h2h.console import print_json, progress
+from h2h.console import make_console, print_json, progress
+from h2h.embodiment import load_robot
+from h2h.errors import RetargetError
+from h2h.retarget.hand_only import load_hand_keypoints, retarget_hand_keypoints
+from h2h.retarget.model import RobotModel
+from h2h.retarget.retargeter import RetargetConfig, retarget_skeleton
 
 
 def _summary(values: dict[str, np.ndarray]) -> dict[str, dict[str, float | None]]:
@@ -29,9 +35,6 @@ def _print_summary(payload: dict) -> None:
     """Frames, statuses and residuals as tables (stdout)."""
     from rich.markup import escape
     from rich.table import Table
-
-    from h2h.cli._tables import fmt, print_verdict, status_table
-    from h2h.console import make_console
 
     out = make_console()
     out.print(f"wrote {escape(payload['output'])}: {payload['frames']} frames at {payload['fps']:g} Hz")
@@ -68,18 +71,13 @@ def register(app: typer.Typer) -> None:
         json_out: bool = typer.Option(False, "--json", help="Print frames, fps and diagnostics as JSON."),
     ) -> None:
         """Retarget a 3D human skeleton (or one bare hand) to a robot's action space (PrimeU by default)."""
-        from h2h.embodiment import load_robot
-        from h2h.errors import RetargetError
 
         require_positive(fps=fps)
         if smooth_hz is not None and smooth_hz < 0:
             raise typer.BadParameter(f"must be >= 0 (0: off), got {smooth_hz:g}", param_hint="'--smooth-hz'")
-        from h2h.retarget.model import RobotModel
 
         model = RobotModel.from_embodiment(load_robot(robot))
         if hand_keypoints is not None:
-            from h2h.retarget.hand_only import load_hand_keypoints, retarget_hand_keypoints
-
             if side not in ("left", "right"):
                 raise RetargetError(f"--side must be 'left' or 'right', got {side!r}")
             kp = load_hand_keypoints(hand_keypoints)
@@ -109,8 +107,6 @@ def register(app: typer.Typer) -> None:
         else:
             if skeleton is None:
                 raise RetargetError("give a skeleton.npz or --hand-keypoints FILE")
-            from h2h.artifacts import Skeleton
-            from h2h.retarget.retargeter import RetargetConfig, retarget_skeleton
 
             skel = Skeleton.load(skeleton)
             cfg = RetargetConfig() if smooth_hz is None else RetargetConfig(smooth_cutoff_hz=smooth_hz)

@@ -7,6 +7,11 @@ from pathlib import Path
 import typer
 
 from h2h.console import console, print_json
+from h2h.embodiment.generate import build_primeu
+from h2h.embodiment.measure import format_table, measure_mjcf
+from h2h.embodiment.registry import install, installed_robots, load_robot, packaged_robots, user_robots_dir
+from h2h.errors import EmbodimentError, UnknownNameError
+from h2h.replay.render import SceneRenderer, save_png, side_by_side
 
 robot_app = typer.Typer(
     help="Robots: build PrimeU, install one from a URDF + mapping (g1_brainco), inspect, measure, render.",
@@ -29,7 +34,6 @@ def build(
     json_out: bool = typer.Option(False, "--json", help="Print the written files as JSON."),
 ) -> None:
     """Regenerate primeu.urdf, primeu.xml, scene.xml and embodiment.yaml from the spec."""
-    from h2h.embodiment.generate import build_primeu
 
     written = build_primeu(out)
     if json_out:
@@ -51,7 +55,6 @@ def install_cmd(
     copy_meshes: bool = typer.Option(False, "--copy-meshes", help="Copy the meshes instead of linking them."),
 ) -> None:
     """Build a robot folder (URDF, MJCF, scene, embodiment.yaml) from a third-party URDF + our mapping."""
-    from h2h.embodiment.registry import install
 
     path = install(name, source, to, copy_meshes)
     console.print(f"installed {name}: {path}")
@@ -60,7 +63,6 @@ def install_cmd(
 @robot_app.command("list")
 def list_cmd(json_out: bool = typer.Option(False, "--json", help="Print as JSON.")) -> None:
     """Robots shipped with h2h (ready or needing `install`) and robots installed for this user."""
-    from h2h.embodiment.registry import installed_robots, packaged_robots, user_robots_dir
 
     payload = {
         "packaged": packaged_robots(),
@@ -81,9 +83,6 @@ def measure(
     json_out: bool = typer.Option(False, "--json", help="Print the measurements as JSON."),
 ) -> None:
     """Measure shoulder breadth, shoulder-to-head, reach and hand length from the model files."""
-    from h2h.embodiment.measure import format_table, measure_mjcf
-    from h2h.embodiment.registry import load_robot
-    from h2h.errors import EmbodimentError
 
     emb = load_robot(robot)
     if emb.mjcf_path is None:
@@ -105,7 +104,6 @@ def info(
     json_out: bool = typer.Option(False, "--json", help="Print as JSON."),
 ) -> None:
     """Print DoF, action order, groups, sites, mimic and frozen joints."""
-    from h2h.embodiment.registry import load_robot
 
     emb = load_robot(robot)
     payload = emb.info()
@@ -137,10 +135,6 @@ def render(
 ) -> None:
     """Render the robot with MuJoCo (MUJOCO_GL=egl): front and side views (or --views) side by side."""
     import numpy as np
-
-    from h2h.embodiment.registry import load_robot
-    from h2h.errors import EmbodimentError, UnknownNameError
-    from h2h.replay.render import SceneRenderer, save_png, side_by_side
 
     emb = load_robot(robot)
     if emb.scene_path is None:

@@ -6,7 +6,14 @@ from pathlib import Path
 
 import typer
 
-from h2h.errors import ConfigError
+from h2h.artifacts import Session, make_session
+from h2h.capture.charuco import CharucoBoard, calibrate_charuco
+from h2h.capture.importers import fit_image_sizes, import_calibration
+from h2h.capture.session import check_session
+from h2h.capture.video import probe
+from h2h.cli._options import require_positive
+from h2h.console import console, make_console, print_json
+from h2h.errors import ConfigError, UnknownNameError
 
 
 def _split_named(item: str, what: str) -> tuple[str | None, str]:
@@ -32,7 +39,7 @@ def _parse_offsets(items: list[str]) -> dict[str, float]:
     return out
 
 
-def register(app: typer.Typer) -> None:
+def register(app: typer.Typer) -> None:  # noqa: C901 - registers the session and calib commands, each a closure
     """Add ``session`` and ``calib`` command groups to the top-level app."""
     session_app = typer.Typer(help="Capture sessions (session.yaml): make and check.", no_args_is_help=True)
     calib_app = typer.Typer(
@@ -68,9 +75,6 @@ def register(app: typer.Typer) -> None:
         json_out: bool = typer.Option(False, "--json", help="print the check summary as JSON"),
     ) -> None:
         """Write a session.yaml from videos, a calibration and an instruction."""
-        from h2h.artifacts import make_session
-        from h2h.capture.session import check_session
-        from h2h.cli._options import require_positive
 
         require_positive(fps=output_fps)
         exo_map: dict[str, str] = {}
@@ -107,12 +111,8 @@ def register(app: typer.Typer) -> None:
             _print_report(report, json_out)
         path = sess.save(output)
         if json_out and not check:
-            from h2h.console import print_json
-
             print_json({"session": str(path)})
         elif not json_out:
-            from h2h.console import console
-
             console.print(f"wrote {path}")
             if check:
                 console.print(
@@ -129,9 +129,8 @@ def register(app: typer.Typer) -> None:
         json_out: bool = typer.Option(False, "--json", help="print the summary as JSON on stdout"),
     ) -> None:
         """Validate a session: every frame decodes, calibration covers the exo cameras, sizes and rates."""
-        from h2h.capture.session import check_session
 
-        report = check_session(session, decode=not quick)
+        report = check_session(Session.load(session), decode=not quick)
         _print_report(report, json_out)
         report.raise_for_errors()
 
@@ -153,11 +152,8 @@ def register(app: typer.Typer) -> None:
         json_out: bool = typer.Option(False, "--json", help="print a JSON summary on stdout"),
     ) -> None:
         """Convert a Qualisys .qca.txt, Pose2Sim or anipose calibration to the native TOML."""
-        from h2h.capture.importers import fit_image_sizes, import_calibration
-        from h2h.cli._options import require_positive
 
         require_positive(translation_scale=translation_scale)
-        from h2h.capture.video import probe
 
         fmt = format.lower()
         kwargs: dict = {}
@@ -171,8 +167,6 @@ def register(app: typer.Typer) -> None:
             sizes = {}
             for v in videos:
                 if v.stem not in calib:
-                    from h2h.errors import UnknownNameError
-
                     raise UnknownNameError("camera", v.stem, calib.names)
                 info = probe(v)
                 sizes[v.stem] = (info.width, info.height)
@@ -202,8 +196,6 @@ def register(app: typer.Typer) -> None:
 
         The world is the board at the frame seen by the most cameras, lying face up (Z up).
         """
-        from h2h.capture.charuco import CharucoBoard, calibrate_charuco
-        from h2h.cli._options import require_positive
 
         require_positive(square_m=square_m, marker_m=marker_m)
 
@@ -225,20 +217,14 @@ def register(app: typer.Typer) -> None:
         calib, report = calibrate_charuco(sources, board, stride=stride, min_corners=min_corners)
         calib.save(output)
         if json_out:
-            from h2h.console import print_json
-
             print_json({"output": str(output), **report.to_dict()})
         else:
-            from h2h.console import console
-
             console.print(f"wrote {output}: {len(calib)} cameras, reprojection RMS {report.rms_px:.3f} px")
             for n, v in report.per_camera_rms_px.items():
                 console.print(f"  {n}: RMS {v:.3f} px over {report.frames_used[n]} frames")
 
 
 def _print_calibration(calib, output: Path, json_out: bool) -> None:
-    from h2h.console import console, print_json
-
     rows = {
         n: {
             "image_size": list(c.image_size),
@@ -273,7 +259,6 @@ def _print_calibration(calib, output: Path, json_out: bool) -> None:
 
 def _print_report(report, json_out: bool) -> None:
     """The check table on stdout (it is the command's result; errors go to stderr as one line)."""
-    from h2h.console import make_console, print_json
 
     console = make_console()
 

@@ -10,6 +10,13 @@ from h2h.artifacts import DEFAULT_HORIZON
 from h2h.cli._options import require_positive
 from h2h.cli.robot import ROBOT_HELP
 from h2h.console import console, print_json
+from h2h.embodiment import load_robot
+from h2h.errors import ConfigError
+from h2h.synthetic.human_labels import synthetic_human_episodes
+from h2h.synthetic.robot_domain import make_synthetic_robot_episodes
+from h2h.tokenizer.diagnostics import all_windows, load_episodes
+from h2h.tokenizer.diagnostics import diagnose as run_diagnose
+from h2h.tokenizer.fast import FastConfig, FastTokenizer
 
 tokenizer_app = typer.Typer(
     help="Action tokenizers (FAST-style DCT+BPE, binning) and the "
@@ -31,10 +38,6 @@ def fit(
 ) -> None:
     """Fit a FAST-style tokenizer on every H-frame window of a dataset and save it."""
     import numpy as np
-
-    from h2h.embodiment import load_robot
-    from h2h.tokenizer.diagnostics import all_windows, load_episodes
-    from h2h.tokenizer.fast import FastConfig, FastTokenizer
 
     emb = load_robot(robot)
     require_positive(scale=scale)
@@ -128,10 +131,6 @@ def diagnose(
     ),
 ) -> None:
     """Fit on human-derived chunks, evaluate on robot windows (human-only, robot-only, robot+human)."""
-    from h2h.embodiment import load_robot
-    from h2h.errors import ConfigError
-    from h2h.tokenizer.diagnostics import diagnose as run_diagnose
-    from h2h.tokenizer.diagnostics import load_episodes
 
     require_positive(scale=scale)
     if (human is None) == (not synthetic_human):
@@ -141,8 +140,6 @@ def diagnose(
     emb = load_robot(embodiment)
     notes = []
     if synthetic_human:
-        from h2h.synthetic.human_labels import synthetic_human_episodes
-
         human_eps = [q for _, q, _ in synthetic_human_episodes(8, seed, emb)]
         human_label = "synthetic human"
         notes.append("human-derived data is SYNTHETIC (scripted demonstrators retargeted by h2h.retarget)")
@@ -153,8 +150,6 @@ def diagnose(
     if robot is not None:
         robot_eps = load_episodes(robot, emb)
     elif synthetic_robot:
-        from h2h.synthetic.robot_domain import make_synthetic_robot_episodes
-
         robot_eps = [e.q for e in make_synthetic_robot_episodes(robot_episodes, seed=seed, emb=emb)]
         robot_label = "synthetic robot"
         notes.append(

@@ -25,8 +25,14 @@ from typing import Any
 
 import numpy as np
 
-from h2h.errors import ConfigError
+from h2h.artifacts import KEYPOINT_NAMES, Skeleton, make_session
+from h2h.capture.video import encode_mp4
+from h2h.convert.pipeline import ConvertConfig, _write_json, convert_session
+from h2h.errors import ConfigError, H2HError
 from h2h.native_log import quiet_native_logs
+from h2h.perception import PerceptionConfig, detect_view
+from h2h.synthetic.capture import make_synthetic_capture
+from h2h.synthetic.scene_render import EGO, DemonstratorRenderer, ego_camera_from_robot
 
 #: Default clip length [s]: 4 s at 30 Hz is 120 frames, so one episode holds a 100-frame chunk
 #: (LeRobot ACT's default chunk; lerobot-doctor's ``gate --policy act`` blocks shorter episodes).
@@ -81,8 +87,6 @@ def probe_detector(
         ``{"views": {camera: {"body", "left_hand", "right_hand"} rates}, "frames_per_view",
         "reliable": bool, "seconds", "error" (when the detector could not run)}``.
     """
-    from h2h.errors import H2HError
-    from h2h.perception import PerceptionConfig, detect_view
 
     t0 = time.perf_counter()
     rates: dict[str, dict[str, float]] = {}
@@ -146,11 +150,6 @@ def run_demo(
     Returns:
         :class:`DemoResult`.
     """
-    from h2h.artifacts import KEYPOINT_NAMES, make_session
-    from h2h.convert.pipeline import ConvertConfig, convert_session
-    from h2h.replay.video import encode_mp4
-    from h2h.synthetic.capture import make_synthetic_capture
-    from h2h.synthetic.scene_render import EGO, DemonstratorRenderer, ego_camera_from_robot
 
     if not (seconds > 0 and fps > 0):
         raise ConfigError(f"the demo needs seconds > 0 and fps > 0, got seconds={seconds:g}, fps={fps:g}")
@@ -186,7 +185,6 @@ def run_demo(
     with DemonstratorRenderer(cap, ego) as r:
         views = [*cap.camera_names, EGO]
         for k, cam in enumerate(views):
-
             def frames(cam=cam, k=k):
                 for t in range(T):
                     rgb = r.render(t, cam)
@@ -232,8 +230,6 @@ def run_demo(
     timings["convert_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - t_all
 
-    from h2h.artifacts import Skeleton
-
     rec = Skeleton.load(res.paths["skeleton"])
     mpjpe = {}
     if rec.num_frames == T:
@@ -245,7 +241,6 @@ def run_demo(
     result = DemoResult(
         out, session_path, videos, "mediapipe" if use else "precomputed_synthetic", det, res, timings, mpjpe
     )
-    from h2h.convert.pipeline import _write_json
 
     _write_json(out / "demo_synthetic.json", result.to_dict())
     return result

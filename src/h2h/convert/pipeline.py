@@ -20,9 +20,22 @@ Caching. Every stage has a key
 where ``inputs`` are the bytes of the session files the stage reads, ``config`` the ``repr`` of its
 frozen options and ``code`` the source text of the packages it runs (so editing the code
 invalidates the cache). A stage's outputs are first written whole into
-``out_dir/.cache/<stage>-<key[:16]>/`` (atomic folder), then copied into ``out_dir`` (atomic per
-file). A rerun finds the entries of the stages that completed and only runs from the first stage
-whose key changed or whose entry is missing, so a run that failed at stage s resumes at s.
+``out_dir/.cache/<stage>-<key[:16]>/`` (atomic folder), then hard-linked into ``out_dir`` (atomic
+per file; copied where the file system cannot link), so the cache costs no second copy of the
+outputs. A rerun finds the entries of the stages that completed and only runs from the first
+stage whose key changed or whose entry is missing, so a run that failed at stage s resumes at s.
+Entries no run refers to any more are removed by ``h2h cache prune OUT``
+(:func:`h2h.convert.cache.prune`).
+
+The stages are the rows of :data:`STAGE_TABLE` (name, what it reads, what it writes, its key
+parts, its function); :func:`convert_session` walks the table with one loop. A stage function
+takes the typed artifacts of the run (:class:`RunContext`: the session, the skeleton, the labels)
+and writes its outputs into the cache entry folder it is given.
+
+Several robots. With ``embodiment=[a, b]`` the skeleton is recovered once and the per-robot rows
+(retarget, export, replay, recording) run for each robot in turn, writing ``out_dir/<robot>/``;
+their stage names are ``<stage>@<robot>`` and their result names ``<robot>:<name>``. One report
+covers every robot.
 
 Failure. Any exception inside stage s is raised as :class:`h2h.errors.StageError` naming s and
 the cause; outputs of earlier stages are complete and unchanged (writes are atomic), and
@@ -49,20 +62,24 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+import h2h
+from h2h.artifacts import Labels, Session, Skeleton, session_fingerprint
 from h2h.atomic import atomic_dir, atomic_path
-from h2h.errors import H2HError, StageError
-
-STAGES: tuple[str, ...] = ("recover", "retarget", "export", "replay", "recording", "report")
-
-# packages whose source text is part of each stage's cache key
-_STAGE_CODE: dict[str, tuple[str, ...]] = {
-    "recover": ("capture", "perception", "recovery"),
-    "retarget": ("retarget", "embodiment", "kinematics", "robots"),
-    "export": ("dataset",),
-    "replay": ("replay", "embodiment", "robots"),
-    "recording": ("replay",),
-    "report": ("report",),
-}
+from h2h.capture.calibration import Calibration
+from h2h.capture.timeline import match_frames
+from h2h.capture.video import VideoReader, timestamps
+from h2h.console import to_jsonable
+from h2h.convert.cache import link_into
+from h2h.dataset.export import export_labels
+from h2h.embodiment import Embodiment, load_robot
+from h2h.errors import H2HError, StageError, UnknownNameError
+from h2h.recovery.config import RecoveryConfig
+from h2h.recovery.pipeline import recover_session
+from h2h.replay.rerun_log import write_recording
+from h2h.replay.video import robot_stills, write_replay_video, write_side_by_side
+from h2h.report.html import build_report, find_episodes
+from h2h.retarget.model import RobotModel
+from h2h.retarget.retargeter import RetargetConfig, retarget_skeleton
 
 _RESIDUALS = (
     "wrist_error_mm",
@@ -136,8 +153,6 @@ def _sha_file(path: Path, h: hashlib._Hash) -> None:
 @functools.lru_cache(maxsize=64)
 def _code_digest(packages: tuple[str, ...]) -> str:
     """Digest of the packages' source, once per process: the code this process runs."""
-    import h2h
-
     root = Path(h2h.__file__).parent
     h = hashlib.sha256(h2h.__version__.encode())
     for pkg in packages:
@@ -187,19 +202,7 @@ def _key(*parts: str) -> str:
 
 
 # ----------------------------------------------------------------------------- helpers
-def _copy_into(src: Path, dst: Path) -> None:
-    """Copy a file or folder from the cache into ``out_dir`` atomically."""
-    if src.is_dir():
-        with atomic_dir(dst) as tmp:
-            shutil.copytree(src, tmp, dirs_exist_ok=True)
-    else:
-        with atomic_path(dst, suffix=dst.suffix) as tmp:
-            shutil.copyfile(src, tmp)
-
-
 def _write_json(path: Path, payload: Any) -> Path:
-    from h2h.console import to_jsonable
-
     with atomic_path(path, suffix=".json") as tmp:
         tmp.write_text(json.dumps(to_jsonable(payload), indent=2))
     return path
@@ -227,8 +230,6 @@ def _exo_frame_provider(
     ``progress(kept, total)`` counts the frames kept."""
     import cv2
 
-    from h2h.capture.video import VideoReader, timestamps
-    from h2h.replay.video import match_frames_by_time
 
     frames: dict[tuple[str, int], np.ndarray] = {}
     indices: dict[str, np.ndarray] = {}
@@ -237,7 +238,7 @@ def _exo_frame_provider(
         s = session.exo_stream(cam)
         ft = timestamps(s.path) + float(s.offset_s)
         period = float(np.median(np.diff(ft))) if ft.size > 1 else 1.0
-        idx = match_frames_by_time(skeleton.timestamps_s, ft, 0.5 * period + 1e-6)
+        idx = match_frames(skeleton.timestamps_s, ft, 0.5 * period + 1e-6)
         indices[cam] = idx
         needs[cam] = {int(i) for i in idx[:: max(1, stride)] if i >= 0}
     total = max(sum(len(n) for n in needs.values()), 1)
@@ -262,6 +263,321 @@ def _exo_frame_provider(
     return (lambda cam, i: frames.get((cam, int(i)))), indices
 
 
+# ----------------------------------------------------------------------------- the stages
+@dataclass
+class RunContext:
+    """The typed artifacts of one conversion, filled as the stages finish.
+
+    ``embodiment`` is the robot whose stages run now (one of ``robots``); ``sub`` its folder in
+    ``out`` (``"<robot>/"`` when there are several robots, else ``""``); ``labels`` its labels.
+    """
+
+    session: Session
+    out: Path
+    config: ConvertConfig
+    robots: list[Embodiment]
+    note: ProgressFn
+    summary: dict[str, Any]
+    embodiment: Embodiment | None = None
+    sub: str = ""
+    skeleton: Skeleton | None = None
+    labels: Labels | None = None
+    labels_by_robot: dict[str, Labels] = field(default_factory=dict)
+    recovery_summary: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def multi(self) -> bool:
+        return len(self.robots) > 1
+
+    def has(self, artifact: str) -> bool:
+        return getattr(self, artifact, None) is not None
+
+    def select(self, embodiment: Embodiment) -> None:
+        """Make ``embodiment`` the robot the per-robot stages run for."""
+        self.embodiment = embodiment
+        self.sub = f"{embodiment.name}/" if self.multi else ""
+        self.labels = self.labels_by_robot.get(embodiment.name)
+
+    def tag(self, name: str, per_robot: bool) -> str:
+        """A stage's or output's name in this run: ``<name>@<robot>`` for several robots' stages."""
+        return f"{name}@{self.embodiment.name}" if per_robot and self.multi else name
+
+    def first_labels(self) -> Labels | None:
+        """The labels of the first robot (the summary's ``label_status``, ``label_verdict``)."""
+        return self.labels_by_robot.get(self.robots[0].name)
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One row of :data:`STAGE_TABLE`.
+
+    Attributes:
+        name: stage name (``--stages``, cache entry prefix, summary key).
+        reads: artifacts of the :class:`RunContext` it needs (``session``, ``skeleton``, ``labels``).
+        writes: ``{result name: file or folder in out_dir}`` (per-robot stages: in ``out_dir/<robot>/``
+            when there are several robots).
+        parents: stages whose keys chain into this one's (a per-robot stage: the same robot's).
+        inputs: prefixes of the session files (see ``_session_files``) hashed into its key.
+        code: packages whose source text is part of its key.
+        options: the options (``repr``) that are part of its key.
+        run: ``run(ctx, entry_dir) -> frames processed``: writes ``writes`` into ``entry_dir``.
+        load: after the stage, reads its outputs back into the context (the next stages' inputs).
+        skip: why the stage does not apply to this run (recorded in the summary), or None.
+        per_robot: run once per robot (``ctx.embodiment``); the skeleton is shared.
+    """
+
+    name: str
+    reads: tuple[str, ...]
+    writes: dict[str, str]
+    parents: tuple[str, ...]
+    inputs: tuple[str, ...]
+    code: tuple[str, ...]
+    options: Callable[[RunContext], tuple[str, ...]]
+    run: Callable[[RunContext, Path], int]
+    load: Callable[[RunContext], None] | None = None
+    skip: Callable[[RunContext], str | None] = lambda ctx: None
+    per_robot: bool = False
+
+
+def _recovery_config(ctx: RunContext):
+    return ctx.config.recovery or RecoveryConfig(output_fps=ctx.session.output_fps)
+
+
+def _run_recover(ctx: RunContext, d: Path) -> int:
+    if ctx.session.skeleton is not None:
+        return _given_skeleton(ctx.session, d, ctx.out / "skeleton.npz")
+    last = [0]  # exo frames to detect (0: every view has a keypoint file)
+
+    def detect_note(stage: str, i: int, n: int) -> None:
+        if stage == "detect":
+            last[0] = n
+            ctx.note("recover", i, n)
+
+    res = recover_session(
+        ctx.session,
+        d / "skeleton.npz",
+        workers=ctx.config.workers,
+        progress=detect_note,
+        config=_recovery_config(ctx),
+        perception=ctx.config.perception,
+    )
+    rsum = dict(res.summary)
+    rsum["skeleton_path"] = str(ctx.out / "skeleton.npz")
+    _write_json(d / "recovery.json", rsum)
+    n = last[0] or res.skeleton.num_frames
+    ctx.note("recover", n, n)
+    return res.skeleton.num_frames
+
+
+def _given_skeleton(session: Session, d: Path, final_path: Path) -> int:
+    """The ``recover`` stage of a skeleton session: validate the given skeleton and take it as it is."""
+    skel = Skeleton.load(session.skeleton)
+    skel.session_sha256 = session_fingerprint(session)  # its labels are this session's
+    skel.save(d / "skeleton.npz", compressed=False)  # as the importer wrote it: CPU over disk
+    raw = skel.extra.get("provenance_json")
+    rsum = {
+        "skeleton_source": skel.source,
+        "given_skeleton": str(session.skeleton),
+        "provenance": json.loads(str(raw)) if raw is not None else {},
+        "frames": skel.num_frames,
+        "skeleton_path": str(final_path),
+    }
+    _write_json(d / "recovery.json", rsum)
+    return skel.num_frames
+
+
+def _load_recover(ctx: RunContext) -> None:
+    ctx.skeleton = Skeleton.load(ctx.out / "skeleton.npz")
+    ctx.recovery_summary = json.loads((ctx.out / "recovery.json").read_text())
+
+
+def _robot_digest(emb: Embodiment) -> str:
+    """The robot's identity for cache keys: name, groups, sites (with poses), limits, model files."""
+    h = hashlib.sha256(repr((emb.info(), sorted(emb.site_defs.items()))).encode())
+    for a in (emb.lower, emb.upper, emb.velocity_limit, emb.acceleration_limit):
+        h.update(np.asarray(a, float).tobytes())
+    for f in (emb.urdf_path, emb.mjcf_path):
+        if f is not None and Path(f).is_file():
+            _sha_file(Path(f), h)
+    return h.hexdigest()
+
+
+def _run_retarget(ctx: RunContext, d: Path) -> int:
+    ctx.note("retarget", 0, ctx.skeleton.num_frames)  # one batch solve over all frames: no finer steps
+    lab = retarget_skeleton(ctx.skeleton, ctx.embodiment, ctx.config.retarget or RetargetConfig())
+    lab.save(d / "labels.npz")
+    ctx.note("retarget", lab.num_frames, lab.num_frames)
+    return lab.num_frames
+
+
+def _load_retarget(ctx: RunContext) -> None:
+    emb = ctx.embodiment
+    ctx.labels = ctx.labels_by_robot[emb.name] = Labels.load(ctx.out / ctx.sub / "labels.npz")
+    if ctx.multi:
+        ctx.summary.setdefault("robots", {})[emb.name] = {
+            "label_status": _counts(ctx.labels.status),
+            "label_verdict": ctx.labels.verdict,
+            "residual_medians": residual_medians(ctx.labels),
+            "notes": list(RobotModel.from_embodiment(emb).notes),
+        }
+
+
+def _run_export(ctx: RunContext, d: Path) -> int:
+    emb = ctx.embodiment
+    res = export_labels(
+        ctx.labels, ctx.session, d / "dataset", image_size=ctx.config.export_image_size,
+        joint_names=emb.action_order, robot_type=emb.name, progress=lambda i, n: ctx.note("export", i, n),
+    )  # fmt: skip
+    return int(res.frames_added)
+
+
+def _run_replay(ctx: RunContext, d: Path) -> int:
+    labels, cfg, T = ctx.labels, ctx.config, ctx.labels.num_frames
+    w, h = cfg.replay_size
+    write_replay_video(labels, d / "replay.mp4", width=w, height=h, embodiment=ctx.embodiment,
+                       progress=lambda i, n: ctx.note("replay", i, 2 * n))
+    if not ctx.session.exo:  # a skeleton session: no exo video to show beside the robot
+        return T
+    write_side_by_side(d / "side_by_side.mp4", labels, ctx.skeleton, ctx.session,
+                       camera=cfg.side_by_side_camera, height=cfg.side_by_side_height,
+                       embodiment=ctx.embodiment, progress=lambda i, n: ctx.note("replay", n + i, 2 * n))
+    return 2 * T
+
+
+def _run_recording(ctx: RunContext, d: Path) -> int:
+    T = ctx.labels.num_frames
+    ctx.note("recording", 0, 2 * T)  # decoding the exo frames, then logging T frames
+    provider, indices = _exo_frame_provider(
+        ctx.session, ctx.skeleton, ctx.config.image_stride, 480,
+        progress=lambda i, n: ctx.note("recording", i * T // n, 2 * T),
+    )
+    ctx.note("recording", T, 2 * T)
+    write_recording(
+        d / "recording.rrd",
+        skeleton=ctx.skeleton,
+        labels=ctx.labels,
+        embodiment=ctx.embodiment,
+        calibration=Calibration.load(ctx.session.calibration_path),
+        frame_provider=provider,
+        frame_indices=indices,
+        image_stride=ctx.config.image_stride,
+    )
+    ctx.note("recording", 2 * T, 2 * T)
+    return ctx.labels.num_frames
+
+
+def _labels_digest(ctx: RunContext) -> str:
+    """Digest of every robot's ``labels.npz`` (the report shows them all)."""
+    h = hashlib.sha256()
+    for e in ctx.robots:
+        _sha_file(ctx.out / (f"{e.name}/" if ctx.multi else "") / "labels.npz", h)
+    return h.hexdigest()
+
+
+def _run_report(ctx: RunContext, d: Path) -> int:
+    summary = ctx.summary
+    extra = {
+        "session": summary["session"],
+        "instruction": ctx.session.instruction,
+        "frames": summary.get("frames"),
+        "label status": summary.get("label_status"),
+        "skeleton status": summary.get("skeleton_status"),
+    }
+    by_name = {e.name: e for e in ctx.robots}
+    episodes = [replace(e, instruction=ctx.session.instruction) for e in find_episodes(ctx.out)]
+    build_report(
+        episodes,
+        d / "report.html",
+        title=f"h2h quality report: {ctx.session.instruction}",
+        embodiment=None if ctx.multi else ctx.robots[0],
+        extra_summary=extra,
+        link_base=ctx.out,  # the report is linked there from the cache entry
+        progress=lambda i, n: ctx.note("report", i, n),
+        robot_view=lambda lab, idx: robot_stills(lab, idx, by_name.get(lab.robot, ctx.robots[0])),
+    )
+    return ctx.first_labels().num_frames
+
+
+_EXO_FILES = ("session.yaml", "calibration", "exo:")
+
+#: The conversion, one row per stage, in run order.
+STAGE_TABLE: tuple[Stage, ...] = (
+    Stage(
+        "recover", reads=("session",), writes={"skeleton": "skeleton.npz", "recovery_json": "recovery.json"},
+        parents=(), inputs=("session.yaml", "calibration", "exo:", "ego", "keypoints:", "skeleton"),
+        code=("capture", "perception", "recovery"),
+        options=lambda ctx: (repr(_recovery_config(ctx)), repr(ctx.config.perception)),
+        run=_run_recover, load=_load_recover,
+    ),
+    Stage(
+        "retarget", reads=("skeleton",), writes={"labels": "labels.npz"},
+        parents=("recover",), inputs=(), code=("retarget", "embodiment", "kinematics", "robots"),
+        options=lambda ctx: (repr(ctx.config.retarget or RetargetConfig()), _robot_digest(ctx.embodiment)),
+        run=_run_retarget, load=_load_retarget, per_robot=True,
+    ),
+    Stage(
+        "export", reads=("labels", "session"), writes={"dataset": "dataset"},
+        parents=("retarget",), inputs=("ego", "wrist:"), code=("dataset",),
+        options=lambda ctx: (repr(ctx.config.export_image_size),), run=_run_export, per_robot=True,
+    ),
+    Stage(
+        "replay", reads=("labels", "skeleton", "session"),
+        writes={"replay": "replay.mp4", "side_by_side": "side_by_side.mp4"},
+        parents=("retarget",), inputs=_EXO_FILES, code=("replay", "embodiment", "robots"),
+        options=lambda ctx: (repr((ctx.config.replay_size, ctx.config.side_by_side_height,
+                                   ctx.config.side_by_side_camera)),),
+        run=_run_replay, per_robot=True,
+    ),
+    Stage(
+        "recording", reads=("labels", "skeleton", "session"), writes={"recording": "recording.rrd"},
+        parents=("retarget",), inputs=_EXO_FILES, code=("replay",),
+        options=lambda ctx: (repr(ctx.config.image_stride),), run=_run_recording, per_robot=True,
+        skip=lambda ctx: None if ctx.session.exo else "no exo videos (skeleton session)",
+    ),
+    Stage(
+        "report", reads=("labels", "skeleton"), writes={"report": "report.html"},
+        parents=("recover",), inputs=(), code=("report",), options=lambda ctx: (_labels_digest(ctx),),
+        run=_run_report,
+    ),
+)  # fmt: skip
+
+STAGES: tuple[str, ...] = tuple(s.name for s in STAGE_TABLE)
+_BY_NAME: dict[str, Stage] = {s.name: s for s in STAGE_TABLE}
+
+
+def stage_key(stage: Stage, ctx: RunContext, keys: dict[str, str]) -> str:
+    """``sha256(name, parent keys, session inputs, options, code)`` (see the module docstring)."""
+    parts = [stage.name, *(keys[ctx.tag(p, _BY_NAME[p].per_robot)] for p in stage.parents)]
+    if stage.inputs:
+        parts.append(_inputs_digest(ctx.session, stage.inputs))
+    return _key(*parts, *stage.options(ctx), _code_digest(stage.code))
+
+
+def _robots(embodiment) -> list[Embodiment]:  # noqa: ANN001 - see convert_session
+    if embodiment is None or isinstance(embodiment, Embodiment | str | os.PathLike):
+        robots = [load_robot(embodiment)]
+    else:
+        robots = [load_robot(e) for e in embodiment]
+    names = [e.name for e in robots]
+    if len(set(names)) != len(names):
+        raise H2HError(f"robots given twice: {names}")
+    return robots
+
+
+def _plan(stages: tuple[str, ...]) -> list[tuple[Stage, ...]]:
+    """The chosen rows of :data:`STAGE_TABLE` in runs of the same ``per_robot``: each robot runs a
+    per-robot run of rows (retarget, export, replay, recording) before the next robot."""
+    groups: list[list[Stage]] = []
+    for stage in STAGE_TABLE:
+        if stage.name not in stages:
+            continue
+        if groups and groups[-1][0].per_robot == stage.per_robot:
+            groups[-1].append(stage)
+        else:
+            groups.append([stage])
+    return [tuple(g) for g in groups]
+
+
 # ----------------------------------------------------------------------------- the job
 def convert_session(
     session_path: str | os.PathLike,
@@ -281,8 +597,8 @@ def convert_session(
         embodiment: the robot (an Embodiment, a ``--robot`` NAME|PATH, default PrimeU) or a
             sequence of them: the skeleton is recovered once and each robot gets its own labels,
             dataset, replays and recording under ``out_dir/<robot>/`` (one robot: ``out_dir``).
-        stages: run only a prefix-closed subset (e.g. without ``export``); later stages that
-            need a skipped stage's output are skipped too.
+        stages: run only a subset (e.g. without ``export``); a stage whose inputs come from a
+            skipped stage is skipped too.
 
     Returns:
         :class:`ConvertResult` with paths, per-stage timings and the summary (also written to
@@ -290,35 +606,19 @@ def convert_session(
 
     Raises:
         StageError: a stage failed (``.stage`` names it, ``.cause`` is the original error);
-            the session could not even be loaded: stage ``"load"``.
+            the session could not even be loaded, or the robots not resolved: stage ``"load"``.
     """
-    from h2h.artifacts import Session
-
     config = config or ConvertConfig()
     out = Path(out_dir)
     bad = [s for s in stages if s not in STAGES]
     if bad:
-        from h2h.errors import UnknownNameError
-
         raise UnknownNameError("stage", bad[0], STAGES)
-    note = progress or (lambda *_: None)
     try:
         session = Session.load(session_path)
+        robots = _robots(embodiment)
     except Exception as exc:  # noqa: BLE001 - reported as a stage failure
         raise _stage_error("load", exc) from exc
-    from h2h.embodiment import Embodiment, load_robot
-
-    if embodiment is None or isinstance(embodiment, Embodiment | str | os.PathLike):
-        robots = [load_robot(embodiment)]
-    else:
-        robots = [load_robot(e) for e in embodiment]
-    names = [e.name for e in robots]
-    if len(set(names)) != len(names):
-        raise StageError("load", H2HError(f"robots given twice: {names}"))
     out.mkdir(parents=True, exist_ok=True)
-    cache_root = out / ".cache"
-    paths: dict[str, Path] = {}
-    runs: list[StageRun] = []
     summary: dict[str, Any] = {
         "session": str(Path(session_path).resolve()),
         "out_dir": str(out.resolve()),
@@ -326,10 +626,82 @@ def convert_session(
         "stages": {},
         "completed": [],
     }
-    state: dict[str, Any] = {}
-    prev = ""
+    ctx = RunContext(session, out, config, robots, progress or (lambda *_: None), summary)
+    ctx.select(robots[0])
+    run = _Run(ctx)
+    for group in _plan(stages):
+        for emb in robots if group[0].per_robot else robots[:1]:
+            ctx.select(emb)
+            for stage in group:
+                if not all(ctx.has(a) for a in stage.reads):
+                    continue
+                why = stage.skip(ctx)
+                if why:
+                    summary.setdefault("skipped", {})[stage.name] = why
+                else:
+                    run.stage(stage)
+    return run.finish("ok")
 
-    def finish_summary(status: str, error: str | None = None) -> None:
+
+class _Run:
+    """The bookkeeping of one :func:`convert_session`: keys, cache entries, timings, summary."""
+
+    def __init__(self, ctx: RunContext):
+        self.ctx = ctx
+        self.keys: dict[str, str] = {}
+        self.paths: dict[str, Path] = {}
+        self.runs: list[StageRun] = []
+        self.cache_root = ctx.out / ".cache"
+
+    def stage(self, stage: Stage) -> None:
+        """Run ``stage`` unless the cache has its key; then link its outputs into ``out``."""
+        ctx, cache = self.ctx, self.ctx.config.cache
+        name = ctx.tag(stage.name, stage.per_robot)
+        sub = ctx.sub if stage.per_robot else ""
+        t0 = time.perf_counter()
+        key = stage_key(stage, ctx, self.keys)
+        entry = self.cache_root / f"{name}-{key[:16]}"
+        cached = cache and (entry / "done.json").is_file()
+        try:
+            if cached:
+                frames = int(json.loads((entry / "done.json").read_text()).get("frames", 0))
+                ctx.note(name, frames, frames)
+            else:
+                with atomic_dir(entry) as tmp:
+                    frames = int(stage.run(ctx, tmp))
+                    done = {"stage": name, "key": key, "frames": frames}
+                    (tmp / "done.json").write_text(json.dumps(done))
+            for result, rel in stage.writes.items():
+                if (entry / rel).exists():
+                    link_into(entry / rel, ctx.out / sub / rel)
+                    self.paths[self._path_key(result, stage)] = ctx.out / sub / rel
+            if not cache:
+                shutil.rmtree(entry, ignore_errors=True)
+            if stage.load is not None:
+                stage.load(ctx)
+        except Exception as exc:  # noqa: BLE001 - every failure names its stage
+            err = _stage_error(name, exc)
+            self.runs.append(StageRun(name, time.perf_counter() - t0, 0, 0.0, False))
+            self.finish("failed", str(err))
+            raise err from exc
+        dt = time.perf_counter() - t0
+        # a cache hit only linked files: its time says nothing about the stage's speed
+        fps = None if cached else (frames / dt if dt > 0 and frames else 0.0)
+        self.runs.append(StageRun(name, dt, frames, fps, bool(cached)))
+        self.keys[name] = key
+        ctx.summary["completed"].append(name)
+        if cache:
+            ctx.summary.setdefault("cache", {})[name] = entry.name
+        if ctx.skeleton is not None:
+            _fill_summary(ctx.summary, ctx.recovery_summary, ctx.skeleton, ctx.first_labels())
+
+    def _path_key(self, result: str, stage: Stage) -> str:
+        """``<robot>:<result>`` for several robots' per-robot outputs, else ``<result>``."""
+        multi = stage.per_robot and self.ctx.multi
+        return f"{self.ctx.embodiment.name}:{result}" if multi else result
+
+    def finish(self, status: str, error: str | None = None) -> ConvertResult:
+        summary, out = self.ctx.summary, self.ctx.out
         # "run": did every stage finish; "status": that, and what the labels are worth (the clip
         # verdict: "ok" only when every label frame is ok, "degraded" when some are not)
         summary["run"] = "failed" if status == "failed" else "completed"
@@ -337,328 +709,12 @@ def convert_session(
         summary["status"] = status if status == "failed" or verdict is None else verdict
         if error:
             summary["error"] = error
-        summary["stages"] = {r.stage: r._asdict() for r in runs}
-        summary["paths"] = {k: str(v) for k, v in paths.items()}
+        summary["stages"] = {r.stage: r._asdict() for r in self.runs}
+        summary["paths"] = {k: str(v) for k, v in self.paths.items()}
         _write_json(out / "summary.json", summary)
-
-    def run_stage(stage: str, key: str, outputs: dict[str, Any], fn: Callable[[Path], int]) -> None:
-        """Run ``fn(entry_dir) -> frames`` unless the cache has ``key``; then copy outputs into ``out``."""
-        t0 = time.perf_counter()
-        entry = cache_root / f"{stage}-{key[:16]}"
-        cached = config.cache and (entry / "done.json").is_file()
-        try:
-            if cached:
-                frames = int(json.loads((entry / "done.json").read_text()).get("frames", 0))
-                note(stage, frames, frames)
-            else:
-                with atomic_dir(entry) as tmp:
-                    frames = int(fn(tmp))
-                    (tmp / "done.json").write_text(json.dumps({"stage": stage, "key": key, "frames": frames}))
-            for name, rel in outputs.items():
-                src_rel, dst_rel = rel if isinstance(rel, tuple) else (rel, rel)  # (in entry, in out)
-                src = entry / src_rel
-                if src.exists():
-                    (out / dst_rel).parent.mkdir(parents=True, exist_ok=True)
-                    _copy_into(src, out / dst_rel)
-                    paths[name] = out / dst_rel
-            if not config.cache:
-                shutil.rmtree(entry, ignore_errors=True)
-        except Exception as exc:  # noqa: BLE001 - every failure names its stage
-            err = _stage_error(stage, exc)
-            runs.append(StageRun(stage, time.perf_counter() - t0, 0, 0.0, False))
-            finish_summary("failed", str(err))
-            raise err from exc
-        dt = time.perf_counter() - t0
-        # a cache hit only copied files: its time says nothing about the stage's speed
-        fps = None if cached else (frames / dt if dt > 0 and frames else 0.0)
-        runs.append(StageRun(stage, dt, frames, fps, bool(cached)))
-        summary["completed"].append(stage)
-
-    # --- recover
-    from h2h.recovery.config import RecoveryConfig
-
-    rcfg = config.recovery or RecoveryConfig(output_fps=session.output_fps)
-    k_rec = _key(
-        "recover",
-        _inputs_digest(session, ("session.yaml", "calibration", "exo:", "ego", "keypoints:", "skeleton")),
-        repr(rcfg),
-        repr(config.perception),
-        _code_digest(_STAGE_CODE["recover"]),
-    )
-
-    def do_recover(d: Path) -> int:
-        from h2h.recovery.pipeline import recover_session
-
-        if session.skeleton is not None:
-            return _given_skeleton(session, d, out / "skeleton.npz")
-
-        last = [0]  # exo frames to detect (0: every view has a keypoint file)
-
-        def detect_note(stage: str, i: int, n: int) -> None:
-            if stage == "detect":
-                last[0] = n
-                note("recover", i, n)
-
-        res = recover_session(
-            session,
-            d / "skeleton.npz",
-            workers=config.workers,
-            progress=detect_note,
-            config=rcfg,
-            perception=config.perception,
-        )
-        rsum = dict(res.summary)
-        rsum["skeleton_path"] = str(out / "skeleton.npz")
-        _write_json(d / "recovery.json", rsum)
-        n = last[0] or res.skeleton.num_frames
-        note("recover", n, n)
-        return res.skeleton.num_frames
-
-    if "recover" in stages:
-        run_stage(
-            "recover", k_rec, {"skeleton": "skeleton.npz", "recovery_json": "recovery.json"}, do_recover
-        )
-        prev = k_rec
-    else:
-        return _finish(out, paths, runs, summary, finish_summary)
-
-    from h2h.artifacts import Skeleton
-
-    skel = Skeleton.load(out / "skeleton.npz")
-    rec_summary = json.loads((out / "recovery.json").read_text())
-    state["skeleton"] = skel
-
-    # --- per robot: retarget, export, replay, recording (one skeleton, many robots)
-    multi = len(robots) > 1
-    first_labels = None
-    for emb in robots:
-        labels = _robot_stages(
-            emb, f"{emb.name}/" if multi else "", multi, emb is robots[0], session, skel, rec_summary,
-            prev, config, stages, summary, paths, run_stage, note, out,
-        )  # fmt: skip
-        if labels is None:
-            return _finish(out, paths, runs, _fill_summary(summary, rec_summary, skel, None), finish_summary)
-        first_labels = first_labels or labels
-    labels = first_labels
-    by_name = {e.name: e for e in robots}
-
-    # --- report
-    if "report" in stages:
-        h = hashlib.sha256()
-        for e in robots:
-            _sha_file(out / (f"{e.name}/" if multi else "") / "labels.npz", h)
-        k_rpt = _key("report", k_rec, h.hexdigest(), _code_digest(_STAGE_CODE["report"]))
-
-        def do_report(d: Path) -> int:
-            from h2h.replay.video import robot_stills
-            from h2h.report.html import build_report, find_episodes
-
-            extra = {
-                "session": summary["session"],
-                "instruction": session.instruction,
-                "frames": summary.get("frames"),
-                "label status": summary.get("label_status"),
-                "skeleton status": summary.get("skeleton_status"),
-            }
-            episodes = [replace(e, instruction=session.instruction) for e in find_episodes(out)]
-            build_report(
-                episodes,
-                d / "report.html",
-                title=f"h2h quality report: {session.instruction}",
-                embodiment=None if multi else robots[0],
-                extra_summary=extra,
-                link_base=out,  # the report is copied there from the cache entry
-                progress=lambda i, n: note("report", i, n),
-                robot_view=lambda lab, idx: robot_stills(lab, idx, by_name.get(lab.robot, robots[0])),
-            )
-            return labels.num_frames
-
-        run_stage("report", k_rpt, {"report": "report.html"}, do_report)
-    return _finish(out, paths, runs, summary, finish_summary)
-
-
-def _robot_stages(
-    embodiment, sub, multi, first, session, skel, rec_summary, prev, config, stages, summary, paths,
-    run_stage, note, out,
-):  # noqa: ANN001, ANN202, C901 - the stage table of one robot, closing over convert_session's state
-    """Retarget, export, replay and recording for one robot; outputs under ``out / sub``.
-
-    With several robots each gets its own folder (``sub = "<robot>/"``), stage labels
-    ``<stage>@<robot>`` and path keys ``<robot>:<name>``; the skeleton is shared. Returns the
-    labels (``None`` when ``retarget`` is not among ``stages``).
-    """
-    from h2h.retarget.model import RobotModel
-
-    def tag(stage: str) -> str:
-        return f"{stage}@{embodiment.name}" if multi else stage
-
-    def out_map(outputs: dict[str, str]) -> dict[str, tuple[str, str]]:
-        return {(f"{embodiment.name}:{k}" if multi else k): (v, sub + v) for k, v in outputs.items()}
-
-    # --- retarget
-    from h2h.retarget.retargeter import RetargetConfig
-
-    tcfg = config.retarget or RetargetConfig()
-    k_ret = _key(
-        "retarget", prev, repr(tcfg), _robot_digest(embodiment), _code_digest(_STAGE_CODE["retarget"])
-    )
-
-    def do_retarget(d: Path) -> int:
-        from h2h.retarget.retargeter import retarget_skeleton
-
-        note("retarget", 0, skel.num_frames)  # one batch solve over all frames: no finer steps
-        lab = retarget_skeleton(skel, embodiment, tcfg)
-        lab.save(d / "labels.npz")
-        note("retarget", lab.num_frames, lab.num_frames)
-        return lab.num_frames
-
-    if "retarget" not in stages:
-        return None
-    run_stage(tag("retarget"), k_ret, out_map({"labels": "labels.npz"}), do_retarget)
-    from h2h.artifacts import Labels
-
-    labels = Labels.load(out / sub / "labels.npz")
-    if first:
-        _fill_summary(summary, rec_summary, skel, labels)
-    if multi:
-        summary.setdefault("robots", {})[embodiment.name] = {
-            "label_status": _counts(labels.status),
-            "label_verdict": labels.verdict,
-            "residual_medians": residual_medians(labels),
-            "notes": list(RobotModel.from_embodiment(embodiment).notes),
-        }
-
-    # --- export
-    if "export" in stages:
-        k_exp = _key(
-            "export",
-            k_ret,
-            _inputs_digest(session, ("ego", "wrist:")),
-            repr(config.export_image_size),
-            _code_digest(_STAGE_CODE["export"]),
-        )
-
-        def do_export(d: Path) -> int:
-            from h2h.dataset.export import export_labels
-
-            res = export_labels(
-                labels, session, d / "dataset", image_size=config.export_image_size,
-                joint_names=embodiment.action_order, robot_type=embodiment.name,
-                progress=lambda i, n: note("export", i, n),
-            )  # fmt: skip
-            return int(res.frames_added)
-
-        run_stage(tag("export"), k_exp, out_map({"dataset": "dataset"}), do_export)
-
-    # --- replay
-    if "replay" in stages:
-        k_rep = _key(
-            "replay",
-            k_ret,
-            _inputs_digest(session, ("session.yaml", "calibration", "exo:")),
-            repr((config.replay_size, config.side_by_side_height, config.side_by_side_camera)),
-            _code_digest(_STAGE_CODE["replay"]),
-        )
-
-        def do_replay(d: Path) -> int:
-            from h2h.replay.video import write_replay_video, write_side_by_side
-
-            T = labels.num_frames
-            w, h = config.replay_size
-            write_replay_video(
-                labels,
-                d / "replay.mp4",
-                width=w,
-                height=h,
-                embodiment=embodiment,
-                progress=lambda i, n: note("replay", i, 2 * n),
-            )
-            if not session.exo:  # a skeleton session: no exo video to show beside the robot
-                return T
-            write_side_by_side(
-                d / "side_by_side.mp4",
-                labels,
-                skel,
-                session,
-                camera=config.side_by_side_camera,
-                height=config.side_by_side_height,
-                embodiment=embodiment,
-                progress=lambda i, n: note("replay", n + i, 2 * n),
-            )
-            return 2 * T
-
-        outputs = out_map({"replay": "replay.mp4", "side_by_side": "side_by_side.mp4"})
-        run_stage(tag("replay"), k_rep, outputs, do_replay)
-
-    # --- recording
-    if "recording" in stages and not session.exo:
-        summary.setdefault("skipped", {})["recording"] = "no exo videos (skeleton session)"
-    elif "recording" in stages:
-        k_rrd = _key(
-            "recording",
-            k_ret,
-            _inputs_digest(session, ("session.yaml", "calibration", "exo:")),
-            repr(config.image_stride),
-            _code_digest(_STAGE_CODE["recording"]),
-        )
-
-        def do_recording(d: Path) -> int:
-            from h2h.capture.calibration import Calibration
-            from h2h.replay.rerun_log import write_recording
-
-            T = labels.num_frames
-            note("recording", 0, 2 * T)  # decoding the exo frames, then logging T frames
-            provider, indices = _exo_frame_provider(
-                session, skel, config.image_stride, 480,
-                progress=lambda i, n: note("recording", i * T // n, 2 * T),
-            )
-            note("recording", T, 2 * T)
-            write_recording(
-                d / "recording.rrd",
-                skeleton=skel,
-                labels=labels,
-                embodiment=embodiment,
-                calibration=Calibration.load(session.calibration_path),
-                frame_provider=provider,
-                frame_indices=indices,
-                image_stride=config.image_stride,
-            )
-            note("recording", 2 * T, 2 * T)
-            return labels.num_frames
-
-        run_stage(tag("recording"), k_rrd, out_map({"recording": "recording.rrd"}), do_recording)
-    return labels
-
-
-
-def _robot_digest(emb) -> str:  # noqa: ANN001 - h2h.embodiment.Embodiment
-    """The robot's identity for cache keys: name, groups, sites (with poses), limits, model files."""
-    h = hashlib.sha256(repr((emb.info(), sorted(emb.site_defs.items()))).encode())
-    for a in (emb.lower, emb.upper, emb.velocity_limit, emb.acceleration_limit):
-        h.update(np.asarray(a, float).tobytes())
-    for f in (emb.urdf_path, emb.mjcf_path):
-        if f is not None and Path(f).is_file():
-            _sha_file(Path(f), h)
-    return h.hexdigest()
-
-
-def _given_skeleton(session, d: Path, final_path: Path) -> int:
-    """The ``recover`` stage of a skeleton session: validate the given skeleton and take it as it is."""
-    from h2h.artifacts import Skeleton, session_fingerprint
-
-    skel = Skeleton.load(session.skeleton)
-    skel.session_sha256 = session_fingerprint(session)  # its labels are this session's
-    skel.save(d / "skeleton.npz", compressed=False)  # as the importer wrote it: CPU over disk
-    raw = skel.extra.get("provenance_json")
-    rsum = {
-        "skeleton_source": skel.source,
-        "given_skeleton": str(session.skeleton),
-        "provenance": json.loads(str(raw)) if raw is not None else {},
-        "frames": skel.num_frames,
-        "skeleton_path": str(final_path),
-    }
-    _write_json(d / "recovery.json", rsum)
-    return skel.num_frames
+        if status == "ok":
+            self.paths["summary"] = out / "summary.json"
+        return ConvertResult(out, dict(self.paths), list(self.runs), summary)
 
 
 def _stage_error(stage: str, exc: BaseException) -> StageError:
@@ -690,10 +746,15 @@ def _fill_summary(summary: dict, rec: dict, skel, labels) -> dict:
     return summary
 
 
-def _finish(out: Path, paths, runs, summary, finish_summary) -> ConvertResult:
-    finish_summary("ok")
-    paths["summary"] = out / "summary.json"
-    return ConvertResult(out, dict(paths), list(runs), summary)
-
-
-__all__ = ["STAGES", "ConvertConfig", "ConvertResult", "StageRun", "convert_session", "residual_medians"]
+__all__ = [
+    "STAGES",
+    "STAGE_TABLE",
+    "ConvertConfig",
+    "ConvertResult",
+    "RunContext",
+    "Stage",
+    "StageRun",
+    "convert_session",
+    "residual_medians",
+    "stage_key",
+]

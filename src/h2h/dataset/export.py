@@ -16,8 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from h2h.capture.video import nearest_frame
-from h2h.dataset.features import EGO_IMAGE, WRIST_IMAGE_PREFIX
+from h2h.artifacts import Labels, Session, session_fingerprint
+from h2h.capture.timeline import nearest_frame
+from h2h.capture.video import VideoReader, timestamps
+from h2h.dataset.features import EGO_IMAGE, WRIST_IMAGE_PREFIX, embodiment_joint_names
 from h2h.dataset.lerobot_v3 import EpisodeData, ExportResult, write_lerobot_v3
 from h2h.errors import DatasetError
 
@@ -83,8 +85,6 @@ def _stream_frames(path: Path, indices: np.ndarray, out_hw: tuple[int, int] | No
     """Decode ``path`` once and yield frame ``indices[t]`` for every t (repeats allowed)."""
     import cv2
 
-    from h2h.capture.video import VideoReader
-
     want = iter(indices.tolist())
     nxt = next(want, None)
     with VideoReader(path) as reader:
@@ -130,7 +130,6 @@ def check_labels_match_session(labels, session) -> None:
     (:func:`h2h.artifacts.session_fingerprint`); labels without one (made from mocap or a bare hand)
     are checked on their frame rate only.
     """
-    from h2h.artifacts import session_fingerprint
 
     if labels.session_sha256:
         here = session_fingerprint(session)
@@ -149,8 +148,8 @@ def check_labels_match_session(labels, session) -> None:
 
 
 def export_labels(
-    labels,
-    session,
+    labels: Labels,
+    session: Session,
     out_dir: str | os.PathLike,
     *,
     append: bool = False,
@@ -164,8 +163,8 @@ def export_labels(
     """Export one retargeted episode (labels + the session's ego/wrist videos) to a LeRobot v3.0 dataset.
 
     Args:
-        labels: :class:`h2h.artifacts.Labels` or a path to ``labels.npz``.
-        session: :class:`h2h.artifacts.Session` or a path to ``session.yaml``.
+        labels: the retargeted episode.
+        session: the session it was made from (instruction, ego and wrist videos).
         out_dir: dataset folder (created; with ``append`` it may exist).
         append: add the episode to an existing dataset (features must match).
         image_size: (height, width) [px] to resize video frames to; None = native size.
@@ -176,17 +175,9 @@ def export_labels(
         robot_type: ``info.json`` robot_type; None = ``labels.robot``.
         progress: optional ``progress(done, total)`` in frames (label frames x video streams).
     """
-    from h2h.artifacts import Labels, Session
-    from h2h.capture.video import timestamps
 
-    if not isinstance(labels, Labels):
-        labels = Labels.load(labels)
-    if not isinstance(session, Session):
-        session = Session.load(session)
     check_labels_match_session(labels, session)
     if joint_names is None:
-        from h2h.dataset.features import embodiment_joint_names
-
         joint_names = embodiment_joint_names(labels.robot)
     labels.check_joint_order(tuple(joint_names))
     fps = float(labels.fps)

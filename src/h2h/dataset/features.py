@@ -23,6 +23,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from h2h.artifacts import LABEL_STATUSES
+from h2h.embodiment import load_robot
 from h2h.errors import DatasetError
 
 CODEBASE_VERSION = "v3.0"
@@ -47,7 +48,6 @@ DEFAULT_FEATURES: dict[str, dict] = {
 
 def embodiment_joint_names(robot: str | None = None) -> tuple[str, ...]:
     """A robot's joint names in action order (``embodiment.yaml``; default robot when None)."""
-    from h2h.embodiment import load_robot
 
     return tuple(load_robot(robot).action_order)
 

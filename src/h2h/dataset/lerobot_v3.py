@@ -36,7 +36,7 @@ import numpy as np
 
 from h2h.artifacts.chunk import next_target_actions
 from h2h.atomic import atomic_dir
-from h2h.dataset._video import VideoEncoding, encode_frames, probe_stream_info
+from h2h.capture.video import encode_mp4, probe_stream_info
 from h2h.dataset.features import (
     ACTION,
     CODEBASE_VERSION,
@@ -45,6 +45,7 @@ from h2h.dataset.features import (
     STATE,
     build_features,
     describe_mismatch,
+    video_feature,
     video_keys,
 )
 from h2h.embodiment import DEFAULT_ROBOT
@@ -63,6 +64,33 @@ QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
 QUANTILE_KEYS = tuple(f"q{int(round(q * 100)):02d}" for q in QUANTILES)
 MAX_STATS_FRAMES = 100  # sampled frames per episode for image stats
 STATS_IMAGE_SIZE = 150  # image stats on frames downsampled to about this many px
+
+
+@dataclass(frozen=True)
+class VideoEncoding:
+    """Encoder settings, recorded in ``info.json`` as ``video.*`` entries.
+
+    Attributes:
+        codec: FFmpeg encoder name (libx264).
+        crf: constant rate factor (lower = better quality, larger files).
+        gop: keyframe interval [frames] (small = fast random access).
+        preset: x264 speed preset.
+    """
+
+    codec: str = "libx264"
+    crf: int = 18
+    gop: int = 10
+    preset: str = "veryfast"
+
+    def info(self) -> dict:
+        return {
+            "video.g": self.gop,
+            "video.crf": self.crf,
+            "video.preset": self.preset,
+            "video.fast_decode": 0,
+            "video.video_backend": "pyav",
+            "video.extra_options": {},
+        }
 
 
 @dataclass
@@ -338,7 +366,7 @@ def _status_indices(status: np.ndarray | Sequence, T: int) -> np.ndarray:
 
 
 # --- the writer ---------------------------------------------------------------------------------
-def write_lerobot_v3(
+def write_lerobot_v3(  # noqa: C901 - one atomic write of parquet, videos and meta sharing the temporary folder
     root: str | os.PathLike,
     episodes: Sequence[EpisodeData],
     joint_names: Sequence[str],
@@ -382,8 +410,6 @@ def write_lerobot_v3(
     fps = int(round(fps))
     features = build_features(joint_names, None, None)
     for key, (h, w) in (video_hw or {}).items():
-        from h2h.dataset.features import video_feature
-
         features[key] = video_feature(h, w)
     # LeRobot order: data features, videos, then the bookkeeping columns
     order = [
@@ -526,7 +552,8 @@ def write_lerobot_v3(
                         raise DatasetError(f"episode {e}: video {key!r} has {n} frames, the labels have {T}")
                     samples[key].append(sampled)
 
-            n_enc = encode_frames(path, frames(), fps, h, w, encoding)
+            _, n_enc, _ = encode_mp4(path, frames(), fps, encoding.crf, encoding.preset, codec=encoding.codec,
+                                     gop=encoding.gop, b_frames=0, size=(w, h))
             assert n_enc == sum(ep.num_frames for ep in episodes)
             written.append(rel)
             info = probe_stream_info(path)

@@ -32,8 +32,10 @@ from pathlib import Path
 import numpy as np
 
 from h2h.artifacts import DEFAULT_HORIZON, chunk_indices
+from h2h.capture.video import VideoFrameReader
 from h2h.dataset.features import EGO_IMAGE, QUALITY_STATUS, QUALITY_STATUS_NAMES, STATE
-from h2h.errors import DatasetError
+from h2h.dataset.lerobot_v3 import read_episodes, read_info
+from h2h.errors import DatasetError, UnknownNameError
 
 
 def video_features(info: dict) -> list[str]:
@@ -67,8 +69,6 @@ class ChunkReader:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        from h2h.dataset.lerobot_v3 import read_episodes, read_info
-
         self.root = Path(root)
         self.info = read_info(self.root)
         self.fps = int(self.info["fps"])
@@ -80,8 +80,6 @@ class ChunkReader:
             raise DatasetError(f"n_obs_steps must be >= 1, got {n_obs_steps}")
         feats = self.info["features"]
         if state_key not in feats:
-            from h2h.errors import UnknownNameError
-
             raise UnknownNameError("feature", state_key, list(feats))
         self.image_size = tuple(image_size) if image_size is not None else None
         self.videos = video_features(self.info)
@@ -144,8 +142,6 @@ class ChunkReader:
     def image(self, i: int, key: str | None = None) -> np.ndarray:
         """(3, H, W) float32 image of row i in [0, 1] from camera ``key`` (default: the first)."""
         import cv2
-
-        from h2h.dataset._video import VideoFrameReader
 
         if os.getpid() != self._pid:  # forked DataLoader worker: open its own decoders and never
             self._stale = self._readers  # touch (close) the parent's, which would block

@@ -180,7 +180,7 @@ def _move_stats(row: dict, key: str, new_value: float | None, shift: float = 0.0
         row[f"stats/{key}/std"] = np.zeros_like(np.asarray(row[f"stats/{key}/std"], np.float64)).tolist()
 
 
-def merge_lerobot_v3(
+def merge_lerobot_v3(  # noqa: C901 - one atomic merge of parquet, videos and meta sharing the temporary folder
     sources: Sequence[str | os.PathLike],
     dest: str | os.PathLike,
     *,

@@ -38,12 +38,16 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from h2h.embodiment.generate import PRIMEU_DIR
 from h2h.errors import ConfigError, EmbodimentError, UnknownNameError
+from h2h.kinematics import NumpyFK, lie
+from h2h.kinematics.model import KinematicModel
+from h2h.kinematics.urdf import URDFRobot, parse_urdf
 
 if TYPE_CHECKING:
     import torch
 
-    from h2h.kinematics import KinematicModel, NumpyFK, TorchFK
+    from h2h.kinematics.torch_fk import TorchFK
 
 
 @dataclass(frozen=True)
@@ -110,8 +114,6 @@ class Embodiment:
         scene_path: Path | None = None,
         fixed_joints: Mapping[str, float] | None = None,
     ):
-        from h2h.kinematics.urdf import parse_urdf
-
         self.name = name
         self.urdf_path = Path(urdf_path)
         self.mjcf_path = None if mjcf_path is None else Path(mjcf_path)
@@ -204,8 +206,6 @@ class Embodiment:
         PrimeU files do, so Pinocchio sees the frames), that link is dropped and the site is
         attached to its parent link with the pose from the embodiment file.
         """
-        from h2h.kinematics.model import KinematicModel
-        from h2h.kinematics.urdf import URDFRobot
 
         robot = self._urdf
         site_links = {
@@ -234,7 +234,6 @@ class Embodiment:
 
     def _check_site_link(self, joint) -> None:  # noqa: ANN001 - h2h.kinematics.urdf.URDFJoint
         """The URDF's fixed site link must sit where the embodiment file puts the site."""
-        from h2h.kinematics import lie
 
         s = self.site_defs[joint.child]
         R_urdf = lie.rpy_to_matrix(np.array(joint.origin_rpy))
@@ -252,7 +251,6 @@ class Embodiment:
 
     def fk(self, sites: Sequence[str] | None = None) -> NumpyFK:
         """Batched numpy FK over ``q`` in :attr:`action_order` (all sites by default)."""
-        from h2h.kinematics import NumpyFK
 
         return NumpyFK(
             self.model, joint_order=self.action_order, sites=self.sites if sites is None else sites
@@ -267,7 +265,7 @@ class Embodiment:
         """Differentiable torch FK over ``q`` in :attr:`action_order` (float64 by default)."""
         import torch
 
-        from h2h.kinematics import TorchFK
+        from h2h.kinematics.torch_fk import TorchFK  # lazy: torch
 
         return TorchFK(
             self.model,
@@ -330,7 +328,6 @@ class Embodiment:
     @classmethod
     def from_urdf(cls, urdf_path: str | os.PathLike, mapping_yaml: str | os.PathLike) -> Embodiment:
         """Any robot: a URDF plus a mapping YAML of groups and sites (module docstring)."""
-        from h2h.kinematics.urdf import parse_urdf
 
         mpath = Path(mapping_yaml)
         data = _load_yaml(mpath)
@@ -377,7 +374,6 @@ def _parse_sites(raw: Mapping, where: Path) -> list[SiteDef]:
 @functools.cache
 def load_primeu() -> Embodiment:
     """The checked-in PrimeU-compatible 60-DoF model (``h2h/robots/primeu``), cached."""
-    from h2h.embodiment.generate import PRIMEU_DIR
 
     path = PRIMEU_DIR / "embodiment.yaml"
     if not path.is_file():

@@ -24,6 +24,7 @@ import numpy as np
 
 from h2h.atomic import atomic_path
 from h2h.embodiment.spec import GeomSpec, RobotSpec, primeu_spec
+from h2h.kinematics.lie import matrix_to_quat, rpy_to_matrix
 
 ROBOTS_DIR = Path(__file__).resolve().parents[1] / "robots"
 PRIMEU_DIR = ROBOTS_DIR / "primeu"
@@ -40,41 +41,8 @@ def _v(xs) -> str:
     return " ".join(_f(x) for x in xs)
 
 
-def rpy_to_matrix(rpy) -> np.ndarray:
-    """URDF rpy [rad] -> ``Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (3, 3)."""
-    r, p, y = (float(a) for a in rpy)
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
-
-
-def matrix_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
-    """Rotation matrix -> unit quaternion (w, x, y, z) with w >= 0 (Shepperd's method)."""
-    tr = np.trace(R)
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
-        q = [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
-    elif R[1, 1] > R[2, 2]:
-        s = math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
-        q = [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
-    else:
-        s = math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
-        q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
-    q = np.array(q)
-    q /= np.linalg.norm(q)
-    return -q if q[0] < 0 else q
-
-
 def _quat(rpy) -> str:
-    return _v(matrix_to_quat_wxyz(rpy_to_matrix(rpy)))
+    return _v(matrix_to_quat(rpy_to_matrix(np.asarray(rpy, float))))
 
 
 def _round_rpy(rpy) -> tuple[float, float, float]:
@@ -116,7 +84,7 @@ def _link_inertial(spec: RobotSpec, link: str) -> _Inertial:
         r, h = g.size
         L = 2 * (h + r)
         d = np.array([(3 * r * r + L * L) / 12, (3 * r * r + L * L) / 12, r * r / 2]) * mass
-    R = rpy_to_matrix(g.rpy)
+    R = rpy_to_matrix(np.asarray(g.rpy, float))
     I = R @ np.diag(d) @ R.T
     I = (I + I.T) / 2
     I[np.abs(I) < 1e-12 * np.abs(I).max()] = 0.0  # rotation round-off, not inertia

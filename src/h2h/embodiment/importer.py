@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from h2h.atomic import atomic_dir
+from h2h.embodiment.embodiment import Embodiment, _load_yaml, _parse_sites
 from h2h.errors import ConfigError, EmbodimentError
 from h2h.kinematics.urdf import freeze_joint, parse_urdf
 
@@ -44,7 +45,6 @@ def _f(x: float) -> str:
 
 def load_mapping(path: str | os.PathLike) -> dict:
     """Read and check a mapping YAML (``robot``, ``source.urdf``, ``groups``, ``sites`` required)."""
-    from h2h.embodiment.embodiment import _load_yaml
 
     path = Path(path)
     data = _load_yaml(path)
@@ -295,8 +295,6 @@ def install_robot(
     """
     import mujoco
     import yaml
-
-    from h2h.embodiment.embodiment import Embodiment, _parse_sites
 
     mapping_path = Path(mapping_path)
     mapping = load_mapping(mapping_path)

@@ -33,6 +33,8 @@ import yaml
 
 from h2h.artifacts import HAND_KEYPOINTS, KEYPOINT_NAMES, Skeleton
 from h2h.atomic import atomic_path
+from h2h.capture.video import timestamps
+from h2h.console import to_jsonable
 from h2h.errors import ImportFormatError
 
 #: Up axes a source may name; the importer rotates the source so that this axis becomes +Z.
@@ -175,7 +177,7 @@ def build_skeleton(
         frame_status_reason=reason,
         ego_frame_index=None if ego_frame_index is None else np.asarray(ego_frame_index, np.int64),
         source=source,
-        extra={"provenance_json": np.array(json.dumps(_jsonable(prov)))},
+        extra={"provenance_json": np.array(json.dumps(to_jsonable(prov)))},
     )
 
 
@@ -185,20 +187,6 @@ def provenance_of(skeleton: Skeleton) -> dict[str, Any]:
     return json.loads(str(raw)) if raw is not None else {}
 
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, os.PathLike):
-        return str(obj)
-    return obj
-
-
 def ego_alignment(video: Path, T: int) -> tuple[np.ndarray, float, dict[str, Any]]:
     """Pair skeleton frame t with ego frame t (the formats record one pose per video frame).
 
@@ -206,7 +194,6 @@ def ego_alignment(video: Path, T: int) -> tuple[np.ndarray, float, dict[str, Any
         ``(ego_frame_index (T,), offset_s, facts)``: frames past the video's end get -1; the
         offset puts the video's first frame at t = 0 on the skeleton clock.
     """
-    from h2h.capture.video import timestamps
 
     ts = timestamps(video)
     n = int(ts.size)

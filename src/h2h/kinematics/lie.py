@@ -22,10 +22,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from h2h.errors import KinematicsError
+
 if TYPE_CHECKING:
     import torch
 
 _EPS_SMALL = 1e-6
+_COS_3 = float(np.cos(3.0))
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -77,13 +80,48 @@ def so3_exp(omega: np.ndarray) -> np.ndarray:
 def so3_log(R: np.ndarray) -> np.ndarray:
     """Rotation vector of a rotation matrix, robust near 0 and near pi.
 
+    When every angle is below 3 rad: ``w = t / (2 sin t) vee(R - R^T)``, ``t = arccos((tr R - 1) / 2)``
+    (Taylor ``1/2 + t^2/12`` near 0; the factor is flat in ``t``, so the arccos error near 0 does
+    not reach ``w``). Otherwise the quaternion route (:func:`matrix_to_quat`), well conditioned near
+    pi. (The compiled retargeting kernels mirror this in ``h2h.retarget.fast._so3_log``.)
+
     Args:
         R: ``(..., 3, 3)`` rotation matrices.
 
     Returns:
         ``(..., 3)`` rotation vectors with angle in ``[0, pi]`` [rad].
     """
-    return quat_to_rotvec(matrix_to_quat(R))
+    R = np.asarray(R, dtype=float)
+    tr = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2]
+    c = np.clip(0.5 * (tr - 1.0), -1.0, 1.0)
+    if not np.all(c > _COS_3):
+        return quat_to_rotvec(matrix_to_quat(R))
+    t = np.arccos(c)
+    small = t < 1e-4
+    k = np.where(small, 0.5 + t * t / 12.0, t / (2.0 * np.sin(np.where(small, 1.0, t))))
+    v = np.stack(
+        [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1
+    )  # (..., 3) vee(R - R^T)
+    return k[..., None] * v
+
+
+def so3_left_jacobian_inv(phi: np.ndarray) -> np.ndarray:
+    """Inverse left Jacobian of SO(3) at rotation vectors ``phi (..., 3)``.
+
+    ``J_l^{-1}(phi) = I - 1/2 [phi]x + (1/t^2 - (1 + cos t) / (2 t sin t)) [phi]x^2``, ``t = |phi|``
+    (Taylor coefficient ``1/12 + t^2/720`` near 0). It satisfies
+    ``Log(exp(d) exp(phi)) = phi + J_l^{-1}(phi) d + O(d^2)``.
+    """
+    t = np.linalg.norm(phi, axis=-1)
+    small = t < 1e-4
+    ts = np.where(small, 1.0, t)
+    coef = np.where(
+        small,
+        1.0 / 12.0 + t**2 / 720.0,
+        1.0 / ts**2 - (1.0 + np.cos(ts)) / (2.0 * ts * np.sin(np.where(small, 1.0, ts))),
+    )
+    K = skew(phi)
+    return np.eye(3) - 0.5 * K + coef[..., None, None] * (K @ K)
 
 
 def quat_to_rotvec(quat_wxyz: np.ndarray) -> np.ndarray:
@@ -117,7 +155,6 @@ def rotvec_to_quat(omega: np.ndarray) -> np.ndarray:
 
 def quat_normalize(quat_wxyz: np.ndarray) -> np.ndarray:
     """Unit-norm quaternion; raises :class:`h2h.errors.KinematicsError` on a zero quaternion."""
-    from h2h.errors import KinematicsError
 
     q = np.asarray(quat_wxyz, dtype=float)
     n = np.linalg.norm(q, axis=-1, keepdims=True)

@@ -35,7 +35,7 @@ from typing import NamedTuple
 import numpy as np
 
 import h2h.kinematics.lie as lie
-from h2h.errors import EmbodimentError, UnknownNameError, URDFError
+from h2h.errors import EmbodimentError, KinematicsError, UnknownNameError, URDFError
 from h2h.kinematics.urdf import URDFJoint, URDFRobot, parse_urdf
 
 
@@ -378,7 +378,6 @@ class KinematicModel:
             UnknownNameError: a name is not a movable joint.
             KinematicsError: a joint is missing or repeated.
         """
-        from h2h.errors import KinematicsError
 
         if joint_order is None:
             return np.arange(self.dof)

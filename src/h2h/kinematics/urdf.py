@@ -141,7 +141,7 @@ def _limit(el: ET.Element | None, key: str, default: float, what: str, src: str)
         raise URDFError(f"{src}: {what} {key}={el.get(key)!r} is not a number") from None
 
 
-def parse_urdf(source: str | os.PathLike) -> URDFRobot:
+def parse_urdf(source: str | os.PathLike) -> URDFRobot:  # noqa: C901 - one pass over the URDF elements, a short branch per element kind
     """Parse a URDF file (a path) or URDF text (a string starting with ``<``).
 
     Args:

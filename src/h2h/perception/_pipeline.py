@@ -8,13 +8,15 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from h2h.artifacts import ViewKeypoints
+from h2h.artifacts import ViewKeypoints, keypoint_index
 from h2h.artifacts.view_keypoints import NUM_KEYPOINTS
 from h2h.errors import NoPersonFoundError, PerceptionError
 from h2h.native_log import quiet_native_logs
 from h2h.perception.backend import Box
 from h2h.perception.config import Frame, PerceptionConfig
+from h2h.perception.mask import PersonMasker, mask_from_probability, reject_outside_mask
 from h2h.perception.registry import backend_options, make_backend
+from h2h.perception.tracking import DemonstratorTracker, PersonFinder, choose_demonstrator
 
 
 def run_view(
@@ -39,7 +41,7 @@ def run_view(
                 r.close()
 
 
-def _run_view(
+def _run_view(  # noqa: C901 - the per-frame detector loop; tracker, masker and timings are its state
     frames: Iterable[Frame],
     camera: str,
     image_size: tuple[int, int],
@@ -48,9 +50,6 @@ def _run_view(
     require_person: bool,
     resources: list,
 ) -> ViewKeypoints:
-    from h2h.perception.mask import PersonMasker, mask_from_probability, reject_outside_mask
-    from h2h.perception.tracking import DemonstratorTracker, PersonFinder, choose_demonstrator
-
     W, H = int(image_size[0]), int(image_size[1])
     t_all = time.perf_counter()
     tm = {"decode_wait": 0.0, "track": 0.0, "pose": 0.0, "hands": 0.0, "mask": 0.0}
@@ -266,7 +265,6 @@ def torso_anchor(uv_px: np.ndarray, confidence: np.ndarray, box: Box) -> tuple[f
     The torso moves with the person while arms and legs swing, so it is a better anchor than the
     box centre; falls back to the box centre when no torso keypoint is detected.
     """
-    from h2h.artifacts import keypoint_index
 
     ids = [keypoint_index(n) for n in ("left_shoulder", "right_shoulder", "left_hip", "right_hip")]
     ok = [i for i in ids if confidence[i] > 0]

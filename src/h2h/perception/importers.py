@@ -201,7 +201,6 @@ def import_coco_wholebody(
             vk.status[t], vk.status_reason[t] = "no_person", "no person with keypoints above min_score"
             continue
         if prev_center is None:
-
             def key(pb):
                 p, b = pb
                 return (b[2] - b[0]) * (b[3] - b[1]) * float(np.mean(p[:, 2]))

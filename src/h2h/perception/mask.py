@@ -37,6 +37,7 @@ import numpy as np
 from h2h.artifacts import BODY_KEYPOINTS, hand_slice
 from h2h.native_log import quiet_native_logs
 from h2h.perception.backend import Box, Detection
+from h2h.perception.mediapipe_backend import crop_resized
 
 
 @dataclass(frozen=True)
@@ -164,7 +165,6 @@ class PersonMasker:
         person_height_px: float = 0.0,
     ) -> PersonMask:
         """Run segmentation on ``roi`` now."""
-        from h2h.perception.mediapipe_backend import crop_resized
 
         crop, used = crop_resized(rgb, roi, self.input_px)
         with quiet_native_logs():

@@ -39,6 +39,7 @@ import numpy as np
 from h2h.artifacts import BODY_KEYPOINTS, KEYPOINT_NAMES, hand_slice
 from h2h.errors import ConfigError, PerceptionError
 from h2h.perception.backend import Box, Detection, empty_detection
+from h2h.perception.importers import COCO_BODY, coco_wholebody_index
 from h2h.perception.mediapipe_backend import HandStage
 
 K = len(KEYPOINT_NAMES)
@@ -52,7 +53,6 @@ def layout_index(num_keypoints: int) -> np.ndarray:
 
     ``N = 17``: COCO body (no mouth corners, no hands); ``N = 133``: COCO-WholeBody.
     """
-    from h2h.perception.importers import COCO_BODY, coco_wholebody_index
 
     if num_keypoints == 133:
         return coco_wholebody_index()

@@ -30,6 +30,7 @@ import numpy as np
 
 from h2h.native_log import quiet_native_logs
 from h2h.perception.backend import Box
+from h2h.perception.mediapipe_backend import crop_resized
 
 
 class PersonFinder:
@@ -80,7 +81,6 @@ class PersonFinder:
 
     def find(self, rgb: np.ndarray) -> list[Box]:
         """Boxes (full-image px) around each person found, most prominent first."""
-        from h2h.perception.mediapipe_backend import crop_resized
 
         H, W = rgb.shape[:2]
         work = rgb.copy()

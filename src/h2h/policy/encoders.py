@@ -35,7 +35,7 @@ import inspect
 import json
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -43,9 +43,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from h2h.errors import PolicyError
-
-if TYPE_CHECKING:
-    from h2h.policy.config import EncoderConfig
+from h2h.policy.config import DEFAULT_CNN_IMAGE_SIZE, EGO_CAMERA, EncoderConfig
 
 FAMILIES = ("two_tower", "fused")
 DYNAMIC_RES_SIDE = 224  # default side for processors with a pixel budget instead of a size
@@ -299,8 +297,6 @@ def resolve_encoder_config(cfg: EncoderConfig) -> EncoderConfig:
     """``cfg`` with ``image_size`` filled in from the model when it is None, and one (ego) camera
     when ``cameras`` is empty."""
     import dataclasses
-
-    from h2h.policy.config import DEFAULT_CNN_IMAGE_SIZE, EGO_CAMERA
 
     if not cfg.cameras:
         cfg = dataclasses.replace(cfg, cameras=(EGO_CAMERA,))

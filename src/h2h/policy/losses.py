@@ -33,16 +33,16 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 import torch
 from torch import nn
 
-from h2h.errors import PolicyError
-
-if TYPE_CHECKING:
-    from h2h.policy.config import LossConfig
+from h2h.embodiment import load_robot
+from h2h.errors import UnknownNameError
+from h2h.kinematics.torch_fk import TorchFK
+from h2h.policy.config import LossConfig
 
 WRIST_SITES = ("left_wrist", "right_wrist")
 FINGERS = ("thumb", "index", "middle", "ring", "little")
@@ -122,21 +122,10 @@ def build_dshkc_fk(embodiment=None, dtype: torch.dtype = torch.float32, device: 
         ``(fk, lower, upper)``: ``fk(q (..., 60)) -> (pos (..., 12, 3), rot (..., 12, 3, 3))``
         and the (60,) joint limits [rad] as tensors.
     """
-    try:
-        from h2h.kinematics import TorchFK
-    except ImportError as err:
-        raise PolicyError(
-            "h2h.kinematics.TorchFK is not available; DS-HKC needs the torch FK "
-            "(set loss.dshkc: false to train the joint-only baseline)"
-        ) from err
     if embodiment is None:
-        from h2h.embodiment import load_robot
-
         embodiment = load_robot(None)
     missing = [s for s in DSHKC_SITES if s not in embodiment.sites]
     if missing:
-        from h2h.errors import UnknownNameError
-
         raise UnknownNameError("site", missing[0], embodiment.sites)
     fk = TorchFK(
         embodiment.model, joint_order=embodiment.action_order, sites=DSHKC_SITES, dtype=dtype, device=device

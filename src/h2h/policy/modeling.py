@@ -29,6 +29,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from h2h.atomic import atomic_path
+from h2h.embodiment import load_robot
 from h2h.errors import PolicyError
 from h2h.policy.config import PhysDexConfig
 from h2h.policy.dit import FlowDiT, euler_integrate
@@ -207,8 +209,6 @@ class PhysDexPolicy(nn.Module):
     def embodiment(self):  # noqa: ANN201 - h2h.embodiment.Embodiment
         """The robot of this policy: the one given, else ``config.embodiment`` (resolved once)."""
         if self._embodiment is None:
-            from h2h.embodiment import load_robot
-
             self._embodiment = load_robot(self.config.embodiment)
         return self._embodiment
 
@@ -418,8 +418,6 @@ class PhysDexPolicy(nn.Module):
                 :meth:`saved_state_dict`).
         """
         from safetensors.torch import save_file
-
-        from h2h.atomic import atomic_path
 
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)

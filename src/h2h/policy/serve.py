@@ -128,7 +128,6 @@ class PolicyClient:
     """
 
     def __init__(self, address: str = DEFAULT_ADDRESS, timeout_ms: int = 10_000):
-
         self.address = address
         self.timeout_ms = timeout_ms
         self._sock = self._connect()

@@ -50,7 +50,10 @@ from torch.utils.data import DataLoader, DistributedSampler, Subset, default_col
 
 from h2h.atomic import atomic_dir, atomic_path
 from h2h.console import progress
-from h2h.errors import PolicyError
+from h2h.dataset.lerobot_v3 import read_info
+from h2h.dataset.loader import ChunkDataset, video_features
+from h2h.embodiment import load_robot
+from h2h.errors import DatasetError, PolicyError
 from h2h.policy.config import PhysDexConfig
 from h2h.policy.distributed import Dist, rank_seed
 from h2h.policy.encoders import resolve_encoder_config
@@ -296,7 +299,7 @@ def _grad_scaler(config: PhysDexConfig, device: torch.device):
     return torch.amp.GradScaler(device.type)
 
 
-def train(
+def train(  # noqa: C901 - the training loop: resume, steps, logging and checkpoints share its state
     config: PhysDexConfig,
     dataset,
     out_dir: str | os.PathLike,
@@ -498,8 +501,6 @@ def check_joint_order(info: dict, embodiment=None, state_key: str = "observation
     if names is None:
         return
     if embodiment is None:
-        from h2h.embodiment import load_robot
-
         embodiment = load_robot(None)
     order = list(embodiment.action_order)
     if list(names) != order:
@@ -524,17 +525,9 @@ def load_chunk_dataset(root: str | os.PathLike, config: PhysDexConfig, embodimen
         PolicyError: missing folder, a missing camera, or a state joint order other than the
             embodiment's.
     """
-    try:
-        from h2h.dataset.loader import ChunkDataset
-    except ImportError as err:
-        raise PolicyError("h2h.dataset.loader.ChunkDataset is not available in this install") from err
     if not Path(root).is_dir():
         raise PolicyError(f"dataset folder {root} does not exist; pass a LeRobot v3 dataset folder")
     if config.encoder.use_image:
-        from h2h.dataset.lerobot_v3 import read_info
-        from h2h.dataset.loader import video_features
-        from h2h.errors import DatasetError
-
         cams = list(config.encoder.cameras) or video_features(read_info(Path(root)))
         size = resolve_encoder_config(config.encoder).image_size
         try:
@@ -552,8 +545,6 @@ def load_chunk_dataset(root: str | os.PathLike, config: PhysDexConfig, embodimen
             root, horizon=config.horizon, image_size=None, image_key=None, n_obs_steps=config.n_obs_steps
         )
     if embodiment is None:
-        from h2h.embodiment import load_robot
-
         embodiment = load_robot(config.embodiment)
     check_joint_order(ds.info, embodiment)
     return ds

@@ -260,7 +260,7 @@ def _hand_statuses(rec: dict[str, Any], T: int) -> tuple[np.ndarray, np.ndarray]
     return status, reason
 
 
-def recover_from_views(
+def recover_from_views(  # noqa: C901 - steps 1-6 in order, each a helper call; the branches pick which apply
     views: Mapping[str, ViewKeypoints],
     calibration: Calibration,
     config: RecoveryConfig | None = None,
@@ -717,7 +717,7 @@ def _no_person_view(camera: str, path: Path, image_size: tuple[int, int]) -> Vie
 
 
 def recover_session(
-    session: Session | str | os.PathLike,
+    session: Session,
     out_path: str | os.PathLike,
     overlay: str | os.PathLike | None = None,
     workers: int = 2,
@@ -728,7 +728,7 @@ def recover_session(
     """Recover the demonstrator's 3D skeleton from a session and write ``skeleton.npz``.
 
     Args:
-        session: a :class:`h2h.artifacts.Session` or the path of its ``session.yaml``.
+        session: the session (:class:`h2h.artifacts.Session`).
         out_path: where to write ``skeleton.npz`` (atomically).
         overlay: optional ``.mp4`` path for the overlay video (tiled exo views with the
             reprojected 3D skeleton and the demonstrator box).
@@ -746,8 +746,6 @@ def recover_session(
     """
 
     t_start = time.perf_counter()
-    if not isinstance(session, Session):
-        session = Session.load(session)
     config = config or RecoveryConfig(output_fps=session.output_fps)
     if config.output_fps is None and session.output_fps:
         config = replace(config, output_fps=session.output_fps)

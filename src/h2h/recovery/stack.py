@@ -11,7 +11,7 @@ import numpy as np
 
 from h2h.artifacts import KEYPOINT_NAMES, Skeleton, ViewKeypoints
 from h2h.capture.calibration import CameraCalibration
-from h2h.capture.video import align_streams
+from h2h.capture.timeline import align_streams
 from h2h.errors import RecoveryError
 from h2h.recovery.config import RecoveryConfig
 

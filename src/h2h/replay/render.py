@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from h2h.atomic import atomic_path
 from h2h.errors import EmbodimentError, UnknownNameError
 
 
@@ -165,8 +166,6 @@ def side_by_side(images: Sequence[np.ndarray]) -> np.ndarray:
 def save_png(path: str | os.PathLike, rgb: np.ndarray) -> Path:
     """Write an RGB uint8 image as PNG (atomically)."""
     import cv2
-
-    from h2h.atomic import atomic_path
 
     path = Path(path)
     with atomic_path(path, suffix=".png") as tmp:

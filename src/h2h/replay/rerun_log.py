@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from h2h.artifacts import bone_index_pairs
 from h2h.atomic import atomic_path
 
 _AXIS_RGB = np.array([[220, 40, 40], [40, 200, 40], [40, 80, 230]], np.uint8)  # x, y, z
@@ -103,7 +104,7 @@ def write_recording(
     return path
 
 
-def _log_episode(
+def _log_episode(  # noqa: C901 - logs each entity of one episode in the order rerun shows them
     rec,
     skeleton,
     labels,
@@ -120,8 +121,6 @@ def _log_episode(
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 
     if skeleton is not None:
-        from h2h.artifacts import bone_index_pairs
-
         bones = bone_index_pairs(tuple(skeleton.keypoint_names))
         for t_idx, t_s in enumerate(skeleton.timestamps_s):
             rec.set_time("time", duration=float(t_s))

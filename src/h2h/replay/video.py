@@ -23,8 +23,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-from h2h.capture.video import encode_mp4
-from h2h.errors import H2HError
+from h2h.artifacts import Labels, Session, Skeleton
+from h2h.capture.calibration import Calibration
+from h2h.capture.timeline import match_frames
+from h2h.capture.video import VideoReader, encode_mp4, timestamps
+from h2h.embodiment import load_robot
+from h2h.errors import H2HError, UnknownNameError
+from h2h.recovery.overlay import draw_view
+from h2h.replay.render import SceneRenderer, side_by_side
 
 #: Height of the caption bar above each side-by-side panel [px].
 CAPTION_BAR_PX = 24
@@ -54,23 +60,15 @@ def _put_text(img: np.ndarray, text: str, row: int = 0, color=(255, 255, 255), b
     cv2.putText(img, text, (8, y), cv2.FONT_HERSHEY_SIMPLEX, scale, color, 1, cv2.LINE_AA)
 
 
-def _load_labels(labels):
-    from h2h.artifacts import Labels
-
-    return labels if isinstance(labels, Labels) else Labels.load(labels)
-
-
 def _embodiment(embodiment, labels=None):
     """The given robot, else the one the labels were made for (``labels.robot``)."""
     if embodiment is not None:
         return embodiment
-    from h2h.embodiment import load_robot
-
     return load_robot(None if labels is None else labels.robot)
 
 
 def robot_frames(
-    labels,
+    labels: Labels,
     cameras: Sequence[str] = ("front", "side"),
     width: int = 480,
     height: int = 360,
@@ -78,9 +76,7 @@ def robot_frames(
     annotate: bool = True,
 ):
     """Yield ``(H, len(cameras) * W, 3)`` uint8 replay frames of ``labels.q``, one per label frame."""
-    from h2h.replay.render import SceneRenderer, side_by_side
 
-    labels = _load_labels(labels)
     emb = _embodiment(embodiment, labels)
     labels.check_joint_order(emb.action_order)
     with SceneRenderer(emb.scene_path, emb.action_order, width, height) as r:
@@ -100,14 +96,12 @@ def robot_frames(
 
 
 def robot_stills(
-    labels, indices: Sequence[int], embodiment=None, camera: str = "front", width: int = 320,
+    labels: Labels, indices: Sequence[int], embodiment=None, camera: str = "front", width: int = 320,
     height: int = 360,
 ) -> list[np.ndarray]:
     """(H, W, 3) uint8 robot images of some label frames (kinematic, one scene camera); [] when the
     labels are not in the embodiment's joint order. A ``robot_view`` for :func:`h2h.report.build_report`."""
-    from h2h.replay.render import SceneRenderer
 
-    labels = _load_labels(labels)
     emb = _embodiment(embodiment)
     if tuple(emb.action_order) != tuple(labels.joint_names):
         return []
@@ -116,7 +110,7 @@ def robot_stills(
 
 
 def write_replay_video(
-    labels,
+    labels: Labels,
     out_path: str | os.PathLike,
     cameras: Sequence[str] = ("front", "side"),
     width: int = 480,
@@ -124,7 +118,7 @@ def write_replay_video(
     embodiment=None,
     progress: Callable[[int, int], None] | None = None,
 ) -> VideoResult:
-    """Kinematic MuJoCo replay of ``labels.q`` (``Labels`` or ``labels.npz``) to an MP4.
+    """Kinematic MuJoCo replay of ``labels.q`` to an MP4.
 
     Args:
         labels: the retargeted labels.
@@ -140,7 +134,6 @@ def write_replay_video(
     import time
 
     t0 = time.perf_counter()
-    labels = _load_labels(labels)
     T = labels.num_frames
 
     def gen():
@@ -151,18 +144,6 @@ def write_replay_video(
 
     path, n, (w, h) = encode_mp4(out_path, gen(), labels.fps)
     return VideoResult(path, n, w, h, float(labels.fps), time.perf_counter() - t0)
-
-
-def match_frames_by_time(t_s: np.ndarray, frame_t_s: np.ndarray, tolerance_s: float) -> np.ndarray:
-    """(T,) index of the frame nearest to each time ``t_s`` within ``tolerance_s``, else -1."""
-    t_s = np.asarray(t_s, float)
-    ft = np.asarray(frame_t_s, float)
-    if ft.size == 0:
-        return np.full(t_s.shape, -1, np.int64)
-    from h2h.capture.video import nearest_frame
-
-    best = nearest_frame(ft, t_s)
-    return np.where(np.abs(ft[best] - t_s) <= tolerance_s, best, -1).astype(np.int64)
 
 
 def _resize_h(img: np.ndarray, height: int) -> np.ndarray:
@@ -207,8 +188,6 @@ class _SteppedReader:
     """Frames of one video in order, fetched by index (indices never go back)."""
 
     def __init__(self, path):
-        from h2h.capture.video import VideoReader
-
         self._reader = VideoReader(path)
         self._it = iter(self._reader)
         self._index, self._rgb = -1, None
@@ -225,11 +204,11 @@ class _SteppedReader:
         self._reader.close()
 
 
-def write_side_by_side(
+def write_side_by_side(  # noqa: C901 - one decode-render-encode loop over the label frames
     out_path: str | os.PathLike,
-    labels,
-    skeleton,
-    session,
+    labels: Labels,
+    skeleton: Skeleton,
+    session: Session,
     camera: str | None = None,
     height: int = 360,
     robot_camera: str = "front",
@@ -245,8 +224,8 @@ def write_side_by_side(
 
     Args:
         out_path: ``.mp4`` to write.
-        labels: ``Labels`` or ``labels.npz``; skeleton: ``Skeleton`` or ``skeleton.npz`` (same clock).
-        session: ``Session`` or ``session.yaml`` (exo videos, offsets, calibration).
+        labels: the robot labels; skeleton: the skeleton they were retargeted from (same clock).
+        session: the session (exo videos, offsets, calibration).
         camera: the first exo view (default: the one where most skeleton keypoints were seen); the
             others follow by coverage.
         height: least panel height [px]; panels keep their aspect ratio.
@@ -259,24 +238,13 @@ def write_side_by_side(
     """
     import time
 
-    from h2h.artifacts import Session, Skeleton
-    from h2h.capture.calibration import Calibration
-    from h2h.capture.video import timestamps
-    from h2h.recovery.overlay import draw_view
-    from h2h.replay.render import SceneRenderer
-
     t0 = time.perf_counter()
-    labels = _load_labels(labels)
-    skel = skeleton if isinstance(skeleton, Skeleton) else Skeleton.load(skeleton)
-    if not isinstance(session, Session):
-        session = Session.load(session)
+    skel = skeleton
     emb = _embodiment(embodiment, labels)
     labels.check_joint_order(emb.action_order)
     calib = Calibration.load(session.calibration_path)
     cams = list(session.exo_cameras)
     if camera is not None and camera not in cams:
-        from h2h.errors import UnknownNameError
-
         raise UnknownNameError("exo camera", camera, cams)
     order = _views_by_coverage(skel, cams)
     if camera is not None:
@@ -284,13 +252,13 @@ def write_side_by_side(
     shown = order[: max(1, int(num_views))]
     T = labels.num_frames
     # skeleton frame for each label frame (same clock; normally identical timelines)
-    sk_idx = match_frames_by_time(labels.timestamps_s, skel.timestamps_s, 0.5 / labels.fps + 1e-6)
+    sk_idx = match_frames(labels.timestamps_s, skel.timestamps_s, 0.5 / labels.fps + 1e-6)
     src_idx, sizes = {}, {}
     for c in shown:
         s = session.exo_stream(c)
         ft = timestamps(s.path) + float(s.offset_s)
         period = float(np.median(np.diff(ft))) if ft.size > 1 else 1.0 / labels.fps
-        src_idx[c] = match_frames_by_time(labels.timestamps_s, ft, 0.5 * period + 1e-6)  # (T,)
+        src_idx[c] = match_frames(labels.timestamps_s, ft, 0.5 * period + 1e-6)  # (T,)
         sizes[c] = calib[c].image_size
     min_w = height if min_panel_width is None else int(min_panel_width)
     ph = max([height] + [int(np.ceil(min_w * h / w)) for w, h in sizes.values()])
@@ -350,5 +318,4 @@ __all__ = [
     "robot_frames",
     "write_replay_video",
     "write_side_by_side",
-    "match_frames_by_time",
 ]

@@ -32,9 +32,11 @@ from pathlib import Path
 
 import numpy as np
 
-from h2h.artifacts import LABEL_STATUSES, Labels, status_counts
+from h2h.artifacts import LABEL_STATUSES, Labels, Skeleton, status_counts
 from h2h.atomic import atomic_path
 from h2h.errors import H2HError
+from h2h.recovery.config import RecoveryConfig
+from h2h.retarget.retargeter import RetargetConfig
 
 _BODY_PARTS = ("shoulder", "elbow", "wrist", "hip", "hand")
 
@@ -63,7 +65,6 @@ LINKED_OUTPUTS = (
 def default_thresholds() -> dict[str, float]:
     """Status thresholds drawn on the residual plots: the retargeter's defaults
     (:class:`h2h.retarget.retargeter.RetargetConfig`), keyed by diagnostic name."""
-    from h2h.retarget.retargeter import RetargetConfig
 
     cfg = RetargetConfig()
     return {
@@ -85,7 +86,6 @@ def report_title(episodes: list[EpisodeInputs]) -> str:
 
 def find_episodes(root: str | os.PathLike) -> list[EpisodeInputs]:
     """Every folder under ``root`` (itself included) that holds a ``labels.npz``, sorted by path."""
-    from h2h.artifacts import Skeleton
 
     root = Path(root)
     if not root.exists():
@@ -403,7 +403,6 @@ def build_report(
     """
     if not episodes:
         raise H2HError("no episodes to report on")
-    from h2h.recovery.config import RecoveryConfig
 
     title = title or report_title(episodes)
     thresholds = default_thresholds() if thresholds is None else thresholds

@@ -35,6 +35,9 @@ from typing import NamedTuple
 import numpy as np
 
 from h2h.errors import RetargetError, UnknownNameError, URDFError
+from h2h.kinematics import lie
+from h2h.kinematics.model import KinematicModel
+from h2h.retarget import fast
 
 
 @dataclass(frozen=True)
@@ -60,7 +63,6 @@ def joints_from_model(kin) -> dict[str, URDFJoint]:  # noqa: ANN001 - h2h.kinema
     ``T_parent_joint`` 4x4 origins. Every site of the model becomes a fixed pseudo-joint from
     its link to a child "link" named as the site, so chain points can name links and sites alike.
     """
-    from h2h.kinematics import lie
 
     joints: dict[str, URDFJoint] = {}
     for j in kin.urdf.joints:
@@ -94,7 +96,6 @@ def read_urdf_joints(path: str | os.PathLike) -> dict[str, URDFJoint]:
     Raises:
         URDFError: the file cannot be parsed (raised by :mod:`h2h.kinematics.urdf`).
     """
-    from h2h.kinematics.model import KinematicModel
 
     return joints_from_model(KinematicModel.from_urdf(Path(path)))
 
@@ -152,7 +153,7 @@ class Chain:
         return self.point_names.index(name)
 
 
-def chain_from_urdf(
+def chain_from_urdf(  # noqa: C901 - one walk from the base link to the tip, a short branch per joint kind
     joints: dict[str, URDFJoint],
     base_link: str,
     points: dict[str, tuple[str, np.ndarray]],
@@ -360,8 +361,6 @@ class ChainStack:
         ``rows`` evaluates only those stack elements (then ``q`` is ``(len(rows), n)``).
         """
         if rows is None and not jacobian:
-            from h2h.retarget import fast
-
             if fast.enabled():
                 q = np.ascontiguousarray(q, dtype=float)
                 if q.ndim != 2 or q.shape[1] != self.n:

@@ -28,6 +28,7 @@ from typing import NamedTuple
 import numpy as np
 
 from h2h.artifacts.keypoints import HEAD_LAYOUT_M
+from h2h.kinematics import lie
 
 
 class Frame(NamedTuple):
@@ -142,7 +143,6 @@ def _head_frame_offset() -> np.ndarray:
 
 def slerp_half(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
     """Rotation half-way between ``Ra`` and ``Rb`` (``(T, 3, 3)``): ``Ra Exp(Log(Ra^T Rb) / 2)``."""
-    from h2h.kinematics import lie
 
     w = lie.so3_log(np.swapaxes(Ra, -1, -2) @ Rb)
     return Ra @ lie.so3_exp(0.5 * w)

@@ -190,7 +190,7 @@ def fk_points(q, T0, T1, T2, link, Tp, jv, jm, jo):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True)
-def _residual(b, c, q, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_ori, R_t, free, F, P, r, J):  # noqa: ANN001, ANN202, E501
+def _residual(b, c, q, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_ori, R_t, free, F, P, r, J):  # noqa: C901, ANN001, ANN202, E501 - numba kernel: one flat loop nest, calls would cost in the hot path
     """``r (m,)`` and ``J (m, n)`` of problem ``b`` (chain ``c``): the point task of
     :meth:`h2h.retarget.task.PointTask.residual` (columns of the ``n`` variables)."""
     n = q.shape[0]
@@ -291,7 +291,7 @@ def _solve_inplace(H, g, x):  # noqa: ANN001, ANN202
 
 # fmt: off
 @njit(cache=True)
-def lm_point_task(
+def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would cost in the hot path
     q_init, lower, upper, q_reg, lam, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_ori, R_t,
     free, mu0, iterations, tol, abs_tol, rtol,
 ):  # noqa: ANN001, ANN201
@@ -545,7 +545,7 @@ def _matmul33_at(A, B, out):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, error_model="numpy")
-def skeleton_targets_kernel(
+def skeleton_targets_kernel(  # noqa: C901 - numba kernel: one flat loop nest, calls would cost in the hot path
     P, valid, kp, hand0, finger_idx, palm_idx, R_kp, H_off, shoulder, arm_scale, hand_scale, R_off, wrist_pos
 ):  # noqa: ANN001, ANN201
     """:func:`h2h.retarget.targets.skeleton_targets` (same frames and formulas, frame by frame).
@@ -746,7 +746,7 @@ def _rot_err_deg(R, R_t):  # noqa: ANN001, ANN202
 
 # fmt: off
 @njit(cache=True)
-def diagnostics_kernel(
+def diagnostics_kernel(  # noqa: C901 - numba kernel: one flat loop nest, calls would cost in the hot path
     q, hand_index, body_index, hT0, hT1, hT2, hlink, hTp, hjv, hjm, hjo, bT0, bT1, bT2, blink, bTp,
     bjv, bjm, bjo, tip_t, tip_v, wrist_t, elbow_t, hand_R, head_R, torso_R, arm_valid, palm_valid,
     head_valid, torso_valid, tip_point, wrist_point, elbow_point, hand_point, hand_wrist,

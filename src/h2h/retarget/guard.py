@@ -37,6 +37,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from h2h.retarget import fast
+
 
 class GuardState:
     """Per-sequence guard state: previous position and per-step velocity. ``reset()`` clears it."""
@@ -88,7 +90,6 @@ def guard_step(
     After the first frame this runs the compiled :func:`h2h.retarget.fast.guard_step_kernel`
     (the same rule) when available.
     """
-    from h2h.retarget import fast
 
     if fast.enabled() and state.q_prev is not None and np.ndim(q) == 1:
         J = q.shape[0]
@@ -153,7 +154,6 @@ def guard_clip(
     Runs the compiled :func:`h2h.retarget.fast.guard_trajectory` (the same per-step rule) when
     available; :func:`guard_clip_numpy` is the reference.
     """
-    from h2h.retarget import fast
 
     if fast.enabled() and q.ndim == 2:
         J = q.shape[-1]

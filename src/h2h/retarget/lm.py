@@ -24,6 +24,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from h2h.kinematics.lie import so3_left_jacobian_inv, so3_log
+
 
 class LMResult(NamedTuple):
     """``q (B, n)`` solution, ``cost (B,)`` final objective, ``r (B, m)`` final residual,
@@ -112,50 +114,6 @@ def solve_lm(
         done = (better & (step < tol)) | small_gain | (rr <= abs_tol) | (mu[act] > 1e8)
         act = act[~done]
     return LMResult(q, cost, r, it, cost0)
-
-
-# --- SO(3) ----------------------------------------------------------------------------------
-def so3_log(R: np.ndarray) -> np.ndarray:
-    """Rotation vector of ``R (..., 3, 3)``, robust near 0 and pi.
-
-    Fast path ``w = t / (2 sin t) vee(R - R^T)``, ``t = arccos((tr R - 1) / 2)`` (Taylor
-    ``1/2 + t^2/12`` near 0) when every angle is below 3 rad; otherwise the quaternion route of
-    :func:`h2h.kinematics.lie.so3_log`, well conditioned near pi.
-    """
-    tr = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2]
-    c = np.clip(0.5 * (tr - 1.0), -1.0, 1.0)
-    if np.all(c > np.cos(3.0)):
-        t = np.arccos(c)
-        small = t < 1e-4
-        k = np.where(small, 0.5 + t * t / 12.0, t / (2.0 * np.sin(np.where(small, 1.0, t))))
-        v = np.stack(
-            [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1
-        )
-        return k[..., None] * v
-    from h2h.kinematics import lie
-
-    return lie.so3_log(R)
-
-
-def so3_left_jacobian_inv(phi: np.ndarray) -> np.ndarray:
-    """Inverse left Jacobian of SO(3) at rotation vectors ``phi (..., 3)``.
-
-    ``J_l^{-1}(phi) = I - 1/2 [phi]x + (1/t^2 - (1 + cos t) / (2 t sin t)) [phi]x^2``, ``t = |phi|``
-    (Taylor coefficient ``1/12 + t^2/720`` near 0). It satisfies
-    ``Log(exp(d) exp(phi)) = phi + J_l^{-1}(phi) d + O(d^2)``.
-    """
-    t = np.linalg.norm(phi, axis=-1)
-    small = t < 1e-4
-    ts = np.where(small, 1.0, t)
-    coef = np.where(
-        small,
-        1.0 / 12.0 + t**2 / 720.0,
-        1.0 / ts**2 - (1.0 + np.cos(ts)) / (2.0 * ts * np.sin(np.where(small, 1.0, ts))),
-    )
-    from h2h.kinematics.lie import skew
-
-    K = skew(phi)
-    return np.eye(3) - 0.5 * K + coef[..., None, None] * (K @ K)
 
 
 def orientation_residual(

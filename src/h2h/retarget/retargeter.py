@@ -32,12 +32,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-from h2h.artifacts import Labels
+from h2h.artifacts import KEYPOINT_NAMES, Labels
 from h2h.errors import RetargetError
+from h2h.kinematics.lie import so3_log
+from h2h.retarget import fast
 from h2h.retarget.calibration import Calibration, estimate_calibration
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.guard import GuardState, guard_clip, guard_step
-from h2h.retarget.lm import so3_log
 from h2h.retarget.model import SIDES, RobotModel
 from h2h.retarget.smooth import (
     CausalSmoother,
@@ -488,7 +489,6 @@ def compute_diagnostics(
     Runs the compiled :func:`h2h.retarget.fast.diagnostics_kernel` when available;
     :func:`compute_diagnostics_numpy` is the reference.
     """
-    from h2h.retarget import fast
 
     if not model.has_neck:  # the head is not followed: no head residual to report
         tg = tg._replace(head_valid=np.zeros_like(tg.head_valid))
@@ -958,8 +958,6 @@ def _recover_rate_limited(
 
 
 def _keypoint_names() -> tuple[str, ...]:
-    from h2h.artifacts import KEYPOINT_NAMES
-
     return KEYPOINT_NAMES
 
 

@@ -21,6 +21,7 @@ import numpy as np
 
 from h2h.artifacts import KEYPOINT_NAMES, hand_slice
 from h2h.retarget import convention as cv
+from h2h.retarget import fast
 from h2h.retarget.calibration import Calibration
 from h2h.retarget.model import SIDES, RobotModel
 from h2h.retarget.stages.hand import PALM_INDEX, HandTargets, hand_palm_frame, hand_targets
@@ -56,7 +57,6 @@ def skeleton_targets(
     Runs the compiled :func:`h2h.retarget.fast.skeleton_targets_kernel` (the same formulas, frame
     by frame) when available; :func:`skeleton_targets_numpy` is the reference.
     """
-    from h2h.retarget import fast
 
     if not fast.enabled():
         return skeleton_targets_numpy(positions_m, valid, model, calib)

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from h2h.errors import RetargetError
+from h2h.retarget import fast
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.lm import LMResult, orientation_residual, solve_lm
 
@@ -106,7 +108,6 @@ class PointTask:
 
         ``numpy=True`` (or :func:`h2h.retarget.fast.set_enabled` off) forces the reference path.
         """
-        from h2h.retarget import fast
 
         if numpy or not fast.enabled():
             return solve_lm(
@@ -114,8 +115,6 @@ class PointTask:
             )
         B, n = q_init.shape
         if (B, n) != (self.stack.B, self.stack.n):
-            from h2h.errors import RetargetError
-
             raise RetargetError(
                 f"PointTask.solve needs q_init of shape ({self.stack.B}, {self.stack.n}), got {(B, n)}"
             )

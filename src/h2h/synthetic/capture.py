@@ -38,16 +38,23 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
-from h2h.artifacts import BODY_KEYPOINTS, HAND_KEYPOINTS, KEYPOINT_NAMES, Skeleton
-from h2h.errors import ConfigError
-
-if TYPE_CHECKING:  # pragma: no cover
-    from h2h.artifacts import ViewKeypoints
-    from h2h.capture.calibration import Calibration
+from h2h.artifacts import (
+    BODY_KEYPOINTS,
+    DRAW_BONES,
+    HAND_KEYPOINTS,
+    KEYPOINT_NAMES,
+    Skeleton,
+    ViewKeypoints,
+    make_session,
+)
+from h2h.capture.calibration import Calibration, CameraCalibration
+from h2h.capture.video import encode_mp4
+from h2h.errors import ConfigError, UnknownNameError
+from h2h.kinematics.lie import so3_exp
 
 MOTIONS: tuple[str, ...] = ("reach", "grasp", "pour", "bimanual")
 
@@ -147,27 +154,18 @@ _SCRIPTS: dict[str, list[tuple[float, dict[str, float]]]] = {
 
 
 # ----------------------------------------------------------------------------- rotations
+_AXES = {"x": np.array([1.0, 0.0, 0.0]), "y": np.array([0.0, 1.0, 0.0]), "z": np.array([0.0, 0.0, 1.0])}
+
+
 def _rot(axis: str, angle_rad: np.ndarray) -> np.ndarray:
     """Batched rotation about a principal axis: (T,) angles -> (T, 3, 3)."""
-    c, s = np.cos(angle_rad), np.sin(angle_rad)
-    o, z = np.ones_like(c), np.zeros_like(c)
-    if axis == "x":
-        m = [[o, z, z], [z, c, -s], [z, s, c]]
-    elif axis == "y":
-        m = [[c, z, s], [z, o, z], [-s, z, c]]
-    else:
-        m = [[c, -s, z], [s, c, z], [z, z, o]]
-    return np.moveaxis(np.array(m), (0, 1), (-2, -1))  # (T, 3, 3)
+    return so3_exp(np.asarray(angle_rad, float)[..., None] * _AXES[axis])
 
 
 def _axis_angle(axis: np.ndarray, angle_rad: np.ndarray) -> np.ndarray:
-    """Rodrigues: unit axes (T, 3) and angles (T,) -> (T, 3, 3)."""
+    """Axes (T, 3) (any length) and angles (T,) -> (T, 3, 3)."""
     k = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
-    Kx = np.zeros(k.shape[:-1] + (3, 3))
-    Kx[..., 0, 1], Kx[..., 0, 2], Kx[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
-    Kx = Kx - np.swapaxes(Kx, -1, -2)
-    s, c = np.sin(angle_rad)[..., None, None], np.cos(angle_rad)[..., None, None]
-    return np.eye(3) + s * Kx + (1 - c) * (Kx @ Kx)
+    return so3_exp(k * np.asarray(angle_rad, float)[..., None])
 
 
 def _mv(R: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -193,8 +191,6 @@ def motion_parameters(motion: str, t_norm: np.ndarray, seed: int = 0) -> dict[st
         ``torso_pitch``, ``head_yaw``, ``head_pitch`` and ``{l,r}_{flex,abd,rot,elbow,pron,wrist,grip}``.
     """
     if motion not in _SCRIPTS:
-        from h2h.errors import UnknownNameError
-
         raise UnknownNameError("synthetic motion", motion, MOTIONS)
     rng = np.random.default_rng(seed)
     names = list(_BODY_PARAMS) + [f"{s}_{p}" for s in "lr" for p in _ARM_PARAMS]
@@ -459,7 +455,6 @@ def make_synthetic_cameras(
         A :class:`h2h.capture.calibration.Calibration` (source ``"synthetic"``) with cameras
         named ``synthetic_cam0 ...``.
     """
-    from h2h.capture.calibration import Calibration, CameraCalibration
 
     if num_cameras < 1:
         raise ConfigError(f"num_cameras must be >= 1, got {num_cameras}")
@@ -508,7 +503,6 @@ def project_synthetic_views(
         ``{camera: ViewKeypoints}`` with ``source="synthetic"``; ``world_landmarks_m`` holds the
         ground truth in camera-aligned axes, hip-centred, plus noise (as MediaPipe provides).
     """
-    from h2h.artifacts import ViewKeypoints
 
     rng = np.random.default_rng(seed + 7)
     T, K, _ = points_m.shape
@@ -616,8 +610,6 @@ def make_synthetic_capture(
         :class:`SyntheticCapture`.
     """
     if motion not in _SCRIPTS:
-        from h2h.errors import UnknownNameError
-
         raise UnknownNameError("synthetic motion", motion, MOTIONS)
     seconds = NATURAL_SECONDS[motion] if seconds is None else seconds
     if seconds <= 0 or fps <= 0:
@@ -649,8 +641,6 @@ def render_synthetic_view(capture: SyntheticCapture, camera: str, t: int) -> np.
     """
     import cv2
 
-    from h2h.artifacts import DRAW_BONES
-
     cam = capture.calibration[camera]
     w, hgt = cam.image_size
     img = np.full((hgt, w, 3), 60, np.uint8)
@@ -676,8 +666,6 @@ def save_synthetic_session(capture: SyntheticCapture, folder: str | os.PathLike,
     With ``keypoints=True`` recovery uses the synthetic 2D keypoints instead of running a
     detector on the stick figures (which would not find a person).
     """
-    from h2h.artifacts import make_session
-    from h2h.capture.video import encode_mp4
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

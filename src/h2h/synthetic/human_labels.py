@@ -13,6 +13,11 @@ import os
 
 import numpy as np
 
+from h2h.dataset.lerobot_v3 import EpisodeData, write_lerobot_v3
+from h2h.embodiment import load_primeu
+from h2h.retarget.retargeter import retarget_skeleton
+from h2h.synthetic.capture import MOTIONS, make_synthetic_capture
+
 
 def synthetic_human_episodes(num_episodes: int = 8, seed: int = 0, emb=None,
                              ) -> list[tuple[str, np.ndarray, np.ndarray]]:
@@ -20,12 +25,8 @@ def synthetic_human_episodes(num_episodes: int = 8, seed: int = 0, emb=None,
 
     Motions cycle through :data:`h2h.synthetic.capture.MOTIONS`, each with its own seed.
     """
-    from h2h.retarget.retargeter import retarget_skeleton
-    from h2h.synthetic.capture import MOTIONS, make_synthetic_capture
 
     if emb is None:
-        from h2h.embodiment import load_primeu
-
         emb = load_primeu()
     out = []
     for i in range(num_episodes):
@@ -38,11 +39,8 @@ def synthetic_human_episodes(num_episodes: int = 8, seed: int = 0, emb=None,
 def write_synthetic_human_dataset(root: str | os.PathLike, num_episodes: int = 8, seed: int = 0,
                                   emb=None):
     """Write :func:`synthetic_human_episodes` as a LeRobot v3 dataset (no video, 30 fps)."""
-    from h2h.dataset.lerobot_v3 import EpisodeData, write_lerobot_v3
 
     if emb is None:
-        from h2h.embodiment import load_primeu
-
         emb = load_primeu()
     eps = synthetic_human_episodes(num_episodes, seed, emb)
     data = [EpisodeData(q=q, task=task, status=status) for task, q, status in eps]

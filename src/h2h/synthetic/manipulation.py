@@ -8,7 +8,7 @@ finger tip) that must stay pinches.
 
 The human is a kinematic model with adult proportions (:class:`HumanBody`), *not* the robot: arm
 and finger bone lengths, the thumb's placement and the elbow swivel are human, so the targets are
-not reachable by construction (unlike :mod:`h2h.retarget.synthetic_roundtrip`). A clip is a
+not reachable by construction (unlike :mod:`h2h.synthetic.robot_roundtrip`). A clip is a
 sequence of keyframes (a random manipulation scene every ~1 s) blended with a smoothstep:
 
 - torso: forward lean and yaw twist about the hips; the head looks at the hands;

@@ -9,7 +9,6 @@ directly in the 60-DoF joint space (action order), never from human motion:
 2. each frame takes a few damped-least-squares IK steps on the arm joints (all but the
    scripted wrist roll) toward ``p*(t)``
    with the analytic palm position Jacobians of ``emb.fk()``::
-
        dq = J^T (J J^T + lambda^2 I)^-1 (p* - p(q))        J: (3, 6) linear rows of one palm
 
 3. fingers close by a scripted fraction ``g(t)`` of the way from home toward 80% of the upper
@@ -30,6 +29,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from h2h.dataset.lerobot_v3 import EpisodeData, write_lerobot_v3
+from h2h.embodiment import load_primeu
 from h2h.errors import UnknownNameError
 
 ROBOT_MOTIONS: tuple[str, ...] = ("reach", "grasp", "pour")
@@ -97,8 +98,6 @@ def make_synthetic_robot_episode(
     if motion not in ROBOT_MOTIONS:
         raise UnknownNameError("synthetic robot motion", motion, ROBOT_MOTIONS)
     if emb is None:
-        from h2h.embodiment import load_primeu
-
         emb = load_primeu()
     rng = np.random.default_rng(seed)
     T = max(int(round(seconds * fps)), 2)
@@ -180,11 +179,8 @@ def make_synthetic_robot_episodes(num_episodes: int = 12, seconds: float = 4.0, 
 def write_synthetic_robot_dataset(root: str | os.PathLike, num_episodes: int = 12, seconds: float = 4.0,
                                   fps: int = 30, seed: int = 0, emb=None):
     """Write SYNTHETIC robot episodes as a LeRobot v3 dataset (no video); returns its ExportResult."""
-    from h2h.dataset.lerobot_v3 import EpisodeData, write_lerobot_v3
 
     if emb is None:
-        from h2h.embodiment import load_primeu
-
         emb = load_primeu()
     eps = make_synthetic_robot_episodes(num_episodes, seconds, fps, seed, emb)
     data = [EpisodeData(q=e.q, task=e.instruction, status=np.full(len(e.q), "ok")) for e in eps]

@@ -31,17 +31,16 @@ from __future__ import annotations
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
-from h2h.errors import ConfigError, UnknownNameError
-from h2h.kinematics import lie
-from h2h.synthetic.capture import BOX_HALF_EXTENTS_M, CUP_HALF_HEIGHT_M, CUP_RADIUS_M
-
-if TYPE_CHECKING:  # pragma: no cover
-    from h2h.capture.calibration import CameraCalibration
-    from h2h.synthetic.capture import SyntheticCapture
+from h2h.artifacts import DRAW_BONES, KEYPOINT_NAMES
+from h2h.capture.calibration import CameraCalibration
+from h2h.embodiment import load_primeu
+from h2h.errors import ConfigError, EmbodimentError, UnknownNameError
+from h2h.kinematics import NumpyFK, lie
+from h2h.synthetic.capture import BOX_HALF_EXTENTS_M, CUP_HALF_HEIGHT_M, CUP_RADIUS_M, SyntheticCapture
 
 EGO = "ego"
 _HEAD_GROUP = 3  # geom group of the head/neck: hidden from the ego camera
@@ -80,8 +79,6 @@ def _align_z(d: np.ndarray) -> np.ndarray:
 
 def ego_camera_from_robot(T_world_base: np.ndarray, width: int, height: int) -> EgoCamera:
     """The robot's ``ego_camera`` at its home posture, with its base at ``T_world_base`` (4x4)."""
-    from h2h.embodiment import load_primeu
-    from h2h.kinematics import NumpyFK
 
     emb = load_primeu()
     fk = NumpyFK(emb.model, joint_order=emb.action_order, sites=("ego_camera",))
@@ -96,8 +93,6 @@ def ego_camera_from_robot(T_world_base: np.ndarray, width: int, height: int) -> 
 
 def _ego_fovy_deg(mjcf_path) -> float:
     import xml.etree.ElementTree as ET
-
-    from h2h.errors import EmbodimentError
 
     for cam in ET.parse(mjcf_path).getroot().iter("camera"):
         if cam.get("name") == "ego_camera":
@@ -151,8 +146,6 @@ class _Limb:
 
 
 def _limbs() -> list[_Limb]:
-    from h2h.artifacts import DRAW_BONES, KEYPOINT_NAMES
-
     idx = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
     out = []
     for a, b in DRAW_BONES:
@@ -297,8 +290,6 @@ class DemonstratorRenderer:
     ):
         os.environ.setdefault("MUJOCO_GL", "egl")
         import mujoco
-
-        from h2h.artifacts import KEYPOINT_NAMES
 
         self._mj = mujoco
         self.capture = capture

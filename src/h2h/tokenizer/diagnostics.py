@@ -32,7 +32,13 @@ from typing import NamedTuple
 import numpy as np
 
 from h2h.artifacts import DEFAULT_HORIZON
+from h2h.artifacts.chunk import window_starts
+from h2h.dataset.features import QUALITY_STATUS, QUALITY_STATUS_NAMES, STATE
+from h2h.dataset.lerobot_v3 import read_info
+from h2h.embodiment import load_robot
 from h2h.errors import TokenizerError
+from h2h.tokenizer.binning import BinningConfig, BinningTokenizer
+from h2h.tokenizer.fast import FastConfig, FastTokenizer
 
 SITES = ("left_palm", "right_palm")
 
@@ -63,12 +69,7 @@ def load_episodes(root: str | os.PathLike, emb=None, skip_failed: bool = True) -
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from h2h.dataset.features import QUALITY_STATUS, QUALITY_STATUS_NAMES, STATE
-    from h2h.dataset.lerobot_v3 import read_info
-
     if emb is None:
-        from h2h.embodiment import load_robot
-
         emb = load_robot(None)
     info = read_info(root)
     names = info["features"].get(STATE, {}).get("names")
@@ -102,10 +103,10 @@ def all_windows(episodes: list[np.ndarray], horizon: int, stride: int = 1) -> Wi
     """Every window of ``horizon`` frames (step ``stride``) of every episode long enough."""
     chunks, epi, start = [], [], []
     for e, q in enumerate(episodes):
-        for s in range(0, len(q) - horizon + 1, stride):
+        for s in window_starts(len(q), horizon, stride):
             chunks.append(q[s: s + horizon])
             epi.append(e)
-            start.append(s)
+            start.append(int(s))
     if not chunks:
         longest = max((len(q) for q in episodes), default=0)
         raise TokenizerError(f"no episode has {horizon} frames (longest: {longest}); use a smaller --horizon")
@@ -192,9 +193,6 @@ def evaluate(tokenizer, chunks: np.ndarray, fk) -> dict:
 
 def _run_setting(name: str, fit: np.ndarray, ev: np.ndarray, fk, vocab: int, with_binning: bool,
                  eval_domain: str, train_data: str, scale: float) -> dict:
-    from h2h.tokenizer.binning import BinningConfig, BinningTokenizer
-    from h2h.tokenizer.fast import FastConfig, FastTokenizer
-
     H, D = fit.shape[1:]
     t0 = time.perf_counter()
     tok = FastTokenizer.fit(fit, FastConfig(horizon=H, dof=D, vocab_size=vocab, scale=scale))
@@ -232,8 +230,6 @@ def diagnose(human: list[np.ndarray], robot: list[np.ndarray] | None = None, *, 
         ``binning``) metric dicts from :func:`evaluate`.
     """
     if emb is None:
-        from h2h.embodiment import load_robot
-
         emb = load_robot(None)
     fk = emb.fk(sites=SITES)
     rows = []

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from h2h.retarget.chain import ChainStack
 from h2h.retarget.fast import njit
 from h2h.retarget.task import PointTask
 
@@ -225,7 +226,6 @@ def numeric_arm_seed(
     Returns:
         ``(T, n)`` [rad] inside the limits.
     """
-    from h2h.retarget.chain import ChainStack
 
     T, n = wrist.shape[0], chain.n
     lo, hi = chain.lower, chain.upper

@@ -16,6 +16,10 @@ import itertools
 import numpy as np
 import torch
 
+from h2h.artifacts import chunk_indices
+from h2h.dataset.features import EGO_IMAGE, WRIST_IMAGE_PREFIX
+from h2h.dataset.lerobot_v3 import EpisodeData, write_lerobot_v3
+
 SYNTHETIC_INSTRUCTIONS = ("synthetic: reach the cup", "synthetic: pour water", "synthetic: wave both hands")
 
 
@@ -113,6 +117,7 @@ class SyntheticChunkDataset(torch.utils.data.Dataset):
         self.horizon = horizon
         self.image_size = image_size
         self.instructions = instructions
+        self.chunks = [chunk_indices(len(q), horizon) for q in self.trajs]  # (idx (T, H), is_pad (T, H))
         self.index = [(e, f) for e, q in enumerate(self.trajs) for f in range(len(q))]
         self.episode_indices = np.asarray([e for e, _ in self.index], dtype=np.int64)
 
@@ -122,14 +127,11 @@ class SyntheticChunkDataset(torch.utils.data.Dataset):
     def __getitem__(self, i: int) -> dict:
         e, f = self.index[i]
         q = self.trajs[e]
-        T = len(q)
-        fut = np.arange(f + 1, f + 1 + self.horizon)
-        pad = fut > T - 1
-        fut = np.minimum(fut, T - 1)
+        fut, pad = self.chunks[e][0][f], self.chunks[e][1][f]  # (H,), (H,)
         item = {
             "state": torch.from_numpy(q[f].copy()),
             "actions": torch.from_numpy(q[fut] - q[f]),  # (H, J) relative
-            "action_is_pad": torch.from_numpy(pad),
+            "action_is_pad": torch.from_numpy(pad.copy()),
             "instruction": self.instructions[self.tasks[e]],
             "episode_index": e,
             "frame_index": f,
@@ -166,8 +168,6 @@ def write_synthetic_lerobot(
     view ``observation.images.wrist_<side>`` (``wrist_sides``) is a flat frame of the colour's
     complement. Every frame's status is ``ok``. Returns the writer's ``ExportResult``.
     """
-    from h2h.dataset.features import EGO_IMAGE, WRIST_IMAGE_PREFIX
-    from h2h.dataset.lerobot_v3 import EpisodeData, write_lerobot_v3
 
     keys = [EGO_IMAGE] + [f"{WRIST_IMAGE_PREFIX}{side}" for side in wrist_sides] if image_hw else []
     eps = []
