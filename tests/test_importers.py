@@ -12,13 +12,18 @@ import numpy as np
 import pytest
 import yaml
 
-from h2h.artifacts import KEYPOINT_NAMES, Skeleton, hand_slice
+from h2h.artifacts import KEYPOINT_NAMES, Labels, Session, Skeleton, hand_slice
 from h2h.capture.video import encode_mp4
 from h2h.cli.main import main
-from h2h.errors import H2HError, ImportFormatError
+from h2h.convert.pipeline import convert_session
+from h2h.dataset.lerobot_v3 import read_info
+from h2h.embodiment import load_primeu
+from h2h.errors import H2HError, ImportFormatError, SessionError
 from h2h.importers import FORMATS, discover, import_source, provenance_of
 from h2h.importers import smpl as smpl_mod
 from h2h.retarget import convention as cv
+from h2h.retarget.hand_only import HAND_ONLY_REASON
+from h2h.retarget.model import RobotModel
 from h2h.synthetic import importer_files as fx
 from h2h.synthetic.capture import synthetic_keypoints
 
@@ -295,9 +300,6 @@ def test_cli_import_and_errors(tmp_path, gt, capsys):
 
 # ----------------------------------------------------------------------------- skeleton sessions
 def test_skeleton_session_yaml_rules(tmp_path):
-    from h2h.artifacts import Session
-    from h2h.errors import SessionError
-
     s = Session.from_dict({"instruction": "x", "skeleton": "skeleton.npz"}, root=tmp_path)
     assert s.skeleton == tmp_path / "skeleton.npz" and s.exo == () and s.calibration_path is None
     assert Session.from_dict(s.to_dict(), root=tmp_path) == s
@@ -308,9 +310,6 @@ def test_skeleton_session_yaml_rules(tmp_path):
 
 
 def test_convert_runs_an_imported_skeleton_session(tmp_path, gt):
-    from h2h.convert.pipeline import convert_session
-    from h2h.dataset.lerobot_v3 import read_info
-
     fx.write_egodex(tmp_path / "0.hdf5", gt)
     encode_mp4(
         tmp_path / "0.mp4",
@@ -335,13 +334,6 @@ def test_convert_runs_an_imported_skeleton_session(tmp_path, gt):
 def test_hand_only_dexycb_converts_with_per_frame_status(tmp_path, gt):
     """A hand-only source (DexYCB: one hand, no body) is retargeted hand by hand through convert:
     the hand joints follow the motion, the body holds home, every frame says why it is not ok."""
-    from h2h.artifacts import Labels
-    from h2h.convert.pipeline import convert_session
-    from h2h.dataset.lerobot_v3 import read_info
-    from h2h.embodiment import load_primeu
-    from h2h.retarget.hand_only import HAND_ONLY_REASON
-    from h2h.retarget.model import RobotModel
-
     kp = gt.copy()
     kp[5, hand_slice("right")] = np.nan  # the hand is lost in one frame
     fx.write_dexycb(tmp_path / "g.pkl", kp, "right")
