@@ -11,6 +11,7 @@ import contextlib
 import os
 import shutil
 import tempfile
+import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -73,14 +74,24 @@ def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
         raise
 
 
+#: zlib level of compressed ``.npz`` files: level 1 writes h2h's float arrays in ~60% of the CPU
+#: of numpy's default (6) for ~5% more bytes (1,800-frame labels: 57 vs 96 ms, 584 vs 554 kB).
+NPZ_COMPRESSLEVEL = 1
+
+
 def save_npz_atomic(path: str | os.PathLike, *, compressed: bool = True, **arrays: np.ndarray) -> Path:
-    """``np.savez_compressed`` (or ``np.savez`` when not ``compressed``) through :func:`atomic_path`.
+    """An ``.npz`` (as ``np.savez``; deflated at :data:`NPZ_COMPRESSLEVEL` when ``compressed``)
+    through :func:`atomic_path`; ``np.load`` reads it.
 
     Returns ``path``. Compressing float arrays costs ~20x the CPU of writing them for about half
-    the size (a 1,800-frame skeleton: 0.23 s vs 0.01 s, 2.1 vs 3.9 MB).
+    the size (a 1,800-frame skeleton: 0.23 s vs 0.01 s, 2.1 vs 3.9 MB at numpy's level 6).
     """
     path = Path(path)
+    method = zipfile.ZIP_DEFLATED if compressed else zipfile.ZIP_STORED
+    level = NPZ_COMPRESSLEVEL if compressed else None
     with atomic_path(path, suffix=".npz") as tmp:
-        with open(tmp, "wb") as fh:
-            (np.savez_compressed if compressed else np.savez)(fh, **arrays)
+        with zipfile.ZipFile(tmp, "w", compression=method, compresslevel=level, allowZip64=True) as zf:
+            for name, value in arrays.items():
+                with zf.open(f"{name}.npy", "w", force_zip64=True) as fh:
+                    np.lib.format.write_array(fh, np.asanyarray(value), allow_pickle=True)  # as np.savez
     return path

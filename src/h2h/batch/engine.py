@@ -178,6 +178,8 @@ def _submit(spec: SessionSpec, out_root: Path, config: BatchConfig, key: str) ->
 
 def _in_flight(config: BatchConfig) -> int:
     """Sessions to keep submitted: ``max_in_flight``, else one per CPU of the (joined) cluster."""
+    import ray  # lazy: see _init_ray
+
     if config.max_in_flight is not None:
         return max(1, int(config.max_in_flight))
     return max(1, int(ray.cluster_resources().get("CPU", 1)))
