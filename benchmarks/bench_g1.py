@@ -53,23 +53,37 @@ def clip(model, frames: int, fps: float, seed: int = 0):  # noqa: ANN001, ANN201
     return q, synthetic_skeleton_from_robot(model, q, fps, hand_scale=(0.92, 1.08), arm_scale=(1.06, 0.94))
 
 
-def bench_speed(g1, primeu, frames: int, fps: float, repeats: int = 3) -> dict:  # noqa: ANN001
+def bench_speed(g1, primeu, frames: int, fps: float, repeats: int = 5) -> dict:  # noqa: ANN001
+    """Offline ``retarget_skeleton`` frames/s of both robots, the runs interleaved (PrimeU, G1,
+    PrimeU, ...) so that load changes hit both; the best of ``repeats`` by wall and by CPU time."""
     from h2h.retarget.retargeter import retarget_skeleton
 
-    out = {}
-    for name, m in (("primeu", primeu), ("g1_brainco", g1)):
-        _, skel = clip(m, frames, fps)
-        retarget_skeleton(skel, m)  # warm-up (numba, caches)
-        best = None
-        for _ in range(repeats):  # interleaving would be fairer; the best of n limits load spikes
-            _, w, c = _timed(lambda m=m, skel=skel: retarget_skeleton(skel, m))
-            best = (w, c) if best is None or w < best[0] else best
-        out[name] = {
-            "offline_fps": frames / best[0], "cpu_ms_per_frame": 1e3 * best[1] / frames, "dof": m.dof
-        }  # fmt: skip
-    g, p = out["g1_brainco"]["offline_fps"], out["primeu"]["offline_fps"]
-    out.update(frames=frames, anchor="primeu offline retarget_skeleton, same clip length, same process",
-               ratio_g1_to_primeu=g / p, target_offline_fps=5000, ratio_g1_to_target=g / 5000)  # fmt: skip
+    robots = (("primeu", primeu), ("g1_brainco", g1))
+    skels = {name: clip(m, frames, fps)[1] for name, m in robots}
+    for name, m in robots:
+        retarget_skeleton(skels[name], m)  # warm-up (numba, caches)
+    wall, cpu = {n: np.inf for n, _ in robots}, {n: np.inf for n, _ in robots}
+    for _ in range(repeats):
+        for name, m in robots:
+            _, w, c = _timed(lambda m=m, s=skels[name]: retarget_skeleton(s, m))
+            wall[name], cpu[name] = min(wall[name], w), min(cpu[name], c)
+    out = {
+        name: {
+            "offline_fps": frames / wall[name], "offline_fps_cpu": frames / cpu[name],
+            "cpu_ms_per_frame": 1e3 * cpu[name] / frames, "dof": m.dof,
+        }
+        for name, m in robots
+    }  # fmt: skip
+    g, p = out["g1_brainco"], out["primeu"]
+    out.update(
+        frames=frames,
+        anchor="primeu offline retarget_skeleton, same clip length, same process, runs interleaved",
+        ratio_g1_to_primeu=g["offline_fps"] / p["offline_fps"],
+        ratio_g1_to_primeu_cpu=g["offline_fps_cpu"] / p["offline_fps_cpu"],
+        target_offline_fps=5000,
+        ratio_g1_to_target=g["offline_fps"] / 5000,
+        ratio_g1_to_target_cpu=g["offline_fps_cpu"] / 5000,
+    )
     return out
 
 

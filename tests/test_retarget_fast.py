@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from h2h.artifacts import Skeleton, hand_slice, keypoint_index
+from h2h.errors import RetargetError
 from h2h.retarget import fast
 from h2h.retarget.calibration import Calibration
 from h2h.retarget.chain import ChainStack
@@ -108,6 +109,31 @@ def test_lm_kernel_matches_numpy_solve_lm():
     # the residual the kernel minimizes is the numpy residual at its solution
     r, _ = task.residual(a.q)
     assert np.allclose(r, a.r, atol=1e-12)
+
+
+def test_chained_start_kernel_matches_numpy_and_sequential_solves():
+    """``start_from``: problem b starts from the solution of problem start_from[b] (a warm start
+    along a clip). Kernel == numpy reference == one solve per problem, fed by hand."""
+    m = primeu_model()
+    rng = np.random.default_rng(3)
+    stack, task, q0 = _body_task(m, rng)  # B = 24: chains 0..3 of 6 "frames"
+    prev = np.where(np.arange(stack.B) >= 4, np.arange(stack.B) - 4, -1)  # each chain from its frame before
+    prev[12:16] = -1  # a gap: frame 3 starts from q0 again
+    kw = dict(q_reg=q0, lam=0.0, iterations=15, abs_tol=1e-12, start_from=prev)
+    a = task.solve(q0, stack.lower, stack.upper, **kw)
+    b = task.solve(q0, stack.lower, stack.upper, numpy=True, **kw)
+    assert np.abs(a.q - b.q).max() < 1e-9 and np.allclose(a.cost, b.cost, rtol=1e-9, atol=1e-15)
+    q_seq = np.zeros_like(q0)
+    for f in range(6):  # frame by frame: each frame's start is the previous frame's solution
+        rows = np.arange(4 * f, 4 * f + 4)
+        start = q0[rows] if f in (0, 3) else q_seq[rows - 4]
+        q_init = q0.copy()
+        q_init[rows] = start
+        one = task.solve(q_init, stack.lower, stack.upper, q_reg=q0, iterations=15, abs_tol=1e-12)
+        q_seq[rows] = one.q[rows]
+    assert np.abs(a.q - q_seq).max() < 1e-12
+    with pytest.raises(RetargetError):
+        task.solve(q0, stack.lower, stack.upper, start_from=np.arange(stack.B))  # not before itself
 
 
 def test_targets_kernel_matches_numpy(adversarial_clip):

@@ -12,8 +12,11 @@ from h2h.retarget.calibration import Calibration
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.model import NO_NECK_NOTE, RobotModel
 from h2h.retarget.retargeter import RetargetConfig, retarget_skeleton
+from h2h.retarget.stages import arm as arm_stage
+from h2h.retarget.stages.arm import WRIST, ArmWeights, numeric_arm_seed
 from h2h.retarget.stages.hand import HandWeights, hand_targets, solve_hand
 from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
+from h2h.retarget.targets import skeleton_targets
 from h2h.retarget.task import PointTask
 from retarget_helpers import finite_difference
 
@@ -100,6 +103,28 @@ def test_round_trip_on_g1_meets_targets(model, clip):
     assert (labels.status == "ok").mean() > 0.95
     assert labels.joint_names == model.action_order
     assert not any("head" in r for r in labels.status_reason)  # no neck: the head is not followed
+
+
+def test_numeric_arm_seed_warm_starts_along_the_clip(model, clip, monkeypatch):
+    """The G1 arm has no analytic seed: the numeric seed solves frame after frame from the frame
+    before and multi-starts only where there is no frame before (clip start, after a gap). It
+    lands on the robot's own branch on every frame of a robot-made clip."""
+    q, skel = clip
+    cal = Calibration(np.array([0.92, 1.08]), np.array([1.06, 0.94]), "given")
+    tg = skeleton_targets(skel.positions_m, skel.valid, model, cal)
+    multi = []
+    real = arm_stage._multi_start
+    monkeypatch.setattr(arm_stage, "_multi_start", lambda c, f, *a: multi.append(len(f)) or real(c, f, *a))
+    for j in range(2):
+        valid = tg.arm_valid[:, j].copy()
+        valid[40:50] = False  # a gap in the arm's keypoints
+        multi.clear()
+        args = (tg.wrist[:, j], tg.elbow[:, j], tg.hand_R[:, j], valid, tg.palm_valid[:, j], ArmWeights())
+        q_seed = numeric_arm_seed(model.body_chains[j], *args)
+        assert multi == [2]  # the two runs' first frames, nothing else
+        wrist = ChainStack([model.body_chains[j]], repeat=len(q)).fk(q_seed).pos[:, WRIST]
+        assert np.linalg.norm(wrist - tg.wrist[:, j], axis=-1)[valid].max() < 1e-4
+        assert np.abs(q_seed - q[:, model.body_joints(j)])[valid].max() < 0.1  # the true branch
 
 
 def test_hand_stage_reports_what_6_dof_cannot_reach(model):

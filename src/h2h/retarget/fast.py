@@ -131,38 +131,46 @@ def _jl_inv(phi, out):  # noqa: ANN001, ANN202
 @njit(cache=True)
 def _chain_fk(c, q, T0, T1, T2, jv, jm, jo, F):  # noqa: ANN001, ANN202
     """Frames ``F[0..nj]`` (4x4) of chain ``c`` at variables ``q (n,)``:
-    ``F_{i+1} = F_i (T0 + s T1 + (1-c) T2)`` at angle ``jm q[jv] + jo`` of internal joint ``i``."""
+    ``F_{i+1} = F_i (T0 + s T1 + (1-c) T2)`` at angle ``jm q[jv] + jo`` of internal joint ``i``.
+
+    Every factor is rigid (last row ``0 0 0 1``), so only the top 3 x 4 block is multiplied."""
     n = T0.shape[1]
     for a in range(4):
         for b in range(4):
             F[0, a, b] = 1.0 if a == b else 0.0
-    A = np.empty((4, 4))
+    A = np.empty((3, 4))
     for i in range(n):
         qi = jm[c, i] * q[jv[c, i]] + jo[c, i]
         s, co = math.sin(qi), 1.0 - math.cos(qi)
-        for a in range(4):
+        for a in range(3):
             for b in range(4):
                 A[a, b] = T0[c, i, a, b] + s * T1[c, i, a, b] + co * T2[c, i, a, b]
-        for a in range(4):
-            for b in range(4):
-                acc = 0.0
-                for k in range(4):
-                    acc += F[i, a, k] * A[k, b]
-                F[i + 1, a, b] = acc
+        for a in range(3):
+            f0, f1, f2 = F[i, a, 0], F[i, a, 1], F[i, a, 2]
+            for b in range(3):
+                F[i + 1, a, b] = f0 * A[0, b] + f1 * A[1, b] + f2 * A[2, b]
+            F[i + 1, a, 3] = f0 * A[0, 3] + f1 * A[1, 3] + f2 * A[2, 3] + F[i, a, 3]
+        F[i + 1, 3, 0] = 0.0
+        F[i + 1, 3, 1] = 0.0
+        F[i + 1, 3, 2] = 0.0
+        F[i + 1, 3, 3] = 1.0
 
 
 @njit(cache=True)
 def _points(c, F, link, Tp, P):  # noqa: ANN001, ANN202
-    """Point poses ``P[m] = F[k_m] T_point[m]`` (4x4) of chain ``c``."""
+    """Point poses ``P[m] = F[k_m] T_point[m]`` (4x4, rigid) of chain ``c``."""
     M = link.shape[1]
     for m in range(M):
         k = link[c, m]
-        for a in range(4):
-            for b in range(4):
-                acc = 0.0
-                for j in range(4):
-                    acc += F[k, a, j] * Tp[c, m, j, b]
-                P[m, a, b] = acc
+        for a in range(3):
+            f0, f1, f2 = F[k, a, 0], F[k, a, 1], F[k, a, 2]
+            for b in range(3):
+                P[m, a, b] = f0 * Tp[c, m, 0, b] + f1 * Tp[c, m, 1, b] + f2 * Tp[c, m, 2, b]
+            P[m, a, 3] = f0 * Tp[c, m, 0, 3] + f1 * Tp[c, m, 1, 3] + f2 * Tp[c, m, 2, 3] + F[k, a, 3]
+        P[m, 3, 0] = 0.0
+        P[m, 3, 1] = 0.0
+        P[m, 3, 2] = 0.0
+        P[m, 3, 3] = 1.0
 
 
 @njit(cache=True)
@@ -190,15 +198,49 @@ def fk_points(q, T0, T1, T2, link, Tp, jv, jm, jo):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True)
-def _residual(b, c, q, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_ori, R_t, free, F, P, r, J):  # noqa: ANN001, ANN202, E501
-    """``r (m,)`` and ``J (m, n)`` of problem ``b`` (chain ``c``): the point task of
-    :meth:`h2h.retarget.task.PointTask.residual` (columns of the ``n`` variables)."""
-    n = q.shape[0]
-    nj = T0.shape[1]
+def _task_r(b, c, q, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F, P, eo, r):  # noqa: ANN001, ANN202, E501
+    """Residual ``r (m,)`` of problem ``b`` (chain ``c``) at ``q``, the point task of
+    :meth:`h2h.retarget.task.PointTask.residual`; leaves the frames ``F``, point poses ``P`` and
+    the orientation error ``eo`` for :func:`_task_J`. Returns ``||r||^2``."""
     M = link.shape[1]
     R = Cm.shape[1]
     _chain_fk(c, q, T0, T1, T2, jv, jm, jo, F)
     _points(c, F, link, Tp, P)
+    rr = 0.0
+    for k in range(R):
+        wk = w[b, k]
+        for a in range(3):
+            acc = 0.0
+            for m in range(M):
+                acc += Cm[b, k, m] * P[m, a, 3]
+            v = wk * (acc - t[b, k, a])
+            r[3 * k + a] = v
+            rr += v * v
+    if ori >= 0:
+        # e = Log(R^T R*)
+        RtR = np.empty((3, 3))
+        for a in range(3):
+            for e in range(3):
+                RtR[a, e] = (
+                    P[ori, 0, a] * R_t[b, 0, e] + P[ori, 1, a] * R_t[b, 1, e] + P[ori, 2, a] * R_t[b, 2, e]
+                )
+        _so3_log(RtR, eo)
+        wo = w_ori[b]
+        for a in range(3):
+            v = wo * eo[a]
+            r[3 * R + a] = v
+            rr += v * v
+    return rr
+
+
+@njit(cache=True)
+def _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J):  # noqa: ANN001, ANN202
+    """Jacobian ``J (m, n)`` (columns of the ``n`` variables) of the residual :func:`_task_r` just
+    evaluated into ``F``, ``P``, ``eo``."""
+    n = J.shape[1]
+    nj = zl.shape[1]
+    M = link.shape[1]
+    R = Cm.shape[1]
     for row in range(J.shape[0]):
         for i in range(n):
             J[row, i] = 0.0
@@ -209,11 +251,8 @@ def _residual(b, c, q, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_or
             z[i, a] = F[i, a, 0] * zl[c, i, 0] + F[i, a, 1] * zl[c, i, 1] + F[i, a, 2] * zl[c, i, 2]
     for k in range(R):
         wk = w[b, k]
-        for a in range(3):
-            acc = 0.0
-            for m in range(M):
-                acc += Cm[b, k, m] * P[m, a, 3]
-            r[3 * k + a] = wk * (acc - t[b, k, a])
+        if wk == 0.0:
+            continue
         for i in range(nj):
             jx = 0.0
             jy = 0.0
@@ -232,16 +271,8 @@ def _residual(b, c, q, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_or
             J[3 * k, v] += mv * jx
             J[3 * k + 1, v] += mv * jy
             J[3 * k + 2, v] += mv * jz
-    if ori >= 0:
-        # e = Log(R^T R*), de/dq = -J_l^{-1}(e) R^T J_ang
-        RtR = np.empty((3, 3))
-        for a in range(3):
-            for e in range(3):
-                RtR[a, e] = (
-                    P[ori, 0, a] * R_t[b, 0, e] + P[ori, 1, a] * R_t[b, 1, e] + P[ori, 2, a] * R_t[b, 2, e]
-                )
-        eo = np.empty(3)
-        _so3_log(RtR, eo)
+    if ori >= 0 and w_ori[b] != 0.0:
+        # de/dq = -J_l^{-1}(e) R^T J_ang
         Jli = np.empty((3, 3))
         _jl_inv(eo, Jli)
         G = np.empty((3, 3))  # -J_l^{-1} R^T
@@ -251,7 +282,6 @@ def _residual(b, c, q, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_or
         wo = w_ori[b]
         k0 = 3 * R
         for a in range(3):
-            r[k0 + a] = wo * eo[a]
             for i in range(nj):
                 if i < link[c, ori]:
                     J[k0 + a, jv[c, i]] += (
@@ -293,10 +323,13 @@ def _solve_inplace(H, g, x):  # noqa: ANN001, ANN202
 @njit(cache=True)
 def lm_point_task(
     q_init, lower, upper, q_reg, lam, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_ori, R_t,
-    free, mu0, iterations, tol, abs_tol, rtol,
+    free, mu0, iterations, tol, abs_tol, rtol, start_from,
 ):  # noqa: ANN001, ANN201
     # fmt: on
-    """Projected LM (see module docstring) for ``B`` point-task problems, one at a time.
+    """Projected LM (see module docstring) for ``B`` point-task problems, one at a time, in order.
+
+    ``start_from (B,)``: problem ``b`` starts from the solution of problem ``start_from[b] < b``
+    when it is ``>= 0`` (a sequential warm start along a clip), else from ``q_init[b]``.
 
     Returns ``q (B, n)``, ``cost (B,)``, ``r (B, m)``, ``cost0 (B,)``, ``ran (B,)`` iterations.
     """
@@ -312,10 +345,13 @@ def lm_point_task(
     ran = np.zeros(B, np.int64)
     F = np.empty((T0.shape[1] + 1, 4, 4))
     P = np.empty((M, 4, 4))
+    F2 = np.empty((T0.shape[1] + 1, 4, 4))
+    P2 = np.empty((M, 4, 4))
+    eo = np.zeros(3)
+    eo2 = np.zeros(3)
     r = np.empty(m)
     J = np.empty((m, n))
     r2 = np.empty(m)
-    J2 = np.empty((m, n))
     q = np.empty(n)
     qt = np.empty(n)
     H = np.empty((n, n))
@@ -325,12 +361,10 @@ def lm_point_task(
     for b in range(B):
         c = b % C
         la = lam[b]
+        s = start_from[b]
         for i in range(n):
-            q[i] = min(max(q_init[b, i], lower[b, i]), upper[b, i])
-        _residual(b, c, q, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_ori, R_t, free, F, P, r, J)
-        rr = 0.0
-        for k in range(m):
-            rr += r[k] * r[k]
+            q[i] = min(max(q_init[b, i] if s < 0 else q_out[s, i], lower[b, i]), upper[b, i])
+        rr = _task_r(b, c, q, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F, P, eo, r)
         reg = 0.0
         for i in range(n):
             reg += (q[i] - q_reg[b, i]) ** 2
@@ -338,6 +372,8 @@ def lm_point_task(
         cost0_out[b] = cost
         mu = mu0
         if rr > abs_tol:
+            # J is evaluated at the current point only when another step is taken from it
+            _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J)
             for it in range(1, iterations + 1):
                 ran[b] = it
                 # H = J^T J + (lam + mu) I,  g = J^T r + lam (q - q_reg)
@@ -346,11 +382,12 @@ def lm_point_task(
                     for k in range(m):
                         acc += J[k, i] * r[k]
                     g[i] = acc + la * (q[i] - q_reg[b, i])
-                    for j in range(n):
+                    for j in range(i, n):
                         acc = 0.0
                         for k in range(m):
                             acc += J[k, i] * J[k, j]
                         H[i, j] = acc
+                        H[j, i] = acc
                     H[i, i] += la + mu
                 for i in range(n):
                     hold[i] = (q[i] <= lower[b, i] and g[i] > 0) or (q[i] >= upper[b, i] and g[i] < 0)
@@ -366,13 +403,7 @@ def lm_point_task(
                 for i in range(n):
                     qt[i] = min(max(q[i] - dq[i], lower[b, i]), upper[b, i])
                     step = max(step, abs(qt[i] - q[i]))
-                _residual(
-                    b, c, qt, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_ori, R_t, free, F, P,
-                    r2, J2,
-                )  # fmt: skip
-                rr_t = 0.0
-                for k in range(m):
-                    rr_t += r2[k] * r2[k]
+                rr_t = _task_r(b, c, qt, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F2, P2, eo2, r2)  # noqa: E501
                 reg = 0.0
                 for i in range(n):
                     reg += (qt[i] - q_reg[b, i]) ** 2
@@ -382,7 +413,9 @@ def lm_point_task(
                 if better:
                     q[:] = qt
                     r[:] = r2
-                    J[:, :] = J2
+                    F, F2 = F2, F
+                    P, P2 = P2, P
+                    eo, eo2 = eo2, eo
                     cost = cost_try
                     rr = rr_t
                     mu = mu / 3.0
@@ -390,6 +423,8 @@ def lm_point_task(
                     mu = mu * 4.0
                 if (better and step < tol) or small_gain or rr <= abs_tol or mu > 1e8:
                     break
+                if better:
+                    _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J)
         q_out[b] = q
         r_out[b] = r
         cost_out[b] = cost

@@ -34,6 +34,7 @@ import numpy as np
 
 from h2h.artifacts import Labels
 from h2h.errors import RetargetError
+from h2h.retarget import fast
 from h2h.retarget.calibration import Calibration, estimate_calibration
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.guard import GuardState, guard_clip, guard_step
@@ -259,8 +260,9 @@ def solve_stages(
     br = stacks.body_rows
     fill_arm_task(task, br[:, :2], tg.wrist, tg.elbow, tg.hand_R, tg.arm_valid, tg.palm_valid, config.arm)
     fill_neck_waist_task(
-        task, br[:, 2], br[:, 3], tg.head_R, tg.torso_R, tg.head_valid, tg.torso_valid, config.neck_waist
-    )
+        task, br[:, 2], br[:, 3], tg.head_R, tg.torso_R, tg.head_valid, tg.torso_valid, config.neck_waist,
+        model.has_neck, model.body_chains[3].n > 0,
+    )  # fmt: skip
     idx = model.body_index  # (4, nb), -1 = padding
     nb = stacks.body.n
     qb0 = np.where(idx[None] >= 0, q_init[:, np.maximum(idx, 0)], 0.0)  # (T, 4, nb)
@@ -317,8 +319,9 @@ def _solve_fused(
     br = stacks.all_body_rows
     fill_arm_task(task, br[:, :2], tg.wrist, tg.elbow, tg.hand_R, tg.arm_valid, tg.palm_valid, config.arm)
     fill_neck_waist_task(
-        task, br[:, 2], br[:, 3], tg.head_R, tg.torso_R, tg.head_valid, tg.torso_valid, config.neck_waist
-    )
+        task, br[:, 2], br[:, 3], tg.head_R, tg.torso_R, tg.head_valid, tg.torso_valid, config.neck_waist,
+        model.has_neck, model.body_chains[3].n > 0,
+    )  # fmt: skip
     W = stacks.all.n
     q0 = np.where(stacks.all_valid, q_init[:, stacks.all_index], 0.0).reshape(T * 14, W)
     key = (config.hand.lam, config.arm.lam, config.neck_waist.lam)
@@ -589,8 +592,22 @@ class _Causes(NamedTuple):
     tip_out_of_reach: np.ndarray  # (T, 2, 5)
 
 
-def _cause_inputs(model: RobotModel, q_raw: np.ndarray, tg: BodyTargets, stacks: _Stacks) -> _Causes:
-    raw = compute_diagnostics(model, q_raw, tg, stacks)
+def _cause_inputs(
+    model: RobotModel, q_raw: np.ndarray, tg: BodyTargets, stacks: _Stacks, frames: np.ndarray | None = None
+) -> _Causes:
+    """The raw solution's diagnostics, its joint limits and the targets' reach. ``frames``: the
+    only frames whose causes are read (the off-target ones); the raw diagnostics of the others are
+    NaN (not computed: they are FK of the whole clip again)."""
+    if frames is None:
+        raw = compute_diagnostics(model, q_raw, tg, stacks)
+    else:
+        sub = BodyTargets(*(_take(a, frames) for a in tg))
+        sub_stacks = stacks if fast.enabled() else _Stacks(model, len(frames))  # numpy path: sized stacks
+        raw_sub = compute_diagnostics(model, q_raw[frames], sub, sub_stacks)
+        raw = {}
+        for k, v in raw_sub.items():
+            raw[k] = np.full((len(q_raw),) + v.shape[1:], np.nan, v.dtype)
+            raw[k][frames] = v
     lim = (q_raw <= model.lower + 1e-4) | (q_raw >= model.upper - 1e-4)  # (T, J)
     at_limit = np.stack(
         [lim[:, model.body_joints(j)].any(1) | lim[:, model.hand_joints(j)].any(1) for j in range(2)], 1
@@ -885,7 +902,8 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
         guard_correction_rad=np.abs(q - q_smooth).astype(np.float32),
         **extra,
     )
-    causes = _cause_inputs(model, q_raw, tg, stacks) if _off_target(diag, config).any() else None
+    off = np.flatnonzero(_off_target(diag, config))
+    causes = _cause_inputs(model, q_raw, tg, stacks, off) if off.size else None
     status, reason, codes = frame_status(diag, tg, skel.frame_status, config, causes, model.has_neck)
     return Labels(
         joint_names=model.action_order,

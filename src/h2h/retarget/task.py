@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from h2h.errors import RetargetError
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.lm import LMResult, orientation_residual, solve_lm
 
@@ -101,14 +102,22 @@ class PointTask:
         abs_tol: float = 1e-20,
         rtol: float = 1e-3,
         numpy: bool = False,
+        start_from: np.ndarray | None = None,
     ) -> LMResult:
         """:func:`h2h.retarget.lm.solve_lm` of :meth:`residual` (same arguments and result).
 
-        ``numpy=True`` (or :func:`h2h.retarget.fast.set_enabled` off) forces the reference path.
+        ``start_from (B,)``: problem ``b`` starts from the *solution* of problem
+        ``start_from[b] < b`` where that is ``>= 0`` (a sequential warm start along a clip: each
+        frame from the frame before), else from ``q_init[b]``. ``numpy=True`` (or
+        :func:`h2h.retarget.fast.set_enabled` off) forces the reference path.
         """
         from h2h.retarget import fast
 
         if numpy or not fast.enabled():
+            if start_from is not None:
+                return self._solve_chained_numpy(
+                    q_init, lower, upper, q_reg, lam, mu0, iterations, tol, abs_tol, rtol, start_from
+                )
             return solve_lm(
                 self.residual, q_init, lower, upper, q_reg, lam, mu0, iterations, tol, abs_tol, rtol
             )
@@ -134,9 +143,46 @@ class PointTask:
             st.chain_var, st.chain_mult, st.chain_off,
             f8(self.C, self.C.shape), f8(self.t, self.t.shape), f8(self.w, self.w.shape),
             ori, w_ori, R_t, free, float(mu0), int(iterations), float(tol), float(abs_tol), float(rtol),
+            _start_from(start_from, B),
         )  # fmt: skip
         it = min(int(ran.max(initial=0)) + 1, int(iterations))
         return LMResult(q, cost, r, it, cost0)
+
+    def _solve_chained_numpy(
+        self, q_init, lower, upper, q_reg, lam, mu0, iterations, tol, abs_tol, rtol, start_from
+    ) -> LMResult:  # noqa: ANN001 - the arguments of :meth:`solve`
+        """Reference for ``start_from``: problems solved in waves of equal chain depth."""
+        B, n = q_init.shape
+        prev = _start_from(start_from, B)
+        depth = np.zeros(B, np.int64)
+        for b in range(B):
+            depth[b] = 0 if prev[b] < 0 else depth[prev[b]] + 1
+        lo, hi = np.broadcast_to(lower, (B, n)), np.broadcast_to(upper, (B, n))
+        reg = np.clip(q_init, lo, hi) if q_reg is None else np.broadcast_to(q_reg, (B, n))
+        la = np.broadcast_to(np.asarray(lam, float), (B,))
+        q, cost, cost0 = np.array(q_init, float), np.zeros(B), np.zeros(B)
+        r = np.zeros((B, self.residual(q[:1], rows=np.arange(1))[0].shape[1]))
+        it = 0
+        for d in range(int(depth.max(initial=0)) + 1):
+            sub = np.flatnonzero(depth == d)
+            q0 = np.where((prev[sub] >= 0)[:, None], q[np.maximum(prev[sub], 0)], q[sub])
+            res = solve_lm(
+                lambda x, rows=None, sub=sub: self.residual(x, rows=sub if rows is None else sub[rows]),
+                q0, lo[sub], hi[sub], reg[sub], la[sub], mu0, iterations, tol, abs_tol, rtol,
+            )  # fmt: skip
+            q[sub], cost[sub], r[sub], cost0[sub] = res.q, res.cost, res.r, res.cost0
+            it = max(it, res.iterations)
+        return LMResult(q, cost, r, it, cost0)
+
+
+def _start_from(start_from: np.ndarray | None, B: int) -> np.ndarray:
+    """``(B,)`` int64 start indices (``-1``: start from ``q_init``); each must precede its problem."""
+    if start_from is None:
+        return np.full(B, -1, np.int64)
+    s = np.ascontiguousarray(start_from, np.int64)
+    if s.shape != (B,) or np.any(s >= np.arange(B)):
+        raise RetargetError(f"start_from must be ({B},) with start_from[b] < b")
+    return s
 
 
 def _f8(a: np.ndarray | float, shape: tuple[int, ...]) -> np.ndarray:

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from h2h.retarget.chain import ChainStack
 from h2h.retarget.fast import njit
 from h2h.retarget.task import PointTask
 
@@ -198,6 +199,12 @@ def arm_seed(
     return np.clip(np.nan_to_num(q), chain.lower, chain.upper)
 
 
+#: A warm-started seed frame that misses its wrist by more than this [m] or its palm by more than
+#: this [rad] is also multi-started (a joint limit or a branch change on the way): the better kept.
+RESEED_WRIST_M = 0.005
+RESEED_PALM_RAD = 0.1
+
+
 def numeric_arm_seed(
     chain,
     wrist: np.ndarray,
@@ -210,13 +217,17 @@ def numeric_arm_seed(
     iterations: int = 12,
     seed: int = 0,
 ) -> np.ndarray:  # noqa: ANN001 - chain: h2h.retarget.chain.Chain
-    """Multi-start seed for any arm (when :func:`arm_seed`'s axis layout does not apply).
+    """Seed for any arm (when :func:`arm_seed`'s axis layout does not apply), frame by frame.
 
-    Solves the arm task (Eq. ``part_ik``, this stage's weights) from the rest posture and
-    ``starts - 1`` fixed pseudo-random postures inside the limits, a few LM iterations each, and
-    keeps per frame the start with the lowest cost, so the arm's branch (shoulder flipped or not)
-    is chosen by the targets instead of by the nearest local minimum of one start. (12 starts x 12
-    iterations: 6 x 8 was 1.6x faster but put 42 % of one G1 round-trip clip on a wrong branch.)
+    The arm task (Eq. ``part_ik``, this stage's weights) is solved along the clip, each frame
+    warm-started from the solution of the frame before (one sequential LM pass), so the arm keeps
+    its branch as it moves. A multi-start (the rest posture and ``starts - 1`` fixed pseudo-random
+    postures inside the limits, ``iterations`` LM iterations each, lowest cost kept) chooses the
+    branch where there is no frame before: the first frame of each run of valid frames (clip
+    start, after a gap). Where the warm start leaves a run of frames more than ``RESEED_WRIST_M``
+    off the wrist or ``RESEED_PALM_RAD`` off the palm (a limit or a branch change on the way, or a
+    target out of reach), the run's first frame is multi-started too; if that lowers its cost, the
+    run is solved again from there, and each frame keeps the better of its two solutions.
 
     Args:
         chain: the arm chain; wrist, elbow: ``(T, 3)``; hand_R: ``(T, 3, 3)``; arm_valid,
@@ -225,27 +236,70 @@ def numeric_arm_seed(
     Returns:
         ``(T, n)`` [rad] inside the limits.
     """
-    from h2h.retarget.chain import ChainStack
+    T = wrist.shape[0]
+    targets = (wrist, elbow, hand_R, arm_valid, palm_valid)
+    valid = np.asarray(arm_valid, bool)
+    first = np.flatnonzero(valid & ~np.concatenate([[False], valid[:-1]]))  # a run of valid frames starts
+    q0 = np.tile(np.clip(np.zeros(chain.n), chain.lower, chain.upper), (T, 1))
+    q0[first] = _multi_start(chain, first, targets, weights, starts, iterations, seed)[0]
+    res = _chained(chain, np.arange(T), targets, weights, q0, iterations)
+    q, cost = res.q, res.cost
+    miss = _misses(res.r, weights) & valid
+    miss[first] = False
+    heads = np.flatnonzero(miss & ~np.concatenate([[False], miss[:-1]]))  # first frame of each run
+    if heads.size == 0:
+        return q
+    q_h, cost_h = _multi_start(chain, heads, targets, weights, starts, iterations, seed)
+    better = cost_h < cost[heads]
+    if better.any():
+        run = np.cumsum(np.isin(np.arange(T), heads[better]) | ~miss) * miss  # run id per frame
+        redo = np.flatnonzero(np.isin(run, run[heads[better]]))  # the frames of the improved runs
+        q_r = q[redo].copy()
+        q_r[np.isin(redo, heads)] = q_h[better]
+        res2 = _chained(chain, redo, targets, weights, q_r, iterations)
+        keep = res2.cost < cost[redo]
+        q[redo[keep]] = res2.q[keep]
+    return q
 
-    T, n = wrist.shape[0], chain.n
+
+def _misses(r: np.ndarray, weights: ArmWeights) -> np.ndarray:
+    """``(B,)`` where the arm-task residual ``r (B, 9)`` (wrist, elbow, palm rows) is more than
+    ``RESEED_WRIST_M`` off the wrist or ``RESEED_PALM_RAD`` off the palm."""
+    wrist = np.linalg.norm(r[:, :3], axis=1) / max(weights.wrist, 1e-12)
+    palm = np.linalg.norm(r[:, -3:], axis=1) / max(weights.palm, 1e-12)
+    return (wrist > RESEED_WRIST_M) | (palm > RESEED_PALM_RAD)
+
+
+def _arm_task(chain, frames: np.ndarray, targets: tuple, weights: ArmWeights) -> PointTask:  # noqa: ANN001
+    """The arm task of ``frames (B,)`` (repeats allowed) over ``ChainStack([chain], repeat=B)``."""
+    wrist, elbow, hand_R, arm_valid, palm_valid = (a[frames][:, None] for a in targets)  # (B, 1, ...)
+    task = PointTask.empty(ChainStack([chain], repeat=len(frames)), rows=2, ori_point=HAND)
+    fill_arm_task(task, np.arange(len(frames))[:, None], wrist, elbow, hand_R, arm_valid, palm_valid, weights)
+    return task
+
+
+def _chained(chain, frames, targets, weights, q0, iterations):  # noqa: ANN001, ANN202
+    """LM over ``frames`` (sorted) in order, each from the solution of the frame before it where
+    that is in ``frames`` too, else from ``q0``: the :class:`LMResult`."""
+    task = _arm_task(chain, frames, targets, weights)
+    prev = np.searchsorted(frames, frames - 1)
+    has_prev = (prev < len(frames)) & (frames[np.minimum(prev, len(frames) - 1)] == frames - 1)
+    start_from = np.where(has_prev, prev, -1)
+    st = task.stack
+    return task.solve(q0, st.lower, st.upper, q_reg=q0, iterations=iterations, start_from=start_from)
+
+
+def _multi_start(chain, frames, targets, weights, starts, iterations, seed):  # noqa: ANN001, ANN202
+    """Best of ``starts`` LM solves per frame of ``frames (F,)``: ``q (F, n)``, ``cost (F,)``."""
+    F, n = len(frames), chain.n
     lo, hi = chain.lower, chain.upper
     rng = np.random.default_rng(seed)
     q_starts = np.concatenate([np.clip(np.zeros((1, n)), lo, hi), rng.uniform(lo, hi, (starts - 1, n))])
-    stack = ChainStack([chain], repeat=T * starts)
-    task = PointTask.empty(stack, rows=2, ori_point=HAND)
-    rows = np.arange(T * starts).reshape(T, starts)
-    rep = lambda a: np.repeat(a, starts, axis=0)[:, None]  # noqa: E731 - (T, ...) -> (T * starts, 1, ...)
-    fill_arm_task(
-        task,
-        rows.reshape(-1, 1),
-        rep(wrist),
-        rep(elbow),
-        rep(hand_R),
-        rep(arm_valid),
-        rep(palm_valid),
-        weights,
-    )
-    q0 = np.tile(q_starts, (T, 1))
-    res = task.solve(q0, stack.lower, stack.upper, q_reg=q0, lam=0.0, iterations=iterations)
-    best = np.argmin(res.cost.reshape(T, starts), axis=1)
-    return res.q.reshape(T, starts, n)[np.arange(T), best]
+    if F == 0:
+        return np.zeros((0, n)), np.zeros(0)
+    task = _arm_task(chain, np.repeat(frames, starts), targets, weights)
+    q0 = np.tile(q_starts, (F, 1))
+    res = task.solve(q0, task.stack.lower, task.stack.upper, q_reg=q0, iterations=iterations)
+    cost = res.cost.reshape(F, starts)
+    best = np.argmin(cost, axis=1)
+    return res.q.reshape(F, starts, n)[np.arange(F), best], cost[np.arange(F), best]

@@ -37,11 +37,17 @@ def fill_neck_waist_task(
     head_valid: np.ndarray,
     torso_valid: np.ndarray,
     weights: NeckWaistWeights,
+    has_neck: bool = True,
+    has_waist: bool = True,
 ) -> None:
-    """Write head (torso frame) and torso (pelvis frame) orientation targets ``(T, 3, 3)``."""
+    """Write head (torso frame) and torso (pelvis frame) orientation targets ``(T, 3, 3)``.
+
+    A robot without a neck (or waist) has an empty chain there: its rows get zero weight, so the
+    solver has nothing to iterate on (a residual no joint can lower would run LM to its limit).
+    """
     task.w[neck_rows] = 0.0
     task.w[waist_rows] = 0.0
-    task.w_ori[neck_rows] = weights.head * head_valid
-    task.w_ori[waist_rows] = weights.torso * torso_valid
+    task.w_ori[neck_rows] = weights.head * head_valid * has_neck
+    task.w_ori[waist_rows] = weights.torso * torso_valid * has_waist
     task.R_target[neck_rows] = head_R
     task.R_target[waist_rows] = torso_R
