@@ -66,10 +66,10 @@ def robot_hand_tips(model, q: np.ndarray) -> np.ndarray:  # noqa: ANN001
     """Robot fingertips ``(T, 2, 5, 3)`` in each hand's root frame at ``q (T, J)``."""
     from h2h.retarget.chain import ChainStack
 
-    T = q.shape[0]
+    T, h = q.shape[0], model.hands[0]
     stack = ChainStack([c for h in model.hands for c in h.chains], repeat=T)
-    qh = np.stack([q[:, model.hand_index[j]] for j in range(2)], axis=1).reshape(T * 10, 4)
-    return stack.fk(qh).pos[:, 3].reshape(T, 2, 5, 3)
+    qh = np.stack([model.hand_q(q, j) for j in range(2)], axis=1).reshape(T * 10, h.nv)
+    return stack.fk(qh).pos[:, h.tip_point].reshape(T, 2, 5, 3)
 
 
 def bench_manipulation(model, clips: int, frames: int, fps: float) -> dict:  # noqa: ANN001
@@ -220,7 +220,7 @@ def bench_dexycb(model, data: Path) -> dict:  # noqa: ANN001
     side = max(side_score, key=side_score.get)
     j = ("left", "right").index(side)
     hm = model.hands[j]
-    idx = model.hand_index[j]
+    idx = model.hand_joints(j)  # hm.joint_names order, no padding
     res = retarget_hand_keypoints(  # the CLI's configuration (`h2h retarget --hand-keypoints`)
         kp,
         hm,
@@ -232,7 +232,8 @@ def bench_dexycb(model, data: Path) -> dict:  # noqa: ANN001
     )
     from h2h.retarget.chain import ChainStack
 
-    tips = ChainStack(list(hm.chains), repeat=T).fk(res.q.reshape(T * 5, 4)).pos[:, 3].reshape(T, 5, 3)
+    tips = ChainStack(list(hm.chains), repeat=T).fk(hm.unflat(res.q).reshape(T * 5, hm.nv)).pos[:, hm.tip_point]
+    tips = tips.reshape(T, 5, 3)
     pf = palm_frame(kp[:, 0], kp[:, 5], kp[:, 9], kp[:, 17], side)
     M = pf.R @ hm.R_off.T  # (T, 3, 3) robot hand root axes -> world (the inverse similarity's rotation)
     robot_world = kp[:, :1] + np.einsum("tij,tkj->tki", M, tips - hm.wrist_pos) / res.hand_scale
@@ -303,11 +304,12 @@ def main() -> None:
     ap.add_argument(
         "--skip", nargs="*", default=[], choices=["manipulation", "roundtrip", "dexycb", "pose2sim"]
     )
+    ap.add_argument("--robot", default="primeu", help="robot name or folder (h2h.embodiment.load_robot)")
     args = ap.parse_args()
-    from h2h.embodiment import load_primeu
+    from h2h.embodiment import load_robot
     from h2h.retarget.model import RobotModel
 
-    model = RobotModel.from_embodiment(load_primeu())
+    model = RobotModel.from_embodiment(load_robot(args.robot))
     fps = 30.0
     out: dict = {
         "robot": model.name,

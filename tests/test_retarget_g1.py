@@ -3,6 +3,8 @@ joints, no neck, a non-spherical wrist), built from its embodiment's groups and 
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -14,7 +16,7 @@ from h2h.retarget.model import NO_NECK_NOTE, RobotModel
 from h2h.retarget.retargeter import RetargetConfig, retarget_skeleton
 from h2h.retarget.stages import arm as arm_stage
 from h2h.retarget.stages.arm import WRIST, ArmWeights, numeric_arm_seed
-from h2h.retarget.stages.hand import HandWeights, hand_targets, solve_hand
+from h2h.retarget.stages.hand import HandWeights, hand_targets, robot_hand_keypoints, solve_hand
 from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 from h2h.retarget.targets import skeleton_targets
 from h2h.retarget.task import PointTask
@@ -125,6 +127,33 @@ def test_numeric_arm_seed_warm_starts_along_the_clip(model, clip, monkeypatch):
         wrist = ChainStack([model.body_chains[j]], repeat=len(q)).fk(q_seed).pos[:, WRIST]
         assert np.linalg.norm(wrist - tg.wrist[:, j], axis=-1)[valid].max() < 1e-4
         assert np.abs(q_seed - q[:, model.body_joints(j)])[valid].max() < 0.1  # the true branch
+
+
+def test_hand_stage_keeps_the_grasp_aperture_where_tips_miss(model):
+    """Robot-made hand postures shifted 12 mm sideways: no 6-DoF posture reaches the fingertips,
+    but the thumb-finger distances are those of a posture the hand has. The aperture rows keep
+    them (error down > 2.5x) for a small price in fingertip error; a posture the hand reaches is
+    left as it is."""
+    h = model.hands[1]
+    T = 40
+    stack = ChainStack(list(h.chains), repeat=T)
+    q = np.random.default_rng(0).uniform(stack.lower, stack.upper)
+    kp = robot_hand_keypoints(h, stack.fk(q).pos.reshape(T, 5, h.n_points, 3))  # (T, 21, 3)
+
+    def solve(kp, aperture):  # noqa: ANN001, ANN202 - (aperture error, tip error, q)
+        tg = hand_targets(kp, h, 1.0, frame="given")
+        sol = solve_hand(h, tg, weights=replace(HandWeights(), aperture=aperture))
+        tips = stack.fk(sol.q.reshape(T * 5, h.nv)).pos[:, h.tip_point].reshape(T, 5, 3)
+        gap = lambda x: np.linalg.norm(x[:, 1:] - x[:, :1], axis=-1)  # noqa: E731 - thumb to fingers
+        return np.abs(gap(tips) - gap(tg.tip)).mean(), np.nanmean(sol.tip_error_m), sol.q
+
+    shifted = kp.copy()
+    shifted[:, 1:] += [0.0, 0.012, 0.0]
+    ap_off, tip_off, _ = solve(shifted, 0.0)
+    ap_on, tip_on, _ = solve(shifted, HandWeights().aperture)
+    assert ap_on < ap_off / 2.5 and tip_on < 1.2 * tip_off
+    _, tip_err, q_on = solve(kp, HandWeights().aperture)  # reachable: the pass does not trigger
+    assert tip_err < 1e-3 and np.array_equal(q_on, solve(kp, 0.0)[2])
 
 
 def test_hand_stage_reports_what_6_dof_cannot_reach(model):

@@ -56,7 +56,7 @@ from h2h.retarget.stages.arm import (
     fill_arm_task,
     numeric_arm_seed,
 )
-from h2h.retarget.stages.hand import HandWeights, fill_hand_task, hand_coefficients, hand_seed
+from h2h.retarget.stages.hand import HandWeights, fill_hand_task, hand_coefficients, hand_seed, keep_aperture
 from h2h.retarget.stages.neck_waist import NeckWaistWeights, fill_neck_waist_task
 from h2h.retarget.stages.wrist import WristWeights, guarded_accept
 from h2h.retarget.targets import BodyTargets, skeleton_targets
@@ -215,12 +215,16 @@ def solve_stages(
     hand_iterations: int,
     body_iterations: int,
     warm: bool,
+    aperture: bool = True,
 ) -> SolveResult:
     """Run hands, arms + neck/waist, and the guarded wrist refinement for ``T`` frames.
 
     Args:
         q_init: ``(T, J)`` start point (previous solution when ``warm``; home otherwise).
         warm: use ``q_init`` as warm start and temporal target; else seed the hands analytically.
+        aperture: the hands also keep their grasp aperture where their fingertips miss
+            (:func:`h2h.retarget.stages.hand.keep_aperture`): on the final offline pass, not on its
+            coarse seed, and not (yet) in streaming, whose per-frame budget it would double.
     """
     T = stacks.T
     if stacks.fused and warm:
@@ -253,6 +257,12 @@ def solve_stages(
         abs_tol=config.tolerance_m**2,
     )
     qh = res.q.reshape(T, 2, 5, nv)
+    if aperture and config.hand.aperture > 0:  # the grasp aperture where the fingertips miss
+        w_tip = max(config.hand.tip, 1e-12)
+        tip = (task.t[:, 0] + res.r[:, :3] / w_tip).reshape(T, 2, 5, 3)  # p = y + r / w on the tip row
+        q0h = q0.reshape(T, 2, 5, nv)
+        for j in range(2):
+            qh[:, j] = keep_aperture(model.hands[j], tg.hands[j], qh[:, j], tip[:, j], q0h[:, j], config.hand)
     for j in range(2):
         model.set_hand_q(q, j, qh[:, j])
     # --- 2 + 4. arms, neck and waist (independent problems, one batched solve) ----------------
@@ -858,6 +868,7 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
             config.hand.iterations,
             config.body_iterations,
             warm=False,
+            aperture=False,
         )
         q_init = _interpolate_valid(model, idx, sol_c.q, tg_c, T)
         sol = solve_stages(
@@ -1066,6 +1077,7 @@ class Retargeter:
                 cfg.stream_hand_iterations if warm else cfg.hand.iterations,
                 cfg.stream_body_iterations if warm else cfg.body_iterations,
                 warm=warm,
+                aperture=False,
             )
             q, acc = sol.q, sol.wrist_accepted
             if cfg.give_way.enabled:

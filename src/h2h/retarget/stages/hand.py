@@ -466,13 +466,20 @@ def hand_seed(model: HandModel, targets: HandTargets) -> np.ndarray:
 @dataclass(frozen=True)
 class HandWeights:
     """Hand stage weights: ``tip`` [1/m], ``direction`` [unitless], ``lam`` temporal [1/rad^2];
-    LM ``iterations`` and stopping ``tolerance_m`` (weighted residual norm) for :func:`solve_hand`."""
+    LM ``iterations`` and stopping ``tolerance_m`` (weighted residual norm) for :func:`solve_hand`.
+
+    ``aperture`` [1/m]: weight of the thumb-finger vectors (:func:`keep_aperture`) on the frames
+    where some fingertip misses its target by more than ``aperture_trigger_m``; 0 disables.
+    """
 
     tip: float = 1.0
     direction: float = 0.002
     lam: float = 1e-6
     iterations: int = 20
     tolerance_m: float = 5e-5
+    aperture: float = 1.0
+    aperture_trigger_m: float = 0.002
+    aperture_passes: int = 3
 
 
 def hand_coefficients(model: HandModel) -> np.ndarray:
@@ -513,6 +520,72 @@ def fill_hand_task(
         [np.full((5, 1), weights.tip), weights.direction * model.seg_valid], axis=1
     )  # (5, P)
     task.w[sl, :P] = w * row_w
+
+
+THUMB = FINGERS.index("thumb")
+
+
+def keep_aperture(
+    model: HandModel,
+    targets: HandTargets,
+    q: np.ndarray,
+    tip: np.ndarray,
+    q_reg: np.ndarray,
+    weights: HandWeights,
+) -> np.ndarray:
+    """Keep the grasp aperture where the fingertips cannot all be reached: re-solve the frames
+    whose fingertips miss by more than ``weights.aperture_trigger_m`` with one more row per finger,
+
+        r_ap = w_ap ((p_f - p_thumb) - (y_f - y_thumb))       (the thumb-finger vector)
+
+    that is, each finger's tip also aims at the *robot's* thumb tip plus the human's thumb-to-
+    finger vector, and the thumb at the robot's fingertips less those vectors (the four rows on
+    the thumb tip are one row at their mean target, weight ``2 w_ap``). The other hand's tip
+    positions are held during a pass (block coordinate descent on the coupled problem, which the
+    per-chain solver cannot pose directly); ``weights.aperture_passes`` passes.
+
+    Args:
+        q: ``(T, 5, nv)`` the per-finger solution; tip: ``(T, 5, 3)`` its fingertips [m].
+        q_reg: ``(T, 5, nv)`` the temporal/seed regularisation target of that solve.
+
+    Returns:
+        ``(T, 5, nv)``, ``q`` with the re-solved frames replaced.
+    """
+    miss = np.linalg.norm(tip - targets.tip, axis=-1) > weights.aperture_trigger_m  # (T, 5)
+    pair = targets.valid & targets.valid[:, THUMB : THUMB + 1]  # (T, 5) finger and thumb seen
+    frames = np.flatnonzero((miss & pair).any(axis=1))
+    if weights.aperture <= 0 or frames.size == 0:
+        return q
+    q = q.copy()
+    F, P, nv = len(frames), model.n_points, model.nv
+    stack = ChainStack(list(model.chains), repeat=F)
+    task = PointTask.empty(stack, rows=P + 1)
+    sub = HandTargets(*(a[frames] for a in targets))
+    fill_hand_task(task, np.arange(F * 5).reshape(F, 5), model, sub, weights)
+    task.C[:, P, model.tip_point] = 1.0
+    w_ap = weights.aperture * pair[frames].astype(float)  # (F, 5)
+    n_pairs = w_ap.sum(axis=1) - w_ap[:, THUMB]  # (F,) fingers paired with the thumb, x w_ap
+    w_ap[:, THUMB] = 2.0 * weights.aperture * (n_pairs > 0)
+    task.w[:, P] = w_ap.reshape(F * 5)
+    y, qf, p = sub.tip, q[frames], tip[frames]
+    d_h = np.linalg.norm(y - y[:, THUMB : THUMB + 1], axis=-1, keepdims=True)  # (F, 5, 1) human apertures
+    pairs = pair[frames, :, None] & (np.arange(5) != THUMB)[None, :, None]  # (F, 5, 1)
+    for _ in range(weights.aperture_passes):
+        v = p - p[:, THUMB : THUMB + 1]  # (F, 5, 3) robot thumb -> fingertip
+        n = np.linalg.norm(v, axis=-1, keepdims=True)
+        u = np.where(n > 1e-6, v / np.maximum(n, 1e-6), (y - y[:, THUMB : THUMB + 1]) / np.maximum(d_h, 1e-6))
+        t = p[:, THUMB : THUMB + 1] + d_h * u  # fingers: at the human aperture from the robot thumb
+        t_thumb = np.sum(np.where(pairs, p - d_h * u, 0.0), axis=1) / np.maximum(pairs.sum(axis=1), 1)
+        t[:, THUMB] = t_thumb  # the thumb: at the human apertures from the robot fingertips (mean)
+        task.t[:, P] = np.nan_to_num(t).reshape(F * 5, 3)
+        res = task.solve(
+            qf.reshape(F * 5, nv), stack.lower, stack.upper, q_reg=q_reg[frames].reshape(F * 5, nv),
+            lam=weights.lam, iterations=weights.iterations, abs_tol=weights.tolerance_m**2,
+        )  # fmt: skip
+        qf = res.q.reshape(F, 5, nv)
+        p = stack.fk(res.q).pos[:, model.tip_point].reshape(F, 5, 3)
+    q[frames] = qf
+    return q
 
 
 class HandSolution(NamedTuple):
@@ -559,5 +632,8 @@ def solve_hand(
     )
     q = res.q.reshape(T, 5, nv)
     tip = stack.fk(res.q).pos[:, model.tip_point].reshape(T, 5, 3)
+    if weights.aperture > 0:
+        q = keep_aperture(model, targets, q, tip, q0, weights)
+        tip = stack.fk(q.reshape(T * 5, nv)).pos[:, model.tip_point].reshape(T, 5, 3)
     err = np.where(targets.valid, np.linalg.norm(tip - targets.tip, axis=-1), np.nan)
     return HandSolution(q, err, res.cost0.reshape(T, 5), res.cost.reshape(T, 5))
