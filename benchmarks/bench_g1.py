@@ -138,6 +138,7 @@ def bench_hand(g1, primeu, data: Path) -> dict:  # noqa: ANN001
             "fingertip_mm_p95": _p95(e),
             "aperture_error_mm_median": _med(ap),
             "aperture_error_mm_p95": _p95(ap),
+            "aperture_thumb_index_error_mm_p95": _p95(ap[:, 0]),
             "frames_all_tips_within_15mm": float(np.mean(np.nanmax(e, 1) <= 15.0)),
             "fps": T / w,
         }

@@ -477,7 +477,7 @@ class HandWeights:
     lam: float = 1e-6
     iterations: int = 20
     tolerance_m: float = 5e-5
-    aperture: float = 1.0
+    aperture: float = 2.0
     aperture_trigger_m: float = 0.002
     aperture_passes: int = 3
 
