@@ -17,9 +17,9 @@ from h2h.retarget.retargeter import RetargetConfig, retarget_skeleton
 from h2h.retarget.stages import arm as arm_stage
 from h2h.retarget.stages.arm import WRIST, ArmWeights, numeric_arm_seed
 from h2h.retarget.stages.hand import HandWeights, hand_targets, robot_hand_keypoints, solve_hand
-from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 from h2h.retarget.targets import skeleton_targets
 from h2h.retarget.task import PointTask
+from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 from retarget_helpers import finite_difference
 
 FPS = 30.0

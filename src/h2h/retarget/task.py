@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from h2h.errors import RetargetError
+from h2h.retarget import fast
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.lm import LMResult, orientation_residual, solve_lm
 
@@ -111,8 +112,6 @@ class PointTask:
         frame from the frame before), else from ``q_init[b]``. ``numpy=True`` (or
         :func:`h2h.retarget.fast.set_enabled` off) forces the reference path.
         """
-        from h2h.retarget import fast
-
         if numpy or not fast.enabled():
             if start_from is not None:
                 return self._solve_chained_numpy(
@@ -123,8 +122,6 @@ class PointTask:
             )
         B, n = q_init.shape
         if (B, n) != (self.stack.B, self.stack.n):
-            from h2h.errors import RetargetError
-
             raise RetargetError(
                 f"PointTask.solve needs q_init of shape ({self.stack.B}, {self.stack.n}), got {(B, n)}"
             )
