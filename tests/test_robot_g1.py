@@ -96,3 +96,26 @@ def test_unknown_robot_is_a_clear_error(tmp_path, capsys):
         load_robot(tmp_path)
     assert main(["robot", "info", "--robot", "nope"]) == 1
     assert "unknown robot 'nope'" in capsys.readouterr().err
+
+
+def test_mujoco_imported_for_a_robot_build_still_renders_headless(tmp_path):
+    """MuJoCo picks its GL backend on first import. A fresh process that first compiles/measures
+    a robot (as `--robot g1_brainco` does on first use) and then renders a replay frame must not
+    be left on GLFW (no display here): every MuJoCo import defaults MUJOCO_GL to egl."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "from h2h.embodiment import load_primeu\n"
+        "from h2h.embodiment.measure import measure_mjcf\n"
+        "from h2h.replay.render import SceneRenderer\n"
+        "emb = load_primeu()\n"
+        "measure_mjcf(emb.mjcf_path)\n"  # MuJoCo's first import: not from the renderer
+        "rgb = SceneRenderer(emb.scene_path, emb.action_order, 64, 48).render(emb.keyframes[\"home\"])\n"
+        "print(rgb.shape, int(rgb.max()))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "PYOPENGL_PLATFORM")}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-800:]
+    assert out.stdout.split("\n")[0].startswith("(48, 64, 3)") and int(out.stdout.split()[-1]) > 0

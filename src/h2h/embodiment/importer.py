@@ -33,6 +33,7 @@ from h2h.atomic import atomic_dir
 from h2h.embodiment.embodiment import Embodiment, _load_yaml, _parse_sites
 from h2h.errors import ConfigError, EmbodimentError
 from h2h.kinematics.urdf import freeze_joint, parse_urdf
+from h2h.mujoco_env import import_mujoco
 
 MAPPING_FILE = "mapping.yaml"
 CAMERA_SITES = ("ego_camera", "left_wrist_camera", "right_wrist_camera")
@@ -162,7 +163,7 @@ def _add_actuators_equalities_key(mj_root: ET.Element, emb, mimic: dict) -> None
 
 def _write_keyframes(mj_path: Path, emb, mimic: dict) -> None:  # noqa: ANN001
     """Append ``<keyframe>`` with full qpos vectors (mimic joints at their rule)."""
-    import mujoco
+    mujoco = import_mujoco()
 
     m = mujoco.MjModel.from_xml_path(str(mj_path))
     root = ET.parse(mj_path).getroot()
@@ -184,7 +185,7 @@ def _write_keyframes(mj_path: Path, emb, mimic: dict) -> None:  # noqa: ANN001
 
 def _floor_z(mj_path: Path) -> float:
     """Lowest geom point of the robot at its compiled posture (legs standing) [m]."""
-    import mujoco
+    mujoco = import_mujoco()
 
     m = mujoco.MjModel.from_xml_path(str(mj_path))
     d = mujoco.MjData(m)
@@ -293,7 +294,7 @@ def install_robot(
     Raises:
         ConfigError: the mapping or source folder is incomplete.
     """
-    import mujoco
+    mujoco = import_mujoco()
     import yaml
 
     mapping_path = Path(mapping_path)

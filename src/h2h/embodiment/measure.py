@@ -22,6 +22,7 @@ from typing import NamedTuple
 import numpy as np
 
 from h2h.errors import EmbodimentError
+from h2h.mujoco_env import import_mujoco
 
 HUMAN_ANSUR_CM = {
     "shoulder_breadth_cm": 41.5,
@@ -69,7 +70,7 @@ class Measurements(NamedTuple):
 
 
 def _geom_top_z(m, d, g: int) -> float:
-    import mujoco
+    mujoco = import_mujoco()
 
     R = d.geom_xmat[g].reshape(3, 3)
     c = d.geom_xpos[g]
@@ -109,7 +110,7 @@ def measure_mjcf(
     Returns:
         :class:`Measurements` in centimetres.
     """
-    import mujoco
+    mujoco = import_mujoco()
 
     path = Path(mjcf_path)
     if not path.is_file():

@@ -19,6 +19,7 @@ import numpy as np
 
 from h2h.atomic import atomic_path
 from h2h.errors import EmbodimentError, UnknownNameError
+from h2h.mujoco_env import import_mujoco
 
 
 @dataclass(frozen=True)
@@ -52,8 +53,7 @@ class SceneRenderer:
         width: int = 640,
         height: int = 480,
     ):
-        os.environ.setdefault("MUJOCO_GL", "egl")
-        import mujoco
+        mujoco = import_mujoco()
 
         path = Path(scene_path)
         if not path.is_file():
