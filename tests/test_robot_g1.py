@@ -38,6 +38,26 @@ def test_g1_folder_is_built_without_copying_meshes(g1_robot, emb):
     assert emb.acceleration_limit[i] == pytest.approx(22.685)
 
 
+def test_g1_scene_renders_decimated_meshes_and_mjcf_keeps_the_originals(g1_robot, emb):
+    """0.65 M triangles of STL cost ~1 s per software-rendered frame: the scene includes a render
+    copy with decimated meshes; the MJCF (FK checks, measurements) keeps the original files."""
+    import xml.etree.ElementTree as ET
+    from pathlib import Path
+
+    from h2h.embodiment.importer import RENDER_MESH_FACES, _read_binary_stl
+    from h2h.replay.render import SceneRenderer
+
+    assert 'include file="g1_brainco_render.xml"' in (g1_robot / "scene.xml").read_text()
+    files = [m.get("file") for m in ET.parse(g1_robot / "g1_brainco.xml").getroot().iter("mesh")]
+    assert files and all(f.startswith("meshes/") for f in files)
+    faces = lambda p: len(_read_binary_stl(p)[1])  # noqa: E731
+    dense = list((g1_robot / "meshes_render").glob("*.stl"))
+    src = {Path(f).stem: g1_robot / f for f in files}
+    assert dense and all(RENDER_MESH_FACES < faces(src[p.stem]) > faces(p) for p in dense)
+    r = SceneRenderer(emb.scene_path, emb.action_order, 32, 24)
+    assert r.model.nmeshface < 0.25 * sum(faces(g1_robot / f) for f in files)
+
+
 def test_g1_mjcf_sites_match_our_fk_with_mimic_rule(emb):
     import mujoco
 
