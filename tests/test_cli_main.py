@@ -27,6 +27,19 @@ def test_help_lists_every_command_area():
         assert cmd in out.stdout, cmd
 
 
+#: Libraries that cost a second or more to import: `h2h --help` loads none of them (numba/LLVM is
+#: loaded by the first compiled kernel call, scipy by the solvers, torch by the policy commands).
+HEAVY = ("numba", "llvmlite", "scipy", "torch", "ray", "mujoco", "mediapipe", "cv2", "matplotlib", "pyarrow",
+         "av", "rerun")
+
+
+def test_help_imports_no_heavy_library():
+    code = f"import sys, h2h.cli.main; print([m for m in {HEAVY!r} if m in sys.modules])"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
+
+
 @pytest.mark.parametrize("argv", [["no-such-command"], ["robot", "info", "--no-such-option"]])
 def test_usage_errors_exit_2_without_traceback(argv):
     out = _run(*argv)

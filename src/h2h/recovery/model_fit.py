@@ -27,8 +27,6 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.linalg import LinAlgError, cho_solve_banded, cholesky_banded
 
 from h2h.artifacts import HAND_KEYPOINTS, keypoint_index
 from h2h.kinematics.lie import so3_log
@@ -115,6 +113,7 @@ def _sigmas(layout: ModelLayout, cfg: FitConfig, fps: float) -> np.ndarray:
 
 def _temporal_matrix(T: int, sig: np.ndarray):
     """Sparse (T P, T P) D2^T D2 (x) diag(1 / sig^2), frame-major parameter order."""
+    import scipy.sparse as sp  # deferred: scipy.sparse + linalg cost ~0.8 s CPU at `h2h --help`
     if T < 3:
         return sp.csr_matrix((T * sig.size, T * sig.size))
     D = sp.diags([np.ones(T - 2), -2 * np.ones(T - 2), np.ones(T - 2)], [0, 1, 2], shape=(T - 2, T))
@@ -295,6 +294,8 @@ class _Banded:
 def _solve_step(prob: _Problem, blocks, Hgg, gg, mu: float) -> tuple[np.ndarray, np.ndarray]:
     """Damped Gauss-Newton step: per group a banded Cholesky (bandwidth 2 n: the temporal prior
     couples each frame to its +-2 neighbours), then the Schur complement for ``g``."""
+    from scipy.linalg import cho_solve_banded, cholesky_banded  # deferred: see _temporal_matrix
+
     T = prob.T
     G = gg.size
     S = Hgg + np.diag(mu * np.diag(Hgg) + 1e-9)
@@ -361,7 +362,7 @@ def fit_model(
         for _try in range(8):
             try:
                 df, dg = _solve_step(prob, *parts, mu)
-            except (LinAlgError, np.linalg.LinAlgError):
+            except np.linalg.LinAlgError:  # scipy.linalg's is numpy's
                 mu *= 10
                 continue
             th_new = np.clip(theta + df, prob.lo, prob.hi)
