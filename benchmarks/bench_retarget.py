@@ -98,8 +98,25 @@ def bench_speed(model, frames: int, fps: float) -> dict:  # noqa: ANN001
     }
 
 
-def bench_dex(data: Path) -> dict:
+def _dex_vector_retargeter(urdf: Path, scale: float):  # noqa: ANN202 - dex_retargeting's SeqRetargeting
+    """dex-retargeting's vector retargeter of the right Wuji hand: palm -> five fingertips, no low-pass."""
     from dex_retargeting.retargeting_config import RetargetingConfig
+
+    cfg = RetargetingConfig.from_dict(
+        {
+            "type": "vector",
+            "urdf_path": str(urdf),
+            "target_origin_link_names": ["right_palm_link"] * 5,
+            "target_task_link_names": [f"right_finger{f}_tip_link" for f in range(1, 6)],
+            "target_link_human_indices": [[0] * 5, [4, 8, 12, 16, 20]],
+            "scaling_factor": float(scale),
+            "low_pass_alpha": 1.0,
+        }
+    )
+    return cfg.build()
+
+
+def bench_dex(data: Path) -> dict:
 
     from h2h.retarget.chain import ChainStack, read_urdf_joints
     from h2h.retarget.hand_only import load_hand_keypoints, retarget_hand_keypoints
@@ -110,19 +127,7 @@ def bench_dex(data: Path) -> dict:
     T = kp.shape[0]
     hand = HandModel.from_urdf_joints(read_urdf_joints(urdf), "right")
     scale = hand.length_m / human_hand_length(kp)
-    tips = [f"right_finger{f}_tip_link" for f in range(1, 6)]
-    cfg = RetargetingConfig.from_dict(
-        {
-            "type": "vector",
-            "urdf_path": str(urdf),
-            "target_origin_link_names": ["right_palm_link"] * 5,
-            "target_task_link_names": tips,
-            "target_link_human_indices": [[0] * 5, [4, 8, 12, 16, 20]],
-            "scaling_factor": float(scale),
-            "low_pass_alpha": 1.0,
-        }
-    )
-    dex = cfg.build()
+    dex = _dex_vector_retargeter(urdf, scale)
     origin, task = np.array([0] * 5), np.array([4, 8, 12, 16, 20])
 
     def run_dex():
@@ -188,7 +193,6 @@ def bench_dex_cli(model, data: Path) -> dict:  # noqa: ANN001
     """The hand in the CLI's configuration (``h2h retarget --hand-keypoints``: palm alignment,
     smoothing off, the rate-feasible projection and the guard on the PrimeU right hand's limits)
     against dex-retargeting fed the same palm-aligned, scaled targets; per finger."""
-    from dex_retargeting.retargeting_config import RetargetingConfig
 
     from h2h.retarget.chain import ChainStack
     from h2h.retarget.hand_only import load_hand_keypoints, retarget_hand_keypoints
@@ -217,19 +221,7 @@ def bench_dex_cli(model, data: Path) -> dict:  # noqa: ANN001
     res, w_ours, c_ours = _timed(run_ours)
     tg = hand_targets(kp, hand, scale, "palm")  # what the CLI tracks (robot hand root frame)
     human_vec = (tg.tip - hand.wrist_pos) / scale  # (T, 5, 3) palm-aligned human tip vectors
-    tips = [f"right_finger{f}_tip_link" for f in range(1, 6)]
-    cfg = RetargetingConfig.from_dict(
-        {
-            "type": "vector",
-            "urdf_path": str(urdf),
-            "target_origin_link_names": ["right_palm_link"] * 5,
-            "target_task_link_names": tips,
-            "target_link_human_indices": [[0] * 5, [4, 8, 12, 16, 20]],
-            "scaling_factor": float(scale),
-            "low_pass_alpha": 1.0,
-        }
-    )
-    dex = cfg.build()
+    dex = _dex_vector_retargeter(urdf, scale)
 
     def run_dex():
         dex.reset()

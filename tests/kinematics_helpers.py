@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from h2h.kinematics import lie
+
 # A small synthetic test robot: a branch, chains of fixed joints, unaligned axes, a prismatic
 # and a continuous joint, non-trivial origins everywhere.
 SYNTHETIC_URDF = """<?xml version="1.0"?>
@@ -152,3 +154,21 @@ def mujoco_body_poses(mjm, joint_names, bodies, Q: np.ndarray, kind: str = "body
         pos[i] = xpos[ids]
         rot[i] = xmat[ids].reshape(-1, 3, 3)
     return pos, rot
+
+
+def assert_jacobians_match_central_differences(
+    fk, q: np.ndarray, names, h: float = 1e-6, atol: float = 1e-7, rotations: bool = True
+) -> np.ndarray:
+    """Each column ``j`` of ``fk.site_jacobians(q)`` (S, 6, J) equals the central difference of the
+    site poses in ``q_j``: positions directly, rotations through ``so3_log(R(q + h) R(q - h)^T)``.
+    ``names[j]`` labels a failing column; returns the Jacobians."""
+    Jac = fk.site_jacobians(q)  # (S, 6, J)
+    for j in range(q.size):
+        dq = np.zeros(q.size)
+        dq[j] = h
+        (pp, Rp), (pm, Rm) = fk.site_poses(q + dq), fk.site_poses(q - dq)
+        np.testing.assert_allclose(Jac[:, :3, j], (pp - pm) / (2 * h), atol=atol, err_msg=names[j])
+        if rotations:
+            w = lie.so3_log(Rp @ np.swapaxes(Rm, -1, -2)) / (2 * h)  # (S, 3) angular velocity
+            np.testing.assert_allclose(Jac[:, 3:, j], w, atol=atol, err_msg=names[j])
+    return Jac

@@ -70,29 +70,40 @@ def _vision(image_size: int, patch: int, **over) -> dict:
     } | over
 
 
+def _text(vocab_size: int, **over) -> dict:
+    """The tiny text tower of the two-tower (SigLIP, CLIP) models."""
+    return {
+        "vocab_size": vocab_size,
+        "hidden_size": 32,
+        "intermediate_size": 37,
+        "num_hidden_layers": 1,
+        "num_attention_heads": 2,
+        "max_position_embeddings": 16,
+        "pad_token_id": 0,
+    } | over
+
+
+def _save(model, tok, processor, path: Path) -> Path:  # noqa: ANN001
+    """Save a seeded tiny model with its tokenizer and image processor as a pretrained folder."""
+    model.save_pretrained(path)
+    tok.save_pretrained(path)
+    processor.save_pretrained(path)
+    return path
+
+
 def build_siglip(path: Path, image_size: int = 32) -> Path:
     from transformers import SiglipConfig, SiglipImageProcessorPil, SiglipModel
 
     tok = _tokenizer([])
     cfg = SiglipConfig(
-        text_config={
-            "vocab_size": len(tok),
-            "hidden_size": 32,
-            "intermediate_size": 37,
-            "num_hidden_layers": 1,
-            "num_attention_heads": 2,
-            "max_position_embeddings": 16,
-            "pad_token_id": 0,
-        },
+        text_config=_text(len(tok)),
         vision_config=_vision(image_size, 8, intermediate_size=37),
     )
     torch.manual_seed(0)
-    SiglipModel(cfg).save_pretrained(path)
-    tok.save_pretrained(path)
-    SiglipImageProcessorPil(
+    processor = SiglipImageProcessorPil(
         size={"height": image_size, "width": image_size}, image_mean=[0.5] * 3, image_std=[0.5] * 3
-    ).save_pretrained(path)
-    return path
+    )
+    return _save(SiglipModel(cfg), tok, processor, path)
 
 
 def build_clip(path: Path, image_size: int = 32) -> Path:
@@ -100,30 +111,18 @@ def build_clip(path: Path, image_size: int = 32) -> Path:
 
     tok = _tokenizer([])
     cfg = CLIPConfig(
-        text_config={
-            "vocab_size": len(tok),
-            "hidden_size": 32,
-            "intermediate_size": 37,
-            "num_hidden_layers": 1,
-            "num_attention_heads": 2,
-            "max_position_embeddings": 16,
-            "pad_token_id": 0,
-            "bos_token_id": 2,
-            "eos_token_id": 3,
-        },
+        text_config=_text(len(tok), bos_token_id=2, eos_token_id=3),
         vision_config=_vision(image_size, 8, intermediate_size=37),
         projection_dim=16,
     )
     torch.manual_seed(0)
-    CLIPModel(cfg).save_pretrained(path)
-    tok.save_pretrained(path)
-    CLIPImageProcessorPil(
+    processor = CLIPImageProcessorPil(
         size={"shortest_edge": image_size},
         crop_size={"height": image_size, "width": image_size},
         image_mean=[0.48145466, 0.4578275, 0.40821073],
         image_std=[0.26862954, 0.26130258, 0.27577711],
-    ).save_pretrained(path)
-    return path
+    )
+    return _save(CLIPModel(cfg), tok, processor, path)
 
 
 SMOLVLM_TEMPLATE = (

@@ -14,8 +14,8 @@ import torch
 
 from conftest import shared_path
 from h2h.errors import KinematicsError
-from h2h.kinematics import KinematicModel, NumpyFK, TorchFK, lie, parse_urdf
-from kinematics_helpers import mujoco_from_urdf
+from h2h.kinematics import KinematicModel, NumpyFK, TorchFK, parse_urdf
+from kinematics_helpers import assert_jacobians_match_central_differences, mujoco_from_urdf
 
 N_CONFIGS = 60
 
@@ -117,18 +117,7 @@ def test_g1_jacobians_finite_differences_through_mimic(model):
     sites = [n for n in model.link_names if "tip" in n.lower()] + ["left_wrist_yaw_link"]
     fk = NumpyFK(model, sites=sites)
     q = _random(model, 1, seed=4)[0]
-    Jac = fk.site_jacobians(q)  # (S, 6, J)
-    h = 1e-6
-    for j in range(model.dof):
-        dq = np.zeros(model.dof)
-        dq[j] = h
-        (pp, Rp), (pm, Rm) = fk.site_poses(q + dq), fk.site_poses(q - dq)
-        np.testing.assert_allclose(
-            Jac[:, :3, j], (pp - pm) / (2 * h), atol=1e-7, err_msg=model.joint_names[j]
-        )
-        np.testing.assert_allclose(
-            Jac[:, 3:, j], lie.so3_log(Rp @ np.swapaxes(Rm, -1, -2)) / (2 * h), atol=1e-7
-        )
+    Jac = assert_jacobians_match_central_differences(fk, q, model.joint_names)  # (S, 6, J)
     # a finger's proximal column carries its distal joint too (multiplier 1.155): it differs
     # from the plain geometric column of the proximal joint alone
     j = model.joint_index("left_index_proximal_joint")

@@ -10,8 +10,13 @@ import pytest
 import torch
 
 from conftest import REPO_ROOT
-from h2h.kinematics import KinematicModel, NumpyFK, TorchFK, lie
-from kinematics_helpers import mujoco_body_poses, pinocchio_frame_poses, random_configs
+from h2h.kinematics import KinematicModel, NumpyFK, TorchFK
+from kinematics_helpers import (
+    assert_jacobians_match_central_differences,
+    mujoco_body_poses,
+    pinocchio_frame_poses,
+    random_configs,
+)
 
 PRIMEU = REPO_ROOT / "src" / "h2h" / "robots" / "primeu"
 URDF, MJCF = PRIMEU / "primeu.urdf", PRIMEU / "primeu.xml"
@@ -83,16 +88,7 @@ def test_embodiment_sites_match_mujoco(mjm, site_names):
 def test_primeu_jacobians_finite_differences(model, site_names):
     fk = NumpyFK(model, sites=site_names)
     q = random_configs(model, 1, seed=24)[0]
-    Jac = fk.site_jacobians(q)  # (S, 6, J)
-    h = 1e-6
-    for j in range(model.dof):
-        dq = np.zeros(model.dof)
-        dq[j] = h
-        (pp, Rp), (pm, Rm) = fk.site_poses(q + dq), fk.site_poses(q - dq)
-        np.testing.assert_allclose(Jac[:, :3, j], (pp - pm) / (2 * h), atol=1e-7)
-        np.testing.assert_allclose(
-            Jac[:, 3:, j], lie.so3_log(Rp @ np.swapaxes(Rm, -1, -2)) / (2 * h), atol=1e-7
-        )
+    assert_jacobians_match_central_differences(fk, q, model.joint_names)
 
 
 def test_primeu_jacobian_columns_follow_the_action_order():
@@ -104,13 +100,7 @@ def test_primeu_jacobian_columns_follow_the_action_order():
     fk = emb.fk(sites=["left_palm", "right_index_tip", "head"])
     assert tuple(fk.joint_order) != tuple(emb.model.joint_names)  # the order really is permuted
     q = emb.keyframes["home"] + np.random.default_rng(3).uniform(-0.2, 0.2, emb.dof)
-    Jac = fk.site_jacobians(q)  # (S, 6, J)
-    h = 1e-6
-    for j in range(emb.dof):
-        dq = np.zeros(emb.dof)
-        dq[j] = h
-        (pp, _), (pm, _) = fk.site_poses(q + dq), fk.site_poses(q - dq)
-        np.testing.assert_allclose(Jac[:, :3, j], (pp - pm) / (2 * h), atol=1e-7, err_msg=emb.action_order[j])
+    assert_jacobians_match_central_differences(fk, q, emb.action_order, rotations=False)
 
 
 def test_primeu_torch_parity_and_gradcheck(model, site_names):

@@ -105,32 +105,39 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     assert rc == 1 and "neither a PhysDex policy folder" in capsys.readouterr().err
 
 
-def test_train_with_ego_video(tmp_path, capsys):
-    """The image path end to end: SYNTHETIC flat-colour ego video -> ChunkDataset -> CNN encoder."""
+#: A tiny CNN-image PhysDex for the video datasets of :func:`_video_dataset`.
+VIDEO_CFG = {
+    "horizon": 4,
+    "n_action_steps": 2,
+    "encoder": {"image_size": [32, 32], "cnn_channels": [8, 16]},
+    "dit": {"d_model": 32, "n_layers": 1, "n_heads": 2},
+    "train": {"steps": 2, "batch_size": 4, "log_every": 1, "ckpt_every": 2, "val_episodes": 1},
+}
+
+
+def _video_dataset(tmp_path, name: str, episodes: int, frames: int, seed: int, **writer):
+    """A SYNTHETIC flat-colour video dataset ``tmp_path / name`` and ``VIDEO_CFG`` in
+    ``tmp_path / "cfg.yaml"``; returns ``(root, tasks, cfg)``."""
     from h2h.embodiment import load_primeu
-    from h2h.policy.train import load_chunk_dataset
-    from h2h.synthetic.policy_chunks import (
-        synthetic_reaching_trajectories,
-        task_colour,
-        write_synthetic_lerobot,
-    )
+    from h2h.synthetic.policy_chunks import synthetic_reaching_trajectories, write_synthetic_lerobot
 
     emb = load_primeu()
     trajs, tasks = synthetic_reaching_trajectories(
-        3, 12, np.asarray(emb.lower), np.asarray(emb.upper), seed=2
+        episodes, frames, np.asarray(emb.lower), np.asarray(emb.upper), seed=seed
     )
-    root = tmp_path / "synthetic_video"
-    write_synthetic_lerobot(root, trajs, tasks, emb.action_order, image_hw=(32, 32))
-    cfg = {
-        "horizon": 4,
-        "n_action_steps": 2,
-        "encoder": {"image_size": [32, 32], "cnn_channels": [8, 16]},
-        "dit": {"d_model": 32, "n_layers": 1, "n_heads": 2},
-        "train": {"steps": 2, "batch_size": 4, "log_every": 1, "ckpt_every": 2, "val_episodes": 1},
-    }
-    (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg))
-    from h2h.policy.config import PhysDexConfig
+    root = tmp_path / name
+    write_synthetic_lerobot(root, trajs, tasks, emb.action_order, image_hw=(32, 32), **writer)
+    (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(VIDEO_CFG))
+    return root, tasks, VIDEO_CFG
 
+
+def test_train_with_ego_video(tmp_path, capsys):
+    """The image path end to end: SYNTHETIC flat-colour ego video -> ChunkDataset -> CNN encoder."""
+    from h2h.policy.config import PhysDexConfig
+    from h2h.policy.train import load_chunk_dataset
+    from h2h.synthetic.policy_chunks import task_colour
+
+    root, tasks, cfg = _video_dataset(tmp_path, "synthetic_video", episodes=3, frames=12, seed=2)
     ds = load_chunk_dataset(root, PhysDexConfig.from_dict(cfg))
     for e in range(3):  # the decoded ego frame carries the task colour (codec tolerance)
         img = ds[e * 12 + 3]["image"]
@@ -171,29 +178,14 @@ def test_joint_order_mismatch_is_rejected(tmp_path, capsys):
 
 def test_train_with_ego_and_wrist_views(tmp_path, capsys):
     """Several cameras per sample: every camera of the dataset, each view its own tokens + view embedding."""
-    from h2h.embodiment import load_primeu
+    from h2h.policy.config import PhysDexConfig
     from h2h.policy.modeling import PhysDexPolicy
     from h2h.policy.train import load_chunk_dataset
-    from h2h.synthetic.policy_chunks import (
-        synthetic_reaching_trajectories,
-        task_colour,
-        write_synthetic_lerobot,
+    from h2h.synthetic.policy_chunks import task_colour
+
+    root, tasks, cfg = _video_dataset(
+        tmp_path, "synthetic_two_views", episodes=3, frames=8, seed=4, wrist_sides=("left",)
     )
-
-    emb = load_primeu()
-    trajs, tasks = synthetic_reaching_trajectories(3, 8, np.asarray(emb.lower), np.asarray(emb.upper), seed=4)
-    root = tmp_path / "synthetic_two_views"
-    write_synthetic_lerobot(root, trajs, tasks, emb.action_order, image_hw=(32, 32), wrist_sides=("left",))
-    cfg = {
-        "horizon": 4,
-        "n_action_steps": 2,
-        "encoder": {"image_size": [32, 32], "cnn_channels": [8, 16]},
-        "dit": {"d_model": 32, "n_layers": 1, "n_heads": 2},
-        "train": {"steps": 2, "batch_size": 4, "log_every": 1, "ckpt_every": 2, "val_episodes": 1},
-    }
-    (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg))
-    from h2h.policy.config import PhysDexConfig
-
     ds = load_chunk_dataset(root, PhysDexConfig.from_dict(cfg))
     assert ds.cameras == ("observation.images.ego", "observation.images.wrist_left")
     views = ds[3]["images"]  # (V, 3, H, W)

@@ -257,15 +257,26 @@ def render_mjcf(spec: RobotSpec) -> str:
     return "\n".join(out) + "\n"
 
 
-def render_scene(spec: RobotSpec) -> str:
-    """scene.xml: includes the robot, adds floor, pedestal, lights and the ``front``/``side`` cameras."""
-    return f"""<mujoco model="{spec.name} scene">
-  <!-- {_HEADER} -->
-  <include file="{spec.name}.xml"/>
-  <statistic center="0.2 0 0.35" extent="1.4"/>
+def scene_xml(
+    model: str,
+    comment: str,
+    *,
+    center_z: str,
+    extent: str,
+    floor_z: str,
+    camera_z: str,
+    haze: bool = False,
+    extra_geoms: str = "",
+) -> str:
+    """scene.xml of a robot folder: includes ``<model>.xml``, adds a floor, lights and the ``front`` /
+    ``side`` cameras every embodiment provides (heights and the statistic as MJCF number strings)."""
+    haze_line = '\n    <rgba haze="0.15 0.25 0.35 1"/>' if haze else ""
+    return f"""<mujoco model="{model} scene">
+  <!-- {comment} -->
+  <include file="{model}.xml"/>
+  <statistic center="0.2 0 {center_z}" extent="{extent}"/>
   <visual>
-    <headlight diffuse="0.55 0.55 0.55" ambient="0.35 0.35 0.35" specular="0 0 0"/>
-    <rgba haze="0.15 0.25 0.35 1"/>
+    <headlight diffuse="0.55 0.55 0.55" ambient="0.35 0.35 0.35" specular="0 0 0"/>{haze_line}
     <global azimuth="150" elevation="-15" offwidth="1920" offheight="1080"/>
     <quality shadowsize="0"/>
   </visual>
@@ -282,13 +293,22 @@ def render_scene(spec: RobotSpec) -> str:
       castshadow="false"/>
     <light pos="1.5 -1.5 2.0" dir="-0.4 0.6 -0.6" directional="true" diffuse="0.3 0.3 0.3"
       castshadow="false"/>
-    <geom name="floor" type="plane" pos="0 0 -0.95" size="0 0 0.05" material="groundplane"/>
-    <geom name="pedestal" type="cylinder" pos="0 0 -0.51" size="0.09 0.44" rgba="0.3 0.32 0.36 1"/>
-    <camera name="front" pos="2.1 0 0.75" xyaxes="0 1 0 -0.2 0 1" fovy="45"/>
-    <camera name="side" pos="0.25 2.1 0.75" xyaxes="-1 0 0 0 -0.2 1" fovy="45"/>
+    <geom name="floor" type="plane" pos="0 0 {floor_z}" size="0 0 0.05" material="groundplane"/>{extra_geoms}
+    <camera name="front" pos="2.1 0 {camera_z}" xyaxes="0 1 0 -0.2 0 1" fovy="45"/>
+    <camera name="side" pos="0.25 2.1 {camera_z}" xyaxes="-1 0 0 0 -0.2 1" fovy="45"/>
   </worldbody>
 </mujoco>
 """
+
+
+def render_scene(spec: RobotSpec) -> str:
+    """scene.xml: includes the robot, adds floor, pedestal, lights and the ``front``/``side`` cameras."""
+    pedestal = (
+        '\n    <geom name="pedestal" type="cylinder" pos="0 0 -0.51" size="0.09 0.44"'
+        ' rgba="0.3 0.32 0.36 1"/>'
+    )
+    return scene_xml(spec.name, _HEADER, center_z="0.35", extent="1.4", floor_z="-0.95", camera_z="0.75",
+                     haze=True, extra_geoms=pedestal)
 
 
 def embodiment_dict(spec: RobotSpec) -> dict:

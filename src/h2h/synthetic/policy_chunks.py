@@ -23,6 +23,13 @@ from h2h.dataset.lerobot_v3 import EpisodeData, write_lerobot_v3
 SYNTHETIC_INSTRUCTIONS = ("synthetic: reach the cup", "synthetic: pour water", "synthetic: wave both hands")
 
 
+def _finite_limits(lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(J,) float64 limits [rad] with infinite ones replaced by -pi / +pi."""
+    lo = np.where(np.isfinite(lower), lower, -np.pi).astype(np.float64)
+    hi = np.where(np.isfinite(upper), upper, np.pi).astype(np.float64)
+    return lo, hi
+
+
 def synthetic_trajectories(
     n_episodes: int,
     length: int,
@@ -39,8 +46,7 @@ def synthetic_trajectories(
         amplitude_frac: amplitude as a fraction of each joint's range.
     """
     rng = np.random.default_rng(seed)
-    lo = np.where(np.isfinite(lower), lower, -np.pi).astype(np.float64)
-    hi = np.where(np.isfinite(upper), upper, np.pi).astype(np.float64)
+    lo, hi = _finite_limits(lower, upper)
     rng_j = hi - lo
     t = np.arange(length) / fps  # (T,)
     out = []
@@ -73,8 +79,7 @@ def synthetic_reaching_trajectories(
         ``(trajectories, task_ids)``: list of ``(length, J)`` arrays [rad] and the task of each.
     """
     rng = np.random.default_rng(seed)
-    lo = np.where(np.isfinite(lower), lower, -np.pi).astype(np.float64)
-    hi = np.where(np.isfinite(upper), upper, np.pi).astype(np.float64)
+    lo, hi = _finite_limits(lower, upper)
     span = hi - lo
     goals = rng.uniform(lo + 0.2 * span, hi - 0.2 * span, size=(n_tasks, lo.size))  # (K, J)
     t = np.arange(length) / fps

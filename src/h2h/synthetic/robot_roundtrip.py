@@ -99,17 +99,7 @@ def synthetic_skeleton_from_robot(
     K = len(KEYPOINT_NAMES)
     P = np.full((T, K, 3), np.nan)
     name_idx = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
-    for n in (
-        "nose",
-        "left_eye",
-        "right_eye",
-        "left_ear",
-        "right_ear",
-        "mouth_left",
-        "mouth_right",
-        "left_hip",
-        "right_hip",
-    ):
+    for n in (*HEAD_LAYOUT_M, "left_hip", "right_hip"):  # head and hips: the robot's own keypoints
         P[:, name_idx[n]] = kp[n]
     for j, s in enumerate(SIDES):
         sh = kp[f"{s}_shoulder"]
