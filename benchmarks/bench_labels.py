@@ -15,7 +15,9 @@ Four measurements, each printed with its target (the anchor) and the ratio to it
 3. **DexYCB grasp** (``../shared/data/dexycb-grasp``, real): the hand retargeted in the CLI's
    configuration (palm alignment + rate guard); each fingertip the human had in contact is
    mapped back to the human's scale and pose (inverse similarity) and its distance to the object
-   surface measured (target median <= 5 mm), next to the human's own fingertip distances.
+   surface measured (target median <= 5 mm), next to the human's own fingertip distances;
+   without and with the object-aware contact term (:mod:`h2h.retarget.contact`, fed the
+   pickle's object mesh, poses and contact flags).
 4. **pose2sim-single** (real video, optional ``--pose2sim-skeleton skeleton.npz`` from
    ``h2h recover``): ok fraction, reasons, and streaming vs offline palm error (target ratio <= 2).
 
@@ -201,37 +203,14 @@ def surface_distance(p: np.ndarray, V: np.ndarray, F: np.ndarray) -> float:
     return float(_point_triangle_distance(p, V[tri[:, 0]], V[tri[:, 1]], V[tri[:, 2]]).min())
 
 
-def bench_dexycb(model, data: Path) -> dict:  # noqa: ANN001
+def _contact_distances(d: dict, kp: np.ndarray, res, hm, side: str) -> dict:  # noqa: ANN001
+    """Robot contact fingertips mapped back by the inverse similarity -> surface distance [mm]."""
+    from h2h.retarget.chain import ChainStack
     from h2h.retarget.convention import palm_frame
-    from h2h.retarget.hand_only import retarget_hand_keypoints
 
-    with open(data / "dexycb-grasp" / "dexycb_motion.pkl", "rb") as fh:
-        d = pickle.load(fh)  # noqa: S301 - the shared third-party data file
-    kp = np.asarray(d["world_hand_joints"], float)  # (T, 21, 3) world [m]
     T = kp.shape[0]
     V0, F = np.asarray(d["object_mesh_vertices"], float), np.asarray(d["object_mesh_faces"], np.int64)
     poses = np.asarray(d["object_poses"], float)
-    # handedness: the palm normal (z of the palm frame) faces the object in the grasp
-    obj_c = np.einsum("tij,j->ti", poses[:, :3, :3], V0.mean(0)) + poses[:, :3, 3]
-    side_score = {}
-    for s in ("left", "right"):
-        pf = palm_frame(kp[:, 0], kp[:, 5], kp[:, 9], kp[:, 17], s)
-        side_score[s] = float(np.nanmean(np.einsum("ti,ti->t", pf.R[:, :, 2], obj_c - kp[:, 0])))
-    side = max(side_score, key=side_score.get)
-    j = ("left", "right").index(side)
-    hm = model.hands[j]
-    idx = model.hand_index[j]
-    res = retarget_hand_keypoints(  # the CLI's configuration (`h2h retarget --hand-keypoints`)
-        kp,
-        hm,
-        fps=30.0,
-        lower=model.lower[idx],
-        upper=model.upper[idx],
-        velocity_limit=model.velocity_limit[idx],
-        acceleration_limit=model.acceleration_limit[idx],
-    )
-    from h2h.retarget.chain import ChainStack
-
     tips = ChainStack(list(hm.chains), repeat=T).fk(res.q.reshape(T * 5, 4)).pos[:, 3].reshape(T, 5, 3)
     pf = palm_frame(kp[:, 0], kp[:, 5], kp[:, 9], kp[:, 17], side)
     M = pf.R @ hm.R_off.T  # (T, 3, 3) robot hand root axes -> world (the inverse similarity's rotation)
@@ -248,18 +227,61 @@ def bench_dexycb(model, data: Path) -> dict:  # noqa: ANN001
             robot_d.append(rd * 1e3)
             human_d.append(hd * 1e3)
             per_finger.setdefault(names[f], []).append(rd * 1e3)
-    med = _stats(robot_d)["median"]
     return {
-        "data": "real DexYCB grasp (../shared/data/dexycb-grasp), hand-only retarget in the CLI config",
-        "side": side,
-        "frames": T,
         "contact_fingertip_frames": len(robot_d),
         "robot_fingertip_to_surface_mm": _stats(robot_d),
         "human_fingertip_to_surface_mm": _stats(human_d),
         "per_finger_robot_median_mm": {k: float(np.median(v)) for k, v in per_finger.items()},
+        "hand_status": {s: int((res.status == s).sum()) for s in ("ok", "degraded", "failed")},
+    }
+
+
+def bench_dexycb(model, data: Path) -> dict:  # noqa: ANN001
+    """Hand-only retarget in the CLI configuration, without and with the object-aware contact
+    term (:mod:`h2h.retarget.contact`, the pickle's object and contacts); same metric for both."""
+    from h2h.importers.dexycb import object_track
+    from h2h.retarget.convention import palm_frame
+    from h2h.retarget.hand_only import retarget_hand_keypoints
+
+    with open(data / "dexycb-grasp" / "dexycb_motion.pkl", "rb") as fh:
+        d = pickle.load(fh)  # noqa: S301 - the shared third-party data file
+    kp = np.asarray(d["world_hand_joints"], float)  # (T, 21, 3) world [m]
+    T = kp.shape[0]
+    V0 = np.asarray(d["object_mesh_vertices"], float)
+    poses = np.asarray(d["object_poses"], float)
+    # handedness: the palm normal (z of the palm frame) faces the object in the grasp
+    obj_c = np.einsum("tij,j->ti", poses[:, :3, :3], V0.mean(0)) + poses[:, :3, 3]
+    side_score = {}
+    for s in ("left", "right"):
+        pf = palm_frame(kp[:, 0], kp[:, 5], kp[:, 9], kp[:, 17], s)
+        side_score[s] = float(np.nanmean(np.einsum("ti,ti->t", pf.R[:, :, 2], obj_c - kp[:, 0])))
+    side = max(side_score, key=side_score.get)
+    j = ("left", "right").index(side)
+    hm = model.hands[j]
+    idx = model.hand_index[j]
+    obj = object_track(d, side, up_axis="z")  # the keypoints' own (camera) world frame
+
+    def run(objects):  # noqa: ANN001, ANN202 - the CLI's configuration (`h2h retarget --hand-keypoints`)
+        return retarget_hand_keypoints(
+            kp, hm, fps=30.0, lower=model.lower[idx], upper=model.upper[idx],
+            velocity_limit=model.velocity_limit[idx], acceleration_limit=model.acceleration_limit[idx],
+            objects=objects,
+        )  # fmt: skip
+
+    without = _contact_distances(d, kp, run(None), hm, side)
+    res = run((obj,))
+    with_term = _contact_distances(d, kp, res, hm, side)
+    shift = res.contact_shift_mm[res.contact_shift_mm > 0]
+    med = with_term["robot_fingertip_to_surface_mm"]["median"]
+    return {
+        "data": "real DexYCB grasp (../shared/data/dexycb-grasp), hand-only retarget in the CLI config",
+        "side": side,
+        "frames": T,
+        "without_contact_term": without,
+        "with_contact_term": {**with_term, "target_shift_mm": _stats(shift)},
+        "robot_fingertip_to_surface_mm": with_term["robot_fingertip_to_surface_mm"],
         "target_median_mm": 5.0,
         "ratio_median_to_target": (med or np.nan) / 5.0,
-        "hand_status": {s: int((res.status == s).sum()) for s in ("ok", "degraded", "failed")},
     }
 
 

@@ -93,6 +93,10 @@ class LabelsFormatError(H2HError):
     """A labels.npz has the wrong schema version, keys, shapes or joint order."""
 
 
+class ObjectsFormatError(H2HError):
+    """An objects.npz (object meshes, poses and contacts) has the wrong schema, keys or shapes."""
+
+
 # --- dataset export ------------------------------------------------------------------------
 class DatasetError(H2HError):
     """A dataset cannot be written, appended to or read."""

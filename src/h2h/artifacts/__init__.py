@@ -13,6 +13,7 @@ module                        value                                             
 :mod:`.view_keypoints`        :class:`ViewKeypoints` (2D, one view)                ``*_keypoints.npz``
 :mod:`.skeleton`              :class:`Skeleton` (3D, world, metres)                ``skeleton.npz``
 :mod:`.labels`                :class:`Labels` (robot joint labels)                 ``labels.npz``
+:mod:`.objects`               :class:`ObjectTrack` (meshes, poses, contacts)       ``objects.npz``
 :mod:`.chunk`                 the action chunk and :data:`DEFAULT_HORIZON`         —
 ============================  ===================================================  ==================
 """

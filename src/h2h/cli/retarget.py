@@ -66,6 +66,12 @@ def register(app: typer.Typer) -> None:
         robot: str | None = typer.Option(None, "--robot", help=ROBOT_HELP),
         smooth_hz: float | None = typer.Option(None, "--smooth-hz", help="Low-pass cutoff [Hz] (0: off)."),
         json_out: bool = typer.Option(False, "--json", help="Print frames, fps and diagnostics as JSON."),
+        objects_npz: Path | None = typer.Option(
+            None,
+            "--objects",
+            help="objects.npz (meshes, poses, contacts; same world as the input, e.g. from "
+            "`h2h import dexycb`): contact fingertips are retargeted onto the object surfaces.",
+        ),
     ) -> None:
         """Retarget a 3D human skeleton (or one bare hand) to a robot's action space (PrimeU by default)."""
         from h2h.embodiment import load_robot
@@ -77,6 +83,11 @@ def register(app: typer.Typer) -> None:
         from h2h.retarget.model import RobotModel
 
         model = RobotModel.from_embodiment(load_robot(robot))
+        objects = None
+        if objects_npz is not None:
+            from h2h.artifacts.objects import load_objects
+
+            objects = load_objects(objects_npz)
         if hand_keypoints is not None:
             from h2h.retarget.hand_only import load_hand_keypoints, retarget_hand_keypoints
 
@@ -94,6 +105,7 @@ def register(app: typer.Typer) -> None:
                 velocity_limit=model.velocity_limit[idx],
                 acceleration_limit=model.acceleration_limit[idx],
                 smooth_cutoff_hz=0.0 if smooth_hz is None else smooth_hz,
+                objects=objects,
             )
             res.save(out)
             payload = {
@@ -116,7 +128,7 @@ def register(app: typer.Typer) -> None:
             cfg = RetargetConfig() if smooth_hz is None else RetargetConfig(smooth_cutoff_hz=smooth_hz)
             with progress() as bar:  # one batch solve over every frame: no per-frame steps to show
                 task = bar.add_task("retarget (batch solve)", total=skel.num_frames)
-                labels = retarget_skeleton(skel, model, cfg)
+                labels = retarget_skeleton(skel, model, cfg, objects=objects)
                 bar.update(task, completed=skel.num_frames)
             labels.save(out)
             diag = {k: v for k, v in labels.diagnostics.items() if np.asarray(v).dtype != bool}

@@ -4,8 +4,12 @@ Layout (a pickled ``dict``; only numpy arrays and lists are unpickled, nothing e
 
 - ``world_hand_joints`` (T, 21, 3) [m], MediaPipe hand order (wrist, thumb x4, index x4, middle
   x4, ring x4, little x4): the only key read for the motion;
-- optional ``world_hand_vertices``, ``hand_mesh_faces``, ``object_poses`` (T, 4, 4),
-  ``object_mesh_*``, ``contact_*``, ``world2wrist``: counted in the provenance, not converted.
+- optional ``object_mesh_vertices`` (V, 3) [m], ``object_mesh_faces`` (F, 3), ``object_poses``
+  (T, 4, 4) and ``contact_joint_indices`` (T lists of hand keypoint indices): the object and
+  its contacts, written as ``objects.npz`` (:mod:`h2h.artifacts.objects`, rotated to Z up like
+  the keypoints) for object-aware retargeting (``h2h retarget --objects``);
+- optional ``world_hand_vertices``, ``hand_mesh_faces``, ``contact_object_points``,
+  ``world2wrist``: counted in the provenance, not converted.
 
 DexYCB records one hand per sequence and the pickle does not say which: ``side`` names it
 (default ``right``). Its "world" is a capture camera's frame (OpenCV: y down), so the default up
@@ -22,12 +26,14 @@ from pathlib import Path
 import numpy as np
 
 from h2h.artifacts import HAND_KEYPOINTS
+from h2h.artifacts.objects import ObjectTrack, save_objects
 from h2h.errors import ImportFormatError
-from h2h.importers._common import ImportResult, build_skeleton, require_file, write_import
+from h2h.importers._common import ImportResult, R_zup_from, build_skeleton, require_file, write_import
 
 FPS = 30.0
 UP_AXIS = "-y"
 JOINTS_KEY = "world_hand_joints"
+OBJECT_KEYS = ("object_mesh_vertices", "object_mesh_faces", "object_poses", "contact_joint_indices")
 
 
 class _DataUnpickler(pickle.Unpickler):
@@ -93,7 +99,33 @@ def import_dexycb(
     }
     skel = build_skeleton(named, fps, "dexycb", provenance, up_axis=up_axis)
     text = instruction or f"grasp the object with the {side} hand"
+    obj = object_track(data, side, up_axis, path)
+    if obj is not None:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        save_objects(Path(out_dir) / "objects.npz", [obj])
     return write_import(out_dir, skel, text)
+
+
+def object_track(
+    data: dict, side: str, up_axis: str = UP_AXIS, path: Path | None = None
+) -> ObjectTrack | None:
+    """The pickle's object (mesh, poses, contacts) as an :class:`ObjectTrack` in the skeleton's
+    Z-up world, or ``None`` when the pickle has no object. Contacts name ``{side}_hand_*``."""
+    if not all(k in data for k in OBJECT_KEYS):
+        return None
+    R = np.eye(4)
+    R[:3, :3] = R_zup_from(up_axis)
+    try:
+        poses = R @ np.asarray(data["object_poses"], np.float64)  # (T, 4, 4) Z-up world <- object
+        V = np.asarray(data["object_mesh_vertices"], np.float64)
+        F = np.rint(np.asarray(data["object_mesh_faces"], np.float64)).astype(np.int64)
+        contact = np.zeros((len(poses), len(HAND_KEYPOINTS)), bool)
+        for t, idx in enumerate(data["contact_joint_indices"][: len(poses)]):
+            contact[t, np.asarray(idx, np.int64)] = True
+    except (TypeError, ValueError, IndexError) as exc:
+        raise ImportFormatError(f"{path}: the object keys {OBJECT_KEYS} cannot be read ({exc})") from exc
+    names = tuple(f"{side}_hand_{n}" for n in HAND_KEYPOINTS)
+    return ObjectTrack("object", V, F, poses, names, contact)
 
 
 def discover(root: str | os.PathLike) -> list[Path]:

@@ -8,7 +8,8 @@ global pose, and the similarity ``T_{h->r}`` scales by the hand-length ratio.
 Output ``hand.npz`` (schema ``h2h.hand_labels/1``): ``joint_names (J,)``, ``q (T, J)`` [rad],
 ``timestamps_s``, ``fps``, ``side``, ``status``/``status_reason`` (T,), ``fingertip_error_mm``
 ``(T, 5)`` (FK of the final q vs the calibrated targets), ``hand_scale``, ``limit_active``,
-``velocity_clamped``, ``acceleration_clamped`` (T, J).
+``velocity_clamped``, ``acceleration_clamped`` (T, J), ``contact_shift_mm`` (T, 5) how far the
+contact term moved each fingertip target (0 without objects, :mod:`h2h.retarget.contact`).
 """
 
 from __future__ import annotations
@@ -20,12 +21,21 @@ from pathlib import Path
 
 import numpy as np
 
+from h2h.artifacts.objects import ObjectTrack
 from h2h.atomic import save_npz_atomic
 from h2h.errors import RetargetError
 from h2h.retarget.chain import ChainStack
+from h2h.retarget.contact import TIP_KEYPOINTS, apply_contacts, hand_keypoint_names
 from h2h.retarget.guard import guard_clip
 from h2h.retarget.smooth import project_feasible, smooth_offline
-from h2h.retarget.stages.hand import HandModel, HandWeights, hand_targets, human_hand_length, solve_hand
+from h2h.retarget.stages.hand import (
+    HAND_INDEX,
+    HandModel,
+    HandWeights,
+    hand_targets,
+    human_hand_length,
+    solve_hand,
+)
 
 SCHEMA_VERSION = "h2h.hand_labels/1"
 
@@ -46,6 +56,7 @@ class HandLabels:
     limit_active: np.ndarray
     velocity_clamped: np.ndarray
     acceleration_clamped: np.ndarray
+    contact_shift_mm: np.ndarray | None = None
 
     def save(self, path: str | os.PathLike) -> Path:
         return save_npz_atomic(
@@ -63,6 +74,9 @@ class HandLabels:
             limit_active=self.limit_active,
             velocity_clamped=self.velocity_clamped,
             acceleration_clamped=self.acceleration_clamped,
+            contact_shift_mm=np.zeros((len(self.q), 5), np.float32)
+            if self.contact_shift_mm is None
+            else self.contact_shift_mm.astype(np.float32),
         )
 
 
@@ -120,6 +134,7 @@ def retarget_hand_keypoints(
     acceleration_limit: np.ndarray | None = None,
     smooth_cutoff_hz: float = 0.0,
     frame: str = "palm",
+    objects: tuple[ObjectTrack, ...] | None = None,
 ) -> HandLabels:
     """Retarget ``kp (T, 21, 3)`` [m] onto ``model``.
 
@@ -134,12 +149,16 @@ def retarget_hand_keypoints(
             comparisons are per frame).
         frame: ``"palm"`` (align palm frames) or ``"given"`` (keypoints already in the robot hand's
             axes); see :func:`h2h.retarget.stages.hand.hand_targets`.
+        objects: objects in ``kp``'s frame with contacts named ``{side}_hand_*`` (``side`` =
+            ``model.side``): the contact fingertips go onto their surfaces
+            (:func:`h2h.retarget.contact.apply_contacts`); ``None`` changes nothing.
     """
     check_hand_keypoints(kp)
     T = kp.shape[0]
-    L = human_hand_length(kp)
+    L = human_hand_length(kp)  # of the human's own keypoints, before any contact moves a tip
     scale = float(model.length_m / L) if scale is None else float(scale)
-    tg = hand_targets(kp, model, scale, frame)
+    kp_c, shift = apply_contacts(kp, hand_keypoint_names(model.side), objects)
+    tg = hand_targets(kp_c, model, scale, frame)
     sol = solve_hand(model, tg, weights=weights)
     q = model.flat(sol.q)  # (T, dof) in model.joint_names order
     ok = tg.valid.all(axis=1)
@@ -178,4 +197,5 @@ def retarget_hand_keypoints(
         lim,
         vel,
         acc,
+        shift[:, [HAND_INDEX[n] for n in TIP_KEYPOINTS]] * 1e3,
     )

@@ -32,10 +32,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from h2h.artifacts import Labels
+from h2h.artifacts import KEYPOINT_NAMES, Labels
 from h2h.errors import RetargetError
 from h2h.retarget.calibration import Calibration, estimate_calibration
 from h2h.retarget.chain import ChainStack
+from h2h.retarget.contact import TIP_KEYPOINTS, apply_contacts
 from h2h.retarget.guard import GuardState, guard_clip, guard_step
 from h2h.retarget.lm import so3_log
 from h2h.retarget.model import SIDES, RobotModel
@@ -798,13 +799,17 @@ def _model_of(emb) -> RobotModel:  # noqa: ANN001
     return emb if isinstance(emb, RobotModel) else RobotModel.from_embodiment(emb)
 
 
-def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels:  # noqa: ANN001
+def retarget_skeleton(skel, emb, config: RetargetConfig | None = None, objects=None) -> Labels:  # noqa: ANN001
     """Offline batch retargeting of a :class:`h2h.artifacts.Skeleton` to :class:`Labels`.
 
     Args:
         skel: the skeleton (validated on construction/load).
         emb: an :class:`h2h.embodiment.Embodiment` or a prebuilt :class:`RobotModel`.
         config: :class:`RetargetConfig`.
+        objects: optional :class:`h2h.artifacts.objects.ObjectTrack` values in the skeleton's
+            world frame: contact fingertips are moved onto their surfaces before the hand
+            targets are built (:mod:`h2h.retarget.contact`; diagnostic ``contact_shift_mm
+            (T, 2, 5)``). ``None`` changes nothing.
 
     Raises:
         RetargetError: no frame has a torso (shoulders), or the calibration is implausible.
@@ -820,7 +825,8 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
         )
     valid = skel.valid & (skel.frame_status != "failed")[:, None]
     calib = config.calibration or estimate_calibration(skel.positions_m, valid, model)
-    tg = skeleton_targets(skel.positions_m, valid, model, calib)
+    positions, shift = apply_contacts(skel.positions_m, skel.keypoint_names, objects)
+    tg = skeleton_targets(positions, valid, model, calib)
     if not tg.torso_valid.any():
         raise RetargetError("no frame has both shoulders visible; cannot build a torso frame to retarget")
     stacks = _Stacks(model, T)
@@ -885,6 +891,8 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
         guard_correction_rad=np.abs(q - q_smooth).astype(np.float32),
         **extra,
     )
+    if objects:
+        diag["contact_shift_mm"] = (shift[:, _TIP_INDEX] * 1e3).reshape(T, 2, 5).astype(np.float32)
     causes = _cause_inputs(model, q_raw, tg, stacks) if _off_target(diag, config).any() else None
     status, reason, codes = frame_status(diag, tg, skel.frame_status, config, causes, model.has_neck)
     return Labels(
@@ -955,6 +963,11 @@ def _recover_rate_limited(
         extra["feasibility_correction_rad"], np.abs(out - base).astype(np.float32)
     )
     return out
+
+
+_TIP_INDEX = np.array(
+    [KEYPOINT_NAMES.index(f"{s}_hand_{n}") for s in SIDES for n in TIP_KEYPOINTS], np.int64
+)  # (10,) fingertip keypoints, left then right
 
 
 def _keypoint_names() -> tuple[str, ...]:
