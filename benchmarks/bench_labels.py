@@ -206,6 +206,7 @@ def surface_distance(p: np.ndarray, V: np.ndarray, F: np.ndarray) -> float:
 def _contact_distances(d: dict, kp: np.ndarray, res, hm, side: str) -> dict:  # noqa: ANN001
     """Robot contact fingertips mapped back by the inverse similarity -> surface distance [mm]."""
     from h2h.retarget.chain import ChainStack
+    from h2h.retarget.contact import closest_points, mesh_geometry, winding_number
     from h2h.retarget.convention import palm_frame
 
     T = kp.shape[0]
@@ -217,7 +218,12 @@ def _contact_distances(d: dict, kp: np.ndarray, res, hm, side: str) -> dict:  # 
     robot_world = kp[:, :1] + np.einsum("tij,tkj->tki", M, tips - hm.wrist_pos) / res.hand_scale
     robot_d, human_d, per_finger = [], [], {}
     names = ("thumb", "index", "middle", "ring", "little")
+    mesh = mesh_geometry(V0, F)
+    inside = 0  # robot fingertips (all five, every frame) more than 1 mm inside the object
     for t in range(T):
+        x_obj = (robot_world[t] - poses[t, :3, 3]) @ poses[t, :3, :3]  # world -> object frame
+        depth = closest_points(x_obj, mesh)[1]
+        inside += int(((np.abs(winding_number(x_obj, mesh)) > 0.5) & (depth > 1e-3)).sum())
         contact = set(int(c) for c in d["contact_joint_indices"][t])
         V = V0 @ poses[t, :3, :3].T + poses[t, :3, 3]
         for f, tip in enumerate(TIPS):
@@ -232,6 +238,7 @@ def _contact_distances(d: dict, kp: np.ndarray, res, hm, side: str) -> dict:  # 
         "robot_fingertip_to_surface_mm": _stats(robot_d),
         "human_fingertip_to_surface_mm": _stats(human_d),
         "per_finger_robot_median_mm": {k: float(np.median(v)) for k, v in per_finger.items()},
+        "robot_fingertips_over_1mm_inside_object": inside,
         "hand_status": {s: int((res.status == s).sum()) for s in ("ok", "degraded", "failed")},
     }
 
