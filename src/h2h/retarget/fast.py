@@ -396,6 +396,42 @@ def lm_point_task(
     return q_out, cost_out, r_out, cost0_out, ran
 
 
+@njit(cache=True)
+def arm_badness(q, T0, T1, T2, link, Tp, jv, jm, jo, wrist_t, R_t, palm_valid, wrist_pt, hand_pt,
+                wrist_mm, palm_deg):  # noqa: ANN001, ANN201, E501
+    """``(F,)`` worse of the wrist error / ``wrist_mm`` and the palm error / ``palm_deg`` of one
+    arm chain at ``q (F, n)`` (the palm only where ``palm_valid``), as
+    :func:`h2h.retarget.retargeter._arm_badness`."""
+    B = q.shape[0]
+    nj = T0.shape[1]
+    M = link.shape[1]
+    out = np.empty(B)
+    F = np.empty((nj + 1, 4, 4))
+    P = np.empty((M, 4, 4))
+    RtR = np.empty((3, 3))
+    e = np.empty(3)
+    for b in range(B):
+        _chain_fk(0, q[b], T0, T1, T2, jv, jm, jo, F)
+        _points(0, F, link, Tp, P)
+        d2 = 0.0
+        for a in range(3):
+            d = P[wrist_pt, a, 3] - wrist_t[b, a]
+            d2 += d * d
+        bad = math.sqrt(d2) * 1e3 / wrist_mm
+        if palm_valid[b]:
+            for a in range(3):
+                for k in range(3):
+                    RtR[a, k] = (
+                        P[hand_pt, 0, a] * R_t[b, 0, k] + P[hand_pt, 1, a] * R_t[b, 1, k]
+                        + P[hand_pt, 2, a] * R_t[b, 2, k]
+                    )  # fmt: skip
+            _so3_log(RtR, e)
+            pe = math.degrees(math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])) / palm_deg
+            bad = max(bad, pe)
+        out[b] = bad
+    return out
+
+
 # --- guard -------------------------------------------------------------------------------------
 @njit(cache=True)
 def _braking(D, A):  # noqa: ANN001, ANN202

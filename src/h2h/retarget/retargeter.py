@@ -407,6 +407,9 @@ def give_way(
     side: int,
     free: np.ndarray | None = None,
     q_start: np.ndarray | None = None,
+    badness: np.ndarray | None = None,
+    out_badness: np.ndarray | None = None,
+    stack: ChainStack | None = None,
 ) -> np.ndarray:
     """The elbow gives way to the wrist and palm: re-solve arm ``side`` on ``frames (F,)`` with
     the elbow as a weak term (``config.give_way.elbow``) and the palm weighted as in the wrist
@@ -415,6 +418,9 @@ def give_way(
 
     ``free (F, n)``: 1.0 for the arm's joints that may move (default all). ``q_start (F, n)``:
     start the solve there instead of the current solution (which it still has to beat).
+    ``badness (F,)``: :func:`_arm_badness` of the current solution when already known;
+    ``out_badness (F,)`` receives the badness after the give-way. ``stack``: a prebuilt
+    ``ChainStack([arm], repeat=F)``.
 
     Returns ``accepted (F,)``; ``q (T, J)`` is updated in place.
     """
@@ -422,7 +428,7 @@ def give_way(
     if len(t) == 0:
         return np.zeros(0, bool)
     arm, joints, j = model.body_chains[side], model.body_joints(side), side
-    stack = ChainStack([arm], repeat=len(t))
+    stack = stack or ChainStack([arm], repeat=len(t))
     q0 = q[t][:, joints]  # (F, n)
     task = PointTask.empty(stack, rows=2, ori_point=HAND)
     w = config.give_way
@@ -441,17 +447,39 @@ def give_way(
         qs, stack.lower, stack.upper, q_reg=qs, lam=config.arm.lam, iterations=config.body_iterations,
         abs_tol=config.tolerance_m**2,
     )  # fmt: skip
-    accepted = _arm_badness(stack, res.q, tg, t, j, config) < _arm_badness(stack, q0, tg, t, j, config) - 1e-3
+    bad_new = _arm_badness(stack, res.q, tg, t, j, config)
+    bad_old = _arm_badness(stack, q0, tg, t, j, config) if badness is None else badness
+    accepted = bad_new < bad_old - 1e-3
     rows = t[accepted]
     q[rows[:, None], joints[None]] = res.q[accepted]
+    if out_badness is not None:
+        out_badness[:] = np.where(accepted, bad_new, bad_old)
     return accepted
 
 
 def _arm_badness(
     stack: ChainStack, qa: np.ndarray, tg: BodyTargets, t: np.ndarray, j: int, config: RetargetConfig
 ) -> np.ndarray:
-    """The worse of wrist and palm error of arm ``j`` at ``qa (F, n)``, relative to the thresholds."""
-    fk = stack.fk(qa)
+    """The worse of wrist and palm error of arm ``j`` at ``qa (F, n)``, relative to the thresholds
+    (compiled :func:`h2h.retarget.fast.arm_badness` when available)."""
+    from h2h.retarget import fast
+
+    if fast.enabled() and stack.C == 1:
+        return fast.arm_badness(
+            np.ascontiguousarray(qa, dtype=float), stack.chain_T0, stack.chain_T1, stack.chain_T2,
+            stack.chain_link, stack.chain_T_point, stack.chain_var, stack.chain_mult, stack.chain_off,
+            np.ascontiguousarray(tg.wrist[t, j]), np.ascontiguousarray(tg.hand_R[t, j]),
+            np.ascontiguousarray(tg.palm_valid[t, j]), WRIST, HAND,
+            float(config.wrist_degraded_mm), float(config.orientation_degraded_deg),
+        )  # fmt: skip
+    return _arm_badness_numpy(stack, qa, tg, t, j, config)
+
+
+def _arm_badness_numpy(
+    stack: ChainStack, qa: np.ndarray, tg: BodyTargets, t: np.ndarray, j: int, config: RetargetConfig
+) -> np.ndarray:
+    """:func:`_arm_badness` on the numpy reference path."""
+    fk = stack.fk_numpy(qa)
     we = np.linalg.norm(fk.pos[:, WRIST] - tg.wrist[t, j], axis=-1) * 1e3 / config.wrist_degraded_mm
     pe = _rot_err_deg(fk.rot[:, HAND], tg.hand_R[t, j]) / config.orientation_degraded_deg
     return np.maximum(we, np.where(tg.palm_valid[t, j], pe, 0.0))
@@ -463,17 +491,26 @@ def _give_way(
     q: np.ndarray,
     config: RetargetConfig,
     stacks: list[ChainStack] | None = None,
-) -> None:
+) -> np.ndarray:
     """:func:`give_way` on the frames whose arm misses the wrist or palm by over
     ``config.give_way.trigger`` of its threshold. ``stacks``: per arm, a prebuilt
-    ``ChainStack([arm], repeat=T)`` (streaming reuses them)."""
+    ``ChainStack([arm], repeat=T)`` (streaming reuses them).
+
+    Returns ``badness (T, 2)``: :func:`_arm_badness` of each arm after the give-way."""
     T = q.shape[0]
     every = np.arange(T)
+    out = np.empty((T, 2))
     for j in range(2):
         stack = stacks[j] if stacks is not None else ChainStack([model.body_chains[j]], repeat=T)
         bad = _arm_badness(stack, q[:, model.body_joints(j)], tg, every, j, config)
         frames = np.flatnonzero((bad > config.give_way.trigger) & tg.arm_valid[:, j] & tg.torso_valid)
-        give_way(model, tg, q, config, frames, j)
+        if len(frames):
+            sub = bad[frames]
+            fstack = stack if stacks is not None and len(frames) == T else None
+            give_way(model, tg, q, config, frames, j, badness=sub, out_badness=sub, stack=fstack)
+            bad[frames] = sub
+        out[:, j] = bad
+    return out
 
 
 # --- diagnostics -----------------------------------------------------------------------------
@@ -1064,9 +1101,9 @@ class Retargeter:
             )
             q, acc = sol.q, sol.wrist_accepted
             if cfg.give_way.enabled:
-                _give_way(m, tg, q, cfg, self._arm_stacks)
+                bad = _give_way(m, tg, q, cfg, self._arm_stacks)
                 if warm:
-                    self._reseed_arms(tg, q)
+                    self._reseed_arms(tg, q, bad[0])
             # parts without targets hold the previous solution
             for j in range(2):
                 if not tg.hands[j].valid.all():
@@ -1087,24 +1124,24 @@ class Retargeter:
         self._last_raw = q[0].copy()
         return self._emit(q[0])
 
-    def _reseed_arms(self, tg: BodyTargets, q: np.ndarray) -> None:
+    def _reseed_arms(self, tg: BodyTargets, q: np.ndarray, badness: np.ndarray) -> None:
         """A warm-started arm still off target (it can stay in the wrong branch: streaming cannot
         choose the branch over the clip) is re-solved from this frame's analytic seed and kept
-        only if that is better (guarded, :func:`give_way`)."""
+        only if that is better (guarded, :func:`give_way`). ``badness (2,)``: each arm's
+        :func:`_arm_badness` at ``q`` (from :func:`_give_way`)."""
         m, cfg = self.model, self.config
         for j in range(2):
-            if not (tg.arm_valid[0, j] and tg.torso_valid[0]):
-                continue
-            stack = self._arm_stacks[j]
-            bad = _arm_badness(stack, q[:, m.body_joints(j)], tg, np.zeros(1, np.int64), j, cfg)
-            if bad[0] <= 1.0:
+            if not (tg.arm_valid[0, j] and tg.torso_valid[0]) or badness[j] <= 1.0:
                 continue
             seed = arm_seed(
                 m.body_chains[j], self._stacks.hand_rest_R[j], m.shoulder_pos[j],
                 tg.elbow[:, j], tg.wrist[:, j], tg.hand_R[:, j],
             )  # fmt: skip
             if seed is not None:
-                give_way(m, tg, q, cfg, np.zeros(1, np.int64), j, q_start=seed)
+                give_way(
+                    m, tg, q, cfg, np.zeros(1, np.int64), j, q_start=seed, badness=badness[j : j + 1],
+                    stack=self._arm_stacks[j],
+                )  # fmt: skip
 
     def _emit(self, q_raw: np.ndarray) -> np.ndarray:
         """Fixed-lag smoothing, causal smoothing and the guard for the frame ``k`` steps back."""
