@@ -278,43 +278,9 @@ class ChainStack:
 
     def __init__(self, chains: list[Chain], repeat: int = 1):
         self.chains = list(chains)
-        n = max(c.n for c in chains)
-        nj = max(c.nj for c in chains)
-        M = max(len(c.point_names) for c in chains)
-        C = len(chains)
-        T_fixed = np.tile(np.eye(4), (C, nj, 1, 1))
-        axis = np.zeros((C, nj, 3))
-        lower, upper = np.zeros((C, n)), np.zeros((C, n))
-        T_point = np.tile(np.eye(4), (C, M, 1, 1))
-        link = np.zeros((C, M), np.int64)
-        var = np.zeros((C, nj), np.int64)
-        mult, off = np.zeros((C, nj)), np.zeros((C, nj))
-        for b, c in enumerate(chains):
-            T_fixed[b, : c.nj], axis[b, : c.nj] = c.T_fixed, c.axis
-            lower[b, : c.n], upper[b, : c.n] = c.lower, c.upper
-            k = len(c.point_names)
-            T_point[b, :k], link[b, :k] = c.T_point, c.point_link
-            var[b, : c.nj], mult[b, : c.nj], off[b, : c.nj] = c.coupling()
-        self.n, self.nj, self.M, self.B, self.C, self.repeat = n, nj, M, C * repeat, C, repeat
-        self.chain_var, self.chain_mult, self.chain_off = var, mult, off
-        #: True when some chain has a mimic joint (else the variables are the joints, ``nj == n``)
-        self.coupled = any(c.joint_var is not None for c in chains)
-        if not self.coupled:  # padding joints are their own (zero-axis) variables
-            self.chain_var = np.tile(np.arange(nj), (C, 1))
-            self.chain_mult = np.ones((C, nj))
-        K = np.zeros((C, nj, 4, 4))  # skew(axis) padded to 4x4
-        K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -axis[..., 2], axis[..., 1], -axis[..., 0]
-        K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = axis[..., 2], -axis[..., 1], axis[..., 0]
-        # Per chain (C, ...): T_fixed @ Rot(a, q) = T0 + sin q T1 + (1 - cos q) T2  (Rodrigues,
-        # all elementwise in q). The compiled kernels index chain b % C; the numpy path tiles.
-        self.chain_T0 = np.ascontiguousarray(T_fixed)
-        self.chain_T1 = np.ascontiguousarray(T_fixed @ K)
-        self.chain_T2 = np.ascontiguousarray(T_fixed @ (K @ K))
-        self.chain_z = np.ascontiguousarray(np.einsum("cnij,cnj->cni", T_fixed[..., :3, :3], axis))
-        self.chain_link = link
-        self.chain_T_point = np.ascontiguousarray(T_point)
-        self._points_identity = bool(np.allclose(T_point, np.eye(4), atol=0.0))
-        self.lower, self.upper = self._tile(lower), self._tile(upper)  # (B, n)
+        self.__dict__.update(_chain_arrays(self.chains))
+        self.B, self.repeat = self.C * repeat, repeat
+        self.lower, self.upper = self._tile(self.chain_lower), self._tile(self.chain_upper)  # (B, n)
 
     def _tile(self, a: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray(np.tile(a, (self.repeat,) + (1,) * (a.ndim - 1)))
@@ -410,3 +376,66 @@ class ChainStack:
             A = self.coupling_matrix if rows is None else self.coupling_matrix[rows]
             jac = jac @ A[:, None]
         return ChainFK(pos, rot, jac)
+
+
+#: Per-chain arrays of :class:`ChainStack`, by the chains' identities (the chains are frozen and
+#: held by the entry, so an id is never reused while its entry lives); bounded, oldest out first.
+_CHAIN_ARRAYS: dict[tuple[int, ...], tuple[list[Chain], dict]] = {}
+_CHAIN_ARRAYS_MAX = 256
+
+
+def _chain_arrays(chains: list[Chain]) -> dict:
+    """The per-chain (``C, ...``) arrays of a :class:`ChainStack` of ``chains`` (cached: building
+    them costs more than a batched FK of a few hundred frames). They are shared between stacks
+    and read-only."""
+    key = tuple(id(c) for c in chains)
+    hit = _CHAIN_ARRAYS.get(key)
+    if hit is not None:
+        return hit[1]
+    n = max(c.n for c in chains)
+    nj = max(c.nj for c in chains)
+    M = max(len(c.point_names) for c in chains)
+    C = len(chains)
+    T_fixed = np.tile(np.eye(4), (C, nj, 1, 1))
+    axis = np.zeros((C, nj, 3))
+    lower, upper = np.zeros((C, n)), np.zeros((C, n))
+    T_point = np.tile(np.eye(4), (C, M, 1, 1))
+    link = np.zeros((C, M), np.int64)
+    var = np.zeros((C, nj), np.int64)
+    mult, off = np.zeros((C, nj)), np.zeros((C, nj))
+    for b, c in enumerate(chains):
+        T_fixed[b, : c.nj], axis[b, : c.nj] = c.T_fixed, c.axis
+        lower[b, : c.n], upper[b, : c.n] = c.lower, c.upper
+        k = len(c.point_names)
+        T_point[b, :k], link[b, :k] = c.T_point, c.point_link
+        var[b, : c.nj], mult[b, : c.nj], off[b, : c.nj] = c.coupling()
+    #: True when some chain has a mimic joint (else the variables are the joints, ``nj == n``)
+    coupled = any(c.joint_var is not None for c in chains)
+    if not coupled:  # padding joints are their own (zero-axis) variables
+        var = np.tile(np.arange(nj), (C, 1))
+        mult = np.ones((C, nj))
+    K = np.zeros((C, nj, 4, 4))  # skew(axis) padded to 4x4
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -axis[..., 2], axis[..., 1], -axis[..., 0]
+    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = axis[..., 2], -axis[..., 1], axis[..., 0]
+    # Per chain (C, ...): T_fixed @ Rot(a, q) = T0 + sin q T1 + (1 - cos q) T2  (Rodrigues,
+    # all elementwise in q). The compiled kernels index chain b % C; the numpy path tiles.
+    out = dict(
+        n=n, nj=nj, M=M, C=C, coupled=coupled,
+        chain_var=var, chain_mult=mult, chain_off=off,
+        chain_T0=np.ascontiguousarray(T_fixed),
+        chain_T1=np.ascontiguousarray(T_fixed @ K),
+        chain_T2=np.ascontiguousarray(T_fixed @ (K @ K)),
+        chain_z=np.ascontiguousarray(np.einsum("cnij,cnj->cni", T_fixed[..., :3, :3], axis)),
+        chain_link=link,
+        chain_T_point=np.ascontiguousarray(T_point),
+        chain_lower=lower,
+        chain_upper=upper,
+        _points_identity=bool(np.allclose(T_point, np.eye(4), atol=0.0)),
+    )  # fmt: skip
+    for a in out.values():
+        if isinstance(a, np.ndarray):
+            a.flags.writeable = False
+    if len(_CHAIN_ARRAYS) >= _CHAIN_ARRAYS_MAX:
+        _CHAIN_ARRAYS.pop(next(iter(_CHAIN_ARRAYS)))
+    _CHAIN_ARRAYS[key] = (list(chains), out)
+    return out

@@ -23,6 +23,7 @@ noisy frame.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -31,11 +32,13 @@ import numpy as np
 from h2h.retarget.fast import njit
 
 
+@functools.lru_cache(maxsize=64)
 def _butter(cutoff_hz: float, fps: float) -> tuple[np.ndarray, np.ndarray]:
     from scipy.signal import butter
 
     wn = min(cutoff_hz / (0.5 * fps), 0.99)
     b, a = butter(2, wn)
+    b.flags.writeable = a.flags.writeable = False  # cached: shared by every caller
     return b, a
 
 

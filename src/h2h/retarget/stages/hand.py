@@ -35,6 +35,7 @@ problems have 1-2 variables per finger).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -132,6 +133,11 @@ class HandModel:
     @property
     def dof(self) -> int:
         return len(self.joint_names)
+
+    @functools.cached_property
+    def rest_bend_rad(self) -> np.ndarray:
+        """:func:`rest_bends` of this hand (constant; computed once)."""
+        return rest_bends(self)
 
     @property
     def four_joint_layout(self) -> bool:
@@ -449,7 +455,7 @@ def hand_seed(model: HandModel, targets: HandTargets) -> np.ndarray:
         return np.broadcast_to(np.clip(0.0, lo, hi), (T, 5, model.nv)).copy()
     d = np.nan_to_num(targets.dirs)  # (T, 5, 3, 3)
     q = np.zeros((T, 5, 4))
-    bends = rest_bends(model)
+    bends = model.rest_bend_rad
     for f, c in enumerate(model.chains):
         rest = model.rest_keypoints[model.kp_index[f]]  # (4, 3)
         u0 = rest[1] - rest[0]
