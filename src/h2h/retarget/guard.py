@@ -42,6 +42,9 @@ class GuardState:
     """Per-sequence guard state: previous position and per-step velocity. ``reset()`` clears it."""
 
     def __init__(self) -> None:
+        self.bounds_key: tuple | None = None  # the per-step bounds of the compiled step, cached
+        self.bounds: tuple[np.ndarray, ...] = ()
+        self.bounds_of: tuple = ()
         self.reset()
 
     def reset(self) -> None:
@@ -92,7 +95,14 @@ def guard_step(
 
     if fast.enabled() and state.q_prev is not None and np.ndim(q) == 1:
         J = q.shape[0]
-        f8 = lambda a: np.ascontiguousarray(np.broadcast_to(np.asarray(a, float), (J,)))  # noqa: E731
+        key = (id(lower), id(upper), id(v_max), id(a_max), float(dt), J)
+        if state.bounds_key != key:  # the bounds are the same every step of a sequence
+            f8 = lambda a: np.ascontiguousarray(np.broadcast_to(np.asarray(a, float), (J,)))  # noqa: E731
+            state.bounds = (
+                f8(lower), f8(upper), f8(np.asarray(v_max, float) * dt),
+                f8(np.minimum(np.asarray(a_max, float) * dt * dt, _HUGE)),
+            )  # fmt: skip
+            state.bounds_key, state.bounds_of = key, (lower, upper, v_max, a_max)  # held: ids stay unique
         have_u = state.u_prev is not None
         x = np.ascontiguousarray(q, dtype=float)
         q_new, u, lim, vel, acc = fast.guard_step_kernel(
@@ -101,10 +111,7 @@ def guard_step(
             state.q_prev,
             state.u_prev if have_u else state.q_prev,
             have_u,
-            f8(lower),
-            f8(upper),
-            f8(np.asarray(v_max, float) * dt),
-            f8(np.minimum(np.asarray(a_max, float) * dt * dt, _HUGE)),
+            *state.bounds,
             _FLAG_TOL,
         )
         state.q_prev, state.u_prev = q_new, u

@@ -196,6 +196,10 @@ class _Stacks:
         # streaming reuses one task per solve: every frame overwrites the same entries
         rows_fused = max(self.hand_points, 2)
         self.fused_task = PointTask.empty(self.all, rows=rows_fused, ori_point=HAND) if fused else None
+        if fused:  # the hand rows' coefficients are constant: written once
+            P = self.hand_points
+            for j in range(2):
+                self.fused_task.C[self.all_hand_rows[:, j], :P, :P] = self.hand_C[j][None]
         self.wrist_task: PointTask | None = None
 
 
@@ -313,8 +317,9 @@ def _solve_fused(
     task = stacks.fused_task
     for j in range(2):
         fill_hand_task(
-            task, stacks.all_hand_rows[:, j], model.hands[j], tg.hands[j], config.hand, stacks.hand_C[j]
-        )
+            task, stacks.all_hand_rows[:, j], model.hands[j], tg.hands[j], config.hand, stacks.hand_C[j],
+            coefficients_written=True,
+        )  # fmt: skip
     br = stacks.all_body_rows
     fill_arm_task(task, br[:, :2], tg.wrist, tg.elbow, tg.hand_R, tg.arm_valid, tg.palm_valid, config.arm)
     fill_neck_waist_task(
@@ -646,11 +651,11 @@ def _cause_inputs(model: RobotModel, q_raw: np.ndarray, tg: BodyTargets, stacks:
 
 def _off_target(diag: dict[str, np.ndarray], config: RetargetConfig) -> np.ndarray:
     """``(T,)`` some wrist, fingertip or palm error is over its threshold."""
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore"):  # NaN (no target) compares False
         return (
-            (np.nan_to_num(diag["wrist_error_mm"]) > config.wrist_degraded_mm).any(1)
-            | (np.nan_to_num(diag["fingertip_error_mm"]) > config.fingertip_degraded_mm).any((1, 2))
-            | (np.nan_to_num(diag["palm_orientation_error_deg"]) > config.orientation_degraded_deg).any(1)
+            (diag["wrist_error_mm"] > config.wrist_degraded_mm).any(1)
+            | (diag["fingertip_error_mm"] > config.fingertip_degraded_mm).any((1, 2))
+            | (diag["palm_orientation_error_deg"] > config.orientation_degraded_deg).any(1)
         )
 
 
@@ -659,6 +664,31 @@ def _cause(bad: np.ndarray, raw_bad: np.ndarray, at_limit: np.ndarray, far: np.n
     return np.select(
         [far, raw_bad & at_limit, raw_bad], ["reach", "joint_limits", "solver"], "rate_limits"
     )
+
+
+def _all_clean(
+    diag: dict[str, np.ndarray], tg: BodyTargets, skel_status: np.ndarray, config: RetargetConfig,
+    has_neck: bool,
+) -> bool:
+    """No frame meets any condition :func:`frame_status` marks (a superset of them: ``False``
+    only means "run the full attribution")."""
+    if not (np.all(skel_status == "ok") and tg.torso_valid.all() and tg.arm_valid.all()):
+        return False
+    if not (tg.root_from_hips.all() and all(h.valid.all() for h in tg.hands)):
+        return False
+    if has_neck and not tg.head_valid.all():
+        return False
+    if _off_target(diag, config).any():
+        return False
+    corr = diag.get("guard_correction_rad")
+    if corr is not None and (corr > config.guard_degraded_rad).any():
+        return False
+    vel, acc = diag.get("velocity_clamped"), diag.get("acceleration_clamped")
+    if corr is None and vel is not None and acc is not None and (vel.any() or acc.any()):
+        return False
+    level = diag.get("smoothing_level")
+    return not (level is not None and config.smooth_min_cutoff_hz > 0 and level.size
+                and (level >= config.smooth_steps - 1 - 1e-6).any())  # fmt: skip
 
 
 def frame_status(
@@ -684,6 +714,8 @@ def frame_status(
     catching up after an earlier clamp).
     """
     T = len(skel_status)
+    if _all_clean(diag, tg, skel_status, config, has_neck):  # nothing to mark (streaming, mostly)
+        return np.full(T, "ok"), np.full(T, "", dtype=str), np.full(T, "", dtype=str)
     status = np.full(T, "ok", dtype=object)
     reasons: list[list[str]] = [[] for _ in range(T)]
     codes: list[list[str]] = [[] for _ in range(T)]

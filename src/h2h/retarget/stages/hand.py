@@ -501,24 +501,39 @@ def fill_hand_task(
     targets: HandTargets,
     weights: HandWeights,
     coefficients: np.ndarray | None = None,
+    coefficients_written: bool = False,
 ) -> None:
     """Write ``targets`` (T frames) of ``model`` into stack rows ``sl (T, 5)`` of ``task``.
 
     ``coefficients``: :func:`hand_coefficients` of ``model`` when already computed (they are
-    constant per robot; the streaming retargeter computes them once).
+    constant per robot; the streaming retargeter computes them once). ``coefficients_written``:
+    ``task.C`` already holds them on these rows (a reused task), only targets and weights change.
     """
     P = model.n_points
-    C = hand_coefficients(model) if coefficients is None else coefficients
-    task.C[sl, :P, :P] = C[None]
+    if not coefficients_written:
+        C = hand_coefficients(model) if coefficients is None else coefficients
+        task.C[sl, :P, :P] = C[None]
     t = np.empty(targets.dirs.shape[:2] + (P, 3))  # (T, 5, P, 3)
     t[:, :, 0] = targets.tip
     t[:, :, 1:] = targets.dirs
     task.t[sl, :P] = np.where(np.isfinite(t), t, 0.0)
     w = np.where(targets.valid, 1.0, 0.0)[..., None]  # (T, 5, 1)
-    row_w = np.concatenate(
-        [np.full((5, 1), weights.tip), weights.direction * model.seg_valid], axis=1
-    )  # (5, P)
-    task.w[sl, :P] = w * row_w
+    task.w[sl, :P] = w * _row_weights(model.seg_valid, weights.tip, weights.direction)
+
+
+@functools.lru_cache(maxsize=32)
+def _row_weights_cached(seg_valid: bytes, shape: tuple[int, ...], tip: float, direction: float) -> np.ndarray:
+    sv = np.frombuffer(seg_valid, bool).reshape(shape)
+    out = np.concatenate([np.full((5, 1), tip), direction * sv], axis=1)  # (5, P)
+    out.flags.writeable = False
+    return out
+
+
+def _row_weights(seg_valid: np.ndarray, tip: float, direction: float) -> np.ndarray:
+    """``(5, P)`` row weights of the hand task: ``tip`` on the tip row, ``direction`` on the
+    valid segment rows (cached per layout and weights)."""
+    sv = np.ascontiguousarray(seg_valid, bool)
+    return _row_weights_cached(sv.tobytes(), sv.shape, float(tip), float(direction))
 
 
 class HandSolution(NamedTuple):
