@@ -26,6 +26,7 @@ point is its orientation target (hand root / head / torso link).
 
 from __future__ import annotations
 
+import functools
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -93,6 +94,20 @@ class RobotModel:
     @property
     def has_neck(self) -> bool:
         return self.body_chains[2].n > 0
+
+    @functools.cached_property
+    def hand_kernel_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Both hands' constants stacked (left, right) for the compiled kernels, built once:
+        ``kp_index (2, 5, P)``, ``R_off (2, 3, 3)``, ``wrist_pos (2, 3)``."""
+        hm = self.hands
+        out = (
+            np.ascontiguousarray(np.stack([h.kp_index for h in hm]), dtype=np.int64),
+            np.stack([h.R_off for h in hm]).astype(float),
+            np.stack([h.wrist_pos for h in hm]).astype(float),
+        )
+        for a in out:
+            a.flags.writeable = False
+        return out
 
     def hand_q(self, q: np.ndarray, j: int) -> np.ndarray:
         """``(..., 5, nv)`` hand ``j``'s finger variables from ``q (..., J)`` (padding 0)."""

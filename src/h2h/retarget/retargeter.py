@@ -547,8 +547,7 @@ def compute_diagnostics(
         np.stack([x.tip for x in tg.hands], axis=1), np.stack([x.valid for x in tg.hands], axis=1),
         tg.wrist, tg.elbow, tg.hand_R, tg.head_R, tg.torso_R,
         tg.arm_valid, tg.palm_valid, tg.head_valid, tg.torso_valid,
-        model.hands[0].tip_point, WRIST, ELBOW, HAND,
-        np.stack([hm.wrist_pos for hm in model.hands]).astype(float),
+        model.hands[0].tip_point, WRIST, ELBOW, HAND, model.hand_kernel_arrays[2],
     )  # fmt: skip
     f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
     return {

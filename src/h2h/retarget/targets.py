@@ -15,6 +15,7 @@ Missing keypoints give NaN targets with ``*_valid`` False; stages then drop thos
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -60,21 +61,21 @@ def skeleton_targets(
 
     if not fast.enabled():
         return skeleton_targets_numpy(positions_m, valid, model, calib)
-    hm = model.hands
+    kp_index, R_off, wrist_pos = model.hand_kernel_arrays
     out = fast.skeleton_targets_kernel(
         np.ascontiguousarray(positions_m, dtype=float),
         np.ascontiguousarray(valid, dtype=bool),
         _KP_INDEX,
         _HAND0,
-        np.ascontiguousarray(np.stack([h.kp_index for h in hm]), dtype=np.int64),
+        kp_index,
         PALM_INDEX,
         np.ascontiguousarray(model.R_torso_kp, dtype=float),
         _head_offset(),
         np.ascontiguousarray(model.shoulder_pos, dtype=float),
         np.ascontiguousarray(calib.arm_scale, dtype=float),
         np.ascontiguousarray(calib.hand_scale, dtype=float),
-        np.stack([hm[0].R_off, hm[1].R_off]).astype(float),
-        np.stack([hm[0].wrist_pos, hm[1].wrist_pos]).astype(float),
+        R_off,
+        wrist_pos,
     )
     wrist, elbow, hand_R, head_R, torso_R, arm_valid, palm_valid, head_valid, torso_valid, hips = out[:10]
     tip, dirs, fvalid, hpalm = out[10:]
@@ -106,8 +107,11 @@ _KP_INDEX = np.array(
 _HAND0 = np.array([hand_slice(s).start for s in SIDES], np.int64)
 
 
+@functools.lru_cache(maxsize=1)
 def _head_offset() -> np.ndarray:
-    return np.ascontiguousarray(cv.head_frame_offset(), dtype=float)
+    out = np.ascontiguousarray(cv.head_frame_offset(), dtype=float)
+    out.flags.writeable = False
+    return out
 
 
 def skeleton_targets_numpy(
