@@ -179,3 +179,24 @@ def test_streaming_fast_equals_numpy(adversarial_clip):
             fast.set_enabled(prev)
     for (qa, sa, wa), (qb, sb, wb) in zip(*out, strict=True):
         assert np.abs(qa - qb).max() < 1e-9 and sa == sb and wa == wb
+
+
+def test_arm_badness_kernel_matches_numpy(adversarial_clip):
+    from h2h.retarget.calibration import estimate_calibration
+    from h2h.retarget.retargeter import RetargetConfig, _arm_badness, _arm_badness_numpy
+
+    m, skel = adversarial_clip
+    cal = estimate_calibration(skel.positions_m, skel.valid, m)
+    tg = skeleton_targets(skel.positions_m, skel.valid, m, cal)
+    T = skel.num_frames
+    rng = np.random.default_rng(2)
+    cfg = RetargetConfig()
+    for j in range(2):
+        stack = ChainStack([m.body_chains[j]], repeat=T)
+        q = rng.uniform(stack.lower, stack.upper)
+        t = np.arange(T)
+        a = _arm_badness(stack, q, tg, t, j, cfg)
+        b = _arm_badness_numpy(stack, q, tg, t, j, cfg)
+        ok = np.isfinite(b)
+        np.testing.assert_allclose(a[ok], b[ok], rtol=1e-9, atol=1e-9)
+        assert np.array_equal(np.isfinite(a), ok) and ok.sum() > T // 2
