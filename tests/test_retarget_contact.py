@@ -13,14 +13,18 @@ import pickle
 import numpy as np
 import pytest
 
-from h2h.artifacts import HAND_KEYPOINTS, KEYPOINT_NAMES, hand_slice
+from conftest import shared_path
+from h2h.artifacts import HAND_KEYPOINTS, KEYPOINT_NAMES, Skeleton, hand_slice
 from h2h.artifacts.objects import ObjectTrack, load_objects, save_objects
+from h2h.cli.main import main
 from h2h.errors import ObjectsFormatError
+from h2h.importers.dexycb import import_dexycb, object_track, read_pickle
 from h2h.retarget import contact
+from h2h.retarget.chain import ChainStack
 from h2h.retarget.hand_only import retarget_hand_keypoints
 from h2h.retarget.retargeter import retarget_skeleton
 from h2h.retarget.stages.hand import HAND_INDEX, hand_palm_frame
-from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
+from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 from retarget_helpers import primeu_model
 
 FPS = 30.0
@@ -85,8 +89,6 @@ def clip():
 
 def _robot_tips_in_kp_frame(m, kp: np.ndarray, res) -> np.ndarray:  # noqa: ANN001
     """The robot's fingertips mapped back by the inverse similarity into ``kp``'s frame."""
-    from h2h.retarget.chain import ChainStack
-
     hm = m.hands[1]
     n = len(kp)
     tips = (
@@ -202,9 +204,6 @@ def test_objects_npz_round_trip_and_bad_input(tmp_path):
 
 
 def test_dexycb_importer_writes_the_object_in_the_skeleton_frame(clip, tmp_path):
-    from h2h.artifacts import Skeleton
-    from h2h.importers.dexycb import import_dexycb
-
     _, _, kp = clip
     V, F = box_mesh(np.full(3, 0.02))
     poses = np.tile(np.eye(4), (T, 1, 1))
@@ -233,11 +232,7 @@ def test_dexycb_importer_writes_the_object_in_the_skeleton_frame(clip, tmp_path)
 
 
 def test_shared_dexycb_contact_fingertips_touch_the_object():
-    from conftest import shared_path
-
     path = shared_path("dexycb-grasp", "dexycb_motion.pkl")
-    from h2h.importers.dexycb import object_track, read_pickle
-
     d = read_pickle(path)
     kp = np.asarray(d["world_hand_joints"], float)
     obj = object_track(d, "right", up_axis="z")
@@ -267,8 +262,6 @@ def test_shared_dexycb_contact_fingertips_touch_the_object():
 
 
 def test_cli_retarget_hand_keypoints_with_objects(clip, tmp_path, capsys):
-    from h2h.cli.main import main
-
     _, _, kp = clip
     obj = box_beyond(
         kp, "index_tip", 0.006, np.array([0.006, 0.006, 0.01]), contact.hand_keypoint_names("right"), CONTACT

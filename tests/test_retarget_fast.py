@@ -14,14 +14,20 @@ import pytest
 
 from h2h.artifacts import Skeleton, hand_slice, keypoint_index
 from h2h.retarget import fast
-from h2h.retarget.calibration import Calibration
+from h2h.retarget.calibration import Calibration, estimate_calibration
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.guard import guard_clip, guard_clip_numpy
-from h2h.retarget.retargeter import Retargeter, retarget_skeleton
+from h2h.retarget.retargeter import (
+    RetargetConfig,
+    Retargeter,
+    _arm_badness,
+    _arm_badness_numpy,
+    retarget_skeleton,
+)
 from h2h.retarget.stages.arm import HAND
-from h2h.retarget.synthetic_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 from h2h.retarget.targets import skeleton_targets, skeleton_targets_numpy
 from h2h.retarget.task import PointTask
+from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 from retarget_helpers import primeu_model
 
 pytestmark = pytest.mark.skipif(not fast.HAVE_NUMBA, reason="numba not installed")
@@ -182,9 +188,6 @@ def test_streaming_fast_equals_numpy(adversarial_clip):
 
 
 def test_arm_badness_kernel_matches_numpy(adversarial_clip):
-    from h2h.retarget.calibration import estimate_calibration
-    from h2h.retarget.retargeter import RetargetConfig, _arm_badness, _arm_badness_numpy
-
     m, skel = adversarial_clip
     cal = estimate_calibration(skel.positions_m, skel.valid, m)
     tg = skeleton_targets(skel.positions_m, skel.valid, m, cal)

@@ -34,11 +34,12 @@ import numpy as np
 
 from h2h.artifacts import KEYPOINT_NAMES, Labels
 from h2h.errors import RetargetError
+from h2h.kinematics.lie import so3_log
+from h2h.retarget import fast
 from h2h.retarget.calibration import Calibration, estimate_calibration
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.contact import TIP_KEYPOINTS, apply_contacts
 from h2h.retarget.guard import GuardState, guard_clip, guard_step
-from h2h.retarget.lm import so3_log
 from h2h.retarget.model import SIDES, RobotModel
 from h2h.retarget.smooth import (
     CausalSmoother,
@@ -467,8 +468,6 @@ def _arm_badness(
 ) -> np.ndarray:
     """The worse of wrist and palm error of arm ``j`` at ``qa (F, n)``, relative to the thresholds
     (compiled :func:`h2h.retarget.fast.arm_badness` when available)."""
-    from h2h.retarget import fast
-
     if fast.enabled() and stack.C == 1:
         return fast.arm_badness(
             np.ascontiguousarray(qa, dtype=float), stack.chain_T0, stack.chain_T1, stack.chain_T2,
@@ -531,7 +530,6 @@ def compute_diagnostics(
     Runs the compiled :func:`h2h.retarget.fast.diagnostics_kernel` when available;
     :func:`compute_diagnostics_numpy` is the reference.
     """
-    from h2h.retarget import fast
 
     if not model.has_neck:  # the head is not followed: no head residual to report
         tg = tg._replace(head_valid=np.zeros_like(tg.head_valid))
@@ -715,6 +713,19 @@ def frame_status(
     T = len(skel_status)
     if _all_clean(diag, tg, skel_status, config, has_neck):  # nothing to mark (streaming, mostly)
         return np.full(T, "ok"), np.full(T, "", dtype=str), np.full(T, "", dtype=str)
+    return _frame_status_marked(diag, tg, skel_status, config, causes, has_neck)
+
+
+def _frame_status_marked(
+    diag: dict[str, np.ndarray],
+    tg: BodyTargets,
+    skel_status: np.ndarray,
+    config: RetargetConfig,
+    causes: _Causes | None,
+    has_neck: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`frame_status`: every condition marked, frame by frame."""
+    T = len(skel_status)
     status = np.full(T, "ok", dtype=object)
     reasons: list[list[str]] = [[] for _ in range(T)]
     codes: list[list[str]] = [[] for _ in range(T)]
@@ -1039,8 +1050,6 @@ _TIP_INDEX = np.array(
 
 
 def _keypoint_names() -> tuple[str, ...]:
-    from h2h.artifacts import KEYPOINT_NAMES
-
     return KEYPOINT_NAMES
 
 
