@@ -170,20 +170,24 @@ def test_spike_rejection_removes_single_bad_detections(capture):
     gt = capture.positions_gt_m
     nb = len(BODY_KEYPOINTS)
 
-    def body_err(cfg):
+    def body_err(cfg, spiked=False):
         r = recover_from_views(views, two.calibration, cfg, evaluate=False)
         e = np.linalg.norm(r.skeleton.positions_m[:, :nb] - gt[:, :nb], axis=-1)
+        if spiked:  # the spiked samples themselves [mm]
+            return 1e3 * np.max([e[f, k] for f, ks in zip(frames, body, strict=True) for k in ks])
         return np.nanpercentile(e, 99) * 1e3, np.nanmean(e) * 1e3
 
     p99_on, mean_on = body_err(RecoveryConfig(model_fit=False))
     p99_off, mean_off = body_err(RecoveryConfig(spike_threshold_m=None, model_fit=False))
     assert p99_on < 0.6 * p99_off, (p99_on, p99_off)
     assert mean_on < mean_off
-    # the articulated fit's robust loss pulls them down too, whatever its initialisation; it does
-    # so less than the spike test (measured 27.0 against 44.1 mm p99, 0.61x; the spike test is
-    # under 0.6x): an open weakness of the fit, recorded in issue 14's note, not a pass mark
+    # The articulated fit rejects them on its own (robust reprojection loss), whatever its
+    # initialisation, and its robust temporal prior does not drag the clip's fast last 0.25 s
+    # (head accelerations ~40 m/s^2): with a Gaussian prior the spikes were fixed but p99 was
+    # 27 mm, all of it lag on those frames (measured: 19.7 mm with the robust prior).
     p99_model, mean_model = body_err(RecoveryConfig(spike_threshold_m=None))
-    assert p99_model < 0.7 * p99_off and mean_model < mean_off, (p99_model, mean_model)
+    assert p99_model < 0.6 * p99_off and mean_model < mean_off, (p99_model, mean_model)
+    assert body_err(RecoveryConfig(spike_threshold_m=None), spiked=True) < 20.0  # 75 px ~ 60 mm
 
 
 def test_refinement_keeps_the_body_and_hand_models_apart(capture):

@@ -4,15 +4,19 @@ One solve over the whole clip: per-frame joint parameters ``theta_t`` and per-su
 lengths / palm template ``g`` minimise
 
     sum_{c,t,k} rho(|| f_c (pi(R_c X_tk + t_c) - x_ctk) ||) * w_ctk / sigma_px^2    (reprojection)
-  + sum_{t,p} ((theta_{t-1,p} - 2 theta_{t,p} + theta_{t+1,p}) / sigma_acc_p)^2      (temporal)
+  + sum_{t,u} rho_acc(|theta_{t-1,u} - 2 theta_{t,u} + theta_{t+1,u}| / sigma_acc_u)  (temporal)
   + sum_arms ((|v| - 1) / 0.01)^2 + sum_sides ((L_left - L_right) / sigma_sym)^2      (gauge, symmetry)
 
 subject to the joint ranges (box bounds on the finger angles). ``x_ctk`` are the undistorted
 normalized detections, ``w_ctk`` their confidences (0 = not seen), ``rho`` the Huber function
 (``robust_px``), applied by re-weighting (IRLS) inside a Levenberg-Marquardt loop. The temporal
-prior's sigma is a physical acceleration divided by ``fps^2`` (:class:`FitConfig`), so it means the
-same at any frame rate. The normal equations are sparse (each frame couples only to its +-2
-neighbours and to ``g``): one sparse LU per iteration (``scipy.sparse.linalg.splu``).
+prior's units ``u`` are a free point, an arm bone direction, a hand orientation (3 numbers each)
+or a finger joint; its sigma is a physical acceleration divided by ``fps^2`` (:class:`FitConfig`),
+so it means the same at any frame rate, and ``rho_acc`` is quadratic up to ``robust_accel``
+sigmas and linear beyond (Huber, IRLS as well): fast bursts of real motion are not dragged, and a
+single-frame outlier still costs more in the prior than its bounded reprojection pull. The normal
+equations are sparse (each frame couples only to its +-2 neighbours and to ``g``): per group of
+coupled parameters a banded Cholesky, and a Schur complement for ``g``.
 
 Initialisation (:func:`initial_parameters`) inverts the model on today's triangulated and
 filtered keypoints: free points as they are, arm directions and lengths from the bones, the palm
@@ -27,7 +31,6 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-import scipy.sparse as sp
 from scipy.linalg import LinAlgError, cho_solve_banded, cholesky_banded
 
 from h2h.artifacts import HAND_KEYPOINTS, keypoint_index
@@ -56,6 +59,15 @@ class FitConfig:
         accel_hand_rot_radps2: RMS angular acceleration of the hand orientation [rad/s^2].
         accel_finger_radps2: RMS angular acceleration of the finger joints [rad/s^2].
         symmetry_m: sigma of the left/right arm bone-length difference [m].
+        robust_accel: Huber threshold of the temporal prior, in its sigmas: an acceleration (of a
+            point, a bone direction, a hand orientation: the norm of its 3 components; of a finger
+            joint) larger than this many sigmas costs linearly, not quadratically. Human motion
+            is smooth most of the time with short fast bursts (heavy-tailed accelerations); a
+            Gaussian prior strong enough for the smooth parts drags the fast ones (a lag of
+            ~5 cm on a fast 2-view clip), while a single-frame outlier still costs more in the
+            prior than its bounded robust reprojection pull can pay. Under the prior itself 3
+            sigmas are exceeded by 0.3 % of single joints and 3 % of 3-vectors, so the smooth
+            parts keep the Gaussian smoothing. None = Gaussian prior.
         iterations: most Levenberg-Marquardt iterations.
     """
 
@@ -66,6 +78,7 @@ class FitConfig:
     accel_hand_rot_radps2: float = 80.0
     accel_finger_radps2: float = 200.0
     symmetry_m: float = 0.01
+    robust_accel: float | None = 3.0
     iterations: int = 20
 
 
@@ -113,12 +126,33 @@ def _sigmas(layout: ModelLayout, cfg: FitConfig, fps: float) -> np.ndarray:
     return s / float(fps) ** 2
 
 
-def _temporal_matrix(T: int, sig: np.ndarray):
-    """Sparse (T P, T P) D2^T D2 (x) diag(1 / sig^2), frame-major parameter order."""
-    if T < 3:
-        return sp.csr_matrix((T * sig.size, T * sig.size))
-    D = sp.diags([np.ones(T - 2), -2 * np.ones(T - 2), np.ones(T - 2)], [0, 1, 2], shape=(T - 2, T))
-    return sp.kron((D.T @ D).tocsr(), sp.diags(1.0 / sig**2)).tocsr()
+def _second_difference(x: np.ndarray) -> np.ndarray:
+    """(T - 2, ...) x[t] - 2 x[t+1] + x[t+2] over the first axis (empty for T < 3)."""
+    return x[:-2] - 2 * x[1:-1] + x[2:]
+
+
+def _second_difference_adjoint(a: np.ndarray, T: int) -> np.ndarray:
+    """D2^T a: (T - 2, ...) -> (T, ...)."""
+    out = np.zeros((T,) + a.shape[1:])
+    if T >= 3:
+        out[:-2] += a
+        out[1:-1] -= 2 * a
+        out[2:] += a
+    return out
+
+
+def _prior_units(layout: ModelLayout) -> list[np.ndarray]:
+    """Per-frame parameters whose acceleration the robust prior measures together: the 3
+    coordinates of a free point, of an arm bone direction, of a hand rotation vector; each finger
+    joint alone."""
+    units = [np.arange(layout.free_slice(n).start, layout.free_slice(n).stop) for n in layout.free_points]
+    if layout.mode == "body":
+        units += [np.arange(layout.arm_slice(s, b).start, layout.arm_slice(s, b).stop)
+                  for s in SIDES for b in ("upper", "fore")]
+    for side in layout.hands:
+        units.append(np.arange(layout.rot_slice(side).start, layout.rot_slice(side).stop))
+        units += [np.array([j]) for j in range(layout.angle_slice(side).start, layout.angle_slice(side).stop)]
+    return units
 
 
 class _Problem:
@@ -134,7 +168,7 @@ class _Problem:
         self.xy = np.nan_to_num(self.xy)
         self.T = xy_obs.shape[1]
         self.sig = _sigmas(layout, cfg, fps)
-        self.Q = _temporal_matrix(self.T, self.sig)  # for the cost and gradient
+        self.units = _prior_units(layout)
         self.g_prior = g_prior  # (G,) init values; weak prior (20 %) keeps unobserved shape defined
         self.lo, self.hi = layout.angle_bounds()
         self.lengths = layout.length_mask
@@ -145,7 +179,7 @@ class _Problem:
         )
         self.groups = _groups(layout, self.k_idx)
         # parameter -> (group, position in the group)
-        self.bands = [_Banded(self.T, 1.0 / self.sig[ps] ** 2) for ps, _ in self.groups]
+        self.bands = [_Banded(self.T, ps.size) for ps, _ in self.groups]
         self.where = {int(p): (gi, j) for gi, (ps, _) in enumerate(self.groups) for j, p in enumerate(ps)}
 
     def errors(self, X):
@@ -158,15 +192,26 @@ class _Problem:
         d = self.cfg.robust_px
         return np.where(n > d, d / np.maximum(n, 1e-12), 1.0)
 
-    def cost(self, theta, g, rw):
+    def temporal_weights(self, theta):
+        """(T - 2, P) IRLS weights of the temporal prior over ``1 / sig^2`` (Huber on each unit's
+        acceleration in sigmas, :attr:`FitConfig.robust_accel`)."""
+        a = _second_difference(theta) / self.sig  # (T - 2, P) in sigmas
+        w = np.ones_like(a)
+        c = self.cfg.robust_accel
+        if c is not None and a.size:
+            for u in self.units:
+                s = np.linalg.norm(a[:, u], axis=1, keepdims=True)
+                w[:, u] = np.where(s > c, c / np.maximum(s, 1e-12), 1.0)
+        return w / self.sig**2
+
+    def cost(self, theta, g, rw, tw):
         X = forward(self.layout, theta, g, jacobian=False).X
         _, n = self.errors(X)
         c = np.sum(self.w * rw * n**2) / self.cfg.sigma_px**2
-        return c + self._prior_cost(theta, g)
+        return c + self._prior_cost(theta, g, tw)
 
-    def _prior_cost(self, theta, g):
-        th = theta.reshape(-1)
-        c = float(th @ (self.Q @ th))
+    def _prior_cost(self, theta, g, tw):
+        c = float(np.sum(tw * _second_difference(theta) ** 2))
         for sl in self.arm_slices:
             c += np.sum(((np.linalg.norm(theta[:, sl], axis=-1) - 1.0) / 0.01) ** 2)
         c += np.sum(((g - self.g_prior) / (0.2 * np.abs(self.g_prior) + 1e-3)) ** 2)
@@ -176,10 +221,10 @@ class _Problem:
                 c += ((g[i] - g[j]) / self.cfg.symmetry_m) ** 2
         return c
 
-    def normal_equations(self, theta, g, rw):
+    def normal_equations(self, theta, g, rw, tw):
         """Gauss-Newton blocks of 1/2 cost, per independent parameter group (:func:`_groups`):
         ``[(Hff (T, n, n), Hfg (T, n, G), gf (T, n))]`` (reprojection and per-frame priors; the
-        solver adds the temporal prior), and ``Hgg (G, G)``, ``gg (G,)``."""
+        solver adds the temporal prior's band, weights ``tw``), and ``Hgg (G, G)``, ``gg (G,)``."""
         lay = self.layout
         G = lay.num_global_params
         kin = forward(lay, theta, g)
@@ -222,7 +267,7 @@ class _Problem:
                 a[i], a[j] = 1.0, -1.0
                 Hgg = Hgg + np.outer(a, a) / self.cfg.symmetry_m**2
                 gg = gg + a * (g[i] - g[j]) / self.cfg.symmetry_m**2
-        qt = (self.Q @ theta.reshape(-1)).reshape(theta.shape)
+        qt = _second_difference_adjoint(tw * _second_difference(theta), self.T)  # (T, P)
         for (params, _), blk in zip(self.groups, blocks, strict=True):
             blk[2] = blk[2] + qt[:, params]
         return blocks, Hgg, gg
@@ -262,37 +307,38 @@ def _groups(layout: ModelLayout, k_idx: np.ndarray) -> list[tuple[np.ndarray, np
 
 
 class _Banded:
-    """Lower banded form of ``blockdiag_t(Hff_t) + D2^T D2 (x) diag(s)`` for one group of n
-    parameters over T frames (bandwidth 2 n); the index arrays and the temporal band are built once."""
+    """Lower banded form of ``blockdiag_t(Hff_t) + sum_p D2^T diag(w_p) D2`` for one group of n
+    parameters over T frames (bandwidth 2 n: the temporal prior couples each frame to its +-2
+    neighbours); the index arrays are built once."""
 
-    def __init__(self, T: int, s: np.ndarray):
-        n = s.size
+    def __init__(self, T: int, n: int):
         self.T, self.n = T, n
         self.u = min(2 * n, T * n - 1)
         self.i, self.j = np.tril_indices(n)
         self.rows = np.broadcast_to(self.i - self.j, (T, self.i.size)).ravel()
         self.cols = (np.arange(T)[:, None] * n + self.j[None]).ravel()
-        self.base = np.zeros((self.u + 1, T * n))
-        if T >= 3:  # D2^T D2 is pentadiagonal: main 1,5,6,..,6,5,1; first -2,-4,..,-4,-2; second 1
-            main = np.full(T, 6.0)
-            main[[0, -1]], main[[1, -2]] = 1.0, 5.0
-            first = np.full(T - 1, -4.0)
-            first[[0, -1]] = -2.0
-            for off, band in ((0, main), (1, first), (2, np.ones(T - 2))):
-                if off * n <= self.u:
-                    t2 = np.arange(T - off)
-                    self.base[off * n, (t2[:, None] * n + np.arange(n)[None]).ravel()] += (
-                        band[:, None] * s
-                    ).ravel()
 
-    def matrix(self, Hff: np.ndarray, mu: float) -> np.ndarray:
-        ab = self.base.copy()
+    def matrix(self, Hff: np.ndarray, tw: np.ndarray, mu: float) -> np.ndarray:
+        """``tw`` (T - 2, n): each second difference's weight (IRLS weight / sigma^2)."""
+        T, n = self.T, self.n
+        ab = np.zeros((self.u + 1, T * n))
+        if T >= 3:  # row r of D2 is (1, -2, 1) at frames r, r+1, r+2
+            main = np.zeros((T, n))
+            main[:-2] += tw
+            main[1:-1] += 4 * tw
+            main[2:] += tw
+            first = np.zeros((T - 1, n))
+            first[:-1] -= 2 * tw
+            first[1:] -= 2 * tw
+            for off, band in ((0, main), (1, first), (2, tw)):
+                if off * n <= self.u:
+                    ab[off * n, : band.size] = band.ravel()
         ab[self.rows, self.cols] += Hff[:, self.i, self.j].ravel()
         ab[0] += mu * ab[0] + 1e-9
         return ab
 
 
-def _solve_step(prob: _Problem, blocks, Hgg, gg, mu: float) -> tuple[np.ndarray, np.ndarray]:
+def _solve_step(prob: _Problem, blocks, Hgg, gg, tw, mu: float) -> tuple[np.ndarray, np.ndarray]:
     """Damped Gauss-Newton step: per group a banded Cholesky (bandwidth 2 n: the temporal prior
     couples each frame to its +-2 neighbours), then the Schur complement for ``g``."""
     T = prob.T
@@ -302,7 +348,7 @@ def _solve_step(prob: _Problem, blocks, Hgg, gg, mu: float) -> tuple[np.ndarray,
     sols = []
     for (params, _), band, (Hff, Hfg, gf) in zip(prob.groups, prob.bands, blocks, strict=True):
         n = params.size
-        L = cholesky_banded(band.matrix(Hff, mu), lower=True)
+        L = cholesky_banded(band.matrix(Hff, tw[:, params], mu), lower=True)
         B = Hfg.reshape(T * n, G)
         Y = cho_solve_banded((L, True), np.concatenate([gf.reshape(T * n, 1), B], axis=1))
         S -= B.T @ Y[:, 1:]
@@ -354,19 +400,20 @@ def fit_model(
         X = forward(layout, theta, g, jacobian=False).X
         _, n = prob.errors(X)
         rw = prob.irls(n)
-        c0 = prob.cost(theta, g, rw)
+        tw = prob.temporal_weights(theta)
+        c0 = prob.cost(theta, g, rw, tw)
         history.append(float(c0))
-        parts = prob.normal_equations(theta, g, rw)
+        parts = prob.normal_equations(theta, g, rw, tw)
         improved, c1 = False, c0
         for _try in range(8):
             try:
-                df, dg = _solve_step(prob, *parts, mu)
+                df, dg = _solve_step(prob, *parts, tw, mu)
             except (LinAlgError, np.linalg.LinAlgError):
                 mu *= 10
                 continue
             th_new = np.clip(theta + df, prob.lo, prob.hi)
             g_new = np.where(prob.lengths, np.maximum(g + dg, 1e-3), g + dg)
-            c1 = prob.cost(th_new, g_new, rw)
+            c1 = prob.cost(th_new, g_new, rw, tw)
             if c1 < c0:
                 theta, g = th_new, g_new
                 mu = max(mu / 5, 1e-8)
