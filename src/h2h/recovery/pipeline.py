@@ -13,8 +13,9 @@ Per output frame (timeline: :func:`h2h.capture.video.align_streams` of the exo v
 ego stream as reference when the session has one):
 
 1. gather detections of every view; a frame whose view status is not ``ok`` contributes
-   nothing, and detections with confidence < ``min_confidence`` are ignored; undo per-view
-   left/right label swaps (:mod:`h2h.recovery.laterality`); optionally take the hand model's
+   nothing, and detections with confidence < ``min_confidence`` are ignored; undo the detector's
+   left/right label swaps, decided once per view over the clip in 3D
+   (:mod:`h2h.recovery.laterality`); optionally take the hand model's
    wrist as the body wrist observation (``wrist_from_hand``);
 2. with >= 3 views, refine the camera rotations from the body model's arm keypoints and the
    hand model's palm keypoints, observed before step 1's wrist substitution
@@ -309,7 +310,9 @@ def recover_from_views(
         if config.subject == "hands":
             st, sw = _hands_laterality(cameras, st, config, laterality)
         elif config.fix_left_right and len(names) >= 2:
-            sw = resolve_left_right(cameras, st.uv_px, st.confidence).swapped
+            lr = resolve_left_right(cameras, st.uv_px, st.confidence)
+            sw = lr.swapped
+            laterality.update(_left_right_summary(names, lr))
             st = st._replace(uv_px=swap_sides(st.uv_px, sw), confidence=swap_sides(st.confidence, sw),
                              landmarks_m=swap_sides(st.landmarks_m, sw))
         # (stack used from here on, the same with body-model wrists for the refinement, swaps)
@@ -357,6 +360,7 @@ def recover_from_views(
         extra={"bone_lengths_m": np.asarray(rec["lengths"], np.float64),
                "interpolated": rec["filled"] if model is None else np.zeros_like(rec["filled"]),
                "monocular": rec["monocular_kp"],
+               "left_right_swapped": swapped,  # (C, T) the views' labels swapped before triangulation
                **(model_extras(model["fit"], model, names) if model is not None else {})},
     )
     summary: dict[str, Any] = {
@@ -371,7 +375,7 @@ def recover_from_views(
         "subject": config.subject,
     }
     if laterality:
-        summary["hands_laterality"] = laterality
+        summary["hands_laterality" if config.subject == "hands" else "left_right"] = laterality
     if model is not None:
         summary["model"] = _model_summary(model, names, T)
     if estimated is not None:
@@ -409,6 +413,19 @@ def _model_summary(model: dict[str, Any], names: Sequence[str], T: int) -> dict[
         "frames_model_filled_any": int(filled.any(1).sum()),
         "keypoints_model_filled_fraction": float(filled[:, lay.modelled].mean()),
         "frames": T,
+    }
+
+
+def _left_right_summary(names: Sequence[str], lr) -> dict[str, Any]:
+    """What the clip-level left/right decision (:func:`resolve_left_right`) decided, for the summary."""
+    return {
+        "clip_swapped": {n: bool(v) for n, v in zip(names, lr.clip_swapped, strict=True)},
+        "frames_departing_from_clip": {n: float((lr.swapped[c] != lr.clip_swapped[c]).mean())
+                                       for c, n in enumerate(names)},
+        "face_forward_m": lr.face_forward_m if np.isfinite(lr.face_forward_m) else None,
+        "note": "left/right decided once per view over the clip in 3D (a vote of all frames' reprojection "
+                "with and without each view's labels swapped), the mirror once per clip (the face in front "
+                "of the shoulders); a view departs only on runs of frames that clearly say so",
     }
 
 
