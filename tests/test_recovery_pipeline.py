@@ -199,8 +199,11 @@ def test_refinement_keeps_the_body_and_hand_models_apart(capture):
     views = {n: copy.deepcopy(v) for n, v in capture.keypoints_2d.items()}
     hw = KEYPOINT_NAMES.index("left_hand_wrist")
     views[capture.camera_names[0]].uv_px[:, hw] += np.array([12.0, 0.0])  # the models disagree in one view
-    on = recover_from_views(views, capture.calibration, RecoveryConfig(wrist_from_hand=True)).summary
-    off = recover_from_views(views, capture.calibration, RecoveryConfig(wrist_from_hand=False)).summary
+    # the per-keypoint path: what is tested is the refinement and the LOO split, not the model fit
+    on = recover_from_views(views, capture.calibration,
+                            RecoveryConfig(wrist_from_hand=True, model_fit=False)).summary
+    off = recover_from_views(views, capture.calibration,
+                             RecoveryConfig(wrist_from_hand=False, model_fit=False)).summary
     assert on["extrinsic_refinement"]["applied"]
     rot_on, rot_off = on["extrinsic_refinement"]["rotation_deg"], off["extrinsic_refinement"]["rotation_deg"]
     assert rot_on == pytest.approx(rot_off, abs=1e-12)

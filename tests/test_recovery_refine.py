@@ -86,12 +86,13 @@ def test_pipeline_refines_and_cross_fits_loo(capture):
     names = list(capture.calibration.names)
     bad = _perturbed(capture.calibration, {names[0]: np.array([0.0, 1.2, -0.5])})
     views = capture.keypoints_2d
-    on = recover_from_views(views, bad, RecoveryConfig()).summary
-    # unrefined, cam 0 is ~30 px off: the model fit refuses such views unless the check is relaxed
+    # refinement and cross-fitted LOO on the per-keypoint path (the model fit is not what is tested
+    # here, and each LOO refits it 12 times)
+    on = recover_from_views(views, bad, RecoveryConfig(model_fit=False)).summary
+    # unrefined, cam 0 is ~30 px off: the model fit refuses such views
     with pytest.raises(RecoveryError, match="cannot explain the views"):
         recover_from_views(views, bad, RecoveryConfig(refine_extrinsics=False), evaluate=False)
-    off = recover_from_views(views, bad, RecoveryConfig(refine_extrinsics=False,
-                                                        max_view_residual_px=1e9)).summary
+    off = recover_from_views(views, bad, RecoveryConfig(refine_extrinsics=False, model_fit=False)).summary
     assert on["extrinsic_refinement"]["applied"] and not off["extrinsic_refinement"]["applied"]
     assert "cross-fitting" in on["loo_protocol"]
     assert on["extrinsic_refinement"]["rotation_deg"][names[0]] > 0.8

@@ -345,17 +345,17 @@ def _hand_forward(
     def place(name: str, p_local: np.ndarray, dp_dframe: list, dp_dglobal: list) -> None:
         """p_local (T, 3); dp_d*: [(column index, (T, 3) dp/dcolumn)] in the local frame."""
         k = k_of[name]
-        X[:, k] = w + np.einsum("tij,tj->ti", RS, p_local)
+        X[:, k] = w + (RS @ p_local[..., None])[..., 0]
         if not jacobian:
             return
         Jf[:, k] = Jf[:, root]
         Jg[:, k] = Jg[:, root]
-        q = np.einsum("ij,tj->ti", _MIRROR[side], p_local)  # (T, 3) in R's frame
+        q = p_local @ _MIRROR[side].T  # (T, 3) in R's frame
         Jf[:, k, :, layout.rot_slice(side)] += -R @ skew(q) @ Jr
-        for col, d in dp_dframe:
-            Jf[:, k, :, col] += np.einsum("tij,tj->ti", RS, d)
-        for col, d in dp_dglobal:
-            Jg[:, k, :, col] += np.einsum("tij,tj->ti", RS, d)
+        for cols, J in ((dp_dframe, Jf), (dp_dglobal, Jg)):
+            if cols:  # distinct columns: one batched rotation of all their local derivatives
+                D = np.stack([np.broadcast_to(d, (T, 3)) for _, d in cols], axis=-1)  # (T, 3, n)
+                J[:, k][:, :, [c for c, _ in cols]] += RS @ D
 
     unit = np.eye(3)
     for p in PALM_POINTS:

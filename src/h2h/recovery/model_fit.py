@@ -97,19 +97,17 @@ class ModelFit(NamedTuple):
 # ----------------------------------------------------------------------------- residuals
 def _project(X: np.ndarray, Rt: np.ndarray, focal: np.ndarray, jac: bool):
     """Pinhole projection of (T, K, 3) into C cameras: xy (C, T, K, 2), z, and d(f xy)/dX (C,T,K,2,3)."""
-    Xc = np.einsum("cij,tkj->ctki", Rt[:, :, :3], X) + Rt[:, None, None, :, 3]
+    T, K = X.shape[:2]
+    Xc = (X.reshape(1, T * K, 3) @ np.swapaxes(Rt[:, :, :3], 1, 2) + Rt[:, None, :, 3]).reshape(-1, T, K, 3)
     z = Xc[..., 2]
     zs = np.where(np.abs(z) > 1e-9, z, 1e-9)
     xy = Xc[..., :2] / zs[..., None]
     if not jac:
         return xy, z, None
-    f = focal[:, None, None, None]
-    A = np.zeros(z.shape + (2, 3))
-    A[..., 0, 0] = 1.0 / zs
-    A[..., 1, 1] = 1.0 / zs
-    A[..., 0, 2] = -xy[..., 0] / zs
-    A[..., 1, 2] = -xy[..., 1] / zs
-    J = f[..., None] * np.einsum("ctkab,cbj->ctkaj", A, Rt[:, :, :3])
+    # d(f x)/dX = f / z (R_0 - x R_2), d(f y)/dX = f / z (R_1 - y R_2)
+    fz = (focal[:, None, None] / zs)[..., None, None]  # (C, T, K, 1, 1)
+    R = Rt[:, None, None, :, :3]  # (C, 1, 1, 3, 3)
+    J = fz * (R[..., :2, :] - xy[..., :, None] * R[..., 2:3, :])  # (C, T, K, 2, 3)
     return xy, z, J
 
 
@@ -235,18 +233,22 @@ class _Problem:
         WJ = np.swapaxes(W * Jp, -1, -2)  # (C, T, Km, 3, 2)
         M = np.sum(WJ @ Jp, axis=0)  # (T, Km, 3, 3)
         b = np.sum((WJ @ e[..., None])[..., 0], axis=0)  # (T, Km, 3)
+        T, Km = M.shape[:2]
         Jg = kin.J_global[:, self.k_idx]  # (T, Km, 3, G)
         MJg = M @ Jg
-        Hgg = np.einsum("tkai,tkaj->ij", Jg, MJg, optimize=True)
-        gg = np.einsum("tkai,tka->i", Jg, b, optimize=True)
+        Jg2 = Jg.reshape(T * Km * 3, G)
+        Hgg = Jg2.T @ MJg.reshape(T * Km * 3, G)
+        gg = Jg2.T @ b.reshape(-1)
         blocks = []
         Jf_all = kin.J_frame[:, self.k_idx]  # (T, Km, 3, P)
         for params, kps in self.groups:
+            k = kps.size
             Jf = Jf_all[:, kps][..., params]  # (T, k, 3, n)
-            MJf = M[:, kps] @ Jf
-            Hff = np.einsum("tkai,tkaj->tij", Jf, MJf, optimize=True)
-            Hfg = np.einsum("tkai,tkaj->tij", MJf, Jg[:, kps], optimize=True)
-            gf = np.einsum("tkai,tka->ti", Jf, b[:, kps], optimize=True)
+            MJf = (M[:, kps] @ Jf).reshape(T, 3 * k, -1)  # (T, 3k, n)
+            JfT = np.swapaxes(Jf.reshape(T, 3 * k, -1), 1, 2)  # (T, n, 3k)
+            Hff = JfT @ MJf
+            Hfg = np.swapaxes(MJf, 1, 2) @ Jg[:, kps].reshape(T, 3 * k, G)
+            gf = (JfT @ b[:, kps].reshape(T, 3 * k, 1))[..., 0]
             blocks.append([Hff, Hfg, gf])
         for sl in self.arm_slices:  # |v| = 1
             gi, loc = self.where[sl.start]
