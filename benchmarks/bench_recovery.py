@@ -166,6 +166,69 @@ def _speed_ratio(ms: dict[str, float]) -> dict[str, float]:
             "note": "stage timers of single-threaded workers (per view) + the recovery in the main process"}
 
 
+def bench_cpu_ratio(data: Path, frames: int) -> dict:
+    """CPU time per exo-view frame of the whole recovery over the bare detectors, in one process.
+
+    On the first ``frames`` frames of each pose2sim-single view, all in this process (so
+    ``time.process_time`` counts MediaPipe's own threads): decode the frames; the bare detectors
+    (a fresh MediaPipe pose backend with its hand stage, no segmentation, whole frames: pose +
+    hands and nothing else); ``detect_view`` on the same decoded frames (tracking, crops, mask,
+    detectors); then ``recover_from_views`` with the default config (articulated fit included,
+    no LOO evaluation). MediaPipe is imported and one backend built and closed before timing, so
+    neither side pays the one-off import.
+    """
+    import itertools
+
+    from h2h.capture.video import VideoReader, probe
+    from h2h.perception.config import PerceptionConfig
+    from h2h.perception.detect import detect_view
+    from h2h.perception.registry import backend_options, make_backend
+    from h2h.recovery.config import RecoveryConfig
+    from h2h.recovery.pipeline import recover_from_views
+
+    root = data / "pose2sim-single"
+    calib = pose2sim_calibration(root)
+    pcfg = PerceptionConfig()
+    bare_opts = dict(backend_options(pcfg), segmentation=False)
+    make_backend(pcfg.backend, **bare_opts).close()  # warm-up: imports, model files
+    cpu = {"decode": 0.0, "bare_detectors": 0.0, "detect_view": 0.0, "recovery": 0.0}
+    views = {}
+    load0 = os.getloadavg()
+    n_frames = 0
+    for name in calib.names:
+        path = root / "videos" / f"{name}.mp4"
+        info = probe(path)
+        t = time.process_time()
+        with VideoReader(path) as reader:
+            decoded = list(itertools.islice(iter(reader), frames))
+        cpu["decode"] += time.process_time() - t
+        n_frames += len(decoded)
+        t = time.process_time()
+        bare = make_backend(pcfg.backend, **bare_opts)
+        for _i, _t, rgb in decoded:
+            bare.detect(rgb, None)
+        bare.close()
+        cpu["bare_detectors"] += time.process_time() - t
+        t = time.process_time()
+        views[name] = detect_view(iter(decoded), name, (info.width, info.height), pcfg)
+        cpu["detect_view"] += time.process_time() - t
+    t = time.process_time()
+    rec = recover_from_views(views, calib, RecoveryConfig(), evaluate=False)
+    cpu["recovery"] += time.process_time() - t
+    all_s = cpu["decode"] + cpu["detect_view"] + cpu["recovery"]
+    ms = {k: 1e3 * v / n_frames for k, v in cpu.items()}
+    return {
+        "exo_view_frames": n_frames,
+        "cpu_ms_per_exo_view_frame": ms,
+        "ratio_all_over_bare_detectors": all_s / cpu["bare_detectors"],
+        "ratio_without_recovery": (cpu["decode"] + cpu["detect_view"]) / cpu["bare_detectors"],
+        "target_ratio": 1.15,
+        "model_iterations": rec.summary["model"]["iterations"] if rec.summary.get("model") else None,
+        "loadavg_before_after": [load0, os.getloadavg()],
+        "note": "process CPU time in one process, same decoded frames for every part",
+    }
+
+
 def bench_hands_only(data: Path, scale_m_per_unit: float) -> dict:
     """handpose3d-stereo (2 real close-range views, hands only): recover_session --hands-only."""
     from h2h.artifacts import make_session
@@ -235,6 +298,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=None, help="use only the first N real frames")
     ap.add_argument("--skip-synthetic", action="store_true", help="no synthetic part")
     ap.add_argument("--skip-hands", action="store_true", help="no handpose3d-stereo part")
+    ap.add_argument("--cpu-frames", type=int, default=100,
+                    help="frames per view of the CPU-ratio run (0: skip it)")
     ap.add_argument("--hand-scale", type=float, default=0.03,
                     help="handpose3d metres per calibration unit (its README: ~3 cm squares)")
     args = ap.parse_args(argv)
@@ -262,7 +327,10 @@ def main(argv: list[str] | None = None) -> int:
         for part in ("shoulders", "elbows", "wrists", "left_hand", "right_hand"):
             v = real["loo_reprojection_px"].get(part)
             ratios[f"loo_{part}_over_target_10px"] = v / ANCHORS["target_loo_px_arm"] if v else None
-        ratios["cpu_over_bare_detectors"] = real["speed_vs_bare_detectors"]["ratio"]
+        ratios["cpu_over_bare_detectors_stage_timers"] = real["speed_vs_bare_detectors"]["ratio"]
+    if not args.skip_real and data is not None and (data / "pose2sim-single").is_dir() and args.cpu_frames:
+        out["cpu_ratio"] = bench_cpu_ratio(data, args.cpu_frames)
+        ratios["cpu_over_bare_detectors"] = out["cpu_ratio"]["ratio_all_over_bare_detectors"]
     elif not args.skip_real:
         out["real"] = None
         out["real_skipped_reason"] = "../shared/data/pose2sim-single not found"

@@ -372,25 +372,18 @@ def _hand_forward(
         base = _CHAIN[finger][0]
         m_cols = [(tsl.start + i, np.broadcast_to(unit[ax], (T, 3))) for i, ax in _TEMPLATE_AXES[base]]
         p = np.broadcast_to(tmpl[base], (T, 3)).copy()
-        phi = np.zeros((T, 1))
-        d_list, n_list = [], []
+        phi = np.cumsum(ang[:, fi, 1:], axis=1)  # (T, 3) bone angles from the finger's rest direction
+        cphi, sphi = np.cos(phi), np.sin(phi)
+        d_list = [cphi[:, b : b + 1] * e1 + sphi[:, b : b + 1] * ez for b in range(3)]
+        n_list = [-sphi[:, b : b + 1] * e1 + cphi[:, b : b + 1] * ez for b in range(3)]  # dd/dphi
+        col0 = asl.start + 4 * fi
         for b in range(3):
-            phi = phi + ang[:, fi, b + 1][:, None]
-            d = np.cos(phi) * e1 + np.sin(phi) * ez
-            d_list.append(d)
-            n_list.append(-np.sin(phi) * e1 + np.cos(phi) * ez)  # dd/dphi
-            p = p + lengths[b] * d
-            col0 = asl.start + 4 * fi
-            frame_cols = [
-                (
-                    col0,
-                    sum(
-                        lengths[i] * np.cos(np.cumsum(ang[:, fi, 1:], 1)[:, i : i + 1]) * de1
-                        for i in range(b + 1)
-                    ),
-                )
-            ]
-            for j in range(b + 1):  # flex j+1 moves bones j..b
-                frame_cols.append((col0 + 1 + j, sum(lengths[i] * n_list[i] for i in range(j, b + 1))))
-            glob = m_cols + [(lsl.start + i, d_list[i]) for i in range(b + 1)]
+            p = p + lengths[b] * d_list[b]
+            frame_cols, glob = [], []
+            if jacobian:
+                # abduction turns e1 in every bone; flex j+1 moves bones j..b
+                frame_cols.append((col0, sum(lengths[i] * cphi[:, i : i + 1] for i in range(b + 1)) * de1))
+                for j in range(b + 1):
+                    frame_cols.append((col0 + 1 + j, sum(lengths[i] * n_list[i] for i in range(j, b + 1))))
+                glob = m_cols + [(lsl.start + i, d_list[i]) for i in range(b + 1)]
             place(_CHAIN[finger][b + 1], p, frame_cols, glob)
