@@ -29,7 +29,9 @@ def test_every_variant_is_a_config(mod):
 def test_rows_on_a_synthetic_capture(mod):
     cap = make_synthetic_capture("reach", seconds=1.0, fps=30.0, num_cameras=4, noise_px=2.0, seed=3)
     names = ("default", "no_smoothing", "body_model_wrists_only")
-    rows = mod.run_variants(cap.keypoints_2d, cap.calibration, {k: mod.VARIANTS_3D[k] for k in names})
+    # the rows, not the model fit, are under test: the per-keypoint path (each LOO refits 12 times)
+    rows = mod.run_variants(cap.keypoints_2d, cap.calibration,
+                            {k: {**mod.VARIANTS_3D[k], "model_fit": False} for k in names})
     for row in rows.values():
         assert all(0.3 < v < 10.0 for v in row["loo_px"].values()), row  # ~2 px noise
         assert row["elbows_over_target_12px"] == pytest.approx(row["loo_px"]["elbows"] / 12.0)

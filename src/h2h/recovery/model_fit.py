@@ -27,6 +27,7 @@ take the nearest frame's values.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -546,7 +547,9 @@ def _init_hands(
         for n in HAND_KEYPOINTS[1:]:
             q = np.einsum("tji,tj->ti", R, X[:, keypoint_index(f"{side}_hand_{n}")] - w) @ _MIRROR[side]
             local.setdefault(n, []).append(np.where(okR[:, None], q, np.nan))
-    med = {n: np.nanmedian(np.concatenate(v), axis=0) for n, v in local.items()}
+    with warnings.catch_warnings():  # a keypoint no frame triangulated keeps the default template
+        warnings.simplefilter("ignore", RuntimeWarning)
+        med = {n: np.nanmedian(np.concatenate(v), axis=0) for n, v in local.items()}
     tmpl = DEFAULT_TEMPLATE.copy()
     if np.isfinite(med["middle_mcp"]).all():
         pts = [med[p] for p in PALM_POINTS]
