@@ -32,7 +32,6 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from scipy.linalg import LinAlgError, cho_solve_banded, cholesky_banded
 
 from h2h.artifacts import HAND_KEYPOINTS, keypoint_index
 from h2h.kinematics.lie import so3_log
@@ -344,6 +343,8 @@ class _Banded:
 def _solve_step(prob: _Problem, blocks, Hgg, gg, tw, mu: float) -> tuple[np.ndarray, np.ndarray]:
     """Damped Gauss-Newton step: per group a banded Cholesky (bandwidth 2 n: the temporal prior
     couples each frame to its +-2 neighbours), then the Schur complement for ``g``."""
+    from scipy.linalg import cho_solve_banded, cholesky_banded  # deferred: ~0.8 s CPU at `h2h --help`
+
     T = prob.T
     G = gg.size
     S = Hgg + np.diag(mu * np.diag(Hgg) + 1e-9)
@@ -411,7 +412,7 @@ def fit_model(
         for _try in range(8):
             try:
                 df, dg = _solve_step(prob, *parts, tw, mu)
-            except (LinAlgError, np.linalg.LinAlgError):
+            except np.linalg.LinAlgError:  # scipy.linalg's is numpy's
                 mu *= 10
                 continue
             th_new = np.clip(theta + df, prob.lo, prob.hi)
