@@ -345,17 +345,17 @@ def _hand_forward(
     def place(name: str, p_local: np.ndarray, dp_dframe: list, dp_dglobal: list) -> None:
         """p_local (T, 3); dp_d*: [(column index, (T, 3) dp/dcolumn)] in the local frame."""
         k = k_of[name]
-        X[:, k] = w + np.einsum("tij,tj->ti", RS, p_local)
+        X[:, k] = w + (RS @ p_local[..., None])[..., 0]
         if not jacobian:
             return
         Jf[:, k] = Jf[:, root]
         Jg[:, k] = Jg[:, root]
-        q = np.einsum("ij,tj->ti", _MIRROR[side], p_local)  # (T, 3) in R's frame
+        q = p_local @ _MIRROR[side].T  # (T, 3) in R's frame
         Jf[:, k, :, layout.rot_slice(side)] += -R @ skew(q) @ Jr
-        for col, d in dp_dframe:
-            Jf[:, k, :, col] += np.einsum("tij,tj->ti", RS, d)
-        for col, d in dp_dglobal:
-            Jg[:, k, :, col] += np.einsum("tij,tj->ti", RS, d)
+        for cols, J in ((dp_dframe, Jf), (dp_dglobal, Jg)):
+            if cols:  # distinct columns: one batched rotation of all their local derivatives
+                D = np.stack([np.broadcast_to(d, (T, 3)) for _, d in cols], axis=-1)  # (T, 3, n)
+                J[:, k][:, :, [c for c, _ in cols]] += RS @ D
 
     unit = np.eye(3)
     for p in PALM_POINTS:
@@ -372,25 +372,18 @@ def _hand_forward(
         base = _CHAIN[finger][0]
         m_cols = [(tsl.start + i, np.broadcast_to(unit[ax], (T, 3))) for i, ax in _TEMPLATE_AXES[base]]
         p = np.broadcast_to(tmpl[base], (T, 3)).copy()
-        phi = np.zeros((T, 1))
-        d_list, n_list = [], []
+        phi = np.cumsum(ang[:, fi, 1:], axis=1)  # (T, 3) bone angles from the finger's rest direction
+        cphi, sphi = np.cos(phi), np.sin(phi)
+        d_list = [cphi[:, b : b + 1] * e1 + sphi[:, b : b + 1] * ez for b in range(3)]
+        n_list = [-sphi[:, b : b + 1] * e1 + cphi[:, b : b + 1] * ez for b in range(3)]  # dd/dphi
+        col0 = asl.start + 4 * fi
         for b in range(3):
-            phi = phi + ang[:, fi, b + 1][:, None]
-            d = np.cos(phi) * e1 + np.sin(phi) * ez
-            d_list.append(d)
-            n_list.append(-np.sin(phi) * e1 + np.cos(phi) * ez)  # dd/dphi
-            p = p + lengths[b] * d
-            col0 = asl.start + 4 * fi
-            frame_cols = [
-                (
-                    col0,
-                    sum(
-                        lengths[i] * np.cos(np.cumsum(ang[:, fi, 1:], 1)[:, i : i + 1]) * de1
-                        for i in range(b + 1)
-                    ),
-                )
-            ]
-            for j in range(b + 1):  # flex j+1 moves bones j..b
-                frame_cols.append((col0 + 1 + j, sum(lengths[i] * n_list[i] for i in range(j, b + 1))))
-            glob = m_cols + [(lsl.start + i, d_list[i]) for i in range(b + 1)]
+            p = p + lengths[b] * d_list[b]
+            frame_cols, glob = [], []
+            if jacobian:
+                # abduction turns e1 in every bone; flex j+1 moves bones j..b
+                frame_cols.append((col0, sum(lengths[i] * cphi[:, i : i + 1] for i in range(b + 1)) * de1))
+                for j in range(b + 1):
+                    frame_cols.append((col0 + 1 + j, sum(lengths[i] * n_list[i] for i in range(j, b + 1))))
+                glob = m_cols + [(lsl.start + i, d_list[i]) for i in range(b + 1)]
             place(_CHAIN[finger][b + 1], p, frame_cols, glob)
