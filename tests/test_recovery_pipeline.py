@@ -170,20 +170,24 @@ def test_spike_rejection_removes_single_bad_detections(capture):
     gt = capture.positions_gt_m
     nb = len(BODY_KEYPOINTS)
 
-    def body_err(cfg):
+    def body_err(cfg, spiked=False):
         r = recover_from_views(views, two.calibration, cfg, evaluate=False)
         e = np.linalg.norm(r.skeleton.positions_m[:, :nb] - gt[:, :nb], axis=-1)
+        if spiked:  # the spiked samples themselves [mm]
+            return 1e3 * np.max([e[f, k] for f, ks in zip(frames, body, strict=True) for k in ks])
         return np.nanpercentile(e, 99) * 1e3, np.nanmean(e) * 1e3
 
     p99_on, mean_on = body_err(RecoveryConfig(model_fit=False))
     p99_off, mean_off = body_err(RecoveryConfig(spike_threshold_m=None, model_fit=False))
     assert p99_on < 0.6 * p99_off, (p99_on, p99_off)
     assert mean_on < mean_off
-    # the articulated fit's robust loss pulls them down too, whatever its initialisation; it does
-    # so less than the spike test (measured 27.0 against 44.1 mm p99, 0.61x; the spike test is
-    # under 0.6x): an open weakness of the fit, recorded in issue 14's note, not a pass mark
+    # The articulated fit rejects them on its own (robust reprojection loss), whatever its
+    # initialisation, and its robust temporal prior does not drag the clip's fast last 0.25 s
+    # (head accelerations ~40 m/s^2): with a Gaussian prior the spikes were fixed but p99 was
+    # 27 mm, all of it lag on those frames (measured: 19.7 mm with the robust prior).
     p99_model, mean_model = body_err(RecoveryConfig(spike_threshold_m=None))
-    assert p99_model < 0.7 * p99_off and mean_model < mean_off, (p99_model, mean_model)
+    assert p99_model < 0.6 * p99_off and mean_model < mean_off, (p99_model, mean_model)
+    assert body_err(RecoveryConfig(spike_threshold_m=None), spiked=True) < 20.0  # 75 px ~ 60 mm
 
 
 def test_refinement_keeps_the_body_and_hand_models_apart(capture):
@@ -195,8 +199,11 @@ def test_refinement_keeps_the_body_and_hand_models_apart(capture):
     views = {n: copy.deepcopy(v) for n, v in capture.keypoints_2d.items()}
     hw = KEYPOINT_NAMES.index("left_hand_wrist")
     views[capture.camera_names[0]].uv_px[:, hw] += np.array([12.0, 0.0])  # the models disagree in one view
-    on = recover_from_views(views, capture.calibration, RecoveryConfig(wrist_from_hand=True)).summary
-    off = recover_from_views(views, capture.calibration, RecoveryConfig(wrist_from_hand=False)).summary
+    # the per-keypoint path: what is tested is the refinement and the LOO split, not the model fit
+    on = recover_from_views(views, capture.calibration,
+                            RecoveryConfig(wrist_from_hand=True, model_fit=False)).summary
+    off = recover_from_views(views, capture.calibration,
+                             RecoveryConfig(wrist_from_hand=False, model_fit=False)).summary
     assert on["extrinsic_refinement"]["applied"]
     rot_on, rot_off = on["extrinsic_refinement"]["rotation_deg"], off["extrinsic_refinement"]["rotation_deg"]
     assert rot_on == pytest.approx(rot_off, abs=1e-12)

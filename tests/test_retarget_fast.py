@@ -15,10 +15,16 @@ import pytest
 from h2h.artifacts import Skeleton, hand_slice, keypoint_index
 from h2h.errors import RetargetError
 from h2h.retarget import fast
-from h2h.retarget.calibration import Calibration
+from h2h.retarget.calibration import Calibration, estimate_calibration
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.guard import guard_clip, guard_clip_numpy
-from h2h.retarget.retargeter import Retargeter, retarget_skeleton
+from h2h.retarget.retargeter import (
+    RetargetConfig,
+    Retargeter,
+    _arm_badness,
+    _arm_badness_numpy,
+    retarget_skeleton,
+)
 from h2h.retarget.stages.arm import HAND
 from h2h.retarget.targets import skeleton_targets, skeleton_targets_numpy
 from h2h.retarget.task import PointTask
@@ -205,3 +211,21 @@ def test_streaming_fast_equals_numpy(adversarial_clip):
             fast.set_enabled(prev)
     for (qa, sa, wa), (qb, sb, wb) in zip(*out, strict=True):
         assert np.abs(qa - qb).max() < 1e-9 and sa == sb and wa == wb
+
+
+def test_arm_badness_kernel_matches_numpy(adversarial_clip):
+    m, skel = adversarial_clip
+    cal = estimate_calibration(skel.positions_m, skel.valid, m)
+    tg = skeleton_targets(skel.positions_m, skel.valid, m, cal)
+    T = skel.num_frames
+    rng = np.random.default_rng(2)
+    cfg = RetargetConfig()
+    for j in range(2):
+        stack = ChainStack([m.body_chains[j]], repeat=T)
+        q = rng.uniform(stack.lower, stack.upper)
+        t = np.arange(T)
+        a = _arm_badness(stack, q, tg, t, j, cfg)
+        b = _arm_badness_numpy(stack, q, tg, t, j, cfg)
+        ok = np.isfinite(b)
+        np.testing.assert_allclose(a[ok], b[ok], rtol=1e-9, atol=1e-9)
+        assert np.array_equal(np.isfinite(a), ok) and ok.sum() > T // 2
