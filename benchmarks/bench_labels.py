@@ -15,7 +15,9 @@ Four measurements, each printed with its target (the anchor) and the ratio to it
 3. **DexYCB grasp** (``../shared/data/dexycb-grasp``, real): the hand retargeted in the CLI's
    configuration (palm alignment + rate guard); each fingertip the human had in contact is
    mapped back to the human's scale and pose (inverse similarity) and its distance to the object
-   surface measured (target median <= 5 mm), next to the human's own fingertip distances.
+   surface measured (target median <= 5 mm), next to the human's own fingertip distances;
+   without and with the object-aware contact term (:mod:`h2h.retarget.contact`, fed the
+   pickle's object mesh, poses and contact flags).
 4. **pose2sim-single** (real video, optional ``--pose2sim-skeleton skeleton.npz`` from
    ``h2h recover``): ok fraction, reasons, and streaming vs offline palm error (target ratio <= 2).
 
@@ -66,10 +68,10 @@ def robot_hand_tips(model, q: np.ndarray) -> np.ndarray:  # noqa: ANN001
     """Robot fingertips ``(T, 2, 5, 3)`` in each hand's root frame at ``q (T, J)``."""
     from h2h.retarget.chain import ChainStack
 
-    T = q.shape[0]
+    T, h = q.shape[0], model.hands[0]
     stack = ChainStack([c for h in model.hands for c in h.chains], repeat=T)
-    qh = np.stack([q[:, model.hand_index[j]] for j in range(2)], axis=1).reshape(T * 10, 4)
-    return stack.fk(qh).pos[:, 3].reshape(T, 2, 5, 3)
+    qh = np.stack([model.hand_q(q, j) for j in range(2)], axis=1).reshape(T * 10, h.nv)
+    return stack.fk(qh).pos[:, h.tip_point].reshape(T, 2, 5, 3)
 
 
 def bench_manipulation(model, clips: int, frames: int, fps: float) -> dict:  # noqa: ANN001
@@ -201,7 +203,51 @@ def surface_distance(p: np.ndarray, V: np.ndarray, F: np.ndarray) -> float:
     return float(_point_triangle_distance(p, V[tri[:, 0]], V[tri[:, 1]], V[tri[:, 2]]).min())
 
 
+def _contact_distances(d: dict, kp: np.ndarray, res, hm, side: str) -> dict:  # noqa: ANN001
+    """Robot contact fingertips mapped back by the inverse similarity -> surface distance [mm]."""
+    from h2h.retarget.chain import ChainStack
+    from h2h.retarget.contact import closest_points, mesh_geometry, winding_number
+    from h2h.retarget.convention import palm_frame
+
+    T = kp.shape[0]
+    V0, F = np.asarray(d["object_mesh_vertices"], float), np.asarray(d["object_mesh_faces"], np.int64)
+    poses = np.asarray(d["object_poses"], float)
+    qf = hm.unflat(res.q).reshape(T * 5, hm.nv)
+    tips = ChainStack(list(hm.chains), repeat=T).fk(qf).pos[:, hm.tip_point].reshape(T, 5, 3)
+    pf = palm_frame(kp[:, 0], kp[:, 5], kp[:, 9], kp[:, 17], side)
+    M = pf.R @ hm.R_off.T  # (T, 3, 3) robot hand root axes -> world (the inverse similarity's rotation)
+    robot_world = kp[:, :1] + np.einsum("tij,tkj->tki", M, tips - hm.wrist_pos) / res.hand_scale
+    robot_d, human_d, per_finger = [], [], {}
+    names = ("thumb", "index", "middle", "ring", "little")
+    mesh = mesh_geometry(V0, F)
+    inside = 0  # robot fingertips (all five, every frame) more than 1 mm inside the object
+    for t in range(T):
+        x_obj = (robot_world[t] - poses[t, :3, 3]) @ poses[t, :3, :3]  # world -> object frame
+        depth = closest_points(x_obj, mesh)[1]
+        inside += int(((np.abs(winding_number(x_obj, mesh)) > 0.5) & (depth > 1e-3)).sum())
+        contact = set(int(c) for c in d["contact_joint_indices"][t])
+        V = V0 @ poses[t, :3, :3].T + poses[t, :3, 3]
+        for f, tip in enumerate(TIPS):
+            if tip not in contact:
+                continue
+            rd, hd = surface_distance(robot_world[t, f], V, F), surface_distance(kp[t, tip], V, F)
+            robot_d.append(rd * 1e3)
+            human_d.append(hd * 1e3)
+            per_finger.setdefault(names[f], []).append(rd * 1e3)
+    return {
+        "contact_fingertip_frames": len(robot_d),
+        "robot_fingertip_to_surface_mm": _stats(robot_d),
+        "human_fingertip_to_surface_mm": _stats(human_d),
+        "per_finger_robot_median_mm": {k: float(np.median(v)) for k, v in per_finger.items()},
+        "robot_fingertips_over_1mm_inside_object": inside,
+        "hand_status": {s: int((res.status == s).sum()) for s in ("ok", "degraded", "failed")},
+    }
+
+
 def bench_dexycb(model, data: Path) -> dict:  # noqa: ANN001
+    """Hand-only retarget in the CLI configuration, without and with the object-aware contact
+    term (:mod:`h2h.retarget.contact`, the pickle's object and contacts); same metric for both."""
+    from h2h.importers.dexycb import object_track
     from h2h.retarget.convention import palm_frame
     from h2h.retarget.hand_only import retarget_hand_keypoints
 
@@ -209,7 +255,7 @@ def bench_dexycb(model, data: Path) -> dict:  # noqa: ANN001
         d = pickle.load(fh)  # noqa: S301 - the shared third-party data file
     kp = np.asarray(d["world_hand_joints"], float)  # (T, 21, 3) world [m]
     T = kp.shape[0]
-    V0, F = np.asarray(d["object_mesh_vertices"], float), np.asarray(d["object_mesh_faces"], np.int64)
+    V0 = np.asarray(d["object_mesh_vertices"], float)
     poses = np.asarray(d["object_poses"], float)
     # handedness: the palm normal (z of the palm frame) faces the object in the grasp
     obj_c = np.einsum("tij,j->ti", poses[:, :3, :3], V0.mean(0)) + poses[:, :3, 3]
@@ -220,46 +266,30 @@ def bench_dexycb(model, data: Path) -> dict:  # noqa: ANN001
     side = max(side_score, key=side_score.get)
     j = ("left", "right").index(side)
     hm = model.hands[j]
-    idx = model.hand_index[j]
-    res = retarget_hand_keypoints(  # the CLI's configuration (`h2h retarget --hand-keypoints`)
-        kp,
-        hm,
-        fps=30.0,
-        lower=model.lower[idx],
-        upper=model.upper[idx],
-        velocity_limit=model.velocity_limit[idx],
-        acceleration_limit=model.acceleration_limit[idx],
-    )
-    from h2h.retarget.chain import ChainStack
+    idx = model.hand_joints(j)  # hm.joint_names order, no padding
+    obj = object_track(d, side, up_axis="z")  # the keypoints' own (camera) world frame
 
-    tips = ChainStack(list(hm.chains), repeat=T).fk(res.q.reshape(T * 5, 4)).pos[:, 3].reshape(T, 5, 3)
-    pf = palm_frame(kp[:, 0], kp[:, 5], kp[:, 9], kp[:, 17], side)
-    M = pf.R @ hm.R_off.T  # (T, 3, 3) robot hand root axes -> world (the inverse similarity's rotation)
-    robot_world = kp[:, :1] + np.einsum("tij,tkj->tki", M, tips - hm.wrist_pos) / res.hand_scale
-    robot_d, human_d, per_finger = [], [], {}
-    names = ("thumb", "index", "middle", "ring", "little")
-    for t in range(T):
-        contact = set(int(c) for c in d["contact_joint_indices"][t])
-        V = V0 @ poses[t, :3, :3].T + poses[t, :3, 3]
-        for f, tip in enumerate(TIPS):
-            if tip not in contact:
-                continue
-            rd, hd = surface_distance(robot_world[t, f], V, F), surface_distance(kp[t, tip], V, F)
-            robot_d.append(rd * 1e3)
-            human_d.append(hd * 1e3)
-            per_finger.setdefault(names[f], []).append(rd * 1e3)
-    med = _stats(robot_d)["median"]
+    def run(objects):  # noqa: ANN001, ANN202 - the CLI's configuration (`h2h retarget --hand-keypoints`)
+        return retarget_hand_keypoints(
+            kp, hm, fps=30.0, lower=model.lower[idx], upper=model.upper[idx],
+            velocity_limit=model.velocity_limit[idx], acceleration_limit=model.acceleration_limit[idx],
+            objects=objects,
+        )  # fmt: skip
+
+    without = _contact_distances(d, kp, run(None), hm, side)
+    res = run((obj,))
+    with_term = _contact_distances(d, kp, res, hm, side)
+    shift = res.contact_shift_mm[res.contact_shift_mm > 0]
+    med = with_term["robot_fingertip_to_surface_mm"]["median"]
     return {
         "data": "real DexYCB grasp (../shared/data/dexycb-grasp), hand-only retarget in the CLI config",
         "side": side,
         "frames": T,
-        "contact_fingertip_frames": len(robot_d),
-        "robot_fingertip_to_surface_mm": _stats(robot_d),
-        "human_fingertip_to_surface_mm": _stats(human_d),
-        "per_finger_robot_median_mm": {k: float(np.median(v)) for k, v in per_finger.items()},
+        "without_contact_term": without,
+        "with_contact_term": {**with_term, "target_shift_mm": _stats(shift)},
+        "robot_fingertip_to_surface_mm": with_term["robot_fingertip_to_surface_mm"],
         "target_median_mm": 5.0,
         "ratio_median_to_target": (med or np.nan) / 5.0,
-        "hand_status": {s: int((res.status == s).sum()) for s in ("ok", "degraded", "failed")},
     }
 
 
@@ -303,11 +333,12 @@ def main() -> None:
     ap.add_argument(
         "--skip", nargs="*", default=[], choices=["manipulation", "roundtrip", "dexycb", "pose2sim"]
     )
+    ap.add_argument("--robot", default="primeu", help="robot name or folder (h2h.embodiment.load_robot)")
     args = ap.parse_args()
-    from h2h.embodiment import load_primeu
+    from h2h.embodiment import load_robot
     from h2h.retarget.model import RobotModel
 
-    model = RobotModel.from_embodiment(load_primeu())
+    model = RobotModel.from_embodiment(load_robot(args.robot))
     fps = 30.0
     out: dict = {
         "robot": model.name,

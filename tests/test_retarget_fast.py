@@ -13,11 +13,18 @@ import numpy as np
 import pytest
 
 from h2h.artifacts import Skeleton, hand_slice, keypoint_index
+from h2h.errors import RetargetError
 from h2h.retarget import fast
-from h2h.retarget.calibration import Calibration
+from h2h.retarget.calibration import Calibration, estimate_calibration
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.guard import guard_clip, guard_clip_numpy
-from h2h.retarget.retargeter import Retargeter, retarget_skeleton
+from h2h.retarget.retargeter import (
+    RetargetConfig,
+    Retargeter,
+    _arm_badness,
+    _arm_badness_numpy,
+    retarget_skeleton,
+)
 from h2h.retarget.stages.arm import HAND
 from h2h.retarget.targets import skeleton_targets, skeleton_targets_numpy
 from h2h.retarget.task import PointTask
@@ -110,6 +117,31 @@ def test_lm_kernel_matches_numpy_solve_lm():
     assert np.allclose(r, a.r, atol=1e-12)
 
 
+def test_chained_start_kernel_matches_numpy_and_sequential_solves():
+    """``start_from``: problem b starts from the solution of problem start_from[b] (a warm start
+    along a clip). Kernel == numpy reference == one solve per problem, fed by hand."""
+    m = primeu_model()
+    rng = np.random.default_rng(3)
+    stack, task, q0 = _body_task(m, rng)  # B = 24: chains 0..3 of 6 "frames"
+    prev = np.where(np.arange(stack.B) >= 4, np.arange(stack.B) - 4, -1)  # each chain from its frame before
+    prev[12:16] = -1  # a gap: frame 3 starts from q0 again
+    kw = dict(q_reg=q0, lam=0.0, iterations=15, abs_tol=1e-12, start_from=prev)
+    a = task.solve(q0, stack.lower, stack.upper, **kw)
+    b = task.solve(q0, stack.lower, stack.upper, numpy=True, **kw)
+    assert np.abs(a.q - b.q).max() < 1e-9 and np.allclose(a.cost, b.cost, rtol=1e-9, atol=1e-15)
+    q_seq = np.zeros_like(q0)
+    for f in range(6):  # frame by frame: each frame's start is the previous frame's solution
+        rows = np.arange(4 * f, 4 * f + 4)
+        start = q0[rows] if f in (0, 3) else q_seq[rows - 4]
+        q_init = q0.copy()
+        q_init[rows] = start
+        one = task.solve(q_init, stack.lower, stack.upper, q_reg=q0, iterations=15, abs_tol=1e-12)
+        q_seq[rows] = one.q[rows]
+    assert np.abs(a.q - q_seq).max() < 1e-12
+    with pytest.raises(RetargetError):
+        task.solve(q0, stack.lower, stack.upper, start_from=np.arange(stack.B))  # not before itself
+
+
 def test_targets_kernel_matches_numpy(adversarial_clip):
     m, skel = adversarial_clip
     cal = Calibration(np.array([1.1, 0.9]), np.array([0.95, 1.05]))
@@ -179,3 +211,21 @@ def test_streaming_fast_equals_numpy(adversarial_clip):
             fast.set_enabled(prev)
     for (qa, sa, wa), (qb, sb, wb) in zip(*out, strict=True):
         assert np.abs(qa - qb).max() < 1e-9 and sa == sb and wa == wb
+
+
+def test_arm_badness_kernel_matches_numpy(adversarial_clip):
+    m, skel = adversarial_clip
+    cal = estimate_calibration(skel.positions_m, skel.valid, m)
+    tg = skeleton_targets(skel.positions_m, skel.valid, m, cal)
+    T = skel.num_frames
+    rng = np.random.default_rng(2)
+    cfg = RetargetConfig()
+    for j in range(2):
+        stack = ChainStack([m.body_chains[j]], repeat=T)
+        q = rng.uniform(stack.lower, stack.upper)
+        t = np.arange(T)
+        a = _arm_badness(stack, q, tg, t, j, cfg)
+        b = _arm_badness_numpy(stack, q, tg, t, j, cfg)
+        ok = np.isfinite(b)
+        np.testing.assert_allclose(a[ok], b[ok], rtol=1e-9, atol=1e-9)
+        assert np.array_equal(np.isfinite(a), ok) and ok.sum() > T // 2

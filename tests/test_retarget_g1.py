@@ -3,6 +3,8 @@ joints, no neck, a non-spherical wrist), built from its embodiment's groups and 
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -12,7 +14,10 @@ from h2h.retarget.calibration import Calibration
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.model import NO_NECK_NOTE, RobotModel
 from h2h.retarget.retargeter import RetargetConfig, retarget_skeleton
-from h2h.retarget.stages.hand import HandWeights, hand_targets, solve_hand
+from h2h.retarget.stages import arm as arm_stage
+from h2h.retarget.stages.arm import WRIST, ArmWeights, numeric_arm_seed
+from h2h.retarget.stages.hand import HandWeights, hand_targets, robot_hand_keypoints, solve_hand
+from h2h.retarget.targets import skeleton_targets
 from h2h.retarget.task import PointTask
 from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 from retarget_helpers import finite_difference
@@ -100,6 +105,55 @@ def test_round_trip_on_g1_meets_targets(model, clip):
     assert (labels.status == "ok").mean() > 0.95
     assert labels.joint_names == model.action_order
     assert not any("head" in r for r in labels.status_reason)  # no neck: the head is not followed
+
+
+def test_numeric_arm_seed_warm_starts_along_the_clip(model, clip, monkeypatch):
+    """The G1 arm has no analytic seed: the numeric seed solves frame after frame from the frame
+    before and multi-starts only where there is no frame before (clip start, after a gap). It
+    lands on the robot's own branch on every frame of a robot-made clip."""
+    q, skel = clip
+    cal = Calibration(np.array([0.92, 1.08]), np.array([1.06, 0.94]), "given")
+    tg = skeleton_targets(skel.positions_m, skel.valid, model, cal)
+    multi = []
+    real = arm_stage._multi_start
+    monkeypatch.setattr(arm_stage, "_multi_start", lambda c, f, *a: multi.append(len(f)) or real(c, f, *a))
+    for j in range(2):
+        valid = tg.arm_valid[:, j].copy()
+        valid[40:50] = False  # a gap in the arm's keypoints
+        multi.clear()
+        args = (tg.wrist[:, j], tg.elbow[:, j], tg.hand_R[:, j], valid, tg.palm_valid[:, j], ArmWeights())
+        q_seed = numeric_arm_seed(model.body_chains[j], *args)
+        assert multi == [2]  # the two runs' first frames, nothing else
+        wrist = ChainStack([model.body_chains[j]], repeat=len(q)).fk(q_seed).pos[:, WRIST]
+        assert np.linalg.norm(wrist - tg.wrist[:, j], axis=-1)[valid].max() < 1e-4
+        assert np.abs(q_seed - q[:, model.body_joints(j)])[valid].max() < 0.1  # the true branch
+
+
+def test_hand_stage_keeps_the_grasp_aperture_where_tips_miss(model):
+    """Robot-made hand postures shifted 12 mm sideways: no 6-DoF posture reaches the fingertips,
+    but the thumb-finger distances are those of a posture the hand has. The aperture rows keep
+    them (error down > 2.5x) for a small price in fingertip error; a posture the hand reaches is
+    left as it is."""
+    h = model.hands[1]
+    T = 40
+    stack = ChainStack(list(h.chains), repeat=T)
+    q = np.random.default_rng(0).uniform(stack.lower, stack.upper)
+    kp = robot_hand_keypoints(h, stack.fk(q).pos.reshape(T, 5, h.n_points, 3))  # (T, 21, 3)
+
+    def solve(kp, aperture):  # noqa: ANN001, ANN202 - (aperture error, tip error, q)
+        tg = hand_targets(kp, h, 1.0, frame="given")
+        sol = solve_hand(h, tg, weights=replace(HandWeights(), aperture=aperture))
+        tips = stack.fk(sol.q.reshape(T * 5, h.nv)).pos[:, h.tip_point].reshape(T, 5, 3)
+        gap = lambda x: np.linalg.norm(x[:, 1:] - x[:, :1], axis=-1)  # noqa: E731 - thumb to fingers
+        return np.abs(gap(tips) - gap(tg.tip)).mean(), np.nanmean(sol.tip_error_m), sol.q
+
+    shifted = kp.copy()
+    shifted[:, 1:] += [0.0, 0.012, 0.0]
+    ap_off, tip_off, _ = solve(shifted, 0.0)
+    ap_on, tip_on, _ = solve(shifted, HandWeights().aperture)
+    assert ap_on < ap_off / 2.5 and tip_on < 1.2 * tip_off
+    _, tip_err, q_on = solve(kp, HandWeights().aperture)  # reachable: the pass does not trigger
+    assert tip_err < 1e-3 and np.array_equal(q_on, solve(kp, 0.0)[2])
 
 
 def test_hand_stage_reports_what_6_dof_cannot_reach(model):

@@ -24,29 +24,81 @@ and its Jacobian column is added, times ``jm``, to the column of variable ``jv[c
 - :func:`guard_trajectory` = :func:`h2h.retarget.guard.guard_clip`.
 
 ``H2H_RETARGET_NUMPY=1`` (or :func:`set_enabled`) switches every caller to the numpy path;
-numba missing does the same. Kernels are compiled with ``cache=True`` (first use per machine
-compiles them, later processes load them from ``__pycache__``).
+numba missing does the same. numba itself is imported by the first kernel call, not by importing
+this module (:class:`_Kernel`), so commands that retarget nothing do not load LLVM. Kernels are
+compiled with ``cache=True`` (first use per machine compiles them, later processes load them from
+``__pycache__``).
 """
 
 from __future__ import annotations
 
+import functools
+import importlib.util
 import math
 import os
+import threading
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
-try:  # pragma: no cover - exercised by the import itself
-    from numba import njit
+HAVE_NUMBA = importlib.util.find_spec("numba") is not None
+_KERNELS: list[_Kernel] = []
+_COMPILE_LOCK = threading.Lock()
 
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover
-    HAVE_NUMBA = False
 
-    def njit(*args, **kwargs):  # noqa: ANN002, ANN003, ANN201
-        def wrap(fn):  # noqa: ANN001, ANN202
+class _Kernel:
+    """A function that becomes a numba kernel on its first call.
+
+    Importing numba loads LLVM (about a second of CPU), which ``h2h --help`` and every command
+    that retargets nothing would pay at start-up. So :func:`njit` only records the function;
+    the first call of any kernel imports numba once and turns *every* recorded function into
+    its ``numba.njit`` dispatcher (the names in the defining modules too, so kernels that call
+    kernels resolve to dispatchers when numba compiles them). ``cache=True`` keeps working:
+    later processes load the machine code from ``__pycache__``.
+    """
+
+    def __init__(self, fn: Callable, options: dict[str, Any]):
+        functools.update_wrapper(self, fn)
+        self.py_func = fn
+        self.options = options
+        self.dispatcher: Callable | None = None
+
+    def __call__(self, *args):  # noqa: ANN002, ANN204
+        if self.dispatcher is None:
+            _compile_all()
+        return self.dispatcher(*args)
+
+
+def _compile_all() -> None:
+    """Make every recorded function a numba dispatcher (compiled lazily by numba on first call)."""
+    import numba  # deferred on purpose: see _Kernel
+
+    with _COMPILE_LOCK:
+        pending = [k for k in _KERNELS if k.dispatcher is None]
+        for k in pending:
+            k.dispatcher = numba.njit(**k.options)(k.py_func)
+        for k in pending:  # module globals -> dispatchers, so kernel-to-kernel calls type-check
+            scope = k.py_func.__globals__
+            for name, value in list(scope.items()):
+                if isinstance(value, _Kernel) and value.dispatcher is not None:
+                    scope[name] = value.dispatcher
+
+
+def njit(*args, **options):  # noqa: ANN002, ANN003, ANN201
+    """``numba.njit(**options)`` compiled on first use (see :class:`_Kernel`); without numba the
+    plain Python function."""
+    if args and callable(args[0]):  # bare @njit
+        return njit(**options)(args[0])
+
+    def wrap(fn):  # noqa: ANN001, ANN202
+        if not HAVE_NUMBA:
             return fn
+        kernel = _Kernel(fn, options)
+        _KERNELS.append(kernel)
+        return kernel
 
-        return wrap
+    return wrap
 
 
 _ENABLED = HAVE_NUMBA and os.environ.get("H2H_RETARGET_NUMPY", "") not in ("1", "true", "yes")
@@ -131,38 +183,46 @@ def _jl_inv(phi, out):  # noqa: ANN001, ANN202
 @njit(cache=True)
 def _chain_fk(c, q, T0, T1, T2, jv, jm, jo, F):  # noqa: ANN001, ANN202
     """Frames ``F[0..nj]`` (4x4) of chain ``c`` at variables ``q (n,)``:
-    ``F_{i+1} = F_i (T0 + s T1 + (1-c) T2)`` at angle ``jm q[jv] + jo`` of internal joint ``i``."""
+    ``F_{i+1} = F_i (T0 + s T1 + (1-c) T2)`` at angle ``jm q[jv] + jo`` of internal joint ``i``.
+
+    Every factor is rigid (last row ``0 0 0 1``), so only the top 3 x 4 block is multiplied."""
     n = T0.shape[1]
     for a in range(4):
         for b in range(4):
             F[0, a, b] = 1.0 if a == b else 0.0
-    A = np.empty((4, 4))
+    A = np.empty((3, 4))
     for i in range(n):
         qi = jm[c, i] * q[jv[c, i]] + jo[c, i]
         s, co = math.sin(qi), 1.0 - math.cos(qi)
-        for a in range(4):
+        for a in range(3):
             for b in range(4):
                 A[a, b] = T0[c, i, a, b] + s * T1[c, i, a, b] + co * T2[c, i, a, b]
-        for a in range(4):
-            for b in range(4):
-                acc = 0.0
-                for k in range(4):
-                    acc += F[i, a, k] * A[k, b]
-                F[i + 1, a, b] = acc
+        for a in range(3):
+            f0, f1, f2 = F[i, a, 0], F[i, a, 1], F[i, a, 2]
+            for b in range(3):
+                F[i + 1, a, b] = f0 * A[0, b] + f1 * A[1, b] + f2 * A[2, b]
+            F[i + 1, a, 3] = f0 * A[0, 3] + f1 * A[1, 3] + f2 * A[2, 3] + F[i, a, 3]
+        F[i + 1, 3, 0] = 0.0
+        F[i + 1, 3, 1] = 0.0
+        F[i + 1, 3, 2] = 0.0
+        F[i + 1, 3, 3] = 1.0
 
 
 @njit(cache=True)
 def _points(c, F, link, Tp, P):  # noqa: ANN001, ANN202
-    """Point poses ``P[m] = F[k_m] T_point[m]`` (4x4) of chain ``c``."""
+    """Point poses ``P[m] = F[k_m] T_point[m]`` (4x4, rigid) of chain ``c``."""
     M = link.shape[1]
     for m in range(M):
         k = link[c, m]
-        for a in range(4):
-            for b in range(4):
-                acc = 0.0
-                for j in range(4):
-                    acc += F[k, a, j] * Tp[c, m, j, b]
-                P[m, a, b] = acc
+        for a in range(3):
+            f0, f1, f2 = F[k, a, 0], F[k, a, 1], F[k, a, 2]
+            for b in range(3):
+                P[m, a, b] = f0 * Tp[c, m, 0, b] + f1 * Tp[c, m, 1, b] + f2 * Tp[c, m, 2, b]
+            P[m, a, 3] = f0 * Tp[c, m, 0, 3] + f1 * Tp[c, m, 1, 3] + f2 * Tp[c, m, 2, 3] + F[k, a, 3]
+        P[m, 3, 0] = 0.0
+        P[m, 3, 1] = 0.0
+        P[m, 3, 2] = 0.0
+        P[m, 3, 3] = 1.0
 
 
 @njit(cache=True)
@@ -190,15 +250,49 @@ def fk_points(q, T0, T1, T2, link, Tp, jv, jm, jo):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True)
-def _residual(b, c, q, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_ori, R_t, free, F, P, r, J):  # noqa: C901, ANN001, ANN202, E501 - numba kernel: one flat loop nest, calls would cost in the hot path
-    """``r (m,)`` and ``J (m, n)`` of problem ``b`` (chain ``c``): the point task of
-    :meth:`h2h.retarget.task.PointTask.residual` (columns of the ``n`` variables)."""
-    n = q.shape[0]
-    nj = T0.shape[1]
+def _task_r(b, c, q, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F, P, eo, r):  # noqa: ANN001, ANN202, E501
+    """Residual ``r (m,)`` of problem ``b`` (chain ``c``) at ``q``, the point task of
+    :meth:`h2h.retarget.task.PointTask.residual`; leaves the frames ``F``, point poses ``P`` and
+    the orientation error ``eo`` for :func:`_task_J`. Returns ``||r||^2``."""
     M = link.shape[1]
     R = Cm.shape[1]
     _chain_fk(c, q, T0, T1, T2, jv, jm, jo, F)
     _points(c, F, link, Tp, P)
+    rr = 0.0
+    for k in range(R):
+        wk = w[b, k]
+        for a in range(3):
+            acc = 0.0
+            for m in range(M):
+                acc += Cm[b, k, m] * P[m, a, 3]
+            v = wk * (acc - t[b, k, a])
+            r[3 * k + a] = v
+            rr += v * v
+    if ori >= 0:
+        # e = Log(R^T R*)
+        RtR = np.empty((3, 3))
+        for a in range(3):
+            for e in range(3):
+                RtR[a, e] = (
+                    P[ori, 0, a] * R_t[b, 0, e] + P[ori, 1, a] * R_t[b, 1, e] + P[ori, 2, a] * R_t[b, 2, e]
+                )
+        _so3_log(RtR, eo)
+        wo = w_ori[b]
+        for a in range(3):
+            v = wo * eo[a]
+            r[3 * R + a] = v
+            rr += v * v
+    return rr
+
+
+@njit(cache=True)
+def _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J):  # noqa: C901, ANN001, ANN202 - numba kernel: one flat loop nest
+    """Jacobian ``J (m, n)`` (columns of the ``n`` variables) of the residual :func:`_task_r` just
+    evaluated into ``F``, ``P``, ``eo``."""
+    n = J.shape[1]
+    nj = zl.shape[1]
+    M = link.shape[1]
+    R = Cm.shape[1]
     for row in range(J.shape[0]):
         for i in range(n):
             J[row, i] = 0.0
@@ -209,11 +303,8 @@ def _residual(b, c, q, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_or
             z[i, a] = F[i, a, 0] * zl[c, i, 0] + F[i, a, 1] * zl[c, i, 1] + F[i, a, 2] * zl[c, i, 2]
     for k in range(R):
         wk = w[b, k]
-        for a in range(3):
-            acc = 0.0
-            for m in range(M):
-                acc += Cm[b, k, m] * P[m, a, 3]
-            r[3 * k + a] = wk * (acc - t[b, k, a])
+        if wk == 0.0:
+            continue
         for i in range(nj):
             jx = 0.0
             jy = 0.0
@@ -232,16 +323,8 @@ def _residual(b, c, q, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_or
             J[3 * k, v] += mv * jx
             J[3 * k + 1, v] += mv * jy
             J[3 * k + 2, v] += mv * jz
-    if ori >= 0:
-        # e = Log(R^T R*), de/dq = -J_l^{-1}(e) R^T J_ang
-        RtR = np.empty((3, 3))
-        for a in range(3):
-            for e in range(3):
-                RtR[a, e] = (
-                    P[ori, 0, a] * R_t[b, 0, e] + P[ori, 1, a] * R_t[b, 1, e] + P[ori, 2, a] * R_t[b, 2, e]
-                )
-        eo = np.empty(3)
-        _so3_log(RtR, eo)
+    if ori >= 0 and w_ori[b] != 0.0:
+        # de/dq = -J_l^{-1}(e) R^T J_ang
         Jli = np.empty((3, 3))
         _jl_inv(eo, Jli)
         G = np.empty((3, 3))  # -J_l^{-1} R^T
@@ -251,7 +334,6 @@ def _residual(b, c, q, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_or
         wo = w_ori[b]
         k0 = 3 * R
         for a in range(3):
-            r[k0 + a] = wo * eo[a]
             for i in range(nj):
                 if i < link[c, ori]:
                     J[k0 + a, jv[c, i]] += (
@@ -293,10 +375,13 @@ def _solve_inplace(H, g, x):  # noqa: ANN001, ANN202
 @njit(cache=True)
 def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would cost in the hot path
     q_init, lower, upper, q_reg, lam, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_ori, R_t,
-    free, mu0, iterations, tol, abs_tol, rtol,
+    free, mu0, iterations, tol, abs_tol, rtol, start_from,
 ):  # noqa: ANN001, ANN201
     # fmt: on
-    """Projected LM (see module docstring) for ``B`` point-task problems, one at a time.
+    """Projected LM (see module docstring) for ``B`` point-task problems, one at a time, in order.
+
+    ``start_from (B,)``: problem ``b`` starts from the solution of problem ``start_from[b] < b``
+    when it is ``>= 0`` (a sequential warm start along a clip), else from ``q_init[b]``.
 
     Returns ``q (B, n)``, ``cost (B,)``, ``r (B, m)``, ``cost0 (B,)``, ``ran (B,)`` iterations.
     """
@@ -312,10 +397,13 @@ def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would
     ran = np.zeros(B, np.int64)
     F = np.empty((T0.shape[1] + 1, 4, 4))
     P = np.empty((M, 4, 4))
+    F2 = np.empty((T0.shape[1] + 1, 4, 4))
+    P2 = np.empty((M, 4, 4))
+    eo = np.zeros(3)
+    eo2 = np.zeros(3)
     r = np.empty(m)
     J = np.empty((m, n))
     r2 = np.empty(m)
-    J2 = np.empty((m, n))
     q = np.empty(n)
     qt = np.empty(n)
     H = np.empty((n, n))
@@ -325,12 +413,10 @@ def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would
     for b in range(B):
         c = b % C
         la = lam[b]
+        s = start_from[b]
         for i in range(n):
-            q[i] = min(max(q_init[b, i], lower[b, i]), upper[b, i])
-        _residual(b, c, q, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_ori, R_t, free, F, P, r, J)
-        rr = 0.0
-        for k in range(m):
-            rr += r[k] * r[k]
+            q[i] = min(max(q_init[b, i] if s < 0 else q_out[s, i], lower[b, i]), upper[b, i])
+        rr = _task_r(b, c, q, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F, P, eo, r)
         reg = 0.0
         for i in range(n):
             reg += (q[i] - q_reg[b, i]) ** 2
@@ -338,6 +424,8 @@ def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would
         cost0_out[b] = cost
         mu = mu0
         if rr > abs_tol:
+            # J is evaluated at the current point only when another step is taken from it
+            _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J)
             for it in range(1, iterations + 1):
                 ran[b] = it
                 # H = J^T J + (lam + mu) I,  g = J^T r + lam (q - q_reg)
@@ -346,11 +434,12 @@ def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would
                     for k in range(m):
                         acc += J[k, i] * r[k]
                     g[i] = acc + la * (q[i] - q_reg[b, i])
-                    for j in range(n):
+                    for j in range(i, n):
                         acc = 0.0
                         for k in range(m):
                             acc += J[k, i] * J[k, j]
                         H[i, j] = acc
+                        H[j, i] = acc
                     H[i, i] += la + mu
                 for i in range(n):
                     hold[i] = (q[i] <= lower[b, i] and g[i] > 0) or (q[i] >= upper[b, i] and g[i] < 0)
@@ -366,13 +455,7 @@ def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would
                 for i in range(n):
                     qt[i] = min(max(q[i] - dq[i], lower[b, i]), upper[b, i])
                     step = max(step, abs(qt[i] - q[i]))
-                _residual(
-                    b, c, qt, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_ori, R_t, free, F, P,
-                    r2, J2,
-                )  # fmt: skip
-                rr_t = 0.0
-                for k in range(m):
-                    rr_t += r2[k] * r2[k]
+                rr_t = _task_r(b, c, qt, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F2, P2, eo2, r2)  # noqa: E501
                 reg = 0.0
                 for i in range(n):
                     reg += (qt[i] - q_reg[b, i]) ** 2
@@ -382,7 +465,9 @@ def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would
                 if better:
                     q[:] = qt
                     r[:] = r2
-                    J[:, :] = J2
+                    F, F2 = F2, F
+                    P, P2 = P2, P
+                    eo, eo2 = eo2, eo
                     cost = cost_try
                     rr = rr_t
                     mu = mu / 3.0
@@ -390,10 +475,48 @@ def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would
                     mu = mu * 4.0
                 if (better and step < tol) or small_gain or rr <= abs_tol or mu > 1e8:
                     break
+                if better:
+                    _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J)
         q_out[b] = q
         r_out[b] = r
         cost_out[b] = cost
     return q_out, cost_out, r_out, cost0_out, ran
+
+
+@njit(cache=True)
+def arm_badness(q, T0, T1, T2, link, Tp, jv, jm, jo, wrist_t, R_t, palm_valid, wrist_pt, hand_pt,
+                wrist_mm, palm_deg):  # noqa: ANN001, ANN201, E501
+    """``(F,)`` worse of the wrist error / ``wrist_mm`` and the palm error / ``palm_deg`` of one
+    arm chain at ``q (F, n)`` (the palm only where ``palm_valid``), as
+    :func:`h2h.retarget.retargeter._arm_badness`."""
+    B = q.shape[0]
+    nj = T0.shape[1]
+    M = link.shape[1]
+    out = np.empty(B)
+    F = np.empty((nj + 1, 4, 4))
+    P = np.empty((M, 4, 4))
+    RtR = np.empty((3, 3))
+    e = np.empty(3)
+    for b in range(B):
+        _chain_fk(0, q[b], T0, T1, T2, jv, jm, jo, F)
+        _points(0, F, link, Tp, P)
+        d2 = 0.0
+        for a in range(3):
+            d = P[wrist_pt, a, 3] - wrist_t[b, a]
+            d2 += d * d
+        bad = math.sqrt(d2) * 1e3 / wrist_mm
+        if palm_valid[b]:
+            for a in range(3):
+                for k in range(3):
+                    RtR[a, k] = (
+                        P[hand_pt, 0, a] * R_t[b, 0, k] + P[hand_pt, 1, a] * R_t[b, 1, k]
+                        + P[hand_pt, 2, a] * R_t[b, 2, k]
+                    )  # fmt: skip
+            _so3_log(RtR, e)
+            pe = math.degrees(math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])) / palm_deg
+            bad = max(bad, pe)
+        out[b] = bad
+    return out
 
 
 # --- guard -------------------------------------------------------------------------------------
