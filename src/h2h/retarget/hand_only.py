@@ -21,11 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-<<<<<<< HEAD
 from h2h.artifacts import HAND_KEYPOINTS, Labels
-=======
 from h2h.artifacts.objects import ObjectTrack
->>>>>>> main
 from h2h.atomic import save_npz_atomic
 from h2h.errors import RetargetError
 from h2h.retarget.chain import ChainStack
