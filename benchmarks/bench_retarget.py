@@ -58,7 +58,23 @@ def _stats(x: np.ndarray) -> dict[str, float]:
     }
 
 
-def bench_speed(model, frames: int, fps: float) -> dict:  # noqa: ANN001
+def _anchor_cpu_s() -> float:
+    """CPU seconds of a fixed workload (small numpy calls, as the per-frame path makes, and a
+    few matmuls), timed in the same process: how fast this machine was while it measured."""
+    rng = np.random.default_rng(0)
+    A, x = rng.normal(size=(64, 64)), rng.normal(size=(14, 7))
+    c = time.process_time()
+    for _ in range(20000):
+        np.clip(x, -1.0, 1.0).sum()
+    for _ in range(200):
+        A = A @ A / np.linalg.norm(A)
+    return time.process_time() - c
+
+
+def bench_speed(model, frames: int, fps: float, repeats: int = 3) -> dict:  # noqa: ANN001
+    """Offline and streaming frames/s on one clip: a full warm-up pass first (numba compiles or
+    loads its kernels on first call), then ``repeats`` timed passes; the best CPU time counts
+    (the least disturbed by the other jobs on the machine), all are listed."""
     from h2h.retarget.calibration import Calibration
     from h2h.retarget.retargeter import Retargeter, retarget_skeleton
     from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
@@ -66,33 +82,46 @@ def bench_speed(model, frames: int, fps: float) -> dict:  # noqa: ANN001
     q = synthetic_robot_trajectory(model, frames, fps, seed=0)
     skel = synthetic_skeleton_from_robot(model, q, fps, hand_scale=(0.92, 1.08), arm_scale=(1.06, 0.94))
     retarget_skeleton(skel, model)  # warm-up (imports, caches)
-    labels, w_off, c_off = _timed(lambda: retarget_skeleton(skel, model))
+    off = [_timed(lambda: retarget_skeleton(skel, model)) for _ in range(repeats)]
+    labels = off[0][0]
     cal = Calibration(labels.calibration["hand_scale"], labels.calibration["arm_scale"], "given")
     r = Retargeter(model, cal, fps)
-    r.step(skel.positions_m[0], skel.valid[0])
-    r.reset()
 
-    def stream():
+    def stream(diagnose: bool = True):  # noqa: ANN202
+        r.reset()
         diags = []
         for t in range(frames):
             r.step(skel.positions_m[t], skel.valid[t])
-            diags.append(r.last_diagnostics)
+            if diagnose:
+                diags.append(r.last_diagnostics)
         return diags
 
-    diags, w_st, c_st = _timed(stream)
+    stream()  # warm-up: every kernel the loop calls
+    st = [_timed(stream) for _ in range(repeats)]
+    step_only = [_timed(lambda: stream(False)) for _ in range(repeats)]
+    diags = st[0][0]
     d_st = {k: np.concatenate([d[k] for d in diags]) for k in diags[0]}
     keys = ("fingertip_error_mm", "wrist_error_mm", "palm_orientation_error_deg", "elbow_error_mm")
+    w_off, c_off = min(x[1] for x in off), min(x[2] for x in off)
+    w_st, c_st = min(x[1] for x in st), min(x[2] for x in st)
     return {
         "frames": frames,
+        "repeats": repeats,
+        "anchor_cpu_s": _anchor_cpu_s(),
         "streaming_fps": frames / w_st,
         "streaming_fps_cpu": frames / c_st,
+        "streaming_fps_cpu_all": [frames / x[2] for x in st],
+        "streaming_step_only_fps_cpu": frames / min(x[2] for x in step_only),  # no per-frame diagnostics
         "streaming_latency_frames": r.latency_frames,  # fixed-lag smoother (step t -> frame t-k)
         "offline_fps": frames / w_off,
         "offline_fps_cpu": frames / c_off,
+        "offline_fps_cpu_all": [frames / x[2] for x in off],
         "target_streaming_fps": 1000,
         "target_offline_fps": 5000,
         "ratio_streaming_to_target": frames / w_st / 1000,
         "ratio_offline_to_target": frames / w_off / 5000,
+        "ratio_streaming_cpu_to_target": frames / c_st / 1000,
+        "ratio_offline_cpu_to_target": frames / c_off / 5000,
         "offline_residuals": {k: _stats(labels.diagnostics[k]) for k in keys},
         "streaming_residuals": {k: _stats(d_st[k]) for k in keys},
     }
