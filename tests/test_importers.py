@@ -12,13 +12,18 @@ import numpy as np
 import pytest
 import yaml
 
-from h2h.artifacts import KEYPOINT_NAMES, Skeleton, hand_slice
+from h2h.artifacts import KEYPOINT_NAMES, Labels, Session, Skeleton, hand_slice
 from h2h.capture.video import encode_mp4
 from h2h.cli.main import main
-from h2h.errors import H2HError, ImportFormatError
+from h2h.convert.pipeline import convert_session
+from h2h.dataset.lerobot_v3 import read_info
+from h2h.embodiment import load_primeu
+from h2h.errors import H2HError, ImportFormatError, SessionError
 from h2h.importers import FORMATS, discover, import_source, provenance_of
 from h2h.importers import smpl as smpl_mod
 from h2h.retarget import convention as cv
+from h2h.retarget.hand_only import HAND_ONLY_REASON
+from h2h.retarget.model import RobotModel
 from h2h.synthetic import importer_files as fx
 from h2h.synthetic.capture import synthetic_keypoints
 
@@ -295,9 +300,6 @@ def test_cli_import_and_errors(tmp_path, gt, capsys):
 
 # ----------------------------------------------------------------------------- skeleton sessions
 def test_skeleton_session_yaml_rules(tmp_path):
-    from h2h.artifacts import Session
-    from h2h.errors import SessionError
-
     s = Session.from_dict({"instruction": "x", "skeleton": "skeleton.npz"}, root=tmp_path)
     assert s.skeleton == tmp_path / "skeleton.npz" and s.exo == () and s.calibration_path is None
     assert Session.from_dict(s.to_dict(), root=tmp_path) == s
@@ -308,9 +310,6 @@ def test_skeleton_session_yaml_rules(tmp_path):
 
 
 def test_convert_runs_an_imported_skeleton_session(tmp_path, gt):
-    from h2h.convert.pipeline import convert_session
-    from h2h.dataset.lerobot_v3 import read_info
-
     fx.write_egodex(tmp_path / "0.hdf5", gt)
     encode_mp4(
         tmp_path / "0.mp4",
@@ -330,3 +329,34 @@ def test_convert_runs_an_imported_skeleton_session(tmp_path, gt):
     np.testing.assert_array_equal(Skeleton.load(res.paths["skeleton"]).positions_m, imp.skeleton.positions_m)
     info = read_info(res.paths["dataset"])
     assert info["total_frames"] == T and "observation.images.ego" in info["features"]
+
+
+def test_hand_only_dexycb_converts_with_per_frame_status(tmp_path, gt):
+    """A hand-only source (DexYCB: one hand, no body) is retargeted hand by hand through convert:
+    the hand joints follow the motion, the body holds home, every frame says why it is not ok."""
+    kp = gt.copy()
+    kp[5, hand_slice("right")] = np.nan  # the hand is lost in one frame
+    fx.write_dexycb(tmp_path / "g.pkl", kp, "right")
+    imp = import_source("dexycb", tmp_path / "g.pkl", tmp_path / "imp")
+    res = convert_session(imp.session_path, tmp_path / "conv", stages=("recover", "retarget", "export"))
+    lab = Labels.load(res.paths["labels"])
+    model = RobotModel.from_embodiment(load_primeu())
+    right = model.hand_joints(1)
+    rest = np.setdiff1d(np.arange(model.dof), right)
+    np.testing.assert_array_equal(lab.q[:, rest], np.tile(model.home[rest], (T, 1)))  # body at home
+    assert np.ptp(lab.q[:, right], axis=0).max() > 0.05  # the fingers move with the motion
+    ok = np.arange(T) != 5
+    assert (lab.status[ok] == "degraded").all() and lab.status[5] == "failed"
+    assert all(r.startswith(HAND_ONLY_REASON) for r in lab.status_reason[ok])
+    assert lab.status_reason[5] == "skeleton frame failed" and "no_torso" in lab.reason_codes[5]
+    tips = lab.diagnostics["fingertip_error_mm"]  # (T, 2, 5): no left hand, right hand on target
+    assert np.isnan(tips[:, 0]).all() and np.nanmedian(tips[ok, 1]) < lab.thresholds["fingertip_mm"]
+    assert res.summary["label_verdict"]["verdict"] == "degraded"
+    assert read_info(res.paths["dataset"])["total_frames"] == T
+    # a skeleton with neither a torso nor a complete hand is still an error
+    kp[:, hand_slice("right")] = np.nan
+    kp[0, hand_slice("right")][:5] = gt[0, hand_slice("right")][:5]
+    fx.write_dexycb(tmp_path / "none.pkl", kp, "right")
+    imp = import_source("dexycb", tmp_path / "none.pkl", tmp_path / "imp2")
+    with pytest.raises(H2HError, match="no frame has a torso .* or a complete hand"):
+        convert_session(imp.session_path, tmp_path / "conv2", stages=("recover", "retarget"))

@@ -11,7 +11,11 @@
    a ``<camera>``), one position actuator per action joint (ctrlrange = joint range), one joint
    equality per mimic joint (``q = m q_src + o``), and the ``home`` keyframe.
 3. **scene.xml**: includes the robot and adds a floor at the lowest geom point of the standing
-   posture, lights and the ``front``/``side`` cameras.
+   posture, lights and the ``front``/``side`` cameras. When the robot's meshes are dense (the G1's
+   STL files hold 0.65 M triangles: about 1 s of CPU per software-rendered frame), the scene
+   includes a render copy ``NAME_render.xml`` whose meshes are decimated into ``meshes_render/``
+   (:func:`render_meshes`, at most ``RENDER_MESH_FACES`` triangles each); ``NAME.xml`` keeps the
+   original meshes (measurements, floor height).
 4. **embodiment.yaml**: action order (the mapping's ``action_groups`` concatenated), groups,
    sites, fixed joints, limits (URDF position/velocity/effort; acceleration from the mapping) with
    their source, keyframes. :meth:`h2h.embodiment.Embodiment.from_yaml` loads it.
@@ -27,12 +31,15 @@ import shutil
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import fast_simplification
 import numpy as np
 
 from h2h.atomic import atomic_dir
 from h2h.embodiment.embodiment import Embodiment, _load_yaml, _parse_sites
+from h2h.embodiment.generate import scene_xml
 from h2h.errors import ConfigError, EmbodimentError
 from h2h.kinematics.urdf import freeze_joint, parse_urdf
+from h2h.mujoco_env import import_mujoco
 
 MAPPING_FILE = "mapping.yaml"
 CAMERA_SITES = ("ego_camera", "left_wrist_camera", "right_wrist_camera")
@@ -162,7 +169,7 @@ def _add_actuators_equalities_key(mj_root: ET.Element, emb, mimic: dict) -> None
 
 def _write_keyframes(mj_path: Path, emb, mimic: dict) -> None:  # noqa: ANN001
     """Append ``<keyframe>`` with full qpos vectors (mimic joints at their rule)."""
-    import mujoco
+    mujoco = import_mujoco()
 
     m = mujoco.MjModel.from_xml_path(str(mj_path))
     root = ET.parse(mj_path).getroot()
@@ -184,7 +191,7 @@ def _write_keyframes(mj_path: Path, emb, mimic: dict) -> None:  # noqa: ANN001
 
 def _floor_z(mj_path: Path) -> float:
     """Lowest geom point of the robot at its compiled posture (legs standing) [m]."""
-    import mujoco
+    mujoco = import_mujoco()
 
     m = mujoco.MjModel.from_xml_path(str(mj_path))
     d = mujoco.MjData(m)
@@ -201,35 +208,71 @@ def _floor_z(mj_path: Path) -> float:
     return z
 
 
-def render_scene(name: str, floor_z: float) -> str:
-    """scene.xml: the robot, a floor under its feet, lights and the ``front``/``side`` cameras."""
+#: Triangles per mesh in the render copy (``meshes_render/``); denser meshes are decimated.
+RENDER_MESH_FACES = 1500
+_STL_FACET = np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
+
+
+def _read_binary_stl(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(vertices (V, 3), faces (F, 3))`` of a binary STL, or ``None`` for an ASCII/odd file."""
+    b = path.read_bytes()
+    if len(b) < 84:
+        return None
+    n = int(np.frombuffer(b, np.uint32, 1, 80)[0])
+    if len(b) != 84 + 50 * n:  # ASCII STL (or a truncated file): left as it is
+        return None
+    tri = np.frombuffer(b, _STL_FACET, n, 84)["v"].reshape(-1, 3).astype(np.float64)
+    v, inv = np.unique(tri, axis=0, return_inverse=True)
+    return v, inv.reshape(-1, 3)
+
+
+def _write_binary_stl(path: Path, v: np.ndarray, f: np.ndarray) -> None:
+    tri = v[f]  # (F, 3, 3)
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
+    rec = np.zeros(len(f), _STL_FACET)
+    rec["n"], rec["v"] = nrm, tri
+    header = b"h2h render mesh (decimated)".ljust(80, b" ")
+    path.write_bytes(header + np.uint32(len(f)).tobytes() + rec.tobytes())
+
+
+def render_meshes(folder: Path, mj_path: Path, max_faces: int = RENDER_MESH_FACES) -> str:
+    """Write ``NAME_render.xml``: ``mj_path`` with every mesh over ``max_faces`` triangles replaced
+    by a quadric-decimated copy in ``folder/meshes_render/`` (visual only: the robot's geometry for
+    FK, sites and measurements stays in ``mj_path``). Returns the file the scene includes (the
+    MJCF itself when no mesh needed it)."""
+    root = ET.parse(mj_path).getroot()
+    out = folder / "meshes_render"
+    changed = False
+    for mesh in root.iter("mesh"):
+        file = mesh.get("file")
+        src = folder / file if file else None
+        mesh_data = _read_binary_stl(src) if src is not None and src.suffix.lower() == ".stl" else None
+        if mesh_data is None or len(mesh_data[1]) <= max_faces:
+            continue
+        v, f = mesh_data
+        v2, f2 = fast_simplification.simplify(
+            v.astype(np.float32), f.astype(np.int32), target_reduction=1.0 - max_faces / len(f)
+        )
+        out.mkdir(exist_ok=True)
+        dst = out / (Path(file).stem + ".stl")
+        _write_binary_stl(dst, np.asarray(v2, float), np.asarray(f2, np.int64))
+        mesh.set("file", str(dst.relative_to(folder)))
+        changed = True
+    if not changed:
+        return mj_path.name
+    name = f"{mj_path.stem}_render.xml"
+    ET.indent(root)
+    (folder / name).write_text(ET.tostring(root, encoding="unicode") + "\n")
+    return name
+
+
+def render_scene(name: str, floor_z: float, include: str | None = None) -> str:
+    """scene.xml: the robot (``include``, default ``NAME.xml``), a floor under its feet, lights
+    and the ``front``/``side`` cameras."""
     mid = 0.5 * (floor_z + 0.5)
-    return f"""<mujoco model="{name} scene">
-  <!-- generated by `h2h robot install`; do not edit by hand -->
-  <include file="{name}.xml"/>
-  <statistic center="0.2 0 {_f(mid)}" extent="1.6"/>
-  <visual>
-    <headlight diffuse="0.55 0.55 0.55" ambient="0.35 0.35 0.35" specular="0 0 0"/>
-    <global azimuth="150" elevation="-15" offwidth="1920" offheight="1080"/>
-    <quality shadowsize="0"/>
-  </visual>
-  <asset>
-    <texture type="skybox" builtin="gradient" rgb1="0.55 0.65 0.78" rgb2="0.05 0.07 0.1"
-      width="512" height="3072"/>
-    <texture name="groundplane" type="2d" builtin="checker" mark="edge"
-      rgb1="0.25 0.28 0.32" rgb2="0.18 0.2 0.24" markrgb="0.7 0.7 0.7" width="300" height="300"/>
-    <material name="groundplane" texture="groundplane" texuniform="true" texrepeat="5 5" reflectance="0.1"/>
-  </asset>
-  <worldbody>
-    <light pos="1.5 1.0 2.5" dir="-0.5 -0.3 -1" directional="true" diffuse="0.5 0.5 0.5" castshadow="false"/>
-    <light pos="1.5 -1.5 2.0" dir="-0.4 0.6 -0.6" directional="true" diffuse="0.3 0.3 0.3"
-      castshadow="false"/>
-    <geom name="floor" type="plane" pos="0 0 {_f(floor_z)}" size="0 0 0.05" material="groundplane"/>
-    <camera name="front" pos="2.1 0 0.6" xyaxes="0 1 0 -0.2 0 1" fovy="45"/>
-    <camera name="side" pos="0.25 2.1 0.6" xyaxes="-1 0 0 0 -0.2 1" fovy="45"/>
-  </worldbody>
-</mujoco>
-"""
+    return scene_xml(name, "generated by `h2h robot install`; do not edit by hand", center_z=_f(mid),
+                     extent="1.6", floor_z=_f(floor_z), camera_z="0.6", include=include)
 
 
 def embodiment_dict(mapping: dict, urdf_name: str, emb) -> dict:  # noqa: ANN001 - Embodiment
@@ -293,7 +336,7 @@ def install_robot(
     Raises:
         ConfigError: the mapping or source folder is incomplete.
     """
-    import mujoco
+    mujoco = import_mujoco()
     import yaml
 
     mapping_path = Path(mapping_path)
@@ -343,7 +386,7 @@ def install_robot(
         ET.indent(root)
         mj_path.write_text(ET.tostring(root, encoding="unicode") + "\n")
         _write_keyframes(mj_path, emb, emb.model.mimic)
-        (tmp / "scene.xml").write_text(render_scene(name, _floor_z(mj_path)))
+        (tmp / "scene.xml").write_text(render_scene(name, _floor_z(mj_path), render_meshes(tmp, mj_path)))
         text = yaml.safe_dump(embodiment_dict(mapping, urdf_name, emb), sort_keys=False, width=100)
         (tmp / "embodiment.yaml").write_text(
             "# generated by `h2h robot install`; do not edit by hand\n" + text

@@ -38,7 +38,9 @@ from h2h.kinematics.lie import so3_log
 from h2h.retarget import fast
 from h2h.retarget.calibration import Calibration, estimate_calibration
 from h2h.retarget.chain import ChainStack
+from h2h.retarget.contact import TIP_KEYPOINTS, apply_contacts
 from h2h.retarget.guard import GuardState, guard_clip, guard_step
+from h2h.retarget.hand_only import retarget_hand_only
 from h2h.retarget.model import SIDES, RobotModel
 from h2h.retarget.smooth import (
     CausalSmoother,
@@ -56,7 +58,7 @@ from h2h.retarget.stages.arm import (
     fill_arm_task,
     numeric_arm_seed,
 )
-from h2h.retarget.stages.hand import HandWeights, fill_hand_task, hand_coefficients, hand_seed
+from h2h.retarget.stages.hand import HandWeights, fill_hand_task, hand_coefficients, hand_seed, keep_aperture
 from h2h.retarget.stages.neck_waist import NeckWaistWeights, fill_neck_waist_task
 from h2h.retarget.stages.wrist import WristWeights, guarded_accept
 from h2h.retarget.targets import BodyTargets, skeleton_targets
@@ -196,6 +198,10 @@ class _Stacks:
         # streaming reuses one task per solve: every frame overwrites the same entries
         rows_fused = max(self.hand_points, 2)
         self.fused_task = PointTask.empty(self.all, rows=rows_fused, ori_point=HAND) if fused else None
+        if fused:  # the hand rows' coefficients are constant: written once
+            P = self.hand_points
+            for j in range(2):
+                self.fused_task.C[self.all_hand_rows[:, j], :P, :P] = self.hand_C[j][None]
         self.wrist_task: PointTask | None = None
 
 
@@ -215,12 +221,16 @@ def solve_stages(
     hand_iterations: int,
     body_iterations: int,
     warm: bool,
+    aperture: bool = True,
 ) -> SolveResult:
     """Run hands, arms + neck/waist, and the guarded wrist refinement for ``T`` frames.
 
     Args:
         q_init: ``(T, J)`` start point (previous solution when ``warm``; home otherwise).
         warm: use ``q_init`` as warm start and temporal target; else seed the hands analytically.
+        aperture: the hands also keep their grasp aperture where their fingertips miss
+            (:func:`h2h.retarget.stages.hand.keep_aperture`): on the final offline pass, not on its
+            coarse seed, and not (yet) in streaming, whose per-frame budget it would double.
     """
     T = stacks.T
     if stacks.fused and warm:
@@ -253,6 +263,12 @@ def solve_stages(
         abs_tol=config.tolerance_m**2,
     )
     qh = res.q.reshape(T, 2, 5, nv)
+    if aperture and config.hand.aperture > 0:  # the grasp aperture where the fingertips miss
+        w_tip = max(config.hand.tip, 1e-12)
+        tip = (task.t[:, 0] + res.r[:, :3] / w_tip).reshape(T, 2, 5, 3)  # p = y + r / w on the tip row
+        q0h = q0.reshape(T, 2, 5, nv)
+        for j in range(2):
+            qh[:, j] = keep_aperture(model.hands[j], tg.hands[j], qh[:, j], tip[:, j], q0h[:, j], config.hand)
     for j in range(2):
         model.set_hand_q(q, j, qh[:, j])
     # --- 2 + 4. arms, neck and waist (independent problems, one batched solve) ----------------
@@ -260,8 +276,9 @@ def solve_stages(
     br = stacks.body_rows
     fill_arm_task(task, br[:, :2], tg.wrist, tg.elbow, tg.hand_R, tg.arm_valid, tg.palm_valid, config.arm)
     fill_neck_waist_task(
-        task, br[:, 2], br[:, 3], tg.head_R, tg.torso_R, tg.head_valid, tg.torso_valid, config.neck_waist
-    )
+        task, br[:, 2], br[:, 3], tg.head_R, tg.torso_R, tg.head_valid, tg.torso_valid, config.neck_waist,
+        model.has_neck, model.body_chains[3].n > 0,
+    )  # fmt: skip
     idx = model.body_index  # (4, nb), -1 = padding
     nb = stacks.body.n
     qb0 = np.where(idx[None] >= 0, q_init[:, np.maximum(idx, 0)], 0.0)  # (T, 4, nb)
@@ -313,13 +330,15 @@ def _solve_fused(
     task = stacks.fused_task
     for j in range(2):
         fill_hand_task(
-            task, stacks.all_hand_rows[:, j], model.hands[j], tg.hands[j], config.hand, stacks.hand_C[j]
-        )
+            task, stacks.all_hand_rows[:, j], model.hands[j], tg.hands[j], config.hand, stacks.hand_C[j],
+            coefficients_written=True,
+        )  # fmt: skip
     br = stacks.all_body_rows
     fill_arm_task(task, br[:, :2], tg.wrist, tg.elbow, tg.hand_R, tg.arm_valid, tg.palm_valid, config.arm)
     fill_neck_waist_task(
-        task, br[:, 2], br[:, 3], tg.head_R, tg.torso_R, tg.head_valid, tg.torso_valid, config.neck_waist
-    )
+        task, br[:, 2], br[:, 3], tg.head_R, tg.torso_R, tg.head_valid, tg.torso_valid, config.neck_waist,
+        model.has_neck, model.body_chains[3].n > 0,
+    )  # fmt: skip
     W = stacks.all.n
     q0 = np.where(stacks.all_valid, q_init[:, stacks.all_index], 0.0).reshape(T * 14, W)
     key = (config.hand.lam, config.arm.lam, config.neck_waist.lam)
@@ -407,6 +426,9 @@ def give_way(
     side: int,
     free: np.ndarray | None = None,
     q_start: np.ndarray | None = None,
+    badness: np.ndarray | None = None,
+    out_badness: np.ndarray | None = None,
+    stack: ChainStack | None = None,
 ) -> np.ndarray:
     """The elbow gives way to the wrist and palm: re-solve arm ``side`` on ``frames (F,)`` with
     the elbow as a weak term (``config.give_way.elbow``) and the palm weighted as in the wrist
@@ -415,6 +437,9 @@ def give_way(
 
     ``free (F, n)``: 1.0 for the arm's joints that may move (default all). ``q_start (F, n)``:
     start the solve there instead of the current solution (which it still has to beat).
+    ``badness (F,)``: :func:`_arm_badness` of the current solution when already known;
+    ``out_badness (F,)`` receives the badness after the give-way. ``stack``: a prebuilt
+    ``ChainStack([arm], repeat=F)``.
 
     Returns ``accepted (F,)``; ``q (T, J)`` is updated in place.
     """
@@ -422,7 +447,7 @@ def give_way(
     if len(t) == 0:
         return np.zeros(0, bool)
     arm, joints, j = model.body_chains[side], model.body_joints(side), side
-    stack = ChainStack([arm], repeat=len(t))
+    stack = stack or ChainStack([arm], repeat=len(t))
     q0 = q[t][:, joints]  # (F, n)
     task = PointTask.empty(stack, rows=2, ori_point=HAND)
     w = config.give_way
@@ -441,17 +466,37 @@ def give_way(
         qs, stack.lower, stack.upper, q_reg=qs, lam=config.arm.lam, iterations=config.body_iterations,
         abs_tol=config.tolerance_m**2,
     )  # fmt: skip
-    accepted = _arm_badness(stack, res.q, tg, t, j, config) < _arm_badness(stack, q0, tg, t, j, config) - 1e-3
+    bad_new = _arm_badness(stack, res.q, tg, t, j, config)
+    bad_old = _arm_badness(stack, q0, tg, t, j, config) if badness is None else badness
+    accepted = bad_new < bad_old - 1e-3
     rows = t[accepted]
     q[rows[:, None], joints[None]] = res.q[accepted]
+    if out_badness is not None:
+        out_badness[:] = np.where(accepted, bad_new, bad_old)
     return accepted
 
 
 def _arm_badness(
     stack: ChainStack, qa: np.ndarray, tg: BodyTargets, t: np.ndarray, j: int, config: RetargetConfig
 ) -> np.ndarray:
-    """The worse of wrist and palm error of arm ``j`` at ``qa (F, n)``, relative to the thresholds."""
-    fk = stack.fk(qa)
+    """The worse of wrist and palm error of arm ``j`` at ``qa (F, n)``, relative to the thresholds
+    (compiled :func:`h2h.retarget.fast.arm_badness` when available)."""
+    if fast.enabled() and stack.C == 1:
+        return fast.arm_badness(
+            np.ascontiguousarray(qa, dtype=float), stack.chain_T0, stack.chain_T1, stack.chain_T2,
+            stack.chain_link, stack.chain_T_point, stack.chain_var, stack.chain_mult, stack.chain_off,
+            np.ascontiguousarray(tg.wrist[t, j]), np.ascontiguousarray(tg.hand_R[t, j]),
+            np.ascontiguousarray(tg.palm_valid[t, j]), WRIST, HAND,
+            float(config.wrist_degraded_mm), float(config.orientation_degraded_deg),
+        )  # fmt: skip
+    return _arm_badness_numpy(stack, qa, tg, t, j, config)
+
+
+def _arm_badness_numpy(
+    stack: ChainStack, qa: np.ndarray, tg: BodyTargets, t: np.ndarray, j: int, config: RetargetConfig
+) -> np.ndarray:
+    """:func:`_arm_badness` on the numpy reference path."""
+    fk = stack.fk_numpy(qa)
     we = np.linalg.norm(fk.pos[:, WRIST] - tg.wrist[t, j], axis=-1) * 1e3 / config.wrist_degraded_mm
     pe = _rot_err_deg(fk.rot[:, HAND], tg.hand_R[t, j]) / config.orientation_degraded_deg
     return np.maximum(we, np.where(tg.palm_valid[t, j], pe, 0.0))
@@ -463,17 +508,26 @@ def _give_way(
     q: np.ndarray,
     config: RetargetConfig,
     stacks: list[ChainStack] | None = None,
-) -> None:
+) -> np.ndarray:
     """:func:`give_way` on the frames whose arm misses the wrist or palm by over
     ``config.give_way.trigger`` of its threshold. ``stacks``: per arm, a prebuilt
-    ``ChainStack([arm], repeat=T)`` (streaming reuses them)."""
+    ``ChainStack([arm], repeat=T)`` (streaming reuses them).
+
+    Returns ``badness (T, 2)``: :func:`_arm_badness` of each arm after the give-way."""
     T = q.shape[0]
     every = np.arange(T)
+    out = np.empty((T, 2))
     for j in range(2):
         stack = stacks[j] if stacks is not None else ChainStack([model.body_chains[j]], repeat=T)
         bad = _arm_badness(stack, q[:, model.body_joints(j)], tg, every, j, config)
         frames = np.flatnonzero((bad > config.give_way.trigger) & tg.arm_valid[:, j] & tg.torso_valid)
-        give_way(model, tg, q, config, frames, j)
+        if len(frames):
+            sub = bad[frames]
+            fstack = stack if stacks is not None and len(frames) == T else None
+            give_way(model, tg, q, config, frames, j, badness=sub, out_badness=sub, stack=fstack)
+            bad[frames] = sub
+        out[:, j] = bad
+    return out
 
 
 # --- diagnostics -----------------------------------------------------------------------------
@@ -504,8 +558,7 @@ def compute_diagnostics(
         np.stack([x.tip for x in tg.hands], axis=1), np.stack([x.valid for x in tg.hands], axis=1),
         tg.wrist, tg.elbow, tg.hand_R, tg.head_R, tg.torso_R,
         tg.arm_valid, tg.palm_valid, tg.head_valid, tg.torso_valid,
-        model.hands[0].tip_point, WRIST, ELBOW, HAND,
-        np.stack([hm.wrist_pos for hm in model.hands]).astype(float),
+        model.hands[0].tip_point, WRIST, ELBOW, HAND, model.hand_kernel_arrays[2],
     )  # fmt: skip
     f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
     return {
@@ -589,8 +642,22 @@ class _Causes(NamedTuple):
     tip_out_of_reach: np.ndarray  # (T, 2, 5)
 
 
-def _cause_inputs(model: RobotModel, q_raw: np.ndarray, tg: BodyTargets, stacks: _Stacks) -> _Causes:
-    raw = compute_diagnostics(model, q_raw, tg, stacks)
+def _cause_inputs(
+    model: RobotModel, q_raw: np.ndarray, tg: BodyTargets, stacks: _Stacks, frames: np.ndarray | None = None
+) -> _Causes:
+    """The raw solution's diagnostics, its joint limits and the targets' reach. ``frames``: the
+    only frames whose causes are read (the off-target ones); the raw diagnostics of the others are
+    NaN (not computed: they are FK of the whole clip again)."""
+    if frames is None:
+        raw = compute_diagnostics(model, q_raw, tg, stacks)
+    else:
+        sub = BodyTargets(*(_take(a, frames) for a in tg))
+        sub_stacks = stacks if fast.enabled() else _Stacks(model, len(frames))  # numpy path: sized stacks
+        raw_sub = compute_diagnostics(model, q_raw[frames], sub, sub_stacks)
+        raw = {}
+        for k, v in raw_sub.items():
+            raw[k] = np.full((len(q_raw),) + v.shape[1:], np.nan, v.dtype)
+            raw[k][frames] = v
     lim = (q_raw <= model.lower + 1e-4) | (q_raw >= model.upper - 1e-4)  # (T, J)
     at_limit = np.stack(
         [lim[:, model.body_joints(j)].any(1) | lim[:, model.hand_joints(j)].any(1) for j in range(2)], 1
@@ -608,11 +675,11 @@ def _cause_inputs(model: RobotModel, q_raw: np.ndarray, tg: BodyTargets, stacks:
 
 def _off_target(diag: dict[str, np.ndarray], config: RetargetConfig) -> np.ndarray:
     """``(T,)`` some wrist, fingertip or palm error is over its threshold."""
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore"):  # NaN (no target) compares False
         return (
-            (np.nan_to_num(diag["wrist_error_mm"]) > config.wrist_degraded_mm).any(1)
-            | (np.nan_to_num(diag["fingertip_error_mm"]) > config.fingertip_degraded_mm).any((1, 2))
-            | (np.nan_to_num(diag["palm_orientation_error_deg"]) > config.orientation_degraded_deg).any(1)
+            (diag["wrist_error_mm"] > config.wrist_degraded_mm).any(1)
+            | (diag["fingertip_error_mm"] > config.fingertip_degraded_mm).any((1, 2))
+            | (diag["palm_orientation_error_deg"] > config.orientation_degraded_deg).any(1)
         )
 
 
@@ -621,6 +688,31 @@ def _cause(bad: np.ndarray, raw_bad: np.ndarray, at_limit: np.ndarray, far: np.n
     return np.select(
         [far, raw_bad & at_limit, raw_bad], ["reach", "joint_limits", "solver"], "rate_limits"
     )
+
+
+def _all_clean(
+    diag: dict[str, np.ndarray], tg: BodyTargets, skel_status: np.ndarray, config: RetargetConfig,
+    has_neck: bool,
+) -> bool:
+    """No frame meets any condition :func:`frame_status` marks (a superset of them: ``False``
+    only means "run the full attribution")."""
+    if not (np.all(skel_status == "ok") and tg.torso_valid.all() and tg.arm_valid.all()):
+        return False
+    if not (tg.root_from_hips.all() and all(h.valid.all() for h in tg.hands)):
+        return False
+    if has_neck and not tg.head_valid.all():
+        return False
+    if _off_target(diag, config).any():
+        return False
+    corr = diag.get("guard_correction_rad")
+    if corr is not None and (corr > config.guard_degraded_rad).any():
+        return False
+    vel, acc = diag.get("velocity_clamped"), diag.get("acceleration_clamped")
+    if corr is None and vel is not None and acc is not None and (vel.any() or acc.any()):
+        return False
+    level = diag.get("smoothing_level")
+    return not (level is not None and config.smooth_min_cutoff_hz > 0 and level.size
+                and (level >= config.smooth_steps - 1 - 1e-6).any())  # fmt: skip
 
 
 def frame_status(
@@ -645,6 +737,21 @@ def frame_status(
     active"), an acceleration clamp ("acceleration bound active"), or neither (the guard is still
     catching up after an earlier clamp).
     """
+    T = len(skel_status)
+    if _all_clean(diag, tg, skel_status, config, has_neck):  # nothing to mark (streaming, mostly)
+        return np.full(T, "ok"), np.full(T, "", dtype=str), np.full(T, "", dtype=str)
+    return _frame_status_marked(diag, tg, skel_status, config, causes, has_neck)
+
+
+def _frame_status_marked(
+    diag: dict[str, np.ndarray],
+    tg: BodyTargets,
+    skel_status: np.ndarray,
+    config: RetargetConfig,
+    causes: _Causes | None,
+    has_neck: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`frame_status`: every condition marked, frame by frame."""
     T = len(skel_status)
     status = np.full(T, "ok", dtype=object)
     reasons: list[list[str]] = [[] for _ in range(T)]
@@ -798,16 +905,22 @@ def _model_of(emb) -> RobotModel:  # noqa: ANN001
     return emb if isinstance(emb, RobotModel) else RobotModel.from_embodiment(emb)
 
 
-def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels:  # noqa: ANN001
+def retarget_skeleton(skel, emb, config: RetargetConfig | None = None, objects=None) -> Labels:  # noqa: ANN001
     """Offline batch retargeting of a :class:`h2h.artifacts.Skeleton` to :class:`Labels`.
 
     Args:
         skel: the skeleton (validated on construction/load).
         emb: an :class:`h2h.embodiment.Embodiment` or a prebuilt :class:`RobotModel`.
         config: :class:`RetargetConfig`.
+        objects: optional :class:`h2h.artifacts.objects.ObjectTrack` values in the skeleton's
+            world frame: contact fingertips are moved onto their surfaces before the hand
+            targets are built (:mod:`h2h.retarget.contact`; diagnostic ``contact_shift_mm
+            (T, 2, 5)``). ``None`` changes nothing.
 
     Raises:
-        RetargetError: no frame has a torso (shoulders), or the calibration is implausible.
+        RetargetError: no frame has a torso (shoulders) or a complete hand, or the calibration
+            is implausible. A skeleton with hands and no torso in any frame is retargeted hand by
+            hand (:func:`h2h.retarget.hand_only.retarget_hand_only`: the body holds home).
     """
     config = config or RetargetConfig()
     model = _model_of(emb)
@@ -820,9 +933,10 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
         )
     valid = skel.valid & (skel.frame_status != "failed")[:, None]
     calib = config.calibration or estimate_calibration(skel.positions_m, valid, model)
-    tg = skeleton_targets(skel.positions_m, valid, model, calib)
-    if not tg.torso_valid.any():
-        raise RetargetError("no frame has both shoulders visible; cannot build a torso frame to retarget")
+    positions, shift = apply_contacts(skel.positions_m, skel.keypoint_names, objects)
+    tg = skeleton_targets(positions, valid, model, calib)
+    if not tg.torso_valid.any():  # no body at all: a hand-only source (DexYCB, MANO) or nothing
+        return retarget_hand_only(skel, model, config)
     stacks = _Stacks(model, T)
     stride = config.coarse_stride
     if stride > 1 and T >= 4 * stride:
@@ -841,6 +955,7 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
             config.hand.iterations,
             config.body_iterations,
             warm=False,
+            aperture=False,
         )
         q_init = _interpolate_valid(model, idx, sol_c.q, tg_c, T)
         sol = solve_stages(
@@ -885,7 +1000,10 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None) -> Labels
         guard_correction_rad=np.abs(q - q_smooth).astype(np.float32),
         **extra,
     )
-    causes = _cause_inputs(model, q_raw, tg, stacks) if _off_target(diag, config).any() else None
+    if objects:
+        diag["contact_shift_mm"] = (shift[:, _TIP_INDEX] * 1e3).reshape(T, 2, 5).astype(np.float32)
+    off = np.flatnonzero(_off_target(diag, config))
+    causes = _cause_inputs(model, q_raw, tg, stacks, off) if off.size else None
     status, reason, codes = frame_status(diag, tg, skel.frame_status, config, causes, model.has_neck)
     return Labels(
         joint_names=model.action_order,
@@ -955,6 +1073,11 @@ def _recover_rate_limited(
         extra["feasibility_correction_rad"], np.abs(out - base).astype(np.float32)
     )
     return out
+
+
+_TIP_INDEX = np.array(
+    [KEYPOINT_NAMES.index(f"{s}_hand_{n}") for s in SIDES for n in TIP_KEYPOINTS], np.int64
+)  # (10,) fingertip keypoints, left then right
 
 
 def _keypoint_names() -> tuple[str, ...]:
@@ -1046,12 +1169,13 @@ class Retargeter:
                 cfg.stream_hand_iterations if warm else cfg.hand.iterations,
                 cfg.stream_body_iterations if warm else cfg.body_iterations,
                 warm=warm,
+                aperture=False,
             )
             q, acc = sol.q, sol.wrist_accepted
             if cfg.give_way.enabled:
-                _give_way(m, tg, q, cfg, self._arm_stacks)
+                bad = _give_way(m, tg, q, cfg, self._arm_stacks)
                 if warm:
-                    self._reseed_arms(tg, q)
+                    self._reseed_arms(tg, q, bad[0])
             # parts without targets hold the previous solution
             for j in range(2):
                 if not tg.hands[j].valid.all():
@@ -1072,24 +1196,24 @@ class Retargeter:
         self._last_raw = q[0].copy()
         return self._emit(q[0])
 
-    def _reseed_arms(self, tg: BodyTargets, q: np.ndarray) -> None:
+    def _reseed_arms(self, tg: BodyTargets, q: np.ndarray, badness: np.ndarray) -> None:
         """A warm-started arm still off target (it can stay in the wrong branch: streaming cannot
         choose the branch over the clip) is re-solved from this frame's analytic seed and kept
-        only if that is better (guarded, :func:`give_way`)."""
+        only if that is better (guarded, :func:`give_way`). ``badness (2,)``: each arm's
+        :func:`_arm_badness` at ``q`` (from :func:`_give_way`)."""
         m, cfg = self.model, self.config
         for j in range(2):
-            if not (tg.arm_valid[0, j] and tg.torso_valid[0]):
-                continue
-            stack = self._arm_stacks[j]
-            bad = _arm_badness(stack, q[:, m.body_joints(j)], tg, np.zeros(1, np.int64), j, cfg)
-            if bad[0] <= 1.0:
+            if not (tg.arm_valid[0, j] and tg.torso_valid[0]) or badness[j] <= 1.0:
                 continue
             seed = arm_seed(
                 m.body_chains[j], self._stacks.hand_rest_R[j], m.shoulder_pos[j],
                 tg.elbow[:, j], tg.wrist[:, j], tg.hand_R[:, j],
             )  # fmt: skip
             if seed is not None:
-                give_way(m, tg, q, cfg, np.zeros(1, np.int64), j, q_start=seed)
+                give_way(
+                    m, tg, q, cfg, np.zeros(1, np.int64), j, q_start=seed, badness=badness[j : j + 1],
+                    stack=self._arm_stacks[j],
+                )  # fmt: skip
 
     def _emit(self, q_raw: np.ndarray) -> np.ndarray:
         """Fixed-lag smoothing, causal smoothing and the guard for the frame ``k`` steps back."""
