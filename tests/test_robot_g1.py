@@ -38,6 +38,26 @@ def test_g1_folder_is_built_without_copying_meshes(g1_robot, emb):
     assert emb.acceleration_limit[i] == pytest.approx(22.685)
 
 
+def test_g1_scene_renders_decimated_meshes_and_mjcf_keeps_the_originals(g1_robot, emb):
+    """0.65 M triangles of STL cost ~1 s per software-rendered frame: the scene includes a render
+    copy with decimated meshes; the MJCF (FK checks, measurements) keeps the original files."""
+    import xml.etree.ElementTree as ET
+    from pathlib import Path
+
+    from h2h.embodiment.importer import RENDER_MESH_FACES, _read_binary_stl
+    from h2h.replay.render import SceneRenderer
+
+    assert 'include file="g1_brainco_render.xml"' in (g1_robot / "scene.xml").read_text()
+    files = [m.get("file") for m in ET.parse(g1_robot / "g1_brainco.xml").getroot().iter("mesh")]
+    assert files and all(f.startswith("meshes/") for f in files)
+    faces = lambda p: len(_read_binary_stl(p)[1])  # noqa: E731
+    dense = list((g1_robot / "meshes_render").glob("*.stl"))
+    src = {Path(f).stem: g1_robot / f for f in files}
+    assert dense and all(RENDER_MESH_FACES < faces(src[p.stem]) > faces(p) for p in dense)
+    r = SceneRenderer(emb.scene_path, emb.action_order, 32, 24)
+    assert r.model.nmeshface < 0.25 * sum(faces(g1_robot / f) for f in files)
+
+
 def test_g1_mjcf_sites_match_our_fk_with_mimic_rule(emb):
     import mujoco
 
@@ -96,3 +116,26 @@ def test_unknown_robot_is_a_clear_error(tmp_path, capsys):
         load_robot(tmp_path)
     assert main(["robot", "info", "--robot", "nope"]) == 1
     assert "unknown robot 'nope'" in capsys.readouterr().err
+
+
+def test_mujoco_imported_for_a_robot_build_still_renders_headless(tmp_path):
+    """MuJoCo picks its GL backend on first import. A fresh process that first compiles/measures
+    a robot (as `--robot g1_brainco` does on first use) and then renders a replay frame must not
+    be left on GLFW (no display here): every MuJoCo import defaults MUJOCO_GL to egl."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "from h2h.embodiment import load_primeu\n"
+        "from h2h.embodiment.measure import measure_mjcf\n"
+        "from h2h.replay.render import SceneRenderer\n"
+        "emb = load_primeu()\n"
+        "measure_mjcf(emb.mjcf_path)\n"  # MuJoCo's first import: not from the renderer
+        "rgb = SceneRenderer(emb.scene_path, emb.action_order, 64, 48).render(emb.keyframes[\"home\"])\n"
+        "print(rgb.shape, int(rgb.max()))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "PYOPENGL_PLATFORM")}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-800:]
+    assert out.stdout.split("\n")[0].startswith("(48, 64, 3)") and int(out.stdout.split()[-1]) > 0

@@ -40,6 +40,7 @@ from h2h.retarget.calibration import Calibration, estimate_calibration
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.contact import TIP_KEYPOINTS, apply_contacts
 from h2h.retarget.guard import GuardState, guard_clip, guard_step
+from h2h.retarget.hand_only import retarget_hand_only
 from h2h.retarget.model import SIDES, RobotModel
 from h2h.retarget.smooth import (
     CausalSmoother,
@@ -57,7 +58,7 @@ from h2h.retarget.stages.arm import (
     fill_arm_task,
     numeric_arm_seed,
 )
-from h2h.retarget.stages.hand import HandWeights, fill_hand_task, hand_coefficients, hand_seed
+from h2h.retarget.stages.hand import HandWeights, fill_hand_task, hand_coefficients, hand_seed, keep_aperture
 from h2h.retarget.stages.neck_waist import NeckWaistWeights, fill_neck_waist_task
 from h2h.retarget.stages.wrist import WristWeights, guarded_accept
 from h2h.retarget.targets import BodyTargets, skeleton_targets
@@ -220,12 +221,16 @@ def solve_stages(
     hand_iterations: int,
     body_iterations: int,
     warm: bool,
+    aperture: bool = True,
 ) -> SolveResult:
     """Run hands, arms + neck/waist, and the guarded wrist refinement for ``T`` frames.
 
     Args:
         q_init: ``(T, J)`` start point (previous solution when ``warm``; home otherwise).
         warm: use ``q_init`` as warm start and temporal target; else seed the hands analytically.
+        aperture: the hands also keep their grasp aperture where their fingertips miss
+            (:func:`h2h.retarget.stages.hand.keep_aperture`): on the final offline pass, not on its
+            coarse seed, and not (yet) in streaming, whose per-frame budget it would double.
     """
     T = stacks.T
     if stacks.fused and warm:
@@ -258,6 +263,12 @@ def solve_stages(
         abs_tol=config.tolerance_m**2,
     )
     qh = res.q.reshape(T, 2, 5, nv)
+    if aperture and config.hand.aperture > 0:  # the grasp aperture where the fingertips miss
+        w_tip = max(config.hand.tip, 1e-12)
+        tip = (task.t[:, 0] + res.r[:, :3] / w_tip).reshape(T, 2, 5, 3)  # p = y + r / w on the tip row
+        q0h = q0.reshape(T, 2, 5, nv)
+        for j in range(2):
+            qh[:, j] = keep_aperture(model.hands[j], tg.hands[j], qh[:, j], tip[:, j], q0h[:, j], config.hand)
     for j in range(2):
         model.set_hand_q(q, j, qh[:, j])
     # --- 2 + 4. arms, neck and waist (independent problems, one batched solve) ----------------
@@ -265,8 +276,9 @@ def solve_stages(
     br = stacks.body_rows
     fill_arm_task(task, br[:, :2], tg.wrist, tg.elbow, tg.hand_R, tg.arm_valid, tg.palm_valid, config.arm)
     fill_neck_waist_task(
-        task, br[:, 2], br[:, 3], tg.head_R, tg.torso_R, tg.head_valid, tg.torso_valid, config.neck_waist
-    )
+        task, br[:, 2], br[:, 3], tg.head_R, tg.torso_R, tg.head_valid, tg.torso_valid, config.neck_waist,
+        model.has_neck, model.body_chains[3].n > 0,
+    )  # fmt: skip
     idx = model.body_index  # (4, nb), -1 = padding
     nb = stacks.body.n
     qb0 = np.where(idx[None] >= 0, q_init[:, np.maximum(idx, 0)], 0.0)  # (T, 4, nb)
@@ -324,8 +336,9 @@ def _solve_fused(
     br = stacks.all_body_rows
     fill_arm_task(task, br[:, :2], tg.wrist, tg.elbow, tg.hand_R, tg.arm_valid, tg.palm_valid, config.arm)
     fill_neck_waist_task(
-        task, br[:, 2], br[:, 3], tg.head_R, tg.torso_R, tg.head_valid, tg.torso_valid, config.neck_waist
-    )
+        task, br[:, 2], br[:, 3], tg.head_R, tg.torso_R, tg.head_valid, tg.torso_valid, config.neck_waist,
+        model.has_neck, model.body_chains[3].n > 0,
+    )  # fmt: skip
     W = stacks.all.n
     q0 = np.where(stacks.all_valid, q_init[:, stacks.all_index], 0.0).reshape(T * 14, W)
     key = (config.hand.lam, config.arm.lam, config.neck_waist.lam)
@@ -629,8 +642,22 @@ class _Causes(NamedTuple):
     tip_out_of_reach: np.ndarray  # (T, 2, 5)
 
 
-def _cause_inputs(model: RobotModel, q_raw: np.ndarray, tg: BodyTargets, stacks: _Stacks) -> _Causes:
-    raw = compute_diagnostics(model, q_raw, tg, stacks)
+def _cause_inputs(
+    model: RobotModel, q_raw: np.ndarray, tg: BodyTargets, stacks: _Stacks, frames: np.ndarray | None = None
+) -> _Causes:
+    """The raw solution's diagnostics, its joint limits and the targets' reach. ``frames``: the
+    only frames whose causes are read (the off-target ones); the raw diagnostics of the others are
+    NaN (not computed: they are FK of the whole clip again)."""
+    if frames is None:
+        raw = compute_diagnostics(model, q_raw, tg, stacks)
+    else:
+        sub = BodyTargets(*(_take(a, frames) for a in tg))
+        sub_stacks = stacks if fast.enabled() else _Stacks(model, len(frames))  # numpy path: sized stacks
+        raw_sub = compute_diagnostics(model, q_raw[frames], sub, sub_stacks)
+        raw = {}
+        for k, v in raw_sub.items():
+            raw[k] = np.full((len(q_raw),) + v.shape[1:], np.nan, v.dtype)
+            raw[k][frames] = v
     lim = (q_raw <= model.lower + 1e-4) | (q_raw >= model.upper - 1e-4)  # (T, J)
     at_limit = np.stack(
         [lim[:, model.body_joints(j)].any(1) | lim[:, model.hand_joints(j)].any(1) for j in range(2)], 1
@@ -891,7 +918,9 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None, objects=N
             (T, 2, 5)``). ``None`` changes nothing.
 
     Raises:
-        RetargetError: no frame has a torso (shoulders), or the calibration is implausible.
+        RetargetError: no frame has a torso (shoulders) or a complete hand, or the calibration
+            is implausible. A skeleton with hands and no torso in any frame is retargeted hand by
+            hand (:func:`h2h.retarget.hand_only.retarget_hand_only`: the body holds home).
     """
     config = config or RetargetConfig()
     model = _model_of(emb)
@@ -906,8 +935,8 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None, objects=N
     calib = config.calibration or estimate_calibration(skel.positions_m, valid, model)
     positions, shift = apply_contacts(skel.positions_m, skel.keypoint_names, objects)
     tg = skeleton_targets(positions, valid, model, calib)
-    if not tg.torso_valid.any():
-        raise RetargetError("no frame has both shoulders visible; cannot build a torso frame to retarget")
+    if not tg.torso_valid.any():  # no body at all: a hand-only source (DexYCB, MANO) or nothing
+        return retarget_hand_only(skel, model, config)
     stacks = _Stacks(model, T)
     stride = config.coarse_stride
     if stride > 1 and T >= 4 * stride:
@@ -926,6 +955,7 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None, objects=N
             config.hand.iterations,
             config.body_iterations,
             warm=False,
+            aperture=False,
         )
         q_init = _interpolate_valid(model, idx, sol_c.q, tg_c, T)
         sol = solve_stages(
@@ -972,7 +1002,8 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None, objects=N
     )
     if objects:
         diag["contact_shift_mm"] = (shift[:, _TIP_INDEX] * 1e3).reshape(T, 2, 5).astype(np.float32)
-    causes = _cause_inputs(model, q_raw, tg, stacks) if _off_target(diag, config).any() else None
+    off = np.flatnonzero(_off_target(diag, config))
+    causes = _cause_inputs(model, q_raw, tg, stacks, off) if off.size else None
     status, reason, codes = frame_status(diag, tg, skel.frame_status, config, causes, model.has_neck)
     return Labels(
         joint_names=model.action_order,
@@ -1138,6 +1169,7 @@ class Retargeter:
                 cfg.stream_hand_iterations if warm else cfg.hand.iterations,
                 cfg.stream_body_iterations if warm else cfg.body_iterations,
                 warm=warm,
+                aperture=False,
             )
             q, acc = sol.q, sol.wrist_accepted
             if cfg.give_way.enabled:
