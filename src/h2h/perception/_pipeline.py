@@ -13,7 +13,7 @@ from h2h.artifacts.view_keypoints import NUM_KEYPOINTS
 from h2h.errors import NoPersonFoundError, PerceptionError
 from h2h.native_log import quiet_native_logs
 from h2h.perception.backend import Box
-from h2h.perception.config import Frame, PerceptionConfig
+from h2h.perception.config import Frame, PerceptionConfig, check_rgb_frame
 from h2h.perception.mask import PersonMasker, mask_from_probability, reject_outside_mask
 from h2h.perception.registry import backend_options, make_backend
 from h2h.perception.tracking import DemonstratorTracker, PersonFinder, choose_demonstrator
@@ -60,17 +60,6 @@ def _run_view(  # noqa: C901 - the per-frame detector loop; tracker, masker and 
     if not buffer:
         raise PerceptionError(f"camera {camera!r}: no frames to detect keypoints in")
 
-    def check(rgb: np.ndarray, index: int) -> None:
-        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
-            raise PerceptionError(
-                f"camera {camera!r} frame {index}: expected (H, W, 3) uint8 RGB, got {rgb.shape} {rgb.dtype}"
-            )
-        if rgb.shape[1] != W or rgb.shape[0] != H:
-            raise PerceptionError(
-                f"camera {camera!r} frame {index}: image is {rgb.shape[1]}x{rgb.shape[0]}, "
-                f"expected {W}x{H} (width x height); check the calibration's image_size"
-            )
-
     backend = make_backend(cfg.backend, **backend_options(cfg))
     resources.append(backend)
     finder: PersonFinder | None = None
@@ -106,7 +95,7 @@ def _run_view(  # noqa: C901 - the per-frame detector loop; tracker, masker and 
     t0 = time.perf_counter()
     picks = sorted(set(np.linspace(0, len(buffer) - 1, max(1, cfg.acquire_frames)).round().astype(int)))
     for i in picks:
-        check(buffer[i][2], buffer[i][0])
+        check_rgb_frame(buffer[i][2], buffer[i][0], camera, H, W)
     frames_boxes = [find(buffer[i][2]) for i in picks]
     chosen, tracks = choose_demonstrator(frames_boxes, W, H, seed)
     tracker = (
@@ -164,7 +153,7 @@ def _run_view(  # noqa: C901 - the per-frame detector loop; tracker, masker and 
         if item is None:
             break
         frame_index, t, rgb = item
-        check(rgb, frame_index)
+        check_rgb_frame(rgb, frame_index, camera, H, W)
         n += 1
         if tracker is None:
             if n % cfg.reacquire_every == 0:

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from h2h.errors import ConfigError, UnknownNameError
+from h2h.errors import ConfigError, PerceptionError, UnknownNameError
 from h2h.perception.registry import BACKENDS
 
 #: Person-mask sources -> (default threshold, default dilation as a fraction of the box height).
@@ -117,4 +117,17 @@ class PerceptionConfig:
         """The dilation fraction in use (the per-source default when ``mask_dilate_frac`` is None)."""
         return (
             self.mask_dilate_frac if self.mask_dilate_frac is not None else MASK_SOURCES[self.mask_source][1]
+        )
+
+
+def check_rgb_frame(rgb: np.ndarray, index: int, camera: str, H: int, W: int) -> None:
+    """Raise :class:`PerceptionError` unless ``rgb`` is an ``(H, W, 3)`` uint8 RGB frame."""
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise PerceptionError(
+            f"camera {camera!r} frame {index}: expected (H, W, 3) uint8 RGB, got {rgb.shape} {rgb.dtype}"
+        )
+    if rgb.shape[1] != W or rgb.shape[0] != H:
+        raise PerceptionError(
+            f"camera {camera!r} frame {index}: image is {rgb.shape[1]}x{rgb.shape[0]}, "
+            f"expected {W}x{H} (width x height); check the calibration's image_size"
         )

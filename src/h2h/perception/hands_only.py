@@ -25,6 +25,7 @@ import numpy as np
 
 from h2h.artifacts import KEYPOINT_NAMES, ViewKeypoints, hand_slice
 from h2h.errors import NoPersonFoundError, PerceptionError
+from h2h.perception.config import check_rgb_frame
 from h2h.perception.mediapipe_backend import _hand_indices, _landmarks_array
 
 SIDES = ("left", "right")
@@ -54,11 +55,7 @@ def _detect_frames(
             if item is None:
                 break
             i, t, rgb = item
-            if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8 or rgb.shape[:2] != (H, W):
-                raise PerceptionError(
-                    f"camera {camera!r} frame {i}: expected ({H}, {W}, 3) uint8 RGB, "
-                    f"got {rgb.shape} {rgb.dtype}; check the calibration's image_size"
-                )
+            check_rgb_frame(rgb, i, camera, H, W)
             t0 = time.perf_counter()
             res = hands.process(rgb)
             tm["hands"] += time.perf_counter() - t0
