@@ -120,3 +120,32 @@ def test_cli_hand_keypoints_in_millimetres_is_rejected(tmp_path, capsys):
 
 def test_skeleton_roundtrip_file_is_synthetic(skeleton_path):
     assert Skeleton.load(skeleton_path).source == "synthetic"
+
+
+@pytest.mark.parametrize("hands_only", [False, True])
+def test_retarget_progress_counts_frames_and_changes_nothing(hands_only):
+    """The progress callback is told frames done, monotone up to T, and the labels are the same
+    to the bit with and without it (whole body: coarse seed + solve; hands only: hand by hand)."""
+    import dataclasses
+
+    from h2h.artifacts import HAND_KEYPOINTS
+    from h2h.retarget.retargeter import retarget_skeleton
+
+    m = primeu_model()
+    T = 48  # >= 4 x coarse_stride: the coarse-to-fine path
+    skel = synthetic_skeleton_from_robot(m, synthetic_robot_trajectory(m, T, 30.0, seed=4), 30.0)
+    if hands_only:  # no torso in any frame: retargeted hand by hand
+        names = [f"{s}_hand_{n}" for s in ("left", "right") for n in HAND_KEYPOINTS]
+        hand = np.isin(skel.keypoint_names, names)
+        skel = dataclasses.replace(skel, valid=skel.valid & hand[None])
+    seen: list[int] = []
+    with_cb = retarget_skeleton(skel, m, progress=seen.append)
+    without = retarget_skeleton(skel, m)
+    assert seen[-1] == T and all(0 < a < b for a, b in zip(seen, seen[1:], strict=False))
+    assert len(seen) >= (3 if hands_only else 4)  # several steps, not 0 -> T
+    assert np.array_equal(with_cb.q, without.q) and np.array_equal(with_cb.status, without.status)
+    assert with_cb.diagnostics.keys() == without.diagnostics.keys()
+    for k, v in with_cb.diagnostics.items():
+        assert np.array_equal(v, without.diagnostics[k], equal_nan=True), k
+    if hands_only:
+        assert all("no_torso" in c for c in with_cb.reason_codes)  # it did take the hand-only path

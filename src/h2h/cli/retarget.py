@@ -121,10 +121,11 @@ def register(app: typer.Typer) -> None:
 
             skel = Skeleton.load(skeleton)
             cfg = RetargetConfig() if smooth_hz is None else RetargetConfig(smooth_cutoff_hz=smooth_hz)
-            with progress() as bar:  # one batch solve over every frame: no per-frame steps to show
-                task = bar.add_task("retarget (batch solve)", total=skel.num_frames)
-                labels = retarget_skeleton(skel, model, cfg, objects=objects)
-                bar.update(task, completed=skel.num_frames)
+            with progress() as bar:  # frames, advanced as the batched stages finish
+                task = bar.add_task("retarget", total=skel.num_frames)
+                labels = retarget_skeleton(
+                    skel, model, cfg, objects=objects, progress=lambda n: bar.update(task, completed=n)
+                )
             labels.save(out)
             diag = {k: v for k, v in labels.diagnostics.items() if np.asarray(v).dtype != bool}
             rates = {

@@ -403,8 +403,10 @@ def _robot_digest(emb: Embodiment) -> str:
 
 
 def _run_retarget(ctx: RunContext, d: Path) -> int:
-    ctx.note("retarget", 0, ctx.skeleton.num_frames)  # one batch solve over all frames: no finer steps
-    lab = retarget_skeleton(ctx.skeleton, ctx.embodiment, ctx.config.retarget or RetargetConfig())
+    T = ctx.skeleton.num_frames
+    ctx.note("retarget", 0, T)  # frames, advanced as the batched stages finish
+    lab = retarget_skeleton(ctx.skeleton, ctx.embodiment, ctx.config.retarget or RetargetConfig(),
+                            progress=lambda n: ctx.note("retarget", n, T))
     lab.save(d / "labels.npz")
     ctx.note("retarget", lab.num_frames, lab.num_frames)
     return lab.num_frames

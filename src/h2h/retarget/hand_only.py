@@ -29,6 +29,7 @@ from h2h.retarget.chain import ChainStack
 from h2h.retarget.contact import TIP_KEYPOINTS, apply_contacts, hand_keypoint_names
 from h2h.retarget.guard import guard_clip
 from h2h.retarget.model import SIDES
+from h2h.retarget.progress import FrameProgress, StageProgress
 from h2h.retarget.smooth import project_feasible, smooth_offline
 from h2h.retarget.stages.hand import (
     HAND_INDEX,
@@ -40,6 +41,7 @@ from h2h.retarget.stages.hand import (
 )
 
 SCHEMA_VERSION = "h2h.hand_labels/1"
+_HAND_SHARE = 0.475  # of retarget_hand_only's time, per hand (the per-frame statuses: the last 5 %)
 
 
 @dataclass
@@ -207,7 +209,9 @@ def retarget_hand_keypoints(
 HAND_ONLY_REASON = "hand-only source: no torso, body and arm joints hold home"
 
 
-def retarget_hand_only(skel, model, config=None) -> Labels:  # noqa: ANN001 - Skeleton, RobotModel, RetargetConfig
+def retarget_hand_only(  # noqa: ANN001 - Skeleton, RobotModel, RetargetConfig
+    skel, model, config=None, progress: FrameProgress | None = None
+) -> Labels:
     """Labels of a skeleton with hand keypoints and no torso (DexYCB, MANO, a hands-only view).
 
     Each hand with keypoints is retargeted alone (:func:`retarget_hand_keypoints`, palm frame,
@@ -216,6 +220,8 @@ def retarget_hand_only(skel, model, config=None) -> Labels:  # noqa: ANN001 - Sk
     reason, code ``no_torso``, ``reach`` for an unreachable fingertip), ``failed`` where no hand
     has keypoints (or the skeleton frame failed). ``diagnostics["fingertip_error_mm"]`` is
     ``(T, 2, 5)`` (NaN for a hand without keypoints), as for whole-body labels.
+    ``progress``: called with the frames done so far as each hand finishes (a hand solves every
+    frame at once) and ``T`` when the labels are built.
 
     Raises:
         RetargetError: no frame has a complete hand.
@@ -229,10 +235,12 @@ def retarget_hand_only(skel, model, config=None) -> Labels:  # noqa: ANN001 - Sk
     hand_status = np.full((T, 2), "failed", dtype=object)
     hand_reason = np.full((T, 2), "", dtype=object)
     skel_ok = np.asarray(skel.frame_status) != "failed"
+    report = StageProgress(progress, T)
     for j, side in enumerate(SIDES):
         k = [names.index(f"{side}_hand_{n}") for n in HAND_KEYPOINTS]
         present = skel.valid[:, k].all(axis=1) & skel_ok  # (T,)
         if not present.any():
+            report.share(_HAND_SHARE * (j + 1))
             continue
         kp = np.where(present[:, None, None], skel.positions_m[:, k], np.nan)  # (T, 21, 3)
         hand = model.hands[j]
@@ -246,12 +254,13 @@ def retarget_hand_only(skel, model, config=None) -> Labels:  # noqa: ANN001 - Sk
         lim[:, cols], vel[:, cols] = res.limit_active, res.velocity_clamped
         acc[:, cols] = res.acceleration_clamped
         hand_status[:, j], hand_reason[:, j] = res.status, res.status_reason
+        report.share(_HAND_SHARE * (j + 1))
     if (hand_status == "failed").all():
         raise RetargetError(
             "no frame has a torso (both shoulders) or a complete hand (21 keypoints); nothing to retarget"
         )
     status, reason, codes = _hand_only_status(hand_status, hand_reason, skel_ok)
-    return Labels(
+    labels = Labels(
         joint_names=model.action_order,
         timestamps_s=skel.timestamps_s,
         q=q,
@@ -270,6 +279,8 @@ def retarget_hand_only(skel, model, config=None) -> Labels:  # noqa: ANN001 - Sk
         },
         session_sha256=skel.session_sha256,
     )
+    report.share(1.0)
+    return labels
 
 
 def _hand_only_status(

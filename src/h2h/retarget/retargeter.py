@@ -42,6 +42,7 @@ from h2h.retarget.contact import TIP_KEYPOINTS, apply_contacts
 from h2h.retarget.guard import GuardState, guard_clip, guard_step
 from h2h.retarget.hand_only import retarget_hand_only
 from h2h.retarget.model import SIDES, RobotModel
+from h2h.retarget.progress import FrameProgress, StageProgress
 from h2h.retarget.smooth import (
     CausalSmoother,
     FixedLagSmoother,
@@ -905,7 +906,9 @@ def _model_of(emb) -> RobotModel:  # noqa: ANN001
     return emb if isinstance(emb, RobotModel) else RobotModel.from_embodiment(emb)
 
 
-def retarget_skeleton(skel, emb, config: RetargetConfig | None = None, objects=None) -> Labels:  # noqa: ANN001
+def retarget_skeleton(
+    skel, emb, config: RetargetConfig | None = None, objects=None, progress: FrameProgress | None = None,  # noqa: ANN001
+) -> Labels:
     """Offline batch retargeting of a :class:`h2h.artifacts.Skeleton` to :class:`Labels`.
 
     Args:
@@ -916,6 +919,8 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None, objects=N
             world frame: contact fingertips are moved onto their surfaces before the hand
             targets are built (:mod:`h2h.retarget.contact`; diagnostic ``contact_shift_mm
             (T, 2, 5)``). ``None`` changes nothing.
+        progress: called with the frames done so far (monotone, ending at ``T``) as the stages
+            finish (:mod:`h2h.retarget.progress`); it changes nothing in the result.
 
     Raises:
         RetargetError: no frame has a torso (shoulders) or a complete hand, or the calibration
@@ -936,7 +941,9 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None, objects=N
     positions, shift = apply_contacts(skel.positions_m, skel.keypoint_names, objects)
     tg = skeleton_targets(positions, valid, model, calib)
     if not tg.torso_valid.any():  # no body at all: a hand-only source (DexYCB, MANO) or nothing
-        return retarget_hand_only(skel, model, config)
+        return retarget_hand_only(skel, model, config, progress=progress)
+    report = StageProgress(progress, T)
+    report.stage("targets")
     stacks = _Stacks(model, T)
     stride = config.coarse_stride
     if stride > 1 and T >= 4 * stride:
@@ -958,6 +965,7 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None, objects=N
             aperture=False,
         )
         q_init = _interpolate_valid(model, idx, sol_c.q, tg_c, T)
+        report.stage("seed")
         sol = solve_stages(
             model, tg, q_init, config, stacks, config.hand.iterations, config.body_iterations, warm=True
         )
@@ -966,6 +974,7 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None, objects=N
         sol = solve_stages(
             model, tg, q_init, config, stacks, config.hand.iterations, config.body_iterations, warm=False
         )
+    report.stage("solve")
     q = sol.q
     if config.give_way.enabled:
         _give_way(model, tg, q, config)
@@ -991,6 +1000,7 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None, objects=N
         floor = extra["smoothing_level"] >= config.smooth_steps - 1 - 1e-6
         vel |= floor
         acc |= floor
+    report.stage("smooth")
     diag = compute_diagnostics(model, q, tg, stacks)
     diag.update(
         limit_active=lim,
@@ -1005,7 +1015,7 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None, objects=N
     off = np.flatnonzero(_off_target(diag, config))
     causes = _cause_inputs(model, q_raw, tg, stacks, off) if off.size else None
     status, reason, codes = frame_status(diag, tg, skel.frame_status, config, causes, model.has_neck)
-    return Labels(
+    labels = Labels(
         joint_names=model.action_order,
         timestamps_s=skel.timestamps_s,
         q=q,
@@ -1020,6 +1030,8 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None, objects=N
         calibration=calib.to_arrays(),
         session_sha256=skel.session_sha256,  # labels stay bound to the session of their skeleton
     )
+    report.stage("status")
+    return labels
 
 
 def _make_feasible(
