@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -113,6 +115,21 @@ def test_verbose_flag_is_accepted_anywhere():
 
 
 # --- progress -------------------------------------------------------------------------------
+@pytest.mark.skipif(shutil.which("make") is None, reason="make not installed")
+def test_make_setup_shows_pip_progress_and_a_line_per_stage(tmp_path):
+    """The first `make demo` / `make test` is not silent: every pip install shows its progress and
+    each setup stage prints a line with the seconds so far (a dry run: nothing is installed)."""
+    root = Path(__file__).resolve().parents[1]
+    run = subprocess.run(["make", "-n", "-B", "setup", f"VENV={tmp_path / 'venv'}"], cwd=root,
+                         capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    lines = run.stdout.splitlines()
+    pips = [ln for ln in lines if "pip install" in ln and not ln.startswith("echo")]
+    assert len(pips) >= 3 and all("--progress-bar on" in ln and " -q" not in ln for ln in pips), pips
+    stages = [ln for ln in lines if "==> [setup" in ln]
+    assert len(stages) == len(pips) + 1 and all(" s)" in ln for ln in stages[1:]), stages
+
+
 def test_detection_progress_counts_every_frame_across_worker_processes(tmp_path):
     from h2h.perception import PerceptionConfig
     from h2h.recovery.pipeline import detect_views
@@ -154,6 +171,53 @@ def test_tables_do_not_wrap_at_80_columns_off_a_terminal(monkeypatch, capsys):
     assert "{" not in text and "'ok'" not in text  # no raw Python dicts
 
 
+def test_per_view_table_says_when_keypoints_were_given_not_detected():
+    """The demo's known SYNTHETIC 2D keypoints are coverage, not a measured detection rate."""
+    from h2h.cli._tables import per_view_table
+
+    rates = {"cam0": {"body": 1.0}, "cam1": {"body": 0.5}}
+    assert per_view_table(rates, ["cam0", "cam1"]).title.startswith("keypoint coverage per view (given")
+    assert per_view_table(rates).title == "detection rate per view"
+    mixed = per_view_table(rates, ["cam1"])
+    assert "* = given 2D keypoint file, not detected" in mixed.title
+    assert list(mixed.columns[0].cells) == ["cam0", "cam1 *"]
+
+
+def test_multi_robot_summary_gives_every_robots_verdict(monkeypatch, capsys):
+    """`convert --robot A --robot B`: the end-of-run summary prints each robot's label verdict,
+    frames per reason and residuals (not only the first robot's); the run status is the worst."""
+    from h2h.artifacts.labels import clip_verdict
+    from h2h.cli._tables import print_convert_summary
+    from h2h.console import make_console
+    from h2h.convert.pipeline import ConvertResult, _run_verdict
+
+    monkeypatch.delenv("COLUMNS", raising=False)
+    T = 10
+    ok = clip_verdict(np.full(T, "ok"))
+    degraded = clip_verdict(np.array(["ok"] * 4 + ["degraded"] * 6), np.array([""] * 4 + ["reach"] * 6))
+    robots = {
+        "robot_a": {"label_status": ok["status"], "label_verdict": ok, "notes": [],
+                    "residual_medians": {"wrist_error_mm": 1.5}},
+        "robot_b": {"label_status": degraded["status"], "label_verdict": degraded, "notes": ["has no neck"],
+                    "residual_medians": {"wrist_error_mm": 7.25}},
+    }  # fmt: skip
+    summary = {"frames": T, "fps": 30.0, "skeleton_status": {"ok": T}, "label_status": ok["status"],
+               "label_verdict": ok, "robots": robots}  # fmt: skip
+    assert _run_verdict(summary) == "degraded"  # not the first robot's "ok"
+    assert _run_verdict({"label_verdict": ok}) == "ok" and _run_verdict({}) is None
+    print_convert_summary(make_console(), ConvertResult(Path("out"), {}, [], summary))
+    text = capsys.readouterr().out
+    assert "label verdict robot_a (labels stage): ok: 100.0% of frames ok" in text
+    assert "label verdict robot_b (labels stage): degraded: 40.0% of frames ok" in text
+    assert "labels (robot_a)" in text and "labels (robot_b)" in text  # one status row per robot
+    reach = next(line for line in text.splitlines() if "reach" in line)  # frames per reason, per robot
+    assert [c.strip() for c in reach.split("│")[2:4]] == ["0", "6"], reach
+    wrist = next(line for line in text.splitlines() if "wrist_error_mm" in line)  # residuals, per robot
+    assert "1.5" in wrist and "7.25" in wrist
+    assert "note (robot_b): has no neck" in text
+    assert "{" not in text
+
+
 # --- report ---------------------------------------------------------------------------------
 def _labels(T: int = 30):
     from h2h.artifacts import Labels
@@ -170,12 +234,37 @@ def test_report_title_is_the_task_with_thresholds_and_video_links(tmp_path):
     _labels().save(out / "labels.npz")
     (out / "summary.json").write_text(json.dumps({"instruction": "pour the tea into the cup"}))
     (out / "replay.mp4").write_bytes(b"\x00")  # only linked, never read
-    html = build_report(find_episodes(out), out / "report.html").read_text()
+    stills = lambda lab, idx: [np.full((24, 32, 3), 200, np.uint8) for _ in idx]  # noqa: E731
+    html = build_report(find_episodes(out), out / "report.html", robot_view=stills).read_text()
     assert "<title>h2h quality report: pour the tea into the cup</title>" in html
+    assert "<h3>Robot frames (kinematic replay)</h3><img" in html  # robot frames are shown
     assert ">out<" not in html and "report: out" not in html  # not the folder name
     assert "href='replay.mp4'" in html and "<video" in html
     assert "dashed: status threshold" in html
     assert default_thresholds()["wrist_error_mm"] > 0
+
+
+def test_report_progress_counts_frames_plot_by_plot(tmp_path):
+    from h2h.report.html import build_report, find_episodes
+
+    out = tmp_path / "out"
+    _labels(30).save(out / "a" / "labels.npz")
+    _labels(20).save(out / "b" / "labels.npz")
+    calls: list[tuple[int, int]] = []
+    episodes = find_episodes(out)
+    build_report(episodes, out / "report.html", progress=lambda d, t: calls.append((d, t)))
+    done = [d for d, _ in calls]
+    assert {t for _, t in calls} == {50} and done[0] == 0 and done[-1] == 50 and done == sorted(done)
+    assert len(set(done)) >= 9  # 0, then 5 steps per episode (4 plots + the episode's end), not 0 -> 50
+    assert episodes[0].labels.num_frames in done  # the first episode's frames once it is done
+
+
+def test_report_draws_no_empty_residual_panel():
+    from h2h.report.html import residual_panels
+
+    lab = _labels()
+    lab.diagnostics["head_orientation_error_deg"] = np.full(lab.num_frames, np.nan)  # a robot without a neck
+    assert [k for k, _ in residual_panels(lab)] == ["wrist_error_mm"]
 
 
 def test_report_residual_plot_draws_the_threshold():

@@ -279,30 +279,60 @@ def test_pipeline_report_renders_in_headless_chromium(demo, tmp_path):
     assert int(m.group(2)) >= 3 and m.group(1) == m.group(2)  # recovery, residuals, limits plots all decode
 
 
-def test_one_session_to_two_robots(demo, g1_robot, tmp_path):
-    """`h2h convert SESSION --robot primeu --robot g1_brainco`: the recovered skeleton is reused
-    (cache hit), and each robot gets its labels, dataset, replays and recording in OUT/<robot>/."""
+def test_one_session_to_two_robots(demo, g1_robot, tmp_path, monkeypatch, capsys):
+    """`h2h convert SESSION --robot primeu --robot g1_brainco`: the recovered skeleton and PrimeU's
+    own stages are reused (cache hits: the demo converted PrimeU with the same config), each robot
+    gets its labels, dataset, replays and recording in OUT/<robot>/, the retarget bar counts frames,
+    and the end-of-run summary (JSON and text) gives every robot's label verdict."""
+    import functools
+
+    import h2h.cli.convert as cli_convert
     from h2h.artifacts import Labels
     from h2h.cli.main import main
+    from h2h.convert.pipeline import ConvertConfig
     from h2h.embodiment import load_robot
     from h2h.retarget.model import NO_NECK_NOTE
 
+    # the CLI with the demo fixture's (small) output sizes, so the PrimeU entries it filled are hits
+    monkeypatch.setattr(cli_convert, "ConvertConfig", functools.partial(ConvertConfig, **SMALL))
+    make_bar, notes = cli_convert._bar, []
+
+    def recording_bar():  # the CLI's own bar, and a record of what it was told
+        bar, note = make_bar()
+        return bar, lambda stage, done, total: (notes.append((stage, done, total)), note(stage, done, total))
+
+    monkeypatch.setattr(cli_convert, "_bar", recording_bar)
     out = tmp_path / "multi"
-    shutil.copytree(demo.convert.out_dir, out)  # with its .cache: recovery is not run again
-    rc = main(["convert", str(demo.session_path), "-o", str(out), "--robot", "primeu",
-               "--robot", str(g1_robot), "--json"])  # fmt: skip
-    assert rc == 0
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["stages"]["recover"]["cached"] is True
+    shutil.copytree(demo.convert.out_dir / ".cache", out / ".cache")  # recovery is not run again
+    argv = ["convert", str(demo.session_path), "-o", str(out), "--robot", "primeu", "--robot", str(g1_robot)]
+    assert main([*argv, "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["robots"] == json.loads((out / "summary.json").read_text())["robots"]
+    for stage in ("recover", "retarget@primeu", "export@primeu", "replay@primeu", "recording@primeu"):
+        assert summary["stages"][stage]["cached"] is True, stage
+    assert summary["stages"]["retarget@g1_brainco"]["cached"] is False
+    g1_retarget = [done for stage, done, _ in notes if stage == "retarget@g1_brainco"]
+    assert g1_retarget[-1] == 15 and len(set(g1_retarget)) >= 4 and g1_retarget == sorted(g1_retarget)
     assert set(summary["robots"]) == {"primeu", "g1_brainco"}
     assert NO_NECK_NOTE in summary["robots"]["g1_brainco"]["notes"]
+    verdicts = {name: r["label_verdict"]["verdict"] for name, r in summary["robots"].items()}
+    order = ("failed", "degraded", "ok")
+    assert summary["status"] == min(verdicts.values(), key=order.index)  # the worst robot's verdict
     for name in ("primeu", "g1_brainco"):
         emb = load_robot(name)
         lab = Labels.load(out / name / "labels.npz")
         assert lab.robot == name and lab.joint_names == emb.action_order and lab.num_frames == 15
+        assert summary["robots"][name]["label_verdict"] == lab.verdict
         info = json.loads((out / name / "dataset" / "meta" / "info.json").read_text())
         assert info["robot_type"] == name
         assert info["features"]["observation.state"]["names"] == list(emb.action_order)
         assert _n_frames(out / name / "replay.mp4")[0] == 15
         assert (out / name / "side_by_side.mp4").is_file() and (out / name / "recording.rrd").is_file()
     assert not (out / "g1_brainco" / "skeleton.npz").exists()  # one skeleton for both
+    html = (out / "report.html").read_text()  # one report, each robot's episode with its own stills
+    assert "robot <code>primeu</code>" in html and "robot <code>g1_brainco</code>" in html
+    assert html.count("<h3>Robot frames (kinematic replay)</h3><img") == 2
+    assert main(argv) == 0  # every stage a cache hit now: the text summary
+    text = capsys.readouterr().out
+    for name, verdict in verdicts.items():
+        assert f"label verdict {name} (labels stage): {verdict}" in text

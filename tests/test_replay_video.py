@@ -36,9 +36,12 @@ def test_replay_video_frames_match_direct_render(tmp_path, emb):
     from h2h.replay.video import write_replay_video
 
     lab = _labels(emb)
-    res = write_replay_video(lab, tmp_path / "replay.mp4", width=160, height=120, embodiment=emb)
+    calls: list[tuple[int, int]] = []
+    res = write_replay_video(lab, tmp_path / "replay.mp4", width=160, height=120, embodiment=emb,
+                             progress=lambda d, t: calls.append((d, t)))  # fmt: skip
     frames = _decode(res.path)
     assert res.frames == lab.num_frames == len(frames)
+    assert calls == [(t + 1, lab.num_frames) for t in range(lab.num_frames)]  # progress counts frames
     assert frames[0].shape == (120, 320, 3)  # front | side
     assert not list(tmp_path.glob(".*tmp*"))
     with SceneRenderer(emb.scene_path, emb.action_order, 160, 120) as r:
@@ -49,6 +52,15 @@ def test_replay_video_frames_match_direct_render(tmp_path, emb):
     # the arm moves: first and last frames differ clearly, in the region of the robot
     moved = np.abs(frames[0][40:].astype(int) - frames[-1][40:].astype(int)).mean()
     assert moved > 1.0
+
+
+def test_side_by_side_portrait_views_keep_their_width():
+    from h2h.replay.video import exo_panel_height
+
+    assert exo_panel_height([(1920, 1080)], 360, 360) == 360  # landscape: the given height
+    ph = exo_panel_height([(1080, 1920), (1920, 1080)], 360, 360)  # a portrait view among them
+    assert ph == 640 and round(1080 * ph / 1920) == 360  # 360 px wide, not 202
+    assert exo_panel_height([(641, 1000)], 10, 10) % 2 == 0  # even (H.264)
 
 
 def test_match_frames():

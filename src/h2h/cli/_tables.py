@@ -107,23 +107,55 @@ def print_convert_summary(out: Console, result) -> None:
         out.print(per_view_table(s["detection_rate"], s.get("keypoint_files") or ()))
     if s.get("reprojection_px_median"):
         out.print(reprojection_table(s["reprojection_px_median"], s.get("loo_reprojection_px_median") or {}))
-    if s.get("residual_medians"):
-        out.print(mapping_table("median IK residuals", s["residual_medians"], "residual", "median"))
-    out.print(status_table({"skeleton": s.get("skeleton_status"), "labels": s.get("label_status")}))
-    print_verdict(out, s.get("label_verdict"))
-    for name, r in (s.get("robots") or {}).items():  # `convert --robot A --robot B`: one line each
-        out.print(f"robot {name}: labels {r.get('label_status')}")
-        for note in r.get("notes", []):
-            out.print(f"  note: {note}")
+    robots = s.get("robots") or {}  # `convert --robot A --robot B`: each robot's labels, none left out
+    if not robots:
+        if s.get("residual_medians"):
+            out.print(mapping_table("median IK residuals", s["residual_medians"], "residual", "median"))
+        out.print(status_table({"skeleton": s.get("skeleton_status"), "labels": s.get("label_status")}))
+        print_verdict(out, s.get("label_verdict"))
+    else:
+        rows = {"skeleton": s.get("skeleton_status")}
+        rows.update({f"labels ({name})": r.get("label_status") for name, r in robots.items()})
+        out.print(status_table(rows))
+        residuals = {name: r.get("residual_medians") or {} for name, r in robots.items()}
+        if any(residuals.values()):
+            out.print(columns_table("median IK residuals", residuals, "residual"))
+        reasons = {name: (r.get("label_verdict") or {}).get("reasons") or {} for name, r in robots.items()}
+        if any(reasons.values()):
+            out.print(columns_table("label frames per reason", reasons, "reason", missing="0"))
+        for name, r in robots.items():
+            print_verdict(out, r.get("label_verdict"), robot=name, reasons=False)
+            for note in r.get("notes", []):
+                out.print(f"  note ({escape(name)}): {escape(note)}")
     out.print(mapping_table("outputs", {k: str(p) for k, p in result.paths.items()}, "output", "path"))
 
 
-def print_verdict(out: Console, verdict: Mapping[str, Any] | None) -> None:
-    """The labels' own per-clip verdict (:func:`h2h.artifacts.labels.clip_verdict`), as it says."""
+def columns_table(
+    title: str, columns: Mapping[str, Mapping[str, Any]], key: str, missing: str = "-"
+) -> Table:
+    """One row per key, one column per name (``{"robot_a": {"wrist_error_mm": 1.2}, ...}``)."""
+    keys: list[str] = []
+    for values in columns.values():
+        keys.extend(k for k in values if k not in keys)
+    t = Table(title=escape(title))
+    t.add_column(key)
+    for name in columns:
+        t.add_column(escape(name), justify="right")
+    for k in keys:
+        t.add_row(str(k), *(fmt(v[k]) if k in v else missing for v in columns.values()))
+    return t
+
+
+def print_verdict(
+    out: Console, verdict: Mapping[str, Any] | None, robot: str | None = None, reasons: bool = True
+) -> None:
+    """The labels' own per-clip verdict (:func:`h2h.artifacts.labels.clip_verdict`), as it says
+    (``robot``: whose labels, when a run has several robots; ``reasons``: the frames per reason too)."""
     if not verdict:
         return
     ok = verdict.get("ok_fraction")
     share = f": {100 * ok:.1f}% of frames ok" if isinstance(ok, float | int) else ""
-    out.print(f"label verdict (labels stage): [bold]{escape(str(verdict.get('verdict')))}[/]{share}")
-    if verdict.get("reasons"):
+    whose = f" {escape(robot)}" if robot else ""
+    out.print(f"label verdict{whose} (labels stage): [bold]{escape(str(verdict.get('verdict')))}[/]{share}")
+    if reasons and verdict.get("reasons"):
         out.print(mapping_table("label frames per reason", verdict["reasons"], "reason", "frames"))

@@ -1,6 +1,6 @@
 """``OUT/.cache`` of ``h2h convert``: entries linked (not copied) into ``OUT``, and pruning.
 
-Each stage writes its outputs into ``OUT/.cache/<stage>-<key[:16]>/`` (see
+Each stage writes its outputs into ``OUT/.cache/<stage>[@<robot>]-<key[:16]>/`` (see
 :mod:`h2h.convert.pipeline`); :func:`link_into` puts them in ``OUT`` as hard links, so a
 finished conversion holds one copy of each output on disk, not two. Every h2h writer replaces a
 file by renaming a new one over it (:mod:`h2h.atomic`), never by writing into it, so a linked

@@ -20,10 +20,11 @@ Caching. Every stage has a key
 where ``inputs`` are the bytes of the session files the stage reads, ``config`` the ``repr`` of its
 frozen options and ``code`` the source text of the packages it runs (so editing the code
 invalidates the cache). A stage's outputs are first written whole into
-``out_dir/.cache/<stage>-<key[:16]>/`` (atomic folder), then hard-linked into ``out_dir`` (atomic
-per file; copied where the file system cannot link), so the cache costs no second copy of the
-outputs. A rerun finds the entries of the stages that completed and only runs from the first
-stage whose key changed or whose entry is missing, so a run that failed at stage s resumes at s.
+``out_dir/.cache/<stage>-<key[:16]>/`` (``<stage>@<robot>-...`` for the per-robot stages, with one
+robot or several; atomic folder), then hard-linked into ``out_dir`` (atomic per file; copied where
+the file system cannot link), so the cache costs no second copy of the outputs. A rerun finds
+the entries of the stages that completed and only runs from the first stage whose key changed or
+whose entry is missing, so a run that failed at stage s resumes at s.
 Entries no run refers to any more are removed by ``h2h cache prune OUT``
 (:func:`h2h.convert.cache.prune`).
 
@@ -44,7 +45,9 @@ the cause; outputs of earlier stages are complete and unchanged (writes are atom
 ``summary.json``: ``run`` is ``completed`` or ``failed``; ``status`` is ``failed`` when a stage
 failed, else the labels' clip verdict (``ok`` only when every label frame is ok, ``degraded``
 when some are not; :func:`h2h.artifacts.labels.clip_verdict`), with ``label_verdict`` giving the
-ok fraction and the frames per reason code.
+ok fraction and the frames per reason code. With several robots ``status`` is the worst robot's
+verdict, ``robots[<robot>]`` holds each robot's ``label_status``, ``label_verdict``,
+``residual_medians`` and notes, and the top-level ``label_*`` fields are the first robot's.
 """
 
 from __future__ import annotations
@@ -276,7 +279,7 @@ class RunContext:
     out: Path
     config: ConvertConfig
     robots: list[Embodiment]
-    note: ProgressFn
+    progress: ProgressFn
     summary: dict[str, Any]
     embodiment: Embodiment | None = None
     sub: str = ""
@@ -297,6 +300,12 @@ class RunContext:
         self.embodiment = embodiment
         self.sub = f"{embodiment.name}/" if self.multi else ""
         self.labels = self.labels_by_robot.get(embodiment.name)
+
+    def note(self, stage: str, done: int, total: int) -> None:
+        """Progress of ``stage``; a per-robot stage of a several-robot run is ``<stage>@<robot>``
+        (one bar per robot, never two robots' frames on one bar)."""
+        row = _BY_NAME.get(stage)
+        self.progress(self.tag(stage, row.per_robot) if row is not None else stage, done, total)
 
     def tag(self, name: str, per_robot: bool) -> str:
         """A stage's or output's name in this run: ``<name>@<robot>`` for several robots' stages."""
@@ -662,7 +671,10 @@ class _Run:
         sub = ctx.sub if stage.per_robot else ""
         t0 = time.perf_counter()
         key = stage_key(stage, ctx, self.keys)
-        entry = self.cache_root / f"{name}-{key[:16]}"
+        # per-robot entries carry their robot's name whether the run has one robot or several, so
+        # adding a robot (`--robot A --robot B` after `--robot A`) reuses the first robot's entries
+        label = f"{stage.name}@{ctx.embodiment.name}" if stage.per_robot else stage.name
+        entry = self.cache_root / f"{label}-{key[:16]}"
         cached = cache and (entry / "done.json").is_file()
         try:
             if cached:
@@ -707,8 +719,7 @@ class _Run:
         # "run": did every stage finish; "status": that, and what the labels are worth (the clip
         # verdict: "ok" only when every label frame is ok, "degraded" when some are not)
         summary["run"] = "failed" if status == "failed" else "completed"
-        verdict = summary.get("label_verdict", {}).get("verdict")
-        summary["status"] = status if status == "failed" or verdict is None else verdict
+        summary["status"] = status if status == "failed" else _run_verdict(summary) or status
         if error:
             summary["error"] = error
         summary["stages"] = {r.stage: r._asdict() for r in self.runs}
@@ -717,6 +728,19 @@ class _Run:
         if status == "ok":
             self.paths["summary"] = out / "summary.json"
         return ConvertResult(out, dict(self.paths), list(self.runs), summary)
+
+
+def _run_verdict(summary: dict) -> str | None:
+    """The labels' clip verdict; with several robots the worst of theirs (``ok`` only when every
+    robot's labels are ok). None before any labels exist."""
+    robots = summary.get("robots") or {}
+    verdicts = [r["label_verdict"]["verdict"] for r in robots.values() if r.get("label_verdict")]
+    if not robots and summary.get("label_verdict"):
+        verdicts = [summary["label_verdict"]["verdict"]]
+    for worst in ("failed", "degraded", "ok"):
+        if worst in verdicts:
+            return worst
+    return verdicts[0] if verdicts else None
 
 
 def _stage_error(stage: str, exc: BaseException) -> StageError:

@@ -17,7 +17,7 @@ status burnt in.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import NamedTuple
 
@@ -204,6 +204,13 @@ class _SteppedReader:
         self._reader.close()
 
 
+def exo_panel_height(image_sizes: Iterable[tuple[int, int]], height: int, min_width: int) -> int:
+    """Height [px] of the side-by-side exo panels: at least ``height``, and tall enough that every
+    view of ``image_sizes`` ((width, height) each) is at least ``min_width`` wide; even (H.264)."""
+    ph = max([int(height)] + [int(np.ceil(min_width * h / w)) for w, h in image_sizes])
+    return ph + ph % 2
+
+
 def write_side_by_side(  # noqa: C901 - one decode-render-encode loop over the label frames
     out_path: str | os.PathLike,
     labels: Labels,
@@ -260,9 +267,7 @@ def write_side_by_side(  # noqa: C901 - one decode-render-encode loop over the l
         period = float(np.median(np.diff(ft))) if ft.size > 1 else 1.0 / labels.fps
         src_idx[c] = match_frames(labels.timestamps_s, ft, 0.5 * period + 1e-6)  # (T,)
         sizes[c] = calib[c].image_size
-    min_w = height if min_panel_width is None else int(min_panel_width)
-    ph = max([height] + [int(np.ceil(min_w * h / w)) for w, h in sizes.values()])
-    ph += ph % 2
+    ph = exo_panel_height(sizes.values(), height, height if min_panel_width is None else int(min_panel_width))
     widths = {c: max(2, int(round(sizes[c][0] * ph / sizes[c][1]))) for c in shown}
     rw = int(round(ph * 4 / 3))
     soft_status = {"monocular", "interpolated"}

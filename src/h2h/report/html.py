@@ -22,6 +22,7 @@ An *episode folder* holds ``labels.npz`` and optionally ``skeleton.npz`` and ``r
 from __future__ import annotations
 
 import base64
+import functools
 import html
 import io
 import json
@@ -200,10 +201,17 @@ _RESIDUALS = (
 )
 
 
+def residual_panels(labels: Labels) -> list[tuple[str, str]]:
+    """``(diagnostic, title)`` of the residual panels: those the labels hold with at least one finite
+    value (a robot without a neck has no head residual: no empty panel)."""
+    diag = labels.diagnostics
+    return [(k, t) for k, t in _RESIDUALS if k in diag and np.isfinite(np.asarray(diag[k], float)).any()]
+
+
 def plot_residuals(ep: EpisodeInputs, thresholds: dict[str, float] | None = None) -> str | None:
     """Per-stage IK residuals over time; one panel per diagnostic present in the labels, with the
     status threshold of that residual (``thresholds[key]``) as a dashed line."""
-    present = [(k, t) for k, t in _RESIDUALS if k in ep.labels.diagnostics]
+    present = residual_panels(ep.labels)
     if not present:
         return None
     t = ep.labels.timestamps_s
@@ -398,7 +406,8 @@ def build_report(
         thresholds: status thresholds per residual (default :func:`default_thresholds`).
         link_base: the folder the report will be opened from (video links are relative to it;
             default: ``out_path``'s folder).
-        progress: optional ``progress(done, total)`` in label frames, after each episode.
+        progress: optional ``progress(done, total)`` in label frames, after each plot and each
+            episode (monotone, ending at the episodes' total frames).
         robot_view: renders robot stills of label frames (:data:`RobotView`); None: no stills.
     """
     if not episodes:
@@ -440,16 +449,21 @@ def build_report(
         if ep.instruction:
             parts.append(f"<p>Task: <b>{html.escape(ep.instruction)}</b></p>")
         parts.append(_links(ep, report_dir))
-        for heading, img in (
-            ("Robot frames (kinematic replay)", plot_robot_frames(ep, robot_view)),
-            ("Motion recovery: detection and reprojection", plot_recovery(ep, outlier_px)),
-            ("Per-stage IK residuals (dashed: status threshold)", plot_residuals(ep, thresholds)),
-            ("Limits, velocity and acceleration", plot_limits(ep, embodiment)),
-        ):
+        plot = functools.partial
+        sections = (
+            ("Robot frames (kinematic replay)", plot(plot_robot_frames, ep, robot_view)),
+            ("Motion recovery: detection and reprojection", plot(plot_recovery, ep, outlier_px)),
+            ("Per-stage IK residuals (dashed: status threshold)", plot(plot_residuals, ep, thresholds)),
+            ("Limits, velocity and acceleration", plot(plot_limits, ep, embodiment)),
+        )
+        for k, (heading, draw) in enumerate(sections):
+            img = draw()
             if img is not None:
                 parts.append(
                     f"<h3>{heading}</h3><img alt='{html.escape(heading)}' src='data:image/png;base64,{img}'>"
                 )
+            if progress:  # the episode's frames, in steps of one plot (every plot covers all frames)
+                progress(done + lab.num_frames * (k + 1) // (len(sections) + 1), total)
         loo = _loo_table(ep)
         if loo:
             parts.append("<h3>Motion recovery: where it is weak</h3>" + loo)
