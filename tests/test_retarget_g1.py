@@ -130,10 +130,12 @@ def test_numeric_arm_seed_warm_starts_along_the_clip(model, clip, monkeypatch):
 
 
 def test_hand_stage_keeps_the_grasp_aperture_where_tips_miss(model):
-    """Robot-made hand postures shifted 12 mm sideways: no 6-DoF posture reaches the fingertips,
-    but the thumb-finger distances are those of a posture the hand has. The aperture rows keep
-    them (error down > 2.5x) for a small price in fingertip error; a posture the hand reaches is
-    left as it is."""
+    """Robot-made hand postures shifted 18 mm sideways: no 6-DoF posture reaches the fingertips
+    (every frame beyond the 15 mm threshold), but the thumb-finger distances are those of a
+    posture the hand has. The aperture rows keep them (error down > 2.5x) for a small price in
+    fingertip error. Shifted 12 mm, the plain solve keeps every fingertip within the threshold
+    and the re-solve would raise the worst one: the plain solution stays. A posture the hand
+    reaches is left as it is."""
     h = model.hands[1]
     T = 40
     stack = ChainStack(list(h.chains), repeat=T)
@@ -148,10 +150,12 @@ def test_hand_stage_keeps_the_grasp_aperture_where_tips_miss(model):
         return np.abs(gap(tips) - gap(tg.tip)).mean(), np.nanmean(sol.tip_error_m), sol.q
 
     shifted = kp.copy()
-    shifted[:, 1:] += [0.0, 0.012, 0.0]
+    shifted[:, 1:] += [0.0, 0.018, 0.0]
     ap_off, tip_off, _ = solve(shifted, 0.0)
     ap_on, tip_on, _ = solve(shifted, HandWeights().aperture)
     assert ap_on < ap_off / 2.5 and tip_on < 1.2 * tip_off
+    shifted[:, 1:] -= [0.0, 0.006, 0.0]  # 12 mm: within the threshold after the plain solve
+    assert np.array_equal(solve(shifted, HandWeights().aperture)[2], solve(shifted, 0.0)[2])
     _, tip_err, q_on = solve(kp, HandWeights().aperture)  # reachable: the pass does not trigger
     assert tip_err < 1e-3 and np.array_equal(q_on, solve(kp, 0.0)[2])
 

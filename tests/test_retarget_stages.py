@@ -8,9 +8,22 @@ from hypothesis import strategies as st
 
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.guard import guard_clip
+from h2h.retarget.hand_only import retarget_hand_keypoints
 from h2h.retarget.lm import solve_lm
 from h2h.retarget.smooth import CausalSmoother, smooth_offline
-from h2h.retarget.stages.hand import HandTargets, solve_hand
+from h2h.retarget.stages.hand import (
+    FINGERS,
+    FINGERTIP_DEGRADED_MM,
+    HAND_INDEX,
+    HandTargets,
+    HandWeights,
+    _aperture_passes,
+    aperture_error,
+    at_position_limit,
+    hand_targets,
+    robot_hand_keypoints,
+    solve_hand,
+)
 from h2h.retarget.stages.wrist import guarded_accept
 from h2h.retarget.task import PointTask
 from h2h.synthetic.robot_roundtrip import robot_keypoints, synthetic_robot_trajectory
@@ -35,8 +48,6 @@ def test_hand_lm_residual_decreases_to_zero_from_perturbed_start():
     q0 = np.clip(q_true + rng.normal(0, 0.2, q_true.shape), stack.lower, stack.upper).reshape(T, 5, 4)
     costs = []
     for it in (1, 3, 20):
-        from h2h.retarget.stages.hand import HandWeights
-
         sol = solve_hand(
             hand, tg, q_prev=q0, weights=HandWeights(iterations=it, lam=0.0, tolerance_m=1e-9), stack=stack
         )
@@ -127,3 +138,37 @@ def test_robot_keypoints_match_sites_of_full_fk():
     for name in sites:
         s = list(fk.sites).index(name) if hasattr(fk, "sites") else list(emb.sites).index(name)
         assert np.allclose(kp[name] - PELVIS_IN_WORLD_M, pos[:, s], atol=1e-9), name
+
+
+def test_aperture_resolve_keeps_what_the_plain_solve_kept():
+    """The keep_aperture regression (PrimeU demo, ok 95.8% -> 87.5%): a thumb target beyond the
+    thumb's hyper-extension limits, 14 mm off after the plain solve (within the 15 mm
+    threshold), fingers curled near their limits. The unconditional aperture re-solve pushes the
+    thumb past 15 mm and finger joints into limits; the hand stage keeps it only where it breaks
+    neither, so the hand-only status and the limits stay those of the plain solve."""
+    hand = primeu_model().hands[1]
+    T = 12
+    stack = ChainStack(list(hand.chains), repeat=T)
+    lo, hi = stack.lower.reshape(T, 5, -1), stack.upper.reshape(T, 5, -1)
+    q = lo + np.random.default_rng(0).uniform(0.8, 0.95, lo.shape) * (hi - lo)  # (T, 5, nv) curled
+    q[:, FINGERS.index("thumb"), 1:] = lo[:, 0, 1:]  # the thumb at its extension limits
+    kp = robot_hand_keypoints(hand, stack.fk(q.reshape(T * 5, -1)).pos.reshape(T, 5, hand.n_points, 3))
+    ip, tip = HAND_INDEX["thumb_ip"], HAND_INDEX["thumb_tip"]
+    out = kp[:, tip] - kp[:, ip]
+    kp[:, tip] += 0.021 * out / np.linalg.norm(out, axis=-1, keepdims=True)  # beyond the limits
+    tg = hand_targets(kp, hand, 1.0, frame="given")
+    plain = solve_hand(hand, tg, weights=HandWeights(aperture=0.0))
+    tip0 = stack.fk(plain.q.reshape(T * 5, -1)).pos[:, hand.tip_point].reshape(T, 5, 3)
+    thr = FINGERTIP_DEGRADED_MM * 1e-3
+    assert np.nanmax(plain.tip_error_m) < thr and aperture_error(tip0, tg.tip, tg.valid).max() > 0.01
+    resolved = _aperture_passes(hand, stack, tg, plain.q, tip0, plain.q, HandWeights())  # the old pass
+    tip1 = stack.fk(resolved.reshape(T * 5, -1)).pos[:, hand.tip_point].reshape(T, 5, 3)
+    new_limit = lambda q1: at_position_limit(q1, lo, hi) & ~at_position_limit(plain.q, lo, hi)  # noqa: E731
+    assert (np.linalg.norm(tip1 - tg.tip, axis=-1) > thr).any() and new_limit(resolved).any()  # the failure
+    kept = solve_hand(hand, tg)
+    assert np.nanmax(kept.tip_error_m) <= thr and not new_limit(kept.q).any()
+    tip2 = stack.fk(kept.q.reshape(T * 5, -1)).pos[:, hand.tip_point].reshape(T, 5, 3)
+    assert aperture_error(tip2, tg.tip, tg.valid).max() <= aperture_error(tip0, tg.tip, tg.valid).max()
+    on = retarget_hand_keypoints(kp, hand, scale=1.0, frame="given")  # the hand-only status
+    off = retarget_hand_keypoints(kp, hand, scale=1.0, frame="given", weights=HandWeights(aperture=0.0))
+    assert (on.status == "ok").all() and (off.status == "ok").all()

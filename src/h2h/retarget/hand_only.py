@@ -31,6 +31,7 @@ from h2h.retarget.guard import guard_clip
 from h2h.retarget.model import SIDES
 from h2h.retarget.smooth import project_feasible, smooth_offline
 from h2h.retarget.stages.hand import (
+    FINGERTIP_DEGRADED_MM,
     HAND_INDEX,
     HandModel,
     HandWeights,
@@ -183,9 +184,9 @@ def retarget_hand_keypoints(
     err = np.where(tg.valid, np.linalg.norm(tips - tg.tip, axis=-1) * 1e3, np.nan)
     status = np.where(ok, "ok", "failed").astype(object)
     reason = np.where(ok, "", "hand keypoints missing (holding previous)").astype(object)
-    bad = ok & (np.nan_to_num(err, nan=0.0).max(axis=1) > 15.0)
+    bad = ok & (np.nan_to_num(err, nan=0.0).max(axis=1) > FINGERTIP_DEGRADED_MM)
     status[bad] = "degraded"
-    reason[bad] = "fingertip target unreachable (error > 15 mm)"
+    reason[bad] = f"fingertip target unreachable (error > {FINGERTIP_DEGRADED_MM:g} mm)"
     return HandLabels(
         model.side,
         model.joint_names,

@@ -58,7 +58,15 @@ from h2h.retarget.stages.arm import (
     fill_arm_task,
     numeric_arm_seed,
 )
-from h2h.retarget.stages.hand import HandWeights, fill_hand_task, hand_coefficients, hand_seed, keep_aperture
+from h2h.retarget.stages.hand import (
+    FINGERTIP_DEGRADED_MM,
+    HandWeights,
+    at_position_limit,
+    fill_hand_task,
+    hand_coefficients,
+    hand_seed,
+    keep_aperture,
+)
 from h2h.retarget.stages.neck_waist import NeckWaistWeights, fill_neck_waist_task
 from h2h.retarget.stages.wrist import WristWeights, guarded_accept
 from h2h.retarget.targets import BodyTargets, skeleton_targets
@@ -142,7 +150,7 @@ class RetargetConfig:
     stream_lag_frames: int = 4
     stream_lag_cutoff_hz: float = 2.5
     wrist_degraded_mm: float = 20.0
-    fingertip_degraded_mm: float = 15.0
+    fingertip_degraded_mm: float = FINGERTIP_DEGRADED_MM
     orientation_degraded_deg: float = 15.0
     guard_degraded_rad: float = 0.05
     tolerance_m: float = 5e-5
@@ -268,7 +276,10 @@ def solve_stages(
         tip = (task.t[:, 0] + res.r[:, :3] / w_tip).reshape(T, 2, 5, 3)  # p = y + r / w on the tip row
         q0h = q0.reshape(T, 2, 5, nv)
         for j in range(2):
-            qh[:, j] = keep_aperture(model.hands[j], tg.hands[j], qh[:, j], tip[:, j], q0h[:, j], config.hand)
+            qh[:, j] = keep_aperture(
+                model.hands[j], tg.hands[j], qh[:, j], tip[:, j], q0h[:, j], config.hand,
+                config.fingertip_degraded_mm * 1e-3,
+            )  # fmt: skip
     for j in range(2):
         model.set_hand_q(q, j, qh[:, j])
     # --- 2 + 4. arms, neck and waist (independent problems, one batched solve) ----------------
@@ -658,7 +669,7 @@ def _cause_inputs(
         for k, v in raw_sub.items():
             raw[k] = np.full((len(q_raw),) + v.shape[1:], np.nan, v.dtype)
             raw[k][frames] = v
-    lim = (q_raw <= model.lower + 1e-4) | (q_raw >= model.upper - 1e-4)  # (T, J)
+    lim = at_position_limit(q_raw, model.lower, model.upper)  # (T, J)
     at_limit = np.stack(
         [lim[:, model.body_joints(j)].any(1) | lim[:, model.hand_joints(j)].any(1) for j in range(2)], 1
     )

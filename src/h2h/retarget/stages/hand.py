@@ -544,6 +544,25 @@ def _row_weights(seg_valid: np.ndarray, tip: float, direction: float) -> np.ndar
 
 
 THUMB = FINGERS.index("thumb")
+#: A frame is degraded where a fingertip misses its target by more than this [mm] (the status
+#: threshold of whole-body and hand-only retargeting; it may only get stricter).
+FINGERTIP_DEGRADED_MM: float = 15.0
+#: A joint within this of a position limit [rad] is at the limit.
+AT_LIMIT_RAD: float = 1e-4
+
+
+def at_position_limit(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """``q (..., n)`` within :data:`AT_LIMIT_RAD` of ``lower`` or ``upper`` (broadcast), per joint."""
+    return (q <= lower + AT_LIMIT_RAD) | (q >= upper - AT_LIMIT_RAD)
+
+
+def aperture_error(tip: np.ndarray, target: np.ndarray, pair: np.ndarray) -> np.ndarray:
+    """``(T, 5)`` |robot - target| thumb-to-finger distance [m] of the paired fingers (``pair
+    (T, 5)``; 0 elsewhere and on the thumb), from tips ``tip`` and targets ``target (T, 5, 3)``."""
+    d = lambda x: np.linalg.norm(x - x[:, THUMB : THUMB + 1], axis=-1)  # noqa: E731 - (T, 5)
+    err = np.abs(d(tip) - d(target))
+    err[:, THUMB] = 0.0
+    return np.where(pair, np.nan_to_num(err), 0.0)
 
 
 def keep_aperture(
@@ -553,9 +572,11 @@ def keep_aperture(
     tip: np.ndarray,
     q_reg: np.ndarray,
     weights: HandWeights,
+    tip_threshold_m: float = FINGERTIP_DEGRADED_MM * 1e-3,
 ) -> np.ndarray:
     """Keep the grasp aperture where the fingertips cannot all be reached: re-solve the frames
-    whose fingertips miss by more than ``weights.aperture_trigger_m`` with one more row per finger,
+    where a fingertip misses by more than ``weights.aperture_trigger_m`` *and* a thumb-finger
+    distance misses the human's by more than that, with one more row per finger,
 
         r_ap = w_ap ((p_f - p_thumb) - (y_f - y_thumb))       (the thumb-finger vector)
 
@@ -565,32 +586,61 @@ def keep_aperture(
     positions are held during a pass (block coordinate descent on the coupled problem, which the
     per-chain solver cannot pose directly); ``weights.aperture_passes`` passes.
 
+    The re-solve trades fingertip position for thumb-finger distance, so a frame keeps it only
+    where that is a gain and costs nothing the plain solve had: its largest aperture error is
+    lower; on a frame whose fingertips the plain solve kept within ``tip_threshold_m`` (a frame
+    the status can call ok) the worst fingertip error does not grow (a frame already beyond it
+    may trade); and no joint off its limits goes to one (:func:`at_position_limit`). Elsewhere
+    the frame keeps the plain solution.
+
     Args:
         q: ``(T, 5, nv)`` the per-finger solution; tip: ``(T, 5, 3)`` its fingertips [m].
         q_reg: ``(T, 5, nv)`` the temporal/seed regularisation target of that solve.
+        tip_threshold_m: the fingertip error over which a frame is degraded.
 
     Returns:
         ``(T, 5, nv)``, ``q`` with the re-solved frames replaced.
     """
-    miss = np.linalg.norm(tip - targets.tip, axis=-1) > weights.aperture_trigger_m  # (T, 5)
     pair = targets.valid & targets.valid[:, THUMB : THUMB + 1]  # (T, 5) finger and thumb seen
-    frames = np.flatnonzero((miss & pair).any(axis=1))
+    trig = weights.aperture_trigger_m
+    miss = np.linalg.norm(tip - targets.tip, axis=-1) > trig  # (T, 5)
+    gap_miss = aperture_error(tip, targets.tip, pair).max(axis=1) > trig  # (T,)
+    frames = np.flatnonzero((miss & pair).any(axis=1) & gap_miss)
     if weights.aperture <= 0 or frames.size == 0:
         return q
-    q = q.copy()
-    F, P, nv = len(frames), model.n_points, model.nv
+    F, nv = len(frames), model.nv
     stack = ChainStack(list(model.chains), repeat=F)
-    task = PointTask.empty(stack, rows=P + 1)
     sub = HandTargets(*(a[frames] for a in targets))
+    qf = _aperture_passes(model, stack, sub, q[frames], tip[frames], q_reg[frames], weights)
+    p = stack.fk(qf.reshape(F * 5, nv)).pos[:, model.tip_point].reshape(F, 5, 3)
+    keep = _aperture_gain(stack, sub, q[frames], tip[frames], qf, p, tip_threshold_m)
+    q = q.copy()
+    q[frames[keep]] = qf[keep]
+    return q
+
+
+def _aperture_passes(
+    model: HandModel,
+    stack: ChainStack,
+    sub: HandTargets,
+    qf: np.ndarray,
+    p: np.ndarray,
+    q_reg: np.ndarray,
+    weights: HandWeights,
+) -> np.ndarray:
+    """The re-solve of :func:`keep_aperture` on its ``F`` frames: ``(F, 5, nv)``."""
+    F, P, nv = qf.shape[0], model.n_points, model.nv
+    task = PointTask.empty(stack, rows=P + 1)
     fill_hand_task(task, np.arange(F * 5).reshape(F, 5), model, sub, weights)
     task.C[:, P, model.tip_point] = 1.0
-    w_ap = weights.aperture * pair[frames].astype(float)  # (F, 5)
+    pair = sub.valid & sub.valid[:, THUMB : THUMB + 1]  # (F, 5)
+    w_ap = weights.aperture * pair.astype(float)  # (F, 5)
     n_pairs = w_ap.sum(axis=1) - w_ap[:, THUMB]  # (F,) fingers paired with the thumb, x w_ap
     w_ap[:, THUMB] = 2.0 * weights.aperture * (n_pairs > 0)
     task.w[:, P] = w_ap.reshape(F * 5)
-    y, qf, p = sub.tip, q[frames], tip[frames]
+    y = sub.tip
     d_h = np.linalg.norm(y - y[:, THUMB : THUMB + 1], axis=-1, keepdims=True)  # (F, 5, 1) human apertures
-    pairs = pair[frames, :, None] & (np.arange(5) != THUMB)[None, :, None]  # (F, 5, 1)
+    pairs = pair[:, :, None] & (np.arange(5) != THUMB)[None, :, None]  # (F, 5, 1)
     for _ in range(weights.aperture_passes):
         v = p - p[:, THUMB : THUMB + 1]  # (F, 5, 3) robot thumb -> fingertip
         n = np.linalg.norm(v, axis=-1, keepdims=True)
@@ -600,13 +650,34 @@ def keep_aperture(
         t[:, THUMB] = t_thumb  # the thumb: at the human apertures from the robot fingertips (mean)
         task.t[:, P] = np.nan_to_num(t).reshape(F * 5, 3)
         res = task.solve(
-            qf.reshape(F * 5, nv), stack.lower, stack.upper, q_reg=q_reg[frames].reshape(F * 5, nv),
+            qf.reshape(F * 5, nv), stack.lower, stack.upper, q_reg=q_reg.reshape(F * 5, nv),
             lam=weights.lam, iterations=weights.iterations, abs_tol=weights.tolerance_m**2,
         )  # fmt: skip
         qf = res.q.reshape(F, 5, nv)
         p = stack.fk(res.q).pos[:, model.tip_point].reshape(F, 5, 3)
-    q[frames] = qf
-    return q
+    return qf
+
+
+def _aperture_gain(
+    stack: ChainStack,
+    sub: HandTargets,
+    q0: np.ndarray,
+    p0: np.ndarray,
+    q1: np.ndarray,
+    p1: np.ndarray,
+    tip_threshold_m: float,
+) -> np.ndarray:
+    """``(F,)`` the re-solve ``q1``/``p1`` is kept over the plain ``q0``/``p0`` (rules in
+    :func:`keep_aperture`)."""
+    F, nv = q0.shape[0], q0.shape[-1]
+    pair = sub.valid & sub.valid[:, THUMB : THUMB + 1]
+    gain = aperture_error(p1, sub.tip, pair).max(1) < aperture_error(p0, sub.tip, pair).max(1)
+    worst = lambda p: np.where(sub.valid, np.linalg.norm(p - sub.tip, axis=-1), 0.0).max(1)  # noqa: E731
+    e0, e1 = worst(p0), worst(p1)  # (F,) the worst fingertip error
+    tips_kept = (e0 > tip_threshold_m) | (e1 <= e0)
+    lo, hi = stack.lower.reshape(F, 5, nv), stack.upper.reshape(F, 5, nv)
+    new_limit = (at_position_limit(q1, lo, hi) & ~at_position_limit(q0, lo, hi)).any(axis=(1, 2))
+    return gain & tips_kept & ~new_limit
 
 
 class HandSolution(NamedTuple):
