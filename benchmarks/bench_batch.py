@@ -38,6 +38,7 @@ import ray  # noqa: E402
 from _shared import REPO, pose2sim_calibration, shared_data  # noqa: E402
 from h2h.artifacts import make_session  # noqa: E402
 from h2h.batch.engine import RAY_SYSTEM_CONFIG, BatchConfig, run_batch  # noqa: E402
+from h2h.batch.report import OVERHEAD  # noqa: E402
 from h2h.batch.sources import collect_sources  # noqa: E402
 from h2h.capture.video import encode_mp4  # noqa: E402
 from h2h.synthetic import importer_files as fx  # noqa: E402
@@ -100,6 +101,7 @@ def _rate(report: dict, kind: str, steps: tuple[str, ...]) -> dict:
         "cpu_ms_per_frame": 1e3 * cpu / n if n else None,
         "fps_per_cpu_second": n / cpu if cpu else None,
         "per_stage_fps_per_core": {s: thr[s]["fps_per_core"] for s in steps if s in thr},
+        "per_stage_cpu_ms_per_frame": {s: thr[s]["cpu_ms_per_frame"] for s in steps if s in thr},
     }
 
 
@@ -191,7 +193,7 @@ def part_importers(work: Path, small: bool, image_size: tuple[int, int]) -> dict
     )
     res = run_batch(collect_sources([man]), dst, BatchConfig(stages=("recover", "retarget"), workers=1))
     rep = json.loads(res.report_json.read_text())
-    no_video = _rate(rep, "skeleton", ("import", "recover", "retarget"))
+    no_video = _rate(rep, "skeleton", ("import", "recover", "retarget", OVERHEAD))
     # with ego video: EgoDex episodes with a SYNTHETIC 1080p ego video, export re-encodes it
     Tv = 150 if small else 300
     vsrc = work / "imp_video"
@@ -228,7 +230,7 @@ def part_importers(work: Path, small: bool, image_size: tuple[int, int]) -> dict
             "frames_per_episode": Tv,
             "video": "SYNTHETIC 1920x1080 H.264, 30 fps",
             "export_image_size": list(image_size),
-            "source_to_labels": _rate(vrep, "skeleton", ("import", "recover", "retarget")),
+            "source_to_labels": _rate(vrep, "skeleton", ("import", "recover", "retarget", OVERHEAD)),
             "export_with_reencode": _rate(vrep, "skeleton", ("export",)),
         },
         "failed": [o["id"] for o in res.outcomes + vres.outcomes if o["status"] != "ok"],

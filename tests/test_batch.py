@@ -12,6 +12,7 @@ import pytest
 
 from batch_helpers import synthetic_video_session
 from h2h.batch.engine import EXIT_NONE, EXIT_PART, RAY_SYSTEM_CONFIG, BatchConfig, run_batch
+from h2h.batch.report import OVERHEAD
 from h2h.batch.sources import collect_sources
 from h2h.dataset.lerobot_v3 import read_episodes, read_info
 from h2h.dataset.merge import EXTRAS_PATH
@@ -73,7 +74,11 @@ def test_batch_isolates_failures_and_merges_the_rest(ray_local, sources, tmp_pat
     assert rep["succeeded"] == 2 and rep["failed"] == 1
     assert {r["id"]: r["status"] for r in rep["per_session"]}["c_broken"] == "failed"
     video = rep["throughput"]["video"]
-    assert set(video) == set(STAGES) and video["retarget"]["fps_per_core"] > 0
+    assert set(video) == {*STAGES, OVERHEAD} and video["retarget"]["fps_per_core"] > 0
+    # with the default CPUs a session is one task: its time outside the stages is the overhead row
+    tasks = st["a_grasp"]["tasks"]
+    assert [t["steps"] for t in tasks] == [list(STAGES)] and tasks[0]["cpu_seconds"] > 0
+    assert video[OVERHEAD]["sessions"] == 2 and video[OVERHEAD]["cpu_seconds"] >= 0
     assert rep["projection"]["video"]["core_hours_total"] > 0
     assert "c_broken" in res.report_html.read_text()
 
@@ -154,3 +159,12 @@ def test_importer_rows_land_with_their_provenance(ray_local, tmp_path):
     ]
     rep = json.loads(res.report_json.read_text())
     assert {"import", "recover", "retarget", "export"} <= set(rep["throughput"]["skeleton"])
+
+
+def test_steps_with_the_same_cpus_share_a_task():
+    from h2h.batch.worker import step_tasks
+
+    steps = ("import", "recover", "retarget", "export")
+    assert step_tasks(steps, BatchConfig().cpus) == [steps]
+    cpus = BatchConfig(stage_cpus={"recover": 2.0}).cpus
+    assert step_tasks(steps, cpus) == [("import",), ("recover",), ("retarget", "export")]

@@ -1,13 +1,16 @@
-"""``h2h batch`` on Ray: every step of every session is a Ray task, chained by object references.
+"""``h2h batch`` on Ray: the steps of every session run as Ray tasks, chained by object references.
 
 - **Cluster.** Embedded: ``ray.init(num_cpus=workers)`` on this machine, nothing to set up, with
   task workers at normal priority (Ray nices them by 15 by default, which on a machine shared
   with other work lets every other process starve the batch); or ``address`` joins a running
   cluster (h2h must be importable on its nodes; the cluster's own settings apply). An already
   initialised Ray (a test, a notebook) is used as it is and left running.
-- **Resources.** Each step declares the CPUs it needs (:attr:`BatchConfig.stage_cpus`, e.g.
-  ``recover`` = its detection processes); Ray schedules the tasks on free CPUs. Step ``s+1`` of a
-  session takes the ObjectRef of step ``s`` as its argument, so Ray runs it when ``s`` is done
+- **Resources and tasks.** Each step declares the CPUs it needs (:attr:`BatchConfig.stage_cpus`,
+  e.g. ``recover`` = its detection processes). Consecutive steps of a session that declare the
+  same CPUs are one Ray task (:func:`h2h.batch.worker.step_tasks`: one process runs them one
+  after another, loading the session's skeleton and labels once instead of once per step; with
+  the defaults a session is one task). Ray schedules the tasks on free CPUs; task ``k+1`` of a
+  session takes the ObjectRef of task ``k`` as its argument, so Ray runs it when ``k`` is done
   and moves the (small) outcome through its object store; sessions interleave freely.
 - **Sessions in flight.** At most one session per CPU of the cluster is submitted at a time (the
   next one when one finishes, Ray's ``ray.wait`` back-pressure pattern), so sessions finish one
@@ -162,17 +165,18 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
 
 
 def _submit(spec: SessionSpec, out_root: Path, config: BatchConfig, key: str) -> ray.ObjectRef:
-    """Submit the chain of steps of ``spec``; returns the ref of the last step's outcome."""
+    """Submit the tasks of ``spec`` (:func:`worker.step_tasks`); returns the last task's ref."""
     import ray  # lazy: see _init_ray
 
-    step_fn = ray.remote(worker.run_step)
+    task_fn = ray.remote(worker.run_steps)
     steps = worker.steps_of(spec, config.stages)
     task_cfg = config.task_config()
     prev = None
-    for step in steps:
-        prev = step_fn.options(
-            num_cpus=config.cpus(step), max_retries=config.max_retries, name=f"h2h:{spec.id}:{step}"
-        ).remote(spec.to_dict(), str(out_root), task_cfg, step, prev, steps[-1], key)
+    for group in worker.step_tasks(steps, config.cpus):
+        name = f"h2h:{spec.id}:{'+'.join(group)}"
+        prev = task_fn.options(
+            num_cpus=config.cpus(group[0]), max_retries=config.max_retries, name=name
+        ).remote(spec.to_dict(), str(out_root), task_cfg, list(group), prev, steps[-1], key)
     return prev
 
 

@@ -3,7 +3,8 @@
 Per session: status, one-line error, label-quality verdict, frames, where the motion came from.
 Throughput per stage, per input kind (``video``: recovered from exo videos; ``skeleton``: an
 imported or given skeleton): frames per second per core = frames / (stage seconds x the CPUs the
-step declared), over the steps that ran in this run (cache hits and reused sessions excluded).
+step declared), over the steps that ran in this run (cache hits and reused sessions excluded),
+and a row :data:`OVERHEAD` for what the tasks did besides their steps.
 Projection: core-hours to convert :data:`CORPUS_HOURS` hours at :data:`CORPUS_FPS` Hz (the
 paper's corpus: 1,500 h, about 81M frames) at those per-core rates, per stage and in total.
 """
@@ -22,25 +23,56 @@ CORPUS_HOURS = 1500.0
 CORPUS_FPS = 15.0
 
 
+#: The throughput row of what a task does besides its steps (loading the session, the cache hits
+#: of earlier tasks' stages, the summary): the task's own time minus its steps' times.
+OVERHEAD = "overhead"
+
+
+def _add(acc_kind: dict, step: str, frames: int, secs: float, cpus: float, cpu_s: float) -> None:
+    acc = acc_kind.setdefault(
+        step, {"frames": 0, "seconds": 0.0, "core_seconds": 0.0, "cpu_seconds": 0.0, "sessions": 0}
+    )
+    acc["frames"] += int(frames)
+    acc["seconds"] += secs
+    acc["core_seconds"] += secs * cpus
+    acc["cpu_seconds"] += cpu_s
+    acc["sessions"] += 1
+
+
+def _overhead(o: dict[str, Any], stage_cpus) -> tuple[float, float, float]:
+    """(seconds, core-seconds, CPU seconds) of ``o``'s tasks outside their steps."""
+    steps = o.get("steps") or {}
+    secs = core = cpu = 0.0
+    for task in o.get("tasks") or []:
+        own = [steps[s] for s in task["steps"] if s in steps]
+        if not own or all(t.get("cached") for t in own):
+            continue
+        dt = max(0.0, float(task["seconds"]) - sum(float(t["seconds"]) for t in own))
+        secs += dt
+        core += dt * float(stage_cpus(task["steps"][0]))
+        cpu += max(0.0, float(task["cpu_seconds"]) - sum(float(t.get("cpu_seconds", 0.0)) for t in own))
+    return secs, core, cpu
+
+
 def throughput(outcomes: list[dict[str, Any]], stage_cpus) -> dict[str, dict[str, dict[str, float]]]:
-    """``{input kind: {step: {frames, seconds, core_seconds, cpu_seconds, fps_per_core}}}``."""
+    """``{input kind: {step: {frames, seconds, core_seconds, cpu_seconds, fps_per_core}}}``, plus
+    the :data:`OVERHEAD` row per kind (frames: the sessions' frames)."""
     out: dict[str, dict[str, dict[str, float]]] = {}
     for o in outcomes:
         if o.get("reused"):
             continue
         kind = o.get("input", "skeleton" if o.get("kind") == "import" else "video")
+        frames = 0
         for step, t in (o.get("steps") or {}).items():
             if t.get("cached") or not t.get("frames"):
                 continue
             secs = float(t.get("stage_seconds") or t["seconds"])
-            acc = out.setdefault(kind, {}).setdefault(
-                step, {"frames": 0, "seconds": 0.0, "core_seconds": 0.0, "cpu_seconds": 0.0, "sessions": 0}
-            )
-            acc["frames"] += int(t["frames"])
-            acc["seconds"] += secs
-            acc["core_seconds"] += secs * float(stage_cpus(step))
-            acc["cpu_seconds"] += float(t.get("cpu_seconds", 0.0))
-            acc["sessions"] += 1
+            cpu = float(t.get("cpu_seconds", 0.0))
+            _add(out.setdefault(kind, {}), step, t["frames"], secs, float(stage_cpus(step)), cpu)
+            frames = max(frames, int(t["frames"]))
+        secs, core, cpu = _overhead(o, stage_cpus)
+        if frames and (secs or cpu):
+            _add(out.setdefault(kind, {}), OVERHEAD, frames, secs, core / secs if secs else 1.0, cpu)
     for steps in out.values():
         for acc in steps.values():
             acc["fps_per_core"] = acc["frames"] / acc["core_seconds"] if acc["core_seconds"] > 0 else None

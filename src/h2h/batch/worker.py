@@ -23,6 +23,7 @@ import json
 import os
 import time
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +33,7 @@ from h2h.atomic import atomic_path
 from h2h.batch.sources import SessionSpec
 from h2h.convert.pipeline import STAGES, ConvertConfig, _code_digest, convert_session
 from h2h.embodiment import DEFAULT_ROBOT, load_robot
-from h2h.errors import H2HError, SessionError
+from h2h.errors import H2HError, SessionError, StageError
 from h2h.importers import import_source
 from h2h.recovery.config import RecoveryConfig
 
@@ -51,6 +52,18 @@ def session_dir(out_root: str | os.PathLike, spec_id: str) -> Path:
 def steps_of(spec: SessionSpec, stages: tuple[str, ...]) -> tuple[str, ...]:
     """The steps of ``spec``: ``import`` for importer rows, then ``stages``."""
     return ((IMPORT_STEP,) if spec.kind == "import" else ()) + tuple(stages)
+
+
+def step_tasks(steps: tuple[str, ...], cpus: Callable[[str], float]) -> list[tuple[str, ...]]:
+    """``steps`` cut into the Ray tasks that run them: runs of consecutive steps that declare the
+    same CPUs (``cpus(step)``). Each task is one process doing its steps one after another."""
+    tasks: list[list[str]] = []
+    for step in steps:
+        if tasks and cpus(tasks[-1][-1]) == cpus(step):
+            tasks[-1].append(step)
+        else:
+            tasks.append([step])
+    return [tuple(t) for t in tasks]
 
 
 def run_key(spec: SessionSpec, config: dict[str, Any]) -> str:
@@ -101,18 +114,40 @@ def _do_import(spec: SessionSpec, sdir: Path) -> tuple[Path, int]:
     return res.session_path, res.skeleton.num_frames
 
 
-def run_step(
+def _new_outcome(spec: SessionSpec) -> dict[str, Any]:
+    return {
+        "id": spec.id,
+        "kind": spec.kind,
+        "format": spec.format,
+        "source": str(spec.path),
+        "status": "running",
+        "error": None,
+        "failed_step": None,
+        "steps": {},
+        "skipped_steps": [],
+        "tasks": [],
+        "session_yaml": str(spec.path) if spec.kind == "session" else None,
+        "pid": os.getpid(),
+    }
+
+
+def run_steps(
     spec_dict: dict[str, Any],
     out_root: str,
     config: dict[str, Any],
-    step: str,
+    steps: list[str],
     prev: dict[str, Any] | None,
     last_step: str,
     key: str,
 ) -> dict[str, Any]:
-    """Run ``step`` of a session; returns the session's outcome so far (a JSON-ready dict).
+    """Run ``steps`` (consecutive steps of one session) in this process; returns the session's
+    outcome so far (a JSON-ready dict).
 
-    A failed outcome passes through later steps unchanged; ``last_step`` writes ``batch.json``
+    The convert stages among ``steps`` run in one :func:`convert_session` call (the stages of
+    earlier tasks are its cache hits), so the skeleton and labels are loaded once per task, not
+    once per stage. Per step: its own wall and CPU time (``steps``); per task: the whole task's
+    (``tasks``, which also counts what lies between stages: loading the session, the cache hits).
+    A failed outcome passes through unchanged; the task with ``last_step`` writes ``batch.json``
     with ``key`` (:func:`run_key`). Never raises for a session's own failure.
     """
     spec = SessionSpec(
@@ -124,67 +159,60 @@ def run_step(
     )
     sdir = session_dir(out_root, spec.id)
     sdir.mkdir(parents=True, exist_ok=True)
-    out = (
-        dict(prev)
-        if prev is not None
-        else {
-            "id": spec.id,
-            "kind": spec.kind,
-            "format": spec.format,
-            "source": str(spec.path),
-            "status": "running",
-            "error": None,
-            "failed_step": None,
-            "steps": {},
-            "skipped_steps": [],
-            "session_yaml": str(spec.path) if spec.kind == "session" else None,
-            "pid": os.getpid(),
-        }
+    out = dict(prev) if prev is not None else _new_outcome(spec)
+    if out["status"] != "failed":
+        t0, c0, started = time.perf_counter(), time.process_time(), time.time()
+        step = steps[0]
+        try:
+            if step == IMPORT_STEP:
+                path, frames = _do_import(spec, sdir)
+                out["session_yaml"] = str(path)
+                dt, dc = time.perf_counter() - t0, time.process_time() - c0
+                out["steps"][step] = _timing(dt, dc, frames, False)
+            stages = [s for s in steps if s != IMPORT_STEP]
+            if stages:
+                step = stages[0]
+                _convert_steps(out, sdir, config, stages)
+        except Exception as exc:  # noqa: BLE001 - a session's failure is its outcome, not the batch's
+            failed = exc.stage if isinstance(exc, StageError) and exc.stage in steps else step
+            out.update(status="failed", error=one_line(exc), failed_step=failed)
+        out["tasks"] = [*out.get("tasks", []), {
+            "steps": list(steps), "pid": os.getpid(), "started_unix": started,
+            "seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - c0,
+        }]  # fmt: skip
+    if last_step in steps:
+        _finish(out, sdir, key)
+    return out
+
+
+def _convert_steps(out: dict[str, Any], sdir: Path, config: dict[str, Any], stages: list[str]) -> None:
+    """The convert stages ``stages`` of a session in one :func:`convert_session` call."""
+    session_yaml = Path(out["session_yaml"])
+    if "input" not in out:
+        out["input"] = "video" if _session_has_exo(session_yaml) else "skeleton"
+    if out["input"] != "video":
+        out["skipped_steps"].extend(s for s in stages if s in EXO_STAGES)
+    selected = [s for s in config["stages"] if s not in out["skipped_steps"]]
+    mine = [s for s in stages if s in selected]
+    if not mine:
+        return
+    res = convert_session(
+        session_yaml,
+        sdir,
+        convert_config(config),
+        embodiment=_embodiment(config.get("robot", DEFAULT_ROBOT)),
+        stages=tuple(selected[: selected.index(mine[-1]) + 1]),
     )
-    if out["status"] == "failed":
-        return _finish(out, sdir, step, last_step, key)
-    t0, c0 = time.perf_counter(), time.process_time()
-    try:
-        if step == IMPORT_STEP:
-            path, frames = _do_import(spec, sdir)
-            out["session_yaml"] = str(path)
-            out["steps"][step] = _timing(t0, c0, frames, False, config)
-            return _finish(out, sdir, step, last_step, key)
-        session_yaml = Path(out["session_yaml"])
-        if "input" not in out:
-            out["input"] = "video" if _session_has_exo(session_yaml) else "skeleton"
-        if step in EXO_STAGES and out["input"] != "video":
-            out["skipped_steps"].append(step)
-            return _finish(out, sdir, step, last_step, key)
-        selected = [s for s in config["stages"] if s not in out["skipped_steps"]]
-        upto = tuple(s for s in selected[: selected.index(step) + 1])
-        res = convert_session(
-            session_yaml,
-            sdir,
-            convert_config(config),
-            embodiment=_embodiment(config.get("robot", DEFAULT_ROBOT)),
-            stages=upto,
-        )
-        run = next(r for r in res.stages if r.stage == step)
-        out["steps"][step] = _timing(t0, c0, run.frames, run.cached, config, stage_seconds=run.seconds)
-        out["summary"] = _summary_subset(res.summary)
-        if step == "export" and "dataset" in res.paths:
-            out["dataset"] = str(res.paths["dataset"])
-    except Exception as exc:  # noqa: BLE001 - a session's failure is its outcome, not the batch's
-        out.update(status="failed", error=one_line(exc), failed_step=step)
-    return _finish(out, sdir, step, last_step, key)
+    for run in res.stages:
+        if run.stage in mine:
+            out["steps"][run.stage] = _timing(run.seconds, run.cpu_seconds, run.frames, run.cached)
+    out["summary"] = _summary_subset(res.summary)
+    if "export" in mine and "dataset" in res.paths:
+        out["dataset"] = str(res.paths["dataset"])
 
 
-def _timing(
-    t0: float, c0: float, frames: int, cached: bool, config: dict, stage_seconds: float | None = None
-):
-    return {
-        "seconds": time.perf_counter() - t0,
-        "stage_seconds": stage_seconds,
-        "cpu_seconds": time.process_time() - c0,
-        "frames": int(frames),
-        "cached": bool(cached),
-    }
+def _timing(seconds: float, cpu_seconds: float, frames: int, cached: bool) -> dict[str, Any]:
+    return {"seconds": seconds, "cpu_seconds": cpu_seconds, "frames": int(frames), "cached": bool(cached)}
 
 
 def _summary_subset(summary: dict[str, Any]) -> dict[str, Any]:
@@ -225,9 +253,7 @@ def label_verdict(summary: dict[str, Any]) -> dict[str, Any]:
     return {"verdict": verdict, "ok_fraction": frac, "rule": f"ok fraction vs {DEGRADED_BELOW_OK_FRACTION}"}
 
 
-def _finish(out: dict[str, Any], sdir: Path, step: str, last_step: str, key: str) -> dict[str, Any]:
-    if step != last_step:
-        return out
+def _finish(out: dict[str, Any], sdir: Path, key: str) -> dict[str, Any]:
     if out["status"] != "failed":
         out["status"] = "ok"
     out["label"] = label_verdict(out.get("summary", {}))
@@ -258,4 +284,13 @@ def finished_record(out_root: str | os.PathLike, spec: SessionSpec, key: str) ->
     return rec
 
 
-__all__ = ["STAGES", "finished_record", "label_verdict", "run_key", "run_step", "session_dir", "steps_of"]
+__all__ = [
+    "STAGES",
+    "finished_record",
+    "label_verdict",
+    "run_key",
+    "run_steps",
+    "session_dir",
+    "step_tasks",
+    "steps_of",
+]

@@ -124,13 +124,14 @@ class ConvertConfig:
 
 class StageRun(NamedTuple):
     """Timing of one stage: wall time [s], frames processed, frames per second (None for a cache
-    hit, whose time only measures copying), cache hit."""
+    hit, whose time only measures copying), cache hit, CPU time of this process [s]."""
 
     stage: str
     seconds: float
     frames: int
     fps: float | None
     cached: bool
+    cpu_seconds: float = 0.0
 
 
 @dataclass
@@ -660,7 +661,7 @@ class _Run:
         ctx, cache = self.ctx, self.ctx.config.cache
         name = ctx.tag(stage.name, stage.per_robot)
         sub = ctx.sub if stage.per_robot else ""
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         key = stage_key(stage, ctx, self.keys)
         entry = self.cache_root / f"{name}-{key[:16]}"
         cached = cache and (entry / "done.json").is_file()
@@ -683,13 +684,15 @@ class _Run:
                 stage.load(ctx)
         except Exception as exc:  # noqa: BLE001 - every failure names its stage
             err = _stage_error(name, exc)
-            self.runs.append(StageRun(name, time.perf_counter() - t0, 0, 0.0, False))
+            self.runs.append(
+                StageRun(name, time.perf_counter() - t0, 0, 0.0, False, time.process_time() - c0)
+            )
             self.finish("failed", str(err))
             raise err from exc
         dt = time.perf_counter() - t0
         # a cache hit only linked files: its time says nothing about the stage's speed
         fps = None if cached else (frames / dt if dt > 0 and frames else 0.0)
-        self.runs.append(StageRun(name, dt, frames, fps, bool(cached)))
+        self.runs.append(StageRun(name, dt, frames, fps, bool(cached), time.process_time() - c0))
         self.keys[name] = key
         ctx.summary["completed"].append(name)
         if cache:
