@@ -124,13 +124,14 @@ class ConvertConfig:
 
 class StageRun(NamedTuple):
     """Timing of one stage: wall time [s], frames processed, frames per second (None for a cache
-    hit, whose time only measures copying), cache hit."""
+    hit, whose time only measures copying), cache hit, CPU time of this process [s]."""
 
     stage: str
     seconds: float
     frames: int
     fps: float | None
     cached: bool
+    cpu_seconds: float = 0.0
 
 
 @dataclass
@@ -403,8 +404,10 @@ def _robot_digest(emb: Embodiment) -> str:
 
 
 def _run_retarget(ctx: RunContext, d: Path) -> int:
-    ctx.note("retarget", 0, ctx.skeleton.num_frames)  # one batch solve over all frames: no finer steps
-    lab = retarget_skeleton(ctx.skeleton, ctx.embodiment, ctx.config.retarget or RetargetConfig())
+    T = ctx.skeleton.num_frames
+    ctx.note("retarget", 0, T)  # frames, advanced as the batched stages finish
+    lab = retarget_skeleton(ctx.skeleton, ctx.embodiment, ctx.config.retarget or RetargetConfig(),
+                            progress=lambda n: ctx.note("retarget", n, T))
     lab.save(d / "labels.npz")
     ctx.note("retarget", lab.num_frames, lab.num_frames)
     return lab.num_frames
@@ -658,7 +661,7 @@ class _Run:
         ctx, cache = self.ctx, self.ctx.config.cache
         name = ctx.tag(stage.name, stage.per_robot)
         sub = ctx.sub if stage.per_robot else ""
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         key = stage_key(stage, ctx, self.keys)
         entry = self.cache_root / f"{name}-{key[:16]}"
         cached = cache and (entry / "done.json").is_file()
@@ -681,13 +684,15 @@ class _Run:
                 stage.load(ctx)
         except Exception as exc:  # noqa: BLE001 - every failure names its stage
             err = _stage_error(name, exc)
-            self.runs.append(StageRun(name, time.perf_counter() - t0, 0, 0.0, False))
+            self.runs.append(
+                StageRun(name, time.perf_counter() - t0, 0, 0.0, False, time.process_time() - c0)
+            )
             self.finish("failed", str(err))
             raise err from exc
         dt = time.perf_counter() - t0
         # a cache hit only linked files: its time says nothing about the stage's speed
         fps = None if cached else (frames / dt if dt > 0 and frames else 0.0)
-        self.runs.append(StageRun(name, dt, frames, fps, bool(cached)))
+        self.runs.append(StageRun(name, dt, frames, fps, bool(cached), time.process_time() - c0))
         self.keys[name] = key
         ctx.summary["completed"].append(name)
         if cache:
