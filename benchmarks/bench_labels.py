@@ -1,6 +1,6 @@
 """Label quality: are retargeted labels executable and do they keep the task geometry?
 
-Four measurements, each printed with its target (the anchor) and the ratio to it:
+Five measurements, each printed with its target (the anchor) and the ratio to it:
 
 1. **Synthetic human manipulation** (:mod:`h2h.synthetic.manipulation`, labelled synthetic):
    human-proportioned skeletons with hands near the midline, crossing, raised, close together,
@@ -8,6 +8,10 @@ Four measurements, each printed with its target (the anchor) and the ratio to it
    85%), the degraded frames broken down by reason code, and the grasp aperture error: the
    robot's thumb-tip to index-tip distance against the human's scaled by the hand-length ratio
    (target median <= 3 mm, p95 <= 10 mm), over all frames and over pinch frames.
+1b. **Synthetic appliance and box manipulation by other people** (``OBJECT_SCENES``: wide
+   two-handed box grabs, high reaches, reaches near full extension, hands near the torso;
+   ``varied_body``: short to tall, other arm and hand proportions; human speeds), written as
+   SMPL-X joint files and read back by the SMPL-X importer: ok fraction, reasons, per scene.
 2. **Round trip** (:mod:`h2h.synthetic.robot_roundtrip`): smooth random robot motions over
    70% of every joint range, FK'd to a human-layout skeleton and retargeted; errors against the
    ground truth (world frame): fraction of frames beyond the thresholds (target <= 1%), how many
@@ -21,7 +25,7 @@ Four measurements, each printed with its target (the anchor) and the ratio to it
 4. **pose2sim-single** (real video, optional ``--pose2sim-skeleton skeleton.npz`` from
    ``h2h recover``): ok fraction, reasons, and streaming vs offline palm error (target ratio <= 2).
 
-Usage: ``python benchmarks/bench_labels.py --json [--clips 20] [--roundtrips 25]``
+Usage: ``python benchmarks/bench_labels.py --json [--clips 20] [--object-clips 12] [--roundtrips 25]``
 """
 
 from __future__ import annotations
@@ -115,6 +119,54 @@ def bench_manipulation(model, clips: int, frames: int, fps: float) -> dict:  # n
         "ratio_aperture_median_to_target": (_stats(ap_all)["median"] or np.nan) / 3.0,
         "ratio_aperture_p95_to_target": (_stats(ap_all)["p95"] or np.nan) / 10.0,
         "offline_fps": float(ok.size / wall),
+    }
+
+
+def bench_object_scenes(model, clips: int, frames: int, fps: float) -> dict:  # noqa: ANN001
+    """Appliance and box manipulation by other people, as SMPL-X joint files through the importer."""
+    import tempfile
+
+    from h2h.importers.smpl import import_smpl
+    from h2h.retarget.retargeter import retarget_skeleton
+    from h2h.synthetic.importer_files import write_smpl
+    from h2h.synthetic.manipulation import OBJECT_SCENES, synthetic_manipulation_clip, varied_body
+
+    per_clip, labels_list, by_scene, bodies = [], [], {}, []
+    for seed in range(clips):
+        body = varied_body(np.random.default_rng(500 + seed))
+        clip = synthetic_manipulation_clip(
+            frames, fps, seed=2000 + seed, body=body, scenes=OBJECT_SCENES, mean_wrist_speed_mps=0.5
+        )
+        with tempfile.TemporaryDirectory() as d:
+            P = clip.skeleton.positions_m
+            f = write_smpl(Path(d) / "joints.npz", P, model="smplx", up_axis="y", fps=fps)
+            skel = import_smpl(f, Path(d) / "out", "smplx").skeleton
+        lab = retarget_skeleton(skel, model)
+        labels_list.append(lab)
+        per_clip.append(lab.verdict["ok_fraction"])
+        bodies.append(round(body.upper_arm + body.forearm, 3))
+        for name in OBJECT_SCENES:
+            m = clip.scene == name
+            row = by_scene.setdefault(name, {"frames": 0, "ok": 0, "reasons": {}})
+            row["frames"] += int(m.sum())
+            row["ok"] += int((lab.status[m] == "ok").sum())
+            for codes in lab.reason_codes[m]:
+                for c in filter(None, str(codes).split(",")):
+                    row["reasons"][c] = row["reasons"].get(c, 0) + 1
+    ok = np.concatenate([lab.status == "ok" for lab in labels_list])
+    return {
+        "data": "synthetic (h2h.synthetic.manipulation OBJECT_SCENES, varied_body: other people's "
+        "proportions; mean wrist speed 0.5 m/s), written as SMPL-X joints and imported (h2h import smplx)",
+        "clips": clips,
+        "frames_per_clip": frames,
+        "arm_length_m": bodies,
+        "ok_fraction": float(ok.mean()),
+        "target_ok_fraction": 0.95,
+        "worst_clip_ok_fraction": float(min(per_clip)),
+        "target_worst_clip_ok_fraction": 0.85,
+        "per_clip_ok_fraction": [round(float(x), 4) for x in per_clip],
+        "degraded_frames_by_reason": _reasons(labels_list),
+        "by_scene": {k: {**v, "ok_fraction": v["ok"] / max(v["frames"], 1)} for k, v in by_scene.items()},
     }
 
 
@@ -331,8 +383,12 @@ def main() -> None:
     ap.add_argument("--roundtrips", type=int, default=25, help="round-trip motions")
     ap.add_argument("--pose2sim-skeleton", type=Path, default=None, help="skeleton.npz of pose2sim-single")
     ap.add_argument(
-        "--skip", nargs="*", default=[], choices=["manipulation", "roundtrip", "dexycb", "pose2sim"]
+        "--skip",
+        nargs="*",
+        default=[],
+        choices=["manipulation", "objects", "roundtrip", "dexycb", "pose2sim"],
     )
+    ap.add_argument("--object-clips", type=int, default=12, help="synthetic appliance/box clips (SMPL-X)")
     ap.add_argument("--robot", default="primeu", help="robot name or folder (h2h.embodiment.load_robot)")
     args = ap.parse_args()
     from h2h.embodiment import load_robot
@@ -348,6 +404,8 @@ def main() -> None:
     }
     if "manipulation" not in args.skip:
         out["synthetic_manipulation"] = bench_manipulation(model, args.clips, args.frames, fps)
+    if "objects" not in args.skip:
+        out["synthetic_object_scenes"] = bench_object_scenes(model, args.object_clips, args.frames, fps)
     if "roundtrip" not in args.skip:
         out["roundtrip"] = bench_roundtrip(model, args.roundtrips, args.frames, fps)
     data = shared_data()

@@ -7,15 +7,20 @@
 - a gap of missing frames pulling the branch choice (and warm starts) of the frames before it;
 - wrist joints following the seed's guess while the palm is not visible;
 - human motion faster than the robot's bounds smoothed down to 1 Hz (lagging far off target)
-  instead of changed only where the bounds force it.
+  instead of changed only where the bounds force it;
+- a palm turned further than the robot's forearm and shoulder rotation reach (box grabs, hands
+  near the torso): the wrist held on target and the fingertips missing (`joint_limits`).
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from h2h.artifacts import Skeleton, hand_slice
+from h2h.artifacts.keypoints import keypoint_index
 from h2h.artifacts.labels import Labels, clip_verdict
 from h2h.retarget.calibration import estimate_calibration
 from h2h.retarget.retargeter import (
@@ -26,7 +31,7 @@ from h2h.retarget.retargeter import (
     retarget_skeleton,
 )
 from h2h.retarget.targets import skeleton_targets
-from h2h.synthetic.manipulation import synthetic_manipulation_clip
+from h2h.synthetic.manipulation import OBJECT_SCENES, HumanBody, synthetic_manipulation_clip, varied_body
 from h2h.synthetic.robot_roundtrip import (
     robot_keypoints,
     synthetic_robot_trajectory,
@@ -189,3 +194,55 @@ def test_synthetic_manipulation_clip_is_human_and_pinches_close():
     # hands near the midline: some frames put a wrist within 8 cm of the body's mid-plane
     assert (np.abs(wr[:, 1]) < 0.08).any()
 
+
+
+def _object_clip(seed: int, T: int = 300):  # noqa: ANN202 - ManipulationClip
+    """A synthetic appliance/box clip of another person (:func:`varied_body`), at 0.5 m/s."""
+    body = varied_body(np.random.default_rng(500 + seed))
+    return synthetic_manipulation_clip(
+        T, FPS, seed=2000 + seed, body=body, scenes=OBJECT_SCENES, mean_wrist_speed_mps=0.5
+    )
+
+
+def test_the_wrist_gives_way_to_the_fingertips_where_the_palm_cannot_turn():
+    """A shorter person's hand held near the torso, then raised: the palm orientation needs more
+    forearm and upper-arm rotation than PrimeU has (wrist roll and shoulder yaw at their limits,
+    >= 10 deg palm error with the wrist on target, found by multi-start). With the wrist held on
+    target the fingertips miss by > 15 mm (torso frame: the palm error times the hand length):
+    26 of 45 frames degraded, `joint_limits`. With the fingertips in the give-way the wrist moves
+    within its 20 mm threshold and every frame is ok."""
+    m = primeu_model()
+    sk = _object_clip(2).skeleton
+    sl = slice(160, 205)
+    cut = Skeleton(
+        timestamps_s=sk.timestamps_s[sl], positions_m=sk.positions_m[sl], valid=sk.valid[sl],
+        confidence=sk.confidence[sl], frame_status=sk.frame_status[sl], fps=sk.fps, source=sk.source,
+    )  # fmt: skip
+    cfg = RetargetConfig()
+    held = retarget_skeleton(cut, m, replace(cfg, give_way=replace(cfg.give_way, tip=0.0)))
+    assert held.verdict["reasons"].get("joint_limits", 0) >= 20
+    assert np.nanmax(held.diagnostics["wrist_error_mm"]) < 5.0
+    assert np.nanmax(held.diagnostics["fingertip_error_mm"]) > 15.0
+    labels = retarget_skeleton(cut, m, cfg)
+    assert labels.verdict["ok_fraction"] == 1.0
+    d = labels.diagnostics
+    assert np.nanmax(d["wrist_error_mm"]) <= 20.0 and np.nanmax(d["fingertip_error_mm"]) <= 15.0
+
+
+def test_object_scenes_are_other_people_at_human_speeds():
+    """:data:`OBJECT_SCENES` clips of :func:`varied_body` humans: rigid bones of the person's own
+    lengths, wide grabs wider than the shoulders, reaches near full extension and above the
+    shoulder, hands near the torso, and wrists no faster than the pace asks for (mean over a
+    blend 0.5 m/s: smoothstep peak 0.75 m/s, x 1.1 for the torso's own motion)."""
+    clip = _object_clip(4)
+    P, body = clip.skeleton.positions_m, varied_body(np.random.default_rng(504))
+    assert body != HumanBody() and clip.skeleton.source == "synthetic-manipulation"
+    reach = []
+    for side in ("left", "right"):
+        sh, el, wr = (P[:, keypoint_index(f"{side}_{n}")] for n in ("shoulder", "elbow", "wrist"))
+        assert np.allclose(np.linalg.norm(el - sh, axis=-1), body.upper_arm)
+        assert np.allclose(np.linalg.norm(wr - el, axis=-1), body.forearm)
+        reach.append(np.linalg.norm(wr - sh, axis=-1) / (body.upper_arm + body.forearm))
+    assert np.max(reach) > 0.96 and set(clip.scene) == set(OBJECT_SCENES)
+    speed = np.linalg.norm(np.diff(P[:, keypoint_index("left_wrist")], axis=0), axis=-1) * FPS
+    assert speed.max() < 0.75 * 1.1 + 0.3

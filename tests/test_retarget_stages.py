@@ -11,6 +11,7 @@ from h2h.retarget.guard import guard_clip
 from h2h.retarget.hand_only import retarget_hand_keypoints
 from h2h.retarget.lm import solve_lm
 from h2h.retarget.smooth import CausalSmoother, smooth_offline
+from h2h.retarget.stages.arm import HAND, hand_axes_chain, hand_point_coefficients
 from h2h.retarget.stages.hand import (
     FINGERS,
     FINGERTIP_DEGRADED_MM,
@@ -172,3 +173,23 @@ def test_aperture_resolve_keeps_what_the_plain_solve_kept():
     on = retarget_hand_keypoints(kp, hand, scale=1.0, frame="given")  # the hand-only status
     off = retarget_hand_keypoints(kp, hand, scale=1.0, frame="given", weights=HandWeights(aperture=0.0))
     assert (on.status == "ok").all() and (off.status == "ok").all()
+
+
+def test_hand_axes_chain_carries_points_fixed_in_the_hand_frame():
+    """A point fixed in the hand frame is an affine combination of the hand point and the three
+    axis points of :func:`hand_axes_chain` (the give-way's fingertip rows): FK identity, and the
+    original points unchanged."""
+    m = primeu_model()
+    arm = m.body_chains[1]
+    ext = hand_axes_chain(arm)
+    assert hand_axes_chain(arm) is ext and len(ext.point_names) == len(arm.point_names) + 3
+    rng = np.random.default_rng(4)
+    F = 16
+    stack, base = ChainStack([ext], repeat=F), ChainStack([arm], repeat=F)
+    q = rng.uniform(stack.lower, stack.upper)
+    fk, fk0 = stack.fk(q), base.fk(q)
+    assert np.allclose(fk.pos[:, : len(arm.point_names)], fk0.pos, atol=1e-12)
+    t_hand = rng.normal(0, 0.08, (F, 5, 3))  # fingertips in the hand frame
+    want = fk.pos[:, HAND, None] + np.einsum("fab,fkb->fka", fk.rot[:, HAND], t_hand)
+    c = hand_point_coefficients(t_hand, len(arm.point_names))  # (F, 5, M)
+    assert np.allclose(np.einsum("fkm,fma->fka", c, fk.pos), want, atol=1e-12)

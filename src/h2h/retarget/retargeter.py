@@ -55,8 +55,11 @@ from h2h.retarget.stages.arm import (
     HAND,
     WRIST,
     ArmWeights,
+    FingertipTargets,
     arm_seed,
     fill_arm_task,
+    hand_axes_chain,
+    hand_point_coefficients,
     numeric_arm_seed,
 )
 from h2h.retarget.stages.hand import (
@@ -83,13 +86,16 @@ def wrist_joints(arm) -> np.ndarray:  # noqa: ANN001 - h2h.retarget.chain.Chain
 @dataclass(frozen=True)
 class GiveWayWeights:
     """The elbow-gives-way pass (:func:`give_way`): arm weights ``wrist`` [1/m], ``elbow`` [1/m],
-    ``palm`` [1/rad], run where the worse of wrist and palm error exceeds ``trigger`` x its
-    threshold; ``enabled`` False skips it. Offline, ``rate_passes`` passes of
-    :func:`_recover_rate_limited` follow the rate-feasible projection."""
+    ``palm`` [1/rad] and, offline, ``tip`` [1/m] per fingertip (torso frame; 0 leaves the
+    fingertips out), run where the worst
+    of the wrist, palm (and fingertip) errors exceeds ``trigger`` x its threshold; ``enabled``
+    False skips it. Offline, ``rate_passes`` passes of :func:`_recover_rate_limited` follow the
+    rate-feasible projection."""
 
     wrist: float = 1.0
     elbow: float = 0.02
     palm: float = 0.3
+    tip: float = 1.0
     trigger: float = 0.5
     enabled: bool = True
     rate_passes: int = 1
@@ -441,11 +447,17 @@ def give_way(
     badness: np.ndarray | None = None,
     out_badness: np.ndarray | None = None,
     stack: ChainStack | None = None,
+    tips: FingertipTargets | None = None,
 ) -> np.ndarray:
     """The elbow gives way to the wrist and palm: re-solve arm ``side`` on ``frames (F,)`` with
     the elbow as a weak term (``config.give_way.elbow``) and the palm weighted as in the wrist
     stage, from the current solution; keep a new arm only where it lowers the worse of the wrist
     and palm errors relative to their thresholds (guarded, like the wrist stage).
+
+    ``tips``: the fingertips join the task (one row each, weight ``config.give_way.tip``, on the
+    points they are at in the hand frame, :func:`h2h.retarget.stages.arm.hand_axes_chain`) and
+    the badness: where the palm cannot turn as far as the human's (a joint limit), the wrist then
+    gives way to the fingertips within its own threshold instead of the fingertips missing theirs.
 
     ``free (F, n)``: 1.0 for the arm's joints that may move (default all). ``q_start (F, n)``:
     start the solve there instead of the current solution (which it still has to beat).
@@ -459,9 +471,11 @@ def give_way(
     if len(t) == 0:
         return np.zeros(0, bool)
     arm, joints, j = model.body_chains[side], model.body_joints(side), side
+    if tips is not None:
+        stack = ChainStack([hand_axes_chain(arm)], repeat=len(t))
     stack = stack or ChainStack([arm], repeat=len(t))
     q0 = q[t][:, joints]  # (F, n)
-    task = PointTask.empty(stack, rows=2, ori_point=HAND)
+    task = PointTask.empty(stack, rows=2 if tips is None else 7, ori_point=HAND)
     w = config.give_way
     task.C[:, 0, WRIST] = 1.0
     task.C[:, 1, ELBOW] = 1.0
@@ -469,6 +483,10 @@ def give_way(
     task.t[:, 1] = np.where(np.isfinite(tg.elbow[t, j]), tg.elbow[t, j], 0.0)
     task.w[:, 0] = w.wrist
     task.w[:, 1] = w.elbow
+    if tips is not None:  # rows 2..6: the fingertips, fixed in the hand frame
+        task.C[:, 2:7] = hand_point_coefficients(tips.tip_hand[t, j], len(arm.point_names))
+        task.t[:, 2:7] = np.where(tips.valid[t, j, :, None], tips.target[t, j], 0.0)
+        task.w[:, 2:7] = w.tip * tips.valid[t, j]
     task.w_ori[:] = w.palm * tg.palm_valid[t, j]
     task.R_target[:] = tg.hand_R[t, j]
     if free is not None:
@@ -478,8 +496,8 @@ def give_way(
         qs, stack.lower, stack.upper, q_reg=qs, lam=config.arm.lam, iterations=config.body_iterations,
         abs_tol=config.tolerance_m**2,
     )  # fmt: skip
-    bad_new = _arm_badness(stack, res.q, tg, t, j, config)
-    bad_old = _arm_badness(stack, q0, tg, t, j, config) if badness is None else badness
+    bad_new = _arm_badness(stack, res.q, tg, t, j, config, tips)
+    bad_old = _arm_badness(stack, q0, tg, t, j, config, tips) if badness is None else badness
     accepted = bad_new < bad_old - 1e-3
     rows = t[accepted]
     q[rows[:, None], joints[None]] = res.q[accepted]
@@ -489,10 +507,15 @@ def give_way(
 
 
 def _arm_badness(
-    stack: ChainStack, qa: np.ndarray, tg: BodyTargets, t: np.ndarray, j: int, config: RetargetConfig
+    stack: ChainStack, qa: np.ndarray, tg: BodyTargets, t: np.ndarray, j: int, config: RetargetConfig,
+    tips: FingertipTargets | None = None,
 ) -> np.ndarray:
     """The worse of wrist and palm error of arm ``j`` at ``qa (F, n)``, relative to the thresholds
-    (compiled :func:`h2h.retarget.fast.arm_badness` when available)."""
+    (compiled :func:`h2h.retarget.fast.arm_badness` when available); with ``tips``, the worst of
+    those and the fingertip errors (torso frame, :func:`_tip_badness`)."""
+    if tips is not None:
+        wrist_palm = _arm_badness(stack, qa, tg, t, j, config)
+        return np.maximum(wrist_palm, _tip_badness(stack, qa, t, j, config, tips))
     if fast.enabled() and stack.C == 1:
         return fast.arm_badness(
             np.ascontiguousarray(qa, dtype=float), stack.chain_T0, stack.chain_T1, stack.chain_T2,
@@ -502,6 +525,31 @@ def _arm_badness(
             float(config.wrist_degraded_mm), float(config.orientation_degraded_deg),
         )  # fmt: skip
     return _arm_badness_numpy(stack, qa, tg, t, j, config)
+
+
+def _tip_badness(
+    stack: ChainStack, qa: np.ndarray, t: np.ndarray, j: int, config: RetargetConfig, tips: FingertipTargets
+) -> np.ndarray:
+    """``(F,)`` the worst fingertip error of arm ``j`` at ``qa (F, n)`` (torso frame: the hand
+    pose carries the fingertips ``tips.tip_hand``), relative to ``config.fingertip_degraded_mm``."""
+    fk = stack.fk(qa)
+    got = fk.pos[:, HAND, None] + np.einsum("fab,fkb->fka", fk.rot[:, HAND], tips.tip_hand[t, j])
+    err = np.linalg.norm(got - tips.target[t, j], axis=-1) * 1e3 / config.fingertip_degraded_mm
+    return np.where(tips.valid[t, j], err, 0.0).max(axis=1)
+
+
+def fingertip_targets(model: RobotModel, tg: BodyTargets, q: np.ndarray, stacks: _Stacks) -> FingertipTargets:
+    """The robot's fingertips at ``q``'s hand joints, in their hand frames, and their torso-frame
+    targets (the hand-frame targets carried by the wrist and palm targets, as the status measures
+    them in :func:`compute_diagnostics`)."""
+    T = q.shape[0]
+    qh = np.stack([model.hand_q(q, j) for j in range(2)], axis=1).reshape(T * 10, -1)
+    tips = stacks.hand.fk(qh).pos[:, model.hands[0].tip_point].reshape(T, 2, 5, 3)
+    w_r = np.stack([hm.wrist_pos for hm in model.hands])  # (2, 3)
+    tip_t = np.stack([h.tip for h in tg.hands], axis=1)  # (T, 2, 5, 3) hand root frame
+    want = tg.wrist[:, :, None] + np.einsum("tjab,tjfb->tjfa", tg.hand_R, tip_t - w_r[None, :, None])
+    valid = np.stack([h.valid for h in tg.hands], axis=1) & (tg.arm_valid & tg.palm_valid)[:, :, None]
+    return FingertipTargets(tips, np.where(valid[..., None], want, 0.0), valid)
 
 
 def _arm_badness_numpy(
@@ -520,10 +568,11 @@ def _give_way(
     q: np.ndarray,
     config: RetargetConfig,
     stacks: list[ChainStack] | None = None,
+    tips: FingertipTargets | None = None,
 ) -> np.ndarray:
-    """:func:`give_way` on the frames whose arm misses the wrist or palm by over
-    ``config.give_way.trigger`` of its threshold. ``stacks``: per arm, a prebuilt
-    ``ChainStack([arm], repeat=T)`` (streaming reuses them).
+    """:func:`give_way` on the frames whose arm misses the wrist or palm (or, with ``tips``, a
+    fingertip) by over ``config.give_way.trigger`` of its threshold. ``stacks``: per arm, a
+    prebuilt ``ChainStack([arm], repeat=T)`` (streaming reuses them).
 
     Returns ``badness (T, 2)``: :func:`_arm_badness` of each arm after the give-way."""
     T = q.shape[0]
@@ -531,12 +580,12 @@ def _give_way(
     out = np.empty((T, 2))
     for j in range(2):
         stack = stacks[j] if stacks is not None else ChainStack([model.body_chains[j]], repeat=T)
-        bad = _arm_badness(stack, q[:, model.body_joints(j)], tg, every, j, config)
+        bad = _arm_badness(stack, q[:, model.body_joints(j)], tg, every, j, config, tips)
         frames = np.flatnonzero((bad > config.give_way.trigger) & tg.arm_valid[:, j] & tg.torso_valid)
         if len(frames):
             sub = bad[frames]
             fstack = stack if stacks is not None and len(frames) == T else None
-            give_way(model, tg, q, config, frames, j, badness=sub, out_badness=sub, stack=fstack)
+            give_way(model, tg, q, config, frames, j, badness=sub, out_badness=sub, stack=fstack, tips=tips)
             bad[frames] = sub
         out[:, j] = bad
     return out
@@ -987,8 +1036,9 @@ def retarget_skeleton(
         )
     report.stage("solve")
     q = sol.q
-    if config.give_way.enabled:
-        _give_way(model, tg, q, config)
+    if config.give_way.enabled:  # the elbow gives way to the wrist, the palm and the fingertips
+        tips = fingertip_targets(model, tg, q, stacks) if config.give_way.tip > 0 else None
+        _give_way(model, tg, q, config, tips=tips)
     q_raw = np.clip(q, model.lower, model.upper)  # before hold-fill, smoothing and the guard
     ok = tg.torso_valid & (skel.frame_status != "failed")
     for j in range(2):

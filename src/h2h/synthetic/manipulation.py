@@ -36,6 +36,11 @@ from h2h.artifacts.keypoints import HEAD_LAYOUT_M
 SOURCE = "synthetic-manipulation"
 SIDES = ("left", "right")
 SCENES = ("midline", "crossing", "raised", "close", "reach", "pinch_midline")
+#: Scenes of real bimanual object manipulation beyond :data:`SCENES` (appliance and box tasks):
+#: a wide two-handed box grab (palms facing, wrists about shoulder width apart or more), a high
+#: reach (a wall cabinet or the top of an appliance, wrist above the shoulder), a reach near full
+#: arm extension (96-99.5% of the arm), and hands held near the torso (elbows deeply flexed).
+OBJECT_SCENES = ("wide_grab", "high_reach", "full_reach", "near_torso")
 GRASPS = ("open", "relaxed", "power", "pinch", "tripod")
 
 
@@ -60,6 +65,33 @@ class HumanBody:
         (0.036, 0.021, 0.019),
     )
     thumb_cmc: tuple[float, float, float] = (0.025, 0.022, 0.012)
+
+
+def varied_body(rng: np.random.Generator, base: HumanBody | None = None) -> HumanBody:
+    """A human of other proportions than ``base``: stature 0.86-1.14x (short to tall), arms
+    0.93-1.08x of stature-proportional, upper arm : forearm varied +-8%, shoulders 0.9-1.12x,
+    hand size 0.88-1.12x of stature-proportional with the palm : finger ratio varied +-8%, the
+    thumb 0.92-1.1x of the hand."""
+    b = base or HumanBody()
+    h = rng.uniform(0.86, 1.14)
+    arm, ratio = h * rng.uniform(0.93, 1.08), rng.uniform(0.92, 1.08)
+    hand, palm = h * rng.uniform(0.88, 1.12), rng.uniform(0.92, 1.08)
+    thumb = rng.uniform(0.92, 1.1)
+    fingers = tuple(
+        tuple(hand * palm**-0.5 * x * (thumb if f == 0 else 1.0) for x in bn) for f, bn in enumerate(b.bones)
+    )
+    return HumanBody(
+        hip_height=b.hip_height * h,
+        hip_half_width=b.hip_half_width * h,
+        spine=b.spine * h,
+        shoulder_half_width=b.shoulder_half_width * h * rng.uniform(0.9, 1.12),
+        upper_arm=b.upper_arm * arm * ratio**0.5,
+        forearm=b.forearm * arm * ratio**-0.5,
+        mcp_x=tuple(hand * palm**0.5 * x for x in b.mcp_x),
+        mcp_y=tuple(hand * x for x in b.mcp_y),
+        bones=fingers,
+        thumb_cmc=tuple(hand * x for x in b.thumb_cmc),
+    )
 
 
 class ManipulationClip(NamedTuple):
@@ -199,6 +231,8 @@ def _scene(rng: np.random.Generator, scene: str, body: HumanBody) -> dict:
         c = [rng.uniform(0.28, 0.40), rng.uniform(-0.05, 0.05), z0 + rng.uniform(0.0, 0.15)]
         gap = rng.uniform(0.05, 0.10)
         wl, wr = [c[0], c[1] + gap / 2, c[2]], [c[0], c[1] - gap / 2, c[2]]
+    elif scene in OBJECT_SCENES:
+        wl, wr = _object_scene(rng, scene, body, z0)
     else:  # reach: one arm near full length, the other resting on the table
         d = _unit(np.array([1.0, rng.uniform(-0.3, 0.5), rng.uniform(-0.5, 0.2)]))
         far = list(np.array([0.0, body.shoulder_half_width, 0.0]) + rng.uniform(0.85, 0.95) * reach * d)
@@ -206,7 +240,7 @@ def _scene(rng: np.random.Generator, scene: str, body: HumanBody) -> dict:
         wl, wr = (
             (far, near) if rng.random() < 0.5 else ([near[0], -near[1], near[2]], [far[0], -far[1], far[2]])
         )
-    palms_facing = scene == "close"
+    palms_facing = scene in ("close", "wide_grab")
     hands = []
     for j, w in enumerate((wl, wr)):
         grasp = rng.choice(GRASPS, p=[0.15, 0.15, 0.2, 0.35, 0.15])
@@ -230,6 +264,47 @@ def _scene(rng: np.random.Generator, scene: str, body: HumanBody) -> dict:
     return dict(lean=np.array(rng.uniform(0.0, 0.3)), twist=np.array(rng.uniform(-0.2, 0.2)), hands=hands)
 
 
+def _object_scene(rng: np.random.Generator, scene: str, body: HumanBody, z0: float) -> tuple[list, list]:
+    """Left and right wrist targets (torso frame, from mid-shoulder) of an :data:`OBJECT_SCENES` scene."""
+    reach, sw = body.upper_arm + body.forearm, body.shoulder_half_width
+    if scene == "wide_grab":  # a box between the palms
+        x, half, z = rng.uniform(0.28, 0.45), sw * rng.uniform(0.8, 1.5), rng.uniform(z0, -0.05)
+        return [x, half, z], [x + rng.uniform(-0.03, 0.03), -half, z + rng.uniform(-0.03, 0.03)]
+    if scene == "near_torso":  # holding something against the chest or belly
+        pts = [
+            [rng.uniform(0.10, 0.20), sgn * rng.uniform(0.0, 0.15), rng.uniform(-0.35, -0.12)]
+            for sgn in (1, -1)
+        ]
+        return pts[0], pts[1]
+    # high_reach / full_reach: one arm reaches, the other rests on the table or helps
+    if scene == "high_reach":
+        d = _unit(np.array([1.0, rng.uniform(-0.2, 0.4), rng.uniform(0.3, 1.0)]))
+        frac = rng.uniform(0.75, 0.97)
+    else:
+        d = _unit(np.array([1.0, rng.uniform(-0.4, 0.8), rng.uniform(-0.6, 0.6)]))
+        frac = rng.uniform(0.96, 0.995)
+    far = list(np.array([0.0, sw, 0.0]) + frac * reach * d)
+    near = [rng.uniform(0.25, 0.38), -rng.uniform(0.10, 0.25), z0]
+    return (far, near) if rng.random() < 0.5 else ([near[0], -near[1], near[2]], [far[0], -far[1], far[2]])
+
+
+def _paced_keyframes(
+    rng: np.random.Generator, scenes: tuple[str, ...], body: HumanBody, t_end: float, period_s: float,
+    mean_speed_mps: float,
+) -> tuple[np.ndarray, list[str], list[dict]]:
+    """Keyframe times, scene names and scenes whose blends (0.65 of each interval) move the
+    wrists at most ``mean_speed_mps`` on average (torso frame, straight line)."""
+    names = [str(rng.choice(scenes))]
+    keys, key_t = [_scene(rng, names[0], body)], [0.0]
+    while key_t[-1] < t_end:
+        names.append(str(rng.choice(scenes)))
+        keys.append(_scene(rng, names[-1], body))
+        hands = keys[-1]["hands"], keys[-2]["hands"]
+        travel = max(np.linalg.norm(hands[0][j]["wrist"] - hands[1][j]["wrist"]) for j in (0, 1))
+        key_t.append(key_t[-1] + max(period_s * rng.uniform(0.6, 1.4), travel / (0.65 * mean_speed_mps)))
+    return np.array(key_t), names, keys
+
+
 def synthetic_manipulation_clip(
     T: int = 240,
     fps: float = 30.0,
@@ -237,22 +312,29 @@ def synthetic_manipulation_clip(
     body: HumanBody | None = None,
     scenes: tuple[str, ...] = SCENES,
     key_period_s: float = 1.0,
+    mean_wrist_speed_mps: float | None = None,
 ) -> ManipulationClip:
     """A synthetic bimanual manipulation clip of ``T`` frames (see the module docstring).
 
     Args:
         scenes: the scene types keyframes are drawn from (uniformly).
         key_period_s: mean time between keyframes [s] (each interval drawn in [0.6, 1.4] x).
+        mean_wrist_speed_mps: if given, each interval is also long enough that no wrist moves
+            faster than this on average while blending (:data:`OBJECT_SCENES` travel far: a high
+            reach to the torso in one second is a 2 m/s swing, faster than people handle objects).
     """
     body = body or HumanBody()
     rng = np.random.default_rng(seed)
     t = np.arange(T) / fps
-    key_t = [0.0]
-    while key_t[-1] < t[-1]:
-        key_t.append(key_t[-1] + key_period_s * rng.uniform(0.6, 1.4))
-    key_t = np.array(key_t)
-    names = [str(rng.choice(scenes)) for _ in key_t]
-    keys = [_scene(rng, n, body) for n in names]
+    if mean_wrist_speed_mps is None:
+        key_t = [0.0]
+        while key_t[-1] < t[-1]:
+            key_t.append(key_t[-1] + key_period_s * rng.uniform(0.6, 1.4))
+        key_t = np.array(key_t)
+        names = [str(rng.choice(scenes)) for _ in key_t]
+        keys = [_scene(rng, n, body) for n in names]
+    else:
+        key_t, names, keys = _paced_keyframes(rng, scenes, body, t[-1], key_period_s, mean_wrist_speed_mps)
     # hold each keyframe for a third of its interval (manipulation dwells), then blend
     hold_t = np.sort(np.concatenate([key_t, key_t[:-1] + 0.35 * np.diff(key_t)]))
     order = np.repeat(np.arange(len(keys)), 2)[: len(hold_t)]

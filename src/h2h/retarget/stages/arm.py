@@ -13,16 +13,61 @@ stacking them changes nothing but speed.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
-from h2h.retarget.chain import ChainStack
+from h2h.retarget.chain import Chain, ChainStack
 from h2h.retarget.fast import njit
 from h2h.retarget.task import PointTask
 
 #: Point indices in the arm chain (see :mod:`h2h.retarget.model`).
 HAND, WRIST, ELBOW, SHOULDER = 0, 1, 2, 3
+
+
+#: Length [m] of the hand-frame axis points of :func:`hand_axes_chain`.
+HAND_AXIS_M = 0.1
+_HAND_AXES: dict[int, tuple[Chain, Chain]] = {}
+
+
+def hand_axes_chain(chain: Chain) -> Chain:
+    """``chain`` with three more points, ``HAND_AXIS_M`` along the x, y and z axes of its hand
+    point (indices ``len(chain.point_names) + 0..2``): any point ``t`` fixed in the hand frame
+    is then an affine combination of chain points, ``p_hand + R_hand t = (1 - sum_k t_k / L)
+    p_hand + sum_k (t_k / L) p_k`` (:func:`hand_point_coefficients`), so a task row can follow
+    it with per-frame coefficients. One per chain (cached; the chain is held by the cache)."""
+    hit = _HAND_AXES.get(id(chain))
+    if hit is None:
+        T = np.tile(chain.T_point[HAND], (3, 1, 1))
+        T[:, :3, 3] += HAND_AXIS_M * chain.T_point[HAND, :3, :3].T  # row k: L along hand axis k
+        ext = replace(
+            chain,
+            point_names=chain.point_names + ("hand_x", "hand_y", "hand_z"),
+            point_link=np.concatenate([chain.point_link, np.repeat(chain.point_link[HAND], 3)]),
+            T_point=np.concatenate([chain.T_point, T]),
+        )
+        hit = _HAND_AXES[id(chain)] = (chain, ext)
+    return hit[1]
+
+
+def hand_point_coefficients(t_hand: np.ndarray, n_points: int) -> np.ndarray:
+    """``(..., n_points + 3)`` row coefficients over the points of :func:`hand_axes_chain` (with
+    ``n_points`` original points) of the points ``t_hand (..., 3)`` fixed in the hand frame [m]."""
+    c = np.zeros(t_hand.shape[:-1] + (n_points + 3,))
+    c[..., n_points:] = t_hand / HAND_AXIS_M
+    c[..., HAND] = 1.0 - t_hand.sum(-1) / HAND_AXIS_M
+    return c
+
+
+class FingertipTargets(NamedTuple):
+    """The fingertips as arm targets: ``tip_hand (T, 2, 5, 3)`` the robot's fingertips in each
+    hand root frame [m] (the hand stage's solution), ``target (T, 2, 5, 3)`` where the status
+    wants them in the torso frame [m], ``valid (T, 2, 5)``."""
+
+    tip_hand: np.ndarray
+    target: np.ndarray
+    valid: np.ndarray
 
 
 @dataclass(frozen=True)
