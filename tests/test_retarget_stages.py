@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -109,6 +110,22 @@ def test_zero_phase_smoothing_has_no_lag_and_causal_has_some():
     assert lag >= 1
     s.reset()
     assert np.allclose(s.step(np.array([2.0])), 2.0)  # starts at steady state
+
+
+def test_offline_smoothing_matches_scipy_butter_filtfilt():
+    """The written-out Butterworth + filtfilt (no scipy.signal import) equals scipy's."""
+    signal = pytest.importorskip("scipy.signal")
+    from h2h.retarget.smooth import _butter
+
+    rng = np.random.default_rng(0)
+    for fps, fc in ((30.0, 8.0), (30.0, 14.9), (15.0, 2.0), (60.0, 0.5), (100.0, 49.0)):
+        b0, a0 = signal.butter(2, min(fc / (0.5 * fps), 0.99))
+        b, a = _butter(fc, fps)
+        assert np.allclose(b, b0, rtol=0, atol=1e-15) and np.allclose(a, a0, rtol=0, atol=1e-15)
+        for T in (10, 11, 57, 600):
+            q = np.cumsum(rng.normal(size=(T, 5)), axis=0)
+            ref = signal.filtfilt(b0, a0, q, axis=0, padtype="odd", padlen=min(9, T - 1))
+            assert np.abs(smooth_offline(q, fps, fc) - ref).max() <= 1e-12 * (1 + np.abs(ref).max())
 
 
 def test_robot_keypoints_match_sites_of_full_fk():

@@ -55,6 +55,8 @@ if TYPE_CHECKING:
 DEFAULT_STAGES: tuple[str, ...] = ("recover", "retarget", "export", "report")
 #: Ray settings of the embedded cluster: task workers at normal priority.
 RAY_SYSTEM_CONFIG = {"worker_niceness": 0}
+#: Tries of an embedded Ray start (see :func:`_init_ray`).
+RAY_START_ATTEMPTS = 2
 #: Exit codes: every session landed / some did / none did.
 EXIT_ALL, EXIT_PART, EXIT_NONE = 0, 4, 1
 
@@ -113,6 +115,7 @@ class BatchResult:
     exit_code: int
     merge: dict[str, Any] = field(default_factory=dict)
     wall_seconds: float = 0.0
+    phases: dict[str, float] = field(default_factory=dict)
 
     @property
     def failed(self) -> list[dict[str, Any]]:
@@ -131,20 +134,34 @@ def _check_stages(stages: tuple[str, ...]) -> None:
 
 
 def _init_ray(config: BatchConfig) -> bool:
-    """Start or join Ray unless it is running; True when this call started it."""
+    """Start or join Ray unless it is running; True when this call started it.
+
+    An embedded start is tried :data:`RAY_START_ATTEMPTS` times: Ray gives its raylet a fixed
+    30 s to register, which a heavily loaded machine can miss (a bare ``Exception``).
+    """
     import ray  # lazy: Ray takes seconds to import, and only `h2h batch` needs it
 
     if ray.is_initialized():
         return False
     kwargs: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
-    try:
-        if config.address:
-            _check_reachable(config.address)
-            ray.init(address=config.address, **kwargs)
-        else:
-            ray.init(num_cpus=config.workers or os.cpu_count(), _system_config=RAY_SYSTEM_CONFIG, **kwargs)
-    except (ConnectionError, ValueError, RuntimeError) as exc:
-        raise BatchError(f"cannot start or join Ray ({' '.join(str(exc).split())[:300]})") from exc
+    if config.address:
+        _check_reachable(config.address)
+        kwargs["address"] = config.address
+    else:
+        kwargs.update(num_cpus=config.workers or os.cpu_count(), _system_config=RAY_SYSTEM_CONFIG)
+    for attempt in range(1, RAY_START_ATTEMPTS + 1):
+        try:
+            ray.init(**kwargs)
+            return True
+        except (ConnectionError, ValueError, RuntimeError) as exc:
+            raise BatchError(f"cannot start or join Ray ({' '.join(str(exc).split())[:300]})") from exc
+        except Exception as exc:  # noqa: BLE001 - Ray raises a bare Exception when its node start times out
+            ray.shutdown()
+            if config.address or attempt == RAY_START_ATTEMPTS:
+                raise BatchError(
+                    f"cannot start or join Ray ({' '.join(str(exc).split())[:300]}); "
+                    "if the machine is overloaded, retry when it is quieter or use --address"
+                ) from exc
     return True
 
 
@@ -243,9 +260,13 @@ def run_batch(
     n_failed = 0
     note = progress or (lambda *_: None)
     note(len(outcomes), total, 0, {})
+    phases = {"prepare_s": time.perf_counter() - t0}
+    t1 = time.perf_counter()
     started = _init_ray(config) if todo else False
     import ray  # lazy: see _init_ray
 
+    phases["ray_init_s"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
     try:
         queue, refs = list(todo), {}
         pending: list[ray.ObjectRef] = []
@@ -267,16 +288,21 @@ def run_batch(
                 outcomes[spec.id] = outcome
                 n_failed += outcome["status"] != "ok"
                 note(len(outcomes), total, n_failed, outcome)
+        phases["sessions_s"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
     finally:
         if started:
             ray.shutdown()
+    phases["ray_shutdown_s"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
     ordered = [outcomes[s.id] for s in specs]
     merge_info, dataset = _merge(ordered, out)
+    phases["merge_s"] = time.perf_counter() - t1
     wall = time.perf_counter() - t0
     landed = sum(o["status"] == "ok" and o.get("merged", False) for o in ordered)
     code = EXIT_ALL if landed == total else (EXIT_NONE if landed == 0 else EXIT_PART)
-    rj, rh = write_report(out, ordered, merge_info, config, wall)
-    return BatchResult(out, ordered, dataset, rj, rh, code, merge_info, wall)
+    rj, rh = write_report(out, ordered, merge_info, config, wall, phases)
+    return BatchResult(out, ordered, dataset, rj, rh, code, merge_info, wall, phases)
 
 
 def _merge(outcomes: list[dict[str, Any]], out: Path) -> tuple[dict[str, Any], Path | None]:

@@ -135,8 +135,18 @@ def _session_rows(outcomes: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
-def write_report(out: Path, outcomes: list[dict[str, Any]], merge: dict[str, Any], config, wall_s: float):
-    """Write ``batch_report.json`` and ``batch_report.html`` in ``out``; returns both paths."""
+def write_report(
+    out: Path,
+    outcomes: list[dict[str, Any]],
+    merge: dict[str, Any],
+    config,
+    wall_s: float,
+    phases: dict[str, float] | None = None,
+):
+    """Write ``batch_report.json`` and ``batch_report.html`` in ``out``; returns both paths.
+
+    ``phases``: the driver's wall time per phase (preparing, Ray start, sessions, Ray stop, merge).
+    """
     rates = throughput(outcomes, config.cpus)
     ok = sum(o["status"] == "ok" for o in outcomes)
     payload = {
@@ -146,6 +156,7 @@ def write_report(out: Path, outcomes: list[dict[str, Any]], merge: dict[str, Any
         "merged": sum(bool(o.get("merged")) for o in outcomes),
         "reused_from_earlier_run": sum(bool(o.get("reused")) for o in outcomes),
         "wall_seconds": wall_s,
+        "phases": dict(phases or {}),
         "dataset": merge,
         "throughput": rates,
         "projection": projection(rates),

@@ -1,7 +1,9 @@
 """Stage 5b: smoothing. Zero-phase offline, causal for streaming.
 
 Offline: a 2nd-order Butterworth low-pass with cutoff ``f_c`` applied forward and backward
-(``scipy.signal.filtfilt``, odd padding), i.e. zero phase and a squared magnitude response.
+(what ``scipy.signal.filtfilt`` does with odd padding; written out here because importing
+``scipy.signal`` costs every process seconds of CPU), i.e. zero phase and a squared magnitude
+response.
 Streaming (default): :class:`FixedLagSmoother`, a symmetric (zero-phase) FIR over the last
 ``2k + 1`` frames that reports frame ``t - k``: a fixed latency of ``k`` frames instead of the
 frequency-dependent phase lag of a causal filter, which the task-space errors would see. Optional
@@ -34,23 +36,66 @@ from h2h.retarget.fast import njit
 
 @functools.lru_cache(maxsize=64)
 def _butter(cutoff_hz: float, fps: float) -> tuple[np.ndarray, np.ndarray]:
-    from scipy.signal import butter
-
+    """``(b (3,), a (3,))`` of the 2nd-order Butterworth low-pass at ``cutoff_hz`` for rate ``fps``:
+    the bilinear transform of the analog prototype, cutoff pre-warped (``scipy.signal.butter(2, wn)``)."""
     wn = min(cutoff_hz / (0.5 * fps), 0.99)
-    b, a = butter(2, wn)
+    k = math.tan(0.5 * math.pi * wn)  # pre-warped analog cutoff (bilinear transform, fs = 2)
+    kk, r2 = k * k, math.sqrt(2.0)
+    norm = 1.0 / (1.0 + r2 * k + kk)
+    b = np.array([kk, 2.0 * kk, kk]) * norm
+    a = np.array([1.0, 2.0 * (kk - 1.0) * norm, (1.0 - r2 * k + kk) * norm])
     b.flags.writeable = a.flags.writeable = False  # cached: shared by every caller
     return b, a
+
+
+def _biquad_zi(b: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """``zi (2,)``: the direct-form-II-transposed state of a unit step in steady state
+    (``scipy.signal.lfilter_zi``)."""
+    g = b.sum() / a.sum()
+    z1 = b[2] - a[2] * g
+    return np.array([b[1] - a[1] * g + z1, z1])
+
+
+@njit(cache=True)
+def _biquad(b, a, x, z0, z1):  # noqa: ANN001, ANN202
+    """``y (N, J)``: ``x (N, J)`` through the biquad ``(b, a)`` (direct form II transposed,
+    ``a[0] = 1``) per column, from the states ``z0 (J,)``, ``z1 (J,)``."""
+    N, J = x.shape
+    y = np.empty((N, J))
+    for j in range(J):
+        s0, s1 = z0[j], z1[j]
+        for n in range(N):
+            xn = x[n, j]
+            yn = b[0] * xn + s0
+            s0 = b[1] * xn - a[1] * yn + s1
+            s1 = b[2] * xn - a[2] * yn
+            y[n, j] = yn
+    return y
+
+
+def filtfilt_biquad(b: np.ndarray, a: np.ndarray, x: np.ndarray, padlen: int) -> np.ndarray:
+    """Zero-phase ``x (N, ...)`` along axis 0 through the biquad ``(b, a)``: odd extension by
+    ``padlen`` samples at both ends, forward and backward passes each started in steady state
+    at its first sample (``scipy.signal.filtfilt(b, a, x, axis=0, padtype="odd", padlen=padlen)``)."""
+    x2 = np.asarray(x, np.float64).reshape(len(x), -1)  # (N, J)
+    n = int(padlen)
+    if n > 0:
+        x2 = np.concatenate([2.0 * x2[0] - x2[n:0:-1], x2, 2.0 * x2[-1] - x2[-2 : -n - 2 : -1]])
+    zi = _biquad_zi(b, a)
+    y = _biquad(b, a, x2, zi[0] * x2[0], zi[1] * x2[0])
+    y = _biquad(b, a, np.ascontiguousarray(y[::-1]), zi[0] * y[-1], zi[1] * y[-1])[::-1]
+    if n > 0:
+        y = y[n:-n]
+    return np.ascontiguousarray(y).reshape(np.shape(x))
 
 
 def smooth_offline(q: np.ndarray, fps: float, cutoff_hz: float) -> np.ndarray:
     """Zero-phase low-pass of ``q (T, J)`` along time; returns ``q`` unchanged for short clips
     or when ``cutoff_hz`` is at/above Nyquist or not positive."""
-    from scipy.signal import filtfilt
-
     if cutoff_hz <= 0 or cutoff_hz >= 0.5 * fps or q.shape[0] < 10:
         return q.copy()
     b, a = _butter(cutoff_hz, fps)
-    return filtfilt(b, a, q, axis=0, padtype="odd", padlen=min(3 * max(len(a), len(b)), q.shape[0] - 1))
+    return filtfilt_biquad(b, a, q, padlen=min(3 * max(len(a), len(b)), q.shape[0] - 1))
 
 
 class FeasibleSmooth(NamedTuple):
