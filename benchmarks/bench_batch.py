@@ -122,6 +122,11 @@ def part_speedup(work: Path, small: bool) -> dict:
     man.write_text("".join(json.dumps(r) + "\n" for r in rows))
     specs = collect_sources([man])
     out: dict = {"sessions": len(specs), "video": kind, "runs": {}}
+    # warm-up, not timed: the on-disk numba cache and the OS file cache, so that neither timed
+    # run pays a first compile the other does not (a SYNTHETIC session, precomputed keypoints)
+    warm = synthetic_video_session(work / "warm", "reach", seed=99, seconds=1.0)
+    shutil.rmtree(work / "warm_out", ignore_errors=True)
+    run_batch(collect_sources([warm.parent]), work / "warm_out", BatchConfig(workers=1, output_fps=30))
     for workers in (1, 2):
         dst = work / f"speedup_w{workers}"
         shutil.rmtree(dst, ignore_errors=True)
@@ -135,8 +140,14 @@ def part_speedup(work: Path, small: bool) -> dict:
             st["cpu_seconds"]
             for st in json.loads(res.report_json.read_text())["throughput"].get("video", {}).values()
         )
+        busy: dict[int, float] = {}
+        for o in res.outcomes:
+            for task in o.get("tasks", []):
+                busy[task["pid"]] = busy.get(task["pid"], 0.0) + task["seconds"]
         out["runs"][f"workers_{workers}"] = {
             "wall_s": wall,
+            "phases_s": res.phases,
+            "task_seconds_per_worker_process": sorted(busy.values()),
             "frames": frames,
             "frames_per_s": frames / wall,
             "ok": sum(o["status"] == "ok" for o in res.outcomes),
