@@ -27,7 +27,9 @@ from h2h.retarget.retargeter import (
     RetargetConfig,
     _Stacks,
     compute_diagnostics,
+    fingertip_targets,
     frame_status,
+    give_way,
     retarget_skeleton,
 )
 from h2h.retarget.targets import skeleton_targets
@@ -246,3 +248,24 @@ def test_object_scenes_are_other_people_at_human_speeds():
     assert np.max(reach) > 0.96 and set(clip.scene) == set(OBJECT_SCENES)
     speed = np.linalg.norm(np.diff(P[:, keypoint_index("left_wrist")], axis=0), axis=-1) * FPS
     assert speed.max() < 0.75 * 1.1 + 0.3
+
+
+def test_the_wrist_gives_way_to_fingertips_only_within_its_threshold():
+    """Reachable targets from robot motion, then the torso-frame fingertip targets moved: 12 mm
+    sideways, the give-way shifts the hand (wrist within 20 mm, fingertips closer); 120 mm away,
+    following them would take the wrist past its threshold, and the arm is left as it was."""
+    m = primeu_model()
+    T = 8
+    q = synthetic_robot_trajectory(m, T, FPS, seed=5)
+    skel = synthetic_skeleton_from_robot(m, q, FPS)
+    calib = estimate_calibration(skel.positions_m, skel.valid, m)
+    tg = skeleton_targets(skel.positions_m, skel.valid, m, calib)
+    tips = fingertip_targets(m, tg, q, _Stacks(m, T))
+    cfg = RetargetConfig()
+    for shift_m, moves in ((0.012, True), (0.12, False)):
+        moved = tips._replace(target=tips.target + [0.0, shift_m, 0.0])
+        q1 = q.copy()
+        accepted = give_way(m, tg, q1, cfg, np.arange(T), 1, tips=moved)
+        assert accepted.all() == moves and accepted.any() == moves
+        after = compute_diagnostics(m, q1, tg, _Stacks(m, T))["wrist_error_mm"][:, 1]
+        assert after.max() <= cfg.wrist_degraded_mm and (after.max() > 1.0) == moves

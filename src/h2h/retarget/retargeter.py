@@ -458,6 +458,8 @@ def give_way(
     points they are at in the hand frame, :func:`h2h.retarget.stages.arm.hand_axes_chain`) and
     the badness: where the palm cannot turn as far as the human's (a joint limit), the wrist then
     gives way to the fingertips within its own threshold instead of the fingertips missing theirs.
+    A new arm is then also refused where it takes the wrist and palm, or the fingertips, from
+    within their thresholds to beyond them (no chasing a fingertip the hand cannot reach).
 
     ``free (F, n)``: 1.0 for the arm's joints that may move (default all). ``q_start (F, n)``:
     start the solve there instead of the current solution (which it still has to beat).
@@ -496,9 +498,16 @@ def give_way(
         qs, stack.lower, stack.upper, q_reg=qs, lam=config.arm.lam, iterations=config.body_iterations,
         abs_tol=config.tolerance_m**2,
     )  # fmt: skip
-    bad_new = _arm_badness(stack, res.q, tg, t, j, config, tips)
-    bad_old = _arm_badness(stack, q0, tg, t, j, config, tips) if badness is None else badness
-    accepted = bad_new < bad_old - 1e-3
+    if tips is None:
+        bad_new = _arm_badness(stack, res.q, tg, t, j, config)
+        bad_old = _arm_badness(stack, q0, tg, t, j, config) if badness is None else badness
+        accepted = bad_new < bad_old - 1e-3
+    else:  # and no error within its threshold goes beyond it (the wrist chasing an unreachable tip)
+        old = _arm_badness(stack, q0, tg, t, j, config), _tip_badness(stack, q0, t, j, config, tips)
+        new = _arm_badness(stack, res.q, tg, t, j, config), _tip_badness(stack, res.q, t, j, config, tips)
+        bad_old, bad_new = np.maximum(*old), np.maximum(*new)
+        broken = ((old[0] <= 1.0) & (new[0] > 1.0)) | ((old[1] <= 1.0) & (new[1] > 1.0))
+        accepted = (bad_new < bad_old - 1e-3) & ~broken
     rows = t[accepted]
     q[rows[:, None], joints[None]] = res.q[accepted]
     if out_badness is not None:
