@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import pickle
+import shutil
 from pathlib import Path
 
 import h5py
@@ -329,6 +330,17 @@ def test_convert_runs_an_imported_skeleton_session(tmp_path, gt):
     np.testing.assert_array_equal(Skeleton.load(res.paths["skeleton"]).positions_m, imp.skeleton.positions_m)
     info = read_info(res.paths["dataset"])
     assert info["total_frames"] == T and "observation.images.ego" in info["features"]
+    # recover hands its skeleton to retarget in memory; read back from disk (recover a cache
+    # hit, retarget run again) the labels are the same to the bit
+    a = Labels.load(res.paths["labels"])
+    (tmp_path / "conv" / "labels.npz").unlink()
+    for entry in (tmp_path / "conv" / ".cache").glob("retarget-*"):
+        shutil.rmtree(entry)
+    res2 = convert_session(imp.session_path, tmp_path / "conv", stages=("recover", "retarget"))
+    assert [r.cached for r in res2.stages] == [True, False]
+    b = Labels.load(res2.paths["labels"])
+    np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_array_equal(a.status, b.status)
 
 
 def test_hand_only_dexycb_converts_with_per_frame_status(tmp_path, gt):

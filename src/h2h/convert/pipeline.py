@@ -285,6 +285,9 @@ class RunContext:
     labels: Labels | None = None
     labels_by_robot: dict[str, Labels] = field(default_factory=dict)
     recovery_summary: dict[str, Any] = field(default_factory=dict)
+    #: artifacts a stage's run holds exactly as it wrote them, taken by its ``load`` instead of
+    #: reading the file back (a given skeleton: load -> stamp -> save round-trips exactly)
+    fresh: dict[str, Any] = field(default_factory=dict)
 
     @property
     def multi(self) -> bool:
@@ -346,7 +349,8 @@ def _recovery_config(ctx: RunContext):
 
 def _run_recover(ctx: RunContext, d: Path) -> int:
     if ctx.session.skeleton is not None:
-        return _given_skeleton(ctx.session, d, ctx.out / "skeleton.npz")
+        ctx.fresh["skeleton"] = _given_skeleton(ctx.session, d, ctx.out / "skeleton.npz")
+        return ctx.fresh["skeleton"].num_frames
     last = [0]  # exo frames to detect (0: every view has a keypoint file)
 
     def detect_note(stage: str, i: int, n: int) -> None:
@@ -370,8 +374,9 @@ def _run_recover(ctx: RunContext, d: Path) -> int:
     return res.skeleton.num_frames
 
 
-def _given_skeleton(session: Session, d: Path, final_path: Path) -> int:
-    """The ``recover`` stage of a skeleton session: validate the given skeleton and take it as it is."""
+def _given_skeleton(session: Session, d: Path, final_path: Path) -> Skeleton:
+    """The ``recover`` stage of a skeleton session: validate the given skeleton and take it as it
+    is (stamped with the session's fingerprint); returns what it saved."""
     skel = Skeleton.load(session.skeleton)
     skel.session_sha256 = session_fingerprint(session)  # its labels are this session's
     skel.save(d / "skeleton.npz", compressed=False)  # as the importer wrote it: CPU over disk
@@ -384,11 +389,12 @@ def _given_skeleton(session: Session, d: Path, final_path: Path) -> int:
         "skeleton_path": str(final_path),
     }
     _write_json(d / "recovery.json", rsum)
-    return skel.num_frames
+    return skel
 
 
 def _load_recover(ctx: RunContext) -> None:
-    ctx.skeleton = Skeleton.load(ctx.out / "skeleton.npz")
+    skel = ctx.fresh.pop("skeleton", None)
+    ctx.skeleton = skel if skel is not None else Skeleton.load(ctx.out / "skeleton.npz")
     ctx.recovery_summary = json.loads((ctx.out / "recovery.json").read_text())
 
 
