@@ -127,13 +127,14 @@ class ConvertConfig:
 
 class StageRun(NamedTuple):
     """Timing of one stage: wall time [s], frames processed, frames per second (None for a cache
-    hit, whose time only measures copying), cache hit."""
+    hit, whose time only measures copying), cache hit, CPU time of this process [s]."""
 
     stage: str
     seconds: float
     frames: int
     fps: float | None
     cached: bool
+    cpu_seconds: float = 0.0
 
 
 @dataclass
@@ -287,6 +288,9 @@ class RunContext:
     labels: Labels | None = None
     labels_by_robot: dict[str, Labels] = field(default_factory=dict)
     recovery_summary: dict[str, Any] = field(default_factory=dict)
+    #: artifacts a stage's run holds exactly as it wrote them, taken by its ``load`` instead of
+    #: reading the file back (a given skeleton: load -> stamp -> save round-trips exactly)
+    fresh: dict[str, Any] = field(default_factory=dict)
 
     @property
     def multi(self) -> bool:
@@ -354,7 +358,8 @@ def _recovery_config(ctx: RunContext):
 
 def _run_recover(ctx: RunContext, d: Path) -> int:
     if ctx.session.skeleton is not None:
-        return _given_skeleton(ctx.session, d, ctx.out / "skeleton.npz")
+        ctx.fresh["skeleton"] = _given_skeleton(ctx.session, d, ctx.out / "skeleton.npz")
+        return ctx.fresh["skeleton"].num_frames
     last = [0]  # exo frames to detect (0: every view has a keypoint file)
 
     def detect_note(stage: str, i: int, n: int) -> None:
@@ -378,8 +383,9 @@ def _run_recover(ctx: RunContext, d: Path) -> int:
     return res.skeleton.num_frames
 
 
-def _given_skeleton(session: Session, d: Path, final_path: Path) -> int:
-    """The ``recover`` stage of a skeleton session: validate the given skeleton and take it as it is."""
+def _given_skeleton(session: Session, d: Path, final_path: Path) -> Skeleton:
+    """The ``recover`` stage of a skeleton session: validate the given skeleton and take it as it
+    is (stamped with the session's fingerprint); returns what it saved."""
     skel = Skeleton.load(session.skeleton)
     skel.session_sha256 = session_fingerprint(session)  # its labels are this session's
     skel.save(d / "skeleton.npz", compressed=False)  # as the importer wrote it: CPU over disk
@@ -392,11 +398,12 @@ def _given_skeleton(session: Session, d: Path, final_path: Path) -> int:
         "skeleton_path": str(final_path),
     }
     _write_json(d / "recovery.json", rsum)
-    return skel.num_frames
+    return skel
 
 
 def _load_recover(ctx: RunContext) -> None:
-    ctx.skeleton = Skeleton.load(ctx.out / "skeleton.npz")
+    skel = ctx.fresh.pop("skeleton", None)
+    ctx.skeleton = skel if skel is not None else Skeleton.load(ctx.out / "skeleton.npz")
     ctx.recovery_summary = json.loads((ctx.out / "recovery.json").read_text())
 
 
@@ -669,7 +676,7 @@ class _Run:
         ctx, cache = self.ctx, self.ctx.config.cache
         name = ctx.tag(stage.name, stage.per_robot)
         sub = ctx.sub if stage.per_robot else ""
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         key = stage_key(stage, ctx, self.keys)
         # per-robot entries carry their robot's name whether the run has one robot or several, so
         # adding a robot (`--robot A --robot B` after `--robot A`) reuses the first robot's entries
@@ -695,13 +702,15 @@ class _Run:
                 stage.load(ctx)
         except Exception as exc:  # noqa: BLE001 - every failure names its stage
             err = _stage_error(name, exc)
-            self.runs.append(StageRun(name, time.perf_counter() - t0, 0, 0.0, False))
+            self.runs.append(
+                StageRun(name, time.perf_counter() - t0, 0, 0.0, False, time.process_time() - c0)
+            )
             self.finish("failed", str(err))
             raise err from exc
         dt = time.perf_counter() - t0
         # a cache hit only linked files: its time says nothing about the stage's speed
         fps = None if cached else (frames / dt if dt > 0 and frames else 0.0)
-        self.runs.append(StageRun(name, dt, frames, fps, bool(cached)))
+        self.runs.append(StageRun(name, dt, frames, fps, bool(cached), time.process_time() - c0))
         self.keys[name] = key
         ctx.summary["completed"].append(name)
         if cache:

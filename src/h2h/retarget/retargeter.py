@@ -55,11 +55,22 @@ from h2h.retarget.stages.arm import (
     HAND,
     WRIST,
     ArmWeights,
+    FingertipTargets,
     arm_seed,
     fill_arm_task,
+    hand_axes_chain,
+    hand_point_coefficients,
     numeric_arm_seed,
 )
-from h2h.retarget.stages.hand import HandWeights, fill_hand_task, hand_coefficients, hand_seed, keep_aperture
+from h2h.retarget.stages.hand import (
+    FINGERTIP_DEGRADED_MM,
+    HandWeights,
+    at_position_limit,
+    fill_hand_task,
+    hand_coefficients,
+    hand_seed,
+    keep_aperture,
+)
 from h2h.retarget.stages.neck_waist import NeckWaistWeights, fill_neck_waist_task
 from h2h.retarget.stages.wrist import WristWeights, guarded_accept
 from h2h.retarget.targets import BodyTargets, skeleton_targets
@@ -75,13 +86,16 @@ def wrist_joints(arm) -> np.ndarray:  # noqa: ANN001 - h2h.retarget.chain.Chain
 @dataclass(frozen=True)
 class GiveWayWeights:
     """The elbow-gives-way pass (:func:`give_way`): arm weights ``wrist`` [1/m], ``elbow`` [1/m],
-    ``palm`` [1/rad], run where the worse of wrist and palm error exceeds ``trigger`` x its
-    threshold; ``enabled`` False skips it. Offline, ``rate_passes`` passes of
-    :func:`_recover_rate_limited` follow the rate-feasible projection."""
+    ``palm`` [1/rad] and, offline, ``tip`` [1/m] per fingertip (torso frame; 0 leaves the
+    fingertips out), run where the worst
+    of the wrist, palm (and fingertip) errors exceeds ``trigger`` x its threshold; ``enabled``
+    False skips it. Offline, ``rate_passes`` passes of :func:`_recover_rate_limited` follow the
+    rate-feasible projection."""
 
     wrist: float = 1.0
     elbow: float = 0.02
     palm: float = 0.3
+    tip: float = 1.0
     trigger: float = 0.5
     enabled: bool = True
     rate_passes: int = 1
@@ -143,7 +157,7 @@ class RetargetConfig:
     stream_lag_frames: int = 4
     stream_lag_cutoff_hz: float = 2.5
     wrist_degraded_mm: float = 20.0
-    fingertip_degraded_mm: float = 15.0
+    fingertip_degraded_mm: float = FINGERTIP_DEGRADED_MM
     orientation_degraded_deg: float = 15.0
     guard_degraded_rad: float = 0.05
     tolerance_m: float = 5e-5
@@ -269,7 +283,10 @@ def solve_stages(
         tip = (task.t[:, 0] + res.r[:, :3] / w_tip).reshape(T, 2, 5, 3)  # p = y + r / w on the tip row
         q0h = q0.reshape(T, 2, 5, nv)
         for j in range(2):
-            qh[:, j] = keep_aperture(model.hands[j], tg.hands[j], qh[:, j], tip[:, j], q0h[:, j], config.hand)
+            qh[:, j] = keep_aperture(
+                model.hands[j], tg.hands[j], qh[:, j], tip[:, j], q0h[:, j], config.hand,
+                config.fingertip_degraded_mm * 1e-3,
+            )  # fmt: skip
     for j in range(2):
         model.set_hand_q(q, j, qh[:, j])
     # --- 2 + 4. arms, neck and waist (independent problems, one batched solve) ----------------
@@ -430,11 +447,19 @@ def give_way(
     badness: np.ndarray | None = None,
     out_badness: np.ndarray | None = None,
     stack: ChainStack | None = None,
+    tips: FingertipTargets | None = None,
 ) -> np.ndarray:
     """The elbow gives way to the wrist and palm: re-solve arm ``side`` on ``frames (F,)`` with
     the elbow as a weak term (``config.give_way.elbow``) and the palm weighted as in the wrist
     stage, from the current solution; keep a new arm only where it lowers the worse of the wrist
     and palm errors relative to their thresholds (guarded, like the wrist stage).
+
+    ``tips``: the fingertips join the task (one row each, weight ``config.give_way.tip``, on the
+    points they are at in the hand frame, :func:`h2h.retarget.stages.arm.hand_axes_chain`) and
+    the badness: where the palm cannot turn as far as the human's (a joint limit), the wrist then
+    gives way to the fingertips within its own threshold instead of the fingertips missing theirs.
+    A new arm is then also refused where it takes the wrist and palm, or the fingertips, from
+    within their thresholds to beyond them (no chasing a fingertip the hand cannot reach).
 
     ``free (F, n)``: 1.0 for the arm's joints that may move (default all). ``q_start (F, n)``:
     start the solve there instead of the current solution (which it still has to beat).
@@ -448,9 +473,11 @@ def give_way(
     if len(t) == 0:
         return np.zeros(0, bool)
     arm, joints, j = model.body_chains[side], model.body_joints(side), side
+    if tips is not None:
+        stack = ChainStack([hand_axes_chain(arm)], repeat=len(t))
     stack = stack or ChainStack([arm], repeat=len(t))
     q0 = q[t][:, joints]  # (F, n)
-    task = PointTask.empty(stack, rows=2, ori_point=HAND)
+    task = PointTask.empty(stack, rows=2 if tips is None else 7, ori_point=HAND)
     w = config.give_way
     task.C[:, 0, WRIST] = 1.0
     task.C[:, 1, ELBOW] = 1.0
@@ -458,6 +485,10 @@ def give_way(
     task.t[:, 1] = np.where(np.isfinite(tg.elbow[t, j]), tg.elbow[t, j], 0.0)
     task.w[:, 0] = w.wrist
     task.w[:, 1] = w.elbow
+    if tips is not None:  # rows 2..6: the fingertips, fixed in the hand frame
+        task.C[:, 2:7] = hand_point_coefficients(tips.tip_hand[t, j], len(arm.point_names))
+        task.t[:, 2:7] = np.where(tips.valid[t, j, :, None], tips.target[t, j], 0.0)
+        task.w[:, 2:7] = w.tip * tips.valid[t, j]
     task.w_ori[:] = w.palm * tg.palm_valid[t, j]
     task.R_target[:] = tg.hand_R[t, j]
     if free is not None:
@@ -467,9 +498,16 @@ def give_way(
         qs, stack.lower, stack.upper, q_reg=qs, lam=config.arm.lam, iterations=config.body_iterations,
         abs_tol=config.tolerance_m**2,
     )  # fmt: skip
-    bad_new = _arm_badness(stack, res.q, tg, t, j, config)
-    bad_old = _arm_badness(stack, q0, tg, t, j, config) if badness is None else badness
-    accepted = bad_new < bad_old - 1e-3
+    if tips is None:
+        bad_new = _arm_badness(stack, res.q, tg, t, j, config)
+        bad_old = _arm_badness(stack, q0, tg, t, j, config) if badness is None else badness
+        accepted = bad_new < bad_old - 1e-3
+    else:  # and no error within its threshold goes beyond it (the wrist chasing an unreachable tip)
+        old = _arm_badness(stack, q0, tg, t, j, config), _tip_badness(stack, q0, t, j, config, tips)
+        new = _arm_badness(stack, res.q, tg, t, j, config), _tip_badness(stack, res.q, t, j, config, tips)
+        bad_old, bad_new = np.maximum(*old), np.maximum(*new)
+        broken = ((old[0] <= 1.0) & (new[0] > 1.0)) | ((old[1] <= 1.0) & (new[1] > 1.0))
+        accepted = (bad_new < bad_old - 1e-3) & ~broken
     rows = t[accepted]
     q[rows[:, None], joints[None]] = res.q[accepted]
     if out_badness is not None:
@@ -478,10 +516,15 @@ def give_way(
 
 
 def _arm_badness(
-    stack: ChainStack, qa: np.ndarray, tg: BodyTargets, t: np.ndarray, j: int, config: RetargetConfig
+    stack: ChainStack, qa: np.ndarray, tg: BodyTargets, t: np.ndarray, j: int, config: RetargetConfig,
+    tips: FingertipTargets | None = None,
 ) -> np.ndarray:
     """The worse of wrist and palm error of arm ``j`` at ``qa (F, n)``, relative to the thresholds
-    (compiled :func:`h2h.retarget.fast.arm_badness` when available)."""
+    (compiled :func:`h2h.retarget.fast.arm_badness` when available); with ``tips``, the worst of
+    those and the fingertip errors (torso frame, :func:`_tip_badness`)."""
+    if tips is not None:
+        wrist_palm = _arm_badness(stack, qa, tg, t, j, config)
+        return np.maximum(wrist_palm, _tip_badness(stack, qa, t, j, config, tips))
     if fast.enabled() and stack.C == 1:
         return fast.arm_badness(
             np.ascontiguousarray(qa, dtype=float), stack.chain_T0, stack.chain_T1, stack.chain_T2,
@@ -491,6 +534,31 @@ def _arm_badness(
             float(config.wrist_degraded_mm), float(config.orientation_degraded_deg),
         )  # fmt: skip
     return _arm_badness_numpy(stack, qa, tg, t, j, config)
+
+
+def _tip_badness(
+    stack: ChainStack, qa: np.ndarray, t: np.ndarray, j: int, config: RetargetConfig, tips: FingertipTargets
+) -> np.ndarray:
+    """``(F,)`` the worst fingertip error of arm ``j`` at ``qa (F, n)`` (torso frame: the hand
+    pose carries the fingertips ``tips.tip_hand``), relative to ``config.fingertip_degraded_mm``."""
+    fk = stack.fk(qa)
+    got = fk.pos[:, HAND, None] + np.einsum("fab,fkb->fka", fk.rot[:, HAND], tips.tip_hand[t, j])
+    err = np.linalg.norm(got - tips.target[t, j], axis=-1) * 1e3 / config.fingertip_degraded_mm
+    return np.where(tips.valid[t, j], err, 0.0).max(axis=1)
+
+
+def fingertip_targets(model: RobotModel, tg: BodyTargets, q: np.ndarray, stacks: _Stacks) -> FingertipTargets:
+    """The robot's fingertips at ``q``'s hand joints, in their hand frames, and their torso-frame
+    targets (the hand-frame targets carried by the wrist and palm targets, as the status measures
+    them in :func:`compute_diagnostics`)."""
+    T = q.shape[0]
+    qh = np.stack([model.hand_q(q, j) for j in range(2)], axis=1).reshape(T * 10, -1)
+    tips = stacks.hand.fk(qh).pos[:, model.hands[0].tip_point].reshape(T, 2, 5, 3)
+    w_r = np.stack([hm.wrist_pos for hm in model.hands])  # (2, 3)
+    tip_t = np.stack([h.tip for h in tg.hands], axis=1)  # (T, 2, 5, 3) hand root frame
+    want = tg.wrist[:, :, None] + np.einsum("tjab,tjfb->tjfa", tg.hand_R, tip_t - w_r[None, :, None])
+    valid = np.stack([h.valid for h in tg.hands], axis=1) & (tg.arm_valid & tg.palm_valid)[:, :, None]
+    return FingertipTargets(tips, np.where(valid[..., None], want, 0.0), valid)
 
 
 def _arm_badness_numpy(
@@ -509,10 +577,11 @@ def _give_way(
     q: np.ndarray,
     config: RetargetConfig,
     stacks: list[ChainStack] | None = None,
+    tips: FingertipTargets | None = None,
 ) -> np.ndarray:
-    """:func:`give_way` on the frames whose arm misses the wrist or palm by over
-    ``config.give_way.trigger`` of its threshold. ``stacks``: per arm, a prebuilt
-    ``ChainStack([arm], repeat=T)`` (streaming reuses them).
+    """:func:`give_way` on the frames whose arm misses the wrist or palm (or, with ``tips``, a
+    fingertip) by over ``config.give_way.trigger`` of its threshold. ``stacks``: per arm, a
+    prebuilt ``ChainStack([arm], repeat=T)`` (streaming reuses them).
 
     Returns ``badness (T, 2)``: :func:`_arm_badness` of each arm after the give-way."""
     T = q.shape[0]
@@ -520,12 +589,12 @@ def _give_way(
     out = np.empty((T, 2))
     for j in range(2):
         stack = stacks[j] if stacks is not None else ChainStack([model.body_chains[j]], repeat=T)
-        bad = _arm_badness(stack, q[:, model.body_joints(j)], tg, every, j, config)
+        bad = _arm_badness(stack, q[:, model.body_joints(j)], tg, every, j, config, tips)
         frames = np.flatnonzero((bad > config.give_way.trigger) & tg.arm_valid[:, j] & tg.torso_valid)
         if len(frames):
             sub = bad[frames]
             fstack = stack if stacks is not None and len(frames) == T else None
-            give_way(model, tg, q, config, frames, j, badness=sub, out_badness=sub, stack=fstack)
+            give_way(model, tg, q, config, frames, j, badness=sub, out_badness=sub, stack=fstack, tips=tips)
             bad[frames] = sub
         out[:, j] = bad
     return out
@@ -659,7 +728,7 @@ def _cause_inputs(
         for k, v in raw_sub.items():
             raw[k] = np.full((len(q_raw),) + v.shape[1:], np.nan, v.dtype)
             raw[k][frames] = v
-    lim = (q_raw <= model.lower + 1e-4) | (q_raw >= model.upper - 1e-4)  # (T, J)
+    lim = at_position_limit(q_raw, model.lower, model.upper)  # (T, J)
     at_limit = np.stack(
         [lim[:, model.body_joints(j)].any(1) | lim[:, model.hand_joints(j)].any(1) for j in range(2)], 1
     )
@@ -976,8 +1045,9 @@ def retarget_skeleton(
         )
     report.stage("solve")
     q = sol.q
-    if config.give_way.enabled:
-        _give_way(model, tg, q, config)
+    if config.give_way.enabled:  # the elbow gives way to the wrist, the palm and the fingertips
+        tips = fingertip_targets(model, tg, q, stacks) if config.give_way.tip > 0 else None
+        _give_way(model, tg, q, config, tips=tips)
     q_raw = np.clip(q, model.lower, model.upper)  # before hold-fill, smoothing and the guard
     ok = tg.torso_valid & (skel.frame_status != "failed")
     for j in range(2):
