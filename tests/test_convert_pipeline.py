@@ -159,7 +159,7 @@ def test_rerun_resumes_from_cache(demo, tmp_path):
 
     res = prune(out)
     assert {p.name for p in res.kept} == set(entries.values())
-    assert any(p.name.startswith("replay-") for p in res.removed)
+    assert any(p.name.startswith("replay@primeu-") for p in res.removed)
     assert (out / "replay.mp4").is_file() and (out / "labels.npz").is_file()
 
 

@@ -334,7 +334,7 @@ def test_convert_runs_an_imported_skeleton_session(tmp_path, gt):
     # hit, retarget run again) the labels are the same to the bit
     a = Labels.load(res.paths["labels"])
     (tmp_path / "conv" / "labels.npz").unlink()
-    for entry in (tmp_path / "conv" / ".cache").glob("retarget-*"):
+    for entry in (tmp_path / "conv" / ".cache").glob("retarget@*"):
         shutil.rmtree(entry)
     res2 = convert_session(imp.session_path, tmp_path / "conv", stages=("recover", "retarget"))
     assert [r.cached for r in res2.stages] == [True, False]
