@@ -133,9 +133,9 @@ def test_hand_stage_keeps_the_grasp_aperture_where_tips_miss(model):
     """Robot-made hand postures shifted 18 mm sideways: no 6-DoF posture reaches the fingertips
     (every frame beyond the 15 mm threshold), but the thumb-finger distances are those of a
     posture the hand has. The aperture rows keep them (error down > 2.5x) for a small price in
-    fingertip error. Shifted 12 mm, the plain solve keeps every fingertip within the threshold
-    and the re-solve would raise the worst one: the plain solution stays. A posture the hand
-    reaches is left as it is."""
+    fingertip error. Shifted 12 or 14.5 mm, the plain solve keeps every fingertip within the
+    threshold, and the re-solve is kept only where it keeps them there too (at 12 mm, nearly
+    everywhere: aperture error down > 2.5x). A posture the hand reaches is left as it is."""
     h = model.hands[1]
     T = 40
     stack = ChainStack(list(h.chains), repeat=T)
@@ -154,8 +154,15 @@ def test_hand_stage_keeps_the_grasp_aperture_where_tips_miss(model):
     ap_off, tip_off, _ = solve(shifted, 0.0)
     ap_on, tip_on, _ = solve(shifted, HandWeights().aperture)
     assert ap_on < ap_off / 2.5 and tip_on < 1.2 * tip_off
-    shifted[:, 1:] -= [0.0, 0.006, 0.0]  # 12 mm: within the threshold after the plain solve
-    assert np.array_equal(solve(shifted, HandWeights().aperture)[2], solve(shifted, 0.0)[2])
+    for shift_m in (0.012, 0.0145):  # the plain solve keeps every fingertip within 15 mm
+        shifted = kp.copy()
+        shifted[:, 1:] += [0.0, shift_m, 0.0]
+        tg = hand_targets(shifted, h, 1.0, frame="given")
+        sol = solve_hand(h, tg)
+        assert np.nanmax(sol.tip_error_m) <= 0.015  # and the re-solve keeps them there
+    shifted = kp.copy()
+    shifted[:, 1:] += [0.0, 0.012, 0.0]
+    assert solve(shifted, HandWeights().aperture)[0] < solve(shifted, 0.0)[0] / 2.5  # a gain there too
     _, tip_err, q_on = solve(kp, HandWeights().aperture)  # reachable: the pass does not trigger
     assert tip_err < 1e-3 and np.array_equal(q_on, solve(kp, 0.0)[2])
 

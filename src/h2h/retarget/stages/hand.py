@@ -589,9 +589,9 @@ def keep_aperture(
     The re-solve trades fingertip position for thumb-finger distance, so a frame keeps it only
     where that is a gain and costs nothing the plain solve had: its largest aperture error is
     lower; on a frame whose fingertips the plain solve kept within ``tip_threshold_m`` (a frame
-    the status can call ok) the worst fingertip error does not grow (a frame already beyond it
-    may trade); and no joint off its limits goes to one (:func:`at_position_limit`). Elsewhere
-    the frame keeps the plain solution.
+    the status can call ok) every fingertip stays within it (a frame already beyond it may
+    trade); and no joint off its limits goes to one (:func:`at_position_limit`). Elsewhere the
+    frame keeps the plain solution.
 
     Args:
         q: ``(T, 5, nv)`` the per-finger solution; tip: ``(T, 5, 3)`` its fingertips [m].
@@ -672,9 +672,10 @@ def _aperture_gain(
     F, nv = q0.shape[0], q0.shape[-1]
     pair = sub.valid & sub.valid[:, THUMB : THUMB + 1]
     gain = aperture_error(p1, sub.tip, pair).max(1) < aperture_error(p0, sub.tip, pair).max(1)
-    worst = lambda p: np.where(sub.valid, np.linalg.norm(p - sub.tip, axis=-1), 0.0).max(1)  # noqa: E731
-    e0, e1 = worst(p0), worst(p1)  # (F,) the worst fingertip error
-    tips_kept = (e0 > tip_threshold_m) | (e1 <= e0)
+    e0 = np.where(sub.valid, np.linalg.norm(p0 - sub.tip, axis=-1), 0.0)  # (F, 5)
+    e1 = np.where(sub.valid, np.linalg.norm(p1 - sub.tip, axis=-1), 0.0)
+    within = e0.max(axis=1) <= tip_threshold_m  # (F,) no fingertip beyond the threshold
+    tips_kept = ~within | (e1.max(axis=1) <= tip_threshold_m)
     lo, hi = stack.lower.reshape(F, 5, nv), stack.upper.reshape(F, 5, nv)
     new_limit = (at_position_limit(q1, lo, hi) & ~at_position_limit(q0, lo, hi)).any(axis=(1, 2))
     return gain & tips_kept & ~new_limit
