@@ -163,6 +163,12 @@ def part_speedup(work: Path, small: bool) -> dict:
     out["ratio"] = r2["frames_per_s"] / r1["frames_per_s"]
     out["target_ratio"] = 1.7
     out["met"] = out["ratio"] >= 1.7
+    # diagnosis only (not the target): the same ratio over the sessions phase alone (without Ray's
+    # start and stop and the merge), and the most 2 workers can give when one worker's tasks
+    # already keep cores_used cores busy (its own threads: decoding, MediaPipe's graph)
+    s1, s2 = r1["phases_s"].get("sessions_s"), r2["phases_s"].get("sessions_s")
+    out["ratio_sessions_phase_only"] = (r2["frames"] / s2) / (r1["frames"] / s1) if s1 and s2 else None
+    out["ceiling_ratio"] = min(2.0, (os.cpu_count() or 2) / r1["cores_used"]) if r1["cores_used"] else None
     out["note"] = (
         "meaningful on a quiet machine only: cores_used says how much CPU each run got; with other "
         "work on the machine a second worker gets no second core"
