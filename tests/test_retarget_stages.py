@@ -140,6 +140,23 @@ def test_offline_smoothing_matches_scipy_butter_filtfilt():
             assert np.abs(smooth_offline(q, fps, fc) - ref).max() <= 1e-12 * (1 + np.abs(ref).max())
 
 
+def test_window_filters_match_scipy_ndimage():
+    """The rate-feasible smoother's window max / mean (no scipy.ndimage import) equal scipy's."""
+    ndimage = pytest.importorskip("scipy.ndimage")
+    from h2h.retarget.smooth import _window_max, _window_mean
+
+    rng = np.random.default_rng(1)
+    for T, w in ((10, 8), (30, 3), (600, 8), (3, 4)):
+        bad = rng.random((T, 6)) > 0.9
+        need = rng.integers(0, 6, (T, 6))
+        ref = ndimage.maximum_filter1d(need, 2 * w + 1, axis=0, mode="nearest")
+        ref_bad = ndimage.maximum_filter1d(bad, 2 * w + 1, axis=0, mode="nearest")
+        assert np.array_equal(_window_max(bad, w), ref_bad)
+        assert np.array_equal(_window_max(need, w), ref)
+        mean = ndimage.uniform_filter1d(ref.astype(float), 2 * w + 1, axis=0, mode="nearest")
+        assert np.array_equal(_window_mean(ref.astype(float), w), mean)
+
+
 def test_robot_keypoints_match_sites_of_full_fk():
     """The chain-based robot keypoints equal the full-tree FK sites of the embodiment."""
     from h2h.embodiment import load_primeu

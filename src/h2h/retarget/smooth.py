@@ -98,6 +98,24 @@ def smooth_offline(q: np.ndarray, fps: float, cutoff_hz: float) -> np.ndarray:
     return filtfilt_biquad(b, a, q, padlen=min(3 * max(len(a), len(b)), q.shape[0] - 1))
 
 
+def _edge_windows(x: np.ndarray, w: int) -> np.ndarray:
+    """``(T, J, 2w + 1)`` windows of ``x (T, J)`` centred on each frame, edges repeated."""
+    padded = np.concatenate([np.repeat(x[:1], w, axis=0), x, np.repeat(x[-1:], w, axis=0)])
+    return np.lib.stride_tricks.sliding_window_view(padded, 2 * w + 1, axis=0)
+
+
+def _window_max(x: np.ndarray, w: int) -> np.ndarray:
+    """Max of ``x (T, J)`` over frames ``t - w .. t + w`` (edges repeated:
+    ``scipy.ndimage.maximum_filter1d(x, 2w + 1, axis=0, mode="nearest")``)."""
+    return _edge_windows(x, w).max(axis=-1)
+
+
+def _window_mean(x: np.ndarray, w: int) -> np.ndarray:
+    """Mean of ``x (T, J)`` over frames ``t - w .. t + w`` (edges repeated:
+    ``scipy.ndimage.uniform_filter1d(x, 2w + 1, axis=0, mode="nearest")``)."""
+    return _edge_windows(x, w).sum(axis=-1) / (2 * w + 1)
+
+
 class FeasibleSmooth(NamedTuple):
     """``q (T, J)`` smoothed; ``base (T, J)`` the plain :func:`smooth_offline` output at the
     ladder's top cutoff; ``level (T, J)`` the (fractional) ladder rung used, 0 = top cutoff."""
@@ -133,8 +151,6 @@ def smooth_feasible(
         v_max, a_max: ``(J,)`` velocity [rad/s] and acceleration [rad/s^2] bounds.
         margin: fraction ``m`` of the bounds the smoothed trajectory should stay within.
     """
-    from scipy.ndimage import maximum_filter1d, uniform_filter1d
-
     T, J = q.shape
     base = smooth_offline(q, fps, max_cutoff_hz)
     zero = np.zeros((T, J))
@@ -156,7 +172,7 @@ def smooth_feasible(
         bad[:-1] |= v
         bad[1:] |= v
         bad[1:-1] |= a
-        bad = maximum_filter1d(bad, 2 * w + 1, axis=0, mode="nearest")
+        bad = _window_max(bad, w)
         fine = ~bad & (need == steps - 1)
         need[fine] = k
         if k == 0 and not bad.any():
@@ -164,8 +180,7 @@ def smooth_feasible(
         if (need < steps - 1).all():
             S.extend([S[-1]] * (steps - 1 - k))  # unused rungs
             break
-    level = maximum_filter1d(need, 2 * w + 1, axis=0, mode="nearest").astype(float)
-    level = uniform_filter1d(level, 2 * w + 1, axis=0, mode="nearest")  # (T, J) in [0, steps-1]
+    level = _window_mean(_window_max(need, w).astype(float), w)  # (T, J) in [0, steps-1]
     S = np.stack(S)  # (steps, T, J)
     lo = np.floor(level).astype(np.int64)
     hi = np.minimum(lo + 1, steps - 1)
