@@ -13,14 +13,18 @@ SYNTHETIC LeRobot dataset, each process on 1 thread; samples/s counts every proc
 steps, ``n_obs_steps``) on DATASET (the SYNTHETIC human-derived demos of
 ``scripts/run_experiments.py --only dataset``), evaluates the held-out (last 4) episodes, and
 prints joint MAE and wrist error as ratios to the hold-the-current-state reference evaluated the
-same way (targets: <= 0.7 and <= 0.4).
+same way (targets: <= 0.7 and <= 0.4); ``--ckpt-every N`` also evaluates the checkpoints written
+every N steps (ratios over training steps from one run).
 
 ``--predictability DATASET``: how predictable the held-out chunks of DATASET are from what the
 policy observes (q_t, the ``n_obs_steps - 1`` states before it, the task), without a policy: a
 ridge regression (the conditional mean, linear in those inputs) fitted on the training episodes,
 as ratios to the hold-state reference on the same held-out chunks; its learning curve over the
-number of training episodes; and the same regression plus a training residual drawn at random
-(a sampler of the conditional, as a flow policy is: one sample pays the spread on top of the mean).
+number of training episodes; the same regression plus a training residual drawn at random
+(a sampler of the conditional, as a flow policy is: one sample pays the spread on top of the mean);
+the mean training trajectory of the same task at the same frame index (a phase-known reference:
+it reads the frame index, which a policy does not see); and the label jitter per joint group
+(|q - its 9-frame moving average|: what no reference can predict).
 
 ``--experiment``: the paper's loss-storyline comparison on a SYNTHETIC goal-reaching LeRobot v3
 dataset written with EXPORT's writer (``h2h.synthetic.policy_chunks``): joint-only and FK-aware
@@ -214,9 +218,7 @@ def bench_data_parallel(steps: int = 30, batch_size: int = 16, processes: tuple[
     return out
 
 
-def bench_quality(
-    dataset: Path,
-    out_dir: Path,
+def quality_recipe(
     steps: int,
     d_model: int,
     n_layers: int,
@@ -226,16 +228,12 @@ def bench_quality(
     val_episodes: int = 4,
     seed: int = 0,
     action_norm: str = "per_joint",
+    ckpt_every: int | None = None,
+    ema_decay: float | None = None,
 ) -> dict:
-    """FK-aware policy vs the hold-state reference on the held-out episodes of ``dataset``."""
-    from h2h.embodiment import load_primeu
-    from h2h.policy.config import PhysDexConfig
-    from h2h.policy.evaluate import HoldStateReference, episode_split, evaluate_policy
-    from h2h.policy.modeling import PhysDexPolicy
-    from h2h.policy.train import load_chunk_dataset, train
-
-    emb = load_primeu()
-    recipe = {
+    """The config of the ``--quality`` policy (FK-aware, text-only) as a dict (``ema_decay``: the
+    saved policy holds the EMA weights; checkpoints hold both)."""
+    return {
         "n_obs_steps": n_obs_steps,
         "action_norm": action_norm,
         "encoder": {"use_image": False},
@@ -249,38 +247,84 @@ def bench_quality(
             "seed": seed,
             "val_episodes": val_episodes,
             "log_every": max(1, steps // 20),
-            "ckpt_every": steps,
+            "ckpt_every": ckpt_every or steps,
+            "ema_decay": ema_decay,
         },
     }
+
+
+def bench_quality(
+    dataset: Path,
+    out_dir: Path,
+    recipe: dict,
+    init_from: Path | None = None,
+    eval_only: bool = False,
+) -> dict:
+    """FK-aware policy vs the hold-state reference on the held-out episodes of ``dataset``.
+
+    Trains ``recipe`` (:func:`quality_recipe`) on the other episodes into ``out_dir``, then
+    evaluates the policy and every checkpoint there (the same held-out chunks and start noise:
+    with ``ckpt_every`` the ratios over training steps from one run). ``init_from``: post-train a
+    pretrained policy (same model sections) with a new optimizer and schedule, its normalisation
+    stats recomputed on the training episodes. ``eval_only``: evaluate the run already in
+    ``out_dir`` (trained on the same training episodes) without training.
+    """
+    from h2h.embodiment import load_primeu
+    from h2h.policy.config import PhysDexConfig
+    from h2h.policy.evaluate import HoldStateReference, episode_split, evaluate_policy
+    from h2h.policy.modeling import PhysDexPolicy
+    from h2h.policy.train import load_chunk_dataset, train
+
+    emb = load_primeu()
     cfg = PhysDexConfig.from_dict(recipe)
     ds = load_chunk_dataset(dataset, cfg, embodiment=emb)
+    seed, val_episodes = cfg.train.seed, cfg.train.val_episodes
     tr_idx, va_idx = episode_split(ds, val_episodes)
     load0, cpu0, t0 = _load(), time.process_time(), time.perf_counter()
-    res = train(cfg, ds, out_dir, train_indices=tr_idx, show_progress=False, embodiment=emb)
+    final_loss = None
+    if not eval_only:
+        res = train(
+            cfg, ds, out_dir, train_indices=tr_idx, show_progress=False, embodiment=emb, init_from=init_from
+        )
+        final_loss = res.final_loss
     wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
-    pol = PhysDexPolicy.from_pretrained(res.policy_dir, embodiment=emb)
+    pol = PhysDexPolicy.from_pretrained(out_dir, embodiment=emb)
     ev = evaluate_policy(pol, ds, va_idx, batch_size=64, seed=seed, embodiment=emb).to_dict()
     hold = evaluate_policy(HoldStateReference(cfg), ds, va_idx, batch_size=64, seed=seed, embodiment=emb)
     hold = hold.to_dict()
     keys = ("joint_mae_deg", "wrist_pos_mm", "wrist_rot_deg", "fingertip_mm")
     ratios = {k: ev[k] / hold[k] for k in keys}
+    by_step = {}
+    for ckpt in sorted((out_dir / "checkpoints").glob("step_*")):
+        e = evaluate_policy(
+            PhysDexPolicy.from_pretrained(ckpt, embodiment=emb),
+            ds,
+            va_idx,
+            batch_size=64,
+            seed=seed,
+            embodiment=emb,
+        ).to_dict()
+        by_step[int(ckpt.name.split("_")[1])] = {k: e[k] / hold[k] for k in keys}
     return {
         "data": f"SYNTHETIC human-derived demos ({dataset}), no images",
         "train_chunks": len(tr_idx),
         "heldout_chunks": len(va_idx),
         "recipe": recipe,
+        "trained_config": PhysDexConfig.from_yaml(out_dir / "config.yaml").to_dict() if eval_only else None,
+        "init_from": None if init_from is None else str(init_from),
         "n_params": sum(p.numel() for p in pol.parameters()),
         "heldout": ev,
         "anchor_hold_state": hold,
         "ratios_over_hold_state": ratios,
+        "ratios_over_hold_state_by_step": by_step,
         "targets_over_hold_state": TARGET_OVER_HOLD,
         "meets_targets": {k: ratios[k] <= v for k, v in TARGET_OVER_HOLD.items()},
-        "train_wall_s": wall,
-        "train_cpu_s": cpu,
+        "train_wall_s": None if eval_only else wall,
+        "train_cpu_s": None if eval_only else cpu,
         "torch_threads": torch.get_num_threads(),
         "load_avg_1min_start": load0,
         "load_avg_1min_end": _load(),
-        "final_train_loss": res.final_loss,
+        "final_train_loss": final_loss,
     }
 
 
@@ -325,6 +369,54 @@ class _RidgeChunks:
             rel = rel + self.residuals[self.rng.integers(0, len(self.residuals), len(rel))]
         rel = rel.reshape(len(state), self.config.horizon, -1)  # (B, H, A)
         return torch.as_tensor(state[:, None] + rel, dtype=torch.float32)
+
+
+class _PhaseKnownMean:
+    """The mean training trajectory of the same task at the same frame index: q̂_{t+h} = mean_e q_e[f+h].
+
+    Not a policy either: it reads ``frame_index``, which the policy does not observe. Its ratio says
+    how much of a held-out chunk is predictable once the phase of the script is known; the rest
+    is what differs from episode to episode (amplitudes, label jitter).
+    """
+
+    def __init__(self, config, items: list[dict], idx: list[int], frames: np.ndarray):
+        self.config = config
+        sums: dict[str, dict[int, list[np.ndarray]]] = {}
+        for i in idx:  # every training frame, by task and frame index
+            by_frame = sums.setdefault(items[i]["instruction"], {})
+            by_frame.setdefault(int(frames[i]), []).append(items[i]["state"])
+        self.mean = {task: {f: np.mean(v, 0) for f, v in by_frame.items()} for task, by_frame in sums.items()}
+
+    def predict_action_chunk(self, obs: dict, noise=None, num_steps=None) -> torch.Tensor:
+        state = obs["state"].numpy()
+        out = np.repeat(state[:, None], self.config.horizon, 1)  # (B, H, J); q_t where no mean exists
+        for b, (task, f) in enumerate(zip(obs["instruction"], obs["frame_index"].tolist(), strict=True)):
+            for h in range(self.config.horizon):
+                if f + 1 + h in self.mean[task]:
+                    out[b, h] = self.mean[task][f + 1 + h]
+        return torch.as_tensor(out, dtype=torch.float32)
+
+
+def label_jitter_by_group(states: np.ndarray, episodes: np.ndarray, emb, window: int = 9) -> dict:
+    """Per joint group of the embodiment: mean |q - its ``window``-frame moving average| [deg] (the
+    wobble of the labels over a few frames, which no policy can predict from its observations) and
+    the mean |q_{t+1} - q_t| [deg]."""
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    res, dq = [], []
+    for e in np.unique(episodes):
+        q = states[episodes == e]  # (T, J), frames in order
+        padded = np.pad(q, ((window // 2, window // 2), (0, 0)), mode="edge")
+        res.append(q - sliding_window_view(padded, window, axis=0).mean(-1))
+        dq.append(np.diff(q, axis=0))
+    r, d = np.abs(np.concatenate(res)), np.abs(np.concatenate(dq))
+    return {
+        g: {
+            "jitter_deg": float(np.degrees(r[:, emb.group_indices(g)].mean())),
+            "mean_abs_dq_deg": float(np.degrees(d[:, emb.group_indices(g)].mean())),
+        }
+        for g in emb.groups
+    }
 
 
 def bench_predictability(
@@ -374,6 +466,10 @@ def bench_predictability(
     }
     ridge.sample = True
     out["ridge_plus_sampled_residual_heldout_over_hold"] = ratios(ridge, va_idx)
+    frames = np.asarray(ds.reader.frame_index)
+    phase = _PhaseKnownMean(cfg, items, tr_idx, frames)
+    out["phase_known_mean_heldout_over_hold"] = ratios(phase, va_idx)
+    out["label_jitter_by_group"] = label_jitter_by_group(np.asarray(ds.reader.state, np.float64), ep, emb)
     out["targets_over_hold_state"] = TARGET_OVER_HOLD
     return out
 
@@ -519,6 +615,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--action-norm", choices=("per_joint", "per_step"), default="per_joint", help="(--quality)"
     )
+    ap.add_argument(
+        "--ckpt-every", type=int, default=None, help="also evaluate checkpoints every N steps (--quality)"
+    )
+    ap.add_argument("--ema-decay", type=float, default=None, help="EMA of the weights (--quality)")
+    ap.add_argument("--eval-only", action="store_true", help="evaluate the run in --out (--quality)")
+    ap.add_argument("--init-from", type=Path, default=None, help="policy to post-train (--quality)")
     ap.add_argument("--dp-steps", type=int, default=30, help="optimizer steps of each data-parallel run")
     args = ap.parse_args(argv)
     if args.threads:
@@ -526,9 +628,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.predictability is not None:
         res = bench_predictability(args.predictability, args.n_obs_steps)
     elif args.quality is not None:
-        res = bench_quality(
-            args.quality,
-            args.out,
+        recipe = quality_recipe(
             args.steps,
             args.d_model,
             args.layers,
@@ -537,6 +637,11 @@ def main(argv: list[str] | None = None) -> int:
             lr=args.lr,
             seed=args.seed,
             action_norm=args.action_norm,
+            ckpt_every=args.ckpt_every,
+            ema_decay=args.ema_decay,
+        )
+        res = bench_quality(
+            args.quality, args.out, recipe, init_from=args.init_from, eval_only=args.eval_only
         )
     elif args.experiment:
         res = run_experiment(args.out, args.steps, seed=args.seed)
