@@ -58,7 +58,14 @@ from h2h.retarget.stages.arm import (
     fill_arm_task,
     numeric_arm_seed,
 )
-from h2h.retarget.stages.hand import HandWeights, fill_hand_task, hand_coefficients, hand_seed, keep_aperture
+from h2h.retarget.stages.hand import (
+    HandWeights,
+    fill_hand_task,
+    hand_coefficients,
+    hand_seed,
+    hand_task_rows,
+    keep_aperture,
+)
 from h2h.retarget.stages.neck_waist import NeckWaistWeights, fill_neck_waist_task
 from h2h.retarget.stages.wrist import WristWeights, guarded_accept
 from h2h.retarget.targets import BodyTargets, skeleton_targets
@@ -328,11 +335,13 @@ def _solve_fused(
     T = stacks.T
     q = q_init.copy()
     task = stacks.fused_task
-    for j in range(2):
-        fill_hand_task(
-            task, stacks.all_hand_rows[:, j], model.hands[j], tg.hands[j], config.hand, stacks.hand_C[j],
-            coefficients_written=True,
-        )  # fmt: skip
+    P = stacks.hand_points
+    t_all = task.t.reshape(T, 14, -1, 3)  # views: frame f's chains are stack rows 14 f .. 14 f + 13
+    w_all = task.w.reshape(T, 14, -1)
+    for j in range(2):  # the hand coefficients are already written (constant)
+        t_all[:, 5 * j : 5 * j + 5, :P], w_all[:, 5 * j : 5 * j + 5, :P] = hand_task_rows(
+            model.hands[j], tg.hands[j], config.hand
+        )
     br = stacks.all_body_rows
     fill_arm_task(task, br[:, :2], tg.wrist, tg.elbow, tg.hand_R, tg.arm_valid, tg.palm_valid, config.arm)
     fill_neck_waist_task(
@@ -692,17 +701,17 @@ def _cause(bad: np.ndarray, raw_bad: np.ndarray, at_limit: np.ndarray, far: np.n
 
 def _all_clean(
     diag: dict[str, np.ndarray], tg: BodyTargets, skel_status: np.ndarray, config: RetargetConfig,
-    has_neck: bool,
+    has_neck: bool, off_target: np.ndarray | None = None,
 ) -> bool:
     """No frame meets any condition :func:`frame_status` marks (a superset of them: ``False``
-    only means "run the full attribution")."""
+    only means "run the full attribution"). ``off_target``: :func:`_off_target` when known."""
     if not (np.all(skel_status == "ok") and tg.torso_valid.all() and tg.arm_valid.all()):
         return False
     if not (tg.root_from_hips.all() and all(h.valid.all() for h in tg.hands)):
         return False
     if has_neck and not tg.head_valid.all():
         return False
-    if _off_target(diag, config).any():
+    if (_off_target(diag, config) if off_target is None else off_target).any():
         return False
     corr = diag.get("guard_correction_rad")
     if corr is not None and (corr > config.guard_degraded_rad).any():
@@ -722,8 +731,10 @@ def frame_status(
     config: RetargetConfig,
     causes: _Causes | None = None,
     has_neck: bool = True,
+    off_target: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``ok | degraded | failed``, the reason and the reason codes (:data:`REASONS`) per frame.
+    ``off_target (T,)``: :func:`_off_target` of ``diag`` when the caller has it already.
 
     A wrist, fingertip or palm error over its threshold is attributed to its cause from
     ``causes`` (the raw IK solution's errors, its joint limits and the targets' reach): the
@@ -738,7 +749,7 @@ def frame_status(
     catching up after an earlier clamp).
     """
     T = len(skel_status)
-    if _all_clean(diag, tg, skel_status, config, has_neck):  # nothing to mark (streaming, mostly)
+    if _all_clean(diag, tg, skel_status, config, has_neck, off_target):  # nothing to mark (streaming, mostly)
         return np.full(T, "ok"), np.full(T, "", dtype=str), np.full(T, "", dtype=str)
     return _frame_status_marked(diag, tg, skel_status, config, causes, has_neck)
 
@@ -1002,9 +1013,10 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None, objects=N
     )
     if objects:
         diag["contact_shift_mm"] = (shift[:, _TIP_INDEX] * 1e3).reshape(T, 2, 5).astype(np.float32)
-    off = np.flatnonzero(_off_target(diag, config))
+    off_mask = _off_target(diag, config)
+    off = np.flatnonzero(off_mask)
     causes = _cause_inputs(model, q_raw, tg, stacks, off) if off.size else None
-    status, reason, codes = frame_status(diag, tg, skel.frame_status, config, causes, model.has_neck)
+    status, reason, codes = frame_status(diag, tg, skel.frame_status, config, causes, model.has_neck, off_mask)
     return Labels(
         joint_names=model.action_order,
         timestamps_s=skel.timestamps_s,
@@ -1264,11 +1276,12 @@ class Retargeter:
             guard_correction_rad=np.abs(g.q - qs)[None].astype(np.float32),
         )
         causes = None
-        if _off_target(diag, self.config).any():
+        off = _off_target(diag, self.config)
+        if off.any():
             q_raw = np.clip(q_raw, self.model.lower, self.model.upper)[None]
             causes = _cause_inputs(self.model, q_raw, tg, self._stacks)
         st, why, codes = frame_status(
-            diag, tg, np.array([skeleton_status]), self.config, causes, self.model.has_neck
+            diag, tg, np.array([skeleton_status]), self.config, causes, self.model.has_neck, off
         )
         self._last_diag = (diag, str(st[0]), str(why[0]), str(codes[0]))
 

@@ -520,12 +520,18 @@ def fill_hand_task(
     if not coefficients_written:
         C = hand_coefficients(model) if coefficients is None else coefficients
         task.C[sl, :P, :P] = C[None]
+    task.t[sl, :P], task.w[sl, :P] = hand_task_rows(model, targets, weights)
+
+
+def hand_task_rows(model: HandModel, targets: HandTargets, weights: HandWeights) -> tuple[np.ndarray, np.ndarray]:
+    """The hand task's row targets ``t (T, 5, P, 3)`` (tip, then segment directions; 0 where
+    missing) and row weights ``w (T, 5, P)`` (:func:`fill_hand_task` writes them into a task)."""
+    P = model.n_points
     t = np.empty(targets.dirs.shape[:2] + (P, 3))  # (T, 5, P, 3)
     t[:, :, 0] = targets.tip
     t[:, :, 1:] = targets.dirs
-    task.t[sl, :P] = np.where(np.isfinite(t), t, 0.0)
     w = np.where(targets.valid, 1.0, 0.0)[..., None]  # (T, 5, 1)
-    task.w[sl, :P] = w * _row_weights(model.seg_valid, weights.tip, weights.direction)
+    return np.where(np.isfinite(t), t, 0.0), w * _row_weights(model.seg_valid, weights.tip, weights.direction)
 
 
 @functools.lru_cache(maxsize=32)
