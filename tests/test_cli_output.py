@@ -145,6 +145,17 @@ def test_detection_progress_counts_every_frame_across_worker_processes(tmp_path)
     assert set(views) == {"a", "b"}
 
 
+def test_demo_detector_probe_progress_counts_frames():
+    from h2h.convert.demo import probe_detector
+
+    blank = [np.zeros((48, 64, 3), np.uint8)] * 3
+    calls: list[tuple[int, int]] = []
+    det = probe_detector({"a": blank[:2], "b": blank}, 30.0, {"a": (64, 48), "b": (64, 48)},
+                         progress=lambda d, t: calls.append((d, t)))  # fmt: skip
+    assert calls == [(k, 5) for k in range(1, 6)]  # one step per frame over both views, not 0/1 -> 1/1
+    assert det["frames_per_view"] == 3 and det["reliable"] is False  # blank frames: nobody there
+
+
 def test_export_progress_is_in_frames(tmp_path):
     from h2h.dataset.export import _FrameCounter
 

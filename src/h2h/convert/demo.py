@@ -78,10 +78,22 @@ class DemoResult:
         }
 
 
+def _counted(items: list, progress: Callable[[int, int], None] | None, done: int, total: int):  # noqa: ANN202
+    """``items``, telling ``progress(done + k, total)`` once the k-th was taken and handed back."""
+    for k, item in enumerate(items, 1):
+        yield item
+        if progress:
+            progress(done + k, total)
+
+
 def probe_detector(
-    frames_by_view: dict[str, list[np.ndarray]], fps: float, image_sizes: dict[str, tuple[int, int]]
+    frames_by_view: dict[str, list[np.ndarray]],
+    fps: float,
+    image_sizes: dict[str, tuple[int, int]],
+    progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, Any]:
     """Run the real detector on some frames of each view; returns rates and the decision.
+    ``progress(done, total)``: frames detected so far, over every view.
 
     Returns:
         ``{"views": {camera: {"body", "left_hand", "right_hand"} rates}, "frames_per_view",
@@ -92,8 +104,10 @@ def probe_detector(
     rates: dict[str, dict[str, float]] = {}
     error = None
     cfg = PerceptionConfig(mask=False)
+    total, done = sum(len(f) for f in frames_by_view.values()), 0
     for cam, frames in frames_by_view.items():
-        items = [(i, i / fps, rgb) for i, rgb in enumerate(frames)]
+        items = _counted([(i, i / fps, rgb) for i, rgb in enumerate(frames)], progress, done, total)
+        done += len(frames)
         try:
             vk = detect_view(items, cam, image_sizes[cam], cfg, require_person=False)
             rates[cam] = {k: float(v) for k, v in vk.detection_rate().items()}
@@ -201,11 +215,13 @@ def run_demo(
     if use_detector is False:
         det = {"skipped": True, "reliable": False, "views": {}}
     else:
-        note("detector probe", 0, 1)
+        n_probe = sum(len(f) for f in probe.values())
+        note("detector probe", 0, n_probe)  # frames
         with quiet_native_logs(out / "detector_probe.log"):  # MediaPipe's C++ log lines (--verbose)
-            det = probe_detector(probe, fps, {c: cap.calibration[c].image_size for c in cap.camera_names})
+            det = probe_detector(probe, fps, {c: cap.calibration[c].image_size for c in cap.camera_names},
+                                 progress=lambda i, n: note("detector probe", i, n))
         det["log"] = str(out / "detector_probe.log")
-        note("detector probe", 1, 1)
+        note("detector probe", n_probe, n_probe)
     timings["detector_probe_s"] = time.perf_counter() - t0
     use = det["reliable"] if use_detector is None else bool(use_detector)
     keypoints = None
