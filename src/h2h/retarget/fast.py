@@ -345,29 +345,6 @@ def _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J):  # no
 
 
 @njit(cache=True)
-def _nonzero_rows_cols(J, rows, cols):  # noqa: ANN001, ANN202
-    """Indices of ``J``'s rows (into ``rows``) and columns (into ``cols``) with a nonzero entry,
-    in order; returns their counts. Zero rows (weight 0: a missing target, a padding row) and
-    zero columns (padding variables, fixed joints) add exact zeros to ``J^T J`` and ``J^T r``."""
-    m, n = J.shape
-    nr = 0
-    for k in range(m):
-        for i in range(n):
-            if J[k, i] != 0.0:
-                rows[nr] = k
-                nr += 1
-                break
-    nc = 0
-    for i in range(n):
-        for k in range(m):
-            if J[k, i] != 0.0:
-                cols[nc] = i
-                nc += 1
-                break
-    return nr, nc
-
-
-@njit(cache=True)
 def _solve_inplace(H, g, x):  # noqa: ANN001, ANN202
     """``x = H^{-1} g`` by Gaussian elimination with partial pivoting (``H``, ``g`` overwritten)."""
     n = g.shape[0]
@@ -433,8 +410,6 @@ def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would
     g = np.empty(n)
     dq = np.empty(n)
     hold = np.empty(n, np.bool_)
-    ka = np.empty(m, np.int64)  # J's nonzero rows
-    ia = np.empty(n, np.int64)  # J's nonzero columns
     for b in range(B):
         c = b % C
         la = lam[b]
@@ -453,29 +428,18 @@ def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would
             _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J)
             for it in range(1, iterations + 1):
                 ran[b] = it
-                # H = J^T J + (lam + mu) I,  g = J^T r + lam (q - q_reg), summed over J's nonzero
-                # rows and columns only (the skipped terms are exact zeros: same sums, same order)
-                na, nc = _nonzero_rows_cols(J, ka, ia)
+                # H = J^T J + (lam + mu) I,  g = J^T r + lam (q - q_reg)
                 for i in range(n):
                     acc = 0.0
-                    for kk in range(na):
-                        k = ka[kk]
+                    for k in range(m):
                         acc += J[k, i] * r[k]
                     g[i] = acc + la * (q[i] - q_reg[b, i])
                     for j in range(i, n):
-                        H[i, j] = 0.0
-                        H[j, i] = 0.0
-                for ii in range(nc):
-                    i = ia[ii]
-                    for jj in range(ii, nc):
-                        j = ia[jj]
                         acc = 0.0
-                        for kk in range(na):
-                            k = ka[kk]
+                        for k in range(m):
                             acc += J[k, i] * J[k, j]
                         H[i, j] = acc
                         H[j, i] = acc
-                for i in range(n):
                     H[i, i] += la + mu
                 for i in range(n):
                     hold[i] = (q[i] <= lower[b, i] and g[i] > 0) or (q[i] >= upper[b, i] and g[i] < 0)
