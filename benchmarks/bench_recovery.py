@@ -184,7 +184,7 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
     from h2h.perception.detect import detect_view
     from h2h.perception.registry import backend_options, make_backend
     from h2h.recovery.config import RecoveryConfig
-    from h2h.recovery.pipeline import recover_from_views
+    from h2h.recovery.pipeline import DECODE_THREADS, recover_from_views
 
     root = data / "pose2sim-single"
     calib = pose2sim_calibration(root)
@@ -199,7 +199,7 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
         path = root / "videos" / f"{name}.mp4"
         info = probe(path)
         t = time.process_time()
-        with VideoReader(path) as reader:
+        with VideoReader(path, threads=DECODE_THREADS) as reader:  # as the detection workers decode
             decoded = list(itertools.islice(iter(reader), frames))
         cpu["decode"] += time.process_time() - t
         n_frames += len(decoded)

@@ -136,7 +136,8 @@ class VideoReader:
         Args:
             path: video file.
             threads: decoder threads (0 = FFmpeg's choice; use 1-2 per process when several
-                processes decode in parallel).
+                processes decode in parallel); also the pixel-format conversion's threads when
+                given (1: no threads at all, the least CPU per frame).
             format: pixel format of the yielded arrays: ``"rgb24"`` (H, W, 3), ``"bgr24"``
                 (H, W, 3, for OpenCV) or ``"gray"`` (H, W).
         """
@@ -189,7 +190,7 @@ class VideoReader:
                         f"({t_s:.6f}s after {last_t:.6f}s); remux the video (ffmpeg -i in -c copy out.mp4)"
                     )
                 last_t = t_s
-                yield index, float(t_s), frame.to_ndarray(format=self.format)
+                yield index, float(t_s), frame.to_ndarray(format=self.format, threads=self._threads)
                 index += 1
         except (av.FFmpegError, ValueError) as exc:
             raise VideoError(f"{self.path}: decoding failed at frame {index} ({exc})") from exc

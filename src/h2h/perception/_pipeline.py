@@ -84,19 +84,23 @@ def _run_view(  # noqa: C901 - the per-frame detector loop; tracker, masker and 
 
     seed = Box(*cfg.seed_box_xyxy) if cfg.seed_box_xyxy is not None else None
 
-    def find(rgb: np.ndarray) -> list[Box]:
+    def find(rgb: np.ndarray, tiles: list[int] | None = None) -> list[Box]:
         nonlocal finder
         if finder is None:
             finder = PersonFinder(tiles=cfg.finder_tiles, min_height_px=cfg.finder_min_height * H)
             resources.append(finder)
-        return finder.find(rgb)
+        return finder.find(rgb, tiles)
 
     # --- acquisition: choose the demonstrator on a few of the first frames
     t0 = time.perf_counter()
     picks = sorted(set(np.linspace(0, len(buffer) - 1, max(1, cfg.acquire_frames)).round().astype(int)))
     for i in picks:
         check_rgb_frame(buffer[i][2], buffer[i][0], camera, H, W)
-    frames_boxes = [find(buffer[i][2]) for i in picks]
+    frames_boxes = []
+    tiles = None  # all tiles on the first frame; later frames only those where it found somebody
+    for i in picks:
+        frames_boxes.append(find(buffer[i][2], tiles))
+        tiles = finder.tiles_with_people if tiles is None else tiles
     chosen, tracks = choose_demonstrator(frames_boxes, W, H, seed)
     tracker = (
         DemonstratorTracker(chosen.boxes[0], W, H, cfg.crop_scale, cfg.max_center_jump)

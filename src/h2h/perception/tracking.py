@@ -4,7 +4,9 @@ Finding people. MediaPipe Pose detects one person per call, so :class:`PersonFin
 (static mode) on the downscaled full frame until it finds nobody more, then once on each of a
 few overlapping tiles, greying out each person it finds so the next call finds another. It is
 only run while acquiring the demonstrator (a few frames at the start) and to re-acquire after
-a loss, so its cost (~0.15-0.3 s per call) is paid rarely.
+a loss, so its cost (~0.1-0.8 s CPU per frame searched) is paid rarely. The acquisition's later
+frames search the full frame and only the tiles where its first frame found somebody the full
+frame had not (pose2sim-single: 2-3 pose calls instead of 8 on the second frame).
 
 Choosing the demonstrator. People found in the acquisition frames are linked into tracks by
 box IoU. A track's score is the sum over its frames (so people seen more often count more) of
@@ -59,6 +61,7 @@ class PersonFinder:
         self.tiles = tiles
         self.min_visibility = min_visibility
         self.min_height_px = min_height_px
+        self.tiles_with_people: list[int] = []
         with quiet_native_logs():  # MediaPipe's C++ log lines (shown with --verbose)
             self._pose = mp.solutions.pose.Pose(
                 static_image_mode=True,
@@ -79,13 +82,22 @@ class PersonFinder:
                     regions.append(Box(x0, y0, x0 + tw, y0 + th))
         return regions
 
-    def find(self, rgb: np.ndarray) -> list[Box]:
-        """Boxes (full-image px) around each person found, most prominent first."""
+    def find(self, rgb: np.ndarray, tiles: Sequence[int] | None = None) -> list[Box]:
+        """Boxes (full-image px) around each person found, most prominent first.
+
+        ``tiles``: which tiles (indices 1.. into the regions after the full frame) to search
+        after the full frame; None = all. :attr:`tiles_with_people` are then the tiles that
+        found somebody the full frame had not.
+        """
 
         H, W = rgb.shape[:2]
         work = rgb.copy()
         found: list[Box] = []
-        for r, region in enumerate(self._regions(W, H)):
+        self.tiles_with_people: list[int] = []
+        regions = self._regions(W, H)
+        search = range(len(regions)) if tiles is None else [0, *sorted(set(tiles) - {0})]
+        for r in search:
+            region = regions[r]
             # the full frame is searched until empty; each tile once (cost: one pose call per tile)
             for _ in range(self.max_people if r == 0 else 1):
                 if len(found) >= self.max_people:
@@ -109,6 +121,8 @@ class PersonFinder:
                 if box.height < self.min_height_px or any(box.iou(b) > 0.3 for b in found):
                     continue
                 found.append(box)
+                if r > 0 and r not in self.tiles_with_people:
+                    self.tiles_with_people.append(r)
         return found
 
     def close(self) -> None:

@@ -69,6 +69,7 @@ class FitConfig:
             sigmas are exceeded by 0.3 % of single joints and 3 % of 3-vectors, so the smooth
             parts keep the Gaussian smoothing. None = Gaussian prior.
         iterations: most Levenberg-Marquardt iterations.
+        tolerance: stop when an iteration lowers the cost by less than this fraction.
     """
 
     sigma_px: float = 3.0
@@ -80,6 +81,7 @@ class FitConfig:
     symmetry_m: float = 0.01
     robust_accel: float | None = 3.0
     iterations: int = 20
+    tolerance: float = 1e-4
 
 
 class ModelFit(NamedTuple):
@@ -202,9 +204,11 @@ class _Problem:
                 w[:, u] = np.where(s > c, c / np.maximum(s, 1e-12), 1.0)
         return w / self.sig**2
 
-    def cost(self, theta, g, rw, tw):
-        X = forward(self.layout, theta, g, jacobian=False).X
-        _, n = self.errors(X)
+    def cost(self, theta, g, rw, tw, n=None):
+        """The cost at (theta, g) with fixed IRLS weights; ``n``: the reprojection error norms at
+        (theta, g) when already known (:meth:`errors`), else computed."""
+        if n is None:
+            _, n = self.errors(forward(self.layout, theta, g, jacobian=False).X)
         c = np.sum(self.w * rw * n**2) / self.cfg.sigma_px**2
         return c + self._prior_cost(theta, g, tw)
 
@@ -400,12 +404,12 @@ def fit_model(
     g = np.asarray(g0, float).copy()
     mu = 1e-4
     history = []
+    X = forward(layout, theta, g, jacobian=False).X
+    _, n = prob.errors(X)
     for _ in range(cfg.iterations):
-        X = forward(layout, theta, g, jacobian=False).X
-        _, n = prob.errors(X)
         rw = prob.irls(n)
         tw = prob.temporal_weights(theta)
-        c0 = prob.cost(theta, g, rw, tw)
+        c0 = prob.cost(theta, g, rw, tw, n)
         history.append(float(c0))
         parts = prob.normal_equations(theta, g, rw, tw)
         improved, c1 = False, c0
@@ -417,17 +421,17 @@ def fit_model(
                 continue
             th_new = np.clip(theta + df, prob.lo, prob.hi)
             g_new = np.where(prob.lengths, np.maximum(g + dg, 1e-3), g + dg)
-            c1 = prob.cost(th_new, g_new, rw, tw)
+            X_new = forward(layout, th_new, g_new, jacobian=False).X
+            n_new = prob.errors(X_new)[1]
+            c1 = prob.cost(th_new, g_new, rw, tw, n_new)
             if c1 < c0:
-                theta, g = th_new, g_new
+                theta, g, X, n = th_new, g_new, X_new, n_new
                 mu = max(mu / 5, 1e-8)
                 improved = True
                 break
             mu *= 10
-        if not improved or (c0 - c1) < 1e-4 * c0:
+        if not improved or (c0 - c1) < cfg.tolerance * c0:
             break
-    X = forward(layout, theta, g, jacobian=False).X
-    _, n = prob.errors(X)
     C, T = xy_obs.shape[:2]
     err = np.full((C, T, X.shape[1]), np.nan)
     err[:, :, prob.k_idx] = np.where(prob.w > 0, n, np.nan)

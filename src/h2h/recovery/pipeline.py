@@ -599,6 +599,10 @@ def _wrists_by_source(stack: ViewStack, config: RecoveryConfig, err: np.ndarray)
 
 # ----------------------------------------------------------------------------- session
 _FRAME_QUEUE = None  # in a detection worker process: where each decoded frame is counted
+#: Decoder threads of a detection worker: one. The views already run in parallel processes,
+#: and FFmpeg's frame / swscale threads cost CPU (pose2sim-single, 1080x1920 H.264 to RGB:
+#: ~16 against ~19 ms CPU per frame with FFmpeg's choice, measured under load).
+DECODE_THREADS = 1
 
 
 def _init_detect_worker(queue) -> None:
@@ -623,7 +627,7 @@ def _detect_worker(
         decode_s = [0.0]
 
         def frames():
-            with VideoReader(path) as reader:
+            with VideoReader(path, threads=DECODE_THREADS) as reader:
                 it = iter(reader)
                 while True:
                     t = time.perf_counter()

@@ -24,7 +24,8 @@ without view dropping)::
 
 with ``x_cn`` the undistorted normalized detections (distortion is independent of the pose, so
 undistortion happens once). The prior weight ``N_obs`` makes one sigma cost as much as 1 px of
-RMS error over all observations. Solved with ``scipy.optimize.least_squares`` (TRF).
+RMS error over all observations. Solved with ``scipy.optimize.least_squares`` (TRF), with forward-
+difference Jacobians that re-solve only the changed camera's share of the DLT normal equations.
 
 Honesty. The refined calibration is fitted to keypoints, so evaluating the leave-one-view-out
 error on the SAME frames would be optimistic. :func:`h2h.recovery.pipeline.recover_from_views`
@@ -42,7 +43,13 @@ import numpy as np
 from h2h.capture.calibration import CameraCalibration
 from h2h.errors import RecoveryError
 from h2h.kinematics import lie
-from h2h.recovery.triangulation import camera_arrays, triangulate_normalized, undistort_views
+from h2h.recovery.triangulation import (
+    camera_arrays,
+    dlt_normal_terms,
+    solve_normal,
+    triangulate_normalized,
+    undistort_views,
+)
 
 #: Default prior sigmas: rotation [deg] and translation [m] per camera.
 DEFAULT_SIGMA_DEG = 1.0
@@ -138,31 +145,62 @@ def refine_extrinsics(
         q = p.reshape(C, P)
         return q[:, :3], (q[:, 3:] if translation else np.zeros((C, 3)))  # (C, 3) each
 
+    def pose(p: np.ndarray, c: int) -> np.ndarray:
+        """Camera ``c``'s (3, 4) ``[R | t]`` at the parameters ``p``."""
+        q = p.reshape(C, P)[c]
+        E = lie.so3_exp(q[:3])
+        t = E @ Rt0[c, :, 3] + (q[3:] if translation else 0.0)
+        return np.concatenate([E @ Rt0[c, :, :3], t[:, None]], axis=1)
+
     def poses(p: np.ndarray) -> np.ndarray:
-        Rt = Rt0.copy()
-        w, d = split(p)
-        for c in range(C):
-            E = lie.so3_exp(w[c])
-            Rt[c, :, :3] = E @ Rt0[c, :, :3]
-            Rt[c, :, 3] = E @ Rt0[c, :, 3] + d[c]
-        return Rt
+        return np.stack([pose(p, c) for c in range(C)])
+
+    def image_terms(Rt: np.ndarray, X: np.ndarray, ok: np.ndarray) -> np.ndarray:
+        """(n_obs, 2) residuals [px] of the points X (N, 3) valid where ``ok``."""
+        Xc = np.einsum("cij,nj->cni", Rt[:, :, :3], np.nan_to_num(X)) + Rt[:, None, :, 3]  # (C, N, 3)
+        z = np.maximum(Xc[..., 2:3], 1e-6)
+        r = (Xc[..., :2] / z - np.nan_to_num(xy)) * focal[:, None, None]  # (C, N, 2) px
+        return np.where((seen & ok[None])[..., None], r, 0.0)[seen]
 
     def image_residuals(p: np.ndarray) -> np.ndarray:
         Rt = poses(p)
         tri = triangulate_normalized(xy, w8, Rt, focal, drop_outliers=False)
-        X = np.nan_to_num(tri.points_m)  # (N, 3)
-        Xc = np.einsum("cij,nj->cni", Rt[:, :, :3], X) + Rt[:, None, :, 3]  # (C, N, 3)
-        z = np.maximum(Xc[..., 2:3], 1e-6)
-        r = (Xc[..., :2] / z - np.nan_to_num(xy)) * focal[:, None, None]  # (C, N, 2) px
-        ok = seen & tri.valid[None]
-        return np.where(ok[..., None], r, 0.0)[seen]  # (n_obs, 2)
+        return image_terms(Rt, tri.points_m, tri.valid)
 
-    def residuals(p: np.ndarray) -> np.ndarray:
-        r = image_residuals(p).ravel()
+    def stacked(p: np.ndarray, image: np.ndarray) -> np.ndarray:
+        r = image.ravel()
         # Huber on the image term only (soft_l1/huber in least_squares would also damp the prior).
         a = np.abs(r)
         r = np.where(a <= huber_px, r, np.sign(r) * np.sqrt(np.maximum(2 * huber_px * a - huber_px**2, 0.0)))
         return np.concatenate([r, (p.reshape(C, P) * prior).ravel()])
+
+    def residuals(p: np.ndarray) -> np.ndarray:
+        return stacked(p, image_residuals(p))
+
+    a_dlt = np.where(seen, w8 * focal[:, None], 0.0)  # the DLT's row weights (triangulate_normalized's)
+
+    def jacobian(p: np.ndarray) -> np.ndarray:
+        """Forward differences (steps as least_squares' own, ``diff_step`` 1e-6): a parameter of
+        camera c changes only c's share of the DLT normal equations, so each column re-solves
+        the 3x3 systems with that share replaced instead of triangulating from scratch."""
+        Rt = poses(p)
+        tri = triangulate_normalized(xy, w8, Rt, focal, drop_outliers=False)
+        ok = tri.valid
+        r0 = stacked(p, image_terms(Rt, tri.points_m, ok))
+        M_c, rhs_c = dlt_normal_terms(xy, a_dlt, Rt)
+        M, rhs = M_c.sum(0), rhs_c.sum(0)
+        J = np.empty((r0.size, p.size))
+        for j in range(p.size):
+            c = j // P
+            h = 1e-6 * max(1.0, abs(p[j])) * (1.0 if p[j] >= 0 else -1.0)
+            pj = p.copy()
+            pj[j] += h
+            Rt_j = Rt.copy()
+            Rt_j[c] = pose(pj, c)
+            Mj, rj = dlt_normal_terms(xy[c:c + 1], a_dlt[c:c + 1], Rt_j[c:c + 1])
+            X = solve_normal(M - M_c[c] + Mj[0], rhs - rhs_c[c] + rj[0], ok)
+            J[:, j] = (stacked(pj, image_terms(Rt_j, X, ok)) - r0) / (pj[j] - p[j])
+        return J
 
     def stats(p: np.ndarray) -> tuple[float, float]:
         e = np.linalg.norm(image_residuals(p), axis=-1)
@@ -170,7 +208,7 @@ def refine_extrinsics(
 
     p0 = np.zeros(P * C)
     rms0, med0 = stats(p0)
-    sol = least_squares(residuals, p0, method="trf", x_scale=1e-2, diff_step=1e-6, max_nfev=100)
+    sol = least_squares(residuals, p0, jac=jacobian, method="trf", x_scale=1e-2, max_nfev=100)
     rms1, med1 = stats(sol.x)
     w, d = split(sol.x)
     refined = [apply_delta(cam, w[c], d[c]) for c, cam in enumerate(cameras)]

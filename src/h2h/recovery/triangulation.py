@@ -54,8 +54,8 @@ class Triangulation(NamedTuple):
     per_view_error_px: np.ndarray  # (C, *S) reprojection error in every camera with a detection
 
 
-def _solve(xy: np.ndarray, a: np.ndarray, Rt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Weighted inhomogeneous DLT for N points.
+def dlt_normal_terms(xy: np.ndarray, a: np.ndarray, Rt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each camera's share of the weighted inhomogeneous DLT's normal equations ``M X = rhs``.
 
     Args:
         xy: (C, N, 2) normalized image points (any value where ``a == 0``).
@@ -63,26 +63,36 @@ def _solve(xy: np.ndarray, a: np.ndarray, Rt: np.ndarray) -> tuple[np.ndarray, n
         Rt: (C, 3, 4) world -> camera ``[R | t]``.
 
     Returns:
-        ``X`` (N, 3) and ``ok`` (N,) bool (well-conditioned and >= 2 views).
+        ``M_c`` (C, N, 3, 3) and ``rhs_c`` (C, N, 3); ``M = M_c.sum(0)``, ``rhs = rhs_c.sum(0)``.
     """
     x = np.nan_to_num(xy[..., 0])[..., None]  # (C, N, 1)
     y = np.nan_to_num(xy[..., 1])[..., None]
     r1, r2, r3 = Rt[:, None, 0, :], Rt[:, None, 1, :], Rt[:, None, 2, :]  # (C, 1, 4)
-    row_x = x * r3 - r1  # (C, N, 4)
-    row_y = y * r3 - r2
-    rows = np.stack([row_x, row_y], axis=2) * a[..., None, None]  # (C, N, 2, 4)
-    A = rows[..., :3].transpose(1, 0, 2, 3).reshape(rows.shape[1], -1, 3)  # (N, 2C, 3)
-    b = -rows[..., 3].transpose(1, 0, 2).reshape(rows.shape[1], -1)  # (N, 2C)
-    M = np.einsum("nri,nrj->nij", A, A)  # (N, 3, 3)
-    rhs = np.einsum("nri,nr->ni", A, b)  # (N, 3)
+    rows = np.stack([x * r3 - r1, y * r3 - r2], axis=2) * a[..., None, None]  # (C, N, 2, 4)
+    At = np.swapaxes(rows[..., :3], -1, -2)  # (C, N, 3, 2)
+    return At @ rows[..., :3], -(At @ rows[..., 3:])[..., 0]
+
+
+def solve_normal(M: np.ndarray, rhs: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """(N, 3) solutions of the (N, 3, 3) systems ``M X = rhs`` where ``ok``, NaN elsewhere."""
+    X = np.linalg.solve(np.where(ok[:, None, None], M, np.eye(3)), rhs[..., None])[..., 0]
+    X[~ok] = np.nan
+    return X
+
+
+def _solve(xy: np.ndarray, a: np.ndarray, Rt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted inhomogeneous DLT for N points (arguments as :func:`dlt_normal_terms`).
+
+    Returns:
+        ``X`` (N, 3) and ``ok`` (N,) bool (well-conditioned and >= 2 views).
+    """
+    M_c, rhs_c = dlt_normal_terms(xy, a, Rt)
+    M, rhs = M_c.sum(0), rhs_c.sum(0)  # (N, 3, 3), (N, 3)
     n_views = (a > 0).sum(axis=0)
     # Conditioning: smallest/largest eigenvalue of M; parallel rays make it ~0.
     eig = np.linalg.eigvalsh(M)  # (N, 3) ascending
     ok = (n_views >= 2) & (eig[:, 0] > 1e-9 * np.maximum(eig[:, 2], 1e-300))
-    M = np.where(ok[:, None, None], M, np.eye(3))
-    X = np.linalg.solve(M, rhs[..., None])[..., 0]  # (N, 3)
-    X[~ok] = np.nan
-    return X, ok
+    return solve_normal(M, rhs, ok), ok
 
 
 def _errors(X: np.ndarray, xy: np.ndarray, Rt: np.ndarray, focal_px: np.ndarray) -> np.ndarray:
