@@ -1,13 +1,16 @@
-"""``h2h batch`` on Ray: every step of every session is a Ray task, chained by object references.
+"""``h2h batch`` on Ray: the steps of every session run as Ray tasks, chained by object references.
 
 - **Cluster.** Embedded: ``ray.init(num_cpus=workers)`` on this machine, nothing to set up, with
   task workers at normal priority (Ray nices them by 15 by default, which on a machine shared
   with other work lets every other process starve the batch); or ``address`` joins a running
   cluster (h2h must be importable on its nodes; the cluster's own settings apply). An already
   initialised Ray (a test, a notebook) is used as it is and left running.
-- **Resources.** Each step declares the CPUs it needs (:attr:`BatchConfig.stage_cpus`, e.g.
-  ``recover`` = its detection processes); Ray schedules the tasks on free CPUs. Step ``s+1`` of a
-  session takes the ObjectRef of step ``s`` as its argument, so Ray runs it when ``s`` is done
+- **Resources and tasks.** Each step declares the CPUs it needs (:attr:`BatchConfig.stage_cpus`,
+  e.g. ``recover`` = its detection processes). Consecutive steps of a session that declare the
+  same CPUs are one Ray task (:func:`h2h.batch.worker.step_tasks`: one process runs them one
+  after another, loading the session's skeleton and labels once instead of once per step; with
+  the defaults a session is one task). Ray schedules the tasks on free CPUs; task ``k+1`` of a
+  session takes the ObjectRef of task ``k`` as its argument, so Ray runs it when ``k`` is done
   and moves the (small) outcome through its object store; sessions interleave freely.
 - **Sessions in flight.** At most one session per CPU of the cluster is submitted at a time (the
   next one when one finishes, Ray's ``ray.wait`` back-pressure pattern), so sessions finish one
@@ -52,6 +55,8 @@ if TYPE_CHECKING:
 DEFAULT_STAGES: tuple[str, ...] = ("recover", "retarget", "export", "report")
 #: Ray settings of the embedded cluster: task workers at normal priority.
 RAY_SYSTEM_CONFIG = {"worker_niceness": 0}
+#: Tries of an embedded Ray start (see :func:`_init_ray`).
+RAY_START_ATTEMPTS = 2
 #: Exit codes: every session landed / some did / none did.
 EXIT_ALL, EXIT_PART, EXIT_NONE = 0, 4, 1
 
@@ -110,6 +115,7 @@ class BatchResult:
     exit_code: int
     merge: dict[str, Any] = field(default_factory=dict)
     wall_seconds: float = 0.0
+    phases: dict[str, float] = field(default_factory=dict)
 
     @property
     def failed(self) -> list[dict[str, Any]]:
@@ -128,20 +134,34 @@ def _check_stages(stages: tuple[str, ...]) -> None:
 
 
 def _init_ray(config: BatchConfig) -> bool:
-    """Start or join Ray unless it is running; True when this call started it."""
+    """Start or join Ray unless it is running; True when this call started it.
+
+    An embedded start is tried :data:`RAY_START_ATTEMPTS` times: Ray gives its raylet a fixed
+    30 s to register, which a heavily loaded machine can miss (a bare ``Exception``).
+    """
     import ray  # lazy: Ray takes seconds to import, and only `h2h batch` needs it
 
     if ray.is_initialized():
         return False
     kwargs: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
-    try:
-        if config.address:
-            _check_reachable(config.address)
-            ray.init(address=config.address, **kwargs)
-        else:
-            ray.init(num_cpus=config.workers or os.cpu_count(), _system_config=RAY_SYSTEM_CONFIG, **kwargs)
-    except (ConnectionError, ValueError, RuntimeError) as exc:
-        raise BatchError(f"cannot start or join Ray ({' '.join(str(exc).split())[:300]})") from exc
+    if config.address:
+        _check_reachable(config.address)
+        kwargs["address"] = config.address
+    else:
+        kwargs.update(num_cpus=config.workers or os.cpu_count(), _system_config=RAY_SYSTEM_CONFIG)
+    for attempt in range(1, RAY_START_ATTEMPTS + 1):
+        try:
+            ray.init(**kwargs)
+            return True
+        except (ConnectionError, ValueError, RuntimeError) as exc:
+            raise BatchError(f"cannot start or join Ray ({' '.join(str(exc).split())[:300]})") from exc
+        except Exception as exc:  # noqa: BLE001 - Ray raises a bare Exception when its node start times out
+            ray.shutdown()
+            if config.address or attempt == RAY_START_ATTEMPTS:
+                raise BatchError(
+                    f"cannot start or join Ray ({' '.join(str(exc).split())[:300]}); "
+                    "if the machine is overloaded, retry when it is quieter or use --address"
+                ) from exc
     return True
 
 
@@ -162,17 +182,18 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
 
 
 def _submit(spec: SessionSpec, out_root: Path, config: BatchConfig, key: str) -> ray.ObjectRef:
-    """Submit the chain of steps of ``spec``; returns the ref of the last step's outcome."""
+    """Submit the tasks of ``spec`` (:func:`worker.step_tasks`); returns the last task's ref."""
     import ray  # lazy: see _init_ray
 
-    step_fn = ray.remote(worker.run_step)
+    task_fn = ray.remote(worker.run_steps)
     steps = worker.steps_of(spec, config.stages)
     task_cfg = config.task_config()
     prev = None
-    for step in steps:
-        prev = step_fn.options(
-            num_cpus=config.cpus(step), max_retries=config.max_retries, name=f"h2h:{spec.id}:{step}"
-        ).remote(spec.to_dict(), str(out_root), task_cfg, step, prev, steps[-1], key)
+    for group in worker.step_tasks(steps, config.cpus):
+        name = f"h2h:{spec.id}:{'+'.join(group)}"
+        prev = task_fn.options(
+            num_cpus=config.cpus(group[0]), max_retries=config.max_retries, name=name
+        ).remote(spec.to_dict(), str(out_root), task_cfg, list(group), prev, steps[-1], key)
     return prev
 
 
@@ -239,9 +260,13 @@ def run_batch(
     n_failed = 0
     note = progress or (lambda *_: None)
     note(len(outcomes), total, 0, {})
+    phases = {"prepare_s": time.perf_counter() - t0}
+    t1 = time.perf_counter()
     started = _init_ray(config) if todo else False
     import ray  # lazy: see _init_ray
 
+    phases["ray_init_s"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
     try:
         queue, refs = list(todo), {}
         pending: list[ray.ObjectRef] = []
@@ -263,16 +288,21 @@ def run_batch(
                 outcomes[spec.id] = outcome
                 n_failed += outcome["status"] != "ok"
                 note(len(outcomes), total, n_failed, outcome)
+        phases["sessions_s"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
     finally:
         if started:
             ray.shutdown()
+    phases["ray_shutdown_s"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
     ordered = [outcomes[s.id] for s in specs]
     merge_info, dataset = _merge(ordered, out)
+    phases["merge_s"] = time.perf_counter() - t1
     wall = time.perf_counter() - t0
     landed = sum(o["status"] == "ok" and o.get("merged", False) for o in ordered)
     code = EXIT_ALL if landed == total else (EXIT_NONE if landed == 0 else EXIT_PART)
-    rj, rh = write_report(out, ordered, merge_info, config, wall)
-    return BatchResult(out, ordered, dataset, rj, rh, code, merge_info, wall)
+    rj, rh = write_report(out, ordered, merge_info, config, wall, phases)
+    return BatchResult(out, ordered, dataset, rj, rh, code, merge_info, wall, phases)
 
 
 def _merge(outcomes: list[dict[str, Any]], out: Path) -> tuple[dict[str, Any], Path | None]:

@@ -42,6 +42,7 @@ from h2h.retarget.contact import TIP_KEYPOINTS, apply_contacts
 from h2h.retarget.guard import GuardState, guard_clip, guard_step
 from h2h.retarget.hand_only import retarget_hand_only
 from h2h.retarget.model import SIDES, RobotModel
+from h2h.retarget.progress import FrameProgress, StageProgress
 from h2h.retarget.smooth import (
     CausalSmoother,
     FixedLagSmoother,
@@ -54,11 +55,23 @@ from h2h.retarget.stages.arm import (
     HAND,
     WRIST,
     ArmWeights,
+    FingertipTargets,
     arm_seed,
     fill_arm_task,
+    hand_axes_chain,
+    hand_point_coefficients,
     numeric_arm_seed,
 )
-from h2h.retarget.stages.hand import HandWeights, fill_hand_task, hand_coefficients, hand_seed, keep_aperture
+from h2h.retarget.stages.hand import (
+    FINGERTIP_DEGRADED_MM,
+    HandWeights,
+    at_position_limit,
+    fill_hand_task,
+    hand_coefficients,
+    hand_seed,
+    hand_task_rows,
+    keep_aperture,
+)
 from h2h.retarget.stages.neck_waist import NeckWaistWeights, fill_neck_waist_task
 from h2h.retarget.stages.wrist import WristWeights, guarded_accept
 from h2h.retarget.targets import BodyTargets, skeleton_targets
@@ -74,13 +87,16 @@ def wrist_joints(arm) -> np.ndarray:  # noqa: ANN001 - h2h.retarget.chain.Chain
 @dataclass(frozen=True)
 class GiveWayWeights:
     """The elbow-gives-way pass (:func:`give_way`): arm weights ``wrist`` [1/m], ``elbow`` [1/m],
-    ``palm`` [1/rad], run where the worse of wrist and palm error exceeds ``trigger`` x its
-    threshold; ``enabled`` False skips it. Offline, ``rate_passes`` passes of
-    :func:`_recover_rate_limited` follow the rate-feasible projection."""
+    ``palm`` [1/rad] and, offline, ``tip`` [1/m] per fingertip (torso frame; 0 leaves the
+    fingertips out), run where the worst
+    of the wrist, palm (and fingertip) errors exceeds ``trigger`` x its threshold; ``enabled``
+    False skips it. Offline, ``rate_passes`` passes of :func:`_recover_rate_limited` follow the
+    rate-feasible projection."""
 
     wrist: float = 1.0
     elbow: float = 0.02
     palm: float = 0.3
+    tip: float = 1.0
     trigger: float = 0.5
     enabled: bool = True
     rate_passes: int = 1
@@ -142,7 +158,7 @@ class RetargetConfig:
     stream_lag_frames: int = 4
     stream_lag_cutoff_hz: float = 2.5
     wrist_degraded_mm: float = 20.0
-    fingertip_degraded_mm: float = 15.0
+    fingertip_degraded_mm: float = FINGERTIP_DEGRADED_MM
     orientation_degraded_deg: float = 15.0
     guard_degraded_rad: float = 0.05
     tolerance_m: float = 5e-5
@@ -268,7 +284,10 @@ def solve_stages(
         tip = (task.t[:, 0] + res.r[:, :3] / w_tip).reshape(T, 2, 5, 3)  # p = y + r / w on the tip row
         q0h = q0.reshape(T, 2, 5, nv)
         for j in range(2):
-            qh[:, j] = keep_aperture(model.hands[j], tg.hands[j], qh[:, j], tip[:, j], q0h[:, j], config.hand)
+            qh[:, j] = keep_aperture(
+                model.hands[j], tg.hands[j], qh[:, j], tip[:, j], q0h[:, j], config.hand,
+                config.fingertip_degraded_mm * 1e-3,
+            )  # fmt: skip
     for j in range(2):
         model.set_hand_q(q, j, qh[:, j])
     # --- 2 + 4. arms, neck and waist (independent problems, one batched solve) ----------------
@@ -328,11 +347,13 @@ def _solve_fused(
     T = stacks.T
     q = q_init.copy()
     task = stacks.fused_task
-    for j in range(2):
-        fill_hand_task(
-            task, stacks.all_hand_rows[:, j], model.hands[j], tg.hands[j], config.hand, stacks.hand_C[j],
-            coefficients_written=True,
-        )  # fmt: skip
+    P = stacks.hand_points
+    t_all = task.t.reshape(T, 14, -1, 3)  # views: frame f's chains are stack rows 14 f .. 14 f + 13
+    w_all = task.w.reshape(T, 14, -1)
+    for j in range(2):  # the hand coefficients are already written (constant)
+        t_all[:, 5 * j : 5 * j + 5, :P], w_all[:, 5 * j : 5 * j + 5, :P] = hand_task_rows(
+            model.hands[j], tg.hands[j], config.hand
+        )
     br = stacks.all_body_rows
     fill_arm_task(task, br[:, :2], tg.wrist, tg.elbow, tg.hand_R, tg.arm_valid, tg.palm_valid, config.arm)
     fill_neck_waist_task(
@@ -429,11 +450,19 @@ def give_way(
     badness: np.ndarray | None = None,
     out_badness: np.ndarray | None = None,
     stack: ChainStack | None = None,
+    tips: FingertipTargets | None = None,
 ) -> np.ndarray:
     """The elbow gives way to the wrist and palm: re-solve arm ``side`` on ``frames (F,)`` with
     the elbow as a weak term (``config.give_way.elbow``) and the palm weighted as in the wrist
     stage, from the current solution; keep a new arm only where it lowers the worse of the wrist
     and palm errors relative to their thresholds (guarded, like the wrist stage).
+
+    ``tips``: the fingertips join the task (one row each, weight ``config.give_way.tip``, on the
+    points they are at in the hand frame, :func:`h2h.retarget.stages.arm.hand_axes_chain`) and
+    the badness: where the palm cannot turn as far as the human's (a joint limit), the wrist then
+    gives way to the fingertips within its own threshold instead of the fingertips missing theirs.
+    A new arm is then also refused where it takes the wrist and palm, or the fingertips, from
+    within their thresholds to beyond them (no chasing a fingertip the hand cannot reach).
 
     ``free (F, n)``: 1.0 for the arm's joints that may move (default all). ``q_start (F, n)``:
     start the solve there instead of the current solution (which it still has to beat).
@@ -447,9 +476,11 @@ def give_way(
     if len(t) == 0:
         return np.zeros(0, bool)
     arm, joints, j = model.body_chains[side], model.body_joints(side), side
+    if tips is not None:
+        stack = ChainStack([hand_axes_chain(arm)], repeat=len(t))
     stack = stack or ChainStack([arm], repeat=len(t))
     q0 = q[t][:, joints]  # (F, n)
-    task = PointTask.empty(stack, rows=2, ori_point=HAND)
+    task = PointTask.empty(stack, rows=2 if tips is None else 7, ori_point=HAND)
     w = config.give_way
     task.C[:, 0, WRIST] = 1.0
     task.C[:, 1, ELBOW] = 1.0
@@ -457,6 +488,10 @@ def give_way(
     task.t[:, 1] = np.where(np.isfinite(tg.elbow[t, j]), tg.elbow[t, j], 0.0)
     task.w[:, 0] = w.wrist
     task.w[:, 1] = w.elbow
+    if tips is not None:  # rows 2..6: the fingertips, fixed in the hand frame
+        task.C[:, 2:7] = hand_point_coefficients(tips.tip_hand[t, j], len(arm.point_names))
+        task.t[:, 2:7] = np.where(tips.valid[t, j, :, None], tips.target[t, j], 0.0)
+        task.w[:, 2:7] = w.tip * tips.valid[t, j]
     task.w_ori[:] = w.palm * tg.palm_valid[t, j]
     task.R_target[:] = tg.hand_R[t, j]
     if free is not None:
@@ -466,9 +501,16 @@ def give_way(
         qs, stack.lower, stack.upper, q_reg=qs, lam=config.arm.lam, iterations=config.body_iterations,
         abs_tol=config.tolerance_m**2,
     )  # fmt: skip
-    bad_new = _arm_badness(stack, res.q, tg, t, j, config)
-    bad_old = _arm_badness(stack, q0, tg, t, j, config) if badness is None else badness
-    accepted = bad_new < bad_old - 1e-3
+    if tips is None:
+        bad_new = _arm_badness(stack, res.q, tg, t, j, config)
+        bad_old = _arm_badness(stack, q0, tg, t, j, config) if badness is None else badness
+        accepted = bad_new < bad_old - 1e-3
+    else:  # and no error within its threshold goes beyond it (the wrist chasing an unreachable tip)
+        old = _arm_badness(stack, q0, tg, t, j, config), _tip_badness(stack, q0, t, j, config, tips)
+        new = _arm_badness(stack, res.q, tg, t, j, config), _tip_badness(stack, res.q, t, j, config, tips)
+        bad_old, bad_new = np.maximum(*old), np.maximum(*new)
+        broken = ((old[0] <= 1.0) & (new[0] > 1.0)) | ((old[1] <= 1.0) & (new[1] > 1.0))
+        accepted = (bad_new < bad_old - 1e-3) & ~broken
     rows = t[accepted]
     q[rows[:, None], joints[None]] = res.q[accepted]
     if out_badness is not None:
@@ -477,10 +519,15 @@ def give_way(
 
 
 def _arm_badness(
-    stack: ChainStack, qa: np.ndarray, tg: BodyTargets, t: np.ndarray, j: int, config: RetargetConfig
+    stack: ChainStack, qa: np.ndarray, tg: BodyTargets, t: np.ndarray, j: int, config: RetargetConfig,
+    tips: FingertipTargets | None = None,
 ) -> np.ndarray:
     """The worse of wrist and palm error of arm ``j`` at ``qa (F, n)``, relative to the thresholds
-    (compiled :func:`h2h.retarget.fast.arm_badness` when available)."""
+    (compiled :func:`h2h.retarget.fast.arm_badness` when available); with ``tips``, the worst of
+    those and the fingertip errors (torso frame, :func:`_tip_badness`)."""
+    if tips is not None:
+        wrist_palm = _arm_badness(stack, qa, tg, t, j, config)
+        return np.maximum(wrist_palm, _tip_badness(stack, qa, t, j, config, tips))
     if fast.enabled() and stack.C == 1:
         return fast.arm_badness(
             np.ascontiguousarray(qa, dtype=float), stack.chain_T0, stack.chain_T1, stack.chain_T2,
@@ -490,6 +537,31 @@ def _arm_badness(
             float(config.wrist_degraded_mm), float(config.orientation_degraded_deg),
         )  # fmt: skip
     return _arm_badness_numpy(stack, qa, tg, t, j, config)
+
+
+def _tip_badness(
+    stack: ChainStack, qa: np.ndarray, t: np.ndarray, j: int, config: RetargetConfig, tips: FingertipTargets
+) -> np.ndarray:
+    """``(F,)`` the worst fingertip error of arm ``j`` at ``qa (F, n)`` (torso frame: the hand
+    pose carries the fingertips ``tips.tip_hand``), relative to ``config.fingertip_degraded_mm``."""
+    fk = stack.fk(qa)
+    got = fk.pos[:, HAND, None] + np.einsum("fab,fkb->fka", fk.rot[:, HAND], tips.tip_hand[t, j])
+    err = np.linalg.norm(got - tips.target[t, j], axis=-1) * 1e3 / config.fingertip_degraded_mm
+    return np.where(tips.valid[t, j], err, 0.0).max(axis=1)
+
+
+def fingertip_targets(model: RobotModel, tg: BodyTargets, q: np.ndarray, stacks: _Stacks) -> FingertipTargets:
+    """The robot's fingertips at ``q``'s hand joints, in their hand frames, and their torso-frame
+    targets (the hand-frame targets carried by the wrist and palm targets, as the status measures
+    them in :func:`compute_diagnostics`)."""
+    T = q.shape[0]
+    qh = np.stack([model.hand_q(q, j) for j in range(2)], axis=1).reshape(T * 10, -1)
+    tips = stacks.hand.fk(qh).pos[:, model.hands[0].tip_point].reshape(T, 2, 5, 3)
+    w_r = np.stack([hm.wrist_pos for hm in model.hands])  # (2, 3)
+    tip_t = np.stack([h.tip for h in tg.hands], axis=1)  # (T, 2, 5, 3) hand root frame
+    want = tg.wrist[:, :, None] + np.einsum("tjab,tjfb->tjfa", tg.hand_R, tip_t - w_r[None, :, None])
+    valid = np.stack([h.valid for h in tg.hands], axis=1) & (tg.arm_valid & tg.palm_valid)[:, :, None]
+    return FingertipTargets(tips, np.where(valid[..., None], want, 0.0), valid)
 
 
 def _arm_badness_numpy(
@@ -508,10 +580,11 @@ def _give_way(
     q: np.ndarray,
     config: RetargetConfig,
     stacks: list[ChainStack] | None = None,
+    tips: FingertipTargets | None = None,
 ) -> np.ndarray:
-    """:func:`give_way` on the frames whose arm misses the wrist or palm by over
-    ``config.give_way.trigger`` of its threshold. ``stacks``: per arm, a prebuilt
-    ``ChainStack([arm], repeat=T)`` (streaming reuses them).
+    """:func:`give_way` on the frames whose arm misses the wrist or palm (or, with ``tips``, a
+    fingertip) by over ``config.give_way.trigger`` of its threshold. ``stacks``: per arm, a
+    prebuilt ``ChainStack([arm], repeat=T)`` (streaming reuses them).
 
     Returns ``badness (T, 2)``: :func:`_arm_badness` of each arm after the give-way."""
     T = q.shape[0]
@@ -519,12 +592,12 @@ def _give_way(
     out = np.empty((T, 2))
     for j in range(2):
         stack = stacks[j] if stacks is not None else ChainStack([model.body_chains[j]], repeat=T)
-        bad = _arm_badness(stack, q[:, model.body_joints(j)], tg, every, j, config)
+        bad = _arm_badness(stack, q[:, model.body_joints(j)], tg, every, j, config, tips)
         frames = np.flatnonzero((bad > config.give_way.trigger) & tg.arm_valid[:, j] & tg.torso_valid)
         if len(frames):
             sub = bad[frames]
             fstack = stack if stacks is not None and len(frames) == T else None
-            give_way(model, tg, q, config, frames, j, badness=sub, out_badness=sub, stack=fstack)
+            give_way(model, tg, q, config, frames, j, badness=sub, out_badness=sub, stack=fstack, tips=tips)
             bad[frames] = sub
         out[:, j] = bad
     return out
@@ -658,7 +731,7 @@ def _cause_inputs(
         for k, v in raw_sub.items():
             raw[k] = np.full((len(q_raw),) + v.shape[1:], np.nan, v.dtype)
             raw[k][frames] = v
-    lim = (q_raw <= model.lower + 1e-4) | (q_raw >= model.upper - 1e-4)  # (T, J)
+    lim = at_position_limit(q_raw, model.lower, model.upper)  # (T, J)
     at_limit = np.stack(
         [lim[:, model.body_joints(j)].any(1) | lim[:, model.hand_joints(j)].any(1) for j in range(2)], 1
     )
@@ -692,17 +765,17 @@ def _cause(bad: np.ndarray, raw_bad: np.ndarray, at_limit: np.ndarray, far: np.n
 
 def _all_clean(
     diag: dict[str, np.ndarray], tg: BodyTargets, skel_status: np.ndarray, config: RetargetConfig,
-    has_neck: bool,
+    has_neck: bool, off_target: np.ndarray | None = None,
 ) -> bool:
     """No frame meets any condition :func:`frame_status` marks (a superset of them: ``False``
-    only means "run the full attribution")."""
+    only means "run the full attribution"). ``off_target``: :func:`_off_target` when known."""
     if not (np.all(skel_status == "ok") and tg.torso_valid.all() and tg.arm_valid.all()):
         return False
     if not (tg.root_from_hips.all() and all(h.valid.all() for h in tg.hands)):
         return False
     if has_neck and not tg.head_valid.all():
         return False
-    if _off_target(diag, config).any():
+    if (_off_target(diag, config) if off_target is None else off_target).any():
         return False
     corr = diag.get("guard_correction_rad")
     if corr is not None and (corr > config.guard_degraded_rad).any():
@@ -722,8 +795,10 @@ def frame_status(
     config: RetargetConfig,
     causes: _Causes | None = None,
     has_neck: bool = True,
+    off_target: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``ok | degraded | failed``, the reason and the reason codes (:data:`REASONS`) per frame.
+    ``off_target (T,)``: :func:`_off_target` of ``diag`` when the caller has it already.
 
     A wrist, fingertip or palm error over its threshold is attributed to its cause from
     ``causes`` (the raw IK solution's errors, its joint limits and the targets' reach): the
@@ -738,7 +813,7 @@ def frame_status(
     catching up after an earlier clamp).
     """
     T = len(skel_status)
-    if _all_clean(diag, tg, skel_status, config, has_neck):  # nothing to mark (streaming, mostly)
+    if _all_clean(diag, tg, skel_status, config, has_neck, off_target):  # nothing to mark (streaming, mostly)
         return np.full(T, "ok"), np.full(T, "", dtype=str), np.full(T, "", dtype=str)
     return _frame_status_marked(diag, tg, skel_status, config, causes, has_neck)
 
@@ -905,7 +980,9 @@ def _model_of(emb) -> RobotModel:  # noqa: ANN001
     return emb if isinstance(emb, RobotModel) else RobotModel.from_embodiment(emb)
 
 
-def retarget_skeleton(skel, emb, config: RetargetConfig | None = None, objects=None) -> Labels:  # noqa: ANN001
+def retarget_skeleton(
+    skel, emb, config: RetargetConfig | None = None, objects=None, progress: FrameProgress | None = None,  # noqa: ANN001
+) -> Labels:
     """Offline batch retargeting of a :class:`h2h.artifacts.Skeleton` to :class:`Labels`.
 
     Args:
@@ -916,6 +993,8 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None, objects=N
             world frame: contact fingertips are moved onto their surfaces before the hand
             targets are built (:mod:`h2h.retarget.contact`; diagnostic ``contact_shift_mm
             (T, 2, 5)``). ``None`` changes nothing.
+        progress: called with the frames done so far (monotone, ending at ``T``) as the stages
+            finish (:mod:`h2h.retarget.progress`); it changes nothing in the result.
 
     Raises:
         RetargetError: no frame has a torso (shoulders) or a complete hand, or the calibration
@@ -936,7 +1015,9 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None, objects=N
     positions, shift = apply_contacts(skel.positions_m, skel.keypoint_names, objects)
     tg = skeleton_targets(positions, valid, model, calib)
     if not tg.torso_valid.any():  # no body at all: a hand-only source (DexYCB, MANO) or nothing
-        return retarget_hand_only(skel, model, config)
+        return retarget_hand_only(skel, model, config, progress=progress)
+    report = StageProgress(progress, T)
+    report.stage("targets")
     stacks = _Stacks(model, T)
     stride = config.coarse_stride
     if stride > 1 and T >= 4 * stride:
@@ -958,6 +1039,7 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None, objects=N
             aperture=False,
         )
         q_init = _interpolate_valid(model, idx, sol_c.q, tg_c, T)
+        report.stage("seed")
         sol = solve_stages(
             model, tg, q_init, config, stacks, config.hand.iterations, config.body_iterations, warm=True
         )
@@ -966,9 +1048,11 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None, objects=N
         sol = solve_stages(
             model, tg, q_init, config, stacks, config.hand.iterations, config.body_iterations, warm=False
         )
+    report.stage("solve")
     q = sol.q
-    if config.give_way.enabled:
-        _give_way(model, tg, q, config)
+    if config.give_way.enabled:  # the elbow gives way to the wrist, the palm and the fingertips
+        tips = fingertip_targets(model, tg, q, stacks) if config.give_way.tip > 0 else None
+        _give_way(model, tg, q, config, tips=tips)
     q_raw = np.clip(q, model.lower, model.upper)  # before hold-fill, smoothing and the guard
     ok = tg.torso_valid & (skel.frame_status != "failed")
     for j in range(2):
@@ -991,6 +1075,7 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None, objects=N
         floor = extra["smoothing_level"] >= config.smooth_steps - 1 - 1e-6
         vel |= floor
         acc |= floor
+    report.stage("smooth")
     diag = compute_diagnostics(model, q, tg, stacks)
     diag.update(
         limit_active=lim,
@@ -1002,10 +1087,13 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None, objects=N
     )
     if objects:
         diag["contact_shift_mm"] = (shift[:, _TIP_INDEX] * 1e3).reshape(T, 2, 5).astype(np.float32)
-    off = np.flatnonzero(_off_target(diag, config))
+    off_mask = _off_target(diag, config)
+    off = np.flatnonzero(off_mask)
     causes = _cause_inputs(model, q_raw, tg, stacks, off) if off.size else None
-    status, reason, codes = frame_status(diag, tg, skel.frame_status, config, causes, model.has_neck)
-    return Labels(
+    status, reason, codes = frame_status(
+        diag, tg, skel.frame_status, config, causes, model.has_neck, off_mask
+    )
+    labels = Labels(
         joint_names=model.action_order,
         timestamps_s=skel.timestamps_s,
         q=q,
@@ -1020,6 +1108,8 @@ def retarget_skeleton(skel, emb, config: RetargetConfig | None = None, objects=N
         calibration=calib.to_arrays(),
         session_sha256=skel.session_sha256,  # labels stay bound to the session of their skeleton
     )
+    report.stage("status")
+    return labels
 
 
 def _make_feasible(
@@ -1264,11 +1354,12 @@ class Retargeter:
             guard_correction_rad=np.abs(g.q - qs)[None].astype(np.float32),
         )
         causes = None
-        if _off_target(diag, self.config).any():
+        off = _off_target(diag, self.config)
+        if off.any():
             q_raw = np.clip(q_raw, self.model.lower, self.model.upper)[None]
             causes = _cause_inputs(self.model, q_raw, tg, self._stacks)
         st, why, codes = frame_status(
-            diag, tg, np.array([skeleton_status]), self.config, causes, self.model.has_neck
+            diag, tg, np.array([skeleton_status]), self.config, causes, self.model.has_neck, off
         )
         self._last_diag = (diag, str(st[0]), str(why[0]), str(codes[0]))
 
