@@ -108,7 +108,8 @@ def cross_fitted_offsets(views, calibration) -> dict:
                     ok = test & (conf[held, :, k] > 0) & np.isfinite(X[:, k]).all(-1)
                     n = surface_direction(cams[held], X[ok, k], axis[ok])
                     for key, P in (("centre", X[ok, k]), ("offset", X[ok, k] + r * n)):
-                        errors[name][key].append(np.linalg.norm(uv[held, ok, k] - cams[held].project(P), axis=1))
+                        e = np.linalg.norm(uv[held, ok, k] - cams[held].project(P), axis=1)
+                        errors[name][key].append(e)
         return {}
 
     saved = pipeline._evaluate_loo
@@ -159,7 +160,8 @@ def main(argv: list[str] | None = None) -> int:
     from h2h.console import print_json
 
     out: dict = {"benchmark": "ablate_detector_offsets", "loadavg_start": os.getloadavg()}
-    for label, r_cm in (("synthetic_with_offset", args.synthetic_radius_cm), ("synthetic_without_offset", 0.0)):
+    cases = (("synthetic_with_offset", args.synthetic_radius_cm), ("synthetic_without_offset", 0.0))
+    for label, r_cm in cases:
         views, calib = synthetic_views(0.01 * r_cm)
         out[label] = {"true_radius_cm": r_cm, **cross_fitted_offsets(views, calib)}
     data = shared_data()
@@ -178,7 +180,10 @@ def main(argv: list[str] | None = None) -> int:
             views = detect_views(jobs, workers=2)[0]
         out["pose2sim_single"] = cross_fitted_offsets(views, calib)
     out["loadavg_end"] = os.getloadavg()
-    print_json(out) if args.json else print(out)
+    if args.json:
+        print_json(out)
+    else:
+        print(out)
     return 0
 
 
