@@ -57,6 +57,36 @@ def _markers(out: Path) -> dict[str, dict]:
     return found
 
 
+def _descendants(pid: int) -> set[int]:
+    """Every live process below ``pid`` (Linux ``/proc``; parent links survive a new session)."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()  # after "(comm)": state, ppid, ...
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    found, todo = set(), [pid]
+    while todo:
+        for c in children.get(todo.pop(), []):
+            if c not in found:
+                found.add(c)
+                todo.append(c)
+    return found
+
+
+def _kill_all(pids: set[int], group: int) -> None:
+    """SIGKILL ``pids`` and the process group ``group``, then wait until none of them is left."""
+    for target, kill in [(group, os.killpg)] + [(p, os.kill) for p in pids]:
+        try:
+            kill(target, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+    deadline = time.time() + 30
+    while time.time() < deadline and any(Path(f"/proc/{p}").exists() for p in pids):
+        time.sleep(0.1)
+
+
 def test_sigkill_driver_then_rerun_completes_without_recompute(tmp_path):
     src = tmp_path / "src"
     for i in range(N):
@@ -70,19 +100,19 @@ def test_sigkill_driver_then_rerun_completes_without_recompute(tmp_path):
         start_new_session=True,
     )
     deadline = time.time() + 600
+    family: set[int] = set()
     try:
         while time.time() < deadline and not _markers(out) and proc.poll() is None:
             time.sleep(0.2)
         assert proc.poll() is None, "the batch ended before it could be killed"
+        family = _descendants(proc.pid)  # Ray's processes of this run, found while the driver lives
         os.kill(proc.pid, signal.SIGKILL)  # the driver only
         proc.wait(30)
     finally:
-        # then Ray's own processes of this run (raylet, workers): a worker still busy with the
-        # next session must not finish it behind the test's back before the count below
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
+        # then Ray's own processes of this run (raylet, workers), wherever their process group: a
+        # worker still busy with the next session must not finish it (a session is one Ray task)
+        # behind the test's back before the count below
+        _kill_all(family | {p for f in family for p in _descendants(f)}, proc.pid)
     done_before = {k: v["run_id"] for k, v in _markers(out).items() if v["status"] == "ok"}
     assert 1 <= len(done_before) < N
     assert not (out / "dataset").exists()  # merged only at the end
