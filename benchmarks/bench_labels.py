@@ -323,10 +323,8 @@ def bench_dexycb(model, data: Path) -> dict:  # noqa: ANN001
 
     def run(objects):  # noqa: ANN001, ANN202 - the CLI's configuration (`h2h retarget --hand-keypoints`)
         return retarget_hand_keypoints(
-            kp, hm, fps=30.0, lower=model.lower[idx], upper=model.upper[idx],
-            velocity_limit=model.velocity_limit[idx], acceleration_limit=model.acceleration_limit[idx],
-            objects=objects,
-        )  # fmt: skip
+            kp, hm, fps=30.0, **model.limits(idx), objects=objects,
+        )
 
     without = _contact_distances(d, kp, run(None), hm, side)
     res = run((obj,))

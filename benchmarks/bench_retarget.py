@@ -240,10 +240,7 @@ def bench_dex_cli(model, data: Path) -> dict:  # noqa: ANN001
             kp,
             hand,
             fps=fps,
-            lower=model.lower[idx],
-            upper=model.upper[idx],
-            velocity_limit=model.velocity_limit[idx],
-            acceleration_limit=model.acceleration_limit[idx],
+            **model.limits(idx),
         )
 
     run_ours()

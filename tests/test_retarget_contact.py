@@ -118,8 +118,7 @@ def test_contact_fingertip_lands_on_a_box_6mm_beyond_it(clip):
     names = contact.hand_keypoint_names("right")
     obj = box_beyond(kp, "index_tip", 0.006, np.array([0.006, 0.006, 0.01]), names, CONTACT)
     hm, idx = m.hands[1], m.hand_index[1]
-    kw = dict(fps=FPS, lower=m.lower[idx], upper=m.upper[idx], velocity_limit=m.velocity_limit[idx],
-              acceleration_limit=m.acceleration_limit[idx])  # fmt: skip
+    kw = dict(fps=FPS, **m.limits(idx))
     plain = retarget_hand_keypoints(kp, hm, **kw)
     res = retarget_hand_keypoints(kp, hm, objects=(obj,), **kw)
     p0, p1 = _robot_tips_in_kp_frame(m, kp, plain), _robot_tips_in_kp_frame(m, kp, res)
@@ -242,10 +241,7 @@ def test_shared_dexycb_contact_fingertips_touch_the_object():
         kp,
         hm,
         fps=FPS,
-        lower=m.lower[idx],
-        upper=m.upper[idx],
-        velocity_limit=m.velocity_limit[idx],
-        acceleration_limit=m.acceleration_limit[idx],
+        **m.limits(idx),
         objects=(obj,),
     )
     p = _robot_tips_in_kp_frame(m, kp, res)

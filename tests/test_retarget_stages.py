@@ -17,6 +17,7 @@ from h2h.retarget.stages.hand import (
     FINGERS,
     FINGERTIP_DEGRADED_MM,
     HAND_INDEX,
+    THUMB,
     HandTargets,
     HandWeights,
     _aperture_passes,
@@ -196,7 +197,8 @@ def test_aperture_resolve_keeps_what_the_plain_solve_kept():
     tip0 = stack.fk(plain.q.reshape(T * 5, -1)).pos[:, hand.tip_point].reshape(T, 5, 3)
     thr = FINGERTIP_DEGRADED_MM * 1e-3
     assert np.nanmax(plain.tip_error_m) < thr and aperture_error(tip0, tg.tip, tg.valid).max() > 0.01
-    resolved = _aperture_passes(hand, stack, tg, plain.q, tip0, plain.q, HandWeights())  # the old pass
+    pair = tg.valid & tg.valid[:, THUMB : THUMB + 1]  # finger and thumb seen
+    resolved = _aperture_passes(hand, stack, tg, pair, plain.q, tip0, plain.q, HandWeights())  # the old pass
     tip1 = stack.fk(resolved.reshape(T * 5, -1)).pos[:, hand.tip_point].reshape(T, 5, 3)
     new_limit = lambda q1: at_position_limit(q1, lo, hi) & ~at_position_limit(plain.q, lo, hi)  # noqa: E731
     assert (np.linalg.norm(tip1 - tg.tip, axis=-1) > thr).any() and new_limit(resolved).any()  # the failure

@@ -97,10 +97,7 @@ def register(app: typer.Typer) -> None:
                 kp,
                 model.hands[j],
                 fps=fps,
-                lower=model.lower[idx],
-                upper=model.upper[idx],
-                velocity_limit=model.velocity_limit[idx],
-                acceleration_limit=model.acceleration_limit[idx],
+                **model.limits(idx),
                 smooth_cutoff_hz=0.0 if smooth_hz is None else smooth_hz,
                 objects=objects,
             )

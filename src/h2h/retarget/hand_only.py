@@ -247,9 +247,8 @@ def retarget_hand_only(  # noqa: ANN001 - Skeleton, RobotModel, RetargetConfig
         hand = model.hands[j]
         cols = np.array([model.index(n) for n in hand.joint_names])  # hand order -> action order
         res = retarget_hand_keypoints(
-            kp, hand, fps=float(skel.fps), lower=model.lower[cols], upper=model.upper[cols],
-            velocity_limit=model.velocity_limit[cols], acceleration_limit=model.acceleration_limit[cols],
-        )  # fmt: skip
+            kp, hand, fps=float(skel.fps), **model.limits(cols)
+        )
         q[:, cols] = res.q
         tips[:, j] = res.fingertip_error_mm
         lim[:, cols], vel[:, cols] = res.limit_active, res.velocity_clamped

@@ -131,6 +131,16 @@ class RobotModel:
         idx = self.hand_index[j]
         return idx[idx >= 0]
 
+    def limits(self, cols: np.ndarray) -> dict[str, np.ndarray]:
+        """The position, velocity and acceleration limits of the action columns ``cols``, as the
+        keyword arguments of :func:`h2h.retarget.hand_only.retarget_hand_keypoints`."""
+        return {
+            "lower": self.lower[cols],
+            "upper": self.upper[cols],
+            "velocity_limit": self.velocity_limit[cols],
+            "acceleration_limit": self.acceleration_limit[cols],
+        }
+
     def index(self, name: str) -> int:
         if name not in self.action_order:
             raise UnknownNameError("joint", name, self.action_order)

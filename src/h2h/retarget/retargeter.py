@@ -650,22 +650,18 @@ def compute_diagnostics_numpy(
 ) -> dict[str, np.ndarray]:
     """:func:`compute_diagnostics` on the pure-numpy reference path."""
     T = q.shape[0]
-    qh = np.stack([model.hand_q(q, j) for j in range(2)], axis=1).reshape(T * 10, -1)
-    tips = stacks.hand.fk(qh).pos[:, model.hands[0].tip_point].reshape(T, 2, 5, 3)
+    ft = fingertip_targets(model, tg, q, stacks)
     tip_t = np.stack([h.tip for h in tg.hands], axis=1)
     tip_v = np.stack([h.valid for h in tg.hands], axis=1)
-    tip_hand = np.where(tip_v, np.linalg.norm(tips - tip_t, axis=-1) * 1e3, np.nan)
+    tip_hand = np.where(tip_v, np.linalg.norm(ft.tip_hand - tip_t, axis=-1) * 1e3, np.nan)
     idx = model.body_index
     qb = np.where(idx[None] >= 0, q[:, np.maximum(idx, 0)], 0.0).reshape(T * 4, idx.shape[1])
     fk = stacks.body.fk(qb)
     pos = fk.pos.reshape(T, 4, -1, 3)
     rot = fk.rot.reshape(T, 4, -1, 3, 3)
     # fingertips in the torso frame: the hand-frame target carried by the wrist and palm targets
-    w_r = np.stack([hm.wrist_pos for hm in model.hands])  # (2, 3)
-    got = pos[:, :2, None, HAND] + np.einsum("tjab,tjfb->tjfa", rot[:, :2, HAND], tips)
-    want = tg.wrist[:, :, None] + np.einsum("tjab,tjfb->tjfa", tg.hand_R, tip_t - w_r[None, :, None])
-    in_torso = tip_v & (tg.arm_valid & tg.palm_valid)[:, :, None]
-    tip_err = np.where(in_torso, np.linalg.norm(got - want, axis=-1) * 1e3, np.nan)
+    got = pos[:, :2, None, HAND] + np.einsum("tjab,tjfb->tjfa", rot[:, :2, HAND], ft.tip_hand)
+    tip_err = np.where(ft.valid, np.linalg.norm(got - ft.target, axis=-1) * 1e3, np.nan)
     wrist = np.where(tg.arm_valid, np.linalg.norm(pos[:, :2, WRIST] - tg.wrist, axis=-1) * 1e3, np.nan)
     elbow = np.where(tg.arm_valid, np.linalg.norm(pos[:, :2, ELBOW] - tg.elbow, axis=-1) * 1e3, np.nan)
     palm = np.where(tg.palm_valid, _rot_err_deg(rot[:, :2, HAND], tg.hand_R), np.nan)

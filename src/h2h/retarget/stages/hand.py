@@ -619,9 +619,9 @@ def keep_aperture(
     F, nv = len(frames), model.nv
     stack = ChainStack(list(model.chains), repeat=F)
     sub = HandTargets(*(a[frames] for a in targets))
-    qf = _aperture_passes(model, stack, sub, q[frames], tip[frames], q_reg[frames], weights)
+    qf = _aperture_passes(model, stack, sub, pair[frames], q[frames], tip[frames], q_reg[frames], weights)
     p = stack.fk(qf.reshape(F * 5, nv)).pos[:, model.tip_point].reshape(F, 5, 3)
-    keep = _aperture_gain(stack, sub, q[frames], tip[frames], qf, p, tip_threshold_m)
+    keep = _aperture_gain(stack, sub, pair[frames], q[frames], tip[frames], qf, p, tip_threshold_m)
     q = q.copy()
     q[frames[keep]] = qf[keep]
     return q
@@ -631,17 +631,18 @@ def _aperture_passes(
     model: HandModel,
     stack: ChainStack,
     sub: HandTargets,
+    pair: np.ndarray,
     qf: np.ndarray,
     p: np.ndarray,
     q_reg: np.ndarray,
     weights: HandWeights,
 ) -> np.ndarray:
-    """The re-solve of :func:`keep_aperture` on its ``F`` frames: ``(F, 5, nv)``."""
+    """The re-solve of :func:`keep_aperture` on its ``F`` frames (``pair (F, 5)``: finger and
+    thumb seen): ``(F, 5, nv)``."""
     F, P, nv = qf.shape[0], model.n_points, model.nv
     task = PointTask.empty(stack, rows=P + 1)
     fill_hand_task(task, np.arange(F * 5).reshape(F, 5), model, sub, weights)
     task.C[:, P, model.tip_point] = 1.0
-    pair = sub.valid & sub.valid[:, THUMB : THUMB + 1]  # (F, 5)
     w_ap = weights.aperture * pair.astype(float)  # (F, 5)
     n_pairs = w_ap.sum(axis=1) - w_ap[:, THUMB]  # (F,) fingers paired with the thumb, x w_ap
     w_ap[:, THUMB] = 2.0 * weights.aperture * (n_pairs > 0)
@@ -669,6 +670,7 @@ def _aperture_passes(
 def _aperture_gain(
     stack: ChainStack,
     sub: HandTargets,
+    pair: np.ndarray,
     q0: np.ndarray,
     p0: np.ndarray,
     q1: np.ndarray,
@@ -678,7 +680,6 @@ def _aperture_gain(
     """``(F,)`` the re-solve ``q1``/``p1`` is kept over the plain ``q0``/``p0`` (rules in
     :func:`keep_aperture`)."""
     F, nv = q0.shape[0], q0.shape[-1]
-    pair = sub.valid & sub.valid[:, THUMB : THUMB + 1]
     gain = aperture_error(p1, sub.tip, pair).max(1) < aperture_error(p0, sub.tip, pair).max(1)
     e0 = np.where(sub.valid, np.linalg.norm(p0 - sub.tip, axis=-1), 0.0)  # (F, 5)
     e1 = np.where(sub.valid, np.linalg.norm(p1 - sub.tip, axis=-1), 0.0)
