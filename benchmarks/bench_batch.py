@@ -15,7 +15,8 @@ Parts (``--part``, default all):
   dataset, both broken ones are reported, and runs lerobot-doctor (and
   ``scripts/check_lerobot_compat.sh`` when its lerobot 0.6.1 venv exists) on the merged dataset.
 
-Usage: ``python benchmarks/bench_batch.py [--part speedup|importers|mixed] [--json] [--small]``
+Usage: ``python benchmarks/bench_batch.py [--part speedup|importers|mixed] [--json] [--small]``;
+A/B of the Ray task grouping: ``--part speedup --grouping session,step --rounds 2``.
 """
 
 from __future__ import annotations
@@ -105,7 +106,7 @@ def _rate(report: dict, kind: str, steps: tuple[str, ...]) -> dict:
     }
 
 
-def part_speedup(work: Path, small: bool) -> dict:
+def _speedup_sessions(work: Path, small: bool) -> tuple[list, str]:
     n = 2 if small else 4
     n_frames = 20 if small else 40
     base = pose2sim_session(work / "pose2sim", frames=n_frames)
@@ -120,55 +121,97 @@ def part_speedup(work: Path, small: bool) -> dict:
         kind = "SYNTHETIC stick-figure sessions with precomputed 2D keypoints"
     man = work / "speedup.jsonl"
     man.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    specs = collect_sources([man])
+    return collect_sources([man]), kind
+
+
+def _speedup_run(specs: list, dst: Path, workers: int, per_step: bool) -> dict:
+    """One timed batch of ``specs`` on ``workers`` Ray CPUs (a fresh embedded Ray)."""
+    shutil.rmtree(dst, ignore_errors=True)
+    cfg = BatchConfig(
+        stages=("recover", "retarget", "export"), workers=workers, output_fps=30, task_per_step=per_step
+    )
+    load0 = os.getloadavg()[0]
+    t0, c0 = time.perf_counter(), time.process_time()
+    res = run_batch(specs, dst, cfg)
+    wall = time.perf_counter() - t0
+    ok = [o for o in res.outcomes if o["status"] == "ok"]
+    frames = sum(int(o.get("summary", {}).get("frames", 0)) for o in ok)
+    task_cpu = sum(t["cpu_seconds"] for o in res.outcomes for t in o.get("tasks", []))
+    busy: dict[int, float] = {}
+    for o in res.outcomes:
+        for task in o.get("tasks", []):
+            busy[task["pid"]] = busy.get(task["pid"], 0.0) + task["seconds"]
+    sessions_s = res.phases.get("sessions_s") or wall
+    return {
+        "workers": workers,
+        "tasks": "one per step" if per_step else "one per session",
+        "wall_s": wall,
+        "phases_s": res.phases,
+        "task_seconds_per_worker_process": sorted(busy.values()),
+        "task_seconds_per_session": {
+            o["id"]: round(sum(t["seconds"] for t in o.get("tasks", [])), 2) for o in res.outcomes
+        },
+        "frames": frames,
+        "frames_per_s": frames / wall,
+        "ok": len(ok),
+        "driver_cpu_s": time.process_time() - c0,
+        "task_cpu_s": task_cpu,
+        "task_cpu_ms_per_frame": 1e3 * task_cpu / frames if frames else None,
+        "cores_used": task_cpu / wall,
+        "cores_used_sessions_phase": task_cpu / sessions_s,
+        "load_avg_1min_start": load0,
+        "load_avg_1min_end": os.getloadavg()[0],
+    }
+
+
+def _ratios(r1: dict, r2: dict) -> dict:
+    s1, s2 = r1["phases_s"].get("sessions_s"), r2["phases_s"].get("sessions_s")
+    return {
+        "ratio": r2["frames_per_s"] / r1["frames_per_s"],
+        # diagnosis only (not the target): the same ratio over the sessions phase alone (without
+        # Ray's start and stop and the merge); the most 2 workers can give when one worker's tasks
+        # already keep cores_used cores busy (its own threads: MediaPipe's graph, the decoder);
+        # the CPU each frame costs with 2 workers over with 1 (contention: caches, memory, Ray)
+        "ratio_sessions_phase_only": (r2["frames"] / s2) / (r1["frames"] / s1) if s1 and s2 else None,
+        "ceiling_ratio": min(2.0, (os.cpu_count() or 2) / r1["cores_used"]) if r1["cores_used"] else None,
+        "cpu_per_frame_2_over_1": (r2["task_cpu_ms_per_frame"] or 0) / (r1["task_cpu_ms_per_frame"] or 1),
+    }
+
+
+def part_speedup(work: Path, small: bool, groupings: tuple[str, ...] = ("session",), rounds: int = 1) -> dict:
+    """1 and 2 Ray workers side by side; with several ``groupings`` (``session``: one Ray task per
+    session, ``step``: one per step) and ``rounds``, the runs alternate (round 1: session w1, w2,
+    step w1, w2; round 2: the same again), so that every variant sees the same minutes."""
+    specs, kind = _speedup_sessions(work, small)
     out: dict = {"sessions": len(specs), "video": kind, "runs": {}}
     # warm-up, not timed: the on-disk numba cache and the OS file cache, so that neither timed
     # run pays a first compile the other does not (a SYNTHETIC session, precomputed keypoints)
     warm = synthetic_video_session(work / "warm", "reach", seed=99, seconds=1.0)
     shutil.rmtree(work / "warm_out", ignore_errors=True)
     run_batch(collect_sources([warm.parent]), work / "warm_out", BatchConfig(workers=1, output_fps=30))
-    for workers in (1, 2):
-        dst = work / f"speedup_w{workers}"
-        shutil.rmtree(dst, ignore_errors=True)
-        cfg = BatchConfig(stages=("recover", "retarget", "export"), workers=workers, output_fps=30)
-        load0 = os.getloadavg()[0]
-        t0, c0 = time.perf_counter(), time.process_time()
-        res = run_batch(specs, dst, cfg)
-        wall = time.perf_counter() - t0
-        frames = sum(int(o.get("summary", {}).get("frames", 0)) for o in res.outcomes if o["status"] == "ok")
-        task_cpu = sum(
-            st["cpu_seconds"]
-            for st in json.loads(res.report_json.read_text())["throughput"].get("video", {}).values()
-        )
-        busy: dict[int, float] = {}
-        for o in res.outcomes:
-            for task in o.get("tasks", []):
-                busy[task["pid"]] = busy.get(task["pid"], 0.0) + task["seconds"]
-        out["runs"][f"workers_{workers}"] = {
-            "wall_s": wall,
-            "phases_s": res.phases,
-            "task_seconds_per_worker_process": sorted(busy.values()),
-            "frames": frames,
-            "frames_per_s": frames / wall,
-            "ok": sum(o["status"] == "ok" for o in res.outcomes),
-            "driver_cpu_s": time.process_time() - c0,
-            "task_cpu_s": task_cpu,
-            "task_cpu_ms_per_frame": 1e3 * task_cpu / frames if frames else None,
-            "cores_used": task_cpu / wall,
-            "load_avg_1min_start": load0,
-            "load_avg_1min_end": os.getloadavg()[0],
-        }
-    r1, r2 = out["runs"]["workers_1"], out["runs"]["workers_2"]
+    ab: dict[str, list] = {g: [] for g in groupings}
+    for rnd in range(1, rounds + 1):
+        for g in groupings:
+            pair = {w: _speedup_run(specs, work / f"speedup_{g}_w{w}", w, g == "step") for w in (1, 2)}
+            ab[g].append({"round": rnd, **_ratios(pair[1], pair[2]), "runs": pair})
+    first = ab[groupings[0]][0]
+    out["runs"] = {f"workers_{w}": r for w, r in first["runs"].items()}
     out["anchor"] = "workers_1 frames_per_s"
-    out["ratio"] = r2["frames_per_s"] / r1["frames_per_s"]
+    out.update({k: v for k, v in first.items() if k not in ("runs", "round")})
+    out["tasks"] = first["runs"][1]["tasks"]
     out["target_ratio"] = 1.7
     out["met"] = out["ratio"] >= 1.7
-    # diagnosis only (not the target): the same ratio over the sessions phase alone (without Ray's
-    # start and stop and the merge), and the most 2 workers can give when one worker's tasks
-    # already keep cores_used cores busy (its own threads: decoding, MediaPipe's graph)
-    s1, s2 = r1["phases_s"].get("sessions_s"), r2["phases_s"].get("sessions_s")
-    out["ratio_sessions_phase_only"] = (r2["frames"] / s2) / (r1["frames"] / s1) if s1 and s2 else None
-    out["ceiling_ratio"] = min(2.0, (os.cpu_count() or 2) / r1["cores_used"]) if r1["cores_used"] else None
+    if rounds > 1 or len(groupings) > 1:
+        out["ab"] = {
+            g: {
+                "ratios": [round(x["ratio"], 4) for x in xs],
+                "median_ratio": float(np.median([x["ratio"] for x in xs])),
+                "frames_per_s_w1": [round(x["runs"][1]["frames_per_s"], 4) for x in xs],
+                "frames_per_s_w2": [round(x["runs"][2]["frames_per_s"], 4) for x in xs],
+                "rounds": xs,
+            }
+            for g, xs in ab.items()
+        }
     out["note"] = (
         "meaningful on a quiet machine only: cores_used says how much CPU each run got; with other "
         "work on the machine a second worker gets no second core"
@@ -368,6 +411,11 @@ def main() -> None:
     ap.add_argument("--json", action="store_true", help="print JSON only")
     ap.add_argument("--work", type=Path, default=None, help="keep the outputs here (default: a temp folder)")
     ap.add_argument("--image-size", default="224x224", help="export size for the ego re-encode part (HxW)")
+    ap.add_argument(
+        "--grouping", default="session",
+        help="speedup: A/B variants, comma-separated: session (one Ray task per session), step (per step)",
+    )
+    ap.add_argument("--rounds", type=int, default=1, help="speedup: rounds of the alternating A/B")
     args = ap.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="h2h_bench_batch_"))
     work.mkdir(parents=True, exist_ok=True)
@@ -377,7 +425,11 @@ def main() -> None:
     for part in parts:
         t0 = time.perf_counter()
         if part == "speedup":
-            result[part] = part_speedup(work / part, args.small)
+            groupings = tuple(g.strip() for g in args.grouping.split(",") if g.strip())
+            bad = [g for g in groupings if g not in ("session", "step")]
+            if bad or not groupings:
+                ap.error(f"--grouping takes session and/or step, got {args.grouping!r}")
+            result[part] = part_speedup(work / part, args.small, groupings, max(1, args.rounds))
         elif part == "importers":
             result[part] = part_importers(work / part, args.small, hw)
         else:

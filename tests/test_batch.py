@@ -13,7 +13,8 @@ import pytest
 from batch_helpers import synthetic_video_session
 from h2h.batch.engine import EXIT_NONE, EXIT_PART, RAY_SYSTEM_CONFIG, BatchConfig, run_batch
 from h2h.batch.report import OVERHEAD
-from h2h.batch.sources import collect_sources
+from h2h.batch.sources import SessionSpec, collect_sources
+from h2h.batch.worker import work_estimate
 from h2h.dataset.lerobot_v3 import read_episodes, read_info
 from h2h.dataset.merge import EXTRAS_PATH
 from h2h.errors import BatchError
@@ -142,8 +143,14 @@ def test_importer_rows_land_with_their_provenance(ray_local, tmp_path):
         "format,source,fps,id\negodex,0.hdf5,15,ego\nsmplx,m.npz,,smplx\ndexycb,h.pkl,15,hand\n"
         "egodex,bad.hdf5,,bad\n"
     )
-    res = run_batch(collect_sources([man]), tmp_path / "out", BatchConfig(stages=STAGES, workers=2))
+    specs = collect_sources([man])
+    # one Ray task per step here (the A/B variant of bench_batch); the other tests: one per session
+    res = run_batch(specs, tmp_path / "out", BatchConfig(stages=STAGES, workers=2, task_per_step=True))
     st = {o["id"]: o for o in res.outcomes}
+    assert [t["steps"] for t in st["ego"]["tasks"]] == [["import"], ["recover"], ["retarget"], ["export"]]
+    # one CPU: the sessions ran one after another, longest (largest source) first
+    started = sorted(res.outcomes, key=lambda o: o["tasks"][0]["started_unix"])
+    assert [o["id"] for o in started] == [s.id for s in sorted(specs, key=work_estimate, reverse=True)]
     assert st["bad"]["status"] == "failed" and st["bad"]["failed_step"] == "import"
     assert "not an HDF5 file" in st["bad"]["error"]
     for i in ("ego", "smplx", "hand"):
@@ -168,3 +175,24 @@ def test_steps_with_the_same_cpus_share_a_task():
     assert step_tasks(steps, BatchConfig().cpus) == [steps]
     cpus = BatchConfig(stage_cpus={"recover": 2.0}).cpus
     assert step_tasks(steps, cpus) == [("import",), ("recover",), ("retarget", "export")]
+    assert step_tasks(steps, BatchConfig().cpus, per_step=True) == [(s,) for s in steps]
+
+
+def test_work_estimate_puts_video_sessions_and_larger_inputs_first(tmp_path):
+    short = synthetic_video_session(tmp_path / "short", "grasp", seed=1, seconds=1.0)
+    long = synthetic_video_session(tmp_path / "long", "grasp", seed=1, seconds=2.0)
+    (tmp_path / "m.npz").write_bytes(b"x" * 10_000_000)  # a big importer source: still after video
+    (tmp_path / "broken").mkdir()
+    (tmp_path / "broken" / "session.yaml").write_text("exo: [")  # not YAML: estimated 0, fails later
+    specs = [
+        SessionSpec("short", "session", short),
+        SessionSpec("imp", "import", tmp_path / "m.npz", "smplx"),
+        SessionSpec("long", "session", long),
+        SessionSpec("broken", "session", tmp_path / "broken" / "session.yaml"),
+        SessionSpec("gone", "import", tmp_path / "gone.npz", "smplx"),
+    ]
+    est = {s.id: work_estimate(s) for s in specs}
+    assert est["long"][0] == est["short"][0] == 1 and est["long"][1] > est["short"][1] > 0
+    assert est["imp"] == (0, 10_000_000) and est["broken"] == est["gone"] == (0, 0)
+    order = [s.id for s in sorted(specs, key=work_estimate, reverse=True)]
+    assert order == ["long", "short", "imp", "broken", "gone"]

@@ -3,6 +3,8 @@ layout out of a known synthetic motion, imported back and compared; malformed fi
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import json
 import pickle
 import shutil
@@ -10,13 +12,14 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 import yaml
 
 from h2h.artifacts import KEYPOINT_NAMES, Labels, Session, Skeleton, hand_slice
 from h2h.capture.video import encode_mp4
 from h2h.cli.main import main
-from h2h.convert.pipeline import convert_session
+from h2h.convert.pipeline import convert_session, robot_model
 from h2h.dataset.lerobot_v3 import read_info
 from h2h.embodiment import load_primeu
 from h2h.errors import H2HError, ImportFormatError, SessionError
@@ -341,6 +344,51 @@ def test_convert_runs_an_imported_skeleton_session(tmp_path, gt):
     b = Labels.load(res2.paths["labels"])
     np.testing.assert_array_equal(a.q, b.q)
     np.testing.assert_array_equal(a.status, b.status)
+    # retarget hands its labels to export in memory (save_as_loaded): export from labels read
+    # back from disk (retarget a cache hit) writes the same dataset tables
+    table = pq.read_table(next(Path(res.paths["dataset"]).rglob("*.parquet")))
+    for entry in (tmp_path / "conv" / ".cache").glob("export@*"):
+        shutil.rmtree(entry)
+    res3 = convert_session(imp.session_path, tmp_path / "conv", stages=("recover", "retarget", "export"))
+    assert [r.cached for r in res3.stages] == [True, True, False]
+    assert pq.read_table(next(Path(res3.paths["dataset"]).rglob("*.parquet"))).equals(table)
+
+
+def _assert_same_labels(a: Labels, b: Labels) -> None:
+    """Every field of ``a`` and ``b`` equal, arrays with the same dtype."""
+    for f in dataclasses.fields(Labels):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, dict):
+            assert x.keys() == y.keys(), f.name
+            pairs = [(x[k], y[k], f"{f.name}.{k}") for k in x]
+        else:
+            pairs = [(x, y, f.name)]
+        for u, v, name in pairs:
+            if isinstance(u, np.ndarray):
+                assert u.dtype == v.dtype and u.shape == v.shape, name
+                np.testing.assert_array_equal(u, v, err_msg=name)
+            else:
+                assert u == v, name
+
+
+def test_labels_save_as_loaded_is_what_load_returns(tmp_path, gt):
+    fx.write_egodex(tmp_path / "0.hdf5", gt)
+    imp = import_source("egodex", tmp_path / "0.hdf5", tmp_path / "imp")
+    res = convert_session(imp.session_path, tmp_path / "conv", stages=("recover", "retarget"))
+    lab = Labels.load(res.paths["labels"])
+    fresh = lab.save_as_loaded(tmp_path / "again.npz")
+    _assert_same_labels(fresh, Labels.load(tmp_path / "again.npz"))
+    _assert_same_labels(fresh, lab)
+
+
+def test_robot_model_is_built_once_per_robot_and_rebuilt_when_it_changes():
+    emb = copy.copy(load_primeu())  # load_primeu's own object is shared: never change it
+    m = robot_model(emb)
+    assert robot_model(emb) is m and m.dof == emb.dof
+    emb.velocity_limit = 0.5 * np.asarray(emb.velocity_limit)  # a changed robot: a new model
+    m2 = robot_model(emb)
+    assert m2 is not m
+    np.testing.assert_allclose(m2.velocity_limit, 0.5 * np.asarray(m.velocity_limit))
 
 
 def test_hand_only_dexycb_converts_with_per_frame_status(tmp_path, gt):

@@ -177,6 +177,17 @@ class Labels:
             )
 
     def save(self, path: str | os.PathLike) -> Path:
+        return save_versioned_npz(path, SCHEMA_VERSION, self._arrays())
+
+    def save_as_loaded(self, path: str | os.PathLike) -> Labels:
+        """Save to ``path`` and return what :meth:`load` of it returns, built from the arrays
+        written instead of reading the file back (``np.save``/``np.load`` keep dtypes and values)."""
+        arrays = self._arrays()
+        save_versioned_npz(path, SCHEMA_VERSION, arrays)
+        return self._from_arrays(arrays)
+
+    def _arrays(self) -> dict[str, np.ndarray]:
+        """The arrays of the ``.npz`` (without ``schema_version``)."""
         arrays = dict(
             robot=np.array(self.robot),
             joint_names=np.array(self.joint_names, dtype=str),
@@ -196,7 +207,7 @@ class Labels:
             arrays[f"calib_{k}"] = np.asarray(v)
         for k, v in self.thresholds.items():
             arrays[f"threshold_{k}"] = np.array(float(v))
-        return save_versioned_npz(path, SCHEMA_VERSION, arrays)
+        return arrays
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Labels:
@@ -208,6 +219,10 @@ class Labels:
             "labels",
             "re-run `h2h retarget`",
         )
+        return cls._from_arrays(data)
+
+    @classmethod
+    def _from_arrays(cls, data: dict[str, np.ndarray]) -> Labels:
         return cls(
             joint_names=tuple(str(n) for n in data["joint_names"]),
             timestamps_s=data["timestamps_s"],

@@ -12,6 +12,10 @@
   the defaults a session is one task). Ray schedules the tasks on free CPUs; task ``k+1`` of a
   session takes the ObjectRef of task ``k`` as its argument, so Ray runs it when ``k`` is done
   and moves the (small) outcome through its object store; sessions interleave freely.
+- **Order.** Sessions are submitted longest first (:func:`h2h.batch.worker.work_estimate`: video
+  sessions, then larger inputs), so that the last sessions to run are short ones and no long
+  session runs alone at the end while the other CPUs idle; the merged dataset and the report
+  keep the sources' order.
 - **Sessions in flight.** At most one session per CPU of the cluster is submitted at a time (the
   next one when one finishes, Ray's ``ray.wait`` back-pressure pattern), so sessions finish one
   after another from the start of a batch instead of all at its end (Ray would otherwise run the
@@ -76,6 +80,8 @@ class BatchConfig:
         image_size: (height, width) of the dataset videos (None: native; one dataset needs one size).
         robot: robot name.
         max_in_flight: sessions submitted to Ray at a time (None: the cluster's CPUs).
+        task_per_step: every step its own Ray task (default: consecutive steps that declare the
+            same CPUs share one task, so with the defaults a session is one task).
     """
 
     stages: tuple[str, ...] = DEFAULT_STAGES
@@ -88,6 +94,7 @@ class BatchConfig:
     image_size: tuple[int, int] | None = None
     robot: str = DEFAULT_ROBOT
     max_in_flight: int | None = None
+    task_per_step: bool = False
 
     def task_config(self) -> dict[str, Any]:
         """The JSON-ready options a task receives (also part of every session's run key)."""
@@ -189,7 +196,7 @@ def _submit(spec: SessionSpec, out_root: Path, config: BatchConfig, key: str) ->
     steps = worker.steps_of(spec, config.stages)
     task_cfg = config.task_config()
     prev = None
-    for group in worker.step_tasks(steps, config.cpus):
+    for group in worker.step_tasks(steps, config.cpus, config.task_per_step):
         name = f"h2h:{spec.id}:{'+'.join(group)}"
         prev = task_fn.options(
             num_cpus=config.cpus(group[0]), max_retries=config.max_retries, name=name
@@ -268,7 +275,8 @@ def run_batch(
     phases["ray_init_s"] = time.perf_counter() - t1
     t1 = time.perf_counter()
     try:
-        queue, refs = list(todo), {}
+        # longest first (video sessions, then larger inputs), so no long session runs alone at the end
+        queue, refs = sorted(todo, key=worker.work_estimate, reverse=True), {}
         pending: list[ray.ObjectRef] = []
         window = _in_flight(config)
         while queue or pending:

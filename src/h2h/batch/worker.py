@@ -29,6 +29,7 @@ from typing import Any
 
 import yaml
 
+from h2h.artifacts import Session
 from h2h.atomic import atomic_path
 from h2h.batch.sources import SessionSpec
 from h2h.convert.pipeline import STAGES, ConvertConfig, _code_digest, convert_session
@@ -54,16 +55,44 @@ def steps_of(spec: SessionSpec, stages: tuple[str, ...]) -> tuple[str, ...]:
     return ((IMPORT_STEP,) if spec.kind == "import" else ()) + tuple(stages)
 
 
-def step_tasks(steps: tuple[str, ...], cpus: Callable[[str], float]) -> list[tuple[str, ...]]:
+def step_tasks(
+    steps: tuple[str, ...], cpus: Callable[[str], float], per_step: bool = False
+) -> list[tuple[str, ...]]:
     """``steps`` cut into the Ray tasks that run them: runs of consecutive steps that declare the
-    same CPUs (``cpus(step)``). Each task is one process doing its steps one after another."""
+    same CPUs (``cpus(step)``), or one task per step (``per_step``). Each task is one process
+    doing its steps one after another."""
     tasks: list[list[str]] = []
     for step in steps:
-        if tasks and cpus(tasks[-1][-1]) == cpus(step):
+        if tasks and not per_step and cpus(tasks[-1][-1]) == cpus(step):
             tasks[-1].append(step)
         else:
             tasks.append([step])
     return [tuple(t) for t in tasks]
+
+
+def work_estimate(spec: SessionSpec) -> tuple[int, int]:
+    """What a session costs, to submit the longest first: ``(1 if it has exo videos else 0,
+    bytes of its input files)``. Detection on exo videos costs about a thousand times more per
+    frame than retargeting a given skeleton, so video sessions come first, then larger inputs.
+    An importer row counts its source file only. A file that cannot be read counts 0 (the
+    session then fails on its own, with its own error)."""
+    if spec.kind != "session":
+        return 0, _size(spec.path)
+    try:
+        session = Session.load(spec.path)
+    except Exception:  # noqa: BLE001 - an estimate never fails the batch: the task reports the error
+        return 0, 0
+    files = [s.path for s in (*session.exo, *session.wrist)] + [session.skeleton, *session.keypoints.values()]
+    if session.ego is not None:
+        files.append(session.ego.path)
+    return int(bool(session.exo)), sum(_size(f) for f in files if f is not None)
+
+
+def _size(path: str | os.PathLike) -> int:
+    try:
+        return os.stat(path).st_size
+    except OSError:
+        return 0
 
 
 def run_key(spec: SessionSpec, config: dict[str, Any]) -> str:
@@ -293,4 +322,5 @@ __all__ = [
     "session_dir",
     "step_tasks",
     "steps_of",
+    "work_estimate",
 ]

@@ -58,6 +58,7 @@ import json
 import os
 import shutil
 import time
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -418,25 +419,45 @@ def _robot_digest(emb: Embodiment) -> str:
     return h.hexdigest()
 
 
+#: RobotModel per Embodiment object of this process, with the robot digest it was built for
+#: (building one resolves every chain: ~0.2 CPU-s, paid once per robot per process, not per session)
+_MODELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def robot_model(emb: Embodiment) -> RobotModel:
+    """The :class:`RobotModel` of ``emb``, built once per process while ``emb`` is unchanged (its
+    :func:`_robot_digest`: groups, sites, limits, model files)."""
+    digest = _robot_digest(emb)
+    hit = _MODELS.get(emb)
+    if hit is None or hit[0] != digest:
+        hit = _MODELS[emb] = (digest, RobotModel.from_embodiment(emb))
+    return hit[1]
+
+
 def _run_retarget(ctx: RunContext, d: Path) -> int:
     T = ctx.skeleton.num_frames
     ctx.note("retarget", 0, T)  # frames, advanced as the batched stages finish
-    lab = retarget_skeleton(ctx.skeleton, ctx.embodiment, ctx.config.retarget or RetargetConfig(),
+    cfg = ctx.config.retarget or RetargetConfig()
+    lab = retarget_skeleton(ctx.skeleton, robot_model(ctx.embodiment), cfg,
                             progress=lambda n: ctx.note("retarget", n, T))
-    lab.save(d / "labels.npz")
+    # the labels as `Labels.load` of the file gives them back, without reading it (export takes them)
+    ctx.fresh[f"labels@{ctx.embodiment.name}"] = lab.save_as_loaded(d / "labels.npz")
     ctx.note("retarget", lab.num_frames, lab.num_frames)
     return lab.num_frames
 
 
 def _load_retarget(ctx: RunContext) -> None:
     emb = ctx.embodiment
-    ctx.labels = ctx.labels_by_robot[emb.name] = Labels.load(ctx.out / ctx.sub / "labels.npz")
+    lab = ctx.fresh.pop(f"labels@{emb.name}", None)
+    ctx.labels = ctx.labels_by_robot[emb.name] = (
+        lab if lab is not None else Labels.load(ctx.out / ctx.sub / "labels.npz")
+    )
     if ctx.multi:
         ctx.summary.setdefault("robots", {})[emb.name] = {
             "label_status": _counts(ctx.labels.status),
             "label_verdict": ctx.labels.verdict,
             "residual_medians": residual_medians(ctx.labels),
-            "notes": list(RobotModel.from_embodiment(emb).notes),
+            "notes": list(robot_model(emb).notes),
         }
 
 

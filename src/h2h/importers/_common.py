@@ -146,19 +146,15 @@ def build_skeleton(
         raise ImportFormatError(f"{source}: frame rate must be > 0 Hz, got {fps}")
     K = len(KEYPOINT_NAMES)
     P_src = np.full((T, K, 3), np.nan)
-    conf = np.zeros((T, K), np.float32)
+    c_src = np.zeros((T, K))  # confidences as given (1 where none is given); 0 for absent keypoints
     for name, xyz in named_m.items():
         xyz = np.asarray(xyz, np.float64)
         if xyz.shape != (T, 3):
             raise ImportFormatError(f"{source}: keypoint {name!r} has shape {xyz.shape}, expected ({T}, 3)")
         k = _KP[name]
         P_src[:, k] = xyz
-        c = (
-            np.ones(T)
-            if confidence is None or name not in confidence
-            else np.asarray(confidence[name], float)
-        )
-        conf[:, k] = np.clip(np.nan_to_num(c, nan=0.0), 0.0, 1.0)
+        c_src[:, k] = 1.0 if confidence is None or name not in confidence else confidence[name]
+    conf = np.clip(np.nan_to_num(c_src, nan=0.0), 0.0, 1.0).astype(np.float32)  # (T, K)
     P = P_src @ R_zup_from(up_axis).T  # (T, K, 3) Z up
     valid = np.isfinite(P).all(axis=-1) & (conf > 0.0) & (conf >= float(min_confidence))
     conf = np.where(valid, np.maximum(conf, 1e-3), 0.0).astype(np.float32)

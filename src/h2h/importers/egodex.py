@@ -129,9 +129,10 @@ def _read_transforms(f, path: Path, names: list[str]) -> dict[str, np.ndarray]:
     out = {}
     T = None
     for name in names:
-        if name not in group:
+        ds = group.get(name)  # one lookup (``in`` and then ``[]`` would be two, per joint)
+        if ds is None:
             continue
-        a = np.asarray(group[name][()], np.float64)
+        a = np.asarray(ds[()], np.float64)
         if a.ndim != 3 or a.shape[1:] != (4, 4):
             raise ImportFormatError(f"{path}: /transforms/{name} has shape {a.shape}, expected (T, 4, 4)")
         if T is not None and a.shape[0] != T:
@@ -200,8 +201,9 @@ def import_egodex(
             if theirs not in tf:
                 continue
             named[ours] = tf[theirs][:, :3, 3]
-            if conf_group is not None and theirs in conf_group:
-                c = np.asarray(conf_group[theirs][()], np.float64).reshape(-1)
+            ds = conf_group.get(theirs) if conf_group is not None else None
+            if ds is not None:
+                c = np.asarray(ds[()], np.float64).reshape(-1)
                 if c.shape != (named[ours].shape[0],):
                     raise ImportFormatError(
                         f"{path}: /confidences/{theirs} has shape {c.shape}, "
