@@ -14,7 +14,13 @@ from h2h.errors import RecoveryError
 from h2h.recovery.articulated import ModelLayout, forward
 from h2h.recovery.bones import BONES
 from h2h.recovery.evaluation import mpjpe_mm
-from h2h.recovery.model_fit import DEFAULT_FINGER_LENGTHS, DEFAULT_TEMPLATE, FitConfig
+from h2h.recovery.model_fit import (
+    DEFAULT_FINGER_LENGTHS,
+    DEFAULT_TEMPLATE,
+    FitConfig,
+    _Problem,
+    _robust_frames,
+)
 from h2h.recovery.model_stage import hand_chirality_mm
 from h2h.recovery.pipeline import RecoveryConfig, recover_from_views
 from h2h.synthetic.capture import make_synthetic_capture
@@ -92,6 +98,37 @@ def test_fit_fixes_bone_lengths_and_beats_triangulation_on_hands(capture):
     assert not extra["model_filled"].any()
     assert set(fit.summary["model"]["residual_px_per_view"]) == set(capture.camera_names)
     assert all(1.0 < r < 5.0 for r in fit.summary["model"]["residual_px_per_view"].values())  # 2 px noise
+
+
+def test_robust_prior_tail_only_where_two_views_see_the_unit():
+    """A fast burst takes the prior's linear (robust) tail only where >= 2 views observe a
+    keypoint the unit moves; with one view (a hand's orientation is then depth-ambiguous) the
+    prior stays Gaussian. pose2sim-single: the right palm flipped by ~75 deg and back (15-25
+    rad/s) over frames 12-19, seen by <= 1 view; the retargeted wrist then needed 12 rad/s."""
+    lay = ModelLayout("body", ("left", "right"))
+    C, T = 4, 30
+    m = lay.modelled
+    w = np.ones((C, T, int(m.sum())))
+    k_idx = np.flatnonzero(m)
+    right = np.isin(k_idx, np.arange(hand_slice("right").start + 1, hand_slice("right").stop))
+    w[1:, 10:20][..., right] = 0.0  # the right hand (not its wrist) seen by one view in 10..19
+    theta = np.zeros((T, lay.num_frame_params))
+    for s in ("left", "right"):
+        theta[15, lay.rot_slice(s)] = [1.2, 0.0, 0.0]  # a 1.2 rad spike at frame 15
+    cfg = FitConfig()
+    K = len(KEYPOINT_NAMES)
+    cams = np.tile(np.eye(3, 4), (C, 1, 1))
+    prob = _Problem(lay, np.zeros((C, T, K, 2)), np.ones((C, T, K)), cams, np.full(C, 1000.0), 30.0, cfg,
+                    np.ones(lay.num_global_params))
+    prob.w = w  # observation pattern of the modelled keypoints
+    prob.robust_ok = _robust_frames(lay, k_idx, w, prob.units, cfg.robust_min_views)
+    tw = prob.temporal_weights(theta) * prob.sig**2  # (T - 2, P) IRLS weight, 1 = Gaussian
+    r, l_ = lay.rot_slice("right"), lay.rot_slice("left")
+    assert np.allclose(tw[13:16, r], 1.0)  # one view: Gaussian, the spike is not cheap
+    assert (tw[13:16, l_] < 0.5).all()  # four views: the robust tail applies
+    assert np.allclose(tw[:8], 1.0) and np.allclose(tw[18:], 1.0)  # smooth elsewhere
+    only_one = _robust_frames(lay, k_idx, w, prob.units, 1)
+    assert all(ok.all() for ok in only_one)  # min_views=1: the old behaviour everywhere
 
 
 def test_keypoints_no_view_sees_are_model_filled(capture, tmp_path):

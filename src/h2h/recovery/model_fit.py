@@ -68,6 +68,10 @@ class FitConfig:
             prior than its bounded robust reprojection pull can pay. Under the prior itself 3
             sigmas are exceeded by 0.3 % of single joints and 3 % of 3-vectors, so the smooth
             parts keep the Gaussian smoothing. None = Gaussian prior.
+        robust_min_views: the robust tail applies to a unit's acceleration only where at least
+            this many views observe a keypoint the unit moves, in all three frames of the second
+            difference; elsewhere the prior is Gaussian (:func:`_robust_frames`: with one view a
+            hand's orientation is ambiguous and a flip is cheap under a linear tail).
         iterations: most Levenberg-Marquardt iterations.
         tolerance: stop when an iteration lowers the cost by less than this fraction.
     """
@@ -80,6 +84,7 @@ class FitConfig:
     accel_finger_radps2: float = 200.0
     symmetry_m: float = 0.01
     robust_accel: float | None = 3.0
+    robust_min_views: int = 2
     iterations: int = 20
     tolerance: float = 1e-4
 
@@ -155,6 +160,32 @@ def _prior_units(layout: ModelLayout) -> list[np.ndarray]:
     return units
 
 
+def _robust_frames(
+    layout: ModelLayout, k_idx: np.ndarray, w: np.ndarray, units: list[np.ndarray], min_views: int
+) -> list[np.ndarray]:
+    """Per prior unit, ``(T - 2,)`` bool: the unit's acceleration at ``t + 1`` may take the
+    robust (linear) tail of the prior, i.e. every frame of the second difference ``t..t + 2`` has
+    at least ``min_views`` views observing some keypoint the unit moves. ``w (C, T, Km)``: the
+    observation weights of the modelled keypoints ``k_idx``.
+
+    With fewer views, a fast burst is not supported by the data: one view leaves a hand's
+    orientation (and any motion in depth) ambiguous, and a linear-tailed prior lets a mirror flip
+    through at little cost. There the prior stays Gaussian."""
+    rng = np.random.default_rng(0)
+    th = rng.normal(size=(1, layout.num_frame_params))
+    g = rng.uniform(0.02, 0.1, size=layout.num_global_params)
+    dep = np.abs(forward(layout, th, g).J_frame[0, k_idx]).sum(1) > 0  # (Km, P) keypoint moves with param
+    seen = w > 0  # (C, T, Km)
+    T = w.shape[1]
+    out = []
+    for u in units:
+        kps = dep[:, u].any(1)  # (Km,)
+        views = seen[:, :, kps].any(-1).sum(0)  # (T,) views observing the unit
+        ok = views >= min_views
+        out.append(ok[:-2] & ok[1:-1] & ok[2:] if T >= 3 else np.zeros(0, bool))
+    return out
+
+
 class _Problem:
     """Observations and priors of one fit (everything but the parameters)."""
 
@@ -169,6 +200,7 @@ class _Problem:
         self.T = xy_obs.shape[1]
         self.sig = _sigmas(layout, cfg, fps)
         self.units = _prior_units(layout)
+        self.robust_ok = _robust_frames(layout, self.k_idx, self.w, self.units, cfg.robust_min_views)
         self.g_prior = g_prior  # (G,) init values; weak prior (20 %) keeps unobserved shape defined
         self.lo, self.hi = layout.angle_bounds()
         self.lengths = layout.length_mask
@@ -199,9 +231,9 @@ class _Problem:
         w = np.ones_like(a)
         c = self.cfg.robust_accel
         if c is not None and a.size:
-            for u in self.units:
+            for u, ok in zip(self.units, self.robust_ok, strict=True):
                 s = np.linalg.norm(a[:, u], axis=1, keepdims=True)
-                w[:, u] = np.where(s > c, c / np.maximum(s, 1e-12), 1.0)
+                w[:, u] = np.where((s > c) & ok[:, None], c / np.maximum(s, 1e-12), 1.0)
         return w / self.sig**2
 
     def cost(self, theta, g, rw, tw, n=None):

@@ -91,7 +91,11 @@ class GiveWayWeights:
     fingertips out), run where the worst
     of the wrist, palm (and fingertip) errors exceeds ``trigger`` x its threshold; ``enabled``
     False skips it. Offline, ``rate_passes`` passes of :func:`_recover_rate_limited` follow the
-    rate-feasible projection."""
+    rate-feasible projection: block-coordinate descent on the clip-level problem, each pass
+    re-solving the arm joints the bounds left free. Near a shoulder gimbal (arm raised ~70 deg,
+    where the shoulder pitch needs ``1 / cos(roll)`` times the arm's angular speed) one pass
+    leaves lag that later passes take up (pose2sim-single: guard-degraded frames 62 -> 0; the
+    synthetic swing of ``test_rate_passes_take_up_the_lag_near_a_shoulder_gimbal``)."""
 
     wrist: float = 1.0
     elbow: float = 0.02
@@ -99,7 +103,7 @@ class GiveWayWeights:
     tip: float = 1.0
     trigger: float = 0.5
     enabled: bool = True
-    rate_passes: int = 1
+    rate_passes: int = 3
 
 
 @dataclass(frozen=True)
