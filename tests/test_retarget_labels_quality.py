@@ -154,22 +154,25 @@ def test_fast_human_motion_is_changed_only_where_the_bounds_force_it():
 
 
 def test_rate_passes_take_up_the_lag_near_a_shoulder_gimbal():
-    """SYNTHETIC arm raised ~70 deg (right shoulder roll -1.2) swinging in pitch at 3.8 rad/s and
-    36 rad/s^2, beyond PrimeU's 3 rad/s / 20 rad/s^2: near the pitch/yaw gimbal the other joints
-    can take up much of the task. One pass of the clip-level re-solve after the rate projection
-    left 32 of 90 frames off target (pose2sim-single's right arm behaves the same way); the
-    default passes keep >= 0.8 ok, every bound held."""
+    """SYNTHETIC arm raised ~75 deg (right shoulder roll -1.3) swinging in pitch at 3.5 rad/s and
+    35 rad/s^2, beyond PrimeU's 3 rad/s / 20 rad/s^2: near the pitch/yaw gimbal the other joints
+    can take up much of the task (pose2sim-single's arms behave the same way). One pass of the
+    clip-level re-solve after the rate projection left 32 of 90 frames off target; passes
+    without the fingertips (the old re-solve) 17; the default passes 8, every bound held."""
     m = primeu_model()
     t = np.arange(90) / FPS
     cols = m.body_joints(1)
     q = np.tile(m.home, (90, 1))
-    q[:, cols[1]] = -1.2  # shoulder roll
-    q[:, cols[3]] = -1.0  # elbow bent
-    q[:, cols[0]] = 0.4 * np.sin(2 * np.pi * 1.5 * t)  # shoulder pitch swing
+    q[:, cols[1]] = -1.3  # shoulder roll
+    q[:, cols[3]] = -0.6  # elbow bent
+    q[:, cols[4]] = 0.8  # wrist roll
+    q[:, cols[0]] = 0.35 * np.sin(2 * np.pi * 1.6 * t)  # shoulder pitch swing
     skel = synthetic_skeleton_from_robot(m, q, FPS)
     one = retarget_skeleton(skel, m, RetargetConfig(give_way=GiveWayWeights(rate_passes=1)))
+    no_tips = retarget_skeleton(skel, m, RetargetConfig(give_way=GiveWayWeights(tip=0.0)))
     lab = retarget_skeleton(skel, m)
-    assert lab.verdict["ok_fraction"] >= 0.8 > 0.7 > one.verdict["ok_fraction"]
+    assert lab.verdict["ok_fraction"] >= 0.88 > 0.85 > no_tips.verdict["ok_fraction"]
+    assert one.verdict["ok_fraction"] < 0.7
     assert set(lab.verdict["reasons"]) <= {"rate_limits"}
     dt = 1.0 / FPS
     assert np.all(np.abs(np.diff(lab.q, axis=0)) <= m.velocity_limit * dt * (1 + 1e-9))

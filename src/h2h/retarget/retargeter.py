@@ -1050,6 +1050,7 @@ def retarget_skeleton(
         )
     report.stage("solve")
     q = sol.q
+    tips = None
     if config.give_way.enabled:  # the elbow gives way to the wrist, the palm and the fingertips
         tips = fingertip_targets(model, tg, q, stacks) if config.give_way.tip > 0 else None
         _give_way(model, tg, q, config, tips=tips)
@@ -1067,7 +1068,7 @@ def retarget_skeleton(
     q_smooth, extra = _make_feasible(q, 1.0 / dt, model, config)
     if config.rate_projection and config.give_way.enabled:
         for _ in range(config.give_way.rate_passes):
-            q_smooth = _recover_rate_limited(model, tg, q_smooth, 1.0 / dt, config, extra)
+            q_smooth = _recover_rate_limited(model, tg, q_smooth, 1.0 / dt, config, extra, tips)
     q, lim, vel, acc = guard_clip(
         q_smooth, model.lower, model.upper, model.velocity_limit, model.acceleration_limit, dt
     )
@@ -1136,12 +1137,15 @@ def _make_feasible(
 
 
 def _recover_rate_limited(
-    model: RobotModel, tg: BodyTargets, q: np.ndarray, fps: float, config: RetargetConfig, extra: dict
+    model: RobotModel, tg: BodyTargets, q: np.ndarray, fps: float, config: RetargetConfig, extra: dict,
+    tips: FingertipTargets | None = None,
 ) -> np.ndarray:
     """Where the rate-feasible projection moved an arm joint, the arm's other joints take up the
     task: fix the moved joints at their feasible values, re-solve the rest (elbow weak), project
     again. One pass of block-coordinate descent on the clip-level problem (task tracking under
-    the rate bounds); the guard after it is still the guarantee."""
+    the rate bounds); the guard after it is still the guarantee. ``tips``: the fingertips join
+    the task and the acceptance as in the first give-way (:func:`give_way`); without them the
+    arm trades the fingertips for the wrist and palm (pose2sim-single: 0.40 -> 0.55 ok)."""
     moved = extra["feasibility_correction_rad"] > 1e-3  # (T, J)
     out = q.copy()
     touched = False
@@ -1151,7 +1155,7 @@ def _recover_rate_limited(
         free = ~arm_moved[frames]
         keep = free.any(1)
         if keep.any():
-            give_way(model, tg, out, config, frames[keep], j, free=free[keep].astype(float))
+            give_way(model, tg, out, config, frames[keep], j, free=free[keep].astype(float), tips=tips)
             touched = True
     if not touched:
         return q
