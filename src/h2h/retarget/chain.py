@@ -429,6 +429,8 @@ def _chain_arrays(chains: list[Chain]) -> dict:
         chain_T_point=np.ascontiguousarray(T_point),
         chain_lower=lower,
         chain_upper=upper,
+        chain_nvar=np.array([c.n for c in chains], np.int64),  # (C,) each chain's own counts
+        chain_njoint=np.array([c.nj for c in chains], np.int64),
         _points_identity=bool(np.allclose(T_point, np.eye(4), atol=0.0)),
     )  # fmt: skip
     for a in out.values():

@@ -186,7 +186,13 @@ def _chain_fk(c, q, T0, T1, T2, jv, jm, jo, F):  # noqa: ANN001, ANN202
     ``F_{i+1} = F_i (T0 + s T1 + (1-c) T2)`` at angle ``jm q[jv] + jo`` of internal joint ``i``.
 
     Every factor is rigid (last row ``0 0 0 1``), so only the top 3 x 4 block is multiplied."""
-    n = T0.shape[1]
+    _chain_fk_n(c, q, T0, T1, T2, jv, jm, jo, F, T0.shape[1])
+
+
+@njit(cache=True)
+def _chain_fk_n(c, q, T0, T1, T2, jv, jm, jo, F, n):  # noqa: ANN001, ANN202
+    """:func:`_chain_fk` of the first ``n`` internal joints only (frames ``F[0..n]``): a chain
+    padded to a longer stack has identity padding joints, whose frames equal ``F[n]``."""
     for a in range(4):
         for b in range(4):
             F[0, a, b] = 1.0 if a == b else 0.0
@@ -250,17 +256,23 @@ def fk_points(q, T0, T1, T2, link, Tp, jv, jm, jo):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True)
-def _task_r(b, c, q, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F, P, eo, r):  # noqa: ANN001, ANN202, E501
-    """Residual ``r (m,)`` of problem ``b`` (chain ``c``) at ``q``, the point task of
-    :meth:`h2h.retarget.task.PointTask.residual`; leaves the frames ``F``, point poses ``P`` and
-    the orientation error ``eo`` for :func:`_task_J`. Returns ``||r||^2``."""
+def _task_r(b, c, q, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F, P, eo, r, nj):  # noqa: ANN001, ANN202, E501
+    """Residual ``r (m,)`` of problem ``b`` (chain ``c``, ``nj`` internal joints) at ``q``, the
+    point task of :meth:`h2h.retarget.task.PointTask.residual`; leaves the frames ``F``, point
+    poses ``P`` and the orientation error ``eo`` for :func:`_task_J`. Returns ``||r||^2``.
+    Rows of zero weight are 0 (``eo`` is then not computed for the orientation row)."""
     M = link.shape[1]
     R = Cm.shape[1]
-    _chain_fk(c, q, T0, T1, T2, jv, jm, jo, F)
+    _chain_fk_n(c, q, T0, T1, T2, jv, jm, jo, F, nj)
     _points(c, F, link, Tp, P)
     rr = 0.0
     for k in range(R):
         wk = w[b, k]
+        if wk == 0.0:
+            r[3 * k] = 0.0
+            r[3 * k + 1] = 0.0
+            r[3 * k + 2] = 0.0
+            continue
         for a in range(3):
             acc = 0.0
             for m in range(M):
@@ -268,7 +280,11 @@ def _task_r(b, c, q, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori
             v = wk * (acc - t[b, k, a])
             r[3 * k + a] = v
             rr += v * v
-    if ori >= 0:
+    if ori >= 0 and w_ori[b] == 0.0:
+        r[3 * R] = 0.0
+        r[3 * R + 1] = 0.0
+        r[3 * R + 2] = 0.0
+    elif ori >= 0:
         # e = Log(R^T R*)
         RtR = np.empty((3, 3))
         for a in range(3):
@@ -286,11 +302,10 @@ def _task_r(b, c, q, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori
 
 
 @njit(cache=True)
-def _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J):  # noqa: C901, ANN001, ANN202 - numba kernel: one flat loop nest
-    """Jacobian ``J (m, n)`` (columns of the ``n`` variables) of the residual :func:`_task_r` just
-    evaluated into ``F``, ``P``, ``eo``."""
-    n = J.shape[1]
-    nj = zl.shape[1]
+def _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J, nj, n):  # noqa: C901, ANN001, ANN202 - numba kernel: one flat loop nest
+    """Jacobian ``J (m, :n)`` (columns of the chain's ``n`` variables, ``nj`` internal joints; the
+    padding columns are not written) of the residual :func:`_task_r` just evaluated into ``F``,
+    ``P``, ``eo``."""
     M = link.shape[1]
     R = Cm.shape[1]
     for row in range(J.shape[0]):
@@ -345,9 +360,9 @@ def _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J):  # no
 
 
 @njit(cache=True)
-def _solve_inplace(H, g, x):  # noqa: ANN001, ANN202
-    """``x = H^{-1} g`` by Gaussian elimination with partial pivoting (``H``, ``g`` overwritten)."""
-    n = g.shape[0]
+def _solve_inplace(H, g, x, n):  # noqa: ANN001, ANN202
+    """``x[:n] = H[:n, :n]^{-1} g[:n]`` by Gaussian elimination with partial pivoting (``H``, ``g``
+    overwritten)."""
     for k in range(n):
         p = k
         best = abs(H[k, k])
@@ -375,13 +390,15 @@ def _solve_inplace(H, g, x):  # noqa: ANN001, ANN202
 @njit(cache=True)
 def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would cost in the hot path
     q_init, lower, upper, q_reg, lam, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_ori, R_t,
-    free, mu0, iterations, tol, abs_tol, rtol, start_from,
+    free, mu0, iterations, tol, abs_tol, rtol, start_from, nvar, njoint,
 ):  # noqa: ANN001, ANN201
     # fmt: on
     """Projected LM (see module docstring) for ``B`` point-task problems, one at a time, in order.
 
     ``start_from (B,)``: problem ``b`` starts from the solution of problem ``start_from[b] < b``
     when it is ``>= 0`` (a sequential warm start along a clip), else from ``q_init[b]``.
+    ``nvar, njoint (C,)``: each chain's own variable and internal joint counts (a stack pads
+    shorter chains with identity joints and fixed ``[0, 0]`` variables).
 
     Returns ``q (B, n)``, ``cost (B,)``, ``r (B, m)``, ``cost0 (B,)``, ``ran (B,)`` iterations.
     """
@@ -410,13 +427,15 @@ def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would
     g = np.empty(n)
     dq = np.empty(n)
     hold = np.empty(n, np.bool_)
+    rows = np.empty(m, np.int64)
     for b in range(B):
         c = b % C
+        nv, nj = nvar[c], njoint[c]
         la = lam[b]
         s = start_from[b]
         for i in range(n):
             q[i] = min(max(q_init[b, i] if s < 0 else q_out[s, i], lower[b, i]), upper[b, i])
-        rr = _task_r(b, c, q, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F, P, eo, r)
+        rr = _task_r(b, c, q, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F, P, eo, r, nj)
         reg = 0.0
         for i in range(n):
             reg += (q[i] - q_reg[b, i]) ** 2
@@ -424,38 +443,52 @@ def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would
         cost0_out[b] = cost
         mu = mu0
         if rr > abs_tol:
+            # the residual rows of nonzero weight (the others have zero Jacobian rows), in order
+            nr = 0
+            for k in range(R):
+                if w[b, k] != 0.0:
+                    rows[nr], rows[nr + 1], rows[nr + 2] = 3 * k, 3 * k + 1, 3 * k + 2
+                    nr += 3
+            if ori >= 0 and w_ori[b] != 0.0:
+                rows[nr], rows[nr + 1], rows[nr + 2] = 3 * R, 3 * R + 1, 3 * R + 2
+                nr += 3
             # J is evaluated at the current point only when another step is taken from it
-            _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J)
+            _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J, nj, nv)
             for it in range(1, iterations + 1):
                 ran[b] = it
-                # H = J^T J + (lam + mu) I,  g = J^T r + lam (q - q_reg)
-                for i in range(n):
+                # H = J^T J + (lam + mu) I,  g = J^T r + lam (q - q_reg)  (the chain's variables:
+                # a padding variable is fixed at its [0, 0] bound, its step is 0)
+                for i in range(nv):
                     acc = 0.0
-                    for k in range(m):
+                    for kk in range(nr):
+                        k = rows[kk]
                         acc += J[k, i] * r[k]
                     g[i] = acc + la * (q[i] - q_reg[b, i])
-                    for j in range(i, n):
+                    for j in range(i, nv):
                         acc = 0.0
-                        for k in range(m):
+                        for kk in range(nr):
+                            k = rows[kk]
                             acc += J[k, i] * J[k, j]
                         H[i, j] = acc
                         H[j, i] = acc
                     H[i, i] += la + mu
-                for i in range(n):
+                for i in range(nv):
                     hold[i] = (q[i] <= lower[b, i] and g[i] > 0) or (q[i] >= upper[b, i] and g[i] < 0)
-                for i in range(n):
+                for i in range(nv):
                     if hold[i]:
-                        for j in range(n):
+                        for j in range(nv):
                             H[i, j] = 0.0
                             H[j, i] = 0.0
                         H[i, i] = 1.0
                         g[i] = 0.0
-                _solve_inplace(H, g, dq)
+                _solve_inplace(H, g, dq, nv)
                 step = 0.0
-                for i in range(n):
+                for i in range(nv):
                     qt[i] = min(max(q[i] - dq[i], lower[b, i]), upper[b, i])
                     step = max(step, abs(qt[i] - q[i]))
-                rr_t = _task_r(b, c, qt, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F2, P2, eo2, r2)  # noqa: E501
+                for i in range(nv, n):
+                    qt[i] = q[i]
+                rr_t = _task_r(b, c, qt, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F2, P2, eo2, r2, nj)  # noqa: E501
                 reg = 0.0
                 for i in range(n):
                     reg += (qt[i] - q_reg[b, i]) ** 2
@@ -476,7 +509,7 @@ def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would
                 if (better and step < tol) or small_gain or rr <= abs_tol or mu > 1e8:
                     break
                 if better:
-                    _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J)
+                    _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J, nj, nv)
         q_out[b] = q
         r_out[b] = r
         cost_out[b] = cost

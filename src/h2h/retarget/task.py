@@ -140,7 +140,7 @@ class PointTask:
             st.chain_var, st.chain_mult, st.chain_off,
             f8(self.C, self.C.shape), f8(self.t, self.t.shape), f8(self.w, self.w.shape),
             ori, w_ori, R_t, free, float(mu0), int(iterations), float(tol), float(abs_tol), float(rtol),
-            _start_from(start_from, B),
+            _start_from(start_from, B), st.chain_nvar, st.chain_njoint,
         )  # fmt: skip
         it = min(int(ran.max(initial=0)) + 1, int(iterations))
         return LMResult(q, cost, r, it, cost0)
