@@ -200,17 +200,57 @@ def test_streaming_fast_equals_numpy(adversarial_clip):
     for use_fast in (True, False):
         prev = fast.set_enabled(use_fast)
         try:
-            r = Retargeter(m, cal, FPS)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                rows = [
-                    (r.step(skel.positions_m[t], skel.valid[t]), r.last_status, r.last_reason)
-                    for t in range(skel.num_frames)
-                ]
-            out.append(rows)
+            out.append(_stream_rows(m, skel, cal))
         finally:
             fast.set_enabled(prev)
-    for (qa, sa, wa), (qb, sb, wb) in zip(*out, strict=True):
-        assert np.abs(qa - qb).max() < 1e-9 and sa == sb and wa == wb
+    for (qa, sa, wa, ca, da), (qb, sb, wb, cb, db) in zip(*out, strict=True):
+        assert np.abs(qa - qb).max() < 1e-9 and (sa, wa, ca) == (sb, wb, cb)
+        for k in da:
+            if da[k].dtype == bool:
+                assert np.array_equal(da[k], db[k]), k
+            else:  # float32 diagnostics of q equal to 1e-9
+                assert np.allclose(da[k], db[k], atol=1e-4, rtol=1e-5, equal_nan=True), k
+
+
+def _stream_rows(m, skel, cal) -> list:
+    """Per frame (flush included): q, status, reason, reason codes and every diagnostic."""
+    r = Retargeter(m, cal, FPS)
+    rows = []
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for t in range(skel.num_frames):
+            q = r.step(skel.positions_m[t], skel.valid[t])
+            rows.append((q, r.last_status, r.last_reason, r.last_reason_codes, r.last_diagnostics))
+        while (q := r.flush_step()) is not None:
+            rows.append((q, r.last_status, r.last_reason, r.last_reason_codes, r.last_diagnostics))
+    return rows
+
+
+def test_stream_frame_kernel_equals_the_python_fused_path(adversarial_clip, monkeypatch):
+    """The one-call streaming frame (fast.stream_frame_kernel) does the operations of the fused
+    Python path (task filling, one LM call, wrist refinement test, give-way badness) bit for bit:
+    q, statuses, reasons, codes and every diagnostic are equal, including on the lost hand,
+    lost frame and teleporting wrist."""
+    import h2h.retarget.retargeter as rt
+
+    m, skel = adversarial_clip
+    cal = Calibration(np.array([0.95, 1.04]), np.array([1.03, 0.97]), "given")
+    a = _stream_rows(m, skel, cal)
+
+    def python_path(model, tg, q_init, config, stacks, iterations):  # noqa: ANN001, ANN202
+        sol = rt.solve_stages(
+            model, tg, q_init, config, stacks, iterations, iterations, warm=True, aperture=False
+        )  # fmt: skip
+        return sol, None
+
+    monkeypatch.setattr(rt, "_solve_stream_frame", python_path)
+    b = _stream_rows(m, skel, cal)
+    assert len(a) == len(b) == skel.num_frames + 4
+    for (qa, sa, wa, ca, da), (qb, sb, wb, cb, db) in zip(a, b, strict=True):
+        assert np.array_equal(qa, qb) and (sa, wa, ca) == (sb, wb, cb)
+        assert da.keys() == db.keys()
+        for k in da:
+            assert np.array_equal(da[k], db[k], equal_nan=True), k
+    assert sum(s != "ok" for _, s, *_ in a) > 10  # the adversarial frames went through both paths
 
 
 def test_arm_badness_kernel_matches_numpy(adversarial_clip):

@@ -388,7 +388,111 @@ def _solve_inplace(H, g, x, n):  # noqa: ANN001, ANN202
 
 # fmt: off
 @njit(cache=True)
-def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would cost in the hot path
+def _lm_one(  # noqa: C901 - numba kernel: one flat loop nest, calls would cost in the hot path
+    b, c, q, lower, upper, q_reg, la, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_ori, R_t,
+    free, mu0, iterations, tol, abs_tol, rtol, nv, nj, work, r,
+):  # noqa: ANN001, ANN202
+    # fmt: on
+    """Problem ``b`` (chain ``c``, its own ``nv`` variables and ``nj`` internal joints) of
+    :func:`lm_point_task`: ``q (n,)`` holds the clipped start and receives the solution, ``r (m,)``
+    the final residual. ``work``: :func:`_lm_work`. Returns ``(cost, cost0, iterations run)``."""
+    F, P, F2, P2, eo, eo2, J, r2, qt, H, g, dq, hold, rows = work
+    n = q.shape[0]
+    R = Cm.shape[1]
+    ran = 0
+    rr = _task_r(b, c, q, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F, P, eo, r, nj)
+    reg = 0.0
+    for i in range(n):
+        reg += (q[i] - q_reg[b, i]) ** 2
+    cost = rr + la * reg
+    cost0 = cost
+    mu = mu0
+    if rr > abs_tol:
+        # the residual rows of nonzero weight (the others have zero Jacobian rows), in order
+        nr = 0
+        for k in range(R):
+            if w[b, k] != 0.0:
+                rows[nr], rows[nr + 1], rows[nr + 2] = 3 * k, 3 * k + 1, 3 * k + 2
+                nr += 3
+        if ori >= 0 and w_ori[b] != 0.0:
+            rows[nr], rows[nr + 1], rows[nr + 2] = 3 * R, 3 * R + 1, 3 * R + 2
+            nr += 3
+        # J is evaluated at the current point only when another step is taken from it
+        _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J, nj, nv)
+        for it in range(1, iterations + 1):
+            ran = it
+            # H = J^T J + (lam + mu) I,  g = J^T r + lam (q - q_reg)  (the chain's variables: a
+            # padding variable is fixed at its [0, 0] bound, its step is 0)
+            for i in range(nv):
+                acc = 0.0
+                for kk in range(nr):
+                    k = rows[kk]
+                    acc += J[k, i] * r[k]
+                g[i] = acc + la * (q[i] - q_reg[b, i])
+                for j in range(i, nv):
+                    acc = 0.0
+                    for kk in range(nr):
+                        k = rows[kk]
+                        acc += J[k, i] * J[k, j]
+                    H[i, j] = acc
+                    H[j, i] = acc
+                H[i, i] += la + mu
+            for i in range(nv):
+                hold[i] = (q[i] <= lower[b, i] and g[i] > 0) or (q[i] >= upper[b, i] and g[i] < 0)
+            for i in range(nv):
+                if hold[i]:
+                    for j in range(nv):
+                        H[i, j] = 0.0
+                        H[j, i] = 0.0
+                    H[i, i] = 1.0
+                    g[i] = 0.0
+            _solve_inplace(H, g, dq, nv)
+            step = 0.0
+            for i in range(nv):
+                qt[i] = min(max(q[i] - dq[i], lower[b, i]), upper[b, i])
+                step = max(step, abs(qt[i] - q[i]))
+            for i in range(nv, n):
+                qt[i] = q[i]
+            rr_t = _task_r(
+                b, c, qt, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F2, P2, eo2, r2, nj
+            )  # fmt: skip
+            reg = 0.0
+            for i in range(n):
+                reg += (qt[i] - q_reg[b, i]) ** 2
+            cost_try = rr_t + la * reg
+            better = cost_try < cost
+            small_gain = better and (cost - cost_try <= max(rtol * cost, abs_tol))
+            if better:
+                q[:] = qt
+                r[:] = r2
+                F, F2 = F2, F
+                P, P2 = P2, P
+                eo, eo2 = eo2, eo
+                cost = cost_try
+                rr = rr_t
+                mu = mu / 3.0
+            else:
+                mu = mu * 4.0
+            if (better and step < tol) or small_gain or rr <= abs_tol or mu > 1e8:
+                break
+            if better:
+                _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J, nj, nv)
+    return cost, cost0, ran
+
+
+@njit(cache=True)
+def _lm_work(nj, M, m, n):  # noqa: ANN001, ANN202
+    """Work buffers of :func:`_lm_one` (frames, point poses, orientation errors, Jacobian, ...)."""
+    return (
+        np.empty((nj + 1, 4, 4)), np.empty((M, 4, 4)), np.empty((nj + 1, 4, 4)), np.empty((M, 4, 4)),
+        np.zeros(3), np.zeros(3), np.empty((m, n)), np.empty(m), np.empty(n), np.empty((n, n)),
+        np.empty(n), np.empty(n), np.empty(n, np.bool_), np.empty(m, np.int64),
+    )  # fmt: skip
+
+
+# fmt: off
+@njit(cache=True)
+def lm_point_task(
     q_init, lower, upper, q_reg, lam, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_ori, R_t,
     free, mu0, iterations, tol, abs_tol, rtol, start_from, nvar, njoint,
 ):  # noqa: ANN001, ANN201
@@ -412,108 +516,42 @@ def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would
     cost_out = np.empty(B)
     cost0_out = np.empty(B)
     ran = np.zeros(B, np.int64)
-    F = np.empty((T0.shape[1] + 1, 4, 4))
-    P = np.empty((M, 4, 4))
-    F2 = np.empty((T0.shape[1] + 1, 4, 4))
-    P2 = np.empty((M, 4, 4))
-    eo = np.zeros(3)
-    eo2 = np.zeros(3)
-    r = np.empty(m)
-    J = np.empty((m, n))
-    r2 = np.empty(m)
+    work = _lm_work(T0.shape[1], M, m, n)
     q = np.empty(n)
-    qt = np.empty(n)
-    H = np.empty((n, n))
-    g = np.empty(n)
-    dq = np.empty(n)
-    hold = np.empty(n, np.bool_)
-    rows = np.empty(m, np.int64)
+    r = np.empty(m)
     for b in range(B):
         c = b % C
-        nv, nj = nvar[c], njoint[c]
-        la = lam[b]
         s = start_from[b]
         for i in range(n):
             q[i] = min(max(q_init[b, i] if s < 0 else q_out[s, i], lower[b, i]), upper[b, i])
-        rr = _task_r(b, c, q, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F, P, eo, r, nj)
-        reg = 0.0
-        for i in range(n):
-            reg += (q[i] - q_reg[b, i]) ** 2
-        cost = rr + la * reg
-        cost0_out[b] = cost
-        mu = mu0
-        if rr > abs_tol:
-            # the residual rows of nonzero weight (the others have zero Jacobian rows), in order
-            nr = 0
-            for k in range(R):
-                if w[b, k] != 0.0:
-                    rows[nr], rows[nr + 1], rows[nr + 2] = 3 * k, 3 * k + 1, 3 * k + 2
-                    nr += 3
-            if ori >= 0 and w_ori[b] != 0.0:
-                rows[nr], rows[nr + 1], rows[nr + 2] = 3 * R, 3 * R + 1, 3 * R + 2
-                nr += 3
-            # J is evaluated at the current point only when another step is taken from it
-            _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J, nj, nv)
-            for it in range(1, iterations + 1):
-                ran[b] = it
-                # H = J^T J + (lam + mu) I,  g = J^T r + lam (q - q_reg)  (the chain's variables:
-                # a padding variable is fixed at its [0, 0] bound, its step is 0)
-                for i in range(nv):
-                    acc = 0.0
-                    for kk in range(nr):
-                        k = rows[kk]
-                        acc += J[k, i] * r[k]
-                    g[i] = acc + la * (q[i] - q_reg[b, i])
-                    for j in range(i, nv):
-                        acc = 0.0
-                        for kk in range(nr):
-                            k = rows[kk]
-                            acc += J[k, i] * J[k, j]
-                        H[i, j] = acc
-                        H[j, i] = acc
-                    H[i, i] += la + mu
-                for i in range(nv):
-                    hold[i] = (q[i] <= lower[b, i] and g[i] > 0) or (q[i] >= upper[b, i] and g[i] < 0)
-                for i in range(nv):
-                    if hold[i]:
-                        for j in range(nv):
-                            H[i, j] = 0.0
-                            H[j, i] = 0.0
-                        H[i, i] = 1.0
-                        g[i] = 0.0
-                _solve_inplace(H, g, dq, nv)
-                step = 0.0
-                for i in range(nv):
-                    qt[i] = min(max(q[i] - dq[i], lower[b, i]), upper[b, i])
-                    step = max(step, abs(qt[i] - q[i]))
-                for i in range(nv, n):
-                    qt[i] = q[i]
-                rr_t = _task_r(b, c, qt, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F2, P2, eo2, r2, nj)  # noqa: E501
-                reg = 0.0
-                for i in range(n):
-                    reg += (qt[i] - q_reg[b, i]) ** 2
-                cost_try = rr_t + la * reg
-                better = cost_try < cost
-                small_gain = better and (cost - cost_try <= max(rtol * cost, abs_tol))
-                if better:
-                    q[:] = qt
-                    r[:] = r2
-                    F, F2 = F2, F
-                    P, P2 = P2, P
-                    eo, eo2 = eo2, eo
-                    cost = cost_try
-                    rr = rr_t
-                    mu = mu / 3.0
-                else:
-                    mu = mu * 4.0
-                if (better and step < tol) or small_gain or rr <= abs_tol or mu > 1e8:
-                    break
-                if better:
-                    _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J, nj, nv)
+        cost_out[b], cost0_out[b], ran[b] = _lm_one(
+            b, c, q, lower, upper, q_reg, lam[b], T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori,
+            w_ori, R_t, free, mu0, iterations, tol, abs_tol, rtol, nvar[c], njoint[c], work, r,
+        )  # fmt: skip
         q_out[b] = q
         r_out[b] = r
-        cost_out[b] = cost
     return q_out, cost_out, r_out, cost0_out, ran
+
+
+@njit(cache=True)
+def _badness_row(P, wrist_t, R_t, palm_valid, wrist_pt, hand_pt, wrist_mm, palm_deg, RtR, e):  # noqa: ANN001, ANN202
+    """:func:`arm_badness` of one arm whose point poses ``P`` are evaluated (``wrist_t (3,)``,
+    ``R_t (3, 3)`` its targets; ``RtR``, ``e`` scratch)."""
+    d2 = 0.0
+    for a in range(3):
+        d = P[wrist_pt, a, 3] - wrist_t[a]
+        d2 += d * d
+    bad = math.sqrt(d2) * 1e3 / wrist_mm
+    if palm_valid:
+        for a in range(3):
+            for k in range(3):
+                RtR[a, k] = (
+                    P[hand_pt, 0, a] * R_t[0, k] + P[hand_pt, 1, a] * R_t[1, k] + P[hand_pt, 2, a] * R_t[2, k]
+                )
+        _so3_log(RtR, e)
+        pe = math.degrees(math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])) / palm_deg
+        bad = max(bad, pe)
+    return bad
 
 
 @njit(cache=True)
@@ -533,23 +571,147 @@ def arm_badness(q, T0, T1, T2, link, Tp, jv, jm, jo, wrist_t, R_t, palm_valid, w
     for b in range(B):
         _chain_fk(0, q[b], T0, T1, T2, jv, jm, jo, F)
         _points(0, F, link, Tp, P)
-        d2 = 0.0
-        for a in range(3):
-            d = P[wrist_pt, a, 3] - wrist_t[b, a]
-            d2 += d * d
-        bad = math.sqrt(d2) * 1e3 / wrist_mm
-        if palm_valid[b]:
-            for a in range(3):
-                for k in range(3):
-                    RtR[a, k] = (
-                        P[hand_pt, 0, a] * R_t[b, 0, k] + P[hand_pt, 1, a] * R_t[b, 1, k]
-                        + P[hand_pt, 2, a] * R_t[b, 2, k]
-                    )  # fmt: skip
-            _so3_log(RtR, e)
-            pe = math.degrees(math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])) / palm_deg
-            bad = max(bad, pe)
-        out[b] = bad
+        out[b] = _badness_row(
+            P, wrist_t[b], R_t[b], palm_valid[b], wrist_pt, hand_pt, wrist_mm, palm_deg, RtR, e
+        )  # fmt: skip
     return out
+
+
+# --- one streaming frame -------------------------------------------------------------------------
+@njit(cache=True)
+def _fill_stream_task(  # noqa: C901 - numba kernel: one flat loop nest
+    Cm, t, w, w_ori, R_t, tips, dirs, fvalid, row_w, wrist, elbow, hand_R, arm_valid, palm_valid,
+    head_R, torso_R, head_valid, torso_valid, arm_w, head_w, torso_w, has_neck, has_waist,
+    wrist_pt, elbow_pt,
+):  # noqa: ANN001, ANN202
+    """The fused streaming task of one frame (stack rows: 10 fingers, 2 arms, neck, waist), as
+    :func:`h2h.retarget.retargeter._solve_fused` writes it (``hand_task_rows``, ``fill_arm_task``,
+    ``fill_neck_waist_task``); the fingers' coefficients ``Cm`` are constant (already written)."""
+    P = row_w.shape[2]
+    for j in range(2):
+        for f in range(5):
+            c = 5 * j + f
+            for a in range(3):
+                v = tips[j][0, f, a]
+                t[c, 0, a] = v if math.isfinite(v) else 0.0
+                for p in range(1, P):
+                    v = dirs[j][0, f, p - 1, a]
+                    t[c, p, a] = v if math.isfinite(v) else 0.0
+            on = 1.0 if fvalid[j][0, f] else 0.0
+            for p in range(P):
+                w[c, p] = on * row_w[j, f, p]
+    for j in range(2):
+        c = 10 + j
+        Cm[c, 0, wrist_pt] = 1.0
+        Cm[c, 1, elbow_pt] = 1.0
+        for a in range(3):
+            v = wrist[0, j, a]
+            t[c, 0, a] = v if math.isfinite(v) else 0.0
+            v = elbow[0, j, a]
+            t[c, 1, a] = v if math.isfinite(v) else 0.0
+            for e in range(3):
+                R_t[c, a, e] = hand_R[0, j, a, e]
+        av = 1.0 if arm_valid[0, j] else 0.0
+        w[c, 0] = arm_w[0] * av
+        w[c, 1] = arm_w[1] * av
+        w_ori[c] = arm_w[2] * (1.0 if palm_valid[0, j] else 0.0)
+    for k in range(w.shape[1]):
+        w[12, k] = 0.0
+        w[13, k] = 0.0
+    w_ori[12] = head_w * (1.0 if head_valid[0] else 0.0) * (1.0 if has_neck else 0.0)
+    w_ori[13] = torso_w * (1.0 if torso_valid[0] else 0.0) * (1.0 if has_waist else 0.0)
+    for a in range(3):
+        for e in range(3):
+            R_t[12, a, e] = head_R[0, a, e]
+            R_t[13, a, e] = torso_R[0, a, e]
+
+
+# fmt: off
+@njit(cache=True)
+def stream_frame_kernel(  # noqa: C901 - numba kernel: one flat loop nest, calls would cost in the hot path
+    q_init, all_index, all_valid, lower, upper, lam, T0, T1, T2, zl, link, Tp, jv, jm, jo, nvar, njoint,
+    Cm, t, w, w_ori, R_t, free, tips, dirs, fvalid, row_w, wrist, elbow, hand_R, arm_valid, palm_valid,
+    head_R, torso_R, head_valid, torso_valid, arm_w, head_w, torso_w, has_neck, has_waist,
+    hand_index, body_index, ori, wrist_pt, elbow_pt, mu0, iterations, tol, abs_tol, rtol, kw2, ko2,
+    wrist_mm, palm_deg,
+):  # noqa: ANN001, ANN201
+    # fmt: on
+    """One warm streaming frame of :func:`h2h.retarget.retargeter.solve_stages` in one call:
+    the fused task (:func:`_fill_stream_task`), the LM of its 14 chains (:func:`_lm_one`, as
+    :func:`lm_point_task`), the hands written into ``q``, the wrist stage residual ``E (2,)`` and,
+    where the wrist refinement is skipped (every ``E <= abs_tol``), the arms written into ``q`` and
+    their :func:`arm_badness` (the give-way trigger).
+
+    ``tips, dirs, fvalid``: per side (tuples) the hand targets of the frame; ``row_w (2, 5, P)``
+    the hand task's row weights; ``arm_w = (wrist, elbow, palm)`` weights.
+
+    Returns ``q (1, J)``, ``qa (14, W)`` the chains' solutions, ``skip`` and ``badness (2,)``
+    (NaN unless ``skip``).
+    """
+    B, W = all_index.shape
+    R = Cm.shape[1]
+    M = link.shape[1]
+    m = 3 * R + 3
+    _fill_stream_task(
+        Cm, t, w, w_ori, R_t, tips, dirs, fvalid, row_w, wrist, elbow, hand_R, arm_valid, palm_valid,
+        head_R, torso_R, head_valid, torso_valid, arm_w, head_w, torso_w, has_neck, has_waist,
+        wrist_pt, elbow_pt,
+    )  # fmt: skip
+    q0 = np.empty((B, W))
+    for c in range(B):
+        for k in range(W):
+            q0[c, k] = q_init[all_index[c, k]] if all_valid[c, k] else 0.0
+    work = _lm_work(T0.shape[1], M, m, W)
+    qa = np.empty((B, W))
+    r_arm = np.empty((2, m))
+    q = np.empty(W)
+    r = np.empty(m)
+    for c in range(B):
+        for i in range(W):
+            q[i] = min(max(q0[c, i], lower[c, i]), upper[c, i])
+        _lm_one(
+            c, c, q, lower, upper, q0, lam[c], T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori,
+            w_ori, R_t, free, mu0, iterations, tol, abs_tol, rtol, nvar[c], njoint[c], work, r,
+        )  # fmt: skip
+        qa[c] = q
+        if c == 10 or c == 11:
+            r_arm[c - 10] = r
+    out = q_init.copy().reshape(1, -1)
+    nh = hand_index.shape[1] // 5
+    for j in range(2):
+        for f in range(5):
+            for k in range(nh):
+                ik = hand_index[j, nh * f + k]
+                if ik >= 0:
+                    out[0, ik] = qa[5 * j + f, k]
+    skip = True
+    for j in range(2):
+        E = kw2 * (r_arm[j, 0] ** 2 + r_arm[j, 1] ** 2 + r_arm[j, 2] ** 2) + ko2 * (
+            r_arm[j, m - 3] ** 2 + r_arm[j, m - 2] ** 2 + r_arm[j, m - 1] ** 2
+        )
+        skip = skip and E <= abs_tol
+    bad = np.full(2, np.nan)
+    if not skip:
+        return out, qa, skip, bad
+    nb = body_index.shape[1]
+    for b in range(4):
+        n = 0
+        for k in range(nb):
+            if body_index[b, k] >= 0:
+                n += 1
+        for k in range(n):
+            out[0, body_index[b, k]] = qa[10 + b, k]
+    F, P = work[0], work[1]
+    RtR = np.empty((3, 3))
+    e = np.empty(3)
+    for j in range(2):
+        c = 10 + j
+        _chain_fk_n(c, qa[c], T0, T1, T2, jv, jm, jo, F, njoint[c])
+        _points(c, F, link, Tp, P)
+        bad[j] = _badness_row(
+            P, wrist[0, j], hand_R[0, j], palm_valid[0, j], wrist_pt, ori, wrist_mm, palm_deg, RtR, e
+        )
+    return out, qa, skip, bad
 
 
 # --- guard -------------------------------------------------------------------------------------

@@ -68,6 +68,7 @@ from h2h.retarget.stages.hand import (
     at_position_limit,
     fill_hand_task,
     hand_coefficients,
+    hand_row_weights,
     hand_seed,
     hand_task_rows,
     keep_aperture,
@@ -387,6 +388,50 @@ def _solve_fused(
     return q, qa[:, 10:, : model.body_index.shape[1]].copy(), E
 
 
+def _solve_stream_frame(
+    model: RobotModel,
+    tg: BodyTargets,
+    q_init: np.ndarray,
+    config: RetargetConfig,
+    stacks: _Stacks,
+    iterations: int,
+) -> tuple[SolveResult, np.ndarray | None]:
+    """:func:`solve_stages` of one warm streaming frame (``q_init (1, J)``) in one compiled call
+    (:func:`h2h.retarget.fast.stream_frame_kernel`: the fused task, its LM and the wrist-stage
+    skip test; the same operations as :func:`_solve_fused`, bit for bit). Also returns each arm's
+    :func:`_arm_badness` ``(1, 2)`` where the kernel has it (the wrist refinement was skipped),
+    else ``None``. Without the kernels, :func:`solve_stages` (the reference path)."""
+    if not fast.enabled():
+        sol = solve_stages(
+            model, tg, q_init, config, stacks, iterations, iterations, warm=True, aperture=False
+        )  # fmt: skip
+        return sol, None
+    st, task = stacks.all, stacks.fused_task
+    hw, nw, aw = config.hand, config.neck_waist, config.arm
+    key = (hw.lam, aw.lam, nw.lam)
+    if key not in stacks.all_lam:
+        stacks.all_lam[key] = np.tile([key[0]] * 10 + [key[1]] * 2 + [key[2]] * 2, stacks.T).astype(float)
+    row_w = np.stack([hand_row_weights(h, hw) for h in model.hands])  # (2, 5, P)
+    kw = config.wrist.wrist / aw.wrist if aw.wrist > 0 else 0.0
+    ko = config.wrist.palm / aw.palm if aw.palm > 0 else 0.0
+    h0, h1 = tg.hands
+    q, qa, skip, bad = fast.stream_frame_kernel(
+        np.ascontiguousarray(q_init[0], dtype=float), stacks.all_index, stacks.all_valid, st.lower, st.upper,
+        stacks.all_lam[key], st.chain_T0, st.chain_T1, st.chain_T2, st.chain_z, st.chain_link,
+        st.chain_T_point, st.chain_var, st.chain_mult, st.chain_off, st.chain_nvar, st.chain_njoint,
+        task.C, task.t, task.w, task.w_ori, task.R_target, task.free, (h0.tip, h1.tip), (h0.dirs, h1.dirs),
+        (h0.valid, h1.valid), row_w, tg.wrist, tg.elbow, tg.hand_R, tg.arm_valid, tg.palm_valid, tg.head_R,
+        tg.torso_R, tg.head_valid, tg.torso_valid, np.array([aw.wrist, aw.elbow, aw.palm]), float(nw.head),
+        float(nw.torso), bool(model.has_neck), bool(model.body_chains[3].n > 0), model.hand_index,
+        model.body_index, HAND, WRIST, ELBOW, 1e-4, int(iterations), 1e-7, float(config.tolerance_m**2), 1e-3,
+        float(kw**2), float(ko**2), float(config.wrist_degraded_mm), float(config.orientation_degraded_deg),
+    )  # fmt: skip
+    if skip:
+        return SolveResult(q, np.zeros((1, 2), bool)), bad[None]
+    qb = qa[None, 10:, : model.body_index.shape[1]].copy()  # (1, 4, nb)
+    return _refine_wrists(model, tg, q, qb, config, stacks), None
+
+
 def _refine_wrists(
     model: RobotModel,
     tg: BodyTargets,
@@ -581,10 +626,12 @@ def _give_way(
     config: RetargetConfig,
     stacks: list[ChainStack] | None = None,
     tips: FingertipTargets | None = None,
+    badness: np.ndarray | None = None,
 ) -> np.ndarray:
     """:func:`give_way` on the frames whose arm misses the wrist or palm (or, with ``tips``, a
     fingertip) by over ``config.give_way.trigger`` of its threshold. ``stacks``: per arm, a
-    prebuilt ``ChainStack([arm], repeat=T)`` (streaming reuses them).
+    prebuilt ``ChainStack([arm], repeat=T)`` (streaming reuses them). ``badness (T, 2)``: the
+    arms' :func:`_arm_badness` at ``q`` when already known (without ``tips``).
 
     Returns ``badness (T, 2)``: :func:`_arm_badness` of each arm after the give-way."""
     T = q.shape[0]
@@ -592,7 +639,10 @@ def _give_way(
     out = np.empty((T, 2))
     for j in range(2):
         stack = stacks[j] if stacks is not None else ChainStack([model.body_chains[j]], repeat=T)
-        bad = _arm_badness(stack, q[:, model.body_joints(j)], tg, every, j, config, tips)
+        if badness is not None:
+            bad = badness[:, j].copy()
+        else:
+            bad = _arm_badness(stack, q[:, model.body_joints(j)], tg, every, j, config, tips)
         frames = np.flatnonzero((bad > config.give_way.trigger) & tg.arm_valid[:, j] & tg.torso_valid)
         if len(frames):
             sub = bad[frames]
@@ -1246,20 +1296,18 @@ class Retargeter:
         if warm and self._q_prev2 is not None:  # constant-velocity prediction as the warm start
             q_init = np.clip(2.0 * self._q_prev - self._q_prev2, m.lower, m.upper)[None]
         if tg.torso_valid[0]:
-            sol = solve_stages(
-                m,
-                tg,
-                q_init,
-                cfg,
-                self._stacks,
-                cfg.stream_hand_iterations if warm else cfg.hand.iterations,
-                cfg.stream_body_iterations if warm else cfg.body_iterations,
-                warm=warm,
-                aperture=False,
-            )
+            bad = None
+            if warm:
+                iterations = max(cfg.stream_hand_iterations, cfg.stream_body_iterations)
+                sol, bad = _solve_stream_frame(m, tg, q_init, cfg, self._stacks, iterations)
+            else:
+                sol = solve_stages(
+                    m, tg, q_init, cfg, self._stacks, cfg.hand.iterations, cfg.body_iterations, warm=False,
+                    aperture=False,
+                )  # fmt: skip
             q, acc = sol.q, sol.wrist_accepted
             if cfg.give_way.enabled:
-                bad = _give_way(m, tg, q, cfg, self._arm_stacks)
+                bad = _give_way(m, tg, q, cfg, self._arm_stacks, badness=bad)
                 if warm:
                     self._reseed_arms(tg, q, bad[0])
             # parts without targets hold the previous solution

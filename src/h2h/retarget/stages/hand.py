@@ -533,7 +533,13 @@ def hand_task_rows(
     t[:, :, 0] = targets.tip
     t[:, :, 1:] = targets.dirs
     w = np.where(targets.valid, 1.0, 0.0)[..., None]  # (T, 5, 1)
-    return np.where(np.isfinite(t), t, 0.0), w * _row_weights(model.seg_valid, weights.tip, weights.direction)
+    return np.where(np.isfinite(t), t, 0.0), w * hand_row_weights(model, weights)
+
+
+def hand_row_weights(model: HandModel, weights: HandWeights) -> np.ndarray:
+    """``(5, P)`` read-only row weights of ``model``'s hand task (tip row, then segment rows) for
+    a finger with targets (:func:`hand_task_rows` zeroes the rows of fingers without)."""
+    return _row_weights(model.seg_valid, weights.tip, weights.direction)
 
 
 @functools.lru_cache(maxsize=32)
