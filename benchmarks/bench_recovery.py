@@ -146,6 +146,7 @@ def bench_real(data: Path, workers: int, frames: int | None) -> dict:
         "loo_wrists_px_by_source": s["loo_wrists_px_by_source"],
         "loo_reprojection_px_per_keypoint": s.get("loo_reprojection_px_per_keypoint"),
         "model": s.get("model"),
+        "hand_redetection": s.get("hand_redetection"),
         "left_right_swapped_fraction": s.get("left_right_swapped_fraction"),
         "per_keypoint_triangulation_no_model": {
             "loo_reprojection_px": per_keypoint["loo_reprojection_px"],
@@ -174,8 +175,9 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
     (a fresh MediaPipe pose backend with its hand stage, no segmentation, whole frames: pose +
     hands and nothing else); ``detect_view`` on the same decoded frames (tracking, crops, mask,
     detectors); then ``recover_from_views`` with the default config (articulated fit included,
-    no LOO evaluation). MediaPipe is imported and one backend built and closed before timing, so
-    neither side pays the one-off import.
+    no LOO evaluation) and the second hand-detection pass of ``recover_session`` (re-decoding the
+    views it searches, the hand landmark model, the refit: ``redetect_and_refit``). MediaPipe is
+    imported and one backend built and closed before timing, so neither side pays the one-off import.
     """
     import itertools
 
@@ -184,7 +186,8 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
     from h2h.perception.detect import detect_view
     from h2h.perception.registry import backend_options, make_backend
     from h2h.recovery.config import RecoveryConfig
-    from h2h.recovery.pipeline import DECODE_THREADS, recover_from_views
+    from h2h.recovery.pipeline import DECODE_THREADS, recover_from_views, redetect_and_refit
+    from h2h.recovery.redetect import video_hand_finder
 
     root = data / "pose2sim-single"
     calib = pose2sim_calibration(root)
@@ -212,16 +215,26 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
         t = time.process_time()
         views[name] = detect_view(iter(decoded), name, (info.width, info.height), pcfg)
         cpu["detect_view"] += time.process_time() - t
+    config = RecoveryConfig()
     t = time.process_time()
-    rec = recover_from_views(views, calib, RecoveryConfig(), evaluate=False)
+    rec = recover_from_views(views, calib, config, evaluate=False)
     cpu["recovery"] += time.process_time() - t
-    all_s = cpu["decode"] + cpu["detect_view"] + cpu["recovery"]
+    # the second hand-detection pass of recover_session (re-decode, landmark model, refit), counted too
+    t = time.process_time()
+    find = video_hand_finder({n: root / "videos" / f"{n}.mp4" for n in calib.names})
+    rec, _, redetection = redetect_and_refit(rec, views, calib, config, find)
+    cpu["hand_redetection"] = time.process_time() - t
+    all_s = cpu["decode"] + cpu["detect_view"] + cpu["recovery"] + cpu["hand_redetection"]
     ms = {k: 1e3 * v / n_frames for k, v in cpu.items()}
     return {
         "exo_view_frames": n_frames,
         "cpu_ms_per_exo_view_frame": ms,
         "ratio_all_over_bare_detectors": all_s / cpu["bare_detectors"],
         "ratio_without_recovery": (cpu["decode"] + cpu["detect_view"]) / cpu["bare_detectors"],
+        "ratio_without_hand_redetection": (all_s - cpu["hand_redetection"]) / cpu["bare_detectors"],
+        "hand_redetection": {k: redetection.get(k) for k in (
+            "hands_unseen", "view_frames_searched", "detections_accepted", "hands_recovered", "refitted",
+            "cpu_s_search", "cpu_s")},
         "target_ratio": 1.15,
         "model_iterations": rec.summary["model"]["iterations"] if rec.summary.get("model") else None,
         "loadavg_before_after": [load0, os.getloadavg()],

@@ -229,6 +229,39 @@ def decode_all(path: str | os.PathLike, threads: int = 0) -> int:
     return n
 
 
+def decode_frames(path: str | os.PathLike, indices, threads: int = 1) -> Iterator[tuple[int, np.ndarray]]:
+    """Decode in order up to the last of ``indices`` (decode order, as :class:`VideoReader`
+    counts them) and yield ``(index, rgb)`` for those frames only; the others are decoded but
+    never converted to RGB (the conversion is ~40 % of a 1080x1920 frame's decode CPU).
+
+    Raises:
+        VideoError: the file does not decode, or ends before the last requested frame.
+    """
+    import av
+
+    wanted = sorted({int(i) for i in indices})
+    if not wanted:
+        return
+    container = _open(path)
+    n, k = 0, 0
+    try:
+        s = container.streams.video[0]
+        if threads:
+            s.codec_context.thread_count = threads
+        for frame in container.decode(s):
+            if n == wanted[k]:
+                yield n, frame.to_ndarray(format="rgb24", threads=threads)
+                k += 1
+                if k == len(wanted):
+                    return
+            n += 1
+    except (av.FFmpegError, ValueError) as exc:
+        raise VideoError(f"{path}: decoding failed at frame {n} ({exc})") from exc
+    finally:
+        container.close()
+    raise VideoError(f"{path}: the video has {n} frames; frame {wanted[k]} was asked for")
+
+
 def timestamps(path: str | os.PathLike) -> np.ndarray:
     """(N,) presentation times [s] of every frame, relative to the stream start.
 

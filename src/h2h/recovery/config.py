@@ -71,6 +71,13 @@ class RecoveryConfig:
         fit: options of the model fit (:class:`h2h.recovery.model_fit.FitConfig`).
         max_view_residual_px: the fit fails (RecoveryError) when a view's median reprojection error
             exceeds this [px]: the model cannot explain the views (e.g. a wrong calibration).
+        redetect_hands: in :func:`h2h.recovery.pipeline.recover_session` (body captures with the
+            model fit), look again for each hand no view detected on a frame: the hand landmark
+            model on the box the fitted 3D hand predicts in each view; accepted detections enter a
+            second fit (:mod:`h2h.recovery.redetect`).
+        redetect_max_palm_error: the re-detection's gate: the median distance of a detected
+            palm's points (wrist and four MCPs) from the model's projection, at most this many palm
+            lengths (the palm's length at its depth in that view).
         output_fps: output rate [Hz] (None: the session's, else the ego / first exo rate).
         tolerance_s: frame-time tolerance of the alignment [s] (None: half an output period).
     """
@@ -96,6 +103,8 @@ class RecoveryConfig:
     model_fit: bool = True
     fit: FitConfig = field(default_factory=FitConfig)
     max_view_residual_px: float = 25.0
+    redetect_hands: bool = True
+    redetect_max_palm_error: float = 0.5
     output_fps: float | None = None
     tolerance_s: float | None = None
 

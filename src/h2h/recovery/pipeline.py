@@ -78,6 +78,7 @@ from h2h.recovery.laterality import resolve_left_right, swap_sides
 from h2h.recovery.model_stage import check_explained, fit_stage, hand_chirality_mm, model_extras
 from h2h.recovery.monocular import place_monocular
 from h2h.recovery.overlay import write_overlay
+from h2h.recovery.redetect import Finder, redetect_hands, video_hand_finder
 from h2h.recovery.refine import refine_extrinsics
 from h2h.recovery.stack import Recovery, RecoveryResult, ViewStack, stack_views, wrist_from_hand
 from h2h.recovery.sync import estimate_time_offsets
@@ -384,16 +385,63 @@ def recover_from_views(  # noqa: C901 - steps 1-6 in order, each a helper call; 
                                      "note": "offsets minimise the LOO arm error: LOO below is fitted"}
     summary["extrinsic_refinement"] = _refinement_summary(names, refinement, refine_note)
     summary["timing_ms"] = {"triangulate_filter": 1e3 * t_reconstruct}
+    out = Recovery(skel, cameras, stack, rec["lengths"], summary, cameras_given, body_stack,
+                   refined=refinement is not None)
     if evaluate:
-        t0 = time.perf_counter()
-        tri_pos = np.where(used.any(0)[..., None], pos, np.nan)  # monocular points have no reprojection
-        summary["reprojection_px"] = reprojection_by_part(cameras, tri_pos, stack.uv_px, stack.confidence,
-                                                          rec["views_used"])
-        summary.update(_evaluate_loo(cameras_given, stack, config, refinement is not None, body_stack))
-        if config.subject == "hands" and model is not None:
-            summary["fingertip_reprojection_px_view_dropped"] = _fingertips_dropped(cameras, stack, config)
-        summary["timing_ms"]["evaluation"] = 1e3 * (time.perf_counter() - t0)
-    return Recovery(skel, cameras, stack, rec["lengths"], summary)
+        evaluate_recovery(out, config)
+    return out
+
+
+def evaluate_recovery(rec: Recovery, config: RecoveryConfig) -> None:
+    """Add the reprojection and leave-one-view-out errors to ``rec.summary`` (in place).
+
+    What ``recover_from_views(..., evaluate=True)`` does at its end; separate so that a caller
+    that may fit again (:func:`redetect_and_refit`) evaluates only the recovery it keeps.
+    """
+    t0 = time.perf_counter()
+    sk, cameras, stack, summary = rec.skeleton, rec.cameras, rec.stack, rec.summary
+    C = len(cameras)
+    used = ((sk.views_used[None] >> np.arange(C, dtype=np.uint32)[:, None, None]) & 1) > 0
+    used &= ~sk.extra["monocular"][None]
+    tri_pos = np.where(used.any(0)[..., None], sk.positions_m, np.nan)  # monocular: no reprojection
+    summary["reprojection_px"] = reprojection_by_part(cameras, tri_pos, stack.uv_px, stack.confidence,
+                                                      sk.views_used)
+    summary.update(_evaluate_loo(rec.cameras_given or cameras, stack, config, rec.refined, rec.refine_stack))
+    if config.subject == "hands" and summary.get("model") is not None:
+        summary["fingertip_reprojection_px_view_dropped"] = _fingertips_dropped(cameras, stack, config)
+    summary["timing_ms"]["evaluation"] = 1e3 * (time.perf_counter() - t0)
+
+
+def redetect_and_refit(
+    rec: Recovery,
+    views: Mapping[str, ViewKeypoints],
+    calibration: Calibration,
+    config: RecoveryConfig,
+    find: Finder,
+    offsets_s: Mapping[str, float] | None = None,
+    ego_timestamps_s: np.ndarray | None = None,
+    source: str = "recovered",
+) -> tuple[Recovery, dict[str, ViewKeypoints], dict[str, Any]]:
+    """The second hand-detection pass (:mod:`h2h.recovery.redetect`) and, when it found hands,
+    the recovery fitted again on the views with them: ``(recovery, views, report)``.
+
+    Not evaluated (call :func:`evaluate_recovery` on the result); ``report`` also goes to
+    ``summary["hand_redetection"]``.
+    """
+    cpu0 = time.process_time()
+    new_views, _, report = redetect_hands(rec, views, find, config.redetect_max_palm_error)
+    report["refitted"] = report["detections_accepted"] > 0
+    if report["refitted"]:
+        rec = recover_from_views(new_views, calibration, config, offsets_s, ego_timestamps_s, evaluate=False,
+                                 source=source)
+    report["frames_model_filled_any_after"] = (rec.summary.get("model") or {}).get("frames_model_filled_any")
+    report["cpu_s"] = time.process_time() - cpu0
+    report["note"] = (
+        "hands no view saw were looked for again with the hand landmark model on boxes the fitted 3D hand "
+        "predicts in each view; a detection is kept only when its palm reprojects within "
+        f"{config.redetect_max_palm_error} palm lengths of the model's; then the model is refitted")
+    rec.summary["hand_redetection"] = report
+    return rec, dict(new_views), report
 
 
 def _model_summary(model: dict[str, Any], names: Sequence[str], T: int) -> dict[str, Any]:
@@ -804,7 +852,14 @@ def recover_session(
         offsets["ego"] = session.ego.offset_s
     note("triangulate", 0, 1)
     t1 = time.perf_counter()
-    rec = recover_from_views(views, calibration, config, offsets, ego_ts)
+    second_pass = config.redetect_hands and config.model_fit and config.subject == "body"
+    rec = recover_from_views(views, calibration, config, offsets, ego_ts, evaluate=not second_pass)
+    if second_pass:
+        finder_stats: dict[str, float] = {}
+        find = video_hand_finder({c: session.exo_stream(c).path for c in cams}, stats=finder_stats)
+        rec, views, report = redetect_and_refit(rec, views, calibration, config, find, offsets, ego_ts)
+        report.update(finder_stats)
+        evaluate_recovery(rec, config)
     t_recover = time.perf_counter() - t1
     note("triangulate", 1, 1)
     rec.skeleton.session_sha256 = session_fingerprint(session)  # export checks its labels against it

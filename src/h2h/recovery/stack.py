@@ -38,6 +38,10 @@ class Recovery:
     stack: ViewStack
     bone_lengths_m: np.ndarray  # (B,)
     summary: dict[str, Any] = field(default_factory=dict)
+    # what :func:`h2h.recovery.pipeline.evaluate_recovery` needs besides the above
+    cameras_given: list[CameraCalibration] | None = None  # before the rotation refinement
+    refine_stack: ViewStack | None = None  # the observations the refinement fitted
+    refined: bool = False
 
 
 @dataclass

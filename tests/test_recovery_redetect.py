@@ -1,0 +1,172 @@
+"""The second hand-detection pass (:mod:`h2h.recovery.redetect`).
+
+SYNTHETIC captures recreate the failure seen on pose2sim-single: on a few frames the first pass
+finds a hand in none of the views, so the fit can only place it (model-filled). The finders here
+stand in for the detector with the synthetic ground truth (the right hand), or with a wrong hand
+(the other one), so the gate and the refit are tested on known answers. The hand landmark model
+itself is checked on a real frame against MediaPipe Hands (skipped without the shared data).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from h2h.artifacts import hand_slice
+from h2h.recovery.config import RecoveryConfig
+from h2h.recovery.laterality import swap_sides
+from h2h.recovery.pipeline import recover_from_views, redetect_and_refit
+from h2h.recovery.redetect import HandCandidate, insert_detections, missing_hand_requests
+from h2h.synthetic.capture import make_synthetic_capture
+
+GAP = (20, 21, 22)  # frames where no view sees the right hand (SYNTHETIC)
+RIGHT = hand_slice("right")
+SWAPPED_VIEW = "synthetic_cam1"  # its detector swaps left and right on every frame (a view from behind)
+
+
+def _swap_view(v):
+    sw = np.ones((1, v.num_frames), bool)
+    return dataclasses.replace(v, uv_px=swap_sides(v.uv_px[None], sw)[0],
+                               confidence=swap_sides(v.confidence[None], sw)[0],
+                               world_landmarks_m=swap_sides(v.world_landmarks_m[None], sw)[0])
+
+
+@pytest.fixture(scope="module")
+def gap_capture():
+    """SYNTHETIC 4-view grasp; the right hand unseen by every view on GAP; one view's labels swapped."""
+    cap = make_synthetic_capture("grasp", seconds=1.5, fps=30.0, num_cameras=4, noise_px=2.0, seed=3,
+                                 hand_dropout=0.0)
+    views = {}
+    for name, v in cap.keypoints_2d.items():
+        uv, conf = v.uv_px.copy(), v.confidence.copy()
+        uv[list(GAP), RIGHT] = np.nan
+        conf[list(GAP), RIGHT] = 0.0
+        v = dataclasses.replace(v, uv_px=uv, confidence=conf)
+        views[name] = _swap_view(v) if name == SWAPPED_VIEW else v
+    assert SWAPPED_VIEW in views
+    rec = recover_from_views(views, cap.calibration, RecoveryConfig(), evaluate=False, source="synthetic")
+    return cap, views, rec
+
+
+def _truth_finder(cap, side="right", noise_px=1.0):
+    """A SYNTHETIC detector: the ground-truth hand of ``side`` projected into the view, with noise."""
+    rng = np.random.default_rng(0)
+
+    def find(requests, accept):
+        out = []
+        for r in requests:
+            X = cap.skeleton_gt.positions_m[r.t, hand_slice(side)]
+            uv = cap.calibration[r.camera].project(X) + rng.normal(0.0, noise_px, (21, 2))
+            out.append(HandCandidate(uv, np.full((21, 3), np.nan), 0.9) if accept(r, uv) else None)
+        return out
+
+    return find
+
+
+def test_requests_cover_the_unseen_hand_in_every_view(gap_capture):
+    cap, views, rec = gap_capture
+    filled = rec.skeleton.extra["model_filled"]
+    assert filled[list(GAP), RIGHT.start + 1:RIGHT.stop].all()  # the failure: placed by the model only
+    reqs = missing_hand_requests(rec, views)
+    assert {(r.t, r.side) for r in reqs} == {(t, "right") for t in GAP}
+    assert len(reqs) == len(GAP) * len(views)
+    for r in reqs:  # the view's own label: swapped in the swapped view only
+        assert r.slot == ("left" if r.camera == SWAPPED_VIEW else "right")
+        truth = cap.calibration[r.camera].project(cap.skeleton_gt.positions_m[r.t, RIGHT])
+        # the model's palm is where the hand is (well within the gate of 0.5 palm lengths)
+        assert np.median(np.linalg.norm(r.uv_pred_px[[0, 5, 9, 13, 17]] - truth[[0, 5, 9, 13, 17]], axis=1)) \
+            < 0.25 * r.palm_px
+
+
+def test_redetected_hands_are_fitted_and_no_longer_model_filled(gap_capture):
+    cap, views, rec = gap_capture
+    cfg = RecoveryConfig()
+    rec2, views2, rep = redetect_and_refit(rec, views, cap.calibration, cfg, _truth_finder(cap),
+                                           source="synthetic")
+    assert rep["detections_accepted"] == len(GAP) * len(views) and rep["refitted"]
+    assert rep["frames_still_unseen"]["right"] == []
+    f2 = rec2.skeleton.extra["model_filled"]
+    assert not f2[:, RIGHT].any()
+    # written into the view's own slot (the swapped view: its "left"), and marked
+    sw = views2[SWAPPED_VIEW]
+    assert (sw.confidence[list(GAP), hand_slice("left")] > 0).all()
+    assert sw.extra["hand_redetected"][list(GAP)].tolist() == [[True, False]] * len(GAP)
+    # the hand on the gap is now measured, not guessed: closer to the truth than the model's fill
+    gt = cap.skeleton_gt.positions_m[list(GAP), RIGHT]
+    before = np.linalg.norm(rec.skeleton.positions_m[list(GAP), RIGHT] - gt, axis=-1).mean()
+    after = np.linalg.norm(rec2.skeleton.positions_m[list(GAP), RIGHT] - gt, axis=-1).mean()
+    assert after < 0.6 * before and after < 0.01, (before, after)
+
+
+def test_a_wrong_hand_is_not_taken(gap_capture):
+    cap, views, rec = gap_capture
+    rec2, views2, rep = redetect_and_refit(rec, views, cap.calibration, RecoveryConfig(),
+                                           _truth_finder(cap, side="left"), source="synthetic")
+    assert rep["detections_accepted"] == 0 and not rep["refitted"]
+    assert rec2 is rec and all(views2[n] is views[n] for n in views)
+    assert rep["frames_still_unseen"]["right"] == list(GAP)
+
+
+def test_insert_detections_leaves_other_rows_and_views_alone(gap_capture):
+    cap, views, rec = gap_capture
+    reqs = missing_hand_requests(rec, views)[:1]
+    uv = reqs[0].uv_pred_px + 1.0
+    world = np.zeros((21, 3)) + np.arange(21)[:, None] * 0.01
+    out = insert_detections(views, reqs, [HandCandidate(uv, world, 0.7)])
+    name, row, sl = reqs[0].camera, reqs[0].row, hand_slice(reqs[0].slot)
+    np.testing.assert_allclose(out[name].uv_px[row, sl], uv, atol=1e-4)
+    assert np.allclose(out[name].confidence[row, sl], 0.7)
+    wrist = out[name].world_landmarks_m[row, sl][0]
+    np.testing.assert_allclose(out[name].world_landmarks_m[row, sl] - wrist, world - world[0], atol=1e-6)
+    changed = np.zeros(out[name].num_frames, bool)
+    changed[row] = True
+    np.testing.assert_array_equal(out[name].uv_px[~changed], views[name].uv_px[~changed])
+    assert all(out[n] is views[n] for n in views if n != name)
+
+
+def _shared_video(name: str):
+    from pathlib import Path
+
+    p = Path(__file__).resolve().parents[1] / ".." / ".." / "shared" / "data" / name
+    if not p.is_file():
+        pytest.skip(f"shared data not found: {p}")
+    return p
+
+
+@pytest.mark.parametrize("quarter_turns", [0, 1])
+def test_landmark_model_on_a_box_agrees_with_mediapipe_hands(quarter_turns):
+    """Real frame (handpose3d-stereo cam0, frame 20): MediaPipe Hands (palm detector + landmarks)
+    finds the hand; the landmark model alone on the box built from those landmarks puts them back
+    in place (measured: 1.7-2.8 px, palm ~87 px), also with the image turned by 90 degrees (the
+    box's rotation)."""
+    import mediapipe as mp
+
+    from h2h.capture.video import decode_frames
+    from h2h.perception.hand_landmarks import HandLandmarkModel, hand_box_from_keypoints
+    from h2h.perception.mediapipe_backend import _hand_indices, _landmarks_array
+
+    _, rgb = next(decode_frames(_shared_video("handpose3d-stereo/videos/cam0.mp4"), [20]))
+    rgb = np.ascontiguousarray(np.rot90(rgb, quarter_turns))
+    H, W = rgb.shape[:2]
+    with mp.solutions.hands.Hands(static_image_mode=True, max_num_hands=1, model_complexity=1) as hands:
+        res = hands.process(rgb)
+    assert res.multi_hand_landmarks, "MediaPipe Hands found no hand on the test frame"
+    ref = _landmarks_array(res.multi_hand_landmarks[0].landmark)[_hand_indices(), :2] * [W, H]  # (21, 2) px
+    model = HandLandmarkModel(model_complexity=1)
+    try:
+        hit = model.detect(rgb, hand_box_from_keypoints(ref))
+        miss = model.detect(rgb, hand_box_from_keypoints(ref + [0.45 * W, 0.0] if ref[0, 0] < W / 2
+                                                         else ref - [0.45 * W, 0.0]))
+    finally:
+        model.close()
+    assert hit is not None
+    uv, world, score = hit
+    palm_px = np.linalg.norm(ref[9] - ref[0])
+    assert np.median(np.linalg.norm(uv - ref, axis=1)) < 0.15 * palm_px
+    assert np.isfinite(world).all() and 0.05 < np.linalg.norm(world[9] - world[0]) < 0.15  # metres
+    assert 0.0 < score <= 1.0
+    # a box over an empty part of the frame: either nothing, or nothing near the real hand's place
+    if miss is not None:
+        assert np.median(np.linalg.norm(miss[0] - ref, axis=1)) > 2 * palm_px
