@@ -379,6 +379,7 @@ def fit_model(
     focal: np.ndarray,
     fps: float,
     config: FitConfig | None = None,
+    g_prior: np.ndarray | None = None,
 ) -> ModelFit:
     """Levenberg-Marquardt with IRLS (see the module docstring).
 
@@ -388,6 +389,8 @@ def fit_model(
         weights: (C, T, K) detector confidences (0 = not observed).
         Rt: (C, 3, 4) world -> camera; focal: (C,) px.
         fps: frame rate [Hz] (scales the temporal prior).
+        g_prior: centre of the weak prior on ``g`` (default ``g0``); a warm start from an earlier
+            fit passes the cold initialisation's values here, so the objective stays the same.
     """
     cfg = config or FitConfig()
     prob = _Problem(
@@ -398,7 +401,7 @@ def fit_model(
         focal,
         fps,
         cfg,
-        np.asarray(g0, float).copy(),
+        np.asarray(g0 if g_prior is None else g_prior, float).copy(),
     )
     theta = np.clip(np.asarray(theta0, float), prob.lo, prob.hi)
     g = np.asarray(g0, float).copy()

@@ -83,6 +83,7 @@ def fit_stage(
     config: FitConfig | None = None,
     hand_wrist_replaces_body_wrist: bool = True,
     max_gap: int = 5,
+    warm: ModelFit | None = None,
 ) -> dict[str, Any]:
     """Fit the model to the views and return the reconstruction fields (see the module docstring).
 
@@ -98,6 +99,9 @@ def fit_stage(
             dropped, so the one wrist point is not observed twice.
         max_gap: a part (the body, a hand) that no view observes at all for more than this many
             consecutive frames is left invalid there (the model would only extrapolate).
+        warm: an earlier fit of the same clip with the same layout (e.g. before a few observations
+            were added): the solve starts from its parameters instead of the triangulation's
+            (same objective: the prior on ``g`` stays centred on the triangulation's values).
 
     Returns:
         ``positions``, ``valid``, ``confidence``, ``views_used``, ``model_filled``, ``num_views``
@@ -119,7 +123,9 @@ def fit_stage(
     Rt, focal = camera_arrays(cameras)
     xy = undistort_views(cameras, uv_px)
     theta0, g0 = initial_parameters(layout, init_positions_m, init_valid)
-    fit = fit_model(layout, theta0, g0, xy, w, Rt, focal, fps, config)
+    same = warm is not None and warm.layout == layout and warm.theta.shape == theta0.shape
+    start = (warm.theta, warm.g) if same else (theta0, g0)
+    fit = fit_model(layout, *start, xy, w, Rt, focal, fps, config, g_prior=g0)
     modelled = layout.modelled
     obs = _observed(w, layout) & modelled[None, None]
     kept = obs & (np.nan_to_num(_share_wrist(fit.robust_weight, layout)) >= 0.5)

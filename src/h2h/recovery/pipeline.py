@@ -98,8 +98,9 @@ def _triangulate_stack(cameras: Sequence[CameraCalibration], stack: ViewStack, c
 
 
 def _reconstruct(cameras: Sequence[CameraCalibration], stack: ViewStack, config: RecoveryConfig,
-                 use: Sequence[int] | None = None) -> dict[str, np.ndarray]:
-    """Steps 2-5 of the module docstring on the views ``use`` (indices into ``cameras``)."""
+                 use: Sequence[int] | None = None, warm: Any = None) -> dict[str, np.ndarray]:
+    """Steps 2-5 of the module docstring on the views ``use`` (indices into ``cameras``);
+    ``warm``: an earlier :class:`~h2h.recovery.model_fit.ModelFit` to start the model fit from."""
     use = list(range(len(cameras))) if use is None else list(use)
     tri = _triangulate_stack(cameras, stack, config, use)
     T, K = tri.valid.shape
@@ -184,15 +185,15 @@ def _reconstruct(cameras: Sequence[CameraCalibration], stack: ViewStack, config:
     out = dict(positions=pos, valid=valid, confidence=conf, views_used=bits, filled=filled,
                monocular_kp=mono_kp, monocular_frame=mono_frame, lengths=lengths, model=None)
     if config.model_fit and config.smooth:
-        out.update(_model(cameras, stack, config, use, pos, valid))
+        out.update(_model(cameras, stack, config, use, pos, valid, warm))
     return out
 
 
 def _model(cameras: Sequence[CameraCalibration], stack: ViewStack, config: RecoveryConfig, use: list[int],
-           pos: np.ndarray, valid: np.ndarray) -> dict[str, Any]:
+           pos: np.ndarray, valid: np.ndarray, warm: Any = None) -> dict[str, Any]:
     """The articulated fit on the views ``use``, as reconstruction fields (bit order: all cameras)."""
     st = fit_stage([cameras[c] for c in use], stack.uv_px[use], stack.confidence[use], stack.fps, pos, valid,
-                   config.subject, config.fit, config.wrist_from_hand, config.max_gap)
+                   config.subject, config.fit, config.wrist_from_hand, config.max_gap, warm)
     bits = np.zeros(st["views_used"].shape, np.uint32)
     for j, c in enumerate(use):
         bits |= ((st["views_used"] >> np.uint32(j)) & np.uint32(1)) << np.uint32(c)
@@ -270,6 +271,7 @@ def recover_from_views(  # noqa: C901 - steps 1-6 in order, each a helper call; 
     ego_timestamps_s: np.ndarray | None = None,
     evaluate: bool = True,
     source: str = "recovered",
+    previous: Recovery | None = None,
 ) -> Recovery:
     """3D skeleton from per-view 2D keypoints (steps 1-6 of the module docstring).
 
@@ -282,6 +284,10 @@ def recover_from_views(  # noqa: C901 - steps 1-6 in order, each a helper call; 
             and ``ego_frame_index`` is filled.
         evaluate: also compute reprojection and leave-one-view-out errors per body part.
         source: the skeleton's ``source`` field (``"synthetic"`` for synthetic inputs).
+        previous: a recovery of the same clip from these views less a few observations (the
+            second hand-detection pass): its refined camera rotations are kept, not refined again,
+            and its model fit is the starting point of this one (the LOO evaluation still refines
+            per fold and fits from scratch).
 
     Returns:
         :class:`Recovery` (``skeleton``, ``summary`` with ``reprojection_px`` /
@@ -334,11 +340,14 @@ def recover_from_views(  # noqa: C901 - steps 1-6 in order, each a helper call; 
     T = stack.t_out.size
     cameras_given = cameras
     refinement, refine_note = None, "off"
-    if config.refine_extrinsics and len(cameras) >= 3:
+    refined = False
+    if previous is not None:  # its rotations (refined on nearly the same observations)
+        cameras, refined = previous.cameras, previous.refined
+    elif config.refine_extrinsics and len(cameras) >= 3:
         refinement, refine_note = _refine(cameras, body_stack, config)
         if refinement is not None:
-            cameras = refinement.cameras
-    rec = _reconstruct(cameras, stack, config)
+            cameras, refined = refinement.cameras, True
+    rec = _reconstruct(cameras, stack, config, warm=previous.fit if previous is not None else None)
     t_reconstruct = time.perf_counter() - t0
     model = rec["model"]
     if model is not None:
@@ -383,10 +392,11 @@ def recover_from_views(  # noqa: C901 - steps 1-6 in order, each a helper call; 
         summary["estimated_offsets_s"] = estimated.offsets_s
         summary["offset_cost_px"] = {"estimated": estimated.cost_px, "unshifted": estimated.cost_unshifted_px,
                                      "note": "offsets minimise the LOO arm error: LOO below is fitted"}
-    summary["extrinsic_refinement"] = _refinement_summary(names, refinement, refine_note)
+    summary["extrinsic_refinement"] = (previous.summary["extrinsic_refinement"] if previous is not None
+                                       else _refinement_summary(names, refinement, refine_note))
     summary["timing_ms"] = {"triangulate_filter": 1e3 * t_reconstruct}
-    out = Recovery(skel, cameras, stack, rec["lengths"], summary, cameras_given, body_stack,
-                   refined=refinement is not None)
+    out = Recovery(skel, cameras, stack, rec["lengths"], summary, cameras_given, body_stack, refined=refined,
+                   fit=model["fit"] if model is not None else None)
     if evaluate:
         evaluate_recovery(out, config)
     return out
@@ -433,7 +443,7 @@ def redetect_and_refit(
     report["refitted"] = report["detections_accepted"] > 0
     if report["refitted"]:
         rec = recover_from_views(new_views, calibration, config, offsets_s, ego_timestamps_s, evaluate=False,
-                                 source=source)
+                                 source=source, previous=rec)
     report["frames_model_filled_any_after"] = (rec.summary.get("model") or {}).get("frames_model_filled_any")
     report["cpu_s"] = time.process_time() - cpu0
     report["note"] = (

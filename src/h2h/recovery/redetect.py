@@ -127,13 +127,16 @@ def video_hand_finder(videos: Mapping[str, str | os.PathLike], box_scales: Seque
         out: list[HandCandidate | None] = [None] * len(requests)
         if not requests:
             return out
+        cpu = {"model_load": -time.process_time(), "landmark_model": 0.0}
         model = HandLandmarkModel(model_complexity)
+        cpu["model_load"] += time.process_time()
         calls = found = 0
         try:
             for cam in sorted({r.camera for r in requests}):
                 mine = [i for i, r in enumerate(requests) if r.camera == cam]
                 frames = sorted({requests[i].frame_index for i in mine})
                 for index, rgb in decode_frames(videos[cam], frames):
+                    t0 = time.process_time()
                     for i in (i for i in mine if requests[i].frame_index == index):
                         for scale in box_scales:
                             calls += 1
@@ -144,10 +147,15 @@ def video_hand_finder(videos: Mapping[str, str | os.PathLike], box_scales: Seque
                             if accept(requests[i], hit[0]):
                                 out[i] = HandCandidate(*hit)
                                 break
+                    cpu["landmark_model"] += time.process_time() - t0
         finally:
             model.close()
         if stats is not None:
-            stats.update(landmark_model_calls=calls, landmark_model_hands_found=found)
+            stats.update(landmark_model_calls=calls, landmark_model_hands_found=found,
+                         videos_decoded=len({r.camera for r in requests}),
+                         frames_decoded=int(sum(1 + max(r.frame_index for r in requests if r.camera == c)
+                                                for c in {r.camera for r in requests})),
+                         cpu_s_model_load=cpu["model_load"], cpu_s_landmark_model=cpu["landmark_model"])
         return out
 
     return find

@@ -14,6 +14,7 @@ from h2h.capture.calibration import CameraCalibration
 from h2h.capture.timeline import align_streams
 from h2h.errors import RecoveryError
 from h2h.recovery.config import RecoveryConfig
+from h2h.recovery.model_fit import ModelFit
 
 
 class ViewStack(NamedTuple):
@@ -42,6 +43,7 @@ class Recovery:
     cameras_given: list[CameraCalibration] | None = None  # before the rotation refinement
     refine_stack: ViewStack | None = None  # the observations the refinement fitted
     refined: bool = False
+    fit: ModelFit | None = None  # the articulated fit (None without the model)
 
 
 @dataclass
