@@ -230,6 +230,8 @@ def quality_recipe(
     action_norm: str = "per_joint",
     ckpt_every: int | None = None,
     ema_decay: float | None = None,
+    prediction: str = "velocity",
+    tau_sampling: str = "uniform",
 ) -> dict:
     """The config of the ``--quality`` policy (FK-aware, text-only) as a dict (``ema_decay``: the
     saved policy holds the EMA weights; checkpoints hold both)."""
@@ -237,8 +239,8 @@ def quality_recipe(
         "n_obs_steps": n_obs_steps,
         "action_norm": action_norm,
         "encoder": {"use_image": False},
-        "dit": {"d_model": d_model, "n_layers": n_layers, "n_heads": 4},
-        "loss": {"dshkc": True},
+        "dit": {"d_model": d_model, "n_layers": n_layers, "n_heads": 4, "prediction": prediction},
+        "loss": {"dshkc": True, "tau_sampling": tau_sampling},
         "train": {
             "steps": steps,
             "batch_size": batch_size,
@@ -619,6 +621,12 @@ def main(argv: list[str] | None = None) -> int:
         "--ckpt-every", type=int, default=None, help="also evaluate checkpoints every N steps (--quality)"
     )
     ap.add_argument("--ema-decay", type=float, default=None, help="EMA of the weights (--quality)")
+    ap.add_argument(
+        "--prediction", choices=("velocity", "sample"), default="velocity", help="DiT output (--quality)"
+    )
+    ap.add_argument(
+        "--tau-sampling", choices=("uniform", "beta"), default="uniform", help="flow time τ (--quality)"
+    )
     ap.add_argument("--eval-only", action="store_true", help="evaluate the run in --out (--quality)")
     ap.add_argument("--init-from", type=Path, default=None, help="policy to post-train (--quality)")
     ap.add_argument("--dp-steps", type=int, default=30, help="optimizer steps of each data-parallel run")
@@ -639,6 +647,8 @@ def main(argv: list[str] | None = None) -> int:
             action_norm=args.action_norm,
             ckpt_every=args.ckpt_every,
             ema_decay=args.ema_decay,
+            prediction=args.prediction,
+            tau_sampling=args.tau_sampling,
         )
         res = bench_quality(
             args.quality, args.out, recipe, init_from=args.init_from, eval_only=args.eval_only

@@ -8,7 +8,7 @@ import torch
 
 from h2h.errors import ConfigError, PolicyError
 from h2h.policy.config import PhysDexConfig
-from h2h.policy.dit import FlowDiT, euler_integrate
+from h2h.policy.dit import FlowDiT, euler_integrate, velocity_from_sample
 from h2h.policy.modeling import PhysDexPolicy, compute_norm_stats
 from h2h.synthetic.policy_chunks import SyntheticChunkDataset, synthetic_trajectories
 
@@ -71,6 +71,8 @@ def test_config_yaml_round_trip(tmp_path):
         ({"train": {"ema_decay": 1.5}}, "ema_decay"),
         ({"dti": {}}, "unknown config key 'dti'"),
         ({"loss": {"lamda_tip": 1.0}}, "lamda_tip"),
+        ({"dit": {"prediction": "noise"}}, "dit.prediction"),
+        ({"dit": {"sample_eps": 0.0}}, "sample_eps"),
     ],
 )
 def test_config_validation_errors(bad, match):
@@ -126,6 +128,37 @@ def test_dit_shapes_and_adaln_zero_init():
     assert not torch.allclose(a, dit(z, 1.0 - tau, torch.zeros(5, 60), ctx))
 
 
+def test_sample_prediction_returns_the_velocity_of_its_clean_chunk():
+    cfg = tiny_config(dit={"prediction": "sample"})
+    dit = FlowDiT(cfg.dit, cfg.horizon, 60, 60)
+    for mod in [dit.head, dit.ada_f[1], *[blk.ada[1] for blk in dit.blocks]]:
+        torch.nn.init.normal_(mod.weight, std=0.1)
+    z, ctx = torch.randn(4, cfg.horizon, 60), torch.randn(4, 7, cfg.dit.d_model)
+    tau, state = torch.tensor([0.0, 0.3, 0.75, 0.99]), torch.randn(4, 60)
+    v = dit(z, tau, state, ctx)
+    dit.predicts_sample = False  # the same weights: the raw head output, i.e. the clean chunk
+    a_hat = dit(z, tau, state, ctx)
+    one_minus = (1 - tau).clamp_min(cfg.dit.sample_eps).view(-1, 1, 1)  # τ = 0.99 hits the floor
+    torch.testing.assert_close(v, (a_hat - z) / one_minus)
+    # a zero head predicts the chunk 0 from any noise: one Euler step from τ = 0 lands on it
+    torch.nn.init.zeros_(dit.head.weight)
+    torch.nn.init.zeros_(dit.head.bias)
+    dit.predicts_sample = True
+    z1 = euler_integrate(lambda zz, t: dit(zz, t, state, ctx), z, 1)
+    assert torch.count_nonzero(z1) == 0
+
+
+def test_sample_prediction_euler_lands_on_the_predicted_chunk():
+    """With a constant clean-chunk estimate Â, every Euler schedule ends exactly at Â (the last
+    step has Δτ = 1 - τ), whatever the start noise."""
+    target = torch.randn(3, 8, 60)
+    for steps in (1, 2, 4, 10):
+        z1 = euler_integrate(
+            lambda z, t: velocity_from_sample(target, z, t, 0.05), torch.randn(3, 8, 60), steps
+        )
+        torch.testing.assert_close(z1, target, rtol=1e-5, atol=1e-5)
+
+
 # --- policy --------------------------------------------------------------------------------
 def test_policy_predict_shapes_and_decoding():
     ds = synthetic_dataset()
@@ -164,9 +197,10 @@ def test_policy_rejects_bad_batches():
         )
 
 
-def test_save_load_round_trip_is_exact(tmp_path):
+@pytest.mark.parametrize("prediction", ["velocity", "sample"])
+def test_save_load_round_trip_is_exact(tmp_path, prediction):
     ds = synthetic_dataset()
-    pol = PhysDexPolicy(tiny_config(), compute_norm_stats(ds, 200))
+    pol = PhysDexPolicy(tiny_config(dit={"prediction": prediction}), compute_norm_stats(ds, 200))
     with torch.no_grad():  # make every weight non-trivial
         for p in pol.parameters():
             p.add_(0.01 * torch.randn_like(p))
@@ -189,10 +223,11 @@ def test_from_pretrained_rejects_non_checkpoint(tmp_path):
         PhysDexPolicy.from_pretrained(tmp_path)
 
 
-def test_a_few_training_steps_reduce_the_loss():
+@pytest.mark.parametrize("prediction", ["velocity", "sample"])
+def test_a_few_training_steps_reduce_the_loss(prediction):
     torch.manual_seed(0)
     ds = synthetic_dataset(n_episodes=2, length=20, image=False)
-    cfg = tiny_config(encoder={"use_image": False})
+    cfg = tiny_config(encoder={"use_image": False}, dit={"prediction": prediction})
     pol = PhysDexPolicy(cfg, compute_norm_stats(ds, 200))
     batch = collate([ds[i] for i in range(0, len(ds), 4)])  # a fixed batch of 10 chunks
     opt = torch.optim.Adam(pol.parameters(), lr=3e-3)

@@ -32,6 +32,7 @@ from h2h.errors import ConfigError
 
 ENCODER_KINDS = ("cnn_minilm", "hf_vlm")
 PRECISIONS = ("fp32", "bf16", "fp16")
+DIT_PREDICTIONS = ("velocity", "sample")
 ACTION_NORMS = ("per_joint", "per_step")
 DEFAULT_CNN_IMAGE_SIZE = (96, 96)
 EGO_CAMERA = "observation.images.ego"  # = h2h.dataset.features.EGO_IMAGE
@@ -125,6 +126,15 @@ class DiTConfig:
         n_heads: attention heads; must divide ``d_model``.
         mlp_ratio: hidden width of the MLP as a multiple of ``d_model``.
         dropout: dropout probability in attention and MLP.
+        prediction: what the output layer predicts; the DiT returns the velocity either way, so
+            the objective and the Euler sampler are the same. ``velocity``: ``v_θ`` directly.
+            ``sample``: the clean chunk ``Â_θ``, with ``v_θ = (Â_θ - z_τ) / max(1 - τ, sample_eps)``
+            (x-prediction, Li & He 2025, "Back to Basics: Let Denoising Generative Models
+            Denoise"). Near τ = 0 the velocity target ``A* - z0`` holds the start noise, which a
+            velocity head must carry through a residual stream barely wider than the chunk's
+            joints (d_model 64 for 60 joints) and cancel; a sample head predicts the conditional
+            mean and never carries the noise.
+        sample_eps: floor of ``1 - τ`` in the ``sample`` parameterisation.
     """
 
     d_model: int = 128
@@ -132,6 +142,8 @@ class DiTConfig:
     n_heads: int = 4
     mlp_ratio: float = 4.0
     dropout: float = 0.0
+    prediction: Literal["velocity", "sample"] = "velocity"
+    sample_eps: float = 0.05
 
     def __post_init__(self):
         _check(
@@ -144,6 +156,11 @@ class DiTConfig:
         )
         _check(self.mlp_ratio > 0, "dit.mlp_ratio must be positive")
         _check(0.0 <= self.dropout < 1.0, "dit.dropout must be in [0, 1)")
+        _check(
+            self.prediction in DIT_PREDICTIONS,
+            f"dit.prediction={self.prediction!r} is not one of {DIT_PREDICTIONS}",
+        )
+        _check(0.0 < self.sample_eps < 1.0, f"dit.sample_eps={self.sample_eps} must be in (0, 1)")
 
 
 @dataclass(frozen=True)

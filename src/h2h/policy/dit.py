@@ -10,7 +10,10 @@ position embedding. Each block is::
 
 with ``(b, s, g) = adaLN(c)`` computed from the time embedding ``c = MLP(sinusoid(τ))``
 (adaLN-Zero: the modulation layers start at zero so each block starts as the identity).
-The final layer drops the state token and maps each action token to A velocities.
+The final layer drops the state token and maps each action token to A values: the velocity
+(``prediction: velocity``), or the clean chunk Â, turned into the velocity
+``(Â - z_τ) / max(1 - τ, ε)`` (``prediction: sample``, x-prediction); the DiT returns the
+velocity either way.
 """
 
 from __future__ import annotations
@@ -120,6 +123,8 @@ class FlowDiT(nn.Module):
         super().__init__()
         d = cfg.d_model
         self.horizon = horizon
+        self.predicts_sample = cfg.prediction == "sample"
+        self.sample_eps = cfg.sample_eps
         self.action_in = nn.Linear(action_dim, d)
         self.state_in = nn.Linear(state_dim, d)
         self.pos = nn.Parameter(torch.randn(1, horizon + 1, d) * 0.02)
@@ -162,7 +167,17 @@ class FlowDiT(nn.Module):
             x = blk(x, c, ctx, ctx_mask)
         shift, scale = self.ada_f(c).chunk(2, dim=-1)  # 2 x (B, d)
         x = modulate(self.ln_f(x), shift, scale)
-        return self.head(x[:, 1:])  # (B, H, A): drop the state token
+        out = self.head(x[:, 1:])  # (B, H, A): drop the state token
+        if not self.predicts_sample:
+            return out
+        return velocity_from_sample(out, z, tau, self.sample_eps)
+
+
+def velocity_from_sample(a_hat: torch.Tensor, z: torch.Tensor, tau: torch.Tensor, eps: float) -> torch.Tensor:
+    """Velocity of the linear path ``z_τ = (1-τ) z0 + τ A`` that a clean-chunk estimate implies:
+    ``v = (Â - z_τ) / max(1 - τ, eps)`` (``a_hat, z (B, H, A)``, ``tau (B,)``)."""
+    one_minus = (1.0 - tau.to(a_hat.dtype)).clamp_min(eps).view(-1, 1, 1)  # (B, 1, 1)
+    return (a_hat - z.to(a_hat.dtype)) / one_minus
 
 
 def euler_integrate(velocity_fn, z0: torch.Tensor, num_steps: int) -> torch.Tensor:
