@@ -14,7 +14,11 @@ steps, ``n_obs_steps``) on DATASET (the SYNTHETIC human-derived demos of
 ``scripts/run_experiments.py --only dataset``), evaluates the held-out (last 4) episodes, and
 prints joint MAE and wrist error as ratios to the hold-the-current-state reference evaluated the
 same way (targets: <= 0.7 and <= 0.4); ``--ckpt-every N`` also evaluates the checkpoints written
-every N steps (ratios over training steps from one run).
+every N steps (ratios over training steps from one run). The default width is d_model 128: at
+d_model 64 (for 60 joints per action token) the velocity head cannot carry and cancel the start
+noise, which then leaks into every sampled chunk (docs/results/physdex_beyond_hold.json, s6)::
+
+    bench_policy.py --quality DS --n-obs-steps 3 --steps 1500 --ckpt-every 500 --threads 1 --json
 
 ``--predictability DATASET``: how predictable the held-out chunks of DATASET are from what the
 policy observes (q_t, the ``n_obs_steps - 1`` states before it, the task), without a policy: a
@@ -609,7 +613,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dp-only", action="store_true", help="only the 1- vs 2-process training speed")
     ap.add_argument("--quality", type=Path, default=None, help="dataset of the beyond-hold-state check")
     ap.add_argument("--predictability", type=Path, default=None, help="dataset: non-learned references")
-    ap.add_argument("--d-model", type=int, default=64, help="DiT width (--quality)")
+    ap.add_argument(
+        "--d-model", type=int, default=128, help="DiT width (--quality); 64 leaves the noise no room"
+    )
     ap.add_argument("--layers", type=int, default=2, help="DiT blocks (--quality)")
     ap.add_argument("--n-obs-steps", type=int, default=1, help="observed states (--quality)")
     ap.add_argument("--batch-size", type=int, default=32, help="batch size (--quality)")

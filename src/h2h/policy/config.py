@@ -133,7 +133,9 @@ class DiTConfig:
             Denoise"). Near τ = 0 the velocity target ``A* - z0`` holds the start noise, which a
             velocity head must carry through a residual stream barely wider than the chunk's
             joints (d_model 64 for 60 joints) and cancel; a sample head predicts the conditional
-            mean and never carries the noise.
+            mean and need not carry it. Measured on the SYNTHETIC demos (d_model 64, 500 steps):
+            less noise left in the one-step estimate, but a slower fit of the mean and a wrist
+            error no better; a wider velocity head (d_model 128) did better on both.
         sample_eps: floor of ``1 - τ`` in the ``sample`` parameterisation.
     """
 
