@@ -1154,3 +1154,50 @@ def diagnostics_kernel(  # noqa: C901 - numba kernel: one flat loop nest, calls 
                     d += (got - want) ** 2
                 tip_torso[t, j, f] = math.sqrt(d) * 1e3
     return tip_torso, tip, wrist, elbow, palm, head, torso
+
+
+# fmt: off
+@njit(cache=True)
+def stream_diagnostics_kernel(  # noqa: C901 - numba kernel: one flat loop nest
+    q, q_smooth, hand_index, body_index, hT0, hT1, hT2, hlink, hTp, hjv, hjm, hjo, bT0, bT1, bT2, blink,
+    bTp, bjv, bjm, bjo, tips, tip_valid, wrist_t, elbow_t, hand_R, head_R, torso_R, arm_valid, palm_valid,
+    head_valid, torso_valid, tip_point, wrist_point, elbow_point, hand_point, hand_wrist, flags_ok,
+    wrist_mm, tip_mm, palm_deg, guard_rad,
+):  # noqa: ANN001, ANN201
+    # fmt: on
+    """The diagnostics of one streamed frame ``q (1, J)`` (:func:`diagnostics_kernel`, as float32
+    like ``compute_diagnostics`` returns them), its guard correction ``|q - q_smooth|`` (float32),
+    and ``clean``: True only where no error is within ``1e-6`` (relative) of its threshold or over
+    it and ``flags_ok`` (every part has its keypoints, the skeleton frame is ok), i.e. where
+    :func:`h2h.retarget.retargeter.frame_status` certainly finds nothing to mark, whatever the
+    float32 rounding. ``tips, tip_valid``: per side (tuples) the hand targets."""
+    nh = tips[0].shape[1]
+    tip_t = np.empty((1, 2, nh, 3))
+    tip_v = np.empty((1, 2, nh), np.bool_)
+    for j in range(2):
+        for f in range(nh):
+            tip_v[0, j, f] = tip_valid[j][0, f]
+            for a in range(3):
+                tip_t[0, j, f, a] = tips[j][0, f, a]
+    tip, tip_hand, wrist, elbow, palm, head, torso = diagnostics_kernel(
+        q, hand_index, body_index, hT0, hT1, hT2, hlink, hTp, hjv, hjm, hjo, bT0, bT1, bT2, blink, bTp,
+        bjv, bjm, bjo, tip_t, tip_v, wrist_t, elbow_t, hand_R, head_R, torso_R, arm_valid, palm_valid,
+        head_valid, torso_valid, tip_point, wrist_point, elbow_point, hand_point, hand_wrist,
+    )  # fmt: skip
+    k = 1.0 - 1e-6
+    clean = flags_ok
+    for j in range(2):  # NaN (no target) is never over a threshold
+        clean = clean and not (wrist[0, j] > k * wrist_mm) and not (palm[0, j] > k * palm_deg)
+        for f in range(nh):
+            clean = clean and not (tip[0, j, f] > k * tip_mm)
+    J = q.shape[1]
+    corr = np.empty((1, J), np.float32)
+    for i in range(J):
+        d = abs(q[0, i] - q_smooth[i])
+        corr[0, i] = d
+        clean = clean and not (d > k * guard_rad)
+    return (
+        tip.astype(np.float32), tip_hand.astype(np.float32), wrist.astype(np.float32),
+        palm.astype(np.float32), elbow.astype(np.float32), head.astype(np.float32),
+        torso.astype(np.float32), corr, clean,
+    )  # fmt: skip

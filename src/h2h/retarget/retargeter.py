@@ -695,6 +695,55 @@ def compute_diagnostics(
     }
 
 
+def _stream_diagnostics(
+    model: RobotModel,
+    g,  # noqa: ANN001 - h2h.retarget.guard.GuardResult of the emitted frame
+    q_smooth: np.ndarray,
+    tg: BodyTargets,
+    accepted: np.ndarray,
+    stacks: _Stacks,
+    config: RetargetConfig,
+    skeleton_status: str,
+) -> tuple[dict[str, np.ndarray], bool]:
+    """The streamed frame's diagnostics (:func:`compute_diagnostics` of the guarded ``g.q`` plus
+    the guard's masks and correction) in one compiled call
+    (:func:`h2h.retarget.fast.stream_diagnostics_kernel`), and whether :func:`frame_status` has
+    certainly nothing to mark (every part has its keypoints, the skeleton frame is ok and every
+    error is clear of its threshold); ``False`` means "run :func:`frame_status`"."""
+    h, b = stacks.hand, stacks.body
+    h0, h1 = tg.hands
+    flags_ok = bool(
+        skeleton_status == "ok" and tg.torso_valid[0] and tg.arm_valid[0].all() and tg.root_from_hips[0]
+        and h0.valid.all() and h1.valid.all() and (tg.head_valid[0] or not model.has_neck)
+    )  # fmt: skip
+    head_valid = tg.head_valid if model.has_neck else np.zeros_like(tg.head_valid)
+    tip, tip_hand, wrist, palm, elbow, head, torso, corr, clean = fast.stream_diagnostics_kernel(
+        g.q[None], q_smooth, model.hand_index, model.body_index,
+        h.chain_T0, h.chain_T1, h.chain_T2, h.chain_link, h.chain_T_point, h.chain_var, h.chain_mult,
+        h.chain_off, b.chain_T0, b.chain_T1, b.chain_T2, b.chain_link, b.chain_T_point, b.chain_var,
+        b.chain_mult, b.chain_off, (h0.tip, h1.tip), (h0.valid, h1.valid), tg.wrist, tg.elbow, tg.hand_R,
+        tg.head_R, tg.torso_R, tg.arm_valid, tg.palm_valid, head_valid, tg.torso_valid,
+        model.hands[0].tip_point, WRIST, ELBOW, HAND, model.hand_kernel_arrays[2], flags_ok,
+        float(config.wrist_degraded_mm), float(config.fingertip_degraded_mm),
+        float(config.orientation_degraded_deg), float(config.guard_degraded_rad),
+    )  # fmt: skip
+    diag = {
+        "fingertip_error_mm": tip,
+        "fingertip_hand_error_mm": tip_hand,
+        "wrist_error_mm": wrist,
+        "palm_orientation_error_deg": palm,
+        "elbow_error_mm": elbow,
+        "head_orientation_error_deg": head,
+        "torso_orientation_error_deg": torso,
+        "limit_active": g.limit_active[None],
+        "velocity_clamped": g.velocity_clamped[None],
+        "acceleration_clamped": g.acceleration_clamped[None],
+        "wrist_refine_accepted": accepted,
+        "guard_correction_rad": corr,
+    }
+    return diag, bool(clean)
+
+
 def compute_diagnostics_numpy(
     model: RobotModel, q: np.ndarray, tg: BodyTargets, stacks: _Stacks
 ) -> dict[str, np.ndarray]:
@@ -1389,14 +1438,22 @@ class Retargeter:
         if self._last_diag is not None or self._last is None:
             return
         g, qs, tg, acc, skeleton_status, q_raw = self._last
-        diag = compute_diagnostics(self.model, g.q[None], tg, self._stacks)
-        diag.update(
-            limit_active=g.limit_active[None],
-            velocity_clamped=g.velocity_clamped[None],
-            acceleration_clamped=g.acceleration_clamped[None],
-            wrist_refine_accepted=acc,
-            guard_correction_rad=np.abs(g.q - qs)[None].astype(np.float32),
-        )
+        if fast.enabled():
+            diag, clean = _stream_diagnostics(
+                self.model, g, qs, tg, acc, self._stacks, self.config, skeleton_status
+            )  # fmt: skip
+            if clean:  # frame_status marks nothing (as it would find: _all_clean)
+                self._last_diag = (diag, "ok", "", "")
+                return
+        else:
+            diag = compute_diagnostics(self.model, g.q[None], tg, self._stacks)
+            diag.update(
+                limit_active=g.limit_active[None],
+                velocity_clamped=g.velocity_clamped[None],
+                acceleration_clamped=g.acceleration_clamped[None],
+                wrist_refine_accepted=acc,
+                guard_correction_rad=np.abs(g.q - qs)[None].astype(np.float32),
+            )
         causes = None
         off = _off_target(diag, self.config)
         if off.any():
