@@ -227,9 +227,10 @@ def _stream_rows(m, skel, cal) -> list:
 
 def test_stream_frame_kernel_equals_the_python_fused_path(adversarial_clip, monkeypatch):
     """The one-call streaming frame (fast.stream_frame_kernel) does the operations of the fused
-    Python path (task filling, one LM call, wrist refinement test, give-way badness) bit for bit:
-    q, statuses, reasons, codes and every diagnostic are equal, including on the lost hand,
-    lost frame and teleporting wrist."""
+    Python path (task filling, one LM call, wrist refinement test, give-way badness) and the
+    one-call diagnostics (fast.stream_diagnostics_kernel, with its "nothing to mark" shortcut)
+    those of compute_diagnostics + frame_status, bit for bit: q, statuses, reasons, codes and
+    every diagnostic are equal, including on the lost hand, lost frame and teleporting wrist."""
     import h2h.retarget.retargeter as rt
 
     m, skel = adversarial_clip
@@ -242,7 +243,11 @@ def test_stream_frame_kernel_equals_the_python_fused_path(adversarial_clip, monk
         )  # fmt: skip
         return sol, None
 
+    def python_diagnostics(model, g, q_smooth, tg, accepted, stacks, *_):  # noqa: ANN001, ANN002, ANN202
+        return rt._stream_diagnostics_numpy(model, g, q_smooth, tg, accepted, stacks), False  # frame_status
+
     monkeypatch.setattr(rt, "_solve_stream_frame", python_path)
+    monkeypatch.setattr(rt, "_stream_diagnostics", python_diagnostics)
     b = _stream_rows(m, skel, cal)
     assert len(a) == len(b) == skel.num_frames + 4
     for (qa, sa, wa, ca, da), (qb, sb, wb, cb, db) in zip(a, b, strict=True):

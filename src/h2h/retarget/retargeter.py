@@ -744,6 +744,26 @@ def _stream_diagnostics(
     return diag, bool(clean)
 
 
+def _stream_diagnostics_numpy(
+    model: RobotModel,
+    g,  # noqa: ANN001 - h2h.retarget.guard.GuardResult of the emitted frame
+    q_smooth: np.ndarray,
+    tg: BodyTargets,
+    accepted: np.ndarray,
+    stacks: _Stacks,
+) -> dict[str, np.ndarray]:
+    """The diagnostics of :func:`_stream_diagnostics`, from :func:`compute_diagnostics`."""
+    diag = compute_diagnostics(model, g.q[None], tg, stacks)
+    diag.update(
+        limit_active=g.limit_active[None],
+        velocity_clamped=g.velocity_clamped[None],
+        acceleration_clamped=g.acceleration_clamped[None],
+        wrist_refine_accepted=accepted,
+        guard_correction_rad=np.abs(g.q - q_smooth)[None].astype(np.float32),
+    )
+    return diag
+
+
 def compute_diagnostics_numpy(
     model: RobotModel, q: np.ndarray, tg: BodyTargets, stacks: _Stacks
 ) -> dict[str, np.ndarray]:
@@ -1442,18 +1462,11 @@ class Retargeter:
             diag, clean = _stream_diagnostics(
                 self.model, g, qs, tg, acc, self._stacks, self.config, skeleton_status
             )  # fmt: skip
-            if clean:  # frame_status marks nothing (as it would find: _all_clean)
-                self._last_diag = (diag, "ok", "", "")
-                return
         else:
-            diag = compute_diagnostics(self.model, g.q[None], tg, self._stacks)
-            diag.update(
-                limit_active=g.limit_active[None],
-                velocity_clamped=g.velocity_clamped[None],
-                acceleration_clamped=g.acceleration_clamped[None],
-                wrist_refine_accepted=acc,
-                guard_correction_rad=np.abs(g.q - qs)[None].astype(np.float32),
-            )
+            diag, clean = _stream_diagnostics_numpy(self.model, g, qs, tg, acc, self._stacks), False
+        if clean:  # frame_status would mark nothing (_all_clean)
+            self._last_diag = (diag, "ok", "", "")
+            return
         causes = None
         off = _off_target(diag, self.config)
         if off.any():
