@@ -220,6 +220,7 @@ class _Stacks:
             for j in range(2):
                 self.fused_task.C[self.all_hand_rows[:, j], :P, :P] = self.hand_C[j][None]
         self.wrist_task: PointTask | None = None
+        self.stream_constants: dict[int, tuple] = {}  # id(config) -> (config, _stream_frame_constants)
 
 
 class SolveResult(NamedTuple):
@@ -407,29 +408,42 @@ def _solve_stream_frame(
         )  # fmt: skip
         return sol, None
     st, task = stacks.all, stacks.fused_task
-    hw, nw, aw = config.hand, config.neck_waist, config.arm
-    key = (hw.lam, aw.lam, nw.lam)
-    if key not in stacks.all_lam:
-        stacks.all_lam[key] = np.tile([key[0]] * 10 + [key[1]] * 2 + [key[2]] * 2, stacks.T).astype(float)
-    row_w = np.stack([hand_row_weights(h, hw) for h in model.hands])  # (2, 5, P)
-    kw = config.wrist.wrist / aw.wrist if aw.wrist > 0 else 0.0
-    ko = config.wrist.palm / aw.palm if aw.palm > 0 else 0.0
     h0, h1 = tg.hands
+    consts = _stream_frame_constants(model, config, stacks)
     q, qa, skip, bad = fast.stream_frame_kernel(
         np.ascontiguousarray(q_init[0], dtype=float), stacks.all_index, stacks.all_valid, st.lower, st.upper,
-        stacks.all_lam[key], st.chain_T0, st.chain_T1, st.chain_T2, st.chain_z, st.chain_link,
+        consts[0], st.chain_T0, st.chain_T1, st.chain_T2, st.chain_z, st.chain_link,
         st.chain_T_point, st.chain_var, st.chain_mult, st.chain_off, st.chain_nvar, st.chain_njoint,
         task.C, task.t, task.w, task.w_ori, task.R_target, task.free, (h0.tip, h1.tip), (h0.dirs, h1.dirs),
-        (h0.valid, h1.valid), row_w, tg.wrist, tg.elbow, tg.hand_R, tg.arm_valid, tg.palm_valid, tg.head_R,
-        tg.torso_R, tg.head_valid, tg.torso_valid, np.array([aw.wrist, aw.elbow, aw.palm]), float(nw.head),
-        float(nw.torso), bool(model.has_neck), bool(model.body_chains[3].n > 0), model.hand_index,
-        model.body_index, HAND, WRIST, ELBOW, 1e-4, int(iterations), 1e-7, float(config.tolerance_m**2), 1e-3,
-        float(kw**2), float(ko**2), float(config.wrist_degraded_mm), float(config.orientation_degraded_deg),
+        (h0.valid, h1.valid), consts[1], tg.wrist, tg.elbow, tg.hand_R, tg.arm_valid, tg.palm_valid,
+        tg.head_R, tg.torso_R, tg.head_valid, tg.torso_valid, *consts[2:7], model.hand_index,
+        model.body_index, HAND, WRIST, ELBOW, 1e-4, int(iterations), 1e-7, *consts[7:],
     )  # fmt: skip
     if skip:
         return SolveResult(q, np.zeros((1, 2), bool)), bad[None]
     qb = qa[None, 10:, : model.body_index.shape[1]].copy()  # (1, 4, nb)
     return _refine_wrists(model, tg, q, qb, config, stacks), None
+
+
+def _stream_frame_constants(model: RobotModel, config: RetargetConfig, stacks: _Stacks) -> tuple:
+    """The per-sequence constant arguments of :func:`h2h.retarget.fast.stream_frame_kernel` (built
+    once per config and kept in ``stacks``): per-chain ``lam (14,)``, the hand row weights
+    ``(2, 5, P)``, the arm weights, the neck/waist weights and flags, and the tolerances."""
+    hit = stacks.stream_constants.get(id(config))
+    if hit is not None and hit[0] is config:
+        return hit[1]
+    hw, nw, aw = config.hand, config.neck_waist, config.arm
+    lam = np.tile([hw.lam] * 10 + [aw.lam] * 2 + [nw.lam] * 2, stacks.T).astype(float)
+    row_w = np.stack([hand_row_weights(h, hw) for h in model.hands])  # (2, 5, P)
+    kw = config.wrist.wrist / aw.wrist if aw.wrist > 0 else 0.0
+    ko = config.wrist.palm / aw.palm if aw.palm > 0 else 0.0
+    out = (
+        lam, row_w, np.array([aw.wrist, aw.elbow, aw.palm], float), float(nw.head), float(nw.torso),
+        bool(model.has_neck), bool(model.body_chains[3].n > 0), float(config.tolerance_m**2), 1e-3,
+        float(kw**2), float(ko**2), float(config.wrist_degraded_mm), float(config.orientation_degraded_deg),
+    )  # fmt: skip
+    stacks.stream_constants[id(config)] = (config, out)  # the config is held: its id stays unique
+    return out
 
 
 def _refine_wrists(
@@ -635,6 +649,8 @@ def _give_way(
 
     Returns ``badness (T, 2)``: :func:`_arm_badness` of each arm after the give-way."""
     T = q.shape[0]
+    if badness is not None and not (badness > config.give_way.trigger).any():
+        return badness.copy()  # no arm triggers the give-way
     every = np.arange(T)
     out = np.empty((T, 2))
     for j in range(2):
