@@ -78,6 +78,7 @@ from h2h.recovery.laterality import resolve_left_right, swap_sides
 from h2h.recovery.model_stage import check_explained, fit_stage, hand_chirality_mm, model_extras
 from h2h.recovery.monocular import place_monocular
 from h2h.recovery.overlay import write_overlay
+from h2h.recovery.redetect import Finder, redetect_hands, video_hand_finder
 from h2h.recovery.refine import refine_extrinsics
 from h2h.recovery.stack import Recovery, RecoveryResult, ViewStack, stack_views, wrist_from_hand
 from h2h.recovery.sync import estimate_time_offsets
@@ -97,8 +98,9 @@ def _triangulate_stack(cameras: Sequence[CameraCalibration], stack: ViewStack, c
 
 
 def _reconstruct(cameras: Sequence[CameraCalibration], stack: ViewStack, config: RecoveryConfig,
-                 use: Sequence[int] | None = None) -> dict[str, np.ndarray]:
-    """Steps 2-5 of the module docstring on the views ``use`` (indices into ``cameras``)."""
+                 use: Sequence[int] | None = None, warm: Any = None) -> dict[str, np.ndarray]:
+    """Steps 2-5 of the module docstring on the views ``use`` (indices into ``cameras``);
+    ``warm``: an earlier :class:`~h2h.recovery.model_fit.ModelFit` to start the model fit from."""
     use = list(range(len(cameras))) if use is None else list(use)
     tri = _triangulate_stack(cameras, stack, config, use)
     T, K = tri.valid.shape
@@ -183,15 +185,15 @@ def _reconstruct(cameras: Sequence[CameraCalibration], stack: ViewStack, config:
     out = dict(positions=pos, valid=valid, confidence=conf, views_used=bits, filled=filled,
                monocular_kp=mono_kp, monocular_frame=mono_frame, lengths=lengths, model=None)
     if config.model_fit and config.smooth:
-        out.update(_model(cameras, stack, config, use, pos, valid))
+        out.update(_model(cameras, stack, config, use, pos, valid, warm))
     return out
 
 
 def _model(cameras: Sequence[CameraCalibration], stack: ViewStack, config: RecoveryConfig, use: list[int],
-           pos: np.ndarray, valid: np.ndarray) -> dict[str, Any]:
+           pos: np.ndarray, valid: np.ndarray, warm: Any = None) -> dict[str, Any]:
     """The articulated fit on the views ``use``, as reconstruction fields (bit order: all cameras)."""
     st = fit_stage([cameras[c] for c in use], stack.uv_px[use], stack.confidence[use], stack.fps, pos, valid,
-                   config.subject, config.fit, config.wrist_from_hand, config.max_gap)
+                   config.subject, config.fit, config.wrist_from_hand, config.max_gap, warm)
     bits = np.zeros(st["views_used"].shape, np.uint32)
     for j, c in enumerate(use):
         bits |= ((st["views_used"] >> np.uint32(j)) & np.uint32(1)) << np.uint32(c)
@@ -269,6 +271,7 @@ def recover_from_views(  # noqa: C901 - steps 1-6 in order, each a helper call; 
     ego_timestamps_s: np.ndarray | None = None,
     evaluate: bool = True,
     source: str = "recovered",
+    previous: Recovery | None = None,
 ) -> Recovery:
     """3D skeleton from per-view 2D keypoints (steps 1-6 of the module docstring).
 
@@ -281,6 +284,10 @@ def recover_from_views(  # noqa: C901 - steps 1-6 in order, each a helper call; 
             and ``ego_frame_index`` is filled.
         evaluate: also compute reprojection and leave-one-view-out errors per body part.
         source: the skeleton's ``source`` field (``"synthetic"`` for synthetic inputs).
+        previous: a recovery of the same clip from these views less a few observations (the
+            second hand-detection pass): its refined camera rotations are kept, not refined again,
+            and its model fit is the starting point of this one (the LOO evaluation still refines
+            per fold and fits from scratch).
 
     Returns:
         :class:`Recovery` (``skeleton``, ``summary`` with ``reprojection_px`` /
@@ -333,11 +340,14 @@ def recover_from_views(  # noqa: C901 - steps 1-6 in order, each a helper call; 
     T = stack.t_out.size
     cameras_given = cameras
     refinement, refine_note = None, "off"
-    if config.refine_extrinsics and len(cameras) >= 3:
+    refined = False
+    if previous is not None:  # its rotations (refined on nearly the same observations)
+        cameras, refined = previous.cameras, previous.refined
+    elif config.refine_extrinsics and len(cameras) >= 3:
         refinement, refine_note = _refine(cameras, body_stack, config)
         if refinement is not None:
-            cameras = refinement.cameras
-    rec = _reconstruct(cameras, stack, config)
+            cameras, refined = refinement.cameras, True
+    rec = _reconstruct(cameras, stack, config, warm=previous.fit if previous is not None else None)
     t_reconstruct = time.perf_counter() - t0
     model = rec["model"]
     if model is not None:
@@ -382,18 +392,66 @@ def recover_from_views(  # noqa: C901 - steps 1-6 in order, each a helper call; 
         summary["estimated_offsets_s"] = estimated.offsets_s
         summary["offset_cost_px"] = {"estimated": estimated.cost_px, "unshifted": estimated.cost_unshifted_px,
                                      "note": "offsets minimise the LOO arm error: LOO below is fitted"}
-    summary["extrinsic_refinement"] = _refinement_summary(names, refinement, refine_note)
+    summary["extrinsic_refinement"] = (previous.summary["extrinsic_refinement"] if previous is not None
+                                       else _refinement_summary(names, refinement, refine_note))
     summary["timing_ms"] = {"triangulate_filter": 1e3 * t_reconstruct}
+    out = Recovery(skel, cameras, stack, rec["lengths"], summary, cameras_given, body_stack, refined=refined,
+                   fit=model["fit"] if model is not None else None)
     if evaluate:
-        t0 = time.perf_counter()
-        tri_pos = np.where(used.any(0)[..., None], pos, np.nan)  # monocular points have no reprojection
-        summary["reprojection_px"] = reprojection_by_part(cameras, tri_pos, stack.uv_px, stack.confidence,
-                                                          rec["views_used"])
-        summary.update(_evaluate_loo(cameras_given, stack, config, refinement is not None, body_stack))
-        if config.subject == "hands" and model is not None:
-            summary["fingertip_reprojection_px_view_dropped"] = _fingertips_dropped(cameras, stack, config)
-        summary["timing_ms"]["evaluation"] = 1e3 * (time.perf_counter() - t0)
-    return Recovery(skel, cameras, stack, rec["lengths"], summary)
+        evaluate_recovery(out, config)
+    return out
+
+
+def evaluate_recovery(rec: Recovery, config: RecoveryConfig) -> None:
+    """Add the reprojection and leave-one-view-out errors to ``rec.summary`` (in place).
+
+    What ``recover_from_views(..., evaluate=True)`` does at its end; separate so that a caller
+    that may fit again (:func:`redetect_and_refit`) evaluates only the recovery it keeps.
+    """
+    t0 = time.perf_counter()
+    sk, cameras, stack, summary = rec.skeleton, rec.cameras, rec.stack, rec.summary
+    C = len(cameras)
+    used = ((sk.views_used[None] >> np.arange(C, dtype=np.uint32)[:, None, None]) & 1) > 0
+    used &= ~sk.extra["monocular"][None]
+    tri_pos = np.where(used.any(0)[..., None], sk.positions_m, np.nan)  # monocular: no reprojection
+    summary["reprojection_px"] = reprojection_by_part(cameras, tri_pos, stack.uv_px, stack.confidence,
+                                                      sk.views_used)
+    summary.update(_evaluate_loo(rec.cameras_given or cameras, stack, config, rec.refined, rec.refine_stack))
+    if config.subject == "hands" and summary.get("model") is not None:
+        summary["fingertip_reprojection_px_view_dropped"] = _fingertips_dropped(cameras, stack, config)
+    summary["timing_ms"]["evaluation"] = 1e3 * (time.perf_counter() - t0)
+
+
+def redetect_and_refit(
+    rec: Recovery,
+    views: Mapping[str, ViewKeypoints],
+    calibration: Calibration,
+    config: RecoveryConfig,
+    find: Finder,
+    offsets_s: Mapping[str, float] | None = None,
+    ego_timestamps_s: np.ndarray | None = None,
+    source: str = "recovered",
+) -> tuple[Recovery, dict[str, ViewKeypoints], dict[str, Any]]:
+    """The second hand-detection pass (:mod:`h2h.recovery.redetect`) and, when it found hands,
+    the recovery fitted again on the views with them: ``(recovery, views, report)``.
+
+    Not evaluated (call :func:`evaluate_recovery` on the result); ``report`` also goes to
+    ``summary["hand_redetection"]``.
+    """
+    cpu0 = time.process_time()
+    new_views, _, report = redetect_hands(rec, views, find, config.redetect_max_palm_error)
+    report["refitted"] = report["detections_accepted"] > 0
+    if report["refitted"]:
+        rec = recover_from_views(new_views, calibration, config, offsets_s, ego_timestamps_s, evaluate=False,
+                                 source=source, previous=rec)
+    report["frames_model_filled_any_after"] = (rec.summary.get("model") or {}).get("frames_model_filled_any")
+    report["cpu_s"] = time.process_time() - cpu0
+    report["note"] = (
+        "hands no view saw were looked for again with the hand landmark model on boxes the fitted 3D hand "
+        "predicts in each view; a detection is kept only when its palm reprojects within "
+        f"{config.redetect_max_palm_error} palm lengths of the model's; then the model is refitted")
+    rec.summary["hand_redetection"] = report
+    return rec, dict(new_views), report
 
 
 def _model_summary(model: dict[str, Any], names: Sequence[str], T: int) -> dict[str, Any]:
@@ -804,7 +862,14 @@ def recover_session(
         offsets["ego"] = session.ego.offset_s
     note("triangulate", 0, 1)
     t1 = time.perf_counter()
-    rec = recover_from_views(views, calibration, config, offsets, ego_ts)
+    second_pass = config.redetect_hands and config.model_fit and config.subject == "body"
+    rec = recover_from_views(views, calibration, config, offsets, ego_ts, evaluate=not second_pass)
+    if second_pass:
+        finder_stats: dict[str, float] = {}
+        find = video_hand_finder({c: session.exo_stream(c).path for c in cams}, stats=finder_stats)
+        rec, views, report = redetect_and_refit(rec, views, calibration, config, find, offsets, ego_ts)
+        report.update(finder_stats)
+        evaluate_recovery(rec, config)
     t_recover = time.perf_counter() - t1
     note("triangulate", 1, 1)
     rec.skeleton.session_sha256 = session_fingerprint(session)  # export checks its labels against it
