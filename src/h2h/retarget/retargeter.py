@@ -224,6 +224,7 @@ class _Stacks:
             for j in range(2):
                 self.fused_task.C[self.all_hand_rows[:, j], :P, :P] = self.hand_C[j][None]
         self.wrist_task: PointTask | None = None
+        self.stream_constants: dict[int, tuple] = {}  # id(config) -> (config, _stream_frame_constants)
 
 
 class SolveResult(NamedTuple):
@@ -411,29 +412,42 @@ def _solve_stream_frame(
         )  # fmt: skip
         return sol, None
     st, task = stacks.all, stacks.fused_task
-    hw, nw, aw = config.hand, config.neck_waist, config.arm
-    key = (hw.lam, aw.lam, nw.lam)
-    if key not in stacks.all_lam:
-        stacks.all_lam[key] = np.tile([key[0]] * 10 + [key[1]] * 2 + [key[2]] * 2, stacks.T).astype(float)
-    row_w = np.stack([hand_row_weights(h, hw) for h in model.hands])  # (2, 5, P)
-    kw = config.wrist.wrist / aw.wrist if aw.wrist > 0 else 0.0
-    ko = config.wrist.palm / aw.palm if aw.palm > 0 else 0.0
     h0, h1 = tg.hands
+    consts = _stream_frame_constants(model, config, stacks)
     q, qa, skip, bad = fast.stream_frame_kernel(
         np.ascontiguousarray(q_init[0], dtype=float), stacks.all_index, stacks.all_valid, st.lower, st.upper,
-        stacks.all_lam[key], st.chain_T0, st.chain_T1, st.chain_T2, st.chain_z, st.chain_link,
+        consts[0], st.chain_T0, st.chain_T1, st.chain_T2, st.chain_z, st.chain_link,
         st.chain_T_point, st.chain_var, st.chain_mult, st.chain_off, st.chain_nvar, st.chain_njoint,
         task.C, task.t, task.w, task.w_ori, task.R_target, task.free, (h0.tip, h1.tip), (h0.dirs, h1.dirs),
-        (h0.valid, h1.valid), row_w, tg.wrist, tg.elbow, tg.hand_R, tg.arm_valid, tg.palm_valid, tg.head_R,
-        tg.torso_R, tg.head_valid, tg.torso_valid, np.array([aw.wrist, aw.elbow, aw.palm]), float(nw.head),
-        float(nw.torso), bool(model.has_neck), bool(model.body_chains[3].n > 0), model.hand_index,
-        model.body_index, HAND, WRIST, ELBOW, 1e-4, int(iterations), 1e-7, float(config.tolerance_m**2), 1e-3,
-        float(kw**2), float(ko**2), float(config.wrist_degraded_mm), float(config.orientation_degraded_deg),
+        (h0.valid, h1.valid), consts[1], tg.wrist, tg.elbow, tg.hand_R, tg.arm_valid, tg.palm_valid,
+        tg.head_R, tg.torso_R, tg.head_valid, tg.torso_valid, *consts[2:7], model.hand_index,
+        model.body_index, HAND, WRIST, ELBOW, 1e-4, int(iterations), 1e-7, *consts[7:],
     )  # fmt: skip
     if skip:
         return SolveResult(q, np.zeros((1, 2), bool)), bad[None]
     qb = qa[None, 10:, : model.body_index.shape[1]].copy()  # (1, 4, nb)
     return _refine_wrists(model, tg, q, qb, config, stacks), None
+
+
+def _stream_frame_constants(model: RobotModel, config: RetargetConfig, stacks: _Stacks) -> tuple:
+    """The per-sequence constant arguments of :func:`h2h.retarget.fast.stream_frame_kernel` (built
+    once per config and kept in ``stacks``): per-chain ``lam (14,)``, the hand row weights
+    ``(2, 5, P)``, the arm weights, the neck/waist weights and flags, and the tolerances."""
+    hit = stacks.stream_constants.get(id(config))
+    if hit is not None and hit[0] is config:
+        return hit[1]
+    hw, nw, aw = config.hand, config.neck_waist, config.arm
+    lam = np.tile([hw.lam] * 10 + [aw.lam] * 2 + [nw.lam] * 2, stacks.T).astype(float)
+    row_w = np.stack([hand_row_weights(h, hw) for h in model.hands])  # (2, 5, P)
+    kw = config.wrist.wrist / aw.wrist if aw.wrist > 0 else 0.0
+    ko = config.wrist.palm / aw.palm if aw.palm > 0 else 0.0
+    out = (
+        lam, row_w, np.array([aw.wrist, aw.elbow, aw.palm], float), float(nw.head), float(nw.torso),
+        bool(model.has_neck), bool(model.body_chains[3].n > 0), float(config.tolerance_m**2), 1e-3,
+        float(kw**2), float(ko**2), float(config.wrist_degraded_mm), float(config.orientation_degraded_deg),
+    )  # fmt: skip
+    stacks.stream_constants[id(config)] = (config, out)  # the config is held: its id stays unique
+    return out
 
 
 def _refine_wrists(
@@ -639,6 +653,8 @@ def _give_way(
 
     Returns ``badness (T, 2)``: :func:`_arm_badness` of each arm after the give-way."""
     T = q.shape[0]
+    if badness is not None and not (badness > config.give_way.trigger).any():
+        return badness.copy()  # no arm triggers the give-way
     every = np.arange(T)
     out = np.empty((T, 2))
     for j in range(2):
@@ -697,6 +713,75 @@ def compute_diagnostics(
         "head_orientation_error_deg": f32(head),
         "torso_orientation_error_deg": f32(torso),
     }
+
+
+def _stream_diagnostics(
+    model: RobotModel,
+    g,  # noqa: ANN001 - h2h.retarget.guard.GuardResult of the emitted frame
+    q_smooth: np.ndarray,
+    tg: BodyTargets,
+    accepted: np.ndarray,
+    stacks: _Stacks,
+    config: RetargetConfig,
+    skeleton_status: str,
+) -> tuple[dict[str, np.ndarray], bool]:
+    """The streamed frame's diagnostics (:func:`compute_diagnostics` of the guarded ``g.q`` plus
+    the guard's masks and correction) in one compiled call
+    (:func:`h2h.retarget.fast.stream_diagnostics_kernel`), and whether :func:`frame_status` has
+    certainly nothing to mark (every part has its keypoints, the skeleton frame is ok and every
+    error is clear of its threshold); ``False`` means "run :func:`frame_status`"."""
+    h, b = stacks.hand, stacks.body
+    h0, h1 = tg.hands
+    flags_ok = bool(
+        skeleton_status == "ok" and tg.torso_valid[0] and tg.arm_valid[0].all() and tg.root_from_hips[0]
+        and h0.valid.all() and h1.valid.all() and (tg.head_valid[0] or not model.has_neck)
+    )  # fmt: skip
+    head_valid = tg.head_valid if model.has_neck else np.zeros_like(tg.head_valid)
+    tip, tip_hand, wrist, palm, elbow, head, torso, corr, clean = fast.stream_diagnostics_kernel(
+        g.q[None], q_smooth, model.hand_index, model.body_index,
+        h.chain_T0, h.chain_T1, h.chain_T2, h.chain_link, h.chain_T_point, h.chain_var, h.chain_mult,
+        h.chain_off, b.chain_T0, b.chain_T1, b.chain_T2, b.chain_link, b.chain_T_point, b.chain_var,
+        b.chain_mult, b.chain_off, (h0.tip, h1.tip), (h0.valid, h1.valid), tg.wrist, tg.elbow, tg.hand_R,
+        tg.head_R, tg.torso_R, tg.arm_valid, tg.palm_valid, head_valid, tg.torso_valid,
+        model.hands[0].tip_point, WRIST, ELBOW, HAND, model.hand_kernel_arrays[2], flags_ok,
+        float(config.wrist_degraded_mm), float(config.fingertip_degraded_mm),
+        float(config.orientation_degraded_deg), float(config.guard_degraded_rad),
+    )  # fmt: skip
+    diag = {
+        "fingertip_error_mm": tip,
+        "fingertip_hand_error_mm": tip_hand,
+        "wrist_error_mm": wrist,
+        "palm_orientation_error_deg": palm,
+        "elbow_error_mm": elbow,
+        "head_orientation_error_deg": head,
+        "torso_orientation_error_deg": torso,
+        "limit_active": g.limit_active[None],
+        "velocity_clamped": g.velocity_clamped[None],
+        "acceleration_clamped": g.acceleration_clamped[None],
+        "wrist_refine_accepted": accepted,
+        "guard_correction_rad": corr,
+    }
+    return diag, bool(clean)
+
+
+def _stream_diagnostics_numpy(
+    model: RobotModel,
+    g,  # noqa: ANN001 - h2h.retarget.guard.GuardResult of the emitted frame
+    q_smooth: np.ndarray,
+    tg: BodyTargets,
+    accepted: np.ndarray,
+    stacks: _Stacks,
+) -> dict[str, np.ndarray]:
+    """The diagnostics of :func:`_stream_diagnostics`, from :func:`compute_diagnostics`."""
+    diag = compute_diagnostics(model, g.q[None], tg, stacks)
+    diag.update(
+        limit_active=g.limit_active[None],
+        velocity_clamped=g.velocity_clamped[None],
+        acceleration_clamped=g.acceleration_clamped[None],
+        wrist_refine_accepted=accepted,
+        guard_correction_rad=np.abs(g.q - q_smooth)[None].astype(np.float32),
+    )
+    return diag
 
 
 def compute_diagnostics_numpy(
@@ -1397,14 +1482,15 @@ class Retargeter:
         if self._last_diag is not None or self._last is None:
             return
         g, qs, tg, acc, skeleton_status, q_raw = self._last
-        diag = compute_diagnostics(self.model, g.q[None], tg, self._stacks)
-        diag.update(
-            limit_active=g.limit_active[None],
-            velocity_clamped=g.velocity_clamped[None],
-            acceleration_clamped=g.acceleration_clamped[None],
-            wrist_refine_accepted=acc,
-            guard_correction_rad=np.abs(g.q - qs)[None].astype(np.float32),
-        )
+        if fast.enabled():
+            diag, clean = _stream_diagnostics(
+                self.model, g, qs, tg, acc, self._stacks, self.config, skeleton_status
+            )  # fmt: skip
+        else:
+            diag, clean = _stream_diagnostics_numpy(self.model, g, qs, tg, acc, self._stacks), False
+        if clean:  # frame_status would mark nothing (_all_clean)
+            self._last_diag = (diag, "ok", "", "")
+            return
         causes = None
         off = _off_target(diag, self.config)
         if off.any():
