@@ -226,6 +226,21 @@ def _points(c, F, link, Tp, P):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True)
+def _point_positions(c, F, link, Tp, P, ori):  # noqa: ANN001, ANN202
+    """:func:`_points` where only the positions ``P[m, :3, 3]`` are needed, and the rotation of
+    point ``ori`` (``-1``: none): the same products, without the other points' rotations."""
+    M = link.shape[1]
+    for m in range(M):
+        k = link[c, m]
+        for a in range(3):
+            f0, f1, f2 = F[k, a, 0], F[k, a, 1], F[k, a, 2]
+            if m == ori:
+                for b in range(3):
+                    P[m, a, b] = f0 * Tp[c, m, 0, b] + f1 * Tp[c, m, 1, b] + f2 * Tp[c, m, 2, b]
+            P[m, a, 3] = f0 * Tp[c, m, 0, 3] + f1 * Tp[c, m, 1, 3] + f2 * Tp[c, m, 2, 3] + F[k, a, 3]
+
+
+@njit(cache=True)
 def fk_points(q, T0, T1, T2, link, Tp, jv, jm, jo):  # noqa: ANN001, ANN201
     """``pos (B, M, 3)``, ``rot (B, M, 3, 3)`` of ``B`` stack elements (element ``b`` uses chain
     ``b % C`` of the per-chain arrays ``T0, T1, T2 (C, nj, 4, 4)``, ``link (C, M)``, ``Tp (C, M, 4, 4)``,
@@ -257,14 +272,16 @@ def _task_r(b, c, q, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori
     M = link.shape[1]
     R = Cm.shape[1]
     _chain_fk(c, q, T0, T1, T2, jv, jm, jo, F)
-    _points(c, F, link, Tp, P)
+    _point_positions(c, F, link, Tp, P, ori)
     rr = 0.0
     for k in range(R):
         wk = w[b, k]
         for a in range(3):
             acc = 0.0
             for m in range(M):
-                acc += Cm[b, k, m] * P[m, a, 3]
+                cm = Cm[b, k, m]
+                if cm != 0.0:  # exact: adding 0 * p to a sum that starts at +0.0 changes no bit
+                    acc += cm * P[m, a, 3]
             v = wk * (acc - t[b, k, a])
             r[3 * k + a] = v
             rr += v * v

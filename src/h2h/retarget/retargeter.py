@@ -451,6 +451,7 @@ def give_way(
     out_badness: np.ndarray | None = None,
     stack: ChainStack | None = None,
     tips: FingertipTargets | None = None,
+    badness_parts: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """The elbow gives way to the wrist and palm: re-solve arm ``side`` on ``frames (F,)`` with
     the elbow as a weak term (``config.give_way.elbow``) and the palm weighted as in the wrist
@@ -468,7 +469,9 @@ def give_way(
     start the solve there instead of the current solution (which it still has to beat).
     ``badness (F,)``: :func:`_arm_badness` of the current solution when already known;
     ``out_badness (F,)`` receives the badness after the give-way. ``stack``: a prebuilt
-    ``ChainStack([arm], repeat=F)``.
+    ``ChainStack([arm], repeat=F)``. ``badness_parts``: with ``tips``, the wrist/palm and the
+    fingertip badness ``(F,)`` of the current solution when already known (their maximum is
+    ``badness``).
 
     Returns ``accepted (F,)``; ``q (T, J)`` is updated in place.
     """
@@ -506,7 +509,10 @@ def give_way(
         bad_old = _arm_badness(stack, q0, tg, t, j, config) if badness is None else badness
         accepted = bad_new < bad_old - 1e-3
     else:  # and no error within its threshold goes beyond it (the wrist chasing an unreachable tip)
-        old = _arm_badness(stack, q0, tg, t, j, config), _tip_badness(stack, q0, t, j, config, tips)
+        old = badness_parts or (
+            _arm_badness(stack, q0, tg, t, j, config),
+            _tip_badness(stack, q0, t, j, config, tips),
+        )
         new = _arm_badness(stack, res.q, tg, t, j, config), _tip_badness(stack, res.q, t, j, config, tips)
         bad_old, bad_new = np.maximum(*old), np.maximum(*new)
         broken = ((old[0] <= 1.0) & (new[0] > 1.0)) | ((old[1] <= 1.0) & (new[1] > 1.0))
@@ -592,12 +598,25 @@ def _give_way(
     out = np.empty((T, 2))
     for j in range(2):
         stack = stacks[j] if stacks is not None else ChainStack([model.body_chains[j]], repeat=T)
-        bad = _arm_badness(stack, q[:, model.body_joints(j)], tg, every, j, config, tips)
+        qa = q[:, model.body_joints(j)]
+        parts = None
+        if tips is None:
+            bad = _arm_badness(stack, qa, tg, every, j, config)
+        else:  # = _arm_badness(..., tips), its two parts kept for the give-way's refusal rule
+            parts = (
+                _arm_badness(stack, qa, tg, every, j, config),
+                _tip_badness(stack, qa, every, j, config, tips),
+            )
+            bad = np.maximum(*parts)
         frames = np.flatnonzero((bad > config.give_way.trigger) & tg.arm_valid[:, j] & tg.torso_valid)
         if len(frames):
             sub = bad[frames]
             fstack = stack if stacks is not None and len(frames) == T else None
-            give_way(model, tg, q, config, frames, j, badness=sub, out_badness=sub, stack=fstack, tips=tips)
+            sub_parts = None if parts is None else (parts[0][frames], parts[1][frames])
+            give_way(
+                model, tg, q, config, frames, j, badness=sub, out_badness=sub, stack=fstack, tips=tips,
+                badness_parts=sub_parts,
+            )  # fmt: skip
             bad[frames] = sub
         out[:, j] = bad
     return out

@@ -476,6 +476,8 @@ class HandWeights:
 
     ``aperture`` [1/m]: weight of the thumb-finger vectors (:func:`keep_aperture`) on the frames
     where some fingertip misses its target by more than ``aperture_trigger_m``; 0 disables.
+    ``aperture_passes``: thumb-then-fingers passes of its re-solve (with two, the G1 thumb-index
+    aperture p95 on the synthetic manipulation set is 0.5 mm worse than with three).
     """
 
     tip: float = 1.0
@@ -590,9 +592,10 @@ def keep_aperture(
 
     that is, each finger's tip also aims at the *robot's* thumb tip plus the human's thumb-to-
     finger vector, and the thumb at the robot's fingertips less those vectors (the four rows on
-    the thumb tip are one row at their mean target, weight ``2 w_ap``). The other hand's tip
-    positions are held during a pass (block coordinate descent on the coupled problem, which the
-    per-chain solver cannot pose directly); ``weights.aperture_passes`` passes.
+    the thumb tip are one row at their mean target, weight ``2 w_ap``: with four pairs, the
+    same objective as the four rows). The coupled problem, which the per-chain solver cannot pose
+    directly, is solved by block coordinate descent, ``weights.aperture_passes`` passes of the
+    thumb (the fingertips held) and then the fingers (the thumb tip held), :func:`_aperture_passes`.
 
     The re-solve trades fingertip position for thumb-finger distance, so a frame keeps it only
     where that is a gain and costs nothing the plain solve had: its largest aperture error is
@@ -616,11 +619,9 @@ def keep_aperture(
     frames = np.flatnonzero((miss & pair).any(axis=1) & gap_miss)
     if weights.aperture <= 0 or frames.size == 0:
         return q
-    F, nv = len(frames), model.nv
-    stack = ChainStack(list(model.chains), repeat=F)
+    stack = ChainStack(list(model.chains), repeat=len(frames))
     sub = HandTargets(*(a[frames] for a in targets))
-    qf = _aperture_passes(model, stack, sub, pair[frames], q[frames], tip[frames], q_reg[frames], weights)
-    p = stack.fk(qf.reshape(F * 5, nv)).pos[:, model.tip_point].reshape(F, 5, 3)
+    qf, p = _aperture_passes(model, sub, pair[frames], q[frames], tip[frames], q_reg[frames], weights)
     keep = _aperture_gain(stack, sub, pair[frames], q[frames], tip[frames], qf, p, tip_threshold_m)
     q = q.copy()
     q[frames[keep]] = qf[keep]
@@ -629,42 +630,66 @@ def keep_aperture(
 
 def _aperture_passes(
     model: HandModel,
-    stack: ChainStack,
     sub: HandTargets,
     pair: np.ndarray,
     qf: np.ndarray,
     p: np.ndarray,
     q_reg: np.ndarray,
     weights: HandWeights,
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     """The re-solve of :func:`keep_aperture` on its ``F`` frames (``pair (F, 5)``: finger and
-    thumb seen): ``(F, 5, nv)``."""
-    F, P, nv = qf.shape[0], model.n_points, model.nv
-    task = PointTask.empty(stack, rows=P + 1)
-    fill_hand_task(task, np.arange(F * 5).reshape(F, 5), model, sub, weights)
-    task.C[:, P, model.tip_point] = 1.0
+    thumb seen), block coordinate descent in Gauss-Seidel order: per pass the thumb (its targets
+    from the current fingertips), then the fingers (from the thumb just solved). Each block
+    lowers the coupled objective, so the passes do not oscillate (solving thumb and fingers at
+    once from the same tips, Jacobi order, overshoots: both close the same gap).
+
+    Returns ``q (F, 5, nv)`` and its fingertips ``(F, 5, 3)``."""
+    F, P = qf.shape[0], model.n_points
+    qf, p = qf.copy(), p.copy()
+    t_rows, w_rows = hand_task_rows(model, sub, weights)  # (F, 5, P, 3), (F, 5, P)
+    C = hand_coefficients(model)  # (5, P, P)
     w_ap = weights.aperture * pair.astype(float)  # (F, 5)
     n_pairs = w_ap.sum(axis=1) - w_ap[:, THUMB]  # (F,) fingers paired with the thumb, x w_ap
     w_ap[:, THUMB] = 2.0 * weights.aperture * (n_pairs > 0)
-    task.w[:, P] = w_ap.reshape(F * 5)
     y = sub.tip
     d_h = np.linalg.norm(y - y[:, THUMB : THUMB + 1], axis=-1, keepdims=True)  # (F, 5, 1) human apertures
+    u_h = (y - y[:, THUMB : THUMB + 1]) / np.maximum(d_h, 1e-6)  # fallback direction (robot tips coincide)
     pairs = pair[:, :, None] & (np.arange(5) != THUMB)[None, :, None]  # (F, 5, 1)
+    blocks = []
+    for fingers in ([THUMB], [f for f in range(5) if f != THUMB]):
+        chains = [model.chains[f] for f in fingers]
+        bs = ChainStack(chains, repeat=F)
+        n = bs.n
+        task = PointTask.empty(bs, rows=P + 1)
+        k = len(fingers)
+        task.C[:, :P, :P] = np.tile(C[fingers], (F, 1, 1))
+        task.C[:, P, model.tip_point] = 1.0
+        task.t[:, :P] = t_rows[:, fingers].reshape(F * k, P, 3)
+        task.w[:, :P] = w_rows[:, fingers].reshape(F * k, P)
+        task.w[:, P] = w_ap[:, fingers].reshape(F * k)
+        blocks.append((fingers, bs, task, n))
     for _ in range(weights.aperture_passes):
-        v = p - p[:, THUMB : THUMB + 1]  # (F, 5, 3) robot thumb -> fingertip
-        n = np.linalg.norm(v, axis=-1, keepdims=True)
-        u = np.where(n > 1e-6, v / np.maximum(n, 1e-6), (y - y[:, THUMB : THUMB + 1]) / np.maximum(d_h, 1e-6))
-        t = p[:, THUMB : THUMB + 1] + d_h * u  # fingers: at the human aperture from the robot thumb
-        t_thumb = np.sum(np.where(pairs, p - d_h * u, 0.0), axis=1) / np.maximum(pairs.sum(axis=1), 1)
-        t[:, THUMB] = t_thumb  # the thumb: at the human apertures from the robot fingertips (mean)
-        task.t[:, P] = np.nan_to_num(t).reshape(F * 5, 3)
-        res = task.solve(
-            qf.reshape(F * 5, nv), stack.lower, stack.upper, q_reg=q_reg.reshape(F * 5, nv),
-            lam=weights.lam, iterations=weights.iterations, abs_tol=weights.tolerance_m**2,
-        )  # fmt: skip
-        qf = res.q.reshape(F, 5, nv)
-        p = stack.fk(res.q).pos[:, model.tip_point].reshape(F, 5, 3)
-    return qf
+        for fingers, bs, task, n in blocks:
+            v = p - p[:, THUMB : THUMB + 1]  # (F, 5, 3) robot thumb -> fingertip
+            nrm = np.linalg.norm(v, axis=-1, keepdims=True)
+            u = np.where(nrm > 1e-6, v / np.maximum(nrm, 1e-6), u_h)
+            if fingers[0] == THUMB:  # the thumb: at the human apertures from the robot fingertips (mean)
+                t = np.sum(np.where(pairs, p - d_h * u, 0.0), axis=1, keepdims=True) / np.maximum(
+                    pairs.sum(axis=1, keepdims=True), 1
+                )  # (F, 1, 3)
+            else:  # fingers: at the human aperture from the robot thumb
+                t = (p[:, THUMB : THUMB + 1] + d_h * u)[:, fingers]
+            k = len(fingers)
+            task.t[:, P] = np.nan_to_num(t).reshape(F * k, 3)
+            qb = np.ascontiguousarray(qf[:, fingers, :n]).reshape(F * k, n)
+            reg = np.ascontiguousarray(q_reg[:, fingers, :n]).reshape(F * k, n)
+            res = task.solve(
+                qb, bs.lower, bs.upper, q_reg=reg, lam=weights.lam, iterations=weights.iterations,
+                abs_tol=weights.tolerance_m**2,
+            )  # fmt: skip
+            qf[:, fingers, :n] = res.q.reshape(F, k, n)
+            p[:, fingers] = bs.fk(res.q).pos[:, model.tip_point].reshape(F, k, 3)
+    return qf, p
 
 
 def _aperture_gain(
