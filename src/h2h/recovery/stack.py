@@ -14,6 +14,7 @@ from h2h.capture.calibration import CameraCalibration
 from h2h.capture.timeline import align_streams
 from h2h.errors import RecoveryError
 from h2h.recovery.config import RecoveryConfig
+from h2h.recovery.model_fit import ModelFit
 
 
 class ViewStack(NamedTuple):
@@ -38,6 +39,11 @@ class Recovery:
     stack: ViewStack
     bone_lengths_m: np.ndarray  # (B,)
     summary: dict[str, Any] = field(default_factory=dict)
+    # what :func:`h2h.recovery.pipeline.evaluate_recovery` needs besides the above
+    cameras_given: list[CameraCalibration] | None = None  # before the rotation refinement
+    refine_stack: ViewStack | None = None  # the observations the refinement fitted
+    refined: bool = False
+    fit: ModelFit | None = None  # the articulated fit (None without the model)
 
 
 @dataclass
