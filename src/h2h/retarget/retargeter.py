@@ -92,7 +92,11 @@ class GiveWayWeights:
     fingertips out), run where the worst
     of the wrist, palm (and fingertip) errors exceeds ``trigger`` x its threshold; ``enabled``
     False skips it. Offline, ``rate_passes`` passes of :func:`_recover_rate_limited` follow the
-    rate-feasible projection."""
+    rate-feasible projection: block-coordinate descent on the clip-level problem, each pass
+    re-solving the arm joints the bounds left free. Near a shoulder gimbal (arm raised ~70 deg,
+    where the shoulder pitch needs ``1 / cos(roll)`` times the arm's angular speed) one pass
+    leaves lag that later passes take up (pose2sim-single: guard-degraded frames 62 -> 0; the
+    synthetic swing of ``test_rate_passes_take_up_the_lag_near_a_shoulder_gimbal``)."""
 
     wrist: float = 1.0
     elbow: float = 0.02
@@ -100,7 +104,7 @@ class GiveWayWeights:
     tip: float = 1.0
     trigger: float = 0.5
     enabled: bool = True
-    rate_passes: int = 1
+    rate_passes: int = 3
 
 
 @dataclass(frozen=True)
@@ -220,6 +224,7 @@ class _Stacks:
             for j in range(2):
                 self.fused_task.C[self.all_hand_rows[:, j], :P, :P] = self.hand_C[j][None]
         self.wrist_task: PointTask | None = None
+        self.stream_constants: dict[int, tuple] = {}  # id(config) -> (config, _stream_frame_constants)
 
 
 class SolveResult(NamedTuple):
@@ -407,29 +412,42 @@ def _solve_stream_frame(
         )  # fmt: skip
         return sol, None
     st, task = stacks.all, stacks.fused_task
-    hw, nw, aw = config.hand, config.neck_waist, config.arm
-    key = (hw.lam, aw.lam, nw.lam)
-    if key not in stacks.all_lam:
-        stacks.all_lam[key] = np.tile([key[0]] * 10 + [key[1]] * 2 + [key[2]] * 2, stacks.T).astype(float)
-    row_w = np.stack([hand_row_weights(h, hw) for h in model.hands])  # (2, 5, P)
-    kw = config.wrist.wrist / aw.wrist if aw.wrist > 0 else 0.0
-    ko = config.wrist.palm / aw.palm if aw.palm > 0 else 0.0
     h0, h1 = tg.hands
+    consts = _stream_frame_constants(model, config, stacks)
     q, qa, skip, bad = fast.stream_frame_kernel(
         np.ascontiguousarray(q_init[0], dtype=float), stacks.all_index, stacks.all_valid, st.lower, st.upper,
-        stacks.all_lam[key], st.chain_T0, st.chain_T1, st.chain_T2, st.chain_z, st.chain_link,
+        consts[0], st.chain_T0, st.chain_T1, st.chain_T2, st.chain_z, st.chain_link,
         st.chain_T_point, st.chain_var, st.chain_mult, st.chain_off, st.chain_nvar, st.chain_njoint,
         task.C, task.t, task.w, task.w_ori, task.R_target, task.free, (h0.tip, h1.tip), (h0.dirs, h1.dirs),
-        (h0.valid, h1.valid), row_w, tg.wrist, tg.elbow, tg.hand_R, tg.arm_valid, tg.palm_valid, tg.head_R,
-        tg.torso_R, tg.head_valid, tg.torso_valid, np.array([aw.wrist, aw.elbow, aw.palm]), float(nw.head),
-        float(nw.torso), bool(model.has_neck), bool(model.body_chains[3].n > 0), model.hand_index,
-        model.body_index, HAND, WRIST, ELBOW, 1e-4, int(iterations), 1e-7, float(config.tolerance_m**2), 1e-3,
-        float(kw**2), float(ko**2), float(config.wrist_degraded_mm), float(config.orientation_degraded_deg),
+        (h0.valid, h1.valid), consts[1], tg.wrist, tg.elbow, tg.hand_R, tg.arm_valid, tg.palm_valid,
+        tg.head_R, tg.torso_R, tg.head_valid, tg.torso_valid, *consts[2:7], model.hand_index,
+        model.body_index, HAND, WRIST, ELBOW, 1e-4, int(iterations), 1e-7, *consts[7:],
     )  # fmt: skip
     if skip:
         return SolveResult(q, np.zeros((1, 2), bool)), bad[None]
     qb = qa[None, 10:, : model.body_index.shape[1]].copy()  # (1, 4, nb)
     return _refine_wrists(model, tg, q, qb, config, stacks), None
+
+
+def _stream_frame_constants(model: RobotModel, config: RetargetConfig, stacks: _Stacks) -> tuple:
+    """The per-sequence constant arguments of :func:`h2h.retarget.fast.stream_frame_kernel` (built
+    once per config and kept in ``stacks``): per-chain ``lam (14,)``, the hand row weights
+    ``(2, 5, P)``, the arm weights, the neck/waist weights and flags, and the tolerances."""
+    hit = stacks.stream_constants.get(id(config))
+    if hit is not None and hit[0] is config:
+        return hit[1]
+    hw, nw, aw = config.hand, config.neck_waist, config.arm
+    lam = np.tile([hw.lam] * 10 + [aw.lam] * 2 + [nw.lam] * 2, stacks.T).astype(float)
+    row_w = np.stack([hand_row_weights(h, hw) for h in model.hands])  # (2, 5, P)
+    kw = config.wrist.wrist / aw.wrist if aw.wrist > 0 else 0.0
+    ko = config.wrist.palm / aw.palm if aw.palm > 0 else 0.0
+    out = (
+        lam, row_w, np.array([aw.wrist, aw.elbow, aw.palm], float), float(nw.head), float(nw.torso),
+        bool(model.has_neck), bool(model.body_chains[3].n > 0), float(config.tolerance_m**2), 1e-3,
+        float(kw**2), float(ko**2), float(config.wrist_degraded_mm), float(config.orientation_degraded_deg),
+    )  # fmt: skip
+    stacks.stream_constants[id(config)] = (config, out)  # the config is held: its id stays unique
+    return out
 
 
 def _refine_wrists(
@@ -641,6 +659,8 @@ def _give_way(
 
     Returns ``badness (T, 2)``: :func:`_arm_badness` of each arm after the give-way."""
     T = q.shape[0]
+    if badness is not None and not (badness > config.give_way.trigger).any():
+        return badness.copy()  # no arm triggers the give-way
     every = np.arange(T)
     out = np.empty((T, 2))
     for j in range(2):
@@ -711,6 +731,75 @@ def compute_diagnostics(
         "head_orientation_error_deg": f32(head),
         "torso_orientation_error_deg": f32(torso),
     }
+
+
+def _stream_diagnostics(
+    model: RobotModel,
+    g,  # noqa: ANN001 - h2h.retarget.guard.GuardResult of the emitted frame
+    q_smooth: np.ndarray,
+    tg: BodyTargets,
+    accepted: np.ndarray,
+    stacks: _Stacks,
+    config: RetargetConfig,
+    skeleton_status: str,
+) -> tuple[dict[str, np.ndarray], bool]:
+    """The streamed frame's diagnostics (:func:`compute_diagnostics` of the guarded ``g.q`` plus
+    the guard's masks and correction) in one compiled call
+    (:func:`h2h.retarget.fast.stream_diagnostics_kernel`), and whether :func:`frame_status` has
+    certainly nothing to mark (every part has its keypoints, the skeleton frame is ok and every
+    error is clear of its threshold); ``False`` means "run :func:`frame_status`"."""
+    h, b = stacks.hand, stacks.body
+    h0, h1 = tg.hands
+    flags_ok = bool(
+        skeleton_status == "ok" and tg.torso_valid[0] and tg.arm_valid[0].all() and tg.root_from_hips[0]
+        and h0.valid.all() and h1.valid.all() and (tg.head_valid[0] or not model.has_neck)
+    )  # fmt: skip
+    head_valid = tg.head_valid if model.has_neck else np.zeros_like(tg.head_valid)
+    tip, tip_hand, wrist, palm, elbow, head, torso, corr, clean = fast.stream_diagnostics_kernel(
+        g.q[None], q_smooth, model.hand_index, model.body_index,
+        h.chain_T0, h.chain_T1, h.chain_T2, h.chain_link, h.chain_T_point, h.chain_var, h.chain_mult,
+        h.chain_off, b.chain_T0, b.chain_T1, b.chain_T2, b.chain_link, b.chain_T_point, b.chain_var,
+        b.chain_mult, b.chain_off, (h0.tip, h1.tip), (h0.valid, h1.valid), tg.wrist, tg.elbow, tg.hand_R,
+        tg.head_R, tg.torso_R, tg.arm_valid, tg.palm_valid, head_valid, tg.torso_valid,
+        model.hands[0].tip_point, WRIST, ELBOW, HAND, model.hand_kernel_arrays[2], flags_ok,
+        float(config.wrist_degraded_mm), float(config.fingertip_degraded_mm),
+        float(config.orientation_degraded_deg), float(config.guard_degraded_rad),
+    )  # fmt: skip
+    diag = {
+        "fingertip_error_mm": tip,
+        "fingertip_hand_error_mm": tip_hand,
+        "wrist_error_mm": wrist,
+        "palm_orientation_error_deg": palm,
+        "elbow_error_mm": elbow,
+        "head_orientation_error_deg": head,
+        "torso_orientation_error_deg": torso,
+        "limit_active": g.limit_active[None],
+        "velocity_clamped": g.velocity_clamped[None],
+        "acceleration_clamped": g.acceleration_clamped[None],
+        "wrist_refine_accepted": accepted,
+        "guard_correction_rad": corr,
+    }
+    return diag, bool(clean)
+
+
+def _stream_diagnostics_numpy(
+    model: RobotModel,
+    g,  # noqa: ANN001 - h2h.retarget.guard.GuardResult of the emitted frame
+    q_smooth: np.ndarray,
+    tg: BodyTargets,
+    accepted: np.ndarray,
+    stacks: _Stacks,
+) -> dict[str, np.ndarray]:
+    """The diagnostics of :func:`_stream_diagnostics`, from :func:`compute_diagnostics`."""
+    diag = compute_diagnostics(model, g.q[None], tg, stacks)
+    diag.update(
+        limit_active=g.limit_active[None],
+        velocity_clamped=g.velocity_clamped[None],
+        acceleration_clamped=g.acceleration_clamped[None],
+        wrist_refine_accepted=accepted,
+        guard_correction_rad=np.abs(g.q - q_smooth)[None].astype(np.float32),
+    )
+    return diag
 
 
 def compute_diagnostics_numpy(
@@ -1114,6 +1203,7 @@ def retarget_skeleton(
         )
     report.stage("solve")
     q = sol.q
+    tips = None
     if config.give_way.enabled:  # the elbow gives way to the wrist, the palm and the fingertips
         tips = fingertip_targets(model, tg, q, stacks) if config.give_way.tip > 0 else None
         _give_way(model, tg, q, config, tips=tips)
@@ -1131,7 +1221,7 @@ def retarget_skeleton(
     q_smooth, extra = _make_feasible(q, 1.0 / dt, model, config)
     if config.rate_projection and config.give_way.enabled:
         for _ in range(config.give_way.rate_passes):
-            q_smooth = _recover_rate_limited(model, tg, q_smooth, 1.0 / dt, config, extra)
+            q_smooth = _recover_rate_limited(model, tg, q_smooth, 1.0 / dt, config, extra, tips)
     q, lim, vel, acc = guard_clip(
         q_smooth, model.lower, model.upper, model.velocity_limit, model.acceleration_limit, dt
     )
@@ -1200,12 +1290,15 @@ def _make_feasible(
 
 
 def _recover_rate_limited(
-    model: RobotModel, tg: BodyTargets, q: np.ndarray, fps: float, config: RetargetConfig, extra: dict
+    model: RobotModel, tg: BodyTargets, q: np.ndarray, fps: float, config: RetargetConfig, extra: dict,
+    tips: FingertipTargets | None = None,
 ) -> np.ndarray:
     """Where the rate-feasible projection moved an arm joint, the arm's other joints take up the
     task: fix the moved joints at their feasible values, re-solve the rest (elbow weak), project
     again. One pass of block-coordinate descent on the clip-level problem (task tracking under
-    the rate bounds); the guard after it is still the guarantee."""
+    the rate bounds); the guard after it is still the guarantee. ``tips``: the fingertips join
+    the task and the acceptance as in the first give-way (:func:`give_way`); without them the
+    arm trades the fingertips for the wrist and palm (pose2sim-single: 0.40 -> 0.55 ok)."""
     moved = extra["feasibility_correction_rad"] > 1e-3  # (T, J)
     out = q.copy()
     touched = False
@@ -1215,7 +1308,7 @@ def _recover_rate_limited(
         free = ~arm_moved[frames]
         keep = free.any(1)
         if keep.any():
-            give_way(model, tg, out, config, frames[keep], j, free=free[keep].astype(float))
+            give_way(model, tg, out, config, frames[keep], j, free=free[keep].astype(float), tips=tips)
             touched = True
     if not touched:
         return q
@@ -1407,14 +1500,15 @@ class Retargeter:
         if self._last_diag is not None or self._last is None:
             return
         g, qs, tg, acc, skeleton_status, q_raw = self._last
-        diag = compute_diagnostics(self.model, g.q[None], tg, self._stacks)
-        diag.update(
-            limit_active=g.limit_active[None],
-            velocity_clamped=g.velocity_clamped[None],
-            acceleration_clamped=g.acceleration_clamped[None],
-            wrist_refine_accepted=acc,
-            guard_correction_rad=np.abs(g.q - qs)[None].astype(np.float32),
-        )
+        if fast.enabled():
+            diag, clean = _stream_diagnostics(
+                self.model, g, qs, tg, acc, self._stacks, self.config, skeleton_status
+            )  # fmt: skip
+        else:
+            diag, clean = _stream_diagnostics_numpy(self.model, g, qs, tg, acc, self._stacks), False
+        if clean:  # frame_status would mark nothing (_all_clean)
+            self._last_diag = (diag, "ok", "", "")
+            return
         causes = None
         off = _off_target(diag, self.config)
         if off.any():
