@@ -14,7 +14,11 @@ steps, ``n_obs_steps``) on DATASET (the SYNTHETIC human-derived demos of
 ``scripts/run_experiments.py --only dataset``), evaluates the held-out (last 4) episodes, and
 prints joint MAE and wrist error as ratios to the hold-the-current-state reference evaluated the
 same way (targets: <= 0.7 and <= 0.4); ``--ckpt-every N`` also evaluates the checkpoints written
-every N steps (ratios over training steps from one run).
+every N steps (ratios over training steps from one run). The default width is d_model 128: at
+d_model 64 (for 60 joints per action token) the velocity head cannot carry and cancel the start
+noise, which then leaks into every sampled chunk (docs/results/physdex_beyond_hold.json, s6)::
+
+    bench_policy.py --quality DS --n-obs-steps 3 --steps 1500 --ckpt-every 500 --threads 1 --json
 
 ``--predictability DATASET``: how predictable the held-out chunks of DATASET are from what the
 policy observes (q_t, the ``n_obs_steps - 1`` states before it, the task), without a policy: a
@@ -230,6 +234,8 @@ def quality_recipe(
     action_norm: str = "per_joint",
     ckpt_every: int | None = None,
     ema_decay: float | None = None,
+    prediction: str = "velocity",
+    tau_sampling: str = "uniform",
 ) -> dict:
     """The config of the ``--quality`` policy (FK-aware, text-only) as a dict (``ema_decay``: the
     saved policy holds the EMA weights; checkpoints hold both)."""
@@ -237,8 +243,8 @@ def quality_recipe(
         "n_obs_steps": n_obs_steps,
         "action_norm": action_norm,
         "encoder": {"use_image": False},
-        "dit": {"d_model": d_model, "n_layers": n_layers, "n_heads": 4},
-        "loss": {"dshkc": True},
+        "dit": {"d_model": d_model, "n_layers": n_layers, "n_heads": 4, "prediction": prediction},
+        "loss": {"dshkc": True, "tau_sampling": tau_sampling},
         "train": {
             "steps": steps,
             "batch_size": batch_size,
@@ -607,7 +613,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dp-only", action="store_true", help="only the 1- vs 2-process training speed")
     ap.add_argument("--quality", type=Path, default=None, help="dataset of the beyond-hold-state check")
     ap.add_argument("--predictability", type=Path, default=None, help="dataset: non-learned references")
-    ap.add_argument("--d-model", type=int, default=64, help="DiT width (--quality)")
+    ap.add_argument(
+        "--d-model", type=int, default=128, help="DiT width (--quality); 64 leaves the noise no room"
+    )
     ap.add_argument("--layers", type=int, default=2, help="DiT blocks (--quality)")
     ap.add_argument("--n-obs-steps", type=int, default=1, help="observed states (--quality)")
     ap.add_argument("--batch-size", type=int, default=32, help="batch size (--quality)")
@@ -619,6 +627,12 @@ def main(argv: list[str] | None = None) -> int:
         "--ckpt-every", type=int, default=None, help="also evaluate checkpoints every N steps (--quality)"
     )
     ap.add_argument("--ema-decay", type=float, default=None, help="EMA of the weights (--quality)")
+    ap.add_argument(
+        "--prediction", choices=("velocity", "sample"), default="velocity", help="DiT output (--quality)"
+    )
+    ap.add_argument(
+        "--tau-sampling", choices=("uniform", "beta"), default="uniform", help="flow time τ (--quality)"
+    )
     ap.add_argument("--eval-only", action="store_true", help="evaluate the run in --out (--quality)")
     ap.add_argument("--init-from", type=Path, default=None, help="policy to post-train (--quality)")
     ap.add_argument("--dp-steps", type=int, default=30, help="optimizer steps of each data-parallel run")
@@ -639,6 +653,8 @@ def main(argv: list[str] | None = None) -> int:
             action_norm=args.action_norm,
             ckpt_every=args.ckpt_every,
             ema_decay=args.ema_decay,
+            prediction=args.prediction,
+            tau_sampling=args.tau_sampling,
         )
         res = bench_quality(
             args.quality, args.out, recipe, init_from=args.init_from, eval_only=args.eval_only
