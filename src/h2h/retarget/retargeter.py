@@ -92,7 +92,11 @@ class GiveWayWeights:
     fingertips out), run where the worst
     of the wrist, palm (and fingertip) errors exceeds ``trigger`` x its threshold; ``enabled``
     False skips it. Offline, ``rate_passes`` passes of :func:`_recover_rate_limited` follow the
-    rate-feasible projection."""
+    rate-feasible projection: block-coordinate descent on the clip-level problem, each pass
+    re-solving the arm joints the bounds left free. Near a shoulder gimbal (arm raised ~70 deg,
+    where the shoulder pitch needs ``1 / cos(roll)`` times the arm's angular speed) one pass
+    leaves lag that later passes take up (pose2sim-single: guard-degraded frames 62 -> 0; the
+    synthetic swing of ``test_rate_passes_take_up_the_lag_near_a_shoulder_gimbal``)."""
 
     wrist: float = 1.0
     elbow: float = 0.02
@@ -100,7 +104,7 @@ class GiveWayWeights:
     tip: float = 1.0
     trigger: float = 0.5
     enabled: bool = True
-    rate_passes: int = 1
+    rate_passes: int = 3
 
 
 @dataclass(frozen=True)
@@ -510,6 +514,7 @@ def give_way(
     out_badness: np.ndarray | None = None,
     stack: ChainStack | None = None,
     tips: FingertipTargets | None = None,
+    badness_parts: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """The elbow gives way to the wrist and palm: re-solve arm ``side`` on ``frames (F,)`` with
     the elbow as a weak term (``config.give_way.elbow``) and the palm weighted as in the wrist
@@ -527,7 +532,9 @@ def give_way(
     start the solve there instead of the current solution (which it still has to beat).
     ``badness (F,)``: :func:`_arm_badness` of the current solution when already known;
     ``out_badness (F,)`` receives the badness after the give-way. ``stack``: a prebuilt
-    ``ChainStack([arm], repeat=F)``.
+    ``ChainStack([arm], repeat=F)``. ``badness_parts``: with ``tips``, the wrist/palm and the
+    fingertip badness ``(F,)`` of the current solution when already known (their maximum is
+    ``badness``).
 
     Returns ``accepted (F,)``; ``q (T, J)`` is updated in place.
     """
@@ -565,7 +572,10 @@ def give_way(
         bad_old = _arm_badness(stack, q0, tg, t, j, config) if badness is None else badness
         accepted = bad_new < bad_old - 1e-3
     else:  # and no error within its threshold goes beyond it (the wrist chasing an unreachable tip)
-        old = _arm_badness(stack, q0, tg, t, j, config), _tip_badness(stack, q0, t, j, config, tips)
+        old = badness_parts or (
+            _arm_badness(stack, q0, tg, t, j, config),
+            _tip_badness(stack, q0, t, j, config, tips),
+        )
         new = _arm_badness(stack, res.q, tg, t, j, config), _tip_badness(stack, res.q, t, j, config, tips)
         bad_old, bad_new = np.maximum(*old), np.maximum(*new)
         broken = ((old[0] <= 1.0) & (new[0] > 1.0)) | ((old[1] <= 1.0) & (new[1] > 1.0))
@@ -655,15 +665,27 @@ def _give_way(
     out = np.empty((T, 2))
     for j in range(2):
         stack = stacks[j] if stacks is not None else ChainStack([model.body_chains[j]], repeat=T)
+        qa = q[:, model.body_joints(j)]
+        parts = None
         if badness is not None:
             bad = badness[:, j].copy()
-        else:
-            bad = _arm_badness(stack, q[:, model.body_joints(j)], tg, every, j, config, tips)
+        elif tips is None:
+            bad = _arm_badness(stack, qa, tg, every, j, config)
+        else:  # = _arm_badness(..., tips), its two parts kept for the give-way's refusal rule
+            parts = (
+                _arm_badness(stack, qa, tg, every, j, config),
+                _tip_badness(stack, qa, every, j, config, tips),
+            )
+            bad = np.maximum(*parts)
         frames = np.flatnonzero((bad > config.give_way.trigger) & tg.arm_valid[:, j] & tg.torso_valid)
         if len(frames):
             sub = bad[frames]
             fstack = stack if stacks is not None and len(frames) == T else None
-            give_way(model, tg, q, config, frames, j, badness=sub, out_badness=sub, stack=fstack, tips=tips)
+            sub_parts = None if parts is None else (parts[0][frames], parts[1][frames])
+            give_way(
+                model, tg, q, config, frames, j, badness=sub, out_badness=sub, stack=fstack, tips=tips,
+                badness_parts=sub_parts,
+            )  # fmt: skip
             bad[frames] = sub
         out[:, j] = bad
     return out
@@ -1181,6 +1203,7 @@ def retarget_skeleton(
         )
     report.stage("solve")
     q = sol.q
+    tips = None
     if config.give_way.enabled:  # the elbow gives way to the wrist, the palm and the fingertips
         tips = fingertip_targets(model, tg, q, stacks) if config.give_way.tip > 0 else None
         _give_way(model, tg, q, config, tips=tips)
@@ -1198,7 +1221,7 @@ def retarget_skeleton(
     q_smooth, extra = _make_feasible(q, 1.0 / dt, model, config)
     if config.rate_projection and config.give_way.enabled:
         for _ in range(config.give_way.rate_passes):
-            q_smooth = _recover_rate_limited(model, tg, q_smooth, 1.0 / dt, config, extra)
+            q_smooth = _recover_rate_limited(model, tg, q_smooth, 1.0 / dt, config, extra, tips)
     q, lim, vel, acc = guard_clip(
         q_smooth, model.lower, model.upper, model.velocity_limit, model.acceleration_limit, dt
     )
@@ -1267,12 +1290,15 @@ def _make_feasible(
 
 
 def _recover_rate_limited(
-    model: RobotModel, tg: BodyTargets, q: np.ndarray, fps: float, config: RetargetConfig, extra: dict
+    model: RobotModel, tg: BodyTargets, q: np.ndarray, fps: float, config: RetargetConfig, extra: dict,
+    tips: FingertipTargets | None = None,
 ) -> np.ndarray:
     """Where the rate-feasible projection moved an arm joint, the arm's other joints take up the
     task: fix the moved joints at their feasible values, re-solve the rest (elbow weak), project
     again. One pass of block-coordinate descent on the clip-level problem (task tracking under
-    the rate bounds); the guard after it is still the guarantee."""
+    the rate bounds); the guard after it is still the guarantee. ``tips``: the fingertips join
+    the task and the acceptance as in the first give-way (:func:`give_way`); without them the
+    arm trades the fingertips for the wrist and palm (pose2sim-single: 0.40 -> 0.55 ok)."""
     moved = extra["feasibility_correction_rad"] > 1e-3  # (T, J)
     out = q.copy()
     touched = False
@@ -1282,7 +1308,7 @@ def _recover_rate_limited(
         free = ~arm_moved[frames]
         keep = free.any(1)
         if keep.any():
-            give_way(model, tg, out, config, frames[keep], j, free=free[keep].astype(float))
+            give_way(model, tg, out, config, frames[keep], j, free=free[keep].astype(float), tips=tips)
             touched = True
     if not touched:
         return q
