@@ -18,6 +18,7 @@ from h2h.recovery.model_fit import (
     DEFAULT_FINGER_LENGTHS,
     DEFAULT_TEMPLATE,
     FitConfig,
+    _keypoint_dependency,
     _Problem,
     _robust_frames,
 )
@@ -121,13 +122,14 @@ def test_robust_prior_tail_only_where_two_views_see_the_unit():
     prob = _Problem(lay, np.zeros((C, T, K, 2)), np.ones((C, T, K)), cams, np.full(C, 1000.0), 30.0, cfg,
                     np.ones(lay.num_global_params))
     prob.w = w  # observation pattern of the modelled keypoints
-    prob.robust_ok = _robust_frames(lay, k_idx, w, prob.units, cfg.robust_min_views)
+    dep = _keypoint_dependency(lay, k_idx)
+    prob.robust_ok = _robust_frames(dep, w, prob.units, cfg.robust_min_views)
     tw = prob.temporal_weights(theta) * prob.sig**2  # (T - 2, P) IRLS weight, 1 = Gaussian
     r, l_ = lay.rot_slice("right"), lay.rot_slice("left")
     assert np.allclose(tw[13:16, r], 1.0)  # one view: Gaussian, the spike is not cheap
     assert (tw[13:16, l_] < 0.5).all()  # four views: the robust tail applies
     assert np.allclose(tw[:8], 1.0) and np.allclose(tw[18:], 1.0)  # smooth elsewhere
-    only_one = _robust_frames(lay, k_idx, w, prob.units, 1)
+    only_one = _robust_frames(dep, w, prob.units, 1)
     assert all(ok.all() for ok in only_one)  # min_views=1: the old behaviour everywhere
 
 

@@ -160,21 +160,26 @@ def _prior_units(layout: ModelLayout) -> list[np.ndarray]:
     return units
 
 
+def _keypoint_dependency(layout: ModelLayout, k_idx: np.ndarray) -> np.ndarray:
+    """``(Km, P)`` bool: modelled keypoint ``k_idx[i]`` moves with frame parameter ``p`` (the
+    Jacobian's sparsity read off at a generic configuration)."""
+    rng = np.random.default_rng(0)
+    th = rng.normal(size=(1, layout.num_frame_params))
+    g = rng.uniform(0.02, 0.1, size=layout.num_global_params)
+    return np.abs(forward(layout, th, g).J_frame[0, k_idx]).sum(1) > 0
+
+
 def _robust_frames(
-    layout: ModelLayout, k_idx: np.ndarray, w: np.ndarray, units: list[np.ndarray], min_views: int
+    dep: np.ndarray, w: np.ndarray, units: list[np.ndarray], min_views: int
 ) -> list[np.ndarray]:
     """Per prior unit, ``(T - 2,)`` bool: the unit's acceleration at ``t + 1`` may take the
     robust (linear) tail of the prior, i.e. every frame of the second difference ``t..t + 2`` has
-    at least ``min_views`` views observing some keypoint the unit moves. ``w (C, T, Km)``: the
-    observation weights of the modelled keypoints ``k_idx``.
+    at least ``min_views`` views observing some keypoint the unit moves. ``dep (Km, P)``:
+    :func:`_keypoint_dependency`; ``w (C, T, Km)``: the observation weights of those keypoints.
 
     With fewer views, a fast burst is not supported by the data: one view leaves a hand's
     orientation (and any motion in depth) ambiguous, and a linear-tailed prior lets a mirror flip
     through at little cost. There the prior stays Gaussian."""
-    rng = np.random.default_rng(0)
-    th = rng.normal(size=(1, layout.num_frame_params))
-    g = rng.uniform(0.02, 0.1, size=layout.num_global_params)
-    dep = np.abs(forward(layout, th, g).J_frame[0, k_idx]).sum(1) > 0  # (Km, P) keypoint moves with param
     seen = w > 0  # (C, T, Km)
     T = w.shape[1]
     out = []
@@ -200,7 +205,8 @@ class _Problem:
         self.T = xy_obs.shape[1]
         self.sig = _sigmas(layout, cfg, fps)
         self.units = _prior_units(layout)
-        self.robust_ok = _robust_frames(layout, self.k_idx, self.w, self.units, cfg.robust_min_views)
+        dep = _keypoint_dependency(layout, self.k_idx)  # (Km, P)
+        self.robust_ok = _robust_frames(dep, self.w, self.units, cfg.robust_min_views)
         self.g_prior = g_prior  # (G,) init values; weak prior (20 %) keeps unobserved shape defined
         self.lo, self.hi = layout.angle_bounds()
         self.lengths = layout.length_mask
@@ -209,7 +215,7 @@ class _Problem:
             if layout.mode == "body"
             else []
         )
-        self.groups = _groups(layout, self.k_idx)
+        self.groups = _groups(dep)
         # parameter -> (group, position in the group)
         self.bands = [_Banded(self.T, ps.size) for ps, _ in self.groups]
         self.where = {int(p): (gi, j) for gi, (ps, _) in enumerate(self.groups) for j, p in enumerate(ps)}
@@ -311,19 +317,15 @@ class _Problem:
         return blocks, Hgg, gg
 
 
-def _groups(layout: ModelLayout, k_idx: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+def _groups(nz: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
     """Independent per-frame parameter groups: ``[(params, keypoints)]``.
 
-    Two parameters are in one group when some keypoint depends on both (read off the Jacobian's
-    sparsity at a generic configuration). Groups never share a keypoint, so the frame block of
+    Two parameters are in one group when some keypoint depends on both (``nz (Km, P)``:
+    :func:`_keypoint_dependency`). Groups never share a keypoint, so the frame block of
     the normal equations is block-diagonal over groups (e.g. the left arm + hand, the right arm +
     hand, each face point).
     """
-    rng = np.random.default_rng(0)
-    th = rng.normal(size=(1, layout.num_frame_params))
-    g = rng.uniform(0.02, 0.1, size=layout.num_global_params)
-    nz = np.abs(forward(layout, th, g).J_frame[0, k_idx]).sum(1) > 0  # (Km, P)
-    parent = list(range(layout.num_frame_params))
+    parent = list(range(nz.shape[1]))
 
     def find(i: int) -> int:
         while parent[i] != i:
@@ -335,7 +337,7 @@ def _groups(layout: ModelLayout, k_idx: np.ndarray) -> list[tuple[np.ndarray, np
         cols = np.flatnonzero(row)
         for c in cols[1:]:
             parent[find(c)] = find(cols[0])
-    roots = np.array([find(i) for i in range(layout.num_frame_params)])
+    roots = np.array([find(i) for i in range(nz.shape[1])])
     out = []
     for r in np.unique(roots):
         params = np.flatnonzero(roots == r)

@@ -107,8 +107,8 @@ def palm_gate(max_palm_error: float) -> Gate:
     """Accept a candidate whose palm points lie within ``max_palm_error`` palm lengths (median)."""
 
     def accept(req: HandRequest, uv_px: np.ndarray) -> bool:
-        d = np.linalg.norm(np.asarray(uv_px)[list(_PALM)] - req.uv_pred_px[list(_PALM)], axis=-1)
-        return bool(np.isfinite(d).all() and np.median(d) <= max_palm_error * req.palm_px)
+        e = palm_error(req, uv_px)
+        return bool(np.isfinite(e) and e <= max_palm_error)
 
     return accept
 
