@@ -405,111 +405,7 @@ def _solve_inplace(H, g, x, n):  # noqa: ANN001, ANN202
 
 # fmt: off
 @njit(cache=True)
-def _lm_one(  # noqa: C901 - numba kernel: one flat loop nest, calls would cost in the hot path
-    b, c, q, lower, upper, q_reg, la, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_ori, R_t,
-    free, mu0, iterations, tol, abs_tol, rtol, nv, nj, work, r,
-):  # noqa: ANN001, ANN202
-    # fmt: on
-    """Problem ``b`` (chain ``c``, its own ``nv`` variables and ``nj`` internal joints) of
-    :func:`lm_point_task`: ``q (n,)`` holds the clipped start and receives the solution, ``r (m,)``
-    the final residual. ``work``: :func:`_lm_work`. Returns ``(cost, cost0, iterations run)``."""
-    F, P, F2, P2, eo, eo2, J, r2, qt, H, g, dq, hold, rows = work
-    n = q.shape[0]
-    R = Cm.shape[1]
-    ran = 0
-    rr = _task_r(b, c, q, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F, P, eo, r, nj)
-    reg = 0.0
-    for i in range(n):
-        reg += (q[i] - q_reg[b, i]) ** 2
-    cost = rr + la * reg
-    cost0 = cost
-    mu = mu0
-    if rr > abs_tol:
-        # the residual rows of nonzero weight (the others have zero Jacobian rows), in order
-        nr = 0
-        for k in range(R):
-            if w[b, k] != 0.0:
-                rows[nr], rows[nr + 1], rows[nr + 2] = 3 * k, 3 * k + 1, 3 * k + 2
-                nr += 3
-        if ori >= 0 and w_ori[b] != 0.0:
-            rows[nr], rows[nr + 1], rows[nr + 2] = 3 * R, 3 * R + 1, 3 * R + 2
-            nr += 3
-        # J is evaluated at the current point only when another step is taken from it
-        _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J, nj, nv)
-        for it in range(1, iterations + 1):
-            ran = it
-            # H = J^T J + (lam + mu) I,  g = J^T r + lam (q - q_reg)  (the chain's variables: a
-            # padding variable is fixed at its [0, 0] bound, its step is 0)
-            for i in range(nv):
-                acc = 0.0
-                for kk in range(nr):
-                    k = rows[kk]
-                    acc += J[k, i] * r[k]
-                g[i] = acc + la * (q[i] - q_reg[b, i])
-                for j in range(i, nv):
-                    acc = 0.0
-                    for kk in range(nr):
-                        k = rows[kk]
-                        acc += J[k, i] * J[k, j]
-                    H[i, j] = acc
-                    H[j, i] = acc
-                H[i, i] += la + mu
-            for i in range(nv):
-                hold[i] = (q[i] <= lower[b, i] and g[i] > 0) or (q[i] >= upper[b, i] and g[i] < 0)
-            for i in range(nv):
-                if hold[i]:
-                    for j in range(nv):
-                        H[i, j] = 0.0
-                        H[j, i] = 0.0
-                    H[i, i] = 1.0
-                    g[i] = 0.0
-            _solve_inplace(H, g, dq, nv)
-            step = 0.0
-            for i in range(nv):
-                qt[i] = min(max(q[i] - dq[i], lower[b, i]), upper[b, i])
-                step = max(step, abs(qt[i] - q[i]))
-            for i in range(nv, n):
-                qt[i] = q[i]
-            rr_t = _task_r(
-                b, c, qt, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F2, P2, eo2, r2, nj
-            )  # fmt: skip
-            reg = 0.0
-            for i in range(n):
-                reg += (qt[i] - q_reg[b, i]) ** 2
-            cost_try = rr_t + la * reg
-            better = cost_try < cost
-            small_gain = better and (cost - cost_try <= max(rtol * cost, abs_tol))
-            if better:
-                q[:] = qt
-                r[:] = r2
-                F, F2 = F2, F
-                P, P2 = P2, P
-                eo, eo2 = eo2, eo
-                cost = cost_try
-                rr = rr_t
-                mu = mu / 3.0
-            else:
-                mu = mu * 4.0
-            if (better and step < tol) or small_gain or rr <= abs_tol or mu > 1e8:
-                break
-            if better:
-                _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J, nj, nv)
-    return cost, cost0, ran
-
-
-@njit(cache=True)
-def _lm_work(nj, M, m, n):  # noqa: ANN001, ANN202
-    """Work buffers of :func:`_lm_one` (frames, point poses, orientation errors, Jacobian, ...)."""
-    return (
-        np.empty((nj + 1, 4, 4)), np.empty((M, 4, 4)), np.empty((nj + 1, 4, 4)), np.empty((M, 4, 4)),
-        np.zeros(3), np.zeros(3), np.empty((m, n)), np.empty(m), np.empty(n), np.empty((n, n)),
-        np.empty(n), np.empty(n), np.empty(n, np.bool_), np.empty(m, np.int64),
-    )  # fmt: skip
-
-
-# fmt: off
-@njit(cache=True)
-def lm_point_task(
+def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would cost in the hot path
     q_init, lower, upper, q_reg, lam, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_ori, R_t,
     free, mu0, iterations, tol, abs_tol, rtol, start_from, nvar, njoint,
 ):  # noqa: ANN001, ANN201
@@ -522,6 +418,12 @@ def lm_point_task(
     shorter chains with identity joints and fixed ``[0, 0]`` variables).
 
     Returns ``q (B, n)``, ``cost (B,)``, ``r (B, m)``, ``cost0 (B,)``, ``ran (B,)`` iterations.
+
+    The one LM definition: the offline stages and :func:`stream_frame_kernel` both call it. The
+    iteration is written out here, in the loop over problems, on purpose: as a separate kernel
+    called once per problem (session 6's ``_lm_one``) it ran 15-25% slower (LLVM cannot inline a
+    body this size, so each problem paid a 30-array call and the work buffers became opaque
+    arguments: their constant ``4 x 4`` trailing shapes and noalias allocations were lost).
     """
     B, n = q_init.shape
     R = Cm.shape[1]
@@ -533,18 +435,107 @@ def lm_point_task(
     cost_out = np.empty(B)
     cost0_out = np.empty(B)
     ran = np.zeros(B, np.int64)
-    work = _lm_work(T0.shape[1], M, m, n)
-    q = np.empty(n)
+    F = np.empty((T0.shape[1] + 1, 4, 4))
+    P = np.empty((M, 4, 4))
+    F2 = np.empty((T0.shape[1] + 1, 4, 4))
+    P2 = np.empty((M, 4, 4))
+    eo = np.zeros(3)
+    eo2 = np.zeros(3)
     r = np.empty(m)
+    J = np.empty((m, n))
+    r2 = np.empty(m)
+    q = np.empty(n)
+    qt = np.empty(n)
+    H = np.empty((n, n))
+    g = np.empty(n)
+    dq = np.empty(n)
+    hold = np.empty(n, np.bool_)
+    rows = np.empty(m, np.int64)
     for b in range(B):
         c = b % C
+        nv, nj = nvar[c], njoint[c]
+        la = lam[b]
         s = start_from[b]
         for i in range(n):
             q[i] = min(max(q_init[b, i] if s < 0 else q_out[s, i], lower[b, i]), upper[b, i])
-        cost_out[b], cost0_out[b], ran[b] = _lm_one(
-            b, c, q, lower, upper, q_reg, lam[b], T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori,
-            w_ori, R_t, free, mu0, iterations, tol, abs_tol, rtol, nvar[c], njoint[c], work, r,
-        )  # fmt: skip
+        rr = _task_r(b, c, q, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F, P, eo, r, nj)
+        reg = 0.0
+        for i in range(n):
+            reg += (q[i] - q_reg[b, i]) ** 2
+        cost = rr + la * reg
+        cost0_out[b] = cost
+        mu = mu0
+        if rr > abs_tol:
+            # the residual rows of nonzero weight (the others have zero Jacobian rows), in order
+            nr = 0
+            for k in range(R):
+                if w[b, k] != 0.0:
+                    rows[nr], rows[nr + 1], rows[nr + 2] = 3 * k, 3 * k + 1, 3 * k + 2
+                    nr += 3
+            if ori >= 0 and w_ori[b] != 0.0:
+                rows[nr], rows[nr + 1], rows[nr + 2] = 3 * R, 3 * R + 1, 3 * R + 2
+                nr += 3
+            # J is evaluated at the current point only when another step is taken from it
+            _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J, nj, nv)
+            for it in range(1, iterations + 1):
+                ran[b] = it
+                # H = J^T J + (lam + mu) I,  g = J^T r + lam (q - q_reg)  (the chain's variables:
+                # a padding variable is fixed at its [0, 0] bound, its step is 0)
+                for i in range(nv):
+                    acc = 0.0
+                    for kk in range(nr):
+                        k = rows[kk]
+                        acc += J[k, i] * r[k]
+                    g[i] = acc + la * (q[i] - q_reg[b, i])
+                    for j in range(i, nv):
+                        acc = 0.0
+                        for kk in range(nr):
+                            k = rows[kk]
+                            acc += J[k, i] * J[k, j]
+                        H[i, j] = acc
+                        H[j, i] = acc
+                    H[i, i] += la + mu
+                for i in range(nv):
+                    hold[i] = (q[i] <= lower[b, i] and g[i] > 0) or (q[i] >= upper[b, i] and g[i] < 0)
+                for i in range(nv):
+                    if hold[i]:
+                        for j in range(nv):
+                            H[i, j] = 0.0
+                            H[j, i] = 0.0
+                        H[i, i] = 1.0
+                        g[i] = 0.0
+                _solve_inplace(H, g, dq, nv)
+                step = 0.0
+                for i in range(nv):
+                    qt[i] = min(max(q[i] - dq[i], lower[b, i]), upper[b, i])
+                    step = max(step, abs(qt[i] - q[i]))
+                for i in range(nv, n):
+                    qt[i] = q[i]
+                rr_t = _task_r(
+                    b, c, qt, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F2, P2, eo2, r2, nj
+                )  # fmt: skip
+                reg = 0.0
+                for i in range(n):
+                    reg += (qt[i] - q_reg[b, i]) ** 2
+                cost_try = rr_t + la * reg
+                better = cost_try < cost
+                small_gain = better and (cost - cost_try <= max(rtol * cost, abs_tol))
+                if better:
+                    q[:] = qt
+                    r[:] = r2
+                    F, F2 = F2, F
+                    P, P2 = P2, P
+                    eo, eo2 = eo2, eo
+                    cost = cost_try
+                    rr = rr_t
+                    mu = mu / 3.0
+                else:
+                    mu = mu * 4.0
+                if (better and step < tol) or small_gain or rr <= abs_tol or mu > 1e8:
+                    break
+                if better:
+                    _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J, nj, nv)
+        cost_out[b] = cost
         q_out[b] = q
         r_out[b] = r
     return q_out, cost_out, r_out, cost0_out, ran
@@ -654,8 +645,8 @@ def stream_frame_kernel(  # noqa: C901 - numba kernel: one flat loop nest, calls
 ):  # noqa: ANN001, ANN201
     # fmt: on
     """One warm streaming frame of :func:`h2h.retarget.retargeter.solve_stages` in one call:
-    the fused task (:func:`_fill_stream_task`), the LM of its 14 chains (:func:`_lm_one`, as
-    :func:`lm_point_task`), the hands written into ``q``, the wrist stage residual ``E (2,)`` and,
+    the fused task (:func:`_fill_stream_task`), the LM of its 14 chains (:func:`lm_point_task`,
+    one problem per chain), the hands written into ``q``, the wrist stage residual ``E (2,)`` and,
     where the wrist refinement is skipped (every ``E <= abs_tol``), the arms written into ``q`` and
     their :func:`arm_badness` (the give-way trigger).
 
@@ -678,21 +669,11 @@ def stream_frame_kernel(  # noqa: C901 - numba kernel: one flat loop nest, calls
     for c in range(B):
         for k in range(W):
             q0[c, k] = q_init[all_index[c, k]] if all_valid[c, k] else 0.0
-    work = _lm_work(T0.shape[1], M, m, W)
-    qa = np.empty((B, W))
-    r_arm = np.empty((2, m))
-    q = np.empty(W)
-    r = np.empty(m)
-    for c in range(B):
-        for i in range(W):
-            q[i] = min(max(q0[c, i], lower[c, i]), upper[c, i])
-        _lm_one(
-            c, c, q, lower, upper, q0, lam[c], T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori,
-            w_ori, R_t, free, mu0, iterations, tol, abs_tol, rtol, nvar[c], njoint[c], work, r,
-        )  # fmt: skip
-        qa[c] = q
-        if c == 10 or c == 11:
-            r_arm[c - 10] = r
+    qa, _, r_all, _, _ = lm_point_task(
+        q0, lower, upper, q0, lam, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_ori, R_t,
+        free, mu0, iterations, tol, abs_tol, rtol, np.full(B, -1, np.int64), nvar, njoint,
+    )  # fmt: skip
+    r_arm = r_all[10:12]
     out = q_init.copy().reshape(1, -1)
     nh = hand_index.shape[1] // 5
     for j in range(2):
@@ -718,7 +699,8 @@ def stream_frame_kernel(  # noqa: C901 - numba kernel: one flat loop nest, calls
                 n += 1
         for k in range(n):
             out[0, body_index[b, k]] = qa[10 + b, k]
-    F, P = work[0], work[1]
+    F = np.empty((T0.shape[1] + 1, 4, 4))
+    P = np.empty((M, 4, 4))
     RtR = np.empty((3, 3))
     e = np.empty(3)
     for j in range(2):
