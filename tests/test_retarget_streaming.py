@@ -2,13 +2,26 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
 from h2h.retarget.calibration import Calibration
-from h2h.retarget.retargeter import RetargetConfig, Retargeter
-from h2h.retarget.smooth import FixedLagSmoother, fixed_lag_weights
-from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
+from h2h.retarget.guard import GuardState, guard_clip, guard_step
+from h2h.retarget.retargeter import RetargetConfig, Retargeter, retarget_skeleton
+from h2h.retarget.smooth import (
+    FixedLagProjection,
+    FixedLagSmoother,
+    fixed_lag_weights,
+    project_feasible,
+    smooth_offline,
+)
+from h2h.synthetic.robot_roundtrip import (
+    synthetic_rate_jitter,
+    synthetic_robot_trajectory,
+    synthetic_skeleton_from_robot,
+)
 from retarget_helpers import primeu_model
 
 FPS = 30.0
@@ -57,8 +70,8 @@ def _clip(T: int = 60, noise_m: float = 0.0):
     return m, skel, P
 
 
-def _run(m, skel, P, cfg):  # noqa: ANN001, ANN202
-    r = Retargeter(m, Calibration(np.ones(2), np.ones(2), "given"), FPS, cfg)
+def _run(m, skel, P, cfg, fps: float = FPS):  # noqa: ANN001, ANN202
+    r = Retargeter(m, Calibration(np.ones(2), np.ones(2), "given"), fps, cfg)
     rows = [(r.step(P[t], skel.valid[t]), r.last_status, r.last_diagnostics) for t in range(len(P))]
     while (q := r.flush_step()) is not None:
         rows.append((q, r.last_status, r.last_diagnostics))
@@ -70,9 +83,12 @@ def test_fixed_lag_step_returns_the_frame_k_steps_back_and_flush_returns_the_res
     m, skel, P = _clip(30)
     # the smoother pads the past with frame 0 (a start at rest): start the clip at rest for both
     P = np.concatenate([np.repeat(P[:1], 6, axis=0), P[:24]])  # (30, K, 3); all keypoints valid
-    ref, k0 = _run(m, skel, P, RetargetConfig(stream_lag_frames=0))
+    # the plumbing of the lag alone: the rate projection looks k frames ahead, which a lag-0
+    # stream cannot (test_fixed_lag_projection_* cover it)
+    ref, k0 = _run(m, skel, P, RetargetConfig(stream_lag_frames=0, stream_rate_projection=False))
     # identity weights (cutoff 0): the pipeline is the lag-0 one, delayed by exactly k frames
-    lag, k = _run(m, skel, P, RetargetConfig(stream_lag_frames=3, stream_lag_cutoff_hz=0.0))
+    cfg = RetargetConfig(stream_lag_frames=3, stream_lag_cutoff_hz=0.0, stream_rate_projection=False)
+    lag, k = _run(m, skel, P, cfg)
     assert (k0, k) == (0, 3) and len(lag) == len(ref) == 30
     for (qa, sa, da), (qb, sb, db) in zip(ref, lag, strict=True):
         np.testing.assert_allclose(qb, qa, atol=1e-12)
@@ -113,3 +129,82 @@ def test_streams_shorter_than_the_lag_emit_every_frame_once(T):
     assert k == 4 and len(rows) == T  # steps k.. plus the flushed frames: each frame once
     q = np.array([r[0] for r in rows])
     assert np.all(q >= m.lower) and np.all(q <= m.upper)
+
+
+def _within_bounds(m, q: np.ndarray, fps: float) -> bool:  # noqa: ANN001
+    """Position limits, velocity and acceleration bounds hold over ``q (T, J)``."""
+    dt = 1.0 / fps
+    return bool(
+        np.all(q >= m.lower) and np.all(q <= m.upper)
+        and np.all(np.abs(np.diff(q, axis=0)) <= m.velocity_limit * dt * (1 + 1e-9) + 1e-12)
+        and np.all(np.abs(np.diff(q, 2, axis=0)[1:]) <= m.acceleration_limit * dt**2 * (1 + 1e-6) + 1e-12)
+    )  # fmt: skip
+
+
+def _stream_emit(x: np.ndarray, fps: float, v, a, lo, hi, project: bool) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
+    """``x (T, J)`` through the streaming chain after the IK (``Retargeter._emit``: fixed-lag FIR,
+    projection, guard); returns the outputs and the guard's corrections ``(T, J)``."""
+    cfg = RetargetConfig()
+    lag = FixedLagSmoother(cfg.stream_lag_frames, fps, cfg.stream_lag_cutoff_hz)
+    proj = FixedLagProjection(fps, v, a, lo, hi, cfg.stream_horizon_frames)
+    state, out, corr, past = GuardState(), [], [], x[:0]
+    for t in range(len(x) + lag.lag):
+        y = lag.push(x[min(t, len(x) - 1)])
+        if t < lag.lag:
+            continue
+        y_in = proj.project(lag, y, past) if project else y
+        g = guard_step(y_in, state, lo, hi, v, a, 1.0 / fps)
+        past = np.concatenate([past[-1:], g.q[None]])
+        out.append(g.q)
+        corr.append(np.abs(g.q - y_in))
+    return np.array(out), np.array(corr)
+
+
+def test_fixed_lag_projection_follows_raw_motion_the_guard_alone_would_clamp():
+    # SYNTHETIC raw joint motion on target but beyond the bounds: a slow swing plus a 2-5 Hz
+    # wobble at 2.5x the acceleration bound (the IK tracking recovery jitter on real video)
+    fps, T = 60.0, 240
+    rng = np.random.default_rng(3)
+    t = np.arange(T)[:, None] / fps
+    J = 6
+    lo, hi = np.full(J, -2.0), np.full(J, 2.0)
+    v, a = np.full(J, 4.5), np.full(J, 40.0)
+    f, ph = rng.uniform(2.0, 5.0, (3, J)), rng.uniform(0, 2 * np.pi, (3, J))
+    wob = np.sin(2 * np.pi * f[:, None] * t[None] + ph[:, None]).sum(axis=0) / 3
+    wob *= 2.5 * a / (np.abs(np.diff(wob, 2, axis=0)).max(axis=0) * fps**2)
+    x = 0.6 * np.sin(2 * np.pi * 0.3 * t + ph[0]) + wob  # (T, J)
+    feasible = project_feasible(smooth_offline(x, fps, 8.0), fps, v, a, lo, hi)
+    offline = guard_clip(feasible, lo, hi, v, a, 1 / fps)[0]
+    with_p, corr_p = _stream_emit(x, fps, v, a, lo, hi, project=True)
+    plain, corr = _stream_emit(x, fps, v, a, lo, hi, project=False)
+    e_off, e_p, e_plain = (np.median(np.abs(q - x)) for q in (offline, with_p, plain))
+    assert e_plain > 2 * e_off  # the failure: the guard clamps what offline projects away
+    assert e_p <= 2 * e_off
+    bounds = SimpleNamespace(lower=lo, upper=hi, velocity_limit=v, acceleration_limit=a)
+    assert _within_bounds(bounds, with_p, fps) and _within_bounds(bounds, plain, fps)
+    assert corr_p.max() < 0.05 <= corr.max()  # the guard no longer has to clamp by a degrading amount
+    # motion the robot can follow passes unchanged: the projection only acts where a bound breaks
+    slow = 0.3 * np.sin(2 * np.pi * 0.3 * t + ph[0])
+    np.testing.assert_array_equal(
+        _stream_emit(slow, fps, v, a, lo, hi, True)[0], _stream_emit(slow, fps, v, a, lo, hi, False)[0]
+    )
+
+
+def test_streaming_palm_stays_within_twice_offline_on_raw_motion_beyond_the_rate_bounds():
+    # SYNTHETIC: both arms wobble at 2.5x their acceleration bounds (on target, FK'd to a skeleton)
+    fps, T = 60.0, 120
+    m = primeu_model()
+    q = synthetic_rate_jitter(m, synthetic_robot_trajectory(m, T, fps, seed=0), fps, over=2.5, seed=0)
+    skel = synthetic_skeleton_from_robot(m, q, fps)
+    off = np.median(retarget_skeleton(skel, m).diagnostics["palm_orientation_error_deg"])
+    palm = {}
+    for project in (True, False):
+        rows, k = _run(m, skel, skel.positions_m, RetargetConfig(stream_rate_projection=project), fps)
+        palm[project] = np.median(np.concatenate([r[2]["palm_orientation_error_deg"].ravel() for r in rows]))
+        assert _within_bounds(m, np.array([r[0] for r in rows]), fps)
+        if project:
+            corr = np.array([r[2]["feasibility_correction_rad"].max() for r in rows])
+            assert (corr > 0).any()  # the projection did act
+            assert max(r[2]["guard_correction_rad"].max() for r in rows) < 0.05
+    assert palm[False] > 2 * off  # the failure it recreates
+    assert palm[True] <= 2 * off

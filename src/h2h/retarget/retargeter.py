@@ -45,6 +45,7 @@ from h2h.retarget.model import SIDES, RobotModel
 from h2h.retarget.progress import FrameProgress, StageProgress
 from h2h.retarget.smooth import (
     CausalSmoother,
+    FixedLagProjection,
     FixedLagSmoother,
     project_feasible,
     smooth_feasible,
@@ -133,7 +134,22 @@ class RetargetConfig:
             the synthetic demo (streaming degraded frames 89/90 with ``k = 0``, 35/90 with
             ``k = 4`` at 2.5 Hz, 37/90 with ``k = 3``; offline 39/90). 0 disables it (no latency).
         stream_lag_cutoff_hz: the fixed-lag smoother's cutoff [Hz] (Hann-windowed sinc over
-            ``2k + 1`` taps); 0 makes it a pure ``k``-frame delay.
+            ``2k + 1`` taps); 0 makes it a pure ``k``-frame delay. Default 8, the offline
+            ``smooth_cutoff_hz``: with the rate projection after it, jitter beyond the bounds is
+            projected away as offline, and a lower cutoff only removes motion the robot can
+            follow (2.5 Hz, session 6's default: synthetic manipulation stream palm error 0.40
+            deg against 0.022 at 8 Hz and 0.004 offline; ok 0.89 against 0.90).
+        stream_rate_projection: streaming, after the fixed-lag smoother, replace the smoothed
+            window by the nearest one that keeps the velocity/acceleration bounds, joined to the
+            frames already emitted (:class:`h2h.retarget.smooth.FixedLagProjection`, the
+            fixed-lag version of ``rate_projection``; needs ``stream_lag_frames >= 1``). Without
+            it the causal guard clamps jittery raw motion, and a clamped joint lags behind
+            (pose2sim-single, current recovery: palm error 1.83 deg streamed against 1.01 offline;
+            with it 1.33).
+        stream_horizon_frames: the projection's window reaches this many frames past the newest
+            one, predicted at constant velocity, so it plans the braking before a turn (0: the
+            window ends at the newest frame and overshoots turns; session 6's pose2sim skeleton,
+            2.5 Hz: palm error 3.0 deg with 0, 2.0 with 4 or 8).
         wrist_degraded_mm, fingertip_degraded_mm, orientation_degraded_deg: a frame whose final
             error exceeds these is ``degraded`` ("unreachable").
         guard_degraded_rad: a frame is ``degraded`` by the guard only when the guard moved some
@@ -161,7 +177,9 @@ class RetargetConfig:
     rate_projection: bool = True
     stream_smooth_cutoff_hz: float = 0.0
     stream_lag_frames: int = 4
-    stream_lag_cutoff_hz: float = 2.5
+    stream_lag_cutoff_hz: float = 8.0
+    stream_rate_projection: bool = True
+    stream_horizon_frames: int = 4
     wrist_degraded_mm: float = 20.0
     fingertip_degraded_mm: float = FINGERTIP_DEGRADED_MM
     orientation_degraded_deg: float = 15.0
@@ -1370,6 +1388,15 @@ class Retargeter:
             self.config.stream_lag_frames, self.fps, self.config.stream_lag_cutoff_hz
         )
         self.latency_frames = self._lag.lag
+        m = self.model
+        self._project = (
+            FixedLagProjection(
+                self.fps, m.velocity_limit, m.acceleration_limit, m.lower, m.upper,
+                self.config.stream_horizon_frames,
+            )
+            if self.config.stream_rate_projection and self._lag.lag > 0
+            else None
+        )  # fmt: skip
         self._guard = GuardState()
         self.reset()
 
@@ -1384,6 +1411,7 @@ class Retargeter:
         self._pushed = 0  # frames pushed into the fixed-lag buffer (virtual ones in flush too)
         self._emitted = -1  # last frame whose output was returned
         self._last_raw: np.ndarray | None = None
+        self._past = np.zeros((0, self.model.dof))  # (<= 2, J) the last outputs, oldest first
         self._last = None
         self._last_diag = None
 
@@ -1470,11 +1498,17 @@ class Retargeter:
         tg, acc, skeleton_status, q_raw = self._meta[frame]
         for f in [f for f in self._meta if f < frame]:
             del self._meta[f]
+        feas = None
+        if self._project is not None:  # the smoothed window, rate-feasible and joined to the past
+            qp = self._project.project(self._lag, qd, self._past)
+            feas = np.abs(qp - qd)[None].astype(np.float32)
+            qd = qp
         qs = self._smoother.step(qd)
         g = guard_step(
             qs, self._guard, m.lower, m.upper, m.velocity_limit, m.acceleration_limit, 1.0 / self.fps
         )
-        self._last = (g, qs, tg, acc, skeleton_status, q_raw)
+        self._past = np.concatenate([self._past[-1:], g.q[None]])
+        self._last = (g, qs, tg, acc, skeleton_status, q_raw, feas)
         self._last_diag = None
         return g.q
 
@@ -1499,13 +1533,15 @@ class Retargeter:
     def _diagnose(self) -> None:
         if self._last_diag is not None or self._last is None:
             return
-        g, qs, tg, acc, skeleton_status, q_raw = self._last
+        g, qs, tg, acc, skeleton_status, q_raw, feas = self._last
         if fast.enabled():
             diag, clean = _stream_diagnostics(
                 self.model, g, qs, tg, acc, self._stacks, self.config, skeleton_status
             )  # fmt: skip
         else:
             diag, clean = _stream_diagnostics_numpy(self.model, g, qs, tg, acc, self._stacks), False
+        if feas is not None:
+            diag["feasibility_correction_rad"] = feas
         if clean:  # frame_status would mark nothing (_all_clean)
             self._last_diag = (diag, "ok", "", "")
             return

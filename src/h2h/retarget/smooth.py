@@ -415,11 +415,15 @@ def _project_trajectory(q, V, A, lo, hi, margin, pad, rho, iterations, tol):  # 
             # the window joins the untouched trajectory: its first/last two frames are pinned
             # (except at the clip's ends, which are free)
             if s > 0:
-                w[: min(2, e - s)] = 1e6
+                w[: min(2, e - s)] = _PIN
             if e < T:
-                w[max(e - s - 2, 0) :] = 1e6
+                w[max(e - s - 2, 0) :] = _PIN
             out[s:e, j] = _project_window(x, w, Vj, Aj, lo[j], hi[j], rho, iterations, tol)
     return out
+
+
+RATE_MARGIN = 0.97  # the rate-feasible projections keep this fraction of the velocity/acceleration bounds
+_PIN = 1e6  # weight that pins a window frame to its value (the trajectory the window joins)
 
 
 def project_feasible(
@@ -429,7 +433,7 @@ def project_feasible(
     a_max: np.ndarray,
     lower: np.ndarray,
     upper: np.ndarray,
-    margin: float = 0.97,
+    margin: float = RATE_MARGIN,
     pad_s: float = 1.0,
     iterations: int = 600,
 ) -> np.ndarray:
@@ -458,3 +462,94 @@ def project_feasible(
     return _project_trajectory(
         q, V, A, np.asarray(lower, float), np.asarray(upper, float), margin, pad, rho, iterations, 1e-3
     )
+
+
+# --- fixed-lag (streaming) rate-feasible projection --------------------------------------------
+@njit(cache=True)
+def _window_feasible(x, V, A):  # noqa: ANN001, ANN202
+    """Whether ``x (L,)`` keeps ``|dx| <= V`` and ``|ddx| <= A``."""
+    for i in range(x.shape[0] - 1):
+        if abs(x[i + 1] - x[i]) > V:
+            return False
+    for i in range(x.shape[0] - 2):
+        if abs(x[i + 2] - 2 * x[i + 1] + x[i]) > A:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _fixed_lag_project(buf, taps, smoothed, past, V, A, lo, hi, margin, horizon, rho, iterations, tol):  # noqa: ANN001, ANN202
+    """``y (J,)``: the frame ``t - k`` of the rate-feasible window nearest the fixed-lag smoothed
+    one (see :class:`FixedLagProjection`); ``smoothed (J,)`` is that frame's smoothed value."""
+    nb, J = buf.shape  # nb = 2k + 1 raw frames t - 2k .. t
+    k = (nb - 1) // 2
+    n_past = past.shape[0]
+    n_fut = k + horizon  # predicted raw frames t + 1 .. t + k + horizon
+    nw = k + 1 + horizon  # smoothed frames t - k .. t + horizon
+    ext = np.empty(nb + n_fut)
+    x = np.empty(n_past + nw)
+    w = np.ones(n_past + nw)
+    w[:n_past] = _PIN
+    out = np.empty(J)
+    for j in range(J):
+        vel = buf[nb - 1, j] - buf[nb - 2, j] if nb >= 2 else 0.0
+        for i in range(nb):
+            ext[i] = buf[i, j]
+        for i in range(n_fut):  # constant velocity (the IK warm start's prediction), within the limits
+            ext[nb + i] = min(max(buf[nb - 1, j] + (i + 1) * vel, lo[j]), hi[j])
+        for i in range(n_past):
+            x[i] = past[i, j]
+        x[n_past] = smoothed[j]  # the smoother's own output (bit for bit)
+        for i in range(1, nw):
+            s = 0.0
+            for n in range(nb):
+                s += taps[n] * ext[i + n]
+            x[n_past + i] = s
+        Vj, Aj = margin * V[j], margin * A[j]
+        if _window_feasible(x, Vj, Aj):
+            out[j] = x[n_past]
+        else:
+            out[j] = _project_window(x, w, Vj, Aj, lo[j], hi[j], rho, iterations, tol)[n_past]
+    return out
+
+
+class FixedLagProjection:
+    """The streaming (fixed-lag window) version of :func:`project_feasible`, after
+    :class:`FixedLagSmoother`: ``project(smoother, smoothed_{t-k}, past) -> y_{t-k} (J,)``.
+
+    At frame ``t`` the smoother holds the raw frames ``t - 2k .. t``. The raw future
+    ``t + 1 .. t + k + H`` is predicted at constant velocity (clipped to the limits), the window
+    ``t - k .. t + H`` is smoothed with the same FIR taps, and per joint, where the window joined
+    to the ``past`` outputs (the last one or two frames already emitted, pinned) breaks
+    ``|dq| <= m v_max dt`` or ``|ddq| <= m a_max dt^2``, it is replaced by the nearest window
+    that keeps them and the position limits (:func:`_project_window`, the offline projection's
+    solve on this window); only its first frame ``t - k`` is emitted. Elsewhere the output is
+    the smoothed value exactly. The window sees ``k`` frames past the emitted one, so a joint
+    starts turning before the raw motion does, as offline; the ``H`` predicted frames let it
+    plan the braking that a window ending at the newest frame would not see (it would overshoot
+    a turn and clamp on the way back). The causal guard afterwards is still the guarantee.
+
+    Args:
+        fps: frame rate [Hz].
+        v_max, a_max, lower, upper: ``(J,)`` bounds [rad/s], [rad/s^2], limits [rad].
+        horizon_frames: ``H``, predicted frames past the newest one.
+    """
+
+    def __init__(
+        self, fps: float, v_max: np.ndarray, a_max: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+        horizon_frames: int, margin: float = RATE_MARGIN, iterations: int = 600,
+    ):  # fmt: skip
+        dt = 1.0 / fps
+        f8 = lambda a: np.ascontiguousarray(np.asarray(a, float))  # noqa: E731
+        self.V, self.A = f8(np.asarray(v_max, float) * dt), f8(np.asarray(a_max, float) * dt * dt)
+        self.lower, self.upper = f8(lower), f8(upper)
+        self.horizon = max(int(horizon_frames), 0)
+        self.margin, self.iterations = float(margin), int(iterations)
+
+    def project(self, smoother: FixedLagSmoother, smoothed: np.ndarray, past: np.ndarray) -> np.ndarray:
+        """``smoother`` after its latest :meth:`FixedLagSmoother.push`, which returned
+        ``smoothed (J,)``; ``past (P, J)``, ``P <= 2``: the last outputs, oldest first."""
+        return _fixed_lag_project(
+            smoother.buf, smoother.w, smoothed, np.ascontiguousarray(past, dtype=float), self.V, self.A,
+            self.lower, self.upper, self.margin, self.horizon, 1.0, self.iterations, 1e-3,
+        )  # fmt: skip

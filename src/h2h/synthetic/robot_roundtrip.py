@@ -1,7 +1,8 @@
 """Synthetic FK -> human-skeleton round trips for testing and benchmarking the retargeter.
 
 1. :func:`synthetic_robot_trajectory` samples a smooth trajectory inside the joint limits
-   (sum of slow sinusoids per joint, velocity-bounded).
+   (sum of slow sinusoids per joint, velocity-bounded); :func:`synthetic_rate_jitter` adds a
+   fast arm wobble beyond the acceleration bounds.
 2. :func:`synthetic_skeleton_from_robot` runs FK to robot keypoints (shoulder, elbow and wrist
    sites, hand joint points, a head layout on the head link, hips at the waist centre) and
    expresses them as a *human* skeleton through the inverse calibration: arms scaled by
@@ -47,6 +48,29 @@ def synthetic_robot_trajectory(
     amp = amp * np.minimum(1.0, 0.5 * model.velocity_limit / np.maximum(peak_v, 1e-9))
     q = centre + (w[:, None] * amp * np.sin(2 * np.pi * f[:, None] * t[None] + ph[:, None])).sum(axis=0)
     return np.clip(q, lo, hi)
+
+
+def synthetic_rate_jitter(
+    model: RobotModel, q: np.ndarray, fps: float, over: float, seed: int = 0, band_hz: tuple = (2.0, 5.0)
+) -> np.ndarray:
+    """``q (T, J)`` with a SYNTHETIC fast wobble on both arms' joints, within the limits.
+
+    Per arm joint, three sinusoids of random frequency in ``band_hz`` and phase, scaled so that
+    the wobble's peak acceleration is ``over`` x the joint's acceleration bound. It recreates raw
+    motion that is on target but faster than the robot can follow (the IK tracking recovery
+    jitter on real video): ``over > 1`` makes the guard clamp it.
+    """
+    rng = np.random.default_rng(seed)
+    T = q.shape[0]
+    t = np.arange(T)[:, None] / fps
+    arms = np.concatenate([model.body_joints(0), model.body_joints(1)])
+    f = rng.uniform(band_hz[0], band_hz[1], (3, len(arms)))
+    ph = rng.uniform(0, 2 * np.pi, (3, len(arms)))
+    wob = np.sin(2 * np.pi * f[:, None] * t[None] + ph[:, None]).sum(axis=0) / 3  # (T, n)
+    acc = np.abs(np.diff(wob, 2, axis=0)).max(axis=0) * fps**2
+    out = q.copy()
+    out[:, arms] += over * model.acceleration_limit[arms] / np.maximum(acc, 1e-9) * wob
+    return np.clip(out, model.lower, model.upper)
 
 
 def robot_keypoints(model: RobotModel, q: np.ndarray) -> dict[str, np.ndarray]:
