@@ -9,7 +9,8 @@ refinement (guarded) -> neck and waist -> smoothing -> guard. Both modes share t
 - :class:`Retargeter` ``.step(positions, valid) -> q`` is causal: warm-started from the previous
   solution with the temporal term ``lam ||q - q_prev||^2``, smoothed by a fixed-lag zero-phase
   FIR (default latency 4 frames, 133 ms at 30 fps; :class:`h2h.retarget.smooth.FixedLagSmoother`),
-  guarded.
+  projected onto the rate bounds within that lag (:class:`h2h.retarget.smooth.FixedLagProjection`,
+  the fixed-lag version of the offline projection), guarded.
 
 Offline smoothing is rate-feasible (:func:`h2h.retarget.smooth.smooth_feasible`): noisy input
 makes the IK solution track jitter faster than the robot's velocity/acceleration bounds allow,
@@ -1355,7 +1356,8 @@ class Retargeter:
     Per-sequence state (previous solutions, smoother, guard) lives here; ``reset()`` clears it.
     Each frame is warm-started from the constant-velocity prediction ``2 q_{t-1} - q_{t-2}``;
     parts without targets hold ``q_{t-1}``. The raw IK solutions then pass a fixed-lag zero-phase
-    smoother, so ``step`` at frame ``t`` returns frame ``t - latency_frames`` (the first
+    smoother and the fixed-lag rate-feasible projection (``RetargetConfig.stream_rate_projection``),
+    so ``step`` at frame ``t`` returns frame ``t - latency_frames`` (the first
     ``latency_frames`` calls return estimates of frame 0; the past is padded with frame 0, i.e. a
     start at rest), and ``last_status`` / ``last_reason`` / ``last_diagnostics`` describe that
     frame. :meth:`flush_step` emits the frames still buffered at the end of a stream. Every
@@ -1411,7 +1413,8 @@ class Retargeter:
         self._pushed = 0  # frames pushed into the fixed-lag buffer (virtual ones in flush too)
         self._emitted = -1  # last frame whose output was returned
         self._last_raw: np.ndarray | None = None
-        self._past = np.zeros((0, self.model.dof))  # (<= 2, J) the last outputs, oldest first
+        self._past = np.zeros((2, self.model.dof))  # the last two outputs, oldest first
+        self._n_past = 0  # how many of them there are yet
         self._last = None
         self._last_diag = None
 
@@ -1500,14 +1503,15 @@ class Retargeter:
             del self._meta[f]
         feas = None
         if self._project is not None:  # the smoothed window, rate-feasible and joined to the past
-            qp = self._project.project(self._lag, qd, self._past)
-            feas = np.abs(qp - qd)[None].astype(np.float32)
-            qd = qp
+            qp = self._project.project(self._lag, qd, self._past[2 - self._n_past :])
+            feas, qd = (qp, qd), qp
         qs = self._smoother.step(qd)
         g = guard_step(
             qs, self._guard, m.lower, m.upper, m.velocity_limit, m.acceleration_limit, 1.0 / self.fps
         )
-        self._past = np.concatenate([self._past[-1:], g.q[None]])
+        self._past[0] = self._past[1]
+        self._past[1] = g.q
+        self._n_past = min(self._n_past + 1, 2)
         self._last = (g, qs, tg, acc, skeleton_status, q_raw, feas)
         self._last_diag = None
         return g.q
@@ -1540,8 +1544,8 @@ class Retargeter:
             )  # fmt: skip
         else:
             diag, clean = _stream_diagnostics_numpy(self.model, g, qs, tg, acc, self._stacks), False
-        if feas is not None:
-            diag["feasibility_correction_rad"] = feas
+        if feas is not None:  # |q_feasible - q_smoothed|, as offline
+            diag["feasibility_correction_rad"] = np.abs(feas[0] - feas[1])[None].astype(np.float32)
         if clean:  # frame_status would mark nothing (_all_clean)
             self._last_diag = (diag, "ok", "", "")
             return

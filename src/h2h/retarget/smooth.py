@@ -11,7 +11,12 @@ on top: the Butterworth run causally as a per-joint biquad (direct form II trans
 in :class:`CausalSmoother`, initialised at the first sample (no start transient).
 Smoothing runs before the guard so the limits still hold afterwards.
 
-Offline, :func:`smooth_feasible` picks the cutoff per joint and time: the highest cutoff of a
+Rate-feasible projection (offline :func:`project_feasible`, streaming
+:class:`FixedLagProjection`): the trajectory nearest the smoothed one that keeps the velocity and
+acceleration bounds, one window solve (:func:`_project_window`) for both; streaming solves it on
+the fixed-lag window joined to the frames already emitted.
+
+The older alternative, :func:`smooth_feasible`, picks the cutoff per joint and time: the highest cutoff of a
 ladder ``f_max = f_0 > f_1 > ... > f_min`` whose zero-phase output satisfies the robot's rate
 bounds with a margin ``m`` near that frame,
 
@@ -466,50 +471,44 @@ def project_feasible(
 
 # --- fixed-lag (streaming) rate-feasible projection --------------------------------------------
 @njit(cache=True)
-def _window_feasible(x, V, A):  # noqa: ANN001, ANN202
-    """Whether ``x (L,)`` keeps ``|dx| <= V`` and ``|ddx| <= A``."""
-    for i in range(x.shape[0] - 1):
-        if abs(x[i + 1] - x[i]) > V:
-            return False
-    for i in range(x.shape[0] - 2):
-        if abs(x[i + 2] - 2 * x[i + 1] + x[i]) > A:
-            return False
-    return True
-
-
-@njit(cache=True)
 def _fixed_lag_project(buf, taps, smoothed, past, V, A, lo, hi, margin, horizon, rho, iterations, tol):  # noqa: ANN001, ANN202
     """``y (J,)``: the frame ``t - k`` of the rate-feasible window nearest the fixed-lag smoothed
-    one (see :class:`FixedLagProjection`); ``smoothed (J,)`` is that frame's smoothed value."""
+    one (see :class:`FixedLagProjection`); ``smoothed (J,)`` is that frame's smoothed value.
+    Loops run over joints innermost (contiguous rows, vectorised)."""
     nb, J = buf.shape  # nb = 2k + 1 raw frames t - 2k .. t
-    k = (nb - 1) // 2
     n_past = past.shape[0]
-    n_fut = k + horizon  # predicted raw frames t + 1 .. t + k + horizon
-    nw = k + 1 + horizon  # smoothed frames t - k .. t + horizon
-    ext = np.empty(nb + n_fut)
-    x = np.empty(n_past + nw)
-    w = np.ones(n_past + nw)
+    n_fut = (nb - 1) // 2 + horizon  # predicted raw frames t + 1 .. t + k + horizon
+    nw = (nb - 1) // 2 + 1 + horizon  # smoothed frames t - k .. t + horizon
+    L = n_past + nw
+    ext = np.empty((nb + n_fut, J))
+    ext[:nb] = buf
+    for i in range(n_fut):  # constant velocity (the IK warm start's prediction), within the limits
+        for j in range(J):
+            x_ij = buf[nb - 1, j] + (i + 1) * (buf[nb - 1, j] - buf[nb - 2, j])
+            ext[nb + i, j] = min(max(x_ij, lo[j]), hi[j])
+    x = np.zeros((L, J))  # (past, smoothed window) per joint
+    x[:n_past] = past
+    x[n_past] = smoothed  # the smoother's own output (bit for bit)
+    for i in range(1, nw):
+        for n in range(nb):
+            c = taps[n]
+            for j in range(J):
+                x[n_past + i, j] += c * ext[i + n, j]
+    bad = np.zeros(J, np.bool_)
+    for i in range(L - 1):
+        for j in range(J):
+            bad[j] |= abs(x[i + 1, j] - x[i, j]) > margin * V[j]
+    for i in range(L - 2):
+        for j in range(J):
+            bad[j] |= abs(x[i + 2, j] - 2 * x[i + 1, j] + x[i, j]) > margin * A[j]
+    out = smoothed.copy()
+    w = np.ones(L)
     w[:n_past] = _PIN
-    out = np.empty(J)
     for j in range(J):
-        vel = buf[nb - 1, j] - buf[nb - 2, j] if nb >= 2 else 0.0
-        for i in range(nb):
-            ext[i] = buf[i, j]
-        for i in range(n_fut):  # constant velocity (the IK warm start's prediction), within the limits
-            ext[nb + i] = min(max(buf[nb - 1, j] + (i + 1) * vel, lo[j]), hi[j])
-        for i in range(n_past):
-            x[i] = past[i, j]
-        x[n_past] = smoothed[j]  # the smoother's own output (bit for bit)
-        for i in range(1, nw):
-            s = 0.0
-            for n in range(nb):
-                s += taps[n] * ext[i + n]
-            x[n_past + i] = s
-        Vj, Aj = margin * V[j], margin * A[j]
-        if _window_feasible(x, Vj, Aj):
-            out[j] = x[n_past]
-        else:
-            out[j] = _project_window(x, w, Vj, Aj, lo[j], hi[j], rho, iterations, tol)[n_past]
+        if bad[j]:
+            xj = np.ascontiguousarray(x[:, j])
+            yj = _project_window(xj, w, margin * V[j], margin * A[j], lo[j], hi[j], rho, iterations, tol)
+            out[j] = yj[n_past]
     return out
 
 
