@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -22,10 +20,9 @@ from h2h.retarget.stages.hand import (
     THUMB,
     HandTargets,
     HandWeights,
-    _aperture_passes,
+    _aperture_solve,
     aperture_error,
     at_position_limit,
-    fill_hand_task,
     hand_targets,
     robot_hand_keypoints,
     solve_hand,
@@ -183,8 +180,9 @@ def test_aperture_resolve_keeps_what_the_plain_solve_kept():
     """The keep_aperture regression (PrimeU demo, ok 95.8% -> 87.5%): a thumb target beyond the
     thumb's hyper-extension limits, 14 mm off after the plain solve (within the 15 mm
     threshold), fingers curled near their limits. The unconditional aperture re-solve pushes the
-    thumb past 15 mm and finger joints into limits; the hand stage keeps it only where it breaks
-    neither, so the hand-only status and the limits stay those of the plain solve."""
+    thumb past 15 mm (the block passes of session 5 also put finger joints at limits); the hand
+    stage keeps it only where it breaks neither, so the hand-only status and the limits stay
+    those of the plain solve."""
     hand = primeu_model().hands[1]
     T = 12
     stack = ChainStack(list(hand.chains), repeat=T)
@@ -201,9 +199,9 @@ def test_aperture_resolve_keeps_what_the_plain_solve_kept():
     thr = FINGERTIP_DEGRADED_MM * 1e-3
     assert np.nanmax(plain.tip_error_m) < thr and aperture_error(tip0, tg.tip, tg.valid).max() > 0.01
     pair = tg.valid & tg.valid[:, THUMB : THUMB + 1]  # finger and thumb seen
-    resolved, tip1 = _aperture_passes(hand, tg, pair, plain.q, tip0, plain.q, HandWeights())  # the old pass
+    _, tip1 = _aperture_solve(hand, tg, pair, plain.q, plain.q, HandWeights())  # the bare re-solve
     new_limit = lambda q1: at_position_limit(q1, lo, hi) & ~at_position_limit(plain.q, lo, hi)  # noqa: E731
-    assert (np.linalg.norm(tip1 - tg.tip, axis=-1) > thr).any() and new_limit(resolved).any()  # the failure
+    assert (np.linalg.norm(tip1 - tg.tip, axis=-1) > thr).any()  # the failure: tips pushed past 15 mm
     kept = solve_hand(hand, tg)
     assert np.nanmax(kept.tip_error_m) <= thr and not new_limit(kept.q).any()
     tip2 = stack.fk(kept.q.reshape(T * 5, -1)).pos[:, hand.tip_point].reshape(T, 5, 3)
@@ -211,47 +209,6 @@ def test_aperture_resolve_keeps_what_the_plain_solve_kept():
     on = retarget_hand_keypoints(kp, hand, scale=1.0, frame="given")  # the hand-only status
     off = retarget_hand_keypoints(kp, hand, scale=1.0, frame="given", weights=HandWeights(aperture=0.0))
     assert (on.status == "ok").all() and (off.status == "ok").all()
-
-
-def _coupled_objective(hand, tg, q, q_reg, w):  # noqa: ANN001, ANN202 - keep_aperture's problem
-    """The problem keep_aperture's passes descend: the hand task rows + the temporal term + the
-    thumb-finger distance rows ``w_ap (|p_f - p_thumb| - d_human)`` (all fingers paired here)."""
-    T = q.shape[0]
-    stack = ChainStack(list(hand.chains), repeat=T)
-    task = PointTask.empty(stack, rows=hand.n_points)
-    fill_hand_task(task, np.arange(T * 5).reshape(T, 5), hand, tg, w)
-    r, _ = task.residual(q.reshape(T * 5, -1))
-    p = stack.fk(q.reshape(T * 5, -1)).pos[:, hand.tip_point].reshape(T, 5, 3)
-    gap = lambda x: np.linalg.norm(x[:, 1:] - x[:, :1], axis=-1)  # noqa: E731 - (T, 4)
-    e_ap = w.aperture * (gap(p) - gap(tg.tip))
-    return np.sum(r**2) + w.lam * np.sum((q - q_reg) ** 2) + np.sum(e_ap**2)
-
-
-def test_aperture_passes_descend_the_coupled_problem():
-    """Each pass of the aperture re-solve (the thumb with the fingertips held, then the fingers
-    with the thumb held; a thumb-finger row aims along the current thumb-finger direction, a
-    majorizer of the distance row) lowers the coupled objective: more passes never undo what the
-    first gained, and the first gains most (a human little finger 25% longer than the robot's)."""
-    hand = primeu_model().hands[1]
-    T = 16
-    stack = ChainStack(list(hand.chains), repeat=T)
-    lo, hi = stack.lower.reshape(T, 5, -1), stack.upper.reshape(T, 5, -1)
-    q = lo + np.random.default_rng(3).uniform(0.2, 0.7, lo.shape) * (hi - lo)
-    kp = robot_hand_keypoints(hand, stack.fk(q.reshape(T * 5, -1)).pos.reshape(T, 5, hand.n_points, 3))
-    tip, base = HAND_INDEX["pinky_tip"], HAND_INDEX["pinky_mcp"]
-    kp[:, tip] = kp[:, base] + 1.25 * (kp[:, tip] - kp[:, base])  # a longer human little finger
-    tg = hand_targets(kp, hand, 1.0, frame="given")
-    w = HandWeights()
-    plain = solve_hand(hand, tg, weights=replace(w, aperture=0.0))
-    tip0 = stack.fk(plain.q.reshape(T * 5, -1)).pos[:, hand.tip_point].reshape(T, 5, 3)
-    pair = np.ones((T, 5), bool)
-    E = [_coupled_objective(hand, tg, plain.q, plain.q, w)]
-    for passes in (1, 2, 3, 4):
-        qk, _ = _aperture_passes(hand, tg, pair, plain.q, tip0, plain.q, replace(w, aperture_passes=passes))
-        E.append(_coupled_objective(hand, tg, qk, plain.q, w))
-    assert E[1] < 0.7 * E[0], E
-    assert all(b <= a * (1 + 1e-9) for a, b in zip(E[1:-1], E[2:], strict=True)), E
-    assert E[1] - E[2] < E[0] - E[1]
 
 
 def test_hand_axes_chain_carries_points_fixed_in_the_hand_frame():

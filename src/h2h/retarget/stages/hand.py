@@ -45,6 +45,7 @@ from h2h.artifacts import HAND_KEYPOINTS
 from h2h.errors import RetargetError
 from h2h.retarget.chain import Chain, ChainStack, URDFJoint, chain_from_urdf
 from h2h.retarget.convention import Frame, palm_frame
+from h2h.retarget.hand_solve import CoupledChains, solve_coupled
 from h2h.retarget.task import PointTask
 
 FINGERS: tuple[str, ...] = ("thumb", "index", "middle", "ring", "pinky")
@@ -138,6 +139,14 @@ class HandModel:
     def rest_bend_rad(self) -> np.ndarray:
         """:func:`rest_bends` of this hand (constant; computed once)."""
         return rest_bends(self)
+
+    @functools.cached_property
+    def coupled(self) -> CoupledChains:
+        """The whole hand as one problem (:mod:`h2h.retarget.hand_solve`): the finger chains,
+        their variables in :attr:`joint_names` order, the hand task rows, the thumb as anchor."""
+        return CoupledChains.build(
+            self.chains, self.finger_var, hand_coefficients(self), FINGERS.index("thumb"), self.tip_point
+        )
 
     @property
     def four_joint_layout(self) -> bool:
@@ -474,10 +483,8 @@ class HandWeights:
     """Hand stage weights: ``tip`` [1/m], ``direction`` [unitless], ``lam`` temporal [1/rad^2];
     LM ``iterations`` and stopping ``tolerance_m`` (weighted residual norm) for :func:`solve_hand`.
 
-    ``aperture`` [1/m]: weight of the thumb-finger vectors (:func:`keep_aperture`) on the frames
-    where some fingertip misses its target by more than ``aperture_trigger_m``; 0 disables.
-    ``aperture_passes``: thumb-then-fingers passes of its re-solve (with two, the G1 thumb-index
-    aperture p95 on the synthetic manipulation set is 0.5 mm worse than with three).
+    ``aperture`` [1/m]: weight of the thumb-finger distance rows (:func:`keep_aperture`) on the
+    frames where some fingertip misses its target by more than ``aperture_trigger_m``; 0 disables.
     """
 
     tip: float = 1.0
@@ -487,7 +494,6 @@ class HandWeights:
     tolerance_m: float = 5e-5
     aperture: float = 2.0
     aperture_trigger_m: float = 0.002
-    aperture_passes: int = 3
 
 
 def hand_coefficients(model: HandModel) -> np.ndarray:
@@ -592,16 +598,13 @@ def keep_aperture(
 ) -> np.ndarray:
     """Keep the grasp aperture where the fingertips cannot all be reached: re-solve the frames
     where a fingertip misses by more than ``weights.aperture_trigger_m`` *and* a thumb-finger
-    distance misses the human's by more than that, with one more row per finger,
+    distance misses the human's by more than that, with one more row per paired finger,
 
-        r_ap = w_ap ((p_f - p_thumb) - (y_f - y_thumb))       (the thumb-finger vector)
+        r_ap = w_ap (|p_f - p_thumb| - |y_f - y_thumb|)        (the thumb-finger distance)
 
-    that is, each finger's tip also aims at the *robot's* thumb tip plus the human's thumb-to-
-    finger vector, and the thumb at the robot's fingertips less those vectors (the four rows on
-    the thumb tip are one row at their mean target, weight ``2 w_ap``: with four pairs, the
-    same objective as the four rows). The coupled problem, which the per-chain solver cannot pose
-    directly, is solved by block coordinate descent, ``weights.aperture_passes`` passes of the
-    thumb (the fingertips held) and then the fingers (the thumb tip held), :func:`_aperture_passes`.
+    which couples the thumb with every finger. The per-chain solver cannot pose it, so the whole
+    hand (all its actuated joints, mimic joints following their rules) is one LM problem per
+    frame, :func:`_aperture_solve` (:mod:`h2h.retarget.hand_solve`).
 
     The re-solve trades fingertip position for thumb-finger distance, so a frame keeps it only
     where that is a gain and costs nothing the plain solve had: its largest aperture error is
@@ -627,75 +630,45 @@ def keep_aperture(
         return q
     stack = ChainStack(list(model.chains), repeat=len(frames))
     sub = HandTargets(*(a[frames] for a in targets))
-    qf, p = _aperture_passes(model, sub, pair[frames], q[frames], tip[frames], q_reg[frames], weights)
+    qf, p = _aperture_solve(model, sub, pair[frames], q[frames], q_reg[frames], weights)
     keep = _aperture_gain(stack, sub, pair[frames], q[frames], tip[frames], qf, p, tip_threshold_m)
     q = q.copy()
     q[frames[keep]] = qf[keep]
     return q
 
 
-def _aperture_passes(
+def _aperture_solve(
     model: HandModel,
     sub: HandTargets,
     pair: np.ndarray,
     qf: np.ndarray,
-    p: np.ndarray,
     q_reg: np.ndarray,
     weights: HandWeights,
+    numpy: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The re-solve of :func:`keep_aperture` on its ``F`` frames (``pair (F, 5)``: finger and
-    thumb seen), block coordinate descent in Gauss-Seidel order: per pass the thumb (its targets
-    from the current fingertips), then the fingers (from the thumb just solved). Each block
-    lowers the coupled objective, so the passes do not oscillate (solving thumb and fingers at
-    once from the same tips, Jacobi order, overshoots: both close the same gap).
+    thumb seen): one coupled LM per frame over the whole hand (:mod:`h2h.retarget.hand_solve`),
+    the hand task rows of every finger plus a thumb-finger distance row ``w_ap (|p_f - p_thumb|
+    - d_human)`` per paired finger, from the plain solution ``qf``, regularised to ``q_reg``.
 
     Returns ``q (F, 5, nv)`` and its fingertips ``(F, 5, 3)``."""
-    F, P = qf.shape[0], model.n_points
-    qf, p = qf.copy(), p.copy()
+    F = qf.shape[0]
+    cc = model.coupled
     t_rows, w_rows = hand_task_rows(model, sub, weights)  # (F, 5, P, 3), (F, 5, P)
-    C = hand_coefficients(model)  # (5, P, P)
-    w_ap = weights.aperture * pair.astype(float)  # (F, 5)
-    n_pairs = w_ap.sum(axis=1) - w_ap[:, THUMB]  # (F,) fingers paired with the thumb, x w_ap
-    w_ap[:, THUMB] = 2.0 * weights.aperture * (n_pairs > 0)
     y = sub.tip
-    d_h = np.linalg.norm(y - y[:, THUMB : THUMB + 1], axis=-1, keepdims=True)  # (F, 5, 1) human apertures
-    u_h = (y - y[:, THUMB : THUMB + 1]) / np.maximum(d_h, 1e-6)  # fallback direction (robot tips coincide)
-    pairs = pair[:, :, None] & (np.arange(5) != THUMB)[None, :, None]  # (F, 5, 1)
-    blocks = []
-    for fingers in ([THUMB], [f for f in range(5) if f != THUMB]):
-        chains = [model.chains[f] for f in fingers]
-        bs = ChainStack(chains, repeat=F)
-        n = bs.n
-        task = PointTask.empty(bs, rows=P + 1)
-        k = len(fingers)
-        task.C[:, :P, :P] = np.tile(C[fingers], (F, 1, 1))
-        task.C[:, P, model.tip_point] = 1.0
-        task.t[:, :P] = t_rows[:, fingers].reshape(F * k, P, 3)
-        task.w[:, :P] = w_rows[:, fingers].reshape(F * k, P)
-        task.w[:, P] = w_ap[:, fingers].reshape(F * k)
-        blocks.append((fingers, bs, task, n))
-    for _ in range(weights.aperture_passes):
-        for fingers, bs, task, n in blocks:
-            v = p - p[:, THUMB : THUMB + 1]  # (F, 5, 3) robot thumb -> fingertip
-            nrm = np.linalg.norm(v, axis=-1, keepdims=True)
-            u = np.where(nrm > 1e-6, v / np.maximum(nrm, 1e-6), u_h)
-            if fingers[0] == THUMB:  # the thumb: at the human apertures from the robot fingertips (mean)
-                t = np.sum(np.where(pairs, p - d_h * u, 0.0), axis=1, keepdims=True) / np.maximum(
-                    pairs.sum(axis=1, keepdims=True), 1
-                )  # (F, 1, 3)
-            else:  # fingers: at the human aperture from the robot thumb
-                t = (p[:, THUMB : THUMB + 1] + d_h * u)[:, fingers]
-            k = len(fingers)
-            task.t[:, P] = np.nan_to_num(t).reshape(F * k, 3)
-            qb = np.ascontiguousarray(qf[:, fingers, :n]).reshape(F * k, n)
-            reg = np.ascontiguousarray(q_reg[:, fingers, :n]).reshape(F * k, n)
-            res = task.solve(
-                qb, bs.lower, bs.upper, q_reg=reg, lam=weights.lam, iterations=weights.iterations,
-                abs_tol=weights.tolerance_m**2,
-            )  # fmt: skip
-            qf[:, fingers, :n] = res.q.reshape(F, k, n)
-            p[:, fingers] = bs.fk(res.q).pos[:, model.tip_point].reshape(F, k, 3)
-    return qf, p
+    v_h = y - y[:, THUMB : THUMB + 1]  # (F, 5, 3) human thumb -> fingertip
+    d_h = np.linalg.norm(v_h, axis=-1)  # (F, 5) human apertures
+    u_h = v_h / np.maximum(d_h, 1e-6)[..., None]  # direction where the robot tips coincide
+    pair_w = weights.aperture * (pair & (np.arange(5) != THUMB)).astype(float)  # (F, 5)
+    res = solve_coupled(
+        cc, model.flat(qf), model.flat(q_reg), t_rows, w_rows, pair_w, np.nan_to_num(d_h),
+        np.nan_to_num(u_h), lam=weights.lam, iterations=weights.iterations, abs_tol=weights.tolerance_m**2,
+        numpy=numpy,
+    )  # fmt: skip
+    q = model.unflat(res.q)
+    stack = ChainStack(list(model.chains), repeat=F)
+    tip = stack.fk(q.reshape(F * 5, model.nv)).pos[:, model.tip_point].reshape(F, 5, 3)
+    return q, tip
 
 
 def _aperture_gain(
