@@ -644,7 +644,6 @@ def _aperture_solve(
     qf: np.ndarray,
     q_reg: np.ndarray,
     weights: HandWeights,
-    numpy: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The re-solve of :func:`keep_aperture` on its ``F`` frames (``pair (F, 5)``: finger and
     thumb seen): one coupled LM per frame over the whole hand (:mod:`h2h.retarget.hand_solve`),
@@ -663,7 +662,6 @@ def _aperture_solve(
     res = solve_coupled(
         cc, model.flat(qf), model.flat(q_reg), t_rows, w_rows, pair_w, np.nan_to_num(d_h),
         np.nan_to_num(u_h), lam=weights.lam, iterations=weights.iterations, abs_tol=weights.tolerance_m**2,
-        numpy=numpy,
     )  # fmt: skip
     q = model.unflat(res.q)
     stack = ChainStack(list(model.chains), repeat=F)
