@@ -161,14 +161,15 @@ def _so3_log(R, out):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True)
-def _jl_inv(phi, out):  # noqa: ANN001, ANN202
-    """``out = J_l^{-1}(phi)`` (3, 3), as :func:`h2h.retarget.lm.so3_left_jacobian_inv`."""
+def _jl_inv(phi, out, K):  # noqa: ANN001, ANN202
+    """``out = J_l^{-1}(phi)`` (3, 3), as :func:`h2h.retarget.lm.so3_left_jacobian_inv`
+    (``K (3, 3)`` scratch)."""
     t = math.sqrt(phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2])
     if t < 1e-4:
         coef = 1.0 / 12.0 + t * t / 720.0
     else:
         coef = 1.0 / (t * t) - (1.0 + math.cos(t)) / (2.0 * t * math.sin(t))
-    K = np.zeros((3, 3))
+    K[0, 0], K[1, 1], K[2, 2] = 0.0, 0.0, 0.0
     K[0, 1], K[0, 2], K[1, 2] = -phi[2], phi[1], -phi[0]
     K[1, 0], K[2, 0], K[2, 1] = phi[2], -phi[1], phi[0]
     for i in range(3):
@@ -196,18 +197,17 @@ def _chain_fk_n(c, q, T0, T1, T2, jv, jm, jo, F, n):  # noqa: ANN001, ANN202
     for a in range(4):
         for b in range(4):
             F[0, a, b] = 1.0 if a == b else 0.0
-    A = np.empty((3, 4))
     for i in range(n):
         qi = jm[c, i] * q[jv[c, i]] + jo[c, i]
         s, co = math.sin(qi), 1.0 - math.cos(qi)
-        for a in range(3):
-            for b in range(4):
-                A[a, b] = T0[c, i, a, b] + s * T1[c, i, a, b] + co * T2[c, i, a, b]
-        for a in range(3):
-            f0, f1, f2 = F[i, a, 0], F[i, a, 1], F[i, a, 2]
-            for b in range(3):
-                F[i + 1, a, b] = f0 * A[0, b] + f1 * A[1, b] + f2 * A[2, b]
-            F[i + 1, a, 3] = f0 * A[0, 3] + f1 * A[1, 3] + f2 * A[2, 3] + F[i, a, 3]
+        # column b of the joint factor A = T0 + s T1 + (1 - c) T2 (scalars: no buffer per call)
+        for b in range(4):
+            a0 = T0[c, i, 0, b] + s * T1[c, i, 0, b] + co * T2[c, i, 0, b]
+            a1 = T0[c, i, 1, b] + s * T1[c, i, 1, b] + co * T2[c, i, 1, b]
+            a2 = T0[c, i, 2, b] + s * T1[c, i, 2, b] + co * T2[c, i, 2, b]
+            for a in range(3):
+                v = F[i, a, 0] * a0 + F[i, a, 1] * a1 + F[i, a, 2] * a2
+                F[i + 1, a, b] = v + F[i, a, 3] if b == 3 else v
         F[i + 1, 3, 0] = 0.0
         F[i + 1, 3, 1] = 0.0
         F[i + 1, 3, 2] = 0.0
@@ -271,11 +271,12 @@ def fk_points(q, T0, T1, T2, link, Tp, jv, jm, jo):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True)
-def _task_r(b, c, q, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F, P, eo, r, nj):  # noqa: ANN001, ANN202, E501
+def _task_r(b, c, q, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F, P, eo, r, nj, S):  # noqa: ANN001, ANN202, E501
     """Residual ``r (m,)`` of problem ``b`` (chain ``c``, ``nj`` internal joints) at ``q``, the
     point task of :meth:`h2h.retarget.task.PointTask.residual`; leaves the frames ``F``, point
     poses ``P`` and the orientation error ``eo`` for :func:`_task_J`. Returns ``||r||^2``.
-    Rows of zero weight are 0 (``eo`` is then not computed for the orientation row)."""
+    Rows of zero weight are 0 (``eo`` is then not computed for the orientation row).
+    ``S (3, 3, 3)``: scratch (no allocation per call)."""
     M = link.shape[1]
     R = Cm.shape[1]
     _chain_fk_n(c, q, T0, T1, T2, jv, jm, jo, F, nj)
@@ -303,7 +304,7 @@ def _task_r(b, c, q, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori
         r[3 * R + 2] = 0.0
     elif ori >= 0:
         # e = Log(R^T R*)
-        RtR = np.empty((3, 3))
+        RtR = S[0]
         for a in range(3):
             for e in range(3):
                 RtR[a, e] = (
@@ -319,17 +320,16 @@ def _task_r(b, c, q, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori
 
 
 @njit(cache=True)
-def _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J, nj, n):  # noqa: C901, ANN001, ANN202 - numba kernel: one flat loop nest
+def _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J, nj, n, z, S):  # noqa: C901, ANN001, ANN202 - numba kernel: one flat loop nest
     """Jacobian ``J (m, :n)`` (columns of the chain's ``n`` variables, ``nj`` internal joints; the
     padding columns are not written) of the residual :func:`_task_r` just evaluated into ``F``,
-    ``P``, ``eo``."""
+    ``P``, ``eo``. ``z (>= nj, 3)``, ``S (3, 3, 3)``: scratch (no allocation per call)."""
     M = link.shape[1]
     R = Cm.shape[1]
     for row in range(J.shape[0]):
         for i in range(n):
             J[row, i] = 0.0
     # joint axes z_i = R(F_i) z_local_i and origins o_i = p(F_{i+1})
-    z = np.empty((nj, 3))
     for i in range(nj):
         for a in range(3):
             z[i, a] = F[i, a, 0] * zl[c, i, 0] + F[i, a, 1] * zl[c, i, 1] + F[i, a, 2] * zl[c, i, 2]
@@ -357,9 +357,9 @@ def _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J, nj, n)
             J[3 * k + 2, v] += mv * jz
     if ori >= 0 and w_ori[b] != 0.0:
         # de/dq = -J_l^{-1}(e) R^T J_ang
-        Jli = np.empty((3, 3))
-        _jl_inv(eo, Jli)
-        G = np.empty((3, 3))  # -J_l^{-1} R^T
+        Jli = S[0]
+        _jl_inv(eo, Jli, S[2])
+        G = S[1]  # -J_l^{-1} R^T
         for a in range(3):
             for e in range(3):
                 G[a, e] = -(Jli[a, 0] * P[ori, e, 0] + Jli[a, 1] * P[ori, e, 1] + Jli[a, 2] * P[ori, e, 2])
@@ -451,6 +451,8 @@ def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would
     dq = np.empty(n)
     hold = np.empty(n, np.bool_)
     rows = np.empty(m, np.int64)
+    z = np.empty((T0.shape[1], 3))
+    S = np.empty((3, 3, 3))
     for b in range(B):
         c = b % C
         nv, nj = nvar[c], njoint[c]
@@ -458,7 +460,7 @@ def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would
         s = start_from[b]
         for i in range(n):
             q[i] = min(max(q_init[b, i] if s < 0 else q_out[s, i], lower[b, i]), upper[b, i])
-        rr = _task_r(b, c, q, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F, P, eo, r, nj)
+        rr = _task_r(b, c, q, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F, P, eo, r, nj, S)
         reg = 0.0
         for i in range(n):
             reg += (q[i] - q_reg[b, i]) ** 2
@@ -476,7 +478,7 @@ def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would
                 rows[nr], rows[nr + 1], rows[nr + 2] = 3 * R, 3 * R + 1, 3 * R + 2
                 nr += 3
             # J is evaluated at the current point only when another step is taken from it
-            _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J, nj, nv)
+            _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J, nj, nv, z, S)
             for it in range(1, iterations + 1):
                 ran[b] = it
                 # H = J^T J + (lam + mu) I,  g = J^T r + lam (q - q_reg)  (the chain's variables:
@@ -512,7 +514,8 @@ def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would
                 for i in range(nv, n):
                     qt[i] = q[i]
                 rr_t = _task_r(
-                    b, c, qt, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F2, P2, eo2, r2, nj
+                    b, c, qt, T0, T1, T2, link, Tp, jv, jm, jo, Cm, t, w, ori, R_t, w_ori, F2, P2, eo2, r2,
+                    nj, S,
                 )  # fmt: skip
                 reg = 0.0
                 for i in range(n):
@@ -534,7 +537,7 @@ def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would
                 if (better and step < tol) or small_gain or rr <= abs_tol or mu > 1e8:
                     break
                 if better:
-                    _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J, nj, nv)
+                    _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J, nj, nv, z, S)
         cost_out[b] = cost
         q_out[b] = q
         r_out[b] = r
@@ -1052,11 +1055,9 @@ def skeleton_targets_kernel(  # noqa: C901 - numba kernel: one flat loop nest, c
 
 # --- diagnostics (h2h.retarget.retargeter.compute_diagnostics) ---------------------------------
 @njit(cache=True)
-def _rot_err_deg(R, R_t):  # noqa: ANN001, ANN202
-    """``|Log(R^T R*)|`` [deg] of two ``(3, 3)`` rotations."""
-    M = np.empty((3, 3))
+def _rot_err_deg(R, R_t, M, w):  # noqa: ANN001, ANN202
+    """``|Log(R^T R*)|`` [deg] of two ``(3, 3)`` rotations (``M (3, 3)``, ``w (3,)`` scratch)."""
     _matmul33_at(R, R_t, M)
-    w = np.empty(3)
     _so3_log(M, w)
     return math.degrees(math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]))
 
@@ -1096,6 +1097,8 @@ def diagnostics_kernel(  # noqa: C901 - numba kernel: one flat loop nest, calls 
     qb = np.zeros(nb)
     arm_R = np.empty((2, 3, 3))
     arm_p = np.empty((2, 3))
+    M3 = np.empty((3, 3))
+    w3 = np.empty(3)
     for t in range(T):
         for c in range(4):
             for k in range(nb):
@@ -1118,11 +1121,12 @@ def diagnostics_kernel(  # noqa: C901 - numba kernel: one flat loop nest, calls 
                 else:
                     wrist[t, c] = nan
                     elbow[t, c] = nan
-                palm[t, c] = _rot_err_deg(Pb[hand_point, :3, :3], hand_R[t, c]) if palm_valid[t, c] else nan
+                ok = palm_valid[t, c]
+                palm[t, c] = _rot_err_deg(Pb[hand_point, :3, :3], hand_R[t, c], M3, w3) if ok else nan
             elif c == 2:
-                head[t] = _rot_err_deg(Pb[0, :3, :3], head_R[t]) if head_valid[t] else nan
+                head[t] = _rot_err_deg(Pb[0, :3, :3], head_R[t], M3, w3) if head_valid[t] else nan
             else:
-                torso[t] = _rot_err_deg(Pb[0, :3, :3], torso_R[t]) if torso_valid[t] else nan
+                torso[t] = _rot_err_deg(Pb[0, :3, :3], torso_R[t], M3, w3) if torso_valid[t] else nan
         for j in range(2):
             in_torso = arm_valid[t, j] and palm_valid[t, j]
             for f in range(5):
