@@ -43,6 +43,7 @@ from h2h.retarget.guard import GuardState, guard_clip, guard_step
 from h2h.retarget.hand_only import retarget_hand_only
 from h2h.retarget.model import SIDES, RobotModel
 from h2h.retarget.progress import FrameProgress, StageProgress
+from h2h.retarget.sequence import SequenceWeights, solve_arm_window
 from h2h.retarget.smooth import (
     CausalSmoother,
     FixedLagSmoother,
@@ -151,6 +152,7 @@ class RetargetConfig:
     arm: ArmWeights = field(default_factory=ArmWeights)
     wrist: WristWeights = field(default_factory=WristWeights)
     give_way: GiveWayWeights = field(default_factory=GiveWayWeights)
+    sequence: SequenceWeights = field(default_factory=SequenceWeights)
     neck_waist: NeckWaistWeights = field(default_factory=NeckWaistWeights)
     body_iterations: int = 25
     stream_hand_iterations: int = 3
@@ -541,25 +543,10 @@ def give_way(
     t = np.asarray(frames, np.int64)
     if len(t) == 0:
         return np.zeros(0, bool)
-    arm, joints, j = model.body_chains[side], model.body_joints(side), side
-    if tips is not None:
-        stack = ChainStack([hand_axes_chain(arm)], repeat=len(t))
-    stack = stack or ChainStack([arm], repeat=len(t))
+    joints, j = model.body_joints(side), side
     q0 = q[t][:, joints]  # (F, n)
-    task = PointTask.empty(stack, rows=2 if tips is None else 7, ori_point=HAND)
-    w = config.give_way
-    task.C[:, 0, WRIST] = 1.0
-    task.C[:, 1, ELBOW] = 1.0
-    task.t[:, 0] = tg.wrist[t, j]
-    task.t[:, 1] = np.where(np.isfinite(tg.elbow[t, j]), tg.elbow[t, j], 0.0)
-    task.w[:, 0] = w.wrist
-    task.w[:, 1] = w.elbow
-    if tips is not None:  # rows 2..6: the fingertips, fixed in the hand frame
-        task.C[:, 2:7] = hand_point_coefficients(tips.tip_hand[t, j], len(arm.point_names))
-        task.t[:, 2:7] = np.where(tips.valid[t, j, :, None], tips.target[t, j], 0.0)
-        task.w[:, 2:7] = w.tip * tips.valid[t, j]
-    task.w_ori[:] = w.palm * tg.palm_valid[t, j]
-    task.R_target[:] = tg.hand_R[t, j]
+    task = give_way_task(model, tg, t, side, config.give_way, tips, stack)
+    stack = task.stack
     if free is not None:
         task.free = np.asarray(free, float)
     qs = q0 if q_start is None else np.clip(q_start, stack.lower, stack.upper)
@@ -585,6 +572,41 @@ def give_way(
     if out_badness is not None:
         out_badness[:] = np.where(accepted, bad_new, bad_old)
     return accepted
+
+
+def give_way_task(
+    model: RobotModel,
+    tg: BodyTargets,
+    t: np.ndarray,
+    side: int,
+    w: GiveWayWeights,
+    tips: FingertipTargets | None = None,
+    stack: ChainStack | None = None,
+) -> PointTask:
+    """The give-way task of arm ``side`` on frames ``t (F,)``: wrist (``w.wrist``), elbow as a
+    weak term (``w.elbow``), palm orientation (``w.palm``) and, with ``tips``, the fingertips
+    fixed in the hand frame (``w.tip``; on :func:`h2h.retarget.stages.arm.hand_axes_chain`).
+    Frames without arm, palm or fingertip targets get zero weight on those rows. ``stack``: a
+    prebuilt ``ChainStack([arm], repeat=F)`` (without ``tips`` only)."""
+    arm, j = model.body_chains[side], side
+    if tips is not None:
+        stack = ChainStack([hand_axes_chain(arm)], repeat=len(t))
+    stack = stack or ChainStack([arm], repeat=len(t))
+    task = PointTask.empty(stack, rows=2 if tips is None else 7, ori_point=HAND)
+    arm_ok = (tg.arm_valid[t, j] & tg.torso_valid[t]).astype(float)
+    task.C[:, 0, WRIST] = 1.0
+    task.C[:, 1, ELBOW] = 1.0
+    task.t[:, 0] = np.where(np.isfinite(tg.wrist[t, j]), tg.wrist[t, j], 0.0)
+    task.t[:, 1] = np.where(np.isfinite(tg.elbow[t, j]), tg.elbow[t, j], 0.0)
+    task.w[:, 0] = w.wrist * arm_ok
+    task.w[:, 1] = w.elbow * arm_ok
+    if tips is not None:  # rows 2..6: the fingertips, fixed in the hand frame
+        task.C[:, 2:7] = hand_point_coefficients(tips.tip_hand[t, j], len(arm.point_names))
+        task.t[:, 2:7] = np.where(tips.valid[t, j, :, None], tips.target[t, j], 0.0)
+        task.w[:, 2:7] = w.tip * tips.valid[t, j] * arm_ok[:, None]
+    task.w_ori[:] = w.palm * tg.palm_valid[t, j] * arm_ok
+    task.R_target[:] = tg.hand_R[t, j]
+    return task
 
 
 def _arm_badness(
@@ -843,7 +865,7 @@ REASONS: dict[str, str] = {
     "no_torso": "shoulders missing: no torso frame",
     "keypoints_missing": "a part's keypoints are missing (its joints hold the previous solution)",
     "skeleton_partial": "the skeleton frame is partial, or the hips are missing (chest used as root)",
-    "reach": "a target lies beyond the robot's reach",
+    "reach": "a target lies beyond the robot's reach and the per-frame IK misses it too",
     "joint_limits": "off target with the IK solution at a joint limit",
     "solver": "off target on a reachable target, no joint at a limit (IK local minimum)",
     "rate_limits": "the IK solution is on target but moves faster than the robot's velocity/acceleration "
@@ -910,9 +932,13 @@ def _off_target(diag: dict[str, np.ndarray], config: RetargetConfig) -> np.ndarr
 
 
 def _cause(bad: np.ndarray, raw_bad: np.ndarray, at_limit: np.ndarray, far: np.ndarray) -> np.ndarray:
-    """Cause code per frame where ``bad`` (the final error is over its threshold)."""
+    """Cause code per frame where ``bad`` (the final error is over its threshold), from the
+    evidence of that frame: ``far`` alone is not "reach" (a fingertip target a few percent beyond
+    the robot's finger can still be met within its threshold); it is where the per-frame IK also
+    misses (``raw_bad``). Where the per-frame IK is on target, the target was reachable and the
+    rate bounds (smoothing, projection, guard) moved the frame off: "rate_limits"."""
     return np.select(
-        [far, raw_bad & at_limit, raw_bad], ["reach", "joint_limits", "solver"], "rate_limits"
+        [far & raw_bad, raw_bad & at_limit, raw_bad], ["reach", "joint_limits", "solver"], "rate_limits"
     )
 
 
@@ -1222,6 +1248,8 @@ def retarget_skeleton(
     if config.rate_projection and config.give_way.enabled:
         for _ in range(config.give_way.rate_passes):
             q_smooth = _recover_rate_limited(model, tg, q_smooth, 1.0 / dt, config, extra, tips)
+        if config.sequence.enabled:
+            q_smooth = _sequence_arms(model, tg, q_smooth, q, 1.0 / dt, config, extra, tips)
     q, lim, vel, acc = guard_clip(
         q_smooth, model.lower, model.upper, model.velocity_limit, model.acceleration_limit, dt
     )
@@ -1310,6 +1338,69 @@ def _recover_rate_limited(
         if keep.any():
             give_way(model, tg, out, config, frames[keep], j, free=free[keep].astype(float), tips=tips)
             touched = True
+    if not touched:
+        return q
+    base = out
+    out = project_feasible(
+        base, fps, model.velocity_limit, model.acceleration_limit, model.lower, model.upper
+    )
+    extra["feasibility_correction_rad"] = np.maximum(
+        extra["feasibility_correction_rad"], np.abs(out - base).astype(np.float32)
+    )
+    return out
+
+
+def rate_windows(moved: np.ndarray, pad: int) -> list[tuple[int, int]]:
+    """``[(start, stop), ...]``: the frames where ``moved (T,)``, each stretch padded by ``pad``
+    frames either side, overlapping stretches merged."""
+    T = len(moved)
+    hit = np.flatnonzero(moved)
+    out: list[tuple[int, int]] = []
+    for f in hit:
+        s, e = max(int(f) - pad, 0), min(int(f) + pad + 1, T)
+        if out and s <= out[-1][1]:
+            out[-1] = (out[-1][0], max(out[-1][1], e))
+        else:
+            out.append((s, e))
+    return out
+
+
+def _sequence_arms(
+    model: RobotModel, tg: BodyTargets, q: np.ndarray, q_frame: np.ndarray, fps: float,
+    config: RetargetConfig, extra: dict, tips: FingertipTargets | None = None,
+) -> np.ndarray:
+    """The sequence-level arm solve (:func:`h2h.retarget.sequence.solve_arm_window`) on the
+    windows where the rate-feasible projection moved an arm joint (``extra``'s
+    ``feasibility_correction_rad``), padded by ``config.sequence.pad_s``; the task is the
+    give-way's (:func:`give_way_task`), the hand joints stay as they are, ``q_frame (T, J)`` is
+    the per-frame solution. A window's solution is kept only where it leaves no more of its
+    frames beyond a threshold (wrist, palm or fingertip, :func:`_arm_badness`) than before;
+    the rate-feasible projection then runs again (the guard after it is still the guarantee)."""
+    sw = config.sequence
+    moved = extra["feasibility_correction_rad"] > 1e-3  # (T, J)
+    dt = 1.0 / fps
+    pad = max(int(round(sw.pad_s * fps)), 3)
+    out = q.copy()
+    touched = False
+    T = len(q)
+    for j in range(2):
+        joints = model.body_joints(j)
+        lo, hi = model.lower[joints], model.upper[joints]
+        V = sw.margin * model.velocity_limit[joints] * dt
+        A = sw.margin * model.acceleration_limit[joints] * dt * dt
+        for s, e in rate_windows(moved[:, joints].any(1) & tg.arm_valid[:, j] & tg.torso_valid, pad):
+            t = np.arange(s, e)
+            task = give_way_task(model, tg, t, j, config.give_way, tips)
+            res = solve_arm_window(
+                task, out[s:e][:, joints], q_frame[s:e][:, joints], V, A, lo, hi,
+                pin_start=2 if s > 0 else 0, pin_end=2 if e < T else 0, weights=sw,
+            )  # fmt: skip
+            ok = tg.arm_valid[t, j] & tg.torso_valid[t]
+            old = _arm_badness(task.stack, out[s:e][:, joints], tg, t, j, config, tips)
+            new = _arm_badness(task.stack, res.q, tg, t, j, config, tips)
+            if np.sum(ok & (new > 1.0)) <= np.sum(ok & (old > 1.0)) and res.cost < res.cost0:
+                out[s:e, joints] = res.q
+                touched = True
     if not touched:
         return q
     base = out
