@@ -33,6 +33,7 @@ from h2h.retarget.retargeter import (
     give_way,
     retarget_skeleton,
 )
+from h2h.retarget.sequence import SequenceWeights
 from h2h.retarget.targets import skeleton_targets
 from h2h.synthetic.manipulation import OBJECT_SCENES, HumanBody, synthetic_manipulation_clip, varied_body
 from h2h.synthetic.robot_roundtrip import (
@@ -156,9 +157,11 @@ def test_fast_human_motion_is_changed_only_where_the_bounds_force_it():
 def test_rate_passes_take_up_the_lag_near_a_shoulder_gimbal():
     """SYNTHETIC arm raised ~75 deg (right shoulder roll -1.3) swinging in pitch at 3.5 rad/s and
     35 rad/s^2, beyond PrimeU's 3 rad/s / 20 rad/s^2: near the pitch/yaw gimbal the other joints
-    can take up much of the task (pose2sim-single's arms behave the same way). One pass of the
-    clip-level re-solve after the rate projection left 32 of 90 frames off target; passes
-    without the fingertips (the old re-solve) 17; the default passes 8, every bound held."""
+    can take up much of the task (pose2sim-single's arms behave the same way). Without the
+    sequence solve: one pass of the clip-level re-solve after the rate projection left 32 of 90
+    frames off target; passes without the fingertips (the old re-solve) 17; the default passes 8.
+    The sequence-level solve after them (:mod:`h2h.retarget.sequence`) anticipates the swing:
+    every frame ok, the task error no larger than the passes', every bound held."""
     m = primeu_model()
     t = np.arange(90) / FPS
     cols = m.body_joints(1)
@@ -168,14 +171,23 @@ def test_rate_passes_take_up_the_lag_near_a_shoulder_gimbal():
     q[:, cols[4]] = 0.8  # wrist roll
     q[:, cols[0]] = 0.35 * np.sin(2 * np.pi * 1.6 * t)  # shoulder pitch swing
     skel = synthetic_skeleton_from_robot(m, q, FPS)
-    one = retarget_skeleton(skel, m, RetargetConfig(give_way=GiveWayWeights(rate_passes=1)))
-    no_tips = retarget_skeleton(skel, m, RetargetConfig(give_way=GiveWayWeights(tip=0.0)))
+    off = SequenceWeights(enabled=False)
+    one = retarget_skeleton(skel, m, RetargetConfig(give_way=GiveWayWeights(rate_passes=1), sequence=off))
+    no_tips = retarget_skeleton(skel, m, RetargetConfig(give_way=GiveWayWeights(tip=0.0), sequence=off))
+    passes = retarget_skeleton(skel, m, RetargetConfig(sequence=off))
     lab = retarget_skeleton(skel, m)
-    assert lab.verdict["ok_fraction"] >= 0.88 > 0.85 > no_tips.verdict["ok_fraction"]
+    assert passes.verdict["ok_fraction"] >= 0.88 > 0.85 > no_tips.verdict["ok_fraction"]
     assert one.verdict["ok_fraction"] < 0.7
-    assert set(lab.verdict["reasons"]) <= {"rate_limits"}
+    assert set(passes.verdict["reasons"]) <= {"rate_limits"}
+    assert lab.verdict["ok_fraction"] == 1.0
+    for key in ("wrist_error_mm", "fingertip_error_mm"):
+        new, old = (np.nanmax(x.diagnostics[key].reshape(90, -1), axis=1) for x in (lab, passes))
+        assert new.mean() <= old.mean() and new.max() <= old.max()
     dt = 1.0 / FPS
-    assert np.all(np.abs(np.diff(lab.q, axis=0)) <= m.velocity_limit * dt * (1 + 1e-9))
+    for x in (passes, lab):
+        assert np.all(np.abs(np.diff(x.q, axis=0)) <= m.velocity_limit * dt * (1 + 1e-9))
+        assert np.all(np.abs(np.diff(x.q, 2, axis=0)) <= m.acceleration_limit * dt * dt * (1 + 1e-9))
+        assert np.all((x.q >= m.lower - 1e-12) & (x.q <= m.upper + 1e-12))
 
 
 def test_reasons_name_the_cause_and_the_verdict_counts_them(tmp_path):

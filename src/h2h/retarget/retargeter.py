@@ -13,7 +13,10 @@ refinement (guarded) -> neck and waist -> smoothing -> guard. Both modes share t
 
 Offline smoothing is rate-feasible (:func:`h2h.retarget.smooth.smooth_feasible`): noisy input
 makes the IK solution track jitter faster than the robot's velocity/acceleration bounds allow,
-and that jitter is removed zero-phase before the causal guard rather than clamped by it.
+and that jitter is removed zero-phase before the causal guard rather than clamped by it. Where
+the bounds still bind (the person moves faster than the robot can), each arm is re-solved over
+that stretch as one joint-space problem under hard limits (:mod:`h2h.retarget.sequence`), which
+starts a fast move early and spreads the lag instead of clamping it causally.
 
 Diagnostics are FK of the final (smoothed, guarded) ``q`` against the calibrated targets; see
 :data:`h2h.artifacts.labels.DIAGNOSTICS`. Status (:func:`frame_status`): ``failed`` when the
@@ -1388,14 +1391,18 @@ def _sequence_arms(
         lo, hi = model.lower[joints], model.upper[joints]
         V = sw.margin * model.velocity_limit[joints] * dt
         A = sw.margin * model.acceleration_limit[joints] * dt * dt
+        wrist = wrist_joints(model.body_chains[j])
         for s, e in rate_windows(moved[:, joints].any(1) & tg.arm_valid[:, j] & tg.torso_valid, pad):
             t = np.arange(s, e)
             task = give_way_task(model, tg, t, j, config.give_way, tips)
+            ok = tg.arm_valid[t, j] & tg.torso_valid[t]
+            hold = np.zeros((len(t), len(joints)), bool)  # parts without targets hold (as per frame)
+            hold[~ok] = True
+            hold[np.ix_(~tg.palm_valid[t, j], wrist)] = True
             res = solve_arm_window(
                 task, out[s:e][:, joints], q_frame[s:e][:, joints], V, A, lo, hi,
-                pin_start=2 if s > 0 else 0, pin_end=2 if e < T else 0, weights=sw,
+                pin_start=2 if s > 0 else 0, pin_end=2 if e < T else 0, weights=sw, hold=hold,
             )  # fmt: skip
-            ok = tg.arm_valid[t, j] & tg.torso_valid[t]
             old = _arm_badness(task.stack, out[s:e][:, joints], tg, t, j, config, tips)
             new = _arm_badness(task.stack, res.q, tg, t, j, config, tips)
             if np.sum(ok & (new > 1.0)) <= np.sum(ok & (old > 1.0)) and res.cost < res.cost0:

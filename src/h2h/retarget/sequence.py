@@ -315,10 +315,11 @@ def _qp_admm(Pb, qv, n, L, lo, hi, V, A, x0, free, iterations, eps, eps_abs, war
 
 # --- the SQP ---------------------------------------------------------------------------------
 def _normal_band(J: np.ndarray, diag: np.ndarray, smooth: float) -> np.ndarray:
-    """``(2n + 1, L n)`` lower band of ``blockdiag(J_t^T J_t + diag_t I) + smooth D2^T D2``."""
+    """``(2n + 1, L n)`` lower band of ``blockdiag(J_t^T J_t + diag(d_t)) + smooth D2^T D2``
+    (``diag (L, n)``)."""
     L, _, n = J.shape
     JtJ = np.einsum("tmi,tmj->tij", J, J)  # (L, n, n)
-    JtJ[:, np.arange(n), np.arange(n)] += diag[:, None]
+    JtJ[:, np.arange(n), np.arange(n)] += diag
     ab = np.zeros((2 * n + 1, L * n))
     for d in range(n):  # ab[d, t n + b] = block_t[b + d, b]
         b = np.arange(n - d)
@@ -338,7 +339,7 @@ def _objective(
     d2 = np.diff(Y, 2, axis=0)
     return float(
         np.sum(r * r) + smooth * np.sum(d2 * d2) + lam * np.sum((Y - q_ref) ** 2)
-        + np.sum(pin_w[:, None] * (Y - q_pin) ** 2)
+        + np.sum(pin_w * (Y - q_pin) ** 2)
     )  # fmt: skip
 
 
@@ -363,6 +364,7 @@ def solve_arm_window(
     pin_start: int = 2,
     pin_end: int = 2,
     weights: SequenceWeights | None = None,
+    hold: np.ndarray | None = None,
 ) -> WindowResult:
     """The sequence-level solve of one arm over one window (module docstring).
 
@@ -376,18 +378,22 @@ def solve_arm_window(
             margin already applied).
         lower, upper: ``(n,)`` position limits [rad].
         pin_start, pin_end: frames held at ``q_start`` at each end (0 leaves that end free).
+        hold: ``(L, n)`` True where a joint is held at ``q_start`` (a part without targets:
+            the wrist joints of a frame without a palm frame hold, as they do per frame).
     """
     w = weights or SequenceWeights()
     L, n = q_start.shape
     lo, hi = np.asarray(lower, float), np.asarray(upper, float)
     V, A = np.asarray(V, float), np.asarray(A, float)
-    pin_w = np.zeros(L)
+    pin_w = np.zeros((L, n))
     pin_w[: min(pin_start, L)] = 1e6
     if pin_end > 0:
         pin_w[max(L - pin_end, 0) :] = 1e6
+    if hold is not None:
+        pin_w[np.asarray(hold, bool)] = 1e6
     Y = np.clip(np.asarray(q_start, float), lo, hi)
     q_pin = Y.copy()
-    free = np.repeat(pin_w == 0, n)  # (L n,) frame-major
+    free = (pin_w == 0).ravel()  # (L n,) frame-major
     F = F0 = _objective(task, Y, q_ref, w.smooth, w.lam, pin_w, q_pin)
     mu = 1e-4
     duals = (np.zeros((L, n)), np.zeros((max(L - 1, 0), n)), np.zeros((max(L - 2, 0), n)))
@@ -401,7 +407,7 @@ def solve_arm_window(
         diag = mu + w.lam + pin_w
         Pb = _normal_band(J, diag, w.smooth)
         g = np.einsum("tmi,tm->ti", J, r) - np.einsum("tmi,tmj,tj->ti", J, J, Y)
-        g -= mu * Y + w.lam * q_ref + pin_w[:, None] * q_pin
+        g -= mu * Y + w.lam * q_ref + pin_w * q_pin
         qv = np.ascontiguousarray(g.ravel())
         x, _, _, duals_new, rho_new = _qp_admm(
             Pb, qv, n, L, lo, hi, V, A, np.ascontiguousarray(Y.ravel()), free, int(w.admm_iterations),
