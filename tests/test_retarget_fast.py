@@ -25,6 +25,7 @@ from h2h.retarget.retargeter import (
     _arm_badness_numpy,
     retarget_skeleton,
 )
+from h2h.retarget.sequence import SequenceWeights
 from h2h.retarget.stages.arm import HAND
 from h2h.retarget.targets import skeleton_targets, skeleton_targets_numpy
 from h2h.retarget.task import PointTask
@@ -185,10 +186,14 @@ def _same_labels(a, b) -> None:  # noqa: ANN001
 
 
 def test_offline_pipeline_fast_equals_numpy(adversarial_clip):
+    """The kernels against the numpy reference, stage by stage. The sequence-level arm solve
+    (h2h.retarget.sequence) is left out: it has one path only, and as an iterative solver with a
+    tolerance it does not carry 1e-12 input differences through unchanged (its own tests)."""
     m, skel = adversarial_clip
-    a = retarget_skeleton(skel, m)
+    cfg = RetargetConfig(sequence=SequenceWeights(enabled=False))
+    a = retarget_skeleton(skel, m, cfg)
     with numpy_path(), np.errstate(invalid="ignore", divide="ignore"):
-        b = retarget_skeleton(skel, m)
+        b = retarget_skeleton(skel, m, cfg)
     _same_labels(a, b)
     assert (a.status != "ok").any()  # the adversarial frames went through the kernels
 
