@@ -10,6 +10,7 @@ import pytest
 from h2h.retarget.calibration import Calibration
 from h2h.retarget.guard import GuardState, guard_clip, guard_step
 from h2h.retarget.retargeter import RetargetConfig, Retargeter, retarget_skeleton
+from h2h.retarget.sequence import SequenceWeights
 from h2h.retarget.smooth import (
     FixedLagProjection,
     FixedLagSmoother,
@@ -196,7 +197,12 @@ def test_streaming_palm_stays_within_twice_offline_on_raw_motion_beyond_the_rate
     m = primeu_model()
     q = synthetic_rate_jitter(m, synthetic_robot_trajectory(m, T, fps, seed=0), fps, over=2.5, seed=0)
     skel = synthetic_skeleton_from_robot(m, q, fps)
-    off = np.median(retarget_skeleton(skel, m).diagnostics["palm_orientation_error_deg"])
+    # the streaming projection against the offline projection it mirrors (per-frame IK + rate
+    # projection + passes). The offline sequence solve (h2h.retarget.sequence) anticipates and
+    # does better still (here 2.63 -> 1.90 deg), which a fixed-lag path matches only within its
+    # lookahead: bench_labels reports streaming against the full offline.
+    per_frame = RetargetConfig(sequence=SequenceWeights(enabled=False))
+    off = np.median(retarget_skeleton(skel, m, per_frame).diagnostics["palm_orientation_error_deg"])
     palm = {}
     for project in (True, False):
         rows, k = _run(m, skel, skel.positions_m, RetargetConfig(stream_rate_projection=project), fps)
