@@ -124,6 +124,8 @@ def bench_real(data: Path, workers: int, frames: int | None) -> dict:
         "views": s["views"],
         "workers": workers,
         "end_to_end_exo_view_fps": fps,
+        # detection + first fit + second hand pass + refit (all that makes skeleton.npz; no evaluation)
+        "end_to_end_exo_view_fps_detect_and_fit": tm.get("exo_view_frames_per_s_detect_and_fit"),
         "end_to_end_s": tm["detect_s"] + 1e-3 * s["timing_ms"]["triangulate_filter"],
         "worker_cpu_s": cpu_s,
         # CPU of all processes per exo-view frame: the detection workers (all their threads) plus
@@ -311,6 +313,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=None, help="use only the first N real frames")
     ap.add_argument("--skip-synthetic", action="store_true", help="no synthetic part")
     ap.add_argument("--skip-hands", action="store_true", help="no handpose3d-stereo part")
+    ap.add_argument("--skip-end-to-end", action="store_true",
+                    help="no end-to-end pose2sim run (recover_session + LOO); the CPU-ratio run still runs")
     ap.add_argument("--cpu-frames", type=int, default=100,
                     help="frames per view of the CPU-ratio run (0: skip it)")
     ap.add_argument("--hand-scale", type=float, default=0.03,
@@ -331,7 +335,8 @@ def main(argv: list[str] | None = None) -> int:
     data = shared_data()
     if not args.skip_hands and data is not None and (data / "handpose3d-stereo").is_dir():
         out["hands_only"] = bench_hands_only(data, args.hand_scale)
-    if not args.skip_real and data is not None and (data / "pose2sim-single").is_dir():
+    have_p2s = data is not None and (data / "pose2sim-single").is_dir()
+    if not args.skip_real and not args.skip_end_to_end and have_p2s:
         real = bench_real(data, args.workers, args.frames)
         out["real"] = real
         fps = real["end_to_end_exo_view_fps"]

@@ -7,7 +7,7 @@ import pytest
 
 from conftest import shared_path
 from h2h.capture.timeline import align_streams, nominal_fps
-from h2h.capture.video import VideoReader, probe, timestamps
+from h2h.capture.video import VideoReader, decode_frames, encode_mp4, probe, timestamps
 from h2h.errors import UnknownNameError, VideoError
 from h2h.synthetic.video import write_synthetic_video
 
@@ -155,3 +155,22 @@ def test_reader_pixel_formats(tmp_path):
     assert gray.shape == (48, 64) and gray.dtype == np.uint8
     with pytest.raises(UnknownNameError, match="rgb24"):
         VideoReader(path, format="yuv")
+
+
+def test_decode_frames_seeks_to_keyframes(tmp_path):
+    """decode_frames matches VideoReader exactly on a video with keyframes every 6 frames and B-frames,
+    while decoding from the keyframe before each wanted frame instead of from the start."""
+    rng = np.random.default_rng(0)
+    base = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    frames = [np.roll(base, 3 * i, axis=1) for i in range(48)]  # moving texture: B-frames predict it
+    path, n, _ = encode_mp4(tmp_path / "gop.mp4", frames, 30, crf=30, gop=6, b_frames=2)
+    every = [rgb for _, _, rgb in VideoReader(path)]
+    wanted = [3, 4, 13, 31, 30, 44]
+    counts: dict[str, int] = {}
+    got = list(decode_frames(path, wanted, counts=counts))
+    assert [i for i, _ in got] == sorted(wanted)
+    for i, rgb in got:
+        np.testing.assert_array_equal(rgb, every[i])
+    assert counts["decoded"] < 30  # 44 + 1 frames from the start
+    with pytest.raises(VideoError, match="48 frames; frame 60"):
+        list(decode_frames(path, [2, 60]))

@@ -72,6 +72,8 @@ def test_cli_bad_input_is_one_line_error(synthetic_session, tmp_path, capsys):
     assert "backend_model" in err and "Traceback" not in err
     assert main(["recover", str(session_yaml), "-o", str(tmp_path / "s.npz"), "--backend", "openpose"]) == 1
     assert "unknown keypoint backend 'openpose'" in capsys.readouterr().err
+    assert main(["recover", str(session_yaml), "-o", str(tmp_path / "s.npz"), "--detector-mode", "fast"]) == 2
+    assert "--detector-mode" in capsys.readouterr().err
 
 
 def test_cli_image_size_mismatch(synthetic_session, tmp_path, capsys):

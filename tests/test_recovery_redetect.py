@@ -80,9 +80,10 @@ def test_requests_cover_the_unseen_hand_in_every_view(gap_capture):
             < 0.25 * r.palm_px
 
 
-def test_redetected_hands_are_fitted_and_no_longer_model_filled(gap_capture):
+@pytest.mark.parametrize("window_s", [RecoveryConfig().redetect_refit_window_s, None])  # near the gap; all
+def test_redetected_hands_are_fitted_and_no_longer_model_filled(gap_capture, window_s):
     cap, views, rec = gap_capture
-    cfg = RecoveryConfig()
+    cfg = RecoveryConfig(redetect_refit_window_s=window_s)
     rec2, views2, rep = redetect_and_refit(rec, views, cap.calibration, cfg, _truth_finder(cap),
                                            source="synthetic")
     assert rep["detections_accepted"] == len(GAP) * len(views) and rep["refitted"]
@@ -98,6 +99,16 @@ def test_redetected_hands_are_fitted_and_no_longer_model_filled(gap_capture):
     before = np.linalg.norm(rec.skeleton.positions_m[list(GAP), RIGHT] - gt, axis=-1).mean()
     after = np.linalg.norm(rec2.skeleton.positions_m[list(GAP), RIGHT] - gt, axis=-1).mean()
     assert after < 0.6 * before and after < 0.01, (before, after)
+    theta0, theta2 = (r.skeleton.extra["model_frame_params"] for r in (rec, rec2))
+    if window_s is None:
+        assert rep["frames_refitted"] == theta0.shape[0]
+    else:  # frames farther than the window from the gap keep the first fit's parameters exactly
+        m = int(np.ceil(window_s * 30.0))
+        held = np.ones(theta0.shape[0], bool)
+        held[GAP[0] - m:GAP[-1] + m + 1] = False
+        assert rep["frames_refitted"] == (~held).sum()
+        np.testing.assert_array_equal(theta2[held], theta0[held])
+        assert not np.array_equal(theta2[~held], theta0[~held])
 
 
 def test_a_wrong_hand_is_not_taken(gap_capture):

@@ -7,6 +7,7 @@ frames of several streams in time is :mod:`h2h.capture.timeline`.
 
 from __future__ import annotations
 
+import bisect
 import os
 from collections.abc import Callable, Iterable, Iterator
 from fractions import Fraction
@@ -229,37 +230,82 @@ def decode_all(path: str | os.PathLike, threads: int = 0) -> int:
     return n
 
 
-def decode_frames(path: str | os.PathLike, indices, threads: int = 1) -> Iterator[tuple[int, np.ndarray]]:
-    """Decode in order up to the last of ``indices`` (decode order, as :class:`VideoReader`
-    counts them) and yield ``(index, rgb)`` for those frames only; the others are decoded but
-    never converted to RGB (the conversion is ~40 % of a 1080x1920 frame's decode CPU).
+def decode_frames(path: str | os.PathLike, indices, threads: int = 1,
+                  counts: dict[str, int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
+    """Yield ``(index, rgb)`` for the frames ``indices`` (presentation order, as :class:`VideoReader`
+    counts them), in increasing order.
+
+    Each wanted frame is decoded from the last keyframe at or before it (one seek per run of wanted
+    frames that a keyframe separates from the last one decoded), so a late frame costs at most the
+    frames since its keyframe, not the whole video before it. Frames are matched by their
+    presentation timestamps. The frames decoded on the way are never converted to RGB (the
+    conversion is ~40 % of a 1080x1920 frame's decode CPU). ``counts["decoded"]`` (when given) is
+    increased by the number of frames decoded.
 
     Raises:
-        VideoError: the file does not decode, or ends before the last requested frame.
+        VideoError: the file does not decode, or has fewer frames than the last one asked for.
     """
     import av
 
     wanted = sorted({int(i) for i in indices})
     if not wanted:
         return
+    counts = {} if counts is None else counts
+    counts.setdefault("decoded", 0)
     container = _open(path)
-    n, k = 0, 0
     try:
         s = container.streams.video[0]
         if threads:
             s.codec_context.thread_count = threads
-        for frame in container.decode(s):
-            if n == wanted[k]:
-                yield n, frame.to_ndarray(format="rgb24", threads=threads)
+        pts, key_pts = _packet_times(container, s)
+        if wanted[-1] >= len(pts):
+            raise VideoError(f"{path}: the video has {len(pts)} frames; frame {wanted[-1]} was asked for")
+        index_of = {p: i for i, p in enumerate(pts)}
+        k = 0
+        while k < len(wanted):
+            start = _key_before(key_pts, pts[wanted[k]], pts[0])
+            container.seek(int(start), stream=s, backward=True, any_frame=False)
+            for frame in container.decode(s):
+                counts["decoded"] += 1
+                i = index_of.get(frame.pts, -1)
+                if i < wanted[k]:
+                    continue
+                if i > wanted[k]:
+                    raise VideoError(f"{path}: frame {wanted[k]} did not decode after a seek to its keyframe")
+                yield i, frame.to_ndarray(format="rgb24", threads=threads)
                 k += 1
-                if k == len(wanted):
-                    return
-            n += 1
+                if k == len(wanted) or _key_before(key_pts, pts[wanted[k]], pts[0]) > frame.pts:
+                    break  # done, or a later keyframe is nearer the next wanted frame: seek there
+            else:
+                if k < len(wanted):
+                    raise VideoError(f"{path}: the video ends before frame {wanted[k]}")
     except (av.FFmpegError, ValueError) as exc:
-        raise VideoError(f"{path}: decoding failed at frame {n} ({exc})") from exc
+        near = wanted[min(k, len(wanted) - 1)]
+        raise VideoError(f"{path}: decoding failed near frame {near} ({exc})") from exc
     finally:
         container.close()
-    raise VideoError(f"{path}: the video has {n} frames; frame {wanted[k]} was asked for")
+
+
+def _packet_times(container, stream) -> tuple[list[int], list[int]]:
+    """Sorted presentation times of all frames and of the keyframes, in ``stream.time_base`` units
+    (packets demuxed, nothing decoded)."""
+    pts, key = [], []
+    for p in container.demux(stream):
+        if p.pts is None or p.size == 0:
+            continue
+        pts.append(int(p.pts))
+        if p.is_keyframe:
+            key.append(int(p.pts))
+    if not pts:
+        raise VideoError(
+            f"{container.name}: no presentation timestamps; remux the video (ffmpeg -i in -c copy out.mp4)")
+    return sorted(pts), sorted(key)
+
+
+def _key_before(key_pts: list[int], t: int, first: int) -> int:
+    """The last keyframe time <= ``t`` (``first`` when none)."""
+    j = bisect.bisect_right(key_pts, t)
+    return key_pts[j - 1] if j else first
 
 
 def timestamps(path: str | os.PathLike) -> np.ndarray:

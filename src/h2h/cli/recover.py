@@ -14,6 +14,9 @@ from h2h.perception.config import PerceptionConfig
 from h2h.recovery.config import RecoveryConfig
 from h2h.recovery.pipeline import recover_session
 
+#: ``--detector-mode`` values (``PerceptionConfig.static``: False, True).
+DETECTOR_MODES = ("tracking", "static")
+
 
 def register(app: typer.Typer) -> None:
     """Add ``h2h recover`` to the top-level app."""
@@ -49,17 +52,26 @@ def register(app: typer.Typer) -> None:
         no_model: bool = typer.Option(
             False, "--no-model", help="skip the articulated model fit (per-keypoint triangulation + filter)"
         ),
+        detector_mode: str = typer.Option(
+            "tracking", "--detector-mode",
+            help="MediaPipe mode: tracking (each frame's body ROI comes from the last landmarks) or "
+            "static (every frame detected on its own: more detector CPU; the trade measured on "
+            "pose2sim-single is in the README)"
+        ),
         as_json: bool = typer.Option(False, "--json", help="print the summary as JSON on stdout"),
     ) -> None:
         """Recover the demonstrator's metric 3D upper-body + hand skeleton from the exo views."""
 
         require_positive(threshold_px=threshold_px)
+        if detector_mode not in DETECTOR_MODES:
+            raise typer.BadParameter(f"must be one of {', '.join(DETECTOR_MODES)}, got {detector_mode!r}",
+                                     param_hint="'--detector-mode'")
 
         cfg = RecoveryConfig(threshold_px=threshold_px, smooth=not no_smooth,
                              estimate_offsets=estimate_offsets, subject="hands" if hands_only else "body",
                              model_fit=not no_model)
         model = str(backend_model) if backend_model else None
-        perception = PerceptionConfig(backend=backend, backend_model=model)
+        perception = PerceptionConfig(backend=backend, backend_model=model, static=detector_mode == "static")
         with progress() as bar:
             tasks: dict[str, int] = {}
 

@@ -78,6 +78,12 @@ class RecoveryConfig:
         redetect_max_palm_error: the re-detection's gate: the median distance of a detected
             palm's points (wrist and four MCPs) from the model's projection, at most this many palm
             lengths (the palm's length at its depth in that view).
+        redetect_refit_window_s: the fit after the re-detection solves again only the frames within
+            this many seconds of a frame with a new detection, the rest of the first fit held
+            (:func:`h2h.recovery.model_fit.refit_frames`); None: the whole clip again, warm-started.
+            On SYNTHETIC captures (a right hand unseen on 3 frames, 30 and 60 fps) the whole-clip
+            refit moves frames farther than ~0.15 s from the new detections by <= 0.15 mm (its bone
+            length update), and a 0.1 or 0.25 s window gives the same hand error on the gap.
         output_fps: output rate [Hz] (None: the session's, else the ego / first exo rate).
         tolerance_s: frame-time tolerance of the alignment [s] (None: half an output period).
     """
@@ -105,6 +111,7 @@ class RecoveryConfig:
     max_view_residual_px: float = 25.0
     redetect_hands: bool = True
     redetect_max_palm_error: float = 0.5
+    redetect_refit_window_s: float | None = 0.2
     output_fps: float | None = None
     tolerance_s: float | None = None
 

@@ -27,6 +27,7 @@ take the nearest frame's values.
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -378,28 +379,41 @@ class _Banded:
         return ab
 
 
-def _solve_step(prob: _Problem, blocks, Hgg, gg, tw, mu: float) -> tuple[np.ndarray, np.ndarray]:
+def _solve_step(prob: _Problem, blocks, Hgg, gg, tw, mu: float, pinned: np.ndarray | None = None,
+                fix_global: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Damped Gauss-Newton step: per group a banded Cholesky (bandwidth 2 n: the temporal prior
-    couples each frame to its +-2 neighbours), then the Schur complement for ``g``."""
+    couples each frame to its +-2 neighbours), then the Schur complement for ``g``.
+
+    ``pinned`` (T,) bool: frames whose step is 0 (their rows get a stiff diagonal and no gradient,
+    then the step is zeroed exactly); ``fix_global``: ``g`` stays (no Schur complement)."""
     from scipy.linalg import cho_solve_banded, cholesky_banded  # deferred: ~0.8 s CPU at `h2h --help`
 
     T = prob.T
     G = gg.size
+    if fix_global:
+        G = 0
+        Hgg, gg = np.zeros((0, 0)), np.zeros(0)
     S = Hgg + np.diag(mu * np.diag(Hgg) + 1e-9)
     rhs = gg.copy()
     sols = []
     for (params, _), band, (Hff, Hfg, gf) in zip(prob.groups, prob.bands, blocks, strict=True):
         n = params.size
-        L = cholesky_banded(band.matrix(Hff, tw[:, params], mu), lower=True)
-        B = Hfg.reshape(T * n, G)
+        ab = band.matrix(Hff, tw[:, params], mu)
+        if pinned is not None:
+            gf = np.where(pinned[:, None], 0.0, gf)
+            ab[0] += np.repeat(pinned, n) * 1e8 * (1.0 + np.abs(ab[0]).max())
+        L = cholesky_banded(ab, lower=True)
+        B = Hfg.reshape(T * n, -1)[:, :G]
         Y = cho_solve_banded((L, True), np.concatenate([gf.reshape(T * n, 1), B], axis=1))
         S -= B.T @ Y[:, 1:]
         rhs -= B.T @ Y[:, 0]
         sols.append(Y)
-    dg = -np.linalg.solve(S, rhs)
+    dg = -np.linalg.solve(S, rhs) if G else np.zeros(prob.layout.num_global_params)
     df = np.zeros((T, prob.layout.num_frame_params))
     for (params, _), Y in zip(prob.groups, sols, strict=True):
-        df[:, params] = (-Y[:, 0] - Y[:, 1:] @ dg).reshape(T, params.size)
+        df[:, params] = (-Y[:, 0] - Y[:, 1:] @ dg[:G]).reshape(T, params.size)
+    if pinned is not None:
+        df[pinned] = 0.0
     return df, dg
 
 
@@ -414,6 +428,8 @@ def fit_model(
     fps: float,
     config: FitConfig | None = None,
     g_prior: np.ndarray | None = None,
+    pinned: np.ndarray | None = None,
+    fix_global: bool = False,
 ) -> ModelFit:
     """Levenberg-Marquardt with IRLS (see the module docstring).
 
@@ -425,6 +441,9 @@ def fit_model(
         fps: frame rate [Hz] (scales the temporal prior).
         g_prior: centre of the weak prior on ``g`` (default ``g0``); a warm start from an earlier
             fit passes the cold initialisation's values here, so the objective stays the same.
+        pinned: (T,) bool, frames whose parameters stay at ``theta0`` (they still enter the
+            temporal prior of their neighbours); fix_global: ``g`` stays at ``g0``. Together they
+            make :func:`refit_frames`' sub-problems.
     """
     cfg = config or FitConfig()
     prob = _Problem(
@@ -452,7 +471,7 @@ def fit_model(
         improved, c1 = False, c0
         for _try in range(8):
             try:
-                df, dg = _solve_step(prob, *parts, tw, mu)
+                df, dg = _solve_step(prob, *parts, tw, mu, pinned, fix_global)
             except np.linalg.LinAlgError:  # scipy.linalg's is numpy's
                 mu *= 10
                 continue
@@ -475,6 +494,44 @@ def fit_model(
     rwf = np.zeros_like(err)
     rwf[:, :, prob.k_idx] = np.where(prob.w > 0, prob.irls(n), 0.0)
     return ModelFit(layout, theta, g, X, err, rwf, history)
+
+
+def refit_frames(
+    fit: ModelFit,
+    frames: np.ndarray,
+    xy_obs: np.ndarray,
+    weights: np.ndarray,
+    Rt: np.ndarray,
+    focal: np.ndarray,
+    fps: float,
+    config: FitConfig | None = None,
+    g_prior: np.ndarray | None = None,
+) -> ModelFit:
+    """``fit`` with the frame parameters of ``frames`` (T,) bool solved again on new observations,
+    everything else held (block-coordinate descent on the objective of :func:`fit_model`).
+
+    Each run of ``frames`` is one sub-problem: those frames plus two held frames on either side
+    (the temporal prior's second differences that reach into the run), with ``g`` fixed. A sub-problem
+    is the full objective restricted to the run's parameters, so a run far from the others costs what
+    its frames cost, not the clip. The result's errors and robust weights are those of the whole clip
+    at the new parameters; ``cost_history`` is the runs' histories in order.
+    """
+    cfg = config or FitConfig()
+    T = fit.theta.shape[0]
+    theta = fit.theta.copy()
+    history: list = []
+    d = np.diff(np.concatenate([[0], np.asarray(frames, np.int8), [0]]))
+    for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True):
+        lo, hi = max(a - 2, 0), min(b + 2, T)
+        pin = np.ones(hi - lo, bool)
+        pin[a - lo:b - lo] = False
+        sub = fit_model(fit.layout, theta[lo:hi], fit.g, xy_obs[:, lo:hi], weights[:, lo:hi], Rt, focal, fps,
+                        cfg, g_prior, pinned=pin, fix_global=True)
+        theta[lo:hi] = sub.theta
+        history += sub.cost_history
+    final = fit_model(fit.layout, theta, fit.g, xy_obs, weights, Rt, focal, fps,
+                      dataclasses.replace(cfg, iterations=0), g_prior)
+    return final._replace(cost_history=history)
 
 
 # ----------------------------------------------------------------------------- initialisation

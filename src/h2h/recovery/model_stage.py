@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -33,10 +33,23 @@ from h2h.artifacts import KEYPOINT_NAMES, hand_slice, keypoint_index
 from h2h.capture.calibration import CameraCalibration
 from h2h.errors import RecoveryError
 from h2h.recovery.articulated import SIDES, ModelLayout
-from h2h.recovery.model_fit import FitConfig, ModelFit, fit_model, initial_parameters
+from h2h.recovery.model_fit import FitConfig, ModelFit, fit_model, initial_parameters, refit_frames
 from h2h.recovery.triangulation import camera_arrays, undistort_views
 
 _PALM = ("wrist", "index_mcp", "middle_mcp", "pinky_mcp")
+
+
+class WarmStart(NamedTuple):
+    """An earlier fit of the same clip to start from, and which frames to solve again.
+
+    ``frames`` None: the whole clip is solved again from ``fit``'s parameters (same objective).
+    ``frames`` (T,) bool: only those frames' parameters are solved again, the rest of ``fit`` held
+    (:func:`h2h.recovery.model_fit.refit_frames`; the second hand-detection pass, whose new
+    observations change the fit near their frames only).
+    """
+
+    fit: ModelFit
+    frames: np.ndarray | None = None
 
 
 def modelled_hands(valid: np.ndarray, min_frames: int = 3) -> tuple[str, ...]:
@@ -83,7 +96,7 @@ def fit_stage(
     config: FitConfig | None = None,
     hand_wrist_replaces_body_wrist: bool = True,
     max_gap: int = 5,
-    warm: ModelFit | None = None,
+    warm: WarmStart | None = None,
 ) -> dict[str, Any]:
     """Fit the model to the views and return the reconstruction fields (see the module docstring).
 
@@ -101,7 +114,8 @@ def fit_stage(
             consecutive frames is left invalid there (the model would only extrapolate).
         warm: an earlier fit of the same clip with the same layout (e.g. before a few observations
             were added): the solve starts from its parameters instead of the triangulation's
-            (same objective: the prior on ``g`` stays centred on the triangulation's values).
+            (same objective: the prior on ``g`` stays centred on the triangulation's values), or
+            solves only ``warm.frames`` again (:class:`WarmStart`). Another layout: a cold fit.
 
     Returns:
         ``positions``, ``valid``, ``confidence``, ``views_used``, ``model_filled``, ``num_views``
@@ -123,9 +137,12 @@ def fit_stage(
     Rt, focal = camera_arrays(cameras)
     xy = undistort_views(cameras, uv_px)
     theta0, g0 = initial_parameters(layout, init_positions_m, init_valid)
-    same = warm is not None and warm.layout == layout and warm.theta.shape == theta0.shape
-    start = (warm.theta, warm.g) if same else (theta0, g0)
-    fit = fit_model(layout, *start, xy, w, Rt, focal, fps, config, g_prior=g0)
+    same = warm is not None and warm.fit.layout == layout and warm.fit.theta.shape == theta0.shape
+    if same and warm.frames is not None:
+        fit = refit_frames(warm.fit, warm.frames, xy, w, Rt, focal, fps, config, g_prior=g0)
+    else:
+        start = (warm.fit.theta, warm.fit.g) if same else (theta0, g0)
+        fit = fit_model(layout, *start, xy, w, Rt, focal, fps, config, g_prior=g0)
     modelled = layout.modelled
     obs = _observed(w, layout) & modelled[None, None]
     kept = obs & (np.nan_to_num(_share_wrist(fit.robust_weight, layout)) >= 0.5)

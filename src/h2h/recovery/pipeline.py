@@ -75,7 +75,7 @@ from h2h.recovery.evaluation import (
     reprojection_errors,
 )
 from h2h.recovery.laterality import resolve_left_right, swap_sides
-from h2h.recovery.model_stage import check_explained, fit_stage, hand_chirality_mm, model_extras
+from h2h.recovery.model_stage import WarmStart, check_explained, fit_stage, hand_chirality_mm, model_extras
 from h2h.recovery.monocular import place_monocular
 from h2h.recovery.overlay import write_overlay
 from h2h.recovery.redetect import Finder, redetect_hands, video_hand_finder
@@ -100,7 +100,7 @@ def _triangulate_stack(cameras: Sequence[CameraCalibration], stack: ViewStack, c
 def _reconstruct(cameras: Sequence[CameraCalibration], stack: ViewStack, config: RecoveryConfig,
                  use: Sequence[int] | None = None, warm: Any = None) -> dict[str, np.ndarray]:
     """Steps 2-5 of the module docstring on the views ``use`` (indices into ``cameras``);
-    ``warm``: an earlier :class:`~h2h.recovery.model_fit.ModelFit` to start the model fit from."""
+    ``warm``: an earlier fit to start the model fit from (:class:`~h2h.recovery.model_stage.WarmStart`)."""
     use = list(range(len(cameras))) if use is None else list(use)
     tri = _triangulate_stack(cameras, stack, config, use)
     T, K = tri.valid.shape
@@ -272,6 +272,7 @@ def recover_from_views(  # noqa: C901 - steps 1-6 in order, each a helper call; 
     evaluate: bool = True,
     source: str = "recovered",
     previous: Recovery | None = None,
+    refit_frames: np.ndarray | None = None,
 ) -> Recovery:
     """3D skeleton from per-view 2D keypoints (steps 1-6 of the module docstring).
 
@@ -288,6 +289,8 @@ def recover_from_views(  # noqa: C901 - steps 1-6 in order, each a helper call; 
             second hand-detection pass): its refined camera rotations are kept, not refined again,
             and its model fit is the starting point of this one (the LOO evaluation still refines
             per fold and fits from scratch).
+        refit_frames: with ``previous``, (T,) bool: only these frames of its model fit are solved
+            again, the rest held (:class:`h2h.recovery.model_stage.WarmStart`); None: all of them.
 
     Returns:
         :class:`Recovery` (``skeleton``, ``summary`` with ``reprojection_px`` /
@@ -347,7 +350,8 @@ def recover_from_views(  # noqa: C901 - steps 1-6 in order, each a helper call; 
         refinement, refine_note = _refine(cameras, body_stack, config)
         if refinement is not None:
             cameras, refined = refinement.cameras, True
-    rec = _reconstruct(cameras, stack, config, warm=previous.fit if previous is not None else None)
+    warm = None if previous is None or previous.fit is None else WarmStart(previous.fit, refit_frames)
+    rec = _reconstruct(cameras, stack, config, warm=warm)
     t_reconstruct = time.perf_counter() - t0
     model = rec["model"]
     if model is not None:
@@ -442,8 +446,11 @@ def redetect_and_refit(
     new_views, _, report = redetect_hands(rec, views, find, config.redetect_max_palm_error)
     report["refitted"] = report["detections_accepted"] > 0
     if report["refitted"]:
+        frames = _refit_window(rec.stack.t_out.size, report["frames_recovered"], rec.stack.fps,
+                               config.redetect_refit_window_s)
+        report["frames_refitted"] = int(frames.sum()) if frames is not None else int(rec.stack.t_out.size)
         rec = recover_from_views(new_views, calibration, config, offsets_s, ego_timestamps_s, evaluate=False,
-                                 source=source, previous=rec)
+                                 source=source, previous=rec, refit_frames=frames)
     report["frames_model_filled_any_after"] = (rec.summary.get("model") or {}).get("frames_model_filled_any")
     report["cpu_s"] = time.process_time() - cpu0
     report["note"] = (
@@ -452,6 +459,18 @@ def redetect_and_refit(
         f"{config.redetect_max_palm_error} palm lengths of the model's; then the model is refitted")
     rec.summary["hand_redetection"] = report
     return rec, dict(new_views), report
+
+
+def _refit_window(T: int, frames_recovered: Mapping[str, Sequence[int]], fps: float,
+                  window_s: float | None) -> np.ndarray | None:
+    """(T,) bool: the frames within ``window_s`` of a frame with a re-detected hand (None: all)."""
+    if window_s is None:
+        return None
+    m = int(np.ceil(window_s * fps))
+    out = np.zeros(T, bool)
+    for t in (t for ts in frames_recovered.values() for t in ts):
+        out[max(t - m, 0):t + m + 1] = True
+    return out
 
 
 def _model_summary(model: dict[str, Any], names: Sequence[str], T: int) -> dict[str, Any]:
@@ -863,13 +882,14 @@ def recover_session(
     note("triangulate", 0, 1)
     t1 = time.perf_counter()
     second_pass = config.redetect_hands and config.model_fit and config.subject == "body"
-    rec = recover_from_views(views, calibration, config, offsets, ego_ts, evaluate=not second_pass)
+    rec = recover_from_views(views, calibration, config, offsets, ego_ts, evaluate=False)
     if second_pass:
         finder_stats: dict[str, float] = {}
         find = video_hand_finder({c: session.exo_stream(c).path for c in cams}, stats=finder_stats)
         rec, views, report = redetect_and_refit(rec, views, calibration, config, find, offsets, ego_ts)
         report.update(finder_stats)
-        evaluate_recovery(rec, config)
+    t_fit = time.perf_counter() - t1  # the recovery's output is complete here; the rest is evaluation
+    evaluate_recovery(rec, config)
     t_recover = time.perf_counter() - t1
     note("triangulate", 1, 1)
     rec.skeleton.session_sha256 = session_fingerprint(session)  # export checks its labels against it
@@ -890,6 +910,10 @@ def recover_session(
         "total_s": total,
         "exo_view_frames": n_view_frames,
         "exo_view_frames_per_s": n_view_frames / t_e2e if t_e2e > 0 and n_view_frames else None,
+        # everything that makes the skeleton: detection, the fits, the second hand pass (not the evaluation)
+        "fit_s": t_fit,
+        "exo_view_frames_per_s_detect_and_fit": (n_view_frames / (t_detect + t_fit)
+                                                 if n_view_frames and t_detect + t_fit > 0 else None),
         "per_view_s": timings,
         "workers": workers,
     }

@@ -121,7 +121,8 @@ def palm_error(req: HandRequest, uv_px: np.ndarray) -> float:
 
 def video_hand_finder(videos: Mapping[str, str | os.PathLike], box_scales: Sequence[float] = (2.0, 2.6),
                       model_complexity: int = 1, stats: dict[str, float] | None = None) -> Finder:
-    """A :data:`Finder` on the exo videos: each view decoded once, up to its last requested frame."""
+    """A :data:`Finder` on the exo videos: each view's requested frames decoded in one sweep, each
+    from the last keyframe before it (:func:`h2h.capture.video.decode_frames`)."""
 
     def find(requests: Sequence[HandRequest], accept) -> list[HandCandidate | None]:
         out: list[HandCandidate | None] = [None] * len(requests)
@@ -131,11 +132,12 @@ def video_hand_finder(videos: Mapping[str, str | os.PathLike], box_scales: Seque
         model = HandLandmarkModel(model_complexity)
         cpu["model_load"] += time.process_time()
         calls = found = 0
+        decoded = {"decoded": 0}
         try:
             for cam in sorted({r.camera for r in requests}):
                 mine = [i for i, r in enumerate(requests) if r.camera == cam]
                 frames = sorted({requests[i].frame_index for i in mine})
-                for index, rgb in decode_frames(videos[cam], frames):
+                for index, rgb in decode_frames(videos[cam], frames, counts=decoded):
                     t0 = time.process_time()
                     for i in (i for i in mine if requests[i].frame_index == index):
                         for scale in box_scales:
@@ -153,8 +155,7 @@ def video_hand_finder(videos: Mapping[str, str | os.PathLike], box_scales: Seque
         if stats is not None:
             stats.update(landmark_model_calls=calls, landmark_model_hands_found=found,
                          videos_decoded=len({r.camera for r in requests}),
-                         frames_decoded=int(sum(1 + max(r.frame_index for r in requests if r.camera == c)
-                                                for c in {r.camera for r in requests})),
+                         frames_decoded=decoded["decoded"],
                          cpu_s_model_load=cpu["model_load"], cpu_s_landmark_model=cpu["landmark_model"])
         return out
 
