@@ -103,7 +103,7 @@ def test_redetected_hands_are_fitted_and_no_longer_model_filled(gap_capture, win
     if window_s is None:
         assert rep["frames_refitted"] == theta0.shape[0]
     else:  # frames farther than the window from the gap keep the first fit's parameters exactly
-        m = int(np.ceil(window_s * 30.0))
+        m = int(np.ceil(window_s * 30.0 - 1e-9))
         held = np.ones(theta0.shape[0], bool)
         held[GAP[0] - m:GAP[-1] + m + 1] = False
         assert rep["frames_refitted"] == (~held).sum()

@@ -289,6 +289,7 @@ class MediaPipePoseBackend:
         self.min_visibility = min_visibility
         self.static = static
         self._body_idx, self._pose_names = _pose_indices()
+        self._hand_idx = _hand_indices()
         with quiet_native_logs():  # MediaPipe's C++ log lines (shown with --verbose)
             self._model = self._make_model()
         self._hands = (
@@ -412,7 +413,7 @@ class MediaPipeHolisticBackend(MediaPipePoseBackend):
         """
         uv, conf, world = det.uv_px.copy(), det.confidence.copy(), det.world_landmarks_m.copy()
         scores = list(det.hand_scores)
-        idx = _hand_indices()
+        idx = self._hand_idx
         pose33 = self.last_pose33_px  # (33, 3) u, v, visibility
         m_per_px = _metres_per_pixel(det)
         for i, (side, lms) in enumerate(zip(SIDES, hands, strict=True)):

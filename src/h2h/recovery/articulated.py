@@ -343,7 +343,7 @@ def _hand_forward(
     ang = theta[:, layout.angle_slice(side)].reshape(T, 5, 4)
 
     def place(name: str, p_local: np.ndarray, dp_dframe: list, dp_dglobal: list) -> None:
-        """p_local (T, 3); dp_d*: [(column index, (T, 3) dp/dcolumn)] in the local frame."""
+        """p_local (T, 3); dp_d*: [(column index, (T, 3) or (3,) dp/dcolumn)] in the local frame."""
         k = k_of[name]
         X[:, k] = w + (RS @ p_local[..., None])[..., 0]
         if not jacobian:
@@ -354,12 +354,14 @@ def _hand_forward(
         Jf[:, k, :, layout.rot_slice(side)] += -R @ skew(q) @ Jr
         for cols, J in ((dp_dframe, Jf), (dp_dglobal, Jg)):
             if cols:  # distinct columns: one batched rotation of all their local derivatives
-                D = np.stack([np.broadcast_to(d, (T, 3)) for _, d in cols], axis=-1)  # (T, 3, n)
+                D = np.empty((T, 3, len(cols)))  # (T, 3, n), each column broadcast in place
+                for i, (_, d) in enumerate(cols):
+                    D[:, :, i] = d
                 J[:, k][:, :, [c for c, _ in cols]] += RS @ D
 
     unit = np.eye(3)
     for p in PALM_POINTS:
-        cols = [(tsl.start + i, np.broadcast_to(unit[ax], (T, 3))) for i, ax in _TEMPLATE_AXES[p]]
+        cols = [(tsl.start + i, unit[ax]) for i, ax in _TEMPLATE_AXES[p]]
         place(p, np.broadcast_to(tmpl[p], (T, 3)), [], cols)
     asl = layout.angle_slice(side)
     for fi, finger in enumerate(FINGERS):
@@ -370,7 +372,7 @@ def _hand_forward(
         lsl = layout.finger_length_slice(finger)
         lengths = g[lsl]
         base = _CHAIN[finger][0]
-        m_cols = [(tsl.start + i, np.broadcast_to(unit[ax], (T, 3))) for i, ax in _TEMPLATE_AXES[base]]
+        m_cols = [(tsl.start + i, unit[ax]) for i, ax in _TEMPLATE_AXES[base]]
         p = np.broadcast_to(tmpl[base], (T, 3)).copy()
         phi = np.cumsum(ang[:, fi, 1:], axis=1)  # (T, 3) bone angles from the finger's rest direction
         cphi, sphi = np.cos(phi), np.sin(phi)

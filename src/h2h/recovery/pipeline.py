@@ -466,7 +466,7 @@ def _refit_window(T: int, frames_recovered: Mapping[str, Sequence[int]], fps: fl
     """(T,) bool: the frames within ``window_s`` of a frame with a re-detected hand (None: all)."""
     if window_s is None:
         return None
-    m = int(np.ceil(window_s * fps))
+    m = int(np.ceil(window_s * fps - 1e-9))  # frames; 0.2 s at 60 Hz is 12, not 13
     out = np.zeros(T, bool)
     for t in (t for ts in frames_recovered.values() for t in ts):
         out[max(t - m, 0):t + m + 1] = True
