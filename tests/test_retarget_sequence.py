@@ -37,7 +37,7 @@ def test_band_cholesky_solves_like_a_dense_solve():
     rng = np.random.default_rng(0)
     n, L = 3, 12
     J = rng.normal(size=(L, 4, n))
-    ab = _normal_band(J, np.full((L, n), 0.1), 0.5)  # block diagonal + a D2^T D2 band
+    ab = _normal_band(np.swapaxes(J, 1, 2) @ J, np.full((L, n), 0.1), 0.5)  # block diagonal + a D2^T D2 band
     H = _dense(ab)
     b = rng.normal(size=n * L)
     x = np.empty_like(b)
@@ -55,7 +55,7 @@ def test_qp_without_active_bounds_is_the_unconstrained_minimum():
     rng = np.random.default_rng(1)
     n, L = 2, 20
     J = rng.normal(size=(L, 3, n))
-    Pb = _normal_band(J, np.full((L, n), 0.2), 0.1)
+    Pb = _normal_band(np.swapaxes(J, 1, 2) @ J, np.full((L, n), 0.2), 0.1)
     qv = 0.01 * rng.normal(size=n * L)
     big = np.full(n, 1e3)
     x, _, prim, _, _ = _qp(Pb, qv, n, L, -big, big, big, big, np.zeros(n * L))

@@ -1395,8 +1395,10 @@ def _sequence_arms(
     windows where the rate-feasible projection moved an arm joint (``extra``'s
     ``feasibility_correction_rad``), padded by ``config.sequence.pad_s``; the task is the
     give-way's (:func:`give_way_task`), the hand joints stay as they are, ``q_frame (T, J)`` is
-    the per-frame solution. A window's solution is kept only where it leaves no more of its
-    frames beyond a threshold (wrist, palm or fingertip, :func:`_arm_badness`) than before;
+    the per-frame solution. A window runs only where some frame misses by more than
+    ``config.give_way.trigger`` of a threshold (wrist, palm or fingertip, :func:`_arm_badness`),
+    and its solution is kept only where it leaves no more of its frames beyond a threshold than
+    before;
     the rate-feasible projection then runs again (the guard after it is still the guarantee)."""
     sw = config.sequence
     moved = extra["feasibility_correction_rad"] > 1e-3  # (T, J)
@@ -1415,6 +1417,9 @@ def _sequence_arms(
             t = np.arange(s, e)
             task = give_way_task(model, tg, t, j, config.give_way, tips)
             ok = tg.arm_valid[t, j] & tg.torso_valid[t]
+            old = _arm_badness(task.stack, out[s:e][:, joints], tg, t, j, config, tips)
+            if not (ok & (old > config.give_way.trigger)).any():
+                continue  # every frame well within its thresholds already (the give-way trigger)
             hold = np.zeros((len(t), len(joints)), bool)  # parts without targets hold (as per frame)
             hold[~ok] = True
             hold[np.ix_(~tg.palm_valid[t, j], wrist)] = True
@@ -1422,7 +1427,6 @@ def _sequence_arms(
                 task, out[s:e][:, joints], q_frame[s:e][:, joints], V, A, lo, hi,
                 pin_start=2 if s > 0 else 0, pin_end=2 if e < T else 0, weights=sw, hold=hold,
             )  # fmt: skip
-            old = _arm_badness(task.stack, out[s:e][:, joints], tg, t, j, config, tips)
             new = _arm_badness(task.stack, res.q, tg, t, j, config, tips)
             if np.sum(ok & (new > 1.0)) <= np.sum(ok & (old > 1.0)) and res.cost < res.cost0:
                 out[s:e, joints] = res.q

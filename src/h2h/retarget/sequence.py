@@ -39,6 +39,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from h2h.kinematics.lie import so3_log
 from h2h.retarget.fast import njit
 from h2h.retarget.task import PointTask
 
@@ -66,7 +67,7 @@ class SequenceWeights:
     lam: float = 1e-6
     margin: float = 0.96
     pad_s: float = 0.5
-    iterations: int = 8
+    iterations: int = 5
     admm_iterations: int = 4000
     admm_tolerance: float = 1e-3
 
@@ -314,11 +315,11 @@ def _qp_admm(Pb, qv, n, L, lo, hi, V, A, x0, free, iterations, eps, eps_abs, war
 
 
 # --- the SQP ---------------------------------------------------------------------------------
-def _normal_band(J: np.ndarray, diag: np.ndarray, smooth: float) -> np.ndarray:
+def _normal_band(JtJ: np.ndarray, diag: np.ndarray, smooth: float) -> np.ndarray:
     """``(2n + 1, L n)`` lower band of ``blockdiag(J_t^T J_t + diag(d_t)) + smooth D2^T D2``
-    (``diag (L, n)``)."""
-    L, _, n = J.shape
-    JtJ = np.einsum("tmi,tmj->tij", J, J)  # (L, n, n)
+    (``JtJ (L, n, n)``, ``diag (L, n)``)."""
+    L, n, _ = JtJ.shape
+    JtJ = JtJ.copy()
     JtJ[:, np.arange(n), np.arange(n)] += diag
     ab = np.zeros((2 * n + 1, L * n))
     for d in range(n):  # ab[d, t n + b] = block_t[b + d, b]
@@ -330,16 +331,28 @@ def _normal_band(J: np.ndarray, diag: np.ndarray, smooth: float) -> np.ndarray:
     return ab
 
 
+def _task_cost(task: PointTask, Y: np.ndarray) -> float:
+    """``sum_t ||r_t(y_t)||^2`` of :meth:`PointTask.residual` without its Jacobian (the compiled
+    FK when available)."""
+    fk = task.stack.fk(Y)
+    e = task.C @ fk.pos - task.t  # (L, R, 3)
+    cost = float(np.sum((task.w[..., None] * e) ** 2))
+    if task.ori_point is not None:
+        R = fk.rot[:, task.ori_point]
+        eo = so3_log(np.swapaxes(R, -1, -2) @ task.R_target)  # (L, 3)
+        cost += float(np.sum((task.w_ori[:, None] * eo) ** 2))
+    return cost
+
+
 def _objective(
     task: PointTask, Y: np.ndarray, q_ref: np.ndarray, smooth: float, lam: float, pin_w: np.ndarray,
     q_pin: np.ndarray,
 ) -> float:
     """The window objective at ``Y (L, n)`` (the pinning included)."""
-    r, _ = task.residual(Y)
     d2 = np.diff(Y, 2, axis=0)
-    return float(
-        np.sum(r * r) + smooth * np.sum(d2 * d2) + lam * np.sum((Y - q_ref) ** 2)
-        + np.sum(pin_w * (Y - q_pin) ** 2)
+    return (
+        _task_cost(task, Y) + smooth * float(np.sum(d2 * d2)) + lam * float(np.sum((Y - q_ref) ** 2))
+        + float(np.sum(pin_w * (Y - q_pin) ** 2))
     )  # fmt: skip
 
 
@@ -405,8 +418,10 @@ def solve_arm_window(
         # QP in the trajectory X: ||r + J (X - Y)||^2 + mu ||X - Y||^2 + lam ||X - q_ref||^2
         #   + pins + smooth ||D2 X||^2  ->  0.5 x^T P x + q^T x with P, q halved
         diag = mu + w.lam + pin_w
-        Pb = _normal_band(J, diag, w.smooth)
-        g = np.einsum("tmi,tm->ti", J, r) - np.einsum("tmi,tmj,tj->ti", J, J, Y)
+        JT = np.swapaxes(J, 1, 2)  # (L, n, m)
+        JtJ = JT @ J  # (L, n, n)
+        Pb = _normal_band(JtJ, diag, w.smooth)
+        g = (JT @ r[..., None])[..., 0] - (JtJ @ Y[..., None])[..., 0]
         g -= mu * Y + w.lam * q_ref + pin_w * q_pin
         qv = np.ascontiguousarray(g.ravel())
         x, _, _, duals_new, rho_new = _qp_admm(
