@@ -26,6 +26,7 @@ from h2h.retarget.calibration import estimate_calibration
 from h2h.retarget.retargeter import (
     GiveWayWeights,
     RetargetConfig,
+    _cause_inputs,
     _Stacks,
     compute_diagnostics,
     fingertip_targets,
@@ -188,6 +189,33 @@ def test_rate_passes_take_up_the_lag_near_a_shoulder_gimbal():
         assert np.all(np.abs(np.diff(x.q, axis=0)) <= m.velocity_limit * dt * (1 + 1e-9))
         assert np.all(np.abs(np.diff(x.q, 2, axis=0)) <= m.acceleration_limit * dt * dt * (1 + 1e-9))
         assert np.all((x.q >= m.lower - 1e-12) & (x.q <= m.upper + 1e-12))
+
+
+def test_a_target_just_beyond_reach_but_met_per_frame_is_rate_limited_not_reach():
+    """SYNTHETIC gimbal swing (as above, sequence solve off so some frames lag) with the human's
+    right thumb 30% longer in its last segment: the thumb target lies beyond the robot thumb's
+    reach in every frame, yet the hand stage meets it within 8 mm (pose2sim-single's recovered
+    thumb is like this). The frames that lag are off because of the rate bounds, not the reach:
+    their code is rate_limits (the old attribution said reach for every one of them)."""
+    m = primeu_model()
+    t = np.arange(90) / FPS
+    cols = m.body_joints(1)
+    q = np.tile(m.home, (90, 1))
+    q[:, cols[1]], q[:, cols[3]], q[:, cols[4]] = -1.3, -0.6, 0.8
+    q[:, cols[0]] = 0.35 * np.sin(2 * np.pi * 1.6 * t)
+    skel = synthetic_skeleton_from_robot(m, q, FPS)
+    P = skel.positions_m.copy()
+    tip, ip = hand_slice("right").start + 4, hand_slice("right").start + 3
+    P[:, tip] = P[:, ip] + 1.3 * (P[:, tip] - P[:, ip])
+    skel = _with_positions(skel, P)
+    tg = skeleton_targets(P, skel.valid, m, estimate_calibration(P, skel.valid, m))
+    causes = _cause_inputs(m, q, tg, _Stacks(m, 90))
+    assert causes.tip_out_of_reach[:, 1, 0].all()  # the thumb target is beyond reach everywhere
+    lab = retarget_skeleton(skel, m, RetargetConfig(sequence=SequenceWeights(enabled=False)))
+    assert np.nanmedian(lab.diagnostics["fingertip_hand_error_mm"][:, 1, 0]) < 10.0
+    bad = lab.status != "ok"
+    assert bad.any()
+    assert all(set(c.split(",")) == {"rate_limits"} for c in lab.reason_codes[bad])
 
 
 def test_reasons_name_the_cause_and_the_verdict_counts_them(tmp_path):
