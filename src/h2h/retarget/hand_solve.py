@@ -218,15 +218,13 @@ def solve_coupled(
 # --- compiled kernel ---------------------------------------------------------------------------
 # fmt: off
 @njit(cache=True)
-def _frame_residual(  # noqa: C901 - numba kernel: one flat loop nest
-    f, x, T0, T1, T2, zl, link, Tp, jv, jm, jo, njoint, vi, Cm, t, w, pw, pd, pu, anchor, tip,
-    Fr, P, qc, Jp, r, J, jac,
+def _frame_residual(
+    f, x, T0, T1, T2, link, Tp, jv, jm, jo, njoint, vi, Cm, t, w, pw, pd, anchor, tip, Fr, P, qc, r,
 ):  # noqa: ANN001, ANN202
     # fmt: on
-    """Residual ``r (m,)`` of frame ``f`` at ``x (n,)`` (:func:`coupled_residual`) and, with
-    ``jac``, its Jacobian into ``J (m, n)`` (only the entries :attr:`CoupledChains.row_columns`
-    names are written). Work: frames ``Fr (C, nj + 1, 4, 4)``, points ``P (C, M, 4, 4)``, chain
-    variables ``qc (nv,)``, point Jacobians ``Jp (C, M, 3, nv)``. Returns ``||r||^2``."""
+    """Residual ``r (m,)`` of frame ``f`` at ``x (n,)`` (:func:`coupled_residual`); leaves the
+    chain frames ``Fr (C, nj + 1, 4, 4)`` and point positions ``P (C, M, 4, 4)`` (``[:3, 3]``)
+    for :func:`_frame_jacobian`. ``qc (nv,)``: work. Returns ``||r||^2``."""
     C, R, M = Cm.shape
     nv = vi.shape[1]
     for c in range(C):
@@ -234,26 +232,6 @@ def _frame_residual(  # noqa: C901 - numba kernel: one flat loop nest
             qc[v] = x[vi[c, v]] if vi[c, v] >= 0 else 0.0
         _chain_fk_n(c, qc, T0, T1, T2, jv, jm, jo, Fr[c], njoint[c])
         _point_positions(c, Fr[c], link, Tp, P[c], -1)
-        if jac:  # point Jacobians in the chain variables: z_i x (p_m - o_i), i < k_m
-            for m in range(M):
-                for a in range(3):
-                    for v in range(nv):
-                        Jp[c, m, a, v] = 0.0
-            for i in range(njoint[c]):
-                Fi, a0, a1, a2 = Fr[c, i], zl[c, i, 0], zl[c, i, 1], zl[c, i, 2]  # z_i = R(F_i) z_local
-                z0 = Fi[0, 0] * a0 + Fi[0, 1] * a1 + Fi[0, 2] * a2
-                z1 = Fi[1, 0] * a0 + Fi[1, 1] * a1 + Fi[1, 2] * a2
-                z2 = Fi[2, 0] * a0 + Fi[2, 1] * a1 + Fi[2, 2] * a2
-                v, mv = jv[c, i], jm[c, i]
-                for m in range(M):
-                    if i >= link[c, m]:
-                        continue
-                    dx = P[c, m, 0, 3] - Fr[c, i + 1, 0, 3]
-                    dy = P[c, m, 1, 3] - Fr[c, i + 1, 1, 3]
-                    dz = P[c, m, 2, 3] - Fr[c, i + 1, 2, 3]
-                    Jp[c, m, 0, v] += mv * (z1 * dz - z2 * dy)
-                    Jp[c, m, 1, v] += mv * (z2 * dx - z0 * dz)
-                    Jp[c, m, 2, v] += mv * (z0 * dy - z1 * dx)
     rr = 0.0
     for c in range(C):
         for k in range(R):
@@ -266,14 +244,61 @@ def _frame_residual(  # noqa: C901 - numba kernel: one flat loop nest
                 val = wk * (acc - t[f, c, k, a])
                 r[row + a] = val
                 rr += val * val
-                if jac:
-                    for v in range(nv):
-                        if vi[c, v] < 0:
-                            continue
-                        acc = 0.0
-                        for m in range(M):
-                            acc += Cm[c, k, m] * Jp[c, m, a, v]
-                        J[row + a, vi[c, v]] = wk * acc
+    base = 3 * C * R
+    for c in range(C):
+        s = pw[f, c] if c != anchor else 0.0
+        d0 = P[c, tip, 0, 3] - P[anchor, tip, 0, 3]
+        d1 = P[c, tip, 1, 3] - P[anchor, tip, 1, 3]
+        d2 = P[c, tip, 2, 3] - P[anchor, tip, 2, 3]
+        val = s * (math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - pd[f, c])
+        r[base + c] = val
+        rr += val * val
+    return rr
+
+
+# fmt: off
+@njit(cache=True)
+def _frame_jacobian(  # noqa: C901 - numba kernel: one flat loop nest
+    f, zl, link, jv, jm, njoint, vi, Cm, w, pw, pu, anchor, tip, Fr, P, Jp, J,
+):  # noqa: ANN001, ANN202
+    # fmt: on
+    """Jacobian ``J (m, n)`` of the residual :func:`_frame_residual` just evaluated into ``Fr``,
+    ``P`` (only the entries :attr:`CoupledChains.row_columns` names are written). ``Jp (C, M, 3,
+    nv)``: the point Jacobians in the chain variables, ``z_i x (p_m - o_i)`` for ``i < k_m``."""
+    C, R, M = Cm.shape
+    nv = vi.shape[1]
+    for c in range(C):
+        for m in range(M):
+            for a in range(3):
+                for v in range(nv):
+                    Jp[c, m, a, v] = 0.0
+        for i in range(njoint[c]):
+            Fi, a0, a1, a2 = Fr[c, i], zl[c, i, 0], zl[c, i, 1], zl[c, i, 2]  # z_i = R(F_i) z_local
+            z0 = Fi[0, 0] * a0 + Fi[0, 1] * a1 + Fi[0, 2] * a2
+            z1 = Fi[1, 0] * a0 + Fi[1, 1] * a1 + Fi[1, 2] * a2
+            z2 = Fi[2, 0] * a0 + Fi[2, 1] * a1 + Fi[2, 2] * a2
+            v, mv = jv[c, i], jm[c, i]
+            for m in range(M):
+                if i >= link[c, m]:
+                    continue
+                dx = P[c, m, 0, 3] - Fr[c, i + 1, 0, 3]
+                dy = P[c, m, 1, 3] - Fr[c, i + 1, 1, 3]
+                dz = P[c, m, 2, 3] - Fr[c, i + 1, 2, 3]
+                Jp[c, m, 0, v] += mv * (z1 * dz - z2 * dy)
+                Jp[c, m, 1, v] += mv * (z2 * dx - z0 * dz)
+                Jp[c, m, 2, v] += mv * (z0 * dy - z1 * dx)
+    for c in range(C):
+        for k in range(R):
+            wk = w[f, c, k]
+            row = 3 * (c * R + k)
+            for a in range(3):
+                for v in range(nv):
+                    if vi[c, v] < 0:
+                        continue
+                    acc = 0.0
+                    for m in range(M):
+                        acc += Cm[c, k, m] * Jp[c, m, a, v]
+                    J[row + a, vi[c, v]] = wk * acc
     base = 3 * C * R
     for c in range(C):
         row = base + c
@@ -282,16 +307,11 @@ def _frame_residual(  # noqa: C901 - numba kernel: one flat loop nest
         d1 = P[c, tip, 1, 3] - P[anchor, tip, 1, 3]
         d2 = P[c, tip, 2, 3] - P[anchor, tip, 2, 3]
         dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        val = s * (dist - pd[f, c])
-        r[row] = val
-        rr += val * val
-        if not jac:
-            continue
         if dist > 1e-9:
             u0, u1, u2 = d0 / dist, d1 / dist, d2 / dist
         else:
             u0, u1, u2 = pu[f, c, 0], pu[f, c, 1], pu[f, c, 2]
-        for v in range(nv):  # the anchor's columns first (a shared variable: both terms add)
+        for v in range(nv):  # both chains' columns (a shared variable: both terms add)
             if vi[anchor, v] >= 0:
                 J[row, vi[anchor, v]] = 0.0
             if vi[c, v] >= 0:
@@ -305,7 +325,6 @@ def _frame_residual(  # noqa: C901 - numba kernel: one flat loop nest
                 J[row, vi[anchor, v]] -= s * (
                     u0 * Jp[anchor, tip, 0, v] + u1 * Jp[anchor, tip, 1, v] + u2 * Jp[anchor, tip, 2, v]
                 )
-    return rr
 
 
 @njit(cache=True)
@@ -392,8 +411,7 @@ def coupled_lm(  # noqa: C901 - numba kernel: one flat loop nest
         for i in range(n):
             x[i] = min(max(x_init[f, i], lower[i]), upper[i])
         rr = _frame_residual(
-            f, x, T0, T1, T2, zl, link, Tp, jv, jm, jo, njoint, vi, Cm, t, w, pw, pd, pu, anchor, tip,
-            Fr, P, qc, Jp, r, J, True,
+            f, x, T0, T1, T2, link, Tp, jv, jm, jo, njoint, vi, Cm, t, w, pw, pd, anchor, tip, Fr, P, qc, r
         )  # fmt: skip
         reg = 0.0
         for i in range(n):
@@ -402,6 +420,7 @@ def coupled_lm(  # noqa: C901 - numba kernel: one flat loop nest
         cost0_out[f] = cost
         mu = mu0
         if rr > abs_tol:
+            _frame_jacobian(f, zl, link, jv, jm, njoint, vi, Cm, w, pw, pu, anchor, tip, Fr, P, Jp, J)
             for it in range(1, iterations + 1):
                 ran[f] = it
                 _normal_equations(J, r, cols, ncol, x, x_reg[f], la, mu, H, g)
@@ -420,8 +439,8 @@ def coupled_lm(  # noqa: C901 - numba kernel: one flat loop nest
                     xt[i] = min(max(x[i] - dq[i], lower[i]), upper[i])
                     step = max(step, abs(xt[i] - x[i]))
                 rr_t = _frame_residual(
-                    f, xt, T0, T1, T2, zl, link, Tp, jv, jm, jo, njoint, vi, Cm, t, w, pw, pd, pu, anchor,
-                    tip, Fr2, P2, qc, Jp, r2, J, False,
+                    f, xt, T0, T1, T2, link, Tp, jv, jm, jo, njoint, vi, Cm, t, w, pw, pd, anchor, tip,
+                    Fr2, P2, qc, r2,
                 )  # fmt: skip
                 reg = 0.0
                 for i in range(n):
@@ -441,11 +460,8 @@ def coupled_lm(  # noqa: C901 - numba kernel: one flat loop nest
                     mu = mu * 4.0
                 if (better and step < tol) or small_gain or rr <= abs_tol or mu > 1e8:
                     break
-                if better:  # the Jacobian at the accepted point, for the next step
-                    _frame_residual(
-                        f, x, T0, T1, T2, zl, link, Tp, jv, jm, jo, njoint, vi, Cm, t, w, pw, pd, pu,
-                        anchor, tip, Fr, P, qc, Jp, r, J, True,
-                    )  # fmt: skip
+                if better:  # the Jacobian at the accepted point (its FK is in Fr, P), for the next step
+                    _frame_jacobian(f, zl, link, jv, jm, njoint, vi, Cm, w, pw, pu, anchor, tip, Fr, P, Jp, J)
         x_out[f] = x
         cost_out[f] = cost
     return x_out, cost_out, cost0_out, ran
@@ -466,7 +482,8 @@ def coupled_residual_kernel(
     r_out, J_out = np.empty((F, m)), np.zeros((F, m, n))
     for f in range(F):
         _frame_residual(
-            f, x[f], T0, T1, T2, zl, link, Tp, jv, jm, jo, njoint, vi, Cm, t, w, pw, pd, pu, anchor, tip,
-            Fr, P, qc, Jp, r_out[f], J_out[f], True,
+            f, x[f], T0, T1, T2, link, Tp, jv, jm, jo, njoint, vi, Cm, t, w, pw, pd, anchor, tip,
+            Fr, P, qc, r_out[f],
         )  # fmt: skip
+        _frame_jacobian(f, zl, link, jv, jm, njoint, vi, Cm, w, pw, pu, anchor, tip, Fr, P, Jp, J_out[f])
     return r_out, J_out
