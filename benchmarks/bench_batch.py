@@ -106,8 +106,8 @@ def _rate(report: dict, kind: str, steps: tuple[str, ...]) -> dict:
     }
 
 
-def _speedup_sessions(work: Path, small: bool) -> tuple[list, str]:
-    n = 2 if small else 4
+def _speedup_sessions(work: Path, small: bool, sessions: int | None = None) -> tuple[list, str]:
+    n = sessions or (2 if small else 4)
     n_frames = 20 if small else 40
     base = pose2sim_session(work / "pose2sim", frames=n_frames)
     if base is not None:
@@ -178,17 +178,35 @@ def _ratios(r1: dict, r2: dict) -> dict:
     }
 
 
-def part_speedup(work: Path, small: bool, groupings: tuple[str, ...] = ("session",), rounds: int = 1) -> dict:
+def _warm_up(work: Path) -> str:
+    """An untimed batch before the timed runs: the on-disk numba cache and the OS file cache
+    (MediaPipe's libraries and models, the recovery code), so that neither timed run pays a
+    first compile or a first read from disk that the other does not. A SYNTHETIC session with
+    precomputed keypoints, and the first 8 frames of pose2sim-single (real MediaPipe detection)
+    when the shared data is there."""
+    warm = synthetic_video_session(work / "warm", "reach", seed=99, seconds=1.0)
+    rows = [{"session": str(warm), "id": "warm_synthetic"}]
+    p2s = pose2sim_session(work / "warm_pose2sim", frames=8)
+    if p2s is not None:
+        rows.append({"session": str(p2s), "id": "warm_pose2sim"})
+    man = work / "warm.jsonl"
+    man.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    shutil.rmtree(work / "warm_out", ignore_errors=True)
+    run_batch(collect_sources([man]), work / "warm_out", BatchConfig(workers=1, output_fps=30))
+    return " + ".join(r["id"] for r in rows)
+
+
+def part_speedup(
+    work: Path, small: bool, groupings: tuple[str, ...] = ("session",), rounds: int = 1,
+    sessions: int | None = None,
+) -> dict:
     """1 and 2 Ray workers side by side; with several ``groupings`` (``session``: one Ray task per
     session, ``step``: one per step) and ``rounds``, the runs alternate (round 1: session w1, w2,
-    step w1, w2; round 2: the same again), so that every variant sees the same minutes."""
-    specs, kind = _speedup_sessions(work, small)
+    step w1, w2; round 2: the same again), so that every variant sees the same minutes.
+    ``sessions``: batch size (default 4; the target is stated for the 4-session batch)."""
+    specs, kind = _speedup_sessions(work, small, sessions)
     out: dict = {"sessions": len(specs), "video": kind, "runs": {}}
-    # warm-up, not timed: the on-disk numba cache and the OS file cache, so that neither timed
-    # run pays a first compile the other does not (a SYNTHETIC session, precomputed keypoints)
-    warm = synthetic_video_session(work / "warm", "reach", seed=99, seconds=1.0)
-    shutil.rmtree(work / "warm_out", ignore_errors=True)
-    run_batch(collect_sources([warm.parent]), work / "warm_out", BatchConfig(workers=1, output_fps=30))
+    out["warm_up"] = _warm_up(work)
     ab: dict[str, list] = {g: [] for g in groupings}
     for rnd in range(1, rounds + 1):
         for g in groupings:
@@ -416,6 +434,10 @@ def main() -> None:
         help="speedup: A/B variants, comma-separated: session (one Ray task per session), step (per step)",
     )
     ap.add_argument("--rounds", type=int, default=1, help="speedup: rounds of the alternating A/B")
+    ap.add_argument(
+        "--sessions", type=int, default=None,
+        help="speedup: sessions per batch (default 4, the target's batch; more amortise Ray's start)",
+    )
     args = ap.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="h2h_bench_batch_"))
     work.mkdir(parents=True, exist_ok=True)
@@ -429,7 +451,9 @@ def main() -> None:
             bad = [g for g in groupings if g not in ("session", "step")]
             if bad or not groupings:
                 ap.error(f"--grouping takes session and/or step, got {args.grouping!r}")
-            result[part] = part_speedup(work / part, args.small, groupings, max(1, args.rounds))
+            result[part] = part_speedup(
+                work / part, args.small, groupings, max(1, args.rounds), args.sessions
+            )
         elif part == "importers":
             result[part] = part_importers(work / part, args.small, hw)
         else:

@@ -17,6 +17,7 @@ import pytest
 import yaml
 
 from h2h.artifacts import KEYPOINT_NAMES, Labels, Session, Skeleton, hand_slice
+from h2h.artifacts.skeleton import points_finite
 from h2h.capture.video import encode_mp4
 from h2h.cli.main import main
 from h2h.convert.pipeline import convert_session, robot_model
@@ -120,6 +121,35 @@ def test_egodex_missing_joint_is_partial_and_low_confidence_unknown(tmp_path, gt
     assert res.provenance["hips"].startswith("unknown")
 
 
+def test_egodex_float32_compressed_datasets_read_as_written(tmp_path, gt):
+    """Datasets stored as float32 with gzip chunks (as recorders may write them) are read to the
+    same float64 values h5py's high-level reads give."""
+    _write_egodex(tmp_path / "0.hdf5", gt)
+    with h5py.File(tmp_path / "0.hdf5", "r") as src, h5py.File(tmp_path / "c.hdf5", "w") as dst:
+        for key, value in src.attrs.items():
+            dst.attrs[key] = value
+        for group in ("transforms", "confidences", "camera"):
+            for name, ds in src[group].items():
+                dst.create_dataset(f"{group}/{name}", data=ds[()].astype(np.float32), compression="gzip")
+    a = import_source("egodex", tmp_path / "c.hdf5", tmp_path / "a").skeleton
+    with h5py.File(tmp_path / "c.hdf5", "r") as f:
+        hand = f["transforms/leftHand"][()].astype(np.float64)
+    expect = hand[:, :3, 3] @ np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]).T  # ARKit Y up -> Z up
+    wrist = a.positions_m[:, IDX["left_hand_wrist"]]
+    np.testing.assert_array_equal(wrist, expect)
+    np.testing.assert_allclose(wrist, gt[:, IDX["left_hand_wrist"]], atol=1e-6)
+
+
+def test_points_finite_is_isfinite_over_the_last_axis():
+    rng = np.random.default_rng(1)
+    p = rng.normal(size=(40, 7, 3))
+    p[rng.random(p.shape) < 0.1] = np.nan
+    p[rng.random(p.shape) < 0.05] = np.inf
+    p[rng.random(p.shape) < 0.05] = -np.inf
+    np.testing.assert_array_equal(points_finite(p), np.isfinite(p).all(axis=-1))
+    assert points_finite(p[0]).shape == (7,)
+
+
 def test_egodex_malformed(tmp_path, gt):
     bad = tmp_path / "x.hdf5"
     bad.write_text("not hdf5")
@@ -133,6 +163,14 @@ def test_egodex_malformed(tmp_path, gt):
         f["transforms/leftHand"] = np.zeros((T, 3, 4))
     with pytest.raises(ImportFormatError, match=r"leftHand has shape \(12, 3, 4\)"):
         import_source("egodex", tmp_path / "shape.hdf5", tmp_path / "o")
+    with h5py.File(tmp_path / "group.hdf5", "w") as f:  # a group where a joint's poses belong
+        f.create_group("transforms/leftHand")
+    with pytest.raises(ImportFormatError, match="leftHand is not a readable dataset"):
+        import_source("egodex", tmp_path / "group.hdf5", tmp_path / "o")
+    with h5py.File(tmp_path / "text.hdf5", "w") as f:
+        f["transforms/leftHand"] = np.array([b"a", b"b"])
+    with pytest.raises(ImportFormatError, match="leftHand is not numeric"):
+        import_source("egodex", tmp_path / "text.hdf5", tmp_path / "o")
     _write_egodex(tmp_path / "nodesc.hdf5", gt, description=None)
     with pytest.raises(ImportFormatError, match="llm_description"):
         import_source("egodex", tmp_path / "nodesc.hdf5", tmp_path / "o")
@@ -369,6 +407,35 @@ def _assert_same_labels(a: Labels, b: Labels) -> None:
                 np.testing.assert_array_equal(u, v, err_msg=name)
             else:
                 assert u == v, name
+
+
+def test_an_importers_skeleton_goes_to_convert_in_memory(tmp_path, gt, monkeypatch):
+    """``convert_session(skeleton=...)`` (a batch task that imported the source) takes the
+    importer's in-memory skeleton instead of reading the file back: the saved skeleton and the
+    labels equal those of a run that reads the file, the importer's object stays unstamped,
+    and a session without a skeleton file refuses one."""
+    for fmt, src in (("egodex", fx.write_egodex(tmp_path / "0.hdf5", gt)),
+                     ("smplx", fx.write_smpl(tmp_path / "s.npz", gt, "smplx", 127, "y", FPS))):
+        imp = import_source(fmt, src, tmp_path / f"imp_{fmt}")
+        with monkeypatch.context() as m:  # the in-memory run reads no skeleton file
+            m.setattr(Skeleton, "load", classmethod(lambda cls, path: pytest.fail(f"read {path}")))
+            mem = convert_session(imp.session_path, tmp_path / f"mem_{fmt}", stages=("recover", "retarget"),
+                                  skeleton=imp.skeleton)
+        disk = convert_session(imp.session_path, tmp_path / f"disk_{fmt}", stages=("recover", "retarget"))
+        assert imp.skeleton.session_sha256 == ""  # the caller's object is not changed
+        a, b = Skeleton.load(mem.paths["skeleton"]), Skeleton.load(disk.paths["skeleton"])
+        for f in dataclasses.fields(Skeleton):
+            x, y = getattr(a, f.name), getattr(b, f.name)
+            if isinstance(x, np.ndarray):
+                assert x.dtype == y.dtype, f.name
+                np.testing.assert_array_equal(x, y, err_msg=f.name)
+            elif not isinstance(x, dict):
+                assert x == y, f.name
+        assert a.session_sha256 and a.extra.keys() == b.extra.keys()
+        _assert_same_labels(Labels.load(mem.paths["labels"]), Labels.load(disk.paths["labels"]))
+    (tmp_path / "video.yaml").write_text("instruction: x\nexo: [cam0.mp4]\ncalibration: calib.toml\n")
+    with pytest.raises(H2HError, match="names no skeleton file"):
+        convert_session(tmp_path / "video.yaml", tmp_path / "bad", skeleton=imp.skeleton)
 
 
 def test_labels_save_as_loaded_is_what_load_returns(tmp_path, gt):

@@ -177,13 +177,15 @@ class Labels:
             )
 
     def save(self, path: str | os.PathLike) -> Path:
-        return save_versioned_npz(path, SCHEMA_VERSION, self._arrays())
+        """Write ``labels.npz`` atomically; members deflated where it pays (``compressed="auto"``
+        of :func:`h2h.atomic.save_npz_atomic`: the status and diagnostic arrays, not ``q``)."""
+        return save_versioned_npz(path, SCHEMA_VERSION, self._arrays(), compressed="auto")
 
     def save_as_loaded(self, path: str | os.PathLike) -> Labels:
         """Save to ``path`` and return what :meth:`load` of it returns, built from the arrays
         written instead of reading the file back (``np.save``/``np.load`` keep dtypes and values)."""
         arrays = self._arrays()
-        save_versioned_npz(path, SCHEMA_VERSION, arrays)
+        save_versioned_npz(path, SCHEMA_VERSION, arrays, compressed="auto")
         return self._from_arrays(arrays)
 
     def _arrays(self) -> dict[str, np.ndarray]:

@@ -17,8 +17,10 @@ from h2h.atomic import save_npz_atomic
 
 
 def save_versioned_npz(path: str | os.PathLike, schema_version: str,
-                       arrays: Mapping[str, np.ndarray], compressed: bool = True) -> Path:
-    """Write ``arrays`` plus ``schema_version`` as a (compressed) ``.npz``, atomically. Returns ``path``."""
+                       arrays: Mapping[str, np.ndarray], compressed: bool | str = True) -> Path:
+    """Write ``arrays`` plus ``schema_version`` as a (compressed) ``.npz``, atomically. Returns ``path``.
+
+    ``compressed``: True, False or ``"auto"`` (:func:`h2h.atomic.save_npz_atomic`)."""
     return save_npz_atomic(path, compressed=compressed, schema_version=np.array(schema_version), **arrays)
 
 

@@ -45,6 +45,16 @@ from h2h.errors import SessionError, UnknownNameError
 FORMAT_VERSION = 1
 
 
+#: libyaml's parser when PyYAML has it (the same safe constructors; ~10x less CPU per session.yaml
+#: than the pure-Python parser: a batch task parses one per session)
+_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def load_yaml(text: str):  # noqa: ANN201 - whatever the YAML holds
+    """``yaml.safe_load(text)``, parsed by libyaml when available."""
+    return yaml.load(text, Loader=_SAFE_LOADER)  # noqa: S506 - a safe loader
+
+
 @dataclass(frozen=True)
 class Stream:
     """One video stream of a session.
@@ -111,7 +121,7 @@ class Session:
         if not path.is_file():
             raise SessionError(f"session file not found: {path}")
         try:
-            data = yaml.safe_load(path.read_text())
+            data = load_yaml(path.read_text())
         except yaml.YAMLError as exc:
             raise SessionError(f"{path}: not valid YAML ({exc})") from exc
         if not isinstance(data, dict):

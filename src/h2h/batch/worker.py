@@ -29,7 +29,8 @@ from typing import Any
 
 import yaml
 
-from h2h.artifacts import Session
+from h2h.artifacts import Session, Skeleton
+from h2h.artifacts.session import load_yaml
 from h2h.atomic import atomic_path
 from h2h.batch.sources import SessionSpec
 from h2h.convert.pipeline import STAGES, ConvertConfig, _code_digest, convert_session
@@ -132,15 +133,15 @@ def _session_has_exo(session_yaml: Path) -> bool:
     if not session_yaml.is_file():
         raise SessionError(f"session file not found: {session_yaml}")
     try:
-        data = yaml.safe_load(session_yaml.read_text())
+        data = load_yaml(session_yaml.read_text())
     except yaml.YAMLError as exc:
         raise SessionError(f"{session_yaml}: not valid YAML ({' '.join(str(exc).split())})") from exc
     return isinstance(data, dict) and bool(data.get("exo"))
 
 
-def _do_import(spec: SessionSpec, sdir: Path) -> tuple[Path, int]:
+def _do_import(spec: SessionSpec, sdir: Path) -> tuple[Path, Skeleton]:
     res = import_source(spec.format, spec.path, sdir / "import", **spec.options)
-    return res.session_path, res.skeleton.num_frames
+    return res.session_path, res.skeleton
 
 
 def _new_outcome(spec: SessionSpec) -> dict[str, Any]:
@@ -191,17 +192,18 @@ def run_steps(
     out = dict(prev) if prev is not None else _new_outcome(spec)
     if out["status"] != "failed":
         t0, c0, started = time.perf_counter(), time.process_time(), time.time()
-        step = steps[0]
+        step, skeleton = steps[0], None
         try:
             if step == IMPORT_STEP:
-                path, frames = _do_import(spec, sdir)
-                out["session_yaml"] = str(path)
+                path, skeleton = _do_import(spec, sdir)
+                out["session_yaml"], out["input"] = str(path), "skeleton"  # importers write skeleton sessions
                 dt, dc = time.perf_counter() - t0, time.process_time() - c0
-                out["steps"][step] = _timing(dt, dc, frames, False)
+                out["steps"][step] = _timing(dt, dc, skeleton.num_frames, False)
             stages = [s for s in steps if s != IMPORT_STEP]
             if stages:
                 step = stages[0]
-                _convert_steps(out, sdir, config, stages)
+                # the skeleton the import step of this task wrote goes to recover in memory
+                _convert_steps(out, sdir, config, stages, skeleton)
         except Exception as exc:  # noqa: BLE001 - a session's failure is its outcome, not the batch's
             failed = exc.stage if isinstance(exc, StageError) and exc.stage in steps else step
             out.update(status="failed", error=one_line(exc), failed_step=failed)
@@ -214,8 +216,12 @@ def run_steps(
     return out
 
 
-def _convert_steps(out: dict[str, Any], sdir: Path, config: dict[str, Any], stages: list[str]) -> None:
-    """The convert stages ``stages`` of a session in one :func:`convert_session` call."""
+def _convert_steps(
+    out: dict[str, Any], sdir: Path, config: dict[str, Any], stages: list[str],
+    skeleton: Skeleton | None = None,
+) -> None:
+    """The convert stages ``stages`` of a session in one :func:`convert_session` call; ``skeleton``:
+    the session's given skeleton in memory (the import step of this task wrote it), or None."""
     session_yaml = Path(out["session_yaml"])
     if "input" not in out:
         out["input"] = "video" if _session_has_exo(session_yaml) else "skeleton"
@@ -231,6 +237,7 @@ def _convert_steps(out: dict[str, Any], sdir: Path, config: dict[str, Any], stag
         convert_config(config),
         embodiment=_embodiment(config.get("robot", DEFAULT_ROBOT)),
         stages=tuple(selected[: selected.index(mine[-1]) + 1]),
+        skeleton=skeleton,
     )
     for run in res.stages:
         if run.stage in mine:

@@ -52,6 +52,7 @@ verdict, ``robots[<robot>]`` holds each robot's ``label_status``, ``label_verdic
 
 from __future__ import annotations
 
+import copy
 import functools
 import hashlib
 import json
@@ -359,7 +360,8 @@ def _recovery_config(ctx: RunContext):
 
 def _run_recover(ctx: RunContext, d: Path) -> int:
     if ctx.session.skeleton is not None:
-        ctx.fresh["skeleton"] = _given_skeleton(ctx.session, d, ctx.out / "skeleton.npz")
+        given = ctx.fresh.pop("given_skeleton", None)
+        ctx.fresh["skeleton"] = _given_skeleton(ctx.session, d, ctx.out / "skeleton.npz", given)
         return ctx.fresh["skeleton"].num_frames
     last = [0]  # exo frames to detect (0: every view has a keypoint file)
 
@@ -384,10 +386,12 @@ def _run_recover(ctx: RunContext, d: Path) -> int:
     return res.skeleton.num_frames
 
 
-def _given_skeleton(session: Session, d: Path, final_path: Path) -> Skeleton:
+def _given_skeleton(session: Session, d: Path, final_path: Path, given: Skeleton | None = None) -> Skeleton:
     """The ``recover`` stage of a skeleton session: validate the given skeleton and take it as it
-    is (stamped with the session's fingerprint); returns what it saved."""
-    skel = Skeleton.load(session.skeleton)
+    is (stamped with the session's fingerprint); returns what it saved. ``given``: the skeleton
+    file's content already in memory (``convert_session(skeleton=...)``), used instead of reading
+    the file (a copy is stamped; ``given`` itself is left as it is)."""
+    skel = Skeleton.load(session.skeleton) if given is None else copy.copy(given)
     skel.session_sha256 = session_fingerprint(session)  # its labels are this session's
     skel.save(d / "skeleton.npz", compressed=False)  # as the importer wrote it: CPU over disk
     raw = skel.extra.get("provenance_json")
@@ -625,6 +629,7 @@ def convert_session(
     progress: ProgressFn | None = None,
     embodiment=None,
     stages: tuple[str, ...] = STAGES,
+    skeleton: Skeleton | None = None,
 ) -> ConvertResult:
     """Run recover -> retarget -> export -> replay -> recording -> report on one session.
 
@@ -638,6 +643,9 @@ def convert_session(
             dataset, replays and recording under ``out_dir/<robot>/`` (one robot: ``out_dir``).
         stages: run only a subset (e.g. without ``export``); a stage whose inputs come from a
             skipped stage is skipped too.
+        skeleton: for a skeleton session, what its ``skeleton:`` file holds, already in memory
+            (an importer's :attr:`h2h.importers.ImportResult.skeleton`, saved by it): ``recover``
+            takes it instead of reading the file back (the cache key still hashes the file).
 
     Returns:
         :class:`ConvertResult` with paths, per-stage timings and the summary (also written to
@@ -666,6 +674,11 @@ def convert_session(
         "completed": [],
     }
     ctx = RunContext(session, out, config, robots, progress or (lambda *_: None), summary)
+    if skeleton is not None:
+        if session.skeleton is None:
+            msg = f"{session_path}: a skeleton was given, but the session names no skeleton file"
+            raise _stage_error("load", H2HError(msg))
+        ctx.fresh["given_skeleton"] = skeleton
     ctx.select(robots[0])
     run = _Run(ctx)
     for group in _plan(stages):

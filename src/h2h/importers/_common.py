@@ -32,6 +32,7 @@ import numpy as np
 import yaml
 
 from h2h.artifacts import HAND_KEYPOINTS, KEYPOINT_NAMES, Skeleton
+from h2h.artifacts.skeleton import points_finite
 from h2h.atomic import atomic_path
 from h2h.capture.video import timestamps
 from h2h.console import to_jsonable
@@ -145,26 +146,29 @@ def build_skeleton(
     if fps is None or not np.isfinite(fps) or fps <= 0:
         raise ImportFormatError(f"{source}: frame rate must be > 0 Hz, got {fps}")
     K = len(KEYPOINT_NAMES)
-    P_src = np.full((T, K, 3), np.nan)
-    c_src = np.zeros((T, K))  # confidences as given (1 where none is given); 0 for absent keypoints
+    # keypoint-major while filling (each keypoint's track is one contiguous block)
+    P_src = np.full((K, T, 3), np.nan)  # (K, T, 3) source frame
+    c_src = np.zeros((K, T))  # confidences as given (1 where none is given); 0 for absent keypoints
     for name, xyz in named_m.items():
         xyz = np.asarray(xyz, np.float64)
         if xyz.shape != (T, 3):
             raise ImportFormatError(f"{source}: keypoint {name!r} has shape {xyz.shape}, expected ({T}, 3)")
         k = _KP[name]
-        P_src[:, k] = xyz
-        c_src[:, k] = 1.0 if confidence is None or name not in confidence else confidence[name]
-    conf = np.clip(np.nan_to_num(c_src, nan=0.0), 0.0, 1.0).astype(np.float32)  # (T, K)
-    P = P_src @ R_zup_from(up_axis).T  # (T, K, 3) Z up
-    valid = np.isfinite(P).all(axis=-1) & (conf > 0.0) & (conf >= float(min_confidence))
+        P_src[k] = xyz
+        c_src[k] = 1.0 if confidence is None or name not in confidence else confidence[name]
+    conf = np.clip(np.nan_to_num(c_src.T, nan=0.0), 0.0, 1.0).astype(np.float32)  # (T, K)
+    # (K, T, 3) @ R^T: K products of (T, 3) by (3, 3), not T of (K, 3); then frame-major (T, K, 3)
+    P = np.ascontiguousarray((P_src @ R_zup_from(up_axis).T).transpose(1, 0, 2))  # Z up
+    valid = points_finite(P) & (conf > 0.0) & (conf >= float(min_confidence))
     conf = np.where(valid, np.maximum(conf, 1e-3), 0.0).astype(np.float32)
+    P[~valid] = np.nan  # unknown keypoints are NaN, never a value
     status, reason = frame_statuses(valid, empty_reason)
     t = np.arange(T) / float(fps) if timestamps_s is None else np.asarray(timestamps_s, np.float64)
     prov = dict(provenance)
     prov.update(source=source, up_axis=str(up_axis), fps=float(fps), frames=int(T))
     return Skeleton(
         timestamps_s=t,
-        positions_m=np.where(valid[..., None], P, np.nan),
+        positions_m=P,
         valid=valid,
         confidence=conf,
         frame_status=status,

@@ -124,15 +124,38 @@ def _hip_keypoints(T_world_hip: np.ndarray, l_sh: np.ndarray, r_sh: np.ndarray) 
     return {"left_hip": p + HIP_HALF_WIDTH_M * left, "right_hip": p - HIP_HALF_WIDTH_M * left}, facts
 
 
+def _read_float64(group, name: str, path: Path) -> np.ndarray | None:
+    """``group/name`` read whole as float64 (HDF5 converts while reading), or None when absent.
+
+    h5py's low-level calls: the high-level ``group.get(name)[()]`` costs ~4x the CPU per dataset
+    (an EgoDex episode has ~100 small datasets: ~30 of ~110 CPU-ms per 1,800-frame import).
+    """
+    import h5py
+
+    key = name.encode()
+    if not group.id.links.exists(key):
+        return None
+    where = f"{path}: /{group.name.strip('/')}/{name}"
+    try:
+        ds = h5py.h5d.open(group.id, key)
+    except (KeyError, ValueError, TypeError) as exc:  # a group or a broken link, not a dataset
+        raise ImportFormatError(f"{where} is not a readable dataset ({exc})") from exc
+    out = np.empty(ds.shape, np.float64)
+    try:
+        ds.read(h5py.h5s.ALL, h5py.h5s.ALL, out)
+    except (OSError, TypeError, ValueError) as exc:
+        raise ImportFormatError(f"{where} is not numeric or cannot be read ({exc})") from exc
+    return out
+
+
 def _read_transforms(f, path: Path, names: list[str]) -> dict[str, np.ndarray]:
     group = f["transforms"]
     out = {}
     T = None
     for name in names:
-        ds = group.get(name)  # one lookup (``in`` and then ``[]`` would be two, per joint)
-        if ds is None:
+        a = _read_float64(group, name, path)
+        if a is None:
             continue
-        a = np.asarray(ds[()], np.float64)
         if a.ndim != 3 or a.shape[1:] != (4, 4):
             raise ImportFormatError(f"{path}: /transforms/{name} has shape {a.shape}, expected (T, 4, 4)")
         if T is not None and a.shape[0] != T:
@@ -201,9 +224,9 @@ def import_egodex(
             if theirs not in tf:
                 continue
             named[ours] = tf[theirs][:, :3, 3]
-            ds = conf_group.get(theirs) if conf_group is not None else None
-            if ds is not None:
-                c = np.asarray(ds[()], np.float64).reshape(-1)
+            c = _read_float64(conf_group, theirs, path) if conf_group is not None else None
+            if c is not None:
+                c = c.reshape(-1)
                 if c.shape != (named[ours].shape[0],):
                     raise ImportFormatError(
                         f"{path}: /confidences/{theirs} has shape {c.shape}, "
@@ -218,8 +241,9 @@ def import_egodex(
             hips, hip_facts = _hip_keypoints(tf[HIP], named["left_shoulder"], named["right_shoulder"])
             named.update(hips)
             derived += sorted(hips)
-            if conf_group is not None and HIP in conf_group and hips:
-                c = np.asarray(conf_group[HIP][()], np.float64).reshape(-1)
+            c = _read_float64(conf_group, HIP, path) if conf_group is not None and hips else None
+            if c is not None:
+                c = c.reshape(-1)
                 conf.update({k: c for k in hips} if c.shape == (len(tf[HIP]),) else {})
         intrinsic = np.asarray(f["camera/intrinsic"][()], float) if "camera/intrinsic" in f else None
         text = _instruction(f, path, instruction)
