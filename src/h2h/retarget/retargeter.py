@@ -9,11 +9,15 @@ refinement (guarded) -> neck and waist -> smoothing -> guard. Both modes share t
 - :class:`Retargeter` ``.step(positions, valid) -> q`` is causal: warm-started from the previous
   solution with the temporal term ``lam ||q - q_prev||^2``, smoothed by a fixed-lag zero-phase
   FIR (default latency 4 frames, 133 ms at 30 fps; :class:`h2h.retarget.smooth.FixedLagSmoother`),
-  guarded.
+  projected onto the rate bounds within that lag (:class:`h2h.retarget.smooth.FixedLagProjection`,
+  the fixed-lag version of the offline projection), guarded.
 
 Offline smoothing is rate-feasible (:func:`h2h.retarget.smooth.smooth_feasible`): noisy input
 makes the IK solution track jitter faster than the robot's velocity/acceleration bounds allow,
-and that jitter is removed zero-phase before the causal guard rather than clamped by it.
+and that jitter is removed zero-phase before the causal guard rather than clamped by it. Where
+the bounds still bind (the person moves faster than the robot can), each arm is re-solved over
+that stretch as one joint-space problem under hard limits (:mod:`h2h.retarget.sequence`), which
+starts a fast move early and spreads the lag instead of clamping it causally.
 
 Diagnostics are FK of the final (smoothed, guarded) ``q`` against the calibrated targets; see
 :data:`h2h.artifacts.labels.DIAGNOSTICS`. Status (:func:`frame_status`): ``failed`` when the
@@ -43,8 +47,10 @@ from h2h.retarget.guard import GuardState, guard_clip, guard_step
 from h2h.retarget.hand_only import retarget_hand_only
 from h2h.retarget.model import SIDES, RobotModel
 from h2h.retarget.progress import FrameProgress, StageProgress
+from h2h.retarget.sequence import SequenceWeights, solve_arm_window
 from h2h.retarget.smooth import (
     CausalSmoother,
+    FixedLagProjection,
     FixedLagSmoother,
     project_feasible,
     smooth_feasible,
@@ -133,7 +139,22 @@ class RetargetConfig:
             the synthetic demo (streaming degraded frames 89/90 with ``k = 0``, 35/90 with
             ``k = 4`` at 2.5 Hz, 37/90 with ``k = 3``; offline 39/90). 0 disables it (no latency).
         stream_lag_cutoff_hz: the fixed-lag smoother's cutoff [Hz] (Hann-windowed sinc over
-            ``2k + 1`` taps); 0 makes it a pure ``k``-frame delay.
+            ``2k + 1`` taps); 0 makes it a pure ``k``-frame delay. Default 8, the offline
+            ``smooth_cutoff_hz``: with the rate projection after it, jitter beyond the bounds is
+            projected away as offline, and a lower cutoff only removes motion the robot can
+            follow (2.5 Hz, session 6's default: synthetic manipulation stream palm error 0.40
+            deg against 0.022 at 8 Hz and 0.004 offline; ok 0.89 against 0.90).
+        stream_rate_projection: streaming, after the fixed-lag smoother, replace the smoothed
+            window by the nearest one that keeps the velocity/acceleration bounds, joined to the
+            frames already emitted (:class:`h2h.retarget.smooth.FixedLagProjection`, the
+            fixed-lag version of ``rate_projection``; needs ``stream_lag_frames >= 1``). Without
+            it the causal guard clamps jittery raw motion, and a clamped joint lags behind
+            (pose2sim-single, current recovery: palm error 1.83 deg streamed against 1.01 offline;
+            with it 1.33).
+        stream_horizon_frames: the projection's window reaches this many frames past the newest
+            one, predicted at constant velocity, so it plans the braking before a turn (0: the
+            window ends at the newest frame and overshoots turns; session 6's pose2sim skeleton,
+            2.5 Hz: palm error 3.0 deg with 0, 2.0 with 4 or 8).
         wrist_degraded_mm, fingertip_degraded_mm, orientation_degraded_deg: a frame whose final
             error exceeds these is ``degraded`` ("unreachable").
         guard_degraded_rad: a frame is ``degraded`` by the guard only when the guard moved some
@@ -151,6 +172,7 @@ class RetargetConfig:
     arm: ArmWeights = field(default_factory=ArmWeights)
     wrist: WristWeights = field(default_factory=WristWeights)
     give_way: GiveWayWeights = field(default_factory=GiveWayWeights)
+    sequence: SequenceWeights = field(default_factory=SequenceWeights)
     neck_waist: NeckWaistWeights = field(default_factory=NeckWaistWeights)
     body_iterations: int = 25
     stream_hand_iterations: int = 3
@@ -161,7 +183,9 @@ class RetargetConfig:
     rate_projection: bool = True
     stream_smooth_cutoff_hz: float = 0.0
     stream_lag_frames: int = 4
-    stream_lag_cutoff_hz: float = 2.5
+    stream_lag_cutoff_hz: float = 8.0
+    stream_rate_projection: bool = True
+    stream_horizon_frames: int = 4
     wrist_degraded_mm: float = 20.0
     fingertip_degraded_mm: float = FINGERTIP_DEGRADED_MM
     orientation_degraded_deg: float = 15.0
@@ -541,25 +565,10 @@ def give_way(
     t = np.asarray(frames, np.int64)
     if len(t) == 0:
         return np.zeros(0, bool)
-    arm, joints, j = model.body_chains[side], model.body_joints(side), side
-    if tips is not None:
-        stack = ChainStack([hand_axes_chain(arm)], repeat=len(t))
-    stack = stack or ChainStack([arm], repeat=len(t))
+    joints, j = model.body_joints(side), side
     q0 = q[t][:, joints]  # (F, n)
-    task = PointTask.empty(stack, rows=2 if tips is None else 7, ori_point=HAND)
-    w = config.give_way
-    task.C[:, 0, WRIST] = 1.0
-    task.C[:, 1, ELBOW] = 1.0
-    task.t[:, 0] = tg.wrist[t, j]
-    task.t[:, 1] = np.where(np.isfinite(tg.elbow[t, j]), tg.elbow[t, j], 0.0)
-    task.w[:, 0] = w.wrist
-    task.w[:, 1] = w.elbow
-    if tips is not None:  # rows 2..6: the fingertips, fixed in the hand frame
-        task.C[:, 2:7] = hand_point_coefficients(tips.tip_hand[t, j], len(arm.point_names))
-        task.t[:, 2:7] = np.where(tips.valid[t, j, :, None], tips.target[t, j], 0.0)
-        task.w[:, 2:7] = w.tip * tips.valid[t, j]
-    task.w_ori[:] = w.palm * tg.palm_valid[t, j]
-    task.R_target[:] = tg.hand_R[t, j]
+    task = give_way_task(model, tg, t, side, config.give_way, tips, stack)
+    stack = task.stack
     if free is not None:
         task.free = np.asarray(free, float)
     qs = q0 if q_start is None else np.clip(q_start, stack.lower, stack.upper)
@@ -585,6 +594,41 @@ def give_way(
     if out_badness is not None:
         out_badness[:] = np.where(accepted, bad_new, bad_old)
     return accepted
+
+
+def give_way_task(
+    model: RobotModel,
+    tg: BodyTargets,
+    t: np.ndarray,
+    side: int,
+    w: GiveWayWeights,
+    tips: FingertipTargets | None = None,
+    stack: ChainStack | None = None,
+) -> PointTask:
+    """The give-way task of arm ``side`` on frames ``t (F,)``: wrist (``w.wrist``), elbow as a
+    weak term (``w.elbow``), palm orientation (``w.palm``) and, with ``tips``, the fingertips
+    fixed in the hand frame (``w.tip``; on :func:`h2h.retarget.stages.arm.hand_axes_chain`).
+    Frames without arm, palm or fingertip targets get zero weight on those rows. ``stack``: a
+    prebuilt ``ChainStack([arm], repeat=F)`` (without ``tips`` only)."""
+    arm, j = model.body_chains[side], side
+    if tips is not None:
+        stack = ChainStack([hand_axes_chain(arm)], repeat=len(t))
+    stack = stack or ChainStack([arm], repeat=len(t))
+    task = PointTask.empty(stack, rows=2 if tips is None else 7, ori_point=HAND)
+    arm_ok = (tg.arm_valid[t, j] & tg.torso_valid[t]).astype(float)
+    task.C[:, 0, WRIST] = 1.0
+    task.C[:, 1, ELBOW] = 1.0
+    task.t[:, 0] = np.where(np.isfinite(tg.wrist[t, j]), tg.wrist[t, j], 0.0)
+    task.t[:, 1] = np.where(np.isfinite(tg.elbow[t, j]), tg.elbow[t, j], 0.0)
+    task.w[:, 0] = w.wrist * arm_ok
+    task.w[:, 1] = w.elbow * arm_ok
+    if tips is not None:  # rows 2..6: the fingertips, fixed in the hand frame
+        task.C[:, 2:7] = hand_point_coefficients(tips.tip_hand[t, j], len(arm.point_names))
+        task.t[:, 2:7] = np.where(tips.valid[t, j, :, None], tips.target[t, j], 0.0)
+        task.w[:, 2:7] = w.tip * tips.valid[t, j] * arm_ok[:, None]
+    task.w_ori[:] = w.palm * tg.palm_valid[t, j] * arm_ok
+    task.R_target[:] = tg.hand_R[t, j]
+    return task
 
 
 def _arm_badness(
@@ -843,7 +887,7 @@ REASONS: dict[str, str] = {
     "no_torso": "shoulders missing: no torso frame",
     "keypoints_missing": "a part's keypoints are missing (its joints hold the previous solution)",
     "skeleton_partial": "the skeleton frame is partial, or the hips are missing (chest used as root)",
-    "reach": "a target lies beyond the robot's reach",
+    "reach": "a target lies beyond the robot's reach and the per-frame IK misses it too",
     "joint_limits": "off target with the IK solution at a joint limit",
     "solver": "off target on a reachable target, no joint at a limit (IK local minimum)",
     "rate_limits": "the IK solution is on target but moves faster than the robot's velocity/acceleration "
@@ -910,9 +954,13 @@ def _off_target(diag: dict[str, np.ndarray], config: RetargetConfig) -> np.ndarr
 
 
 def _cause(bad: np.ndarray, raw_bad: np.ndarray, at_limit: np.ndarray, far: np.ndarray) -> np.ndarray:
-    """Cause code per frame where ``bad`` (the final error is over its threshold)."""
+    """Cause code per frame where ``bad`` (the final error is over its threshold), from the
+    evidence of that frame: ``far`` alone is not "reach" (a fingertip target a few percent beyond
+    the robot's finger can still be met within its threshold); it is where the per-frame IK also
+    misses (``raw_bad``). Where the per-frame IK is on target, the target was reachable and the
+    rate bounds (smoothing, projection, guard) moved the frame off: "rate_limits"."""
     return np.select(
-        [far, raw_bad & at_limit, raw_bad], ["reach", "joint_limits", "solver"], "rate_limits"
+        [far & raw_bad, raw_bad & at_limit, raw_bad], ["reach", "joint_limits", "solver"], "rate_limits"
     )
 
 
@@ -1222,6 +1270,8 @@ def retarget_skeleton(
     if config.rate_projection and config.give_way.enabled:
         for _ in range(config.give_way.rate_passes):
             q_smooth = _recover_rate_limited(model, tg, q_smooth, 1.0 / dt, config, extra, tips)
+        if config.sequence.enabled:
+            q_smooth = _sequence_arms(model, tg, q_smooth, q, 1.0 / dt, config, extra, tips)
     q, lim, vel, acc = guard_clip(
         q_smooth, model.lower, model.upper, model.velocity_limit, model.acceleration_limit, dt
     )
@@ -1322,6 +1372,73 @@ def _recover_rate_limited(
     return out
 
 
+def rate_windows(moved: np.ndarray, pad: int) -> list[tuple[int, int]]:
+    """``[(start, stop), ...]``: the frames where ``moved (T,)``, each stretch padded by ``pad``
+    frames either side, overlapping stretches merged."""
+    T = len(moved)
+    hit = np.flatnonzero(moved)
+    out: list[tuple[int, int]] = []
+    for f in hit:
+        s, e = max(int(f) - pad, 0), min(int(f) + pad + 1, T)
+        if out and s <= out[-1][1]:
+            out[-1] = (out[-1][0], max(out[-1][1], e))
+        else:
+            out.append((s, e))
+    return out
+
+
+def _sequence_arms(
+    model: RobotModel, tg: BodyTargets, q: np.ndarray, q_frame: np.ndarray, fps: float,
+    config: RetargetConfig, extra: dict, tips: FingertipTargets | None = None,
+) -> np.ndarray:
+    """The sequence-level arm solve (:func:`h2h.retarget.sequence.solve_arm_window`) on the
+    windows where the rate-feasible projection moved an arm joint (``extra``'s
+    ``feasibility_correction_rad``), padded by ``config.sequence.pad_s``; the task is the
+    give-way's (:func:`give_way_task`), the hand joints stay as they are, ``q_frame (T, J)`` is
+    the per-frame solution. A window's solution is kept only where it leaves no more of its
+    frames beyond a threshold (wrist, palm or fingertip, :func:`_arm_badness`) than before;
+    the rate-feasible projection then runs again (the guard after it is still the guarantee)."""
+    sw = config.sequence
+    moved = extra["feasibility_correction_rad"] > 1e-3  # (T, J)
+    dt = 1.0 / fps
+    pad = max(int(round(sw.pad_s * fps)), 3)
+    out = q.copy()
+    touched = False
+    T = len(q)
+    for j in range(2):
+        joints = model.body_joints(j)
+        lo, hi = model.lower[joints], model.upper[joints]
+        V = sw.margin * model.velocity_limit[joints] * dt
+        A = sw.margin * model.acceleration_limit[joints] * dt * dt
+        wrist = wrist_joints(model.body_chains[j])
+        for s, e in rate_windows(moved[:, joints].any(1) & tg.arm_valid[:, j] & tg.torso_valid, pad):
+            t = np.arange(s, e)
+            task = give_way_task(model, tg, t, j, config.give_way, tips)
+            ok = tg.arm_valid[t, j] & tg.torso_valid[t]
+            hold = np.zeros((len(t), len(joints)), bool)  # parts without targets hold (as per frame)
+            hold[~ok] = True
+            hold[np.ix_(~tg.palm_valid[t, j], wrist)] = True
+            res = solve_arm_window(
+                task, out[s:e][:, joints], q_frame[s:e][:, joints], V, A, lo, hi,
+                pin_start=2 if s > 0 else 0, pin_end=2 if e < T else 0, weights=sw, hold=hold,
+            )  # fmt: skip
+            old = _arm_badness(task.stack, out[s:e][:, joints], tg, t, j, config, tips)
+            new = _arm_badness(task.stack, res.q, tg, t, j, config, tips)
+            if np.sum(ok & (new > 1.0)) <= np.sum(ok & (old > 1.0)) and res.cost < res.cost0:
+                out[s:e, joints] = res.q
+                touched = True
+    if not touched:
+        return q
+    base = out
+    out = project_feasible(
+        base, fps, model.velocity_limit, model.acceleration_limit, model.lower, model.upper
+    )
+    extra["feasibility_correction_rad"] = np.maximum(
+        extra["feasibility_correction_rad"], np.abs(out - base).astype(np.float32)
+    )
+    return out
+
+
 _TIP_INDEX = np.array(
     [KEYPOINT_NAMES.index(f"{s}_hand_{n}") for s in SIDES for n in TIP_KEYPOINTS], np.int64
 )  # (10,) fingertip keypoints, left then right
@@ -1337,7 +1454,8 @@ class Retargeter:
     Per-sequence state (previous solutions, smoother, guard) lives here; ``reset()`` clears it.
     Each frame is warm-started from the constant-velocity prediction ``2 q_{t-1} - q_{t-2}``;
     parts without targets hold ``q_{t-1}``. The raw IK solutions then pass a fixed-lag zero-phase
-    smoother, so ``step`` at frame ``t`` returns frame ``t - latency_frames`` (the first
+    smoother and the fixed-lag rate-feasible projection (``RetargetConfig.stream_rate_projection``),
+    so ``step`` at frame ``t`` returns frame ``t - latency_frames`` (the first
     ``latency_frames`` calls return estimates of frame 0; the past is padded with frame 0, i.e. a
     start at rest), and ``last_status`` / ``last_reason`` / ``last_diagnostics`` describe that
     frame. :meth:`flush_step` emits the frames still buffered at the end of a stream. Every
@@ -1370,6 +1488,15 @@ class Retargeter:
             self.config.stream_lag_frames, self.fps, self.config.stream_lag_cutoff_hz
         )
         self.latency_frames = self._lag.lag
+        m = self.model
+        self._project = (
+            FixedLagProjection(
+                self.fps, m.velocity_limit, m.acceleration_limit, m.lower, m.upper,
+                self.config.stream_horizon_frames,
+            )
+            if self.config.stream_rate_projection and self._lag.lag > 0
+            else None
+        )  # fmt: skip
         self._guard = GuardState()
         self.reset()
 
@@ -1384,6 +1511,8 @@ class Retargeter:
         self._pushed = 0  # frames pushed into the fixed-lag buffer (virtual ones in flush too)
         self._emitted = -1  # last frame whose output was returned
         self._last_raw: np.ndarray | None = None
+        self._past = np.zeros((2, self.model.dof))  # the last two outputs, oldest first
+        self._n_past = 0  # how many of them there are yet
         self._last = None
         self._last_diag = None
 
@@ -1470,11 +1599,18 @@ class Retargeter:
         tg, acc, skeleton_status, q_raw = self._meta[frame]
         for f in [f for f in self._meta if f < frame]:
             del self._meta[f]
+        feas = None
+        if self._project is not None:  # the smoothed window, rate-feasible and joined to the past
+            qp = self._project.project(self._lag, qd, self._past[2 - self._n_past :])
+            feas, qd = (qp, qd), qp
         qs = self._smoother.step(qd)
         g = guard_step(
             qs, self._guard, m.lower, m.upper, m.velocity_limit, m.acceleration_limit, 1.0 / self.fps
         )
-        self._last = (g, qs, tg, acc, skeleton_status, q_raw)
+        self._past[0] = self._past[1]
+        self._past[1] = g.q
+        self._n_past = min(self._n_past + 1, 2)
+        self._last = (g, qs, tg, acc, skeleton_status, q_raw, feas)
         self._last_diag = None
         return g.q
 
@@ -1499,13 +1635,15 @@ class Retargeter:
     def _diagnose(self) -> None:
         if self._last_diag is not None or self._last is None:
             return
-        g, qs, tg, acc, skeleton_status, q_raw = self._last
+        g, qs, tg, acc, skeleton_status, q_raw, feas = self._last
         if fast.enabled():
             diag, clean = _stream_diagnostics(
                 self.model, g, qs, tg, acc, self._stacks, self.config, skeleton_status
             )  # fmt: skip
         else:
             diag, clean = _stream_diagnostics_numpy(self.model, g, qs, tg, acc, self._stacks), False
+        if feas is not None:  # |q_feasible - q_smoothed|, as offline
+            diag["feasibility_correction_rad"] = np.abs(feas[0] - feas[1])[None].astype(np.float32)
         if clean:  # frame_status would mark nothing (_all_clean)
             self._last_diag = (diag, "ok", "", "")
             return
