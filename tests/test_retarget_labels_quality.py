@@ -26,6 +26,7 @@ from h2h.retarget.calibration import estimate_calibration
 from h2h.retarget.retargeter import (
     GiveWayWeights,
     RetargetConfig,
+    _cause_inputs,
     _Stacks,
     compute_diagnostics,
     fingertip_targets,
@@ -33,6 +34,7 @@ from h2h.retarget.retargeter import (
     give_way,
     retarget_skeleton,
 )
+from h2h.retarget.sequence import SequenceWeights
 from h2h.retarget.targets import skeleton_targets
 from h2h.synthetic.manipulation import OBJECT_SCENES, HumanBody, synthetic_manipulation_clip, varied_body
 from h2h.synthetic.robot_roundtrip import (
@@ -156,9 +158,11 @@ def test_fast_human_motion_is_changed_only_where_the_bounds_force_it():
 def test_rate_passes_take_up_the_lag_near_a_shoulder_gimbal():
     """SYNTHETIC arm raised ~75 deg (right shoulder roll -1.3) swinging in pitch at 3.5 rad/s and
     35 rad/s^2, beyond PrimeU's 3 rad/s / 20 rad/s^2: near the pitch/yaw gimbal the other joints
-    can take up much of the task (pose2sim-single's arms behave the same way). One pass of the
-    clip-level re-solve after the rate projection left 32 of 90 frames off target; passes
-    without the fingertips (the old re-solve) 17; the default passes 8, every bound held."""
+    can take up much of the task (pose2sim-single's arms behave the same way). Without the
+    sequence solve: one pass of the clip-level re-solve after the rate projection left 32 of 90
+    frames off target; passes without the fingertips (the old re-solve) 17; the default passes 8.
+    The sequence-level solve after them (:mod:`h2h.retarget.sequence`) anticipates the swing:
+    every frame ok, the task error no larger than the passes', every bound held."""
     m = primeu_model()
     t = np.arange(90) / FPS
     cols = m.body_joints(1)
@@ -168,14 +172,50 @@ def test_rate_passes_take_up_the_lag_near_a_shoulder_gimbal():
     q[:, cols[4]] = 0.8  # wrist roll
     q[:, cols[0]] = 0.35 * np.sin(2 * np.pi * 1.6 * t)  # shoulder pitch swing
     skel = synthetic_skeleton_from_robot(m, q, FPS)
-    one = retarget_skeleton(skel, m, RetargetConfig(give_way=GiveWayWeights(rate_passes=1)))
-    no_tips = retarget_skeleton(skel, m, RetargetConfig(give_way=GiveWayWeights(tip=0.0)))
+    off = SequenceWeights(enabled=False)
+    one = retarget_skeleton(skel, m, RetargetConfig(give_way=GiveWayWeights(rate_passes=1), sequence=off))
+    no_tips = retarget_skeleton(skel, m, RetargetConfig(give_way=GiveWayWeights(tip=0.0), sequence=off))
+    passes = retarget_skeleton(skel, m, RetargetConfig(sequence=off))
     lab = retarget_skeleton(skel, m)
-    assert lab.verdict["ok_fraction"] >= 0.88 > 0.85 > no_tips.verdict["ok_fraction"]
+    assert passes.verdict["ok_fraction"] >= 0.88 > 0.85 > no_tips.verdict["ok_fraction"]
     assert one.verdict["ok_fraction"] < 0.7
-    assert set(lab.verdict["reasons"]) <= {"rate_limits"}
+    assert set(passes.verdict["reasons"]) <= {"rate_limits"}
+    assert lab.verdict["ok_fraction"] == 1.0
+    for key in ("wrist_error_mm", "fingertip_error_mm"):
+        new, old = (np.nanmax(x.diagnostics[key].reshape(90, -1), axis=1) for x in (lab, passes))
+        assert new.mean() <= old.mean() and new.max() <= old.max()
     dt = 1.0 / FPS
-    assert np.all(np.abs(np.diff(lab.q, axis=0)) <= m.velocity_limit * dt * (1 + 1e-9))
+    for x in (passes, lab):
+        assert np.all(np.abs(np.diff(x.q, axis=0)) <= m.velocity_limit * dt * (1 + 1e-9))
+        assert np.all(np.abs(np.diff(x.q, 2, axis=0)) <= m.acceleration_limit * dt * dt * (1 + 1e-9))
+        assert np.all((x.q >= m.lower - 1e-12) & (x.q <= m.upper + 1e-12))
+
+
+def test_a_target_just_beyond_reach_but_met_per_frame_is_rate_limited_not_reach():
+    """SYNTHETIC gimbal swing (as above, sequence solve off so some frames lag) with the human's
+    right thumb 30% longer in its last segment: the thumb target lies beyond the robot thumb's
+    reach in every frame, yet the hand stage meets it within 8 mm (pose2sim-single's recovered
+    thumb is like this). The frames that lag are off because of the rate bounds, not the reach:
+    their code is rate_limits (the old attribution said reach for every one of them)."""
+    m = primeu_model()
+    t = np.arange(90) / FPS
+    cols = m.body_joints(1)
+    q = np.tile(m.home, (90, 1))
+    q[:, cols[1]], q[:, cols[3]], q[:, cols[4]] = -1.3, -0.6, 0.8
+    q[:, cols[0]] = 0.35 * np.sin(2 * np.pi * 1.6 * t)
+    skel = synthetic_skeleton_from_robot(m, q, FPS)
+    P = skel.positions_m.copy()
+    tip, ip = hand_slice("right").start + 4, hand_slice("right").start + 3
+    P[:, tip] = P[:, ip] + 1.3 * (P[:, tip] - P[:, ip])
+    skel = _with_positions(skel, P)
+    tg = skeleton_targets(P, skel.valid, m, estimate_calibration(P, skel.valid, m))
+    causes = _cause_inputs(m, q, tg, _Stacks(m, 90))
+    assert causes.tip_out_of_reach[:, 1, 0].all()  # the thumb target is beyond reach everywhere
+    lab = retarget_skeleton(skel, m, RetargetConfig(sequence=SequenceWeights(enabled=False)))
+    assert np.nanmedian(lab.diagnostics["fingertip_hand_error_mm"][:, 1, 0]) < 10.0
+    bad = lab.status != "ok"
+    assert bad.any()
+    assert all(set(c.split(",")) == {"rate_limits"} for c in lab.reason_codes[bad])
 
 
 def test_reasons_name_the_cause_and_the_verdict_counts_them(tmp_path):
