@@ -257,7 +257,11 @@ def part_importers(work: Path, small: bool, image_size: tuple[int, int]) -> dict
     man.write_text("".join(json.dumps(r) + "\n" for r in rows))
     dst = work / "importers_out"
     shutil.rmtree(dst, ignore_errors=True)
-    # one Ray worker, warmed up first (imports, numba cache loads) on a short episode not measured
+    # one Ray worker, warmed up first (imports, numba cache loads and compiles): a short episode
+    # with export, then the measured episodes themselves into another folder, not measured. Which
+    # kernels (and signatures) a clip needs depends on its motion and length: after a short
+    # episode alone, a fresh checkout compiled kernels inside the measured run (two episodes at
+    # 14-16 CPU-s instead of 0.4-0.9, main 8d859a2)
     ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False, _system_config=RAY_SYSTEM_CONFIG)
     warm = work / "warm"
     kp = synthetic_keypoints("reach", np.arange(90) / 30.0, seed=99)
@@ -269,7 +273,10 @@ def part_importers(work: Path, small: bool, image_size: tuple[int, int]) -> dict
     run_batch(
         collect_sources([work / "warm.jsonl"]), warm, BatchConfig(stages=("recover", "retarget", "export"))
     )
-    res = run_batch(collect_sources([man]), dst, BatchConfig(stages=("recover", "retarget"), workers=1))
+    shutil.rmtree(work / "warm_same", ignore_errors=True)
+    cfg = BatchConfig(stages=("recover", "retarget"), workers=1)
+    run_batch(collect_sources([man]), work / "warm_same", cfg)
+    res = run_batch(collect_sources([man]), dst, cfg)
     rep = json.loads(res.report_json.read_text())
     no_video = _rate(rep, "skeleton", ("import", "recover", "retarget", OVERHEAD))
     # with ego video: EgoDex episodes with a SYNTHETIC 1080p ego video, export re-encodes it
