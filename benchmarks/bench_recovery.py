@@ -180,6 +180,8 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
     no LOO evaluation) and the second hand-detection pass of ``recover_session`` (re-decoding the
     views it searches, the hand landmark model, the refit: ``redetect_and_refit``). MediaPipe is
     imported and one backend built and closed before timing, so neither side pays the one-off import.
+    ``decode_streamed``: the same frames decoded again, each dropped at once (what a detection worker
+    does); reported beside ``decode``, which also pays for holding all frames in memory.
     """
     import itertools
 
@@ -196,7 +198,7 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
     pcfg = PerceptionConfig()
     bare_opts = dict(backend_options(pcfg), segmentation=False)
     make_backend(pcfg.backend, **bare_opts).close()  # warm-up: imports, model files
-    cpu = {"decode": 0.0, "bare_detectors": 0.0, "detect_view": 0.0, "recovery": 0.0}
+    cpu = {"decode": 0.0, "decode_streamed": 0.0, "bare_detectors": 0.0, "detect_view": 0.0, "recovery": 0.0}
     views = {}
     load0 = os.getloadavg()
     n_frames = 0
@@ -207,6 +209,13 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
         with VideoReader(path, threads=DECODE_THREADS) as reader:  # as the detection workers decode
             decoded = list(itertools.islice(iter(reader), frames))
         cpu["decode"] += time.process_time() - t
+        # the same decode streamed, each frame dropped after use (as in a detection worker): keeping
+        # all frames (above, so every part gets the same ones) adds fresh-memory page faults
+        t = time.process_time()
+        with VideoReader(path, threads=DECODE_THREADS) as reader:
+            for _ in itertools.islice(iter(reader), frames):
+                pass
+        cpu["decode_streamed"] += time.process_time() - t
         n_frames += len(decoded)
         t = time.process_time()
         bare = make_backend(pcfg.backend, **bare_opts)
@@ -233,6 +242,9 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
         "cpu_ms_per_exo_view_frame": ms,
         "ratio_all_over_bare_detectors": all_s / cpu["bare_detectors"],
         "ratio_without_recovery": (cpu["decode"] + cpu["detect_view"]) / cpu["bare_detectors"],
+        # the same with the decode streamed (frames dropped after use, as the pipeline decodes)
+        "ratio_all_over_bare_detectors_decode_streamed": (
+            all_s - cpu["decode"] + cpu["decode_streamed"]) / cpu["bare_detectors"],
         "ratio_without_hand_redetection": (all_s - cpu["hand_redetection"]) / cpu["bare_detectors"],
         "hand_redetection": {k: redetection.get(k) for k in (
             "hands_unseen", "view_frames_searched", "detections_accepted", "hands_recovered", "refitted",
