@@ -191,7 +191,7 @@ def test_fixed_lag_projection_follows_raw_motion_the_guard_alone_would_clamp():
     )
 
 
-def test_streaming_palm_stays_within_twice_offline_on_raw_motion_beyond_the_rate_bounds():
+def test_streaming_palm_stays_within_twice_the_per_frame_offline_on_raw_motion_beyond_the_rate_bounds():
     # SYNTHETIC: both arms wobble at 2.5x their acceleration bounds (on target, FK'd to a skeleton)
     fps, T = 60.0, 120
     m = primeu_model()

@@ -403,6 +403,20 @@ def _solve_inplace(H, g, x, n):  # noqa: ANN001, ANN202
         x[k] = acc / H[k, k]
 
 
+@njit(cache=True)
+def lm_verdict(cost, cost_try, rr, rr_t, step, mu, tol, rtol, abs_tol):  # noqa: ANN001, ANN201
+    """One Levenberg-Marquardt trial's verdict, shared by the LM kernels: ``(better, mu, stop)``.
+    The trial is taken when its cost drops (damping ``mu / 3``), else the damping grows ``x 4``;
+    the solve stops on a small accepted step or gain, a residual ``rr`` at ``abs_tol``, or damping
+    beyond 1e8."""
+    better = cost_try < cost
+    small_gain = better and (cost - cost_try <= max(rtol * cost, abs_tol))
+    mu = mu / 3.0 if better else mu * 4.0
+    rr_now = rr_t if better else rr
+    stop = (better and step < tol) or small_gain or rr_now <= abs_tol or mu > 1e8
+    return better, mu, stop
+
+
 # fmt: off
 @njit(cache=True)
 def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would cost in the hot path
@@ -521,8 +535,7 @@ def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would
                 for i in range(n):
                     reg += (qt[i] - q_reg[b, i]) ** 2
                 cost_try = rr_t + la * reg
-                better = cost_try < cost
-                small_gain = better and (cost - cost_try <= max(rtol * cost, abs_tol))
+                better, mu, stop = lm_verdict(cost, cost_try, rr, rr_t, step, mu, tol, rtol, abs_tol)
                 if better:
                     q[:] = qt
                     r[:] = r2
@@ -531,10 +544,7 @@ def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would
                     eo, eo2 = eo2, eo
                     cost = cost_try
                     rr = rr_t
-                    mu = mu / 3.0
-                else:
-                    mu = mu * 4.0
-                if (better and step < tol) or small_gain or rr <= abs_tol or mu > 1e8:
+                if stop:
                     break
                 if better:
                     _task_J(b, c, zl, link, jv, jm, Cm, w, ori, w_ori, free, F, P, eo, J, nj, nv, z, S)

@@ -39,7 +39,7 @@ import numpy as np
 from h2h.errors import RetargetError
 from h2h.retarget import fast
 from h2h.retarget.chain import Chain, ChainStack
-from h2h.retarget.fast import _chain_fk_n, _point_positions, njit
+from h2h.retarget.fast import _chain_fk_n, _point_positions, lm_verdict, njit
 from h2h.retarget.lm import LMResult, solve_lm
 
 
@@ -446,8 +446,7 @@ def coupled_lm(  # noqa: C901 - numba kernel: one flat loop nest
                 for i in range(n):
                     reg += (xt[i] - x_reg[f, i]) ** 2
                 cost_try = rr_t + la * reg
-                better = cost_try < cost
-                small_gain = better and (cost - cost_try <= max(rtol * cost, abs_tol))
+                better, mu, stop = lm_verdict(cost, cost_try, rr, rr_t, step, mu, tol, rtol, abs_tol)
                 if better:
                     x[:] = xt
                     r[:] = r2
@@ -455,10 +454,7 @@ def coupled_lm(  # noqa: C901 - numba kernel: one flat loop nest
                     P, P2 = P2, P
                     cost = cost_try
                     rr = rr_t
-                    mu = mu / 3.0
-                else:
-                    mu = mu * 4.0
-                if (better and step < tol) or small_gain or rr <= abs_tol or mu > 1e8:
+                if stop:
                     break
                 if better:  # the Jacobian at the accepted point (its FK is in Fr, P), for the next step
                     _frame_jacobian(f, zl, link, jv, jm, njoint, vi, Cm, w, pw, pu, anchor, tip, Fr, P, Jp, J)

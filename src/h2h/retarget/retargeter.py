@@ -1360,14 +1360,15 @@ def _recover_rate_limited(
         if keep.any():
             give_way(model, tg, out, config, frames[keep], j, free=free[keep].astype(float), tips=tips)
             touched = True
-    if not touched:
-        return q
-    base = out
-    out = project_feasible(
-        base, fps, model.velocity_limit, model.acceleration_limit, model.lower, model.upper
-    )
+    return _reproject(model, out, fps, extra) if touched else q
+
+
+def _reproject(model: RobotModel, q: np.ndarray, fps: float, extra: dict) -> np.ndarray:
+    """``q (T, J)`` projected onto the rate-feasible set again after a re-solve; the projection's
+    move joins ``extra["feasibility_correction_rad"]`` (the largest per frame and joint)."""
+    out = project_feasible(q, fps, model.velocity_limit, model.acceleration_limit, model.lower, model.upper)
     extra["feasibility_correction_rad"] = np.maximum(
-        extra["feasibility_correction_rad"], np.abs(out - base).astype(np.float32)
+        extra["feasibility_correction_rad"], np.abs(out - q).astype(np.float32)
     )
     return out
 
@@ -1431,16 +1432,7 @@ def _sequence_arms(
             if np.sum(ok & (new > 1.0)) <= np.sum(ok & (old > 1.0)) and res.cost < res.cost0:
                 out[s:e, joints] = res.q
                 touched = True
-    if not touched:
-        return q
-    base = out
-    out = project_feasible(
-        base, fps, model.velocity_limit, model.acceleration_limit, model.lower, model.upper
-    )
-    extra["feasibility_correction_rad"] = np.maximum(
-        extra["feasibility_correction_rad"], np.abs(out - base).astype(np.float32)
-    )
-    return out
+    return _reproject(model, out, fps, extra) if touched else q
 
 
 _TIP_INDEX = np.array(
