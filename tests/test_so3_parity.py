@@ -38,7 +38,7 @@ def test_compiled_left_jacobian_inverse_matches_lie():
     phis = np.concatenate([np.zeros((1, 3)), tiny, rng.standard_normal((20, 3))])  # (24, 3)
     for w in phis:
         out = np.empty((3, 3))
-        fast._jl_inv(w, out)
+        fast._jl_inv(w, out, np.empty((3, 3)))  # K (3, 3) scratch
         np.testing.assert_allclose(out, lie.so3_left_jacobian_inv(w), atol=1e-12)
 
 
