@@ -11,6 +11,8 @@ Five measurements, each printed with its target (the anchor) and the ratio to it
 1a. The clips of 1 with real hand poses: each hand is the real recorded right hand of
    ``../shared/data/dex-retargeting-hand`` (the left its mirror image) on the synthetic arm
    (:func:`h2h.synthetic.manipulation.with_real_hands`): fingers that spread and bend as people's.
+   Also per finger, how often its target lies beyond its reachable set (``finger_reach``,
+   :func:`finger_reach_stats`) and the best tip error the finger can achieve.
 1b. **Synthetic appliance and box manipulation by other people** (``OBJECT_SCENES``: wide
    two-handed box grabs, high reaches, reaches near full extension, hands near the torso;
    ``varied_body``: short to tall, other arm and hand proportions; human speeds), written as
@@ -84,6 +86,53 @@ def robot_hand_tips(model, q: np.ndarray) -> np.ndarray:  # noqa: ANN001
     return stack.fk(qh).pos[:, h.tip_point].reshape(T, 2, 5, 3)
 
 
+FINGER_NAMES = ("thumb", "index", "middle", "ring", "little")
+
+
+def finger_reach_mm(model, skel, calibration: dict) -> np.ndarray:  # noqa: ANN001
+    """``(T, 2, 5)`` each fingertip target's distance [mm] from everything its finger can reach
+    with the hand at its target pose (:func:`h2h.retarget.workspace.fingertip_reach_mm`; the
+    targets of ``skel`` under the labels' ``calibration``; NaN where a finger has no target)."""
+    from h2h.retarget.calibration import Calibration
+    from h2h.retarget.targets import skeleton_targets
+    from h2h.retarget.workspace import fingertip_reach_mm
+
+    tg = skeleton_targets(skel.positions_m, skel.valid, model, Calibration.from_arrays(calibration))
+    return np.stack(
+        [
+            fingertip_reach_mm(hm, np.where(h.valid[..., None], h.tip, np.nan))
+            for hm, h in zip(model.hands, tg.hands, strict=True)
+        ],
+        axis=1,
+    )
+
+
+def finger_reach_stats(reach: np.ndarray, threshold_mm: float = THRESHOLDS["fingertip_mm"]) -> dict:
+    """Per finger (both hands pooled), of ``reach (T, 2, 5)`` [mm]: the fraction of hand-frames
+    whose target lies beyond the threshold from the finger's reachable set, and the best tip error
+    the finger can achieve (median, p95); the fraction of hand-frames with some finger beyond, and
+    of frames with some finger of either hand beyond: with the hands at their target poses, no
+    label of those frames can be ok (the arm may still move the hand, at the wrist's and palm's
+    expense)."""
+    with np.errstate(invalid="ignore"):
+        out_ = reach > threshold_mm  # (T, 2, 5), NaN False
+    flat = reach.reshape(-1, 5)
+    return {
+        "threshold_mm": threshold_mm,
+        "fraction_beyond_per_finger": {
+            f: round(float(out_[..., i].mean()), 4) for i, f in enumerate(FINGER_NAMES)
+        },
+        "best_tip_error_mm_median_per_finger": {
+            f: round(float(np.nanmedian(flat[:, i])), 2) for i, f in enumerate(FINGER_NAMES)
+        },
+        "best_tip_error_mm_p95_per_finger": {
+            f: round(float(np.nanpercentile(flat[:, i], 95)), 2) for i, f in enumerate(FINGER_NAMES)
+        },
+        "fraction_hand_frames_some_finger_beyond": float(out_.any(-1).mean()),
+        "fraction_frames_some_finger_beyond": float(out_.any((1, 2)).mean()),
+    }
+
+
 def bench_manipulation(model, clips: int, frames: int, fps: float, real_hand_kp=None) -> dict:  # noqa: ANN001
     """``real_hand_kp (N, 21, 3)``: a real right hand's keypoints; each clip's hands are then its
     poses (:func:`h2h.synthetic.manipulation.with_real_hands`, offset 97 frames per clip)."""
@@ -91,7 +140,7 @@ def bench_manipulation(model, clips: int, frames: int, fps: float, real_hand_kp=
     from h2h.retarget.retargeter import retarget_skeleton
     from h2h.synthetic.manipulation import synthetic_manipulation_clip, with_real_hands
 
-    per_clip, labels_list, ap_all, ap_pinch, wall = [], [], [], [], 0.0
+    per_clip, labels_list, ap_all, ap_pinch, wall, reach = [], [], [], [], 0.0, []
     for seed in range(clips):
         clip = synthetic_manipulation_clip(frames, fps, seed=1000 + seed)
         if real_hand_kp is not None:
@@ -100,6 +149,8 @@ def bench_manipulation(model, clips: int, frames: int, fps: float, real_hand_kp=
         lab = retarget_skeleton(clip.skeleton, model)
         wall += time.perf_counter() - t0
         labels_list.append(lab)
+        if real_hand_kp is not None:
+            reach.append(finger_reach_mm(model, clip.skeleton, lab.calibration))
         per_clip.append(lab.verdict["ok_fraction"])
         tips = robot_hand_tips(model, lab.q)
         for j, s in enumerate(("left", "right")):
@@ -114,7 +165,7 @@ def bench_manipulation(model, clips: int, frames: int, fps: float, real_hand_kp=
     data = "synthetic (h2h.synthetic.manipulation): human proportions, not the robot's"
     if real_hand_kp is not None:
         data += "; the hands are the real right hand of ../shared/data/dex-retargeting-hand (left: mirrored)"
-    return {
+    out = {
         "data": data,
         "clips": clips,
         "frames_per_clip": frames,
@@ -133,6 +184,9 @@ def bench_manipulation(model, clips: int, frames: int, fps: float, real_hand_kp=
         "ratio_aperture_p95_to_target": (_stats(ap_all)["p95"] or np.nan) / 10.0,
         "offline_fps": float(ok.size / wall),
     }
+    if reach:
+        out["finger_reach"] = finger_reach_stats(np.concatenate(reach))
+    return out
 
 
 def bench_object_scenes(

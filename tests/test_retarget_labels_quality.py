@@ -200,9 +200,10 @@ def test_rate_passes_take_up_the_lag_near_a_shoulder_gimbal():
 def test_a_target_just_beyond_reach_but_met_per_frame_is_rate_limited_not_reach():
     """SYNTHETIC gimbal swing (as above, sequence solve off so some frames lag) with the human's
     right thumb 30% longer in its last segment: the thumb target lies beyond the robot thumb's
-    reach in every frame, yet the hand stage meets it within 8 mm (pose2sim-single's recovered
-    thumb is like this). The frames that lag are off because of the rate bounds, not the reach:
-    their code is rate_limits (the old attribution said reach for every one of them)."""
+    reach in every frame (7.6 mm from its reachable set), yet the hand stage meets it within 8 mm
+    (pose2sim-single's recovered thumb is like this). The frames that lag are off because of the
+    rate bounds, not the reach: their code is rate_limits (the old attribution said reach for
+    every one of them)."""
     m = primeu_model()
     t = np.arange(90) / FPS
     cols = m.body_joints(1)
@@ -216,7 +217,9 @@ def test_a_target_just_beyond_reach_but_met_per_frame_is_rate_limited_not_reach(
     skel = _with_positions(skel, P)
     tg = skeleton_targets(P, skel.valid, m, estimate_calibration(P, skel.valid, m))
     causes = _cause_inputs(m, q, tg, _Stacks(m, 90))
-    assert causes.tip_out_of_reach[:, 1, 0].all()  # the thumb target is beyond reach everywhere
+    reach = causes.tip_reach_mm[:, 1, 0]  # beyond the thumb's reachable set everywhere, by less
+    assert np.all((reach > 3.0) & (reach < 15.0))  # than the threshold: not out of reach
+    assert not causes.tip_out_of_reach[:, 1, 0].any()
     lab = retarget_skeleton(skel, m, RetargetConfig(sequence=SequenceWeights(enabled=False)))
     assert np.nanmedian(lab.diagnostics["fingertip_hand_error_mm"][:, 1, 0]) < 10.0
     bad = lab.status != "ok"

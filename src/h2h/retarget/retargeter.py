@@ -72,6 +72,7 @@ from h2h.retarget.stages.arm import (
 )
 from h2h.retarget.stages.hand import (
     FINGERTIP_DEGRADED_MM,
+    ROBOT_FINGERS,
     HandWeights,
     at_position_limit,
     fill_hand_task,
@@ -85,6 +86,7 @@ from h2h.retarget.stages.neck_waist import NeckWaistWeights, fill_neck_waist_tas
 from h2h.retarget.stages.wrist import WristWeights, guarded_accept
 from h2h.retarget.targets import BodyTargets, skeleton_targets
 from h2h.retarget.task import PointTask
+from h2h.retarget.workspace import fingertip_reach_mm
 
 
 def wrist_joints(arm) -> np.ndarray:  # noqa: ANN001 - h2h.retarget.chain.Chain
@@ -943,7 +945,9 @@ REASONS: dict[str, str] = {
     "skeleton_partial": "the skeleton frame is partial, or the hips are missing (chest used as root)",
     "target_jitter": "the target itself jumps faster than human motion (recovery noise): it lies farther "
     f"than the threshold from its own {HUMAN_MOTION_BAND_HZ:g} Hz zero-phase low-pass",
-    "reach": "a target lies beyond the robot's reach and the per-frame IK misses it too",
+    "reach": "a target lies beyond the robot's reach and the per-frame IK misses it too (a fingertip "
+    "target: farther than the fingertip threshold from everything its finger can reach with the hand "
+    "at its target pose, given the finger's joint ranges and mimic rules)",
     "joint_limits": "off target with the IK solution at a joint limit",
     "solver": "off target on a reachable target, no joint at a limit (IK local minimum)",
     "rate_limits": "the IK solution is on target but moves faster than the robot's velocity/acceleration "
@@ -966,9 +970,10 @@ class _Causes(NamedTuple):
     raw: dict[str, np.ndarray]  # diagnostics of the raw IK solution (before smoothing and guard)
     at_limit: np.ndarray  # some arm joint of the raw solution is at a position limit
     wrist_out_of_reach: np.ndarray
-    tip_out_of_reach: np.ndarray  # (T, 2, 5)
+    tip_out_of_reach: np.ndarray  # (T, 2, 5) the target is beyond the finger's reachable set
     wrist_jitter: np.ndarray | None = None  # (T, 2) the target jitters beyond human motion
     tip_jitter: np.ndarray | None = None  # (T, 2) some fingertip target does
+    tip_reach_mm: np.ndarray | None = None  # (T, 2, 5) its distance from that set (NaN: not asked)
 
 
 def target_jitter_mm(
@@ -1036,12 +1041,18 @@ def _jitter(
 
 def _cause_inputs(
     model: RobotModel, q_raw: np.ndarray, tg: BodyTargets, stacks: _Stacks, frames: np.ndarray | None = None,
-    fps: float | None = None, config: RetargetConfig | None = None,
+    fps: float | None = None, config: RetargetConfig | None = None, tips_off: np.ndarray | None = None,
 ) -> _Causes:
     """The raw solution's diagnostics, its joint limits and the targets' reach. ``frames``: the
     only frames whose causes are read (the off-target ones); the raw diagnostics of the others are
     NaN (not computed: they are FK of the whole clip again). With ``fps`` and ``config`` (offline:
-    the whole clip is known), also the targets that jitter beyond human motion (:func:`_jitter`)."""
+    the whole clip is known), also the targets that jitter beyond human motion (:func:`_jitter`).
+
+    A fingertip target is out of reach where it lies farther than the fingertip threshold
+    (``config``'s, else :data:`FINGERTIP_DEGRADED_MM`) from everything its finger can reach with
+    the hand where the wrist and palm targets put it (:func:`h2h.retarget.workspace.fingertip_reach_mm`:
+    the finger's joint ranges and mimic rules), asked only of the fingertips ``tips_off (T, 2, 5)``
+    (those whose final error is over the threshold; all of ``frames`` when None)."""
     if frames is None:
         raw = compute_diagnostics(model, q_raw, tg, stacks)
     else:
@@ -1059,13 +1070,32 @@ def _cause_inputs(
     with np.errstate(invalid="ignore"):
         d = np.linalg.norm(tg.wrist - model.shoulder_pos, axis=-1)  # (T, 2)
         wrist_far = d > model.arm_length_m
-        tips = []
-        for j, hm in enumerate(model.hands):
-            base = hm.rest_keypoints[hm.kp_index[:, 0]]  # (5, 3) each finger's first chain point
-            reach = (hm.seg_len * hm.seg_valid).sum(-1)  # (5,)
-            tips.append(np.linalg.norm(tg.hands[j].tip - base, axis=-1) > reach)
+    reach = _tip_reach_mm(model, tg, frames, tips_off)
+    thr = config.fingertip_degraded_mm if config is not None else FINGERTIP_DEGRADED_MM
+    with np.errstate(invalid="ignore"):  # NaN (not asked) compares False
+        tip_far = reach > thr
     jitter = _jitter(model, tg, fps, config) if fps is not None and config is not None else (None, None)
-    return _Causes(raw, at_limit, wrist_far, np.stack(tips, 1), *jitter)
+    return _Causes(raw, at_limit, wrist_far, tip_far, *jitter, reach)
+
+
+def _tip_reach_mm(
+    model: RobotModel, tg: BodyTargets, frames: np.ndarray | None, tips_off: np.ndarray | None
+) -> np.ndarray:
+    """``(T, 2, 5)`` :func:`h2h.retarget.workspace.fingertip_reach_mm` of the fingertip targets of
+    ``frames`` (all when None) where ``tips_off`` (all where None) and the finger has a target;
+    NaN elsewhere."""
+    T = len(tg.wrist)
+    out = np.full((T, 2, 5), np.nan)
+    rows = np.arange(T) if frames is None else np.asarray(frames)
+    for j, hm in enumerate(model.hands):
+        ask = tg.hands[j].valid[rows]  # (F, 5)
+        if tips_off is not None:
+            ask = ask & tips_off[rows, j]
+        r = rows[ask.any(1)]
+        if r.size:
+            tip = np.where(ask[ask.any(1), :, None], tg.hands[j].tip[r], np.nan)  # (R, 5, 3) hand root frame
+            out[r, j] = fingertip_reach_mm(hm, tip)
+    return out
 
 
 def _off_target(diag: dict[str, np.ndarray], config: RetargetConfig) -> np.ndarray:
@@ -1076,6 +1106,12 @@ def _off_target(diag: dict[str, np.ndarray], config: RetargetConfig) -> np.ndarr
             | (diag["fingertip_error_mm"] > config.fingertip_degraded_mm).any((1, 2))
             | (diag["palm_orientation_error_deg"] > config.orientation_degraded_deg).any(1)
         )
+
+
+def _tips_off(diag: dict[str, np.ndarray], config: RetargetConfig) -> np.ndarray:
+    """``(T, 2, 5)`` the fingertips whose final error is over the threshold."""
+    with np.errstate(invalid="ignore"):  # NaN (no target) compares False
+        return diag["fingertip_error_mm"] > config.fingertip_degraded_mm
 
 
 def _cause(bad: np.ndarray, raw_bad: np.ndarray, at_limit: np.ndarray, far: np.ndarray) -> np.ndarray:
@@ -1182,8 +1218,10 @@ def _frame_status_marked(
                 status[t] = level
 
     def task(
-        mask: np.ndarray, what: str, raw_bad: np.ndarray, j: int, far: np.ndarray, jitter: np.ndarray
+        mask: np.ndarray, what: str, raw_bad: np.ndarray, j: int, far: np.ndarray, jitter: np.ndarray,
+        detail: np.ndarray,
     ) -> None:
+        """``detail (T,)``: what is out of reach, said where the cause is reach."""
         if not mask.any():
             return
         if causes is None:
@@ -1191,6 +1229,8 @@ def _frame_status_marked(
         else:
             code = _cause(mask, raw_bad, causes.at_limit[:, j], far)
         why = np.array([f"{what}: {_CAUSE_TEXT[c]}" for c in code], dtype=object)
+        named = (code == "reach") & (detail != "")
+        why[named] = f"{what}: target unreachable (" + detail[named] + ")"
         mark(mask, why, code)  # and where the target itself is recovery noise, say so too
         mark(mask & jitter, f"{what}: {_CAUSE_TEXT['target_jitter']}", "target_jitter")
 
@@ -1220,6 +1260,7 @@ def _frame_status_marked(
             j,
             w_far,
             jit[0],
+            np.full(T, "", dtype=object),
         )
         thr = config.fingertip_degraded_mm
         ft = np.fmax.reduce(diag["fingertip_error_mm"][:, j], axis=1)  # NaN-ignoring max
@@ -1232,6 +1273,7 @@ def _frame_status_marked(
             j,
             tip_far,
             jit[1],
+            _reach_detail(causes, j, ok & (ft > thr)),
         )
         thr = config.orientation_degraded_deg
         po = diag["palm_orientation_error_deg"][:, j]
@@ -1243,6 +1285,7 @@ def _frame_status_marked(
             j,
             none,
             none,
+            np.full(T, "", dtype=object),
         )
     if has_neck:  # a robot without a neck does not follow the head (RobotModel.notes)
         mark(ok & ~tg.head_valid, "head keypoints missing (holding previous)", "keypoints_missing")
@@ -1278,6 +1321,19 @@ def _frame_status_marked(
         np.array(["; ".join(r) for r in reasons], dtype=str),
         np.array([",".join(c) for c in codes], dtype=str),
     )
+
+
+def _reach_detail(causes: _Causes | None, j: int, mask: np.ndarray) -> np.ndarray:
+    """``(T,)`` per frame of ``mask``, the fingers of hand ``j`` whose targets lie beyond their
+    reach and by how much (``"index 23 mm, little 18 mm beyond the finger's reach"``), or ''."""
+    out = np.full(len(mask), "", dtype=object)
+    if causes is None or causes.tip_reach_mm is None:
+        return out
+    far = causes.tip_out_of_reach[:, j]  # (T, 5)
+    for t in np.flatnonzero(mask & far.any(1)):
+        parts = [f"{ROBOT_FINGERS[f]} {causes.tip_reach_mm[t, j, f]:.0f} mm" for f in np.flatnonzero(far[t])]
+        out[t] = f"{', '.join(parts)} beyond the finger's reach"
+    return out
 
 
 def _hold_fill(q: np.ndarray, cols: np.ndarray, valid: np.ndarray, fallback: np.ndarray) -> None:
@@ -1439,7 +1495,9 @@ def retarget_skeleton(
         diag["contact_shift_mm"] = (shift[:, _TIP_INDEX] * 1e3).reshape(T, 2, 5).astype(np.float32)
     off_mask = _off_target(diag, config)
     off = np.flatnonzero(off_mask)
-    causes = _cause_inputs(model, q_raw, tg, stacks, off, 1.0 / dt, config) if off.size else None
+    causes = None
+    if off.size:
+        causes = _cause_inputs(model, q_raw, tg, stacks, off, 1.0 / dt, config, _tips_off(diag, config))
     status, reason, codes = frame_status(
         diag, tg, skel.frame_status, config, causes, model.has_neck, off_mask
     )
@@ -1980,7 +2038,9 @@ class Retargeter:
         off = _off_target(diag, self.config)
         if off.any():
             q_raw = np.clip(q_raw, self.model.lower, self.model.upper)[None]
-            causes = _cause_inputs(self.model, q_raw, tg, self._stacks)
+            causes = _cause_inputs(
+                self.model, q_raw, tg, self._stacks, config=self.config, tips_off=_tips_off(diag, self.config)
+            )
         st, why, codes = frame_status(
             diag, tg, np.array([skeleton_status]), self.config, causes, self.model.has_neck, off
         )
