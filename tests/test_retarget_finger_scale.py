@@ -144,12 +144,24 @@ def test_human_finger_lengths_are_flexion_invariant():
     assert np.isnan(human_finger_lengths(kp)[LITTLE]) and np.isfinite(human_finger_lengths(kp)[:LITTLE]).all()
 
 
+def test_a_recording_shorter_than_the_clip_turns_round_instead_of_jumping():
+    """:func:`ping_pong`: past its last frame a recording plays backwards (no jump from its last
+    pose to its first), and every index is a frame of it."""
+    from h2h.synthetic.manipulation import ping_pong
+
+    i = ping_pong(np.arange(-3, 25), 5)
+    assert i.min() == 0 and i.max() == 4
+    assert np.all(np.abs(np.diff(i)) == 1)  # neighbours stay neighbours, turning at 0 and 4
+    assert list(ping_pong(np.arange(10), 5)) == [0, 1, 2, 3, 4, 3, 2, 1, 0, 1]
+    assert list(ping_pong(np.arange(3), 1)) == [0, 0, 0]
+
+
 def test_real_hand_poses_go_onto_the_synthetic_arms():
     """:func:`with_real_hands`: each hand keeps the synthetic wrist and palm orientation and
     takes the recorded hand's shape (in its palm frame, scaled to the synthetic palm); the left
     hand is the right one mirrored, and the clip says it is synthetic with real hands."""
     from h2h.retarget.convention import palm_frame
-    from h2h.synthetic.manipulation import SOURCE_REAL_HANDS, with_real_hands
+    from h2h.synthetic.manipulation import SOURCE_REAL_HANDS, ping_pong, with_real_hands
 
     clip = synthetic_manipulation_clip(40, 30.0, seed=1003)
     rec = synthetic_manipulation_clip(80, 30.0, seed=1004).skeleton.positions_m[:, hand_slice("right")] * 1.2
@@ -166,7 +178,7 @@ def test_real_hand_poses_go_onto_the_synthetic_arms():
         assert np.allclose(a[:, 0], b[:, 0])  # the synthetic wrist
         assert np.allclose(frame(a, side).R, frame(b, side).R, atol=1e-9)  # the synthetic palm
         local = np.einsum("tji,tkj->tki", frame(b, side).R, b - b[:, :1])
-        want = rec_local[(start + np.arange(40)) % 80] / 1.2  # recorded at 1.2x the synthetic palm
+        want = rec_local[ping_pong(start + np.arange(40), 80)] / 1.2  # recorded at 1.2x the synthetic palm
         if side == "left":
             want = want * [1.0, -1.0, 1.0]
         assert np.allclose(local, want, atol=1e-9)

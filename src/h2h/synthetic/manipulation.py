@@ -455,10 +455,24 @@ def _palm(kp: np.ndarray, side: str):  # noqa: ANN202 - convention.Frame
     return palm_frame(kp[:, 0], kp[:, 5], kp[:, 9], kp[:, 17], side)
 
 
+def ping_pong(i: np.ndarray, n: int) -> np.ndarray:
+    """Frame indices ``i`` of a recording of ``n`` frames played forwards, then backwards, and so
+    on (``0 .. n-1, n-2 .. 0, 1 ..``): consecutive indices stay neighbours, where cycling
+    (``i % n``) jumps from the last frame to the first (the dex-retargeting hand: 118 mm in one
+    frame, 3.5 m/s, a teleport no hand makes; its own largest step is 85 mm)."""
+    i = np.asarray(i, np.int64)
+    if n <= 1:
+        return np.zeros_like(i)
+    k = i % (2 * (n - 1))
+    return np.where(k < n, k, 2 * (n - 1) - k)
+
+
 def with_real_hands(clip: ManipulationClip, right_hand_kp: np.ndarray, offset: int = 0) -> ManipulationClip:
     """``clip`` with each hand's pose replaced by a real recorded one: the frames of
     ``right_hand_kp (N, 21, 3)`` (a real right hand, MediaPipe order, metres; e.g. the
-    dex-retargeting clip) from ``offset`` on (cycled), in its own palm frame, scaled to the
+    dex-retargeting clip) from ``offset`` on (played forwards and backwards, :func:`ping_pong`:
+    a clip longer than the recording turns round at its ends instead of jumping from its last
+    pose to its first), in its own palm frame, scaled to the
     synthetic hand's length (wrist -> middle MCP), put at the synthetic wrist in the synthetic
     palm's orientation. The left hand is the mirror image (``y -> -y`` in the palm frame), taken
     half the recording later. Real fingers spread, flex and oppose as people's do, which the
@@ -474,7 +488,7 @@ def with_real_hands(clip: ManipulationClip, right_hand_kp: np.ndarray, offset: i
         syn = P[:, sl]
         sf = _palm(syn, side)
         L_syn = np.median(np.linalg.norm(syn[:, 9] - syn[:, 0], axis=-1))
-        loc = local[(start + np.arange(T)) % N] * (L_syn / L_real)  # (T, 21, 3)
+        loc = local[ping_pong(start + np.arange(T), N)] * (L_syn / L_real)  # (T, 21, 3)
         if side == "left":
             loc = loc * np.array([1.0, -1.0, 1.0])  # the mirror image: a left hand
         P[:, sl] = syn[:, :1] + np.einsum("tij,tkj->tki", sf.R, loc)
