@@ -10,7 +10,9 @@ Five measurements, each printed with its target (the anchor) and the ratio to it
    (target median <= 3 mm, p95 <= 10 mm), over all frames and over pinch frames.
 1a. The clips of 1 with real hand poses: each hand is the real recorded right hand of
    ``../shared/data/dex-retargeting-hand`` (the left its mirror image) on the synthetic arm
-   (:func:`h2h.synthetic.manipulation.with_real_hands`): fingers that spread and bend as people's.
+   (:func:`h2h.synthetic.manipulation.with_real_hands`; the 621-frame recording plays forwards
+   and backwards, never jumping from its last pose to its first): fingers that spread and bend as
+   people's.
 1b. **Synthetic appliance and box manipulation by other people** (``OBJECT_SCENES``: wide
    two-handed box grabs, high reaches, reaches near full extension, hands near the torso;
    ``varied_body``: short to tall, other arm and hand proportions; human speeds), written as
