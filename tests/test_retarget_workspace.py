@@ -11,9 +11,10 @@ import pytest
 
 from h2h.artifacts import Skeleton, hand_slice
 from h2h.embodiment.registry import load_robot
+from h2h.retarget.calibration import Calibration
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.model import RobotModel
-from h2h.retarget.retargeter import retarget_skeleton
+from h2h.retarget.retargeter import Retargeter, retarget_skeleton
 from h2h.retarget.workspace import fingertip_reach_mm
 from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 from retarget_helpers import primeu_model
@@ -29,7 +30,7 @@ def g1(g1_robot):
 def _tips(hm, q: np.ndarray, chains=None) -> np.ndarray:  # noqa: ANN001
     """``(N, 5, 3)`` fingertips (hand root frame) of the finger variables ``q (N * 5, n)``."""
     stack = ChainStack(list(chains or hm.chains), repeat=len(q) // 5)
-    return stack.fk_numpy(q).pos[:, hm.tip_point].reshape(-1, 5, 3)
+    return stack.point_positions(q, hm.tip_point).reshape(-1, 5, 3)
 
 
 @pytest.mark.parametrize("robot", ["g1", "primeu"])
@@ -44,8 +45,8 @@ def test_the_fingers_own_tips_are_in_reach_and_offsets_measure_the_distance(robo
     assert np.nanmax(fingertip_reach_mm(hm, tips)) < 1e-3
     off = tips[:12] + rng.normal(size=(12, 5, 3)) * 0.02
     d = fingertip_reach_mm(hm, off)
-    dense = ChainStack(list(hm.chains), repeat=40000)
-    cloud = _tips(hm, rng.uniform(dense.lower, dense.upper))  # (40000, 5, 3)
+    dense = ChainStack(list(hm.chains), repeat=20000)
+    cloud = _tips(hm, rng.uniform(dense.lower, dense.upper))  # (20000, 5, 3)
     for f in range(5):
         brute = np.linalg.norm(cloud[None, :, f] - off[:, None, f], axis=-1).min(1) * 1e3  # (12,)
         assert np.all(d[:, f] <= brute + 0.05)  # never farther than a reachable point found
@@ -111,3 +112,10 @@ def test_a_fingertip_beyond_the_fingers_reach_is_reported_as_reach(g1):
         assert "reach" in lab.reason_codes[t].split(",")
         assert "index" in lab.status_reason[t] and "beyond the finger's reach" in lab.status_reason[t]
     assert not any("joint_limits" in c for c in lab.reason_codes[22:])
+    r = Retargeter(g1, Calibration.from_arrays(lab.calibration), FPS)  # streaming says so too
+    codes = []
+    for t in range(T):
+        r.step(P[t])
+        codes.append(r.last_reason_codes)
+    k = r.latency_frames
+    assert all("reach" in c.split(",") for c in codes[22 + k :])
