@@ -25,3 +25,35 @@ def pose2sim_calibration(root: Path):
     calib = import_calibration(root / "calibration" / "Calib.qca.txt", "qualisys")
     videos = {n: root / "videos" / f"{n}.mp4" for n in calib.names}
     return fit_image_sizes(calib, {n: (probe(p).width, probe(p).height) for n, p in videos.items()})
+
+
+def pose2sim_views(root: Path, calibration, keypoints: Path | None = None, save: Path | None = None,
+                   perception=None) -> dict:
+    """The 2D keypoints of ``pose2sim-single`` as ``h2h recover`` scores them, detected once.
+
+    ``keypoints``: a folder of ``<camera>.npz`` (``ViewKeypoints``) to read instead of detecting
+    (~3-4 CPU-minutes), e.g. one written by ``save``. Otherwise the views are detected
+    (``perception``: a ``PerceptionConfig``, default the pipeline's), the recovery runs once and the
+    second hand-detection pass adds the hands it accepts (``redetect_and_refit``, as in
+    ``recover_session``); with ``save`` those views are written there for the next run.
+    """
+    from h2h.artifacts import ViewKeypoints
+
+    if keypoints is not None:
+        return {n: ViewKeypoints.load(Path(keypoints) / f"{n}.npz") for n in calibration.names}
+    from h2h.capture.video import probe
+    from h2h.recovery.config import RecoveryConfig
+    from h2h.recovery.pipeline import detect_views, recover_from_views, redetect_and_refit
+    from h2h.recovery.redetect import video_hand_finder
+
+    paths = {n: root / "videos" / f"{n}.mp4" for n in calibration.names}
+    jobs = [(n, p, (probe(p).width, probe(p).height)) for n, p in paths.items()]
+    views = detect_views(jobs, perception, workers=2)[0]
+    config = RecoveryConfig()
+    rec = recover_from_views(views, calibration, config, evaluate=False)
+    _, views, _ = redetect_and_refit(rec, views, calibration, config, video_hand_finder(paths))
+    if save is not None:
+        Path(save).mkdir(parents=True, exist_ok=True)
+        for n, v in views.items():
+            v.save(Path(save) / f"{n}.npz")
+    return views

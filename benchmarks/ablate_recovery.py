@@ -1,17 +1,21 @@
 """Ablations of the motion recovery on pose2sim-single: what moves the leave-one-view-out error.
 
-Issue 3's real-data target is a median LOO reprojection error <= 12 px for shoulders, elbows and
+Issue 14's real-data target is a median LOO reprojection error <= 10 px for shoulders, elbows and
 wrists. This script detects the 2D keypoints of the 4 views once (default perception), then runs
 the 3D stage under one change at a time, and optionally re-detects with other perception settings.
+The views are those ``h2h recover`` scores (after its second hand-detection pass,
+``_shared.pose2sim_views``); ``--keypoints DIR`` reads them from a cache that ``--save-keypoints DIR``
+wrote, so a 3D-side row costs ~20 CPU-seconds instead of a detection.
 Every row uses the same cross-fitted LOO protocol as ``h2h recover`` (rotations refined on one
 half of the clip, scored on the other).
 
     .venv/bin/python benchmarks/ablate_recovery.py --json                 # 3D-side rows (~1.5 min)
+    .venv/bin/python benchmarks/ablate_recovery.py --json --keypoints /tmp/p2s_kp   # same, cached 2D
     .venv/bin/python benchmarks/ablate_recovery.py --json --detectors     # + static and Pose rows (~3 min)
     .venv/bin/python benchmarks/ablate_recovery.py --json --backend-model rtmpose-m.onnx  # + its row
 
 Rows: ``loo_px`` {shoulders, elbows, wrists} (median px), ``wrists_by_source`` (held-out wrists
-observed by the hand model vs the body model), and ``elbows_over_target_12px``.
+observed by the hand model vs the body model), and ``elbows_over_target_10px``.
 The default row is the pipeline as shipped. Choosing the defaults among these rows on this same
 clip is selection: the rows show how much each choice matters, not a held-out score of the best.
 """
@@ -28,9 +32,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _shared import pose2sim_calibration, shared_data  # noqa: E402
+from _shared import pose2sim_calibration, pose2sim_views, shared_data  # noqa: E402
 
-TARGET_PX = 12.0
+TARGET_PX = 10.0  # issue 14 (issue 3 had 12 px)
 
 #: 3D-side variants: RecoveryConfig overrides (name -> kwargs).
 VARIANTS_3D: dict[str, dict] = {
@@ -69,17 +73,13 @@ def run_variants(views: Mapping, calibration, variants: Mapping[str, dict]) -> d
         loo = s["loo_reprojection_px"]
         row = {"loo_px": {p: loo[p] for p in ("shoulders", "elbows", "wrists")},
                "wrists_by_source": s["loo_wrists_px_by_source"]}
-        row["elbows_over_target_12px"] = loo["elbows"] / TARGET_PX if loo["elbows"] else None
+        row["elbows_over_target_10px"] = loo["elbows"] / TARGET_PX if loo["elbows"] else None
         out[name] = row
     return out
 
 
 def _detect(root: Path, calibration, perception) -> dict:
-    from h2h.recovery.pipeline import detect_views
-
-    jobs = [(n, root / "videos" / f"{n}.mp4", tuple(calibration[n].image_size)) for n in calibration.names]
-    views, _ = detect_views(jobs, perception, workers=2)
-    return views
+    return pose2sim_views(root, calibration, perception=perception)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -88,6 +88,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--detectors", action="store_true", help="also re-detect with other perception settings")
     ap.add_argument("--backend-model", default=None,
                     help="also detect with the onnx_simcc backend and this exported RTMPose-style .onnx")
+    ap.add_argument("--keypoints", type=Path, default=None,
+                    help="read the default perception's views from DIR/<camera>.npz instead of detecting")
+    ap.add_argument("--save-keypoints", type=Path, default=None,
+                    help="save the default perception's views there")
     args = ap.parse_args(argv)
     data = shared_data()
     if data is None or not (data / "pose2sim-single").is_dir():
@@ -99,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     root = data / "pose2sim-single"
     calib = pose2sim_calibration(root)
     t0 = time.perf_counter()
-    views = _detect(root, calib, PerceptionConfig())
+    views = pose2sim_views(root, calib, args.keypoints, args.save_keypoints, PerceptionConfig())
     rows = run_variants(views, calib, VARIANTS_3D)
     if args.detectors:
         for name, kw in VARIANTS_DETECTOR.items():

@@ -34,7 +34,7 @@ def test_rows_on_a_synthetic_capture(mod):
                             {k: {**mod.VARIANTS_3D[k], "model_fit": False} for k in names})
     for row in rows.values():
         assert all(0.3 < v < 10.0 for v in row["loo_px"].values()), row  # ~2 px noise
-        assert row["elbows_over_target_12px"] == pytest.approx(row["loo_px"]["elbows"] / 12.0)
+        assert row["elbows_over_target_10px"] == pytest.approx(row["loo_px"]["elbows"] / 10.0)
     assert rows["body_model_wrists_only"]["wrists_by_source"]["hand_model"] is None
     assert rows["default"]["wrists_by_source"]["hand_model_fraction"] > 0.5
     assert rows["no_smoothing"]["loo_px"] != rows["default"]["loo_px"]
