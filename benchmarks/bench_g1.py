@@ -149,75 +149,18 @@ def bench_hand(g1, primeu, data: Path) -> dict:  # noqa: ANN001
     return out
 
 
-def hand_pose_free_worst_mm(
-    hm, tip: np.ndarray, box_m: float = 0.020, box_rad: float = float(np.radians(15.0)), rounds: int = 5,  # noqa: ANN001
-) -> np.ndarray:
-    """``(N,)`` the worst fingertip error [mm] a per-frame solve finds for the fingertip targets
-    ``tip (N, 5, 3)`` [m, hand root frame, NaN: no target] when, besides every finger (its joint
-    ranges and mimic rules), the whole hand may move rigidly about its wrist point: translation
-    within +-``box_m`` and rotation vector within +-``box_rad`` per axis (boxes around the status's
-    20 mm wrist and 15 deg palm balls, so more freedom than an ok label has). The worst error is
-    minimized by iteratively reweighted least squares (weights ~ error^6 per finger, ``rounds``
-    rounds of LM): a local solve, so it may miss a hand pose that does better."""
-    from h2h.kinematics.lie import skew, so3_exp
-    from h2h.retarget.chain import ChainStack
-    from h2h.retarget.lm import solve_lm
-
-    N, dof = tip.shape[0], hm.dof
-    ok = np.isfinite(tip).all(-1)  # (N, 5)
-    want = np.where(ok[..., None], tip, 0.0)
-    stack = ChainStack(list(hm.chains), repeat=N)
-    P, w_pt = hm.tip_point, hm.wrist_pos
-    var = hm.finger_var  # (5, nv) index into the flat hand vector, -1 padding
-    x0 = np.zeros((N, dof + 6))
-    x0[:, :dof] = np.clip(0.5 * (hm.lower + hm.upper), hm.lower, hm.upper)
-    lo = np.concatenate([hm.lower, -np.full(3, box_rad), -np.full(3, box_m)])
-    hi = np.concatenate([hm.upper, np.full(3, box_rad), np.full(3, box_m)])
-    weight = ok.astype(float)
-
-    def residual(x: np.ndarray, act: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        act = np.arange(N) if act is None else act
-        A = len(act)
-        rows = (act[:, None] * 5 + np.arange(5)).ravel()
-        fk = stack.fk_numpy(hm.unflat(x[:, :dof]).reshape(A * 5, -1), jacobian=True, rows=rows)
-        y = fk.pos[:, P].reshape(A, 5, 3)
-        Jq = fk.jac[:, P, :3].reshape(A, 5, 3, -1)  # (A, 5, 3, nv)
-        R = so3_exp(x[:, dof : dof + 3])  # (A, 3, 3)
-        v = np.einsum("aij,afj->afi", R, y - w_pt)  # (A, 5, 3)
-        sw = np.sqrt(weight[act])[..., None]  # (A, 5, 1)
-        r = sw * (w_pt + v + x[:, None, dof + 3 :] - want[act])
-        J = np.zeros((A, 5, 3, dof + 6))
-        RJ = np.einsum("aij,afjk->afik", R, Jq)
-        for f in range(5):
-            for k in np.flatnonzero(var[f] >= 0):
-                J[:, f, :, var[f, k]] = RJ[:, f, :, k]
-        J[..., dof : dof + 3] = -skew(v)  # d(R v)/d omega, exact at omega = 0
-        J[..., dof + 3 :] = np.eye(3)
-        return r.reshape(A, 15), (sw[..., None] * J).reshape(A, 15, dof + 6)
-
-    x = x0
-    for _ in range(rounds):
-        x = solve_lm(residual, x, lo, hi, iterations=25).q
-        weight = ok.astype(float)
-        e = np.linalg.norm(residual(x)[0].reshape(N, 5, 3), axis=-1)  # unweighted (weight = ok)
-        weight = ok * (np.maximum(e, 1e-4) / np.maximum(e.max(1, keepdims=True), 1e-4)) ** 6 + 1e-6 * ok
-    weight = ok.astype(float)
-    e = np.linalg.norm(residual(x)[0].reshape(N, 5, 3), axis=-1) * 1e3
-    return np.where(ok, e, 0.0).max(1)
-
-
 def bench_reach(g1, primeu, data: Path, clips: int, frames: int, fps: float) -> dict:  # noqa: ANN001
     """Issue 16's ok target on real hand poses: can the BrainCo hand meet them at all? On the real
     hand poses of bench_labels (``real_hands``: the dex-retargeting hand on the synthetic arms),
     per robot: each finger's distance from its reachable set (:func:`bench_labels.finger_reach_stats`),
-    and the worst fingertip error of a per-frame solve that also moves the hand
-    (:func:`hand_pose_free_worst_mm`): the fraction of hand-frames and of frames (both hands) it
-    keeps within 15 mm bounds what any labelling can make ok (up to the solve being local)."""
+    and where a per-frame solve that also moves the hand within the wrist and palm tolerances
+    (:func:`h2h.retarget.workspace.place_hand`) puts all five fingertips within 15 mm: the hand's
+    own part of what an ok frame needs (the arm's reach and the rate bounds come on top)."""
     from bench_labels import finger_reach_stats
     from h2h.retarget.calibration import estimate_calibration
     from h2h.retarget.hand_only import load_hand_keypoints
     from h2h.retarget.targets import skeleton_targets
-    from h2h.retarget.workspace import fingertip_reach_mm
+    from h2h.retarget.workspace import fingertip_reach_mm, place_hand
     from h2h.synthetic.manipulation import synthetic_manipulation_clip, with_real_hands
 
     kp = load_hand_keypoints(data / "dex-retargeting-hand" / "human_joint_right.pkl")
@@ -228,23 +171,24 @@ def bench_reach(g1, primeu, data: Path, clips: int, frames: int, fps: float) -> 
         "frames_per_clip": frames,
     }
     for name, m in (("g1_brainco", g1), ("primeu", primeu)):
-        reach, worst = [], []
+        reach, feasible = [], []
         for seed in range(clips):
             clip = with_real_hands(synthetic_manipulation_clip(frames, fps, seed=1000 + seed), kp, 97 * seed)
             P, valid = clip.skeleton.positions_m, clip.skeleton.valid
             tg = skeleton_targets(P, valid, m, estimate_calibration(P, valid, m))
-            for out_, fn in ((reach, fingertip_reach_mm), (worst, hand_pose_free_worst_mm)):
-                tips = [np.where(h.valid[..., None], h.tip, np.nan) for h in tg.hands]
-                out_.append(np.stack([fn(hm, t) for hm, t in zip(m.hands, tips, strict=True)], 1))
-        w = np.concatenate(worst)  # (T, 2)
+            tips = [np.where(h.valid[..., None], h.tip, np.nan) for h in tg.hands]
+            hands = list(zip(m.hands, tips, strict=True))
+            reach.append(np.stack([fingertip_reach_mm(hm, t) for hm, t in hands], 1))
+            bounds = (0.015, 0.020, np.radians(15.0))  # the status's fingertip, wrist and palm thresholds
+            placed = [place_hand(hm, t, *bounds).feasible for hm, t in hands]
+            feasible.append(np.stack(placed, 1))
+        f = np.concatenate(feasible)  # (T, 2)
         out[name] = {
             "finger_reach": finger_reach_stats(np.concatenate(reach)),
-            "hand_pose_free": {
-                "box": "hand moved rigidly about its wrist point: +-20 mm and +-15 deg per axis",
-                "worst_tip_mm_median": _med(w),
-                "worst_tip_mm_p95": _p95(w),
-                "fraction_hand_frames_all_tips_within_15mm": float(np.mean(w <= 15.0)),
-                "fraction_frames_both_hands_within_15mm": float(np.mean((w <= 15.0).all(1))),
+            "hand_placed": {
+                "hand_moves": "rigidly about its wrist point: wrist by <= 20 mm, palm turned by <= 15 deg",
+                "fraction_hand_frames_all_tips_within_15mm": float(f.mean()),
+                "fraction_frames_both_hands_within_15mm": float(f.all(1).mean()),
             },
         }
     out["target_ok_fraction"] = 0.90

@@ -11,11 +11,12 @@ import pytest
 
 from h2h.artifacts import Skeleton, hand_slice
 from h2h.embodiment.registry import load_robot
+from h2h.kinematics.lie import so3_exp
 from h2h.retarget.calibration import Calibration
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.model import RobotModel
-from h2h.retarget.retargeter import Retargeter, retarget_skeleton
-from h2h.retarget.workspace import fingertip_reach_mm
+from h2h.retarget.retargeter import RetargetConfig, Retargeter, retarget_skeleton
+from h2h.retarget.workspace import fingertip_reach_mm, place_hand
 from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 from retarget_helpers import primeu_model
 
@@ -119,3 +120,55 @@ def test_a_fingertip_beyond_the_fingers_reach_is_reported_as_reach(g1):
         codes.append(r.last_reason_codes)
     k = r.latency_frames
     assert all("reach" in c.split(",") for c in codes[22 + k :])
+
+
+def _robot_postures(hm, T: int, seed: int) -> np.ndarray:  # noqa: ANN001
+    stack = ChainStack(list(hm.chains), repeat=T)
+    return _tips(hm, np.random.default_rng(seed).uniform(stack.lower, stack.upper))
+
+
+def test_a_hand_moved_within_the_tolerances_is_placed_back_and_beyond_them_is_not(g1):
+    """Fingertips of postures the BrainCo hand has, moved rigidly about the wrist point by up to
+    15 mm and 12 deg: the fingers alone miss them (some by > 15 mm), the placement puts every tip
+    within 15 mm with the hand moved within 20 mm and 15 deg, keeping the thumb-finger distances.
+    Moved 150 mm, no placement within the wrist tolerance exists: infeasible."""
+    hm = g1.hands[1]
+    T = 40
+    y = _robot_postures(hm, T, 0)
+    rng = np.random.default_rng(1)
+    R = so3_exp(rng.uniform(-1, 1, (T, 3)) * np.radians(7.0))
+    t = rng.uniform(-1, 1, (T, 3)) * 0.0085
+    x = hm.wrist_pos + np.einsum("nij,nfj->nfi", R, y - hm.wrist_pos) + t[:, None]
+    assert (fingertip_reach_mm(hm, x) > 15.0).any()
+    pl = place_hand(hm, x, 0.015, 0.020, np.radians(15.0), aperture_tip=y)
+    assert pl.feasible.all() and np.nanmax(pl.tip_error_m) <= 0.015
+    assert np.linalg.norm(pl.wrist_shift_m, axis=1).max() <= 0.020
+    got = _tips(hm, pl.q.reshape(T * 5, -1))
+    gap = lambda p: np.linalg.norm(p[:, 1:] - p[:, :1], axis=-1)  # noqa: E731
+    assert np.abs(gap(got) - gap(y)).max() < 2e-3  # the grasp kept
+    far = place_hand(hm, y + [0.15, 0.0, 0.0], 0.015, 0.020, np.radians(15.0))
+    assert not far.feasible.any()
+
+
+def test_placing_the_hand_makes_an_unreachable_finger_spread_ok(g1):
+    """G1 robot motion as a human skeleton, the right hand's fingers shifted 32 mm sideways against
+    the palm (a spread the BrainCo fingers cannot make): with the hand at its target pose some
+    fingertips stay beyond 15 mm, and the give-way leaves a third of the frames degraded. Placing
+    the hand within the wrist and palm tolerances makes every frame ok, every wrist within 20 mm."""
+    T = 60
+    q = synthetic_robot_trajectory(g1, T, FPS, seed=5)
+    skel = synthetic_skeleton_from_robot(g1, q, FPS)
+    P = skel.positions_m.copy()
+    h = hand_slice("right").start
+    side = P[:, h + 5] - P[:, h + 17]  # index MCP - little MCP: across the palm
+    side /= np.linalg.norm(side, axis=-1, keepdims=True)
+    P[:, h + 1 : h + 21] += 0.032 * side[:, None]
+    skel = Skeleton(
+        timestamps_s=skel.timestamps_s, positions_m=P, valid=skel.valid, confidence=skel.confidence,
+        frame_status=skel.frame_status, fps=skel.fps, source="synthetic",
+    )  # fmt: skip
+    off = retarget_skeleton(skel, g1)  # the default
+    on = retarget_skeleton(skel, g1, RetargetConfig(place_hands=True))
+    assert (off.status == "ok").mean() < 0.8
+    assert (on.status == "ok").all()
+    assert np.nanmax(on.diagnostics["wrist_error_mm"]) <= 20.0

@@ -86,7 +86,7 @@ from h2h.retarget.stages.neck_waist import NeckWaistWeights, fill_neck_waist_tas
 from h2h.retarget.stages.wrist import WristWeights, guarded_accept
 from h2h.retarget.targets import BodyTargets, skeleton_targets
 from h2h.retarget.task import PointTask
-from h2h.retarget.workspace import fingertip_reach_mm
+from h2h.retarget.workspace import PLACE_MARGIN, fingertip_reach_mm, place_hand
 
 
 def wrist_joints(arm) -> np.ndarray:  # noqa: ANN001 - h2h.retarget.chain.Chain
@@ -181,6 +181,13 @@ class RetargetConfig:
         tolerance_m: a part's LM stops once its weighted residual norm is below this [m] (the
             residual rows are metres, or metre-equivalents through the weights).
         calibration: fixed human->robot calibration; ``None`` estimates it from the clip.
+        place_hands: offline, where a hand's fingers cannot reach their targets with the hand at
+            its target pose, place the whole hand within the wrist and palm thresholds so that
+            the fingertips meet theirs, the grasp aperture kept (:func:`_place_hands`). Off by
+            default: on bench_labels' G1 sets it raises real_hands ok 0.07 -> 0.23, object scenes
+            0.994 -> 0.994, appliance scenes 0.981 -> 0.996 and cuts the real_hands aperture
+            median 6.2 -> 3.8 mm, but that aperture's p95 grows 16.6 -> 18.3 mm (most placed
+            frames lose their gain again in the smoothing and rate passes; session 9).
     """
 
     hand: HandWeights = field(default_factory=HandWeights)
@@ -211,6 +218,7 @@ class RetargetConfig:
     tolerance_m: float = 5e-5
     coarse_stride: int = 4
     calibration: Calibration | None = None
+    place_hands: bool = False
 
     def thresholds(self) -> dict[str, float]:
         """The status thresholds, as stored in ``labels.npz`` (``Labels.thresholds``)."""
@@ -1450,11 +1458,7 @@ def retarget_skeleton(
             model, tg, q_init, config, stacks, config.hand.iterations, config.body_iterations, warm=False
         )
     report.stage("solve")
-    q = sol.q
-    tips = None
-    if config.give_way.enabled:  # the elbow gives way to the wrist, the palm and the fingertips
-        tips = fingertip_targets(model, tg, q, stacks) if config.give_way.tip > 0 else None
-        _give_way(model, tg, q, config, tips=tips)
+    q, tg_s, tips = _give_way_and_place(model, tg, sol.q, config, stacks)  # tg_s: the later solves aim
     q_raw = np.clip(q, model.lower, model.upper)  # before hold-fill, smoothing and the guard
     ok = tg.torso_valid & (skel.frame_status != "failed")
     for j in range(2):
@@ -1469,11 +1473,11 @@ def retarget_skeleton(
     q_smooth, extra = _make_feasible(q, 1.0 / dt, model, config)
     if config.rate_projection and config.give_way.enabled:
         for _ in range(config.give_way.rate_passes):
-            q_smooth = _recover_rate_limited(model, tg, q_smooth, 1.0 / dt, config, extra, tips)
+            q_smooth = _recover_rate_limited(model, tg_s, q_smooth, 1.0 / dt, config, extra, tips)
         if config.sequence.enabled:
-            q_smooth = _sequence_arms(model, tg, q_smooth, q, 1.0 / dt, config, extra, tips)
+            q_smooth = _sequence_arms(model, tg_s, q_smooth, q, 1.0 / dt, config, extra, tips)
             if config.sequence.fingers:
-                q_smooth = _sequence_fingers(model, tg, q_smooth, q, 1.0 / dt, config, extra)
+                q_smooth = _sequence_fingers(model, tg_s, q_smooth, q, 1.0 / dt, config, extra)
     q, lim, vel, acc = guard_clip(
         q_smooth, model.lower, model.upper, model.velocity_limit, model.acceleration_limit, dt
     )
@@ -1518,6 +1522,132 @@ def retarget_skeleton(
     )
     report.stage("status")
     return labels
+
+
+#: :func:`_place_hands` also places this many frames either side of a frame that needs it.
+PLACE_DILATE: int = 3
+#: :func:`_place_hands`' second pass stays this near the first pass smoothed over time [m^2/rad^2].
+PLACE_SMOOTH_LAM: float = 1e-5
+
+
+def _smooth_placement(pl, t: np.ndarray, sigma: float = 1.5):  # noqa: ANN001, ANN202 - a HandPlacement
+    """``pl`` (frames ``t``, sorted) smoothed over time by a Gaussian of ``sigma`` frames, each
+    run of consecutive frames on its own (a gap is not bridged)."""
+    r = int(np.ceil(3 * sigma))
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    runs = np.split(np.arange(len(t)), np.flatnonzero(np.diff(t) > 1) + 1)
+    out = []
+    for a in (pl.q, pl.rotvec, pl.wrist_shift_m):
+        flat = a.reshape(len(t), -1).copy()
+        for run in runs:
+            x = flat[run]
+            num = np.stack([np.convolve(c, k)[r : r + len(run)] for c in x.T], 1)
+            den = np.convolve(np.ones(len(run)), k)[r : r + len(run), None]
+            flat[run] = num / den
+        out.append(flat.reshape(a.shape))
+    return pl._replace(q=out[0], rotvec=out[1], wrist_shift_m=out[2])
+
+
+def _give_way_and_place(
+    model: RobotModel, tg: BodyTargets, q: np.ndarray, config: RetargetConfig, stacks: _Stacks
+) -> tuple[np.ndarray, BodyTargets, FingertipTargets | None]:
+    """The elbow gives way to the wrist, the palm and the fingertips (:func:`_give_way`, ``q``
+    in place), then, with ``config.place_hands``, :func:`_place_hands`. Returns ``q``, the targets
+    the later solves aim at, and their fingertip targets (None without fingertips in the give-way)."""
+    tips = None
+    if config.give_way.enabled:
+        tips = fingertip_targets(model, tg, q, stacks) if config.give_way.tip > 0 else None
+        _give_way(model, tg, q, config, tips=tips)
+    tg_s = tg
+    if config.place_hands:  # where the fingers cannot reach and the frame is still off target
+        q, tg_s = _place_hands(model, tg, q, config, stacks)
+        if tips is not None and tg_s is not tg:
+            tips = fingertip_targets(model, tg_s, q, stacks)
+    return q, tg_s, tips
+
+
+def _place_hands(
+    model: RobotModel, tg: BodyTargets, q: np.ndarray, config: RetargetConfig, stacks: _Stacks
+) -> tuple[np.ndarray, BodyTargets]:
+    """Where a hand's fingers miss their targets (hand frame) by more than
+    :data:`h2h.retarget.workspace.PLACE_MARGIN` of the fingertip threshold and some finger's target
+    is beyond its reach (:func:`h2h.retarget.workspace.fingertip_reach_mm`), the hand itself may
+    still put every fingertip within it by moving within the wrist and palm thresholds
+    (:func:`h2h.retarget.workspace.place_hand`, the grasp aperture kept: an under-actuated hand
+    whose fingers cannot straighten or spread as the human's). There (and :data:`PLACE_DILATE`
+    frames either side, placed in two passes, the second near the first smoothed over time) the
+    fingers take the placed postures and the arm gives way to the placed hand pose; each side
+    keeps that only where it lowers the worst of its wrist, palm and fingertip errors relative to
+    their thresholds (the status's own measures, on the original targets ``tg``).
+
+    Returns ``q (T, J)`` and the targets the later solves (give-way, rate passes, sequence) aim
+    at: ``tg`` with the placed hand's wrist, palm and fingertips where the placement was kept."""
+    tips = fingertip_targets(model, tg, q, stacks)
+    seen = tips.valid.all(-1)  # (T, 2) every finger seen, arm and palm too
+    want = np.stack([h.tip for h in tg.hands], axis=1)  # (T, 2, 5, 3) hand root frames
+    miss = np.linalg.norm(np.where(tips.valid[..., None], tips.tip_hand - want, 0.0), axis=-1)
+    cand = (miss > PLACE_MARGIN * config.fingertip_degraded_mm * 1e-3).any(-1) & seen
+    for j, hm in enumerate(model.hands):  # ... and some finger cannot reach its target at all
+        r = np.flatnonzero(cand[:, j])
+        if r.size:
+            cand[r, j] = (fingertip_reach_mm(hm, want[r, j]) > config.fingertip_degraded_mm).any(-1)
+    if not cand.any():
+        return q, tg
+    grow = np.ones(2 * PLACE_DILATE + 1)  # neighbours too, so the placement fades in and out
+    cand = np.stack([np.convolve(cand[:, j], grow, "same") > 0 for j in range(2)], 1) & seen
+    tg_placed = tg._replace(wrist=tg.wrist.copy(), hand_R=tg.hand_R.copy())
+    q_try, placed = q.copy(), cand.copy()
+    for j, hm in enumerate(model.hands):
+        r = np.flatnonzero(cand[:, j])
+        if r.size == 0:
+            continue
+        pl = _placement(hm, tg.hands[j].take(r), r, config)
+        placed[r[~pl.feasible], j] = False
+        r, R = r[pl.feasible], tg.hand_R[r[pl.feasible], j]
+        tg_placed.wrist[r, j] += np.einsum("rab,rb->ra", R, pl.wrist_shift_m[pl.feasible])
+        tg_placed.hand_R[r, j] = R @ so3_exp(pl.rotvec[pl.feasible])
+        rows = q_try[r]
+        model.set_hand_q(rows, j, pl.q[pl.feasible])  # the fingers at their placed postures
+        q_try[r] = rows
+        give_way(model, tg_placed, q_try, config, r, j)  # the arm to the placed hand
+    tips_new = fingertip_targets(model, tg, q_try, stacks)
+    q, tg_s = q.copy(), tg._replace(wrist=tg.wrist.copy(), hand_R=tg.hand_R.copy())
+    tip_s = [h.tip.copy() for h in tg.hands]
+    for j in range(2):
+        r = np.flatnonzero(placed[:, j])
+        if r.size == 0:
+            continue
+        arm, cols = ChainStack([model.body_chains[j]], repeat=r.size), model.body_joints(j)
+        old_b = np.maximum(*_badness_parts(arm, q[r][:, cols], tg, r, j, config, tips))
+        new_b = np.maximum(*_badness_parts(arm, q_try[r][:, cols], tg, r, j, config, tips_new))
+        ap = [_thumb_gap_error(x.tip_hand[r, j], tg.hands[j].aperture_tip[r]) for x in (tips, tips_new)]
+        gain = (new_b < old_b - 1e-3) & (old_b > 1.0) & (ap[1] <= ap[0] + 1e-3)  # the grasp no worse
+        take = r[gain]
+        both = np.concatenate([cols, model.hand_joints(j)])
+        q[take[:, None], both[None]] = q_try[take[:, None], both[None]]
+        tg_s.wrist[take, j], tg_s.hand_R[take, j] = tg_placed.wrist[take, j], tg_placed.hand_R[take, j]
+        tip_s[j][take] = tips_new.tip_hand[take, j]
+    return q, tg_s._replace(hands=tuple(h._replace(tip=t) for h, t in zip(tg.hands, tip_s, strict=True)))
+
+
+def _thumb_gap_error(tip: np.ndarray, want: np.ndarray) -> np.ndarray:
+    """``(F,)`` the largest thumb-finger distance error [m] of fingertips ``tip (F, 5, 3)`` against
+    those of ``want (F, 5, 3)`` (hand frame; fingers without a target ignored)."""
+    gap = lambda p: np.linalg.norm(p[:, 1:] - p[:, :1], axis=-1)  # noqa: E731 - (F, 4)
+    return np.fmax.reduce(np.abs(gap(tip) - gap(want)), axis=1)
+
+
+def _placement(hm, h, frames: np.ndarray, config: RetargetConfig):  # noqa: ANN001, ANN202
+    """:func:`h2h.retarget.workspace.place_hand` of hand ``hm``'s targets ``h`` (frames
+    ``frames``, sorted) under the status thresholds, the aperture kept: a first pass, then a second
+    one started from the first smoothed over time and kept near it (neighbours placed alike)."""
+    bounds = (
+        config.fingertip_degraded_mm * 1e-3, config.wrist_degraded_mm * 1e-3,
+        np.radians(config.orientation_degraded_deg),
+    )  # fmt: skip
+    first = place_hand(hm, h.tip, *bounds, aperture_tip=h.aperture_tip)
+    start = _smooth_placement(first, frames)
+    return place_hand(hm, h.tip, *bounds, aperture_tip=h.aperture_tip, start=start, lam=PLACE_SMOOTH_LAM)
 
 
 def _make_feasible(

@@ -16,7 +16,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from h2h.kinematics.lie import skew, so3_exp
 from h2h.retarget.chain import ChainStack
+from h2h.retarget.lm import solve_lm
 from h2h.retarget.stages.hand import HandModel
 from h2h.retarget.task import PointTask
 
@@ -85,18 +87,26 @@ def _nearest(samples: FingerSamples, x: np.ndarray, k: int) -> np.ndarray:
 def fingertip_reach_mm(hm: HandModel, tip: np.ndarray) -> np.ndarray:
     """``(N, 5)`` distance [mm] of each fingertip target ``tip (N, 5, 3)`` [m, hand root frame]
     from everything that finger can reach within its joint ranges and mimic rules: 0 where the
-    finger can put its tip on the target, NaN where the target is not finite.
+    finger can put its tip on the target, NaN where the target is not finite
+    (:func:`nearest_reachable`)."""
+    return nearest_reachable(hm, tip)[0]
+
+
+def nearest_reachable(hm: HandModel, tip: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(N, 5)`` :func:`fingertip_reach_mm` and ``(N, 5, nv)`` the finger variables whose tip is
+    nearest to each target (0 where it is not finite).
 
     The nearest :data:`SEEDS` of :func:`finger_samples`, each refined by LM on the finger alone,
     the best kept (an estimate from above of the true distance: local, but started from the
     nearest points of a dense grid)."""
     tip = np.asarray(tip, float)
+    samples = finger_samples(hm)
     out = np.full(tip.shape[:2], np.nan)
+    q_out = np.zeros(tip.shape[:2] + samples[0].q.shape[1:])
     ok = np.isfinite(tip).all(-1)  # (N, 5)
     rows = np.flatnonzero(ok.any(1))
     if rows.size == 0:
-        return out
-    samples = finger_samples(hm)
+        return out, q_out
     k = SEEDS
     want = np.repeat(tip[rows], k, axis=0).reshape(rows.size, k, 5, 3)  # (R, k, 5, 3)
     q0 = np.empty(want.shape[:3] + samples[0].q.shape[1:])  # (R, k, 5, n)
@@ -110,6 +120,139 @@ def fingertip_reach_mm(hm: HandModel, tip: np.ndarray) -> np.ndarray:
     task.t[:, 0] = want.reshape(-1, 3)
     task.w[:] = 1.0
     res = task.solve(q0.reshape(stack.B, -1), stack.lower, stack.upper, iterations=REFINE_ITERATIONS)
-    dist = np.linalg.norm(res.r, axis=-1).reshape(rows.size, k, 5).min(1) * 1e3  # the best start
-    out[rows] = np.where(ok[rows], dist, np.nan)
-    return out
+    dist = np.linalg.norm(res.r, axis=-1).reshape(rows.size, k, 5) * 1e3
+    best = dist.argmin(1)  # (R, 5) the best start per finger
+    R5 = np.arange(rows.size)[:, None], np.arange(5)[None]
+    out[rows] = np.where(ok[rows], dist[R5[0], best, R5[1]], np.nan)
+    q_best = res.q.reshape(rows.size, k, 5, -1)[R5[0], best, R5[1]]  # (R, 5, n)
+    q_out[rows] = np.where(ok[rows][..., None], q_best, 0.0)
+    return out, q_out
+
+
+class HandPlacement(NamedTuple):
+    """A hand pose near its target pose and finger postures that put every fingertip near its
+    target (:func:`place_hand`), per frame: ``feasible (N,)`` all within the bounds; ``q (N, 5,
+    nv)`` the finger variables; ``wrist_shift_m (N, 3)`` and ``rotvec (N, 3)`` the hand's rigid
+    move about its wrist point, in its target root frame (``x -> w + R(rotvec) (x - w) + shift``);
+    ``tip_error_m (N, 5)`` each fingertip's distance from its target then (NaN: no target)."""
+
+    feasible: np.ndarray
+    q: np.ndarray
+    wrist_shift_m: np.ndarray
+    rotvec: np.ndarray
+    tip_error_m: np.ndarray
+
+
+#: The placement's hinges sit at this fraction of each bound (room for the arm solve's error).
+PLACE_MARGIN: float = 0.9
+#: Weight of :func:`place_hand`'s thumb-finger distance rows (relative to the fingertip hinges).
+APERTURE_WEIGHT: float = 3.0
+#: [m/rad] the palm hinge's scale in metres (a fingertip about 0.1 m from the wrist).
+_PALM_ARM_M: float = 0.1
+
+
+def _hinge(d: np.ndarray, J: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray]:
+    """``r = max(0, 1 - bound / |d|) d`` (so ``|r| = max(0, |d| - bound)``) and its exact Jacobian,
+    for ``d (..., 3)`` with Jacobian ``J (..., 3, n)``."""
+    e = np.maximum(np.linalg.norm(d, axis=-1), 1e-12)[..., None]
+    on = e > bound
+    dTJ = np.einsum("...k,...kn->...n", d, J)
+    Jr = (1.0 - bound / e)[..., None] * J + (bound / e**3)[..., None] * d[..., None] * dTJ[..., None, :]
+    return np.where(on, (1.0 - bound / e) * d, 0.0), np.where(on[..., None], Jr, 0.0)
+
+
+def place_hand(
+    hm: HandModel, tip: np.ndarray, tip_m: float, wrist_m: float, palm_rad: float, iterations: int = 60,
+    aperture_tip: np.ndarray | None = None, aperture_weight: float = APERTURE_WEIGHT,
+    start: HandPlacement | None = None, lam: float = 0.0,
+) -> HandPlacement:
+    """Fingertip targets ``tip (N, 5, 3)`` [m, hand root frame; NaN: no target] that the fingers
+    cannot all reach with the hand at its target pose may still be met within ``tip_m`` if the
+    hand itself moves a little: its wrist point by up to ``wrist_m`` and its palm turned by up
+    to ``palm_rad`` (the status's own tolerances), the fingers within their ranges and mimic rules.
+
+    A feasibility solve per frame: LM on the hinges ``max(0, e_f - m tip_m)`` of every fingertip
+    error and ``max(0, |shift| - m wrist_m)``, ``max(0, |rotvec| - m palm_rad)`` of the hand's move
+    (``m`` = :data:`PLACE_MARGIN`; exact Jacobians), from each finger's nearest reachable posture
+    (:func:`nearest_reachable`) and the hand at its target pose, so it moves no more than it must.
+    ``feasible`` where it ends with every fingertip within ``tip_m`` and the move within the bounds.
+    Local: a frame it calls infeasible may still have a placement.
+
+    ``aperture_tip (N, 5, 3)``: the grasp is kept too (DexPilot-style): one row per finger,
+    ``aperture_weight (|p_f - p_thumb| - |a_f - a_thumb|)``, so that among the placements the
+    hinges allow it takes the one with the human's thumb-finger distances (a rigid move of the
+    hand changes no distance between its fingertips: these rows act on the fingers alone).
+
+    ``start``: start there instead (and, with ``lam`` > 0, stay near it: ``lam |x - x_start|^2``
+    over the finger variables [rad], rotation vector [rad] and shift [m]), e.g. a placement
+    smoothed over time, so that neighbouring frames are placed alike."""
+
+    tip = np.asarray(tip, float)
+    N, dof = tip.shape[0], hm.dof
+    ok = np.isfinite(tip).all(-1)  # (N, 5)
+    want = np.where(ok[..., None], tip, 0.0)
+    stack = ChainStack(list(hm.chains), repeat=max(N, 1))
+    P, w_pt, var = hm.tip_point, hm.wrist_pos, hm.finger_var
+    lo = np.concatenate([hm.lower, np.full(3, -np.pi / 2), np.full(3, -0.1)])
+    hi = np.concatenate([hm.upper, np.full(3, np.pi / 2), np.full(3, 0.1)])
+    m = PLACE_MARGIN
+
+    def errors(x: np.ndarray, act: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``d (A, 5, 3)`` fingertip minus target and ``J (A, 5, 3, dof + 6)`` its Jacobian."""
+        A = len(act)
+        rows = (act[:, None] * 5 + np.arange(5)).ravel()
+        fk = stack.fk_numpy(hm.unflat(x[:, :dof]).reshape(A * 5, -1), jacobian=True, rows=rows)
+        y = fk.pos[:, P].reshape(A, 5, 3)
+        R = so3_exp(x[:, dof : dof + 3])  # (A, 3, 3)
+        v = np.einsum("aij,afj->afi", R, y - w_pt)  # (A, 5, 3)
+        RJ = np.einsum("aij,afjk->afik", R, fk.jac[:, P, :3].reshape(A, 5, 3, -1))
+        J = np.zeros((A, 5, 3, dof + 6))
+        for f in range(5):
+            for k in np.flatnonzero(var[f] >= 0):
+                J[:, f, :, var[f, k]] = RJ[:, f, :, k]
+        J[..., dof : dof + 3] = -skew(v)  # d(R v)/d rotvec (its left Jacobian taken as I)
+        J[..., dof + 3 :] = np.eye(3)
+        return w_pt + v + x[:, None, dof + 3 :] - want[act], J
+
+    def residual(x: np.ndarray, act: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        act = np.arange(N) if act is None else act
+        A = len(act)
+        d, J = errors(x, act)
+        r_tip, J_tip = _hinge(d, J, m * tip_m)
+        r_tip, J_tip = r_tip * ok[act][..., None], J_tip * ok[act][..., None, None]
+        sel = np.zeros((2, A, 3, dof + 6))
+        sel[0, :, :, dof + 3 :] = np.eye(3)
+        sel[1, :, :, dof : dof + 3] = np.eye(3)
+        r_w, J_w = _hinge(x[:, dof + 3 :], sel[0], m * wrist_m)
+        r_p, J_p = _hinge(x[:, dof : dof + 3], sel[1], m * palm_rad)
+        r = [r_tip.reshape(A, 15), r_w, _PALM_ARM_M * r_p]
+        Jr = [J_tip.reshape(A, 15, -1), J_w, _PALM_ARM_M * J_p]
+        if gap is not None:  # thumb-finger distances: d + want = the placed fingertips
+            v = d[:, 1:] - d[:, :1] + (want[act, 1:] - want[act, :1])  # (A, 4, 3)
+            n = np.maximum(np.linalg.norm(v, axis=-1), 1e-9)  # (A, 4)
+            on = pair[act] * aperture_weight
+            r.append(on * (n - gap[act]))
+            Jr.append(on[..., None] * np.einsum("afk,afkn->afn", v / n[..., None], J[:, 1:] - J[:, :1]))
+        return np.concatenate(r, axis=1), np.concatenate(Jr, axis=1)
+
+    gap = pair = None
+    if aperture_tip is not None and aperture_weight > 0:
+        a = np.asarray(aperture_tip, float)
+        gap = np.linalg.norm(a[:, 1:] - a[:, :1], axis=-1)  # (N, 4) the human's, scaled
+        pair = (ok[:, 1:] & ok[:, :1] & np.isfinite(gap)).astype(float)
+        gap = np.where(pair > 0, gap, 0.0)
+    x0 = np.zeros((N, dof + 6))
+    if start is None:
+        x0[:, :dof] = hm.flat(nearest_reachable(hm, tip)[1])
+    else:
+        x0[:, :dof] = hm.flat(start.q)
+        x0[:, dof : dof + 3], x0[:, dof + 3 :] = start.rotvec, start.wrist_shift_m
+    x = solve_lm(residual, x0, lo, hi, lam=max(lam, 1e-10), iterations=iterations, rtol=1e-6).q if N else x0
+    e = np.where(ok, np.linalg.norm(errors(x, np.arange(N))[0], axis=-1), np.nan) if N else np.zeros((0, 5))
+    shift, rotvec = x[:, dof + 3 :], x[:, dof : dof + 3]
+    feasible = (
+        (np.where(ok, e, 0.0).max(1, initial=0.0) <= tip_m)
+        & (np.linalg.norm(shift, axis=1) <= wrist_m)
+        & (np.linalg.norm(rotvec, axis=1) <= palm_rad)
+    )
+    return HandPlacement(feasible, hm.unflat(x[:, :dof]), shift, rotvec, e)
