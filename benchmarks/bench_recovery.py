@@ -177,8 +177,10 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
     (a fresh MediaPipe pose backend with its hand stage, no segmentation, whole frames: pose +
     hands and nothing else); ``detect_view`` on the same decoded frames (tracking, crops, mask,
     detectors); then ``recover_from_views`` with the default config (articulated fit included,
-    no LOO evaluation) and the second hand-detection pass of ``recover_session`` (re-decoding the
-    views it searches, the hand landmark model, the refit: ``redetect_and_refit``). MediaPipe is
+    no LOO evaluation) and the second hand-detection pass of ``recover_session`` (the hand landmark
+    model on the first pass's crops of the missed hands, ``HandCrops``, kept by ``detect_view`` as
+    ``recover_session`` has them kept, or on re-decoded frames where it kept none; the refit:
+    ``redetect_and_refit``). MediaPipe is
     imported and one backend built and closed before timing, so neither side pays the one-off import.
     ``decode_streamed``: the same frames decoded again, each dropped at once (what a detection worker
     does); reported beside ``decode``, which also pays for holding all frames in memory.
@@ -188,6 +190,7 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
     from h2h.capture.video import VideoReader, probe
     from h2h.perception.config import PerceptionConfig
     from h2h.perception.detect import detect_view
+    from h2h.perception.hand_landmarks import HandCrops
     from h2h.perception.registry import backend_options, make_backend
     from h2h.recovery.config import RecoveryConfig
     from h2h.recovery.pipeline import DECODE_THREADS, recover_from_views, redetect_and_refit
@@ -200,6 +203,8 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
     make_backend(pcfg.backend, **bare_opts).close()  # warm-up: imports, model files
     cpu = {"decode": 0.0, "decode_streamed": 0.0, "bare_detectors": 0.0, "detect_view": 0.0, "recovery": 0.0}
     views = {}
+    config = RecoveryConfig()
+    crops = {}  # the missed hands' crops the first pass keeps for the second (as in recover_session)
     load0 = os.getloadavg()
     n_frames = 0
     for name in calib.names:
@@ -224,16 +229,20 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
         bare.close()
         cpu["bare_detectors"] += time.process_time() - t
         t = time.process_time()
-        views[name] = detect_view(iter(decoded), name, (info.width, info.height), pcfg)
+        crops[name] = HandCrops(config.redetect_crop_budget_mb)
+        views[name] = detect_view(iter(decoded), name, (info.width, info.height), pcfg,
+                                  hand_crops=crops[name])
         cpu["detect_view"] += time.process_time() - t
-    config = RecoveryConfig()
     t = time.process_time()
     rec = recover_from_views(views, calib, config, evaluate=False)
     cpu["recovery"] += time.process_time() - t
     # the second hand-detection pass of recover_session (re-decode, landmark model, refit), counted too
     t = time.process_time()
-    find = video_hand_finder({n: root / "videos" / f"{n}.mp4" for n in calib.names})
+    finder_stats: dict = {}
+    find = video_hand_finder({n: root / "videos" / f"{n}.mp4" for n in calib.names}, stats=finder_stats,
+                             crops=crops)
     rec, _, redetection = redetect_and_refit(rec, views, calib, config, find)
+    redetection.update(finder_stats)
     cpu["hand_redetection"] = time.process_time() - t
     all_s = cpu["decode"] + cpu["detect_view"] + cpu["recovery"] + cpu["hand_redetection"]
     ms = {k: 1e3 * v / n_frames for k, v in cpu.items()}
@@ -248,7 +257,8 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
         "ratio_without_hand_redetection": (all_s - cpu["hand_redetection"]) / cpu["bare_detectors"],
         "hand_redetection": {k: redetection.get(k) for k in (
             "hands_unseen", "view_frames_searched", "detections_accepted", "hands_recovered", "refitted",
-            "cpu_s_search", "cpu_s")},
+            "cpu_s_search", "cpu_s", "requests_from_crops", "frames_decoded")},
+        "hand_crops_mib_per_view": {n: c.nbytes / 2**20 for n, c in crops.items()},
         "target_ratio": 1.15,
         "model_iterations": rec.summary["model"]["iterations"] if rec.summary.get("model") else None,
         "loadavg_before_after": [load0, os.getloadavg()],
@@ -358,10 +368,10 @@ def main(argv: list[str] | None = None) -> int:
             v = real["loo_reprojection_px"].get(part)
             ratios[f"loo_{part}_over_target_10px"] = v / ANCHORS["target_loo_px_arm"] if v else None
         ratios["cpu_over_bare_detectors_stage_timers"] = real["speed_vs_bare_detectors"]["ratio"]
-    if not args.skip_real and data is not None and (data / "pose2sim-single").is_dir() and args.cpu_frames:
+    if not args.skip_real and have_p2s and args.cpu_frames:
         out["cpu_ratio"] = bench_cpu_ratio(data, args.cpu_frames)
         ratios["cpu_over_bare_detectors"] = out["cpu_ratio"]["ratio_all_over_bare_detectors"]
-    elif not args.skip_real:
+    if not args.skip_real and not have_p2s:
         out["real"] = None
         out["real_skipped_reason"] = "../shared/data/pose2sim-single not found"
     out["ratios"] = ratios

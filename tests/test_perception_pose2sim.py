@@ -151,6 +151,20 @@ def test_seed_box_selects_the_bystander_instead(cam01):
     assert track is not None and track.boxes[0].center[0] < 0.2 * W
 
 
+def test_person_finders_share_one_static_graph_with_the_same_results(cam01):
+    """The process's static-mode Pose graph keeps nothing from image to image: a finder that runs
+    after another one searched other frames finds exactly what it found first."""
+    from h2h.perception.tracking import PersonFinder
+
+    _, frames, _ = cam01
+    first, second = PersonFinder(), PersonFinder(tiles=(1, 1))
+    assert first._pose is second._pose
+    before = first.find(frames[0][2])
+    second.find(frames[-1][2])
+    second.find(frames[len(frames) // 2][2])
+    assert before and first.find(frames[0][2]) == before
+
+
 def test_save_load_and_timings(cam01, tmp_path):
     from h2h.perception import ViewKeypoints
 

@@ -181,3 +181,44 @@ def test_landmark_model_on_a_box_agrees_with_mediapipe_hands(quarter_turns):
     # a box over an empty part of the frame: either nothing, or nothing near the real hand's place
     if miss is not None:
         assert np.median(np.linalg.norm(miss[0] - ref, axis=1)) > 2 * palm_px
+
+
+def test_the_finder_on_the_first_pass_crops_finds_what_it_finds_on_the_decoded_frame():
+    """Real frame (handpose3d-stereo cam0, frame 20): a request served from a HandCrops crop gives
+    the same candidate, to the bit, as the same request on the re-decoded frame, and decodes nothing."""
+    import mediapipe as mp
+
+    from h2h.artifacts import BODY_KEYPOINTS, KEYPOINT_NAMES
+    from h2h.capture.video import decode_frames
+    from h2h.perception.hand_landmarks import HandCrops
+    from h2h.perception.mediapipe_backend import _hand_indices, _landmarks_array
+    from h2h.recovery.redetect import HandRequest, video_hand_finder
+
+    path = _shared_video("handpose3d-stereo/videos/cam0.mp4")
+    _, rgb = next(decode_frames(path, [20]))
+    H, W = rgb.shape[:2]
+    with mp.solutions.hands.Hands(static_image_mode=True, max_num_hands=1, model_complexity=1) as hands:
+        res = hands.process(rgb)
+    assert res.multi_hand_landmarks, "MediaPipe Hands found no hand on the test frame"
+    ref = _landmarks_array(res.multi_hand_landmarks[0].landmark)[_hand_indices(), :2] * [W, H]  # (21, 2) px
+    uv = np.full((len(KEYPOINT_NAMES), 2), np.nan)
+    conf = np.zeros(len(KEYPOINT_NAMES))
+    wrist, elbow = BODY_KEYPOINTS.index("left_wrist"), BODY_KEYPOINTS.index("left_elbow")
+    uv[wrist], uv[elbow] = ref[0], ref[0] + 2.0 * (ref[0] - ref[9])  # the forearm behind the palm
+    conf[[wrist, elbow]] = 0.9
+    crops = HandCrops()
+    crops.keep(20, rgb, uv, conf)  # the first pass missed this hand
+    palm_px = float(np.linalg.norm(ref[9] - ref[0]))
+    req = HandRequest(0, "cam0", 0, 20, "left", "left", ref + [3.0, -2.0], palm_px)
+    results = []
+    for kw in ({"crops": {"cam0": crops}}, {}):
+        stats: dict = {}
+        found = video_hand_finder({"cam0": path}, stats=stats, **kw)([req], lambda r, uv: True)
+        results.append((found[0], stats))
+    (a, sa), (b, sb) = results
+    assert a is not None and b is not None
+    assert sa["requests_from_crops"] == 1 and sa["frames_decoded"] == 0
+    assert sb["requests_from_crops"] == 0 and sb["frames_decoded"] > 0
+    np.testing.assert_array_equal(a.uv_px, b.uv_px)
+    np.testing.assert_array_equal(a.world_m, b.world_m)
+    assert a.score == b.score

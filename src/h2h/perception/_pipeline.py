@@ -14,6 +14,7 @@ from h2h.errors import NoPersonFoundError, PerceptionError
 from h2h.native_log import quiet_native_logs
 from h2h.perception.backend import Box
 from h2h.perception.config import Frame, PerceptionConfig, check_rgb_frame
+from h2h.perception.hand_landmarks import HandCrops
 from h2h.perception.mask import PersonMasker, mask_from_probability, reject_outside_mask
 from h2h.perception.registry import backend_options, make_backend
 from h2h.perception.tracking import DemonstratorTracker, PersonFinder, choose_demonstrator
@@ -26,6 +27,7 @@ def run_view(
     cfg: PerceptionConfig,
     timings: dict[str, float] | None = None,
     require_person: bool = True,
+    hand_crops: HandCrops | None = None,
 ) -> ViewKeypoints:
     """Run the pipeline; MediaPipe graphs are closed however it ends.
 
@@ -35,7 +37,7 @@ def run_view(
     resources: list = []
     with quiet_native_logs():
         try:
-            return _run_view(frames, camera, image_size, cfg, timings, require_person, resources)
+            return _run_view(frames, camera, image_size, cfg, timings, require_person, resources, hand_crops)
         finally:
             for r in resources:
                 r.close()
@@ -49,6 +51,7 @@ def _run_view(  # noqa: C901 - the per-frame detector loop; tracker, masker and 
     timings: dict[str, float] | None,
     require_person: bool,
     resources: list,
+    hand_crops: HandCrops | None = None,
 ) -> ViewKeypoints:
     W, H = int(image_size[0]), int(image_size[1])
     t_all = time.perf_counter()
@@ -202,6 +205,8 @@ def _run_view(  # noqa: C901 - the per-frame detector loop; tracker, masker and 
                     "most torso keypoints (shoulders, hips) fall outside the demonstrator's person mask",
                 )
             tm["mask"] += time.perf_counter() - t0
+        if hand_crops is not None:
+            hand_crops.keep(frame_index, rgb, det.uv_px, det.confidence)
         idx.append(frame_index)
         ts.append(t)
         uv.append(det.uv_px)

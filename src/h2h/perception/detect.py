@@ -21,6 +21,7 @@ from collections.abc import Iterable
 from h2h.artifacts import ViewKeypoints
 from h2h.perception._pipeline import run_view
 from h2h.perception.config import Frame, PerceptionConfig
+from h2h.perception.hand_landmarks import HandCrops
 from h2h.perception.hands_only import detect_hands_view
 
 
@@ -31,6 +32,7 @@ def detect_view(
     config: PerceptionConfig | None = None,
     timings: dict[str, float] | None = None,
     require_person: bool = True,
+    hand_crops: HandCrops | None = None,
 ) -> ViewKeypoints:
     """Detect the demonstrator's 57 keypoints in every frame of one view.
 
@@ -44,6 +46,9 @@ def detect_view(
             and ``frames``.
         require_person: raise :class:`NoPersonFoundError` when no frame has the demonstrator;
             with False such a view is returned with every status ``no_person``.
+        hand_crops: if given (body subject), filled with the image around each pose wrist whose
+            hand was not found, for the second hand pass of recovery (:mod:`h2h.recovery.redetect`),
+            which then need not decode those frames again.
 
     Returns:
         :class:`ViewKeypoints` with one row per input frame, in input order.
@@ -55,4 +60,4 @@ def detect_view(
     config = config or PerceptionConfig()
     if config.subject == "hands":
         return detect_hands_view(frames, camera, image_size, timings=timings, require_hand=require_person)
-    return run_view(frames, camera, image_size, config, timings, require_person)
+    return run_view(frames, camera, image_size, config, timings, require_person, hand_crops)

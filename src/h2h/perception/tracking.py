@@ -6,7 +6,10 @@ few overlapping tiles, greying out each person it finds so the next call finds a
 only run while acquiring the demonstrator (a few frames at the start) and to re-acquire after
 a loss, so its cost (~0.1-0.8 s CPU per frame searched) is paid rarely. The acquisition's later
 frames search the full frame and only the tiles where its first frame found somebody the full
-frame had not (pose2sim-single: 2-3 pose calls instead of 8 on the second frame).
+frame had not (pose2sim-single: 2-3 pose calls instead of 8 on the second frame). Every finder of
+a process shares one static-mode graph (:func:`static_pose_graph`): it keeps no state from image
+to image, and building a graph and its first inference cost ~0.15 s CPU, once per process instead
+of once per view.
 
 Choosing the demonstrator. People found in the acquisition frames are linked into tracks by
 box IoU. A track's score is the sum over its frames (so people seen more often count more) of
@@ -25,8 +28,9 @@ tracker asks for a re-acquisition, matched to the last accepted box.
 
 from __future__ import annotations
 
+import atexit
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -35,8 +39,43 @@ from h2h.perception.backend import Box
 from h2h.perception.mediapipe_backend import crop_resized
 
 
+_STATIC_POSE: dict[float, Any] = {}  # min_detection_confidence -> the process's static-mode graph
+
+
+def static_pose_graph(min_detection_confidence: float = 0.5):
+    """The process's MediaPipe Pose graph in static mode (model_complexity=1, no segmentation).
+
+    Static mode runs the person detector and the landmark model on each image alone (no
+    tracking, no smoothing), so one graph serves every caller in turn with the same results as a
+    fresh one; it is closed when the process exits.
+    """
+    graph = _STATIC_POSE.get(min_detection_confidence)
+    if graph is None:
+        import mediapipe as mp
+
+        with quiet_native_logs():  # MediaPipe's C++ log lines (shown with --verbose)
+            graph = mp.solutions.pose.Pose(
+                static_image_mode=True,
+                model_complexity=1,
+                enable_segmentation=False,
+                min_detection_confidence=min_detection_confidence,
+            )
+        if not _STATIC_POSE:
+            atexit.register(_close_static_pose)
+        _STATIC_POSE[min_detection_confidence] = graph
+    return graph
+
+
+def _close_static_pose() -> None:
+    while _STATIC_POSE:
+        _, graph = _STATIC_POSE.popitem()
+        with quiet_native_logs():
+            graph.close()
+
+
 class PersonFinder:
-    """All people in a frame, via MediaPipe Pose (static, model_complexity=1) on the frame and tiles.
+    """All people in a frame, via MediaPipe Pose (static, model_complexity=1) on the frame and tiles
+    (the process's shared graph, :func:`static_pose_graph`).
 
     Args:
         max_side_px: the full frame (and each tile) is downscaled to this longer side.
@@ -54,21 +93,13 @@ class PersonFinder:
         min_visibility: float = 0.5,
         min_height_px: float = 100.0,
     ):
-        import mediapipe as mp
-
         self.max_side_px = max_side_px
         self.max_people = max_people
         self.tiles = tiles
         self.min_visibility = min_visibility
         self.min_height_px = min_height_px
         self.tiles_with_people: list[int] = []
-        with quiet_native_logs():  # MediaPipe's C++ log lines (shown with --verbose)
-            self._pose = mp.solutions.pose.Pose(
-                static_image_mode=True,
-                model_complexity=1,
-                enable_segmentation=False,
-                min_detection_confidence=0.5,
-            )
+        self._pose = static_pose_graph(0.5)
 
     def _regions(self, W: int, H: int) -> list[Box]:
         rows, cols = self.tiles
@@ -126,8 +157,7 @@ class PersonFinder:
         return found
 
     def close(self) -> None:
-        with quiet_native_logs():
-            self._pose.close()
+        """Nothing to release: the graph is the process's (:func:`static_pose_graph`)."""
 
 
 def prominence(box: Box, width: int, height: int) -> float:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from h2h.artifacts import KEYPOINT_NAMES
-from h2h.errors import UnknownNameError
+from h2h.errors import ConfigError, UnknownNameError
 from h2h.recovery import temporal
 from h2h.recovery.model_fit import FitConfig
 from h2h.recovery.triangulation import DEFAULT_THRESHOLD_PX
@@ -84,6 +84,12 @@ class RecoveryConfig:
             On SYNTHETIC captures (a right hand unseen on 3 frames, 30 and 60 fps) the whole-clip
             refit moves frames farther than ~0.15 s from the new detections by <= 0.15 mm (its bone
             length update), and a 0.1 or 0.25 s window gives the same hand error on the gap.
+        redetect_crop_budget_mb: the first pass keeps, per view, up to this many MiB of the image
+            around each pose wrist whose hand it missed (:class:`h2h.perception.hand_landmarks.HandCrops`),
+            so the re-detection runs on those crops (the same landmarks) instead of decoding the frames
+            again (pose2sim-single: 14-40 MiB per view for its 100 frames, 27 of its 28 requests
+            served; decoding costs ~7 ms CPU per 1080x1920 frame, from the keyframe on). Frames past
+            the budget are decoded again; 0: keep none.
         output_fps: output rate [Hz] (None: the session's, else the ego / first exo rate).
         tolerance_s: frame-time tolerance of the alignment [s] (None: half an output period).
     """
@@ -112,6 +118,7 @@ class RecoveryConfig:
     redetect_hands: bool = True
     redetect_max_palm_error: float = 0.5
     redetect_refit_window_s: float | None = 0.2
+    redetect_crop_budget_mb: float = 128.0
     output_fps: float | None = None
     tolerance_s: float | None = None
 
@@ -121,3 +128,7 @@ class RecoveryConfig:
         for name in self.refine_keypoints:
             if name not in KEYPOINT_NAMES:
                 raise UnknownNameError("keypoint", name, KEYPOINT_NAMES)
+        if self.redetect_crop_budget_mb < 0:
+            raise ConfigError(
+                "redetect_crop_budget_mb must be >= 0 (0: decode the frames again), "
+                f"got {self.redetect_crop_budget_mb}")

@@ -64,6 +64,7 @@ from h2h.capture.video import VideoReader, probe, timestamps
 from h2h.errors import H2HError, NoPersonFoundError, RecoveryError
 from h2h.perception.config import PerceptionConfig
 from h2h.perception.detect import detect_view
+from h2h.perception.hand_landmarks import HandCrops
 from h2h.recovery import bones as bones_mod
 from h2h.recovery import temporal
 from h2h.recovery.config import RecoveryConfig
@@ -689,15 +690,17 @@ def _init_detect_worker(queue) -> None:
 
 def _detect_worker(
     args: tuple, on_frame: Callable[[str], None] | None = None
-) -> tuple[str, Any, dict[str, float]]:
+) -> tuple[str, Any, dict[str, float], HandCrops | None]:
     """Decode + detect one exo view in a worker process; errors come back as (kind, message).
 
     Each frame is counted through ``on_frame(camera)`` (in this process) or the worker's queue.
+    ``args[4]``: a budget [MiB] for the missed hands' crops (:class:`HandCrops`), or None (none kept).
     """
-    camera, path, image_size, pconfig = args
+    camera, path, image_size, pconfig, crop_budget_mb = args
     if on_frame is None and _FRAME_QUEUE is not None:
         on_frame = _FRAME_QUEUE.put
     timings: dict[str, float] = {}
+    crops = HandCrops(crop_budget_mb) if crop_budget_mb is not None else None
     try:
         t0 = time.perf_counter()
         cpu0 = time.process_time()
@@ -718,13 +721,13 @@ def _detect_worker(
                         on_frame(camera)
                     yield item
 
-        vk = detect_view(frames(), camera, image_size, pconfig, timings=timings)
+        vk = detect_view(frames(), camera, image_size, pconfig, timings=timings, hand_crops=crops)
         timings["decode"] = decode_s[0]
         timings["view_total"] = time.perf_counter() - t0
         timings["cpu_s"] = time.process_time() - cpu0  # CPU seconds of this worker (all its threads)
-        return camera, vk, timings
+        return camera, vk, timings, crops
     except H2HError as err:
-        return camera, (type(err).__name__, str(err)), timings
+        return camera, (type(err).__name__, str(err)), timings, None
 
 
 def _raise_from_worker(kind: str, message: str) -> None:
@@ -742,19 +745,24 @@ def detect_views(
     perception: PerceptionConfig | None = None,
     workers: int = 2,
     progress: Callable[[str], None] | None = None,
+    hand_crops: dict[str, HandCrops] | None = None,
+    crop_budget_mb: float = RecoveryConfig.redetect_crop_budget_mb,
 ) -> tuple[dict[str, ViewKeypoints | None], dict[str, dict[str, float]]]:
     """Decode + detect each ``(camera, video, image_size)``; views in ``workers`` processes.
 
     A view where nobody is found comes back as ``None`` (the caller records ``no_person``);
     any other error is raised in the caller as the same :class:`H2HError` subclass.
     ``progress(camera)`` is called once per decoded frame (in this process, as frames go).
+    ``hand_crops``: if given, filled per camera with the crops around the hands each view missed
+    (:class:`HandCrops`, at most ``crop_budget_mb`` MiB per view) for :func:`video_hand_finder`.
     """
     results: dict[str, ViewKeypoints | None] = {}
     timings: dict[str, dict[str, float]] = {}
-    args = [(cam, str(path), tuple(size), perception) for cam, path, size in jobs]
+    budget = crop_budget_mb if hand_crops is not None else None
+    args = [(cam, str(path), tuple(size), perception, budget) for cam, path, size in jobs]
     on_frame = progress or (lambda _cam: None)
 
-    def handle(cam: str, out: Any, tm: dict[str, float]) -> None:
+    def handle(cam: str, out: Any, tm: dict[str, float], crops: HandCrops | None) -> None:
         if isinstance(out, tuple):
             if out[0] == "NoPersonFoundError":
                 results[cam] = None
@@ -763,6 +771,8 @@ def detect_views(
         else:
             results[cam] = out
         timings[cam] = tm
+        if hand_crops is not None and crops is not None:
+            hand_crops[cam] = crops
 
     if workers <= 1 or len(args) == 1:
         for a in args:
@@ -869,8 +879,11 @@ def recover_session(
         done[0] += 1
         note("detect", min(done[0], total), total)
 
+    second_pass = config.redetect_hands and config.model_fit and config.subject == "body"
+    crops: dict[str, HandCrops] = {}
     t0 = time.perf_counter()
-    detected, timings = detect_views(to_detect, perception, workers, step) if to_detect else ({}, {})
+    detected, timings = (detect_views(to_detect, perception, workers, step, crops if second_pass else None,
+                                      config.redetect_crop_budget_mb) if to_detect else ({}, {}))
     t_detect = time.perf_counter() - t0
     for c, path, size in to_detect:
         views[c] = detected[c] if detected[c] is not None else _no_person_view(c, path, size)
@@ -881,11 +894,11 @@ def recover_session(
         offsets["ego"] = session.ego.offset_s
     note("triangulate", 0, 1)
     t1 = time.perf_counter()
-    second_pass = config.redetect_hands and config.model_fit and config.subject == "body"
     rec = recover_from_views(views, calibration, config, offsets, ego_ts, evaluate=False)
     if second_pass:
         finder_stats: dict[str, float] = {}
-        find = video_hand_finder({c: session.exo_stream(c).path for c in cams}, stats=finder_stats)
+        find = video_hand_finder({c: session.exo_stream(c).path for c in cams}, stats=finder_stats,
+                                 crops=crops)
         rec, views, report = redetect_and_refit(rec, views, calibration, config, find, offsets, ego_ts)
         report.update(finder_stats)
     t_fit = time.perf_counter() - t1  # the recovery's output is complete here; the rest is evaluation

@@ -14,7 +14,9 @@ and the temporal prior carries the palm and fingers across the gap.
 2. A finder runs a detector on each request (:func:`video_hand_finder`: the hand landmark model
    alone, :class:`h2h.perception.hand_landmarks.HandLandmarkModel`, on MediaPipe's tracking box of
    the predicted keypoints at ``box_scales``, the next box only when the last found nothing
-   acceptable) and keeps the first candidate :func:`palm_gate` accepts.
+   acceptable) and keeps the first candidate :func:`palm_gate` accepts. The image comes from the
+   first pass's crop around that view's pose wrist when it kept one that holds the boxes
+   (:class:`h2h.perception.hand_landmarks.HandCrops`), else from decoding the frame again.
 3. The gate is a reprojection test against the model: the median distance of the candidate's
    palm points (wrist, index / middle / ring / pinky MCP) from their projections must be at most
    ``max_palm_error`` palm lengths. The palm is what the model knows (the wrist from the arm,
@@ -39,7 +41,7 @@ import numpy as np
 
 from h2h.artifacts import HAND_KEYPOINTS, KEYPOINT_NAMES, ViewKeypoints, hand_slice
 from h2h.capture.video import decode_frames
-from h2h.perception.hand_landmarks import HandLandmarkModel, hand_box_from_keypoints
+from h2h.perception.hand_landmarks import HandCrops, HandLandmarkModel, hand_box_from_keypoints
 from h2h.recovery.stack import Recovery
 
 SIDES = ("left", "right")
@@ -120,9 +122,12 @@ def palm_error(req: HandRequest, uv_px: np.ndarray) -> float:
 
 
 def video_hand_finder(videos: Mapping[str, str | os.PathLike], box_scales: Sequence[float] = (2.0, 2.6),
-                      model_complexity: int = 1, stats: dict[str, float] | None = None) -> Finder:
-    """A :data:`Finder` on the exo videos: each view's requested frames decoded in one sweep, each
-    from the last keyframe before it (:func:`h2h.capture.video.decode_frames`)."""
+                      model_complexity: int = 1, stats: dict[str, float] | None = None,
+                      crops: Mapping[str, HandCrops] | None = None) -> Finder:
+    """A :data:`Finder` on the exo videos: a request is run on the first pass's crop of its frame
+    when one holds all its boxes (``crops``, per camera: :class:`h2h.perception.hand_landmarks.HandCrops`,
+    the same landmarks as on the decoded frame); each view's other requested frames are decoded in
+    one sweep, each from the last keyframe before it (:func:`h2h.capture.video.decode_frames`)."""
 
     def find(requests: Sequence[HandRequest], accept) -> list[HandCandidate | None]:
         out: list[HandCandidate | None] = [None] * len(requests)
@@ -131,35 +136,59 @@ def video_hand_finder(videos: Mapping[str, str | os.PathLike], box_scales: Seque
         cpu = {"model_load": -time.process_time(), "landmark_model": 0.0}
         model = HandLandmarkModel(model_complexity)
         cpu["model_load"] += time.process_time()
-        calls = found = 0
+        counts = {"calls": 0, "found": 0, "from_crops": 0}
         decoded = {"decoded": 0}
+
+        def run(i: int, image: np.ndarray, origins: Sequence[tuple[int, int]]) -> None:
+            t0 = time.process_time()
+            for scale, origin in zip(box_scales, origins, strict=True):
+                counts["calls"] += 1
+                hit = model.detect(image, hand_box_from_keypoints(requests[i].uv_pred_px, scale), origin)
+                if hit is None:
+                    continue
+                counts["found"] += 1
+                if accept(requests[i], hit[0]):
+                    out[i] = HandCandidate(*hit)
+                    break
+            cpu["landmark_model"] += time.process_time() - t0
+
         try:
-            for cam in sorted({r.camera for r in requests}):
-                mine = [i for i, r in enumerate(requests) if r.camera == cam]
+            to_decode = []
+            for i, r in enumerate(requests):
+                kept = _kept_region(crops, r, box_scales, model.input_px)
+                if kept is None:
+                    to_decode.append(i)
+                    continue
+                counts["from_crops"] += 1
+                run(i, kept[0], [kept[1]] * len(box_scales))
+            for cam in sorted({requests[i].camera for i in to_decode}):
+                mine = [i for i in to_decode if requests[i].camera == cam]
                 frames = sorted({requests[i].frame_index for i in mine})
                 for index, rgb in decode_frames(videos[cam], frames, counts=decoded):
-                    t0 = time.process_time()
                     for i in (i for i in mine if requests[i].frame_index == index):
-                        for scale in box_scales:
-                            calls += 1
-                            hit = model.detect(rgb, hand_box_from_keypoints(requests[i].uv_pred_px, scale))
-                            if hit is None:
-                                continue
-                            found += 1
-                            if accept(requests[i], hit[0]):
-                                out[i] = HandCandidate(*hit)
-                                break
-                    cpu["landmark_model"] += time.process_time() - t0
+                        run(i, rgb, [(0, 0)] * len(box_scales))
         finally:
             model.close()
         if stats is not None:
-            stats.update(landmark_model_calls=calls, landmark_model_hands_found=found,
-                         videos_decoded=len({r.camera for r in requests}),
+            stats.update(landmark_model_calls=counts["calls"], landmark_model_hands_found=counts["found"],
+                         requests_from_crops=counts["from_crops"],
+                         videos_decoded=len({requests[i].camera for i in to_decode}),
                          frames_decoded=decoded["decoded"],
                          cpu_s_model_load=cpu["model_load"], cpu_s_landmark_model=cpu["landmark_model"])
         return out
 
     return find
+
+
+def _kept_region(crops: Mapping[str, HandCrops] | None, r: HandRequest, box_scales: Sequence[float],
+                 input_px: int) -> tuple[np.ndarray, tuple[int, int]] | None:
+    """The first pass's crop of the request's frame and view slot, if it holds every box it tries."""
+    kept = crops.get(r.camera) if crops else None
+    if kept is None:
+        return None
+    regions = [kept.region(r.frame_index, r.slot, hand_box_from_keypoints(r.uv_pred_px, s), input_px)
+               for s in box_scales]
+    return regions[0] if all(reg is not None for reg in regions) else None
 
 
 def insert_detections(views: Mapping[str, ViewKeypoints], requests: Sequence[HandRequest],
