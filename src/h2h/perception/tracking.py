@@ -38,7 +38,6 @@ from h2h.native_log import quiet_native_logs
 from h2h.perception.backend import Box
 from h2h.perception.mediapipe_backend import crop_resized
 
-
 _STATIC_POSE: dict[float, Any] = {}  # min_detection_confidence -> the process's static-mode graph
 
 
