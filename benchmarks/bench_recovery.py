@@ -202,6 +202,7 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
     bare_opts = dict(backend_options(pcfg), segmentation=False)
     make_backend(pcfg.backend, **bare_opts).close()  # warm-up: imports, model files
     cpu = {"decode": 0.0, "decode_streamed": 0.0, "bare_detectors": 0.0, "detect_view": 0.0, "recovery": 0.0}
+    detect_wall: dict[str, float] = {}  # detect_view's own stage timers (wall s, this process)
     views = {}
     config = RecoveryConfig()
     crops = {}  # the missed hands' crops the first pass keeps for the second (as in recover_session)
@@ -230,9 +231,12 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
         cpu["bare_detectors"] += time.process_time() - t
         t = time.process_time()
         crops[name] = HandCrops(config.redetect_crop_budget_mb)
-        views[name] = detect_view(iter(decoded), name, (info.width, info.height), pcfg,
+        timings: dict[str, float] = {}
+        views[name] = detect_view(iter(decoded), name, (info.width, info.height), pcfg, timings=timings,
                                   hand_crops=crops[name])
         cpu["detect_view"] += time.process_time() - t
+        for k in ("track", "pose", "hands", "mask", "total"):
+            detect_wall[k] = detect_wall.get(k, 0.0) + timings.get(k, 0.0)
     t = time.process_time()
     rec = recover_from_views(views, calib, config, evaluate=False)
     cpu["recovery"] += time.process_time() - t
@@ -249,6 +253,9 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
     return {
         "exo_view_frames": n_frames,
         "cpu_ms_per_exo_view_frame": ms,
+        # where detect_view's time goes (wall ms per frame of its stage timers; "track" is the
+        # demonstrator acquisition, the person finder on the first frames, and the tracker)
+        "detect_view_stage_wall_ms_per_frame": {k: 1e3 * v / n_frames for k, v in detect_wall.items()},
         "ratio_all_over_bare_detectors": all_s / cpu["bare_detectors"],
         "ratio_without_recovery": (cpu["decode"] + cpu["detect_view"]) / cpu["bare_detectors"],
         # the same with the decode streamed (frames dropped after use, as the pipeline decodes)
