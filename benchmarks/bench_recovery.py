@@ -175,13 +175,15 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
     On the first ``frames`` frames of each pose2sim-single view, all in this process (so
     ``time.process_time`` counts MediaPipe's own threads): decode the frames; the bare detectors
     (a fresh MediaPipe pose backend with its hand stage, no segmentation, whole frames: pose +
-    hands and nothing else); ``detect_view`` on the same decoded frames (tracking, crops, mask,
-    detectors); then ``recover_from_views`` with the default config (articulated fit included,
-    no LOO evaluation) and the second hand-detection pass of ``recover_session`` (the hand landmark
-    model on the first pass's crops of the missed hands, ``HandCrops``, kept by ``detect_view`` as
+    hands and nothing else) and ``detect_view`` (tracking, crops, mask, detectors) on the same
+    decoded frames, interleaved frame by frame (each frame to the bare detectors, then to
+    ``detect_view``: both sides under the same load, which swings within seconds here); then
+    ``recover_from_views`` with the default config (articulated fit included, no LOO evaluation)
+    and the second hand-detection pass of ``recover_session`` (the hand landmark model on the
+    first pass's crops of the missed hands, ``HandCrops``, kept by ``detect_view`` as
     ``recover_session`` has them kept, or on re-decoded frames where it kept none; the refit:
-    ``redetect_and_refit``). MediaPipe is
-    imported and one backend built and closed before timing, so neither side pays the one-off import.
+    ``redetect_and_refit``). MediaPipe is imported and one backend built and closed before
+    timing, so neither side pays the one-off import.
     ``decode_streamed``: the same frames decoded again, each dropped at once (what a detection worker
     does); reported beside ``decode``, which also pays for holding all frames in memory.
     """
@@ -225,17 +227,28 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
         n_frames += len(decoded)
         t = time.process_time()
         bare = make_backend(pcfg.backend, **bare_opts)
-        for _i, _t, rgb in decoded:
-            bare.detect(rgb, None)
-        bare.close()
         cpu["bare_detectors"] += time.process_time() - t
+        bare_s = [0.0]
+
+        def interleaved(bare=bare, bare_s=bare_s, decoded=decoded):
+            """Each frame to the bare detectors, then to detect_view: both sides measured at the same
+            moments (the machine's load changes from second to second), on the same frames."""
+            for item in decoded:
+                t0 = time.process_time()
+                bare.detect(item[2], None)
+                bare_s[0] += time.process_time() - t0
+                yield item
+
         t = time.process_time()
         crops[name] = HandCrops(config.redetect_crop_budget_mb)
         timings: dict[str, float] = {}
-        views[name] = detect_view(iter(decoded), name, (info.width, info.height), pcfg, timings=timings,
+        views[name] = detect_view(interleaved(), name, (info.width, info.height), pcfg, timings=timings,
                                   hand_crops=crops[name])
-        cpu["detect_view"] += time.process_time() - t
-        for k in ("track", "pose", "hands", "mask", "total"):
+        cpu["detect_view"] += time.process_time() - t - bare_s[0]
+        t = time.process_time()
+        bare.close()
+        cpu["bare_detectors"] += time.process_time() - t + bare_s[0]
+        for k in ("track", "pose", "hands", "mask"):
             detect_wall[k] = detect_wall.get(k, 0.0) + timings.get(k, 0.0)
     t = time.process_time()
     rec = recover_from_views(views, calib, config, evaluate=False)
