@@ -327,3 +327,40 @@ def test_carry_points_kernel_equals_the_numpy_einsum_bit_for_bit():
     x[3, 1, 2, 0] = np.nan  # NaN propagates as in numpy
     want = origin[:, :, None] + np.einsum("tjab,tjfb->tjfa", R, x)
     assert np.array_equal(fast.carry_points(origin, R, x), want, equal_nan=True)
+
+
+def test_lm_point_out_is_the_fk_at_the_solution_bit_for_bit():
+    """``PointTask.solve(point_out=p)`` returns point ``p`` at each solution: the FK's bits (the
+    offline give-way reads the fingertips there instead of a second FK pass)."""
+    m = primeu_model()
+    stack, task, q0 = _body_task(m, np.random.default_rng(5))
+    for p in range(stack.M):
+        res = task.solve(q0, stack.lower, stack.upper, q_reg=q0, iterations=15, abs_tol=1e-12, point_out=p)
+        assert np.array_equal(res.points, stack.fk(res.q).pos[:, p])
+    assert task.solve(q0, stack.lower, stack.upper, iterations=2).points is None
+    with numpy_path():  # the reference path leaves the FK to the caller
+        assert task.solve(q0, stack.lower, stack.upper, iterations=2, point_out=0).points is None
+
+
+def test_offline_solve_tips_and_skipped_wrist_refinements_change_nothing(adversarial_clip, monkeypatch):
+    """The fine solve's fingertips (``SolveResult.tips``, from the LM and, where the grasp aperture
+    re-solved a hand, FK) equal the FK of its hand joints, and refining only the arms whose wrist
+    stage residual is above a quarter of the LM tolerance gives the same ``q`` and decisions as
+    refining every arm (the others would take no step and be refused)."""
+    from h2h.retarget import retargeter as rt
+
+    m, tg, T = _clip_targets(adversarial_clip)
+    cfg = RetargetConfig()
+    q0 = np.tile(m.home, (T, 1))
+    sol = rt.solve_stages(m, tg, q0, cfg, _Stacks(m, T), 20, 25, warm=False)
+    assert sol.tips is not None
+    assert np.array_equal(sol.tips, fingertip_targets(m, tg, sol.q, _Stacks(m, T)).tip_hand)
+    E = []
+    real = rt._wrist_stage_residual
+    monkeypatch.setattr(rt, "_wrist_stage_residual", lambda r, c: E.append(real(r, c)) or E[-1])
+    skipped = rt.solve_stages(m, tg, q0, cfg, _Stacks(m, T), 20, 25, warm=False)
+    monkeypatch.setattr(rt, "_wrist_stage_residual", lambda r, c: None)
+    every = rt.solve_stages(m, tg, q0, cfg, _Stacks(m, T), 20, 25, warm=False)
+    assert np.array_equal(skipped.q, every.q) and np.array_equal(skipped.wrist_accepted, every.wrist_accepted)
+    low = E[0] <= 0.25 * cfg.tolerance_m**2
+    assert low.any() and not low.all()  # both branches ran

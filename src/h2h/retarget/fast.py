@@ -359,7 +359,7 @@ def lm_verdict(cost, cost_try, rr, rr_t, step, mu, tol, rtol, abs_tol):  # noqa:
 @njit(cache=True)
 def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would cost in the hot path
     q_init, lower, upper, q_reg, lam, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_ori, R_t,
-    free, mu0, iterations, tol, abs_tol, rtol, start_from, nvar, njoint,
+    free, mu0, iterations, tol, abs_tol, rtol, start_from, nvar, njoint, point_out,
 ):  # noqa: ANN001, ANN201
     # fmt: on
     """Projected LM (see module docstring) for ``B`` point-task problems, one at a time, in order.
@@ -369,7 +369,12 @@ def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would
     ``nvar, njoint (C,)``: each chain's own variable and internal joint counts (a stack pads
     shorter chains with identity joints and fixed ``[0, 0]`` variables).
 
-    Returns ``q (B, n)``, ``cost (B,)``, ``r (B, m)``, ``cost0 (B,)``, ``ran (B,)`` iterations.
+    ``point_out``: a point index whose position at each solution is returned too (``-1``: none):
+    the ``pos[:, point_out]`` of :func:`fk_points` at ``q``, bit for bit (the same products), so a
+    caller that needs the point there need not evaluate the FK again.
+
+    Returns ``q (B, n)``, ``cost (B,)``, ``r (B, m)``, ``cost0 (B,)``, ``ran (B,)`` iterations and
+    ``points (B, 3)`` (``(0, 3)`` when ``point_out < 0``).
 
     The one LM definition: the offline stages and :func:`stream_frame_kernel` both call it. The
     iteration is written out here, in the loop over problems, on purpose: as a separate kernel
@@ -387,6 +392,7 @@ def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would
     cost_out = np.empty(B)
     cost0_out = np.empty(B)
     ran = np.zeros(B, np.int64)
+    pts = np.empty((B if point_out >= 0 else 0, 3))
     F = np.empty((T0.shape[1] + 1, 4, 4))
     P = np.empty((M, 4, 4))
     F2 = np.empty((T0.shape[1] + 1, 4, 4))
@@ -489,7 +495,10 @@ def lm_point_task(  # noqa: C901 - numba kernel: one flat loop nest, calls would
         cost_out[b] = cost
         q_out[b] = q
         r_out[b] = r
-    return q_out, cost_out, r_out, cost0_out, ran
+        if point_out >= 0:  # P holds the point poses at q (swapped in with every accepted step)
+            for a in range(3):
+                pts[b, a] = P[point_out, a, 3]
+    return q_out, cost_out, r_out, cost0_out, ran, pts
 
 
 @njit(cache=True)
@@ -698,9 +707,9 @@ def stream_frame_kernel(  # noqa: C901 - numba kernel: one flat loop nest, calls
     for c in range(B):
         for k in range(W):
             q0[c, k] = q_init[all_index[c, k]] if all_valid[c, k] else 0.0
-    qa, _, r_all, _, _ = lm_point_task(
+    qa, _, r_all, _, _, _ = lm_point_task(
         q0, lower, upper, q0, lam, T0, T1, T2, zl, link, Tp, jv, jm, jo, Cm, t, w, ori, w_ori, R_t,
-        free, mu0, iterations, tol, abs_tol, rtol, np.full(B, -1, np.int64), nvar, njoint,
+        free, mu0, iterations, tol, abs_tol, rtol, np.full(B, -1, np.int64), nvar, njoint, -1,
     )  # fmt: skip
     r_arm = r_all[10:12]
     out = q_init.copy().reshape(1, -1)
@@ -1157,15 +1166,15 @@ def diagnostics_kernel(  # noqa: C901 - numba kernel: one flat loop nest, calls 
             in_torso = arm_valid[t, j] and palm_valid[t, j]
             for f in range(5):
                 c = 5 * j + f
-                for k in range(nh):
-                    ik = hand_index[j, nh * f + k]
-                    qh[k] = q[t, ik] if ik >= 0 else 0.0
-                _chain_fk(c, qh, hT0, hT1, hT2, hjv, hjm, hjo, Fh)
-                _points(c, Fh, hlink, hTp, Ph)
                 if not tip_v[t, j, f]:
                     tip[t, j, f] = nan
                     tip_torso[t, j, f] = nan
                     continue
+                for k in range(nh):
+                    ik = hand_index[j, nh * f + k]
+                    qh[k] = q[t, ik] if ik >= 0 else 0.0
+                _chain_fk(c, qh, hT0, hT1, hT2, hjv, hjm, hjo, Fh)
+                _point_positions(c, Fh, hlink, hTp, Ph, -1)  # the positions only (as _points)
                 d = 0.0
                 for e in range(3):
                     d += (Ph[tip_point, e, 3] - tip_t[t, j, f, e]) ** 2

@@ -29,13 +29,15 @@ from h2h.kinematics.lie import so3_left_jacobian_inv, so3_log
 
 class LMResult(NamedTuple):
     """``q (B, n)`` solution, ``cost (B,)`` final objective, ``r (B, m)`` final residual,
-    ``iterations`` run, ``cost0 (B,)`` objective at the start point."""
+    ``iterations`` run, ``cost0 (B,)`` objective at the start point; ``points (B, 3)`` a point's
+    position at the solution where the solver was asked for it (else None)."""
 
     q: np.ndarray
     cost: np.ndarray
     r: np.ndarray
     iterations: int
     cost0: np.ndarray
+    points: np.ndarray | None = None
 
 
 def solve_lm(

@@ -268,10 +268,13 @@ class _Stacks:
 
 
 class SolveResult(NamedTuple):
-    """``q (T, J)`` raw stage solution (before smoothing/guard) and ``wrist_accepted (T, 2)``."""
+    """``q (T, J)`` raw stage solution (before smoothing/guard) and ``wrist_accepted (T, 2)``;
+    ``tips (T, 2, 5, 3)`` the robot fingertips at ``q``'s hand joints (hand frames) where the
+    solve had them (:func:`fingertip_targets` uses them), else None."""
 
     q: np.ndarray
     wrist_accepted: np.ndarray
+    tips: np.ndarray | None = None
 
 
 def solve_stages(
@@ -328,17 +331,27 @@ def solve_stages(
         lam=config.hand.lam,
         iterations=hand_iterations,
         abs_tol=config.tolerance_m**2,
+        point_out=model.hands[0].tip_point if refine else None,  # the fingertips, for the give-way
     )
     qh = res.q.reshape(T, 2, 5, nv)
+    tips = None if res.points is None else res.points.reshape(T, 2, 5, 3)
     if aperture and config.hand.aperture > 0:  # the grasp aperture where the fingertips miss
         w_tip = max(config.hand.tip, 1e-12)
         tip = (task.t[:, 0] + res.r[:, :3] / w_tip).reshape(T, 2, 5, 3)  # p = y + r / w on the tip row
         q0h = q0.reshape(T, 2, 5, nv)
+        q_plain = qh.copy() if tips is not None else None
         for j in range(2):
             qh[:, j] = keep_aperture(
                 model.hands[j], tg.hands[j], qh[:, j], tip[:, j], q0h[:, j], config.hand,
                 config.fingertip_degraded_mm * 1e-3,
             )  # fmt: skip
+        if tips is not None:  # the re-solved frames' fingertips: FK at their new joints
+            redo = np.flatnonzero((qh != q_plain).any(axis=(1, 2, 3)))
+            if len(redo):
+                st = ChainStack(stacks.hand.chains, repeat=len(redo))
+                tips[redo] = st.point_positions(qh[redo].reshape(-1, nv), model.hands[0].tip_point).reshape(
+                    len(redo), 2, 5, 3
+                )
     for j in range(2):
         model.set_hand_q(q, j, qh[:, j])
     # --- 2 + 4. arms, neck and waist (independent problems, one batched solve) ----------------
@@ -383,7 +396,19 @@ def solve_stages(
         abs_tol=config.tolerance_m**2,
     )
     qb = res.q.reshape(T, 4, nb)
-    return _refine_wrists(model, tg, q, qb, config, stacks, skip=not refine)
+    E = _wrist_stage_residual(res.r.reshape(T, 4, -1)[:, :2], config) if refine else None
+    return _refine_wrists(model, tg, q, qb, config, stacks, skip=not refine, E=E)._replace(tips=tips)
+
+
+def _wrist_stage_residual(r_arm: np.ndarray, config: RetargetConfig) -> np.ndarray | None:
+    """``(T, 2)`` the wrist stage's residual ``E`` (:mod:`h2h.retarget.stages.wrist`) at the arm
+    solution, from the arm task's residual rows ``r_arm (T, 2, 9)`` (wrist, elbow, orientation)
+    reweighted to the wrist stage's weights; ``None`` where a weight is 0 (no reweighting)."""
+    aw = config.arm
+    if aw.wrist <= 0 or aw.palm <= 0:
+        return None
+    kw, ko = config.wrist.wrist / aw.wrist, config.wrist.palm / aw.palm
+    return kw**2 * np.sum(r_arm[..., :3] ** 2, -1) + ko**2 * np.sum(r_arm[..., -3:] ** 2, -1)
 
 
 def _solve_fused(
@@ -503,12 +528,16 @@ def _refine_wrists(
     config: RetargetConfig,
     stacks: _Stacks,
     skip: bool = False,
+    E: np.ndarray | None = None,
 ) -> SolveResult:
     """Stage 3 (guarded wrist refinement) and writing the body chains back into ``q``.
 
     ``skip``: every arm's stage residual is already below the LM tolerance, so the refinement
     would stop at once and keep the baseline, or the caller does not refine (the offline coarse
     seed pass); it is then not run (decisions: not accepted).
+    ``E (T, 2)``: the wrist stage residual at the arm solution (:func:`_wrist_stage_residual`)
+    when known: the arms whose ``E`` is below a quarter of the LM tolerance are not refined (the
+    refinement would start at its tolerance, take no step and be refused: the same result).
     """
     T = stacks.T
     idx = model.body_index
@@ -530,21 +559,46 @@ def _refine_wrists(
     wtask.R_target[ar] = tg.hand_R
     na = stacks.arms.n
     q_arm = qb[:, :2, :na].reshape(T * 2, na)
-    ref = wtask.solve(
-        q_arm,
-        stacks.arms.lower,
-        stacks.arms.upper,
-        q_reg=q_arm,
-        lam=config.arm.lam,
-        iterations=config.wrist.iterations,
-        abs_tol=config.tolerance_m**2,
-    )
-    q_arm, accepted = guarded_accept(q_arm, ref.q, ref.cost0, ref.cost, config.wrist.eps)
+    tol = config.tolerance_m**2
+    run = None if E is None else np.asarray(E).reshape(T * 2) > 0.25 * tol  # (T * 2,)
+    same = all(ChainStack([a]).n == na and ChainStack([a]).M == stacks.arms.M for a in model.body_chains[:2])
+    if run is None or run.all() or not same:  # (arms of unequal widths: one padded stack)
+        ref = wtask.solve(
+            q_arm, stacks.arms.lower, stacks.arms.upper, q_reg=q_arm, lam=config.arm.lam,
+            iterations=config.wrist.iterations, abs_tol=tol,
+        )  # fmt: skip
+        q_arm, accepted = guarded_accept(q_arm, ref.q, ref.cost0, ref.cost, config.wrist.eps)
+    else:
+        q_arm, accepted = _refine_rows(model, wtask, q_arm, np.flatnonzero(run), config)
     qb[:, :2, :na] = q_arm.reshape(T, 2, na)
     for b in range(4):
         n = int((idx[b] >= 0).sum())
         q[:, idx[b, :n]] = qb[:, b, :n]
     return SolveResult(q, accepted.reshape(T, 2) & tg.palm_valid)
+
+
+def _refine_rows(
+    model: RobotModel, wtask: PointTask, q_arm: np.ndarray, rows: np.ndarray, config: RetargetConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """The wrist refinement of :func:`_refine_wrists` on the arm problems ``rows`` of ``wtask``
+    only (stack element ``b`` is arm ``b % 2``), each arm's rows one single-chain solve (each LM
+    problem is solved on its own: the same result as in the full stack). Returns ``q_arm (2T, n)``
+    with the accepted refinements and ``accepted (2T,)``."""
+    out, accepted = q_arm.copy(), np.zeros(len(q_arm), bool)
+    for j in range(2):
+        b = rows[rows % 2 == j]
+        if not len(b):
+            continue
+        stack = ChainStack([model.body_chains[j]], repeat=len(b))
+        sub = PointTask(
+            stack, wtask.C[b], wtask.t[b], wtask.w[b], HAND, wtask.w_ori[b], wtask.R_target[b], wtask.free[b]
+        )
+        ref = sub.solve(
+            q_arm[b], stack.lower, stack.upper, q_reg=q_arm[b], lam=config.arm.lam,
+            iterations=config.wrist.iterations, abs_tol=config.tolerance_m**2,
+        )  # fmt: skip
+        out[b], accepted[b] = guarded_accept(q_arm[b], ref.q, ref.cost0, ref.cost, config.wrist.eps)
+    return out, accepted
 
 
 def give_way(
@@ -702,13 +756,17 @@ def _tip_badness(
     return np.where(tips.valid[t, j], err, 0.0).max(axis=1)
 
 
-def fingertip_targets(model: RobotModel, tg: BodyTargets, q: np.ndarray, stacks: _Stacks) -> FingertipTargets:
+def fingertip_targets(
+    model: RobotModel, tg: BodyTargets, q: np.ndarray, stacks: _Stacks, tips: np.ndarray | None = None
+) -> FingertipTargets:
     """The robot's fingertips at ``q``'s hand joints, in their hand frames, and their torso-frame
     targets (the hand-frame targets carried by the wrist and palm targets, as the status measures
-    them in :func:`compute_diagnostics`)."""
+    them in :func:`compute_diagnostics`). ``tips (T, 2, 5, 3)``: the fingertips at ``q`` when the
+    solve already has them (:attr:`SolveResult.tips`, the same values), else FK."""
     T = q.shape[0]
-    qh = np.stack([model.hand_q(q, j) for j in range(2)], axis=1).reshape(T * 10, -1)
-    tips = stacks.hand.point_positions(qh, model.hands[0].tip_point).reshape(T, 2, 5, 3)
+    if tips is None:
+        qh = np.stack([model.hand_q(q, j) for j in range(2)], axis=1).reshape(T * 10, -1)
+        tips = stacks.hand.point_positions(qh, model.hands[0].tip_point).reshape(T, 2, 5, 3)
     want, valid = fingertip_targets_torso(model, tg)
     return FingertipTargets(tips, np.where(valid[..., None], want, 0.0), valid)
 
@@ -1397,7 +1455,7 @@ def retarget_skeleton(
     q = sol.q
     tips = None
     if config.give_way.enabled:  # the elbow gives way to the wrist, the palm and the fingertips
-        tips = fingertip_targets(model, tg, q, stacks) if config.give_way.tip > 0 else None
+        tips = fingertip_targets(model, tg, q, stacks, sol.tips) if config.give_way.tip > 0 else None
         _give_way(model, tg, q, config, tips=tips)
     q_raw = np.clip(q, model.lower, model.upper)  # before hold-fill, smoothing and the guard
     ok = tg.torso_valid & (skel.frame_status != "failed")
@@ -1611,6 +1669,17 @@ def _finger_columns(model: RobotModel, j: int, f: int) -> np.ndarray | None:
     return idx if n and (idx >= 0).all() else None
 
 
+def _fingers_moved(model: RobotModel, moved: np.ndarray) -> bool:
+    """Whether ``moved (T, J)`` marks some frame of some finger's action columns
+    (:func:`_finger_columns`): where none is, :func:`_sequence_fingers` has no window."""
+    for j, hm in enumerate(model.hands):
+        for f in range(len(hm.chains)):
+            cols = _finger_columns(model, j, f)
+            if cols is not None and moved[:, cols].any():
+                return True
+    return False
+
+
 def _tip_miss(task: PointTask, qf: np.ndarray, tip_point: int, want: np.ndarray) -> np.ndarray:
     """``(L,)`` distance [m] of a finger's tip at ``qf (L, n)`` from ``want (L, 3)`` (hand frame)."""
     return np.linalg.norm(task.stack.fk(qf).pos[:, tip_point] - want, axis=-1)
@@ -1634,6 +1703,8 @@ def _sequence_fingers(
     projection runs again after (the guard stays the guarantee)."""
     sw = config.sequence
     moved = extra["feasibility_correction_rad"] > 1e-3  # (T, J)
+    if not _fingers_moved(model, moved):
+        return q  # the projection moved no finger joint: no window, nothing to set up
     pad = max(int(round(sw.pad_s * fps)), 3)
     thr_m = config.fingertip_degraded_mm * 1e-3
     robust = sw.robust * config.hand.tip * thr_m

@@ -104,6 +104,7 @@ class PointTask:
         rtol: float = 1e-3,
         numpy: bool = False,
         start_from: np.ndarray | None = None,
+        point_out: int | None = None,
     ) -> LMResult:
         """:func:`h2h.retarget.lm.solve_lm` of :meth:`residual` (same arguments and result).
 
@@ -111,6 +112,9 @@ class PointTask:
         ``start_from[b] < b`` where that is ``>= 0`` (a sequential warm start along a clip: each
         frame from the frame before), else from ``q_init[b]``. ``numpy=True`` (or
         :func:`h2h.retarget.fast.set_enabled` off) forces the reference path.
+        ``point_out``: the compiled path also returns that point's position at each solution
+        (``LMResult.points (B, 3)``, the FK's values bit for bit); the reference path leaves
+        ``points`` None (the caller evaluates the FK).
         """
         if numpy or not fast.enabled():
             if start_from is not None:
@@ -134,16 +138,17 @@ class PointTask:
         w_ori = np.zeros(B) if self.w_ori is None else f8(self.w_ori, (B,))
         R_t = np.zeros((B, 3, 3)) if self.R_target is None else f8(self.R_target, (B, 3, 3))
         free = np.ones((B, n)) if self.free is None else f8(self.free, (B, n))
-        q, cost, r, cost0, ran = fast.lm_point_task(
+        q, cost, r, cost0, ran, pts = fast.lm_point_task(
             q_init, lo, hi, q_reg, f8(lam, (B,)),
             st.chain_T0, st.chain_T1, st.chain_T2, st.chain_z, st.chain_link, st.chain_T_point,
             st.chain_var, st.chain_mult, st.chain_off,
             f8(self.C, self.C.shape), f8(self.t, self.t.shape), f8(self.w, self.w.shape),
             ori, w_ori, R_t, free, float(mu0), int(iterations), float(tol), float(abs_tol), float(rtol),
             _start_from(start_from, B), st.chain_nvar, st.chain_njoint,
+            -1 if point_out is None else int(point_out),
         )  # fmt: skip
         it = min(int(ran.max(initial=0)) + 1, int(iterations))
-        return LMResult(q, cost, r, it, cost0)
+        return LMResult(q, cost, r, it, cost0, None if point_out is None else pts)
 
     def _solve_chained_numpy(
         self, q_init, lower, upper, q_reg, lam, mu0, iterations, tol, abs_tol, rtol, start_from

@@ -112,19 +112,27 @@ def fill_arm_task(
 _SEED_AXES = np.array([[0, 1, 0], [1, 0, 0], [0, 0, 1], [0, 1, 0], [0, 0, 1], [1, 0, 0], [0, 1, 0]], float)
 
 
+def _rot(a: np.ndarray, axis: int) -> np.ndarray:
+    """``(..., 3, 3)`` rotations by angles ``a (...)`` about coordinate axis ``axis`` (0 x, 1 y,
+    2 z): ``[[c, -s], [s, c]]`` on the other two axes in cyclic order, 1 on ``axis``."""
+    c, s = np.cos(a), np.sin(a)
+    i, k = (axis + 1) % 3, (axis + 2) % 3
+    R = np.zeros(np.shape(a) + (3, 3))
+    R[..., axis, axis] = 1.0
+    R[..., i, i], R[..., i, k], R[..., k, i], R[..., k, k] = c, -s, s, c
+    return R
+
+
 def _rx(a: np.ndarray) -> np.ndarray:
-    c, s, o, z = np.cos(a), np.sin(a), np.ones_like(a), np.zeros_like(a)
-    return np.stack([np.stack([o, z, z], -1), np.stack([z, c, -s], -1), np.stack([z, s, c], -1)], -2)
+    return _rot(a, 0)
 
 
 def _ry(a: np.ndarray) -> np.ndarray:
-    c, s, o, z = np.cos(a), np.sin(a), np.ones_like(a), np.zeros_like(a)
-    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)
+    return _rot(a, 1)
 
 
 def _rz(a: np.ndarray) -> np.ndarray:
-    c, s, o, z = np.cos(a), np.sin(a), np.ones_like(a), np.zeros_like(a)
-    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+    return _rot(a, 2)
 
 
 @njit(cache=True)
