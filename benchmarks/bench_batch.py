@@ -8,7 +8,9 @@ Parts (``--part``, default all):
   the single-worker run; target ratio >= 1.7 in video frames per second of wall time.
 - ``importers``: SYNTHETIC EgoDex / SMPL-X episodes without video through import -> recover
   (skeleton copy) -> retarget on one worker; frames per second per core from source to labels
-  (target >= 3000), and separately the export stage with ego-video re-encoding (EgoDex
+  (target >= 3000: the tasks' CPU, ``fps_per_cpu_second``; and their wall x declared CPUs,
+  ``fps_per_core``), beside the measured batch as a whole (``whole_batch``: the driver's and Ray's
+  daemons' CPU too), and separately the export stage with ego-video re-encoding (EgoDex
   episodes with a SYNTHETIC 1080p ego video, re-encoded at ``--image-size``).
 - ``mixed``: >= 20 sessions mixing SYNTHETIC video sessions, importer fixtures, DexYCB and
   pose2sim-single, 2 broken on purpose; checks that every good session is in the merged
@@ -16,7 +18,10 @@ Parts (``--part``, default all):
   ``scripts/check_lerobot_compat.sh`` when its lerobot 0.6.1 venv exists) on the merged dataset.
 
 Usage: ``python benchmarks/bench_batch.py [--part speedup|importers|mixed] [--json] [--small]``;
-A/B of the Ray task grouping: ``--part speedup --grouping session,step --rounds 2``.
+A/B of the Ray task grouping: ``--part speedup --grouping session,step --rounds 2``; interleaved
+rounds within a time budget: ``--part speedup --rounds 3 --frames 16 --budget-s 420``
+(``median_ratio``, ``ratios_all_rounds``; per round ``cores_used``, load average and ceilings
+in ``ab``).
 """
 
 from __future__ import annotations
@@ -109,40 +114,87 @@ def _rate(report: dict, kind: str, steps: tuple[str, ...]) -> dict:
 
 
 class RayProcessCPU:
-    """CPU seconds of this machine's Ray processes while a run lasts, by name (``gcs_server``,
-    ``raylet``, ``dashboard.py``, ``ray::DashboardAgent``, ..., ``task workers``): ``/proc`` is read
-    every ``period_s`` and each process's last reading is kept (a process that exits between two
-    readings loses at most ``period_s`` of its CPU); processes that were running before (another
-cluster on the machine) are left out. Linux only (empty elsewhere)."""
+    """CPU seconds that this process's Ray cluster used while a run lasted, by process name
+    (``gcs_server``, ``raylet``, ``dashboard.py``, ``ray::DashboardAgent``, ..., ``task workers``).
 
-    def __init__(self, period_s: float = 0.25):
-        self.period_s, self.last = period_s, {}
+    Every ``period_s`` the ``/proc`` listing is read for new processes and the ``stat`` of each Ray
+    process; each process's last reading is kept (a process that exits between two readings loses
+    at most ``period_s`` of its CPU). A process counts when it descends from this one (the driver
+    starts the daemons, the raylet the workers), so another engineer's cluster on the machine is
+    left out, and a process that ran before counts what it used since (a cluster reused across
+    runs). Linux only (empty elsewhere).
+
+    The sampler runs in the driver, on the machine it measures, and reports its own CPU
+    (:attr:`sampler_cpu_s`). Until session 8 it read every process's command line and stat on
+    every tick: ~14 CPU-ms per tick with ~100 processes, 0.06 cores at 4 Hz, taken from the
+    workers in a 2-worker run on 2 cores; now a command line is read while its process is young
+    or a Ray one (~0.5 CPU-ms per tick)."""
+
+    def __init__(self, period_s: float = 0.5):
+        self.period_s = period_s
+        self.sampler_cpu_s = 0.0
         self._stop = threading.Event()
         self._tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
         self._thread = threading.Thread(target=self._run, daemon=True)
+        self._names: dict[int, str | None] = {}  # pid -> Ray process name (None: not Ray's)
+        self._first_tick: dict[int, int] = {}  # pid -> the tick it was first seen in
+        self._ppid: dict[int, int] = {}
+        self._ticks = 0
+        self.last: dict[int, tuple[str, float]] = {}
         self._base = self._read()
+
+    def _stat(self, pid: int) -> list[str] | None:
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            return None
+        self._ppid[pid] = int(stat[1])
+        return stat
 
     def _read(self) -> dict[int, tuple[str, float]]:
         out: dict[int, tuple[str, float]] = {}
-        proc = Path("/proc")
-        if not proc.is_dir():
+        try:
+            pids = [int(p) for p in os.listdir("/proc") if p.isdigit()]
+        except OSError:
             return out
-        for d in proc.iterdir():
-            if not d.name.isdigit() or int(d.name) == os.getpid():
+        me, self._ticks = os.getpid(), self._ticks + 1
+        for pid in pids:
+            if pid == me:
                 continue
-            try:
-                cmd = (d / "cmdline").read_bytes().split(b"\0")
-                stat = (d / "stat").read_text().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            name = _ray_process_name([c.decode(errors="replace") for c in cmd if c])
-            if name:
-                out[int(d.name)] = (name, (int(stat[11]) + int(stat[12])) / self._tick)  # utime + stime
+            first = self._first_tick.setdefault(pid, self._ticks)
+            # a command line is read again while its process is young (between fork and exec a
+            # child shows its parent's) and for Ray processes (a worker renames itself ray::<task>)
+            if pid not in self._names or self._names[pid] or self._ticks - first < 3:
+                try:
+                    cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+                except OSError:
+                    continue
+                self._names[pid] = _ray_process_name([c.decode(errors="replace") for c in cmd if c])
+            name = self._names[pid]
+            stat = self._stat(pid) if name else None
+            if stat is not None:
+                out[pid] = (name, (int(stat[11]) + int(stat[12])) / self._tick)  # utime + stime
+                self._mine(pid)  # its ancestors' pids while they live (a dead one can't be read)
         return out
 
+    def _mine(self, pid: int) -> bool:
+        """Whether ``pid`` descends from this process (parents read on demand, e.g. a forkserver)."""
+        me, seen = os.getpid(), set()
+        while pid > 1 and pid not in seen:
+            seen.add(pid)
+            if pid not in self._ppid and self._stat(pid) is None:
+                return False
+            pid = self._ppid[pid]
+            if pid == me:
+                return True
+        return False
+
     def _run(self) -> None:
+        c0 = time.thread_time()
         while not self._stop.wait(self.period_s):
             self.last.update(self._read())
+        self.last.update(self._read())
+        self.sampler_cpu_s = time.thread_time() - c0
 
     def __enter__(self) -> RayProcessCPU:
         self._thread.start()
@@ -152,20 +204,24 @@ cluster on the machine) are left out. Linux only (empty elsewhere)."""
         self._stop.set()
         self._thread.join()
 
+    def _used(self) -> dict[int, tuple[str, float]]:
+        """pid -> (name, CPU seconds during the run) of this cluster's processes."""
+        return {
+            pid: (name, cpu - (self._base[pid][1] if pid in self._base else 0.0))
+            for pid, (name, cpu) in self.last.items()
+            if self._mine(pid)
+        }
+
     def by_name(self) -> dict[str, float]:
         tot: dict[str, float] = {}
-        for pid, (name, cpu) in self.last.items():
-            if pid not in self._base:  # started during the run: this run's cluster, not another's
-                tot[name] = tot.get(name, 0.0) + cpu
+        for name, cpu in self._used().values():
+            tot[name] = tot.get(name, 0.0) + cpu
         return {k: round(v, 2) for k, v in sorted(tot.items(), key=lambda kv: -kv[1])}
 
     def task_workers(self) -> dict[str, float]:
         """CPU seconds per task-worker process (pid), to set beside the task CPU it reported."""
-        return {
-            str(pid): round(cpu, 2)
-            for pid, (name, cpu) in self.last.items()
-            if pid not in self._base and name.startswith("task workers")
-        }
+        used = self._used().items()
+        return {str(pid): round(cpu, 2) for pid, (name, cpu) in used if name.startswith("task workers")}
 
 
 def _ray_process_name(cmd: list[str]) -> str | None:
@@ -182,6 +238,11 @@ def _ray_process_name(cmd: list[str]) -> str | None:
             return base
         if "/ray/" in c and base.endswith(".py") and "default_worker" in base:
             return "task workers (ray::*)"
+        # the agents before they rename themselves (ray::DashboardAgent, ray::RuntimeEnvAgent)
+        if c.endswith("/ray/dashboard/agent.py"):
+            return "ray::DashboardAgent"
+        if c.endswith("/ray/_private/runtime_env/agent/main.py"):
+            return "ray::RuntimeEnvAgent"
     return None
 
 
@@ -215,9 +276,11 @@ def _timeline(res, t_sessions_unix: float) -> dict:
     }
 
 
-def _speedup_sessions(work: Path, small: bool, sessions: int | None = None) -> tuple[list, str]:
+def _speedup_sessions(
+    work: Path, small: bool, sessions: int | None = None, frames: int | None = None
+) -> tuple[list, str]:
     n = sessions or (2 if small else 4)
-    n_frames = 20 if small else 40
+    n_frames = frames or (20 if small else 40)
     base = pose2sim_session(work / "pose2sim", frames=n_frames)
     if base is not None:
         rows = [{"session": str(base), "id": f"pose2sim_{i}"} for i in range(n)]
@@ -265,6 +328,7 @@ def _speedup_run(specs: list, dst: Path, workers: int, per_step: bool) -> dict:
         "frames_per_s": frames / wall,
         "ok": len(ok),
         "driver_cpu_s": time.process_time() - c0,
+        "driver_cpu_sampler_s": ray_cpu.sampler_cpu_s,
         "task_cpu_s": task_cpu,
         "task_cpu_ms_per_frame": 1e3 * task_cpu / frames if frames else None,
         "cores_used": task_cpu / wall,
@@ -290,7 +354,19 @@ def _ratios(r1: dict, r2: dict) -> dict:
         "ratio_sessions_phase_only": (r2["frames"] / s2) / (r1["frames"] / s1) if s1 and s2 else None,
         "ceiling_ratio": min(2.0, (os.cpu_count() or 2) / r1["cores_used"]) if r1["cores_used"] else None,
         "cpu_per_frame_2_over_1": (r2["task_cpu_ms_per_frame"] or 0) / (r1["task_cpu_ms_per_frame"] or 1),
+        # the same ceiling with the cores that the 2-worker run's driver and Ray daemons took
+        # (on 2 cores they come out of the workers' share; in the 1-worker run, of the idle core)
+        "ceiling_ratio_less_driver_and_daemons": _ceiling_less_overhead(r1, r2),
     }
+
+
+def _ceiling_less_overhead(r1: dict, r2: dict) -> float | None:
+    """``(cpus - cores of the 2-worker run's driver and Ray daemons) / cores of the 1-worker run``."""
+    if not r1["cores_used"] or not r2["wall_s"]:
+        return None
+    daemons = sum(v for k, v in r2.get("ray_processes_cpu_s", {}).items() if not k.startswith("task workers"))
+    overhead = (daemons + r2["driver_cpu_s"]) / r2["wall_s"]
+    return min(2.0, ((os.cpu_count() or 2) - overhead) / r1["cores_used"])
 
 
 def _warm_up(work: Path) -> str:
@@ -313,27 +389,42 @@ def _warm_up(work: Path) -> str:
 
 def part_speedup(
     work: Path, small: bool, groupings: tuple[str, ...] = ("session",), rounds: int = 1,
-    sessions: int | None = None,
+    sessions: int | None = None, frames: int | None = None, budget_s: float | None = None,
 ) -> dict:
     """1 and 2 Ray workers side by side; with several ``groupings`` (``session``: one Ray task per
     session, ``step``: one per step) and ``rounds``, the runs alternate (round 1: session w1, w2,
     step w1, w2; round 2: the same again), so that every variant sees the same minutes.
-    ``sessions``: batch size (default 4; the target is stated for the 4-session batch)."""
-    specs, kind = _speedup_sessions(work, small, sessions)
+    ``sessions``: batch size (default 4; the target is stated for the 4-session batch);
+    ``frames``: pose2sim-single frames per session (default 40; fewer: shorter runs, in which
+    Ray's start and each worker's first session weigh more); ``budget_s``: no round starts that
+    would end past this many seconds from the part's start (at the last round's pace). After
+    every round the part so far is written to ``work/speedup_partial.json``."""
+    t_part = time.perf_counter()
+    specs, kind = _speedup_sessions(work, small, sessions, frames)
     out: dict = {"sessions": len(specs), "video": kind, "runs": {}}
     out["warm_up"] = _warm_up(work)
     ab: dict[str, list] = {g: [] for g in groupings}
     for rnd in range(1, rounds + 1):
+        t_round = time.perf_counter()
         for g in groupings:
             pair = {w: _speedup_run(specs, work / f"speedup_{g}_w{w}", w, g == "step") for w in (1, 2)}
             ab[g].append({"round": rnd, **_ratios(pair[1], pair[2]), "runs": pair})
+        (work / "speedup_partial.json").write_text(json.dumps(ab, indent=1, default=str))
+        pace = time.perf_counter() - t_round
+        if budget_s and rnd < rounds and time.perf_counter() - t_part + pace > budget_s:
+            out["rounds_left_out_for_budget"] = rounds - rnd
+            break
     first = ab[groupings[0]][0]
     out["runs"] = {f"workers_{w}": r for w, r in first["runs"].items()}
     out["anchor"] = "workers_1 frames_per_s"
     out.update({k: v for k, v in first.items() if k not in ("runs", "round")})
     out["tasks"] = first["runs"][1]["tasks"]
     out["target_ratio"] = 1.7
-    out["met"] = out["ratio"] >= 1.7
+    out["met"] = out["ratio"] >= 1.7  # round 1, as in every session before
+    ratios = [x["ratio"] for x in ab[groupings[0]]]
+    out["ratios_all_rounds"] = [round(r, 4) for r in ratios]
+    out["median_ratio"] = float(np.median(ratios))
+    out["met_median"], out["met_every_round"] = out["median_ratio"] >= 1.7, min(ratios) >= 1.7
     if rounds > 1 or len(groupings) > 1:
         out["ab"] = {
             g: {
@@ -341,6 +432,17 @@ def part_speedup(
                 "median_ratio": float(np.median([x["ratio"] for x in xs])),
                 "frames_per_s_w1": [round(x["runs"][1]["frames_per_s"], 4) for x in xs],
                 "frames_per_s_w2": [round(x["runs"][2]["frames_per_s"], 4) for x in xs],
+                # per round: what each run got of the machine, and the most it allowed
+                "cores_used_w1_w2": [
+                    [round(x["runs"][w]["cores_used"], 3) for w in (1, 2)] for x in xs
+                ],
+                "load_avg_1min_w1_w2_start": [
+                    [round(x["runs"][w]["load_avg_1min_start"], 2) for w in (1, 2)] for x in xs
+                ],
+                "ceiling_ratios": [round(x["ceiling_ratio"] or 0.0, 3) for x in xs],
+                "ceiling_ratios_less_driver_and_daemons": [
+                    round(x["ceiling_ratio_less_driver_and_daemons"] or 0.0, 3) for x in xs
+                ],
                 "rounds": xs,
             }
             for g, xs in ab.items()
@@ -364,6 +466,40 @@ def _ray_init_retrying(attempts: int = 3, **kwargs) -> None:
             if attempt == attempts:
                 raise
             time.sleep(5.0)
+
+
+def _whole_batch(res, batch: dict, ray_cpu: RayProcessCPU, frames: int, cpus: int) -> dict:
+    """The measured batch as a whole, beside the rate of its tasks (``source_to_labels``): every
+    process's CPU while ``run_batch`` ran (the driver: sources, run keys, submission, the report;
+    the task worker outside its tasks: Ray's own threads, argument and result transfer; Ray's
+    daemons) and the wall time on ``cpus`` declared CPUs. The target's rate is the tasks' (a
+    corpus's per-core cost: one batch pays the driver and the daemons once, however many cores run
+    its tasks); this says how much a batch of this size adds around it."""
+    procs = ray_cpu.by_name()
+    workers = sum(v for k, v in procs.items() if k.startswith("task workers"))
+    daemons = sum(v for k, v in procs.items() if not k.startswith("task workers"))
+    task_cpu = sum(t["cpu_seconds"] for o in res.outcomes for t in o.get("tasks", []))
+    cpu = batch["driver_cpu_s"] + workers + daemons
+    return {
+        "sessions": len(res.outcomes),
+        "wall_s": round(batch["wall_s"], 3),
+        "fps_wall_per_declared_cpu": frames / (batch["wall_s"] * cpus) if batch["wall_s"] else None,
+        "cpu_s": {
+            "tasks": round(task_cpu, 3),
+            "task_worker_outside_tasks": round(max(0.0, workers - task_cpu), 3),
+            "driver": round(batch["driver_cpu_s"], 3),
+            "driver_cpu_sampler": round(ray_cpu.sampler_cpu_s, 3),
+            "ray_daemons": round(daemons, 3),
+        },
+        "ray_processes_cpu_s": procs,
+        "fps_per_cpu_second_all_processes": frames / cpu if cpu else None,
+        "note": "per-process CPU from /proc at 2 Hz (0.01 s resolution); the driver's includes the sampler",
+    }
+
+
+def _synthetic_ego_frames(n: int):
+    """``n`` SYNTHETIC 1920x1080 RGB frames (a flat grey that brightens frame by frame)."""
+    return (np.full((1080, 1920, 3), (3 * t) % 255, np.uint8) for t in range(n))
 
 
 def part_importers(work: Path, small: bool, image_size: tuple[int, int]) -> dict:
@@ -390,26 +526,37 @@ def part_importers(work: Path, small: bool, image_size: tuple[int, int]) -> dict
     # with export, then the measured episodes themselves into another folder, not measured. Which
     # kernels (and signatures) a clip needs depends on its motion and length: after a short
     # episode alone, a fresh checkout compiled kernels inside the measured run (two episodes at
-    # 14-16 CPU-s instead of 0.4-0.9, main 8d859a2)
+    # 14-16 CPU-s instead of 0.4-0.9, main 8d859a2). The warm-up episode has a SYNTHETIC 1080p
+    # ego video, so that the process's first video work (PyAV's import, ~90 CPU-ms) is not
+    # charged to the first measured episode with video (session 8: its import step 0.11 CPU-s,
+    # the second's 0.025, for the same 300 frames)
     _ray_init_retrying(
         num_cpus=1, include_dashboard=False, log_to_driver=False, _system_config=RAY_SYSTEM_CONFIG
     )
     warm = work / "warm"
+    wsrc = work / "imp_warm"
+    wsrc.mkdir(parents=True, exist_ok=True)
     kp = synthetic_keypoints("reach", np.arange(90) / 30.0, seed=99)
-    fx.write_egodex(src / "warm.hdf5", kp, "reach (synthetic EgoDex layout, warm-up)")
+    fx.write_egodex(wsrc / "warm.hdf5", kp, "reach (synthetic EgoDex layout, warm-up)")
+    encode_mp4(wsrc / "warm.mp4", _synthetic_ego_frames(90), 30, preset="ultrafast")
     (work / "warm.jsonl").write_text(
-        json.dumps({"format": "egodex", "source": str(src / "warm.hdf5")}) + "\n"
+        json.dumps({"format": "egodex", "source": str(wsrc / "warm.hdf5")}) + "\n"
     )
     shutil.rmtree(warm, ignore_errors=True)
     run_batch(
-        collect_sources([work / "warm.jsonl"]), warm, BatchConfig(stages=("recover", "retarget", "export"))
+        collect_sources([work / "warm.jsonl"]), warm,
+        BatchConfig(stages=("recover", "retarget", "export"), image_size=image_size),
     )
     shutil.rmtree(work / "warm_same", ignore_errors=True)
     cfg = BatchConfig(stages=("recover", "retarget"), workers=1)
     run_batch(collect_sources([man]), work / "warm_same", cfg)
-    res = run_batch(collect_sources([man]), dst, cfg)
+    t0, c0 = time.perf_counter(), time.process_time()
+    with RayProcessCPU() as ray_cpu:
+        res = run_batch(collect_sources([man]), dst, cfg)
+    batch = {"wall_s": time.perf_counter() - t0, "driver_cpu_s": time.process_time() - c0}
     rep = json.loads(res.report_json.read_text())
     no_video = _rate(rep, "skeleton", ("import", "recover", "retarget", OVERHEAD))
+    whole = _whole_batch(res, batch, ray_cpu, no_video["frames"], cpus=1)
     # with ego video: EgoDex episodes with a SYNTHETIC 1080p ego video, export re-encodes it
     Tv = 150 if small else 300
     vsrc = work / "imp_video"
@@ -418,8 +565,7 @@ def part_importers(work: Path, small: bool, image_size: tuple[int, int]) -> dict
     for i in range(2):
         kp = synthetic_keypoints("grasp", np.arange(Tv) / 30.0, seed=10 + i)
         p = fx.write_egodex(vsrc / f"{i}.hdf5", kp, "grasp (synthetic EgoDex layout, synthetic 1080p video)")
-        frames = (np.full((1080, 1920, 3), (3 * t) % 255, np.uint8) for t in range(Tv))
-        encode_mp4(vsrc / f"{i}.mp4", frames, 30, preset="ultrafast")
+        encode_mp4(vsrc / f"{i}.mp4", _synthetic_ego_frames(Tv), 30, preset="ultrafast")
         vrows.append({"format": "egodex", "source": str(p), "id": f"egodex_video_{i}"})
     vman = work / "importers_video.jsonl"
     vman.write_text("".join(json.dumps(r) + "\n" for r in vrows))
@@ -441,6 +587,7 @@ def part_importers(work: Path, small: bool, image_size: tuple[int, int]) -> dict
         "target_fps_per_core": 3000,
         "met_wall": bool(no_video["fps_per_core"] and no_video["fps_per_core"] >= 3000),
         "met_cpu": bool(no_video["fps_per_cpu_second"] and no_video["fps_per_cpu_second"] >= 3000),
+        "whole_batch": whole,
         "with_ego_video": {
             "episodes": 2,
             "frames_per_episode": Tv,
@@ -448,6 +595,10 @@ def part_importers(work: Path, small: bool, image_size: tuple[int, int]) -> dict
             "export_image_size": list(image_size),
             "source_to_labels": _rate(vrep, "skeleton", ("import", "recover", "retarget", OVERHEAD)),
             "export_with_reencode": _rate(vrep, "skeleton", ("export",)),
+            "cpu_s_per_episode_step": {
+                o["id"]: {k: round(v["cpu_seconds"], 3) for k, v in o.get("steps", {}).items()}
+                for o in vres.outcomes
+            },
         },
         "failed": [o["id"] for o in res.outcomes + vres.outcomes if o["status"] != "ok"],
     }
@@ -573,6 +724,14 @@ def main() -> None:
     )
     ap.add_argument("--rounds", type=int, default=1, help="speedup: rounds of the alternating A/B")
     ap.add_argument(
+        "--budget-s", type=float, default=None,
+        help="speedup: start no round that would end past this many seconds (at the last round's pace)",
+    )
+    ap.add_argument(
+        "--frames", type=int, default=None,
+        help="speedup: pose2sim-single frames per session (default 40, --small 20)",
+    )
+    ap.add_argument(
         "--sessions", type=int, default=None,
         help="speedup: sessions per batch (default 4, the target's batch; more amortise Ray's start)",
     )
@@ -590,7 +749,8 @@ def main() -> None:
             if bad or not groupings:
                 ap.error(f"--grouping takes session and/or step, got {args.grouping!r}")
             result[part] = part_speedup(
-                work / part, args.small, groupings, max(1, args.rounds), args.sessions
+                work / part, args.small, groupings, max(1, args.rounds), args.sessions, args.frames,
+                args.budget_s,
             )
         elif part == "importers":
             result[part] = part_importers(work / part, args.small, hw)
