@@ -543,10 +543,15 @@ def part_importers(work: Path, small: bool, image_size: tuple[int, int]) -> dict
         json.dumps({"format": "egodex", "source": str(wsrc / "warm.hdf5")}) + "\n"
     )
     shutil.rmtree(warm, ignore_errors=True)
-    run_batch(
+    wres = run_batch(
         collect_sources([work / "warm.jsonl"]), warm,
         BatchConfig(stages=("recover", "retarget", "export"), image_size=image_size),
     )
+    # what the worker's first episode paid on top (imports, numba cache loads, the robot model):
+    # per-process costs, left out of the per-frame rates below, reported here
+    first_episode = {
+        k: round(v["cpu_seconds"], 3) for o in wres.outcomes for k, v in o.get("steps", {}).items()
+    }
     shutil.rmtree(work / "warm_same", ignore_errors=True)
     cfg = BatchConfig(stages=("recover", "retarget"), workers=1)
     run_batch(collect_sources([man]), work / "warm_same", cfg)
@@ -588,6 +593,7 @@ def part_importers(work: Path, small: bool, image_size: tuple[int, int]) -> dict
         "met_wall": bool(no_video["fps_per_core"] and no_video["fps_per_core"] >= 3000),
         "met_cpu": bool(no_video["fps_per_cpu_second"] and no_video["fps_per_cpu_second"] >= 3000),
         "whole_batch": whole,
+        "warm_up_episode_cpu_s_per_step": {"frames": 90, "ego_video_frames": 90, **first_episode},
         "with_ego_video": {
             "episodes": 2,
             "frames_per_episode": Tv,
