@@ -393,7 +393,8 @@ def part_speedup(
 ) -> dict:
     """1 and 2 Ray workers side by side; with several ``groupings`` (``session``: one Ray task per
     session, ``step``: one per step) and ``rounds``, the runs alternate (round 1: session w1, w2,
-    step w1, w2; round 2: the same again), so that every variant sees the same minutes.
+    step w1, w2; round 2: session w2, w1, step w2, w1; ...), so that every variant sees the same
+    minutes and a drift over them favours neither worker count.
     ``sessions``: batch size (default 4; the target is stated for the 4-session batch);
     ``frames``: pose2sim-single frames per session (default 40; fewer: shorter runs, in which
     Ray's start and each worker's first session weigh more); ``budget_s``: no round starts that
@@ -407,8 +408,11 @@ def part_speedup(
     for rnd in range(1, rounds + 1):
         t_round = time.perf_counter()
         for g in groupings:
-            pair = {w: _speedup_run(specs, work / f"speedup_{g}_w{w}", w, g == "step") for w in (1, 2)}
-            ab[g].append({"round": rnd, **_ratios(pair[1], pair[2]), "runs": pair})
+            # ABBA: odd rounds run 1 worker first, even rounds 2 workers first, so that a drift of
+            # the machine over the minutes (other work starting or ending) biases neither
+            order = (1, 2) if rnd % 2 else (2, 1)
+            pair = {w: _speedup_run(specs, work / f"speedup_{g}_w{w}", w, g == "step") for w in order}
+            ab[g].append({"round": rnd, "order": list(order), **_ratios(pair[1], pair[2]), "runs": pair})
         (work / "speedup_partial.json").write_text(json.dumps(ab, indent=1, default=str))
         pace = time.perf_counter() - t_round
         if budget_s and rnd < rounds and time.perf_counter() - t_part + pace > budget_s:
@@ -417,7 +421,7 @@ def part_speedup(
     first = ab[groupings[0]][0]
     out["runs"] = {f"workers_{w}": r for w, r in first["runs"].items()}
     out["anchor"] = "workers_1 frames_per_s"
-    out.update({k: v for k, v in first.items() if k not in ("runs", "round")})
+    out.update({k: v for k, v in first.items() if k not in ("runs", "round", "order")})
     out["tasks"] = first["runs"][1]["tasks"]
     out["target_ratio"] = 1.7
     out["met"] = out["ratio"] >= 1.7  # round 1, as in every session before
