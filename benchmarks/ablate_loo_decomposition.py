@@ -28,9 +28,14 @@ rotations refined on one half, each view held out in turn, scored on the other h
   into the held-out view (``3d_error_px``), which only a twin can separate.
 
 If the twin's LOO matches the real LOO, independent per-view detector errors of the size the views
-themselves show account for the benchmark number, and the 3D error is the small remainder.
+themselves show account for the benchmark number; the twin's ``3d_error_px`` is then the part a
+better 3D fit could still remove, and its ``detection_error_px`` the part no 3D fit can.
 
     .venv/bin/python benchmarks/ablate_loo_decomposition.py --json [--keypoints DIR] [--save-keypoints DIR]
+
+``--also LABEL=DIR`` adds the real-side decomposition of other cached keypoints of the clip (e.g.
+``static=DIR`` for MediaPipe's static mode): the in-sample disagreement is a detector's figure of
+merit that needs no 3D ground truth.
 
 ``--keypoints DIR`` reads ``DIR/<camera>.npz`` (``ViewKeypoints``, written by ``--save-keypoints``
 here or in ``ablate_recovery.py``: the views after the second hand-detection pass, as ``h2h
@@ -277,6 +282,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--keypoints", type=Path, default=None, help="folder of <camera>.npz ViewKeypoints")
     ap.add_argument("--save-keypoints", type=Path, default=None, help="save the detected views here")
+    ap.add_argument("--also", action="append", default=[], metavar="LABEL=DIR",
+                    help="also decompose other cached 2D keypoints of the clip (e.g. another detector "
+                         "setting), as real_LABEL; repeatable")
     args = ap.parse_args(argv)
     from h2h.console import print_json
 
@@ -292,6 +300,10 @@ def main(argv: list[str] | None = None) -> int:
     views = pose2sim_views(root, calib, args.keypoints, args.save_keypoints)
     parts = cross_fitted_residuals(views, calib)
     out["real"] = real_decomposition(parts)
+    for spec in args.also:
+        label, _, folder = spec.partition("=")
+        other = pose2sim_views(root, calib, Path(folder))
+        out[f"real_{label}"] = real_decomposition(cross_fitted_residuals(other, calib))
     out["twin_correlated"] = twin_decomposition(views, calib, parts, correlated=True)
     out["twin_white"] = twin_decomposition(views, calib, parts, correlated=False)
     out["cpu_s"] = time.process_time() - t0
