@@ -13,7 +13,11 @@ Five measurements, each printed with its target (the anchor) and the ratio to it
    (:func:`h2h.synthetic.manipulation.with_real_hands`; the 621-frame recording plays forwards
    and backwards, never jumping from its last pose to its first): fingers that spread and bend as
    people's. Also per finger, how often its target lies beyond its reachable set
-   (``finger_reach``, :func:`finger_reach_stats`) and the best tip error the finger can achieve.
+   (``finger_reach``, :func:`finger_reach_stats`) and the best tip error the finger can achieve;
+   the fraction where the human's own finger moves faster than the robot finger's velocity /
+   acceleration bounds (``human_finger_faster_than_bounds``, :func:`human_finger_rate`); each
+   fingertip over its threshold on a degraded frame by that evidence
+   (``degraded_fingertips_by_evidence``); and the aperture error of every thumb-finger pair.
 1b. **Synthetic appliance and box manipulation by other people** (``OBJECT_SCENES``: wide
    two-handed box grabs, high reaches, reaches near full extension, hands near the torso;
    ``varied_body``: short to tall, other arm and hand proportions; human speeds), written as
@@ -134,6 +138,63 @@ def finger_reach_stats(reach: np.ndarray, threshold_mm: float = THRESHOLDS["fing
     }
 
 
+def human_finger_rate(model, skel, calibration: dict) -> np.ndarray | None:  # noqa: ANN001
+    """``(T, 2, 5)`` how fast the human's own finger moves against the robot finger's bounds:
+    the largest ``|dq| / (v_max dt)`` and ``|d^2 q| / (a_max dt^2)`` over the finger's joints of
+    the analytic seed (:func:`h2h.retarget.stages.hand.hand_seed`: the human segment angles as
+    joint angles) at each frame (the frame's own step and the steps either side); above 1 no
+    rate-bounded robot finger follows the human's, however it is solved. NaN where a finger has
+    no target; None where the seed is not analytic (not the 4-joint layout)."""
+    from h2h.retarget.calibration import Calibration
+    from h2h.retarget.stages.hand import hand_seed
+    from h2h.retarget.targets import skeleton_targets
+
+    if not all(hm.four_joint_layout for hm in model.hands):
+        return None
+    tg = skeleton_targets(skel.positions_m, skel.valid, model, Calibration.from_arrays(calibration))
+    T, dt = skel.num_frames, 1.0 / skel.fps
+    out = np.full((T, 2, 5), np.nan)
+    for j, (hm, h) in enumerate(zip(model.hands, tg.hands, strict=True)):
+        q = hand_seed(hm, h)  # (T, 5, 4)
+        cols = model.hand_index[j].reshape(5, -1)  # (5, 4) action columns
+        v = np.abs(np.diff(q, axis=0)) / (model.velocity_limit[cols] * dt)  # (T - 1, 5, 4)
+        a = np.abs(np.diff(q, 2, axis=0)) / (model.acceleration_limit[cols] * dt * dt)  # (T - 2, 5, 4)
+        r = np.zeros((T, 5))
+        r[1:] = np.maximum(r[1:], v.max(-1))
+        r[:-1] = np.maximum(r[:-1], v.max(-1))
+        for k in range(3):  # the second difference at t - 1, t, t + 1 touches frame t
+            r[k : T - 2 + k] = np.maximum(r[k : T - 2 + k], a.max(-1))
+        out[:, j] = np.where(h.valid, r, np.nan)
+    return out
+
+
+def degraded_finger_causes(labels_list, reach: list, rate: list | None, threshold_mm: float) -> dict:  # noqa: ANN001
+    """Each fingertip over its threshold on a degraded frame (torso frame), by the evidence of that
+    frame: its target beyond what the finger can reach with the hand at its target pose
+    (``finger_reach``), else the human's own finger faster than the robot finger's bounds
+    (:func:`human_finger_rate` > 1; ``rate`` None: not known, that count is None), else the
+    wrist off by more than its threshold (the arm), else none of these (the solver, smoothing or
+    projection)."""
+    counts = {"beyond_reach": 0, "human_faster_than_bounds": 0, "wrist_off": 0, "other": 0}
+    rates = rate if rate is not None else [np.zeros_like(r) for r in reach]
+    for lab, re, ra in zip(labels_list, reach, rates, strict=True):
+        tip = lab.diagnostics["fingertip_error_mm"]  # (T, 2, 5)
+        wrist = lab.diagnostics["wrist_error_mm"]  # (T, 2)
+        with np.errstate(invalid="ignore"):
+            miss = (tip > threshold_mm) & (lab.status != "ok")[:, None, None]
+            beyond = re > threshold_mm
+            fast = ra > 1.0
+            w_off = np.broadcast_to((wrist > THRESHOLDS["wrist_mm"])[..., None], miss.shape)
+        counts["beyond_reach"] += int((miss & beyond).sum())
+        counts["human_faster_than_bounds"] += int((miss & ~beyond & fast).sum())
+        counts["wrist_off"] += int((miss & ~beyond & ~fast & w_off).sum())
+        counts["other"] += int((miss & ~beyond & ~fast & ~w_off).sum())
+    total = int(sum(counts.values()))
+    if rate is None:
+        counts["human_faster_than_bounds"] = None
+    return {"fingertip_frames_over_threshold": total, **counts}
+
+
 def bench_manipulation(model, clips: int, frames: int, fps: float, real_hand_kp=None) -> dict:  # noqa: ANN001
     """``real_hand_kp (N, 21, 3)``: a real right hand's keypoints; each clip's hands are then its
     poses (:func:`h2h.synthetic.manipulation.with_real_hands`, offset 97 frames per clip)."""
@@ -141,7 +202,7 @@ def bench_manipulation(model, clips: int, frames: int, fps: float, real_hand_kp=
     from h2h.retarget.retargeter import retarget_skeleton
     from h2h.synthetic.manipulation import synthetic_manipulation_clip, with_real_hands
 
-    per_clip, labels_list, ap_all, ap_pinch, wall, reach = [], [], [], [], 0.0, []
+    per_clip, labels_list, ap_all, ap_pinch, wall, reach, rate, ap_pairs = [], [], [], [], 0.0, [], [], []
     for seed in range(clips):
         clip = synthetic_manipulation_clip(frames, fps, seed=1000 + seed)
         if real_hand_kp is not None:
@@ -152,6 +213,7 @@ def bench_manipulation(model, clips: int, frames: int, fps: float, real_hand_kp=
         labels_list.append(lab)
         if real_hand_kp is not None:
             reach.append(finger_reach_mm(model, clip.skeleton, lab.calibration))
+            rate.append(human_finger_rate(model, clip.skeleton, lab.calibration))
         per_clip.append(lab.verdict["ok_fraction"])
         tips = robot_hand_tips(model, lab.q)
         for j, s in enumerate(("left", "right")):
@@ -161,6 +223,10 @@ def bench_manipulation(model, clips: int, frames: int, fps: float, real_hand_kp=
             err = np.abs(robot - human) * 1e3
             ap_all.append(err)
             ap_pinch.append(err[clip.pinch[:, j] > 0.99])
+            ht = hk[:, list(TIPS)]  # (T, 5, 3)
+            human_all = np.linalg.norm(ht[:, 1:] - ht[:, :1], axis=-1) * lab.calibration["hand_scale"][j]
+            robot_all = np.linalg.norm(tips[:, j, 1:] - tips[:, j, :1], axis=-1)  # (T, 4) thumb -> finger
+            ap_pairs.append(np.abs(robot_all - human_all) * 1e3)
     ok = np.concatenate([lab.status == "ok" for lab in labels_list])
     ap_all, ap_pinch = np.concatenate(ap_all), np.concatenate(ap_pinch)
     data = "synthetic (h2h.synthetic.manipulation): human proportions, not the robot's"
@@ -185,8 +251,24 @@ def bench_manipulation(model, clips: int, frames: int, fps: float, real_hand_kp=
         "ratio_aperture_p95_to_target": (_stats(ap_all)["p95"] or np.nan) / 10.0,
         "offline_fps": float(ok.size / wall),
     }
+    pairs = np.concatenate(ap_pairs)  # (N, 4)
+    out["aperture_error_every_pair_mm"] = {  # thumb to each finger (the aperture above: index)
+        f: _stats(pairs[:, i]) for i, f in enumerate(FINGER_NAMES[1:])
+    }
     if reach:
         out["finger_reach"] = finger_reach_stats(np.concatenate(reach))
+        known = all(r is not None for r in rate)
+        if known:
+            fast = np.concatenate(rate) > 1.0  # (N, 2, 5), NaN False
+            out["human_finger_faster_than_bounds"] = {
+                "fraction_per_finger": {
+                    f: round(float(fast[..., i].mean()), 4) for i, f in enumerate(FINGER_NAMES)
+                },
+                "fraction_hand_frames_some_finger": float(fast.any(-1).mean()),
+            }
+        out["degraded_fingertips_by_evidence"] = degraded_finger_causes(
+            labels_list, reach, rate if known else None, THRESHOLDS["fingertip_mm"]
+        )
     return out
 
 
