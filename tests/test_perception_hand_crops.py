@@ -76,13 +76,16 @@ def test_crops_are_kept_only_for_missed_hands_with_a_pose_wrist():
     img = _image()
     crops.keep(0, img, *_detection(hands=("left",)))  # left found: only the right is kept
     crops.keep(1, img, *_detection(wrists=("left",)))  # no right wrist: only the left
-    assert sorted(crops.crops) == [(0, "right"), (1, "left")]
+    uv, conf = _detection()
+    uv[BODY_KEYPOINTS.index("left_wrist")] = np.nan  # a wrist without a position is no wrist
+    crops.keep(2, img, uv, conf)
+    assert sorted(crops.crops) == [(0, "right"), (1, "left"), (2, "right")]
     (x0, y0), crop = crops.crops[(0, "right")]
     reach = max(2.0 * 60.0, 1.25 * 120.0, 96.0)  # forearms, shoulder widths, floor
     assert (x0, y0) == (int(300 - reach), int(200 - reach))
     np.testing.assert_array_equal(crop, img[y0:y0 + crop.shape[0], x0:x0 + crop.shape[1]])
     assert crop.shape[:2] == (2 * reach + 1, 2 * reach + 1)
-    assert crops.nbytes == 2 * crop.nbytes
+    assert crops.nbytes == 3 * crop.nbytes
 
 
 def test_region_is_none_unless_the_crop_holds_the_box():

@@ -177,13 +177,13 @@ class HandCrops:
         self.image_size = (W, H)
         names = BODY_KEYPOINTS
         sh = [names.index("left_shoulder"), names.index("right_shoulder")]
-        both = (confidence[sh] > 0).all()
-        shoulder_px = float(np.linalg.norm(uv_px[sh[0]] - uv_px[sh[1]])) if both else 0.0
+        seen = (confidence > 0) & np.isfinite(uv_px).all(axis=1)  # (K,)
+        shoulder_px = float(np.linalg.norm(uv_px[sh[0]] - uv_px[sh[1]])) if seen[sh].all() else 0.0
         for side in ("left", "right"):
             w, e = names.index(f"{side}_wrist"), names.index(f"{side}_elbow")
-            if confidence[hand_slice(side)].max() > 0 or confidence[w] <= 0:
+            if confidence[hand_slice(side)].max() > 0 or not seen[w]:
                 continue
-            forearm_px = float(np.linalg.norm(uv_px[w] - uv_px[e])) if confidence[e] > 0 else 0.0
+            forearm_px = float(np.linalg.norm(uv_px[w] - uv_px[e])) if seen[e] else 0.0
             reach = max(self.reach_forearms * forearm_px, self.reach_shoulders * shoulder_px,
                         self.min_reach_px)
             (u, v) = (float(c) for c in uv_px[w])
