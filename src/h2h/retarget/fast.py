@@ -1139,7 +1139,8 @@ def diagnostics_kernel(  # noqa: C901 - numba kernel: one flat loop nest, calls 
             for k in range(nb):
                 qb[k] = q[t, body_index[c, k]] if body_index[c, k] >= 0 else 0.0
             _chain_fk(c, qb, bT0, bT1, bT2, bjv, bjm, bjo, Fb)
-            _points(c, Fb, blink, bTp, Pb)
+            # the positions and the one rotation read below (the values of _points, bit for bit)
+            _point_positions(c, Fb, blink, bTp, Pb, hand_point if c < 2 else 0)
             if c < 2:
                 for a in range(3):
                     arm_p[c, a] = Pb[hand_point, a, 3]
