@@ -186,10 +186,10 @@ class RetargetConfig:
             the fingertips meet theirs, the grasp aperture kept (:func:`_place_hands`). Off by
             default: on bench_labels' G1 sets it raises real_hands ok 0.07 -> 0.23, object scenes
             0.994 -> 0.994, appliance scenes 0.981 -> 0.996 and cuts the real_hands aperture
-            median 6.2 -> 3.8 mm (synthetic manipulation 0.972 -> 0.990; PrimeU real_hands 0.926
-            -> 0.951, its other sets unchanged), but the G1 aperture p95 grows (real_hands 16.6
-            -> 18.3 mm, manipulation 9.63 -> 9.68), which the label gate forbids (most placed
-            frames lose their gain again in the smoothing and rate passes; session 9).
+            median 6.2 -> 3.8 mm (synthetic manipulation 0.972 -> 0.990; the default robot's
+            real_hands 0.926 -> 0.951, its other sets unchanged), but the G1 aperture p95 grows
+            (real_hands 16.6 -> 18.3 mm, manipulation 9.63 -> 9.68), which the label gate forbids
+            (most placed frames lose their gain again in the smoothing and rate passes; session 9).
     """
 
     hand: HandWeights = field(default_factory=HandWeights)
