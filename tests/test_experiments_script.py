@@ -2,26 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "run_experiments.py"
-
-
-def _load_script():
-    spec = importlib.util.spec_from_file_location("run_experiments", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from script_helpers import load_script
 
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
-    mod = _load_script()
+    mod = load_script("scripts/run_experiments.py")
     work = tmp_path_factory.mktemp("exp")
     results = work / "results"
     rc = mod.main(["--tiny", "--work", str(work), "--results", str(results)])

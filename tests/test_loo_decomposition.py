@@ -2,16 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from h2h.recovery.config import RecoveryConfig
 from h2h.synthetic.capture import make_synthetic_capture
+from script_helpers import load_script
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "ablate_loo_decomposition.py"
 NOISE_PX = 2.0
 #: the per-keypoint path: the decomposition, not the model fit, is under test
 CONFIG = RecoveryConfig(model_fit=False)
@@ -19,10 +16,7 @@ CONFIG = RecoveryConfig(model_fit=False)
 
 @pytest.fixture(scope="module")
 def mod():
-    spec = importlib.util.spec_from_file_location("ablate_loo_decomposition", SCRIPT)
-    m = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(m)
-    return m
+    return load_script("benchmarks/ablate_loo_decomposition.py")
 
 
 @pytest.fixture(scope="module")

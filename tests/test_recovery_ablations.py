@@ -2,23 +2,16 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
 from h2h.recovery.config import RecoveryConfig
 from h2h.synthetic.capture import make_synthetic_capture
-
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "ablate_recovery.py"
+from script_helpers import load_script
 
 
 @pytest.fixture(scope="module")
 def mod():
-    spec = importlib.util.spec_from_file_location("ablate_recovery", SCRIPT)
-    m = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(m)
-    return m
+    return load_script("benchmarks/ablate_recovery.py")
 
 
 def test_every_variant_is_a_config(mod):
