@@ -47,7 +47,8 @@ def pose2sim_views(root: Path, calibration, keypoints: Path | None = None, save:
     from h2h.recovery.redetect import video_hand_finder
 
     paths = {n: root / "videos" / f"{n}.mp4" for n in calibration.names}
-    jobs = [(n, p, (probe(p).width, probe(p).height)) for n, p in paths.items()]
+    info = {n: probe(p) for n, p in paths.items()}  # one probe per view
+    jobs = [(n, p, (info[n].width, info[n].height)) for n, p in paths.items()]
     views = detect_views(jobs, perception, workers=2)[0]
     config = RecoveryConfig()
     rec = recover_from_views(views, calibration, config, evaluate=False)

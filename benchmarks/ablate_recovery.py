@@ -78,10 +78,6 @@ def run_variants(views: Mapping, calibration, variants: Mapping[str, dict]) -> d
     return out
 
 
-def _detect(root: Path, calibration, perception) -> dict:
-    return pose2sim_views(root, calibration, perception=perception)
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object")
@@ -107,10 +103,12 @@ def main(argv: list[str] | None = None) -> int:
     rows = run_variants(views, calib, VARIANTS_3D)
     if args.detectors:
         for name, kw in VARIANTS_DETECTOR.items():
-            rows[name] = run_variants(_detect(root, calib, PerceptionConfig(**kw)), calib, {name: {}})[name]
+            views = pose2sim_views(root, calib, perception=PerceptionConfig(**kw))
+            rows[name] = run_variants(views, calib, {name: {}})[name]
     if args.backend_model:
         pc = PerceptionConfig(backend="onnx_simcc", backend_model=args.backend_model)
-        rows["detector_onnx_simcc"] = run_variants(_detect(root, calib, pc), calib, {"x": {}})["x"]
+        views = pose2sim_views(root, calib, perception=pc)
+        rows["detector_onnx_simcc"] = run_variants(views, calib, {"x": {}})["x"]
         rows["detector_onnx_simcc"]["model"] = str(args.backend_model)
     out = {"benchmark": "recovery_ablations", "clip": "pose2sim-single (real, 4 views x 100 frames)",
            "target_loo_px": TARGET_PX, "protocol": "cross-fitted LOO, as h2h recover",

@@ -322,3 +322,14 @@ def torch_so3_log(R: torch.Tensor) -> torch.Tensor:
     theta = 2.0 * torch.atan2(n, w)
     scale = torch.where(small, 2.0 / w * (1.0 - n2 / (3.0 * w * w)), theta / n)
     return scale[..., None] * v
+
+
+def axis_rotation(axis: int, a: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``(..., 3, 3)`` about coordinate axis ``axis`` (0 x, 1 y, 2 z) by angles
+    ``a (...)`` [rad]."""
+    c, s = np.cos(a), np.sin(a)
+    R = np.zeros(np.shape(a) + (3, 3))
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    R[..., axis, axis] = 1.0
+    R[..., i, i], R[..., j, j], R[..., i, j], R[..., j, i] = c, c, -s, s
+    return R

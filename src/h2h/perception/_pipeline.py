@@ -91,7 +91,6 @@ def _run_view(  # noqa: C901 - the per-frame detector loop; tracker, masker and 
         nonlocal finder
         if finder is None:
             finder = PersonFinder(tiles=cfg.finder_tiles, min_height_px=cfg.finder_min_height * H)
-            resources.append(finder)
         return finder.find(rgb, tiles)
 
     # --- acquisition: choose the demonstrator on a few of the first frames

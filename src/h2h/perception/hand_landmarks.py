@@ -98,20 +98,6 @@ def _affine(box: HandBox, out_px: int) -> np.ndarray:
     return np.concatenate([A, b[:, None]], axis=1)
 
 
-def _inverse_affine(M: np.ndarray) -> np.ndarray:
-    """(2, 3) crop px -> full-image px, computed as ``cv2.warpAffine`` inverts its matrix (same
-    operations in the same order)."""
-    m = [float(v) for v in M.reshape(-1)]
-    D = m[0] * m[4] - m[1] * m[3]
-    D = 1.0 / D if D != 0 else 0.0
-    a11, a22 = m[4] * D, m[0] * D
-    m[0], m[1], m[3], m[4] = a11, m[1] * -D, m[3] * -D, a22
-    b1 = -m[0] * m[2] - m[1] * m[5]
-    b2 = -m[3] * m[2] - m[4] * m[5]
-    m[2], m[5] = b1, b2
-    return np.array(m, np.float64).reshape(2, 3)
-
-
 def warp_box(image: np.ndarray, box: HandBox, out_px: int, origin_px: tuple[int, int] = (0, 0)):
     """``(crop (out_px, out_px, 3), M (2, 3) full-image px -> crop px)`` of ``box``.
 
@@ -133,7 +119,7 @@ def warp_box(image: np.ndarray, box: HandBox, out_px: int, origin_px: tuple[int,
     if x1 <= x0 or y1 <= y0:  # the box lies off the image: only the constant border
         return np.zeros((out_px, out_px) + image.shape[2:], image.dtype), M
     part = image[y0 - oy:y1 - oy, x0 - ox:x1 - ox]
-    Minv = _inverse_affine(M)
+    Minv = cv2.invertAffineTransform(M)  # crop px -> full-image px
     Minv[:, 2] -= (x0, y0)
     crop = cv2.warpAffine(part, Minv, (out_px, out_px), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                           borderMode=cv2.BORDER_CONSTANT)
@@ -143,10 +129,20 @@ def warp_box(image: np.ndarray, box: HandBox, out_px: int, origin_px: tuple[int,
 def box_footprint(box: HandBox, out_px: int) -> tuple[np.ndarray, np.ndarray]:
     """``(lo, hi)`` (2,) each: the full-image pixels a warp of ``box`` samples lie in [lo, hi]
     (bilinear: both neighbours of each output pixel's source point, one pixel of margin)."""
-    Minv = _inverse_affine(_affine(box, out_px))
+    import cv2
+
+    Minv = cv2.invertAffineTransform(_affine(box, out_px))
     q = np.array([[0, 0], [out_px - 1, 0], [0, out_px - 1], [out_px - 1, out_px - 1]], np.float64)
     p = q @ Minv[:, :2].T + Minv[:, 2]  # (4, 2) source points of the corner pixels
     return np.floor(p.min(0)) - 1.0, np.ceil(p.max(0)) + 1.0
+
+
+#: :meth:`HandCrops.keep`'s body keypoints (indices in BODY_KEYPOINTS, resolved once).
+_SHOULDERS = [BODY_KEYPOINTS.index("left_shoulder"), BODY_KEYPOINTS.index("right_shoulder")]
+_WRIST_ELBOW = {
+    side: (BODY_KEYPOINTS.index(f"{side}_wrist"), BODY_KEYPOINTS.index(f"{side}_elbow"))
+    for side in ("left", "right")
+}
 
 
 class HandCrops:
@@ -175,12 +171,11 @@ class HandCrops:
         """Keep the wrist regions of the sides whose hand has no keypoint in this frame's detection."""
         H, W = rgb.shape[:2]
         self.image_size = (W, H)
-        names = BODY_KEYPOINTS
-        sh = [names.index("left_shoulder"), names.index("right_shoulder")]
+        sh = _SHOULDERS
         seen = (confidence > 0) & np.isfinite(uv_px).all(axis=1)  # (K,)
         shoulder_px = float(np.linalg.norm(uv_px[sh[0]] - uv_px[sh[1]])) if seen[sh].all() else 0.0
         for side in ("left", "right"):
-            w, e = names.index(f"{side}_wrist"), names.index(f"{side}_elbow")
+            w, e = _WRIST_ELBOW[side]
             if confidence[hand_slice(side)].max() > 0 or not seen[w]:
                 continue
             forearm_px = float(np.linalg.norm(uv_px[w] - uv_px[e])) if seen[e] else 0.0

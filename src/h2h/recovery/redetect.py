@@ -139,9 +139,9 @@ def video_hand_finder(videos: Mapping[str, str | os.PathLike], box_scales: Seque
         counts = {"calls": 0, "found": 0, "from_crops": 0}
         decoded = {"decoded": 0}
 
-        def run(i: int, image: np.ndarray, origins: Sequence[tuple[int, int]]) -> None:
+        def run(i: int, image: np.ndarray, origin: tuple[int, int]) -> None:
             t0 = time.process_time()
-            for scale, origin in zip(box_scales, origins, strict=True):
+            for scale in box_scales:
                 counts["calls"] += 1
                 hit = model.detect(image, hand_box_from_keypoints(requests[i].uv_pred_px, scale), origin)
                 if hit is None:
@@ -160,13 +160,13 @@ def video_hand_finder(videos: Mapping[str, str | os.PathLike], box_scales: Seque
                     to_decode.append(i)
                     continue
                 counts["from_crops"] += 1
-                run(i, kept[0], [kept[1]] * len(box_scales))
+                run(i, kept[0], kept[1])
             for cam in sorted({requests[i].camera for i in to_decode}):
                 mine = [i for i in to_decode if requests[i].camera == cam]
                 frames = sorted({requests[i].frame_index for i in mine})
                 for index, rgb in decode_frames(videos[cam], frames, counts=decoded):
                     for i in (i for i in mine if requests[i].frame_index == index):
-                        run(i, rgb, [(0, 0)] * len(box_scales))
+                        run(i, rgb, (0, 0))
         finally:
             model.close()
         if stats is not None:

@@ -74,6 +74,7 @@ from h2h.retarget.stages.hand import (
     FINGERTIP_DEGRADED_MM,
     ROBOT_FINGERS,
     HandWeights,
+    aperture_error,
     at_position_limit,
     fill_hand_task,
     hand_coefficients,
@@ -1682,7 +1683,8 @@ def _place_hands(
         arm, cols = ChainStack([model.body_chains[j]], repeat=r.size), model.body_joints(j)
         old_b = np.maximum(*_badness_parts(arm, q[r][:, cols], tg, r, j, config, tips))
         new_b = np.maximum(*_badness_parts(arm, q_try[r][:, cols], tg, r, j, config, tips_new))
-        ap = [_thumb_gap_error(x.tip_hand[r, j], tg.hands[j].aperture_tip[r]) for x in (tips, tips_new)]
+        want_ap = tg.hands[j].aperture_tip[r]  # (R, 5, 3); placed frames see every finger
+        ap = [aperture_error(x.tip_hand[r, j], want_ap, True).max(axis=1) for x in (tips, tips_new)]
         gain = (new_b < old_b - 1e-3) & (old_b > 1.0) & (ap[1] <= ap[0] + 1e-3)  # the grasp no worse
         take = r[gain]
         both = np.concatenate([cols, model.hand_joints(j)])
@@ -1690,13 +1692,6 @@ def _place_hands(
         tg_s.wrist[take, j], tg_s.hand_R[take, j] = tg_placed.wrist[take, j], tg_placed.hand_R[take, j]
         tip_s[j][take] = tips_new.tip_hand[take, j]
     return q, tg_s._replace(hands=tuple(h._replace(tip=t) for h, t in zip(tg.hands, tip_s, strict=True)))
-
-
-def _thumb_gap_error(tip: np.ndarray, want: np.ndarray) -> np.ndarray:
-    """``(F,)`` the largest thumb-finger distance error [m] of fingertips ``tip (F, 5, 3)`` against
-    those of ``want (F, 5, 3)`` (hand frame; fingers without a target ignored)."""
-    gap = lambda p: np.linalg.norm(p[:, 1:] - p[:, :1], axis=-1)  # noqa: E731 - (F, 4)
-    return np.fmax.reduce(np.abs(gap(tip) - gap(want)), axis=1)
 
 
 def _placement(hm, h, frames: np.ndarray, config: RetargetConfig):  # noqa: ANN001, ANN202
@@ -2024,7 +2019,6 @@ class Retargeter:
         self._guard = GuardState()
         self._window_stacks: dict[tuple[int, int], ChainStack] = {}  # (frames, arm) -> stack
         self._arm_joints = [m.body_joints(j) for j in range(2)]
-        self._sequence_on = self.config.stream_sequence.enabled
         self.reset()
 
     def reset(self) -> None:
@@ -2130,7 +2124,8 @@ class Retargeter:
         if self._project is not None:  # the smoothed window, rate-feasible and joined to the past
             pw = self._project.project_window(self._lag, qd, self._past[2 - self._n_past :])
             qp = pw.q
-            if self._sequence_on and pw.moved.any() and self._pushed - 1 - self._lag.lag >= 0:
+            on = self.config.stream_sequence.enabled and pw.moved.any()
+            if on and self._pushed - 1 - self._lag.lag >= 0:
                 qp = self._sequence_window(pw, frame)
             feas, qd = (qp, qd), qp
         qs = self._smoother.step(qd)

@@ -40,7 +40,7 @@ from typing import NamedTuple
 import numpy as np
 
 from h2h.kinematics.lie import so3_log
-from h2h.retarget.fast import njit
+from h2h.numeric.jit import njit
 from h2h.retarget.task import PointTask
 
 

@@ -36,7 +36,7 @@ from typing import NamedTuple
 import numpy as np
 
 from h2h.numeric.filters import butter2, filtfilt_biquad
-from h2h.retarget.fast import njit
+from h2h.numeric.jit import njit
 
 
 def smooth_offline(q: np.ndarray, fps: float, cutoff_hz: float) -> np.ndarray:

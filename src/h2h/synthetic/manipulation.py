@@ -32,6 +32,7 @@ import numpy as np
 
 from h2h.artifacts import KEYPOINT_NAMES, Skeleton, hand_slice
 from h2h.artifacts.keypoints import HEAD_LAYOUT_M
+from h2h.kinematics.lie import axis_rotation
 from h2h.retarget.convention import palm_frame
 
 SOURCE = "synthetic-manipulation"
@@ -110,16 +111,6 @@ class ManipulationClip(NamedTuple):
     scene: np.ndarray
 
 
-def _rot(axis: int, a: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``(T, 3, 3)`` about x/y/z (``axis`` 0/1/2) by angles ``a (T,)``."""
-    c, s = np.cos(a), np.sin(a)
-    R = np.zeros(np.shape(a) + (3, 3))
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    R[..., axis, axis] = 1.0
-    R[..., i, i], R[..., j, j], R[..., i, j], R[..., j, i] = c, c, -s, s
-    return R
-
-
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
 
@@ -156,7 +147,7 @@ def _finger_points(body: HumanBody, f: int, flex: np.ndarray, spread: np.ndarray
     ``flex (T, 3)`` [rad] (towards the palm normal +z) and abduction ``spread (T,)`` [rad]."""
     T = flex.shape[0]
     base = np.array([body.mcp_x[f], sgn * body.mcp_y[f], 0.0])
-    R = _rot(2, sgn * spread)  # abduction about the palm normal
+    R = axis_rotation(2, sgn * spread)  # abduction about the palm normal
     pts = [np.broadcast_to(base, (T, 3))]
     ang = np.zeros(T)
     for k, L in enumerate(body.bones[f]):
@@ -386,7 +377,7 @@ def synthetic_manipulation_clip(
 
     lean, twist = blend(lambda k: k["lean"]), blend(lambda k: k["twist"])
     pelvis = np.array([0.0, 0.0, body.hip_height])
-    R_torso = _rot(2, twist) @ _rot(1, lean)  # world <- torso (yaw, then forward lean)
+    R_torso = axis_rotation(2, twist) @ axis_rotation(1, lean)  # world <- torso (yaw, then forward lean)
     mid_sh = pelvis + body.spine * R_torso[:, :, 2]
     K = len(KEYPOINT_NAMES)
     P = np.full((T, K, 3), np.nan)
@@ -411,7 +402,7 @@ def synthetic_manipulation_clip(
         roll = blend(lambda k, j=j: k["hands"][j]["roll"])
         flexion = blend(lambda k, j=j: k["hands"][j]["flexion"])
         dev = blend(lambda k, j=j: k["hands"][j]["deviation"])
-        R_h = R_f @ _rot(0, roll) @ _rot(1, -flexion) @ _rot(2, sgn * dev)
+        R_h = R_f @ axis_rotation(0, roll) @ axis_rotation(1, -flexion) @ axis_rotation(2, sgn * dev)
         g = {
             key: blend(lambda k, j=j, key=key: k["hands"][j][key])
             for key in ("flex", "spread", "thumb_opp", "thumb_flex", "pinch", "tripod")
@@ -428,7 +419,7 @@ def synthetic_manipulation_clip(
     look = _unit(0.5 * (hand_centres[0] + hand_centres[1]) - head_c)
     yaw = np.arctan2(look[:, 1], look[:, 0])
     pitch = np.clip(-np.arcsin(np.clip(look[:, 2], -1, 1)), -0.2, 0.8) * 0.7
-    R_head = _rot(2, yaw) @ _rot(1, pitch)
+    R_head = axis_rotation(2, yaw) @ axis_rotation(1, pitch)
     for name, xyz in HEAD_LAYOUT_M.items():
         P[:, kp[name]] = head_c + np.einsum("tij,j->ti", R_head, np.array(xyz))
     valid = np.isfinite(P).all(-1)

@@ -18,8 +18,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from h2h.kinematics.lie import axis_rotation
+from h2h.numeric.jit import njit
 from h2h.retarget.chain import Chain, ChainStack
-from h2h.retarget.fast import njit
 from h2h.retarget.task import PointTask
 
 #: Point indices in the arm chain (see :mod:`h2h.retarget.model`).
@@ -110,29 +111,6 @@ def fill_arm_task(
 
 
 _SEED_AXES = np.array([[0, 1, 0], [1, 0, 0], [0, 0, 1], [0, 1, 0], [0, 0, 1], [1, 0, 0], [0, 1, 0]], float)
-
-
-def _rot(a: np.ndarray, axis: int) -> np.ndarray:
-    """``(..., 3, 3)`` rotations by angles ``a (...)`` about coordinate axis ``axis`` (0 x, 1 y,
-    2 z): ``[[c, -s], [s, c]]`` on the other two axes in cyclic order, 1 on ``axis``."""
-    c, s = np.cos(a), np.sin(a)
-    i, k = (axis + 1) % 3, (axis + 2) % 3
-    R = np.zeros(np.shape(a) + (3, 3))
-    R[..., axis, axis] = 1.0
-    R[..., i, i], R[..., i, k], R[..., k, i], R[..., k, k] = c, -s, s, c
-    return R
-
-
-def _rx(a: np.ndarray) -> np.ndarray:
-    return _rot(a, 0)
-
-
-def _ry(a: np.ndarray) -> np.ndarray:
-    return _rot(a, 1)
-
-
-def _rz(a: np.ndarray) -> np.ndarray:
-    return _rot(a, 2)
 
 
 @njit(cache=True)
@@ -236,10 +214,10 @@ def arm_seed(
     wrap = lambda a: (a + np.pi) % (2 * np.pi) - np.pi  # noqa: E731
     cands = []
     for pitch, roll in ((pitch_a, roll_a), (pitch_b, roll_b)):
-        R_sh = _ry(pitch) @ _rx(roll)
+        R_sh = axis_rotation(1, pitch) @ axis_rotation(0, roll)
         fl = np.einsum("tji,tj->ti", R_sh, f)
         yaw = np.arctan2(fl[:, 1], fl[:, 0])
-        R_fore = R_sh @ _rz(yaw) @ _ry(el)
+        R_fore = R_sh @ axis_rotation(2, yaw) @ axis_rotation(1, el)
         Rw = np.swapaxes(R_fore, 1, 2) @ hand_R @ R_hand_rest.T
         wp = np.arcsin(np.clip(Rw[:, 2, 1], -1, 1))
         wy = np.arctan2(-Rw[:, 2, 0], Rw[:, 2, 2])
