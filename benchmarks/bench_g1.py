@@ -50,10 +50,10 @@ def _p95(x) -> float:  # noqa: ANN001
     return float(np.nanpercentile(x, 95)) if np.isfinite(x).any() else float("nan")
 
 
-def clip(model, frames: int, fps: float, seed: int = 0):  # noqa: ANN001, ANN201
+def clip(model, frames: int, fps: float, seed: int = 0, amplitude: float = 0.35):  # noqa: ANN001, ANN201
     from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 
-    q = synthetic_robot_trajectory(model, frames, fps, seed=seed)
+    q = synthetic_robot_trajectory(model, frames, fps, seed=seed, amplitude=amplitude)
     return q, synthetic_skeleton_from_robot(model, q, fps, hand_scale=(0.92, 1.08), arm_scale=(1.06, 0.94))
 
 
@@ -92,25 +92,36 @@ def bench_speed(g1, primeu, frames: int, fps: float, repeats: int = 5) -> dict: 
 
 
 def bench_roundtrip(g1, frames: int, fps: float) -> dict:  # noqa: ANN001
+    """The round trip with the calibration given and estimated (what users get): residuals against
+    the targets (the labels' diagnostics) and errors against the ground truth (world frame,
+    :func:`h2h.synthetic.robot_roundtrip.roundtrip_world_errors`), on the bench clip (35% range)
+    and on a 70%-range motion."""
     from h2h.retarget.calibration import Calibration
     from h2h.retarget.retargeter import RetargetConfig, retarget_skeleton
+    from h2h.synthetic.robot_roundtrip import roundtrip_world_errors
 
-    q, skel = clip(g1, frames, fps, seed=11)
     given = Calibration(np.array([0.92, 1.08]), np.array([1.06, 0.94]), "given")
     out = {}
     runs = (("calibration_given", RetargetConfig(calibration=given)), ("calibration_estimated", None))
-    for label, cfg in runs:
-        lab = retarget_skeleton(skel, g1, cfg)
-        d = lab.diagnostics
-        out[label] = {
-            "wrist_mm_median": _med(d["wrist_error_mm"]),
-            "fingertip_mm_median": _med(d["fingertip_error_mm"]),
-            "fingertip_mm_p95": _p95(d["fingertip_error_mm"]),
-            "elbow_mm_median": _med(d["elbow_error_mm"]),
-            "palm_deg_median": _med(d["palm_orientation_error_deg"]),
-            "ok_fraction": float(np.mean(lab.status == "ok")),
-            "arm_scale": np.asarray(lab.calibration["arm_scale"]).tolist(),
-        }
+    for amplitude, suffix in ((0.35, ""), (0.7, "_range70")):
+        q, skel = clip(g1, frames, fps, seed=11, amplitude=amplitude)
+        for label, cfg in runs:
+            lab = retarget_skeleton(skel, g1, cfg)
+            d = lab.diagnostics
+            e = roundtrip_world_errors(g1, q, lab.q)
+            out[label + suffix] = {
+                "wrist_mm_median": _med(d["wrist_error_mm"]),
+                "fingertip_mm_median": _med(d["fingertip_error_mm"]),
+                "fingertip_mm_p95": _p95(d["fingertip_error_mm"]),
+                "elbow_mm_median": _med(d["elbow_error_mm"]),
+                "palm_deg_median": _med(d["palm_orientation_error_deg"]),
+                "ground_truth_wrist_mm_median": _med(e["wrist_mm"]),
+                "ground_truth_fingertip_mm_median": _med(e["fingertip_mm"]),
+                "ground_truth_wrist_mm_p95": _p95(e["wrist_mm"]),
+                "ok_fraction": float(np.mean(lab.status == "ok")),
+                "arm_scale": np.asarray(lab.calibration["arm_scale"]).tolist(),
+            }
+    out["true_arm_scale"] = [1.06, 0.94]
     out["targets"] = {"wrist_mm_median": 1.0, "fingertip_mm_median": 2.0}
     return out
 
@@ -156,17 +167,17 @@ def bench_reach(g1, primeu, data: Path, clips: int, frames: int, fps: float) -> 
     and where a per-frame solve that also moves the hand within the wrist and palm tolerances
     (:func:`h2h.retarget.workspace.place_hand`) puts all five fingertips within 15 mm: the hand's
     own part of what an ok frame needs (the arm's reach and the rate bounds come on top)."""
-    from bench_labels import finger_reach_stats
-    from h2h.retarget.calibration import estimate_calibration
+    from bench_labels import finger_reach_mm, finger_reach_stats, hand_tip_targets
     from h2h.retarget.hand_only import load_hand_keypoints
-    from h2h.retarget.targets import skeleton_targets
-    from h2h.retarget.workspace import fingertip_reach_mm, place_hand
+    from h2h.retarget.retargeter import estimate_clip_calibration
+    from h2h.retarget.workspace import place_hand
     from h2h.synthetic.manipulation import synthetic_manipulation_clip, with_real_hands
 
     kp = load_hand_keypoints(data / "dex-retargeting-hand" / "human_joint_right.pkl")
     out = {
         "data": "bench_labels real_hands: synthetic arms (h2h.synthetic.manipulation) with the real right "
-        "hand of ../shared/data/dex-retargeting-hand (left: mirrored); targets by the estimated calibration",
+        "hand of ../shared/data/dex-retargeting-hand (left: mirrored); targets by the estimated calibration "
+        "(h2h.retarget.retargeter.estimate_clip_calibration, as retarget_skeleton)",
         "clips": clips,
         "frames_per_clip": frames,
     }
@@ -175,10 +186,9 @@ def bench_reach(g1, primeu, data: Path, clips: int, frames: int, fps: float) -> 
         for seed in range(clips):
             clip = with_real_hands(synthetic_manipulation_clip(frames, fps, seed=1000 + seed), kp, 97 * seed)
             P, valid = clip.skeleton.positions_m, clip.skeleton.valid
-            tg = skeleton_targets(P, valid, m, estimate_calibration(P, valid, m))
-            tips = [np.where(h.valid[..., None], h.tip, np.nan) for h in tg.hands]
+            tips = hand_tip_targets(m, P, valid, estimate_clip_calibration(P, valid, m))
             hands = list(zip(m.hands, tips, strict=True))
-            reach.append(np.stack([fingertip_reach_mm(hm, t) for hm, t in hands], 1))
+            reach.append(finger_reach_mm(m, tips))
             bounds = (0.015, 0.020, np.radians(15.0))  # the status's fingertip, wrist and palm thresholds
             placed = [place_hand(hm, t, *bounds).feasible for hm, t in hands]
             feasible.append(np.stack(placed, 1))

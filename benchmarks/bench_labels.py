@@ -94,22 +94,25 @@ def robot_hand_tips(model, q: np.ndarray) -> np.ndarray:  # noqa: ANN001
 FINGER_NAMES = ("thumb", "index", "middle", "ring", "little")
 
 
-def finger_reach_mm(model, skel, calibration: dict) -> np.ndarray:  # noqa: ANN001
-    """``(T, 2, 5)`` each fingertip target's distance [mm] from everything its finger can reach
-    with the hand at its target pose (:func:`h2h.retarget.workspace.fingertip_reach_mm`; the
-    targets of ``skel`` under the labels' ``calibration``; NaN where a finger has no target)."""
+def hand_tip_targets(model, positions_m: np.ndarray, valid: np.ndarray, calibration) -> list[np.ndarray]:  # noqa: ANN001
+    """Per hand, the fingertip targets ``(T, 5, 3)`` [hand root frame] of a clip under
+    ``calibration`` (a :class:`h2h.retarget.calibration.Calibration` or the labels' dict); NaN
+    where a finger has no target."""
     from h2h.retarget.calibration import Calibration
     from h2h.retarget.targets import skeleton_targets
+
+    cal = calibration if isinstance(calibration, Calibration) else Calibration.from_arrays(calibration)
+    tg = skeleton_targets(positions_m, valid, model, cal)
+    return [np.where(h.valid[..., None], h.tip, np.nan) for h in tg.hands]
+
+
+def finger_reach_mm(model, tips: list[np.ndarray]) -> np.ndarray:  # noqa: ANN001
+    """``(T, 2, 5)`` each fingertip target's distance [mm] from everything its finger can reach
+    with the hand at its target pose (:func:`h2h.retarget.workspace.fingertip_reach_mm`; ``tips``
+    from :func:`hand_tip_targets`; NaN where a finger has no target)."""
     from h2h.retarget.workspace import fingertip_reach_mm
 
-    tg = skeleton_targets(skel.positions_m, skel.valid, model, Calibration.from_arrays(calibration))
-    return np.stack(
-        [
-            fingertip_reach_mm(hm, np.where(h.valid[..., None], h.tip, np.nan))
-            for hm, h in zip(model.hands, tg.hands, strict=True)
-        ],
-        axis=1,
-    )
+    return np.stack([fingertip_reach_mm(hm, t) for hm, t in zip(model.hands, tips, strict=True)], axis=1)
 
 
 def finger_reach_stats(reach: np.ndarray, threshold_mm: float = THRESHOLDS["fingertip_mm"]) -> dict:
@@ -212,7 +215,9 @@ def bench_manipulation(model, clips: int, frames: int, fps: float, real_hand_kp=
         wall += time.perf_counter() - t0
         labels_list.append(lab)
         if real_hand_kp is not None:
-            reach.append(finger_reach_mm(model, clip.skeleton, lab.calibration))
+            sk = clip.skeleton
+            tip_targets = hand_tip_targets(model, sk.positions_m, sk.valid, lab.calibration)
+            reach.append(finger_reach_mm(model, tip_targets))
             rate.append(human_finger_rate(model, clip.skeleton, lab.calibration))
         per_clip.append(lab.verdict["ok_fraction"])
         tips = robot_hand_tips(model, lab.q)
@@ -330,20 +335,13 @@ def bench_object_scenes(
     }
 
 
-def _world_errors(model, q_true: np.ndarray, q: np.ndarray) -> dict[str, np.ndarray]:  # noqa: ANN001
-    """Ground-truth errors ``(T,)`` (max over sides/fingers) in the world frame."""
-    from h2h.synthetic.robot_roundtrip import robot_keypoints
-
-    kt, kl = robot_keypoints(model, q_true), robot_keypoints(model, q)
-    sides = ("left", "right")
-    tip = np.stack([np.linalg.norm(kt[f"{s}_hand"] - kl[f"{s}_hand"], axis=-1)[:, TIPS] for s in sides], 1)
-    wrist = np.stack([np.linalg.norm(kt[f"{s}_wrist"] - kl[f"{s}_wrist"], axis=-1) for s in sides], 1)
-    return {"fingertip_mm": tip * 1e3, "wrist_mm": wrist * 1e3}  # (T, 2, 5), (T, 2)
-
-
 def bench_roundtrip(model, motions: int, frames: int, fps: float) -> dict:  # noqa: ANN001
     from h2h.retarget.retargeter import retarget_skeleton
-    from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
+    from h2h.synthetic.robot_roundtrip import (
+        roundtrip_world_errors,
+        synthetic_robot_trajectory,
+        synthetic_skeleton_from_robot,
+    )
 
     tips, wrists, beyond, beyond_ok, labels_list, bad_motions = [], [], 0, 0, [], 0
     total = 0
@@ -352,7 +350,7 @@ def bench_roundtrip(model, motions: int, frames: int, fps: float) -> dict:  # no
         skel = synthetic_skeleton_from_robot(model, q, fps, hand_scale=(0.92, 1.08), arm_scale=(1.06, 0.94))
         lab = retarget_skeleton(skel, model)
         labels_list.append(lab)
-        e = _world_errors(model, q, lab.q)
+        e = roundtrip_world_errors(model, q, lab.q)
         tips.append(e["fingertip_mm"].ravel())
         wrists.append(e["wrist_mm"].ravel())
         b = (e["fingertip_mm"].max(axis=(1, 2)) > THRESHOLDS["fingertip_mm"]) | (

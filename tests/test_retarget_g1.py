@@ -10,9 +10,9 @@ import pytest
 
 from h2h.embodiment.registry import load_robot
 from h2h.retarget import fast
-from h2h.retarget.calibration import Calibration
+from h2h.retarget.calibration import Calibration, estimate_calibration
 from h2h.retarget.chain import ChainStack
-from h2h.retarget.model import NO_NECK_NOTE, RobotModel
+from h2h.retarget.model import NO_NECK_NOTE, RobotModel, axes_centre
 from h2h.retarget.retargeter import RetargetConfig, retarget_skeleton
 from h2h.retarget.sequence import SequenceWeights
 from h2h.retarget.stages import arm as arm_stage
@@ -21,8 +21,12 @@ from h2h.retarget.stages.hand import HandWeights, hand_targets, robot_hand_keypo
 from h2h.retarget.targets import skeleton_targets
 from h2h.retarget.task import PointTask
 from h2h.synthetic.manipulation import synthetic_manipulation_clip
-from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
-from retarget_helpers import finite_difference
+from h2h.synthetic.robot_roundtrip import (
+    roundtrip_world_errors,
+    synthetic_robot_trajectory,
+    synthetic_skeleton_from_robot,
+)
+from retarget_helpers import finite_difference, primeu_model
 
 FPS = 30.0
 
@@ -35,6 +39,11 @@ def emb(g1_robot):
 @pytest.fixture(scope="module")
 def model(emb):
     return RobotModel.from_embodiment(emb)
+
+
+@pytest.fixture(scope="module")
+def primeu():
+    return primeu_model()
 
 
 def test_model_from_groups_and_sites(model, emb):
@@ -197,3 +206,50 @@ def test_finger_window_solve_keeps_the_fingertips_the_arm_made_up_for(model):
     assert (lab.status != "ok").sum() <= (off.status != "ok").sum()
     e_off, e = (np.nanmax(x.diagnostics["fingertip_error_mm"].reshape(T, -1), axis=1) for x in (off, lab))
     assert e.mean() <= e_off.mean() + 0.1 and e.max() <= max(e_off.max(), 15.0)
+
+
+def test_waist_centre_is_the_point_nearest_the_waist_axes(model):
+    """G1's waist yaw axis misses the roll/pitch intersection by 4 mm, 4.4 cm above the yaw joint's
+    origin: with that origin as the robot's "mid-hip", the torso the human's shoulders and hips
+    imply was 1.7 deg (median; max 3.8) off the robot's on a 70%-range round trip, 7.6 mm of wrist
+    error against the ground truth with the calibration given. The range-weighted nearest point
+    leaves 0.1 deg."""
+    c, residual = axes_centre(model.body_chains[3])
+    assert np.allclose(c, model.waist_centre_pelvis()) and 0.003 < residual < 0.005  # reported
+    assert abs(c[2] - 0.044) < 1e-9 and abs(c[0]) < 1e-3  # on the yaw axis, level with roll/pitch
+    q = synthetic_robot_trajectory(model, 120, FPS, seed=0, amplitude=0.7)
+    skel = synthetic_skeleton_from_robot(model, q, FPS)
+    tg = skeleton_targets(skel.positions_m, skel.valid, model, Calibration(np.ones(2), np.ones(2), "given"))
+    R = ChainStack([model.body_chains[3]], repeat=len(q)).fk(q[:, model.body_joints(3)]).rot[:, 0]
+    cos = (np.einsum("tij,tij->t", R, tg.torso_R) - 1) / 2
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.2
+
+
+def test_axes_centre_of_meeting_axes_is_the_joint_origin(primeu):
+    """Where the axes meet (PrimeU's waist), the point is the first joint's origin as it is."""
+    c = primeu.body_chains[3]
+    point, residual = axes_centre(c)
+    assert residual == 0.0 and np.array_equal(point, c.T_fixed[0, :3, 3])
+
+
+def test_g1_arm_bones_depend_on_the_posture(model, primeu):
+    """The G1 wrist site (the hand mount) lies past three wrist joints that do not meet, and its
+    shoulder axes do not meet: its keypoint bones change length with the posture; PrimeU's do not."""
+    assert not model.arm_bones_rigid and primeu.arm_bones_rigid
+
+
+def test_round_trip_with_the_estimated_calibration_on_g1(model):
+    """The calibration users get, scored against the true robot pose. The rest-length estimate is
+    3-6% too long on the left (the clip's median elbow -> hand-mount distance is shorter than the
+    straight wrist's), which put the wrist 16 mm off (median) and labelled beyond-threshold frames
+    ok; the arm scale measured at the clip's postures recovers the true one."""
+    q = synthetic_robot_trajectory(model, 150, FPS, seed=0, amplitude=0.7)
+    skel = synthetic_skeleton_from_robot(model, q, FPS, hand_scale=(0.92, 1.08), arm_scale=(1.06, 0.94))
+    rest = estimate_calibration(skel.positions_m, skel.valid, model).arm_scale
+    assert rest[0] > 1.07  # the failure: the rest-length estimate (1.075 on these 150 frames)
+    labels = retarget_skeleton(skel, model)
+    assert np.allclose(labels.calibration["arm_scale"], [1.06, 0.94], rtol=2e-3)
+    e = roundtrip_world_errors(model, q, labels.q)
+    assert np.median(e["wrist_mm"]) <= 1.0 and np.median(e["fingertip_mm"]) <= 2.0
+    beyond = (e["fingertip_mm"].max(axis=(1, 2)) > 15.0) | (e["wrist_mm"].max(axis=1) > 20.0)
+    assert beyond.mean() <= 0.01 and not (beyond & (labels.status == "ok")).any()

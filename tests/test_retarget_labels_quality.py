@@ -44,23 +44,18 @@ from h2h.synthetic.manipulation import (
     varied_body,
 )
 from h2h.synthetic.robot_roundtrip import (
-    robot_keypoints,
+    roundtrip_world_errors,
     synthetic_robot_trajectory,
     synthetic_skeleton_from_robot,
 )
 from retarget_helpers import primeu_model
 
 FPS = 30.0
-TIPS = [4, 8, 12, 16, 20]
 
 
 def _world_errors(m, q_true: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
-    kt, kl = robot_keypoints(m, q_true), robot_keypoints(m, q)
-    tip = np.stack(
-        [np.linalg.norm(kt[f"{s}_hand"] - kl[f"{s}_hand"], axis=-1)[:, TIPS] for s in ("left", "right")]
-    )
-    wr = np.stack([np.linalg.norm(kt[f"{s}_wrist"] - kl[f"{s}_wrist"], axis=-1) for s in ("left", "right")])
-    return tip.max(axis=(0, 2)) * 1e3, wr.max(axis=0) * 1e3  # (T,), (T,)
+    e = roundtrip_world_errors(m, q_true, q)
+    return e["fingertip_mm"].max(axis=(1, 2)), e["wrist_mm"].max(axis=1)  # (T,), (T,)
 
 
 @pytest.mark.parametrize("seed", [19, 20])

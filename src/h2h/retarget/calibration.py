@@ -15,6 +15,12 @@ anchor ``a_h``) onto the robot (relative to the robot anchor ``a_r``):
   an extended human finger maps to the extended robot finger. The grasp aperture is still kept
   on the similarity's thumb-finger distances.
 
+A robot whose keypoint bones change length with the posture (:attr:`RobotModel.arm_bones_rigid`
+False: G1's shoulder axes do not meet and its wrist site, the hand mount, lies past three wrist
+joints that do not meet) has no one arm length: its rest length is only one posture's.
+:func:`refine_arm_scale` measures the robot's bones as its keypoints measure them, at the
+postures a solve of the clip gives, over the same frames as the human's medians.
+
 The rotations come from the per-frame convention frames; the scales are estimated once per clip
 with robust statistics (median over frames where the bones are visible) or taken as given. They
 are stored in ``labels.npz`` as ``calib_hand_scale``, ``calib_arm_scale`` (left, right) and
@@ -29,7 +35,9 @@ import numpy as np
 
 from h2h.artifacts import KEYPOINT_NAMES, hand_slice
 from h2h.errors import RetargetError
+from h2h.retarget.chain import ChainStack
 from h2h.retarget.model import SIDES, RobotModel
+from h2h.retarget.stages.arm import ELBOW, SHOULDER, WRIST
 from h2h.retarget.stages.hand import finger_scales, human_hand_length
 
 
@@ -104,3 +112,35 @@ def estimate_calibration(positions_m: np.ndarray, valid: np.ndarray, model: Robo
             f"fingers {fingers.round(3).tolist()}); the skeleton is probably not in metres or not a human"
         )
     return Calibration(hand, arm, "estimated", fingers)
+
+
+def refine_arm_scale(
+    positions_m: np.ndarray, valid: np.ndarray, model: RobotModel, calib: Calibration, q: np.ndarray
+) -> Calibration:
+    """``calib`` with ``arm_scale`` = robot over human (shoulder->elbow + elbow->wrist), each bone
+    the median over the frames where the human shows it, the robot's measured by FK at ``q (T, J)``
+    (a solve of the same frames ``positions_m (T, K, 3)``, ``valid (T, K)``) instead of at rest.
+
+    For a robot with rigid bones this is the rest ratio; for one whose bones depend on the posture
+    (module docstring) it is the ratio at the clip's postures: exact on a skeleton made from the
+    robot (:func:`h2h.synthetic.robot_roundtrip.synthetic_skeleton_from_robot`) once ``q`` is.
+    A side with no visible bone, or a result outside ``[0.2, 5]``, keeps its scale.
+    """
+    idx = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
+    arm = np.asarray(calib.arm_scale, float).copy()
+    for k, s in enumerate(SIDES):
+        c = model.body_chains[k]
+        p = ChainStack([c], repeat=len(q)).fk(q[:, model.body_joints(k)]).pos  # (T, M, 3)
+        sh, el, wr = idx[f"{s}_shoulder"], idx[f"{s}_elbow"], idx[f"{s}_wrist"]
+        human = robot = 0.0
+        for (a, b), (pa, pb) in (((sh, el), (SHOULDER, ELBOW)), ((el, wr), (ELBOW, WRIST))):
+            ok = valid[:, a] & valid[:, b]
+            if not ok.any():
+                human = float("nan")
+                break
+            human += float(np.median(np.linalg.norm(positions_m[ok, a] - positions_m[ok, b], axis=-1)))
+            robot += float(np.median(np.linalg.norm(p[ok, pa] - p[ok, pb], axis=-1)))
+        r = robot / human if np.isfinite(human) and human > 0 else np.nan
+        if np.isfinite(r) and 0.2 <= r <= 5:
+            arm[k] = r
+    return Calibration(calib.hand_scale, arm, calib.source, calib.finger_scale)

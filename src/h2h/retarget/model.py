@@ -278,7 +278,7 @@ class RobotModel:
         # torso keypoint frame of the robot: shoulders + waist centre as "mid-hip" (torso coordinates)
         T_pelvis_torso = np.eye(4)
         T_pelvis_torso[:3, :3], T_pelvis_torso[:3, 3] = rest.rot[3, 0], rest.pos[3, 0]
-        centre = chains[3].T_fixed[0, :3, 3] if chains[3].nj else np.zeros(3)
+        centre = axes_centre(chains[3])[0] if chains[3].nj else np.zeros(3)
         waist_c = np.linalg.inv(T_pelvis_torso) @ np.append(centre, 1.0)
         mid_hip = np.broadcast_to(waist_c[:3], (1, 3))
         R_kp = torso_frame(shoulder[None, 0], shoulder[None, 1], mid_hip, mid_hip).R[0]
@@ -302,9 +302,61 @@ class RobotModel:
         )
 
     def waist_centre_pelvis(self) -> np.ndarray:
-        """Waist joint centre in the pelvis frame [m] (the robot's "mid-hip" point)."""
+        """Waist joint centre in the pelvis frame [m] (the robot's "mid-hip" point):
+        :func:`axes_centre` of the waist joints."""
         c = self.body_chains[3]
-        return c.T_fixed[0, :3, 3].copy() if c.nj else np.zeros(3)
+        return axes_centre(c)[0] if c.nj else np.zeros(3)
+
+    @functools.cached_property
+    def arm_bones_rigid(self) -> bool:
+        """Whether the shoulder->elbow and elbow->wrist distances of both arm chains are the
+        same in every posture (within 1e-6 m over 64 seeded configurations inside the limits).
+
+        A human-like arm (spherical shoulder, elbow on the axis line, wrist point past no joint)
+        is; an arm whose shoulder axes do not meet, or whose wrist site lies past wrist joints
+        that do not meet, is not: its keypoint arm length depends on the posture
+        (:func:`h2h.retarget.calibration.refine_arm_scale`)."""
+        rng = np.random.default_rng(0)
+        for c in self.body_chains[:2]:
+            q = np.vstack([np.zeros(c.n), rng.uniform(c.lower, c.upper, (64, c.n))])
+            p = ChainStack([c], repeat=len(q)).fk(q).pos  # (65, M, 3): hand, wrist, elbow, shoulder
+            bones = np.linalg.norm(p[:, [2, 1]] - p[:, [3, 2]], axis=-1)  # (65, 2)
+            if np.abs(bones - bones[0]).max() > 1e-6:
+                return False
+        return True
+
+
+def axes_centre(chain: Chain) -> tuple[np.ndarray, float]:
+    """The point [chain base frame, m] nearest to the chain's joint axes at rest, and the largest
+    distance from it to an axis [m].
+
+    Each axis is weighted by its joint's range squared: a point at distance ``d`` from an axis
+    turned by ``theta`` moves ``~ d theta`` against the link, so this point moves least with the
+    chain over its range. Where every axis passes within 1e-9 m of the first joint's origin (a
+    spherical joint, e.g. a human-like waist), that origin is returned as it is.
+    """
+    T = np.eye(4)
+    pts, dirs = [], []
+    for i in range(chain.nj):
+        T = T @ chain.T_fixed[i]  # joint i's frame at rest (all joints at 0)
+        pts.append(T[:3, 3].copy())
+        dirs.append(T[:3, :3] @ chain.axis[i])
+    P, A = np.array(pts), np.array(dirs) / np.linalg.norm(dirs, axis=-1, keepdims=True)  # (nj, 3)
+
+    def dist(x: np.ndarray) -> np.ndarray:  # (nj,) distance from x to each axis
+        r = x - P
+        return np.linalg.norm(r - (r * A).sum(-1, keepdims=True) * A, axis=-1)
+
+    if dist(P[0]).max() <= 1e-9:
+        return P[0], float(dist(P[0]).max())
+    var = chain.joint_var if chain.joint_var is not None else np.arange(chain.nj)
+    w = (chain.upper - chain.lower)[var] ** 2
+    w = np.where(np.isfinite(w), w, 4 * np.pi**2)  # continuous joints: one full turn
+    proj = np.eye(3)[None] - A[:, :, None] * A[:, None, :]  # (nj, 3, 3) onto each axis' normal plane
+    M = (w[:, None, None] * proj).sum(0)
+    b = np.einsum("n,nij,nj->i", w, proj, P)
+    x = np.linalg.lstsq(M, b, rcond=None)[0]
+    return x, float(dist(x).max())
 
 
 def _group_chain(joints, base: str, points: dict, names: tuple[str, ...], what: str) -> Chain:  # noqa: ANN001

@@ -32,7 +32,7 @@ chain are measured in the torso link frame, where the shoulder-relative targets 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -41,7 +41,7 @@ from h2h.artifacts import KEYPOINT_NAMES, Labels
 from h2h.errors import RetargetError
 from h2h.kinematics.lie import so3_exp, so3_log
 from h2h.retarget import fast
-from h2h.retarget.calibration import Calibration, estimate_calibration
+from h2h.retarget.calibration import Calibration, estimate_calibration, refine_arm_scale
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.contact import TIP_KEYPOINTS, apply_contacts
 from h2h.retarget.guard import GuardState, guard_clip, guard_step
@@ -1449,6 +1449,66 @@ def _model_of(emb) -> RobotModel:  # noqa: ANN001
     return emb if isinstance(emb, RobotModel) else RobotModel.from_embodiment(emb)
 
 
+#: Solve -> re-measure passes of the arm scale of a robot whose keypoint bones depend on the posture
+#: (:func:`_posture_arm_scale`).
+ARM_SCALE_PASSES = 2
+#: Frames (evenly spaced over the clip) those solves measure the arms at.
+ARM_SCALE_FRAMES = 64
+
+
+def _posture_arm_scale(
+    model: RobotModel, positions: np.ndarray, valid: np.ndarray, calib: Calibration, config: RetargetConfig
+) -> Calibration:
+    """The estimated ``calib`` with the arm scale measured at the clip's postures.
+
+    A fixed-point iteration ``s <- F(s)``: a cold solve of :data:`ARM_SCALE_FRAMES` frames spread
+    over the clip with the scale ``s``, then :func:`h2h.retarget.calibration.refine_arm_scale`
+    (the robot's bones at those postures against the human's over the same frames). A scale too
+    long makes the solve straighten the wrist to reach, which lengthens the measured forearm, so
+    ``F`` contracts only by ~0.4 per pass; after :data:`ARM_SCALE_PASSES` passes the three
+    iterates are extrapolated (Aitken's delta-squared) where they converge monotonically (ratio of
+    steps in ``(0, 0.8)``).
+    G1 round trip, 70%-range motions, 300 frames, seeds 0-2, true left scale 1.06: 1.092/1.119/1.111
+    (rest length) -> 1.0601/1.0603/1.0611 (right: 1.030/0.999/0.991 -> 0.9410/0.9400/0.9403, true
+    0.94); the arm solve does not depend on the fingers, so the hands get one LM iteration.
+    """
+    T = len(positions)
+    idx = np.unique(np.linspace(0, T - 1, min(T, ARM_SCALE_FRAMES)).round().astype(np.int64))
+    P, V = positions[idx], valid[idx]
+    hist = [np.asarray(calib.arm_scale, float)]
+    for _ in range(ARM_SCALE_PASSES):
+        tg = skeleton_targets(P, V, model, calib)
+        if not tg.torso_valid.any():  # no body: nothing to measure the arms at
+            return calib
+        # the arm solve does not depend on the fingers: one hand iteration
+        sol = solve_stages(
+            model, tg, np.tile(model.home, (len(idx), 1)), config, _Stacks(model, len(idx)),
+            1, config.body_iterations, warm=False, aperture=False,
+        )  # fmt: skip
+        calib = refine_arm_scale(P, V, model, calib, sol.q)
+        hist.append(np.asarray(calib.arm_scale, float))
+    if len(hist) < 3:
+        return calib
+    d1, d2 = hist[-2] - hist[-3], hist[-1] - hist[-2]
+    r = np.divide(d2, d1, out=np.zeros_like(d2), where=d1 != 0)  # (2,) ratio of successive steps
+    ok = (r > 0) & (r < 0.8)
+    arm = np.where(ok, hist[-1] + np.where(ok, r / (1 - r), 0.0) * d2, hist[-1])
+    return replace(calib, arm_scale=arm)
+
+
+def estimate_clip_calibration(
+    positions_m: np.ndarray, valid: np.ndarray, model: RobotModel, config: RetargetConfig | None = None
+) -> Calibration:
+    """The calibration :func:`retarget_skeleton` estimates for a clip (``positions_m (T, K, 3)``,
+    ``valid (T, K)``): :func:`h2h.retarget.calibration.estimate_calibration`, and for a robot whose
+    keypoint bones depend on the posture (:attr:`RobotModel.arm_bones_rigid` False) the arm scale
+    measured at the clip's postures (:func:`_posture_arm_scale`)."""
+    calib = estimate_calibration(positions_m, valid, model)
+    if model.arm_bones_rigid:
+        return calib
+    return _posture_arm_scale(model, positions_m, valid, calib, config or RetargetConfig())
+
+
 def retarget_skeleton(
     skel, emb, config: RetargetConfig | None = None, objects=None, progress: FrameProgress | None = None,  # noqa: ANN001
 ) -> Labels:
@@ -1480,7 +1540,7 @@ def retarget_skeleton(
             "skeleton keypoint_names differ from h2h.artifacts.keypoints.KEYPOINT_NAMES; re-run `h2h recover`"
         )
     valid = skel.valid & (skel.frame_status != "failed")[:, None]
-    calib = config.calibration or estimate_calibration(skel.positions_m, valid, model)
+    calib = config.calibration or estimate_clip_calibration(skel.positions_m, valid, model, config)
     positions, shift = apply_contacts(skel.positions_m, skel.keypoint_names, objects)
     tg = skeleton_targets(positions, valid, model, calib)
     if not tg.torso_valid.any():  # no body at all: a hand-only source (DexYCB, MANO) or nothing

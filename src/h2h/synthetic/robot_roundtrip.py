@@ -9,6 +9,7 @@
    sites, hand joint points, a head layout on the head link, hips at the waist centre) and
    expresses them as a *human* skeleton through the inverse calibration: arms scaled by
    ``1 / s_arm`` about the shoulders, hands by ``1 / s_hand`` about the wrists.
+4. :func:`roundtrip_world_errors` scores a retarget of it against the ground truth ``q``.
 
 Everything here is synthetic; the skeleton's ``source`` is ``"synthetic"``.
 """
@@ -18,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from h2h.artifacts import KEYPOINT_NAMES, Skeleton, hand_slice
-from h2h.artifacts.keypoints import HEAD_LAYOUT_M
+from h2h.artifacts.keypoints import HAND_KEYPOINTS, HEAD_LAYOUT_M
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.model import SIDES, RobotModel
 from h2h.retarget.stages.hand import robot_hand_keypoints
@@ -110,6 +111,17 @@ def robot_keypoints(model: RobotModel, q: np.ndarray) -> dict[str, np.ndarray]:
             PELVIS_IN_WORLD_M + wc + [0.0, sign * HIP_HALF_WIDTH_M, 0.0], (T, 3)
         ).copy()
     return out
+
+
+def roundtrip_world_errors(model: RobotModel, q_true: np.ndarray, q: np.ndarray) -> dict[str, np.ndarray]:
+    """Errors of a round trip against the ground truth in the world frame: ``fingertip_mm
+    (T, 2, 5)`` and ``wrist_mm (T, 2)`` between :func:`robot_keypoints` at ``q_true`` and at ``q``
+    (``(T, J)`` each; sides left, right; fingers thumb..little)."""
+    kt, kl = robot_keypoints(model, q_true), robot_keypoints(model, q)
+    tips = [HAND_KEYPOINTS.index(f"{f}_tip") for f in ("thumb", "index", "middle", "ring", "pinky")]
+    tip = np.stack([np.linalg.norm(kt[f"{s}_hand"] - kl[f"{s}_hand"], axis=-1)[:, tips] for s in SIDES], 1)
+    wrist = np.stack([np.linalg.norm(kt[f"{s}_wrist"] - kl[f"{s}_wrist"], axis=-1) for s in SIDES], 1)
+    return {"fingertip_mm": tip * 1e3, "wrist_mm": wrist * 1e3}
 
 
 def synthetic_skeleton_from_robot(
