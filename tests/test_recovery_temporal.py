@@ -76,6 +76,26 @@ def test_lowpass_equals_scipy_butter_filtfilt_per_segment():
         assert np.isnan(y[40:43, 0]).all() and np.isnan(y[6:, 2]).all()
 
 
+def test_lowpass_groups_equal_one_call_per_keypoint_run():
+    """Keypoints filtered together (same cutoff, same run) give the bits of each run filtered alone."""
+    from h2h.numeric.filters import butter2, filtfilt_biquad
+
+    rng = np.random.default_rng(5)
+    T, K, fps = 70, 6, 60.0
+    x = np.cumsum(rng.normal(size=(T, K, 3)), axis=0)
+    valid = np.ones((T, K), bool)
+    valid[20:24, 1] = False  # keypoint 1: two runs of its own
+    valid[:3, 4] = False  # keypoint 4: a shorter run
+    cut = np.array([6.0, 6.0, 6.0, 8.0, 6.0, 8.0])
+    y = lowpass(np.where(valid[..., None], x, np.nan), valid, fps, cut)
+    for k in range(K):
+        d = np.diff(np.concatenate([[0], valid[:, k].astype(int), [0]]))
+        for s, e in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True):
+            b, a = butter2(float(cut[k]), fps)
+            ref = filtfilt_biquad(b, a, x[s:e, k], padlen=min(9, e - s - 1))
+            assert np.array_equal(y[s:e, k], ref)
+
+
 def test_bone_length_correction():
     ts = np.arange(30) / 30.0
     X = synthetic_keypoints("grasp", ts)

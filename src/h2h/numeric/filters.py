@@ -1,7 +1,12 @@
 """Zero-phase filters written out with numba, because importing ``scipy.signal`` costs every process
 (and every batch worker) over a second of CPU: the 2nd-order Butterworth low-pass (:func:`butter2`)
 and a forward-backward biquad (:func:`filtfilt_biquad`, what ``scipy.signal.filtfilt`` does with odd
-padding). Recovery's and retargeting's low-passes both use these."""
+padding). Recovery's and retargeting's low-passes both use these.
+
+The biquad runs as a numba kernel or, while numba is not loaded yet and the process has filtered
+few samples (:data:`NUMPY_STEP_BUDGET`), as numpy steps over all columns at once
+(:func:`_biquad_columns`): the same operations in the same order, so the same bits, without loading
+LLVM (~0.35 s CPU) for a few hundred samples (recovery's low-pass of a short clip)."""
 
 from __future__ import annotations
 
@@ -10,7 +15,13 @@ import math
 
 import numpy as np
 
-from h2h.numeric.jit import njit
+from h2h.numeric.jit import kernels_loaded, njit
+
+#: Samples (padding included, both passes counted) a process filters as numpy steps before it
+#: loads the numba kernel: a step costs ~10 us, so this budget (~0.15 s) stays under the ~0.35 s CPU
+#: of loading numba; a longer or later signal runs as the kernel.
+NUMPY_STEP_BUDGET = 16384
+_numpy_steps = 0  # numpy steps taken so far in this process
 
 
 @functools.lru_cache(maxsize=64)
@@ -52,6 +63,31 @@ def _biquad(b, a, x, z0, z1):  # noqa: ANN001, ANN202
     return y
 
 
+def _biquad_columns(b: np.ndarray, a: np.ndarray, x: np.ndarray, z0: np.ndarray,
+                    z1: np.ndarray) -> np.ndarray:
+    """:func:`_biquad` as numpy steps over all columns at once (same operations, same order, same
+    bits); for short signals, where a Python loop over the samples is cheaper than loading numba."""
+    b0, b1, b2, a1, a2 = float(b[0]), float(b[1]), float(b[2]), float(a[1]), float(a[2])
+    y = np.empty(x.shape)
+    s0, s1 = np.array(z0, np.float64), np.array(z1, np.float64)
+    for n in range(x.shape[0]):
+        xn = x[n]
+        yn = b0 * xn + s0
+        s0 = b1 * xn - a1 * yn + s1
+        s1 = b2 * xn - a2 * yn
+        y[n] = yn
+    return y
+
+
+def _numpy_budget(steps: int) -> bool:
+    """Whether ``steps`` more numpy steps fit in :data:`NUMPY_STEP_BUDGET` (and take them if so)."""
+    global _numpy_steps
+    if _numpy_steps + steps > NUMPY_STEP_BUDGET:
+        return False
+    _numpy_steps += steps
+    return True
+
+
 def filtfilt_biquad(b: np.ndarray, a: np.ndarray, x: np.ndarray, padlen: int) -> np.ndarray:
     """Zero-phase ``x (N, ...)`` along axis 0 through the biquad ``(b, a)``: odd extension by
     ``padlen`` samples at both ends, forward and backward passes each started in steady state
@@ -61,8 +97,9 @@ def filtfilt_biquad(b: np.ndarray, a: np.ndarray, x: np.ndarray, padlen: int) ->
     if n > 0:
         x2 = np.concatenate([2.0 * x2[0] - x2[n:0:-1], x2, 2.0 * x2[-1] - x2[-2 : -n - 2 : -1]])
     zi = _biquad_zi(b, a)
-    y = _biquad(b, a, x2, zi[0] * x2[0], zi[1] * x2[0])
-    y = _biquad(b, a, np.ascontiguousarray(y[::-1]), zi[0] * y[-1], zi[1] * y[-1])[::-1]
+    run = _biquad if kernels_loaded() or not _numpy_budget(2 * len(x2)) else _biquad_columns
+    y = run(b, a, x2, zi[0] * x2[0], zi[1] * x2[0])
+    y = run(b, a, np.ascontiguousarray(y[::-1]), zi[0] * y[-1], zi[1] * y[-1])[::-1]
     if n > 0:
         y = y[n:-n]
     return np.ascontiguousarray(y).reshape(np.shape(x))

@@ -53,6 +53,12 @@ def _compile_all() -> None:
                     scope[name] = value.dispatcher
 
 
+def kernels_loaded() -> bool:
+    """Whether this process has made its kernels numba dispatchers (numba is imported), so a further
+    kernel costs only its own (cached) machine code, not loading LLVM."""
+    return bool(_KERNELS) and _KERNELS[0].dispatcher is not None
+
+
 def njit(*args, **options):  # noqa: ANN002, ANN003, ANN201
     """``numba.njit(**options)`` compiled on first use (see :class:`_Kernel`); without numba the
     plain Python function."""

@@ -93,19 +93,21 @@ def lowpass(positions: np.ndarray, valid: np.ndarray, fps: float, cutoff_hz: flo
     T, K = valid.shape
     cut = np.broadcast_to(np.asarray(cutoff_hz, float), (K,))
     nyq = 0.5 * float(fps)
-    designs: dict[float, Callable[[np.ndarray, int], np.ndarray]] = {}
+    # the keypoints' runs with the same cutoff and the same frames are filtered as one (n, m, D)
+    # signal: the columns are independent, so this is each run filtered alone, in fewer calls
+    groups: dict[tuple[float, int, int], list[int]] = {}
     for k in range(K):
         c = float(cut[k])
         if c >= 0.9 * nyq:
             continue
+        for s, e in _runs(valid[:, k]):
+            if min(3 * (order + 1), e - s - 1) >= 4:  # filtfilt's default pad: 3 * len(a)
+                groups.setdefault((c, int(s), int(e)), []).append(k)
+    designs: dict[float, Callable[[np.ndarray, int], np.ndarray]] = {}
+    for (c, s, e), ks in groups.items():
         if c not in designs:
             designs[c] = _zero_phase(order, c, float(fps))
-        for s, e in _runs(valid[:, k]):
-            n = e - s
-            pad = min(3 * (order + 1), n - 1)  # filtfilt's default pad: 3 * len(a)
-            if pad < 4:
-                continue
-            pos[s:e, k] = designs[c](pos[s:e, k], pad)
+        pos[s:e, ks] = designs[c](pos[s:e, ks], min(3 * (order + 1), e - s - 1))
     pos[~valid] = np.nan
     return pos
 
