@@ -7,7 +7,9 @@ Two entry points:
   synthetic data, precomputed keypoints, and by :func:`recover_session`.
 - :func:`recover_session` runs the whole chain on a ``session.yaml``: check the inputs, decode
   and detect every exo view (views spread over ``workers`` processes), then
-  :func:`recover_from_views`, write ``skeleton.npz`` and (optionally) an overlay video.
+  :func:`recover_at_output_rate` (:func:`recover_from_views` and the second hand pass on every
+  detected frame, at the views' own rate when the output rate is coarser, then the output
+  instants), write ``skeleton.npz`` and (optionally) an overlay video.
 
 Per output frame (timeline: :func:`h2h.capture.video.align_streams` of the exo views, with the
 ego stream as reference when the session has one):
@@ -81,7 +83,15 @@ from h2h.recovery.monocular import place_monocular
 from h2h.recovery.overlay import write_overlay
 from h2h.recovery.redetect import Finder, redetect_hands, video_hand_finder
 from h2h.recovery.refine import refine_extrinsics
-from h2h.recovery.stack import Recovery, RecoveryResult, ViewStack, stack_views, wrist_from_hand
+from h2h.recovery.stack import (
+    Recovery,
+    RecoveryResult,
+    ViewStack,
+    at_output_times,
+    capture_rate_config,
+    stack_views,
+    wrist_from_hand,
+)
 from h2h.recovery.sync import estimate_time_offsets
 from h2h.recovery.triangulation import triangulate_pixels
 
@@ -383,16 +393,14 @@ def recover_from_views(  # noqa: C901 - steps 1-6 in order, each a helper call; 
         "views": names,
         "fps": float(stack.fps),
         "detection_rate": {n: v.detection_rate() for n, v in views.items()},
-        "frame_status": status_counts(status, FRAME_STATUSES),
-        "valid_fraction": {p: float(rec["valid"][:, list(ids)].mean()) for p, ids in BODY_PARTS.items()},
-        "left_right_swapped_fraction": {n: float(swapped[c].mean()) for c, n in enumerate(names)},
+        **_frame_summary(skel),
         "alignment": stack.alignment_report,
         "subject": config.subject,
     }
     if laterality:
         summary["hands_laterality" if config.subject == "hands" else "left_right"] = laterality
     if model is not None:
-        summary["model"] = _model_summary(model, names, T)
+        summary["model"] = _model_summary(model["fit"], model["model_filled"], model["residual_px"], names)
     if estimated is not None:
         summary["estimated_offsets_s"] = estimated.offsets_s
         summary["offset_cost_px"] = {"estimated": estimated.cost_px, "unshifted": estimated.cost_unshifted_px,
@@ -474,17 +482,64 @@ def _refit_window(T: int, frames_recovered: Mapping[str, Sequence[int]], fps: fl
     return out
 
 
-def _model_summary(model: dict[str, Any], names: Sequence[str], T: int) -> dict[str, Any]:
-    fit = model["fit"]
+def recover_at_output_rate(
+    views: Mapping[str, ViewKeypoints], calibration: Calibration, config: RecoveryConfig,
+    offsets_s: Mapping[str, float] | None = None, ego_timestamps_s: np.ndarray | None = None,
+    find: Finder | None = None,
+) -> tuple[Recovery, dict[str, ViewKeypoints]]:
+    """:func:`recover_from_views` and, with ``find``, :func:`redetect_and_refit`, on every frame of
+    the views (:func:`~h2h.recovery.stack.capture_rate_config`: at the views' rate when the output
+    rate is coarser), then at the output timeline of ``config``; not evaluated. Returns the recovery
+    and the views (with the second pass's detections)."""
+    offsets = dict(offsets_s or {})
+    fit_config = capture_rate_config(views, config, stack_views(views, config, offsets, ego_timestamps_s))
+    rec = recover_from_views(views, calibration, fit_config, offsets, ego_timestamps_s, evaluate=False)
+    if find is not None:
+        rec, views, _ = redetect_and_refit(rec, views, calibration, fit_config, find, offsets,
+                                           ego_timestamps_s)
+    if fit_config is not config:
+        rec = _at_output(rec, views, config, offsets, ego_timestamps_s)
+    return rec, dict(views)
+
+
+def _at_output(rec: Recovery, views: Mapping[str, ViewKeypoints], config: RecoveryConfig,
+               offsets_s: Mapping[str, float], ego_timestamps_s: np.ndarray | None) -> Recovery:
+    """A recovery made at the views' rate (:func:`~h2h.recovery.stack.capture_rate_config`) at the
+    output timeline of ``config`` (with the time offsets that recovery used), its summary's
+    per-frame counts recounted there."""
+    offsets = dict(offsets_s)
+    for n, d in rec.summary.get("estimated_offsets_s", {}).items():
+        offsets[n] = offsets.get(n, 0.0) + d
+    out = at_output_times(rec, stack_views(views, config, offsets, ego_timestamps_s))
+    sk = out.skeleton
+    out.summary.update(_frame_summary(sk))
+    if out.fit is not None and "model" in out.summary:
+        out.summary["model"] = _model_summary(out.fit, sk.extra["model_filled"],
+                                              sk.extra["model_residual_px_per_view"], sk.camera_names)
+    return out
+
+
+def _frame_summary(skel: Skeleton) -> dict[str, Any]:
+    """The per-frame counts of a recovery's summary (frame statuses, valid and swapped fractions)."""
+    swapped = skel.extra["left_right_swapped"]
+    return {
+        "frame_status": status_counts(skel.frame_status, FRAME_STATUSES),
+        "valid_fraction": {p: float(skel.valid[:, list(ids)].mean()) for p, ids in BODY_PARTS.items()},
+        "left_right_swapped_fraction": {n: float(swapped[c].mean()) for c, n in enumerate(skel.camera_names)},
+    }
+
+
+def _model_summary(fit: Any, filled: np.ndarray, residual_px: np.ndarray,
+                   names: Sequence[str]) -> dict[str, Any]:
     lay = fit.layout
-    filled = model["model_filled"]
+    T = filled.shape[0]
     arm = list(_ARM)
     return {
         "subject": lay.mode,
         "hands": list(lay.hands),
         "iterations": len(fit.cost_history),
         "residual_px_per_view": {n: (float(r) if np.isfinite(r) else None)
-                                 for n, r in zip(names, model["residual_px"], strict=True)},
+                                 for n, r in zip(names, residual_px, strict=True)},
         "bone_lengths_m": {n: float(v) for n, v in zip(lay.global_param_names(), fit.g, strict=True)
                            if n.endswith("_length")},
         "frames_model_filled_arm": int(filled[:, arm].any(1).sum()) if lay.mode == "body" else None,
@@ -894,13 +949,13 @@ def recover_session(
         offsets["ego"] = session.ego.offset_s
     note("triangulate", 0, 1)
     t1 = time.perf_counter()
-    rec = recover_from_views(views, calibration, config, offsets, ego_ts, evaluate=False)
+    find, finder_stats = None, {}
     if second_pass:
-        finder_stats: dict[str, float] = {}
         find = video_hand_finder({c: session.exo_stream(c).path for c in cams}, stats=finder_stats,
                                  crops=crops)
-        rec, views, report = redetect_and_refit(rec, views, calibration, config, find, offsets, ego_ts)
-        report.update(finder_stats)
+    rec, views = recover_at_output_rate(views, calibration, config, offsets, ego_ts, find)
+    if second_pass:
+        rec.summary["hand_redetection"].update(finder_stats)
     t_fit = time.perf_counter() - t1  # the recovery's output is complete here; the rest is evaluation
     evaluate_recovery(rec, config)
     t_recover = time.perf_counter() - t1

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -11,10 +12,15 @@ import numpy as np
 
 from h2h.artifacts import KEYPOINT_NAMES, Skeleton, ViewKeypoints
 from h2h.capture.calibration import CameraCalibration
-from h2h.capture.timeline import align_streams
+from h2h.capture.timeline import align_streams, nearest_frame, nominal_fps
 from h2h.errors import RecoveryError
 from h2h.recovery.config import RecoveryConfig
 from h2h.recovery.model_fit import ModelFit
+
+#: ``skeleton.extra`` arrays with one row per frame (axis 0), and those with one column per frame
+#: (axis 1, ``(C, T)``); the others are per clip.
+FRAME_EXTRAS_AXIS0: tuple[str, ...] = ("interpolated", "monocular", "model_frame_params", "model_filled")
+FRAME_EXTRAS_AXIS1: tuple[str, ...] = ("left_right_swapped",)
 
 
 class ViewStack(NamedTuple):
@@ -109,3 +115,71 @@ def wrist_from_hand(stack: ViewStack) -> ViewStack:
         conf[:, :, b] = np.where(has, np.maximum(stack.confidence[:, :, h], stack.confidence[:, :, b]),
                                  stack.confidence[:, :, b])
     return stack._replace(uv_px=uv, confidence=conf)
+
+
+# ----------------------------------------------------------------------------- fit rate
+def capture_fps(views: Mapping[str, ViewKeypoints]) -> float:
+    """The finest frame rate among the views [Hz] (their timestamps' nominal rates)."""
+    return max(nominal_fps(np.asarray(v.timestamps_s, float)) for v in views.values())
+
+
+def capture_rate_config(views: Mapping[str, ViewKeypoints], config: RecoveryConfig,
+                        output: ViewStack) -> RecoveryConfig:
+    """The options to recover at: the views' own rate when the output timeline ``output`` is coarser
+    (every detection enters the fit; :func:`at_output_times` then takes the output instants), else
+    ``config`` itself.
+
+    A 30 fps output of a 60 fps capture stacked only every second frame: the detections of the
+    others were made and dropped, and a hand seen by one view on consecutive output frames (where
+    the dropped frames had two or three) could flip in the fit (pose2sim-single, t = 1.40-1.53 s:
+    the left hand turned ~120 deg and its wrist 150 mm off its 4-view body wrist; 0.88 of the label
+    frames ok at 30 fps against 0.95 at 60)."""
+    fine = capture_fps(views)
+    if fine <= output.fps * (1.0 + 1e-6):
+        return config
+    return dataclasses.replace(config, output_fps=fine, tolerance_s=None)
+
+
+def at_output_times(rec: Recovery, output: ViewStack) -> Recovery:
+    """``rec`` (recovered on a finer timeline) at the instants of ``output``: each output frame is
+    the row of the ``rec`` frame nearest to it (within the output's half period, as a detection
+    frame is matched to an output instant); times, rate, ego frame index and alignment report are
+    the output's."""
+    t_fine = rec.stack.t_out
+    idx = nearest_frame(t_fine, output.t_out)
+    if np.any(np.abs(t_fine[idx] - output.t_out) > 0.5 / output.fps + 1e-9):
+        raise RecoveryError("internal: the capture-rate timeline does not cover the output timeline")
+    sk = rec.skeleton
+    extra = dict(sk.extra)
+    for k in FRAME_EXTRAS_AXIS0:
+        if k in extra:
+            extra[k] = extra[k][idx]
+    for k in FRAME_EXTRAS_AXIS1:
+        if k in extra:
+            extra[k] = extra[k][:, idx]
+    skel = Skeleton(
+        timestamps_s=output.t_out, positions_m=sk.positions_m[idx], valid=sk.valid[idx],
+        confidence=sk.confidence[idx], frame_status=sk.frame_status[idx], fps=output.fps,
+        keypoint_names=sk.keypoint_names, reprojection_px=sk.reprojection_px[idx],
+        views_used=sk.views_used[idx], camera_names=sk.camera_names,
+        frame_status_reason=sk.frame_status_reason[idx], ego_frame_index=output.ego_frame_index,
+        source=sk.source, extra=extra, session_sha256=sk.session_sha256,
+    )
+
+    def rows(st: ViewStack | None) -> ViewStack | None:
+        if st is None:
+            return None
+        return st._replace(t_out=output.t_out, fps=output.fps, uv_px=st.uv_px[:, idx],
+                           confidence=st.confidence[:, idx], landmarks_m=st.landmarks_m[:, idx],
+                           row=st.row[:, idx], ego_frame_index=output.ego_frame_index,
+                           alignment_report=output.alignment_report)
+
+    fit = rec.fit
+    if fit is not None:
+        fit = fit._replace(theta=fit.theta[idx], positions_m=fit.positions_m[idx],
+                           error_px=fit.error_px[:, idx], robust_weight=fit.robust_weight[:, idx])
+    summary = dict(rec.summary)
+    summary.update(frames=int(idx.size), fps=float(output.fps), alignment=output.alignment_report,
+                   fit_fps=float(rec.stack.fps), fit_frames=int(t_fine.size))
+    return dataclasses.replace(rec, skeleton=skel, stack=rows(rec.stack), refine_stack=rows(rec.refine_stack),
+                               fit=fit, summary=summary)
