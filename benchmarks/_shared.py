@@ -32,10 +32,11 @@ def pose2sim_views(root: Path, calibration, keypoints: Path | None = None, save:
     """The 2D keypoints of ``pose2sim-single`` as ``h2h recover`` scores them, detected once.
 
     ``keypoints``: a folder of ``<camera>.npz`` (``ViewKeypoints``) to read instead of detecting
-    (~3-4 CPU-minutes), e.g. one written by ``save``. Otherwise the views are detected
-    (``perception``: a ``PerceptionConfig``, default the pipeline's), the recovery runs once and the
-    second hand-detection pass adds the hands it accepts (``redetect_and_refit``, as in
-    ``recover_session``); with ``save`` those views are written there for the next run.
+    (~3-4 CPU-minutes), e.g. one written by ``save``. Otherwise ``recover_session``'s own path runs
+    (``h2h.recovery.pipeline.detect_and_recover``: the views detected, ``perception`` a
+    ``PerceptionConfig``, default the pipeline's; the recovery; the second hand-detection pass on the
+    first pass's crops, and the hands it accepts added); with ``save`` those views are written there
+    for the next run.
     """
     from h2h.artifacts import ViewKeypoints
 
@@ -43,16 +44,12 @@ def pose2sim_views(root: Path, calibration, keypoints: Path | None = None, save:
         return {n: ViewKeypoints.load(Path(keypoints) / f"{n}.npz") for n in calibration.names}
     from h2h.capture.video import probe
     from h2h.recovery.config import RecoveryConfig
-    from h2h.recovery.pipeline import detect_views, recover_from_views, redetect_and_refit
-    from h2h.recovery.redetect import video_hand_finder
+    from h2h.recovery.pipeline import detect_and_recover
 
     paths = {n: root / "videos" / f"{n}.mp4" for n in calibration.names}
     info = {n: probe(p) for n, p in paths.items()}  # one probe per view
     jobs = [(n, p, (info[n].width, info[n].height)) for n, p in paths.items()]
-    views = detect_views(jobs, perception, workers=2)[0]
-    config = RecoveryConfig()
-    rec = recover_from_views(views, calibration, config, evaluate=False)
-    _, views, _ = redetect_and_refit(rec, views, calibration, config, video_hand_finder(paths))
+    views = detect_and_recover(paths, jobs, calibration, RecoveryConfig(), perception, workers=2).views
     if save is not None:
         Path(save).mkdir(parents=True, exist_ok=True)
         for n, v in views.items():

@@ -34,9 +34,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _shared import pose2sim_calibration, shared_data  # noqa: E402
+from _shared import pose2sim_calibration, pose2sim_views, shared_data  # noqa: E402
+from h2h.artifacts import KEYPOINT_NAMES  # noqa: E402
+from h2h.recovery.evaluation import BODY_PARTS  # noqa: E402
 
-ARM = [f"{s}_{j}" for s in ("left", "right") for j in ("shoulder", "elbow", "wrist")]
+ARM_PARTS = ("shoulders", "elbows", "wrists")  # of h2h.recovery.evaluation.BODY_PARTS
+ARM = {part: [KEYPOINT_NAMES[k] for k in BODY_PARTS[part]] for part in ARM_PARTS}  # part -> left, right
+ARM_KEYPOINTS = [n for names in ARM.values() for n in names]
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -87,20 +91,17 @@ def cross_fitted_offsets(views, calibration) -> dict:
     from h2h.artifacts import keypoint_index
     from h2h.recovery import pipeline
 
-    errors = {k: {"centre": [], "offset": []} for k in ARM}
-    radii: dict[str, list[float]] = {k: [] for k in ARM}
+    errors = {k: {"centre": [], "offset": []} for k in ARM_KEYPOINTS}
+    radii: dict[str, list[float]] = {k: [] for k in ARM_KEYPOINTS}
 
     def evaluate(cameras, stack, config, refined, refine_stack=None):
         uv, conf = stack.uv_px, stack.confidence
-        C, T = conf.shape[:2]
-        first = np.arange(T) < T // 2
-        for fit, test in ((first, ~first), (~first, first)):
-            ref, _ = pipeline._refine(cameras, refine_stack, config, fit)
-            cams = ref.cameras if ref is not None else cameras
+        C = conf.shape[0]
+        for cams, test, _ in pipeline.cross_fitted_folds(cameras, refine_stack, config):
             for held in range(C):
                 use = [c for c in range(C) if c != held]
                 X = pipeline._reconstruct(cams, stack, config, use)["positions"]
-                for name in ARM:
+                for name in ARM_KEYPOINTS:
                     k = keypoint_index(name)
                     axis = _axis(X, name)
                     r = _radius_m(cams, uv, conf, X, k, axis, use)
@@ -119,13 +120,13 @@ def cross_fitted_offsets(views, calibration) -> dict:
     finally:
         pipeline._evaluate_loo = saved
     out: dict = {"loo_px": {}, "radius_cm_per_fold_and_view": radii}
-    for part in ("shoulder", "elbow", "wrist"):
+    for part, names in ARM.items():
         row = {}
         for key in ("centre", "offset"):
-            e = np.concatenate([np.concatenate(errors[n][key]) for n in ARM if n.endswith(part)])
+            e = np.concatenate([np.concatenate(errors[n][key]) for n in names])
             e = e[np.isfinite(e)]
             row["joint_centre" if key == "centre" else "with_predicted_offset"] = float(np.median(e))
-        out["loo_px"][part + "s"] = row
+        out["loo_px"][part] = row
     return out
 
 
@@ -141,7 +142,7 @@ def synthetic_views(radius_m: float, seed: int = 0):
     for name, vk in cap.keypoints_2d.items():
         cam = cap.calibration[name]
         uv = vk.uv_px.astype(np.float64)
-        for kp in ARM:
+        for kp in ARM_KEYPOINTS:
             k = keypoint_index(kp)
             n = surface_direction(cam, gt[:, k], _axis(gt, kp))
             uv[:, k] += cam.project(gt[:, k] + radius_m * n) - cam.project(gt[:, k])
@@ -156,7 +157,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--keypoints", type=Path, default=None, help="folder of cam0N.npz ViewKeypoints")
     ap.add_argument("--synthetic-radius-cm", type=float, default=3.0)
     args = ap.parse_args(argv)
-    from h2h.artifacts import ViewKeypoints
     from h2h.console import print_json
 
     out: dict = {"benchmark": "ablate_detector_offsets", "loadavg_start": os.getloadavg()}
@@ -168,16 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     if data is not None and (data / "pose2sim-single").is_dir():
         root = data / "pose2sim-single"
         calib = pose2sim_calibration(root)
-        if args.keypoints is not None:
-            views = {n: ViewKeypoints.load(args.keypoints / f"{n}.npz") for n in calib.names}
-        else:
-            from h2h.capture.video import probe
-            from h2h.recovery.pipeline import detect_views
-
-            jobs = [(n, root / "videos" / f"{n}.mp4", (probe(root / "videos" / f"{n}.mp4").width,
-                                                         probe(root / "videos" / f"{n}.mp4").height))
-                    for n in calib.names]
-            views = detect_views(jobs, workers=2)[0]
+        views = pose2sim_views(root, calib, args.keypoints)  # as `h2h recover` scores them
         out["pose2sim_single"] = cross_fitted_offsets(views, calib)
     out["loadavg_end"] = os.getloadavg()
     if args.json:

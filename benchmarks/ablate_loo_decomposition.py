@@ -56,8 +56,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _shared import pose2sim_calibration, pose2sim_views, shared_data  # noqa: E402
+from h2h.recovery.evaluation import BODY_PARTS  # noqa: E402
 
-JOINTS = ("shoulder", "elbow", "wrist")
+ARM_PARTS = ("shoulders", "elbows", "wrists")  # of h2h.recovery.evaluation.BODY_PARTS
 #: Rayleigh median / sigma: the median length of a 2D isotropic Gaussian error is 1.1774 sigma.
 RAYLEIGH_MEDIAN = float(np.sqrt(2 * np.log(2)))
 
@@ -79,28 +80,19 @@ def cross_fitted_residuals(views, calibration, config=None) -> dict:
     C, T, K = conf.shape
     loo, ins = np.full((C, T, K, 2), np.nan), np.full((C, T, K, 2), np.nan)
     X_loo = np.full((C, T, K, 3), np.nan)
-    first = np.arange(T) < T // 2
 
     def residual(cam, c, X):
         r = uv[c] - cam.project(X)
         r[conf[c] <= 0] = np.nan
         return r
 
-    for fit, test in ((first, ~first), (~first, first)):
-        ref, _ = pipeline._refine(rec.cameras_given, rec.refine_stack, config, fit)
-        cams = ref.cameras if ref is not None else rec.cameras_given
+    for cams, test, _ in pipeline.cross_fitted_folds(rec.cameras_given, rec.refine_stack, config):
         X_all = pipeline._reconstruct(cams, stack, config)["positions"]
         for c in range(C):
             X = pipeline._reconstruct(cams, stack, config, [j for j in range(C) if j != c])["positions"]
             loo[c, test], X_loo[c, test] = residual(cams[c], c, X)[test], X[test]
             ins[c, test] = residual(cams[c], c, X_all)[test]
     return {"loo": loo, "in_sample": ins, "X_loo": X_loo, "rec": rec}
-
-
-def _ids(joint: str) -> list[int]:
-    from h2h.artifacts import keypoint_index
-
-    return [keypoint_index(f"{s}_{joint}") for s in ("left", "right")]
 
 
 def _median(a: np.ndarray) -> float | None:
@@ -188,13 +180,13 @@ def real_decomposition(parts: dict) -> dict:
     C = loo.shape[0]
     names = [c.name for c in rec.cameras]
     out: dict = {}
-    for joint in JOINTS:
-        ids = _ids(joint)
+    for part in ARM_PARTS:
+        ids = list(BODY_PARTS[part])
         e_loo = np.linalg.norm(loo[:, :, ids], axis=-1)
         e_ins = np.linalg.norm(ins[:, :, ids], axis=-1)
         shift = np.linalg.norm(loo[:, :, ids] - ins[:, :, ids], axis=-1)
         m_ins = _median(e_ins)
-        out[joint + "s"] = {
+        out[part] = {
             "loo_px": _median(e_loo),
             "in_sample_px": m_ins,
             "view_removal_shift_px": _median(shift),
@@ -259,14 +251,14 @@ def twin_decomposition(views, calibration, parts: dict, correlated: bool, config
     p = cross_fitted_residuals(twin, calibration, config)
     uv = p["rec"].stack.uv_px
     out: dict = {"noise": noise}
-    for joint in JOINTS:
-        ids = _ids(joint)
+    for part in ARM_PARTS:
+        ids = list(BODY_PARTS[part])
         det = np.stack([np.linalg.norm(uv[c][:, ids] - cams[c].project(gt[:, ids]), axis=-1)
                         for c in range(len(cams))])
         err3d = np.stack([np.linalg.norm(cams[c].project(p["X_loo"][c][:, ids]) - cams[c].project(gt[:, ids]),
                                          axis=-1) for c in range(len(cams))])
         det = np.where(np.isfinite(p["loo"][:, :, ids, 0]), det, np.nan)
-        out[joint + "s"] = {
+        out[part] = {
             "loo_px": _median(np.linalg.norm(p["loo"][:, :, ids], axis=-1)),
             "in_sample_px": _median(np.linalg.norm(p["in_sample"][:, :, ids], axis=-1)),
             "detection_error_px": _median(det),

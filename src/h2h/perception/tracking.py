@@ -38,36 +38,34 @@ from h2h.native_log import quiet_native_logs
 from h2h.perception.backend import Box
 from h2h.perception.mediapipe_backend import crop_resized
 
-_STATIC_POSE: dict[float, Any] = {}  # min_detection_confidence -> the process's static-mode graph
+_STATIC_POSE: list[Any] = []  # the process's static-mode graph, once made
 
 
-def static_pose_graph(min_detection_confidence: float = 0.5):
-    """The process's MediaPipe Pose graph in static mode (model_complexity=1, no segmentation).
+def static_pose_graph():
+    """The process's MediaPipe Pose graph in static mode (model_complexity=1, no segmentation,
+    MediaPipe's default detection confidence 0.5).
 
     Static mode runs the person detector and the landmark model on each image alone (no
     tracking, no smoothing), so one graph serves every caller in turn with the same results as a
     fresh one; it is closed when the process exits.
     """
-    graph = _STATIC_POSE.get(min_detection_confidence)
-    if graph is None:
+    if not _STATIC_POSE:
         import mediapipe as mp
 
         with quiet_native_logs():  # MediaPipe's C++ log lines (shown with --verbose)
-            graph = mp.solutions.pose.Pose(
+            _STATIC_POSE.append(mp.solutions.pose.Pose(
                 static_image_mode=True,
                 model_complexity=1,
                 enable_segmentation=False,
-                min_detection_confidence=min_detection_confidence,
-            )
-        if not _STATIC_POSE:
-            atexit.register(_close_static_pose)
-        _STATIC_POSE[min_detection_confidence] = graph
-    return graph
+                min_detection_confidence=0.5,
+            ))
+        atexit.register(_close_static_pose)
+    return _STATIC_POSE[0]
 
 
 def _close_static_pose() -> None:
     while _STATIC_POSE:
-        _, graph = _STATIC_POSE.popitem()
+        graph = _STATIC_POSE.pop()
         with quiet_native_logs():
             graph.close()
 
@@ -98,7 +96,7 @@ class PersonFinder:
         self.min_visibility = min_visibility
         self.min_height_px = min_height_px
         self.tiles_with_people: list[int] = []
-        self._pose = static_pose_graph(0.5)
+        self._pose = static_pose_graph()
 
     def _regions(self, W: int, H: int) -> list[Box]:
         rows, cols = self.tiles

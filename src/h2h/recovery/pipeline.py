@@ -42,10 +42,10 @@ from __future__ import annotations
 import os
 import time
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -677,14 +677,11 @@ def _evaluate_loo(cameras: Sequence[CameraCalibration], stack: ViewStack, config
     full0, raw0 = errors(cameras)
     out: dict[str, Any] = {}
     if refined:
-        T = uv.shape[1]
-        first = np.arange(T) < T // 2
         full, raw = np.full_like(full0, np.nan), np.full_like(raw0, np.nan)
         notes = []
-        for fit, test in ((first, ~first), (~first, first)):
-            ref, note = _refine(cameras, refine_stack, config, fit)
+        for cams, test, note in cross_fitted_folds(cameras, refine_stack, config):
             notes.append(note)
-            f, r = errors(ref.cameras if ref is not None else cameras)
+            f, r = errors(cams)
             full[:, test], raw[:, test] = f[:, test], r[:, test]
         out["loo_protocol"] = ("2-fold temporal cross-fitting: camera rotations refined on one half of "
                                "the clip, LOO scored on the other half (and the reverse); folds: "
@@ -704,6 +701,19 @@ def _evaluate_loo(cameras: Sequence[CameraCalibration], stack: ViewStack, config
     out["loo_reprojection_px_per_camera"] = loo["per_camera"]
     out["loo_reprojection_px_raw_triangulation"] = loo_summary(names, raw)["by_part"]
     return out
+
+
+def cross_fitted_folds(cameras: Sequence[CameraCalibration], refine_stack: ViewStack, config: RecoveryConfig
+                       ) -> Iterator[tuple[list[CameraCalibration], np.ndarray, str]]:
+    """The two folds of the LOO protocol's temporal cross-fitting (:func:`_evaluate_loo`): for
+    (fit, test) = (first half, second half) and the reverse, ``(cameras, test, note)`` with the
+    camera rotations refined on the ``fit`` frames of ``refine_stack`` only (the given ``cameras``
+    where the refinement declines), ``test`` (T,) bool the frames to score, and the refinement's note."""
+    T = refine_stack.uv_px.shape[1]
+    first = np.arange(T) < T // 2
+    for fit, test in ((first, ~first), (~first, first)):
+        ref, note = _refine(cameras, refine_stack, config, fit)
+        yield (list(ref.cameras) if ref is not None else list(cameras)), test, note
 
 
 def _wrists_by_source(stack: ViewStack, config: RecoveryConfig, err: np.ndarray) -> dict[str, Any]:
@@ -879,6 +889,63 @@ def _no_person_view(camera: str, path: Path, image_size: tuple[int, int]) -> Vie
     return vk
 
 
+class DetectedRecovery(NamedTuple):
+    """Output of :func:`detect_and_recover`."""
+
+    recovery: Recovery  # fitted, not evaluated
+    views: dict[str, ViewKeypoints]  # the views the recovery used (the second pass's hands included)
+    timings: dict[str, dict[str, float]]  # per detected view, its worker's stage timers
+    detect_s: float  # wall time of the detection
+    fit_s: float  # wall time after it: the recovery and the second hand pass
+    no_person_views: list[str]  # detected views where nobody was found
+
+
+def detect_and_recover(
+    videos: Mapping[str, str | os.PathLike],
+    jobs: Sequence[tuple[str, Path, tuple[int, int]]],
+    calibration: Calibration,
+    config: RecoveryConfig,
+    perception: PerceptionConfig | None = None,
+    workers: int = 2,
+    given: Mapping[str, ViewKeypoints] | None = None,
+    offsets_s: Mapping[str, float] | None = None,
+    ego_timestamps_s: np.ndarray | None = None,
+    progress: Callable[[str], None] | None = None,
+    detected: Callable[[], None] | None = None,
+) -> DetectedRecovery:
+    """:func:`recover_session`'s path from videos to the fitted recovery: detect the ``jobs``
+    ``(camera, video, image_size)`` (:func:`detect_views`, keeping the crops of the hands each view
+    missed), then recover from them and the ``given`` views with the second hand pass on those crops
+    (:func:`recover_at_output_rate` with :func:`video_hand_finder`, which decodes only frames no crop
+    holds). Not evaluated.
+
+    ``videos``: every view's video, in view order (those of ``given`` views too: the second pass
+    looks for hands there by decoding); ``progress(camera)``: once per decoded frame;
+    ``detected()``: called when the detection is done.
+    """
+    second_pass = config.redetect_hands and config.model_fit and config.subject == "body"
+    crops: dict[str, HandCrops] = {}
+    t0 = time.perf_counter()
+    found, timings = (detect_views(jobs, perception, workers, progress, crops if second_pass else None,
+                                   config.redetect_crop_budget_mb) if jobs else ({}, {}))
+    t_detect = time.perf_counter() - t0
+    views = dict(given or {})
+    for c, path, size in jobs:
+        views[c] = found[c] if found[c] is not None else _no_person_view(c, path, size)
+    views = {c: views[c] for c in videos}
+    if detected is not None:
+        detected()
+    t1 = time.perf_counter()
+    find, finder_stats = None, {}
+    if second_pass:
+        find = video_hand_finder(videos, stats=finder_stats, crops=crops)
+    rec, views = recover_at_output_rate(views, calibration, config, offsets_s, ego_timestamps_s, find)
+    if second_pass:
+        rec.summary["hand_redetection"].update(finder_stats)
+    return DetectedRecovery(rec, views, timings, t_detect, time.perf_counter() - t1,
+                            [c for c, _, _ in jobs if found.get(c) is None])
+
+
 def recover_session(
     session: Session,
     out_path: str | os.PathLike,
@@ -934,31 +1001,17 @@ def recover_session(
         done[0] += 1
         note("detect", min(done[0], total), total)
 
-    second_pass = config.redetect_hands and config.model_fit and config.subject == "body"
-    crops: dict[str, HandCrops] = {}
-    t0 = time.perf_counter()
-    detected, timings = (detect_views(to_detect, perception, workers, step, crops if second_pass else None,
-                                      config.redetect_crop_budget_mb) if to_detect else ({}, {}))
-    t_detect = time.perf_counter() - t0
-    for c, path, size in to_detect:
-        views[c] = detected[c] if detected[c] is not None else _no_person_view(c, path, size)
-    views = {c: views[c] for c in cams}
     ego_ts = timestamps(session.ego.path) if session.ego is not None else None
     offsets = {s.name: s.offset_s for s in session.exo}
     if session.ego is not None:
         offsets["ego"] = session.ego.offset_s
-    note("triangulate", 0, 1)
-    t1 = time.perf_counter()
-    find, finder_stats = None, {}
-    if second_pass:
-        find = video_hand_finder({c: session.exo_stream(c).path for c in cams}, stats=finder_stats,
-                                 crops=crops)
-    rec, views = recover_at_output_rate(views, calibration, config, offsets, ego_ts, find)
-    if second_pass:
-        rec.summary["hand_redetection"].update(finder_stats)
-    t_fit = time.perf_counter() - t1  # the recovery's output is complete here; the rest is evaluation
+    videos = {c: session.exo_stream(c).path for c in cams}
+    d = detect_and_recover(videos, to_detect, calibration, config, perception, workers, views, offsets,
+                           ego_ts, step, lambda: note("triangulate", 0, 1))
+    rec, views, timings, t_detect, t_fit = d.recovery, d.views, d.timings, d.detect_s, d.fit_s
+    t1 = time.perf_counter()  # the recovery's output is complete here; the rest is evaluation
     evaluate_recovery(rec, config)
-    t_recover = time.perf_counter() - t1
+    t_recover = t_fit + time.perf_counter() - t1
     note("triangulate", 1, 1)
     rec.skeleton.session_sha256 = session_fingerprint(session)  # export checks its labels against it
     path = rec.skeleton.save(out_path)
@@ -970,7 +1023,7 @@ def recover_session(
     t_e2e = t_detect + 1e-3 * rec.summary["timing_ms"]["triangulate_filter"]
     summary = dict(rec.summary)
     summary["skeleton_path"] = str(path)
-    summary["no_person_views"] = [c for c, _, _ in to_detect if detected.get(c) is None]
+    summary["no_person_views"] = d.no_person_views
     summary["keypoint_files"] = sorted(c for c in cams if c in session.keypoints)  # given, not detected
     summary["timing"] = {
         "detect_s": t_detect,
