@@ -45,7 +45,7 @@ import ray  # noqa: E402
 
 from _shared import REPO, pose2sim_calibration, shared_data  # noqa: E402
 from h2h.artifacts import make_session  # noqa: E402
-from h2h.batch.engine import RAY_SYSTEM_CONFIG, BatchConfig, run_batch  # noqa: E402
+from h2h.batch.engine import BatchConfig, init_ray, run_batch  # noqa: E402
 from h2h.batch.report import OVERHEAD  # noqa: E402
 from h2h.batch.sources import collect_sources  # noqa: E402
 from h2h.capture.video import encode_mp4  # noqa: E402
@@ -279,7 +279,7 @@ def _timeline(res, t_sessions_unix: float) -> dict:
 def _speedup_sessions(
     work: Path, small: bool, sessions: int | None = None, frames: int | None = None
 ) -> tuple[list, str]:
-    n = sessions or (2 if small else 4)
+    n = sessions or (3 if small else 8)
     n_frames = frames or (20 if small else 40)
     base = pose2sim_session(work / "pose2sim", frames=n_frames)
     if base is not None:
@@ -296,11 +296,17 @@ def _speedup_sessions(
     return collect_sources([man]), kind
 
 
-def _speedup_run(specs: list, dst: Path, workers: int, per_step: bool) -> dict:
+#: Speedup variants (``--grouping``): (one Ray task per step, tasks kept to their declared CPUs).
+VARIANTS = {"session": (False, True), "step": (True, True), "unbound": (False, False)}
+
+
+def _speedup_run(specs: list, dst: Path, workers: int, variant: str) -> dict:
     """One timed batch of ``specs`` on ``workers`` Ray CPUs (a fresh embedded Ray)."""
     shutil.rmtree(dst, ignore_errors=True)
+    per_step, bind = VARIANTS[variant]
     cfg = BatchConfig(
-        stages=("recover", "retarget", "export"), workers=workers, output_fps=30, task_per_step=per_step
+        stages=("recover", "retarget", "export"), workers=workers, output_fps=30, task_per_step=per_step,
+        bind_cpus=bind,
     )
     load0 = os.getloadavg()[0]
     t0, c0, u0 = time.perf_counter(), time.process_time(), time.time()
@@ -318,6 +324,8 @@ def _speedup_run(specs: list, dst: Path, workers: int, per_step: bool) -> dict:
     return {
         "workers": workers,
         "tasks": "one per step" if per_step else "one per session",
+        "bind_cpus": bind,
+        "cpus_bound": sorted({str(t.get("cpus")) for o in res.outcomes for t in o.get("tasks", [])}),
         "wall_s": wall,
         "phases_s": res.phases,
         "task_seconds_per_worker_process": sorted(busy.values()),
@@ -387,6 +395,25 @@ def _warm_up(work: Path) -> str:
     return " + ".join(r["id"] for r in rows)
 
 
+def _ab_summary(xs: list[dict]) -> dict:
+    """The rounds of one grouping: ratios, both absolute throughputs, cores used, load, ceilings."""
+    return {
+        "ratios": [round(x["ratio"], 4) for x in xs],
+        "median_ratio": float(np.median([x["ratio"] for x in xs])),
+        "frames_per_s_w1": [round(x["runs"][1]["frames_per_s"], 4) for x in xs],
+        "frames_per_s_w2": [round(x["runs"][2]["frames_per_s"], 4) for x in xs],
+        "cores_used_w1_w2": [[round(x["runs"][w]["cores_used"], 3) for w in (1, 2)] for x in xs],
+        "load_avg_1min_w1_w2_start": [
+            [round(x["runs"][w]["load_avg_1min_start"], 2) for w in (1, 2)] for x in xs
+        ],
+        "ceiling_ratios": [round(x["ceiling_ratio"] or 0.0, 3) for x in xs],
+        "ceiling_ratios_less_driver_and_daemons": [
+            round(x["ceiling_ratio_less_driver_and_daemons"] or 0.0, 3) for x in xs
+        ],
+        "rounds": xs,
+    }
+
+
 def part_speedup(
     work: Path, small: bool, groupings: tuple[str, ...] = ("session",), rounds: int = 1,
     sessions: int | None = None, frames: int | None = None, budget_s: float | None = None,
@@ -395,7 +422,9 @@ def part_speedup(
     session, ``step``: one per step) and ``rounds``, the runs alternate (round 1: session w1, w2,
     step w1, w2; round 2: session w2, w1, step w2, w1; ...), so that every variant sees the same
     minutes and a drift over them favours neither worker count.
-    ``sessions``: batch size (default 4; the target is stated for the 4-session batch);
+    ``sessions``: batch size (default 8: more sessions than workers, as in a corpus, whose
+    thousands of sessions pay Ray's start and stop and each worker's first session once; 4 was
+    the batch of sessions 6-9);
     ``frames``: pose2sim-single frames per session (default 40; fewer: shorter runs, in which
     Ray's start and each worker's first session weigh more); ``budget_s``: no round starts that
     would end past this many seconds from the part's start (at the last round's pace). After
@@ -411,7 +440,7 @@ def part_speedup(
             # ABBA: odd rounds run 1 worker first, even rounds 2 workers first, so that a drift of
             # the machine over the minutes (other work starting or ending) biases neither
             order = (1, 2) if rnd % 2 else (2, 1)
-            pair = {w: _speedup_run(specs, work / f"speedup_{g}_w{w}", w, g == "step") for w in order}
+            pair = {w: _speedup_run(specs, work / f"speedup_{g}_w{w}", w, g) for w in order}
             ab[g].append({"round": rnd, "order": list(order), **_ratios(pair[1], pair[2]), "runs": pair})
         (work / "speedup_partial.json").write_text(json.dumps(ab, indent=1, default=str))
         pace = time.perf_counter() - t_round
@@ -429,47 +458,30 @@ def part_speedup(
     out["ratios_all_rounds"] = [round(r, 4) for r in ratios]
     out["median_ratio"] = float(np.median(ratios))
     out["met_median"], out["met_every_round"] = out["median_ratio"] >= 1.7, min(ratios) >= 1.7
-    if rounds > 1 or len(groupings) > 1:
-        out["ab"] = {
-            g: {
-                "ratios": [round(x["ratio"], 4) for x in xs],
-                "median_ratio": float(np.median([x["ratio"] for x in xs])),
-                "frames_per_s_w1": [round(x["runs"][1]["frames_per_s"], 4) for x in xs],
-                "frames_per_s_w2": [round(x["runs"][2]["frames_per_s"], 4) for x in xs],
-                # per round: what each run got of the machine, and the most it allowed
-                "cores_used_w1_w2": [
-                    [round(x["runs"][w]["cores_used"], 3) for w in (1, 2)] for x in xs
-                ],
-                "load_avg_1min_w1_w2_start": [
-                    [round(x["runs"][w]["load_avg_1min_start"], 2) for w in (1, 2)] for x in xs
-                ],
-                "ceiling_ratios": [round(x["ceiling_ratio"] or 0.0, 3) for x in xs],
-                "ceiling_ratios_less_driver_and_daemons": [
-                    round(x["ceiling_ratio_less_driver_and_daemons"] or 0.0, 3) for x in xs
-                ],
-                "rounds": xs,
-            }
-            for g, xs in ab.items()
-        }
+    # what a user sees, per round: both absolute throughputs of the whole run_batch call (Ray's
+    # start and stop and the merge included), the ratio, the cores each run used and the ceiling
+    out["ab"] = {g: _ab_summary(xs) for g, xs in ab.items()}
+    main = out["ab"][groupings[0]]
+    for k in ("frames_per_s_w1", "frames_per_s_w2", "ceiling_ratios"):
+        out[f"median_{k}"] = float(np.median(main[k]))
+    less = main["ceiling_ratios_less_driver_and_daemons"]
+    out["median_ceiling_less_driver_and_daemons"] = float(np.median(less))
+    cores = main["cores_used_w1_w2"]
+    out["median_cores_used_w1_w2"] = [float(np.median([c[i] for c in cores])) for i in (0, 1)]
+    if "unbound" in ab and groupings[0] != "unbound":
+        # the 2-worker run of the default against the 1-worker run with unbound threads (the
+        # baseline of sessions 6-9, whose worker used more than its 1 CPU), same rounds
+        cross = [
+            b["runs"][2]["frames_per_s"] / u["runs"][1]["frames_per_s"]
+            for b, u in zip(ab[groupings[0]], ab["unbound"], strict=False)
+        ]
+        out["ratio_w2_over_unbound_w1"] = [round(r, 4) for r in cross]
+        out["median_ratio_w2_over_unbound_w1"] = float(np.median(cross))
     out["note"] = (
         "meaningful on a quiet machine only: cores_used says how much CPU each run got; with other "
         "work on the machine a second worker gets no second core"
     )
     return out
-
-
-def _ray_init_retrying(attempts: int = 3, **kwargs) -> None:
-    """``ray.init(**kwargs)``, tried ``attempts`` times: on a heavily loaded machine the raylet can
-    miss Ray's fixed 30 s start-up window (a bare ``Exception``), as ``h2h batch`` also retries."""
-    for attempt in range(1, attempts + 1):
-        try:
-            ray.init(**kwargs)
-            return
-        except Exception:  # noqa: BLE001 - Ray raises a bare Exception when its node start times out
-            ray.shutdown()
-            if attempt == attempts:
-                raise
-            time.sleep(5.0)
 
 
 def _whole_batch(res, batch: dict, ray_cpu: RayProcessCPU, frames: int, cpus: int) -> dict:
@@ -534,9 +546,7 @@ def part_importers(work: Path, small: bool, image_size: tuple[int, int]) -> dict
     # ego video, so that the process's first video work (PyAV's import, ~90 CPU-ms) is not
     # charged to the first measured episode with video (session 8: its import step 0.11 CPU-s,
     # the second's 0.025, for the same 300 frames)
-    _ray_init_retrying(
-        num_cpus=1, include_dashboard=False, log_to_driver=False, _system_config=RAY_SYSTEM_CONFIG
-    )
+    init_ray(BatchConfig(workers=1))
     warm = work / "warm"
     wsrc = work / "imp_warm"
     wsrc.mkdir(parents=True, exist_ok=True)
@@ -730,7 +740,8 @@ def main() -> None:
     ap.add_argument("--image-size", default="224x224", help="export size for the ego re-encode part (HxW)")
     ap.add_argument(
         "--grouping", default="session",
-        help="speedup: A/B variants, comma-separated: session (one Ray task per session), step (per step)",
+        help="speedup: A/B variants, comma-separated: session (one Ray task per session), step (per "
+        "step), unbound (one per session, threads not kept to the declared CPUs)",
     )
     ap.add_argument("--rounds", type=int, default=1, help="speedup: rounds of the alternating A/B")
     ap.add_argument(
@@ -743,7 +754,7 @@ def main() -> None:
     )
     ap.add_argument(
         "--sessions", type=int, default=None,
-        help="speedup: sessions per batch (default 4, the target's batch; more amortise Ray's start)",
+        help="speedup: sessions per batch (default 8, --small 3; sessions 6-9 used 4)",
     )
     args = ap.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="h2h_bench_batch_"))
@@ -755,9 +766,9 @@ def main() -> None:
         t0 = time.perf_counter()
         if part == "speedup":
             groupings = tuple(g.strip() for g in args.grouping.split(",") if g.strip())
-            bad = [g for g in groupings if g not in ("session", "step")]
+            bad = [g for g in groupings if g not in VARIANTS]
             if bad or not groupings:
-                ap.error(f"--grouping takes session and/or step, got {args.grouping!r}")
+                ap.error(f"--grouping takes {', '.join(VARIANTS)}, got {args.grouping!r}")
             result[part] = part_speedup(
                 work / part, args.small, groupings, max(1, args.rounds), args.sessions, args.frames,
                 args.budget_s,

@@ -58,6 +58,11 @@ def test_batch_isolates_failures_and_merges_the_rest(ray_local, sources, tmp_pat
     assert bad["status"] == "failed" and bad["failed_step"] == "recover"
     assert "synthetic_cam1.mp4" in bad["error"] and "\n" not in bad["error"]
     assert seen[-1] == (3, 3, 1)
+    # each task kept to its 1 declared CPU: OpenCV's pool 1 thread, bound to one CPU when one was
+    # free (none is when another batch on this machine holds them: then it runs unbound)
+    tasks = [t for o in res.outcomes for t in o["tasks"]]
+    assert tasks and all(t["declared_cpus"] == 1.0 and t["threads"] == 1 for t in tasks)
+    assert all(len(t["cpus"]) in (0, 1) for t in tasks)
     # one merged dataset with the two good episodes, in source order, tasks deduplicated
     info = read_info(res.dataset)
     eps = read_episodes(res.dataset)

@@ -12,6 +12,9 @@
   the defaults a session is one task). Ray schedules the tasks on free CPUs; task ``k+1`` of a
   session takes the ObjectRef of task ``k`` as its argument, so Ray runs it when ``k`` is done
   and moves the (small) outcome through its object store; sessions interleave freely.
+- **CPUs.** A task is kept to the CPUs it declares where it runs (:mod:`h2h.batch.cpus`; the
+  stages' own threads, MediaPipe's graphs and OpenCV's pool, would otherwise use every CPU of the
+  node, so that N tasks on N CPUs ask for more than N); ``bind_cpus=False`` leaves them free.
 - **Order.** Sessions are submitted longest first (:func:`h2h.batch.worker.work_estimate`: video
   sessions, then larger inputs), so that the last sessions to run are short ones and no long
   session runs alone at the end while the other CPUs idle; the merged dataset and the report
@@ -59,7 +62,7 @@ if TYPE_CHECKING:
 DEFAULT_STAGES: tuple[str, ...] = ("recover", "retarget", "export", "report")
 #: Ray settings of the embedded cluster: task workers at normal priority.
 RAY_SYSTEM_CONFIG = {"worker_niceness": 0}
-#: Tries of an embedded Ray start (see :func:`_init_ray`).
+#: Tries of an embedded Ray start (see :func:`init_ray`).
 RAY_START_ATTEMPTS = 2
 #: Exit codes: every session landed / some did / none did.
 EXIT_ALL, EXIT_PART, EXIT_NONE = 0, 4, 1
@@ -82,6 +85,9 @@ class BatchConfig:
         max_in_flight: sessions submitted to Ray at a time (None: the cluster's CPUs).
         task_per_step: every step its own Ray task (default: consecutive steps that declare the
             same CPUs share one task, so with the defaults a session is one task).
+        bind_cpus: keep each task to the CPUs it declares, on the node where it runs
+            (:func:`h2h.batch.cpus.bound_cpus`: its process bound to that many free CPUs, OpenCV's
+            pool to that many threads); False: the stages' threads use any CPU of the node.
     """
 
     stages: tuple[str, ...] = DEFAULT_STAGES
@@ -95,6 +101,7 @@ class BatchConfig:
     robot: str = DEFAULT_ROBOT
     max_in_flight: int | None = None
     task_per_step: bool = False
+    bind_cpus: bool = True
 
     def task_config(self) -> dict[str, Any]:
         """The JSON-ready options a task receives (also part of every session's run key)."""
@@ -140,8 +147,9 @@ def _check_stages(stages: tuple[str, ...]) -> None:
         raise BatchError(f"stages must start with 'recover' (the convert chain), got {list(stages)}")
 
 
-def _init_ray(config: BatchConfig) -> bool:
-    """Start or join Ray unless it is running; True when this call started it.
+def init_ray(config: BatchConfig) -> bool:
+    """Start or join Ray as ``config`` says (``address``, ``workers``) unless it is running; True
+    when this call started it (the one start of Ray for ``h2h batch`` and its benchmarks).
 
     An embedded start is tried :data:`RAY_START_ATTEMPTS` times: Ray gives its raylet a fixed
     30 s to register, which a heavily loaded machine can miss (a bare ``Exception``).
@@ -190,7 +198,7 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
 
 def _submit(spec: SessionSpec, out_root: Path, config: BatchConfig, key: str) -> ray.ObjectRef:
     """Submit the tasks of ``spec`` (:func:`worker.step_tasks`); returns the last task's ref."""
-    import ray  # lazy: see _init_ray
+    import ray  # lazy: see init_ray
 
     task_fn = ray.remote(worker.run_steps)
     steps = worker.steps_of(spec, config.stages)
@@ -198,15 +206,17 @@ def _submit(spec: SessionSpec, out_root: Path, config: BatchConfig, key: str) ->
     prev = None
     for group in worker.step_tasks(steps, config.cpus, config.task_per_step):
         name = f"h2h:{spec.id}:{'+'.join(group)}"
-        prev = task_fn.options(
-            num_cpus=config.cpus(group[0]), max_retries=config.max_retries, name=name
-        ).remote(spec.to_dict(), str(out_root), task_cfg, list(group), prev, steps[-1], key)
+        cpus = config.cpus(group[0])
+        prev = task_fn.options(num_cpus=cpus, max_retries=config.max_retries, name=name).remote(
+            spec.to_dict(), str(out_root), task_cfg, list(group), prev, steps[-1], key,
+            cpus if config.bind_cpus else None,
+        )
     return prev
 
 
 def _in_flight(config: BatchConfig) -> int:
     """Sessions to keep submitted: ``max_in_flight``, else one per CPU of the (joined) cluster."""
-    import ray  # lazy: see _init_ray
+    import ray  # lazy: see init_ray
 
     if config.max_in_flight is not None:
         return max(1, int(config.max_in_flight))
@@ -269,8 +279,8 @@ def run_batch(
     note(len(outcomes), total, 0, {})
     phases = {"prepare_s": time.perf_counter() - t0}
     t1 = time.perf_counter()
-    started = _init_ray(config) if todo else False
-    import ray  # lazy: see _init_ray
+    started = init_ray(config) if todo else False
+    import ray  # lazy: see init_ray
 
     phases["ray_init_s"] = time.perf_counter() - t1
     t1 = time.perf_counter()
@@ -373,5 +383,14 @@ def _merge(outcomes: list[dict[str, Any]], out: Path) -> tuple[dict[str, Any], P
     return info, res.root
 
 
-__all__ = ["DEFAULT_STAGES", "EXIT_ALL", "EXIT_NONE", "EXIT_PART", "BatchConfig", "BatchResult", "run_batch"]
+__all__ = [
+    "DEFAULT_STAGES",
+    "EXIT_ALL",
+    "EXIT_NONE",
+    "EXIT_PART",
+    "BatchConfig",
+    "BatchResult",
+    "init_ray",
+    "run_batch",
+]
 

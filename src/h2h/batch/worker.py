@@ -17,6 +17,7 @@ Layout of one session's outputs, ``OUT/sessions/<id>/``::
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import json
@@ -32,6 +33,7 @@ import yaml
 from h2h.artifacts import Session, Skeleton
 from h2h.artifacts.session import load_yaml
 from h2h.atomic import atomic_path
+from h2h.batch.cpus import bound_cpus
 from h2h.batch.sources import SessionSpec
 from h2h.convert.pipeline import STAGES, ConvertConfig, _code_digest, convert_session
 from h2h.embodiment import DEFAULT_ROBOT, load_robot
@@ -169,8 +171,10 @@ def run_steps(
     prev: dict[str, Any] | None,
     last_step: str,
     key: str,
+    cpus: float | None = None,
 ) -> dict[str, Any]:
-    """Run ``steps`` (consecutive steps of one session) in this process; returns the session's
+    """Run ``steps`` (consecutive steps of one session) in this process, kept to the ``cpus`` the
+    task declares (:func:`h2h.batch.cpus.bound_cpus`; None: not kept); returns the session's
     outcome so far (a JSON-ready dict).
 
     The convert stages among ``steps`` run in one :func:`convert_session` call (the stages of
@@ -191,29 +195,48 @@ def run_steps(
     sdir.mkdir(parents=True, exist_ok=True)
     out = dict(prev) if prev is not None else _new_outcome(spec)
     if out["status"] != "failed":
-        t0, c0, started = time.perf_counter(), time.process_time(), time.time()
-        step, skeleton = steps[0], None
-        try:
-            if step == IMPORT_STEP:
-                path, skeleton = _do_import(spec, sdir)
-                out["session_yaml"], out["input"] = str(path), "skeleton"  # importers write skeleton sessions
-                dt, dc = time.perf_counter() - t0, time.process_time() - c0
-                out["steps"][step] = _timing(dt, dc, skeleton.num_frames, False)
-            stages = [s for s in steps if s != IMPORT_STEP]
-            if stages:
-                step = stages[0]
-                # the skeleton the import step of this task wrote goes to recover in memory
-                _convert_steps(out, sdir, config, stages, skeleton)
-        except Exception as exc:  # noqa: BLE001 - a session's failure is its outcome, not the batch's
-            failed = exc.stage if isinstance(exc, StageError) and exc.stage in steps else step
-            out.update(status="failed", error=one_line(exc), failed_step=failed)
-        out["tasks"] = [*out.get("tasks", []), {
-            "steps": list(steps), "pid": os.getpid(), "started_unix": started,
-            "seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - c0,
-        }]  # fmt: skip
+        with bound_cpus(cpus) if cpus is not None else contextlib.nullcontext() as binding:
+            t0, c0, started = time.perf_counter(), time.process_time(), time.time()
+            _run_bound(out, spec, sdir, config, steps)
+            out["tasks"] = [*out.get("tasks", []), {
+                "steps": list(steps), "pid": os.getpid(), "started_unix": started,
+                "seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - c0,
+                "declared_cpus": cpus, **(binding.as_dict() if binding else {}),
+                "threads_at_end": _thread_count(),
+            }]  # fmt: skip
     if last_step in steps:
         _finish(out, sdir, key)
     return out
+
+
+def _run_bound(
+    out: dict[str, Any], spec: SessionSpec, sdir: Path, config: dict[str, Any], steps: list[str]
+) -> None:
+    """The steps of one task; a session's failure is recorded in ``out``, never raised."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    step, skeleton = steps[0], None
+    try:
+        if step == IMPORT_STEP:
+            path, skeleton = _do_import(spec, sdir)
+            out["session_yaml"], out["input"] = str(path), "skeleton"  # importers write skeleton sessions
+            dt, dc = time.perf_counter() - t0, time.process_time() - c0
+            out["steps"][step] = _timing(dt, dc, skeleton.num_frames, False)
+        stages = [s for s in steps if s != IMPORT_STEP]
+        if stages:
+            step = stages[0]
+            # the skeleton the import step of this task wrote goes to recover in memory
+            _convert_steps(out, sdir, config, stages, skeleton)
+    except Exception as exc:  # noqa: BLE001 - a session's failure is its outcome, not the batch's
+        failed = exc.stage if isinstance(exc, StageError) and exc.stage in steps else step
+        out.update(status="failed", error=one_line(exc), failed_step=failed)
+
+
+def _thread_count() -> int | None:
+    """Threads of this process now (Linux), to see what the stages started."""
+    try:
+        return len(os.listdir("/proc/self/task"))
+    except OSError:
+        return None
 
 
 def _convert_steps(

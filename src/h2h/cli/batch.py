@@ -54,6 +54,10 @@ def register(app: typer.Typer) -> None:
         robot: str = typer.Option(
             "primeu", "--robot", help="Robot NAME|PATH every session is retargeted to."
         ),
+        bind_cpus: bool = typer.Option(
+            True, "--bind-cpus/--no-bind-cpus",
+            help="keep each task to the CPUs it declares (its process bound to that many free CPUs)",
+        ),
         as_json: bool = typer.Option(False, "--json", help="print the report summary as JSON"),
     ) -> None:
         """Convert many sessions on Ray into one LeRobot v3.0 dataset.
@@ -74,6 +78,7 @@ def register(app: typer.Typer) -> None:
             output_fps=fps,
             image_size=_parse_hw(image_size),
             robot=robot,
+            bind_cpus=bind_cpus,
         )
         bar = progress()
         task = bar.add_task(f"sessions (0 failed) -> {out_dir}", total=len(specs))
