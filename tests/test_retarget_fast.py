@@ -319,6 +319,14 @@ def test_arm_tip_badness_kernel_and_tip_positions_equal_the_numpy_path_bit_for_b
         assert np.array_equal(
             stacks.hand.point_positions(qh, 0), stacks.hand.fk_numpy(qh).pos[:, 0]
         )  # fmt: skip
+    # some frames' elements (solve_stages' re-solved aperture frames) and scattered elements
+    p = m.hands[0].tip_point
+    frames = (np.array([1, 4, 5])[:, None] * 10 + np.arange(10)).ravel()
+    scattered = np.array([3, 17, 40, 41])
+    got = stacks.hand.point_positions(qh[frames], p, frames)
+    assert np.array_equal(got, stacks.hand.fk(qh).pos[frames, p])  # the kernel, as on every element
+    got = stacks.hand.point_positions(qh[scattered], p, scattered)
+    assert np.array_equal(got, stacks.hand.fk(qh[scattered], rows=scattered).pos[:, p])
 
 
 def test_carry_points_kernel_equals_the_numpy_einsum_bit_for_bit():

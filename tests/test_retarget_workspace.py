@@ -11,12 +11,16 @@ import pytest
 
 from h2h.artifacts import Skeleton, hand_slice
 from h2h.embodiment.registry import load_robot
-from h2h.kinematics.lie import so3_exp
+from h2h.kinematics.lie import so3_exp, so3_log
 from h2h.retarget.calibration import Calibration
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.model import RobotModel
 from h2h.retarget.retargeter import RetargetConfig, Retargeter, retarget_skeleton
-from h2h.retarget.workspace import fingertip_reach_mm, place_hand
+from h2h.retarget.sequence import SequenceWeights, solve_arm_window
+from h2h.retarget.stages.arm import ELBOW, HAND, WRIST
+from h2h.retarget.stages.hand import hand_coefficients
+from h2h.retarget.task import PointTask
+from h2h.retarget.workspace import HandOnArmTask, fingertip_reach_mm, place_hand
 from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 from retarget_helpers import primeu_model
 
@@ -153,8 +157,11 @@ def test_a_hand_moved_within_the_tolerances_is_placed_back_and_beyond_them_is_no
 def test_placing_the_hand_makes_an_unreachable_finger_spread_ok(g1):
     """G1 robot motion as a human skeleton, the right hand's fingers shifted 32 mm sideways against
     the palm (a spread the BrainCo fingers cannot make): with the hand at its target pose some
-    fingertips stay beyond 15 mm, and the give-way leaves a third of the frames degraded. Placing
-    the hand within the wrist and palm tolerances makes every frame ok, every wrist within 20 mm."""
+    fingertips stay beyond 15 mm, and without the placement a third of the frames are degraded.
+    Placing the hand within the wrist and palm tolerances per frame (``place_hands``) makes every
+    frame ok, every wrist within 20 mm. Inside the sequence solve (the default,
+    ``SequenceWeights.hands``) a stretch is placed only where the grasp aperture does not grow:
+    never fewer ok frames than without, the rate bounds kept, the aperture no worse."""
     T = 60
     q = synthetic_robot_trajectory(g1, T, FPS, seed=5)
     skel = synthetic_skeleton_from_robot(g1, q, FPS)
@@ -167,8 +174,140 @@ def test_placing_the_hand_makes_an_unreachable_finger_spread_ok(g1):
         timestamps_s=skel.timestamps_s, positions_m=P, valid=skel.valid, confidence=skel.confidence,
         frame_status=skel.frame_status, fps=skel.fps, source="synthetic",
     )  # fmt: skip
-    off = retarget_skeleton(skel, g1)  # the default
-    on = retarget_skeleton(skel, g1, RetargetConfig(place_hands=True))
+    plain = RetargetConfig(sequence=replace(SequenceWeights(), hands=False))
+    off = retarget_skeleton(skel, g1, plain)
     assert (off.status == "ok").mean() < 0.8
-    assert (on.status == "ok").all()
-    assert np.nanmax(on.diagnostics["wrist_error_mm"]) <= 20.0
+    per_frame = retarget_skeleton(skel, g1, replace(plain, place_hands=True))
+    assert (per_frame.status == "ok").all()
+    assert np.nanmax(per_frame.diagnostics["wrist_error_mm"]) <= 20.0
+    seq = retarget_skeleton(skel, g1)
+    assert (seq.status == "ok").sum() >= (off.status == "ok").sum()
+    assert (np.abs(np.diff(seq.q, axis=0)) <= g1.velocity_limit / FPS * (1 + 1e-6)).all()
+    hm = g1.hands[1]
+
+    def thumb_index(qq: np.ndarray) -> np.ndarray:  # (T,) the right hand's thumb-index distance [m]
+        tips = _tips(hm, hm_q(qq))
+        return np.linalg.norm(tips[:, 1] - tips[:, 0], axis=-1)
+
+    hm_q = lambda qq: g1.hand_q(qq, 1).reshape(-1, hm.nv)  # noqa: E731 - (T * 5, nv)
+    gap = lambda lab: np.abs(thumb_index(lab.q) - thumb_index(q))  # noqa: E731 - against the robot's own
+    assert np.percentile(gap(seq), 95) <= np.percentile(gap(off), 95) + 1e-9
+
+
+def _arm_hand_task(m, j: int, Y_target: np.ndarray, wrist_shift=None, R_turn=None):  # noqa: ANN001, ANN202
+    """A :class:`HandOnArmTask` of arm ``j`` and its hand whose targets are the robot's own at
+    ``Y_target (L, na + dof)`` (wrist, elbow, palm, fingertips in the torso frame, segment
+    directions, thumb-finger distances), the wrist and palm targets optionally moved by
+    ``wrist_shift (L, 3)`` and turned by ``R_turn (L, 3, 3)`` (the fingertip targets stay)."""
+    hm, arm = m.hands[j], m.body_chains[j]
+    L, na = len(Y_target), arm.n
+    stack = ChainStack([arm], repeat=L)
+    fa = stack.fk(Y_target[:, :na])
+    pos = ChainStack(list(hm.chains), repeat=L).fk(hm.unflat(Y_target[:, na:]).reshape(L * 5, -1)).pos
+    pos = pos.reshape(L, 5, -1, 3)
+    tip_hand = pos[:, :, hm.tip_point]
+    tip_torso = fa.pos[:, HAND, None] + np.einsum("lab,lfb->lfa", fa.rot[:, HAND], tip_hand)
+    arm_task = PointTask.empty(stack, rows=2, ori_point=HAND)
+    arm_task.C[:, 0, WRIST], arm_task.C[:, 1, ELBOW] = 1.0, 1.0
+    arm_task.t[:, 0], arm_task.t[:, 1] = fa.pos[:, WRIST], fa.pos[:, ELBOW]
+    arm_task.w[:] = (1.0, 0.02)
+    arm_task.w_ori[:] = 0.3
+    arm_task.R_target[:] = fa.rot[:, HAND]
+    if wrist_shift is not None:
+        arm_task.t[:, 0] += wrist_shift
+    if R_turn is not None:
+        arm_task.R_target[:] = fa.rot[:, HAND] @ R_turn
+    C = hand_coefficients(hm)
+    dirs = np.einsum("fsp,lfpa->lfsa", C[:, 1:], pos)  # the robot's own segment directions
+    return HandOnArmTask(
+        arm_task, hm, tip_torso, np.ones((L, 5)), dirs, np.full(dirs.shape[:3], 0.002), C, tip_hand, 2.0,
+        0.020, np.radians(15.0), 0.015, HAND,
+    )  # fmt: skip
+
+
+def _columns(m, j: int) -> np.ndarray:  # noqa: ANN001
+    return np.concatenate([m.body_joints(j), m.hand_joints(j)])
+
+
+@pytest.mark.parametrize("robot", ["g1", "primeu"])
+def test_hand_on_arm_jacobian_matches_finite_differences(robot, request):
+    """The joint arm + fingers task (every row: arm, fingertips in the torso frame, segment
+    directions, thumb-finger distances, the hinges, active) against central differences."""
+    m = request.getfixturevalue("g1") if robot == "g1" else primeu_model()
+    cols = _columns(m, 1)
+    lo, hi = m.lower[cols], m.upper[cols]
+    rng = np.random.default_rng(4)
+    Y = lo + (hi - lo) * rng.uniform(0.2, 0.8, (6, len(cols)))
+    task = _arm_hand_task(m, 1, lo + (hi - lo) * rng.uniform(0.2, 0.8, (6, len(cols))))
+    r, J = task.residual(Y)
+    assert (np.abs(r[:, -21:]) > 0).any()  # hinges active
+    h, Jn = 1e-6, np.zeros_like(J)
+    for k in range(Y.shape[1]):
+        d = np.zeros_like(Y)
+        d[:, k] = h
+        Jn[:, :, k] = (task.residual(Y + d)[0] - task.residual(Y - d)[0]) / (2 * h)
+    assert np.abs(J - Jn).max() < 1e-6 * max(1.0, np.abs(J).max())
+    assert np.allclose(task.frame_costs(Y), np.sum(r * r, axis=1))
+
+
+def _rate_bounds(m, cols: np.ndarray):  # noqa: ANN001, ANN202
+    return 0.96 * m.velocity_limit[cols] / FPS, 0.96 * m.acceleration_limit[cols] / FPS**2
+
+
+def test_hand_on_arm_round_trip_returns_to_the_robot_motion(g1):
+    """Targets the robot made itself: from the motion moved 0.02 rad on every joint, the sequence
+    solve of the joint task returns to it (wrist < 1 mm, fingertips < 2 mm): where everything is
+    reachable the hinges are inactive and nothing is traded away from the truth."""
+    j, T = 1, 30
+    cols = _columns(g1, j)
+    Y_true = synthetic_robot_trajectory(g1, T, FPS, seed=2, amplitude=0.5)[:, cols]
+    task = _arm_hand_task(g1, j, Y_true)
+    V, A = _rate_bounds(g1, cols)
+    start = np.clip(Y_true + 0.02, g1.lower[cols], g1.upper[cols])
+    res = solve_arm_window(
+        task, start, start, V * 10, A * 10, g1.lower[cols], g1.upper[cols], pin_start=0, pin_end=0,
+        weights=SequenceWeights(iterations=SequenceWeights().hand_iterations),
+    )  # fmt: skip
+    na = len(g1.body_joints(j))
+    wrist = ChainStack([g1.body_chains[j]], repeat=T).fk(res.q[:, :na]).pos[:, WRIST]
+    assert np.linalg.norm(wrist - task.arm.t[:, 0], axis=-1).max() < 1e-3
+    tips = task.tips(res.q)
+    assert np.linalg.norm(tips - task.tips(Y_true), axis=-1).max() < 2e-3
+
+
+def test_hand_on_arm_places_a_hand_whose_fingers_cannot_reach(g1):
+    """The wrist and palm targets of a G1 motion moved by 12 mm and turned by 8 deg, the fingertip
+    targets left where the robot had them: with the hand at its target pose the BrainCo fingers
+    (one plane each) miss some tips by > 15 mm. The sequence solve of the joint task meets every
+    tip within 15 mm with the wrist within 20 mm and the palm within 15 deg, under the rate bounds,
+    the thumb-finger distances kept."""
+    j, T = 1, 30
+    cols = _columns(g1, j)
+    Y_true = synthetic_robot_trajectory(g1, T, FPS, seed=3, amplitude=0.5)[:, cols]
+    rng = np.random.default_rng(0)
+    shift = np.tile(rng.normal(size=3), (T, 1))
+    shift *= 0.012 / np.linalg.norm(shift, axis=-1, keepdims=True)
+    R_turn = np.tile(so3_exp(np.array([0.0, 0.0, np.radians(8.0)])), (T, 1, 1))
+    task = _arm_hand_task(g1, j, Y_true, shift, R_turn)
+    na = len(g1.body_joints(j))
+    hm = g1.hands[j]
+    # the hand at its target pose: the tip targets in that hand frame, as far as the fingers reach
+    fa = ChainStack([g1.body_chains[j]], repeat=T).fk(Y_true[:, :na])
+    R_t = fa.rot[:, HAND] @ R_turn
+    p_t = fa.pos[:, WRIST] + shift - np.einsum("lab,b->la", R_t, hm.wrist_pos)
+    in_hand = np.einsum("lba,lfb->lfa", R_t, task.tip_target - p_t[:, None])
+    assert (fingertip_reach_mm(hm, in_hand) > 15.0).any()
+    V, A = _rate_bounds(g1, cols)
+    res = solve_arm_window(
+        task, Y_true, Y_true, V, A, g1.lower[cols], g1.upper[cols], pin_start=0, pin_end=0,
+        weights=SequenceWeights(iterations=15),
+    )  # fmt: skip
+    fk = ChainStack([g1.body_chains[j]], repeat=T).fk(res.q[:, :na])
+    tips = fk.pos[:, HAND, None] + np.einsum("lab,lfb->lfa", fk.rot[:, HAND], task.tips(res.q))
+    assert np.linalg.norm(tips - task.tip_target, axis=-1).max() <= 0.015
+    assert np.linalg.norm(fk.pos[:, WRIST] - task.arm.t[:, 0], axis=-1).max() <= 0.020
+    palm = np.linalg.norm(so3_log(np.swapaxes(fk.rot[:, HAND], -1, -2) @ task.arm.R_target), axis=-1)
+    assert palm.max() <= np.radians(15.0)
+    assert res.feasible_gap < 0.01
+    gap = lambda p: np.linalg.norm(p[:, 1:] - p[:, :1], axis=-1)  # noqa: E731
+    assert np.abs(gap(task.tips(res.q)) - gap(task.tips(Y_true))).max() < 3e-3

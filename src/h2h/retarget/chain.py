@@ -321,35 +321,34 @@ class ChainStack:
         t = lambda a: np.ascontiguousarray(np.swapaxes(self._tile(a), 0, 1))  # noqa: E731
         return t(self.chain_T0), t(self.chain_T1), t(self.chain_T2), t(self.chain_z)
 
+    def _kernel_args(self, q: np.ndarray) -> tuple:
+        """``q (K, n)`` as the compiled kernels take it and the per-chain arrays after it (the
+        kernels' element ``b`` is chain ``b % C``, so any whole number of stack copies works)."""
+        q = np.ascontiguousarray(q, dtype=float)
+        if q.ndim != 2 or q.shape[1] != self.n:
+            raise RetargetError(f"chain stack FK needs q of shape (B, {self.n}), got {q.shape}")
+        return (
+            q, self.chain_T0, self.chain_T1, self.chain_T2, self.chain_link, self.chain_T_point,
+            self.chain_var, self.chain_mult, self.chain_off,
+        )  # fmt: skip
+
     def fk(self, q: np.ndarray, jacobian: bool = False, rows: np.ndarray | None = None) -> ChainFK:
         """Point poses (and Jacobians) for variables ``q (B, n)`` [rad], in the chain base frame.
 
         ``rows`` evaluates only those stack elements (then ``q`` is ``(len(rows), n)``).
         """
-        if rows is None and not jacobian:
-            if fast.enabled():
-                q = np.ascontiguousarray(q, dtype=float)
-                if q.ndim != 2 or q.shape[1] != self.n:
-                    raise RetargetError(f"chain stack FK needs q of shape (B, {self.n}), got {q.shape}")
-                pos, rot = fast.fk_points(
-                    q, self.chain_T0, self.chain_T1, self.chain_T2, self.chain_link, self.chain_T_point,
-                    self.chain_var, self.chain_mult, self.chain_off,
-                )  # fmt: skip
-                return ChainFK(pos, rot, None)
+        if rows is None and not jacobian and fast.enabled():
+            return ChainFK(*fast.fk_points(*self._kernel_args(q)), None)
         return self.fk_numpy(q, jacobian, rows)
 
-    def point_positions(self, q: np.ndarray, point: int) -> np.ndarray:
+    def point_positions(self, q: np.ndarray, point: int, rows: np.ndarray | None = None) -> np.ndarray:
         """``(B, 3)`` position of point ``point`` at ``q (B, n)``: ``fk(q).pos[:, point]`` (the same
-        values, bit for bit), without the other points and the rotations."""
-        if fast.enabled():
-            q = np.ascontiguousarray(q, dtype=float)
-            if q.ndim != 2 or q.shape[1] != self.n:
-                raise RetargetError(f"chain stack FK needs q of shape (B, {self.n}), got {q.shape}")
-            return fast.point_positions(
-                q, self.chain_T0, self.chain_T1, self.chain_T2, self.chain_link, self.chain_T_point,
-                self.chain_var, self.chain_mult, self.chain_off, int(point),
-            )  # fmt: skip
-        return self.fk_numpy(q).pos[:, point]
+        values, bit for bit), without the other points and the rotations. ``rows``: only those
+        stack elements (``q (len(rows), n)``), e.g. the elements of some frames."""
+        whole = rows is None or np.array_equal(np.asarray(rows) % self.C, np.arange(len(rows)) % self.C)
+        if fast.enabled() and whole:
+            return fast.point_positions(*self._kernel_args(q), int(point))
+        return self.fk_numpy(q, rows=rows).pos[:, point]
 
     def fk_numpy(self, q: np.ndarray, jacobian: bool = False, rows: np.ndarray | None = None) -> ChainFK:
         """:meth:`fk` on the pure-numpy reference path (the definition the kernels are tested against)."""

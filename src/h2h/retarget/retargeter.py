@@ -32,7 +32,7 @@ chain are measured in the torso link frame, where the shoulder-relative targets 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -87,7 +87,7 @@ from h2h.retarget.stages.neck_waist import NeckWaistWeights, fill_neck_waist_tas
 from h2h.retarget.stages.wrist import WristWeights, guarded_accept
 from h2h.retarget.targets import BodyTargets, skeleton_targets
 from h2h.retarget.task import PointTask
-from h2h.retarget.workspace import PLACE_MARGIN, fingertip_reach_mm, place_hand
+from h2h.retarget.workspace import PLACE_MARGIN, HandOnArmTask, fingertip_reach_mm, place_hand
 
 
 def wrist_joints(arm) -> np.ndarray:  # noqa: ANN001 - h2h.retarget.chain.Chain
@@ -191,6 +191,8 @@ class RetargetConfig:
             real_hands 0.926 -> 0.951, its other sets unchanged), but the G1 aperture p95 grows
             (real_hands 16.6 -> 18.3 mm, manipulation 9.63 -> 9.68), which the label gate forbids
             (most placed frames lose their gain again in the smoothing and rate passes; session 9).
+            The default places the hand inside the sequence solve instead (``sequence.hands``,
+            :func:`_sequence_hands`), after the smoothing and rate passes, under the bounds.
     """
 
     hand: HandWeights = field(default_factory=HandWeights)
@@ -361,10 +363,9 @@ def solve_stages(
         if tips is not None:  # the re-solved frames' fingertips: FK at their new joints
             redo = np.flatnonzero((qh != q_plain).any(axis=(1, 2, 3)))
             if len(redo):
-                st = ChainStack(stacks.hand.chains, repeat=len(redo))
-                tips[redo] = st.point_positions(qh[redo].reshape(-1, nv), model.hands[0].tip_point).reshape(
-                    len(redo), 2, 5, 3
-                )
+                rows = stacks.hand_rows[redo].ravel()  # the stack elements of those frames
+                pts = stacks.hand.point_positions(qh[redo].reshape(-1, nv), model.hands[0].tip_point, rows)
+                tips[redo] = pts.reshape(len(redo), 2, 5, 3)
     for j in range(2):
         model.set_hand_q(q, j, qh[:, j])
     # --- 2 + 4. arms, neck and waist (independent problems, one batched solve) ----------------
@@ -1539,6 +1540,8 @@ def retarget_skeleton(
             q_smooth = _sequence_arms(model, tg_s, q_smooth, q, 1.0 / dt, config, extra, tips)
             if config.sequence.fingers:
                 q_smooth = _sequence_fingers(model, tg_s, q_smooth, q, 1.0 / dt, config, extra)
+            if config.sequence.hands:
+                q_smooth = _sequence_hands(model, tg, q_smooth, q, 1.0 / dt, config, extra, stacks)
     q, lim, vel, acc = guard_clip(
         q_smooth, model.lower, model.upper, model.velocity_limit, model.acceleration_limit, dt
     )
@@ -1930,6 +1933,106 @@ def _sequence_fingers(
                     out[s:e, cols] = res.q
                     touched = True
     return _reproject(model, out, fps, extra) if touched else q
+
+
+def _hand_hold(model: RobotModel, tg: BodyTargets, t: np.ndarray, j: int) -> np.ndarray:
+    """``(L, na + dof)`` the variables of arm ``j`` and its hand that hold on frames ``t``
+    (:func:`_sequence_hands`): all without an arm or torso target, the wrist joints without a
+    palm frame, a finger without its target."""
+    hm, na = model.hands[j], len(model.body_joints(j))
+    hold = np.zeros((len(t), na + hm.dof), bool)
+    hold[~(tg.arm_valid[t, j] & tg.torso_valid[t])] = True
+    hold[np.ix_(~tg.palm_valid[t, j], wrist_joints(model.body_chains[j]))] = True
+    for f in range(5):
+        v = hm.finger_var[f]
+        hold[np.ix_(~tg.hands[j].valid[t, f], na + v[v >= 0])] = True
+    return hold
+
+
+def _sequence_hands(
+    model: RobotModel, tg: BodyTargets, q: np.ndarray, q_frame: np.ndarray, fps: float,
+    config: RetargetConfig, extra: dict, stacks: _Stacks,
+) -> np.ndarray:
+    """The hand placed inside the sequence solve: per side, on the windows (padded by
+    ``config.sequence.pad_s``) around the frames still beyond a threshold (wrist, palm or a
+    fingertip, torso frame, as the status measures) where some finger's target is out of its
+    reach (:func:`_out_of_reach`), the arm and the hand's fingers are solved together
+    (:class:`h2h.retarget.workspace.HandOnArmTask` by :func:`h2h.retarget.sequence.solve_arm_window`,
+    under every position, velocity and acceleration bound): the hand gives way within the wrist
+    and palm tolerances, the fingers follow and the grasp aperture is kept. Targets the fingers
+    reach are left to the stages before (a round trip's solution is not traded for miscalibrated
+    targets: G1's round trip frames beyond the truth thresholds grew 4668 -> 4846 without that
+    condition). A window's solution is kept only where it leaves no more of its frames beyond a
+    threshold than before and keeps the aperture (:func:`_aperture_kept`); the rate-feasible
+    projection then runs again (the guard after it stays the guarantee)."""
+    sw = config.sequence
+    T = len(q)
+    tips = fingertip_targets(model, tg, q, stacks)
+    want, _ = fingertip_targets_torso(model, tg)
+    pad = max(int(round(sw.pad_s * fps)), 3)
+    wrist_m, palm_rad = config.wrist_degraded_mm * 1e-3, np.radians(config.orientation_degraded_deg)
+    out, touched, every = q.copy(), False, np.arange(T)
+    for j, hm in enumerate(model.hands):
+        bj = model.body_joints(j)
+        cols = np.concatenate([bj, model.hand_joints(j)])
+        ok = tg.arm_valid[:, j] & tg.torso_valid
+        arm = ChainStack([model.body_chains[j]], repeat=T)
+        bad = np.maximum(*_badness_parts(arm, q[:, bj], tg, every, j, config, tips))
+        need = _out_of_reach(hm, tg.hands[j], ok & (bad > 1.0), config)
+        if not need.any():
+            continue
+        V, A, lo, hi = _window_bounds(model, cols, sw, fps)
+        rows_t, rows_w = hand_task_rows(hm, tg.hands[j], config.hand)  # (T, 5, P, 3), (T, 5, P)
+        for s, e in rate_windows(need, pad):
+            t = np.arange(s, e)
+            task = HandOnArmTask(
+                give_way_task(model, tg, t, j, config.give_way), hm, want[s:e, j],
+                config.give_way.tip * tips.valid[s:e, j] * ok[s:e, None], rows_t[s:e, :, 1:],
+                rows_w[s:e, :, 1:], stacks.hand_C[j], tg.hands[j].aperture_tip[s:e], config.hand.aperture,
+                wrist_m, palm_rad, config.fingertip_degraded_mm * 1e-3, HAND,
+            )  # fmt: skip
+            task.keep_start(out[s:e][:, cols])
+            res = solve_arm_window(
+                task, out[s:e][:, cols], q_frame[s:e][:, cols], V, A, lo, hi,
+                pin_start=2 if s > 0 else 0, pin_end=2 if e < T else 0,
+                weights=replace(sw, iterations=sw.hand_iterations), hold=_hand_hold(model, tg, t, j),
+            )  # fmt: skip
+            new_tips = tips._replace(tip_hand=tips.tip_hand.copy())
+            new_tips.tip_hand[s:e, j] = task.tips(res.q)
+            na = len(bj)
+            new = np.maximum(*_badness_parts(task.stack, res.q[:, :na], tg, t, j, config, new_tips))
+            fewer = np.sum(ok[s:e] & (new > 1.0)) <= np.sum(ok[s:e] & (bad[s:e] > 1.0))
+            grasp = _aperture_kept(tips.tip_hand[s:e, j], new_tips.tip_hand[s:e, j], tg.hands[j], t, ok[s:e])
+            if fewer and grasp and res.cost < res.cost0:
+                out[s:e, cols] = res.q
+                touched = True
+    return _reproject(model, out, fps, extra) if touched else q
+
+
+def _out_of_reach(hm, h, frames: np.ndarray, config: RetargetConfig) -> np.ndarray:  # noqa: ANN001
+    """``(T,)`` of the ``frames (T,)`` mask, those where some finger's target (hand frame) lies
+    beyond :data:`h2h.retarget.workspace.PLACE_MARGIN` of the fingertip threshold from everything
+    that finger reaches (:func:`h2h.retarget.workspace.fingertip_reach_mm`; a finger that only just
+    reaches leaves nothing for the arm's error): the frames a placement of the hand is for."""
+    out = np.zeros_like(frames)
+    r = np.flatnonzero(frames)
+    if r.size:
+        tip = np.where(h.valid[r, :, None], h.tip[r], np.nan)
+        with np.errstate(invalid="ignore"):  # NaN (no target) compares False
+            out[r] = (fingertip_reach_mm(hm, tip) > PLACE_MARGIN * config.fingertip_degraded_mm).any(-1)
+    return out
+
+
+def _aperture_kept(tip_old: np.ndarray, tip_new: np.ndarray, h, t: np.ndarray, ok: np.ndarray) -> bool:  # noqa: ANN001
+    """Whether the fingertips ``tip_new (L, 5, 3)`` keep the grasp aperture (every thumb-finger
+    distance against :attr:`HandTargets.aperture_tip`) no worse than ``tip_old`` over the frames
+    ``t`` with targets (``ok (L,)``): neither the median nor the 95th percentile grows."""
+    pair = h.valid[t][:, 1:] & h.valid[t][:, :1] & ok[:, None]
+    pair = np.concatenate([np.zeros((len(t), 1), bool), pair], axis=1)  # (L, 5), the thumb unpaired
+    if not pair.any():
+        return True
+    old, new = (aperture_error(x, h.aperture_tip[t], pair)[pair] for x in (tip_old, tip_new))
+    return bool(np.median(new) <= np.median(old) and np.percentile(new, 95) <= np.percentile(old, 95))
 
 
 def extrapolate_targets(prev: BodyTargets, last: BodyTargets, steps: int) -> BodyTargets:

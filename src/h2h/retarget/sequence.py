@@ -69,6 +69,14 @@ class SequenceWeights:
             its neighbours off (SYNTHETIC gimbal swing with a 120 mm zig-zag on 6 frames, wrist
             error of the frames around it: 25 mm with least squares, 19 with 1.0, 11 with 0.5;
             ``test_a_recovery_glitch_does_not_drag_its_neighbours_off_target``).
+        hands: the hand placed inside the sequence solve: where a fingertip target lies beyond its
+            finger's reach and the frame is still beyond a threshold, the arm and that hand's
+            fingers are solved together over the stretch (:class:`h2h.retarget.workspace.HandOnArmTask`,
+            :func:`h2h.retarget.retargeter._sequence_hands`): the hand gives way within the wrist
+            and palm tolerances, the fingers follow, the grasp aperture is kept, under every
+            bound (bench_labels, session 10: G1 real_hands ok 0.07 -> 0.32, aperture p95 16.6 ->
+            15.3 mm; the default robot's real_hands 0.926 -> 0.989; round trips unchanged).
+        hand_iterations: SQP iterations of that solve (its hinges need more than the arm's).
     """
 
     enabled: bool = True
@@ -81,6 +89,8 @@ class SequenceWeights:
     admm_tolerance: float = 1e-3
     fingers: bool = True
     robust: float = 0.5
+    hands: bool = True
+    hand_iterations: int = 15
 
 
 class WindowResult(NamedTuple):
@@ -344,7 +354,10 @@ def _normal_band(JtJ: np.ndarray, diag: np.ndarray, smooth: float) -> np.ndarray
 
 def _frame_costs(task: PointTask, Y: np.ndarray) -> np.ndarray:
     """``(L,)`` ``||r_t(y_t)||^2`` of :meth:`PointTask.residual` without its Jacobian (the
-    compiled FK when available)."""
+    compiled FK when available); a task of another kind (the hand on its arm,
+    :class:`h2h.retarget.workspace.HandOnArmTask`) gives its own ``frame_costs``."""
+    if not isinstance(task, PointTask):
+        return task.frame_costs(Y)
     fk = task.stack.fk(Y)
     e = task.C @ fk.pos - task.t  # (L, R, 3)
     cost = np.sum((task.w[..., None] * e) ** 2, axis=(1, 2))

@@ -256,3 +256,162 @@ def place_hand(
         & (np.linalg.norm(rotvec, axis=1) <= palm_rad)
     )
     return HandPlacement(feasible, hm.unflat(x[:, :dof]), shift, rotvec, e)
+
+
+#: :class:`HandOnArmTask`'s hinge weight on each fingertip error beyond :data:`PLACE_MARGIN` of
+#: its threshold (relative to the plain rows, weight 1 per metre).
+HINGE_WEIGHT: float = 10.0
+#: ... and on the wrist and palm beyond theirs (stiffer: a fingertip gives way before the wrist).
+ARM_HINGE_WEIGHT: float = 50.0
+
+
+class HandOnArmTask:
+    """One arm and its hand's fingers over ``L`` frames as one task (the sequence solve's
+    placement, :func:`h2h.retarget.sequence.solve_arm_window`): variables ``y_t = (q_arm (na,),
+    x (dof,))``, the arm joints then the hand's finger variables (:attr:`HandModel.joint_names`
+    order). Per frame the residual stacks
+
+        the arm task's rows (wrist, elbow, palm: ``arm``, a :class:`PointTask` on the arm chain),
+        w_tip (p_H + R_H y_f(x) - tip*_f)                    fingertips, torso frame (5 x 3)
+        w_dir (C_f p_f(x) - d*_f)                            finger segment directions (hand frame)
+        w_ap (|y_f - y_thumb| - |a_f - a_thumb|)             thumb-finger distances (4)
+        H max(0, |e_f| - m tip_m) e_f / |e_f|                each fingertip beyond m x its threshold
+        H' max(0, |e_w| - b_w) e_w / |e_w|                   wrist beyond its bound
+        H' a max(0, |e_o| - b_o) e_o / |e_o|                 palm beyond its bound
+
+    (``p_H, R_H`` the hand root frame of the arm; ``y_f`` fingertip ``f`` in it; ``m`` =
+    :data:`PLACE_MARGIN`, ``H``, ``H'`` = :data:`HINGE_WEIGHT`, :data:`ARM_HINGE_WEIGHT`, ``a`` =
+    0.1 m/rad; the bounds ``b`` are ``m`` x the wrist and palm thresholds, or a frame's error at
+    the start where it is larger, :meth:`keep_start`). Where the fingers cannot reach their
+    targets with the hand at its target pose, the fingertip rows move the hand, the plain wrist
+    and palm rows keep it near its target and the hinges within the status tolerances; the
+    fingers follow jointly; the grasp aperture is kept. On reachable targets every row is 0 at
+    the exact solution (nothing moves away from the truth)."""
+
+    def __init__(
+        self, arm: PointTask, hm: HandModel, tip_target: np.ndarray, tip_w: np.ndarray,
+        dir_target: np.ndarray, dir_w: np.ndarray, coefficients: np.ndarray,
+        aperture_tip: np.ndarray | None, aperture_w: float, wrist_m: float, palm_rad: float, tip_m: float,
+        hand_point: int,
+    ) -> None:  # fmt: skip
+        """``arm``: the arm's task over the ``L`` frames (rows wrist, elbow; the palm
+        orientation of point ``hand_point``, the hand root frame); ``tip_target (L, 5, 3)`` the
+        fingertip targets in the torso frame with weights ``tip_w (L, 5)`` (0: none);
+        ``dir_target (L, 5, P - 1, 3)``, ``dir_w`` the segment direction rows of the hand task
+        (:func:`h2h.retarget.stages.hand.hand_task_rows`) and ``coefficients (5, P, P)`` their
+        :func:`h2h.retarget.stages.hand.hand_coefficients`; ``aperture_tip (L, 5, 3)`` the
+        fingertips whose thumb-finger distances are kept, with weight ``aperture_w``; the
+        status thresholds ``wrist_m``, ``palm_rad``, ``tip_m``."""
+        self.arm, self.hm = arm, hm
+        L = arm.stack.B
+        self.L, self.na, self.stack = L, arm.stack.n, arm.stack
+        self.hand = ChainStack(list(hm.chains), repeat=L)  # element b: finger b % 5 of frame b // 5
+        self.tip_target = np.where(np.isfinite(tip_target), tip_target, 0.0)  # (L, 5, 3)
+        self.tip_w = np.asarray(tip_w, float)  # (L, 5)
+        self.dir_target, self.dir_w = dir_target, dir_w  # (L, 5, P - 1, 3), (L, 5, P - 1)
+        self.C = coefficients[:, 1:]  # (5, P - 1, P) the segment rows
+        self.gap = self.pair = None
+        if aperture_tip is not None and aperture_w > 0:
+            a = np.asarray(aperture_tip, float)
+            gap = np.linalg.norm(a[:, 1:] - a[:, :1], axis=-1)  # (L, 4)
+            on = (self.tip_w[:, 1:] > 0) & (self.tip_w[:, :1] > 0) & np.isfinite(gap)
+            self.gap, self.pair = np.where(on, gap, 0.0), on * aperture_w
+        self.bounds = (PLACE_MARGIN * wrist_m, PLACE_MARGIN * palm_rad, PLACE_MARGIN * tip_m)
+        self.arm_bounds = (np.full(L, self.bounds[0]), np.full(L, self.bounds[1]))
+        self.H = hand_point
+        self.var = hm.finger_var
+        self.rows_tip = hm.tip_point
+
+    @property
+    def n(self) -> int:
+        return self.na + self.hm.dof
+
+    def _arm_errors(self, r_a: np.ndarray, J_a: np.ndarray) -> list:
+        """The wrist and palm errors ``e (L, 3)`` [m, rad], their Jacobians and the palm hinge's
+        scale, from the arm task's rows (its weights divided out)."""
+        out = []
+        parts = ((slice(0, 3), self.arm.w[:, 0], 1.0), (slice(6, 9), self.arm.w_ori, _PALM_ARM_M))
+        for sl, wgt, scale in parts:
+            inv = np.where(wgt > 0, 1.0 / np.maximum(wgt, 1e-300), 0.0)
+            out.append((r_a[:, sl] * inv[:, None], J_a[:, sl] * inv[:, None, None], scale))
+        return out
+
+    def keep_start(self, Y: np.ndarray) -> None:
+        """The wrist and palm hinges start at no less than their errors at ``Y`` (a frame already
+        beyond its tolerance may stay as far off, no further: no pull beyond the plain rows)."""
+        r_a, J_a = self.arm.residual(Y[:, : self.na])
+        for k, (e, _, _) in enumerate(self._arm_errors(r_a, J_a)):
+            self.arm_bounds[k][:] = np.maximum(self.bounds[k], np.linalg.norm(e, axis=1))
+
+    def _fingers(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``pos (L, 5, P, 3)`` the finger points (hand root frame) at the finger variables
+        ``x (L, dof)`` and ``Jx (L, 5, P, 3, dof)`` their Jacobian."""
+        L, dof = self.L, self.hm.dof
+        fh = self.hand.fk(self.hm.unflat(x).reshape(L * 5, -1), jacobian=True)
+        P = fh.pos.shape[1]
+        jl = fh.jac[:, :, :3].reshape(L, 5, P, 3, -1)  # (L, 5, P, 3, nv)
+        Jx = np.zeros((L, 5, P, 3, dof))
+        for f in range(5):
+            for k in np.flatnonzero(self.var[f] >= 0):
+                Jx[:, f, :, :, self.var[f, k]] = jl[:, f, :, :, k]
+        return fh.pos.reshape(L, 5, P, 3), Jx
+
+    def _pad(self, J: np.ndarray, arm: bool) -> np.ndarray:
+        """``J (L, m, na)`` or ``(L, m, dof)`` as columns of all ``na + dof`` variables."""
+        out = np.zeros(J.shape[:2] + (self.n,))
+        if arm:
+            out[..., : self.na] = J
+        else:
+            out[..., self.na :] = J
+        return out
+
+    def residual(self, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``Y (L, na + dof) -> r (L, m), J (L, m, na + dof)`` (class docstring)."""
+        L, na, n = self.L, self.na, self.n
+        qa = Y[:, :na]
+        r_a, J_a = self.arm.residual(qa)  # (L, 9), (L, 9, na): wrist, elbow, palm
+        fa = self.stack.fk(qa, jacobian=True)
+        pos, Jx = self._fingers(Y[:, na:])
+        R, pH, Ja = fa.rot[:, self.H], fa.pos[:, self.H], fa.jac[:, self.H]  # (L, 3, 3), (L, 3), (L, 6, na)
+        y, Jy = pos[:, :, self.rows_tip], Jx[:, :, self.rows_tip]  # (L, 5, 3) hand frame, (L, 5, 3, dof)
+        v = np.einsum("lab,lfb->lfa", R, y)
+        rows, jacs = [r_a], [self._pad(J_a, True)]
+        # fingertips in the torso frame
+        Jt = np.zeros((L, 5, 3, n))
+        Jt[..., :na] = Ja[:, None, :3] - np.einsum("lfab,lbk->lfak", skew(v), Ja[:, 3:])
+        Jt[..., na:] = np.einsum("lab,lfbk->lfak", R, Jy)
+        e_tip = (pH[:, None] + v - self.tip_target) * (self.tip_w > 0)[..., None]  # (L, 5, 3)
+        w = self.tip_w[..., None]
+        rows.append((w * e_tip).reshape(L, 15))
+        jacs.append((w[..., None] * Jt).reshape(L, 15, n))
+        # segment directions (hand frame)
+        wd = self.dir_w[..., None]
+        d = np.einsum("fsp,lfpa->lfsa", self.C, pos) - self.dir_target  # (L, 5, S, 3)
+        rows.append((wd * d).reshape(L, -1))
+        Jd = wd[..., None] * np.einsum("fsp,lfpak->lfsak", self.C, Jx)  # (L, 5, S, 3, dof)
+        jacs.append(self._pad(Jd.reshape(L, -1, n - na), False))
+        if self.gap is not None:  # thumb-finger distances (hand frame: the fingers alone)
+            g = y[:, 1:] - y[:, :1]  # (L, 4, 3)
+            gn = np.maximum(np.linalg.norm(g, axis=-1), 1e-9)
+            rows.append(self.pair * (gn - self.gap))
+            Jg = np.einsum("lfa,lfak->lfk", g / gn[..., None], Jy[:, 1:] - Jy[:, :1])
+            jacs.append(self._pad(self.pair[..., None] * Jg, False))
+        # hinges: each fingertip beyond m x its threshold, the wrist and palm beyond their bounds
+        rh, Jh = _hinge(e_tip, Jt, self.bounds[2])
+        rows.append(HINGE_WEIGHT * rh.reshape(L, 15))
+        jacs.append(HINGE_WEIGHT * Jh.reshape(L, 15, n))
+        for k, (e, Je, scale) in enumerate(self._arm_errors(r_a, J_a)):
+            rh, Jh = _hinge(e, Je, self.arm_bounds[k][:, None])
+            rows.append(ARM_HINGE_WEIGHT * scale * rh)
+            jacs.append(self._pad(ARM_HINGE_WEIGHT * scale * Jh, True))
+        return np.concatenate(rows, axis=1), np.concatenate(jacs, axis=1)
+
+    def tips(self, Y: np.ndarray) -> np.ndarray:
+        """``(L, 5, 3)`` the fingertips at ``Y``'s finger variables, hand root frame [m]."""
+        x = self.hm.unflat(Y[:, self.na :]).reshape(self.L * 5, -1)
+        return self.hand.fk(x).pos[:, self.rows_tip].reshape(self.L, 5, 3)
+
+    def frame_costs(self, Y: np.ndarray) -> np.ndarray:
+        """``(L,)`` ``||r_t(y_t)||^2``."""
+        r = self.residual(Y)[0]
+        return np.sum(r * r, axis=1)
