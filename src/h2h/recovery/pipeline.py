@@ -7,7 +7,9 @@ Two entry points:
   synthetic data, precomputed keypoints, and by :func:`recover_session`.
 - :func:`recover_session` runs the whole chain on a ``session.yaml``: check the inputs, decode
   and detect every exo view (views spread over ``workers`` processes), then
-  :func:`recover_from_views`, write ``skeleton.npz`` and (optionally) an overlay video.
+  :func:`recover_at_output_rate` (:func:`recover_from_views` and the second hand pass on every
+  detected frame, at the views' own rate when the output rate is coarser, then the output
+  instants), write ``skeleton.npz`` and (optionally) an overlay video.
 
 Per output frame (timeline: :func:`h2h.capture.video.align_streams` of the exo views, with the
 ego stream as reference when the session has one):
@@ -40,10 +42,10 @@ from __future__ import annotations
 import os
 import time
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -81,7 +83,15 @@ from h2h.recovery.monocular import place_monocular
 from h2h.recovery.overlay import write_overlay
 from h2h.recovery.redetect import Finder, redetect_hands, video_hand_finder
 from h2h.recovery.refine import refine_extrinsics
-from h2h.recovery.stack import Recovery, RecoveryResult, ViewStack, stack_views, wrist_from_hand
+from h2h.recovery.stack import (
+    Recovery,
+    RecoveryResult,
+    ViewStack,
+    at_output_times,
+    capture_rate_config,
+    stack_views,
+    wrist_from_hand,
+)
 from h2h.recovery.sync import estimate_time_offsets
 from h2h.recovery.triangulation import triangulate_pixels
 
@@ -383,16 +393,14 @@ def recover_from_views(  # noqa: C901 - steps 1-6 in order, each a helper call; 
         "views": names,
         "fps": float(stack.fps),
         "detection_rate": {n: v.detection_rate() for n, v in views.items()},
-        "frame_status": status_counts(status, FRAME_STATUSES),
-        "valid_fraction": {p: float(rec["valid"][:, list(ids)].mean()) for p, ids in BODY_PARTS.items()},
-        "left_right_swapped_fraction": {n: float(swapped[c].mean()) for c, n in enumerate(names)},
+        **_frame_summary(skel),
         "alignment": stack.alignment_report,
         "subject": config.subject,
     }
     if laterality:
         summary["hands_laterality" if config.subject == "hands" else "left_right"] = laterality
     if model is not None:
-        summary["model"] = _model_summary(model, names, T)
+        summary["model"] = _model_summary(model["fit"], model["model_filled"], model["residual_px"], names)
     if estimated is not None:
         summary["estimated_offsets_s"] = estimated.offsets_s
         summary["offset_cost_px"] = {"estimated": estimated.cost_px, "unshifted": estimated.cost_unshifted_px,
@@ -474,17 +482,64 @@ def _refit_window(T: int, frames_recovered: Mapping[str, Sequence[int]], fps: fl
     return out
 
 
-def _model_summary(model: dict[str, Any], names: Sequence[str], T: int) -> dict[str, Any]:
-    fit = model["fit"]
+def recover_at_output_rate(
+    views: Mapping[str, ViewKeypoints], calibration: Calibration, config: RecoveryConfig,
+    offsets_s: Mapping[str, float] | None = None, ego_timestamps_s: np.ndarray | None = None,
+    find: Finder | None = None,
+) -> tuple[Recovery, dict[str, ViewKeypoints]]:
+    """:func:`recover_from_views` and, with ``find``, :func:`redetect_and_refit`, on every frame of
+    the views (:func:`~h2h.recovery.stack.capture_rate_config`: at the views' rate when the output
+    rate is coarser), then at the output timeline of ``config``; not evaluated. Returns the recovery
+    and the views (with the second pass's detections)."""
+    offsets = dict(offsets_s or {})
+    fit_config = capture_rate_config(views, config, stack_views(views, config, offsets, ego_timestamps_s))
+    rec = recover_from_views(views, calibration, fit_config, offsets, ego_timestamps_s, evaluate=False)
+    if find is not None:
+        rec, views, _ = redetect_and_refit(rec, views, calibration, fit_config, find, offsets,
+                                           ego_timestamps_s)
+    if fit_config is not config:
+        rec = _at_output(rec, views, config, offsets, ego_timestamps_s)
+    return rec, dict(views)
+
+
+def _at_output(rec: Recovery, views: Mapping[str, ViewKeypoints], config: RecoveryConfig,
+               offsets_s: Mapping[str, float], ego_timestamps_s: np.ndarray | None) -> Recovery:
+    """A recovery made at the views' rate (:func:`~h2h.recovery.stack.capture_rate_config`) at the
+    output timeline of ``config`` (with the time offsets that recovery used), its summary's
+    per-frame counts recounted there."""
+    offsets = dict(offsets_s)
+    for n, d in rec.summary.get("estimated_offsets_s", {}).items():
+        offsets[n] = offsets.get(n, 0.0) + d
+    out = at_output_times(rec, stack_views(views, config, offsets, ego_timestamps_s))
+    sk = out.skeleton
+    out.summary.update(_frame_summary(sk))
+    if out.fit is not None and "model" in out.summary:
+        out.summary["model"] = _model_summary(out.fit, sk.extra["model_filled"],
+                                              sk.extra["model_residual_px_per_view"], sk.camera_names)
+    return out
+
+
+def _frame_summary(skel: Skeleton) -> dict[str, Any]:
+    """The per-frame counts of a recovery's summary (frame statuses, valid and swapped fractions)."""
+    swapped = skel.extra["left_right_swapped"]
+    return {
+        "frame_status": status_counts(skel.frame_status, FRAME_STATUSES),
+        "valid_fraction": {p: float(skel.valid[:, list(ids)].mean()) for p, ids in BODY_PARTS.items()},
+        "left_right_swapped_fraction": {n: float(swapped[c].mean()) for c, n in enumerate(skel.camera_names)},
+    }
+
+
+def _model_summary(fit: Any, filled: np.ndarray, residual_px: np.ndarray,
+                   names: Sequence[str]) -> dict[str, Any]:
     lay = fit.layout
-    filled = model["model_filled"]
+    T = filled.shape[0]
     arm = list(_ARM)
     return {
         "subject": lay.mode,
         "hands": list(lay.hands),
         "iterations": len(fit.cost_history),
         "residual_px_per_view": {n: (float(r) if np.isfinite(r) else None)
-                                 for n, r in zip(names, model["residual_px"], strict=True)},
+                                 for n, r in zip(names, residual_px, strict=True)},
         "bone_lengths_m": {n: float(v) for n, v in zip(lay.global_param_names(), fit.g, strict=True)
                            if n.endswith("_length")},
         "frames_model_filled_arm": int(filled[:, arm].any(1).sum()) if lay.mode == "body" else None,
@@ -622,14 +677,11 @@ def _evaluate_loo(cameras: Sequence[CameraCalibration], stack: ViewStack, config
     full0, raw0 = errors(cameras)
     out: dict[str, Any] = {}
     if refined:
-        T = uv.shape[1]
-        first = np.arange(T) < T // 2
         full, raw = np.full_like(full0, np.nan), np.full_like(raw0, np.nan)
         notes = []
-        for fit, test in ((first, ~first), (~first, first)):
-            ref, note = _refine(cameras, refine_stack, config, fit)
+        for cams, test, note in cross_fitted_folds(cameras, refine_stack, config):
             notes.append(note)
-            f, r = errors(ref.cameras if ref is not None else cameras)
+            f, r = errors(cams)
             full[:, test], raw[:, test] = f[:, test], r[:, test]
         out["loo_protocol"] = ("2-fold temporal cross-fitting: camera rotations refined on one half of "
                                "the clip, LOO scored on the other half (and the reverse); folds: "
@@ -649,6 +701,19 @@ def _evaluate_loo(cameras: Sequence[CameraCalibration], stack: ViewStack, config
     out["loo_reprojection_px_per_camera"] = loo["per_camera"]
     out["loo_reprojection_px_raw_triangulation"] = loo_summary(names, raw)["by_part"]
     return out
+
+
+def cross_fitted_folds(cameras: Sequence[CameraCalibration], refine_stack: ViewStack, config: RecoveryConfig
+                       ) -> Iterator[tuple[list[CameraCalibration], np.ndarray, str]]:
+    """The two folds of the LOO protocol's temporal cross-fitting (:func:`_evaluate_loo`): for
+    (fit, test) = (first half, second half) and the reverse, ``(cameras, test, note)`` with the
+    camera rotations refined on the ``fit`` frames of ``refine_stack`` only (the given ``cameras``
+    where the refinement declines), ``test`` (T,) bool the frames to score, and the refinement's note."""
+    T = refine_stack.uv_px.shape[1]
+    first = np.arange(T) < T // 2
+    for fit, test in ((first, ~first), (~first, first)):
+        ref, note = _refine(cameras, refine_stack, config, fit)
+        yield (list(ref.cameras) if ref is not None else list(cameras)), test, note
 
 
 def _wrists_by_source(stack: ViewStack, config: RecoveryConfig, err: np.ndarray) -> dict[str, Any]:
@@ -824,6 +889,63 @@ def _no_person_view(camera: str, path: Path, image_size: tuple[int, int]) -> Vie
     return vk
 
 
+class DetectedRecovery(NamedTuple):
+    """Output of :func:`detect_and_recover`."""
+
+    recovery: Recovery  # fitted, not evaluated
+    views: dict[str, ViewKeypoints]  # the views the recovery used (the second pass's hands included)
+    timings: dict[str, dict[str, float]]  # per detected view, its worker's stage timers
+    detect_s: float  # wall time of the detection
+    fit_s: float  # wall time after it: the recovery and the second hand pass
+    no_person_views: list[str]  # detected views where nobody was found
+
+
+def detect_and_recover(
+    videos: Mapping[str, str | os.PathLike],
+    jobs: Sequence[tuple[str, Path, tuple[int, int]]],
+    calibration: Calibration,
+    config: RecoveryConfig,
+    perception: PerceptionConfig | None = None,
+    workers: int = 2,
+    given: Mapping[str, ViewKeypoints] | None = None,
+    offsets_s: Mapping[str, float] | None = None,
+    ego_timestamps_s: np.ndarray | None = None,
+    progress: Callable[[str], None] | None = None,
+    detected: Callable[[], None] | None = None,
+) -> DetectedRecovery:
+    """:func:`recover_session`'s path from videos to the fitted recovery: detect the ``jobs``
+    ``(camera, video, image_size)`` (:func:`detect_views`, keeping the crops of the hands each view
+    missed), then recover from them and the ``given`` views with the second hand pass on those crops
+    (:func:`recover_at_output_rate` with :func:`video_hand_finder`, which decodes only frames no crop
+    holds). Not evaluated.
+
+    ``videos``: every view's video, in view order (those of ``given`` views too: the second pass
+    looks for hands there by decoding); ``progress(camera)``: once per decoded frame;
+    ``detected()``: called when the detection is done.
+    """
+    second_pass = config.redetect_hands and config.model_fit and config.subject == "body"
+    crops: dict[str, HandCrops] = {}
+    t0 = time.perf_counter()
+    found, timings = (detect_views(jobs, perception, workers, progress, crops if second_pass else None,
+                                   config.redetect_crop_budget_mb) if jobs else ({}, {}))
+    t_detect = time.perf_counter() - t0
+    views = dict(given or {})
+    for c, path, size in jobs:
+        views[c] = found[c] if found[c] is not None else _no_person_view(c, path, size)
+    views = {c: views[c] for c in videos}
+    if detected is not None:
+        detected()
+    t1 = time.perf_counter()
+    find, finder_stats = None, {}
+    if second_pass:
+        find = video_hand_finder(videos, stats=finder_stats, crops=crops)
+    rec, views = recover_at_output_rate(views, calibration, config, offsets_s, ego_timestamps_s, find)
+    if second_pass:
+        rec.summary["hand_redetection"].update(finder_stats)
+    return DetectedRecovery(rec, views, timings, t_detect, time.perf_counter() - t1,
+                            [c for c, _, _ in jobs if found.get(c) is None])
+
+
 def recover_session(
     session: Session,
     out_path: str | os.PathLike,
@@ -879,31 +1001,17 @@ def recover_session(
         done[0] += 1
         note("detect", min(done[0], total), total)
 
-    second_pass = config.redetect_hands and config.model_fit and config.subject == "body"
-    crops: dict[str, HandCrops] = {}
-    t0 = time.perf_counter()
-    detected, timings = (detect_views(to_detect, perception, workers, step, crops if second_pass else None,
-                                      config.redetect_crop_budget_mb) if to_detect else ({}, {}))
-    t_detect = time.perf_counter() - t0
-    for c, path, size in to_detect:
-        views[c] = detected[c] if detected[c] is not None else _no_person_view(c, path, size)
-    views = {c: views[c] for c in cams}
     ego_ts = timestamps(session.ego.path) if session.ego is not None else None
     offsets = {s.name: s.offset_s for s in session.exo}
     if session.ego is not None:
         offsets["ego"] = session.ego.offset_s
-    note("triangulate", 0, 1)
-    t1 = time.perf_counter()
-    rec = recover_from_views(views, calibration, config, offsets, ego_ts, evaluate=False)
-    if second_pass:
-        finder_stats: dict[str, float] = {}
-        find = video_hand_finder({c: session.exo_stream(c).path for c in cams}, stats=finder_stats,
-                                 crops=crops)
-        rec, views, report = redetect_and_refit(rec, views, calibration, config, find, offsets, ego_ts)
-        report.update(finder_stats)
-    t_fit = time.perf_counter() - t1  # the recovery's output is complete here; the rest is evaluation
+    videos = {c: session.exo_stream(c).path for c in cams}
+    d = detect_and_recover(videos, to_detect, calibration, config, perception, workers, views, offsets,
+                           ego_ts, step, lambda: note("triangulate", 0, 1))
+    rec, views, timings, t_detect, t_fit = d.recovery, d.views, d.timings, d.detect_s, d.fit_s
+    t1 = time.perf_counter()  # the recovery's output is complete here; the rest is evaluation
     evaluate_recovery(rec, config)
-    t_recover = time.perf_counter() - t1
+    t_recover = t_fit + time.perf_counter() - t1
     note("triangulate", 1, 1)
     rec.skeleton.session_sha256 = session_fingerprint(session)  # export checks its labels against it
     path = rec.skeleton.save(out_path)
@@ -915,7 +1023,7 @@ def recover_session(
     t_e2e = t_detect + 1e-3 * rec.summary["timing_ms"]["triangulate_filter"]
     summary = dict(rec.summary)
     summary["skeleton_path"] = str(path)
-    summary["no_person_views"] = [c for c, _, _ in to_detect if detected.get(c) is None]
+    summary["no_person_views"] = d.no_person_views
     summary["keypoint_files"] = sorted(c for c in cams if c in session.keypoints)  # given, not detected
     summary["timing"] = {
         "detect_s": t_detect,
