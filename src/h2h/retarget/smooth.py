@@ -263,26 +263,29 @@ def _penta_solve(l0, l1, l2, b, out):  # noqa: ANN001, ANN202
 @njit(cache=True)
 def _project_window(x, w, V, A, lo, hi, rho, iterations, tol):  # noqa: ANN001, ANN202
     """ADMM for ``min sum w_i (y_i - x_i)^2`` s.t. ``|y_{i+1} - y_i| <= V``,
-    ``|y_{i+1} - 2 y_i + y_{i-1}| <= A``, ``lo <= y <= hi`` over one window ``x (L,)``."""
+    ``|y_{i+1} - 2 y_i + y_{i-1}| <= A``, ``lo <= y <= hi`` over one window ``x (L,)``.
+    ``rho = (rho_position, rho_velocity, rho_acceleration)``: the penalty of each constraint block
+    (:func:`admm_penalties`)."""
+    rho0, rho1, rho2 = rho
     n = x.shape[0]
     m1, m2 = n - 1, n - 2
-    # H = W + rho (D1^T D1 + D2^T D2 + I): pentadiagonal
+    # H = W + rho0 I + rho1 D1^T D1 + rho2 D2^T D2: pentadiagonal
     d0 = np.empty(n)
     d1 = np.zeros(max(n - 1, 0))
     d2 = np.zeros(max(n - 2, 0))
     for i in range(n):
-        d0[i] = w[i] + rho
+        d0[i] = w[i] + rho0
     for i in range(m1):  # D1 row i: -y_i + y_{i+1}
-        d0[i] += rho
-        d0[i + 1] += rho
-        d1[i] -= rho
+        d0[i] += rho1
+        d0[i + 1] += rho1
+        d1[i] -= rho1
     for i in range(m2):  # D2 row i: y_i - 2 y_{i+1} + y_{i+2}
-        d0[i] += rho
-        d0[i + 1] += 4 * rho
-        d0[i + 2] += rho
-        d1[i] -= 2 * rho
-        d1[i + 1] -= 2 * rho
-        d2[i] += rho
+        d0[i] += rho2
+        d0[i + 1] += 4 * rho2
+        d0[i + 2] += rho2
+        d1[i] -= 2 * rho2
+        d1[i + 1] -= 2 * rho2
+        d2[i] += rho2
     l0, l1, l2 = _penta_factor(d0, d1, d2)
     y = x.copy()
     z1, u1 = np.empty(m1), np.zeros(m1)
@@ -296,15 +299,15 @@ def _project_window(x, w, V, A, lo, hi, rho, iterations, tol):  # noqa: ANN001, 
         z0[i] = min(max(y[i], lo), hi)
     b = np.empty(n)
     for _ in range(iterations):
-        # y-update: H y = W x + rho M^T (z - u)
+        # y-update: H y = W x + sum_k rho_k M_k^T (z_k - u_k)
         for i in range(n):
-            b[i] = w[i] * x[i] + rho * (z0[i] - u0[i])
+            b[i] = w[i] * x[i] + rho0 * (z0[i] - u0[i])
         for i in range(m1):
-            c = rho * (z1[i] - u1[i])
+            c = rho1 * (z1[i] - u1[i])
             b[i] -= c
             b[i + 1] += c
         for i in range(m2):
-            c = rho * (z2[i] - u2[i])
+            c = rho2 * (z2[i] - u2[i])
             b[i] += c
             b[i + 1] -= 2 * c
             b[i + 2] += c
@@ -374,6 +377,23 @@ def _project_trajectory(q, V, A, lo, hi, margin, pad, rho, iterations, tol):  # 
 
 RATE_MARGIN = 0.97  # the rate-feasible projections keep this fraction of the velocity/acceleration bounds
 _PIN = 1e6  # weight that pins a window frame to its value (the trajectory the window joins)
+_ADMM_REFERENCE_FPS = 30.0  # the rate the projections' ADMM penalty (1.0 per block) was tuned at
+
+
+def admm_penalties(fps: float, rho: float = 1.0) -> tuple[float, float, float]:
+    """ADMM penalties ``(position, velocity, acceleration)`` of the rate-feasible projections at
+    ``fps``: ``rho``, ``rho r^2``, ``rho r^4`` with ``r = fps / 30``.
+
+    The velocity and acceleration rows are frame differences, ``dt`` and ``dt^2`` times the
+    derivatives whose bounds they carry. With one penalty for all blocks the iterations are those
+    of a different problem at every rate: tuned at 30 fps, 600 iterations left the acceleration
+    bound broken by 14 % at 75 fps and 26 % at 150 fps (the guard then clamped and lagged up to
+    0.56 rad on a 1.25x-too-fast neck motion, 37 % of the frames ``guard``-degraded, none at
+    37.5 fps). Scaling each block's penalty as its row's ``dt`` power is the same penalty on the
+    derivatives at any rate (bit for bit the tuned one at 30 fps). ``r`` is rounded to 1e-9: a rate
+    measured from timestamps (1 / median interval) carries rounding noise."""
+    r = round(float(fps) / _ADMM_REFERENCE_FPS, 9)
+    return rho, rho * r * r, rho * r * r * r * r
 
 
 def project_feasible(
@@ -408,7 +428,7 @@ def project_feasible(
     V = np.asarray(v_max, float) * dt
     A = np.asarray(a_max, float) * dt * dt
     pad = max(int(round(pad_s * fps)), 3)
-    rho = 1.0
+    rho = admm_penalties(fps)
     return _project_trajectory(
         q, V, A, np.asarray(lower, float), np.asarray(upper, float), margin, pad, rho, iterations, 1e-3
     )
@@ -492,6 +512,7 @@ class FixedLagProjection:
         self.lower, self.upper = f8(lower), f8(upper)
         self.horizon = max(int(horizon_frames), 0)
         self.margin, self.iterations = float(margin), int(iterations)
+        self.rho = admm_penalties(fps)
 
     def project(self, smoother: FixedLagSmoother, smoothed: np.ndarray, past: np.ndarray) -> np.ndarray:
         """``smoother`` after its latest :meth:`FixedLagSmoother.push`, which returned
@@ -504,7 +525,7 @@ class FixedLagProjection:
         """:meth:`project` with the whole window it solved (:class:`ProjectedWindow`)."""
         y, window, moved = _fixed_lag_project(
             smoother.buf, smoother.w, smoothed, np.ascontiguousarray(past, dtype=float), self.V, self.A,
-            self.lower, self.upper, self.margin, self.horizon, 1.0, self.iterations, 1e-3,
+            self.lower, self.upper, self.margin, self.horizon, self.rho, self.iterations, 1e-3,
         )  # fmt: skip
         return ProjectedWindow(y, window, moved, len(past))
 
