@@ -79,7 +79,7 @@ def test_qp_matches_the_rate_projection_on_one_joint():
     Pb = np.zeros((3, 40))
     Pb[0] = 1.0
     y, *_ = _qp(Pb, -x, 1, 40, lo, hi, V, A, np.clip(x, lo, hi))
-    ref = _project_window(x, np.ones(40), V[0], A[0], lo[0], hi[0], 1.0, 20000, 1e-7)
+    ref = _project_window(x, np.ones(40), V[0], A[0], lo[0], hi[0], (1.0, 1.0, 1.0), 20000, 1e-7)
     assert rate_gap(y[:, None], V, A) < 1e-4
     np.testing.assert_allclose(y, ref, atol=2e-4)
 
