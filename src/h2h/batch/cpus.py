@@ -34,8 +34,6 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
-
 #: Where the per-CPU lock files live (one node, every batch on it).
 LOCK_DIR = Path(tempfile.gettempdir()) / "h2h-batch-cpus"
 
@@ -95,6 +93,8 @@ def _release(files: list) -> None:
 @contextlib.contextmanager
 def bound_cpus(cpus: float, lock_dir: Path | None = None) -> Iterator[Binding]:
     """Run the body on ``ceil(cpus)`` claimed CPUs of this node, with that many OpenCV threads."""
+    import cv2  # lazy: `h2h --help` imports h2h.batch and loads no heavy library (test_cli_main)
+
     n = max(1, math.ceil(cpus))
     threads0 = cv2.getNumThreads()
     cv2.setNumThreads(n)
