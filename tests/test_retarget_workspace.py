@@ -311,3 +311,18 @@ def test_hand_on_arm_places_a_hand_whose_fingers_cannot_reach(g1):
     assert res.feasible_gap < 0.01
     gap = lambda p: np.linalg.norm(p[:, 1:] - p[:, :1], axis=-1)  # noqa: E731
     assert np.abs(gap(task.tips(res.q)) - gap(task.tips(Y_true))).max() < 3e-3
+
+
+@pytest.mark.parametrize("robot", ["g1", "primeu"])
+def test_a_target_is_no_farther_from_the_reachable_set_than_any_posture_s_tip(robot, request):
+    """The pre-filter of the sequence placement (``retargeter._may_be_out_of_reach``): a finger's
+    tip at any posture within its ranges lies in its reachable set, so a target's distance from
+    that set (:func:`fingertip_reach_mm`) is never more than its distance from that tip."""
+    m = request.getfixturevalue("g1") if robot == "g1" else primeu_model()
+    hm = m.hands[0]
+    rng = np.random.default_rng(7)
+    stack = ChainStack(list(hm.chains), repeat=40)
+    tips = _tips(hm, rng.uniform(stack.lower, stack.upper))  # (40, 5, 3) postures' tips
+    targets = tips + rng.normal(size=tips.shape) * 0.02
+    miss_mm = np.linalg.norm(tips - targets, axis=-1) * 1e3
+    assert (fingertip_reach_mm(hm, targets) <= miss_mm + 1e-6).all()

@@ -1541,7 +1541,7 @@ def retarget_skeleton(
             if config.sequence.fingers:
                 q_smooth = _sequence_fingers(model, tg_s, q_smooth, q, 1.0 / dt, config, extra)
             if config.sequence.hands:
-                q_smooth = _sequence_hands(model, tg, q_smooth, q, 1.0 / dt, config, extra, stacks)
+                q_smooth = _sequence_hands(model, tg, q_smooth, q, 1.0 / dt, config, extra, stacks, tips)
     q, lim, vel, acc = guard_clip(
         q_smooth, model.lower, model.upper, model.velocity_limit, model.acceleration_limit, dt
     )
@@ -1951,7 +1951,7 @@ def _hand_hold(model: RobotModel, tg: BodyTargets, t: np.ndarray, j: int) -> np.
 
 def _sequence_hands(
     model: RobotModel, tg: BodyTargets, q: np.ndarray, q_frame: np.ndarray, fps: float,
-    config: RetargetConfig, extra: dict, stacks: _Stacks,
+    config: RetargetConfig, extra: dict, stacks: _Stacks, frame_tips: FingertipTargets | None = None,
 ) -> np.ndarray:
     """The hand placed inside the sequence solve: per side, on the windows (padded by
     ``config.sequence.pad_s``) around the frames still beyond a threshold (wrist, palm or a
@@ -1964,9 +1964,16 @@ def _sequence_hands(
     targets: G1's round trip frames beyond the truth thresholds grew 4668 -> 4846 without that
     condition). A window's solution is kept only where it leaves no more of its frames beyond a
     threshold than before and keeps the aperture (:func:`_aperture_kept`); the rate-feasible
-    projection then runs again (the guard after it stays the guarantee)."""
+    projection then runs again (the guard after it stays the guarantee).
+
+    ``frame_tips``: the per-frame solution's fingertips (:func:`_give_way_and_place`). A target
+    is out of reach only where that solution's finger misses it (hand frame) by more than the
+    reach margin (the finger's tip is in its reachable set): where none does, nothing is set up."""
     sw = config.sequence
     T = len(q)
+    may = _may_be_out_of_reach(model, tg, frame_tips, config)  # (T, 2)
+    if not may.any():
+        return q
     tips = fingertip_targets(model, tg, q, stacks)
     want, _ = fingertip_targets_torso(model, tg)
     pad = max(int(round(sw.pad_s * fps)), 3)
@@ -1978,7 +1985,7 @@ def _sequence_hands(
         ok = tg.arm_valid[:, j] & tg.torso_valid
         arm = ChainStack([model.body_chains[j]], repeat=T)
         bad = np.maximum(*_badness_parts(arm, q[:, bj], tg, every, j, config, tips))
-        need = _out_of_reach(hm, tg.hands[j], ok & (bad > 1.0), config)
+        need = _out_of_reach(hm, tg.hands[j], ok & (bad > 1.0) & may[:, j], config)
         if not need.any():
             continue
         V, A, lo, hi = _window_bounds(model, cols, sw, fps)
@@ -2007,6 +2014,22 @@ def _sequence_hands(
                 out[s:e, cols] = res.q
                 touched = True
     return _reproject(model, out, fps, extra) if touched else q
+
+
+def _may_be_out_of_reach(
+    model: RobotModel, tg: BodyTargets, frame_tips: FingertipTargets | None, config: RetargetConfig
+) -> np.ndarray:
+    """``(T, 2)`` frames and sides where some finger of the per-frame solution ``frame_tips``
+    misses its target (hand frame) by more than :data:`h2h.retarget.workspace.PLACE_MARGIN` of the
+    fingertip threshold: only there can the target lie that far from the finger's reachable set
+    (the tip is in it). All True without ``frame_tips``."""
+    T = len(tg.wrist)
+    if frame_tips is None:
+        return np.ones((T, 2), bool)
+    want = np.stack([h.tip for h in tg.hands], axis=1)  # (T, 2, 5, 3) hand root frames
+    valid = np.stack([h.valid for h in tg.hands], axis=1)
+    miss = np.linalg.norm(np.where(valid[..., None], frame_tips.tip_hand - want, 0.0), axis=-1)
+    return (miss > PLACE_MARGIN * config.fingertip_degraded_mm * 1e-3).any(-1)
 
 
 def _out_of_reach(hm, h, frames: np.ndarray, config: RetargetConfig) -> np.ndarray:  # noqa: ANN001
