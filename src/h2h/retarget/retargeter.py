@@ -41,7 +41,7 @@ from h2h.artifacts import KEYPOINT_NAMES, Labels
 from h2h.errors import RetargetError
 from h2h.kinematics.lie import so3_exp, so3_log
 from h2h.retarget import fast
-from h2h.retarget.calibration import Calibration, estimate_calibration
+from h2h.retarget.calibration import Calibration, estimate_calibration, refine_arm_scale
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.contact import TIP_KEYPOINTS, apply_contacts
 from h2h.retarget.guard import GuardState, guard_clip, guard_step
@@ -1450,6 +1450,66 @@ def _model_of(emb) -> RobotModel:  # noqa: ANN001
     return emb if isinstance(emb, RobotModel) else RobotModel.from_embodiment(emb)
 
 
+#: Solve -> re-measure passes of the arm scale of a robot whose keypoint bones depend on the posture
+#: (:func:`_posture_arm_scale`).
+ARM_SCALE_PASSES = 2
+#: Frames (evenly spaced over the clip) those solves measure the arms at.
+ARM_SCALE_FRAMES = 64
+
+
+def _posture_arm_scale(
+    model: RobotModel, positions: np.ndarray, valid: np.ndarray, calib: Calibration, config: RetargetConfig
+) -> Calibration:
+    """The estimated ``calib`` with the arm scale measured at the clip's postures.
+
+    A fixed-point iteration ``s <- F(s)``: a cold solve of :data:`ARM_SCALE_FRAMES` frames spread
+    over the clip with the scale ``s``, then :func:`h2h.retarget.calibration.refine_arm_scale`
+    (the robot's bones at those postures against the human's over the same frames). A scale too
+    long makes the solve straighten the wrist to reach, which lengthens the measured forearm, so
+    ``F`` contracts only by ~0.4 per pass; after :data:`ARM_SCALE_PASSES` passes the three
+    iterates are extrapolated (Aitken's delta-squared) where they converge monotonically (ratio of
+    steps in ``(0, 0.8)``).
+    G1 round trip, 70%-range motions, 300 frames, seeds 0-2, true left scale 1.06: 1.092/1.119/1.111
+    (rest length) -> 1.0601/1.0603/1.0611 (right: 1.030/0.999/0.991 -> 0.9410/0.9400/0.9403, true
+    0.94); the arm solve does not depend on the fingers, so the hands get one LM iteration.
+    """
+    T = len(positions)
+    idx = np.unique(np.linspace(0, T - 1, min(T, ARM_SCALE_FRAMES)).round().astype(np.int64))
+    P, V = positions[idx], valid[idx]
+    hist = [np.asarray(calib.arm_scale, float)]
+    for _ in range(ARM_SCALE_PASSES):
+        tg = skeleton_targets(P, V, model, calib)
+        if not tg.torso_valid.any():  # no body: nothing to measure the arms at
+            return calib
+        # the arm solve does not depend on the fingers: one hand iteration
+        sol = solve_stages(
+            model, tg, np.tile(model.home, (len(idx), 1)), config, _Stacks(model, len(idx)),
+            1, config.body_iterations, warm=False, aperture=False,
+        )  # fmt: skip
+        calib = refine_arm_scale(P, V, model, calib, sol.q)
+        hist.append(np.asarray(calib.arm_scale, float))
+    if len(hist) < 3:
+        return calib
+    d1, d2 = hist[-2] - hist[-3], hist[-1] - hist[-2]
+    r = np.divide(d2, d1, out=np.zeros_like(d2), where=d1 != 0)  # (2,) ratio of successive steps
+    ok = (r > 0) & (r < 0.8)
+    arm = np.where(ok, hist[-1] + np.where(ok, r / (1 - r), 0.0) * d2, hist[-1])
+    return replace(calib, arm_scale=arm)
+
+
+def estimate_clip_calibration(
+    positions_m: np.ndarray, valid: np.ndarray, model: RobotModel, config: RetargetConfig | None = None
+) -> Calibration:
+    """The calibration :func:`retarget_skeleton` estimates for a clip (``positions_m (T, K, 3)``,
+    ``valid (T, K)``): :func:`h2h.retarget.calibration.estimate_calibration`, and for a robot whose
+    keypoint bones depend on the posture (:attr:`RobotModel.arm_bones_rigid` False) the arm scale
+    measured at the clip's postures (:func:`_posture_arm_scale`)."""
+    calib = estimate_calibration(positions_m, valid, model)
+    if model.arm_bones_rigid:
+        return calib
+    return _posture_arm_scale(model, positions_m, valid, calib, config or RetargetConfig())
+
+
 def retarget_skeleton(
     skel, emb, config: RetargetConfig | None = None, objects=None, progress: FrameProgress | None = None,  # noqa: ANN001
 ) -> Labels:
@@ -1481,7 +1541,7 @@ def retarget_skeleton(
             "skeleton keypoint_names differ from h2h.artifacts.keypoints.KEYPOINT_NAMES; re-run `h2h recover`"
         )
     valid = skel.valid & (skel.frame_status != "failed")[:, None]
-    calib = config.calibration or estimate_calibration(skel.positions_m, valid, model)
+    calib = config.calibration or estimate_clip_calibration(skel.positions_m, valid, model, config)
     positions, shift = apply_contacts(skel.positions_m, skel.keypoint_names, objects)
     tg = skeleton_targets(positions, valid, model, calib)
     if not tg.torso_valid.any():  # no body at all: a hand-only source (DexYCB, MANO) or nothing
@@ -1541,7 +1601,7 @@ def retarget_skeleton(
             if config.sequence.fingers:
                 q_smooth = _sequence_fingers(model, tg_s, q_smooth, q, 1.0 / dt, config, extra)
             if config.sequence.hands:
-                q_smooth = _sequence_hands(model, tg, q_smooth, q, 1.0 / dt, config, extra, stacks)
+                q_smooth = _sequence_hands(model, tg, q_smooth, q, 1.0 / dt, config, extra, stacks, tips)
     q, lim, vel, acc = guard_clip(
         q_smooth, model.lower, model.upper, model.velocity_limit, model.acceleration_limit, dt
     )
@@ -1951,7 +2011,7 @@ def _hand_hold(model: RobotModel, tg: BodyTargets, t: np.ndarray, j: int) -> np.
 
 def _sequence_hands(
     model: RobotModel, tg: BodyTargets, q: np.ndarray, q_frame: np.ndarray, fps: float,
-    config: RetargetConfig, extra: dict, stacks: _Stacks,
+    config: RetargetConfig, extra: dict, stacks: _Stacks, frame_tips: FingertipTargets | None = None,
 ) -> np.ndarray:
     """The hand placed inside the sequence solve: per side, on the windows (padded by
     ``config.sequence.pad_s``) around the frames still beyond a threshold (wrist, palm or a
@@ -1964,9 +2024,16 @@ def _sequence_hands(
     targets: G1's round trip frames beyond the truth thresholds grew 4668 -> 4846 without that
     condition). A window's solution is kept only where it leaves no more of its frames beyond a
     threshold than before and keeps the aperture (:func:`_aperture_kept`); the rate-feasible
-    projection then runs again (the guard after it stays the guarantee)."""
+    projection then runs again (the guard after it stays the guarantee).
+
+    ``frame_tips``: the per-frame solution's fingertips (:func:`_give_way_and_place`). A target
+    is out of reach only where that solution's finger misses it (hand frame) by more than the
+    reach margin (the finger's tip is in its reachable set): where none does, nothing is set up."""
     sw = config.sequence
     T = len(q)
+    may = _may_be_out_of_reach(model, tg, frame_tips, config)  # (T, 2)
+    if not may.any():
+        return q
     tips = fingertip_targets(model, tg, q, stacks)
     want, _ = fingertip_targets_torso(model, tg)
     pad = max(int(round(sw.pad_s * fps)), 3)
@@ -1978,7 +2045,7 @@ def _sequence_hands(
         ok = tg.arm_valid[:, j] & tg.torso_valid
         arm = ChainStack([model.body_chains[j]], repeat=T)
         bad = np.maximum(*_badness_parts(arm, q[:, bj], tg, every, j, config, tips))
-        need = _out_of_reach(hm, tg.hands[j], ok & (bad > 1.0), config)
+        need = _out_of_reach(hm, tg.hands[j], ok & (bad > 1.0) & may[:, j], config)
         if not need.any():
             continue
         V, A, lo, hi = _window_bounds(model, cols, sw, fps)
@@ -2007,6 +2074,22 @@ def _sequence_hands(
                 out[s:e, cols] = res.q
                 touched = True
     return _reproject(model, out, fps, extra) if touched else q
+
+
+def _may_be_out_of_reach(
+    model: RobotModel, tg: BodyTargets, frame_tips: FingertipTargets | None, config: RetargetConfig
+) -> np.ndarray:
+    """``(T, 2)`` frames and sides where some finger of the per-frame solution ``frame_tips``
+    misses its target (hand frame) by more than :data:`h2h.retarget.workspace.PLACE_MARGIN` of the
+    fingertip threshold: only there can the target lie that far from the finger's reachable set
+    (the tip is in it). All True without ``frame_tips``."""
+    T = len(tg.wrist)
+    if frame_tips is None:
+        return np.ones((T, 2), bool)
+    want = np.stack([h.tip for h in tg.hands], axis=1)  # (T, 2, 5, 3) hand root frames
+    valid = np.stack([h.valid for h in tg.hands], axis=1)
+    miss = np.linalg.norm(np.where(valid[..., None], frame_tips.tip_hand - want, 0.0), axis=-1)
+    return (miss > PLACE_MARGIN * config.fingertip_degraded_mm * 1e-3).any(-1)
 
 
 def _out_of_reach(hm, h, frames: np.ndarray, config: RetargetConfig) -> np.ndarray:  # noqa: ANN001
