@@ -13,7 +13,10 @@ Five measurements, each printed with its target (the anchor) and the ratio to it
    (:func:`h2h.synthetic.manipulation.with_real_hands`; the 621-frame recording plays forwards
    and backwards, never jumping from its last pose to its first): fingers that spread and bend as
    people's. Also per finger, how often its target lies beyond its reachable set
-   (``finger_reach``, :func:`finger_reach_stats`) and the best tip error the finger can achieve;
+   (``finger_reach``, :func:`finger_reach_stats`) and the best tip error the finger can achieve,
+   the same for the opt-in definition that moves the targets a finger cannot reach
+   (``reachable_tips_opt_in``, :func:`h2h.retarget.stages.hand.reachable_tips`: its targets'
+   reach, how many it moves and how far);
    the fraction where the human's own finger moves faster than the robot finger's velocity /
    acceleration bounds (``human_finger_faster_than_bounds``, :func:`human_finger_rate`); each
    fingertip over its threshold on a degraded frame by that evidence
@@ -94,6 +97,16 @@ def robot_hand_tips(model, q: np.ndarray) -> np.ndarray:  # noqa: ANN001
 FINGER_NAMES = ("thumb", "index", "middle", "ring", "little")
 
 
+def clip_targets(model, skel, calibration: dict, reach: bool = False):  # noqa: ANN001, ANN201
+    """The labels' targets of ``skel`` under their ``calibration`` (built once per clip for the
+    diagnostics below); ``reach``: with the opt-in fingertip targets moved where their fingers
+    cannot reach them (:func:`h2h.retarget.stages.hand.reachable_tips`)."""
+    from h2h.retarget.calibration import Calibration
+    from h2h.retarget.targets import skeleton_targets
+
+    return skeleton_targets(skel.positions_m, skel.valid, model, Calibration.from_arrays(calibration), reach)
+
+
 def hand_tip_targets(model, positions_m: np.ndarray, valid: np.ndarray, calibration) -> list[np.ndarray]:  # noqa: ANN001
     """Per hand, the fingertip targets ``(T, 5, 3)`` [hand root frame] of a clip under
     ``calibration`` (a :class:`h2h.retarget.calibration.Calibration` or the labels' dict); NaN
@@ -102,7 +115,11 @@ def hand_tip_targets(model, positions_m: np.ndarray, valid: np.ndarray, calibrat
     from h2h.retarget.targets import skeleton_targets
 
     cal = calibration if isinstance(calibration, Calibration) else Calibration.from_arrays(calibration)
-    tg = skeleton_targets(positions_m, valid, model, cal)
+    return tips_of(skeleton_targets(positions_m, valid, model, cal))
+
+
+def tips_of(tg) -> list[np.ndarray]:  # noqa: ANN001
+    """Per hand, the fingertip targets ``(T, 5, 3)`` of targets ``tg``; NaN where a finger has none."""
     return [np.where(h.valid[..., None], h.tip, np.nan) for h in tg.hands]
 
 
@@ -113,6 +130,16 @@ def finger_reach_mm(model, tips: list[np.ndarray]) -> np.ndarray:  # noqa: ANN00
     from h2h.retarget.workspace import fingertip_reach_mm
 
     return np.stack([fingertip_reach_mm(hm, t) for hm, t in zip(model.hands, tips, strict=True)], axis=1)
+
+
+def targets_moved_mm(tg) -> np.ndarray:  # noqa: ANN001
+    """``(T, 2, 5)`` how far [mm] each fingertip target lies from the hand similarity's (moved
+    where its finger cannot reach it, :func:`h2h.retarget.stages.hand.reachable_tips`, or a curve
+    finger's own length scale); NaN where a finger has no target."""
+    return np.stack(
+        [np.where(h.valid, np.linalg.norm(h.tip - h.aperture_tip, axis=-1) * 1e3, np.nan) for h in tg.hands],
+        axis=1,
+    )
 
 
 def finger_reach_stats(reach: np.ndarray, threshold_mm: float = THRESHOLDS["fingertip_mm"]) -> dict:
@@ -141,21 +168,19 @@ def finger_reach_stats(reach: np.ndarray, threshold_mm: float = THRESHOLDS["fing
     }
 
 
-def human_finger_rate(model, skel, calibration: dict) -> np.ndarray | None:  # noqa: ANN001
+def human_finger_rate(model, tg, fps: float) -> np.ndarray | None:  # noqa: ANN001
     """``(T, 2, 5)`` how fast the human's own finger moves against the robot finger's bounds:
     the largest ``|dq| / (v_max dt)`` and ``|d^2 q| / (a_max dt^2)`` over the finger's joints of
     the analytic seed (:func:`h2h.retarget.stages.hand.hand_seed`: the human segment angles as
     joint angles) at each frame (the frame's own step and the steps either side); above 1 no
     rate-bounded robot finger follows the human's, however it is solved. NaN where a finger has
-    no target; None where the seed is not analytic (not the 4-joint layout)."""
-    from h2h.retarget.calibration import Calibration
+    no target; None where the seed is not analytic (not the 4-joint layout). ``tg``: the clip's
+    targets (:func:`clip_targets`) at ``fps``."""
     from h2h.retarget.stages.hand import hand_seed
-    from h2h.retarget.targets import skeleton_targets
 
     if not all(hm.four_joint_layout for hm in model.hands):
         return None
-    tg = skeleton_targets(skel.positions_m, skel.valid, model, Calibration.from_arrays(calibration))
-    T, dt = skel.num_frames, 1.0 / skel.fps
+    T, dt = tg.wrist.shape[0], 1.0 / fps
     out = np.full((T, 2, 5), np.nan)
     for j, (hm, h) in enumerate(zip(model.hands, tg.hands, strict=True)):
         q = hand_seed(hm, h)  # (T, 5, 4)
@@ -206,6 +231,7 @@ def bench_manipulation(model, clips: int, frames: int, fps: float, real_hand_kp=
     from h2h.synthetic.manipulation import synthetic_manipulation_clip, with_real_hands
 
     per_clip, labels_list, ap_all, ap_pinch, wall, reach, rate, ap_pairs = [], [], [], [], 0.0, [], [], []
+    reach_moved, moved = [], []
     for seed in range(clips):
         clip = synthetic_manipulation_clip(frames, fps, seed=1000 + seed)
         if real_hand_kp is not None:
@@ -215,10 +241,12 @@ def bench_manipulation(model, clips: int, frames: int, fps: float, real_hand_kp=
         wall += time.perf_counter() - t0
         labels_list.append(lab)
         if real_hand_kp is not None:
-            sk = clip.skeleton
-            tip_targets = hand_tip_targets(model, sk.positions_m, sk.valid, lab.calibration)
-            reach.append(finger_reach_mm(model, tip_targets))
-            rate.append(human_finger_rate(model, clip.skeleton, lab.calibration))
+            tg = clip_targets(model, clip.skeleton, lab.calibration)  # built once per clip
+            reach.append(finger_reach_mm(model, tips_of(tg)))
+            rate.append(human_finger_rate(model, tg, clip.skeleton.fps))
+            opt_in = clip_targets(model, clip.skeleton, lab.calibration, reach=True)
+            moved.append(targets_moved_mm(opt_in))
+            reach_moved.append(finger_reach_mm(model, tips_of(opt_in)))
         per_clip.append(lab.verdict["ok_fraction"])
         tips = robot_hand_tips(model, lab.q)
         for j, s in enumerate(("left", "right")):
@@ -262,6 +290,17 @@ def bench_manipulation(model, clips: int, frames: int, fps: float, real_hand_kp=
     }
     if reach:
         out["finger_reach"] = finger_reach_stats(np.concatenate(reach))
+        mv = np.concatenate(moved)  # (N, 2, 5) [mm]
+        with np.errstate(invalid="ignore"):
+            off = mv > 0.0
+        out["reachable_tips_opt_in"] = {  # the targets only (labels need the retarget with them)
+            "finger_reach": finger_reach_stats(np.concatenate(reach_moved)),
+            "fraction_targets_moved_per_finger": {
+                f: round(float(off[..., i].mean()), 4) for i, f in enumerate(FINGER_NAMES)
+            },
+            "fraction_hand_frames_some_target_moved": float(off.any(-1).mean()),
+            "moved_distance_from_the_similarity_mm": _stats(mv[off]),
+        }
         known = all(r is not None for r in rate)
         if known:
             fast = np.concatenate(rate) > 1.0  # (N, 2, 5), NaN False

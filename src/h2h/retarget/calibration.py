@@ -12,8 +12,12 @@ anchor ``a_h``) onto the robot (relative to the robot anchor ``a_r``):
 - **fingertips** (per side and finger): the hand similarity, except for a robot finger with one
   variable (its tip moves along a curve): its target is scaled about the wrist by its own length
   ratio, robot over human (``finger_scale``; :func:`h2h.retarget.stages.hand.finger_scales`), so
-  an extended human finger maps to the extended robot finger. The grasp aperture is still kept
-  on the similarity's thumb-finger distances.
+  an extended human finger maps to the extended robot finger. A target its finger cannot reach
+  (a robot finger of other proportions than the human's) then moves towards the robot finger
+  bent as the human's, keeping its distance from the thumb's target, by the least that the
+  finger reaches; fingers in a pinch and the thumb stay
+  (:func:`h2h.retarget.stages.hand.reachable_tips`; not stored: a function of the keypoints and
+  the robot). The grasp aperture is still kept on the similarity's thumb-finger distances.
 
 A robot whose keypoint bones change length with the posture (:attr:`RobotModel.arm_bones_rigid`
 False: G1's shoulder axes do not meet and its wrist site, the hand mount, lies past three wrist

@@ -73,6 +73,7 @@ from h2h.retarget.stages.arm import (
 from h2h.retarget.stages.hand import (
     FINGERTIP_DEGRADED_MM,
     ROBOT_FINGERS,
+    HandTargets,
     HandWeights,
     aperture_error,
     at_position_limit,
@@ -2139,7 +2140,7 @@ def concat_targets(rows: list[BodyTargets]) -> BodyTargets:
     cat = lambda parts: [  # noqa: E731 - per field; an optional field absent (None) stays None
         None if a[0] is None else np.concatenate(a) for a in zip(*parts, strict=True)
     ]
-    hands = tuple(type(rows[0].hands[j])(*cat([r.hands[j] for r in rows])) for j in range(2))
+    hands = tuple(HandTargets.concat([r.hands[j] for r in rows]) for j in range(2))
     return BodyTargets(*cat([r[:-1] for r in rows]), hands=hands)
 
 

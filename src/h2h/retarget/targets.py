@@ -9,7 +9,9 @@ human implies (world) is ``R_T* = R_tk R_c^T``. Then (robot frames in brackets):
 - arm    [torso]:  ``y_elbow = a_sh + s_arm R_T*^T (x_elbow - x_sh)``, same for the wrist;
   ``R_hand* = R_T*^T R_palm R_off^T`` (hand root link orientation)
 - hands  [hand root]: :func:`h2h.retarget.stages.hand.hand_targets` (fingertips scaled about the
-  wrist by ``calib.fingers``: the hand similarity, or a curve finger's own length ratio).
+  wrist by ``calib.fingers``: the hand similarity, or a curve finger's own length ratio; with
+  ``reach`` (opt-in) a target its finger cannot reach moved towards the robot finger bent as the
+  human's, :func:`h2h.retarget.stages.hand.reachable_tips`).
 
 Missing keypoints give NaN targets with ``*_valid`` False; stages then drop those rows.
 """
@@ -28,9 +30,8 @@ from h2h.retarget.calibration import Calibration
 from h2h.retarget.model import SIDES, RobotModel
 from h2h.retarget.stages.hand import (
     PALM_INDEX,
-    HandModel,
     HandTargets,
-    curve_finger_tips,
+    fingertip_definition,
     hand_palm_frame,
     hand_targets,
 )
@@ -59,16 +60,17 @@ class BodyTargets(NamedTuple):
 
 
 def skeleton_targets(
-    positions_m: np.ndarray, valid: np.ndarray, model: RobotModel, calib: Calibration
+    positions_m: np.ndarray, valid: np.ndarray, model: RobotModel, calib: Calibration, reach: bool = False
 ) -> BodyTargets:
     """All calibrated targets for a clip; ``positions_m (T, K, 3)`` in KEYPOINT_NAMES order.
 
     Runs the compiled :func:`h2h.retarget.fast.skeleton_targets_kernel` (the same formulas, frame
-    by frame) when available; :func:`skeleton_targets_numpy` is the reference.
+    by frame) when available; :func:`skeleton_targets_numpy` is the reference. ``reach`` (opt-in):
+    the fingertip targets their fingers cannot reach move (:func:`h2h.retarget.stages.hand.reachable_tips`).
     """
 
     if not fast.enabled():
-        return skeleton_targets_numpy(positions_m, valid, model, calib)
+        return skeleton_targets_numpy(positions_m, valid, model, calib, reach)
     kp_index, R_off, wrist_pos = model.hand_kernel_arrays
     out = fast.skeleton_targets_kernel(
         np.ascontiguousarray(positions_m, dtype=float),
@@ -100,19 +102,12 @@ def skeleton_targets(
         torso_valid=torso_valid,
         root_from_hips=hips,
         hands=tuple(
-            _scaled_hand(HandTargets(tip[j], dirs[j], fvalid[j], hpalm[j]), model.hands[j], fingers[j], scale)
+            fingertip_definition(
+                HandTargets(tip[j], dirs[j], fvalid[j], hpalm[j]), model.hands[j], scale, fingers[j], reach
+            )
             for j, scale in enumerate(calib.hand_scale)
         ),
     )
-
-
-def _scaled_hand(h: HandTargets, hm: HandModel, fingers: np.ndarray, scale: float) -> HandTargets:
-    """The similarity targets ``h`` with the fingertips rescaled by their own scales
-    (``fingers (5,)``; :func:`h2h.retarget.stages.hand.curve_finger_tips`, as
-    :func:`h2h.retarget.stages.hand.hand_targets` does with ``finger_scale``)."""
-    if np.all(fingers == scale):
-        return h
-    return h._replace(tip=curve_finger_tips(h.tip, hm, fingers / scale), similarity_tip=h.tip)
 
 
 _KP_INDEX = np.array(
@@ -136,7 +131,7 @@ def _head_offset() -> np.ndarray:
 
 
 def skeleton_targets_numpy(
-    positions_m: np.ndarray, valid: np.ndarray, model: RobotModel, calib: Calibration
+    positions_m: np.ndarray, valid: np.ndarray, model: RobotModel, calib: Calibration, reach: bool = False
 ) -> BodyTargets:
     """:func:`skeleton_targets` on the pure-numpy reference path (batched over frames)."""
     P = np.where(valid[..., None], positions_m, np.nan)
@@ -165,7 +160,9 @@ def skeleton_targets_numpy(
         pf = hand_palm_frame(hk, s)
         palm_valid[:, j] = pf.valid & torso.valid
         hand_R[:, j] = np.where(palm_valid[:, j, None, None], R_Tt @ pf.R @ hm.R_off.T, np.eye(3))
-        hands.append(hand_targets(hk, hm, calib.hand_scale[j], palm=pf, finger_scale=calib.fingers[j]))
+        hands.append(
+            hand_targets(hk, hm, calib.hand_scale[j], palm=pf, finger_scale=calib.fingers[j], reach=reach)
+        )
     hips = np.isfinite(k["left_hip"]).all(-1) & np.isfinite(k["right_hip"]).all(-1)
     torso_valid = torso.valid & root.valid
     return BodyTargets(

@@ -157,6 +157,21 @@ class HandModel:
         out.flags.writeable = False
         return out
 
+    @functools.cached_property
+    def tip_task(self) -> PointTask:
+        """One frame's fingertip-only task (:func:`_tip_reach`; targets and weights rewritten at
+        each use)."""
+        task = PointTask.empty(ChainStack(list(self.chains)), rows=1)
+        task.C[:, 0, self.tip_point] = 1.0
+        return task
+
+    @property
+    def shape_fingers(self) -> np.ndarray:
+        """``(5,)`` bool: fingers with at least three variables, whose tip reaches a volume and
+        which can bend as a human finger does (:func:`reachable_tips`); a finger with fewer
+        reaches only a curve or a surface."""
+        return np.array([c.n >= 3 for c in self.chains])
+
     @property
     def curve_fingers(self) -> np.ndarray:
         """``(5,)`` bool: fingers with one variable (their joints coupled), whose tip moves along
@@ -446,6 +461,137 @@ def curve_finger_tips(similarity_tip: np.ndarray, model: HandModel, ratio: np.nd
     return model.wrist_pos + r * (similarity_tip - model.wrist_pos)
 
 
+#: DexPilot's pinch switch (Handa et al. 2020, arXiv:1910.03135; dex-retargeting's
+#: ``DexPilotOptimizer`` ``project_dist`` 0.03 m and ``escape_dist`` 0.05 m, on the human's
+#: thumb-finger distance): a finger this close to the thumb is in a pinch, whose thumb-finger
+#: distance and direction the targets keep (:func:`pinch_freedom`).
+PINCH_NEAR_M: float = 0.03
+#: ... and a finger this far from the thumb is free (between the two: in proportion).
+PINCH_FAR_M: float = 0.05
+#: A fingertip target its finger reaches within this [m] stays where the similarity puts it
+#: (:func:`reachable_tips`); a third of the fingertip status threshold, the rest left to the arm.
+REACH_TOLERANCE_M: float = 0.005
+#: LM iterations of each reach test (:func:`_tip_reach`) and bisection steps of the move.
+REACH_ITERATIONS: int = 12
+REACH_BISECTIONS: int = 6
+
+
+def own_shape_tips(model: HandModel, dirs: np.ndarray) -> np.ndarray:
+    """``(T, 5, 3)`` the robot finger bent as the human's: its base point plus its own rest
+    segment lengths along the human segment directions ``dirs (T, 5, P - 1, 3)``
+    (:attr:`HandTargets.dirs`), ``y_f = b_f + sum_k L_fk d_fk``. An extended human finger maps to
+    the extended robot finger and a curled one to a curl of the same angles, whatever the two
+    fingers' lengths; where the human's proportions are the robot's it is the similarity's tip."""
+    base = model.rest_keypoints[model.kp_index[:, 0]]  # (5, 3) fixed in the root frame
+    seg = np.where(model.seg_valid[..., None], np.nan_to_num(dirs) * model.seg_len[..., None], 0.0)
+    return base + seg.sum(axis=-2)
+
+
+def pinch_freedom(tip: np.ndarray, valid: np.ndarray, scale: float) -> np.ndarray:
+    """``(T, 5)`` in [0, 1]: how free each fingertip target is to leave the similarity
+    (:func:`reachable_tips`). 0 in a pinch (the human thumb-finger distance, ``|tip_f -
+    tip_thumb| / scale``, at most :data:`PINCH_NEAR_M`), 1 beyond :data:`PINCH_FAR_M`, linear
+    between (DexPilot's switch, made continuous so that targets do not jump); the
+    thumb is the anchor of every thumb-finger distance and stays (0), as does a finger whose
+    thumb is not seen. ``tip (T, 5, 3)``: the similarity's fingertips."""
+    d = np.linalg.norm(tip - tip[:, THUMB : THUMB + 1], axis=-1) / scale  # (T, 5) human scale
+    free = np.clip((d - PINCH_NEAR_M) / (PINCH_FAR_M - PINCH_NEAR_M), 0.0, 1.0)
+    seen = valid & valid[:, THUMB : THUMB + 1]
+    seen[:, THUMB] = False
+    return np.where(seen, free, 0.0)
+
+
+def _tip_task(model: HandModel, N: int) -> PointTask:
+    """The fingertip-only task of :func:`_tip_reach` over ``N`` frames (one frame's is built
+    once per hand and reused: the streaming retargeter asks for it at every step)."""
+    if N == 1:
+        return model.tip_task
+    task = PointTask.empty(ChainStack(list(model.chains), repeat=N), rows=1)
+    task.C[:, 0, model.tip_point] = 1.0
+    return task
+
+
+def _tip_reach(
+    model: HandModel, tip: np.ndarray, ask: np.ndarray, q0: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Box-constrained LM of the fingertips alone towards ``tip (N, 5, 3)`` from ``q0 (N, 5,
+    nv)`` on the fingers ``ask (N, 5)``: ``(N, 5)`` the tip error left [m] (0 where not asked)
+    and ``(N, 5, nv)`` the joints (a local test: an estimate from above of the distance from the
+    target to what the finger reaches)."""
+    N, nv = tip.shape[0], model.nv
+    task = _tip_task(model, N)
+    task.t[:, 0] = np.where(ask[..., None], tip, 0.0).reshape(N * 5, 3)  # asked: finite
+    task.w[:, 0] = ask.reshape(N * 5)
+    st = task.stack
+    res = task.solve(q0.reshape(N * 5, nv), st.lower, st.upper, iterations=REACH_ITERATIONS, abs_tol=1e-6)
+    return np.linalg.norm(res.r[:, :3], axis=-1).reshape(N, 5), res.q.reshape(N, 5, nv)
+
+
+def reachable_tips(model: HandModel, targets: HandTargets, scale: float) -> HandTargets:
+    """The fingertip targets a robot hand of other proportions than the human's can reach.
+
+    Each fingertip target ``y`` stays where the similarity (or a curve finger's own scale,
+    :func:`finger_scales`) puts it wherever its finger reaches it within
+    :data:`REACH_TOLERANCE_M` (:func:`_tip_reach` from the analytic seed): there it keeps the
+    task geometry as it is. Where the finger cannot, because its proportions differ from the
+    human finger's (a robot finger longer than the human's cannot curl its tip to where a short
+    human finger's curled tip is; a stretched human bone puts a target beyond full extension), the
+    target moves towards the robot finger bent as the human's, :func:`own_shape_tips` ``g``, on
+    the sphere about the thumb's target ``y_thumb`` whose radius is the similarity's thumb-finger
+    distance ``d`` (so every thumb-finger distance, the grasp aperture, is kept; DexPilot's
+    primary vectors), by the least fraction ``t`` of the way that its finger reaches (bisection),
+    scaled by its :func:`pinch_freedom` ``phi``:
+
+        y' = y_thumb + d unit(y + phi t (g - y) - y_thumb)
+
+    so a pinch (thumb and finger within :data:`PINCH_NEAR_M`) keeps the similarity's thumb-finger
+    direction too (DexPilot), the thumb (the anchor) stays, and a finger that cannot reach the end
+    of the way either stays. So does a finger with fewer than three variables
+    (:attr:`HandModel.shape_fingers`): it reaches a curve or a surface only and cannot bend as the
+    human's (a curve finger keeps its own length scale; measured on the G1's one-variable fingers,
+    real hand poses: its own shape is beyond reach on 81% of hand-frames against the similarity's
+    93%, and the few moves cost labels, 0.070 -> 0.068 ok).
+    The moved targets' :attr:`HandTargets.similarity_tip` keeps the similarity's tips, on which
+    the grasp aperture is kept. Where every target is reached the targets are returned as they
+    are (a human of the robot's proportions: the similarity, bit for bit)."""
+    valid = targets.valid & model.shape_fingers
+    if not valid.any():
+        return targets
+    free = pinch_freedom(targets.aperture_tip, targets.valid, scale)
+    ask = valid & (free > 0)  # a finger in a pinch stays whatever it reaches
+    if not ask.any():
+        return targets
+    q0 = hand_seed(model, targets)
+    e0, _ = _tip_reach(model, targets.tip, ask, q0)
+    cand = ask & (e0 > REACH_TOLERANCE_M)
+    frames = np.flatnonzero(cand.any(axis=1))
+    if frames.size == 0:
+        return targets
+    y = targets.tip[frames]  # (F, 5, 3)
+    g = own_shape_tips(model, targets.dirs[frames])
+    thumb = targets.tip[frames, THUMB : THUMB + 1]  # (F, 1, 3) the anchor
+    gap = np.linalg.norm(targets.aperture_tip[frames] - thumb, axis=-1, keepdims=True)  # (F, 5, 1)
+
+    def path(t: np.ndarray) -> np.ndarray:  # (F, 5) -> (F, 5, 3): towards g, thumb distance kept
+        x = y + t[..., None] * (g - y) - thumb
+        return thumb + gap * x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-9)
+
+    sub = cand[frames]
+    e1, q = _tip_reach(model, path(np.ones(sub.shape)), sub, q0[frames])
+    ok = sub & (e1 <= REACH_TOLERANCE_M)  # (F, 5) the finger reaches the end of the way
+    lo, hi = np.zeros(ok.shape), np.ones(ok.shape)
+    for _ in range(REACH_BISECTIONS):
+        mid = 0.5 * (lo + hi)
+        e, qm = _tip_reach(model, path(mid), ok, q)
+        good = ok & (e <= REACH_TOLERANCE_M)
+        hi, lo = np.where(good, mid, hi), np.where(ok & ~good, mid, lo)
+        q = np.where(good[..., None], qm, q)  # the next test starts from the last reached
+    t = np.where(ok, hi, 0.0) * free[frames]
+    tip = targets.tip.copy()
+    tip[frames] = np.where((t > 0)[..., None], path(t), y)
+    return targets._replace(tip=tip, similarity_tip=targets.aperture_tip)
+
+
 class HandTargets(NamedTuple):
     """Calibrated hand targets in the robot hand root frame: ``tip (T, 5, 3)`` [m],
     ``dirs (T, 5, P - 1, 3)`` unit segment directions (NaN on padding segments), ``valid (T, 5)``
@@ -471,6 +617,16 @@ class HandTargets(NamedTuple):
         """Frames ``idx`` of every field."""
         return HandTargets(*(None if a is None else a[idx] for a in self))
 
+    @staticmethod
+    def concat(parts: list[HandTargets]) -> HandTargets:
+        """The frames of ``parts`` in order; :attr:`similarity_tip` stays None only where every
+        part has none (elsewhere a part without takes its own tips, :attr:`aperture_tip`)."""
+        fields = [np.concatenate(a) for a in zip(*(p[:-1] for p in parts), strict=True)]
+        sim = None
+        if any(p.similarity_tip is not None for p in parts):
+            sim = np.concatenate([p.aperture_tip for p in parts])
+        return HandTargets(*fields, similarity_tip=sim)
+
 
 def hand_targets(
     kp: np.ndarray,
@@ -479,6 +635,7 @@ def hand_targets(
     frame: str = "palm",
     palm: Frame | None = None,
     finger_scale: np.ndarray | None = None,
+    reach: bool = False,
 ) -> HandTargets:
     """Map human hand keypoints ``(T, 21, 3)`` [m] (NaN = missing) into robot hand targets.
 
@@ -490,6 +647,9 @@ def hand_targets(
             ``"given"`` takes the keypoints as already expressed in the robot hand root's axes
             (``R = I``, e.g. dex-retargeting's wrist frame for its hand).
         palm: the human palm frame when already computed (:func:`palm_frame` of ``kp``).
+        reach: move the fingertip targets their fingers cannot reach (:func:`reachable_tips`;
+            opt-in, measured in its docstring); False: the similarity (and curve fingers' own
+            scales) only.
     """
     if palm is None:
         palm = hand_palm_frame(kp, model.side)
@@ -502,15 +662,29 @@ def hand_targets(
     rel = np.einsum("tij,tkj->tki", M, kp - kp[:, :1])  # (T, 21, 3)
     fk = rel[:, model.kp_index]  # (T, 5, P, 3)
     tip = model.wrist_pos + scale * fk[:, :, -1]
-    similarity = None
-    if finger_scale is not None and np.any(np.asarray(finger_scale) != scale):
-        similarity = tip
-        tip = curve_finger_tips(tip, model, np.asarray(finger_scale, float) / scale)
     seg = np.diff(fk, axis=2)  # (T, 5, P - 1, 3)
     with np.errstate(invalid="ignore", divide="ignore"):
         dirs = seg / np.linalg.norm(seg, axis=-1, keepdims=True)
     valid = np.isfinite(fk).all(axis=(2, 3)) & palm.valid[:, None]
-    return HandTargets(tip, dirs, valid, palm.valid, similarity)
+    return fingertip_definition(HandTargets(tip, dirs, valid, palm.valid), model, scale, finger_scale, reach)
+
+
+def fingertip_definition(
+    similarity: HandTargets,
+    model: HandModel,
+    scale: float,
+    finger_scale: np.ndarray | None = None,
+    reach: bool = False,
+) -> HandTargets:
+    """The fingertip target definition (:func:`hand_targets`; the compiled target kernel's
+    similarity goes through it too): the similarity's targets ``similarity``, each curve finger
+    rescaled by its own scale (``finger_scale``, :func:`curve_finger_tips`), then, with
+    ``reach``, moved where its finger cannot reach it (:func:`reachable_tips`)."""
+    h = similarity
+    if finger_scale is not None and np.any(np.asarray(finger_scale) != scale):
+        tip = curve_finger_tips(h.tip, model, np.asarray(finger_scale, float) / scale)
+        h = h._replace(tip=tip, similarity_tip=h.tip)
+    return reachable_tips(model, h, scale) if reach else h
 
 
 def rest_bends(model: HandModel) -> np.ndarray:
