@@ -477,6 +477,14 @@ def part_speedup(
         ]
         out["ratio_w2_over_unbound_w1"] = [round(r, 4) for r in cross]
         out["median_ratio_w2_over_unbound_w1"] = float(np.median(cross))
+        # binding lowers the 1-worker baseline (1.0 core instead of ~1.14): the target is met only
+        # against both baselines, never against the slower one alone
+        out["met"] = out["met"] and cross[0] >= 1.7
+        out["met_median"] = out["met_median"] and out["median_ratio_w2_over_unbound_w1"] >= 1.7
+        out["met_every_round"] = out["met_every_round"] and min(cross) >= 1.7
+        out["met_judged_against"] = "both 1-worker baselines (bound and unbound)"
+    else:
+        out["met_judged_against"] = f"the {groupings[0]} 1-worker run only (add --grouping ...,unbound)"
     out["note"] = (
         "meaningful on a quiet machine only: cores_used says how much CPU each run got; with other "
         "work on the machine a second worker gets no second core"

@@ -6,7 +6,9 @@
    ratio to the 5,000 frames/s target.
 2. **FK -> IK round trip on G1**: robot motion expressed as a human-layout skeleton (inverse
    calibration), retargeted back: wrist, fingertip (motions the hand itself produced), elbow and
-   palm residual medians with the calibration given and estimated from the clip.
+   palm residual medians against the targets, and the wrist and fingertip errors against the true
+   robot pose (the targets' ``ground_truth_*``), with the calibration given and estimated from the
+   clip, on the default clip and on a 70%-range one.
 3. **Hand stage on real human hand motion** (``../shared/data/dex-retargeting-hand``): the
    BrainCo right hand vs the 20-DoF hand of PrimeU on the same keypoints: fingertip error per
    finger and grasp aperture error (thumb-tip to finger-tip distances, robot vs the hand-scaled
@@ -122,7 +124,7 @@ def bench_roundtrip(g1, frames: int, fps: float) -> dict:  # noqa: ANN001
                 "arm_scale": np.asarray(lab.calibration["arm_scale"]).tolist(),
             }
     out["true_arm_scale"] = [1.06, 0.94]
-    out["targets"] = {"wrist_mm_median": 1.0, "fingertip_mm_median": 2.0}
+    out["targets"] = {"ground_truth_wrist_mm_median": 1.0, "ground_truth_fingertip_mm_median": 2.0}
     return out
 
 
@@ -167,9 +169,10 @@ def bench_reach(g1, primeu, data: Path, clips: int, frames: int, fps: float) -> 
     and where a per-frame solve that also moves the hand within the wrist and palm tolerances
     (:func:`h2h.retarget.workspace.place_hand`) puts all five fingertips within 15 mm: the hand's
     own part of what an ok frame needs (the arm's reach and the rate bounds come on top)."""
-    from bench_labels import finger_reach_mm, finger_reach_stats, hand_tip_targets
+    from bench_labels import finger_reach_mm, finger_reach_stats, tips_of
     from h2h.retarget.hand_only import load_hand_keypoints
     from h2h.retarget.retargeter import estimate_clip_calibration
+    from h2h.retarget.targets import skeleton_targets
     from h2h.retarget.workspace import place_hand
     from h2h.synthetic.manipulation import synthetic_manipulation_clip, with_real_hands
 
@@ -186,7 +189,7 @@ def bench_reach(g1, primeu, data: Path, clips: int, frames: int, fps: float) -> 
         for seed in range(clips):
             clip = with_real_hands(synthetic_manipulation_clip(frames, fps, seed=1000 + seed), kp, 97 * seed)
             P, valid = clip.skeleton.positions_m, clip.skeleton.valid
-            tips = hand_tip_targets(m, P, valid, estimate_clip_calibration(P, valid, m))
+            tips = tips_of(skeleton_targets(P, valid, m, estimate_clip_calibration(P, valid, m)))
             hands = list(zip(m.hands, tips, strict=True))
             reach.append(finger_reach_mm(m, tips))
             bounds = (0.015, 0.020, np.radians(15.0))  # the status's fingertip, wrist and palm thresholds

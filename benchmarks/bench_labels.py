@@ -107,17 +107,6 @@ def clip_targets(model, skel, calibration: dict, reach: bool = False):  # noqa: 
     return skeleton_targets(skel.positions_m, skel.valid, model, Calibration.from_arrays(calibration), reach)
 
 
-def hand_tip_targets(model, positions_m: np.ndarray, valid: np.ndarray, calibration) -> list[np.ndarray]:  # noqa: ANN001
-    """Per hand, the fingertip targets ``(T, 5, 3)`` [hand root frame] of a clip under
-    ``calibration`` (a :class:`h2h.retarget.calibration.Calibration` or the labels' dict); NaN
-    where a finger has no target."""
-    from h2h.retarget.calibration import Calibration
-    from h2h.retarget.targets import skeleton_targets
-
-    cal = calibration if isinstance(calibration, Calibration) else Calibration.from_arrays(calibration)
-    return tips_of(skeleton_targets(positions_m, valid, model, cal))
-
-
 def tips_of(tg) -> list[np.ndarray]:  # noqa: ANN001
     """Per hand, the fingertip targets ``(T, 5, 3)`` of targets ``tg``; NaN where a finger has none."""
     return [np.where(h.valid[..., None], h.tip, np.nan) for h in tg.hands]
@@ -126,18 +115,21 @@ def tips_of(tg) -> list[np.ndarray]:  # noqa: ANN001
 def finger_reach_mm(model, tips: list[np.ndarray]) -> np.ndarray:  # noqa: ANN001
     """``(T, 2, 5)`` each fingertip target's distance [mm] from everything its finger can reach
     with the hand at its target pose (:func:`h2h.retarget.workspace.fingertip_reach_mm`; ``tips``
-    from :func:`hand_tip_targets`; NaN where a finger has no target)."""
+    from :func:`tips_of`; NaN where a finger has no target)."""
     from h2h.retarget.workspace import fingertip_reach_mm
 
     return np.stack([fingertip_reach_mm(hm, t) for hm, t in zip(model.hands, tips, strict=True)], axis=1)
 
 
-def targets_moved_mm(tg) -> np.ndarray:  # noqa: ANN001
-    """``(T, 2, 5)`` how far [mm] each fingertip target lies from the hand similarity's (moved
-    where its finger cannot reach it, :func:`h2h.retarget.stages.hand.reachable_tips`, or a curve
-    finger's own length scale); NaN where a finger has no target."""
+def targets_moved_mm(default, opt_in) -> np.ndarray:  # noqa: ANN001
+    """``(T, 2, 5)`` how far [mm] the opt-in definition (:func:`h2h.retarget.stages.hand.reachable_tips`)
+    moved each fingertip target from the default targets of the same clip (a curve finger's own
+    length scale is in both); NaN where a finger has no target."""
     return np.stack(
-        [np.where(h.valid, np.linalg.norm(h.tip - h.aperture_tip, axis=-1) * 1e3, np.nan) for h in tg.hands],
+        [
+            np.where(h.valid, np.linalg.norm(h.tip - d.tip, axis=-1) * 1e3, np.nan)
+            for d, h in zip(default.hands, opt_in.hands, strict=True)
+        ],
         axis=1,
     )
 
@@ -245,7 +237,7 @@ def bench_manipulation(model, clips: int, frames: int, fps: float, real_hand_kp=
             reach.append(finger_reach_mm(model, tips_of(tg)))
             rate.append(human_finger_rate(model, tg, clip.skeleton.fps))
             opt_in = clip_targets(model, clip.skeleton, lab.calibration, reach=True)
-            moved.append(targets_moved_mm(opt_in))
+            moved.append(targets_moved_mm(tg, opt_in))
             reach_moved.append(finger_reach_mm(model, tips_of(opt_in)))
         per_clip.append(lab.verdict["ok_fraction"])
         tips = robot_hand_tips(model, lab.q)
@@ -299,7 +291,7 @@ def bench_manipulation(model, clips: int, frames: int, fps: float, real_hand_kp=
                 f: round(float(off[..., i].mean()), 4) for i, f in enumerate(FINGER_NAMES)
             },
             "fraction_hand_frames_some_target_moved": float(off.any(-1).mean()),
-            "moved_distance_from_the_similarity_mm": _stats(mv[off]),
+            "moved_distance_from_the_default_mm": _stats(mv[off]),
         }
         known = all(r is not None for r in rate)
         if known:

@@ -8,12 +8,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from h2h.artifacts import KEYPOINT_NAMES
 from h2h.embodiment.registry import load_robot
 from h2h.retarget import fast
 from h2h.retarget.calibration import Calibration, estimate_calibration
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.model import NO_NECK_NOTE, RobotModel, axes_centre
-from h2h.retarget.retargeter import RetargetConfig, retarget_skeleton
+from h2h.retarget.retargeter import RetargetConfig, estimate_clip_calibration, retarget_skeleton
 from h2h.retarget.sequence import SequenceWeights
 from h2h.retarget.stages import arm as arm_stage
 from h2h.retarget.stages.arm import WRIST, ArmWeights, numeric_arm_seed
@@ -253,3 +254,16 @@ def test_round_trip_with_the_estimated_calibration_on_g1(model):
     assert np.median(e["wrist_mm"]) <= 1.0 and np.median(e["fingertip_mm"]) <= 2.0
     beyond = (e["fingertip_mm"].max(axis=(1, 2)) > 15.0) | (e["wrist_mm"].max(axis=1) > 20.0)
     assert beyond.mean() <= 0.01 and not (beyond & (labels.status == "ok")).any()
+
+
+def test_arm_scale_measured_only_where_the_solve_had_an_arm_target(model):
+    """A frame whose torso is undefined (a shoulder unseen) has no arm target: the calibration
+    solve leaves it at home, which is no posture of the clip. Measured there too, the left arm
+    came out 1.076 (true 1.06) and the right 1.066 (true 0.94) with the right shoulder unseen on
+    every second frame."""
+    q = synthetic_robot_trajectory(model, 150, FPS, seed=0, amplitude=0.7)
+    skel = synthetic_skeleton_from_robot(model, q, FPS, hand_scale=(0.92, 1.08), arm_scale=(1.06, 0.94))
+    P, V = skel.positions_m.copy(), skel.valid.copy()
+    i = KEYPOINT_NAMES.index("right_shoulder")
+    P[::2, i], V[::2, i] = np.nan, False
+    assert np.allclose(estimate_clip_calibration(P, V, model).arm_scale, [1.06, 0.94], rtol=2e-3)

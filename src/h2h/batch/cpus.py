@@ -71,14 +71,18 @@ def _claim(n: int, allowed: list[int], lock_dir: Path) -> tuple[list[int], list]
     return got, files
 
 
+def thread_ids() -> list[int]:
+    """The ids of this process's threads now (Linux ``/proc/self/task``); empty where unreadable."""
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return []
+
+
 def _set_affinity(cpus: list[int]) -> None:
     """Bind every thread of this process to ``cpus`` (``sched_setaffinity(0)`` binds the calling
     thread only; the threads the body starts inherit its mask, the ones already running do not)."""
-    try:
-        tids = [int(t) for t in os.listdir("/proc/self/task")]
-    except OSError:
-        tids = [0]
-    for tid in tids:
+    for tid in thread_ids() or [0]:
         with contextlib.suppress(OSError):  # a thread that ended meanwhile
             os.sched_setaffinity(tid, cpus)
 
@@ -116,4 +120,4 @@ def bound_cpus(cpus: float, lock_dir: Path | None = None) -> Iterator[Binding]:
         cv2.setNumThreads(threads0)
 
 
-__all__ = ["LOCK_DIR", "Binding", "bound_cpus"]
+__all__ = ["LOCK_DIR", "Binding", "bound_cpus", "thread_ids"]

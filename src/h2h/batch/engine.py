@@ -37,6 +37,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import socket
 import time
@@ -53,7 +54,7 @@ from h2h.convert.pipeline import STAGES
 from h2h.dataset.lerobot_v3 import read_info
 from h2h.dataset.merge import merge_lerobot_v3
 from h2h.embodiment import DEFAULT_ROBOT
-from h2h.errors import BatchError, H2HError, UnknownNameError
+from h2h.errors import BatchError, ConfigError, H2HError, UnknownNameError
 
 if TYPE_CHECKING:
     import ray
@@ -102,6 +103,17 @@ class BatchConfig:
     max_in_flight: int | None = None
     task_per_step: bool = False
     bind_cpus: bool = True
+
+    def __post_init__(self) -> None:
+        # a bound recover task's detection processes inherit its CPUs: more of them than CPUs
+        # declared would share them and give no parallelism
+        n = math.ceil(self.cpus("recover"))
+        if self.bind_cpus and "recover" in self.stages and self.detect_workers > n:
+            raise ConfigError(
+                f"{self.detect_workers} detection processes in recover, but recover declares {n} CPU(s) "
+                "and each task is kept to the CPUs it declares; use "
+                f"--stage-cpus recover={self.detect_workers} (or --no-bind-cpus)"
+            )
 
     def task_config(self) -> dict[str, Any]:
         """The JSON-ready options a task receives (also part of every session's run key)."""

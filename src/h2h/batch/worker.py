@@ -33,7 +33,7 @@ import yaml
 from h2h.artifacts import Session, Skeleton
 from h2h.artifacts.session import load_yaml
 from h2h.atomic import atomic_path
-from h2h.batch.cpus import bound_cpus
+from h2h.batch.cpus import bound_cpus, thread_ids
 from h2h.batch.sources import SessionSpec
 from h2h.convert.pipeline import STAGES, ConvertConfig, _code_digest, convert_session
 from h2h.embodiment import DEFAULT_ROBOT, load_robot
@@ -195,8 +195,8 @@ def run_steps(
     sdir.mkdir(parents=True, exist_ok=True)
     out = dict(prev) if prev is not None else _new_outcome(spec)
     if out["status"] != "failed":
+        t0, c0, started = time.perf_counter(), time.process_time(), time.time()  # binding included
         with bound_cpus(cpus) if cpus is not None else contextlib.nullcontext() as binding:
-            t0, c0, started = time.perf_counter(), time.process_time(), time.time()
             _run_bound(out, spec, sdir, config, steps)
             out["tasks"] = [*out.get("tasks", []), {
                 "steps": list(steps), "pid": os.getpid(), "started_unix": started,
@@ -233,10 +233,7 @@ def _run_bound(
 
 def _thread_count() -> int | None:
     """Threads of this process now (Linux), to see what the stages started."""
-    try:
-        return len(os.listdir("/proc/self/task"))
-    except OSError:
-        return None
+    return len(thread_ids()) or None
 
 
 def _convert_steps(

@@ -12,8 +12,9 @@ anchor ``a_h``) onto the robot (relative to the robot anchor ``a_r``):
 - **fingertips** (per side and finger): the hand similarity, except for a robot finger with one
   variable (its tip moves along a curve): its target is scaled about the wrist by its own length
   ratio, robot over human (``finger_scale``; :func:`h2h.retarget.stages.hand.finger_scales`), so
-  an extended human finger maps to the extended robot finger. A target its finger cannot reach
-  (a robot finger of other proportions than the human's) then moves towards the robot finger
+  an extended human finger maps to the extended robot finger. Opt-in (``reach=True`` of
+  :func:`h2h.retarget.targets.skeleton_targets`; off in the pipeline): a target its finger cannot
+  reach (a robot finger of other proportions than the human's) then moves towards the robot finger
   bent as the human's, keeping its distance from the thumb's target, by the least that the
   finger reaches; fingers in a pinch and the thumb stay
   (:func:`h2h.retarget.stages.hand.reachable_tips`; not stored: a function of the keypoints and
@@ -119,11 +120,13 @@ def estimate_calibration(positions_m: np.ndarray, valid: np.ndarray, model: Robo
 
 
 def refine_arm_scale(
-    positions_m: np.ndarray, valid: np.ndarray, model: RobotModel, calib: Calibration, q: np.ndarray
+    positions_m: np.ndarray, valid: np.ndarray, model: RobotModel, calib: Calibration, q: np.ndarray,
+    solved: np.ndarray | None = None,
 ) -> Calibration:
     """``calib`` with ``arm_scale`` = robot over human (shoulder->elbow + elbow->wrist), each bone
     the median over the frames where the human shows it, the robot's measured by FK at ``q (T, J)``
-    (a solve of the same frames ``positions_m (T, K, 3)``, ``valid (T, K)``) instead of at rest.
+    (a solve of the same frames ``positions_m (T, K, 3)``, ``valid (T, K)``) instead of at rest;
+    ``solved (T, 2)``: the frames whose arm the solve had a target for (default: all).
 
     For a robot with rigid bones this is the rest ratio; for one whose bones depend on the posture
     (module docstring) it is the ratio at the clip's postures: exact on a skeleton made from the
@@ -139,6 +142,8 @@ def refine_arm_scale(
         human = robot = 0.0
         for (a, b), (pa, pb) in (((sh, el), (SHOULDER, ELBOW)), ((el, wr), (ELBOW, WRIST))):
             ok = valid[:, a] & valid[:, b]
+            if solved is not None:
+                ok = ok & solved[:, k]
             if not ok.any():
                 human = float("nan")
                 break

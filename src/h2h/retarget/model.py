@@ -318,7 +318,8 @@ class RobotModel:
         (:func:`h2h.retarget.calibration.refine_arm_scale`)."""
         rng = np.random.default_rng(0)
         for c in self.body_chains[:2]:
-            q = np.vstack([np.zeros(c.n), rng.uniform(c.lower, c.upper, (64, c.n))])
+            lo, hi = np.clip(c.lower, -np.pi, np.pi), np.clip(c.upper, -np.pi, np.pi)  # continuous: +-inf
+            q = np.vstack([np.zeros(c.n), rng.uniform(lo, hi, (64, c.n))])
             p = ChainStack([c], repeat=len(q)).fk(q).pos  # (65, M, 3): hand, wrist, elbow, shoulder
             bones = np.linalg.norm(p[:, [2, 1]] - p[:, [3, 2]], axis=-1)  # (65, 2)
             if np.abs(bones - bones[0]).max() > 1e-6:

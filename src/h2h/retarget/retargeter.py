@@ -1487,7 +1487,8 @@ def _posture_arm_scale(
             model, tg, np.tile(model.home, (len(idx), 1)), config, _Stacks(model, len(idx)),
             1, config.body_iterations, warm=False, aperture=False,
         )  # fmt: skip
-        calib = refine_arm_scale(P, V, model, calib, sol.q)
+        # a frame without an arm target stays at home in the solve: not a posture of the clip
+        calib = refine_arm_scale(P, V, model, calib, sol.q, tg.arm_valid & tg.torso_valid[:, None])
         hist.append(np.asarray(calib.arm_scale, float))
     if len(hist) < 3:
         return calib
@@ -1495,6 +1496,7 @@ def _posture_arm_scale(
     r = np.divide(d2, d1, out=np.zeros_like(d2), where=d1 != 0)  # (2,) ratio of successive steps
     ok = (r > 0) & (r < 0.8)
     arm = np.where(ok, hist[-1] + np.where(ok, r / (1 - r), 0.0) * d2, hist[-1])
+    arm = np.where((arm >= 0.2) & (arm <= 5.0), arm, hist[-1])  # refine_arm_scale's plausible range
     return replace(calib, arm_scale=arm)
 
 

@@ -75,7 +75,7 @@ class SequenceWeights:
             :func:`h2h.retarget.retargeter._sequence_hands`): the hand gives way within the wrist
             and palm tolerances, the fingers follow, the grasp aperture is kept, under every
             bound (bench_labels, session 10: G1 real_hands ok 0.07 -> 0.32, aperture p95 16.6 ->
-            15.3 mm; the default robot's real_hands 0.926 -> 0.989; round trips unchanged).
+            15.3 mm; the default robot's real_hands 0.926 -> 0.975; round trips unchanged).
         hand_iterations: SQP iterations of that solve (its hinges need more than the arm's).
     """
 

@@ -598,7 +598,8 @@ class HandTargets(NamedTuple):
     finger fully observed, ``palm_valid (T,)`` the palm frame is defined.
 
     ``similarity_tip (T, 5, 3)``: the fingertips of the hand similarity where some finger's
-    target has its own scale (:func:`finger_scales`), else None (they are ``tip``). The grasp
+    target has its own scale (:func:`finger_scales`) or was moved where its finger cannot reach it
+    (:func:`reachable_tips`, opt-in), else None (they are ``tip``). The grasp
     aperture (thumb-finger distances, :func:`keep_aperture`) is kept on these: the human's
     distances scaled by the hand length."""
 
