@@ -35,7 +35,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _shared import pose2sim_calibration, pose2sim_views, shared_data  # noqa: E402
-from h2h.artifacts import KEYPOINT_NAMES  # noqa: E402
+from h2h.artifacts import KEYPOINT_NAMES, keypoint_index  # noqa: E402
 from h2h.recovery.evaluation import BODY_PARTS  # noqa: E402
 
 ARM_PARTS = ("shoulders", "elbows", "wrists")  # of h2h.recovery.evaluation.BODY_PARTS
@@ -49,8 +49,6 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 def _axis(X: np.ndarray, name: str) -> np.ndarray:
     """(T, 3) limb axis of an arm keypoint: the upper arm (shoulder, elbow), the forearm (wrist)."""
-    from h2h.artifacts import keypoint_index
-
     side, joint = name.split("_")
     S, E, W = (X[:, keypoint_index(f"{side}_{j}")] for j in ("shoulder", "elbow", "wrist"))
     return _unit(W - E) if joint == "wrist" else _unit(E - S)
@@ -88,7 +86,6 @@ def _radius_m(cameras, uv, conf, X, k: int, axis: np.ndarray, views: list[int]) 
 
 def cross_fitted_offsets(views, calibration) -> dict:
     """The benchmark's cross-fitted LOO, without and with the predicted surface offset."""
-    from h2h.artifacts import keypoint_index
     from h2h.recovery import pipeline
 
     errors = {k: {"centre": [], "offset": []} for k in ARM_KEYPOINTS}
@@ -133,7 +130,6 @@ def cross_fitted_offsets(views, calibration) -> dict:
 def synthetic_views(radius_m: float, seed: int = 0):
     """A SYNTHETIC 4-view capture whose arm detections are displaced by ``radius_m`` towards each
     camera, perpendicular to the limb (the hypothesised detector effect)."""
-    from h2h.artifacts import keypoint_index
     from h2h.synthetic.capture import make_synthetic_capture
 
     cap = make_synthetic_capture("bimanual", fps=30.0, num_cameras=4, noise_px=2.0, seed=seed)

@@ -186,6 +186,9 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
     timing, so neither side pays the one-off import.
     ``decode_streamed``: the same frames decoded again, each dropped at once (what a detection worker
     does); reported beside ``decode``, which also pays for holding all frames in memory.
+    The recovery and the second pass are called one by one, not through
+    ``pipeline.recover_at_output_rate``, so that each gets its own CPU time; at the default output
+    rate (the views') that function runs the same two calls.
     """
     import itertools
 

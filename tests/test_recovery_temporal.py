@@ -7,6 +7,7 @@ import pytest
 
 from h2h.artifacts import KEYPOINT_NAMES, Skeleton
 from h2h.errors import SkeletonFormatError
+from h2h.numeric.filters import butter2, filtfilt_biquad
 from h2h.recovery.bones import BONES, bone_lengths, correct_bone_lengths
 from h2h.recovery.temporal import fill_gaps, lowpass
 from h2h.synthetic.capture import synthetic_keypoints
@@ -78,8 +79,6 @@ def test_lowpass_equals_scipy_butter_filtfilt_per_segment():
 
 def test_lowpass_groups_equal_one_call_per_keypoint_run():
     """Keypoints filtered together (same cutoff, same run) give the bits of each run filtered alone."""
-    from h2h.numeric.filters import butter2, filtfilt_biquad
-
     rng = np.random.default_rng(5)
     T, K, fps = 70, 6, 60.0
     x = np.cumsum(rng.normal(size=(T, K, 3)), axis=0)

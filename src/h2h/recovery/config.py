@@ -90,9 +90,10 @@ class RecoveryConfig:
             again (pose2sim-single: 14-40 MiB per view for its 100 frames, 27 of its 28 requests
             served; decoding costs ~7 ms CPU per 1080x1920 frame, from the keyframe on). Frames past
             the budget are decoded again; 0: keep none.
-        output_fps: output rate [Hz] (None: the session's, else the ego / first exo rate). Below
-            the views' own rate, :func:`h2h.recovery.pipeline.recover_session` still fits every
-            detected frame (at the views' rate) and outputs the frames nearest the output instants.
+        output_fps: output rate [Hz] (None: the session's, else the ego / first exo rate). Where
+            the views' own rate is an integer multiple of it (30 of 60 fps),
+            :func:`h2h.recovery.pipeline.recover_session` still fits every detected frame (at the
+            views' rate) and outputs the frames at the output instants.
         tolerance_s: frame-time tolerance of the alignment [s] (None: half an output period).
     """
 

@@ -1,15 +1,18 @@
 """Motion recovery: synchronized exo views -> metric 3D skeleton (``skeleton.npz``).
 
-Two entry points:
+Entry points:
 
 - :func:`recover_from_views` turns per-view 2D keypoints (PERCEPTION's ``ViewKeypoints``) and a
   calibration into a :class:`~h2h.artifacts.Skeleton`. Pure numpy/OpenCV; used for
-  synthetic data, precomputed keypoints, and by :func:`recover_session`.
-- :func:`recover_session` runs the whole chain on a ``session.yaml``: check the inputs, decode
-  and detect every exo view (views spread over ``workers`` processes), then
-  :func:`recover_at_output_rate` (:func:`recover_from_views` and the second hand pass on every
-  detected frame, at the views' own rate when the output rate is coarser, then the output
-  instants), write ``skeleton.npz`` and (optionally) an overlay video.
+  synthetic data, precomputed keypoints, and by the functions below.
+- :func:`recover_at_output_rate`: :func:`recover_from_views` and the second hand pass
+  (:func:`redetect_and_refit`) on every detected frame (at the views' own rate when it is an
+  integer multiple of the output rate), then the output instants.
+- :func:`detect_and_recover`: decode and detect every exo view (views spread over ``workers``
+  processes), then :func:`recover_at_output_rate`. Not evaluated.
+- :func:`recover_session` runs the whole chain on a ``session.yaml``: check the inputs,
+  :func:`detect_and_recover`, :func:`evaluate_recovery`, write ``skeleton.npz`` and (optionally)
+  an overlay video.
 
 Per output frame (timeline: :func:`h2h.capture.video.align_streams` of the exo views, with the
 ego stream as reference when the session has one):
@@ -95,8 +98,7 @@ from h2h.recovery.stack import (
 from h2h.recovery.sync import estimate_time_offsets
 from h2h.recovery.triangulation import triangulate_pixels
 
-_ARM = tuple(KEYPOINT_NAMES.index(f"{s}_{j}") for s in ("left", "right")
-             for j in ("shoulder", "elbow", "wrist"))
+_ARM = BODY_PARTS["shoulders"] + BODY_PARTS["elbows"] + BODY_PARTS["wrists"]  # the 6 arm keypoints
 _NB = len(BODY_KEYPOINTS)
 
 
@@ -347,9 +349,7 @@ def recover_from_views(  # noqa: C901 - steps 1-6 in order, each a helper call; 
             if pre is not None:
                 sync_calib = Calibration.from_cameras(pre.cameras, source=calibration.source)
         estimated = estimate_time_offsets(views, sync_calib, offsets_s=offsets_s)
-        offsets_s = dict(offsets_s or {})
-        for n, d in estimated.offsets_s.items():
-            offsets_s[n] = offsets_s.get(n, 0.0) + d
+        offsets_s = _with_estimated(offsets_s, estimated.offsets_s)
     stack, body_stack, swapped = prepared_stack(offsets_s)
     T = stack.t_out.size
     cameras_given = cameras
@@ -430,6 +430,10 @@ def evaluate_recovery(rec: Recovery, config: RecoveryConfig) -> None:
     summary["reprojection_px"] = reprojection_by_part(cameras, tri_pos, stack.uv_px, stack.confidence,
                                                       sk.views_used)
     summary.update(_evaluate_loo(rec.cameras_given or cameras, stack, config, rec.refined, rec.refine_stack))
+    summary["loo_fps"] = float(stack.fps)  # the rate of the frames LOO refits and scores
+    if summary.get("fit_fps", stack.fps) != stack.fps and "loo_protocol" in summary:
+        summary["loo_protocol"] += (f"; refitted at the output rate ({stack.fps:g} Hz) on the output "
+                                    f"instants, not at the {summary['fit_fps']:g} Hz of the skeleton's fit")
     if config.subject == "hands" and summary.get("model") is not None:
         summary["fingertip_reprojection_px_view_dropped"] = _fingertips_dropped(cameras, stack, config)
     summary["timing_ms"]["evaluation"] = 1e3 * (time.perf_counter() - t0)
@@ -488,9 +492,9 @@ def recover_at_output_rate(
     find: Finder | None = None,
 ) -> tuple[Recovery, dict[str, ViewKeypoints]]:
     """:func:`recover_from_views` and, with ``find``, :func:`redetect_and_refit`, on every frame of
-    the views (:func:`~h2h.recovery.stack.capture_rate_config`: at the views' rate when the output
-    rate is coarser), then at the output timeline of ``config``; not evaluated. Returns the recovery
-    and the views (with the second pass's detections)."""
+    the views (:func:`~h2h.recovery.stack.capture_rate_config`: at the views' rate when it is an
+    integer multiple >= 2 of the output rate), then at the output timeline of ``config``; not
+    evaluated. Returns the recovery and the views (with the second pass's detections)."""
     offsets = dict(offsets_s or {})
     fit_config = capture_rate_config(views, config, stack_views(views, config, offsets, ego_timestamps_s))
     rec = recover_from_views(views, calibration, fit_config, offsets, ego_timestamps_s, evaluate=False)
@@ -502,20 +506,36 @@ def recover_at_output_rate(
     return rec, dict(views)
 
 
+#: ``summary["hand_redetection"]`` entries that are frames (indices or counts) of the fit's timeline;
+#: :func:`_at_output` prefixes them ``fit_`` where that is not the output's.
+_FIT_FRAME_KEYS = ("frames_recovered", "frames_still_unseen", "frames_refitted",
+                   "frames_model_filled_any_after")
+
+
 def _at_output(rec: Recovery, views: Mapping[str, ViewKeypoints], config: RecoveryConfig,
                offsets_s: Mapping[str, float], ego_timestamps_s: np.ndarray | None) -> Recovery:
     """A recovery made at the views' rate (:func:`~h2h.recovery.stack.capture_rate_config`) at the
     output timeline of ``config`` (with the time offsets that recovery used), its summary's
-    per-frame counts recounted there."""
-    offsets = dict(offsets_s)
-    for n, d in rec.summary.get("estimated_offsets_s", {}).items():
-        offsets[n] = offsets.get(n, 0.0) + d
+    per-frame counts recounted there and the second hand pass's frames of the fit named ``fit_*``."""
+    offsets = _with_estimated(offsets_s, rec.summary.get("estimated_offsets_s", {}))
     out = at_output_times(rec, stack_views(views, config, offsets, ego_timestamps_s))
     sk = out.skeleton
     out.summary.update(_frame_summary(sk))
     if out.fit is not None and "model" in out.summary:
         out.summary["model"] = _model_summary(out.fit, sk.extra["model_filled"],
                                               sk.extra["model_residual_px_per_view"], sk.camera_names)
+    if "hand_redetection" in out.summary:  # its frames are the fit's: named so
+        out.summary["hand_redetection"] = {(f"fit_{k}" if k in _FIT_FRAME_KEYS else k): v
+                                           for k, v in out.summary["hand_redetection"].items()}
+    return out
+
+
+def _with_estimated(offsets_s: Mapping[str, float] | None,
+                    estimated_s: Mapping[str, float]) -> dict[str, float]:
+    """The given time offsets [s] plus the estimated corrections (:func:`estimate_time_offsets`)."""
+    out = dict(offsets_s or {})
+    for n, d in estimated_s.items():
+        out[n] = out.get(n, 0.0) + d
     return out
 
 

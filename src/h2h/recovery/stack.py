@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -125,30 +124,43 @@ def capture_fps(views: Mapping[str, ViewKeypoints]) -> float:
 
 def capture_rate_config(views: Mapping[str, ViewKeypoints], config: RecoveryConfig,
                         output: ViewStack) -> RecoveryConfig:
-    """The options to recover at: the views' own rate when the output timeline ``output`` is coarser
-    (every detection enters the fit; :func:`at_output_times` then takes the output instants), else
-    ``config`` itself.
+    """The options to recover at: the views' own rate when it is an integer multiple (>= 2) of the
+    rate of the output timeline ``output`` (every detection enters the fit; each output instant is
+    a capture instant, which :func:`at_output_times` then takes), else ``config`` itself.
 
     A 30 fps output of a 60 fps capture stacked only every second frame: the detections of the
     others were made and dropped, and a hand seen by one view on consecutive output frames (where
     the dropped frames had two or three) could flip in the fit (pose2sim-single, t = 1.40-1.53 s:
     the left hand turned ~120 deg and its wrist 150 mm off its 4-view body wrist; 0.88 of the label
-    frames ok at 30 fps against 0.95 at 60)."""
+    frames ok at 30 fps against 0.95 at 60).
+
+    Other ratios (25 fps of 30 or 60, an ego stream at 25 fps with views at 30) keep the output
+    timeline: there the last output instant can lie more than half an output period past the last
+    capture-rate instant. A tolerance the user set is kept where it is tighter than half the
+    capture period.
+    """
     fine = capture_fps(views)
-    if fine <= output.fps * (1.0 + 1e-6):
+    ratio = round(fine / output.fps)
+    if ratio < 2 or abs(fine - ratio * output.fps) > 1e-6 * fine:
         return config
-    return dataclasses.replace(config, output_fps=fine, tolerance_s=None)
+    tol = None if config.tolerance_s is None else min(config.tolerance_s, 0.5 / fine)
+    return replace(config, output_fps=fine, tolerance_s=tol)
 
 
 def at_output_times(rec: Recovery, output: ViewStack) -> Recovery:
     """``rec`` (recovered on a finer timeline) at the instants of ``output``: each output frame is
     the row of the ``rec`` frame nearest to it (within the output's half period, as a detection
     frame is matched to an output instant); times, rate, ego frame index and alignment report are
-    the output's."""
+    the output's. The summary keeps the fit's as ``fit_fps``, ``fit_frames`` and ``alignment_fit``.
+
+    Raises:
+        RuntimeError: an output instant has no ``rec`` frame within its half period (a bug: a
+        caller chose a timeline that does not cover the output's; see :func:`capture_rate_config`).
+    """
     t_fine = rec.stack.t_out
     idx = nearest_frame(t_fine, output.t_out)
-    if np.any(np.abs(t_fine[idx] - output.t_out) > 0.5 / output.fps + 1e-9):
-        raise RecoveryError("internal: the capture-rate timeline does not cover the output timeline")
+    if np.any(np.abs(t_fine[idx] - output.t_out) > 0.5 / output.fps + 1e-9):  # a bug, not bad input
+        raise RuntimeError("the capture-rate timeline does not cover the output timeline")
     sk = rec.skeleton
     extra = dict(sk.extra)
     for k in FRAME_EXTRAS_AXIS0:
@@ -180,6 +192,7 @@ def at_output_times(rec: Recovery, output: ViewStack) -> Recovery:
                            error_px=fit.error_px[:, idx], robust_weight=fit.robust_weight[:, idx])
     summary = dict(rec.summary)
     summary.update(frames=int(idx.size), fps=float(output.fps), alignment=output.alignment_report,
-                   fit_fps=float(rec.stack.fps), fit_frames=int(t_fine.size))
-    return dataclasses.replace(rec, skeleton=skel, stack=rows(rec.stack), refine_stack=rows(rec.refine_stack),
-                               fit=fit, summary=summary)
+                   alignment_fit=rec.summary.get("alignment"), fit_fps=float(rec.stack.fps),
+                   fit_frames=int(t_fine.size))
+    return replace(rec, skeleton=skel, stack=rows(rec.stack), refine_stack=rows(rec.refine_stack), fit=fit,
+                   summary=summary)

@@ -113,8 +113,9 @@ def lowpass(positions: np.ndarray, valid: np.ndarray, fps: float, cutoff_hz: flo
 
 
 def _zero_phase(order: int, cutoff_hz: float, fps: float) -> Callable[[np.ndarray, int], np.ndarray]:
-    """``f(x (N, D), padlen) -> (N, D)``: the order-``order`` Butterworth low-pass at ``cutoff_hz``
-    run forwards and backwards with odd padding. Order 2 is the biquad of
+    """``f(x (N, ...), padlen) -> (N, ...)``: the order-``order`` Butterworth low-pass at ``cutoff_hz``
+    run forwards and backwards along axis 0 with odd padding (:func:`lowpass` passes ``(n, m, 3)``:
+    a run of ``n`` frames of ``m`` keypoints). Order 2 is the biquad of
     :mod:`h2h.numeric.filters`; other orders use ``scipy.signal`` (imported only for them)."""
     if order == 2:
         b, a = butter2(cutoff_hz, fps)
