@@ -477,8 +477,9 @@ def part_speedup(
         ]
         out["ratio_w2_over_unbound_w1"] = [round(r, 4) for r in cross]
         out["median_ratio_w2_over_unbound_w1"] = float(np.median(cross))
-        # binding lowers the 1-worker baseline (1.0 core instead of ~1.14): the target is met only
-        # against both baselines, never against the slower one alone
+        # a bound 1-worker run got 1.0 core instead of ~1.14 (session 10, before BatchConfig.binds
+        # left a batch that cannot fill the machine unbound): the target is met only against both
+        # baselines, never against the slower one alone
         out["met"] = out["met"] and cross[0] >= 1.7
         out["met_median"] = out["met_median"] and out["median_ratio_w2_over_unbound_w1"] >= 1.7
         out["met_every_round"] = out["met_every_round"] and min(cross) >= 1.7

@@ -45,12 +45,8 @@ def test_batch_isolates_failures_and_merges_the_rest(ray_local, sources, tmp_pat
     specs = collect_sources([sources])
     assert [s.id for s in specs] == ["a_grasp", "b_pour", "c_broken"]
     seen = []
-    res = run_batch(
-        specs,
-        tmp_path / "out",
-        BatchConfig(stages=STAGES, workers=2),
-        progress=lambda d, n, f, o: seen.append((d, n, f)),
-    )
+    config = BatchConfig(stages=STAGES, workers=2)
+    res = run_batch(specs, tmp_path / "out", config, progress=lambda d, n, f, o: seen.append((d, n, f)))
     assert res.exit_code == EXIT_PART
     st = {o["id"]: o for o in res.outcomes}
     assert st["a_grasp"]["status"] == st["b_pour"]["status"] == "ok"
@@ -60,9 +56,13 @@ def test_batch_isolates_failures_and_merges_the_rest(ray_local, sources, tmp_pat
     assert seen[-1] == (3, 3, 1)
     # each task kept to its 1 declared CPU: OpenCV's pool 1 thread, bound to one CPU when one was
     # free (none is when another batch on this machine holds them: then it runs unbound)
+    # (a machine with more CPUs than the 2 workers: unbound, BatchConfig.binds)
     tasks = [t for o in res.outcomes for t in o["tasks"]]
-    assert tasks and all(t["declared_cpus"] == 1.0 and t["threads"] == 1 for t in tasks)
-    assert all(len(t["cpus"]) in (0, 1) for t in tasks)
+    assert tasks and all(t["declared_cpus"] == 1.0 for t in tasks)
+    if config.binds():
+        assert all(t["threads"] == 1 and len(t["cpus"]) in (0, 1) for t in tasks)
+    else:
+        assert not any("threads" in t or "cpus" in t for t in tasks)
     # one merged dataset with the two good episodes, in source order, tasks deduplicated
     info = read_info(res.dataset)
     eps = read_episodes(res.dataset)

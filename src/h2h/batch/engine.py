@@ -14,7 +14,10 @@
   and moves the (small) outcome through its object store; sessions interleave freely.
 - **CPUs.** A task is kept to the CPUs it declares where it runs (:mod:`h2h.batch.cpus`; the
   stages' own threads, MediaPipe's graphs and OpenCV's pool, would otherwise use every CPU of the
-  node, so that N tasks on N CPUs ask for more than N); ``bind_cpus=False`` leaves them free.
+  node, so that N tasks on N CPUs ask for more than N); ``bind_cpus=False`` leaves them free, and
+  so does an embedded cluster of fewer CPUs than the machine has (:meth:`BatchConfig.binds`: its
+  tasks cannot fill the machine, and a task's extra threads then use CPUs nobody else asked for:
+  one worker on 2 cores ran 0.70 frames/s bound against 0.78 unbound, session 10).
 - **Order.** Sessions are submitted longest first (:func:`h2h.batch.worker.work_estimate`: video
   sessions, then larger inputs), so that the last sessions to run are short ones and no long
   session runs alone at the end while the other CPUs idle; the merged dataset and the report
@@ -88,7 +91,8 @@ class BatchConfig:
             same CPUs share one task, so with the defaults a session is one task).
         bind_cpus: keep each task to the CPUs it declares, on the node where it runs
             (:func:`h2h.batch.cpus.bound_cpus`: its process bound to that many free CPUs, OpenCV's
-            pool to that many threads); False: the stages' threads use any CPU of the node.
+            pool to that many threads) where the tasks can fill it (:meth:`binds`); False: the
+            stages' threads use any CPU of the node.
     """
 
     stages: tuple[str, ...] = DEFAULT_STAGES
@@ -108,7 +112,7 @@ class BatchConfig:
         # a bound recover task's detection processes inherit its CPUs: more of them than CPUs
         # declared would share them and give no parallelism
         n = math.ceil(self.cpus("recover"))
-        if self.bind_cpus and "recover" in self.stages and self.detect_workers > n:
+        if self.binds() and "recover" in self.stages and self.detect_workers > n:
             raise ConfigError(
                 f"{self.detect_workers} detection processes in recover, but recover declares {n} CPU(s) "
                 "and each task is kept to the CPUs it declares; use "
@@ -127,6 +131,15 @@ class BatchConfig:
 
     def cpus(self, step: str) -> float:
         return float(self.stage_cpus.get(step, 1.0))
+
+    def binds(self, machine_cpus: int | None = None) -> bool:
+        """Whether tasks are kept to their declared CPUs: ``bind_cpus``, unless the embedded cluster
+        has fewer CPUs (``workers``) than this machine (``machine_cpus``, default: the CPUs this
+        process may run on), so that its tasks cannot fill it. A joined cluster (``address``) binds:
+        its CPUs are its nodes'."""
+        if not self.bind_cpus or self.address is not None or self.workers is None:
+            return self.bind_cpus
+        return self.workers >= (machine_cpus or _machine_cpus())
 
 
 @dataclass
@@ -192,6 +205,11 @@ def init_ray(config: BatchConfig) -> bool:
     return True
 
 
+def _machine_cpus() -> int:
+    """CPUs this process may run on (its affinity where the OS has one)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
     """Fail fast when ``host:port`` has nothing listening (Ray would retry for minutes)."""
     if address == "auto" or address.startswith("ray://"):
@@ -221,7 +239,7 @@ def _submit(spec: SessionSpec, out_root: Path, config: BatchConfig, key: str) ->
         cpus = config.cpus(group[0])
         prev = task_fn.options(num_cpus=cpus, max_retries=config.max_retries, name=name).remote(
             spec.to_dict(), str(out_root), task_cfg, list(group), prev, steps[-1], key,
-            cpus if config.bind_cpus else None,
+            cpus if config.binds() else None,
         )
     return prev
 

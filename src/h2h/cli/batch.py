@@ -56,7 +56,8 @@ def register(app: typer.Typer) -> None:
         ),
         bind_cpus: bool = typer.Option(
             True, "--bind-cpus/--no-bind-cpus",
-            help="keep each task to the CPUs it declares (its process bound to that many free CPUs)",
+            help="keep each task to the CPUs it declares (its process bound to that many free CPUs) "
+            "where the batch can fill the machine (not with --workers below its CPUs)",
         ),
         as_json: bool = typer.Option(False, "--json", help="print the report summary as JSON"),
     ) -> None:
