@@ -20,6 +20,7 @@ from h2h.retarget.calibration import Calibration, estimate_calibration
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.model import RobotModel
 from h2h.retarget.stages.hand import (
+    FINGERS,
     HandTargets,
     aperture_error,
     finger_scales,
@@ -34,7 +35,7 @@ from h2h.synthetic.manipulation import synthetic_manipulation_clip
 from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 from retarget_helpers import primeu_model
 
-LITTLE, INDEX, THUMB = 4, 1, 0
+LITTLE, INDEX, THUMB = (FINGERS.index(f) for f in ("pinky", "index", "thumb"))
 
 
 @pytest.fixture(scope="module")

@@ -16,10 +16,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from h2h.artifacts import HAND_KEYPOINTS
 from h2h.embodiment.registry import load_robot
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.model import RobotModel
 from h2h.retarget.stages.hand import (
+    FINGERS,
     PINCH_NEAR_M,
     REACH_TOLERANCE_M,
     HandTargets,
@@ -31,7 +33,8 @@ from h2h.retarget.stages.hand import (
 from h2h.retarget.workspace import fingertip_reach_mm
 from retarget_helpers import primeu_model
 
-THUMB, INDEX, LITTLE = 0, 1, 4
+THUMB, INDEX, LITTLE = (FINGERS.index(f) for f in ("thumb", "index", "pinky"))
+THUMB_TIP, LITTLE_TIP = HAND_KEYPOINTS.index("thumb_tip"), HAND_KEYPOINTS.index("pinky_tip")
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +90,7 @@ def test_a_pinch_keeps_the_similarity(hand):
     """A short little finger with the thumb tip next to its tip: the thumb-finger vector of a pinch is kept
     (DexPilot), even where the finger cannot reach it (the status then says so)."""
     kp = _short_little(hand, _posed(hand, {LITTLE: NEAR_EXTENDED}), 0.6)
-    kp[:, 4] = kp[:, 20] + np.array([0.0, 0.0, 0.5 * PINCH_NEAR_M])  # the thumb tip next to it
+    kp[:, THUMB_TIP] = kp[:, LITTLE_TIP] + np.array([0.0, 0.0, 0.5 * PINCH_NEAR_M])  # thumb tip next to it
     plain = hand_targets(kp, hand, 1.0, frame="given", reach=False)
     assert pinch_freedom(plain.tip, plain.valid, 1.0)[0, LITTLE] == 0.0
     moved = hand_targets(kp, hand, 1.0, frame="given", reach=True)
@@ -121,7 +124,7 @@ def test_the_robots_own_proportions_give_the_similarity_bit_for_bit(hand):
 
 def test_missing_fingers_and_nan_keypoints_are_left_alone(hand):
     kp = _short_little(hand, _posed(hand, {LITTLE: NEAR_EXTENDED}, T=3), 0.6)
-    kp[1, 20] = np.nan  # frame 1: the little fingertip missing
+    kp[1, LITTLE_TIP] = np.nan  # frame 1: the little fingertip missing
     kp[2] = np.nan  # frame 2: no hand
     moved = hand_targets(kp, hand, 1.0, frame="given", reach=True)
     assert not moved.valid[1, LITTLE] and not moved.valid[2].any()

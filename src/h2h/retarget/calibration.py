@@ -42,7 +42,7 @@ from h2h.artifacts import KEYPOINT_NAMES, hand_slice
 from h2h.errors import RetargetError
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.model import SIDES, RobotModel
-from h2h.retarget.stages.arm import ELBOW, SHOULDER, WRIST
+from h2h.retarget.stages.arm import arm_bone_lengths_m
 from h2h.retarget.stages.hand import finger_scales, human_hand_length
 
 
@@ -139,16 +139,13 @@ def refine_arm_scale(
         c = model.body_chains[k]
         p = ChainStack([c], repeat=len(q)).fk(q[:, model.body_joints(k)]).pos  # (T, M, 3)
         sh, el, wr = idx[f"{s}_shoulder"], idx[f"{s}_elbow"], idx[f"{s}_wrist"]
+        v = valid if solved is None else valid & solved[:, k, None]
+        bones = arm_bone_lengths_m(p)  # (T, 2)
         human = robot = 0.0
-        for (a, b), (pa, pb) in (((sh, el), (SHOULDER, ELBOW)), ((el, wr), (ELBOW, WRIST))):
-            ok = valid[:, a] & valid[:, b]
-            if solved is not None:
-                ok = ok & solved[:, k]
-            if not ok.any():
-                human = float("nan")
-                break
-            human += float(np.median(np.linalg.norm(positions_m[ok, a] - positions_m[ok, b], axis=-1)))
-            robot += float(np.median(np.linalg.norm(p[ok, pa] - p[ok, pb], axis=-1)))
+        for i, (a, b) in enumerate(((sh, el), (el, wr))):
+            ok = v[:, a] & v[:, b]
+            human += _median_length(positions_m, v, a, b)  # NaN where never seen
+            robot += float(np.median(bones[ok, i])) if ok.any() else float("nan")
         r = robot / human if np.isfinite(human) and human > 0 else np.nan
         if np.isfinite(r) and 0.2 <= r <= 5:
             arm[k] = r

@@ -43,6 +43,7 @@ from h2h.retarget.chain import (
     read_urdf_joints,
 )
 from h2h.retarget.convention import torso_frame
+from h2h.retarget.stages.arm import arm_bone_lengths_m
 from h2h.retarget.stages.hand import ROBOT_FINGERS, HandModel
 
 SIDES = ("left", "right")
@@ -272,9 +273,7 @@ class RobotModel:
         stack = ChainStack(chains)
         rest = stack.fk(np.zeros((4, stack.n)))
         shoulder = rest.pos[:2, 3]  # (2, 3) in torso frame
-        arm_len = np.linalg.norm(rest.pos[:2, 2] - shoulder, axis=-1) + np.linalg.norm(
-            rest.pos[:2, 1] - rest.pos[:2, 2], axis=-1
-        )
+        arm_len = arm_bone_lengths_m(rest.pos[:2]).sum(axis=-1)  # (2,)
         # torso keypoint frame of the robot: shoulders + waist centre as "mid-hip" (torso coordinates)
         T_pelvis_torso = np.eye(4)
         T_pelvis_torso[:3, :3], T_pelvis_torso[:3, 3] = rest.rot[3, 0], rest.pos[3, 0]
@@ -321,7 +320,7 @@ class RobotModel:
             lo, hi = np.clip(c.lower, -np.pi, np.pi), np.clip(c.upper, -np.pi, np.pi)  # continuous: +-inf
             q = np.vstack([np.zeros(c.n), rng.uniform(lo, hi, (64, c.n))])
             p = ChainStack([c], repeat=len(q)).fk(q).pos  # (65, M, 3): hand, wrist, elbow, shoulder
-            bones = np.linalg.norm(p[:, [2, 1]] - p[:, [3, 2]], axis=-1)  # (65, 2)
+            bones = arm_bone_lengths_m(p)  # (65, 2)
             if np.abs(bones - bones[0]).max() > 1e-6:
                 return False
         return True

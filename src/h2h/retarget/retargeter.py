@@ -1714,8 +1714,7 @@ def _place_hands(
     tips = fingertip_targets(model, tg, q, stacks)
     seen = tips.valid.all(-1)  # (T, 2) every finger seen, arm and palm too
     want = np.stack([h.tip for h in tg.hands], axis=1)  # (T, 2, 5, 3) hand root frames
-    miss = np.linalg.norm(np.where(tips.valid[..., None], tips.tip_hand - want, 0.0), axis=-1)
-    cand = (miss > PLACE_MARGIN * config.fingertip_degraded_mm * 1e-3).any(-1) & seen
+    cand = _may_be_out_of_reach(model, tg, tips, config) & seen
     for j, hm in enumerate(model.hands):  # ... and some finger cannot reach its target at all
         r = np.flatnonzero(cand[:, j])
         if r.size:
@@ -2038,7 +2037,7 @@ def _sequence_hands(
     if not may.any():
         return q
     tips = fingertip_targets(model, tg, q, stacks)
-    want, _ = fingertip_targets_torso(model, tg)
+    want = tips.target  # (T, 2, 5, 3) torso frame, 0 where undefined (weight 0 there)
     pad = max(int(round(sw.pad_s * fps)), 3)
     wrist_m, palm_rad = config.wrist_degraded_mm * 1e-3, np.radians(config.orientation_degraded_deg)
     out, touched, every = q.copy(), False, np.arange(T)

@@ -27,6 +27,12 @@ from h2h.retarget.task import PointTask
 HAND, WRIST, ELBOW, SHOULDER = 0, 1, 2, 3
 
 
+def arm_bone_lengths_m(pos: np.ndarray) -> np.ndarray:
+    """``(..., 2)`` shoulder->elbow and elbow->wrist distances [m] of an arm chain's points
+    ``pos (..., M, 3)`` (its FK points: hand, wrist, elbow, shoulder)."""
+    return np.linalg.norm(pos[..., [ELBOW, WRIST], :] - pos[..., [SHOULDER, ELBOW], :], axis=-1)
+
+
 #: Length [m] of the hand-frame axis points of :func:`hand_axes_chain`.
 HAND_AXIS_M = 0.1
 _HAND_AXES: dict[int, tuple[Chain, Chain]] = {}
