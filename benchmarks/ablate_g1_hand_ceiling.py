@@ -53,6 +53,7 @@ import numpy as np
 from h2h.embodiment import load_robot
 from h2h.kinematics.lie import so3_exp
 from h2h.retarget.chain import ChainStack
+from h2h.retarget.finger_paths import most_frames_path
 from h2h.retarget.hand_only import load_hand_keypoints
 from h2h.retarget.lm import solve_lm
 from h2h.retarget.model import RobotModel
@@ -311,6 +312,75 @@ def fixed_fingers(hc: HandCeiling, qf: np.ndarray, rigid0: list[np.ndarray]) -> 
     return out
 
 
+#: Cells per one-variable finger of :func:`rate_upper_bound`.
+UPPER_CELLS: int = 32
+
+
+def cell_feasible(
+    hc: HandCeiling, best: np.ndarray, var: int, edges: np.ndarray, rows: np.ndarray
+) -> np.ndarray:
+    """``(N, K)`` whether the hand problem ``hc`` (module docstring: every fingertip within its
+    threshold, the hand within the wrist and palm tolerances, the other fingers free) has a
+    solution with finger variable ``var`` in cell ``k`` (``edges (K + 1,)``), on the problems
+    ``rows`` (the others False): LM from ``best (N, n)`` (the per-frame ceiling's solution) with
+    that variable clipped into the cell, checked exactly (:meth:`HandCeiling.within`)."""
+    out = np.zeros((hc.N, len(edges) - 1), bool)
+    if rows.size == 0:
+        return out
+    sub = HandCeiling(hc.hm, np.where(hc.ok[rows, :, None], hc.want[rows], np.nan), None, *hc.bounds)
+    for k in range(len(edges) - 1):
+        lo, hi = np.repeat(sub.lo[None], sub.N, 0), np.repeat(sub.hi[None], sub.N, 0)
+        lo[:, var], hi[:, var] = edges[k], edges[k + 1]
+        x0 = np.clip(best[rows], lo, hi)
+        out[rows, k] = sub.within(sub.solve(x0, lo, hi))
+    return out
+
+
+def rate_upper_bound(
+    model,
+    data: list[dict],
+    fps: float,
+    hcs: list,
+    bests: list,
+    frame_ok: np.ndarray,  # noqa: ANN001
+) -> dict:
+    """An UPPER bound on the frames any retargeter can make ok under the finger VELOCITY bounds,
+    from each one-variable finger alone (the frames all fingers meet cannot exceed the fewest any
+    one meets): per side and finger, the most frames of a velocity-bounded trajectory of its
+    variable on which the frame's hand problem stays feasible with the variable there (the other
+    fingers and the hand pose free per frame: :func:`cell_feasible`) and the per-frame ceiling of
+    both sides ``frame_ok (N,)`` holds. Exact on a relaxed grid
+    (:func:`h2h.retarget.finger_paths.most_frames_path`): the variable's range in
+    :data:`UPPER_CELLS` cells, a cell counts where some value in it is feasible, and a step may
+    cross one cell more than the bound allows (``floor(V / h) + 1``), so every continuous trajectory
+    maps to a cell path that counts at least its frames. As exact as the per-frame solves (local
+    LM: a cell it calls infeasible might not be, as for the per-frame ceiling)."""
+    T = data[0]["targets"].wrist.shape[0]
+    fingers = {}
+    for j, side in enumerate(("left", "right")):
+        hm, hc, best = model.hands[j], hcs[j], bests[j]
+        for f, chain in enumerate(hm.chains):
+            if chain.n != 1:
+                continue  # a multi-variable finger (the thumb) needs a joint grid; the min needs no more
+            var = int(hm.finger_var[f, 0])
+            col = model.hand_index[j].reshape(5, -1)[f, 0]
+            edges = np.linspace(hm.lower[var], hm.upper[var], UPPER_CELLS + 1)
+            v_cells = int(np.floor(model.velocity_limit[col] / fps / (edges[1] - edges[0]))) + 1
+            t0 = time.process_time()
+            met = cell_feasible(hc, best, var, edges, np.flatnonzero(frame_ok)) & frame_ok[:, None]
+            count = sum(most_frames_path(m, None, v_cells).count for m in np.split(met, len(data)))
+            fingers[f"{side}_{hm.joint_names[var]}"] = {
+                "frames": round(count / len(frame_ok), 4),
+                "cpu_s": round(time.process_time() - t0, 1),
+            }
+    return {
+        "per_finger": fingers,
+        "upper_bound": min(v["frames"] for v in fingers.values()),
+        "cells": UPPER_CELLS,
+        "frames_per_clip": T,
+    }
+
+
 def clip_data(model, clips: int, frames: int, fps: float, kp: np.ndarray) -> list[dict]:  # noqa: ANN001
     """Per clip of bench_labels' real_hands set: its labels (the current retargeter), targets and
     the human's scaled thumb-index distance per hand ``(T, 2)`` (bench_labels' aperture)."""
@@ -346,6 +416,7 @@ def ceiling(model, data: list[dict], fps: float, aperture: bool, rate: bool, see
     rng = np.random.default_rng(seed)
     res: dict = {"per_side": {}}
     within = {}
+    hcs, bests = [], []
     for j, side in enumerate(("left", "right")):
         hm = model.hands[j]
         tip = np.concatenate(
@@ -359,6 +430,8 @@ def ceiling(model, data: list[dict], fps: float, aperture: bool, rate: bool, see
         ql = np.concatenate([hm.flat(model.hand_q(d["labels"].q, j)) for d in data])
         t0 = time.process_time()
         best, k, win = best_of(hc, starts(hc, ql, rng))
+        hcs.append(hc)
+        bests.append(best)
         w = win.any(0)
         e = hc.errors(best)
         side_out = {
@@ -391,6 +464,10 @@ def ceiling(model, data: list[dict], fps: float, aperture: bool, rate: bool, see
     res["labels_ok_where_ceiling_not"] = int(
         (lab_ok & ~(within[("left", "none")] & within[("right", "none")])).sum()
     )
+    if rate and not aperture:  # the documented velocity bound: how far above the lower bound?
+        res["velocity_upper_bound"] = rate_upper_bound(
+            model, data, fps, hcs, bests, within[("left", "none")] & within[("right", "none")]
+        )
     per_clip = np.split(within[("left", "none")] & within[("right", "none")], len(data))
     res["both_sides_no_rate_bounds_per_clip"] = [_frac(c) for c in per_clip]
     return res

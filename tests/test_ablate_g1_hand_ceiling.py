@@ -65,3 +65,19 @@ def test_within_thresholds_and_not_beyond_them(mod, hand):
     within = win.any(0)
     assert within[:4].all(), within
     assert not within[4:].any(), within
+
+
+def test_the_cell_of_a_robot_made_finger_posture_is_feasible(mod, hand):
+    """The velocity upper bound's cells (``cell_feasible``): the cell holding the posture that made
+    the targets is feasible; a one-variable finger's cells far from it are not (its tip moves)."""
+    th = mod.thresholds_si()
+    tip, q = _robot_made(hand, 4, th, seed=5)
+    hc = mod.HandCeiling(hand, tip, None, th["tip_m"], th["wrist_m"], th["palm_rad"], th["tip_m"])
+    best, _, _ = mod.best_of(hc, mod.starts(hc, q, np.random.default_rng(0)))
+    f = next(i for i, c in enumerate(hand.chains) if c.n == 1)
+    var = int(hand.finger_var[f, 0])
+    edges = np.linspace(hand.lower[var], hand.upper[var], 17)
+    met = mod.cell_feasible(hc, best, var, edges, np.arange(4))
+    own = np.clip(np.searchsorted(edges, q[:, var]) - 1, 0, 15)
+    assert met[np.arange(4), own].all()
+    assert not met.all()  # some cells cannot meet the targets

@@ -44,6 +44,7 @@ from h2h.retarget import fast
 from h2h.retarget.calibration import Calibration, estimate_calibration, refine_arm_scale
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.contact import TIP_KEYPOINTS, apply_contacts
+from h2h.retarget.finger_paths import best_path, joint_grid
 from h2h.retarget.guard import GuardState, guard_clip, guard_step
 from h2h.retarget.hand_only import retarget_hand_only
 from h2h.retarget.model import SIDES, RobotModel
@@ -92,10 +93,12 @@ from h2h.retarget.task import PointTask
 from h2h.retarget.workspace import (
     PLACE_MARGIN,
     HandOnArmTask,
+    HandPlacement,
     beyond_reach,
     fingertip_reach_mm,
     place_hand,
     place_hand_pose,
+    thumb_gaps,
 )
 
 
@@ -1679,7 +1682,9 @@ def _sequence_passes(
     reach = _ReachTests(model, tg, tips, config)  # both placement passes ask about the same targets
     if sw.hands:
         q = _sequence_hands(model, tg, q, q_frame, fps, config, extra, stacks, reach)
-    if sw.hand_poses:
+    if sw.finger_frames:  # the hand poses are placed inside, for both candidates
+        q = _finger_frames(model, tg, q, fps, config, extra, stacks, reach)
+    elif sw.hand_poses:
         q = _place_hand_poses(model, tg, q, fps, config, extra, stacks, reach)
     return q
 
@@ -2068,6 +2073,295 @@ def _sequence_fingers(
     return _reproject(model, out, fps, extra) if touched else q
 
 
+#: :func:`_finger_frames` aims each fingertip this fraction inside its threshold (the projection
+#: and the guard after it may still move the finger a little).
+FRAMES_INSIDE: float = 0.95
+#: :func:`_finger_frames`' coordinate passes over a finger's variables (one for a 1-variable finger).
+FRAMES_SWEEPS: int = 2
+#: :func:`_side_finger_paths`' rounds (candidate hand frames placed again for the new fingers).
+FRAMES_ROUNDS: int = 3
+#: :func:`_finger_path`: what a frame met by the finger alone counts, the others not (they do: 1 more).
+FRAMES_ALONE: float = 0.25
+
+
+def _finger_tips_on_grid(
+    chain,
+    q_f: np.ndarray,
+    i: int,
+    values: np.ndarray,
+    tip_point: int,  # noqa: ANN001 - a Chain
+) -> np.ndarray:
+    """``(T, K, 3)`` (or ``(1, K, 3)`` for a 1-variable finger) the tip of ``chain`` in its hand
+    frame with variable ``i`` at each grid value ``values (K,)`` and the others at ``q_f (T, n)``."""
+    n, K = q_f.shape[1], len(values)
+    Q = np.repeat((q_f[:1] if n == 1 else q_f)[:, None], K, axis=1)  # (T' , K, n)
+    Q[:, :, i] = values
+    pos = ChainStack([chain], repeat=Q.shape[0] * K).fk(Q.reshape(-1, n)).pos[:, tip_point]
+    return pos.reshape(Q.shape[0], K, 3)
+
+
+def _finger_path(
+    chain,
+    q_f: np.ndarray,
+    wants: np.ndarray,
+    others: np.ndarray,
+    ok: np.ndarray,
+    bounds: tuple,  # noqa: ANN001
+    tip_point: int,
+    thr_m: float,
+    partners: np.ndarray,
+    gaps: np.ndarray,
+) -> np.ndarray:
+    """Finger ``chain``'s trajectory ``q_f (T, n)`` replaced, variable by variable
+    (:data:`FRAMES_SWEEPS` coordinate passes), by the rate-bounded path
+    (:func:`h2h.retarget.finger_paths.best_path`; ``bounds``: per-step ``V``, ``A``, ``lower``,
+    ``upper`` of its variables) whose tip meets, within :data:`FRAMES_INSIDE` of ``thr_m``, one of
+    the candidate hand frames' targets ``wants (C, T, 3)`` on the most frames where the other
+    fingers meet theirs in that frame too (``others (C, T)`` bool; a frame where they do not still
+    counts :data:`FRAMES_ALONE`), ``ok (T,)`` where the finger has a target, and keeps the grasp:
+    its tip's distance from each of the ``partners (T, P, 3)`` (the thumb's from every finger, a
+    finger's from the thumb) within ``thr_m`` of the human's ``gaps (T, P)`` (NaN: not kept, as
+    ``bench_labels``' aperture error); ties: nearest the trajectory as it was."""
+    V, A, lo, hi = bounds
+    out = q_f.copy()
+    value = others + FRAMES_ALONE  # (C, T)
+    for _ in range(FRAMES_SWEEPS if q_f.shape[1] > 1 else 1):
+        for i in range(q_f.shape[1]):
+            values, v, a = joint_grid(lo[i], hi[i], V[i], A[i])
+            tip = _finger_tips_on_grid(chain, out, i, values, tip_point)  # (T or 1, K, 3)
+            gain = np.zeros((len(q_f), len(values)))
+            for w, val in zip(wants, value, strict=True):
+                with np.errstate(invalid="ignore"):  # NaN: no such target (False)
+                    met = np.linalg.norm(tip - w[:, None], axis=-1) <= FRAMES_INSIDE * thr_m
+                gain = np.maximum(gain, met * val[:, None])
+            with np.errstate(invalid="ignore"):  # NaN: not kept (False)
+                gap_err = np.abs(np.linalg.norm(tip[:, :, None] - partners[:, None], axis=-1) - gaps[:, None])
+            gain[~ok[:, None] | (gap_err > thr_m).any(-1)] = 0.0
+            cost = (values[None] - out[:, i : i + 1]) ** 2
+            path = values[best_path(gain, cost, v, a)]
+            h = values[1] - values[0] if len(values) > 1 else 0.0
+            near = np.abs(path - out[:, i]) <= h  # the trajectory's own cell: it stays (no grid jitter)
+            out[:, i] = np.where(near, out[:, i], path)
+    return out
+
+
+def _grasp_partners(tips: np.ndarray, human_gap: np.ndarray, f: int) -> tuple[np.ndarray, np.ndarray]:
+    """The fingertips ``(T, P, 3)`` whose distance from finger ``f``'s tip keeps the grasp, and the
+    human's distances ``(T, P)`` (NaN: not kept): the other fingers for the thumb (``f`` 0), the
+    thumb for a finger; ``tips (T, 5, 3)``, ``human_gap (T, 4)`` thumb -> finger."""
+    if f == 0:
+        return tips[:, 1:], human_gap
+    return tips[:, :1], human_gap[:, f - 1 : f]
+
+
+def _carried(hm: HandModel, tip: np.ndarray, rotvec: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    """``(T, 5, 3)`` targets ``tip`` (the hand's target root frame) in the frame of the hand moved
+    by ``x -> w + R(rotvec) (x - w) + shift`` (:class:`h2h.retarget.workspace.HandPose`): the
+    inverse move, ``w + R^T (x - w - shift)``."""
+    return hm.wrist_pos + np.einsum("tba,tfb->tfa", so3_exp(rotvec), tip - hm.wrist_pos - shift[:, None])
+
+
+def _hand_tips(hm: HandModel, qh: np.ndarray) -> np.ndarray:
+    """``(T, 5, 3)`` hand ``hm``'s fingertips (its root frame) at ``qh (T, 5, nv)``."""
+    T = len(qh)
+    return (
+        ChainStack(list(hm.chains), repeat=T)
+        .point_positions(qh.reshape(T * 5, -1), hm.tip_point)
+        .reshape(T, 5, 3)
+    )
+
+
+def _side_finger_paths(
+    model: RobotModel,
+    tg: BodyTargets,
+    q: np.ndarray,
+    j: int,
+    fps: float,
+    config: RetargetConfig,
+    want_arm: np.ndarray,
+    valid: np.ndarray,
+) -> np.ndarray:
+    """``q (T, J)`` with hand ``j``'s fingers on :func:`_finger_path`'s paths, in
+    :data:`FRAMES_ROUNDS` rounds of per-finger coordinate ascent on the frames where every fingertip
+    meets its target in one of three candidate hand frames: the arm as it is (``want_arm (T, 5, 3)``,
+    hand frame), the hand pose placed for the fingers as they are
+    (:func:`h2h.retarget.workspace.place_hand_pose`) and the hand pose placed with the fingers free
+    near them (:func:`_placed_targets`). ``valid (T, 5)``: a fingertip target."""
+    hm, h, sw = model.hands[j], tg.hands[j], config.sequence
+    thr_m = config.fingertip_degraded_mm * 1e-3
+    bounds_si = _status_bounds_si(config)
+    target = np.where(valid[..., None], h.tip, np.nan)  # (T, 5, 3) target root frame
+    gap, on = thumb_gaps(h.aperture_tip, valid)  # (T, 4) the human's thumb-finger distances, scaled
+    human_gap = np.where(on, gap, np.nan)
+    out = q.copy()
+    for _ in range(FRAMES_ROUNDS):
+        qh = model.hand_q(out, j)
+        tips = _hand_tips(hm, qh)
+        pose = place_hand_pose(hm.wrist_pos, tips, target, *bounds_si)
+        wants = np.stack(
+            [
+                want_arm,
+                _carried(hm, h.tip, pose.rotvec, pose.wrist_shift_m),
+                _placed_targets(hm, h, valid.all(1), config, qh),
+            ]
+        )  # fmt: skip  (C, T, 5, 3)
+        met = (np.linalg.norm(tips[None] - wants, axis=-1) <= thr_m) | ~valid[None]  # (C, T, 5)
+        for f, chain in enumerate(hm.chains):
+            cols = _finger_columns(model, j, f)
+            if cols is None or not valid[:, f].any():
+                continue
+            others = np.delete(met, f, axis=2).all(-1)  # (C, T)
+            bounds = _window_bounds(model, cols, sw, fps)
+            tips = _hand_tips(hm, model.hand_q(out, j))
+            partners, gaps = _grasp_partners(tips, human_gap, f)
+            out[:, cols] = _finger_path(
+                chain,
+                out[:, cols],
+                wants[:, :, f],
+                others,
+                valid[:, f],
+                bounds,
+                hm.tip_point,
+                thr_m,
+                partners,
+                gaps,
+            )
+            tip_f = ChainStack([chain], repeat=len(out)).fk(out[:, cols]).pos[:, hm.tip_point]
+            met[:, :, f] = (np.linalg.norm(tip_f[None] - wants[:, :, f], axis=-1) <= thr_m) | ~valid[
+                None, :, f
+            ]
+    return out
+
+
+def _placed_targets(
+    hm: HandModel, h: HandTargets, frames: np.ndarray, config: RetargetConfig, q_hand: np.ndarray
+) -> np.ndarray:
+    """``(T, 5, 3)`` hand ``hm``'s fingertip targets (its target root frame) at ``frames (T,)``
+    carried into the hand frame that :func:`h2h.retarget.workspace.place_hand` moves the hand to
+    (within the wrist and palm tolerances, every fingertip within its threshold, the grasp kept),
+    started from and kept near the fingers ``q_hand (T, 5, nv)`` with the hand unmoved (so that
+    neighbouring frames are placed alike): where the fingers meet these, a hand moved there meets
+    the targets; NaN elsewhere."""
+    out = np.full(h.tip.shape, np.nan)
+    r = np.flatnonzero(frames)
+    if r.size == 0:
+        return out
+    want = np.where(h.valid[r, :, None], h.tip[r], np.nan)
+    zero = np.zeros((r.size, 3))
+    start = HandPlacement(np.ones(r.size, bool), q_hand[r], zero, zero, np.zeros((r.size, 5)))
+    pl = place_hand(
+        hm,
+        want,
+        *_status_bounds_si(config),
+        aperture_tip=h.aperture_tip[r],
+        start=start,
+        lam=PLACE_SMOOTH_LAM,
+    )
+    R = so3_exp(pl.rotvec)  # x -> w + R (x - w) + shift, inverted: w + R^T (x - w - shift)
+    x = want - hm.wrist_pos - pl.wrist_shift_m[:, None]
+    out[r] = hm.wrist_pos + np.einsum("rba,rfb->rfa", R, x)
+    return out
+
+
+def _finger_frames(
+    model: RobotModel,
+    tg: BodyTargets,
+    q: np.ndarray,
+    fps: float,
+    config: RetargetConfig,
+    extra: dict,
+    stacks: _Stacks,
+    reach: _ReachTests,
+) -> np.ndarray:
+    """Finger trajectories that choose which frames to give up (``config.sequence.finger_frames``),
+    then the hand poses placed for them (:func:`_place_hand_poses`, when ``sequence.hand_poses``).
+    Per hand with a fingertip that misses its target somewhere (the hand-frame target carried by the
+    arm as it is, as :func:`_sequence_fingers`), each finger's rate-bounded joint trajectory
+    (velocity and acceleration bounds times ``sequence.margin``, exactly) that meets its target on
+    the most frames where the other fingers meet theirs too (:func:`_side_finger_paths`), where the
+    least-squares trajectories of the stages before let a finger closing faster than its bounds
+    drag the neighbouring frames off too. The new fingers are kept only where, after the
+    rate-feasible projection and the hand-pose placement (also on the frames whose fingers
+    changed: :class:`_OrChanged`), the clip has fewer frames off than with the old fingers placed
+    (:func:`_frames_off`, on the guard's output as the labels) and the grasp aperture is kept on
+    both sides (:func:`_aperture_kept`). Offline only, as the other placement passes."""
+    sw = config.sequence
+    T = len(q)
+
+    def finish(q_in: np.ndarray, ex: dict) -> np.ndarray:
+        return _place_hand_poses(model, tg, q_in, fps, config, ex, stacks, reach) if sw.hand_poses else q_in
+
+    base_extra = dict(extra)
+    base = finish(q, base_extra)
+    thr_m = config.fingertip_degraded_mm * 1e-3
+    want_torso, want_valid = fingertip_targets_torso(model, tg)  # (T, 2, 5, 3), (T, 2, 5)
+    cand, moved = q.copy(), False
+    for j, hm in enumerate(model.hands):
+        arm = ChainStack([model.body_chains[j]], repeat=T).fk(q[:, model.body_joints(j)])
+        want = np.einsum("tba,tfb->tfa", arm.rot[:, HAND], want_torso[:, j] - arm.pos[:, HAND, None])
+        valid = tg.hands[j].valid & tg.torso_valid[:, None] & want_valid[:, j]  # (T, 5)
+        miss = np.zeros((T, 5))
+        for f, chain in enumerate(hm.chains):
+            cols = _finger_columns(model, j, f)
+            if cols is not None:
+                err = _tip_miss_chain(chain, q[:, cols], hm.tip_point, want[:, f])
+                miss[:, f] = np.where(valid[:, f], err, 0.0)
+        if not (miss > thr_m).any():
+            continue
+        cand = _side_finger_paths(model, tg, cand, j, fps, config, want, valid)
+        moved |= not np.array_equal(cand[:, model.hand_joints(j)], q[:, model.hand_joints(j)])
+    if not moved:
+        return _adopt(extra, base_extra, base)
+    cand_extra = dict(extra)
+    cand = _reproject(model, cand, fps, cand_extra)
+    changed = np.stack([(np.abs(cand - q)[:, model.hand_joints(j)] > 1e-3).any(1) for j in range(2)], 1)
+    if sw.hand_poses:  # the hand placed for the new fingers where they changed, too
+        cand = _place_hand_poses(model, tg, cand, fps, config, cand_extra, stacks, _OrChanged(reach, changed))
+    old_tips, new_tips = (fingertip_targets(model, tg, x, stacks) for x in (base, cand))
+    old_off = _frames_off(model, tg, base, fps, config, old_tips)
+    fewer = _frames_off(model, tg, cand, fps, config, new_tips) < old_off
+    grasp = all(_grasp_kept(old_tips.tip_hand[:, j], new_tips.tip_hand[:, j], tg, j) for j in range(2))
+    if fewer and grasp:
+        return _adopt(extra, cand_extra, cand)
+    return _adopt(extra, base_extra, base)
+
+
+def _grasp_kept(tip_old: np.ndarray, tip_new: np.ndarray, tg: BodyTargets, j: int) -> bool:
+    """:func:`_finger_frames`' grasp test of hand ``j``'s fingertips ``tip_new (T, 5, 3)`` against
+    ``tip_old``: the pinch aperture (thumb-index, the labels' aperture measure) neither in median
+    nor in 95th percentile worse, and the 95th percentile of every thumb-finger distance's error
+    not worse (:func:`_aperture_kept`)."""
+    ok, every = tg.arm_valid[:, j] & tg.torso_valid, np.arange(len(tip_old))
+    pinch = np.arange(5) == ROBOT_FINGERS.index("index")
+    return _aperture_kept(tip_old, tip_new, tg.hands[j], every, ok, pinch) and _aperture_kept(
+        tip_old, tip_new, tg.hands[j], every, ok, median=False
+    )
+
+
+class _OrChanged:
+    """:class:`_ReachTests` ``reach`` widened to the frames and sides ``changed (T, 2)``: the
+    frames where :func:`_finger_frames` changed the fingers are placed for too (the new fingers
+    may meet their targets only with the hand moved)."""
+
+    def __init__(self, reach: _ReachTests, changed: np.ndarray) -> None:
+        self.reach, self.changed = reach, changed
+        self.may = reach.may | changed
+
+    def out_of_reach(self, j: int, frames: np.ndarray) -> np.ndarray:
+        return self.reach.out_of_reach(j, frames) | (frames & self.changed[:, j])
+
+
+def _adopt(extra: dict, chosen: dict, q: np.ndarray) -> np.ndarray:
+    """``extra`` updated in place from the diagnostics ``chosen`` of the trajectory ``q`` taken."""
+    extra.update(chosen)
+    return q
+
+
+def _tip_miss_chain(chain, q_f: np.ndarray, tip_point: int, want: np.ndarray) -> np.ndarray:  # noqa: ANN001
+    """``(T,)`` distance [m] of ``chain``'s tip at ``q_f (T, n)`` from ``want (T, 3)`` (hand frame)."""
+    return np.linalg.norm(ChainStack([chain], repeat=len(q_f)).fk(q_f).pos[:, tip_point] - want, axis=-1)
+
+
 def _hand_hold(model: RobotModel, tg: BodyTargets, t: np.ndarray, j: int) -> np.ndarray:
     """``(L, na + dof)`` the variables of arm ``j`` and its hand that hold on frames ``t``
     (:func:`_sequence_hands`): all without an arm or torso target, the wrist joints without a
@@ -2287,17 +2581,22 @@ def _out_of_reach(hm: HandModel, h: HandTargets, frames: np.ndarray, config: Ret
 
 
 def _aperture_kept(
-    tip_old: np.ndarray, tip_new: np.ndarray, h: HandTargets, t: np.ndarray, ok: np.ndarray
-) -> bool:
+    tip_old: np.ndarray, tip_new: np.ndarray, h: HandTargets, t: np.ndarray, ok: np.ndarray,
+    fingers: np.ndarray | None = None, median: bool = True,
+) -> bool:  # fmt: skip
     """Whether the fingertips ``tip_new (L, 5, 3)`` keep the grasp aperture (every thumb-finger
-    distance against :attr:`HandTargets.aperture_tip`) no worse than ``tip_old`` over the frames
-    ``t`` with targets (``ok (L,)``): neither the median nor the 95th percentile grows."""
+    distance against :attr:`HandTargets.aperture_tip`; ``fingers (5,)`` bool: only those fingers'
+    distances) no worse than ``tip_old`` over the frames ``t`` with targets (``ok (L,)``): neither
+    the median (unless ``median`` is False) nor the 95th percentile grows."""
     pair = h.valid[t][:, 1:] & h.valid[t][:, :1] & ok[:, None]
     pair = np.concatenate([np.zeros((len(t), 1), bool), pair], axis=1)  # (L, 5), the thumb unpaired
+    if fingers is not None:
+        pair &= fingers[None]
     if not pair.any():
         return True
     old, new = (aperture_error(x, h.aperture_tip[t], pair)[pair] for x in (tip_old, tip_new))
-    return bool(np.median(new) <= np.median(old) and np.percentile(new, 95) <= np.percentile(old, 95))
+    p95 = np.percentile(new, 95) <= np.percentile(old, 95)
+    return bool(p95 and (not median or np.median(new) <= np.median(old)))
 
 
 def extrapolate_targets(prev: BodyTargets, last: BodyTargets, steps: int) -> BodyTargets:

@@ -82,6 +82,15 @@ class SequenceWeights:
             the arm giving way to it: :func:`h2h.retarget.retargeter._place_hand_poses`).
             Like ``hands``, offline (``retarget_skeleton``) only: ``Retargeter.step`` runs
             neither.
+        finger_frames: before the hand poses are placed, each finger's rate-bounded trajectory
+            that meets its target on the MOST frames where the other fingers meet theirs (a
+            dynamic programme over a joint grid, :mod:`h2h.retarget.finger_paths`;
+            :func:`h2h.retarget.retargeter._finger_frames`) instead of the least-squares one, kept
+            only where the clip ends with fewer frames off and the grasp kept. Offline only.
+            Off by default: on bench_labels' G1 real_hands (session 12) 7 of 10 clips end with
+            fewer frames off (1706 -> 1640 in all; ok 0.431 -> 0.462 and the labels' aperture
+            median / p95 4.50 / 15.31 -> 4.45 / 14.13 mm with no grasp test), but every clip's
+            pinch (thumb-index) p95 against the targets' grasp grows, so the grasp test keeps none.
     """
 
     enabled: bool = True
@@ -97,6 +106,7 @@ class SequenceWeights:
     hands: bool = True
     hand_iterations: int = 15
     hand_poses: bool = True
+    finger_frames: bool = False
 
 
 class WindowResult(NamedTuple):
