@@ -10,7 +10,7 @@ export PYOPENGL_PLATFORM ?= egl
 export HF_HUB_OFFLINE ?= 1
 export TRANSFORMERS_OFFLINE ?= 1
 
-.PHONY: demo test lint setup sysdeps bench clean
+.PHONY: demo test lint setup pose-models sysdeps bench clean
 
 # First run: a few minutes (pip downloads and installs ~2 GB: torch, MediaPipe, MuJoCo, ...).
 # pip's own progress is shown; each stage prints one line first, with the time spent so far.
@@ -26,7 +26,13 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 	@echo "==> setup done ($$(( $$(date +%s) - $(T0) )) s)"
 
-setup: $(STAMP)
+setup: $(STAMP) pose-models
+
+# MediaPipe's lite and heavy pose models (model_complexity 0 and 2; the wheel ships 1 only, and
+# MediaPipe would download them at run time): fetched once from the pinned npm package
+# @mediapipe/pose (Apache-2.0), sha256-checked, written atomically; a no-op once installed.
+pose-models: $(STAMP)
+	@$(BIN)/python scripts/fetch_pose_models.py
 
 # Headless Chromium renders the HTML report in a test; installed from Debian when we are root.
 sysdeps:
@@ -34,14 +40,14 @@ sysdeps:
 	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) || \
 	  echo "note: chromium not installed; the report-rendering test will be skipped"; }
 
-demo: $(STAMP)
+demo: $(STAMP) pose-models
 	@echo "==> h2h demo (SYNTHETIC session: render, convert, report)"
 	$(BIN)/h2h demo
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks scripts
 
-test: $(STAMP) sysdeps lint
+test: $(STAMP) pose-models sysdeps lint
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)

@@ -2,7 +2,12 @@
 
 Usage::
 
-    python benchmarks/bench_recovery.py --json [--skip-real] [--workers 2] [--frames N]
+    python benchmarks/bench_recovery.py --json [--skip-real] [--workers 2] [--frames N] [--model-complexity 1]
+
+``--model-complexity`` picks MediaPipe's pose landmark model for the pose2sim parts (b) and (c)
+(0 lite, 1 full: the default, 2 heavy; 0 and 2 need ``make pose-models``); the CPU ratio then
+compares with bare detectors at the same complexity, and also, beside it, with complexity 1's.
+The SYNTHETIC part (a) and the handpose3d-stereo part run no pose model.
 
 Measures
   (a) SYNTHETIC MPJPE [mm] for body and hand keypoints at 2 px noise with 4 and with 2 views
@@ -83,8 +88,9 @@ def bench_synthetic(noise_px: float = 2.0, fps: float = 30.0) -> dict:
     return {"noise_px": noise_px, "fps": fps, "per_motion": per_motion, "mean": mean}
 
 
-def bench_real(data: Path, workers: int, frames: int | None) -> dict:
+def bench_real(data: Path, workers: int, frames: int | None, model_complexity: int = 1) -> dict:
     from h2h.artifacts import make_session
+    from h2h.perception.config import PerceptionConfig
     from h2h.recovery.pipeline import recover_session
 
     root = data / "pose2sim-single"
@@ -98,7 +104,8 @@ def bench_real(data: Path, workers: int, frames: int | None) -> dict:
         session = make_session(videos, cpath, "pose2sim-single lunge and reach (real)", root=tmp)
         load0 = os.getloadavg()
         t0 = time.perf_counter()
-        result = recover_session(session, tmp / "skeleton.npz", workers=workers)
+        result = recover_session(session, tmp / "skeleton.npz", workers=workers,
+                                 perception=PerceptionConfig(pose_model_complexity=model_complexity))
         wall = time.perf_counter() - t0
         load1 = os.getloadavg()
     # Same 2D keypoints, today's per-keypoint path (triangulate + filter, no articulated model).
@@ -123,6 +130,7 @@ def bench_real(data: Path, workers: int, frames: int | None) -> dict:
         "exo_view_frames": n,
         "views": s["views"],
         "workers": workers,
+        "pose_model_complexity": model_complexity,
         "end_to_end_exo_view_fps": fps,
         # detection + first fit + second hand pass + refit (all that makes skeleton.npz; no evaluation)
         "end_to_end_exo_view_fps_detect_and_fit": tm.get("exo_view_frames_per_s_detect_and_fit"),
@@ -169,7 +177,7 @@ def _speed_ratio(ms: dict[str, float]) -> dict[str, float]:
             "note": "stage timers of single-threaded workers (per view) + the recovery in the main process"}
 
 
-def bench_cpu_ratio(data: Path, frames: int) -> dict:
+def bench_cpu_ratio(data: Path, frames: int, model_complexity: int = 1) -> dict:
     """CPU time per exo-view frame of the whole recovery over the bare detectors, in one process.
 
     On the first ``frames`` frames of each pose2sim-single view, all in this process (so
@@ -186,6 +194,10 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
     timing, so neither side pays the one-off import.
     ``decode_streamed``: the same frames decoded again, each dropped at once (what a detection worker
     does); reported beside ``decode``, which also pays for holding all frames in memory.
+    ``model_complexity``: the pose landmark model of both ``detect_view`` and the bare detectors
+    (the ratio compares like with like); when it is not 1, a second bare-detector backend at
+    complexity 1 runs interleaved on the same frames too (``bare_detectors_complexity_1``), so the
+    ratio over the default model's detectors is reported beside it.
     The recovery and the second pass are called one by one, not through
     ``pipeline.recover_at_output_rate``, so that each gets its own CPU time; at the default output
     rate (the views') that function runs the same two calls.
@@ -204,10 +216,14 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
 
     root = data / "pose2sim-single"
     calib = pose2sim_calibration(root)
-    pcfg = PerceptionConfig()
+    pcfg = PerceptionConfig(pose_model_complexity=model_complexity)
     bare_opts = dict(backend_options(pcfg), segmentation=False)
     make_backend(pcfg.backend, **bare_opts).close()  # warm-up: imports, model files
     cpu = {"decode": 0.0, "decode_streamed": 0.0, "bare_detectors": 0.0, "detect_view": 0.0, "recovery": 0.0}
+    ref_opts = dict(bare_opts, model_complexity=1) if model_complexity != 1 else None
+    if ref_opts is not None:
+        make_backend(pcfg.backend, **ref_opts).close()
+        cpu["bare_detectors_complexity_1"] = 0.0
     detect_wall: dict[str, float] = {}  # detect_view's own stage timers (wall s, this process)
     views = {}
     config = RecoveryConfig()
@@ -233,14 +249,21 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
         bare = make_backend(pcfg.backend, **bare_opts)
         cpu["bare_detectors"] += time.process_time() - t
         bare_s = [0.0]
+        t = time.process_time()
+        ref = make_backend(pcfg.backend, **ref_opts) if ref_opts is not None else None
+        ref_s = [time.process_time() - t if ref is not None else 0.0]
 
-        def interleaved(bare=bare, bare_s=bare_s, decoded=decoded):
+        def interleaved(bare=bare, bare_s=bare_s, decoded=decoded, ref=ref, ref_s=ref_s):
             """Each frame to the bare detectors, then to detect_view: both sides measured at the same
             moments (the machine's load changes from second to second), on the same frames."""
             for item in decoded:
                 t0 = time.process_time()
                 bare.detect(item[2], None)
                 bare_s[0] += time.process_time() - t0
+                if ref is not None:
+                    t0 = time.process_time()
+                    ref.detect(item[2], None)
+                    ref_s[0] += time.process_time() - t0
                 yield item
 
         t = time.process_time()
@@ -248,10 +271,14 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
         timings: dict[str, float] = {}
         views[name] = detect_view(interleaved(), name, (info.width, info.height), pcfg, timings=timings,
                                   hand_crops=crops[name])
-        cpu["detect_view"] += time.process_time() - t - bare_s[0]
+        cpu["detect_view"] += time.process_time() - t - bare_s[0] - ref_s[0]
         t = time.process_time()
         bare.close()
         cpu["bare_detectors"] += time.process_time() - t + bare_s[0]
+        if ref is not None:
+            t = time.process_time()
+            ref.close()
+            cpu["bare_detectors_complexity_1"] += time.process_time() - t + ref_s[0]
         for k in ("track", "pose", "hands", "mask"):
             detect_wall[k] = detect_wall.get(k, 0.0) + timings.get(k, 0.0)
     # recover_at_output_rate's two calls (pipeline.detect_and_recover's chain at the views' rate), one
@@ -269,8 +296,9 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
     cpu["hand_redetection"] = time.process_time() - t
     all_s = cpu["decode"] + cpu["detect_view"] + cpu["recovery"] + cpu["hand_redetection"]
     ms = {k: 1e3 * v / n_frames for k, v in cpu.items()}
-    return {
+    out = {
         "exo_view_frames": n_frames,
+        "pose_model_complexity": model_complexity,
         "cpu_ms_per_exo_view_frame": ms,
         # where detect_view's time goes (wall ms per frame of its stage timers; "track" is the
         # demonstrator acquisition, the person finder on the first frames, and the tracker)
@@ -290,6 +318,9 @@ def bench_cpu_ratio(data: Path, frames: int) -> dict:
         "loadavg_before_after": [load0, os.getloadavg()],
         "note": "process CPU time in one process, same decoded frames for every part",
     }
+    if ref_opts is not None:  # the same CPU over the default (complexity 1) model's bare detectors
+        out["ratio_all_over_bare_detectors_complexity_1"] = all_s / cpu["bare_detectors_complexity_1"]
+    return out
 
 
 def bench_hands_only(data: Path, scale_m_per_unit: float) -> dict:
@@ -365,6 +396,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="no end-to-end pose2sim run (recover_session + LOO); the CPU-ratio run still runs")
     ap.add_argument("--cpu-frames", type=int, default=100,
                     help="frames per view of the CPU-ratio run (0: skip it)")
+    ap.add_argument("--model-complexity", type=int, default=1, choices=(0, 1, 2),
+                    help="MediaPipe pose landmark model of the pose2sim runs (0 lite, 1 full: the default, "
+                    "2 heavy; 0 and 2 need `make pose-models`); the synthetic and hands-only parts use no "
+                    "pose model")
     ap.add_argument("--hand-scale", type=float, default=0.03,
                     help="handpose3d metres per calibration unit (its README: ~3 cm squares)")
     args = ap.parse_args(argv)
@@ -385,7 +420,7 @@ def main(argv: list[str] | None = None) -> int:
         out["hands_only"] = bench_hands_only(data, args.hand_scale)
     have_p2s = data is not None and (data / "pose2sim-single").is_dir()
     if not args.skip_real and not args.skip_end_to_end and have_p2s:
-        real = bench_real(data, args.workers, args.frames)
+        real = bench_real(data, args.workers, args.frames, args.model_complexity)
         out["real"] = real
         fps = real["end_to_end_exo_view_fps"]
         ratios["fps_over_paper_20"] = fps / ANCHORS["paper_fps"] if fps else None
@@ -395,8 +430,11 @@ def main(argv: list[str] | None = None) -> int:
             ratios[f"loo_{part}_over_target_10px"] = v / ANCHORS["target_loo_px_arm"] if v else None
         ratios["cpu_over_bare_detectors_stage_timers"] = real["speed_vs_bare_detectors"]["ratio"]
     if not args.skip_real and have_p2s and args.cpu_frames:
-        out["cpu_ratio"] = bench_cpu_ratio(data, args.cpu_frames)
+        out["cpu_ratio"] = bench_cpu_ratio(data, args.cpu_frames, args.model_complexity)
         ratios["cpu_over_bare_detectors"] = out["cpu_ratio"]["ratio_all_over_bare_detectors"]
+        if "ratio_all_over_bare_detectors_complexity_1" in out["cpu_ratio"]:
+            ratios["cpu_over_bare_detectors_complexity_1"] = (
+                out["cpu_ratio"]["ratio_all_over_bare_detectors_complexity_1"])
     if not args.skip_real and not have_p2s:
         out["real"] = None
         out["real_skipped_reason"] = "../shared/data/pose2sim-single not found"

@@ -58,6 +58,11 @@ def register(app: typer.Typer) -> None:
             "static (every frame detected on its own: more detector CPU; the trade measured on "
             "pose2sim-single is in the README)"
         ),
+        pose_model_complexity: int = typer.Option(
+            1, "--pose-model-complexity", min=0, max=2,
+            help="MediaPipe pose landmark model: 0 lite, 1 full (shipped with the wheel), 2 heavy "
+            "(0 and 2 are installed by `make pose-models`, part of `make setup`)"
+        ),
         as_json: bool = typer.Option(False, "--json", help="print the summary as JSON on stdout"),
     ) -> None:
         """Recover the demonstrator's metric 3D upper-body + hand skeleton from the exo views."""
@@ -71,7 +76,8 @@ def register(app: typer.Typer) -> None:
                              estimate_offsets=estimate_offsets, subject="hands" if hands_only else "body",
                              model_fit=not no_model)
         model = str(backend_model) if backend_model else None
-        perception = PerceptionConfig(backend=backend, backend_model=model, static=detector_mode == "static")
+        perception = PerceptionConfig(backend=backend, backend_model=model, static=detector_mode == "static",
+                                      subject=cfg.subject, pose_model_complexity=pose_model_complexity)
         with progress() as bar:
             tasks: dict[str, int] = {}
 

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from h2h.errors import ConfigError, PerceptionError, UnknownNameError
+from h2h.perception.pose_models import require_pose_model
 from h2h.perception.registry import BACKENDS
 
 #: Person-mask sources -> (default threshold, default dilation as a fraction of the box height).
@@ -47,6 +48,11 @@ class PerceptionConfig:
             (keypoints lie on the silhouette's edge, e.g. fingertips).
         mask_dilate_frac: dilation as a fraction of the demonstrator's box height (None: 0.04
             for ``"pose"``, 0.12 for ``"selfie"``, which misses extended arms).
+        pose_model_complexity: MediaPipe Pose / Holistic landmark model of the MediaPipe backends
+            (0 lite, 1 full, 2 heavy). The wheel ships 1 only; 0 and 2 are installed by
+            ``make pose-models`` (part of ``make setup``; :mod:`h2h.perception.pose_models`), and
+            choosing one whose file is absent is a :class:`ConfigError` naming that step. The
+            person finder (:mod:`h2h.perception.tracking`) always uses 1.
         hand_model_complexity: MediaPipe Hands model for the wrist crops (0 lite, 1 full).
         static: run the detectors on every frame independently (no MediaPipe tracking).
         seed_box_xyxy: if given, the demonstrator is the person overlapping this box in the
@@ -71,6 +77,7 @@ class PerceptionConfig:
     hand_refine: bool = True
     hand_crop_scale: float = 1.6
     hand_input_px: int = 224
+    pose_model_complexity: int = 1
     hand_model_complexity: int = 0
     static: bool = False
     mask: bool = True
@@ -100,6 +107,8 @@ class PerceptionConfig:
                 "backend 'onnx_simcc' needs backend_model=PATH of an exported SimCC .onnx model "
                 "(e.g. RTMPose); weights are never downloaded"
             )
+        if self.backend.startswith("mediapipe") and self.subject == "body":
+            require_pose_model(self.pose_model_complexity)  # ConfigError: bad value or file absent
         if self.mask_source not in MASK_SOURCES:
             raise UnknownNameError("mask source", self.mask_source, MASK_SOURCES)
         if self.mask_every_n < 1:

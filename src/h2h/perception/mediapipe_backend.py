@@ -1,14 +1,15 @@
-"""MediaPipe keypoint backends (bundled models only; no download).
+"""MediaPipe keypoint backends (installed model files only; no download at run time).
 
 Two backends share one hand stage:
 
 - :class:`MediaPipeHolisticBackend` (``"mediapipe_holistic"``, the default): MediaPipe Holistic
-  (``model_complexity=1``; 0 and 2 need a download) on the demonstrator crop; a hand Holistic
+  (``model_complexity=1`` by default; 0 and 2 come from ``make pose-models``,
+  :mod:`h2h.perception.pose_models`) on the demonstrator crop; a hand Holistic
   misses is then looked for with the MediaPipe Hands model on a high-resolution crop around
   that pose wrist.
-- :class:`MediaPipePoseBackend` (``"mediapipe_pose"``): MediaPipe Pose (``model_complexity=1``,
-  the body model inside Holistic) on the crop, then Hands on one crop per pose wrist. No face
-  mesh, but the hand model runs for both hands on every frame.
+- :class:`MediaPipePoseBackend` (``"mediapipe_pose"``): MediaPipe Pose (the same
+  ``model_complexity``, the body model inside Holistic) on the crop, then Hands on one crop per
+  pose wrist. No face mesh, but the hand model runs for both hands on every frame.
 
 On pose2sim-single both cost about the same per frame; Holistic finds more hands.
 
@@ -41,6 +42,7 @@ from h2h.artifacts import BODY_KEYPOINTS, HAND_KEYPOINTS, KEYPOINT_NAMES, hand_s
 from h2h.errors import PerceptionError
 from h2h.native_log import quiet_native_logs
 from h2h.perception.backend import Box, Detection, empty_detection
+from h2h.perception.pose_models import require_pose_model
 
 K = len(KEYPOINT_NAMES)
 SIDES = ("left", "right")
@@ -257,7 +259,7 @@ class HandStage:
 
 
 class MediaPipePoseBackend:
-    """MediaPipe Pose (model_complexity=1) on the demonstrator crop + Hands on wrist crops.
+    """MediaPipe Pose on the demonstrator crop + Hands on wrist crops.
 
     Args:
         pose_input_max_px: longer side of the downscaled crop given to Pose.
@@ -269,6 +271,8 @@ class MediaPipePoseBackend:
         static: run every frame independently (no MediaPipe tracking); slower, for tests.
         segmentation: also return the model's person segmentation of the crop
             (``Detection.person_mask``), used as the person mask (~1 ms extra).
+        model_complexity: pose landmark model (0 lite, 1 full, 2 heavy); its file must be
+            installed (:func:`h2h.perception.pose_models.require_pose_model`, else ConfigError).
     """
 
     name = "mediapipe_pose"
@@ -283,7 +287,10 @@ class MediaPipePoseBackend:
         min_visibility: float = 0.3,
         static: bool = False,
         segmentation: bool = False,
+        model_complexity: int = 1,
     ):
+        require_pose_model(model_complexity)  # never let MediaPipe download it at run time
+        self.model_complexity = model_complexity
         self.pose_input_max_px = pose_input_max_px
         self.segmentation = segmentation
         self.min_visibility = min_visibility
@@ -303,7 +310,7 @@ class MediaPipePoseBackend:
 
         return mp.solutions.pose.Pose(
             static_image_mode=self.static,
-            model_complexity=1,
+            model_complexity=self.model_complexity,
             smooth_landmarks=False,
             enable_segmentation=self.segmentation,
             smooth_segmentation=False,
@@ -375,7 +382,7 @@ class MediaPipePoseBackend:
 
 
 class MediaPipeHolisticBackend(MediaPipePoseBackend):
-    """MediaPipe Holistic (model_complexity=1) on the crop; missed hands refined on wrist crops."""
+    """MediaPipe Holistic on the crop; missed hands refined on wrist crops."""
 
     name = "mediapipe_holistic"
 
@@ -384,7 +391,7 @@ class MediaPipeHolisticBackend(MediaPipePoseBackend):
 
         return mp.solutions.holistic.Holistic(
             static_image_mode=self.static,
-            model_complexity=1,
+            model_complexity=self.model_complexity,
             smooth_landmarks=False,
             enable_segmentation=self.segmentation,
             smooth_segmentation=False,

@@ -42,5 +42,6 @@ def backend_options(cfg) -> dict:
         return dict(hands, model_path=cfg.backend_model, min_score=cfg.min_visibility)
     if cfg.backend.startswith("mediapipe"):
         return dict(hands, pose_input_max_px=cfg.pose_input_max_px, min_visibility=cfg.min_visibility,
-                    segmentation=cfg.mask and cfg.mask_source == "pose")
+                    segmentation=cfg.mask and cfg.mask_source == "pose",
+                    model_complexity=cfg.pose_model_complexity)
     return {}
