@@ -17,7 +17,12 @@ import pytest
 from h2h.artifacts import Session, hand_slice
 from h2h.errors import H2HError
 from h2h.recovery.config import RecoveryConfig
-from h2h.recovery.pipeline import recover_at_output_rate, recover_from_views, recover_session
+from h2h.recovery.pipeline import (
+    evaluate_recovery,
+    recover_at_output_rate,
+    recover_from_views,
+    recover_session,
+)
 from h2h.recovery.stack import (
     FRAME_EXTRA_AXIS,
     at_output_times,
@@ -73,6 +78,14 @@ def test_output_at_30_fps_is_the_60_fps_recovery_at_its_instants(capture_60):
     err = np.linalg.norm(s30.positions_m[:, hs] - cap.positions_gt_m[::2, hs], axis=-1)  # (30, 21)
     one = np.isin(np.arange(30), _ONE_VIEW // 2)
     assert np.median(err[one]) < 1.5 * np.median(err[~one])
+    # leave-one-view-out refits as the skeleton was fitted: at 60 fps on every captured frame (it
+    # refitted and scored the 30 fps output rows alone, the one-view hand frames of the old path)
+    evaluate_recovery(r60, RecoveryConfig())
+    evaluate_recovery(r30, RecoveryConfig(output_fps=30.0))
+    assert r30.summary["loo_fps"] == pytest.approx(60.0) and r30.fit_rate is not None
+    for k in ("loo_reprojection_px", "loo_reprojection_px_per_keypoint",
+              "loo_reprojection_px_raw_triangulation"):
+        assert r30.summary[k] == r60.summary[k], k
 
 
 def test_recover_session_at_30_fps_fits_every_captured_frame(tmp_path):

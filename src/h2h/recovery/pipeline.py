@@ -420,6 +420,10 @@ def evaluate_recovery(rec: Recovery, config: RecoveryConfig) -> None:
 
     What ``recover_from_views(..., evaluate=True)`` does at its end; separate so that a caller
     that may fit again (:func:`redetect_and_refit`) evaluates only the recovery it keeps.
+    The in-sample reprojection is the skeleton's (its frames); the evaluations that fit again
+    (leave-one-view-out, the hands-only dropped fingertips) fit as the skeleton was fitted: on the
+    recovery at the fit's rate it was taken from (:attr:`Recovery.fit_rate`, a 30 fps output of a
+    60 fps capture), on every frame of it, ``loo_fps`` that rate.
     """
     t0 = time.perf_counter()
     sk, cameras, stack, summary = rec.skeleton, rec.cameras, rec.stack, rec.summary
@@ -429,13 +433,16 @@ def evaluate_recovery(rec: Recovery, config: RecoveryConfig) -> None:
     tri_pos = np.where(used.any(0)[..., None], sk.positions_m, np.nan)  # monocular: no reprojection
     summary["reprojection_px"] = reprojection_by_part(cameras, tri_pos, stack.uv_px, stack.confidence,
                                                       sk.views_used)
-    summary.update(_evaluate_loo(rec.cameras_given or cameras, stack, config, rec.refined, rec.refine_stack))
-    summary["loo_fps"] = float(stack.fps)  # the rate of the frames LOO refits and scores
-    if summary.get("fit_fps", stack.fps) != stack.fps and "loo_protocol" in summary:
-        summary["loo_protocol"] += (f"; refitted at the output rate ({stack.fps:g} Hz) on the output "
-                                    f"instants, not at the {summary['fit_fps']:g} Hz of the skeleton's fit")
+    fit = rec.fit_rate or rec  # what the refits fit: the fit's timeline and observations
+    summary.update(_evaluate_loo(fit.cameras_given or fit.cameras, fit.stack, config, fit.refined,
+                                 fit.refine_stack))
+    summary["loo_fps"] = float(fit.stack.fps)  # the rate of the frames LOO refits and scores
+    if fit is not rec and "loo_protocol" in summary:
+        summary["loo_protocol"] += (f"; at the {fit.stack.fps:g} Hz of the skeleton's fit, every frame of it "
+                                    f"scored (the output is at {stack.fps:g} Hz)")
     if config.subject == "hands" and summary.get("model") is not None:
-        summary["fingertip_reprojection_px_view_dropped"] = _fingertips_dropped(cameras, stack, config)
+        dropped = _fingertips_dropped(fit.cameras, fit.stack, config)
+        summary["fingertip_reprojection_px_view_dropped"] = dropped
     summary["timing_ms"]["evaluation"] = 1e3 * (time.perf_counter() - t0)
 
 
@@ -494,7 +501,8 @@ def recover_at_output_rate(
     """:func:`recover_from_views` and, with ``find``, :func:`redetect_and_refit`, on every frame of
     the views (:func:`~h2h.recovery.stack.capture_rate_config`: at the views' rate when it is an
     integer multiple >= 2 of the output rate), then at the output timeline of ``config``; not
-    evaluated. Returns the recovery and the views (with the second pass's detections)."""
+    evaluated (:func:`evaluate_recovery` refits at the fit's rate, :attr:`Recovery.fit_rate`).
+    Returns the recovery and the views (with the second pass's detections)."""
     offsets = dict(offsets_s or {})
     fit_config = capture_rate_config(views, config, stack_views(views, config, offsets, ego_timestamps_s))
     rec = recover_from_views(views, calibration, fit_config, offsets, ego_timestamps_s, evaluate=False)

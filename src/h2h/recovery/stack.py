@@ -55,6 +55,9 @@ class Recovery:
     refine_stack: ViewStack | None = None  # the observations the refinement fitted
     refined: bool = False
     fit: ModelFit | None = None  # the articulated fit (None without the model)
+    # the recovery at the views' rate this one was taken from (:func:`at_output_times`; None: this
+    # one is the fit's): what :func:`h2h.recovery.pipeline.evaluate_recovery`'s refits run on
+    fit_rate: Recovery | None = None
 
 
 @dataclass
@@ -157,7 +160,9 @@ def at_output_times(rec: Recovery, output: ViewStack) -> Recovery:
     """``rec`` (recovered on a finer timeline) at the instants of ``output``: each output frame is
     the row of the ``rec`` frame nearest to it (within the output's half period, as a detection
     frame is matched to an output instant); times, rate, ego frame index and alignment report are
-    the output's. The summary keeps the fit's as ``fit_fps``, ``fit_frames`` and ``alignment_fit``.
+    the output's. The summary keeps the fit's as ``fit_fps``, ``fit_frames`` and ``alignment_fit``,
+    and the result ``rec`` itself as :attr:`Recovery.fit_rate` (the leave-one-view-out evaluation
+    refits at the fit's rate, on its frames).
 
     Raises:
         RuntimeError: an output instant has no ``rec`` frame within its half period (a bug: a
@@ -196,4 +201,4 @@ def at_output_times(rec: Recovery, output: ViewStack) -> Recovery:
                    alignment_fit=rec.summary.get("alignment"), fit_fps=float(rec.stack.fps),
                    fit_frames=int(t_fine.size))
     return replace(rec, skeleton=skel, stack=rows(rec.stack), refine_stack=rows(rec.refine_stack), fit=fit,
-                   summary=summary)
+                   summary=summary, fit_rate=rec.fit_rate or rec)
