@@ -4,6 +4,7 @@ its target pose) is said to be out of reach, with the finger named, not blamed o
 
 from __future__ import annotations
 
+import gc
 from dataclasses import replace
 
 import numpy as np
@@ -12,6 +13,7 @@ import pytest
 from h2h.artifacts import Skeleton, hand_slice
 from h2h.embodiment.registry import load_robot
 from h2h.kinematics.lie import so3_exp, so3_log
+from h2h.retarget import workspace
 from h2h.retarget.calibration import Calibration
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.model import RobotModel
@@ -20,7 +22,7 @@ from h2h.retarget.sequence import SequenceWeights, solve_arm_window
 from h2h.retarget.stages.arm import ELBOW, HAND, WRIST
 from h2h.retarget.stages.hand import hand_coefficients
 from h2h.retarget.task import PointTask
-from h2h.retarget.workspace import HandOnArmTask, fingertip_reach_mm, place_hand
+from h2h.retarget.workspace import HandOnArmTask, finger_samples, fingertip_reach_mm, place_hand
 from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 from retarget_helpers import primeu_model
 
@@ -84,6 +86,21 @@ def test_the_mimic_rule_bounds_what_a_coupled_finger_reaches(g1):
     base = hm.rest_keypoints[hm.kp_index[f, 0]]
     assert np.all(np.linalg.norm(off[:, f] - base, axis=-1) < (hm.seg_len[f] * hm.seg_valid[f]).sum())
     assert d[-1] > 10.0 and np.all(np.diff(d) > 0)  # farther off the more the distal joint lags
+
+
+def test_finger_samples_are_cached_for_the_hands_alive_only(g1):
+    """The samples are built once per hand and kept only while the hand lives: a process that
+    builds many robot models (a batch, a test session) does not keep every hand it has seen."""
+    own = finger_samples(g1.hands[0])
+    hm = replace(g1.hands[0])  # a new hand object, the same fingers
+    before = len(workspace._SAMPLES)
+    first = finger_samples(hm)
+    assert finger_samples(hm) is first and len(workspace._SAMPLES) == before + 1
+    for a, b in zip(first, own, strict=True):  # the same fingers, the same samples
+        np.testing.assert_array_equal(a.tip, b.tip)
+    del hm, first, a, b
+    gc.collect()
+    assert len(workspace._SAMPLES) == before
 
 
 def test_a_fingertip_beyond_the_fingers_reach_is_reported_as_reach(g1):

@@ -12,6 +12,7 @@ solver or the rate bounds missed a reachable target" (:func:`h2h.retarget.retarg
 
 from __future__ import annotations
 
+import weakref
 from typing import NamedTuple
 
 import numpy as np
@@ -38,8 +39,9 @@ class FingerSamples(NamedTuple):
     tip: np.ndarray
 
 
-#: :func:`finger_samples` by hand identity (the hand is held by the entry, so its id is not reused).
-_SAMPLES: dict[int, tuple[HandModel, tuple[FingerSamples, ...]]] = {}
+#: :func:`finger_samples` by hand identity, for the hands alive only: an entry refers to its hand
+#: weakly and goes when the hand is collected (so an id is never reused while its entry lives).
+_SAMPLES: dict[int, tuple[weakref.ref, tuple[FingerSamples, ...]]] = {}
 
 
 def _grid(lower: np.ndarray, upper: np.ndarray, width: int) -> np.ndarray:
@@ -61,7 +63,7 @@ def finger_samples(hm: HandModel) -> tuple[FingerSamples, ...]:
     """Per finger (thumb..little), a grid of joint samples over its ranges and their fingertips
     (computed once per hand)."""
     hit = _SAMPLES.get(id(hm))
-    if hit is not None and hit[0] is hm:
+    if hit is not None and hit[0]() is hm:
         return hit[1]
     width = max(c.n for c in hm.chains)
     out = []
@@ -69,8 +71,10 @@ def finger_samples(hm: HandModel) -> tuple[FingerSamples, ...]:
         q = _grid(c.lower, c.upper, width)[:, : c.n]  # (S, n) the chain's own variables
         tip = ChainStack([c], repeat=len(q)).fk_numpy(q).pos[:, hm.tip_point]  # (S, 3)
         out.append(FingerSamples(np.pad(q, ((0, 0), (0, width - c.n))), tip))
-    _SAMPLES[id(hm)] = (hm, tuple(out))
-    return _SAMPLES[id(hm)][1]
+    key = id(hm)
+    _SAMPLES[key] = (weakref.ref(hm), tuple(out))
+    weakref.finalize(hm, _SAMPLES.pop, key, None)
+    return _SAMPLES[key][1]
 
 
 def _nearest(samples: FingerSamples, x: np.ndarray, k: int) -> np.ndarray:
