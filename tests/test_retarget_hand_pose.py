@@ -14,11 +14,17 @@ from conftest import shared_path
 from h2h.embodiment import load_robot
 from h2h.kinematics.lie import so3_exp
 from h2h.retarget.calibration import Calibration
+from h2h.retarget.chain import ChainStack
 from h2h.retarget.model import RobotModel
 from h2h.retarget.retargeter import (
     RetargetConfig,
+    _follow_moved_hand,
     _frames_off,
+    _give_way_to_moved_hand,
+    _own_hand_pose,
+    _reproject,
     _Stacks,
+    _worst,
     fingertip_targets,
     guard_clip,
     retarget_skeleton,
@@ -103,3 +109,40 @@ def test_frames_off_counts_the_guards_output_as_the_labels_do():
     qg = guard_clip(q, m.lower, m.upper, m.velocity_limit, m.acceleration_limit, 1 / 30.0)[0]
     assert np.abs(qg - q).max() < cfg.guard_degraded_rad  # no frame the guard degrades
     assert _frames_off(m, tg, q, 30.0, cfg, tips) == _frames_off(m, tg, qg, 30.0, cfg, tips) >= 1
+
+
+def test_the_arm_follows_a_hand_pose_moved_frame_by_frame_under_its_bounds(g1):
+    """SYNTHETIC: on 16 frames of a G1 clip the hand's pose target moves by 15 mm and 8 deg in a
+    new random direction each frame (as placements solved frame by frame do). Each frame's arm
+    given way alone meets every moved pose, but the rate-feasible projection of those arms (nearest
+    in joint space) leaves half of them beyond a threshold; the arm following the moved hand over
+    the stretch in the task, under the same bounds (:func:`_follow_moved_hand`), meets nearly all."""
+    sk = synthetic_manipulation_clip(60, 30.0, seed=3).skeleton
+    lab = retarget_skeleton(sk, g1)
+    cfg = RetargetConfig()
+    tg = skeleton_targets(sk.positions_m, sk.valid, g1, Calibration.from_arrays(lab.calibration), False)
+    T, j, take, bj = len(lab.q), 0, np.arange(20, 36), g1.body_joints(0)
+    d = np.random.default_rng(0).normal(size=(len(take), 2, 3))
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    moved, q_frame = _own_hand_pose(tg), lab.q.copy()
+    _give_way_to_moved_hand(g1, moved, q_frame, cfg, take, j, np.radians(8.0) * d[:, 0], 0.015 * d[:, 1])
+    tips = fingertip_targets(g1, moved, lab.q, _Stacks(g1, T))  # the fingertips carried by the moved hand
+    arm = ChainStack([g1.body_chains[j]], repeat=T)
+
+    def off(q: np.ndarray) -> int:  # moved frames beyond a threshold of the moved targets
+        return int((_worst(arm, q[take][:, bj], moved, take, j, cfg, tips) > 1.0).sum())
+
+    per_frame = lab.q.copy()
+    per_frame[take[:, None], bj[None]] = q_frame[take[:, None], bj[None]]
+    extra = {"feasibility_correction_rad": np.zeros(lab.q.shape, np.float32)}
+    projected = _reproject(g1, per_frame, 30.0, extra)
+    followed = _follow_moved_hand(g1, moved, moved, projected, q_frame, lab.q, take, j, 30.0, cfg, tips)
+    assert off(lab.q) >= 12 and off(per_frame) == 0  # 15 of 16: the labels do not meet the moved poses
+    assert off(projected) >= 6  # 8 of 16
+    assert followed is not None and off(followed) <= 2  # 1 of 16
+    qg = guard_clip(followed, g1.lower, g1.upper, g1.velocity_limit, g1.acceleration_limit, 1 / 30.0)[0]
+    assert np.abs(qg - followed).max() < 1e-9  # under every rate bound (the guard has nothing to do)
+    others = np.setdiff1d(np.arange(T), np.arange(20 - 15, 36 + 15))  # beyond the padded stretch
+    np.testing.assert_array_equal(followed[others], projected[others])
+    counts = [_frames_off(g1, moved, q, 30.0, cfg, tips) for q in (followed, projected)]
+    assert counts[0] < counts[1]

@@ -2161,11 +2161,15 @@ def _place_hand_poses(
     (:func:`h2h.retarget.workspace.place_hand_pose`), the arm giving way to the moved hand
     (:func:`give_way`); a frame keeps the new arm only where such a move exists and the new arm
     lowers the worst of the wrist, palm and fingertip errors relative to their thresholds (on the
-    original targets); the rate-feasible projection then runs again, and a side's placement is
-    kept only where it leaves the clip with fewer frames off (:func:`_frames_off`: beyond a
-    threshold, or changed by the guard; pose2sim-single on G1 without this test: ok 0.86 -> 0.80,
-    the projection spreading the moved frames' arm onto their neighbours). The guard after it
-    stays the guarantee.
+    original targets). Two rate-feasible arms are then tried: those per-frame arms projected again,
+    and the arm following the moved hand poses over the stretch in the task under its bounds
+    (:func:`_follow_moved_hand`, from the first; bench_labels' G1 real_hands ok 0.431 -> 0.473:
+    the projection had put about half of the frames whose moved pose the per-frame arm met off
+    target again); a side keeps the one that leaves the clip with the fewest frames off, and only
+    where that is fewer than without the placement (:func:`_frames_off`: beyond a threshold, or
+    changed by the guard; pose2sim-single on G1 without this test: ok 0.86 -> 0.80, the
+    projection spreading the moved frames' arm onto their neighbours). The guard after it stays
+    the guarantee.
 
     The fingers are not touched: their trajectories already keep every finger bound, and an
     under-actuated finger (one variable: its tip moves on a curve) often misses its target by
@@ -2199,16 +2203,77 @@ def _place_hand_poses(
             continue
         if cur_off is None:
             cur_off = _frames_off(model, tg, q, fps, config, tips)
+        corr = extra["feasibility_correction_rad"].copy()
         cand = cur.copy()
         cand[take[:, None], bj[None]] = q_try[take[:, None], bj[None]]
-        corr = extra["feasibility_correction_rad"].copy()
-        cand = _reproject(model, cand, fps, extra)
-        cand_off = _frames_off(model, tg, cand, fps, config, tips)
-        if cand_off < cur_off:  # the clip as a whole: fewer frames off after the projection
-            cur, cur_off = cand, cand_off
-        else:
-            extra["feasibility_correction_rad"] = corr
+        cand = _reproject(model, cand, fps, extra)  # the per-frame arms, projected
+        best = (cur_off, cur, corr)
+        best = _fewer_off(best, cand, model, tg, fps, config, extra, tips)
+        follow = _follow_moved_hand(model, tg, moved, cand, q_try, cur, take, j, fps, config, tips)
+        if follow is not None:  # the arm following the moved hand over the stretch, under its bounds
+            follow = _reproject(model, follow, fps, extra)
+            best = _fewer_off(best, follow, model, tg, fps, config, extra, tips)
+        cur_off, cur, extra["feasibility_correction_rad"] = best
     return cur
+
+
+def _fewer_off(
+    best: tuple[int, np.ndarray, np.ndarray], cand: np.ndarray, model: RobotModel, tg: BodyTargets,
+    fps: float, config: RetargetConfig, extra: dict, tips: FingertipTargets,
+) -> tuple[int, np.ndarray, np.ndarray]:
+    """``(frames off, q, feasibility correction)``: ``best`` or, where it leaves the clip with
+    fewer frames off (:func:`_frames_off`), the rate-feasible ``cand`` with ``extra``'s correction."""
+    off = _frames_off(model, tg, cand, fps, config, tips)
+    return (off, cand, extra["feasibility_correction_rad"].copy()) if off < best[0] else best
+
+
+def _follow_moved_hand(
+    model: RobotModel, tg: BodyTargets, moved: BodyTargets, q: np.ndarray, q_frame: np.ndarray,
+    q_hold: np.ndarray, take: np.ndarray, j: int, fps: float, config: RetargetConfig,
+    tips: FingertipTargets,
+) -> np.ndarray | None:
+    """Arm ``j`` following hand poses moved at frames ``take`` over the stretches around them
+    (padded by ``config.sequence.pad_s``) under its position, velocity and acceleration bounds
+    (:func:`h2h.retarget.sequence.solve_arm_window` on the give-way's wrist, elbow and palm task,
+    :func:`give_way_task`), instead of each frame's arm given way alone and then projected: the
+    projection moves each frame nearest in joint space, not in the task, and spreads a moved
+    frame onto its neighbours (bench_labels' G1 real_hands, session 12: most frames whose moved
+    hand pose the per-frame arm met were off again after the projection). The hand aims at
+    ``moved``'s wrist and palm at ``take`` and elsewhere at the hand pose it has at ``q_hold``
+    (the arm before the placement): the neighbours keep their fingertips where they were rather
+    than chasing the original wrist and palm targets. ``q (T, J)``: rate-feasible, the start;
+    ``q_frame``: the per-frame arms the solve stays near. A stretch is kept where it leaves no
+    more of its frames beyond a threshold (wrist, palm or a fingertip on ``tg``, as the status
+    measures) than ``q``. Returns the new ``q``, or ``None`` where no stretch is kept."""
+    sw, T = config.sequence, len(q)
+    joints = model.body_joints(j)
+    fk = ChainStack([model.body_chains[j]], repeat=T).fk(np.ascontiguousarray(q_hold[:, joints]))
+    aim = _own_hand_pose(tg)
+    aim.wrist[:, j], aim.hand_R[:, j] = fk.pos[:, WRIST], fk.rot[:, HAND]
+    aim.wrist[take, j], aim.hand_R[take, j] = moved.wrist[take, j], moved.hand_R[take, j]
+    V, A, lo, hi = _window_bounds(model, joints, sw, fps)
+    wrist = wrist_joints(model.body_chains[j])
+    robust = sw.robust * _threshold_residual(config, False)
+    mask = np.zeros(T, bool)
+    mask[take] = True
+    out, kept = q.copy(), False
+    for s, e in rate_windows(mask, max(int(round(sw.pad_s * fps)), 3)):
+        t = np.arange(s, e)
+        ok = tg.arm_valid[t, j] & tg.torso_valid[t]
+        hold = np.zeros((len(t), len(joints)), bool)  # parts without targets hold (as per frame)
+        hold[~ok] = True
+        hold[np.ix_(~tg.palm_valid[t, j], wrist)] = True
+        task = give_way_task(model, aim, t, j, config.give_way)
+        res = solve_arm_window(
+            task, q[s:e][:, joints], q_frame[s:e][:, joints], V, A, lo, hi,
+            pin_start=2 if s > 0 else 0, pin_end=2 if e < T else 0, weights=sw, hold=hold, robust=robust,
+        )  # fmt: skip
+        old = _arm_badness(task.stack, q[s:e][:, joints], tg, t, j, config, tips)
+        new = _arm_badness(task.stack, res.q, tg, t, j, config, tips)
+        if np.sum(ok & (new > 1.0)) <= np.sum(ok & (old > 1.0)):
+            out[s:e, joints] = res.q
+            kept = True
+    return out if kept else None
 
 
 def _frames_off(
