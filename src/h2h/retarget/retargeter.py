@@ -1733,7 +1733,8 @@ def _place_hands(
 ) -> tuple[np.ndarray, BodyTargets]:
     """Where a hand's fingers miss their targets (hand frame) by more than
     :data:`h2h.retarget.workspace.PLACE_MARGIN` of the fingertip threshold and some finger's target
-    is beyond its reach (:func:`h2h.retarget.workspace.fingertip_reach_mm`), the hand itself may
+    is beyond its reach by more than the threshold itself (:func:`h2h.retarget.workspace.beyond_reach`,
+    the status's "reach" test, not :func:`_out_of_reach`'s aim: see ``PLACE_MARGIN``), the hand itself may
     still put every fingertip within it by moving within the wrist and palm thresholds
     (:func:`h2h.retarget.workspace.place_hand`, the grasp aperture kept: an under-actuated hand
     whose fingers cannot straighten or spread as the human's). There (and :data:`PLACE_DILATE`

@@ -157,7 +157,10 @@ class HandPlacement(NamedTuple):
 #: just reaches leaves nothing for the arm's error), while a status's "reach" cause is the
 #: threshold itself (:func:`h2h.retarget.retargeter._cause_inputs`: that target cannot be met
 #: within it with the hand at its target pose). The opt-in per-frame placement
-#: (:func:`h2h.retarget.retargeter._place_hands`) asks the status's test (as landed in cccc340).
+#: (:func:`h2h.retarget.retargeter._place_hands`) asks the status's test (as landed in cccc340),
+#: although its solve aims at this fraction too: asking at the aim instead (the frames 13.5-15 mm
+#: beyond reach placed as well) lowered its G1 ok fraction on the 10 real-hand clips of 300 frames
+#: (bench_labels' real_hands clips, place_hands=True) from 0.4123 to 0.4093 (main 12e0190, session 12).
 PLACE_MARGIN: float = 0.9
 #: Weight of :func:`place_hand`'s thumb-finger distance rows (relative to the fingertip hinges).
 APERTURE_WEIGHT: float = 3.0
