@@ -8,7 +8,7 @@ import threading
 import cv2
 import pytest
 
-from h2h.batch.cpus import _claim, _release, bound_cpus
+from h2h.batch.cpus import BOUND, EVERY_CPU, NOT_FREE, _claim, _release, bound_cpus
 
 pytestmark = pytest.mark.skipif(
     not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
@@ -37,7 +37,7 @@ def test_a_task_is_bound_to_its_cpus_and_everything_is_restored(tmp_path):
     t = threading.Thread(target=running)
     t.start()
     with bound_cpus(1.0, tmp_path) as b:
-        assert len(b.cpus) == 1 and b.threads == 1
+        assert len(b.cpus) == 1 and b.threads == 1 and b.as_dict()["binding"] == BOUND
         assert os.sched_getaffinity(0) == set(b.cpus)
         assert _affinity_of_thread_started_now() == set(b.cpus)  # threads the stages start
         go.set()
@@ -56,6 +56,7 @@ def test_running_tasks_get_distinct_cpus_and_one_without_free_cpus_runs_unbound(
     assert _claim(1, allowed, tmp_path) == ([], [])
     with bound_cpus(1.0, tmp_path) as c:  # every CPU is held: threads limited, not bound
         assert c.cpus == () and c.threads == 1 and os.sched_getaffinity(0) == set(allowed)
+        assert c.reason == NOT_FREE  # the report tells "none free" from "declared every CPU"
     _release(fa)  # a task ended (or its process died): its CPU is free again
     with bound_cpus(1.0, tmp_path) as d:
         assert d.cpus == tuple(a)
@@ -66,3 +67,4 @@ def test_a_task_that_declares_every_cpu_is_left_as_it_is(tmp_path):
     n = len(os.sched_getaffinity(0))
     with bound_cpus(float(n), tmp_path) as b:
         assert b.cpus == () and b.threads == n and len(os.sched_getaffinity(0)) == n
+        assert b.as_dict() == {"cpus": [], "threads": n, "binding": EVERY_CPU}

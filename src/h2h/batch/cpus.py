@@ -12,7 +12,10 @@ them at once ask the node for more CPUs than it has.
   ``flock`` on ``<lock_dir>/h2h-cpu-<i>.lock`` per CPU (released when the task ends or its
   process dies, so a killed worker never keeps a CPU). Ray never runs more tasks on a node than
   its CPUs allow, so with one Ray CPU per core every running task finds free cores; a batch
-  sharing the node with another batch shares the same locks;
+  sharing the node with another batch shares the same locks when both see the same temporary
+  folder (:data:`LOCK_DIR`: ``tempfile.gettempdir()``, so not across containers, a service's
+  private ``/tmp`` or another ``TMPDIR``: there each batch claims from the lowest CPU, and tasks
+  of the two may share cores);
 - **binds** the process to them (``os.sched_setaffinity``: every thread, the ones the stages
   start included, and the pools that size themselves to the allowed CPUs), and sets OpenCV's
   pool to ``ceil(cpus)`` threads;
@@ -20,7 +23,8 @@ them at once ask the node for more CPUs than it has.
 
 When fewer CPUs are free than the task needs (a node where Ray declares more CPUs than it has,
 or other programs hold the locks), the task runs unbound, with the thread limit only, and says
-so (:attr:`Binding.cpus` is empty). Linux only: elsewhere only the thread limit applies.
+so (:attr:`Binding.cpus` is empty, :attr:`Binding.reason` says why). Linux only: elsewhere only
+the thread limit applies.
 """
 
 from __future__ import annotations
@@ -34,20 +38,32 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-#: Where the per-CPU lock files live (one node, every batch on it).
+#: Where the per-CPU lock files live (one node, every batch on it that sees this temporary folder).
 LOCK_DIR = Path(tempfile.gettempdir()) / "h2h-batch-cpus"
+
+#: :attr:`Binding.reason`: bound to the claimed CPUs.
+BOUND = "bound"
+#: :attr:`Binding.reason`: the task declared every CPU it may use; left as it is.
+EVERY_CPU = "declared every allowed CPU"
+#: :attr:`Binding.reason`: fewer CPUs free than declared (held by other tasks, or no lock folder).
+NOT_FREE = "not enough free CPUs"
+#: :attr:`Binding.reason`: no ``os.sched_setaffinity`` (not Linux).
+NO_AFFINITY = "no CPU affinity on this platform"
 
 
 @dataclass
 class Binding:
-    """What :func:`bound_cpus` did: the CPUs claimed (empty: unbound) and the thread limit."""
+    """What :func:`bound_cpus` did: the CPUs claimed (empty: unbound), the thread limit, and
+    ``reason``: :data:`BOUND`, or why it is unbound (:data:`EVERY_CPU`: the task declared all the
+    CPUs it may use, left as it is; :data:`NOT_FREE`: other tasks hold them; :data:`NO_AFFINITY`)."""
 
     cpus: tuple[int, ...]
     threads: int
     _files: list = field(default_factory=list, repr=False)
+    reason: str = BOUND
 
     def as_dict(self) -> dict:
-        return {"cpus": list(self.cpus), "threads": self.threads}
+        return {"cpus": list(self.cpus), "threads": self.threads, "binding": self.reason}
 
 
 def _claim(n: int, allowed: list[int], lock_dir: Path) -> tuple[list[int], list]:
@@ -105,10 +121,12 @@ def bound_cpus(cpus: float, lock_dir: Path | None = None) -> Iterator[Binding]:
     can_bind = hasattr(os, "sched_setaffinity")
     before = sorted(os.sched_getaffinity(0)) if can_bind else []
     got, files = _claim(n, before, lock_dir or LOCK_DIR) if can_bind and len(before) > n else ([], [])
+    reason = (NO_AFFINITY if not can_bind else EVERY_CPU if len(before) <= n
+              else BOUND if len(got) == n else NOT_FREE)
     if len(got) < n:  # not enough free CPUs: unbound, threads limited only
         _release(files)
         got, files = [], []
-    binding = Binding(tuple(got), n, files)
+    binding = Binding(tuple(got), n, files, reason)
     try:
         if got:
             _set_affinity(got)
@@ -120,4 +138,4 @@ def bound_cpus(cpus: float, lock_dir: Path | None = None) -> Iterator[Binding]:
         cv2.setNumThreads(threads0)
 
 
-__all__ = ["LOCK_DIR", "Binding", "bound_cpus", "thread_ids"]
+__all__ = ["BOUND", "EVERY_CPU", "LOCK_DIR", "NOT_FREE", "NO_AFFINITY", "Binding", "bound_cpus", "thread_ids"]
