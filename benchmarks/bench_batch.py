@@ -18,7 +18,9 @@ Parts (``--part``, default all):
   ``scripts/check_lerobot_compat.sh`` when its lerobot 0.6.1 venv exists) on the merged dataset.
 
 Usage: ``python benchmarks/bench_batch.py [--part speedup|importers|mixed] [--json] [--small]``;
-A/B of the Ray task grouping: ``--part speedup --grouping session,step --rounds 2``; interleaved
+A/B of the Ray task grouping: ``--part speedup --grouping session,step --rounds 2`` (the variants,
+:data:`VARIANTS`: ``session``, one Ray task per session; ``step``, one per step; ``unbound``, one
+per session with the CPU binding off, the 1-worker anchor of ``ratio_w2_over_unbound_w1``); interleaved
 rounds within a time budget: ``--part speedup --rounds 3 --frames 16 --budget-s 420``
 (``median_ratio``, ``ratios_all_rounds``; per round ``cores_used``, load average and ceilings
 in ``ab``). Where the 2-worker run's wall goes, per run: ``serial_s`` (Ray's start and stop and the
@@ -501,7 +503,8 @@ def part_speedup(
     sessions: int | None = None, frames: int | None = None, budget_s: float | None = None,
 ) -> dict:
     """1 and 2 Ray workers side by side; with several ``groupings`` (``session``: one Ray task per
-    session, ``step``: one per step) and ``rounds``, the runs alternate (round 1: session w1, w2,
+    session, ``step``: one per step, ``unbound``: per session, not kept to the declared CPUs) and
+    ``rounds``, the runs alternate (round 1: session w1, w2,
     step w1, w2; round 2: session w2, w1, step w2, w1; ...), so that every variant sees the same
     minutes and a drift over them favours neither worker count.
     ``sessions``: batch size (default 8: more sessions than workers, as in a corpus, whose
