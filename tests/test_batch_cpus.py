@@ -9,6 +9,9 @@ import cv2
 import pytest
 
 from h2h.batch.cpus import BOUND, EVERY_CPU, NOT_FREE, _claim, _release, bound_cpus
+from h2h.batch.engine import BatchConfig
+from h2h.batch.sources import SessionSpec
+from h2h.batch.worker import run_steps
 
 pytestmark = pytest.mark.skipif(
     not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
@@ -68,3 +71,18 @@ def test_a_task_that_declares_every_cpu_is_left_as_it_is(tmp_path):
     with bound_cpus(float(n), tmp_path) as b:
         assert b.cpus == () and b.threads == n and len(os.sched_getaffinity(0)) == n
         assert b.as_dict() == {"cpus": [], "threads": n, "binding": EVERY_CPU}
+
+
+def test_a_task_not_kept_to_its_cpus_records_no_binding(tmp_path):
+    """``BatchConfig(bind_cpus=False)`` / ``--no-bind-cpus`` submits ``cpus=None``: the task runs
+    as it is and its report has no binding keys; a task kept to its CPUs has them (a session that
+    fails at once: the report is written all the same)."""
+    spec = SessionSpec("missing", "session", tmp_path / "missing" / "session.yaml").to_dict()
+    task_cfg = BatchConfig(bind_cpus=False).task_config()
+    free = run_steps(spec, str(tmp_path / "free"), task_cfg, ["recover"], None, "recover", "k", None)
+    bound = run_steps(spec, str(tmp_path / "bound"), task_cfg, ["recover"], None, "recover", "k", 1.0)
+    assert free["status"] == bound["status"] == "failed" and "not found" in free["error"]
+    (t_free,), (t_bound,) = free["tasks"], bound["tasks"]
+    assert t_free["declared_cpus"] is None and not {"cpus", "threads", "binding"} & set(t_free)
+    assert t_bound["declared_cpus"] == 1.0 and t_bound["threads"] == 1
+    assert t_bound["binding"] in (BOUND, NOT_FREE)  # NOT_FREE: another batch here holds the CPUs
