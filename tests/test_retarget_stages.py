@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import gc
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -12,6 +15,7 @@ from h2h.retarget.guard import guard_clip
 from h2h.retarget.hand_only import retarget_hand_keypoints
 from h2h.retarget.lm import solve_lm
 from h2h.retarget.smooth import CausalSmoother, smooth_offline
+from h2h.retarget.stages import arm as arm_stage
 from h2h.retarget.stages.arm import HAND, hand_axes_chain, hand_point_coefficients
 from h2h.retarget.stages.hand import (
     FINGERS,
@@ -229,3 +233,15 @@ def test_hand_axes_chain_carries_points_fixed_in_the_hand_frame():
     want = fk.pos[:, HAND, None] + np.einsum("fab,fkb->fka", fk.rot[:, HAND], t_hand)
     c = hand_point_coefficients(t_hand, len(arm.point_names))  # (F, 5, M)
     assert np.allclose(np.einsum("fkm,fma->fka", c, fk.pos), want, atol=1e-12)
+
+
+def test_hand_axes_chains_are_cached_for_the_chains_alive_only():
+    """One extended chain per arm chain, kept only while that chain lives (a process that builds
+    many robot models does not keep every arm chain it has seen: the cache held them all)."""
+    arm = replace(primeu_model().body_chains[1])  # a chain no model holds
+    before = len(arm_stage._HAND_AXES)
+    ext = hand_axes_chain(arm)
+    assert hand_axes_chain(arm) is ext and len(arm_stage._HAND_AXES) == before + 1
+    del arm, ext
+    gc.collect()
+    assert len(arm_stage._HAND_AXES) == before

@@ -28,9 +28,11 @@ from __future__ import annotations
 
 import functools
 import os
+import weakref
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple
+from typing import NamedTuple, TypeVar
 
 import numpy as np
 
@@ -387,6 +389,25 @@ class ChainStack:
             A = self.coupling_matrix if rows is None else self.coupling_matrix[rows]
             jac = jac @ A[:, None]
         return ChainFK(pos, rot, jac)
+
+
+_V = TypeVar("_V")
+
+
+def per_object(cache: dict, obj: object, build: Callable[[], _V]) -> _V:
+    """``build()`` once per ``obj`` (a frozen value: what is built from it cannot change), kept in
+    ``cache`` by its identity for as long as ``obj`` lives: the entry refers to it weakly and goes
+    when it is collected, so the cache holds no more than the objects alive (a process that builds
+    many robot models does not keep them all) and an id is never reused while its entry lives.
+    What ``build`` returns must not refer to ``obj`` (it would keep it alive)."""
+    key = id(obj)
+    hit = cache.get(key)
+    if hit is not None and hit[0]() is obj:
+        return hit[1]
+    value = build()
+    cache[key] = (weakref.ref(obj), value)
+    weakref.finalize(obj, cache.pop, key, None)
+    return value
 
 
 #: Per-chain arrays of :class:`ChainStack`, by the chains' identities (the chains are frozen and

@@ -12,13 +12,12 @@ solver or the rate bounds missed a reachable target" (:func:`h2h.retarget.retarg
 
 from __future__ import annotations
 
-import weakref
 from typing import NamedTuple
 
 import numpy as np
 
 from h2h.kinematics.lie import skew, so3_exp
-from h2h.retarget.chain import ChainStack
+from h2h.retarget.chain import ChainStack, per_object
 from h2h.retarget.lm import solve_lm
 from h2h.retarget.stages.hand import HandModel, tip_task
 from h2h.retarget.task import PointTask
@@ -39,9 +38,8 @@ class FingerSamples(NamedTuple):
     tip: np.ndarray
 
 
-#: :func:`finger_samples` by hand identity, for the hands alive only: an entry refers to its hand
-#: weakly and goes when the hand is collected (so an id is never reused while its entry lives).
-_SAMPLES: dict[int, tuple[weakref.ref, tuple[FingerSamples, ...]]] = {}
+#: :func:`finger_samples` of the hands alive (:func:`h2h.retarget.chain.per_object`).
+_SAMPLES: dict = {}
 
 
 def _grid(lower: np.ndarray, upper: np.ndarray, width: int) -> np.ndarray:
@@ -62,19 +60,17 @@ def _grid(lower: np.ndarray, upper: np.ndarray, width: int) -> np.ndarray:
 def finger_samples(hm: HandModel) -> tuple[FingerSamples, ...]:
     """Per finger (thumb..little), a grid of joint samples over its ranges and their fingertips
     (computed once per hand)."""
-    hit = _SAMPLES.get(id(hm))
-    if hit is not None and hit[0]() is hm:
-        return hit[1]
+    return per_object(_SAMPLES, hm, lambda: _finger_samples(hm))
+
+
+def _finger_samples(hm: HandModel) -> tuple[FingerSamples, ...]:
     width = max(c.n for c in hm.chains)
     out = []
     for c in hm.chains:
         q = _grid(c.lower, c.upper, width)[:, : c.n]  # (S, n) the chain's own variables
         tip = ChainStack([c], repeat=len(q)).fk_numpy(q).pos[:, hm.tip_point]  # (S, 3)
         out.append(FingerSamples(np.pad(q, ((0, 0), (0, width - c.n))), tip))
-    key = id(hm)
-    _SAMPLES[key] = (weakref.ref(hm), tuple(out))
-    weakref.finalize(hm, _SAMPLES.pop, key, None)
-    return _SAMPLES[key][1]
+    return tuple(out)
 
 
 def _nearest(samples: FingerSamples, x: np.ndarray, k: int) -> np.ndarray:

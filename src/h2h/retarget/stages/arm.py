@@ -20,7 +20,7 @@ import numpy as np
 
 from h2h.kinematics.lie import axis_rotation
 from h2h.numeric.jit import njit
-from h2h.retarget.chain import Chain, ChainStack
+from h2h.retarget.chain import Chain, ChainStack, per_object
 from h2h.retarget.task import PointTask
 
 #: Point indices in the arm chain (see :mod:`h2h.retarget.model`).
@@ -35,7 +35,8 @@ def arm_bone_lengths_m(pos: np.ndarray) -> np.ndarray:
 
 #: Length [m] of the hand-frame axis points of :func:`hand_axes_chain`.
 HAND_AXIS_M = 0.1
-_HAND_AXES: dict[int, tuple[Chain, Chain]] = {}
+#: :func:`hand_axes_chain` of the chains alive (:func:`h2h.retarget.chain.per_object`).
+_HAND_AXES: dict = {}
 
 
 def hand_axes_chain(chain: Chain) -> Chain:
@@ -43,19 +44,19 @@ def hand_axes_chain(chain: Chain) -> Chain:
     point (indices ``len(chain.point_names) + 0..2``): any point ``t`` fixed in the hand frame
     is then an affine combination of chain points, ``p_hand + R_hand t = (1 - sum_k t_k / L)
     p_hand + sum_k (t_k / L) p_k`` (:func:`hand_point_coefficients`), so a task row can follow
-    it with per-frame coefficients. One per chain (cached; the chain is held by the cache)."""
-    hit = _HAND_AXES.get(id(chain))
-    if hit is None:
-        T = np.tile(chain.T_point[HAND], (3, 1, 1))
-        T[:, :3, 3] += HAND_AXIS_M * chain.T_point[HAND, :3, :3].T  # row k: L along hand axis k
-        ext = replace(
-            chain,
-            point_names=chain.point_names + ("hand_x", "hand_y", "hand_z"),
-            point_link=np.concatenate([chain.point_link, np.repeat(chain.point_link[HAND], 3)]),
-            T_point=np.concatenate([chain.T_point, T]),
-        )
-        hit = _HAND_AXES[id(chain)] = (chain, ext)
-    return hit[1]
+    it with per-frame coefficients. One per chain (cached while the chain lives)."""
+    return per_object(_HAND_AXES, chain, lambda: _hand_axes_chain(chain))
+
+
+def _hand_axes_chain(chain: Chain) -> Chain:
+    T = np.tile(chain.T_point[HAND], (3, 1, 1))
+    T[:, :3, 3] += HAND_AXIS_M * chain.T_point[HAND, :3, :3].T  # row k: L along hand axis k
+    return replace(
+        chain,
+        point_names=chain.point_names + ("hand_x", "hand_y", "hand_z"),
+        point_link=np.concatenate([chain.point_link, np.repeat(chain.point_link[HAND], 3)]),
+        T_point=np.concatenate([chain.T_point, T]),
+    )
 
 
 def hand_point_coefficients(t_hand: np.ndarray, n_points: int) -> np.ndarray:
