@@ -97,7 +97,7 @@ def test_installer_checks_hashes_and_writes_atomically(tmp_path):
     bad = dict(expected, **{"pose_landmark_lite.tflite": "f" * 64})
     with pytest.raises(fetch_script.FetchError, match="pose_landmark_lite.tflite"):
         fetch_script.install(tgz, models, tgz_sha, bad)
-    assert sorted(p.name for p in models.iterdir()) == ["pose_landmark_heavy.tflite", "pose_landmark_lite.tflite"]
+    assert sorted(p.name for p in models.iterdir()) == sorted(files)  # the heavy one passed
     assert (models / "pose_landmark_lite.tflite").read_bytes() == b"old"
     assert fetch_script.missing_models(models, expected) == ["pose_landmark_lite.tflite"]
     # the right hashes: both installed, byte for byte, and then nothing is missing
