@@ -21,9 +21,11 @@ from h2h.retarget.retargeter import (
     _follow_moved_hand,
     _frames_off,
     _give_way_to_moved_hand,
+    _hand_pose_moves,
     _own_hand_pose,
     _reproject,
     _Stacks,
+    _status_bounds_si,
     _worst,
     fingertip_targets,
     guard_clip,
@@ -72,6 +74,26 @@ def test_missing_fingertip_targets_are_ignored():
     assert not pose.within.any()
     want[:, 2] -= 0.5
     assert place_hand_pose(WRIST, tip, want, TIP_M, WRIST_M, PALM_RAD).within.all()
+
+
+def test_a_move_found_only_within_the_last_tenth_of_the_thresholds_is_found():
+    """SYNTHETIC: every target 34.5 mm beyond its fingertip, away from the wrist (about 0.1 m along
+    that axis, so a turn of the hand barely helps). A shift of s mm leaves every fingertip
+    34.5 - s mm off: within the 15 mm and 20 mm thresholds for 19.5 <= s <= 20, but not with the
+    hinges at 0.9 of them (13.5 + 18 < 34.5): that solve ends beyond a threshold; the second solve
+    of :func:`_hand_pose_moves`, its hinges at the thresholds, finds the move."""
+    tip, _ = _moved_targets(6, rot_deg=0.0, shift_m=0.0, seed=4)
+    d = np.array([0.0, 0.0, 0.0345])
+    want = tip + d
+    bounds = _status_bounds_si(RetargetConfig())
+    assert bounds == pytest.approx((TIP_M, WRIST_M, PALM_RAD))
+    assert not place_hand_pose(WRIST, tip, want, *bounds).within.any()
+    pose = _hand_pose_moves(WRIST, tip, want, bounds)
+    assert pose.within.all()
+    turned = np.einsum("nij,nfj->nfi", so3_exp(pose.rotvec), tip - WRIST)
+    placed = WRIST + turned + pose.wrist_shift_m[:, None]
+    assert np.linalg.norm(placed - want, axis=-1).max() <= TIP_M
+    assert np.linalg.norm(pose.wrist_shift_m, axis=1).max() <= WRIST_M
 
 
 @pytest.fixture(scope="module")

@@ -92,6 +92,7 @@ from h2h.retarget.task import PointTask
 from h2h.retarget.workspace import (
     PLACE_MARGIN,
     HandOnArmTask,
+    HandPose,
     beyond_reach,
     fingertip_reach_mm,
     place_hand,
@@ -2194,7 +2195,7 @@ def _place_hand_poses(
         if r.size == 0:
             continue
         want = np.where(tg.hands[j].valid[r, :, None], tg.hands[j].tip[r], np.nan)
-        pose = place_hand_pose(hm.wrist_pos, tips.tip_hand[r, j], want, *bounds)
+        pose = _hand_pose_moves(hm.wrist_pos, tips.tip_hand[r, j], want, bounds)
         q_try = cur.copy()
         moved = _own_hand_pose(tg)
         _give_way_to_moved_hand(model, moved, q_try, config, r, j, pose.rotvec, pose.wrist_shift_m)
@@ -2216,6 +2217,30 @@ def _place_hand_poses(
             best = _fewer_off(best, follow, model, tg, fps, config, extra, tips)
         cur_off, cur, extra["feasibility_correction_rad"] = best
     return cur
+
+
+#: :func:`_hand_pose_moves`' second solve puts its hinges this fraction inside each threshold.
+HAND_POSE_INSIDE: float = 1.0 - 1e-3
+
+
+def _hand_pose_moves(
+    wrist_pos: np.ndarray, tip_hand: np.ndarray, want: np.ndarray, bounds: tuple[float, float, float]
+) -> HandPose:
+    """:func:`h2h.retarget.workspace.place_hand_pose` under the status ``bounds``
+    (:func:`_status_bounds_si`), its hinges at :data:`h2h.retarget.workspace.PLACE_MARGIN` of them
+    (room for the arm's error); where that finds no move within them, once more with the hinges at
+    the thresholds themselves (:data:`HAND_POSE_INSIDE`): a fingertip that can be met only within
+    the last tenth of its threshold is met there, and whether the arm then realises it is the
+    caller's test (the worst error must drop; bench_labels' G1 real_hands clips 0, 3, 6, 9: 46 of
+    609 such frames and sides found, ok 0.477 -> 0.489)."""
+    pose = place_hand_pose(wrist_pos, tip_hand, want, *bounds)
+    miss = np.flatnonzero(~pose.within)
+    if miss.size == 0:
+        return pose
+    again = place_hand_pose(wrist_pos, tip_hand[miss], want[miss], *bounds, margin=HAND_POSE_INSIDE)
+    rotvec, shift, within = pose.rotvec.copy(), pose.wrist_shift_m.copy(), pose.within.copy()
+    rotvec[miss], shift[miss], within[miss] = again.rotvec, again.wrist_shift_m, again.within
+    return HandPose(rotvec, shift, within)
 
 
 def _fewer_off(

@@ -335,7 +335,7 @@ class HandPose(NamedTuple):
 
 def place_hand_pose(
     wrist_pos: np.ndarray, tip_hand: np.ndarray, tip: np.ndarray, tip_m: float, wrist_m: float,
-    palm_rad: float, iterations: int = 30,
+    palm_rad: float, iterations: int = 30, margin: float = PLACE_MARGIN,
 ) -> HandPose:
     """With the fingers as they are, the hand's rigid move that puts every fingertip within
     ``tip_m`` of its target: :func:`place_hand` with the finger variables fixed (the fingers keep
@@ -344,15 +344,15 @@ def place_hand_pose(
     ``wrist_pos (3,)`` the wrist point, ``tip_hand (N, 5, 3)`` the fingertips and ``tip (N, 5, 3)``
     their targets (NaN: none), all in the hand's (target) root frame [m]. LM from no move on the
     hinges ``max(0, e_f - m tip_m)`` of every fingertip error and ``max(0, |shift| - m wrist_m)``,
-    ``max(0, |rotvec| - m palm_rad)`` of the move (``m`` = :data:`PLACE_MARGIN`; six variables per
-    frame, no FK: the fingertips move rigidly), so it moves no more than it must. ``within``:
-    every error within its threshold (unscaled) at the end."""
+    ``max(0, |rotvec| - m palm_rad)`` of the move (``m`` = ``margin``, default :data:`PLACE_MARGIN`;
+    six variables per frame, no FK: the fingertips move rigidly), so it moves no more than it must.
+    ``within``: every error within its threshold (unscaled) at the end."""
     tip = np.asarray(tip, float)
     N = tip.shape[0]
     ok = np.isfinite(tip).all(-1)  # (N, 5)
     want = np.where(ok[..., None], tip, 0.0)
     y = np.asarray(tip_hand, float) - wrist_pos  # (N, 5, 3) from the wrist point
-    m = PLACE_MARGIN
+    m = margin
 
     def moved(x: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``d (A, 5, 3)`` moved fingertip minus target of frames ``rows`` and its Jacobian."""
