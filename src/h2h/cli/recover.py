@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import typer
@@ -11,6 +12,7 @@ from h2h.cli._options import require_positive
 from h2h.cli._tables import per_view_table, reprojection_table, status_table
 from h2h.console import make_console, print_json, progress
 from h2h.perception.config import PerceptionConfig
+from h2h.perception.worker import DetectionPool, pool_size
 from h2h.recovery.config import RecoveryConfig
 from h2h.recovery.pipeline import recover_session
 
@@ -72,7 +74,12 @@ def register(app: typer.Typer) -> None:
                              model_fit=not no_model)
         model = str(backend_model) if backend_model else None
         perception = PerceptionConfig(backend=backend, backend_model=model, static=detector_mode == "static")
-        with progress() as bar:
+        sess = Session.load(session)
+        # The detection processes start first (views with keypoint files given are not detected), so
+        # that their start-up (~0.3 CPU-s each before a job) runs beside this process's checks of the
+        # input (reading the calibration, decoding a frame of each video: ~0.2 CPU-s), not after them.
+        size = pool_size(workers, sum(c not in sess.keypoints for c in sess.exo_cameras))
+        with (DetectionPool(size) if size else contextlib.nullcontext()) as pool, progress() as bar:
             tasks: dict[str, int] = {}
 
             def note(stage: str, done: int, total: int) -> None:
@@ -80,8 +87,8 @@ def register(app: typer.Typer) -> None:
                     tasks[stage] = bar.add_task(stage, total=max(total, 1))
                 bar.update(tasks[stage], completed=done, total=max(total, 1))
 
-            result = recover_session(Session.load(session), output, overlay=overlay, workers=workers,
-                                     progress=note, config=cfg, perception=perception)
+            result = recover_session(sess, output, overlay=overlay, workers=workers, progress=note,
+                                     config=cfg, perception=perception, pool=pool)
         s = result.summary
         if as_json:
             print_json(s)

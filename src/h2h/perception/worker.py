@@ -1,14 +1,18 @@
 """The entry point of a detection worker process: decode one exo view and detect its keypoints.
 
-:func:`h2h.recovery.pipeline.detect_views` submits :func:`detect_worker` to a pool of spawned
-processes. A spawned process imports the module of the function it runs, so this one imports
-only what decoding and detection need (capture, perception), not the recovery stack.
+:func:`h2h.recovery.pipeline.detect_views` submits :func:`detect_worker` to a
+:class:`DetectionPool` of spawned processes. A spawned process imports the module of the function
+it runs, so this one imports only what decoding and detection need (capture, perception), not the
+recovery stack.
 """
 
 from __future__ import annotations
 
+import multiprocessing as mp
+import os
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 from h2h.capture.video import VideoReader
@@ -69,3 +73,39 @@ def detect_worker(
         return camera, vk, timings, crops
     except H2HError as err:
         return camera, (type(err).__name__, str(err)), timings, None
+
+
+def pool_size(workers: int, jobs: int) -> int:
+    """Detection processes for ``jobs`` views and at most ``workers`` processes; 0: detect in this
+    process (one process asked for, or a single view: spawning one costs its start-up for nothing)."""
+    return 0 if workers <= 1 or jobs <= 1 else min(workers, jobs)
+
+
+class DetectionPool:
+    """``workers`` spawned detection processes, started now: each one's start-up (the interpreter,
+    its imports) runs while the caller goes on (``h2h recover`` imports the recovery stack and probes
+    the videos meanwhile), not after it. A context manager; :func:`h2h.recovery.pipeline.detect_views`
+    submits :func:`detect_worker` jobs to :attr:`executor` and reads the frame counts on :attr:`frames`.
+    Spawned, not forked: MediaPipe / OpenCV threads do not survive a fork.
+    """
+
+    def __init__(self, workers: int):
+        ctx = mp.get_context("spawn")
+        self.workers = int(workers)
+        self.frames = ctx.Queue()  # one camera name per decoded frame (init_detect_worker)
+        self.executor = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
+                                            initializer=init_detect_worker, initargs=(self.frames,))
+        # The executor spawns a process per submitted job while none is idle, so one no-op job per
+        # worker starts them all now (not at the first detection jobs).
+        for _ in range(self.workers):
+            self.executor.submit(os.getpid)
+
+    def close(self) -> None:
+        """Shut the processes down (jobs not started are cancelled)."""
+        self.executor.shutdown(wait=True, cancel_futures=True)
+
+    def __enter__(self) -> DetectionPool:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -69,7 +69,7 @@ from h2h.capture.video import probe, timestamps
 from h2h.errors import H2HError, NoPersonFoundError, RecoveryError
 from h2h.perception.config import PerceptionConfig
 from h2h.perception.hand_landmarks import HandCrops
-from h2h.perception.worker import detect_worker, init_detect_worker
+from h2h.perception.worker import DetectionPool, detect_worker, pool_size
 from h2h.recovery import bones as bones_mod
 from h2h.recovery import temporal
 from h2h.recovery.config import RecoveryConfig
@@ -778,6 +778,7 @@ def detect_views(
     progress: Callable[[str], None] | None = None,
     hand_crops: dict[str, HandCrops] | None = None,
     crop_budget_mb: float = RecoveryConfig.redetect_crop_budget_mb,
+    pool: DetectionPool | None = None,
 ) -> tuple[dict[str, ViewKeypoints | None], dict[str, dict[str, float]]]:
     """Decode + detect each ``(camera, video, image_size)``; views in ``workers`` processes.
 
@@ -786,6 +787,8 @@ def detect_views(
     ``progress(camera)`` is called once per decoded frame (in this process, as frames go).
     ``hand_crops``: if given, filled per camera with the crops around the hands each view missed
     (:class:`HandCrops`, at most ``crop_budget_mb`` MiB per view) for :func:`video_hand_finder`.
+    ``pool``: the caller's :class:`DetectionPool`, started ahead (its size replaces ``workers``;
+    the caller closes it); else one of :func:`pool_size` processes is started here, or none.
     """
     results: dict[str, ViewKeypoints | None] = {}
     timings: dict[str, dict[str, float]] = {}
@@ -805,45 +808,49 @@ def detect_views(
         if hand_crops is not None and crops is not None:
             hand_crops[cam] = crops
 
-    if workers <= 1 or len(args) == 1:
+    if pool is None and pool_size(workers, len(args)) == 0:
         for a in args:
             handle(*detect_worker(a, on_frame))
     else:
-        import multiprocessing as mp
-        import queue as queue_mod
-        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-        from concurrent.futures.process import BrokenProcessPool
-
-        ctx = mp.get_context("spawn")  # MediaPipe / OpenCV threads do not survive fork
-        frames = ctx.Queue()
-
-        def drain() -> None:
-            while True:
-                try:
-                    on_frame(frames.get_nowait())
-                except queue_mod.Empty:
-                    return
-
-        try:
-            with ProcessPoolExecutor(
-                max_workers=min(workers, len(args)), mp_context=ctx, initializer=init_detect_worker,
-                initargs=(frames,),
-            ) as pool:
-                futures = [pool.submit(detect_worker, a) for a in args]
-                pending = set(futures)
-                while pending:
-                    _, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-                    drain()
-                time.sleep(0.05)  # the queue's feeder thread may still be flushing the last counts
-                drain()
-                for f in futures:  # in job order, so errors are raised for the first failing view
-                    handle(*f.result())
-        except BrokenProcessPool as exc:
-            raise RecoveryError(
-                f"a detection worker process died ({exc}); if you call recover_session from a script, "
-                "guard it with `if __name__ == '__main__':`, or use workers=1 (also when memory is short)"
-            ) from None
+        own = pool is None
+        for out in _detect_in_pool(pool or DetectionPool(pool_size(workers, len(args))), args, on_frame, own):
+            handle(*out)
     return {cam: results[cam] for cam, _, _ in jobs}, timings
+
+
+def _detect_in_pool(pool: DetectionPool, args: list[tuple], on_frame: Callable[[str], None],
+                    close: bool) -> list[tuple]:
+    """:func:`detect_worker` of each of ``args`` in ``pool``, results in job order (so errors are
+    raised for the first failing view); frame counts go to ``on_frame`` as they come. ``close``:
+    shut the pool down after."""
+    import queue as queue_mod
+    from concurrent.futures import FIRST_COMPLETED, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    def drain() -> None:
+        while True:
+            try:
+                on_frame(pool.frames.get_nowait())
+            except queue_mod.Empty:
+                return
+
+    try:
+        futures = [pool.executor.submit(detect_worker, a) for a in args]
+        pending = set(futures)
+        while pending:
+            _, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            drain()
+        time.sleep(0.05)  # the queue's feeder thread may still be flushing the last counts
+        drain()
+        return [f.result() for f in futures]
+    except BrokenProcessPool as exc:
+        raise RecoveryError(
+            f"a detection worker process died ({exc}); if you call recover_session from a script, "
+            "guard it with `if __name__ == '__main__':`, or use workers=1 (also when memory is short)"
+        ) from None
+    finally:
+        if close:
+            pool.close()
 
 
 def _no_person_view(camera: str, path: Path, image_size: tuple[int, int]) -> ViewKeypoints:
@@ -878,6 +885,7 @@ def detect_and_recover(
     ego_timestamps_s: np.ndarray | None = None,
     progress: Callable[[str], None] | None = None,
     detected: Callable[[], None] | None = None,
+    pool: DetectionPool | None = None,
 ) -> DetectedRecovery:
     """:func:`recover_session`'s path from videos to the fitted recovery: detect the ``jobs``
     ``(camera, video, image_size)`` (:func:`detect_views`, keeping the crops of the hands each view
@@ -887,13 +895,13 @@ def detect_and_recover(
 
     ``videos``: every view's video, in view order (those of ``given`` views too: the second pass
     looks for hands there by decoding); ``progress(camera)``: once per decoded frame;
-    ``detected()``: called when the detection is done.
+    ``detected()``: called when the detection is done; ``pool``: see :func:`detect_views`.
     """
     second_pass = config.redetect_hands and config.model_fit and config.subject == "body"
     crops: dict[str, HandCrops] = {}
     t0 = time.perf_counter()
     found, timings = (detect_views(jobs, perception, workers, progress, crops if second_pass else None,
-                                   config.redetect_crop_budget_mb) if jobs else ({}, {}))
+                                   config.redetect_crop_budget_mb, pool) if jobs else ({}, {}))
     t_detect = time.perf_counter() - t0
     views = dict(given or {})
     for c, path, size in jobs:
@@ -920,6 +928,7 @@ def recover_session(
     progress: Callable[[str, int, int], None] | None = None,
     config: RecoveryConfig | None = None,
     perception: PerceptionConfig | None = None,
+    pool: DetectionPool | None = None,
 ) -> RecoveryResult:
     """Recover the demonstrator's 3D skeleton from a session and write ``skeleton.npz``.
 
@@ -931,6 +940,9 @@ def recover_session(
         workers: processes for per-view detection (views are spread over them).
         progress: optional ``progress(stage, done, total)`` callback.
         config: recovery options; perception: per-view detection options.
+        pool: detection processes the caller started ahead (:class:`DetectionPool`, sized with
+            :func:`~h2h.perception.worker.pool_size`; the caller closes it), used instead of
+            ``workers`` new ones.
 
     Returns:
         :class:`RecoveryResult` with the skeleton, its path, the summary and the 2D keypoints.
@@ -973,7 +985,7 @@ def recover_session(
         offsets["ego"] = session.ego.offset_s
     videos = {c: session.exo_stream(c).path for c in cams}
     d = detect_and_recover(videos, to_detect, calibration, config, perception, workers, views, offsets,
-                           ego_ts, step, lambda: note("triangulate", 0, 1))
+                           ego_ts, step, lambda: note("triangulate", 0, 1), pool)
     rec, views, timings, t_detect, t_fit = d.recovery, d.views, d.timings, d.detect_s, d.fit_s
     t1 = time.perf_counter()  # the recovery's output is complete here; the rest is evaluation
     evaluate_recovery(rec, config)
