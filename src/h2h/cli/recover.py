@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import typer
@@ -11,6 +12,7 @@ from h2h.cli._options import require_positive
 from h2h.cli._tables import per_view_table, reprojection_table, status_table
 from h2h.console import make_console, print_json, progress
 from h2h.perception.config import PerceptionConfig
+from h2h.perception.worker import DetectionPool, pool_size
 from h2h.recovery.config import RecoveryConfig
 from h2h.recovery.pipeline import recover_session
 
@@ -58,6 +60,11 @@ def register(app: typer.Typer) -> None:
             "static (every frame detected on its own: more detector CPU; the trade measured on "
             "pose2sim-single is in the README)"
         ),
+        pose_model_complexity: int = typer.Option(
+            1, "--pose-model-complexity", min=0, max=2,
+            help="MediaPipe pose landmark model: 0 lite, 1 full (shipped with the wheel), 2 heavy "
+            "(0 and 2 are installed by `make pose-models`, part of `make setup`)"
+        ),
         as_json: bool = typer.Option(False, "--json", help="print the summary as JSON on stdout"),
     ) -> None:
         """Recover the demonstrator's metric 3D upper-body + hand skeleton from the exo views."""
@@ -71,8 +78,14 @@ def register(app: typer.Typer) -> None:
                              estimate_offsets=estimate_offsets, subject="hands" if hands_only else "body",
                              model_fit=not no_model)
         model = str(backend_model) if backend_model else None
-        perception = PerceptionConfig(backend=backend, backend_model=model, static=detector_mode == "static")
-        with progress() as bar:
+        perception = PerceptionConfig(backend=backend, backend_model=model, static=detector_mode == "static",
+                                      subject=cfg.subject, pose_model_complexity=pose_model_complexity)
+        sess = Session.load(session)
+        # The detection processes start first (views with keypoint files given are not detected), so
+        # that their start-up (~0.3 CPU-s each before a job) runs beside this process's checks of the
+        # input (reading the calibration, decoding a frame of each video: ~0.2 CPU-s), not after them.
+        size = pool_size(workers, sum(c not in sess.keypoints for c in sess.exo_cameras))
+        with (DetectionPool(size) if size else contextlib.nullcontext()) as pool, progress() as bar:
             tasks: dict[str, int] = {}
 
             def note(stage: str, done: int, total: int) -> None:
@@ -80,8 +93,8 @@ def register(app: typer.Typer) -> None:
                     tasks[stage] = bar.add_task(stage, total=max(total, 1))
                 bar.update(tasks[stage], completed=done, total=max(total, 1))
 
-            result = recover_session(Session.load(session), output, overlay=overlay, workers=workers,
-                                     progress=note, config=cfg, perception=perception)
+            result = recover_session(sess, output, overlay=overlay, workers=workers, progress=note,
+                                     config=cfg, perception=perception, pool=pool)
         s = result.summary
         if as_json:
             print_json(s)
