@@ -23,6 +23,9 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --progress-bar on torch==2.13.0
 	@echo "==> [setup 4/4] h2h and its dependencies (pip install -e '.[dev]') ($$(( $$(date +%s) - $(T0) )) s)"
 	$(BIN)/pip install --progress-bar on -e '.[dev]'
+	@# bytecode of h2h's own modules now (an editable install writes none): else every process
+	@# compiles them on import until Python writes it (never, where PYTHONDONTWRITEBYTECODE is set)
+	$(BIN)/python -m compileall -q src
 	@touch $(STAMP)
 	@echo "==> setup done ($$(( $$(date +%s) - $(T0) )) s)"
 
