@@ -17,7 +17,7 @@ from typing import NamedTuple
 import numpy as np
 
 from h2h.kinematics.lie import skew, so3_exp
-from h2h.retarget.chain import ChainStack
+from h2h.retarget.chain import ChainStack, per_object
 from h2h.retarget.lm import solve_lm
 from h2h.retarget.stages.hand import HandModel, tip_task
 from h2h.retarget.task import PointTask
@@ -38,8 +38,8 @@ class FingerSamples(NamedTuple):
     tip: np.ndarray
 
 
-#: :func:`finger_samples` by hand identity (the hand is held by the entry, so its id is not reused).
-_SAMPLES: dict[int, tuple[HandModel, tuple[FingerSamples, ...]]] = {}
+#: :func:`finger_samples` of the hands alive (:func:`h2h.retarget.chain.per_object`).
+_SAMPLES: dict = {}
 
 
 def _grid(lower: np.ndarray, upper: np.ndarray, width: int) -> np.ndarray:
@@ -60,17 +60,17 @@ def _grid(lower: np.ndarray, upper: np.ndarray, width: int) -> np.ndarray:
 def finger_samples(hm: HandModel) -> tuple[FingerSamples, ...]:
     """Per finger (thumb..little), a grid of joint samples over its ranges and their fingertips
     (computed once per hand)."""
-    hit = _SAMPLES.get(id(hm))
-    if hit is not None and hit[0] is hm:
-        return hit[1]
+    return per_object(_SAMPLES, hm, lambda: _finger_samples(hm))
+
+
+def _finger_samples(hm: HandModel) -> tuple[FingerSamples, ...]:
     width = max(c.n for c in hm.chains)
     out = []
     for c in hm.chains:
         q = _grid(c.lower, c.upper, width)[:, : c.n]  # (S, n) the chain's own variables
         tip = ChainStack([c], repeat=len(q)).fk_numpy(q).pos[:, hm.tip_point]  # (S, 3)
         out.append(FingerSamples(np.pad(q, ((0, 0), (0, width - c.n))), tip))
-    _SAMPLES[id(hm)] = (hm, tuple(out))
-    return _SAMPLES[id(hm)][1]
+    return tuple(out)
 
 
 def _nearest(samples: FingerSamples, x: np.ndarray, k: int) -> np.ndarray:
@@ -153,7 +153,10 @@ class HandPlacement(NamedTuple):
 #: just reaches leaves nothing for the arm's error), while a status's "reach" cause is the
 #: threshold itself (:func:`h2h.retarget.retargeter._cause_inputs`: that target cannot be met
 #: within it with the hand at its target pose). The opt-in per-frame placement
-#: (:func:`h2h.retarget.retargeter._place_hands`) asks the status's test (as landed in cccc340).
+#: (:func:`h2h.retarget.retargeter._place_hands`) asks the status's test (as landed in cccc340),
+#: although its solve aims at this fraction too: asking at the aim instead (the frames 13.5-15 mm
+#: beyond reach placed as well) lowered its G1 ok fraction on the 10 real-hand clips of 300 frames
+#: (bench_labels' real_hands clips, place_hands=True) from 0.4123 to 0.4093 (main 12e0190, session 12).
 PLACE_MARGIN: float = 0.9
 #: Weight of :func:`place_hand`'s thumb-finger distance rows (relative to the fingertip hinges).
 APERTURE_WEIGHT: float = 3.0
@@ -332,7 +335,7 @@ class HandPose(NamedTuple):
 
 def place_hand_pose(
     wrist_pos: np.ndarray, tip_hand: np.ndarray, tip: np.ndarray, tip_m: float, wrist_m: float,
-    palm_rad: float, iterations: int = 30,
+    palm_rad: float, iterations: int = 30, margin: float = PLACE_MARGIN,
 ) -> HandPose:
     """With the fingers as they are, the hand's rigid move that puts every fingertip within
     ``tip_m`` of its target: :func:`place_hand` with the finger variables fixed (the fingers keep
@@ -341,15 +344,15 @@ def place_hand_pose(
     ``wrist_pos (3,)`` the wrist point, ``tip_hand (N, 5, 3)`` the fingertips and ``tip (N, 5, 3)``
     their targets (NaN: none), all in the hand's (target) root frame [m]. LM from no move on the
     hinges ``max(0, e_f - m tip_m)`` of every fingertip error and ``max(0, |shift| - m wrist_m)``,
-    ``max(0, |rotvec| - m palm_rad)`` of the move (``m`` = :data:`PLACE_MARGIN`; six variables per
-    frame, no FK: the fingertips move rigidly), so it moves no more than it must. ``within``:
-    every error within its threshold (unscaled) at the end."""
+    ``max(0, |rotvec| - m palm_rad)`` of the move (``m`` = ``margin``, default :data:`PLACE_MARGIN`;
+    six variables per frame, no FK: the fingertips move rigidly), so it moves no more than it must.
+    ``within``: every error within its threshold (unscaled) at the end."""
     tip = np.asarray(tip, float)
     N = tip.shape[0]
     ok = np.isfinite(tip).all(-1)  # (N, 5)
     want = np.where(ok[..., None], tip, 0.0)
     y = np.asarray(tip_hand, float) - wrist_pos  # (N, 5, 3) from the wrist point
-    m = PLACE_MARGIN
+    m = margin
 
     def moved(x: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``d (A, 5, 3)`` moved fingertip minus target of frames ``rows`` and its Jacobian."""
