@@ -409,8 +409,13 @@ def _frac(x: np.ndarray) -> float:
     return round(float(np.mean(x)), 4)
 
 
-def ceiling(model, data: list[dict], fps: float, aperture: bool, rate: bool, seed: int = 0) -> dict:  # noqa: ANN001
-    """The ceilings of ``data`` (:func:`clip_data`), per side and both sides."""
+def ceiling(
+    model, data: list[dict], fps: float, aperture: bool, rate: bool, seed: int = 0,  # noqa: ANN001
+    lower: bool = True, upper: bool = True,
+) -> dict:  # fmt: skip
+    """The ceilings of ``data`` (:func:`clip_data`), per side and both sides; with ``rate``, the
+    rate-bounded lower bounds (``lower``) and, without ``aperture``, :func:`rate_upper_bound`
+    (``upper``)."""
     th = thresholds_si()
     T = data[0]["targets"].wrist.shape[0]
     rng = np.random.default_rng(seed)
@@ -448,7 +453,7 @@ def ceiling(model, data: list[dict], fps: float, aperture: bool, rate: bool, see
         wl = fixed_fingers(hc, ql, [np.zeros((hc.N, 6)), best[:, hc.dof :]])
         side_out["within_labels_fingers_best_hand_pose"] = _frac(wl)
         within[(side, "labels_fingers")] = wl
-        if rate:
+        if rate and lower:
             cols = model.hand_index[j][model.hand_index[j] >= 0]
             for name, a in (("velocity", None), ("velocity_acceleration", model.acceleration_limit[cols])):
                 t0 = time.process_time()
@@ -457,14 +462,14 @@ def ceiling(model, data: list[dict], fps: float, aperture: bool, rate: bool, see
                 side_out[f"cpu_s_{name}"] = round(time.process_time() - t0, 1)
                 within[(side, name)] = wr
         res["per_side"][side] = side_out
-    names = ["none", "labels_fingers"] + (["velocity", "velocity_acceleration"] if rate else [])
+    names = ["none", "labels_fingers"] + (["velocity", "velocity_acceleration"] if rate and lower else [])
     res["both_sides"] = {n: _frac(within[("left", n)] & within[("right", n)]) for n in names}
     lab_ok = np.concatenate([d["labels"].status == "ok" for d in data])
     res["labels_ok_fraction"] = _frac(lab_ok)
     res["labels_ok_where_ceiling_not"] = int(
         (lab_ok & ~(within[("left", "none")] & within[("right", "none")])).sum()
     )
-    if rate and not aperture:  # the documented velocity bound: how far above the lower bound?
+    if rate and upper and not aperture:  # the documented velocity bound: how far above the lower bound?
         res["velocity_upper_bound"] = rate_upper_bound(
             model, data, fps, hcs, bests, within[("left", "none")] & within[("right", "none")]
         )
@@ -480,6 +485,8 @@ def main() -> None:
     ap.add_argument("--clips", type=int, default=10, help="real_hands clips (bench_labels' default 10)")
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--no-rate", action="store_true", help="skip the rate-bounded ceilings")
+    ap.add_argument("--no-upper", action="store_true", help="skip the velocity upper bound (the slow part)")
+    ap.add_argument("--upper-only", action="store_true", help="tips only: per-frame ceiling + upper bound")
     args = ap.parse_args()
     data_dir = shared_data()
     pkl = data_dir / "dex-retargeting-hand" / "human_joint_right.pkl" if data_dir else None
@@ -499,9 +506,11 @@ def main() -> None:
         "aperture_threshold_m": "the fingertip threshold (thumb-index distance vs the human's, scaled)",
         "load_average": list(os.getloadavg()),
         "cpu_s_labels": round(time.process_time() - t0, 1),
-        "tips_only": ceiling(model, data, fps, aperture=False, rate=not args.no_rate),
-        "tips_and_aperture": ceiling(model, data, fps, aperture=True, rate=not args.no_rate),
     }
+    rate, lower, upper = not args.no_rate, not args.upper_only, not args.no_upper
+    out["tips_only"] = ceiling(model, data, fps, aperture=False, rate=rate, lower=lower, upper=upper)
+    if not args.upper_only:
+        out["tips_and_aperture"] = ceiling(model, data, fps, aperture=True, rate=rate)
     print(json.dumps(out, indent=2 if args.json else None))
 
 

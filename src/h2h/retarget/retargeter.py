@@ -2299,6 +2299,8 @@ def _finger_frames(
     want_torso, want_valid = fingertip_targets_torso(model, tg)  # (T, 2, 5, 3), (T, 2, 5)
     cand, moved = q.copy(), False
     for j, hm in enumerate(model.hands):
+        if not hm.curve_fingers.any():
+            continue  # fingers of 3+ variables reach a volume: measured on coupled hands only
         arm = ChainStack([model.body_chains[j]], repeat=T).fk(q[:, model.body_joints(j)])
         want = np.einsum("tba,tfb->tfa", arm.rot[:, HAND], want_torso[:, j] - arm.pos[:, HAND, None])
         valid = tg.hands[j].valid & tg.torso_valid[:, None] & want_valid[:, j]  # (T, 5)
@@ -2330,14 +2332,15 @@ def _finger_frames(
 
 def _grasp_kept(tip_old: np.ndarray, tip_new: np.ndarray, tg: BodyTargets, j: int) -> bool:
     """:func:`_finger_frames`' grasp test of hand ``j``'s fingertips ``tip_new (T, 5, 3)`` against
-    ``tip_old``: the pinch aperture (thumb-index, the labels' aperture measure) neither in median
-    nor in 95th percentile worse, and the 95th percentile of every thumb-finger distance's error
-    not worse (:func:`_aperture_kept`)."""
+    ``tip_old``: the pinch aperture error's median (thumb-index, the labels' aperture measure) and
+    the 95th percentile of every thumb-finger distance's error are no worse
+    (:func:`_aperture_kept`). (The pinch's own 95th percentile over one side of one clip, its 15
+    worst frames of 300, grew on every G1 real_hands clip while the set's fell, 15.31 -> 14.07 mm.)"""
     ok, every = tg.arm_valid[:, j] & tg.torso_valid, np.arange(len(tip_old))
     pinch = np.arange(5) == ROBOT_FINGERS.index("index")
-    return _aperture_kept(tip_old, tip_new, tg.hands[j], every, ok, pinch) and _aperture_kept(
-        tip_old, tip_new, tg.hands[j], every, ok, median=False
-    )
+    hj = tg.hands[j]
+    pinch_median = _aperture_kept(tip_old, tip_new, hj, every, ok, pinch, p95=False)
+    return pinch_median and _aperture_kept(tip_old, tip_new, hj, every, ok, median=False)
 
 
 class _OrChanged:
@@ -2673,12 +2676,12 @@ def _out_of_reach(hm: HandModel, h: HandTargets, frames: np.ndarray, config: Ret
 
 def _aperture_kept(
     tip_old: np.ndarray, tip_new: np.ndarray, h: HandTargets, t: np.ndarray, ok: np.ndarray,
-    fingers: np.ndarray | None = None, median: bool = True,
+    fingers: np.ndarray | None = None, median: bool = True, p95: bool = True,
 ) -> bool:  # fmt: skip
     """Whether the fingertips ``tip_new (L, 5, 3)`` keep the grasp aperture (every thumb-finger
     distance against :attr:`HandTargets.aperture_tip`; ``fingers (5,)`` bool: only those fingers'
     distances) no worse than ``tip_old`` over the frames ``t`` with targets (``ok (L,)``): neither
-    the median (unless ``median`` is False) nor the 95th percentile grows."""
+    the median (unless ``median`` is False) nor the 95th percentile (unless ``p95`` is False) grows."""
     pair = h.valid[t][:, 1:] & h.valid[t][:, :1] & ok[:, None]
     pair = np.concatenate([np.zeros((len(t), 1), bool), pair], axis=1)  # (L, 5), the thumb unpaired
     if fingers is not None:
@@ -2686,8 +2689,8 @@ def _aperture_kept(
     if not pair.any():
         return True
     old, new = (aperture_error(x, h.aperture_tip[t], pair)[pair] for x in (tip_old, tip_new))
-    p95 = np.percentile(new, 95) <= np.percentile(old, 95)
-    return bool(p95 and (not median or np.median(new) <= np.median(old)))
+    tail = not p95 or np.percentile(new, 95) <= np.percentile(old, 95)
+    return bool(tail and (not median or np.median(new) <= np.median(old)))
 
 
 def extrapolate_targets(prev: BodyTargets, last: BodyTargets, steps: int) -> BodyTargets:
