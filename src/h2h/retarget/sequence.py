@@ -85,12 +85,12 @@ class SequenceWeights:
         finger_frames: before the hand poses are placed, each finger's rate-bounded trajectory
             that meets its target on the MOST frames where the other fingers meet theirs (a
             dynamic programme over a joint grid, :mod:`h2h.retarget.finger_paths`;
-            :func:`h2h.retarget.retargeter._finger_frames`) instead of the least-squares one, kept
-            only where the clip ends with fewer frames off and the grasp kept. Offline only.
-            Off by default: on bench_labels' G1 real_hands (session 12) 7 of 10 clips end with
-            fewer frames off (1706 -> 1640 in all; ok 0.431 -> 0.462 and the labels' aperture
-            median / p95 4.50 / 15.31 -> 4.45 / 14.13 mm with no grasp test), but every clip's
-            pinch (thumb-index) p95 against the targets' grasp grows, so the grasp test keeps none.
+            :func:`h2h.retarget.retargeter._finger_frames`) instead of the least-squares one, on
+            hands with a one-variable finger, kept only where the clip ends with fewer frames off
+            and the grasp kept. Offline only. Off by default, not yet through the label gate:
+            bench_labels' G1 real_hands (session 12, main 2f5daf2) ok 0.4833 -> 0.4873 (one clip
+            of 10 passes the grasp test), aperture median / p95 4.50 / 15.31 -> 4.50 / 15.10 mm;
+            without the grasp test 0.514 and 4.48 / 14.07 mm (7 of 10 clips fewer frames off).
     """
 
     enabled: bool = True
