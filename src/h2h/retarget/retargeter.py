@@ -2211,10 +2211,11 @@ def _place_hand_poses(
         cand = _reproject(model, cand, fps, extra)  # the per-frame arms, projected
         best = (cur_off, cur, corr)
         best = _fewer_off(best, cand, model, tg, fps, config, extra, tips)
-        follow = _follow_moved_hand(model, tg, moved, cand, q_try, cur, take, j, fps, config, tips)
-        if follow is not None:  # the arm following the moved hand over the stretch, under its bounds
-            follow = _reproject(model, follow, fps, extra)
-            best = _fewer_off(best, follow, model, tg, fps, config, extra, tips)
+        for w in FOLLOW_PLACED_WEIGHTS:  # the arm following the moved hand over the stretch, under its bounds
+            follow = _follow_moved_hand(model, tg, moved, cand, q_try, cur, take, j, fps, config, tips, w)
+            if follow is not None:
+                follow = _reproject(model, follow, fps, extra)
+                best = _fewer_off(best, follow, model, tg, fps, config, extra, tips)
         cur_off, cur, extra["feasibility_correction_rad"] = best
     return cur
 
@@ -2253,10 +2254,18 @@ def _fewer_off(
     return (off, cand, extra["feasibility_correction_rad"].copy()) if off < best[0] else best
 
 
+#: :func:`_place_hand_poses` tries :func:`_follow_moved_hand` with the placed frames' wrist and
+#: palm rows weighing each of these times the other frames' (which only hold the pose they had).
+#: bench_labels' G1 real_hands, session 12, ok on clips 0, 3, 6, 9 with one weight of 1 / 3 / 10 /
+#: 30: 0.489 / 0.498 / 0.492 / 0.461, on the other six clips 1 / 3: 0.479 / 0.493; 3 alone lost a
+#: pose2sim-single frame on G1 (0.88 -> 0.87) that 1 kept.
+FOLLOW_PLACED_WEIGHTS: tuple[float, ...] = (1.0, 3.0)
+
+
 def _follow_moved_hand(
     model: RobotModel, tg: BodyTargets, moved: BodyTargets, q: np.ndarray, q_frame: np.ndarray,
     q_hold: np.ndarray, take: np.ndarray, j: int, fps: float, config: RetargetConfig,
-    tips: FingertipTargets,
+    tips: FingertipTargets, weight: float = 1.0,
 ) -> np.ndarray | None:
     """Arm ``j`` following hand poses moved at frames ``take`` over the stretches around them
     (padded by ``config.sequence.pad_s``) under its position, velocity and acceleration bounds
@@ -2267,10 +2276,12 @@ def _follow_moved_hand(
     hand pose the per-frame arm met were off again after the projection). The hand aims at
     ``moved``'s wrist and palm at ``take`` and elsewhere at the hand pose it has at ``q_hold``
     (the arm before the placement): the neighbours keep their fingertips where they were rather
-    than chasing the original wrist and palm targets. ``q (T, J)``: rate-feasible, the start;
-    ``q_frame``: the per-frame arms the solve stays near. A stretch is kept where it leaves no
-    more of its frames beyond a threshold (wrist, palm or a fingertip on ``tg``, as the status
-    measures) than ``q``. Returns the new ``q``, or ``None`` where no stretch is kept."""
+    than chasing the original wrist and palm targets; the placed frames' rows weigh ``weight``
+    times theirs (:data:`FOLLOW_PLACED_WEIGHTS`).
+    ``q (T, J)``: rate-feasible, the start; ``q_frame``: the per-frame arms the solve stays near.
+    A stretch is kept where it leaves no more of its frames beyond a threshold (wrist, palm or a
+    fingertip on ``tg``, as the status measures) than ``q``. Returns the new ``q``, or ``None``
+    where no stretch is kept."""
     sw, T = config.sequence, len(q)
     joints = model.body_joints(j)
     fk = ChainStack([model.body_chains[j]], repeat=T).fk(np.ascontiguousarray(q_hold[:, joints]))
@@ -2290,6 +2301,8 @@ def _follow_moved_hand(
         hold[~ok] = True
         hold[np.ix_(~tg.palm_valid[t, j], wrist)] = True
         task = give_way_task(model, aim, t, j, config.give_way)
+        task.w[mask[t], 0] *= weight  # the placed frames' wrist and palm
+        task.w_ori[mask[t]] *= weight
         res = solve_arm_window(
             task, q[s:e][:, joints], q_frame[s:e][:, joints], V, A, lo, hi,
             pin_start=2 if s > 0 else 0, pin_end=2 if e < T else 0, weights=sw, hold=hold, robust=robust,
