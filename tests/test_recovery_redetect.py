@@ -222,3 +222,50 @@ def test_the_finder_on_the_first_pass_crops_finds_what_it_finds_on_the_decoded_f
     np.testing.assert_array_equal(a.uv_px, b.uv_px)
     np.testing.assert_array_equal(a.world_m, b.world_m)
     assert a.score == b.score
+
+
+def test_the_finder_in_a_detection_pool_finds_what_it_finds_here():
+    """The second hand pass in a DetectionPool process (where MediaPipe is loaded already): the same
+    candidates, to the bit, from a first-pass crop and from a decoded frame, with palm_gate's gate
+    (it has to pickle) and the same counts."""
+    import mediapipe as mp
+
+    from h2h.artifacts import BODY_KEYPOINTS, KEYPOINT_NAMES
+    from h2h.capture.video import decode_frames
+    from h2h.perception.hand_landmarks import HandCrops
+    from h2h.perception.mediapipe_backend import _hand_indices, _landmarks_array
+    from h2h.perception.worker import DetectionPool
+    from h2h.recovery.redetect import HandRequest, palm_gate, video_hand_finder
+
+    path = _shared_video("handpose3d-stereo/videos/cam0.mp4")
+    _, rgb = next(decode_frames(path, [20]))
+    H, W = rgb.shape[:2]
+    with mp.solutions.hands.Hands(static_image_mode=True, max_num_hands=1, model_complexity=1) as hands:
+        res = hands.process(rgb)
+    assert res.multi_hand_landmarks, "MediaPipe Hands found no hand on the test frame"
+    ref = _landmarks_array(res.multi_hand_landmarks[0].landmark)[_hand_indices(), :2] * [W, H]  # (21, 2) px
+    uv = np.full((len(KEYPOINT_NAMES), 2), np.nan)
+    conf = np.zeros(len(KEYPOINT_NAMES))
+    wrist, elbow = BODY_KEYPOINTS.index("left_wrist"), BODY_KEYPOINTS.index("left_elbow")
+    uv[wrist], uv[elbow] = ref[0], ref[0] + 2.0 * (ref[0] - ref[9])
+    conf[[wrist, elbow]] = 0.9
+    crops = HandCrops()
+    crops.keep(20, rgb, uv, conf)
+    palm_px = float(np.linalg.norm(ref[9] - ref[0]))
+    kept = HandRequest(0, "cam0", 0, 20, "left", "left", ref + [3.0, -2.0], palm_px)
+    decoded = HandRequest(0, "cam0", 1, 21, "left", "left", ref + [3.0, -2.0], palm_px)  # no crop: decoded
+    gate = palm_gate(0.5)
+    here_stats: dict = {}
+    here = video_hand_finder({"cam0": path}, stats=here_stats, crops={"cam0": crops})([kept, decoded], gate)
+    with DetectionPool(1) as pool:
+        pool_stats: dict = {}
+        there = video_hand_finder({"cam0": path}, stats=pool_stats, crops={"cam0": crops},
+                                  pool=pool)([kept, decoded], gate)
+    assert here[0] is not None and here[1] is not None
+    for a, b in zip(here, there, strict=True):
+        np.testing.assert_array_equal(a.uv_px, b.uv_px)
+        np.testing.assert_array_equal(a.world_m, b.world_m)
+        assert a.score == b.score
+    counts = ("landmark_model_calls", "landmark_model_hands_found", "requests_from_crops", "frames_decoded")
+    assert [pool_stats[k] for k in counts] == [here_stats[k] for k in counts]
+    assert here_stats["requests_from_crops"] == 1 and here_stats["frames_decoded"] > 0

@@ -45,6 +45,8 @@ _BOX_POINTS = tuple(HAND_KEYPOINTS.index(n) for n in (
     "wrist", "thumb_cmc", "thumb_mcp", "thumb_ip", "index_mcp", "index_pip", "middle_mcp", "middle_pip",
     "ring_mcp", "ring_pip", "pinky_mcp", "pinky_pip"))
 _WRIST, _MIDDLE_MCP = HAND_KEYPOINTS.index("wrist"), HAND_KEYPOINTS.index("middle_mcp")
+#: Side [px] of the square crop the landmark model sees (its input size).
+INPUT_PX = 224
 
 _GRAPH = """
 input_stream: "IMAGE:image"
@@ -214,7 +216,7 @@ class HandCrops:
 class HandLandmarkModel:
     """MediaPipe's hand landmark model on caller-given boxes (``model_complexity`` 0 or 1)."""
 
-    def __init__(self, model_complexity: int = 1, input_px: int = 224):
+    def __init__(self, model_complexity: int = 1, input_px: int = INPUT_PX):
         from google.protobuf import text_format
         from mediapipe.framework import calculator_pb2
         from mediapipe.framework.formats import rect_pb2

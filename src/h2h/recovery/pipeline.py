@@ -903,28 +903,41 @@ def detect_and_recover(
 
     ``videos``: every view's video, in view order (those of ``given`` views too: the second pass
     looks for hands there by decoding); ``progress(camera)``: once per decoded frame;
-    ``detected()``: called when the detection is done; ``pool``: see :func:`detect_views`.
+    ``detected()``: called when the detection is done; ``pool``: see :func:`detect_views` (without
+    one, one is started here when :func:`pool_size` says so). The pool stays open for the second
+    hand pass: its landmark model runs in a process that has MediaPipe loaded.
     """
     second_pass = config.redetect_hands and config.model_fit and config.subject == "body"
     crops: dict[str, HandCrops] = {}
     t0 = time.perf_counter()
-    found, timings = (detect_views(jobs, perception, workers, progress, crops if second_pass else None,
-                                   config.redetect_crop_budget_mb, pool) if jobs else ({}, {}))
-    t_detect = time.perf_counter() - t0
-    views = dict(given or {})
-    for c, path, size in jobs:
-        views[c] = found[c] if found[c] is not None else _no_person_view(c, path, size)
-    views = {c: views[c] for c in videos}
-    if detected is not None:
-        detected()
-    t1 = time.perf_counter()
-    find, finder_stats = None, {}
-    if second_pass:
-        find = video_hand_finder(videos, stats=finder_stats, crops=crops)
-    rec, views = recover_at_output_rate(views, calibration, config, offsets_s, ego_timestamps_s, find)
+    own = pool is None and pool_size(workers, len(jobs)) > 0
+    if own:
+        pool = DetectionPool(pool_size(workers, len(jobs)))
+    try:
+        found, timings = (detect_views(jobs, perception, workers, progress, crops if second_pass else None,
+                                       config.redetect_crop_budget_mb, pool) if jobs else ({}, {}))
+        t_detect = time.perf_counter() - t0
+        views = dict(given or {})
+        for c, path, size in jobs:
+            views[c] = found[c] if found[c] is not None else _no_person_view(c, path, size)
+        views = {c: views[c] for c in videos}
+        if detected is not None:
+            detected()
+        t1 = time.perf_counter()
+        find, finder_stats = None, {}
+        if second_pass:
+            find = video_hand_finder(videos, stats=finder_stats, crops=crops, pool=pool)
+        rec, views = recover_at_output_rate(views, calibration, config, offsets_s, ego_timestamps_s, find)
+    finally:
+        t_close0 = time.perf_counter()
+        if own:
+            pool.close()
+        t_close = time.perf_counter() - t_close0
     if second_pass:
         rec.summary["hand_redetection"].update(finder_stats)
-    return DetectedRecovery(rec, views, timings, t_detect, time.perf_counter() - t1,
+    # the pool's shutdown is counted in the detection's time (where it was before the pool stayed open
+    # for the second pass), not in the fit's
+    return DetectedRecovery(rec, views, timings, t_detect + t_close, t_close0 - t1,
                             [c for c, _, _ in jobs if found.get(c) is None])
 
 

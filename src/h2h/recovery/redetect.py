@@ -32,6 +32,7 @@ and the temporal prior carries the palm and fingers across the gap.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -41,7 +42,8 @@ import numpy as np
 
 from h2h.artifacts import HAND_KEYPOINTS, KEYPOINT_NAMES, ViewKeypoints, hand_slice
 from h2h.capture.video import decode_frames
-from h2h.perception.hand_landmarks import HandCrops, HandLandmarkModel, hand_box_from_keypoints
+from h2h.perception.hand_landmarks import INPUT_PX, HandCrops, HandLandmarkModel, hand_box_from_keypoints
+from h2h.perception.worker import DetectionPool
 from h2h.recovery.stack import Recovery
 
 SIDES = ("left", "right")
@@ -106,13 +108,14 @@ def missing_hand_requests(rec: Recovery, views: Mapping[str, ViewKeypoints]) -> 
 
 
 def palm_gate(max_palm_error: float) -> Gate:
-    """Accept a candidate whose palm points lie within ``max_palm_error`` palm lengths (median)."""
+    """Accept a candidate whose palm points lie within ``max_palm_error`` palm lengths (median).
+    A partial of a module function, so that it pickles (a :class:`DetectionPool` process runs it)."""
+    return functools.partial(_palm_within, max_palm_error)
 
-    def accept(req: HandRequest, uv_px: np.ndarray) -> bool:
-        e = palm_error(req, uv_px)
-        return bool(np.isfinite(e) and e <= max_palm_error)
 
-    return accept
+def _palm_within(max_palm_error: float, req: HandRequest, uv_px: np.ndarray) -> bool:
+    e = palm_error(req, uv_px)
+    return bool(np.isfinite(e) and e <= max_palm_error)
 
 
 def palm_error(req: HandRequest, uv_px: np.ndarray) -> float:
@@ -123,61 +126,76 @@ def palm_error(req: HandRequest, uv_px: np.ndarray) -> float:
 
 def video_hand_finder(videos: Mapping[str, str | os.PathLike], box_scales: Sequence[float] = (2.0, 2.6),
                       model_complexity: int = 1, stats: dict[str, float] | None = None,
-                      crops: Mapping[str, HandCrops] | None = None) -> Finder:
+                      crops: Mapping[str, HandCrops] | None = None,
+                      pool: DetectionPool | None = None) -> Finder:
     """A :data:`Finder` on the exo videos: a request is run on the first pass's crop of its frame
     when one holds all its boxes (``crops``, per camera: :class:`h2h.perception.hand_landmarks.HandCrops`,
     the same landmarks as on the decoded frame); each view's other requested frames are decoded in
-    one sweep, each from the last keyframe before it (:func:`h2h.capture.video.decode_frames`)."""
+    one sweep, each from the last keyframe before it (:func:`h2h.capture.video.decode_frames`).
+    ``pool``: :func:`find_hands` runs in one of its processes (they have MediaPipe loaded; this
+    process may not have: ~0.5 CPU-s to import it), with only the crops the requests use."""
 
     def find(requests: Sequence[HandRequest], accept) -> list[HandCandidate | None]:
-        out: list[HandCandidate | None] = [None] * len(requests)
         if not requests:
-            return out
-        cpu = {"model_load": -time.process_time(), "landmark_model": 0.0}
-        model = HandLandmarkModel(model_complexity)
-        cpu["model_load"] += time.process_time()
-        counts = {"calls": 0, "found": 0, "from_crops": 0}
-        decoded = {"decoded": 0}
-
-        def run(i: int, image: np.ndarray, origin: tuple[int, int]) -> None:
-            t0 = time.process_time()
-            for scale in box_scales:
-                counts["calls"] += 1
-                hit = model.detect(image, hand_box_from_keypoints(requests[i].uv_pred_px, scale), origin)
-                if hit is None:
-                    continue
-                counts["found"] += 1
-                if accept(requests[i], hit[0]):
-                    out[i] = HandCandidate(*hit)
-                    break
-            cpu["landmark_model"] += time.process_time() - t0
-
-        try:
-            to_decode = []
-            for i, r in enumerate(requests):
-                kept = _kept_region(crops, r, box_scales, model.input_px)
-                if kept is None:
-                    to_decode.append(i)
-                    continue
-                counts["from_crops"] += 1
-                run(i, kept[0], kept[1])
-            for cam in sorted({requests[i].camera for i in to_decode}):
-                mine = [i for i in to_decode if requests[i].camera == cam]
-                frames = sorted({requests[i].frame_index for i in mine})
-                for index, rgb in decode_frames(videos[cam], frames, counts=decoded):
-                    for i in (i for i in mine if requests[i].frame_index == index):
-                        run(i, rgb, (0, 0))
-        finally:
-            model.close()
+            return []
+        regions = [_kept_region(crops, r, box_scales, INPUT_PX) for r in requests]
+        job = (dict(videos), list(requests), regions, accept, tuple(box_scales), model_complexity)
+        out, counts = find_hands(*job) if pool is None else pool.executor.submit(find_hands, *job).result()
         if stats is not None:
-            stats.update(landmark_model_calls=counts["calls"], landmark_model_hands_found=counts["found"],
-                         requests_from_crops=counts["from_crops"],
-                         videos_decoded=len({requests[i].camera for i in to_decode}),
-                         frames_decoded=decoded["decoded"],
-                         cpu_s_model_load=cpu["model_load"], cpu_s_landmark_model=cpu["landmark_model"])
+            stats.update(counts)
         return out
 
     return find
+
+
+def find_hands(videos: Mapping[str, str | os.PathLike], requests: Sequence[HandRequest],
+               regions: Sequence[tuple[np.ndarray, tuple[int, int]] | None], accept: Gate,
+               box_scales: Sequence[float], model_complexity: int) -> tuple[list[HandCandidate | None], dict]:
+    """:func:`video_hand_finder`'s search: ``(one candidate or None per request, its counts)``. Each
+    request runs the landmark model on its ``regions`` entry (a first-pass crop and its origin), or
+    on its frame decoded from ``videos`` where that is None; box scales in order, until one's
+    landmarks pass ``accept``."""
+    out: list[HandCandidate | None] = [None] * len(requests)
+    cpu = {"model_load": -time.process_time(), "landmark_model": 0.0}
+    model = HandLandmarkModel(model_complexity, INPUT_PX)
+    cpu["model_load"] += time.process_time()
+    counts = {"calls": 0, "found": 0, "from_crops": 0}
+    decoded = {"decoded": 0}
+
+    def run(i: int, image: np.ndarray, origin: tuple[int, int]) -> None:
+        t0 = time.process_time()
+        for scale in box_scales:
+            counts["calls"] += 1
+            hit = model.detect(image, hand_box_from_keypoints(requests[i].uv_pred_px, scale), origin)
+            if hit is None:
+                continue
+            counts["found"] += 1
+            if accept(requests[i], hit[0]):
+                out[i] = HandCandidate(*hit)
+                break
+        cpu["landmark_model"] += time.process_time() - t0
+
+    try:
+        to_decode = []
+        for i, kept in enumerate(regions):
+            if kept is None:
+                to_decode.append(i)
+                continue
+            counts["from_crops"] += 1
+            run(i, kept[0], kept[1])
+        for cam in sorted({requests[i].camera for i in to_decode}):
+            mine = [i for i in to_decode if requests[i].camera == cam]
+            frames = sorted({requests[i].frame_index for i in mine})
+            for index, rgb in decode_frames(videos[cam], frames, counts=decoded):
+                for i in (i for i in mine if requests[i].frame_index == index):
+                    run(i, rgb, (0, 0))
+    finally:
+        model.close()
+    return out, dict(landmark_model_calls=counts["calls"], landmark_model_hands_found=counts["found"],
+                     requests_from_crops=counts["from_crops"],
+                     videos_decoded=len({requests[i].camera for i in to_decode}),
+                     frames_decoded=decoded["decoded"],
+                     cpu_s_model_load=cpu["model_load"], cpu_s_landmark_model=cpu["landmark_model"])
 
 
 def _kept_region(crops: Mapping[str, HandCrops] | None, r: HandRequest, box_scales: Sequence[float],
