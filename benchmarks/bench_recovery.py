@@ -103,10 +103,12 @@ def bench_real(data: Path, workers: int, frames: int | None, model_complexity: i
         cpath = calib.save(tmp / "calib.toml")
         session = make_session(videos, cpath, "pose2sim-single lunge and reach (real)", root=tmp)
         load0 = os.getloadavg()
+        ru0 = _rusage_cpu_s()
         t0 = time.perf_counter()
         result = recover_session(session, tmp / "skeleton.npz", workers=workers,
                                  perception=PerceptionConfig(pose_model_complexity=model_complexity))
         wall = time.perf_counter() - t0
+        ru1 = _rusage_cpu_s()
         load1 = os.getloadavg()
     # Same 2D keypoints, today's per-keypoint path (triangulate + filter, no articulated model).
     from h2h.recovery.config import RecoveryConfig
@@ -143,6 +145,11 @@ def bench_real(data: Path, workers: int, frames: int | None, model_complexity: i
         "estimated_exo_view_fps_on_2_idle_cores": (
             n / ((cpu_s + 1e-3 * s["timing_ms"]["triangulate_filter"]) / 2) if cpu_s > 0 else None),
         "wall_s_including_evaluation": wall,
+        # every CPU second recover_session spent (getrusage around it): this process (the fits, the
+        # evaluation, waiting on the workers) and its finished child processes (the detection workers:
+        # their start-up, detection and the second hand pass's landmark model)
+        "cpu_s_recover_session_including_evaluation": {
+            "main_process": ru1[0] - ru0[0], "child_processes": ru1[1] - ru0[1]},
         "ms_per_view_frame_by_stage_single_core": ms_per_frame,
         "detection_rate": s["detection_rate"],
         "frame_status": s["frame_status"],
@@ -165,6 +172,14 @@ def bench_real(data: Path, workers: int, frames: int | None, model_complexity: i
         "speed_vs_bare_detectors": _speed_ratio(ms_per_frame),
         "loadavg_before_after": [load0, load1],
     }
+
+
+def _rusage_cpu_s() -> tuple[float, float]:
+    """(this process, its finished children): user + system CPU seconds so far."""
+    import resource
+
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime, kids.ru_utime + kids.ru_stime
 
 
 def _speed_ratio(ms: dict[str, float]) -> dict[str, float]:
