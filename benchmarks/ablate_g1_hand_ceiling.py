@@ -37,6 +37,10 @@ hand pose solved per frame: what a better hand placement alone could still gain.
 tolerance, about 1e-3 of the bounds).
 
     PYTHONPATH=src python benchmarks/ablate_g1_hand_ceiling.py --json [--robot g1_brainco] [--clips 10]
+
+``--skeleton PATH`` (repeatable): the same ceilings on a recovered skeleton (``h2h recover``'s
+``skeleton.npz``, e.g. pose2sim-single) instead of the real_hands clips, with its own labels,
+calibration and fps: how many of its frames any retargeter could label ok.
 """
 
 from __future__ import annotations
@@ -50,6 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
+from h2h.artifacts import Skeleton
 from h2h.embodiment import load_robot
 from h2h.kinematics.lie import so3_exp
 from h2h.retarget.chain import ChainStack
@@ -398,6 +403,14 @@ def clip_data(model, clips: int, frames: int, fps: float, kp: np.ndarray) -> lis
     return out
 
 
+def skeleton_data(model, path: Path) -> dict:  # noqa: ANN001
+    """:func:`clip_data`'s entry for a recovered skeleton (``h2h recover``'s ``skeleton.npz``)."""
+    skel = Skeleton.load(path)
+    lab = retarget_skeleton(skel, model)
+    gap = np.stack([human_aperture_m(skel, lab.calibration, s) for s in ("left", "right")], axis=1)
+    return {"labels": lab, "targets": clip_targets(model, skel, lab.calibration), "gap": gap, "fps": skel.fps}
+
+
 def _stats_mm(x: np.ndarray) -> dict[str, float | None]:
     """Median and p95 of ``x`` [m] in mm (None when empty)."""
     if x.size == 0:
@@ -480,7 +493,22 @@ def main() -> None:
     ap.add_argument("--clips", type=int, default=10, help="real_hands clips (bench_labels' default 10)")
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--no-rate", action="store_true", help="skip the rate-bounded ceilings")
+    ap.add_argument(
+        "--skeleton", type=Path, action="append", default=[],
+        help="a recovered skeleton.npz (h2h recover): its ceilings, not the real_hands clips (repeatable)",
+    )  # fmt: skip
     args = ap.parse_args()
+    if args.skeleton:
+        model = RobotModel.from_embodiment(load_robot(args.robot))
+        out = {"robot": model.name, "load_average": list(os.getloadavg()), "skeletons": {}}
+        for path in args.skeleton:
+            d = skeleton_data(model, path)
+            out["skeletons"][str(path)] = {
+                "tips_only": ceiling(model, [d], d["fps"], aperture=False, rate=not args.no_rate),
+                "tips_and_aperture": ceiling(model, [d], d["fps"], aperture=True, rate=not args.no_rate),
+            }
+        print(json.dumps(out, indent=2 if args.json else None))
+        return
     data_dir = shared_data()
     pkl = data_dir / "dex-retargeting-hand" / "human_joint_right.pkl" if data_dir else None
     if pkl is None or not pkl.exists():

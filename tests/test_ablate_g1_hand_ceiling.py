@@ -12,6 +12,7 @@ from h2h.kinematics.lie import so3_exp
 from h2h.retarget.chain import ChainStack
 from h2h.retarget.model import RobotModel
 from h2h.retarget.workspace import finger_samples
+from h2h.synthetic.robot_roundtrip import synthetic_robot_trajectory, synthetic_skeleton_from_robot
 from script_helpers import load_script
 
 
@@ -81,3 +82,16 @@ def test_the_cell_of_a_robot_made_finger_posture_is_feasible(mod, hand):
     own = np.clip(np.searchsorted(edges, q[:, var]) - 1, 0, 15)
     assert met[np.arange(4), own].all()
     assert not met.all()  # some cells cannot meet the targets
+
+
+def test_skeleton_mode_on_a_robot_made_skeleton(mod, g1_robot, tmp_path):
+    """``--skeleton``: a SYNTHETIC skeleton the robot made, saved and read back as ``h2h recover``'s
+    are, is within the ceiling on every frame, and no ok label lies outside it."""
+    model = RobotModel.from_embodiment(load_robot(g1_robot))
+    q = synthetic_robot_trajectory(model, 20, 30.0, seed=0, amplitude=0.5)
+    path = tmp_path / "skeleton.npz"
+    synthetic_skeleton_from_robot(model, q, 30.0, hand_scale=(0.92, 1.08), arm_scale=(1.06, 0.94)).save(path)
+    d = mod.skeleton_data(model, path)
+    assert d["fps"] == 30.0 and d["labels"].q.shape == q.shape
+    r = mod.ceiling(model, [d], d["fps"], aperture=False, rate=False)
+    assert r["both_sides"]["none"] == 1.0 and r["labels_ok_where_ceiling_not"] == 0
