@@ -10,7 +10,7 @@ export PYOPENGL_PLATFORM ?= egl
 export HF_HUB_OFFLINE ?= 1
 export TRANSFORMERS_OFFLINE ?= 1
 
-.PHONY: demo test lint setup pose-models sysdeps bench clean
+.PHONY: demo test lint setup pose-models pose-models-soft sysdeps bench clean
 
 # First run: a few minutes (pip downloads and installs ~2 GB: torch, MediaPipe, MuJoCo, ...).
 # pip's own progress is shown; each stage prints one line first, with the time spent so far.
@@ -37,20 +37,28 @@ setup: $(STAMP) pose-models
 pose-models: $(STAMP)
 	@$(BIN)/python scripts/fetch_pose_models.py
 
+# The same for `make test` and `make demo`, which go on without the models (one warning line) when
+# the fetch fails (the npm registry unreachable): the demo uses neither model (complexity 1), and the
+# test that runs the heavy model skips where it is absent. `make pose-models` itself stays strict.
+pose-models-soft: $(STAMP)
+	@$(BIN)/python scripts/fetch_pose_models.py || echo "warning: the lite/heavy pose models are not \
+	installed, going on without them (--pose-model-complexity 0/2 unavailable, their test skips); \
+	fix: \`make pose-models\` once the npm registry is reachable"
+
 # Headless Chromium renders the HTML report in a test; installed from Debian when we are root.
 sysdeps:
 	@command -v chromium >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 && \
 	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) || \
 	  echo "note: chromium not installed; the report-rendering test will be skipped"; }
 
-demo: $(STAMP) pose-models
+demo: $(STAMP) pose-models-soft
 	@echo "==> h2h demo (SYNTHETIC session: render, convert, report)"
 	$(BIN)/h2h demo
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks scripts
 
-test: $(STAMP) pose-models sysdeps lint
+test: $(STAMP) pose-models-soft sysdeps lint
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)

@@ -1,6 +1,7 @@
 """Install MediaPipe's lite and heavy pose landmark models (``model_complexity`` 0 and 2) into the venv.
 
-Usage (``make pose-models``, which ``make setup``, ``make test`` and ``make demo`` run)::
+Usage (``make pose-models``, which ``make setup`` runs; ``make test`` and ``make demo`` run it too but go on
+with a warning where it fails)::
 
     .venv/bin/python scripts/fetch_pose_models.py [--tarball PATH] [--model-dir DIR] [--registry URL]
 
