@@ -4,10 +4,18 @@ start when it is made, before any job, and :func:`detect_views` runs its jobs th
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
+from concurrent.futures import ProcessPoolExecutor
 
+import numpy as np
+import pytest
+
+from h2h.errors import RecoveryError
 from h2h.perception import PerceptionConfig
+from h2h.perception import worker as worker_mod
 from h2h.perception.worker import DetectionPool, pool_size
 from h2h.recovery.pipeline import detect_views
+from h2h.recovery.redetect import HandRequest, palm_gate, video_hand_finder
 from h2h.synthetic.video import write_synthetic_video
 
 
@@ -42,3 +50,38 @@ def test_detect_views_runs_in_the_callers_pool_and_leaves_it_open(tmp_path):
             assert set(timings) == {"a", "b"}
             assert set(mp.active_children()) - before == started  # no other process was started
     assert detect_views(jobs, cfg, workers=1)[0] == views
+
+
+def test_a_process_that_dies_is_a_recovery_error_in_the_second_hand_pass_too():
+    """A pool process that dies (killed, out of memory) is the user error detection gives (exit 1,
+    with the fix), also when it dies in the second hand pass's search (it was a bare
+    BrokenProcessPool there: "internal error", exit 3)."""
+    with DetectionPool(1) as pool:
+        with pytest.raises(RecoveryError, match="worker process died"):
+            pool.run(os._exit, 3)  # the process dies in the job
+        req = HandRequest(0, "cam0", 0, 0, "left", "left", np.zeros((21, 2)), 10.0)
+        with pytest.raises(RecoveryError, match="worker process died"):
+            video_hand_finder({"cam0": "cam0.mp4"}, pool=pool)([req], palm_gate(0.5))
+    with pytest.raises(ValueError, match="closed"):
+        pool.frames.put("cam0")  # close() closed the frame queue too
+
+
+def test_a_pool_that_cannot_start_its_processes_stops_those_it_started(monkeypatch):
+    """Spawning the second process fails (EAGAIN / ENOMEM): a RecoveryError with the fix, and the
+    process already started is shut down (no __exit__ runs for a pool that was never made)."""
+    started = []
+
+    class FailingSecondSpawn(ProcessPoolExecutor):
+        def submit(self, fn, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
+            if started:
+                raise OSError(11, "Resource temporarily unavailable")
+            future = super().submit(fn, *args, **kwargs)
+            started.extend(self._processes.values())  # the process this first job spawned
+            return future
+
+    monkeypatch.setattr(worker_mod, "ProcessPoolExecutor", FailingSecondSpawn)
+    with pytest.raises(RecoveryError, match="could not start"):
+        DetectionPool(2)
+    assert len(started) == 1
+    started[0].join(20)
+    assert not started[0].is_alive()

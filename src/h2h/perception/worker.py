@@ -3,7 +3,9 @@
 :func:`h2h.recovery.pipeline.detect_views` submits :func:`detect_worker` to a
 :class:`DetectionPool` of spawned processes. A spawned process imports the module of the function
 it runs, so this one imports only what decoding and detection need (capture, perception), not the
-recovery stack.
+recovery stack; the second hand pass's search (:func:`h2h.recovery.redetect.find_hands`, run with
+:meth:`DetectionPool.run`) imports that module, and with it part of the recovery stack, into the
+process when it first runs there.
 """
 
 from __future__ import annotations
@@ -13,10 +15,12 @@ import os
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
-from typing import Any
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any, NoReturn, TypeVar
 
+from h2h import errors
 from h2h.capture.video import VideoReader
-from h2h.errors import H2HError
+from h2h.errors import H2HError, RecoveryError
 from h2h.perception.detect import detect_view
 from h2h.perception.hand_landmarks import HandCrops
 
@@ -75,6 +79,30 @@ def detect_worker(
         return camera, (type(err).__name__, str(err)), timings, None
 
 
+def raise_from_worker(kind: str, message: str) -> NoReturn:
+    """Raise a worker's error (:func:`detect_worker`'s ``(kind, message)``) in the caller: the same
+    :class:`H2HError` subclass where ``kind`` names one, else a :class:`RecoveryError`."""
+    cls = getattr(errors, kind, None)
+    if isinstance(cls, type) and issubclass(cls, H2HError):
+        try:
+            raise cls(message)
+        except TypeError:
+            pass
+    raise RecoveryError(message)
+
+
+def worker_died(exc: BaseException) -> RecoveryError:
+    """The user-facing error for a detection process that died or could not start (exit 1, with
+    the fix): a script without the ``__main__`` guard (spawned processes re-run it), or memory."""
+    return RecoveryError(
+        f"a detection worker process died or could not start ({exc}); if you call recover_session from "
+        "a script, guard it with `if __name__ == '__main__':`, or use workers=1 (also when memory is short)"
+    )
+
+
+_R = TypeVar("_R")
+
+
 def pool_size(workers: int, jobs: int) -> int:
     """Detection processes for ``jobs`` views and at most ``workers`` processes; 0: detect in this
     process (one process asked for, or a single view: spawning one costs its start-up for nothing)."""
@@ -83,9 +111,10 @@ def pool_size(workers: int, jobs: int) -> int:
 
 class DetectionPool:
     """``workers`` spawned detection processes, started now: each one's start-up (the interpreter,
-    its imports) runs while the caller goes on (``h2h recover`` imports the recovery stack and probes
-    the videos meanwhile), not after it. A context manager; :func:`h2h.recovery.pipeline.detect_views`
-    submits :func:`detect_worker` jobs to :attr:`executor` and reads the frame counts on :attr:`frames`.
+    its imports) runs while the caller goes on (``h2h recover`` reads the calibration and probes the
+    videos meanwhile), not after it. A context manager; :func:`h2h.recovery.pipeline.detect_views`
+    submits :func:`detect_worker` jobs to :attr:`executor` and reads the frame counts on :attr:`frames`;
+    :meth:`run` runs one function there (the second hand pass's search).
     Spawned, not forked: MediaPipe / OpenCV threads do not survive a fork.
     """
 
@@ -97,12 +126,31 @@ class DetectionPool:
                                             initializer=init_detect_worker, initargs=(self.frames,))
         # The executor spawns a process per submitted job while none is idle, so one no-op job per
         # worker starts them all now (not at the first detection jobs).
-        for _ in range(self.workers):
-            self.executor.submit(os.getpid)
+        try:
+            for _ in range(self.workers):
+                self.executor.submit(os.getpid)
+        except BaseException as exc:  # a process could not be spawned (EAGAIN, ENOMEM) or Ctrl-C:
+            self.executor.shutdown(wait=False, cancel_futures=True)  # no __exit__ will run: stop
+            self.frames.close()  # the ones already started, here
+            if isinstance(exc, (OSError, BrokenProcessPool)):
+                raise worker_died(exc) from exc
+            raise
+
+    def run(self, fn: Callable[..., _R], *args: Any) -> _R:
+        """``fn(*args)`` in one of the processes (``fn`` and ``args`` pickled), its result; an
+        :class:`H2HError` it raises comes back as the same class (:func:`raise_from_worker`), and a
+        process that died is a :class:`RecoveryError` with the fix (:func:`worker_died`)."""
+        try:
+            return self.executor.submit(fn, *args).result()
+        except BrokenProcessPool as exc:
+            raise worker_died(exc) from None
+        except H2HError as err:
+            raise_from_worker(type(err).__name__, str(err))
 
     def close(self) -> None:
-        """Shut the processes down (jobs not started are cancelled)."""
+        """Shut the processes down (jobs not started are cancelled) and close the frame queue."""
         self.executor.shutdown(wait=True, cancel_futures=True)
+        self.frames.close()
 
     def __enter__(self) -> DetectionPool:
         return self

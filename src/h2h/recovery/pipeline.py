@@ -43,16 +43,18 @@ ego stream as reference when the session has one):
 from __future__ import annotations
 
 import os
+import queue as queue_mod
 import time
 import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import FIRST_COMPLETED, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 
-import h2h.errors as errors
 from h2h.artifacts import (
     BODY_KEYPOINTS,
     FRAME_STATUSES,
@@ -66,10 +68,10 @@ from h2h.artifacts import (
 )
 from h2h.capture.calibration import Calibration, CameraCalibration
 from h2h.capture.video import probe, timestamps
-from h2h.errors import H2HError, NoPersonFoundError, RecoveryError
+from h2h.errors import NoPersonFoundError, RecoveryError
 from h2h.perception.config import PerceptionConfig
 from h2h.perception.hand_landmarks import HandCrops
-from h2h.perception.worker import DetectionPool, detect_worker, pool_size
+from h2h.perception.worker import DetectionPool, detect_worker, pool_size, raise_from_worker, worker_died
 from h2h.recovery import bones as bones_mod
 from h2h.recovery import temporal
 from h2h.recovery.config import RecoveryConfig
@@ -769,16 +771,6 @@ def _wrists_by_source(stack: ViewStack, config: RecoveryConfig, err: np.ndarray)
 
 
 # ----------------------------------------------------------------------------- session
-def _raise_from_worker(kind: str, message: str) -> None:
-    cls = getattr(errors, kind, None)
-    if isinstance(cls, type) and issubclass(cls, H2HError):
-        try:
-            raise cls(message)
-        except TypeError:
-            pass
-    raise RecoveryError(message)
-
-
 def detect_views(
     jobs: Sequence[tuple[str, Path, tuple[int, int]]],
     perception: PerceptionConfig | None = None,
@@ -809,7 +801,7 @@ def detect_views(
             if out[0] == "NoPersonFoundError":
                 results[cam] = None
             else:
-                _raise_from_worker(*out)
+                raise_from_worker(*out)
         else:
             results[cam] = out
         timings[cam] = tm
@@ -831,9 +823,6 @@ def _detect_in_pool(pool: DetectionPool, args: list[tuple], on_frame: Callable[[
     """:func:`detect_worker` of each of ``args`` in ``pool``, results in job order (so errors are
     raised for the first failing view); frame counts go to ``on_frame`` as they come. ``close``:
     shut the pool down after."""
-    import queue as queue_mod
-    from concurrent.futures import FIRST_COMPLETED, wait
-    from concurrent.futures.process import BrokenProcessPool
 
     def drain() -> None:
         while True:
@@ -852,10 +841,7 @@ def _detect_in_pool(pool: DetectionPool, args: list[tuple], on_frame: Callable[[
         drain()
         return [f.result() for f in futures]
     except BrokenProcessPool as exc:
-        raise RecoveryError(
-            f"a detection worker process died ({exc}); if you call recover_session from a script, "
-            "guard it with `if __name__ == '__main__':`, or use workers=1 (also when memory is short)"
-        ) from None
+        raise worker_died(exc) from None
     finally:
         if close:
             pool.close()

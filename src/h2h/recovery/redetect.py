@@ -140,7 +140,7 @@ def video_hand_finder(videos: Mapping[str, str | os.PathLike], box_scales: Seque
             return []
         regions = [_kept_region(crops, r, box_scales, INPUT_PX) for r in requests]
         job = (dict(videos), list(requests), regions, accept, tuple(box_scales), model_complexity)
-        out, counts = find_hands(*job) if pool is None else pool.executor.submit(find_hands, *job).result()
+        out, counts = find_hands(*job) if pool is None else pool.run(find_hands, *job)
         if stats is not None:
             stats.update(counts)
         return out
