@@ -52,6 +52,10 @@ def test_perception_config_checks_the_model_of_the_mediapipe_body_backends(tmp_p
     assert PerceptionConfig(subject="hands", pose_model_complexity=2).pose_model_complexity == 2
     with pytest.raises(ConfigError, match="one of"):
         PerceptionConfig(pose_model_complexity=5)
+    # another backend runs its own model: a MediaPipe model choice there is an error, not ignored
+    with pytest.raises(ConfigError, match="onnx_simcc"):
+        PerceptionConfig(backend="onnx_simcc", backend_model="m.onnx", pose_model_complexity=2)
+    assert PerceptionConfig(backend="onnx_simcc", backend_model="m.onnx").pose_model_complexity == 1
 
 
 def test_cli_recover_with_an_absent_model_exits_1_with_one_line(tmp_path, monkeypatch, capsys):

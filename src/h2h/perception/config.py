@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from h2h.errors import ConfigError, PerceptionError, UnknownNameError
+from h2h.perception.mediapipe_backend import HAND_INPUT_PX
 from h2h.perception.pose_models import require_pose_model
 from h2h.perception.registry import BACKENDS
 
@@ -52,7 +53,8 @@ class PerceptionConfig:
             (0 lite, 1 full, 2 heavy). The wheel ships 1 only; 0 and 2 are installed by
             ``make pose-models`` (part of ``make setup``; :mod:`h2h.perception.pose_models`), and
             choosing one whose file is absent is a :class:`ConfigError` naming that step. The
-            person finder (:mod:`h2h.perception.tracking`) always uses 1.
+            person finder (:mod:`h2h.perception.tracking`) always uses 1. Another backend runs its
+            own model: anything but 1 there is a :class:`ConfigError` (it was ignored).
         hand_model_complexity: MediaPipe Hands model for the wrist crops (0 lite, 1 full).
         static: run the detectors on every frame independently (no MediaPipe tracking).
         seed_box_xyxy: if given, the demonstrator is the person overlapping this box in the
@@ -76,7 +78,7 @@ class PerceptionConfig:
     crop_scale: float = 1.35
     hand_refine: bool = True
     hand_crop_scale: float = 1.6
-    hand_input_px: int = 224
+    hand_input_px: int = HAND_INPUT_PX
     pose_model_complexity: int = 1
     hand_model_complexity: int = 0
     static: bool = False
@@ -109,6 +111,11 @@ class PerceptionConfig:
             )
         if self.backend.startswith("mediapipe") and self.subject == "body":
             require_pose_model(self.pose_model_complexity)  # ConfigError: bad value or file absent
+        elif not self.backend.startswith("mediapipe") and self.pose_model_complexity != 1:
+            raise ConfigError(
+                f"pose_model_complexity {self.pose_model_complexity} selects a MediaPipe pose model; backend "
+                f"{self.backend!r} runs its own (backend_model): leave --pose-model-complexity at 1 with it"
+            )
         if self.mask_source not in MASK_SOURCES:
             raise UnknownNameError("mask source", self.mask_source, MASK_SOURCES)
         if self.mask_every_n < 1:

@@ -38,15 +38,13 @@ import numpy as np
 
 from h2h.artifacts import BODY_KEYPOINTS, HAND_KEYPOINTS, hand_slice
 from h2h.native_log import quiet_native_logs
-from h2h.perception.mediapipe_backend import _hand_indices, _landmarks_array
+from h2h.perception.mediapipe_backend import HAND_INPUT_PX, _hand_indices, _landmarks_array
 
 #: Hand keypoints the box is built from (MediaPipe's landmarks-to-rect subset: palm + PIPs).
 _BOX_POINTS = tuple(HAND_KEYPOINTS.index(n) for n in (
     "wrist", "thumb_cmc", "thumb_mcp", "thumb_ip", "index_mcp", "index_pip", "middle_mcp", "middle_pip",
     "ring_mcp", "ring_pip", "pinky_mcp", "pinky_pip"))
 _WRIST, _MIDDLE_MCP = HAND_KEYPOINTS.index("wrist"), HAND_KEYPOINTS.index("middle_mcp")
-#: Side [px] of the square crop the landmark model sees (its input size).
-INPUT_PX = 224
 
 _GRAPH = """
 input_stream: "IMAGE:image"
@@ -216,7 +214,7 @@ class HandCrops:
 class HandLandmarkModel:
     """MediaPipe's hand landmark model on caller-given boxes (``model_complexity`` 0 or 1)."""
 
-    def __init__(self, model_complexity: int = 1, input_px: int = INPUT_PX):
+    def __init__(self, model_complexity: int = 1, input_px: int = HAND_INPUT_PX):
         from google.protobuf import text_format
         from mediapipe.framework import calculator_pb2
         from mediapipe.framework.formats import rect_pb2

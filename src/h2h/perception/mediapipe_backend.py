@@ -44,6 +44,10 @@ from h2h.native_log import quiet_native_logs
 from h2h.perception.backend import Box, Detection, empty_detection
 from h2h.perception.pose_models import require_pose_model
 
+#: Side [px] of the square crop MediaPipe's hand landmark model sees (its input size): the hand
+#: stage's wrist crops and recovery's second hand pass resize to it.
+HAND_INPUT_PX = 224
+
 K = len(KEYPOINT_NAMES)
 SIDES = ("left", "right")
 
@@ -155,7 +159,7 @@ class HandStage:
     def __init__(
         self,
         crop_scale: float = 1.6,
-        input_px: int = 224,
+        input_px: int = HAND_INPUT_PX,
         model_complexity: int = 0,
         static: bool = False,
         max_wrist_dist: float = 0.35,
@@ -282,7 +286,7 @@ class MediaPipePoseBackend:
         pose_input_max_px: int = 512,
         hand_refine: bool = True,
         hand_crop_scale: float = 1.6,
-        hand_input_px: int = 224,
+        hand_input_px: int = HAND_INPUT_PX,
         hand_model_complexity: int = 0,
         min_visibility: float = 0.3,
         static: bool = False,

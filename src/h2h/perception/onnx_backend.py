@@ -40,7 +40,7 @@ from h2h.artifacts import BODY_KEYPOINTS, KEYPOINT_NAMES, hand_slice
 from h2h.errors import ConfigError, PerceptionError
 from h2h.perception.backend import Box, Detection, empty_detection
 from h2h.perception.importers import COCO_BODY, coco_wholebody_index
-from h2h.perception.mediapipe_backend import HandStage
+from h2h.perception.mediapipe_backend import HAND_INPUT_PX, HandStage
 
 K = len(KEYPOINT_NAMES)
 #: ImageNet mean / std in RGB order (RTMPose's data preprocessor).
@@ -115,7 +115,7 @@ class OnnxSimCCBackend:
         threads: int = 1,
         hand_refine: bool = True,
         hand_crop_scale: float = 1.6,
-        hand_input_px: int = 224,
+        hand_input_px: int = HAND_INPUT_PX,
         hand_model_complexity: int = 0,
         static: bool = False,
     ):

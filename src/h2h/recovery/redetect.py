@@ -42,7 +42,8 @@ import numpy as np
 
 from h2h.artifacts import HAND_KEYPOINTS, KEYPOINT_NAMES, ViewKeypoints, hand_slice
 from h2h.capture.video import decode_frames
-from h2h.perception.hand_landmarks import INPUT_PX, HandCrops, HandLandmarkModel, hand_box_from_keypoints
+from h2h.perception.hand_landmarks import HandCrops, HandLandmarkModel, hand_box_from_keypoints
+from h2h.perception.mediapipe_backend import HAND_INPUT_PX
 from h2h.perception.worker import DetectionPool
 from h2h.recovery.stack import Recovery
 
@@ -138,7 +139,7 @@ def video_hand_finder(videos: Mapping[str, str | os.PathLike], box_scales: Seque
     def find(requests: Sequence[HandRequest], accept) -> list[HandCandidate | None]:
         if not requests:
             return []
-        regions = [_kept_region(crops, r, box_scales, INPUT_PX) for r in requests]
+        regions = [_kept_region(crops, r, box_scales, HAND_INPUT_PX) for r in requests]
         job = (dict(videos), list(requests), regions, accept, tuple(box_scales), model_complexity)
         out, counts = find_hands(*job) if pool is None else pool.run(find_hands, *job)
         if stats is not None:
@@ -157,7 +158,7 @@ def find_hands(videos: Mapping[str, str | os.PathLike], requests: Sequence[HandR
     landmarks pass ``accept``."""
     out: list[HandCandidate | None] = [None] * len(requests)
     cpu = {"model_load": -time.process_time(), "landmark_model": 0.0}
-    model = HandLandmarkModel(model_complexity, INPUT_PX)
+    model = HandLandmarkModel(model_complexity, HAND_INPUT_PX)
     cpu["model_load"] += time.process_time()
     counts = {"calls": 0, "found": 0, "from_crops": 0}
     decoded = {"decoded": 0}
