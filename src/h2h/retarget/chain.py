@@ -412,6 +412,8 @@ def per_object(cache: dict, obj: object, build: Callable[[], _V]) -> _V:
 
 #: Per-chain arrays of :class:`ChainStack`, by the chains' identities (the chains are frozen and
 #: held by the entry, so an id is never reused while its entry lives); bounded, oldest out first.
+#: Not :func:`per_object`: the key is a stack's several chains, no one object whose life the entry
+#: could follow, so the entry holds them and the size bound keeps the cache from growing.
 _CHAIN_ARRAYS: dict[tuple[int, ...], tuple[list[Chain], dict]] = {}
 _CHAIN_ARRAYS_MAX = 256
 
