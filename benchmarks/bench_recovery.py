@@ -38,6 +38,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import sys
 import tempfile
 import time
@@ -176,8 +177,6 @@ def bench_real(data: Path, workers: int, frames: int | None, model_complexity: i
 
 def _rusage_cpu_s() -> tuple[float, float]:
     """(this process, its finished children): user + system CPU seconds so far."""
-    import resource
-
     me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     return me.ru_utime + me.ru_stime, kids.ru_utime + kids.ru_stime
 

@@ -82,7 +82,7 @@ def test_output_at_30_fps_is_the_60_fps_recovery_at_its_instants(capture_60):
     # refitted and scored the 30 fps output rows alone, the one-view hand frames of the old path)
     evaluate_recovery(r60, RecoveryConfig())
     evaluate_recovery(r30, RecoveryConfig(output_fps=30.0))
-    assert r30.summary["loo_fps"] == pytest.approx(60.0) and r30.fit_rate is not None
+    assert r30.summary["loo_fps"] == pytest.approx(60.0) and r30.fit_recovery is not None
     for k in ("loo_reprojection_px", "loo_reprojection_px_per_keypoint",
               "loo_reprojection_px_raw_triangulation"):
         assert r30.summary[k] == r60.summary[k], k

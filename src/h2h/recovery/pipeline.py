@@ -424,7 +424,7 @@ def evaluate_recovery(rec: Recovery, config: RecoveryConfig) -> None:
     that may fit again (:func:`redetect_and_refit`) evaluates only the recovery it keeps.
     The in-sample reprojection is the skeleton's (its frames); the evaluations that fit again
     (leave-one-view-out, the hands-only dropped fingertips) fit as the skeleton was fitted: on the
-    recovery at the fit's rate it was taken from (:attr:`Recovery.fit_rate`, a 30 fps output of a
+    recovery at the fit's rate it was taken from (:attr:`Recovery.fit_recovery`, a 30 fps output of a
     60 fps capture), on every frame of it, ``loo_fps`` that rate.
     """
     t0 = time.perf_counter()
@@ -435,7 +435,7 @@ def evaluate_recovery(rec: Recovery, config: RecoveryConfig) -> None:
     tri_pos = np.where(used.any(0)[..., None], sk.positions_m, np.nan)  # monocular: no reprojection
     summary["reprojection_px"] = reprojection_by_part(cameras, tri_pos, stack.uv_px, stack.confidence,
                                                       sk.views_used)
-    fit = rec.fit_rate or rec  # what the refits fit: the fit's timeline and observations
+    fit = rec.fit_recovery or rec  # what the refits fit: the fit's timeline and observations
     summary.update(_evaluate_loo(fit.cameras_given or fit.cameras, fit.stack, config, fit.refined,
                                  fit.refine_stack))
     summary["loo_fps"] = float(fit.stack.fps)  # the rate of the frames LOO refits and scores
@@ -503,7 +503,7 @@ def recover_at_output_rate(
     """:func:`recover_from_views` and, with ``find``, :func:`redetect_and_refit`, on every frame of
     the views (:func:`~h2h.recovery.stack.capture_rate_config`: at the views' rate when it is an
     integer multiple >= 2 of the output rate), then at the output timeline of ``config``; not
-    evaluated (:func:`evaluate_recovery` refits at the fit's rate, :attr:`Recovery.fit_rate`).
+    evaluated (:func:`evaluate_recovery` refits at the fit's rate, :attr:`Recovery.fit_recovery`).
     Returns the recovery and the views (with the second pass's detections)."""
     offsets = dict(offsets_s or {})
     fit_config = capture_rate_config(views, config, stack_views(views, config, offsets, ego_timestamps_s))

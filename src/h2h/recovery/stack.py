@@ -57,7 +57,7 @@ class Recovery:
     fit: ModelFit | None = None  # the articulated fit (None without the model)
     # the recovery at the views' rate this one was taken from (:func:`at_output_times`; None: this
     # one is the fit's): what :func:`h2h.recovery.pipeline.evaluate_recovery`'s refits run on
-    fit_rate: Recovery | None = None
+    fit_recovery: Recovery | None = None
 
 
 @dataclass
@@ -161,7 +161,7 @@ def at_output_times(rec: Recovery, output: ViewStack) -> Recovery:
     the row of the ``rec`` frame nearest to it (within the output's half period, as a detection
     frame is matched to an output instant); times, rate, ego frame index and alignment report are
     the output's. The summary keeps the fit's as ``fit_fps``, ``fit_frames`` and ``alignment_fit``,
-    and the result ``rec`` itself as :attr:`Recovery.fit_rate` (the leave-one-view-out evaluation
+    and the result ``rec`` itself as :attr:`Recovery.fit_recovery` (the leave-one-view-out evaluation
     refits at the fit's rate, on its frames).
 
     Raises:
@@ -201,4 +201,4 @@ def at_output_times(rec: Recovery, output: ViewStack) -> Recovery:
                    alignment_fit=rec.summary.get("alignment"), fit_fps=float(rec.stack.fps),
                    fit_frames=int(t_fine.size))
     return replace(rec, skeleton=skel, stack=rows(rec.stack), refine_stack=rows(rec.refine_stack), fit=fit,
-                   summary=summary, fit_rate=rec.fit_rate or rec)
+                   summary=summary, fit_recovery=rec.fit_recovery or rec)
