@@ -2464,8 +2464,8 @@ def _place_hand_poses(
     target again); a side keeps the one that leaves the clip with the fewest frames off, and only
     where that is fewer than without the placement (:func:`_frames_off`: beyond a threshold, or
     changed by the guard; pose2sim-single on G1 without this test: ok 0.86 -> 0.80, the
-    projection spreading the moved frames' arm onto their neighbours). The guard after it stays
-    the guarantee.
+    projection spreading the moved frames' arm onto their neighbours). The sides are placed in
+    turn, :data:`HAND_POSE_ROUNDS` rounds. The guard after it stays the guarantee.
 
     The fingers are not touched: their trajectories already keep every finger bound, and an
     under-actuated finger (one variable: its tip moves on a curve) often misses its target by
@@ -2480,8 +2480,8 @@ def _place_hand_poses(
     tips = fingertip_targets(model, tg, q, stacks)  # the fingers do not change: neither do these
     bounds = _status_bounds_si(config)
     cur, cur_off = q, None  # counted once a placement is tried
-    for j, hm in enumerate(model.hands):
-        bj = model.body_joints(j)
+    for j in list(range(len(model.hands))) * HAND_POSE_ROUNDS:
+        hm, bj = model.hands[j], model.body_joints(j)
         seen = tg.arm_valid[:, j] & tg.torso_valid & tg.palm_valid[:, j] & tips.valid[:, j].any(-1)
         arm = ChainStack([model.body_chains[j]], repeat=T)
         bad = _worst(arm, cur[:, bj], tg, np.arange(T), j, config, tips)
@@ -2514,6 +2514,11 @@ def _place_hand_poses(
     return cur
 
 
+#: :func:`_place_hand_poses` places each side this many times in turn, each round from the arm
+#: the last one left: a frame whose placement the previous round's arm (or its neighbours') kept
+#: off is tried again from where the arm now is (bench_labels' G1 real_hands, session 12: ok on
+#: clips 0, 3, 6, 9 at 1 / 2 / 3 rounds 0.505 / 0.524 / 0.525; the other six at 1 / 2: 0.493 / 0.521).
+HAND_POSE_ROUNDS: int = 2
 #: :func:`_hand_pose_moves`' second solve puts its hinges this fraction inside each threshold.
 HAND_POSE_INSIDE: float = 1.0 - 1e-3
 
