@@ -2324,23 +2324,34 @@ def _finger_frames(
     old_tips, new_tips = (fingertip_targets(model, tg, x, stacks) for x in (base, cand))
     old_off = _frames_off(model, tg, base, fps, config, old_tips)
     fewer = _frames_off(model, tg, cand, fps, config, new_tips) < old_off
-    grasp = all(_grasp_kept(old_tips.tip_hand[:, j], new_tips.tip_hand[:, j], tg, j) for j in range(2))
+    grasp = all(_grasp_kept(old_tips.tip_hand[:, j], new_tips.tip_hand[:, j], tg, j, thr_m) for j in range(2))
     if fewer and grasp:
         return _adopt(extra, cand_extra, cand)
     return _adopt(extra, base_extra, base)
 
 
-def _grasp_kept(tip_old: np.ndarray, tip_new: np.ndarray, tg: BodyTargets, j: int) -> bool:
+def _grasp_kept(tip_old: np.ndarray, tip_new: np.ndarray, tg: BodyTargets, j: int, thr_m: float) -> bool:
     """:func:`_finger_frames`' grasp test of hand ``j``'s fingertips ``tip_new (T, 5, 3)`` against
-    ``tip_old``: the pinch aperture error's median (thumb-index, the labels' aperture measure) and
-    the 95th percentile of every thumb-finger distance's error are no worse
-    (:func:`_aperture_kept`). (The pinch's own 95th percentile over one side of one clip, its 15
-    worst frames of 300, grew on every G1 real_hands clip while the set's fell, 15.31 -> 14.07 mm.)"""
+    ``tip_old``: for every thumb-finger pair and every level at or above the fingertip threshold
+    ``thr_m``, no more frames whose distance error exceeds it (:func:`_aperture_tail_kept`), and
+    every pair's median error (the pinch, thumb-index, is the labels' aperture measure; the label
+    gate reads all four) no worse (:func:`_aperture_kept`).
+
+    The aperture target is a 95th percentile under a threshold (G1 real_hands: p95 <= 15 mm, the
+    fingertip threshold): it holds exactly while at most 5% of the frames exceed it. No clip side
+    gaining a frame over the threshold, per pair, never lets the set's p95 (or any pair's) cross
+    it; no side gaining a frame over any higher level never lets a set quantile that is already
+    above it grow (G1's thumb-little p95 is 21 mm: with the count at 15 mm alone it grew 21.10 ->
+    21.26 mm on 10 clips while the pinch p95 fell 15.31 -> 15.10). A test of the clip side's own
+    p95, as the former one (pinch median and all-pairs p95 no worse, per side), rejects a change
+    that moves a few frames' error up BELOW the threshold (the 15 worst of 300 frames, 6 -> 9 mm)
+    while others fall from above it to below."""
     ok, every = tg.arm_valid[:, j] & tg.torso_valid, np.arange(len(tip_old))
-    pinch = np.arange(5) == ROBOT_FINGERS.index("index")
     hj = tg.hands[j]
-    pinch_median = _aperture_kept(tip_old, tip_new, hj, every, ok, pinch, p95=False)
-    return pinch_median and _aperture_kept(tip_old, tip_new, hj, every, ok, median=False)
+    if not _aperture_tail_kept(tip_old, tip_new, hj, every, ok, thr_m):
+        return False
+    pairs = (np.arange(5) == f for f in range(1, 5))  # one finger's distance at a time
+    return all(_aperture_kept(tip_old, tip_new, hj, every, ok, p, p95=False) for p in pairs)
 
 
 class _OrChanged:
@@ -2700,8 +2711,7 @@ def _aperture_kept(
     distance against :attr:`HandTargets.aperture_tip`; ``fingers (5,)`` bool: only those fingers'
     distances) no worse than ``tip_old`` over the frames ``t`` with targets (``ok (L,)``): neither
     the median (unless ``median`` is False) nor the 95th percentile (unless ``p95`` is False) grows."""
-    pair = h.valid[t][:, 1:] & h.valid[t][:, :1] & ok[:, None]
-    pair = np.concatenate([np.zeros((len(t), 1), bool), pair], axis=1)  # (L, 5), the thumb unpaired
+    pair = _aperture_pairs(h, t, ok)
     if fingers is not None:
         pair &= fingers[None]
     if not pair.any():
@@ -2709,6 +2719,30 @@ def _aperture_kept(
     old, new = (aperture_error(x, h.aperture_tip[t], pair)[pair] for x in (tip_old, tip_new))
     tail = not p95 or np.percentile(new, 95) <= np.percentile(old, 95)
     return bool(tail and (not median or np.median(new) <= np.median(old)))
+
+
+def _aperture_pairs(h: HandTargets, t: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """``(L, 5)`` bool: the thumb-finger pairs with targets on the frames ``t`` (``ok (L,)``:
+    those frames' arm targets); the thumb column is False (unpaired)."""
+    pair = h.valid[t][:, 1:] & h.valid[t][:, :1] & ok[:, None]
+    return np.concatenate([np.zeros((len(t), 1), bool), pair], axis=1)
+
+
+def _aperture_tail_kept(
+    tip_old: np.ndarray, tip_new: np.ndarray, h: HandTargets, t: np.ndarray, ok: np.ndarray, thr_m: float
+) -> bool:
+    """Whether, for every thumb-finger pair (frames ``t`` with targets: :func:`_aperture_pairs`)
+    and every level ``L >= thr_m``, the fingertips ``tip_new (L, 5, 3)`` have no more frames whose
+    distance error exceeds ``L`` than ``tip_old``: the errors over ``thr_m``, sorted, are each no
+    larger than ``tip_old``'s of the same rank (and no more of them)."""
+    pair = _aperture_pairs(h, t, ok)
+    old, new = (aperture_error(x, h.aperture_tip[t], pair) for x in (tip_old, tip_new))  # (L, 5)
+    for f in range(1, 5):
+        o, n = (-np.sort(-e[pair[:, f], f]) for e in (old, new))  # descending
+        o, n = o[o > thr_m], n[n > thr_m]
+        if len(n) > len(o) or (n > o[: len(n)]).any():
+            return False
+    return True
 
 
 def extrapolate_targets(prev: BodyTargets, last: BodyTargets, steps: int) -> BodyTargets:

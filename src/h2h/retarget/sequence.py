@@ -82,15 +82,20 @@ class SequenceWeights:
             the arm giving way to it: :func:`h2h.retarget.retargeter._place_hand_poses`).
             Like ``hands``, offline (``retarget_skeleton``) only: ``Retargeter.step`` runs
             neither.
-        finger_frames: before the hand poses are placed, each finger's rate-bounded trajectory
-            that meets its target on the MOST frames where the other fingers meet theirs (a
-            dynamic programme over a joint grid, :mod:`h2h.retarget.finger_paths`;
-            :func:`h2h.retarget.retargeter._finger_frames`) instead of the least-squares one, on
-            hands with a one-variable finger, kept only where the clip ends with fewer frames off
-            and the grasp kept. Offline only. Off by default, not yet through the label gate:
-            bench_labels' G1 real_hands (session 12, main 2f5daf2) ok 0.4833 -> 0.4873 (one clip
-            of 10 passes the grasp test), aperture median / p95 4.50 / 15.31 -> 4.50 / 15.10 mm;
-            without the grasp test 0.514 and 4.48 / 14.07 mm (7 of 10 clips fewer frames off).
+        finger_frames: before the hand poses are placed, each finger's rate-bounded trajectory that
+            meets its target on the MOST frames where the other fingers meet theirs (a dynamic
+            programme over a joint grid, :mod:`h2h.retarget.finger_paths`;
+            :func:`h2h.retarget.retargeter._finger_frames`) instead of the least-squares one, on hands
+            with a one-variable finger, kept only where the clip ends with fewer frames off and the
+            grasp kept (:func:`h2h.retarget.retargeter._grasp_kept`: per side and thumb-finger pair,
+            no more frames over any level at or above the fingertip threshold, and no median grown).
+            Offline only. Off by default: it fails the label gate. bench_labels' G1 real_hands
+            (session 12, main e09e1da, 10 clips): off 0.5223, with the grasp test 0.5223 (every clip
+            rejected: the worst frames' errors grow; on the one clip main's test kept, the pinch's
+            worst 32.8 -> 38.7 mm); with only the count over 15 mm 0.5263 but the thumb-little p95
+            21.10 -> 21.26 mm; with no grasp test 0.5503 and the pinch p95 15.31 -> 14.14 mm, but
+            thumb-little 21.10 -> 21.64 mm and the middle/little medians up
+            (docs/results/grasp12_finger_frames_session12.json).
     """
 
     enabled: bool = True
