@@ -227,6 +227,22 @@ def human_aperture_m(skel, calibration: dict, side: str) -> np.ndarray:  # noqa:
     return d * calibration["hand_scale"][("left", "right").index(side)]
 
 
+#: ``--finger-frames``: the offline retargets run with ``SequenceWeights.finger_frames`` on.
+FINGER_FRAMES: bool = False
+
+
+def offline_config():  # noqa: ANN201 - a RetargetConfig
+    """The offline retargets' :class:`h2h.retarget.retargeter.RetargetConfig`: the default, with
+    ``SequenceWeights.finger_frames`` on under ``--finger-frames`` (the streaming one is never
+    changed: the pass is offline only)."""
+    import dataclasses
+
+    from h2h.retarget.retargeter import RetargetConfig
+
+    cfg = RetargetConfig()
+    return dataclasses.replace(cfg, sequence=dataclasses.replace(cfg.sequence, finger_frames=FINGER_FRAMES))
+
+
 def bench_manipulation(model, clips: int, frames: int, fps: float, real_hand_kp=None) -> dict:  # noqa: ANN001
     """``real_hand_kp (N, 21, 3)``: a real right hand's keypoints; each clip's hands are then its
     poses (:func:`h2h.synthetic.manipulation.with_real_hands`, offset 97 frames per clip)."""
@@ -241,7 +257,7 @@ def bench_manipulation(model, clips: int, frames: int, fps: float, real_hand_kp=
         if real_hand_kp is not None:
             clip = with_real_hands(clip, real_hand_kp, offset=97 * seed)
         t0 = time.perf_counter()
-        lab = retarget_skeleton(clip.skeleton, model)
+        lab = retarget_skeleton(clip.skeleton, model, offline_config())
         wall += time.perf_counter() - t0
         labels_list.append(lab)
         if real_hand_kp is not None:
@@ -349,7 +365,7 @@ def bench_object_scenes(
             P = clip.skeleton.positions_m
             f = write_smpl(Path(d) / "joints.npz", P, model="smplx", up_axis="y", fps=fps)
             skel = import_smpl(f, Path(d) / "out", "smplx").skeleton
-        lab = retarget_skeleton(skel, model)
+        lab = retarget_skeleton(skel, model, offline_config())
         labels_list.append(lab)
         per_clip.append(lab.verdict["ok_fraction"])
         bodies.append(round(body.upper_arm + body.forearm, 3))
@@ -391,7 +407,7 @@ def bench_roundtrip(model, motions: int, frames: int, fps: float) -> dict:  # no
     for seed in range(motions):
         q = synthetic_robot_trajectory(model, frames, fps, seed=seed, amplitude=0.7)
         skel = synthetic_skeleton_from_robot(model, q, fps, hand_scale=(0.92, 1.08), arm_scale=(1.06, 0.94))
-        lab = retarget_skeleton(skel, model)
+        lab = retarget_skeleton(skel, model, offline_config())
         labels_list.append(lab)
         e = roundtrip_world_errors(model, q, lab.q)
         tips.append(e.fingertip_mm.ravel())
@@ -550,7 +566,7 @@ def bench_pose2sim(model, skeleton_path: Path) -> dict:  # noqa: ANN001
     from h2h.retarget.retargeter import Retargeter, retarget_skeleton
 
     skel = Skeleton.load(skeleton_path)
-    lab = retarget_skeleton(skel, model)
+    lab = retarget_skeleton(skel, model, offline_config())
     cal = Calibration.from_arrays(lab.calibration)  # the offline clip's scales, fingers included
     r = Retargeter(model, cal, skel.fps)
     palm = []
@@ -593,7 +609,12 @@ def main() -> None:
     )
     ap.add_argument("--real-hand-clips", type=int, default=10, help="clips of 1 with the real hand poses")
     ap.add_argument("--robot", default="primeu", help="robot name or folder (h2h.embodiment.load_robot)")
+    ap.add_argument(
+        "--finger-frames", action="store_true", help="offline retargets with SequenceWeights.finger_frames on"
+    )
     args = ap.parse_args()
+    global FINGER_FRAMES
+    FINGER_FRAMES = args.finger_frames
     from h2h.embodiment import load_robot
     from h2h.retarget.model import RobotModel
 
@@ -604,6 +625,7 @@ def main() -> None:
         "thresholds": THRESHOLDS,
         "note": "wall-clock on a shared 2-core CPU",
         "load_average": list(os.getloadavg()),
+        "finger_frames": FINGER_FRAMES,
     }
     if "manipulation" not in args.skip:
         out["synthetic_manipulation"] = bench_manipulation(model, args.clips, args.frames, fps)

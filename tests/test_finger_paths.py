@@ -8,6 +8,7 @@ import itertools
 import numpy as np
 import pytest
 
+from h2h.errors import RetargetError
 from h2h.retarget.finger_paths import joint_grid, most_frames_path
 
 
@@ -94,3 +95,11 @@ def test_joint_grid_steps_keep_the_bounds() -> None:
     assert v * h <= 0.0726 + 1e-12 and a * h <= 0.0242 + 1e-12
     assert v >= 1 and a >= 1
     assert values[0] == 0.0 and values[-1] == 1.4661
+
+
+def test_joint_grid_rejects_a_bound_that_is_not_positive() -> None:
+    """A joint whose velocity or acceleration limit is 0 (it may not move) is a clear error, not a
+    division by zero."""
+    for step, accel in ((0.0, 0.1), (0.1, 0.0)):
+        with pytest.raises(RetargetError, match="positive per-frame bounds"):
+            joint_grid(0.0, 1.0, step, accel)

@@ -13,6 +13,8 @@ import pytest
 from conftest import shared_path
 from h2h.embodiment import load_robot
 from h2h.retarget.calibration import estimate_calibration
+from h2h.retarget.chain import ChainStack
+from h2h.retarget.hand_only import load_hand_keypoints
 from h2h.retarget.model import RobotModel
 from h2h.retarget.retargeter import (
     RetargetConfig,
@@ -20,6 +22,7 @@ from h2h.retarget.retargeter import (
     _finger_columns,
     _finger_path,
     _grasp_kept,
+    _snap_back,
     _tip_miss_chain,
     _window_bounds,
     retarget_skeleton,
@@ -45,8 +48,6 @@ def _closing_finger(g1, T: int = 60):  # noqa: ANN001, ANN202
     cols = _finger_columns(g1, 0, f)
     q_true = np.where((np.arange(T) >= 28) & (np.arange(T) < 32), 1.2, 0.1)[:, None]
     chain = hm.chains[f]
-    from h2h.retarget.chain import ChainStack
-
     want = ChainStack([chain], repeat=T).fk(q_true).pos[:, hm.tip_point]
     return hm, chain, cols, q_true, want
 
@@ -67,7 +68,6 @@ def test_a_finger_closing_faster_than_its_bound_gives_up_fewer_frames(g1):
     assert np.all((path >= lo) & (path <= hi))
     met_path = _tip_miss_chain(chain, path, hm.tip_point, want) <= THR_M
     met_proj = _tip_miss_chain(chain, projected, hm.tip_point, want) <= THR_M
-    print(np.flatnonzero(~met_path), np.flatnonzero(~met_proj))
     assert met_path.sum() == T - 4  # only the snap itself is given up
     assert not met_path[28:32].any()
     assert met_proj.sum() < T - 4  # least squares drags the frames around the snap off
@@ -76,8 +76,6 @@ def test_a_finger_closing_faster_than_its_bound_gives_up_fewer_frames(g1):
 def test_the_pass_never_leaves_a_real_hand_clip_with_more_frames_off(g1):
     """bench_labels' real_hands clip 0 (the real dex-retargeting hand on a SYNTHETIC arm), 60
     frames: with the pass on, no more frames are degraded than without (its clip-level test)."""
-    from h2h.retarget.hand_only import load_hand_keypoints
-
     kp = load_hand_keypoints(shared_path("dex-retargeting-hand", "human_joint_right.pkl"))
     clip = with_real_hands(synthetic_manipulation_clip(60, FPS, seed=1000), kp, offset=0)
     cfg = RetargetConfig()
@@ -152,3 +150,23 @@ def test_the_grasp_test_keeps_a_tail_already_over_the_threshold_from_growing(g1)
         new = old.copy()
         new[t[:8]] = tail_mm
         assert _grasp_kept(moved(old), moved(new), tg, 0, THR_M) is kept
+
+
+def test_the_snap_back_to_the_old_trajectory_keeps_the_bounds_exactly():
+    """A grid path that leaves an off-grid trajectory within one cell of it: snapping that frame
+    back (as the frames near the trajectory are) would step ``V + h``; :func:`_snap_back` keeps
+    the grid there, and every other near frame at the trajectory."""
+    V, h = 0.08, 0.01  # 8 cells a step
+    old = np.full(12, -h)  # off the grid by one cell
+    path = np.concatenate([np.zeros(4), V * np.arange(1, 9)])  # leaves at frame 4, one step V
+    mixed = np.where(np.abs(path - old) <= h, old, path)  # the former snap-back
+    assert np.abs(np.diff(mixed)).max() > V + 0.5 * h
+    x = _snap_back(old, path, h, V, A=1.0)
+    assert np.abs(np.diff(x)).max() <= V + 1e-12
+    assert x[3] == path[3] and (x[:3] == old[:3]).all() and (x[4:] == path[4:]).all()
+    A = 2 * h  # the acceleration bound too: a grid path that speeds up by A a frame
+    path = np.concatenate([np.zeros(4), np.cumsum(np.minimum(A * np.arange(1, 9), V))])
+    mixed = np.where(np.abs(path - old) <= h, old, path)
+    assert np.abs(np.diff(mixed, 2)).max() > A + 0.5 * h
+    x = _snap_back(old, path, h, V, A)
+    assert np.abs(np.diff(x)).max() <= V + 1e-12 and np.abs(np.diff(x, 2)).max() <= A + 1e-12

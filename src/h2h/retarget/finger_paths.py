@@ -24,6 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from h2h.errors import RetargetError
 from h2h.numeric.jit import njit
 
 #: Grid cells per largest per-frame step (the velocity bound) in :func:`joint_grid`.
@@ -43,7 +44,13 @@ def joint_grid(
 ) -> tuple[np.ndarray, int, int | None]:
     """A grid over ``[lower, upper]`` for paths whose per-frame step is at most ``step`` and second
     difference at most ``accel`` (``None``: unbounded): ``(values (K,), v_cells, a_cells)``, with
-    ``v_cells h <= step`` and ``a_cells h <= accel`` (``a_cells >= 1``)."""
+    ``v_cells h <= step`` and ``a_cells h <= accel`` (``a_cells >= 1``). A bound that is not
+    positive (a joint that may not move) raises :class:`h2h.errors.RetargetError`."""
+    if not step > 0 or (accel is not None and not accel > 0):
+        raise RetargetError(
+            f"joint_grid needs positive per-frame bounds (step {step}, accel {accel}): "
+            "check the robot's velocity and acceleration limits"
+        )
     span = float(upper - lower)
     h = step / cells
     if accel is not None:
@@ -61,7 +68,7 @@ def _viterbi_velocity(gain, v):  # noqa: ANN001, ANN202
     """Best path of ``gain (T, K)`` with ``|k_t - k_{t-1}| <= v``: its indices ``(T,)``."""
     T, K = gain.shape
     score = gain[0].copy()
-    back = np.zeros((T, K), np.int64)
+    back = np.zeros((T, K), np.int32)  # K < 2**31; half the memory of int64
     new = np.empty(K)
     for t in range(1, T):
         for k in range(K):
@@ -89,7 +96,7 @@ def _viterbi_acceleration(gain, v, a):  # noqa: ANN001, ANN202
     for k in range(K):
         for d in range(D):
             score[k, d] = gain[0, k]
-    back = np.zeros((T, K, D), np.int64)  # the previous state's d
+    back = np.zeros((T, K, D), np.int32)  # the previous state's d (T K D of them: int32, not int64)
     new = np.empty((K, D))
     for t in range(1, T):
         for k in range(K):
@@ -121,7 +128,11 @@ def best_path(
     """``(T,)`` the grid path of the most total ``gain (T, K)`` (each frame's value at its grid
     index, >= 0) under ``|dk| <= v_cells`` (and ``|ddk| <= a_cells``; ``None``: velocity only),
     ties broken by the least ``cost (T, K)`` summed over the frames (``None``: any): the costs of a
-    whole path weigh less than half the smallest nonzero gain step ``gain_step``."""
+    whole path weigh less than half the smallest positive gain. That tie-break is lexicographic
+    (the most gain first, exactly) only where every path's total gain is a multiple of that
+    smallest gain (0/1, or 0/0.25/1.25 as ``_finger_path``'s); otherwise two totals closer than
+    it may be ordered by cost. Memory: ``T K`` (velocity) or ``T K (2 v_cells + 1)`` int32 back
+    pointers, and ``K`` grows as the inverse of the acceleration bound per frame (``fps**2``)."""
     gain = np.asarray(gain, float)
     T, K = gain.shape
     g = gain.copy()

@@ -2120,10 +2120,13 @@ def _finger_path(
     ``upper`` of its variables) whose tip meets, within :data:`FRAMES_INSIDE` of ``thr_m``, one of
     the candidate hand frames' targets ``wants (C, T, 3)`` on the most frames where the other
     fingers meet theirs in that frame too (``others (C, T)`` bool; a frame where they do not still
-    counts :data:`FRAMES_ALONE`), ``ok (T,)`` where the finger has a target, and keeps the grasp:
-    its tip's distance from each of the ``partners (T, P, 3)`` (the thumb's from every finger, a
-    finger's from the thumb) within ``thr_m`` of the human's ``gaps (T, P)`` (NaN: not kept, as
-    ``bench_labels``' aperture error); ties: nearest the trajectory as it was."""
+    counts :data:`FRAMES_ALONE`), ``ok (T,)`` where the finger has a target; a frame counts 0
+    where its tip's distance from one of the ``partners (T, P, 3)`` (the thumb's from every
+    finger, a finger's from the thumb) is off the human's ``gaps (T, P)`` by more than ``thr_m``
+    (NaN: not tested, as ``bench_labels``' aperture error). That only zeroes such cells' gain: it
+    does not bound the grasp on the frames given up (:func:`_grasp_kept` is the test). Ties:
+    nearest the trajectory as it was; frames within one cell of it keep it where that keeps the
+    bounds (:func:`_snap_back`), so the result meets ``V`` and ``A`` exactly."""
     V, A, lo, hi = bounds
     out = q_f.copy()
     value = others + FRAMES_ALONE  # (C, T)
@@ -2142,9 +2145,30 @@ def _finger_path(
             cost = (values[None] - out[:, i : i + 1]) ** 2
             path = values[best_path(gain, cost, v, a)]
             h = values[1] - values[0] if len(values) > 1 else 0.0
-            near = np.abs(path - out[:, i]) <= h  # the trajectory's own cell: it stays (no grid jitter)
-            out[:, i] = np.where(near, out[:, i], path)
+            out[:, i] = _snap_back(out[:, i], path, h, V[i], A[i])
     return out
+
+
+def _snap_back(old: np.ndarray, path: np.ndarray, h: float, V: float, A: float) -> np.ndarray:
+    """``(T,)`` the grid ``path`` with the frames within one cell ``h`` of the trajectory ``old``
+    back at ``old`` (no grid jitter), except where that mix would step more than ``V`` or change
+    its step by more than ``A`` (an off-grid value beside a grid one: up to ``V + h``): those
+    frames stay on ``path``, which keeps both bounds exactly (whole cells)."""
+    near = np.abs(path - old) <= h
+    tol = 1e-9 * max(V, A, 1e-12)  # the grid's own rounding (linspace steps)
+    while True:
+        x = np.where(near, old, path)
+        bad = np.zeros(len(x), bool)
+        step_bad = np.abs(np.diff(x)) > V + tol  # (T-1,)
+        bad[:-1] |= step_bad
+        bad[1:] |= step_bad
+        acc_bad = np.abs(np.diff(x, 2)) > A + tol  # (T-2,)
+        for k in range(3):
+            bad[k : len(x) - 2 + k] |= acc_bad
+        drop = bad & near
+        if not drop.any():
+            return x
+        near &= ~drop
 
 
 def _grasp_partners(tips: np.ndarray, human_gap: np.ndarray, f: int) -> tuple[np.ndarray, np.ndarray]:

@@ -94,7 +94,8 @@ class SequenceWeights:
             rejected: the worst frames' errors grow; on the one clip main's test kept, the pinch's
             worst 32.8 -> 38.7 mm); with only the count over 15 mm 0.5263 but the thumb-little p95
             21.10 -> 21.26 mm; with no grasp test 0.5503 and the pinch p95 15.31 -> 14.14 mm, but
-            thumb-little 21.10 -> 21.64 mm and the middle/little medians up
+            thumb-little 21.10 -> 21.64 mm and the middle/little medians up (with the exact
+            snap-back, :func:`h2h.retarget.retargeter._snap_back`: 0.549, 14.10, 21.71 mm)
             (docs/results/grasp12_finger_frames_session12.json).
     """
 
