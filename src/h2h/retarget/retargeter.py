@@ -2502,15 +2502,20 @@ def _place_hand_poses(
             continue
         if cur_off is None:
             cur_off = _frames_off(model, tg, q, fps, config, tips)
-        corr = extra["feasibility_correction_rad"].copy()
+        corr = extra["feasibility_correction_rad"].copy()  # each candidate's own projection joins it
         cand = cur.copy()
         cand[take[:, None], bj[None]] = q_try[take[:, None], bj[None]]
         cand = _reproject(model, cand, fps, extra)  # the per-frame arms, projected
+        cand_corr = extra["feasibility_correction_rad"].copy()
         best = (cur_off, cur, corr)
         best = _fewer_off(best, cand, model, tg, fps, config, extra, tips)
         for w in FOLLOW_PLACED_WEIGHTS:  # the arm following the moved hand over the stretch, under its bounds
             follow = _follow_moved_hand(model, tg, moved, cand, q_try, cur, take, j, fps, config, tips, w)
             if follow is not None:
+                # the frames the window solve replaced carry no projection yet; elsewhere the follow
+                # is ``cand``, whose projection's move stands (not the other follows')
+                solved = (follow != cand).any(axis=1)
+                extra["feasibility_correction_rad"] = np.where(solved[:, None], corr, cand_corr)
                 follow = _reproject(model, follow, fps, extra)
                 best = _fewer_off(best, follow, model, tg, fps, config, extra, tips)
         cur_off, cur, extra["feasibility_correction_rad"] = best
