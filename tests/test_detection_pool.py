@@ -10,9 +10,10 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 import pytest
 
-from h2h.errors import RecoveryError
+from h2h.errors import H2HError, RecoveryError
 from h2h.perception import PerceptionConfig
 from h2h.perception import worker as worker_mod
+from h2h.perception.registry import make_backend
 from h2h.perception.worker import DetectionPool, pool_size
 from h2h.recovery.pipeline import detect_views
 from h2h.recovery.redetect import HandRequest, palm_gate, video_hand_finder
@@ -64,6 +65,17 @@ def test_a_process_that_dies_is_a_recovery_error_in_the_second_hand_pass_too():
             video_hand_finder({"cam0": "cam0.mp4"}, pool=pool)([req], palm_gate(0.5))
     with pytest.raises(ValueError, match="closed"):
         pool.frames.put("cam0")  # close() closed the frame queue too
+
+
+def test_an_error_a_job_raises_comes_back_as_a_user_error_with_its_message():
+    """An H2HError raised in a pool job comes back as (kind, message), as detection's do: also one
+    whose __init__ takes more than the message (UnknownNameError), which does not unpickle and was
+    reported as a dead worker."""
+    with DetectionPool(1) as pool:
+        with pytest.raises(H2HError, match="keypoint backend.*no_such_backend") as err:
+            pool.run(make_backend, "no_such_backend")
+        assert "worker process died" not in str(err.value)
+        assert pool.run(pool_size, 2, 4) == 2  # and the pool still runs jobs
 
 
 def test_a_pool_that_cannot_start_its_processes_stops_those_it_started(monkeypatch):

@@ -103,6 +103,15 @@ def worker_died(exc: BaseException) -> RecoveryError:
 _R = TypeVar("_R")
 
 
+def _reporting_errors(fn: Callable[..., Any], *args: Any) -> tuple[bool, Any]:
+    """In a pool process (:meth:`DetectionPool.run`): ``(True, fn(*args))``, or ``(False, (kind,
+    message))`` for an :class:`H2HError` it raised."""
+    try:
+        return True, fn(*args)
+    except H2HError as err:
+        return False, (type(err).__name__, str(err))
+
+
 def pool_size(workers: int, jobs: int) -> int:
     """Detection processes for ``jobs`` views and at most ``workers`` processes; 0: detect in this
     process (one process asked for, or a single view: spawning one costs its start-up for nothing)."""
@@ -138,14 +147,17 @@ class DetectionPool:
 
     def run(self, fn: Callable[..., _R], *args: Any) -> _R:
         """``fn(*args)`` in one of the processes (``fn`` and ``args`` pickled), its result; an
-        :class:`H2HError` it raises comes back as the same class (:func:`raise_from_worker`), and a
-        process that died is a :class:`RecoveryError` with the fix (:func:`worker_died`)."""
+        :class:`H2HError` it raises comes back as ``(kind, message)``, as :func:`detect_worker`'s
+        do, and is raised here by :func:`raise_from_worker` (an error whose ``__init__`` takes more
+        than the message would not unpickle); a process that died is a :class:`RecoveryError`
+        with the fix (:func:`worker_died`)."""
         try:
-            return self.executor.submit(fn, *args).result()
+            ok, out = self.executor.submit(_reporting_errors, fn, *args).result()
         except BrokenProcessPool as exc:
             raise worker_died(exc) from None
-        except H2HError as err:
-            raise_from_worker(type(err).__name__, str(err))
+        if not ok:
+            raise_from_worker(*out)
+        return out
 
     def close(self) -> None:
         """Shut the processes down (jobs not started are cancelled) and close the frame queue."""
