@@ -48,8 +48,10 @@ def test_perception_config_checks_the_model_of_the_mediapipe_body_backends(tmp_p
         PerceptionConfig(pose_model_complexity=2)
     with pytest.raises(ConfigError, match="pose_landmark_heavy.tflite"):
         PerceptionConfig(backend="mediapipe_pose", pose_model_complexity=2)
-    # hands-only captures run no pose model, so its file is not needed there
-    assert PerceptionConfig(subject="hands", pose_model_complexity=2).pose_model_complexity == 2
+    # hands-only captures run no pose model: a choice of one is an error there, not ignored
+    with pytest.raises(ConfigError, match="hands-only"):
+        PerceptionConfig(subject="hands", pose_model_complexity=2)
+    assert PerceptionConfig(subject="hands").pose_model_complexity == 1
     with pytest.raises(ConfigError, match="one of"):
         PerceptionConfig(pose_model_complexity=5)
     # another backend runs its own model: a MediaPipe model choice there is an error, not ignored

@@ -54,7 +54,8 @@ class PerceptionConfig:
             ``make pose-models`` (part of ``make setup``; :mod:`h2h.perception.pose_models`), and
             choosing one whose file is absent is a :class:`ConfigError` naming that step. The
             person finder (:mod:`h2h.perception.tracking`) always uses 1. Another backend runs its
-            own model: anything but 1 there is a :class:`ConfigError` (it was ignored).
+            own model, and hands-only mode runs none: anything but 1 there is a :class:`ConfigError`
+            (it was ignored).
         hand_model_complexity: MediaPipe Hands model for the wrist crops (0 lite, 1 full).
         static: run the detectors on every frame independently (no MediaPipe tracking).
         seed_box_xyxy: if given, the demonstrator is the person overlapping this box in the
@@ -111,11 +112,11 @@ class PerceptionConfig:
             )
         if self.backend.startswith("mediapipe") and self.subject == "body":
             require_pose_model(self.pose_model_complexity)  # ConfigError: bad value or file absent
-        elif not self.backend.startswith("mediapipe") and self.pose_model_complexity != 1:
-            raise ConfigError(
-                f"pose_model_complexity {self.pose_model_complexity} selects a MediaPipe pose model; backend "
-                f"{self.backend!r} runs its own (backend_model): leave --pose-model-complexity at 1 with it"
-            )
+        elif self.pose_model_complexity != 1:  # no MediaPipe pose model runs: the choice would be ignored
+            runs = ("hands-only mode runs no pose model" if self.subject == "hands"
+                    else f"backend {self.backend!r} runs its own (backend_model)")
+            raise ConfigError(f"pose_model_complexity {self.pose_model_complexity} selects a MediaPipe pose "
+                              f"model, but {runs}: leave --pose-model-complexity at 1")
         if self.mask_source not in MASK_SOURCES:
             raise UnknownNameError("mask source", self.mask_source, MASK_SOURCES)
         if self.mask_every_n < 1:
