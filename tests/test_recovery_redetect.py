@@ -183,16 +183,17 @@ def test_landmark_model_on_a_box_agrees_with_mediapipe_hands(quarter_turns):
         assert np.median(np.linalg.norm(miss[0] - ref, axis=1)) > 2 * palm_px
 
 
-def test_the_finder_on_the_first_pass_crops_finds_what_it_finds_on_the_decoded_frame():
-    """Real frame (handpose3d-stereo cam0, frame 20): a request served from a HandCrops crop gives
-    the same candidate, to the bit, as the same request on the re-decoded frame, and decodes nothing."""
-    import mediapipe as mp
+@pytest.fixture(scope="module")
+def cam0_left_hand():
+    """Real frame (handpose3d-stereo cam0, frame 20) whose left hand the first pass missed:
+    ``(video, crops, ref, palm_px)``, ``crops`` holding that frame's crop (:class:`HandCrops`, the
+    forearm behind the palm), ``ref (21, 2)`` MediaPipe Hands' own landmarks there [px]."""
+    import mediapipe as mp  # loaded only by the tests that need it
 
     from h2h.artifacts import BODY_KEYPOINTS, KEYPOINT_NAMES
     from h2h.capture.video import decode_frames
     from h2h.perception.hand_landmarks import HandCrops
     from h2h.perception.mediapipe_backend import _hand_indices, _landmarks_array
-    from h2h.recovery.redetect import HandRequest, video_hand_finder
 
     path = _shared_video("handpose3d-stereo/videos/cam0.mp4")
     _, rgb = next(decode_frames(path, [20]))
@@ -208,7 +209,15 @@ def test_the_finder_on_the_first_pass_crops_finds_what_it_finds_on_the_decoded_f
     conf[[wrist, elbow]] = 0.9
     crops = HandCrops()
     crops.keep(20, rgb, uv, conf)  # the first pass missed this hand
-    palm_px = float(np.linalg.norm(ref[9] - ref[0]))
+    return path, crops, ref, float(np.linalg.norm(ref[9] - ref[0]))
+
+
+def test_the_finder_on_the_first_pass_crops_finds_what_it_finds_on_the_decoded_frame(cam0_left_hand):
+    """A request served from a HandCrops crop gives the same candidate, to the bit, as the same
+    request on the re-decoded frame, and decodes nothing."""
+    from h2h.recovery.redetect import HandRequest, video_hand_finder
+
+    path, crops, ref, palm_px = cam0_left_hand
     req = HandRequest(0, "cam0", 0, 20, "left", "left", ref + [3.0, -2.0], palm_px)
     results = []
     for kw in ({"crops": {"cam0": crops}}, {}):
@@ -224,34 +233,14 @@ def test_the_finder_on_the_first_pass_crops_finds_what_it_finds_on_the_decoded_f
     assert a.score == b.score
 
 
-def test_the_finder_in_a_detection_pool_finds_what_it_finds_here():
+def test_the_finder_in_a_detection_pool_finds_what_it_finds_here(cam0_left_hand):
     """The second hand pass in a DetectionPool process (where MediaPipe is loaded already): the same
     candidates, to the bit, from a first-pass crop and from a decoded frame, with palm_gate's gate
     (it has to pickle) and the same counts."""
-    import mediapipe as mp
-
-    from h2h.artifacts import BODY_KEYPOINTS, KEYPOINT_NAMES
-    from h2h.capture.video import decode_frames
-    from h2h.perception.hand_landmarks import HandCrops
-    from h2h.perception.mediapipe_backend import _hand_indices, _landmarks_array
     from h2h.perception.worker import DetectionPool
     from h2h.recovery.redetect import HandRequest, palm_gate, video_hand_finder
 
-    path = _shared_video("handpose3d-stereo/videos/cam0.mp4")
-    _, rgb = next(decode_frames(path, [20]))
-    H, W = rgb.shape[:2]
-    with mp.solutions.hands.Hands(static_image_mode=True, max_num_hands=1, model_complexity=1) as hands:
-        res = hands.process(rgb)
-    assert res.multi_hand_landmarks, "MediaPipe Hands found no hand on the test frame"
-    ref = _landmarks_array(res.multi_hand_landmarks[0].landmark)[_hand_indices(), :2] * [W, H]  # (21, 2) px
-    uv = np.full((len(KEYPOINT_NAMES), 2), np.nan)
-    conf = np.zeros(len(KEYPOINT_NAMES))
-    wrist, elbow = BODY_KEYPOINTS.index("left_wrist"), BODY_KEYPOINTS.index("left_elbow")
-    uv[wrist], uv[elbow] = ref[0], ref[0] + 2.0 * (ref[0] - ref[9])
-    conf[[wrist, elbow]] = 0.9
-    crops = HandCrops()
-    crops.keep(20, rgb, uv, conf)
-    palm_px = float(np.linalg.norm(ref[9] - ref[0]))
+    path, crops, ref, palm_px = cam0_left_hand
     kept = HandRequest(0, "cam0", 0, 20, "left", "left", ref + [3.0, -2.0], palm_px)
     decoded = HandRequest(0, "cam0", 1, 21, "left", "left", ref + [3.0, -2.0], palm_px)  # no crop: decoded
     gate = palm_gate(0.5)
