@@ -799,12 +799,18 @@ def fingertip_targets(
     targets (the hand-frame targets carried by the wrist and palm targets, as the status measures
     them in :func:`compute_diagnostics`). ``tips (T, 2, 5, 3)``: the fingertips at ``q`` when the
     solve already has them (:attr:`SolveResult.tips`, the same values), else FK."""
-    T = q.shape[0]
     if tips is None:
-        qh = np.stack([model.hand_q(q, j) for j in range(2)], axis=1).reshape(T * 10, -1)
-        tips = stacks.hand.point_positions(qh, model.hands[0].tip_point).reshape(T, 2, 5, 3)
+        tips = _fingertips_hand(model, q, stacks.hand)
     want, valid = fingertip_targets_torso(model, tg)
     return FingertipTargets(tips, np.where(valid[..., None], want, 0.0), valid)
+
+
+def _fingertips_hand(model: RobotModel, q: np.ndarray, hand: ChainStack) -> np.ndarray:
+    """``(T, 2, 5, 3)`` the robot's fingertips at ``q``'s hand joints in their hand root frames
+    (``hand``: the ten finger chains, left then right, repeated ``T`` times: ``_Stacks.hand``)."""
+    T = q.shape[0]
+    qh = np.stack([model.hand_q(q, j) for j in range(2)], axis=1).reshape(T * 10, -1)
+    return hand.point_positions(qh, model.hands[0].tip_point).reshape(T, 2, 5, 3)
 
 
 def fingertip_targets_torso(model: RobotModel, tg: BodyTargets) -> tuple[np.ndarray, np.ndarray]:
@@ -2629,11 +2635,16 @@ def _frames_off(
     """How many frames of ``q`` would be changed by the guard by more than
     ``config.guard_degraded_rad`` (the status's own rate test, position-limit clips aside) or are,
     after the guard (as the labels are), beyond a threshold on either side (wrist, palm or a
-    fingertip, torso frame, as the status measures)."""
+    fingertip, torso frame, as the status measures). ``tips``: the fingertips at ``q``; where the
+    guard moves a finger joint, its fingertips are taken at the guard's output instead."""
     T, every = len(q), np.arange(len(q))
     lo, hi, v, a = model.lower, model.upper, model.velocity_limit, model.acceleration_limit
     qg, lim, _, _ = guard_clip(q, lo, hi, v, a, 1.0 / fps)  # the labels are the guard's output
     off = ((np.abs(qg - q) > config.guard_degraded_rad) & ~lim).any(axis=1)
+    fingers = np.concatenate([model.hand_joints(j) for j in range(2)])
+    if not np.array_equal(qg[:, fingers], q[:, fingers]):  # the status measures the guard's fingers
+        hand = ChainStack([c for hm in model.hands for c in hm.chains], repeat=T)
+        tips = tips._replace(tip_hand=_fingertips_hand(model, qg, hand))
     for j in range(2):
         bj = model.body_joints(j)
         seen = tg.arm_valid[:, j] & tg.torso_valid
