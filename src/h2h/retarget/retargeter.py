@@ -2511,12 +2511,13 @@ def _place_hand_poses(
         corr = extra["feasibility_correction_rad"].copy()  # each candidate's own projection joins it
         cand = cur.copy()
         cand[take[:, None], bj[None]] = q_try[take[:, None], bj[None]]
+        near = cand  # the arm the follows stay near: the accepted per-frame arms, the rest as it is
         cand = _reproject(model, cand, fps, extra)  # the per-frame arms, projected
         cand_corr = extra["feasibility_correction_rad"].copy()
         best = (cur_off, cur, corr)
         best = _fewer_off(best, cand, model, tg, fps, config, extra, tips)
         for w in FOLLOW_PLACED_WEIGHTS:  # the arm following the moved hand over the stretch, under its bounds
-            follow = _follow_moved_hand(model, tg, moved, cand, q_try, cur, take, j, fps, config, tips, w)
+            follow = _follow_moved_hand(model, tg, moved, cand, near, cur, take, j, fps, config, tips, w)
             if follow is not None:
                 # the frames the window solve replaced carry no projection yet; elsewhere the follow
                 # is ``cand``, whose projection's move stands (not the other follows')
@@ -2591,7 +2592,8 @@ def _follow_moved_hand(
     (the arm before the placement): the neighbours keep their fingertips where they were rather
     than chasing the original wrist and palm targets; the placed frames' rows weigh ``weight``
     times theirs (:data:`FOLLOW_PLACED_WEIGHTS`).
-    ``q (T, J)``: rate-feasible, the start; ``q_frame``: the per-frame arms the solve stays near.
+    ``q (T, J)``: rate-feasible, the start; ``q_frame``: the arm the solve stays near (the accepted
+    per-frame arms at ``take``, the arm as it was elsewhere: not the refused per-frame arms).
     A stretch is kept where it leaves no more of its frames beyond a threshold (wrist, palm or a
     fingertip on ``tg``, as the status measures) than ``q``. Returns the new ``q``, or ``None``
     where no stretch is kept."""
