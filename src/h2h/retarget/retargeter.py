@@ -1928,6 +1928,30 @@ def rate_windows(moved: np.ndarray, pad: int) -> list[tuple[int, int]]:
     return out
 
 
+def _window_pad(sw: SequenceWeights, fps: float) -> int:
+    """Frames a sequence pass's window reaches either side of the frames it is for
+    (``sw.pad_s``, at least 3)."""
+    return max(int(round(sw.pad_s * fps)), 3)
+
+
+def _no_more_beyond(ok: np.ndarray, new: np.ndarray, old: np.ndarray) -> bool:
+    """A window's new solution leaves no more of its frames with targets (``ok``) beyond a
+    threshold (a badness ``> 1``) than the old one: the sequence passes' keep test."""
+    return bool(np.sum(ok & (new > 1.0)) <= np.sum(ok & (old > 1.0)))
+
+
+def _arm_hold(
+    tg: BodyTargets, t: np.ndarray, j: int, ok: np.ndarray, n: int, wrist: np.ndarray
+) -> np.ndarray:
+    """``(len(t), n)`` the arm ``j`` joints a window solve holds at frames ``t``: every joint where
+    the frame has no arm target (``ok`` False), the wrist joints ``wrist`` where it has no palm
+    target (parts without targets hold, as per frame)."""
+    hold = np.zeros((len(t), n), bool)
+    hold[~ok] = True
+    hold[np.ix_(~tg.palm_valid[t, j], wrist)] = True
+    return hold
+
+
 def _threshold_residual(config: RetargetConfig, tips: bool) -> float:
     """Norm of the give-way task residual (:func:`give_way_task`) of a frame whose wrist, palm
     and (with ``tips``) every fingertip sit at their status thresholds [residual units]."""
@@ -1967,7 +1991,7 @@ def _sequence_arms(
     sw = config.sequence
     moved = extra["feasibility_correction_rad"] > 1e-3  # (T, J)
     robust = sw.robust * _threshold_residual(config, tips is not None)
-    pad = max(int(round(sw.pad_s * fps)), 3)
+    pad = _window_pad(sw, fps)
     out = q.copy()
     touched = False
     T = len(q)
@@ -1982,16 +2006,14 @@ def _sequence_arms(
             old = _arm_badness(task.stack, out[s:e][:, joints], tg, t, j, config, tips)
             if not (ok & (old > config.give_way.trigger)).any():
                 continue  # every frame well within its thresholds already (the give-way trigger)
-            hold = np.zeros((len(t), len(joints)), bool)  # parts without targets hold (as per frame)
-            hold[~ok] = True
-            hold[np.ix_(~tg.palm_valid[t, j], wrist)] = True
+            hold = _arm_hold(tg, t, j, ok, len(joints), wrist)
             res = solve_arm_window(
                 task, out[s:e][:, joints], q_frame[s:e][:, joints], V, A, lo, hi,
                 pin_start=2 if s > 0 else 0, pin_end=2 if e < T else 0, weights=sw, hold=hold,
                 robust=robust,
             )  # fmt: skip
             new = _arm_badness(task.stack, res.q, tg, t, j, config, tips)
-            if np.sum(ok & (new > 1.0)) <= np.sum(ok & (old > 1.0)) and res.cost < res.cost0:
+            if _no_more_beyond(ok, new, old) and res.cost < res.cost0:
                 out[s:e, joints] = res.q
                 touched = True
     return _reproject(model, out, fps, extra) if touched else q
@@ -2041,7 +2063,7 @@ def _sequence_fingers(
     moved = extra["feasibility_correction_rad"] > 1e-3  # (T, J)
     if not _fingers_moved(model, moved):
         return q  # the projection moved no finger joint: no window, nothing to set up
-    pad = max(int(round(sw.pad_s * fps)), 3)
+    pad = _window_pad(sw, fps)
     thr_m = config.fingertip_degraded_mm * 1e-3
     robust = sw.robust * config.hand.tip * thr_m
     out = q.copy()
@@ -2075,7 +2097,7 @@ def _sequence_fingers(
                     hold=np.broadcast_to(~ok[:, None], (e - s, len(cols))), robust=robust,
                 )  # fmt: skip
                 new = _tip_miss(task, res.q, hm.tip_point, want[s:e, f]) / thr_m
-                if np.sum(ok & (new > 1.0)) <= np.sum(ok & (old > 1.0)) and res.cost < res.cost0:
+                if _no_more_beyond(ok, new, old) and res.cost < res.cost0:
                     out[s:e, cols] = res.q
                     touched = True
     return _reproject(model, out, fps, extra) if touched else q
@@ -2413,7 +2435,7 @@ def _sequence_hands(
         return q
     tips = fingertip_targets(model, tg, q, stacks)
     want = tips.target  # (T, 2, 5, 3) torso frame, 0 where undefined (weight 0 there)
-    pad = max(int(round(sw.pad_s * fps)), 3)
+    pad = _window_pad(sw, fps)
     wrist_m, palm_rad = config.wrist_degraded_mm * 1e-3, np.radians(config.orientation_degraded_deg)
     out, touched, every = q.copy(), False, np.arange(T)
     for j, hm in enumerate(model.hands):
@@ -2445,7 +2467,7 @@ def _sequence_hands(
             new_tips.tip_hand[s:e, j] = task.tips(res.q)
             na = len(bj)
             new = np.maximum(*_badness_parts(task.stack, res.q[:, :na], tg, t, j, config, new_tips))
-            fewer = np.sum(ok[s:e] & (new > 1.0)) <= np.sum(ok[s:e] & (bad[s:e] > 1.0))
+            fewer = _no_more_beyond(ok[s:e], new, bad[s:e])
             grasp = _aperture_kept(tips.tip_hand[s:e, j], new_tips.tip_hand[s:e, j], tg.hands[j], t, ok[s:e])
             if fewer and grasp and res.cost < res.cost0:
                 out[s:e, cols] = res.q
@@ -2609,12 +2631,10 @@ def _follow_moved_hand(
     mask = np.zeros(T, bool)
     mask[take] = True
     out, kept = q.copy(), False
-    for s, e in rate_windows(mask, max(int(round(sw.pad_s * fps)), 3)):
+    for s, e in rate_windows(mask, _window_pad(sw, fps)):
         t = np.arange(s, e)
         ok = tg.arm_valid[t, j] & tg.torso_valid[t]
-        hold = np.zeros((len(t), len(joints)), bool)  # parts without targets hold (as per frame)
-        hold[~ok] = True
-        hold[np.ix_(~tg.palm_valid[t, j], wrist)] = True
+        hold = _arm_hold(tg, t, j, ok, len(joints), wrist)
         task = give_way_task(model, aim, t, j, config.give_way)
         task.w[mask[t], 0] *= weight  # the placed frames' wrist and palm
         task.w_ori[mask[t]] *= weight
@@ -2624,7 +2644,7 @@ def _follow_moved_hand(
         )  # fmt: skip
         old = _arm_badness(task.stack, q[s:e][:, joints], tg, t, j, config, tips)
         new = _arm_badness(task.stack, res.q, tg, t, j, config, tips)
-        if np.sum(ok & (new > 1.0)) <= np.sum(ok & (old > 1.0)):
+        if _no_more_beyond(ok, new, old):
             out[s:e, joints] = res.q
             kept = True
     return out if kept else None
