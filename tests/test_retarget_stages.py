@@ -239,9 +239,9 @@ def test_hand_axes_chains_are_cached_for_the_chains_alive_only():
     """One extended chain per arm chain, kept only while that chain lives (a process that builds
     many robot models does not keep every arm chain it has seen: the cache held them all)."""
     arm = replace(primeu_model().body_chains[1])  # a chain no model holds
-    before = len(arm_stage._HAND_AXES)
+    key = id(arm)
     ext = hand_axes_chain(arm)
-    assert hand_axes_chain(arm) is ext and len(arm_stage._HAND_AXES) == before + 1
+    assert hand_axes_chain(arm) is ext and key in arm_stage._HAND_AXES
     del arm, ext
     gc.collect()
-    assert len(arm_stage._HAND_AXES) == before
+    assert key not in arm_stage._HAND_AXES  # (other entries may go too: chains other tests dropped)

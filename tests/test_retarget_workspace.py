@@ -93,14 +93,14 @@ def test_finger_samples_are_cached_for_the_hands_alive_only(g1):
     builds many robot models (a batch, a test session) does not keep every hand it has seen."""
     own = finger_samples(g1.hands[0])
     hm = replace(g1.hands[0])  # a new hand object, the same fingers
-    before = len(workspace._SAMPLES)
+    key = id(hm)
     first = finger_samples(hm)
-    assert finger_samples(hm) is first and len(workspace._SAMPLES) == before + 1
+    assert finger_samples(hm) is first and key in workspace._SAMPLES
     for a, b in zip(first, own, strict=True):  # the same fingers, the same samples
         np.testing.assert_array_equal(a.tip, b.tip)
     del hm, first, a, b
     gc.collect()
-    assert len(workspace._SAMPLES) == before
+    assert key not in workspace._SAMPLES  # (other entries may go too: hands other tests dropped)
 
 
 def test_a_fingertip_beyond_the_fingers_reach_is_reported_as_reach(g1):
