@@ -799,12 +799,18 @@ def fingertip_targets(
     targets (the hand-frame targets carried by the wrist and palm targets, as the status measures
     them in :func:`compute_diagnostics`). ``tips (T, 2, 5, 3)``: the fingertips at ``q`` when the
     solve already has them (:attr:`SolveResult.tips`, the same values), else FK."""
-    T = q.shape[0]
     if tips is None:
-        qh = np.stack([model.hand_q(q, j) for j in range(2)], axis=1).reshape(T * 10, -1)
-        tips = stacks.hand.point_positions(qh, model.hands[0].tip_point).reshape(T, 2, 5, 3)
+        tips = _fingertips_hand(model, q, stacks.hand)
     want, valid = fingertip_targets_torso(model, tg)
     return FingertipTargets(tips, np.where(valid[..., None], want, 0.0), valid)
+
+
+def _fingertips_hand(model: RobotModel, q: np.ndarray, hand: ChainStack) -> np.ndarray:
+    """``(T, 2, 5, 3)`` the robot's fingertips at ``q``'s hand joints in their hand root frames
+    (``hand``: the ten finger chains, left then right, repeated ``T`` times: ``_Stacks.hand``)."""
+    T = q.shape[0]
+    qh = np.stack([model.hand_q(q, j) for j in range(2)], axis=1).reshape(T * 10, -1)
+    return hand.point_positions(qh, model.hands[0].tip_point).reshape(T, 2, 5, 3)
 
 
 def fingertip_targets_torso(model: RobotModel, tg: BodyTargets) -> tuple[np.ndarray, np.ndarray]:
@@ -1922,6 +1928,30 @@ def rate_windows(moved: np.ndarray, pad: int) -> list[tuple[int, int]]:
     return out
 
 
+def _window_pad(sw: SequenceWeights, fps: float) -> int:
+    """Frames a sequence pass's window reaches either side of the frames it is for
+    (``sw.pad_s``, at least 3)."""
+    return max(int(round(sw.pad_s * fps)), 3)
+
+
+def _no_more_beyond(ok: np.ndarray, new: np.ndarray, old: np.ndarray) -> bool:
+    """A window's new solution leaves no more of its frames with targets (``ok``) beyond a
+    threshold (a badness ``> 1``) than the old one: the sequence passes' keep test."""
+    return bool(np.sum(ok & (new > 1.0)) <= np.sum(ok & (old > 1.0)))
+
+
+def _arm_hold(
+    tg: BodyTargets, t: np.ndarray, j: int, ok: np.ndarray, n: int, wrist: np.ndarray
+) -> np.ndarray:
+    """``(len(t), n)`` the arm ``j`` joints a window solve holds at frames ``t``: every joint where
+    the frame has no arm target (``ok`` False), the wrist joints ``wrist`` where it has no palm
+    target (parts without targets hold, as per frame)."""
+    hold = np.zeros((len(t), n), bool)
+    hold[~ok] = True
+    hold[np.ix_(~tg.palm_valid[t, j], wrist)] = True
+    return hold
+
+
 def _threshold_residual(config: RetargetConfig, tips: bool) -> float:
     """Norm of the give-way task residual (:func:`give_way_task`) of a frame whose wrist, palm
     and (with ``tips``) every fingertip sit at their status thresholds [residual units]."""
@@ -1961,7 +1991,7 @@ def _sequence_arms(
     sw = config.sequence
     moved = extra["feasibility_correction_rad"] > 1e-3  # (T, J)
     robust = sw.robust * _threshold_residual(config, tips is not None)
-    pad = max(int(round(sw.pad_s * fps)), 3)
+    pad = _window_pad(sw, fps)
     out = q.copy()
     touched = False
     T = len(q)
@@ -1976,16 +2006,14 @@ def _sequence_arms(
             old = _arm_badness(task.stack, out[s:e][:, joints], tg, t, j, config, tips)
             if not (ok & (old > config.give_way.trigger)).any():
                 continue  # every frame well within its thresholds already (the give-way trigger)
-            hold = np.zeros((len(t), len(joints)), bool)  # parts without targets hold (as per frame)
-            hold[~ok] = True
-            hold[np.ix_(~tg.palm_valid[t, j], wrist)] = True
+            hold = _arm_hold(tg, t, j, ok, len(joints), wrist)
             res = solve_arm_window(
                 task, out[s:e][:, joints], q_frame[s:e][:, joints], V, A, lo, hi,
                 pin_start=2 if s > 0 else 0, pin_end=2 if e < T else 0, weights=sw, hold=hold,
                 robust=robust,
             )  # fmt: skip
             new = _arm_badness(task.stack, res.q, tg, t, j, config, tips)
-            if np.sum(ok & (new > 1.0)) <= np.sum(ok & (old > 1.0)) and res.cost < res.cost0:
+            if _no_more_beyond(ok, new, old) and res.cost < res.cost0:
                 out[s:e, joints] = res.q
                 touched = True
     return _reproject(model, out, fps, extra) if touched else q
@@ -2035,7 +2063,7 @@ def _sequence_fingers(
     moved = extra["feasibility_correction_rad"] > 1e-3  # (T, J)
     if not _fingers_moved(model, moved):
         return q  # the projection moved no finger joint: no window, nothing to set up
-    pad = max(int(round(sw.pad_s * fps)), 3)
+    pad = _window_pad(sw, fps)
     thr_m = config.fingertip_degraded_mm * 1e-3
     robust = sw.robust * config.hand.tip * thr_m
     out = q.copy()
@@ -2069,7 +2097,7 @@ def _sequence_fingers(
                     hold=np.broadcast_to(~ok[:, None], (e - s, len(cols))), robust=robust,
                 )  # fmt: skip
                 new = _tip_miss(task, res.q, hm.tip_point, want[s:e, f]) / thr_m
-                if np.sum(ok & (new > 1.0)) <= np.sum(ok & (old > 1.0)) and res.cost < res.cost0:
+                if _no_more_beyond(ok, new, old) and res.cost < res.cost0:
                     out[s:e, cols] = res.q
                     touched = True
     return _reproject(model, out, fps, extra) if touched else q
@@ -2442,7 +2470,7 @@ def _sequence_hands(
         return q
     tips = fingertip_targets(model, tg, q, stacks)
     want = tips.target  # (T, 2, 5, 3) torso frame, 0 where undefined (weight 0 there)
-    pad = max(int(round(sw.pad_s * fps)), 3)
+    pad = _window_pad(sw, fps)
     wrist_m, palm_rad = config.wrist_degraded_mm * 1e-3, np.radians(config.orientation_degraded_deg)
     out, touched, every = q.copy(), False, np.arange(T)
     for j, hm in enumerate(model.hands):
@@ -2474,7 +2502,7 @@ def _sequence_hands(
             new_tips.tip_hand[s:e, j] = task.tips(res.q)
             na = len(bj)
             new = np.maximum(*_badness_parts(task.stack, res.q[:, :na], tg, t, j, config, new_tips))
-            fewer = np.sum(ok[s:e] & (new > 1.0)) <= np.sum(ok[s:e] & (bad[s:e] > 1.0))
+            fewer = _no_more_beyond(ok[s:e], new, bad[s:e])
             grasp = _aperture_kept(tips.tip_hand[s:e, j], new_tips.tip_hand[s:e, j], tg.hands[j], t, ok[s:e])
             if fewer and grasp and res.cost < res.cost0:
                 out[s:e, cols] = res.q
@@ -2537,15 +2565,21 @@ def _place_hand_poses(
             continue
         if cur_off is None:
             cur_off = _frames_off(model, tg, q, fps, config, tips)
-        corr = extra["feasibility_correction_rad"].copy()
+        corr = extra["feasibility_correction_rad"].copy()  # each candidate's own projection joins it
         cand = cur.copy()
         cand[take[:, None], bj[None]] = q_try[take[:, None], bj[None]]
+        near = cand  # the arm the follows stay near: the accepted per-frame arms, the rest as it is
         cand = _reproject(model, cand, fps, extra)  # the per-frame arms, projected
+        cand_corr = extra["feasibility_correction_rad"].copy()
         best = (cur_off, cur, corr)
         best = _fewer_off(best, cand, model, tg, fps, config, extra, tips)
         for w in FOLLOW_PLACED_WEIGHTS:  # the arm following the moved hand over the stretch, under its bounds
-            follow = _follow_moved_hand(model, tg, moved, cand, q_try, cur, take, j, fps, config, tips, w)
+            follow = _follow_moved_hand(model, tg, moved, cand, near, cur, take, j, fps, config, tips, w)
             if follow is not None:
+                # the frames the window solve replaced carry no projection yet; elsewhere the follow
+                # is ``cand``, whose projection's move stands (not the other follows')
+                solved = (follow != cand).any(axis=1)
+                extra["feasibility_correction_rad"] = np.where(solved[:, None], corr, cand_corr)
                 follow = _reproject(model, follow, fps, extra)
                 best = _fewer_off(best, follow, model, tg, fps, config, extra, tips)
         cur_off, cur, extra["feasibility_correction_rad"] = best
@@ -2615,7 +2649,8 @@ def _follow_moved_hand(
     (the arm before the placement): the neighbours keep their fingertips where they were rather
     than chasing the original wrist and palm targets; the placed frames' rows weigh ``weight``
     times theirs (:data:`FOLLOW_PLACED_WEIGHTS`).
-    ``q (T, J)``: rate-feasible, the start; ``q_frame``: the per-frame arms the solve stays near.
+    ``q (T, J)``: rate-feasible, the start; ``q_frame``: the arm the solve stays near (the accepted
+    per-frame arms at ``take``, the arm as it was elsewhere: not the refused per-frame arms).
     A stretch is kept where it leaves no more of its frames beyond a threshold (wrist, palm or a
     fingertip on ``tg``, as the status measures) than ``q``. Returns the new ``q``, or ``None``
     where no stretch is kept."""
@@ -2631,12 +2666,10 @@ def _follow_moved_hand(
     mask = np.zeros(T, bool)
     mask[take] = True
     out, kept = q.copy(), False
-    for s, e in rate_windows(mask, max(int(round(sw.pad_s * fps)), 3)):
+    for s, e in rate_windows(mask, _window_pad(sw, fps)):
         t = np.arange(s, e)
         ok = tg.arm_valid[t, j] & tg.torso_valid[t]
-        hold = np.zeros((len(t), len(joints)), bool)  # parts without targets hold (as per frame)
-        hold[~ok] = True
-        hold[np.ix_(~tg.palm_valid[t, j], wrist)] = True
+        hold = _arm_hold(tg, t, j, ok, len(joints), wrist)
         task = give_way_task(model, aim, t, j, config.give_way)
         task.w[mask[t], 0] *= weight  # the placed frames' wrist and palm
         task.w_ori[mask[t]] *= weight
@@ -2646,7 +2679,7 @@ def _follow_moved_hand(
         )  # fmt: skip
         old = _arm_badness(task.stack, q[s:e][:, joints], tg, t, j, config, tips)
         new = _arm_badness(task.stack, res.q, tg, t, j, config, tips)
-        if np.sum(ok & (new > 1.0)) <= np.sum(ok & (old > 1.0)):
+        if _no_more_beyond(ok, new, old):
             out[s:e, joints] = res.q
             kept = True
     return out if kept else None
@@ -2659,11 +2692,16 @@ def _frames_off(
     """How many frames of ``q`` would be changed by the guard by more than
     ``config.guard_degraded_rad`` (the status's own rate test, position-limit clips aside) or are,
     after the guard (as the labels are), beyond a threshold on either side (wrist, palm or a
-    fingertip, torso frame, as the status measures)."""
+    fingertip, torso frame, as the status measures). ``tips``: the fingertips at ``q``; where the
+    guard moves a finger joint, its fingertips are taken at the guard's output instead."""
     T, every = len(q), np.arange(len(q))
     lo, hi, v, a = model.lower, model.upper, model.velocity_limit, model.acceleration_limit
     qg, lim, _, _ = guard_clip(q, lo, hi, v, a, 1.0 / fps)  # the labels are the guard's output
     off = ((np.abs(qg - q) > config.guard_degraded_rad) & ~lim).any(axis=1)
+    fingers = np.concatenate([model.hand_joints(j) for j in range(2)])
+    if not np.array_equal(qg[:, fingers], q[:, fingers]):  # the status measures the guard's fingers
+        hand = ChainStack([c for hm in model.hands for c in hm.chains], repeat=T)
+        tips = tips._replace(tip_hand=_fingertips_hand(model, qg, hand))
     for j in range(2):
         bj = model.body_joints(j)
         seen = tg.arm_valid[:, j] & tg.torso_valid
