@@ -2038,9 +2038,12 @@ def _fingers_moved(model: RobotModel, moved: np.ndarray) -> bool:
     return False
 
 
-def _tip_miss(task: PointTask, qf: np.ndarray, tip_point: int, want: np.ndarray) -> np.ndarray:
-    """``(L,)`` distance [m] of a finger's tip at ``qf (L, n)`` from ``want (L, 3)`` (hand frame)."""
-    return np.linalg.norm(task.stack.fk(qf).pos[:, tip_point] - want, axis=-1)
+def _hand_frame_tips(model: RobotModel, q: np.ndarray, want_torso: np.ndarray, j: int) -> np.ndarray:
+    """``(T, 5, 3)`` hand ``j``'s torso-frame fingertip targets ``want_torso (T, 2, 5, 3)``
+    (:func:`fingertip_targets_torso`) in the hand frame of the arm as it is at ``q (T, J)``:
+    ``R^T (target - p)``."""
+    arm = ChainStack([model.body_chains[j]], repeat=len(q)).fk(q[:, model.body_joints(j)])
+    return np.einsum("tba,tfb->tfa", arm.rot[:, HAND], want_torso[:, j] - arm.pos[:, HAND, None])
 
 
 def _sequence_fingers(
@@ -2073,9 +2076,7 @@ def _sequence_fingers(
     for j, hm in enumerate(model.hands):
         rows_t, rows_w = hand_task_rows(hm, tg.hands[j], config.hand)  # (T, 5, P, 3), (T, 5, P)
         C = hand_coefficients(hm)
-        arm = ChainStack([model.body_chains[j]], repeat=T).fk(q[:, model.body_joints(j)])
-        # the torso-frame tip targets in the hand frame of the arm as it is: R^T (target - p)
-        want = np.einsum("tba,tfb->tfa", arm.rot[:, HAND], want_torso[:, j] - arm.pos[:, HAND, None])
+        want = _hand_frame_tips(model, q, want_torso, j)
         for f, chain in enumerate(hm.chains):
             cols = _finger_columns(model, j, f)
             valid = tg.hands[j].valid[:, f] & tg.torso_valid & want_valid[:, j, f]
@@ -2088,7 +2089,7 @@ def _sequence_fingers(
                 task.t[:], task.w[:] = rows_t[s:e, f], rows_w[s:e, f]
                 ok = valid[s:e]
                 task.t[ok, 0] = want[s:e, f][ok]  # the tip row (hand_coefficients: row 0)
-                old = _tip_miss(task, out[s:e][:, cols], hm.tip_point, want[s:e, f]) / thr_m
+                old = _tip_miss_chain(chain, out[s:e][:, cols], hm.tip_point, want[s:e, f]) / thr_m
                 if not (ok & (old > config.give_way.trigger)).any():
                     continue
                 res = solve_arm_window(
@@ -2096,7 +2097,7 @@ def _sequence_fingers(
                     pin_start=2 if s > 0 else 0, pin_end=2 if e < T else 0, weights=sw,
                     hold=np.broadcast_to(~ok[:, None], (e - s, len(cols))), robust=robust,
                 )  # fmt: skip
-                new = _tip_miss(task, res.q, hm.tip_point, want[s:e, f]) / thr_m
+                new = _tip_miss_chain(chain, res.q, hm.tip_point, want[s:e, f]) / thr_m
                 if _no_more_beyond(ok, new, old) and res.cost < res.cost0:
                     out[s:e, cols] = res.q
                     touched = True
@@ -2311,9 +2312,7 @@ def _placed_targets(
         start=start,
         lam=PLACE_SMOOTH_LAM,
     )
-    R = so3_exp(pl.rotvec)  # x -> w + R (x - w) + shift, inverted: w + R^T (x - w - shift)
-    x = want - hm.wrist_pos - pl.wrist_shift_m[:, None]
-    out[r] = hm.wrist_pos + np.einsum("rba,rfb->rfa", R, x)
+    out[r] = _carried(hm, want, pl.rotvec, pl.wrist_shift_m)  # the inverse of the placed move
     return out
 
 
@@ -2338,7 +2337,7 @@ def _finger_frames(
     rate-feasible projection and the hand-pose placement (also on the frames whose fingers
     changed: :class:`_OrChanged`), the clip has fewer frames off than with the old fingers placed
     (:func:`_frames_off`, on the guard's output as the labels) and the grasp aperture is kept on
-    both sides (:func:`_aperture_kept`). Offline only, as the other placement passes."""
+    both sides (:func:`_grasp_kept`). Offline only, as the other placement passes."""
     sw = config.sequence
     T = len(q)
 
@@ -2353,8 +2352,7 @@ def _finger_frames(
     for j, hm in enumerate(model.hands):
         if not hm.curve_fingers.any():
             continue  # fingers of 3+ variables reach a volume: measured on coupled hands only
-        arm = ChainStack([model.body_chains[j]], repeat=T).fk(q[:, model.body_joints(j)])
-        want = np.einsum("tba,tfb->tfa", arm.rot[:, HAND], want_torso[:, j] - arm.pos[:, HAND, None])
+        want = _hand_frame_tips(model, q, want_torso, j)
         valid = tg.hands[j].valid & tg.torso_valid[:, None] & want_valid[:, j]  # (T, 5)
         miss = np.zeros((T, 5))
         for f, chain in enumerate(hm.chains):
